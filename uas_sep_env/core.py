@@ -1,0 +1,352 @@
+"""The one batched airspace simulator that every environment adapter drives.
+
+``BatchedAirspace`` advances ``B`` independent episodes of ``N`` flight slots at once on any
+torch device. It holds state and orchestrates the pure functions of :mod:`routes`,
+:mod:`dynamics`, :mod:`sensing`, :mod:`safety` and :mod:`reward`; it contains no Python loop
+over aircraft or pairs (the only loops are over rows being reset, to draw each row's
+schedule from that row's own generator).
+
+Step order (time ``t`` to ``t + 1``): flying aircraft apply their speed command and move;
+aircraft that reach the end of their route arrive and leave; flights due by ``t + 1``
+spawn at their route origin at cruise speed; then geometry, NMACs, rewards and the next
+observation are computed from true positions.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
+
+import torch
+
+from uas_sep_env.config import SensingConfig
+from uas_sep_env.constants import CRUISE_SPEED_MPS, NMAC_DISTANCE_M, STEP_S
+from uas_sep_env.dynamics import action_to_speed_change, advance_along_route, next_speed
+from uas_sep_env.layout import ObservationLayout
+from uas_sep_env.reward import RewardFunction, SeparationReward
+from uas_sep_env.routes import flight_routes, position_and_heading
+from uas_sep_env.safety import SafetyTracker
+from uas_sep_env.scenario import Scenario
+from uas_sep_env.schedule import sample_spawn_times
+from uas_sep_env.sensing import build_observation, nearest_intruders, pair_geometry
+
+__all__ = ["BatchedAirspace", "ScenarioSource", "StepResult"]
+
+
+@runtime_checkable
+class ScenarioSource(Protocol):
+    """Draws a scenario per episode (e.g. :class:`~uas_sep_env.scenario_generator.RandomScenarios`).
+
+    Every scenario it draws must have ``n_flights`` flights, at most ``max_segments``
+    segments per route and routes no longer than ``max_route_length_m``.
+    """
+
+    n_flights: int
+    max_segments: int
+    max_route_length_m: float
+
+    def sample(self, generator: torch.Generator) -> Scenario: ...
+
+
+@dataclass
+class StepResult:
+    """What one step (or reset) produced, all on the simulator's device.
+
+    Attributes:
+        observation: ``(B, N, layout.size)`` observation rows (true state).
+        active: ``(B, N)`` bool, aircraft flying after the step (their rows are meaningful).
+        reward: ``(B, N)`` per-aircraft reward (zero for aircraft that did not act).
+        acted: ``(B, N)`` bool, aircraft that were flying when the action was applied.
+        arrived: ``(B, N)`` bool, aircraft that reached their destination this step.
+        new_nmac: ``(B, N, N)`` bool, symmetric, pairs whose NMAC began this step.
+        nearest_separation_m: ``(B, N)`` true distance to the nearest active aircraft.
+        terminated: ``(B,)`` bool, every flight of the episode has arrived.
+        truncated: ``(B,)`` bool, time limit reached first.
+    """
+
+    observation: torch.Tensor
+    active: torch.Tensor
+    reward: torch.Tensor
+    acted: torch.Tensor
+    arrived: torch.Tensor
+    new_nmac: torch.Tensor
+    nearest_separation_m: torch.Tensor
+    terminated: torch.Tensor
+    truncated: torch.Tensor
+
+
+class BatchedAirspace:
+    """``B`` independent airspace episodes stepped together.
+
+    Args:
+        scenario: A fixed :class:`Scenario` (every episode flies it, with a fresh seeded
+            spawn schedule) or a :class:`ScenarioSource` (a new scenario per episode).
+        num_envs: ``B``.
+        sensing: Remote ID sensing parameters.
+        reward_fn: Per-aircraft reward; default :class:`SeparationReward`.
+        device: Torch device for all state.
+        dtype: Floating dtype of state (default float32).
+    """
+
+    def __init__(self, scenario: Scenario | ScenarioSource, num_envs: int = 1,
+                 sensing: SensingConfig | None = None, reward_fn: RewardFunction | None = None,
+                 device: torch.device | str = "cpu", dtype: torch.dtype = torch.float32) -> None:
+        if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
+            raise ValueError(f"num_envs must be an int >= 1, got {num_envs!r}")
+        if not isinstance(scenario, Scenario | ScenarioSource):
+            raise TypeError(f"scenario must be a Scenario or a ScenarioSource, got {type(scenario).__name__}")
+        self.sensing = sensing if sensing is not None else SensingConfig()
+        if not isinstance(self.sensing, SensingConfig):
+            raise TypeError(f"sensing must be a SensingConfig, got {type(self.sensing).__name__}")
+        self.reward_fn: RewardFunction = reward_fn if reward_fn is not None else SeparationReward()
+        self.device = torch.device(device)
+        self.dtype = dtype
+        self.num_envs = num_envs
+        self._fixed = scenario if isinstance(scenario, Scenario) else None
+        self._source = None if isinstance(scenario, Scenario) else scenario
+        if self._fixed is not None:
+            n, segs, max_len = self._fixed.n_flights, self._fixed.max_waypoints - 1, self._fixed.max_route_length_m
+        else:
+            n, segs, max_len = scenario.n_flights, scenario.max_segments, scenario.max_route_length_m
+        self.n_flights = n
+        self.n_segments = segs
+        self.layout = ObservationLayout(
+            num_intruders=self.sensing.num_intruders,
+            sensing_range_m=float(self.sensing.sensing_range_m),
+            max_distance_to_goal_m=float(max_len),
+        )
+        self.scenarios: list[Scenario | None] = [self._fixed] * num_envs
+        self._generators = [torch.Generator() for _ in range(num_envs)]
+        for b, g in enumerate(self._generators):
+            g.manual_seed(b)
+        self._allocate()
+        if self._fixed is not None:
+            self._write_routes(torch.ones(num_envs, dtype=torch.bool), [self._fixed] * num_envs)
+        self._needs_reset = True
+
+    # ------------------------------------------------------------------ state
+    def _allocate(self) -> None:
+        b, n, s = self.num_envs, self.n_flights, self.n_segments
+        kw = {"device": self.device, "dtype": self.dtype}
+        self.segments = torch.zeros(b, n, s, 6, **kw)
+        self.segment_end_m = torch.zeros(b, n, s, **kw)
+        self.route_length_m = torch.ones(b, n, **kw)
+        self.route_index = torch.zeros(b, n, dtype=torch.long, device=self.device)
+        self.time_limit_s = torch.zeros(b, **kw)
+        self.time_s = torch.zeros(b, **kw)
+        self.spawn_time_s = torch.zeros(b, n, **kw)
+        self.along_m = torch.zeros(b, n, **kw)
+        self.speed_mps = torch.zeros(b, n, **kw)
+        self.heading_rad = torch.zeros(b, n, **kw)
+        self.position_m = torch.zeros(b, n, 2, **kw)
+        self.previous_action = torch.zeros(b, n, **kw)
+        self.spawned = torch.zeros(b, n, dtype=torch.bool, device=self.device)
+        self.active = torch.zeros(b, n, dtype=torch.bool, device=self.device)
+        self.finished = torch.zeros(b, n, dtype=torch.bool, device=self.device)
+        self.flight_time_s = torch.zeros(b, n, **kw)
+        self.speed_changes = torch.zeros(b, dtype=torch.long, device=self.device)
+        self.safety = SafetyTracker(b, n, float(self.sensing.sensing_range_m), self.device, self.dtype)
+        self.observation = torch.zeros(b, n, self.layout.size, **kw)
+        self.nearest_separation_m = torch.full((b, n), float("inf"), **kw)
+
+    def _write_routes(self, rows: torch.Tensor, scenarios: Sequence[Scenario]) -> None:
+        index = torch.nonzero(rows).flatten().tolist()
+        for b, scenario in zip(index, scenarios, strict=True):
+            if scenario.n_flights != self.n_flights:
+                raise ValueError(f"scenario {scenario.name!r} has {scenario.n_flights} flights; "
+                                 f"this simulator has {self.n_flights} slots")
+            table = flight_routes(scenario, self.n_segments, self.dtype)
+            self.segments[b] = table.segments.to(self.device)
+            self.segment_end_m[b] = table.segment_end_m.to(self.device)
+            self.route_length_m[b] = table.length_m.to(self.device)
+            self.route_index[b] = table.route_index.to(self.device)
+            self.time_limit_s[b] = float(scenario.time_limit_s)
+            self.scenarios[b] = scenario
+
+    # ------------------------------------------------------------------ seeding and reset
+    def seed(self, seed: int | Sequence[int]) -> None:
+        """Seed each row's generator: an int seeds row ``b`` with ``seed + b``; a sequence
+        gives one seed per row. Row ``b`` of a batch then replays a single simulator seeded
+        with row ``b``'s seed."""
+        seeds = [seed + b for b in range(self.num_envs)] if isinstance(seed, int) else list(seed)
+        if len(seeds) != self.num_envs:
+            raise ValueError(f"seed needs {self.num_envs} values, got {len(seeds)}")
+        for g, s in zip(self._generators, seeds, strict=True):
+            if isinstance(s, bool) or not isinstance(s, int):
+                raise TypeError(f"seeds must be ints, got {s!r}")
+            g.manual_seed(s % (2**63))
+        self._needs_reset = True
+
+    def seed_row(self, row: int, seed: int) -> None:
+        """Seed one row's generator."""
+        self._generators[row].manual_seed(seed % (2**63))
+
+    def reset(self, rows: torch.Tensor | None = None) -> StepResult:
+        """Start new episodes in the rows of the ``(B,)`` bool mask ``rows`` (all if None).
+
+        Each reset row draws its scenario (if random) and spawn schedule from its own
+        generator. Returns the current :class:`StepResult` (rows not reset are unchanged).
+        """
+        if rows is None:
+            rows = torch.ones(self.num_envs, dtype=torch.bool)
+        rows_cpu = rows.to("cpu")
+        index = torch.nonzero(rows_cpu).flatten().tolist()
+        if self._source is not None:
+            self._write_routes(rows_cpu, [self._source.sample(self._generators[b]) for b in index])
+        times = [
+            sample_spawn_times(
+                self.route_index[b].cpu(), float(self.scenarios[b].spawn_window_s),
+                self.scenarios[b].spawn_gap_s, self._generators[b],
+            )
+            for b in index
+        ]
+        rows_dev = rows_cpu.to(self.device)
+        # Tensors handed out in earlier StepResults are never written in place.
+        self.active, self.spawned = self.active.clone(), self.spawned.clone()
+        self.observation = self.observation.clone()
+        self.nearest_separation_m = self.nearest_separation_m.clone()
+        self.position_m, self.heading_rad = self.position_m.clone(), self.heading_rad.clone()
+        self.spawn_time_s[rows_dev] = torch.stack(times).to(self.device, self.dtype)
+        self.time_s[rows_dev] = 0.0
+        self.finished[rows_dev] = False
+        self.flight_time_s[rows_dev] = 0.0
+        self.speed_changes[rows_dev] = 0
+        self.safety.reset(rows_dev)
+        spawning = rows_dev.unsqueeze(-1) & (self.spawn_time_s <= 0.0)
+        self.spawned[rows_dev] = False
+        self.active[rows_dev] = False
+        self.previous_action[rows_dev] = 0.0
+        self._spawn(spawning)
+        self._move_to_along(rows_dev)
+        # Observation and safety for the reset rows only.
+        sub = rows_dev
+        geometry = pair_geometry(self.position_m[sub], self.active[sub])
+        self._start_safety_rows(sub, geometry.separation_m)
+        self.observation[sub], self.nearest_separation_m[sub] = self._observe(
+            geometry, sub
+        )
+        self._needs_reset = False
+        b, n = self.num_envs, self.n_flights
+        zeros = torch.zeros(b, n, dtype=self.dtype, device=self.device)
+        falses = torch.zeros(b, dtype=torch.bool, device=self.device)
+        return StepResult(
+            observation=self.observation, active=self.active.clone(), reward=zeros,
+            acted=torch.zeros_like(self.active), arrived=torch.zeros_like(self.active),
+            new_nmac=torch.zeros(b, n, n, dtype=torch.bool, device=self.device),
+            nearest_separation_m=self.nearest_separation_m, terminated=falses,
+            truncated=falses.clone(),
+        )
+
+    def _start_safety_rows(self, rows: torch.Tensor, separation_m: torch.Tensor) -> None:
+        # Initial separations of freshly reset rows start the minimum-separation record
+        # (no NMAC at spawn is possible, see Scenario).
+        current = self.safety.min_separation_m[rows]
+        self.safety.min_separation_m[rows] = torch.minimum(current, separation_m)
+        self.safety.in_nmac[rows] = separation_m < NMAC_DISTANCE_M
+
+    def _spawn(self, spawning: torch.Tensor) -> None:
+        self.spawned |= spawning
+        self.active |= spawning
+        self.along_m = torch.where(spawning, 0.0, self.along_m)
+        self.speed_mps = torch.where(spawning, CRUISE_SPEED_MPS, self.speed_mps)
+        self.previous_action = torch.where(spawning, 0.0, self.previous_action)
+
+    def _move_to_along(self, rows: torch.Tensor | None = None) -> None:
+        along = torch.minimum(self.along_m, self.route_length_m)
+        if rows is None:
+            self.position_m, self.heading_rad = position_and_heading(
+                self.segments, self.segment_end_m, along)
+        else:
+            pos, hdg = position_and_heading(self.segments[rows], self.segment_end_m[rows], along[rows])
+            self.position_m[rows] = pos
+            self.heading_rad[rows] = hdg
+
+    def _observe(self, geometry, rows: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:  # type: ignore[no-untyped-def]
+        def pick(x: torch.Tensor) -> torch.Tensor:
+            return x if rows is None else x[rows]
+
+        index, distance, valid = nearest_intruders(
+            geometry.separation_m, self.sensing.num_intruders, float(self.sensing.sensing_range_m))
+        active = pick(self.active)
+        observation = build_observation(
+            self.layout, geometry.relative_m, pick(self.speed_mps), pick(self.heading_rad),
+            pick(self.route_length_m) - torch.minimum(pick(self.along_m), pick(self.route_length_m)),
+            pick(self.previous_action), active, index, valid,
+        )
+        return observation, distance[..., 0]
+
+    # ------------------------------------------------------------------ step
+    def step(self, action_code: torch.Tensor) -> StepResult:
+        """Advance every row one second.
+
+        Args:
+            action_code: ``(B, N)`` integer codes in {0, 1, 2} (decelerate, hold,
+                accelerate) on this device; entries of aircraft not flying are ignored.
+                Validation is the adapters' job (see :mod:`uas_sep_env.validation`).
+        """
+        if self._needs_reset:
+            raise RuntimeError("call reset() before step()")
+        acted = self.active
+        change = action_to_speed_change(action_code).to(self.dtype) * acted
+        speed = torch.where(acted, next_speed(self.speed_mps, change), self.speed_mps)
+        along = advance_along_route(self.along_m, speed, acted)
+        arrived = acted & (along >= self.route_length_m)
+        self.time_s += STEP_S
+        overshoot_s = (along - self.route_length_m) / speed
+        flight_time = self.time_s.unsqueeze(-1) - self.spawn_time_s - overshoot_s
+        self.flight_time_s = torch.where(arrived, flight_time, self.flight_time_s)
+        self.speed_changes += (change != 0).sum(-1)
+        self.speed_mps, self.along_m, self.previous_action = speed, along, change
+        self.active = acted & ~arrived
+        self.finished = self.finished | arrived
+        self._spawn(~self.spawned & (self.spawn_time_s <= self.time_s.unsqueeze(-1)))
+        self._move_to_along()
+
+        geometry = pair_geometry(self.position_m, self.active)
+        new_nmac = self.safety.update(geometry.separation_m)
+        self.observation, self.nearest_separation_m = self._observe(geometry)
+        reward = self.reward_fn(self.nearest_separation_m, change, acted)
+        terminated = self.finished.all(-1)
+        truncated = (self.time_s >= self.time_limit_s) & ~terminated
+        return StepResult(
+            observation=self.observation, active=self.active, reward=reward, acted=acted,
+            arrived=arrived, new_nmac=new_nmac, nearest_separation_m=self.nearest_separation_m,
+            terminated=terminated, truncated=truncated,
+        )
+
+    # ------------------------------------------------------------------ statistics
+    def nominal_flight_time_s(self) -> torch.Tensor:
+        """``(B, N)`` time to fly each slot's route at cruise speed."""
+        return self.route_length_m / CRUISE_SPEED_MPS
+
+    def episode_stats(self) -> dict[str, torch.Tensor]:
+        """Running statistics of each row's current episode, ``(B,)`` tensors.
+
+        * ``nmac_count``: NMACs (pairs entering < 100 m), each encounter once;
+        * ``mean_min_separation_m``: mean over encounters (pairs ever within sensing range)
+          of their minimum separation, NaN if none;
+        * ``flights_completed`` / ``flights_total``;
+        * ``mean_flight_time_s``, ``mean_delay_s``, ``mean_delay_fraction``: over completed
+          flights; delay is flight time minus the time at cruise along the same route;
+        * ``speed_changes``: non-hold commands applied;
+        * ``time_s``: episode time.
+        """
+        done = self.finished
+        count = done.sum(-1)
+        denom = count.clamp(min=1).to(self.dtype)
+        nominal = self.nominal_flight_time_s()
+        delay = torch.where(done, self.flight_time_s - nominal, 0.0)
+        nan = torch.full_like(denom, float("nan"))
+        has = count > 0
+        return {
+            "nmac_count": self.safety.nmac_count.clone(),
+            "mean_min_separation_m": self.safety.mean_min_separation_m(),
+            "flights_completed": count,
+            "flights_total": torch.full_like(count, self.n_flights),
+            "mean_flight_time_s": torch.where(has, torch.where(done, self.flight_time_s, 0.0).sum(-1) / denom, nan),
+            "mean_delay_s": torch.where(has, delay.sum(-1) / denom, nan),
+            "mean_delay_fraction": torch.where(has, (delay / nominal).sum(-1) / denom, nan),
+            "speed_changes": self.speed_changes.clone(),
+            "time_s": self.time_s.clone(),
+        }

@@ -1,0 +1,1 @@
+"""Environment adapters over :class:`uas_sep_env.core.BatchedAirspace`."""

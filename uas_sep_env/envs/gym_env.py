@@ -1,0 +1,175 @@
+"""``UASSep-v0``: the Gymnasium environment (the batched core with one row)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+from gymnasium import spaces
+
+from uas_sep_env.core import BatchedAirspace, ScenarioSource, StepResult
+from uas_sep_env.reward import RewardFunction
+from uas_sep_env.scenario import Scenario
+from uas_sep_env.validation import check_action_codes
+
+from ._build import make_airspace
+
+__all__ = ["UASSepEnv", "observation_space_for", "step_info"]
+
+
+def observation_space_for(airspace: BatchedAirspace, layout=None) -> spaces.Dict:  # type: ignore[no-untyped-def]
+    """The Dict space of one airspace: ``observation`` ``(N, F)`` Box and ``active`` ``(N,)``."""
+    layout = airspace.layout if layout is None else layout
+    low, high = layout.bounds()
+    n = airspace.n_flights
+    return spaces.Dict({
+        "observation": spaces.Box(np.tile(low, (n, 1)), np.tile(high, (n, 1)), dtype=np.float32),
+        "active": spaces.MultiBinary(n),
+    })
+
+
+def step_info(airspace: BatchedAirspace, result: StepResult, row: int) -> dict[str, Any]:
+    """Truth for one row as NumPy: what filters and policies must not see, but users need."""
+    new = result.new_nmac[row]
+    pairs = torch.nonzero(torch.triu(new, diagonal=1)).cpu().numpy() if bool(new.any()) else np.zeros((0, 2), np.int64)
+    return {
+        "agent_rewards": result.reward[row].cpu().numpy(),
+        "active": result.active[row].cpu().numpy(),
+        "acted": result.acted[row].cpu().numpy(),
+        "arrived": result.arrived[row].cpu().numpy(),
+        "nmac_pairs": pairs,
+        "nmac_count": int(airspace.safety.nmac_count[row]),
+        "nearest_separation_m": result.nearest_separation_m[row].cpu().numpy(),
+        "positions_m": airspace.position_m[row].cpu().numpy(),
+        "time_s": float(airspace.time_s[row]),
+    }
+
+
+class UASSepEnv(gym.Env):
+    """Many small UAS on structured crossing and merging routes; speed-only deconfliction.
+
+    ## Description
+    Flights spawn on a seeded schedule at the origins of fixed ~10 km routes (default
+    scenario: 6 routes, 4 crossings, 2 merges, 65 flights an episode), fly at 20 m/s cruise
+    and leave when they reach the end of their route. Every second, each flying aircraft
+    commands decelerate / hold / accelerate (2.57 m/s, kept within 7.5-36 m/s); headings
+    follow the route. Each aircraft sees the K nearest intruders within the Remote ID
+    sensing range. An NMAC is two aircraft closer than 100 m.
+
+    ## Observation
+    ``Dict(observation=Box(N, F), active=MultiBinary(N))`` for ``N`` flight slots. Row
+    ``i`` is aircraft ``i``'s observation in the layout of
+    :class:`uas_sep_env.layout.ObservationLayout` (physical units: m, m/s, rad; see the
+    README table); rows of aircraft not flying (not yet spawned or arrived) are zeros and
+    ``active[i] = 0``.
+
+    ## Actions
+    ``MultiDiscrete([3] * N)``: code 0 decelerates, 1 holds, 2 accelerates. Codes of slots
+    not flying are ignored (but must still be valid codes).
+
+    ## Reward
+    Sum over flying aircraft of the per-aircraft reward (default
+    :class:`uas_sep_env.reward.SeparationReward`); per-aircraft rewards are in
+    ``info["agent_rewards"]``.
+
+    ## Episode end
+    Terminated when every flight has arrived; truncated at the scenario's ``time_limit_s``.
+
+    ## Info
+    ``agent_rewards``, ``active``, ``acted``, ``arrived`` (per slot), ``nmac_pairs`` (pairs
+    ``(i, j)``, ``i < j``, whose NMAC began this step), ``nmac_count``,
+    ``nearest_separation_m``, ``positions_m`` (true), ``time_s``; at the episode's end also
+    ``episode_stats`` (see :meth:`BatchedAirspace.episode_stats`).
+
+    ## Arguments
+    * ``scenario``: ``None`` (default scenario), a :class:`Scenario`, a path to a
+      ``.json``/``.toml`` scenario file, or a scenario source such as
+      :class:`~uas_sep_env.scenario_generator.RandomScenarios`.
+    * ``sensing_range_m`` (750), ``num_intruders`` (8), ``reward_fn``, ``render_mode``
+      (``"rgb_array"`` or ``"human"``), ``device`` (torch device of the core).
+
+    ## Version history
+    * v0: initial release.
+    """
+
+    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 10}
+
+    def __init__(self, scenario: Scenario | ScenarioSource | str | Path | None = None,
+                 sensing_range_m: float = 750.0, num_intruders: int = 8,
+                 reward_fn: RewardFunction | None = None, render_mode: str | None = None,
+                 device: torch.device | str = "cpu") -> None:
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, "
+                             f"got {render_mode!r}")
+        self.airspace = make_airspace(scenario, 1, sensing_range_m, num_intruders, reward_fn, device)
+        self.render_mode = render_mode
+        self.layout = self.airspace.layout
+        self.n_flights = self.airspace.n_flights
+        self.observation_space = observation_space_for(self.airspace)
+        self.action_space = spaces.MultiDiscrete(np.full(self.n_flights, 3, dtype=np.int64))
+        self._seeded = False
+        self._renderer = None
+        self._last_nmac_positions = np.zeros((0, 2))
+
+    def _obs(self, result: StepResult) -> dict[str, np.ndarray]:
+        return {
+            "observation": result.observation[0].cpu().numpy(),
+            "active": result.active[0].cpu().numpy().astype(np.int8),
+        }
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):  # type: ignore[override]
+        super().reset(seed=seed)
+        if seed is not None:
+            self.airspace.seed_row(0, seed)
+        elif not self._seeded:
+            self.airspace.seed_row(0, int(self.np_random.integers(0, 2**62)))
+        self._seeded = True
+        result = self.airspace.reset()
+        self._last_nmac_positions = np.zeros((0, 2))
+        info = step_info(self.airspace, result, 0)
+        if self.render_mode == "human":
+            self.render()
+        return self._obs(result), info
+
+    def step(self, action):  # type: ignore[no-untyped-def]
+        codes = check_action_codes(action, (self.n_flights,))
+        tensor = torch.as_tensor(np.asarray(codes, dtype=np.int64), device=self.airspace.device)
+        result = self.airspace.step(tensor.unsqueeze(0))
+        info = step_info(self.airspace, result, 0)
+        terminated = bool(result.terminated[0])
+        truncated = bool(result.truncated[0])
+        if terminated or truncated:
+            info["episode_stats"] = {k: v[0].item() for k, v in self.airspace.episode_stats().items()}
+        pairs = info["nmac_pairs"]
+        if len(pairs):
+            self._last_nmac_positions = info["positions_m"][pairs].mean(axis=1)
+        reward = float(result.reward[0].sum())
+        if self.render_mode == "human":
+            self.render()
+        return self._obs(result), reward, terminated, truncated, info
+
+    def render(self):  # type: ignore[no-untyped-def]
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' "
+                            "or 'human' to gymnasium.make")
+            return None
+        from uas_sep_env.render import AirspaceRenderer
+
+        if self._renderer is None:
+            self._renderer = AirspaceRenderer(self.airspace.scenarios[0], self.layout.sensing_range_m,
+                                              human=self.render_mode == "human")
+        a = self.airspace
+        frame = self._renderer.draw(
+            a.scenarios[0], a.position_m[0].cpu().numpy(), a.heading_rad[0].cpu().numpy(),
+            a.active[0].cpu().numpy(), self._last_nmac_positions, float(a.time_s[0]),
+            int(a.safety.nmac_count[0]),
+        )
+        return frame if self.render_mode == "rgb_array" else None
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None

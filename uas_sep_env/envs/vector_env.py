@@ -1,0 +1,93 @@
+"""``gymnasium.make_vec("UASSep-v0", num_envs=N, vectorization_mode="vector_entry_point")``:
+a Gymnasium ``VectorEnv`` on the batched core (no per-env Python loop in a step)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+from gymnasium.vector import AutoresetMode
+from gymnasium.vector.utils import batch_space
+
+from uas_sep_env.core import ScenarioSource, StepResult
+from uas_sep_env.reward import RewardFunction
+from uas_sep_env.scenario import Scenario
+from uas_sep_env.validation import check_action_codes
+
+from ._build import make_airspace
+from .gym_env import observation_space_for
+
+__all__ = ["UASSepVectorEnv"]
+
+
+class UASSepVectorEnv(gym.vector.VectorEnv):
+    """``num_envs`` copies of ``UASSep-v0`` stepped as one batch.
+
+    Autoreset mode is ``NEXT_STEP`` (Gymnasium's default): the step after an episode ends
+    resets that sub-env and ignores its action. ``reset(seed=s)`` seeds sub-env ``b`` with
+    ``s + b``, so it replays ``UASSep-v0`` reset with that seed. ``info`` holds
+    ``agent_rewards`` ``(num_envs, N)``, ``active``, ``nmac_count`` and, for sub-envs whose
+    episode just ended, ``episode_stats`` (masked per Gymnasium's vector-info convention).
+    """
+
+    metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
+
+    def __init__(self, num_envs: int = 1, scenario: Scenario | ScenarioSource | str | Path | None = None,
+                 sensing_range_m: float = 750.0, num_intruders: int = 8,
+                 reward_fn: RewardFunction | None = None, device: torch.device | str = "cpu",
+                 render_mode: str | None = None) -> None:
+        if render_mode is not None:
+            raise ValueError("the vector env does not render; render a single UASSep-v0 instead")
+        self.airspace = make_airspace(scenario, num_envs, sensing_range_m, num_intruders, reward_fn, device)
+        self.num_envs = num_envs
+        self.n_flights = self.airspace.n_flights
+        self.layout = self.airspace.layout
+        self.single_observation_space = observation_space_for(self.airspace)
+        self.single_action_space = gym.spaces.MultiDiscrete(np.full(self.n_flights, 3, dtype=np.int64))
+        self.observation_space = batch_space(self.single_observation_space, num_envs)
+        self.action_space = batch_space(self.single_action_space, num_envs)
+        self.render_mode = None
+        self._autoreset = np.zeros(num_envs, dtype=bool)
+        self._seeded = False
+
+    def _obs(self, result: StepResult) -> dict[str, np.ndarray]:
+        return {"observation": result.observation.cpu().numpy(),
+                "active": result.active.cpu().numpy().astype(np.int8)}
+
+    def reset(self, *, seed: int | list[int] | None = None, options: dict[str, Any] | None = None):  # type: ignore[override]
+        super().reset(seed=seed)
+        if seed is not None:
+            self.airspace.seed(seed)
+        elif not self._seeded:
+            self.airspace.seed(int(self.np_random.integers(0, 2**62)))
+        self._seeded = True
+        result = self.airspace.reset()
+        self._autoreset[:] = False
+        return self._obs(result), {"active": result.active.cpu().numpy()}
+
+    def step(self, actions):  # type: ignore[no-untyped-def]
+        codes = check_action_codes(actions, (self.num_envs, self.n_flights), name="actions")
+        tensor = torch.as_tensor(np.asarray(codes, dtype=np.int64), device=self.airspace.device)
+        result = self.airspace.step(tensor)
+        resetting = self._autoreset
+        reward = result.reward.sum(-1).cpu().numpy().astype(np.float64)
+        agent_rewards = result.reward.cpu().numpy()
+        terminated = result.terminated.cpu().numpy() & ~resetting
+        truncated = result.truncated.cpu().numpy() & ~resetting
+        info: dict[str, Any] = {}
+        ended = terminated | truncated
+        if ended.any():
+            info["episode_stats"] = {k: v.cpu().numpy() for k, v in self.airspace.episode_stats().items()}
+            info["_episode_stats"] = ended.copy()
+        if resetting.any():
+            result = self.airspace.reset(torch.as_tensor(resetting))
+            reward[resetting] = 0.0
+            agent_rewards[resetting] = 0.0
+        info["agent_rewards"] = agent_rewards
+        info["active"] = result.active.cpu().numpy()
+        info["nmac_count"] = self.airspace.safety.nmac_count.cpu().numpy()
+        self._autoreset = ended
+        return self._obs(result), reward, terminated, truncated, info

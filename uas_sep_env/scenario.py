@@ -1,0 +1,238 @@
+"""Scenarios: route networks and spawn-schedule parameters, as validated frozen dataclasses.
+
+A scenario is pure data. It can be built in Python, loaded from a JSON or TOML file with
+:func:`load_scenario`, or drawn at random with :mod:`uas_sep_env.scenario_generator`. The
+default evaluation scenario ships as ``uas_sep_env/scenarios/default.toml``.
+
+File format (TOML shown; JSON has the same keys)::
+
+    name = "my-airspace"
+    spawn_window_s = 900          # flights spawn in [0, spawn_window_s]
+    min_spawn_spacing_m = 150     # in-trail spacing guaranteed at spawn on one route
+    time_limit_s = 3000           # episode truncation
+
+    [[routes]]
+    name = "west-east"
+    waypoints = [[-5000, 0], [5000, 0]]   # east, north in metres; at least 2 points
+    flights = 11                          # flights on this route per episode
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import tomllib
+from dataclasses import dataclass, fields
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from uas_sep_env.constants import MIN_SPEED_MPS, NMAC_DISTANCE_M
+
+__all__ = ["Route", "Scenario", "load_scenario", "default_scenario", "scenario_from_dict"]
+
+
+@dataclass(frozen=True)
+class Route:
+    """A flight route: a polyline of waypoints flown in order.
+
+    Args:
+        name: Label used in plots and reports.
+        waypoints: ``((east_m, north_m), ...)``, at least two points, no zero-length segment.
+        flights: Number of flights spawned on this route each episode (>= 1).
+    """
+
+    name: str
+    waypoints: tuple[tuple[float, float], ...]
+    flights: int
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.name, str) or not self.name:
+            raise ValueError(f"route name must be a non-empty string, got {self.name!r}")
+        points = tuple(tuple(float(c) for c in p) for p in self.waypoints)
+        if len(points) < 2:
+            raise ValueError(
+                f"route {self.name!r}: waypoints must hold at least 2 points, got {len(points)}"
+            )
+        for p in points:
+            if len(p) != 2 or not all(math.isfinite(c) for c in p):
+                raise ValueError(
+                    f"route {self.name!r}: each waypoint must be a finite (east_m, north_m) "
+                    f"pair, got {p!r}"
+                )
+        for a, b in zip(points[:-1], points[1:], strict=True):
+            if math.dist(a, b) < 1.0:
+                raise ValueError(
+                    f"route {self.name!r}: consecutive waypoints {a} and {b} are less than 1 m "
+                    "apart (zero-length segment)"
+                )
+        object.__setattr__(self, "waypoints", points)
+        if isinstance(self.flights, bool) or not isinstance(self.flights, int) or self.flights < 1:
+            raise ValueError(f"route {self.name!r}: flights must be an int >= 1, got {self.flights!r}")
+
+    @property
+    def length_m(self) -> float:
+        """Route length along the polyline, metres."""
+        return sum(math.dist(a, b) for a, b in zip(self.waypoints[:-1], self.waypoints[1:]))
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A route network and its spawn schedule parameters.
+
+    Args:
+        name: Label.
+        routes: The routes; each route's flights spawn at its first waypoint.
+        spawn_window_s: Flights spawn at whole seconds in ``[0, spawn_window_s]``.
+        min_spawn_spacing_m: Guaranteed in-trail spacing at spawn on one route. Successive
+            spawns on a route are at least ``min_spawn_spacing_m / MIN_SPEED_MPS`` seconds
+            apart, so even a leader flying the slowest speed is this far ahead; must exceed
+            the NMAC distance so no flight is born in conflict.
+        time_limit_s: Episode truncation time.
+    """
+
+    name: str
+    routes: tuple[Route, ...]
+    spawn_window_s: float = 900.0
+    min_spawn_spacing_m: float = 150.0
+    time_limit_s: int = 3000
+
+    def __post_init__(self) -> None:
+        routes = tuple(self.routes)
+        if not routes:
+            raise ValueError("scenario routes must hold at least one route")
+        for r in routes:
+            if not isinstance(r, Route):
+                raise TypeError(f"scenario routes must be Route objects, got {type(r).__name__}")
+        object.__setattr__(self, "routes", routes)
+        if not math.isfinite(self.spawn_window_s) or self.spawn_window_s <= 0:
+            raise ValueError(f"spawn_window_s must be a finite number > 0, got {self.spawn_window_s!r}")
+        if not math.isfinite(self.min_spawn_spacing_m) or self.min_spawn_spacing_m <= NMAC_DISTANCE_M:
+            raise ValueError(
+                f"min_spawn_spacing_m must be a finite number > {NMAC_DISTANCE_M} (the NMAC "
+                f"distance), got {self.min_spawn_spacing_m!r}"
+            )
+        if isinstance(self.time_limit_s, bool) or not isinstance(self.time_limit_s, int):
+            raise TypeError(f"time_limit_s must be an int, got {type(self.time_limit_s).__name__}")
+        if self.time_limit_s <= self.spawn_window_s:
+            raise ValueError(
+                f"time_limit_s must exceed spawn_window_s={self.spawn_window_s}, got {self.time_limit_s}"
+            )
+        gap = self.spawn_gap_s
+        for r in routes:
+            needed = (r.flights - 1) * gap
+            if needed > self.spawn_window_s:
+                raise ValueError(
+                    f"route {r.name!r}: {r.flights} flights need a spawn window of at least "
+                    f"{needed:.0f} s at {gap} s spacing, but spawn_window_s={self.spawn_window_s}"
+                )
+        origins = [r.waypoints[0] for r in routes]
+        for i in range(len(origins)):
+            for j in range(i + 1, len(origins)):
+                if math.dist(origins[i], origins[j]) <= self.min_spawn_spacing_m:
+                    raise ValueError(
+                        f"routes {routes[i].name!r} and {routes[j].name!r} start "
+                        f"{math.dist(origins[i], origins[j]):.0f} m apart; origins must be more "
+                        f"than min_spawn_spacing_m={self.min_spawn_spacing_m} m apart"
+                    )
+
+    @property
+    def n_flights(self) -> int:
+        """Flights per episode (the number of aircraft slots)."""
+        return sum(r.flights for r in self.routes)
+
+    @property
+    def spawn_gap_s(self) -> int:
+        """Minimum time between successive spawns on one route, whole seconds."""
+        return math.ceil(self.min_spawn_spacing_m / MIN_SPEED_MPS)
+
+    @property
+    def max_route_length_m(self) -> float:
+        """Length of the longest route, metres."""
+        return max(r.length_m for r in self.routes)
+
+    @property
+    def max_waypoints(self) -> int:
+        """Most waypoints on any route."""
+        return max(len(r.waypoints) for r in self.routes)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-data form, the inverse of :func:`scenario_from_dict`."""
+        return {
+            "name": self.name,
+            "spawn_window_s": self.spawn_window_s,
+            "min_spawn_spacing_m": self.min_spawn_spacing_m,
+            "time_limit_s": self.time_limit_s,
+            "routes": [
+                {"name": r.name, "waypoints": [list(p) for p in r.waypoints], "flights": r.flights}
+                for r in self.routes
+            ],
+        }
+
+
+def _check_keys(data: Any, allowed: set[str], required: set[str], where: str) -> None:
+    if not isinstance(data, dict):
+        raise TypeError(f"{where} must be a table/object, got {type(data).__name__}")
+    unknown = set(data) - allowed
+    if unknown:
+        raise TypeError(f"{where}: unknown keys {sorted(unknown)}; allowed: {sorted(allowed)}")
+    missing = required - set(data)
+    if missing:
+        raise ValueError(f"{where}: missing required keys {sorted(missing)}")
+
+
+def scenario_from_dict(data: dict[str, Any]) -> Scenario:
+    """Build a :class:`Scenario` from plain data, rejecting unknown or missing keys."""
+    scenario_keys = {f.name for f in fields(Scenario)}
+    _check_keys(data, scenario_keys, {"name", "routes"}, "scenario")
+    route_keys = {f.name for f in fields(Route)}
+    raw_routes = data["routes"]
+    if not isinstance(raw_routes, list):
+        raise TypeError(f"scenario routes must be a list, got {type(raw_routes).__name__}")
+    routes = []
+    for i, raw in enumerate(raw_routes):
+        _check_keys(raw, route_keys, route_keys, f"route #{i}")
+        waypoints = raw["waypoints"]
+        if not isinstance(waypoints, list | tuple) or not all(
+            isinstance(p, list | tuple) for p in waypoints
+        ):
+            raise ValueError(f"route #{i}: waypoints must be a list of [east_m, north_m] pairs")
+        for p in waypoints:
+            if not all(isinstance(c, int | float) and not isinstance(c, bool) for c in p):
+                raise ValueError(f"route #{i}: waypoint coordinates must be numbers, got {p!r}")
+        routes.append(Route(name=raw["name"], waypoints=tuple(tuple(p) for p in waypoints),
+                            flights=raw["flights"]))
+    kwargs = {k: v for k, v in data.items() if k != "routes"}
+    for key in ("spawn_window_s", "min_spawn_spacing_m"):
+        if key in kwargs:
+            if isinstance(kwargs[key], bool) or not isinstance(kwargs[key], int | float):
+                raise TypeError(f"{key} must be a number, got {kwargs[key]!r}")
+            kwargs[key] = float(kwargs[key])
+    return Scenario(routes=tuple(routes), **kwargs)
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Load a scenario from a ``.json`` or ``.toml`` file.
+
+    Raises:
+        FileNotFoundError: no such file.
+        ValueError / TypeError: unknown extension, unparsable file, unknown or missing keys,
+            or values out of range (see :class:`Scenario` and :class:`Route`).
+    """
+    path = Path(path)
+    if path.suffix not in (".json", ".toml"):
+        raise ValueError(f"scenario file must end in .json or .toml, got {path.name!r}")
+    if not path.is_file():
+        raise FileNotFoundError(f"scenario file not found: {path}")
+    text = path.read_text()
+    try:
+        data = json.loads(text) if path.suffix == ".json" else tomllib.loads(text)
+    except (json.JSONDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise ValueError(f"scenario file {path} is not valid {path.suffix[1:].upper()}: {exc}") from exc
+    return scenario_from_dict(data)
+
+
+def default_scenario() -> Scenario:
+    """The fixed evaluation scenario shipped with the package (``scenarios/default.toml``)."""
+    text = resources.files("uas_sep_env.scenarios").joinpath("default.toml").read_text()
+    return scenario_from_dict(tomllib.loads(text))

@@ -1,0 +1,3 @@
+"""Baseline policies."""
+
+__all__: list[str] = []

@@ -1,0 +1,137 @@
+"""Validation and broadcasting of filter parameters that may differ per batch row.
+
+Every rate and weight of the filters (``R``, ``R_max``, ``alpha_s``, ``gamma``) is either a
+Python number shared by the whole batch or a tensor of the batch shape ``(...)`` of the
+observation ``(..., N, F)`` (for a TorchRL batch of ``B`` rows: shape ``(B,)``), so that
+different rows of one batched sweep can run different configurations.
+
+Validation happens once, where a filter object, wrapper or transform is built
+(:func:`check_parameter`); the per-step math only broadcasts (:func:`per_aircraft`), so a
+CUDA step never synchronises on a range check.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import torch
+
+from uas_sep_env.validation import (
+    check_nonnegative,
+    check_open_unit_interval,
+    check_positive,
+    check_unit_interval,
+)
+
+__all__ = ["Parameter", "check_parameter", "per_aircraft", "per_slot", "parameter_max"]
+
+Parameter = float | torch.Tensor
+"""A number, or a tensor broadcastable to the batch shape of the observations."""
+
+_SCALAR_CHECKS: dict[str, Callable[[Any, str], float]] = {
+    "unit": check_unit_interval,
+    "open_unit": check_open_unit_interval,
+    "positive": check_positive,
+    "nonnegative": check_nonnegative,
+}
+_RANGE_TEXT = {
+    "unit": "in [0, 1]",
+    "open_unit": "in the open interval (0, 1)",
+    "positive": "finite and > 0",
+    "nonnegative": "finite and >= 0",
+}
+
+
+def _in_range(values: torch.Tensor, kind: str) -> bool:
+    if kind == "unit":
+        return bool(((values >= 0) & (values <= 1)).all())
+    if kind == "open_unit":
+        return bool(((values > 0) & (values < 1)).all())
+    finite = bool(torch.isfinite(values).all())
+    if kind == "positive":
+        return finite and bool((values > 0).all())
+    return finite and bool((values >= 0).all())
+
+
+def check_parameter(value: Any, name: str, kind: str) -> Parameter:
+    """Validate a number or a per-row tensor against the range ``kind``.
+
+    Args:
+        value: A real number, or a real tensor / NumPy array with at most one dimension
+            (one value per batch row).
+        name: Parameter name for the error message.
+        kind: ``"unit"`` ([0, 1]), ``"open_unit"`` ((0, 1)), ``"positive"`` (> 0) or
+            ``"nonnegative"`` (>= 0).
+
+    Returns:
+        A ``float``, or a floating ``torch.Tensor`` (0-d or 1-d) holding the values.
+
+    Raises:
+        TypeError: not a real number or a real tensor.
+        ValueError: a value outside the range, NaN, or a tensor with more than one dimension.
+    """
+    if kind not in _SCALAR_CHECKS:
+        raise ValueError(f"unknown parameter kind {kind!r}")
+    if isinstance(value, np.ndarray):
+        value = torch.from_numpy(value)
+    if isinstance(value, torch.Tensor):
+        if value.dtype == torch.bool or value.is_complex():
+            raise TypeError(f"{name} must be a real tensor, got dtype {value.dtype}")
+        if value.ndim > 1:
+            raise ValueError(f"{name} must be a number or a 1-d tensor of per-row values, "
+                             f"got shape {tuple(value.shape)}")
+        values = value if value.dtype.is_floating_point else value.to(torch.get_default_dtype())
+        if values.numel() == 0:
+            raise ValueError(f"{name} must not be empty")
+        if bool(torch.isnan(values).any()) or not _in_range(values, kind):
+            raise ValueError(f"{name} must be {_RANGE_TEXT[kind]}, got values in "
+                             f"[{float(values.min())}, {float(values.max())}]")
+        return values
+    return _SCALAR_CHECKS[kind](value, name)
+
+
+def parameter_max(value: Parameter) -> float:
+    """The largest value of a parameter (for bounds that must hold for every row)."""
+    if isinstance(value, torch.Tensor):
+        return float(value.max())
+    return float(value)
+
+
+def per_aircraft(value: Parameter, observation: torch.Tensor, name: str = "parameter") -> Parameter:
+    """A parameter broadcastable against per-aircraft tensors ``(..., N)``.
+
+    A number is returned as is. A tensor of the observation's batch shape ``(...)``
+    (``observation`` is ``(..., N, F)``), or one broadcastable to it, gets a trailing
+    axis for the aircraft and the observation's dtype and device.
+    """
+    if not isinstance(value, torch.Tensor):
+        return value
+    value = value.to(device=observation.device, dtype=observation.dtype)
+    if value.ndim == 0:
+        return value
+    batch = observation.shape[:-2]
+    try:
+        shape = torch.broadcast_shapes(value.shape, batch)
+    except RuntimeError:
+        shape = None
+    if shape != batch:
+        raise ValueError(f"{name} of shape {tuple(value.shape)} does not broadcast to the batch "
+                         f"shape {tuple(batch)} of observations {tuple(observation.shape)}")
+    return value.unsqueeze(-1)
+
+
+def per_slot(value: Parameter, extra: int = 1) -> Parameter:
+    """Append ``extra`` broadcast axes to a per-aircraft parameter (numbers pass through)."""
+    if isinstance(value, torch.Tensor) and value.ndim > 0:
+        return value.reshape(*value.shape, *([1] * extra))
+    return value
+
+
+def is_zero(value: Parameter) -> bool:
+    """True when a parameter is exactly zero everywhere (cheap for numbers)."""
+    if isinstance(value, torch.Tensor):
+        return bool((value == 0).all())
+    return value == 0.0 and not math.isnan(value)

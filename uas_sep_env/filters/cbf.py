@@ -38,7 +38,8 @@ from .barrier import barrier, heading_vector
 from .params import Parameter, per_aircraft, per_slot
 from .worst_case import WorstCaseState, worst_case_state
 
-__all__ = ["CBFDecision", "predicted_barrier", "cbf_slack", "select_action", "cbf_filter"]
+__all__ = ["CBFDecision", "predicted_barrier", "cbf_slack", "select_action", "cbf_assessment",
+           "cbf_filter"]
 
 
 @dataclass(frozen=True)
@@ -124,6 +125,25 @@ def select_action(slack: torch.Tensor, nominal_action: torch.Tensor,
     return action, active & ~feasible
 
 
+def cbf_assessment(layout: ObservationLayout, observation: torch.Tensor, R_max: Parameter,
+                   kappa_pos_m: float = 60.0, kappa_speed_mps: float = 2.0,
+                   alpha_s: Parameter = 5.0, gamma: Parameter = 0.2, solver: str = "paper",
+                   active: torch.Tensor | None = None, step_s: float = STEP_S
+                   ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The action-independent part of Algorithm 1 (arguments as for :func:`cbf_filter`).
+
+    Returns:
+        ``(slack (..., N, 3), min_barrier (..., N), active (..., N))``: worst slack per action
+        code, ``min_k h_k(s*)`` (``inf`` without an intruder in view or for inactive rows)
+        and the mask of rows that are decisions.
+    """
+    state = worst_case_state(layout, observation, R_max, kappa_pos_m, kappa_speed_mps,
+                             alpha_s, solver, active)
+    slack = cbf_slack(state, alpha_s, gamma, step_s)
+    active_rows = state.pairs.active
+    return slack, state.min_barrier.masked_fill(~active_rows, float("inf")), active_rows
+
+
 def cbf_filter(layout: ObservationLayout, observation: torch.Tensor, nominal_action: torch.Tensor,
                R_max: Parameter, kappa_pos_m: float = 60.0, kappa_speed_mps: float = 2.0,
                alpha_s: Parameter = 5.0, gamma: Parameter = 0.2, solver: str = "paper",
@@ -140,13 +160,11 @@ def cbf_filter(layout: ObservationLayout, observation: torch.Tensor, nominal_act
         active: Optional ``(..., N)`` mask (inferred from non-zero rows when omitted).
         step_s: Prediction horizon.
     """
-    state = worst_case_state(layout, observation, R_max, kappa_pos_m, kappa_speed_mps,
-                             alpha_s, solver, active)
-    slack = cbf_slack(state, alpha_s, gamma, step_s)
-    active_rows = state.pairs.active
+    slack, min_barrier, active_rows = cbf_assessment(
+        layout, observation, R_max, kappa_pos_m, kappa_speed_mps, alpha_s, gamma, solver,
+        active, step_s)
     nominal = nominal_action.to(device=observation.device, dtype=torch.long)
     action, infeasible = select_action(slack, nominal, active_rows)
-    min_barrier = state.min_barrier.masked_fill(~active_rows, float("inf"))
     return CBFDecision(
         action=action, nominal_action=nominal, overridden=active_rows & (action != nominal),
         infeasible=infeasible, min_barrier=min_barrier, slack=slack, active=active_rows,

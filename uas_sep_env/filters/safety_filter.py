@@ -34,7 +34,7 @@ import torch
 from uas_sep_env.layout import ObservationLayout
 from uas_sep_env.validation import check_action_codes, check_choice, check_nonnegative
 
-from .cbf import CBFDecision, cbf_filter
+from .cbf import CBFDecision, cbf_assessment, cbf_filter
 from .degradation import ADVERSARIES, MODELS, degradation_margins, degrade_observation
 from .pairs import as_rows
 from .params import Parameter, check_parameter, parameter_max
@@ -147,6 +147,11 @@ class GNSSDegrader(_Base):
             np.random.SeedSequence().generate_state(1, np.uint64)[0] >> 1)
         self._generator = None  # rebuilt on the observation's device at the next draw
 
+    @property
+    def seeded(self) -> bool:
+        """Whether the generator has a seed yet (else the first draw takes OS entropy)."""
+        return self._seed is not None
+
     def generator(self, device: torch.device) -> torch.Generator:
         """The instance's generator on ``device`` (created and seeded on first use)."""
         if self._seed is None:
@@ -258,6 +263,13 @@ class CBFSafetyFilter(_Base):
         self.R_max = check_parameter(R_max, "R_max", "unit")
         self.gamma = check_parameter(gamma, "gamma", "open_unit")
         self.solver = check_choice(solver, "solver", SOLVERS)
+
+    def assess(self, observation: torch.Tensor, active: torch.Tensor | None = None
+               ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Tensor-level, action-independent part of a decision: ``(slack (..., N, 3),
+        min_barrier (..., N), active (..., N))`` (``inf`` barrier for inactive rows)."""
+        return cbf_assessment(self.layout, observation, self.R_max, self.kappa_pos_m,
+                              self.kappa_speed_mps, self.alpha_s, self.gamma, self.solver, active)
 
     def decide(self, observation: torch.Tensor, nominal_action: torch.Tensor,
                active: torch.Tensor | None = None) -> CBFDecision:

@@ -21,18 +21,8 @@ innermost::
     ['decisions', 'filtered_action', 'infeasible', 'min_barrier', 'nominal_action', 'overridden']
 """
 
+from .cbf_action_filter import CBFActionFilter
 from .gnss_degradation import GNSSDegradation
+from .observation_filter import ObservationFilter
 
 __all__ = ["GNSSDegradation", "ObservationFilter", "CBFActionFilter"]
-
-
-def __getattr__(name: str):  # noqa: ANN202 - filled in by the filter wrapper modules
-    if name == "ObservationFilter":
-        from .observation_filter import ObservationFilter
-
-        return ObservationFilter
-    if name == "CBFActionFilter":
-        from .cbf_action_filter import CBFActionFilter
-
-        return CBFActionFilter
-    raise AttributeError(f"module 'uas_sep_env.wrappers' has no attribute {name!r}")

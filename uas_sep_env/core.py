@@ -26,10 +26,17 @@ from uas_sep_env.dynamics import action_to_speed_change, advance_along_route, ne
 from uas_sep_env.layout import ObservationLayout
 from uas_sep_env.reward import RewardFunction, SeparationReward
 from uas_sep_env.routes import flight_routes, position_and_heading
-from uas_sep_env.safety import SafetyTracker
+from uas_sep_env.safety import NMACEvents, SafetyTracker
 from uas_sep_env.scenario import Scenario
 from uas_sep_env.schedule import sample_spawn_times
-from uas_sep_env.sensing import build_observation, nearest_intruders, pair_geometry
+from uas_sep_env.sensing import (
+    InRangePairs,
+    TrafficPicture,
+    build_observation,
+    in_range_pairs,
+    nearest_intruders,
+    traffic_picture,
+)
 
 __all__ = ["BatchedAirspace", "ScenarioSource", "StepResult"]
 
@@ -59,7 +66,7 @@ class StepResult:
         reward: ``(B, N)`` per-aircraft reward (zero for aircraft that did not act).
         acted: ``(B, N)`` bool, aircraft that were flying when the action was applied.
         arrived: ``(B, N)`` bool, aircraft that reached their destination this step.
-        new_nmac: ``(B, N, N)`` bool, symmetric, pairs whose NMAC began this step.
+        nmac: the NMACs that began this step (pairs, and a per-aircraft ``(B, N)`` flag).
         nearest_separation_m: ``(B, N)`` true distance to the nearest active aircraft.
         terminated: ``(B,)`` bool, every flight of the episode has arrived.
         truncated: ``(B,)`` bool, time limit reached first.
@@ -70,7 +77,7 @@ class StepResult:
     reward: torch.Tensor
     acted: torch.Tensor
     arrived: torch.Tensor
-    new_nmac: torch.Tensor
+    nmac: NMACEvents
     nearest_separation_m: torch.Tensor
     terminated: torch.Tensor
     truncated: torch.Tensor
@@ -220,30 +227,25 @@ class BatchedAirspace:
         self._spawn(spawning)
         self._move_to_along(rows_dev)
         # Observation and safety for the reset rows only.
-        sub = rows_dev
-        geometry = pair_geometry(self.position_m[sub], self.active[sub])
-        self._start_safety_rows(sub, geometry.separation_m)
-        self.observation[sub], self.nearest_separation_m[sub] = self._observe(
-            geometry, sub
-        )
+        row_index = torch.nonzero(rows_dev).flatten()
+        picture = traffic_picture(self.position_m[row_index], self.active[row_index])
+        pairs = in_range_pairs(picture, float(self.sensing.sensing_range_m))
+        self.safety.update(picture, pairs, rows=row_index, count=False)
+        observation, nearest = self._observe(picture, pairs, row_index)
+        self.observation[row_index] = observation
+        self.nearest_separation_m[row_index] = nearest
         self._needs_reset = False
         b, n = self.num_envs, self.n_flights
         zeros = torch.zeros(b, n, dtype=self.dtype, device=self.device)
         falses = torch.zeros(b, dtype=torch.bool, device=self.device)
+        no_nmac = NMACEvents(torch.zeros(0, 3, dtype=torch.long, device=self.device),
+                             torch.zeros_like(self.active))
         return StepResult(
             observation=self.observation, active=self.active.clone(), reward=zeros,
             acted=torch.zeros_like(self.active), arrived=torch.zeros_like(self.active),
-            new_nmac=torch.zeros(b, n, n, dtype=torch.bool, device=self.device),
-            nearest_separation_m=self.nearest_separation_m, terminated=falses,
+            nmac=no_nmac, nearest_separation_m=self.nearest_separation_m, terminated=falses,
             truncated=falses.clone(),
         )
-
-    def _start_safety_rows(self, rows: torch.Tensor, separation_m: torch.Tensor) -> None:
-        # Initial separations of freshly reset rows start the minimum-separation record
-        # (no NMAC at spawn is possible, see Scenario).
-        current = self.safety.min_separation_m[rows]
-        self.safety.min_separation_m[rows] = torch.minimum(current, separation_m)
-        self.safety.in_nmac[rows] = separation_m < NMAC_DISTANCE_M
 
     def _spawn(self, spawning: torch.Tensor) -> None:
         self.spawned |= spawning
@@ -262,19 +264,24 @@ class BatchedAirspace:
             self.position_m[rows] = pos
             self.heading_rad[rows] = hdg
 
-    def _observe(self, geometry, rows: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:  # type: ignore[no-untyped-def]
+    def _observe(self, picture: TrafficPicture, pairs: InRangePairs,
+                 rows: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """Observation rows ``(R, N, F)`` and nearest separations ``(R, N)`` of the rows
+        the picture covers (``rows``, or all)."""
         def pick(x: torch.Tensor) -> torch.Tensor:
             return x if rows is None else x[rows]
 
-        index, distance, valid = nearest_intruders(
-            geometry.separation_m, self.sensing.num_intruders, float(self.sensing.sensing_range_m))
-        active = pick(self.active)
-        observation = build_observation(
-            self.layout, geometry.relative_m, pick(self.speed_mps), pick(self.heading_rad),
-            pick(self.route_length_m) - torch.minimum(pick(self.along_m), pick(self.route_length_m)),
-            pick(self.previous_action), active, index, valid,
-        )
-        return observation, distance[..., 0]
+        b, m = picture.order.shape
+        index, distance, valid = nearest_intruders(pairs, b, m, self.sensing.num_intruders)
+        speed, heading = pick(self.speed_mps), pick(self.heading_rad)
+        length = pick(self.route_length_m)
+        to_goal = length - torch.minimum(pick(self.along_m), length)
+        own = torch.stack([speed, heading, to_goal, pick(self.previous_action)], dim=-1)
+        kinematics = picture.gather(own[..., :2])
+        compact = build_observation(self.layout, picture, picture.gather(own), kinematics, index, valid)
+        n = self.n_flights
+        nearest = picture.to_slots(distance[..., 0], n, fill=float("inf"))
+        return picture.to_slots(compact, n), nearest
 
     # ------------------------------------------------------------------ step
     def step(self, action_code: torch.Tensor) -> StepResult:
@@ -303,15 +310,16 @@ class BatchedAirspace:
         self._spawn(~self.spawned & (self.spawn_time_s <= self.time_s.unsqueeze(-1)))
         self._move_to_along()
 
-        geometry = pair_geometry(self.position_m, self.active)
-        new_nmac = self.safety.update(geometry.separation_m)
-        self.observation, self.nearest_separation_m = self._observe(geometry)
+        picture = traffic_picture(self.position_m, self.active)
+        pairs = in_range_pairs(picture, float(self.sensing.sensing_range_m))
+        nmac = self.safety.update(picture, pairs)
+        self.observation, self.nearest_separation_m = self._observe(picture, pairs)
         reward = self.reward_fn(self.nearest_separation_m, change, acted)
         terminated = self.finished.all(-1)
         truncated = (self.time_s >= self.time_limit_s) & ~terminated
         return StepResult(
             observation=self.observation, active=self.active, reward=reward, acted=acted,
-            arrived=arrived, new_nmac=new_nmac, nearest_separation_m=self.nearest_separation_m,
+            arrived=arrived, nmac=nmac, nearest_separation_m=self.nearest_separation_m,
             terminated=terminated, truncated=truncated,
         )
 

@@ -9,8 +9,33 @@ from __future__ import annotations
 import torch
 
 from uas_sep_env.constants import NMAC_DISTANCE_M
+from uas_sep_env.sensing import InRangePairs, TrafficPicture
 
-__all__ = ["SafetyTracker"]
+__all__ = ["SafetyTracker", "NMACEvents"]
+
+
+class NMACEvents:
+    """NMACs that began in one step.
+
+    Attributes:
+        pairs: ``(P, 3)`` long rows ``(batch_row, i, j)`` with slot ``i < j``.
+        per_aircraft: ``(B, N)`` bool, the aircraft is in an NMAC that began this step.
+    """
+
+    __slots__ = ("pairs", "per_aircraft")
+
+    def __init__(self, pairs: torch.Tensor, per_aircraft: torch.Tensor) -> None:
+        self.pairs = pairs
+        self.per_aircraft = per_aircraft
+
+    def dense(self) -> torch.Tensor:
+        """``(B, N, N)`` symmetric bool matrix of the pairs."""
+        b, n = self.per_aircraft.shape
+        out = torch.zeros(b, n, n, dtype=torch.bool, device=self.pairs.device)
+        r, i, j = self.pairs.unbind(-1)
+        out[r, i, j] = True
+        out[r, j, i] = True
+        return out
 
 
 class SafetyTracker:
@@ -22,45 +47,79 @@ class SafetyTracker:
     range) of each other; its minimum separation is the least true distance over the
     episode. ``mean_min_separation_m`` averages that over the episode's encounters.
 
+    State is sparse where it can be: the pairs currently inside the NMAC distance are kept as
+    flat codes ``(row * N + i) * N + j``; the per-pair minimum is a dense ``(B, N, N)``
+    squared distance updated only at in-range pairs.
+
     Attributes (``B`` episodes, ``N`` flight slots):
-        in_nmac: ``(B, N, N)`` bool, pair currently closer than the NMAC distance.
-        min_separation_m: ``(B, N, N)`` least separation so far (``inf`` if never both active).
+        min_separation_sq_m2: ``(B, N, N)`` least squared separation within encounter range
+            so far (``inf`` for pairs never that close).
         nmac_count: ``(B,)`` NMACs so far this episode.
         nmac_per_aircraft: ``(B, N)`` NMACs each aircraft was part of.
     """
 
     def __init__(self, batch: int, n: int, encounter_range_m: float,
                  device: torch.device, dtype: torch.dtype) -> None:
+        self.n = n
         self.encounter_range_m = encounter_range_m
-        self.in_nmac = torch.zeros(batch, n, n, dtype=torch.bool, device=device)
-        self.min_separation_m = torch.full((batch, n, n), float("inf"), dtype=dtype, device=device)
+        self.min_separation_sq_m2 = torch.full((batch, n, n), float("inf"), dtype=dtype, device=device)
         self.nmac_count = torch.zeros(batch, dtype=torch.long, device=device)
         self.nmac_per_aircraft = torch.zeros(batch, n, dtype=torch.long, device=device)
+        self._inside_codes = torch.zeros(0, dtype=torch.long, device=device)
 
     def reset(self, rows: torch.Tensor) -> None:
         """Clear the episodes selected by the ``(B,)`` bool mask ``rows``."""
-        self.in_nmac[rows] = False
-        self.min_separation_m[rows] = float("inf")
+        self.min_separation_sq_m2[rows] = float("inf")
         self.nmac_count[rows] = 0
         self.nmac_per_aircraft[rows] = 0
+        row_of_code = self._inside_codes // (self.n * self.n)
+        self._inside_codes = self._inside_codes[~rows[row_of_code]]
 
-    def update(self, separation_m: torch.Tensor) -> torch.Tensor:
-        """Fold in one step's ``(B, N, N)`` active-pair separations (``inf`` for inactive pairs).
+    def update(self, picture: TrafficPicture, pairs: InRangePairs,
+               rows: torch.Tensor | None = None, count: bool = True) -> NMACEvents:
+        """Fold in one picture.
+
+        Args:
+            picture: Compact geometry of all rows, or of ``rows`` only.
+            pairs: Its pairs within the encounter range (:func:`sensing.in_range_pairs`).
+            rows: ``(R,)`` long batch rows the picture covers (all rows if None).
+            count: Whether pairs entering the NMAC distance count as NMACs (False when
+                starting fresh episodes, where nobody can be in conflict).
 
         Returns:
-            ``(B, N, N)`` bool, symmetric: pairs whose NMAC began this step.
+            The NMACs that began.
         """
-        inside = separation_m < NMAC_DISTANCE_M
-        new_events = inside & ~self.in_nmac
-        self.in_nmac = inside
-        torch.minimum(self.min_separation_m, separation_m, out=self.min_separation_m)
-        per_aircraft = new_events.sum(-1)
-        self.nmac_per_aircraft += per_aircraft
-        self.nmac_count += per_aircraft.sum(-1) // 2
-        return new_events
+        n = self.n
+        local_row, ci, cj = pairs.row, pairs.own, pairs.intruder
+        si = picture.order[local_row, ci]
+        sj = picture.order[local_row, cj]
+        r = local_row if rows is None else rows[local_row]
+        sq = pairs.separation_sq_m2
+        codes = (r * n + si) * n + sj
+        self.min_separation_sq_m2.view(-1).scatter_reduce_(0, codes, sq, reduce="amin")
+        inside_codes = codes[(sq < NMAC_DISTANCE_M * NMAC_DISTANCE_M) & (si < sj)]
+        if count:
+            began = ~torch.isin(inside_codes, self._inside_codes)
+        else:
+            began = torch.zeros_like(inside_codes, dtype=torch.bool)
+        if rows is None:
+            self._inside_codes = inside_codes
+        else:  # rows were cleared by reset(); other rows keep their state
+            self._inside_codes = torch.cat([self._inside_codes, inside_codes])
+        new_codes = inside_codes[began]
+        pairs = torch.stack([new_codes // (n * n), (new_codes // n) % n, new_codes % n], dim=-1)
+        per_aircraft = torch.zeros_like(self.nmac_per_aircraft, dtype=torch.bool)
+        if new_codes.numel():
+            per_aircraft[pairs[:, 0], pairs[:, 1]] = True
+            per_aircraft[pairs[:, 0], pairs[:, 2]] = True
+            ones = torch.ones_like(new_codes)
+            self.nmac_count.index_add_(0, pairs[:, 0], ones)
+            self.nmac_per_aircraft.index_put_((pairs[:, 0], pairs[:, 1]), ones, accumulate=True)
+            self.nmac_per_aircraft.index_put_((pairs[:, 0], pairs[:, 2]), ones, accumulate=True)
+        return NMACEvents(pairs, per_aircraft)
 
     def mean_min_separation_m(self) -> torch.Tensor:
         """``(B,)`` mean over encounters of their minimum separation; NaN with no encounter."""
-        encountered = self.min_separation_m < self.encounter_range_m
-        total = torch.where(encountered, self.min_separation_m, 0.0).sum((-2, -1))
+        encountered = torch.isfinite(self.min_separation_sq_m2)
+        total = torch.where(encountered, self.min_separation_sq_m2, 0.0).sqrt().sum((-2, -1))
         return total / encountered.sum((-2, -1))

@@ -1,4 +1,10 @@
-"""Pairwise traffic geometry and Remote ID sensing of the K nearest intruders."""
+"""Pairwise traffic geometry and Remote ID sensing of the K nearest intruders.
+
+Work is done on a *compacted* view of each row: the ``M`` = (most aircraft flying in any
+row) active aircraft are gathered first, so pairwise work scales with aircraft in the air,
+not with the episode's flight slots. Inactive compact entries are parked at far-away,
+mutually distant sentinel positions, so every distance test excludes them without a mask.
+"""
 
 from __future__ import annotations
 
@@ -6,84 +12,162 @@ import torch
 
 from uas_sep_env.layout import ObservationLayout
 
-__all__ = ["PairGeometry", "pair_geometry", "nearest_intruders", "build_observation"]
+__all__ = ["TrafficPicture", "InRangePairs", "traffic_picture", "in_range_pairs",
+           "nearest_intruders", "build_observation", "FAR_M"]
+
+FAR_M = 1.0e7
+"""Parking distance (m) of inactive aircraft in the compact picture; anything this far is
+out of every sensing range."""
+
+_FAR_SPACING_M = 1.0e4  # spacing between parked aircraft: more than any sensing range
 
 
-class PairGeometry:
-    """Pairwise geometry of one batch of airspaces.
+class TrafficPicture:
+    """Compacted pairwise geometry of a batch of airspaces.
 
     Attributes:
-        relative_m: ``(B, N, N, 2)``; ``[b, i, j]`` is aircraft j's position minus aircraft i's.
-        separation_m: ``(B, N, N)`` distances between active pairs, ``inf`` elsewhere
-            (including the diagonal and any pair with an inactive aircraft).
+        order: ``(B, M)`` slot index of each compact entry (active slots first).
+        active: ``(B, M)`` bool, the compact entry is a flying aircraft.
+        rel_east_m, rel_north_m: ``(B, M, M)``; ``[b, i, j]`` is entry j's position minus
+            entry i's.
+        separation_sq_m2: ``(B, M, M)`` squared distances; ``inf`` on the diagonal and at
+            least ``FAR_M**2`` for any pair with an inactive entry.
     """
 
-    __slots__ = ("relative_m", "separation_m")
+    __slots__ = ("order", "active", "rel_east_m", "rel_north_m", "separation_sq_m2")
 
-    def __init__(self, relative_m: torch.Tensor, separation_m: torch.Tensor) -> None:
-        self.relative_m = relative_m
-        self.separation_m = separation_m
+    def __init__(self, order: torch.Tensor, active: torch.Tensor, rel_east_m: torch.Tensor,
+                 rel_north_m: torch.Tensor, separation_sq_m2: torch.Tensor) -> None:
+        self.order = order
+        self.active = active
+        self.rel_east_m = rel_east_m
+        self.rel_north_m = rel_north_m
+        self.separation_sq_m2 = separation_sq_m2
+
+    def to_slots(self, compact: torch.Tensor, n_slots: int, fill: float = 0.0) -> torch.Tensor:
+        """Scatter ``(B, M, ...)`` per-entry values back to ``(B, n_slots, ...)`` (``fill``
+        for slots not in the picture)."""
+        b, m = self.order.shape
+        out = compact.new_full((b, n_slots, *compact.shape[2:]), fill)
+        index = self.order.view(b, m, *([1] * (compact.dim() - 2))).expand_as(compact)
+        return out.scatter_(1, index, compact)
+
+    def gather(self, per_slot: torch.Tensor) -> torch.Tensor:
+        """Gather ``(B, N, ...)`` per-slot values to ``(B, M, ...)`` compact entries."""
+        b, m = self.order.shape
+        index = self.order.view(b, m, *([1] * (per_slot.dim() - 2)))
+        return torch.gather(per_slot, 1, index.expand(b, m, *per_slot.shape[2:]))
 
 
-def pair_geometry(position_m: torch.Tensor, active: torch.Tensor) -> PairGeometry:
-    """Relative positions and active-pair separations.
+def traffic_picture(position_m: torch.Tensor, active: torch.Tensor) -> TrafficPicture:
+    """Compact pairwise geometry of the flying aircraft.
 
     Args:
         position_m: ``(B, N, 2)`` east/north positions.
-        active: ``(B, N)`` bool, aircraft in the air.
+        active: ``(B, N)`` bool, aircraft flying.
     """
-    relative = position_m.unsqueeze(1) - position_m.unsqueeze(2)
-    distance = torch.linalg.vector_norm(relative, dim=-1)
-    n = position_m.shape[1]
-    pair_active = active.unsqueeze(1) & active.unsqueeze(2)
-    pair_active &= ~torch.eye(n, dtype=torch.bool, device=position_m.device)
-    separation = distance.masked_fill(~pair_active, float("inf"))
-    return PairGeometry(relative, separation)
+    b, n = active.shape
+    m = max(int(active.sum(-1).max()), 1)
+    # Stable sort puts active slots first, in slot order.
+    order = torch.argsort((~active).to(torch.uint8), dim=-1, stable=True)[:, :m]
+    c_active = torch.gather(active, 1, order)
+    parked = FAR_M + _FAR_SPACING_M * torch.arange(m, device=position_m.device, dtype=position_m.dtype)
+    east = torch.where(c_active, torch.gather(position_m[..., 0], 1, order), parked)
+    north = torch.where(c_active, torch.gather(position_m[..., 1], 1, order), parked)
+    rel_east = east.unsqueeze(1) - east.unsqueeze(2)
+    rel_north = north.unsqueeze(1) - north.unsqueeze(2)
+    diagonal = torch.diag(torch.full((m,), float("inf"), device=position_m.device, dtype=position_m.dtype))
+    separation_sq = torch.addcmul(rel_east * rel_east, rel_north, rel_north).add_(diagonal)
+    return TrafficPicture(order, c_active, rel_east, rel_north, separation_sq)
 
 
-def nearest_intruders(separation_m: torch.Tensor, k: int,
-                      sensing_range_m: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """The ``k`` nearest intruders of each aircraft, nearest first.
+class InRangePairs:
+    """The sparse list of ordered compact pairs ``(i, j)`` closer than the sensing range.
+
+    Attributes:
+        row, own, intruder: ``(Q,)`` long batch row and compact indices, sorted by
+            ``(row, own)`` and, within one owner, by separation (nearest first).
+        separation_sq_m2: ``(Q,)`` squared separations.
+        rank: ``(Q,)`` long position of the intruder in its owner's nearest-first list.
+    """
+
+    __slots__ = ("row", "own", "intruder", "separation_sq_m2", "rank")
+
+    def __init__(self, row: torch.Tensor, own: torch.Tensor, intruder: torch.Tensor,
+                 separation_sq_m2: torch.Tensor, rank: torch.Tensor) -> None:
+        self.row = row
+        self.own = own
+        self.intruder = intruder
+        self.separation_sq_m2 = separation_sq_m2
+        self.rank = rank
+
+
+def in_range_pairs(picture: TrafficPicture, range_m: float) -> InRangePairs:
+    """Extract and rank the pairs of ``picture`` strictly within ``range_m``."""
+    b, m, _ = picture.separation_sq_m2.shape
+    range_sq = range_m * range_m
+    row, own, intruder = torch.nonzero(picture.separation_sq_m2 < range_sq, as_tuple=True)
+    sq = picture.separation_sq_m2[row, own, intruder]
+    # nonzero yields (row, own)-major order; sort by separation within each owner with one
+    # sort on owner + sq / range^2 (the fraction is < 1, so owners never mix).
+    owner = row * m + own
+    key = owner.to(torch.float64) + sq.to(torch.float64) / (range_sq * (1.0 + 1e-9))
+    perm = torch.sort(key, stable=True).indices
+    row, own, intruder, sq, owner = row[perm], own[perm], intruder[perm], sq[perm], owner[perm]
+    counts = torch.bincount(owner, minlength=b * m)
+    first = torch.cumsum(counts, 0) - counts
+    rank = torch.arange(owner.numel(), device=owner.device) - first[owner]
+    return InRangePairs(row, own, intruder, sq, rank)
+
+
+def nearest_intruders(pairs: InRangePairs, batch: int, m: int,
+                      k: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The ``k`` nearest in-range intruders of each compact entry, nearest first.
 
     Returns:
-        ``(index (B, N, k) long, distance (B, N, k), valid (B, N, k) bool)``; a slot is valid
-        when an active intruder lies strictly within ``sensing_range_m``. When fewer than
-        ``k`` other aircraft exist, the extra slots are invalid (index 0).
+        ``(index (B, M, k) long, distance_m (B, M, k), valid (B, M, k) bool)``: compact
+        intruder indices (0 in empty slots), distances (``inf`` in empty slots) and whether
+        the slot holds an intruder strictly within the sensing range.
     """
-    b, n, _ = separation_m.shape
-    kk = min(k, n)
-    distance, index = torch.topk(separation_m, kk, dim=-1, largest=False, sorted=True)
-    if kk < k:
-        pad = k - kk
-        distance = torch.cat([distance, distance.new_full((b, n, pad), float("inf"))], -1)
-        index = torch.cat([index, index.new_zeros((b, n, pad))], -1)
-    valid = distance < sensing_range_m
+    # Pairs ranked k or worse land in a spare (k+1)-th slot that is sliced off, which is
+    # cheaper than boolean-mask selection.
+    rank = pairs.rank.clamp(max=k)
+    device = pairs.row.device
+    dtype = pairs.separation_sq_m2.dtype
+    index = torch.zeros(batch, m, k + 1, dtype=torch.long, device=device)
+    distance = torch.full((batch, m, k + 1), float("inf"), dtype=dtype, device=device)
+    valid = torch.zeros(batch, m, k + 1, dtype=torch.bool, device=device)
+    where = (pairs.row, pairs.own, rank)
+    index.index_put_(where, pairs.intruder)
+    distance.index_put_(where, pairs.separation_sq_m2.sqrt())
+    valid.index_put_(where, torch.ones_like(rank, dtype=torch.bool))
+    index, distance, valid = index[..., :k], distance[..., :k], valid[..., :k]
     return index, distance, valid
 
 
-def build_observation(layout: ObservationLayout, relative_m: torch.Tensor,
-                      speed_mps: torch.Tensor, heading_rad: torch.Tensor,
-                      distance_to_goal_m: torch.Tensor, previous_action: torch.Tensor,
-                      active: torch.Tensor, intruder_index: torch.Tensor,
+def build_observation(layout: ObservationLayout, picture: TrafficPicture, own: torch.Tensor,
+                      kinematics: torch.Tensor, intruder_index: torch.Tensor,
                       intruder_valid: torch.Tensor) -> torch.Tensor:
-    """Per-aircraft observation rows in the layout of :class:`ObservationLayout`.
+    """Compact observation rows in the layout of :class:`ObservationLayout`.
 
     Args:
-        relative_m: ``(B, N, N, 2)`` pairwise relative positions.
-        speed_mps, heading_rad, distance_to_goal_m, previous_action: ``(B, N)`` own states.
-        active: ``(B, N)`` bool; inactive rows are zeros.
-        intruder_index, intruder_valid: ``(B, N, K)`` from :func:`nearest_intruders`.
+        picture: The compact geometry.
+        own: ``(B, M, 4)`` own block (speed, heading, distance to goal, previous action) of
+            each entry; zeroed here for inactive entries.
+        kinematics: ``(B, M, 2)`` speed and heading of each entry (intruder features).
+        intruder_index, intruder_valid: ``(B, M, K)`` from :func:`nearest_intruders`.
 
     Returns:
-        ``(B, N, layout.size)`` tensor.
+        ``(B, M, layout.size)``; rows of inactive entries and invalid slots are zeros.
     """
-    b, n, k = intruder_index.shape
-    rel = torch.gather(relative_m, 2, intruder_index.unsqueeze(-1).expand(b, n, k, 2))
-    kinematics = torch.stack([speed_mps, heading_rad], dim=-1)  # (B, N, 2)
-    flat = intruder_index.reshape(b, n * k, 1).expand(b, n * k, 2)
-    intruder_kin = torch.gather(kinematics, 1, flat).reshape(b, n, k, 2)
-    valid = intruder_valid.unsqueeze(-1).to(rel.dtype)
-    intruders = torch.cat([rel, intruder_kin, valid.new_ones(b, n, k, 1)], dim=-1) * valid
-    own = torch.stack([speed_mps, heading_rad, distance_to_goal_m, previous_action], dim=-1)
-    own = own * active.unsqueeze(-1).to(own.dtype)
-    return torch.cat([own, intruders.reshape(b, n, k * layout.intruder_size)], dim=-1)
+    b, m, k = intruder_index.shape
+    rel_east = torch.gather(picture.rel_east_m, 2, intruder_index)
+    rel_north = torch.gather(picture.rel_north_m, 2, intruder_index)
+    flat = intruder_index.reshape(b, m * k, 1).expand(b, m * k, 2)
+    intruder_kin = torch.gather(kinematics, 1, flat).reshape(b, m, k, 2)
+    valid = intruder_valid.to(own.dtype)
+    intruders = torch.cat(
+        [rel_east.unsqueeze(-1), rel_north.unsqueeze(-1), intruder_kin, valid.unsqueeze(-1)], dim=-1
+    ) * valid.unsqueeze(-1)
+    own = own * picture.active.unsqueeze(-1).to(own.dtype)
+    return torch.cat([own, intruders.reshape(b, m, k * layout.intruder_size)], dim=-1)

@@ -33,8 +33,8 @@ def observation_space_for(airspace: BatchedAirspace, layout=None) -> spaces.Dict
 
 def step_info(airspace: BatchedAirspace, result: StepResult, row: int) -> dict[str, Any]:
     """Truth for one row as NumPy: what filters and policies must not see, but users need."""
-    new = result.new_nmac[row]
-    pairs = torch.nonzero(torch.triu(new, diagonal=1)).cpu().numpy() if bool(new.any()) else np.zeros((0, 2), np.int64)
+    events = result.nmac.pairs
+    pairs = events[events[:, 0] == row, 1:].cpu().numpy()
     return {
         "agent_rewards": result.reward[row].cpu().numpy(),
         "active": result.active[row].cpu().numpy(),

@@ -111,7 +111,7 @@ class UASSepTorchEnv(EnvBase):
             "active": result.active.unsqueeze(-1),
             "terminated": arrived | terminated.unsqueeze(-1),
             "done": arrived | done.unsqueeze(-1),
-            "nmac": result.new_nmac.any(-1).unsqueeze(-1),
+            "nmac": result.nmac.per_aircraft.unsqueeze(-1),
         }
         if with_reward:
             agents["reward"] = result.reward.unsqueeze(-1)

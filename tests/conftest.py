@@ -1,0 +1,35 @@
+"""Shared fixtures: hand-built scenarios with deterministic spawn times."""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+
+os.environ.setdefault("MPLBACKEND", "Agg")
+
+from uas_sep_env.scenario import Route, Scenario  # noqa: E402
+
+
+def simultaneous(*routes: tuple[tuple[float, float], ...], time_limit_s: int = 2000,
+                 flights: int = 1) -> Scenario:
+    """Routes with ``flights`` flights each; with one flight per route every flight spawns
+    at t = 0 (a 1 s window admits only time 0); with two, they spawn at 0 and 20 s."""
+    gap = 20  # ceil(150 m / 7.5 m/s)
+    window = 1.0 if flights == 1 else float(gap * (flights - 1))
+    return Scenario(
+        name="test",
+        routes=tuple(Route(f"r{i}", pts, flights) for i, pts in enumerate(routes)),
+        spawn_window_s=window, min_spawn_spacing_m=150.0, time_limit_s=time_limit_s,
+    )
+
+
+@pytest.fixture
+def tiny_scenario() -> Scenario:
+    """Two crossing 2 km routes, three flights each: a quick full episode."""
+    return Scenario(
+        name="tiny",
+        routes=(Route("we", ((-1000.0, 0.0), (1000.0, 0.0)), 3),
+                Route("sn", ((0.0, -1000.0), (0.0, 1000.0)), 3)),
+        spawn_window_s=120.0, min_spawn_spacing_m=150.0, time_limit_s=600,
+    )

@@ -1,0 +1,196 @@
+"""The shared-across-aircraft attention network (D2MAV-A lineage, Brittain & Wei).
+
+One network instance serves every aircraft (decentralised execution): each aircraft's own
+block is embedded, each valid intruder slot is embedded together with the own block, and
+the own embedding attends over the intruder embeddings (masked attention: invalid slots
+get exactly zero weight and their contents are never read). Policy logits or a state value
+come from a head on ``[own embedding, attention output]``.
+
+The environment stays in physical units: input scaling lives here, from
+:meth:`~uas_sep_env.layout.ObservationLayout.scale` (stored as a buffer so a checkpoint
+keeps the scaling it was trained with), and the relative geometry is re-expressed in the
+ownship's frame (along-track / cross-track), which makes the features invariant to the
+absolute route orientation.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+from uas_sep_env.layout import ObservationLayout
+
+__all__ = ["AttentionNetwork", "ActiveRows", "OWN_INPUTS", "INTRUDER_INPUTS"]
+
+OWN_INPUTS: tuple[str, ...] = ("speed", "distance_to_goal", "previous_action")
+"""Own-block features fed to the network (scaled); absolute heading is left out on purpose."""
+
+INTRUDER_INPUTS: tuple[str, ...] = (
+    "along_m",
+    "cross_m",
+    "rel_v_along_mps",
+    "rel_v_cross_mps",
+    "cos_rel_heading",
+    "sin_rel_heading",
+    "distance_m",
+    "time_to_cpa_s",
+    "distance_at_cpa_m",
+    "speed_mps",
+)
+"""Per-intruder features derived inside the network, in the ownship frame (scaled)."""
+
+_MAX_CPA_HORIZON = 6.0  # time-to-CPA feature is clipped at this many (range / max speed) units
+
+
+class AttentionNetwork(nn.Module):
+    """Ownship embedding attending over valid intruder slots, then an output head.
+
+    Args:
+        layout: The observation layout the inputs follow (indices and scaling are read
+            from it; nothing is sliced by magic numbers).
+        out_features: 3 for policy logits (decelerate, hold, accelerate), 1 for a value.
+        embed_dim: Embedding width E.
+        num_heads: Attention heads (must divide ``embed_dim``).
+
+    Shapes:
+        ``forward(observation)``: ``(..., F)`` physical-unit rows -> ``(..., out_features)``.
+    """
+
+    def __init__(
+        self, layout: ObservationLayout, out_features: int, embed_dim: int = 64, num_heads: int = 4
+    ) -> None:
+        super().__init__()
+        if not isinstance(layout, ObservationLayout):
+            raise TypeError(f"layout must be an ObservationLayout, got {type(layout).__name__}")
+        for name, value in (
+            ("out_features", out_features),
+            ("embed_dim", embed_dim),
+            ("num_heads", num_heads),
+        ):
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name} must be an int >= 1, got {value!r}")
+        if embed_dim % num_heads:
+            raise ValueError(f"num_heads={num_heads} must divide embed_dim={embed_dim}")
+        self.layout = layout
+        self.out_features = out_features
+        self.embed_dim = embed_dim
+        self.num_heads = num_heads
+        scale = torch.as_tensor(layout.scale())
+        self.register_buffer("scale", scale)
+        own_scale, int_scale = layout.split(scale)
+        self._own_cols = [layout.own_index(n) for n in OWN_INPUTS]
+        self._i_speed = layout.own_index("speed")
+        self._i_heading = layout.own_index("heading")
+        self._j = {
+            n: layout.intruder_index(n)
+            for n in ("rel_east", "rel_north", "speed", "heading", "valid")
+        }
+        # Derived-feature scales come from the same layout: positions by the relative-position
+        # bound, speeds by the speed bound, times by their ratio.
+        self._pos_scale = float(int_scale[0, self._j["rel_east"]])
+        self._speed_scale = float(own_scale[self._i_speed])
+        self._time_scale = self._pos_scale / self._speed_scale
+        n_own, n_int = len(OWN_INPUTS), len(INTRUDER_INPUTS)
+        self.own_encoder = nn.Sequential(nn.Linear(n_own, embed_dim), nn.Tanh())
+        self.intruder_encoder = nn.Sequential(nn.Linear(n_own + n_int, embed_dim), nn.Tanh())
+        self.query = nn.Linear(embed_dim, embed_dim, bias=False)
+        self.key = nn.Linear(embed_dim, embed_dim, bias=False)
+        self.value = nn.Linear(embed_dim, embed_dim, bias=False)
+        self.head = nn.Sequential(
+            nn.Linear(2 * embed_dim + 1, embed_dim), nn.Tanh(), nn.Linear(embed_dim, out_features)
+        )
+
+    # ------------------------------------------------------------------ features
+    def features(
+        self, observation: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Scaled network inputs.
+
+        Returns:
+            ``own (..., len(OWN_INPUTS))``, ``intruders (..., K, len(OWN_INPUTS) +
+            len(INTRUDER_INPUTS))`` (zeros in invalid slots) and ``valid (..., K)`` bool.
+        """
+        own_raw, intr_raw = self.layout.split(observation)
+        own_scale, _ = self.layout.split(self.scale)
+        own = own_raw[..., self._own_cols] / own_scale[self._own_cols]
+        j = self._j
+        valid = intr_raw[..., j["valid"]] > 0.5
+        # Invalid slots are replaced by zeros before anything reads them, so their contents
+        # can never influence the output (not even through NaN/inf arithmetic).
+        intr = torch.where(valid.unsqueeze(-1), intr_raw, torch.zeros_like(intr_raw))
+        heading = own_raw[..., self._i_heading].unsqueeze(-1)
+        speed = own_raw[..., self._i_speed].unsqueeze(-1)
+        c, s = torch.cos(heading), torch.sin(heading)
+        re, rn = intr[..., j["rel_east"]], intr[..., j["rel_north"]]
+        along, cross = c * re + s * rn, -s * re + c * rn
+        v_int, h_int = intr[..., j["speed"]], intr[..., j["heading"]]
+        dh = h_int - heading
+        # Intruder velocity in the own frame minus own velocity (along-track).
+        rv_along = v_int * torch.cos(dh) - speed
+        rv_cross = v_int * torch.sin(dh)
+        dist = torch.sqrt(along**2 + cross**2 + 1e-6)
+        closing = -(along * rv_along + cross * rv_cross)
+        rv2 = rv_along**2 + rv_cross**2 + 1e-3
+        t_cpa = (closing / rv2).clamp(0.0, _MAX_CPA_HORIZON * self._time_scale)
+        d_cpa = torch.sqrt((along + rv_along * t_cpa) ** 2 + (cross + rv_cross * t_cpa) ** 2 + 1e-6)
+        p, v, t = self._pos_scale, self._speed_scale, self._time_scale
+        derived = torch.stack(
+            [
+                along / p,
+                cross / p,
+                rv_along / v,
+                rv_cross / v,
+                torch.cos(dh),
+                torch.sin(dh),
+                dist / p,
+                t_cpa / t,
+                d_cpa / p,
+                v_int / v,
+            ],
+            dim=-1,
+        )
+        derived = derived * valid.unsqueeze(-1)
+        k = derived.shape[-2]
+        own_rep = own.unsqueeze(-2).expand(*own.shape[:-1], k, own.shape[-1])
+        return own, torch.cat([own_rep, derived], dim=-1), valid
+
+    # ------------------------------------------------------------------ forward
+    def forward(self, observation: torch.Tensor) -> torch.Tensor:
+        """``(..., F)`` physical-unit observation rows -> ``(..., out_features)``."""
+        own, intr, valid = self.features(observation)
+        own_emb = self.own_encoder(own)  # (..., E)
+        int_emb = self.intruder_encoder(intr)  # (..., K, E)
+        h, d = self.num_heads, self.embed_dim // self.num_heads
+        q = self.query(own_emb).unflatten(-1, (h, d))  # (..., H, D)
+        k = self.key(int_emb).unflatten(-1, (h, d))  # (..., K, H, D)
+        v = self.value(int_emb).unflatten(-1, (h, d))
+        scores = torch.einsum("...hd,...khd->...hk", q, k) / math.sqrt(d)
+        mask = valid.unsqueeze(-2)  # (..., 1, K)
+        # A large finite negative (not -inf) keeps all-invalid rows NaN-free; their weights
+        # are then zeroed, so an aircraft with no intruder gets a zero attention output.
+        scores = scores.masked_fill(~mask, -1.0e9)
+        weights = torch.softmax(scores, dim=-1) * mask
+        attended = torch.einsum("...hk,...khd->...hd", weights, v).flatten(-2)
+        count = valid.sum(-1, keepdim=True).to(own_emb.dtype) / valid.shape[-1]
+        return self.head(torch.cat([own_emb, attended, count], dim=-1))
+
+
+class ActiveRows(nn.Module):
+    """Runs a network on the active aircraft rows only (about half of all slots are empty at
+    any time); outputs of inactive rows are zeros.
+
+    Shapes:
+        ``forward(observation (..., N, F), active (..., N) or (..., N, 1) bool)`` ->
+        ``(..., N, out_features)``.
+    """
+
+    def __init__(self, network: AttentionNetwork) -> None:
+        super().__init__()
+        self.network = network
+
+    def forward(self, observation: torch.Tensor, active: torch.Tensor) -> torch.Tensor:
+        mask = active.reshape(observation.shape[:-1]).bool()
+        out = observation.new_zeros(*observation.shape[:-1], self.network.out_features)
+        return out.index_put((mask,), self.network(observation[mask]))

@@ -1,0 +1,94 @@
+"""A short PPO smoke run on a tiny scenario writes every output; the config validates."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import pytest
+import torch
+from uas_sep_env.baselines.ppo import PPOPolicy
+
+from uas_sep_env.training import SpeedDeviationPenalty, TrainConfig, train
+from uas_sep_env.training.shaping import MixedScenarios
+
+
+def test_smoke_run_writes_outputs(tiny_scenario, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    config = TrainConfig(
+        num_envs=4,
+        rollout_steps=16,
+        iterations=4,
+        eval_every=2,
+        eval_episodes=2,
+        final_eval_episodes=2,
+        minibatch_size=64,
+        embed_dim=16,
+        num_heads=2,
+        out_dir=str(tmp_path / "run"),
+        progress=False,
+    )
+    result = train(config, scenario=tiny_scenario, eval_scenario=tiny_scenario)
+    out = tmp_path / "run"
+    rows = list(csv.DictReader((out / "metrics.csv").open()))
+    assert len(rows) == 4 and result.iterations == 4 and result.frames == 4 * 4 * 16
+    assert all(float(r["loss_critic"]) >= 0 for r in rows)
+    assert rows[1]["eval_nmac_per_episode"] != "" and rows[3]["eval_nmac_per_episode"] != ""
+    run = json.loads((out / "run.json").read_text())
+    assert run["config"]["num_envs"] == 4 and run["seed"] == 0 and run["frames"] == 256
+    assert run["wall_time_s"] > 0 and run["final_evaluation"]["episodes"] == 2
+    assert (out / "training_curve.png").stat().st_size > 0
+    assert (out / "final_evaluation.csv").is_file()
+    policy = PPOPolicy.load(result.best_checkpoint)
+    assert policy.metadata["config"]["rollout_steps"] == 16
+    PPOPolicy.load(result.last_checkpoint)
+
+
+def test_training_does_not_touch_the_global_rng(tiny_scenario, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    torch.manual_seed(123)
+    expected = torch.rand(3)
+    torch.manual_seed(123)
+    config = TrainConfig(
+        num_envs=2,
+        rollout_steps=8,
+        iterations=1,
+        eval_every=1,
+        eval_episodes=1,
+        final_eval_episodes=0,
+        minibatch_size=32,
+        embed_dim=8,
+        num_heads=2,
+        out_dir=str(tmp_path / "r"),
+        progress=False,
+    )
+    train(config, scenario=tiny_scenario, eval_scenario=tiny_scenario)
+    torch.testing.assert_close(torch.rand(3), expected)
+
+
+def test_config_validation() -> None:
+    with pytest.raises(ValueError):
+        TrainConfig(num_envs=0)
+    with pytest.raises(ValueError):
+        TrainConfig(gamma=1.5)
+    with pytest.raises(ValueError):
+        TrainConfig(degradation_r=2.0)
+    with pytest.raises(ValueError):
+        TrainConfig(degradation_model="nope")
+    with pytest.raises(TypeError, match="unknown"):
+        TrainConfig.from_dict({"num_env": 3})
+    assert TrainConfig.from_dict({"num_envs": 3}).num_envs == 3
+    with pytest.raises(TypeError):
+        train({"num_envs": 3})  # type: ignore[arg-type]
+
+
+def test_mixed_scenarios_and_speed_penalty() -> None:
+    from uas_sep_env.envs.torchrl_env import UASSepTorchEnv
+
+    mixed = MixedScenarios(fixed_fraction=1.0)
+    g = torch.Generator().manual_seed(0)
+    assert mixed.sample(g) is mixed.scenario
+    assert MixedScenarios(fixed_fraction=0.0).sample(g).name == "random"
+    with pytest.raises(ValueError):
+        MixedScenarios(fixed_fraction=1.5)
+    env = UASSepTorchEnv(num_envs=1)
+    with pytest.raises(ValueError):
+        SpeedDeviationPenalty(env.layout, slow_weight=-1.0)

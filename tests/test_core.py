@@ -26,8 +26,8 @@ def test_same_seed_same_trajectory_different_seed_different() -> None:
     b.seed(7)
     c.seed(8)
     ta, tb, tc = rollout(a, 200), rollout(b, 200), rollout(c, 200)
-    assert all(torch.equal(x, y) for x, y in zip(ta, tb))
-    assert not all(torch.equal(x, y) for x, y in zip(ta, tc))
+    assert all(torch.equal(x, y) for x, y in zip(ta, tb, strict=True))
+    assert not all(torch.equal(x, y) for x, y in zip(ta, tc, strict=True))
 
 
 def test_batched_row_equals_single_simulator_seeded_alike() -> None:
@@ -160,4 +160,4 @@ def test_cuda_matches_cpu() -> None:  # pragma: no cover - no GPU in CI
     cpu.seed(0)
     gpu.seed(0)
     a, b = rollout(cpu, 100), rollout(gpu, 100)
-    assert all(torch.allclose(x, y.cpu(), atol=1e-3) for x, y in zip(a, b))
+    assert all(torch.allclose(x, y.cpu(), atol=1e-3) for x, y in zip(a, b, strict=True))

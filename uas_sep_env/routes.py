@@ -57,7 +57,7 @@ def flight_routes(scenario: Scenario, n_segments: int | None = None,
     route_ends = []
     for route in scenario.routes:
         rows, ends, along = [], [], 0.0
-        for (e0, n0), (e1, n1) in zip(route.waypoints[:-1], route.waypoints[1:]):
+        for (e0, n0), (e1, n1) in zip(route.waypoints[:-1], route.waypoints[1:], strict=True):
             seg = math.hypot(e1 - e0, n1 - n0)
             de, dn = (e1 - e0) / seg, (n1 - n0) / seg
             rows.append([e0, n0, de, dn, along, math.atan2(dn, de)])

@@ -21,11 +21,12 @@ from __future__ import annotations
 
 import json
 import math
-import tomllib
 from dataclasses import dataclass, fields
 from importlib import resources
 from pathlib import Path
 from typing import Any
+
+import tomllib
 
 from uas_sep_env.constants import MIN_SPEED_MPS, NMAC_DISTANCE_M
 
@@ -73,7 +74,7 @@ class Route:
     @property
     def length_m(self) -> float:
         """Route length along the polyline, metres."""
-        return sum(math.dist(a, b) for a, b in zip(self.waypoints[:-1], self.waypoints[1:]))
+        return sum(math.dist(a, b) for a, b in zip(self.waypoints[:-1], self.waypoints[1:], strict=True))
 
 
 @dataclass(frozen=True)

@@ -133,7 +133,8 @@ class RandomScenarios:
             )
             if not spacing_ok:
                 continue
-            routes = tuple(Route(f"route-{i}", pts, c) for i, (pts, c) in enumerate(zip(polylines, counts)))
+            pairs = enumerate(zip(polylines, counts, strict=True))
+            routes = tuple(Route(f"route-{i}", pts, c) for i, (pts, c) in pairs)
             longest = max(r.length_m for r in routes)
             time_limit = int(math.ceil(window + longest / MIN_SPEED_MPS)) + self.time_limit_margin_s
             return Scenario(name="random", routes=routes, spawn_window_s=window,

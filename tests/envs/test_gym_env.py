@@ -117,7 +117,8 @@ def test_vector_env_matches_single_envs() -> None:
     venv = gym.make_vec("UASSep-v0", num_envs=3, vectorization_mode="vector_entry_point")
     singles = [UASSepEnv() for _ in range(3)]
     vo, _ = venv.reset(seed=5)
-    so = [e.reset(seed=5 + b)[0] for b, e in enumerate(singles)]
+    for b, e in enumerate(singles):
+        e.reset(seed=5 + b)
     rng = np.random.default_rng(0)
     for _ in range(100):
         acts = rng.integers(0, 3, (3, 65))

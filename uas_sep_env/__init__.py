@@ -12,9 +12,9 @@ from __future__ import annotations
 from uas_sep_env.config import SensingConfig
 from uas_sep_env.core import BatchedAirspace, StepResult
 from uas_sep_env.layout import ObservationLayout
+from uas_sep_env.registration import register_envs
 from uas_sep_env.reward import SeparationReward
 from uas_sep_env.scenario import Route, Scenario, default_scenario, load_scenario
-from uas_sep_env.registration import register_envs
 
 __version__ = "0.1.0"
 

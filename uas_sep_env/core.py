@@ -21,7 +21,7 @@ from typing import Protocol, runtime_checkable
 import torch
 
 from uas_sep_env.config import SensingConfig
-from uas_sep_env.constants import CRUISE_SPEED_MPS, NMAC_DISTANCE_M, STEP_S
+from uas_sep_env.constants import CRUISE_SPEED_MPS, STEP_S
 from uas_sep_env.dynamics import action_to_speed_change, advance_along_route, next_speed
 from uas_sep_env.layout import ObservationLayout
 from uas_sep_env.reward import RewardFunction, SeparationReward

@@ -22,7 +22,7 @@ import torch
 
 from uas_sep_env.config import SensingConfig
 from uas_sep_env.constants import CRUISE_SPEED_MPS, STEP_S
-from uas_sep_env.dynamics import action_to_speed_change, advance_along_route, next_speed
+from uas_sep_env.dynamics import action_to_speed_change, next_speed
 from uas_sep_env.layout import ObservationLayout
 from uas_sep_env.reward import RewardFunction, SeparationReward
 from uas_sep_env.routes import flight_routes, position_and_heading
@@ -248,8 +248,9 @@ class BatchedAirspace:
         )
 
     def _spawn(self, spawning: torch.Tensor) -> None:
-        self.spawned |= spawning
-        self.active |= spawning
+        # Not in place: the previous tensors may have been handed out in a StepResult.
+        self.spawned = self.spawned | spawning
+        self.active = self.active | spawning
         self.along_m = torch.where(spawning, 0.0, self.along_m)
         self.speed_mps = torch.where(spawning, CRUISE_SPEED_MPS, self.speed_mps)
         self.previous_action = torch.where(spawning, 0.0, self.previous_action)
@@ -276,9 +277,8 @@ class BatchedAirspace:
         speed, heading = pick(self.speed_mps), pick(self.heading_rad)
         length = pick(self.route_length_m)
         to_goal = length - torch.minimum(pick(self.along_m), length)
-        own = torch.stack([speed, heading, to_goal, pick(self.previous_action)], dim=-1)
-        kinematics = picture.gather(own[..., :2])
-        compact = build_observation(self.layout, picture, picture.gather(own), kinematics, index, valid)
+        own = picture.gather(torch.stack([speed, heading, to_goal, pick(self.previous_action)], dim=-1))
+        compact = build_observation(self.layout, picture, own, own[..., :2], index, valid)
         n = self.n_flights
         nearest = picture.to_slots(distance[..., 0], n, fill=float("inf"))
         return picture.to_slots(compact, n), nearest
@@ -295,19 +295,27 @@ class BatchedAirspace:
         if self._needs_reset:
             raise RuntimeError("call reset() before step()")
         acted = self.active
-        change = action_to_speed_change(action_code).to(self.dtype) * acted
-        speed = torch.where(acted, next_speed(self.speed_mps, change), self.speed_mps)
-        along = advance_along_route(self.along_m, speed, acted)
+        change = action_to_speed_change(torch.where(acted, action_code, 1), self.dtype)  # 0 if not flying
+        # Speeds of aircraft not flying are never observed (reset at spawn), so the envelope
+        # clamp can run over every slot.
+        speed = next_speed(self.speed_mps, change)
+        along = torch.addcmul(self.along_m, speed, acted.to(self.dtype), value=STEP_S)
         arrived = acted & (along >= self.route_length_m)
         self.time_s += STEP_S
-        overshoot_s = (along - self.route_length_m) / speed
-        flight_time = self.time_s.unsqueeze(-1) - self.spawn_time_s - overshoot_s
-        self.flight_time_s = torch.where(arrived, flight_time, self.flight_time_s)
-        self.speed_changes += (change != 0).sum(-1)
+        if bool(arrived.any()):
+            overshoot_s = (along - self.route_length_m) / speed
+            flight_time = self.time_s.unsqueeze(-1) - self.spawn_time_s - overshoot_s
+            self.flight_time_s = torch.where(arrived, flight_time, self.flight_time_s)
+            self.active = acted & ~arrived
+            self.finished = self.finished | arrived
+        else:
+            self.active = acted
+        self.speed_changes += torch.count_nonzero(change, dim=-1)
         self.speed_mps, self.along_m, self.previous_action = speed, along, change
-        self.active = acted & ~arrived
-        self.finished = self.finished | arrived
-        self._spawn(~self.spawned & (self.spawn_time_s <= self.time_s.unsqueeze(-1)))
+        due = self.spawn_time_s <= self.time_s.unsqueeze(-1)
+        spawning = due & ~self.spawned
+        if bool(spawning.any()):
+            self._spawn(spawning)
         self._move_to_along()
 
         picture = traffic_picture(self.position_m, self.active)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-from uas_sep_env.constants import MAX_SPEED_MPS, MIN_SPEED_MPS, SPEED_STEP_MPS, STEP_S
+from uas_sep_env.constants import MAX_SPEED_MPS, MIN_SPEED_MPS, SPEED_STEP_MPS
 
 __all__ = ["action_to_speed_change", "next_speed", "SPEED_CHANGE_OF_CODE"]
 
@@ -12,9 +12,9 @@ SPEED_CHANGE_OF_CODE = (-1.0, 0.0, 1.0)
 """Action code ``c`` in {0, 1, 2} commands the speed change ``c - 1`` in {-1, 0, +1}."""
 
 
-def action_to_speed_change(action_code: torch.Tensor) -> torch.Tensor:
-    """Map action codes ``{0, 1, 2}`` to speed-change commands ``{-1., 0., +1.}`` (float)."""
-    return action_code.to(torch.get_default_dtype()) - 1.0
+def action_to_speed_change(action_code: torch.Tensor, dtype: torch.dtype | None = None) -> torch.Tensor:
+    """Map action codes ``{0, 1, 2}`` to speed-change commands ``{-1., 0., +1.}``."""
+    return (action_code - 1).to(torch.get_default_dtype() if dtype is None else dtype)
 
 
 def next_speed(speed_mps: torch.Tensor, speed_change: torch.Tensor) -> torch.Tensor:
@@ -24,10 +24,4 @@ def next_speed(speed_mps: torch.Tensor, speed_change: torch.Tensor) -> torch.Ten
         speed_mps: ``(...)`` current ground speeds.
         speed_change: ``(...)`` commands in {-1, 0, +1}.
     """
-    return torch.clamp(speed_mps + SPEED_STEP_MPS * speed_change, MIN_SPEED_MPS, MAX_SPEED_MPS)
-
-
-def advance_along_route(along_m: torch.Tensor, speed_mps: torch.Tensor,
-                        moving: torch.Tensor) -> torch.Tensor:
-    """Arc length after one step at the (new) speed; aircraft not ``moving`` stay put."""
-    return along_m + torch.where(moving, speed_mps * STEP_S, torch.zeros_like(speed_mps))
+    return torch.clamp(torch.add(speed_mps, speed_change, alpha=SPEED_STEP_MPS), MIN_SPEED_MPS, MAX_SPEED_MPS)

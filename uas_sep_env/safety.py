@@ -106,16 +106,17 @@ class SafetyTracker:
             self._inside_codes = inside_codes
         else:  # rows were cleared by reset(); other rows keep their state
             self._inside_codes = torch.cat([self._inside_codes, inside_codes])
+        per_aircraft = torch.zeros_like(self.nmac_per_aircraft, dtype=torch.bool)
+        if not bool(began.any()):
+            return NMACEvents(inside_codes.new_zeros((0, 3)), per_aircraft)
         new_codes = inside_codes[began]
         pairs = torch.stack([new_codes // (n * n), (new_codes // n) % n, new_codes % n], dim=-1)
-        per_aircraft = torch.zeros_like(self.nmac_per_aircraft, dtype=torch.bool)
-        if new_codes.numel():
-            per_aircraft[pairs[:, 0], pairs[:, 1]] = True
-            per_aircraft[pairs[:, 0], pairs[:, 2]] = True
-            ones = torch.ones_like(new_codes)
-            self.nmac_count.index_add_(0, pairs[:, 0], ones)
-            self.nmac_per_aircraft.index_put_((pairs[:, 0], pairs[:, 1]), ones, accumulate=True)
-            self.nmac_per_aircraft.index_put_((pairs[:, 0], pairs[:, 2]), ones, accumulate=True)
+        per_aircraft[pairs[:, 0], pairs[:, 1]] = True
+        per_aircraft[pairs[:, 0], pairs[:, 2]] = True
+        ones = torch.ones_like(new_codes)
+        self.nmac_count.index_add_(0, pairs[:, 0], ones)
+        self.nmac_per_aircraft.index_put_((pairs[:, 0], pairs[:, 1]), ones, accumulate=True)
+        self.nmac_per_aircraft.index_put_((pairs[:, 0], pairs[:, 2]), ones, accumulate=True)
         return NMACEvents(pairs, per_aircraft)
 
     def mean_min_separation_m(self) -> torch.Tensor:

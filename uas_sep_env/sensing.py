@@ -8,6 +8,8 @@ mutually distant sentinel positions, so every distance test excludes them withou
 
 from __future__ import annotations
 
+import functools
+
 import torch
 
 from uas_sep_env.layout import ObservationLayout
@@ -59,6 +61,16 @@ class TrafficPicture:
         return torch.gather(per_slot, 1, index.expand(b, m, *per_slot.shape[2:]))
 
 
+@functools.lru_cache(maxsize=64)
+def _constants(m: int, device: torch.device, dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor]:
+    """Parked positions ``(m, 2)`` (far away, mutually far apart) and an ``(m, m)`` matrix
+    that is ``inf`` on the diagonal and 0 elsewhere. Read-only, shared between calls."""
+    far = FAR_M + _FAR_SPACING_M * torch.arange(m, device=device, dtype=dtype)
+    parked = torch.stack([far, far], dim=-1)
+    diagonal = torch.diag(torch.full((m,), float("inf"), device=device, dtype=dtype))
+    return parked, diagonal
+
+
 def traffic_picture(position_m: torch.Tensor, active: torch.Tensor) -> TrafficPicture:
     """Compact pairwise geometry of the flying aircraft.
 
@@ -66,17 +78,16 @@ def traffic_picture(position_m: torch.Tensor, active: torch.Tensor) -> TrafficPi
         position_m: ``(B, N, 2)`` east/north positions.
         active: ``(B, N)`` bool, aircraft flying.
     """
-    b, n = active.shape
     m = max(int(active.sum(-1).max()), 1)
     # Stable sort puts active slots first, in slot order.
-    order = torch.argsort((~active).to(torch.uint8), dim=-1, stable=True)[:, :m]
+    order = torch.argsort(active.logical_not().to(torch.uint8), dim=-1, stable=True)[:, :m]
     c_active = torch.gather(active, 1, order)
-    parked = FAR_M + _FAR_SPACING_M * torch.arange(m, device=position_m.device, dtype=position_m.dtype)
-    east = torch.where(c_active, torch.gather(position_m[..., 0], 1, order), parked)
-    north = torch.where(c_active, torch.gather(position_m[..., 1], 1, order), parked)
+    parked, diagonal = _constants(m, position_m.device, position_m.dtype)
+    xy = torch.gather(position_m, 1, order.unsqueeze(-1).expand(-1, -1, 2))
+    xy = torch.where(c_active.unsqueeze(-1), xy, parked)
+    east, north = xy[..., 0], xy[..., 1]
     rel_east = east.unsqueeze(1) - east.unsqueeze(2)
     rel_north = north.unsqueeze(1) - north.unsqueeze(2)
-    diagonal = torch.diag(torch.full((m,), float("inf"), device=position_m.device, dtype=position_m.dtype))
     separation_sq = torch.addcmul(rel_east * rel_east, rel_north, rel_north).add_(diagonal)
     return TrafficPicture(order, c_active, rel_east, rel_north, separation_sq)
 
@@ -106,14 +117,16 @@ def in_range_pairs(picture: TrafficPicture, range_m: float) -> InRangePairs:
     """Extract and rank the pairs of ``picture`` strictly within ``range_m``."""
     b, m, _ = picture.separation_sq_m2.shape
     range_sq = range_m * range_m
-    row, own, intruder = torch.nonzero(picture.separation_sq_m2 < range_sq, as_tuple=True)
+    where = torch.nonzero(picture.separation_sq_m2 < range_sq)  # (Q, 3): row, own, intruder
+    row, own, intruder = where.unbind(-1)
     sq = picture.separation_sq_m2[row, own, intruder]
     # nonzero yields (row, own)-major order; sort by separation within each owner with one
     # sort on owner + sq / range^2 (the fraction is < 1, so owners never mix).
     owner = row * m + own
-    key = owner.to(torch.float64) + sq.to(torch.float64) / (range_sq * (1.0 + 1e-9))
+    key = torch.add(owner.to(torch.float64), sq.to(torch.float64), alpha=1.0 / (range_sq * (1.0 + 1e-9)))
     perm = torch.sort(key, stable=True).indices
-    row, own, intruder, sq, owner = row[perm], own[perm], intruder[perm], sq[perm], owner[perm]
+    row, own, intruder = where[perm].unbind(-1)
+    sq, owner = sq[perm], owner[perm]
     counts = torch.bincount(owner, minlength=b * m)
     first = torch.cumsum(counts, 0) - counts
     rank = torch.arange(owner.numel(), device=owner.device) - first[owner]

@@ -32,18 +32,20 @@ def observation_space_for(airspace: BatchedAirspace, layout=None) -> spaces.Dict
 
 
 def step_info(airspace: BatchedAirspace, result: StepResult, row: int) -> dict[str, Any]:
-    """Truth for one row as NumPy: what filters and policies must not see, but users need."""
+    """Truth for one row as NumPy copies: what filters and policies must not see, but users need."""
+    def own(x: torch.Tensor) -> np.ndarray:
+        return x[row].cpu().numpy().copy()
+
     events = result.nmac.pairs
-    pairs = events[events[:, 0] == row, 1:].cpu().numpy()
     return {
-        "agent_rewards": result.reward[row].cpu().numpy(),
-        "active": result.active[row].cpu().numpy(),
-        "acted": result.acted[row].cpu().numpy(),
-        "arrived": result.arrived[row].cpu().numpy(),
-        "nmac_pairs": pairs,
+        "agent_rewards": own(result.reward),
+        "active": own(result.active),
+        "acted": own(result.acted),
+        "arrived": own(result.arrived),
+        "nmac_pairs": events[events[:, 0] == row, 1:].cpu().numpy(),
         "nmac_count": int(airspace.safety.nmac_count[row]),
-        "nearest_separation_m": result.nearest_separation_m[row].cpu().numpy(),
-        "positions_m": airspace.position_m[row].cpu().numpy(),
+        "nearest_separation_m": own(result.nearest_separation_m),
+        "positions_m": own(airspace.position_m),
         "time_s": float(airspace.time_s[row]),
     }
 
@@ -116,7 +118,7 @@ class UASSepEnv(gym.Env):
 
     def _obs(self, result: StepResult) -> dict[str, np.ndarray]:
         return {
-            "observation": result.observation[0].cpu().numpy(),
+            "observation": result.observation[0].cpu().numpy().copy(),
             "active": result.active[0].cpu().numpy().astype(np.int8),
         }
 

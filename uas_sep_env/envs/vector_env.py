@@ -54,7 +54,7 @@ class UASSepVectorEnv(gym.vector.VectorEnv):
         self._seeded = False
 
     def _obs(self, result: StepResult) -> dict[str, np.ndarray]:
-        return {"observation": result.observation.cpu().numpy(),
+        return {"observation": result.observation.cpu().numpy().copy(),
                 "active": result.active.cpu().numpy().astype(np.int8)}
 
     def reset(self, *, seed: int | list[int] | None = None, options: dict[str, Any] | None = None):  # type: ignore[override]
@@ -87,7 +87,7 @@ class UASSepVectorEnv(gym.vector.VectorEnv):
             reward[resetting] = 0.0
             agent_rewards[resetting] = 0.0
         info["agent_rewards"] = agent_rewards
-        info["active"] = result.active.cpu().numpy()
+        info["active"] = result.active.cpu().numpy().copy()
         info["nmac_count"] = self.airspace.safety.nmac_count.cpu().numpy()
         self._autoreset = ended
         return self._obs(result), reward, terminated, truncated, info

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -64,3 +65,53 @@ def random_rows(seed: int, layout: ObservationLayout = LAYOUT2, batch: int = 2, 
     own = own * active[..., None]
     return torch.as_tensor(np.concatenate([own, slots.reshape(batch, n, -1)], -1), dtype=dtype)
 
+
+
+@dataclass(frozen=True)
+class DensePairs:
+    """Dense pair view read straight from the layout (independent of the package's
+    :class:`~uas_sep_env.filters.pairs.PairList`): ``r = p_i - p_j`` ``(..., N, K, 2)``,
+    own ``(..., N)`` and intruder ``(..., N, K)`` quantities, masks."""
+
+    r: torch.Tensor
+    own_speed: torch.Tensor
+    own_heading: torch.Tensor
+    distance_to_goal: torch.Tensor
+    speed: torch.Tensor
+    heading: torch.Tensor
+    valid: torch.Tensor
+    active: torch.Tensor
+
+
+def dense_pairs(layout: ObservationLayout, observation: torch.Tensor,
+                active: torch.Tensor | None = None) -> DensePairs:
+    own, slots = layout.split(observation)
+    if active is None:
+        active = (observation != 0).any(-1)
+    col = layout.intruder_index
+    rel = torch.stack([slots[..., col("rel_east")], slots[..., col("rel_north")]], -1)
+    return DensePairs(
+        r=-rel, own_speed=own[..., layout.own_index("speed")],
+        own_heading=own[..., layout.own_index("heading")],
+        distance_to_goal=own[..., layout.own_index("distance_to_goal")],
+        speed=slots[..., col("speed")], heading=slots[..., col("heading")],
+        valid=(slots[..., col("valid")] > 0.5) & active.unsqueeze(-1), active=active,
+    )
+
+
+@dataclass(frozen=True)
+class DenseWorstCase:
+    """A :class:`~uas_sep_env.filters.worst_case.PairWorstCase` scattered to ``(..., N, K)``
+    (``inf`` barrier in empty slots)."""
+
+    r: torch.Tensor
+    own_speed: torch.Tensor
+    speed: torch.Tensor
+    barrier: torch.Tensor
+
+
+def dense_worst_case(per_pair) -> DenseWorstCase:  # noqa: ANN001
+    d = per_pair.pairs.dense
+    return DenseWorstCase(r=d(torch.stack([per_pair.r_east, per_pair.r_north], -1)),
+                          own_speed=d(per_pair.own_speed), speed=d(per_pair.speed),
+                          barrier=d(per_pair.barrier, float("inf")))

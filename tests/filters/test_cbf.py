@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 import torch
-from filter_cases import CROSSING, HEAD_ON, IN_TRAIL, LAYOUT2, random_rows, rows
+from filter_cases import CROSSING, HEAD_ON, IN_TRAIL, LAYOUT2, dense_pairs, random_rows, rows
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -108,9 +108,9 @@ def test_tie_breaking() -> None:
     assert (a.item(), infeasible.item()) == (ACCEL, False)  # inactive: nominal, not counted
 
 
-def reference_slack(state, alpha: float, gamma: float) -> np.ndarray:
+def reference_slack(observation: torch.Tensor, state, alpha: float, gamma: float) -> np.ndarray:
     """Plain-loop DT-CBF slack at the worst-case state, ``(B, N, 3, K)``, nan where invalid."""
-    p = state.pairs
+    p = dense_pairs(L, observation)
     b, n, k = p.valid.shape
     out = np.full((b, n, 3, k), np.nan)
     for bi in range(b):
@@ -146,9 +146,10 @@ def test_filtered_action_satisfies_every_intruder_when_possible(
     nominal = torch.as_tensor(np.random.default_rng(nominal_seed).integers(0, 3, o.shape[:-1]))
     decision = cbf_filter(L, o, nominal, r_max, gamma=gamma, solver=solver)
     state = worst_case_state(L, o, r_max, solver=solver)
-    worst = np.nan_to_num(reference_slack(state, 5.0, gamma), nan=np.inf).min(-1)  # (B, N, 3)
+    worst = np.nan_to_num(reference_slack(o, state, 5.0, gamma), nan=np.inf).min(-1)  # (B, N, 3)
     scale = 1e-7 * (1.0 + np.abs(np.where(np.isfinite(worst), worst, 0.0)).max())
-    active = state.pairs.active.numpy()
+    active_mask = dense_pairs(L, o).active
+    active = active_mask.numpy()
     for index in zip(*np.nonzero(active), strict=True):
         slack, a, a_nom = worst[index], int(decision.action[index]), int(nominal[index])
         if np.any(np.abs(slack) < scale):  # too close to the boundary to judge
@@ -164,8 +165,8 @@ def test_filtered_action_satisfies_every_intruder_when_possible(
         else:
             assert bool(decision.infeasible[index])
             assert slack[a] == pytest.approx(slack.max())
-    assert not decision.overridden[~state.pairs.active].any()
-    assert torch.equal(decision.action[~state.pairs.active], nominal[~state.pairs.active])
+    assert not decision.overridden[~active_mask].any()
+    assert torch.equal(decision.action[~active_mask], nominal[~active_mask])
 
 
 def test_closed_loop_keeps_separation_in_trail() -> None:

@@ -4,7 +4,16 @@ from __future__ import annotations
 
 import pytest
 import torch
-from filter_cases import CROSSING, HEAD_ON, IN_TRAIL, LAYOUT2, MERGING, random_rows, rows
+from filter_cases import (
+    CROSSING,
+    HEAD_ON,
+    IN_TRAIL,
+    LAYOUT2,
+    MERGING,
+    dense_pairs,
+    random_rows,
+    rows,
+)
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -13,7 +22,6 @@ from uas_sep_env.filters import (
     adversarial_observation,
     degradation_margins,
     degrade_observation,
-    read_pairs,
     worst_case_state,
 )
 
@@ -82,7 +90,7 @@ def test_own_quantities_against_most_critical_intruder() -> None:
 def _bounds_hold(truth: torch.Tensor, out: torch.Tensor, scale: float) -> None:
     """The per-aircraft-quantity invariant: positions R kappa_p per aircraft (2 R kappa_p on a
     relative position), speeds R kappa_v, goal R kappa_p; the rest exact."""
-    s, o = read_pairs(L, truth), read_pairs(L, out, active=read_pairs(L, truth).active)
+    s, o = dense_pairs(L, truth), dense_pairs(L, out, active=dense_pairs(L, truth).active)
     eps = 1e-9
     assert ((o.r - s.r).abs() <= 2 * scale * 60.0 + eps).all()
     assert ((o.speed - s.speed).abs() <= scale * 2.0 + eps).all()
@@ -137,7 +145,7 @@ def test_paper_worst_case_undoes_hidden_separation(seed: int, R: float) -> None:
     # 2 R kappa_p sign(r~) = 2 R kappa_p sign(r): the true relative positions come back.
     truth = random_rows(seed)
     state = worst_case_state(L, adversarial_observation(L, truth, R), R, solver="paper")
-    s = read_pairs(L, truth)
+    s = dense_pairs(L, truth)
     assert torch.allclose(state.r[s.valid], s.r[s.valid], atol=1e-9)
 
 

@@ -7,7 +7,17 @@ import math
 import numpy as np
 import pytest
 import torch
-from filter_cases import CROSSING, HEAD_ON, IN_TRAIL, LAYOUT2, MERGING, random_rows, rows
+from filter_cases import (
+    CROSSING,
+    HEAD_ON,
+    IN_TRAIL,
+    LAYOUT2,
+    MERGING,
+    dense_pairs,
+    dense_worst_case,
+    random_rows,
+    rows,
+)
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -16,7 +26,6 @@ from uas_sep_env.filters import (
     barrier,
     heading_vector,
     pairwise_worst_case,
-    read_pairs,
     worst_case_observation,
     worst_case_state,
 )
@@ -124,10 +133,10 @@ def _sample_h(pairs, r_max: float, count: int, rng: np.random.Generator,
 @given(seed=st.integers(0, 2**31), r_max=st.floats(0.0, 1.0))
 def test_exact_is_below_every_sampled_state_and_the_paper_form(seed: int, r_max: float) -> None:
     o = random_rows(seed)
-    pairs = read_pairs(L, o)
-    exact = pairwise_worst_case(L, o, r_max, solver="exact")
-    paper = pairwise_worst_case(L, o, r_max, solver="paper")
-    tol = 1e-7 * (1.0 + exact.barrier.abs().where(pairs.valid, 0.0))
+    pairs = dense_pairs(L, o)
+    exact = dense_worst_case(pairwise_worst_case(L, o, r_max, solver="exact"))
+    paper = dense_worst_case(pairwise_worst_case(L, o, r_max, solver="paper"))
+    tol = 1e-7 * (1.0 + exact.barrier.abs().where(pairs.valid, 0.0))  # inf outside valid
     samples = _sample_h(pairs, r_max, 64, np.random.default_rng(seed), own_shared=False)
     valid = pairs.valid
     assert (exact.barrier[valid] <= samples[:, valid].min(0).values + tol[valid]).all()
@@ -135,7 +144,7 @@ def test_exact_is_below_every_sampled_state_and_the_paper_form(seed: int, r_max:
     # Both minimisers are states of U: |r* - r~| <= 2 delta_p, |v* - v~| <= delta_v.
     for sol in (exact, paper):
         assert ((sol.r - pairs.r).abs()[valid] <= 2 * r_max * 60.0 + 1e-9).all()
-        own_error = (sol.own_speed - pairs.own_speed.unsqueeze(-1)).abs()
+        own_error = (sol.own_speed - pairs.own_speed.unsqueeze(-1)).abs()  # per pair
         assert (own_error[valid] <= 2 * r_max + 1e-9).all()
         assert ((sol.speed - pairs.speed).abs()[valid] <= 2 * r_max + 1e-9).all()
 
@@ -145,8 +154,8 @@ def test_exact_is_below_every_sampled_state_and_the_paper_form(seed: int, r_max:
        solver=st.sampled_from(["paper", "exact"]))
 def test_assembled_state_attains_the_row_minimum(seed: int, r_max: float, solver: str) -> None:
     o = random_rows(seed)
-    pairs = read_pairs(L, o)
-    per_pair = pairwise_worst_case(L, o, r_max, solver=solver)
+    pairs = dense_pairs(L, o)
+    per_pair = dense_worst_case(pairwise_worst_case(L, o, r_max, solver=solver))
     state = worst_case_state(L, o, r_max, solver=solver)
     # The critical pair keeps its minimum; the others can only go up with the shared v*_i.
     pair_min = per_pair.barrier.min(-1).values
@@ -174,7 +183,7 @@ def test_corrected_observation_keeps_exact_features_and_zeros(seed: int, r_max: 
                                                               solver: str) -> None:
     o = random_rows(seed)
     out = worst_case_observation(L, o, r_max, solver=solver)
-    pairs = read_pairs(L, o)
+    pairs = dense_pairs(L, o)
     for name in ("heading", "distance_to_goal", "previous_action"):
         c = L.own_index(name)
         assert torch.equal(out[..., c], o[..., c])

@@ -23,8 +23,15 @@ from __future__ import annotations
 
 from typing import Any
 
-from .barrier import barrier, heading_vector, observation_barrier, relative_velocity
-from .cbf import CBFDecision, cbf_filter, cbf_slack, predicted_barrier, select_action
+from .barrier import barrier, barrier_xy, heading_vector, observation_barrier, relative_velocity
+from .cbf import (
+    CBFDecision,
+    cbf_assessment,
+    cbf_filter,
+    cbf_slack,
+    predicted_barrier,
+    select_action,
+)
 from .degradation import (
     ADVERSARIES,
     MODELS,
@@ -34,7 +41,7 @@ from .degradation import (
     degrade_observation,
     uniform_observation,
 )
-from .pairs import PairState, read_pairs, write_pairs
+from .pairs import PairList, read_pairs, write_pairs
 from .safety_filter import CBFReport, CBFSafetyFilter, GNSSDegrader, WorstCaseObservationFilter
 from .worst_case import (
     SOLVERS,
@@ -48,13 +55,13 @@ from .worst_case import (
 
 __all__ = [
     "ADVERSARIES", "MODELS", "SOLVERS",
-    "barrier", "heading_vector", "observation_barrier", "relative_velocity",
+    "barrier", "barrier_xy", "heading_vector", "observation_barrier", "relative_velocity",
     "adversarial_observation", "contaminated_observation", "uniform_observation",
     "degrade_observation", "degradation_margins",
-    "PairState", "read_pairs", "write_pairs",
+    "PairList", "read_pairs", "write_pairs",
     "PairWorstCase", "WorstCaseState", "pairwise_worst_case", "worst_case_state",
     "worst_case_observation", "filter_margins",
-    "CBFDecision", "cbf_filter", "cbf_slack", "predicted_barrier", "select_action",
+    "CBFDecision", "cbf_assessment", "cbf_filter", "cbf_slack", "predicted_barrier", "select_action",
     "CBFReport", "CBFSafetyFilter", "GNSSDegrader", "WorstCaseObservationFilter",
     "GNSSDegradationTransform", "ObservationFilterTransform", "CBFActionFilterTransform",
     "cbf_rates",

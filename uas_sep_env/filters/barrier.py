@@ -8,6 +8,8 @@
 
 with ``D_safe = 100 m`` (:data:`~uas_sep_env.constants.NMAC_DISTANCE_M`) and ``alpha`` in
 seconds. ``h`` is in m^2; it is negative inside the NMAC disc or when the pair closes fast.
+:func:`barrier_xy` is the one implementation (on east/north components, which is how the
+filters store pairs); :func:`barrier` is the same on ``(..., 2)`` vectors.
 """
 
 from __future__ import annotations
@@ -18,9 +20,9 @@ from uas_sep_env.constants import NMAC_DISTANCE_M
 from uas_sep_env.layout import ObservationLayout
 
 from .pairs import read_pairs
-from .params import Parameter, per_aircraft, per_slot
+from .params import Parameter
 
-__all__ = ["heading_vector", "relative_velocity", "barrier", "observation_barrier"]
+__all__ = ["heading_vector", "relative_velocity", "barrier", "barrier_xy", "observation_barrier"]
 
 
 def heading_vector(heading_rad: torch.Tensor) -> torch.Tensor:
@@ -43,7 +45,15 @@ def relative_velocity(own_speed: torch.Tensor, own_heading: torch.Tensor,
     return own - speed.unsqueeze(-1) * heading_vector(heading)
 
 
-def barrier(r: torch.Tensor, v_rel: torch.Tensor, alpha_s: float | torch.Tensor,
+def barrier_xy(r_east: torch.Tensor, r_north: torch.Tensor, v_east: torch.Tensor,
+               v_north: torch.Tensor, alpha_s: Parameter,
+               d_safe_m: float = NMAC_DISTANCE_M) -> torch.Tensor:
+    """``h = |r|^2 - D_safe^2 + alpha r.v_rel`` from components (m, m/s; broadcastable)."""
+    return (r_east * r_east + r_north * r_north - d_safe_m**2
+            + alpha_s * (r_east * v_east + r_north * v_north))
+
+
+def barrier(r: torch.Tensor, v_rel: torch.Tensor, alpha_s: Parameter,
             d_safe_m: float = NMAC_DISTANCE_M) -> torch.Tensor:
     """``h = |r|^2 - D_safe^2 + alpha r.v_rel`` in m^2.
 
@@ -56,7 +66,7 @@ def barrier(r: torch.Tensor, v_rel: torch.Tensor, alpha_s: float | torch.Tensor,
     Returns:
         ``r.shape[:-1]``.
     """
-    return (r * r).sum(-1) - d_safe_m**2 + alpha_s * (r * v_rel).sum(-1)
+    return barrier_xy(r[..., 0], r[..., 1], v_rel[..., 0], v_rel[..., 1], alpha_s, d_safe_m)
 
 
 def observation_barrier(layout: ObservationLayout, observation: torch.Tensor,
@@ -70,7 +80,6 @@ def observation_barrier(layout: ObservationLayout, observation: torch.Tensor,
         active: Optional ``(..., N)`` mask (inferred from non-zero rows if omitted).
     """
     pairs = read_pairs(layout, observation, active)
-    alpha = per_slot(per_aircraft(alpha_s, observation, "alpha_s"))
-    v_rel = relative_velocity(pairs.own_speed, pairs.own_heading, pairs.speed, pairs.heading)
-    h = barrier(pairs.r, v_rel, alpha)
-    return h.masked_fill(~pairs.valid, float("inf"))
+    alpha = pairs.pair_parameter(alpha_s, "alpha_s")
+    h = barrier_xy(pairs.r_east, pairs.r_north, *pairs.relative_velocity(), alpha)
+    return pairs.dense(h, float("inf"))

@@ -34,8 +34,8 @@ from uas_sep_env.constants import STEP_S
 from uas_sep_env.dynamics import SPEED_CHANGE_OF_CODE, next_speed
 from uas_sep_env.layout import ObservationLayout
 
-from .barrier import barrier, heading_vector
-from .params import Parameter, per_aircraft, per_slot
+from .barrier import barrier_xy
+from .params import Parameter
 from .worst_case import WorstCaseState, worst_case_state
 
 __all__ = ["CBFDecision", "predicted_barrier", "cbf_slack", "select_action", "cbf_assessment",
@@ -66,9 +66,17 @@ class CBFDecision:
     active: torch.Tensor
 
 
+def _speed_change(own_speed: torch.Tensor) -> torch.Tensor:
+    """``(3, Q)`` actual own speed change ``clip(v*_i + 2.57 a, 7.5, 36) - v*_i`` per code,
+    for the ``(Q,)`` worst-case own speeds of the pairs."""
+    change = own_speed.new_tensor(SPEED_CHANGE_OF_CODE).unsqueeze(-1)
+    return next_speed(own_speed, change) - own_speed
+
+
 def predicted_barrier(state: WorstCaseState, alpha_s: Parameter,
                       step_s: float = STEP_S) -> torch.Tensor:
-    """``h_{k+1}(a)`` for the three action codes, ``(..., N, 3, K)`` in m^2.
+    """``h_{k+1}(a)`` for the three action codes, ``(..., N, 3, K)`` in m^2 (``nan`` in empty
+    slots), evaluated directly at the predicted state (the reference for :func:`cbf_slack`).
 
     Args:
         state: Worst-case state ``s*`` of rows ``(..., N, F)``.
@@ -76,25 +84,45 @@ def predicted_barrier(state: WorstCaseState, alpha_s: Parameter,
         step_s: Prediction horizon ``dt``.
     """
     pairs = state.pairs
-    change = torch.tensor(SPEED_CHANGE_OF_CODE, dtype=state.r.dtype, device=state.r.device)
-    own_next = next_speed(state.own_speed.unsqueeze(-1), change)               # (..., N, 3)
-    d_own = heading_vector(pairs.own_heading)[..., None, None, :]              # (..., N, 1, 1, 2)
-    v_int = (state.speed.unsqueeze(-1) * heading_vector(pairs.heading)).unsqueeze(-3)
-    v_rel = own_next[..., None, None] * d_own - v_int                          # (..., N, 3, K, 2)
-    r_next = state.r.unsqueeze(-3) + step_s * v_rel
-    alpha = per_slot(per_aircraft(alpha_s, state.r[..., 0, :], "alpha_s"), 2)
-    return barrier(r_next, v_rel, alpha)
+    alpha = pairs.pair_parameter(alpha_s, "alpha_s")
+    own = pairs.gather_row(state.row_speed)
+    own_next = own + _speed_change(own)                                             # (3, Q)
+    vx, vy = pairs.relative_velocity(own_next, state.intruder_speed)
+    rx, ry = state.r_east + step_s * vx, state.r_north + step_s * vy
+    h = barrier_xy(rx, ry, vx, vy, alpha)                                           # (3, Q)
+    return pairs.dense(h.T, float("nan")).movedim(-1, -2)
 
 
 def cbf_slack(state: WorstCaseState, alpha_s: Parameter, gamma: Parameter,
               step_s: float = STEP_S) -> torch.Tensor:
     """Worst slack ``min_k [h_{k+1}(a) - (1 - gamma) h_k]`` per action code, ``(..., N, 3)``;
-    ``+inf`` for rows without an intruder in view (every action is safe there)."""
-    h_next = predicted_barrier(state, alpha_s, step_s)
-    decay = 1.0 - per_slot(per_aircraft(gamma, state.r[..., 0, :], "gamma"), 2)
-    current = torch.where(state.pairs.valid, state.barrier, 0.0).unsqueeze(-2)  # inf-free
-    slack = h_next - decay * current
-    return slack.masked_fill(~state.pairs.valid.unsqueeze(-2), float("inf")).min(-1).values
+    ``+inf`` for rows without an intruder in view (every action is safe there).
+
+    With ``u = v*_rel``, ``A = r* + dt u``, ``q = d_i`` and ``Delta(a)`` the own speed change
+    of code ``a``, the predicted barrier is the exact quadratic
+    ``h_{k+1}(a) = c0 + c1 Delta + c2 Delta^2`` with ``c0 = |A|^2 - D^2 + alpha A.u``,
+    ``c1 = (2 dt + alpha) A.q + alpha dt q.u``, ``c2 = dt^2 + alpha dt`` (``|q| = 1``): the
+    expansion of :func:`~uas_sep_env.filters.barrier.barrier_xy` at ``r' = A + dt Delta q``,
+    ``v' = u + Delta q``, so the per-pair work is done once for all three actions
+    (:func:`predicted_barrier` evaluates it directly; the tests check they agree).
+    """
+    pairs = state.pairs
+    alpha = pairs.pair_parameter(alpha_s, "alpha_s")
+    gamma_q = pairs.pair_parameter(gamma, "gamma")
+    own = pairs.gather_row(state.row_speed)
+    ux, uy = pairs.relative_velocity(own, state.intruder_speed)
+    ax, ay = state.r_east + step_s * ux, state.r_north + step_s * uy
+    ci, si = pairs.own_direction
+    a_q = ax * ci + ay * si
+    c0 = barrier_xy(ax, ay, ux, uy, alpha) - (1.0 - gamma_q) * state.pair_barrier
+    c1 = (2.0 * step_s + alpha) * a_q + (alpha * step_s) * (ci * ux + si * uy)
+    c2 = step_s * step_s + alpha * step_s
+    change = _speed_change(own)                                                    # (3, Q)
+    slack = c0 + change * (c1 + change * c2)
+    worst = slack.new_full((3, pairs.num_rows), float("inf"))
+    worst = worst.scatter_reduce(1, pairs.row.expand(3, -1), slack, reduce="amin",
+                                 include_self=True)
+    return pairs.dense_rows(worst.T)
 
 
 def select_action(slack: torch.Tensor, nominal_action: torch.Tensor,
@@ -115,10 +143,10 @@ def select_action(slack: torch.Tensor, nominal_action: torch.Tensor,
     safe = slack >= 0
     feasible = safe.any(-1)
     # Safe: nearest to nominal, then largest slack, then the lowest code (argmax takes first).
-    nearest = torch.where(safe, distance, 3).min(-1, keepdim=True).values
+    nearest = torch.where(safe, distance, 3).amin(-1, keepdim=True)
     choose_safe = torch.where(safe & (distance == nearest), slack, -torch.inf).argmax(-1)
     # Infeasible: largest slack, then nearest to nominal, then the lowest code.
-    best = slack.max(-1, keepdim=True).values
+    best = slack.amax(-1, keepdim=True)
     choose_least = torch.where(slack == best, distance, 3).argmin(-1)
     action = torch.where(feasible, choose_safe, choose_least)
     action = torch.where(active, action, nominal)
@@ -140,8 +168,9 @@ def cbf_assessment(layout: ObservationLayout, observation: torch.Tensor, R_max: 
     state = worst_case_state(layout, observation, R_max, kappa_pos_m, kappa_speed_mps,
                              alpha_s, solver, active)
     slack = cbf_slack(state, alpha_s, gamma, step_s)
-    active_rows = state.pairs.active
-    return slack, state.min_barrier.masked_fill(~active_rows, float("inf")), active_rows
+    active_rows = state.pairs.dense_rows(state.pairs.active)
+    # min_barrier is +inf for rows without pairs, which includes every inactive row.
+    return slack, state.min_barrier, active_rows
 
 
 def cbf_filter(layout: ObservationLayout, observation: torch.Tensor, nominal_action: torch.Tensor,

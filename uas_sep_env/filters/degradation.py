@@ -46,13 +46,13 @@ import torch
 
 from uas_sep_env.layout import ObservationLayout
 
-from .barrier import barrier, heading_vector, relative_velocity
-from .pairs import read_pairs, write_pairs
-from .params import Parameter, per_aircraft, per_slot
+from .barrier import barrier_xy
+from .pairs import read_pairs, segment_first_min, write_pairs
+from .params import Parameter, flat_parameter, for_rows
 
 __all__ = [
     "MODELS", "ADVERSARIES", "adversarial_observation", "contaminated_observation",
-    "uniform_observation", "degrade_observation", "degradation_margins", "critical_slot",
+    "uniform_observation", "degrade_observation", "degradation_margins",
 ]
 
 MODELS: tuple[str, ...] = ("deterministic", "probabilistic", "uniform")
@@ -63,28 +63,8 @@ ADVERSARIES: tuple[str, ...] = ("hide_danger", "show_danger")
 
 
 def _sign_nonzero(x: torch.Tensor) -> torch.Tensor:
-    return torch.where(x >= 0, 1.0, -1.0).to(x.dtype)
-
-
-def critical_slot(h: torch.Tensor, valid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """The most critical intruder of each row: lowest barrier among valid slots.
-
-    Args:
-        h: ``(..., N, K)`` barrier values; valid: ``(..., N, K)`` bool.
-
-    Returns:
-        ``(index (..., N) long, any_valid (..., N) bool)``; ties go to the lower (nearer)
-        slot; ``index`` is 0 in rows without a valid slot.
-    """
-    masked = h.masked_fill(~valid, float("inf"))
-    return masked.argmin(dim=-1), valid.any(dim=-1)
-
-
-def _gather_slot(x: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
-    """``x[..., n, index[..., n], ...]`` for ``x`` shaped ``(..., N, K, *rest)``."""
-    rest = x.shape[index.ndim + 1:]
-    idx = index.reshape(*index.shape, 1, *([1] * len(rest))).expand(*index.shape, 1, *rest)
-    return torch.gather(x, index.ndim, idx).squeeze(index.ndim)
+    """``sign(x)`` with ``sign(0) = +1``."""
+    return torch.sign(x) + (x == 0)
 
 
 def adversarial_observation(layout: ObservationLayout, observation: torch.Tensor, R: Parameter,
@@ -106,27 +86,24 @@ def adversarial_observation(layout: ObservationLayout, observation: torch.Tensor
         ``(..., N, layout.size)`` degraded rows ``o``.
     """
     pairs = read_pairs(layout, observation, active)
-    direction = 1.0 if adversary == "hide_danger" else -1.0
-    r_aircraft = per_aircraft(R, observation, "R")
-    dp = per_slot(r_aircraft * kappa_pos_m, 2)          # (..., 1, 1, 1) or number
-    dv = r_aircraft * kappa_speed_mps                   # (..., 1) or number
-    sign_r = _sign_nonzero(pairs.r) if direction > 0 else torch.sign(pairs.r)
-    r_obs = pairs.r + (2.0 * direction) * dp * sign_r
-    d_own = heading_vector(pairs.own_heading)           # (..., N, 2)
-    d_int = heading_vector(pairs.heading)               # (..., N, K, 2)
+    hide = _adversary(adversary) == "hide_danger"
+    direction = 1.0 if hide else -1.0
+    rate = pairs.pair_parameter(R, "R")
+    dp, dv = rate * kappa_pos_m, rate * kappa_speed_mps
+    sign = _sign_nonzero if hide else torch.sign
+    sx, sy = sign(pairs.r_east), sign(pairs.r_north)
+    rx, ry = pairs.r_east + (2.0 * direction) * dp * sx, pairs.r_north + (2.0 * direction) * dp * sy
+    (ci, si), (cj, sj) = pairs.own_direction, pairs.direction
     # Intruder speeds: maximise (hide) or minimise (show) r~ . v~_rel per slot.
-    speed = pairs.speed - direction * per_slot(dv) * torch.sign((r_obs * d_int).sum(-1))
+    speed = pairs.speed - direction * dv * torch.sign(rx * cj + ry * sj)
     # Own quantities against the most critical intruder by the true barrier.
-    v_rel = relative_velocity(pairs.own_speed, pairs.own_heading, pairs.speed, pairs.heading)
-    h_true = barrier(pairs.r, v_rel, per_slot(per_aircraft(alpha_s, observation, "alpha_s")))
-    critical, seen = critical_slot(h_true, pairs.valid)
-    r_obs_c = _gather_slot(r_obs, critical)             # (..., N, 2)
-    own_speed = pairs.own_speed + direction * dv * torch.sign((r_obs_c * d_own).sum(-1))
-    push = direction * _gather_slot(sign_r, critical)  # own displacement direction
-    goal = pairs.distance_to_goal - r_aircraft * kappa_pos_m * torch.sign((push * d_own).sum(-1))
-    own_speed = torch.where(seen, own_speed, pairs.own_speed)
-    goal = torch.where(seen, goal, pairs.distance_to_goal)
-    return write_pairs(layout, observation, pairs, r_obs, own_speed, speed, goal)
+    alpha = pairs.pair_parameter(alpha_s, "alpha_s")
+    h_true = barrier_xy(pairs.r_east, pairs.r_north, *pairs.relative_velocity(), alpha)
+    critical = segment_first_min(h_true, pairs)
+    own = pairs.own_speed + direction * dv * torch.sign(rx * ci + ry * si)
+    # The own displacement is direction * R kappa_p * (sx, sy); project it on the heading.
+    goal = pairs.gather_row(pairs.row_goal) - dp * torch.sign(direction * (sx * ci + sy * si))
+    return write_pairs(layout, observation, pairs, rx, ry, speed, own, goal, own_from=critical)
 
 
 def contaminated_observation(layout: ObservationLayout, observation: torch.Tensor, R: Parameter,
@@ -144,7 +121,8 @@ def contaminated_observation(layout: ObservationLayout, observation: torch.Tenso
                                    adversary, alpha_s, active)
     u = torch.rand(observation.shape[:-1], generator=generator, device=observation.device,
                    dtype=observation.dtype)
-    hit = u < per_aircraft(R, observation, "R")
+    rate = flat_parameter(R, observation.shape[:-2], observation, "R")
+    hit = (u.reshape(-1) < for_rows(rate, observation.shape[-2])).reshape(u.shape)
     return torch.where(hit.unsqueeze(-1), full, observation)
 
 
@@ -156,26 +134,26 @@ def uniform_observation(layout: ObservationLayout, observation: torch.Tensor, R:
     ``[-R kappa, R kappa]`` for the own position, each intruder's position, each speed and
     the distance to goal, all independent.
 
-    Draws ``(..., N, 4 + 3 K)`` uniforms from ``generator`` in one call (own east, north,
-    speed, goal; then east, north, speed per slot). Other arguments as for
+    Draws ``4 R + 3 Q`` uniforms from ``generator`` in one call (``R`` rows: own east, north,
+    speed, goal; ``Q`` valid pairs: intruder east, north, speed). Other arguments as for
     :func:`adversarial_observation`.
     """
     pairs = read_pairs(layout, observation, active)
-    k = layout.num_intruders
-    u = torch.rand((*observation.shape[:-1], 4 + 3 * k), generator=generator,
-                   device=observation.device, dtype=observation.dtype) * 2.0 - 1.0
-    r_aircraft = per_aircraft(R, observation, "R")
-    dp = r_aircraft * kappa_pos_m
-    dv = r_aircraft * kappa_speed_mps
-    own_error = u[..., 0:2] * per_slot(dp)                        # (..., N, 2)
-    slots = u[..., 4:].reshape(*observation.shape[:-1], k, 3)
-    intruder_error = slots[..., 0:2] * per_slot(dp, 2)            # (..., N, K, 2)
-    # r = p_i - p_j: own error enters with +, the intruder's with -.
-    r_obs = pairs.r + own_error.unsqueeze(-2) - intruder_error
-    speed = pairs.speed + slots[..., 2] * per_slot(dv)
-    own_speed = pairs.own_speed + u[..., 2] * dv
-    goal = pairs.distance_to_goal + u[..., 3] * dp
-    return write_pairs(layout, observation, pairs, r_obs, own_speed, speed, goal)
+    rows, q = pairs.num_rows, pairs.row.shape[0]
+    u = torch.rand(4 * rows + 3 * q, generator=generator, device=observation.device,
+                   dtype=observation.dtype) * 2.0 - 1.0
+    own, slot = u[: 4 * rows].reshape(rows, 4), u[4 * rows:].reshape(q, 3)
+    row_rate, pair_rate = pairs.row_parameter(R, "R"), pairs.pair_parameter(R, "R")
+    own_east = pairs.gather_row(own[:, 0] * (row_rate * kappa_pos_m))
+    own_north = pairs.gather_row(own[:, 1] * (row_rate * kappa_pos_m))
+    # r = p_i - p_j: the own error enters with +, the intruder's with -.
+    dp = pair_rate * kappa_pos_m
+    rx = pairs.r_east + own_east - slot[:, 0] * dp
+    ry = pairs.r_north + own_north - slot[:, 1] * dp
+    speed = pairs.speed + slot[:, 2] * (pair_rate * kappa_speed_mps)
+    row_speed = pairs.row_speed + own[:, 2] * (row_rate * kappa_speed_mps)
+    row_goal = pairs.row_goal + own[:, 3] * (row_rate * kappa_pos_m)
+    return write_pairs(layout, observation, pairs, rx, ry, speed, row_speed, row_goal)
 
 
 def degrade_observation(layout: ObservationLayout, observation: torch.Tensor, R: Parameter,
@@ -191,10 +169,10 @@ def degrade_observation(layout: ObservationLayout, observation: torch.Tensor, R:
     """
     if model == "deterministic":
         return adversarial_observation(layout, observation, R, kappa_pos_m, kappa_speed_mps,
-                                       _adversary(adversary), alpha_s, active)
+                                       adversary, alpha_s, active)
     if model == "probabilistic":
         return contaminated_observation(layout, observation, R, kappa_pos_m, kappa_speed_mps,
-                                        _adversary(adversary), alpha_s, generator, active)
+                                        adversary, alpha_s, generator, active)
     if model == "uniform":
         return uniform_observation(layout, observation, R, kappa_pos_m, kappa_speed_mps,
                                    generator, active)

@@ -6,47 +6,139 @@ every pair quantity comes straight from the row, read through
 
 * ``r = p_i - p_j`` is the *negated* ``(rel_east, rel_north)`` of the slot (the layout stores
   intruder minus own);
-* ``v_i``, ``psi_i`` are the own ``speed`` and ``heading``; ``v_j``, ``psi_j`` the slot's;
-* ``valid`` is the slot's validity flag, ``active`` whether the row belongs to a flying
-  aircraft.
+* ``v_i``, ``psi_i`` are the own ``speed`` and ``heading``; ``v_j``, ``psi_j`` the slot's.
 
-Rows of inactive aircraft and invalid slots are zeros; :func:`write_pairs` keeps them zero.
+Only valid slots of active rows carry a pair, and real traffic fills few of the ``N x K``
+slots, so the math works on the flat list of the ``Q`` valid pairs (:class:`PairList`,
+one gather in, one scatter out, no Python loop over aircraft or pairs); per-row reductions
+(most critical intruder, minimum over intruders) are segment reductions over the pairs of a
+row. Rows of inactive aircraft and invalid slots are zeros; :func:`write_pairs` keeps them
+zero. On CUDA, building the list synchronises once (``nonzero``).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import torch
 
 from uas_sep_env.layout import ObservationLayout
 
-__all__ = ["PairState", "read_pairs", "write_pairs", "infer_active", "layout_for", "as_rows"]
+from .params import Parameter, flat_parameter, for_pairs, for_rows
+
+__all__ = ["PairList", "read_pairs", "write_pairs", "infer_active", "layout_for", "as_rows",
+           "segment_min", "segment_first_min"]
 
 
 @dataclass(frozen=True)
-class PairState:
-    """The pair view of a batch of observation rows ``(..., N, F)`` with ``K`` slots.
+class PairList:
+    """The ``Q`` valid (observer, slot) pairs of observation rows ``(..., N, F)``.
+
+    Rows are numbered flat, ``row = b * N + n`` over the ``R = prod(...) * N`` rows; all
+    per-pair tensors are ``(Q,)``, sorted by ``(row, slot)``.
 
     Attributes:
-        r: ``(..., N, K, 2)`` relative position ``p_i - p_j`` in m (zeros where invalid).
-        own_speed: ``(..., N)`` ``v_i`` in m/s.
-        own_heading: ``(..., N)`` ``psi_i`` in rad.
-        distance_to_goal: ``(..., N)`` in m.
-        speed: ``(..., N, K)`` intruder speed ``v_j`` in m/s.
-        heading: ``(..., N, K)`` intruder heading ``psi_j`` in rad.
-        valid: ``(..., N, K)`` bool, slot holds an intruder in view (implies ``active``).
-        active: ``(..., N)`` bool, the row belongs to a flying aircraft.
+        shape: Shape ``(..., N, F)`` of the observation.
+        num_slots: ``K``.
+        row: ``(Q,)`` long, flat row of the observer.
+        slot: ``(Q,)`` long, intruder slot ``k``.
+        r_east, r_north: ``(Q,)`` relative position ``p_i - p_j`` in m.
+        speed, heading: ``(Q,)`` intruder speed ``v_j`` (m/s) and heading ``psi_j`` (rad).
+        own_speed, own_heading: ``(Q,)`` the observer's ``v_i``, ``psi_i`` per pair.
+        row_speed, row_heading, row_goal: ``(R,)`` own speed, heading and distance to goal.
+        given_active: ``(R,)`` bool mask passed by the caller, if any (see :attr:`active`).
     """
 
-    r: torch.Tensor
-    own_speed: torch.Tensor
-    own_heading: torch.Tensor
-    distance_to_goal: torch.Tensor
+    shape: torch.Size
+    num_slots: int
+    row: torch.Tensor
+    slot: torch.Tensor
+    r_east: torch.Tensor
+    r_north: torch.Tensor
     speed: torch.Tensor
     heading: torch.Tensor
-    valid: torch.Tensor
-    active: torch.Tensor
+    own_speed: torch.Tensor
+    own_heading: torch.Tensor
+    row_speed: torch.Tensor
+    row_heading: torch.Tensor
+    row_goal: torch.Tensor
+    given_active: torch.Tensor | None = None
+
+    @cached_property
+    def group(self) -> torch.Tensor:
+        """``(Q,)`` long, flat batch index ``b`` of each pair (for per-batch-row parameters)."""
+        return torch.div(self.row, self.num_aircraft, rounding_mode="floor")
+
+    @cached_property
+    def active(self) -> torch.Tensor:
+        """``(R,)`` bool, rows of flying aircraft: the given mask, else rows whose own speed
+        is non-zero (inactive rows are zeros; a flying aircraft is at 7.5 m/s or more)."""
+        if self.given_active is not None:
+            return self.given_active
+        return self.row_speed != 0
+
+    @property
+    def num_rows(self) -> int:
+        """``R``, the number of observation rows."""
+        return self.row_speed.shape[0]
+
+    @property
+    def num_aircraft(self) -> int:
+        """``N``, rows per batch entry."""
+        return self.shape[-2]
+
+    @cached_property
+    def own_direction(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """``d_i = (cos psi_i, sin psi_i)`` per pair, two ``(Q,)`` tensors."""
+        return torch.cos(self.own_heading), torch.sin(self.own_heading)
+
+    @cached_property
+    def direction(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """``d_j = (cos psi_j, sin psi_j)`` per pair, two ``(Q,)`` tensors."""
+        return torch.cos(self.heading), torch.sin(self.heading)
+
+    def relative_velocity(self, own_speed: torch.Tensor | None = None,
+                          speed: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """``v_rel = v_i d_i - v_j d_j`` per pair (east, north), for the observed speeds or
+        the given ``(Q,)`` (or ``(C, Q)``) ones."""
+        v_i = self.own_speed if own_speed is None else own_speed
+        v_j = self.speed if speed is None else speed
+        (ci, si), (cj, sj) = self.own_direction, self.direction
+        return v_i * ci - v_j * cj, v_i * si - v_j * sj
+
+    def pair_parameter(self, value: Parameter, name: str) -> Parameter:
+        """A number or per-batch-row tensor (batch shape ``(...)``) as a per-pair value."""
+        flat = flat_parameter(value, self.shape[:-2], self.r_east, name)
+        return for_pairs(flat, self.group)
+
+    def row_parameter(self, value: Parameter, name: str) -> Parameter:
+        """A number or per-batch-row tensor as a per-row value."""
+        flat = flat_parameter(value, self.shape[:-2], self.r_east, name)
+        return for_rows(flat, self.num_aircraft)
+
+    def gather_row(self, per_row: torch.Tensor) -> torch.Tensor:
+        """``(R,)`` per-row values to ``(Q,)`` per-pair values."""
+        return per_row.index_select(0, self.row)
+
+    def dense(self, values: torch.Tensor, fill: float = 0.0) -> torch.Tensor:
+        """``(Q, ...)`` per-pair values to ``(..., N, K, ...)``, ``fill`` elsewhere."""
+        out = values.new_full((self.num_rows * self.num_slots, *values.shape[1:]), fill)
+        out[self.row * self.num_slots + self.slot] = values
+        return out.reshape(*self.shape[:-1], self.num_slots, *values.shape[1:])
+
+    def dense_rows(self, values: torch.Tensor) -> torch.Tensor:
+        """``(R, ...)`` per-row values to ``(..., N, ...)``."""
+        return values.reshape(*self.shape[:-1], *values.shape[1:])
+
+    def scatter_rows(self, base: torch.Tensor, values: torch.Tensor,
+                     where: torch.Tensor) -> torch.Tensor:
+        """``(R,)`` copy of ``base`` with, for each row, the value of its one pair marked in
+        ``where`` (at most one per row; e.g. :func:`segment_first_min`). Sync-free on CUDA."""
+        # Unmarked pairs write into a spare entry that is dropped afterwards.
+        out = torch.cat([base, base.new_zeros(1)])
+        index = torch.where(where, self.row, self.num_rows)
+        return out.scatter_(0, index, values.to(out.dtype))[: self.num_rows]
 
 
 def as_rows(observation: torch.Tensor, layout: ObservationLayout) -> torch.Tensor:
@@ -87,8 +179,8 @@ def infer_active(observation: torch.Tensor) -> torch.Tensor:
 
 
 def read_pairs(layout: ObservationLayout, observation: torch.Tensor,
-               active: torch.Tensor | None = None) -> PairState:
-    """Split rows ``(..., N, F)`` into the pair quantities (see module docstring).
+               active: torch.Tensor | None = None) -> PairList:
+    """The list of valid pairs of rows ``(..., N, layout.size)`` (module docstring).
 
     Args:
         layout: The observation layout.
@@ -97,52 +189,90 @@ def read_pairs(layout: ObservationLayout, observation: torch.Tensor,
             rows when omitted.
     """
     as_rows(observation, layout)
-    own, intruders = layout.split(observation)
-    if active is None:
-        active = infer_active(observation)
-    else:
-        active = active.to(device=observation.device, dtype=torch.bool)
-        active = active.reshape(observation.shape[:-1])
-    east, north = layout.intruder_index("rel_east"), layout.intruder_index("rel_north")
-    rel = torch.stack([intruders[..., east], intruders[..., north]], dim=-1)
-    valid = (intruders[..., layout.intruder_index("valid")] > 0.5) & active.unsqueeze(-1)
-    return PairState(
-        r=-rel,
-        own_speed=own[..., layout.own_index("speed")],
-        own_heading=own[..., layout.own_index("heading")],
-        distance_to_goal=own[..., layout.own_index("distance_to_goal")],
-        speed=intruders[..., layout.intruder_index("speed")],
-        heading=intruders[..., layout.intruder_index("heading")],
-        valid=valid,
-        active=active,
+    f, k = observation.shape[-1], layout.num_intruders
+    flat = observation.reshape(-1, f)
+    given = None
+    if active is not None:
+        given = active.to(device=observation.device, dtype=torch.bool).reshape(-1)
+        if given.shape[0] != flat.shape[0]:
+            raise ValueError(f"active must have shape {tuple(observation.shape[:-1])}, "
+                             f"got {tuple(active.shape)}")
+    slots = flat[:, layout.own_size:].reshape(-1, k, layout.intruder_size)
+    # Inactive rows are zeros, so the validity flag alone finds the pairs.
+    valid = slots[..., layout.intruder_index("valid")] > 0.5
+    if given is not None:
+        valid &= given.unsqueeze(-1)
+    index = valid.reshape(-1).nonzero().squeeze(-1)
+    row = torch.div(index, k, rounding_mode="floor")
+    slot = index - row * k
+    # Gather the four needed slot columns straight from the flat rows (no slot-table copy).
+    start = row * f + (layout.own_size + slot * layout.intruder_size)
+    source = flat.reshape(-1) if flat.is_contiguous() else flat.contiguous().reshape(-1)
+
+    def column(name: str) -> torch.Tensor:
+        return source.index_select(0, start + layout.intruder_index(name))
+
+    row_speed = flat[:, layout.own_index("speed")]
+    row_heading = flat[:, layout.own_index("heading")]
+    return PairList(
+        shape=observation.shape, num_slots=k, row=row, slot=slot,
+        r_east=-column("rel_east"), r_north=-column("rel_north"),
+        speed=column("speed"), heading=column("heading"),
+        own_speed=row_speed.index_select(0, row), own_heading=row_heading.index_select(0, row),
+        row_speed=row_speed, row_heading=row_heading,
+        row_goal=flat[:, layout.own_index("distance_to_goal")], given_active=given,
     )
 
 
-def write_pairs(layout: ObservationLayout, observation: torch.Tensor, pairs: PairState,
-                r: torch.Tensor, own_speed: torch.Tensor, speed: torch.Tensor,
-                distance_to_goal: torch.Tensor | None = None) -> torch.Tensor:
-    """New rows: ``observation`` with positions, speeds (and optionally the distance to
-    goal) replaced; headings, previous actions and validity flags are copied.
+def write_pairs(layout: ObservationLayout, observation: torch.Tensor, pairs: PairList,
+                r_east: torch.Tensor, r_north: torch.Tensor, speed: torch.Tensor,
+                own_speed: torch.Tensor | None = None, goal: torch.Tensor | None = None,
+                own_from: torch.Tensor | None = None) -> torch.Tensor:
+    """New rows: ``observation`` with the pairs' relative positions and intruder speeds
+    replaced (``(Q,)`` each) and optionally the own speed and distance to goal.
 
-    Replacements only land in valid slots and active rows, so invalid slots and inactive
-    rows stay exactly as they were (zeros).
-
-    Args:
-        r: ``(..., N, K, 2)`` new ``p_i - p_j``.
-        own_speed: ``(..., N)``; speed: ``(..., N, K)``; distance_to_goal: ``(..., N)``.
+    With ``own_from`` (``(Q,)`` bool, at most one marked pair per row) ``own_speed`` /
+    ``goal`` are per-pair ``(Q,)`` values and each marked pair writes its row's; without it
+    they are per-row ``(R,)`` values written to every active row. Everything else is
+    copied, so invalid slots and inactive rows stay exactly as they were (zeros).
     """
-    # A contiguous copy makes ``split`` return views, so the writes below land in ``out``.
-    out = observation.clone(memory_format=torch.contiguous_format)
-    own, intruders = layout.split(out)
-    valid, active = pairs.valid, pairs.active
-    east, north = layout.intruder_index("rel_east"), layout.intruder_index("rel_north")
-    intruders[..., east] = torch.where(valid, -r[..., 0], intruders[..., east])
-    intruders[..., north] = torch.where(valid, -r[..., 1], intruders[..., north])
-    s = layout.intruder_index("speed")
-    intruders[..., s] = torch.where(valid, speed, intruders[..., s])
-    s = layout.own_index("speed")
-    own[..., s] = torch.where(active, own_speed, own[..., s])
-    if distance_to_goal is not None:
-        g = layout.own_index("distance_to_goal")
-        own[..., g] = torch.where(active, distance_to_goal, own[..., g])
+    f, numel = observation.shape[-1], observation.numel()
+    # One spare element at the end takes the writes of unmarked pairs (sync-free masking).
+    storage = observation.new_empty(numel + 1)
+    out = storage[:numel].view(observation.shape)
+    out.copy_(observation)
+    start = pairs.row * f + (layout.own_size + pairs.slot * layout.intruder_size)
+    storage[start + layout.intruder_index("rel_east")] = -r_east
+    storage[start + layout.intruder_index("rel_north")] = -r_north
+    storage[start + layout.intruder_index("speed")] = speed
+    if own_from is not None:
+        spare = storage.new_tensor(numel, dtype=torch.long)
+        own_start = torch.where(own_from, pairs.row * f, spare)
+    table = out.view(-1, f)
+    for name, values in (("speed", own_speed), ("distance_to_goal", goal)):
+        if values is None:
+            continue
+        c = layout.own_index(name)
+        if own_from is not None:
+            # Unmarked pairs point at the spare element (index numel); it is never read.
+            storage[torch.minimum(own_start + c, spare)] = values
+        else:
+            table[:, c] = torch.where(pairs.active, values, table[:, c])
     return out
+
+
+def segment_min(values: torch.Tensor, pairs: PairList) -> torch.Tensor:
+    """``(R,)`` minimum of per-pair ``values`` over each row's pairs; ``+inf`` without any."""
+    out = values.new_full((pairs.num_rows,), float("inf"))
+    return out.scatter_reduce(0, pairs.row, values, reduce="amin", include_self=True)
+
+
+def segment_first_min(values: torch.Tensor, pairs: PairList) -> torch.Tensor:
+    """``(Q,)`` bool marking, in each row, the pair with the lowest value (ties: lowest
+    slot, i.e. the nearer intruder). Exactly one pair per row that has pairs."""
+    low = segment_min(values, pairs).index_select(0, pairs.row)
+    candidate = values <= low
+    slot = torch.where(candidate, pairs.slot, pairs.num_slots)
+    first = torch.full((pairs.num_rows,), pairs.num_slots, dtype=slot.dtype, device=slot.device)
+    first = first.scatter_reduce(0, pairs.row, slot, reduce="amin", include_self=True)
+    return candidate & (pairs.slot == first.index_select(0, pairs.row))

@@ -6,13 +6,12 @@ observation ``(..., N, F)`` (for a TorchRL batch of ``B`` rows: shape ``(B,)``),
 different rows of one batched sweep can run different configurations.
 
 Validation happens once, where a filter object, wrapper or transform is built
-(:func:`check_parameter`); the per-step math only broadcasts (:func:`per_aircraft`), so a
+(:func:`check_parameter`); the per-step math only broadcasts (:func:`flat_parameter`), so a
 CUDA step never synchronises on a range check.
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from typing import Any
 
@@ -26,7 +25,8 @@ from uas_sep_env.validation import (
     check_unit_interval,
 )
 
-__all__ = ["Parameter", "check_parameter", "per_aircraft", "per_slot", "parameter_max"]
+__all__ = ["Parameter", "check_parameter", "flat_parameter", "for_pairs", "for_rows",
+           "parameter_max"]
 
 Parameter = float | torch.Tensor
 """A number, or a tensor broadcastable to the batch shape of the observations."""
@@ -100,38 +100,38 @@ def parameter_max(value: Parameter) -> float:
     return float(value)
 
 
-def per_aircraft(value: Parameter, observation: torch.Tensor, name: str = "parameter") -> Parameter:
-    """A parameter broadcastable against per-aircraft tensors ``(..., N)``.
+def flat_parameter(value: Parameter, batch_shape: torch.Size, like: torch.Tensor,
+                   name: str = "parameter") -> Parameter:
+    """A parameter as a number, a 0-d tensor, or a ``(prod(batch_shape),)`` tensor over the
+    flattened batch (dtype and device of ``like``).
 
-    A number is returned as is. A tensor of the observation's batch shape ``(...)``
-    (``observation`` is ``(..., N, F)``), or one broadcastable to it, gets a trailing
-    axis for the aircraft and the observation's dtype and device.
+    Raises:
+        ValueError: a tensor that does not broadcast to ``batch_shape``.
     """
     if not isinstance(value, torch.Tensor):
         return value
-    value = value.to(device=observation.device, dtype=observation.dtype)
+    value = value.to(device=like.device, dtype=like.dtype)
     if value.ndim == 0:
         return value
-    batch = observation.shape[:-2]
     try:
-        shape = torch.broadcast_shapes(value.shape, batch)
+        shape = torch.broadcast_shapes(value.shape, batch_shape)
     except RuntimeError:
         shape = None
-    if shape != batch:
+    if shape != batch_shape:
         raise ValueError(f"{name} of shape {tuple(value.shape)} does not broadcast to the batch "
-                         f"shape {tuple(batch)} of observations {tuple(observation.shape)}")
-    return value.unsqueeze(-1)
+                         f"shape {tuple(batch_shape)} of the observations")
+    return value.expand(batch_shape).reshape(-1)
 
 
-def per_slot(value: Parameter, extra: int = 1) -> Parameter:
-    """Append ``extra`` broadcast axes to a per-aircraft parameter (numbers pass through)."""
+def for_pairs(value: Parameter, group: torch.Tensor) -> Parameter:
+    """A flat parameter (:func:`flat_parameter`) per pair, given each pair's batch index."""
     if isinstance(value, torch.Tensor) and value.ndim > 0:
-        return value.reshape(*value.shape, *([1] * extra))
+        return value.index_select(0, group)
     return value
 
 
-def is_zero(value: Parameter) -> bool:
-    """True when a parameter is exactly zero everywhere (cheap for numbers)."""
-    if isinstance(value, torch.Tensor):
-        return bool((value == 0).all())
-    return value == 0.0 and not math.isnan(value)
+def for_rows(value: Parameter, num_aircraft: int) -> Parameter:
+    """A flat parameter per observation row (``N`` rows per batch entry)."""
+    if isinstance(value, torch.Tensor) and value.ndim > 0:
+        return value.repeat_interleave(num_aircraft)
+    return value

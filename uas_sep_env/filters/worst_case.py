@@ -41,10 +41,9 @@ import torch
 
 from uas_sep_env.layout import ObservationLayout
 
-from .barrier import barrier, heading_vector
-from .degradation import _gather_slot, critical_slot
-from .pairs import PairState, read_pairs, write_pairs
-from .params import Parameter, per_aircraft, per_slot
+from .barrier import barrier_xy
+from .pairs import PairList, read_pairs, segment_first_min, segment_min, write_pairs
+from .params import Parameter
 
 __all__ = ["SOLVERS", "PairWorstCase", "WorstCaseState", "pairwise_worst_case",
            "worst_case_state", "worst_case_observation", "filter_margins"]
@@ -52,29 +51,38 @@ __all__ = ["SOLVERS", "PairWorstCase", "WorstCaseState", "pairwise_worst_case",
 SOLVERS: tuple[str, ...] = ("paper", "exact")
 """Names accepted by ``solver``."""
 
+# Speed corners of the exact solver, (own, intruder) signs in this order (argmin takes the
+# first of equal corners).
+_OWN_SIGN = (-1.0, -1.0, 1.0, 1.0)
+_INTRUDER_SIGN = (-1.0, 1.0, -1.0, 1.0)
+
 
 @dataclass(frozen=True)
 class PairWorstCase:
-    """Per-pair minimisers, each pair on its own (own speed free per pair).
+    """Per-pair minimisers, each pair on its own (own speed free per pair), over the ``Q``
+    pairs of :attr:`pairs`. Dense ``(..., N, K)`` views: :meth:`PairList.dense`.
 
     Attributes:
-        r: ``(..., N, K, 2)`` worst-case ``p*_i - p*_j`` in m.
-        own_speed: ``(..., N, K)`` the pair's ``v*_i`` in m/s.
-        speed: ``(..., N, K)`` ``v*_j`` in m/s.
-        barrier: ``(..., N, K)`` ``h`` at the pair's minimiser (m^2); ``+inf`` if invalid.
-        corner_table: ``"exact"`` only: ``(..., N, K, 2, 2)`` minimum of ``h`` for each speed
-            corner ``[own -/+, intruder -/+]``; ``None`` for ``"paper"``.
-        r_table: ``"exact"`` only: ``(..., N, K, 2, 2, 2)`` the minimising ``r`` per corner.
-        own_corner: ``"exact"`` only: ``(..., N, K)`` long, the pair's own-speed corner
-            (0 = minus, 1 = plus).
+        pairs: The observed pairs.
+        r_east, r_north: ``(Q,)`` worst-case ``p*_i - p*_j`` in m.
+        own_speed: ``(Q,)`` the pair's ``v*_i`` in m/s.
+        speed: ``(Q,)`` ``v*_j`` in m/s.
+        barrier: ``(Q,)`` ``h`` at the pair's minimiser (m^2).
+        corner_barrier, corner_r_east, corner_r_north: ``"exact"`` only, ``(4, Q)``: the
+            minimum of ``h`` and its ``r`` for each speed corner (own, intruder) =
+            ``(-,-), (-,+), (+,-), (+,+)``; ``None`` for ``"paper"``.
+        own_corner: ``"exact"`` only, ``(Q,)`` long: 0 (minus) or 1 (plus).
     """
 
-    r: torch.Tensor
+    pairs: PairList
+    r_east: torch.Tensor
+    r_north: torch.Tensor
     own_speed: torch.Tensor
     speed: torch.Tensor
     barrier: torch.Tensor
-    corner_table: torch.Tensor | None = None
-    r_table: torch.Tensor | None = None
+    corner_barrier: torch.Tensor | None = None
+    corner_r_east: torch.Tensor | None = None
+    corner_r_north: torch.Tensor | None = None
     own_corner: torch.Tensor | None = None
 
 
@@ -82,66 +90,102 @@ class PairWorstCase:
 class WorstCaseState:
     """The assembled worst-case state ``s*`` of a batch of rows (module docstring).
 
+    Flat attributes over the ``Q`` pairs / ``R`` rows of :attr:`pairs`; the properties give
+    dense ``(..., N, K)`` / ``(..., N)`` views (zeros, or ``inf`` for barriers, where a slot
+    is empty).
+
     Attributes:
-        pairs: The observed pair view (headings, validity, activity).
-        r: ``(..., N, K, 2)`` ``r* = p*_i - p*_j`` in m.
-        own_speed: ``(..., N)`` ``v*_i`` (against the most critical intruder) in m/s.
-        speed: ``(..., N, K)`` ``v*_j`` in m/s.
-        barrier: ``(..., N, K)`` ``h_k(s*)`` in m^2, ``+inf`` for invalid slots.
-        min_barrier: ``(..., N)`` ``min_k h_k(s*)``, ``+inf`` without an intruder in view.
-        critical: ``(..., N)`` long, slot of the most critical intruder (0 if none).
+        pairs: The observed pairs (headings, rows, slots).
+        r_east, r_north: ``(Q,)`` ``r* = p*_i - p*_j`` in m.
+        intruder_speed: ``(Q,)`` ``v*_j`` in m/s.
+        pair_barrier: ``(Q,)`` ``h_k(s*)`` in m^2.
+        row_speed: ``(R,)`` ``v*_i`` (against the most critical intruder; the observed speed
+            in rows without an intruder in view) in m/s.
+        critical_pair: ``(Q,)`` bool, the most critical pair of each row.
     """
 
-    pairs: PairState
-    r: torch.Tensor
-    own_speed: torch.Tensor
-    speed: torch.Tensor
-    barrier: torch.Tensor
-    min_barrier: torch.Tensor
-    critical: torch.Tensor
+    pairs: PairList
+    r_east: torch.Tensor
+    r_north: torch.Tensor
+    intruder_speed: torch.Tensor
+    pair_barrier: torch.Tensor
+    row_speed: torch.Tensor
+    critical_pair: torch.Tensor
+
+    @property
+    def r(self) -> torch.Tensor:
+        """``(..., N, K, 2)`` ``r*`` (zeros in empty slots)."""
+        return self.pairs.dense(torch.stack([self.r_east, self.r_north], -1))
+
+    @property
+    def speed(self) -> torch.Tensor:
+        """``(..., N, K)`` ``v*_j`` (zeros in empty slots)."""
+        return self.pairs.dense(self.intruder_speed)
+
+    @property
+    def own_speed(self) -> torch.Tensor:
+        """``(..., N)`` ``v*_i``."""
+        return self.pairs.dense_rows(self.row_speed)
+
+    @property
+    def barrier(self) -> torch.Tensor:
+        """``(..., N, K)`` ``h_k(s*)``, ``+inf`` in empty slots."""
+        return self.pairs.dense(self.pair_barrier, float("inf"))
+
+    @property
+    def min_barrier(self) -> torch.Tensor:
+        """``(..., N)`` ``min_k h_k(s*)``, ``+inf`` without an intruder in view."""
+        return self.pairs.dense_rows(segment_min(self.pair_barrier, self.pairs))
+
+    @property
+    def critical(self) -> torch.Tensor:
+        """``(..., N)`` long slot of the most critical intruder (0 if none)."""
+        p = self.pairs
+        slot = torch.zeros(p.num_rows, dtype=torch.long, device=p.row.device)
+        return p.dense_rows(p.scatter_rows(slot, p.slot, self.critical_pair))
 
 
-def _paper(pairs: PairState, dp: Parameter, dv: Parameter, alpha: Parameter) -> PairWorstCase:
-    d_own = heading_vector(pairs.own_heading).unsqueeze(-2)        # (..., N, 1, 2)
-    d_int = heading_vector(pairs.heading)                          # (..., N, K, 2)
-    r = pairs.r - 2.0 * dp * torch.sign(pairs.r)
-    own = pairs.own_speed.unsqueeze(-1) - dv * torch.sign((r * d_own).sum(-1))
-    speed = pairs.speed + dv * torch.sign((r * d_int).sum(-1))
-    h = barrier(r, own.unsqueeze(-1) * d_own - speed.unsqueeze(-1) * d_int, alpha)
-    return PairWorstCase(r, own, speed, h.masked_fill(~pairs.valid, float("inf")))
+def _paper(pairs: PairList, dp: Parameter, dv: Parameter, alpha: Parameter) -> PairWorstCase:
+    (ci, si), (cj, sj) = pairs.own_direction, pairs.direction
+    rx = pairs.r_east - 2.0 * dp * torch.sign(pairs.r_east)
+    ry = pairs.r_north - 2.0 * dp * torch.sign(pairs.r_north)
+    own = pairs.own_speed - dv * torch.sign(rx * ci + ry * si)
+    speed = pairs.speed + dv * torch.sign(rx * cj + ry * sj)
+    h = barrier_xy(rx, ry, *pairs.relative_velocity(own, speed), alpha)
+    return PairWorstCase(pairs, rx, ry, own, speed, h)
 
 
-_CORNER = (-1.0, 1.0)
+def _exact(pairs: PairList, dp: Parameter, dv: Parameter, alpha: Parameter) -> PairWorstCase:
+    like = pairs.r_east
+    own_sign = like.new_tensor(_OWN_SIGN).unsqueeze(-1)                  # (4, 1)
+    intruder_sign = like.new_tensor(_INTRUDER_SIGN).unsqueeze(-1)
+    own = pairs.own_speed + dv * own_sign                                  # (4, Q)
+    speed = pairs.speed + dv * intruder_sign
+    wx, wy = pairs.relative_velocity(own, speed)
+    half = 2.0 * dp
+    # Separable in the axes: the free minimiser -alpha w / 2, clipped to the r box.
+    rx = torch.clamp(-0.5 * alpha * wx, pairs.r_east - half, pairs.r_east + half)
+    ry = torch.clamp(-0.5 * alpha * wy, pairs.r_north - half, pairs.r_north + half)
+    table = barrier_xy(rx, ry, wx, wy, alpha)                              # (4, Q)
+    best = table.argmin(0, keepdim=True)
+
+    def pick(x: torch.Tensor) -> torch.Tensor:
+        return torch.gather(x, 0, best).squeeze(0)
+
+    return PairWorstCase(pairs, pick(rx), pick(ry), pick(own), pick(speed), pick(table),
+                         table, rx, ry, torch.div(best.squeeze(0), 2, rounding_mode="floor"))
 
 
-def _exact(pairs: PairState, dp: Parameter, dv: Parameter, alpha: Parameter) -> PairWorstCase:
-    corner = torch.tensor(_CORNER, dtype=pairs.r.dtype, device=pairs.r.device)
-    d_own = heading_vector(pairs.own_heading)[..., None, None, None, :]  # (..., N, 1, 1, 1, 2)
-    d_int = heading_vector(pairs.heading)[..., None, None, :]           # (..., N, K, 1, 1, 2)
-    dv_ = per_slot(dv, 2)
-    own = pairs.own_speed[..., None, None, None] + dv_ * corner[:, None]  # (..., N, 1, 2, 1)
-    speed = pairs.speed[..., None, None] + dv_ * corner                   # (..., N, K, 1, 2)
-    w = own.unsqueeze(-1) * d_own - speed.unsqueeze(-1) * d_int           # (..., N, K, 2, 2, 2)
-    centre = pairs.r[..., None, None, :]
-    half = per_slot(2.0 * dp, 2)
-    r = torch.minimum(torch.maximum(-0.5 * per_slot(alpha, 3) * w, centre - half), centre + half)
-    table = barrier(r, w, per_slot(alpha, 2))                              # (..., N, K, 2, 2)
-    flat = table.flatten(-2)
-    best = flat.argmin(-1)                                                 # (..., N, K)
-    h = torch.gather(flat, -1, best.unsqueeze(-1)).squeeze(-1)
-    r_best = torch.gather(r.flatten(-3, -2), -2,
-                          best[..., None, None].expand(*best.shape, 1, 2)).squeeze(-2)
-    own_best = pairs.own_speed.unsqueeze(-1) + dv * corner[best // 2]
-    speed_best = pairs.speed + dv * corner[best % 2]
-    return PairWorstCase(r_best, own_best, speed_best, h.masked_fill(~pairs.valid, float("inf")),
-                         table, r, best // 2)
-
-
-def _deltas(observation: torch.Tensor, R_max: Parameter, kappa_pos_m: float,
-            kappa_speed_mps: float, alpha_s: Parameter) -> tuple[Parameter, Parameter, Parameter]:
-    r_max = per_aircraft(R_max, observation, "R_max")
-    alpha = per_aircraft(alpha_s, observation, "alpha_s")
-    return per_slot(r_max * kappa_pos_m, 2), per_slot(r_max * kappa_speed_mps), per_slot(alpha)
+def _solve(pairs: PairList, R_max: Parameter, kappa_pos_m: float, kappa_speed_mps: float,
+           alpha_s: Parameter, solver: str) -> PairWorstCase:
+    rate = pairs.pair_parameter(R_max, "R_max")
+    alpha = pairs.pair_parameter(alpha_s, "alpha_s")
+    dp, dv = rate * kappa_pos_m, rate * kappa_speed_mps
+    if solver == "paper":
+        return _paper(pairs, dp, dv, alpha)
+    if solver == "exact":
+        return _exact(pairs, dp, dv, alpha)
+    raise ValueError(f"unknown solver {solver!r}; choose one of {SOLVERS}")
 
 
 def pairwise_worst_case(layout: ObservationLayout, observation: torch.Tensor, R_max: Parameter,
@@ -159,18 +203,8 @@ def pairwise_worst_case(layout: ObservationLayout, observation: torch.Tensor, R_
         solver: ``"paper"`` or ``"exact"``.
         active: Optional ``(..., N)`` mask of flying aircraft.
     """
-    return _solve(read_pairs(layout, observation, active), observation, R_max, kappa_pos_m,
-                  kappa_speed_mps, alpha_s, solver)
-
-
-def _solve(pairs: PairState, observation: torch.Tensor, R_max: Parameter, kappa_pos_m: float,
-           kappa_speed_mps: float, alpha_s: Parameter, solver: str) -> PairWorstCase:
-    dp, dv, alpha = _deltas(observation, R_max, kappa_pos_m, kappa_speed_mps, alpha_s)
-    if solver == "paper":
-        return _paper(pairs, dp, dv, alpha)
-    if solver == "exact":
-        return _exact(pairs, dp, dv, alpha)
-    raise ValueError(f"unknown solver {solver!r}; choose one of {SOLVERS}")
+    return _solve(read_pairs(layout, observation, active), R_max, kappa_pos_m, kappa_speed_mps,
+                  alpha_s, solver)
 
 
 def worst_case_state(layout: ObservationLayout, observation: torch.Tensor, R_max: Parameter,
@@ -182,32 +216,33 @@ def worst_case_state(layout: ObservationLayout, observation: torch.Tensor, R_max
     Arguments as for :func:`pairwise_worst_case`.
     """
     pairs = read_pairs(layout, observation, active)
-    per_pair = _solve(pairs, observation, R_max, kappa_pos_m, kappa_speed_mps, alpha_s, solver)
-    critical, seen = critical_slot(per_pair.barrier, pairs.valid)
-    own = torch.where(seen, _gather_slot(per_pair.own_speed, critical), pairs.own_speed)
-    if per_pair.corner_table is None or per_pair.r_table is None or per_pair.own_corner is None:
-        # paper: r*, v*_j independent of v_i
-        r, speed = per_pair.r, per_pair.speed
-        d_own = heading_vector(pairs.own_heading).unsqueeze(-2)
-        v_rel = own[..., None, None] * d_own - speed.unsqueeze(-1) * heading_vector(pairs.heading)
-        alpha = per_slot(per_aircraft(alpha_s, observation, "alpha_s"))
-        h = barrier(r, v_rel, alpha)
-    else:                                                  # exact: best v_j corner given v*_i
-        own_corner = _gather_slot(per_pair.own_corner, critical)                  # (..., N)
-        k = pairs.valid.shape[-1]
-        index = own_corner[..., None, None, None].expand(*own_corner.shape, k, 1, 2)
-        table = torch.gather(per_pair.corner_table, -2, index).squeeze(-2)       # (..., N, K, 2)
-        best = table.argmin(-1)
-        h = torch.gather(table, -1, best.unsqueeze(-1)).squeeze(-1)
-        r_index = index[..., None].expand(*index.shape, 2)
-        r_own = torch.gather(per_pair.r_table, -3, r_index).squeeze(-3)          # (..., N, K, 2, 2)
-        r = torch.gather(r_own, -2, best[..., None, None].expand(*best.shape, 1, 2)).squeeze(-2)
-        r_max = per_slot(per_aircraft(R_max, observation, "R_max"))
-        corner = torch.where(best == 1, 1.0, -1.0).to(r.dtype)
-        speed = pairs.speed + r_max * kappa_speed_mps * corner
-    h = h.masked_fill(~pairs.valid, float("inf"))
-    return WorstCaseState(pairs=pairs, r=r, own_speed=own, speed=speed, barrier=h,
-                          min_barrier=h.min(-1).values, critical=critical)
+    per_pair = _solve(pairs, R_max, kappa_pos_m, kappa_speed_mps, alpha_s, solver)
+    critical = segment_first_min(per_pair.barrier, pairs)
+    row_speed = pairs.scatter_rows(pairs.row_speed, per_pair.own_speed, critical)
+    own = pairs.gather_row(row_speed)
+    if (per_pair.corner_barrier is None or per_pair.corner_r_east is None
+            or per_pair.corner_r_north is None or per_pair.own_corner is None):
+        # paper: r* and v*_j do not depend on v_i; only the barrier changes.
+        rx, ry, speed = per_pair.r_east, per_pair.r_north, per_pair.speed
+        alpha = pairs.pair_parameter(alpha_s, "alpha_s")
+        h = barrier_xy(rx, ry, *pairs.relative_velocity(own, speed), alpha)
+    else:
+        # exact: the best intruder corner given the critical pair's own corner.
+        zero = torch.zeros(pairs.num_rows, dtype=torch.long, device=own.device)
+        own_corner = pairs.gather_row(pairs.scatter_rows(zero, per_pair.own_corner, critical))
+        index = torch.stack([2 * own_corner, 2 * own_corner + 1])          # (2, Q)
+        table = torch.gather(per_pair.corner_barrier, 0, index)
+        best = table.argmin(0, keepdim=True)
+
+        def pick(x: torch.Tensor) -> torch.Tensor:
+            return torch.gather(torch.gather(x, 0, index), 0, best).squeeze(0)
+
+        h = pick(per_pair.corner_barrier)
+        rx, ry = pick(per_pair.corner_r_east), pick(per_pair.corner_r_north)
+        rate = pairs.pair_parameter(R_max, "R_max")
+        speed = pairs.speed + rate * kappa_speed_mps * (2.0 * best.squeeze(0) - 1.0).to(h.dtype)
+    return WorstCaseState(pairs=pairs, r_east=rx, r_north=ry, intruder_speed=speed,
+                          pair_barrier=h, row_speed=row_speed, critical_pair=critical)
 
 
 def worst_case_observation(layout: ObservationLayout, observation: torch.Tensor,
@@ -220,7 +255,9 @@ def worst_case_observation(layout: ObservationLayout, observation: torch.Tensor,
     :func:`pairwise_worst_case`; returns ``(..., N, layout.size)``."""
     state = worst_case_state(layout, observation, R_max, kappa_pos_m, kappa_speed_mps,
                              alpha_s, solver, active)
-    return write_pairs(layout, observation, state.pairs, state.r, state.own_speed, state.speed)
+    own = state.pairs.gather_row(state.row_speed)
+    return write_pairs(layout, observation, state.pairs, state.r_east, state.r_north,
+                       state.intruder_speed, own_speed=own, own_from=state.critical_pair)
 
 
 def filter_margins(R_max: float, kappa_pos_m: float, kappa_speed_mps: float) -> tuple[float, float]:

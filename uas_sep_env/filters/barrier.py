@@ -77,7 +77,7 @@ def observation_barrier(layout: ObservationLayout, observation: torch.Tensor,
     Args:
         observation: ``(..., N, layout.size)`` rows.
         alpha_s: Number or tensor of the batch shape ``(...)``.
-        active: Optional ``(..., N)`` mask (inferred from non-zero rows if omitted).
+        active: Optional ``(..., N)`` mask (inferred from the own speed if omitted).
     """
     pairs = read_pairs(layout, observation, active)
     alpha = pairs.pair_parameter(alpha_s, "alpha_s")

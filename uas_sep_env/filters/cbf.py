@@ -137,18 +137,28 @@ def select_action(slack: torch.Tensor, nominal_action: torch.Tensor,
     Returns:
         ``(action (..., N) long, infeasible (..., N) bool)``.
     """
+    # Elementwise over the three codes (reductions over a length-3 axis are slow on CPU).
     nominal = nominal_action.long()
-    codes = torch.arange(3, device=slack.device)
-    distance = (codes - nominal.unsqueeze(-1)).abs()                           # (..., N, 3)
-    safe = slack >= 0
-    feasible = safe.any(-1)
-    # Safe: nearest to nominal, then largest slack, then the lowest code (argmax takes first).
-    nearest = torch.where(safe, distance, 3).amin(-1, keepdim=True)
-    choose_safe = torch.where(safe & (distance == nearest), slack, -torch.inf).argmax(-1)
-    # Infeasible: largest slack, then nearest to nominal, then the lowest code.
-    best = slack.amax(-1, keepdim=True)
-    choose_least = torch.where(slack == best, distance, 3).argmin(-1)
-    action = torch.where(feasible, choose_safe, choose_least)
+    s0, s1, s2 = slack.unbind(-1)
+    safe0, safe1, safe2 = s0 >= 0, s1 >= 0, s2 >= 0
+    feasible = safe0 | safe1 | safe2
+    best = torch.maximum(torch.maximum(s0, s1), s2)
+    # Codes admissible for the choice: the safe ones, else those of the least violation.
+    m0 = torch.where(feasible, safe0, s0 == best)
+    m1 = torch.where(feasible, safe1, s1 == best)
+    m2 = torch.where(feasible, safe2, s2 == best)
+    # Preference order by nominal code: nominal first, then nearer, then (for the two
+    # neighbours of hold) the larger slack, then decelerate.
+    side = torch.where(s2 > s0, 2, 0)
+    first = nominal
+    second = torch.where(nominal == 1, side, 1)
+    third = torch.where(nominal == 0, 2, torch.where(nominal == 2, 0, 2 - side))
+
+    def admissible(code: torch.Tensor) -> torch.Tensor:
+        return torch.where(code == 0, m0, torch.where(code == 1, m1, m2))
+
+    action = torch.where(admissible(first), first,
+                         torch.where(admissible(second), second, third))
     action = torch.where(active, action, nominal)
     return action, active & ~feasible
 
@@ -186,7 +196,7 @@ def cbf_filter(layout: ObservationLayout, observation: torch.Tensor, nominal_act
         R_max, kappa_pos_m, kappa_speed_mps, alpha_s, solver: worst-case state parameters
             (:func:`~uas_sep_env.filters.worst_case.worst_case_state`).
         gamma: Barrier decay rate in (0, 1), number or batch tensor.
-        active: Optional ``(..., N)`` mask (inferred from non-zero rows when omitted).
+        active: Optional ``(..., N)`` mask (inferred from the own speed when omitted).
         step_s: Prediction horizon.
     """
     slack, min_barrier, active_rows = cbf_assessment(

@@ -185,8 +185,9 @@ def read_pairs(layout: ObservationLayout, observation: torch.Tensor,
     Args:
         layout: The observation layout.
         observation: ``(..., N, layout.size)`` rows.
-        active: Optional ``(..., N)`` bool mask of flying aircraft; inferred from non-zero
-            rows when omitted.
+        active: Optional ``(..., N)`` bool mask of flying aircraft (rows it marks inactive
+            must be zeros, as the environments guarantee); inferred from the own speed
+            when omitted.
     """
     as_rows(observation, layout)
     f, k = observation.shape[-1], layout.num_intruders
@@ -198,10 +199,9 @@ def read_pairs(layout: ObservationLayout, observation: torch.Tensor,
             raise ValueError(f"active must have shape {tuple(observation.shape[:-1])}, "
                              f"got {tuple(active.shape)}")
     slots = flat[:, layout.own_size:].reshape(-1, k, layout.intruder_size)
-    # Inactive rows are zeros, so the validity flag alone finds the pairs.
+    # Inactive rows are zeros by contract, so the validity flag alone finds the pairs (a
+    # given ``active`` mask is used for the rows' own quantities only).
     valid = slots[..., layout.intruder_index("valid")] > 0.5
-    if given is not None:
-        valid &= given.unsqueeze(-1)
     index = valid.reshape(-1).nonzero().squeeze(-1)
     row = torch.div(index, k, rounding_mode="floor")
     slot = index - row * k

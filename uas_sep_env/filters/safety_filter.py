@@ -20,7 +20,8 @@ Any library's agent can call them::
     ([1, 1, 1], [False, False, False])
 
 The layout defaults to the environment's (8 intruder slots); pass ``layout`` for others.
-The mask of flying aircraft is inferred from non-zero rows unless ``active`` is given.
+The mask of flying aircraft is inferred from a non-zero own speed unless ``active`` is given
+(rows of aircraft not flying must be zeros, as the environments guarantee).
 """
 
 from __future__ import annotations

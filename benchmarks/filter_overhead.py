@@ -1,0 +1,186 @@
+"""Per-step cost of the GNSS degradation and safety-filter wrappers/transforms.
+
+Compares each Gymnasium wrapper (single env) and each TorchRL transform (batched env,
+``B`` rows) with the bare env on the default 65-flight scenario. All configurations share
+one base env, which is first flown ``--warmup`` steps (hold) into dense traffic; then the
+configurations are stepped in interleaved rounds, so they all see the same traffic and the
+same machine load. The cost is CPU time per step (``time.process_time``, robust on a shared
+machine); ``--wall`` reports wall-clock time instead. Overhead = (config - bare) / bare.
+
+Usage::
+
+    python benchmarks/filter_overhead.py                 # Gym single + TorchRL B = 1, 64, 256
+    python benchmarks/filter_overhead.py --batch 256 --rounds 60 --threads 2
+    python benchmarks/filter_overhead.py --device cuda   # TorchRL part on a GPU (wall clock)
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+from collections.abc import Callable
+
+import gymnasium as gym
+import numpy as np
+import torch
+from torchrl.envs import Compose, Transform, TransformedEnv
+from uas_sep_env.wrappers import CBFActionFilter, GNSSDegradation, ObservationFilter
+
+import uas_sep_env  # noqa: F401  (registers UASSep-v0)
+from uas_sep_env import UASSepTorchEnv
+from uas_sep_env.filters import (
+    CBFActionFilterTransform,
+    GNSSDegradationTransform,
+    ObservationFilterTransform,
+)
+
+GYM_CONFIGS: dict[str, Callable[[gym.Env], gym.Env]] = {
+    "GNSSDegradation (deterministic)": lambda e: GNSSDegradation(e, R=0.5),
+    "GNSSDegradation (probabilistic)": lambda e: GNSSDegradation(e, R=0.5, model="probabilistic"),
+    "GNSSDegradation (uniform)": lambda e: GNSSDegradation(e, R=0.5, model="uniform"),
+    "ObservationFilter (paper)": lambda e: ObservationFilter(e, R_max=0.5),
+    "ObservationFilter (exact)": lambda e: ObservationFilter(e, R_max=0.5, solver="exact"),
+    "CBFActionFilter (paper)": lambda e: CBFActionFilter(e, R_max=0.5),
+    "CBFActionFilter (exact)": lambda e: CBFActionFilter(e, R_max=0.5, solver="exact"),
+    "Degradation + CBF + ObservationFilter": lambda e: ObservationFilter(
+        CBFActionFilter(GNSSDegradation(e, R=0.5), R_max=0.5), R_max=0.5),
+}
+
+class _Identity(Transform):
+    """A do-nothing transform: the cost of ``TransformedEnv`` itself, for reference."""
+
+    def __init__(self) -> None:
+        super().__init__(in_keys=[], out_keys=[])
+
+    def _call(self, next_tensordict):  # type: ignore[no-untyped-def]
+        return next_tensordict
+
+    def _reset(self, tensordict, tensordict_reset):  # type: ignore[no-untyped-def]
+        return tensordict_reset
+
+
+TORCH_CONFIGS: dict[str, Callable[[], object]] = {
+    "TransformedEnv, identity (reference)": _Identity,
+    "GNSSDegradation (deterministic)": lambda: GNSSDegradationTransform(R=0.5),
+    "GNSSDegradation (probabilistic)": lambda: GNSSDegradationTransform(
+        R=0.5, model="probabilistic", seed=0),
+    "GNSSDegradation (uniform)": lambda: GNSSDegradationTransform(R=0.5, model="uniform", seed=0),
+    "ObservationFilter (paper)": lambda: ObservationFilterTransform(R_max=0.5),
+    "ObservationFilter (exact)": lambda: ObservationFilterTransform(R_max=0.5, solver="exact"),
+    "CBFActionFilter (paper)": lambda: CBFActionFilterTransform(R_max=0.5),
+    "CBFActionFilter (exact)": lambda: CBFActionFilterTransform(R_max=0.5, solver="exact"),
+    "Degradation + CBF + ObservationFilter": lambda: Compose(
+        GNSSDegradationTransform(R=0.5), CBFActionFilterTransform(R_max=0.5),
+        ObservationFilterTransform(R_max=0.5)),
+}
+
+
+def _clock(wall: bool) -> Callable[[], float]:
+    return time.perf_counter if wall else time.process_time
+
+
+def _rounds(steppers: dict[str, Callable[[], None]], rounds: int, steps: int,
+            clock: Callable[[], float]) -> dict[str, float]:
+    """Median over rounds of the mean time per step (s) of each stepper; the order rotates."""
+    names = list(steppers)
+    samples: dict[str, list[float]] = {name: [] for name in names}
+    for r in range(rounds):
+        for name in names[r % len(names):] + names[: r % len(names)]:
+            start = clock()
+            for _ in range(steps):
+                steppers[name]()
+            samples[name].append((clock() - start) / steps)
+    return {name: statistics.median(v) for name, v in samples.items()}
+
+
+def bench_gym(warmup: int, rounds: int, steps: int, clock: Callable[[], float]) -> dict[str, float]:
+    base = gym.make("UASSep-v0")
+    n = base.unwrapped.n_flights
+    hold = np.ones(n, dtype=np.int64)
+    envs = {"bare env": base, **{name: make(base) for name, make in GYM_CONFIGS.items()}}
+    for env in envs.values():
+        env.reset(seed=0)  # seeds each wrapper; all share (and reset) the one base env
+    for _ in range(warmup):
+        base.step(hold)
+
+    def stepper(env: gym.Env) -> Callable[[], None]:
+        return lambda: env.step(hold)
+
+    return _rounds({name: stepper(env) for name, env in envs.items()}, rounds, steps, clock)
+
+
+def bench_torch(batch: int, device: str, warmup: int, rounds: int, steps: int,
+                clock: Callable[[], float]) -> tuple[dict[str, float], float, float]:
+    base = UASSepTorchEnv(num_envs=batch, device=device, seed=0, validate_actions=False)
+    n = base.n_flights
+    hold = torch.ones(batch, n, dtype=torch.long, device=device)
+    envs = {"bare env": base,
+            **{name: TransformedEnv(base, make()) for name, make in TORCH_CONFIGS.items()}}
+    tds = {name: env.reset() for name, env in envs.items()}
+    td = tds["bare env"]
+    for _ in range(warmup):
+        td[("agents", "action")] = hold
+        td = base.step(td)["next"]
+    obs = td[("agents", "observation")]
+    layout = base.layout
+    valid = obs[..., [layout.intruder_column(k, "valid") for k in range(layout.num_intruders)]]
+    flying = float(td[("agents", "active")].float().sum(1).mean())
+    pairs = float(valid.sum((1, 2)).mean())
+    sync = torch.cuda.synchronize if device.startswith("cuda") else (lambda: None)
+
+    def stepper(name: str) -> Callable[[], None]:
+        env = envs[name]
+
+        def step() -> None:
+            current = tds[name]
+            current[("agents", "action")] = hold
+            tds[name] = env.step(current)["next"]
+            sync()
+
+        return step
+
+    return _rounds({name: stepper(name) for name in envs}, rounds, steps, clock), flying, pairs
+
+
+def report(title: str, times: dict[str, float], target: float | None) -> None:
+    bare = times["bare env"]
+    print(f"\n{title}")
+    print(f"{'configuration':40s} {'ms/step':>9s} {'overhead':>9s}")
+    for name, t in times.items():
+        extra = "" if name == "bare env" else f"{100.0 * (t - bare) / bare:8.1f}%"
+        flag = "" if target is None or name == "bare env" else (
+            "  ok" if t - bare <= target * bare else "  > target")
+        print(f"{name:40s} {1e3 * t:9.3f} {extra:>9s}{flag}")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--batch", type=int, nargs="*", default=[1, 64, 256],
+                        help="TorchRL batch sizes B (default 1 64 256)")
+    parser.add_argument("--device", default="cpu", help="torch device of the TorchRL env")
+    parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
+    parser.add_argument("--warmup", type=int, default=400, help="steps into dense traffic")
+    parser.add_argument("--rounds", type=int, default=30, help="interleaved timing rounds")
+    parser.add_argument("--steps", type=int, default=2, help="steps per config per round")
+    parser.add_argument("--wall", action="store_true", help="wall clock instead of CPU time")
+    parser.add_argument("--skip-gym", action="store_true", help="TorchRL part only")
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    wall = args.wall or args.device.startswith("cuda")
+    clock = _clock(wall)
+    unit = "wall-clock" if wall else "CPU"
+    print(f"torch {torch.__version__}, {args.threads} thread(s), {unit} time, default scenario "
+          f"(65 flights), warmup {args.warmup} steps, {args.rounds} rounds x {args.steps} steps")
+    if not args.skip_gym:
+        report("Gymnasium, single env (UASSep-v0)",
+               bench_gym(args.warmup, args.rounds, args.steps, clock), None)
+    for batch in args.batch:
+        times, flying, pairs = bench_torch(batch, args.device, args.warmup, args.rounds,
+                                           args.steps, clock)
+        report(f"TorchRL, B = {batch} on {args.device} ({flying:.0f} aircraft flying, {pairs:.0f} "
+               "intruders in view per row)", times, 0.10 if batch > 1 else None)
+
+
+if __name__ == "__main__":
+    main()

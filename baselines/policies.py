@@ -207,13 +207,17 @@ class RandomPolicy(Policy):
 class RuleBasedConfig:
     """Parameters of :class:`RuleBasedPolicy`.
 
+    Defaults were picked on seeds 1000-1009 of the default scenario (disjoint from the
+    benchmark seeds): a 175 m radius beat 150-300 m radii and 30-120 s look-aheads (larger
+    radii trigger more manoeuvres, which create secondary conflicts).
+
     Args:
         protected_radius_m: Predicted miss distance below which a pair is in conflict.
         lookahead_s: Conflicts further ahead than this are ignored.
         speed_tolerance_mps: With no conflict, speeds within this of cruise are held.
     """
 
-    protected_radius_m: float = 2.5 * NMAC_DISTANCE_M
+    protected_radius_m: float = 1.75 * NMAC_DISTANCE_M
     lookahead_s: float = 60.0
     speed_tolerance_mps: float = SPEED_STEP_MPS / 2
 

@@ -134,3 +134,16 @@ def test_bad_arguments(tiny_scenario) -> None:  # type: ignore[no-untyped-def]
         )
     with pytest.raises(TypeError):
         evaluate(42, episodes=1, scenario=tiny_scenario)
+
+
+def test_with_the_filters_transforms(tiny_scenario) -> None:  # type: ignore[no-untyped-def]
+    filters = pytest.importorskip("uas_sep_env.filters")
+    plain = evaluate(HoldSpeed(), episodes=2, seed=0, scenario=tiny_scenario, progress=False)
+    r0 = evaluate(HoldSpeed(), episodes=2, seed=0, scenario=tiny_scenario, progress=False,
+                  transforms=[lambda: filters.GNSSDegradationTransform(0.0)])
+    assert [e.nmac_count for e in r0.episodes] == [e.nmac_count for e in plain.episodes]
+    cbf = evaluate(HoldSpeed(), episodes=2, seed=0, scenario=tiny_scenario, progress=False,
+                   transforms=[lambda: filters.GNSSDegradationTransform(0.5),
+                               lambda: filters.CBFActionFilterTransform(R_max=0.5)])
+    for e in cbf.episodes:
+        assert 0.0 <= e.override_rate <= 1.0 and 0.0 <= e.infeasible_rate <= 1.0

@@ -189,8 +189,10 @@ def evaluate(
         seed: Episode ``i`` flies the traffic of seed ``seed + i``.
         transforms: TorchRL transforms (cloned per round) or zero-arg factories, applied in
             order as ``TransformedEnv(env, Compose(...))`` (e.g. GNSS degradation, then an
-            observation or CBF action filter). A CBF filter's ``("agents", "cbf_overridden")``
-            / ``("agents", "cbf_infeasible")`` reports are aggregated when present.
+            observation or CBF action filter). Transforms with a ``set_seed`` method are
+            reseeded per round from the round's first episode seed. A CBF filter's
+            ``("next", "agents", "cbf_overridden")`` / ``("next", "agents", "cbf_infeasible")``
+            reports are aggregated over active-aircraft decisions when present.
         num_envs: Rows stepped together (default ``min(episodes, 50)``).
         scenario: Evaluation scenario (default: the fixed default scenario).
         sensing_range_m, num_intruders, device: As for the env.
@@ -228,10 +230,17 @@ def evaluate(
             device=device,
         )
         env: EnvBase = base
+        round_seed = seed + r * num_envs
         if transforms:
-            env = TransformedEnv(base, Compose(*[_build_transform(t) for t in transforms]))
-        env.set_seed(seed + r * num_envs)
-        records.extend(_run_round(env, base, act, seed + r * num_envs, bar))
+            built = [_build_transform(t) for t in transforms]
+            # Transforms with their own generator are reseeded from the round's seed so a
+            # rerun draws the same perturbations (TorchRL's set_seed only seeds the base env).
+            for t in built:
+                if callable(getattr(t, "set_seed", None)):
+                    t.set_seed(round_seed)
+            env = TransformedEnv(base, Compose(*built))
+        env.set_seed(round_seed)
+        records.extend(_run_round(env, base, act, round_seed, bar))
     bar.close()
     return EvaluationResult(policy=label, episodes=tuple(records))
 
@@ -260,7 +269,9 @@ def _run_round(
             td = env.step(td)
             running = ~finished
             decisions += torch.where(running, active.sum(-1), 0)
-            for source in (td, td.get("next")):
+            # Decision-time CBF reports describe the action just applied and live in "next"
+            # (TorchRL then carries them to the next root, where they are one step stale).
+            for source in (td.get("next"), td):
                 over = _flag(source, ("agents", "cbf_overridden"), shape)
                 infe = _flag(source, ("agents", "cbf_infeasible"), shape)
                 if over is not None or infe is not None:

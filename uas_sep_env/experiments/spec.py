@@ -1,0 +1,489 @@
+"""Sweep definitions: frozen, validated dataclasses, loaded from TOML/JSON or a preset.
+
+A sweep is the product of degradation intensities ``R`` and filter configurations, each
+flown for the same ``episodes`` seeded episodes (episode ``k`` flies the traffic of seed
+``seed + k`` in *every* configuration, so differences between configurations are paired):
+
+* filter ``"none"``: one configuration per ``R`` (the nominal policy under degradation);
+* filters ``"observation"`` and ``"action"``: one per ``R`` and per ``(R_max, alpha_s)`` of
+  the union of the ``filter_grid`` tables (each table is a product ``R_max x alpha_s``;
+  duplicates count once). The action filter also uses ``gamma``.
+
+File format (every key optional except ``name`` and ``R``; unknown keys are a
+``TypeError``, values out of range a ``ValueError``, both before anything runs)::
+
+    name = "paper"
+    episodes = 100             # per configuration
+    seed = 0                   # episode k flies the traffic of seed + k
+    R = [0.0, 0.05, 1.0]       # or {start = 0.0, stop = 1.0, step = 0.05}
+    filters = ["none", "observation", "action"]
+    gamma = 0.2                # DT-CBF decay rate, in (0, 1)
+    solver = "paper"           # worst-case solver: "paper" | "exact"
+
+    [[filter_grid]]            # R_max in [0, 1] x alpha_s > 0 (s)
+    R_max = [0.1, 0.4, 0.5, 0.7, 1.0]
+    alpha_s = [5.0]
+
+    [policy]                   # "ppo" | "ppo_untrained" | "hold" | "rule" | "random"
+    kind = "ppo"
+    checkpoint = ""            # "" = the shipped checkpoint
+    deterministic = true       # argmax actions (PPO)
+
+    [degradation]              # the GNSS degradation the env applies
+    model = "deterministic"    # "deterministic" (adversarial) | "probabilistic" | "uniform"
+    adversary = "hide_danger"  # "hide_danger" (paper) | "show_danger"
+    kappa_pos_m = 60.0
+    kappa_speed_mps = 2.0
+    alpha_s = 5.0              # the adversary's criticality weight (not the filters')
+
+    [env]
+    scenario = ""              # .toml/.json scenario file; "" = the default scenario
+    sensing_range_m = 750.0
+    num_intruders = 8
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from dataclasses import asdict, dataclass, field, fields
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import tomllib
+
+from uas_sep_env.validation import (
+    check_choice,
+    check_open_unit_interval,
+    check_positive,
+    check_unit_interval,
+)
+
+__all__ = [
+    "FILTERS",
+    "POLICY_KINDS",
+    "PRESETS",
+    "RunConfig",
+    "FilterGrid",
+    "PolicySpec",
+    "DegradationSpec",
+    "EnvSpec",
+    "SweepDefinition",
+    "load_sweep",
+    "preset_path",
+    "sweep_from_dict",
+]
+
+FILTERS: tuple[str, ...] = ("none", "observation", "action")
+"""Runtime safety filters a configuration can use."""
+
+POLICY_KINDS: tuple[str, ...] = ("ppo", "ppo_untrained", "hold", "rule", "random")
+"""Policies a sweep can fly: the PPO attention policy from a checkpoint, a freshly initialised
+(untrained, seeded) one for development, and the baselines of :mod:`uas_sep_env.baselines`."""
+
+PRESETS: tuple[str, ...] = ("paper", "quick")
+"""Sweep files shipped in ``uas_sep_env/experiments/sweeps/``."""
+
+_SOLVERS = ("paper", "exact")
+_MODELS = ("deterministic", "probabilistic", "uniform")
+_ADVERSARIES = ("hide_danger", "show_danger")
+_DIGITS = 10  # parameter values are rounded to this many decimals (grid keys are exact)
+
+
+def _round(value: float) -> float:
+    return round(float(value), _DIGITS)
+
+
+def _int(value: Any, name: str, low: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise TypeError(f"{name} must be an int, got {type(value).__name__} {value!r}")
+    if value < low:
+        raise ValueError(f"{name} must be >= {low}, got {value}")
+    return value
+
+
+def _values(value: Any, name: str, check: Any) -> tuple[float, ...]:
+    """A non-empty, duplicate-free tuple of checked numbers (order kept)."""
+    if isinstance(value, int | float) and not isinstance(value, bool):
+        value = [value]
+    if not isinstance(value, list | tuple) or not value:
+        raise TypeError(f"{name} must be a non-empty list of numbers, got {value!r}")
+    out: list[float] = []
+    for i, v in enumerate(value):
+        x = _round(check(v, f"{name}[{i}]"))
+        if x in out:
+            raise ValueError(f"{name} lists {x} twice")
+        out.append(x)
+    return tuple(out)
+
+
+def _fmt(x: float) -> str:
+    return f"{x:g}"
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """One point of a sweep: a filter and its parameters under degradation ``R``.
+
+    Attributes:
+        filter: ``"none"``, ``"observation"`` or ``"action"``.
+        R: True degradation intensity in [0, 1].
+        R_max: Assumed bound in [0, 1] (``None`` for ``"none"``).
+        alpha_s: Barrier velocity weight in s (``None`` for ``"none"``).
+        gamma: DT-CBF decay rate in (0, 1) (action filter only, else ``None``).
+    """
+
+    filter: str
+    R: float
+    R_max: float | None = None
+    alpha_s: float | None = None
+    gamma: float | None = None
+
+    def __post_init__(self) -> None:
+        check_choice(self.filter, "filter", FILTERS)
+        object.__setattr__(self, "R", _round(check_unit_interval(self.R, "R")))
+        if self.filter == "none":
+            if (self.R_max, self.alpha_s, self.gamma) != (None, None, None):
+                raise ValueError("filter 'none' takes no R_max, alpha_s or gamma")
+            return
+        if self.R_max is None or self.alpha_s is None:
+            raise ValueError(f"filter {self.filter!r} needs R_max and alpha_s")
+        object.__setattr__(self, "R_max", _round(check_unit_interval(self.R_max, "R_max")))
+        object.__setattr__(self, "alpha_s", _round(check_positive(self.alpha_s, "alpha_s")))
+        if self.filter == "action":
+            if self.gamma is None:
+                raise ValueError("filter 'action' needs gamma")
+            object.__setattr__(self, "gamma", _round(check_open_unit_interval(self.gamma, "gamma")))
+        elif self.gamma is not None:
+            raise ValueError("only the action filter takes gamma")
+
+    @property
+    def key(self) -> str:
+        """A stable identifier, e.g. ``"action R=0.35 R_max=0.7 alpha=5 gamma=0.2"``."""
+        parts = [self.filter, f"R={_fmt(self.R)}"]
+        if self.R_max is not None:
+            parts += [f"R_max={_fmt(self.R_max)}", f"alpha={_fmt(self.alpha_s or 0.0)}"]
+        if self.gamma is not None:
+            parts.append(f"gamma={_fmt(self.gamma)}")
+        return " ".join(parts)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain data (the fields)."""
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class FilterGrid:
+    """A product of assumed bounds and barrier weights.
+
+    Attributes:
+        R_max: Assumed degradation bounds in [0, 1].
+        alpha_s: Barrier velocity weights in s (> 0).
+    """
+
+    R_max: tuple[float, ...]
+    alpha_s: tuple[float, ...] = (5.0,)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "R_max", _values(self.R_max, "filter_grid.R_max", check_unit_interval))
+        object.__setattr__(self, "alpha_s", _values(self.alpha_s, "filter_grid.alpha_s", check_positive))
+
+    def pairs(self) -> tuple[tuple[float, float], ...]:
+        """``(R_max, alpha_s)`` pairs, R_max-major."""
+        return tuple((r, a) for r in self.R_max for a in self.alpha_s)
+
+
+@dataclass(frozen=True)
+class PolicySpec:
+    """Which policy the sweep flies.
+
+    Attributes:
+        kind: One of :data:`POLICY_KINDS`.
+        checkpoint: PPO checkpoint path; ``None`` = the shipped one.
+        deterministic: Argmax actions (PPO); sampled otherwise.
+    """
+
+    kind: str = "ppo"
+    checkpoint: str | None = None
+    deterministic: bool = True
+
+    def __post_init__(self) -> None:
+        check_choice(self.kind, "policy.kind", POLICY_KINDS)
+        if self.checkpoint == "":
+            object.__setattr__(self, "checkpoint", None)
+        if self.checkpoint is not None and not isinstance(self.checkpoint, str):
+            raise TypeError(f"policy.checkpoint must be a path string, got {self.checkpoint!r}")
+        if self.checkpoint is not None and self.kind != "ppo":
+            raise ValueError(f"policy.checkpoint is for kind 'ppo', not {self.kind!r}")
+        if not isinstance(self.deterministic, bool):
+            raise TypeError(f"policy.deterministic must be true/false, got {self.deterministic!r}")
+
+
+@dataclass(frozen=True)
+class DegradationSpec:
+    """The GNSS degradation applied to every configuration (see
+    :class:`~uas_sep_env.filters.GNSSDegradationTransform`).
+
+    Attributes:
+        model: ``"deterministic"`` (adversarial, the paper's), ``"probabilistic"``, ``"uniform"``.
+        adversary: ``"hide_danger"`` (paper) or ``"show_danger"``.
+        kappa_pos_m: Position perturbation bound (m, > 0).
+        kappa_speed_mps: Speed perturbation bound (m/s, > 0).
+        alpha_s: Weight (s) with which the adversary ranks intruders by criticality; fixed
+            across configurations so that equal ``R`` means equal degradation.
+    """
+
+    model: str = "deterministic"
+    adversary: str = "hide_danger"
+    kappa_pos_m: float = 60.0
+    kappa_speed_mps: float = 2.0
+    alpha_s: float = 5.0
+
+    def __post_init__(self) -> None:
+        check_choice(self.model, "degradation.model", _MODELS)
+        check_choice(self.adversary, "degradation.adversary", _ADVERSARIES)
+        for name in ("kappa_pos_m", "kappa_speed_mps", "alpha_s"):
+            object.__setattr__(self, name, _round(check_positive(getattr(self, name), f"degradation.{name}")))
+
+
+@dataclass(frozen=True)
+class EnvSpec:
+    """The environment every configuration flies.
+
+    Attributes:
+        scenario: Scenario file (``.toml``/``.json``); ``None`` = the default scenario.
+        sensing_range_m: Remote ID range (m, > 0).
+        num_intruders: Intruder slots per observation (>= 1).
+    """
+
+    scenario: str | None = None
+    sensing_range_m: float = 750.0
+    num_intruders: int = 8
+
+    def __post_init__(self) -> None:
+        if self.scenario == "":
+            object.__setattr__(self, "scenario", None)
+        if self.scenario is not None and not isinstance(self.scenario, str):
+            raise TypeError(f"env.scenario must be a path string, got {self.scenario!r}")
+        object.__setattr__(self, "sensing_range_m",
+                           _round(check_positive(self.sensing_range_m, "env.sensing_range_m")))
+        _int(self.num_intruders, "env.num_intruders", 1)
+
+
+@dataclass(frozen=True)
+class SweepDefinition:
+    """A full sweep: the grid, the episodes, the policy and the environment.
+
+    Attributes:
+        name: Label (also in the results header).
+        R: Degradation intensities in [0, 1] (no duplicates).
+        episodes: Episodes per configuration (>= 1).
+        seed: Episode ``k`` flies the traffic of seed ``seed + k`` in every configuration.
+        filters: Subset of :data:`FILTERS`.
+        filter_grid: ``(R_max, alpha_s)`` products for the two filters (at least one table
+            when a filter other than ``"none"`` is swept).
+        gamma: DT-CBF decay rate in (0, 1).
+        solver: Worst-case solver, ``"paper"`` or ``"exact"``.
+        policy, degradation, env: See :class:`PolicySpec`, :class:`DegradationSpec`,
+            :class:`EnvSpec`.
+    """
+
+    name: str
+    R: tuple[float, ...]
+    episodes: int = 100
+    seed: int = 0
+    filters: tuple[str, ...] = FILTERS
+    filter_grid: tuple[FilterGrid, ...] = ()
+    gamma: float = 0.2
+    solver: str = "paper"
+    policy: PolicySpec = field(default_factory=PolicySpec)
+    degradation: DegradationSpec = field(default_factory=DegradationSpec)
+    env: EnvSpec = field(default_factory=EnvSpec)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.name, str) or not self.name:
+            raise TypeError(f"name must be a non-empty string, got {self.name!r}")
+        object.__setattr__(self, "R", _values(self.R, "R", check_unit_interval))
+        _int(self.episodes, "episodes", 1)
+        _int(self.seed, "seed", 0)
+        if isinstance(self.filters, str) or not isinstance(self.filters, list | tuple) or not self.filters:
+            raise TypeError(f"filters must be a non-empty list, got {self.filters!r}")
+        for f in self.filters:
+            check_choice(f, "filters[]", FILTERS)
+        if len(set(self.filters)) != len(self.filters):
+            raise ValueError(f"filters lists a filter twice: {list(self.filters)}")
+        object.__setattr__(self, "filters", tuple(self.filters))
+        grids = tuple(self.filter_grid)
+        for g in grids:
+            if not isinstance(g, FilterGrid):
+                raise TypeError(f"filter_grid entries must be FilterGrid, got {type(g).__name__}")
+        if any(f != "none" for f in self.filters) and not grids:
+            raise ValueError("filters 'observation'/'action' need at least one [[filter_grid]] table")
+        object.__setattr__(self, "filter_grid", grids)
+        object.__setattr__(self, "gamma", _round(check_open_unit_interval(self.gamma, "gamma")))
+        check_choice(self.solver, "solver", _SOLVERS)
+        for name, kind in (("policy", PolicySpec), ("degradation", DegradationSpec), ("env", EnvSpec)):
+            if not isinstance(getattr(self, name), kind):
+                raise TypeError(f"{name} must be a {kind.__name__}")
+
+    # ------------------------------------------------------------------ the grid
+    def filter_parameters(self) -> tuple[tuple[float, float], ...]:
+        """Union of the ``filter_grid`` products, first-seen order, each pair once."""
+        out: list[tuple[float, float]] = []
+        for g in self.filter_grid:
+            out.extend(p for p in g.pairs() if p not in out)
+        return tuple(out)
+
+    def configurations(self) -> tuple[RunConfig, ...]:
+        """Every configuration, filter-major, then parameters, then ``R``."""
+        out: list[RunConfig] = []
+        for f in self.filters:
+            if f == "none":
+                out.extend(RunConfig("none", r) for r in self.R)
+                continue
+            gamma = self.gamma if f == "action" else None
+            for r_max, alpha in self.filter_parameters():
+                out.extend(RunConfig(f, r, r_max, alpha, gamma) for r in self.R)
+        return tuple(out)
+
+    @property
+    def total_episodes(self) -> int:
+        """Configurations x episodes."""
+        return len(self.configurations()) * self.episodes
+
+    # ------------------------------------------------------------------ plain data
+    def to_dict(self) -> dict[str, Any]:
+        """Plain, JSON-serialisable data (the inverse of :func:`sweep_from_dict`)."""
+        return {
+            "name": self.name,
+            "episodes": self.episodes,
+            "seed": self.seed,
+            "R": list(self.R),
+            "filters": list(self.filters),
+            "gamma": self.gamma,
+            "solver": self.solver,
+            "filter_grid": [{"R_max": list(g.R_max), "alpha_s": list(g.alpha_s)} for g in self.filter_grid],
+            "policy": asdict(self.policy),
+            "degradation": asdict(self.degradation),
+            "env": asdict(self.env),
+        }
+
+    def fingerprint(self, extra: dict[str, Any] | None = None) -> str:
+        """SHA-256 of the canonical JSON of :meth:`to_dict` plus ``extra``.
+
+        File paths (``policy.checkpoint``, ``env.scenario``) are left out: pass digests of
+        their *contents* in ``extra`` (the runner does), so the same sweep run from another
+        folder or machine matches, and a retrained checkpoint does not."""
+        data = self.to_dict()
+        data["policy"].pop("checkpoint")
+        data["env"].pop("scenario")
+        payload = {"sweep": data, "extra": extra or {}}
+        text = json.dumps(payload, sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(text.encode()).hexdigest()
+
+    def with_overrides(self, **changes: Any) -> SweepDefinition:
+        """A copy with top-level fields replaced (validated again)."""
+        data = self.to_dict()
+        for key, value in changes.items():
+            if key not in data:
+                raise TypeError(f"unknown sweep field {key!r}; known: {sorted(data)}")
+            data[key] = value
+        return sweep_from_dict(data)
+
+
+# ---------------------------------------------------------------------- loading
+def _check_keys(data: Any, allowed: set[str], where: str) -> dict[str, Any]:
+    if not isinstance(data, dict):
+        raise TypeError(f"{where} must be a table/object, got {type(data).__name__}")
+    unknown = set(data) - allowed
+    if unknown:
+        raise TypeError(f"{where}: unknown keys {sorted(unknown)}; allowed: {sorted(allowed)}")
+    return data
+
+
+def _range(data: Any, where: str) -> list[float]:
+    """``{start, stop, step}`` (stop included when on the grid) -> values."""
+    _check_keys(data, {"start", "stop", "step"}, where)
+    missing = {"start", "stop", "step"} - set(data)
+    if missing:
+        raise ValueError(f"{where}: a range needs start, stop and step (missing {sorted(missing)})")
+    start = check_unit_interval(data["start"], f"{where}.start")
+    stop = check_unit_interval(data["stop"], f"{where}.stop")
+    step = check_positive(data["step"], f"{where}.step")
+    if stop < start:
+        raise ValueError(f"{where}: stop {stop} < start {start}")
+    count = math.floor((stop - start) / step + 1e-9) + 1
+    return [_round(start + i * step) for i in range(count)]
+
+
+def sweep_from_dict(data: dict[str, Any]) -> SweepDefinition:
+    """Build and validate a :class:`SweepDefinition` from plain data (a parsed file).
+
+    Raises:
+        TypeError: unknown keys, or values of the wrong type.
+        ValueError: values out of range, missing ``name``/``R``, duplicates.
+    """
+    top = {f.name for f in fields(SweepDefinition)}
+    _check_keys(data, top, "sweep")
+    for key in ("name", "R"):
+        if key not in data:
+            raise ValueError(f"sweep: missing required key {key!r}")
+    kwargs = dict(data)
+    if isinstance(kwargs["R"], dict):
+        kwargs["R"] = _range(kwargs["R"], "R")
+    grids = kwargs.get("filter_grid", [])
+    if not isinstance(grids, list):
+        raise TypeError(f"filter_grid must be a list of tables ([[filter_grid]]), got {grids!r}")
+    parsed = []
+    for i, g in enumerate(grids):
+        _check_keys(g, {"R_max", "alpha_s"}, f"filter_grid[{i}]")
+        if "R_max" not in g:
+            raise ValueError(f"filter_grid[{i}]: missing required key 'R_max'")
+        parsed.append(FilterGrid(**g))
+    kwargs["filter_grid"] = tuple(parsed)
+    for key, kind in (("policy", PolicySpec), ("degradation", DegradationSpec), ("env", EnvSpec)):
+        if key in kwargs:
+            allowed = {f.name for f in fields(kind)}
+            kwargs[key] = kind(**_check_keys(kwargs[key], allowed, f"[{key}]"))
+    if "filters" in kwargs and isinstance(kwargs["filters"], list):
+        kwargs["filters"] = tuple(kwargs["filters"])
+    return SweepDefinition(**kwargs)
+
+
+def preset_path(name: str) -> Path:
+    """Path of a shipped sweep file (:data:`PRESETS`)."""
+    check_choice(name, "preset", PRESETS)
+    return Path(str(resources.files("uas_sep_env.experiments").joinpath("sweeps", f"{name}.toml")))
+
+
+def load_sweep(source: str | Path) -> SweepDefinition:
+    """Load a sweep from a preset name (``"paper"``, ``"quick"``) or a ``.toml``/``.json`` file.
+
+    Relative ``policy.checkpoint`` and ``env.scenario`` paths are resolved against the
+    file's folder.
+
+    Raises:
+        FileNotFoundError: no such file.
+        TypeError / ValueError: unparsable file, unknown keys or values out of range, with
+            the file name in the message.
+    """
+    path = preset_path(str(source)) if str(source) in PRESETS else Path(source)
+    if path.suffix not in (".toml", ".json"):
+        raise ValueError(f"sweep file must end in .toml or .json, got {path.name!r}")
+    if not path.is_file():
+        raise FileNotFoundError(f"sweep file not found: {path}")
+    text = path.read_text()
+    try:
+        data = json.loads(text) if path.suffix == ".json" else tomllib.loads(text)
+    except (json.JSONDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise ValueError(f"sweep file {path} is not valid {path.suffix[1:].upper()}: {exc}") from exc
+    for section, key in (("policy", "checkpoint"), ("env", "scenario")):
+        value = data.get(section, {}).get(key) if isinstance(data.get(section), dict) else None
+        if isinstance(value, str) and value and not Path(value).is_absolute():
+            data[section][key] = str((path.parent / value).resolve())
+    try:
+        return sweep_from_dict(data)
+    except (TypeError, ValueError) as exc:
+        raise type(exc)(f"{path}: {exc}") from exc

@@ -1,0 +1,390 @@
+"""Batched execution of a sweep: work units, chunks, and the per-chunk episode loop.
+
+A *work unit* is one (configuration, episode) pair. Units are grouped into *chunks* of one
+filter type; a chunk runs as one :class:`~uas_sep_env.envs.torchrl_env.UASSepTorchEnv`
+with one batch row per unit, under the TorchRL transforms of :mod:`uas_sep_env.filters`
+with **per-row** parameter tensors ``(B,)`` (``R`` for the degradation, ``R_max`` and
+``alpha_s`` for the filter), so a chunk mixes any configurations of its filter. Row ``b``
+is seeded with ``seed + episode_b``, so episode ``k`` flies the same traffic in every
+configuration (paired seeds) whatever chunk it lands in.
+
+Rows whose episode has ended are not refilled: they keep stepping until the chunk's last
+episode ends. That is cheap (a finished row has no flying aircraft: the compact core step
+and the policy, which runs on flying aircraft only, skip it) and keeps each chunk one
+fixed-shape batch. Chunks are ordered episode-major across all configurations, so a sweep
+stopped early has about the same number of episodes in every configuration.
+
+One record (a plain dict) per finished episode is handed to an ``emit`` callback at the
+step it finishes: the configuration fields, ``episode``, the fields of
+:class:`~uas_sep_env.evaluation.EpisodeRecord`, and ``throughput_per_h``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+from torchrl.envs import Compose, TransformedEnv
+from torchrl.envs.utils import step_mdp
+
+from uas_sep_env.baselines import HoldSpeed, Policy, RandomPolicy, RuleBasedPolicy
+from uas_sep_env.constants import CRUISE_SPEED_MPS
+from uas_sep_env.envs.torchrl_env import UASSepTorchEnv
+from uas_sep_env.evaluation.evaluate import EpisodeRecord
+from uas_sep_env.layout import ObservationLayout
+from uas_sep_env.scenario import Scenario, default_scenario, load_scenario
+
+from .spec import FILTERS, RunConfig, SweepDefinition
+
+__all__ = [
+    "WorkUnit",
+    "Chunk",
+    "ChunkResult",
+    "plan_chunks",
+    "run_chunk",
+    "build_policy",
+    "policy_digest",
+    "scenario_of",
+    "scenario_digest",
+    "record_key",
+    "RECORD_CONFIG_FIELDS",
+]
+
+logger = logging.getLogger(__name__)
+
+RECORD_CONFIG_FIELDS: tuple[str, ...] = ("config", "filter", "R", "R_max", "alpha_s", "gamma", "episode")
+"""Leading fields of every record: the configuration key and fields, and the episode index."""
+
+Emit = Callable[[list[dict[str, Any]]], None]
+Progress = Callable[[float], None]
+
+
+@dataclass(frozen=True)
+class WorkUnit:
+    """One episode of one configuration.
+
+    Attributes:
+        config: Index into :meth:`SweepDefinition.configurations`.
+        episode: Episode index ``k`` (traffic seed ``definition.seed + k``).
+    """
+
+    config: int
+    episode: int
+
+
+@dataclass(frozen=True)
+class Chunk:
+    """Units of one filter type run side by side as one batched env.
+
+    Attributes:
+        index: Position in the plan (chunks are run and reported in this order).
+        filter: The filter every unit's configuration uses.
+        units: One batch row per unit.
+    """
+
+    index: int
+    filter: str
+    units: tuple[WorkUnit, ...]
+
+
+@dataclass(frozen=True)
+class ChunkResult:
+    """What running a chunk cost.
+
+    Attributes:
+        index: The chunk's index.
+        episodes: Episodes finished (the chunk's rows).
+        steps: Environment steps taken (the longest episode's length).
+        agent_steps: Flying-aircraft decisions (the sum of the records' ``decisions``).
+        wall_s: Wall time of the episode loop (s), policy inference and filters included.
+        setup_s: Time to build the env and transforms (s).
+    """
+
+    index: int
+    episodes: int
+    steps: int
+    agent_steps: int
+    wall_s: float
+    setup_s: float
+
+
+def record_key(record: dict[str, Any]) -> tuple[str, int]:
+    """The identity of a record: ``(configuration key, episode)``."""
+    return str(record["config"]), int(record["episode"])
+
+
+def plan_chunks(definition: SweepDefinition, done: set[tuple[str, int]] | None = None,
+                rows_per_chunk: int = 512) -> list[Chunk]:
+    """Split the units not in ``done`` into chunks of at most ``rows_per_chunk`` rows.
+
+    Per filter, pending units are taken episode-major (episode 0 of every configuration,
+    then episode 1, ...) and cut into equal-sized chunks; chunks of the three filters are
+    then interleaved by their first episode. The plan depends only on the definition, the
+    done set and ``rows_per_chunk``.
+
+    Args:
+        definition: The sweep.
+        done: ``(config key, episode)`` pairs already recorded (skipped).
+        rows_per_chunk: Batch rows per chunk (>= 1).
+    """
+    if isinstance(rows_per_chunk, bool) or not isinstance(rows_per_chunk, int) or rows_per_chunk < 1:
+        raise ValueError(f"rows_per_chunk must be an int >= 1, got {rows_per_chunk!r}")
+    done = done or set()
+    configs = definition.configurations()
+    pending: dict[str, list[WorkUnit]] = {f: [] for f in FILTERS}
+    for episode in range(definition.episodes):
+        for i, config in enumerate(configs):
+            if (config.key, episode) not in done:
+                pending[config.filter].append(WorkUnit(i, episode))
+    drafts: list[tuple[int, int, str, tuple[WorkUnit, ...]]] = []
+    for order, f in enumerate(FILTERS):
+        units = pending[f]
+        if not units:
+            continue
+        n = math.ceil(len(units) / rows_per_chunk)
+        size = math.ceil(len(units) / n)
+        for start in range(0, len(units), size):
+            part = tuple(units[start:start + size])
+            drafts.append((part[0].episode, order, f, part))
+    drafts.sort(key=lambda d: (d[0], d[1]))
+    return [Chunk(i, f, part) for i, (_, _, f, part) in enumerate(drafts)]
+
+
+# ---------------------------------------------------------------------- policy and scenario
+def scenario_of(definition: SweepDefinition) -> Scenario:
+    """The sweep's scenario (the default one when ``env.scenario`` is unset)."""
+    path = definition.env.scenario
+    return default_scenario() if path is None else load_scenario(path)
+
+
+def scenario_digest(scenario: Scenario) -> str:
+    """SHA-256 of the scenario's canonical JSON."""
+    return hashlib.sha256(json.dumps(scenario.to_dict(), sort_keys=True).encode()).hexdigest()
+
+
+def _layout(definition: SweepDefinition, scenario: Scenario) -> ObservationLayout:
+    return ObservationLayout(num_intruders=definition.env.num_intruders,
+                             sensing_range_m=definition.env.sensing_range_m,
+                             max_distance_to_goal_m=float(scenario.max_route_length_m))
+
+
+def _untrained_ppo(layout: ObservationLayout, seed: int) -> Policy:
+    from uas_sep_env.baselines.ppo import PPOPolicy, make_networks
+
+    # A private RNG state: the global generator is neither read nor left changed.
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        actor, critic = make_networks(layout)
+    return PPOPolicy(actor, critic, deterministic=True, seed=seed)
+
+
+def build_policy(definition: SweepDefinition, layout: ObservationLayout,
+                 compile_policy: bool = False) -> Policy:
+    """The policy of ``definition.policy`` for an env with ``layout``.
+
+    ``"ppo"`` loads ``policy.checkpoint`` (default: the shipped checkpoint),
+    ``"ppo_untrained"`` is a freshly initialised attention policy seeded with the sweep's
+    seed (for development before a checkpoint exists). With ``compile_policy`` the PPO
+    network is wrapped in ``torch.compile(dynamic=True)`` with weight freezing (same weights
+    and math up to float rounding, ~1e-7 in the logits; about 2-3x faster on CPU after a
+    ~30 s warm-up; falls back to eager if compilation fails).
+    """
+    spec = definition.policy
+    policy: Policy
+    if spec.kind == "ppo":
+        from uas_sep_env.baselines.ppo import PPOPolicy, shipped_checkpoint_path
+
+        path = spec.checkpoint or shipped_checkpoint_path()
+        policy = PPOPolicy.load(path, layout=layout, deterministic=spec.deterministic,
+                                seed=definition.seed)
+    elif spec.kind == "ppo_untrained":
+        policy = _untrained_ppo(layout, definition.seed)
+    elif spec.kind == "hold":
+        policy = HoldSpeed()
+    elif spec.kind == "rule":
+        policy = RuleBasedPolicy(layout)
+    else:
+        policy = RandomPolicy(seed=definition.seed)
+    if compile_policy and isinstance(getattr(policy, "network", None), torch.nn.Module):
+        try:
+            # Freezing folds the (constant) weights and prepacks them for oneDNN (inference only).
+            policy.network = torch.compile(policy.network, dynamic=True,  # type: ignore[attr-defined]
+                                           options={"freezing": True})
+        except Exception as exc:  # noqa: BLE001 - any backend failure: run eager instead
+            logger.warning("torch.compile unavailable (%s); running the policy eagerly", exc)
+    return policy
+
+
+def policy_digest(definition: SweepDefinition, layout: ObservationLayout) -> str:
+    """What identifies the policy's behaviour: the checkpoint file's SHA-256 for ``"ppo"``,
+    the initial weights' for ``"ppo_untrained"``, the kind otherwise."""
+    spec = definition.policy
+    h = hashlib.sha256(f"{spec.kind}:{spec.deterministic}".encode())
+    if spec.kind == "ppo":
+        from uas_sep_env.baselines.ppo import shipped_checkpoint_path
+
+        h.update(Path(spec.checkpoint or shipped_checkpoint_path()).read_bytes())
+    elif spec.kind == "ppo_untrained":
+        state = _untrained_ppo(layout, definition.seed).network.state_dict()  # type: ignore[attr-defined]
+        for key in sorted(state):
+            h.update(key.encode())
+            h.update(state[key].numpy().tobytes())
+    elif spec.kind == "random":
+        h.update(str(definition.seed).encode())
+    return h.hexdigest()
+
+
+# ---------------------------------------------------------------------- one chunk
+def _transforms(definition: SweepDefinition, configs: Sequence[RunConfig], filter_name: str) -> list[Any]:
+    from uas_sep_env.filters.transforms import (
+        CBFActionFilterTransform,
+        GNSSDegradationTransform,
+        ObservationFilterTransform,
+    )
+
+    d = definition.degradation
+    r = torch.tensor([c.R for c in configs], dtype=torch.float32)
+    out: list[Any] = [GNSSDegradationTransform(r, kappa_pos_m=d.kappa_pos_m, kappa_speed_mps=d.kappa_speed_mps,
+                                               model=d.model, adversary=d.adversary, alpha_s=d.alpha_s)]
+    if filter_name == "none":
+        return out
+    r_max = torch.tensor([c.R_max for c in configs], dtype=torch.float32)
+    alpha = torch.tensor([c.alpha_s for c in configs], dtype=torch.float32)
+    if filter_name == "observation":
+        out.append(ObservationFilterTransform(r_max, alpha, definition.solver,
+                                              kappa_pos_m=d.kappa_pos_m, kappa_speed_mps=d.kappa_speed_mps))
+    else:
+        out.append(CBFActionFilterTransform(r_max, alpha, definition.gamma, definition.solver,
+                                            kappa_pos_m=d.kappa_pos_m, kappa_speed_mps=d.kappa_speed_mps))
+    return out
+
+
+def expected_steps(scenario: Scenario) -> int:
+    """A rough episode length (s) for progress estimates: the spawn window plus the
+    longest route at cruise speed, plus 10 %."""
+    return int(1.1 * (scenario.spawn_window_s + scenario.max_route_length_m / CRUISE_SPEED_MPS))
+
+
+def _records(stats: dict[str, torch.Tensor], rows: list[int], units: Sequence[WorkUnit],
+             configs: Sequence[RunConfig], seed: int, decisions: torch.Tensor,
+             overrides: torch.Tensor | None, infeasible: torch.Tensor | None,
+             truncated: torch.Tensor) -> list[dict[str, Any]]:
+    """Records of the rows that just finished, from :meth:`BatchedAirspace.episode_stats`."""
+    out = []
+    for i in rows:
+        unit, config = units[i], configs[i]
+        dec = int(decisions[i])
+        completed, total = int(stats["flights_completed"][i]), int(stats["flights_total"][i])
+        time_s = float(stats["time_s"][i])
+        episode = EpisodeRecord(
+            seed=seed + unit.episode,
+            nmac_count=int(stats["nmac_count"][i]),
+            mean_min_separation_m=float(stats["mean_min_separation_m"][i]),
+            flights_completed=completed,
+            flights_total=total,
+            completed_fraction=completed / total,
+            mean_flight_time_s=float(stats["mean_flight_time_s"][i]),
+            mean_delay_s=float(stats["mean_delay_s"][i]),
+            mean_delay_fraction=float(stats["mean_delay_fraction"][i]),
+            speed_changes=int(stats["speed_changes"][i]),
+            decisions=dec,
+            override_rate=float(overrides[i]) / max(dec, 1) if overrides is not None else math.nan,
+            infeasible_rate=float(infeasible[i]) / max(dec, 1) if infeasible is not None else math.nan,
+            truncated=bool(truncated[i]),
+            time_s=time_s,
+        )
+        record: dict[str, Any] = {"config": config.key, **config.to_dict(), "episode": unit.episode}
+        record.update(asdict(episode))
+        record["throughput_per_h"] = 3600.0 * completed / time_s if time_s > 0 else math.nan
+        out.append(record)
+    return out
+
+
+def run_chunk(chunk: Chunk, definition: SweepDefinition, policy: Policy, emit: Emit,
+              progress: Progress | None = None, should_stop: Callable[[], bool] | None = None,
+              scenario: Scenario | None = None) -> ChunkResult:
+    """Run every unit of ``chunk`` to the end of its episode; ``emit`` the records of the
+    rows that finish at each step (in row order).
+
+    Args:
+        chunk: The units (one batch row each).
+        definition: The sweep they belong to.
+        policy: Any :class:`~uas_sep_env.baselines.Policy` (called on the TensorDict).
+        emit: Receives a list of records each step where rows finished.
+        progress: Receives the chunk's estimated completed fraction now and then.
+        should_stop: Polled every 64 steps; ``True`` aborts the chunk (``RuntimeError``).
+        scenario: The sweep's scenario (loaded from the definition when omitted).
+
+    Returns:
+        :class:`ChunkResult` (timings and agent-steps).
+    """
+    start = time.perf_counter()
+    configs_all = definition.configurations()
+    configs = [configs_all[u.config] for u in chunk.units]
+    if any(c.filter != chunk.filter for c in configs):
+        raise ValueError(f"chunk {chunk.index} mixes filters; every unit must use {chunk.filter!r}")
+    scenario = scenario if scenario is not None else scenario_of(definition)
+    b = len(chunk.units)
+    base = UASSepTorchEnv(num_envs=b, scenario=scenario, sensing_range_m=definition.env.sensing_range_m,
+                          num_intruders=definition.env.num_intruders, validate_actions=False)
+    n = base.n_flights
+    transforms = _transforms(definition, configs, chunk.filter)
+    first_seed = definition.seed + chunk.units[0].episode
+    for t in transforms:
+        if callable(getattr(t, "set_seed", None)):
+            t.set_seed(first_seed)  # random degradation models: reproducible per chunk
+    env = TransformedEnv(base, Compose(*transforms))
+    base.airspace.seed([definition.seed + u.episode for u in chunk.units])
+    if hasattr(policy, "reset"):
+        policy.reset(first_seed)
+    setup_s = time.perf_counter() - start
+    has_cbf = chunk.filter == "action"
+    finished = torch.zeros(b, dtype=torch.bool)
+    truncated = torch.zeros(b, dtype=torch.bool)
+    decisions = torch.zeros(b, dtype=torch.long)
+    overrides = torch.zeros(b, dtype=torch.long) if has_cbf else None
+    infeasible = torch.zeros(b, dtype=torch.long) if has_cbf else None
+    expect = max(expected_steps(scenario), 1)
+    steps = 0
+    loop_start = time.perf_counter()
+    with torch.inference_mode():
+        td = env.reset()
+        while not bool(finished.all()):
+            active = td.get(("agents", "active")).reshape(b, n)
+            td = policy(td)
+            td = env.step(td)
+            steps += 1
+            running = ~finished
+            decisions += torch.where(running, active.sum(-1), 0)
+            if has_cbf:
+                nxt = td.get("next")
+                over = nxt.get(("agents", "cbf_overridden")).reshape(b, n) & active
+                infe = nxt.get(("agents", "cbf_infeasible")).reshape(b, n) & active
+                overrides += torch.where(running, over.sum(-1), 0)  # type: ignore[operator]
+                infeasible += torch.where(running, infe.sum(-1), 0)  # type: ignore[operator]
+            done = td.get(("next", "done")).reshape(b)
+            newly = done & running
+            if bool(newly.any()):
+                truncated |= newly & td.get(("next", "truncated")).reshape(b)
+                finished |= newly
+                rows = torch.nonzero(newly).flatten().tolist()
+                emit(_records(base.airspace.episode_stats(), rows, chunk.units, configs, definition.seed,
+                              decisions, overrides, infeasible, truncated))
+            td = step_mdp(td, keep_other=True)
+            if steps % 64 == 0:
+                if progress is not None:
+                    progress(min(steps / expect, 0.99))
+                if should_stop is not None and should_stop():
+                    raise RuntimeError(f"chunk {chunk.index} stopped at step {steps}")
+    if progress is not None:
+        progress(1.0)
+    wall = time.perf_counter() - loop_start
+    return ChunkResult(chunk.index, b, steps, int(decisions.sum()), wall, setup_s)

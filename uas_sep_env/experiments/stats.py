@@ -1,0 +1,143 @@
+"""Summary and paired statistics over per-episode records.
+
+Every configuration flies the same traffic for the same episode index (paired seeds), so
+a difference between two configurations is estimated from per-episode differences
+``d_k = x_k(A) - x_k(B)`` over the episodes both have: its mean, standard error and a
+Student-t confidence interval. That interval is much narrower than the one from two
+independent means, because the traffic's variance cancels.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from statistics import NormalDist
+from typing import Any
+
+import numpy as np
+
+__all__ = ["Estimate", "PairedDifference", "estimate", "paired_difference", "student_t_quantile",
+           "by_episode", "mean_over"]
+
+
+def student_t_quantile(p: float, df: int) -> float:
+    """Quantile ``t_p`` of Student's t with ``df`` degrees of freedom (no SciPy needed).
+
+    Exact for ``df`` 1 and 2; a fourth-order Cornish-Fisher expansion otherwise (error below
+    1e-3 for ``df >= 3`` at the usual levels).
+    """
+    if not 0.0 < p < 1.0:
+        raise ValueError(f"p must be in (0, 1), got {p}")
+    if isinstance(df, bool) or not isinstance(df, int) or df < 1:
+        raise ValueError(f"df must be an int >= 1, got {df!r}")
+    if df == 1:
+        return math.tan(math.pi * (p - 0.5))
+    if df == 2:
+        return (2 * p - 1) / math.sqrt(2 * p * (1 - p))
+    z = NormalDist().inv_cdf(p)
+    g1 = (z**3 + z) / 4
+    g2 = (5 * z**5 + 16 * z**3 + 3 * z) / 96
+    g3 = (3 * z**7 + 19 * z**5 + 17 * z**3 - 15 * z) / 384
+    g4 = (79 * z**9 + 776 * z**7 + 1482 * z**5 - 1920 * z**3 - 945 * z) / 92160
+    return z + g1 / df + g2 / df**2 + g3 / df**3 + g4 / df**4
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """Mean of a metric over episodes.
+
+    Attributes:
+        mean: Sample mean (NaN without data).
+        se: Standard error ``s / sqrt(n)`` (NaN for n < 2).
+        n: Episodes with a finite value.
+    """
+
+    mean: float
+    se: float
+    n: int
+
+
+@dataclass(frozen=True)
+class PairedDifference:
+    """``A - B`` over the episodes both configurations have.
+
+    Attributes:
+        mean: Mean per-episode difference.
+        se: Its standard error.
+        low, high: Two-sided confidence interval (``level``) from Student's t.
+        n: Paired episodes.
+        level: Confidence level, e.g. 0.95.
+        mean_a, mean_b: The two means over the same paired episodes.
+    """
+
+    mean: float
+    se: float
+    low: float
+    high: float
+    n: int
+    level: float
+    mean_a: float
+    mean_b: float
+
+    @property
+    def relative(self) -> float:
+        """``(A - B) / B`` (NaN when ``B`` is 0)."""
+        return self.mean / self.mean_b if self.mean_b else math.nan
+
+
+def estimate(values: Iterable[Any]) -> Estimate:
+    """Mean, standard error and count of the finite values (``None``/NaN skipped)."""
+    x = np.array([math.nan if v is None else float(v) for v in values], dtype=np.float64)
+    x = x[np.isfinite(x)]
+    if x.size == 0:
+        return Estimate(math.nan, math.nan, 0)
+    se = float(x.std(ddof=1) / math.sqrt(x.size)) if x.size > 1 else math.nan
+    return Estimate(float(x.mean()), se, int(x.size))
+
+
+def by_episode(records: Iterable[Mapping[str, Any]], metric: str) -> dict[int, float]:
+    """``episode -> metric`` of one configuration's records (non-finite values dropped)."""
+    out = {}
+    for r in records:
+        v = r.get(metric)
+        if v is not None and math.isfinite(float(v)):
+            out[int(r["episode"])] = float(v)
+    return out
+
+
+def paired_difference(a: Mapping[int, float], b: Mapping[int, float], level: float = 0.95) -> PairedDifference:
+    """Paired difference ``A - B`` of two ``episode -> value`` maps over their common episodes.
+
+    Args:
+        a, b: Per-episode values (e.g. from :func:`by_episode`, or averages over several
+            configurations per episode).
+        level: Confidence level in (0, 1).
+    """
+    if not 0.0 < level < 1.0:
+        raise ValueError(f"level must be in (0, 1), got {level}")
+    common = sorted(set(a) & set(b))
+    n = len(common)
+    if n == 0:
+        nan = math.nan
+        return PairedDifference(nan, nan, nan, nan, 0, level, nan, nan)
+    xa = np.array([a[k] for k in common])
+    xb = np.array([b[k] for k in common])
+    d = xa - xb
+    mean = float(d.mean())
+    if n > 1:
+        se = float(d.std(ddof=1) / math.sqrt(n))
+        half = student_t_quantile(0.5 + level / 2, n - 1) * se
+    else:
+        se = half = math.nan
+    return PairedDifference(mean, se, mean - half, mean + half, n, level, float(xa.mean()), float(xb.mean()))
+
+
+def mean_over(maps: Sequence[Mapping[int, float]]) -> dict[int, float]:
+    """Per-episode mean over several configurations (episodes present in all of them)."""
+    if not maps:
+        return {}
+    common = set(maps[0])
+    for m in maps[1:]:
+        common &= set(m)
+    return {k: float(np.mean([m[k] for m in maps])) for k in sorted(common)}

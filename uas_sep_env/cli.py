@@ -87,6 +87,10 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--threads", type=int, default=1)
     ev.set_defaults(func=_evaluate)
     # Other issues register subcommands here (sweep, report).
+    from uas_sep_env.experiments.cli import add_report_parser, add_sweep_parser
+
+    add_sweep_parser(sub)
+    add_report_parser(sub)
     return parser
 
 

@@ -1,0 +1,108 @@
+"""``uas-sep sweep`` and ``uas-sep report``: argument parsers and command functions."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from pathlib import Path
+
+__all__ = ["add_sweep_parser", "add_report_parser", "run_sweep_command", "run_report_command"]
+
+
+def add_sweep_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:  # type: ignore[type-arg]
+    """Register ``sweep`` on the ``uas-sep`` subcommand parser."""
+    p = sub.add_parser(
+        "sweep", help="run (or resume) an experiment sweep; one JSONL record per finished episode",
+        description="Run a sweep definition (a preset name or a .toml/.json file). Re-running the "
+                    "same command resumes: recorded episodes are skipped; a results file of another "
+                    "sweep is refused.")
+    p.add_argument("sweep", help="preset ('paper', 'quick') or sweep file (.toml/.json)")
+    p.add_argument("--results", type=Path, help="results JSONL (default: results/<name>.jsonl)")
+    p.add_argument("--episodes", type=int, help="override the episodes per configuration")
+    p.add_argument("--policy", choices=("ppo", "ppo_untrained", "hold", "rule", "random"),
+                   help="override the policy kind")
+    p.add_argument("--checkpoint", help="override the PPO checkpoint (default: the shipped one)")
+    p.add_argument("--backend", choices=("local", "ray"), default="local")
+    p.add_argument("--workers", type=int, default=2, help="worker processes / Ray CPUs (default 2)")
+    p.add_argument("--address", help="Ray cluster address (default: start a local instance)")
+    p.add_argument("--rows-per-chunk", dest="rows_per_chunk", type=int, default=512,
+                   help="batch rows per chunk (default 512)")
+    p.add_argument("--threads", type=int, default=1, help="torch threads per worker (default 1)")
+    p.add_argument("--no-compile", dest="compile", action="store_false",
+                   help="run the PPO network eagerly (no torch.compile)")
+    p.add_argument("--max-chunks", dest="max_chunks", type=int, help="stop after this many chunks")
+    p.add_argument("--dry-run", dest="dry_run", action="store_true",
+                   help="validate the sweep, print its size and the plan, run nothing")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=run_sweep_command)
+    return p
+
+
+def add_report_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:  # type: ignore[type-arg]
+    """Register ``report`` on the ``uas-sep`` subcommand parser."""
+    p = sub.add_parser("report", help="figures (PNG) and Table I (Markdown) from a results file")
+    p.add_argument("results", type=Path, help="results JSONL written by 'uas-sep sweep'")
+    p.add_argument("--out-dir", dest="out_dir", type=Path, default=Path("docs/figures"),
+                   help="where to write fig_*.png, table1.md and summary.md (default docs/figures)")
+    p.set_defaults(func=run_report_command)
+    return p
+
+
+def run_sweep_command(args: argparse.Namespace) -> int:
+    """``uas-sep sweep``: validate, then run or resume; prints a one-line summary."""
+    from uas_sep_env.baselines.ppo import CheckpointError
+
+    from .runner import plan_chunks
+    from .spec import load_sweep
+    from .sweep import run_sweep, sweep_fingerprint
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
+    try:
+        definition = load_sweep(args.sweep)
+        changes: dict[str, object] = {}
+        if args.episodes is not None:
+            changes["episodes"] = args.episodes
+        if args.policy is not None or args.checkpoint is not None:
+            policy = definition.to_dict()["policy"]
+            if args.policy is not None:
+                policy["kind"] = args.policy
+            if args.checkpoint is not None:
+                policy["checkpoint"] = str(Path(args.checkpoint).resolve())
+            changes["policy"] = policy
+        if changes:
+            definition = definition.with_overrides(**changes)
+        sweep_fingerprint(definition)  # the policy checkpoint and scenario must be readable
+    except (TypeError, ValueError, FileNotFoundError, CheckpointError) as exc:
+        hint = (" (no trained checkpoint yet? try --policy ppo_untrained or --checkpoint PATH)"
+                if isinstance(exc, FileNotFoundError) and "checkpoint" in str(exc).lower() + repr(exc) else "")
+        sys.stderr.write(f"uas-sep sweep: invalid sweep: {exc}{hint}\n")
+        return 2
+    results = args.results or Path("results") / f"{definition.name}.jsonl"
+    configs = definition.configurations()
+    sys.stdout.write(f"sweep {definition.name!r}: {len(configs)} configurations x {definition.episodes} "
+                     f"episodes = {definition.total_episodes} episodes; policy {definition.policy.kind}; "
+                     f"results {results}\n")
+    if args.dry_run:
+        chunks = plan_chunks(definition, set(), args.rows_per_chunk)
+        sys.stdout.write(f"{len(chunks)} chunks of <= {args.rows_per_chunk} rows\n")
+        return 0
+    summary = run_sweep(definition, results, backend=args.backend, workers=args.workers,
+                        rows_per_chunk=args.rows_per_chunk, address=args.address, compile_policy=args.compile,
+                        threads_per_worker=args.threads, progress=not args.quiet, max_chunks=args.max_chunks)
+    sys.stdout.write(summary.describe() + "\n")
+    return 0
+
+
+def run_report_command(args: argparse.Namespace) -> int:
+    """``uas-sep report``: write the figures and tables; prints Table I."""
+    from .report import write_report
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
+    written = write_report(args.results, args.out_dir)
+    for path in written:
+        sys.stdout.write(f"wrote {path}\n")
+    table = args.out_dir / "table1.md"
+    if table.is_file():
+        sys.stdout.write("\n" + table.read_text())
+    return 0

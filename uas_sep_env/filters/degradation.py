@@ -47,8 +47,8 @@ import torch
 from uas_sep_env.layout import ObservationLayout
 
 from .barrier import barrier_xy
-from .pairs import read_pairs, segment_first_min, write_pairs
-from .params import Parameter, flat_parameter, for_rows
+from .pairs import PairList, read_pairs, segment_first_min, write_pairs
+from .params import Parameter
 
 __all__ = [
     "MODELS", "ADVERSARIES", "adversarial_observation", "contaminated_observation",
@@ -86,9 +86,16 @@ def adversarial_observation(layout: ObservationLayout, observation: torch.Tensor
         ``(..., N, layout.size)`` degraded rows ``o``.
     """
     pairs = read_pairs(layout, observation, active)
+    return _adversarial(layout, observation, pairs, pairs.pair_parameter(R, "R"), kappa_pos_m,
+                        kappa_speed_mps, adversary, alpha_s)
+
+
+def _adversarial(layout: ObservationLayout, observation: torch.Tensor, pairs: PairList,
+                 rate: Parameter, kappa_pos_m: float, kappa_speed_mps: float, adversary: str,
+                 alpha_s: Parameter) -> torch.Tensor:
+    """:func:`adversarial_observation` with a per-pair (or scalar) intensity ``rate``."""
     hide = _adversary(adversary) == "hide_danger"
     direction = 1.0 if hide else -1.0
-    rate = pairs.pair_parameter(R, "R")
     dp, dv = rate * kappa_pos_m, rate * kappa_speed_mps
     sign = _sign_nonzero if hide else torch.sign
     sx, sy = sign(pairs.r_east), sign(pairs.r_north)
@@ -114,16 +121,16 @@ def contaminated_observation(layout: ObservationLayout, observation: torch.Tenso
     """R-contamination: each row is, with probability ``R``, the fully adversarial row
     (:func:`adversarial_observation` at ``R = 1``), else the true row.
 
-    One uniform draw per row, shape ``(..., N)``, from ``generator`` (on the observation's
-    device). Arguments as for :func:`adversarial_observation`.
+    One uniform draw per row, ``R`` rows in flat order, from ``generator`` (on the
+    observation's device). Arguments as for :func:`adversarial_observation`.
     """
-    full = adversarial_observation(layout, observation, 1.0, kappa_pos_m, kappa_speed_mps,
-                                   adversary, alpha_s, active)
-    u = torch.rand(observation.shape[:-1], generator=generator, device=observation.device,
+    pairs = read_pairs(layout, observation, active)
+    u = torch.rand(pairs.num_rows, generator=generator, device=observation.device,
                    dtype=observation.dtype)
-    rate = flat_parameter(R, observation.shape[:-2], observation, "R")
-    hit = (u.reshape(-1) < for_rows(rate, observation.shape[-2])).reshape(u.shape)
-    return torch.where(hit.unsqueeze(-1), full, observation)
+    # A hit row is degraded at intensity 1, the others at 0 (unchanged).
+    hit = (u < pairs.row_parameter(R, "R")).to(observation.dtype)
+    return _adversarial(layout, observation, pairs, pairs.gather_row(hit), kappa_pos_m,
+                        kappa_speed_mps, adversary, alpha_s)
 
 
 def uniform_observation(layout: ObservationLayout, observation: torch.Tensor, R: Parameter,

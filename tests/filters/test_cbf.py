@@ -219,3 +219,22 @@ def test_bad_actions_and_observations() -> None:
         cbf.filter(torch.zeros(1, L.size + 5), torch.tensor([1]))
     with pytest.raises(ValueError, match="active"):
         cbf.filter(o, torch.tensor([1]), active=np.ones(2, dtype=bool))
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 2**31), r_max=st.floats(0.0, 1.0), gamma=st.floats(0.01, 0.99),
+       solver=st.sampled_from(["paper", "exact"]))
+def test_expanded_slack_equals_direct_prediction(seed: int, r_max: float, gamma: float,
+                                                  solver: str) -> None:
+    # cbf_slack expands h at the predicted state as c0 + c1 Delta + c2 Delta^2; compare with
+    # barrier() evaluated directly at r' = r* + dt v', v' (predicted_barrier).
+    from uas_sep_env.filters import cbf_slack, predicted_barrier
+
+    o = random_rows(seed)
+    state = worst_case_state(L, o, r_max, solver=solver)
+    direct = predicted_barrier(state, 5.0) - (1 - gamma) * state.barrier.unsqueeze(-2)
+    direct = torch.nan_to_num(direct, nan=math.inf).amin(-1)
+    expanded = cbf_slack(state, 5.0, gamma)
+    finite = torch.isfinite(direct)
+    assert torch.equal(finite, torch.isfinite(expanded))
+    assert torch.allclose(expanded[finite], direct[finite], rtol=1e-9, atol=1e-6)

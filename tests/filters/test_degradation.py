@@ -209,3 +209,14 @@ def test_bad_observations() -> None:
         degrader.degrade(torch.zeros(3, L.size, dtype=torch.int64).numpy().astype(bool))
     with pytest.raises(ValueError, match="R"):
         degrade_observation(L, torch.zeros(2, 3, L.size), torch.tensor([0.1, 0.2, 0.3]))
+
+
+@pytest.mark.parametrize("model", ["deterministic", "probabilistic", "uniform"])
+def test_input_is_not_modified(model: str) -> None:
+    from uas_sep_env.filters import worst_case_observation
+
+    truth = random_rows(21)
+    copy = truth.clone()
+    degrade_observation(L, truth, 0.8, model=model, generator=torch.Generator())
+    worst_case_observation(L, truth, 0.8, solver="exact")
+    assert torch.equal(truth, copy)

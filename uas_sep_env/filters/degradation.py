@@ -47,7 +47,7 @@ import torch
 from uas_sep_env.layout import ObservationLayout
 
 from .barrier import barrier_xy
-from .pairs import PairList, read_pairs, segment_first_min, write_pairs
+from .pairs import PairList, read_pairs, segment_first_min, spare_copy, write_pairs
 from .params import Parameter
 
 __all__ = [
@@ -85,15 +85,17 @@ def adversarial_observation(layout: ObservationLayout, observation: torch.Tensor
     Returns:
         ``(..., N, layout.size)`` degraded rows ``o``.
     """
-    pairs = read_pairs(layout, observation, active)
-    return _adversarial(layout, observation, pairs, pairs.pair_parameter(R, "R"), kappa_pos_m,
+    out = spare_copy(observation)
+    pairs = read_pairs(layout, out, active)
+    return _adversarial(layout, out, pairs, pairs.pair_parameter(R, "R"), kappa_pos_m,
                         kappa_speed_mps, adversary, alpha_s)
 
 
 def _adversarial(layout: ObservationLayout, observation: torch.Tensor, pairs: PairList,
                  rate: Parameter, kappa_pos_m: float, kappa_speed_mps: float, adversary: str,
                  alpha_s: Parameter) -> torch.Tensor:
-    """:func:`adversarial_observation` with a per-pair (or scalar) intensity ``rate``."""
+    """:func:`adversarial_observation` with a per-pair (or scalar) intensity ``rate``, written
+    in place into ``observation``, a :func:`spare_copy` the pairs were read from."""
     hide = _adversary(adversary) == "hide_danger"
     direction = 1.0 if hide else -1.0
     dp, dv = rate * kappa_pos_m, rate * kappa_speed_mps
@@ -110,7 +112,8 @@ def _adversarial(layout: ObservationLayout, observation: torch.Tensor, pairs: Pa
     own = pairs.own_speed + direction * dv * torch.sign(rx * ci + ry * si)
     # The own displacement is direction * R kappa_p * (sx, sy); project it on the heading.
     goal = pairs.gather_row(pairs.row_goal) - dp * torch.sign(direction * (sx * ci + sy * si))
-    return write_pairs(layout, observation, pairs, rx, ry, speed, own, goal, own_from=critical)
+    return write_pairs(layout, observation, pairs, rx, ry, speed, own, goal, own_from=critical,
+                       out=observation)
 
 
 def contaminated_observation(layout: ObservationLayout, observation: torch.Tensor, R: Parameter,
@@ -124,12 +127,13 @@ def contaminated_observation(layout: ObservationLayout, observation: torch.Tenso
     One uniform draw per row, ``R`` rows in flat order, from ``generator`` (on the
     observation's device). Arguments as for :func:`adversarial_observation`.
     """
-    pairs = read_pairs(layout, observation, active)
+    out = spare_copy(observation)
+    pairs = read_pairs(layout, out, active)
     u = torch.rand(pairs.num_rows, generator=generator, device=observation.device,
                    dtype=observation.dtype)
     # A hit row is degraded at intensity 1, the others at 0 (unchanged).
     hit = (u < pairs.row_parameter(R, "R")).to(observation.dtype)
-    return _adversarial(layout, observation, pairs, pairs.gather_row(hit), kappa_pos_m,
+    return _adversarial(layout, out, pairs, pairs.gather_row(hit), kappa_pos_m,
                         kappa_speed_mps, adversary, alpha_s)
 
 
@@ -145,7 +149,8 @@ def uniform_observation(layout: ObservationLayout, observation: torch.Tensor, R:
     speed, goal; ``Q`` valid pairs: intruder east, north, speed). Other arguments as for
     :func:`adversarial_observation`.
     """
-    pairs = read_pairs(layout, observation, active)
+    out = spare_copy(observation)
+    pairs = read_pairs(layout, out, active)
     rows, q = pairs.num_rows, pairs.row.shape[0]
     u = torch.rand(4 * rows + 3 * q, generator=generator, device=observation.device,
                    dtype=observation.dtype) * 2.0 - 1.0
@@ -160,7 +165,7 @@ def uniform_observation(layout: ObservationLayout, observation: torch.Tensor, R:
     speed = pairs.speed + slot[:, 2] * (pair_rate * kappa_speed_mps)
     row_speed = pairs.row_speed + own[:, 2] * (row_rate * kappa_speed_mps)
     row_goal = pairs.row_goal + own[:, 3] * (row_rate * kappa_pos_m)
-    return write_pairs(layout, observation, pairs, rx, ry, speed, row_speed, row_goal)
+    return write_pairs(layout, out, pairs, rx, ry, speed, row_speed, row_goal, out=out)
 
 
 def degrade_observation(layout: ObservationLayout, observation: torch.Tensor, R: Parameter,

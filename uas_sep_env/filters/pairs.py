@@ -27,7 +27,8 @@ from uas_sep_env.layout import ObservationLayout
 
 from .params import Parameter, flat_parameter, for_pairs, for_rows
 
-__all__ = ["PairList", "read_pairs", "write_pairs", "infer_active", "layout_for", "as_rows",
+__all__ = ["PairList", "read_pairs", "write_pairs", "spare_copy", "infer_active", "layout_for",
+           "as_rows",
            "segment_min", "segment_first_min"]
 
 
@@ -224,10 +225,20 @@ def read_pairs(layout: ObservationLayout, observation: torch.Tensor,
     )
 
 
+def spare_copy(observation: torch.Tensor) -> torch.Tensor:
+    """A contiguous copy of ``observation`` whose storage has one spare element at the end,
+    for :func:`write_pairs` (reading the pairs from the fresh copy keeps it cache-hot)."""
+    numel = observation.numel()
+    storage = observation.new_empty(numel + 1)
+    out = storage[:numel].view(observation.shape)
+    return out.copy_(observation)
+
+
 def write_pairs(layout: ObservationLayout, observation: torch.Tensor, pairs: PairList,
                 r_east: torch.Tensor, r_north: torch.Tensor, speed: torch.Tensor,
                 own_speed: torch.Tensor | None = None, goal: torch.Tensor | None = None,
-                own_from: torch.Tensor | None = None) -> torch.Tensor:
+                own_from: torch.Tensor | None = None, out: torch.Tensor | None = None
+                ) -> torch.Tensor:
     """New rows: ``observation`` with the pairs' relative positions and intruder speeds
     replaced (``(Q,)`` each) and optionally the own speed and distance to goal.
 
@@ -235,12 +246,16 @@ def write_pairs(layout: ObservationLayout, observation: torch.Tensor, pairs: Pai
     ``goal`` are per-pair ``(Q,)`` values and each marked pair writes its row's; without it
     they are per-row ``(R,)`` values written to every active row. Everything else is
     copied, so invalid slots and inactive rows stay exactly as they were (zeros).
+
+    ``out``: a :func:`spare_copy` of ``observation`` to write into in place (else one is
+    made). ``pairs`` may have been read from it.
     """
     f, numel = observation.shape[-1], observation.numel()
-    # One spare element at the end takes the writes of unmarked pairs (sync-free masking).
-    storage = observation.new_empty(numel + 1)
-    out = storage[:numel].view(observation.shape)
-    out.copy_(observation)
+    active = pairs.active if own_from is None else None  # before any own column changes
+    if out is None:
+        out = spare_copy(observation)
+    # The spare element at the end takes the writes of unmarked pairs (sync-free masking).
+    storage = out.as_strided((numel + 1,), (1,), out.storage_offset())
     start = pairs.row * f + (layout.own_size + pairs.slot * layout.intruder_size)
     storage[start + layout.intruder_index("rel_east")] = -r_east
     storage[start + layout.intruder_index("rel_north")] = -r_north
@@ -257,7 +272,7 @@ def write_pairs(layout: ObservationLayout, observation: torch.Tensor, pairs: Pai
             # Unmarked pairs point at the spare element (index numel); it is never read.
             storage[torch.minimum(own_start + c, spare)] = values
         else:
-            table[:, c] = torch.where(pairs.active, values, table[:, c])
+            table[:, c] = torch.where(active, values, table[:, c])
     return out
 
 

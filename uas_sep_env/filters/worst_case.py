@@ -42,7 +42,7 @@ import torch
 from uas_sep_env.layout import ObservationLayout
 
 from .barrier import barrier_xy
-from .pairs import PairList, read_pairs, segment_first_min, segment_min, write_pairs
+from .pairs import PairList, read_pairs, segment_first_min, segment_min, spare_copy, write_pairs
 from .params import Parameter
 
 __all__ = ["SOLVERS", "PairWorstCase", "WorstCaseState", "pairwise_worst_case",
@@ -253,11 +253,12 @@ def worst_case_observation(layout: ObservationLayout, observation: torch.Tensor,
     """The corrected observation ``o*``: ``o`` with positions and speeds replaced by the
     worst-case state's (seed paper, "GNSS State Observation Filtering"). Arguments as for
     :func:`pairwise_worst_case`; returns ``(..., N, layout.size)``."""
-    state = worst_case_state(layout, observation, R_max, kappa_pos_m, kappa_speed_mps,
-                             alpha_s, solver, active)
+    out = spare_copy(observation)  # read from the fresh copy: it is cache-hot
+    state = worst_case_state(layout, out, R_max, kappa_pos_m, kappa_speed_mps, alpha_s, solver,
+                             active)
     own = state.pairs.gather_row(state.row_speed)
-    return write_pairs(layout, observation, state.pairs, state.r_east, state.r_north,
-                       state.intruder_speed, own_speed=own, own_from=state.critical_pair)
+    return write_pairs(layout, out, state.pairs, state.r_east, state.r_north,
+                       state.intruder_speed, own_speed=own, own_from=state.critical_pair, out=out)
 
 
 def filter_margins(R_max: float, kappa_pos_m: float, kappa_speed_mps: float) -> tuple[float, float]:

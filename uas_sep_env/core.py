@@ -272,16 +272,16 @@ class BatchedAirspace:
         def pick(x: torch.Tensor) -> torch.Tensor:
             return x if rows is None else x[rows]
 
-        b, m = picture.order.shape
-        index, distance, valid = nearest_intruders(pairs, b, m, self.sensing.num_intruders)
+        b = picture.order.shape[0]
+        index, distance, valid = nearest_intruders(pairs, b, self.n_flights, self.sensing.num_intruders)
         speed, heading = pick(self.speed_mps), pick(self.heading_rad)
         length = pick(self.route_length_m)
         to_goal = length - torch.minimum(pick(self.along_m), length)
-        own = picture.gather(torch.stack([speed, heading, to_goal, pick(self.previous_action)], dim=-1))
-        compact = build_observation(self.layout, picture, own, own[..., :2], index, valid)
-        n = self.n_flights
-        nearest = picture.to_slots(distance[..., 0], n, fill=float("inf"))
-        return picture.to_slots(compact, n), nearest
+        own = torch.stack([speed, heading, to_goal, pick(self.previous_action)], dim=-1)
+        position = pick(self.position_m)
+        kinematics = torch.cat([position, own[..., :2]], dim=-1)
+        observation = build_observation(self.layout, kinematics, own, pick(self.active), index, valid)
+        return observation, distance[..., 0]
 
     # ------------------------------------------------------------------ step
     def step(self, action_code: torch.Tensor) -> StepResult:

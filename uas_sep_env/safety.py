@@ -90,10 +90,8 @@ class SafetyTracker:
             The NMACs that began.
         """
         n = self.n
-        local_row, ci, cj = pairs.row, pairs.own, pairs.intruder
-        si = picture.order[local_row, ci]
-        sj = picture.order[local_row, cj]
-        r = local_row if rows is None else rows[local_row]
+        si, sj = pairs.own_slot, pairs.intruder_slot
+        r = pairs.row if rows is None else rows[pairs.row]
         sq = pairs.separation_sq_m2
         codes = (r * n + si) * n + sj
         self.min_separation_sq_m2.view(-1).scatter_reduce_(0, codes, sq, reduce="amin")

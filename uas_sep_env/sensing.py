@@ -1,9 +1,11 @@
 """Pairwise traffic geometry and Remote ID sensing of the K nearest intruders.
 
-Work is done on a *compacted* view of each row: the ``M`` = (most aircraft flying in any
-row) active aircraft are gathered first, so pairwise work scales with aircraft in the air,
-not with the episode's flight slots. Inactive compact entries are parked at far-away,
-mutually distant sentinel positions, so every distance test excludes them without a mask.
+Pairwise distances are computed on a *compacted* view of each row: the ``M`` = (most
+aircraft flying in any row) active aircraft are gathered first, so pairwise work scales with
+aircraft in the air, not with the episode's flight slots. Inactive compact entries are
+parked at far-away, mutually distant sentinel positions, so every distance test excludes
+them without a mask. The in-range pairs are then extracted as a sparse list, ranked per
+owner, and written into per-slot nearest-intruder tables from which observations are built.
 """
 
 from __future__ import annotations
@@ -30,35 +32,16 @@ class TrafficPicture:
     Attributes:
         order: ``(B, M)`` slot index of each compact entry (active slots first).
         active: ``(B, M)`` bool, the compact entry is a flying aircraft.
-        rel_east_m, rel_north_m: ``(B, M, M)``; ``[b, i, j]`` is entry j's position minus
-            entry i's.
         separation_sq_m2: ``(B, M, M)`` squared distances; ``inf`` on the diagonal and at
             least ``FAR_M**2`` for any pair with an inactive entry.
     """
 
-    __slots__ = ("order", "active", "rel_east_m", "rel_north_m", "separation_sq_m2")
+    __slots__ = ("order", "active", "separation_sq_m2")
 
-    def __init__(self, order: torch.Tensor, active: torch.Tensor, rel_east_m: torch.Tensor,
-                 rel_north_m: torch.Tensor, separation_sq_m2: torch.Tensor) -> None:
+    def __init__(self, order: torch.Tensor, active: torch.Tensor, separation_sq_m2: torch.Tensor) -> None:
         self.order = order
         self.active = active
-        self.rel_east_m = rel_east_m
-        self.rel_north_m = rel_north_m
         self.separation_sq_m2 = separation_sq_m2
-
-    def to_slots(self, compact: torch.Tensor, n_slots: int, fill: float = 0.0) -> torch.Tensor:
-        """Scatter ``(B, M, ...)`` per-entry values back to ``(B, n_slots, ...)`` (``fill``
-        for slots not in the picture)."""
-        b, m = self.order.shape
-        out = compact.new_full((b, n_slots, *compact.shape[2:]), fill)
-        index = self.order.view(b, m, *([1] * (compact.dim() - 2))).expand_as(compact)
-        return out.scatter_(1, index, compact)
-
-    def gather(self, per_slot: torch.Tensor) -> torch.Tensor:
-        """Gather ``(B, N, ...)`` per-slot values to ``(B, M, ...)`` compact entries."""
-        b, m = self.order.shape
-        index = self.order.view(b, m, *([1] * (per_slot.dim() - 2)))
-        return torch.gather(per_slot, 1, index.expand(b, m, *per_slot.shape[2:]))
 
 
 @functools.lru_cache(maxsize=64)
@@ -89,26 +72,27 @@ def traffic_picture(position_m: torch.Tensor, active: torch.Tensor) -> TrafficPi
     rel_east = east.unsqueeze(1) - east.unsqueeze(2)
     rel_north = north.unsqueeze(1) - north.unsqueeze(2)
     separation_sq = torch.addcmul(rel_east * rel_east, rel_north, rel_north).add_(diagonal)
-    return TrafficPicture(order, c_active, rel_east, rel_north, separation_sq)
+    return TrafficPicture(order, c_active, separation_sq)
 
 
 class InRangePairs:
     """The sparse list of ordered compact pairs ``(i, j)`` closer than the sensing range.
 
     Attributes:
-        row, own, intruder: ``(Q,)`` long batch row and compact indices, sorted by
+        row: ``(Q,)`` long batch row of the picture.
+        own_slot, intruder_slot: ``(Q,)`` long flight-slot indices of the pair, sorted by
             ``(row, own)`` and, within one owner, by separation (nearest first).
         separation_sq_m2: ``(Q,)`` squared separations.
         rank: ``(Q,)`` long position of the intruder in its owner's nearest-first list.
     """
 
-    __slots__ = ("row", "own", "intruder", "separation_sq_m2", "rank")
+    __slots__ = ("row", "own_slot", "intruder_slot", "separation_sq_m2", "rank")
 
-    def __init__(self, row: torch.Tensor, own: torch.Tensor, intruder: torch.Tensor,
+    def __init__(self, row: torch.Tensor, own_slot: torch.Tensor, intruder_slot: torch.Tensor,
                  separation_sq_m2: torch.Tensor, rank: torch.Tensor) -> None:
         self.row = row
-        self.own = own
-        self.intruder = intruder
+        self.own_slot = own_slot
+        self.intruder_slot = intruder_slot
         self.separation_sq_m2 = separation_sq_m2
         self.rank = rank
 
@@ -130,57 +114,52 @@ def in_range_pairs(picture: TrafficPicture, range_m: float) -> InRangePairs:
     counts = torch.bincount(owner, minlength=b * m)
     first = torch.cumsum(counts, 0) - counts
     rank = torch.arange(owner.numel(), device=owner.device) - first[owner]
-    return InRangePairs(row, own, intruder, sq, rank)
+    return InRangePairs(row, picture.order[row, own], picture.order[row, intruder], sq, rank)
 
 
-def nearest_intruders(pairs: InRangePairs, batch: int, m: int,
+def nearest_intruders(pairs: InRangePairs, batch: int, n_slots: int,
                       k: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """The ``k`` nearest in-range intruders of each compact entry, nearest first.
+    """The ``k`` nearest in-range intruders of each flight slot, nearest first.
 
     Returns:
-        ``(index (B, M, k) long, distance_m (B, M, k), valid (B, M, k) bool)``: compact
-        intruder indices (0 in empty slots), distances (``inf`` in empty slots) and whether
-        the slot holds an intruder strictly within the sensing range.
+        ``(index (B, N, k) long, distance_m (B, N, k), valid (B, N, k) bool)``: intruder
+        slot indices (0 in empty slots), distances (``inf`` in empty slots) and whether the
+        slot holds an intruder strictly within the sensing range.
     """
     # Pairs ranked k or worse land in a spare (k+1)-th slot that is sliced off, which is
     # cheaper than boolean-mask selection.
     rank = pairs.rank.clamp(max=k)
     device = pairs.row.device
     dtype = pairs.separation_sq_m2.dtype
-    index = torch.zeros(batch, m, k + 1, dtype=torch.long, device=device)
-    distance = torch.full((batch, m, k + 1), float("inf"), dtype=dtype, device=device)
-    valid = torch.zeros(batch, m, k + 1, dtype=torch.bool, device=device)
-    where = (pairs.row, pairs.own, rank)
-    index.index_put_(where, pairs.intruder)
+    index = torch.zeros(batch, n_slots, k + 1, dtype=torch.long, device=device)
+    distance = torch.full((batch, n_slots, k + 1), float("inf"), dtype=dtype, device=device)
+    valid = torch.zeros(batch, n_slots, k + 1, dtype=torch.bool, device=device)
+    where = (pairs.row, pairs.own_slot, rank)
+    index.index_put_(where, pairs.intruder_slot)
     distance.index_put_(where, pairs.separation_sq_m2.sqrt())
     valid.index_put_(where, torch.ones_like(rank, dtype=torch.bool))
-    index, distance, valid = index[..., :k], distance[..., :k], valid[..., :k]
-    return index, distance, valid
+    return index[..., :k], distance[..., :k], valid[..., :k]
 
 
-def build_observation(layout: ObservationLayout, picture: TrafficPicture, own: torch.Tensor,
-                      kinematics: torch.Tensor, intruder_index: torch.Tensor,
+def build_observation(layout: ObservationLayout, kinematics: torch.Tensor, own: torch.Tensor,
+                      active: torch.Tensor, intruder_index: torch.Tensor,
                       intruder_valid: torch.Tensor) -> torch.Tensor:
-    """Compact observation rows in the layout of :class:`ObservationLayout`.
+    """Observation rows in the layout of :class:`ObservationLayout`.
 
     Args:
-        picture: The compact geometry.
-        own: ``(B, M, 4)`` own block (speed, heading, distance to goal, previous action) of
-            each entry; zeroed here for inactive entries.
-        kinematics: ``(B, M, 2)`` speed and heading of each entry (intruder features).
-        intruder_index, intruder_valid: ``(B, M, K)`` from :func:`nearest_intruders`.
+        kinematics: ``(B, N, 4)`` east (m), north (m), speed (m/s), heading (rad) per slot.
+        own: ``(B, N, 4)`` own block (speed, heading, distance to goal, previous action).
+        active: ``(B, N)`` bool; rows of aircraft not flying are zeros.
+        intruder_index, intruder_valid: ``(B, N, K)`` from :func:`nearest_intruders`.
 
     Returns:
-        ``(B, M, layout.size)``; rows of inactive entries and invalid slots are zeros.
+        ``(B, N, layout.size)``; rows of inactive aircraft and invalid slots are zeros.
     """
-    b, m, k = intruder_index.shape
-    rel_east = torch.gather(picture.rel_east_m, 2, intruder_index)
-    rel_north = torch.gather(picture.rel_north_m, 2, intruder_index)
-    flat = intruder_index.reshape(b, m * k, 1).expand(b, m * k, 2)
-    intruder_kin = torch.gather(kinematics, 1, flat).reshape(b, m, k, 2)
-    valid = intruder_valid.to(own.dtype)
-    intruders = torch.cat(
-        [rel_east.unsqueeze(-1), rel_north.unsqueeze(-1), intruder_kin, valid.unsqueeze(-1)], dim=-1
-    ) * valid.unsqueeze(-1)
-    own = own * picture.active.unsqueeze(-1).to(own.dtype)
-    return torch.cat([own, intruders.reshape(b, m, k * layout.intruder_size)], dim=-1)
+    b, n, k = intruder_index.shape
+    flat = intruder_index.reshape(b, n * k, 1).expand(b, n * k, 4)
+    intruder = torch.gather(kinematics, 1, flat).reshape(b, n, k, 4)
+    rel = intruder[..., :2] - kinematics[..., :2].unsqueeze(2)
+    valid = intruder_valid.to(own.dtype).unsqueeze(-1)
+    intruders = torch.cat([rel, intruder[..., 2:], valid], dim=-1) * valid
+    own = own * active.unsqueeze(-1).to(own.dtype)
+    return torch.cat([own, intruders.reshape(b, n, k * layout.intruder_size)], dim=-1)

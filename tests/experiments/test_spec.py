@@ -1,0 +1,123 @@
+"""Sweep definitions: presets, grid expansion, validation before anything runs."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from uas_sep_env.experiments import (
+    FilterGrid,
+    RunConfig,
+    SweepDefinition,
+    load_sweep,
+    preset_path,
+    sweep_from_dict,
+)
+
+PAPER_R = tuple(round(0.05 * i, 10) for i in range(21))
+
+
+def test_paper_preset_is_the_papers_grid() -> None:
+    sweep = load_sweep("paper")
+    assert sweep.R == PAPER_R
+    assert sweep.episodes == 100 and sweep.gamma == 0.2 and sweep.solver == "paper"
+    assert sweep.filters == ("none", "observation", "action")
+    assert sweep.degradation.model == "deterministic" and sweep.degradation.adversary == "hide_danger"
+    assert sweep.policy.kind == "ppo" and sweep.policy.checkpoint is None and sweep.policy.deterministic
+    params = sweep.filter_parameters()
+    assert set(params) == {(r, 5.0) for r in (0.1, 0.4, 0.5, 0.7, 1.0)} | {(0.7, a) for a in (1.0, 10.0, 20.0)}
+    configs = sweep.configurations()
+    assert len(configs) == 21 + 2 * 21 * 8 == 357
+    assert sweep.total_episodes == 35_700
+    assert len({c.key for c in configs}) == 357
+    by_filter = {f: sum(c.filter == f for c in configs) for f in sweep.filters}
+    assert by_filter == {"none": 21, "observation": 168, "action": 168}
+    assert all(c.gamma == 0.2 for c in configs if c.filter == "action")
+    assert all(c.gamma is None for c in configs if c.filter != "action")
+
+
+def test_quick_preset_and_range_syntax() -> None:
+    sweep = load_sweep("quick")
+    assert sweep.R == (0.0, 0.25, 0.5, 0.75, 1.0)
+    assert sweep.episodes < 10
+    assert preset_path("quick").is_file()
+
+
+def test_json_file_and_relative_paths(tmp_path: Path) -> None:
+    data = {"name": "j", "R": [0.0, 0.5], "filters": ["none"], "env": {"scenario": "s.toml"},
+            "policy": {"kind": "hold"}}
+    (tmp_path / "s.json").write_text(json.dumps(data))
+    sweep = load_sweep(tmp_path / "s.json")
+    assert sweep.env.scenario == str((tmp_path / "s.toml").resolve())
+    assert [c.key for c in sweep.configurations()] == ["none R=0", "none R=0.5"]
+    assert sweep_from_dict(sweep.to_dict()) == sweep
+
+
+@pytest.mark.parametrize(
+    ("text", "error", "match"),
+    [
+        ('name = "x"\nR = [0.1]\nbogus = 1', TypeError, r"unknown keys \['bogus'\]"),
+        ('name = "x"\nR = [0.1]\n[policy]\nchekpoint = "a"', TypeError, r"\[policy\].*unknown keys"),
+        ('name = "x"\nR = [0.1]\n[[filter_grid]]\nR_max = [0.1]\nalpha = [1.0]', TypeError, "filter_grid"),
+        ('name = "x"\nR = [0.1]\n[env]\nsensing = 3', TypeError, r"\[env\]"),
+        ('name = "x"\nR = [0.1, 1.5]', ValueError, r"R\[1\] must be in \[0, 1\], got 1.5"),
+        ('name = "x"\nR = [0.1, 0.1]', ValueError, "twice"),
+        ('name = "x"\nR = [0.1]\nepisodes = 0', ValueError, "episodes must be >= 1"),
+        ('name = "x"\nR = [0.1]\ngamma = 1.0', ValueError, "gamma"),
+        ('name = "x"\nR = [0.1]\n[[filter_grid]]\nR_max = [-0.1]', ValueError, "R_max"),
+        ('name = "x"\nR = [0.1]\n[[filter_grid]]\nR_max = [0.5]\nalpha_s = [0.0]', ValueError, "alpha_s"),
+        ('name = "x"\nR = [0.1]\nfilters = ["none", "cbf"]', ValueError, "unknown filters"),
+        ('name = "x"\nR = [0.1]\nfilters = ["observation"]', ValueError, "filter_grid"),
+        ('name = "x"\nR = [0.1]\n[policy]\nkind = "dqn"', ValueError, "policy.kind"),
+        ('name = "x"\nR = [0.1]\nsolver = "fast"', ValueError, "solver"),
+        ('name = "x"\nR = [0.1]\n[degradation]\nmodel = "gauss"', ValueError, "degradation.model"),
+        ('name = "x"\nR = {start = 0.0, stop = 1.0}', ValueError, "start, stop and step"),
+        ('name = "x"', ValueError, "missing required key 'R'"),
+        ('name = "x"\nR = [0.1', ValueError, "not valid TOML"),
+    ],
+)
+def test_bad_files_fail_clearly(tmp_path: Path, text: str, error: type[Exception], match: str) -> None:
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    with pytest.raises(error, match=match) as info:
+        load_sweep(path)
+    assert str(path) in str(info.value)
+
+
+def test_missing_file_and_bad_suffix(tmp_path: Path) -> None:
+    with pytest.raises(FileNotFoundError):
+        load_sweep(tmp_path / "nope.toml")
+    with pytest.raises(ValueError, match=r"\.toml or \.json"):
+        load_sweep(tmp_path / "sweep.yaml")
+
+
+def test_run_config_validation_and_keys() -> None:
+    assert RunConfig("action", 0.35, 0.7, 5, 0.2).key == "action R=0.35 R_max=0.7 alpha=5 gamma=0.2"
+    assert RunConfig("none", 0.1 + 0.2).R == 0.3  # grid values are rounded, keys exact
+    with pytest.raises(ValueError, match="takes no"):
+        RunConfig("none", 0.1, R_max=0.5)
+    with pytest.raises(ValueError, match="needs gamma"):
+        RunConfig("action", 0.1, 0.5, 5.0)
+    with pytest.raises(ValueError, match="only the action filter"):
+        RunConfig("observation", 0.1, 0.5, 5.0, 0.2)
+
+
+def test_grid_union_counts_duplicates_once() -> None:
+    sweep = SweepDefinition(name="u", R=(0.0,), filters=("observation",),
+                            filter_grid=(FilterGrid((0.4, 0.7), (5.0,)), FilterGrid((0.7,), (1.0, 5.0))))
+    assert sweep.filter_parameters() == ((0.4, 5.0), (0.7, 5.0), (0.7, 1.0))
+
+
+def test_fingerprint_tracks_the_definition_not_paths() -> None:
+    sweep = load_sweep("quick")
+    assert sweep.fingerprint() == load_sweep("quick").fingerprint()
+    assert sweep.with_overrides(episodes=5).fingerprint() != sweep.fingerprint()
+    assert sweep.with_overrides(gamma=0.3).fingerprint() != sweep.fingerprint()
+    moved = sweep.with_overrides(env={"scenario": "/elsewhere/s.toml", "sensing_range_m": 750.0,
+                                      "num_intruders": 8})
+    assert moved.fingerprint() == sweep.fingerprint()  # contents are fingerprinted via extra
+    assert sweep.fingerprint({"policy_digest": "a"}) != sweep.fingerprint({"policy_digest": "b"})
+    with pytest.raises(TypeError, match="unknown sweep field"):
+        sweep.with_overrides(episode=3)

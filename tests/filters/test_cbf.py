@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 import torch
-from filter_cases import CROSSING, HEAD_ON, IN_TRAIL, LAYOUT2, dense_pairs, random_rows, rows
+from filter_cases import CROSSING, HEAD_ON, IN_TRAIL, LAYOUT2, MERGING, dense_pairs, random_rows, rows
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -76,6 +76,26 @@ def test_crossing_near_vetoes_acceleration_far_keeps_everything() -> None:
         assert (d.action.item(), d.overridden.item()) == (nominal, False)
         assert d.slack[0, HOLD].item() == pytest.approx(74_800.0)
         assert (d.slack[0] > 0).all()
+
+
+def test_merging_holds_too_long_and_decelerates() -> None:
+    # r = (-150, -150), v_rel = (20 - 10 sqrt2, 10 sqrt2) = (5.858, 14.142): h_k = 20000,
+    # (1 - gamma) h_k = 16000. With v_i' = 20 + dv: v' = (v_i' - 14.142, 14.142), r' = r + v'.
+    # hold: r' = (-144.142, -135.858), |r'|^2 = 39234.3, r'.v' = -2765.7 -> h = 15405.8,
+    #       slack -594.2 (unsafe); decel (v_i' = 17.43): r' = (-146.712, -135.858),
+    #       |r'|^2 = 39981.8, r'.v' = -2403.7 -> h = 17963.3, slack +1963.3 (safe).
+    s2 = 10.0 * math.sqrt(2.0)
+
+    def h_next(v_own: float) -> float:
+        vx, vy = v_own - s2, s2
+        rx, ry = -150.0 + vx, -150.0 + vy
+        return rx * rx + ry * ry - 1e4 + 5.0 * (rx * vx + ry * vy)
+
+    expected = [h_next(17.43) - 16_000.0, h_next(20.0) - 16_000.0, h_next(22.57) - 16_000.0]
+    assert expected[:2] == pytest.approx([1963.3, -594.2], abs=0.1)
+    d = decide(MERGING, HOLD)
+    assert d.slack[0].tolist() == pytest.approx(expected, abs=1e-6)
+    assert (d.action.item(), d.overridden.item(), d.infeasible.item()) == (DECEL, True, False)
 
 
 def test_uncertainty_makes_the_filter_stricter() -> None:

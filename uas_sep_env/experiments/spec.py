@@ -319,11 +319,11 @@ class SweepDefinition:
         for g in grids:
             if not isinstance(g, FilterGrid):
                 raise TypeError(f"filter_grid entries must be FilterGrid, got {type(g).__name__}")
+        object.__setattr__(self, "gamma", _round(check_open_unit_interval(self.gamma, "gamma")))
+        check_choice(self.solver, "solver", _SOLVERS)
         if any(f != "none" for f in self.filters) and not grids:
             raise ValueError("filters 'observation'/'action' need at least one [[filter_grid]] table")
         object.__setattr__(self, "filter_grid", grids)
-        object.__setattr__(self, "gamma", _round(check_open_unit_interval(self.gamma, "gamma")))
-        check_choice(self.solver, "solver", _SOLVERS)
         for name, kind in (("policy", PolicySpec), ("degradation", DegradationSpec), ("env", EnvSpec)):
             if not isinstance(getattr(self, name), kind):
                 raise TypeError(f"{name} must be a {kind.__name__}")

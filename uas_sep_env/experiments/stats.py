@@ -12,7 +12,6 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
-from statistics import NormalDist
 from typing import Any
 
 import numpy as np
@@ -21,26 +20,46 @@ __all__ = ["Estimate", "PairedDifference", "estimate", "paired_difference", "stu
            "by_episode", "mean_over"]
 
 
-def student_t_quantile(p: float, df: int) -> float:
-    """Quantile ``t_p`` of Student's t with ``df`` degrees of freedom (no SciPy needed).
+def _t_two_sided(t: float, df: int) -> float:
+    """``P(|T| <= t)`` for Student's t with integer ``df`` (Abramowitz & Stegun 26.7.3-4)."""
+    theta = math.atan(t / math.sqrt(df))
+    c2, s = math.cos(theta) ** 2, math.sin(theta)
+    if df % 2:
+        term, total = 1.0, 1.0 if df > 1 else 0.0
+        for k in range(1, (df - 1) // 2):
+            term *= c2 * (2 * k) / (2 * k + 1)
+            total += term
+        return 2 / math.pi * (theta + (s * math.cos(theta) * total if df > 1 else 0.0))
+    term = total = 1.0
+    for k in range(1, df // 2):
+        term *= c2 * (2 * k - 1) / (2 * k)
+        total += term
+    return s * total
 
-    Exact for ``df`` 1 and 2; a fourth-order Cornish-Fisher expansion otherwise (error below
-    1e-3 for ``df >= 3`` at the usual levels).
-    """
+
+def student_t_quantile(p: float, df: int) -> float:
+    """Quantile ``t_p`` of Student's t with ``df`` degrees of freedom (no SciPy needed):
+    bisection on the exact CDF for integer ``df`` (to 1e-10)."""
     if not 0.0 < p < 1.0:
         raise ValueError(f"p must be in (0, 1), got {p}")
     if isinstance(df, bool) or not isinstance(df, int) or df < 1:
         raise ValueError(f"df must be an int >= 1, got {df!r}")
-    if df == 1:
-        return math.tan(math.pi * (p - 0.5))
-    if df == 2:
-        return (2 * p - 1) / math.sqrt(2 * p * (1 - p))
-    z = NormalDist().inv_cdf(p)
-    g1 = (z**3 + z) / 4
-    g2 = (5 * z**5 + 16 * z**3 + 3 * z) / 96
-    g3 = (3 * z**7 + 19 * z**5 + 17 * z**3 - 15 * z) / 384
-    g4 = (79 * z**9 + 776 * z**7 + 1482 * z**5 - 1920 * z**3 - 945 * z) / 92160
-    return z + g1 / df + g2 / df**2 + g3 / df**3 + g4 / df**4
+    if p == 0.5:
+        return 0.0
+    target = abs(2 * p - 1)  # P(|T| <= t) for the upper quantile
+    low, high = 0.0, 1.0
+    while _t_two_sided(high, df) < target:
+        high *= 2
+    for _ in range(200):
+        mid = 0.5 * (low + high)
+        if _t_two_sided(mid, df) < target:
+            low = mid
+        else:
+            high = mid
+        if high - low < 1e-10:
+            break
+    t = 0.5 * (low + high)
+    return t if p > 0.5 else -t
 
 
 @dataclass(frozen=True)

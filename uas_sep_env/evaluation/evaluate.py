@@ -12,7 +12,7 @@ from __future__ import annotations
 import csv
 import logging
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
@@ -72,6 +72,47 @@ class EpisodeRecord:
     infeasible_rate: float
     truncated: bool
     time_s: float
+
+    @classmethod
+    def from_stats(
+        cls,
+        seed: int,
+        stats: Mapping[str, Any],
+        decisions: int,
+        overrides: int | None = None,
+        infeasible: int | None = None,
+        truncated: bool = False,
+    ) -> EpisodeRecord:
+        """The record of one finished episode.
+
+        Args:
+            seed: The episode's traffic seed.
+            stats: One row of :meth:`~uas_sep_env.core.BatchedAirspace.episode_stats`
+                (numbers or 0-d tensors) read at the step the episode ended.
+            decisions: Active-aircraft decisions of the episode.
+            overrides, infeasible: CBF override / infeasible decision counts (``None``
+                without an action filter: the rates are then NaN).
+            truncated: The episode hit the time limit.
+        """
+        total = int(stats["flights_total"])
+        completed = int(stats["flights_completed"])
+        return cls(
+            seed=int(seed),
+            nmac_count=int(stats["nmac_count"]),
+            mean_min_separation_m=float(stats["mean_min_separation_m"]),
+            flights_completed=completed,
+            flights_total=total,
+            completed_fraction=completed / total,
+            mean_flight_time_s=float(stats["mean_flight_time_s"]),
+            mean_delay_s=float(stats["mean_delay_s"]),
+            mean_delay_fraction=float(stats["mean_delay_fraction"]),
+            speed_changes=int(stats["speed_changes"]),
+            decisions=int(decisions),
+            override_rate=overrides / max(decisions, 1) if overrides is not None else math.nan,
+            infeasible_rate=infeasible / max(decisions, 1) if infeasible is not None else math.nan,
+            truncated=bool(truncated),
+            time_s=float(stats["time_s"]),
+        )
 
 
 METRICS: tuple[str, ...] = (
@@ -294,27 +335,14 @@ def _run_round(
                 finished |= newly
                 bar.update(int(newly.sum()))
             td = step_mdp(td, keep_other=True)
-    out = []
-    for i in range(b):
-        dec = int(decisions[i])
-        total = int(stats["flights_total"][i])
-        out.append(
-            EpisodeRecord(
-                seed=first_seed + i,
-                nmac_count=int(stats["nmac_count"][i]),
-                mean_min_separation_m=float(stats["mean_min_separation_m"][i]),
-                flights_completed=int(stats["flights_completed"][i]),
-                flights_total=total,
-                completed_fraction=float(stats["flights_completed"][i]) / total,
-                mean_flight_time_s=float(stats["mean_flight_time_s"][i]),
-                mean_delay_s=float(stats["mean_delay_s"][i]),
-                mean_delay_fraction=float(stats["mean_delay_fraction"][i]),
-                speed_changes=int(stats["speed_changes"][i]),
-                decisions=dec,
-                override_rate=float(overrides[i]) / max(dec, 1) if has_cbf else math.nan,
-                infeasible_rate=float(infeasible[i]) / max(dec, 1) if has_cbf else math.nan,
-                truncated=bool(truncated[i]),
-                time_s=float(stats["time_s"][i]),
-            )
+    return [
+        EpisodeRecord.from_stats(
+            first_seed + i,
+            {key: values[i] for key, values in stats.items()},
+            int(decisions[i]),
+            int(overrides[i]) if has_cbf else None,
+            int(infeasible[i]) if has_cbf else None,
+            bool(truncated[i]),
         )
-    return out
+        for i in range(b)
+    ]

@@ -281,26 +281,11 @@ def _records(stats: dict[str, torch.Tensor], rows: list[int], units: Sequence[Wo
     out = []
     for i in rows:
         unit, config = units[i], configs[i]
-        dec = int(decisions[i])
-        completed, total = int(stats["flights_completed"][i]), int(stats["flights_total"][i])
-        time_s = float(stats["time_s"][i])
-        episode = EpisodeRecord(
-            seed=seed + unit.episode,
-            nmac_count=int(stats["nmac_count"][i]),
-            mean_min_separation_m=float(stats["mean_min_separation_m"][i]),
-            flights_completed=completed,
-            flights_total=total,
-            completed_fraction=completed / total,
-            mean_flight_time_s=float(stats["mean_flight_time_s"][i]),
-            mean_delay_s=float(stats["mean_delay_s"][i]),
-            mean_delay_fraction=float(stats["mean_delay_fraction"][i]),
-            speed_changes=int(stats["speed_changes"][i]),
-            decisions=dec,
-            override_rate=float(overrides[i]) / max(dec, 1) if overrides is not None else math.nan,
-            infeasible_rate=float(infeasible[i]) / max(dec, 1) if infeasible is not None else math.nan,
-            truncated=bool(truncated[i]),
-            time_s=time_s,
-        )
+        episode = EpisodeRecord.from_stats(
+            seed + unit.episode, {key: value[i] for key, value in stats.items()}, int(decisions[i]),
+            None if overrides is None else int(overrides[i]), None if infeasible is None else int(infeasible[i]),
+            bool(truncated[i]))
+        completed, time_s = episode.flights_completed, episode.time_s
         record: dict[str, Any] = {"config": config.key, **config.to_dict(), "episode": unit.episode}
         record.update(asdict(episode))
         record["throughput_per_h"] = 3600.0 * completed / time_s if time_s > 0 else math.nan

@@ -145,7 +145,7 @@ class _Progress:
 
     def __init__(self, total: int, initial: int, enabled: bool) -> None:
         self.bar = tqdm(total=total, initial=initial, unit="ep", desc="sweep", disable=not enabled,
-                        smoothing=0.05, dynamic_ncols=True,
+                        smoothing=0.05, dynamic_ncols=True, mininterval=1.0,
                         bar_format="{l_bar}{bar}| {n:.0f}/{total} ep [{elapsed}<{remaining}, {rate_fmt}]")
         self.credit: dict[int, float] = {}
         self.sizes: dict[int, int] = {}

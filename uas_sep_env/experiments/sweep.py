@@ -18,6 +18,7 @@ import logging
 import multiprocessing as mp
 import os
 import queue
+import threading
 import time
 from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
@@ -101,8 +102,17 @@ def sweep_fingerprint(definition: SweepDefinition) -> tuple[str, dict[str, Any]]
 _WORKER: dict[str, Any] = {}
 
 
+def _exit_when_orphaned(parent: int) -> None:
+    """A killed parent must not leave workers behind (idle or mid-chunk) on a shared machine."""
+    while True:
+        time.sleep(1.0)
+        if os.getppid() != parent:
+            os._exit(1)
+
+
 def _worker_init(definition: SweepDefinition, compile_policy: bool, threads: int,
                  channel: Any, parent: int) -> None:
+    threading.Thread(target=_exit_when_orphaned, args=(parent,), daemon=True).start()
     torch.set_num_threads(threads)
     scenario = scenario_of(definition)
     _WORKER.update(definition=definition, scenario=scenario, channel=channel, parent=parent,

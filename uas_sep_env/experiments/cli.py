@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import signal
 import sys
 from pathlib import Path
 
@@ -87,9 +88,19 @@ def run_sweep_command(args: argparse.Namespace) -> int:
         chunks = plan_chunks(definition, set(), args.rows_per_chunk)
         sys.stdout.write(f"{len(chunks)} chunks of <= {args.rows_per_chunk} rows\n")
         return 0
-    summary = run_sweep(definition, results, backend=args.backend, workers=args.workers,
-                        rows_per_chunk=args.rows_per_chunk, address=args.address, compile_policy=args.compile,
-                        threads_per_worker=args.threads, progress=not args.quiet, max_chunks=args.max_chunks)
+    def terminate(signum: int, frame: object) -> None:  # SIGTERM: stop like Ctrl-C (workers too)
+        raise KeyboardInterrupt(f"signal {signum}")
+
+    signal.signal(signal.SIGTERM, terminate)
+    try:
+        summary = run_sweep(definition, results, backend=args.backend, workers=args.workers,
+                            rows_per_chunk=args.rows_per_chunk, address=args.address,
+                            compile_policy=args.compile, threads_per_worker=args.threads,
+                            progress=not args.quiet, max_chunks=args.max_chunks)
+    except KeyboardInterrupt:
+        sys.stderr.write(f"uas-sep sweep: interrupted; finished episodes are in {results}; "
+                         "run the same command to resume\n")
+        return 130
     sys.stdout.write(summary.describe() + "\n")
     return 0
 

@@ -111,11 +111,11 @@ def _exit_when_orphaned(parent: int) -> None:
 
 
 def _worker_init(definition: SweepDefinition, compile_policy: bool, threads: int,
-                 channel: Any, parent: int) -> None:
+                 channel: Any, stop: Any, parent: int) -> None:
     threading.Thread(target=_exit_when_orphaned, args=(parent,), daemon=True).start()
     torch.set_num_threads(threads)
     scenario = scenario_of(definition)
-    _WORKER.update(definition=definition, scenario=scenario, channel=channel, parent=parent,
+    _WORKER.update(definition=definition, scenario=scenario, channel=channel, stop=stop, parent=parent,
                    policy=build_policy(definition, _layout(definition, scenario), compile_policy))
 
 
@@ -129,10 +129,10 @@ def _worker_chunk(chunk: Chunk) -> ChunkResult:
     def progress(fraction: float) -> None:
         channel.put(("progress", chunk.index, fraction))
 
-    def orphaned() -> bool:  # the parent was killed: stop instead of burning CPU
-        return os.getppid() != w["parent"]
+    def should_stop() -> bool:  # the parent asked (Ctrl-C, an error elsewhere) or was killed
+        return bool(w["stop"].is_set()) or os.getppid() != w["parent"]
 
-    return run_chunk(chunk, w["definition"], w["policy"], emit, progress, orphaned, w["scenario"])
+    return run_chunk(chunk, w["definition"], w["policy"], emit, progress, should_stop, w["scenario"])
 
 
 def _ray_chunk(chunk: Chunk, definition: SweepDefinition, compile_policy: bool,
@@ -262,25 +262,27 @@ def _run_local(chunks: list[Chunk], definition: SweepDefinition, store: ResultsS
                threads: int) -> None:
     ctx = mp.get_context("spawn")
     channel = ctx.Queue()
+    stop = ctx.Event()
     pool = ProcessPoolExecutor(max_workers=min(workers, len(chunks)), mp_context=ctx,
                                initializer=_worker_init,
-                               initargs=(definition, compile_policy, threads, channel, os.getpid()))
+                               initargs=(definition, compile_policy, threads, channel, stop, os.getpid()))
     pending: set[Future[ChunkResult]] = set()
+
+    def drain(timeout: float) -> None:
+        """Write queued records and progress; wait up to ``timeout`` s for the first item."""
+        try:
+            while True:
+                kind, index, payload = channel.get(timeout=timeout)
+                timeout = 0.0
+                if kind == "records":
+                    store.append(payload)
+                else:
+                    bar.advance(index, payload)
+        except queue.Empty:
+            return
+
     try:
         pending = {pool.submit(_worker_chunk, c) for c in chunks}
-
-        def drain(timeout: float) -> None:
-            try:
-                while True:
-                    kind, index, payload = channel.get(timeout=timeout)
-                    timeout = 0.0
-                    if kind == "records":
-                        store.append(payload)
-                    else:
-                        bar.advance(index, payload)
-            except queue.Empty:
-                return
-
         while pending:
             drain(0.5)
             done, pending = wait(pending, timeout=0, return_when=FIRST_COMPLETED)
@@ -290,9 +292,11 @@ def _run_local(chunks: list[Chunk], definition: SweepDefinition, store: ResultsS
                 finished(result)
         drain(0.2)
     finally:
+        stop.set()  # running chunks abort within 64 steps; their finished rows are recorded
         for future in pending:
             future.cancel()
         pool.shutdown(wait=True, cancel_futures=True)
+        drain(0.0)
         channel.close()
 
 

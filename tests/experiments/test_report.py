@@ -11,7 +11,7 @@ from uas_sep_env.experiments import load_results, write_report
 from uas_sep_env.experiments.stats import estimate
 
 EXPECTED = {"fig_action_filter.png", "fig_observation_filter.png", "fig_cbf_rates.png", "fig_compare_rmax04.png",
-            "fig_tradeoff.png", "table1.md", "summary.md"}
+            "fig_tradeoff.png", "table1.md", "summary.md", "configurations.csv"}
 
 
 def test_report_files_and_table(tiny_results: Path, tmp_path: Path) -> None:
@@ -30,8 +30,18 @@ def test_report_files_and_table(tiny_results: Path, tmp_path: Path) -> None:
         assert f"{un.mean:.2f} ± {un.se:.2f}" in row and f"{fi.mean:.2f} ± {fi.se:.2f}" in row
     assert "**Mean** (all 2 R)" in table and "Mean min. separation (m)" in table
     assert "| 0.24 | 0.02 |" in table  # the paper's mean row beside ours
+    rows = (tmp_path / "configurations.csv").read_text().splitlines()
+    assert len(rows) == 1 + len(results.groups) and rows[0].startswith("filter,R,R_max,alpha_s,episodes")
     summary = (tmp_path / "summary.md").read_text()
     assert summary.count("\n| action |") == 2 and summary.count("\n| observation |") == 2
+
+
+def test_report_reads_gzipped_results(tiny_results: Path, tmp_path: Path) -> None:
+    import gzip
+
+    archived = tmp_path / "tiny.jsonl.gz"
+    archived.write_bytes(gzip.compress(tiny_results.read_bytes()))
+    assert load_results(archived).groups == load_results(tiny_results).groups
 
 
 def test_report_command(tiny_results: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

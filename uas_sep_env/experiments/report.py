@@ -16,7 +16,8 @@ Figures (``fig_*.png``; shaded bands are +/- one standard error over episodes):
 Tables: ``table1.md`` (paper Table I: unfiltered vs observation-filtered NMACs at
 ``R_max`` = 0.7, ``alpha`` = 5 s, with the reduction, paired 95 % intervals and the
 paper's numbers beside ours, plus mean minimum separation) and ``summary.md`` (every
-filter setting averaged over ``R``: safety, efficiency, filter activity).
+filter setting averaged over ``R``: safety, efficiency, filter activity), and
+``configurations.csv`` (mean and SE of every metric per configuration).
 """
 
 from __future__ import annotations
@@ -361,6 +362,33 @@ def _tradeoff_figure(results: Results, out: Path) -> Path | None:
     return _save(fig, out / "fig_tradeoff.png")
 
 
+CSV_METRICS: tuple[str, ...] = ("nmac_count", "mean_min_separation_m", "mean_delay_s", "mean_delay_fraction",
+                                "throughput_per_h", "completed_fraction", "speed_changes", "override_rate",
+                                "infeasible_rate", "decisions")
+"""Metrics summarised per configuration in ``configurations.csv``."""
+
+
+def configurations_csv(results: Results, path: Path) -> Path:
+    """One row per configuration: its fields, the episode count, and mean and SE of
+    :data:`CSV_METRICS` (a compact companion of the per-episode JSONL)."""
+    import csv
+
+    with path.open("w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(["filter", "R", "R_max", "alpha_s", "episodes"]
+                        + [f"{m}_{s}" for m in CSV_METRICS for s in ("mean", "se")])
+        order = {"none": 0, "observation": 1, "action": 2}
+        for key in sorted(results.groups, key=lambda k: (order.get(k[0], 9), k[2] or 0, k[3] or 0, k[1])):
+            records = results.groups[key]
+            row: list[Any] = [key[0], key[1], "" if key[2] is None else key[2], "" if key[3] is None else key[3],
+                              len(records)]
+            for m in CSV_METRICS:
+                e = estimate(r.get(m) for r in records)
+                row += ["" if math.isnan(e.mean) else f"{e.mean:.6g}", "" if math.isnan(e.se) else f"{e.se:.6g}"]
+            writer.writerow(row)
+    return path
+
+
 def write_report(results_path: str | Path, out_dir: str | Path) -> list[Path]:
     """Write every figure and table that the results support into ``out_dir``.
 
@@ -391,7 +419,7 @@ def write_report(results_path: str | Path, out_dir: str | Path) -> list[Path]:
                       + table1_markdown(results, filter_name="action"))
     summary = out / "summary.md"
     summary.write_text("### Every filter setting, averaged over R\n\n" + head + summary_markdown(results))
-    written += [table1, summary]
+    written += [table1, summary, configurations_csv(results, out / "configurations.csv")]
     logger.info("report: wrote %s", ", ".join(p.name for p in written))
     return written
 

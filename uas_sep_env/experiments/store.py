@@ -22,6 +22,7 @@ Layout::
 from __future__ import annotations
 
 import fcntl
+import gzip
 import hashlib
 import json
 import logging
@@ -88,7 +89,7 @@ def _scan(path: Path) -> tuple[dict[str, Any] | None, list[dict[str, Any]], int]
     records: list[dict[str, Any]] = []
     seen: set[tuple[str, int]] = set()
     dropped = 0
-    raw = path.read_bytes()
+    raw = gzip.decompress(path.read_bytes()) if path.suffix == ".gz" else path.read_bytes()
     lines = raw.split(b"\n")
     if lines and lines[-1] == b"":
         lines.pop()
@@ -119,7 +120,8 @@ def _scan(path: Path) -> tuple[dict[str, Any] | None, list[dict[str, Any]], int]
 def read_results(path: str | Path) -> tuple[dict[str, Any], list[dict[str, Any]]]:
     """Read a results file without modifying it: ``(header, valid unique records)``.
 
-    Torn, corrupt and duplicate lines are skipped (with a warning).
+    Torn, corrupt and duplicate lines are skipped (with a warning). A ``.gz`` file (e.g. an
+    archived ``results.jsonl.gz``) is read the same way.
     """
     path = Path(path)
     if not path.is_file():
@@ -167,6 +169,8 @@ class ResultsStore:
             ResultsFileError: the file has no valid header, or another run holds its lock.
         """
         path = Path(path)
+        if path.suffix == ".gz":
+            raise ResultsFileError(f"{path}: a compressed results file is read-only; run into a .jsonl file")
         path.parent.mkdir(parents=True, exist_ok=True)
         handle = path.open("a+", encoding="utf-8")
         try:

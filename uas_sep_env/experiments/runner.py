@@ -28,7 +28,6 @@ import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
-from pathlib import Path
 from typing import Any
 
 import torch
@@ -224,19 +223,18 @@ def build_policy(definition: SweepDefinition, layout: ObservationLayout,
 
 
 def policy_digest(definition: SweepDefinition, layout: ObservationLayout) -> str:
-    """What identifies the policy's behaviour: the checkpoint file's SHA-256 for ``"ppo"``,
-    the initial weights' for ``"ppo_untrained"``, the kind otherwise."""
+    """What identifies the policy's behaviour: a SHA-256 of the actor's weights for the PPO
+    kinds (so a checkpoint re-saved with other metadata, or copied elsewhere, is the same
+    policy and a retrained one is not), of the kind (and seed) otherwise."""
     spec = definition.policy
     h = hashlib.sha256(f"{spec.kind}:{spec.deterministic}".encode())
-    if spec.kind == "ppo":
-        from uas_sep_env.baselines.ppo import shipped_checkpoint_path
-
-        h.update(Path(spec.checkpoint or shipped_checkpoint_path()).read_bytes())
-    elif spec.kind == "ppo_untrained":
-        state = _untrained_ppo(layout, definition.seed).network.state_dict()  # type: ignore[attr-defined]
+    if spec.kind in ("ppo", "ppo_untrained"):
+        policy = build_policy(definition, layout)
+        state = policy.network.state_dict()  # type: ignore[attr-defined]
         for key in sorted(state):
             h.update(key.encode())
-            h.update(state[key].numpy().tobytes())
+            h.update(str(tuple(state[key].shape)).encode())
+            h.update(state[key].detach().cpu().contiguous().numpy().tobytes())
     elif spec.kind == "random":
         h.update(str(definition.seed).encode())
     return h.hexdigest()

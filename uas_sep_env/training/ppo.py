@@ -502,11 +502,15 @@ def plot_training_curve(metrics_csv: str | Path, out_png: str | Path) -> Path:
     fig, axes = plt.subplots(1, 3, figsize=(14, 4))
     if ev:
         x = [e[1] for e in ev]
-        nmac = [e[2] for e in ev]
+        # Log axis; an evaluation with no NMAC at all is drawn at the axis floor.
+        floor = 0.01
+        nmac = [max(e[2], floor) for e in ev]
         se = [0.0 if math.isnan(e[3]) else e[3] for e in ev]
-        axes[0].errorbar(x, nmac, yerr=se, marker="o", ms=3, capsize=2)
+        low = [min(s, n - floor) for s, n in zip(se, nmac, strict=True)]
+        axes[0].errorbar(x, nmac, yerr=[low, se], marker="o", ms=3, capsize=2)
         axes[0].axhline(0.05, color="r", ls="--", lw=1, label="target 0.05")
-        axes[0].set_yscale("symlog", linthresh=0.1)
+        axes[0].set_yscale("log")
+        axes[0].set_ylim(bottom=floor)
         axes[0].legend()
         axes[1].plot(x, [100 * e[5] for e in ev], label="mean delay (% of nominal)")
         axes[1].plot(x, [100 * (1 - e[4]) for e in ev], label="flights not completed (%)")

@@ -13,6 +13,10 @@ from uas_sep_env.training import SpeedDeviationPenalty, TrainConfig, train
 from uas_sep_env.training.shaping import MixedScenarios
 
 
+def _reject_nan(constant: str) -> None:
+    raise ValueError(f"run.json holds {constant}, which is not strict JSON")
+
+
 def test_smoke_run_writes_outputs(tiny_scenario, tmp_path) -> None:  # type: ignore[no-untyped-def]
     config = TrainConfig(
         num_envs=4,
@@ -33,7 +37,7 @@ def test_smoke_run_writes_outputs(tiny_scenario, tmp_path) -> None:  # type: ign
     assert len(rows) == 4 and result.iterations == 4 and result.frames == 4 * 4 * 16
     assert all(float(r["loss_critic"]) >= 0 for r in rows)
     assert rows[1]["eval_nmac_per_episode"] != "" and rows[3]["eval_nmac_per_episode"] != ""
-    run = json.loads((out / "run.json").read_text())
+    run = json.loads((out / "run.json").read_text(), parse_constant=_reject_nan)
     assert run["config"]["num_envs"] == 4 and run["seed"] == 0 and run["frames"] == 256
     assert run["wall_time_s"] > 0 and run["final_evaluation"]["episodes"] == 2
     assert (out / "training_curve.png").stat().st_size > 0

@@ -421,12 +421,23 @@ def _train(config: TrainConfig, scenario: Any, eval_scenario: Scenario | None) -
         "best_score": best_score,
         "final_evaluation": final,
     }
-    (out / "run.json").write_text(json.dumps(run, indent=2))
+    (out / "run.json").write_text(json.dumps(_json_safe(run), indent=2))
     try:
         plot_training_curve(metrics_path, out / "training_curve.png")
     except ImportError:
         logger.warning("matplotlib is not installed; skipping the training-curve plot")
     return TrainResult(out, best_path, last_path, iteration, frames, wall, final)
+
+
+def _json_safe(value: Any) -> Any:
+    """NaN/inf -> None, recursively, so the JSON is strict (NaN is not valid JSON)."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_safe(v) for v in value]
+    return value
 
 
 def _update(

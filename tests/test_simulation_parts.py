@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 
 from uas_sep_env.constants import MAX_SPEED_MPS, MIN_SPEED_MPS
 from uas_sep_env.dynamics import action_to_speed_change, next_speed
-from uas_sep_env.reward import SeparationReward
+from uas_sep_env.reward import SeparationReward, StepOutcome
 from uas_sep_env.routes import flight_routes, position_and_heading
 from uas_sep_env.scenario import Route, Scenario, default_scenario
 from uas_sep_env.schedule import sample_spawn_times
@@ -60,15 +60,53 @@ def test_speed_stays_in_envelope(speed: float, code: int) -> None:
     assert v == pytest.approx(min(max(speed + 2.57 * (code - 1), MIN_SPEED_MPS), MAX_SPEED_MPS), abs=1e-5)
 
 
+def _outcome(d, change, acted, speed=None, started=None, arrived=None):  # type: ignore[no-untyped-def]
+    z = torch.zeros_like(d, dtype=torch.bool)
+    return StepOutcome(nearest_separation_m=d, speed_change=change, acted=acted,
+                       speed_mps=torch.full_like(d, 20.0) if speed is None else speed,
+                       nmac_started=z if started is None else started,
+                       arrived=z if arrived is None else arrived)
+
+
 def test_separation_reward_values() -> None:
     r = SeparationReward(nmac_penalty=1.0, conflict_radius_m=300.0, conflict_penalty=0.1,
                          speed_change_penalty=0.01)
     d = torch.tensor([[50.0, 100.0, 200.0, 300.0, float("inf"), 50.0]])
     change = torch.tensor([[0.0, 0.0, 1.0, -1.0, 0.0, 1.0]])
     acted = torch.tensor([[True, True, True, True, True, False]])
-    out = r(d, change, acted)
+    out = r(_outcome(d, change, acted))
     # 100 m: ramp 1 -> -0.1; 200 m: ramp 0.5 -> -0.05, minus 0.01; 300 m: 0, minus 0.01.
     assert torch.allclose(out, torch.tensor([[-1.0, -0.1, -0.06, -0.01, 0.0, 0.0]]))
+
+
+def test_optional_nmac_entry_and_slow_flight_terms() -> None:
+    r = SeparationReward(conflict_penalty=0.0, speed_change_penalty=0.0, nmac_entry_penalty=5.0,
+                         slow_flight_weight=0.2)
+    d = torch.tensor([[50.0, 50.0, 500.0, 500.0]])
+    acted = torch.ones(1, 4, dtype=torch.bool)
+    speed = torch.tensor([[20.0, 20.0, 10.0, 10.0]])
+    started = torch.tensor([[True, False, False, False]])
+    arrived = torch.tensor([[False, False, False, True]])
+    out = r(_outcome(d, torch.zeros(1, 4), acted, speed, started, arrived))
+    # entry: -1 - 5; inside only: -1; 10 m/s: -0.2 * 10/20 = -0.1; arrived: no slow term.
+    assert torch.allclose(out, torch.tensor([[-6.0, -1.0, -0.1, 0.0]]))
+
+
+def test_custom_reward_function_is_used_by_the_env() -> None:
+    from uas_sep_env.core import BatchedAirspace
+
+    calls = []
+
+    def count_flying(outcome: StepOutcome) -> torch.Tensor:
+        calls.append(outcome)
+        return outcome.acted.to(torch.float32)
+
+    sim = BatchedAirspace(default_scenario(), reward_fn=count_flying)
+    sim.seed(0)
+    sim.reset()
+    result = sim.step(torch.ones(1, 65, dtype=torch.long))
+    assert torch.equal(result.reward, result.acted.to(torch.float32))
+    assert calls[0].speed_mps.shape == (1, 65)
 
 
 @pytest.mark.parametrize("kwargs", [{"nmac_penalty": -1.0}, {"conflict_radius_m": 90.0},

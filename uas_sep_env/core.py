@@ -24,7 +24,7 @@ from uas_sep_env.config import SensingConfig
 from uas_sep_env.constants import CRUISE_SPEED_MPS, STEP_S
 from uas_sep_env.dynamics import action_to_speed_change, next_speed
 from uas_sep_env.layout import ObservationLayout
-from uas_sep_env.reward import RewardFunction, SeparationReward
+from uas_sep_env.reward import RewardFunction, SeparationReward, StepOutcome
 from uas_sep_env.routes import flight_routes, position_and_heading
 from uas_sep_env.safety import NMACEvents, SafetyTracker
 from uas_sep_env.scenario import Scenario
@@ -322,7 +322,10 @@ class BatchedAirspace:
         pairs = in_range_pairs(picture, float(self.sensing.sensing_range_m))
         nmac = self.safety.update(picture, pairs)
         self.observation, self.nearest_separation_m = self._observe(picture, pairs)
-        reward = self.reward_fn(self.nearest_separation_m, change, acted)
+        reward = self.reward_fn(StepOutcome(
+            nearest_separation_m=self.nearest_separation_m, speed_change=change, acted=acted,
+            speed_mps=speed, nmac_started=nmac.per_aircraft, arrived=arrived,
+        ))
         terminated = self.finished.all(-1)
         truncated = (self.time_s >= self.time_limit_s) & ~terminated
         return StepResult(

@@ -8,52 +8,76 @@ from typing import Protocol
 
 import torch
 
-from uas_sep_env.constants import NMAC_DISTANCE_M
+from uas_sep_env.constants import CRUISE_SPEED_MPS, NMAC_DISTANCE_M
 
-__all__ = ["RewardFunction", "SeparationReward"]
+__all__ = ["RewardFunction", "SeparationReward", "StepOutcome"]
+
+
+@dataclass(frozen=True)
+class StepOutcome:
+    """What a reward function may read about one step; every field is ``(B, N)``.
+
+    Attributes:
+        nearest_separation_m: True distance to the nearest other flying aircraft after the
+            step (``inf`` when alone or no longer flying).
+        speed_change: The command just applied, in {-1, 0, +1} (0 for aircraft not flying).
+        acted: Aircraft that were flying at the start of the step (the ones rewarded).
+        speed_mps: Ground speed after the step.
+        nmac_started: The aircraft is in an NMAC that began this step (the metric's event:
+            each encounter once).
+        arrived: The aircraft reached its destination this step.
+    """
+
+    nearest_separation_m: torch.Tensor
+    speed_change: torch.Tensor
+    acted: torch.Tensor
+    speed_mps: torch.Tensor
+    nmac_started: torch.Tensor
+    arrived: torch.Tensor
 
 
 class RewardFunction(Protocol):
-    """Maps one step's outcome to per-aircraft rewards.
+    """Maps one step's :class:`StepOutcome` to ``(B, N)`` per-aircraft rewards, zero where
+    not ``acted``."""
 
-    Args (all ``(B, N)``):
-        nearest_separation_m: true distance to the nearest other active aircraft after the
-            step (``inf`` when alone or no longer flying).
-        speed_change: the command just applied, in {-1, 0, +1}.
-        acted: aircraft that were flying at the start of the step (the ones rewarded).
-
-    Returns:
-        ``(B, N)`` rewards, zero where not ``acted``.
-    """
-
-    def __call__(self, nearest_separation_m: torch.Tensor, speed_change: torch.Tensor,
-                 acted: torch.Tensor) -> torch.Tensor: ...
+    def __call__(self, outcome: StepOutcome) -> torch.Tensor: ...
 
 
 @dataclass(frozen=True)
 class SeparationReward:
     """D2MAV-A-style reward (Brittain & Wei): for an aircraft at nearest separation ``d``,
 
-    * ``-nmac_penalty`` if ``d < 100 m``;
+    * ``-nmac_penalty`` if ``d < 100 m`` (every second inside);
     * ``-conflict_penalty * (conflict_radius_m - d) / (conflict_radius_m - 100)`` if
       ``100 <= d < conflict_radius_m`` (a proximity ramp from ``-conflict_penalty`` to 0);
-    * ``-speed_change_penalty`` for every non-hold command.
+    * ``-speed_change_penalty`` for every non-hold command;
+    * ``-nmac_entry_penalty`` once when an NMAC begins (aligns the return with the NMAC
+      metric, which counts each encounter once; 0 by default);
+    * ``-slow_flight_weight * max(0, 20 - v) / 20`` per second below cruise speed (an
+      incentive against delay; 0 by default).
 
     Args:
-        nmac_penalty: Penalty inside the NMAC distance (>= 0).
+        nmac_penalty: Penalty per second inside the NMAC distance (>= 0).
         conflict_radius_m: Outer radius of the proximity ramp (> 100 m).
         conflict_penalty: Penalty at the inner edge of the ramp (>= 0).
         speed_change_penalty: Penalty per speed change (>= 0).
+        nmac_entry_penalty: One-off penalty when an NMAC begins (>= 0).
+        slow_flight_weight: Weight of the below-cruise penalty (>= 0).
     """
 
     nmac_penalty: float = 1.0
     conflict_radius_m: float = 300.0
     conflict_penalty: float = 0.1
     speed_change_penalty: float = 0.001
+    nmac_entry_penalty: float = 0.0
+    slow_flight_weight: float = 0.0
 
     def __post_init__(self) -> None:
-        for name in ("nmac_penalty", "conflict_penalty", "speed_change_penalty"):
+        for name in ("nmac_penalty", "conflict_penalty", "speed_change_penalty",
+                     "nmac_entry_penalty", "slow_flight_weight"):
             value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int | float):
+                raise TypeError(f"{name} must be a number, got {value!r}")
             if not math.isfinite(value) or value < 0:
                 raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
         if not math.isfinite(self.conflict_radius_m) or self.conflict_radius_m <= NMAC_DISTANCE_M:
@@ -62,10 +86,14 @@ class SeparationReward:
                 f"got {self.conflict_radius_m!r}"
             )
 
-    def __call__(self, nearest_separation_m: torch.Tensor, speed_change: torch.Tensor,
-                 acted: torch.Tensor) -> torch.Tensor:
-        d = nearest_separation_m
+    def __call__(self, outcome: StepOutcome) -> torch.Tensor:
+        d = outcome.nearest_separation_m
         ramp = ((self.conflict_radius_m - d) / (self.conflict_radius_m - NMAC_DISTANCE_M)).clamp(0, 1)
         proximity = torch.where(d < NMAC_DISTANCE_M, -self.nmac_penalty, -self.conflict_penalty * ramp)
-        reward = proximity - self.speed_change_penalty * speed_change.abs()
-        return torch.where(acted, reward, torch.zeros_like(reward))
+        reward = proximity - self.speed_change_penalty * outcome.speed_change.abs()
+        if self.nmac_entry_penalty:
+            reward = reward - self.nmac_entry_penalty * outcome.nmac_started.to(reward.dtype)
+        if self.slow_flight_weight:
+            slow = (CRUISE_SPEED_MPS - outcome.speed_mps).clamp(min=0) / CRUISE_SPEED_MPS
+            reward = reward - self.slow_flight_weight * torch.where(outcome.arrived, 0.0, slow)
+        return torch.where(outcome.acted, reward, torch.zeros_like(reward))

@@ -28,6 +28,7 @@ from tensordict.nn import TensorDictModule
 from torch import nn
 
 from uas_sep_env.constants import CRUISE_SPEED_MPS, NMAC_DISTANCE_M, SPEED_STEP_MPS
+from uas_sep_env.keys import ACTION_KEY, ACTIVE_KEY, OBSERVATION_KEY
 from uas_sep_env.layout import ObservationLayout
 from uas_sep_env.validation import check_nonnegative, check_positive
 
@@ -44,9 +45,6 @@ __all__ = [
 
 DECELERATE, HOLD, ACCELERATE = 0, 1, 2
 
-OBS_KEY = ("agents", "observation")
-ACTIVE_KEY = ("agents", "active")
-ACTION_KEY = ("agents", "action")
 
 
 class Policy:
@@ -94,7 +92,7 @@ class Policy:
     def __call__(self, obs: Any) -> Any:
         """Gymnasium dict / NumPy array -> NumPy codes; TensorDict -> TensorDict with actions."""
         if isinstance(obs, TensorDictBase):
-            observation = obs.get(OBS_KEY)
+            observation = obs.get(OBSERVATION_KEY)
             active = obs.get(ACTIVE_KEY, None)
             active = (
                 torch.ones(observation.shape[:-1], dtype=torch.bool, device=observation.device)
@@ -138,7 +136,7 @@ class Policy:
         """A ``TensorDictModule`` reading ``("agents", "observation")`` and ``("agents",
         "active")`` and writing ``("agents", "action")``."""
         return TensorDictModule(
-            _ActModule(self), in_keys=[OBS_KEY, ACTIVE_KEY], out_keys=[ACTION_KEY]
+            _ActModule(self), in_keys=[OBSERVATION_KEY, ACTIVE_KEY], out_keys=[ACTION_KEY]
         )
 
 

@@ -19,9 +19,10 @@ import torch
 from tensordict.nn import TensorDictModule
 from torch import nn
 from uas_sep_env.baselines.network import ActiveRows, AttentionNetwork
-from uas_sep_env.baselines.policies import ACTION_KEY, OBS_KEY, Policy
+from uas_sep_env.baselines.policies import Policy
 
 from uas_sep_env.constants import NUM_ACTIONS
+from uas_sep_env.keys import ACTION_KEY, OBSERVATION_KEY
 from uas_sep_env.layout import ObservationLayout
 
 __all__ = [
@@ -123,7 +124,7 @@ class PPOPolicy(Policy):
 
     def as_module(self) -> TensorDictModule:
         """TorchRL module ``("agents", "observation") -> ("agents", "action")`` (same weights)."""
-        return TensorDictModule(_PolicyModule(self), in_keys=[OBS_KEY], out_keys=[ACTION_KEY])
+        return TensorDictModule(_PolicyModule(self), in_keys=[OBSERVATION_KEY], out_keys=[ACTION_KEY])
 
     def save(self, path: str | Path, extra: dict[str, Any] | None = None) -> Path:
         """Write a weights-only checkpoint (see :func:`save_checkpoint`)."""

@@ -10,6 +10,7 @@ from torchrl.data import Binary, Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from uas_sep_env.core import ScenarioSource, StepResult
+from uas_sep_env.keys import ACTION_KEY
 from uas_sep_env.reward import RewardFunction
 from uas_sep_env.scenario import Scenario
 from uas_sep_env.validation import check_action_codes
@@ -135,7 +136,7 @@ class UASSepTorchEnv(EnvBase):
         return self._output(result, with_reward=False)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        action = tensordict.get(("agents", "action"))
+        action = tensordict.get(ACTION_KEY)
         if self.validate_actions:
             check_action_codes(action, (self.batch_size[0], self.n_flights), name="('agents', 'action')")
         result = self.airspace.step(action)

@@ -26,6 +26,7 @@ from tqdm.auto import tqdm
 
 from uas_sep_env.core import ScenarioSource
 from uas_sep_env.envs.torchrl_env import UASSepTorchEnv
+from uas_sep_env.keys import ACTIVE_KEY, CBF_INFEASIBLE_KEY, CBF_OVERRIDDEN_KEY
 from uas_sep_env.scenario import Scenario
 
 __all__ = ["EpisodeRecord", "EvaluationResult", "evaluate", "METRICS"]
@@ -305,7 +306,7 @@ def _run_round(
     truncated = torch.zeros(b, dtype=torch.bool)
     with torch.no_grad():
         while not bool(finished.all()):
-            active = td.get(("agents", "active")).reshape(shape).cpu()
+            active = td.get(ACTIVE_KEY).reshape(shape).cpu()
             td = act(td)
             td = env.step(td)
             running = ~finished
@@ -313,8 +314,8 @@ def _run_round(
             # Decision-time CBF reports describe the action just applied and live in "next"
             # (TorchRL then carries them to the next root, where they are one step stale).
             for source in (td.get("next"), td):
-                over = _flag(source, ("agents", "cbf_overridden"), shape)
-                infe = _flag(source, ("agents", "cbf_infeasible"), shape)
+                over = _flag(source, CBF_OVERRIDDEN_KEY, shape)
+                infe = _flag(source, CBF_INFEASIBLE_KEY, shape)
                 if over is not None or infe is not None:
                     has_cbf = True
                     if over is not None:

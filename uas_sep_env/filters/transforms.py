@@ -47,6 +47,17 @@ from tensordict import TensorDictBase
 from torchrl.data import Binary, Bounded, Categorical, Composite, Unbounded
 from torchrl.envs.transforms import Transform
 
+from uas_sep_env.keys import (
+    ACTION_KEY,
+    ACTIVE_KEY,
+    CBF_INFEASIBLE_KEY,
+    CBF_MIN_BARRIER_KEY,
+    CBF_OVERRIDDEN_KEY,
+    CBF_SLACK_KEY,
+    FILTERED_ACTION_KEY,
+    NOMINAL_ACTION_KEY,
+    OBSERVATION_KEY,
+)
 from uas_sep_env.layout import ObservationLayout
 
 from .cbf import select_action
@@ -58,15 +69,6 @@ __all__ = ["GNSSDegradationTransform", "ObservationFilterTransform",
            "CBFActionFilterTransform", "cbf_rates", "OBSERVATION_KEY", "ACTIVE_KEY",
            "ACTION_KEY"]
 
-OBSERVATION_KEY = ("agents", "observation")
-ACTIVE_KEY = ("agents", "active")
-ACTION_KEY = ("agents", "action")
-CBF_SLACK_KEY = ("agents", "cbf_slack")
-CBF_MIN_BARRIER_KEY = ("agents", "cbf_min_barrier")
-NOMINAL_ACTION_KEY = ("agents", "nominal_action")
-FILTERED_ACTION_KEY = ("agents", "filtered_action")
-CBF_OVERRIDDEN_KEY = ("agents", "cbf_overridden")
-CBF_INFEASIBLE_KEY = ("agents", "cbf_infeasible")
 _DECISION_KEYS = (NOMINAL_ACTION_KEY, FILTERED_ACTION_KEY, CBF_OVERRIDDEN_KEY,
                   CBF_INFEASIBLE_KEY)
 

@@ -37,6 +37,7 @@ from uas_sep_env.baselines.network import ActiveRows
 from uas_sep_env.baselines.ppo import PPOPolicy, make_networks, save_checkpoint
 from uas_sep_env.envs.torchrl_env import UASSepTorchEnv
 from uas_sep_env.evaluation import evaluate
+from uas_sep_env.keys import ACTION_KEY, ACTIVE_KEY, OBSERVATION_KEY
 from uas_sep_env.scenario import Scenario
 from uas_sep_env.scenario_generator import RandomScenarios
 from uas_sep_env.training.shaping import MixedScenarios, SpeedDeviationPenalty
@@ -51,9 +52,6 @@ __all__ = ["TrainConfig", "TrainResult", "train", "plot_training_curve"]
 
 logger = logging.getLogger(__name__)
 
-OBS = ("agents", "observation")
-ACTIVE = ("agents", "active")
-ACTION = ("agents", "action")
 LOGITS = ("agents", "logits")
 LOG_PROB = ("agents", "action_log_prob")
 VALUE = ("agents", "state_value")
@@ -256,16 +254,16 @@ def _train(config: TrainConfig, scenario: Any, eval_scenario: Scenario | None) -
         layout, config.embed_dim, config.num_heads, hold_bias=config.hold_bias
     )
     actor = ProbabilisticActor(
-        TensorDictModule(ActiveRows(actor_net), in_keys=[OBS, ACTIVE], out_keys=[LOGITS]),
+        TensorDictModule(ActiveRows(actor_net), in_keys=[OBSERVATION_KEY, ACTIVE_KEY], out_keys=[LOGITS]),
         in_keys={"logits": LOGITS},
-        out_keys=[ACTION],
+        out_keys=[ACTION_KEY],
         distribution_class=Categorical,
         return_log_prob=True,
         log_prob_key=LOG_PROB,
     )
     # Values are only needed at active rows: bootstrapping never reads an inactive next state
     # (an aircraft's last transition is its arrival, which is terminal).
-    critic = TensorDictModule(ActiveRows(critic_net), in_keys=[OBS, ACTIVE], out_keys=[VALUE])
+    critic = TensorDictModule(ActiveRows(critic_net), in_keys=[OBSERVATION_KEY, ACTIVE_KEY], out_keys=[VALUE])
     loss = ClipPPOLoss(
         actor,
         critic,
@@ -277,7 +275,7 @@ def _train(config: TrainConfig, scenario: Any, eval_scenario: Scenario | None) -
     )
     loss.set_keys(
         reward=("agents", "reward"),
-        action=ACTION,
+        action=ACTION_KEY,
         sample_log_prob=LOG_PROB,
         value=VALUE,
         done=("agents", "done"),

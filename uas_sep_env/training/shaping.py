@@ -13,6 +13,7 @@ from tensordict import TensorDictBase
 from torchrl.envs import Transform
 
 from uas_sep_env.constants import CRUISE_SPEED_MPS
+from uas_sep_env.keys import ACTIVE_KEY, OBSERVATION_KEY, REWARD_KEY
 from uas_sep_env.layout import ObservationLayout
 from uas_sep_env.scenario import Scenario, default_scenario
 from uas_sep_env.scenario_generator import RandomScenarios
@@ -88,14 +89,14 @@ class SpeedDeviationPenalty(Transform):
         self._speed = layout.own_index("speed")
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
-        obs = next_tensordict.get(("agents", "observation"))
-        active = next_tensordict.get(("agents", "active"))
+        obs = next_tensordict.get(OBSERVATION_KEY)
+        active = next_tensordict.get(ACTIVE_KEY)
         offset = (obs[..., self._speed].unsqueeze(-1) - CRUISE_SPEED_MPS) / CRUISE_SPEED_MPS
         penalty = self.slow_weight * (-offset).clamp(min=0.0) + self.fast_weight * offset.clamp(
             min=0.0
         )
-        reward = next_tensordict.get(("agents", "reward"))
-        next_tensordict.set(("agents", "reward"), reward - penalty * active.to(reward.dtype))
+        reward = next_tensordict.get(REWARD_KEY)
+        next_tensordict.set(REWARD_KEY, reward - penalty * active.to(reward.dtype))
         return next_tensordict
 
     def _reset(

@@ -61,7 +61,7 @@ class SweepSummary:
         run: Episodes recorded by this run.
         chunks: Chunks run.
         wall_s: Wall time of the run (s), setup and compilation included.
-        agent_steps: Flying-aircraft decisions simulated by this run.
+        agent_steps: Flying-aircraft decisions of the episodes recorded by this run.
         worker_s: Sum over chunks of their episode-loop time (s).
     """
 
@@ -221,6 +221,7 @@ def run_sweep(definition: SweepDefinition, results: str | Path, backend: str = "
 
         for c in chunks:
             bar.chunk(c)
+        complete = False
         try:
             if not chunks:
                 pass
@@ -232,13 +233,15 @@ def run_sweep(definition: SweepDefinition, results: str | Path, backend: str = "
             else:
                 _run_local(chunks, definition, store, bar, finished, workers, compile_policy,
                            threads_per_worker)
+            complete = True
         finally:
             bar.close()
-        run = store.appended
-    wall = time.perf_counter() - start
-    summary = SweepSummary(Path(results), definition.total_episodes, skipped, run, len(results_list), wall,
-                           sum(r.agent_steps for r in results_list), sum(r.wall_s for r in results_list))
-    logger.info("%s", summary.describe())
+            fresh = store.records[len(store.records) - store.appended:]
+            summary = SweepSummary(Path(results), definition.total_episodes, skipped, store.appended,
+                                   len(results_list), time.perf_counter() - start,
+                                   sum(int(r.get("decisions") or 0) for r in fresh),
+                                   sum(r.wall_s for r in results_list))
+            logger.info("%s%s", "" if complete else "interrupted: ", summary.describe())
     return summary
 
 

@@ -38,6 +38,7 @@ from uas_sep_env.baselines import HoldSpeed, Policy, RandomPolicy, RuleBasedPoli
 from uas_sep_env.constants import CRUISE_SPEED_MPS
 from uas_sep_env.envs.torchrl_env import UASSepTorchEnv
 from uas_sep_env.evaluation.evaluate import EpisodeRecord
+from uas_sep_env.keys import ACTIVE_KEY, CBF_INFEASIBLE_KEY, CBF_OVERRIDDEN_KEY
 from uas_sep_env.layout import ObservationLayout
 from uas_sep_env.scenario import Scenario, default_scenario, load_scenario
 
@@ -341,7 +342,7 @@ def run_chunk(chunk: Chunk, definition: SweepDefinition, policy: Policy, emit: E
     with torch.inference_mode():
         td = env.reset()
         while not bool(finished.all()):
-            active = td.get(("agents", "active")).reshape(b, n)
+            active = td.get(ACTIVE_KEY).reshape(b, n)
             td = policy(td)
             td = env.step(td)
             steps += 1
@@ -349,8 +350,8 @@ def run_chunk(chunk: Chunk, definition: SweepDefinition, policy: Policy, emit: E
             decisions += torch.where(running, active.sum(-1), 0)
             if has_cbf:
                 nxt = td.get("next")
-                over = nxt.get(("agents", "cbf_overridden")).reshape(b, n) & active
-                infe = nxt.get(("agents", "cbf_infeasible")).reshape(b, n) & active
+                over = nxt.get(CBF_OVERRIDDEN_KEY).reshape(b, n) & active
+                infe = nxt.get(CBF_INFEASIBLE_KEY).reshape(b, n) & active
                 overrides += torch.where(running, over.sum(-1), 0)  # type: ignore[operator]
                 infeasible += torch.where(running, infe.sum(-1), 0)  # type: ignore[operator]
             done = td.get(("next", "done")).reshape(b)

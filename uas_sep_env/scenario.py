@@ -19,7 +19,6 @@ File format (TOML shown; JSON has the same keys)::
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass, fields
 from importlib import resources
@@ -29,6 +28,7 @@ from typing import Any
 import tomllib
 
 from uas_sep_env.constants import MIN_SPEED_MPS, NMAC_DISTANCE_M
+from uas_sep_env.files import read_json_or_toml
 
 __all__ = ["Route", "Scenario", "load_scenario", "default_scenario", "scenario_from_dict"]
 
@@ -220,17 +220,7 @@ def load_scenario(path: str | Path) -> Scenario:
         ValueError / TypeError: unknown extension, unparsable file, unknown or missing keys,
             or values out of range (see :class:`Scenario` and :class:`Route`).
     """
-    path = Path(path)
-    if path.suffix not in (".json", ".toml"):
-        raise ValueError(f"scenario file must end in .json or .toml, got {path.name!r}")
-    if not path.is_file():
-        raise FileNotFoundError(f"scenario file not found: {path}")
-    text = path.read_text()
-    try:
-        data = json.loads(text) if path.suffix == ".json" else tomllib.loads(text)
-    except (json.JSONDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise ValueError(f"scenario file {path} is not valid {path.suffix[1:].upper()}: {exc}") from exc
-    return scenario_from_dict(data)
+    return scenario_from_dict(read_json_or_toml(Path(path), "scenario"))
 
 
 def default_scenario() -> Scenario:

@@ -89,7 +89,7 @@ def test_bad_files_fail_clearly(tmp_path: Path, text: str, error: type[Exception
 def test_missing_file_and_bad_suffix(tmp_path: Path) -> None:
     with pytest.raises(FileNotFoundError):
         load_sweep(tmp_path / "nope.toml")
-    with pytest.raises(ValueError, match=r"\.toml or \.json"):
+    with pytest.raises(ValueError, match=r"\.json or \.toml"):
         load_sweep(tmp_path / "sweep.yaml")
 
 

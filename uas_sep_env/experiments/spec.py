@@ -52,8 +52,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-import tomllib
-
+from uas_sep_env.files import read_json_or_toml
 from uas_sep_env.validation import (
     check_choice,
     check_open_unit_interval,
@@ -470,15 +469,7 @@ def load_sweep(source: str | Path) -> SweepDefinition:
             the file name in the message.
     """
     path = preset_path(str(source)) if str(source) in PRESETS else Path(source)
-    if path.suffix not in (".toml", ".json"):
-        raise ValueError(f"sweep file must end in .toml or .json, got {path.name!r}")
-    if not path.is_file():
-        raise FileNotFoundError(f"sweep file not found: {path}")
-    text = path.read_text()
-    try:
-        data = json.loads(text) if path.suffix == ".json" else tomllib.loads(text)
-    except (json.JSONDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise ValueError(f"sweep file {path} is not valid {path.suffix[1:].upper()}: {exc}") from exc
+    data = read_json_or_toml(path, "sweep")
     for section, key in (("policy", "checkpoint"), ("env", "scenario")):
         value = data.get(section, {}).get(key) if isinstance(data.get(section), dict) else None
         if isinstance(value, str) and value and not Path(value).is_absolute():

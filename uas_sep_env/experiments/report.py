@@ -25,7 +25,7 @@ from __future__ import annotations
 import logging
 import math
 from collections import defaultdict
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -263,6 +263,15 @@ def _save(fig: Any, path: Path) -> Path:
     return path
 
 
+def _safety_curves(results: Results, axes: Any, filter_name: str,
+                   settings: list[tuple[float, float]], label: Callable[[float, float], str]) -> None:
+    """NMAC (left) and minimum separation (right) versus R, one ± SE band per setting."""
+    for rm, al in settings:
+        for ax, metric in zip(axes, ("nmac_count", "mean_min_separation_m"), strict=True):
+            rs, est = results.curve(metric, filter_name, rm, al)
+            _band(ax, rs, est, label(rm, al))
+
+
 def _filter_figure(results: Results, filter_name: str, out: Path) -> Path | None:
     settings = [s for s in results.settings(filter_name) if s[1] == _TABLE_ALPHA]
     if not settings:
@@ -270,10 +279,7 @@ def _filter_figure(results: Results, filter_name: str, out: Path) -> Path | None
     name = "Action filter (DT-CBF)" if filter_name == "action" else "Observation filter"
     fig, axes = _safety_axes(f"{name} under adversarial GNSS degradation (α = {_TABLE_ALPHA:g} s)")
     _baseline(results, axes)
-    for rm, al in settings:
-        for ax, metric in zip(axes, ("nmac_count", "mean_min_separation_m"), strict=True):
-            rs, est = results.curve(metric, filter_name, rm, al)
-            _band(ax, rs, est, f"R_max = {rm:g}")
+    _safety_curves(results, axes, filter_name, settings, lambda rm, al: f"R_max = {rm:g}")
     return _save(fig, out / f"fig_{filter_name}_filter.png")
 
 
@@ -284,10 +290,7 @@ def _alpha_figure(results: Results, filter_name: str, out: Path) -> Path | None:
     name = "Action filter" if filter_name == "action" else "Observation filter"
     fig, axes = _safety_axes(f"{name}: sensitivity to α at R_max = {_TABLE_R_MAX:g}")
     _baseline(results, axes)
-    for rm, al in settings:
-        for ax, metric in zip(axes, ("nmac_count", "mean_min_separation_m"), strict=True):
-            rs, est = results.curve(metric, filter_name, rm, al)
-            _band(ax, rs, est, f"α = {al:g} s")
+    _safety_curves(results, axes, filter_name, settings, lambda rm, al: f"α = {al:g} s")
     return _save(fig, out / f"fig_alpha_{filter_name}.png")
 
 

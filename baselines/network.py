@@ -2,8 +2,8 @@
 
 One network instance serves every aircraft (decentralised execution): each aircraft's own
 block is embedded, each valid intruder slot is embedded together with the own block, and
-the own embedding attends over the intruder embeddings (masked attention: invalid slots
-get exactly zero weight and their contents are never read). Policy logits or a state value
+the own embedding attends over the intruder embeddings (masked attention over the flat
+list of valid slots: invalid slots get no weight and their contents are never read). Policy logits or a state value
 come from a head on ``[own embedding, attention output]``.
 
 The environment stays in physical units: input scaling lives here, from
@@ -105,27 +105,31 @@ class AttentionNetwork(nn.Module):
     # ------------------------------------------------------------------ features
     def features(
         self, observation: torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Scaled network inputs.
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Scaled network inputs over the valid intruder slots only.
+
+        Args:
+            observation: ``(R, F)`` physical-unit rows.
 
         Returns:
-            ``own (..., len(OWN_INPUTS))``, ``intruders (..., K, len(OWN_INPUTS) +
-            len(INTRUDER_INPUTS))`` (zeros in invalid slots) and ``valid (..., K)`` bool.
+            ``own (R, len(OWN_INPUTS))``, ``pairs (V, len(OWN_INPUTS) + len(INTRUDER_INPUTS))``
+            (one row per valid slot, in row-major slot order), ``owner (V,)`` long row of each
+            pair and ``valid (R, K)`` bool. Invalid slots are never read, so their contents
+            cannot influence anything (not even through NaN/inf arithmetic).
         """
         own_raw, intr_raw = self.layout.split(observation)
         own_scale, _ = self.layout.split(self.scale)
         own = own_raw[..., self._own_cols] / own_scale[self._own_cols]
         j = self._j
         valid = intr_raw[..., j["valid"]] > 0.5
-        # Invalid slots are replaced by zeros before anything reads them, so their contents
-        # can never influence the output (not even through NaN/inf arithmetic).
-        intr = torch.where(valid.unsqueeze(-1), intr_raw, torch.zeros_like(intr_raw))
-        heading = own_raw[..., self._i_heading].unsqueeze(-1)
-        speed = own_raw[..., self._i_speed].unsqueeze(-1)
+        owner, slot = valid.nonzero(as_tuple=True)
+        intr = intr_raw[owner, slot]  # (V, intruder features)
+        heading = own_raw[owner, self._i_heading]
+        speed = own_raw[owner, self._i_speed]
         c, s = torch.cos(heading), torch.sin(heading)
-        re, rn = intr[..., j["rel_east"]], intr[..., j["rel_north"]]
+        re, rn = intr[:, j["rel_east"]], intr[:, j["rel_north"]]
         along, cross = c * re + s * rn, -s * re + c * rn
-        v_int, h_int = intr[..., j["speed"]], intr[..., j["heading"]]
+        v_int, h_int = intr[:, j["speed"]], intr[:, j["heading"]]
         dh = h_int - heading
         # Intruder velocity in the own frame minus own velocity (along-track).
         rv_along = v_int * torch.cos(dh) - speed
@@ -151,30 +155,37 @@ class AttentionNetwork(nn.Module):
             ],
             dim=-1,
         )
-        derived = derived * valid.unsqueeze(-1)
-        k = derived.shape[-2]
-        own_rep = own.unsqueeze(-2).expand(*own.shape[:-1], k, own.shape[-1])
-        return own, torch.cat([own_rep, derived], dim=-1), valid
+        return own, torch.cat([own[owner], derived], dim=-1), owner, valid
 
     # ------------------------------------------------------------------ forward
     def forward(self, observation: torch.Tensor) -> torch.Tensor:
-        """``(..., F)`` physical-unit observation rows -> ``(..., out_features)``."""
-        own, intr, valid = self.features(observation)
-        own_emb = self.own_encoder(own)  # (..., E)
-        int_emb = self.intruder_encoder(intr)  # (..., K, E)
+        """``(..., F)`` physical-unit observation rows -> ``(..., out_features)``.
+
+        Attention runs over the flat list of valid (row, slot) pairs (about one slot in
+        eight on the default scenario), so its cost grows with the traffic actually in range,
+        not with ``K``: per head, ``softmax`` over each row's valid pairs of
+        ``q_row . k_pair / sqrt(D)``; a row with no intruder gets a zero attention output.
+        """
+        lead = observation.shape[:-1]
+        own, pairs, owner, valid = self.features(observation.reshape(-1, observation.shape[-1]))
+        rows = own.shape[0]
         h, d = self.num_heads, self.embed_dim // self.num_heads
-        q = self.query(own_emb).unflatten(-1, (h, d))  # (..., H, D)
-        k = self.key(int_emb).unflatten(-1, (h, d))  # (..., K, H, D)
-        v = self.value(int_emb).unflatten(-1, (h, d))
-        scores = torch.einsum("...hd,...khd->...hk", q, k) / math.sqrt(d)
-        mask = valid.unsqueeze(-2)  # (..., 1, K)
-        # A large finite negative (not -inf) keeps all-invalid rows NaN-free; their weights
-        # are then zeroed, so an aircraft with no intruder gets a zero attention output.
-        scores = scores.masked_fill(~mask, -1.0e9)
-        weights = torch.softmax(scores, dim=-1) * mask
-        attended = torch.einsum("...hk,...khd->...hd", weights, v).flatten(-2)
+        own_emb = self.own_encoder(own)  # (R, E)
+        pair_emb = self.intruder_encoder(pairs)  # (V, E)
+        q = self.query(own_emb).unflatten(-1, (h, d))  # (R, H, D)
+        k = self.key(pair_emb).unflatten(-1, (h, d))  # (V, H, D)
+        v = self.value(pair_emb).unflatten(-1, (h, d))
+        scores = (q[owner] * k).sum(-1) / math.sqrt(d)  # (V, H)
+        index = owner.unsqueeze(-1).expand_as(scores)
+        row_max = scores.new_full((rows, h), -math.inf).scatter_reduce(
+            0, index, scores, reduce="amax", include_self=True
+        )
+        weights = torch.exp(scores - row_max.detach()[owner])  # the shift only stabilises
+        weights = weights / scores.new_zeros(rows, h).index_add(0, owner, weights)[owner]
+        attended = q.new_zeros(rows, h, d).index_add(0, owner, weights.unsqueeze(-1) * v).flatten(-2)
         count = valid.sum(-1, keepdim=True).to(own_emb.dtype) / valid.shape[-1]
-        return self.head(torch.cat([own_emb, attended, count], dim=-1))
+        out = self.head(torch.cat([own_emb, attended, count], dim=-1))
+        return out.reshape(*lead, self.out_features)
 
 
 class ActiveRows(nn.Module):

@@ -79,17 +79,26 @@ def test_separation_reward_values() -> None:
     assert torch.allclose(out, torch.tensor([[-1.0, -0.1, -0.06, -0.01, 0.0, 0.0]]))
 
 
-def test_optional_nmac_entry_and_slow_flight_terms() -> None:
+def test_optional_nmac_entry_and_off_cruise_terms() -> None:
     r = SeparationReward(conflict_penalty=0.0, speed_change_penalty=0.0, nmac_entry_penalty=5.0,
-                         slow_flight_weight=0.2)
-    d = torch.tensor([[50.0, 50.0, 500.0, 500.0]])
-    acted = torch.ones(1, 4, dtype=torch.bool)
-    speed = torch.tensor([[20.0, 20.0, 10.0, 10.0]])
-    started = torch.tensor([[True, False, False, False]])
-    arrived = torch.tensor([[False, False, False, True]])
-    out = r(_outcome(d, torch.zeros(1, 4), acted, speed, started, arrived))
-    # entry: -1 - 5; inside only: -1; 10 m/s: -0.2 * 10/20 = -0.1; arrived: no slow term.
-    assert torch.allclose(out, torch.tensor([[-6.0, -1.0, -0.1, 0.0]]))
+                         slow_flight_weight=0.2, fast_flight_weight=0.1)
+    d = torch.tensor([[50.0, 50.0, 500.0, 500.0, 500.0, 500.0]])
+    acted = torch.ones(1, 6, dtype=torch.bool)
+    speed = torch.tensor([[20.0, 20.0, 10.0, 10.0, 30.0, 30.0]])
+    started = torch.tensor([[True, False, False, False, False, False]])
+    arrived = torch.tensor([[False, False, False, True, False, True]])
+    out = r(_outcome(d, torch.zeros(1, 6), acted, speed, started, arrived))
+    # entry: -1 - 5; inside only: -1; 10 m/s: -0.2 * 10/20 = -0.1; 30 m/s: -0.1 * 10/20 = -0.05;
+    # arrived: no speed term.
+    assert torch.allclose(out, torch.tensor([[-6.0, -1.0, -0.1, 0.0, -0.05, 0.0]]))
+
+
+def test_reward_weights_are_validated() -> None:
+    for name in ("nmac_entry_penalty", "slow_flight_weight", "fast_flight_weight"):
+        with pytest.raises(ValueError, match=name):
+            SeparationReward(**{name: -1.0})
+        with pytest.raises(TypeError, match=name):
+            SeparationReward(**{name: "1"})
 
 
 def test_custom_reward_function_is_used_by_the_env() -> None:

@@ -69,6 +69,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="train under GNSS degradation of this intensity R (default: nominal)")
     tr.add_argument("--degradation-model", dest="degradation_model",
                     choices=("deterministic", "probabilistic", "uniform"))
+    tr.add_argument("--nmac-entry-penalty", dest="nmac_entry_penalty", type=float,
+                    help="one-off reward penalty when an NMAC begins (default 10)")
+    tr.add_argument("--init-checkpoint", dest="init_checkpoint",
+                    help="warm-start actor and critic from this checkpoint")
     tr.add_argument("--out-dir", dest="out_dir")
     tr.set_defaults(func=_train)
     ev = sub.add_parser("evaluate", help="evaluate a policy on seeded episodes of a scenario")

@@ -54,7 +54,13 @@ class SeparationReward:
     * ``-nmac_entry_penalty`` once when an NMAC begins (aligns the return with the NMAC
       metric, which counts each encounter once; 0 by default);
     * ``-slow_flight_weight * max(0, 20 - v) / 20`` per second below cruise speed (an
-      incentive against delay; 0 by default).
+      incentive against delay; 0 by default);
+    * ``-fast_flight_weight * max(0, v - 20) / 20`` per second above cruise speed (a "home"
+      speed to return to after a manoeuvre; 0 by default).
+
+    The speed terms apply while flying (not on the arrival step): without them nothing in
+    the discounted return ties an aircraft to its schedule, since its arrival lies hundreds
+    of seconds ahead.
 
     Args:
         nmac_penalty: Penalty per second inside the NMAC distance (>= 0).
@@ -63,6 +69,7 @@ class SeparationReward:
         speed_change_penalty: Penalty per speed change (>= 0).
         nmac_entry_penalty: One-off penalty when an NMAC begins (>= 0).
         slow_flight_weight: Weight of the below-cruise penalty (>= 0).
+        fast_flight_weight: Weight of the above-cruise penalty (>= 0).
     """
 
     nmac_penalty: float = 1.0
@@ -71,10 +78,11 @@ class SeparationReward:
     speed_change_penalty: float = 0.001
     nmac_entry_penalty: float = 0.0
     slow_flight_weight: float = 0.0
+    fast_flight_weight: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("nmac_penalty", "conflict_penalty", "speed_change_penalty",
-                     "nmac_entry_penalty", "slow_flight_weight"):
+                     "nmac_entry_penalty", "slow_flight_weight", "fast_flight_weight"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int | float):
                 raise TypeError(f"{name} must be a number, got {value!r}")
@@ -93,7 +101,9 @@ class SeparationReward:
         reward = proximity - self.speed_change_penalty * outcome.speed_change.abs()
         if self.nmac_entry_penalty:
             reward = reward - self.nmac_entry_penalty * outcome.nmac_started.to(reward.dtype)
-        if self.slow_flight_weight:
-            slow = (CRUISE_SPEED_MPS - outcome.speed_mps).clamp(min=0) / CRUISE_SPEED_MPS
-            reward = reward - self.slow_flight_weight * torch.where(outcome.arrived, 0.0, slow)
+        if self.slow_flight_weight or self.fast_flight_weight:
+            offset = (outcome.speed_mps - CRUISE_SPEED_MPS) / CRUISE_SPEED_MPS
+            off_cruise = (self.slow_flight_weight * (-offset).clamp(min=0)
+                          + self.fast_flight_weight * offset.clamp(min=0))
+            reward = reward - torch.where(outcome.arrived, 0.0, off_cruise)
         return torch.where(outcome.acted, reward, torch.zeros_like(reward))

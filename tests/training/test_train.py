@@ -9,7 +9,8 @@ import pytest
 import torch
 from uas_sep_env.baselines.ppo import PPOPolicy
 
-from uas_sep_env.training import SpeedDeviationPenalty, TrainConfig, train
+from uas_sep_env.training import TrainConfig, train
+from uas_sep_env.training.ppo import _initial_networks, training_reward
 from uas_sep_env.training.shaping import MixedScenarios
 
 
@@ -84,15 +85,48 @@ def test_config_validation() -> None:
         train({"num_envs": 3})  # type: ignore[arg-type]
 
 
-def test_mixed_scenarios_and_speed_penalty() -> None:
-    from uas_sep_env.envs.torchrl_env import UASSepTorchEnv
-
+def test_mixed_scenarios() -> None:
     mixed = MixedScenarios(fixed_fraction=1.0)
     g = torch.Generator().manual_seed(0)
     assert mixed.sample(g) is mixed.scenario
     assert MixedScenarios(fixed_fraction=0.0).sample(g).name == "random"
     with pytest.raises(ValueError):
         MixedScenarios(fixed_fraction=1.5)
-    env = UASSepTorchEnv(num_envs=1)
-    with pytest.raises(ValueError):
-        SpeedDeviationPenalty(env.layout, slow_weight=-1.0)
+
+
+def test_training_reward_carries_the_config_terms() -> None:
+    reward = training_reward(TrainConfig(nmac_entry_penalty=7.0, slow_flight_weight=0.5,
+                                         fast_flight_weight=0.25))
+    assert (reward.nmac_entry_penalty, reward.slow_flight_weight, reward.fast_flight_weight) == (
+        7.0, 0.5, 0.25)
+    with pytest.raises(ValueError, match="nmac_entry_penalty"):
+        TrainConfig(nmac_entry_penalty=-1.0)
+    with pytest.raises(ValueError, match="init_checkpoint"):
+        TrainConfig(init_checkpoint="")
+
+
+def test_warm_start_loads_the_checkpoint_weights(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    from uas_sep_env.baselines.ppo import make_networks, save_checkpoint
+
+    from uas_sep_env.layout import ObservationLayout
+
+    layout = ObservationLayout()
+    actor, critic = make_networks(layout, embed_dim=16, num_heads=2)
+    with torch.no_grad():
+        actor.head[-1].bias.copy_(torch.tensor([0.5, -0.25, 0.125]))
+    path = save_checkpoint(tmp_path / "start.pt", actor, critic)
+    config = TrainConfig(embed_dim=16, num_heads=2, init_checkpoint=str(path))
+    warm_actor, warm_critic = _initial_networks(config, layout)
+    for a, b in zip(actor.state_dict().values(), warm_actor.state_dict().values(), strict=True):
+        assert torch.equal(a, b)
+    for a, b in zip(critic.state_dict().values(), warm_critic.state_dict().values(), strict=True):
+        assert torch.equal(a, b)
+    assert warm_actor.training and warm_critic.training
+    with pytest.raises(ValueError, match="embed_dim"):
+        _initial_networks(TrainConfig(init_checkpoint=str(path)), layout)
+    save_checkpoint(tmp_path / "actor_only.pt", actor)
+    with pytest.raises(ValueError, match="critic"):
+        _initial_networks(
+            TrainConfig(embed_dim=16, num_heads=2, init_checkpoint=str(tmp_path / "actor_only.pt")),
+            layout,
+        )

@@ -3,11 +3,10 @@
 from __future__ import annotations
 
 from uas_sep_env.training.ppo import TrainConfig, TrainResult, plot_training_curve, train
-from uas_sep_env.training.shaping import MixedScenarios, SpeedDeviationPenalty
+from uas_sep_env.training.shaping import MixedScenarios
 
 __all__ = [
     "MixedScenarios",
-    "SpeedDeviationPenalty",
     "TrainConfig",
     "TrainResult",
     "plot_training_curve",

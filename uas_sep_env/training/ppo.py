@@ -34,13 +34,14 @@ from torchrl.objectives import ClipPPOLoss, ValueEstimators
 from tqdm.auto import tqdm
 
 from uas_sep_env.baselines.network import ActiveRows
-from uas_sep_env.baselines.ppo import PPOPolicy, make_networks, save_checkpoint
+from uas_sep_env.baselines.ppo import PPOPolicy, load_checkpoint, make_networks, save_checkpoint
 from uas_sep_env.envs.torchrl_env import UASSepTorchEnv
 from uas_sep_env.evaluation import evaluate
 from uas_sep_env.keys import ACTION_KEY, ACTIVE_KEY, OBSERVATION_KEY
+from uas_sep_env.reward import SeparationReward
 from uas_sep_env.scenario import Scenario
 from uas_sep_env.scenario_generator import RandomScenarios
-from uas_sep_env.training.shaping import MixedScenarios, SpeedDeviationPenalty
+from uas_sep_env.training.shaping import MixedScenarios
 from uas_sep_env.validation import (
     check_choice,
     check_nonnegative,
@@ -75,8 +76,13 @@ class TrainConfig:
         embed_dim, num_heads: Network size.
         fixed_scenario_fraction: Share of training episodes that fly the default scenario;
             the rest are drawn from :class:`RandomScenarios` (diversity).
-        slow_flight_weight: Training-only penalty for flying below cruise (see
-            :class:`~uas_sep_env.training.shaping.SpeedDeviationPenalty`); 0 disables it.
+        nmac_entry_penalty, slow_flight_weight, fast_flight_weight: The training reward's
+            one-off NMAC penalty and off-cruise weights (see
+            :class:`~uas_sep_env.reward.SeparationReward`; its other terms keep their
+            defaults). Evaluation always scores with the env's own statistics.
+        init_checkpoint: ``None`` starts from fresh networks (``hold_bias`` sets the actor's
+            initial preference for *hold*); a checkpoint path warm-starts actor and critic
+            from it (``embed_dim``/``num_heads`` must match it).
         degradation_r: ``None`` trains on nominal observations; a value in [0, 1] trains
             under ``uas_sep_env.filters.GNSSDegradationTransform(R=degradation_r, model=...)``.
         degradation_model: ``"deterministic"``, ``"probabilistic"`` or ``"uniform"``.
@@ -105,9 +111,11 @@ class TrainConfig:
     embed_dim: int = 64
     num_heads: int = 4
     fixed_scenario_fraction: float = 0.5
+    nmac_entry_penalty: float = 10.0
     slow_flight_weight: float = 0.03
     fast_flight_weight: float = 0.015
     hold_bias: float = 3.0
+    init_checkpoint: str | None = None
     degradation_r: float | None = None
     degradation_model: str = "deterministic"
     eval_every: int = 10
@@ -143,6 +151,7 @@ class TrainConfig:
         for name in (
             "entropy_coef",
             "critic_coef",
+            "nmac_entry_penalty",
             "slow_flight_weight",
             "fast_flight_weight",
             "hold_bias",
@@ -159,6 +168,12 @@ class TrainConfig:
             "degradation_model",
             ("deterministic", "probabilistic", "uniform"),
         )
+        if self.init_checkpoint is not None and (
+            not isinstance(self.init_checkpoint, str) or not self.init_checkpoint
+        ):
+            raise ValueError(
+                f"init_checkpoint must be None or a checkpoint path string, got {self.init_checkpoint!r}"
+            )
         if not isinstance(self.out_dir, str) or not self.out_dir:
             raise ValueError(f"out_dir must be a non-empty path string, got {self.out_dir!r}")
 
@@ -185,15 +200,25 @@ class TrainResult:
     final_evaluation: dict[str, Any] | None
 
 
+def training_reward(config: TrainConfig) -> SeparationReward:
+    """The reward the policy is trained on: the default :class:`SeparationReward` plus the
+    config's NMAC-entry and off-cruise terms."""
+    return SeparationReward(
+        nmac_entry_penalty=config.nmac_entry_penalty,
+        slow_flight_weight=config.slow_flight_weight,
+        fast_flight_weight=config.fast_flight_weight,
+    )
+
+
 def _make_env(config: TrainConfig, scenario: Any) -> TransformedEnv:
     base = UASSepTorchEnv(
-        num_envs=config.num_envs, scenario=scenario, seed=config.seed, validate_actions=False
+        num_envs=config.num_envs,
+        scenario=scenario,
+        seed=config.seed,
+        validate_actions=False,
+        reward_fn=training_reward(config),
     )
     transforms = []
-    if config.slow_flight_weight > 0 or config.fast_flight_weight > 0:
-        transforms.append(
-            SpeedDeviationPenalty(base.layout, config.slow_flight_weight, config.fast_flight_weight)
-        )
     if config.degradation_r is not None:
         try:
             from uas_sep_env.filters import GNSSDegradationTransform  # type: ignore[attr-defined]
@@ -250,9 +275,7 @@ def _train(config: TrainConfig, scenario: Any, eval_scenario: Scenario | None) -
         scenario = MixedScenarios(RandomScenarios(), fixed_fraction=config.fixed_scenario_fraction)
     env = _make_env(config, scenario)
     layout = env.base_env.layout
-    actor_net, critic_net = make_networks(
-        layout, config.embed_dim, config.num_heads, hold_bias=config.hold_bias
-    )
+    actor_net, critic_net = _initial_networks(config, layout)
     actor = ProbabilisticActor(
         TensorDictModule(ActiveRows(actor_net), in_keys=[OBSERVATION_KEY, ACTIVE_KEY], out_keys=[LOGITS]),
         in_keys={"logits": LOGITS},
@@ -425,6 +448,20 @@ def _train(config: TrainConfig, scenario: Any, eval_scenario: Scenario | None) -
     except ImportError:
         logger.warning("matplotlib is not installed; skipping the training-curve plot")
     return TrainResult(out, best_path, last_path, iteration, frames, wall, final)
+
+
+def _initial_networks(config: TrainConfig, layout: Any) -> tuple[Any, Any]:
+    if config.init_checkpoint is None:
+        return make_networks(layout, config.embed_dim, config.num_heads, hold_bias=config.hold_bias)
+    actor, critic, _ = load_checkpoint(config.init_checkpoint, layout)
+    if critic is None:
+        raise ValueError(f"init_checkpoint {config.init_checkpoint} holds no critic to warm-start from")
+    if (actor.embed_dim, actor.num_heads) != (config.embed_dim, config.num_heads):
+        raise ValueError(
+            f"init_checkpoint has embed_dim={actor.embed_dim}, num_heads={actor.num_heads}; "
+            f"the config asks for {config.embed_dim}, {config.num_heads}"
+        )
+    return actor.train(), critic.train()
 
 
 def _json_safe(value: Any) -> Any:

@@ -248,7 +248,7 @@ def _baseline(results: Results, axes: Sequence[Any]) -> None:
     for ax, metric in zip(axes, ("nmac_count", "mean_min_separation_m"), strict=True):
         rs, est = results.curve(metric, "none")
         if rs:
-            _band(ax, rs, est, "no filter", color="tab:purple", linestyle="--")
+            _band(ax, rs, est, "no filter", color="black", linestyle="--")
 
 
 def _save(fig: Any, path: Path) -> Path:
@@ -338,7 +338,7 @@ def _tradeoff_figure(results: Results, out: Path) -> Path | None:
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.4))
     fig.suptitle("Safety–efficiency trade-off (averaged over R; α = 5 s) — beyond the paper")
     markers = {"none": "s", "observation": "o", "action": "^"}
-    colors = {"none": "tab:purple", "observation": "tab:olive", "action": "tab:green"}
+    colors = {"none": "black", "observation": "tab:olive", "action": "tab:green"}
     for ax, metric, label in zip(axes, ("mean_delay_s", "throughput_per_h"),
                                  ("mean delay per completed flight (s)", "throughput (completed flights per hour)"),
                                  strict=True):

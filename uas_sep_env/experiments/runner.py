@@ -194,8 +194,9 @@ def build_policy(definition: SweepDefinition, layout: ObservationLayout,
     ``"ppo_untrained"`` is a freshly initialised attention policy seeded with the sweep's
     seed (for development before a checkpoint exists). With ``compile_policy`` the PPO
     network is wrapped in ``torch.compile(dynamic=True)`` with weight freezing (same weights
-    and math up to float rounding, ~1e-7 in the logits; about 2-3x faster on CPU after a
-    ~30 s warm-up; falls back to eager if compilation fails).
+    and math up to float rounding, ~1e-5 in the logits; about 1.2x faster than eager on CPU
+    for the sparse attention network after a ~15 s warm-up; falls back to eager if
+    compilation fails).
     """
     spec = definition.policy
     policy: Policy

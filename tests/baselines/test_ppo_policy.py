@@ -79,6 +79,49 @@ def test_invalid_slot_contents_never_change_the_output(valid: int, seed: int, ju
     torch.testing.assert_close(out, reference, rtol=0, atol=0)
 
 
+def _dense_reference(net: AttentionNetwork, obs: torch.Tensor) -> torch.Tensor:
+    """The attention written row by row with an ordinary softmax (the math the sparse
+    segment softmax of ``forward`` must reproduce)."""
+    own, pairs, owner, valid = net.features(obs)
+    h, d = net.num_heads, net.embed_dim // net.num_heads
+    own_emb = net.own_encoder(own)
+    pair_emb = net.intruder_encoder(pairs)
+    q = net.query(own_emb).unflatten(-1, (h, d))
+    k = net.key(pair_emb).unflatten(-1, (h, d))
+    v = net.value(pair_emb).unflatten(-1, (h, d))
+    attended = torch.zeros(own.shape[0], h, d)
+    for row in range(own.shape[0]):
+        mine = owner == row
+        if mine.any():
+            w = torch.softmax((q[row] * k[mine]).sum(-1) / d**0.5, dim=0)  # (V_row, H)
+            attended[row] = (w.unsqueeze(-1) * v[mine]).sum(0)
+    count = valid.sum(-1, keepdim=True).float() / valid.shape[-1]
+    return net.head(torch.cat([own_emb, attended.flatten(-2), count], dim=-1))
+
+
+@settings(max_examples=20, deadline=None)
+@given(seed=st.integers(0, 10_000), rows=st.integers(1, 9))
+def test_sparse_attention_equals_a_dense_softmax_and_ignores_slot_order(seed: int, rows: int) -> None:
+    torch.manual_seed(seed)
+    net = AttentionNetwork(LAYOUT, 3, embed_dim=16, num_heads=4)
+    obs = _random_obs(rows, seed, LAYOUT.num_intruders)
+    g = torch.Generator().manual_seed(seed)
+    holes = torch.rand(rows, LAYOUT.num_intruders, generator=g) < 0.6  # scattered, not a prefix
+    for k in range(LAYOUT.num_intruders):
+        obs[holes[:, k], LAYOUT.intruder_column(k, "valid")] = 0.0
+    with torch.no_grad():
+        out = net(obs)
+        torch.testing.assert_close(out, _dense_reference(net, obs), rtol=1e-5, atol=1e-5)
+        # Each row on its own gives the same output (no leakage between rows) ...
+        alone = torch.cat([net(obs[i : i + 1]) for i in range(rows)])
+        torch.testing.assert_close(out, alone, rtol=1e-5, atol=1e-5)
+        # ... and so does any permutation of the intruder slots.
+        perm = torch.randperm(LAYOUT.num_intruders, generator=g)
+        own, intr = LAYOUT.split(obs)
+        shuffled = torch.cat([own, intr[:, perm].flatten(-2)], dim=-1)
+        torch.testing.assert_close(net(shuffled), out, rtol=1e-5, atol=1e-5)
+
+
 def test_valid_slot_contents_do_change_the_output() -> None:
     torch.manual_seed(0)
     net = AttentionNetwork(LAYOUT, 3)

@@ -70,7 +70,7 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--degradation-model", dest="degradation_model",
                     choices=("deterministic", "probabilistic", "uniform"))
     tr.add_argument("--nmac-entry-penalty", dest="nmac_entry_penalty", type=float,
-                    help="one-off reward penalty when an NMAC begins (default 10)")
+                    help="one-off reward penalty when an NMAC begins (default 30)")
     tr.add_argument("--init-checkpoint", dest="init_checkpoint",
                     help="warm-start actor and critic from this checkpoint")
     tr.add_argument("--out-dir", dest="out_dir")

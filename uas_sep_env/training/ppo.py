@@ -100,7 +100,7 @@ class TrainConfig:
     iterations: int = 10_000
     max_wall_time_s: float | None = 45 * 60.0
     learning_rate: float = 5e-4
-    gamma: float = 0.98
+    gamma: float = 0.99
     gae_lambda: float = 0.95
     clip_epsilon: float = 0.2
     entropy_coef: float = 0.001
@@ -111,7 +111,7 @@ class TrainConfig:
     embed_dim: int = 64
     num_heads: int = 4
     fixed_scenario_fraction: float = 0.5
-    nmac_entry_penalty: float = 10.0
+    nmac_entry_penalty: float = 30.0
     slow_flight_weight: float = 0.03
     fast_flight_weight: float = 0.015
     hold_bias: float = 3.0

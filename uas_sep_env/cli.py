@@ -16,20 +16,31 @@ def _demo(args: argparse.Namespace) -> int:
     return 0
 
 
-def _train(args: argparse.Namespace) -> int:
+_TRAIN_FLAGS = ("seed", "num_envs", "rollout_steps", "iterations", "max_wall_time_s",
+                "num_threads", "out_dir", "degradation_r", "degradation_model", "eval_every",
+                "final_eval_episodes", "nmac_entry_penalty", "init_checkpoint")
+"""``uas-sep train`` flags that set the TrainConfig field of the same name."""
+
+
+def train_config_values(args: argparse.Namespace) -> dict[str, object]:
+    """TrainConfig fields from ``--config`` (a JSON file), overridden by the flags given."""
     import json
+
+    values = json.loads(args.config.read_text()) if args.config else {}
+    for key in _TRAIN_FLAGS:
+        value = getattr(args, key)
+        if value is not None:
+            values[key] = value
+    return values
+
+
+def _train(args: argparse.Namespace) -> int:
     import logging
 
     from uas_sep_env.training import TrainConfig, train
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
-    values = json.loads(args.config.read_text()) if args.config else {}
-    for key in ("seed", "num_envs", "rollout_steps", "iterations", "max_wall_time_s",
-                "num_threads", "out_dir", "degradation_r", "degradation_model", "eval_every",
-                "final_eval_episodes"):
-        value = getattr(args, key)
-        if value is not None:
-            values[key] = value
+    values = train_config_values(args)
     result = train(TrainConfig.from_dict(values))
     logging.getLogger("uas_sep_env.cli").info(
         "trained %d iterations (%d frames) in %.0f s; outputs in %s", result.iterations,

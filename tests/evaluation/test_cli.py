@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import json
 
-from uas_sep_env.cli import build_parser, main
+from uas_sep_env.cli import build_parser, main, train_config_values
+from uas_sep_env.training import TrainConfig
 
 
 def test_evaluate_command(tiny_scenario, tmp_path, capsys) -> None:  # type: ignore[no-untyped-def]
@@ -23,3 +24,20 @@ def test_train_command_parses(tmp_path) -> None:  # type: ignore[no-untyped-def]
                                       "--out-dir", str(tmp_path), "--degradation-r", "0.5"])
     assert args.iterations == 2 and args.num_envs == 4 and args.degradation_r == 0.5
     assert args.func.__name__ == "_train"
+
+
+def test_every_train_flag_reaches_the_config(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    config_file = tmp_path / "cfg.json"
+    config_file.write_text(json.dumps({"seed": 1, "gamma": 0.95, "nmac_entry_penalty": 5.0}))
+    args = build_parser().parse_args([
+        "train", "--config", str(config_file), "--seed", "7", "--num-envs", "3", "--rollout-steps", "5",
+        "--iterations", "2", "--max-wall-time-s", "60", "--num-threads", "1", "--eval-every", "4",
+        "--final-eval-episodes", "0", "--degradation-r", "0.25", "--degradation-model", "uniform",
+        "--nmac-entry-penalty", "12.5", "--init-checkpoint", "start.pt", "--out-dir", str(tmp_path),
+    ])
+    config = TrainConfig.from_dict(train_config_values(args))
+    assert (config.seed, config.num_envs, config.rollout_steps, config.iterations) == (7, 3, 5, 2)
+    assert (config.max_wall_time_s, config.num_threads, config.eval_every) == (60.0, 1, 4)
+    assert (config.final_eval_episodes, config.degradation_r, config.degradation_model) == (0, 0.25, "uniform")
+    assert (config.nmac_entry_penalty, config.init_checkpoint, config.out_dir) == (12.5, "start.pt", str(tmp_path))
+    assert config.gamma == 0.95  # from the file, no flag given

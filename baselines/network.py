@@ -3,8 +3,8 @@
 One network instance serves every aircraft (decentralised execution): each aircraft's own
 block is embedded, each valid intruder slot is embedded together with the own block, and
 the own embedding attends over the intruder embeddings (masked attention over the flat
-list of valid slots: invalid slots get no weight and their contents are never read). Policy logits or a state value
-come from a head on ``[own embedding, attention output]``.
+list of valid slots: invalid slots get no weight and their contents are never read).
+Policy logits or a state value come from a head on ``[own embedding, attention output]``.
 
 The environment stays in physical units: input scaling lives here, from
 :meth:`~uas_sep_env.layout.ObservationLayout.scale` (stored as a buffer so a checkpoint

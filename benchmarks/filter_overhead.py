@@ -34,6 +34,7 @@ from uas_sep_env.filters import (
     GNSSDegradationTransform,
     ObservationFilterTransform,
 )
+from uas_sep_env.keys import ACTION_KEY, ACTIVE_KEY, OBSERVATION_KEY
 
 GYM_CONFIGS: dict[str, Callable[[gym.Env], gym.Env]] = {
     "GNSSDegradation (deterministic)": lambda e: GNSSDegradation(e, R=0.5),
@@ -120,12 +121,12 @@ def bench_torch(batch: int, device: str, warmup: int, rounds: int, steps: int,
     tds = {name: env.reset() for name, env in envs.items()}
     td = tds["bare env"]
     for _ in range(warmup):
-        td[("agents", "action")] = hold
+        td[ACTION_KEY] = hold
         td = base.step(td)["next"]
-    obs = td[("agents", "observation")]
+    obs = td[OBSERVATION_KEY]
     layout = base.layout
     valid = obs[..., [layout.intruder_column(k, "valid") for k in range(layout.num_intruders)]]
-    flying = float(td[("agents", "active")].float().sum(1).mean())
+    flying = float(td[ACTIVE_KEY].float().sum(1).mean())
     pairs = float(valid.sum((1, 2)).mean())
     sync = torch.cuda.synchronize if device.startswith("cuda") else (lambda: None)
 
@@ -134,7 +135,7 @@ def bench_torch(batch: int, device: str, warmup: int, rounds: int, steps: int,
 
         def step() -> None:
             current = tds[name]
-            current[("agents", "action")] = hold
+            current[ACTION_KEY] = hold
             tds[name] = env.step(current)["next"]
             sync()
 

@@ -33,11 +33,20 @@ from torchrl.modules import ProbabilisticActor
 from torchrl.objectives import ClipPPOLoss, ValueEstimators
 from tqdm.auto import tqdm
 
-from uas_sep_env.baselines.network import ActiveRows
+from uas_sep_env.baselines.network import ActiveRows, AttentionNetwork
 from uas_sep_env.baselines.ppo import PPOPolicy, load_checkpoint, make_networks, save_checkpoint
 from uas_sep_env.envs.torchrl_env import UASSepTorchEnv
 from uas_sep_env.evaluation import evaluate
-from uas_sep_env.keys import ACTION_KEY, ACTIVE_KEY, OBSERVATION_KEY
+from uas_sep_env.keys import (
+    ACTION_KEY,
+    ACTIVE_KEY,
+    AGENT_DONE_KEY,
+    AGENT_TERMINATED_KEY,
+    AGENTS,
+    OBSERVATION_KEY,
+    REWARD_KEY,
+)
+from uas_sep_env.layout import ObservationLayout
 from uas_sep_env.reward import SeparationReward
 from uas_sep_env.scenario import Scenario
 from uas_sep_env.scenario_generator import RandomScenarios
@@ -53,11 +62,11 @@ __all__ = ["TrainConfig", "TrainResult", "train", "plot_training_curve"]
 
 logger = logging.getLogger(__name__)
 
-LOGITS = ("agents", "logits")
-LOG_PROB = ("agents", "action_log_prob")
-VALUE = ("agents", "state_value")
-ADVANTAGE = ("agents", "advantage")
-TARGET = ("agents", "value_target")
+LOGITS = (AGENTS, "logits")
+LOG_PROB = (AGENTS, "action_log_prob")
+VALUE = (AGENTS, "state_value")
+ADVANTAGE = (AGENTS, "advantage")
+TARGET = (AGENTS, "value_target")
 
 
 @dataclass(frozen=True)
@@ -297,12 +306,12 @@ def _train(config: TrainConfig, scenario: Any, eval_scenario: Scenario | None) -
         normalize_advantage=False,
     )
     loss.set_keys(
-        reward=("agents", "reward"),
+        reward=REWARD_KEY,
         action=ACTION_KEY,
         sample_log_prob=LOG_PROB,
         value=VALUE,
-        done=("agents", "done"),
-        terminated=("agents", "terminated"),
+        done=AGENT_DONE_KEY,
+        terminated=AGENT_TERMINATED_KEY,
         advantage=ADVANTAGE,
         value_target=TARGET,
     )
@@ -450,7 +459,10 @@ def _train(config: TrainConfig, scenario: Any, eval_scenario: Scenario | None) -
     return TrainResult(out, best_path, last_path, iteration, frames, wall, final)
 
 
-def _initial_networks(config: TrainConfig, layout: Any) -> tuple[Any, Any]:
+def _initial_networks(
+    config: TrainConfig, layout: ObservationLayout
+) -> tuple[AttentionNetwork, AttentionNetwork]:
+    """Fresh actor and critic, or the ones of ``config.init_checkpoint`` (in training mode)."""
     if config.init_checkpoint is None:
         return make_networks(layout, config.embed_dim, config.num_heads, hold_bias=config.hold_bias)
     actor, critic, _ = load_checkpoint(config.init_checkpoint, layout)
@@ -483,7 +495,7 @@ def _update(
         loss.value_estimator(
             data, params=loss.critic_network_params, target_params=loss.target_critic_network_params
         )
-    agents = data.get("agents")
+    agents = data.get(AGENTS)
     mask = agents.get("active").squeeze(-1)
     flat = agents.select(
         "observation",
@@ -496,9 +508,9 @@ def _update(
     )[mask]
     adv = flat.get("advantage")
     flat.set("advantage", (adv - adv.mean()) / (adv.std() + 1e-8))
-    samples = TensorDict({"agents": flat}, batch_size=flat.batch_size)
+    samples = TensorDict({AGENTS: flat}, batch_size=flat.batch_size)
     m = samples.batch_size[0]
-    reward = data.get(("next", "agents", "reward")).squeeze(-1)[mask]
+    reward = data.get(("next", *REWARD_KEY)).squeeze(-1)[mask]
     stats = {"aircraft_steps": m, "reward_per_aircraft_step": float(reward.mean()) if m else 0.0}
     sums = {"loss_objective": 0.0, "loss_critic": 0.0, "loss_entropy": 0.0, "entropy": 0.0}
     steps = 0

@@ -16,15 +16,18 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
+import numpy as np
 import torch
 
 from uas_sep_env.config import SensingConfig
 from uas_sep_env.constants import CRUISE_SPEED_MPS, STEP_S
+from uas_sep_env.cost import CostFunction, NMACCost
 from uas_sep_env.dynamics import action_to_speed_change, next_speed
 from uas_sep_env.layout import ObservationLayout
-from uas_sep_env.reward import RewardFunction, SeparationReward, StepOutcome
+from uas_sep_env.reward import RewardFunction, SeparationReward, StepOutcome, check_per_aircraft_function
+from uas_sep_env.rng import MAX_SEED, combine
 from uas_sep_env.routes import flight_routes, position_and_heading
 from uas_sep_env.safety import NMACEvents, SafetyTracker
 from uas_sep_env.scenario import Scenario
@@ -38,7 +41,24 @@ from uas_sep_env.sensing import (
     traffic_picture,
 )
 
-__all__ = ["BatchedAirspace", "ScenarioSource", "StepResult"]
+__all__ = ["BatchedAirspace", "ScenarioSource", "StepResult", "check_seed"]
+
+
+def check_seed(seed: Any, name: str = "seed") -> int:
+    """A seed as an int in ``[0, 2**32)`` (NumPy integers accepted, bools refused).
+
+    Raises:
+        TypeError: not an integer.
+        ValueError: outside ``[0, 2**32)`` (torch's CPU generator keeps 32 bits; larger
+            seeds would silently replay smaller ones).
+    """
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer):
+        raise TypeError(f"{name} must be an int, got {type(seed).__name__} {seed!r}")
+    seed = int(seed)
+    if not 0 <= seed < MAX_SEED:
+        raise ValueError(f"{name} must be in [0, 2**32), got {seed} (larger seeds would alias "
+                         "smaller ones in torch's 32-bit CPU generator)")
+    return seed
 
 
 @runtime_checkable
@@ -70,6 +90,9 @@ class StepResult:
         nearest_separation_m: ``(B, N)`` true distance to the nearest active aircraft.
         terminated: ``(B,)`` bool, every flight of the episode has arrived.
         truncated: ``(B,)`` bool, time limit reached first.
+        cost: ``(B, N)`` per-aircraft safety cost (:mod:`uas_sep_env.cost`).
+        intruder_ids: ``(B, N, K)`` long, the flight slot seen in each intruder slot of each
+            observation row, ``-1`` for an empty slot.
     """
 
     observation: torch.Tensor
@@ -81,6 +104,8 @@ class StepResult:
     nearest_separation_m: torch.Tensor
     terminated: torch.Tensor
     truncated: torch.Tensor
+    cost: torch.Tensor
+    intruder_ids: torch.Tensor
 
 
 class BatchedAirspace:
@@ -94,11 +119,18 @@ class BatchedAirspace:
         reward_fn: Per-aircraft reward; default :class:`SeparationReward`.
         device: Torch device for all state.
         dtype: Floating dtype of state (default float32).
+        cost_fn: Per-aircraft safety cost; default :class:`~uas_sep_env.cost.NMACCost`.
+
+    **Seeds.** Row ``b`` has a seed (``b`` until :meth:`seed` is called) and counts its
+    episodes since it was seeded; :meth:`episode_keys` hashes the two into a 64-bit key per
+    row that stages (threat models, filters) derive their random numbers from, so every
+    random draw of an episode follows from the env seed alone.
     """
 
     def __init__(self, scenario: Scenario | ScenarioSource, num_envs: int = 1,
                  sensing: SensingConfig | None = None, reward_fn: RewardFunction | None = None,
-                 device: torch.device | str = "cpu", dtype: torch.dtype = torch.float32) -> None:
+                 device: torch.device | str = "cpu", dtype: torch.dtype = torch.float32,
+                 cost_fn: CostFunction | None = None) -> None:
         if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
             raise ValueError(f"num_envs must be an int >= 1, got {num_envs!r}")
         if not isinstance(scenario, Scenario | ScenarioSource):
@@ -107,6 +139,7 @@ class BatchedAirspace:
         if not isinstance(self.sensing, SensingConfig):
             raise TypeError(f"sensing must be a SensingConfig, got {type(self.sensing).__name__}")
         self.reward_fn: RewardFunction = reward_fn if reward_fn is not None else SeparationReward()
+        self.cost_fn: CostFunction = cost_fn if cost_fn is not None else NMACCost()
         self.device = torch.device(device)
         self.dtype = dtype
         self.num_envs = num_envs
@@ -123,10 +156,15 @@ class BatchedAirspace:
             sensing_range_m=float(self.sensing.sensing_range_m),
             max_distance_to_goal_m=float(max_len),
         )
+        check_per_aircraft_function(self.reward_fn, "reward_fn", num_envs, n, self.device, dtype)
+        check_per_aircraft_function(self.cost_fn, "cost_fn", num_envs, n, self.device, dtype)
         self.scenarios: list[Scenario | None] = [self._fixed] * num_envs
         self._generators = [torch.Generator() for _ in range(num_envs)]
         for b, g in enumerate(self._generators):
             g.manual_seed(b)
+        self.row_seed = torch.arange(num_envs, dtype=torch.long)
+        self.episode_index = torch.full((num_envs,), -1, dtype=torch.long)
+        self._episode_keys: torch.Tensor | None = None
         self._allocate()
         if self._fixed is not None:
             self._write_routes(torch.ones(num_envs, dtype=torch.bool), [self._fixed] * num_envs)
@@ -153,9 +191,13 @@ class BatchedAirspace:
         self.finished = torch.zeros(b, n, dtype=torch.bool, device=self.device)
         self.flight_time_s = torch.zeros(b, n, **kw)
         self.speed_changes = torch.zeros(b, dtype=torch.long, device=self.device)
+        self.episode_cost = torch.zeros(b, **kw)
         self.safety = SafetyTracker(b, n, float(self.sensing.sensing_range_m), self.device, self.dtype)
         self.observation = torch.zeros(b, n, self.layout.size, **kw)
         self.nearest_separation_m = torch.full((b, n), float("inf"), **kw)
+        self.intruder_ids = torch.full((b, n, self.sensing.num_intruders), -1, dtype=torch.long,
+                                       device=self.device)
+        self._slot_index: torch.Tensor | None = None
 
     def _write_routes(self, rows: torch.Tensor, scenarios: Sequence[Scenario]) -> None:
         index = torch.nonzero(rows).flatten().tolist()
@@ -173,21 +215,46 @@ class BatchedAirspace:
 
     # ------------------------------------------------------------------ seeding and reset
     def seed(self, seed: int | Sequence[int]) -> None:
-        """Seed each row's generator: an int seeds row ``b`` with ``seed + b``; a sequence
-        gives one seed per row. Row ``b`` of a batch then replays a single simulator seeded
-        with row ``b``'s seed."""
-        seeds = [seed + b for b in range(self.num_envs)] if isinstance(seed, int) else list(seed)
+        """Seed each row: an int seeds row ``b`` with ``seed + b``; a sequence gives one seed
+        per row. Row ``b`` of a batch then replays a single simulator seeded with row ``b``'s
+        seed. Seeds are ints in ``[0, 2**32)`` (:data:`uas_sep_env.rng.MAX_SEED`).
+
+        Raises:
+            TypeError: a seed that is not an int (bools are not seeds).
+            ValueError: a seed outside ``[0, 2**32)`` or the wrong number of seeds.
+        """
+        if isinstance(seed, int | np.integer) and not isinstance(seed, bool):
+            seeds = [int(seed) + b for b in range(self.num_envs)]
+        else:
+            seeds = list(seed)
         if len(seeds) != self.num_envs:
             raise ValueError(f"seed needs {self.num_envs} values, got {len(seeds)}")
-        for g, s in zip(self._generators, seeds, strict=True):
-            if isinstance(s, bool) or not isinstance(s, int):
-                raise TypeError(f"seeds must be ints, got {s!r}")
-            g.manual_seed(s % (2**63))
+        for b, s in enumerate(seeds):
+            self.seed_row(b, s)
         self._needs_reset = True
 
     def seed_row(self, row: int, seed: int) -> None:
-        """Seed one row's generator."""
-        self._generators[row].manual_seed(seed % (2**63))
+        """Seed one row (its traffic generator and its episode keys)."""
+        seed = check_seed(seed)
+        self._generators[row].manual_seed(seed)
+        self.row_seed[row] = seed
+        self.episode_index[row] = -1
+        self._episode_keys = None
+
+    def episode_keys(self) -> torch.Tensor:
+        """``(B,)`` int64 key of each row's current episode, ``hash(row seed, episode
+        index)``, on the simulator's device (see the class docstring)."""
+        if self._episode_keys is None:
+            self._episode_keys = combine(self.row_seed, self.episode_index).to(self.device)
+        return self._episode_keys
+
+    def slot_index(self) -> torch.Tensor:
+        """``(Q,)`` long flat indices ``(b * N + i) * K + k`` of the intruder slots that hold
+        an aircraft, ascending: the core's own pair list, for stages to reuse (the same as
+        ``(intruder_ids >= 0).flatten().nonzero()``)."""
+        if self._slot_index is None:
+            self._slot_index = torch.nonzero(self.intruder_ids.reshape(-1) >= 0).squeeze(-1)
+        return self._slot_index
 
     def reset(self, rows: torch.Tensor | None = None) -> StepResult:
         """Start new episodes in the rows of the ``(B,)`` bool mask ``rows`` (all if None).
@@ -199,6 +266,8 @@ class BatchedAirspace:
             rows = torch.ones(self.num_envs, dtype=torch.bool)
         rows_cpu = rows.to("cpu")
         index = torch.nonzero(rows_cpu).flatten().tolist()
+        self.episode_index[rows_cpu] += 1
+        self._episode_keys = None
         if self._source is not None:
             self._write_routes(rows_cpu, [self._source.sample(self._generators[b]) for b in index])
         times = [
@@ -213,12 +282,14 @@ class BatchedAirspace:
         self.active, self.spawned = self.active.clone(), self.spawned.clone()
         self.observation = self.observation.clone()
         self.nearest_separation_m = self.nearest_separation_m.clone()
+        self.intruder_ids = self.intruder_ids.clone()
         self.position_m, self.heading_rad = self.position_m.clone(), self.heading_rad.clone()
         self.spawn_time_s[rows_dev] = torch.stack(times).to(self.device, self.dtype)
         self.time_s[rows_dev] = 0.0
         self.finished[rows_dev] = False
         self.flight_time_s[rows_dev] = 0.0
         self.speed_changes[rows_dev] = 0
+        self.episode_cost[rows_dev] = 0.0
         self.safety.reset(rows_dev)
         spawning = rows_dev.unsqueeze(-1) & (self.spawn_time_s <= 0.0)
         self.spawned[rows_dev] = False
@@ -231,9 +302,11 @@ class BatchedAirspace:
         picture = traffic_picture(self.position_m[row_index], self.active[row_index])
         pairs = in_range_pairs(picture, float(self.sensing.sensing_range_m))
         self.safety.update(picture, pairs, rows=row_index, count=False)
-        observation, nearest = self._observe(picture, pairs, row_index)
+        observation, nearest, ids = self._observe(picture, pairs, row_index)
         self.observation[row_index] = observation
         self.nearest_separation_m[row_index] = nearest
+        self.intruder_ids[row_index] = ids
+        self._slot_index = None
         self._needs_reset = False
         b, n = self.num_envs, self.n_flights
         zeros = torch.zeros(b, n, dtype=self.dtype, device=self.device)
@@ -244,7 +317,7 @@ class BatchedAirspace:
             observation=self.observation, active=self.active.clone(), reward=zeros,
             acted=torch.zeros_like(self.active), arrived=torch.zeros_like(self.active),
             nmac=no_nmac, nearest_separation_m=self.nearest_separation_m, terminated=falses,
-            truncated=falses.clone(),
+            truncated=falses.clone(), cost=zeros.clone(), intruder_ids=self.intruder_ids,
         )
 
     def _spawn(self, spawning: torch.Tensor) -> None:
@@ -265,10 +338,10 @@ class BatchedAirspace:
             self.position_m[rows] = pos
             self.heading_rad[rows] = hdg
 
-    def _observe(self, picture: TrafficPicture, pairs: InRangePairs,
-                 rows: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-        """Observation rows ``(R, N, F)`` and nearest separations ``(R, N)`` of the rows
-        the picture covers (``rows``, or all)."""
+    def _observe(self, picture: TrafficPicture, pairs: InRangePairs, rows: torch.Tensor | None = None
+                 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Observation rows ``(R, N, F)``, nearest separations ``(R, N)`` and intruder ids
+        ``(R, N, K)`` (-1 where empty) of the rows the picture covers (``rows``, or all)."""
         def pick(x: torch.Tensor) -> torch.Tensor:
             return x if rows is None else x[rows]
 
@@ -281,7 +354,7 @@ class BatchedAirspace:
         position = pick(self.position_m)
         kinematics = torch.cat([position, own[..., :2]], dim=-1)
         observation = build_observation(self.layout, kinematics, own, pick(self.active), index, valid)
-        return observation, distance[..., 0]
+        return observation, distance[..., 0], torch.where(valid, index, -1)
 
     # ------------------------------------------------------------------ step
     def step(self, action_code: torch.Tensor) -> StepResult:
@@ -321,17 +394,22 @@ class BatchedAirspace:
         picture = traffic_picture(self.position_m, self.active)
         pairs = in_range_pairs(picture, float(self.sensing.sensing_range_m))
         nmac = self.safety.update(picture, pairs)
-        self.observation, self.nearest_separation_m = self._observe(picture, pairs)
-        reward = self.reward_fn(StepOutcome(
+        self.observation, self.nearest_separation_m, self.intruder_ids = self._observe(picture, pairs)
+        self._slot_index = None
+        outcome = StepOutcome(
             nearest_separation_m=self.nearest_separation_m, speed_change=change, acted=acted,
             speed_mps=speed, nmac_started=nmac.per_aircraft, arrived=arrived,
-        ))
+            nmac_started_count=nmac.count,
+        )
+        reward = self.reward_fn(outcome)
+        cost = self.cost_fn(outcome)
+        self.episode_cost += cost.sum(-1)
         terminated = self.finished.all(-1)
         truncated = (self.time_s >= self.time_limit_s) & ~terminated
         return StepResult(
             observation=self.observation, active=self.active, reward=reward, acted=acted,
             arrived=arrived, nmac=nmac, nearest_separation_m=self.nearest_separation_m,
-            terminated=terminated, truncated=truncated,
+            terminated=terminated, truncated=truncated, cost=cost, intruder_ids=self.intruder_ids,
         )
 
     # ------------------------------------------------------------------ statistics
@@ -349,6 +427,8 @@ class BatchedAirspace:
         * ``mean_flight_time_s``, ``mean_delay_s``, ``mean_delay_fraction``: over completed
           flights; delay is flight time minus the time at cruise along the same route;
         * ``speed_changes``: non-hold commands applied;
+        * ``episode_cost``: sum of every aircraft's safety cost (the NMAC count under the
+          default :class:`~uas_sep_env.cost.NMACCost`);
         * ``time_s``: episode time.
         """
         done = self.finished
@@ -367,5 +447,6 @@ class BatchedAirspace:
             "mean_delay_s": torch.where(has, delay.sum(-1) / denom, nan),
             "mean_delay_fraction": torch.where(has, (delay / nominal).sum(-1) / denom, nan),
             "speed_changes": self.speed_changes.clone(),
+            "episode_cost": self.episode_cost.clone(),
             "time_s": self.time_s.clone(),
         }

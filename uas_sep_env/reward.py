@@ -10,7 +10,7 @@ import torch
 
 from uas_sep_env.constants import CRUISE_SPEED_MPS, NMAC_DISTANCE_M
 
-__all__ = ["RewardFunction", "SeparationReward", "StepOutcome"]
+__all__ = ["RewardFunction", "SeparationReward", "StepOutcome", "check_per_aircraft_function"]
 
 
 @dataclass(frozen=True)
@@ -26,6 +26,8 @@ class StepOutcome:
         nmac_started: The aircraft is in an NMAC that began this step (the metric's event:
             each encounter once).
         arrived: The aircraft reached its destination this step.
+        nmac_started_count: How many NMACs of the aircraft began this step (long; ``None``
+            means ``nmac_started`` as 0/1).
     """
 
     nearest_separation_m: torch.Tensor
@@ -34,6 +36,22 @@ class StepOutcome:
     speed_mps: torch.Tensor
     nmac_started: torch.Tensor
     arrived: torch.Tensor
+    nmac_started_count: torch.Tensor | None = None
+
+    @property
+    def nmac_count(self) -> torch.Tensor:
+        """``(B, N)`` long NMACs of each aircraft that began this step."""
+        return self.nmac_started.long() if self.nmac_started_count is None else self.nmac_started_count
+
+    @classmethod
+    def empty(cls, batch: int, n: int, device: torch.device | str = "cpu",
+              dtype: torch.dtype = torch.float32) -> StepOutcome:
+        """A quiet step of ``batch x n`` flying aircraft (used to check reward/cost functions)."""
+        zeros = torch.zeros(batch, n, dtype=dtype, device=device)
+        no = torch.zeros(batch, n, dtype=torch.bool, device=device)
+        return cls(nearest_separation_m=torch.full_like(zeros, float("inf")), speed_change=zeros,
+                   acted=~no, speed_mps=zeros + CRUISE_SPEED_MPS, nmac_started=no, arrived=no,
+                   nmac_started_count=torch.zeros(batch, n, dtype=torch.long, device=device))
 
 
 class RewardFunction(Protocol):
@@ -107,3 +125,30 @@ class SeparationReward:
                           + self.fast_flight_weight * offset.clamp(min=0))
             reward = reward - torch.where(outcome.arrived, 0.0, off_cruise)
         return torch.where(outcome.acted, reward, torch.zeros_like(reward))
+
+
+def check_per_aircraft_function(fn: object, name: str, batch: int, n: int,
+                                device: torch.device | str = "cpu",
+                                dtype: torch.dtype = torch.float32) -> None:
+    """Check at construction that ``fn`` (a reward or cost function) maps a
+    :class:`StepOutcome` to a finite floating ``(batch, n)`` tensor, so a bad function fails
+    when the env is built rather than at its first step.
+
+    Raises:
+        TypeError: not callable, or it does not return a floating tensor.
+        ValueError: wrong shape, or non-finite values on a quiet step.
+    """
+    if not callable(fn):
+        raise TypeError(f"{name} must be callable on a StepOutcome, got {type(fn).__name__}")
+    try:
+        out = fn(StepOutcome.empty(batch, n, device, dtype))
+    except Exception as exc:  # noqa: BLE001 - re-raised with the parameter named
+        raise TypeError(f"{name} failed on a quiet StepOutcome of shape ({batch}, {n}): {exc!r}") from exc
+    if not isinstance(out, torch.Tensor) or not out.dtype.is_floating_point:
+        raise TypeError(f"{name} must return a floating torch.Tensor, got {type(out).__name__}"
+                        + (f" of dtype {out.dtype}" if isinstance(out, torch.Tensor) else ""))
+    if tuple(out.shape) != (batch, n):
+        raise ValueError(f"{name} must return shape ({batch}, {n}) (one value per aircraft), "
+                         f"got {tuple(out.shape)}")
+    if not bool(torch.isfinite(out).all()):
+        raise ValueError(f"{name} returned non-finite values on a quiet step")

@@ -20,13 +20,17 @@ class NMACEvents:
     Attributes:
         pairs: ``(P, 3)`` long rows ``(batch_row, i, j)`` with slot ``i < j``.
         per_aircraft: ``(B, N)`` bool, the aircraft is in an NMAC that began this step.
+        count: ``(B, N)`` long, how many NMACs of the aircraft began this step (usually 0
+            or 1; two intruders entering 100 m in the same second count 2).
     """
 
-    __slots__ = ("pairs", "per_aircraft")
+    __slots__ = ("pairs", "per_aircraft", "count")
 
-    def __init__(self, pairs: torch.Tensor, per_aircraft: torch.Tensor) -> None:
+    def __init__(self, pairs: torch.Tensor, per_aircraft: torch.Tensor,
+                 count: torch.Tensor | None = None) -> None:
         self.pairs = pairs
         self.per_aircraft = per_aircraft
+        self.count = per_aircraft.long() if count is None else count
 
     def dense(self) -> torch.Tensor:
         """``(B, N, N)`` symmetric bool matrix of the pairs."""
@@ -106,16 +110,19 @@ class SafetyTracker:
             self._inside_codes = torch.cat([self._inside_codes, inside_codes])
         per_aircraft = torch.zeros_like(self.nmac_per_aircraft, dtype=torch.bool)
         if not bool(began.any()):
-            return NMACEvents(inside_codes.new_zeros((0, 3)), per_aircraft)
+            return NMACEvents(inside_codes.new_zeros((0, 3)), per_aircraft,
+                              torch.zeros_like(self.nmac_per_aircraft))
         new_codes = inside_codes[began]
         pairs = torch.stack([new_codes // (n * n), (new_codes // n) % n, new_codes % n], dim=-1)
         per_aircraft[pairs[:, 0], pairs[:, 1]] = True
         per_aircraft[pairs[:, 0], pairs[:, 2]] = True
         ones = torch.ones_like(new_codes)
+        count = torch.zeros_like(self.nmac_per_aircraft)
+        count.index_put_((pairs[:, 0], pairs[:, 1]), ones, accumulate=True)
+        count.index_put_((pairs[:, 0], pairs[:, 2]), ones, accumulate=True)
         self.nmac_count.index_add_(0, pairs[:, 0], ones)
-        self.nmac_per_aircraft.index_put_((pairs[:, 0], pairs[:, 1]), ones, accumulate=True)
-        self.nmac_per_aircraft.index_put_((pairs[:, 0], pairs[:, 2]), ones, accumulate=True)
-        return NMACEvents(pairs, per_aircraft)
+        self.nmac_per_aircraft += count
+        return NMACEvents(pairs, per_aircraft, count)
 
     def mean_min_separation_m(self) -> torch.Tensor:
         """``(B,)`` mean over encounters of their minimum separation; NaN with no encounter."""

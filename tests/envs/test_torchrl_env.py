@@ -55,12 +55,12 @@ def test_partial_reset_restarts_selected_rows_only() -> None:
     for _ in range(30):
         td["agents", "action"] = torch.ones(3, 65, dtype=torch.long)
         td = env.step(td)["next"]
-    assert td["stats", "time_s"].tolist() == [30.0, 30.0, 30.0]
+    assert td["info", "time_s"].tolist() == [30.0, 30.0, 30.0]
     # As collectors do: the current tensordict carries a "_reset" mask.
     td.set("_reset", torch.tensor([[False], [True], [False]]))
     out = env.reset(td)
     assert env.airspace.time_s.tolist() == [30.0, 0.0, 30.0]
-    assert out["stats", "time_s"].tolist() == [30.0, 0.0, 30.0]
+    assert out["info", "time_s"].tolist() == [30.0, 0.0, 30.0]
     assert torch.equal(out["agents", "observation"][0], td["agents", "observation"][0])
 
 
@@ -70,7 +70,7 @@ def test_agent_flags_and_loss_mask() -> None:
     active = td["agents", "active"]
     reward = td["next", "agents", "reward"]
     assert (reward[~active] == 0).all(), "aircraft that did not act get no reward"
-    arrived = td["next", "agents", "terminated"]
+    arrived = td["next", "agents", "info", "terminated"]
     assert arrived.any(), "some aircraft arrive within 700 s"
     assert (active[arrived]).all(), "only flying aircraft can arrive"
     assert not td["next", "agents", "active"][arrived].any()

@@ -8,6 +8,7 @@ import torch
 
 from uas_sep_env.config import SensingConfig
 from uas_sep_env.core import BatchedAirspace, ScenarioSource
+from uas_sep_env.cost import CostFunction
 from uas_sep_env.reward import RewardFunction
 from uas_sep_env.scenario import Scenario, default_scenario, load_scenario
 
@@ -28,10 +29,10 @@ def resolve_scenario(scenario: Scenario | ScenarioSource | str | Path | None) ->
 
 def make_airspace(scenario: Scenario | ScenarioSource | str | Path | None, num_envs: int,
                   sensing_range_m: float, num_intruders: int, reward_fn: RewardFunction | None,
-                  device: torch.device | str) -> BatchedAirspace:
+                  device: torch.device | str, cost_fn: CostFunction | None = None) -> BatchedAirspace:
     """Build a :class:`BatchedAirspace` from the envs' keyword arguments."""
     return BatchedAirspace(
         resolve_scenario(scenario), num_envs=num_envs,
         sensing=SensingConfig(sensing_range_m=sensing_range_m, num_intruders=num_intruders),
-        reward_fn=reward_fn, device=device,
+        reward_fn=reward_fn, device=device, cost_fn=cost_fn,
     )

@@ -10,8 +10,10 @@ import numpy as np
 import torch
 from gymnasium import spaces
 
-from uas_sep_env.core import BatchedAirspace, ScenarioSource, StepResult
+from uas_sep_env.core import BatchedAirspace, ScenarioSource, StepResult, check_seed
+from uas_sep_env.cost import CostFunction
 from uas_sep_env.reward import RewardFunction
+from uas_sep_env.rng import MAX_SEED
 from uas_sep_env.scenario import Scenario
 from uas_sep_env.validation import check_action_codes
 
@@ -37,15 +39,21 @@ def step_info(airspace: BatchedAirspace, result: StepResult, row: int) -> dict[s
         return x[row].cpu().numpy().copy()
 
     events = result.nmac.pairs
+    positions = own(airspace.position_m)
+    positions[~own(result.active)] = 0.0  # slots not flying have no position (as their rows)
+    agent_costs = own(result.cost)
     return {
         "agent_rewards": own(result.reward),
+        "agent_costs": agent_costs,
+        "cost": float(agent_costs.sum()),
         "active": own(result.active),
         "acted": own(result.acted),
         "arrived": own(result.arrived),
         "nmac_pairs": events[events[:, 0] == row, 1:].cpu().numpy(),
         "nmac_count": int(airspace.safety.nmac_count[row]),
         "nearest_separation_m": own(result.nearest_separation_m),
-        "positions_m": own(airspace.position_m),
+        "positions_m": positions,
+        "intruder_ids": own(result.intruder_ids),
         "time_s": float(airspace.time_s[row]),
     }
 
@@ -72,26 +80,35 @@ class UASSepEnv(gym.Env):
     ``MultiDiscrete([3] * N)``: code 0 decelerates, 1 holds, 2 accelerates. Codes of slots
     not flying are ignored (but must still be valid codes).
 
-    ## Reward
+    ## Reward and cost
     Sum over flying aircraft of the per-aircraft reward (default
     :class:`uas_sep_env.reward.SeparationReward`); per-aircraft rewards are in
-    ``info["agent_rewards"]``.
+    ``info["agent_rewards"]``. The safety cost (safe-RL convention, default
+    :class:`uas_sep_env.cost.NMACCost`: an NMAC that begins costs 1, half to each of its
+    aircraft) is ``info["cost"]`` (team sum) and ``info["agent_costs"]`` (per slot);
+    :class:`uas_sep_env.wrappers.SafetyGymnasiumStep` returns it in the step tuple.
 
     ## Episode end
     Terminated when every flight has arrived; truncated at the scenario's ``time_limit_s``.
+    Stepping a finished episode raises :class:`gymnasium.error.ResetNeeded`.
 
     ## Info
-    ``agent_rewards``, ``active``, ``acted``, ``arrived`` (per slot), ``nmac_pairs`` (pairs
-    ``(i, j)``, ``i < j``, whose NMAC began this step), ``nmac_count``,
-    ``nearest_separation_m``, ``positions_m`` (true), ``time_s``; at the episode's end also
-    ``episode_stats`` (see :meth:`BatchedAirspace.episode_stats`).
+    ``agent_rewards``, ``agent_costs``, ``cost``, ``active``, ``acted``, ``arrived`` (per
+    slot), ``nmac_pairs`` (pairs ``(i, j)``, ``i < j``, whose NMAC began this step),
+    ``nmac_count``, ``nearest_separation_m``, ``positions_m`` (true, ``(N, 2)``, zeros for
+    slots not flying), ``intruder_ids`` (``(N, K)`` int64 flight slot in each intruder slot,
+    -1 where empty), ``time_s``; at the episode's end also ``episode_stats`` (see
+    :meth:`BatchedAirspace.episode_stats`).
 
     ## Arguments
     * ``scenario``: ``None`` (default scenario), a :class:`Scenario`, a path to a
       ``.json``/``.toml`` scenario file, or a scenario source such as
       :class:`~uas_sep_env.scenario_generator.RandomScenarios`.
-    * ``sensing_range_m`` (750), ``num_intruders`` (8), ``reward_fn``, ``render_mode``
-      (``"rgb_array"`` or ``"human"``), ``device`` (torch device of the core).
+    * ``sensing_range_m`` (750), ``num_intruders`` (8), ``reward_fn``, ``cost_fn``,
+      ``render_mode`` (``"rgb_array"`` or ``"human"``), ``device`` (torch device of the core).
+
+    ## Seeds
+    ``reset(seed=s)`` takes ints in ``[0, 2**32)``; larger or negative seeds raise.
 
     ## Version history
     * v0: initial release.
@@ -102,17 +119,19 @@ class UASSepEnv(gym.Env):
     def __init__(self, scenario: Scenario | ScenarioSource | str | Path | None = None,
                  sensing_range_m: float = 750.0, num_intruders: int = 8,
                  reward_fn: RewardFunction | None = None, render_mode: str | None = None,
-                 device: torch.device | str = "cpu") -> None:
+                 device: torch.device | str = "cpu", cost_fn: CostFunction | None = None) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, "
                              f"got {render_mode!r}")
-        self.airspace = make_airspace(scenario, 1, sensing_range_m, num_intruders, reward_fn, device)
+        self.airspace = make_airspace(scenario, 1, sensing_range_m, num_intruders, reward_fn, device,
+                                      cost_fn=cost_fn)
         self.render_mode = render_mode
         self.layout = self.airspace.layout
         self.n_flights = self.airspace.n_flights
         self.observation_space = observation_space_for(self.airspace)
         self.action_space = spaces.MultiDiscrete(np.full(self.n_flights, 3, dtype=np.int64))
         self._seeded = False
+        self._episode_over = True  # until the first reset
         self._renderer = None
         self._last_nmac_positions = np.zeros((0, 2))
 
@@ -123,12 +142,15 @@ class UASSepEnv(gym.Env):
         }
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):  # type: ignore[override]
+        if seed is not None:
+            seed = check_seed(seed)
         super().reset(seed=seed)
         if seed is not None:
             self.airspace.seed_row(0, seed)
         elif not self._seeded:
-            self.airspace.seed_row(0, int(self.np_random.integers(0, 2**62)))
+            self.airspace.seed_row(0, int(self.np_random.integers(0, MAX_SEED)))
         self._seeded = True
+        self._episode_over = False
         result = self.airspace.reset()
         self._last_nmac_positions = np.zeros((0, 2))
         info = step_info(self.airspace, result, 0)
@@ -137,6 +159,9 @@ class UASSepEnv(gym.Env):
         return self._obs(result), info
 
     def step(self, action):  # type: ignore[no-untyped-def]
+        if self._episode_over:
+            raise gym.error.ResetNeeded("the episode has ended (or never started): call reset() "
+                                        "before step()")
         codes = check_action_codes(action, (self.n_flights,))
         tensor = torch.as_tensor(np.asarray(codes, dtype=np.int64), device=self.airspace.device)
         result = self.airspace.step(tensor.unsqueeze(0))
@@ -144,6 +169,7 @@ class UASSepEnv(gym.Env):
         terminated = bool(result.terminated[0])
         truncated = bool(result.truncated[0])
         if terminated or truncated:
+            self._episode_over = True
             info["episode_stats"] = {k: v[0].item() for k, v in self.airspace.episode_stats().items()}
         pairs = info["nmac_pairs"]
         if len(pairs):

@@ -2,16 +2,20 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
+import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Binary, Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from uas_sep_env.core import ScenarioSource, StepResult
-from uas_sep_env.keys import ACTION_KEY
+from uas_sep_env.cost import CostFunction
+from uas_sep_env.keys import ACTION_KEY, AGENTS, EPISODE_END_KEYS, INFO
 from uas_sep_env.reward import RewardFunction
+from uas_sep_env.rng import MAX_SEED
 from uas_sep_env.scenario import Scenario
 from uas_sep_env.validation import check_action_codes
 
@@ -23,30 +27,41 @@ __all__ = ["UASSepTorchEnv"]
 class UASSepTorchEnv(EnvBase):
     """``B`` airspaces stepped together as one TorchRL env with batch size ``[B]``.
 
-    Keys (``N`` flight slots, ``F`` features; see :class:`~uas_sep_env.layout.ObservationLayout`):
+    Keys (``N`` flight slots, ``F`` features, ``K`` intruder slots; names in
+    :mod:`uas_sep_env.keys`; see :class:`~uas_sep_env.layout.ObservationLayout`):
 
-    * ``("agents", "observation")`` ``(B, N, F)`` float, physical units;
-    * ``("agents", "active")`` ``(B, N, 1)`` bool, aircraft flying (only their rows,
-      actions and rewards mean anything; use it as the loss mask);
+    * policy inputs: ``("agents", "observation")`` ``(B, N, F)`` float, physical units, and
+      ``("agents", "active")`` ``(B, N, 1)`` bool, aircraft flying (only their rows, actions
+      and rewards mean anything; use it as the loss mask);
     * ``("agents", "action")`` ``(B, N)`` int64 codes {0, 1, 2} = decelerate, hold, accelerate;
-    * ``("next", "agents", "reward")`` ``(B, N, 1)``, zero for aircraft that did not act;
-    * ``("next", "agents", "done")`` / ``("next", "agents", "terminated")`` ``(B, N, 1)`` bool:
-      the aircraft arrived this step (``terminated``), or that or the episode ended
-      (``done``). They are per-aircraft *observations* for value targets (GAE), not env
-      done keys, so an arrival never resets the batch row;
-    * ``("next", "agents", "nmac")`` ``(B, N, 1)`` bool: an NMAC of this aircraft began;
-    * ``("stats", "nmac_count" | "flights_completed")`` ``(B,)`` int64 running counts,
-      ``("stats", "time_s")`` ``(B,)`` float;
+    * reward spec: ``("next", "agents", "reward")`` and ``("next", "agents", "cost")``
+      ``(B, N, 1)`` (zero for aircraft that did not act; cost: :mod:`uas_sep_env.cost`);
+    * truth, never a policy input, under ``("agents", "info")``: ``done`` / ``terminated``
+      ``(B, N, 1)`` bool -- the aircraft arrived this step (``terminated``), or that or the
+      episode ended (``done``); per-aircraft *observations* for value targets (GAE's
+      ``done``/``terminated`` keys), not env done keys, so an arrival never resets the batch
+      row --; ``nmac`` ``(B, N, 1)`` an NMAC of this aircraft began; ``intruder_ids``
+      ``(B, N, K)`` int64 flight slot in each intruder slot (-1 empty);
+      ``nearest_separation_m`` ``(B, N, 1)``; stage reports (e.g. ``("agents", "info",
+      "cbf", ...)``) are added by the stage transforms;
+    * episode statistics under the root ``"info"`` group, ``(B,)``: running ``nmac_count``,
+      ``flights_completed``, ``episode_cost`` (int64 / float) and ``time_s``; and, at the
+      step an episode ends (NaN otherwise), ``mean_min_separation_m``,
+      ``completed_fraction``, ``mean_delay_s``, ``mean_delay_fraction`` -- so they survive a
+      collector's auto-reset in that step's ``"next"``;
     * root ``done`` / ``terminated`` / ``truncated`` ``(B, 1)``: every flight arrived /
       time limit.
 
-    Row ``b`` is seeded with ``seed + b`` by :meth:`set_seed`, so it replays a
-    :class:`~uas_sep_env.envs.gym_env.UASSepEnv` reset with that seed. Partial resets
-    (``"_reset"`` entries, as collectors send) restart only the selected rows.
+    A consumer that takes ``observation_spec["agents"]`` minus ``("agents", "info")``
+    (BenchMARL's task pattern) gets exactly the policy inputs.
+
+    Row ``b`` is seeded with ``seed + b`` by :meth:`set_seed` (seeds in ``[0, 2**32)``), so
+    it replays a :class:`~uas_sep_env.envs.gym_env.UASSepEnv` reset with that seed. Partial
+    resets (``"_reset"`` entries, as collectors send) restart only the selected rows.
 
     Args:
         num_envs: ``B``.
-        scenario, sensing_range_m, num_intruders, reward_fn: as for ``UASSep-v0``.
+        scenario, sensing_range_m, num_intruders, reward_fn, cost_fn: as for ``UASSep-v0``.
         device: Where state and outputs live (CPU or CUDA).
         validate_actions: Check action dtype, shape and range each step (default True).
         seed: Optional seed applied at construction.
@@ -57,8 +72,10 @@ class UASSepTorchEnv(EnvBase):
     def __init__(self, num_envs: int = 1, scenario: Scenario | ScenarioSource | str | Path | None = None,
                  sensing_range_m: float = 750.0, num_intruders: int = 8,
                  reward_fn: RewardFunction | None = None, device: torch.device | str = "cpu",
-                 validate_actions: bool = True, seed: int | None = None) -> None:
-        airspace = make_airspace(scenario, num_envs, sensing_range_m, num_intruders, reward_fn, device)
+                 validate_actions: bool = True, seed: int | None = None,
+                 cost_fn: CostFunction | None = None) -> None:
+        airspace = make_airspace(scenario, num_envs, sensing_range_m, num_intruders, reward_fn, device,
+                                 cost_fn=cost_fn)
         super().__init__(device=airspace.device, batch_size=torch.Size([num_envs]))
         self.airspace = airspace
         self.layout = airspace.layout
@@ -69,22 +86,29 @@ class UASSepTorchEnv(EnvBase):
             self.set_seed(seed)
 
     def _make_specs(self) -> None:
-        b, n, f = self.batch_size[0], self.n_flights, self.layout.size
+        b, n, f, k = self.batch_size[0], self.n_flights, self.layout.size, self.layout.num_intruders
         dev = self.device
         low, high = (torch.as_tensor(x, device=dev) for x in self.layout.bounds())
         flag = Binary(n=1, shape=(b, n, 1), dtype=torch.bool, device=dev)
+        per_row = {name: Unbounded(shape=(b,), dtype=torch.float32, device=dev)
+                   for name in ("time_s", "episode_cost", *EPISODE_END_KEYS)}
         self.observation_spec = Composite(
             agents=Composite(
                 observation=Bounded(low.expand(b, n, f), high.expand(b, n, f), shape=(b, n, f),
                                     dtype=torch.float32, device=dev),
-                active=flag.clone(), done=flag.clone(), terminated=flag.clone(), nmac=flag.clone(),
+                active=flag.clone(),
+                info=Composite(
+                    done=flag.clone(), terminated=flag.clone(), nmac=flag.clone(),
+                    intruder_ids=Bounded(-1, n - 1, shape=(b, n, k), dtype=torch.int64, device=dev),
+                    nearest_separation_m=Unbounded(shape=(b, n, 1), dtype=torch.float32, device=dev),
+                    shape=(b, n), device=dev,
+                ),
                 shape=(b, n), device=dev,
             ),
-            stats=Composite(
+            info=Composite(
                 nmac_count=Unbounded(shape=(b,), dtype=torch.int64, device=dev),
                 flights_completed=Unbounded(shape=(b,), dtype=torch.int64, device=dev),
-                time_s=Unbounded(shape=(b,), dtype=torch.float32, device=dev),
-                shape=(b,), device=dev,
+                **per_row, shape=(b,), device=dev,
             ),
             shape=(b,), device=dev,
         )
@@ -94,12 +118,31 @@ class UASSepTorchEnv(EnvBase):
             shape=(b,), device=dev,
         )
         self.reward_spec = Composite(
-            agents=Composite(reward=Unbounded(shape=(b, n, 1), device=dev), shape=(b, n), device=dev),
+            agents=Composite(reward=Unbounded(shape=(b, n, 1), device=dev),
+                             cost=Unbounded(shape=(b, n, 1), device=dev), shape=(b, n), device=dev),
             shape=(b,), device=dev,
         )
         done = Binary(n=1, shape=(b, 1), dtype=torch.bool, device=dev)
         self.done_spec = Composite(done=done.clone(), terminated=done.clone(),
                                    truncated=done.clone(), shape=(b,), device=dev)
+
+    def _episode_info(self, ended: torch.Tensor) -> dict[str, torch.Tensor]:
+        """The root ``"info"`` entries: running counters, and end-of-episode metrics for the
+        rows in ``ended`` (computed only when some row ended: they reduce ``(B, N, N)``)."""
+        a = self.airspace
+        out = {"nmac_count": a.safety.nmac_count.clone(), "flights_completed": a.finished.sum(-1),
+               "time_s": a.time_s.clone(), "episode_cost": a.episode_cost.clone()}
+        nan = torch.full_like(a.time_s, math.nan)
+        if bool(ended.any()):
+            stats = a.episode_stats()
+            completed = stats["flights_completed"].to(nan.dtype) / stats["flights_total"].to(nan.dtype)
+            final = {"mean_min_separation_m": stats["mean_min_separation_m"],
+                     "completed_fraction": completed, "mean_delay_s": stats["mean_delay_s"],
+                     "mean_delay_fraction": stats["mean_delay_fraction"]}
+            out.update({k: torch.where(ended, v.to(nan.dtype), nan) for k, v in final.items()})
+        else:
+            out.update({k: nan.clone() for k in EPISODE_END_KEYS})
+        return out
 
     def _output(self, result: StepResult, with_reward: bool) -> TensorDict:
         b, n = self.batch_size[0], self.n_flights
@@ -107,22 +150,25 @@ class UASSepTorchEnv(EnvBase):
         truncated = result.truncated.unsqueeze(-1)
         done = terminated | truncated
         arrived = result.arrived.unsqueeze(-1)
-        agents = {
-            "observation": result.observation,
-            "active": result.active.unsqueeze(-1),
+        info = {
             "terminated": arrived | terminated.unsqueeze(-1),
             "done": arrived | done.unsqueeze(-1),
             "nmac": result.nmac.per_aircraft.unsqueeze(-1),
+            "intruder_ids": result.intruder_ids,
+            "nearest_separation_m": result.nearest_separation_m.unsqueeze(-1),
+        }
+        agents: dict[str, object] = {
+            "observation": result.observation,
+            "active": result.active.unsqueeze(-1),
+            "info": TensorDict(info, batch_size=(b, n), device=self.device),
         }
         if with_reward:
             agents["reward"] = result.reward.unsqueeze(-1)
-        a = self.airspace
+            agents["cost"] = result.cost.unsqueeze(-1)
         return TensorDict(
             {
-                "agents": TensorDict(agents, batch_size=(b, n), device=self.device),
-                "stats": TensorDict({"nmac_count": a.safety.nmac_count.clone(),
-                                     "flights_completed": a.finished.sum(-1),
-                                     "time_s": a.time_s.clone()}, batch_size=(b,), device=self.device),
+                AGENTS: TensorDict(agents, batch_size=(b, n), device=self.device),
+                INFO: TensorDict(self._episode_info(done.squeeze(-1)), batch_size=(b,), device=self.device),
                 "done": done, "terminated": terminated, "truncated": truncated,
             },
             batch_size=(b,), device=self.device,
@@ -144,5 +190,5 @@ class UASSepTorchEnv(EnvBase):
 
     def _set_seed(self, seed: int | None) -> None:
         if seed is None:
-            seed = int(torch.empty((), dtype=torch.int64).random_().item())
+            seed = int(np.random.default_rng().integers(0, MAX_SEED - self.batch_size[0]))  # OS entropy
         self.airspace.seed(int(seed))

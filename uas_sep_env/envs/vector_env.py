@@ -12,8 +12,10 @@ import torch
 from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
-from uas_sep_env.core import ScenarioSource, StepResult
+from uas_sep_env.core import ScenarioSource, StepResult, check_seed
+from uas_sep_env.cost import CostFunction
 from uas_sep_env.reward import RewardFunction
+from uas_sep_env.rng import MAX_SEED
 from uas_sep_env.scenario import Scenario
 from uas_sep_env.validation import check_action_codes
 
@@ -27,10 +29,13 @@ class UASSepVectorEnv(gym.vector.VectorEnv):
     """``num_envs`` copies of ``UASSep-v0`` stepped as one batch.
 
     Autoreset mode is ``NEXT_STEP`` (Gymnasium's default): the step after an episode ends
-    resets that sub-env and ignores its action. ``reset(seed=s)`` seeds sub-env ``b`` with
-    ``s + b``, so it replays ``UASSep-v0`` reset with that seed. ``info`` holds
-    ``agent_rewards`` ``(num_envs, N)``, ``active``, ``nmac_count`` and, for sub-envs whose
-    episode just ended, ``episode_stats`` (masked per Gymnasium's vector-info convention).
+    resets that sub-env and ignores its action (:attr:`autoreset_pending` says which
+    sub-envs the next step resets). ``reset(seed=s)`` seeds sub-env ``b`` with ``s + b``, so
+    it replays ``UASSep-v0`` reset with that seed. ``info`` holds ``agent_rewards`` and
+    ``agent_costs`` ``(num_envs, N)``, ``cost`` ``(num_envs,)`` (team sums), ``active``,
+    ``intruder_ids`` ``(num_envs, N, K)``, ``nmac_count`` and, for sub-envs whose episode
+    just ended, ``episode_stats`` (masked per Gymnasium's vector-info convention).
+    Wrap it with the stages of :mod:`uas_sep_env.wrappers.vector`.
     """
 
     metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
@@ -38,10 +43,11 @@ class UASSepVectorEnv(gym.vector.VectorEnv):
     def __init__(self, num_envs: int = 1, scenario: Scenario | ScenarioSource | str | Path | None = None,
                  sensing_range_m: float = 750.0, num_intruders: int = 8,
                  reward_fn: RewardFunction | None = None, device: torch.device | str = "cpu",
-                 render_mode: str | None = None) -> None:
+                 render_mode: str | None = None, cost_fn: CostFunction | None = None) -> None:
         if render_mode is not None:
             raise ValueError("the vector env does not render; render a single UASSep-v0 instead")
-        self.airspace = make_airspace(scenario, num_envs, sensing_range_m, num_intruders, reward_fn, device)
+        self.airspace = make_airspace(scenario, num_envs, sensing_range_m, num_intruders, reward_fn, device,
+                                      cost_fn=cost_fn)
         self.num_envs = num_envs
         self.n_flights = self.airspace.n_flights
         self.layout = self.airspace.layout
@@ -57,16 +63,25 @@ class UASSepVectorEnv(gym.vector.VectorEnv):
         return {"observation": result.observation.cpu().numpy().copy(),
                 "active": result.active.cpu().numpy().astype(np.int8)}
 
+    @property
+    def autoreset_pending(self) -> np.ndarray:
+        """``(num_envs,)`` bool: sub-envs whose next step is a reset (their action ignored)."""
+        return self._autoreset.copy()
+
     def reset(self, *, seed: int | list[int] | None = None, options: dict[str, Any] | None = None):  # type: ignore[override]
+        if isinstance(seed, int | np.integer) and not isinstance(seed, bool):
+            check_seed(int(seed) + self.num_envs - 1, f"seed + num_envs - 1 (seed={seed})")
+            check_seed(seed)
         super().reset(seed=seed)
         if seed is not None:
             self.airspace.seed(seed)
         elif not self._seeded:
-            self.airspace.seed(int(self.np_random.integers(0, 2**62)))
+            self.airspace.seed(int(self.np_random.integers(0, MAX_SEED - self.num_envs)))
         self._seeded = True
         result = self.airspace.reset()
         self._autoreset[:] = False
-        return self._obs(result), {"active": result.active.cpu().numpy()}
+        return self._obs(result), {"active": result.active.cpu().numpy(),
+                                   "intruder_ids": result.intruder_ids.cpu().numpy()}
 
     def step(self, actions):  # type: ignore[no-untyped-def]
         codes = check_action_codes(actions, (self.num_envs, self.n_flights), name="actions")
@@ -75,6 +90,7 @@ class UASSepVectorEnv(gym.vector.VectorEnv):
         resetting = self._autoreset
         reward = result.reward.sum(-1).cpu().numpy().astype(np.float64)
         agent_rewards = result.reward.cpu().numpy()
+        agent_costs = result.cost.cpu().numpy()
         terminated = result.terminated.cpu().numpy() & ~resetting
         truncated = result.truncated.cpu().numpy() & ~resetting
         info: dict[str, Any] = {}
@@ -86,8 +102,12 @@ class UASSepVectorEnv(gym.vector.VectorEnv):
             result = self.airspace.reset(torch.as_tensor(resetting))
             reward[resetting] = 0.0
             agent_rewards[resetting] = 0.0
+            agent_costs[resetting] = 0.0
         info["agent_rewards"] = agent_rewards
+        info["agent_costs"] = agent_costs
+        info["cost"] = agent_costs.sum(-1).astype(np.float64)
         info["active"] = result.active.cpu().numpy().copy()
+        info["intruder_ids"] = result.intruder_ids.cpu().numpy()
         info["nmac_count"] = self.airspace.safety.nmac_count.cpu().numpy()
         self._autoreset = ended
         return self._obs(result), reward, terminated, truncated, info

@@ -1,15 +1,18 @@
-"""Gymnasium wrappers: GNSS degradation and runtime safety filters for ``UASSep-v0``.
+"""Gymnasium wrappers: GNSS threat models and runtime safety filters for ``UASSep-v0``.
 
-* :class:`GNSSDegradation` -- observation wrapper, ``o = (1 - R) s + R xi`` (adversarial,
-  R-contamination or uniform); owns its generator, widens the observation space truthfully.
-* :class:`ObservationFilter` -- observation wrapper handing the policy the worst-case
-  observation ``o* = argmin_{U(o, R_max)} h``.
-* :class:`CBFActionFilter` -- ``gym.Wrapper`` that filters the action with the
-  discrete-time CBF (Algorithm 1) against the observation it last returned; reports in
-  ``info["cbf"]`` and, at the episode's end, ``info["cbf_episode"]``.
+* :class:`GNSSDegradation` -- ``o = (1 - R) s + R xi`` with any registered threat model
+  (``model="adversarial"`` -- the paper's danger-hiding adversary --, ``"contamination"``,
+  ``"uniform"``, ...); widens the observation space truthfully.
+* :class:`ObservationFilter` -- hands the policy the worst-case observation
+  ``o* = argmin_{U(o, R_max)} h``.
+* :class:`CBFActionFilter` -- filters the action with the discrete-time CBF (Algorithm 1)
+  against the observation it last returned; reports in ``info["cbf"]`` and, at the
+  episode's end, ``info["cbf_episode"]``.
+* :class:`StageWrapper` -- any :class:`~uas_sep_env.stages.Stage` (your own too).
 
-Thin adapters over :mod:`uas_sep_env.filters`. Stack them over the base env, degradation
-innermost::
+The vector twins, for ``gym.make_vec("UASSep-v0", ..., vectorization_mode="vector_entry_point")``,
+are in :mod:`uas_sep_env.wrappers.vector` under the same names. All are thin adapters over
+:mod:`uas_sep_env.stages`. Stack them over the base env, degradation innermost::
 
     >>> import gymnasium as gym
     >>> import uas_sep_env
@@ -21,8 +24,10 @@ innermost::
     ['decisions', 'filtered_action', 'infeasible', 'min_barrier', 'nominal_action', 'overridden']
 """
 
+from uas_sep_env.stages.gym import StageWrapper
+
 from .cbf_action_filter import CBFActionFilter
 from .gnss_degradation import GNSSDegradation
 from .observation_filter import ObservationFilter
 
-__all__ = ["GNSSDegradation", "ObservationFilter", "CBFActionFilter"]
+__all__ = ["GNSSDegradation", "ObservationFilter", "CBFActionFilter", "StageWrapper"]

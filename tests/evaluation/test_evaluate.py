@@ -11,6 +11,7 @@ from torchrl.envs import Transform
 from uas_sep_env.baselines import HoldSpeed, RandomPolicy
 
 from uas_sep_env.evaluation import METRICS, EvaluationResult, evaluate
+from uas_sep_env.stages import ActionStage, Assessment, StageContext, StageTransform
 
 
 def test_records_and_summary(tiny_scenario, tmp_path) -> None:  # type: ignore[no-untyped-def]
@@ -53,24 +54,21 @@ def test_random_policy_is_reproducible(tiny_scenario) -> None:  # type: ignore[n
     assert all(e.speed_changes > 0 for e in a.episodes)
 
 
-class _FakeCBF(Transform):
-    """Marks every other decision as overridden and none infeasible (tests aggregation)."""
+class _NoAccelerate(ActionStage):
+    """Certifies every code but accelerate, and none in odd-numbered slots (tests aggregation)."""
 
-    def __init__(self) -> None:
-        super().__init__(in_keys=[], out_keys=[])
+    report_key = "no_accelerate"
 
-    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
-        action = tensordict.get(("agents", "action"))
-        over = torch.zeros_like(action, dtype=torch.bool)
-        over[..., ::2] = True
-        next_tensordict.set(("agents", "cbf_overridden"), over.unsqueeze(-1))
-        next_tensordict.set(("agents", "cbf_infeasible"), torch.zeros_like(over).unsqueeze(-1))
-        return next_tensordict
+    def assess(self, ctx: StageContext) -> Assessment:
+        slack = torch.ones((*ctx.active.shape, 3))
+        slack[..., 2] = -1.0
+        slack[:, 1::2] = -1.0
+        return Assessment(slack, {})
 
-    def _reset(
-        self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
-    ) -> TensorDictBase:
-        return tensordict_reset
+
+def _accelerate(td: TensorDictBase) -> TensorDictBase:
+    td.set(("agents", "action"), torch.full(td.get(("agents", "active")).shape[:-1], 2, dtype=torch.long))
+    return td
 
 
 class _ShiftObservation(Transform):
@@ -89,21 +87,25 @@ class _ShiftObservation(Transform):
         return self._call(tensordict_reset)
 
 
-def test_transform_stack_and_cbf_reports(tiny_scenario) -> None:  # type: ignore[no-untyped-def]
-    plain = evaluate(HoldSpeed(), episodes=2, seed=0, scenario=tiny_scenario, progress=False)
+def test_transform_stack_and_action_stage_reports(tiny_scenario) -> None:  # type: ignore[no-untyped-def]
+    plain = evaluate(_accelerate, episodes=2, seed=0, scenario=tiny_scenario, progress=False)
     stacked = evaluate(
-        HoldSpeed(),
+        _accelerate,
         episodes=2,
         seed=0,
         scenario=tiny_scenario,
         progress=False,
-        transforms=[_ShiftObservation(), _FakeCBF],
+        transforms=[_ShiftObservation(), lambda: StageTransform(_NoAccelerate())],
     )
     for p, s in zip(plain.episodes, stacked.episodes, strict=True):
-        assert p.nmac_count == s.nmac_count and p.decisions == s.decisions
-        assert 0.3 < s.override_rate < 0.7
-        assert s.infeasible_rate == 0.0
+        assert p.decisions > 0 and s.decisions > 0
+        # Even slots are overridden (accelerate -> hold); odd slots are infeasible and keep
+        # their nominal code (least-violating: every code has the same slack, the nominal wins).
+        assert 0.2 < s.override_rate < 0.8 and 0.2 < s.infeasible_rate < 0.8
+        assert s.override_rate + s.infeasible_rate == pytest.approx(1.0)
+        assert s.speed_changes < p.speed_changes
     assert not math.isnan(stacked.summary()["override_rate"][0])
+    assert math.isnan(plain.summary()["override_rate"][0])
 
 
 def test_ppo_policy_and_module_agree(tiny_scenario) -> None:  # type: ignore[no-untyped-def]

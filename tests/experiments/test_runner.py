@@ -100,9 +100,10 @@ def test_records_match_evaluate_with_the_transform_stack(tiny_sweep: SweepDefini
     ours = _run(tiny_sweep, Chunk(0, filter_name, (WorkUnit(index, 0), WorkUnit(index, 1))), policy)
     stack: list = [lambda: GNSSDegradationTransform(config.R)]
     if filter_name == "observation":
-        stack.append(lambda: ObservationFilterTransform(config.R_max, config.alpha_s))
+        stack.append(lambda: ObservationFilterTransform(config.R_max, alpha_s=config.alpha_s))
     elif filter_name == "action":
-        stack.append(lambda: CBFActionFilterTransform(config.R_max, config.alpha_s, config.gamma))
+        stack.append(lambda: CBFActionFilterTransform(config.R_max, alpha_s=config.alpha_s,
+                                                           gamma=config.gamma))
     theirs = evaluate(policy, episodes=2, seed=tiny_sweep.seed, transforms=stack, scenario=scenario, progress=False)
     for k, episode in enumerate(theirs.episodes):
         record = ours[(config.key, k)]

@@ -8,7 +8,7 @@ import pytest
 import torch
 from filter_cases import CROSSING, HEAD_ON, IN_TRAIL, LAYOUT2, MERGING, rows
 
-from uas_sep_env.filters import barrier, heading_vector, observation_barrier, relative_velocity
+from uas_sep_env.filters.barrier import barrier, heading_vector, observation_barrier, relative_velocity
 
 # r = p_i - p_j = -(rel); v_rel = v_i d_i - v_j d_j.
 HAND_WORKED = [

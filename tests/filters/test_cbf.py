@@ -12,7 +12,8 @@ from filter_cases import CROSSING, HEAD_ON, IN_TRAIL, LAYOUT2, MERGING, dense_pa
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from uas_sep_env.filters import CBFSafetyFilter, cbf_filter, select_action, worst_case_state
+from uas_sep_env.filters import CBFSafetyFilter, cbf_filter, worst_case_state
+from uas_sep_env.filters.cbf import select_action
 
 L = LAYOUT2
 DECEL, HOLD, ACCEL = 0, 1, 2
@@ -248,7 +249,7 @@ def test_expanded_slack_equals_direct_prediction(seed: int, r_max: float, gamma:
                                                   solver: str) -> None:
     # cbf_slack expands h at the predicted state as c0 + c1 Delta + c2 Delta^2; compare with
     # barrier() evaluated directly at r' = r* + dt v', v' (predicted_barrier).
-    from uas_sep_env.filters import cbf_slack, predicted_barrier
+    from uas_sep_env.filters.cbf import cbf_slack, predicted_barrier
 
     o = random_rows(seed)
     state = worst_case_state(L, o, r_max, solver=solver)

@@ -17,13 +17,16 @@ from filter_cases import (
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from uas_sep_env.filters import (
-    GNSSDegrader,
-    adversarial_observation,
-    degradation_margins,
-    degrade_observation,
-    worst_case_state,
-)
+from uas_sep_env.bounds import GNSSBounds
+from uas_sep_env.filters import GNSSDegrader, adversarial_observation, worst_case_state
+from uas_sep_env.filters.degradation import degradation_margins
+
+MODELS = ["adversarial", "contamination", "uniform"]
+
+
+def degrade_observation(layout, truth, R, model="adversarial", seed=0, **params):  # type: ignore[no-untyped-def]
+    """The threat model ``model`` as a standalone stage, seeded."""
+    return GNSSDegrader(R, model=model, layout=layout, seed=seed, **params)(truth)
 
 L = LAYOUT2
 SPEED, GOAL = L.own_index("speed"), L.own_index("distance_to_goal")
@@ -114,27 +117,26 @@ def _bounds_hold(truth: torch.Tensor, out: torch.Tensor, scale: float) -> None:
 
 @settings(max_examples=60, deadline=None)
 @given(seed=st.integers(0, 2**31), R=st.floats(0.0, 1.0),
-       model=st.sampled_from(["deterministic", "probabilistic", "uniform"]),
+       model=st.sampled_from(MODELS),
        adversary=st.sampled_from(["hide_danger", "show_danger"]))
 def test_degraded_within_R_kappa_and_truth_in_uncertainty_set(seed: int, R: float, model: str,
                                                               adversary: str) -> None:
     truth = random_rows(seed)
-    g = torch.Generator().manual_seed(seed)
-    out = degrade_observation(L, truth, R, model=model, adversary=adversary, generator=g)
+    params = {} if model == "uniform" else {"adversary": adversary}
+    out = degrade_observation(L, truth, R, model=model, seed=seed, **params)
     # Equivalently, the truth lies in U(o, R): |s - o|_inf <= R kappa per aircraft quantity.
-    _bounds_hold(truth, out, 1.0 if model == "probabilistic" else R)
-    if model == "probabilistic":  # each row is either the truth or the fully adversarial one
+    _bounds_hold(truth, out, 1.0 if model == "contamination" else R)
+    if model == "contamination":  # each row is either the truth or the fully adversarial one
         full = adversarial_observation(L, truth, 1.0, adversary=adversary)
         same = (out == truth).all(-1) | (out == full).all(-1)
         assert same.all()
 
 
 @settings(max_examples=30, deadline=None)
-@given(seed=st.integers(0, 2**31), model=st.sampled_from(["deterministic", "probabilistic",
-                                                           "uniform"]))
+@given(seed=st.integers(0, 2**31), model=st.sampled_from(MODELS))
 def test_R_zero_is_identity(seed: int, model: str) -> None:
     truth = random_rows(seed)
-    out = degrade_observation(L, truth, 0.0, model=model, generator=torch.Generator())
+    out = degrade_observation(L, truth, 0.0, model=model)
     assert torch.equal(out, truth)
 
 
@@ -149,9 +151,9 @@ def test_paper_worst_case_undoes_hidden_separation(seed: int, R: float) -> None:
     assert torch.allclose(state.r[s.valid], s.r[s.valid], atol=1e-9)
 
 
-def test_probabilistic_R_one_is_deterministic_R_one() -> None:
+def test_contamination_R_one_is_adversarial_R_one() -> None:
     truth = random_rows(7)
-    full = degrade_observation(L, truth, 1.0, model="probabilistic", generator=torch.Generator())
+    full = degrade_observation(L, truth, 1.0, model="contamination")
     assert torch.equal(full, adversarial_observation(L, truth, 1.0))
 
 
@@ -162,7 +164,7 @@ def test_per_row_R() -> None:
     assert torch.equal(out[1], degrade_observation(L, truth, 0.5)[1])
 
 
-def test_degrader_generator_is_owned_and_seeded() -> None:
+def test_degrader_streams_are_owned_and_seeded() -> None:
     truth = random_rows(11)
     global_state = torch.random.get_rng_state()
     a = GNSSDegrader(0.5, model="uniform", layout=L, seed=1).degrade(truth)
@@ -170,6 +172,21 @@ def test_degrader_generator_is_owned_and_seeded() -> None:
     c = GNSSDegrader(0.5, model="uniform", layout=L, seed=2).degrade(truth)
     assert torch.equal(a, b) and not torch.equal(a, c)
     assert torch.equal(torch.random.get_rng_state(), global_state)
+    # Successive calls of one object draw fresh numbers (a step counter advances).
+    d = GNSSDegrader(0.5, model="uniform", layout=L, seed=1)
+    assert not torch.equal(d(truth), d(truth))
+
+
+def test_deprecated_model_names_still_work() -> None:
+    truth = random_rows(12)
+    with pytest.warns(DeprecationWarning, match="adversarial"):
+        old = GNSSDegrader(0.5, model="deterministic", layout=L)
+    assert torch.equal(old(truth), degrade_observation(L, truth, 0.5))
+    with pytest.warns(DeprecationWarning, match="contamination"):
+        GNSSDegrader(0.5, model="probabilistic", layout=L)
+    with pytest.warns(DeprecationWarning, match="bounds"):
+        legacy = GNSSDegrader(0.5, layout=L, kappa_pos_m=30.0)
+    assert legacy.bounds == GNSSBounds(kappa_pos_m=30.0)
 
 
 def test_degrader_numpy_in_numpy_out() -> None:
@@ -179,16 +196,17 @@ def test_degrader_numpy_in_numpy_out() -> None:
 
 
 def test_margins() -> None:
-    assert degradation_margins(0.5, 60.0, 2.0, "deterministic") == (60.0, 1.0)
-    assert degradation_margins(0.5, 60.0, 2.0, "probabilistic") == (120.0, 2.0)
-    assert degradation_margins(0.0, 60.0, 2.0, "probabilistic") == (0.0, 0.0)
+    assert degradation_margins(0.5) == (60.0, 1.0)
+    assert degradation_margins(0.5, full_when_positive=True) == (120.0, 2.0)
+    assert degradation_margins(0.0, full_when_positive=True) == (0.0, 0.0)
+    assert GNSSDegrader(0.5, model="contamination").margins() == (120.0, 2.0)
 
 
 @pytest.mark.parametrize(("kwargs", "error"), [
     ({"R": -0.1}, ValueError), ({"R": 1.5}, ValueError), ({"R": float("nan")}, ValueError),
     ({"R": "0.5"}, TypeError), ({"R": torch.tensor([0.2, 1.2])}, ValueError),
-    ({"R": 0.5, "kappa_pos_m": -1.0}, ValueError),
-    ({"R": 0.5, "kappa_speed_mps": -1.0}, ValueError),
+    ({"R": 0.5, "bounds": {"kappa_pos_m": -1.0}}, ValueError),
+    ({"R": 0.5, "bounds": {"kappa_speed_mps": -1.0}}, ValueError),
     ({"R": 0.5, "alpha_s": 0.0}, ValueError), ({"R": 0.5, "model": "gaussian"}, ValueError),
     ({"R": 0.5, "adversary": "sneaky"}, ValueError), ({"R": 0.5, "model": 3}, TypeError),
 ])
@@ -211,12 +229,33 @@ def test_bad_observations() -> None:
         degrade_observation(L, torch.zeros(2, 3, L.size), torch.tensor([0.1, 0.2, 0.3]))
 
 
-@pytest.mark.parametrize("model", ["deterministic", "probabilistic", "uniform"])
+@pytest.mark.parametrize("value", [float("nan"), float("inf"), -float("inf")])
+@pytest.mark.parametrize("model", MODELS)
+def test_non_finite_observations_are_rejected(model: str, value: float) -> None:
+    truth = random_rows(4)
+    bad = truth.clone()
+    bad[0, 0, L.intruder_column(0, "rel_east")] = value
+    with pytest.raises(ValueError, match="finite"):
+        degrade_observation(L, bad, 0.5, model=model)
+
+
+def test_nan_validity_flag_is_rejected() -> None:
+    truth = random_rows(5)
+    bad = truth.clone()
+    bad[0, 0, L.intruder_column(0, "valid")] = float("nan")
+    with pytest.raises(ValueError, match="finite"):
+        degrade_observation(L, bad, 0.5)
+    bad[0, 0, L.intruder_column(0, "valid")] = 0.7
+    with pytest.raises(ValueError, match="validity"):
+        degrade_observation(L, bad, 0.5)
+
+
+@pytest.mark.parametrize("model", MODELS)
 def test_input_is_not_modified(model: str) -> None:
     from uas_sep_env.filters import worst_case_observation
 
     truth = random_rows(21)
     copy = truth.clone()
-    degrade_observation(L, truth, 0.8, model=model, generator=torch.Generator())
+    degrade_observation(L, truth, 0.8, model=model)
     worst_case_observation(L, truth, 0.8, solver="exact")
     assert torch.equal(truth, copy)

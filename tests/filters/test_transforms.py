@@ -45,7 +45,7 @@ TRANSFORMS = {
     "degradation": lambda: GNSSDegradationTransform(R=0.5),
     "degradation_uniform_per_row": lambda: GNSSDegradationTransform(
         R=torch.tensor([0.0, 0.7]), model="uniform", seed=3),
-    "degradation_probabilistic": lambda: GNSSDegradationTransform(R=0.5, model="probabilistic", seed=1),
+    "degradation_contamination": lambda: GNSSDegradationTransform(R=0.5, model="contamination", seed=1),
     "observation_filter": lambda: ObservationFilterTransform(R_max=0.5),
     "observation_filter_exact_per_row": lambda: ObservationFilterTransform(
         R_max=torch.tensor([0.2, 1.0]), alpha_s=torch.tensor([5.0, 10.0]), solver="exact"),
@@ -83,32 +83,31 @@ def test_per_row_R_runs_different_configurations() -> None:
     assert torch.equal(bare.airspace.position_m, env.base_env.airspace.position_m)  # same traffic
 
 
-def test_generator_is_owned_and_seeded() -> None:
-    def first_observations(seed: int | None, env_seed: int) -> torch.Tensor:
-        t = GNSSDegradationTransform(R=0.5, model="uniform")
-        if seed is not None:
-            t.set_seed(seed)
+def test_random_streams_follow_the_env_seed() -> None:
+    def first_observations(env_seed: int, stage_seed: int | None = None) -> torch.Tensor:
+        t = GNSSDegradationTransform(R=0.5, model="uniform", seed=stage_seed)
         env = torch_env(t, seed=env_seed)
         return env.rollout(30, accelerate, break_when_any_done=False)[OBS]
 
     global_state = torch.random.get_rng_state()
-    a, b, c = first_observations(1, 0), first_observations(1, 0), first_observations(2, 0)
-    assert torch.equal(a, b) and not torch.equal(a, c)
+    a, b, c = first_observations(0), first_observations(0), first_observations(5)
+    assert torch.equal(a, b) and not torch.equal(a[0], c[0])
+    assert not torch.equal(a, first_observations(0, stage_seed=3))  # a stage seed is a salt
     assert torch.equal(torch.random.get_rng_state(), global_state)
 
 
 def test_cbf_keys_and_rates() -> None:
     env = torch_env(Compose(GNSSDegradationTransform(R=0.5), CBFActionFilterTransform(R_max=1.0)))
     rollout = env.rollout(60, break_when_any_done=False)
-    nxt = rollout["next", "agents"]
+    nxt = rollout["next", "agents", "info", "cbf"]
     assert torch.equal(nxt["nominal_action"], rollout[ACTION])
-    overridden = nxt["cbf_overridden"].squeeze(-1)
+    overridden = nxt["overridden"].squeeze(-1)
     assert torch.equal(overridden, nxt["filtered_action"] != nxt["nominal_action"])
     active = rollout[ACTIVE].squeeze(-1)
     assert not (overridden & ~active).any() and overridden.any()
-    assert not (nxt["cbf_infeasible"].squeeze(-1) & ~active).any()
+    assert not (nxt["infeasible"].squeeze(-1) & ~active).any()
     # Decision keys carried to the root of the next step describe the previous decision.
-    assert torch.equal(rollout["agents", "cbf_overridden"][:, 1:], nxt["cbf_overridden"][:, :-1])
+    assert torch.equal(rollout["agents", "info", "cbf", "overridden"][:, 1:], nxt["overridden"][:, :-1])
     rates = cbf_rates(rollout)
     assert rates["decisions"] == active.sum()
     assert rates["override_rate"].item() == pytest.approx(overridden.sum().item() / active.sum().item())
@@ -126,9 +125,9 @@ def test_cbf_keys_and_rates() -> None:
 
 def test_cbf_transform_needs_its_own_observation_keys() -> None:
     env = torch_env(CBFActionFilterTransform(R_max=0.5))
-    td = env.reset().exclude(("agents", "cbf_slack"))
+    td = env.reset().exclude(("agents", "info", "cbf", "slack"))
     td[ACTION] = torch.ones(2, env.base_env.n_flights, dtype=torch.long)
-    with pytest.raises(KeyError, match="cbf_slack"):
+    with pytest.raises(KeyError, match="slack"):
         env.step(td)
 
 
@@ -140,8 +139,7 @@ def test_transform_and_wrapper_agree_on_identical_inputs() -> None:
         ObservationFilterTransform(R_max=0.5)))
     seed = 12
     obs, _ = gym_env.reset(seed=seed)
-    trl_env.set_seed(seed)
-    trl_env.transform[0].set_seed(seed)  # the wrapper seeds its generator from reset(seed)
+    trl_env.set_seed(seed)  # the stages' streams follow the env seed, as in the wrappers
     td = trl_env.reset()
     rng = np.random.default_rng(0)
     overrides = 0
@@ -152,7 +150,8 @@ def test_transform_and_wrapper_agree_on_identical_inputs() -> None:
         obs, reward, *_, info = gym_env.step(nominal)
         td = trl_env.step(td)
         nxt = td["next"]
-        assert np.array_equal(info["cbf"]["filtered_action"], nxt["agents", "filtered_action"][0].numpy())
+        assert np.array_equal(info["cbf"]["filtered_action"],
+                              nxt["agents", "info", "cbf", "filtered_action"][0].numpy())
         assert reward == pytest.approx(float(nxt["agents", "reward"].sum()), rel=1e-6)
         overrides += int(info["cbf"]["overridden"].sum())
         td = nxt

@@ -21,14 +21,9 @@ from filter_cases import (
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from uas_sep_env.filters import (
-    WorstCaseObservationFilter,
-    barrier,
-    heading_vector,
-    pairwise_worst_case,
-    worst_case_observation,
-    worst_case_state,
-)
+from uas_sep_env.filters import WorstCaseObservationFilter
+from uas_sep_env.filters.barrier import barrier, heading_vector
+from uas_sep_env.filters.worst_case import pairwise_worst_case, worst_case_observation, worst_case_state
 
 L = LAYOUT2
 # R_max = 0.5: delta_p = 30 m per aircraft (the relative box half-width is 2 delta_p = 60 m),
@@ -217,7 +212,9 @@ def test_observation_filter_object() -> None:
     ({"R_max": -0.5}, ValueError), ({"R_max": 2.0}, ValueError), ({"R_max": None}, TypeError),
     ({"R_max": 0.5, "alpha_s": -1.0}, ValueError), ({"R_max": 0.5, "alpha_s": 0}, ValueError),
     ({"R_max": 0.5, "solver": "newton"}, ValueError),
-    ({"R_max": 0.5, "kappa_pos_m": -60.0}, ValueError),
+    ({"R_max": 0.5, "bounds": {"kappa_pos_m": -60.0}}, ValueError),
+    ({"R_max": 0.5, "bounds": {"kappa_typo": 1.0}}, TypeError),
+    ({"R_max": 0.5, "bounds": 60.0}, TypeError),
     ({"R_max": torch.ones(2, 2) * 0.5}, ValueError),
 ])
 def test_bad_parameters(kwargs: dict, error: type) -> None:

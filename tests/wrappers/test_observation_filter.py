@@ -8,7 +8,7 @@ import torch
 from uas_sep_env.wrappers import GNSSDegradation, ObservationFilter
 from wrapper_cases import actions, base_env
 
-from uas_sep_env.filters import worst_case_observation
+from uas_sep_env.filters.worst_case import worst_case_observation
 
 
 @pytest.mark.parametrize("solver", ["paper", "exact"])
@@ -42,7 +42,7 @@ def test_R_max_zero_is_identity() -> None:
 @pytest.mark.parametrize(("kwargs", "error"), [
     ({"R_max": -0.1}, ValueError), ({"R_max": 1.5}, ValueError), ({"R_max": [0.5]}, TypeError),
     ({"R_max": 0.5, "alpha_s": -1.0}, ValueError), ({"R_max": 0.5, "solver": "lp"}, ValueError),
-    ({"R_max": 0.5, "kappa_pos_m": -5.0}, ValueError),
+    ({"R_max": 0.5, "bounds": {"kappa_pos_m": -5.0}}, ValueError),
 ])
 def test_bad_arguments(kwargs: dict, error: type) -> None:
     with pytest.raises(error):

@@ -83,5 +83,5 @@ def test_spaces_are_widened_truthfully() -> None:
     assert box2.high[0, col] - box0.high[0, col] == pytest.approx(90.0)
     assert box2.low[0, speed] - box0.low[0, speed] == pytest.approx(-1.5)
     assert both.layout.position_margin_m == pytest.approx(90.0)
-    probabilistic = GNSSDegradation(env, R=0.1, model="probabilistic")
+    probabilistic = GNSSDegradation(env, R=0.1, model="contamination")
     assert probabilistic.layout.position_margin_m == pytest.approx(120.0)  # full kappa

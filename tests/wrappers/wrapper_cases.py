@@ -30,7 +30,7 @@ Builder = Callable[[gym.Env], gym.Env]
 STACKS: dict[str, Builder] = {
     "degradation": lambda e: GNSSDegradation(e, R=0.5),
     "degradation_uniform": lambda e: GNSSDegradation(e, R=0.5, model="uniform"),
-    "degradation_probabilistic": lambda e: GNSSDegradation(e, R=0.5, model="probabilistic"),
+    "degradation_contamination": lambda e: GNSSDegradation(e, R=0.5, model="contamination"),
     "observation_filter": lambda e: ObservationFilter(e, R_max=0.5),
     "observation_filter_exact": lambda e: ObservationFilter(e, R_max=0.5, solver="exact"),
     "cbf": lambda e: CBFActionFilter(e, R_max=0.5),
@@ -44,7 +44,7 @@ STACKS: dict[str, Builder] = {
         gym.wrappers.TimeLimit(GNSSDegradation(e, R=0.5), 50), R_max=0.5)),
 }
 
-OBSERVATION_ONLY = ("degradation", "degradation_uniform", "degradation_probabilistic",
+OBSERVATION_ONLY = ("degradation", "degradation_uniform", "degradation_contamination",
                     "observation_filter", "observation_filter_exact",
                     "degradation+observation_filter")
 

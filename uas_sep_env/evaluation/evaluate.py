@@ -2,9 +2,9 @@
 
 Episode ``i`` of a run with ``seed=s`` flies the traffic of seed ``s + i`` (row ``b`` of
 round ``r`` is seeded with ``s + r * num_envs + b``), so the same seeds give the same
-traffic for every policy and every transform stack (transforms must draw from their own
-generators, see the house style). Rows are never reset mid-run: a row's statistics are read
-from :meth:`~uas_sep_env.core.BatchedAirspace.episode_stats` at the step its episode ends.
+traffic for every policy and every transform stack (stages draw their random numbers from
+the episode seeds, never from the env's generators). The episodes are flown by the shared
+runner :func:`uas_sep_env.evaluation.runner.run_episodes`.
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from __future__ import annotations
 import csv
 import logging
 import math
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
@@ -21,113 +21,20 @@ import numpy as np
 import torch
 from tensordict import TensorDictBase
 from torchrl.envs import Compose, EnvBase, Transform, TransformedEnv
-from torchrl.envs.utils import step_mdp
 from tqdm.auto import tqdm
 
 from uas_sep_env.core import ScenarioSource
 from uas_sep_env.envs.torchrl_env import UASSepTorchEnv
-from uas_sep_env.keys import ACTIVE_KEY, CBF_INFEASIBLE_KEY, CBF_OVERRIDDEN_KEY
 from uas_sep_env.scenario import Scenario
+
+from .records import METRICS, EpisodeRecord
+from .runner import run_episodes
 
 __all__ = ["EpisodeRecord", "EvaluationResult", "evaluate", "METRICS"]
 
 logger = logging.getLogger(__name__)
 
 TransformSpec = Transform | Callable[[], Transform]
-
-
-@dataclass(frozen=True)
-class EpisodeRecord:
-    """Outcome of one evaluation episode.
-
-    Attributes:
-        seed: The traffic seed.
-        nmac_count: NMACs (pairs entering < 100 m, once per encounter).
-        mean_min_separation_m: Mean over encounters of the pair's minimum separation (NaN if none).
-        flights_completed, flights_total: Arrived flights / flights of the episode.
-        completed_fraction: ``flights_completed / flights_total``.
-        mean_flight_time_s, mean_delay_s: Over completed flights; delay is flight time minus
-            the time at cruise speed along the same route.
-        mean_delay_fraction: Mean of delay / nominal flight time.
-        speed_changes: Non-hold commands applied.
-        decisions: Aircraft-decisions taken (active aircraft x steps).
-        override_rate: Fraction of decisions a CBF action filter changed (NaN without one).
-        infeasible_rate: Fraction of decisions where no action met the CBF constraint (NaN
-            without one).
-        truncated: The episode hit the time limit before every flight arrived.
-        time_s: Episode length.
-    """
-
-    seed: int
-    nmac_count: int
-    mean_min_separation_m: float
-    flights_completed: int
-    flights_total: int
-    completed_fraction: float
-    mean_flight_time_s: float
-    mean_delay_s: float
-    mean_delay_fraction: float
-    speed_changes: int
-    decisions: int
-    override_rate: float
-    infeasible_rate: float
-    truncated: bool
-    time_s: float
-
-    @classmethod
-    def from_stats(
-        cls,
-        seed: int,
-        stats: Mapping[str, Any],
-        decisions: int,
-        overrides: int | None = None,
-        infeasible: int | None = None,
-        truncated: bool = False,
-    ) -> EpisodeRecord:
-        """The record of one finished episode.
-
-        Args:
-            seed: The episode's traffic seed.
-            stats: One row of :meth:`~uas_sep_env.core.BatchedAirspace.episode_stats`
-                (numbers or 0-d tensors) read at the step the episode ended.
-            decisions: Active-aircraft decisions of the episode.
-            overrides, infeasible: CBF override / infeasible decision counts (``None``
-                without an action filter: the rates are then NaN).
-            truncated: The episode hit the time limit.
-        """
-        total = int(stats["flights_total"])
-        completed = int(stats["flights_completed"])
-        return cls(
-            seed=int(seed),
-            nmac_count=int(stats["nmac_count"]),
-            mean_min_separation_m=float(stats["mean_min_separation_m"]),
-            flights_completed=completed,
-            flights_total=total,
-            completed_fraction=completed / total,
-            mean_flight_time_s=float(stats["mean_flight_time_s"]),
-            mean_delay_s=float(stats["mean_delay_s"]),
-            mean_delay_fraction=float(stats["mean_delay_fraction"]),
-            speed_changes=int(stats["speed_changes"]),
-            decisions=int(decisions),
-            override_rate=overrides / max(decisions, 1) if overrides is not None else math.nan,
-            infeasible_rate=infeasible / max(decisions, 1) if infeasible is not None else math.nan,
-            truncated=bool(truncated),
-            time_s=float(stats["time_s"]),
-        )
-
-
-METRICS: tuple[str, ...] = (
-    "nmac_count",
-    "mean_min_separation_m",
-    "completed_fraction",
-    "mean_flight_time_s",
-    "mean_delay_s",
-    "mean_delay_fraction",
-    "speed_changes",
-    "override_rate",
-    "infeasible_rate",
-)
-"""Per-episode metrics summarised (mean and standard error) by :class:`EvaluationResult`."""
 
 
 @dataclass(frozen=True)
@@ -201,13 +108,6 @@ def _policy_fn(policy: Any) -> Callable[[TensorDictBase], TensorDictBase]:
     return policy
 
 
-def _flag(td: TensorDictBase, key: tuple[str, ...], shape: torch.Size) -> torch.Tensor | None:
-    value = td.get(key, None)
-    if value is None:
-        return None
-    return value.reshape(shape).bool()
-
-
 def evaluate(
     policy: Any,
     episodes: int = 100,
@@ -231,14 +131,14 @@ def evaluate(
         seed: Episode ``i`` flies the traffic of seed ``seed + i``.
         transforms: TorchRL transforms (cloned per round) or zero-arg factories, applied in
             order as ``TransformedEnv(env, Compose(...))`` (e.g. GNSS degradation, then an
-            observation or CBF action filter). Transforms with a ``set_seed`` method are
-            reseeded per round from the round's first episode seed. A CBF filter's
-            ``("next", "agents", "cbf_overridden")`` / ``("next", "agents", "cbf_infeasible")``
-            reports are aggregated over active-aircraft decisions when present.
+            observation or action filter). Stage transforms draw their random numbers from
+            the episode seeds, so episode ``i`` sees the same draws whatever the batching.
+            Action-stage reports (``("next", "agents", "info", key, "overridden" |
+            "infeasible")``) are aggregated over active-aircraft decisions.
         num_envs: Rows stepped together (default ``min(episodes, 50)``).
         scenario: Evaluation scenario (default: the fixed default scenario).
         sensing_range_m, num_intruders, device: As for the env.
-        progress: Show a tqdm bar over environment steps.
+        progress: Show a tqdm bar over episodes.
         name: Label for the result (default: the policy's ``name`` attribute).
 
     Returns:
@@ -259,91 +159,18 @@ def evaluate(
     label = name if name is not None else str(getattr(policy, "name", type(policy).__name__))
     records: list[EpisodeRecord] = []
     rounds = math.ceil(episodes / num_envs)
-    bar = tqdm(
-        total=episodes, desc=f"evaluate {label}", unit="ep", disable=not progress, leave=False
-    )
-    for r in range(rounds):
-        rows = min(num_envs, episodes - r * num_envs)
-        base = UASSepTorchEnv(
-            num_envs=rows,
-            scenario=scenario,
-            sensing_range_m=sensing_range_m,
-            num_intruders=num_intruders,
-            device=device,
-        )
-        env: EnvBase = base
-        round_seed = seed + r * num_envs
-        if transforms:
-            built = [_build_transform(t) for t in transforms]
-            # Transforms with their own generator are reseeded from the round's seed so a
-            # rerun draws the same perturbations (TorchRL's set_seed only seeds the base env).
-            for t in built:
-                if callable(getattr(t, "set_seed", None)):
-                    t.set_seed(round_seed)
-            env = TransformedEnv(base, Compose(*built))
-        env.set_seed(round_seed)
-        records.extend(_run_round(env, base, act, round_seed, bar))
+    bar = tqdm(total=episodes, desc=f"evaluate {label}", unit="ep", disable=not progress, leave=False)
+    with torch.no_grad():
+        for r in range(rounds):
+            rows = min(num_envs, episodes - r * num_envs)
+            base = UASSepTorchEnv(num_envs=rows, scenario=scenario, sensing_range_m=sensing_range_m,
+                                  num_intruders=num_intruders, device=device)
+            env: EnvBase = base
+            if transforms:
+                env = TransformedEnv(base, Compose(*[_build_transform(t) for t in transforms]))
+            first = seed + r * num_envs
+            done, _ = run_episodes(env, base, act, [first + b for b in range(rows)],
+                                   on_finished=lambda batch: bar.update(len(batch)))
+            records.extend(done)
     bar.close()
     return EvaluationResult(policy=label, episodes=tuple(records))
-
-
-def _run_round(
-    env: EnvBase,
-    base: UASSepTorchEnv,
-    act: Callable[[TensorDictBase], TensorDictBase],
-    first_seed: int,
-    bar: Any,
-) -> list[EpisodeRecord]:
-    b, n = base.batch_size[0], base.n_flights
-    shape = torch.Size([b, n])
-    td = env.reset()
-    finished = torch.zeros(b, dtype=torch.bool)
-    decisions = torch.zeros(b, dtype=torch.long)
-    overrides = torch.zeros(b, dtype=torch.long)
-    infeasible = torch.zeros(b, dtype=torch.long)
-    has_cbf = False
-    stats: dict[str, list[Any]] = {}
-    truncated = torch.zeros(b, dtype=torch.bool)
-    with torch.no_grad():
-        while not bool(finished.all()):
-            active = td.get(ACTIVE_KEY).reshape(shape).cpu()
-            td = act(td)
-            td = env.step(td)
-            running = ~finished
-            decisions += torch.where(running, active.sum(-1), 0)
-            # Decision-time CBF reports describe the action just applied and live in "next"
-            # (TorchRL then carries them to the next root, where they are one step stale).
-            for source in (td.get("next"), td):
-                over = _flag(source, CBF_OVERRIDDEN_KEY, shape)
-                infe = _flag(source, CBF_INFEASIBLE_KEY, shape)
-                if over is not None or infe is not None:
-                    has_cbf = True
-                    if over is not None:
-                        overrides += torch.where(running, (over.cpu() & active).sum(-1), 0)
-                    if infe is not None:
-                        infeasible += torch.where(running, (infe.cpu() & active).sum(-1), 0)
-                    break
-            done = td.get(("next", "done")).reshape(b).cpu()
-            newly = done & running
-            if bool(newly.any()):
-                current = base.airspace.episode_stats()
-                for key, value in current.items():
-                    stats.setdefault(key, [None] * b)
-                    for i in torch.nonzero(newly).flatten().tolist():
-                        stats[key][i] = value[i].item()
-                trunc = td.get(("next", "truncated")).reshape(b).cpu()
-                truncated |= newly & trunc
-                finished |= newly
-                bar.update(int(newly.sum()))
-            td = step_mdp(td, keep_other=True)
-    return [
-        EpisodeRecord.from_stats(
-            first_seed + i,
-            {key: values[i] for key, values in stats.items()},
-            int(decisions[i]),
-            int(overrides[i]) if has_cbf else None,
-            int(infeasible[i]) if has_cbf else None,
-            bool(truncated[i]),
-        )
-        for i in range(b)
-    ]

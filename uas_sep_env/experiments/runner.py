@@ -6,7 +6,10 @@ with one batch row per unit, under the TorchRL transforms of :mod:`uas_sep_env.f
 with **per-row** parameter tensors ``(B,)`` (``R`` for the degradation, ``R_max`` and
 ``alpha_s`` for the filter), so a chunk mixes any configurations of its filter. Row ``b``
 is seeded with ``seed + episode_b``, so episode ``k`` flies the same traffic in every
-configuration (paired seeds) whatever chunk it lands in.
+configuration (paired seeds) whatever chunk it lands in; the random threat models draw from
+that seed too (:mod:`uas_sep_env.rng`), so no record depends on how the work was split into
+chunks or workers. The episodes are flown by the shared runner
+:func:`uas_sep_env.evaluation.runner.run_episodes`.
 
 Rows whose episode has ended are not refilled: they keep stepping until the chunk's last
 episode ends. That is cheap (a finished row has no flying aircraft: the compact core step
@@ -32,13 +35,12 @@ from typing import Any
 
 import torch
 from torchrl.envs import Compose, TransformedEnv
-from torchrl.envs.utils import step_mdp
 
 from uas_sep_env.baselines import HoldSpeed, Policy, RandomPolicy, RuleBasedPolicy
 from uas_sep_env.constants import CRUISE_SPEED_MPS
 from uas_sep_env.envs.torchrl_env import UASSepTorchEnv
-from uas_sep_env.evaluation.evaluate import EpisodeRecord
-from uas_sep_env.keys import ACTIVE_KEY, CBF_INFEASIBLE_KEY, CBF_OVERRIDDEN_KEY
+from uas_sep_env.evaluation.records import EpisodeRecord
+from uas_sep_env.evaluation.runner import run_episodes
 from uas_sep_env.layout import ObservationLayout
 from uas_sep_env.scenario import Scenario, default_scenario, load_scenario
 
@@ -59,6 +61,10 @@ __all__ = [
 ]
 
 logger = logging.getLogger(__name__)
+
+THREAT_OF_MODEL = {"deterministic": "adversarial", "probabilistic": "contamination", "uniform": "uniform"}
+"""Sweep-file degradation models (names kept so existing results files still match) ->
+threat-model stages."""
 
 RECORD_CONFIG_FIELDS: tuple[str, ...] = ("config", "filter", "R", "R_max", "alpha_s", "gamma", "episode")
 """Leading fields of every record: the configuration key and fields, and the episode index."""
@@ -244,6 +250,7 @@ def policy_digest(definition: SweepDefinition, layout: ObservationLayout) -> str
 
 # ---------------------------------------------------------------------- one chunk
 def _transforms(definition: SweepDefinition, configs: Sequence[RunConfig], filter_name: str) -> list[Any]:
+    from uas_sep_env.bounds import GNSSBounds
     from uas_sep_env.filters.transforms import (
         CBFActionFilterTransform,
         GNSSDegradationTransform,
@@ -251,19 +258,21 @@ def _transforms(definition: SweepDefinition, configs: Sequence[RunConfig], filte
     )
 
     d = definition.degradation
+    bounds = GNSSBounds(kappa_pos_m=d.kappa_pos_m, kappa_speed_mps=d.kappa_speed_mps)
     r = torch.tensor([c.R for c in configs], dtype=torch.float32)
-    out: list[Any] = [GNSSDegradationTransform(r, kappa_pos_m=d.kappa_pos_m, kappa_speed_mps=d.kappa_speed_mps,
-                                               model=d.model, adversary=d.adversary, alpha_s=d.alpha_s)]
+    params: dict[str, Any] = {"bounds": bounds}
+    if d.model != "uniform":
+        params.update(adversary=d.adversary, alpha_s=d.alpha_s)
+    out: list[Any] = [GNSSDegradationTransform(r, model=THREAT_OF_MODEL[d.model], **params)]
     if filter_name == "none":
         return out
     r_max = torch.tensor([c.R_max for c in configs], dtype=torch.float32)
     alpha = torch.tensor([c.alpha_s for c in configs], dtype=torch.float32)
     if filter_name == "observation":
-        out.append(ObservationFilterTransform(r_max, alpha, definition.solver,
-                                              kappa_pos_m=d.kappa_pos_m, kappa_speed_mps=d.kappa_speed_mps))
+        out.append(ObservationFilterTransform(r_max, alpha_s=alpha, solver=definition.solver, bounds=bounds))
     else:
-        out.append(CBFActionFilterTransform(r_max, alpha, definition.gamma, definition.solver,
-                                            kappa_pos_m=d.kappa_pos_m, kappa_speed_mps=d.kappa_speed_mps))
+        out.append(CBFActionFilterTransform(r_max, alpha_s=alpha, gamma=definition.gamma,
+                                            solver=definition.solver, bounds=bounds))
     return out
 
 
@@ -273,24 +282,13 @@ def expected_steps(scenario: Scenario) -> int:
     return int(1.1 * (scenario.spawn_window_s + scenario.max_route_length_m / CRUISE_SPEED_MPS))
 
 
-def _records(stats: dict[str, torch.Tensor], rows: list[int], units: Sequence[WorkUnit],
-             configs: Sequence[RunConfig], seed: int, decisions: torch.Tensor,
-             overrides: torch.Tensor | None, infeasible: torch.Tensor | None,
-             truncated: torch.Tensor) -> list[dict[str, Any]]:
-    """Records of the rows that just finished, from :meth:`BatchedAirspace.episode_stats`."""
-    out = []
-    for i in rows:
-        unit, config = units[i], configs[i]
-        episode = EpisodeRecord.from_stats(
-            seed + unit.episode, {key: value[i] for key, value in stats.items()}, int(decisions[i]),
-            None if overrides is None else int(overrides[i]), None if infeasible is None else int(infeasible[i]),
-            bool(truncated[i]))
-        completed, time_s = episode.flights_completed, episode.time_s
-        record: dict[str, Any] = {"config": config.key, **config.to_dict(), "episode": unit.episode}
-        record.update(asdict(episode))
-        record["throughput_per_h"] = 3600.0 * completed / time_s if time_s > 0 else math.nan
-        out.append(record)
-    return out
+def _record(episode: EpisodeRecord, unit: WorkUnit, config: RunConfig) -> dict[str, Any]:
+    """A results-file record: the configuration key and fields, the episode, its outcome."""
+    record: dict[str, Any] = {"config": config.key, **config.to_dict(), "episode": unit.episode}
+    record.update(asdict(episode))
+    completed, time_s = episode.flights_completed, episode.time_s
+    record["throughput_per_h"] = 3600.0 * completed / time_s if time_s > 0 else math.nan
+    return record
 
 
 def run_chunk(chunk: Chunk, definition: SweepDefinition, policy: Policy, emit: Emit,
@@ -320,56 +318,27 @@ def run_chunk(chunk: Chunk, definition: SweepDefinition, policy: Policy, emit: E
     b = len(chunk.units)
     base = UASSepTorchEnv(num_envs=b, scenario=scenario, sensing_range_m=definition.env.sensing_range_m,
                           num_intruders=definition.env.num_intruders, validate_actions=False)
-    n = base.n_flights
-    transforms = _transforms(definition, configs, chunk.filter)
-    first_seed = definition.seed + chunk.units[0].episode
-    for t in transforms:
-        if callable(getattr(t, "set_seed", None)):
-            t.set_seed(first_seed)  # random degradation models: reproducible per chunk
-    env = TransformedEnv(base, Compose(*transforms))
-    base.airspace.seed([definition.seed + u.episode for u in chunk.units])
+    env = TransformedEnv(base, Compose(*_transforms(definition, configs, chunk.filter)))
+    seeds = [definition.seed + u.episode for u in chunk.units]
     if hasattr(policy, "reset"):
-        policy.reset(first_seed)
+        policy.reset(seeds[0])
     setup_s = time.perf_counter() - start
-    has_cbf = chunk.filter == "action"
-    finished = torch.zeros(b, dtype=torch.bool)
-    truncated = torch.zeros(b, dtype=torch.bool)
-    decisions = torch.zeros(b, dtype=torch.long)
-    overrides = torch.zeros(b, dtype=torch.long) if has_cbf else None
-    infeasible = torch.zeros(b, dtype=torch.long) if has_cbf else None
     expect = max(expected_steps(scenario), 1)
-    steps = 0
+
+    def finished(batch: list[tuple[int, EpisodeRecord]]) -> None:
+        emit([_record(record, chunk.units[i], configs[i]) for i, record in batch])
+
+    def every(steps: int) -> None:
+        if steps % 64 == 0:
+            if progress is not None:
+                progress(min(steps / expect, 0.99))
+            if should_stop is not None and should_stop():
+                raise RuntimeError(f"chunk {chunk.index} stopped at step {steps}")
+
     loop_start = time.perf_counter()
     with torch.inference_mode():
-        td = env.reset()
-        while not bool(finished.all()):
-            active = td.get(ACTIVE_KEY).reshape(b, n)
-            td = policy(td)
-            td = env.step(td)
-            steps += 1
-            running = ~finished
-            decisions += torch.where(running, active.sum(-1), 0)
-            if has_cbf:
-                nxt = td.get("next")
-                over = nxt.get(CBF_OVERRIDDEN_KEY).reshape(b, n) & active
-                infe = nxt.get(CBF_INFEASIBLE_KEY).reshape(b, n) & active
-                overrides += torch.where(running, over.sum(-1), 0)  # type: ignore[operator]
-                infeasible += torch.where(running, infe.sum(-1), 0)  # type: ignore[operator]
-            done = td.get(("next", "done")).reshape(b)
-            newly = done & running
-            if bool(newly.any()):
-                truncated |= newly & td.get(("next", "truncated")).reshape(b)
-                finished |= newly
-                rows = torch.nonzero(newly).flatten().tolist()
-                emit(_records(base.airspace.episode_stats(), rows, chunk.units, configs, definition.seed,
-                              decisions, overrides, infeasible, truncated))
-            td = step_mdp(td, keep_other=True)
-            if steps % 64 == 0:
-                if progress is not None:
-                    progress(min(steps / expect, 0.99))
-                if should_stop is not None and should_stop():
-                    raise RuntimeError(f"chunk {chunk.index} stopped at step {steps}")
+        _, stats = run_episodes(env, base, policy, seeds, on_finished=finished, every=every)
     if progress is not None:
         progress(1.0)
     wall = time.perf_counter() - loop_start
-    return ChunkResult(chunk.index, b, steps, int(decisions.sum()), wall, setup_s)
+    return ChunkResult(chunk.index, b, stats.steps, stats.agent_steps, wall, setup_s)

@@ -1,77 +1,49 @@
 """GNSS degradation, worst-case state estimation and runtime safety filters.
 
 One implementation of the seed paper's math as pure, batched torch functions over
-observation rows ``(..., N, F)`` (CPU or CUDA, no Python loop over aircraft or pairs):
+observation rows ``(..., N, F)`` (CPU or CUDA, no Python loop over aircraft or pairs), in
+modules with one job each -- :mod:`~.degradation` (``o = (1 - R) s + R xi``),
+:mod:`~.barrier` (``h = |r|^2 - D_safe^2 + alpha r.v_rel``), :mod:`~.worst_case`
+(``s* = argmin_{U(o, R_max)} h``, solvers ``"paper"`` and ``"exact"``), :mod:`~.cbf` (the
+DT-CBF action filter, Algorithm 1), :mod:`~.pairs` and :mod:`~.params` (plumbing) -- and the
+user-facing objects built on it through :mod:`uas_sep_env.stages`:
 
-* :mod:`~uas_sep_env.filters.degradation` -- ``o = (1 - R) s + R xi``: adversarial
-  (``"deterministic"``), R-contamination (``"probabilistic"``) and benign ``"uniform"``;
-* :mod:`~uas_sep_env.filters.barrier` -- ``h = |r|^2 - D_safe^2 + alpha r.v_rel``;
-* :mod:`~uas_sep_env.filters.worst_case` -- ``s* = argmin_{U(o, R_max)} h``, solvers
-  ``"paper"`` (closed form) and ``"exact"``;
-* :mod:`~uas_sep_env.filters.cbf` -- the DT-CBF action filter (Algorithm 1, all intruders);
-* :mod:`~uas_sep_env.filters.safety_filter` -- standalone objects
-  (:class:`GNSSDegrader`, :class:`WorstCaseObservationFilter`, :class:`CBFSafetyFilter`);
-* :mod:`~uas_sep_env.filters.transforms` -- TorchRL transforms
-  (:class:`GNSSDegradationTransform`, :class:`ObservationFilterTransform`,
-  :class:`CBFActionFilterTransform`), imported lazily so that this package does not import
-  TorchRL.
+* standalone, usable with no environment: :func:`GNSSDegrader` (a threat model by name),
+  :class:`WorstCaseObservationFilter`, :class:`CBFSafetyFilter`;
+* TorchRL transforms: :class:`GNSSDegradationTransform`, :class:`ObservationFilterTransform`,
+  :class:`CBFActionFilterTransform`, and :func:`cbf_rates` (imported lazily, so this package
+  does not import TorchRL).
 
-The Gymnasium wrappers are in :mod:`uas_sep_env.wrappers`.
+The Gymnasium wrappers are in :mod:`uas_sep_env.wrappers`. Internals (pair lists, segment
+reductions, per-row parameter plumbing) stay importable from their modules.
 """
 
 from __future__ import annotations
 
 from typing import Any
 
-from .barrier import barrier, barrier_xy, heading_vector, observation_barrier, relative_velocity
-from .cbf import (
-    CBFDecision,
-    cbf_assessment,
-    cbf_filter,
-    cbf_slack,
-    predicted_barrier,
-    select_action,
-)
-from .degradation import (
-    ADVERSARIES,
-    MODELS,
-    adversarial_observation,
-    contaminated_observation,
-    degradation_margins,
-    degrade_observation,
-    uniform_observation,
-)
-from .pairs import PairList, read_pairs, write_pairs
-from .safety_filter import CBFReport, CBFSafetyFilter, GNSSDegrader, WorstCaseObservationFilter
-from .worst_case import (
-    SOLVERS,
-    PairWorstCase,
-    WorstCaseState,
-    filter_margins,
-    pairwise_worst_case,
-    worst_case_observation,
-    worst_case_state,
-)
+from .barrier import barrier, observation_barrier
+from .cbf import cbf_filter
+from .degradation import ADVERSARIES, adversarial_observation
+from .worst_case import SOLVERS, worst_case_observation, worst_case_state
 
 __all__ = [
-    "ADVERSARIES", "MODELS", "SOLVERS",
-    "barrier", "barrier_xy", "heading_vector", "observation_barrier", "relative_velocity",
-    "adversarial_observation", "contaminated_observation", "uniform_observation",
-    "degrade_observation", "degradation_margins",
-    "PairList", "read_pairs", "write_pairs",
-    "PairWorstCase", "WorstCaseState", "pairwise_worst_case", "worst_case_state",
-    "worst_case_observation", "filter_margins",
-    "CBFDecision", "cbf_assessment", "cbf_filter", "cbf_slack", "predicted_barrier", "select_action",
-    "CBFReport", "CBFSafetyFilter", "GNSSDegrader", "WorstCaseObservationFilter",
+    "GNSSDegrader", "WorstCaseObservationFilter", "CBFSafetyFilter", "ActionReport",
     "GNSSDegradationTransform", "ObservationFilterTransform", "CBFActionFilterTransform",
-    "cbf_rates",
+    "cbf_rates", "barrier", "observation_barrier", "worst_case_state", "worst_case_observation",
+    "adversarial_observation", "cbf_filter", "SOLVERS", "ADVERSARIES",
 ]
 
+_STANDALONE = ("GNSSDegrader", "WorstCaseObservationFilter", "CBFSafetyFilter", "ActionReport")
 _TRANSFORMS = ("GNSSDegradationTransform", "ObservationFilterTransform",
                "CBFActionFilterTransform", "cbf_rates")
 
 
-def __getattr__(name: str) -> Any:  # lazy: importing the math must not import torchrl
+def __getattr__(name: str) -> Any:  # lazy: the math must not import the stages or torchrl
+    if name in _STANDALONE:
+        from . import safety_filter
+
+        return getattr(safety_filter, name)
     if name in _TRANSFORMS:
         from . import transforms
 

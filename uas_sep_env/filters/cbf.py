@@ -30,11 +30,13 @@ from dataclasses import dataclass
 
 import torch
 
+from uas_sep_env.bounds import PAPER_BOUNDS, GNSSBounds
 from uas_sep_env.constants import STEP_S
 from uas_sep_env.dynamics import SPEED_CHANGE_OF_CODE, next_speed
 from uas_sep_env.layout import ObservationLayout
 
 from .barrier import barrier_xy
+from .pairs import PairList
 from .params import Parameter
 from .worst_case import WorstCaseState, worst_case_state
 
@@ -125,14 +127,16 @@ def cbf_slack(state: WorstCaseState, alpha_s: Parameter, gamma: Parameter,
     return pairs.dense_rows(worst.T)
 
 
-def select_action(slack: torch.Tensor, nominal_action: torch.Tensor,
-                  active: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+def select_action(slack: torch.Tensor, nominal_action: torch.Tensor, active: torch.Tensor,
+                  fallback: str = "least_violating") -> tuple[torch.Tensor, torch.Tensor]:
     """Pick the filtered code per aircraft from the worst slacks (rule in module docstring).
 
     Args:
-        slack: ``(..., N, 3)`` worst slack per code.
+        slack: ``(..., N, 3)`` worst slack per code (an action is safe when its slack >= 0).
         nominal_action: ``(..., N)`` integer codes {0, 1, 2}.
         active: ``(..., N)`` bool; inactive rows keep the nominal code.
+        fallback: With no safe action, ``"least_violating"`` (Algorithm 1: the largest
+            slack) or ``"nominal"`` (keep the policy's action: nothing is certified).
 
     Returns:
         ``(action (..., N) long, infeasible (..., N) bool)``.
@@ -142,11 +146,16 @@ def select_action(slack: torch.Tensor, nominal_action: torch.Tensor,
     s0, s1, s2 = slack.unbind(-1)
     safe0, safe1, safe2 = s0 >= 0, s1 >= 0, s2 >= 0
     feasible = safe0 | safe1 | safe2
-    best = torch.maximum(torch.maximum(s0, s1), s2)
-    # Codes admissible for the choice: the safe ones, else those of the least violation.
-    m0 = torch.where(feasible, safe0, s0 == best)
-    m1 = torch.where(feasible, safe1, s1 == best)
-    m2 = torch.where(feasible, safe2, s2 == best)
+    if fallback == "nominal":
+        m0, m1, m2 = safe0, safe1, safe2
+    elif fallback == "least_violating":
+        best = torch.maximum(torch.maximum(s0, s1), s2)
+        # Codes admissible for the choice: the safe ones, else those of the least violation.
+        m0 = torch.where(feasible, safe0, s0 == best)
+        m1 = torch.where(feasible, safe1, s1 == best)
+        m2 = torch.where(feasible, safe2, s2 == best)
+    else:
+        raise ValueError(f"unknown fallback {fallback!r}; choose 'least_violating' or 'nominal'")
     # Preference order by nominal code: nominal first, then nearer, then (for the two
     # neighbours of hold) the larger slack, then decelerate.
     side = torch.where(s2 > s0, 2, 0)
@@ -158,15 +167,17 @@ def select_action(slack: torch.Tensor, nominal_action: torch.Tensor,
         return torch.where(code == 0, m0, torch.where(code == 1, m1, m2))
 
     action = torch.where(admissible(first), first,
-                         torch.where(admissible(second), second, third))
+                         torch.where(admissible(second), second,
+                                     torch.where(admissible(third), third, nominal)))
     action = torch.where(active, action, nominal)
     return action, active & ~feasible
 
 
-def cbf_assessment(layout: ObservationLayout, observation: torch.Tensor, R_max: Parameter,
-                   kappa_pos_m: float = 60.0, kappa_speed_mps: float = 2.0,
-                   alpha_s: Parameter = 5.0, gamma: Parameter = 0.2, solver: str = "paper",
-                   active: torch.Tensor | None = None, step_s: float = STEP_S
+def cbf_assessment(layout: ObservationLayout, observation: torch.Tensor, R_max: Parameter, *,
+                   bounds: GNSSBounds = PAPER_BOUNDS, alpha_s: Parameter = 5.0,
+                   gamma: Parameter = 0.2, solver: str = "paper",
+                   active: torch.Tensor | None = None, step_s: float = STEP_S,
+                   pairs: PairList | None = None
                    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """The action-independent part of Algorithm 1 (arguments as for :func:`cbf_filter`).
 
@@ -175,8 +186,8 @@ def cbf_assessment(layout: ObservationLayout, observation: torch.Tensor, R_max: 
         code, ``min_k h_k(s*)`` (``inf`` without an intruder in view or for inactive rows)
         and the mask of rows that are decisions.
     """
-    state = worst_case_state(layout, observation, R_max, kappa_pos_m, kappa_speed_mps,
-                             alpha_s, solver, active)
+    state = worst_case_state(layout, observation, R_max, bounds=bounds, alpha_s=alpha_s,
+                             solver=solver, active=active, pairs=pairs)
     slack = cbf_slack(state, alpha_s, gamma, step_s)
     active_rows = state.pairs.dense_rows(state.pairs.active)
     # min_barrier is +inf for rows without pairs, which includes every inactive row.
@@ -184,24 +195,24 @@ def cbf_assessment(layout: ObservationLayout, observation: torch.Tensor, R_max: 
 
 
 def cbf_filter(layout: ObservationLayout, observation: torch.Tensor, nominal_action: torch.Tensor,
-               R_max: Parameter, kappa_pos_m: float = 60.0, kappa_speed_mps: float = 2.0,
-               alpha_s: Parameter = 5.0, gamma: Parameter = 0.2, solver: str = "paper",
-               active: torch.Tensor | None = None, step_s: float = STEP_S) -> CBFDecision:
+               R_max: Parameter, *, bounds: GNSSBounds = PAPER_BOUNDS, alpha_s: Parameter = 5.0,
+               gamma: Parameter = 0.2, solver: str = "paper", active: torch.Tensor | None = None,
+               step_s: float = STEP_S) -> CBFDecision:
     """Algorithm 1 for every aircraft of a batch.
 
     Args:
         layout: Observation layout.
         observation: ``(..., N, layout.size)`` rows the policy saw.
         nominal_action: ``(..., N)`` codes {0, 1, 2} proposed by the policy.
-        R_max, kappa_pos_m, kappa_speed_mps, alpha_s, solver: worst-case state parameters
+        R_max, bounds, alpha_s, solver: worst-case state parameters
             (:func:`~uas_sep_env.filters.worst_case.worst_case_state`).
         gamma: Barrier decay rate in (0, 1), number or batch tensor.
         active: Optional ``(..., N)`` mask (inferred from the own speed when omitted).
         step_s: Prediction horizon.
     """
     slack, min_barrier, active_rows = cbf_assessment(
-        layout, observation, R_max, kappa_pos_m, kappa_speed_mps, alpha_s, gamma, solver,
-        active, step_s)
+        layout, observation, R_max, bounds=bounds, alpha_s=alpha_s, gamma=gamma, solver=solver,
+        active=active, step_s=step_s)
     nominal = nominal_action.to(device=observation.device, dtype=torch.long)
     action, infeasible = select_action(slack, nominal, active_rows)
     return CBFDecision(

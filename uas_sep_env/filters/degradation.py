@@ -1,40 +1,48 @@
-"""GNSS degradation of observations (seed paper, "GNSS Degradation Model").
+"""GNSS degradation of observations (seed paper, "GNSS Degradation Model"): the math of the
+row-wise threat models, as pure batched functions.
 
 .. math::
 
     o = (1 - R)\\, s + R\\, \\xi, \\qquad \\|\\xi - s\\|_\\infty \\le \\kappa,
     \\quad \\kappa_x = \\kappa_y = \\kappa_p = 60\\ \\mathrm{m}, \\ \\kappa_v = 2\\ \\mathrm{m/s},
 
-so every degraded aircraft quantity lies within ``R kappa`` of the truth. Headings, previous
-actions and slot validity (Remote ID reception) are exact. Three models:
+so every degraded aircraft quantity lies within ``R kappa`` of the truth (``kappa`` is a
+:class:`~uas_sep_env.bounds.GNSSBounds`). Headings, previous actions and slot validity
+(Remote ID reception) are exact. Three models, each observer's row degraded on its own
+(row ``i`` is what aircraft ``i`` receives); the per-aircraft, time-correlated models of
+:mod:`uas_sep_env.stages.threats` build on the same layout helpers.
 
-``"deterministic"`` (:func:`adversarial_observation`, the paper's evaluation model)
-    ``xi`` is chosen by an adversary. Each observer's row is degraded on its own (row ``i`` is
-    what aircraft ``i`` receives). With ``adversary="hide_danger"`` (the paper's), for every
-    intruder slot both aircraft are displaced by ``R kappa_p`` per axis *away* from each
-    other, so the observed relative position is
-    ``r~ = r + 2 R kappa_p sign(r)`` (``r = p_i - p_j``; ``sign(0)`` is taken as ``+1``
-    so a zero component is inflated too), and speeds are pushed by ``R kappa_v`` so the pair
-    looks diverging, maximising ``r~ . v~_rel``: ``v~_j = v_j - R kappa_v sign(r~ . d_j)``
-    per slot. Quantities that appear once per row are perturbed against the **most critical
-    intruder** ``c`` (lowest *true* barrier ``h`` with weight ``alpha_s``):
-    ``v~_i = v_i + R kappa_v sign(r~_c . d_i)``, and the distance to goal, a scalar with its
-    own bound ``kappa_p``, moves with the own-position displacement ``u = R kappa_p sign(r_c)``
-    projected on the heading: ``dg~ = dg - R kappa_p sign(u . d_i)``. Rows with no intruder
-    in view keep their own quantities. ``adversary="show_danger"`` flips every direction
-    (aircraft pushed toward each other, speeds made converging, ``sign(0) = 0``): a spoofed
-    threat that provokes needless manoeuvres.
-``"probabilistic"`` (:func:`contaminated_observation`, the R-contamination model used for
-    training) each row is, independently with probability ``R``, the fully adversarial
-    observation (``R = 1`` above), else the true one.
-``"uniform"`` (:func:`uniform_observation`, benign) ``xi`` uniform in the ``kappa`` box:
-    independent errors ``U(-R kappa, R kappa)`` on the own position, each intruder's
+:func:`adversarial_observation` (stage ``"adversarial"``, the paper's evaluation model)
+    ``xi`` is chosen by an adversary. With ``adversary="hide_danger"`` (the paper's), for
+    every intruder slot both aircraft are displaced by ``R kappa_p`` per axis *away* from
+    each other, so the observed relative position is ``r~ = r + 2 R kappa_p sign(r)``
+    (``r = p_i - p_j``; ``sign(0)`` is taken as ``+1`` so a zero component is inflated too),
+    and speeds are pushed by ``R kappa_v`` so the pair looks diverging, maximising
+    ``r~ . v~_rel``: ``v~_j = v_j - R kappa_v sign(r~ . d_j)`` per slot. Quantities that
+    appear once per row are perturbed against the **most critical intruder** ``c`` (lowest
+    *true* barrier ``h`` with weight ``alpha_s``): ``v~_i = v_i + R kappa_v sign(r~_c . d_i)``,
+    and the distance to goal, a scalar with its own bound ``kappa_p``, moves with the
+    own-position displacement ``u = R kappa_p sign(r_c)`` projected on the heading:
+    ``dg~ = dg - R kappa_p sign(u . d_i)``. Rows with no intruder in view keep their own
+    quantities. ``adversary="show_danger"`` flips every direction (aircraft pushed toward
+    each other, speeds made converging, ``sign(0) = 0``): a spoofed threat that provokes
+    needless manoeuvres.
+:func:`contaminated_observation` (stage ``"contamination"``, the R-contamination model
+    used for training) each row is, independently with probability ``R``, the fully
+    adversarial observation (``R = 1`` above), else the true one.
+:func:`uniform_observation` (stage ``"uniform"``, benign) ``xi`` uniform in the ``kappa``
+    box: independent errors ``U(-R kappa, R kappa)`` on the own position, each intruder's
     position, each speed and the distance to goal.
+
+The random models are pure functions of their inputs: draws come from the counter-based
+generator of :mod:`uas_sep_env.rng`, keyed by a per-batch-row ``key`` and ``step``
+(``(...)`` int64 tensors over the batch shape), the aircraft slot and the intruder slot, so a
+row's draws never depend on how rows are batched.
 
 **Invariant (tested)**: per *aircraft quantity* the error is at most ``R kappa``. A relative
 position is the difference of two positions, each within ``R kappa_p`` of the truth, so it
 moves at most ``2 R kappa_p`` per axis; speeds move at most ``R kappa_v``; the distance to
-goal at most ``R kappa_p`` (for ``"probabilistic"`` replace ``R`` by 1 in these bounds).
+goal at most ``R kappa_p`` (for the contamination model replace ``R`` by 1 in these bounds).
 Slots keep their order (nearest by *true* distance first); a degraded position may sit up to
 ``2 R kappa_p`` beyond the sensing range, see :func:`degradation_margins`. Invalid slots and
 inactive rows stay zero.
@@ -44,22 +52,23 @@ from __future__ import annotations
 
 import torch
 
+from uas_sep_env.bounds import PAPER_BOUNDS, GNSSBounds
 from uas_sep_env.layout import ObservationLayout
+from uas_sep_env.rng import combine, mix64
 
 from .barrier import barrier_xy
 from .pairs import PairList, read_pairs, segment_first_min, spare_copy, write_pairs
 from .params import Parameter
 
 __all__ = [
-    "MODELS", "ADVERSARIES", "adversarial_observation", "contaminated_observation",
-    "uniform_observation", "degrade_observation", "degradation_margins",
+    "ADVERSARIES", "adversarial_observation", "contaminated_observation",
+    "uniform_observation", "degradation_margins", "pair_uniforms", "row_uniforms",
 ]
 
-MODELS: tuple[str, ...] = ("deterministic", "probabilistic", "uniform")
-"""Names accepted by ``model``."""
-
 ADVERSARIES: tuple[str, ...] = ("hide_danger", "show_danger")
-"""Names accepted by ``adversary`` (used by the deterministic and probabilistic models)."""
+"""Names accepted by ``adversary`` (the adversarial and contamination models)."""
+
+_GOLDEN = 0x9E3779B97F4A7C15 - 2**64
 
 
 def _sign_nonzero(x: torch.Tensor) -> torch.Tensor:
@@ -67,38 +76,45 @@ def _sign_nonzero(x: torch.Tensor) -> torch.Tensor:
     return torch.sign(x) + (x == 0)
 
 
-def adversarial_observation(layout: ObservationLayout, observation: torch.Tensor, R: Parameter,
-                            kappa_pos_m: float = 60.0, kappa_speed_mps: float = 2.0,
-                            adversary: str = "hide_danger", alpha_s: Parameter = 5.0,
-                            active: torch.Tensor | None = None) -> torch.Tensor:
+def _pairs(layout: ObservationLayout, observation: torch.Tensor, active: torch.Tensor | None,
+           pairs: PairList | None) -> tuple[torch.Tensor, PairList]:
+    """A writable spare copy of ``observation`` and its pair list (``pairs`` reused when
+    given: it must have been read from ``observation``)."""
+    out = spare_copy(observation)
+    return out, (pairs if pairs is not None else read_pairs(layout, out, active))
+
+
+def adversarial_observation(layout: ObservationLayout, observation: torch.Tensor, R: Parameter, *,
+                            bounds: GNSSBounds = PAPER_BOUNDS, adversary: str = "hide_danger",
+                            alpha_s: Parameter = 5.0, active: torch.Tensor | None = None,
+                            pairs: PairList | None = None) -> torch.Tensor:
     """The deterministic, adversarial degradation ``o = s + R (xi - s)`` (module docstring).
 
     Args:
         layout: Observation layout.
         observation: ``(..., N, layout.size)`` true rows ``s``.
         R: Degradation intensity in [0, 1], number or tensor of the batch shape ``(...)``.
-        kappa_pos_m, kappa_speed_mps: Perturbation bounds ``kappa_p`` (m), ``kappa_v`` (m/s).
+        bounds: ``kappa`` (position and speed bounds; heading is not perturbed here).
         adversary: ``"hide_danger"`` or ``"show_danger"``.
         alpha_s: Barrier weight (s) used to rank intruders by criticality.
         active: Optional ``(..., N)`` bool mask of flying aircraft.
+        pairs: The pair list of ``observation``, if already read (e.g. from the core).
 
     Returns:
         ``(..., N, layout.size)`` degraded rows ``o``.
     """
-    out = spare_copy(observation)
-    pairs = read_pairs(layout, out, active)
-    return _adversarial(layout, out, pairs, pairs.pair_parameter(R, "R"), kappa_pos_m,
-                        kappa_speed_mps, adversary, alpha_s)
+    out, pairs = _pairs(layout, observation, active, pairs)
+    return _adversarial(layout, out, pairs, pairs.pair_parameter(R, "R"), bounds, adversary, alpha_s)
 
 
 def _adversarial(layout: ObservationLayout, observation: torch.Tensor, pairs: PairList,
-                 rate: Parameter, kappa_pos_m: float, kappa_speed_mps: float, adversary: str,
+                 rate: Parameter, bounds: GNSSBounds, adversary: str,
                  alpha_s: Parameter) -> torch.Tensor:
     """:func:`adversarial_observation` with a per-pair (or scalar) intensity ``rate``, written
     in place into ``observation``, a :func:`spare_copy` the pairs were read from."""
-    hide = _adversary(adversary) == "hide_danger"
+    hide = check_adversary(adversary) == "hide_danger"
     direction = 1.0 if hide else -1.0
-    dp, dv = rate * kappa_pos_m, rate * kappa_speed_mps
+    dp, dv = rate * bounds.kappa_pos_m, rate * bounds.kappa_speed_mps
     sign = _sign_nonzero if hide else torch.sign
     sx, sy = sign(pairs.r_east), sign(pairs.r_north)
     rx, ry = pairs.r_east + (2.0 * direction) * dp * sx, pairs.r_north + (2.0 * direction) * dp * sy
@@ -116,98 +132,107 @@ def _adversarial(layout: ObservationLayout, observation: torch.Tensor, pairs: Pa
                        out=observation)
 
 
-def contaminated_observation(layout: ObservationLayout, observation: torch.Tensor, R: Parameter,
-                             kappa_pos_m: float = 60.0, kappa_speed_mps: float = 2.0,
-                             adversary: str = "hide_danger", alpha_s: Parameter = 5.0,
-                             generator: torch.Generator | None = None,
-                             active: torch.Tensor | None = None) -> torch.Tensor:
+def _row_counters(pairs: PairList, key: torch.Tensor, step: torch.Tensor) -> torch.Tensor:
+    """``(R,)`` int64 per-row stream bases ``hash(key_b, step_b, n)``."""
+    n = pairs.num_aircraft
+    base = combine(key.reshape(-1).to(torch.int64), step.reshape(-1).to(torch.int64))
+    aircraft = torch.arange(n, device=base.device).repeat(base.shape[0])
+    return mix64(torch.bitwise_xor(base.repeat_interleave(n), aircraft * _GOLDEN))
+
+
+def _unit(h: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
+    bits = torch.bitwise_and(torch.bitwise_right_shift(h, 11), (1 << 53) - 1)
+    return (bits.to(torch.float64) * 2.0**-53).to(dtype)
+
+
+def row_uniforms(pairs: PairList, key: torch.Tensor, step: torch.Tensor, draws: int,
+                 dtype: torch.dtype) -> torch.Tensor:
+    """``(R, draws)`` uniforms in ``[0, 1)`` per observation row, a pure function of
+    ``(key_b, step_b, aircraft n, draw d)`` (see :mod:`uas_sep_env.rng`)."""
+    base = _row_counters(pairs, key, step).unsqueeze(-1)
+    d = torch.arange(draws, device=base.device) + 1
+    return _unit(mix64(torch.bitwise_xor(base, d * _GOLDEN)), dtype)
+
+
+def pair_uniforms(pairs: PairList, key: torch.Tensor, step: torch.Tensor, draws: int,
+                  dtype: torch.dtype) -> torch.Tensor:
+    """``(Q, draws)`` uniforms per valid (observer, slot) pair, a pure function of
+    ``(key_b, step_b, aircraft n, slot k, draw d)``."""
+    base = _row_counters(pairs, key, step).index_select(0, pairs.row)
+    base = mix64(torch.bitwise_xor(base, (pairs.slot + 1000) * _GOLDEN)).unsqueeze(-1)
+    d = torch.arange(draws, device=base.device) + 1
+    return _unit(mix64(torch.bitwise_xor(base, d * _GOLDEN)), dtype)
+
+
+def contaminated_observation(layout: ObservationLayout, observation: torch.Tensor, R: Parameter, *,
+                             key: torch.Tensor, step: torch.Tensor,
+                             bounds: GNSSBounds = PAPER_BOUNDS, adversary: str = "hide_danger",
+                             alpha_s: Parameter = 5.0, active: torch.Tensor | None = None,
+                             pairs: PairList | None = None) -> torch.Tensor:
     """R-contamination: each row is, with probability ``R``, the fully adversarial row
     (:func:`adversarial_observation` at ``R = 1``), else the true row.
 
-    One uniform draw per row, ``R`` rows in flat order, from ``generator`` (on the
-    observation's device). Arguments as for :func:`adversarial_observation`.
+    Args:
+        key, step: ``(...)`` int64 per batch row: the random stream and its counter (one
+            uniform per observation row is drawn from ``(key, step, aircraft)``).
+        Others as for :func:`adversarial_observation`.
     """
-    out = spare_copy(observation)
-    pairs = read_pairs(layout, out, active)
-    u = torch.rand(pairs.num_rows, generator=generator, device=observation.device,
-                   dtype=observation.dtype)
+    out, pairs = _pairs(layout, observation, active, pairs)
+    u = row_uniforms(pairs, key, step, 1, observation.dtype).squeeze(-1)
     # A hit row is degraded at intensity 1, the others at 0 (unchanged).
     hit = (u < pairs.row_parameter(R, "R")).to(observation.dtype)
-    return _adversarial(layout, out, pairs, pairs.gather_row(hit), kappa_pos_m,
-                        kappa_speed_mps, adversary, alpha_s)
+    return _adversarial(layout, out, pairs, pairs.gather_row(hit), bounds, adversary, alpha_s)
 
 
-def uniform_observation(layout: ObservationLayout, observation: torch.Tensor, R: Parameter,
-                        kappa_pos_m: float = 60.0, kappa_speed_mps: float = 2.0,
-                        generator: torch.Generator | None = None,
-                        active: torch.Tensor | None = None) -> torch.Tensor:
+def uniform_observation(layout: ObservationLayout, observation: torch.Tensor, R: Parameter, *,
+                        key: torch.Tensor, step: torch.Tensor, bounds: GNSSBounds = PAPER_BOUNDS,
+                        active: torch.Tensor | None = None,
+                        pairs: PairList | None = None) -> torch.Tensor:
     """Benign degradation: ``xi - s`` uniform in the ``kappa`` box, so ``o - s`` is uniform in
     ``[-R kappa, R kappa]`` for the own position, each intruder's position, each speed and
     the distance to goal, all independent.
 
-    Draws ``4 R + 3 Q`` uniforms from ``generator`` in one call (``R`` rows: own east, north,
-    speed, goal; ``Q`` valid pairs: intruder east, north, speed). Other arguments as for
+    Draws 4 uniforms per row (own east, north, speed, goal) and 3 per valid pair (intruder
+    east, north, speed) from ``(key, step)``. Other arguments as for
     :func:`adversarial_observation`.
     """
-    out = spare_copy(observation)
-    pairs = read_pairs(layout, out, active)
-    rows, q = pairs.num_rows, pairs.row.shape[0]
-    u = torch.rand(4 * rows + 3 * q, generator=generator, device=observation.device,
-                   dtype=observation.dtype) * 2.0 - 1.0
-    own, slot = u[: 4 * rows].reshape(rows, 4), u[4 * rows:].reshape(q, 3)
+    out, pairs = _pairs(layout, observation, active, pairs)
+    own = row_uniforms(pairs, key, step, 4, observation.dtype) * 2.0 - 1.0
+    slot = pair_uniforms(pairs, key, step, 3, observation.dtype) * 2.0 - 1.0
     row_rate, pair_rate = pairs.row_parameter(R, "R"), pairs.pair_parameter(R, "R")
-    own_east = pairs.gather_row(own[:, 0] * (row_rate * kappa_pos_m))
-    own_north = pairs.gather_row(own[:, 1] * (row_rate * kappa_pos_m))
+    kp, kv = bounds.kappa_pos_m, bounds.kappa_speed_mps
+    own_east = pairs.gather_row(own[:, 0] * (row_rate * kp))
+    own_north = pairs.gather_row(own[:, 1] * (row_rate * kp))
     # r = p_i - p_j: the own error enters with +, the intruder's with -.
-    dp = pair_rate * kappa_pos_m
+    dp = pair_rate * kp
     rx = pairs.r_east + own_east - slot[:, 0] * dp
     ry = pairs.r_north + own_north - slot[:, 1] * dp
-    speed = pairs.speed + slot[:, 2] * (pair_rate * kappa_speed_mps)
-    row_speed = pairs.row_speed + own[:, 2] * (row_rate * kappa_speed_mps)
-    row_goal = pairs.row_goal + own[:, 3] * (row_rate * kappa_pos_m)
+    speed = pairs.speed + slot[:, 2] * (pair_rate * kv)
+    row_speed = pairs.row_speed + own[:, 2] * (row_rate * kv)
+    row_goal = pairs.row_goal + own[:, 3] * (row_rate * kp)
     return write_pairs(layout, out, pairs, rx, ry, speed, row_speed, row_goal, out=out)
 
 
-def degrade_observation(layout: ObservationLayout, observation: torch.Tensor, R: Parameter,
-                        kappa_pos_m: float = 60.0, kappa_speed_mps: float = 2.0,
-                        model: str = "deterministic", adversary: str = "hide_danger",
-                        alpha_s: Parameter = 5.0, generator: torch.Generator | None = None,
-                        active: torch.Tensor | None = None) -> torch.Tensor:
-    """Dispatch to the degradation ``model`` (one of :data:`MODELS`).
-
-    Arguments are those of the model functions; ``adversary`` and ``alpha_s`` are unused by
-    ``"uniform"``, ``generator`` by ``"deterministic"``. Parameter values are validated by
-    the callers that build filters (:mod:`uas_sep_env.filters.safety_filter`), names here.
-    """
-    if model == "deterministic":
-        return adversarial_observation(layout, observation, R, kappa_pos_m, kappa_speed_mps,
-                                       adversary, alpha_s, active)
-    if model == "probabilistic":
-        return contaminated_observation(layout, observation, R, kappa_pos_m, kappa_speed_mps,
-                                        adversary, alpha_s, generator, active)
-    if model == "uniform":
-        return uniform_observation(layout, observation, R, kappa_pos_m, kappa_speed_mps,
-                                   generator, active)
-    raise ValueError(f"unknown model {model!r}; choose one of {MODELS}")
-
-
-def _adversary(name: str) -> str:
+def check_adversary(name: str) -> str:
+    """``name`` if it is one of :data:`ADVERSARIES`, else ``ValueError``/``TypeError``."""
+    if not isinstance(name, str):
+        raise TypeError(f"adversary must be a string, one of {ADVERSARIES}, got {name!r}")
     if name not in ADVERSARIES:
         raise ValueError(f"unknown adversary {name!r}; choose one of {ADVERSARIES}")
     return name
 
 
-def degradation_margins(R_max: float, kappa_pos_m: float, kappa_speed_mps: float,
-                        model: str) -> tuple[float, float]:
+def degradation_margins(R_max: float, bounds: GNSSBounds = PAPER_BOUNDS,
+                        full_when_positive: bool = False) -> tuple[float, float]:
     """Bound widening ``(position_margin_m, speed_margin_mps)`` for
     :meth:`~uas_sep_env.layout.ObservationLayout.with_margins` so that the declared bounds
     hold for degraded observations: relative positions move up to ``2 R kappa_p``, the
-    distance to goal ``R kappa_p`` (covered by the same margin) and speeds ``R kappa_v``;
-    the probabilistic model can apply the full ``kappa`` whenever ``R > 0``.
+    distance to goal ``R kappa_p`` (covered by the same margin) and speeds ``R kappa_v``.
 
     Args:
         R_max: The largest ``R`` of any batch row.
+        full_when_positive: The model applies the full ``kappa`` whenever ``R > 0``
+            (R-contamination).
     """
-    scale = (1.0 if R_max > 0 else 0.0) if model == "probabilistic" else R_max
-    return 2.0 * scale * kappa_pos_m, scale * kappa_speed_mps
-
+    scale = (1.0 if R_max > 0 else 0.0) if full_when_positive else R_max
+    return 2.0 * scale * bounds.kappa_pos_m, scale * bounds.kappa_speed_mps

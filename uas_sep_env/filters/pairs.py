@@ -28,8 +28,7 @@ from uas_sep_env.layout import ObservationLayout
 from .params import Parameter, flat_parameter, for_pairs, for_rows
 
 __all__ = ["PairList", "read_pairs", "write_pairs", "spare_copy", "infer_active", "layout_for",
-           "as_rows",
-           "segment_min", "segment_first_min"]
+           "as_rows", "check_finite_rows", "segment_min", "segment_first_min"]
 
 
 @dataclass(frozen=True)
@@ -159,6 +158,31 @@ def as_rows(observation: torch.Tensor, layout: ObservationLayout) -> torch.Tenso
     return observation
 
 
+def check_finite_rows(layout: ObservationLayout, observation: torch.Tensor,
+                      name: str = "observation") -> torch.Tensor:
+    """Reject rows a filter must not act on: any NaN or +-inf entry, and validity flags
+    other than exactly 0 or 1 (a NaN flag would silently drop an intruder).
+
+    Raises:
+        ValueError: naming the first offending entry.
+    """
+    as_rows(observation, layout)
+    # One reduction detects any non-finite entry (NaN and inf propagate through a sum; the
+    # values of a physical observation are far from float overflow).
+    if not bool(torch.isfinite(observation.sum())):
+        bad = (~torch.isfinite(observation)).nonzero()[0].tolist()
+        raise ValueError(f"{name} must be finite; entry {tuple(bad)} is "
+                         f"{observation[tuple(bad)].item()}")
+    k = layout.num_intruders
+    valid = observation[..., layout.own_size:].reshape(*observation.shape[:-1], k, layout.intruder_size)
+    flags = valid[..., layout.intruder_index("valid")]
+    if not bool(((flags == 0) | (flags == 1)).all()):
+        bad = (~((flags == 0) | (flags == 1))).nonzero()[0].tolist()
+        raise ValueError(f"{name}: intruder validity flags must be exactly 0 or 1; slot "
+                         f"{tuple(bad)} holds {flags[tuple(bad)].item()}")
+    return observation
+
+
 def layout_for(size: int) -> ObservationLayout:
     """The layout whose rows have ``size`` columns (only feature positions are used).
 
@@ -180,7 +204,7 @@ def infer_active(observation: torch.Tensor) -> torch.Tensor:
 
 
 def read_pairs(layout: ObservationLayout, observation: torch.Tensor,
-               active: torch.Tensor | None = None) -> PairList:
+               active: torch.Tensor | None = None, index: torch.Tensor | None = None) -> PairList:
     """The list of valid pairs of rows ``(..., N, layout.size)`` (module docstring).
 
     Args:
@@ -189,6 +213,10 @@ def read_pairs(layout: ObservationLayout, observation: torch.Tensor,
         active: Optional ``(..., N)`` bool mask of flying aircraft (rows it marks inactive
             must be zeros, as the environments guarantee); inferred from the own speed
             when omitted.
+        index: Optional ``(Q,)`` ascending flat indices ``row * K + slot`` of the valid
+            slots, when already known (the simulator's own pair list,
+            :meth:`~uas_sep_env.core.BatchedAirspace.slot_index`); saves scanning the
+            validity flags.
     """
     as_rows(observation, layout)
     f, k = observation.shape[-1], layout.num_intruders
@@ -199,11 +227,12 @@ def read_pairs(layout: ObservationLayout, observation: torch.Tensor,
         if given.shape[0] != flat.shape[0]:
             raise ValueError(f"active must have shape {tuple(observation.shape[:-1])}, "
                              f"got {tuple(active.shape)}")
-    slots = flat[:, layout.own_size:].reshape(-1, k, layout.intruder_size)
-    # Inactive rows are zeros by contract, so the validity flag alone finds the pairs (a
-    # given ``active`` mask is used for the rows' own quantities only).
-    valid = slots[..., layout.intruder_index("valid")] > 0.5
-    index = valid.reshape(-1).nonzero().squeeze(-1)
+    if index is None:
+        slots = flat[:, layout.own_size:].reshape(-1, k, layout.intruder_size)
+        # Inactive rows are zeros by contract, so the validity flag alone finds the pairs (a
+        # given ``active`` mask is used for the rows' own quantities only).
+        valid = slots[..., layout.intruder_index("valid")] > 0.5
+        index = valid.reshape(-1).nonzero().squeeze(-1)
     row = torch.div(index, k, rounding_mode="floor")
     slot = index - row * k
     # Gather the four needed slot columns straight from the flat rows (no slot-table copy).

@@ -39,6 +39,7 @@ from dataclasses import dataclass
 
 import torch
 
+from uas_sep_env.bounds import PAPER_BOUNDS, GNSSBounds
 from uas_sep_env.layout import ObservationLayout
 
 from .barrier import barrier_xy
@@ -176,11 +177,11 @@ def _exact(pairs: PairList, dp: Parameter, dv: Parameter, alpha: Parameter) -> P
                          table, rx, ry, torch.div(best.squeeze(0), 2, rounding_mode="floor"))
 
 
-def _solve(pairs: PairList, R_max: Parameter, kappa_pos_m: float, kappa_speed_mps: float,
-           alpha_s: Parameter, solver: str) -> PairWorstCase:
+def _solve(pairs: PairList, R_max: Parameter, bounds: GNSSBounds, alpha_s: Parameter,
+           solver: str) -> PairWorstCase:
     rate = pairs.pair_parameter(R_max, "R_max")
     alpha = pairs.pair_parameter(alpha_s, "alpha_s")
-    dp, dv = rate * kappa_pos_m, rate * kappa_speed_mps
+    dp, dv = rate * bounds.kappa_pos_m, rate * bounds.kappa_speed_mps
     if solver == "paper":
         return _paper(pairs, dp, dv, alpha)
     if solver == "exact":
@@ -188,35 +189,36 @@ def _solve(pairs: PairList, R_max: Parameter, kappa_pos_m: float, kappa_speed_mp
     raise ValueError(f"unknown solver {solver!r}; choose one of {SOLVERS}")
 
 
-def pairwise_worst_case(layout: ObservationLayout, observation: torch.Tensor, R_max: Parameter,
-                        kappa_pos_m: float = 60.0, kappa_speed_mps: float = 2.0,
-                        alpha_s: Parameter = 5.0, solver: str = "paper",
-                        active: torch.Tensor | None = None) -> PairWorstCase:
+def pairwise_worst_case(layout: ObservationLayout, observation: torch.Tensor, R_max: Parameter, *,
+                        bounds: GNSSBounds = PAPER_BOUNDS, alpha_s: Parameter = 5.0,
+                        solver: str = "paper", active: torch.Tensor | None = None,
+                        pairs: PairList | None = None) -> PairWorstCase:
     """Minimise ``h`` for every (observer, slot) pair independently (own speed free per pair).
 
     Args:
         layout: Observation layout.
         observation: ``(..., N, layout.size)`` observed rows ``o``.
         R_max: Assumed degradation bound in [0, 1]; number or tensor of batch shape ``(...)``.
-        kappa_pos_m, kappa_speed_mps: ``kappa_p`` (m) and ``kappa_v`` (m/s).
+        bounds: ``kappa`` (``kappa_p`` in m, ``kappa_v`` in m/s).
         alpha_s: Barrier weight in s (number or batch tensor).
         solver: ``"paper"`` or ``"exact"``.
         active: Optional ``(..., N)`` mask of flying aircraft.
+        pairs: The pair list of ``observation``, if already read.
     """
-    return _solve(read_pairs(layout, observation, active), R_max, kappa_pos_m, kappa_speed_mps,
-                  alpha_s, solver)
+    pairs = pairs if pairs is not None else read_pairs(layout, observation, active)
+    return _solve(pairs, R_max, bounds, alpha_s, solver)
 
 
-def worst_case_state(layout: ObservationLayout, observation: torch.Tensor, R_max: Parameter,
-                     kappa_pos_m: float = 60.0, kappa_speed_mps: float = 2.0,
-                     alpha_s: Parameter = 5.0, solver: str = "paper",
-                     active: torch.Tensor | None = None) -> WorstCaseState:
+def worst_case_state(layout: ObservationLayout, observation: torch.Tensor, R_max: Parameter, *,
+                     bounds: GNSSBounds = PAPER_BOUNDS, alpha_s: Parameter = 5.0,
+                     solver: str = "paper", active: torch.Tensor | None = None,
+                     pairs: PairList | None = None) -> WorstCaseState:
     """The assembled worst-case state ``s* = argmin_{U(o, R_max)} h`` (module docstring).
 
     Arguments as for :func:`pairwise_worst_case`.
     """
-    pairs = read_pairs(layout, observation, active)
-    per_pair = _solve(pairs, R_max, kappa_pos_m, kappa_speed_mps, alpha_s, solver)
+    pairs = pairs if pairs is not None else read_pairs(layout, observation, active)
+    per_pair = _solve(pairs, R_max, bounds, alpha_s, solver)
     critical = segment_first_min(per_pair.barrier, pairs)
     row_speed = pairs.scatter_rows(pairs.row_speed, per_pair.own_speed, critical)
     own = pairs.gather_row(row_speed)
@@ -240,29 +242,31 @@ def worst_case_state(layout: ObservationLayout, observation: torch.Tensor, R_max
         h = pick(per_pair.corner_barrier)
         rx, ry = pick(per_pair.corner_r_east), pick(per_pair.corner_r_north)
         rate = pairs.pair_parameter(R_max, "R_max")
-        speed = pairs.speed + rate * kappa_speed_mps * (2.0 * best.squeeze(0) - 1.0).to(h.dtype)
+        speed = pairs.speed + rate * bounds.kappa_speed_mps * (2.0 * best.squeeze(0) - 1.0).to(h.dtype)
     return WorstCaseState(pairs=pairs, r_east=rx, r_north=ry, intruder_speed=speed,
                           pair_barrier=h, row_speed=row_speed, critical_pair=critical)
 
 
 def worst_case_observation(layout: ObservationLayout, observation: torch.Tensor,
-                           R_max: Parameter, kappa_pos_m: float = 60.0,
-                           kappa_speed_mps: float = 2.0, alpha_s: Parameter = 5.0,
-                           solver: str = "paper",
-                           active: torch.Tensor | None = None) -> torch.Tensor:
+                           R_max: Parameter, *, bounds: GNSSBounds = PAPER_BOUNDS,
+                           alpha_s: Parameter = 5.0, solver: str = "paper",
+                           active: torch.Tensor | None = None,
+                           pairs: PairList | None = None) -> torch.Tensor:
     """The corrected observation ``o*``: ``o`` with positions and speeds replaced by the
     worst-case state's (seed paper, "GNSS State Observation Filtering"). Arguments as for
     :func:`pairwise_worst_case`; returns ``(..., N, layout.size)``."""
-    out = spare_copy(observation)  # read from the fresh copy: it is cache-hot
-    state = worst_case_state(layout, out, R_max, kappa_pos_m, kappa_speed_mps, alpha_s, solver,
-                             active)
+    out = spare_copy(observation)
+    if pairs is None:
+        pairs = read_pairs(layout, out, active)  # read from the fresh copy: it is cache-hot
+    state = worst_case_state(layout, out, R_max, bounds=bounds, alpha_s=alpha_s, solver=solver,
+                             pairs=pairs)
     own = state.pairs.gather_row(state.row_speed)
     return write_pairs(layout, out, state.pairs, state.r_east, state.r_north,
                        state.intruder_speed, own_speed=own, own_from=state.critical_pair, out=out)
 
 
-def filter_margins(R_max: float, kappa_pos_m: float, kappa_speed_mps: float) -> tuple[float, float]:
+def filter_margins(R_max: float, bounds: GNSSBounds = PAPER_BOUNDS) -> tuple[float, float]:
     """Bound widening ``(position_margin_m, speed_margin_mps)`` that keeps ``o*`` inside the
     declared bounds: the exact solver may move a relative position up to ``2 delta_p``
     outward (the paper's never beyond ``max(|r~|, 2 delta_p)``), speeds by ``delta_v``."""
-    return 2.0 * R_max * kappa_pos_m, R_max * kappa_speed_mps
+    return 2.0 * R_max * bounds.kappa_pos_m, R_max * bounds.kappa_speed_mps

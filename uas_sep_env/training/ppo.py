@@ -43,6 +43,7 @@ from uas_sep_env.keys import (
     AGENT_DONE_KEY,
     AGENT_TERMINATED_KEY,
     AGENTS,
+    INFO,
     OBSERVATION_KEY,
     REWARD_KEY,
 )
@@ -367,7 +368,7 @@ def _train(config: TrainConfig, scenario: Any, eval_scenario: Scenario | None) -
             if bool(ended.any()):
                 row["train_episodes"] = int(ended.sum())
                 row["train_nmac_per_episode"] = float(
-                    data.get(("next", "stats", "nmac_count"))[ended].float().mean()
+                    data.get(("next", INFO, "nmac_count"))[ended].float().mean()
                 )
             elapsed = time.monotonic() - start
             out_of_time = config.max_wall_time_s is not None and elapsed >= config.max_wall_time_s

@@ -1,0 +1,61 @@
+"""Building a :class:`StageContext` from a UASSep simulator and the rows a stage receives
+(shared by the Gymnasium, vector and TorchRL adapters)."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+import torch
+
+from uas_sep_env.layout import ObservationLayout
+
+from .context import StageContext, Truth
+
+__all__ = ["env_context", "find_airspace", "to_tensor_dict"]
+
+
+def find_airspace(env: Any) -> Any | None:
+    """The :class:`~uas_sep_env.core.BatchedAirspace` under a (wrapped) env, or ``None``."""
+    seen = 0
+    while env is not None and seen < 64:
+        airspace = getattr(env, "airspace", None)
+        if airspace is not None and hasattr(airspace, "episode_keys"):
+            return airspace
+        nxt = getattr(env, "unwrapped", None)
+        if nxt is env:
+            nxt = getattr(env, "env", None)
+        env, seen = nxt, seen + 1
+    return None
+
+
+def to_tensor_dict(values: Mapping[str, Any] | None, shape: tuple[int, ...],
+                   device: torch.device) -> dict[str, torch.Tensor]:
+    """NumPy / torch arrays of ``shape`` as float tensors on ``device``."""
+    out: dict[str, torch.Tensor] = {}
+    for key, value in (values or {}).items():
+        tensor = value if isinstance(value, torch.Tensor) else torch.as_tensor(np.asarray(value))
+        out[key] = tensor.to(device=device, dtype=torch.float32).reshape(shape)
+    return out
+
+
+def env_context(airspace: Any | None, observation: torch.Tensor, active: torch.Tensor,
+                layout: ObservationLayout, *, intruder_ids: torch.Tensor | None = None,
+                remote_id: Mapping[str, torch.Tensor] | None = None,
+                rows: torch.Tensor | None = None) -> StageContext:
+    """The context of rows ``(B, N, F)`` that came from ``airspace`` (all its rows).
+
+    Without a simulator (a foreign env, stored transitions) the context has no truth, no
+    slot index and no episode keys; stages that need them raise a clear error.
+    """
+    if airspace is None:
+        return StageContext(observation, active, layout, intruder_ids=intruder_ids,
+                            remote_id=remote_id, rows=rows)
+    device = observation.device
+    ids = intruder_ids if intruder_ids is not None else airspace.intruder_ids.to(device)
+    return StageContext(
+        observation, active, layout, intruder_ids=ids, slot_index=airspace.slot_index().to(device),
+        episode_key=airspace.episode_keys().to(device),
+        step=airspace.time_s.to(device=device, dtype=torch.long), truth=Truth.of(airspace),
+        remote_id=remote_id, rows=rows)

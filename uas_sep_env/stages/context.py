@@ -1,0 +1,138 @@
+"""What a stage may read at one step: :class:`StageContext` (and the truth, for threat models).
+
+Every adapter (Gymnasium wrapper, vector wrapper, TorchRL transform, standalone call) builds
+one context per stage call from its env's output, so a stage is written once against this
+object. Shapes: ``B`` batch rows (1 for a single env), ``N`` flight slots, ``K`` intruder
+slots, ``F`` observation columns.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+
+from uas_sep_env.filters.pairs import PairList, read_pairs
+from uas_sep_env.layout import ObservationLayout
+
+__all__ = ["Truth", "StageContext", "REMOTE_ID_FIELDS"]
+
+REMOTE_ID_FIELDS: dict[str, str] = {
+    "accuracy_m": "horizontal position accuracy each aircraft broadcasts (m, 95 % bound; "
+                  "inf = unknown)",
+    "fix_age_s": "seconds since each aircraft's last GNSS fix (0 = fresh)",
+}
+"""Per-aircraft ``(B, N)`` quantities an aircraft broadcasts over Remote ID besides its
+position and velocity; threat models publish them, filters may read them."""
+
+
+@dataclass(frozen=True)
+class Truth:
+    """The simulator's true state, readable by threat models only (never by filters).
+
+    Attributes:
+        position_m: ``(B, N, 2)`` east/north positions (m).
+        speed_mps: ``(B, N)`` ground speeds (m/s).
+        heading_rad: ``(B, N)`` headings (rad, counter-clockwise from east).
+        distance_to_goal_m: ``(B, N)`` distance left along the route (m).
+    """
+
+    position_m: torch.Tensor
+    speed_mps: torch.Tensor
+    heading_rad: torch.Tensor
+    distance_to_goal_m: torch.Tensor
+
+    @classmethod
+    def of(cls, airspace: Any, rows: torch.Tensor | slice | None = None) -> Truth:
+        """The truth of a :class:`~uas_sep_env.core.BatchedAirspace` (rows ``rows``)."""
+        pick = (lambda x: x) if rows is None else (lambda x: x[rows])
+        length = airspace.route_length_m
+        to_goal = length - torch.minimum(airspace.along_m, length)
+        return cls(pick(airspace.position_m), pick(airspace.speed_mps), pick(airspace.heading_rad),
+                   pick(to_goal))
+
+
+class StageContext:
+    """One stage call's inputs.
+
+    Args:
+        observation: ``(B, N, F)`` rows the stage receives (the output of the stages inside
+            it, or the env's).
+        active: ``(B, N)`` bool, aircraft flying.
+        layout: The observation layout of ``observation``.
+        intruder_ids: ``(B, N, K)`` long flight slot in each intruder slot (-1 empty), if
+            known (Remote ID carries each aircraft's identity).
+        slot_index: ``(Q,)`` flat indices of the valid intruder slots from the simulator
+            (saves re-scanning the validity flags); ``None`` to scan.
+        episode_key: ``(B,)`` int64 key of each row's current episode (random streams).
+        step: ``(B,)`` int64 step counter of each row (seconds since the episode began).
+        truth: The true state (threat models only), ``None`` when unknown.
+        remote_id: Per-aircraft broadcast quantities ``(B, N)`` published by inner stages
+            (:data:`REMOTE_ID_FIELDS`).
+        rows: ``(B,)`` bool rows whose state this call may advance (``None``: all); a partial
+            reset processes only the rows it restarts.
+    """
+
+    def __init__(self, observation: torch.Tensor, active: torch.Tensor, layout: ObservationLayout, *,
+                 intruder_ids: torch.Tensor | None = None, slot_index: torch.Tensor | None = None,
+                 episode_key: torch.Tensor | None = None, step: torch.Tensor | None = None,
+                 truth: Truth | None = None, remote_id: Mapping[str, torch.Tensor] | None = None,
+                 rows: torch.Tensor | None = None) -> None:
+        self.observation = observation
+        self.active = active
+        self.layout = layout
+        self.intruder_ids = intruder_ids
+        self.slot_index = slot_index
+        self.episode_key = episode_key
+        self.step = step
+        self.truth = truth
+        self.remote_id = dict(remote_id or {})
+        self.rows = rows
+        self._pairs: PairList | None = None
+
+    @property
+    def batch(self) -> int:
+        """``B``."""
+        return self.observation.shape[0]
+
+    @property
+    def num_aircraft(self) -> int:
+        """``N``."""
+        return self.observation.shape[1]
+
+    @property
+    def device(self) -> torch.device:
+        return self.observation.device
+
+    def pairs(self) -> PairList:
+        """The valid (observer, slot) pairs of :attr:`observation` (read once, cached)."""
+        if self._pairs is None:
+            self._pairs = read_pairs(self.layout, self.observation, self.active, self.slot_index)
+        return self._pairs
+
+    def with_observation(self, observation: torch.Tensor, layout: ObservationLayout | None = None,
+                         remote_id: Mapping[str, torch.Tensor] | None = None) -> StageContext:
+        """The context of the next stage: the new rows, everything else shared (stages keep
+        slot validity and order, so the simulator's slot index still applies)."""
+        merged = {**self.remote_id, **(remote_id or {})}
+        return StageContext(observation, self.active, layout or self.layout,
+                            intruder_ids=self.intruder_ids, slot_index=self.slot_index,
+                            episode_key=self.episode_key, step=self.step, truth=self.truth,
+                            remote_id=merged, rows=self.rows)
+
+    def require_truth(self, who: str) -> Truth:
+        """The truth, or a clear error for a stage used where no simulator is attached."""
+        if self.truth is None:
+            raise RuntimeError(f"{who} is a threat model that needs the simulator's true state; "
+                               "apply it through an env adapter (wrapper, vector wrapper or "
+                               "TorchRL transform on a UASSep env), not on bare observations")
+        return self.truth
+
+    def require_ids(self, who: str) -> torch.Tensor:
+        """The intruder ids, or a clear error."""
+        if self.intruder_ids is None:
+            raise RuntimeError(f"{who} needs the intruder ids (which aircraft is in which slot); "
+                               "pass intruder_ids=... (info['intruder_ids'] of UASSep-v0)")
+        return self.intruder_ids

@@ -1,0 +1,6 @@
+"""Runtime safety filters as stages (one file each); importing this package registers them."""
+
+from .cbf import CBFSafetyFilter
+from .observation import WorstCaseObservationFilter
+
+__all__ = ["CBFSafetyFilter", "WorstCaseObservationFilter"]

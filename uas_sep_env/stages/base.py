@@ -93,6 +93,10 @@ class Stage:
     name: ClassVar[str] = ""
     role: ClassVar[str] = ""
     needs_truth: ClassVar[bool] = False
+    """The stage reads the simulator's true state (threat models only; then it cannot be
+    called on bare observations)."""
+    random: ClassVar[bool] = False
+    """The stage draws random numbers (from the episode keys; standalone: from ``seed``)."""
 
     def __init__(self, layout: ObservationLayout | None = None, seed: int | None = None) -> None:
         if layout is not None and not isinstance(layout, ObservationLayout):

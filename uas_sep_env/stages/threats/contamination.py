@@ -34,6 +34,7 @@ class ContaminationDegradation(ObservationStage):
     """
 
     role = "threat"
+    random = True
 
     def __init__(self, R: Any, *, bounds: GNSSBounds = PAPER_BOUNDS, adversary: str = "hide_danger",
                  alpha_s: Any = 5.0, layout: ObservationLayout | None = None,

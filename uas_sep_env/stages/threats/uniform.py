@@ -31,6 +31,7 @@ class UniformDegradation(ObservationStage):
     """
 
     role = "threat"
+    random = True
 
     def __init__(self, R: Any, *, bounds: GNSSBounds = PAPER_BOUNDS,
                  layout: ObservationLayout | None = None, seed: int | None = None) -> None:

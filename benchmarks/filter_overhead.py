@@ -37,8 +37,8 @@ from uas_sep_env.filters import (
 from uas_sep_env.keys import ACTION_KEY, ACTIVE_KEY, OBSERVATION_KEY
 
 GYM_CONFIGS: dict[str, Callable[[gym.Env], gym.Env]] = {
-    "GNSSDegradation (deterministic)": lambda e: GNSSDegradation(e, R=0.5),
-    "GNSSDegradation (probabilistic)": lambda e: GNSSDegradation(e, R=0.5, model="probabilistic"),
+    "GNSSDegradation (adversarial)": lambda e: GNSSDegradation(e, R=0.5),
+    "GNSSDegradation (contamination)": lambda e: GNSSDegradation(e, R=0.5, model="contamination"),
     "GNSSDegradation (uniform)": lambda e: GNSSDegradation(e, R=0.5, model="uniform"),
     "ObservationFilter (paper)": lambda e: ObservationFilter(e, R_max=0.5),
     "ObservationFilter (exact)": lambda e: ObservationFilter(e, R_max=0.5, solver="exact"),
@@ -63,10 +63,9 @@ class _Identity(Transform):
 
 TORCH_CONFIGS: dict[str, Callable[[], object]] = {
     "TransformedEnv, identity (reference)": _Identity,
-    "GNSSDegradation (deterministic)": lambda: GNSSDegradationTransform(R=0.5),
-    "GNSSDegradation (probabilistic)": lambda: GNSSDegradationTransform(
-        R=0.5, model="probabilistic", seed=0),
-    "GNSSDegradation (uniform)": lambda: GNSSDegradationTransform(R=0.5, model="uniform", seed=0),
+    "GNSSDegradation (adversarial)": lambda: GNSSDegradationTransform(R=0.5),
+    "GNSSDegradation (contamination)": lambda: GNSSDegradationTransform(R=0.5, model="contamination"),
+    "GNSSDegradation (uniform)": lambda: GNSSDegradationTransform(R=0.5, model="uniform"),
     "ObservationFilter (paper)": lambda: ObservationFilterTransform(R_max=0.5),
     "ObservationFilter (exact)": lambda: ObservationFilterTransform(R_max=0.5, solver="exact"),
     "CBFActionFilter (paper)": lambda: CBFActionFilterTransform(R_max=0.5),
@@ -177,8 +176,9 @@ def main() -> None:
         report("Gymnasium, single env (UASSep-v0)",
                bench_gym(args.warmup, args.rounds, args.steps, clock), None)
     for batch in args.batch:
-        times, flying, pairs = bench_torch(batch, args.device, args.warmup, args.rounds,
-                                           args.steps, clock)
+        with torch.inference_mode():  # as evaluation and sweeps step the env
+            times, flying, pairs = bench_torch(batch, args.device, args.warmup, args.rounds,
+                                               args.steps, clock)
         report(f"TorchRL, B = {batch} on {args.device} ({flying:.0f} aircraft flying, {pairs:.0f} "
                "intruders in view per row)", times, 0.10 if batch > 1 else None)
 

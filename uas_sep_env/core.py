@@ -25,6 +25,7 @@ from uas_sep_env.config import SensingConfig
 from uas_sep_env.constants import CRUISE_SPEED_MPS, STEP_S
 from uas_sep_env.cost import CostFunction, NMACCost
 from uas_sep_env.dynamics import action_to_speed_change, next_speed
+from uas_sep_env.filters.pairs import SlotIndex
 from uas_sep_env.layout import ObservationLayout
 from uas_sep_env.reward import RewardFunction, SeparationReward, StepOutcome, check_per_aircraft_function
 from uas_sep_env.rng import MAX_SEED, combine
@@ -197,7 +198,7 @@ class BatchedAirspace:
         self.nearest_separation_m = torch.full((b, n), float("inf"), **kw)
         self.intruder_ids = torch.full((b, n, self.sensing.num_intruders), -1, dtype=torch.long,
                                        device=self.device)
-        self._slot_index: torch.Tensor | None = None
+        self._slot_index: SlotIndex | None = None
 
     def _write_routes(self, rows: torch.Tensor, scenarios: Sequence[Scenario]) -> None:
         index = torch.nonzero(rows).flatten().tolist()
@@ -248,12 +249,16 @@ class BatchedAirspace:
             self._episode_keys = combine(self.row_seed, self.episode_index).to(self.device)
         return self._episode_keys
 
-    def slot_index(self) -> torch.Tensor:
-        """``(Q,)`` long flat indices ``(b * N + i) * K + k`` of the intruder slots that hold
-        an aircraft, ascending: the core's own pair list, for stages to reuse (the same as
-        ``(intruder_ids >= 0).flatten().nonzero()``)."""
+    def slot_index(self) -> SlotIndex:
+        """The intruder slots that hold an aircraft, sorted by (observation row, slot): the
+        core's own pair list, for stages to reuse instead of scanning validity flags (the
+        same slots as ``intruder_ids >= 0``)."""
         if self._slot_index is None:
-            self._slot_index = torch.nonzero(self.intruder_ids.reshape(-1) >= 0).squeeze(-1)
+            k = self.sensing.num_intruders
+            flat = torch.nonzero(self.intruder_ids.reshape(-1) >= 0).squeeze(-1)
+            row = torch.div(flat, k, rounding_mode="floor")
+            self._slot_index = SlotIndex(row, flat - row * k,
+                                         torch.div(row, self.n_flights, rounding_mode="floor"))
         return self._slot_index
 
     def reset(self, rows: torch.Tensor | None = None) -> StepResult:
@@ -395,7 +400,9 @@ class BatchedAirspace:
         pairs = in_range_pairs(picture, float(self.sensing.sensing_range_m))
         nmac = self.safety.update(picture, pairs)
         self.observation, self.nearest_separation_m, self.intruder_ids = self._observe(picture, pairs)
-        self._slot_index = None
+        kept = pairs.rank < self.sensing.num_intruders  # the slots the observation holds
+        group = pairs.row[kept]
+        self._slot_index = SlotIndex(group * self.n_flights + pairs.own_slot[kept], pairs.rank[kept], group)
         outcome = StepOutcome(
             nearest_separation_m=self.nearest_separation_m, speed_change=change, acted=acted,
             speed_mps=speed, nmac_started=nmac.per_aircraft, arrived=arrived,

@@ -162,4 +162,8 @@ def build_observation(layout: ObservationLayout, kinematics: torch.Tensor, own: 
     valid = intruder_valid.to(own.dtype).unsqueeze(-1)
     intruders = torch.cat([rel, intruder[..., 2:], valid], dim=-1) * valid
     own = own * active.unsqueeze(-1).to(own.dtype)
-    return torch.cat([own, intruders.reshape(b, n, k * layout.intruder_size)], dim=-1)
+    # One spare element after the rows lets a stage that owns this tensor write into it in
+    # place (uas_sep_env.filters.pairs.has_spare).
+    numel = b * n * layout.size
+    out = own.new_empty(numel + 1)[:numel].view(b, n, layout.size)
+    return torch.cat([own, intruders.reshape(b, n, k * layout.intruder_size)], dim=-1, out=out)

@@ -45,7 +45,7 @@ def test_intruder_ids_name_the_aircraft_in_each_slot() -> None:
     tenv = UASSepTorchEnv(num_envs=1, seed=3)
     rollout = tenv.rollout(400, lambda td: td.set(("agents", "action"), torch.ones(1, 65, dtype=torch.long)),
                            break_when_any_done=False)
-    assert np.array_equal(rollout["next", *INTRUDER_IDS_KEY][0, -1].numpy(), ids)
+    assert np.array_equal(rollout[("next", *INTRUDER_IDS_KEY)][0, -1].numpy(), ids)
 
 
 def test_episode_metrics_survive_a_collector_auto_reset() -> None:

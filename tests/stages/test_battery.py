@@ -167,7 +167,7 @@ def test_transform_equals_single_envs_across_partial_resets(entry: StageEntry) -
             single_obs[i], _, term, trunc, info = env.step(plan[t])
             assert bool(done[i]) == (term or trunc)
             if key:
-                assert np.array_equal(td["next", *report_key(key, "filtered_action")][i].numpy(),
+                assert np.array_equal(td[("next", *report_key(key, "filtered_action"))][i].numpy(),
                                       info[key]["filtered_action"])
             if term or trunc:
                 single_obs[i], _ = env.reset()

@@ -121,10 +121,11 @@ def cbf_slack(state: WorstCaseState, alpha_s: Parameter, gamma: Parameter,
     c2 = step_s * step_s + alpha * step_s
     change = _speed_change(own)                                                    # (3, Q)
     slack = c0 + change * (c1 + change * c2)
-    worst = slack.new_full((3, pairs.num_rows), float("inf"))
-    worst = worst.scatter_reduce(1, pairs.row.expand(3, -1), slack, reduce="amin",
-                                 include_self=True)
-    return pairs.dense_rows(worst.T)
+    # One flat segment-min over (row, code) cells (a 2-d scatter along dim 1 is ~5x slower).
+    cells = (pairs.row.unsqueeze(-1) * 3 + torch.arange(3, device=slack.device)).reshape(-1)
+    worst = slack.new_full((pairs.num_rows * 3,), float("inf"))
+    worst = worst.scatter_reduce(0, cells, slack.T.reshape(-1), reduce="amin", include_self=True)
+    return pairs.dense_rows(worst.view(pairs.num_rows, 3))
 
 
 def select_action(slack: torch.Tensor, nominal_action: torch.Tensor, active: torch.Tensor,

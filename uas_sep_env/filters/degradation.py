@@ -57,7 +57,7 @@ from uas_sep_env.layout import ObservationLayout
 from uas_sep_env.rng import combine, mix64
 
 from .barrier import barrier_xy
-from .pairs import PairList, read_pairs, segment_first_min, spare_copy, write_pairs
+from .pairs import PairList, read_pairs, segment_first_min, writable, write_pairs
 from .params import Parameter
 
 __all__ = [
@@ -77,17 +77,18 @@ def _sign_nonzero(x: torch.Tensor) -> torch.Tensor:
 
 
 def _pairs(layout: ObservationLayout, observation: torch.Tensor, active: torch.Tensor | None,
-           pairs: PairList | None) -> tuple[torch.Tensor, PairList]:
-    """A writable spare copy of ``observation`` and its pair list (``pairs`` reused when
-    given: it must have been read from ``observation``)."""
-    out = spare_copy(observation)
+           pairs: PairList | None, in_place: bool) -> tuple[torch.Tensor, PairList]:
+    """Where to write (``observation`` itself if ``in_place`` and possible, else a spare copy)
+    and the pair list (``pairs`` reused when given: it must have been read from
+    ``observation``)."""
+    out = writable(observation, in_place)
     return out, (pairs if pairs is not None else read_pairs(layout, out, active))
 
 
 def adversarial_observation(layout: ObservationLayout, observation: torch.Tensor, R: Parameter, *,
                             bounds: GNSSBounds = PAPER_BOUNDS, adversary: str = "hide_danger",
                             alpha_s: Parameter = 5.0, active: torch.Tensor | None = None,
-                            pairs: PairList | None = None) -> torch.Tensor:
+                            pairs: PairList | None = None, in_place: bool = False) -> torch.Tensor:
     """The deterministic, adversarial degradation ``o = s + R (xi - s)`` (module docstring).
 
     Args:
@@ -99,11 +100,13 @@ def adversarial_observation(layout: ObservationLayout, observation: torch.Tensor
         alpha_s: Barrier weight (s) used to rank intruders by criticality.
         active: Optional ``(..., N)`` bool mask of flying aircraft.
         pairs: The pair list of ``observation``, if already read (e.g. from the core).
+        in_place: Write into ``observation`` (the caller owns it and it has a spare element,
+            see :func:`~uas_sep_env.filters.pairs.has_spare`) instead of a copy.
 
     Returns:
         ``(..., N, layout.size)`` degraded rows ``o``.
     """
-    out, pairs = _pairs(layout, observation, active, pairs)
+    out, pairs = _pairs(layout, observation, active, pairs, in_place)
     return _adversarial(layout, out, pairs, pairs.pair_parameter(R, "R"), bounds, adversary, alpha_s)
 
 
@@ -132,43 +135,50 @@ def _adversarial(layout: ObservationLayout, observation: torch.Tensor, pairs: Pa
                        out=observation)
 
 
-def _row_counters(pairs: PairList, key: torch.Tensor, step: torch.Tensor) -> torch.Tensor:
-    """``(R,)`` int64 per-row stream bases ``hash(key_b, step_b, n)``."""
-    n = pairs.num_aircraft
-    base = combine(key.reshape(-1).to(torch.int64), step.reshape(-1).to(torch.int64))
-    aircraft = torch.arange(n, device=base.device).repeat(base.shape[0])
-    return mix64(torch.bitwise_xor(base.repeat_interleave(n), aircraft * _GOLDEN))
+def _stream_base(pairs: PairList, key: torch.Tensor, step: torch.Tensor) -> torch.Tensor:
+    """``(B,)`` int64 ``hash(key_b, step_b)``: the base of every draw of batch row ``b``."""
+    return combine(key.reshape(-1).to(torch.int64), step.reshape(-1).to(torch.int64))
 
 
-def _unit(h: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
-    bits = torch.bitwise_and(torch.bitwise_right_shift(h, 11), (1 << 53) - 1)
-    return (bits.to(torch.float64) * 2.0**-53).to(dtype)
+def _draw(base: torch.Tensor, code: torch.Tensor, draws: int, dtype: torch.dtype) -> torch.Tensor:
+    """``(len(code), draws)`` uniforms in ``[0, 1)``: the SplitMix64 output for the counter
+    ``base + (code * draws + d + 1) * golden`` (one finaliser per number, as SplitMix64
+    itself), a pure function of the per-element base and code."""
+    counter = (code * draws).unsqueeze(-1) + torch.arange(1, draws + 1, device=base.device)
+    h = mix64(base.unsqueeze(-1) + counter * _GOLDEN)
+    bits = 53 if dtype == torch.float64 else 24
+    top = torch.bitwise_and(torch.bitwise_right_shift(h, 64 - bits), (1 << bits) - 1)
+    return top.to(dtype) * (2.0 ** -bits)
 
 
 def row_uniforms(pairs: PairList, key: torch.Tensor, step: torch.Tensor, draws: int,
-                 dtype: torch.dtype) -> torch.Tensor:
-    """``(R, draws)`` uniforms in ``[0, 1)`` per observation row, a pure function of
-    ``(key_b, step_b, aircraft n, draw d)`` (see :mod:`uas_sep_env.rng`)."""
-    base = _row_counters(pairs, key, step).unsqueeze(-1)
-    d = torch.arange(draws, device=base.device) + 1
-    return _unit(mix64(torch.bitwise_xor(base, d * _GOLDEN)), dtype)
+                 dtype: torch.dtype, rows: torch.Tensor | None = None) -> torch.Tensor:
+    """``(len(rows), draws)`` uniforms for observation rows ``rows`` (flat indices; all rows
+    if ``None``): a pure function of ``(key_b, step_b, aircraft n, draw d)`` (see
+    :mod:`uas_sep_env.rng`)."""
+    n = pairs.num_aircraft
+    base = _stream_base(pairs, key, step)
+    if rows is None:
+        rows = torch.arange(pairs.num_rows, device=base.device)
+    group = torch.div(rows, n, rounding_mode="floor")
+    return _draw(base.index_select(0, group), rows - group * n, draws, dtype)
 
 
 def pair_uniforms(pairs: PairList, key: torch.Tensor, step: torch.Tensor, draws: int,
                   dtype: torch.dtype) -> torch.Tensor:
     """``(Q, draws)`` uniforms per valid (observer, slot) pair, a pure function of
     ``(key_b, step_b, aircraft n, slot k, draw d)``."""
-    base = _row_counters(pairs, key, step).index_select(0, pairs.row)
-    base = mix64(torch.bitwise_xor(base, (pairs.slot + 1000) * _GOLDEN)).unsqueeze(-1)
-    d = torch.arange(draws, device=base.device) + 1
-    return _unit(mix64(torch.bitwise_xor(base, d * _GOLDEN)), dtype)
+    n = pairs.num_aircraft
+    base = _stream_base(pairs, key, step).index_select(0, pairs.group)
+    aircraft = pairs.row - pairs.group * n
+    return _draw(base, (aircraft + 1) * 4096 + pairs.slot, draws, dtype)
 
 
 def contaminated_observation(layout: ObservationLayout, observation: torch.Tensor, R: Parameter, *,
                              key: torch.Tensor, step: torch.Tensor,
                              bounds: GNSSBounds = PAPER_BOUNDS, adversary: str = "hide_danger",
                              alpha_s: Parameter = 5.0, active: torch.Tensor | None = None,
-                             pairs: PairList | None = None) -> torch.Tensor:
+                             pairs: PairList | None = None, in_place: bool = False) -> torch.Tensor:
     """R-contamination: each row is, with probability ``R``, the fully adversarial row
     (:func:`adversarial_observation` at ``R = 1``), else the true row.
 
@@ -177,17 +187,19 @@ def contaminated_observation(layout: ObservationLayout, observation: torch.Tenso
             uniform per observation row is drawn from ``(key, step, aircraft)``).
         Others as for :func:`adversarial_observation`.
     """
-    out, pairs = _pairs(layout, observation, active, pairs)
-    u = row_uniforms(pairs, key, step, 1, observation.dtype).squeeze(-1)
+    out, pairs = _pairs(layout, observation, active, pairs, in_place)
+    # One uniform per observation row, evaluated at each pair's row (the same value for
+    # every pair of a row: the draw depends on the row alone).
+    u = row_uniforms(pairs, key, step, 1, observation.dtype, rows=pairs.row).squeeze(-1)
     # A hit row is degraded at intensity 1, the others at 0 (unchanged).
-    hit = (u < pairs.row_parameter(R, "R")).to(observation.dtype)
-    return _adversarial(layout, out, pairs, pairs.gather_row(hit), bounds, adversary, alpha_s)
+    hit = (u < pairs.pair_parameter(R, "R")).to(observation.dtype)
+    return _adversarial(layout, out, pairs, hit, bounds, adversary, alpha_s)
 
 
 def uniform_observation(layout: ObservationLayout, observation: torch.Tensor, R: Parameter, *,
                         key: torch.Tensor, step: torch.Tensor, bounds: GNSSBounds = PAPER_BOUNDS,
                         active: torch.Tensor | None = None,
-                        pairs: PairList | None = None) -> torch.Tensor:
+                        pairs: PairList | None = None, in_place: bool = False) -> torch.Tensor:
     """Benign degradation: ``xi - s`` uniform in the ``kappa`` box, so ``o - s`` is uniform in
     ``[-R kappa, R kappa]`` for the own position, each intruder's position, each speed and
     the distance to goal, all independent.
@@ -196,8 +208,10 @@ def uniform_observation(layout: ObservationLayout, observation: torch.Tensor, R:
     east, north, speed) from ``(key, step)``. Other arguments as for
     :func:`adversarial_observation`.
     """
-    out, pairs = _pairs(layout, observation, active, pairs)
-    own = row_uniforms(pairs, key, step, 4, observation.dtype) * 2.0 - 1.0
+    out, pairs = _pairs(layout, observation, active, pairs, in_place)
+    flying = torch.nonzero(pairs.active).squeeze(-1)  # own errors only where someone flies
+    own = torch.zeros(pairs.num_rows, 4, dtype=observation.dtype, device=observation.device)
+    own[flying] = row_uniforms(pairs, key, step, 4, observation.dtype, rows=flying) * 2.0 - 1.0
     slot = pair_uniforms(pairs, key, step, 3, observation.dtype) * 2.0 - 1.0
     row_rate, pair_rate = pairs.row_parameter(R, "R"), pairs.pair_parameter(R, "R")
     kp, kv = bounds.kappa_pos_m, bounds.kappa_speed_mps

@@ -27,8 +27,28 @@ from uas_sep_env.layout import ObservationLayout
 
 from .params import Parameter, flat_parameter, for_pairs, for_rows
 
-__all__ = ["PairList", "read_pairs", "write_pairs", "spare_copy", "infer_active", "layout_for",
-           "as_rows", "check_finite_rows", "segment_min", "segment_first_min"]
+__all__ = ["PairList", "SlotIndex", "read_pairs", "write_pairs", "spare_copy", "has_spare",
+           "writable", "infer_active", "layout_for", "as_rows", "check_finite_rows", "segment_min",
+           "segment_first_min"]
+
+
+@dataclass(frozen=True)
+class SlotIndex:
+    """The valid intruder slots of observation rows ``(B, N, F)``, as the simulator knows
+    them (so stages need not scan the validity flags), sorted by ``(row, slot)``.
+
+    Attributes:
+        row: ``(Q,)`` long flat observation row ``b * N + i``.
+        slot: ``(Q,)`` long intruder slot ``k``.
+        group: ``(Q,)`` long batch row ``b``.
+    """
+
+    row: torch.Tensor
+    slot: torch.Tensor
+    group: torch.Tensor
+
+    def to(self, device: torch.device) -> SlotIndex:
+        return SlotIndex(self.row.to(device), self.slot.to(device), self.group.to(device))
 
 
 @dataclass(frozen=True)
@@ -65,9 +85,13 @@ class PairList:
     row_goal: torch.Tensor
     given_active: torch.Tensor | None = None
 
+    given_group: torch.Tensor | None = None
+
     @cached_property
     def group(self) -> torch.Tensor:
         """``(Q,)`` long, flat batch index ``b`` of each pair (for per-batch-row parameters)."""
+        if self.given_group is not None:
+            return self.given_group
         return torch.div(self.row, self.num_aircraft, rounding_mode="floor")
 
     @cached_property
@@ -204,7 +228,7 @@ def infer_active(observation: torch.Tensor) -> torch.Tensor:
 
 
 def read_pairs(layout: ObservationLayout, observation: torch.Tensor,
-               active: torch.Tensor | None = None, index: torch.Tensor | None = None) -> PairList:
+               active: torch.Tensor | None = None, index: SlotIndex | None = None) -> PairList:
     """The list of valid pairs of rows ``(..., N, layout.size)`` (module docstring).
 
     Args:
@@ -213,8 +237,7 @@ def read_pairs(layout: ObservationLayout, observation: torch.Tensor,
         active: Optional ``(..., N)`` bool mask of flying aircraft (rows it marks inactive
             must be zeros, as the environments guarantee); inferred from the own speed
             when omitted.
-        index: Optional ``(Q,)`` ascending flat indices ``row * K + slot`` of the valid
-            slots, when already known (the simulator's own pair list,
+        index: The valid slots when already known (the simulator's own pair list,
             :meth:`~uas_sep_env.core.BatchedAirspace.slot_index`); saves scanning the
             validity flags.
     """
@@ -227,15 +250,19 @@ def read_pairs(layout: ObservationLayout, observation: torch.Tensor,
         if given.shape[0] != flat.shape[0]:
             raise ValueError(f"active must have shape {tuple(observation.shape[:-1])}, "
                              f"got {tuple(active.shape)}")
+    group = None
     if index is None:
         slots = flat[:, layout.own_size:].reshape(-1, k, layout.intruder_size)
         # Inactive rows are zeros by contract, so the validity flag alone finds the pairs (a
         # given ``active`` mask is used for the rows' own quantities only).
         valid = slots[..., layout.intruder_index("valid")] > 0.5
-        index = valid.reshape(-1).nonzero().squeeze(-1)
-    row = torch.div(index, k, rounding_mode="floor")
-    slot = index - row * k
-    # Gather the four needed slot columns straight from the flat rows (no slot-table copy).
+        flat_index = valid.reshape(-1).nonzero().squeeze(-1)
+        row = torch.div(flat_index, k, rounding_mode="floor")
+        slot = flat_index - row * k
+    else:
+        row, slot, group = index.row, index.slot, index.group
+    # Gather the four needed slot columns straight from the flat rows (contiguous results:
+    # elementwise math on strided views is several times slower on CPU).
     start = row * f + (layout.own_size + slot * layout.intruder_size)
     source = flat.reshape(-1) if flat.is_contiguous() else flat.contiguous().reshape(-1)
 
@@ -251,7 +278,24 @@ def read_pairs(layout: ObservationLayout, observation: torch.Tensor,
         own_speed=row_speed.index_select(0, row), own_heading=row_heading.index_select(0, row),
         row_speed=row_speed, row_heading=row_heading,
         row_goal=flat[:, layout.own_index("distance_to_goal")], given_active=given,
+        given_group=group,
     )
+
+
+def has_spare(observation: torch.Tensor) -> bool:
+    """Whether ``observation`` is contiguous with one spare element after it in its storage
+    (as :func:`spare_copy` and the simulator's observations are), so :func:`write_pairs`
+    can write into it in place."""
+    if not observation.is_contiguous():
+        return False
+    needed = (observation.storage_offset() + observation.numel() + 1) * observation.element_size()
+    return observation.untyped_storage().nbytes() >= needed
+
+
+def writable(observation: torch.Tensor, in_place: bool) -> torch.Tensor:
+    """``observation`` itself when ``in_place`` and it has a spare element (the caller owns
+    it), else a :func:`spare_copy`."""
+    return observation if in_place and has_spare(observation) else spare_copy(observation)
 
 
 def spare_copy(observation: torch.Tensor) -> torch.Tensor:
@@ -285,13 +329,11 @@ def write_pairs(layout: ObservationLayout, observation: torch.Tensor, pairs: Pai
         out = spare_copy(observation)
     # The spare element at the end takes the writes of unmarked pairs (sync-free masking).
     storage = out.as_strided((numel + 1,), (1,), out.storage_offset())
+    dtype = storage.dtype
     start = pairs.row * f + (layout.own_size + pairs.slot * layout.intruder_size)
-    storage[start + layout.intruder_index("rel_east")] = -r_east
-    storage[start + layout.intruder_index("rel_north")] = -r_north
-    storage[start + layout.intruder_index("speed")] = speed
-    if own_from is not None:
-        spare = storage.new_tensor(numel, dtype=torch.long)
-        own_start = torch.where(own_from, pairs.row * f, spare)
+    storage.index_copy_(0, start + layout.intruder_index("rel_east"), r_east.neg().to(dtype))
+    storage.index_copy_(0, start + layout.intruder_index("rel_north"), r_north.neg().to(dtype))
+    storage.index_copy_(0, start + layout.intruder_index("speed"), speed.to(dtype))
     table = out.view(-1, f)
     for name, values in (("speed", own_speed), ("distance_to_goal", goal)):
         if values is None:
@@ -299,7 +341,7 @@ def write_pairs(layout: ObservationLayout, observation: torch.Tensor, pairs: Pai
         c = layout.own_index(name)
         if own_from is not None:
             # Unmarked pairs point at the spare element (index numel); it is never read.
-            storage[torch.minimum(own_start + c, spare)] = values
+            storage.index_put_((torch.where(own_from, pairs.row * f + c, numel),), values.to(dtype))
         else:
             table[:, c] = torch.where(active, values, table[:, c])
     return out

@@ -43,7 +43,7 @@ from uas_sep_env.bounds import PAPER_BOUNDS, GNSSBounds
 from uas_sep_env.layout import ObservationLayout
 
 from .barrier import barrier_xy
-from .pairs import PairList, read_pairs, segment_first_min, segment_min, spare_copy, write_pairs
+from .pairs import PairList, read_pairs, segment_first_min, segment_min, writable, write_pairs
 from .params import Parameter
 
 __all__ = ["SOLVERS", "PairWorstCase", "WorstCaseState", "pairwise_worst_case",
@@ -251,11 +251,13 @@ def worst_case_observation(layout: ObservationLayout, observation: torch.Tensor,
                            R_max: Parameter, *, bounds: GNSSBounds = PAPER_BOUNDS,
                            alpha_s: Parameter = 5.0, solver: str = "paper",
                            active: torch.Tensor | None = None,
-                           pairs: PairList | None = None) -> torch.Tensor:
+                           pairs: PairList | None = None, in_place: bool = False) -> torch.Tensor:
     """The corrected observation ``o*``: ``o`` with positions and speeds replaced by the
     worst-case state's (seed paper, "GNSS State Observation Filtering"). Arguments as for
-    :func:`pairwise_worst_case`; returns ``(..., N, layout.size)``."""
-    out = spare_copy(observation)
+    :func:`pairwise_worst_case` (``in_place``: write into ``observation``, see
+    :func:`uas_sep_env.filters.degradation.adversarial_observation`); returns
+    ``(..., N, layout.size)``."""
+    out = writable(observation, in_place)
     if pairs is None:
         pairs = read_pairs(layout, out, active)  # read from the fresh copy: it is cache-hot
     state = worst_case_state(layout, out, R_max, bounds=bounds, alpha_s=alpha_s, solver=solver,

@@ -43,7 +43,7 @@ def to_tensor_dict(values: Mapping[str, Any] | None, shape: tuple[int, ...],
 def env_context(airspace: Any | None, observation: torch.Tensor, active: torch.Tensor,
                 layout: ObservationLayout, *, intruder_ids: torch.Tensor | None = None,
                 remote_id: Mapping[str, torch.Tensor] | None = None,
-                rows: torch.Tensor | None = None) -> StageContext:
+                rows: torch.Tensor | None = None, owned: bool = False) -> StageContext:
     """The context of rows ``(B, N, F)`` that came from ``airspace`` (all its rows).
 
     Without a simulator (a foreign env, stored transitions) the context has no truth, no
@@ -51,11 +51,11 @@ def env_context(airspace: Any | None, observation: torch.Tensor, active: torch.T
     """
     if airspace is None:
         return StageContext(observation, active, layout, intruder_ids=intruder_ids,
-                            remote_id=remote_id, rows=rows)
+                            remote_id=remote_id, rows=rows, owned=owned)
     device = observation.device
     ids = intruder_ids if intruder_ids is not None else airspace.intruder_ids.to(device)
     return StageContext(
         observation, active, layout, intruder_ids=ids, slot_index=airspace.slot_index().to(device),
         episode_key=airspace.episode_keys().to(device),
         step=airspace.time_s.to(device=device, dtype=torch.long), truth=Truth.of(airspace),
-        remote_id=remote_id, rows=rows)
+        remote_id=remote_id, rows=rows, owned=owned)

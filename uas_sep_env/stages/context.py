@@ -14,7 +14,7 @@ from typing import Any
 
 import torch
 
-from uas_sep_env.filters.pairs import PairList, read_pairs
+from uas_sep_env.filters.pairs import PairList, SlotIndex, read_pairs
 from uas_sep_env.layout import ObservationLayout
 
 __all__ = ["Truth", "StageContext", "REMOTE_ID_FIELDS"]
@@ -64,8 +64,8 @@ class StageContext:
         layout: The observation layout of ``observation``.
         intruder_ids: ``(B, N, K)`` long flight slot in each intruder slot (-1 empty), if
             known (Remote ID carries each aircraft's identity).
-        slot_index: ``(Q,)`` flat indices of the valid intruder slots from the simulator
-            (saves re-scanning the validity flags); ``None`` to scan.
+        slot_index: The valid intruder slots from the simulator (saves re-scanning the
+            validity flags); ``None`` to scan.
         episode_key: ``(B,)`` int64 key of each row's current episode (random streams).
         step: ``(B,)`` int64 step counter of each row (seconds since the episode began).
         truth: The true state (threat models only), ``None`` when unknown.
@@ -73,13 +73,16 @@ class StageContext:
             (:data:`REMOTE_ID_FIELDS`).
         rows: ``(B,)`` bool rows whose state this call may advance (``None``: all); a partial
             reset processes only the rows it restarts.
+        owned: The stage may write its output into :attr:`observation` in place (the
+            adapter owns that tensor: a fresh one from the simulator or an inner stage);
+            after :meth:`ObservationStage.transform` the input may then be overwritten.
     """
 
     def __init__(self, observation: torch.Tensor, active: torch.Tensor, layout: ObservationLayout, *,
-                 intruder_ids: torch.Tensor | None = None, slot_index: torch.Tensor | None = None,
+                 intruder_ids: torch.Tensor | None = None, slot_index: SlotIndex | None = None,
                  episode_key: torch.Tensor | None = None, step: torch.Tensor | None = None,
                  truth: Truth | None = None, remote_id: Mapping[str, torch.Tensor] | None = None,
-                 rows: torch.Tensor | None = None) -> None:
+                 rows: torch.Tensor | None = None, owned: bool = False) -> None:
         self.observation = observation
         self.active = active
         self.layout = layout
@@ -90,6 +93,7 @@ class StageContext:
         self.truth = truth
         self.remote_id = dict(remote_id or {})
         self.rows = rows
+        self.owned = owned
         self._pairs: PairList | None = None
 
     @property
@@ -120,7 +124,7 @@ class StageContext:
         return StageContext(observation, self.active, layout or self.layout,
                             intruder_ids=self.intruder_ids, slot_index=self.slot_index,
                             episode_key=self.episode_key, step=self.step, truth=self.truth,
-                            remote_id=merged, rows=self.rows)
+                            remote_id=merged, rows=self.rows, owned=self.owned)
 
     def require_truth(self, who: str) -> Truth:
         """The truth, or a clear error for a stage used where no simulator is attached."""

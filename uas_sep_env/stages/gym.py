@@ -118,7 +118,7 @@ class StageWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         ids_t = None if ids is None else torch.as_tensor(np.asarray(ids), dtype=torch.long).unsqueeze(0)
         remote = to_tensor_dict(info.get("remote_id"), (1, self._n), rows.device)
         return env_context(self._airspace, rows, active, self._input_layout, intruder_ids=ids_t,
-                           remote_id=remote)
+                           remote_id=remote)  # rows view the caller's array: never written
 
     def _observe(self, observation: dict[str, Any], info: dict[str, Any],
                  reset: bool) -> tuple[dict[str, Any], dict[str, Any]]:

@@ -127,8 +127,10 @@ class StageTransform(Transform):
         self.stage.layout = layout
         airspace = self._airspace() if attached else None
         if airspace is not None and airspace.num_envs == flat.shape[0]:
+            # Attached: the observation is a fresh tensor of this step (from the simulator or
+            # an inner stage), which the stage may overwrite.
             return env_context(airspace, flat, active, layout, intruder_ids=ids, remote_id=remote,
-                               rows=rows)
+                               rows=rows, owned=True)
         # Detached (stored data, a foreign batch): a stage-owned stream per flat row.
         key = derive_key(self.stage.seed or 0, 0x7E5)
         keys = torch.arange(flat.shape[0], device=flat.device, dtype=torch.long) + key

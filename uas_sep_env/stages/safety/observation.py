@@ -57,7 +57,7 @@ class WorstCaseObservationFilter(ObservationStage):
 
     def transform(self, ctx: StageContext) -> torch.Tensor:
         return worst_case_observation(ctx.layout, ctx.observation, self.R_max, bounds=self.bounds,
-                                      alpha_s=self.alpha_s, solver=self.solver, pairs=ctx.pairs())
+                                      alpha_s=self.alpha_s, solver=self.solver, pairs=ctx.pairs(), in_place=ctx.owned)
 
     def filter(self, observation: Any, active: Any = None) -> Any:
         """``o*`` of bare rows (same as calling the stage)."""
@@ -67,5 +67,5 @@ class WorstCaseObservationFilter(ObservationStage):
         """The worst-case state (torch tensors) of bare observation rows."""
         ctx, _, _ = self._standalone_context(observation, active, None, None)
         state = worst_case_state(self.layout, ctx.observation, self.R_max, bounds=self.bounds,
-                                 alpha_s=self.alpha_s, solver=self.solver, pairs=ctx.pairs())
+                                 alpha_s=self.alpha_s, solver=self.solver, pairs=ctx.pairs(), in_place=ctx.owned)
         return state

@@ -80,9 +80,14 @@ def _clock(wall: bool) -> Callable[[], float]:
     return time.perf_counter if wall else time.process_time
 
 
+STATISTIC: Callable[[list[float]], float] = min
+
+
 def _rounds(steppers: dict[str, Callable[[], None]], rounds: int, steps: int,
             clock: Callable[[], float]) -> dict[str, float]:
-    """Median over rounds of the mean time per step (s) of each stepper; the order rotates."""
+    """A statistic (``--stat``: the minimum by default, the least disturbed by other jobs on a
+    shared machine; or the median) over rounds of the mean time per step (s) of each
+    stepper; the order rotates."""
     names = list(steppers)
     samples: dict[str, list[float]] = {name: [] for name in names}
     for r in range(rounds):
@@ -91,7 +96,7 @@ def _rounds(steppers: dict[str, Callable[[], None]], rounds: int, steps: int,
             for _ in range(steps):
                 steppers[name]()
             samples[name].append((clock() - start) / steps)
-    return {name: statistics.median(v) for name, v in samples.items()}
+    return {name: STATISTIC(v) for name, v in samples.items()}
 
 
 def bench_gym(warmup: int, rounds: int, steps: int, clock: Callable[[], float]) -> dict[str, float]:
@@ -165,13 +170,18 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=2, help="steps per config per round")
     parser.add_argument("--wall", action="store_true", help="wall clock instead of CPU time")
     parser.add_argument("--skip-gym", action="store_true", help="TorchRL part only")
+    parser.add_argument("--stat", choices=("min", "median"), default="min",
+                        help="statistic over rounds (default min: robust to other jobs)")
     args = parser.parse_args()
+    global STATISTIC
+    STATISTIC = min if args.stat == "min" else statistics.median
     torch.set_num_threads(args.threads)
     wall = args.wall or args.device.startswith("cuda")
     clock = _clock(wall)
     unit = "wall-clock" if wall else "CPU"
-    print(f"torch {torch.__version__}, {args.threads} thread(s), {unit} time, default scenario "
-          f"(65 flights), warmup {args.warmup} steps, {args.rounds} rounds x {args.steps} steps")
+    print(f"torch {torch.__version__}, {args.threads} thread(s), {unit} time ({args.stat} over rounds), "
+          f"default scenario (65 flights), warmup {args.warmup} steps, {args.rounds} rounds x "
+          f"{args.steps} steps")
     if not args.skip_gym:
         report("Gymnasium, single env (UASSep-v0)",
                bench_gym(args.warmup, args.rounds, args.steps, clock), None)

@@ -6,7 +6,10 @@ standalone call."""
 
 from __future__ import annotations
 
+import importlib.util
+import sys
 import warnings
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -39,6 +42,19 @@ QUICK = Scenario(
 )
 """Crossing and merging at the origin within seconds; episodes short enough to autoreset."""
 
+def _register_the_example_stage() -> None:
+    """``examples/custom_stage.py`` registers a stage in one file; importing it is all the
+    battery needs to run on it (the point of the registry)."""
+    path = Path(__file__).resolve().parents[2] / "examples" / "custom_stage.py"
+    spec = importlib.util.spec_from_file_location("custom_stage_example", path)
+    assert spec is not None and spec.loader is not None
+    if "custom_stage_example" not in sys.modules:
+        module = importlib.util.module_from_spec(spec)
+        sys.modules["custom_stage_example"] = module
+        spec.loader.exec_module(module)
+
+
+_register_the_example_stage()
 ENTRIES = registered_stages()
 IDS = [e.name for e in ENTRIES]
 
@@ -73,6 +89,10 @@ def torch_env(entry: StageEntry, num_envs: int, seed: int) -> TransformedEnv:
 def nominal_actions(steps: int, n: int, seed: int = 0) -> np.ndarray:
     """A fixed sequence of codes, mostly accelerate (so the action filters intervene)."""
     return np.random.default_rng(seed).choice(3, size=(steps, n), p=[0.2, 0.3, 0.5]).astype(np.int64)
+
+
+def test_the_example_stage_is_in_the_battery() -> None:
+    assert "constant_bias" in IDS
 
 
 @pytest.mark.parametrize("entry", ENTRIES, ids=IDS)

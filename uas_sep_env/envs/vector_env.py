@@ -28,14 +28,19 @@ __all__ = ["UASSepVectorEnv"]
 class UASSepVectorEnv(gym.vector.VectorEnv):
     """``num_envs`` copies of ``UASSep-v0`` stepped as one batch.
 
-    Autoreset mode is ``NEXT_STEP`` (Gymnasium's default): the step after an episode ends
-    resets that sub-env and ignores its action (:attr:`autoreset_pending` says which
-    sub-envs the next step resets). ``reset(seed=s)`` seeds sub-env ``b`` with ``s + b``, so
-    it replays ``UASSep-v0`` reset with that seed. ``info`` holds ``agent_rewards`` and
-    ``agent_costs`` ``(num_envs, N)``, ``cost`` ``(num_envs,)`` (team sums), ``active``,
-    ``intruder_ids`` ``(num_envs, N, K)``, ``nmac_count`` and, for sub-envs whose episode
-    just ended, ``episode_stats`` (masked per Gymnasium's vector-info convention).
-    Wrap it with the stages of :mod:`uas_sep_env.wrappers.vector`.
+    Autoreset (``autoreset_mode``): ``NEXT_STEP`` (Gymnasium's default) -- the step after an
+    episode ends resets that sub-env and ignores its action (:attr:`autoreset_pending` says
+    which sub-envs the next step resets); ``DISABLED`` -- nothing restarts by itself: restart
+    sub-envs with ``reset(options={"reset_mask": mask})`` (what Stable-Baselines3's and
+    other libraries' same-step resets are built on; a finished sub-env stepped again flies
+    no one and its action is ignored). ``reset(seed=s)`` seeds sub-env ``b`` with ``s + b``,
+    so it replays ``UASSep-v0`` reset with that seed; a partial reset takes ``seed`` as a
+    list with one entry per sub-env (``None`` entries: continue that sub-env's stream).
+    ``info`` holds ``agent_rewards`` and ``agent_costs`` ``(num_envs, N)``, ``cost``
+    ``(num_envs,)`` (team sums), ``active``, ``intruder_ids`` ``(num_envs, N, K)``,
+    ``nmac_count`` and, for sub-envs whose episode just ended, ``episode_stats`` (masked per
+    Gymnasium's vector-info convention). Wrap it with the stages of
+    :mod:`uas_sep_env.wrappers.vector`.
     """
 
     metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
@@ -43,9 +48,15 @@ class UASSepVectorEnv(gym.vector.VectorEnv):
     def __init__(self, num_envs: int = 1, scenario: Scenario | ScenarioSource | str | Path | None = None,
                  sensing_range_m: float = 750.0, num_intruders: int = 8,
                  reward_fn: RewardFunction | None = None, device: torch.device | str = "cpu",
-                 render_mode: str | None = None, cost_fn: CostFunction | None = None) -> None:
+                 render_mode: str | None = None, cost_fn: CostFunction | None = None,
+                 autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP) -> None:
         if render_mode is not None:
             raise ValueError("the vector env does not render; render a single UASSep-v0 instead")
+        mode = AutoresetMode(autoreset_mode) if isinstance(autoreset_mode, str) else autoreset_mode
+        if mode not in (AutoresetMode.NEXT_STEP, AutoresetMode.DISABLED):
+            raise ValueError(f"autoreset_mode must be NEXT_STEP or DISABLED, got {autoreset_mode!r}")
+        self.metadata = {**self.metadata, "autoreset_mode": mode}
+        self.autoreset_mode = mode
         self.airspace = make_airspace(scenario, num_envs, sensing_range_m, num_intruders, reward_fn, device,
                                       cost_fn=cost_fn)
         self.num_envs = num_envs
@@ -57,6 +68,7 @@ class UASSepVectorEnv(gym.vector.VectorEnv):
         self.action_space = batch_space(self.single_action_space, num_envs)
         self.render_mode = None
         self._autoreset = np.zeros(num_envs, dtype=bool)
+        self._ended = np.zeros(num_envs, dtype=bool)
         self._seeded = False
 
     def _obs(self, result: StepResult) -> dict[str, np.ndarray]:
@@ -68,11 +80,16 @@ class UASSepVectorEnv(gym.vector.VectorEnv):
         """``(num_envs,)`` bool: sub-envs whose next step is a reset (their action ignored)."""
         return self._autoreset.copy()
 
-    def reset(self, *, seed: int | list[int] | None = None, options: dict[str, Any] | None = None):  # type: ignore[override]
+    def reset(self, *, seed: int | list[int | None] | None = None,  # type: ignore[override]
+              options: dict[str, Any] | None = None):
+        options = dict(options or {})
+        mask = options.pop("reset_mask", None)
+        if mask is not None:
+            return self._partial_reset(mask, seed)
         if isinstance(seed, int | np.integer) and not isinstance(seed, bool):
             check_seed(int(seed) + self.num_envs - 1, f"seed + num_envs - 1 (seed={seed})")
             check_seed(seed)
-        super().reset(seed=seed)
+        super().reset(seed=seed if not isinstance(seed, list) else None)
         if seed is not None:
             self.airspace.seed(seed)
         elif not self._seeded:
@@ -80,8 +97,32 @@ class UASSepVectorEnv(gym.vector.VectorEnv):
         self._seeded = True
         result = self.airspace.reset()
         self._autoreset[:] = False
+        self._ended[:] = False
         return self._obs(result), {"active": result.active.cpu().numpy(),
                                    "intruder_ids": result.intruder_ids.cpu().numpy()}
+
+    def _partial_reset(self, mask: Any, seed: Any) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        mask = np.asarray(mask)
+        if mask.dtype != np.bool_ or mask.shape != (self.num_envs,):
+            raise ValueError(f"options['reset_mask'] must be a bool array of shape ({self.num_envs},), "
+                             f"got {mask.dtype} {mask.shape}")
+        if not mask.any():
+            raise ValueError("options['reset_mask'] must select at least one sub-env")
+        if seed is not None:
+            if not isinstance(seed, list | tuple) or len(seed) != self.num_envs:
+                raise ValueError(f"with a reset_mask, seed must be None or a list of {self.num_envs} "
+                                 "seeds (None entries allowed)")
+            for b, s in enumerate(seed):
+                if s is not None and mask[b]:
+                    self.airspace.seed_row(b, s)
+        if not self._seeded:
+            self.airspace.seed(int(self.np_random.integers(0, MAX_SEED - self.num_envs)))
+            self._seeded = True
+        result = self.airspace.reset(torch.as_tensor(mask))
+        self._autoreset[mask] = False
+        self._ended[mask] = False
+        return self._obs(result), {"active": result.active.cpu().numpy(),
+                                   "intruder_ids": result.intruder_ids.cpu().numpy(), "_reset": mask.copy()}
 
     def step(self, actions):  # type: ignore[no-untyped-def]
         codes = check_action_codes(actions, (self.num_envs, self.n_flights), name="actions")
@@ -91,8 +132,9 @@ class UASSepVectorEnv(gym.vector.VectorEnv):
         reward = result.reward.sum(-1).cpu().numpy().astype(np.float64)
         agent_rewards = result.reward.cpu().numpy()
         agent_costs = result.cost.cpu().numpy()
-        terminated = result.terminated.cpu().numpy() & ~resetting
-        truncated = result.truncated.cpu().numpy() & ~resetting
+        over = self._ended  # DISABLED mode: sub-envs stepped after their end
+        terminated = result.terminated.cpu().numpy() & ~resetting & ~over
+        truncated = result.truncated.cpu().numpy() & ~resetting & ~over
         info: dict[str, Any] = {}
         ended = terminated | truncated
         if ended.any():
@@ -100,14 +142,18 @@ class UASSepVectorEnv(gym.vector.VectorEnv):
             info["_episode_stats"] = ended.copy()
         if resetting.any():
             result = self.airspace.reset(torch.as_tensor(resetting))
-            reward[resetting] = 0.0
-            agent_rewards[resetting] = 0.0
-            agent_costs[resetting] = 0.0
+        quiet = resetting | over
+        reward[quiet] = 0.0
+        agent_rewards[quiet] = 0.0
+        agent_costs[quiet] = 0.0
         info["agent_rewards"] = agent_rewards
         info["agent_costs"] = agent_costs
         info["cost"] = agent_costs.sum(-1).astype(np.float64)
         info["active"] = result.active.cpu().numpy().copy()
         info["intruder_ids"] = result.intruder_ids.cpu().numpy()
         info["nmac_count"] = self.airspace.safety.nmac_count.cpu().numpy()
-        self._autoreset = ended
+        if self.autoreset_mode == AutoresetMode.NEXT_STEP:
+            self._autoreset = ended
+        else:
+            self._ended = self._ended | ended
         return self._obs(result), reward, terminated, truncated, info

@@ -78,6 +78,7 @@ class VectorStageWrapper(gym.vector.VectorWrapper):
         else:
             raise TypeError(f"{type(stage).__name__} is neither an ObservationStage nor an ActionStage")
         self._last: StageContext | None = None
+        self._last_rows: np.ndarray | None = None
         self._counts = np.zeros((self.num_envs, 3), dtype=np.int64)
 
     def _context(self, observation: dict[str, Any], info: dict[str, Any]) -> StageContext:
@@ -86,9 +87,13 @@ class VectorStageWrapper(gym.vector.VectorWrapper):
         remote = to_tensor_dict(info.get("remote_id"), (self.num_envs, self._n), rows.device)
         return env_context(self._airspace, rows, active, self._input_layout, remote_id=remote)
 
-    def _observe(self, observation: dict[str, Any], info: dict[str, Any],
-                 restarted: np.ndarray) -> tuple[dict[str, Any], dict[str, Any]]:
+    def _observe(self, observation: dict[str, Any], info: dict[str, Any], restarted: np.ndarray,
+                 only: np.ndarray | None = None) -> tuple[dict[str, Any], dict[str, Any]]:
+        """Apply the stage; with ``only`` (a partial reset), only those rows are new: the
+        others keep what this wrapper returned last (their state does not advance)."""
         ctx = self._context(observation, info)
+        if only is not None:
+            ctx.rows = torch.from_numpy(only)
         if isinstance(self.stage, ActionStage):
             self._last = ctx
             return observation, info
@@ -96,9 +101,12 @@ class VectorStageWrapper(gym.vector.VectorWrapper):
         assert isinstance(stage, ObservationStage)
         if restarted.any():
             stage.reset(torch.from_numpy(restarted), ctx)
-        rows = stage.transform(ctx)
+        rows = stage.transform(ctx).numpy().astype(np.float32, copy=False)
+        if only is not None and self._last_rows is not None:
+            rows = np.where(only[:, None, None], rows, self._last_rows)
+        self._last_rows = rows
         out = dict(observation)
-        out["observation"] = rows.numpy().astype(np.float32, copy=False)
+        out["observation"] = rows
         published = stage.broadcast(ctx)
         if published:
             info = dict(info)
@@ -108,9 +116,14 @@ class VectorStageWrapper(gym.vector.VectorWrapper):
 
     def reset(self, *, seed: int | list[int] | None = None,
               options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
+        mask = None if options is None else options.get("reset_mask")
         observation, info = self.env.reset(seed=seed, options=options)
-        self._counts[:] = 0
-        return self._observe(observation, info, np.ones(self.num_envs, dtype=bool))
+        if mask is None:
+            self._counts[:] = 0
+            return self._observe(observation, info, np.ones(self.num_envs, dtype=bool))
+        mask = np.asarray(mask, dtype=bool)
+        self._counts[mask] = 0
+        return self._observe(observation, info, mask, only=mask)
 
     def step(self, actions: Any) -> tuple[Any, Any, Any, Any, dict[str, Any]]:
         restarting = self._airspace_pending()

@@ -80,3 +80,72 @@ def test_one_writer_at_a_time(tmp_path: Path) -> None:
         ResultsStore.open(path, "f")
     with ResultsStore.open(path, "f"):
         pass
+
+
+def test_lock_survives_a_repair_by_another_opener(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A second sweep that opens the file just before the first one repairs it must never end
+    up writing to the replaced (deleted) file: it is refused, and no record any store
+    reported as written is missing afterwards."""
+    import threading
+
+    from uas_sep_env.experiments import store as store_module
+
+    path = tmp_path / "r.jsonl"
+    with ResultsStore.open(path, "f") as store:
+        store.append(_records(3))
+    with path.open("a") as fh:
+        fh.write("a torn line\n")  # the next open repairs (rewrites) the file
+
+    real_flock = store_module.fcntl.flock
+    second_reached_lock = threading.Event()
+    first_done = threading.Event()
+
+    def flock(fd: int, operation: int) -> None:
+        if threading.current_thread().name == "second" and not second_reached_lock.is_set():
+            second_reached_lock.set()  # the second sweep has opened what it locks, and waits
+            assert first_done.wait(30)
+        real_flock(fd, operation)
+
+    monkeypatch.setattr(store_module.fcntl, "flock", flock)
+    outcome: dict[str, object] = {}
+
+    def second() -> None:
+        try:
+            with ResultsStore.open(path, "f") as other:
+                outcome["written"] = other.append(_records(6, "none R=0.5"))
+        except ResultsFileError as exc:
+            outcome["refused"] = str(exc)
+
+    thread = threading.Thread(target=second, name="second")
+    thread.start()
+    assert second_reached_lock.wait(30)
+    first = ResultsStore.open(path, "f")  # repairs the torn line while the second one waits
+    assert first.append(_records(4)) == 1
+    first_done.set()
+    thread.join(30)
+    first.close()
+    monkeypatch.undo()
+    _, records = read_results(path)
+    keys = {(r["config"], r["episode"]) for r in records}
+    assert {("none R=0", k) for k in range(4)} <= keys
+    if "written" in outcome:  # allowed only if its records really are in the file
+        assert {("none R=0.5", k) for k in range(6)} <= keys
+    else:
+        assert "another sweep" in str(outcome["refused"])
+
+
+def test_lock_is_released_and_repair_is_atomic(tmp_path: Path) -> None:
+    path = tmp_path / "r.jsonl"
+    with ResultsStore.open(path, "f") as store:
+        store.append(_records(2))
+    inode = path.stat().st_ino
+    with path.open("a") as fh:
+        fh.write('{"kind": "episode", "torn')
+    with ResultsStore.open(path, "f") as store:
+        assert store.done == {("none R=0", 0), ("none R=0", 1)}
+        assert path.stat().st_ino != inode  # replaced as a whole, never rewritten in place
+        with pytest.raises(ResultsFileError, match="another sweep"):
+            ResultsStore.open(path, "f")
+    assert not list(tmp_path.glob("*.tmp"))
+    with ResultsStore.open(path, "f") as store:  # released on close
+        assert len(store.done) == 2

@@ -16,7 +16,14 @@ Layout::
   check fails (a torn write, a corrupted byte) and duplicate ``(config, episode)`` records
   are dropped (logged) and the file is rewritten atomically without them, so those
   episodes are simply run again.
-* One writer at a time: the file is locked (``fcntl.flock``) while open for writing.
+* One writer at a time: a writer holds an exclusive ``fcntl.flock`` on a lock file beside the
+  results (``<results>.lock``), taken *before* the results file is opened and held until
+  :meth:`ResultsStore.close`. The lock file is never replaced or deleted, so a repair
+  (which replaces the results file) cannot leave a second writer holding a lock on, and
+  appending to, a deleted inode.
+* Repairs are atomic: the cleaned file is written to a temporary file beside the results,
+  flushed and ``fsync``-ed, then moved over the results with ``os.replace`` and the folder is
+  ``fsync``-ed; a crash leaves either the old or the new file, never a mix.
 """
 
 from __future__ import annotations
@@ -32,7 +39,7 @@ from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any, TextIO
 
-__all__ = ["ResultsStore", "ResultsMismatchError", "ResultsFileError", "read_results", "FORMAT"]
+__all__ = ["ResultsStore", "ResultsMismatchError", "ResultsFileError", "read_results", "lock_path", "FORMAT"]
 
 logger = logging.getLogger(__name__)
 
@@ -117,6 +124,41 @@ def _scan(path: Path) -> tuple[dict[str, Any] | None, list[dict[str, Any]], int]
     return header, records, dropped
 
 
+def lock_path(path: str | Path) -> Path:
+    """The lock file of a results file: ``<results>.lock`` beside it (never replaced)."""
+    path = Path(path)
+    return path.with_name(path.name + ".lock")
+
+
+def _acquire_lock(path: Path) -> int:
+    """Take the exclusive, non-blocking lock of ``path``; returns the lock file's descriptor."""
+    lock = lock_path(path)
+    try:
+        fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
+    except OSError as exc:
+        raise ResultsFileError(f"cannot create the lock file {lock}: {exc.strerror}") from exc
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError as exc:
+        os.close(fd)
+        raise ResultsFileError(f"{path} is being written by another sweep process "
+                               f"(it holds the lock {lock}); wait for it to finish or use another "
+                               "results file") from exc
+    except BaseException:
+        os.close(fd)
+        raise
+    return fd
+
+
+def _fsync_folder(folder: Path) -> None:
+    """Make a rename in ``folder`` durable."""
+    fd = os.open(folder, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
 def read_results(path: str | Path) -> tuple[dict[str, Any], list[dict[str, Any]]]:
     """Read a results file without modifying it: ``(header, valid unique records)``.
 
@@ -142,15 +184,17 @@ class ResultsStore:
 
     Args:
         path: The ``.jsonl`` file.
-        handle: Open append handle (locked).
+        handle: Open append handle.
         header: The header dict.
         records: The valid records found on opening.
+        lock: Descriptor of the held lock file (released by :meth:`close`).
     """
 
     def __init__(self, path: Path, handle: TextIO, header: dict[str, Any],
-                 records: list[dict[str, Any]]) -> None:
+                 records: list[dict[str, Any]], lock: int | None = None) -> None:
         self.path = path
         self._handle = handle
+        self._lock = lock
         self.header = header
         self.records = records
         self.done: set[tuple[str, int]] = {_key(r) for r in records}
@@ -172,17 +216,14 @@ class ResultsStore:
         if path.suffix == ".gz":
             raise ResultsFileError(f"{path}: a compressed results file is read-only; run into a .jsonl file")
         path.parent.mkdir(parents=True, exist_ok=True)
-        handle = path.open("a+", encoding="utf-8")
+        lock = _acquire_lock(path)
+        handle: TextIO | None = None
         try:
-            fcntl.flock(handle.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError as exc:
-            handle.close()
-            raise ResultsFileError(f"{path} is being written by another sweep process") from exc
-        try:
+            handle = path.open("a+", encoding="utf-8")
             if path.stat().st_size == 0:
                 header = {"kind": "header", "format": FORMAT, "fingerprint": fingerprint, **(info or {})}
                 cls._write(handle, [header])
-                return cls(path, handle, _parse(_encode(header)) or header, [])
+                return cls(path, handle, _parse(_encode(header)) or header, [], lock)
             header, records, dropped = _scan(path)
             assert header is not None
             if header.get("fingerprint") != fingerprint:
@@ -194,13 +235,14 @@ class ResultsStore:
             if header.get("format") != FORMAT:
                 raise ResultsFileError(f"{path} has results format {header.get('format')!r}; expected {FORMAT}")
             if dropped or not path.read_bytes().endswith(b"\n"):
-                cls._rewrite(path, header, records)
                 handle.close()
+                cls._rewrite(path, header, records)
                 handle = path.open("a+", encoding="utf-8")
-                fcntl.flock(handle.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
-            return cls(path, handle, header, records)
+            return cls(path, handle, header, records, lock)
         except BaseException:
-            handle.close()
+            if handle is not None:
+                handle.close()
+            os.close(lock)
             raise
 
     @staticmethod
@@ -213,6 +255,7 @@ class ResultsStore:
 
     @staticmethod
     def _rewrite(path: Path, header: dict[str, Any], records: list[dict[str, Any]]) -> None:
+        """Replace ``path`` atomically by the header and ``records`` (the caller holds the lock)."""
         tmp = path.with_name(path.name + ".tmp")
         with tmp.open("w", encoding="utf-8") as fh:
             fh.write(_encode(header))
@@ -221,6 +264,7 @@ class ResultsStore:
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)
+        _fsync_folder(path.parent)
         logger.warning("%s: rewritten with %d valid records", path, len(records))
 
     def append(self, records: Iterable[dict[str, Any]]) -> int:
@@ -243,9 +287,12 @@ class ResultsStore:
         return len(fresh)
 
     def close(self) -> None:
-        """Release the lock and close the file."""
+        """Close the file, then release the lock."""
         if not self._handle.closed:
             self._handle.close()
+        if self._lock is not None:
+            os.close(self._lock)  # closing the descriptor releases the flock
+            self._lock = None
 
     def __enter__(self) -> ResultsStore:
         return self

@@ -149,3 +149,174 @@ def test_lock_is_released_and_repair_is_atomic(tmp_path: Path) -> None:
     assert not list(tmp_path.glob("*.tmp"))
     with ResultsStore.open(path, "f") as store:  # released on close
         assert len(store.done) == 2
+
+
+# ---------------------------------------------------------------------- records outside the plan
+def _sealed(record: dict) -> str:
+    """A line with a valid checksum, as a tool (or another sweep) would have written it."""
+    from uas_sep_env.experiments.store import _encode
+
+    return _encode({k: v for k, v in record.items() if k != "check"})
+
+
+def _tiny_lines(tiny_results: Path) -> tuple[list[str], dict, list[dict]]:
+    lines = tiny_results.read_text().splitlines(keepends=True)
+    return lines, json.loads(lines[0]), [json.loads(line) for line in lines[1:]]
+
+
+def _refused_everywhere(path: Path, sweep, match: str) -> None:  # type: ignore[no-untyped-def]
+    from uas_sep_env.experiments import load_results, run_sweep
+
+    before = path.read_bytes()
+    with pytest.raises(ResultsFileError, match=match):
+        load_results(path)  # the report
+    with pytest.raises(ResultsFileError, match=match):
+        run_sweep(sweep, path, workers=1, progress=False)  # the resume
+    assert path.read_bytes() == before  # nothing repaired away
+
+
+def test_concatenated_results_of_another_sweep_are_refused(tiny_results: Path, tiny_sweep, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    """``cat mine.jsonl theirs.jsonl``: another policy's header and records after ours."""
+    lines, header, records = _tiny_lines(tiny_results)
+    theirs = [_sealed({**header, "fingerprint": "0" * 64})]
+    for r in records:
+        theirs.append(_sealed({**r, "fingerprint": "0" * 64, "nmac_count": r["nmac_count"] + 1,
+                               "episode": r["episode"] + 3, "seed": r["seed"] + 3}))
+    path = tmp_path / "cat.jsonl"
+    path.write_text("".join(lines + theirs))
+    second_header = len(lines) + 1
+    _refused_everywhere(path, tiny_sweep, rf"line {second_header}\b")
+
+
+def test_headerless_records_of_another_fingerprint_are_refused(tiny_results: Path, tiny_sweep,  # type: ignore[no-untyped-def]
+                                                               tmp_path: Path) -> None:
+    """``tail -n +2 theirs.jsonl >> mine.jsonl``: records written under another fingerprint."""
+    lines, header, records = _tiny_lines(tiny_results)
+    theirs = [_sealed({**r, "fingerprint": "0" * 64, "episode": r["episode"] + 3, "seed": r["seed"] + 3})
+              for r in records[:4]]
+    path = tmp_path / "tail.jsonl"
+    path.write_text("".join(lines + theirs))
+    first = len(lines) + 1
+    _refused_everywhere(path, tiny_sweep, rf"lines {first}-{first + 3}\b")
+
+
+@pytest.mark.parametrize("change", ["unknown config", "episode out of range", "fields disagree",
+                                    "conflicting duplicate", "no fingerprint"])
+def test_records_outside_the_plan_are_refused_with_their_line(tiny_results: Path, tiny_sweep, tmp_path: Path,  # type: ignore[no-untyped-def]
+                                                             change: str) -> None:
+    lines, header, records = _tiny_lines(tiny_results)
+    r = dict(records[0])
+    if change == "unknown config":
+        r.update(config="none R=0.3", filter="none", R=0.3, R_max=None, alpha_s=None, gamma=None)
+    elif change == "episode out of range":
+        r.update(episode=tiny_sweep.episodes, seed=tiny_sweep.seed + tiny_sweep.episodes)
+    elif change == "fields disagree":
+        r = dict(next(x for x in records if x["config"] == "none R=0" and x["episode"] == 0))
+        lines = [lines[0]] + [line for line, x in zip(lines[1:], records, strict=True) if x is not r
+                              and not (x["config"] == "none R=0" and x["episode"] == 0)]
+        r["R"] = 0.5  # the key says R=0 but the record says 0.5
+    elif change == "conflicting duplicate":
+        r["nmac_count"] += 1
+    else:
+        r.pop("fingerprint", None)
+    path = tmp_path / "extra.jsonl"
+    path.write_text("".join(lines) + _sealed(r))
+    _refused_everywhere(path, tiny_sweep, rf"line {len(lines) + 1}\b")
+
+
+# ---------------------------------------------------------------------- parsing
+@pytest.mark.parametrize("bad", [
+    '{"kind":"episode","config":"none R=0","episode":1,"nmac_count":NaN,"check":"0"}',
+    '{"kind":"episode","config":"none R=0","episode":1,"nmac_count":-Infinity,"check":"0"}',
+    '{"kind":"episode","config":"none R=0","episode":1,"nmac_count":1e400,"check":"0"}',
+    '{"kind":"episode","config":"none R=0","episode":1,"nmac_count":' + "9" * 5000 + ',"check":"0"}',
+    "[" * 100_000 + "]" * 100_000,
+    '{"a":' * 50_000 + "1" + "}" * 50_000,
+    "\udcff\x00 not utf-8",
+])
+def test_non_finite_huge_and_deep_lines_are_corrupt_not_fatal(tmp_path: Path, bad: str) -> None:
+    path = tmp_path / "r.jsonl"
+    with ResultsStore.open(path, "f") as store:
+        store.append(_records(3))
+    lines = path.read_bytes().splitlines(keepends=True)
+    lines[2] = bad.encode("utf-8", errors="surrogateescape") + b"\n"  # episode 1's line is damaged
+    path.write_bytes(b"".join(lines))
+    _, records = read_results(path)  # the report skips it
+    assert [r["episode"] for r in records] == [0, 2]
+    with ResultsStore.open(path, "f") as store:  # the resume drops it and runs episode 1 again
+        assert store.done == {("none R=0", 0), ("none R=0", 2)}
+    kept = path.with_name(path.name + ".dropped").read_bytes()
+    assert lines[2] in kept  # the damaged line is kept aside, never destroyed
+
+
+def _flip_header(path: Path, at: str) -> bytes:
+    data = path.read_bytes()
+    end = data.index(b"\n")
+    i = data.index(at.encode(), 0, end) + len(at)
+    damaged = data[:i] + bytes([data[i] ^ 0x01]) + data[i + 1:]
+    path.write_bytes(damaged)
+    return data
+
+
+@pytest.mark.parametrize("at", ['"fingerprint":"', '{'])
+def test_damaged_header_is_rebuilt_on_request_losing_nothing(tmp_path: Path, at: str) -> None:
+    path = tmp_path / "r.jsonl"
+    with ResultsStore.open(path, "f", {"sweep": {"name": "t"}}) as store:
+        store.append(_records(5))
+    original = _flip_header(path, at if at != "{" else "")
+    damaged = path.read_bytes()
+    with pytest.raises(ResultsFileError, match="--repair-header") as info:
+        ResultsStore.open(path, "f", {"sweep": {"name": "t"}})
+    assert "5 records" in str(info.value) and "move the file away" not in str(info.value)
+    with pytest.raises(ResultsFileError, match="--repair-header"):
+        read_results(path)
+    assert path.read_bytes() == damaged  # nothing changed without the flag
+    with pytest.raises(ResultsMismatchError):  # the records prove whose file it is
+        ResultsStore.open(path, "g", repair_header=True)
+    with ResultsStore.open(path, "f", {"sweep": {"name": "t"}}, repair_header=True) as store:
+        assert len(store.done) == 5
+    assert path.read_bytes() == original  # the header is rebuilt exactly, every record kept
+    assert damaged.split(b"\n")[0] in path.with_name(path.name + ".dropped").read_bytes()
+
+
+def test_garbage_file_is_not_rebuilt_even_on_request(tmp_path: Path) -> None:
+    path = tmp_path / "r.jsonl"
+    path.write_text("this is not a results file\nnor is this\n")
+    with pytest.raises(ResultsFileError, match="no valid records"):
+        ResultsStore.open(path, "f", repair_header=True)
+    assert path.read_text() == "this is not a results file\nnor is this\n"
+
+
+def test_empty_and_special_files_are_clear_errors(tmp_path: Path) -> None:
+    empty = tmp_path / "empty.jsonl"
+    empty.write_text("")
+    with pytest.raises(ResultsFileError, match="is empty"):
+        read_results(empty)
+    with pytest.raises(ResultsFileError, match="not a regular file"):
+        read_results("/dev/null")
+    with pytest.raises(ResultsFileError, match="not a regular file"):
+        ResultsStore.open("/dev/null", "f")
+    with pytest.raises(ResultsFileError, match="is a directory"):
+        ResultsStore.open(tmp_path, "f")
+    broken = tmp_path / "r.jsonl.gz"
+    broken.write_bytes(b"\x1f\x8b\x08 not really gzip")
+    with pytest.raises(ResultsFileError, match="gzip"):
+        read_results(broken)
+
+
+def test_sweep_command_repairs_a_damaged_header(tiny_results: Path, tmp_path: Path) -> None:
+    from uas_sep_env.cli import main
+    from uas_sep_env.experiments import load_results
+
+    from .conftest import TINY_SWEEP
+
+    path = tmp_path / "tiny.jsonl"
+    path.write_bytes(tiny_results.read_bytes())
+    original = _flip_header(path, '"fingerprint":"')
+    command = r"uas-sep sweep <the sweep file of 'tiny'> --results .* --repair-header"
+    with pytest.raises(ResultsFileError, match=command):
+        load_results(path)
+    assert main(["sweep", str(TINY_SWEEP), "--results", str(path), "--repair-header", "--max-chunks", "0",
+                 "--workers", "1", "--quiet"]) == 0
+    assert path.read_bytes() == original
+    assert load_results(path).episodes == 30

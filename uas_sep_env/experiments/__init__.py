@@ -38,14 +38,23 @@ from .spec import (
     sweep_from_dict,
 )
 from .stats import Estimate, PairedDifference, estimate, paired_difference
-from .store import ResultsFileError, ResultsMismatchError, ResultsStore, read_results
+from .store import (
+    RecordPlan,
+    ResultsFileError,
+    ResultsHeaderError,
+    ResultsMismatchError,
+    ResultsPlanError,
+    ResultsStore,
+    read_results,
+)
 from .sweep import SweepSummary, run_sweep, sweep_fingerprint
 
 __all__ = [
     "FILTERS", "PRESETS", "DegradationSpec", "EnvSpec", "FilterGrid", "PolicySpec", "RunConfig",
     "SweepDefinition", "load_sweep", "preset_path", "sweep_from_dict",
     "Chunk", "ChunkResult", "WorkUnit", "build_policy", "plan_chunks", "run_chunk",
-    "ResultsStore", "ResultsFileError", "ResultsMismatchError", "read_results",
+    "ResultsStore", "ResultsFileError", "ResultsMismatchError", "ResultsPlanError", "ResultsHeaderError",
+    "RecordPlan", "read_results",
     "SweepSummary", "run_sweep", "sweep_fingerprint",
     "Estimate", "PairedDifference", "estimate", "paired_difference",
     "Results", "load_results", "table1_markdown", "write_report",

@@ -36,6 +36,9 @@ def add_sweep_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser
     p.add_argument("--dry-run", dest="dry_run", action="store_true",
                    help="validate the sweep, print its size and the plan, run nothing")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--repair-header", dest="repair_header", action="store_true",
+                   help="rebuild a damaged results header from this sweep's definition, keeping every "
+                        "valid record (only if the records carry this sweep's fingerprint)")
     p.set_defaults(func=run_sweep_command)
     return p
 
@@ -96,7 +99,8 @@ def run_sweep_command(args: argparse.Namespace) -> int:
         summary = run_sweep(definition, results, backend=args.backend, workers=args.workers,
                             rows_per_chunk=args.rows_per_chunk, address=args.address,
                             compile_policy=args.compile, threads_per_worker=args.threads,
-                            progress=not args.quiet, max_chunks=args.max_chunks)
+                            progress=not args.quiet, max_chunks=args.max_chunks,
+                            repair_header=args.repair_header)
     except KeyboardInterrupt:
         sys.stderr.write(f"uas-sep sweep: interrupted; finished episodes are in {results}; "
                          "run the same command to resume\n")

@@ -31,9 +31,9 @@ from pathlib import Path
 from typing import Any
 
 from .stats import Estimate, by_episode, estimate, mean_over, paired_difference
-from .store import read_results
+from .store import RecordPlan, ResultsFileError, read_results
 
-__all__ = ["Results", "load_results", "write_report", "table1_markdown", "summary_markdown",
+__all__ = ["Results", "load_results", "header_plan", "write_report", "table1_markdown", "summary_markdown",
            "PAPER_TABLE1", "TABLE1_R"]
 
 logger = logging.getLogger(__name__)
@@ -101,9 +101,41 @@ def _r(x: float) -> float:
     return round(float(x), 10)
 
 
+def header_plan(header: dict[str, Any]) -> RecordPlan:
+    """The plan of the sweep a results header describes, after checking that the header's
+    sweep definition is valid and reproduces the header's fingerprint.
+
+    Raises:
+        ResultsFileError: the header holds no valid sweep definition, or one that does not
+            match its fingerprint.
+    """
+    from .spec import sweep_from_dict
+
+    try:
+        definition = sweep_from_dict(header.get("sweep"))  # type: ignore[arg-type]
+    except (TypeError, ValueError) as exc:
+        raise ResultsFileError(f"the results header holds no valid sweep definition: {exc}") from exc
+    extra = header.get("extra")
+    if definition.fingerprint(extra if isinstance(extra, dict) else None) != header.get("fingerprint"):
+        raise ResultsFileError("the results header's sweep definition does not reproduce its fingerprint "
+                               f"{str(header.get('fingerprint'))[:12]}... (the header was edited)")
+    return RecordPlan.of(definition)
+
+
 def load_results(path: str | Path) -> Results:
-    """Read and group a results file (see :func:`~uas_sep_env.experiments.store.read_results`)."""
-    header, records = read_results(path)
+    """Read and group a results file (see :func:`~uas_sep_env.experiments.store.read_results`):
+    every record must belong to the plan and fingerprint of the file's header
+    (:func:`header_plan`).
+
+    Raises:
+        ResultsFileError: see :func:`~uas_sep_env.experiments.store.read_results`.
+    """
+    try:
+        header, records = read_results(path, header_plan)
+    except ResultsFileError as exc:
+        if str(path) in str(exc):
+            raise
+        raise ResultsFileError(f"{path}: {exc}") from exc
     groups: dict[tuple[str, float, float | None, float | None], list[dict[str, Any]]] = defaultdict(list)
     for r in records:
         key = (str(r["filter"]), _r(r["R"]), None if r.get("R_max") is None else _r(r["R_max"]),
@@ -397,11 +429,17 @@ def write_report(results_path: str | Path, out_dir: str | Path) -> list[Path]:
 
     Returns:
         The files written (figures whose configurations are absent are skipped, logged).
+
+    Raises:
+        ResultsFileError: the results cannot be used (see :func:`load_results`), or hold no
+            episode records.
     """
     import matplotlib
 
     matplotlib.use("Agg", force=False)
     results = load_results(results_path)
+    if not results.episodes:
+        raise ResultsFileError(f"{results_path} holds a header but no episode records yet: nothing to report")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     written: list[Path] = []

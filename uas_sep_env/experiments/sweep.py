@@ -41,7 +41,7 @@ from .runner import (
     scenario_of,
 )
 from .spec import SweepDefinition
-from .store import ResultsStore
+from .store import RecordPlan, ResultsStore
 
 __all__ = ["SweepSummary", "run_sweep", "sweep_fingerprint", "BACKENDS"]
 
@@ -179,13 +179,15 @@ def run_sweep(definition: SweepDefinition, results: str | Path, backend: str = "
               workers: int = 2, rows_per_chunk: int = 512, address: str | None = None,
               compile_policy: bool = True, threads_per_worker: int = 1, progress: bool = True,
               max_chunks: int | None = None,
-              on_chunk: Callable[[ChunkResult], None] | None = None) -> SweepSummary:
+              on_chunk: Callable[[ChunkResult], None] | None = None,
+              repair_header: bool = False) -> SweepSummary:
     """Run (or resume) ``definition``, appending one record per finished episode to ``results``.
 
     Args:
         definition: The sweep.
         results: JSONL results file; created with a header, or resumed if it holds the same
-            sweep (a different sweep's file is refused, see :class:`ResultsStore`).
+            sweep (a different sweep's file, and records outside this sweep's plan, are
+            refused, see :class:`ResultsStore`).
         backend: ``"local"`` or ``"ray"``.
         workers: Local worker processes (1 = this process), or Ray CPUs for a local instance.
         rows_per_chunk: Batch rows per chunk (each chunk is one batched env).
@@ -193,8 +195,10 @@ def run_sweep(definition: SweepDefinition, results: str | Path, backend: str = "
         compile_policy: ``torch.compile`` the PPO network in each worker.
         threads_per_worker: torch threads per worker (1 avoids OpenMP collapse under load).
         progress: Show a tqdm bar with an ETA.
-        max_chunks: Stop after this many chunks (benchmarks, tests).
+        max_chunks: Stop after this many chunks (benchmarks, tests; 0 runs nothing).
         on_chunk: Called with each finished chunk's :class:`ChunkResult`.
+        repair_header: Rebuild a damaged results header from this sweep's definition when
+            the file's records carry this sweep's fingerprint (see :meth:`ResultsStore.open`).
 
     Returns:
         :class:`SweepSummary`.
@@ -203,9 +207,13 @@ def run_sweep(definition: SweepDefinition, results: str | Path, backend: str = "
         raise ValueError(f"unknown backend {backend!r}; choose one of {BACKENDS}")
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ValueError(f"workers must be an int >= 1, got {workers!r}")
+    if max_chunks is not None and (isinstance(max_chunks, bool) or not isinstance(max_chunks, int)
+                                   or max_chunks < 0):
+        raise ValueError(f"max_chunks must be an int >= 0 or None, got {max_chunks!r}")
     start = time.perf_counter()
     fingerprint, info = sweep_fingerprint(definition)
-    with ResultsStore.open(results, fingerprint, info) as store:
+    with ResultsStore.open(results, fingerprint, info, plan=RecordPlan.of(definition),
+                           repair_header=repair_header) as store:
         skipped = len(store.done)
         chunks = plan_chunks(definition, store.done, rows_per_chunk)
         if max_chunks is not None:

@@ -2,10 +2,22 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
-__all__ = ["SensingConfig"]
+from uas_sep_env.validation import check_int, check_number
+
+__all__ = ["SensingConfig", "MAX_NUM_INTRUDERS", "MAX_SENSING_RANGE_M"]
+
+MAX_NUM_INTRUDERS: int = 64
+"""Most intruder slots K an observation may have. A row holds ``4 + 5 K`` features and the
+sensing and policy cost grow with ``K``; 64 is eight times the default and more aircraft than
+fly within any realistic Remote ID range of one drone, while ``K = 10**6`` would make every
+observation row megabytes long."""
+
+MAX_SENSING_RANGE_M: float = 50_000.0
+"""Largest Remote ID sensing range (m). Remote ID broadcasts (Bluetooth, Wi-Fi) reach a few
+kilometres; 50 km is far beyond that, and float32 relative positions at 50 km still resolve
+about 4 mm."""
 
 
 @dataclass(frozen=True)
@@ -13,19 +25,19 @@ class SensingConfig:
     """Remote ID sensing.
 
     Args:
-        sensing_range_m: Traffic strictly within this range is observed (default 750 m).
-        num_intruders: K, how many nearest intruders each aircraft observes (default 8).
+        sensing_range_m: Traffic strictly within this range is observed (default 750 m;
+            ``(0, MAX_SENSING_RANGE_M]``).
+        num_intruders: K, how many nearest intruders each aircraft observes (default 8;
+            ``1 .. MAX_NUM_INTRUDERS``).
+
+    Python and NumPy numbers are accepted (stored as ``float`` / ``int``); booleans are not.
     """
 
     sensing_range_m: float = 750.0
     num_intruders: int = 8
 
     def __post_init__(self) -> None:
-        if isinstance(self.sensing_range_m, bool) or not isinstance(self.sensing_range_m, int | float):
-            raise TypeError(f"sensing_range_m must be a number, got {self.sensing_range_m!r}")
-        if not math.isfinite(self.sensing_range_m) or self.sensing_range_m <= 0:
-            raise ValueError(f"sensing_range_m must be a finite number > 0, got {self.sensing_range_m!r}")
-        if isinstance(self.num_intruders, bool) or not isinstance(self.num_intruders, int):
-            raise TypeError(f"num_intruders must be an int, got {self.num_intruders!r}")
-        if self.num_intruders < 1:
-            raise ValueError(f"num_intruders must be >= 1, got {self.num_intruders}")
+        object.__setattr__(self, "sensing_range_m", check_number(
+            self.sensing_range_m, "sensing_range_m", 0.0, MAX_SENSING_RANGE_M, "m", low_open=True))
+        object.__setattr__(self, "num_intruders", check_int(self.num_intruders, "num_intruders", 1,
+                                                            MAX_NUM_INTRUDERS))

@@ -29,6 +29,7 @@ import tomllib
 
 from uas_sep_env.constants import MIN_SPEED_MPS, NMAC_DISTANCE_M
 from uas_sep_env.files import read_json_or_toml
+from uas_sep_env.validation import check_int, is_int, is_real
 
 __all__ = ["Route", "Scenario", "load_scenario", "default_scenario", "scenario_from_dict"]
 
@@ -50,26 +51,43 @@ class Route:
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
             raise ValueError(f"route name must be a non-empty string, got {self.name!r}")
-        points = tuple(tuple(float(c) for c in p) for p in self.waypoints)
-        if len(points) < 2:
+        if isinstance(self.waypoints, str | bytes | dict):
+            raise TypeError(f"route {self.name!r}: waypoints must be a sequence of (east_m, north_m) pairs")
+        raw = tuple(self.waypoints)
+        if len(raw) < 2:
             raise ValueError(
-                f"route {self.name!r}: waypoints must hold at least 2 points, got {len(points)}"
+                f"route {self.name!r}: waypoints must hold at least 2 points, got {len(raw)}"
             )
-        for p in points:
-            if len(p) != 2 or not all(math.isfinite(c) for c in p):
+        points = []
+        for p in raw:
+            pair = tuple(p) if isinstance(p, list | tuple) or hasattr(p, "__array__") else (p,)
+            if len(pair) != 2:
                 raise ValueError(
                     f"route {self.name!r}: each waypoint must be a finite (east_m, north_m) "
                     f"pair, got {p!r}"
                 )
+            if not all(is_real(c) for c in pair):
+                raise TypeError(f"route {self.name!r}: waypoint coordinates must be numbers, got {p!r}")
+            point = tuple(float(c) for c in pair)
+            if not all(math.isfinite(c) for c in point):
+                raise ValueError(
+                    f"route {self.name!r}: each waypoint must be a finite (east_m, north_m) "
+                    f"pair, got {p!r}"
+                )
+            points.append(point)
         for a, b in zip(points[:-1], points[1:], strict=True):
             if math.dist(a, b) < 1.0:
                 raise ValueError(
                     f"route {self.name!r}: consecutive waypoints {a} and {b} are less than 1 m "
                     "apart (zero-length segment)"
                 )
-        object.__setattr__(self, "waypoints", points)
-        if isinstance(self.flights, bool) or not isinstance(self.flights, int) or self.flights < 1:
+        object.__setattr__(self, "waypoints", tuple(points))
+        if not is_int(self.flights):
+            raise TypeError(f"route {self.name!r}: flights must be an int >= 1, got "
+                            f"{type(self.flights).__name__} {self.flights!r}")
+        if self.flights < 1:
             raise ValueError(f"route {self.name!r}: flights must be an int >= 1, got {self.flights!r}")
+        object.__setattr__(self, "flights", int(self.flights))
 
     @property
     def length_m(self) -> float:
@@ -99,6 +117,8 @@ class Scenario:
     time_limit_s: int = 3000
 
     def __post_init__(self) -> None:
+        if not isinstance(self.name, str) or not self.name:
+            raise TypeError(f"scenario name must be a non-empty string, got {self.name!r}")
         routes = tuple(self.routes)
         if not routes:
             raise ValueError("scenario routes must hold at least one route")
@@ -106,6 +126,11 @@ class Scenario:
             if not isinstance(r, Route):
                 raise TypeError(f"scenario routes must be Route objects, got {type(r).__name__}")
         object.__setattr__(self, "routes", routes)
+        for key in ("spawn_window_s", "min_spawn_spacing_m"):
+            value = getattr(self, key)
+            if not is_real(value):
+                raise TypeError(f"{key} must be a number, got {type(value).__name__} {value!r}")
+            object.__setattr__(self, key, float(value))
         if not math.isfinite(self.spawn_window_s) or self.spawn_window_s <= 0:
             raise ValueError(f"spawn_window_s must be a finite number > 0, got {self.spawn_window_s!r}")
         if not math.isfinite(self.min_spawn_spacing_m) or self.min_spawn_spacing_m <= NMAC_DISTANCE_M:
@@ -113,8 +138,7 @@ class Scenario:
                 f"min_spawn_spacing_m must be a finite number > {NMAC_DISTANCE_M} (the NMAC "
                 f"distance), got {self.min_spawn_spacing_m!r}"
             )
-        if isinstance(self.time_limit_s, bool) or not isinstance(self.time_limit_s, int):
-            raise TypeError(f"time_limit_s must be an int, got {type(self.time_limit_s).__name__}")
+        object.__setattr__(self, "time_limit_s", check_int(self.time_limit_s, "time_limit_s"))
         if self.time_limit_s <= self.spawn_window_s:
             raise ValueError(
                 f"time_limit_s must exceed spawn_window_s={self.spawn_window_s}, got {self.time_limit_s}"
@@ -199,16 +223,15 @@ def scenario_from_dict(data: dict[str, Any]) -> Scenario:
         ):
             raise ValueError(f"route #{i}: waypoints must be a list of [east_m, north_m] pairs")
         for p in waypoints:
-            if not all(isinstance(c, int | float) and not isinstance(c, bool) for c in p):
+            if not all(is_real(c) for c in p):
                 raise ValueError(f"route #{i}: waypoint coordinates must be numbers, got {p!r}")
         routes.append(Route(name=raw["name"], waypoints=tuple(tuple(p) for p in waypoints),
                             flights=raw["flights"]))
     kwargs = {k: v for k, v in data.items() if k != "routes"}
     for key in ("spawn_window_s", "min_spawn_spacing_m"):
         if key in kwargs:
-            if isinstance(kwargs[key], bool) or not isinstance(kwargs[key], int | float):
+            if not is_real(kwargs[key]):
                 raise TypeError(f"{key} must be a number, got {kwargs[key]!r}")
-            kwargs[key] = float(kwargs[key])
     return Scenario(routes=tuple(routes), **kwargs)
 
 

@@ -1,4 +1,10 @@
-"""Boundary checks shared by the adapters: clear errors, never silent clipping."""
+"""Boundary checks shared by the adapters: clear errors, never silent clipping.
+
+Numbers are Python or NumPy scalars (``int``, ``float``, ``np.integer``, ``np.floating``);
+booleans (``bool``, ``np.bool_``) are never numbers. Every check returns a plain Python
+``int`` / ``float`` and raises ``TypeError`` for a value of the wrong type and ``ValueError``
+(naming the parameter, the value and the allowed range) for one out of range, NaN included.
+"""
 
 from __future__ import annotations
 
@@ -11,7 +17,7 @@ import torch
 from uas_sep_env.constants import NUM_ACTIONS
 
 __all__ = ["check_action_codes", "check_unit_interval", "check_positive", "check_nonnegative",
-           "check_open_unit_interval", "check_choice"]
+           "check_open_unit_interval", "check_choice", "check_int", "check_number", "is_int", "is_real"]
 
 
 def check_action_codes(action: Any, shape: tuple[int, ...], name: str = "action") -> np.ndarray | torch.Tensor:
@@ -43,13 +49,59 @@ def check_action_codes(action: Any, shape: tuple[int, ...], name: str = "action"
     return array
 
 
+def is_int(value: Any) -> bool:
+    """``value`` is a Python or NumPy integer, not a boolean."""
+    return isinstance(value, int | np.integer) and not isinstance(value, bool | np.bool_)
+
+
+def is_real(value: Any) -> bool:
+    """``value`` is a Python or NumPy integer or float, not a boolean."""
+    return is_int(value) or isinstance(value, float | np.floating)
+
+
+def _short(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 60 else text[:40] + f"... ({len(text)} characters)"
+
+
+def check_int(value: Any, name: str, low: int | None = None, high: int | None = None) -> int:
+    """An integer (Python or NumPy, never a bool) in ``[low, high]`` (``None``: unbounded);
+    returned as a Python ``int``."""
+    if not is_int(value):
+        raise TypeError(f"{name} must be an int, got {type(value).__name__} {_short(value)}")
+    value = int(value)
+    if (low is not None and value < low) or (high is not None and value > high):
+        if low is not None and high is not None:
+            allowed = f"an int in [{low}, {high}]"
+        else:
+            allowed = f">= {low}" if low is not None else f"<= {high}"
+        raise ValueError(f"{name} must be {allowed}, got {_short(value)}")
+    return value
+
+
 def _number(value: Any, name: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
-        raise TypeError(f"{name} must be a real number, got {type(value).__name__} {value!r}")
-    value = float(value)
+    if not is_real(value):
+        raise TypeError(f"{name} must be a real number, got {type(value).__name__} {_short(value)}")
+    try:
+        value = float(value)
+    except OverflowError:  # an int beyond the float range
+        raise ValueError(f"{name} must be a finite number, got {_short(value)} (beyond the float range)") from None
     if math.isnan(value):
         raise ValueError(f"{name} must not be NaN")
     return value
+
+
+def check_number(value: Any, name: str, low: float, high: float, unit: str = "",
+                 low_open: bool = False) -> float:
+    """A finite number in ``[low, high]`` (``(low, high]`` with ``low_open``), as a float.
+
+    ``unit`` (e.g. ``"m"``) is written after the range in the error message.
+    """
+    v = _number(value, name)
+    if not (math.isfinite(v) and (v > low if low_open else v >= low) and v <= high):
+        interval = f"{'(' if low_open else '['}{low:g}, {high:g}]"
+        raise ValueError(f"{name} must be in {interval}{' ' + unit if unit else ''}, got {v:g}")
+    return v
 
 
 def check_unit_interval(value: Any, name: str) -> float:

@@ -52,12 +52,16 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from uas_sep_env.config import MAX_NUM_INTRUDERS, MAX_SENSING_RANGE_M
 from uas_sep_env.files import read_json_or_toml
 from uas_sep_env.validation import (
     check_choice,
+    check_int,
+    check_number,
     check_open_unit_interval,
     check_positive,
     check_unit_interval,
+    is_real,
 )
 
 __all__ = [
@@ -95,26 +99,18 @@ def _round(value: float) -> float:
     return round(float(value), _DIGITS)
 
 
-def _int(value: Any, name: str, low: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise TypeError(f"{name} must be an int, got {type(value).__name__} {value!r}")
-    if value < low:
-        raise ValueError(f"{name} must be >= {low}, got {value}")
-    return value
-
-
 def _values(value: Any, name: str, check: Any) -> tuple[float, ...]:
     """A non-empty, duplicate-free tuple of checked numbers (order kept)."""
-    if isinstance(value, int | float) and not isinstance(value, bool):
+    if is_real(value):
         value = [value]
     if not isinstance(value, list | tuple) or not value:
         raise TypeError(f"{name} must be a non-empty list of numbers, got {value!r}")
-    out: list[float] = []
+    out: dict[float, None] = {}  # ordered, with O(1) duplicate checks
     for i, v in enumerate(value):
         x = _round(check(v, f"{name}[{i}]"))
         if x in out:
             raise ValueError(f"{name} lists {x} twice")
-        out.append(x)
+        out[x] = None
     return tuple(out)
 
 
@@ -253,8 +249,8 @@ class EnvSpec:
 
     Attributes:
         scenario: Scenario file (``.toml``/``.json``); ``None`` = the default scenario.
-        sensing_range_m: Remote ID range (m, > 0).
-        num_intruders: Intruder slots per observation (>= 1).
+        sensing_range_m: Remote ID range (m, in ``(0, MAX_SENSING_RANGE_M]``, 50 km).
+        num_intruders: Intruder slots per observation (``1 .. MAX_NUM_INTRUDERS``, 64).
     """
 
     scenario: str | None = None
@@ -266,9 +262,10 @@ class EnvSpec:
             object.__setattr__(self, "scenario", None)
         if self.scenario is not None and not isinstance(self.scenario, str):
             raise TypeError(f"env.scenario must be a path string, got {self.scenario!r}")
-        object.__setattr__(self, "sensing_range_m",
-                           _round(check_positive(self.sensing_range_m, "env.sensing_range_m")))
-        _int(self.num_intruders, "env.num_intruders", 1)
+        object.__setattr__(self, "sensing_range_m", _round(check_number(
+            self.sensing_range_m, "env.sensing_range_m", 0.0, MAX_SENSING_RANGE_M, "m", low_open=True)))
+        object.__setattr__(self, "num_intruders",
+                           check_int(self.num_intruders, "env.num_intruders", 1, MAX_NUM_INTRUDERS))
 
 
 @dataclass(frozen=True)
@@ -305,8 +302,8 @@ class SweepDefinition:
         if not isinstance(self.name, str) or not self.name:
             raise TypeError(f"name must be a non-empty string, got {self.name!r}")
         object.__setattr__(self, "R", _values(self.R, "R", check_unit_interval))
-        _int(self.episodes, "episodes", 1)
-        _int(self.seed, "seed", 0)
+        object.__setattr__(self, "episodes", check_int(self.episodes, "episodes", 1))
+        object.__setattr__(self, "seed", check_int(self.seed, "seed", 0))
         if isinstance(self.filters, str) or not isinstance(self.filters, list | tuple) or not self.filters:
             raise TypeError(f"filters must be a non-empty list, got {self.filters!r}")
         for f in self.filters:

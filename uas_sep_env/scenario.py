@@ -15,6 +15,18 @@ File format (TOML shown; JSON has the same keys)::
     name = "west-east"
     waypoints = [[-5000, 0], [5000, 0]]   # east, north in metres; at least 2 points
     flights = 11                          # flights on this route per episode
+
+Limits (checked when a scenario is built, each with one error naming the field and the
+allowed range): every waypoint coordinate within ``+/- MAX_COORDINATE_M`` (100 km), every
+route at most ``MAX_ROUTE_LENGTH_M`` (1000 km) long, ``spawn_window_s`` in ``(0, 86400]``,
+``time_limit_s`` an int in ``(spawn_window_s, 86400]``, ``min_spawn_spacing_m`` in
+``(100, 100000]`` (more than the NMAC distance).
+
+Why: the simulator keeps positions, arc lengths and separations in float32 (a 24-bit
+significand). Within 100 km of the origin a float32 position resolves 2**-7 m, about 8 mm,
+and an arc length of up to 1000 km resolves 2**-4 m = 6 cm, so the 100 m NMAC test and the
+1 s kinematics are unaffected by rounding; at 1e8 m offsets the spacing is 8 m and NMAC
+counts change, and near 1e39 m float32 overflows to inf and observations turn NaN.
 """
 
 from __future__ import annotations
@@ -29,9 +41,31 @@ import tomllib
 
 from uas_sep_env.constants import MIN_SPEED_MPS, NMAC_DISTANCE_M
 from uas_sep_env.files import read_json_or_toml
-from uas_sep_env.validation import check_int, is_int, is_real
+from uas_sep_env.validation import check_int, check_number, is_int, is_real
 
-__all__ = ["Route", "Scenario", "load_scenario", "default_scenario", "scenario_from_dict"]
+__all__ = ["Route", "Scenario", "load_scenario", "default_scenario", "scenario_from_dict",
+           "MAX_COORDINATE_M", "MAX_ROUTE_LENGTH_M", "MAX_TIME_LIMIT_S", "MAX_SPAWN_SPACING_M"]
+
+MAX_COORDINATE_M: float = 100_000.0
+"""Largest ``|east|`` or ``|north|`` of a waypoint (m): float32 positions resolve ~8 mm here
+(see the module docstring)."""
+
+MAX_ROUTE_LENGTH_M: float = 1_000_000.0
+"""Longest route (m): float32 arc lengths resolve 6 cm here, far below the 1e9 m padding
+sentinel of the route tables; at 36 m/s a flight takes 7.7 h to fly it."""
+
+MAX_TIME_LIMIT_S: int = 86_400
+"""Longest episode (s, one day = 86,400 steps); bounds ``spawn_window_s`` and ``time_limit_s``."""
+
+MAX_SPAWN_SPACING_M: float = 100_000.0
+"""Largest ``min_spawn_spacing_m`` (m); a spawn gap is then at most 13,334 s."""
+
+
+def _coordinate(value: Any) -> float:
+    try:
+        return float(value)
+    except OverflowError:  # an int beyond the float range
+        return math.inf
 
 
 @dataclass(frozen=True)
@@ -68,11 +102,12 @@ class Route:
                 )
             if not all(is_real(c) for c in pair):
                 raise TypeError(f"route {self.name!r}: waypoint coordinates must be numbers, got {p!r}")
-            point = tuple(float(c) for c in pair)
-            if not all(math.isfinite(c) for c in point):
+            point = tuple(_coordinate(c) for c in pair)
+            if not all(math.isfinite(c) and abs(c) <= MAX_COORDINATE_M for c in point):
                 raise ValueError(
                     f"route {self.name!r}: each waypoint must be a finite (east_m, north_m) "
-                    f"pair, got {p!r}"
+                    f"pair with every |coordinate| <= {MAX_COORDINATE_M:g} m (float32 positions keep "
+                    f"sub-centimetre resolution there), got {p!r}"
                 )
             points.append(point)
         for a, b in zip(points[:-1], points[1:], strict=True):
@@ -82,6 +117,9 @@ class Route:
                     "apart (zero-length segment)"
                 )
         object.__setattr__(self, "waypoints", tuple(points))
+        if self.length_m > MAX_ROUTE_LENGTH_M:
+            raise ValueError(f"route {self.name!r} is {self.length_m:.0f} m long; at most {MAX_ROUTE_LENGTH_M:g} m "
+                             "(float32 arc lengths keep sub-decimetre resolution up to there)")
         if not is_int(self.flights):
             raise TypeError(f"route {self.name!r}: flights must be an int >= 1, got "
                             f"{type(self.flights).__name__} {self.flights!r}")
@@ -102,12 +140,13 @@ class Scenario:
     Args:
         name: Label.
         routes: The routes; each route's flights spawn at its first waypoint.
-        spawn_window_s: Flights spawn at whole seconds in ``[0, spawn_window_s]``.
+        spawn_window_s: Flights spawn at whole seconds in ``[0, spawn_window_s]``; in
+            ``(0, MAX_TIME_LIMIT_S]``.
         min_spawn_spacing_m: Guaranteed in-trail spacing at spawn on one route. Successive
             spawns on a route are at least ``min_spawn_spacing_m / MIN_SPEED_MPS`` seconds
             apart, so even a leader flying the slowest speed is this far ahead; must exceed
-            the NMAC distance so no flight is born in conflict.
-        time_limit_s: Episode truncation time.
+            the NMAC distance so no flight is born in conflict; at most ``MAX_SPAWN_SPACING_M``.
+        time_limit_s: Episode truncation time (int, s), in ``(spawn_window_s, MAX_TIME_LIMIT_S]``.
     """
 
     name: str
@@ -126,19 +165,15 @@ class Scenario:
             if not isinstance(r, Route):
                 raise TypeError(f"scenario routes must be Route objects, got {type(r).__name__}")
         object.__setattr__(self, "routes", routes)
-        for key in ("spawn_window_s", "min_spawn_spacing_m"):
-            value = getattr(self, key)
-            if not is_real(value):
-                raise TypeError(f"{key} must be a number, got {type(value).__name__} {value!r}")
-            object.__setattr__(self, key, float(value))
-        if not math.isfinite(self.spawn_window_s) or self.spawn_window_s <= 0:
-            raise ValueError(f"spawn_window_s must be a finite number > 0, got {self.spawn_window_s!r}")
-        if not math.isfinite(self.min_spawn_spacing_m) or self.min_spawn_spacing_m <= NMAC_DISTANCE_M:
-            raise ValueError(
-                f"min_spawn_spacing_m must be a finite number > {NMAC_DISTANCE_M} (the NMAC "
-                f"distance), got {self.min_spawn_spacing_m!r}"
-            )
-        object.__setattr__(self, "time_limit_s", check_int(self.time_limit_s, "time_limit_s"))
+        object.__setattr__(self, "spawn_window_s", check_number(
+            self.spawn_window_s, "spawn_window_s", 0.0, MAX_TIME_LIMIT_S, "s", low_open=True))
+        try:
+            spacing = check_number(self.min_spawn_spacing_m, "min_spawn_spacing_m", NMAC_DISTANCE_M,
+                                   MAX_SPAWN_SPACING_M, "m", low_open=True)
+        except ValueError as exc:
+            raise ValueError(f"{exc} (more than the NMAC distance, so no flight is born in conflict)") from None
+        object.__setattr__(self, "min_spawn_spacing_m", spacing)
+        object.__setattr__(self, "time_limit_s", check_int(self.time_limit_s, "time_limit_s", 1, MAX_TIME_LIMIT_S))
         if self.time_limit_s <= self.spawn_window_s:
             raise ValueError(
                 f"time_limit_s must exceed spawn_window_s={self.spawn_window_s}, got {self.time_limit_s}"
@@ -241,9 +276,15 @@ def load_scenario(path: str | Path) -> Scenario:
     Raises:
         FileNotFoundError: no such file.
         ValueError / TypeError: unknown extension, unparsable file, unknown or missing keys,
-            or values out of range (see :class:`Scenario` and :class:`Route`).
+            or values out of range (see :class:`Scenario` and :class:`Route`), with the file
+            name in the message.
     """
-    return scenario_from_dict(read_json_or_toml(Path(path), "scenario"))
+    path = Path(path)
+    data = read_json_or_toml(path, "scenario")
+    try:
+        return scenario_from_dict(data)
+    except (TypeError, ValueError) as exc:
+        raise type(exc)(f"scenario file {path}: {exc}") from exc
 
 
 def default_scenario() -> Scenario:

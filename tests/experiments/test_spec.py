@@ -121,3 +121,48 @@ def test_fingerprint_tracks_the_definition_not_paths() -> None:
     assert sweep.fingerprint({"policy_digest": "a"}) != sweep.fingerprint({"policy_digest": "b"})
     with pytest.raises(TypeError, match="unknown sweep field"):
         sweep.with_overrides(episode=3)
+
+
+@pytest.mark.parametrize(
+    ("text", "error", "match"),
+    [
+        ('name = "x"\nR = [0.1]\nseed = 18446744073709551616', ValueError,
+         r"seed must be an int in \[0, 9223372036854775807\], got 18446744073709551616"),
+        ('name = "x"\nR = [0.1]\nseed = 9223372036854775807\nepisodes = 2', ValueError,
+         r"seed \+ episodes - 1 = 9223372036854775808 exceeds 2\*\*63 - 1"),
+        ('name = "x"\nR = [0.1]\nseed = -1', ValueError, r"seed must be an int in \[0, "),
+        ('name = "x"\nR = [0.1]\n[[filter_grid]]\nR_max = [0.5]\nalpha_s = [1e300]', ValueError,
+         r"filter_grid.alpha_s\[0\] must be in \(0, 3600\] s, got 1e\+300"),
+        ('name = "x"\nR = [0.1]\n[degradation]\nkappa_pos_m = 1e300', ValueError,
+         r"degradation.kappa_pos_m must be in \(0, 10000\] m, got 1e\+300"),
+        ('name = "x"\nR = [0.1]\n[degradation]\nkappa_speed_mps = 1e300', ValueError,
+         r"degradation.kappa_speed_mps must be in \(0, 100\] m/s"),
+        ('name = "x"\nR = [0.1]\n[degradation]\nalpha_s = inf', ValueError, r"degradation.alpha_s must be in"),
+        ('name = "x"\nfilters = ["none"]\nR = {start = 0.0, stop = 1.0, step = 1e300}', ValueError, None),
+    ],
+)
+def test_huge_sweep_numbers_give_one_clear_error(tmp_path: Path, text: str, error: type[Exception],
+                                                 match: str | None) -> None:
+    path = tmp_path / "big.toml"
+    path.write_text(text)
+    if match is None:  # a step wider than the range: just the start
+        assert load_sweep(path).R == (0.0,)
+        return
+    with pytest.raises(error, match=match) as info:
+        load_sweep(path)
+    assert str(path) in str(info.value)
+
+
+def test_sweep_files_utf16_and_directories(tmp_path: Path) -> None:
+    path = tmp_path / "s.toml"
+    path.write_text('name = "x"\nR = [0.1]\n', encoding="utf-16")
+    with pytest.raises(ValueError, match=r"s\.toml is not UTF-8 text: it is UTF-16"):
+        load_sweep(path)
+    folder = tmp_path / "d.json"
+    folder.mkdir()
+    with pytest.raises(ValueError, match=r"sweep file .*d\.json is a directory"):
+        load_sweep(folder)
+    listed = tmp_path / "l.json"
+    listed.write_text('["name", "R"]')
+    with pytest.raises(TypeError, match=r"l\.json must hold one table/object"):
+        load_sweep(listed)

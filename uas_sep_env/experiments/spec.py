@@ -10,17 +10,18 @@ flown for the same ``episodes`` seeded episodes (episode ``k`` flies the traffic
   duplicates count once). The action filter also uses ``gamma``.
 
 File format (every key optional except ``name`` and ``R``; unknown keys are a
-``TypeError``, values out of range a ``ValueError``, both before anything runs)::
+``TypeError``, values out of range a ``ValueError``, both before anything runs; the limits
+are the ``MAX_*`` constants of this module and of :mod:`uas_sep_env.config`)::
 
     name = "paper"
     episodes = 100             # per configuration
-    seed = 0                   # episode k flies the traffic of seed + k
+    seed = 0                   # episode k flies the traffic of seed + k (<= 2**63 - 1)
     R = [0.0, 0.05, 1.0]       # or {start = 0.0, stop = 1.0, step = 0.05}
     filters = ["none", "observation", "action"]
     gamma = 0.2                # DT-CBF decay rate, in (0, 1)
     solver = "paper"           # worst-case solver: "paper" | "exact"
 
-    [[filter_grid]]            # R_max in [0, 1] x alpha_s > 0 (s)
+    [[filter_grid]]            # R_max in [0, 1] x alpha_s in (0, 3600] (s)
     R_max = [0.1, 0.4, 0.5, 0.7, 1.0]
     alpha_s = [5.0]
 
@@ -32,14 +33,14 @@ File format (every key optional except ``name`` and ``R``; unknown keys are a
     [degradation]              # the GNSS degradation the env applies
     model = "deterministic"    # "deterministic" (adversarial) | "probabilistic" | "uniform"
     adversary = "hide_danger"  # "hide_danger" (paper) | "show_danger"
-    kappa_pos_m = 60.0
-    kappa_speed_mps = 2.0
-    alpha_s = 5.0              # the adversary's criticality weight (not the filters')
+    kappa_pos_m = 60.0         # (0, 10000] m
+    kappa_speed_mps = 2.0      # (0, 100] m/s
+    alpha_s = 5.0              # the adversary's criticality weight (not the filters'), (0, 3600] s
 
     [env]
     scenario = ""              # .toml/.json scenario file; "" = the default scenario
-    sensing_range_m = 750.0
-    num_intruders = 8
+    sensing_range_m = 750.0    # (0, 50000] m
+    num_intruders = 8          # 1 .. 64
 """
 
 from __future__ import annotations
@@ -75,6 +76,10 @@ __all__ = [
     "EnvSpec",
     "SweepDefinition",
     "load_sweep",
+    "MAX_SEED",
+    "MAX_ALPHA_S",
+    "MAX_KAPPA_POS_M",
+    "MAX_KAPPA_SPEED_MPS",
     "preset_path",
     "sweep_from_dict",
 ]
@@ -94,6 +99,20 @@ _MODELS = ("deterministic", "probabilistic", "uniform")
 _ADVERSARIES = ("hide_danger", "show_danger")
 _DIGITS = 10  # parameter values are rounded to this many decimals (grid keys are exact)
 
+MAX_SEED: int = 2**63 - 1
+"""Largest traffic seed (``seed + episodes - 1``): the simulator seeds each row's generator
+with its seed modulo 2**63, so a larger seed would silently fly the traffic of a smaller one."""
+
+MAX_ALPHA_S: float = 3600.0
+"""Largest barrier velocity weight (s), for the filters and the adversary: an hour of
+look-ahead (the paper sweeps 1-20 s); beyond it the barrier's float32 terms lose meaning."""
+
+MAX_KAPPA_POS_M: float = 10_000.0
+"""Largest GNSS position error bound (m) -- more than ten sensing ranges."""
+
+MAX_KAPPA_SPEED_MPS: float = 100.0
+"""Largest GNSS speed error bound (m/s) -- almost three times the top speed."""
+
 
 def _round(value: float) -> float:
     return round(float(value), _DIGITS)
@@ -112,6 +131,10 @@ def _values(value: Any, name: str, check: Any) -> tuple[float, ...]:
             raise ValueError(f"{name} lists {x} twice")
         out[x] = None
     return tuple(out)
+
+
+def _alpha(value: Any, name: str) -> float:
+    return check_number(value, name, 0.0, MAX_ALPHA_S, "s", low_open=True)
 
 
 def _fmt(x: float) -> str:
@@ -146,7 +169,7 @@ class RunConfig:
         if self.R_max is None or self.alpha_s is None:
             raise ValueError(f"filter {self.filter!r} needs R_max and alpha_s")
         object.__setattr__(self, "R_max", _round(check_unit_interval(self.R_max, "R_max")))
-        object.__setattr__(self, "alpha_s", _round(check_positive(self.alpha_s, "alpha_s")))
+        object.__setattr__(self, "alpha_s", _round(_alpha(self.alpha_s, "alpha_s")))
         if self.filter == "action":
             if self.gamma is None:
                 raise ValueError("filter 'action' needs gamma")
@@ -175,7 +198,7 @@ class FilterGrid:
 
     Attributes:
         R_max: Assumed degradation bounds in [0, 1].
-        alpha_s: Barrier velocity weights in s (> 0).
+        alpha_s: Barrier velocity weights in s, in ``(0, MAX_ALPHA_S]``.
     """
 
     R_max: tuple[float, ...]
@@ -183,7 +206,7 @@ class FilterGrid:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "R_max", _values(self.R_max, "filter_grid.R_max", check_unit_interval))
-        object.__setattr__(self, "alpha_s", _values(self.alpha_s, "filter_grid.alpha_s", check_positive))
+        object.__setattr__(self, "alpha_s", _values(self.alpha_s, "filter_grid.alpha_s", _alpha))
 
     def pairs(self) -> tuple[tuple[float, float], ...]:
         """``(R_max, alpha_s)`` pairs, R_max-major."""
@@ -224,8 +247,8 @@ class DegradationSpec:
     Attributes:
         model: ``"deterministic"`` (adversarial, the paper's), ``"probabilistic"``, ``"uniform"``.
         adversary: ``"hide_danger"`` (paper) or ``"show_danger"``.
-        kappa_pos_m: Position perturbation bound (m, > 0).
-        kappa_speed_mps: Speed perturbation bound (m/s, > 0).
+        kappa_pos_m: Position perturbation bound (m, in ``(0, MAX_KAPPA_POS_M]``).
+        kappa_speed_mps: Speed perturbation bound (m/s, in ``(0, MAX_KAPPA_SPEED_MPS]``).
         alpha_s: Weight (s) with which the adversary ranks intruders by criticality; fixed
             across configurations so that equal ``R`` means equal degradation.
     """
@@ -239,8 +262,10 @@ class DegradationSpec:
     def __post_init__(self) -> None:
         check_choice(self.model, "degradation.model", _MODELS)
         check_choice(self.adversary, "degradation.adversary", _ADVERSARIES)
-        for name in ("kappa_pos_m", "kappa_speed_mps", "alpha_s"):
-            object.__setattr__(self, name, _round(check_positive(getattr(self, name), f"degradation.{name}")))
+        for name, high, unit in (("kappa_pos_m", MAX_KAPPA_POS_M, "m"), ("kappa_speed_mps", MAX_KAPPA_SPEED_MPS, "m/s"),
+                                 ("alpha_s", MAX_ALPHA_S, "s")):
+            value = check_number(getattr(self, name), f"degradation.{name}", 0.0, high, unit, low_open=True)
+            object.__setattr__(self, name, _round(value))
 
 
 @dataclass(frozen=True)
@@ -276,7 +301,8 @@ class SweepDefinition:
         name: Label (also in the results header).
         R: Degradation intensities in [0, 1] (no duplicates).
         episodes: Episodes per configuration (>= 1).
-        seed: Episode ``k`` flies the traffic of seed ``seed + k`` in every configuration.
+        seed: Episode ``k`` flies the traffic of seed ``seed + k`` in every configuration
+            (``seed + episodes - 1 <= MAX_SEED``).
         filters: Subset of :data:`FILTERS`.
         filter_grid: ``(R_max, alpha_s)`` products for the two filters (at least one table
             when a filter other than ``"none"`` is swept).
@@ -303,7 +329,10 @@ class SweepDefinition:
             raise TypeError(f"name must be a non-empty string, got {self.name!r}")
         object.__setattr__(self, "R", _values(self.R, "R", check_unit_interval))
         object.__setattr__(self, "episodes", check_int(self.episodes, "episodes", 1))
-        object.__setattr__(self, "seed", check_int(self.seed, "seed", 0))
+        object.__setattr__(self, "seed", check_int(self.seed, "seed", 0, MAX_SEED))
+        if self.seed + self.episodes - 1 > MAX_SEED:
+            raise ValueError(f"seed + episodes - 1 = {self.seed + self.episodes - 1} exceeds 2**63 - 1, the "
+                             "largest traffic seed (the simulator seeds modulo 2**63)")
         if isinstance(self.filters, str) or not isinstance(self.filters, list | tuple) or not self.filters:
             raise TypeError(f"filters must be a non-empty list, got {self.filters!r}")
         for f in self.filters:

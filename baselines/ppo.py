@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import io
-import pickle
+import math
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -35,6 +35,7 @@ __all__ = [
     "load_shipped_policy",
     "CHECKPOINT_FORMAT",
     "CheckpointError",
+    "MAX_EMBED_DIM",
 ]
 
 CHECKPOINT_FORMAT = 1
@@ -209,10 +210,97 @@ def save_checkpoint(
     return path
 
 
+MAX_EMBED_DIM = 1024
+"""Widest network a checkpoint may declare (the shipped policy uses 64). It bounds what a
+crafted file can make the loader allocate before its weights are compared with the network:
+about 6 M parameters (25 MB) per network at 1024."""
+
+_NUMPY_DTYPES = (torch.float16, torch.float32, torch.float64, torch.int8, torch.int16, torch.int32,
+                 torch.int64, torch.uint8, torch.bool)  # what the weights digest can hash
+
+
+def _shown(value: Any) -> str:
+    if isinstance(value, torch.Tensor):
+        return f"a tensor of shape {tuple(value.shape)} and dtype {value.dtype}"
+    text = repr(value)
+    return text if len(text) <= 60 else text[:40] + "..."
+
+
+class _Payload:
+    """Typed access to a loaded checkpoint payload; every problem is a :class:`CheckpointError`."""
+
+    def __init__(self, path: Path, payload: Any) -> None:
+        self.path = path
+        if not isinstance(payload, dict) or "format" not in payload:
+            raise self.error("it is not a uas-sep-env policy checkpoint (no 'format' entry)")
+        self.payload = payload
+
+    def error(self, what: str) -> CheckpointError:
+        return CheckpointError(f"checkpoint {self.path} was rejected: {what}")
+
+    def entry(self, key: str, where: dict[str, Any] | None = None, name: str | None = None) -> Any:
+        where = self.payload if where is None else where
+        if key not in where:
+            raise self.error(f"it lacks the entry {name or key!r}")
+        return where[key]
+
+    def table(self, key: str, where: dict[str, Any] | None = None, name: str | None = None) -> dict[str, Any]:
+        value = self.entry(key, where, name)
+        if not isinstance(value, dict) or not all(isinstance(k, str) for k in value):
+            raise self.error(f"{name or key!r} must be a dictionary with string keys, got {_shown(value)}")
+        return value
+
+    def integer(self, value: Any, name: str, low: int, high: int) -> int:
+        if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
+            raise self.error(f"{name} must be an int in [{low}, {high}], got {_shown(value)}")
+        return value
+
+    def number(self, value: Any, name: str, high: float) -> float:
+        if isinstance(value, bool) or not isinstance(value, int | float) or not (
+                math.isfinite(value) and 0 < value <= high):
+            raise self.error(f"{name} must be a number in (0, {high:g}], got {_shown(value)}")
+        return float(value)
+
+    def weights(self, key: str) -> dict[str, torch.Tensor]:
+        state = self.table(key)
+        for name, tensor in state.items():
+            where = f"{key}[{name!r}]"
+            if not isinstance(tensor, torch.Tensor):
+                raise self.error(f"{where} must be a tensor, got {_shown(tensor)}")
+            if tensor.layout != torch.strided or tensor.dtype not in _NUMPY_DTYPES or tensor.is_quantized:
+                raise self.error(f"{where} must be a dense tensor of a plain dtype, got {tensor.layout} {tensor.dtype}")
+            if tensor.is_floating_point() and not bool(torch.isfinite(tensor).all()):
+                raise self.error(f"{where} holds NaN or infinite values")
+        return state
+
+    def fit(self, network: AttentionNetwork, state: dict[str, torch.Tensor], key: str) -> None:
+        """Same names, shapes and dtypes as the network's own state, then load (strict)."""
+        own = network.state_dict()
+        missing, unexpected = sorted(set(own) - set(state)), sorted(set(state) - set(own))
+        if missing or unexpected:
+            raise self.error(f"{key} weights do not fit the network: missing {missing[:4]}, unexpected "
+                             f"{unexpected[:4]}")
+        for name, tensor in own.items():
+            if state[name].shape != tensor.shape or state[name].dtype != tensor.dtype:
+                raise self.error(f"{key}[{name!r}] has shape {tuple(state[name].shape)} and dtype "
+                                 f"{state[name].dtype}; the network needs {tuple(tensor.shape)} and {tensor.dtype}")
+        try:
+            network.load_state_dict(state)
+        except RuntimeError as exc:
+            raise self.error(f"{key} weights do not fit the network: {exc}") from exc
+
+
 def load_checkpoint(
     path: str | Path, layout: ObservationLayout | None = None
 ) -> tuple[AttentionNetwork, AttentionNetwork | None, dict[str, Any]]:
     """Load a checkpoint written by :func:`save_checkpoint`, weights-only.
+
+    Every entry is checked for its type and range before it is used, so a crafted payload
+    (wrong types, missing keys, odd shapes or dtypes, non-finite weights, absurd sizes) is a
+    :class:`CheckpointError` naming the entry, never a ``KeyError``/``TypeError`` from deep
+    inside. Sizes are bounded before anything is allocated: ``num_intruders <=
+    MAX_NUM_INTRUDERS``, ``sensing_range_m <= MAX_SENSING_RANGE_M``, ``embed_dim <=``
+    :data:`MAX_EMBED_DIM`.
 
     Args:
         path: The ``.pt`` file.
@@ -224,74 +312,89 @@ def load_checkpoint(
 
     Raises:
         FileNotFoundError: no such file.
-        CheckpointError: not a weights-only checkpoint (e.g. a pickle with code), corrupt,
-            wrong format version, weights whose digest does not match (tampered), or a
-            layout that differs from ``layout``.
+        CheckpointError: a directory or device, not a weights-only checkpoint (e.g. a pickle
+            with code), corrupt, wrong format version, any malformed entry, weights whose
+            digest does not match (tampered), or a layout that differs from ``layout``.
     """
+    from uas_sep_env.config import MAX_NUM_INTRUDERS, MAX_SENSING_RANGE_M
+    from uas_sep_env.scenario import MAX_ROUTE_LENGTH_M
+
     path = Path(path)
-    if not path.is_file():
+    if path.is_dir():
+        raise CheckpointError(f"checkpoint {path} is a directory, not a .pt file")
+    if not path.exists():
         raise FileNotFoundError(f"checkpoint not found: {path}")
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint {path} is not a regular file (a device, pipe or socket)")
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
-    except (pickle.UnpicklingError, RuntimeError, EOFError, ValueError, AttributeError) as exc:
+    except Exception as exc:  # noqa: BLE001 - unpickling a crafted file can fail in any way
         raise CheckpointError(
             f"checkpoint {path} was rejected: it is not a valid weights-only checkpoint "
             f"(corrupt, tampered with, or holding arbitrary Python objects): {exc}"
         ) from exc
-    if not isinstance(payload, dict) or "format" not in payload:
-        raise CheckpointError(f"checkpoint {path} is not a uas-sep-env policy checkpoint")
-    if payload["format"] != CHECKPOINT_FORMAT:
+    p = _Payload(path, payload)
+    version = p.entry("format")
+    if isinstance(version, bool) or not isinstance(version, int) or version != CHECKPOINT_FORMAT:
         raise CheckpointError(
-            f"checkpoint {path} has format version {payload['format']!r}; this "
+            f"checkpoint {path} has format version {_shown(version)}; this "
             f"package reads version {CHECKPOINT_FORMAT}"
         )
-    needed = {"layout", "network", "actor", "critic", "digest", "layout_max_distance_to_goal_m"}
-    if not needed <= set(payload):
-        raise CheckpointError(f"checkpoint {path} lacks entries {sorted(needed - set(payload))}")
-    actor_state, critic_state = payload["actor"], payload["critic"]
-    digest = _digest(
-        {
-            **{f"actor.{k}": v for k, v in actor_state.items()},
-            **{f"critic.{k}": v for k, v in critic_state.items()},
-        }
-    )
-    if digest != payload["digest"]:
+    for key in ("layout", "network", "actor", "critic", "digest", "layout_max_distance_to_goal_m"):
+        p.entry(key)
+    actor_state, critic_state = p.weights("actor"), p.weights("critic")
+    if not actor_state:
+        raise p.error("its actor holds no weights")
+    digest = p.entry("digest")
+    if not isinstance(digest, str):
+        raise p.error(f"'digest' must be a string, got {_shown(digest)}")
+    if _digest({**{f"actor.{k}": v for k, v in actor_state.items()},
+                **{f"critic.{k}": v for k, v in critic_state.items()}}) != digest:
         raise CheckpointError(
             f"checkpoint {path} was rejected: its weights do not match their "
             "recorded SHA-256 digest (the file was modified)"
         )
-    sig = payload["layout"]
+    sig = p.table("layout")
+    for key in ("own_features", "intruder_features"):
+        names = p.entry(key, sig, f"layout.{key}")
+        if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+            raise p.error(f"layout.{key} must be a list of feature names, got {_shown(names)}")
+    num_intruders = p.integer(p.entry("num_intruders", sig, "layout.num_intruders"), "layout.num_intruders",
+                              1, MAX_NUM_INTRUDERS)
+    sensing_range_m = p.number(p.entry("sensing_range_m", sig, "layout.sensing_range_m"),
+                               "layout.sensing_range_m", MAX_SENSING_RANGE_M)
+    max_to_goal = p.number(p.entry("layout_max_distance_to_goal_m"), "layout_max_distance_to_goal_m",
+                           MAX_ROUTE_LENGTH_M)
     if layout is not None and layout_signature(layout) != sig:
         raise CheckpointError(
             f"checkpoint {path} was trained on observation layout {sig}, but the env's layout is "
             f"{layout_signature(layout)}; features, slot count and sensing range must match"
         )
     try:
-        train_layout = ObservationLayout(
-            num_intruders=int(sig["num_intruders"]),
-            sensing_range_m=float(sig["sensing_range_m"]),
-            max_distance_to_goal_m=float(payload["layout_max_distance_to_goal_m"]),
-        )
-    except (KeyError, TypeError, ValueError) as exc:
+        train_layout = ObservationLayout(num_intruders=num_intruders, sensing_range_m=sensing_range_m,
+                                         max_distance_to_goal_m=max_to_goal)
+    except (TypeError, ValueError) as exc:
         raise CheckpointError(f"checkpoint {path} has an invalid layout entry: {exc}") from exc
     if layout_signature(train_layout) != sig:
         raise CheckpointError(
             f"checkpoint {path} uses features {sig} that this package version does not provide"
         )
-    net = payload["network"]
-    actor = AttentionNetwork(
-        train_layout, NUM_ACTIONS, int(net["embed_dim"]), int(net["num_heads"])
-    )
-    try:
-        actor.load_state_dict(actor_state)
-        critic = None
-        if critic_state:
-            critic = AttentionNetwork(train_layout, 1, int(net["embed_dim"]), int(net["num_heads"]))
-            critic.load_state_dict(critic_state)
-    except RuntimeError as exc:
-        raise CheckpointError(f"checkpoint {path} weights do not fit the network: {exc}") from exc
-    extra = dict(payload.get("extra", {}))
-    extra["package_version"] = payload.get("package_version")
+    net = p.table("network")
+    embed_dim = p.integer(p.entry("embed_dim", net, "network.embed_dim"), "network.embed_dim", 1, MAX_EMBED_DIM)
+    num_heads = p.integer(p.entry("num_heads", net, "network.num_heads"), "network.num_heads", 1, embed_dim)
+    if embed_dim % num_heads:
+        raise p.error(f"network.num_heads={num_heads} does not divide network.embed_dim={embed_dim}")
+    actor = AttentionNetwork(train_layout, NUM_ACTIONS, embed_dim, num_heads)
+    p.fit(actor, actor_state, "actor")
+    critic = None
+    if critic_state:
+        critic = AttentionNetwork(train_layout, 1, embed_dim, num_heads)
+        p.fit(critic, critic_state, "critic")
+    extra = dict(p.table("extra")) if "extra" in payload else {}
+    version_text = payload.get("package_version")
+    if version_text is not None and not isinstance(version_text, str):
+        raise p.error(f"'package_version' must be a string, got {_shown(version_text)}")
+    extra["package_version"] = version_text
     return actor, critic, extra
 
 

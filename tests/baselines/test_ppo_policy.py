@@ -7,7 +7,7 @@ import io
 import numpy as np
 import pytest
 import torch
-from hypothesis import given, settings
+from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from uas_sep_env.baselines.network import ActiveRows, AttentionNetwork
 from uas_sep_env.baselines.ppo import (
@@ -237,3 +237,120 @@ def test_shipped_checkpoint_loads_for_the_default_env() -> None:
     policy = PPOPolicy.load(shipped_checkpoint_path(), layout=env.layout)
     td = policy(env.reset())
     assert td.get(("agents", "action")).shape == (1, env.n_flights)
+
+
+# ---------------------------------------------------------------------- crafted payloads
+def _valid_payload(tmp_path) -> dict:  # type: ignore[no-untyped-def]
+    actor, critic = make_networks(LAYOUT, embed_dim=8, num_heads=2)
+    return torch.load(save_checkpoint(tmp_path / "valid.pt", actor, critic), weights_only=True)
+
+
+def _resealed(payload: dict) -> dict:
+    """The payload with its digest recomputed (unless the digest itself was crafted), so that
+    loading gets past the digest check."""
+    from uas_sep_env.baselines.ppo import _digest
+
+    if not isinstance(payload.get("digest"), str):
+        return payload
+    try:
+        payload["digest"] = _digest({**{f"actor.{k}": v for k, v in payload["actor"].items()},
+                                     **{f"critic.{k}": v for k, v in payload["critic"].items()}})
+    except Exception:  # noqa: BLE001 - a payload crafted past what the digest can hash
+        pass
+    return payload
+
+
+def _set(path: tuple, value):  # type: ignore[no-untyped-def]
+    def apply(p: dict) -> None:
+        target = p
+        for key in path[:-1]:
+            target = target[key]
+        if value is _DELETE:
+            del target[path[-1]]
+        else:
+            target[path[-1]] = value(target[path[-1]]) if callable(value) else value
+    return apply
+
+
+_DELETE = object()
+_FIRST_ACTOR_KEY = "own_encoder.0.weight"
+
+CRAFTED = {
+    "format is a tensor": _set(("format",), torch.ones(3)),
+    "format is True": _set(("format",), True),
+    "layout missing": _set(("layout",), _DELETE),
+    "layout is a list": _set(("layout",), [1, 2]),
+    "layout lacks num_intruders": _set(("layout", "num_intruders"), _DELETE),
+    "num_intruders is a string": _set(("layout", "num_intruders"), "8"),
+    "num_intruders is a float": _set(("layout", "num_intruders"), 8.7),
+    "num_intruders is huge": _set(("layout", "num_intruders"), 10**9),
+    "sensing range is NaN": _set(("layout", "sensing_range_m"), float("nan")),
+    "sensing range is a tensor": _set(("layout", "sensing_range_m"), torch.zeros(2)),
+    "features are not names": _set(("layout", "own_features"), [1, 2, 3]),
+    "max distance to goal is inf": _set(("layout_max_distance_to_goal_m",), float("inf")),
+    "network is a list": _set(("network",), [64, 4]),
+    "network lacks embed_dim": _set(("network", "embed_dim"), _DELETE),
+    "embed_dim is a string": _set(("network", "embed_dim"), "8"),
+    "embed_dim is huge": _set(("network", "embed_dim"), 2**40),
+    "embed_dim is negative": _set(("network", "embed_dim"), -8),
+    "num_heads does not divide": _set(("network", "num_heads"), 3),
+    "actor is a list": _set(("actor",), [torch.zeros(2)]),
+    "actor is empty": _set(("actor",), {}),
+    "actor weight is a number": _set(("actor", _FIRST_ACTOR_KEY), 1.5),
+    "actor weight has another shape": _set(("actor", _FIRST_ACTOR_KEY), lambda t: torch.zeros(t.shape[0] + 1, 2)),
+    "actor weight is 0-d": _set(("actor", _FIRST_ACTOR_KEY), torch.tensor(1.0)),
+    "actor weight is int64": _set(("actor", _FIRST_ACTOR_KEY), lambda t: t.to(torch.int64)),
+    "actor weight is bfloat16": _set(("actor", _FIRST_ACTOR_KEY), lambda t: t.to(torch.bfloat16)),
+    "actor weight is sparse": _set(("actor", _FIRST_ACTOR_KEY), lambda t: t.to_sparse()),
+    "actor weight is NaN": _set(("actor", _FIRST_ACTOR_KEY), lambda t: torch.full_like(t, float("nan"))),
+    "actor has an extra tensor": _set(("actor", "extra.weight"), torch.zeros(2)),
+    "actor key is not a string": _set(("actor", 7), torch.zeros(2)),
+    "critic is a string": _set(("critic",), "none"),
+    "critic lacks a tensor": _set(("critic", _FIRST_ACTOR_KEY), _DELETE),
+    "digest is a tensor": _set(("digest",), torch.zeros(4)),
+    "extra is a list": _set(("extra",), [1, 2]),
+    "package version is a tensor": _set(("package_version",), torch.zeros(1)),
+}
+
+
+@pytest.mark.parametrize("name", sorted(CRAFTED))
+def test_crafted_payloads_raise_checkpoint_error(tmp_path, name: str) -> None:  # type: ignore[no-untyped-def]
+    payload = _valid_payload(tmp_path)
+    CRAFTED[name](payload)
+    path = tmp_path / "crafted.pt"
+    torch.save(_resealed(payload), path)
+    with pytest.raises(CheckpointError, match=str(path)):
+        load_checkpoint(path, LAYOUT if "layout" not in name else None)
+
+
+_ODD = st.one_of(
+    st.none(), st.booleans(), st.integers(-2**70, 2**70), st.floats(allow_nan=True), st.text(max_size=5),
+    st.lists(st.integers(0, 9), max_size=3), st.dictionaries(st.text(max_size=3), st.integers(), max_size=2),
+    st.builds(lambda shape, dtype: torch.zeros(shape, dtype=dtype),
+              st.lists(st.integers(0, 3), max_size=3).map(tuple),
+              st.sampled_from([torch.float32, torch.float64, torch.int64, torch.bool, torch.float16])),
+)
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(data=st.data())
+def test_any_crafted_payload_loads_or_raises_checkpoint_error(tmp_path, data) -> None:  # type: ignore[no-untyped-def]
+    payload = _valid_payload(tmp_path)
+    for _ in range(data.draw(st.integers(1, 3), label="changes")):
+        section = data.draw(st.sampled_from(sorted(payload)), label="section")
+        if isinstance(payload[section], dict) and payload[section] and data.draw(st.booleans(), label="deep"):
+            key = data.draw(st.sampled_from(sorted(payload[section], key=str)), label="key")
+            target = payload[section]
+        else:
+            key, target = section, payload
+        if data.draw(st.booleans(), label="delete"):
+            del target[key]
+        else:
+            target[key] = data.draw(_ODD, label="value")
+    path = tmp_path / "fuzzed.pt"
+    torch.save(_resealed(payload), path)
+    try:
+        actor, _, _ = load_checkpoint(path)
+    except CheckpointError:
+        return
+    assert isinstance(actor, AttentionNetwork)

@@ -166,3 +166,99 @@ def test_sweep_files_utf16_and_directories(tmp_path: Path) -> None:
     listed.write_text('["name", "R"]')
     with pytest.raises(TypeError, match=r"l\.json must hold one table/object"):
         load_sweep(listed)
+
+
+# ---------------------------------------------------------------------- plan size
+def _quickly(action, seconds: float = 2.0):  # type: ignore[no-untyped-def]
+    import time
+
+    start = time.perf_counter()
+    try:
+        return action()
+    finally:
+        assert time.perf_counter() - start < seconds, "the plan was materialised before it was sized"
+
+
+@pytest.mark.parametrize(
+    ("text", "match"),
+    [
+        ('name = "x"\nfilters = ["none"]\nR = {start = 0.0, stop = 1.0, step = 1e-12}',
+         r"R: \{start, stop, step\} expands to 1000000000001 values; at most 100000"),
+        ('name = "x"\nfilters = ["none"]\nR = {start = 0.0, stop = 1.0, step = 5e-324}',
+         r"R: \{start, stop, step\} expands to .* values; at most 100000"),
+        ('name = "x"\nfilters = ["none"]\nR = [0.0, 1.0]\nepisodes = 1_000_000_000_000',
+         r"2 configurations x 1000000000000 episodes = 2000000000000 episodes; at most 10000000"),
+        ('name = "x"\nfilters = ["none", "action"]\nR = {start = 0.0, stop = 1.0, step = 0.001}\n'
+         f"[[filter_grid]]\nR_max = {[i / 100 for i in range(101)]}\nalpha_s = [1.0, 2.0, 3.0, 4.0]",
+         r"the sweep lists 405405 configurations"),
+    ],
+)
+def test_astronomical_plans_are_refused_before_materialising(tmp_path: Path, text: str, match: str) -> None:
+    path = tmp_path / "huge.toml"
+    path.write_text(text)
+    with pytest.raises(ValueError, match=match):
+        _quickly(lambda: load_sweep(path))
+
+
+def test_huge_grids_are_sized_arithmetically() -> None:
+    from uas_sep_env.experiments.spec import MAX_PLAN_CONFIGURATIONS, MAX_PLAN_EPISODES
+
+    assert (MAX_PLAN_EPISODES, MAX_PLAN_CONFIGURATIONS) == (10_000_000, 100_000)
+    wide = FilterGrid(tuple(round(i / 4000, 10) for i in range(4001)), tuple(float(a) for a in range(1, 3001)))
+    with pytest.raises(ValueError, match=r"lists 12003000 \(R_max, alpha_s\) pairs.*at most 100000"):
+        _quickly(lambda: SweepDefinition(name="w", R=(0.0,), filters=("observation",), filter_grid=(wide,)))
+    paper = load_sweep("paper")
+    with pytest.raises(ValueError, match="at most 10000000"):
+        _quickly(lambda: paper.with_overrides(episodes=10**12))
+    assert paper.total_episodes == len(paper.configurations()) * paper.episodes == 35_700
+    edge = SweepDefinition(name="edge", R=(0.0,), filters=("none",), episodes=MAX_PLAN_EPISODES)
+    assert edge.total_episodes == MAX_PLAN_EPISODES
+
+
+def test_dry_run_refuses_a_huge_plan_at_once(capsys: pytest.CaptureFixture[str]) -> None:
+    from uas_sep_env.cli import main
+
+    assert _quickly(lambda: main(["sweep", "paper", "--dry-run", "--policy", "hold", "--episodes", str(10**12)])) == 2
+    err = capsys.readouterr().err
+    assert "at most 10000000" in err and len(err.strip().splitlines()) == 1
+
+
+def test_dry_run_chunk_count_equals_the_plan(tiny_sweep, capsys: pytest.CaptureFixture[str]) -> None:  # type: ignore[no-untyped-def]
+    from uas_sep_env.experiments.cli import planned_chunks
+    from uas_sep_env.experiments.runner import plan_chunks
+
+    for sweep in (tiny_sweep, load_sweep("paper"), load_sweep("quick")):
+        for rows in (1, 3, 7, 64, 512, 10**6):
+            assert planned_chunks(sweep, rows) == len(plan_chunks(sweep, set(), rows))
+
+
+# ---------------------------------------------------------------------- sweep names
+@pytest.mark.parametrize("name", ["../escape", "/etc/passwd", ".hidden", "a/b", "a\\b", "", "sp ace", "x" * 101,
+                                  "nul\x00", "..", "ünï"])
+def test_sweep_names_that_are_not_plain_file_names_are_refused(tmp_path: Path, name: str) -> None:
+    with pytest.raises((ValueError, TypeError), match="name"):
+        SweepDefinition(name=name, R=(0.0,), filters=("none",))
+    path = tmp_path / "n.json"
+    path.write_text(json.dumps({"name": name, "R": [0.0], "filters": ["none"]}))
+    with pytest.raises((ValueError, TypeError), match=r"\[A-Za-z0-9._-\]"):
+        load_sweep(path)
+
+
+@pytest.mark.parametrize("name", ["paper", "quick", "tiny", "a.b-c_D9", "x" * 100, "v1.2"])
+def test_plain_sweep_names_are_accepted(name: str) -> None:
+    assert SweepDefinition(name=name, R=(0.0,), filters=("none",)).name == name
+
+
+def test_sweep_command_never_writes_outside_results(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                                    capsys: pytest.CaptureFixture[str]) -> None:
+    from uas_sep_env.cli import main
+
+    sweep = tmp_path / "s.json"
+    sweep.write_text(json.dumps({"name": "../../escaped", "R": [0.0], "filters": ["none"], "episodes": 1,
+                                 "policy": {"kind": "hold"}}))
+    work = tmp_path / "a" / "b"
+    work.mkdir(parents=True)
+    monkeypatch.chdir(work)
+    assert main(["sweep", str(sweep), "--quiet", "--workers", "1"]) == 2
+    assert "name" in capsys.readouterr().err
+    assert not list(tmp_path.rglob("escaped*"))

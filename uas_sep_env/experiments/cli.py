@@ -4,11 +4,31 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 import signal
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-__all__ = ["add_sweep_parser", "add_report_parser", "run_sweep_command", "run_report_command"]
+if TYPE_CHECKING:
+    from .spec import SweepDefinition
+
+__all__ = ["add_sweep_parser", "add_report_parser", "run_sweep_command", "run_report_command", "planned_chunks"]
+
+
+def planned_chunks(definition: SweepDefinition, rows_per_chunk: int) -> int:
+    """How many chunks :func:`~uas_sep_env.experiments.runner.plan_chunks` makes for a fresh
+    run of ``definition``, counted without building the work units (per filter, ``u`` units
+    are cut into ``ceil(u / rows)`` chunks of equal size, as the planner does)."""
+    per_filter: dict[str, int] = {}
+    for config in definition.configurations():
+        per_filter[config.filter] = per_filter.get(config.filter, 0) + 1
+    count = 0
+    for configs in per_filter.values():
+        units = configs * definition.episodes
+        size = math.ceil(units / math.ceil(units / rows_per_chunk))
+        count += math.ceil(units / size)
+    return count
 
 
 def add_sweep_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:  # type: ignore[type-arg]
@@ -57,7 +77,6 @@ def run_sweep_command(args: argparse.Namespace) -> int:
     """``uas-sep sweep``: validate, then run or resume; prints a one-line summary."""
     from uas_sep_env.baselines.ppo import CheckpointError
 
-    from .runner import plan_chunks
     from .spec import load_sweep
     from .sweep import run_sweep, sweep_fingerprint
 
@@ -87,9 +106,9 @@ def run_sweep_command(args: argparse.Namespace) -> int:
     sys.stdout.write(f"sweep {definition.name!r}: {len(configs)} configurations x {definition.episodes} "
                      f"episodes = {definition.total_episodes} episodes; policy {definition.policy.kind}; "
                      f"results {results}\n")
-    if args.dry_run:
-        chunks = plan_chunks(definition, set(), args.rows_per_chunk)
-        sys.stdout.write(f"{len(chunks)} chunks of <= {args.rows_per_chunk} rows\n")
+    if args.dry_run:  # sized arithmetically: the work units are not built
+        sys.stdout.write(f"{planned_chunks(definition, args.rows_per_chunk)} chunks of <= {args.rows_per_chunk} "
+                         "rows\n")
         return 0
     def terminate(signum: int, frame: object) -> None:  # SIGTERM: stop like Ctrl-C (workers too)
         raise KeyboardInterrupt(f"signal {signum}")

@@ -13,7 +13,7 @@ File format (every key optional except ``name`` and ``R``; unknown keys are a
 ``TypeError``, values out of range a ``ValueError``, both before anything runs; the limits
 are the ``MAX_*`` constants of this module and of :mod:`uas_sep_env.config`)::
 
-    name = "paper"
+    name = "paper"             # [A-Za-z0-9._-]+, no leading dot: results/<name>.jsonl by default
     episodes = 100             # per configuration
     seed = 0                   # episode k flies the traffic of seed + k (<= 2**63 - 1)
     R = [0.0, 0.05, 1.0]       # or {start = 0.0, stop = 1.0, step = 0.05}
@@ -48,6 +48,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import re
 from dataclasses import asdict, dataclass, field, fields
 from importlib import resources
 from pathlib import Path
@@ -76,6 +77,9 @@ __all__ = [
     "EnvSpec",
     "SweepDefinition",
     "load_sweep",
+    "MAX_PLAN_EPISODES",
+    "MAX_PLAN_CONFIGURATIONS",
+    "MAX_NAME_LENGTH",
     "MAX_SEED",
     "MAX_ALPHA_S",
     "MAX_KAPPA_POS_M",
@@ -98,6 +102,22 @@ _SOLVERS = ("paper", "exact")
 _MODELS = ("deterministic", "probabilistic", "uniform")
 _ADVERSARIES = ("hide_danger", "show_danger")
 _DIGITS = 10  # parameter values are rounded to this many decimals (grid keys are exact)
+
+MAX_PLAN_EPISODES: int = 10_000_000
+"""Most episodes a sweep may plan (configurations x episodes). The paper grid is 35,700
+episodes (47 min here); 10 M would take about nine days, and its work units alone about
+1.5 GB. The size is computed arithmetically before anything is materialised, so a larger plan
+(``--dry-run`` included) is refused at once instead of exhausting memory."""
+
+MAX_PLAN_CONFIGURATIONS: int = 100_000
+"""Most configurations a sweep may list (R values x filter settings, counted as written,
+before duplicates are merged). Building 100 k configurations takes about a second; an
+``R`` range with a tiny ``step`` is sized against this before its values are built."""
+
+MAX_NAME_LENGTH: int = 100
+"""Longest sweep name (it names the default results file)."""
+
+_NAME = re.compile(r"[A-Za-z0-9_-][A-Za-z0-9._-]*")
 
 MAX_SEED: int = 2**63 - 1
 """Largest traffic seed (``seed + episodes - 1``): the simulator seeds each row's generator
@@ -298,7 +318,9 @@ class SweepDefinition:
     """A full sweep: the grid, the episodes, the policy and the environment.
 
     Attributes:
-        name: Label (also in the results header).
+        name: Label (also in the results header and the default results file name
+            ``results/<name>.jsonl``): 1 to :data:`MAX_NAME_LENGTH` characters from
+            ``[A-Za-z0-9._-]``, not starting with a dot.
         R: Degradation intensities in [0, 1] (no duplicates).
         episodes: Episodes per configuration (>= 1).
         seed: Episode ``k`` flies the traffic of seed ``seed + k`` in every configuration
@@ -325,8 +347,11 @@ class SweepDefinition:
     env: EnvSpec = field(default_factory=EnvSpec)
 
     def __post_init__(self) -> None:
-        if not isinstance(self.name, str) or not self.name:
-            raise TypeError(f"name must be a non-empty string, got {self.name!r}")
+        if not isinstance(self.name, str):
+            raise TypeError(f"name must be a string, got {type(self.name).__name__} {self.name!r}")
+        if not (_NAME.fullmatch(self.name) and len(self.name) <= MAX_NAME_LENGTH):
+            raise ValueError(f"name must be 1 to {MAX_NAME_LENGTH} characters from [A-Za-z0-9._-], not starting "
+                             f"with a dot (it names the results file results/<name>.jsonl), got {self.name!r}")
         object.__setattr__(self, "R", _values(self.R, "R", check_unit_interval))
         object.__setattr__(self, "episodes", check_int(self.episodes, "episodes", 1))
         object.__setattr__(self, "seed", check_int(self.seed, "seed", 0, MAX_SEED))
@@ -352,17 +377,45 @@ class SweepDefinition:
         for name, kind in (("policy", PolicySpec), ("degradation", DegradationSpec), ("env", EnvSpec)):
             if not isinstance(getattr(self, name), kind):
                 raise TypeError(f"{name} must be a {kind.__name__}")
+        self._check_plan_size()
+
+    def _check_plan_size(self) -> None:
+        """Refuse plans over :data:`MAX_PLAN_CONFIGURATIONS` / :data:`MAX_PLAN_EPISODES`,
+        counted arithmetically before any configuration is built."""
+        with_params = sum(f != "none" for f in self.filters)
+        listed_pairs = sum(len(g.R_max) * len(g.alpha_s) for g in self.filter_grid) if with_params else 0
+        if listed_pairs > MAX_PLAN_CONFIGURATIONS:
+            raise ValueError(f"filter_grid lists {listed_pairs} (R_max, alpha_s) pairs; a sweep may have at most "
+                             f"{MAX_PLAN_CONFIGURATIONS} configurations (MAX_PLAN_CONFIGURATIONS)")
+        listed = len(self.R) * (("none" in self.filters) + with_params * listed_pairs)
+        if listed > MAX_PLAN_CONFIGURATIONS:
+            raise ValueError(f"the sweep lists {listed} configurations ({len(self.R)} R values x filter settings); "
+                             f"at most {MAX_PLAN_CONFIGURATIONS} (MAX_PLAN_CONFIGURATIONS)")
+        total = self.configuration_count * self.episodes
+        if total > MAX_PLAN_EPISODES:
+            raise ValueError(f"the sweep's plan is {self.configuration_count} configurations x {self.episodes} "
+                             f"episodes = {total} episodes; at most {MAX_PLAN_EPISODES} (MAX_PLAN_EPISODES)")
 
     # ------------------------------------------------------------------ the grid
     def filter_parameters(self) -> tuple[tuple[float, float], ...]:
         """Union of the ``filter_grid`` products, first-seen order, each pair once."""
-        out: list[tuple[float, float]] = []
+        out: dict[tuple[float, float], None] = {}
         for g in self.filter_grid:
-            out.extend(p for p in g.pairs() if p not in out)
+            out.update(dict.fromkeys(g.pairs()))
         return tuple(out)
 
+    @property
+    def configuration_count(self) -> int:
+        """Number of configurations, counted without building them."""
+        with_params = sum(f != "none" for f in self.filters)
+        pairs = len(self.filter_parameters()) if with_params else 0
+        return len(self.R) * (("none" in self.filters) + with_params * pairs)
+
     def configurations(self) -> tuple[RunConfig, ...]:
-        """Every configuration, filter-major, then parameters, then ``R``."""
+        """Every configuration, filter-major, then parameters, then ``R`` (built once, cached)."""
+        cached = self.__dict__.get("_configurations")
+        if cached is not None:
+            return cached  # type: ignore[no-any-return]
         out: list[RunConfig] = []
         for f in self.filters:
             if f == "none":
@@ -371,12 +424,14 @@ class SweepDefinition:
             gamma = self.gamma if f == "action" else None
             for r_max, alpha in self.filter_parameters():
                 out.extend(RunConfig(f, r, r_max, alpha, gamma) for r in self.R)
-        return tuple(out)
+        configs = tuple(out)
+        object.__setattr__(self, "_configurations", configs)  # not a field: equality and repr ignore it
+        return configs
 
     @property
     def total_episodes(self) -> int:
-        """Configurations x episodes."""
-        return len(self.configurations()) * self.episodes
+        """Configurations x episodes (arithmetic; nothing is built)."""
+        return self.configuration_count * self.episodes
 
     # ------------------------------------------------------------------ plain data
     def to_dict(self) -> dict[str, Any]:
@@ -439,8 +494,13 @@ def _range(data: Any, where: str) -> list[float]:
     step = check_positive(data["step"], f"{where}.step")
     if stop < start:
         raise ValueError(f"{where}: stop {stop} < start {start}")
-    count = math.floor((stop - start) / step + 1e-9) + 1
-    return [_round(start + i * step) for i in range(count)]
+    span = (stop - start) / step  # sized before any value is built
+    count = math.floor(span + 1e-9) + 1 if math.isfinite(span) else math.inf
+    if count > MAX_PLAN_CONFIGURATIONS:
+        shown = count if math.isfinite(count) else "more than 1e308"
+        raise ValueError(f"{where}: {{start, stop, step}} expands to {shown} values; at most "
+                         f"{MAX_PLAN_CONFIGURATIONS} (MAX_PLAN_CONFIGURATIONS)")
+    return [_round(start + i * step) for i in range(int(count))]
 
 
 def sweep_from_dict(data: dict[str, Any]) -> SweepDefinition:

@@ -33,3 +33,24 @@ def tiny_scenario() -> Scenario:
                 Route("sn", ((0.0, -1000.0), (0.0, 1000.0)), 3)),
         spawn_window_s=120.0, min_spawn_spacing_m=150.0, time_limit_s=600,
     )
+
+
+@pytest.fixture
+def cli_error(capsys: pytest.CaptureFixture[str]):  # type: ignore[no-untyped-def]
+    """Run ``uas-sep argv``; check exit status 2 and exactly one line ``uas-sep <command>:
+    error: ...`` on stderr (no traceback, no usage block); return that line."""
+    from uas_sep_env.cli import main
+
+    def run(argv: list[str], command: str) -> str:
+        try:
+            rc = main(argv)
+        except SystemExit as exc:  # argparse's own exit, before the fix
+            rc = exc.code
+        err = capsys.readouterr().err
+        lines = err.strip().splitlines()
+        assert rc == 2, err
+        assert len(lines) == 1, err
+        assert lines[0].startswith(f"uas-sep {command}: error: " if command else "uas-sep: error: "), err
+        return lines[0]
+
+    return run

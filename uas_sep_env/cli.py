@@ -1,17 +1,102 @@
-"""The ``uas-sep`` command line: ``uas-sep demo`` and the subcommands other modules add."""
+"""The ``uas-sep`` command line: ``uas-sep demo`` and the subcommands other modules add.
+
+Bad input never ends in a traceback: a flag out of range (checked by the ``type=`` functions
+:func:`int_arg` / :func:`float_arg`), an unreadable or mismatched input file, a results file
+that is locked, of another sweep or not a regular file, ... print one line
+``uas-sep <command>: error: <what, the value and the allowed range>`` on stderr and exit with
+status 2. Set ``UAS_SEP_TRACEBACK=1`` to get the traceback instead.
+"""
 
 from __future__ import annotations
 
 import argparse
+import math
+import os
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import NoReturn
 
-__all__ = ["main"]
+from uas_sep_env.validation import MAX_SEED, check_int
+
+__all__ = ["main", "build_parser", "int_arg", "float_arg", "UsageError", "SEED"]
+
+
+class UsageError(Exception):
+    """A command line that does not parse (raised by the parser instead of printing usage)."""
+
+    def __init__(self, prog: str, message: str) -> None:
+        super().__init__(message)
+        self.prog = prog
+        self.message = message
+
+
+class _Parser(argparse.ArgumentParser):
+    """An ``ArgumentParser`` whose errors are one line (``prog: error: message``), not a usage block."""
+
+    def error(self, message: str) -> NoReturn:
+        raise UsageError(self.prog, message)
+
+    def parse_args(self, args: Sequence[str] | None = None,  # type: ignore[override]
+                   namespace: argparse.Namespace | None = None) -> argparse.Namespace:
+        parsed, extras = self.parse_known_args(args, namespace)
+        if extras:  # name the subcommand they were given to
+            command = getattr(parsed, "command", None)
+            raise UsageError(f"{self.prog} {command}" if command else self.prog,
+                             f"unrecognized arguments: {' '.join(extras)}")
+        return parsed
+
+
+def int_arg(low: int | None = None, high: int | None = None) -> Callable[[str], int]:
+    """An ``argparse`` ``type=``: an int in ``[low, high]`` (``None``: unbounded)."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text, 10)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be an int, got {text!r}") from None
+        try:
+            return check_int(value, "value", low, high)
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(str(exc).removeprefix("value ")) from None
+
+    parse.__name__ = "int"
+    return parse
+
+
+def float_arg(low: float, high: float = math.inf, low_open: bool = False) -> Callable[[str], float]:
+    """An ``argparse`` ``type=``: a finite number in ``[low, high]`` (``(low, high]`` with
+    ``low_open``); NaN and infinities are refused."""
+    interval = f"{'(' if low_open else '['}{low:g}, {high:g}]"
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be a number in {interval}, got {text!r}") from None
+        if not (math.isfinite(value) and (value > low if low_open else value >= low) and value <= high):
+            raise argparse.ArgumentTypeError(f"must be in {interval}, got {value:g}")
+        return value
+
+    parse.__name__ = "float"
+    return parse
+
+
+SEED = int_arg(0, MAX_SEED)
+"""``type=`` of every ``--seed`` flag: an int in ``[0, 2**63 - 1]``."""
+
+
+def _check_seeds(seed: int, episodes: int) -> None:
+    if seed + episodes - 1 > MAX_SEED:
+        raise ValueError(f"seed + episodes - 1 = {seed + episodes - 1} exceeds 2**63 - 1, the largest traffic seed")
 
 
 def _demo(args: argparse.Namespace) -> int:
     from uas_sep_env.demo import run_demo
 
+    _check_seeds(args.seed, args.episodes)
+    if Path(args.out).is_dir():
+        raise ValueError(f"--out {args.out} is a directory; give a .png file path")
     run_demo(episodes=args.episodes, seed=args.seed, policy=args.policy, out=args.out)
     return 0
 
@@ -26,7 +111,20 @@ def train_config_values(args: argparse.Namespace) -> dict[str, object]:
     """TrainConfig fields from ``--config`` (a JSON file), overridden by the flags given."""
     import json
 
-    values = json.loads(args.config.read_text()) if args.config else {}
+    values: dict[str, object] = {}
+    if args.config:
+        path = Path(args.config)
+        if path.is_dir() or not path.exists():
+            raise FileNotFoundError(f"--config {path}: {'is a directory' if path.is_dir() else 'not found'}")
+        try:
+            values = json.loads(path.read_text(encoding="utf-8"))
+        except (UnicodeDecodeError, RecursionError) as exc:
+            raise ValueError(f"--config {path} is not UTF-8 JSON text: {exc}") from None
+        except ValueError as exc:
+            raise ValueError(f"--config {path} is not valid JSON: {exc}") from None
+        if not isinstance(values, dict):
+            raise TypeError(f"--config {path} must hold one table/object of TrainConfig fields, "
+                            f"got {type(values).__name__}")
     for key in _TRAIN_FLAGS:
         value = getattr(args, key)
         if value is not None:
@@ -51,36 +149,37 @@ def _train(args: argparse.Namespace) -> int:
 def _evaluate(args: argparse.Namespace) -> int:
     from uas_sep_env.evaluation.cli import run_evaluate_command
 
+    _check_seeds(args.seed, args.episodes)
     return run_evaluate_command(args)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="uas-sep", description=__doc__)
+    positive = int_arg(1)
+    parser = _Parser(prog="uas-sep", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
     demo = sub.add_parser("demo", help="fly a non-learned policy on the default scenario, "
                                        "print NMAC statistics and write a picture")
-    demo.add_argument("--episodes", type=int, default=3)
-    demo.add_argument("--seed", type=int, default=0)
+    demo.add_argument("--episodes", type=positive, default=3)
+    demo.add_argument("--seed", type=SEED, default=0)
     demo.add_argument("--policy", choices=("hold", "random"), default="hold")
     demo.add_argument("--out", default="outputs/demo.png")
     demo.set_defaults(func=_demo)
-    from pathlib import Path
 
     tr = sub.add_parser("train", help="train the shared attention policy with TorchRL PPO")
     tr.add_argument("--config", type=Path, help="JSON file of TrainConfig fields")
-    tr.add_argument("--seed", type=int)
-    tr.add_argument("--num-envs", dest="num_envs", type=int)
-    tr.add_argument("--rollout-steps", dest="rollout_steps", type=int)
-    tr.add_argument("--iterations", type=int)
-    tr.add_argument("--max-wall-time-s", dest="max_wall_time_s", type=float)
-    tr.add_argument("--num-threads", dest="num_threads", type=int)
-    tr.add_argument("--eval-every", dest="eval_every", type=int)
-    tr.add_argument("--final-eval-episodes", dest="final_eval_episodes", type=int)
-    tr.add_argument("--degradation-r", dest="degradation_r", type=float,
+    tr.add_argument("--seed", type=SEED)
+    tr.add_argument("--num-envs", dest="num_envs", type=positive)
+    tr.add_argument("--rollout-steps", dest="rollout_steps", type=positive)
+    tr.add_argument("--iterations", type=positive)
+    tr.add_argument("--max-wall-time-s", dest="max_wall_time_s", type=float_arg(0.0, 1e9, low_open=True))
+    tr.add_argument("--num-threads", dest="num_threads", type=positive)
+    tr.add_argument("--eval-every", dest="eval_every", type=positive)
+    tr.add_argument("--final-eval-episodes", dest="final_eval_episodes", type=int_arg(0))
+    tr.add_argument("--degradation-r", dest="degradation_r", type=float_arg(0.0, 1.0),
                     help="train under GNSS degradation of this intensity R (default: nominal)")
     tr.add_argument("--degradation-model", dest="degradation_model",
                     choices=("deterministic", "probabilistic", "uniform"))
-    tr.add_argument("--nmac-entry-penalty", dest="nmac_entry_penalty", type=float,
+    tr.add_argument("--nmac-entry-penalty", dest="nmac_entry_penalty", type=float_arg(0.0, 1e9),
                     help="one-off reward penalty when an NMAC begins (default 30)")
     tr.add_argument("--init-checkpoint", dest="init_checkpoint",
                     help="warm-start actor and critic from this checkpoint")
@@ -90,16 +189,16 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--policy", choices=("ppo", "hold", "random", "rule"), default="ppo")
     ev.add_argument("--checkpoint", type=Path, help="PPO checkpoint (default: the shipped one)")
     ev.add_argument("--sample", action="store_true", help="sample PPO actions (default: argmax)")
-    ev.add_argument("--episodes", type=int, default=100)
-    ev.add_argument("--seed", type=int, default=0)
-    ev.add_argument("--num-envs", dest="num_envs", type=int, default=50)
+    ev.add_argument("--episodes", type=positive, default=100)
+    ev.add_argument("--seed", type=SEED, default=0)
+    ev.add_argument("--num-envs", dest="num_envs", type=positive, default=50)
     ev.add_argument("--scenario", type=Path, help=".toml/.json scenario (default: the default one)")
-    ev.add_argument("--degradation-r", dest="degradation_r", type=float,
+    ev.add_argument("--degradation-r", dest="degradation_r", type=float_arg(0.0, 1.0),
                     help="evaluate under GNSSDegradationTransform(R) (uas_sep_env.filters)")
     ev.add_argument("--degradation-model", dest="degradation_model", default="deterministic",
                     choices=("deterministic", "probabilistic", "uniform"))
     ev.add_argument("--csv", type=Path, help="write per-episode records here")
-    ev.add_argument("--threads", type=int, default=1)
+    ev.add_argument("--threads", type=positive, default=1)
     ev.set_defaults(func=_evaluate)
     # Other issues register subcommands here (sweep, report).
     from uas_sep_env.experiments.cli import add_report_parser, add_sweep_parser
@@ -109,9 +208,25 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _fail(prog: str, message: str) -> int:
+    text = " ".join(message.split()) or "failed"
+    sys.stderr.write(f"{prog}: error: {text}\n")
+    return 2
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    return int(args.func(args))
+    """Run ``uas-sep``; returns the exit status (2 for bad input, with one line on stderr)."""
+    try:
+        args = build_parser().parse_args(argv)
+    except UsageError as exc:
+        return _fail(exc.prog, exc.message)
+    prog = f"uas-sep {args.command}"
+    try:
+        return int(args.func(args))
+    except (ValueError, TypeError, OSError, ImportError) as exc:  # CheckpointError, ResultsFileError, ...
+        if os.environ.get("UAS_SEP_TRACEBACK"):
+            raise
+        return _fail(prog, str(exc) or type(exc).__name__)
 
 
 if __name__ == "__main__":

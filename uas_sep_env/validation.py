@@ -17,7 +17,12 @@ import torch
 from uas_sep_env.constants import NUM_ACTIONS
 
 __all__ = ["check_action_codes", "check_unit_interval", "check_positive", "check_nonnegative",
-           "check_open_unit_interval", "check_choice", "check_int", "check_number", "is_int", "is_real"]
+           "check_open_unit_interval", "check_choice", "check_int", "check_number", "is_int", "is_real",
+           "MAX_SEED"]
+
+MAX_SEED: int = 2**63 - 1
+"""Largest traffic seed: the simulator seeds each row's generator with its seed modulo 2**63,
+so a larger seed would silently fly the traffic of a smaller one."""
 
 
 def check_action_codes(action: Any, shape: tuple[int, ...], name: str = "action") -> np.ndarray | torch.Tensor:

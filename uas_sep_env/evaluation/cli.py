@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 import torch
 
@@ -45,7 +46,17 @@ def degradation_transform(r: float, model: str = "deterministic"):  # type: igno
 
 
 def run_evaluate_command(args: argparse.Namespace) -> int:
-    """Run ``uas-sep evaluate`` with parsed arguments; prints the summary to stdout."""
+    """Run ``uas-sep evaluate`` with parsed arguments; prints the summary to stdout.
+
+    Raises:
+        ValueError / TypeError / OSError: bad arguments or input files (the ``uas-sep``
+            entry point prints them as one line and exits with status 2); checked before
+            any episode runs.
+    """
+    if args.csv is not None and Path(args.csv).is_dir():
+        raise ValueError(f"--csv {args.csv} is a directory; give a .csv file path")
+    if isinstance(args.threads, bool) or not isinstance(args.threads, int) or args.threads < 1:
+        raise ValueError(f"--threads must be an int >= 1, got {args.threads!r}")
     torch.set_num_threads(args.threads)
     scenario = args.scenario
     layout = make_airspace(scenario, 1, 750.0, 8, None, "cpu").layout

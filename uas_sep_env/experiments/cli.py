@@ -33,6 +33,9 @@ def planned_chunks(definition: SweepDefinition, rows_per_chunk: int) -> int:
 
 def add_sweep_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:  # type: ignore[type-arg]
     """Register ``sweep`` on the ``uas-sep`` subcommand parser."""
+    from uas_sep_env.cli import int_arg
+
+    positive = int_arg(1)
     p = sub.add_parser(
         "sweep", help="run (or resume) an experiment sweep; one JSONL record per finished episode",
         description="Run a sweep definition (a preset name or a .toml/.json file). Re-running the "
@@ -40,19 +43,20 @@ def add_sweep_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser
                     "sweep is refused.")
     p.add_argument("sweep", help="preset ('paper', 'quick') or sweep file (.toml/.json)")
     p.add_argument("--results", type=Path, help="results JSONL (default: results/<name>.jsonl)")
-    p.add_argument("--episodes", type=int, help="override the episodes per configuration")
+    p.add_argument("--episodes", type=positive, help="override the episodes per configuration")
     p.add_argument("--policy", choices=("ppo", "ppo_untrained", "hold", "rule", "random"),
                    help="override the policy kind")
     p.add_argument("--checkpoint", help="override the PPO checkpoint (default: the shipped one)")
     p.add_argument("--backend", choices=("local", "ray"), default="local")
-    p.add_argument("--workers", type=int, default=2, help="worker processes / Ray CPUs (default 2)")
+    p.add_argument("--workers", type=positive, default=2, help="worker processes / Ray CPUs (default 2)")
     p.add_argument("--address", help="Ray cluster address (default: start a local instance)")
-    p.add_argument("--rows-per-chunk", dest="rows_per_chunk", type=int, default=512,
+    p.add_argument("--rows-per-chunk", dest="rows_per_chunk", type=positive, default=512,
                    help="batch rows per chunk (default 512)")
-    p.add_argument("--threads", type=int, default=1, help="torch threads per worker (default 1)")
+    p.add_argument("--threads", type=positive, default=1, help="torch threads per worker (default 1)")
     p.add_argument("--no-compile", dest="compile", action="store_false",
                    help="run the PPO network eagerly (no torch.compile)")
-    p.add_argument("--max-chunks", dest="max_chunks", type=int, help="stop after this many chunks")
+    p.add_argument("--max-chunks", dest="max_chunks", type=int_arg(0),
+                   help="stop after this many chunks (0: open and check the results file, run nothing)")
     p.add_argument("--dry-run", dest="dry_run", action="store_true",
                    help="validate the sweep, print its size and the plan, run nothing")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -99,7 +103,7 @@ def run_sweep_command(args: argparse.Namespace) -> int:
     except (TypeError, ValueError, FileNotFoundError, CheckpointError) as exc:
         hint = (" (no trained checkpoint yet? try --policy ppo_untrained or --checkpoint PATH)"
                 if isinstance(exc, FileNotFoundError) and "checkpoint" in str(exc).lower() + repr(exc) else "")
-        sys.stderr.write(f"uas-sep sweep: invalid sweep: {exc}{hint}\n")
+        sys.stderr.write(f"uas-sep sweep: error: invalid sweep: {' '.join(str(exc).split())}{hint}\n")
         return 2
     results = args.results or Path("results") / f"{definition.name}.jsonl"
     configs = definition.configurations()

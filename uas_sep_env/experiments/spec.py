@@ -57,6 +57,7 @@ from typing import Any
 from uas_sep_env.config import MAX_NUM_INTRUDERS, MAX_SENSING_RANGE_M
 from uas_sep_env.files import read_json_or_toml
 from uas_sep_env.validation import (
+    MAX_SEED,
     check_choice,
     check_int,
     check_number,
@@ -119,9 +120,6 @@ MAX_NAME_LENGTH: int = 100
 
 _NAME = re.compile(r"[A-Za-z0-9_-][A-Za-z0-9._-]*")
 
-MAX_SEED: int = 2**63 - 1
-"""Largest traffic seed (``seed + episodes - 1``): the simulator seeds each row's generator
-with its seed modulo 2**63, so a larger seed would silently fly the traffic of a smaller one."""
 
 MAX_ALPHA_S: float = 3600.0
 """Largest barrier velocity weight (s), for the filters and the adversary: an hour of

@@ -55,6 +55,10 @@ def test_train_config_file_errors_are_one_line(cli_error, tmp_path: Path) -> Non
     unknown.write_text(json.dumps({"sede": 1}))
     assert "unknown TrainConfig keys ['sede']" in cli_error(["train", "--config", str(unknown)], "train")
     assert "not found" in cli_error(["train", "--config", str(tmp_path / "missing.json")], "train")
+    utf16 = tmp_path / "utf16.json"
+    utf16.write_text(json.dumps({"seed": 1}), encoding="utf-16")
+    assert "it is UTF-16" in cli_error(["train", "--config", str(utf16)], "train")
+    assert "is a directory" in cli_error(["train", "--config", str(tmp_path)], "train")
 
 
 def test_evaluate_input_files_are_one_line(cli_error, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]

@@ -109,22 +109,13 @@ _TRAIN_FLAGS = ("seed", "num_envs", "rollout_steps", "iterations", "max_wall_tim
 
 def train_config_values(args: argparse.Namespace) -> dict[str, object]:
     """TrainConfig fields from ``--config`` (a JSON file), overridden by the flags given."""
-    import json
+    from uas_sep_env.files import parse_table, read_text
 
     values: dict[str, object] = {}
     if args.config:
         path = Path(args.config)
-        if path.is_dir() or not path.exists():
-            raise FileNotFoundError(f"--config {path}: {'is a directory' if path.is_dir() else 'not found'}")
-        try:
-            values = json.loads(path.read_text(encoding="utf-8"))
-        except (UnicodeDecodeError, RecursionError) as exc:
-            raise ValueError(f"--config {path} is not UTF-8 JSON text: {exc}") from None
-        except ValueError as exc:
-            raise ValueError(f"--config {path} is not valid JSON: {exc}") from None
-        if not isinstance(values, dict):
-            raise TypeError(f"--config {path} must hold one table/object of TrainConfig fields, "
-                            f"got {type(values).__name__}")
+        values = parse_table(read_text(path, "--config"), path, "--config",
+                             "toml" if path.suffix == ".toml" else "json")
     for key in _TRAIN_FLAGS:
         value = getattr(args, key)
         if value is not None:

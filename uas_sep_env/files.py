@@ -9,7 +9,7 @@ from typing import Any
 
 import tomllib
 
-__all__ = ["read_json_or_toml", "MAX_INPUT_BYTES"]
+__all__ = ["read_json_or_toml", "read_text", "parse_table", "MAX_INPUT_BYTES"]
 
 MAX_INPUT_BYTES: int = 16 * 1024 * 1024
 """Largest scenario or sweep file read (16 MiB). The shipped ones are a few hundred bytes; the
@@ -37,6 +37,27 @@ def _text(path: Path, raw: bytes, what: str) -> str:
                          f"{exc.start}); {hint}") from None
 
 
+def read_text(path: Path, what: str) -> str:
+    """The UTF-8 text of a small input file, checked before it is read.
+
+    Raises:
+        FileNotFoundError: no such file.
+        ValueError: a directory or a device, a file over :data:`MAX_INPUT_BYTES`, or text
+            that is not UTF-8 (UTF-16/32 named as such); the message names the file.
+    """
+    path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"{what} file {path} is a directory, not a file")
+    if not path.exists():
+        raise FileNotFoundError(f"{what} file not found: {path}")
+    if not path.is_file():
+        raise ValueError(f"{what} file {path} is not a regular file (a device, pipe or socket)")
+    size = path.stat().st_size
+    if size > MAX_INPUT_BYTES:
+        raise ValueError(f"{what} file {path} is {size} bytes; input files may hold at most {MAX_INPUT_BYTES}")
+    return _text(path, path.read_bytes(), what)
+
+
 def read_json_or_toml(path: Path, what: str) -> dict[str, Any]:
     """Parse a ``.json`` or ``.toml`` file holding one table/object.
 
@@ -55,23 +76,25 @@ def read_json_or_toml(path: Path, what: str) -> dict[str, Any]:
     path = Path(path)
     if path.suffix not in (".json", ".toml"):
         raise ValueError(f"{what} file must end in .json or .toml, got {path.name!r}")
-    if path.is_dir():
-        raise ValueError(f"{what} file {path} is a directory, not a file")
-    if not path.exists():
-        raise FileNotFoundError(f"{what} file not found: {path}")
-    if not path.is_file():
-        raise ValueError(f"{what} file {path} is not a regular file (a device, pipe or socket)")
-    size = path.stat().st_size
-    if size > MAX_INPUT_BYTES:
-        raise ValueError(f"{what} file {path} is {size} bytes; input files may hold at most {MAX_INPUT_BYTES}")
-    text = _text(path, path.read_bytes(), what)
-    kind = path.suffix[1:].upper()
+    text = read_text(path, what)
+    return parse_table(text, path, what, "toml" if path.suffix == ".toml" else "json")
+
+
+def parse_table(text: str, path: Path, what: str, kind: str = "json") -> dict[str, Any]:
+    """Parse ``text`` (``kind`` ``"json"`` or ``"toml"``) read from ``path`` into one table.
+
+    Raises:
+        ValueError: it does not parse (nesting too deep and integers with more digits than
+            Python converts included); the message names the file.
+        TypeError: it is not one table/object.
+    """
+    name = kind.upper()
     try:
-        data = json.loads(text) if path.suffix == ".json" else tomllib.loads(text)
+        data = json.loads(text) if kind == "json" else tomllib.loads(text)
     except RecursionError:
-        raise ValueError(f"{what} file {path} is not valid {kind}: nested too deeply") from None
+        raise ValueError(f"{what} file {path} is not valid {name}: nested too deeply") from None
     except ValueError as exc:  # JSONDecodeError, TOMLDecodeError, integers beyond the digit limit
-        raise ValueError(f"{what} file {path} is not valid {kind}: {exc}") from exc
+        raise ValueError(f"{what} file {path} is not valid {name}: {exc}") from exc
     if not isinstance(data, dict):
         raise TypeError(f"{what} file {path} must hold one table/object at the top level, got {type(data).__name__}")
     return data

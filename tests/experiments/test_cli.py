@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 from uas_sep_env.experiments import ResultsStore
@@ -18,8 +19,6 @@ def test_dev_null_and_directories_as_results(cli_error, tmp_path: Path) -> None:
 
 
 def test_a_held_lock_is_one_line(cli_error, tiny_results: Path, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
-    import json
-
     path = tmp_path / "held.jsonl"
     path.write_bytes(tiny_results.read_bytes())
     fingerprint = json.loads(path.read_text().splitlines()[0])["fingerprint"]
@@ -54,7 +53,12 @@ def test_report_on_bad_results_files(cli_error, tiny_results: Path, tmp_path: Pa
     header_only.write_text(tiny_results.read_text().splitlines(keepends=True)[0])
     assert "no episode records" in cli_error(["report", str(header_only), "--out-dir", str(tmp_path / "o")],
                                              "report")
-    doubled = tmp_path / "doubled.jsonl"
-    text = tiny_results.read_text()
-    doubled.write_text(text + text)
-    assert "second results header" in cli_error(["report", str(doubled)], "report")
+    from uas_sep_env.experiments.store import _encode
+
+    lines = tiny_results.read_text().splitlines(keepends=True)
+    other = {k: v for k, v in json.loads(lines[0]).items() if k != "check"}
+    other["fingerprint"] = "f" * 64
+    mixed = tmp_path / "mixed.jsonl"
+    mixed.write_text("".join(lines) + _encode(other) + "".join(lines[1:]))
+    line = cli_error(["report", str(mixed)], "report")
+    assert f"line {len(lines) + 1}: it is a second results header" in line and "concatenated" in line

@@ -320,3 +320,17 @@ def test_sweep_command_repairs_a_damaged_header(tiny_results: Path, tmp_path: Pa
                  "--workers", "1", "--quiet"]) == 0
     assert path.read_bytes() == original
     assert load_results(path).episodes == 30
+
+
+def test_two_partial_runs_of_one_sweep_concatenated_merge(tiny_results: Path, tiny_sweep, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    """``cat part1.jsonl part2.jsonl`` of the same sweep (same fingerprint): the repeated
+    header and exact copies are dropped, the union is kept, nothing is refused."""
+    from uas_sep_env.experiments import load_results, run_sweep
+
+    lines = tiny_results.read_text().splitlines(keepends=True)
+    path = tmp_path / "merged.jsonl"
+    path.write_text("".join(lines[:20]) + lines[0] + "".join(lines[10:]))
+    assert load_results(path).episodes == 30
+    summary = run_sweep(tiny_sweep, path, workers=1, progress=False)
+    assert (summary.skipped, summary.run) == (30, 0)
+    assert path.read_text() == tiny_results.read_text()

@@ -21,7 +21,8 @@ Layout::
     numbers, nesting too deep) or whose check fails is *damaged*: the report skips it, and
     opening the file to resume moves it to ``<results>.dropped`` (appended, never
     overwritten) and rewrites the file without it, so its episode is simply run again;
-  - an exact copy of an earlier record is dropped the same way (nothing is lost);
+  - an exact copy of an earlier record, or a repeat of the header with the same fingerprint
+    (two partial runs of one sweep concatenated), is dropped the same way (nothing is lost);
   - a record that does not belong to the file -- a second header (concatenated files), a
     record written under another fingerprint, or (given a :class:`RecordPlan`) a
     configuration not in the sweep, an episode index out of range, configuration fields
@@ -284,6 +285,9 @@ def _scan(path: Path, fingerprint: str | None = None, plan: RecordPlan | None = 
         if data is None:
             out.damaged.append((number, blob))
             continue
+        if data.get("kind") == "header" and fingerprint is not None and data.get("fingerprint") == fingerprint:
+            out.duplicates += 1  # the same sweep's header again (two partial runs merged): a copy
+            continue
         why = _belongs(data, fingerprint, out, plan)
         if why is None:
             key = _key(data)
@@ -305,7 +309,7 @@ def _scan(path: Path, fingerprint: str | None = None, plan: RecordPlan | None = 
 
 def _belongs(data: dict[str, Any], fingerprint: str | None, out: _Contents, plan: RecordPlan | None) -> str | None:
     kind = data.get("kind")
-    if kind == "header":
+    if kind == "header":  # with another fingerprint (a repeat of this file's is a copy)
         sweep = data.get("sweep")
         name = sweep.get("name") if isinstance(sweep, dict) else None
         return (f"it is a second results header (fingerprint {str(data.get('fingerprint'))[:12]}..., sweep "

@@ -77,15 +77,12 @@ def _run(*argv: str) -> subprocess.CompletedProcess[str]:
                           timeout=300)
 
 
-@pytest.mark.parametrize(("argv", "fragment"), [
-    (("sweep", "quick", "--threads", "0"), "uas-sep sweep: error: argument --threads: must be >= 1, got 0"),
-    (("report", "/dev/null"), "uas-sep report: error: results file /dev/null is not a regular file"),
-])
-def test_a_real_process_exits_2_with_one_line(argv: tuple[str, ...], fragment: str) -> None:
-    done = _run(*argv)
+def test_a_real_process_exits_2_with_one_line() -> None:
+    done = _run("sweep", "quick", "--threads", "0")
     assert done.returncode == 2, done.stderr
     assert done.stderr.strip().splitlines() == [done.stderr.strip()], done.stderr
-    assert fragment in done.stderr and "Traceback" not in done.stderr
+    assert "uas-sep sweep: error: argument --threads: must be >= 1, got 0" in done.stderr
+    assert "Traceback" not in done.stderr and not done.stdout
 
 
 def test_output_paths_that_are_directories_fail_before_running(cli_error, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]

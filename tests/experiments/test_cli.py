@@ -49,6 +49,7 @@ def test_report_on_bad_results_files(cli_error, tiny_results: Path, tmp_path: Pa
     assert "is empty" in cli_error(["report", str(empty)], "report")
     assert "not found" in cli_error(["report", str(tmp_path / "missing.jsonl")], "report")
     assert "is a directory" in cli_error(["report", str(tmp_path)], "report")
+    assert "/dev/null is not a regular file" in cli_error(["report", "/dev/null"], "report")
     header_only = tmp_path / "header.jsonl"
     header_only.write_text(tiny_results.read_text().splitlines(keepends=True)[0])
     assert "no episode records" in cli_error(["report", str(header_only), "--out-dir", str(tmp_path / "o")],

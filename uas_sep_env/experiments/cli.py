@@ -4,15 +4,38 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 import signal
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-__all__ = ["add_sweep_parser", "add_report_parser", "run_sweep_command", "run_report_command"]
+if TYPE_CHECKING:
+    from .spec import SweepDefinition
+
+__all__ = ["add_sweep_parser", "add_report_parser", "run_sweep_command", "run_report_command", "planned_chunks"]
+
+
+def planned_chunks(definition: SweepDefinition, rows_per_chunk: int) -> int:
+    """How many chunks :func:`~uas_sep_env.experiments.runner.plan_chunks` makes for a fresh
+    run of ``definition``, counted without building the work units (per filter, ``u`` units
+    are cut into ``ceil(u / rows)`` chunks of equal size, as the planner does)."""
+    per_filter: dict[str, int] = {}
+    for config in definition.configurations():
+        per_filter[config.filter] = per_filter.get(config.filter, 0) + 1
+    count = 0
+    for configs in per_filter.values():
+        units = configs * definition.episodes
+        size = math.ceil(units / math.ceil(units / rows_per_chunk))
+        count += math.ceil(units / size)
+    return count
 
 
 def add_sweep_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:  # type: ignore[type-arg]
     """Register ``sweep`` on the ``uas-sep`` subcommand parser."""
+    from uas_sep_env.cli import int_arg
+
+    positive = int_arg(1)
     p = sub.add_parser(
         "sweep", help="run (or resume) an experiment sweep; one JSONL record per finished episode",
         description="Run a sweep definition (a preset name or a .toml/.json file). Re-running the "
@@ -20,22 +43,26 @@ def add_sweep_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser
                     "sweep is refused.")
     p.add_argument("sweep", help="preset ('paper', 'quick') or sweep file (.toml/.json)")
     p.add_argument("--results", type=Path, help="results JSONL (default: results/<name>.jsonl)")
-    p.add_argument("--episodes", type=int, help="override the episodes per configuration")
+    p.add_argument("--episodes", type=positive, help="override the episodes per configuration")
     p.add_argument("--policy", choices=("ppo", "ppo_untrained", "hold", "rule", "random"),
                    help="override the policy kind")
     p.add_argument("--checkpoint", help="override the PPO checkpoint (default: the shipped one)")
     p.add_argument("--backend", choices=("local", "ray"), default="local")
-    p.add_argument("--workers", type=int, default=2, help="worker processes / Ray CPUs (default 2)")
+    p.add_argument("--workers", type=positive, default=2, help="worker processes / Ray CPUs (default 2)")
     p.add_argument("--address", help="Ray cluster address (default: start a local instance)")
-    p.add_argument("--rows-per-chunk", dest="rows_per_chunk", type=int, default=512,
+    p.add_argument("--rows-per-chunk", dest="rows_per_chunk", type=positive, default=512,
                    help="batch rows per chunk (default 512)")
-    p.add_argument("--threads", type=int, default=1, help="torch threads per worker (default 1)")
+    p.add_argument("--threads", type=positive, default=1, help="torch threads per worker (default 1)")
     p.add_argument("--no-compile", dest="compile", action="store_false",
                    help="run the PPO network eagerly (no torch.compile)")
-    p.add_argument("--max-chunks", dest="max_chunks", type=int, help="stop after this many chunks")
+    p.add_argument("--max-chunks", dest="max_chunks", type=int_arg(0),
+                   help="stop after this many chunks (0: open and check the results file, run nothing)")
     p.add_argument("--dry-run", dest="dry_run", action="store_true",
                    help="validate the sweep, print its size and the plan, run nothing")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--repair-header", dest="repair_header", action="store_true",
+                   help="rebuild a damaged results header from this sweep's definition, keeping every "
+                        "valid record (only if the records carry this sweep's fingerprint)")
     p.set_defaults(func=run_sweep_command)
     return p
 
@@ -54,7 +81,6 @@ def run_sweep_command(args: argparse.Namespace) -> int:
     """``uas-sep sweep``: validate, then run or resume; prints a one-line summary."""
     from uas_sep_env.baselines.ppo import CheckpointError
 
-    from .runner import plan_chunks
     from .spec import load_sweep
     from .sweep import run_sweep, sweep_fingerprint
 
@@ -77,16 +103,16 @@ def run_sweep_command(args: argparse.Namespace) -> int:
     except (TypeError, ValueError, FileNotFoundError, CheckpointError) as exc:
         hint = (" (no trained checkpoint yet? try --policy ppo_untrained or --checkpoint PATH)"
                 if isinstance(exc, FileNotFoundError) and "checkpoint" in str(exc).lower() + repr(exc) else "")
-        sys.stderr.write(f"uas-sep sweep: invalid sweep: {exc}{hint}\n")
+        sys.stderr.write(f"uas-sep sweep: error: invalid sweep: {' '.join(str(exc).split())}{hint}\n")
         return 2
     results = args.results or Path("results") / f"{definition.name}.jsonl"
     configs = definition.configurations()
     sys.stdout.write(f"sweep {definition.name!r}: {len(configs)} configurations x {definition.episodes} "
                      f"episodes = {definition.total_episodes} episodes; policy {definition.policy.kind}; "
                      f"results {results}\n")
-    if args.dry_run:
-        chunks = plan_chunks(definition, set(), args.rows_per_chunk)
-        sys.stdout.write(f"{len(chunks)} chunks of <= {args.rows_per_chunk} rows\n")
+    if args.dry_run:  # sized arithmetically: the work units are not built
+        sys.stdout.write(f"{planned_chunks(definition, args.rows_per_chunk)} chunks of <= {args.rows_per_chunk} "
+                         "rows\n")
         return 0
     def terminate(signum: int, frame: object) -> None:  # SIGTERM: stop like Ctrl-C (workers too)
         raise KeyboardInterrupt(f"signal {signum}")
@@ -96,7 +122,8 @@ def run_sweep_command(args: argparse.Namespace) -> int:
         summary = run_sweep(definition, results, backend=args.backend, workers=args.workers,
                             rows_per_chunk=args.rows_per_chunk, address=args.address,
                             compile_policy=args.compile, threads_per_worker=args.threads,
-                            progress=not args.quiet, max_chunks=args.max_chunks)
+                            progress=not args.quiet, max_chunks=args.max_chunks,
+                            repair_header=args.repair_header)
     except KeyboardInterrupt:
         sys.stderr.write(f"uas-sep sweep: interrupted; finished episodes are in {results}; "
                          "run the same command to resume\n")

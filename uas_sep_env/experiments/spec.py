@@ -10,17 +10,18 @@ flown for the same ``episodes`` seeded episodes (episode ``k`` flies the traffic
   duplicates count once). The action filter also uses ``gamma``.
 
 File format (every key optional except ``name`` and ``R``; unknown keys are a
-``TypeError``, values out of range a ``ValueError``, both before anything runs)::
+``TypeError``, values out of range a ``ValueError``, both before anything runs; the limits
+are the ``MAX_*`` constants of this module and of :mod:`uas_sep_env.config`)::
 
-    name = "paper"
+    name = "paper"             # [A-Za-z0-9._-]+, no leading dot: results/<name>.jsonl by default
     episodes = 100             # per configuration
-    seed = 0                   # episode k flies the traffic of seed + k
+    seed = 0                   # episode k flies the traffic of seed + k (<= 2**32 - 1)
     R = [0.0, 0.05, 1.0]       # or {start = 0.0, stop = 1.0, step = 0.05}
     filters = ["none", "observation", "action"]
     gamma = 0.2                # DT-CBF decay rate, in (0, 1)
     solver = "paper"           # worst-case solver: "paper" | "exact"
 
-    [[filter_grid]]            # R_max in [0, 1] x alpha_s > 0 (s)
+    [[filter_grid]]            # R_max in [0, 1] x alpha_s in (0, 3600] (s)
     R_max = [0.1, 0.4, 0.5, 0.7, 1.0]
     alpha_s = [5.0]
 
@@ -32,14 +33,14 @@ File format (every key optional except ``name`` and ``R``; unknown keys are a
     [degradation]              # the GNSS degradation the env applies
     model = "deterministic"    # "deterministic" (adversarial) | "probabilistic" | "uniform"
     adversary = "hide_danger"  # "hide_danger" (paper) | "show_danger"
-    kappa_pos_m = 60.0
-    kappa_speed_mps = 2.0
-    alpha_s = 5.0              # the adversary's criticality weight (not the filters')
+    kappa_pos_m = 60.0         # (0, 10000] m
+    kappa_speed_mps = 2.0      # (0, 100] m/s
+    alpha_s = 5.0              # the adversary's criticality weight (not the filters'), (0, 3600] s
 
     [env]
     scenario = ""              # .toml/.json scenario file; "" = the default scenario
-    sensing_range_m = 750.0
-    num_intruders = 8
+    sensing_range_m = 750.0    # (0, 50000] m
+    num_intruders = 8          # 1 .. 64
 """
 
 from __future__ import annotations
@@ -47,17 +48,23 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import re
 from dataclasses import asdict, dataclass, field, fields
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from uas_sep_env.config import MAX_NUM_INTRUDERS, MAX_SENSING_RANGE_M
 from uas_sep_env.files import read_json_or_toml
 from uas_sep_env.validation import (
+    MAX_SEED,
     check_choice,
+    check_int,
+    check_number,
     check_open_unit_interval,
     check_positive,
     check_unit_interval,
+    is_real,
 )
 
 __all__ = [
@@ -71,6 +78,13 @@ __all__ = [
     "EnvSpec",
     "SweepDefinition",
     "load_sweep",
+    "MAX_PLAN_EPISODES",
+    "MAX_PLAN_CONFIGURATIONS",
+    "MAX_NAME_LENGTH",
+    "MAX_SEED",
+    "MAX_ALPHA_S",
+    "MAX_KAPPA_POS_M",
+    "MAX_KAPPA_SPEED_MPS",
     "preset_path",
     "sweep_from_dict",
 ]
@@ -90,32 +104,55 @@ _MODELS = ("deterministic", "probabilistic", "uniform")
 _ADVERSARIES = ("hide_danger", "show_danger")
 _DIGITS = 10  # parameter values are rounded to this many decimals (grid keys are exact)
 
+MAX_PLAN_EPISODES: int = 10_000_000
+"""Most episodes a sweep may plan (configurations x episodes). The paper grid is 35,700
+episodes (47 min here); 10 M would take about nine days, and its work units alone about
+1.5 GB. The size is computed arithmetically before anything is materialised, so a larger plan
+(``--dry-run`` included) is refused at once instead of exhausting memory."""
+
+MAX_PLAN_CONFIGURATIONS: int = 100_000
+"""Most configurations a sweep may list (R values x filter settings, counted as written,
+before duplicates are merged). Building 100 k configurations takes about a second; an
+``R`` range with a tiny ``step`` is sized against this before its values are built."""
+
+MAX_NAME_LENGTH: int = 100
+"""Longest sweep name (it names the default results file)."""
+
+_NAME = re.compile(r"[A-Za-z0-9_-][A-Za-z0-9._-]*")
+
+
+MAX_ALPHA_S: float = 3600.0
+"""Largest barrier velocity weight (s), for the filters and the adversary: an hour of
+look-ahead (the paper sweeps 1-20 s); beyond it the barrier's float32 terms lose meaning."""
+
+MAX_KAPPA_POS_M: float = 10_000.0
+"""Largest GNSS position error bound (m) -- more than ten sensing ranges."""
+
+MAX_KAPPA_SPEED_MPS: float = 100.0
+"""Largest GNSS speed error bound (m/s) -- almost three times the top speed."""
+
 
 def _round(value: float) -> float:
     return round(float(value), _DIGITS)
 
 
-def _int(value: Any, name: str, low: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise TypeError(f"{name} must be an int, got {type(value).__name__} {value!r}")
-    if value < low:
-        raise ValueError(f"{name} must be >= {low}, got {value}")
-    return value
-
-
 def _values(value: Any, name: str, check: Any) -> tuple[float, ...]:
     """A non-empty, duplicate-free tuple of checked numbers (order kept)."""
-    if isinstance(value, int | float) and not isinstance(value, bool):
+    if is_real(value):
         value = [value]
     if not isinstance(value, list | tuple) or not value:
         raise TypeError(f"{name} must be a non-empty list of numbers, got {value!r}")
-    out: list[float] = []
+    out: dict[float, None] = {}  # ordered, with O(1) duplicate checks
     for i, v in enumerate(value):
         x = _round(check(v, f"{name}[{i}]"))
         if x in out:
             raise ValueError(f"{name} lists {x} twice")
-        out.append(x)
+        out[x] = None
     return tuple(out)
+
+
+def _alpha(value: Any, name: str) -> float:
+    return check_number(value, name, 0.0, MAX_ALPHA_S, "s", low_open=True)
 
 
 def _fmt(x: float) -> str:
@@ -150,7 +187,7 @@ class RunConfig:
         if self.R_max is None or self.alpha_s is None:
             raise ValueError(f"filter {self.filter!r} needs R_max and alpha_s")
         object.__setattr__(self, "R_max", _round(check_unit_interval(self.R_max, "R_max")))
-        object.__setattr__(self, "alpha_s", _round(check_positive(self.alpha_s, "alpha_s")))
+        object.__setattr__(self, "alpha_s", _round(_alpha(self.alpha_s, "alpha_s")))
         if self.filter == "action":
             if self.gamma is None:
                 raise ValueError("filter 'action' needs gamma")
@@ -179,7 +216,7 @@ class FilterGrid:
 
     Attributes:
         R_max: Assumed degradation bounds in [0, 1].
-        alpha_s: Barrier velocity weights in s (> 0).
+        alpha_s: Barrier velocity weights in s, in ``(0, MAX_ALPHA_S]``.
     """
 
     R_max: tuple[float, ...]
@@ -187,7 +224,7 @@ class FilterGrid:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "R_max", _values(self.R_max, "filter_grid.R_max", check_unit_interval))
-        object.__setattr__(self, "alpha_s", _values(self.alpha_s, "filter_grid.alpha_s", check_positive))
+        object.__setattr__(self, "alpha_s", _values(self.alpha_s, "filter_grid.alpha_s", _alpha))
 
     def pairs(self) -> tuple[tuple[float, float], ...]:
         """``(R_max, alpha_s)`` pairs, R_max-major."""
@@ -228,8 +265,8 @@ class DegradationSpec:
     Attributes:
         model: ``"deterministic"`` (adversarial, the paper's), ``"probabilistic"``, ``"uniform"``.
         adversary: ``"hide_danger"`` (paper) or ``"show_danger"``.
-        kappa_pos_m: Position perturbation bound (m, > 0).
-        kappa_speed_mps: Speed perturbation bound (m/s, > 0).
+        kappa_pos_m: Position perturbation bound (m, in ``(0, MAX_KAPPA_POS_M]``).
+        kappa_speed_mps: Speed perturbation bound (m/s, in ``(0, MAX_KAPPA_SPEED_MPS]``).
         alpha_s: Weight (s) with which the adversary ranks intruders by criticality; fixed
             across configurations so that equal ``R`` means equal degradation.
     """
@@ -243,8 +280,10 @@ class DegradationSpec:
     def __post_init__(self) -> None:
         check_choice(self.model, "degradation.model", _MODELS)
         check_choice(self.adversary, "degradation.adversary", _ADVERSARIES)
-        for name in ("kappa_pos_m", "kappa_speed_mps", "alpha_s"):
-            object.__setattr__(self, name, _round(check_positive(getattr(self, name), f"degradation.{name}")))
+        for name, high, unit in (("kappa_pos_m", MAX_KAPPA_POS_M, "m"), ("kappa_speed_mps", MAX_KAPPA_SPEED_MPS, "m/s"),
+                                 ("alpha_s", MAX_ALPHA_S, "s")):
+            value = check_number(getattr(self, name), f"degradation.{name}", 0.0, high, unit, low_open=True)
+            object.__setattr__(self, name, _round(value))
 
 
 @dataclass(frozen=True)
@@ -253,8 +292,8 @@ class EnvSpec:
 
     Attributes:
         scenario: Scenario file (``.toml``/``.json``); ``None`` = the default scenario.
-        sensing_range_m: Remote ID range (m, > 0).
-        num_intruders: Intruder slots per observation (>= 1).
+        sensing_range_m: Remote ID range (m, in ``(0, MAX_SENSING_RANGE_M]``, 50 km).
+        num_intruders: Intruder slots per observation (``1 .. MAX_NUM_INTRUDERS``, 64).
     """
 
     scenario: str | None = None
@@ -266,9 +305,10 @@ class EnvSpec:
             object.__setattr__(self, "scenario", None)
         if self.scenario is not None and not isinstance(self.scenario, str):
             raise TypeError(f"env.scenario must be a path string, got {self.scenario!r}")
-        object.__setattr__(self, "sensing_range_m",
-                           _round(check_positive(self.sensing_range_m, "env.sensing_range_m")))
-        _int(self.num_intruders, "env.num_intruders", 1)
+        object.__setattr__(self, "sensing_range_m", _round(check_number(
+            self.sensing_range_m, "env.sensing_range_m", 0.0, MAX_SENSING_RANGE_M, "m", low_open=True)))
+        object.__setattr__(self, "num_intruders",
+                           check_int(self.num_intruders, "env.num_intruders", 1, MAX_NUM_INTRUDERS))
 
 
 @dataclass(frozen=True)
@@ -276,10 +316,13 @@ class SweepDefinition:
     """A full sweep: the grid, the episodes, the policy and the environment.
 
     Attributes:
-        name: Label (also in the results header).
+        name: Label (also in the results header and the default results file name
+            ``results/<name>.jsonl``): 1 to :data:`MAX_NAME_LENGTH` characters from
+            ``[A-Za-z0-9._-]``, not starting with a dot.
         R: Degradation intensities in [0, 1] (no duplicates).
         episodes: Episodes per configuration (>= 1).
-        seed: Episode ``k`` flies the traffic of seed ``seed + k`` in every configuration.
+        seed: Episode ``k`` flies the traffic of seed ``seed + k`` in every configuration
+            (``seed + episodes - 1 <= MAX_SEED``).
         filters: Subset of :data:`FILTERS`.
         filter_grid: ``(R_max, alpha_s)`` products for the two filters (at least one table
             when a filter other than ``"none"`` is swept).
@@ -302,11 +345,17 @@ class SweepDefinition:
     env: EnvSpec = field(default_factory=EnvSpec)
 
     def __post_init__(self) -> None:
-        if not isinstance(self.name, str) or not self.name:
-            raise TypeError(f"name must be a non-empty string, got {self.name!r}")
+        if not isinstance(self.name, str):
+            raise TypeError(f"name must be a string, got {type(self.name).__name__} {self.name!r}")
+        if not (_NAME.fullmatch(self.name) and len(self.name) <= MAX_NAME_LENGTH):
+            raise ValueError(f"name must be 1 to {MAX_NAME_LENGTH} characters from [A-Za-z0-9._-], not starting "
+                             f"with a dot (it names the results file results/<name>.jsonl), got {self.name!r}")
         object.__setattr__(self, "R", _values(self.R, "R", check_unit_interval))
-        _int(self.episodes, "episodes", 1)
-        _int(self.seed, "seed", 0)
+        object.__setattr__(self, "episodes", check_int(self.episodes, "episodes", 1))
+        object.__setattr__(self, "seed", check_int(self.seed, "seed", 0, MAX_SEED))
+        if self.seed + self.episodes - 1 > MAX_SEED:
+            raise ValueError(f"seed + episodes - 1 = {self.seed + self.episodes - 1} exceeds 2**32 - 1, the "
+                             "largest traffic seed (torch's CPU generator keeps 32 bits)")
         if isinstance(self.filters, str) or not isinstance(self.filters, list | tuple) or not self.filters:
             raise TypeError(f"filters must be a non-empty list, got {self.filters!r}")
         for f in self.filters:
@@ -326,17 +375,45 @@ class SweepDefinition:
         for name, kind in (("policy", PolicySpec), ("degradation", DegradationSpec), ("env", EnvSpec)):
             if not isinstance(getattr(self, name), kind):
                 raise TypeError(f"{name} must be a {kind.__name__}")
+        self._check_plan_size()
+
+    def _check_plan_size(self) -> None:
+        """Refuse plans over :data:`MAX_PLAN_CONFIGURATIONS` / :data:`MAX_PLAN_EPISODES`,
+        counted arithmetically before any configuration is built."""
+        with_params = sum(f != "none" for f in self.filters)
+        listed_pairs = sum(len(g.R_max) * len(g.alpha_s) for g in self.filter_grid) if with_params else 0
+        if listed_pairs > MAX_PLAN_CONFIGURATIONS:
+            raise ValueError(f"filter_grid lists {listed_pairs} (R_max, alpha_s) pairs; a sweep may have at most "
+                             f"{MAX_PLAN_CONFIGURATIONS} configurations (MAX_PLAN_CONFIGURATIONS)")
+        listed = len(self.R) * (("none" in self.filters) + with_params * listed_pairs)
+        if listed > MAX_PLAN_CONFIGURATIONS:
+            raise ValueError(f"the sweep lists {listed} configurations ({len(self.R)} R values x filter settings); "
+                             f"at most {MAX_PLAN_CONFIGURATIONS} (MAX_PLAN_CONFIGURATIONS)")
+        total = self.configuration_count * self.episodes
+        if total > MAX_PLAN_EPISODES:
+            raise ValueError(f"the sweep's plan is {self.configuration_count} configurations x {self.episodes} "
+                             f"episodes = {total} episodes; at most {MAX_PLAN_EPISODES} (MAX_PLAN_EPISODES)")
 
     # ------------------------------------------------------------------ the grid
     def filter_parameters(self) -> tuple[tuple[float, float], ...]:
         """Union of the ``filter_grid`` products, first-seen order, each pair once."""
-        out: list[tuple[float, float]] = []
+        out: dict[tuple[float, float], None] = {}
         for g in self.filter_grid:
-            out.extend(p for p in g.pairs() if p not in out)
+            out.update(dict.fromkeys(g.pairs()))
         return tuple(out)
 
+    @property
+    def configuration_count(self) -> int:
+        """Number of configurations, counted without building them."""
+        with_params = sum(f != "none" for f in self.filters)
+        pairs = len(self.filter_parameters()) if with_params else 0
+        return len(self.R) * (("none" in self.filters) + with_params * pairs)
+
     def configurations(self) -> tuple[RunConfig, ...]:
-        """Every configuration, filter-major, then parameters, then ``R``."""
+        """Every configuration, filter-major, then parameters, then ``R`` (built once, cached)."""
+        cached = self.__dict__.get("_configurations")
+        if cached is not None:
+            return cached  # type: ignore[no-any-return]
         out: list[RunConfig] = []
         for f in self.filters:
             if f == "none":
@@ -345,12 +422,14 @@ class SweepDefinition:
             gamma = self.gamma if f == "action" else None
             for r_max, alpha in self.filter_parameters():
                 out.extend(RunConfig(f, r, r_max, alpha, gamma) for r in self.R)
-        return tuple(out)
+        configs = tuple(out)
+        object.__setattr__(self, "_configurations", configs)  # not a field: equality and repr ignore it
+        return configs
 
     @property
     def total_episodes(self) -> int:
-        """Configurations x episodes."""
-        return len(self.configurations()) * self.episodes
+        """Configurations x episodes (arithmetic; nothing is built)."""
+        return self.configuration_count * self.episodes
 
     # ------------------------------------------------------------------ plain data
     def to_dict(self) -> dict[str, Any]:
@@ -413,8 +492,13 @@ def _range(data: Any, where: str) -> list[float]:
     step = check_positive(data["step"], f"{where}.step")
     if stop < start:
         raise ValueError(f"{where}: stop {stop} < start {start}")
-    count = math.floor((stop - start) / step + 1e-9) + 1
-    return [_round(start + i * step) for i in range(count)]
+    span = (stop - start) / step  # sized before any value is built
+    count = math.floor(span + 1e-9) + 1 if math.isfinite(span) else math.inf
+    if count > MAX_PLAN_CONFIGURATIONS:
+        shown = count if math.isfinite(count) else "more than 1e308"
+        raise ValueError(f"{where}: {{start, stop, step}} expands to {shown} values; at most "
+                         f"{MAX_PLAN_CONFIGURATIONS} (MAX_PLAN_CONFIGURATIONS)")
+    return [_round(start + i * step) for i in range(int(count))]
 
 
 def sweep_from_dict(data: dict[str, Any]) -> SweepDefinition:

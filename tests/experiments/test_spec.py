@@ -128,7 +128,7 @@ def test_fingerprint_tracks_the_definition_not_paths() -> None:
     [
         ('name = "x"\nR = [0.1]\nseed = 18446744073709551616', ValueError,
          r"seed must be an int in \[0, 4294967295\], got 18446744073709551616"),
-        ('name = "x"\nR = [0.1]\nseed = 4294967295\nepisodes = 2', ValueError,
+        ('name = "x"\nfilters = ["none"]\nR = [0.1]\nseed = 4294967295\nepisodes = 2', ValueError,
          r"seed \+ episodes - 1 = 4294967296 exceeds 2\*\*32 - 1"),
         ('name = "x"\nR = [0.1]\nseed = -1', ValueError, r"seed must be an int in \[0, "),
         ('name = "x"\nR = [0.1]\n[[filter_grid]]\nR_max = [0.5]\nalpha_s = [1e300]', ValueError,

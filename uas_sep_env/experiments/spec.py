@@ -353,9 +353,6 @@ class SweepDefinition:
         object.__setattr__(self, "R", _values(self.R, "R", check_unit_interval))
         object.__setattr__(self, "episodes", check_int(self.episodes, "episodes", 1))
         object.__setattr__(self, "seed", check_int(self.seed, "seed", 0, MAX_SEED))
-        if self.seed + self.episodes - 1 > MAX_SEED:
-            raise ValueError(f"seed + episodes - 1 = {self.seed + self.episodes - 1} exceeds 2**32 - 1, the "
-                             "largest traffic seed (torch's CPU generator keeps 32 bits)")
         if isinstance(self.filters, str) or not isinstance(self.filters, list | tuple) or not self.filters:
             raise TypeError(f"filters must be a non-empty list, got {self.filters!r}")
         for f in self.filters:
@@ -376,6 +373,9 @@ class SweepDefinition:
             if not isinstance(getattr(self, name), kind):
                 raise TypeError(f"{name} must be a {kind.__name__}")
         self._check_plan_size()
+        if self.seed + self.episodes - 1 > MAX_SEED:
+            raise ValueError(f"seed + episodes - 1 = {self.seed + self.episodes - 1} exceeds 2**32 - 1, the "
+                             "largest traffic seed (torch's CPU generator keeps 32 bits)")
 
     def _check_plan_size(self) -> None:
         """Refuse plans over :data:`MAX_PLAN_CONFIGURATIONS` / :data:`MAX_PLAN_EPISODES`,

@@ -128,3 +128,20 @@ def test_stop_request_aborts_a_chunk(tiny_sweep: SweepDefinition) -> None:
     with pytest.raises(RuntimeError, match="stopped"):
         run_chunk(chunk, tiny_sweep, HoldSpeed(), lambda r: None, should_stop=lambda: True)
     assert torch.get_num_threads() >= 1
+
+
+@pytest.mark.parametrize("model", ["probabilistic", "uniform"])
+def test_random_models_do_not_depend_on_the_chunking(tiny_sweep: SweepDefinition, model: str) -> None:
+    """A record depends only on its configuration and episode seed: the random threat models
+    draw from the episode seed (counter-based streams), not from a chunk's generator."""
+    sweep = tiny_sweep.with_overrides(degradation={**tiny_sweep.to_dict()["degradation"], "model": model})
+    policy = RuleBasedPolicy(_layout(sweep, scenario_of(sweep)))
+    by_chunking = []
+    for rows in (3, 7):
+        out: dict = {}
+        for chunk in plan_chunks(sweep, rows_per_chunk=rows):
+            out.update(_run(sweep, chunk, policy))
+        by_chunking.append(out)
+    assert by_chunking[0].keys() == by_chunking[1].keys()
+    for key, record in by_chunking[0].items():
+        assert record == by_chunking[1][key], key

@@ -141,3 +141,20 @@ def test_adapters_reject_wrong_targets() -> None:
         StageWrapper(gym.make("UASSep-v0"), "adversarial")  # type: ignore[arg-type]
     with pytest.raises(TypeError, match="Stage"):
         StageTransform(0.5)  # type: ignore[arg-type]
+
+
+def test_adapters_reject_non_finite_observations() -> None:
+    class NaNSensor(gym.ObservationWrapper):
+        def observation(self, observation):  # type: ignore[no-untyped-def]
+            rows = observation["observation"].copy()
+            rows[0, 0] = np.nan
+            return {**observation, "observation": rows}
+
+    env = StageWrapper(NaNSensor(gym.make("UASSep-v0")), AdversarialDegradation(0.5))
+    with pytest.raises(ValueError, match="finite"):
+        env.reset(seed=0)
+    transform = StageTransform(AdversarialDegradation(0.5))
+    td = UASSepTorchEnv(num_envs=1, seed=0).reset()
+    td["agents", "observation"][0, 0, 0] = float("inf")
+    with pytest.raises(ValueError, match="finite"):
+        transform(td)

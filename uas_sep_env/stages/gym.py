@@ -24,6 +24,7 @@ import numpy as np
 import torch
 from gymnasium import spaces
 
+from uas_sep_env.filters.pairs import check_finite_rows
 from uas_sep_env.layout import ObservationLayout
 from uas_sep_env.validation import check_action_codes
 
@@ -113,6 +114,7 @@ class StageWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     # ------------------------------------------------------------------ contexts
     def _context(self, observation: dict[str, Any], info: dict[str, Any]) -> StageContext:
         rows = torch.from_numpy(np.ascontiguousarray(observation["observation"])).unsqueeze(0)
+        check_finite_rows(self._input_layout, rows, f"observation reaching {type(self).__name__}")
         active = torch.from_numpy(np.asarray(observation["active"]).astype(bool)).unsqueeze(0)
         ids = info.get("intruder_ids")
         ids_t = None if ids is None else torch.as_tensor(np.asarray(ids), dtype=torch.long).unsqueeze(0)

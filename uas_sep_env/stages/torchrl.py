@@ -30,7 +30,7 @@ from tensordict import TensorDictBase
 from torchrl.data import Binary, Bounded, Categorical, Composite, Unbounded
 from torchrl.envs.transforms import Transform
 
-from uas_sep_env.filters.pairs import layout_for
+from uas_sep_env.filters.pairs import check_finite_rows, layout_for
 from uas_sep_env.keys import (
     ACTION_KEY,
     ACTIVE_KEY,
@@ -177,8 +177,11 @@ class StageTransform(Transform):
         return tensordict_reset
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        """Apply to a tensordict outside an env (e.g. stored transitions; no truth there)."""
-        return self._write(tensordict, self._context(tensordict, None, attached=False))
+        """Apply to a tensordict outside an env (e.g. stored transitions; no truth there).
+        The observation is validated (finite, validity flags 0/1) and never overwritten."""
+        ctx = self._context(tensordict, None, attached=False)
+        check_finite_rows(ctx.layout, ctx.observation, f"{OBSERVATION_KEY} given to {type(self).__name__}")
+        return self._write(tensordict, ctx)
 
     # ------------------------------------------------------------------ decision time
     def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:

@@ -21,6 +21,7 @@ import numpy as np
 import torch
 from gymnasium.vector.utils import batch_space
 
+from uas_sep_env.filters.pairs import check_finite_rows
 from uas_sep_env.validation import check_action_codes
 
 from ._env_context import env_context, find_airspace, to_tensor_dict
@@ -83,6 +84,7 @@ class VectorStageWrapper(gym.vector.VectorWrapper):
 
     def _context(self, observation: dict[str, Any], info: dict[str, Any]) -> StageContext:
         rows = torch.from_numpy(np.ascontiguousarray(observation["observation"]))
+        check_finite_rows(self._input_layout, rows, f"observation reaching {type(self).__name__}")
         active = torch.from_numpy(np.asarray(observation["active"]).astype(bool))
         remote = to_tensor_dict(info.get("remote_id"), (self.num_envs, self._n), rows.device)
         return env_context(self._airspace, rows, active, self._input_layout, remote_id=remote)

@@ -97,7 +97,10 @@ def _demo(args: argparse.Namespace) -> int:
     _check_seeds(args.seed, args.episodes)
     if Path(args.out).is_dir():
         raise ValueError(f"--out {args.out} is a directory; give a .png file path")
-    run_demo(episodes=args.episodes, seed=args.seed, policy=args.policy, out=args.out)
+    import torch
+
+    torch.set_num_threads(1)  # small batches: one thread is fastest, and kind to a shared machine
+    run_demo(episodes=args.episodes, seed=args.seed, R=args.degradation_r, R_max=args.r_max, out=args.out)
     return 0
 
 
@@ -148,11 +151,15 @@ def build_parser() -> argparse.ArgumentParser:
     positive = int_arg(1)
     parser = _Parser(prog="uas-sep", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
-    demo = sub.add_parser("demo", help="fly a non-learned policy on the default scenario, "
-                                       "print NMAC statistics and write a picture")
-    demo.add_argument("--episodes", type=positive, default=3)
+    demo = sub.add_parser("demo", help="the main job in about a minute: the shipped PPO under the paper's "
+                                       "GNSS adversary with and without the observation filter, hold speed "
+                                       "as reference; prints NMAC figures and writes a picture")
+    demo.add_argument("--episodes", type=positive, default=3, help="seeded episodes per setting (default 3)")
     demo.add_argument("--seed", type=SEED, default=0)
-    demo.add_argument("--policy", choices=("hold", "random"), default="hold")
+    demo.add_argument("--degradation-r", dest="degradation_r", type=float_arg(0.0, 1.0), default=0.75,
+                      help="the adversary's intensity R (default 0.75)")
+    demo.add_argument("--r-max", dest="r_max", type=float_arg(0.0, 1.0), default=0.7,
+                      help="the observation filter's bound R_max (default 0.7)")
     demo.add_argument("--out", default="outputs/demo.png")
     demo.set_defaults(func=_demo)
 
@@ -176,20 +183,11 @@ def build_parser() -> argparse.ArgumentParser:
                     help="warm-start actor and critic from this checkpoint")
     tr.add_argument("--out-dir", dest="out_dir")
     tr.set_defaults(func=_train)
-    ev = sub.add_parser("evaluate", help="evaluate a policy on seeded episodes of a scenario")
-    ev.add_argument("--policy", choices=("ppo", "hold", "random", "rule"), default="ppo")
-    ev.add_argument("--checkpoint", type=Path, help="PPO checkpoint (default: the shipped one)")
-    ev.add_argument("--sample", action="store_true", help="sample PPO actions (default: argmax)")
-    ev.add_argument("--episodes", type=positive, default=100)
-    ev.add_argument("--seed", type=SEED, default=0)
-    ev.add_argument("--num-envs", dest="num_envs", type=positive, default=50)
-    ev.add_argument("--scenario", type=Path, help=".toml/.json scenario (default: the default one)")
-    ev.add_argument("--degradation-r", dest="degradation_r", type=float_arg(0.0, 1.0),
-                    help="evaluate under GNSSDegradationTransform(R) (uas_sep_env.filters)")
-    ev.add_argument("--degradation-model", dest="degradation_model", default="deterministic",
-                    choices=("deterministic", "probabilistic", "uniform"))
-    ev.add_argument("--csv", type=Path, help="write per-episode records here")
-    ev.add_argument("--threads", type=positive, default=1)
+    from uas_sep_env.evaluation.cli import add_benchmark_parser, add_evaluate_parser
+
+    add_evaluate_parser(sub, int_arg, float_arg, SEED)
+    add_benchmark_parser(sub, int_arg, SEED)
+    ev = sub.choices["evaluate"]
     ev.set_defaults(func=_evaluate)
     # Other issues register subcommands here (sweep, report).
     from uas_sep_env.experiments.cli import add_report_parser, add_sweep_parser

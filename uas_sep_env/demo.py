@@ -1,93 +1,140 @@
-"""``uas-sep demo``: fly a non-learned policy on ``UASSep-v0``, print NMAC figures, draw them."""
+"""``uas-sep demo``: the main job in about a minute -- the shipped PPO under the paper's GNSS
+adversary, with and without the observation filter, hold speed as the reference.
+
+Flies the same seeded episodes of the default scenario under four settings -- hold speed
+(no control), the shipped PPO on nominal observations, the PPO under adversarial
+degradation at ``R``, and the same with the observation filter (``R_max``) -- prints the
+NMAC figures, and writes a two-panel PNG: NMAC/episode per setting, and where the NMACs of
+each setting happened on the route map.
+"""
 
 from __future__ import annotations
 
 import logging
 import math
+from dataclasses import dataclass
 from pathlib import Path
 
-import gymnasium as gym
 import numpy as np
+import torch
+from torchrl.envs import Compose, TransformedEnv
 
-__all__ = ["run_demo"]
+__all__ = ["run_demo", "DemoSetting"]
 
 logger = logging.getLogger(__name__)
 
 
-def _policy_actions(name: str, env: gym.Env, rng: np.random.Generator) -> np.ndarray:
-    n = env.action_space.shape[0]
-    if name == "hold":
-        return np.ones(n, dtype=np.int64)
-    return rng.integers(0, 3, size=n, dtype=np.int64)
+@dataclass(frozen=True)
+class DemoSetting:
+    """One bar of the demo: a policy name and a stage stack."""
+
+    label: str
+    policy: str
+    stack: object  # uas_sep_env.stages.stack.StageStack
 
 
-def run_demo(episodes: int = 3, seed: int = 0, policy: str = "hold",
-             out: str | Path = "outputs/demo.png", snapshot_time_s: float = 600.0) -> list[dict]:
-    """Fly ``episodes`` seeded episodes of the default scenario and report NMAC statistics.
+def _settings(R: float, R_max: float) -> list[DemoSetting]:
+    from uas_sep_env.stages.stack import StageStack
 
-    Prints one line per episode and a mean with standard error, and writes a two-panel PNG
-    to ``out``: a rendered snapshot of the first episode and the map of every NMAC.
+    return [
+        DemoSetting("hold speed\n(no control)", "hold", StageStack()),
+        DemoSetting("PPO\nnominal GNSS", "ppo", StageStack()),
+        DemoSetting(f"PPO\nadversary R = {R:g}", "ppo", StageStack(threat="adversarial", R=R)),
+        DemoSetting(f"PPO + obs. filter\nR_max {R_max:g}, R = {R:g}", "ppo",
+                    StageStack(threat="adversarial", R=R, filter="observation", R_max=R_max)),
+    ]
+
+
+def _fly(setting: DemoSetting, episodes: int, seed: int) -> tuple[list, np.ndarray]:
+    """Records of ``episodes`` seeded episodes and the ``(P, 2)`` positions of their NMACs."""
+    from uas_sep_env import UASSepTorchEnv
+    from uas_sep_env.baselines.registry import make_policy
+    from uas_sep_env.evaluation.runner import run_episodes
+    from uas_sep_env.keys import NMAC_KEY
+
+    base = UASSepTorchEnv(num_envs=episodes, validate_actions=False)
+    transforms = [factory() for factory in setting.stack.transforms()]  # type: ignore[attr-defined]
+    env = TransformedEnv(base, Compose(*transforms)) if transforms else base
+    policy = make_policy(setting.policy, base.layout, seed=seed)
+    points: list[np.ndarray] = []
+
+    def observe(td, running: torch.Tensor) -> None:  # type: ignore[no-untyped-def]
+        nmac = td.get(("next", *NMAC_KEY)).squeeze(-1) & running.unsqueeze(-1)
+        if bool(nmac.any()):
+            points.append(base.airspace.position_m[nmac].cpu().numpy())
+
+    with torch.inference_mode():
+        records, _ = run_episodes(env, base, policy, [seed + i for i in range(episodes)], observe=observe)
+    return records, (np.concatenate(points) if points else np.zeros((0, 2)))
+
+
+def run_demo(episodes: int = 3, seed: int = 0, R: float = 0.75, R_max: float = 0.7,
+             out: str | Path = "outputs/demo.png") -> dict[str, dict[str, float]]:
+    """Fly the four settings, print NMAC figures, write the picture to ``out``.
 
     Returns:
-        The per-episode ``episode_stats`` dicts.
+        ``setting label -> {"nmac_mean", "nmac_se", "min_sep_m", "delay_fraction"}``.
     """
-    import uas_sep_env  # noqa: F401  (registers UASSep-v0)
     from uas_sep_env.render import require_matplotlib
+    from uas_sep_env.scenario import default_scenario
 
-    if episodes < 1:
-        raise ValueError(f"episodes must be >= 1, got {episodes}")
-    env = gym.make("UASSep-v0", render_mode="rgb_array")
-    rng = np.random.default_rng(seed)
-    records, nmac_points, snapshot = [], [], None
-    for k in range(episodes):
-        obs, info = env.reset(seed=seed + k)
-        done = False
-        while not done:
-            obs, reward, terminated, truncated, info = env.step(_policy_actions(policy, env, rng))
-            pairs = info["nmac_pairs"]
-            if len(pairs):
-                nmac_points.extend(info["positions_m"][pairs].mean(axis=1))
-            if snapshot is None and info["time_s"] >= snapshot_time_s:
-                snapshot = env.render()
-            done = terminated or truncated
-        stats = info["episode_stats"]
-        records.append(stats)
-        print(f"episode {k} (seed {seed + k}): NMAC {stats['nmac_count']:3d}  "
-              f"mean min separation {stats['mean_min_separation_m']:6.1f} m  "
-              f"completed {stats['flights_completed']}/{stats['flights_total']}  "
-              f"mean delay {stats['mean_delay_s']:+.1f} s")
-    nmacs = np.array([r["nmac_count"] for r in records], dtype=float)
-    se = nmacs.std(ddof=1) / math.sqrt(len(nmacs)) if len(nmacs) > 1 else float("nan")
-    print(f"{policy} policy over {episodes} episodes: NMAC/episode {nmacs.mean():.2f} ± {se:.2f} (SE)")
-
+    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
+        raise ValueError(f"episodes must be an int >= 1, got {episodes!r}")
     require_matplotlib()
+    summary: dict[str, dict[str, float]] = {}
+    maps: dict[str, np.ndarray] = {}
+    print(f"default scenario (65 flights an episode), {episodes} seeded episodes per setting (seeds {seed}.."
+          f"{seed + episodes - 1})")
+    for setting in _settings(R, R_max):
+        records, points = _fly(setting, episodes, seed)
+        nmac = np.array([r.nmac_count for r in records], dtype=float)
+        se = nmac.std(ddof=1) / math.sqrt(len(nmac)) if len(nmac) > 1 else float("nan")
+        label = setting.label.replace("\n", " ")
+        summary[label] = {"nmac_mean": float(nmac.mean()), "nmac_se": float(se),
+                          "min_sep_m": float(np.mean([r.mean_min_separation_m for r in records])),
+                          "delay_fraction": float(np.mean([r.mean_delay_fraction for r in records]))}
+        maps[setting.label] = points
+        print(f"  {label:58s} NMAC/episode {nmac.mean():6.2f} ± {se:4.2f} (SE)   mean min separation "
+              f"{summary[label]['min_sep_m']:5.0f} m   delay {100 * summary[label]['delay_fraction']:+5.1f} %")
+    _picture(summary, maps, default_scenario(), Path(out), episodes)
+    print(f"wrote {out}")
+    return summary
+
+
+def _picture(summary: dict[str, dict[str, float]], maps: dict[str, np.ndarray], scenario, out: Path,  # type: ignore[no-untyped-def]
+             episodes: int) -> None:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(12, 6), dpi=90)
+    colours = ["0.45", "tab:blue", "tab:red", "tab:green"]
+    fig = Figure(figsize=(14, 5.6), dpi=90)
     FigureCanvasAgg(fig)
-    left, right = fig.subplots(1, 2)
-    if snapshot is not None:
-        left.imshow(snapshot)
-    left.set_axis_off()
-    left.set_title(f"episode 0 at t = {snapshot_time_s:.0f} s")
-    scenario = env.unwrapped.airspace.scenarios[0]
+    bars, routes = fig.subplots(1, 2, gridspec_kw={"width_ratios": [1, 1.25]})
+    labels = list(maps)
+    means = [summary[label.replace("\n", " ")]["nmac_mean"] for label in labels]
+    errors = [summary[label.replace("\n", " ")]["nmac_se"] for label in labels]
+    bars.bar(range(len(labels)), means, yerr=[0 if math.isnan(e) else e for e in errors], color=colours,
+             capsize=4)
+    bars.set_xticks(range(len(labels)), labels, fontsize=7)
+    bars.set_ylabel("NMAC / episode (mean ± SE)")
+    bars.set_title(f"NMACs, {episodes} seeded episodes per setting")
+    for x, m in enumerate(means):
+        bars.annotate(f"{m:.2f}", (x, m), ha="center", va="bottom", fontsize=8)
     for route in scenario.routes:
         pts = np.asarray(route.waypoints)
-        right.plot(pts[:, 0], pts[:, 1], color="0.6", lw=1.5)
-        right.annotate(route.name, pts[0], fontsize=7, color="0.3")
-    if nmac_points:
-        p = np.asarray(nmac_points)
-        right.scatter(p[:, 0], p[:, 1], s=18, color="tab:red", alpha=0.6, label="NMAC")
-        right.legend(loc="upper right")
-    right.set_aspect("equal")
-    right.set_xlabel("east (m)")
-    right.set_ylabel("north (m)")
-    right.set_title(f"{len(nmac_points)} NMACs in {episodes} episodes ({policy} policy)")
+        routes.plot(pts[:, 0], pts[:, 1], color="0.75", lw=1.2, zorder=1)
+    for colour, label in zip(colours, labels, strict=True):
+        p = maps[label]
+        if len(p):
+            total = round(summary[label.replace("\n", " ")]["nmac_mean"] * episodes)
+            routes.scatter(p[:, 0], p[:, 1], s=16, color=colour, alpha=0.7, zorder=2,
+                           label=f"{label.replace(chr(10), ' ')}: {total} NMACs")
+    routes.legend(loc="upper right", fontsize=7, title="aircraft positions when an NMAC began",
+                  title_fontsize=7)
+    routes.set_aspect("equal")
+    routes.set_xlabel("east (m)")
+    routes.set_ylabel("north (m)")
+    routes.set_title("NMAC locations on the route map")
     fig.tight_layout()
-    out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out)
-    print(f"wrote {out}")
-    env.close()
-    return records

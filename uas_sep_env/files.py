@@ -9,7 +9,7 @@ from typing import Any
 
 import tomllib
 
-__all__ = ["read_json_or_toml", "read_text", "parse_table", "MAX_INPUT_BYTES"]
+__all__ = ["json_safe", "read_json_or_toml", "read_text", "parse_table", "MAX_INPUT_BYTES"]
 
 MAX_INPUT_BYTES: int = 16 * 1024 * 1024
 """Largest scenario or sweep file read (16 MiB). The shipped ones are a few hundred bytes; the
@@ -98,3 +98,17 @@ def parse_table(text: str, path: Path, what: str, kind: str = "json") -> dict[st
     if not isinstance(data, dict):
         raise TypeError(f"{what} file {path} must hold one table/object at the top level, got {type(data).__name__}")
     return data
+
+
+def json_safe(value: object) -> object:
+    """NaN/inf -> ``None``, recursively, so ``json.dumps(..., allow_nan=False)`` succeeds
+    (NaN is not valid JSON)."""
+    import math
+
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [json_safe(v) for v in value]
+    return value

@@ -41,3 +41,53 @@ def test_every_train_flag_reaches_the_config(tmp_path) -> None:  # type: ignore[
     assert (config.final_eval_episodes, config.degradation_r, config.degradation_model) == (0, 0.25, "uniform")
     assert (config.nmac_entry_penalty, config.init_checkpoint, config.out_dir) == (12.5, "start.pt", str(tmp_path))
     assert config.gamma == 0.95  # from the file, no flag given
+
+
+def _scenario_file(tiny_scenario, tmp_path):  # type: ignore[no-untyped-def]
+    path = tmp_path / "tiny.json"
+    path.write_text(json.dumps(tiny_scenario.to_dict()))
+    return path
+
+
+def test_evaluate_any_threat_and_filter(tiny_scenario, tmp_path, capsys) -> None:  # type: ignore[no-untyped-def]
+    path = _scenario_file(tiny_scenario, tmp_path)
+    out = tmp_path / "summary.json"
+    rc = main(["evaluate", "--policy", "hold", "--episodes", "2", "--num-envs", "2", "--scenario", str(path),
+               "--threat", "uniform", "--degradation-r", "0.5", "--filter", "action", "--r-max", "0.6",
+               "--gamma", "0.3", "--json", str(out)])
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert "uniform R=0.5 + action R_max=0.6" in text and "override_rate" in text
+    summary = json.loads(out.read_text())
+    assert summary["setting"] == "uniform R=0.5 + action R_max=0.6"
+    assert 0.0 <= summary["summary"]["override_rate"]["mean"] <= 1.0
+
+
+def test_evaluate_policy_by_module_attribute(tiny_scenario, tmp_path, capsys) -> None:  # type: ignore[no-untyped-def]
+    path = _scenario_file(tiny_scenario, tmp_path)
+    assert main(["evaluate", "--policy", "uas_sep_env.baselines:HoldSpeed", "--episodes", "1",
+                 "--scenario", str(path)]) == 0
+    assert "speed_changes" in capsys.readouterr().out
+
+
+def test_evaluate_rejects_unknown_names(tiny_scenario, tmp_path, capsys) -> None:  # type: ignore[no-untyped-def]
+    path = _scenario_file(tiny_scenario, tmp_path)
+    for flags, message in ((["--filter", "magic"], "unknown stage 'magic'"),
+                           (["--threat", "gaussian", "--degradation-r", "0.5"], "unknown stage 'gaussian'"),
+                           (["--policy", "nobody"], "unknown policy 'nobody'"),
+                           (["--policy", "no_such_module:x"], "cannot import module")):
+        assert main(["evaluate", "--episodes", "1", "--scenario", str(path), *flags]) == 2
+        assert message in capsys.readouterr().err
+
+
+def test_benchmark_command(tiny_scenario, tmp_path, capsys) -> None:  # type: ignore[no-untyped-def]
+    path = _scenario_file(tiny_scenario, tmp_path)
+    out = tmp_path / "rule.json"
+    assert main(["benchmark", "rule", "--episodes", "2", "--scenario", str(path), "--json", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "| rule |" in text and "adversarial R=1 + action R_max=0.7" in text
+    result = json.loads(out.read_text())
+    assert len(result["conditions"]) == 15
+    row = result["row"]
+    assert row["episodes"] == 2 and row["nominal_nmac"]["n"] == 2
+    assert set(result["conditions"]["nominal"]) >= {"nmac_count", "mean_min_separation_m", "episode_cost"}

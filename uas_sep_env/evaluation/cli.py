@@ -1,48 +1,95 @@
-"""The ``uas-sep evaluate`` command: build the policy and transforms, run, print the summary."""
+"""The ``uas-sep evaluate`` command: any policy, any threat model and filter, seeded episodes."""
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
+import warnings
 from pathlib import Path
 
 import torch
 
-from uas_sep_env.baselines import HoldSpeed, Policy, RandomPolicy, RuleBasedPolicy
+from uas_sep_env.baselines.registry import make_policy, policy_names
 from uas_sep_env.envs._build import make_airspace
 from uas_sep_env.evaluation.evaluate import evaluate
+from uas_sep_env.files import json_safe
+from uas_sep_env.stages import stage_names
+from uas_sep_env.stages.stack import NO_FILTER, StageStack
 
-__all__ = ["make_policy", "run_evaluate_command", "degradation_transform"]
+__all__ = ["add_stack_arguments", "stack_from_args", "run_evaluate_command", "add_evaluate_parser"]
 
-
-def make_policy(kind: str, layout, checkpoint=None, sample: bool = False, seed: int = 0) -> Policy:  # type: ignore[no-untyped-def]
-    """A policy by name: ``ppo`` (a checkpoint, default the shipped one), ``hold``,
-    ``random`` or ``rule``."""
-    if kind == "ppo":
-        from uas_sep_env.baselines.ppo import PPOPolicy, load_shipped_policy
-
-        if checkpoint is None:
-            return load_shipped_policy(layout, deterministic=not sample, seed=seed)
-        return PPOPolicy.load(checkpoint, layout=layout, deterministic=not sample, seed=seed)
-    if kind == "hold":
-        return HoldSpeed()
-    if kind == "random":
-        return RandomPolicy(seed=seed)
-    if kind == "rule":
-        return RuleBasedPolicy(layout)
-    raise ValueError(f"unknown policy {kind!r}; choose ppo, hold, random or rule")
+_OLD_MODELS = {"deterministic": "adversarial", "probabilistic": "contamination"}
 
 
-def degradation_transform(r: float, model: str = "deterministic"):  # type: ignore[no-untyped-def]
-    """A zero-arg factory of ``uas_sep_env.filters.GNSSDegradationTransform(R, model=...)``."""
-    try:
-        from uas_sep_env.filters import GNSSDegradationTransform  # type: ignore[attr-defined]
-    except ImportError as exc:
-        raise ImportError(
-            "GNSS degradation needs uas_sep_env.filters.GNSSDegradationTransform, "
-            "which this installation lacks"
-        ) from exc
-    return lambda: GNSSDegradationTransform(r, model=model)
+def add_stack_arguments(parser: argparse.ArgumentParser, float_arg) -> None:  # type: ignore[no-untyped-def]
+    """The threat-and-filter flags shared by ``evaluate``, ``render`` and ``demo``."""
+    parser.add_argument("--threat", default="adversarial",
+                        help=f"threat model (registered: {', '.join(stage_names('threat'))}); used when "
+                             "--degradation-r is given")
+    parser.add_argument("--degradation-r", dest="degradation_r", type=float_arg(0.0, 1.0),
+                        help="GNSS degradation intensity R in [0, 1] (default: nominal observations)")
+    parser.add_argument("--degradation-model", dest="degradation_model",
+                        help="deprecated spelling of --threat (deterministic, probabilistic, uniform)")
+    filters = (NO_FILTER, *stage_names("observation_filter"), *stage_names("action_filter"))
+    parser.add_argument("--filter", default=NO_FILTER,
+                        help=f"runtime safety filter (registered: {', '.join(filters)}; default none)")
+    parser.add_argument("--r-max", dest="r_max", type=float_arg(0.0, 1.0), default=0.7,
+                        help="the filter's assumed degradation bound R_max (default 0.7)")
+    parser.add_argument("--alpha", type=float_arg(0.0, 3600.0, low_open=True), default=5.0,
+                        help="barrier weight alpha in s (default 5)")
+    parser.add_argument("--gamma", type=float_arg(0.0, 1.0, low_open=True), default=0.2,
+                        help="DT-CBF decay rate gamma in (0, 1) (action filter; default 0.2)")
+    parser.add_argument("--solver", choices=("paper", "exact"), default="paper",
+                        help="worst-case solver of the filters (default paper)")
+
+
+def stack_from_args(args: argparse.Namespace) -> StageStack:
+    """The :class:`StageStack` the flags describe (validated: unknown names list the choices)."""
+    threat = args.threat
+    if args.degradation_model is not None:
+        warnings.warn("--degradation-model is deprecated; use --threat", DeprecationWarning, stacklevel=2)
+        threat = _OLD_MODELS.get(args.degradation_model, args.degradation_model)
+    params: dict[str, object] = {}
+    if args.filter != NO_FILTER:
+        params = {"alpha_s": args.alpha, "solver": args.solver}
+        if args.filter == "action" or "gamma" in _init_parameters(args.filter):
+            params["gamma"] = args.gamma
+    return StageStack(threat=threat if args.degradation_r is not None else None,
+                      R=args.degradation_r or 0.0, filter=args.filter, R_max=args.r_max,
+                      filter_params={k: v for k, v in params.items() if k in _init_parameters(args.filter)})
+
+
+def _init_parameters(name: str) -> set[str]:
+    import inspect
+
+    from uas_sep_env.stages import stage_class
+
+    if name == NO_FILTER:
+        return set()
+    return set(inspect.signature(stage_class(name).__init__).parameters)
+
+
+def add_evaluate_parser(sub: argparse._SubParsersAction, int_arg, float_arg, seed_arg) -> None:  # type: ignore[no-untyped-def]
+    """Register ``evaluate`` on the ``uas-sep`` subcommand parser."""
+    positive = int_arg(1)
+    ev = sub.add_parser(
+        "evaluate", help="evaluate any policy under any threat model and filter on seeded episodes",
+        description="Fly POLICY on seeded episodes (episode i flies the traffic of seed + i) and print "
+                    "NMAC/episode, separation, completion, delay, cost and filter rates (mean +/- SE).")
+    ev.add_argument("--policy", default="ppo",
+                    help=f"a registered name ({', '.join(policy_names())}), a .pt PPO checkpoint, a .zip "
+                         "Stable-Baselines3 model, or module:attribute (default ppo)")
+    ev.add_argument("--checkpoint", type=Path, help="PPO checkpoint (same as --policy PATH.pt)")
+    ev.add_argument("--sample", action="store_true", help="sample stochastic policies (default: argmax)")
+    ev.add_argument("--episodes", type=positive, default=100)
+    ev.add_argument("--seed", type=seed_arg, default=0)
+    ev.add_argument("--num-envs", dest="num_envs", type=positive, default=50)
+    ev.add_argument("--scenario", type=Path, help=".toml/.json scenario (default: the default one)")
+    add_stack_arguments(ev, float_arg)
+    ev.add_argument("--csv", type=Path, help="write per-episode records here")
+    ev.add_argument("--json", type=Path, help="write the summary (mean, SE per metric) here")
+    ev.add_argument("--threads", type=positive, default=1)
 
 
 def run_evaluate_command(args: argparse.Namespace) -> int:
@@ -53,26 +100,79 @@ def run_evaluate_command(args: argparse.Namespace) -> int:
             entry point prints them as one line and exits with status 2); checked before
             any episode runs.
     """
-    if args.csv is not None and Path(args.csv).is_dir():
-        raise ValueError(f"--csv {args.csv} is a directory; give a .csv file path")
-    if isinstance(args.threads, bool) or not isinstance(args.threads, int) or args.threads < 1:
-        raise ValueError(f"--threads must be an int >= 1, got {args.threads!r}")
+    for flag in ("csv", "json"):
+        path = getattr(args, flag)
+        if path is not None and Path(path).is_dir():
+            raise ValueError(f"--{flag} {path} is a directory; give a file path")
     torch.set_num_threads(args.threads)
-    scenario = args.scenario
-    layout = make_airspace(scenario, 1, 750.0, 8, None, "cpu").layout
-    policy = make_policy(args.policy, layout, args.checkpoint, args.sample, args.seed)
-    transforms = []
-    if args.degradation_r is not None:
-        transforms.append(degradation_transform(args.degradation_r, args.degradation_model))
-    result = evaluate(
-        policy,
-        episodes=args.episodes,
-        seed=args.seed,
-        transforms=transforms,
-        num_envs=args.num_envs,
-        scenario=scenario,
-    )
-    sys.stdout.write(result.format_summary() + "\n")
+    stack = stack_from_args(args)
+    layout = make_airspace(args.scenario, 1, 750.0, 8, None, "cpu").layout
+    if args.checkpoint is not None:  # explicitly a PPO checkpoint, whatever its file name
+        from uas_sep_env.baselines.ppo import PPOPolicy
+
+        spec = str(args.checkpoint)
+        policy = PPOPolicy.load(args.checkpoint, layout=layout, deterministic=not args.sample, seed=args.seed)
+    else:
+        spec = args.policy
+        policy = make_policy(spec, layout, seed=args.seed, sample=args.sample)
+    result = evaluate(policy, episodes=args.episodes, seed=args.seed, transforms=stack.transforms(),
+                      num_envs=args.num_envs, scenario=args.scenario, name=spec, progress=False)
+    sys.stdout.write(f"{stack.label()}\n" + result.format_summary() + "\n")
     if args.csv is not None:
         result.to_csv(args.csv)
+    if args.json is not None:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        summary = {k: {"mean": m, "se": se} for k, (m, se) in result.summary().items()}
+        payload = {"policy": spec, "setting": stack.label(), "episodes": args.episodes, "seed": args.seed,
+                   "summary": summary}
+        Path(args.json).write_text(json.dumps(json_safe(payload), indent=2, allow_nan=False) + "\n")
+    return 0
+
+
+def add_benchmark_parser(sub: argparse._SubParsersAction, int_arg, seed_arg) -> None:  # type: ignore[no-untyped-def]
+    """Register ``benchmark`` on the ``uas-sep`` subcommand parser."""
+    positive = int_arg(1)
+    b = sub.add_parser(
+        "benchmark", help="the leaderboard protocol: nominal and adversarial R in {0.25..1}, each with no "
+                          "filter, the observation filter and the CBF filter (R_max 0.7); paired seeds",
+        description="Fly POLICY under the fixed leaderboard protocol (uas_sep_env.evaluation.benchmark), print "
+                    "its leaderboard row and write every condition to JSON.")
+    b.add_argument("policy", help=f"a registered name ({', '.join(policy_names())}), a .pt / .zip file, or "
+                                  "module:attribute")
+    b.add_argument("--quick", action="store_true", help="10 episodes per condition instead of 100")
+    b.add_argument("--episodes", type=positive, help="episodes per condition (overrides --quick)")
+    b.add_argument("--seed", type=seed_arg, default=0)
+    b.add_argument("--name", help="the name on the leaderboard (default: the policy argument)")
+    b.add_argument("--json", type=Path, help="where to write the result (default outputs/benchmark/<name>.json)")
+    b.add_argument("--num-envs", dest="num_envs", type=positive, default=50)
+    b.add_argument("--scenario", type=Path, help=".toml/.json scenario (default: the default one, as on the "
+                                                 "leaderboard)")
+    b.add_argument("--threads", type=positive, default=1)
+    b.add_argument("--sample", action="store_true", help="sample stochastic policies (default: argmax)")
+    b.set_defaults(func=run_benchmark_command)
+
+
+def run_benchmark_command(args: argparse.Namespace) -> int:
+    """Run ``uas-sep benchmark``: prints one line per condition and the leaderboard row."""
+    import re
+
+    from uas_sep_env.evaluation.benchmark import Protocol, markdown_rows, run_benchmark
+
+    episodes = args.episodes or (10 if args.quick else 100)
+    if args.seed + episodes - 1 > 2**32 - 1:
+        raise ValueError(f"seed + episodes - 1 = {args.seed + episodes - 1} exceeds 2**32 - 1")
+    name = args.name or args.policy
+    out = args.json or Path("outputs") / "benchmark" / (re.sub(r"[^A-Za-z0-9._-]+", "_", name) + ".json")
+    if Path(out).is_dir():
+        raise ValueError(f"--json {out} is a directory; give a file path")
+    torch.set_num_threads(args.threads)
+    layout = make_airspace(args.scenario, 1, 750.0, 8, None, "cpu").layout
+    policy = make_policy(args.policy, layout, seed=args.seed, sample=args.sample)
+    protocol = Protocol(episodes=episodes, seed=args.seed)
+    result = run_benchmark(policy, name, protocol, num_envs=args.num_envs, scenario=args.scenario,
+                           progress=lambda line: sys.stdout.write(line + "\n"))
+    sys.stdout.write("\n" + markdown_rows([result.row()]) + "\n")
+    path = result.write_json(out)
+    sys.stdout.write(f"\n{len(protocol.conditions())} conditions x {episodes} episodes in {result.wall_s:.0f} s; "
+                     f"wrote {path}\n")
     return 0

@@ -54,7 +54,9 @@ def action_report_keys(env: EnvBase) -> tuple[str, ...]:
 
 def run_episodes(env: EnvBase, base: UASSepTorchEnv, policy: Policy, seeds: Sequence[int], *,
                  on_finished: Callable[[list[tuple[int, EpisodeRecord]]], None] | None = None,
-                 every: Callable[[int], None] | None = None) -> tuple[list[EpisodeRecord], RunStats]:
+                 every: Callable[[int], None] | None = None,
+                 observe: Callable[[TensorDictBase, torch.Tensor], None] | None = None,
+                 ) -> tuple[list[EpisodeRecord], RunStats]:
     """Fly one episode per row of ``base`` (row ``b`` seeded ``seeds[b]``) to its end.
 
     Args:
@@ -65,6 +67,10 @@ def run_episodes(env: EnvBase, base: UASSepTorchEnv, policy: Policy, seeds: Sequ
         on_finished: Receives ``[(row, record), ...]`` at every step where rows finished.
         every: Called with the step count after each step (progress, stop requests: it may
             raise to abort).
+        observe: Called after each step with the step's TensorDict (root: what the policy
+            saw and did; ``"next"``: the outcome) and the ``(B,)`` bool mask of rows still in
+            their episode, while the simulator (``base.airspace``) holds the step's truth --
+            for recorders (forensics, pictures).
 
     Returns:
         ``(records in row order, RunStats)``. A record's ``override_rate`` /
@@ -101,6 +107,8 @@ def run_episodes(env: EnvBase, base: UASSepTorchEnv, policy: Policy, seeds: Sequ
                 infe |= nxt.get(report_key(key, "infeasible")).reshape(b, n)
             overrides += torch.where(running, (over & active).sum(-1), 0)
             infeasible += torch.where(running, (infe & active).sum(-1), 0)
+        if observe is not None:
+            observe(td, running)
         done = td.get(("next", "done")).reshape(b)
         newly = done & running
         if bool(newly.any()):

@@ -1,0 +1,187 @@
+"""The leaderboard protocol: one policy, a fixed grid of threats and filters, paired seeds.
+
+``uas-sep benchmark POLICY`` flies the policy on the same seeded episodes (episode ``k``
+flies the traffic of seed ``seed + k``) under every condition of :class:`Protocol` --
+nominal observations and the paper's adversary at ``R`` in {0.25, 0.5, 0.75, 1.0}, each with
+no filter, the observation filter and the CBF action filter at ``R_max = 0.7`` -- and
+summarises it as one leaderboard row (NMAC/episode with 95 % confidence intervals over
+episodes, mean minimum separation, completion, delay) plus a JSON of every condition. The
+degraded columns average each episode over the four degraded intensities first, so their
+intervals are over paired episodes.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from uas_sep_env.experiments.stats import estimate, mean_over, student_t_quantile
+from uas_sep_env.files import json_safe
+from uas_sep_env.stages.stack import NO_FILTER, StageStack
+
+from .evaluate import EvaluationResult, evaluate
+
+__all__ = ["Protocol", "BenchmarkResult", "run_benchmark", "LEADERBOARD_COLUMNS", "markdown_rows"]
+
+METRICS = ("nmac_count", "mean_min_separation_m", "completed_fraction", "mean_delay_fraction",
+           "episode_cost", "override_rate", "infeasible_rate")
+
+
+@dataclass(frozen=True)
+class Protocol:
+    """The benchmark grid.
+
+    Attributes:
+        R_levels: Degradation intensities; ``0`` is nominal (no threat).
+        filters: Filter names (``"none"`` first).
+        R_max: The filters' assumed bound.
+        threat: The threat model at ``R > 0``.
+        episodes: Paired episodes per condition (100; ``--quick``: 10).
+        seed: Episode ``k`` flies the traffic of seed ``seed + k``.
+    """
+
+    R_levels: tuple[float, ...] = (0.0, 0.25, 0.5, 0.75, 1.0)
+    filters: tuple[str, ...] = (NO_FILTER, "observation", "action")
+    R_max: float = 0.7
+    threat: str = "adversarial"
+    episodes: int = 100
+    seed: int = 0
+
+    def conditions(self) -> list[StageStack]:
+        """Every (R, filter) setting, R-major."""
+        return [StageStack(threat=None if r == 0 else self.threat, R=r, filter=f, R_max=self.R_max)
+                for r in self.R_levels for f in self.filters]
+
+
+def _ci(values: Sequence[float]) -> dict[str, float]:
+    """Mean, SE and a two-sided 95 % Student-t interval over episodes."""
+    e = estimate(values)
+    half = student_t_quantile(0.975, e.n - 1) * e.se if e.n > 1 else math.nan
+    return {"mean": e.mean, "se": e.se, "low": e.mean - half, "high": e.mean + half, "n": e.n}
+
+
+@dataclass
+class BenchmarkResult:
+    """Per-condition records of one policy under a :class:`Protocol`.
+
+    Attributes:
+        policy: The policy's name.
+        protocol: The grid it flew.
+        results: ``condition label -> EvaluationResult``.
+        wall_s: Wall time of the whole benchmark.
+    """
+
+    policy: str
+    protocol: Protocol
+    results: dict[str, EvaluationResult] = field(default_factory=dict)
+    wall_s: float = 0.0
+
+    def _episodes(self, stack: StageStack, metric: str) -> dict[int, float]:
+        out = {}
+        for e in self.results[stack.label()].episodes:
+            value = getattr(e, metric)
+            if value is not None and math.isfinite(value):
+                out[e.seed] = float(value)
+        return out
+
+    def degraded_mean(self, filter_name: str, metric: str = "nmac_count") -> dict[str, float]:
+        """The metric averaged per episode over the degraded intensities (``R > 0``) of one
+        filter, then over episodes (95 % interval over paired episodes)."""
+        stacks = [s for s in self.protocol.conditions() if s.filter == filter_name and s.threat is not None]
+        return _ci(list(mean_over([self._episodes(s, metric) for s in stacks]).values()))
+
+    def condition(self, R: float, filter_name: str, metric: str) -> dict[str, float]:
+        """The metric of one condition (95 % interval over episodes)."""
+        stack = StageStack(threat=None if R == 0 else self.protocol.threat, R=R, filter=filter_name,
+                           R_max=self.protocol.R_max)
+        return _ci(list(self._episodes(stack, metric).values()))
+
+    def row(self) -> dict[str, Any]:
+        """The leaderboard row (see :data:`LEADERBOARD_COLUMNS`)."""
+        return {
+            "policy": self.policy,
+            "nominal_nmac": self.condition(0.0, NO_FILTER, "nmac_count"),
+            "degraded_nmac": self.degraded_mean(NO_FILTER),
+            "degraded_nmac_observation_filter": self.degraded_mean("observation"),
+            "degraded_nmac_cbf": self.degraded_mean("action"),
+            "nominal_min_separation_m": self.condition(0.0, NO_FILTER, "mean_min_separation_m"),
+            "nominal_completed": self.condition(0.0, NO_FILTER, "completed_fraction"),
+            "nominal_delay": self.condition(0.0, NO_FILTER, "mean_delay_fraction"),
+            "episodes": self.protocol.episodes,
+        }
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain data: the protocol, the row and every condition's metrics."""
+        conditions = {}
+        for stack in self.protocol.conditions():
+            label = stack.label()
+            conditions[label] = {"R": stack.R, "filter": stack.filter,
+                                 **{m: _ci(list(self._episodes(stack, m).values())) for m in METRICS}}
+        return {"policy": self.policy, "protocol": asdict(self.protocol), "wall_s": self.wall_s,
+                "row": self.row(), "conditions": conditions}
+
+    def write_json(self, path: str | Path) -> Path:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(json_safe(self.to_dict()), indent=2, allow_nan=False) + "\n")
+        return path
+
+
+LEADERBOARD_COLUMNS = ("policy", "nominal NMAC/ep", "degraded NMAC/ep (no filter)",
+                       "degraded + observation filter", "degraded + CBF filter", "min sep (m)",
+                       "completed", "delay")
+"""Columns of :func:`markdown_rows`; "degraded" = mean over adversarial R in {0.25, 0.5,
+0.75, 1.0}; separation, completion and delay are nominal."""
+
+
+def _fmt(cell: dict[str, float], digits: int = 2, scale: float = 1.0, suffix: str = "") -> str:
+    mean, low, high = (cell[k] * scale for k in ("mean", "low", "high"))
+    if not math.isfinite(mean):
+        return "-"
+    if not math.isfinite(low):
+        return f"{mean:.{digits}f}{suffix}"
+    return f"{mean:.{digits}f}{suffix} [{low:.{digits}f}, {high:.{digits}f}]"
+
+
+def markdown_rows(rows: Sequence[dict[str, Any]]) -> str:
+    """A Markdown table of leaderboard rows (95 % intervals in brackets)."""
+    lines = ["| " + " | ".join(LEADERBOARD_COLUMNS) + " |", "|" + "---|" * len(LEADERBOARD_COLUMNS)]
+    for r in rows:
+        cells = [str(r["policy"]), _fmt(r["nominal_nmac"]), _fmt(r["degraded_nmac"]),
+                 _fmt(r["degraded_nmac_observation_filter"]), _fmt(r["degraded_nmac_cbf"]),
+                 f"{r['nominal_min_separation_m']['mean']:.0f}",
+                 f"{100 * r['nominal_completed']['mean']:.1f} %",
+                 f"{100 * r['nominal_delay']['mean']:+.1f} %"]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def run_benchmark(policy: Any, name: str, protocol: Protocol = Protocol(), *, num_envs: int = 50,
+                  scenario: Any = None, progress: Callable[[str], None] | None = None) -> BenchmarkResult:
+    """Fly ``policy`` under every condition of ``protocol`` (paired seeds).
+
+    Args:
+        policy: Any callable on TensorDicts writing ``("agents", "action")``.
+        name: Its name on the leaderboard.
+        protocol: The grid.
+        num_envs: Rows stepped together.
+        scenario: Scenario (default: the default scenario).
+        progress: Receives one line per finished condition.
+    """
+    start = time.perf_counter()
+    result = BenchmarkResult(name, protocol)
+    for stack in protocol.conditions():
+        t0 = time.perf_counter()
+        result.results[stack.label()] = evaluate(
+            policy, episodes=protocol.episodes, seed=protocol.seed, transforms=stack.transforms(),
+            num_envs=min(num_envs, protocol.episodes), scenario=scenario, name=name, progress=False)
+        if progress is not None:
+            mean, se = result.results[stack.label()].summary()["nmac_count"]
+            progress(f"{stack.label():45s} NMAC/episode {mean:7.2f} +/- {se:.2f}  ({time.perf_counter() - t0:.0f} s)")
+    result.wall_s = time.perf_counter() - start
+    return result

@@ -183,10 +183,11 @@ def build_parser() -> argparse.ArgumentParser:
                     help="warm-start actor and critic from this checkpoint")
     tr.add_argument("--out-dir", dest="out_dir")
     tr.set_defaults(func=_train)
-    from uas_sep_env.evaluation.cli import add_benchmark_parser, add_evaluate_parser
+    from uas_sep_env.evaluation.cli import add_benchmark_parser, add_evaluate_parser, add_render_parser
 
     add_evaluate_parser(sub, int_arg, float_arg, SEED)
     add_benchmark_parser(sub, int_arg, SEED)
+    add_render_parser(sub, int_arg, float_arg, SEED)
     ev = sub.choices["evaluate"]
     ev.set_defaults(func=_evaluate)
     # Other issues register subcommands here (sweep, report).

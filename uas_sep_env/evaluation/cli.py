@@ -176,3 +176,64 @@ def run_benchmark_command(args: argparse.Namespace) -> int:
     sys.stdout.write(f"\n{len(protocol.conditions())} conditions x {episodes} episodes in {result.wall_s:.0f} s; "
                      f"wrote {path}\n")
     return 0
+
+
+def _point(text: str) -> tuple[float, float]:
+    import math
+
+    try:
+        east, north = (float(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be east,north in m, got {text!r}") from None
+    if not (math.isfinite(east) and math.isfinite(north)):
+        raise argparse.ArgumentTypeError(f"must be finite, got {text!r}")
+    return east, north
+
+
+def add_render_parser(sub: argparse._SubParsersAction, int_arg, float_arg, seed_arg) -> None:  # type: ignore[no-untyped-def]
+    """Register ``render`` on the ``uas-sep`` subcommand parser."""
+    r = sub.add_parser(
+        "render", help="write an animation (GIF, and MP4 where ffmpeg exists) of one episode under a policy and "
+                       "a threat/filter stack: truth, what the policy saw, worst-case boxes, overrides, NMACs")
+    r.add_argument("--policy", default="ppo", help=f"as for evaluate ({', '.join(policy_names())}, a file, or "
+                                                   "module:attribute)")
+    r.add_argument("--seed", type=seed_arg, default=0, help="the traffic seed")
+    r.add_argument("--scenario", type=Path, help=".toml/.json scenario (default: the default one)")
+    add_stack_arguments(r, float_arg)
+    r.add_argument("--every", type=int_arg(1, 600), default=5, help="seconds between frames (default 5)")
+    r.add_argument("--steps", type=int_arg(1), help="stop after this many seconds (default: the episode's end)")
+    r.add_argument("--fps", type=int_arg(1, 60), default=8)
+    r.add_argument("--window-m", dest="window_m", type=float_arg(100.0, 1e6),
+                   help="zoom on a square this wide (m) around --center (default: the whole map)")
+    r.add_argument("--center", type=_point, default=(0.0, 0.0), help="east,north of the zoom window (m)")
+    r.add_argument("--out", type=Path, default=Path("outputs/episode.gif"))
+    r.add_argument("--no-mp4", dest="mp4", action="store_false", help="GIF only")
+    r.set_defaults(func=run_render_command)
+
+
+def run_render_command(args: argparse.Namespace) -> int:
+    """Run ``uas-sep render``: fly one episode, write the animation."""
+    from uas_sep_env.animation import record_episode, write_animation
+    from uas_sep_env.envs._build import resolve_scenario
+    from uas_sep_env.render import require_matplotlib
+
+    require_matplotlib()
+    if Path(args.out).is_dir():
+        raise ValueError(f"--out {args.out} is a directory; give a .gif file path")
+    torch.set_num_threads(1)
+    stack = stack_from_args(args)
+    scenario = resolve_scenario(args.scenario)
+    layout = make_airspace(scenario, 1, 750.0, 8, None, "cpu").layout
+    policy = make_policy(args.policy, layout, seed=args.seed)
+    frames, record = record_episode(policy, stack, seed=args.seed, scenario=scenario, every_s=args.every,
+                                    max_steps=args.steps)
+    box = stack.R_max * stack.bounds.kappa_pos_m if stack.filter != NO_FILTER else 0.0
+    window = None if args.window_m is None else (*args.center, args.window_m)
+    written = write_animation(frames, scenario, args.out, box_m=box, title=f"{args.policy}: {stack.label()}",
+                              fps=args.fps, mp4=args.mp4, window=window)
+    if record is not None:
+        sys.stdout.write(f"episode (seed {args.seed}): NMAC {record.nmac_count}, mean min separation "
+                         f"{record.mean_min_separation_m:.0f} m, delay {100 * record.mean_delay_fraction:+.1f} %\n")
+    for path in written:
+        sys.stdout.write(f"wrote {path} ({len(frames)} frames)\n")
+    return 0

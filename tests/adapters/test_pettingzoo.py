@@ -9,7 +9,8 @@ import warnings
 import gymnasium as gym
 import numpy as np
 import pytest
-from pettingzoo.test import parallel_api_test, parallel_seed_test
+from pettingzoo.test import api_test, parallel_api_test, parallel_seed_test
+from pettingzoo.utils.conversions import parallel_to_aec
 
 import uas_sep_env.pettingzoo as pz_module
 from uas_sep_env.pettingzoo import agent_name, parallel_env
@@ -33,7 +34,7 @@ def gym_stack(stages: tuple, **kwargs) -> gym.Env:  # type: ignore[no-untyped-de
     return env
 
 
-def api_test(env, num_cycles: int) -> None:  # type: ignore[no-untyped-def]
+def checked_parallel_api_test(env, num_cycles: int) -> None:  # type: ignore[no-untyped-def]
     """PettingZoo's checker, whose complaints are warnings: none allowed."""
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -45,24 +46,34 @@ def api_test(env, num_cycles: int) -> None:  # type: ignore[no-untyped-def]
 @pytest.mark.parametrize("fixed", [False, True], ids=["live", "fixed"])
 def test_parallel_api_test_full_episodes_with_stages(tiny_scenario: Scenario, fixed: bool) -> None:
     env = parallel_env(stages=stack(), fixed_agents=fixed, scenario=tiny_scenario)
-    api_test(env, num_cycles=1000)  # tiny episodes end well before 1000 steps
+    checked_parallel_api_test(env, num_cycles=1000)  # tiny episodes end well before 1000 steps
     assert env.agents == []  # the checker ran to the end of the episode
 
 
 @pytest.mark.parametrize("fixed", [False, True], ids=["live", "fixed"])
 def test_parallel_api_test_default_scenario(fixed: bool) -> None:
-    api_test(parallel_env(fixed_agents=fixed, stages=stack()), num_cycles=40)
+    checked_parallel_api_test(parallel_env(fixed_agents=fixed, stages=stack()), num_cycles=40)
 
 
 @pytest.mark.parametrize("fixed", [False, True], ids=["live", "fixed"])
 def test_parallel_api_test_across_an_empty_airspace(fixed: bool) -> None:
-    api_test(parallel_env(fixed_agents=fixed, scenario=GAPPY), num_cycles=1000)
+    checked_parallel_api_test(parallel_env(fixed_agents=fixed, scenario=GAPPY), num_cycles=1000)
 
 
 @pytest.mark.parametrize("fixed", [False, True], ids=["live", "fixed"])
 def test_parallel_seed_test(tiny_scenario: Scenario, fixed: bool) -> None:
     parallel_seed_test(lambda: parallel_env(stages=stack(), fixed_agents=fixed, scenario=tiny_scenario),
                        num_cycles=200)
+
+
+@pytest.mark.parametrize("fixed", [False, True], ids=["live", "fixed"])
+def test_aec_conversion_passes_the_aec_api_test(tiny_scenario: Scenario, fixed: bool) -> None:
+    env = parallel_to_aec(parallel_env(stages=stack(), fixed_agents=fixed, scenario=tiny_scenario))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        api_test(env, num_cycles=2000)
+    # Its one remark: rows of aircraft not flying (arrived, or not yet spawned) are zeros.
+    assert {str(w.message) for w in caught} <= {"Observation numpy array is all zeros."}
 
 
 # ---------------------------------------------------------------------- live agents

@@ -16,6 +16,7 @@ from sb3_contrib import MaskablePPO
 from sb3_contrib.common.maskable.utils import get_action_masks, is_masking_supported
 from stable_baselines3 import PPO
 from stable_baselines3.common.env_checker import check_env
+from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import VecNormalize
 
@@ -307,6 +308,26 @@ def test_maskable_ppo_samples_only_allowed_codes() -> None:
     obs = env.reset()
     action, _ = model.predict(obs, action_masks=env.action_masks())
     assert (action[~obs["active"].astype(bool)] == 1).all()
+
+
+@pytest.mark.usefixtures("one_thread")
+def test_evaluate_policy_reads_the_true_episode_returns() -> None:
+    model = PPO("MultiInputPolicy", make_vec_env(2, seed=0, scenario=SHORT), n_steps=16, batch_size=32, seed=0,
+                device="cpu", policy_kwargs={"net_arch": [16]})
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # e.g. SB3's "not wrapped with a Monitor" warning
+        returns, lengths = evaluate_policy(model, make_vec_env(2, seed=5, R=0.5, filter="action", scenario=SHORT),
+                                           n_eval_episodes=2, deterministic=True, return_episode_rewards=True)
+    env = make_vec_env(2, seed=5, R=0.5, filter="action", scenario=SHORT)
+    obs, total, steps, done = env.reset(), np.zeros(2), np.zeros(2, dtype=int), np.zeros(2, dtype=bool)
+    while not done.all():
+        action, _ = model.predict(obs, deterministic=True)
+        obs, rewards, dones, _ = env.step(action)
+        total += np.where(done, 0.0, rewards)
+        steps += ~done
+        done |= dones
+    assert sorted(returns) == pytest.approx(sorted(total.tolist()), abs=1e-3)
+    assert sorted(lengths) == sorted(steps.tolist())
 
 
 def test_docstring_example() -> None:

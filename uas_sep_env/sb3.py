@@ -191,7 +191,6 @@ class SB3VecEnv(VecEnv):
         infos = split_info(info, self.num_envs)
         for i, (term, trunc) in enumerate(zip(terminated.tolist(), truncated.tolist(), strict=True)):
             infos[i]["TimeLimit.truncated"] = trunc and not term
-        out = obs
         if dones.any():
             now = round(time.time() - self._t_start, 6)
             for i in np.flatnonzero(dones).tolist():
@@ -208,8 +207,10 @@ class SB3VecEnv(VecEnv):
             self._returns[dones] = 0.0
             self._costs[dones] = 0.0
             self._lengths[dones] = 0
+        else:
+            out = {k: np.array(v) for k, v in obs.items()}  # copies: callers may write into them
         self._active = np.asarray(out["active"], dtype=bool)
-        return ({k: np.array(v) for k, v in out.items()}, np.asarray(reward, dtype=np.float32), dones, infos)
+        return out, np.asarray(reward, dtype=np.float32), dones, infos
 
     def close(self) -> None:
         self.venv.close()

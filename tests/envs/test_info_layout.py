@@ -113,3 +113,23 @@ def test_large_seeds_do_not_alias() -> None:
     with pytest.raises(TypeError):
         gym.make("UASSep-v0").reset(seed=1.5)  # type: ignore[arg-type]
     assert OBSERVATION_KEY == ("agents", "observation")
+
+
+def test_partial_reset_seeds_are_honoured_before_any_full_reset() -> None:
+    from gymnasium.vector import AutoresetMode
+
+    from uas_sep_env.envs.vector_env import UASSepVectorEnv
+
+    envs = UASSepVectorEnv(2, scenario=SHORT, autoreset_mode=AutoresetMode.DISABLED)
+    envs.reset(seed=[5, 6], options={"reset_mask": np.array([True, True])})
+    hold = np.ones((2, 4), dtype=np.int64)
+    for _ in range(60):
+        obs, *_ = envs.step(hold)
+    single = gym.make("UASSep-v0", scenario=SHORT)
+    for b, s in enumerate((5, 6)):
+        single.reset(seed=s)
+        for _ in range(60):
+            alone, *_ = single.step(hold[b])
+        assert np.array_equal(obs["observation"][b], alone["observation"])
+    with pytest.raises(ValueError, match="reset_mask"):
+        envs.reset(options={"reset_mask": np.array([False, False])})

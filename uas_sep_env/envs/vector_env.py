@@ -108,16 +108,15 @@ class UASSepVectorEnv(gym.vector.VectorEnv):
                              f"got {mask.dtype} {mask.shape}")
         if not mask.any():
             raise ValueError("options['reset_mask'] must select at least one sub-env")
-        if seed is not None:
-            if not isinstance(seed, list | tuple) or len(seed) != self.num_envs:
-                raise ValueError(f"with a reset_mask, seed must be None or a list of {self.num_envs} "
-                                 "seeds (None entries allowed)")
-            for b, s in enumerate(seed):
-                if s is not None and mask[b]:
-                    self.airspace.seed_row(b, s)
-        if not self._seeded:
+        if seed is not None and (not isinstance(seed, list | tuple) or len(seed) != self.num_envs):
+            raise ValueError(f"with a reset_mask, seed must be None or a list of {self.num_envs} "
+                             "seeds (None entries allowed)")
+        if not self._seeded:  # draw the unseeded rows' seeds first: the given ones then win
             self.airspace.seed(int(self.np_random.integers(0, MAX_SEED - self.num_envs)))
             self._seeded = True
+        for b, s in enumerate(seed or ()):
+            if s is not None and mask[b]:
+                self.airspace.seed_row(b, s)
         result = self.airspace.reset(torch.as_tensor(mask))
         self._autoreset[mask] = False
         self._ended[mask] = False

@@ -23,10 +23,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from uas_sep_env.bounds import GNSSBounds
 from uas_sep_env.filters import adversarial_observation, observation_barrier, worst_case_state
 from uas_sep_env.layout import ObservationLayout
 
 R, R_MAX, KAPPA_P, KAPPA_V, ALPHA = 0.5, 0.5, 60.0, 2.0, 5.0
+BOUNDS = GNSSBounds(kappa_pos_m=KAPPA_P, kappa_speed_mps=KAPPA_V)
 LAYOUT = ObservationLayout(num_intruders=1)
 
 
@@ -63,7 +65,7 @@ def main() -> None:
     own_heading, heading = 0.0, math.pi / 2
     p_own, p_int = np.array([0.0, 0.0]), np.array([10.0, -270.0])
     truth = observation_row(20.0, own_heading, p_int - p_own, 20.0, heading)
-    observed = adversarial_observation(LAYOUT, truth, R, KAPPA_P, KAPPA_V, alpha_s=ALPHA)
+    observed = adversarial_observation(LAYOUT, truth, R, bounds=BOUNDS, alpha_s=ALPHA)
     rel_obs, v_own_obs, v_int_obs = read(observed)
     # The adversary moves both aircraft by the same amount in opposite directions.
     shift = 0.5 * ((rel_obs) - (p_int - p_own))
@@ -100,7 +102,7 @@ def main() -> None:
     notes = {"paper": "; = s here", "exact": "; lower"}
     for solver, style in (("paper", {"color": "tab:red", "marker": "X"}),
                           ("exact", {"color": "tab:purple", "marker": "D"})):
-        state = worst_case_state(LAYOUT, observed, R_MAX, KAPPA_P, KAPPA_V, ALPHA, solver)
+        state = worst_case_state(LAYOUT, observed, R_MAX, bounds=BOUNDS, alpha_s=ALPHA, solver=solver)
         r_star = state.r[0, 0].numpy()             # p*_own - p*_intruder
         move = 0.5 * (r_star - (q_own - q_int))
         draw(q_own + move, q_int - move, state.own_speed[0].item(), state.speed[0, 0].item(),

@@ -51,7 +51,7 @@ try:
 except ImportError as error:  # pragma: no cover - depends on the installation
     raise ImportError("uas_sep_env.sb3 needs Stable-Baselines3: pip install 'uas-sep-env[sb3]'") from error
 
-__all__ = ["SB3VecEnv", "make_vec_env", "split_info"]
+__all__ = ["SB3Policy", "SB3VecEnv", "make_vec_env", "split_info"]
 
 HOLD = 1
 
@@ -304,7 +304,8 @@ def _check_names(model: Any, filter: Any) -> None:
 
 
 def make_vec_env(num_envs: int, seed: int | None = None, R: float = 0.0, model: str = "adversarial",
-                 filter: str = "none", R_max: float = 0.7, **env_kwargs: Any) -> SB3VecEnv:
+                 filter: str = "none", R_max: float = 0.7, scale_observations: bool = False,
+                 **env_kwargs: Any) -> SB3VecEnv:
     """``num_envs`` ``UASSep-v0`` sub-envs under a threat model and a safety filter, as an SB3
     ``VecEnv``.
 
@@ -317,6 +318,8 @@ def make_vec_env(num_envs: int, seed: int | None = None, R: float = 0.0, model: 
             ``"uniform"``, ... : ``stage_names("threat")``).
         filter: ``"none"`` or a filter's registry name (``"observation"``, ``"action"``, ...).
         R_max: The filter's assumed bound on ``R`` (used when ``filter`` is not ``"none"``).
+        scale_observations: Divide observations by the layout's scale (outermost, after the
+            stages; :mod:`uas_sep_env.scaling`), so SB3's MLPs see inputs in ``[-1, 1]``.
         **env_kwargs: Keyword arguments of ``UASSep-v0`` (``scenario``, ``reward_fn``, ...).
 
     Raises:
@@ -343,7 +346,87 @@ def make_vec_env(num_envs: int, seed: int | None = None, R: float = 0.0, model: 
         envs = VectorStageWrapper(envs, make_threat(model, R))
     if filter != "none":
         envs = VectorStageWrapper(envs, make_filter(filter, R_max))
+    if scale_observations:
+        from uas_sep_env.scaling import VectorScaleObservation
+
+        envs = VectorScaleObservation(envs)
     env = SB3VecEnv(envs)
     if seed is not None:
         env.seed(seed)
     return env
+
+
+class SB3Policy:
+    """A trained Stable-Baselines3 model as a package policy: callable on TensorDicts of
+    :class:`~uas_sep_env.envs.torchrl_env.UASSepTorchEnv` (``("agents", "observation")`` and
+    ``("agents", "active")`` -> ``("agents", "action")``), so :func:`uas_sep_env.evaluation.evaluate`,
+    ``uas-sep evaluate --policy model.zip`` and ``uas-sep benchmark`` can score it under any
+    stage stack. SB3 models act on a whole ``UASSep-v0`` observation (all ``N`` slots, a
+    ``MultiDiscrete`` action); each batch row is one such observation.
+
+    Args:
+        model: The SB3 model (``PPO``, ``MaskablePPO``, ...).
+        layout: The observation layout the env provides.
+        deterministic: Arg-max actions (default) or sampled.
+        scale: Per-column scale ``(F,)`` to divide observations by first -- the training
+            env's ``layout.scale()`` when it was built with
+            ``make_vec_env(scale_observations=True)`` (saved in the model's ``.json``);
+            ``None``: raw physical units.
+    """
+
+    name = "sb3"
+
+    def __init__(self, model: Any, layout: Any, deterministic: bool = True,
+                 scale: Any = None) -> None:
+        self.model = model
+        self.layout = layout
+        self.deterministic = bool(deterministic)
+        self.scale = None if scale is None else np.asarray(scale, dtype=np.float32)
+        if self.scale is not None and self.scale.shape != (layout.size,):
+            raise ValueError(f"scale must have shape ({layout.size},), got {self.scale.shape}")
+
+    @classmethod
+    def load(cls, path: str, layout: Any, deterministic: bool = True) -> SB3Policy:
+        """Load a ``.zip`` saved by SB3 (PPO or sb3-contrib's MaskablePPO). A ``.json`` beside
+        it (written by ``examples/sb3_ppo.py``) names the algorithm and the observation scale
+        used in training."""
+        import json
+        from pathlib import Path
+
+        file = Path(path)
+        if not file.is_file():
+            raise FileNotFoundError(f"Stable-Baselines3 model not found: {file}")
+        meta_file = file.with_suffix(".json")
+        meta = json.loads(meta_file.read_text()) if meta_file.is_file() else {}
+        algorithm = meta.get("algorithm", "PPO")
+        if algorithm == "MaskablePPO":
+            from sb3_contrib import MaskablePPO as Algorithm
+        else:
+            from stable_baselines3 import PPO as Algorithm
+        model = Algorithm.load(str(file), device="cpu")
+        return cls(model, layout, deterministic, meta.get("observation_scale"))
+
+    def reset(self, seed: int | None = None) -> None:
+        """Nothing to reseed (SB3 samples from torch's global generator when not deterministic)."""
+
+    def __call__(self, tensordict: Any) -> Any:
+        import torch
+
+        from uas_sep_env.keys import ACTION_KEY, ACTIVE_KEY, OBSERVATION_KEY
+
+        observation = tensordict.get(OBSERVATION_KEY)
+        active = tensordict.get(ACTIVE_KEY).reshape(observation.shape[:-1])
+        rows = observation.detach().cpu().numpy().astype(np.float32)
+        if self.scale is not None:
+            rows = rows / self.scale
+        obs = {"observation": rows,
+               "active": active.detach().cpu().numpy().astype(np.int8)}
+        kwargs: dict[str, Any] = {"deterministic": self.deterministic}
+        if type(self.model).__name__ == "MaskablePPO":
+            masks = np.ones((*active.shape, 3), dtype=bool)
+            masks[~active.cpu().numpy()] = (False, True, False)
+            kwargs["action_masks"] = masks.reshape(active.shape[0], -1)
+        action, _ = self.model.predict(obs, **kwargs)
+        tensordict.set(ACTION_KEY, torch.as_tensor(np.asarray(action, dtype=np.int64),
+                                                   device=observation.device).reshape(active.shape))
+        return tensordict

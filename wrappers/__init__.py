@@ -9,6 +9,8 @@
   against the observation it last returned; reports in ``info["cbf"]`` and, at the
   episode's end, ``info["cbf_episode"]``.
 * :class:`StageWrapper` -- any :class:`~uas_sep_env.stages.Stage` (your own too).
+* :class:`ScaleObservation` -- observations divided by the layout's scale, in ``[-1, 1]``, for
+  policies that want inputs of order one (outermost; :mod:`uas_sep_env.scaling`).
 
 The vector twins, for ``gym.make_vec("UASSep-v0", ..., vectorization_mode="vector_entry_point")``,
 are in :mod:`uas_sep_env.wrappers.vector` under the same names. All are thin adapters over
@@ -24,10 +26,11 @@ are in :mod:`uas_sep_env.wrappers.vector` under the same names. All are thin ada
     ['decisions', 'filtered_action', 'infeasible', 'min_barrier', 'nominal_action', 'overridden']
 """
 
+from uas_sep_env.scaling import ScaleObservation
 from uas_sep_env.stages.gym import StageWrapper
 
 from .cbf_action_filter import CBFActionFilter
 from .gnss_degradation import GNSSDegradation
 from .observation_filter import ObservationFilter
 
-__all__ = ["GNSSDegradation", "ObservationFilter", "CBFActionFilter", "StageWrapper"]
+__all__ = ["GNSSDegradation", "ObservationFilter", "CBFActionFilter", "StageWrapper", "ScaleObservation"]

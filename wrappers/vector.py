@@ -17,10 +17,11 @@ Sub-env ``i`` equals a single ``UASSep-v0`` reset with seed ``seed + i`` under t
 
 from __future__ import annotations
 
+from uas_sep_env.scaling import VectorScaleObservation as ScaleObservation
 from uas_sep_env.stages.named import filter_adapter, threat_adapter
 from uas_sep_env.stages.vector import VectorStageWrapper
 
-__all__ = ["GNSSDegradation", "ObservationFilter", "CBFActionFilter", "VectorStageWrapper"]
+__all__ = ["GNSSDegradation", "ObservationFilter", "CBFActionFilter", "VectorStageWrapper", "ScaleObservation"]
 
 GNSSDegradation = threat_adapter(VectorStageWrapper, "GNSSDegradation", __name__, True,
                                  "Vector twin of :class:`uas_sep_env.wrappers.GNSSDegradation` "

@@ -191,10 +191,11 @@ def build_parser() -> argparse.ArgumentParser:
     ev = sub.choices["evaluate"]
     ev.set_defaults(func=_evaluate)
     # Other issues register subcommands here (sweep, report).
-    from uas_sep_env.experiments.cli import add_report_parser, add_sweep_parser
+    from uas_sep_env.experiments.cli import add_report_parser, add_study_parser, add_sweep_parser
 
     add_sweep_parser(sub)
     add_report_parser(sub)
+    add_study_parser(sub)
     return parser
 
 

@@ -144,3 +144,43 @@ def run_report_command(args: argparse.Namespace) -> int:
     if table.is_file():
         sys.stdout.write("\n" + table.read_text())
     return 0
+
+
+def add_study_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:  # type: ignore[type-arg]
+    """Register ``study`` on the ``uas-sep`` subcommand parser."""
+    from uas_sep_env.cli import int_arg
+
+    from .studies import STUDIES
+
+    p = sub.add_parser("study", help="run (or resume) a study beyond the paper, or write its report",
+                       description="Studies: " + "; ".join(f"{e.name}: {e.description}" for e in STUDIES.values()))
+    p.add_argument("name", choices=sorted(STUDIES))
+    p.add_argument("--results", type=Path, help="results JSONL (default results/study_<name>.jsonl)")
+    p.add_argument("--episodes", type=int_arg(1), help="episodes per setting (default: the study's, 100)")
+    p.add_argument("--workers", type=int_arg(1, 64), default=2)
+    p.add_argument("--threads", type=int_arg(1, 64), default=1)
+    p.add_argument("--report", action="store_true", help="write the report from the results (run nothing)")
+    p.add_argument("--out-dir", dest="out_dir", type=Path, default=Path("docs/figures"))
+    p.set_defaults(func=run_study_command)
+    return p
+
+
+def run_study_command(args: argparse.Namespace) -> int:
+    """``uas-sep study``: run/resume a study, or write its report."""
+    from .studies import STUDIES, report
+    from .study import run_study
+
+    results = args.results or Path("results") / f"study_{args.name}.jsonl"
+    if results.is_dir():
+        raise ValueError(f"--results {results} is a directory")
+    if args.report:
+        for path in report(args.name, results, args.out_dir, args.episodes):
+            sys.stdout.write(f"wrote {path}\n")
+        return 0
+    study = STUDIES[args.name].build()
+    if args.episodes is not None:
+        study = study.with_episodes(args.episodes)
+    run_study(study, results, workers=args.workers, threads=args.threads,
+              progress=lambda line: sys.stdout.write(line + "\n"))
+    sys.stdout.write(f"results in {results}; report: uas-sep study {args.name} --report\n")
+    return 0

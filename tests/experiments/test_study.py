@@ -1,0 +1,80 @@
+"""Studies: paired settings across policies, stacks and scenarios; resume; refusal of another
+study's file; the density scenario parameter."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from uas_sep_env.experiments.study import Study, StudyConfig, StudyResultsError, read_study, run_study
+from uas_sep_env.scenario import default_scenario
+from uas_sep_env.scenario_density import with_flights
+from uas_sep_env.stages.stack import StageStack
+
+HERE = Path(__file__).parent
+TINY = str(HERE / "tiny_scenario.toml")
+
+
+def tiny_study(episodes: int = 2) -> Study:
+    return Study("tiny", (
+        StudyConfig("hold nominal", "hold", StageStack(), TINY),
+        StudyConfig("rule R=0.5", "rule", StageStack(threat="adversarial", R=0.5), TINY),
+        StudyConfig("rule R=0.5 + obs", "rule", StageStack(threat="adversarial", R=0.5, filter="observation"),
+                    TINY, {"group": "filtered"}),
+    ), episodes=episodes, seed=3, num_envs=2)
+
+
+def test_run_resume_and_refuse(tmp_path: Path) -> None:
+    study = tiny_study()
+    path = run_study(study, tmp_path / "r.jsonl", workers=1)
+    results = read_study(path, study)
+    assert set(results) == {c.label for c in study.configs}
+    assert all(len(v) == 2 for v in results.values())
+    assert results["rule R=0.5 + obs"][0]["group"] == "filtered"
+    # Paired seeds: the hold policy ignores observations, so its records are the same under a threat.
+    assert [r["seed"] for r in results["hold nominal"]] == [3, 4]
+    lines = path.read_text().splitlines()
+    run_study(study, path, workers=1)  # everything recorded: nothing runs, nothing is added
+    assert path.read_text().splitlines() == lines
+    # A half-recorded setting is run again, its old lines dropped.
+    path.write_text("\n".join(lines[:-1]) + "\n")
+    run_study(study, path, workers=1)
+    assert len(path.read_text().splitlines()) == len(lines)
+    other = tiny_study(episodes=3)
+    with pytest.raises(StudyResultsError, match="another study"):
+        run_study(other, path, workers=1)
+    bad = tmp_path / "bad.jsonl"
+    bad.write_text("{not json\n")
+    with pytest.raises(StudyResultsError, match="not a JSON line"):
+        read_study(bad, study)
+
+
+def test_two_workers_give_the_same_records(tmp_path: Path) -> None:
+    study = tiny_study()
+    one = read_study(run_study(study, tmp_path / "a.jsonl", workers=1), study)
+    two = read_study(run_study(study, tmp_path / "b.jsonl", workers=2), study)
+    assert one == two  # NaN fields are written as null, so records compare exactly
+
+
+def test_density_scenarios() -> None:
+    base = default_scenario()
+    for flights in (30, 100, 130):
+        scenario = with_flights(base, flights)
+        assert scenario.n_flights == flights and scenario.spawn_window_s == base.spawn_window_s
+        assert [r.waypoints for r in scenario.routes] == [r.waypoints for r in base.routes]
+    with pytest.raises(ValueError, match="spawn window"):
+        with_flights(base, 260)
+    with pytest.raises(ValueError):
+        with_flights(base, 3)
+
+
+def test_study_command(tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
+    from uas_sep_env.cli import main
+
+    assert main(["study", "nope"]) == 2
+    results = tmp_path / "density.jsonl"
+    results.write_text(json.dumps({"config": "x", "episode": 0, "study_fingerprint": "other"}) + "\n")
+    assert main(["study", "density", "--results", str(results), "--episodes", "1"]) == 2
+    assert "another study" in capsys.readouterr().err

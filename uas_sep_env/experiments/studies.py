@@ -1,0 +1,143 @@
+"""The named studies beyond the paper, and their reports.
+
+Each entry of :data:`STUDIES` builds a :class:`~.study.Study` (``uas-sep study NAME``) and
+writes its tables and figures from the results (``uas-sep study NAME --report``):
+
+* ``density`` -- the safety-efficiency trade-off across traffic densities (issue 12): the
+  default routes with 30, 65, 100 and 130 flights over the same 900 s spawn window, no
+  filter / observation filter / CBF filter (``R_max`` 0.7), nominal and adversarial
+  ``R = 0.5``, the shipped nominal PPO.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from uas_sep_env.stages.stack import NO_FILTER, StageStack
+
+from .stats import estimate, paired_difference, student_t_quantile
+from .study import Study, StudyConfig, read_study
+
+__all__ = ["StudyEntry", "STUDIES", "study_names", "density_study", "write_density_report"]
+
+
+@dataclass(frozen=True)
+class StudyEntry:
+    """A named study: how to build it and how to report it."""
+
+    name: str
+    description: str
+    build: Callable[[], Study]
+    report: Callable[[Study, dict[str, list[dict[str, Any]]], Path], list[Path]]
+
+
+FILTER_LABELS = {NO_FILTER: "no filter", "observation": "observation filter", "action": "CBF filter"}
+
+
+def _mean_ci(values: list[float]) -> tuple[float, float]:
+    """Mean and the half-width of its 95 % Student-t interval."""
+    e = estimate(values)
+    half = student_t_quantile(0.975, e.n - 1) * e.se if e.n > 1 else math.nan
+    return e.mean, half
+
+
+# ---------------------------------------------------------------------- density (issue 12)
+DENSITIES = (30, 65, 100, 130)
+
+
+def density_study() -> Study:
+    """Densities x filters x {nominal, R = 0.5}, the shipped PPO, 100 paired episodes."""
+    configs = []
+    for flights in DENSITIES:
+        for R in (0.0, 0.5):
+            for filter_name in (NO_FILTER, "observation", "action"):
+                stack = StageStack(threat=None if R == 0 else "adversarial", R=R, filter=filter_name, R_max=0.7)
+                configs.append(StudyConfig(f"{flights} flights, {stack.label()}", "ppo", stack,
+                                           f"default@{flights}", {"density": flights}))
+    return Study("density", tuple(configs))
+
+
+def _metric(records: list[dict[str, Any]], name: str) -> list[float]:
+    return [float(r[name]) for r in records if r.get(name) is not None and math.isfinite(float(r[name]))]
+
+
+def write_density_report(study: Study, results: dict[str, list[dict[str, Any]]], out_dir: Path) -> list[Path]:
+    """``density.md`` (NMAC/episode, delay, throughput per density, filter and R, with paired
+    95 % intervals of each filter against no filter) and ``fig_density_tradeoff.png``."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    by_key = {(c.tags["density"], c.stack.R, c.stack.filter): results.get(c.label) for c in study.configs}
+    lines = ["| flights / episode | R | filter | NMAC / episode | Δ NMAC vs no filter [95 % CI] | mean delay (s) "
+             "| completed flights / h | mean min separation (m) |", "|---:|---:|---|---:|---:|---:|---:|---:|"]
+    for (density, R, filter_name), records in by_key.items():
+        if not records:
+            lines.append(f"| {density} | {R:g} | {FILTER_LABELS[filter_name]} | (not run) | | | | |")
+            continue
+        nmac, half = _mean_ci(_metric(records, "nmac_count"))
+        base = by_key.get((density, R, NO_FILTER))
+        delta = ""
+        if filter_name != NO_FILTER and base:
+            d = paired_difference({r["episode"]: r["nmac_count"] for r in records},
+                                  {r["episode"]: r["nmac_count"] for r in base})
+            delta = f"{d.mean:+.2f} [{d.low:+.2f}, {d.high:+.2f}]"
+        delay, _ = _mean_ci(_metric(records, "mean_delay_s"))
+        throughput, _ = _mean_ci(_metric(records, "throughput_per_h"))
+        separation, _ = _mean_ci(_metric(records, "mean_min_separation_m"))
+        lines.append(f"| {density} | {R:g} | {FILTER_LABELS[filter_name]} | {nmac:.2f} ± {half:.2f} | {delta} | "
+                     f"{delay:+.1f} | {throughput:.0f} | {separation:.0f} |")
+    table = out_dir / "density.md"
+    table.write_text("# Traffic density: safety vs efficiency (shipped nominal PPO, 100 paired episodes)\n\n"
+                     "± is the half-width of the 95 % Student-t interval over episodes; Δ is paired by episode.\n\n"
+                     + "\n".join(lines) + "\n")
+    figure = out_dir / "fig_density_tradeoff.png"
+    _density_figure(by_key, figure)
+    return [table, figure]
+
+
+def _density_figure(by_key: dict[tuple[int, float, str], Any], path: Path) -> None:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(4 * len(DENSITIES), 4), dpi=100)
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(1, len(DENSITIES), sharey=True)
+    colours = {NO_FILTER: "black", "observation": "tab:green", "action": "tab:orange"}
+    markers = {0.0: "o", 0.5: "s"}
+    for ax, density in zip(axes, DENSITIES, strict=True):
+        for (d, R, filter_name), records in by_key.items():
+            if d != density or not records:
+                continue
+            nmac, n_half = _mean_ci(_metric(records, "nmac_count"))
+            delay, d_half = _mean_ci(_metric(records, "mean_delay_s"))
+            ax.errorbar(delay, nmac, xerr=d_half, yerr=n_half, marker=markers[R], color=colours[filter_name],
+                        capsize=2, ls="none", label=f"{FILTER_LABELS[filter_name]}, R = {R:g}")
+        ax.set_title(f"{density} flights / episode")
+        ax.set_xlabel("mean delay per flight (s)")
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("NMAC / episode (95 % CI)")
+    axes[-1].legend(fontsize=7)
+    fig.suptitle("Safety-efficiency trade-off by traffic density (shipped PPO; filters at R_max = 0.7)")
+    fig.tight_layout()
+    fig.savefig(path)
+
+
+STUDIES: dict[str, StudyEntry] = {
+    "density": StudyEntry("density", "traffic density x filters x {nominal, R = 0.5} (issue 12)", density_study,
+                          write_density_report),
+}
+
+
+def study_names() -> tuple[str, ...]:
+    return tuple(STUDIES)
+
+
+def report(name: str, results_path: Path, out_dir: Path, episodes: int | None = None) -> list[Path]:
+    """Write the report of study ``name`` from its results file."""
+    entry = STUDIES[name]
+    study = entry.build()
+    if episodes is not None:
+        study = study.with_episodes(episodes)
+    return entry.report(study, read_study(results_path, study), out_dir)

@@ -29,7 +29,7 @@ from .registry import (
     stage_class,
     stage_names,
 )
-from .safety import CBFSafetyFilter, WorstCaseObservationFilter
+from .safety import CBFSafetyFilter, PredictiveSafetyFilter, RightOfWayPredictiveFilter, WorstCaseObservationFilter
 from .threats import AdversarialDegradation, ContaminationDegradation, UniformDegradation
 
 __all__ = [
@@ -37,7 +37,8 @@ __all__ = [
     "Margins", "StageContext", "Truth", "REMOTE_ID_FIELDS", "ROLES", "StageEntry",
     "register_stage", "registered_stages", "stage_class", "stage_names", "make_threat",
     "make_filter", "AdversarialDegradation", "ContaminationDegradation", "UniformDegradation",
-    "WorstCaseObservationFilter", "CBFSafetyFilter", "StageWrapper", "VectorStageWrapper",
+    "WorstCaseObservationFilter", "CBFSafetyFilter", "PredictiveSafetyFilter", "RightOfWayPredictiveFilter",
+    "StageWrapper", "VectorStageWrapper",
     "StageTransform", "apply_stages",
 ]
 

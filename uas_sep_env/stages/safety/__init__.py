@@ -2,5 +2,6 @@
 
 from .cbf import CBFSafetyFilter
 from .observation import WorstCaseObservationFilter
+from .predictive import PredictiveSafetyFilter, RightOfWayPredictiveFilter
 
-__all__ = ["CBFSafetyFilter", "WorstCaseObservationFilter"]
+__all__ = ["CBFSafetyFilter", "WorstCaseObservationFilter", "PredictiveSafetyFilter", "RightOfWayPredictiveFilter"]

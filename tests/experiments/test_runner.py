@@ -145,3 +145,26 @@ def test_random_models_do_not_depend_on_the_chunking(tiny_sweep: SweepDefinition
     assert by_chunking[0].keys() == by_chunking[1].keys()
     for key, record in by_chunking[0].items():
         assert record == by_chunking[1][key], key
+
+
+def test_predictive_filter_sweeps_like_evaluate(tiny_sweep: SweepDefinition) -> None:
+    """``filters = ["predictive"]`` in a sweep file flies the registry's predictive stage."""
+    import dataclasses
+
+    from uas_sep_env.stages import PredictiveSafetyFilter, StageTransform
+
+    sweep = dataclasses.replace(tiny_sweep, filters=("predictive",))
+    configs = sweep.configurations()
+    index = next(i for i, c in enumerate(configs) if c.R == 0.5)
+    config = configs[index]
+    assert config.filter == "predictive" and config.gamma is None
+    scenario = scenario_of(sweep)
+    policy = RuleBasedPolicy(_layout(sweep, scenario))
+    ours = _run(sweep, Chunk(0, "predictive", (WorkUnit(index, 0),)), policy)
+    stack = [lambda: GNSSDegradationTransform(config.R),
+             lambda: StageTransform(PredictiveSafetyFilter(config.R_max, alpha_s=config.alpha_s))]
+    theirs = evaluate(policy, episodes=1, seed=sweep.seed, transforms=stack, scenario=scenario, progress=False)
+    record = ours[(config.key, 0)]
+    for name in (*SAFETY, "override_rate", "infeasible_rate"):
+        assert record[name] == pytest.approx(getattr(theirs.episodes[0], name)), name
+    assert record["override_rate"] > 0

@@ -33,7 +33,8 @@ def add_stack_arguments(parser: argparse.ArgumentParser, float_arg) -> None:  # 
                         help="deprecated spelling of --threat (deterministic, probabilistic, uniform)")
     filters = (NO_FILTER, *stage_names("observation_filter"), *stage_names("action_filter"))
     parser.add_argument("--filter", default=NO_FILTER,
-                        help=f"runtime safety filter (registered: {', '.join(filters)}; default none)")
+                        help=f"runtime safety filter (registered: {', '.join(filters)}; default none); join an "
+                             "observation and an action filter with '+', e.g. observation+predictive")
     parser.add_argument("--r-max", dest="r_max", type=float_arg(0.0, 1.0), default=0.7,
                         help="the filter's assumed degradation bound R_max (default 0.7)")
     parser.add_argument("--alpha", type=float_arg(0.0, 3600.0, low_open=True), default=5.0,
@@ -53,8 +54,7 @@ def stack_from_args(args: argparse.Namespace) -> StageStack:
     params: dict[str, object] = {}
     if args.filter != NO_FILTER:
         params = {"alpha_s": args.alpha, "solver": args.solver}
-        if args.filter == "action" or "gamma" in _init_parameters(args.filter):
-            params["gamma"] = args.gamma
+        params["gamma"] = args.gamma
     return StageStack(threat=threat if args.degradation_r is not None else None,
                       R=args.degradation_r or 0.0, filter=args.filter, R_max=args.r_max,
                       filter_params={k: v for k, v in params.items() if k in _init_parameters(args.filter)})
@@ -64,10 +64,9 @@ def _init_parameters(name: str) -> set[str]:
     import inspect
 
     from uas_sep_env.stages import stage_class
+    from uas_sep_env.stages.stack import split_filter
 
-    if name == NO_FILTER:
-        return set()
-    return set(inspect.signature(stage_class(name).__init__).parameters)
+    return {p for part in split_filter(name) for p in inspect.signature(stage_class(part).__init__).parameters}
 
 
 def add_evaluate_parser(sub: argparse._SubParsersAction, int_arg, float_arg, seed_arg) -> None:  # type: ignore[no-untyped-def]

@@ -27,7 +27,7 @@ class EpisodeRecord:
         episode_cost: Sum of every aircraft's safety cost (:mod:`uas_sep_env.cost`; the NMAC
             count under the default cost).
         decisions: Aircraft-decisions taken (active aircraft x steps).
-        override_rate: Fraction of decisions a CBF action filter changed (NaN without one).
+        override_rate: Fraction of decisions an action filter changed (NaN without one).
         infeasible_rate: Fraction of decisions where no action met the CBF constraint (NaN
             without one).
         truncated: The episode hit the time limit before every flight arrived.

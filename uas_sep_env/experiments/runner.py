@@ -270,6 +270,11 @@ def _transforms(definition: SweepDefinition, configs: Sequence[RunConfig], filte
     alpha = torch.tensor([c.alpha_s for c in configs], dtype=torch.float32)
     if filter_name == "observation":
         out.append(ObservationFilterTransform(r_max, alpha_s=alpha, solver=definition.solver, bounds=bounds))
+    elif filter_name == "predictive":
+        from uas_sep_env.stages import PredictiveSafetyFilter, StageTransform
+
+        out.append(StageTransform(PredictiveSafetyFilter(r_max, alpha_s=alpha, solver=definition.solver,
+                                                         bounds=bounds)))
     else:
         out.append(CBFActionFilterTransform(r_max, alpha_s=alpha, gamma=definition.gamma,
                                             solver=definition.solver, bounds=bounds))

@@ -5,9 +5,9 @@ flown for the same ``episodes`` seeded episodes (episode ``k`` flies the traffic
 ``seed + k`` in *every* configuration, so differences between configurations are paired):
 
 * filter ``"none"``: one configuration per ``R`` (the nominal policy under degradation);
-* filters ``"observation"`` and ``"action"``: one per ``R`` and per ``(R_max, alpha_s)`` of
-  the union of the ``filter_grid`` tables (each table is a product ``R_max x alpha_s``;
-  duplicates count once). The action filter also uses ``gamma``.
+* filters ``"observation"``, ``"action"`` and ``"predictive"``: one per ``R`` and per
+  ``(R_max, alpha_s)`` of the union of the ``filter_grid`` tables (each table is a product
+  ``R_max x alpha_s``; duplicates count once). The action filter also uses ``gamma``.
 
 File format (every key optional except ``name`` and ``R``; unknown keys are a
 ``TypeError``, values out of range a ``ValueError``, both before anything runs; the limits
@@ -17,7 +17,7 @@ are the ``MAX_*`` constants of this module and of :mod:`uas_sep_env.config`)::
     episodes = 100             # per configuration
     seed = 0                   # episode k flies the traffic of seed + k (<= 2**32 - 1)
     R = [0.0, 0.05, 1.0]       # or {start = 0.0, stop = 1.0, step = 0.05}
-    filters = ["none", "observation", "action"]
+    filters = ["none", "observation", "action"]   # also "predictive"
     gamma = 0.2                # DT-CBF decay rate, in (0, 1)
     solver = "paper"           # worst-case solver: "paper" | "exact"
 
@@ -69,6 +69,7 @@ from uas_sep_env.validation import (
 
 __all__ = [
     "FILTERS",
+    "PAPER_FILTERS",
     "POLICY_KINDS",
     "PRESETS",
     "RunConfig",
@@ -89,8 +90,12 @@ __all__ = [
     "sweep_from_dict",
 ]
 
-FILTERS: tuple[str, ...] = ("none", "observation", "action")
-"""Runtime safety filters a configuration can use."""
+PAPER_FILTERS: tuple[str, ...] = ("none", "observation", "action")
+"""The paper's filters (a sweep's default ``filters``)."""
+
+FILTERS: tuple[str, ...] = (*PAPER_FILTERS, "predictive")
+"""Runtime safety filters a configuration can use (``"predictive"``: the predictive action
+filter of :mod:`uas_sep_env.stages.safety.predictive` with its defaults, at ``R_max``/``alpha_s``)."""
 
 POLICY_KINDS: tuple[str, ...] = ("ppo", "ppo_untrained", "hold", "rule", "random")
 """Policies a sweep can fly: the PPO attention policy from a checkpoint, a freshly initialised
@@ -164,7 +169,7 @@ class RunConfig:
     """One point of a sweep: a filter and its parameters under degradation ``R``.
 
     Attributes:
-        filter: ``"none"``, ``"observation"`` or ``"action"``.
+        filter: ``"none"``, ``"observation"``, ``"action"`` or ``"predictive"``.
         R: True degradation intensity in [0, 1].
         R_max: Assumed bound in [0, 1] (``None`` for ``"none"``).
         alpha_s: Barrier velocity weight in s (``None`` for ``"none"``).
@@ -323,7 +328,7 @@ class SweepDefinition:
         episodes: Episodes per configuration (>= 1).
         seed: Episode ``k`` flies the traffic of seed ``seed + k`` in every configuration
             (``seed + episodes - 1 <= MAX_SEED``).
-        filters: Subset of :data:`FILTERS`.
+        filters: Subset of :data:`FILTERS` (default :data:`PAPER_FILTERS`).
         filter_grid: ``(R_max, alpha_s)`` products for the two filters (at least one table
             when a filter other than ``"none"`` is swept).
         gamma: DT-CBF decay rate in (0, 1).
@@ -336,7 +341,7 @@ class SweepDefinition:
     R: tuple[float, ...]
     episodes: int = 100
     seed: int = 0
-    filters: tuple[str, ...] = FILTERS
+    filters: tuple[str, ...] = PAPER_FILTERS
     filter_grid: tuple[FilterGrid, ...] = ()
     gamma: float = 0.2
     solver: str = "paper"
@@ -367,7 +372,7 @@ class SweepDefinition:
         object.__setattr__(self, "gamma", _round(check_open_unit_interval(self.gamma, "gamma")))
         check_choice(self.solver, "solver", _SOLVERS)
         if any(f != "none" for f in self.filters) and not grids:
-            raise ValueError("filters 'observation'/'action' need at least one [[filter_grid]] table")
+            raise ValueError("filters 'observation'/'action'/'predictive' need at least one [[filter_grid]] table")
         object.__setattr__(self, "filter_grid", grids)
         for name, kind in (("policy", PolicySpec), ("degradation", DegradationSpec), ("env", EnvSpec)):
             if not isinstance(getattr(self, name), kind):

@@ -19,10 +19,31 @@ from uas_sep_env.validation import check_unit_interval
 from .base import Stage
 from .registry import make_filter, make_threat, stage_class
 
-__all__ = ["StageStack", "NO_FILTER"]
+__all__ = ["StageStack", "NO_FILTER", "FILTER_JOIN", "split_filter"]
 
 NO_FILTER = "none"
 """The filter name meaning "no safety filter"."""
+
+FILTER_JOIN = "+"
+"""Joins filter names into one combined filter, e.g. ``"observation+predictive"``."""
+
+
+def split_filter(name: str) -> tuple[str, ...]:
+    """The filter names of ``"a+b"`` (``()`` for ``"none"``)."""
+    if not isinstance(name, str):
+        raise TypeError(f"filter must be a string such as 'observation' or 'observation+predictive', got {name!r}")
+    if name == NO_FILTER:
+        return ()
+    parts = tuple(p.strip() for p in name.split(FILTER_JOIN))
+    if any(not p or p == NO_FILTER for p in parts) or len(set(parts)) != len(parts):
+        raise ValueError(f"filter {name!r}: join distinct registered filter names with '+'")
+    return parts
+
+
+def _accepted(cls: type, key: str) -> bool:
+    import inspect
+
+    return key in inspect.signature(cls.__init__).parameters
 
 
 @dataclass(frozen=True)
@@ -32,12 +53,17 @@ class StageStack:
     Args:
         threat: Registered threat-model name, or ``None`` for nominal observations.
         R: Its intensity in [0, 1] (ignored without a threat).
-        filter: Registered filter name (``"observation"``, ``"action"``, ...) or ``"none"``.
-        R_max: The filter's assumed bound in [0, 1].
+        filter: Registered filter name (``"observation"``, ``"action"``, ...), ``"none"``, or
+            several joined by ``+`` (``"observation+predictive"``): the policy then sees the
+            observation filter's worst case and its action is checked by the action filter
+            against the degraded observation (action filters sit inside observation filters,
+            so no filter widens another's worst case).
+        R_max: The filters' assumed bound in [0, 1].
         bounds: ``kappa`` shared by the threat and the filter.
         threat_params: Other keyword arguments of the threat model.
         filter_params: Other keyword arguments of the filter (``alpha_s``, ``gamma``,
-            ``solver``, ...).
+            ``solver``, ...); with several filters, each takes the ones its constructor accepts
+            (a keyword no filter accepts is an error).
     """
 
     threat: str | None = None
@@ -54,10 +80,17 @@ class StageStack:
         object.__setattr__(self, "bounds", GNSSBounds.coerce(self.bounds))
         if self.threat is not None:
             stage_class(self.threat, "threat")  # unknown names fail here, with the choices
-        if self.filter != NO_FILTER:
-            cls = stage_class(self.filter)
-            if cls.role == "threat":
-                raise ValueError(f"filter {self.filter!r} is a threat model, not a filter")
+        names = split_filter(self.filter)
+        for name in names:
+            if stage_class(name).role == "threat":
+                raise ValueError(f"filter {name!r} is a threat model, not a filter")
+        roles = [stage_class(name).role for name in names]
+        if len(names) > 1 and len(set(roles)) != len(roles):
+            raise ValueError(f"filter {self.filter!r}: combine at most one observation filter and one action filter")
+        if len(names) > 1:
+            unused = [k for k in self.filter_params if not any(_accepted(stage_class(n), k) for n in names)]
+            if unused:
+                raise ValueError(f"filter_params {unused} are accepted by none of {list(names)}")
         self.stages()  # every parameter is validated now, not at the first episode
 
     def stages(self) -> list[Stage]:
@@ -65,9 +98,18 @@ class StageStack:
         out: list[Stage] = []
         if self.threat is not None:
             out.append(make_threat(self.threat, self.R, bounds=self.bounds, **self.threat_params))
-        if self.filter != NO_FILTER:
-            out.append(make_filter(self.filter, self.R_max, bounds=self.bounds, **self.filter_params))
+        names = sorted(split_filter(self.filter), key=lambda n: stage_class(n).role != "action_filter")
+        for name in names:
+            params = self.filter_params
+            if len(names) > 1:
+                params = {k: v for k, v in params.items() if _accepted(stage_class(name), k)}
+            out.append(make_filter(name, self.R_max, bounds=self.bounds, **params))
         return out
+
+    @property
+    def filters(self) -> tuple[str, ...]:
+        """The filter names, as given (``()`` without a filter)."""
+        return split_filter(self.filter)
 
     def transforms(self) -> list[Callable[[], Any]]:
         """Zero-argument factories of the TorchRL transforms (for :func:`evaluate`)."""

@@ -188,6 +188,9 @@ def build_parser() -> argparse.ArgumentParser:
     add_evaluate_parser(sub, int_arg, float_arg, SEED)
     add_benchmark_parser(sub, int_arg, SEED)
     add_render_parser(sub, int_arg, float_arg, SEED)
+    from uas_sep_env.evaluation.trace_cli import add_trace_parser
+
+    add_trace_parser(sub, int_arg, float_arg, SEED)
     ev = sub.choices["evaluate"]
     ev.set_defaults(func=_evaluate)
     # Other issues register subcommands here (sweep, report).

@@ -126,6 +126,9 @@ class BatchedAirspace:
     episodes since it was seeded; :meth:`episode_keys` hashes the two into a 64-bit key per
     row that stages (threat models, filters) derive their random numbers from, so every
     random draw of an episode follows from the env seed alone.
+
+    ``last_nmac`` holds the :class:`~uas_sep_env.safety.NMACEvents` that began in the last
+    :meth:`step` (empty after :meth:`reset`), for recorders such as the encounter forensics.
     """
 
     def __init__(self, scenario: Scenario | ScenarioSource, num_envs: int = 1,
@@ -199,6 +202,8 @@ class BatchedAirspace:
         self.intruder_ids = torch.full((b, n, self.sensing.num_intruders), -1, dtype=torch.long,
                                        device=self.device)
         self._slot_index: SlotIndex | None = None
+        self.last_nmac = NMACEvents(torch.zeros(0, 3, dtype=torch.long, device=self.device),
+                                    torch.zeros_like(self.active))
 
     def _write_routes(self, rows: torch.Tensor, scenarios: Sequence[Scenario]) -> None:
         index = torch.nonzero(rows).flatten().tolist()
@@ -318,6 +323,7 @@ class BatchedAirspace:
         falses = torch.zeros(b, dtype=torch.bool, device=self.device)
         no_nmac = NMACEvents(torch.zeros(0, 3, dtype=torch.long, device=self.device),
                              torch.zeros_like(self.active))
+        self.last_nmac = no_nmac
         return StepResult(
             observation=self.observation, active=self.active.clone(), reward=zeros,
             acted=torch.zeros_like(self.active), arrived=torch.zeros_like(self.active),
@@ -399,6 +405,7 @@ class BatchedAirspace:
         picture = traffic_picture(self.position_m, self.active)
         pairs = in_range_pairs(picture, float(self.sensing.sensing_range_m))
         nmac = self.safety.update(picture, pairs)
+        self.last_nmac = nmac
         self.observation, self.nearest_separation_m, self.intruder_ids = self._observe(picture, pairs)
         kept = pairs.rank < self.sensing.num_intruders  # the slots the observation holds
         group = pairs.row[kept]

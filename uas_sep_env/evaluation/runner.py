@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import torch
 from tensordict import TensorDictBase
@@ -40,14 +41,18 @@ class RunStats:
     agent_steps: int
 
 
-def action_report_keys(env: EnvBase) -> tuple[str, ...]:
-    """The ``report_key`` of every action stage in ``env``'s transforms (outermost last)."""
+def action_report_keys(env: EnvBase | Sequence[Any]) -> tuple[str, ...]:
+    """The ``report_key`` of every action stage in ``env``'s transforms, or in a list of
+    transforms (outermost last)."""
     from uas_sep_env.stages.base import ActionStage
     from uas_sep_env.stages.torchrl import StageTransform
 
-    if not isinstance(env, TransformedEnv):
-        return ()
-    transforms = list(env.transform) if hasattr(env.transform, "__iter__") else [env.transform]
+    if isinstance(env, EnvBase):
+        if not isinstance(env, TransformedEnv):
+            return ()
+        transforms = list(env.transform) if hasattr(env.transform, "__iter__") else [env.transform]
+    else:
+        transforms = list(env)
     return tuple(t.stage.report_key for t in transforms
                  if isinstance(t, StageTransform) and isinstance(t.stage, ActionStage))
 

@@ -7,6 +7,9 @@ writes its tables and figures from the results (``uas-sep study NAME --report``)
   default routes with 30, 65, 100 and 130 flights over the same 900 s spawn window, no
   filter / observation filter / CBF filter (``R_max`` 0.7), nominal and adversarial
   ``R = 0.5``, the shipped nominal PPO.
+* ``predictive`` -- the R axis x no filter, CBF (Algorithm 1), the predictive filter and its
+  variants, the observation filter alone and with the predictive filter (issue 15; see
+  :mod:`.studies_predictive`).
 """
 
 from __future__ import annotations
@@ -128,6 +131,16 @@ STUDIES: dict[str, StudyEntry] = {
     "density": StudyEntry("density", "traffic density x filters x {nominal, R = 0.5} (issue 12)", density_study,
                           write_density_report),
 }
+
+
+def _register_predictive() -> None:
+    from .studies_predictive import predictive_study, write_predictive_report
+
+    STUDIES["predictive"] = StudyEntry("predictive", "R axis x action filters, R_max 0.7 (issue 15)",
+                                       predictive_study, write_predictive_report)
+
+
+_register_predictive()
 
 
 def study_names() -> tuple[str, ...]:

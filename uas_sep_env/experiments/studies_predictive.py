@@ -1,0 +1,160 @@
+"""The ``predictive`` study (issue 15): does an action filter help this policy?
+
+The paper grid's ``R`` axis at 0.1 spacing (0, 0.1, ..., 1; adversarial degradation), the
+shipped nominal PPO, 100 paired episodes, every filter at ``R_max = 0.7``:
+
+* no filter; the CBF filter of Algorithm 1 (``"action"``, alpha 5 s, gamma 0.2);
+* the predictive filter (``"predictive"``: 30 s horizon, 200 m, best backup,
+  least-violating fallback) and the same with the issue's literal fallback to the policy
+  (``fallback="nominal"``);
+* its right-of-way variant (``"predictive_row"``);
+* the observation filter, and the observation filter with the predictive filter
+  (``"observation+predictive"``).
+
+The report (``predictive.md``, ``fig_predictive.png``) tabulates NMAC/episode with 95 %
+intervals, the paired difference against no filter, delay, override and infeasibility rates,
+and checks the issue's targets.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+from uas_sep_env.stages.stack import NO_FILTER, StageStack
+
+from .stats import estimate, paired_difference, student_t_quantile
+from .study import Study, StudyConfig
+
+__all__ = ["PREDICTIVE_R", "PREDICTIVE_FILTERS", "predictive_study", "write_predictive_report"]
+
+PREDICTIVE_R: tuple[float, ...] = tuple(round(0.1 * k, 1) for k in range(11))
+R_MAX = 0.7
+
+PREDICTIVE_FILTERS: dict[str, tuple[str, dict[str, Any]]] = {
+    "no filter": (NO_FILTER, {}),
+    "CBF (Algorithm 1)": ("action", {}),
+    "predictive": ("predictive", {}),
+    "predictive, fallback to policy": ("predictive", {"fallback": "nominal"}),
+    "predictive, right of way": ("predictive_row", {}),
+    "observation": ("observation", {}),
+    "observation + predictive": ("observation+predictive", {}),
+}
+"""Setting name -> (filter, filter parameters)."""
+
+
+def predictive_study() -> Study:
+    """R axis x the filters above, the shipped PPO, 100 paired episodes."""
+    configs = []
+    for name, (filter_name, params) in PREDICTIVE_FILTERS.items():
+        for R in PREDICTIVE_R:
+            stack = StageStack(threat=None if R == 0 else "adversarial", R=R, filter=filter_name, R_max=R_MAX,
+                               filter_params=dict(params))
+            configs.append(StudyConfig(f"{name}, R={R:g}", "ppo", stack, None, {"filter": name, "R": R}))
+    return Study("predictive", tuple(configs))
+
+
+def _values(records: list[dict[str, Any]], name: str) -> list[float]:
+    return [float(r[name]) for r in records if r.get(name) is not None and math.isfinite(float(r[name]))]
+
+
+def _mean_ci(values: list[float]) -> tuple[float, float]:
+    if not values:
+        return math.nan, math.nan
+    e = estimate(values)
+    return e.mean, student_t_quantile(0.975, e.n - 1) * e.se if e.n > 1 else math.nan
+
+
+def _by_episode(records: list[dict[str, Any]], name: str = "nmac_count") -> dict[int, float]:
+    return {int(r["episode"]): float(r[name]) for r in records}
+
+
+def write_predictive_report(study: Study, results: dict[str, list[dict[str, Any]]], out_dir: Path) -> list[Path]:
+    """``predictive.md`` (table and target checks) and ``fig_predictive.png``."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    grid: dict[tuple[str, float], list[dict[str, Any]]] = {
+        (c.tags["filter"], float(c.tags["R"])): results.get(c.label, []) for c in study.configs}
+    lines = ["| filter | R | NMAC / episode | Δ vs no filter [95 % CI] | mean delay (%) | override rate (%) "
+             "| infeasible (%) |", "|---|---:|---:|---:|---:|---:|---:|"]
+    for (name, R), records in grid.items():
+        if not records:
+            lines.append(f"| {name} | {R:g} | (not run) | | | | |")
+            continue
+        nmac, half = _mean_ci(_values(records, "nmac_count"))
+        base = grid.get(("no filter", R))
+        delta = ""
+        if name != "no filter" and base:
+            d = paired_difference(_by_episode(records), _by_episode(base))
+            delta = f"{d.mean:+.2f} [{d.low:+.2f}, {d.high:+.2f}]"
+        delay, _ = _mean_ci(_values(records, "mean_delay_fraction"))
+        override, _ = _mean_ci(_values(records, "override_rate"))
+        infeasible, _ = _mean_ci(_values(records, "infeasible_rate"))
+        rates = (f"{100 * override:.2f}" if math.isfinite(override) else "",
+                 f"{100 * infeasible:.2f}" if math.isfinite(infeasible) else "")
+        lines.append(f"| {name} | {R:g} | {nmac:.2f} ± {half:.2f} | {delta} | {100 * delay:.1f} | {rates[0]} "
+                     f"| {rates[1]} |")
+    table = out_dir / "predictive.md"
+    table.write_text(
+        f"# Action filters under adversarial GNSS degradation (shipped nominal PPO, R_max = {R_MAX}, "
+        f"{study.episodes} paired episodes)\n\n"
+        "± is the half-width of the 95 % Student-t interval; Δ is paired by episode against no filter at the same R; "
+        "delay is the mean per-flight delay as a share of the nominal flight time.\n\n"
+        + "\n".join(lines) + "\n\n## Targets (issue 15)\n\n" + "\n".join(_targets(grid)) + "\n")
+    figure = out_dir / "fig_predictive.png"
+    _figure(grid, figure)
+    return [table, figure]
+
+
+def _mean(grid: dict[tuple[str, float], list[dict[str, Any]]], name: str, R: float) -> float:
+    return _mean_ci(_values(grid.get((name, R), []), "nmac_count"))[0]
+
+
+def _targets(grid: dict[tuple[str, float], list[dict[str, Any]]]) -> list[str]:
+    out = []
+    for name in ("predictive", "predictive, fallback to policy", "predictive, right of way"):
+        at0, base0 = _mean(grid, name, 0.0), _mean(grid, "no filter", 0.0)
+        at1, base1 = _mean(grid, name, 1.0), _mean(grid, "no filter", 1.0)
+        if not all(math.isfinite(x) for x in (at0, base0, at1, base1)):
+            continue
+        out.append(f"- **{name}**: R = 0 {at0:.2f} vs {base0:.2f} unfiltered (target: at most +0.10; "
+                   f"{'met' if at0 <= base0 + 0.1 + 1e-12 else 'missed'}); R = 1 {at1:.2f} = "
+                   f"{100 * at1 / base1:.0f} % of {base1:.2f} unfiltered (target: at most 20 %; "
+                   f"{'met' if at1 <= 0.2 * base1 + 1e-12 else 'missed'})")
+    worse = [R for R in PREDICTIVE_R if all(grid.get((n, R)) for n in ("observation", "observation + predictive"))
+             and _mean(grid, "observation + predictive", R) > _mean(grid, "observation", R) + 1e-12]
+    if any(grid.get(("observation + predictive", R)) for R in PREDICTIVE_R):
+        out.append("- **observation + predictive no worse than observation alone at any R**: "
+                   + ("met" if not worse else f"missed at R = {', '.join(f'{r:g}' for r in worse)}"))
+    return out
+
+
+def _figure(grid: dict[tuple[str, float], list[dict[str, Any]]], path: Path) -> None:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(13, 4.5), dpi=100)
+    FigureCanvasAgg(fig)
+    nmac_ax, delay_ax, override_ax = fig.subplots(1, 3)
+    for name in PREDICTIVE_FILTERS:
+        rs = [R for R in PREDICTIVE_R if grid.get((name, R))]
+        if not rs:
+            continue
+        nmac = [_mean_ci(_values(grid[(name, R)], "nmac_count")) for R in rs]
+        nmac_ax.errorbar(rs, [m for m, _ in nmac], yerr=[h for _, h in nmac], marker="o", ms=3, capsize=2,
+                         label=name)
+        delay_ax.plot(rs, [100 * _mean_ci(_values(grid[(name, R)], "mean_delay_fraction"))[0] for R in rs],
+                      marker="o", ms=3, label=name)
+        if name != "no filter" and "observation" != name:
+            override_ax.plot(rs, [100 * _mean_ci(_values(grid[(name, R)], "override_rate"))[0] for R in rs],
+                             marker="o", ms=3, label=name)
+    nmac_ax.set_yscale("symlog", linthresh=0.1)
+    for ax, title in ((nmac_ax, "NMAC / episode (95 % CI)"), (delay_ax, "mean delay (% of nominal time)"),
+                      (override_ax, "action-filter override rate (%)")):
+        ax.set_xlabel("degradation intensity R (adversarial)")
+        ax.set_title(title)
+        ax.grid(alpha=0.3)
+    nmac_ax.legend(fontsize=7)
+    fig.suptitle(f"Action filters on the shipped nominal PPO (R_max = {R_MAX})")
+    fig.tight_layout()
+    fig.savefig(path)

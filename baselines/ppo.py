@@ -33,6 +33,7 @@ __all__ = [
     "layout_signature",
     "shipped_checkpoint_path",
     "load_shipped_policy",
+    "SHIPPED_CHECKPOINTS",
     "CHECKPOINT_FORMAT",
     "CheckpointError",
 ]
@@ -295,15 +296,41 @@ def load_checkpoint(
     return actor, critic, extra
 
 
-def shipped_checkpoint_path() -> Path:
-    """Path of the PPO checkpoint shipped in ``uas_sep_env/checkpoints``."""
-    return Path(str(resources.files("uas_sep_env.checkpoints").joinpath(SHIPPED_CHECKPOINT)))
+SHIPPED_CHECKPOINTS: dict[str, str] = {
+    "ppo_nominal.pt": "trained on nominal observations (docs/baselines.md, Training runs)",
+    "ppo_robust.pt": "trained under R-contamination GNSS degradation (docs/baselines.md, Robust PPO)",
+}
+"""The registry of checkpoints shipped in ``uas_sep_env/checkpoints``: file name -> what it
+is. Each has a metadata file of the same stem (``.json``: lineage, config, evaluation, digest)."""
+
+
+def shipped_checkpoint_path(name: str = SHIPPED_CHECKPOINT) -> Path:
+    """Path of a PPO checkpoint shipped in ``uas_sep_env/checkpoints``.
+
+    Args:
+        name: A key of :data:`SHIPPED_CHECKPOINTS` (default the nominal policy,
+            ``"ppo_nominal.pt"``).
+
+    Raises:
+        ValueError: ``name`` is not a shipped checkpoint (the path of a registered one is
+            returned even if this installation lacks the file; loading it then raises
+            ``FileNotFoundError``).
+    """
+    if name not in SHIPPED_CHECKPOINTS:
+        raise ValueError(
+            f"unknown shipped checkpoint {name!r}; choose one of {sorted(SHIPPED_CHECKPOINTS)}"
+        )
+    return Path(str(resources.files("uas_sep_env.checkpoints").joinpath(name)))
 
 
 def load_shipped_policy(
-    layout: ObservationLayout | None = None, deterministic: bool = True, seed: int = 0
+    layout: ObservationLayout | None = None,
+    deterministic: bool = True,
+    seed: int = 0,
+    name: str = SHIPPED_CHECKPOINT,
 ) -> PPOPolicy:
-    """The shipped nominal PPO policy (trained by ``uas-sep train``, see docs/baselines.md)."""
+    """A shipped PPO policy by name (default the nominal one, trained by ``uas-sep train``;
+    ``name="ppo_robust.pt"`` the one trained under degradation; see docs/baselines.md)."""
     return PPOPolicy.load(
-        shipped_checkpoint_path(), layout=layout, deterministic=deterministic, seed=seed
+        shipped_checkpoint_path(name), layout=layout, deterministic=deterministic, seed=seed
     )

@@ -18,7 +18,10 @@ def _demo(args: argparse.Namespace) -> int:
 
 _TRAIN_FLAGS = ("seed", "num_envs", "rollout_steps", "iterations", "max_wall_time_s",
                 "num_threads", "out_dir", "degradation_r", "degradation_model", "eval_every",
-                "final_eval_episodes", "nmac_entry_penalty", "init_checkpoint")
+                "final_eval_episodes", "nmac_entry_penalty", "init_checkpoint", "learning_rate",
+                "degradation_schedule", "degradation_r_start", "degradation_ramp_fraction",
+                "eval_episodes", "selection_r", "selection_degraded_weight", "confirm_candidates",
+                "confirm_episodes", "confirm_seed")
 """``uas-sep train`` flags that set the TrainConfig field of the same name."""
 
 
@@ -30,7 +33,7 @@ def train_config_values(args: argparse.Namespace) -> dict[str, object]:
     for key in _TRAIN_FLAGS:
         value = getattr(args, key)
         if value is not None:
-            values[key] = value
+            values[key] = tuple(value) if isinstance(value, list) else value
     return values
 
 
@@ -41,7 +44,7 @@ def _train(args: argparse.Namespace) -> int:
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
     values = train_config_values(args)
-    result = train(TrainConfig.from_dict(values))
+    result = train(TrainConfig.from_dict(values), overwrite=args.overwrite, resume=args.resume)
     logging.getLogger("uas_sep_env.cli").info(
         "trained %d iterations (%d frames) in %.0f s; outputs in %s", result.iterations,
         result.frames, result.wall_time_s, result.out_dir)
@@ -76,10 +79,35 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--num-threads", dest="num_threads", type=int)
     tr.add_argument("--eval-every", dest="eval_every", type=int)
     tr.add_argument("--final-eval-episodes", dest="final_eval_episodes", type=int)
+    from uas_sep_env.filters import MODELS
+    from uas_sep_env.training.schedule import SCHEDULES
+
+    tr.add_argument("--learning-rate", dest="learning_rate", type=float)
     tr.add_argument("--degradation-r", dest="degradation_r", type=float,
-                    help="train under GNSS degradation of this intensity R (default: nominal)")
-    tr.add_argument("--degradation-model", dest="degradation_model",
-                    choices=("deterministic", "probabilistic", "uniform"))
+                    help="train under GNSS degradation of this (final) intensity R (default: nominal)")
+    tr.add_argument("--degradation-model", dest="degradation_model", choices=MODELS,
+                    help="degradation model when training under degradation (default "
+                         "probabilistic: R-contamination)")
+    tr.add_argument("--degradation-schedule", dest="degradation_schedule", choices=SCHEDULES,
+                    help="R over the run: constant, or linear from --degradation-r-start to "
+                         "--degradation-r over --degradation-ramp-fraction of --iterations")
+    tr.add_argument("--degradation-r-start", dest="degradation_r_start", type=float)
+    tr.add_argument("--degradation-ramp-fraction", dest="degradation_ramp_fraction", type=float)
+    tr.add_argument("--eval-episodes", dest="eval_episodes", type=int,
+                    help="episodes per condition of each periodic screen")
+    tr.add_argument("--selection-r", dest="selection_r", type=float, nargs="*",
+                    help="deterministic-adversary R values scored beside nominal (default 1.0 0.5 "
+                         "under degradation, none otherwise)")
+    tr.add_argument("--selection-degraded-weight", dest="selection_degraded_weight", type=float)
+    tr.add_argument("--confirm-candidates", dest="confirm_candidates", type=int,
+                    help="best screened checkpoints re-evaluated at the end (0: best screen wins)")
+    tr.add_argument("--confirm-episodes", dest="confirm_episodes", type=int)
+    tr.add_argument("--confirm-seed", dest="confirm_seed", type=int)
+    existing = tr.add_mutually_exclusive_group()
+    existing.add_argument("--overwrite", action="store_true",
+                          help="the out-dir may hold a previous run: delete its outputs, start fresh")
+    existing.add_argument("--resume", action="store_true",
+                          help="continue the run in the out-dir from its last.pt")
     tr.add_argument("--nmac-entry-penalty", dest="nmac_entry_penalty", type=float,
                     help="one-off reward penalty when an NMAC begins (default 30)")
     tr.add_argument("--init-checkpoint", dest="init_checkpoint",

@@ -2,13 +2,20 @@
 
 from __future__ import annotations
 
-from uas_sep_env.training.ppo import TrainConfig, TrainResult, plot_training_curve, train
+from uas_sep_env.training.config import TrainConfig
+from uas_sep_env.training.ppo import TrainResult, plot_training_curve, train
+from uas_sep_env.training.run_files import OutDirNotEmptyError
+from uas_sep_env.training.schedule import DegradationSchedule
+from uas_sep_env.training.selection import selection_score
 from uas_sep_env.training.shaping import MixedScenarios
 
 __all__ = [
+    "DegradationSchedule",
     "MixedScenarios",
+    "OutDirNotEmptyError",
     "TrainConfig",
     "TrainResult",
     "plot_training_curve",
+    "selection_score",
     "train",
 ]

@@ -5,21 +5,36 @@ airspaces for ``rollout_steps`` steps with the stochastic actor; GAE (per-aircra
 ``done``/``terminated``, so an aircraft's trajectory ends at its arrival without resetting
 the row) gives advantages over ``(B, T, N)``; the active aircraft-steps are then flattened
 into one batch (inactive slots never enter the loss) and :class:`ClipPPOLoss` is optimised
-for a few epochs of minibatches. Every ``eval_every`` iterations the deterministic policy
-flies the fixed default scenario; the best evaluation so far is checkpointed as
-``best.pt``, the latest as ``last.pt``. Outputs in ``out_dir``: ``metrics.csv`` (one row an
-iteration), ``best.pt``, ``last.pt``, ``run.json`` (config, seed, steps, wall time, final
-evaluation) and ``training_curve.png``.
+for a few epochs of minibatches.
+
+Under degradation (``degradation_r``) the env carries one
+:class:`~uas_sep_env.filters.GNSSDegradationTransform` whose ``R`` is a ``(num_envs,)``
+tensor; before every rollout the trainer writes the schedule's value into it in place
+(:mod:`uas_sep_env.training.schedule`).
+
+Every ``eval_every`` iterations the deterministic policy is screened, and at the end the
+best screened checkpoints are confirmed on validation episodes
+(:mod:`uas_sep_env.training.selection` states the rule); the winner is ``best.pt``.
+
+Outputs in ``out_dir`` (:mod:`uas_sep_env.training.run_files`): ``metrics.csv`` (one row
+an iteration, with the R of its rollout and the screen results), ``best.pt``, ``last.pt``
+(with what a resumed run needs), ``trainer_state.pt`` (optimiser state),
+``candidates/``, ``selection.csv`` (the confirmation), ``run.json`` (config, seed, steps,
+wall time, selection, final evaluation), ``final_evaluation.csv`` and
+``training_curve.png``. An out-dir that already holds a run is refused unless
+``overwrite`` or ``resume`` is given.
 """
 
 from __future__ import annotations
 
 import csv
+import io
 import json
 import logging
 import math
 import time
-from dataclasses import asdict, dataclass, fields
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -34,7 +49,13 @@ from torchrl.objectives import ClipPPOLoss, ValueEstimators
 from tqdm.auto import tqdm
 
 from uas_sep_env.baselines.network import ActiveRows, AttentionNetwork
-from uas_sep_env.baselines.ppo import PPOPolicy, load_checkpoint, make_networks, save_checkpoint
+from uas_sep_env.baselines.ppo import (
+    PPOPolicy,
+    layout_signature,
+    load_checkpoint,
+    make_networks,
+    save_checkpoint,
+)
 from uas_sep_env.envs.torchrl_env import UASSepTorchEnv
 from uas_sep_env.evaluation import evaluate
 from uas_sep_env.keys import (
@@ -50,13 +71,24 @@ from uas_sep_env.layout import ObservationLayout
 from uas_sep_env.reward import SeparationReward
 from uas_sep_env.scenario import Scenario
 from uas_sep_env.scenario_generator import RandomScenarios
-from uas_sep_env.training.shaping import MixedScenarios
-from uas_sep_env.validation import (
-    check_choice,
-    check_nonnegative,
-    check_positive,
-    check_unit_interval,
+from uas_sep_env.training.config import TrainConfig
+from uas_sep_env.training.run_files import (
+    CANDIDATES_DIR,
+    atomic_torch_save,
+    atomic_write,
+    atomic_write_bytes,
+    atomic_write_text,
+    prepare_out_dir,
 )
+from uas_sep_env.training.selection import (
+    NOMINAL,
+    Candidate,
+    CandidatePool,
+    condition_name,
+    evaluate_conditions,
+    selection_score,
+)
+from uas_sep_env.training.shaping import MixedScenarios
 
 __all__ = ["TrainConfig", "TrainResult", "train", "plot_training_curve"]
 
@@ -68,132 +100,65 @@ VALUE = (AGENTS, "state_value")
 ADVANTAGE = (AGENTS, "advantage")
 TARGET = (AGENTS, "value_target")
 
+RESUMABLE_FIELDS = frozenset(
+    {"iterations", "max_wall_time_s", "progress", "num_threads", "final_eval_episodes", "out_dir"}
+)
+"""Config fields a resumed run may change; every other field must equal the saved run's."""
 
-@dataclass(frozen=True)
-class TrainConfig:
-    """PPO training configuration (all durations in seconds, all counts ints).
+_BASE_COLUMNS = [
+    "iteration",
+    "frames",
+    "aircraft_steps",
+    "wall_time_s",
+    "degradation_r",
+    "reward_per_aircraft_step",
+    "loss_objective",
+    "loss_critic",
+    "loss_entropy",
+    "entropy",
+    "train_episodes",
+    "train_nmac_per_episode",
+    "eval_nmac_per_episode",
+    "eval_nmac_se",
+    "eval_completed_fraction",
+    "eval_delay_fraction",
+    "eval_speed_changes",
+]
+_CONDITION_METRICS = (
+    ("nmac_per_episode", "nmac_count", 0),
+    ("nmac_se", "nmac_count", 1),
+    ("completed_fraction", "completed_fraction", 0),
+    ("delay_fraction", "mean_delay_fraction", 0),
+)
 
-    Args:
-        seed: Seeds network initialisation, action sampling and the training traffic.
-        num_envs: Airspaces stepped together (B).
-        rollout_steps: Steps per airspace per iteration (T); a batch is ``B * T`` frames.
-        iterations: Upper bound on PPO iterations.
-        max_wall_time_s: Stop after this much training wall time (``None``: no limit).
-        learning_rate, gamma, gae_lambda, clip_epsilon, entropy_coef, critic_coef: PPO.
-        epochs: Passes over each batch; minibatch_size: aircraft-steps per gradient step.
-        max_grad_norm: Gradient clipping.
-        embed_dim, num_heads: Network size.
-        fixed_scenario_fraction: Share of training episodes that fly the default scenario;
-            the rest are drawn from :class:`RandomScenarios` (diversity).
-        nmac_entry_penalty, slow_flight_weight, fast_flight_weight: The training reward's
-            one-off NMAC penalty and off-cruise weights (see
-            :class:`~uas_sep_env.reward.SeparationReward`; its other terms keep their
-            defaults). Evaluation always scores with the env's own statistics.
-        init_checkpoint: ``None`` starts from fresh networks (``hold_bias`` sets the actor's
-            initial preference for *hold*); a checkpoint path warm-starts actor and critic
-            from it (``embed_dim``/``num_heads`` must match it).
-        degradation_r: ``None`` trains on nominal observations; a value in [0, 1] trains
-            under ``uas_sep_env.filters.GNSSDegradationTransform(R=degradation_r, model=...)``.
-        degradation_model: ``"deterministic"``, ``"probabilistic"`` or ``"uniform"``.
-        eval_every: Evaluate every this many iterations; eval_episodes: episodes per check.
-        eval_seed: First traffic seed of the periodic checks (kept apart from benchmark seeds).
-        final_eval_episodes: Episodes of the closing evaluation of ``best.pt`` (0 skips it).
-        num_threads: ``torch.set_num_threads`` for the run.
-        out_dir: Output folder.
-        progress: Show tqdm bars.
-    """
 
-    seed: int = 0
-    num_envs: int = 64
-    rollout_steps: int = 32
-    iterations: int = 10_000
-    max_wall_time_s: float | None = 45 * 60.0
-    learning_rate: float = 5e-4
-    gamma: float = 0.99
-    gae_lambda: float = 0.95
-    clip_epsilon: float = 0.2
-    entropy_coef: float = 0.001
-    critic_coef: float = 0.5
-    epochs: int = 2
-    minibatch_size: int = 8192
-    max_grad_norm: float = 1.0
-    embed_dim: int = 64
-    num_heads: int = 4
-    fixed_scenario_fraction: float = 0.5
-    nmac_entry_penalty: float = 30.0
-    slow_flight_weight: float = 0.03
-    fast_flight_weight: float = 0.015
-    hold_bias: float = 3.0
-    init_checkpoint: str | None = None
-    degradation_r: float | None = None
-    degradation_model: str = "deterministic"
-    eval_every: int = 10
-    eval_episodes: int = 10
-    eval_seed: int = 1_000_000
-    final_eval_episodes: int = 100
-    num_threads: int = 1
-    out_dir: str = "outputs/train"
-    progress: bool = True
+def metrics_columns(config: TrainConfig) -> list[str]:
+    """The ``metrics.csv`` header of a run: the base columns (``eval_*`` is the nominal
+    screen), then ``eval_R<r>_*`` for each degraded screen condition and ``screen_score``."""
+    extra = [
+        f"eval_{condition_name(r)}_{column}"
+        for r in config.selection_conditions()
+        for column, _, _ in _CONDITION_METRICS
+    ]
+    return [*_BASE_COLUMNS, *extra, "screen_score"]
 
-    def __post_init__(self) -> None:
-        for name in (
-            "num_envs",
-            "rollout_steps",
-            "iterations",
-            "epochs",
-            "minibatch_size",
-            "embed_dim",
-            "num_heads",
-            "eval_every",
-            "eval_episodes",
-            "num_threads",
-        ):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"{name} must be an int >= 1, got {value!r}")
-        for name in ("seed", "eval_seed", "final_eval_episodes"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-                raise ValueError(f"{name} must be an int >= 0, got {value!r}")
-        for name in ("learning_rate", "clip_epsilon", "max_grad_norm"):
-            check_positive(getattr(self, name), name)
-        for name in (
-            "entropy_coef",
-            "critic_coef",
-            "nmac_entry_penalty",
-            "slow_flight_weight",
-            "fast_flight_weight",
-            "hold_bias",
-        ):
-            check_nonnegative(getattr(self, name), name)
-        for name in ("gamma", "gae_lambda", "fixed_scenario_fraction"):
-            check_unit_interval(getattr(self, name), name)
-        if self.max_wall_time_s is not None:
-            check_positive(self.max_wall_time_s, "max_wall_time_s")
-        if self.degradation_r is not None:
-            check_unit_interval(self.degradation_r, "degradation_r")
-        check_choice(
-            self.degradation_model,
-            "degradation_model",
-            ("deterministic", "probabilistic", "uniform"),
-        )
-        if self.init_checkpoint is not None and (
-            not isinstance(self.init_checkpoint, str) or not self.init_checkpoint
-        ):
-            raise ValueError(
-                f"init_checkpoint must be None or a checkpoint path string, got {self.init_checkpoint!r}"
-            )
-        if not isinstance(self.out_dir, str) or not self.out_dir:
-            raise ValueError(f"out_dir must be a non-empty path string, got {self.out_dir!r}")
 
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
-        """Build from plain data; unknown keys are a ``TypeError``."""
-        known = {f.name for f in fields(cls)}
-        unknown = set(data) - known
-        if unknown:
-            raise TypeError(f"unknown TrainConfig keys {sorted(unknown)}; known: {sorted(known)}")
-        return cls(**data)
+def _screen_row(results: dict[str, dict[str, tuple[float, float]]], score: float) -> dict[str, Any]:
+    nominal = results[NOMINAL]
+    row: dict[str, Any] = {
+        "eval_nmac_per_episode": nominal["nmac_count"][0],
+        "eval_nmac_se": nominal["nmac_count"][1],
+        "eval_completed_fraction": nominal["completed_fraction"][0],
+        "eval_delay_fraction": nominal["mean_delay_fraction"][0],
+        "eval_speed_changes": nominal["speed_changes"][0],
+        "screen_score": score,
+    }
+    for name, summary in results.items():
+        if name == NOMINAL:
+            continue
+        for column, metric, index in _CONDITION_METRICS:
+            row[f"eval_{name}_{column}"] = summary[metric][index]
+    return row
 
 
 @dataclass(frozen=True)
@@ -207,6 +172,7 @@ class TrainResult:
     frames: int
     wall_time_s: float
     final_evaluation: dict[str, Any] | None
+    selection: dict[str, Any] | None = None
 
 
 def training_reward(config: TrainConfig) -> SeparationReward:
@@ -219,42 +185,52 @@ def training_reward(config: TrainConfig) -> SeparationReward:
     )
 
 
-def _make_env(config: TrainConfig, scenario: Any) -> TransformedEnv:
+def _make_env(
+    config: TrainConfig, scenario: Any, seed: int | None = None
+) -> tuple[TransformedEnv, torch.Tensor | None]:
+    """The training env and, under degradation, the ``(num_envs,)`` float tensor ``R`` its
+    :class:`GNSSDegradationTransform` reads at every step (``None`` for nominal training).
+
+    The caller changes the intensity with ``R.fill_(value)``. The observation spec is built
+    once with ``R`` at the schedule's maximum, so its widened bounds hold for the whole
+    run; ``R`` is then set to the first iteration's value.
+
+    Args:
+        seed: Seed of the env and of the transform's generator (default ``config.seed``).
+    """
+    seed = config.seed if seed is None else seed
     base = UASSepTorchEnv(
         num_envs=config.num_envs,
         scenario=scenario,
-        seed=config.seed,
+        seed=seed,
         validate_actions=False,
         reward_fn=training_reward(config),
     )
-    transforms = []
-    if config.degradation_r is not None:
-        try:
-            from uas_sep_env.filters import GNSSDegradationTransform  # type: ignore[attr-defined]
-        except ImportError as exc:
-            raise ImportError(
-                "training under degradation needs uas_sep_env.filters."
-                "GNSSDegradationTransform, which this installation lacks"
-            ) from exc
-        transforms.append(
-            GNSSDegradationTransform(config.degradation_r, model=config.degradation_model)
-        )
-    return TransformedEnv(base, Compose(*transforms))
-
-
-def _score(summary: dict[str, tuple[float, float]]) -> float:
-    """Checkpoint-selection score (lower is better): NMACs, plus heavy costs for missing the
-    completion and delay targets."""
-    nmac = summary["nmac_count"][0]
-    done = summary["completed_fraction"][0]
-    delay = summary["mean_delay_fraction"][0]
-    return nmac + 100.0 * max(0.0, 0.99 - done) + 10.0 * max(0.0, delay - 0.10)
+    schedule = config.schedule()
+    if schedule is None:
+        return TransformedEnv(base, Compose()), None
+    try:
+        from uas_sep_env.filters import GNSSDegradationTransform  # type: ignore[attr-defined]
+    except ImportError as exc:
+        raise ImportError(
+            "training under degradation needs uas_sep_env.filters."
+            "GNSSDegradationTransform, which this installation lacks"
+        ) from exc
+    R = torch.full((config.num_envs,), schedule.maximum(), dtype=torch.float32)
+    transform = GNSSDegradationTransform(R, model=config.degradation_model, seed=seed)
+    env = TransformedEnv(base, Compose(transform))
+    env.observation_spec  # noqa: B018 -- build (and cache) the spec at the schedule's maximum
+    R.fill_(schedule.value(1))
+    return env, R
 
 
 def train(
     config: TrainConfig | None = None,
     scenario: Scenario | Any | None = None,
     eval_scenario: Scenario | None = None,
+    *,
+    overwrite: bool = False,
+    resume: bool = False,
 ) -> TrainResult:
     """Train the attention policy with PPO; see the module docstring for the outputs.
 
@@ -262,29 +238,140 @@ def train(
         config: :class:`TrainConfig` (default values if ``None``).
         scenario: Training scenario or source (default: :class:`MixedScenarios` of the
             default scenario and :class:`RandomScenarios`, per ``fixed_scenario_fraction``).
-        eval_scenario: Scenario of the periodic and final evaluations (default scenario).
+        eval_scenario: Scenario of the screens, the confirmation and the final evaluation
+            (default scenario).
+        overwrite: ``config.out_dir`` may hold a previous run: delete its outputs and start fresh.
+        resume: Continue the run in ``config.out_dir`` from its ``last.pt`` (weights,
+            optimiser state, counters, candidates and best score): ``metrics.csv`` keeps
+            the rows up to that checkpoint and is appended to. Only
+            :data:`RESUMABLE_FIELDS` of the config may differ from the saved run's. The
+            environments restart (fresh episodes, seeded from ``seed`` and the iteration),
+            so a resumed run is deterministic but differs from an uninterrupted one.
+
+    Raises:
+        OutDirNotEmptyError: the out-dir holds a run and neither ``overwrite`` nor ``resume``.
     """
     config = config if config is not None else TrainConfig()
     if not isinstance(config, TrainConfig):
         raise TypeError(f"config must be a TrainConfig, got {type(config).__name__}")
+    resuming = prepare_out_dir(Path(config.out_dir), overwrite=overwrite, resume=resume)
     previous_threads = torch.get_num_threads()
     torch.set_num_threads(config.num_threads)
     try:
         with torch.random.fork_rng():
             torch.manual_seed(config.seed)
-            return _train(config, scenario, eval_scenario)
+            return _train(config, scenario, eval_scenario, resuming)
     finally:
         torch.set_num_threads(previous_threads)
 
 
-def _train(config: TrainConfig, scenario: Any, eval_scenario: Scenario | None) -> TrainResult:
+@dataclass
+class _Progress:
+    """Counters a resumed run restores from ``last.pt``."""
+
+    iteration: int = 0
+    frames: int = 0
+    elapsed_s: float = 0.0
+    best_score: float = math.inf
+    candidates: tuple[Candidate, ...] = ()
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "iteration": self.iteration,
+            "frames": self.frames,
+            "elapsed_s": self.elapsed_s,
+            "best_score": self.best_score if math.isfinite(self.best_score) else None,
+            "candidates": [c.to_dict() for c in self.candidates],
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> _Progress:
+        best = data.get("best_score")
+        return cls(
+            iteration=int(data["iteration"]),
+            frames=int(data["frames"]),
+            elapsed_s=float(data["elapsed_s"]),
+            best_score=math.inf if best is None else float(best),
+            candidates=tuple(Candidate.from_dict(c) for c in data.get("candidates", ())),
+        )
+
+
+def _resume_seed(seed: int, iteration: int) -> int:
+    """Seed of the envs and sampling of a run resumed after ``iteration`` (``seed`` at 0)."""
+    return seed if iteration == 0 else (seed * 1_000_003 + iteration) % (2**31 - 1)
+
+
+def _load_resume(
+    config: TrainConfig, out: Path
+) -> tuple[AttentionNetwork, AttentionNetwork, _Progress, dict[str, Any] | None]:
+    """Weights, counters and optimiser state of the run in ``out`` (see :func:`train`)."""
+    actor, critic, meta = load_checkpoint(out / "last.pt")
+    if critic is None or "resume" not in meta or "config" not in meta:
+        raise ValueError(f"{out / 'last.pt'} was not written by this trainer's resumable format")
+    saved, current = dict(meta["config"]), _json_safe(asdict(config))
+    differing = sorted(
+        k for k in set(saved) | set(current)
+        if k not in RESUMABLE_FIELDS and saved.get(k) != current.get(k)
+    )
+    if differing:
+        detail = ", ".join(f"{k}: {saved.get(k)!r} -> {current.get(k)!r}" for k in differing)
+        raise ValueError(
+            f"cannot resume {out}: the config differs from the saved run's in {detail}; only "
+            f"{sorted(RESUMABLE_FIELDS)} may change"
+        )
+    progress = _Progress.from_dict(meta["resume"])
+    optimiser_state = None
+    state_path = out / "trainer_state.pt"
+    if state_path.is_file():
+        state = torch.load(state_path, map_location="cpu", weights_only=True)
+        if int(state.get("iteration", -1)) == progress.iteration:
+            optimiser_state = state["optimiser"]
+    if optimiser_state is None:
+        logger.warning("no optimiser state for iteration %d in %s; Adam restarts", progress.iteration, out)
+    return actor.train(), critic.train(), progress, optimiser_state
+
+
+def _open_metrics(path: Path, columns: list[str], resume_iteration: int | None) -> Any:
+    """``metrics.csv`` opened for appending rows: fresh (header only) or, when resuming,
+    with the rows up to ``resume_iteration`` kept (rewritten atomically)."""
+    if resume_iteration is None:
+        atomic_write_text(path, ",".join(columns) + "\r\n")
+    else:
+        with path.open(newline="") as fh:
+            reader = csv.DictReader(fh)
+            if reader.fieldnames != columns:
+                raise ValueError(
+                    f"cannot resume: {path} has columns {reader.fieldnames}, this run writes {columns}"
+                )
+            kept = [r for r in reader if int(r["iteration"]) <= resume_iteration]
+        buffer = io.StringIO()
+        writer = csv.DictWriter(buffer, fieldnames=columns)
+        writer.writeheader()
+        writer.writerows(kept)
+        atomic_write_text(path, buffer.getvalue())
+    return path.open("a", newline="")
+
+
+def _train(
+    config: TrainConfig, scenario: Any, eval_scenario: Scenario | None, resuming: bool
+) -> TrainResult:
     out = Path(config.out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     if scenario is None:
         scenario = MixedScenarios(RandomScenarios(), fixed_fraction=config.fixed_scenario_fraction)
-    env = _make_env(config, scenario)
+    progress, optimiser_state = _Progress(), None
+    if resuming:
+        actor_net, critic_net, progress, optimiser_state = _load_resume(config, out)
+        torch.manual_seed(_resume_seed(config.seed, progress.iteration))
+    env, R = _make_env(config, scenario, seed=_resume_seed(config.seed, progress.iteration))
     layout = env.base_env.layout
-    actor_net, critic_net = _initial_networks(config, layout)
+    if not resuming:
+        actor_net, critic_net = _initial_networks(config, layout)
+    elif layout_signature(actor_net.layout) != layout_signature(layout):
+        raise ValueError(
+            f"cannot resume {out}: last.pt was trained on layout {layout_signature(actor_net.layout)}, "
+            f"the env's is {layout_signature(layout)}"
+        )
+    schedule = config.schedule()
     actor = ProbabilisticActor(
         TensorDictModule(ActiveRows(actor_net), in_keys=[OBSERVATION_KEY, ACTIVE_KEY], out_keys=[LOGITS]),
         in_keys={"logits": LOGITS},
@@ -319,111 +406,120 @@ def _train(config: TrainConfig, scenario: Any, eval_scenario: Scenario | None) -
         ValueEstimators.GAE, gamma=config.gamma, lmbda=config.gae_lambda, deactivate_vmap=True
     )
     optimiser = torch.optim.Adam(loss.parameters(), lr=config.learning_rate)
+    if optimiser_state is not None:
+        optimiser.load_state_dict(optimiser_state)
     frames_per_batch = config.num_envs * config.rollout_steps
-    collector = Collector(
-        env,
-        actor,
-        frames_per_batch=frames_per_batch,
-        total_frames=-1,
-        auto_register_policy_transforms=False,
-    )
 
+    columns = metrics_columns(config)
     metrics_path = out / "metrics.csv"
-    columns = [
-        "iteration",
-        "frames",
-        "aircraft_steps",
-        "wall_time_s",
-        "reward_per_aircraft_step",
-        "loss_objective",
-        "loss_critic",
-        "loss_entropy",
-        "entropy",
-        "train_episodes",
-        "train_nmac_per_episode",
-        "eval_nmac_per_episode",
-        "eval_nmac_se",
-        "eval_completed_fraction",
-        "eval_delay_fraction",
-        "eval_speed_changes",
-    ]
     best_path, last_path = out / "best.pt", out / "last.pt"
-    best_score = math.inf
-    start = time.monotonic()
-    frames = 0
-    iteration = 0
-    bar = tqdm(total=config.iterations, desc="train", unit="it", disable=not config.progress)
-    config_dict = asdict(config)
-    with metrics_path.open("w", newline="") as fh:
+    pool = CandidatePool(out / CANDIDATES_DIR, config.confirm_candidates, progress.candidates)
+    r_values = config.selection_conditions()
+    config_dict = _json_safe(asdict(config))
+    frames, iteration, best_score = progress.frames, progress.iteration, progress.best_score
+    start = time.monotonic() - progress.elapsed_s
+
+    def elapsed() -> float:
+        return time.monotonic() - start
+
+    def out_of_time() -> bool:
+        return config.max_wall_time_s is not None and elapsed() >= config.max_wall_time_s
+
+    def save(path: Path, extra: dict[str, Any]) -> None:
+        atomic_write(path, lambda tmp: save_checkpoint(tmp, actor_net, critic_net, extra=extra))
+
+    finished = iteration >= config.iterations or out_of_time()
+    bar = tqdm(total=config.iterations, initial=iteration, desc="train", unit="it",
+               disable=not config.progress)
+    fh = _open_metrics(metrics_path, columns, progress.iteration if resuming else None)
+    collector = None
+    try:
         writer = csv.DictWriter(fh, fieldnames=columns)
-        writer.writeheader()
-        for data in collector:
-            iteration += 1
-            frames += frames_per_batch
-            row: dict[str, Any] = {c: "" for c in columns}
-            row.update(_update(config, loss, optimiser, data))
-            row.update(iteration=iteration, frames=frames)
-            ended = data.get(("next", "done")).squeeze(-1)
-            if bool(ended.any()):
-                row["train_episodes"] = int(ended.sum())
-                row["train_nmac_per_episode"] = float(
-                    data.get(("next", "stats", "nmac_count"))[ended].float().mean()
-                )
-            elapsed = time.monotonic() - start
-            out_of_time = config.max_wall_time_s is not None and elapsed >= config.max_wall_time_s
-            last = iteration >= config.iterations or out_of_time
-            if iteration % config.eval_every == 0 or last:
-                policy = PPOPolicy(actor_net, critic_net, deterministic=True)
-                result = evaluate(
-                    policy,
-                    episodes=config.eval_episodes,
-                    seed=config.eval_seed,
-                    scenario=eval_scenario,
-                    num_envs=config.eval_episodes,
-                    progress=False,
-                )
-                actor_net.train()
-                critic_net.train()
-                summary = result.summary()
-                row.update(
-                    eval_nmac_per_episode=summary["nmac_count"][0],
-                    eval_nmac_se=summary["nmac_count"][1],
-                    eval_completed_fraction=summary["completed_fraction"][0],
-                    eval_delay_fraction=summary["mean_delay_fraction"][0],
-                    eval_speed_changes=summary["speed_changes"][0],
-                )
-                extra = {
-                    "config": config_dict,
-                    "iteration": iteration,
-                    "frames": frames,
-                    "wall_time_s": time.monotonic() - start,
-                    "eval": {k: list(v) for k, v in summary.items()},
-                }
-                save_checkpoint(last_path, actor_net, critic_net, extra=extra)
-                score = _score(summary)
-                if score <= best_score:
-                    best_score = score
-                    save_checkpoint(best_path, actor_net, critic_net, extra=extra)
-                logger.info(
-                    "iteration %d: eval NMAC %.2f, completed %.3f, delay %.3f",
-                    iteration,
-                    summary["nmac_count"][0],
-                    summary["completed_fraction"][0],
-                    summary["mean_delay_fraction"][0],
-                )
-            row["wall_time_s"] = time.monotonic() - start
-            writer.writerow(row)
-            fh.flush()
-            bar.update(1)
-            bar.set_postfix(
-                r=f"{row['reward_per_aircraft_step']:.4f}",
-                nmac=row["train_nmac_per_episode"] or "-",
+        if not finished:
+            if R is not None and schedule is not None:
+                R.fill_(schedule.value(iteration + 1))
+            collector = Collector(
+                env,
+                actor,
+                frames_per_batch=frames_per_batch,
+                total_frames=-1,
+                auto_register_policy_transforms=False,
             )
-            if last:
-                break
-    bar.close()
-    collector.shutdown()
-    wall = time.monotonic() - start
+            for data in collector:
+                iteration += 1
+                frames += frames_per_batch
+                row: dict[str, Any] = {c: "" for c in columns}
+                row.update(_update(config, loss, optimiser, data))
+                row.update(iteration=iteration, frames=frames)
+                if R is not None:
+                    row["degradation_r"] = float(R[0])
+                ended = data.get(("next", "done")).squeeze(-1)
+                if bool(ended.any()):
+                    row["train_episodes"] = int(ended.sum())
+                    row["train_nmac_per_episode"] = float(
+                        data.get(("next", "stats", "nmac_count"))[ended].float().mean()
+                    )
+                last = iteration >= config.iterations or out_of_time()
+                screened = iteration % config.eval_every == 0 or last
+                if screened:
+                    policy = PPOPolicy(actor_net, critic_net, deterministic=True)
+                    results = evaluate_conditions(
+                        policy, r_values, config.eval_episodes, config.eval_seed, eval_scenario
+                    )
+                    actor_net.train()
+                    critic_net.train()
+                    score = selection_score(results, config.selection_degraded_weight)
+                    row.update(_screen_row(results, score))
+                    logger.info(
+                        "iteration %d (R %s): screen %s, score %.3f",
+                        iteration,
+                        row["degradation_r"] if R is not None else "nominal",
+                        ", ".join(f"{k} NMAC {v['nmac_count'][0]:.2f}" for k, v in results.items()),
+                        score,
+                    )
+                row["wall_time_s"] = elapsed()
+                # The row goes to disk before the checkpoint that a resume would restart from.
+                writer.writerow(row)
+                fh.flush()
+                if screened:
+                    extra = {
+                        "config": config_dict,
+                        "iteration": iteration,
+                        "frames": frames,
+                        "wall_time_s": elapsed(),
+                        "degradation_r": row["degradation_r"] if R is not None else None,
+                        "eval": {k: list(v) for k, v in results[NOMINAL].items()},
+                        "screen": {name: {k: list(v) for k, v in s.items()} for name, s in results.items()},
+                        "screen_score": score,
+                    }
+                    pool.offer(iteration, score, lambda path, e=extra: save(path, e))
+                    if score <= best_score:
+                        best_score = score
+                        save(best_path, extra)
+                    state = _Progress(iteration, frames, elapsed(), best_score, tuple(pool.candidates))
+                    atomic_torch_save(
+                        out / "trainer_state.pt",
+                        {"iteration": iteration, "optimiser": optimiser.state_dict()},
+                    )
+                    save(last_path, {**extra, "resume": state.to_dict()})
+                bar.update(1)
+                bar.set_postfix(
+                    r=f"{row['reward_per_aircraft_step']:.4f}",
+                    nmac=row["train_nmac_per_episode"] or "-",
+                )
+                if last:
+                    break
+                if R is not None and schedule is not None:
+                    R.fill_(schedule.value(iteration + 1))
+    finally:
+        fh.close()
+        bar.close()
+        if collector is not None:
+            collector.shutdown()
+    wall = elapsed()
+    selection = None
+    if config.confirm_candidates > 0:
+        selection = _confirm(config, pool, out, eval_scenario)
     final = None
     if config.final_eval_episodes > 0:
         best = PPOPolicy.load(best_path)
@@ -438,6 +534,7 @@ def _train(config: TrainConfig, scenario: Any, eval_scenario: Scenario | None) -
         final = {
             "episodes": config.final_eval_episodes,
             "seed": 0,
+            "note": "nominal, benchmark seeds; reported only, never used for selection",
             "summary": {k: list(v) for k, v in result.summary().items()},
         }
         result.to_csv(out / "final_evaluation.csv")
@@ -448,15 +545,96 @@ def _train(config: TrainConfig, scenario: Any, eval_scenario: Scenario | None) -
         "frames": frames,
         "aircraft_steps_note": "frames count batch-row steps (each holds up to N aircraft)",
         "wall_time_s": wall,
+        "resumed_from_iteration": progress.iteration if resuming else None,
+        "screen": {
+            "every_iterations": config.eval_every,
+            "episodes": config.eval_episodes,
+            "seed": config.eval_seed,
+            "conditions": [NOMINAL, *(condition_name(r) for r in r_values)],
+            "degraded_weight": config.selection_degraded_weight,
+        },
         "best_score": best_score,
+        "selection": selection,
         "final_evaluation": final,
     }
-    (out / "run.json").write_text(json.dumps(_json_safe(run), indent=2))
+    atomic_write_text(out / "run.json", json.dumps(_json_safe(run), indent=2))
     try:
         plot_training_curve(metrics_path, out / "training_curve.png")
     except ImportError:
         logger.warning("matplotlib is not installed; skipping the training-curve plot")
-    return TrainResult(out, best_path, last_path, iteration, frames, wall, final)
+    return TrainResult(out, best_path, last_path, iteration, frames, wall, final, selection)
+
+
+def _confirm(
+    config: TrainConfig, pool: CandidatePool, out: Path, eval_scenario: Scenario | None
+) -> dict[str, Any]:
+    """Re-evaluate the pool's candidates and ``last.pt`` on the validation episodes; copy the
+    best confirmed one to ``best.pt``; write ``selection.csv``. Returns the record for
+    ``run.json``."""
+    r_values = config.selection_conditions()
+    entries: list[tuple[int, Path, float | None]] = [
+        (c.iteration, pool.path_for(c.iteration), c.screen_score) for c in pool.candidates
+    ]
+    last = out / "last.pt"
+    last_meta = load_checkpoint(last)[2]
+    if int(last_meta["iteration"]) not in {e[0] for e in entries}:
+        entries.append((int(last_meta["iteration"]), last, last_meta.get("screen_score")))
+    rows: list[dict[str, Any]] = []
+    best: tuple[float, int, Path] | None = None
+    for iteration, path, screen_score in entries:
+        policy = PPOPolicy.load(path)
+        results = evaluate_conditions(
+            policy, r_values, config.confirm_episodes, config.confirm_seed, eval_scenario
+        )
+        score = selection_score(results, config.selection_degraded_weight)
+        logger.info(
+            "confirmation of iteration %d: %s, score %.3f",
+            iteration,
+            ", ".join(f"{k} NMAC {v['nmac_count'][0]:.2f}" for k, v in results.items()),
+            score,
+        )
+        rows.append(
+            {
+                "iteration": iteration,
+                "checkpoint": path.name if path == last else f"{CANDIDATES_DIR}/{path.name}",
+                "screen_score": screen_score,
+                "confirmed_score": score,
+                "results": {name: {k: list(v) for k, v in s.items()} for name, s in results.items()},
+            }
+        )
+        if best is None or (score, -iteration) < (best[0], -best[1]):
+            best = (score, iteration, path)
+    assert best is not None
+    atomic_write_bytes(out / "best.pt", best[2].read_bytes())
+    _write_selection_csv(out / "selection.csv", rows, [NOMINAL, *(condition_name(r) for r in r_values)])
+    return {
+        "rule": "lowest confirmed selection_score (uas_sep_env.training.selection); "
+        "candidates are the best screens and the last checkpoint",
+        "episodes": config.confirm_episodes,
+        "seed": config.confirm_seed,
+        "conditions": [NOMINAL, *(condition_name(r) for r in r_values)],
+        "adversary": "GNSSDegradationTransform(R, model='deterministic')",
+        "degraded_weight": config.selection_degraded_weight,
+        "chosen_iteration": best[1],
+        "chosen_score": best[0],
+        "candidates": rows,
+    }
+
+
+def _write_selection_csv(path: Path, rows: list[dict[str, Any]], conditions: list[str]) -> None:
+    columns = ["iteration", "checkpoint", "screen_score", "confirmed_score"]
+    for name in conditions:
+        columns += [f"{name}_{c}" for c, _, _ in _CONDITION_METRICS]
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=columns)
+    writer.writeheader()
+    for row in rows:
+        flat = {k: row[k] for k in columns[:4]}
+        for name in conditions:
+            for column, metric, index in _CONDITION_METRICS:
+                flat[f"{name}_{column}"] = row["results"][name][metric][index]
+        writer.writerow(flat)
+    atomic_write_text(path, buffer.getvalue())
 
 
 def _initial_networks(
@@ -533,58 +711,97 @@ def _update(
     return stats
 
 
-def plot_training_curve(metrics_csv: str | Path, out_png: str | Path) -> Path:
-    """Plot a ``metrics.csv`` written by :func:`train`: evaluation NMAC/episode (with SE),
-    completion and delay against training frames, and the mean reward."""
+def _read_stages(metrics_csv: str | Path | Sequence[str | Path]) -> list[list[dict[str, str]]]:
+    paths = [metrics_csv] if isinstance(metrics_csv, str | Path) else list(metrics_csv)
+    if not paths:
+        raise ValueError("plot_training_curve needs at least one metrics.csv")
+    stages = []
+    for path in paths:
+        with Path(path).open(newline="") as fh:
+            stages.append(list(csv.DictReader(fh)))
+    return stages
+
+
+def _value(row: dict[str, str], key: str) -> float:
+    text = row.get(key, "")
+    return float(text) if text not in ("", None) else math.nan
+
+
+def plot_training_curve(
+    metrics_csv: str | Path | Sequence[str | Path], out_png: str | Path
+) -> Path:
+    """Plot one ``metrics.csv`` written by :func:`train`, or several (the stages of one
+    lineage, drawn end to end with a dotted line at each stage boundary): screen NMAC/episode
+    (with SE) nominal and under each degraded screen condition, completion and delay, the
+    mean training reward and the degradation ``R`` of the rollouts, against wall time."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    rows = list(csv.DictReader(Path(metrics_csv).open()))
-    frames = [int(r["frames"]) for r in rows]
-    wall_min = [float(r["wall_time_s"]) / 60 for r in rows]
-    reward = [float(r["reward_per_aircraft_step"]) for r in rows]
-    ev = [
-        (
-            int(r["frames"]),
-            float(r["wall_time_s"]) / 60,
-            float(r["eval_nmac_per_episode"]),
-            float(r["eval_nmac_se"] or "nan"),
-            float(r["eval_completed_fraction"]),
-            float(r["eval_delay_fraction"]),
-        )
-        for r in rows
-        if r["eval_nmac_per_episode"] != ""
-    ]
-    fig, axes = plt.subplots(1, 3, figsize=(14, 4))
-    if ev:
-        x = [e[1] for e in ev]
-        # Log axis; an evaluation with no NMAC at all is drawn at the axis floor.
-        floor = 0.01
-        nmac = [max(e[2], floor) for e in ev]
-        se = [0.0 if math.isnan(e[3]) else e[3] for e in ev]
-        low = [min(s, n - floor) for s, n in zip(se, nmac, strict=True)]
-        axes[0].errorbar(x, nmac, yerr=[low, se], marker="o", ms=3, capsize=2)
-        axes[0].axhline(0.05, color="r", ls="--", lw=1, label="target 0.05")
+    stages = _read_stages(metrics_csv)
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
+    offset, boundaries, total_frames = 0.0, [], 0
+    series: dict[str, list[tuple[float, float, float]]] = {}
+    delay, undone, reward, degradation = [], [], [], []
+    for rows in stages:
+        for r in rows:
+            t = offset + float(r["wall_time_s"]) / 60
+            reward.append((t, float(r["reward_per_aircraft_step"])))
+            degradation.append((t, _value(r, "degradation_r")))
+            if r.get("eval_nmac_per_episode", "") == "":
+                continue
+            series.setdefault("nominal", []).append(
+                (t, _value(r, "eval_nmac_per_episode"), _value(r, "eval_nmac_se"))
+            )
+            delay.append((t, 100 * _value(r, "eval_delay_fraction")))
+            undone.append((t, 100 * (1 - _value(r, "eval_completed_fraction"))))
+            for key in r:
+                if key.startswith("eval_R") and key.endswith("_nmac_per_episode") and r[key] != "":
+                    name = key[len("eval_") : -len("_nmac_per_episode")]
+                    se = _value(r, f"eval_{name}_nmac_se")
+                    series.setdefault(name, []).append((t, float(r[key]), se))
+        if rows:
+            offset += float(rows[-1]["wall_time_s"]) / 60
+            total_frames += int(rows[-1]["frames"])
+        boundaries.append(offset)
+    floor = 0.01  # log axis: a screen with no NMAC at all is drawn at the floor
+    for name, points in series.items():
+        x = [p[0] for p in points]
+        y = [max(p[1], floor) for p in points]
+        se = [0.0 if math.isnan(p[2]) else p[2] for p in points]
+        low = [min(s, v - floor) for s, v in zip(se, y, strict=True)]
+        label = "nominal" if name == "nominal" else f"adversary {name.replace('R', 'R = ')}"
+        axes[0].errorbar(x, y, yerr=[low, se], marker="o", ms=2.5, capsize=1.5, lw=0.8, label=label)
+    if series:
+        axes[0].axhline(0.05, color="r", ls="--", lw=1, label="nominal target 0.05")
         axes[0].set_yscale("log")
         axes[0].set_ylim(bottom=floor)
-        axes[0].legend()
-        axes[1].plot(x, [100 * e[5] for e in ev], label="mean delay (% of nominal)")
-        axes[1].plot(x, [100 * (1 - e[4]) for e in ev], label="flights not completed (%)")
+        axes[0].legend(fontsize=8)
+    if delay:
+        axes[1].plot([d[0] for d in delay], [d[1] for d in delay], label="mean delay (% of nominal)")
+        axes[1].plot([u[0] for u in undone], [u[1] for u in undone], label="flights not completed (%)")
         axes[1].axhline(10, color="r", ls="--", lw=1)
-        axes[1].legend()
+        axes[1].legend(fontsize=8)
+    axes[2].plot([p[0] for p in reward], [p[1] for p in reward], lw=0.6)
+    if any(not math.isnan(d[1]) for d in degradation):
+        twin = axes[2].twinx()
+        twin.plot([d[0] for d in degradation], [d[1] for d in degradation], color="tab:red", lw=1)
+        twin.set_ylabel("training degradation R", color="tab:red")
+        twin.set_ylim(-0.02, 1.02)
+    for ax in axes:
+        for b in boundaries[:-1]:
+            ax.axvline(b, color="k", ls=":", lw=0.8)
     axes[0].set(
         xlabel="training wall time (min)",
         ylabel="NMAC / episode (default scenario)",
-        title="periodic evaluation (deterministic)",
+        title="periodic screen (deterministic policy)",
     )
-    axes[1].set(xlabel="training wall time (min)", ylabel="%", title="throughput")
-    axes[2].plot(wall_min, reward, lw=0.8)
+    axes[1].set(xlabel="training wall time (min)", ylabel="%", title="throughput (nominal)")
     axes[2].set(
         xlabel="training wall time (min)",
         ylabel="reward per aircraft-step",
-        title=f"training reward ({frames[-1] if frames else 0} frames)",
+        title=f"training reward ({total_frames} frames)",
     )
     fig.tight_layout()
     out_png = Path(out_png)

@@ -1,0 +1,247 @@
+"""The frozen, validated PPO training configuration (``uas-sep train`` flags set its fields)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+from typing import Any
+
+from uas_sep_env.filters import MODELS
+from uas_sep_env.training.schedule import SCHEDULES, DegradationSchedule
+from uas_sep_env.validation import (
+    check_choice,
+    check_nonnegative,
+    check_positive,
+    check_unit_interval,
+)
+
+__all__ = ["TrainConfig", "BENCHMARK_SEEDS", "DEFAULT_SELECTION_R"]
+
+BENCHMARK_SEEDS = range(0, 100)
+"""Traffic seeds of the published benchmark tables; no selection evaluation may use them."""
+
+DEFAULT_SELECTION_R: tuple[float, ...] = (1.0, 0.5)
+"""Deterministic-adversary intensities scored beside nominal when training under degradation."""
+
+
+def _check_int(value: Any, name: str, minimum: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        raise ValueError(f"{name} must be an int >= {minimum}, got {value!r}")
+    return value
+
+
+def _seed_ranges_overlap(a: int, n: int, b: int, m: int) -> bool:
+    return a < b + m and b < a + n
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """PPO training configuration (all durations in seconds, all counts ints).
+
+    Args:
+        seed: Seeds network initialisation, action sampling, the training traffic and the
+            degradation transform's generator (same seed, same run).
+        num_envs: Airspaces stepped together (B).
+        rollout_steps: Steps per airspace per iteration (T); a batch is ``B * T`` frames.
+        iterations: Upper bound on PPO iterations (also the length of a ``"linear"``
+            degradation schedule's run, see ``degradation_ramp_fraction``).
+        max_wall_time_s: Stop after this much training wall time (``None``: no limit). A
+            resumed run counts the time of the run it continues.
+        learning_rate, gamma, gae_lambda, clip_epsilon, entropy_coef, critic_coef: PPO.
+        epochs: Passes over each batch; minibatch_size: aircraft-steps per gradient step.
+        max_grad_norm: Gradient clipping.
+        embed_dim, num_heads: Network size.
+        fixed_scenario_fraction: Share of training episodes that fly the default scenario;
+            the rest are drawn from :class:`RandomScenarios` (diversity).
+        nmac_entry_penalty, slow_flight_weight, fast_flight_weight: The training reward's
+            one-off NMAC penalty and off-cruise weights (see
+            :class:`~uas_sep_env.reward.SeparationReward`; its other terms keep their
+            defaults). Evaluation always scores with the env's own statistics.
+        init_checkpoint: ``None`` starts from fresh networks (``hold_bias`` sets the actor's
+            initial preference for *hold*); a checkpoint path warm-starts actor and critic
+            from it (``embed_dim``/``num_heads`` must match it).
+        degradation_r: ``None`` trains on nominal observations; a value in [0, 1] trains
+            under ``GNSSDegradationTransform(R, model=degradation_model)`` with ``R`` the
+            ``(num_envs,)`` tensor the schedule fills (this value is its final/constant R).
+        degradation_model: ``"probabilistic"`` (R-contamination, the default: each
+            aircraft's row is, independently with probability R each step, the fully
+            adversarial observation), ``"deterministic"`` or ``"uniform"``.
+        degradation_schedule: ``"constant"`` (R = ``degradation_r``) or ``"linear"`` (from
+            ``degradation_r_start`` to ``degradation_r`` over the first
+            ``degradation_ramp_fraction`` of ``iterations``, then constant).
+        degradation_r_start: First R of a linear schedule, in [0, 1].
+        degradation_ramp_fraction: Share of ``iterations`` the linear ramp lasts, in (0, 1].
+        eval_every: Screen the deterministic policy every this many iterations.
+        eval_episodes: Episodes per condition of each periodic screen (seeds ``eval_seed``+).
+        eval_seed: First traffic seed of the periodic screens.
+        selection_r: Deterministic-adversary intensities (paper adversary,
+            ``GNSSDegradationTransform(R, model="deterministic")``, each in (0, 1]) scored
+            beside nominal observations in the screens and the confirmation. ``None``:
+            ``(1.0, 0.5)`` when training under degradation, ``()`` (nominal only) otherwise.
+        selection_degraded_weight: Weight of the mean NMAC/episode over ``selection_r`` in
+            the selection score (see :func:`uas_sep_env.training.selection.selection_score`).
+        confirm_candidates: How many of the best-screened checkpoints (plus the last one)
+            are re-evaluated on ``confirm_episodes`` validation episodes at the end; the best
+            confirmed one becomes ``best.pt``. 0 keeps the best screen as ``best.pt``.
+        confirm_episodes: Episodes per condition of the confirmation (>= 1).
+        confirm_seed: First traffic seed of the confirmation (validation seeds; disjoint
+            from the screen seeds and the benchmark seeds 0-99).
+        final_eval_episodes: Episodes of the closing nominal evaluation of ``best.pt`` on
+            the benchmark seeds 0+ (reported in ``run.json``, never used to select; 0 skips it).
+        num_threads: ``torch.set_num_threads`` for the run.
+        out_dir: Output folder.
+        progress: Show tqdm bars.
+    """
+
+    seed: int = 0
+    num_envs: int = 64
+    rollout_steps: int = 32
+    iterations: int = 10_000
+    max_wall_time_s: float | None = 45 * 60.0
+    learning_rate: float = 5e-4
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip_epsilon: float = 0.2
+    entropy_coef: float = 0.001
+    critic_coef: float = 0.5
+    epochs: int = 2
+    minibatch_size: int = 8192
+    max_grad_norm: float = 1.0
+    embed_dim: int = 64
+    num_heads: int = 4
+    fixed_scenario_fraction: float = 0.5
+    nmac_entry_penalty: float = 30.0
+    slow_flight_weight: float = 0.03
+    fast_flight_weight: float = 0.015
+    hold_bias: float = 3.0
+    init_checkpoint: str | None = None
+    degradation_r: float | None = None
+    degradation_model: str = "probabilistic"
+    degradation_schedule: str = "constant"
+    degradation_r_start: float = 0.0
+    degradation_ramp_fraction: float = 0.5
+    eval_every: int = 10
+    eval_episodes: int = 10
+    eval_seed: int = 1_000_000
+    selection_r: tuple[float, ...] | None = None
+    selection_degraded_weight: float = 0.01
+    confirm_candidates: int = 3
+    confirm_episodes: int = 100
+    confirm_seed: int = 2_000_000
+    final_eval_episodes: int = 100
+    num_threads: int = 1
+    out_dir: str = "outputs/train"
+    progress: bool = True
+
+    def __post_init__(self) -> None:
+        for name in (
+            "num_envs",
+            "rollout_steps",
+            "iterations",
+            "epochs",
+            "minibatch_size",
+            "embed_dim",
+            "num_heads",
+            "eval_every",
+            "eval_episodes",
+            "confirm_episodes",
+            "num_threads",
+        ):
+            _check_int(getattr(self, name), name, 1)
+        for name in ("seed", "eval_seed", "confirm_seed", "final_eval_episodes", "confirm_candidates"):
+            _check_int(getattr(self, name), name, 0)
+        for name in ("learning_rate", "clip_epsilon", "max_grad_norm"):
+            check_positive(getattr(self, name), name)
+        for name in (
+            "entropy_coef",
+            "critic_coef",
+            "nmac_entry_penalty",
+            "slow_flight_weight",
+            "fast_flight_weight",
+            "hold_bias",
+            "selection_degraded_weight",
+        ):
+            check_nonnegative(getattr(self, name), name)
+        for name in ("gamma", "gae_lambda", "fixed_scenario_fraction"):
+            check_unit_interval(getattr(self, name), name)
+        if self.max_wall_time_s is not None:
+            check_positive(self.max_wall_time_s, "max_wall_time_s")
+        check_choice(self.degradation_model, "degradation_model", MODELS)
+        check_choice(self.degradation_schedule, "degradation_schedule", SCHEDULES)
+        if self.degradation_r is None:
+            if self.degradation_schedule != "constant":
+                raise ValueError(
+                    f"degradation_schedule={self.degradation_schedule!r} needs degradation_r "
+                    "(the schedule's final R, in [0, 1]); got degradation_r=None (nominal training)"
+                )
+        else:
+            # Validates degradation_r, degradation_r_start and degradation_ramp_fraction.
+            self.schedule()
+        if self.selection_r is not None:
+            if isinstance(self.selection_r, str) or not isinstance(self.selection_r, tuple | list):
+                raise TypeError(
+                    f"selection_r must be None or a sequence of R values in (0, 1], got {self.selection_r!r}"
+                )
+            values = tuple(check_unit_interval(r, "selection_r") for r in self.selection_r)
+            for r in values:
+                if r <= 0.0:
+                    raise ValueError(f"selection_r values must be in (0, 1] (0 is nominal, always scored), got {r}")
+            if len(set(values)) != len(values):
+                raise ValueError(f"selection_r values must be distinct, got {values}")
+            object.__setattr__(self, "selection_r", values)
+        self._check_seed_ranges()
+        if self.init_checkpoint is not None and (
+            not isinstance(self.init_checkpoint, str) or not self.init_checkpoint
+        ):
+            raise ValueError(
+                f"init_checkpoint must be None or a checkpoint path string, got {self.init_checkpoint!r}"
+            )
+        if not isinstance(self.out_dir, str) or not self.out_dir:
+            raise ValueError(f"out_dir must be a non-empty path string, got {self.out_dir!r}")
+
+    def _check_seed_ranges(self) -> None:
+        bench = (BENCHMARK_SEEDS.start, len(BENCHMARK_SEEDS))
+        screen = (self.eval_seed, self.eval_episodes)
+        confirm = (self.confirm_seed, self.confirm_episodes)
+        if _seed_ranges_overlap(*screen, *bench):
+            raise ValueError(
+                f"eval_seed={self.eval_seed} with eval_episodes={self.eval_episodes} overlaps the "
+                "benchmark seeds 0-99; use seeds >= 100 (default 1000000)"
+            )
+        if self.confirm_candidates > 0:
+            if _seed_ranges_overlap(*confirm, *bench):
+                raise ValueError(
+                    f"confirm_seed={self.confirm_seed} with confirm_episodes={self.confirm_episodes} "
+                    "overlaps the benchmark seeds 0-99; use seeds >= 100 (default 2000000)"
+                )
+            if _seed_ranges_overlap(*confirm, *screen):
+                raise ValueError(
+                    f"confirmation seeds [{self.confirm_seed}, {self.confirm_seed + self.confirm_episodes}) "
+                    f"overlap the screen seeds [{self.eval_seed}, {self.eval_seed + self.eval_episodes})"
+                )
+
+    def schedule(self) -> DegradationSchedule | None:
+        """The degradation schedule (``None`` for nominal training)."""
+        if self.degradation_r is None:
+            return None
+        return DegradationSchedule(
+            kind=self.degradation_schedule,
+            r_end=self.degradation_r,
+            r_start=self.degradation_r_start,
+            ramp_fraction=self.degradation_ramp_fraction,
+            iterations=self.iterations,
+        )
+
+    def selection_conditions(self) -> tuple[float, ...]:
+        """The deterministic-adversary R values scored beside nominal (resolves ``None``)."""
+        if self.selection_r is not None:
+            return tuple(self.selection_r)
+        return DEFAULT_SELECTION_R if self.degradation_r is not None else ()
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
+        """Build from plain data (lists become tuples); unknown keys are a ``TypeError``."""
+        known = {f.name for f in fields(cls)}
+        unknown = set(data) - known
+        if unknown:
+            raise TypeError(f"unknown TrainConfig keys {sorted(unknown)}; known: {sorted(known)}")
+        return cls(**data)

@@ -20,6 +20,7 @@ _TRAIN_FLAGS = ("seed", "num_envs", "rollout_steps", "iterations", "max_wall_tim
                 "num_threads", "out_dir", "degradation_r", "degradation_model", "eval_every",
                 "final_eval_episodes", "nmac_entry_penalty", "init_checkpoint", "learning_rate",
                 "degradation_schedule", "degradation_r_start", "degradation_ramp_fraction",
+                "degradation_row_fraction",
                 "eval_episodes", "selection_r", "selection_degraded_weight", "confirm_candidates",
                 "confirm_episodes", "confirm_seed")
 """``uas-sep train`` flags that set the TrainConfig field of the same name."""
@@ -93,6 +94,8 @@ def build_parser() -> argparse.ArgumentParser:
                          "--degradation-r over --degradation-ramp-fraction of --iterations")
     tr.add_argument("--degradation-r-start", dest="degradation_r_start", type=float)
     tr.add_argument("--degradation-ramp-fraction", dest="degradation_ramp_fraction", type=float)
+    tr.add_argument("--degradation-row-fraction", dest="degradation_row_fraction", type=float,
+                    help="share of the batch rows trained under degradation (the rest nominal)")
     tr.add_argument("--eval-episodes", dest="eval_episodes", type=int,
                     help="episodes per condition of each periodic screen")
     tr.add_argument("--selection-r", dest="selection_r", type=float, nargs="*",

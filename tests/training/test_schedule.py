@@ -128,3 +128,26 @@ def test_probabilistic_training_env_is_seeded_by_the_config() -> None:
     a = _step_with_pairs(_make_env(config, None)[0]).get(OBSERVATION_KEY)
     b = _step_with_pairs(_make_env(config, None)[0]).get(OBSERVATION_KEY)
     assert torch.equal(a, b)
+
+
+def test_row_fraction_mixes_degraded_and_nominal_rows_in_place() -> None:
+    schedule = DegradationSchedule("constant", r_end=0.9, iterations=10, row_fraction=0.25)
+    R = torch.full((8,), 7.0)
+    assert schedule.fill(R, 3) is R
+    assert torch.allclose(R, torch.tensor([0.9, 0.9, 0, 0, 0, 0, 0, 0]))
+    assert schedule.degraded_rows(2) == 1 and schedule.degraded_rows(1) == 1
+    with pytest.raises(ValueError, match=r"degradation_row_fraction must be in \(0, 1\], got 0.0"):
+        DegradationSchedule(row_fraction=0.0)
+    with pytest.raises(ValueError, match="degradation_row_fraction.*needs degradation_r"):
+        TrainConfig(degradation_row_fraction=0.5)
+    assert TrainConfig(degradation_r=1.0, degradation_row_fraction=0.5).schedule().row_fraction == 0.5  # type: ignore[union-attr]
+
+
+def test_row_fraction_leaves_the_nominal_rows_undegraded() -> None:
+    config = TrainConfig(num_envs=2, degradation_r=1.0, degradation_model="deterministic",
+                         degradation_row_fraction=0.5)
+    env, R = _make_env(config, None)
+    assert torch.equal(R, torch.tensor([1.0, 0.0]))  # type: ignore[arg-type]
+    degraded = _step_with_pairs(env).get(OBSERVATION_KEY)
+    true = _step_with_pairs(UASSepTorchEnv(num_envs=2, seed=config.seed)).get(OBSERVATION_KEY)
+    assert torch.equal(degraded[1], true[1]) and not torch.equal(degraded[0], true[0])

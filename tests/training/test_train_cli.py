@@ -10,6 +10,7 @@ def test_robust_training_flags_reach_the_config(tmp_path) -> None:  # type: igno
     args = build_parser().parse_args([
         "train", "--degradation-r", "0.9", "--degradation-schedule", "linear",
         "--degradation-r-start", "0.3", "--degradation-ramp-fraction", "0.4", "--learning-rate", "2e-4",
+        "--degradation-row-fraction", "0.5",
         "--eval-episodes", "20", "--selection-r", "1.0", "0.25", "--selection-degraded-weight", "0.02",
         "--confirm-candidates", "4", "--confirm-episodes", "50", "--confirm-seed", "3000000",
         "--out-dir", str(tmp_path), "--resume",
@@ -17,6 +18,7 @@ def test_robust_training_flags_reach_the_config(tmp_path) -> None:  # type: igno
     config = TrainConfig.from_dict(train_config_values(args))
     assert (config.degradation_r, config.degradation_schedule, config.degradation_r_start) == (0.9, "linear", 0.3)
     assert (config.degradation_ramp_fraction, config.learning_rate, config.eval_episodes) == (0.4, 2e-4, 20)
+    assert config.degradation_row_fraction == 0.5
     assert config.degradation_model == "probabilistic"  # the default model under degradation
     assert (config.selection_r, config.selection_degraded_weight) == ((1.0, 0.25), 0.02)
     assert (config.confirm_candidates, config.confirm_episodes, config.confirm_seed) == (4, 50, 3_000_000)

@@ -70,6 +70,9 @@ class TrainConfig:
             ``degradation_ramp_fraction`` of ``iterations``, then constant).
         degradation_r_start: First R of a linear schedule, in [0, 1].
         degradation_ramp_fraction: Share of ``iterations`` the linear ramp lasts, in (0, 1].
+        degradation_row_fraction: Share of the ``num_envs`` rows trained under degradation,
+            in (0, 1]; the other rows see nominal observations (R = 0), so every batch
+            mixes both. 1 (default) degrades every row.
         eval_every: Screen the deterministic policy every this many iterations.
         eval_episodes: Episodes per condition of each periodic screen (seeds ``eval_seed``+).
         eval_seed: First traffic seed of the periodic screens.
@@ -119,6 +122,7 @@ class TrainConfig:
     degradation_schedule: str = "constant"
     degradation_r_start: float = 0.0
     degradation_ramp_fraction: float = 0.5
+    degradation_row_fraction: float = 1.0
     eval_every: int = 10
     eval_episodes: int = 10
     eval_seed: int = 1_000_000
@@ -173,8 +177,13 @@ class TrainConfig:
                     f"degradation_schedule={self.degradation_schedule!r} needs degradation_r "
                     "(the schedule's final R, in [0, 1]); got degradation_r=None (nominal training)"
                 )
+            if self.degradation_row_fraction != 1.0:
+                raise ValueError(
+                    f"degradation_row_fraction={self.degradation_row_fraction!r} needs degradation_r; "
+                    "got degradation_r=None (nominal training)"
+                )
         else:
-            # Validates degradation_r, degradation_r_start and degradation_ramp_fraction.
+            # Validates degradation_r, _r_start, _ramp_fraction and _row_fraction.
             self.schedule()
         if self.selection_r is not None:
             if isinstance(self.selection_r, str) or not isinstance(self.selection_r, tuple | list):
@@ -229,6 +238,7 @@ class TrainConfig:
             r_start=self.degradation_r_start,
             ramp_fraction=self.degradation_ramp_fraction,
             iterations=self.iterations,
+            row_fraction=self.degradation_row_fraction,
         )
 
     def selection_conditions(self) -> tuple[float, ...]:

@@ -191,9 +191,10 @@ def _make_env(
     """The training env and, under degradation, the ``(num_envs,)`` float tensor ``R`` its
     :class:`GNSSDegradationTransform` reads at every step (``None`` for nominal training).
 
-    The caller changes the intensity with ``R.fill_(value)``. The observation spec is built
-    once with ``R`` at the schedule's maximum, so its widened bounds hold for the whole
-    run; ``R`` is then set to the first iteration's value.
+    The caller changes the intensity in place (``R.fill_(value)``;
+    :meth:`DegradationSchedule.fill`). The observation spec is built once with ``R`` at the
+    schedule's maximum, so its widened bounds hold for the whole run; ``R`` is then set to
+    the first iteration's values.
 
     Args:
         seed: Seed of the env and of the transform's generator (default ``config.seed``).
@@ -220,7 +221,7 @@ def _make_env(
     transform = GNSSDegradationTransform(R, model=config.degradation_model, seed=seed)
     env = TransformedEnv(base, Compose(transform))
     env.observation_spec  # noqa: B018 -- build (and cache) the spec at the schedule's maximum
-    R.fill_(schedule.value(1))
+    schedule.fill(R, 1)
     return env, R
 
 
@@ -437,7 +438,7 @@ def _train(
         writer = csv.DictWriter(fh, fieldnames=columns)
         if not finished:
             if R is not None and schedule is not None:
-                R.fill_(schedule.value(iteration + 1))
+                schedule.fill(R, iteration + 1)
             collector = Collector(
                 env,
                 actor,
@@ -452,7 +453,7 @@ def _train(
                 row.update(_update(config, loss, optimiser, data))
                 row.update(iteration=iteration, frames=frames)
                 if R is not None:
-                    row["degradation_r"] = float(R[0])
+                    row["degradation_r"] = float(R[0])  # the degraded rows' R
                 ended = data.get(("next", "done")).squeeze(-1)
                 if bool(ended.any()):
                     row["train_episodes"] = int(ended.sum())
@@ -510,7 +511,7 @@ def _train(
                 if last:
                     break
                 if R is not None and schedule is not None:
-                    R.fill_(schedule.value(iteration + 1))
+                    schedule.fill(R, iteration + 1)  # in place: the transform reads R
     finally:
         fh.close()
         bar.close()

@@ -39,6 +39,9 @@ class DegradationSchedule:
         r_start: First intensity of a linear ramp, in [0, 1] (unused by ``"constant"``).
         ramp_fraction: Share of ``iterations`` the ramp lasts, in (0, 1].
         iterations: Iterations of the run (>= 1), ``TrainConfig.iterations``.
+        row_fraction: Share of the batch rows that are degraded, in (0, 1]: the first
+            ``max(1, round(row_fraction * num_envs))`` rows get ``R``, the others 0 (nominal
+            observations), so one batch mixes both; 1 degrades every row.
     """
 
     kind: str = "constant"
@@ -46,6 +49,7 @@ class DegradationSchedule:
     r_start: float = 0.0
     ramp_fraction: float = 0.5
     iterations: int = 1
+    row_fraction: float = 1.0
 
     def __post_init__(self) -> None:
         check_choice(self.kind, "degradation_schedule", SCHEDULES)
@@ -54,6 +58,10 @@ class DegradationSchedule:
         if not 0.0 < float(self.ramp_fraction) <= 1.0:
             raise ValueError(
                 f"degradation_ramp_fraction must be in (0, 1], got {self.ramp_fraction!r}"
+            )
+        if not 0.0 < float(self.row_fraction) <= 1.0:
+            raise ValueError(
+                f"degradation_row_fraction must be in (0, 1], got {self.row_fraction!r}"
             )
         if isinstance(self.iterations, bool) or not isinstance(self.iterations, int) or self.iterations < 1:
             raise ValueError(f"iterations must be an int >= 1, got {self.iterations!r}")
@@ -72,6 +80,18 @@ class DegradationSchedule:
         """The largest ``R`` of the run (the transform's spec bounds must hold for it)."""
         return float(self.r_end) if self.kind == "constant" else max(self.r_start, self.r_end)
 
+    def degraded_rows(self, num_envs: int) -> int:
+        """How many of ``num_envs`` batch rows are degraded (the first ones)."""
+        return min(num_envs, max(1, round(self.row_fraction * num_envs)))
+
+    def fill(self, R: torch.Tensor, iteration: int) -> torch.Tensor:
+        """Write the intensities of ``iteration`` into ``R`` (``(num_envs,)``) **in place**
+        and return it: ``value(iteration)`` on the degraded rows, 0 on the others."""
+        k = self.degraded_rows(R.shape[0])
+        R[:k].fill_(self.value(iteration))
+        R[k:].fill_(0.0)
+        return R
+
     def tensor(self, num_envs: int, iteration: int = 1) -> torch.Tensor:
-        """A fresh ``(num_envs,)`` float32 tensor holding ``value(iteration)``."""
-        return torch.full((num_envs,), self.value(iteration), dtype=torch.float32)
+        """A fresh ``(num_envs,)`` float32 tensor filled as :meth:`fill` does."""
+        return self.fill(torch.zeros(num_envs, dtype=torch.float32), iteration)

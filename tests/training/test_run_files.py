@@ -115,6 +115,20 @@ def test_atomic_write_keeps_the_old_file_when_writing_fails(tmp_path) -> None:  
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run.json"]  # no temporary left
 
 
+def test_atomic_write_gives_ordinary_permissions(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    umask = os.umask(0o022)
+    try:
+        fresh = atomic_write_text(tmp_path / "new.json", "{}")
+        assert fresh.stat().st_mode & 0o777 == 0o644  # not mkstemp's 0o600
+        kept = tmp_path / "kept.json"
+        kept.write_text("{}")
+        kept.chmod(0o640)
+        atomic_write_text(kept, "[]")
+        assert kept.stat().st_mode & 0o777 == 0o640
+    finally:
+        os.umask(umask)
+
+
 def test_trainer_checkpoint_writes_are_atomic(tiny_scenario, tmp_path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
     """A crash in the middle of writing a checkpoint leaves the previous best.pt / last.pt
     loadable (before the fix, save_checkpoint wrote straight into them)."""

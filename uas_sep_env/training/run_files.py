@@ -117,17 +117,31 @@ def _fsync_dir(folder: Path) -> None:
         os.close(fd)
 
 
+def _file_mode(path: Path) -> int:
+    """The permission bits ``path`` keeps (if it exists) or a new file gets (``0o666 & ~umask``)."""
+    try:
+        return path.stat().st_mode & 0o777
+    except FileNotFoundError:
+        umask = os.umask(0)
+        os.umask(umask)
+        return 0o666 & ~umask
+
+
 def atomic_write(path: str | Path, write: Callable[[Path], Any]) -> Path:
     """Write ``path`` atomically: ``write(tmp)`` fills a temporary file in the same folder,
     which is ``fsync``-ed and renamed over ``path`` (``os.replace``). If ``write`` raises,
-    ``path`` is untouched and the temporary file is removed."""
+    ``path`` is untouched and the temporary file is removed. The file gets the permissions
+    of the one it replaces, or those of a newly created file (``mkstemp`` alone would
+    leave it readable by its owner only)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    mode = _file_mode(path)
     fd, name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     os.close(fd)
     tmp = Path(name)
     try:
         write(tmp)
+        os.chmod(tmp, mode)
         with tmp.open("rb+") as fh:
             fh.flush()
             os.fsync(fh.fileno())

@@ -776,6 +776,8 @@ def plot_training_curve(
         axes[0].errorbar(x, y, yerr=[low, se], marker="o", ms=2.5, capsize=1.5, lw=0.8, label=label)
     if series:
         axes[0].axhline(0.05, color="r", ls="--", lw=1, label="nominal target 0.05")
+        if "R1" in series:
+            axes[0].axhline(10.7, color="tab:orange", ls="--", lw=1, label="R = 1 target 10.7")
         axes[0].set_yscale("log")
         axes[0].set_ylim(bottom=floor)
         axes[0].legend(fontsize=8)
@@ -788,7 +790,7 @@ def plot_training_curve(
     if any(not math.isnan(d[1]) for d in degradation):
         twin = axes[2].twinx()
         twin.plot([d[0] for d in degradation], [d[1] for d in degradation], color="tab:red", lw=1)
-        twin.set_ylabel("training degradation R", color="tab:red")
+        twin.set_ylabel("training R (degraded rows)", color="tab:red")
         twin.set_ylim(-0.02, 1.02)
     for ax in axes:
         for b in boundaries[:-1]:

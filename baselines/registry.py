@@ -44,7 +44,7 @@ def _shipped(file_name: str) -> Callable[[ObservationLayout, int, bool], Any]:
     def build(layout: ObservationLayout, seed: int, deterministic: bool) -> Any:
         from .ppo import PPOPolicy, shipped_checkpoint_path
 
-        path = shipped_checkpoint_path().with_name(file_name)
+        path = shipped_checkpoint_path(file_name)
         if not path.is_file():
             raise FileNotFoundError(f"the shipped checkpoint {file_name} is not in this installation")
         return PPOPolicy.load(path, layout=layout, deterministic=deterministic, seed=seed)
@@ -55,6 +55,8 @@ def _shipped(file_name: str) -> Callable[[ObservationLayout, int, bool], Any]:
 POLICIES: dict[str, PolicyEntry] = {
     entry.name: entry for entry in (
         PolicyEntry("ppo", "shipped nominal PPO (attention network, TorchRL)", _shipped("ppo_nominal.pt")),
+        PolicyEntry("ppo-robust", "shipped PPO fine-tuned under R-contamination GNSS degradation",
+                    _shipped("ppo_robust.pt")),
         PolicyEntry("hold", "no control: hold the cruise speed", lambda layout, seed, det: HoldSpeed()),
         PolicyEntry("random", "uniformly random codes (own generator)",
                     lambda layout, seed, det: RandomPolicy(seed=seed)),

@@ -13,10 +13,13 @@ LAYOUT = ObservationLayout()
 
 
 def test_names() -> None:
-    assert {"ppo", "hold", "random", "rule"} <= set(policy_names())
+    assert {"ppo", "ppo-robust", "hold", "random", "rule"} <= set(policy_names())
     assert isinstance(make_policy("hold", LAYOUT), HoldSpeed)
     assert isinstance(make_policy("rule", LAYOUT), RuleBasedPolicy)
-    assert isinstance(make_policy("ppo", LAYOUT), PPOPolicy)
+    nominal, robust = make_policy("ppo", LAYOUT), make_policy("ppo-robust", LAYOUT)
+    assert isinstance(nominal, PPOPolicy) and isinstance(robust, PPOPolicy)
+    first = next(iter(nominal.network.state_dict().values()))
+    assert not next(iter(robust.network.state_dict().values())).equal(first)  # two different networks
 
 
 def test_checkpoint_file(tmp_path) -> None:  # type: ignore[no-untyped-def]

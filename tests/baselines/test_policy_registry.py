@@ -18,8 +18,8 @@ def test_names() -> None:
     assert isinstance(make_policy("rule", LAYOUT), RuleBasedPolicy)
     nominal, robust = make_policy("ppo", LAYOUT), make_policy("ppo-robust", LAYOUT)
     assert isinstance(nominal, PPOPolicy) and isinstance(robust, PPOPolicy)
-    first = next(iter(nominal.network.state_dict().values()))
-    assert not next(iter(robust.network.state_dict().values())).equal(first)  # two different networks
+    weights = [p.network.state_dict()["head.2.bias"] for p in (nominal, robust)]
+    assert not weights[0].equal(weights[1])  # two different networks
 
 
 def test_checkpoint_file(tmp_path) -> None:  # type: ignore[no-untyped-def]

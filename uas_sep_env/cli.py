@@ -87,8 +87,9 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--out-dir", dest="out_dir")
     tr.set_defaults(func=_train)
     ev = sub.add_parser("evaluate", help="evaluate a policy on seeded episodes of a scenario")
-    ev.add_argument("--policy", choices=("ppo", "hold", "random", "rule"), default="ppo")
-    ev.add_argument("--checkpoint", type=Path, help="PPO checkpoint (default: the shipped one)")
+    ev.add_argument("--policy", choices=("ppo", "hold", "random", "rule", "benchmarl"), default="ppo")
+    ev.add_argument("--checkpoint", type=Path,
+                    help="PPO checkpoint or BenchMARL export (default: the shipped one)")
     ev.add_argument("--sample", action="store_true", help="sample PPO actions (default: argmax)")
     ev.add_argument("--episodes", type=int, default=100)
     ev.add_argument("--seed", type=int, default=0)

@@ -15,21 +15,28 @@ __all__ = ["make_policy", "run_evaluate_command", "degradation_transform"]
 
 
 def make_policy(kind: str, layout, checkpoint=None, sample: bool = False, seed: int = 0) -> Policy:  # type: ignore[no-untyped-def]
-    """A policy by name: ``ppo`` (a checkpoint, default the shipped one), ``hold``,
-    ``random`` or ``rule``."""
+    """A policy by name: ``ppo`` (a checkpoint, default the shipped one), ``benchmarl`` (an
+    export of :mod:`uas_sep_env.benchmarl`, default the shipped one), ``hold``, ``random`` or
+    ``rule``."""
     if kind == "ppo":
         from uas_sep_env.baselines.ppo import PPOPolicy, load_shipped_policy
 
         if checkpoint is None:
             return load_shipped_policy(layout, deterministic=not sample, seed=seed)
         return PPOPolicy.load(checkpoint, layout=layout, deterministic=not sample, seed=seed)
+    if kind == "benchmarl":
+        from uas_sep_env.benchmarl import BenchMARLPolicy, load_shipped_policy
+
+        if checkpoint is None:
+            return load_shipped_policy(layout)
+        return BenchMARLPolicy.load(checkpoint, layout=layout)
     if kind == "hold":
         return HoldSpeed()
     if kind == "random":
         return RandomPolicy(seed=seed)
     if kind == "rule":
         return RuleBasedPolicy(layout)
-    raise ValueError(f"unknown policy {kind!r}; choose ppo, hold, random or rule")
+    raise ValueError(f"unknown policy {kind!r}; choose ppo, benchmarl, hold, random or rule")
 
 
 def degradation_transform(r: float, model: str = "deterministic"):  # type: ignore[no-untyped-def]

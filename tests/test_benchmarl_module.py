@@ -183,3 +183,12 @@ def test_evaluate_command_flies_an_export(tmp_path, tiny_scenario, capsys) -> No
     assert rc == 0
     out = capsys.readouterr().out
     assert "policy benchmarl-test: 2 episodes" in out and "nmac_count" in out
+
+
+def test_stage_parameters_are_checked_with_the_config() -> None:
+    with pytest.raises(ValueError, match="R"):
+        bm.UASSepTaskConfig(degradation_R=1.5)
+    with pytest.raises(ValueError, match="R_max"):
+        bm.UASSepTaskConfig(filter="observation", R_max=-0.1)
+    stages = bm.UASSepTaskConfig(degradation_R=0.5, filter="observation", R_max=0.5).stage_transforms()
+    assert [type(t).__name__ for t in stages] == ["GNSSDegradationTransform", "ObservationFilterTransform"]

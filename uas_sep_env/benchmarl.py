@@ -28,9 +28,14 @@ What the task does with the env's keys (names in :mod:`uas_sep_env.keys`):
   BenchMARL's loggers: collection batches through :meth:`UASSepClass.log_info`
   (``collection/episode/...``), evaluation rollouts through
   :class:`EpisodeMetricsCallback` (``eval/episode/...``);
+* :class:`FlattenAgentInfo` turns nested stage reports (``("agents", "info", "cbf",
+  "slack")``) into flat entries (``"cbf_slack"``) that BenchMARL's logger can average, and
+  re-nests them for the action filter on the way in;
 * evaluation rollouts last ``max_steps`` = the scenario's time limit (1 s steps), so no
   episode is cut; BenchMARL's logger cuts each rollout at its first root done (the traffic
-  is done), so nothing is padded.
+  is done), so nothing is padded;
+* seeds: BenchMARL's experiment seed reaches the env (row ``b`` seeded ``seed + b``) and,
+  through the env's per-episode keys, every stage's random draws.
 """
 
 from __future__ import annotations
@@ -166,6 +171,7 @@ class UASSepTaskConfig:
                                  f"got {self.degradation_model!r}")
         SeparationReward(nmac_entry_penalty=self.nmac_entry_penalty, slow_flight_weight=self.slow_flight_weight,
                          fast_flight_weight=self.fast_flight_weight)  # validates the weights
+        self.stage_transforms()  # validates R / R_max (ranges, types) now rather than at env creation
 
     @classmethod
     def from_dict(cls, config: Mapping[str, Any] | None) -> UASSepTaskConfig:

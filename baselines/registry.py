@@ -52,11 +52,19 @@ def _shipped(file_name: str) -> Callable[[ObservationLayout, int, bool], Any]:
     return build
 
 
+def _benchmarl(layout: ObservationLayout) -> Any:
+    from uas_sep_env.benchmarl import load_shipped_policy
+
+    return load_shipped_policy(layout)
+
+
 POLICIES: dict[str, PolicyEntry] = {
     entry.name: entry for entry in (
         PolicyEntry("ppo", "shipped nominal PPO (attention network, TorchRL)", _shipped("ppo_nominal.pt")),
         PolicyEntry("ppo-robust", "shipped PPO fine-tuned under R-contamination GNSS degradation",
                     _shipped("ppo_robust.pt")),
+        PolicyEntry("benchmarl", "shipped BenchMARL IPPO (shared MLP, exported to plain torch)",
+                    lambda layout, seed, det: _benchmarl(layout)),
         PolicyEntry("hold", "no control: hold the cruise speed", lambda layout, seed, det: HoldSpeed()),
         PolicyEntry("random", "uniformly random codes (own generator)",
                     lambda layout, seed, det: RandomPolicy(seed=seed)),

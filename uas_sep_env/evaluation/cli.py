@@ -79,7 +79,8 @@ def add_evaluate_parser(sub: argparse._SubParsersAction, int_arg, float_arg, see
     ev.add_argument("--policy", default="ppo",
                     help=f"a registered name ({', '.join(policy_names())}), a .pt PPO checkpoint, a .zip "
                          "Stable-Baselines3 model, or module:attribute (default ppo)")
-    ev.add_argument("--checkpoint", type=Path, help="PPO checkpoint (same as --policy PATH.pt)")
+    ev.add_argument("--checkpoint", type=Path, help="PPO checkpoint (same as --policy PATH.pt); with --policy "
+                                                    "benchmarl, a BenchMARL export (uas_sep_env.benchmarl)")
     ev.add_argument("--sample", action="store_true", help="sample stochastic policies (default: argmax)")
     ev.add_argument("--episodes", type=positive, default=100)
     ev.add_argument("--seed", type=seed_arg, default=0)
@@ -106,7 +107,12 @@ def run_evaluate_command(args: argparse.Namespace) -> int:
     torch.set_num_threads(args.threads)
     stack = stack_from_args(args)
     layout = make_airspace(args.scenario, 1, 750.0, 8, None, "cpu").layout
-    if args.checkpoint is not None:  # explicitly a PPO checkpoint, whatever its file name
+    if args.checkpoint is not None and args.policy == "benchmarl":  # a BenchMARL export
+        from uas_sep_env.benchmarl import BenchMARLPolicy
+
+        policy = BenchMARLPolicy.load(args.checkpoint, layout=layout)
+        spec = str(getattr(policy, "name", args.checkpoint))
+    elif args.checkpoint is not None:  # explicitly a PPO checkpoint, whatever its file name
         from uas_sep_env.baselines.ppo import PPOPolicy
 
         spec = str(args.checkpoint)

@@ -170,7 +170,8 @@ def trace(policy: Callable[..., Any], transforms: Sequence[Any] = (), *, episode
             :func:`~uas_sep_env.evaluation.evaluate`).
         episodes, seed: Episode ``k`` flies the traffic of seed ``seed + k``.
         window_s: Seconds kept before each NMAC (1 to 600).
-        replay_s: Seconds of exemption in the replays (1 to ``window_s - 1``).
+        replay_s: Seconds of exemption in the replays (1 to ``window_s - 1``; checked when
+            ``replays``).
         replays: Run the counterfactual replays (needs an action stage).
         num_envs: Rows stepped together (default ``min(episodes, 25)``).
 
@@ -179,7 +180,8 @@ def trace(policy: Callable[..., Any], transforms: Sequence[Any] = (), *, episode
     """
     episodes = check_int(episodes, "episodes", 1)
     window_s = check_int(window_s, "window_s", 1, 600)
-    replay_s = check_int(replay_s, "replay_s", 1, max(window_s - 1, 1))
+    if replays:
+        replay_s = check_int(replay_s, "replay_s", 1, max(window_s - 1, 1))
     num_envs = check_int(min(episodes, 25) if num_envs is None else num_envs, "num_envs", 1)
     factories = [lambda t=t: _build(t) for t in transforms]
     if hasattr(policy, "reset"):

@@ -8,6 +8,10 @@
 * :class:`CBFActionFilter` -- filters the action with the discrete-time CBF (Algorithm 1)
   against the observation it last returned; reports in ``info["cbf"]`` and, at the
   episode's end, ``info["cbf_episode"]``.
+* :class:`PredictiveActionFilter` -- keeps the policy's command unless it leaves no way to
+  stay separated over a 30 s horizon at the worst case; :class:`RightOfWayActionFilter`
+  constrains only the give-way aircraft of each pair; reports in ``info["predictive"]`` /
+  ``info["predictive_row"]``.
 * :class:`StageWrapper` -- any :class:`~uas_sep_env.stages.Stage` (your own too).
 * :class:`ScaleObservation` -- observations divided by the layout's scale, in ``[-1, 1]``, for
   policies that want inputs of order one (outermost; :mod:`uas_sep_env.scaling`).
@@ -32,5 +36,7 @@ from uas_sep_env.stages.gym import StageWrapper
 from .cbf_action_filter import CBFActionFilter
 from .gnss_degradation import GNSSDegradation
 from .observation_filter import ObservationFilter
+from .predictive_action_filter import PredictiveActionFilter, RightOfWayActionFilter
 
-__all__ = ["GNSSDegradation", "ObservationFilter", "CBFActionFilter", "StageWrapper", "ScaleObservation"]
+__all__ = ["GNSSDegradation", "ObservationFilter", "CBFActionFilter", "PredictiveActionFilter",
+           "RightOfWayActionFilter", "StageWrapper", "ScaleObservation"]

@@ -21,7 +21,8 @@ from uas_sep_env.scaling import VectorScaleObservation as ScaleObservation
 from uas_sep_env.stages.named import filter_adapter, threat_adapter
 from uas_sep_env.stages.vector import VectorStageWrapper
 
-__all__ = ["GNSSDegradation", "ObservationFilter", "CBFActionFilter", "VectorStageWrapper", "ScaleObservation"]
+__all__ = ["GNSSDegradation", "ObservationFilter", "CBFActionFilter", "PredictiveActionFilter",
+           "RightOfWayActionFilter", "VectorStageWrapper", "ScaleObservation"]
 
 GNSSDegradation = threat_adapter(VectorStageWrapper, "GNSSDegradation", __name__, True,
                                  "Vector twin of :class:`uas_sep_env.wrappers.GNSSDegradation` "
@@ -31,3 +32,9 @@ ObservationFilter = filter_adapter(VectorStageWrapper, "observation", "Observati
 CBFActionFilter = filter_adapter(VectorStageWrapper, "action", "CBFActionFilter", __name__, True,
                                  "Vector twin of :class:`uas_sep_env.wrappers.CBFActionFilter`; "
                                  "reports ``info['cbf']`` batched.")
+PredictiveActionFilter = filter_adapter(VectorStageWrapper, "predictive", "PredictiveActionFilter", __name__, True,
+                                        "Vector twin of :class:`uas_sep_env.wrappers.PredictiveActionFilter`; "
+                                        "reports ``info['predictive']`` batched.")
+RightOfWayActionFilter = filter_adapter(VectorStageWrapper, "predictive_row", "RightOfWayActionFilter", __name__,
+                                        True, "Vector twin of :class:`uas_sep_env.wrappers.RightOfWayActionFilter`; "
+                                              "reports ``info['predictive_row']`` batched.")

@@ -11,8 +11,11 @@ user-facing objects built on it through :mod:`uas_sep_env.stages`:
 * standalone, usable with no environment: :func:`GNSSDegrader` (a threat model by name),
   :class:`WorstCaseObservationFilter`, :class:`CBFSafetyFilter`;
 * TorchRL transforms: :class:`GNSSDegradationTransform`, :class:`ObservationFilterTransform`,
-  :class:`CBFActionFilterTransform`, and :func:`cbf_rates` (imported lazily, so this package
-  does not import TorchRL).
+  :class:`CBFActionFilterTransform`, :class:`PredictiveFilterTransform`,
+  :class:`RightOfWayFilterTransform`, and :func:`cbf_rates` (imported lazily, so this package
+  does not import TorchRL);
+* the predictive filter's math in :mod:`uas_sep_env.filters.predictive` (its stages are
+  :class:`uas_sep_env.stages.PredictiveSafetyFilter` and ``RightOfWayPredictiveFilter``).
 
 The Gymnasium wrappers are in :mod:`uas_sep_env.wrappers`. Internals (pair lists, segment
 reductions, per-row parameter plumbing) stay importable from their modules.
@@ -30,13 +33,14 @@ from .worst_case import SOLVERS, worst_case_observation, worst_case_state
 __all__ = [
     "GNSSDegrader", "WorstCaseObservationFilter", "CBFSafetyFilter", "ActionReport",
     "GNSSDegradationTransform", "ObservationFilterTransform", "CBFActionFilterTransform",
-    "cbf_rates", "barrier", "observation_barrier", "worst_case_state", "worst_case_observation",
+    "PredictiveFilterTransform", "RightOfWayFilterTransform", "cbf_rates", "barrier", "observation_barrier",
+    "worst_case_state", "worst_case_observation",
     "adversarial_observation", "cbf_filter", "SOLVERS", "ADVERSARIES",
 ]
 
 _STANDALONE = ("GNSSDegrader", "WorstCaseObservationFilter", "CBFSafetyFilter", "ActionReport")
-_TRANSFORMS = ("GNSSDegradationTransform", "ObservationFilterTransform",
-               "CBFActionFilterTransform", "cbf_rates")
+_TRANSFORMS = ("GNSSDegradationTransform", "ObservationFilterTransform", "CBFActionFilterTransform",
+               "PredictiveFilterTransform", "RightOfWayFilterTransform", "cbf_rates")
 
 
 def __getattr__(name: str) -> Any:  # lazy: the math must not import the stages or torchrl

@@ -17,6 +17,8 @@ Named :class:`~uas_sep_env.stages.torchrl.StageTransform` s over the stages of
 * :class:`ObservationFilterTransform` ``(R_max, **params)`` replaces it by ``o*``;
 * :class:`CBFActionFilterTransform` ``(R_max, **params)`` filters ``("agents", "action")``
   against the observation *it* received; reports under ``("agents", "info", "cbf")``;
+  :class:`PredictiveFilterTransform` / :class:`RightOfWayFilterTransform` likewise for the
+  predictive filter (``"predictive"`` / ``"predictive_row"``);
   :func:`cbf_rates` computes the override and infeasibility rates of a rollout.
 
 Every rate and weight may be a number or a ``(B,)`` tensor (one value per batch row).
@@ -32,7 +34,7 @@ from uas_sep_env.stages.named import filter_adapter, threat_adapter
 from uas_sep_env.stages.torchrl import StageTransform, rates
 
 __all__ = ["GNSSDegradationTransform", "ObservationFilterTransform", "CBFActionFilterTransform",
-           "cbf_rates", "StageTransform"]
+           "PredictiveFilterTransform", "RightOfWayFilterTransform", "cbf_rates", "StageTransform"]
 
 GNSSDegradationTransform = threat_adapter(
     StageTransform, "GNSSDegradationTransform", __name__, False,
@@ -46,6 +48,18 @@ CBFActionFilterTransform = filter_adapter(
     StageTransform, "action", "CBFActionFilterTransform", __name__, False,
     "DT-CBF action filter on ``('agents', 'action')`` (arguments of "
     ":class:`uas_sep_env.wrappers.CBFActionFilter` without the env).")
+
+
+PredictiveFilterTransform = filter_adapter(
+    StageTransform, "predictive", "PredictiveFilterTransform", __name__, False,
+    "Predictive action filter on ``('agents', 'action')`` (arguments of "
+    ":class:`uas_sep_env.wrappers.PredictiveActionFilter` without the env); reports under "
+    "``('agents', 'info', 'predictive')``.")
+RightOfWayFilterTransform = filter_adapter(
+    StageTransform, "predictive_row", "RightOfWayFilterTransform", __name__, False,
+    "Right-of-way predictive action filter (arguments of "
+    ":class:`uas_sep_env.wrappers.RightOfWayActionFilter` without the env); reports under "
+    "``('agents', 'info', 'predictive_row')``.")
 
 
 def cbf_rates(rollout: TensorDictBase, batch_dims: int = 0) -> dict[str, Any]:

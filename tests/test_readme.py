@@ -32,3 +32,28 @@ def test_readme_example_runs(index: int) -> None:
             obs, *_ = env.step(np.ones(65, dtype=np.int64))
         namespace.update(observation=obs["observation"], nominal_action=np.ones(65, dtype=np.int64))
     exec(compile(code, f"README block {index}", "exec"), namespace)
+
+
+def _commands() -> list[list[str]]:
+    import shlex
+
+    out = []
+    for block in re.findall(r"```bash\n(.*?)```", README.read_text(), re.S):
+        for line in block.splitlines():
+            line = line.split("#", 1)[0].strip()
+            for part in line.split("&&"):
+                words = shlex.split(part.strip())
+                if words and words[0] in ("uas-sep", ".venv/bin/uas-sep"):
+                    out.append(words[1:])
+    return out
+
+
+def test_readme_commands_parse() -> None:
+    """Every ``uas-sep`` command the README shows is accepted by the current parser."""
+    from uas_sep_env.cli import build_parser
+
+    commands = _commands()
+    assert len(commands) >= 8
+    parser = build_parser()
+    for argv in commands:
+        parser.parse_args(argv)

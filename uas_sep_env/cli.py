@@ -156,14 +156,15 @@ def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="uas-sep", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
     demo = sub.add_parser("demo", help="the main job in about a minute: the shipped PPO under the paper's "
-                                       "GNSS adversary with and without the observation filter, hold speed "
-                                       "as reference; prints NMAC figures and writes a picture")
+                                       "GNSS adversary with and without the observation filter and the "
+                                       "predictive action filter, hold speed as reference; prints NMAC figures "
+                                       "and writes a picture")
     demo.add_argument("--episodes", type=positive, default=3, help="seeded episodes per setting (default 3)")
     demo.add_argument("--seed", type=SEED, default=0)
     demo.add_argument("--degradation-r", dest="degradation_r", type=float_arg(0.0, 1.0), default=0.75,
                       help="the adversary's intensity R (default 0.75)")
     demo.add_argument("--r-max", dest="r_max", type=float_arg(0.0, 1.0), default=0.7,
-                      help="the observation filter's bound R_max (default 0.7)")
+                      help="the filters' bound R_max (default 0.7)")
     demo.add_argument("--out", default="outputs/demo.png")
     demo.set_defaults(func=_demo)
 

@@ -1,9 +1,10 @@
 """``uas-sep demo``: the main job in about a minute -- the shipped PPO under the paper's GNSS
-adversary, with and without the observation filter, hold speed as the reference.
+adversary, with and without the runtime safety filters, hold speed as the reference.
 
-Flies the same seeded episodes of the default scenario under four settings -- hold speed
+Flies the same seeded episodes of the default scenario under five settings -- hold speed
 (no control), the shipped PPO on nominal observations, the PPO under adversarial
-degradation at ``R``, and the same with the observation filter (``R_max``) -- prints the
+degradation at ``R``, and the same with the observation filter and with the predictive
+action filter (``R_max``) -- prints the
 NMAC figures, and writes a two-panel PNG: NMAC/episode per setting, and where the NMACs of
 each setting happened on the route map.
 """
@@ -42,6 +43,8 @@ def _settings(R: float, R_max: float) -> list[DemoSetting]:
         DemoSetting(f"PPO\nadversary R = {R:g}", "ppo", StageStack(threat="adversarial", R=R)),
         DemoSetting(f"PPO + obs. filter\nR_max {R_max:g}, R = {R:g}", "ppo",
                     StageStack(threat="adversarial", R=R, filter="observation", R_max=R_max)),
+        DemoSetting(f"PPO + predictive\nR_max {R_max:g}, R = {R:g}", "ppo",
+                    StageStack(threat="adversarial", R=R, filter="predictive", R_max=R_max)),
     ]
 
 
@@ -70,7 +73,7 @@ def _fly(setting: DemoSetting, episodes: int, seed: int) -> tuple[list, np.ndarr
 
 def run_demo(episodes: int = 3, seed: int = 0, R: float = 0.75, R_max: float = 0.7,
              out: str | Path = "outputs/demo.png") -> dict[str, dict[str, float]]:
-    """Fly the four settings, print NMAC figures, write the picture to ``out``.
+    """Fly the five settings, print NMAC figures, write the picture to ``out``.
 
     Returns:
         ``setting label -> {"nmac_mean", "nmac_se", "min_sep_m", "delay_fraction"}``.
@@ -106,7 +109,7 @@ def _picture(summary: dict[str, dict[str, float]], maps: dict[str, np.ndarray], 
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    colours = ["0.45", "tab:blue", "tab:red", "tab:green"]
+    colours = ["0.45", "tab:blue", "tab:red", "tab:green", "tab:purple"]
     fig = Figure(figsize=(14, 5.6), dpi=90)
     FigureCanvasAgg(fig)
     bars, routes = fig.subplots(1, 2, gridspec_kw={"width_ratios": [1, 1.25]})

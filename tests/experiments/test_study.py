@@ -78,3 +78,32 @@ def test_study_command(tmp_path: Path, capsys) -> None:  # type: ignore[no-untyp
     results.write_text(json.dumps({"config": "x", "episode": 0, "study_fingerprint": "other"}) + "\n")
     assert main(["study", "density", "--results", str(results), "--episodes", "1"]) == 2
     assert "another study" in capsys.readouterr().err
+
+
+def test_predictive_study_reads_its_baselines_from_the_paper_sweep(tmp_path: Path) -> None:
+    """The predictive study flies only the new filters; its report joins the paper sweep's own
+    episodes (same seeds) for no filter, Algorithm 1 and the observation filter."""
+    from uas_sep_env.experiments.studies_predictive import (
+        FLOWN_FILTERS,
+        PAPER_BASELINES,
+        PREDICTIVE_R,
+        paper_baselines,
+        predictive_study,
+        write_predictive_report,
+    )
+
+    study = predictive_study()
+    assert {c.tags["filter"] for c in study.configs} == set(FLOWN_FILTERS)
+    assert not set(FLOWN_FILTERS) & set(PAPER_BASELINES)
+    grid = paper_baselines()
+    for name in PAPER_BASELINES:
+        for R in PREDICTIVE_R:
+            records = grid[(name, R)]
+            assert sorted(int(r["episode"]) for r in records) == list(range(100)), (name, R)
+    assert grid[("no filter", 1.0)][0]["filter"] == "none"
+    assert {r["R_max"] for r in grid[("CBF (Algorithm 1)", 0.5)]} == {0.7}
+    # the published unfiltered figure at R = 1
+    assert sum(r["nmac_count"] for r in grid[("no filter", 1.0)]) == 2149
+    table, _ = write_predictive_report(study, {}, tmp_path)
+    text = table.read_text()
+    assert "| predictive | 0 | (not run) |" in text and "| no filter | 1 | 21.49 ± 0.80 |" in text

@@ -11,9 +11,15 @@ shipped nominal PPO, 100 paired episodes, every filter at ``R_max = 0.7``:
 * the observation filter, and the observation filter with the predictive filter
   (``"observation+predictive"``).
 
-The report (``predictive.md``, ``fig_predictive.png``) tabulates NMAC/episode with 95 %
-intervals, the paired difference against no filter, delay, override and infeasibility rates,
-and checks the issue's targets.
+The study flies the four new settings (the predictive filter, its fallback to the policy,
+right of way, observation + predictive); the three baselines (no filter, Algorithm 1, the
+observation filter at R_max 0.7, alpha 5 s, gamma 0.2) are the paper sweep's own episodes
+(``results/paper.jsonl.gz``: the same policy, seeds 0-99, stages and runner, so every
+comparison stays paired by episode; an earlier run of this study flew 24 of those baseline
+settings itself and matched the sweep's NMAC counts exactly). The report
+(``predictive.md``, ``fig_predictive.png``) tabulates NMAC/episode with 95 % intervals, the
+paired difference against no filter, delay, override and infeasibility rates, and checks the
+issue's targets.
 """
 
 from __future__ import annotations
@@ -22,32 +28,44 @@ import math
 from pathlib import Path
 from typing import Any
 
-from uas_sep_env.stages.stack import NO_FILTER, StageStack
+from uas_sep_env.stages.stack import StageStack
 
 from .stats import estimate, paired_difference, student_t_quantile
 from .study import Study, StudyConfig
 
-__all__ = ["PREDICTIVE_R", "PREDICTIVE_FILTERS", "predictive_study", "write_predictive_report"]
+__all__ = ["PREDICTIVE_R", "PREDICTIVE_FILTERS", "FLOWN_FILTERS", "PAPER_BASELINES", "paper_baselines",
+           "predictive_study", "write_predictive_report"]
 
 PREDICTIVE_R: tuple[float, ...] = tuple(round(0.1 * k, 1) for k in range(11))
 R_MAX = 0.7
 
-PREDICTIVE_FILTERS: dict[str, tuple[str, dict[str, Any]]] = {
-    "no filter": (NO_FILTER, {}),
-    "CBF (Algorithm 1)": ("action", {}),
+PAPER_BASELINES: dict[str, str] = {
+    "no filter": "none",
+    "CBF (Algorithm 1)": "action",
+    "observation": "observation",
+}
+"""Setting name -> the paper sweep's filter name (read from the sweep's results, R_max 0.7, alpha 5 s)."""
+
+PAPER_RESULTS = Path("results/paper.jsonl.gz")
+
+FLOWN_FILTERS: dict[str, tuple[str, dict[str, Any]]] = {
     "predictive": ("predictive", {}),
     "predictive, fallback to policy": ("predictive", {"fallback": "nominal"}),
     "predictive, right of way": ("predictive_row", {}),
-    "observation": ("observation", {}),
     "observation + predictive": ("observation+predictive", {}),
 }
-"""Setting name -> (filter, filter parameters)."""
+"""Setting name -> (filter, filter parameters) of the settings the study flies."""
+
+PREDICTIVE_FILTERS: tuple[str, ...] = ("no filter", "CBF (Algorithm 1)", "predictive",
+                                       "predictive, fallback to policy", "predictive, right of way",
+                                       "observation", "observation + predictive")
+"""Every setting of the report, in table order."""
 
 
 def predictive_study() -> Study:
-    """R axis x the filters above, the shipped PPO, 100 paired episodes."""
+    """R axis x the flown filters above, the shipped PPO, 100 paired episodes."""
     configs = []
-    for name, (filter_name, params) in PREDICTIVE_FILTERS.items():
+    for name, (filter_name, params) in FLOWN_FILTERS.items():
         for R in PREDICTIVE_R:
             stack = StageStack(threat=None if R == 0 else "adversarial", R=R, filter=filter_name, R_max=R_MAX,
                                filter_params=dict(params))
@@ -70,11 +88,35 @@ def _by_episode(records: list[dict[str, Any]], name: str = "nmac_count") -> dict
     return {int(r["episode"]): float(r[name]) for r in records}
 
 
-def write_predictive_report(study: Study, results: dict[str, list[dict[str, Any]]], out_dir: Path) -> list[Path]:
-    """``predictive.md`` (table and target checks) and ``fig_predictive.png``."""
+def paper_baselines(path: Path = PAPER_RESULTS, episodes: int = 100) -> dict[tuple[str, float], list[dict[str, Any]]]:
+    """``(setting name, R) -> records`` of the baselines from the paper sweep's results (the
+    first ``episodes`` episodes of each; empty lists where the file lacks them)."""
+    from .store import read_results
+
+    wanted = {sweep_name: name for name, sweep_name in PAPER_BASELINES.items()}
+    grid: dict[tuple[str, float], list[dict[str, Any]]] = {(n, R): [] for n in PAPER_BASELINES for R in PREDICTIVE_R}
+    if not path.is_file():
+        return grid
+    _, records = read_results(path)
+    for r in records:
+        name = wanted.get(r.get("filter"))
+        key = (name, round(float(r.get("R", -1)), 10))
+        if name is None or key not in grid or int(r["episode"]) >= episodes:
+            continue
+        if name != "no filter" and (r.get("R_max") != R_MAX or r.get("alpha_s") != 5.0):
+            continue
+        grid[key].append(r)
+    return grid
+
+
+def write_predictive_report(study: Study, results: dict[str, list[dict[str, Any]]], out_dir: Path,
+                            paper_results: Path = PAPER_RESULTS) -> list[Path]:
+    """``predictive.md`` (table and target checks) and ``fig_predictive.png``; the baselines
+    come from ``paper_results``."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    grid: dict[tuple[str, float], list[dict[str, Any]]] = {
-        (c.tags["filter"], float(c.tags["R"])): results.get(c.label, []) for c in study.configs}
+    flown = {(c.tags["filter"], float(c.tags["R"])): results.get(c.label, []) for c in study.configs}
+    grid = {**paper_baselines(paper_results, study.episodes), **flown}
+    grid = {(name, R): grid.get((name, R), []) for name in PREDICTIVE_FILTERS for R in PREDICTIVE_R}
     lines = ["| filter | R | NMAC / episode | Δ vs no filter [95 % CI] | mean delay (%) | override rate (%) "
              "| infeasible (%) |", "|---|---:|---:|---:|---:|---:|---:|"]
     for (name, R), records in grid.items():
@@ -99,7 +141,8 @@ def write_predictive_report(study: Study, results: dict[str, list[dict[str, Any]
         f"# Action filters under adversarial GNSS degradation (shipped nominal PPO, R_max = {R_MAX}, "
         f"{study.episodes} paired episodes)\n\n"
         "± is the half-width of the 95 % Student-t interval; Δ is paired by episode against no filter at the same R; "
-        "delay is the mean per-flight delay as a share of the nominal flight time.\n\n"
+        "delay is the mean per-flight delay as a share of the nominal flight time. No filter, CBF (Algorithm 1) "
+        "and observation are the paper sweep's episodes (results/paper.jsonl.gz, same seeds).\n\n"
         + "\n".join(lines) + "\n\n## Targets (issue 15)\n\n" + "\n".join(_targets(grid)) + "\n")
     figure = out_dir / "fig_predictive.png"
     _figure(grid, figure)

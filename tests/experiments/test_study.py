@@ -107,3 +107,19 @@ def test_predictive_study_reads_its_baselines_from_the_paper_sweep(tmp_path: Pat
     table, _ = write_predictive_report(study, {}, tmp_path)
     text = table.read_text()
     assert "| predictive | 0 | (not run) |" in text and "| no filter | 1 | 21.49 ± 0.80 |" in text
+
+
+def test_robust_study_and_its_verdict() -> None:
+    """The robust study flies the robust policy only (the nominal half is the paper sweep's);
+    the verdict compares the combination with the better single measure, paired."""
+    from uas_sep_env.experiments.studies_robust import ROBUST_FILTERS, ROBUST_R, robust_study, verdict
+
+    study = robust_study()
+    assert len(study.configs) == len(ROBUST_FILTERS) * len(ROBUST_R)
+    assert {c.policy for c in study.configs} == {"ppo-robust"}
+    alone = {k: 2.0 + (k % 3) for k in range(100)}
+    filtered = {k: 1.0 + (k % 2) for k in range(100)}          # the better single measure
+    assert verdict({k: filtered[k] - 1.0 for k in alone}, alone, filtered)[0] == "complementary"
+    assert verdict({k: filtered[k] + 1.0 for k in alone}, alone, filtered)[0] == "in conflict"
+    word, d = verdict(dict(filtered), alone, filtered)
+    assert word == "redundant" and d.mean == 0.0

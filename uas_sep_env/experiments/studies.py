@@ -10,6 +10,9 @@ writes its tables and figures from the results (``uas-sep study NAME --report``)
 * ``predictive`` -- the R axis x no filter, CBF (Algorithm 1), the predictive filter and its
   variants, the observation filter alone and with the predictive filter (issue 15; see
   :mod:`.studies_predictive`).
+* ``robust`` -- {nominal, robust PPO} x {no filter, observation filter R_max 0.4 / 0.7, CBF
+  R_max 0.7} x the R axis: complementary, redundant or in conflict (issue 12; see
+  :mod:`.studies_robust`).
 """
 
 from __future__ import annotations
@@ -140,7 +143,15 @@ def _register_predictive() -> None:
                                        predictive_study, write_predictive_report)
 
 
+def _register_robust() -> None:
+    from .studies_robust import robust_study, write_robust_report
+
+    STUDIES["robust"] = StudyEntry("robust", "{nominal, robust PPO} x filters x R axis (issue 12)", robust_study,
+                                   write_robust_report)
+
+
 _register_predictive()
+_register_robust()
 
 
 def study_names() -> tuple[str, ...]:

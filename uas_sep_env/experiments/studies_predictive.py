@@ -30,6 +30,7 @@ from typing import Any
 
 from uas_sep_env.stages.stack import StageStack
 
+from .paper_rows import PAPER_RESULTS, paper_sweep_rows
 from .stats import estimate, paired_difference, student_t_quantile
 from .study import Study, StudyConfig
 
@@ -45,8 +46,6 @@ PAPER_BASELINES: dict[str, str] = {
     "observation": "observation",
 }
 """Setting name -> the paper sweep's filter name (read from the sweep's results, R_max 0.7, alpha 5 s)."""
-
-PAPER_RESULTS = Path("results/paper.jsonl.gz")
 
 FLOWN_FILTERS: dict[str, tuple[str, dict[str, Any]]] = {
     "predictive": ("predictive", {}),
@@ -91,22 +90,9 @@ def _by_episode(records: list[dict[str, Any]], name: str = "nmac_count") -> dict
 def paper_baselines(path: Path = PAPER_RESULTS, episodes: int = 100) -> dict[tuple[str, float], list[dict[str, Any]]]:
     """``(setting name, R) -> records`` of the baselines from the paper sweep's results (the
     first ``episodes`` episodes of each; empty lists where the file lacks them)."""
-    from .store import read_results
-
-    wanted = {sweep_name: name for name, sweep_name in PAPER_BASELINES.items()}
-    grid: dict[tuple[str, float], list[dict[str, Any]]] = {(n, R): [] for n in PAPER_BASELINES for R in PREDICTIVE_R}
-    if not path.is_file():
-        return grid
-    _, records = read_results(path)
-    for r in records:
-        name = wanted.get(r.get("filter"))
-        key = (name, round(float(r.get("R", -1)), 10))
-        if name is None or key not in grid or int(r["episode"]) >= episodes:
-            continue
-        if name != "no filter" and (r.get("R_max") != R_MAX or r.get("alpha_s") != 5.0):
-            continue
-        grid[key].append(r)
-    return grid
+    selections = {name: (sweep_name, None if sweep_name == "none" else R_MAX)
+                  for name, sweep_name in PAPER_BASELINES.items()}
+    return paper_sweep_rows(selections, PREDICTIVE_R, episodes, path)
 
 
 def write_predictive_report(study: Study, results: dict[str, list[dict[str, Any]]], out_dir: Path,

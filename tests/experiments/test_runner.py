@@ -147,23 +147,32 @@ def test_random_models_do_not_depend_on_the_chunking(tiny_sweep: SweepDefinition
         assert record == by_chunking[1][key], key
 
 
-def test_predictive_filter_sweeps_like_evaluate(tiny_sweep: SweepDefinition) -> None:
-    """``filters = ["predictive"]`` in a sweep file flies the registry's predictive stage."""
+@pytest.mark.parametrize(("sweep_filter", "stack_filter", "params"), [
+    ("predictive", "predictive", {}),
+    ("predictive_nominal", "predictive", {"fallback": "nominal"}),
+    ("predictive_row", "predictive_row", {}),
+    ("observation+predictive", "observation+predictive", {}),
+])
+def test_predictive_filters_sweep_like_the_stage_stack(tiny_sweep: SweepDefinition, sweep_filter: str,
+                                                       stack_filter: str, params: dict) -> None:
+    """Each predictive sweep filter flies exactly what ``StageStack`` (the CLI, studies,
+    wrappers) flies under that name and parameters."""
     import dataclasses
 
-    from uas_sep_env.stages import PredictiveSafetyFilter, StageTransform
+    from uas_sep_env.stages.stack import StageStack
 
-    sweep = dataclasses.replace(tiny_sweep, filters=("predictive",))
+    sweep = dataclasses.replace(tiny_sweep, filters=(sweep_filter,))
     configs = sweep.configurations()
     index = next(i for i, c in enumerate(configs) if c.R == 0.5)
     config = configs[index]
-    assert config.filter == "predictive" and config.gamma is None
+    assert config.filter == sweep_filter and config.gamma is None
     scenario = scenario_of(sweep)
     policy = RuleBasedPolicy(_layout(sweep, scenario))
-    ours = _run(sweep, Chunk(0, "predictive", (WorkUnit(index, 0),)), policy)
-    stack = [lambda: GNSSDegradationTransform(config.R),
-             lambda: StageTransform(PredictiveSafetyFilter(config.R_max, alpha_s=config.alpha_s))]
-    theirs = evaluate(policy, episodes=1, seed=sweep.seed, transforms=stack, scenario=scenario, progress=False)
+    ours = _run(sweep, Chunk(0, sweep_filter, (WorkUnit(index, 0),)), policy)
+    stack = StageStack(threat="adversarial", R=config.R, filter=stack_filter, R_max=config.R_max,
+                       filter_params={"alpha_s": config.alpha_s, **params})
+    theirs = evaluate(policy, episodes=1, seed=sweep.seed, transforms=stack.transforms(), scenario=scenario,
+                      progress=False)
     record = ours[(config.key, 0)]
     for name in (*SAFETY, "override_rate", "infeasible_rate"):
         assert record[name] == pytest.approx(getattr(theirs.episodes[0], name)), name

@@ -81,42 +81,48 @@ def test_study_command(tmp_path: Path, capsys) -> None:  # type: ignore[no-untyp
 
 
 def test_predictive_study_reads_its_baselines_from_the_paper_sweep(tmp_path: Path) -> None:
-    """The predictive study flies only the new filters; its report joins the paper sweep's own
+    """The predictive sweep flies only the new filters; the report joins the paper sweep's own
     episodes (same seeds) for no filter, Algorithm 1 and the observation filter."""
+    from uas_sep_env.experiments.spec import load_sweep
     from uas_sep_env.experiments.studies_predictive import (
-        FLOWN_FILTERS,
+        FLOWN,
         PAPER_BASELINES,
         PREDICTIVE_R,
-        paper_baselines,
-        predictive_study,
+        predictive_grid,
         write_predictive_report,
     )
 
-    study = predictive_study()
-    assert {c.tags["filter"] for c in study.configs} == set(FLOWN_FILTERS)
-    assert not set(FLOWN_FILTERS) & set(PAPER_BASELINES)
-    grid = paper_baselines()
+    sweep = load_sweep("predictive")
+    configs = sweep.configurations()
+    assert {c.filter for c in configs} == set(FLOWN.values()) and len(configs) == 4 * len(PREDICTIVE_R)
+    assert {c.R_max for c in configs} == {0.7} and sweep.seed == 0 and sweep.episodes == 100
+    grid = predictive_grid(tmp_path / "absent.jsonl")
     for name in PAPER_BASELINES:
         for R in PREDICTIVE_R:
-            records = grid[(name, R)]
-            assert sorted(int(r["episode"]) for r in records) == list(range(100)), (name, R)
+            assert sorted(int(r["episode"]) for r in grid[(name, R)]) == list(range(100)), (name, R)
+    assert not any(grid[(name, R)] for name in FLOWN for R in PREDICTIVE_R)
     assert grid[("no filter", 1.0)][0]["filter"] == "none"
     assert {r["R_max"] for r in grid[("CBF (Algorithm 1)", 0.5)]} == {0.7}
-    # the published unfiltered figure at R = 1
-    assert sum(r["nmac_count"] for r in grid[("no filter", 1.0)]) == 2149
-    table, _ = write_predictive_report(study, {}, tmp_path)
+    assert sum(r["nmac_count"] for r in grid[("no filter", 1.0)]) == 2149     # the published 21.49
+    table, _ = write_predictive_report(tmp_path / "absent.jsonl", tmp_path)
     text = table.read_text()
     assert "| predictive | 0 | (not run) |" in text and "| no filter | 1 | 21.49 ± 0.80 |" in text
 
 
-def test_robust_study_and_its_verdict() -> None:
-    """The robust study flies the robust policy only (the nominal half is the paper sweep's);
+def test_robust_study_and_its_verdict(tmp_path: Path) -> None:
+    """The robust sweep flies the shipped robust PPO (the nominal half is the paper sweep's);
     the verdict compares the combination with the better single measure, paired."""
-    from uas_sep_env.experiments.studies_robust import ROBUST_FILTERS, ROBUST_R, robust_study, verdict
+    from uas_sep_env.baselines.ppo import shipped_checkpoint_path
 
-    study = robust_study()
-    assert len(study.configs) == len(ROBUST_FILTERS) * len(ROBUST_R)
-    assert {c.policy for c in study.configs} == {"ppo-robust"}
+    from uas_sep_env.experiments.spec import load_sweep
+    from uas_sep_env.experiments.studies_robust import ROBUST_FILTERS, ROBUST_R, robust_grid, verdict
+
+    sweep = load_sweep("robust")
+    assert Path(sweep.policy.checkpoint).resolve() == shipped_checkpoint_path("ppo_robust.pt").resolve()
+    assert len(sweep.configurations()) == len(ROBUST_R) * 5
+    grid = robust_grid(tmp_path / "absent.jsonl")
+    assert all(len(grid[("nominal PPO", name, R)]) == 100 for name in ROBUST_FILTERS for R in ROBUST_R)
+    assert not any(grid[("robust PPO", name, R)] for name in ROBUST_FILTERS for R in ROBUST_R)
     alone = {k: 2.0 + (k % 3) for k in range(100)}
     filtered = {k: 1.0 + (k % 2) for k in range(100)}          # the better single measure
     assert verdict({k: filtered[k] - 1.0 for k in alone}, alone, filtered)[0] == "complementary"

@@ -155,7 +155,8 @@ def add_study_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser
     p = sub.add_parser("study", help="run (or resume) a study beyond the paper, or write its report",
                        description="Studies: " + "; ".join(f"{e.name}: {e.description}" for e in STUDIES.values()))
     p.add_argument("name", choices=sorted(STUDIES))
-    p.add_argument("--results", type=Path, help="results JSONL (default results/study_<name>.jsonl)")
+    p.add_argument("--results", type=Path, help="results JSONL (default results/<sweep>.jsonl for the sweep "
+                   "studies predictive and robust, else results/study_<name>.jsonl)")
     p.add_argument("--episodes", type=int_arg(1), help="episodes per setting (default: the study's, 100)")
     p.add_argument("--workers", type=int_arg(1, 64), default=2)
     p.add_argument("--threads", type=int_arg(1, 64), default=1)
@@ -167,17 +168,29 @@ def add_study_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser
 
 def run_study_command(args: argparse.Namespace) -> int:
     """``uas-sep study``: run/resume a study, or write its report."""
-    from .studies import STUDIES, report
+    from .studies import STUDIES, default_results, report
     from .study import run_study
 
-    results = args.results or Path("results") / f"study_{args.name}.jsonl"
+    results = args.results or default_results(args.name)
     if results.is_dir():
         raise ValueError(f"--results {results} is a directory")
     if args.report:
         for path in report(args.name, results, args.out_dir, args.episodes):
             sys.stdout.write(f"wrote {path}\n")
         return 0
-    study = STUDIES[args.name].build()
+    entry = STUDIES[args.name]
+    if entry.sweep is not None:
+        from .spec import load_sweep
+        from .sweep import run_sweep
+
+        definition = load_sweep(entry.sweep)
+        if args.episodes is not None:
+            definition = definition.with_overrides(episodes=args.episodes)
+        summary = run_sweep(definition, results, workers=args.workers, threads_per_worker=args.threads)
+        sys.stdout.write(summary.describe() + f"\nresults in {results}; report: uas-sep study {args.name} --report\n")
+        return 0
+    assert entry.build is not None
+    study = entry.build()
     if args.episodes is not None:
         study = study.with_episodes(args.episodes)
     run_study(study, results, workers=args.workers, threads=args.threads,

@@ -1,4 +1,4 @@
-"""Settings of the paper sweep reused by studies (its committed results, same seeds).
+"""Settings of a sweep's results selected by name (the paper sweep's, reused by studies).
 
 The paper sweep (``results/paper.jsonl.gz``) flew the shipped nominal PPO on seeds 0-99 at
 every ``R`` of the paper grid with no filter and, among others, the observation and CBF
@@ -20,11 +20,12 @@ PAPER_RESULTS = Path("results/paper.jsonl.gz")
 
 def paper_sweep_rows(selections: Mapping[str, tuple[str, float | None]], R_values: Iterable[float],
                      episodes: int = 100, path: Path = PAPER_RESULTS) -> dict[tuple[str, float], list[dict[str, Any]]]:
-    """``(name, R) -> records`` of the paper sweep.
+    """``(name, R) -> records`` of a sweep's results (by default the paper sweep's).
 
     Args:
-        selections: ``name -> (sweep filter, R_max)``; the sweep's filter names are
-            ``"none"`` (``R_max`` ``None``), ``"observation"`` and ``"action"`` (alpha 5 s).
+        selections: ``name -> (sweep filter, R_max)``; sweep filter names as in
+            :data:`~uas_sep_env.experiments.spec.FILTERS` (``"none"`` with ``R_max``
+            ``None``; the others at alpha 5 s).
         R_values: The degradation intensities wanted.
         episodes: Episodes ``0 .. episodes - 1`` of each setting.
         path: The sweep's results file; missing: every list is empty.

@@ -270,11 +270,14 @@ def _transforms(definition: SweepDefinition, configs: Sequence[RunConfig], filte
     alpha = torch.tensor([c.alpha_s for c in configs], dtype=torch.float32)
     if filter_name == "observation":
         out.append(ObservationFilterTransform(r_max, alpha_s=alpha, solver=definition.solver, bounds=bounds))
-    elif filter_name == "predictive":
-        from uas_sep_env.stages import PredictiveSafetyFilter, StageTransform
+    elif filter_name in ("predictive", "predictive_nominal", "predictive_row", "observation+predictive"):
+        from uas_sep_env.stages import PredictiveSafetyFilter, RightOfWayPredictiveFilter, StageTransform
 
-        out.append(StageTransform(PredictiveSafetyFilter(r_max, alpha_s=alpha, solver=definition.solver,
-                                                         bounds=bounds)))
+        kind = RightOfWayPredictiveFilter if filter_name == "predictive_row" else PredictiveSafetyFilter
+        extra = {"fallback": "nominal"} if filter_name == "predictive_nominal" else {}
+        out.append(StageTransform(kind(r_max, alpha_s=alpha, solver=definition.solver, bounds=bounds, **extra)))
+        if filter_name == "observation+predictive":   # the action filter innermost, as StageStack stacks them
+            out.append(ObservationFilterTransform(r_max, alpha_s=alpha, solver=definition.solver, bounds=bounds))
     else:
         out.append(CBFActionFilterTransform(r_max, alpha_s=alpha, gamma=definition.gamma,
                                             solver=definition.solver, bounds=bounds))

@@ -17,7 +17,8 @@ are the ``MAX_*`` constants of this module and of :mod:`uas_sep_env.config`)::
     episodes = 100             # per configuration
     seed = 0                   # episode k flies the traffic of seed + k (<= 2**32 - 1)
     R = [0.0, 0.05, 1.0]       # or {start = 0.0, stop = 1.0, step = 0.05}
-    filters = ["none", "observation", "action"]   # also "predictive"
+    filters = ["none", "observation", "action"]   # also "predictive", "predictive_nominal",
+                                                  # "predictive_row", "observation+predictive"
     gamma = 0.2                # DT-CBF decay rate, in (0, 1)
     solver = "paper"           # worst-case solver: "paper" | "exact"
 
@@ -93,15 +94,20 @@ __all__ = [
 PAPER_FILTERS: tuple[str, ...] = ("none", "observation", "action")
 """The paper's filters (a sweep's default ``filters``)."""
 
-FILTERS: tuple[str, ...] = (*PAPER_FILTERS, "predictive")
-"""Runtime safety filters a configuration can use (``"predictive"``: the predictive action
-filter of :mod:`uas_sep_env.stages.safety.predictive` with its defaults, at ``R_max``/``alpha_s``)."""
+FILTERS: tuple[str, ...] = (*PAPER_FILTERS, "predictive", "predictive_nominal", "predictive_row",
+                            "observation+predictive")
+"""Runtime safety filters a configuration can use. Beyond the paper's, the predictive action
+filter of :mod:`uas_sep_env.stages.safety.predictive` at ``R_max``/``alpha_s`` with its
+defaults: ``"predictive"`` (least-violating fallback), ``"predictive_nominal"`` (fallback to
+the policy's action when no code is certified), ``"predictive_row"`` (the right-of-way
+variant) and ``"observation+predictive"`` (the predictive filter on the degraded observation
+inside the observation filter, as :class:`~uas_sep_env.stages.stack.StageStack` stacks them)."""
 
 POLICY_KINDS: tuple[str, ...] = ("ppo", "ppo_untrained", "hold", "rule", "random")
 """Policies a sweep can fly: the PPO attention policy from a checkpoint, a freshly initialised
 (untrained, seeded) one for development, and the baselines of :mod:`uas_sep_env.baselines`."""
 
-PRESETS: tuple[str, ...] = ("paper", "quick")
+PRESETS: tuple[str, ...] = ("paper", "quick", "predictive", "robust")
 """Sweep files shipped in ``uas_sep_env/experiments/sweeps/``."""
 
 _SOLVERS = ("paper", "exact")
@@ -242,7 +248,7 @@ class PolicySpec:
 
     Attributes:
         kind: One of :data:`POLICY_KINDS`.
-        checkpoint: PPO checkpoint path; ``None`` = the shipped one.
+        checkpoint: PPO checkpoint path; ``None`` = the shipped nominal one.
         deterministic: Argmax actions (PPO); sampled otherwise.
     """
 

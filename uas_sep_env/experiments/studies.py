@@ -33,12 +33,20 @@ __all__ = ["StudyEntry", "STUDIES", "study_names", "density_study", "write_densi
 
 @dataclass(frozen=True)
 class StudyEntry:
-    """A named study: how to build it and how to report it."""
+    """A named study: how to build it and how to report it.
+
+    A study is either a :class:`~.study.Study` (``build``; ``report(study, results,
+    out_dir)``) or, where its settings form a grid of the sweep runner (one policy, one
+    scenario, R x filter x R_max), a shipped sweep preset (``sweep``; ``report(results_path,
+    out_dir)``): the sweep runner batches a grid's settings into 512-row chunks, several times
+    faster than flying them setting by setting.
+    """
 
     name: str
     description: str
-    build: Callable[[], Study]
-    report: Callable[[Study, dict[str, list[dict[str, Any]]], Path], list[Path]]
+    build: Callable[[], Study] | None
+    report: Callable[..., list[Path]]
+    sweep: str | None = None
 
 
 FILTER_LABELS = {NO_FILTER: "no filter", "observation": "observation filter", "action": "CBF filter"}
@@ -136,31 +144,38 @@ STUDIES: dict[str, StudyEntry] = {
 }
 
 
-def _register_predictive() -> None:
-    from .studies_predictive import predictive_study, write_predictive_report
+def _register_sweep_studies() -> None:
+    from .studies_predictive import write_predictive_report
+    from .studies_robust import write_robust_report
 
-    STUDIES["predictive"] = StudyEntry("predictive", "R axis x action filters, R_max 0.7 (issue 15)",
-                                       predictive_study, write_predictive_report)
-
-
-def _register_robust() -> None:
-    from .studies_robust import robust_study, write_robust_report
-
-    STUDIES["robust"] = StudyEntry("robust", "{nominal, robust PPO} x filters x R axis (issue 12)", robust_study,
-                                   write_robust_report)
+    STUDIES["predictive"] = StudyEntry("predictive", "R axis x action filters, R_max 0.7 (issue 15)", None,
+                                       write_predictive_report, sweep="predictive")
+    STUDIES["robust"] = StudyEntry("robust", "{nominal, robust PPO} x filters x R axis (issue 12)", None,
+                                   write_robust_report, sweep="robust")
 
 
-_register_predictive()
-_register_robust()
+_register_sweep_studies()
 
 
 def study_names() -> tuple[str, ...]:
     return tuple(STUDIES)
 
 
+def default_results(name: str) -> Path:
+    """Where ``uas-sep study NAME`` writes: ``results/<sweep>.jsonl`` for sweep studies,
+    ``results/study_<name>.jsonl`` otherwise."""
+    entry = STUDIES[name]
+    return Path("results") / (f"{entry.sweep}.jsonl" if entry.sweep else f"study_{name}.jsonl")
+
+
 def report(name: str, results_path: Path, out_dir: Path, episodes: int | None = None) -> list[Path]:
     """Write the report of study ``name`` from its results file."""
     entry = STUDIES[name]
+    if entry.sweep is not None:
+        if not Path(results_path).is_file() and Path(f"{results_path}.gz").is_file():
+            results_path = Path(f"{results_path}.gz")
+        return entry.report(Path(results_path), out_dir, episodes=episodes or 100)
+    assert entry.build is not None
     study = entry.build()
     if episodes is not None:
         study = study.with_episodes(episodes)

@@ -6,17 +6,15 @@ shipped nominal PPO, 100 paired episodes, every filter at ``R_max = 0.7``:
 * no filter; the CBF filter of Algorithm 1 (``"action"``, alpha 5 s, gamma 0.2);
 * the predictive filter (``"predictive"``: 30 s horizon, 200 m, best backup,
   least-violating fallback) and the same with the issue's literal fallback to the policy
-  (``fallback="nominal"``);
+  (sweep filter ``"predictive_nominal"``);
 * its right-of-way variant (``"predictive_row"``);
 * the observation filter, and the observation filter with the predictive filter
   (``"observation+predictive"``).
 
-The study flies the four new settings (the predictive filter, its fallback to the policy,
-right of way, observation + predictive); the three baselines (no filter, Algorithm 1, the
-observation filter at R_max 0.7, alpha 5 s, gamma 0.2) are the paper sweep's own episodes
-(``results/paper.jsonl.gz``: the same policy, seeds 0-99, stages and runner, so every
-comparison stays paired by episode; an earlier run of this study flew 24 of those baseline
-settings itself and matched the sweep's NMAC counts exactly). The report
+The four new settings are the sweep ``uas_sep_env/experiments/sweeps/predictive.toml``
+(``uas-sep study predictive`` runs it into ``results/predictive.jsonl``); the three
+baselines are the paper sweep's own episodes (``results/paper.jsonl.gz``: the same policy,
+seeds 0-99, stages and runner, so every comparison stays paired by episode). The report
 (``predictive.md``, ``fig_predictive.png``) tabulates NMAC/episode with 95 % intervals, the
 paired difference against no filter, delay, override and infeasibility rates, and checks the
 issue's targets.
@@ -28,32 +26,28 @@ import math
 from pathlib import Path
 from typing import Any
 
-from uas_sep_env.stages.stack import StageStack
-
 from .paper_rows import PAPER_RESULTS, paper_sweep_rows
 from .stats import estimate, paired_difference, student_t_quantile
-from .study import Study, StudyConfig
 
-__all__ = ["PREDICTIVE_R", "PREDICTIVE_FILTERS", "FLOWN_FILTERS", "PAPER_BASELINES", "paper_baselines",
-           "predictive_study", "write_predictive_report"]
+__all__ = ["PREDICTIVE_R", "PREDICTIVE_FILTERS", "SETTINGS", "PREDICTIVE_RESULTS", "predictive_grid",
+           "write_predictive_report"]
 
 PREDICTIVE_R: tuple[float, ...] = tuple(round(0.1 * k, 1) for k in range(11))
 R_MAX = 0.7
+PREDICTIVE_RESULTS = Path("results/predictive.jsonl")
 
-PAPER_BASELINES: dict[str, str] = {
-    "no filter": "none",
-    "CBF (Algorithm 1)": "action",
-    "observation": "observation",
-}
-"""Setting name -> the paper sweep's filter name (read from the sweep's results, R_max 0.7, alpha 5 s)."""
+PAPER_BASELINES: dict[str, str] = {"no filter": "none", "CBF (Algorithm 1)": "action", "observation": "observation"}
+"""Setting name -> the paper sweep's filter."""
 
-FLOWN_FILTERS: dict[str, tuple[str, dict[str, Any]]] = {
-    "predictive": ("predictive", {}),
-    "predictive, fallback to policy": ("predictive", {"fallback": "nominal"}),
-    "predictive, right of way": ("predictive_row", {}),
-    "observation + predictive": ("observation+predictive", {}),
+FLOWN: dict[str, str] = {
+    "predictive": "predictive",
+    "predictive, fallback to policy": "predictive_nominal",
+    "predictive, right of way": "predictive_row",
+    "observation + predictive": "observation+predictive",
 }
-"""Setting name -> (filter, filter parameters) of the settings the study flies."""
+"""Setting name -> the predictive sweep's filter."""
+
+SETTINGS = {**PAPER_BASELINES, **FLOWN}
 
 PREDICTIVE_FILTERS: tuple[str, ...] = ("no filter", "CBF (Algorithm 1)", "predictive",
                                        "predictive, fallback to policy", "predictive, right of way",
@@ -61,15 +55,17 @@ PREDICTIVE_FILTERS: tuple[str, ...] = ("no filter", "CBF (Algorithm 1)", "predic
 """Every setting of the report, in table order."""
 
 
-def predictive_study() -> Study:
-    """R axis x the flown filters above, the shipped PPO, 100 paired episodes."""
-    configs = []
-    for name, (filter_name, params) in FLOWN_FILTERS.items():
-        for R in PREDICTIVE_R:
-            stack = StageStack(threat=None if R == 0 else "adversarial", R=R, filter=filter_name, R_max=R_MAX,
-                               filter_params=dict(params))
-            configs.append(StudyConfig(f"{name}, R={R:g}", "ppo", stack, None, {"filter": name, "R": R}))
-    return Study("predictive", tuple(configs))
+def _selections(names: dict[str, str]) -> dict[str, tuple[str, float | None]]:
+    return {name: (f, None if f == "none" else R_MAX) for name, f in names.items()}
+
+
+def predictive_grid(results: Path = PREDICTIVE_RESULTS, paper_results: Path = PAPER_RESULTS,
+                    episodes: int = 100) -> dict[tuple[str, float], list[dict[str, Any]]]:
+    """``(setting name, R) -> records``: the baselines from the paper sweep, the rest from the
+    predictive sweep (empty lists where a file lacks them)."""
+    grid = {**paper_sweep_rows(_selections(PAPER_BASELINES), PREDICTIVE_R, episodes, paper_results),
+            **paper_sweep_rows(_selections(FLOWN), PREDICTIVE_R, episodes, results)}
+    return {(name, R): grid[(name, R)] for name in PREDICTIVE_FILTERS for R in PREDICTIVE_R}
 
 
 def _values(records: list[dict[str, Any]], name: str) -> list[float]:
@@ -95,14 +91,12 @@ def paper_baselines(path: Path = PAPER_RESULTS, episodes: int = 100) -> dict[tup
     return paper_sweep_rows(selections, PREDICTIVE_R, episodes, path)
 
 
-def write_predictive_report(study: Study, results: dict[str, list[dict[str, Any]]], out_dir: Path,
-                            paper_results: Path = PAPER_RESULTS) -> list[Path]:
-    """``predictive.md`` (table and target checks) and ``fig_predictive.png``; the baselines
-    come from ``paper_results``."""
+def write_predictive_report(results: Path, out_dir: Path, paper_results: Path = PAPER_RESULTS,
+                            episodes: int = 100) -> list[Path]:
+    """``predictive.md`` (table and target checks) and ``fig_predictive.png`` from the
+    predictive sweep's ``results`` and the paper sweep's ``paper_results``."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    flown = {(c.tags["filter"], float(c.tags["R"])): results.get(c.label, []) for c in study.configs}
-    grid = {**paper_baselines(paper_results, study.episodes), **flown}
-    grid = {(name, R): grid.get((name, R), []) for name in PREDICTIVE_FILTERS for R in PREDICTIVE_R}
+    grid = predictive_grid(results, paper_results, episodes)
     lines = ["| filter | R | NMAC / episode | Δ vs no filter [95 % CI] | mean delay (%) | override rate (%) "
              "| infeasible (%) |", "|---|---:|---:|---:|---:|---:|---:|"]
     for (name, R), records in grid.items():
@@ -125,7 +119,7 @@ def write_predictive_report(study: Study, results: dict[str, list[dict[str, Any]
     table = out_dir / "predictive.md"
     table.write_text(
         f"# Action filters under adversarial GNSS degradation (shipped nominal PPO, R_max = {R_MAX}, "
-        f"{study.episodes} paired episodes)\n\n"
+        f"{episodes} paired episodes)\n\n"
         "± is the half-width of the 95 % Student-t interval; Δ is paired by episode against no filter at the same R; "
         "delay is the mean per-flight delay as a share of the nominal flight time. No filter, CBF (Algorithm 1) "
         "and observation are the paper sweep's episodes (results/paper.jsonl.gz, same seeds).\n\n"

@@ -3,8 +3,10 @@ complementary, redundant or in conflict?
 
 {nominal PPO, robust PPO} x {no filter, observation filter R_max 0.4 and 0.7, CBF filter
 R_max 0.7} x the paper's adversary at R = 0, 0.1, ..., 1, 100 paired episodes (seeds 0-99).
-The study flies the robust policy's 44 settings; the nominal policy's are the paper sweep's
-own episodes (:mod:`.paper_rows`), paired by seed.
+The robust policy's settings are the sweep ``uas_sep_env/experiments/sweeps/robust.toml``
+(``uas-sep study robust`` runs it into ``results/robust.jsonl``; it also flies the CBF filter
+at R_max 0.4); the nominal policy's are the paper sweep's own episodes (:mod:`.paper_rows`),
+paired by seed.
 
 The verdict at each R compares the combination (robust + filter) with the better of the two
 single measures (robust alone, nominal + filter), paired by episode: **complementary** when
@@ -18,38 +20,23 @@ import math
 from pathlib import Path
 from typing import Any
 
-from uas_sep_env.stages.stack import NO_FILTER, StageStack
-
 from .paper_rows import PAPER_RESULTS, paper_sweep_rows
 from .stats import PairedDifference, by_episode, estimate, paired_difference, student_t_quantile
-from .study import Study, StudyConfig
 
-__all__ = ["ROBUST_R", "ROBUST_FILTERS", "robust_study", "write_robust_report", "verdict"]
+__all__ = ["ROBUST_R", "ROBUST_FILTERS", "ROBUST_RESULTS", "robust_grid", "write_robust_report", "verdict"]
 
 ROBUST_R: tuple[float, ...] = tuple(round(0.1 * k, 1) for k in range(11))
+ROBUST_RESULTS = Path("results/robust.jsonl")
 
 ROBUST_FILTERS: dict[str, tuple[str, float | None]] = {
-    "no filter": (NO_FILTER, None),
+    "no filter": ("none", None),
     "observation, R_max 0.4": ("observation", 0.4),
     "observation, R_max 0.7": ("observation", 0.7),
     "CBF, R_max 0.7": ("action", 0.7),
 }
-"""Filter setting name -> (stage filter name, R_max)."""
+"""Filter setting name -> (sweep filter, R_max)."""
 
-_SWEEP_NAMES = {NO_FILTER: "none", "observation": "observation", "action": "action"}
 POLICIES = ("nominal PPO", "robust PPO")
-
-
-def robust_study() -> Study:
-    """The robust policy under every filter and R (the nominal half is the paper sweep's)."""
-    configs = []
-    for name, (filter_name, r_max) in ROBUST_FILTERS.items():
-        for R in ROBUST_R:
-            stack = StageStack(threat=None if R == 0 else "adversarial", R=R, filter=filter_name,
-                               R_max=0.7 if r_max is None else r_max)
-            configs.append(StudyConfig(f"robust PPO, {name}, R={R:g}", "ppo-robust", stack, None,
-                                       {"policy_name": "robust PPO", "filter": name, "R": R}))
-    return Study("robust", tuple(configs))
 
 
 def verdict(combined: dict[int, float], robust: dict[int, float],
@@ -69,22 +56,24 @@ def _mean_ci(values: list[float]) -> tuple[float, float]:
     return e.mean, student_t_quantile(0.975, e.n - 1) * e.se if e.n > 1 else math.nan
 
 
-def _grid(study: Study, results: dict[str, list[dict[str, Any]]], paper_results: Path
-          ) -> dict[tuple[str, str, float], list[dict[str, Any]]]:
-    nominal = paper_sweep_rows({name: (_SWEEP_NAMES[f], r_max) for name, (f, r_max) in ROBUST_FILTERS.items()},
-                               ROBUST_R, study.episodes, paper_results)
-    grid = {("nominal PPO", name, R): records for (name, R), records in nominal.items()}
-    for c in study.configs:
-        grid[(c.tags["policy_name"], c.tags["filter"], float(c.tags["R"]))] = results.get(c.label, [])
+def robust_grid(results: Path = ROBUST_RESULTS, paper_results: Path = PAPER_RESULTS,
+                episodes: int = 100) -> dict[tuple[str, str, float], list[dict[str, Any]]]:
+    """``(policy, filter setting, R) -> records``: the nominal PPO from the paper sweep, the
+    robust PPO from the robust sweep."""
+    grid = {}
+    for policy, path in zip(POLICIES, (paper_results, results), strict=True):
+        for (name, R), records in paper_sweep_rows(ROBUST_FILTERS, ROBUST_R, episodes, path).items():
+            grid[(policy, name, R)] = records
     return grid
 
 
-def write_robust_report(study: Study, results: dict[str, list[dict[str, Any]]], out_dir: Path,
-                        paper_results: Path = PAPER_RESULTS) -> list[Path]:
+def write_robust_report(results: Path, out_dir: Path, paper_results: Path = PAPER_RESULTS,
+                        episodes: int = 100) -> list[Path]:
     """``robust.md`` (NMAC/episode of every setting, the verdict per filter and R, the cost
-    at R = 0) and ``fig_robust.png``."""
+    at R = 0) and ``fig_robust.png`` from the robust sweep's ``results`` and the paper
+    sweep's ``paper_results``."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    grid = _grid(study, results, paper_results)
+    grid = robust_grid(results, paper_results, episodes)
 
     def cell(policy: str, name: str, R: float, metric: str = "nmac_count", scale: float = 1.0) -> str:
         records = grid.get((policy, name, R), [])
@@ -120,7 +109,7 @@ def write_robust_report(study: Study, results: dict[str, list[dict[str, Any]]], 
                             f"{cell(policy, name, 0.0, 'mean_min_separation_m')} |")
     table = out_dir / "robust.md"
     table.write_text(
-        f"# Robust training and runtime filtering (adversarial degradation, {study.episodes} paired episodes)\n\n"
+        f"# Robust training and runtime filtering (adversarial degradation, {episodes} paired episodes)\n\n"
         "NMAC / episode, mean ± half-width of the 95 % Student-t interval. Nominal PPO rows are the paper "
         "sweep's episodes (results/paper.jsonl.gz, same seeds); filters use alpha 5 s, gamma 0.2, the paper's "
         "solver.\n\n" + "\n".join(lines)

@@ -82,7 +82,7 @@ class Study:
     configs: tuple[StudyConfig, ...]
     episodes: int = 100
     seed: int = 0
-    num_envs: int = 50
+    num_envs: int = 100
 
     def __post_init__(self) -> None:
         labels = [c.label for c in self.configs]

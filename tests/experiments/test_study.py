@@ -129,3 +129,29 @@ def test_robust_study_and_its_verdict(tmp_path: Path) -> None:
     assert verdict({k: filtered[k] + 1.0 for k in alone}, alone, filtered)[0] == "in conflict"
     word, d = verdict(dict(filtered), alone, filtered)
     assert word == "redundant" and d.mean == 0.0
+
+
+def test_settings_batched_together_give_the_same_records(tmp_path: Path) -> None:
+    """Settings that differ only in R / R_max share a batch with per-row intensities; every
+    record equals the one the setting gives flown alone."""
+    from uas_sep_env.experiments.study import setting_groups
+
+    configs = (StudyConfig("rule R=0.25", "rule", StageStack(threat="adversarial", R=0.25), TINY),
+               StudyConfig("rule R=0.75 + obs 0.4", "rule",
+                           StageStack(threat="adversarial", R=0.75, filter="observation", R_max=0.4), TINY),
+               StudyConfig("rule R=0.75", "rule", StageStack(threat="adversarial", R=0.75), TINY),
+               StudyConfig("rule R=0.25 + obs 0.7", "rule",
+                           StageStack(threat="adversarial", R=0.25, filter="observation", R_max=0.7), TINY))
+    together = Study("batched", configs, episodes=2, seed=5, num_envs=4)
+    alone = Study("batched", configs, episodes=2, seed=5, num_envs=1)
+    assert [[c.label for c in g] for g in setting_groups(configs, 2, 4)] == [
+        ["rule R=0.25", "rule R=0.75"], ["rule R=0.75 + obs 0.4", "rule R=0.25 + obs 0.7"]]
+    assert len(setting_groups(configs, 2, 1)) == 4
+    a = read_study(run_study(together, tmp_path / "a.jsonl", workers=1), together)
+    b = read_study(run_study(alone, tmp_path / "b.jsonl", workers=1), alone)
+    assert a.keys() == b.keys() == {c.label for c in configs}
+    for label in a:
+        assert a[label] == b[label], label
+    assert a["rule R=0.25"] != a["rule R=0.75"]
+    with pytest.raises(ValueError, match="only in R and R_max"):
+        StageStack.batched_stages([configs[0].stack, configs[1].stack])

@@ -75,14 +75,17 @@ class Study:
         configs: The settings (unique labels).
         episodes: Episodes per setting.
         seed: Episode ``k`` flies the traffic of seed ``seed + k``.
-        num_envs: Rows stepped together per setting.
+        num_envs: Rows stepped together: settings that differ only in ``R`` / ``R_max``
+            (same policy, scenario, threat model, filter and parameters) share one batch of
+            at most this many rows (whole settings; one setting per batch if it has more
+            episodes). The records do not depend on it.
     """
 
     name: str
     configs: tuple[StudyConfig, ...]
     episodes: int = 100
     seed: int = 0
-    num_envs: int = 100
+    num_envs: int = 500
 
     def __post_init__(self) -> None:
         labels = [c.label for c in self.configs]
@@ -114,32 +117,62 @@ def resolve_study_scenario(spec: str | None) -> Any:
     return load_scenario(spec)
 
 
-def _run_config(study: Study, config: StudyConfig, threads: int) -> tuple[list[dict[str, Any]], float]:
-    """Fly one setting (in a worker process); its records and wall time."""
+def setting_groups(configs: Sequence[StudyConfig], episodes: int, rows: int) -> list[tuple[StudyConfig, ...]]:
+    """``configs`` in batches of settings that differ only in ``R`` / ``R_max``, each batch at
+    most ``max(rows // episodes, 1)`` settings, in the order of their first setting."""
+    per_batch = max(rows // episodes, 1)
+    groups: list[list[StudyConfig]] = []
+    for config in configs:
+        for group in groups:
+            head = group[0]
+            if (len(group) < per_batch and head.policy == config.policy and head.scenario == config.scenario
+                    and head.stack.same_but_intensities(config.stack)):
+                group.append(config)
+                break
+        else:
+            groups.append([config])
+    return [tuple(g) for g in groups]
+
+
+def _run_group(study: Study, configs: Sequence[StudyConfig], threads: int
+               ) -> tuple[list[tuple[StudyConfig, list[dict[str, Any]]]], float]:
+    """Fly settings that differ only in intensities as one batch (in a worker process):
+    ``study.episodes`` rows per setting, row ``k`` of each seeded ``study.seed + k``."""
     import torch
+    from torchrl.envs import Compose, TransformedEnv
 
     from uas_sep_env.baselines.registry import make_policy
-    from uas_sep_env.envs._build import make_airspace
-    from uas_sep_env.evaluation import evaluate
+    from uas_sep_env.envs.torchrl_env import UASSepTorchEnv
+    from uas_sep_env.evaluation.evaluate import _policy_fn
+    from uas_sep_env.evaluation.runner import run_episodes
+    from uas_sep_env.stages.torchrl import StageTransform
 
     torch.set_num_threads(threads)
     start = time.perf_counter()
-    scenario = resolve_study_scenario(config.scenario)
-    layout = make_airspace(scenario, 1, 750.0, 8, None, "cpu").layout
-    policy = make_policy(config.policy, layout, seed=study.seed)
+    head = configs[0]
+    scenario = resolve_study_scenario(head.scenario)
+    episodes = study.episodes
+    base = UASSepTorchEnv(num_envs=episodes * len(configs), scenario=scenario)
+    policy = make_policy(head.policy, base.layout, seed=study.seed)
+    if hasattr(policy, "reset"):
+        policy.reset(study.seed)
+    stages = StageStack.batched_stages([c.stack for c in configs], repeat=episodes)
+    env = TransformedEnv(base, Compose(*[StageTransform(s) for s in stages])) if stages else base
+    seeds = [study.seed + k for _ in configs for k in range(episodes)]
     with torch.inference_mode():
-        result = evaluate(policy, episodes=study.episodes, seed=study.seed, transforms=config.stack.transforms(),
-                          num_envs=min(study.num_envs, study.episodes), scenario=scenario, name=config.label,
-                          progress=False)
-    records = []
-    for k, episode in enumerate(result.episodes):
-        record = {"config": config.label, "episode": k, "policy": config.policy, "setting": config.stack.label(),
-                  "threat": config.stack.threat, "R": config.stack.R, "filter": config.stack.filter,
-                  "R_max": config.stack.R_max, "scenario": config.scenario, **config.tags, **asdict(episode)}
-        record["throughput_per_h"] = (3600.0 * episode.flights_completed / episode.time_s
-                                      if episode.time_s > 0 else math.nan)
-        records.append(record)
-    return records, time.perf_counter() - start
+        done, _ = run_episodes(env, base, _policy_fn(policy), seeds)
+    out = []
+    for i, config in enumerate(configs):
+        records = []
+        for k, episode in enumerate(done[i * episodes:(i + 1) * episodes]):
+            record = {"config": config.label, "episode": k, "policy": config.policy, "setting": config.stack.label(),
+                      "threat": config.stack.threat, "R": config.stack.R, "filter": config.stack.filter,
+                      "R_max": config.stack.R_max, "scenario": config.scenario, **config.tags, **asdict(episode)}
+            record["throughput_per_h"] = (3600.0 * episode.flights_completed / episode.time_s
+                                          if episode.time_s > 0 else math.nan)
+            records.append(record)
+        out.append((config, records))
+    return out, time.perf_counter() - start
 
 
 def read_study(path: str | Path, study: Study | None = None) -> dict[str, list[dict[str, Any]]]:
@@ -204,23 +237,24 @@ def run_study(study: Study, results: str | Path, *, workers: int = 2, threads: i
             fh.flush()
             os.fsync(fh.fileno())
 
-    if workers <= 1:
-        for config in todo:
-            records, wall = _run_config(study, config, threads)
+    groups = setting_groups(todo, study.episodes, study.num_envs)
+
+    def finish(results_of_group: list[tuple[StudyConfig, list[dict[str, Any]]]], wall: float) -> None:
+        for config, records in results_of_group:
             write(records)
             if progress is not None:
-                progress(_line(config, records, wall))
+                progress(_line(config, records, wall / len(results_of_group)))
+
+    if workers <= 1:
+        for group in groups:
+            finish(*_run_group(study, group, threads))
         return results
     with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
-        pending = {pool.submit(_run_config, study, c, threads): c for c in todo}
+        pending = {pool.submit(_run_group, study, g, threads) for g in groups}
         while pending:
-            finished, _ = wait(pending, return_when=FIRST_COMPLETED)
+            finished, pending = wait(pending, return_when=FIRST_COMPLETED)
             for future in finished:
-                config = pending.pop(future)
-                records, wall = future.result()
-                write(records)
-                if progress is not None:
-                    progress(_line(config, records, wall))
+                finish(*future.result())
     return results
 
 

@@ -9,8 +9,8 @@ construction twice.
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from dataclasses import dataclass, field
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 from uas_sep_env.bounds import PAPER_BOUNDS, GNSSBounds
@@ -95,16 +95,44 @@ class StageStack:
 
     def stages(self) -> list[Stage]:
         """Fresh stage objects, innermost first."""
+        return self._build(self.R, self.R_max)
+
+    def _build(self, R: Any, R_max: Any) -> list[Stage]:
         out: list[Stage] = []
         if self.threat is not None:
-            out.append(make_threat(self.threat, self.R, bounds=self.bounds, **self.threat_params))
+            out.append(make_threat(self.threat, R, bounds=self.bounds, **self.threat_params))
         names = sorted(split_filter(self.filter), key=lambda n: stage_class(n).role != "action_filter")
         for name in names:
             params = self.filter_params
             if len(names) > 1:
                 params = {k: v for k, v in params.items() if _accepted(stage_class(name), k)}
-            out.append(make_filter(name, self.R_max, bounds=self.bounds, **params))
+            out.append(make_filter(name, R_max, bounds=self.bounds, **params))
         return out
+
+    def same_but_intensities(self, other: StageStack) -> bool:
+        """Whether ``other`` differs from this stack at most in ``R`` and ``R_max``."""
+        return replace(other, R=self.R, R_max=self.R_max) == self
+
+    @staticmethod
+    def batched_stages(stacks: Sequence[StageStack], repeat: int = 1) -> list[Stage]:
+        """Stages for one batch whose rows fly ``stacks`` in turn, ``repeat`` rows each (row
+        ``i * repeat + k`` flies ``stacks[i]``), with per-row ``R`` / ``R_max`` tensors.
+        Every stage draws from its rows' episode seeds, so row for row this is what each
+        stack's own :meth:`stages` flies.
+
+        Raises:
+            ValueError: the stacks differ in more than ``R`` and ``R_max``, or none given.
+        """
+        import torch
+
+        if not stacks or isinstance(repeat, bool) or not isinstance(repeat, int) or repeat < 1:
+            raise ValueError("batched_stages needs at least one stack and an int repeat >= 1")
+        first = stacks[0]
+        if not all(first.same_but_intensities(s) for s in stacks):
+            raise ValueError("batched_stages: the stacks must differ only in R and R_max")
+        R = torch.tensor([float(s.R) for s in stacks], dtype=torch.float32).repeat_interleave(repeat)
+        R_max = torch.tensor([float(s.R_max) for s in stacks], dtype=torch.float32).repeat_interleave(repeat)
+        return first._build(R, R_max)
 
     @property
     def filters(self) -> tuple[str, ...]:

@@ -94,7 +94,7 @@ def test_predictive_study_reads_its_baselines_from_the_paper_sweep(tmp_path: Pat
 
     sweep = load_sweep("predictive")
     configs = sweep.configurations()
-    assert {c.filter for c in configs} == set(FLOWN.values()) and len(configs) == 4 * len(PREDICTIVE_R)
+    assert {c.filter for c in configs} == set(FLOWN.values()) and len(configs) == 4 * len(PREDICTIVE_R) == 24
     assert {c.R_max for c in configs} == {0.7} and sweep.seed == 0 and sweep.episodes == 100
     grid = predictive_grid(tmp_path / "absent.jsonl")
     for name in PAPER_BASELINES:

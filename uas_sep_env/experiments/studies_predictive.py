@@ -1,6 +1,6 @@
 """The ``predictive`` study (issue 15): does an action filter help this policy?
 
-The paper grid's ``R`` axis at 0.1 spacing (0, 0.1, ..., 1; adversarial degradation), the
+The paper grid's ``R`` axis at 0.2 spacing (0, 0.2, ..., 1; adversarial degradation), the
 shipped nominal PPO, 100 paired episodes, every filter at ``R_max = 0.7``:
 
 * no filter; the CBF filter of Algorithm 1 (``"action"``, alpha 5 s, gamma 0.2);
@@ -32,7 +32,7 @@ from .stats import estimate, paired_difference, student_t_quantile
 __all__ = ["PREDICTIVE_R", "PREDICTIVE_FILTERS", "SETTINGS", "PREDICTIVE_RESULTS", "predictive_grid",
            "write_predictive_report"]
 
-PREDICTIVE_R: tuple[float, ...] = tuple(round(0.1 * k, 1) for k in range(11))
+PREDICTIVE_R: tuple[float, ...] = tuple(round(0.2 * k, 1) for k in range(6))
 R_MAX = 0.7
 PREDICTIVE_RESULTS = Path("results/predictive.jsonl")
 

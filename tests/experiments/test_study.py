@@ -102,7 +102,7 @@ def test_predictive_study_reads_its_baselines_from_the_paper_sweep(tmp_path: Pat
             assert sorted(int(r["episode"]) for r in grid[(name, R)]) == list(range(100)), (name, R)
     assert not any(grid[(name, R)] for name in FLOWN for R in PREDICTIVE_R)
     assert grid[("no filter", 1.0)][0]["filter"] == "none"
-    assert {r["R_max"] for r in grid[("CBF (Algorithm 1)", 0.5)]} == {0.7}
+    assert {r["R_max"] for r in grid[("CBF (Algorithm 1)", 0.4)]} == {0.7}
     assert sum(r["nmac_count"] for r in grid[("no filter", 1.0)]) == 2149     # the published 21.49
     table, _ = write_predictive_report(tmp_path / "absent.jsonl", tmp_path)
     text = table.read_text()

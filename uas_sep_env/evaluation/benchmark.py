@@ -24,7 +24,7 @@ from uas_sep_env.experiments.stats import estimate, mean_over, student_t_quantil
 from uas_sep_env.files import json_safe
 from uas_sep_env.stages.stack import NO_FILTER, StageStack
 
-from .evaluate import EvaluationResult, evaluate
+from .evaluate import EvaluationResult
 
 __all__ = ["Protocol", "BenchmarkResult", "run_benchmark", "LEADERBOARD_COLUMNS", "markdown_rows"]
 
@@ -161,7 +161,7 @@ def markdown_rows(rows: Sequence[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
-def run_benchmark(policy: Any, name: str, protocol: Protocol = Protocol(), *, num_envs: int = 50,
+def run_benchmark(policy: Any, name: str, protocol: Protocol = Protocol(), *, num_envs: int = 400,
                   scenario: Any = None, progress: Callable[[str], None] | None = None) -> BenchmarkResult:
     """Fly ``policy`` under every condition of ``protocol`` (paired seeds).
 
@@ -169,19 +169,24 @@ def run_benchmark(policy: Any, name: str, protocol: Protocol = Protocol(), *, nu
         policy: Any callable on TensorDicts writing ``("agents", "action")``.
         name: Its name on the leaderboard.
         protocol: The grid.
-        num_envs: Rows stepped together.
+        num_envs: Rows stepped together: the conditions of one filter at the degraded
+            intensities share a batch of up to this many rows (records do not depend on it).
         scenario: Scenario (default: the default scenario).
         progress: Receives one line per finished condition.
     """
+    from .batched import batch_groups, fly_stacks
+
     start = time.perf_counter()
     result = BenchmarkResult(name, protocol)
-    for stack in protocol.conditions():
+    stacks = protocol.conditions()
+    for group in batch_groups(stacks, protocol.episodes, num_envs):
         t0 = time.perf_counter()
-        result.results[stack.label()] = evaluate(
-            policy, episodes=protocol.episodes, seed=protocol.seed, transforms=stack.transforms(),
-            num_envs=min(num_envs, protocol.episodes), scenario=scenario, name=name, progress=False)
-        if progress is not None:
-            mean, se = result.results[stack.label()].summary()["nmac_count"]
-            progress(f"{stack.label():45s} NMAC/episode {mean:7.2f} +/- {se:.2f}  ({time.perf_counter() - t0:.0f} s)")
+        flown = fly_stacks(policy, [stacks[i] for i in group], protocol.episodes, protocol.seed, scenario=scenario)
+        for i, records in zip(group, flown, strict=True):
+            result.results[stacks[i].label()] = EvaluationResult(policy=name, episodes=records)
+            if progress is not None:
+                mean, se = result.results[stacks[i].label()].summary()["nmac_count"]
+                progress(f"{stacks[i].label():45s} NMAC/episode {mean:7.2f} +/- {se:.2f}  "
+                         f"({(time.perf_counter() - t0) / len(group):.0f} s)")
     result.wall_s = time.perf_counter() - start
     return result

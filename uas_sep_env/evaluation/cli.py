@@ -149,7 +149,8 @@ def add_benchmark_parser(sub: argparse._SubParsersAction, int_arg, seed_arg) -> 
     b.add_argument("--seed", type=seed_arg, default=0)
     b.add_argument("--name", help="the name on the leaderboard (default: the policy argument)")
     b.add_argument("--json", type=Path, help="where to write the result (default outputs/benchmark/<name>.json)")
-    b.add_argument("--num-envs", dest="num_envs", type=positive, default=50)
+    b.add_argument("--num-envs", dest="num_envs", type=positive, default=400,
+                   help="rows stepped together (conditions differing only in R share a batch)")
     b.add_argument("--scenario", type=Path, help=".toml/.json scenario (default: the default one, as on the "
                                                  "leaderboard)")
     b.add_argument("--threads", type=positive, default=1)

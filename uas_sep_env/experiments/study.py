@@ -118,53 +118,40 @@ def resolve_study_scenario(spec: str | None) -> Any:
 
 
 def setting_groups(configs: Sequence[StudyConfig], episodes: int, rows: int) -> list[tuple[StudyConfig, ...]]:
-    """``configs`` in batches of settings that differ only in ``R`` / ``R_max``, each batch at
-    most ``max(rows // episodes, 1)`` settings, in the order of their first setting."""
-    per_batch = max(rows // episodes, 1)
-    groups: list[list[StudyConfig]] = []
+    """``configs`` in batches of settings with the same policy and scenario whose stacks differ
+    only in ``R`` / ``R_max``, each batch at most ``max(rows // episodes, 1)`` settings."""
+    from uas_sep_env.evaluation.batched import batch_groups
+
+    by_run: dict[tuple[str, str | None], list[StudyConfig]] = {}
     for config in configs:
-        for group in groups:
-            head = group[0]
-            if (len(group) < per_batch and head.policy == config.policy and head.scenario == config.scenario
-                    and head.stack.same_but_intensities(config.stack)):
-                group.append(config)
-                break
-        else:
-            groups.append([config])
-    return [tuple(g) for g in groups]
+        by_run.setdefault((config.policy, config.scenario), []).append(config)
+    groups = []
+    for members in by_run.values():
+        groups += [tuple(members[i] for i in g) for g in batch_groups([c.stack for c in members], episodes, rows)]
+    order = {c.label: i for i, c in enumerate(configs)}
+    return sorted(groups, key=lambda g: order[g[0].label])
 
 
 def _run_group(study: Study, configs: Sequence[StudyConfig], threads: int
                ) -> tuple[list[tuple[StudyConfig, list[dict[str, Any]]]], float]:
-    """Fly settings that differ only in intensities as one batch (in a worker process):
-    ``study.episodes`` rows per setting, row ``k`` of each seeded ``study.seed + k``."""
+    """Fly settings that differ only in intensities as one batch (in a worker process)."""
     import torch
-    from torchrl.envs import Compose, TransformedEnv
 
     from uas_sep_env.baselines.registry import make_policy
-    from uas_sep_env.envs.torchrl_env import UASSepTorchEnv
-    from uas_sep_env.evaluation.evaluate import _policy_fn
-    from uas_sep_env.evaluation.runner import run_episodes
-    from uas_sep_env.stages.torchrl import StageTransform
+    from uas_sep_env.envs._build import make_airspace
+    from uas_sep_env.evaluation.batched import fly_stacks
 
     torch.set_num_threads(threads)
     start = time.perf_counter()
     head = configs[0]
     scenario = resolve_study_scenario(head.scenario)
-    episodes = study.episodes
-    base = UASSepTorchEnv(num_envs=episodes * len(configs), scenario=scenario)
-    policy = make_policy(head.policy, base.layout, seed=study.seed)
-    if hasattr(policy, "reset"):
-        policy.reset(study.seed)
-    stages = StageStack.batched_stages([c.stack for c in configs], repeat=episodes)
-    env = TransformedEnv(base, Compose(*[StageTransform(s) for s in stages])) if stages else base
-    seeds = [study.seed + k for _ in configs for k in range(episodes)]
-    with torch.inference_mode():
-        done, _ = run_episodes(env, base, _policy_fn(policy), seeds)
+    layout = make_airspace(scenario, 1, 750.0, 8, None, "cpu").layout
+    policy = make_policy(head.policy, layout, seed=study.seed)
+    flown = fly_stacks(policy, [c.stack for c in configs], study.episodes, study.seed, scenario=scenario)
     out = []
-    for i, config in enumerate(configs):
+    for config, episodes in zip(configs, flown, strict=True):
         records = []
-        for k, episode in enumerate(done[i * episodes:(i + 1) * episodes]):
+        for k, episode in enumerate(episodes):
             record = {"config": config.label, "episode": k, "policy": config.policy, "setting": config.stack.label(),
                       "threat": config.stack.threat, "R": config.stack.R, "filter": config.stack.filter,
                       "R_max": config.stack.R_max, "scenario": config.scenario, **config.tags, **asdict(episode)}

@@ -52,10 +52,16 @@ class AirspaceRenderer:
              active: np.ndarray, nmac_positions_m: np.ndarray, time_s: float,
              nmac_count: int) -> np.ndarray:
         """Draw one frame and return it as an ``(H, W, 3)`` uint8 array."""
-        from matplotlib.patches import Circle
+        from matplotlib.patches import Circle, Polygon
 
         ax = self.ax
         ax.clear()
+        for zone in getattr(scenario, "zones", ()):  # GNSS degradation zones, shaded by intensity
+            style = {"color": "tab:orange", "alpha": 0.08 + 0.25 * zone.intensity, "lw": 0, "zorder": 0}
+            if zone.shape == "circle":
+                ax.add_patch(Circle(zone.center, zone.radius_m, **style))
+            else:
+                ax.add_patch(Polygon(zone.vertices, closed=True, **style))
         for route in scenario.routes:
             pts = np.asarray(route.waypoints)
             ax.plot(pts[:, 0], pts[:, 1], color="0.75", lw=1.5, zorder=1)

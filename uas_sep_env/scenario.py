@@ -16,6 +16,13 @@ File format (TOML shown; JSON has the same keys)::
     waypoints = [[-5000, 0], [5000, 0]]   # east, north in metres; at least 2 points
     flights = 11                          # flights on this route per episode
 
+    [[zones]]                             # optional GNSS degradation zones (urban canyons)
+    name = "canyon"
+    shape = "circle"                      # or "polygon" with vertices = [[e, n], ...]
+    center = [0, 0]
+    radius_m = 900
+    intensity = 1.0                       # in [0, 1]; see uas_sep_env.zones
+
 Limits (checked when a scenario is built, each with one error naming the field and the
 allowed range): every waypoint coordinate within ``+/- MAX_COORDINATE_M`` (100 km), every
 route at most ``MAX_ROUTE_LENGTH_M`` (1000 km) long, ``spawn_window_s`` in ``(0, 86400]``,
@@ -42,8 +49,10 @@ import tomllib
 from uas_sep_env.constants import MIN_SPEED_MPS, NMAC_DISTANCE_M
 from uas_sep_env.files import read_json_or_toml
 from uas_sep_env.validation import check_int, check_number, is_int, is_real
+from uas_sep_env.zones import Zone, zone_from_dict
 
 __all__ = ["Route", "Scenario", "load_scenario", "default_scenario", "scenario_from_dict",
+           "shipped_scenario", "SHIPPED_SCENARIOS",
            "MAX_COORDINATE_M", "MAX_ROUTE_LENGTH_M", "MAX_TIME_LIMIT_S", "MAX_SPAWN_SPACING_M"]
 
 MAX_COORDINATE_M: float = 100_000.0
@@ -147,6 +156,8 @@ class Scenario:
             apart, so even a leader flying the slowest speed is this far ahead; must exceed
             the NMAC distance so no flight is born in conflict; at most ``MAX_SPAWN_SPACING_M``.
         time_limit_s: Episode truncation time (int, s), in ``(spawn_window_s, MAX_TIME_LIMIT_S]``.
+        zones: GNSS degradation zones (:class:`~uas_sep_env.zones.Zone`, default none), read
+            by the zone-aware threat models and drawn by the renderer.
     """
 
     name: str
@@ -154,6 +165,7 @@ class Scenario:
     spawn_window_s: float = 900.0
     min_spawn_spacing_m: float = 150.0
     time_limit_s: int = 3000
+    zones: tuple[Zone, ...] = ()
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
@@ -165,6 +177,15 @@ class Scenario:
             if not isinstance(r, Route):
                 raise TypeError(f"scenario routes must be Route objects, got {type(r).__name__}")
         object.__setattr__(self, "routes", routes)
+        if isinstance(self.zones, str | bytes | dict):
+            raise TypeError("scenario zones must be a sequence of Zone objects")
+        zones = tuple(self.zones)
+        for z in zones:
+            if not isinstance(z, Zone):
+                raise TypeError(f"scenario zones must be Zone objects, got {type(z).__name__}")
+        if len({z.name for z in zones}) != len(zones):
+            raise ValueError("scenario zones must have distinct names")
+        object.__setattr__(self, "zones", zones)
         object.__setattr__(self, "spawn_window_s", check_number(
             self.spawn_window_s, "spawn_window_s", 0.0, MAX_TIME_LIMIT_S, "s", low_open=True))
         try:
@@ -217,8 +238,9 @@ class Scenario:
         return max(len(r.waypoints) for r in self.routes)
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain-data form, the inverse of :func:`scenario_from_dict`."""
-        return {
+        """Plain-data form, the inverse of :func:`scenario_from_dict` (``zones`` only when
+        there are any)."""
+        out = {
             "name": self.name,
             "spawn_window_s": self.spawn_window_s,
             "min_spawn_spacing_m": self.min_spawn_spacing_m,
@@ -228,6 +250,9 @@ class Scenario:
                 for r in self.routes
             ],
         }
+        if self.zones:
+            out["zones"] = [z.to_dict() for z in self.zones]
+        return out
 
 
 def _check_keys(data: Any, allowed: set[str], required: set[str], where: str) -> None:
@@ -262,12 +287,16 @@ def scenario_from_dict(data: dict[str, Any]) -> Scenario:
                 raise ValueError(f"route #{i}: waypoint coordinates must be numbers, got {p!r}")
         routes.append(Route(name=raw["name"], waypoints=tuple(tuple(p) for p in waypoints),
                             flights=raw["flights"]))
-    kwargs = {k: v for k, v in data.items() if k != "routes"}
+    raw_zones = data.get("zones", [])
+    if not isinstance(raw_zones, list):
+        raise ValueError(f"scenario zones must be a list of tables, got {type(raw_zones).__name__}")
+    zones = tuple(zone_from_dict(z, f"zone #{i}") for i, z in enumerate(raw_zones))
+    kwargs = {k: v for k, v in data.items() if k not in ("routes", "zones")}
     for key in ("spawn_window_s", "min_spawn_spacing_m"):
         if key in kwargs:
             if not is_real(kwargs[key]):
                 raise TypeError(f"{key} must be a number, got {kwargs[key]!r}")
-    return Scenario(routes=tuple(routes), **kwargs)
+    return Scenario(routes=tuple(routes), zones=zones, **kwargs)
 
 
 def load_scenario(path: str | Path) -> Scenario:
@@ -290,4 +319,17 @@ def load_scenario(path: str | Path) -> Scenario:
 def default_scenario() -> Scenario:
     """The fixed evaluation scenario shipped with the package (``scenarios/default.toml``)."""
     text = resources.files("uas_sep_env.scenarios").joinpath("default.toml").read_text()
+    return scenario_from_dict(tomllib.loads(text))
+
+
+SHIPPED_SCENARIOS: tuple[str, ...] = ("default", "urban_canyons")
+"""Scenario files shipped in ``uas_sep_env/scenarios`` (:func:`shipped_scenario`)."""
+
+
+def shipped_scenario(name: str) -> Scenario:
+    """A scenario shipped with the package by name: ``"default"`` or ``"urban_canyons"``
+    (the default airspace with GNSS degradation zones at its crossings and merges)."""
+    if name not in SHIPPED_SCENARIOS:
+        raise ValueError(f"unknown shipped scenario {name!r}; choose one of {SHIPPED_SCENARIOS}")
+    text = resources.files("uas_sep_env.scenarios").joinpath(f"{name}.toml").read_text()
     return scenario_from_dict(tomllib.loads(text))

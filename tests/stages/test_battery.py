@@ -237,4 +237,6 @@ def test_standalone_call_matches_the_wrapper(entry: StageEntry) -> None:
             assert np.array_equal(filtered, info[stage.report_key]["filtered_action"])
         else:
             obs, *_ = wrapped.step(action)
-            assert np.array_equal(stage(airspace.observation[0].numpy()), obs["observation"])
+            ids = airspace.intruder_ids[0].numpy()  # per-aircraft stages need the slot identities
+            assert np.array_equal(stage(airspace.observation[0].numpy(), intruder_ids=ids),
+                                  obs["observation"])

@@ -10,6 +10,7 @@ import numpy as np
 import torch
 
 from uas_sep_env.layout import ObservationLayout
+from uas_sep_env.zones import ZoneMap
 
 from .context import StageContext, Truth
 
@@ -51,11 +52,11 @@ def env_context(airspace: Any | None, observation: torch.Tensor, active: torch.T
     """
     if airspace is None:
         return StageContext(observation, active, layout, intruder_ids=intruder_ids,
-                            remote_id=remote_id, rows=rows, owned=owned)
+                            remote_id=remote_id, rows=rows, owned=owned, zones=ZoneMap.of(airspace.scenarios))
     device = observation.device
     ids = intruder_ids if intruder_ids is not None else airspace.intruder_ids.to(device)
     return StageContext(
         observation, active, layout, intruder_ids=ids, slot_index=airspace.slot_index().to(device),
         episode_key=airspace.episode_keys().to(device),
         step=airspace.time_s.to(device=device, dtype=torch.long), truth=Truth.of(airspace),
-        remote_id=remote_id, rows=rows, owned=owned)
+        remote_id=remote_id, rows=rows, owned=owned, zones=ZoneMap.of(airspace.scenarios))

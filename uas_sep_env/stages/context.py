@@ -16,6 +16,7 @@ import torch
 
 from uas_sep_env.filters.pairs import PairList, SlotIndex, read_pairs
 from uas_sep_env.layout import ObservationLayout
+from uas_sep_env.zones import ZoneMap
 
 __all__ = ["Truth", "StageContext", "REMOTE_ID_FIELDS"]
 
@@ -71,6 +72,9 @@ class StageContext:
         truth: The true state (threat models only), ``None`` when unknown.
         remote_id: Per-aircraft broadcast quantities ``(B, N)`` published by inner stages
             (:data:`REMOTE_ID_FIELDS`).
+        zones: The GNSS degradation zones of each row's scenario
+            (:class:`~uas_sep_env.zones.ZoneMap`), ``None`` when there are none; threat
+            models evaluate them at the true positions.
         rows: ``(B,)`` bool rows whose state this call may advance (``None``: all); a partial
             reset processes only the rows it restarts.
         owned: The stage may write its output into :attr:`observation` in place (the
@@ -82,7 +86,8 @@ class StageContext:
                  intruder_ids: torch.Tensor | None = None, slot_index: SlotIndex | None = None,
                  episode_key: torch.Tensor | None = None, step: torch.Tensor | None = None,
                  truth: Truth | None = None, remote_id: Mapping[str, torch.Tensor] | None = None,
-                 rows: torch.Tensor | None = None, owned: bool = False) -> None:
+                 rows: torch.Tensor | None = None, owned: bool = False,
+                 zones: ZoneMap | None = None) -> None:
         self.observation = observation
         self.active = active
         self.layout = layout
@@ -94,6 +99,7 @@ class StageContext:
         self.remote_id = dict(remote_id or {})
         self.rows = rows
         self.owned = owned
+        self.zones = zones
         self._pairs: PairList | None = None
 
     @property
@@ -124,7 +130,7 @@ class StageContext:
         return StageContext(observation, self.active, layout or self.layout,
                             intruder_ids=self.intruder_ids, slot_index=self.slot_index,
                             episode_key=self.episode_key, step=self.step, truth=self.truth,
-                            remote_id=merged, rows=self.rows, owned=self.owned)
+                            remote_id=merged, rows=self.rows, owned=self.owned, zones=self.zones)
 
     def require_truth(self, who: str) -> Truth:
         """The truth, or a clear error for a stage used where no simulator is attached."""

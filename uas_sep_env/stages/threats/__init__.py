@@ -2,6 +2,13 @@
 
 from .adversarial import AdversarialDegradation
 from .contamination import ContaminationDegradation
+from .dropout import Dropout
+from .gauss_markov import GaussMarkovBias
+from .heading import HeadingError
+from .policy_gradient import PolicyGradientAttack, ProbeLogits
+from .spoofing import Spoofing
 from .uniform import UniformDegradation
 
-__all__ = ["AdversarialDegradation", "ContaminationDegradation", "UniformDegradation"]
+__all__ = ["AdversarialDegradation", "ContaminationDegradation", "UniformDegradation", "GaussMarkovBias", "Dropout",
+           "Spoofing", "HeadingError",
+           "PolicyGradientAttack", "ProbeLogits"]

@@ -1,0 +1,255 @@
+"""Per-aircraft GNSS errors, applied consistently to every observer (shared by the
+per-aircraft threat models: ``gauss_markov``, ``dropout``, ``spoofing``, ``heading``,
+``policy_gradient``).
+
+An aircraft's GNSS error belongs to that aircraft. With ``e_j`` aircraft ``j``'s position
+error (east, north), ``u_j`` its velocity error and ``dpsi_j`` its heading error, every
+observer ``i`` receives ``j``'s Remote ID position ``p_j + e_j`` and measures it from its own
+estimate ``p_i + e_i``, so the relative position it sees is
+
+    rel_ij = (p_j + e_j) - (p_i + e_i) = rel~_ij + e_j - e_i,
+
+and ``j``'s broadcast velocity (what every observer sees in its slot) is the same vector as
+``j``'s own navigation velocity (its own row): ``v_j d(psi_j + dpsi_j) + u_j``. The aircraft
+in each slot comes from :attr:`StageContext.intruder_ids`; the per-aircraft state is
+``(B, N, ...)`` indexed by flight slot. Errors are added to the rows the stage receives (the
+output of inner stages), so per-aircraft models compose.
+
+:class:`AircraftErrorStage` holds what the models share: the intensity ``R``, the bounds,
+the once-per-step state advance (a stage may be called again at the same step, e.g. by a
+partial reset, without advancing), and the stream of random numbers keyed by
+``(episode, stage, aircraft, axis, step)``.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, ClassVar
+
+import torch
+
+from uas_sep_env.bounds import PAPER_BOUNDS, GNSSBounds
+from uas_sep_env.filters.params import Parameter, check_parameter, parameter_max
+from uas_sep_env.layout import ObservationLayout
+from uas_sep_env.rng import combine, normal, uniform
+
+from ..base import ObservationStage
+from ..context import StageContext
+
+__all__ = ["AircraftErrorStage", "apply_aircraft_errors", "row_value", "clip_norm", "wrap_angle",
+           "check_physical"]
+
+
+def check_physical(value: Any, name: str, low: float, high: float, unit: str,
+                   low_open: bool = False) -> float:
+    """A finite number in ``[low, high]`` (``(low, high]``) in physical units."""
+    from uas_sep_env.validation import check_number
+
+    return check_number(value, name, low, high, unit, low_open=low_open)
+
+
+def row_value(value: Parameter, ctx: StageContext, trailing: int = 1) -> Parameter:
+    """A number or per-row ``(B,)`` tensor shaped ``(B, 1, ...)`` (``trailing`` ones) for
+    per-aircraft ``(B, N, ...)`` arithmetic."""
+    if not isinstance(value, torch.Tensor):
+        return value
+    value = value.to(device=ctx.device, dtype=ctx.observation.dtype)
+    if value.ndim == 0:
+        return value
+    return value.expand(ctx.batch).reshape(ctx.batch, *([1] * trailing))
+
+
+def wrap_angle(angle: torch.Tensor) -> torch.Tensor:
+    """Angles wrapped to ``[-pi, pi)``."""
+    return torch.remainder(angle + math.pi, 2.0 * math.pi) - math.pi
+
+
+def clip_norm(vector: torch.Tensor, limit: Parameter) -> torch.Tensor:
+    """``(..., 2)`` vectors scaled down to a norm of at most ``limit`` (``(...)``-broadcastable)."""
+    norm = torch.linalg.vector_norm(vector, dim=-1, keepdim=True)
+    lim = limit.unsqueeze(-1) if isinstance(limit, torch.Tensor) and limit.ndim > 0 else limit
+    scale = torch.where(norm > lim, lim / norm.clamp_min(1e-12), torch.ones_like(norm))
+    return vector * scale
+
+
+def apply_aircraft_errors(ctx: StageContext, position_error: torch.Tensor | None = None,
+                          velocity_error: torch.Tensor | None = None,
+                          heading_error: torch.Tensor | None = None,
+                          speed_error: torch.Tensor | None = None) -> torch.Tensor:
+    """New rows ``(B, N, F)`` with per-aircraft errors applied consistently (module
+    docstring). Differentiable in the errors (the policy-gradient attack needs it).
+
+    Args:
+        ctx: The stage context (``intruder_ids`` required).
+        position_error: ``(B, N, 2)`` ``e`` (m), per flight slot.
+        velocity_error: ``(B, N, 2)`` ``u`` (m/s) added to each aircraft's velocity vector.
+        heading_error: ``(B, N)`` ``dpsi`` (rad) rotating each aircraft's velocity.
+        speed_error: ``(B, N)`` (m/s) added to each aircraft's ground speed.
+
+    Slot validity and order, empty slots and inactive rows (zeros) are kept; headings stay
+    in ``[-pi, pi]``.
+    """
+    ids = ctx.require_ids("a per-aircraft threat model")
+    layout, pairs = ctx.layout, ctx.pairs()
+    b, n, f = ctx.observation.shape
+    k = layout.num_intruders
+    out = ctx.observation.reshape(b * n, f).clone()
+    row, slot = pairs.row, pairs.slot
+    intruder = ids.reshape(b * n, k)[row, slot].to(torch.long)
+    observer = row - pairs.group * n
+    j_flat = pairs.group * n + intruder                    # flat index of the intruder aircraft
+    base = layout.own_size + slot * layout.intruder_size
+    active = ctx.active.reshape(-1)
+
+    def column(name: str) -> torch.Tensor:
+        return base + layout.intruder_index(name)
+
+    if position_error is not None:
+        e = position_error.reshape(b * n, 2)
+        own_e = e.index_select(0, pairs.group * n + observer)
+        other_e = e.index_select(0, j_flat)
+        delta = other_e - own_e
+        out = out.index_put((row, column("rel_east")), out[row, column("rel_east")] + delta[:, 0])
+        out = out.index_put((row, column("rel_north")), out[row, column("rel_north")] + delta[:, 1])
+    if velocity_error is None and heading_error is None and speed_error is None:
+        return out.reshape(b, n, f)
+
+    def perturb(speed: torch.Tensor, heading: torch.Tensor, index: torch.Tensor
+                ) -> tuple[torch.Tensor, torch.Tensor]:
+        # Trigonometry in float64, rounded back: CPU kernels of sin/cos/atan2 differ in the
+        # last bit between their vectorised body and scalar tail, so a float32 result would
+        # depend on how many pairs a batch holds (single env != vector env row).
+        dtype = speed.dtype
+        speed, heading = speed.double(), heading.double()
+        if heading_error is not None:
+            heading = wrap_angle(heading + heading_error.reshape(-1).index_select(0, index).double())
+        if speed_error is not None:
+            speed = speed + speed_error.reshape(-1).index_select(0, index).double()
+        if velocity_error is not None:
+            u = velocity_error.reshape(-1, 2).index_select(0, index).double()
+            east = speed * torch.cos(heading) + u[:, 0]
+            north = speed * torch.sin(heading) + u[:, 1]
+            speed = torch.hypot(east, north)
+            heading = torch.atan2(north, east)
+        return speed.to(dtype), heading.to(dtype).clamp(-math.pi, math.pi)
+
+    # Intruder slots: j's broadcast velocity.
+    s, h = perturb(out[row, column("speed")], out[row, column("heading")], j_flat)
+    out = out.index_put((row, column("speed")), s)
+    out = out.index_put((row, column("heading")), h)
+    # Own rows (active only): the aircraft's own navigation velocity, the same vector.
+    flying = active.nonzero().squeeze(-1)
+    cs, ch = layout.own_index("speed"), layout.own_index("heading")
+    s, h = perturb(out[flying, cs], out[flying, ch], flying)
+    out = out.index_put((flying, torch.full_like(flying, cs)), s)
+    out = out.index_put((flying, torch.full_like(flying, ch)), h)
+    return out.reshape(b, n, f)
+
+
+class AircraftErrorStage(ObservationStage):
+    """Base of the per-aircraft threat models (module docstring).
+
+    Subclasses implement :meth:`_restart` (fresh state of the reset rows, from the truth at
+    the episode's first step), :meth:`_advance` (the state one or more seconds later, for the
+    rows that moved on) and :meth:`errors` (the current errors, keyword arguments of
+    :func:`apply_aircraft_errors`).
+
+    Args:
+        R: Intensity in [0, 1], number or per-row ``(B,)`` tensor; every model's bound is
+            proportional to it and ``R = 0`` is the identity.
+        bounds: ``kappa`` (per aircraft and quantity).
+        layout, seed: As for every stage.
+    """
+
+    role = "threat"
+    random = True
+    needs_truth: ClassVar[bool] = True
+
+    def __init__(self, R: Any, *, bounds: GNSSBounds = PAPER_BOUNDS, layout: ObservationLayout | None = None,
+                 seed: int | None = None) -> None:
+        super().__init__(layout, seed)
+        self.R = check_parameter(R, "R", "unit")
+        self.bounds = GNSSBounds.coerce(bounds)
+        self.last_step: torch.Tensor | None = None  # (B,) step the state describes
+
+    @property
+    def R_max(self) -> float:
+        """The largest intensity over rows (the declared bounds use it)."""
+        return parameter_max(self.R)
+
+    # ------------------------------------------------------------------ random streams
+    def key(self, ctx: StageContext) -> torch.Tensor:
+        """``(B, 1)`` this stage's key of each row's episode."""
+        if ctx.episode_key is None or ctx.step is None:
+            raise RuntimeError(f"{type(self).__name__} draws random numbers; its context needs "
+                               "episode keys and a step counter")
+        return combine(ctx.episode_key, self.stream_salt).view(-1, 1)
+
+    def aircraft(self, ctx: StageContext) -> torch.Tensor:
+        """``(1, N)`` flight-slot counters."""
+        return torch.arange(ctx.num_aircraft, device=ctx.device).view(1, -1)
+
+    def draw_uniform(self, ctx: StageContext, *counters: Any, axes: int = 0) -> torch.Tensor:
+        """Uniform ``[0, 1)`` per (row, aircraft[, axis]) for the given counters."""
+        key, aircraft = self.key(ctx), self.aircraft(ctx)
+        if axes:
+            key, aircraft = key.unsqueeze(-1), aircraft.unsqueeze(-1)
+            axis = torch.arange(axes, device=ctx.device).view(1, 1, axes)
+            return uniform(key, aircraft, axis, *counters, dtype=ctx.observation.dtype)
+        return uniform(key, aircraft, *counters, dtype=ctx.observation.dtype)
+
+    def draw_normal(self, ctx: StageContext, *counters: Any, axes: int = 2) -> torch.Tensor:
+        """Standard normal ``(B, N, axes)`` for the given counters."""
+        key = self.key(ctx).unsqueeze(-1)
+        aircraft = self.aircraft(ctx).unsqueeze(-1)
+        axis = torch.arange(axes, device=ctx.device).view(1, 1, axes)
+        return normal(key, aircraft, axis, *counters, dtype=ctx.observation.dtype)
+
+    # ------------------------------------------------------------------ state
+    def reset(self, rows: torch.Tensor, ctx: StageContext) -> None:
+        step = ctx.step if ctx.step is not None else torch.zeros(ctx.batch, dtype=torch.long, device=ctx.device)
+        if self.last_step is None or self.last_step.shape[0] != ctx.batch:
+            self.last_step = torch.zeros(ctx.batch, dtype=torch.long, device=ctx.device)
+            self._allocate(ctx)
+        rows = rows.to(ctx.device)
+        self.last_step = torch.where(rows, step, self.last_step)
+        self._restart(rows, ctx)
+
+    def transform(self, ctx: StageContext) -> torch.Tensor:
+        if self.last_step is None:  # used without a reset (e.g. a foreign driver): start now
+            self.reset(torch.ones(ctx.batch, dtype=torch.bool, device=ctx.device), ctx)
+        assert self.last_step is not None
+        step = ctx.step if ctx.step is not None else self.last_step
+        moving = step > self.last_step
+        if ctx.rows is not None:
+            moving = moving & ctx.rows.to(ctx.device)
+        if bool(moving.any()):
+            self._advance(moving, (step - self.last_step).to(ctx.observation.dtype), ctx)
+            self.last_step = torch.where(moving, step, self.last_step)
+        return apply_aircraft_errors(ctx, **self.errors(ctx))
+
+    def _allocate(self, ctx: StageContext) -> None:
+        """Create the ``(B, N, ...)`` state tensors (called when the batch size changes)."""
+
+    def _restart(self, rows: torch.Tensor, ctx: StageContext) -> None:
+        raise NotImplementedError
+
+    def _advance(self, rows: torch.Tensor, dt_s: torch.Tensor, ctx: StageContext) -> None:
+        """Advance the state of ``rows`` by ``dt_s`` seconds (``(B,)``) to ``ctx.step``."""
+
+    def errors(self, ctx: StageContext) -> dict[str, torch.Tensor]:
+        raise NotImplementedError
+
+    # ------------------------------------------------------------------ helpers
+    @staticmethod
+    def masked(rows: torch.Tensor, new: torch.Tensor, old: torch.Tensor) -> torch.Tensor:
+        """``new`` in ``rows`` (``(B,)``), ``old`` elsewhere."""
+        return torch.where(rows.view(-1, *([1] * (new.ndim - 1))), new, old)
+
+    @staticmethod
+    def zone_intensity(ctx: StageContext) -> torch.Tensor | None:
+        """``(B, N)`` zone intensity at the true positions, ``None`` without zones."""
+        if ctx.zones is None:
+            return None
+        truth = ctx.require_truth("a zone-aware threat model")
+        return ctx.zones.intensity(truth.position_m.to(ctx.device, ctx.observation.dtype))

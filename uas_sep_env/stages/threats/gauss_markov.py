@@ -1,0 +1,105 @@
+"""``"gauss_markov"``: time-correlated per-aircraft GNSS bias (first-order Gauss-Markov)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+
+from uas_sep_env.bounds import PAPER_BOUNDS, GNSSBounds
+from uas_sep_env.layout import ObservationLayout
+
+from ..base import Margins
+from ..context import StageContext
+from ..registry import register_stage
+from ._aircraft import AircraftErrorStage, check_physical, clip_norm, row_value
+
+__all__ = ["GaussMarkovBias"]
+
+
+@register_stage("gauss_markov", example={"R": 0.5, "sigma_speed_mps": 1.0})
+class GaussMarkovBias(AircraftErrorStage):
+    """Each aircraft's GNSS position error is a first-order Gauss-Markov process per axis
+    (multipath biases that drift over tens of seconds), the same for every observer::
+
+        e_{t+dt} = phi e_t + sigma_t sqrt(1 - phi^2) w_t,   phi = exp(-dt / tau_s),
+        sigma_t = R sigma_m (1 + zone_gain I(p_t)),         w_t ~ N(0, 1) per axis,
+
+    started from the stationary law ``N(0, sigma_0^2)``, with ``I(p)`` the zone intensity at
+    the aircraft's true position (:mod:`uas_sep_env.zones`; 0 without zones). The reported
+    error is ``clip(e, -R kappa_p, R kappa_p)`` per axis: **the model's declared bound**
+    (a receiver's protection level; with the defaults, 2 sigma), so
+    ``|rel - rel~| <= 2 R kappa_p`` per axis. Optionally the velocity carries its own
+    Gauss-Markov error ``u`` (same ``tau_s``, ``R sigma_speed_mps`` per axis) scaled to a
+    norm of at most ``R kappa_v``, so speeds move by at most ``R kappa_v``.
+
+    Args:
+        R: Intensity in [0, 1] (number or per-row tensor): scales sigma and the bound.
+        sigma_m: Stationary position sigma per axis at ``R = 1`` (m, in [0, 1000]; default
+            30 = kappa_p / 2).
+        tau_s: Correlation time (s, in (0, 1e5]; default 60).
+        sigma_speed_mps: Stationary velocity sigma per axis at ``R = 1`` (m/s, in [0, 100];
+            default 0: velocity exact).
+        zone_gain: Sigma multiplier per unit zone intensity (>= 0, default 1: sigma doubles
+            in a full-intensity urban canyon).
+        bounds: ``kappa`` (the declared bound is ``R kappa``).
+        layout, seed: As for every stage.
+    """
+
+    needs_truth = False  # only with zones (their intensity at the true positions)
+
+    def __init__(self, R: Any, *, sigma_m: float = 30.0, tau_s: float = 60.0, sigma_speed_mps: float = 0.0,
+                 zone_gain: float = 1.0, bounds: GNSSBounds = PAPER_BOUNDS,
+                 layout: ObservationLayout | None = None, seed: int | None = None) -> None:
+        super().__init__(R, bounds=bounds, layout=layout, seed=seed)
+        self.sigma_m = check_physical(sigma_m, "sigma_m", 0.0, 1000.0, "m")
+        self.tau_s = check_physical(tau_s, "tau_s", 0.0, 1e5, "s", low_open=True)
+        self.sigma_speed_mps = check_physical(sigma_speed_mps, "sigma_speed_mps", 0.0, 100.0, "m/s")
+        self.zone_gain = check_physical(zone_gain, "zone_gain", 0.0, 100.0, "")
+        self._record(R=self.R, sigma_m=self.sigma_m, tau_s=self.tau_s, sigma_speed_mps=self.sigma_speed_mps,
+                     zone_gain=self.zone_gain, bounds=self.bounds)
+        self.state: torch.Tensor | None = None  # (B, N, 4): position (2, m), velocity (2, m/s)
+
+    def margins(self) -> Margins:
+        speed = self.R_max * self.bounds.kappa_speed_mps if self.sigma_speed_mps > 0 else 0.0
+        return Margins(position_m=2.0 * self.R_max * self.bounds.kappa_pos_m, speed_mps=speed)
+
+    def _sigma(self, ctx: StageContext) -> torch.Tensor:
+        """``(B, N, 4)`` stationary sigma of each component now."""
+        R = row_value(self.R, ctx, 2)
+        unit = ctx.observation.new_tensor([self.sigma_m, self.sigma_m, self.sigma_speed_mps,
+                                           self.sigma_speed_mps]).view(1, 1, 4)
+        sigma = (R * unit).expand(ctx.batch, ctx.num_aircraft, 4)
+        zones = self.zone_intensity(ctx) if self.zone_gain > 0 else None
+        if zones is not None:
+            sigma = sigma * (1.0 + self.zone_gain * zones).unsqueeze(-1)
+        return sigma
+
+    def _allocate(self, ctx: StageContext) -> None:
+        self.state = ctx.observation.new_zeros(ctx.batch, ctx.num_aircraft, 4)
+
+    def _restart(self, rows: torch.Tensor, ctx: StageContext) -> None:
+        assert self.state is not None
+        fresh = self._sigma(ctx) * self.draw_normal(ctx, -1, axes=4)  # counter -1: the initial draw
+        self.state = self.masked(rows, fresh, self.state)
+
+    def _advance(self, rows: torch.Tensor, dt_s: torch.Tensor, ctx: StageContext) -> None:
+        assert self.state is not None and ctx.step is not None
+        # float64 exp/sqrt, rounded: the result must not depend on the batch size (see
+        # apply_aircraft_errors)
+        phi64 = torch.exp(-dt_s.double() / self.tau_s)
+        phi = phi64.to(self.state.dtype).view(-1, 1, 1)
+        gain = torch.sqrt(1.0 - phi64 * phi64).to(self.state.dtype).view(-1, 1, 1)
+        noise = self.draw_normal(ctx, ctx.step.view(-1, 1, 1), axes=4)
+        new = phi * self.state + self._sigma(ctx) * gain * noise
+        self.state = self.masked(rows, new, self.state)
+
+    def errors(self, ctx: StageContext) -> dict[str, torch.Tensor]:
+        assert self.state is not None
+        bound = row_value(self.R, ctx, 2) * self.bounds.kappa_pos_m
+        out = {"position_error": torch.clamp(self.state[..., :2], -bound, bound)}
+        if self.sigma_speed_mps > 0:
+            limit = row_value(self.R, ctx, 1) * self.bounds.kappa_speed_mps
+            out["velocity_error"] = clip_norm(self.state[..., 2:], limit)
+        return out
+

@@ -313,3 +313,35 @@ def test_intensity_out_of_range_is_rejected() -> None:
     for model in ("gauss_markov", "dropout", "spoofing"):
         with pytest.raises(ValueError, match="R"):
             make_threat(model, 1.5)
+
+
+# ---------------------------------------------------------------------- per-aircraft filter bounds
+def test_filters_read_per_aircraft_bounds_from_the_broadcast_accuracy() -> None:
+    """accuracy 0 for every aircraft: the observation filter leaves the rows as they are;
+    accuracy unknown (inf): the uniform R_max filter; and through an env, the dropout model's
+    accuracy reaches the filter (outputs within the filter's declared bounds)."""
+    from uas_sep_env.stages import StageWrapper, make_filter
+
+    driver = Driver(build("gauss_markov", 0.0), rows=1, seed=10)
+    for _ in range(40):
+        driver.step()
+    obs, ids = driver.ctx.observation[0].numpy(), driver.ctx.intruder_ids[0].numpy()
+    n = obs.shape[0]
+    per = make_filter("observation", 0.7, aircraft_bounds="accuracy")
+    uniform = make_filter("observation", 0.7)
+    assert np.array_equal(per(obs, intruder_ids=ids, remote_id={"accuracy_m": np.zeros(n)}), obs)
+    assert np.array_equal(per(obs, intruder_ids=ids, remote_id={"accuracy_m": np.full(n, np.inf)}), uniform(obs))
+    half = per(obs, intruder_ids=ids, remote_id={"accuracy_m": np.full(n, 21.0)})  # = 0.35 kappa_p
+    assert np.allclose(half, make_filter("observation", 0.35)(obs), atol=1e-4)
+    cbf = make_filter("action", 0.7, aircraft_bounds="accuracy")
+    codes, report = cbf.filter(obs, np.full(n, 2), intruder_ids=ids, remote_id={"accuracy_m": np.zeros(n)})
+    assert codes.shape == (n,)
+    env = StageWrapper(StageWrapper(gym.make("UASSep-v0", scenario=QUICK), make_threat("dropout", 0.8, rate_per_s=0.1)),
+                       make_filter("observation", 0.7, aircraft_bounds="accuracy"))
+    o, _ = env.reset(seed=1)
+    for _ in range(60):
+        o, _, _, _, info = env.step(np.full(8, 1))
+        assert env.observation_space.contains(o)
+    assert "accuracy_m" in info["remote_id"]
+    with pytest.raises(ValueError, match="aircraft_bounds"):
+        make_filter("observation", 0.7, aircraft_bounds="nacp")

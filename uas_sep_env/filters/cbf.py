@@ -178,9 +178,12 @@ def cbf_assessment(layout: ObservationLayout, observation: torch.Tensor, R_max: 
                    bounds: GNSSBounds = PAPER_BOUNDS, alpha_s: Parameter = 5.0,
                    gamma: Parameter = 0.2, solver: str = "paper",
                    active: torch.Tensor | None = None, step_s: float = STEP_S,
-                   pairs: PairList | None = None
+                   pairs: PairList | None = None, own_R_max: torch.Tensor | None = None,
+                   intruder_R_max: torch.Tensor | None = None
                    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """The action-independent part of Algorithm 1 (arguments as for :func:`cbf_filter`).
+    """The action-independent part of Algorithm 1 (arguments as for :func:`cbf_filter`;
+    per-aircraft bounds ``own_R_max`` / ``intruder_R_max`` as for
+    :func:`~uas_sep_env.filters.worst_case.worst_case_state`).
 
     Returns:
         ``(slack (..., N, 3), min_barrier (..., N), active (..., N))``: worst slack per action
@@ -188,7 +191,8 @@ def cbf_assessment(layout: ObservationLayout, observation: torch.Tensor, R_max: 
         and the mask of rows that are decisions.
     """
     state = worst_case_state(layout, observation, R_max, bounds=bounds, alpha_s=alpha_s,
-                             solver=solver, active=active, pairs=pairs)
+                             solver=solver, active=active, pairs=pairs, own_R_max=own_R_max,
+                             intruder_R_max=intruder_R_max)
     slack = cbf_slack(state, alpha_s, gamma, step_s)
     active_rows = state.pairs.dense_rows(state.pairs.active)
     # min_barrier is +inf for rows without pairs, which includes every inactive row.

@@ -310,10 +310,12 @@ def spare_copy(observation: torch.Tensor) -> torch.Tensor:
 def write_pairs(layout: ObservationLayout, observation: torch.Tensor, pairs: PairList,
                 r_east: torch.Tensor, r_north: torch.Tensor, speed: torch.Tensor,
                 own_speed: torch.Tensor | None = None, goal: torch.Tensor | None = None,
-                own_from: torch.Tensor | None = None, out: torch.Tensor | None = None
+                own_from: torch.Tensor | None = None, out: torch.Tensor | None = None,
+                heading: torch.Tensor | None = None, own_heading: torch.Tensor | None = None
                 ) -> torch.Tensor:
     """New rows: ``observation`` with the pairs' relative positions and intruder speeds
-    replaced (``(Q,)`` each) and optionally the own speed and distance to goal.
+    replaced (``(Q,)`` each) and optionally the intruder headings (``(Q,)``), the own speed,
+    own heading and distance to goal.
 
     With ``own_from`` (``(Q,)`` bool, at most one marked pair per row) ``own_speed`` /
     ``goal`` are per-pair ``(Q,)`` values and each marked pair writes its row's; without it
@@ -334,8 +336,10 @@ def write_pairs(layout: ObservationLayout, observation: torch.Tensor, pairs: Pai
     storage.index_copy_(0, start + layout.intruder_index("rel_east"), r_east.neg().to(dtype))
     storage.index_copy_(0, start + layout.intruder_index("rel_north"), r_north.neg().to(dtype))
     storage.index_copy_(0, start + layout.intruder_index("speed"), speed.to(dtype))
+    if heading is not None:
+        storage.index_copy_(0, start + layout.intruder_index("heading"), heading.to(dtype))
     table = out.view(-1, f)
-    for name, values in (("speed", own_speed), ("distance_to_goal", goal)):
+    for name, values in (("speed", own_speed), ("heading", own_heading), ("distance_to_goal", goal)):
         if values is None:
             continue
         c = layout.own_index(name)

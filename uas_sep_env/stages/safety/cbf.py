@@ -14,6 +14,7 @@ from uas_sep_env.validation import check_choice
 from ..base import ActionStage, Assessment
 from ..context import StageContext
 from ..registry import register_stage
+from ._bounds import AIRCRAFT_BOUNDS, aircraft_bounds
 
 __all__ = ["CBFSafetyFilter"]
 
@@ -35,7 +36,9 @@ class CBFSafetyFilter(ActionStage):
         alpha_s: Barrier weight in s (> 0).
         gamma: Barrier decay rate in the open interval (0, 1).
         solver: ``"paper"`` or ``"exact"`` worst-case state.
-        bounds: ``kappa``.
+        bounds: ``kappa`` (``kappa_heading_rad > 0``: heading uncertainty too).
+        aircraft_bounds: ``"uniform"`` or ``"accuracy"`` (per-aircraft bounds from the
+            broadcast accuracy, capped at ``R_max``; see :mod:`._bounds`).
         layout: Observation layout.
         seed: Unused (deterministic).
     """
@@ -45,19 +48,22 @@ class CBFSafetyFilter(ActionStage):
     fallback = "least_violating"
 
     def __init__(self, R_max: Any, *, alpha_s: Any = 5.0, gamma: Any = 0.2, solver: str = "paper",
-                 bounds: GNSSBounds = PAPER_BOUNDS, layout: ObservationLayout | None = None,
-                 seed: int | None = None) -> None:
+                 bounds: GNSSBounds = PAPER_BOUNDS, aircraft_bounds: str = "uniform",
+                 layout: ObservationLayout | None = None, seed: int | None = None) -> None:
         super().__init__(layout, seed)
         self.R_max = check_parameter(R_max, "R_max", "unit")
         self.alpha_s = check_parameter(alpha_s, "alpha_s", "positive")
         self.gamma = check_parameter(gamma, "gamma", "open_unit")
         self.solver = check_choice(solver, "solver", SOLVERS)
         self.bounds = GNSSBounds.coerce(bounds)
+        self.aircraft_bounds = check_choice(aircraft_bounds, "aircraft_bounds", AIRCRAFT_BOUNDS)
         self._record(R_max=self.R_max, alpha_s=self.alpha_s, gamma=self.gamma, solver=self.solver,
-                     bounds=self.bounds)
+                     bounds=self.bounds, aircraft_bounds=self.aircraft_bounds)
 
     def assess(self, ctx: StageContext) -> Assessment:
+        own, intruder = aircraft_bounds(ctx, self.R_max, self.bounds, self.aircraft_bounds)
         slack, min_barrier, _ = cbf_assessment(
             ctx.layout, ctx.observation, self.R_max, bounds=self.bounds, alpha_s=self.alpha_s,
-            gamma=self.gamma, solver=self.solver, active=ctx.active, pairs=ctx.pairs())
+            gamma=self.gamma, solver=self.solver, active=ctx.active, pairs=ctx.pairs(),
+            own_R_max=own, intruder_R_max=intruder)
         return Assessment(slack, {"min_barrier": min_barrier})

@@ -21,6 +21,7 @@ from uas_sep_env.validation import check_choice
 from ..base import Margins, ObservationStage
 from ..context import StageContext
 from ..registry import register_stage
+from ._bounds import AIRCRAFT_BOUNDS, aircraft_bounds
 
 __all__ = ["WorstCaseObservationFilter"]
 
@@ -35,7 +36,11 @@ class WorstCaseObservationFilter(ObservationStage):
         R_max: Assumed degradation bound in [0, 1]; number or per-row tensor.
         alpha_s: Barrier weight in s (> 0).
         solver: ``"paper"`` (closed form) or ``"exact"`` (true minimiser).
-        bounds: ``kappa`` the uncertainty set is built from.
+        bounds: ``kappa`` the uncertainty set is built from (``kappa_heading_rad > 0``:
+            heading uncertainty too).
+        aircraft_bounds: ``"uniform"`` (``R_max`` for every aircraft) or ``"accuracy"``
+            (per aircraft from the broadcast ``remote_id["accuracy_m"]``, capped at
+            ``R_max``; see :mod:`._bounds`).
         layout: Observation layout.
         seed: Unused (deterministic).
     """
@@ -43,21 +48,25 @@ class WorstCaseObservationFilter(ObservationStage):
     role = "observation_filter"
 
     def __init__(self, R_max: Any, *, alpha_s: Any = 5.0, solver: str = "paper",
-                 bounds: GNSSBounds = PAPER_BOUNDS, layout: ObservationLayout | None = None,
-                 seed: int | None = None) -> None:
+                 bounds: GNSSBounds = PAPER_BOUNDS, aircraft_bounds: str = "uniform",
+                 layout: ObservationLayout | None = None, seed: int | None = None) -> None:
         super().__init__(layout, seed)
         self.R_max = check_parameter(R_max, "R_max", "unit")
         self.alpha_s = check_parameter(alpha_s, "alpha_s", "positive")
         self.solver = check_choice(solver, "solver", SOLVERS)
         self.bounds = GNSSBounds.coerce(bounds)
-        self._record(R_max=self.R_max, alpha_s=self.alpha_s, solver=self.solver, bounds=self.bounds)
+        self.aircraft_bounds = check_choice(aircraft_bounds, "aircraft_bounds", AIRCRAFT_BOUNDS)
+        self._record(R_max=self.R_max, alpha_s=self.alpha_s, solver=self.solver, bounds=self.bounds,
+                     aircraft_bounds=self.aircraft_bounds)
 
     def margins(self) -> Margins:
         return Margins(*filter_margins(parameter_max(self.R_max), self.bounds))
 
     def transform(self, ctx: StageContext) -> torch.Tensor:
+        own, intruder = aircraft_bounds(ctx, self.R_max, self.bounds, self.aircraft_bounds)
         return worst_case_observation(ctx.layout, ctx.observation, self.R_max, bounds=self.bounds,
-                                      alpha_s=self.alpha_s, solver=self.solver, pairs=ctx.pairs(), in_place=ctx.owned)
+                                      alpha_s=self.alpha_s, solver=self.solver, pairs=ctx.pairs(), in_place=ctx.owned,
+                                      own_R_max=own, intruder_R_max=intruder)
 
     def filter(self, observation: Any, active: Any = None) -> Any:
         """``o*`` of bare rows (same as calling the stage)."""

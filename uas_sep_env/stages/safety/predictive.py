@@ -16,6 +16,7 @@ from uas_sep_env.validation import check_choice, check_int, check_number
 from ..base import ActionStage, Assessment
 from ..context import StageContext
 from ..registry import register_stage
+from ._bounds import AIRCRAFT_BOUNDS, aircraft_bounds
 
 __all__ = ["PredictiveSafetyFilter", "RightOfWayPredictiveFilter"]
 
@@ -51,6 +52,8 @@ class PredictiveSafetyFilter(ActionStage):
         fallback: ``"least_violating"`` (default) or ``"nominal"`` when no code is certified.
         alpha_s, solver, bounds: The worst-case state's barrier weight, solver and ``kappa``
             (:func:`~uas_sep_env.filters.worst_case.worst_case_state`).
+        aircraft_bounds: ``"uniform"`` or ``"accuracy"`` (per-aircraft bounds from the
+            broadcast accuracy, capped at ``R_max``; see :mod:`._bounds`).
         layout, seed: As for every stage (deterministic: ``seed`` unused).
     """
 
@@ -60,8 +63,8 @@ class PredictiveSafetyFilter(ActionStage):
 
     def __init__(self, R_max: Any, *, horizon_s: int = 30, separation_m: float = 2.0 * NMAC_DISTANCE_M,
                  backup: str = "best", fallback: str = "least_violating", alpha_s: Any = 5.0, solver: str = "paper",
-                 bounds: GNSSBounds = PAPER_BOUNDS, layout: ObservationLayout | None = None,
-                 seed: int | None = None) -> None:
+                 bounds: GNSSBounds = PAPER_BOUNDS, aircraft_bounds: str = "uniform",
+                 layout: ObservationLayout | None = None, seed: int | None = None) -> None:
         super().__init__(layout, seed)
         self.R_max = check_parameter(R_max, "R_max", "unit")
         self.horizon_s = check_int(horizon_s, "horizon_s", 1, 120)
@@ -71,13 +74,16 @@ class PredictiveSafetyFilter(ActionStage):
         self.alpha_s = check_parameter(alpha_s, "alpha_s", "positive")
         self.solver = check_choice(solver, "solver", SOLVERS)
         self.bounds = GNSSBounds.coerce(bounds)
+        self.aircraft_bounds = check_choice(aircraft_bounds, "aircraft_bounds", AIRCRAFT_BOUNDS)
         self._record(R_max=self.R_max, horizon_s=self.horizon_s, separation_m=self.separation_m,
                      backup=self.backup, fallback=self.fallback, alpha_s=self.alpha_s, solver=self.solver,
-                     bounds=self.bounds)
+                     bounds=self.bounds, aircraft_bounds=self.aircraft_bounds)
 
     def assess(self, ctx: StageContext) -> Assessment:
+        own, intruder = aircraft_bounds(ctx, self.R_max, self.bounds, self.aircraft_bounds)
         state = worst_case_state(ctx.layout, ctx.observation, self.R_max, bounds=self.bounds,
-                                 alpha_s=self.alpha_s, solver=self.solver, pairs=ctx.pairs())
+                                 alpha_s=self.alpha_s, solver=self.solver, pairs=ctx.pairs(),
+                                 own_R_max=own, intruder_R_max=intruder)
         constrain = give_way(state.pairs) if self.right_of_way else None
         slack = predictive_slack(state, self.horizon_s, d_safe_m=self.separation_m, constrain=constrain,
                                  backup=self.backup)

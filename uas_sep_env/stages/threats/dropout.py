@@ -36,7 +36,10 @@ class Dropout(AircraftErrorStage):
     ``|e|_inf <= R kappa_p`` (past it the receiver's integrity monitor would flag the
     position, and the model stops the error growing), and its velocity error to a norm of
     ``R kappa_v``. The age of the fix, ``t - t_f`` (0 with a fix), is published as the
-    Remote ID quantity ``fix_age_s`` (``broadcast()``, readable by filters).
+    Remote ID quantity ``fix_age_s`` (``broadcast()``, readable by filters), with the accuracy
+    the receiver can vouch for, ``accuracy_m = min(R kappa_p, c v_max age)`` (``c = 1`` when
+    holding: the aircraft flew at most ``v_max age`` since its fix; ``c = 2`` when
+    dead-reckoning: the velocity may have changed by up to ``2 v_max``), 0 with a fix.
 
     Args:
         R: Intensity in [0, 1] (number or per-row tensor): the error bound's scale.
@@ -47,7 +50,7 @@ class Dropout(AircraftErrorStage):
         bounds, layout, seed: As for every stage.
     """
 
-    broadcast_fields = ("fix_age_s",)
+    broadcast_fields = ("fix_age_s", "accuracy_m")
 
     def __init__(self, R: Any, *, rate_per_s: float = 1.0 / 120.0, zone_rate_per_s: float = 0.2,
                  outage_s: float = 20.0, mode: str = "hold", bounds: GNSSBounds = PAPER_BOUNDS,
@@ -128,6 +131,10 @@ class Dropout(AircraftErrorStage):
 
     def broadcast(self, ctx: StageContext) -> dict[str, torch.Tensor]:
         assert self.age is not None
-        return {"fix_age_s": self.age.clone()}
+        from uas_sep_env.constants import MAX_SPEED_MPS
+
+        growth = (1.0 if self.mode == "hold" else 2.0) * MAX_SPEED_MPS * self.age
+        bound = row_value(self.R, ctx) * self.bounds.kappa_pos_m
+        return {"fix_age_s": self.age.clone(), "accuracy_m": torch.minimum(growth, bound + 0.0 * growth)}
 
 

@@ -33,6 +33,10 @@ class GaussMarkovBias(AircraftErrorStage):
     Gauss-Markov error ``u`` (same ``tau_s``, ``R sigma_speed_mps`` per axis) scaled to a
     norm of at most ``R kappa_v``, so speeds move by at most ``R kappa_v``.
 
+    Each aircraft broadcasts its accuracy ``accuracy_m = min(2 sigma_t, R kappa_p)`` (the
+    95 % bound per axis of its current error law, never above the declared bound), the
+    Remote ID quantity filters with ``aircraft_bounds="accuracy"`` read.
+
     Args:
         R: Intensity in [0, 1] (number or per-row tensor): scales sigma and the bound.
         sigma_m: Stationary position sigma per axis at ``R = 1`` (m, in [0, 1000]; default
@@ -47,6 +51,7 @@ class GaussMarkovBias(AircraftErrorStage):
     """
 
     needs_truth = False  # only with zones (their intensity at the true positions)
+    broadcast_fields = ("accuracy_m",)
 
     def __init__(self, R: Any, *, sigma_m: float = 30.0, tau_s: float = 60.0, sigma_speed_mps: float = 0.0,
                  zone_gain: float = 1.0, bounds: GNSSBounds = PAPER_BOUNDS,
@@ -93,6 +98,10 @@ class GaussMarkovBias(AircraftErrorStage):
         noise = self.draw_normal(ctx, ctx.step.view(-1, 1, 1), axes=4)
         new = phi * self.state + self._sigma(ctx) * gain * noise
         self.state = self.masked(rows, new, self.state)
+
+    def broadcast(self, ctx: StageContext) -> dict[str, torch.Tensor]:
+        bound = row_value(self.R, ctx) * self.bounds.kappa_pos_m
+        return {"accuracy_m": torch.minimum(2.0 * self._sigma(ctx)[..., 0], bound + 0.0 * self._sigma(ctx)[..., 0])}
 
     def errors(self, ctx: StageContext) -> dict[str, torch.Tensor]:
         assert self.state is not None

@@ -55,7 +55,8 @@ def _logits_function(policy: Any, layout: ObservationLayout) -> Callable[[torch.
     if isinstance(policy, str):
         from uas_sep_env.baselines.registry import make_policy
 
-        policy = make_policy(policy, layout)
+        with torch.inference_mode(False):  # weights usable by autograd even when built in evaluation
+            policy = make_policy(policy, layout)
     logits = getattr(policy, "logits", None)
     if callable(logits):
         return logits  # a PPOPolicy and the like
@@ -157,14 +158,19 @@ class PolicyGradientAttack(AircraftErrorStage):
 
     def _gradient(self, ctx: StageContext, e: torch.Tensor, s: torch.Tensor, target: torch.Tensor,
                   active: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        e = e.detach().requires_grad_(True)
-        s = s.detach().requires_grad_(True)
-        with torch.enable_grad():
-            observation = apply_aircraft_errors(ctx, position_error=e,
+        # Evaluation runs under torch.inference_mode(), where autograd is off and inference
+        # tensors cannot be saved for backward: differentiate on normal copies.
+        with torch.inference_mode(False), torch.enable_grad():
+            ids = ctx.intruder_ids.clone() if ctx.intruder_ids is not None else None
+            local = StageContext(ctx.observation.clone(), ctx.active.clone(), ctx.layout, intruder_ids=ids)
+            e = e.clone().detach().requires_grad_(True)
+            s = s.clone().detach().requires_grad_(True)
+            observation = apply_aircraft_errors(local, position_error=e,
                                                 speed_error=s if self.attack_speed else None)
             logits = self._logits(observation).to(observation.dtype)
-            loss = nn.functional.cross_entropy(logits[active], target[active], reduction="sum")
+            mask, labels = active.clone(), target.clone()
+            loss = nn.functional.cross_entropy(logits[mask], labels[mask], reduction="sum")
             grads = torch.autograd.grad(loss, [e, s], allow_unused=True)
-        grad_e = grads[0] if grads[0] is not None else torch.zeros_like(e)
-        grad_s = grads[1] if grads[1] is not None else torch.zeros_like(s)
+            grad_e = grads[0].detach().clone() if grads[0] is not None else torch.zeros_like(e)
+            grad_s = grads[1].detach().clone() if grads[1] is not None else torch.zeros_like(s)
         return grad_e, grad_s

@@ -345,3 +345,29 @@ def test_filters_read_per_aircraft_bounds_from_the_broadcast_accuracy() -> None:
     assert "accuracy_m" in info["remote_id"]
     with pytest.raises(ValueError, match="aircraft_bounds"):
         make_filter("observation", 0.7, aircraft_bounds="nacp")
+
+
+# ---------------------------------------------------------------------- docs/threats.md
+def test_the_threats_doc_example_runs_and_its_commands_parse() -> None:
+    import re
+    import shlex
+    from pathlib import Path
+
+    from uas_sep_env.cli import build_parser
+
+    text = (Path(__file__).resolve().parents[2] / "docs" / "threats.md").read_text()
+    assert "<!-- THREATS_TABLE -->" in text
+    code = re.findall(r"```python\n(.*?)```", text, re.S)[0]
+    namespace: dict = {}
+    exec(compile(code, "docs/threats.md", "exec"), namespace)
+    env = namespace["env"]
+    obs, _ = env.reset(seed=0)
+    for _ in range(5):
+        obs, *_ = env.step(np.ones(env.unwrapped.n_flights, dtype=np.int64))
+    assert env.observation_space.contains(obs)
+    parser = build_parser()
+    commands = [shlex.split(line.split("#")[0]) for block in re.findall(r"```bash\n(.*?)```", text, re.S)
+                for line in block.splitlines() if line.startswith("uas-sep")]
+    assert len(commands) == 2
+    for words in commands:
+        parser.parse_args(words[1:])

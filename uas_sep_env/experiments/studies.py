@@ -10,6 +10,9 @@ writes its tables and figures from the results (``uas-sep study NAME --report``)
 * ``predictive`` -- the R axis x no filter, CBF (Algorithm 1), the predictive filter and its
   variants, the observation filter alone and with the predictive filter (issue 15; see
   :mod:`.studies_predictive`).
+* ``threats`` -- the per-aircraft GNSS threat models (Gauss-Markov bias, dropout, spoofing,
+  heading attack, policy-gradient attack) at three intensities x no filter / observation
+  filter / CBF filter (issue 11; see :mod:`.studies_threats`).
 """
 
 from __future__ import annotations
@@ -141,6 +144,16 @@ def _register_predictive() -> None:
 
 
 _register_predictive()
+
+
+def _register_threats() -> None:
+    from .studies_threats import threats_study, write_threats_report
+
+    STUDIES["threats"] = StudyEntry("threats", "GNSS threat models x R x {none, observation, CBF}, R_max 0.7 "
+                                    "(issue 11)", threats_study, write_threats_report)
+
+
+_register_threats()
 
 
 def study_names() -> tuple[str, ...]:

@@ -46,7 +46,8 @@ class StudyConfig:
         label: Unique name of the setting (the results' key).
         policy: A policy spec of :func:`uas_sep_env.baselines.registry.make_policy`.
         stack: The threat model and filter.
-        scenario: A scenario spec: ``None`` (the default scenario), a file path, or
+        scenario: A scenario spec: ``None`` (the default scenario), a shipped scenario's
+            name (``"urban_canyons"``), a file path, or
             ``"default@F"`` -- the default scenario's routes with ``F`` flights in all over
             the same spawn window (traffic density).
         tags: Free key/value pairs copied into every record (for reports: e.g.
@@ -103,10 +104,12 @@ class Study:
 
 def resolve_study_scenario(spec: str | None) -> Any:
     """The scenario of a :attr:`StudyConfig.scenario` spec."""
-    from uas_sep_env.scenario import default_scenario, load_scenario
+    from uas_sep_env.scenario import SHIPPED_SCENARIOS, default_scenario, load_scenario, shipped_scenario
 
     if spec is None:
         return None
+    if spec in SHIPPED_SCENARIOS:  # a scenario shipped with the package, by name
+        return shipped_scenario(spec)
     if spec.startswith("default@"):
         from uas_sep_env.scenario_density import with_flights
 

@@ -371,3 +371,40 @@ def test_the_threats_doc_example_runs_and_its_commands_parse() -> None:
     assert len(commands) == 2
     for words in commands:
         parser.parse_args(words[1:])
+
+
+def test_the_renderer_draws_the_zones() -> None:
+    """A frame of urban_canyons differs from the same frame without zones (shaded areas)."""
+    import dataclasses
+
+    zoned = shipped_scenario("urban_canyons")
+    plain = dataclasses.replace(zoned, zones=())
+    frames = []
+    for scenario in (zoned, plain):
+        env = gym.make("UASSep-v0", scenario=scenario, render_mode="rgb_array")
+        env.reset(seed=0)
+        frames.append(env.render())
+        env.close()
+    assert frames[0].shape == frames[1].shape and not np.array_equal(frames[0], frames[1])
+
+
+def test_zones_in_scenario_files_are_validated() -> None:
+    from uas_sep_env.scenario import scenario_from_dict
+
+    base = shipped_scenario("urban_canyons").to_dict()
+    assert scenario_from_dict(base) == shipped_scenario("urban_canyons")
+    bad = [
+        ({"name": "z", "shape": "circle", "center": [0, 0], "radius_m": 10, "depth": 3}, "unknown keys"),
+        ({"name": "z", "shape": "square", "center": [0, 0], "radius_m": 10}, "shape"),
+        ({"name": "z", "shape": "circle", "center": [0, 0], "radius_m": -5}, "radius_m"),
+        ({"name": "z", "shape": "circle", "center": [0, 0], "radius_m": 5, "intensity": 2}, "intensity"),
+        ({"name": "z", "shape": "polygon", "vertices": [[0, 0], [1, 1]]}, "at least 3"),
+        ({"name": "z", "shape": "polygon", "vertices": [[0, 0], [1, 1], [2, 2]]}, "zero area"),
+        ({"name": "z", "shape": "circle", "radius_m": 5}, "center"),
+        ({"shape": "circle", "center": [0, 0], "radius_m": 5}, "missing"),
+    ]
+    for zone, match in bad:
+        with pytest.raises(ValueError, match=match):
+            scenario_from_dict({**base, "zones": [zone]})
+    with pytest.raises(ValueError, match="distinct"):
+        scenario_from_dict({**base, "zones": [base["zones"][0], base["zones"][0]]})

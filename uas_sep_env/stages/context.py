@@ -21,8 +21,9 @@ from uas_sep_env.zones import ZoneMap
 __all__ = ["Truth", "StageContext", "REMOTE_ID_FIELDS"]
 
 REMOTE_ID_FIELDS: dict[str, str] = {
-    "accuracy_m": "horizontal position accuracy each aircraft broadcasts (m, 95 % bound; "
-                  "inf = unknown)",
+    "accuracy_m": "horizontal position accuracy each aircraft broadcasts (m, a bound per axis "
+                  "east/north, 95 % or guaranteed as the model states; inf = unknown); filters "
+                  "with aircraft_bounds='accuracy' read it",
     "fix_age_s": "seconds since each aircraft's last GNSS fix (0 = fresh)",
 }
 """Per-aircraft ``(B, N)`` quantities an aircraft broadcasts over Remote ID besides its

@@ -408,3 +408,27 @@ def test_zones_in_scenario_files_are_validated() -> None:
             scenario_from_dict({**base, "zones": [zone]})
     with pytest.raises(ValueError, match="distinct"):
         scenario_from_dict({**base, "zones": [base["zones"][0], base["zones"][0]]})
+
+
+@pytest.mark.parametrize("solver", ["paper", "exact"])
+def test_heading_aware_filters_fly_behind_the_heading_attack(solver: str) -> None:
+    """Filters whose set covers heading (kappa_psi) run behind the heading attack in an env,
+    inside their declared spaces; the heading-aware observation filter moves headings."""
+    from uas_sep_env.stages import StageWrapper, make_filter
+
+    bounds = GNSSBounds(kappa_heading_rad=0.35)
+    base = StageWrapper(gym.make("UASSep-v0", scenario=QUICK),
+                        make_threat("heading", 0.8, bounds=bounds, mode="hide_danger"))
+    env = StageWrapper(StageWrapper(base, make_filter("action", 0.7, bounds=bounds, solver=solver)),
+                       make_filter("observation", 0.7, bounds=bounds, solver=solver))
+    o, _ = env.reset(seed=2)
+    moved = 0.0
+    layout = env.unwrapped.layout
+    for _ in range(60):
+        o, _, _, _, info = env.step(np.full(8, 2))
+        assert env.observation_space.contains(o)
+        assert "cbf" in info
+        inner = base.unwrapped.airspace.observation[0].numpy()
+        moved = max(moved, float(np.abs(o["observation"][:, layout.own_index("heading")]
+                                        - inner[:, layout.own_index("heading")]).max()))
+    assert moved > 0

@@ -13,6 +13,9 @@ writes its tables and figures from the results (``uas-sep study NAME --report``)
 * ``robust`` -- {nominal, robust PPO} x {no filter, observation filter R_max 0.4 / 0.7, CBF
   R_max 0.7} x the R axis: complementary, redundant or in conflict (issue 12; see
   :mod:`.studies_robust`).
+* ``threats`` -- the per-aircraft GNSS threat models (Gauss-Markov bias, dropout, spoofing,
+  heading attack, policy-gradient attack) at three intensities x no filter / observation
+  filter / CBF filter (issue 11; see :mod:`.studies_threats`).
 """
 
 from __future__ import annotations
@@ -155,6 +158,16 @@ def _register_sweep_studies() -> None:
 
 
 _register_sweep_studies()
+
+
+def _register_threats() -> None:
+    from .studies_threats import threats_study, write_threats_report
+
+    STUDIES["threats"] = StudyEntry("threats", "GNSS threat models x R x {none, observation, CBF}, R_max 0.7 "
+                                    "(issue 11)", threats_study, write_threats_report)
+
+
+_register_threats()
 
 
 def study_names() -> tuple[str, ...]:

@@ -155,3 +155,18 @@ def test_settings_batched_together_give_the_same_records(tmp_path: Path) -> None
     assert a["rule R=0.25"] != a["rule R=0.75"]
     with pytest.raises(ValueError, match="only in R and R_max"):
         StageStack.batched_stages([configs[0].stack, configs[1].stack])
+
+
+def test_adversary_at_zero_intensity_flies_like_no_threat(tiny_scenario) -> None:  # type: ignore[no-untyped-def]
+    """What lets a study batch R = 0 with R > 0: the adversary at R = 0 is the identity."""
+    from uas_sep_env.baselines import RuleBasedPolicy
+
+    from uas_sep_env.envs.torchrl_env import UASSepTorchEnv
+    from uas_sep_env.evaluation.batched import fly_stacks
+
+    policy = RuleBasedPolicy(UASSepTorchEnv(num_envs=1, scenario=tiny_scenario).layout)
+    for filter_name in ("none", "observation", "action"):
+        plain = fly_stacks(policy, [StageStack(filter=filter_name)], 3, 3, scenario=tiny_scenario)[0]
+        zero = fly_stacks(policy, [StageStack(threat="adversarial", R=0.0, filter=filter_name)], 3, 3,
+                          scenario=tiny_scenario)[0]
+        assert plain == zero, filter_name

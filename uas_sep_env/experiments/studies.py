@@ -67,12 +67,15 @@ DENSITIES = (30, 65, 100, 130)
 
 
 def density_study() -> Study:
-    """Densities x filters x {nominal, R = 0.5}, the shipped PPO, 100 paired episodes."""
+    """Densities x filters x {nominal, R = 0.5}, the shipped PPO, 100 paired episodes.
+
+    Nominal is the adversary at ``R = 0`` (the identity, tested equal to no threat), so the two
+    intensities of a density and filter share one batch."""
     configs = []
     for flights in DENSITIES:
         for R in (0.0, 0.5):
             for filter_name in (NO_FILTER, "observation", "action"):
-                stack = StageStack(threat=None if R == 0 else "adversarial", R=R, filter=filter_name, R_max=0.7)
+                stack = StageStack(threat="adversarial", R=R, filter=filter_name, R_max=0.7)
                 configs.append(StudyConfig(f"{flights} flights, {stack.label()}", "ppo", stack,
                                            f"default@{flights}", {"density": flights}))
     return Study("density", tuple(configs))

@@ -7,13 +7,22 @@ process CPU-second (the latter is less sensitive to other jobs on a shared machi
 Nothing here is asserted.
 
     python benchmarks/env_throughput.py [--batches 1 64 256 1024] [--steps 1450]
-                                        [--device cpu] [--threads N]
+                                        [--device cpu|cuda] [--threads N]
+                                        [--flights 65 130] [--bluesky]
+
+``--flights`` repeats the batched rows on the default routes with that many flights per
+episode over the same spawn window (traffic density; the spawn window holds at most ~130).
+``--bluesky`` also times the BlueSky simulator core (the simulator the paper used; install
+``bluesky-simulator``, e.g. ``pip install 'uas-sep-env[bluesky]'``) at 30 aircraft, DT 1 s,
+state-based conflict detection on and no resolution, and prints each env's ratio to it.
+With ``--device cuda`` (and CUDA present) the batched rows run on the GPU.
 """
 
 from __future__ import annotations
 
 import argparse
 import time
+from typing import Any
 
 import numpy as np
 import torch
@@ -39,11 +48,12 @@ def gym_single(steps: int, seed: int = 0) -> tuple[float, float, float]:
     return agent_steps / elapsed, steps / elapsed, agent_steps / cpu
 
 
-def torchrl_batched(num_envs: int, steps: int, device: str, seed: int = 0) -> tuple[float, float, float]:
+def torchrl_batched(num_envs: int, steps: int, device: str, seed: int = 0,
+                    flights: int | None = None) -> tuple[float, float, float]:
     """UASSepTorchEnv with ``step_and_maybe_reset`` (what collectors call)."""
     from uas_sep_env.envs.torchrl_env import UASSepTorchEnv
 
-    env = UASSepTorchEnv(num_envs=num_envs, device=device, seed=seed)
+    env = UASSepTorchEnv(num_envs=num_envs, device=device, seed=seed, scenario=_scenario(flights))
     g = torch.Generator(device=device).manual_seed(seed)
     td = env.reset()
     agent_steps = 0
@@ -60,12 +70,42 @@ def torchrl_batched(num_envs: int, steps: int, device: str, seed: int = 0) -> tu
     return agent_steps / elapsed, steps / elapsed, agent_steps / cpu
 
 
-def core_batched(num_envs: int, steps: int, device: str, seed: int = 0) -> tuple[float, float, float]:
+def _scenario(flights: int | None) -> Any:
+    from uas_sep_env.scenario import default_scenario
+    from uas_sep_env.scenario_density import with_flights
+
+    return default_scenario() if flights is None else with_flights(default_scenario(), flights)
+
+
+def bluesky_core(steps: int, n_aircraft: int = 30, seed: int = 0) -> tuple[float, float, float] | None:
+    """The BlueSky core (``None`` when ``bluesky`` is not installed): ``n_aircraft`` random
+    aircraft around one point, DT 1 s, conflict detection on, resolution off."""
+    try:
+        import bluesky as bs
+    except ImportError:
+        return None
+    bs.init(mode="sim", detached=True)
+    for command in ("DT 1", "ASAS ON", "RESO OFF"):
+        bs.stack.stack(command)
+    bs.sim.step()
+    rng = np.random.default_rng(seed)
+    for i in range(n_aircraft):
+        bs.traf.cre(f"U{i}", "M600", 52.0 + rng.uniform(-0.05, 0.05), 4.0 + rng.uniform(-0.05, 0.05),
+                    rng.uniform(0, 360), 100.0, 40.0)
+    bs.sim.step()
+    start, cpu = time.perf_counter(), time.process_time()
+    for _ in range(steps):
+        bs.sim.step()
+    elapsed, cpu = time.perf_counter() - start, time.process_time() - cpu
+    return n_aircraft * steps / elapsed, steps / elapsed, n_aircraft * steps / cpu
+
+
+def core_batched(num_envs: int, steps: int, device: str, seed: int = 0,
+                 flights: int | None = None) -> tuple[float, float, float]:
     """The bare :class:`BatchedAirspace` (no TorchRL), auto-resetting finished rows."""
     from uas_sep_env.core import BatchedAirspace
-    from uas_sep_env.scenario import default_scenario
 
-    sim = BatchedAirspace(default_scenario(), num_envs=num_envs, device=device)
+    sim = BatchedAirspace(_scenario(flights), num_envs=num_envs, device=device)
     sim.seed(seed)
     sim.reset()
     g = torch.Generator(device=device).manual_seed(seed)
@@ -87,20 +127,32 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=1450, help="steps per measurement")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--threads", type=int, default=None, help="torch intra-op threads")
+    parser.add_argument("--flights", type=int, nargs="+", default=[65], help="flights per episode (density)")
+    parser.add_argument("--bluesky", action="store_true", help="also time the BlueSky core (if installed)")
     args = parser.parse_args()
     if args.threads is not None:
         torch.set_num_threads(args.threads)
+    if args.device.startswith("cuda") and not torch.cuda.is_available():
+        raise SystemExit("--device cuda: CUDA is not available on this machine")
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, device {args.device}")
-    print(f"{'env':<28}{'B':>6}{'agent-steps/s':>16}{'per CPU-s':>14}{'env-steps/s':>14}")
+    reference = bluesky_core(args.steps) if args.bluesky else None
+    if args.bluesky and reference is None:
+        print("BlueSky is not installed (pip install bluesky-simulator): no ratio")
+    print(f"{'env':<28}{'flights':>8}{'B':>6}{'agent-steps/s':>16}{'per CPU-s':>14}{'env-steps/s':>14}"
+          + (f"{'x BlueSky':>11}" if reference else ""))
 
-    def row(name: str, b: int, result: tuple[float, float, float]) -> None:
+    def row(name: str, flights: int | str, b: int, result: tuple[float, float, float]) -> None:
         rate, sps, per_cpu = result
-        print(f"{name:<28}{b:>6}{rate:>16,.0f}{per_cpu:>14,.0f}{sps * b:>14,.0f}", flush=True)
+        ratio = f"{rate / reference[0]:>11.1f}" if reference else ""
+        print(f"{name:<28}{flights!s:>8}{b:>6}{rate:>16,.0f}{per_cpu:>14,.0f}{sps * b:>14,.0f}{ratio}", flush=True)
 
-    row("UASSep-v0 (gymnasium.make)", 1, gym_single(args.steps))
-    for b in args.batches:
-        row("UASSepTorchEnv", b, torchrl_batched(b, args.steps, args.device))
-        row("BatchedAirspace (core)", b, core_batched(b, args.steps, args.device))
+    if reference:
+        row("BlueSky core (30 aircraft)", 30, 1, reference)
+    row("UASSep-v0 (gymnasium.make)", 65, 1, gym_single(args.steps))
+    for flights in args.flights:
+        for b in args.batches:
+            row("UASSepTorchEnv", flights, b, torchrl_batched(b, args.steps, args.device, flights=flights))
+            row("BatchedAirspace (core)", flights, b, core_batched(b, args.steps, args.device, flights=flights))
 
 
 if __name__ == "__main__":

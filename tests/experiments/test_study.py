@@ -170,3 +170,15 @@ def test_adversary_at_zero_intensity_flies_like_no_threat(tiny_scenario) -> None
         zero = fly_stacks(policy, [StageStack(threat="adversarial", R=0.0, filter=filter_name)], 3, 3,
                           scenario=tiny_scenario)[0]
         assert plain == zero, filter_name
+
+
+def test_density_study_reads_the_default_density_from_the_paper_sweep(tmp_path: Path) -> None:
+    from uas_sep_env.experiments.studies import DENSITIES, PAPER_DENSITY, density_study, write_density_report
+
+    study = density_study()
+    assert {c.tags["density"] for c in study.configs} == set(DENSITIES) - {PAPER_DENSITY}
+    assert len(study.configs) == 6 * (len(DENSITIES) - 1)
+    assert with_flights(default_scenario(), PAPER_DENSITY).routes == default_scenario().routes
+    table, _ = write_density_report(study, {}, tmp_path)
+    text = table.read_text()
+    assert "| 65 | 0.5 | observation filter | 0.07 ± 0.06 |" in text and "| 30 | 0 | no filter | (not run) |" in text

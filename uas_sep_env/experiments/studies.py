@@ -64,15 +64,32 @@ def _mean_ci(values: list[float]) -> tuple[float, float]:
 
 # ---------------------------------------------------------------------- density (issue 12)
 DENSITIES = (30, 65, 100, 130)
+PAPER_DENSITY = 65
+"""The default scenario's flights per episode: the paper sweep's settings."""
+
+_SWEEP_FILTER = {NO_FILTER: "none", "observation": "observation", "action": "action"}
+
+
+def _paper_density_rows(paper_results: Path, episodes: int) -> dict[tuple[int, float, str], list[dict[str, Any]]]:
+    """The 65-flight settings (R 0 and 0.5 x the three filters, R_max 0.7) from the paper sweep."""
+    from .paper_rows import paper_sweep_rows
+
+    rows = paper_sweep_rows({f: (_SWEEP_FILTER[f], None if f == NO_FILTER else 0.7) for f in _SWEEP_FILTER},
+                            (0.0, 0.5), episodes, paper_results)
+    return {(PAPER_DENSITY, R, f): records for (f, R), records in rows.items()}
 
 
 def density_study() -> Study:
     """Densities x filters x {nominal, R = 0.5}, the shipped PPO, 100 paired episodes.
 
     Nominal is the adversary at ``R = 0`` (the identity, tested equal to no threat), so the two
-    intensities of a density and filter share one batch."""
+    intensities of a density and filter share one batch. The default density (65 flights: the
+    default scenario itself) is not flown: its six settings are the paper sweep's episodes
+    (same seeds), read by the report."""
     configs = []
     for flights in DENSITIES:
+        if flights == PAPER_DENSITY:
+            continue
         for R in (0.0, 0.5):
             for filter_name in (NO_FILTER, "observation", "action"):
                 stack = StageStack(threat="adversarial", R=R, filter=filter_name, R_max=0.7)
@@ -88,8 +105,13 @@ def _metric(records: list[dict[str, Any]], name: str) -> list[float]:
 def write_density_report(study: Study, results: dict[str, list[dict[str, Any]]], out_dir: Path) -> list[Path]:
     """``density.md`` (NMAC/episode, delay, throughput per density, filter and R, with paired
     95 % intervals of each filter against no filter) and ``fig_density_tradeoff.png``."""
+    from .paper_rows import PAPER_RESULTS
+
     out_dir.mkdir(parents=True, exist_ok=True)
-    by_key = {(c.tags["density"], c.stack.R, c.stack.filter): results.get(c.label) for c in study.configs}
+    flown = {(c.tags["density"], c.stack.R, c.stack.filter): results.get(c.label) for c in study.configs}
+    paper = _paper_density_rows(PAPER_RESULTS, study.episodes)
+    by_key = {(d, R, f): (paper if d == PAPER_DENSITY else flown).get((d, R, f))
+              for d in DENSITIES for R in (0.0, 0.5) for f in (NO_FILTER, "observation", "action")}
     lines = ["| flights / episode | R | filter | NMAC / episode | Δ NMAC vs no filter [95 % CI] | mean delay (s) "
              "| completed flights / h | mean min separation (m) |", "|---:|---:|---|---:|---:|---:|---:|---:|"]
     for (density, R, filter_name), records in by_key.items():
@@ -110,7 +132,8 @@ def write_density_report(study: Study, results: dict[str, list[dict[str, Any]]],
                      f"{delay:+.1f} | {throughput:.0f} | {separation:.0f} |")
     table = out_dir / "density.md"
     table.write_text("# Traffic density: safety vs efficiency (shipped nominal PPO, 100 paired episodes)\n\n"
-                     "± is the half-width of the 95 % Student-t interval over episodes; Δ is paired by episode.\n\n"
+                     "± is the half-width of the 95 % Student-t interval over episodes; Δ is paired by episode. "
+                     "The 65-flight rows (the default scenario) are the paper sweep's episodes, same seeds.\n\n"
                      + "\n".join(lines) + "\n")
     figure = out_dir / "fig_density_tradeoff.png"
     _density_figure(by_key, figure)

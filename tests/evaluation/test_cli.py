@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from uas_sep_env.cli import build_parser, main, train_config_values
 from uas_sep_env.training import TrainConfig
 
@@ -91,3 +93,22 @@ def test_benchmark_command(tiny_scenario, tmp_path, capsys) -> None:  # type: ig
     row = result["row"]
     assert row["episodes"] == 2 and row["nominal_nmac"]["n"] == 2
     assert set(result["conditions"]["nominal"]) >= {"nmac_count", "mean_min_separation_m", "episode_cost"}
+
+
+def test_benchmark_from_the_paper_sweep_and_the_table(tmp_path, capsys) -> None:  # type: ignore[no-untyped-def]
+    """The shipped PPO's leaderboard row read from the paper sweep's committed results: the
+    protocol's conditions are the sweep's own settings on the same seeds."""
+    from pathlib import Path
+
+    paper = Path(__file__).parents[2] / "results" / "paper.jsonl.gz"
+    out = tmp_path / "ppo.json"
+    assert main(["benchmark", "ppo", "--from-sweep", str(paper), "--json", str(out)]) == 0
+    row = json.loads(out.read_text())["row"]
+    assert row["episodes"] == 100 and row["nominal_nmac"]["mean"] == pytest.approx(0.03)
+    # the degraded column averages R = 0.25, 0.5, 0.75, 1 per episode: 0.12, 1.61, 9.73, 21.49
+    assert row["degraded_nmac"]["mean"] == pytest.approx((0.12 + 1.61 + 9.73 + 21.49) / 4)
+    capsys.readouterr()
+    assert main(["benchmark", "--table", str(out), str(out)]) == 0
+    assert capsys.readouterr().out.count("| ppo |") == 2
+    assert main(["benchmark", "ppo", "--from-sweep", str(paper), "--episodes", "101", "--json", str(out)]) == 2
+    assert "lacks episodes" in capsys.readouterr().err

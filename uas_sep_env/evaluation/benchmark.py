@@ -26,7 +26,8 @@ from uas_sep_env.stages.stack import NO_FILTER, StageStack
 
 from .evaluate import EvaluationResult
 
-__all__ = ["Protocol", "BenchmarkResult", "run_benchmark", "LEADERBOARD_COLUMNS", "markdown_rows"]
+__all__ = ["Protocol", "BenchmarkResult", "run_benchmark", "benchmark_from_sweep", "LEADERBOARD_COLUMNS",
+           "markdown_rows", "rows_from_json"]
 
 METRICS = ("nmac_count", "mean_min_separation_m", "completed_fraction", "mean_delay_fraction",
            "episode_cost", "override_rate", "infeasible_rate")
@@ -190,3 +191,56 @@ def run_benchmark(policy: Any, name: str, protocol: Protocol = Protocol(), *, nu
                          f"({(time.perf_counter() - t0) / len(group):.0f} s)")
     result.wall_s = time.perf_counter() - start
     return result
+
+
+_SWEEP_NAMES = {NO_FILTER: "none", "observation": "observation", "action": "action"}
+
+
+def benchmark_from_sweep(results: str | Path, name: str, protocol: Protocol = Protocol()) -> BenchmarkResult:
+    """The protocol's conditions read from a sweep's results file instead of flown (the paper
+    sweep flies the shipped PPO under every one of them, on the same seeds, with the
+    paper's adversary and the filters at ``R_max`` 0.7, alpha 5 s, gamma 0.2).
+
+    Raises:
+        ValueError: the file lacks a condition or some of its episodes, or the protocol uses
+            a threat model other than the paper's adversary.
+    """
+    from dataclasses import fields
+
+    from uas_sep_env.experiments.paper_rows import paper_sweep_rows
+
+    from .records import EpisodeRecord
+
+    if protocol.threat != "adversarial":
+        raise ValueError("a sweep's results hold the paper's adversary only; protocol.threat must be 'adversarial'")
+    selections = {f: (_SWEEP_NAMES[f], None if f == NO_FILTER else protocol.R_max) for f in protocol.filters}
+    grid = paper_sweep_rows(selections, protocol.R_levels, protocol.episodes, Path(results))
+    keys = [f.name for f in fields(EpisodeRecord)]
+    result = BenchmarkResult(name, protocol)
+    for stack in protocol.conditions():
+        records = sorted(grid[(stack.filter, stack.R)], key=lambda r: r["episode"])
+        if [r["episode"] for r in records] != list(range(protocol.episodes)):
+            raise ValueError(f"{results}: condition {stack.label()!r} lacks episodes (found {len(records)} of "
+                             f"{protocol.episodes})")
+        result.results[stack.label()] = EvaluationResult(
+            policy=name, episodes=tuple(EpisodeRecord(**{k: _field(r, k) for k in keys}) for r in records))
+    return result
+
+
+def _field(record: dict[str, Any], key: str) -> Any:
+    # Records written before the cost signal existed: under the default cost (an NMAC costs 1)
+    # an episode's cost is its NMAC count.
+    if key == "episode_cost" and key not in record:
+        return float(record["nmac_count"])
+    return record[key]
+
+
+def rows_from_json(paths: Sequence[str | Path]) -> list[dict[str, Any]]:
+    """The leaderboard rows of ``uas-sep benchmark --json`` files, in the given order."""
+    rows = []
+    for path in paths:
+        data = json.loads(Path(path).read_text())
+        if not isinstance(data, dict) or "row" not in data:
+            raise ValueError(f"{path} is not a uas-sep benchmark result (no 'row')")
+        rows.append(data["row"])
+    return rows

@@ -142,8 +142,13 @@ def add_benchmark_parser(sub: argparse._SubParsersAction, int_arg, seed_arg) -> 
                           "filter, the observation filter and the CBF filter (R_max 0.7); paired seeds",
         description="Fly POLICY under the fixed leaderboard protocol (uas_sep_env.evaluation.benchmark), print "
                     "its leaderboard row and write every condition to JSON.")
-    b.add_argument("policy", help=f"a registered name ({', '.join(policy_names())}), a .pt / .zip file, or "
-                                  "module:attribute")
+    b.add_argument("policy", nargs="?", help=f"a registered name ({', '.join(policy_names())}), a .pt / .zip "
+                                             "file, or module:attribute")
+    b.add_argument("--from-sweep", dest="from_sweep", type=Path,
+                   help="read the conditions from this sweep's results (the paper sweep holds them all for the "
+                        "shipped PPO) instead of flying POLICY")
+    b.add_argument("--table", nargs="+", type=Path, metavar="JSON",
+                   help="print the leaderboard table of these benchmark JSON files and exit")
     b.add_argument("--quick", action="store_true", help="10 episodes per condition instead of 100")
     b.add_argument("--episodes", type=positive, help="episodes per condition (overrides --quick)")
     b.add_argument("--seed", type=seed_arg, default=0)
@@ -164,6 +169,13 @@ def run_benchmark_command(args: argparse.Namespace) -> int:
 
     from uas_sep_env.evaluation.benchmark import Protocol, markdown_rows, run_benchmark
 
+    if args.table:
+        from uas_sep_env.evaluation.benchmark import rows_from_json
+
+        sys.stdout.write(markdown_rows(rows_from_json(args.table)) + "\n")
+        return 0
+    if args.policy is None:
+        raise ValueError("give POLICY (or --table JSON ...)")
     episodes = args.episodes or (10 if args.quick else 100)
     if args.seed + episodes - 1 > 2**32 - 1:
         raise ValueError(f"seed + episodes - 1 = {args.seed + episodes - 1} exceeds 2**32 - 1")
@@ -172,11 +184,18 @@ def run_benchmark_command(args: argparse.Namespace) -> int:
     if Path(out).is_dir():
         raise ValueError(f"--json {out} is a directory; give a file path")
     torch.set_num_threads(args.threads)
-    layout = make_airspace(args.scenario, 1, 750.0, 8, None, "cpu").layout
-    policy = make_policy(args.policy, layout, seed=args.seed, sample=args.sample)
     protocol = Protocol(episodes=episodes, seed=args.seed)
-    result = run_benchmark(policy, name, protocol, num_envs=args.num_envs, scenario=args.scenario,
-                           progress=lambda line: sys.stdout.write(line + "\n"))
+    if args.from_sweep is not None:
+        from uas_sep_env.evaluation.benchmark import benchmark_from_sweep
+
+        if args.seed != 0 or args.scenario is not None:
+            raise ValueError("--from-sweep reads the sweep's own seeds and scenario; drop --seed / --scenario")
+        result = benchmark_from_sweep(args.from_sweep, name, protocol)
+    else:
+        layout = make_airspace(args.scenario, 1, 750.0, 8, None, "cpu").layout
+        policy = make_policy(args.policy, layout, seed=args.seed, sample=args.sample)
+        result = run_benchmark(policy, name, protocol, num_envs=args.num_envs, scenario=args.scenario,
+                               progress=lambda line: sys.stdout.write(line + "\n"))
     sys.stdout.write("\n" + markdown_rows([result.row()]) + "\n")
     path = result.write_json(out)
     sys.stdout.write(f"\n{len(protocol.conditions())} conditions x {episodes} episodes in {result.wall_s:.0f} s; "

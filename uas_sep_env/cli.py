@@ -110,7 +110,8 @@ _TRAIN_FLAGS = ("seed", "num_envs", "rollout_steps", "iterations", "max_wall_tim
                 "degradation_schedule", "degradation_r_start", "degradation_ramp_fraction",
                 "degradation_row_fraction",
                 "eval_episodes", "selection_r", "selection_degraded_weight", "confirm_candidates",
-                "confirm_episodes", "confirm_seed")
+                "confirm_episodes", "confirm_seed", "cost_limit", "lagrangian_lr",
+                "lagrangian_multiplier_init", "lagrangian_upper_bound")
 """``uas-sep train`` flags that set the TrainConfig field of the same name."""
 
 
@@ -214,6 +215,15 @@ def build_parser() -> argparse.ArgumentParser:
                     help="one-off reward penalty when an NMAC begins (default 30)")
     tr.add_argument("--init-checkpoint", dest="init_checkpoint",
                     help="warm-start actor and critic from this checkpoint")
+    tr.add_argument("--cost-limit", dest="cost_limit", type=float_arg(0.0, 1e9),
+                    help="train PPO-Lagrangian: keep the mean episode cost (team NMAC count under the "
+                         "default cost) under this limit (default: plain PPO; docs/safe_rl.md)")
+    tr.add_argument("--lagrangian-lr", dest="lagrangian_lr", type=float_arg(0.0, 1e9, low_open=True),
+                    help="step of the Lagrange multiplier per unit of episode cost over the limit (default 0.05)")
+    tr.add_argument("--lagrangian-multiplier-init", dest="lagrangian_multiplier_init", type=float_arg(0.0, 1e9),
+                    help="initial Lagrange multiplier (default 0)")
+    tr.add_argument("--lagrangian-upper-bound", dest="lagrangian_upper_bound", type=float_arg(0.0, 1e9),
+                    help="largest Lagrange multiplier (default unbounded)")
     tr.add_argument("--out-dir", dest="out_dir")
     tr.set_defaults(func=_train)
     from uas_sep_env.evaluation.cli import add_benchmark_parser, add_evaluate_parser, add_render_parser

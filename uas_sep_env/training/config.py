@@ -103,6 +103,15 @@ class TrainConfig:
             from the screen seeds and the benchmark seeds 0-99).
         final_eval_episodes: Episodes of the closing nominal evaluation of ``best.pt`` on
             the benchmark seeds 0+ (reported in ``run.json``, never used to select; 0 skips it).
+        cost_limit: ``None`` trains plain PPO; a number ``C >= 0`` trains PPO-Lagrangian
+            with the constraint "mean episode cost (team sum of :mod:`uas_sep_env.cost`,
+            the NMAC count by default) <= C": a cost critic beside the value critic, the
+            cost advantage by GAE, the penalised advantage ``(A_r - lambda A_c) / (1 +
+            lambda)`` and a learned multiplier (:mod:`uas_sep_env.training.lagrangian`).
+        lagrangian_multiplier_init: Initial ``lambda`` (>= 0; needs ``cost_limit``).
+        lagrangian_lr: Step of the multiplier's projected ascent per unit of episode cost
+            above the limit, per iteration (> 0; needs ``cost_limit``).
+        lagrangian_upper_bound: Largest ``lambda`` (``None``: unbounded; needs ``cost_limit``).
         num_threads: ``torch.set_num_threads`` for the run.
         out_dir: Output folder.
         progress: Show tqdm bars.
@@ -145,6 +154,10 @@ class TrainConfig:
     confirm_episodes: int = 100
     confirm_seed: int = 2_000_000
     final_eval_episodes: int = 100
+    cost_limit: float | None = None
+    lagrangian_multiplier_init: float = 0.0
+    lagrangian_lr: float = 0.05
+    lagrangian_upper_bound: float | None = None
     num_threads: int = 1
     out_dir: str = "outputs/train"
     progress: bool = True
@@ -210,6 +223,7 @@ class TrainConfig:
             if len(set(values)) != len(values):
                 raise ValueError(f"selection_r values must be distinct, got {values}")
             object.__setattr__(self, "selection_r", values)
+        self._check_lagrangian()
         self._check_seed_ranges()
         if self.init_checkpoint is not None and (
             not isinstance(self.init_checkpoint, str) or not self.init_checkpoint
@@ -219,6 +233,27 @@ class TrainConfig:
             )
         if not isinstance(self.out_dir, str) or not self.out_dir:
             raise ValueError(f"out_dir must be a non-empty path string, got {self.out_dir!r}")
+
+    def _check_lagrangian(self) -> None:
+        check_nonnegative(self.lagrangian_multiplier_init, "lagrangian_multiplier_init")
+        check_positive(self.lagrangian_lr, "lagrangian_lr")
+        if self.lagrangian_upper_bound is not None:
+            check_nonnegative(self.lagrangian_upper_bound, "lagrangian_upper_bound")
+            if self.lagrangian_upper_bound < self.lagrangian_multiplier_init:
+                raise ValueError(
+                    f"lagrangian_upper_bound={self.lagrangian_upper_bound!r} is below "
+                    f"lagrangian_multiplier_init={self.lagrangian_multiplier_init!r}"
+                )
+        if self.cost_limit is not None:
+            check_nonnegative(self.cost_limit, "cost_limit")
+            return
+        defaults = {"lagrangian_multiplier_init": 0.0, "lagrangian_lr": 0.05, "lagrangian_upper_bound": None}
+        for name, default in defaults.items():
+            if getattr(self, name) != default:
+                raise ValueError(
+                    f"{name}={getattr(self, name)!r} needs cost_limit (PPO-Lagrangian's episode-cost "
+                    "limit); got cost_limit=None (plain PPO)"
+                )
 
     def _check_seed_ranges(self) -> None:
         bench = (BENCHMARK_SEEDS.start, len(BENCHMARK_SEEDS))

@@ -73,6 +73,14 @@ from uas_sep_env.reward import SeparationReward
 from uas_sep_env.scenario import Scenario
 from uas_sep_env.scenario_generator import RandomScenarios
 from uas_sep_env.training.config import TrainConfig
+from uas_sep_env.training.lagrangian import (
+    COST_ADVANTAGE,
+    COST_TARGET,
+    COST_VALUE,
+    LagrangeMultiplier,
+    cost_estimator,
+    penalized_advantage,
+)
 from uas_sep_env.training.run_files import (
     CANDIDATES_DIR,
     atomic_torch_save,
@@ -125,6 +133,7 @@ _BASE_COLUMNS = [
     "eval_delay_fraction",
     "eval_speed_changes",
 ]
+_LAGRANGIAN_COLUMNS = ["train_episode_cost", "lagrange_multiplier", "loss_cost_critic"]
 _CONDITION_METRICS = (
     ("nmac_per_episode", "nmac_count", 0),
     ("nmac_se", "nmac_count", 1),
@@ -141,7 +150,8 @@ def metrics_columns(config: TrainConfig) -> list[str]:
         for r in config.selection_conditions()
         for column, _, _ in _CONDITION_METRICS
     ]
-    return [*_BASE_COLUMNS, *extra, "screen_score"]
+    lagrangian = _LAGRANGIAN_COLUMNS if config.cost_limit is not None else []
+    return [*_BASE_COLUMNS, *lagrangian, *extra, "screen_score"]
 
 
 def _screen_row(results: dict[str, dict[str, tuple[float, float]]], score: float) -> dict[str, Any]:
@@ -279,9 +289,11 @@ class _Progress:
     elapsed_s: float = 0.0
     best_score: float = math.inf
     candidates: tuple[Candidate, ...] = ()
+    lagrange_multiplier: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
         return {
+            "lagrange_multiplier": self.lagrange_multiplier,
             "iteration": self.iteration,
             "frames": self.frames,
             "elapsed_s": self.elapsed_s,
@@ -298,6 +310,7 @@ class _Progress:
             elapsed_s=float(data["elapsed_s"]),
             best_score=math.inf if best is None else float(best),
             candidates=tuple(Candidate.from_dict(c) for c in data.get("candidates", ())),
+            lagrange_multiplier=data.get("lagrange_multiplier"),
         )
 
 
@@ -309,7 +322,8 @@ def _resume_seed(seed: int, iteration: int) -> int:
 def _load_resume(
     config: TrainConfig, out: Path
 ) -> tuple[AttentionNetwork, AttentionNetwork, _Progress, dict[str, Any] | None]:
-    """Weights, counters and optimiser state of the run in ``out`` (see :func:`train`)."""
+    """Weights, counters and trainer state (optimiser, cost critic) of the run in ``out``
+    (see :func:`train`)."""
     actor, critic, meta = load_checkpoint(out / "last.pt")
     if critic is None or "resume" not in meta or "config" not in meta:
         raise ValueError(f"{out / 'last.pt'} was not written by this trainer's resumable format")
@@ -325,15 +339,15 @@ def _load_resume(
             f"{sorted(RESUMABLE_FIELDS)} may change"
         )
     progress = _Progress.from_dict(meta["resume"])
-    optimiser_state = None
+    trainer_state = None
     state_path = out / "trainer_state.pt"
     if state_path.is_file():
         state = torch.load(state_path, map_location="cpu", weights_only=True)
         if int(state.get("iteration", -1)) == progress.iteration:
-            optimiser_state = state["optimiser"]
-    if optimiser_state is None:
+            trainer_state = state
+    if trainer_state is None:
         logger.warning("no optimiser state for iteration %d in %s; Adam restarts", progress.iteration, out)
-    return actor.train(), critic.train(), progress, optimiser_state
+    return actor.train(), critic.train(), progress, trainer_state
 
 
 def _open_metrics(path: Path, columns: list[str], resume_iteration: int | None) -> Any:
@@ -363,9 +377,9 @@ def _train(
     out = Path(config.out_dir)
     if scenario is None:
         scenario = MixedScenarios(RandomScenarios(), fixed_fraction=config.fixed_scenario_fraction)
-    progress, optimiser_state = _Progress(), None
+    progress, trainer_state = _Progress(), None
     if resuming:
-        actor_net, critic_net, progress, optimiser_state = _load_resume(config, out)
+        actor_net, critic_net, progress, trainer_state = _load_resume(config, out)
         torch.manual_seed(_resume_seed(config.seed, progress.iteration))
     env, R = _make_env(config, scenario, seed=_resume_seed(config.seed, progress.iteration))
     layout = env.base_env.layout
@@ -410,9 +424,11 @@ def _train(
     loss.make_value_estimator(
         ValueEstimators.GAE, gamma=config.gamma, lmbda=config.gae_lambda, deactivate_vmap=True
     )
-    optimiser = torch.optim.Adam(loss.parameters(), lr=config.learning_rate)
-    if optimiser_state is not None:
-        optimiser.load_state_dict(optimiser_state)
+    lagrangian = _make_lagrangian(config, layout, progress, trainer_state)
+    trained = list(loss.parameters()) + (list(lagrangian.critic.parameters()) if lagrangian else [])
+    optimiser = torch.optim.Adam(trained, lr=config.learning_rate)
+    if trainer_state is not None:
+        optimiser.load_state_dict(trainer_state["optimiser"])
     frames_per_batch = config.num_envs * config.rollout_steps
 
     columns = metrics_columns(config)
@@ -431,6 +447,9 @@ def _train(
         return config.max_wall_time_s is not None and elapsed() >= config.max_wall_time_s
 
     def save(path: Path, extra: dict[str, Any]) -> None:
+        if lagrangian is not None:
+            extra = {**extra, "lagrangian": {"cost_limit": config.cost_limit,
+                                             "multiplier": lagrangian.multiplier.value}}
         atomic_write(path, lambda tmp: save_checkpoint(tmp, actor_net, critic_net, extra=extra))
 
     finished = iteration >= config.iterations or out_of_time()
@@ -454,7 +473,7 @@ def _train(
                 iteration += 1
                 frames += frames_per_batch
                 row: dict[str, Any] = {c: "" for c in columns}
-                row.update(_update(config, loss, optimiser, data))
+                row.update(_update(config, loss, optimiser, data, lagrangian))
                 row.update(iteration=iteration, frames=frames)
                 if R is not None:
                     row["degradation_r"] = float(R[0])  # the degraded rows' R
@@ -501,11 +520,12 @@ def _train(
                     if score <= best_score:
                         best_score = score
                         save(best_path, extra)
-                    state = _Progress(iteration, frames, elapsed(), best_score, tuple(pool.candidates))
-                    atomic_torch_save(
-                        out / "trainer_state.pt",
-                        {"iteration": iteration, "optimiser": optimiser.state_dict()},
-                    )
+                    state = _Progress(iteration, frames, elapsed(), best_score, tuple(pool.candidates),
+                                      lagrangian.multiplier.value if lagrangian else None)
+                    trainer_payload: dict[str, Any] = {"iteration": iteration, "optimiser": optimiser.state_dict()}
+                    if lagrangian is not None:
+                        trainer_payload["cost_critic"] = lagrangian.critic_net.state_dict()
+                    atomic_torch_save(out / "trainer_state.pt", trainer_payload)
                     save(last_path, {**extra, "resume": state.to_dict()})
                 bar.update(1)
                 bar.set_postfix(
@@ -559,6 +579,12 @@ def _train(
             "degraded_weight": config.selection_degraded_weight,
         },
         "best_score": best_score,
+        "lagrangian": None if lagrangian is None else {
+            "cost_limit": config.cost_limit,
+            "final_multiplier": lagrangian.multiplier.value,
+            "multiplier_lr": config.lagrangian_lr,
+            "measured_on": "mean team cost of the training episodes that ended in each rollout",
+        },
         "selection": selection,
         "final_evaluation": final,
     }
@@ -670,40 +696,87 @@ def _json_safe(value: Any) -> Any:
     return value
 
 
+@dataclass
+class _Lagrangian:
+    """PPO-Lagrangian state of a run: the multiplier, the cost critic and its GAE."""
+
+    multiplier: LagrangeMultiplier
+    critic_net: AttentionNetwork
+    critic: TensorDictModule
+    estimator: Any
+
+
+def _make_lagrangian(
+    config: TrainConfig, layout: ObservationLayout, progress: _Progress, trainer_state: dict[str, Any] | None
+) -> _Lagrangian | None:
+    """The multiplier and a fresh (or resumed) cost critic when ``config.cost_limit`` is set."""
+    if config.cost_limit is None:
+        return None
+    _, critic_net = make_networks(layout, config.embed_dim, config.num_heads)
+    if trainer_state is not None and "cost_critic" in trainer_state:
+        critic_net.load_state_dict(trainer_state["cost_critic"])
+    critic_net.train()
+    multiplier = LagrangeMultiplier(config.cost_limit, config.lagrangian_multiplier_init,
+                                    config.lagrangian_lr, config.lagrangian_upper_bound)
+    if progress.lagrange_multiplier is not None:
+        multiplier.load_state_dict({"value": progress.lagrange_multiplier})
+    critic = TensorDictModule(ActiveRows(critic_net), in_keys=[OBSERVATION_KEY, ACTIVE_KEY], out_keys=[COST_VALUE])
+    return _Lagrangian(multiplier, critic_net, critic, cost_estimator(critic, config.gamma, config.gae_lambda))
+
+
 def _update(
-    config: TrainConfig, loss: ClipPPOLoss, optimiser: torch.optim.Optimizer, data: TensorDict
+    config: TrainConfig, loss: ClipPPOLoss, optimiser: torch.optim.Optimizer, data: TensorDict,
+    lagrangian: _Lagrangian | None = None,
 ) -> dict[str, float]:
-    """GAE over ``(B, T, N)``, then PPO epochs over the flattened active aircraft-steps."""
+    """GAE over ``(B, T, N)``, then PPO epochs over the flattened active aircraft-steps.
+
+    With ``lagrangian``: first the multiplier step from the mean cost of the episodes that
+    ended in ``data`` (kept when none did), then the cost GAE, and the PPO objective uses the
+    penalised advantage; the cost critic is fitted beside the value critic."""
+    stats: dict[str, float] = {}
     with torch.no_grad():
         loss.value_estimator(
             data, params=loss.critic_network_params, target_params=loss.target_critic_network_params
         )
+        if lagrangian is not None:
+            ended = data.get(("next", "done")).squeeze(-1)
+            episode_cost = (float(data.get(("next", INFO, "episode_cost"))[ended].float().mean())
+                            if bool(ended.any()) else None)
+            stats["train_episode_cost"] = math.nan if episode_cost is None else episode_cost
+            stats["lagrange_multiplier"] = lagrangian.multiplier.update(episode_cost)
+            lagrangian.estimator(data)
     agents = data.get(AGENTS)
     mask = agents.get("active").squeeze(-1)
-    flat = agents.select(
-        "observation",
-        "active",
-        "action",
-        "action_log_prob",
-        "advantage",
-        "value_target",
-        "state_value",
-    )[mask]
+    keys = ["observation", "active", "action", "action_log_prob", "advantage", "value_target", "state_value"]
+    if lagrangian is not None:
+        keys += [COST_ADVANTAGE[1], COST_TARGET[1]]
+    flat = agents.select(*keys)[mask]
     adv = flat.get("advantage")
-    flat.set("advantage", (adv - adv.mean()) / (adv.std() + 1e-8))
+    if lagrangian is None:
+        flat.set("advantage", (adv - adv.mean()) / (adv.std() + 1e-8))
+    else:
+        flat.set("advantage", penalized_advantage(adv, flat.get(COST_ADVANTAGE[1]), lagrangian.multiplier.value))
     samples = TensorDict({AGENTS: flat}, batch_size=flat.batch_size)
     m = samples.batch_size[0]
     reward = data.get(("next", *REWARD_KEY)).squeeze(-1)[mask]
-    stats = {"aircraft_steps": m, "reward_per_aircraft_step": float(reward.mean()) if m else 0.0}
+    stats.update({"aircraft_steps": m, "reward_per_aircraft_step": float(reward.mean()) if m else 0.0})
     sums = {"loss_objective": 0.0, "loss_critic": 0.0, "loss_entropy": 0.0, "entropy": 0.0}
+    if lagrangian is not None:
+        sums["loss_cost_critic"] = 0.0
     steps = 0
-    params = list(loss.parameters())
+    params = list(loss.parameters()) + (list(lagrangian.critic.parameters()) if lagrangian else [])
     for _ in range(config.epochs):
         order = torch.randperm(m)
         for i in range(0, m, config.minibatch_size):
             batch = samples[order[i : i + config.minibatch_size]]
             values = loss(batch)
             total = values["loss_objective"] + values["loss_critic"] + values["loss_entropy"]
+            if lagrangian is not None:
+                predicted = lagrangian.critic(batch.select(OBSERVATION_KEY, ACTIVE_KEY)).get(COST_VALUE)
+                cost_loss = config.critic_coef * torch.nn.functional.smooth_l1_loss(
+                    predicted, batch.get((AGENTS, COST_TARGET[1])))
+                total = total + cost_loss
+                values = values.set("loss_cost_critic", cost_loss.detach())
             optimiser.zero_grad()
             total.backward()
             torch.nn.utils.clip_grad_norm_(params, config.max_grad_norm)

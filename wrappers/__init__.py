@@ -12,6 +12,9 @@
   stay separated over a 30 s horizon at the worst case; :class:`RightOfWayActionFilter`
   constrains only the give-way aircraft of each pair; reports in ``info["predictive"]`` /
   ``info["predictive_row"]``.
+* :class:`SafetyGymnasiumStep` -- the Safety-Gymnasium step ``(obs, reward, cost,
+  terminated, truncated, info)``, the cost being the team safety cost ``info["cost"]``
+  (outermost; docs/safe_rl.md).
 * :class:`StageWrapper` -- any :class:`~uas_sep_env.stages.Stage` (your own too).
 * :class:`ScaleObservation` -- observations divided by the layout's scale, in ``[-1, 1]``, for
   policies that want inputs of order one (outermost; :mod:`uas_sep_env.scaling`).
@@ -37,6 +40,7 @@ from .cbf_action_filter import CBFActionFilter
 from .gnss_degradation import GNSSDegradation
 from .observation_filter import ObservationFilter
 from .predictive_action_filter import PredictiveActionFilter, RightOfWayActionFilter
+from .safety_gymnasium import SafetyGymnasiumStep
 
 __all__ = ["GNSSDegradation", "ObservationFilter", "CBFActionFilter", "PredictiveActionFilter",
-           "RightOfWayActionFilter", "StageWrapper", "ScaleObservation"]
+           "RightOfWayActionFilter", "StageWrapper", "ScaleObservation", "SafetyGymnasiumStep"]

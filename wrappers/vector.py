@@ -21,8 +21,10 @@ from uas_sep_env.scaling import VectorScaleObservation as ScaleObservation
 from uas_sep_env.stages.named import filter_adapter, threat_adapter
 from uas_sep_env.stages.vector import VectorStageWrapper
 
+from .safety_gymnasium import VectorSafetyGymnasiumStep as SafetyGymnasiumStep
+
 __all__ = ["GNSSDegradation", "ObservationFilter", "CBFActionFilter", "PredictiveActionFilter",
-           "RightOfWayActionFilter", "VectorStageWrapper", "ScaleObservation"]
+           "RightOfWayActionFilter", "VectorStageWrapper", "ScaleObservation", "SafetyGymnasiumStep"]
 
 GNSSDegradation = threat_adapter(VectorStageWrapper, "GNSSDegradation", __name__, True,
                                  "Vector twin of :class:`uas_sep_env.wrappers.GNSSDegradation` "

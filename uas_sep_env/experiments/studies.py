@@ -10,6 +10,9 @@ writes its tables and figures from the results (``uas-sep study NAME --report``)
 * ``predictive`` -- the R axis x no filter, CBF (Algorithm 1), the predictive filter and its
   variants, the observation filter alone and with the predictive filter (issue 15; see
   :mod:`.studies_predictive`).
+* ``saferl`` -- the R axis x nominal PPO, nominal PPO + observation filter, PPO-Lagrangian
+  with and without it, robust PPO: NMAC/episode, episode cost, delay (issue 16; see
+  :mod:`.studies_saferl`).
 """
 
 from __future__ import annotations
@@ -141,6 +144,16 @@ def _register_predictive() -> None:
 
 
 _register_predictive()
+
+
+def _register_saferl() -> None:
+    from .studies_saferl import saferl_study, write_saferl_report
+
+    STUDIES["saferl"] = StudyEntry("saferl", "R axis x nominal / filtered / PPO-Lagrangian / robust PPO (issue 16)",
+                                   saferl_study, write_saferl_report)
+
+
+_register_saferl()
 
 
 def study_names() -> tuple[str, ...]:

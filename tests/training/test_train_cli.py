@@ -25,3 +25,17 @@ def test_robust_training_flags_reach_the_config(tmp_path) -> None:  # type: igno
     assert args.resume and not args.overwrite
     nominal = build_parser().parse_args(["train", "--selection-r", "--out-dir", str(tmp_path)])
     assert TrainConfig.from_dict(train_config_values(nominal)).selection_r == ()
+
+
+def test_lagrangian_flags_reach_the_config(tmp_path, cli_error) -> None:  # type: ignore[no-untyped-def]
+    args = build_parser().parse_args([
+        "train", "--cost-limit", "2", "--lagrangian-lr", "0.02", "--lagrangian-multiplier-init", "1",
+        "--lagrangian-upper-bound", "20", "--out-dir", str(tmp_path),
+    ])
+    config = TrainConfig.from_dict(train_config_values(args))
+    assert (config.cost_limit, config.lagrangian_lr) == (2.0, 0.02)
+    assert (config.lagrangian_multiplier_init, config.lagrangian_upper_bound) == (1.0, 20.0)
+    plain = TrainConfig.from_dict(train_config_values(build_parser().parse_args(["train"])))
+    assert plain.cost_limit is None
+    assert "needs cost_limit" in cli_error(["train", "--lagrangian-lr", "0.1", "--out-dir", str(tmp_path)], "train")
+    assert "--cost-limit" in cli_error(["train", "--cost-limit", "-1"], "train")

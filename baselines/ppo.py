@@ -402,6 +402,8 @@ def load_checkpoint(
 SHIPPED_CHECKPOINTS: dict[str, str] = {
     "ppo_nominal.pt": "trained on nominal observations (docs/baselines.md, Training runs)",
     "ppo_robust.pt": "trained under R-contamination GNSS degradation (docs/baselines.md, Robust PPO)",
+    "ppo_lagrangian.pt": "PPO-Lagrangian under an episode-cost limit, trained under R-contamination "
+                         "(docs/safe_rl.md)",
 }
 """The registry of checkpoints shipped in ``uas_sep_env/checkpoints``: file name -> what it
 is. Each has a metadata file of the same stem (``.json``: lineage, config, evaluation, digest)."""

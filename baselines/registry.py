@@ -63,6 +63,8 @@ POLICIES: dict[str, PolicyEntry] = {
         PolicyEntry("ppo", "shipped nominal PPO (attention network, TorchRL)", _shipped("ppo_nominal.pt")),
         PolicyEntry("ppo-robust", "shipped PPO fine-tuned under R-contamination GNSS degradation",
                     _shipped("ppo_robust.pt")),
+        PolicyEntry("ppo-lagrangian", "shipped PPO-Lagrangian (episode NMAC-cost limit), trained under "
+                    "R-contamination GNSS degradation", _shipped("ppo_lagrangian.pt")),
         PolicyEntry("benchmarl", "shipped BenchMARL IPPO (shared MLP, exported to plain torch)",
                     lambda layout, seed, det: _benchmarl(layout)),
         PolicyEntry("hold", "no control: hold the cruise speed", lambda layout, seed, det: HoldSpeed()),

@@ -22,6 +22,19 @@ def test_names() -> None:
     assert not weights[0].equal(weights[1])  # two different networks
 
 
+def test_ppo_lagrangian_is_registered_and_its_own_network() -> None:
+    import torch
+    from uas_sep_env.baselines.ppo import shipped_checkpoint_path
+
+    payload = torch.load(shipped_checkpoint_path("ppo_lagrangian.pt"), map_location="cpu", weights_only=True)
+    assert payload["extra"]["lagrangian"]["cost_limit"] >= 0
+    assert "ppo-lagrangian" in policy_names()
+    policies = [make_policy(name, LAYOUT) for name in ("ppo", "ppo-robust", "ppo-lagrangian")]
+    assert all(isinstance(p, PPOPolicy) for p in policies)
+    weights = [p.network.state_dict()["head.2.bias"] for p in policies]
+    assert not weights[2].equal(weights[0]) and not weights[2].equal(weights[1])
+
+
 def test_checkpoint_file(tmp_path) -> None:  # type: ignore[no-untyped-def]
     actor, critic = make_networks(LAYOUT)
     path = PPOPolicy(actor, critic).save(tmp_path / "p.pt")

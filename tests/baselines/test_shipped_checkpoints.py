@@ -52,3 +52,17 @@ def test_robust_metadata_records_lineage_and_selection() -> None:
     selection = meta["selection"]
     assert selection["episodes"] >= 100 and selection["seed"] >= 2_000_000
     assert {"nominal", "R1", "R0.5"} <= set(selection["conditions"])
+
+
+def test_lagrangian_metadata_records_lineage_constraint_and_selection() -> None:
+    meta = json.loads(shipped_checkpoint_path("ppo_lagrangian.pt").with_suffix(".json").read_text())
+    (stage,) = meta["lineage"]
+    config = stage["config"]
+    assert config["cost_limit"] is not None and config["init_checkpoint"].endswith("ppo_nominal.pt")
+    assert config["degradation_r"] == 1.0 and config["degradation_row_fraction"] == 0.5
+    assert meta["lagrangian"]["cost_limit"] == config["cost_limit"]
+    assert meta["lagrangian"]["final_multiplier"] >= 0 and meta["lagrangian"]["multiplier_trace_every_10"]
+    selection = meta["selection"]
+    assert selection["seed"] >= 2_000_000 and {"nominal", "R1", "R0.5"} <= set(selection["conditions"])
+    assert meta["selected_at"]["iteration"] == selection["chosen_iteration"]
+    assert any(c["iteration"] == selection["chosen_iteration"] for c in stage["confirmation_candidates"])

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from uas_sep_env.training.config import TrainConfig
+from uas_sep_env.training.lagrangian import LagrangeMultiplier
 from uas_sep_env.training.ppo import TrainResult, plot_training_curve, train
 from uas_sep_env.training.run_files import OutDirNotEmptyError
 from uas_sep_env.training.schedule import DegradationSchedule
@@ -11,6 +12,7 @@ from uas_sep_env.training.shaping import MixedScenarios
 
 __all__ = [
     "DegradationSchedule",
+    "LagrangeMultiplier",
     "MixedScenarios",
     "OutDirNotEmptyError",
     "TrainConfig",

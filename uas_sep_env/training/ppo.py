@@ -12,6 +12,13 @@ Under degradation (``degradation_r``) the env carries one
 tensor; before every rollout the trainer writes the schedule's value into it in place
 (:mod:`uas_sep_env.training.schedule`).
 
+With ``cost_limit`` the run is PPO-Lagrangian (:mod:`uas_sep_env.training.lagrangian`): a
+cost critic beside the value critic, the cost advantage by GAE over the per-aircraft cost,
+the penalised advantage ``(A_r - lambda A_c) / (1 + lambda)`` in the clipped objective, and
+the multiplier stepped once per iteration from the mean cost of the episodes that ended in
+the rollout; ``metrics.csv`` gains ``train_episode_cost``, ``lagrange_multiplier`` and
+``loss_cost_critic``, ``trainer_state.pt`` the cost critic.
+
 Every ``eval_every`` iterations the deterministic policy is screened, and at the end the
 best screened checkpoints are confirmed on validation episodes
 (:mod:`uas_sep_env.training.selection` states the rule); the winner is ``best.pt``.

@@ -72,7 +72,7 @@ def main(run_dir: str, abandoned: str | None = None) -> None:
         "selected_at": {"stage": 1, "iteration": selection["chosen_iteration"]},
         "selection": {k: v for k, v in selection.items() if k != "candidates"},
         "lineage": [{
-            "stage": 1, "out_dir": str(run), "command": "outputs/saferl/run_lagrangian.sh (docs/safe_rl.md)",
+            "stage": 1, "out_dir": str(run), "command": "see docs/safe_rl.md",
             "config": meta["config"], "iterations": meta["iterations"], "frames": meta["frames"],
             "wall_time_s": meta["wall_time_s"], "screen": meta["screen"], "screens": screens,
             "confirmation_candidates": candidates,

@@ -16,6 +16,9 @@ writes its tables and figures from the results (``uas-sep study NAME --report``)
 * ``threats`` -- the per-aircraft GNSS threat models (Gauss-Markov bias, dropout, spoofing,
   heading attack, policy-gradient attack) at three intensities x no filter / observation
   filter / CBF filter (issue 11; see :mod:`.studies_threats`).
+* ``saferl`` -- the R axis x nominal PPO, nominal PPO + observation filter, PPO-Lagrangian
+  with and without it, robust PPO: NMAC/episode, episode cost, delay (issue 16; see
+  :mod:`.studies_saferl`).
 """
 
 from __future__ import annotations
@@ -194,6 +197,16 @@ def _register_threats() -> None:
 
 
 _register_threats()
+
+
+def _register_saferl() -> None:
+    from .studies_saferl import saferl_study, write_saferl_report
+
+    STUDIES["saferl"] = StudyEntry("saferl", "R axis x nominal / filtered / PPO-Lagrangian / robust PPO (issue 16)",
+                                   saferl_study, write_saferl_report)
+
+
+_register_saferl()
 
 
 def study_names() -> tuple[str, ...]:

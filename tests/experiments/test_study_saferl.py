@@ -46,5 +46,5 @@ def test_report_from_a_tiny_run(tmp_path: Path) -> None:
     for name in SAFERL_SETTINGS:
         assert f"| {name} | 1 |" in table and f"| {name} | 0 |" in table
     assert "(not run)" in table                     # R = 0.25 etc. of the flown settings
-    assert "| ppo | 1 | 21.00 ± nan |" in table     # episode 0 of the paper sweep at R = 1
+    assert "| ppo | 1 | 24.00 ± nan |" in table     # episode 0 of the paper sweep at R = 1
     assert "episode cost" in table

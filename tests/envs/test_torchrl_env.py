@@ -91,3 +91,18 @@ def test_bad_actions(action, error) -> None:  # type: ignore[no-untyped-def]
         return
     with pytest.raises(error):
         env._step(td)
+
+
+def test_render_frames_for_video_loggers(tiny_scenario) -> None:  # type: ignore[no-untyped-def]
+    pytest.importorskip("matplotlib")
+    env = UASSepTorchEnv(num_envs=2, scenario=tiny_scenario, seed=0)
+    td = env.reset()
+    first = env.render()
+    for _ in range(40):
+        td["agents", "action"] = torch.ones(2, env.n_flights, dtype=torch.long)
+        td = env.step(td)["next"]
+    frame = env.render(row=1)
+    assert frame.dtype == np.uint8 and frame.ndim == 3 and frame.shape[-1] == 3 and frame.shape == first.shape
+    assert not np.array_equal(frame, first)
+    with pytest.raises(ValueError, match="row"):
+        env.render(row=2)

@@ -188,6 +188,28 @@ class UASSepTorchEnv(EnvBase):
         result = self.airspace.step(action)
         return self._output(result, with_reward=True)
 
+    def render(self, row: int = 0) -> np.ndarray:
+        """One ``(H, W, 3)`` uint8 frame of batch row ``row`` (routes, zones, aircraft with
+        headings, sensing ranges, the NMACs that began in the last step), for video loggers
+        (e.g. TorchRL's ``PixelRenderTransform`` / ``VideoRecorder``). Needs the ``plot``
+        extra (matplotlib)."""
+        if isinstance(row, bool) or not isinstance(row, int) or not 0 <= row < self.batch_size[0]:
+            raise ValueError(f"row must be an int in [0, {self.batch_size[0]}), got {row!r}")
+        from uas_sep_env.render import AirspaceRenderer
+
+        a = self.airspace
+        renderer = self.__dict__.get("_renderer")
+        if renderer is None:
+            renderer = AirspaceRenderer(a.scenarios[row], self.layout.sensing_range_m)
+            self.__dict__["_renderer"] = renderer
+        position = a.position_m[row].cpu().numpy()
+        pairs = a.last_nmac.pairs.cpu().numpy()
+        pairs = pairs[pairs[:, 0] == row, 1:]
+        nmac_positions = position[pairs].mean(axis=1) if len(pairs) else np.zeros((0, 2))
+        return renderer.draw(a.scenarios[row], position, a.heading_rad[row].cpu().numpy(),
+                             a.active[row].cpu().numpy(), nmac_positions, float(a.time_s[row]),
+                             int(a.safety.nmac_count[row]))
+
     def _set_seed(self, seed: int | None) -> None:
         if seed is None:
             seed = int(np.random.default_rng().integers(0, MAX_SEED - self.batch_size[0]))  # OS entropy

@@ -182,3 +182,13 @@ def test_density_study_reads_the_default_density_from_the_paper_sweep(tmp_path: 
     table, _ = write_density_report(study, {}, tmp_path)
     text = table.read_text()
     assert "| 65 | 0.5 | observation filter | 0.07 ± 0.06 |" in text and "| 30 | 0 | no filter | (not run) |" in text
+
+
+def test_read_study_reads_a_committed_archive(tmp_path: Path) -> None:
+    import gzip
+
+    study = tiny_study(episodes=1)
+    path = run_study(study, tmp_path / "r.jsonl", workers=1)
+    archive = tmp_path / "r.jsonl.gz"
+    archive.write_bytes(gzip.compress(path.read_bytes()))
+    assert read_study(archive, study) == read_study(path, study) != {}

@@ -223,9 +223,9 @@ def default_results(name: str) -> Path:
 def report(name: str, results_path: Path, out_dir: Path, episodes: int | None = None) -> list[Path]:
     """Write the report of study ``name`` from its results file."""
     entry = STUDIES[name]
+    if not Path(results_path).is_file() and Path(f"{results_path}.gz").is_file():
+        results_path = Path(f"{results_path}.gz")  # the committed archive
     if entry.sweep is not None:
-        if not Path(results_path).is_file() and Path(f"{results_path}.gz").is_file():
-            results_path = Path(f"{results_path}.gz")
         return entry.report(Path(results_path), out_dir, episodes=episodes or 100)
     assert entry.build is not None
     study = entry.build()

@@ -177,7 +177,13 @@ def read_study(path: str | Path, study: Study | None = None) -> dict[str, list[d
     if not path.exists():
         return out
     expected = study.fingerprint() if study is not None else None
-    for number, line in enumerate(path.read_text().splitlines(), 1):
+    if path.suffix == ".gz":  # an archived results file
+        import gzip
+
+        text = gzip.decompress(path.read_bytes()).decode()
+    else:
+        text = path.read_text()
+    for number, line in enumerate(text.splitlines(), 1):
         if not line.strip():
             continue
         try:

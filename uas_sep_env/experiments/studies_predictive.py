@@ -149,6 +149,14 @@ def _targets(grid: dict[tuple[str, float], list[dict[str, Any]]]) -> list[str]:
     if any(grid.get(("observation + predictive", R)) for R in PREDICTIVE_R):
         out.append("- **observation + predictive no worse than observation alone at any R**: "
                    + ("met" if not worse else f"missed at R = {', '.join(f'{r:g}' for r in worse)}"))
+        diffs = []
+        for R in PREDICTIVE_R:
+            a, b = grid.get(("observation + predictive", R)), grid.get(("observation", R))
+            if a and b:
+                d = paired_difference(_by_episode(a), _by_episode(b))
+                diffs.append(f"R = {R:g}: {d.mean:+.2f} [{d.low:+.2f}, {d.high:+.2f}]")
+        out.append("  (paired difference, observation + predictive minus observation, NMAC/episode [95 % CI]: "
+                   + "; ".join(diffs) + ")")
     return out
 
 

@@ -167,18 +167,20 @@ def _figure(grid: dict[tuple[str, float], list[dict[str, Any]]], path: Path) -> 
     fig = Figure(figsize=(13, 4.5), dpi=100)
     FigureCanvasAgg(fig)
     nmac_ax, delay_ax, override_ax = fig.subplots(1, 3)
+    colours = dict(zip(PREDICTIVE_FILTERS, ("black", "tab:orange", "tab:green", "tab:red", "tab:purple",
+                                            "tab:brown", "tab:pink"), strict=True))
     for name in PREDICTIVE_FILTERS:
         rs = [R for R in PREDICTIVE_R if grid.get((name, R))]
         if not rs:
             continue
         nmac = [_mean_ci(_values(grid[(name, R)], "nmac_count")) for R in rs]
         nmac_ax.errorbar(rs, [m for m, _ in nmac], yerr=[h for _, h in nmac], marker="o", ms=3, capsize=2,
-                         label=name)
+                         label=name, color=colours[name])
         delay_ax.plot(rs, [100 * _mean_ci(_values(grid[(name, R)], "mean_delay_fraction"))[0] for R in rs],
-                      marker="o", ms=3, label=name)
+                      marker="o", ms=3, label=name, color=colours[name])
         if name != "no filter" and "observation" != name:
             override_ax.plot(rs, [100 * _mean_ci(_values(grid[(name, R)], "override_rate"))[0] for R in rs],
-                             marker="o", ms=3, label=name)
+                             marker="o", ms=3, label=name, color=colours[name])
     nmac_ax.set_yscale("symlog", linthresh=0.1)
     for ax, title in ((nmac_ax, "NMAC / episode (95 % CI)"), (delay_ax, "mean delay (% of nominal time)"),
                       (override_ax, "action-filter override rate (%)")):

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 __all__ = ["Estimate", "PairedDifference", "estimate", "paired_difference", "student_t_quantile",
-           "by_episode", "mean_over"]
+           "by_episode", "mean_over", "finite_values", "mean_ci", "nmac_by_episode"]
 
 
 def _t_two_sided(t: float, df: int) -> float:
@@ -160,3 +160,27 @@ def mean_over(maps: Sequence[Mapping[int, float]]) -> dict[int, float]:
     for m in maps[1:]:
         common &= set(m)
     return {k: float(np.mean([m[k] for m in maps])) for k in sorted(common)}
+
+
+def finite_values(records: Iterable[Mapping[str, Any]], metric: str) -> list[float]:
+    """The finite values of ``metric`` over ``records`` (missing and non-finite ones dropped)."""
+    out = []
+    for r in records:
+        v = r.get(metric)
+        if v is not None and math.isfinite(float(v)):
+            out.append(float(v))
+    return out
+
+
+def mean_ci(values: Sequence[float], level: float = 0.95) -> tuple[float, float]:
+    """Mean and the half-width of its two-sided Student-t interval (NaN, NaN when empty;
+    NaN half-width for a single value)."""
+    if not values:
+        return math.nan, math.nan
+    e = estimate(values)
+    return e.mean, student_t_quantile(0.5 + level / 2, e.n - 1) * e.se if e.n > 1 else math.nan
+
+
+def nmac_by_episode(records: Iterable[Mapping[str, Any]]) -> dict[int, float]:
+    """``episode -> NMAC count`` of one setting's records."""
+    return by_episode(records, "nmac_count")

@@ -23,7 +23,6 @@ writes its tables and figures from the results (``uas-sep study NAME --report``)
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,7 +30,7 @@ from typing import Any
 
 from uas_sep_env.stages.stack import NO_FILTER, StageStack
 
-from .stats import estimate, paired_difference, student_t_quantile
+from .stats import finite_values, mean_ci, paired_difference
 from .study import Study, StudyConfig, read_study
 
 __all__ = ["StudyEntry", "STUDIES", "study_names", "density_study", "write_density_report"]
@@ -58,11 +57,6 @@ class StudyEntry:
 FILTER_LABELS = {NO_FILTER: "no filter", "observation": "observation filter", "action": "CBF filter"}
 
 
-def _mean_ci(values: list[float]) -> tuple[float, float]:
-    """Mean and the half-width of its 95 % Student-t interval."""
-    e = estimate(values)
-    half = student_t_quantile(0.975, e.n - 1) * e.se if e.n > 1 else math.nan
-    return e.mean, half
 
 
 # ---------------------------------------------------------------------- density (issue 12)
@@ -101,8 +95,6 @@ def density_study() -> Study:
     return Study("density", tuple(configs))
 
 
-def _metric(records: list[dict[str, Any]], name: str) -> list[float]:
-    return [float(r[name]) for r in records if r.get(name) is not None and math.isfinite(float(r[name]))]
 
 
 def write_density_report(study: Study, results: dict[str, list[dict[str, Any]]], out_dir: Path) -> list[Path]:
@@ -121,16 +113,16 @@ def write_density_report(study: Study, results: dict[str, list[dict[str, Any]]],
         if not records:
             lines.append(f"| {density} | {R:g} | {FILTER_LABELS[filter_name]} | (not run) | | | | |")
             continue
-        nmac, half = _mean_ci(_metric(records, "nmac_count"))
+        nmac, half = mean_ci(finite_values(records, "nmac_count"))
         base = by_key.get((density, R, NO_FILTER))
         delta = ""
         if filter_name != NO_FILTER and base:
             d = paired_difference({r["episode"]: r["nmac_count"] for r in records},
                                   {r["episode"]: r["nmac_count"] for r in base})
             delta = f"{d.mean:+.2f} [{d.low:+.2f}, {d.high:+.2f}]"
-        delay, _ = _mean_ci(_metric(records, "mean_delay_s"))
-        throughput, _ = _mean_ci(_metric(records, "throughput_per_h"))
-        separation, _ = _mean_ci(_metric(records, "mean_min_separation_m"))
+        delay, _ = mean_ci(finite_values(records, "mean_delay_s"))
+        throughput, _ = mean_ci(finite_values(records, "throughput_per_h"))
+        separation, _ = mean_ci(finite_values(records, "mean_min_separation_m"))
         lines.append(f"| {density} | {R:g} | {FILTER_LABELS[filter_name]} | {nmac:.2f} ± {half:.2f} | {delta} | "
                      f"{delay:+.1f} | {throughput:.0f} | {separation:.0f} |")
     table = out_dir / "density.md"
@@ -156,8 +148,8 @@ def _density_figure(by_key: dict[tuple[int, float, str], Any], path: Path) -> No
         for (d, R, filter_name), records in by_key.items():
             if d != density or not records:
                 continue
-            nmac, n_half = _mean_ci(_metric(records, "nmac_count"))
-            delay, d_half = _mean_ci(_metric(records, "mean_delay_s"))
+            nmac, n_half = mean_ci(finite_values(records, "nmac_count"))
+            delay, d_half = mean_ci(finite_values(records, "mean_delay_s"))
             ax.errorbar(delay, nmac, xerr=d_half, yerr=n_half, marker=markers[R], color=colours[filter_name],
                         capsize=2, ls="none", label=f"{FILTER_LABELS[filter_name]}, R = {R:g}")
         ax.set_title(f"{density} flights / episode")

@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from .paper_rows import PAPER_RESULTS, paper_sweep_rows
-from .stats import estimate, paired_difference, student_t_quantile
+from .stats import finite_values, mean_ci, nmac_by_episode, paired_difference
 
 __all__ = ["PREDICTIVE_R", "PREDICTIVE_FILTERS", "SETTINGS", "PREDICTIVE_RESULTS", "predictive_grid",
            "write_predictive_report"]
@@ -68,19 +68,10 @@ def predictive_grid(results: Path = PREDICTIVE_RESULTS, paper_results: Path = PA
     return {(name, R): grid[(name, R)] for name in PREDICTIVE_FILTERS for R in PREDICTIVE_R}
 
 
-def _values(records: list[dict[str, Any]], name: str) -> list[float]:
-    return [float(r[name]) for r in records if r.get(name) is not None and math.isfinite(float(r[name]))]
 
 
-def _mean_ci(values: list[float]) -> tuple[float, float]:
-    if not values:
-        return math.nan, math.nan
-    e = estimate(values)
-    return e.mean, student_t_quantile(0.975, e.n - 1) * e.se if e.n > 1 else math.nan
 
 
-def _by_episode(records: list[dict[str, Any]], name: str = "nmac_count") -> dict[int, float]:
-    return {int(r["episode"]): float(r[name]) for r in records}
 
 
 def paper_baselines(path: Path = PAPER_RESULTS, episodes: int = 100) -> dict[tuple[str, float], list[dict[str, Any]]]:
@@ -103,15 +94,15 @@ def write_predictive_report(results: Path, out_dir: Path, paper_results: Path = 
         if not records:
             lines.append(f"| {name} | {R:g} | (not run) | | | | |")
             continue
-        nmac, half = _mean_ci(_values(records, "nmac_count"))
+        nmac, half = mean_ci(finite_values(records, "nmac_count"))
         base = grid.get(("no filter", R))
         delta = ""
         if name != "no filter" and base:
-            d = paired_difference(_by_episode(records), _by_episode(base))
+            d = paired_difference(nmac_by_episode(records), nmac_by_episode(base))
             delta = f"{d.mean:+.2f} [{d.low:+.2f}, {d.high:+.2f}]"
-        delay, _ = _mean_ci(_values(records, "mean_delay_fraction"))
-        override, _ = _mean_ci(_values(records, "override_rate"))
-        infeasible, _ = _mean_ci(_values(records, "infeasible_rate"))
+        delay, _ = mean_ci(finite_values(records, "mean_delay_fraction"))
+        override, _ = mean_ci(finite_values(records, "override_rate"))
+        infeasible, _ = mean_ci(finite_values(records, "infeasible_rate"))
         rates = (f"{100 * override:.2f}" if math.isfinite(override) else "",
                  f"{100 * infeasible:.2f}" if math.isfinite(infeasible) else "")
         lines.append(f"| {name} | {R:g} | {nmac:.2f} ± {half:.2f} | {delta} | {100 * delay:.1f} | {rates[0]} "
@@ -130,7 +121,7 @@ def write_predictive_report(results: Path, out_dir: Path, paper_results: Path = 
 
 
 def _mean(grid: dict[tuple[str, float], list[dict[str, Any]]], name: str, R: float) -> float:
-    return _mean_ci(_values(grid.get((name, R), []), "nmac_count"))[0]
+    return mean_ci(finite_values(grid.get((name, R), []), "nmac_count"))[0]
 
 
 def _targets(grid: dict[tuple[str, float], list[dict[str, Any]]]) -> list[str]:
@@ -153,7 +144,7 @@ def _targets(grid: dict[tuple[str, float], list[dict[str, Any]]]) -> list[str]:
         for R in PREDICTIVE_R:
             a, b = grid.get(("observation + predictive", R)), grid.get(("observation", R))
             if a and b:
-                d = paired_difference(_by_episode(a), _by_episode(b))
+                d = paired_difference(nmac_by_episode(a), nmac_by_episode(b))
                 diffs.append(f"R = {R:g}: {d.mean:+.2f} [{d.low:+.2f}, {d.high:+.2f}]")
         out.append("  (paired difference, observation + predictive minus observation, NMAC/episode [95 % CI]: "
                    + "; ".join(diffs) + ")")
@@ -173,13 +164,13 @@ def _figure(grid: dict[tuple[str, float], list[dict[str, Any]]], path: Path) -> 
         rs = [R for R in PREDICTIVE_R if grid.get((name, R))]
         if not rs:
             continue
-        nmac = [_mean_ci(_values(grid[(name, R)], "nmac_count")) for R in rs]
+        nmac = [mean_ci(finite_values(grid[(name, R)], "nmac_count")) for R in rs]
         nmac_ax.errorbar(rs, [m for m, _ in nmac], yerr=[h for _, h in nmac], marker="o", ms=3, capsize=2,
                          label=name, color=colours[name])
-        delay_ax.plot(rs, [100 * _mean_ci(_values(grid[(name, R)], "mean_delay_fraction"))[0] for R in rs],
+        delay_ax.plot(rs, [100 * mean_ci(finite_values(grid[(name, R)], "mean_delay_fraction"))[0] for R in rs],
                       marker="o", ms=3, label=name, color=colours[name])
         if name != "no filter" and "observation" != name:
-            override_ax.plot(rs, [100 * _mean_ci(_values(grid[(name, R)], "override_rate"))[0] for R in rs],
+            override_ax.plot(rs, [100 * mean_ci(finite_values(grid[(name, R)], "override_rate"))[0] for R in rs],
                              marker="o", ms=3, label=name, color=colours[name])
     nmac_ax.set_yscale("symlog", linthresh=0.1)
     for ax, title in ((nmac_ax, "NMAC / episode (95 % CI)"), (delay_ax, "mean delay (% of nominal time)"),

@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from .paper_rows import PAPER_RESULTS, paper_sweep_rows
-from .stats import PairedDifference, by_episode, estimate, paired_difference, student_t_quantile
+from .stats import PairedDifference, by_episode, estimate, mean_ci, paired_difference
 
 __all__ = ["ROBUST_R", "ROBUST_FILTERS", "ROBUST_RESULTS", "robust_grid", "write_robust_report", "verdict"]
 
@@ -49,11 +49,6 @@ def verdict(combined: dict[int, float], robust: dict[int, float],
     return ("complementary" if d.high < 0.0 else "in conflict"), d
 
 
-def _mean_ci(values: list[float]) -> tuple[float, float]:
-    if not values:
-        return math.nan, math.nan
-    e = estimate(values)
-    return e.mean, student_t_quantile(0.975, e.n - 1) * e.se if e.n > 1 else math.nan
 
 
 def robust_grid(results: Path = ROBUST_RESULTS, paper_results: Path = PAPER_RESULTS,
@@ -79,7 +74,7 @@ def write_robust_report(results: Path, out_dir: Path, paper_results: Path = PAPE
         records = grid.get((policy, name, R), [])
         if not records:
             return "(not run)"
-        m, h = _mean_ci([scale * float(r[metric]) for r in records])
+        m, h = mean_ci([scale * float(r[metric]) for r in records])
         return f"{m:.2f} ± {h:.2f}"
 
     head = " | ".join(f"{p}, {n}" for p in POLICIES for n in ROBUST_FILTERS)
@@ -135,10 +130,10 @@ def _figure(grid: dict[tuple[str, str, float], list[dict[str, Any]]], path: Path
             rs = [R for R in ROBUST_R if grid.get((policy, name, R))]
             if not rs:
                 continue
-            nmac = [_mean_ci([float(r["nmac_count"]) for r in grid[(policy, name, R)]]) for R in rs]
+            nmac = [mean_ci([float(r["nmac_count"]) for r in grid[(policy, name, R)]]) for R in rs]
             nmac_ax.errorbar(rs, [m for m, _ in nmac], yerr=[h for _, h in nmac], ls=style, marker="o", ms=3,
                              capsize=2, color=colours[name], label=f"{policy}, {name}")
-            delay_ax.plot(rs, [100 * _mean_ci([float(r["mean_delay_fraction"]) for r in grid[(policy, name, R)]])[0]
+            delay_ax.plot(rs, [100 * mean_ci([float(r["mean_delay_fraction"]) for r in grid[(policy, name, R)]])[0]
                                for R in rs], ls=style, marker="o", ms=3, color=colours[name])
     nmac_ax.set_yscale("symlog", linthresh=0.1)
     for ax, title in ((nmac_ax, "NMAC / episode (95 % CI)"), (delay_ax, "mean delay (% of nominal time)")):

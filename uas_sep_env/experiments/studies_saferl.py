@@ -21,13 +21,12 @@ interval, and the mean delay.
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 from typing import Any
 
 from uas_sep_env.stages.stack import NO_FILTER, StageStack
 
-from .stats import estimate, paired_difference, student_t_quantile
+from .stats import finite_values, mean_ci, nmac_by_episode, paired_difference
 from .study import Study, StudyConfig
 
 __all__ = ["SAFERL_R", "SAFERL_SETTINGS", "saferl_study", "write_saferl_report"]
@@ -62,19 +61,10 @@ def saferl_study() -> Study:
     return Study("saferl", tuple(configs))
 
 
-def _values(records: list[dict[str, Any]], name: str) -> list[float]:
-    return [float(r[name]) for r in records if r.get(name) is not None and math.isfinite(float(r[name]))]
 
 
-def _mean_ci(values: list[float]) -> tuple[float, float]:
-    if not values:
-        return math.nan, math.nan
-    e = estimate(values)
-    return e.mean, student_t_quantile(0.975, e.n - 1) * e.se if e.n > 1 else math.nan
 
 
-def _by_episode(records: list[dict[str, Any]]) -> dict[int, float]:
-    return {int(r["episode"]): float(r["nmac_count"]) for r in records}
 
 
 def _grid(study: Study, results: dict[str, list[dict[str, Any]]]) -> dict[tuple[str, float], list[dict[str, Any]]]:
@@ -99,14 +89,14 @@ def write_saferl_report(study: Study, results: dict[str, list[dict[str, Any]]], 
         if not records:
             lines.append(f"| {name} | {R:g} | (not run) | | | |")
             continue
-        nmac, half = _mean_ci(_values(records, "nmac_count"))
-        cost, cost_half = _mean_ci(_values(records, "episode_cost"))
+        nmac, half = mean_ci(finite_values(records, "nmac_count"))
+        cost, cost_half = mean_ci(finite_values(records, "episode_cost"))
         base = grid.get((BASELINE, R))
         delta = ""
         if name != BASELINE and base:
-            d = paired_difference(_by_episode(records), _by_episode(base))
+            d = paired_difference(nmac_by_episode(records), nmac_by_episode(base))
             delta = f"{d.mean:+.2f} [{d.low:+.2f}, {d.high:+.2f}]"
-        delay, _ = _mean_ci(_values(records, "mean_delay_fraction"))
+        delay, _ = mean_ci(finite_values(records, "mean_delay_fraction"))
         lines.append(f"| {name} | {R:g} | {nmac:.2f} ± {half:.2f} | {delta} | {cost:.2f} ± {cost_half:.2f} "
                      f"| {100 * delay:.1f} |")
     table = out_dir / "saferl.md"
@@ -134,11 +124,11 @@ def _figure(grid: dict[tuple[str, float], list[dict[str, Any]]], path: Path) -> 
         if not rs:
             continue
         style = {"ls": "--" if "filter" in name else "-", "marker": "o", "ms": 3}
-        nmac = [_mean_ci(_values(grid[(name, R)], "nmac_count")) for R in rs]
+        nmac = [mean_ci(finite_values(grid[(name, R)], "nmac_count")) for R in rs]
         nmac_ax.errorbar(rs, [m for m, _ in nmac], yerr=[h for _, h in nmac], capsize=2, label=name, **style)
-        cost = [_mean_ci(_values(grid[(name, R)], "episode_cost")) for R in rs]
+        cost = [mean_ci(finite_values(grid[(name, R)], "episode_cost")) for R in rs]
         cost_ax.errorbar(rs, [m for m, _ in cost], yerr=[h for _, h in cost], capsize=2, label=name, **style)
-        delay_ax.plot(rs, [100 * _mean_ci(_values(grid[(name, R)], "mean_delay_fraction"))[0] for R in rs],
+        delay_ax.plot(rs, [100 * mean_ci(finite_values(grid[(name, R)], "mean_delay_fraction"))[0] for R in rs],
                       label=name, **style)
     for ax in (nmac_ax, cost_ax):
         ax.set_yscale("symlog", linthresh=0.1)

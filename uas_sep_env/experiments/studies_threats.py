@@ -27,7 +27,7 @@ from typing import Any
 from uas_sep_env.bounds import PAPER_BOUNDS, GNSSBounds
 from uas_sep_env.stages.stack import NO_FILTER, StageStack
 
-from .stats import estimate, paired_difference, student_t_quantile
+from .stats import finite_values, mean_ci, nmac_by_episode, paired_difference
 from .study import Study, StudyConfig
 
 __all__ = ["THREAT_R", "THREAT_MODELS", "THREAT_FILTERS", "HEADING_KAPPA_RAD", "threats_study",
@@ -83,19 +83,10 @@ def threats_study() -> Study:
     return Study("threats", tuple(configs))
 
 
-def _values(records: list[dict[str, Any]], name: str) -> list[float]:
-    return [float(r[name]) for r in records if r.get(name) is not None and math.isfinite(float(r[name]))]
 
 
-def _mean_ci(values: list[float]) -> tuple[float, float]:
-    if not values:
-        return math.nan, math.nan
-    e = estimate(values)
-    return e.mean, student_t_quantile(0.975, e.n - 1) * e.se if e.n > 1 else math.nan
 
 
-def _by_episode(records: list[dict[str, Any]]) -> dict[int, float]:
-    return {int(r["episode"]): float(r["nmac_count"]) for r in records}
 
 
 def _grid(study: Study, results: dict[str, list[dict[str, Any]]]
@@ -113,14 +104,14 @@ def threats_table(study: Study, results: dict[str, list[dict[str, Any]]]) -> str
         if not records:
             lines.append(f"| {threat} | {R:g} | {name} | (not run) | | | |")
             continue
-        nmac, half = _mean_ci(_values(records, "nmac_count"))
+        nmac, half = mean_ci(finite_values(records, "nmac_count"))
         delta = ""
         base = grid.get((threat, R, "no filter"))
         if name != "no filter" and base:
-            d = paired_difference(_by_episode(records), _by_episode(base))
+            d = paired_difference(nmac_by_episode(records), nmac_by_episode(base))
             delta = f"{d.mean:+.2f} [{d.low:+.2f}, {d.high:+.2f}]"
-        separation, _ = _mean_ci(_values(records, "mean_min_separation_m"))
-        delay, _ = _mean_ci(_values(records, "mean_delay_s"))
+        separation, _ = mean_ci(finite_values(records, "mean_min_separation_m"))
+        delay, _ = mean_ci(finite_values(records, "mean_delay_s"))
         lines.append(f"| {threat} | {R:g} | {name} | {nmac:.2f} ± {half:.2f} | {delta} | {separation:.0f} "
                      f"| {delay:+.1f} |")
     return "\n".join(lines)
@@ -154,7 +145,7 @@ def _figure(grid: dict[tuple[str, float, str], list[dict[str, Any]]], path: Path
     for ax, threat in zip(axes, threats, strict=True):
         for name in filters:
             xs = [0.0, *THREAT_R]
-            points = [(R, _mean_ci(_values(grid.get((threat if R else "nominal", R, name), []), "nmac_count")))
+            points = [(R, mean_ci(finite_values(grid.get((threat if R else "nominal", R, name), []), "nmac_count")))
                       for R in xs]
             points = [(R, m) for R, m in points if math.isfinite(m[0])]
             if len(points) < 2 or (name in HEADING_AWARE_FILTERS and threat != "heading attack"):

@@ -135,9 +135,9 @@ class BenchmarkResult:
 
 LEADERBOARD_COLUMNS = ("policy", "nominal NMAC/ep", "degraded NMAC/ep (no filter)",
                        "degraded + observation filter", "degraded + CBF filter", "min sep (m)",
-                       "completed", "delay")
+                       "completed", "delay", "episodes")
 """Columns of :func:`markdown_rows`; "degraded" = mean over adversarial R in {0.25, 0.5,
-0.75, 1.0}; separation, completion and delay are nominal."""
+0.75, 1.0}; separation, completion and delay are nominal; episodes per condition."""
 
 
 def _fmt(cell: dict[str, float], digits: int = 2, scale: float = 1.0, suffix: str = "") -> str:
@@ -157,7 +157,7 @@ def markdown_rows(rows: Sequence[dict[str, Any]]) -> str:
                  _fmt(r["degraded_nmac_observation_filter"]), _fmt(r["degraded_nmac_cbf"]),
                  f"{r['nominal_min_separation_m']['mean']:.0f}",
                  f"{100 * r['nominal_completed']['mean']:.1f} %",
-                 f"{100 * r['nominal_delay']['mean']:+.1f} %"]
+                 f"{100 * r['nominal_delay']['mean']:+.1f} %", str(r.get("episodes", ""))]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 import hashlib
 import io
 import math
+from collections.abc import Mapping
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -156,7 +157,9 @@ class _PolicyModule(nn.Module):
         return self.policy.act(observation, active)
 
 
-def _digest(state: dict[str, torch.Tensor]) -> str:
+def state_digest(state: Mapping[str, torch.Tensor], *extra: torch.Tensor) -> str:
+    """SHA-256 hex digest of a state dict (each key, dtype, shape and bytes, keys sorted),
+    then the raw bytes of each ``extra`` tensor: what checkpoints store to detect tampering."""
     h = hashlib.sha256()
     for key in sorted(state):
         tensor = state[key].detach().cpu().contiguous()
@@ -164,6 +167,8 @@ def _digest(state: dict[str, torch.Tensor]) -> str:
         h.update(str(tensor.dtype).encode())
         h.update(str(tuple(tensor.shape)).encode())
         h.update(tensor.numpy().tobytes())
+    for tensor in extra:
+        h.update(tensor.detach().cpu().contiguous().numpy().tobytes())
     return h.hexdigest()
 
 
@@ -197,7 +202,7 @@ def save_checkpoint(
         "network": {"embed_dim": actor.embed_dim, "num_heads": actor.num_heads},
         "actor": actor_state,
         "critic": critic_state,
-        "digest": _digest(
+        "digest": state_digest(
             {
                 **{f"actor.{k}": v for k, v in actor_state.items()},
                 **{f"critic.{k}": v for k, v in critic_state.items()},
@@ -349,7 +354,7 @@ def load_checkpoint(
     digest = p.entry("digest")
     if not isinstance(digest, str):
         raise p.error(f"'digest' must be a string, got {_shown(digest)}")
-    if _digest({**{f"actor.{k}": v for k, v in actor_state.items()},
+    if state_digest({**{f"actor.{k}": v for k, v in actor_state.items()},
                 **{f"critic.{k}": v for k, v in critic_state.items()}}) != digest:
         raise CheckpointError(
             f"checkpoint {path} was rejected: its weights do not match their "

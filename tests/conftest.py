@@ -24,6 +24,16 @@ def simultaneous(*routes: tuple[tuple[float, float], ...], time_limit_s: int = 2
     )
 
 
+QUICK = Scenario(
+    name="quick",
+    routes=(Route("we", ((-1000.0, 0.0), (1000.0, 0.0)), 3),
+            Route("sn", ((0.0, -1000.0), (0.0, 1000.0)), 3),
+            Route("merge", ((-800.0, -800.0), (0.0, 0.0), (0.0, 1000.0)), 2)),
+    spawn_window_s=40.0, min_spawn_spacing_m=150.0, time_limit_s=260,
+)
+"""Crossing and merging at the origin within seconds; episodes short enough to autoreset."""
+
+
 @pytest.fixture
 def tiny_scenario() -> Scenario:
     """Two crossing 2 km routes, three flights each: a quick full episode."""

@@ -40,7 +40,6 @@ What the task does with the env's keys (names in :mod:`uas_sep_env.keys`):
 
 from __future__ import annotations
 
-import hashlib
 import importlib.util
 import io
 import math
@@ -416,15 +415,9 @@ def _layout_signature(layout: ObservationLayout) -> dict[str, Any]:
 
 
 def _digest(state: Mapping[str, torch.Tensor], scale: torch.Tensor) -> str:
-    h = hashlib.sha256()
-    for key in sorted(state):
-        tensor = state[key].detach().cpu().contiguous()
-        h.update(key.encode())
-        h.update(str(tensor.dtype).encode())
-        h.update(str(tuple(tensor.shape)).encode())
-        h.update(tensor.numpy().tobytes())
-    h.update(scale.detach().cpu().contiguous().numpy().tobytes())
-    return h.hexdigest()
+    from uas_sep_env.baselines.ppo import state_digest
+
+    return state_digest(state, scale)
 
 
 def build_mlp(sizes: Sequence[int], activation: str) -> nn.Sequential:

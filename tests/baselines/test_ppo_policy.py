@@ -248,12 +248,12 @@ def _valid_payload(tmp_path) -> dict:  # type: ignore[no-untyped-def]
 def _resealed(payload: dict) -> dict:
     """The payload with its digest recomputed (unless the digest itself was crafted), so that
     loading gets past the digest check."""
-    from uas_sep_env.baselines.ppo import _digest
+    from uas_sep_env.baselines.ppo import state_digest
 
     if not isinstance(payload.get("digest"), str):
         return payload
     try:
-        payload["digest"] = _digest({**{f"actor.{k}": v for k, v in payload["actor"].items()},
+        payload["digest"] = state_digest({**{f"actor.{k}": v for k, v in payload["actor"].items()},
                                      **{f"critic.{k}": v for k, v in payload["critic"].items()}})
     except Exception:  # noqa: BLE001 - a payload crafted past what the digest can hash
         pass

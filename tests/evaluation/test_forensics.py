@@ -15,6 +15,7 @@ from torchrl.envs import Compose, TransformedEnv
 from uas_sep_env.baselines import HoldSpeed, RandomPolicy
 from uas_sep_env.baselines.registry import make_policy
 
+from tests.conftest import QUICK
 from uas_sep_env import UASSepTorchEnv
 from uas_sep_env.dynamics import next_speed
 from uas_sep_env.evaluation import evaluate, run_episodes
@@ -25,14 +26,6 @@ from uas_sep_env.evaluation.forensics import trace
 from uas_sep_env.layout import ObservationLayout
 from uas_sep_env.scenario import Route, Scenario
 from uas_sep_env.stages import StageTransform, make_filter, make_threat
-
-QUICK = Scenario(
-    name="quick",
-    routes=(Route("we", ((-1000.0, 0.0), (1000.0, 0.0)), 3),
-            Route("sn", ((0.0, -1000.0), (0.0, 1000.0)), 3),
-            Route("merge", ((-800.0, -800.0), (0.0, 0.0), (0.0, 1000.0)), 2)),
-    spawn_window_s=40.0, min_spawn_spacing_m=150.0, time_limit_s=260,
-)
 
 
 def _pair(angle_deg: float = 135.0, second_start_m: float = 1175.0) -> Scenario:

@@ -20,9 +20,9 @@ from torchrl.envs import Compose, TransformedEnv
 from torchrl.envs.utils import check_env_specs
 
 import uas_sep_env  # noqa: F401  (registers UASSep-v0)
+from tests.conftest import QUICK
 from uas_sep_env import UASSepTorchEnv
 from uas_sep_env.keys import ACTION_KEY, ACTIVE_KEY, OBSERVATION_KEY, report_key
-from uas_sep_env.scenario import Route, Scenario
 from uas_sep_env.stages import (
     ActionStage,
     StageEntry,
@@ -33,14 +33,6 @@ from uas_sep_env.stages import (
     registered_stages,
 )
 
-QUICK = Scenario(
-    name="quick",
-    routes=(Route("we", ((-1000.0, 0.0), (1000.0, 0.0)), 3),
-            Route("sn", ((0.0, -1000.0), (0.0, 1000.0)), 3),
-            Route("merge", ((-800.0, -800.0), (0.0, 0.0), (0.0, 1000.0)), 2)),
-    spawn_window_s=40.0, min_spawn_spacing_m=150.0, time_limit_s=260,
-)
-"""Crossing and merging at the origin within seconds; episodes short enough to autoreset."""
 
 def _register_the_example_stage() -> None:
     """``examples/custom_stage.py`` registers a stage in one file; importing it is all the

@@ -14,19 +14,11 @@ from torchrl.envs import Compose, TransformedEnv
 from torchrl.envs.utils import check_env_specs
 
 import uas_sep_env  # noqa: F401
+from tests.conftest import QUICK
 from uas_sep_env import UASSepTorchEnv
 from uas_sep_env.keys import OBSERVATION_KEY, report_key
-from uas_sep_env.scenario import Route, Scenario
 from uas_sep_env.stages import PredictiveSafetyFilter, StageTransform, WorstCaseObservationFilter
 from uas_sep_env.stages.stack import StageStack, split_filter
-
-QUICK = Scenario(
-    name="quick",
-    routes=(Route("we", ((-1000.0, 0.0), (1000.0, 0.0)), 3),
-            Route("sn", ((0.0, -1000.0), (0.0, 1000.0)), 3),
-            Route("merge", ((-800.0, -800.0), (0.0, 0.0), (0.0, 1000.0)), 2)),
-    spawn_window_s=40.0, min_spawn_spacing_m=150.0, time_limit_s=260,
-)
 
 COMBINED = StageStack(threat="adversarial", R=0.6, filter="observation+predictive", R_max=0.7,
                       filter_params={"alpha_s": 5.0, "solver": "paper", "horizon_s": 20})

@@ -20,20 +20,14 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import uas_sep_env  # noqa: F401
+from tests.conftest import QUICK
 from uas_sep_env.bounds import GNSSBounds
-from uas_sep_env.scenario import Route, Scenario, shipped_scenario
+from uas_sep_env.scenario import Scenario, shipped_scenario
 from uas_sep_env.stages import make_threat
 from uas_sep_env.stages._env_context import env_context
 from uas_sep_env.stages.threats import ProbeLogits
 from uas_sep_env.zones import Zone
 
-QUICK = Scenario(
-    name="quick",
-    routes=(Route("we", ((-1000.0, 0.0), (1000.0, 0.0)), 3),
-            Route("sn", ((0.0, -1000.0), (0.0, 1000.0)), 3),
-            Route("merge", ((-800.0, -800.0), (0.0, 0.0), (0.0, 1000.0)), 2)),
-    spawn_window_s=40.0, min_spawn_spacing_m=150.0, time_limit_s=260,
-)
 ZONED = Scenario(name="zoned", routes=QUICK.routes, spawn_window_s=40.0, min_spawn_spacing_m=150.0,
                  time_limit_s=260, zones=(Zone("canyon", "circle", 1.0, center=(0.0, 0.0), radius_m=400.0),))
 

@@ -28,6 +28,7 @@ from typing import Any
 
 from .paper_rows import PAPER_RESULTS, paper_sweep_rows
 from .stats import finite_values, mean_ci, nmac_by_episode, paired_difference
+from .study_figures import finish_r_axis_figure
 
 __all__ = ["PREDICTIVE_R", "PREDICTIVE_FILTERS", "SETTINGS", "PREDICTIVE_RESULTS", "predictive_grid",
            "write_predictive_report"]
@@ -173,12 +174,7 @@ def _figure(grid: dict[tuple[str, float], list[dict[str, Any]]], path: Path) -> 
             override_ax.plot(rs, [100 * mean_ci(finite_values(grid[(name, R)], "override_rate"))[0] for R in rs],
                              marker="o", ms=3, label=name, color=colours[name])
     nmac_ax.set_yscale("symlog", linthresh=0.1)
-    for ax, title in ((nmac_ax, "NMAC / episode (95 % CI)"), (delay_ax, "mean delay (% of nominal time)"),
-                      (override_ax, "action-filter override rate (%)")):
-        ax.set_xlabel("degradation intensity R (adversarial)")
-        ax.set_title(title)
-        ax.grid(alpha=0.3)
-    nmac_ax.legend(fontsize=7)
-    fig.suptitle(f"Action filters on the shipped nominal PPO (R_max = {R_MAX})")
-    fig.tight_layout()
-    fig.savefig(path)
+    finish_r_axis_figure(fig, ((nmac_ax, "NMAC / episode (95 % CI)"),
+                               (delay_ax, "mean delay (% of nominal time)"),
+                               (override_ax, "action-filter override rate (%)")),
+                         f"Action filters on the shipped nominal PPO (R_max = {R_MAX})", path)

@@ -22,6 +22,7 @@ from typing import Any
 
 from .paper_rows import PAPER_RESULTS, paper_sweep_rows
 from .stats import PairedDifference, by_episode, estimate, mean_ci, paired_difference
+from .study_figures import finish_r_axis_figure
 
 __all__ = ["ROBUST_R", "ROBUST_FILTERS", "ROBUST_RESULTS", "robust_grid", "write_robust_report", "verdict"]
 
@@ -136,11 +137,6 @@ def _figure(grid: dict[tuple[str, str, float], list[dict[str, Any]]], path: Path
             delay_ax.plot(rs, [100 * mean_ci([float(r["mean_delay_fraction"]) for r in grid[(policy, name, R)]])[0]
                                for R in rs], ls=style, marker="o", ms=3, color=colours[name])
     nmac_ax.set_yscale("symlog", linthresh=0.1)
-    for ax, title in ((nmac_ax, "NMAC / episode (95 % CI)"), (delay_ax, "mean delay (% of nominal time)")):
-        ax.set_xlabel("degradation intensity R (adversarial)")
-        ax.set_title(title)
-        ax.grid(alpha=0.3)
-    nmac_ax.legend(fontsize=7)
-    fig.suptitle("Nominal (dashed) vs robust (solid) PPO, with and without runtime filters")
-    fig.tight_layout()
-    fig.savefig(path)
+    finish_r_axis_figure(fig, ((nmac_ax, "NMAC / episode (95 % CI)"),
+                               (delay_ax, "mean delay (% of nominal time)")),
+                         "Nominal (dashed) vs robust (solid) PPO, with and without runtime filters", path)

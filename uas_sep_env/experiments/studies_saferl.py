@@ -28,6 +28,7 @@ from uas_sep_env.stages.stack import NO_FILTER, StageStack
 
 from .stats import finite_values, mean_ci, nmac_by_episode, paired_difference
 from .study import Study, StudyConfig
+from .study_figures import finish_r_axis_figure
 
 __all__ = ["SAFERL_R", "SAFERL_SETTINGS", "saferl_study", "write_saferl_report"]
 
@@ -132,12 +133,7 @@ def _figure(grid: dict[tuple[str, float], list[dict[str, Any]]], path: Path) -> 
                       label=name, **style)
     for ax in (nmac_ax, cost_ax):
         ax.set_yscale("symlog", linthresh=0.1)
-    for ax, title in ((nmac_ax, "NMAC / episode (95 % CI)"), (cost_ax, "episode safety cost (95 % CI)"),
-                      (delay_ax, "mean delay (% of nominal time)")):
-        ax.set_xlabel("degradation intensity R (adversarial)")
-        ax.set_title(title)
-        ax.grid(alpha=0.3)
-    nmac_ax.legend(fontsize=7)
-    fig.suptitle(f"Runtime filter (R_max = {R_MAX}) vs PPO-Lagrangian vs robust PPO")
-    fig.tight_layout()
-    fig.savefig(path)
+    finish_r_axis_figure(fig, ((nmac_ax, "NMAC / episode (95 % CI)"),
+                               (cost_ax, "episode safety cost (95 % CI)"),
+                               (delay_ax, "mean delay (% of nominal time)")),
+                         f"Runtime filter (R_max = {R_MAX}) vs PPO-Lagrangian vs robust PPO", path)

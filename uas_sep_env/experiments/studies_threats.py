@@ -158,7 +158,7 @@ def _figure(grid: dict[tuple[str, float, str], list[dict[str, Any]]], path: Path
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("NMAC / episode (95 % CI)")
     axes[0].set_yscale("symlog", linthresh=0.1)
-    axes[-1].legend(fontsize=7)
+    axes[threats.index("heading attack")].legend(fontsize=7)  # the panel that holds every filter
     fig.suptitle(f"GNSS threat models x filters, shipped PPO, {SCENARIO} (R_max = {R_MAX})")
     fig.tight_layout()
     fig.savefig(path)

@@ -100,6 +100,11 @@ class PairedDifference:
     mean_b: float
 
     @property
+    def text(self) -> str:
+        """``"+0.12 [+0.03, +0.21]"``: the mean and its interval, as the study tables print it."""
+        return f"{self.mean:+.2f} [{self.low:+.2f}, {self.high:+.2f}]"
+
+    @property
     def relative(self) -> float:
         """``(A - B) / B`` (NaN when ``B`` is 0)."""
         return self.mean / self.mean_b if self.mean_b else math.nan

@@ -119,7 +119,7 @@ def write_density_report(study: Study, results: dict[str, list[dict[str, Any]]],
         if filter_name != NO_FILTER and base:
             d = paired_difference({r["episode"]: r["nmac_count"] for r in records},
                                   {r["episode"]: r["nmac_count"] for r in base})
-            delta = f"{d.mean:+.2f} [{d.low:+.2f}, {d.high:+.2f}]"
+            delta = d.text
         delay, _ = mean_ci(finite_values(records, "mean_delay_s"))
         throughput, _ = mean_ci(finite_values(records, "throughput_per_h"))
         separation, _ = mean_ci(finite_values(records, "mean_min_separation_m"))

@@ -100,7 +100,7 @@ def write_predictive_report(results: Path, out_dir: Path, paper_results: Path = 
         delta = ""
         if name != "no filter" and base:
             d = paired_difference(nmac_by_episode(records), nmac_by_episode(base))
-            delta = f"{d.mean:+.2f} [{d.low:+.2f}, {d.high:+.2f}]"
+            delta = d.text
         delay, _ = mean_ci(finite_values(records, "mean_delay_fraction"))
         override, _ = mean_ci(finite_values(records, "override_rate"))
         infeasible, _ = mean_ci(finite_values(records, "infeasible_rate"))
@@ -146,7 +146,7 @@ def _targets(grid: dict[tuple[str, float], list[dict[str, Any]]]) -> list[str]:
             a, b = grid.get(("observation + predictive", R)), grid.get(("observation", R))
             if a and b:
                 d = paired_difference(nmac_by_episode(a), nmac_by_episode(b))
-                diffs.append(f"R = {R:g}: {d.mean:+.2f} [{d.low:+.2f}, {d.high:+.2f}]")
+                diffs.append(f"R = {R:g}: {d.text}")
         out.append("  (paired difference, observation + predictive minus observation, NMAC/episode [95 % CI]: "
                    + "; ".join(diffs) + ")")
     return out

@@ -94,7 +94,7 @@ def write_robust_report(results: Path, out_dir: Path, paper_results: Path = PAPE
             word, d = verdict(*maps)
             verdicts.append(f"| {name} | {R:g} | {cell('robust PPO', name, R)} "
                             f"| {cell('robust PPO', 'no filter', R)} | {cell('nominal PPO', name, R)} "
-                            f"| {d.mean:+.2f} [{d.low:+.2f}, {d.high:+.2f}] | {word} |")
+                            f"| {d.text} | {word} |")
     cost = ["| policy | filter | NMAC / episode at R = 0 | mean delay at R = 0 (%) | mean min separation (m) |",
             "|---|---|---:|---:|---:|"]
     for policy in POLICIES:

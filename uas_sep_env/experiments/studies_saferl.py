@@ -96,7 +96,7 @@ def write_saferl_report(study: Study, results: dict[str, list[dict[str, Any]]], 
         delta = ""
         if name != BASELINE and base:
             d = paired_difference(nmac_by_episode(records), nmac_by_episode(base))
-            delta = f"{d.mean:+.2f} [{d.low:+.2f}, {d.high:+.2f}]"
+            delta = d.text
         delay, _ = mean_ci(finite_values(records, "mean_delay_fraction"))
         lines.append(f"| {name} | {R:g} | {nmac:.2f} ± {half:.2f} | {delta} | {cost:.2f} ± {cost_half:.2f} "
                      f"| {100 * delay:.1f} |")

@@ -109,7 +109,7 @@ def threats_table(study: Study, results: dict[str, list[dict[str, Any]]]) -> str
         base = grid.get((threat, R, "no filter"))
         if name != "no filter" and base:
             d = paired_difference(nmac_by_episode(records), nmac_by_episode(base))
-            delta = f"{d.mean:+.2f} [{d.low:+.2f}, {d.high:+.2f}]"
+            delta = d.text
         separation, _ = mean_ci(finite_values(records, "mean_min_separation_m"))
         delay, _ = mean_ci(finite_values(records, "mean_delay_s"))
         lines.append(f"| {threat} | {R:g} | {name} | {nmac:.2f} ± {half:.2f} | {delta} | {separation:.0f} "

@@ -38,7 +38,8 @@ from uas_sep_env.sensing import (
     TrafficPicture,
     build_observation,
     in_range_pairs,
-    nearest_intruders,
+    intruder_tables,
+    kept_pairs,
     traffic_picture,
 )
 
@@ -312,7 +313,7 @@ class BatchedAirspace:
         picture = traffic_picture(self.position_m[row_index], self.active[row_index])
         pairs = in_range_pairs(picture, float(self.sensing.sensing_range_m))
         self.safety.update(picture, pairs, rows=row_index, count=False)
-        observation, nearest, ids = self._observe(picture, pairs, row_index)
+        observation, nearest, ids, _ = self._observe(picture, pairs, row_index)
         self.observation[row_index] = observation
         self.nearest_separation_m[row_index] = nearest
         self.intruder_ids[row_index] = ids
@@ -350,22 +351,24 @@ class BatchedAirspace:
             self.heading_rad[rows] = hdg
 
     def _observe(self, picture: TrafficPicture, pairs: InRangePairs, rows: torch.Tensor | None = None
-                 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Observation rows ``(R, N, F)``, nearest separations ``(R, N)`` and intruder ids
-        ``(R, N, K)`` (-1 where empty) of the rows the picture covers (``rows``, or all)."""
+                 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, InRangePairs]:
+        """Observation rows ``(R, N, F)``, nearest separations ``(R, N)``, intruder ids
+        ``(R, N, K)`` (-1 where empty) and the pairs the observation holds, of the rows the
+        picture covers (``rows``, or all)."""
         def pick(x: torch.Tensor) -> torch.Tensor:
             return x if rows is None else x[rows]
 
         b = picture.order.shape[0]
-        index, distance, valid = nearest_intruders(pairs, b, self.n_flights, self.sensing.num_intruders)
+        kept = kept_pairs(pairs, self.sensing.num_intruders)
+        ids, nearest = intruder_tables(kept, b, self.n_flights, self.sensing.num_intruders)
         speed, heading = pick(self.speed_mps), pick(self.heading_rad)
         length = pick(self.route_length_m)
         to_goal = length - torch.minimum(pick(self.along_m), length)
         own = torch.stack([speed, heading, to_goal, pick(self.previous_action)], dim=-1)
         position = pick(self.position_m)
         kinematics = torch.cat([position, own[..., :2]], dim=-1)
-        observation = build_observation(self.layout, kinematics, own, pick(self.active), index, valid)
-        return observation, distance[..., 0], torch.where(valid, index, -1)
+        observation = build_observation(self.layout, kinematics, own, pick(self.active), kept)
+        return observation, nearest, ids, kept
 
     # ------------------------------------------------------------------ step
     def step(self, action_code: torch.Tensor) -> StepResult:
@@ -406,10 +409,8 @@ class BatchedAirspace:
         pairs = in_range_pairs(picture, float(self.sensing.sensing_range_m))
         nmac = self.safety.update(picture, pairs)
         self.last_nmac = nmac
-        self.observation, self.nearest_separation_m, self.intruder_ids = self._observe(picture, pairs)
-        kept = pairs.rank < self.sensing.num_intruders  # the slots the observation holds
-        group = pairs.row[kept]
-        self._slot_index = SlotIndex(group * self.n_flights + pairs.own_slot[kept], pairs.rank[kept], group)
+        self.observation, self.nearest_separation_m, self.intruder_ids, kept = self._observe(picture, pairs)
+        self._slot_index = SlotIndex(kept.row * self.n_flights + kept.own_slot, kept.rank, kept.row)
         outcome = StepOutcome(
             nearest_separation_m=self.nearest_separation_m, speed_change=change, acted=acted,
             speed_mps=speed, nmac_started=nmac.per_aircraft, arrived=arrived,

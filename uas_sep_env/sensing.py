@@ -5,7 +5,7 @@ aircraft flying in any row) active aircraft are gathered first, so pairwise work
 aircraft in the air, not with the episode's flight slots. Inactive compact entries are
 parked at far-away, mutually distant sentinel positions, so every distance test excludes
 them without a mask. The in-range pairs are then extracted as a sparse list, ranked per
-owner, and written into per-slot nearest-intruder tables from which observations are built.
+owner; the K nearest of each owner fill the intruder slots of its observation row.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ import torch
 from uas_sep_env.layout import ObservationLayout
 
 __all__ = ["TrafficPicture", "InRangePairs", "traffic_picture", "in_range_pairs",
-           "nearest_intruders", "build_observation", "FAR_M"]
+           "kept_pairs", "intruder_tables", "build_observation", "FAR_M"]
 
 FAR_M = 1.0e7
 """Parking distance (m) of inactive aircraft in the compact picture; anything this far is
@@ -117,53 +117,61 @@ def in_range_pairs(picture: TrafficPicture, range_m: float) -> InRangePairs:
     return InRangePairs(row, picture.order[row, own], picture.order[row, intruder], sq, rank)
 
 
-def nearest_intruders(pairs: InRangePairs, batch: int, n_slots: int,
-                      k: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """The ``k`` nearest in-range intruders of each flight slot, nearest first.
+def kept_pairs(pairs: InRangePairs, k: int) -> InRangePairs:
+    """The pairs an observation holds: each owner's ``k`` nearest (``rank < k``), in the
+    same ``(row, own, rank)`` order."""
+    kept = pairs.rank < k
+    return InRangePairs(pairs.row[kept], pairs.own_slot[kept], pairs.intruder_slot[kept],
+                        pairs.separation_sq_m2[kept], pairs.rank[kept])
+
+
+def intruder_tables(kept: InRangePairs, batch: int, n_slots: int,
+                    k: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Which aircraft fills each intruder slot, and each slot's nearest separation.
+
+    Args:
+        kept: The pairs of :func:`kept_pairs`.
 
     Returns:
-        ``(index (B, N, k) long, distance_m (B, N, k), valid (B, N, k) bool)``: intruder
-        slot indices (0 in empty slots), distances (``inf`` in empty slots) and whether the
-        slot holds an intruder strictly within the sensing range.
+        ``(intruder_ids (B, N, k) long, nearest_m (B, N))``: the flight slot in each
+        intruder slot (``-1`` where empty) and the distance to the nearest in-range intruder
+        (``inf`` where none).
     """
-    # Pairs ranked k or worse land in a spare (k+1)-th slot that is sliced off, which is
-    # cheaper than boolean-mask selection.
-    rank = pairs.rank.clamp(max=k)
-    device = pairs.row.device
-    dtype = pairs.separation_sq_m2.dtype
-    index = torch.zeros(batch, n_slots, k + 1, dtype=torch.long, device=device)
-    distance = torch.full((batch, n_slots, k + 1), float("inf"), dtype=dtype, device=device)
-    valid = torch.zeros(batch, n_slots, k + 1, dtype=torch.bool, device=device)
-    where = (pairs.row, pairs.own_slot, rank)
-    index.index_put_(where, pairs.intruder_slot)
-    distance.index_put_(where, pairs.separation_sq_m2.sqrt())
-    valid.index_put_(where, torch.ones_like(rank, dtype=torch.bool))
-    return index[..., :k], distance[..., :k], valid[..., :k]
+    device = kept.row.device
+    ids = torch.full((batch, n_slots, k), -1, dtype=torch.long, device=device)
+    ids.index_put_((kept.row, kept.own_slot, kept.rank), kept.intruder_slot)
+    nearest = torch.full((batch, n_slots), float("inf"), dtype=kept.separation_sq_m2.dtype, device=device)
+    first = kept.rank == 0
+    nearest.index_put_((kept.row[first], kept.own_slot[first]), kept.separation_sq_m2[first].sqrt())
+    return ids, nearest
 
 
 def build_observation(layout: ObservationLayout, kinematics: torch.Tensor, own: torch.Tensor,
-                      active: torch.Tensor, intruder_index: torch.Tensor,
-                      intruder_valid: torch.Tensor) -> torch.Tensor:
+                      active: torch.Tensor, kept: InRangePairs) -> torch.Tensor:
     """Observation rows in the layout of :class:`ObservationLayout`.
+
+    Only the slots that hold an intruder are computed (about one in ten at the default
+    density): their ``(Q, 5)`` features are scattered into zeroed rows, so the cost scales
+    with the pairs in view rather than with ``B x N x K``.
 
     Args:
         kinematics: ``(B, N, 4)`` east (m), north (m), speed (m/s), heading (rad) per slot.
         own: ``(B, N, 4)`` own block (speed, heading, distance to goal, previous action).
         active: ``(B, N)`` bool; rows of aircraft not flying are zeros.
-        intruder_index, intruder_valid: ``(B, N, K)`` from :func:`nearest_intruders`.
+        kept: The pairs of :func:`kept_pairs` (each owner's ``K`` nearest in range).
 
     Returns:
-        ``(B, N, layout.size)``; rows of inactive aircraft and invalid slots are zeros.
+        ``(B, N, layout.size)``; rows of inactive aircraft and empty slots are zeros.
     """
-    b, n, k = intruder_index.shape
-    flat = intruder_index.reshape(b, n * k, 1).expand(b, n * k, 4)
-    intruder = torch.gather(kinematics, 1, flat).reshape(b, n, k, 4)
-    rel = intruder[..., :2] - kinematics[..., :2].unsqueeze(2)
-    valid = intruder_valid.to(own.dtype).unsqueeze(-1)
-    intruders = torch.cat([rel, intruder[..., 2:], valid], dim=-1) * valid
-    own = own * active.unsqueeze(-1).to(own.dtype)
+    b, n, _ = kinematics.shape
+    intruder = kinematics[kept.row, kept.intruder_slot]  # (Q, 4)
+    rel = intruder[:, :2] - kinematics[kept.row, kept.own_slot, :2]
+    features = torch.cat([rel, intruder[:, 2:], torch.ones_like(rel[:, :1])], dim=-1)  # (Q, 5)
     # One spare element after the rows lets a stage that owns this tensor write into it in
     # place (uas_sep_env.filters.pairs.has_spare).
     numel = b * n * layout.size
-    out = own.new_empty(numel + 1)[:numel].view(b, n, layout.size)
-    return torch.cat([own, intruders.reshape(b, n, k * layout.intruder_size)], dim=-1, out=out)
+    out = own.new_zeros(numel + 1)[:numel].view(b, n, layout.size)
+    torch.mul(own, active.unsqueeze(-1).to(own.dtype), out=out[..., :layout.own_size])
+    slots = out[..., layout.own_size:].unflatten(-1, (layout.num_intruders, layout.intruder_size))
+    slots.index_put_((kept.row, kept.own_slot, kept.rank), features)
+    return out

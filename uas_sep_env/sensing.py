@@ -71,7 +71,8 @@ def traffic_picture(position_m: torch.Tensor, active: torch.Tensor) -> TrafficPi
     east, north = xy[..., 0], xy[..., 1]
     rel_east = east.unsqueeze(1) - east.unsqueeze(2)
     rel_north = north.unsqueeze(1) - north.unsqueeze(2)
-    separation_sq = torch.addcmul(rel_east * rel_east, rel_north, rel_north).add_(diagonal)
+    # In place: each fresh (B, M, M) buffer costs a first touch of its pages.
+    separation_sq = rel_east.mul_(rel_east).addcmul_(rel_north, rel_north).add_(diagonal)
     return TrafficPicture(order, c_active, separation_sq)
 
 
@@ -101,20 +102,24 @@ def in_range_pairs(picture: TrafficPicture, range_m: float) -> InRangePairs:
     """Extract and rank the pairs of ``picture`` strictly within ``range_m``."""
     b, m, _ = picture.separation_sq_m2.shape
     range_sq = range_m * range_m
-    where = torch.nonzero(picture.separation_sq_m2 < range_sq)  # (Q, 3): row, own, intruder
-    row, own, intruder = where.unbind(-1)
-    sq = picture.separation_sq_m2[row, own, intruder]
+    # Flat indices into the (B, M, M) picture are cheaper to extract and index than
+    # (row, own, intruder) triples; flat // M is the owner row * M + own directly.
+    flat_sq = picture.separation_sq_m2.reshape(-1)
+    flat = torch.nonzero(flat_sq < range_sq).squeeze(-1)
+    sq = flat_sq[flat]
+    owner = torch.div(flat, m, rounding_mode="floor")
     # nonzero yields (row, own)-major order; sort by separation within each owner with one
     # sort on owner + sq / range^2 (the fraction is < 1, so owners never mix).
-    owner = row * m + own
     key = torch.add(owner.to(torch.float64), sq.to(torch.float64), alpha=1.0 / (range_sq * (1.0 + 1e-9)))
     perm = torch.sort(key, stable=True).indices
-    row, own, intruder = where[perm].unbind(-1)
-    sq, owner = sq[perm], owner[perm]
+    flat, sq, owner = flat[perm], sq[perm], owner[perm]
+    row = torch.div(owner, m, rounding_mode="floor")
     counts = torch.bincount(owner, minlength=b * m)
     first = torch.cumsum(counts, 0) - counts
     rank = torch.arange(owner.numel(), device=owner.device) - first[owner]
-    return InRangePairs(row, picture.order[row, own], picture.order[row, intruder], sq, rank)
+    order = picture.order.reshape(-1)  # compact entry -> flight slot, flat over (row, entry)
+    intruder = row * m + (flat - owner * m)
+    return InRangePairs(row, order[owner], order[intruder], sq, rank)
 
 
 def kept_pairs(pairs: InRangePairs, k: int) -> InRangePairs:

@@ -1,0 +1,25 @@
+"""The benchmark scripts run (tiny sizes) and print their tables; nothing is timed here."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
+
+
+@pytest.mark.parametrize(("script", "args", "expected"), [
+    ("step_profile.py", ["--batches", "2", "--warmup", "30", "--repeats", "2"],
+     ["observation rows (_observe)", "whole step", "UASSep-v0 (gymnasium.make)"]),
+    ("env_throughput.py", ["--batches", "2", "--steps", "20", "--threads", "1"],
+     ["UASSep-v0 (gymnasium.make)", "BatchedAirspace (core)"]),
+])
+def test_benchmark_script_runs(script: str, args: list[str], expected: list[str]) -> None:
+    done = subprocess.run([sys.executable, str(BENCHMARKS / script), *args], capture_output=True, text=True,
+                          timeout=300, check=False)
+    assert done.returncode == 0, done.stderr
+    for text in expected:
+        assert text in done.stdout

@@ -125,7 +125,7 @@ def in_range_pairs(picture: TrafficPicture, range_m: float) -> InRangePairs:
 def kept_pairs(pairs: InRangePairs, k: int) -> InRangePairs:
     """The pairs an observation holds: each owner's ``k`` nearest (``rank < k``), in the
     same ``(row, own, rank)`` order."""
-    kept = pairs.rank < k
+    kept = torch.nonzero(pairs.rank < k).squeeze(-1)  # once, not once per boolean-mask index
     return InRangePairs(pairs.row[kept], pairs.own_slot[kept], pairs.intruder_slot[kept],
                         pairs.separation_sq_m2[kept], pairs.rank[kept])
 

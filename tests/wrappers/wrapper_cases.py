@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 
 import gymnasium as gym
@@ -9,15 +10,9 @@ import numpy as np
 from uas_sep_env.wrappers import CBFActionFilter, GNSSDegradation, ObservationFilter
 
 import uas_sep_env  # noqa: F401  (registers UASSep-v0)
-from uas_sep_env.scenario import Route, Scenario
+from tests.conftest import QUICK
 
-CROSSING = Scenario(
-    name="crossing",
-    routes=(Route("we", ((-1000.0, 0.0), (1000.0, 0.0)), 3),
-            Route("sn", ((0.0, -1000.0), (0.0, 1000.0)), 3),
-            Route("merge", ((-800.0, -800.0), (0.0, 0.0), (0.0, 1000.0)), 2)),
-    spawn_window_s=60.0, min_spawn_spacing_m=150.0, time_limit_s=300,
-)
+CROSSING = dataclasses.replace(QUICK, name="crossing", spawn_window_s=60.0, time_limit_s=300)
 """Three routes crossing and merging at the origin: encounters within a few seconds."""
 
 

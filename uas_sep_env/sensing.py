@@ -146,7 +146,7 @@ def intruder_tables(kept: InRangePairs, batch: int, n_slots: int,
     ids = torch.full((batch, n_slots, k), -1, dtype=torch.long, device=device)
     ids.index_put_((kept.row, kept.own_slot, kept.rank), kept.intruder_slot)
     nearest = torch.full((batch, n_slots), float("inf"), dtype=kept.separation_sq_m2.dtype, device=device)
-    first = kept.rank == 0
+    first = torch.nonzero(kept.rank == 0).squeeze(-1)  # once, not once per boolean-mask index
     nearest.index_put_((kept.row[first], kept.own_slot[first]), kept.separation_sq_m2[first].sqrt())
     return ids, nearest
 

@@ -51,11 +51,11 @@ def _median_us(fn: Callable[[], Any], repeats: int) -> float:
     return 1e6 * statistics.median(times)
 
 
-def _warm_airspace(num_envs: int, warmup: int) -> Any:
+def _warm_airspace(num_envs: int, warmup: int, kernel: str) -> Any:
     from uas_sep_env.core import BatchedAirspace
     from uas_sep_env.scenario import default_scenario
 
-    sim = BatchedAirspace(default_scenario(), num_envs=num_envs)
+    sim = BatchedAirspace(default_scenario(), num_envs=num_envs, sensing_kernel=kernel)
     sim.seed(0)
     sim.reset()
     hold = torch.ones(num_envs, sim.n_flights, dtype=torch.long)
@@ -70,14 +70,11 @@ def phases(sim: Any) -> dict[str, Callable[[], Any]]:
     from uas_sep_env.dynamics import action_to_speed_change, next_speed
     from uas_sep_env.reward import StepOutcome
     from uas_sep_env.routes import position_and_heading
-    from uas_sep_env.sensing import in_range_pairs, traffic_picture
 
     hold = torch.ones(sim.num_envs, sim.n_flights, dtype=torch.long)
-    range_m = float(sim.sensing.sensing_range_m)
-    picture = traffic_picture(sim.position_m, sim.active)
-    pairs = in_range_pairs(picture, range_m)
+    pairs = sim._sense().pairs
     change = action_to_speed_change(hold, sim.dtype)
-    nmac = sim.safety.update(picture, pairs)
+    nmac = sim.safety.update(pairs)
     outcome = StepOutcome(
         nearest_separation_m=sim.nearest_separation_m, speed_change=change, acted=sim.active,
         speed_mps=sim.speed_mps, nmac_started=nmac.per_aircraft, arrived=torch.zeros_like(sim.active),
@@ -89,18 +86,17 @@ def phases(sim: Any) -> dict[str, Callable[[], Any]]:
             sim.active.to(sim.dtype)),
         "route geometry (position, heading)": lambda: position_and_heading(
             sim.segments, sim.segment_end_m, torch.minimum(sim.along_m, sim.route_length_m)),
-        "pair distances (traffic_picture)": lambda: traffic_picture(sim.position_m, sim.active),
-        "in-range pair list and ranks": lambda: in_range_pairs(picture, range_m),
-        "safety tracker (NMAC, min separation)": lambda: sim.safety.update(picture, pairs),
-        "observation rows (_observe)": lambda: sim._observe(picture, pairs),
+        f"sensing ({sim.sensing_kernel}: pairs, slots, rows)": sim._sense,
+        "safety tracker (NMAC, min separation)": lambda: sim.safety.update(pairs),
         "reward and cost": lambda: (sim.reward_fn(outcome), sim.cost_fn(outcome)),
     }
 
 
-def profile_core(num_envs: int, warmup: int, repeats: int) -> None:
-    sim = _warm_airspace(num_envs, warmup)
+def profile_core(num_envs: int, warmup: int, repeats: int, kernel: str) -> None:
+    sim = _warm_airspace(num_envs, warmup, kernel)
     flying = float(sim.active.sum()) / num_envs
-    print(f"\nBatchedAirspace, B = {num_envs}, {flying:.1f} aircraft flying per row after {warmup} s")
+    print(f"\nBatchedAirspace, B = {num_envs}, sensing kernel {sim.sensing_kernel!r}, "
+          f"{flying:.1f} aircraft flying per row after {warmup} s")
     print(f"{'phase':<42}{'ATen ops':>9}{'median us':>11}{'share':>8}")
     table = [(name, _ops(fn), _median_us(fn, repeats)) for name, fn in phases(sim).items()]
     hold = torch.ones(num_envs, sim.n_flights, dtype=torch.long)
@@ -112,12 +108,12 @@ def profile_core(num_envs: int, warmup: int, repeats: int) -> None:
     print(f"-> {flying * num_envs / step_us * 1e6:,.0f} agent-steps/s at this traffic")
 
 
-def profile_gym(warmup: int, repeats: int) -> None:
+def profile_gym(warmup: int, repeats: int, kernel: str) -> None:
     import gymnasium as gym
 
     import uas_sep_env  # noqa: F401
 
-    env = gym.make("UASSep-v0")
+    env = gym.make("UASSep-v0", sensing_kernel=kernel)
     env.reset(seed=0)
     hold = np.ones(65, dtype=np.int64)
     for _ in range(warmup):
@@ -144,12 +140,14 @@ def main() -> None:
     parser.add_argument("--warmup", type=int, default=600, help="simulated seconds before profiling")
     parser.add_argument("--repeats", type=int, default=200)
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--sensing-kernel", default="auto", choices=["auto", "torch", "fused"],
+                        help="the simulator's sensing implementation (equal outputs)")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     print(f"torch {torch.__version__}, {torch.get_num_threads()} thread(s)")
-    profile_gym(args.warmup, args.repeats)
+    profile_gym(args.warmup, args.repeats, args.sensing_kernel)
     for b in args.batches:
-        profile_core(b, args.warmup, max(args.repeats // max(b // 64, 1), 10))
+        profile_core(b, args.warmup, max(args.repeats // max(b // 64, 1), 10), args.sensing_kernel)
 
 
 if __name__ == "__main__":

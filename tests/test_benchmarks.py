@@ -13,7 +13,9 @@ BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
 
 @pytest.mark.parametrize(("script", "args", "expected"), [
     ("step_profile.py", ["--batches", "2", "--warmup", "30", "--repeats", "2"],
-     ["observation rows (_observe)", "whole step", "UASSep-v0 (gymnasium.make)"]),
+     ["sensing (", "whole step", "UASSep-v0 (gymnasium.make)"]),
+    ("step_profile.py", ["--batches", "2", "--warmup", "30", "--repeats", "2", "--sensing-kernel", "torch"],
+     ["sensing (torch", "whole step"]),
     ("env_throughput.py", ["--batches", "2", "--steps", "20", "--threads", "1"],
      ["UASSep-v0 (gymnasium.make)", "BatchedAirspace (core)"]),
 ])

@@ -1,15 +1,22 @@
 """Remote ID sensing against a brute-force reference: which intruders fill each slot, the
-nearest separations and the observation rows built only from the slots that hold an aircraft."""
+nearest separations and the observation rows built only from the slots that hold an aircraft,
+for both implementations of :func:`uas_sep_env.sensing.sense` (torch operators and the fused
+CPU kernel)."""
 
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from uas_sep_env import sensing_kernel
 from uas_sep_env.layout import ObservationLayout
-from uas_sep_env.sensing import build_observation, in_range_pairs, intruder_tables, kept_pairs, traffic_picture
+from uas_sep_env.sensing import in_range_pairs, kept_pairs, sense, traffic_picture
+
+KERNELS = ["torch", pytest.param("fused", marks=pytest.mark.skipif(not sensing_kernel.AVAILABLE,
+                                                                    reason="numba not installed"))]
 
 RANGE_M = 750.0
 K = 3
@@ -59,18 +66,17 @@ def _reference(position: np.ndarray, active: np.ndarray, own: np.ndarray
     return ids, nearest, rows
 
 
+@pytest.mark.parametrize("kernel", KERNELS)
 @settings(max_examples=60, deadline=None)
-@given(airspaces())
-def test_slots_distances_and_rows_match_brute_force(case: tuple[np.ndarray, np.ndarray, np.ndarray]) -> None:
+@given(case=airspaces())
+def test_slots_distances_and_rows_match_brute_force(kernel: str,
+                                                    case: tuple[np.ndarray, np.ndarray, np.ndarray]) -> None:
     position, active, own = case
     b, n, _ = position.shape
     layout = ObservationLayout(num_intruders=K, sensing_range_m=RANGE_M, max_distance_to_goal_m=1e4)
     pos_t, active_t, own_t = torch.from_numpy(position), torch.from_numpy(active), torch.from_numpy(own)
-    picture = traffic_picture(pos_t, active_t)
-    kept = kept_pairs(in_range_pairs(picture, RANGE_M), K)
-    ids, nearest = intruder_tables(kept, b, n, K)
-    kinematics = torch.cat([pos_t, own_t[..., :2]], dim=-1)
-    rows = build_observation(layout, kinematics, own_t, active_t, kept)
+    sensed = sense(layout, pos_t, active_t, tuple(own_t.unbind(-1)), kernel)
+    ids, nearest, rows = sensed.intruder_ids, sensed.nearest_m, sensed.observation
 
     ref_ids, ref_nearest, ref_rows = _reference(position, active, own)
     np.testing.assert_array_equal(ids.numpy(), ref_ids)
@@ -80,6 +86,9 @@ def test_slots_distances_and_rows_match_brute_force(case: tuple[np.ndarray, np.n
     empty = (ids < 0).unsqueeze(-1).expand(b, n, K, 5)
     slot_bits = rows[..., 4:].reshape(b, n, K, 5).view(torch.int32)
     assert bool((slot_bits[empty] == 0).all())
+    # The kept slots list exactly the filled intruder slots, in (row, owner, rank) order.
+    filled = torch.nonzero(ids >= 0)
+    assert torch.equal(torch.stack([sensed.kept_row, sensed.kept_own_slot, sensed.kept_rank], -1), filled)
 
 
 def test_kept_pairs_are_each_owners_nearest_in_order() -> None:

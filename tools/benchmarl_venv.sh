@@ -30,6 +30,7 @@ PINS=(
   "tqdm>=4.60"
   "gymnasium>=1.1"
   "numpy>=1.24"
+  "numba>=0.60"
   "pytest>=7"
 )
 

@@ -33,15 +33,7 @@ from uas_sep_env.routes import flight_routes, position_and_heading
 from uas_sep_env.safety import NMACEvents, SafetyTracker
 from uas_sep_env.scenario import Scenario
 from uas_sep_env.schedule import sample_spawn_times
-from uas_sep_env.sensing import (
-    InRangePairs,
-    TrafficPicture,
-    build_observation,
-    in_range_pairs,
-    intruder_tables,
-    kept_pairs,
-    traffic_picture,
-)
+from uas_sep_env.sensing import SensedTraffic, resolve_kernel, sense
 
 __all__ = ["BatchedAirspace", "ScenarioSource", "StepResult", "check_seed"]
 
@@ -122,6 +114,9 @@ class BatchedAirspace:
         device: Torch device for all state.
         dtype: Floating dtype of state (default float32).
         cost_fn: Per-aircraft safety cost; default :class:`~uas_sep_env.cost.NMACCost`.
+        sensing_kernel: How the sensing pass runs (:data:`uas_sep_env.sensing.SENSING_KERNELS`):
+            ``"auto"`` (default) fuses it into one numba CPU kernel on the CPU and runs the
+            torch operators elsewhere; ``"torch"`` / ``"fused"`` force one. Outputs are equal.
 
     **Seeds.** Row ``b`` has a seed (``b`` until :meth:`seed` is called) and counts its
     episodes since it was seeded; :meth:`episode_keys` hashes the two into a 64-bit key per
@@ -135,7 +130,7 @@ class BatchedAirspace:
     def __init__(self, scenario: Scenario | ScenarioSource, num_envs: int = 1,
                  sensing: SensingConfig | None = None, reward_fn: RewardFunction | None = None,
                  device: torch.device | str = "cpu", dtype: torch.dtype = torch.float32,
-                 cost_fn: CostFunction | None = None) -> None:
+                 cost_fn: CostFunction | None = None, sensing_kernel: str = "auto") -> None:
         if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
             raise ValueError(f"num_envs must be an int >= 1, got {num_envs!r}")
         if not isinstance(scenario, Scenario | ScenarioSource):
@@ -147,6 +142,7 @@ class BatchedAirspace:
         self.cost_fn: CostFunction = cost_fn if cost_fn is not None else NMACCost()
         self.device = torch.device(device)
         self.dtype = dtype
+        self.sensing_kernel = resolve_kernel(sensing_kernel, self.device)
         self.num_envs = num_envs
         self._fixed = scenario if isinstance(scenario, Scenario) else None
         self._source = None if isinstance(scenario, Scenario) else scenario
@@ -310,13 +306,11 @@ class BatchedAirspace:
         self._move_to_along(rows_dev)
         # Observation and safety for the reset rows only.
         row_index = torch.nonzero(rows_dev).flatten()
-        picture = traffic_picture(self.position_m[row_index], self.active[row_index])
-        pairs = in_range_pairs(picture, float(self.sensing.sensing_range_m))
-        self.safety.update(picture, pairs, rows=row_index, count=False)
-        observation, nearest, ids, _ = self._observe(picture, pairs, row_index)
-        self.observation[row_index] = observation
-        self.nearest_separation_m[row_index] = nearest
-        self.intruder_ids[row_index] = ids
+        sensed = self._sense(row_index)
+        self.safety.update(sensed.pairs, rows=row_index, count=False)
+        self.observation[row_index] = sensed.observation
+        self.nearest_separation_m[row_index] = sensed.nearest_m
+        self.intruder_ids[row_index] = sensed.intruder_ids
         self._slot_index = None
         self._needs_reset = False
         b, n = self.num_envs, self.n_flights
@@ -350,25 +344,16 @@ class BatchedAirspace:
             self.position_m[rows] = pos
             self.heading_rad[rows] = hdg
 
-    def _observe(self, picture: TrafficPicture, pairs: InRangePairs, rows: torch.Tensor | None = None
-                 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, InRangePairs]:
-        """Observation rows ``(R, N, F)``, nearest separations ``(R, N)``, intruder ids
-        ``(R, N, K)`` (-1 where empty) and the pairs the observation holds, of the rows the
-        picture covers (``rows``, or all)."""
+    def _sense(self, rows: torch.Tensor | None = None) -> SensedTraffic:
+        """The sensing pass (:func:`uas_sep_env.sensing.sense`) over the rows ``rows``
+        (``(R,)`` long) or all rows, from the current true state."""
         def pick(x: torch.Tensor) -> torch.Tensor:
             return x if rows is None else x[rows]
 
-        b = picture.order.shape[0]
-        kept = kept_pairs(pairs, self.sensing.num_intruders)
-        ids, nearest = intruder_tables(kept, b, self.n_flights, self.sensing.num_intruders)
-        speed, heading = pick(self.speed_mps), pick(self.heading_rad)
         length = pick(self.route_length_m)
         to_goal = length - torch.minimum(pick(self.along_m), length)
-        own = torch.stack([speed, heading, to_goal, pick(self.previous_action)], dim=-1)
-        position = pick(self.position_m)
-        kinematics = torch.cat([position, own[..., :2]], dim=-1)
-        observation = build_observation(self.layout, kinematics, own, pick(self.active), kept)
-        return observation, nearest, ids, kept
+        own = (pick(self.speed_mps), pick(self.heading_rad), to_goal, pick(self.previous_action))
+        return sense(self.layout, pick(self.position_m), pick(self.active), own, self.sensing_kernel)
 
     # ------------------------------------------------------------------ step
     def step(self, action_code: torch.Tensor) -> StepResult:
@@ -405,12 +390,13 @@ class BatchedAirspace:
             self._spawn(spawning)
         self._move_to_along()
 
-        picture = traffic_picture(self.position_m, self.active)
-        pairs = in_range_pairs(picture, float(self.sensing.sensing_range_m))
-        nmac = self.safety.update(picture, pairs)
+        sensed = self._sense()
+        nmac = self.safety.update(sensed.pairs)
         self.last_nmac = nmac
-        self.observation, self.nearest_separation_m, self.intruder_ids, kept = self._observe(picture, pairs)
-        self._slot_index = SlotIndex(kept.row * self.n_flights + kept.own_slot, kept.rank, kept.row)
+        self.observation, self.nearest_separation_m = sensed.observation, sensed.nearest_m
+        self.intruder_ids = sensed.intruder_ids
+        self._slot_index = SlotIndex(sensed.kept_row * self.n_flights + sensed.kept_own_slot,
+                                     sensed.kept_rank, sensed.kept_row)
         outcome = StepOutcome(
             nearest_separation_m=self.nearest_separation_m, speed_change=change, acted=acted,
             speed_mps=speed, nmac_started=nmac.per_aircraft, arrived=arrived,
@@ -432,8 +418,10 @@ class BatchedAirspace:
         """``(B, N)`` time to fly each slot's route at cruise speed."""
         return self.route_length_m / CRUISE_SPEED_MPS
 
-    def episode_stats(self) -> dict[str, torch.Tensor]:
-        """Running statistics of each row's current episode, ``(B,)`` tensors.
+    def episode_stats(self, rows: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+        """Running statistics of each row's current episode, ``(B,)`` tensors (``(R,)`` for
+        the ``(R,)`` long batch rows ``rows``: loggers that report the few rows whose episode
+        just ended skip the reductions over every other row's ``(N, N)`` pair table).
 
         * ``nmac_count``: NMACs (pairs entering < 100 m), each encounter once;
         * ``mean_min_separation_m``: mean over encounters (pairs ever within sensing range)
@@ -446,22 +434,26 @@ class BatchedAirspace:
           default :class:`~uas_sep_env.cost.NMACCost`);
         * ``time_s``: episode time.
         """
-        done = self.finished
+        def pick(x: torch.Tensor) -> torch.Tensor:
+            return x.clone() if rows is None else x[rows]
+
+        done = pick(self.finished)
         count = done.sum(-1)
         denom = count.clamp(min=1).to(self.dtype)
-        nominal = self.nominal_flight_time_s()
-        delay = torch.where(done, self.flight_time_s - nominal, 0.0)
+        nominal = pick(self.route_length_m) / CRUISE_SPEED_MPS
+        flight_time = pick(self.flight_time_s)
+        delay = torch.where(done, flight_time - nominal, 0.0)
         nan = torch.full_like(denom, float("nan"))
         has = count > 0
         return {
-            "nmac_count": self.safety.nmac_count.clone(),
-            "mean_min_separation_m": self.safety.mean_min_separation_m(),
+            "nmac_count": pick(self.safety.nmac_count),
+            "mean_min_separation_m": self.safety.mean_min_separation_m(rows),
             "flights_completed": count,
             "flights_total": torch.full_like(count, self.n_flights),
-            "mean_flight_time_s": torch.where(has, torch.where(done, self.flight_time_s, 0.0).sum(-1) / denom, nan),
+            "mean_flight_time_s": torch.where(has, torch.where(done, flight_time, 0.0).sum(-1) / denom, nan),
             "mean_delay_s": torch.where(has, delay.sum(-1) / denom, nan),
             "mean_delay_fraction": torch.where(has, (delay / nominal).sum(-1) / denom, nan),
-            "speed_changes": self.speed_changes.clone(),
-            "episode_cost": self.episode_cost.clone(),
-            "time_s": self.time_s.clone(),
+            "speed_changes": pick(self.speed_changes),
+            "episode_cost": pick(self.episode_cost),
+            "time_s": pick(self.time_s),
         }

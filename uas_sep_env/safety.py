@@ -9,7 +9,7 @@ from __future__ import annotations
 import torch
 
 from uas_sep_env.constants import NMAC_DISTANCE_M
-from uas_sep_env.sensing import InRangePairs, TrafficPicture
+from uas_sep_env.sensing import InRangePairs
 
 __all__ = ["SafetyTracker", "NMACEvents"]
 
@@ -73,20 +73,21 @@ class SafetyTracker:
 
     def reset(self, rows: torch.Tensor) -> None:
         """Clear the episodes selected by the ``(B,)`` bool mask ``rows``."""
-        self.min_separation_sq_m2[rows] = float("inf")
+        # index_fill_ on the row indices: a boolean-mask assignment would sweep all B x N x N.
+        self.min_separation_sq_m2.index_fill_(0, torch.nonzero(rows).squeeze(-1), float("inf"))
         self.nmac_count[rows] = 0
         self.nmac_per_aircraft[rows] = 0
         row_of_code = self._inside_codes // (self.n * self.n)
         self._inside_codes = self._inside_codes[~rows[row_of_code]]
 
-    def update(self, picture: TrafficPicture, pairs: InRangePairs,
-               rows: torch.Tensor | None = None, count: bool = True) -> NMACEvents:
-        """Fold in one picture.
+    def update(self, pairs: InRangePairs, rows: torch.Tensor | None = None,
+               count: bool = True) -> NMACEvents:
+        """Fold in one step's geometry.
 
         Args:
-            picture: Compact geometry of all rows, or of ``rows`` only.
-            pairs: Its pairs within the encounter range (:func:`sensing.in_range_pairs`).
-            rows: ``(R,)`` long batch rows the picture covers (all rows if None).
+            pairs: The pairs within the encounter range (:func:`sensing.in_range_pairs`) of
+                all rows, or of ``rows`` only.
+            rows: ``(R,)`` long batch rows the pairs' ``row`` index (all rows if None).
             count: Whether pairs entering the NMAC distance count as NMACs (False when
                 starting fresh episodes, where nobody can be in conflict).
 
@@ -124,8 +125,10 @@ class SafetyTracker:
         self.nmac_per_aircraft += count
         return NMACEvents(pairs, per_aircraft, count)
 
-    def mean_min_separation_m(self) -> torch.Tensor:
-        """``(B,)`` mean over encounters of their minimum separation; NaN with no encounter."""
-        encountered = torch.isfinite(self.min_separation_sq_m2)
-        total = torch.where(encountered, self.min_separation_sq_m2, 0.0).sqrt().sum((-2, -1))
+    def mean_min_separation_m(self, rows: torch.Tensor | None = None) -> torch.Tensor:
+        """``(B,)`` mean over encounters of their minimum separation (``(R,)`` for the ``(R,)``
+        long batch rows ``rows``); NaN with no encounter."""
+        table = self.min_separation_sq_m2 if rows is None else self.min_separation_sq_m2[rows]
+        encountered = torch.isfinite(table)
+        total = torch.where(encountered, table, 0.0).sqrt().sum((-2, -1))
         return total / encountered.sum((-2, -1))

@@ -6,18 +6,32 @@ aircraft in the air, not with the episode's flight slots. Inactive compact entri
 parked at far-away, mutually distant sentinel positions, so every distance test excludes
 them without a mask. The in-range pairs are then extracted as a sparse list, ranked per
 owner; the K nearest of each owner fill the intruder slots of its observation row.
+
+These torch functions are the reference and run on every device. On the CPU, :func:`sense`
+normally runs the same pass fused into one numba kernel (:mod:`uas_sep_env.sensing_kernel`)
+whose outputs are equal bit for bit: squared separations are two rounded squares and a rounded
+sum in both (no fused multiply-add), ranks sort by separation with ties in slot order, and the
+one square root (nearest separation) is torch's in both.
 """
 
 from __future__ import annotations
 
 import functools
+from typing import Literal, NamedTuple
 
 import torch
 
+from uas_sep_env import sensing_kernel
 from uas_sep_env.layout import ObservationLayout
 
-__all__ = ["TrafficPicture", "InRangePairs", "traffic_picture", "in_range_pairs",
-           "kept_pairs", "intruder_tables", "build_observation", "FAR_M"]
+__all__ = ["TrafficPicture", "InRangePairs", "SensedTraffic", "sense", "traffic_picture",
+           "in_range_pairs", "kept_pairs", "intruder_tables", "build_observation", "FAR_M",
+           "SENSING_KERNELS", "resolve_kernel"]
+
+SENSING_KERNELS = ("auto", "torch", "fused")
+"""Implementations of :func:`sense`: ``"torch"`` (the reference operators, any device),
+``"fused"`` (the numba CPU kernel of :mod:`uas_sep_env.sensing_kernel`, equal outputs) and
+``"auto"`` (fused on CPU where numba is installed, else torch)."""
 
 FAR_M = 1.0e7
 """Parking distance (m) of inactive aircraft in the compact picture; anything this far is
@@ -71,8 +85,10 @@ def traffic_picture(position_m: torch.Tensor, active: torch.Tensor) -> TrafficPi
     east, north = xy[..., 0], xy[..., 1]
     rel_east = east.unsqueeze(1) - east.unsqueeze(2)
     rel_north = north.unsqueeze(1) - north.unsqueeze(2)
-    # In place: each fresh (B, M, M) buffer costs a first touch of its pages.
-    separation_sq = rel_east.mul_(rel_east).addcmul_(rel_north, rel_north).add_(diagonal)
+    # In place: each fresh (B, M, M) buffer costs a first touch of its pages. Two rounded
+    # squares and a rounded sum (no fused multiply-add, which addcmul uses on some CPUs), so
+    # every backend and the fused CPU kernel round alike.
+    separation_sq = rel_east.mul_(rel_east).add_(rel_north.mul_(rel_north)).add_(diagonal)
     return TrafficPicture(order, c_active, separation_sq)
 
 
@@ -98,6 +114,21 @@ class InRangePairs:
         self.rank = rank
 
 
+def _owner_then_separation(owner: torch.Tensor, sq: torch.Tensor) -> torch.Tensor:
+    """The permutation that sorts pairs by owner, then separation, ties in their given order.
+
+    For 32-bit (and narrower) floats one stable sort on ``owner * 2**31 + bits(sq)``: the bit
+    pattern of a non-negative float orders like the float and stays below ``2**31``, so the
+    key is exact. Wider floats take two stable sorts.
+    """
+    if sq.element_size() <= 4:
+        bits = {4: torch.int32, 2: torch.int16}[sq.element_size()]
+        key = owner * 2**31 + sq.view(bits).to(torch.int64)
+        return torch.sort(key, stable=True).indices
+    by_separation = torch.sort(sq, stable=True).indices
+    return by_separation[torch.sort(owner[by_separation], stable=True).indices]
+
+
 def in_range_pairs(picture: TrafficPicture, range_m: float) -> InRangePairs:
     """Extract and rank the pairs of ``picture`` strictly within ``range_m``."""
     b, m, _ = picture.separation_sq_m2.shape
@@ -108,10 +139,9 @@ def in_range_pairs(picture: TrafficPicture, range_m: float) -> InRangePairs:
     flat = torch.nonzero(flat_sq < range_sq).squeeze(-1)
     sq = flat_sq[flat]
     owner = torch.div(flat, m, rounding_mode="floor")
-    # nonzero yields (row, own)-major order; sort by separation within each owner with one
-    # sort on owner + sq / range^2 (the fraction is < 1, so owners never mix).
-    key = torch.add(owner.to(torch.float64), sq.to(torch.float64), alpha=1.0 / (range_sq * (1.0 + 1e-9)))
-    perm = torch.sort(key, stable=True).indices
+    # nonzero yields (row, own)-major order; sort by separation within each owner (ties
+    # keep intruder order).
+    perm = _owner_then_separation(owner, sq)
     flat, sq, owner = flat[perm], sq[perm], owner[perm]
     row = torch.div(owner, m, rounding_mode="floor")
     counts = torch.bincount(owner, minlength=b * m)
@@ -145,9 +175,12 @@ def intruder_tables(kept: InRangePairs, batch: int, n_slots: int,
     device = kept.row.device
     ids = torch.full((batch, n_slots, k), -1, dtype=torch.long, device=device)
     ids.index_put_((kept.row, kept.own_slot, kept.rank), kept.intruder_slot)
-    nearest = torch.full((batch, n_slots), float("inf"), dtype=kept.separation_sq_m2.dtype, device=device)
+    nearest_sq = torch.full((batch, n_slots), float("inf"), dtype=kept.separation_sq_m2.dtype, device=device)
     first = torch.nonzero(kept.rank == 0).squeeze(-1)  # once, not once per boolean-mask index
-    nearest.index_put_((kept.row[first], kept.own_slot[first]), kept.separation_sq_m2[first].sqrt())
+    nearest_sq.index_put_((kept.row[first], kept.own_slot[first]), kept.separation_sq_m2[first])
+    # The square root over the whole (B, N) table, as the fused kernel's caller takes it:
+    # torch's CPU sqrt is not always correctly rounded, so both paths take the same one.
+    nearest = nearest_sq.sqrt_()
     return ids, nearest
 
 
@@ -180,3 +213,88 @@ def build_observation(layout: ObservationLayout, kinematics: torch.Tensor, own: 
     slots = out[..., layout.own_size:].unflatten(-1, (layout.num_intruders, layout.intruder_size))
     slots.index_put_((kept.row, kept.own_slot, kept.rank), features)
     return out
+
+
+class SensedTraffic(NamedTuple):
+    """What one sensing pass over ``R`` airspace rows produced.
+
+    Attributes:
+        pairs: Every in-range ordered pair (:func:`in_range_pairs`), for the safety truth.
+        observation: ``(R, N, layout.size)`` observation rows (one spare storage element
+            after them, as :func:`build_observation` leaves).
+        nearest_m: ``(R, N)`` distance to the nearest in-range intruder (``inf`` if none).
+        intruder_ids: ``(R, N, K)`` long flight slot in each intruder slot, ``-1`` if empty.
+        kept_row, kept_own_slot, kept_rank: ``(Q_k,)`` long, the filled intruder slots
+            (row, owner slot, rank), sorted by ``(row, owner, rank)``.
+    """
+
+    pairs: InRangePairs
+    observation: torch.Tensor
+    nearest_m: torch.Tensor
+    intruder_ids: torch.Tensor
+    kept_row: torch.Tensor
+    kept_own_slot: torch.Tensor
+    kept_rank: torch.Tensor
+
+
+def resolve_kernel(kernel: str, device: torch.device) -> Literal["torch", "fused"]:
+    """The implementation :func:`sense` runs for ``kernel`` (one of :data:`SENSING_KERNELS`)
+    on ``device``.
+
+    Raises:
+        ValueError: an unknown kernel, or ``"fused"`` off the CPU or without numba.
+    """
+    if kernel not in SENSING_KERNELS:
+        raise ValueError(f"sensing_kernel must be one of {SENSING_KERNELS}, got {kernel!r}")
+    fused_ok = device.type == "cpu" and sensing_kernel.AVAILABLE
+    if kernel == "fused" and not fused_ok:
+        why = "numba is not installed" if device.type == "cpu" else f"it runs on the CPU, not {device}"
+        raise ValueError(f"sensing_kernel='fused' is not available here: {why}")
+    if kernel == "auto":
+        return "fused" if fused_ok else "torch"
+    return kernel  # type: ignore[return-value]
+
+
+def sense(layout: ObservationLayout, position_m: torch.Tensor, active: torch.Tensor,
+          own: tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor],
+          kernel: Literal["torch", "fused"] = "torch") -> SensedTraffic:
+    """Remote ID sensing of ``R`` airspace rows: pairs in range, intruder slots, observations.
+
+    Args:
+        layout: Observation layout (its sensing range and ``K``).
+        position_m: ``(R, N, 2)`` east/north positions (m).
+        active: ``(R, N)`` bool, aircraft flying.
+        own: ``(R, N)`` speed (m/s), heading (rad), distance to goal (m) and previous
+            speed change (m/s) of every slot, in ``position_m``'s dtype.
+        kernel: ``"torch"`` or ``"fused"`` (see :func:`resolve_kernel`); equal outputs.
+    """
+    k = layout.num_intruders
+    range_m = float(layout.sensing_range_m)
+    if kernel == "fused":
+        return _sense_fused(layout, position_m, active, own)
+    picture = traffic_picture(position_m, active)
+    pairs = in_range_pairs(picture, range_m)
+    kept = kept_pairs(pairs, k)
+    ids, nearest = intruder_tables(kept, active.shape[0], active.shape[1], k)
+    speed, heading = own[0], own[1]
+    kinematics = torch.stack([position_m[..., 0], position_m[..., 1], speed, heading], dim=-1)
+    observation = build_observation(layout, kinematics, torch.stack(own, dim=-1), active, kept)
+    return SensedTraffic(pairs, observation, nearest, ids, kept.row, kept.own_slot, kept.rank)
+
+
+def _sense_fused(layout: ObservationLayout, position_m: torch.Tensor, active: torch.Tensor,
+                 own: tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]) -> SensedTraffic:
+    rows, n = active.shape
+    k = layout.num_intruders
+    numel = rows * n * layout.size
+    observation = position_m.new_zeros(numel + 1)[:numel].view(rows, n, layout.size)
+    ids = torch.full((rows, n, k), -1, dtype=torch.long)
+    nearest_sq = torch.full((rows, n), float("inf"), dtype=position_m.dtype)
+    range_m = float(layout.sensing_range_m)
+    arrays = [x.contiguous().numpy() for x in (position_m, active, *own)]
+    out = sensing_kernel.sense_rows(*arrays, range_m, k, observation.numpy(), ids.numpy(),
+                                    nearest_sq.numpy())
+    nearest = nearest_sq.sqrt_()  # torch's sqrt, as the torch path takes it
+    row, own_slot, intruder, sq, rank, kept_row, kept_own, kept_rank = (torch.from_numpy(x) for x in out)
+    return SensedTraffic(InRangePairs(row, own_slot, intruder, sq, rank), observation, nearest, ids,
+                         kept_row, kept_own, kept_rank)

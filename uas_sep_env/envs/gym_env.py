@@ -33,28 +33,35 @@ def observation_space_for(airspace: BatchedAirspace, layout=None) -> spaces.Dict
     })
 
 
+def _host(x: torch.Tensor) -> np.ndarray:
+    """``x`` as a NumPy array: a zero-copy view on the CPU (no torch operator dispatched),
+    a device-to-host copy elsewhere."""
+    return x.numpy() if x.device.type == "cpu" else x.cpu().numpy()
+
+
 def step_info(airspace: BatchedAirspace, result: StepResult, row: int) -> dict[str, Any]:
     """Truth for one row as NumPy copies: what filters and policies must not see, but users need."""
     def own(x: torch.Tensor) -> np.ndarray:
-        return x[row].cpu().numpy().copy()
+        return _host(x)[row].copy()
 
-    events = result.nmac.pairs
+    events = _host(result.nmac.pairs)
     positions = own(airspace.position_m)
-    positions[~own(result.active)] = 0.0  # slots not flying have no position (as their rows)
+    active = own(result.active)
+    positions[~active] = 0.0  # slots not flying have no position (as their rows)
     agent_costs = own(result.cost)
     return {
         "agent_rewards": own(result.reward),
         "agent_costs": agent_costs,
         "cost": float(agent_costs.sum()),
-        "active": own(result.active),
+        "active": active,
         "acted": own(result.acted),
         "arrived": own(result.arrived),
-        "nmac_pairs": events[events[:, 0] == row, 1:].cpu().numpy(),
-        "nmac_count": int(airspace.safety.nmac_count[row]),
+        "nmac_pairs": events[events[:, 0] == row, 1:],
+        "nmac_count": int(_host(airspace.safety.nmac_count)[row]),
         "nearest_separation_m": own(result.nearest_separation_m),
         "positions_m": positions,
         "intruder_ids": own(result.intruder_ids),
-        "time_s": float(airspace.time_s[row]),
+        "time_s": float(_host(airspace.time_s)[row]),
     }
 
 
@@ -105,7 +112,9 @@ class UASSepEnv(gym.Env):
       ``.json``/``.toml`` scenario file, or a scenario source such as
       :class:`~uas_sep_env.scenario_generator.RandomScenarios`.
     * ``sensing_range_m`` (750), ``num_intruders`` (8), ``reward_fn``, ``cost_fn``,
-      ``render_mode`` (``"rgb_array"`` or ``"human"``), ``device`` (torch device of the core).
+      ``render_mode`` (``"rgb_array"`` or ``"human"``), ``device`` (torch device of the core),
+      ``sensing_kernel`` (``"auto"``, ``"torch"`` or ``"fused"``; equal outputs, see
+      :class:`~uas_sep_env.core.BatchedAirspace`).
 
     ## Seeds
     ``reset(seed=s)`` takes ints in ``[0, 2**32)``; larger or negative seeds raise.
@@ -119,12 +128,13 @@ class UASSepEnv(gym.Env):
     def __init__(self, scenario: Scenario | ScenarioSource | str | Path | None = None,
                  sensing_range_m: float = 750.0, num_intruders: int = 8,
                  reward_fn: RewardFunction | None = None, render_mode: str | None = None,
-                 device: torch.device | str = "cpu", cost_fn: CostFunction | None = None) -> None:
+                 device: torch.device | str = "cpu", cost_fn: CostFunction | None = None,
+                 sensing_kernel: str = "auto") -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, "
                              f"got {render_mode!r}")
         self.airspace = make_airspace(scenario, 1, sensing_range_m, num_intruders, reward_fn, device,
-                                      cost_fn=cost_fn)
+                                      cost_fn=cost_fn, sensing_kernel=sensing_kernel)
         self.render_mode = render_mode
         self.layout = self.airspace.layout
         self.n_flights = self.airspace.n_flights
@@ -137,8 +147,8 @@ class UASSepEnv(gym.Env):
 
     def _obs(self, result: StepResult) -> dict[str, np.ndarray]:
         return {
-            "observation": result.observation[0].cpu().numpy().copy(),
-            "active": result.active[0].cpu().numpy().astype(np.int8),
+            "observation": _host(result.observation)[0].copy(),
+            "active": _host(result.active)[0].astype(np.int8),
         }
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):  # type: ignore[override]
@@ -166,8 +176,8 @@ class UASSepEnv(gym.Env):
         tensor = torch.as_tensor(np.asarray(codes, dtype=np.int64), device=self.airspace.device)
         result = self.airspace.step(tensor.unsqueeze(0))
         info = step_info(self.airspace, result, 0)
-        terminated = bool(result.terminated[0])
-        truncated = bool(result.truncated[0])
+        terminated = bool(_host(result.terminated)[0])
+        truncated = bool(_host(result.truncated)[0])
         if terminated or truncated:
             self._episode_over = True
             info["episode_stats"] = {k: v[0].item() for k, v in self.airspace.episode_stats().items()}

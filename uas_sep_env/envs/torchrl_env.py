@@ -61,7 +61,8 @@ class UASSepTorchEnv(EnvBase):
 
     Args:
         num_envs: ``B``.
-        scenario, sensing_range_m, num_intruders, reward_fn, cost_fn: as for ``UASSep-v0``.
+        scenario, sensing_range_m, num_intruders, reward_fn, cost_fn, sensing_kernel: as for
+            ``UASSep-v0``.
         device: Where state and outputs live (CPU or CUDA).
         validate_actions: Check action dtype, shape and range each step (default True).
         seed: Optional seed applied at construction.
@@ -73,9 +74,9 @@ class UASSepTorchEnv(EnvBase):
                  sensing_range_m: float = 750.0, num_intruders: int = 8,
                  reward_fn: RewardFunction | None = None, device: torch.device | str = "cpu",
                  validate_actions: bool = True, seed: int | None = None,
-                 cost_fn: CostFunction | None = None) -> None:
+                 cost_fn: CostFunction | None = None, sensing_kernel: str = "auto") -> None:
         airspace = make_airspace(scenario, num_envs, sensing_range_m, num_intruders, reward_fn, device,
-                                 cost_fn=cost_fn)
+                                 cost_fn=cost_fn, sensing_kernel=sensing_kernel)
         super().__init__(device=airspace.device, batch_size=torch.Size([num_envs]))
         self.airspace = airspace
         self.layout = airspace.layout
@@ -134,12 +135,13 @@ class UASSepTorchEnv(EnvBase):
                "time_s": a.time_s.clone(), "episode_cost": a.episode_cost.clone()}
         nan = torch.full_like(a.time_s, math.nan)
         if bool(ended.any()):
-            stats = a.episode_stats()
+            index = torch.nonzero(ended).squeeze(-1)
+            stats = a.episode_stats(index)  # the ended rows only
             completed = stats["flights_completed"].to(nan.dtype) / stats["flights_total"].to(nan.dtype)
             final = {"mean_min_separation_m": stats["mean_min_separation_m"],
                      "completed_fraction": completed, "mean_delay_s": stats["mean_delay_s"],
                      "mean_delay_fraction": stats["mean_delay_fraction"]}
-            out.update({k: torch.where(ended, v.to(nan.dtype), nan) for k, v in final.items()})
+            out.update({k: nan.index_put((index,), v.to(nan.dtype)) for k, v in final.items()})
         else:
             out.update({k: nan.clone() for k in EPISODE_END_KEYS})
         return out

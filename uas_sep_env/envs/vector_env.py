@@ -25,6 +25,13 @@ from .gym_env import observation_space_for
 __all__ = ["UASSepVectorEnv"]
 
 
+def _scattered(values: np.ndarray, index: np.ndarray, size: int) -> np.ndarray:
+    """``(size,)`` zeros with ``values`` at ``index``."""
+    out = np.zeros(size, dtype=values.dtype)
+    out[index] = values
+    return out
+
+
 class UASSepVectorEnv(gym.vector.VectorEnv):
     """``num_envs`` copies of ``UASSep-v0`` stepped as one batch.
 
@@ -49,7 +56,8 @@ class UASSepVectorEnv(gym.vector.VectorEnv):
                  sensing_range_m: float = 750.0, num_intruders: int = 8,
                  reward_fn: RewardFunction | None = None, device: torch.device | str = "cpu",
                  render_mode: str | None = None, cost_fn: CostFunction | None = None,
-                 autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP) -> None:
+                 autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
+                 sensing_kernel: str = "auto") -> None:
         if render_mode is not None:
             raise ValueError("the vector env does not render; render a single UASSep-v0 instead")
         mode = AutoresetMode(autoreset_mode) if isinstance(autoreset_mode, str) else autoreset_mode
@@ -58,7 +66,7 @@ class UASSepVectorEnv(gym.vector.VectorEnv):
         self.metadata = {**self.metadata, "autoreset_mode": mode}
         self.autoreset_mode = mode
         self.airspace = make_airspace(scenario, num_envs, sensing_range_m, num_intruders, reward_fn, device,
-                                      cost_fn=cost_fn)
+                                      cost_fn=cost_fn, sensing_kernel=sensing_kernel)
         self.num_envs = num_envs
         self.n_flights = self.airspace.n_flights
         self.layout = self.airspace.layout
@@ -137,7 +145,11 @@ class UASSepVectorEnv(gym.vector.VectorEnv):
         info: dict[str, Any] = {}
         ended = terminated | truncated
         if ended.any():
-            info["episode_stats"] = {k: v.cpu().numpy() for k, v in self.airspace.episode_stats().items()}
+            # The ended sub-envs only (masked entries are zeros, Gymnasium's convention).
+            index = np.flatnonzero(ended)
+            stats = self.airspace.episode_stats(torch.as_tensor(index, device=self.airspace.device))
+            info["episode_stats"] = {k: _scattered(v.cpu().numpy(), index, self.num_envs)
+                                     for k, v in stats.items()}
             info["_episode_stats"] = ended.copy()
         if resetting.any():
             result = self.airspace.reset(torch.as_tensor(resetting))

@@ -119,11 +119,12 @@ def run_episodes(env: EnvBase, base: UASSepTorchEnv, policy: Policy, seeds: Sequ
         if bool(newly.any()):
             truncated |= newly & td.get(("next", "truncated")).reshape(b)
             finished |= newly
-            stats = base.airspace.episode_stats()
+            ended = torch.nonzero(newly).flatten()
+            stats = base.airspace.episode_stats(ended)
             batch = []
-            for i in torch.nonzero(newly).flatten().tolist():
+            for position, i in enumerate(ended.tolist()):
                 record = EpisodeRecord.from_stats(
-                    int(seeds[i]), {k: v[i].item() for k, v in stats.items()}, int(decisions[i]),
+                    int(seeds[i]), {k: v[position].item() for k, v in stats.items()}, int(decisions[i]),
                     int(overrides[i]) if keys else None, int(infeasible[i]) if keys else None,
                     bool(truncated[i]))
                 records[i] = record

@@ -1,0 +1,111 @@
+"""The fused CPU sensing kernel equals the torch operators bit for bit: on random float
+geometry (not only grid points), in float32 and float64, and over whole batched episodes with
+resets, where every output of the simulator must match."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from uas_sep_env import sensing_kernel
+from uas_sep_env.core import BatchedAirspace
+from uas_sep_env.layout import ObservationLayout
+from uas_sep_env.sensing import SENSING_KERNELS, resolve_kernel, sense
+
+pytestmark = pytest.mark.skipif(not sensing_kernel.AVAILABLE, reason="numba not installed")
+
+
+def _assert_same(a, b) -> None:
+    for name in a._fields:
+        x, y = getattr(a, name), getattr(b, name)
+        if name == "pairs":
+            for field in ("row", "own_slot", "intruder_slot", "separation_sq_m2", "rank"):
+                assert torch.equal(getattr(x, field), getattr(y, field)), field
+        else:
+            assert x.dtype == y.dtype and x.shape == y.shape, name
+            assert torch.equal(x, y), name
+
+
+@settings(max_examples=80, deadline=None)
+@given(b=st.integers(1, 4), n=st.integers(1, 24), k=st.integers(1, 6), seed=st.integers(0, 2**31),
+       spread_m=st.sampled_from([50.0, 400.0, 3000.0]), double=st.booleans())
+def test_fused_equals_torch_on_random_geometry(b: int, n: int, k: int, seed: int, spread_m: float,
+                                               double: bool) -> None:
+    g = torch.Generator().manual_seed(seed)
+    dtype = torch.float64 if double else torch.float32
+    position = (torch.rand(b, n, 2, generator=g, dtype=dtype) - 0.5) * spread_m
+    active = torch.rand(b, n, generator=g) < 0.7
+    own = tuple(torch.randn(b, n, generator=g, dtype=dtype) * 10 for _ in range(4))
+    layout = ObservationLayout(num_intruders=k, sensing_range_m=300.0, max_distance_to_goal_m=1e4)
+    _assert_same(sense(layout, position, active, own, "torch"), sense(layout, position, active, own, "fused"))
+
+
+def test_equal_separations_rank_in_slot_order() -> None:
+    # Aircraft 1, 2 and 3 all 100 m from aircraft 0: ties keep slot order in both paths.
+    position = torch.tensor([[[0.0, 0.0], [0.0, 100.0], [100.0, 0.0], [0.0, -100.0], [5000.0, 0.0]]])
+    active = torch.ones(1, 5, dtype=torch.bool)
+    own = tuple(torch.zeros(1, 5) for _ in range(4))
+    layout = ObservationLayout(num_intruders=2, sensing_range_m=750.0, max_distance_to_goal_m=1e4)
+    fused = sense(layout, position, active, own, "fused")
+    assert fused.intruder_ids[0, 0].tolist() == [1, 2]
+    _assert_same(sense(layout, position, active, own, "torch"), fused)
+
+
+def _run(kernel: str, steps: int) -> list[torch.Tensor]:
+    sim = BatchedAirspace(_scenario(), num_envs=4, sensing_kernel=kernel)
+    sim.seed(5)
+    result = sim.reset()
+    actions = torch.Generator().manual_seed(2)
+    record = [result.observation.clone(), result.intruder_ids.clone()]
+    for _ in range(steps):
+        result = sim.step(torch.randint(0, 3, (4, sim.n_flights), generator=actions))
+        slots = sim.slot_index()
+        record += [result.observation, result.intruder_ids, result.nearest_separation_m, result.reward,
+                   result.cost, result.active, result.nmac.per_aircraft, slots.row, slots.slot, slots.group]
+        ended = result.terminated | result.truncated
+        if bool(ended.any()):
+            sim.reset(ended)
+            record += [sim.observation.clone(), sim.intruder_ids.clone()]
+    record += list(sim.episode_stats().values())
+    return record
+
+
+def _scenario():
+    from dataclasses import replace
+
+    from uas_sep_env.scenario import default_scenario
+
+    # Truncated soon after the spawn window, so every row resets within the run.
+    return replace(default_scenario(), time_limit_s=1000)
+
+
+def test_whole_episodes_equal_under_both_kernels() -> None:
+    torch_run, fused_run = _run("torch", 1300), _run("fused", 1300)
+    assert len(torch_run) == len(fused_run)
+    for x, y in zip(torch_run, fused_run, strict=True):
+        if x.is_floating_point():
+            x, y = x.nan_to_num(-1.0), y.nan_to_num(-1.0)
+        assert torch.equal(x, y)
+
+
+def test_kernel_choice_is_validated() -> None:
+    assert resolve_kernel("auto", torch.device("cpu")) == "fused"
+    assert resolve_kernel("torch", torch.device("cpu")) == "torch"
+    assert resolve_kernel("auto", torch.device("meta")) == "torch"
+    with pytest.raises(ValueError, match="sensing_kernel must be one of"):
+        resolve_kernel("numba", torch.device("cpu"))
+    with pytest.raises(ValueError, match="runs on the CPU"):
+        resolve_kernel("fused", torch.device("meta"))
+    assert set(SENSING_KERNELS) == {"auto", "torch", "fused"}
+    with pytest.raises(ValueError, match="sensing_kernel"):
+        BatchedAirspace(_scenario(), sensing_kernel="fast")
+
+
+def test_without_numba_auto_falls_back_to_torch(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(sensing_kernel, "AVAILABLE", False)
+    assert resolve_kernel("auto", torch.device("cpu")) == "torch"
+    with pytest.raises(ValueError, match="numba is not installed"):
+        resolve_kernel("fused", torch.device("cpu"))
+    assert BatchedAirspace(_scenario()).sensing_kernel == "torch"

@@ -1,0 +1,209 @@
+"""The sensing step fused into one CPU pass per airspace row (numba).
+
+:func:`sense_rows` does in one loop over each row's flying aircraft what the torch functions
+of :mod:`uas_sep_env.sensing` do in ~60 operators over ``(B, M, M)`` and ``(Q,)`` tensors:
+pairwise squared separations, the in-range pair list ranked nearest first, each owner's
+``K`` nearest (intruder ids, nearest separation) and the observation rows. It computes the
+same values with the same roundings (two rounded squares and a rounded sum, no fused
+multiply-add; ranks by separation, ties in slot order), so its outputs equal the torch
+path's exactly; ``tests/test_sensing_kernel.py`` checks that on random geometry and whole
+episodes. The torch functions stay the reference and serve other devices and machines
+without numba.
+
+The kernel allocates nothing per aircraft in Python and touches each output once; it runs on
+the calling thread (no parallel section), so per-thread benchmarks stay per thread.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+try:  # numba is a dependency, but the package still works (torch path) where it is missing.
+    import numba
+except ImportError:  # pragma: no cover - exercised only where numba is absent
+    numba = None
+
+__all__ = ["AVAILABLE", "sense_rows"]
+
+AVAILABLE = numba is not None
+"""Whether the fused kernel can run here (numba importable)."""
+
+
+def _grown(values, used, capacity):  # pragma: no cover - compiled by numba
+    out = np.empty(capacity, values.dtype)
+    out[:used] = values[:used]
+    return out
+
+
+def _sense_rows(position, active, speed, heading, to_goal, previous_action, range_m, range_sq, one, k,
+                observation, intruder_ids, nearest_sq_m2):  # pragma: no cover - compiled by numba
+    rows, n = active.shape
+    own_size = 4
+    intruder_size = 5
+    # Output lists sized for a typical picture and doubled when full (sizing them for every
+    # possible pair would map megabytes per call that the allocator then hands back).
+    capacity = max(64, rows * 16)
+    pair_row = np.empty(capacity, np.int64)
+    pair_own = np.empty(capacity, np.int64)
+    pair_intruder = np.empty(capacity, np.int64)
+    pair_sq = np.empty(capacity, position.dtype)
+    pair_rank = np.empty(capacity, np.int64)
+    kept_row = np.empty(capacity, np.int64)
+    kept_own = np.empty(capacity, np.int64)
+    kept_rank = np.empty(capacity, np.int64)
+    flying = np.empty(n, np.int64)
+    east_of = np.empty(n, position.dtype)
+    by_east = np.empty(n, np.int64)
+    # Per owner slot: in-range intruders found so far (slot, squared separation).
+    found = np.zeros(n, np.int64)
+    found_slot = np.empty((n, n), np.int64)
+    found_sq = np.empty((n, n), position.dtype)
+    zero = one - one
+    q = 0
+    q_kept = 0
+    for r in range(rows):
+        m = 0
+        for s in range(n):
+            flag = one if active[r, s] else zero
+            observation[r, s, 0] = speed[r, s] * flag
+            observation[r, s, 1] = heading[r, s] * flag
+            observation[r, s, 2] = to_goal[r, s] * flag
+            observation[r, s, 3] = previous_action[r, s] * flag
+            if active[r, s]:
+                flying[m] = s
+                east_of[m] = position[r, s, 0]
+                m += 1
+        if m > 0:
+            by_east[0] = flying[0]
+        # Sweep in east order: a pair at least the range apart in east is out of range
+        # (then dx^2 >= range^2, and rounding is monotone), so each aircraft only meets the
+        # ones inside its east window. Separations are symmetric bit for bit (negation is
+        # exact), so each unordered pair is computed once and filed under both owners.
+        for a in range(1, m):  # insertion sort of the flying slots by east (m is small)
+            slot = by_east[a] = flying[a]
+            east = east_of[a]
+            w = a
+            while w > 0 and east_of[w - 1] > east:
+                east_of[w] = east_of[w - 1]
+                by_east[w] = by_east[w - 1]
+                w -= 1
+            east_of[w] = east
+            by_east[w] = slot
+        for a in range(m):
+            i = by_east[a]
+            east_i = position[r, i, 0]
+            north_i = position[r, i, 1]
+            for b in range(a + 1, m):
+                j = by_east[b]
+                if np.float64(position[r, j, 0] - east_i) >= range_m:
+                    break
+                east = position[r, j, 0] - east_i
+                north = position[r, j, 1] - north_i
+                east_sq = east * east
+                north_sq = north * north
+                sq = east_sq + north_sq
+                if sq < range_sq:
+                    found_slot[i, found[i]] = j
+                    found_sq[i, found[i]] = sq
+                    found[i] += 1
+                    found_slot[j, found[j]] = i
+                    found_sq[j, found[j]] = sq
+                    found[j] += 1
+        pairs_in_row = 0
+        for a in range(m):
+            pairs_in_row += found[flying[a]]
+        if q + pairs_in_row > capacity:
+            capacity = max(2 * capacity, q + pairs_in_row)
+            pair_row = _grown(pair_row, q, capacity)
+            pair_own = _grown(pair_own, q, capacity)
+            pair_intruder = _grown(pair_intruder, q, capacity)
+            pair_sq = _grown(pair_sq, q, capacity)
+            pair_rank = _grown(pair_rank, q, capacity)
+            kept_row = _grown(kept_row, q_kept, capacity)
+            kept_own = _grown(kept_own, q_kept, capacity)
+            kept_rank = _grown(kept_rank, q_kept, capacity)
+        for a in range(m):
+            i = flying[a]
+            c = found[i]
+            found[i] = 0
+            near_slot = found_slot[i]
+            near_sq = found_sq[i]
+            # Insertion sort by (separation, slot): the torch path's stable order.
+            for u in range(1, c):
+                sq = near_sq[u]
+                j = near_slot[u]
+                w = u
+                while w > 0 and (near_sq[w - 1] > sq or (near_sq[w - 1] == sq and near_slot[w - 1] > j)):
+                    near_sq[w] = near_sq[w - 1]
+                    near_slot[w] = near_slot[w - 1]
+                    w -= 1
+                near_sq[w] = sq
+                near_slot[w] = j
+            east_i = position[r, i, 0]
+            north_i = position[r, i, 1]
+            for u in range(c):
+                j = near_slot[u]
+                pair_row[q] = r
+                pair_own[q] = i
+                pair_intruder[q] = j
+                pair_sq[q] = near_sq[u]
+                pair_rank[q] = u
+                q += 1
+                if u < k:
+                    kept_row[q_kept] = r
+                    kept_own[q_kept] = i
+                    kept_rank[q_kept] = u
+                    q_kept += 1
+                    intruder_ids[r, i, u] = j
+                    base = own_size + u * intruder_size
+                    observation[r, i, base] = position[r, j, 0] - east_i
+                    observation[r, i, base + 1] = position[r, j, 1] - north_i
+                    observation[r, i, base + 2] = speed[r, j]
+                    observation[r, i, base + 3] = heading[r, j]
+                    observation[r, i, base + 4] = one
+            if c > 0:
+                nearest_sq_m2[r, i] = near_sq[0]
+    return (pair_row[:q].copy(), pair_own[:q].copy(), pair_intruder[:q].copy(), pair_sq[:q].copy(),
+            pair_rank[:q].copy(), kept_row[:q_kept].copy(), kept_own[:q_kept].copy(),
+            kept_rank[:q_kept].copy())
+
+
+if AVAILABLE:
+    _grown = numba.njit(cache=True, nogil=True)(_grown)
+    _compiled = numba.njit(cache=True, nogil=True, boundscheck=False)(_sense_rows)
+else:  # pragma: no cover
+    _compiled = None
+
+
+def sense_rows(position: np.ndarray, active: np.ndarray, speed: np.ndarray, heading: np.ndarray,
+               to_goal: np.ndarray, previous_action: np.ndarray, range_m: float, k: int,
+               observation: np.ndarray, intruder_ids: np.ndarray, nearest_sq_m2: np.ndarray
+               ) -> tuple[np.ndarray, ...]:
+    """Fill one batch of observation rows and return its in-range pair list.
+
+    Args:
+        position: ``(R, N, 2)`` east/north positions (m), float32 or float64.
+        active: ``(R, N)`` bool, aircraft flying.
+        speed, heading, to_goal, previous_action: ``(R, N)`` own-block values (m/s, rad,
+            m, m/s) in ``position``'s dtype.
+        range_m: Sensing range (m); pairs whose squared separation is below its square (in
+            ``position``'s dtype, as torch compares) are in range.
+        k: Intruder slots per observation row.
+        observation: ``(R, N, 4 + 5k)`` zeros, filled in place (layout of
+            :class:`~uas_sep_env.layout.ObservationLayout`).
+        intruder_ids: ``(R, N, k)`` int64 ``-1``, filled in place.
+        nearest_sq_m2: ``(R, N)`` ``inf``, filled in place with each owner's nearest in-range
+            squared separation (m^2; the caller takes the square root with torch, whose CPU
+            sqrt is not always correctly rounded, so both paths round alike).
+
+    Returns:
+        ``(row, own_slot, intruder_slot, separation_sq_m2, rank)``, ``(Q,)`` arrays of every
+        in-range ordered pair sorted by row, owner slot and separation (nearest first), as
+        :func:`uas_sep_env.sensing.in_range_pairs` returns them; then ``(row, own_slot,
+        rank)`` of the kept pairs (``rank < k``), as :func:`uas_sep_env.sensing.kept_pairs`.
+    """
+    if _compiled is None:
+        raise RuntimeError("the fused sensing kernel needs numba (pip install numba)")
+    return _compiled(position, active, speed, heading, to_goal, previous_action,
+                     float(range_m), position.dtype.type(range_m * range_m), position.dtype.type(1.0), k,
+                     observation, intruder_ids, nearest_sq_m2)

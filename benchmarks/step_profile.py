@@ -55,13 +55,25 @@ def _warm_airspace(num_envs: int, warmup: int, kernel: str) -> Any:
     from uas_sep_env.core import BatchedAirspace
     from uas_sep_env.scenario import default_scenario
 
-    sim = BatchedAirspace(default_scenario(), num_envs=num_envs, sensing_kernel=kernel)
+    sim = BatchedAirspace(default_scenario(), num_envs=num_envs, kernel=kernel)
     sim.seed(0)
     sim.reset()
     hold = torch.ones(num_envs, sim.n_flights, dtype=torch.long)
     for _ in range(warmup):
         sim.step(hold)
     return sim
+
+
+def _fused_motion(sim: Any, hold: torch.Tensor) -> Any:
+    """The motion kernel on the simulator's state, with copies of the two arrays it updates
+    in place (clock, speed-change counter), so profiling leaves the state as it was."""
+    from uas_sep_env import motion_kernel
+
+    return motion_kernel.advance_rows(
+        hold.numpy(), sim.active.numpy(), sim.spawned.numpy(), sim.finished.numpy(), sim.speed_mps.numpy(),
+        sim.along_m.numpy(), sim.previous_action.numpy(), sim.flight_time_s.numpy(),
+        sim.spawn_time_s.numpy(), sim.time_s.numpy().copy(), sim.speed_changes.numpy().copy(),
+        sim.route_length_m.numpy(), sim.segments.numpy(), sim.segment_end_m.numpy())
 
 
 def phases(sim: Any) -> dict[str, Callable[[], Any]]:
@@ -80,13 +92,19 @@ def phases(sim: Any) -> dict[str, Callable[[], Any]]:
         speed_mps=sim.speed_mps, nmac_started=nmac.per_aircraft, arrived=torch.zeros_like(sim.active),
         nmac_started_count=nmac.count,
     )
+    if sim.kernel == "fused":
+        motion = {"motion (fused: speed law, move, spawns, route)": lambda: _fused_motion(sim, hold)}
+    else:
+        motion = {
+            "dynamics (speed law, along-track)": lambda: torch.addcmul(
+                sim.along_m, next_speed(sim.speed_mps, action_to_speed_change(hold, sim.dtype)),
+                sim.active.to(sim.dtype)),
+            "route geometry (position, heading)": lambda: position_and_heading(
+                sim.segments, sim.segment_end_m, torch.minimum(sim.along_m, sim.route_length_m)),
+        }
     return {
-        "dynamics (speed law, along-track)": lambda: torch.addcmul(
-            sim.along_m, next_speed(sim.speed_mps, action_to_speed_change(hold, sim.dtype)),
-            sim.active.to(sim.dtype)),
-        "route geometry (position, heading)": lambda: position_and_heading(
-            sim.segments, sim.segment_end_m, torch.minimum(sim.along_m, sim.route_length_m)),
-        f"sensing ({sim.sensing_kernel}: pairs, slots, rows)": sim._sense,
+        **motion,
+        f"sensing ({sim.kernel}: pairs, slots, rows)": sim._sense,
         "safety tracker (NMAC, min separation)": lambda: sim.safety.update(pairs),
         "reward and cost": lambda: (sim.reward_fn(outcome), sim.cost_fn(outcome)),
     }
@@ -95,7 +113,7 @@ def phases(sim: Any) -> dict[str, Callable[[], Any]]:
 def profile_core(num_envs: int, warmup: int, repeats: int, kernel: str) -> None:
     sim = _warm_airspace(num_envs, warmup, kernel)
     flying = float(sim.active.sum()) / num_envs
-    print(f"\nBatchedAirspace, B = {num_envs}, sensing kernel {sim.sensing_kernel!r}, "
+    print(f"\nBatchedAirspace, B = {num_envs}, kernel {sim.kernel!r}, "
           f"{flying:.1f} aircraft flying per row after {warmup} s")
     print(f"{'phase':<42}{'ATen ops':>9}{'median us':>11}{'share':>8}")
     table = [(name, _ops(fn), _median_us(fn, repeats)) for name, fn in phases(sim).items()]
@@ -113,7 +131,7 @@ def profile_gym(warmup: int, repeats: int, kernel: str) -> None:
 
     import uas_sep_env  # noqa: F401
 
-    env = gym.make("UASSep-v0", sensing_kernel=kernel)
+    env = gym.make("UASSep-v0", kernel=kernel)
     env.reset(seed=0)
     hold = np.ones(65, dtype=np.int64)
     for _ in range(warmup):
@@ -140,14 +158,14 @@ def main() -> None:
     parser.add_argument("--warmup", type=int, default=600, help="simulated seconds before profiling")
     parser.add_argument("--repeats", type=int, default=200)
     parser.add_argument("--threads", type=int, default=1)
-    parser.add_argument("--sensing-kernel", default="auto", choices=["auto", "torch", "fused"],
-                        help="the simulator's sensing implementation (equal outputs)")
+    parser.add_argument("--kernel", default="auto", choices=["auto", "torch", "fused"],
+                        help="the simulator's implementation (equal outputs)")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     print(f"torch {torch.__version__}, {torch.get_num_threads()} thread(s)")
-    profile_gym(args.warmup, args.repeats, args.sensing_kernel)
+    profile_gym(args.warmup, args.repeats, args.kernel)
     for b in args.batches:
-        profile_core(b, args.warmup, max(args.repeats // max(b // 64, 1), 10), args.sensing_kernel)
+        profile_core(b, args.warmup, max(args.repeats // max(b // 64, 1), 10), args.kernel)
 
 
 if __name__ == "__main__":

@@ -14,7 +14,7 @@ BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
 @pytest.mark.parametrize(("script", "args", "expected"), [
     ("step_profile.py", ["--batches", "2", "--warmup", "30", "--repeats", "2"],
      ["sensing (", "whole step", "UASSep-v0 (gymnasium.make)"]),
-    ("step_profile.py", ["--batches", "2", "--warmup", "30", "--repeats", "2", "--sensing-kernel", "torch"],
+    ("step_profile.py", ["--batches", "2", "--warmup", "30", "--repeats", "2", "--kernel", "torch"],
      ["sensing (torch", "whole step"]),
     ("env_throughput.py", ["--batches", "2", "--steps", "20", "--threads", "1"],
      ["UASSep-v0 (gymnasium.make)", "BatchedAirspace (core)"]),

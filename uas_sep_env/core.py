@@ -21,6 +21,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 import torch
 
+from uas_sep_env import motion_kernel
 from uas_sep_env.config import SensingConfig
 from uas_sep_env.constants import CRUISE_SPEED_MPS, STEP_S
 from uas_sep_env.cost import CostFunction, NMACCost
@@ -114,9 +115,11 @@ class BatchedAirspace:
         device: Torch device for all state.
         dtype: Floating dtype of state (default float32).
         cost_fn: Per-aircraft safety cost; default :class:`~uas_sep_env.cost.NMACCost`.
-        sensing_kernel: How the sensing pass runs (:data:`uas_sep_env.sensing.SENSING_KERNELS`):
-            ``"auto"`` (default) fuses it into one numba CPU kernel on the CPU and runs the
-            torch operators elsewhere; ``"torch"`` / ``"fused"`` force one. Outputs are equal.
+        kernel: How the step runs (:data:`uas_sep_env.sensing.KERNELS`): ``"auto"``
+            (default) runs its motion, sensing and safety parts as fused numba kernels on
+            the CPU (:mod:`uas_sep_env.motion_kernel`, :mod:`uas_sep_env.sensing_kernel`,
+            :mod:`uas_sep_env.safety_kernel`) and the torch operators elsewhere; ``"torch"``
+            / ``"fused"`` force one. Outputs are equal bit for bit.
 
     **Seeds.** Row ``b`` has a seed (``b`` until :meth:`seed` is called) and counts its
     episodes since it was seeded; :meth:`episode_keys` hashes the two into a 64-bit key per
@@ -130,7 +133,7 @@ class BatchedAirspace:
     def __init__(self, scenario: Scenario | ScenarioSource, num_envs: int = 1,
                  sensing: SensingConfig | None = None, reward_fn: RewardFunction | None = None,
                  device: torch.device | str = "cpu", dtype: torch.dtype = torch.float32,
-                 cost_fn: CostFunction | None = None, sensing_kernel: str = "auto") -> None:
+                 cost_fn: CostFunction | None = None, kernel: str = "auto") -> None:
         if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
             raise ValueError(f"num_envs must be an int >= 1, got {num_envs!r}")
         if not isinstance(scenario, Scenario | ScenarioSource):
@@ -142,7 +145,7 @@ class BatchedAirspace:
         self.cost_fn: CostFunction = cost_fn if cost_fn is not None else NMACCost()
         self.device = torch.device(device)
         self.dtype = dtype
-        self.sensing_kernel = resolve_kernel(sensing_kernel, self.device)
+        self.kernel = resolve_kernel(kernel, self.device)
         self.num_envs = num_envs
         self._fixed = scenario if isinstance(scenario, Scenario) else None
         self._source = None if isinstance(scenario, Scenario) else scenario
@@ -193,7 +196,8 @@ class BatchedAirspace:
         self.flight_time_s = torch.zeros(b, n, **kw)
         self.speed_changes = torch.zeros(b, dtype=torch.long, device=self.device)
         self.episode_cost = torch.zeros(b, **kw)
-        self.safety = SafetyTracker(b, n, float(self.sensing.sensing_range_m), self.device, self.dtype)
+        self.safety = SafetyTracker(b, n, float(self.sensing.sensing_range_m), self.device, self.dtype,
+                                    kernel=self.kernel)
         self.observation = torch.zeros(b, n, self.layout.size, **kw)
         self.nearest_separation_m = torch.full((b, n), float("inf"), **kw)
         self.intruder_ids = torch.full((b, n, self.sensing.num_intruders), -1, dtype=torch.long,
@@ -353,7 +357,7 @@ class BatchedAirspace:
         length = pick(self.route_length_m)
         to_goal = length - torch.minimum(pick(self.along_m), length)
         own = (pick(self.speed_mps), pick(self.heading_rad), to_goal, pick(self.previous_action))
-        return sense(self.layout, pick(self.position_m), pick(self.active), own, self.sensing_kernel)
+        return sense(self.layout, pick(self.position_m), pick(self.active), own, self.kernel)
 
     # ------------------------------------------------------------------ step
     def step(self, action_code: torch.Tensor) -> StepResult:
@@ -366,29 +370,10 @@ class BatchedAirspace:
         """
         if self._needs_reset:
             raise RuntimeError("call reset() before step()")
-        acted = self.active
-        change = action_to_speed_change(torch.where(acted, action_code, 1), self.dtype)  # 0 if not flying
-        # Speeds of aircraft not flying are never observed (reset at spawn), so the envelope
-        # clamp can run over every slot.
-        speed = next_speed(self.speed_mps, change)
-        along = torch.addcmul(self.along_m, speed, acted.to(self.dtype), value=STEP_S)
-        arrived = acted & (along >= self.route_length_m)
-        self.time_s += STEP_S
-        if bool(arrived.any()):
-            overshoot_s = (along - self.route_length_m) / speed
-            flight_time = self.time_s.unsqueeze(-1) - self.spawn_time_s - overshoot_s
-            self.flight_time_s = torch.where(arrived, flight_time, self.flight_time_s)
-            self.active = acted & ~arrived
-            self.finished = self.finished | arrived
+        if self.kernel == "fused":
+            acted, change, speed, arrived = self._advance_fused(action_code)
         else:
-            self.active = acted
-        self.speed_changes += torch.count_nonzero(change, dim=-1)
-        self.speed_mps, self.along_m, self.previous_action = speed, along, change
-        due = self.spawn_time_s <= self.time_s.unsqueeze(-1)
-        spawning = due & ~self.spawned
-        if bool(spawning.any()):
-            self._spawn(spawning)
-        self._move_to_along()
+            acted, change, speed, arrived = self._advance_torch(action_code)
 
         sensed = self._sense()
         nmac = self.safety.update(sensed.pairs)
@@ -412,6 +397,53 @@ class BatchedAirspace:
             arrived=arrived, nmac=nmac, nearest_separation_m=self.nearest_separation_m,
             terminated=terminated, truncated=truncated, cost=cost, intruder_ids=self.intruder_ids,
         )
+
+    def _advance_torch(self, action_code: torch.Tensor
+                       ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The motion half of :meth:`step` with torch operators: speed law, move, arrivals,
+        spawns, route geometry. Returns ``(acted, speed change, speed before spawns,
+        arrived)``."""
+        acted = self.active
+        change = action_to_speed_change(torch.where(acted, action_code, 1), self.dtype)  # 0 if not flying
+        # Speeds of aircraft not flying are never observed (reset at spawn), so the envelope
+        # clamp can run over every slot.
+        speed = next_speed(self.speed_mps, change)
+        along = torch.addcmul(self.along_m, speed, acted.to(self.dtype), value=STEP_S)
+        arrived = acted & (along >= self.route_length_m)
+        self.time_s += STEP_S
+        if bool(arrived.any()):
+            overshoot_s = (along - self.route_length_m) / speed
+            flight_time = self.time_s.unsqueeze(-1) - self.spawn_time_s - overshoot_s
+            self.flight_time_s = torch.where(arrived, flight_time, self.flight_time_s)
+            self.active = acted & ~arrived
+            self.finished = self.finished | arrived
+        else:
+            self.active = acted
+        self.speed_changes += torch.count_nonzero(change, dim=-1)
+        self.speed_mps, self.along_m, self.previous_action = speed, along, change
+        due = self.spawn_time_s <= self.time_s.unsqueeze(-1)
+        spawning = due & ~self.spawned
+        if bool(spawning.any()):
+            self._spawn(spawning)
+        self._move_to_along()
+        return acted, change, speed, arrived
+
+    def _advance_fused(self, action_code: torch.Tensor
+                       ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """:meth:`_advance_torch` as one numba kernel (:mod:`uas_sep_env.motion_kernel`),
+        equal outputs."""
+        acted = self.active
+        codes = action_code if action_code.dtype == torch.int64 else action_code.long()
+        out = motion_kernel.advance_rows(
+            codes.contiguous().numpy(), acted.numpy(), self.spawned.numpy(), self.finished.numpy(),
+            self.speed_mps.numpy(), self.along_m.numpy(), self.previous_action.numpy(),
+            self.flight_time_s.numpy(), self.spawn_time_s.numpy(), self.time_s.numpy(),
+            self.speed_changes.numpy(), self.route_length_m.numpy(), self.segments.numpy(),
+            self.segment_end_m.numpy())
+        (change, speed, self.speed_mps, self.along_m, arrived, self.active, self.spawned, self.finished,
+         self.flight_time_s, self.previous_action, self.position_m, self.heading_rad) = (
+            torch.from_numpy(x) for x in out)
+        return acted, change, speed, arrived
 
     # ------------------------------------------------------------------ statistics
     def nominal_flight_time_s(self) -> torch.Tensor:

@@ -74,5 +74,5 @@ class NMACCost:
         if self.proximity_radius_m is not None and self.proximity_cost:
             inside = outcome.nearest_separation_m < self.proximity_radius_m
             cost = cost + self.proximity_cost * inside.to(dtype)
-        return torch.where(outcome.acted, cost, torch.zeros_like(cost))
+        return torch.where(outcome.acted, cost, 0.0)
 

@@ -124,7 +124,7 @@ class SeparationReward:
             off_cruise = (self.slow_flight_weight * (-offset).clamp(min=0)
                           + self.fast_flight_weight * offset.clamp(min=0))
             reward = reward - torch.where(outcome.arrived, 0.0, off_cruise)
-        return torch.where(outcome.acted, reward, torch.zeros_like(reward))
+        return torch.where(outcome.acted, reward, 0.0)
 
 
 def check_per_aircraft_function(fn: object, name: str, batch: int, n: int,

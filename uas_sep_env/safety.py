@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import torch
 
+from uas_sep_env import safety_kernel
 from uas_sep_env.constants import NMAC_DISTANCE_M
 from uas_sep_env.sensing import InRangePairs
 
@@ -51,9 +52,11 @@ class SafetyTracker:
     range) of each other; its minimum separation is the least true distance over the
     episode. ``mean_min_separation_m`` averages that over the episode's encounters.
 
-    State is sparse where it can be: the pairs currently inside the NMAC distance are kept as
-    flat codes ``(row * N + i) * N + j``; the per-pair minimum is a dense ``(B, N, N)``
-    squared distance updated only at in-range pairs.
+    ``kernel="fused"`` runs the per-step update as one numba CPU kernel (equal results;
+    resets and partial updates stay on the torch path). State is sparse where it can be: the
+    pairs currently inside the NMAC distance are kept as flat codes ``(row * N + i) * N + j``;
+    the per-pair minimum is a dense ``(B, N, N)`` squared distance updated only at in-range
+    pairs.
 
     Attributes (``B`` episodes, ``N`` flight slots):
         min_separation_sq_m2: ``(B, N, N)`` least squared separation within encounter range
@@ -63,7 +66,10 @@ class SafetyTracker:
     """
 
     def __init__(self, batch: int, n: int, encounter_range_m: float,
-                 device: torch.device, dtype: torch.dtype) -> None:
+                 device: torch.device, dtype: torch.dtype, kernel: str = "torch") -> None:
+        if kernel not in ("torch", "fused"):
+            raise ValueError(f"kernel must be 'torch' or 'fused', got {kernel!r}")
+        self.kernel = kernel
         self.n = n
         self.encounter_range_m = encounter_range_m
         self.min_separation_sq_m2 = torch.full((batch, n, n), float("inf"), dtype=dtype, device=device)
@@ -94,6 +100,8 @@ class SafetyTracker:
         Returns:
             The NMACs that began.
         """
+        if self.kernel == "fused" and rows is None and count:
+            return self._update_fused(pairs)
         n = self.n
         si, sj = pairs.own_slot, pairs.intruder_slot
         r = pairs.row if rows is None else rows[pairs.row]
@@ -124,6 +132,15 @@ class SafetyTracker:
         self.nmac_count.index_add_(0, pairs[:, 0], ones)
         self.nmac_per_aircraft += count
         return NMACEvents(pairs, per_aircraft, count)
+
+    def _update_fused(self, pairs: InRangePairs) -> NMACEvents:
+        """:meth:`update` of every row as one numba kernel (:mod:`uas_sep_env.safety_kernel`)."""
+        inside, events, per_aircraft, count = safety_kernel.update_rows(
+            pairs.row.numpy(), pairs.own_slot.numpy(), pairs.intruder_slot.numpy(),
+            pairs.separation_sq_m2.numpy(), self._inside_codes.numpy(), self.min_separation_sq_m2.numpy(),
+            self.nmac_count.numpy(), self.nmac_per_aircraft.numpy())
+        self._inside_codes = torch.from_numpy(inside)
+        return NMACEvents(torch.from_numpy(events), torch.from_numpy(per_aircraft), torch.from_numpy(count))
 
     def mean_min_separation_m(self, rows: torch.Tensor | None = None) -> torch.Tensor:
         """``(B,)`` mean over encounters of their minimum separation (``(R,)`` for the ``(R,)``

@@ -26,12 +26,12 @@ from uas_sep_env.layout import ObservationLayout
 
 __all__ = ["TrafficPicture", "InRangePairs", "SensedTraffic", "sense", "traffic_picture",
            "in_range_pairs", "kept_pairs", "intruder_tables", "build_observation", "FAR_M",
-           "SENSING_KERNELS", "resolve_kernel"]
+           "KERNELS", "resolve_kernel"]
 
-SENSING_KERNELS = ("auto", "torch", "fused")
-"""Implementations of :func:`sense`: ``"torch"`` (the reference operators, any device),
-``"fused"`` (the numba CPU kernel of :mod:`uas_sep_env.sensing_kernel`, equal outputs) and
-``"auto"`` (fused on CPU where numba is installed, else torch)."""
+KERNELS = ("auto", "torch", "fused")
+"""Implementations of the simulator step (``BatchedAirspace(kernel=...)``) and of :func:`sense`:
+``"torch"`` (the reference operators, any device), ``"fused"`` (the numba CPU kernels, equal
+outputs) and ``"auto"`` (fused on CPU where numba is installed, else torch)."""
 
 FAR_M = 1.0e7
 """Parking distance (m) of inactive aircraft in the compact picture; anything this far is
@@ -238,18 +238,18 @@ class SensedTraffic(NamedTuple):
 
 
 def resolve_kernel(kernel: str, device: torch.device) -> Literal["torch", "fused"]:
-    """The implementation :func:`sense` runs for ``kernel`` (one of :data:`SENSING_KERNELS`)
+    """The implementation :func:`sense` runs for ``kernel`` (one of :data:`KERNELS`)
     on ``device``.
 
     Raises:
         ValueError: an unknown kernel, or ``"fused"`` off the CPU or without numba.
     """
-    if kernel not in SENSING_KERNELS:
-        raise ValueError(f"sensing_kernel must be one of {SENSING_KERNELS}, got {kernel!r}")
+    if kernel not in KERNELS:
+        raise ValueError(f"kernel must be one of {KERNELS}, got {kernel!r}")
     fused_ok = device.type == "cpu" and sensing_kernel.AVAILABLE
     if kernel == "fused" and not fused_ok:
         why = "numba is not installed" if device.type == "cpu" else f"it runs on the CPU, not {device}"
-        raise ValueError(f"sensing_kernel='fused' is not available here: {why}")
+        raise ValueError(f"kernel='fused' is not available here: {why}")
     if kernel == "auto":
         return "fused" if fused_ok else "torch"
     return kernel  # type: ignore[return-value]
@@ -288,13 +288,11 @@ def _sense_fused(layout: ObservationLayout, position_m: torch.Tensor, active: to
     k = layout.num_intruders
     numel = rows * n * layout.size
     observation = position_m.new_zeros(numel + 1)[:numel].view(rows, n, layout.size)
-    ids = torch.full((rows, n, k), -1, dtype=torch.long)
-    nearest_sq = torch.full((rows, n), float("inf"), dtype=position_m.dtype)
     range_m = float(layout.sensing_range_m)
-    arrays = [x.contiguous().numpy() for x in (position_m, active, *own)]
-    out = sensing_kernel.sense_rows(*arrays, range_m, k, observation.numpy(), ids.numpy(),
-                                    nearest_sq.numpy())
+    arrays = [(x if x.is_contiguous() else x.contiguous()).numpy() for x in (position_m, active, *own)]
+    out = sensing_kernel.sense_rows(*arrays, range_m, k, observation.numpy())
+    row, own_slot, intruder, sq, rank, kept_row, kept_own, kept_rank, ids, nearest_sq = (
+        torch.from_numpy(x) for x in out)
     nearest = nearest_sq.sqrt_()  # torch's sqrt, as the torch path takes it
-    row, own_slot, intruder, sq, rank, kept_row, kept_own, kept_rank = (torch.from_numpy(x) for x in out)
     return SensedTraffic(InRangePairs(row, own_slot, intruder, sq, rank), observation, nearest, ids,
                          kept_row, kept_own, kept_rank)

@@ -6,7 +6,7 @@ pairwise squared separations, the in-range pair list ranked nearest first, each 
 ``K`` nearest (intruder ids, nearest separation) and the observation rows. It computes the
 same values with the same roundings (two rounded squares and a rounded sum, no fused
 multiply-add; ranks by separation, ties in slot order), so its outputs equal the torch
-path's exactly; ``tests/test_sensing_kernel.py`` checks that on random geometry and whole
+path's exactly; ``tests/test_kernels.py`` checks that on random geometry and whole
 episodes. The torch functions stay the reference and serve other devices and machines
 without numba.
 
@@ -36,8 +36,10 @@ def _grown(values, used, capacity):  # pragma: no cover - compiled by numba
 
 
 def _sense_rows(position, active, speed, heading, to_goal, previous_action, range_m, range_sq, one, k,
-                observation, intruder_ids, nearest_sq_m2):  # pragma: no cover - compiled by numba
+                observation):  # pragma: no cover - compiled by numba
     rows, n = active.shape
+    intruder_ids = np.full((rows, n, k), -1, np.int64)
+    nearest_sq_m2 = np.full((rows, n), np.inf, position.dtype)
     own_size = 4
     intruder_size = 5
     # Output lists sized for a typical picture and doubled when full (sizing them for every
@@ -165,7 +167,7 @@ def _sense_rows(position, active, speed, heading, to_goal, previous_action, rang
                 nearest_sq_m2[r, i] = near_sq[0]
     return (pair_row[:q].copy(), pair_own[:q].copy(), pair_intruder[:q].copy(), pair_sq[:q].copy(),
             pair_rank[:q].copy(), kept_row[:q_kept].copy(), kept_own[:q_kept].copy(),
-            kept_rank[:q_kept].copy())
+            kept_rank[:q_kept].copy(), intruder_ids, nearest_sq_m2)
 
 
 if AVAILABLE:
@@ -177,8 +179,7 @@ else:  # pragma: no cover
 
 def sense_rows(position: np.ndarray, active: np.ndarray, speed: np.ndarray, heading: np.ndarray,
                to_goal: np.ndarray, previous_action: np.ndarray, range_m: float, k: int,
-               observation: np.ndarray, intruder_ids: np.ndarray, nearest_sq_m2: np.ndarray
-               ) -> tuple[np.ndarray, ...]:
+               observation: np.ndarray) -> tuple[np.ndarray, ...]:
     """Fill one batch of observation rows and return its in-range pair list.
 
     Args:
@@ -191,19 +192,19 @@ def sense_rows(position: np.ndarray, active: np.ndarray, speed: np.ndarray, head
         k: Intruder slots per observation row.
         observation: ``(R, N, 4 + 5k)`` zeros, filled in place (layout of
             :class:`~uas_sep_env.layout.ObservationLayout`).
-        intruder_ids: ``(R, N, k)`` int64 ``-1``, filled in place.
-        nearest_sq_m2: ``(R, N)`` ``inf``, filled in place with each owner's nearest in-range
-            squared separation (m^2; the caller takes the square root with torch, whose CPU
-            sqrt is not always correctly rounded, so both paths round alike).
 
     Returns:
         ``(row, own_slot, intruder_slot, separation_sq_m2, rank)``, ``(Q,)`` arrays of every
         in-range ordered pair sorted by row, owner slot and separation (nearest first), as
         :func:`uas_sep_env.sensing.in_range_pairs` returns them; then ``(row, own_slot,
-        rank)`` of the kept pairs (``rank < k``), as :func:`uas_sep_env.sensing.kept_pairs`.
+        rank)`` of the kept pairs (``rank < k``), as :func:`uas_sep_env.sensing.kept_pairs`;
+        then the ``(R, N, k)`` int64 intruder ids (``-1`` where empty) and the ``(R, N)``
+        nearest in-range squared separation (m^2, ``inf`` if none; the caller takes the
+        square root with torch, whose CPU sqrt is not always correctly rounded, so both paths
+        round alike).
     """
     if _compiled is None:
         raise RuntimeError("the fused sensing kernel needs numba (pip install numba)")
     return _compiled(position, active, speed, heading, to_goal, previous_action,
                      float(range_m), position.dtype.type(range_m * range_m), position.dtype.type(1.0), k,
-                     observation, intruder_ids, nearest_sq_m2)
+                     observation)

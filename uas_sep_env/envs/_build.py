@@ -30,10 +30,10 @@ def resolve_scenario(scenario: Scenario | ScenarioSource | str | Path | None) ->
 def make_airspace(scenario: Scenario | ScenarioSource | str | Path | None, num_envs: int,
                   sensing_range_m: float, num_intruders: int, reward_fn: RewardFunction | None,
                   device: torch.device | str, cost_fn: CostFunction | None = None,
-                  sensing_kernel: str = "auto") -> BatchedAirspace:
+                  kernel: str = "auto") -> BatchedAirspace:
     """Build a :class:`BatchedAirspace` from the envs' keyword arguments."""
     return BatchedAirspace(
         resolve_scenario(scenario), num_envs=num_envs,
         sensing=SensingConfig(sensing_range_m=sensing_range_m, num_intruders=num_intruders),
-        reward_fn=reward_fn, device=device, cost_fn=cost_fn, sensing_kernel=sensing_kernel,
+        reward_fn=reward_fn, device=device, cost_fn=cost_fn, kernel=kernel,
     )

@@ -113,7 +113,7 @@ class UASSepEnv(gym.Env):
       :class:`~uas_sep_env.scenario_generator.RandomScenarios`.
     * ``sensing_range_m`` (750), ``num_intruders`` (8), ``reward_fn``, ``cost_fn``,
       ``render_mode`` (``"rgb_array"`` or ``"human"``), ``device`` (torch device of the core),
-      ``sensing_kernel`` (``"auto"``, ``"torch"`` or ``"fused"``; equal outputs, see
+      ``kernel`` (``"auto"``, ``"torch"`` or ``"fused"``; equal outputs, see
       :class:`~uas_sep_env.core.BatchedAirspace`).
 
     ## Seeds
@@ -129,12 +129,12 @@ class UASSepEnv(gym.Env):
                  sensing_range_m: float = 750.0, num_intruders: int = 8,
                  reward_fn: RewardFunction | None = None, render_mode: str | None = None,
                  device: torch.device | str = "cpu", cost_fn: CostFunction | None = None,
-                 sensing_kernel: str = "auto") -> None:
+                 kernel: str = "auto") -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, "
                              f"got {render_mode!r}")
         self.airspace = make_airspace(scenario, 1, sensing_range_m, num_intruders, reward_fn, device,
-                                      cost_fn=cost_fn, sensing_kernel=sensing_kernel)
+                                      cost_fn=cost_fn, kernel=kernel)
         self.render_mode = render_mode
         self.layout = self.airspace.layout
         self.n_flights = self.airspace.n_flights

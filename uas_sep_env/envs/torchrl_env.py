@@ -61,7 +61,7 @@ class UASSepTorchEnv(EnvBase):
 
     Args:
         num_envs: ``B``.
-        scenario, sensing_range_m, num_intruders, reward_fn, cost_fn, sensing_kernel: as for
+        scenario, sensing_range_m, num_intruders, reward_fn, cost_fn, kernel: as for
             ``UASSep-v0``.
         device: Where state and outputs live (CPU or CUDA).
         validate_actions: Check action dtype, shape and range each step (default True).
@@ -74,9 +74,9 @@ class UASSepTorchEnv(EnvBase):
                  sensing_range_m: float = 750.0, num_intruders: int = 8,
                  reward_fn: RewardFunction | None = None, device: torch.device | str = "cpu",
                  validate_actions: bool = True, seed: int | None = None,
-                 cost_fn: CostFunction | None = None, sensing_kernel: str = "auto") -> None:
+                 cost_fn: CostFunction | None = None, kernel: str = "auto") -> None:
         airspace = make_airspace(scenario, num_envs, sensing_range_m, num_intruders, reward_fn, device,
-                                 cost_fn=cost_fn, sensing_kernel=sensing_kernel)
+                                 cost_fn=cost_fn, kernel=kernel)
         super().__init__(device=airspace.device, batch_size=torch.Size([num_envs]))
         self.airspace = airspace
         self.layout = airspace.layout

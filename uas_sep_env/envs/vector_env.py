@@ -57,7 +57,7 @@ class UASSepVectorEnv(gym.vector.VectorEnv):
                  reward_fn: RewardFunction | None = None, device: torch.device | str = "cpu",
                  render_mode: str | None = None, cost_fn: CostFunction | None = None,
                  autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
-                 sensing_kernel: str = "auto") -> None:
+                 kernel: str = "auto") -> None:
         if render_mode is not None:
             raise ValueError("the vector env does not render; render a single UASSep-v0 instead")
         mode = AutoresetMode(autoreset_mode) if isinstance(autoreset_mode, str) else autoreset_mode
@@ -66,7 +66,7 @@ class UASSepVectorEnv(gym.vector.VectorEnv):
         self.metadata = {**self.metadata, "autoreset_mode": mode}
         self.autoreset_mode = mode
         self.airspace = make_airspace(scenario, num_envs, sensing_range_m, num_intruders, reward_fn, device,
-                                      cost_fn=cost_fn, sensing_kernel=sensing_kernel)
+                                      cost_fn=cost_fn, kernel=kernel)
         self.num_envs = num_envs
         self.n_flights = self.airspace.n_flights
         self.layout = self.airspace.layout

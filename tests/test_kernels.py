@@ -1,6 +1,7 @@
-"""The fused CPU sensing kernel equals the torch operators bit for bit: on random float
-geometry (not only grid points), in float32 and float64, and over whole batched episodes with
-resets, where every output of the simulator must match."""
+"""The fused CPU kernels (motion, sensing, safety) equal the torch operators bit for bit: the
+sensing kernel on random float geometry (not only grid points), in float32 and float64, and
+all three over whole batched episodes with arrivals, spawns, NMACs and resets, where every
+output of the simulator must match."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ from hypothesis import strategies as st
 from uas_sep_env import sensing_kernel
 from uas_sep_env.core import BatchedAirspace
 from uas_sep_env.layout import ObservationLayout
-from uas_sep_env.sensing import SENSING_KERNELS, resolve_kernel, sense
+from uas_sep_env.sensing import KERNELS, resolve_kernel, sense
 
 pytestmark = pytest.mark.skipif(not sensing_kernel.AVAILABLE, reason="numba not installed")
 
@@ -53,23 +54,31 @@ def test_equal_separations_rank_in_slot_order() -> None:
     _assert_same(sense(layout, position, active, own, "torch"), fused)
 
 
-def _run(kernel: str, steps: int) -> list[torch.Tensor]:
-    sim = BatchedAirspace(_scenario(), num_envs=4, sensing_kernel=kernel)
+def _run(kernel: str, steps: int, dtype: torch.dtype = torch.float32) -> tuple[list[torch.Tensor], int, int]:
+    """Every output of a seeded 4-row run with random actions, the NMACs that began and the
+    rows reset."""
+    sim = BatchedAirspace(_scenario(), num_envs=4, kernel=kernel, dtype=dtype)
     sim.seed(5)
     result = sim.reset()
     actions = torch.Generator().manual_seed(2)
     record = [result.observation.clone(), result.intruder_ids.clone()]
+    nmacs = resets = 0
     for _ in range(steps):
         result = sim.step(torch.randint(0, 3, (4, sim.n_flights), generator=actions))
         slots = sim.slot_index()
         record += [result.observation, result.intruder_ids, result.nearest_separation_m, result.reward,
-                   result.cost, result.active, result.nmac.per_aircraft, slots.row, slots.slot, slots.group]
+                   result.cost, result.active, result.acted, result.arrived, result.nmac.per_aircraft,
+                   result.nmac.pairs, result.nmac.count, slots.row, slots.slot, slots.group,
+                   *(x.clone() for x in (sim.position_m, sim.heading_rad, sim.speed_mps, sim.along_m,
+                                         sim.flight_time_s, sim.time_s, sim.speed_changes))]
+        nmacs += result.nmac.pairs.shape[0]
         ended = result.terminated | result.truncated
         if bool(ended.any()):
+            resets += int(ended.sum())
             sim.reset(ended)
             record += [sim.observation.clone(), sim.intruder_ids.clone()]
     record += list(sim.episode_stats().values())
-    return record
+    return record, nmacs, resets
 
 
 def _scenario():
@@ -82,10 +91,21 @@ def _scenario():
 
 
 def test_whole_episodes_equal_under_both_kernels() -> None:
-    torch_run, fused_run = _run("torch", 1300), _run("fused", 1300)
+    (torch_run, nmacs, resets), (fused_run, *_) = _run("torch", 1300), _run("fused", 1300)
+    assert nmacs > 0 and resets >= 4  # the run exercises NMAC events and resets
     assert len(torch_run) == len(fused_run)
     for x, y in zip(torch_run, fused_run, strict=True):
         if x.is_floating_point():
+            x, y = x.nan_to_num(-1.0), y.nan_to_num(-1.0)
+        assert torch.equal(x, y)
+
+
+def test_float64_episodes_equal_under_both_kernels() -> None:
+    (torch_run, nmacs, _), (fused_run, *_) = (_run(k, 700, torch.float64) for k in ("torch", "fused"))
+    assert nmacs > 0
+    for x, y in zip(torch_run, fused_run, strict=True):
+        if x.is_floating_point():
+            assert x.dtype == torch.float64
             x, y = x.nan_to_num(-1.0), y.nan_to_num(-1.0)
         assert torch.equal(x, y)
 
@@ -94,13 +114,13 @@ def test_kernel_choice_is_validated() -> None:
     assert resolve_kernel("auto", torch.device("cpu")) == "fused"
     assert resolve_kernel("torch", torch.device("cpu")) == "torch"
     assert resolve_kernel("auto", torch.device("meta")) == "torch"
-    with pytest.raises(ValueError, match="sensing_kernel must be one of"):
+    with pytest.raises(ValueError, match="kernel must be one of"):
         resolve_kernel("numba", torch.device("cpu"))
     with pytest.raises(ValueError, match="runs on the CPU"):
         resolve_kernel("fused", torch.device("meta"))
-    assert set(SENSING_KERNELS) == {"auto", "torch", "fused"}
-    with pytest.raises(ValueError, match="sensing_kernel"):
-        BatchedAirspace(_scenario(), sensing_kernel="fast")
+    assert set(KERNELS) == {"auto", "torch", "fused"}
+    with pytest.raises(ValueError, match="kernel must be one of"):
+        BatchedAirspace(_scenario(), kernel="fast")
 
 
 def test_without_numba_auto_falls_back_to_torch(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -108,4 +128,4 @@ def test_without_numba_auto_falls_back_to_torch(monkeypatch: pytest.MonkeyPatch)
     assert resolve_kernel("auto", torch.device("cpu")) == "torch"
     with pytest.raises(ValueError, match="numba is not installed"):
         resolve_kernel("fused", torch.device("cpu"))
-    assert BatchedAirspace(_scenario()).sensing_kernel == "torch"
+    assert BatchedAirspace(_scenario()).kernel == "torch"

@@ -54,19 +54,21 @@ def test_equal_separations_rank_in_slot_order() -> None:
     _assert_same(sense(layout, position, active, own, "torch"), fused)
 
 
-def _run(kernel: str, steps: int, dtype: torch.dtype = torch.float32) -> tuple[list[torch.Tensor], int, int]:
+def _run(kernel: str, steps: int, dtype: torch.dtype = torch.float32,
+         num_envs: int = 4) -> tuple[list[torch.Tensor], int, int]:
     """Every output of a seeded 4-row run with random actions, the NMACs that began and the
     rows reset."""
-    sim = BatchedAirspace(_scenario(), num_envs=4, kernel=kernel, dtype=dtype)
+    sim = BatchedAirspace(_scenario(), num_envs=num_envs, kernel=kernel, dtype=dtype)
     sim.seed(5)
     result = sim.reset()
     actions = torch.Generator().manual_seed(2)
     record = [result.observation.clone(), result.intruder_ids.clone()]
     nmacs = resets = 0
     for _ in range(steps):
-        result = sim.step(torch.randint(0, 3, (4, sim.n_flights), generator=actions))
+        result = sim.step(torch.randint(0, 3, (num_envs, sim.n_flights), generator=actions))
         slots = sim.slot_index()
-        record += [result.observation, result.intruder_ids, result.nearest_separation_m, result.reward,
+        # Copies, so the step's own tensors are dropped and their storage can be recycled.
+        record += [result.observation.clone(), result.intruder_ids.clone(), result.nearest_separation_m, result.reward,
                    result.cost, result.active, result.acted, result.arrived, result.nmac.per_aircraft,
                    result.nmac.pairs, result.nmac.count, slots.row, slots.slot, slots.group,
                    *(x.clone() for x in (sim.position_m, sim.heading_rad, sim.speed_mps, sim.along_m,
@@ -94,6 +96,15 @@ def test_whole_episodes_equal_under_both_kernels() -> None:
     (torch_run, nmacs, resets), (fused_run, *_) = _run("torch", 1300), _run("fused", 1300)
     assert nmacs > 0 and resets >= 4  # the run exercises NMAC events and resets
     assert len(torch_run) == len(fused_run)
+    for x, y in zip(torch_run, fused_run, strict=True):
+        if x.is_floating_point():
+            x, y = x.nan_to_num(-1.0), y.nan_to_num(-1.0)
+        assert torch.equal(x, y)
+
+
+def test_wide_batches_equal_under_both_kernels() -> None:
+    # 32 rows: observations and id tables large enough to come from recycled storage.
+    (torch_run, *_), (fused_run, *_) = (_run(k, 300, num_envs=32) for k in ("torch", "fused"))
     for x, y in zip(torch_run, fused_run, strict=True):
         if x.is_floating_point():
             x, y = x.nan_to_num(-1.0), y.nan_to_num(-1.0)
@@ -129,3 +140,28 @@ def test_without_numba_auto_falls_back_to_torch(monkeypatch: pytest.MonkeyPatch)
     with pytest.raises(ValueError, match="numba is not installed"):
         resolve_kernel("fused", torch.device("cpu"))
     assert BatchedAirspace(_scenario()).kernel == "torch"
+
+
+def test_gym_env_equal_under_both_kernels() -> None:
+    import gymnasium as gym
+    import numpy as np
+
+    import uas_sep_env  # noqa: F401
+
+    runs = []
+    for kernel in ("torch", "fused"):
+        env = gym.make("UASSep-v0", kernel=kernel, scenario=_scenario())
+        obs, info = env.reset(seed=3)
+        rng = np.random.default_rng(1)
+        frames = [obs["observation"], info["positions_m"]]
+        for _ in range(1100):
+            obs, reward, terminated, truncated, info = env.step(rng.integers(0, 3, 65))
+            frames += [obs["observation"], obs["active"], np.array([reward, info["cost"]]),
+                       info["nearest_separation_m"], info["intruder_ids"], info["nmac_pairs"]]
+            if terminated or truncated:
+                frames += [np.array(sorted(info["episode_stats"].items()), dtype=object)]
+                obs, info = env.reset()
+        runs.append(frames)
+    assert len(runs[0]) == len(runs[1])
+    for x, y in zip(*runs, strict=True):
+        np.testing.assert_array_equal(x, y)

@@ -22,6 +22,7 @@ import numpy as np
 import torch
 
 from uas_sep_env import motion_kernel
+from uas_sep_env.buffers import RecycledBuffers
 from uas_sep_env.config import SensingConfig
 from uas_sep_env.constants import CRUISE_SPEED_MPS, STEP_S
 from uas_sep_env.cost import CostFunction, NMACCost
@@ -203,6 +204,7 @@ class BatchedAirspace:
         self.intruder_ids = torch.full((b, n, self.sensing.num_intruders), -1, dtype=torch.long,
                                        device=self.device)
         self._slot_index: SlotIndex | None = None
+        self._buffers = RecycledBuffers()
         self.last_nmac = NMACEvents(torch.zeros(0, 3, dtype=torch.long, device=self.device),
                                     torch.zeros_like(self.active))
 
@@ -357,7 +359,9 @@ class BatchedAirspace:
         length = pick(self.route_length_m)
         to_goal = length - torch.minimum(pick(self.along_m), length)
         own = (pick(self.speed_mps), pick(self.heading_rad), to_goal, pick(self.previous_action))
-        return sense(self.layout, pick(self.position_m), pick(self.active), own, self.kernel)
+        # Whole-batch observations come from recycled storage (never one still referenced).
+        buffers = self._buffers if rows is None else None
+        return sense(self.layout, pick(self.position_m), pick(self.active), own, self.kernel, buffers)
 
     # ------------------------------------------------------------------ step
     def step(self, action_code: torch.Tensor) -> StepResult:

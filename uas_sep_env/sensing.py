@@ -19,9 +19,11 @@ from __future__ import annotations
 import functools
 from typing import Literal, NamedTuple
 
+import numpy as np
 import torch
 
 from uas_sep_env import sensing_kernel
+from uas_sep_env.buffers import RecycledBuffers
 from uas_sep_env.layout import ObservationLayout
 
 __all__ = ["TrafficPicture", "InRangePairs", "SensedTraffic", "sense", "traffic_picture",
@@ -185,7 +187,8 @@ def intruder_tables(kept: InRangePairs, batch: int, n_slots: int,
 
 
 def build_observation(layout: ObservationLayout, kinematics: torch.Tensor, own: torch.Tensor,
-                      active: torch.Tensor, kept: InRangePairs) -> torch.Tensor:
+                      active: torch.Tensor, kept: InRangePairs,
+                      buffers: RecycledBuffers | None = None) -> torch.Tensor:
     """Observation rows in the layout of :class:`ObservationLayout`.
 
     Only the slots that hold an intruder are computed (about one in ten at the default
@@ -197,6 +200,7 @@ def build_observation(layout: ObservationLayout, kinematics: torch.Tensor, own: 
         own: ``(B, N, 4)`` own block (speed, heading, distance to goal, previous action).
         active: ``(B, N)`` bool; rows of aircraft not flying are zeros.
         kept: The pairs of :func:`kept_pairs` (each owner's ``K`` nearest in range).
+        buffers: Where to take the zeroed output storage from (default: a new tensor).
 
     Returns:
         ``(B, N, layout.size)``; rows of inactive aircraft and empty slots are zeros.
@@ -208,7 +212,7 @@ def build_observation(layout: ObservationLayout, kinematics: torch.Tensor, own: 
     # One spare element after the rows lets a stage that owns this tensor write into it in
     # place (uas_sep_env.filters.pairs.has_spare).
     numel = b * n * layout.size
-    out = own.new_zeros(numel + 1)[:numel].view(b, n, layout.size)
+    out = _zeros(numel + 1, own, buffers)[:numel].view(b, n, layout.size)
     torch.mul(own, active.unsqueeze(-1).to(own.dtype), out=out[..., :layout.own_size])
     slots = out[..., layout.own_size:].unflatten(-1, (layout.num_intruders, layout.intruder_size))
     slots.index_put_((kept.row, kept.own_slot, kept.rank), features)
@@ -255,9 +259,23 @@ def resolve_kernel(kernel: str, device: torch.device) -> Literal["torch", "fused
     return kernel  # type: ignore[return-value]
 
 
+_NO_IDS = np.zeros((0, 0, 0), dtype=np.int64)  # asks the kernel to allocate the id table
+
+
+def _recycled(numel: int, dtype: torch.dtype, buffers: RecycledBuffers | None) -> bool:
+    return buffers is not None and numel * dtype.itemsize >= buffers.min_bytes
+
+
+def _zeros(numel: int, like: torch.Tensor, buffers: RecycledBuffers | None) -> torch.Tensor:
+    if not _recycled(numel, like.dtype, buffers):
+        return like.new_zeros(numel)
+    return buffers.zeros(numel, like.dtype, like.device)  # type: ignore[union-attr]
+
+
 def sense(layout: ObservationLayout, position_m: torch.Tensor, active: torch.Tensor,
           own: tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor],
-          kernel: Literal["torch", "fused"] = "torch") -> SensedTraffic:
+          kernel: Literal["torch", "fused"] = "torch", buffers: RecycledBuffers | None = None
+          ) -> SensedTraffic:
     """Remote ID sensing of ``R`` airspace rows: pairs in range, intruder slots, observations.
 
     Args:
@@ -267,32 +285,42 @@ def sense(layout: ObservationLayout, position_m: torch.Tensor, active: torch.Ten
         own: ``(R, N)`` speed (m/s), heading (rad), distance to goal (m) and previous
             speed change (m/s) of every slot, in ``position_m``'s dtype.
         kernel: ``"torch"`` or ``"fused"`` (see :func:`resolve_kernel`); equal outputs.
+        buffers: Where the large per-step outputs' storage comes from (the simulator
+            recycles unreferenced ones, :class:`~uas_sep_env.buffers.RecycledBuffers`);
+            default new tensors.
     """
     k = layout.num_intruders
     range_m = float(layout.sensing_range_m)
     if kernel == "fused":
-        return _sense_fused(layout, position_m, active, own)
+        return _sense_fused(layout, position_m, active, own, buffers)
     picture = traffic_picture(position_m, active)
     pairs = in_range_pairs(picture, range_m)
     kept = kept_pairs(pairs, k)
     ids, nearest = intruder_tables(kept, active.shape[0], active.shape[1], k)
     speed, heading = own[0], own[1]
     kinematics = torch.stack([position_m[..., 0], position_m[..., 1], speed, heading], dim=-1)
-    observation = build_observation(layout, kinematics, torch.stack(own, dim=-1), active, kept)
+    observation = build_observation(layout, kinematics, torch.stack(own, dim=-1), active, kept, buffers)
     return SensedTraffic(pairs, observation, nearest, ids, kept.row, kept.own_slot, kept.rank)
 
 
 def _sense_fused(layout: ObservationLayout, position_m: torch.Tensor, active: torch.Tensor,
-                 own: tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]) -> SensedTraffic:
+                 own: tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor],
+                 buffers: RecycledBuffers | None) -> SensedTraffic:
     rows, n = active.shape
     k = layout.num_intruders
     numel = rows * n * layout.size
-    observation = position_m.new_zeros(numel + 1)[:numel].view(rows, n, layout.size)
+    observation = _zeros(numel + 1, position_m, buffers)[:numel].view(rows, n, layout.size)
     range_m = float(layout.sensing_range_m)
     arrays = [(x if x.is_contiguous() else x.contiguous()).numpy() for x in (position_m, active, *own)]
-    out = sensing_kernel.sense_rows(*arrays, range_m, k, observation.numpy())
-    row, own_slot, intruder, sq, rank, kept_row, kept_own, kept_rank, ids, nearest_sq = (
+    # Large id tables come from recycled storage (the torch tensor is what is handed out,
+    # so the pool sees its references); small ones the kernel allocates itself.
+    recycled = _recycled(rows * n * k, torch.long, buffers)
+    ids = buffers.full(rows * n * k, -1, torch.long, torch.device("cpu")).view(rows, n, k) if recycled else None
+    out = sensing_kernel.sense_rows(*arrays, range_m, k, observation.numpy(),
+                                    _NO_IDS if ids is None else ids.numpy())
+    row, own_slot, intruder, sq, rank, kept_row, kept_own, kept_rank, nearest_sq, new_ids = (
         torch.from_numpy(x) for x in out)
+    ids = new_ids if ids is None else ids
     nearest = nearest_sq.sqrt_()  # torch's sqrt, as the torch path takes it
     return SensedTraffic(InRangePairs(row, own_slot, intruder, sq, rank), observation, nearest, ids,
                          kept_row, kept_own, kept_rank)

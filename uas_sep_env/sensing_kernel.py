@@ -36,9 +36,10 @@ def _grown(values, used, capacity):  # pragma: no cover - compiled by numba
 
 
 def _sense_rows(position, active, speed, heading, to_goal, previous_action, range_m, range_sq, one, k,
-                observation):  # pragma: no cover - compiled by numba
+                observation, intruder_ids):  # pragma: no cover - compiled by numba
     rows, n = active.shape
-    intruder_ids = np.full((rows, n, k), -1, np.int64)
+    if intruder_ids.size == 0 and rows * n * k > 0:
+        intruder_ids = np.full((rows, n, k), -1, np.int64)
     nearest_sq_m2 = np.full((rows, n), np.inf, position.dtype)
     own_size = 4
     intruder_size = 5
@@ -167,7 +168,7 @@ def _sense_rows(position, active, speed, heading, to_goal, previous_action, rang
                 nearest_sq_m2[r, i] = near_sq[0]
     return (pair_row[:q].copy(), pair_own[:q].copy(), pair_intruder[:q].copy(), pair_sq[:q].copy(),
             pair_rank[:q].copy(), kept_row[:q_kept].copy(), kept_own[:q_kept].copy(),
-            kept_rank[:q_kept].copy(), intruder_ids, nearest_sq_m2)
+            kept_rank[:q_kept].copy(), nearest_sq_m2, intruder_ids)
 
 
 if AVAILABLE:
@@ -179,7 +180,7 @@ else:  # pragma: no cover
 
 def sense_rows(position: np.ndarray, active: np.ndarray, speed: np.ndarray, heading: np.ndarray,
                to_goal: np.ndarray, previous_action: np.ndarray, range_m: float, k: int,
-               observation: np.ndarray) -> tuple[np.ndarray, ...]:
+               observation: np.ndarray, intruder_ids: np.ndarray) -> tuple[np.ndarray, ...]:
     """Fill one batch of observation rows and return its in-range pair list.
 
     Args:
@@ -192,19 +193,20 @@ def sense_rows(position: np.ndarray, active: np.ndarray, speed: np.ndarray, head
         k: Intruder slots per observation row.
         observation: ``(R, N, 4 + 5k)`` zeros, filled in place (layout of
             :class:`~uas_sep_env.layout.ObservationLayout`).
+        intruder_ids: ``(R, N, k)`` int64 ``-1``, filled in place with the flight slot in
+            each intruder slot; an empty array asks the kernel to allocate the table.
 
     Returns:
         ``(row, own_slot, intruder_slot, separation_sq_m2, rank)``, ``(Q,)`` arrays of every
         in-range ordered pair sorted by row, owner slot and separation (nearest first), as
         :func:`uas_sep_env.sensing.in_range_pairs` returns them; then ``(row, own_slot,
         rank)`` of the kept pairs (``rank < k``), as :func:`uas_sep_env.sensing.kept_pairs`;
-        then the ``(R, N, k)`` int64 intruder ids (``-1`` where empty) and the ``(R, N)``
-        nearest in-range squared separation (m^2, ``inf`` if none; the caller takes the
-        square root with torch, whose CPU sqrt is not always correctly rounded, so both paths
-        round alike).
+        then the ``(R, N)`` nearest in-range squared separation (m^2, ``inf`` if none; the
+        caller takes the square root with torch, whose CPU sqrt is not always correctly
+        rounded, so both paths round alike) and the ``(R, N, k)`` intruder ids.
     """
     if _compiled is None:
         raise RuntimeError("the fused sensing kernel needs numba (pip install numba)")
     return _compiled(position, active, speed, heading, to_goal, previous_action,
                      float(range_m), position.dtype.type(range_m * range_m), position.dtype.type(1.0), k,
-                     observation)
+                     observation, intruder_ids)

@@ -69,11 +69,9 @@ def _fused_motion(sim: Any, hold: torch.Tensor) -> Any:
     in place (clock, speed-change counter), so profiling leaves the state as it was."""
     from uas_sep_env import motion_kernel
 
-    return motion_kernel.advance_rows(
-        hold.numpy(), sim.active.numpy(), sim.spawned.numpy(), sim.finished.numpy(), sim.speed_mps.numpy(),
-        sim.along_m.numpy(), sim.previous_action.numpy(), sim.flight_time_s.numpy(),
-        sim.spawn_time_s.numpy(), sim.time_s.numpy().copy(), sim.speed_changes.numpy().copy(),
-        sim.route_length_m.numpy(), sim.segments.numpy(), sim.segment_end_m.numpy())
+    inputs = sim._motion_inputs(hold)
+    inputs["time"], inputs["speed_changes"] = inputs["time"].copy(), inputs["speed_changes"].copy()
+    return motion_kernel.advance_rows(**inputs)
 
 
 def phases(sim: Any) -> dict[str, Callable[[], Any]]:

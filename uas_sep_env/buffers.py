@@ -46,6 +46,10 @@ class RecycledBuffers:
         self.min_bytes = min_bytes
         self._pool: list[torch.Tensor] = []
 
+    def recycles(self, numel: int, dtype: torch.dtype) -> bool:
+        """Whether a ``(numel,)`` buffer of ``dtype`` is large enough to be pooled."""
+        return numel * dtype.itemsize >= self.min_bytes
+
     def zeros(self, numel: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
         """A zeroed ``(numel,)`` tensor (see :meth:`full`)."""
         return self.full(numel, 0, dtype, device)
@@ -54,7 +58,7 @@ class RecycledBuffers:
         """A ``(numel,)`` tensor filled with ``value``: a kept buffer nobody references any
         more, or a new one (kept for later reuse). Always a view, never the pool's own
         tensor, so holding it counts as a reference."""
-        if numel * dtype.itemsize < self.min_bytes:
+        if not self.recycles(numel, dtype):
             return torch.full((numel,), value, dtype=dtype, device=device)
         for buffer in self._pool:
             if (buffer.numel() == numel and buffer.dtype == dtype and buffer.device == device

@@ -432,18 +432,26 @@ class BatchedAirspace:
         self._move_to_along()
         return acted, change, speed, arrived
 
+    def _motion_inputs(self, action_code: torch.Tensor) -> dict[str, np.ndarray]:
+        """The state as NumPy views, keyed as :func:`uas_sep_env.motion_kernel.advance_rows`
+        takes it (``time`` and ``speed_changes`` are the ones it updates in place)."""
+        codes = action_code if action_code.dtype == torch.int64 else action_code.long()
+        return {
+            "action_code": codes.contiguous().numpy(), "active": self.active.numpy(),
+            "spawned": self.spawned.numpy(), "finished": self.finished.numpy(),
+            "speed": self.speed_mps.numpy(), "along": self.along_m.numpy(),
+            "previous_action": self.previous_action.numpy(), "flight_time": self.flight_time_s.numpy(),
+            "spawn_time": self.spawn_time_s.numpy(), "time": self.time_s.numpy(),
+            "speed_changes": self.speed_changes.numpy(), "route_length": self.route_length_m.numpy(),
+            "segments": self.segments.numpy(), "segment_end": self.segment_end_m.numpy(),
+        }
+
     def _advance_fused(self, action_code: torch.Tensor
                        ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """:meth:`_advance_torch` as one numba kernel (:mod:`uas_sep_env.motion_kernel`),
         equal outputs."""
         acted = self.active
-        codes = action_code if action_code.dtype == torch.int64 else action_code.long()
-        out = motion_kernel.advance_rows(
-            codes.contiguous().numpy(), acted.numpy(), self.spawned.numpy(), self.finished.numpy(),
-            self.speed_mps.numpy(), self.along_m.numpy(), self.previous_action.numpy(),
-            self.flight_time_s.numpy(), self.spawn_time_s.numpy(), self.time_s.numpy(),
-            self.speed_changes.numpy(), self.route_length_m.numpy(), self.segments.numpy(),
-            self.segment_end_m.numpy())
+        out = motion_kernel.advance_rows(**self._motion_inputs(action_code))
         (change, speed, self.speed_mps, self.along_m, arrived, self.active, self.spawned, self.finished,
          self.flight_time_s, self.previous_action, self.position_m, self.heading_rad) = (
             torch.from_numpy(x) for x in out)

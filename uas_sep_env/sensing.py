@@ -262,14 +262,10 @@ def resolve_kernel(kernel: str, device: torch.device) -> Literal["torch", "fused
 _NO_IDS = np.zeros((0, 0, 0), dtype=np.int64)  # asks the kernel to allocate the id table
 
 
-def _recycled(numel: int, dtype: torch.dtype, buffers: RecycledBuffers | None) -> bool:
-    return buffers is not None and numel * dtype.itemsize >= buffers.min_bytes
-
-
 def _zeros(numel: int, like: torch.Tensor, buffers: RecycledBuffers | None) -> torch.Tensor:
-    if not _recycled(numel, like.dtype, buffers):
-        return like.new_zeros(numel)
-    return buffers.zeros(numel, like.dtype, like.device)  # type: ignore[union-attr]
+    if buffers is None or not buffers.recycles(numel, like.dtype):
+        return like.new_zeros(numel)  # small: no pool bookkeeping
+    return buffers.zeros(numel, like.dtype, like.device)
 
 
 def sense(layout: ObservationLayout, position_m: torch.Tensor, active: torch.Tensor,
@@ -292,7 +288,7 @@ def sense(layout: ObservationLayout, position_m: torch.Tensor, active: torch.Ten
     k = layout.num_intruders
     range_m = float(layout.sensing_range_m)
     if kernel == "fused":
-        return _sense_fused(layout, position_m, active, own, buffers)
+        return _sense_fused(layout, position_m, active, own, range_m, buffers)
     picture = traffic_picture(position_m, active)
     pairs = in_range_pairs(picture, range_m)
     kept = kept_pairs(pairs, k)
@@ -304,18 +300,18 @@ def sense(layout: ObservationLayout, position_m: torch.Tensor, active: torch.Ten
 
 
 def _sense_fused(layout: ObservationLayout, position_m: torch.Tensor, active: torch.Tensor,
-                 own: tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor],
+                 own: tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor], range_m: float,
                  buffers: RecycledBuffers | None) -> SensedTraffic:
     rows, n = active.shape
     k = layout.num_intruders
     numel = rows * n * layout.size
     observation = _zeros(numel + 1, position_m, buffers)[:numel].view(rows, n, layout.size)
-    range_m = float(layout.sensing_range_m)
     arrays = [(x if x.is_contiguous() else x.contiguous()).numpy() for x in (position_m, active, *own)]
     # Large id tables come from recycled storage (the torch tensor is what is handed out,
     # so the pool sees its references); small ones the kernel allocates itself.
-    recycled = _recycled(rows * n * k, torch.long, buffers)
-    ids = buffers.full(rows * n * k, -1, torch.long, torch.device("cpu")).view(rows, n, k) if recycled else None
+    ids = None
+    if buffers is not None and buffers.recycles(rows * n * k, torch.long):
+        ids = buffers.full(rows * n * k, -1, torch.long, torch.device("cpu")).view(rows, n, k)
     out = sensing_kernel.sense_rows(*arrays, range_m, k, observation.numpy(),
                                     _NO_IDS if ids is None else ids.numpy())
     row, own_slot, intruder, sq, rank, kept_row, kept_own, kept_rank, nearest_sq, new_ids = (

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import torch
 from filter_cases import CROSSING, HEAD_ON, LAYOUT2, MERGING, random_rows, rows
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from uas_sep_env.bounds import PAPER_BOUNDS, GNSSBounds
@@ -109,6 +109,7 @@ def test_exact_with_heading_is_below_sampled_states_and_the_paper_form(seed: int
 
 @settings(max_examples=15, deadline=None)
 @given(seed=st.integers(0, 2**31), r_max=st.floats(0.05, 1.0))
+@example(seed=538, r_max=0.9375)  # six fixed sweeps stopped a start 0.15 above the grid here
 def test_exact_with_heading_is_below_a_dense_heading_grid(seed: int, r_max: float) -> None:
     o = random_rows(seed)
     exact = pairwise_worst_case(L, o, r_max, bounds=HEADING, solver="exact")

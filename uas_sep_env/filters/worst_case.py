@@ -48,9 +48,10 @@ speeds ``delta_v,i = R_i kappa_v``, ``delta_v,j = R_j kappa_v``; both solvers re
 * ``"exact"``: for fixed ``r``, ``min h`` over each aircraft's (speed, heading) is closed form
   (the heading closest to ``-r`` / ``r`` within its interval, then the extreme speed by the
   sign of ``r.d``); for fixed speeds and headings, ``r`` is the clipped free minimiser. The
-  solver runs this exact block-coordinate descent (``h`` never increases) from the 36
-  starts {4 speed corners} x {3 own headings: -, 0, +} x {3 intruder headings} and keeps the
-  best. With ``kappa_psi = 0`` it is the closed-form exact minimiser above, unchanged.
+  solver runs this exact block-coordinate descent (``h`` never increases), until no start
+  improves (at most 64 sweeps), from the 36 starts {4 speed corners} x {3 own headings: -, 0,
+  +} x {3 intruder headings} and keeps the best. With ``kappa_psi = 0`` it is the
+  closed-form exact minimiser above, unchanged.
 
 The worst-case state then carries worst-case headings: :attr:`WorstCaseState.pairs` holds
 them (so the CBF prediction and the other consumers use them) and
@@ -247,7 +248,8 @@ def _exact(pairs: PairList, b: _Bounds, alpha: Parameter) -> PairWorstCase:
 
 
 _HEADING_STARTS = (-1.0, 0.0, 1.0)
-_DESCENT_ITERATIONS = 6
+_MAX_DESCENT_ITERATIONS = 64
+"""Cap on the descent sweeps; the descent stops earlier, once no start's ``h`` decreases."""
 
 
 def _exact_heading(r_east: torch.Tensor, r_north: torch.Tensor, own_speed: torch.Tensor,
@@ -276,7 +278,10 @@ def _exact_heading(r_east: torch.Tensor, r_north: torch.Tensor, own_speed: torch
         return rx, ry, wx, wy
 
     rx, ry, wx, wy = best_r(v_i, psi_i, v_j, psi_j)
-    for _ in range(_DESCENT_ITERATIONS):
+    table = barrier_xy(rx, ry, wx, wy, alpha)                                 # (C, Q)
+    # Sweep until no start improves (a fixed number of sweeps stopped some starts short of
+    # their block-coordinate minimum: hypothesis found one 0.15 above a dense heading grid).
+    for _ in range(_MAX_DESCENT_ITERATIONS):
         theta = torch.atan2(ry, rx)
         moved = (rx != 0) | (ry != 0)
         psi_i = torch.where(moved, _turn_toward(own_heading.expand_as(rx), theta + math.pi, b.dpi), psi_i)
@@ -284,7 +289,11 @@ def _exact_heading(r_east: torch.Tensor, r_north: torch.Tensor, own_speed: torch
         v_i = own_speed - b.dvi * torch.sign(rx * torch.cos(psi_i) + ry * torch.sin(psi_i))
         v_j = speed + b.dvj * torch.sign(rx * torch.cos(psi_j) + ry * torch.sin(psi_j))
         rx, ry, wx, wy = best_r(v_i, psi_i, v_j, psi_j)
-    table = barrier_xy(rx, ry, wx, wy, alpha)                                 # (C, Q)
+        swept = barrier_xy(rx, ry, wx, wy, alpha)
+        improved = bool((swept < table).any())
+        table = swept
+        if not improved:
+            break
     best = table.argmin(0, keepdim=True)
 
     def pick(x: torch.Tensor) -> torch.Tensor:

@@ -36,9 +36,10 @@ from uas_sep_env.dynamics import SPEED_CHANGE_OF_CODE, next_speed
 from uas_sep_env.layout import ObservationLayout
 
 from .barrier import barrier_xy
-from .pairs import PairList
+from .fused import cbf_slack_fused, paper_worst_case_fused, select_fused, use_fused
+from .pairs import PairList, SlotIndex, as_rows, read_pairs
 from .params import Parameter
-from .worst_case import WorstCaseState, worst_case_state
+from .worst_case import WorstCaseState, fused_covers, worst_case_state
 
 __all__ = ["CBFDecision", "predicted_barrier", "cbf_slack", "select_action", "cbf_assessment",
            "cbf_filter"]
@@ -129,7 +130,8 @@ def cbf_slack(state: WorstCaseState, alpha_s: Parameter, gamma: Parameter,
 
 
 def select_action(slack: torch.Tensor, nominal_action: torch.Tensor, active: torch.Tensor,
-                  fallback: str = "least_violating") -> tuple[torch.Tensor, torch.Tensor]:
+                  fallback: str = "least_violating", kernel: str = "auto"
+                  ) -> tuple[torch.Tensor, torch.Tensor]:
     """Pick the filtered code per aircraft from the worst slacks (rule in module docstring).
 
     Args:
@@ -138,25 +140,29 @@ def select_action(slack: torch.Tensor, nominal_action: torch.Tensor, active: tor
         active: ``(..., N)`` bool; inactive rows keep the nominal code.
         fallback: With no safe action, ``"least_violating"`` (Algorithm 1: the largest
             slack) or ``"nominal"`` (keep the policy's action: nothing is certified).
+        kernel: ``"auto"``, ``"torch"`` or ``"fused"`` (one CPU pass; the same choice).
 
     Returns:
         ``(action (..., N) long, infeasible (..., N) bool)``.
     """
-    # Elementwise over the three codes (reductions over a length-3 axis are slow on CPU).
+    if fallback not in ("least_violating", "nominal"):
+        raise ValueError(f"unknown fallback {fallback!r}; choose 'least_violating' or 'nominal'")
     nominal = nominal_action.long()
+    same_rows = slack.shape[:-1] == nominal.shape == active.shape and slack.shape[-1:] == (3,)
+    if use_fused(kernel, slack, covered=same_rows and nominal.device == slack.device == active.device):
+        return select_fused(slack, nominal, active, fallback == "least_violating")
+    # Elementwise over the three codes (reductions over a length-3 axis are slow on CPU).
     s0, s1, s2 = slack.unbind(-1)
     safe0, safe1, safe2 = s0 >= 0, s1 >= 0, s2 >= 0
     feasible = safe0 | safe1 | safe2
     if fallback == "nominal":
         m0, m1, m2 = safe0, safe1, safe2
-    elif fallback == "least_violating":
+    else:
         best = torch.maximum(torch.maximum(s0, s1), s2)
         # Codes admissible for the choice: the safe ones, else those of the least violation.
         m0 = torch.where(feasible, safe0, s0 == best)
         m1 = torch.where(feasible, safe1, s1 == best)
         m2 = torch.where(feasible, safe2, s2 == best)
-    else:
-        raise ValueError(f"unknown fallback {fallback!r}; choose 'least_violating' or 'nominal'")
     # Preference order by nominal code: nominal first, then nearer, then (for the two
     # neighbours of hold) the larger slack, then decelerate.
     side = torch.where(s2 > s0, 2, 0)
@@ -179,17 +185,32 @@ def cbf_assessment(layout: ObservationLayout, observation: torch.Tensor, R_max: 
                    gamma: Parameter = 0.2, solver: str = "paper",
                    active: torch.Tensor | None = None, step_s: float = STEP_S,
                    pairs: PairList | None = None, own_R_max: torch.Tensor | None = None,
-                   intruder_R_max: torch.Tensor | None = None
-                   ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+                   intruder_R_max: torch.Tensor | None = None, index: SlotIndex | None = None,
+                   kernel: str = "auto") -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """The action-independent part of Algorithm 1 (arguments as for :func:`cbf_filter`;
     per-aircraft bounds ``own_R_max`` / ``intruder_R_max`` as for
-    :func:`~uas_sep_env.filters.worst_case.worst_case_state`).
+    :func:`~uas_sep_env.filters.worst_case.worst_case_state`; ``index`` and ``kernel`` as
+    for :func:`~uas_sep_env.filters.worst_case.worst_case_observation`).
 
     Returns:
         ``(slack (..., N, 3), min_barrier (..., N), active (..., N))``: worst slack per action
         code, ``min_k h_k(s*)`` (``inf`` without an intruder in view or for inactive rows)
         and the mask of rows that are decisions.
     """
+    if use_fused(kernel, as_rows(observation, layout), fused_covers(solver, bounds, own_R_max, intruder_R_max),
+                 (R_max, alpha_s, gamma)):
+        rows = observation.contiguous()
+        worst = paper_worst_case_fused(layout, rows, R_max, bounds.kappa_pos_m, bounds.kappa_speed_mps,
+                                       alpha_s, pairs, index, write=False)
+        slack, least = cbf_slack_fused(worst, rows.shape[:-2], rows, alpha_s, gamma, step_s)
+        shape = rows.shape[:-1]
+        if active is not None:
+            decisions = active.to(device=rows.device, dtype=torch.bool).reshape(shape)
+        else:
+            decisions = rows[..., layout.own_index("speed")] != 0
+        return slack.view(*shape, 3), least.view(shape), decisions
+    if pairs is None and index is not None:
+        pairs = read_pairs(layout, observation, active, index)
     state = worst_case_state(layout, observation, R_max, bounds=bounds, alpha_s=alpha_s,
                              solver=solver, active=active, pairs=pairs, own_R_max=own_R_max,
                              intruder_R_max=intruder_R_max)
@@ -202,7 +223,7 @@ def cbf_assessment(layout: ObservationLayout, observation: torch.Tensor, R_max: 
 def cbf_filter(layout: ObservationLayout, observation: torch.Tensor, nominal_action: torch.Tensor,
                R_max: Parameter, *, bounds: GNSSBounds = PAPER_BOUNDS, alpha_s: Parameter = 5.0,
                gamma: Parameter = 0.2, solver: str = "paper", active: torch.Tensor | None = None,
-               step_s: float = STEP_S) -> CBFDecision:
+               step_s: float = STEP_S, kernel: str = "auto") -> CBFDecision:
     """Algorithm 1 for every aircraft of a batch.
 
     Args:
@@ -214,12 +235,13 @@ def cbf_filter(layout: ObservationLayout, observation: torch.Tensor, nominal_act
         gamma: Barrier decay rate in (0, 1), number or batch tensor.
         active: Optional ``(..., N)`` mask (inferred from the own speed when omitted).
         step_s: Prediction horizon.
+        kernel: ``"auto"``, ``"torch"`` or ``"fused"`` (:mod:`~uas_sep_env.filters.fused`).
     """
     slack, min_barrier, active_rows = cbf_assessment(
         layout, observation, R_max, bounds=bounds, alpha_s=alpha_s, gamma=gamma, solver=solver,
-        active=active, step_s=step_s)
+        active=active, step_s=step_s, kernel=kernel)
     nominal = nominal_action.to(device=observation.device, dtype=torch.long)
-    action, infeasible = select_action(slack, nominal, active_rows)
+    action, infeasible = select_action(slack, nominal, active_rows, kernel=kernel)
     return CBFDecision(
         action=action, nominal_action=nominal, overridden=active_rows & (action != nominal),
         infeasible=infeasible, min_barrier=min_barrier, slack=slack, active=active_rows,

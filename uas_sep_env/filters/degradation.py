@@ -57,12 +57,14 @@ from uas_sep_env.layout import ObservationLayout
 from uas_sep_env.rng import combine, mix64
 
 from .barrier import barrier_xy
-from .pairs import PairList, read_pairs, segment_first_min, writable, write_pairs
+from .fused import adversarial_fused, pairs_parameter, slot_index_of, use_fused
+from .pairs import PairList, SlotIndex, as_rows, read_pairs, segment_first_min, writable, write_pairs
 from .params import Parameter
 
 __all__ = [
     "ADVERSARIES", "adversarial_observation", "contaminated_observation",
     "uniform_observation", "degradation_margins", "pair_uniforms", "row_uniforms",
+    "uniforms_of_rows",
 ]
 
 ADVERSARIES: tuple[str, ...] = ("hide_danger", "show_danger")
@@ -77,18 +79,20 @@ def _sign_nonzero(x: torch.Tensor) -> torch.Tensor:
 
 
 def _pairs(layout: ObservationLayout, observation: torch.Tensor, active: torch.Tensor | None,
-           pairs: PairList | None, in_place: bool) -> tuple[torch.Tensor, PairList]:
+           pairs: PairList | None, in_place: bool,
+           index: SlotIndex | None = None) -> tuple[torch.Tensor, PairList]:
     """Where to write (``observation`` itself if ``in_place`` and possible, else a spare copy)
     and the pair list (``pairs`` reused when given: it must have been read from
     ``observation``)."""
     out = writable(observation, in_place)
-    return out, (pairs if pairs is not None else read_pairs(layout, out, active))
+    return out, (pairs if pairs is not None else read_pairs(layout, out, active, index))
 
 
 def adversarial_observation(layout: ObservationLayout, observation: torch.Tensor, R: Parameter, *,
                             bounds: GNSSBounds = PAPER_BOUNDS, adversary: str = "hide_danger",
                             alpha_s: Parameter = 5.0, active: torch.Tensor | None = None,
-                            pairs: PairList | None = None, in_place: bool = False) -> torch.Tensor:
+                            pairs: PairList | None = None, in_place: bool = False,
+                            index: SlotIndex | None = None, kernel: str = "auto") -> torch.Tensor:
     """The deterministic, adversarial degradation ``o = s + R (xi - s)`` (module docstring).
 
     Args:
@@ -102,11 +106,18 @@ def adversarial_observation(layout: ObservationLayout, observation: torch.Tensor
         pairs: The pair list of ``observation``, if already read (e.g. from the core).
         in_place: Write into ``observation`` (the caller owns it and it has a spare element,
             see :func:`~uas_sep_env.filters.pairs.has_spare`) instead of a copy.
+        index: The valid slots when known (the simulator's); saves scanning the flags.
+        kernel: ``"auto"``, ``"torch"`` or ``"fused"`` (:mod:`~uas_sep_env.filters.fused`;
+            the same result either way).
 
     Returns:
         ``(..., N, layout.size)`` degraded rows ``o``.
     """
-    out, pairs = _pairs(layout, observation, active, pairs, in_place)
+    hide = check_adversary(adversary) == "hide_danger"
+    if use_fused(kernel, as_rows(observation, layout), parameters=(R, alpha_s)):
+        return adversarial_fused(layout, writable(observation, in_place), R, None, bounds.kappa_pos_m,
+                                 bounds.kappa_speed_mps, hide, alpha_s, pairs, index)
+    out, pairs = _pairs(layout, observation, active, pairs, in_place, index)
     return _adversarial(layout, out, pairs, pairs.pair_parameter(R, "R"), bounds, adversary, alpha_s)
 
 
@@ -135,7 +146,7 @@ def _adversarial(layout: ObservationLayout, observation: torch.Tensor, pairs: Pa
                        out=observation)
 
 
-def _stream_base(pairs: PairList, key: torch.Tensor, step: torch.Tensor) -> torch.Tensor:
+def _stream_base(key: torch.Tensor, step: torch.Tensor) -> torch.Tensor:
     """``(B,)`` int64 ``hash(key_b, step_b)``: the base of every draw of batch row ``b``."""
     return combine(key.reshape(-1).to(torch.int64), step.reshape(-1).to(torch.int64))
 
@@ -156,12 +167,17 @@ def row_uniforms(pairs: PairList, key: torch.Tensor, step: torch.Tensor, draws: 
     """``(len(rows), draws)`` uniforms for observation rows ``rows`` (flat indices; all rows
     if ``None``): a pure function of ``(key_b, step_b, aircraft n, draw d)`` (see
     :mod:`uas_sep_env.rng`)."""
-    n = pairs.num_aircraft
-    base = _stream_base(pairs, key, step)
     if rows is None:
-        rows = torch.arange(pairs.num_rows, device=base.device)
-    group = torch.div(rows, n, rounding_mode="floor")
-    return _draw(base.index_select(0, group), rows - group * n, draws, dtype)
+        rows = torch.arange(pairs.num_rows, device=pairs.row.device)
+    return uniforms_of_rows(key, step, rows, pairs.num_aircraft, draws, dtype)
+
+
+def uniforms_of_rows(key: torch.Tensor, step: torch.Tensor, rows: torch.Tensor, num_aircraft: int,
+                     draws: int, dtype: torch.dtype) -> torch.Tensor:
+    """:func:`row_uniforms` from the flat row indices ``rows`` and ``N`` alone."""
+    base = _stream_base(key, step)
+    group = torch.div(rows, num_aircraft, rounding_mode="floor")
+    return _draw(base.index_select(0, group), rows - group * num_aircraft, draws, dtype)
 
 
 def pair_uniforms(pairs: PairList, key: torch.Tensor, step: torch.Tensor, draws: int,
@@ -169,7 +185,7 @@ def pair_uniforms(pairs: PairList, key: torch.Tensor, step: torch.Tensor, draws:
     """``(Q, draws)`` uniforms per valid (observer, slot) pair, a pure function of
     ``(key_b, step_b, aircraft n, slot k, draw d)``."""
     n = pairs.num_aircraft
-    base = _stream_base(pairs, key, step).index_select(0, pairs.group)
+    base = _stream_base(key, step).index_select(0, pairs.group)
     aircraft = pairs.row - pairs.group * n
     return _draw(base, (aircraft + 1) * 4096 + pairs.slot, draws, dtype)
 
@@ -178,7 +194,8 @@ def contaminated_observation(layout: ObservationLayout, observation: torch.Tenso
                              key: torch.Tensor, step: torch.Tensor,
                              bounds: GNSSBounds = PAPER_BOUNDS, adversary: str = "hide_danger",
                              alpha_s: Parameter = 5.0, active: torch.Tensor | None = None,
-                             pairs: PairList | None = None, in_place: bool = False) -> torch.Tensor:
+                             pairs: PairList | None = None, in_place: bool = False,
+                             index: SlotIndex | None = None, kernel: str = "auto") -> torch.Tensor:
     """R-contamination: each row is, with probability ``R``, the fully adversarial row
     (:func:`adversarial_observation` at ``R = 1``), else the true row.
 
@@ -187,7 +204,16 @@ def contaminated_observation(layout: ObservationLayout, observation: torch.Tenso
             uniform per observation row is drawn from ``(key, step, aircraft)``).
         Others as for :func:`adversarial_observation`.
     """
-    out, pairs = _pairs(layout, observation, active, pairs, in_place)
+    hide = check_adversary(adversary) == "hide_danger"
+    if use_fused(kernel, as_rows(observation, layout), parameters=(R, alpha_s)):
+        out = writable(observation, in_place)
+        slots = slot_index_of(layout, out, pairs, index)
+        n = out.shape[-2]
+        u = uniforms_of_rows(key, step, slots.row, n, 1, out.dtype).squeeze(-1)
+        hit = (u < pairs_parameter(R, out, slots.group, "R")).to(out.dtype)
+        return adversarial_fused(layout, out, R, hit, bounds.kappa_pos_m, bounds.kappa_speed_mps, hide,
+                                 alpha_s, pairs, slots)
+    out, pairs = _pairs(layout, observation, active, pairs, in_place, index)
     # One uniform per observation row, evaluated at each pair's row (the same value for
     # every pair of a row: the draw depends on the row alone).
     u = row_uniforms(pairs, key, step, 1, observation.dtype, rows=pairs.row).squeeze(-1)

@@ -27,7 +27,7 @@ from uas_sep_env.layout import ObservationLayout
 
 from .params import Parameter, flat_parameter, for_pairs, for_rows
 
-__all__ = ["PairList", "SlotIndex", "read_pairs", "write_pairs", "spare_copy", "has_spare",
+__all__ = ["PairList", "SlotIndex", "read_pairs", "scan_slots", "write_pairs", "spare_copy", "has_spare",
            "writable", "infer_active", "layout_for", "as_rows", "check_finite_rows", "segment_min",
            "segment_first_min"]
 
@@ -252,19 +252,10 @@ def read_pairs(layout: ObservationLayout, observation: torch.Tensor,
                              f"got {tuple(active.shape)}")
     group = None
     if index is None:
-        slots = flat[:, layout.own_size:].reshape(-1, k, layout.intruder_size)
-        # Inactive rows are zeros by contract, so the validity flag alone finds the pairs (a
-        # given ``active`` mask is used for the rows' own quantities only).
-        valid = slots[..., layout.intruder_index("valid")] > 0.5
-        flat_index = valid.reshape(-1).nonzero().squeeze(-1)
-        row = torch.div(flat_index, k, rounding_mode="floor")
-        slot = flat_index - row * k
+        row, slot = scan_slots(layout, flat)
     else:
         row, slot, group = index.row, index.slot, index.group
-    # Gather the four needed slot columns straight from the flat rows (contiguous results:
-    # elementwise math on strided views is several times slower on CPU).
-    start = row * f + (layout.own_size + slot * layout.intruder_size)
-    source = flat.reshape(-1) if flat.is_contiguous() else flat.contiguous().reshape(-1)
+    source, start = _slot_starts(layout, flat, row, slot)
 
     def column(name: str) -> torch.Tensor:
         return source.index_select(0, start + layout.intruder_index(name))
@@ -280,6 +271,30 @@ def read_pairs(layout: ObservationLayout, observation: torch.Tensor,
         row_goal=flat[:, layout.own_index("distance_to_goal")], given_active=given,
         given_group=group,
     )
+
+
+def scan_slots(layout: ObservationLayout, flat: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(row, slot)`` ``(Q,)`` long of the valid intruder slots of flat rows ``(R, F)``,
+    sorted by ``(row, slot)``, found from the validity flags."""
+    k = layout.num_intruders
+    slots = flat[:, layout.own_size:].reshape(-1, k, layout.intruder_size)
+    # Inactive rows are zeros by contract, so the validity flag alone finds the pairs (a
+    # given ``active`` mask is used for the rows' own quantities only).
+    valid = slots[..., layout.intruder_index("valid")] > 0.5
+    flat_index = valid.reshape(-1).nonzero().squeeze(-1)
+    row = torch.div(flat_index, k, rounding_mode="floor")
+    return row, flat_index - row * k
+
+
+def _slot_starts(layout: ObservationLayout, flat: torch.Tensor, row: torch.Tensor,
+                 slot: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The flat storage of rows ``(R, F)`` and the offset of each pair's slot in it, to
+    gather slot columns straight from the rows (contiguous results: elementwise math on
+    strided views is several times slower on CPU)."""
+    f = flat.shape[-1]
+    start = row * f + (layout.own_size + slot * layout.intruder_size)
+    source = flat.reshape(-1) if flat.is_contiguous() else flat.contiguous().reshape(-1)
+    return source, start
 
 
 def has_spare(observation: torch.Tensor) -> bool:

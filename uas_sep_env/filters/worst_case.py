@@ -69,7 +69,17 @@ from uas_sep_env.bounds import PAPER_BOUNDS, GNSSBounds
 from uas_sep_env.layout import ObservationLayout
 
 from .barrier import barrier_xy
-from .pairs import PairList, read_pairs, segment_first_min, segment_min, writable, write_pairs
+from .fused import paper_worst_case_fused, use_fused
+from .pairs import (
+    PairList,
+    SlotIndex,
+    as_rows,
+    read_pairs,
+    segment_first_min,
+    segment_min,
+    writable,
+    write_pairs,
+)
 from .params import Parameter
 
 __all__ = ["SOLVERS", "PairWorstCase", "WorstCaseState", "pairwise_worst_case",
@@ -440,15 +450,23 @@ def worst_case_observation(layout: ObservationLayout, observation: torch.Tensor,
                            active: torch.Tensor | None = None,
                            pairs: PairList | None = None, in_place: bool = False,
                            own_R_max: torch.Tensor | None = None,
-                           intruder_R_max: torch.Tensor | None = None) -> torch.Tensor:
+                           intruder_R_max: torch.Tensor | None = None,
+                           index: SlotIndex | None = None, kernel: str = "auto") -> torch.Tensor:
     """The corrected observation ``o*``: ``o`` with positions and speeds replaced by the
     worst-case state's (seed paper, "GNSS State Observation Filtering"). Arguments as for
     :func:`pairwise_worst_case` (``in_place``: write into ``observation``, see
-    :func:`uas_sep_env.filters.degradation.adversarial_observation`); returns
-    ``(..., N, layout.size)``."""
+    :func:`uas_sep_env.filters.degradation.adversarial_observation`; ``index`` and
+    ``kernel`` as there: the fused kernel covers ``solver="paper"`` with exact headings and
+    no per-aircraft bounds); returns ``(..., N, layout.size)``."""
+    if use_fused(kernel, as_rows(observation, layout), fused_covers(solver, bounds, own_R_max, intruder_R_max),
+                 (R_max, alpha_s)):
+        out = writable(observation, in_place)
+        paper_worst_case_fused(layout, out, R_max, bounds.kappa_pos_m, bounds.kappa_speed_mps, alpha_s,
+                               pairs, index, write=True)
+        return out
     out = writable(observation, in_place)
     if pairs is None:
-        pairs = read_pairs(layout, out, active)  # read from the fresh copy: it is cache-hot
+        pairs = read_pairs(layout, out, active, index)  # read from the fresh copy: it is cache-hot
     state = worst_case_state(layout, out, R_max, bounds=bounds, alpha_s=alpha_s, solver=solver,
                              pairs=pairs, own_R_max=own_R_max, intruder_R_max=intruder_R_max)
     own = state.pairs.gather_row(state.row_speed)
@@ -458,6 +476,15 @@ def worst_case_observation(layout: ObservationLayout, observation: torch.Tensor,
     return write_pairs(layout, out, state.pairs, state.r_east, state.r_north,
                        state.intruder_speed, own_speed=own, own_from=state.critical_pair, out=out,
                        **headings)
+
+
+def fused_covers(solver: str, bounds: GNSSBounds, own_R_max: torch.Tensor | None,
+                 intruder_R_max: torch.Tensor | None) -> bool:
+    """Whether the fused kernel implements these options (``solver="paper"``, exact
+    headings, one bound per batch row); unknown solvers go to the torch path, which rejects
+    them."""
+    return (solver == "paper" and bounds.kappa_heading_rad == 0 and own_R_max is None
+            and intruder_R_max is None)
 
 
 def filter_margins(R_max: float, bounds: GNSSBounds = PAPER_BOUNDS) -> tuple[float, float]:

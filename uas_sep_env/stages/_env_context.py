@@ -52,11 +52,16 @@ def env_context(airspace: Any | None, observation: torch.Tensor, active: torch.T
     """
     if airspace is None:
         return StageContext(observation, active, layout, intruder_ids=intruder_ids,
-                            remote_id=remote_id, rows=rows, owned=owned, zones=ZoneMap.of(airspace.scenarios))
+                            remote_id=remote_id, rows=rows, owned=owned)
     device = observation.device
     ids = intruder_ids if intruder_ids is not None else airspace.intruder_ids.to(device)
     return StageContext(
         observation, active, layout, intruder_ids=ids, slot_index=airspace.slot_index().to(device),
         episode_key=airspace.episode_keys().to(device),
         step=airspace.time_s.to(device=device, dtype=torch.long), truth=Truth.of(airspace),
-        remote_id=remote_id, rows=rows, owned=owned, zones=ZoneMap.of(airspace.scenarios))
+        remote_id=remote_id, rows=rows, owned=owned, zones=_zones(airspace))
+
+
+def _zones(airspace: Any) -> ZoneMap | None:
+    cached = getattr(airspace, "zone_map", None)
+    return cached() if callable(cached) else ZoneMap.of(airspace.scenarios)

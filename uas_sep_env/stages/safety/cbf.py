@@ -64,6 +64,6 @@ class CBFSafetyFilter(ActionStage):
         own, intruder = aircraft_bounds(ctx, self.R_max, self.bounds, self.aircraft_bounds)
         slack, min_barrier, _ = cbf_assessment(
             ctx.layout, ctx.observation, self.R_max, bounds=self.bounds, alpha_s=self.alpha_s,
-            gamma=self.gamma, solver=self.solver, active=ctx.active, pairs=ctx.pairs(),
+            gamma=self.gamma, solver=self.solver, active=ctx.active, index=ctx.slot_index,
             own_R_max=own, intruder_R_max=intruder)
         return Assessment(slack, {"min_barrier": min_barrier})

@@ -65,7 +65,8 @@ class WorstCaseObservationFilter(ObservationStage):
     def transform(self, ctx: StageContext) -> torch.Tensor:
         own, intruder = aircraft_bounds(ctx, self.R_max, self.bounds, self.aircraft_bounds)
         return worst_case_observation(ctx.layout, ctx.observation, self.R_max, bounds=self.bounds,
-                                      alpha_s=self.alpha_s, solver=self.solver, pairs=ctx.pairs(), in_place=ctx.owned,
+                                      alpha_s=self.alpha_s, solver=self.solver, active=ctx.active, index=ctx.slot_index,
+                                      in_place=ctx.owned,
                                       own_R_max=own, intruder_R_max=intruder)
 
     def filter(self, observation: Any, active: Any = None) -> Any:

@@ -52,4 +52,4 @@ class AdversarialDegradation(ObservationStage):
     def transform(self, ctx: StageContext) -> torch.Tensor:
         return adversarial_observation(ctx.layout, ctx.observation, self.R, bounds=self.bounds,
                                        adversary=self.adversary, alpha_s=self.alpha_s,
-                                       pairs=ctx.pairs(), in_place=ctx.owned)
+                                       active=ctx.active, index=ctx.slot_index, in_place=ctx.owned)

@@ -53,4 +53,5 @@ class ContaminationDegradation(ObservationStage):
         key, step = stream(ctx, self.stream_salt)
         return contaminated_observation(ctx.layout, ctx.observation, self.R, key=key, step=step,
                                         bounds=self.bounds, adversary=self.adversary,
-                                        alpha_s=self.alpha_s, pairs=ctx.pairs(), in_place=ctx.owned)
+                                        alpha_s=self.alpha_s, active=ctx.active, index=ctx.slot_index,
+                                        in_place=ctx.owned)

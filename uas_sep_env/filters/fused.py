@@ -1,0 +1,281 @@
+"""Torch-side entry to the fused pair kernels (:mod:`uas_sep_env.filters.pair_kernel`).
+
+:func:`use_fused` decides per call whether the fused kernel runs (``kernel="auto"``: on the
+CPU when numba is installed and the case is covered, else the torch functions); the
+``*_fused`` functions take the same inputs as their torch counterparts and return the same
+values. Parameters are prepared here exactly as the torch functions prepare them (numbers in
+Python doubles, tensors with torch), so every coefficient has the same rounding.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import threading
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+
+from uas_sep_env.buffers import RecycledBuffers
+from uas_sep_env.constants import MAX_SPEED_MPS, MIN_SPEED_MPS, NMAC_DISTANCE_M, SPEED_STEP_MPS
+from uas_sep_env.layout import ObservationLayout
+
+from . import pair_kernel
+from .pairs import PairList, SlotIndex, scan_slots
+from .params import Parameter, flat_parameter, for_pairs
+
+__all__ = ["KERNELS", "use_fused", "slot_index_of", "pairs_parameter", "adversarial_fused",
+           "FusedWorstCase", "paper_worst_case_fused", "cbf_slack_fused", "select_fused"]
+
+KERNELS: tuple[str, ...] = ("auto", "torch", "fused")
+"""Names accepted by ``kernel``: ``"torch"`` (the reference operators), ``"fused"`` (one
+numba pass on the CPU; same results) or ``"auto"`` (fused where it applies)."""
+
+_D_SAFE_SQ = NMAC_DISTANCE_M**2
+
+
+def use_fused(kernel: str, observation: torch.Tensor, covered: bool = True,
+              parameters: tuple[Parameter | None, ...] = ()) -> bool:
+    """Whether this call runs the fused kernel.
+
+    Args:
+        kernel: One of :data:`KERNELS`.
+        observation: The rows the call acts on.
+        covered: The call's options are ones the kernel implements (e.g. ``solver="paper"``).
+        parameters: The call's parameters (numbers or tensors).
+
+    Raises:
+        ValueError: an unknown ``kernel``, or ``"fused"`` where it cannot run.
+    """
+    if not isinstance(kernel, str) or kernel not in KERNELS:
+        raise ValueError(f"kernel must be one of {KERNELS}, got {kernel!r}")
+    if kernel == "torch":
+        return False
+    tensors = [p for p in (observation, *parameters) if isinstance(p, torch.Tensor)]
+    why = None
+    if not pair_kernel.AVAILABLE:
+        why = "numba is not installed"
+    elif any(t.device.type != "cpu" for t in tensors):
+        why = "it runs on the CPU"
+    elif observation.dtype not in (torch.float32, torch.float64):
+        why = f"it handles float32 and float64 rows, not {observation.dtype}"
+    elif any(t.requires_grad for t in tensors):
+        why = "it does not propagate gradients"
+    elif not covered:
+        why = "this call's options take the torch path (see uas_sep_env.filters.pair_kernel)"
+    if why is None:
+        return True
+    if kernel == "fused":
+        raise ValueError(f"kernel='fused' is not available for this call: {why}")
+    return False
+
+
+class _Workspace(threading.local):
+    """Per-thread work arrays reused from call to call (they never leave a call), and pools
+    for the outputs a call hands out (reused only once nobody references them)."""
+
+    def __init__(self) -> None:
+        self.arrays: dict[tuple[str, np.dtype], np.ndarray] = {}
+        self.outputs = RecycledBuffers(keep=8)
+
+    def scratch(self, name: str, shape: tuple[int, ...], dtype: Any) -> np.ndarray:
+        dtype = np.dtype(dtype)
+        numel = math.prod(shape)
+        buffer = self.arrays.get((name, dtype))
+        if buffer is None or buffer.size < numel:
+            buffer = np.empty(max(numel, 2 * (buffer.size if buffer is not None else 0), 64), dtype)
+            self.arrays[(name, dtype)] = buffer
+        return buffer[:numel].reshape(shape)
+
+    def output(self, numel: int, value: float, dtype: torch.dtype) -> torch.Tensor:
+        return self.outputs.full(numel, value, dtype, torch.device("cpu"))
+
+
+_WORKSPACE = _Workspace()
+
+
+@dataclass(frozen=True)
+class _Pairs:
+    """The pairs a kernel walks (NumPy): index, gathered columns and heading directions."""
+
+    row: np.ndarray
+    slot: np.ndarray
+    group: np.ndarray
+    values: np.ndarray
+    directions: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+    num_rows: int
+
+
+_NUMPY_DTYPES = {torch.float32: np.float32, torch.float64: np.float64}
+
+
+def _numpy(t: torch.Tensor) -> np.ndarray:
+    """A NumPy view (a contiguous copy if strided) of a CPU tensor without gradient."""
+    return (t if t.is_contiguous() else t.contiguous()).numpy()
+
+
+def _pairs(layout: ObservationLayout, flat: torch.Tensor, storage: np.ndarray, num_aircraft: int,
+           pairs: PairList | None, index: SlotIndex | None) -> _Pairs:
+    """The pairs of flat rows ``(R, F)`` (those of ``pairs``, else the slot index, else a
+    scan of the validity flags), their columns gathered in one pass and the cosines and sines
+    of both headings taken by torch in one call each (elementwise and position-independent,
+    so equal to :class:`PairList`'s)."""
+    if pairs is not None:
+        row, slot, group = pairs.row, pairs.slot, pairs.group
+    else:
+        row, slot, group = _slot_index(layout, flat, num_aircraft, index)
+    row_np, slot_np = _numpy(row), _numpy(slot)
+    scratch = _WORKSPACE.scratch
+    values, headings = pair_kernel.gather_pairs(storage, flat.shape[1], row_np, slot_np, _columns(layout),
+                                                scratch)
+    angles = torch.from_numpy(headings)
+    cos = scratch("cos", headings.shape, headings.dtype)
+    sin = scratch("sin", headings.shape, headings.dtype)
+    torch.cos(angles, out=torch.from_numpy(cos))
+    torch.sin(angles, out=torch.from_numpy(sin))
+    return _Pairs(row_np, slot_np, _numpy(group), values, (cos[0], sin[0], cos[1], sin[1]), flat.shape[0])
+
+
+def _slot_index(layout: ObservationLayout, flat: torch.Tensor, num_aircraft: int,
+                index: SlotIndex | None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    if index is not None:
+        return index.row, index.slot, index.group
+    row, slot = scan_slots(layout, flat)
+    return row, slot, torch.div(row, num_aircraft, rounding_mode="floor")
+
+
+def slot_index_of(layout: ObservationLayout, observation: torch.Tensor, pairs: PairList | None,
+                  index: SlotIndex | None) -> SlotIndex:
+    """The valid slots of rows ``(..., N, F)``: the pair list's, the given index, or a scan."""
+    if pairs is not None:
+        return SlotIndex(pairs.row, pairs.slot, pairs.group)
+    flat = observation.reshape(-1, observation.shape[-1])
+    return SlotIndex(*_slot_index(layout, flat, observation.shape[-2], index))
+
+
+def pairs_parameter(value: Parameter, observation: torch.Tensor, group: torch.Tensor,
+                    name: str) -> Parameter:
+    """A number or per-batch-row parameter per pair, as :meth:`PairList.pair_parameter`."""
+    return for_pairs(flat_parameter(value, observation.shape[:-2], observation, name), group)
+
+
+def _coefficient(value: Parameter, dtype: torch.dtype) -> tuple[np.ndarray, int]:
+    """A coefficient as ``(values, mode)``: a number or 0-d tensor (mode 0), one value per
+    batch row (mode 1)."""
+    if isinstance(value, torch.Tensor):
+        mode = 0 if value.ndim == 0 else 1
+        return _numpy(value.to(dtype).reshape(-1)), mode
+    return np.array([value], dtype=_NUMPY_DTYPES[dtype]), 0
+
+
+def _same_mode(dtype: torch.dtype, *values: Parameter, per_pair: bool = False) -> tuple:
+    """Coefficients of one parameter as ``(*values, mode)`` (mode 2 for per-pair tensors)."""
+    if per_pair:
+        return (*(_numpy(v.to(dtype)) for v in values), 2)  # type: ignore[union-attr]
+    parts = [_coefficient(v, dtype) for v in values]
+    return (*(p[0] for p in parts), parts[0][1])
+
+
+@functools.lru_cache(maxsize=64)
+def _columns(layout: ObservationLayout) -> np.ndarray:
+    """The int64 column positions of :data:`~uas_sep_env.filters.pair_kernel.COLUMNS`."""
+    return np.array([layout.own_size, layout.intruder_size, layout.intruder_index("rel_east"),
+                     layout.intruder_index("rel_north"), layout.intruder_index("speed"),
+                     layout.own_index("speed"), layout.own_index("distance_to_goal"),
+                     layout.own_index("heading"), layout.intruder_index("heading")], dtype=np.int64)
+
+
+def _flat_rows(observation: torch.Tensor) -> tuple[torch.Tensor, np.ndarray]:
+    """``(R, F)`` rows of a contiguous observation and the NumPy view of its storage."""
+    f = observation.shape[-1]
+    rows = observation.view(-1, f)
+    return rows, rows.detach().numpy().reshape(-1)
+
+
+def adversarial_fused(layout: ObservationLayout, out: torch.Tensor, R: Parameter,
+                      per_pair_rate: torch.Tensor | None, kappa_pos_m: float, kappa_speed_mps: float,
+                      hide: bool, alpha_s: Parameter, pairs: PairList | None,
+                      index: SlotIndex | None) -> torch.Tensor:
+    """:func:`~uas_sep_env.filters.degradation.adversarial_observation` written into ``out``
+    (contiguous, owned) in place; ``per_pair_rate`` (``(Q,)``, the R-contamination hits)
+    replaces ``R`` when given."""
+    rows, storage = _flat_rows(out)
+    source = _pairs(layout, rows, storage, out.shape[-2], pairs, index)
+    batch_shape, dtype = out.shape[:-2], out.dtype
+    direction = 1.0 if hide else -1.0
+    alpha = _coefficient(flat_parameter(alpha_s, batch_shape, out, "alpha_s"), dtype)
+    if per_pair_rate is not None:
+        dp = per_pair_rate * kappa_pos_m
+        rate = _same_mode(dtype, (2.0 * direction) * dp, direction * (per_pair_rate * kappa_speed_mps), dp,
+                          per_pair=True)
+    else:
+        flat_rate = flat_parameter(R, batch_shape, out, "R")
+        dp, dv = flat_rate * kappa_pos_m, flat_rate * kappa_speed_mps
+        rate = _same_mode(dtype, (2.0 * direction) * dp, direction * dv, dp)
+    pair_kernel.adversarial_pairs(storage, rows.shape[1], source.row, source.slot, source.group,
+                                  _columns(layout), source.values, source.directions, rate, alpha, hide,
+                                  _D_SAFE_SQ, _WORKSPACE.scratch)
+    return out
+
+
+@dataclass(frozen=True)
+class FusedWorstCase:
+    """The paper's worst-case state from the fused kernel (NumPy work arrays, flat over the
+    pairs: see :func:`~uas_sep_env.filters.pair_kernel.paper_worst_case_pairs`)."""
+
+    pairs: _Pairs
+    state: tuple[np.ndarray, np.ndarray, np.ndarray]
+
+
+def paper_worst_case_fused(layout: ObservationLayout, observation: torch.Tensor, R_max: Parameter,
+                           kappa_pos_m: float, kappa_speed_mps: float, alpha_s: Parameter,
+                           pairs: PairList | None, index: SlotIndex | None,
+                           write: bool) -> FusedWorstCase:
+    """``solver="paper"`` worst case (exact headings, per-batch-row bounds) of contiguous rows;
+    with ``write`` the corrected observation ``o*`` is written into ``observation``."""
+    rows, storage = _flat_rows(observation)
+    source = _pairs(layout, rows, storage, observation.shape[-2], pairs, index)
+    batch_shape, dtype = observation.shape[:-2], observation.dtype
+    rate = flat_parameter(R_max, batch_shape, observation, "R_max")
+    dp, dv = rate * kappa_pos_m, rate * kappa_speed_mps
+    alpha = _coefficient(flat_parameter(alpha_s, batch_shape, observation, "alpha_s"), dtype)
+    row_speed = _WORKSPACE.scratch("row_speed", (rows.shape[0],), storage.dtype)
+    np.copyto(row_speed, storage.reshape(rows.shape)[:, layout.own_index("speed")])
+    state = pair_kernel.paper_worst_case_pairs(
+        storage, rows.shape[1], source.row, source.slot, source.group, _columns(layout), source.values,
+        source.directions, _same_mode(dtype, 2.0 * dp, dv), alpha, _D_SAFE_SQ, write, row_speed,
+        _WORKSPACE.scratch)
+    return FusedWorstCase(source, state)
+
+
+def cbf_slack_fused(worst: FusedWorstCase, batch_shape: torch.Size, like: torch.Tensor,
+                    alpha_s: Parameter, gamma: Parameter, step_s: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(worst slack (R, 3), min barrier (R,))`` of :func:`~uas_sep_env.filters.cbf.cbf_slack`
+    at the fused worst case (``+inf`` for rows without pairs)."""
+    dtype = like.dtype
+    alpha = flat_parameter(alpha_s, batch_shape, like, "alpha_s")
+    gamma_flat = flat_parameter(gamma, batch_shape, like, "gamma")
+    alpha_terms = _same_mode(dtype, 2.0 * step_s + alpha, alpha * step_s, step_s * step_s + alpha * step_s)
+    law = np.array([-SPEED_STEP_MPS, 0.0, SPEED_STEP_MPS, MIN_SPEED_MPS, MAX_SPEED_MPS]).astype(_NUMPY_DTYPES[dtype])
+    p = worst.pairs
+    slack = _WORKSPACE.output(p.num_rows * 3, float("inf"), dtype)
+    least = _WORKSPACE.output(p.num_rows, float("inf"), dtype)
+    pair_kernel.cbf_slack_pairs(p.row, p.group, p.directions, worst.state, step_s, alpha_terms,
+                                _coefficient(1.0 - gamma_flat, dtype), law, _D_SAFE_SQ,
+                                slack.numpy().reshape(p.num_rows, 3), least.numpy(), _WORKSPACE.scratch)
+    return slack.view(p.num_rows, 3), least
+
+
+def select_fused(slack: torch.Tensor, nominal: torch.Tensor, active: torch.Tensor,
+                 least_violating: bool) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`~uas_sep_env.filters.cbf.select_action` in one pass (``slack`` ``(..., N, 3)``,
+    ``nominal`` long and ``active`` bool ``(..., N)``)."""
+    shape = nominal.shape
+    action = _WORKSPACE.output(nominal.numel(), 0, torch.int64)
+    infeasible = torch.empty(nominal.numel(), dtype=torch.bool)
+    pair_kernel.select_actions(_numpy(slack.reshape(-1, 3)), _numpy(nominal.reshape(-1)),
+                               _numpy(active.reshape(-1).to(torch.bool)), least_violating,
+                               action.numpy(), infeasible.numpy())
+    return action.view(shape), infeasible.view(shape)

@@ -1,0 +1,463 @@
+"""The per-pair math of the adversarial degradation, the paper's worst case, the CBF slack and
+the action choice fused into a few CPU passes over the valid pairs (numba).
+
+The torch functions of :mod:`~uas_sep_env.filters.degradation`,
+:mod:`~uas_sep_env.filters.worst_case` and :mod:`~uas_sep_env.filters.cbf` are the
+definition and run everywhere; on the CPU they spend ~100 small operators per call over the
+``Q`` valid pairs. Here each call is: one gather pass (the pairs' columns out of the rows),
+torch's ``cos``/``sin`` of the gathered headings (the one transcendental input; torch's
+vectorised functions are not libm's, and they are elementwise and position-independent, so
+one call over both headings gives :class:`~uas_sep_env.filters.pairs.PairList`'s values
+exactly), branch-free arithmetic loops over contiguous arrays (which LLVM vectorises), and one
+pass per row for the segment minimum and the writes.
+
+The kernels do the same arithmetic in the same order, in the observation's dtype, with the same
+roundings (every product and sum rounded on its own, no fused multiply-add; per-call
+coefficients such as ``2 R kappa_p`` prepared as the torch functions prepare them), so their
+outputs equal the torch path's (``tests/filters/test_pair_kernel.py`` checks that on random
+geometry, on edge values and on whole episodes). Segment minima propagate NaN as torch's
+``scatter_reduce(amin)`` does.
+
+Parameters reach a kernel as ``(values, mode)``: mode 0, one value for every pair; mode 1,
+one per batch row (indexed by the pair's group); mode 2, one per pair. They are expanded to
+``(Q,)`` once per call so the arithmetic loops read contiguous arrays.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from uas_sep_env.sensing_kernel import AVAILABLE, numba
+
+__all__ = ["AVAILABLE", "COLUMNS", "Scratch", "gather_pairs", "adversarial_pairs", "paper_worst_case_pairs",
+           "cbf_slack_pairs", "select_actions"]
+
+COLUMNS = ("own_size", "intruder_size", "rel_east", "rel_north", "speed", "own speed",
+           "distance_to_goal", "own heading", "heading")
+"""Meaning of the int64 ``columns`` array every kernel takes (intruder columns within a slot,
+own columns within a row)."""
+
+
+# ----------------------------------------------------------------------------- helpers
+def _expand(values, mode, group, out):  # pragma: no cover - compiled by numba
+    q = out.shape[0]
+    if mode == 0:
+        v = values[0]
+        for p in range(q):
+            out[p] = v
+    elif mode == 1:
+        for p in range(q):
+            out[p] = values[group[p]]
+    else:
+        for p in range(q):
+            out[p] = values[p]
+
+
+def _gather(flat, width, row, slot, columns, values, headings):  # pragma: no cover - numba
+    own_size, intruder_size = columns[0], columns[1]
+    c_east, c_north, c_speed = columns[2], columns[3], columns[4]
+    c_own_speed, c_goal, c_own_heading, c_heading = columns[5], columns[6], columns[7], columns[8]
+    for p in range(row.shape[0]):
+        own = row[p] * width
+        base = own + own_size + slot[p] * intruder_size
+        values[0, p] = -flat[base + c_east]
+        values[1, p] = -flat[base + c_north]
+        values[2, p] = flat[base + c_speed]
+        values[3, p] = flat[own + c_own_speed]
+        values[4, p] = flat[own + c_goal]
+        headings[0, p] = flat[own + c_own_heading]
+        headings[1, p] = flat[base + c_heading]
+
+
+def _first_minima(row, h, marked, best):  # pragma: no cover - compiled by numba
+    """Mark in each row the first pair of the least ``h`` (ties to the lower slot), as
+    :func:`~uas_sep_env.filters.pairs.segment_first_min`; a row with a NaN ``h`` gets no
+    mark (torch's amin is NaN there). ``best``: ``(R,)`` int64 work array.
+
+    Branch-free per pair (rows hold ~2 pairs, so a branch on the row's end mispredicts
+    about every other pair)."""
+    total = row.shape[0]
+    best[:] = -1
+    nan = False
+    for p in range(total):
+        r = row[p]
+        b = best[r]
+        value = h[p]
+        nan = nan or value != value
+        best[r] = p if (b < 0) or (value < h[b]) else b
+    if nan:
+        for p in range(total):
+            if h[p] != h[p]:
+                best[row[p]] = -2  # no pair of this row is marked
+    for p in range(total):
+        marked[p] = best[row[p]] == p
+
+
+def _write_slots(flat, width, row, slot, columns, east, north,
+                 speed):  # pragma: no cover - compiled by numba
+    own_size, intruder_size = columns[0], columns[1]
+    c_east, c_north, c_speed = columns[2], columns[3], columns[4]
+    for p in range(row.shape[0]):
+        base = row[p] * width + own_size + slot[p] * intruder_size
+        flat[base + c_east] = -east[p]
+        flat[base + c_north] = -north[p]
+        flat[base + c_speed] = speed[p]
+
+
+def _write_own(flat, width, row, marked, column, values):  # pragma: no cover - compiled by numba
+    for p in range(row.shape[0]):
+        if marked[p]:
+            flat[row[p] * width + column] = values[p]
+
+
+# ----------------------------------------------------------------------------- degradation
+def _adversarial_arith(values, ci, si, cj, sj, two_dp, signed_dv, dp, alpha, show_zero,
+                       direction, one, d_safe_sq, out):  # pragma: no cover - compiled by numba
+    """Branch-free per-pair math (vectorised by LLVM); ``show_zero`` is 1 for hide_danger
+    (``sign(0) = +1``), 0 for show_danger (``sign(0) = 0``)."""
+    re, rn, speed, own, goal = values[0], values[1], values[2], values[3], values[4]
+    for p in range(re.shape[0]):
+        a = re[p]
+        b = rn[p]
+        sx = ((a > 0) * one - (a < 0) * one) + (a == 0) * show_zero
+        sy = ((b > 0) * one - (b < 0) * one) + (b == 0) * show_zero
+        shift = two_dp[p]
+        rx = a + shift * sx
+        ry = b + shift * sy
+        out[0, p] = rx
+        out[1, p] = ry
+        t = rx * cj[p] + ry * sj[p]
+        push = signed_dv[p]
+        out[2, p] = speed[p] - push * ((t > 0) * one - (t < 0) * one)
+        # The true barrier ranks the intruders (the most critical one moves the own block).
+        vx = own[p] * ci[p] - speed[p] * cj[p]
+        vy = own[p] * si[p] - speed[p] * sj[p]
+        out[3, p] = ((a * a + b * b) - d_safe_sq) + alpha[p] * (a * vx + b * vy)
+        u = rx * ci[p] + ry * si[p]
+        out[4, p] = own[p] + push * ((u > 0) * one - (u < 0) * one)
+        w = direction * (sx * ci[p] + sy * si[p])
+        out[5, p] = goal[p] - dp[p] * ((w > 0) * one - (w < 0) * one)
+
+
+def _adversarial_pairs(flat, width, row, slot, group, columns, values, ci, si, cj, sj, two_dp,
+                       signed_dv, dp, rate_mode, alpha, alpha_mode, show_zero, direction, one,
+                       d_safe_sq, coefficients, out, marked, best):  # pragma: no cover - numba
+    _expand(two_dp, rate_mode, group, coefficients[0])
+    _expand(signed_dv, rate_mode, group, coefficients[1])
+    _expand(dp, rate_mode, group, coefficients[2])
+    _expand(alpha, alpha_mode, group, coefficients[3])
+    _adversarial_arith(values, ci, si, cj, sj, coefficients[0], coefficients[1], coefficients[2],
+                       coefficients[3], show_zero, direction, one, d_safe_sq, out)
+    _first_minima(row, out[3], marked, best)
+    _write_slots(flat, width, row, slot, columns, out[0], out[1], out[2])
+    _write_own(flat, width, row, marked, columns[5], out[4])
+    _write_own(flat, width, row, marked, columns[6], out[5])
+
+
+# ----------------------------------------------------------------------------- worst case
+def _paper_arith(values, ci, si, cj, sj, half, dv, alpha, one, d_safe_sq,
+                 out):  # pragma: no cover - compiled by numba
+    re, rn, speed, own = values[0], values[1], values[2], values[3]
+    for p in range(re.shape[0]):
+        a = re[p]
+        b = rn[p]
+        rx = a - half[p] * ((a > 0) * one - (a < 0) * one)
+        ry = b - half[p] * ((b > 0) * one - (b < 0) * one)
+        t = rx * ci[p] + ry * si[p]
+        u = rx * cj[p] + ry * sj[p]
+        own_p = own[p] - dv[p] * ((t > 0) * one - (t < 0) * one)
+        speed_p = speed[p] + dv[p] * ((u > 0) * one - (u < 0) * one)
+        vx = own_p * ci[p] - speed_p * cj[p]
+        vy = own_p * si[p] - speed_p * sj[p]
+        out[0, p] = rx
+        out[1, p] = ry
+        out[2, p] = speed_p
+        out[3, p] = own_p
+        out[4, p] = ((rx * rx + ry * ry) - d_safe_sq) + alpha[p] * (rx * vx + ry * vy)
+
+
+def _assembled_barrier(row, ci, si, cj, sj, alpha, row_speed, d_safe_sq, out,
+                       own_row):  # pragma: no cover - compiled by numba
+    for p in range(row.shape[0]):
+        own_row[p] = row_speed[row[p]]
+    rx, ry, speed = out[0], out[1], out[2]
+    for p in range(row.shape[0]):
+        vx = own_row[p] * ci[p] - speed[p] * cj[p]
+        vy = own_row[p] * si[p] - speed[p] * sj[p]
+        out[5, p] = ((rx[p] * rx[p] + ry[p] * ry[p]) - d_safe_sq) + alpha[p] * (rx[p] * vx + ry[p] * vy)
+
+
+def _paper_worst_case_pairs(flat, width, row, slot, group, columns, values, ci, si, cj, sj, half,
+                            dv, rate_mode, alpha, alpha_mode, one, d_safe_sq, write, row_speed,
+                            coefficients, out, own_row, alpha_p, marked,
+                            best):  # pragma: no cover - compiled by numba
+    total = row.shape[0]
+    _expand(half, rate_mode, group, coefficients[0])
+    _expand(dv, rate_mode, group, coefficients[1])
+    _expand(alpha, alpha_mode, group, alpha_p)
+    _paper_arith(values, ci, si, cj, sj, coefficients[0], coefficients[1], alpha_p, one, d_safe_sq, out)
+    # The own speed is the critical pair's (rows whose minimum is NaN keep the observed one).
+    _first_minima(row, out[4], marked, best)
+    for p in range(total):
+        if marked[p]:
+            row_speed[row[p]] = out[3, p]
+    # Every pair's barrier at that assembled state.
+    _assembled_barrier(row, ci, si, cj, sj, alpha_p, row_speed, d_safe_sq, out, own_row)
+    if write:
+        _write_slots(flat, width, row, slot, columns, out[0], out[1], out[2])
+        _write_own(flat, width, row, marked, columns[5], own_row)
+
+
+# ----------------------------------------------------------------------------- CBF
+def _clamp(x, low, high):  # pragma: no cover - compiled by numba
+    """torch.clamp as selects (NaN stays NaN), so the loop vectorises."""
+    x = low if x < low else x
+    return high if x > high else x
+
+
+def _cbf_slack_pairs(row, group, ci, si, cj, sj, out, own_row, alpha_p, step, lead, cross, curve,
+                     alpha_mode, decay, decay_mode, law, d_safe_sq, worst, min_barrier,
+                     coefficients, slack):  # pragma: no cover - compiled by numba
+    total = row.shape[0]
+    _expand(lead, alpha_mode, group, coefficients[0])
+    _expand(cross, alpha_mode, group, coefficients[1])
+    _expand(curve, alpha_mode, group, coefficients[2])
+    _expand(decay, decay_mode, group, coefficients[3])
+    lead_p, cross_p, curve_p, decay_p = coefficients[0], coefficients[1], coefficients[2], coefficients[3]
+    rx, ry, speed, barrier = out[0], out[1], out[2], out[5]
+    low, high = law[3], law[4]
+    for p in range(total):
+        own = own_row[p]
+        ux = own * ci[p] - speed[p] * cj[p]
+        uy = own * si[p] - speed[p] * sj[p]
+        ax = rx[p] + step * ux
+        ay = ry[p] + step * uy
+        a_q = ax * ci[p] + ay * si[p]
+        c0 = (((ax * ax + ay * ay) - d_safe_sq) + alpha_p[p] * (ax * ux + ay * uy)) - decay_p[p] * barrier[p]
+        c1 = lead_p[p] * a_q + cross_p[p] * (ci[p] * ux + si[p] * uy)
+        c2 = curve_p[p]
+        down = _clamp(own + law[0], low, high) - own
+        hold = _clamp(own + law[1], low, high) - own
+        up = _clamp(own + law[2], low, high) - own
+        slack[0, p] = c0 + down * (c1 + down * c2)
+        slack[1, p] = c0 + hold * (c1 + hold * c2)
+        slack[2, p] = c0 + up * (c1 + up * c2)
+    # Segment minima as branch-free selects; a NaN anywhere takes the exact path that
+    # propagates it as torch's amin does.
+    nan = False
+    for p in range(total):
+        r = row[p]
+        for code in range(3):
+            value = slack[code, p]
+            current = worst[r, code]
+            nan = nan or value != value
+            worst[r, code] = value if value < current else current
+        value = barrier[p]
+        nan = nan or value != value
+        current = min_barrier[r]
+        min_barrier[r] = value if value < current else current
+    if nan:
+        for p in range(total):
+            r = row[p]
+            for code in range(3):
+                if slack[code, p] != slack[code, p]:
+                    worst[r, code] = slack[code, p]
+            if barrier[p] != barrier[p]:
+                min_barrier[r] = barrier[p]
+
+
+# ----------------------------------------------------------------------------- action choice
+def _maximum(a, b):  # pragma: no cover - compiled by numba
+    """torch.maximum: NaN if either is NaN."""
+    if a != a or b != b:
+        return a + b
+    return a if a > b else b
+
+
+def _pick(code, m0, m1, m2):  # pragma: no cover - compiled by numba
+    return m0 if code == 0 else (m1 if code == 1 else m2)
+
+
+def _select_actions(slack, nominal, active, least_violating, action,
+                    infeasible):  # pragma: no cover - compiled by numba
+    for r in range(nominal.shape[0]):
+        nom = nominal[r]
+        if not active[r]:  # inactive rows keep the nominal code and are never infeasible
+            action[r] = nom
+            infeasible[r] = False
+            continue
+        s0, s1, s2 = slack[r, 0], slack[r, 1], slack[r, 2]
+        safe0, safe1, safe2 = s0 >= 0, s1 >= 0, s2 >= 0
+        feasible = safe0 or safe1 or safe2
+        m0, m1, m2 = safe0, safe1, safe2
+        if least_violating and not feasible:
+            best = _maximum(_maximum(s0, s1), s2)
+            m0, m1, m2 = s0 == best, s1 == best, s2 == best
+        side = 2 if s2 > s0 else 0
+        second = side if nom == 1 else 1
+        third = 2 if nom == 0 else (0 if nom == 2 else 2 - side)
+        if _pick(nom, m0, m1, m2):
+            chosen = nom
+        elif _pick(second, m0, m1, m2):
+            chosen = second
+        elif _pick(third, m0, m1, m2):
+            chosen = third
+        else:
+            chosen = nom
+        action[r] = chosen
+        infeasible[r] = not feasible
+
+
+if AVAILABLE:
+    _jit = numba.njit(cache=True, nogil=True, boundscheck=False)
+    _inline = numba.njit(cache=True, nogil=True, inline="always")
+    _maximum, _pick = _inline(_maximum), _inline(_pick)
+    _clamp = _inline(_clamp)
+    _expand, _first_minima = _jit(_expand), _jit(_first_minima)
+    _write_slots, _write_own = _jit(_write_slots), _jit(_write_own)
+    _adversarial_arith, _paper_arith = _jit(_adversarial_arith), _jit(_paper_arith)
+    _assembled_barrier = _jit(_assembled_barrier)
+    _gather_compiled = _jit(_gather)
+    _adversarial = _jit(_adversarial_pairs)
+    _paper = _jit(_paper_worst_case_pairs)
+    _slack = _jit(_cbf_slack_pairs)
+    _select = _jit(_select_actions)
+else:  # pragma: no cover
+    _gather_compiled = _adversarial = _paper = _slack = _select = None
+
+
+def _require() -> None:
+    if _adversarial is None:
+        raise RuntimeError("the fused pair kernels need numba (pip install numba)")
+
+
+# ----------------------------------------------------------------------------- entry points
+Scratch = Callable[[str, tuple[int, ...], Any], np.ndarray]
+"""``scratch(name, shape, dtype)``: a reusable work array of that shape (contents undefined);
+the arrays never leave the call, so the caller may hand out the same memory every time
+(fresh multi-kilobyte arrays would fault their pages on each call)."""
+
+
+def gather_pairs(flat: np.ndarray, width: int, row: np.ndarray, slot: np.ndarray,
+                 columns: np.ndarray, scratch: Scratch) -> tuple[np.ndarray, np.ndarray]:
+    """The pairs' columns out of flat rows ``(R * width,)``.
+
+    Args:
+        row, slot: ``(Q,)`` int64 pairs sorted by ``(row, slot)``.
+        columns: int64 positions named by :data:`COLUMNS`.
+        scratch: Work arrays (:data:`Scratch`); the results are two of them.
+
+    Returns:
+        ``values (5, Q)``: ``r_east = p_i - p_j``, ``r_north``, ``v_j``, ``v_i``, distance to
+        goal; ``headings (2, Q)``: ``psi_i``, ``psi_j``.
+    """
+    _require()
+    q = row.shape[0]
+    values = scratch("values", (5, q), flat.dtype)
+    headings = scratch("headings", (2, q), flat.dtype)
+    _gather_compiled(flat, width, row, slot, columns, values, headings)
+    return values, headings
+
+
+def adversarial_pairs(flat: np.ndarray, width: int, row: np.ndarray, slot: np.ndarray,
+                      group: np.ndarray, columns: np.ndarray, values: np.ndarray,
+                      directions: tuple[np.ndarray, ...],
+                      rate: tuple[np.ndarray, np.ndarray, np.ndarray, int],
+                      alpha: tuple[np.ndarray, int], hide: bool, d_safe_sq: float,
+                      scratch: Scratch) -> None:
+    """Degrade the pairs of flat observation rows in place (the adversarial model).
+
+    Args:
+        flat: ``(R * width,)`` observation rows, written in place.
+        group: ``(Q,)`` int64 batch row of each pair.
+        values: ``(5, Q)`` of :func:`gather_pairs`.
+        directions: ``(cos psi_i, sin psi_i, cos psi_j, sin psi_j)``, ``(Q,)`` each.
+        rate: ``(2 d R kappa_p, d R kappa_v, R kappa_p, mode)`` (``d = +1`` hides, ``-1``
+            shows danger), the three in one mode.
+        alpha: ``(alpha_s, mode)``.
+        hide: ``adversary == "hide_danger"``.
+        d_safe_sq: ``D_safe^2`` (m^2).
+        scratch: Work arrays.
+    """
+    _require()
+    one = flat.dtype.type(1.0)
+    q = row.shape[0]
+    _adversarial(flat, width, row, slot, group, columns, values, *directions, *rate, *alpha,
+                 one if hide else one - one, one if hide else -one, one, flat.dtype.type(d_safe_sq),
+                 scratch("coefficients", (4, q), flat.dtype), scratch("out", (6, q), flat.dtype),
+                 scratch("marked", (q,), np.bool_), scratch("best", (flat.shape[0] // width,), np.int64))
+
+
+def paper_worst_case_pairs(flat: np.ndarray, width: int, row: np.ndarray, slot: np.ndarray,
+                           group: np.ndarray, columns: np.ndarray, values: np.ndarray,
+                           directions: tuple[np.ndarray, ...],
+                           rate: tuple[np.ndarray, np.ndarray, int], alpha: tuple[np.ndarray, int],
+                           d_safe_sq: float, write: bool, row_speed: np.ndarray,
+                           scratch: Scratch) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The paper's worst-case state of the pairs (exact headings), optionally written into
+    ``flat`` in place (``o*``).
+
+    Args:
+        rate: ``(2 R kappa_p, R kappa_v, mode)``: the ``r`` box half-width and the speed bound.
+        row_speed: ``(R,)`` observed own speeds, overwritten with ``v*_i`` for rows with pairs.
+        Others as for :func:`adversarial_pairs`.
+
+    Returns:
+        Work arrays ``out (6, Q)``: ``r*_east``, ``r*_north``, ``v*_j``, the pair's own
+        ``v_i``, the pair's own barrier and ``h_k(s*)`` at the assembled state;
+        ``own_row (Q,)``, each pair's ``v*_i``; ``alpha (Q,)``.
+    """
+    _require()
+    q = row.shape[0]
+    dtype = flat.dtype
+    out, own_row, alpha_p = scratch("out", (6, q), dtype), scratch("own_row", (q,), dtype), \
+        scratch("alpha", (q,), dtype)
+    _paper(flat, width, row, slot, group, columns, values, *directions, *rate, *alpha,
+           dtype.type(1.0), dtype.type(d_safe_sq), write, row_speed,
+           scratch("coefficients", (2, q), dtype), out, own_row, alpha_p, scratch("marked", (q,), np.bool_),
+           scratch("best", (row_speed.shape[0],), np.int64))
+    return out, own_row, alpha_p
+
+
+def cbf_slack_pairs(row: np.ndarray, group: np.ndarray, directions: tuple[np.ndarray, ...],
+                    state: tuple[np.ndarray, np.ndarray, np.ndarray], step: float,
+                    alpha: tuple[np.ndarray, np.ndarray, np.ndarray, int],
+                    decay: tuple[np.ndarray, int], law: np.ndarray, d_safe_sq: float,
+                    worst: np.ndarray, least: np.ndarray, scratch: Scratch) -> None:
+    """Worst slack per row and action code and the least barrier per row.
+
+    Args:
+        state: ``(out, own_row, alpha)`` of :func:`paper_worst_case_pairs`.
+        step: Prediction horizon (s).
+        alpha: ``(2 dt + alpha, alpha dt, dt^2 + alpha dt, mode)``.
+        decay: ``(1 - gamma, mode)``.
+        law: ``(-2.57, 0, 2.57, 7.5, 36)``: the speed change of each action code and the speed
+            envelope (m/s) in the dtype.
+        worst: ``(R, 3)`` filled with ``+inf``, lowered in place to each row's worst slack.
+        least: ``(R,)`` filled with ``+inf``, lowered in place to each row's least barrier.
+    """
+    _require()
+    out, own_row, alpha_p = state
+    dtype = own_row.dtype
+    q = row.shape[0]
+    _slack(row, group, *directions, out, own_row, alpha_p, dtype.type(step), *alpha, *decay, law,
+           dtype.type(d_safe_sq), worst, least, scratch("coefficients", (4, q), dtype),
+           scratch("slack", (3, q), dtype))
+
+
+def select_actions(slack: np.ndarray, nominal: np.ndarray, active: np.ndarray,
+                   least_violating: bool, action: np.ndarray, infeasible: np.ndarray) -> None:
+    """:func:`~uas_sep_env.filters.cbf.select_action` over flat rows, into ``action``
+    ``(R,)`` int64 and ``infeasible`` ``(R,)`` bool.
+
+    Args:
+        slack: ``(R, 3)`` worst slack per code.
+        nominal: ``(R,)`` int64 codes.
+        active: ``(R,)`` bool.
+        least_violating: The fallback (else ``"nominal"``).
+    """
+    _require()
+    _select(slack, nominal, active, least_violating, action, infeasible)

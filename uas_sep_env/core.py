@@ -36,6 +36,7 @@ from uas_sep_env.safety import NMACEvents, SafetyTracker
 from uas_sep_env.scenario import Scenario
 from uas_sep_env.schedule import sample_spawn_times
 from uas_sep_env.sensing import SensedTraffic, resolve_kernel, sense
+from uas_sep_env.zones import ZoneMap
 
 __all__ = ["BatchedAirspace", "ScenarioSource", "StepResult", "check_seed"]
 
@@ -204,6 +205,7 @@ class BatchedAirspace:
         self.intruder_ids = torch.full((b, n, self.sensing.num_intruders), -1, dtype=torch.long,
                                        device=self.device)
         self._slot_index: SlotIndex | None = None
+        self._zone_map: ZoneMap | None | bool = False  # False: not computed for these scenarios
         self._buffers = RecycledBuffers()
         self.last_nmac = NMACEvents(torch.zeros(0, 3, dtype=torch.long, device=self.device),
                                     torch.zeros_like(self.active))
@@ -221,6 +223,7 @@ class BatchedAirspace:
             self.route_index[b] = table.route_index.to(self.device)
             self.time_limit_s[b] = float(scenario.time_limit_s)
             self.scenarios[b] = scenario
+        self._zone_map = False
 
     # ------------------------------------------------------------------ seeding and reset
     def seed(self, seed: int | Sequence[int]) -> None:
@@ -256,6 +259,13 @@ class BatchedAirspace:
         if self._episode_keys is None:
             self._episode_keys = combine(self.row_seed, self.episode_index).to(self.device)
         return self._episode_keys
+
+    def zone_map(self) -> ZoneMap | None:
+        """The GNSS degradation zones of each row's scenario (:meth:`ZoneMap.of`), kept until
+        a reset writes new routes; ``None`` when no row has a zone."""
+        if self._zone_map is False:
+            self._zone_map = ZoneMap.of(self.scenarios)
+        return self._zone_map  # type: ignore[return-value]
 
     def slot_index(self) -> SlotIndex:
         """The intruder slots that hold an aircraft, sorted by (observation row, slot): the

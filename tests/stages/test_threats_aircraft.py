@@ -426,3 +426,47 @@ def test_heading_aware_filters_fly_behind_the_heading_attack(solver: str) -> Non
         moved = max(moved, float(np.abs(o["observation"][:, layout.own_index("heading")]
                                         - inner[:, layout.own_index("heading")]).max()))
     assert moved > 0
+
+
+class _Alternating:
+    """A scenario source that alternates between the zoned and the zone-free scenario."""
+
+    n_flights = QUICK.n_flights
+    max_segments = 8
+    max_route_length_m = 1e9
+
+    def __init__(self) -> None:
+        self.draws = 0
+
+    def sample(self, generator: torch.Generator) -> Scenario:
+        self.draws += 1
+        return ZONED if self.draws % 2 else QUICK
+
+
+def test_the_zone_map_follows_the_scenarios_each_reset_draws() -> None:
+    from uas_sep_env.core import BatchedAirspace
+    from uas_sep_env.zones import ZoneMap
+
+    airspace = BatchedAirspace(_Alternating(), num_envs=2)
+    airspace.seed(0)
+    airspace.reset()
+    seen = set()
+    for _ in range(4):
+        cached = airspace.zone_map()
+        assert cached is airspace.zone_map()  # kept until a reset writes routes
+        expected = ZoneMap.of(airspace.scenarios)
+        assert (None if cached is None else cached.zones_per_row) == \
+            (None if expected is None else expected.zones_per_row)
+        seen.add(str(None if cached is None else cached.zones_per_row))
+        airspace.reset(torch.tensor([True, False]))
+    assert len(seen) > 1  # the draws changed the zones, and the cache followed
+
+
+def test_a_context_without_a_simulator_has_no_truth_and_no_zones() -> None:
+    from uas_sep_env.layout import ObservationLayout
+
+    layout = ObservationLayout(num_intruders=2)
+    ctx = env_context(None, torch.zeros(1, 3, layout.size), torch.zeros(1, 3, dtype=torch.bool), layout)
+    assert ctx.truth is None and ctx.zones is None and ctx.slot_index is None
+    with pytest.raises(RuntimeError, match="true state"):
+        ctx.require_truth("a threat model")

@@ -18,6 +18,8 @@ BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
      ["sensing (torch", "whole step"]),
     ("env_throughput.py", ["--batches", "2", "--steps", "20", "--threads", "1"],
      ["UASSep-v0 (gymnasium.make)", "BatchedAirspace (core)"]),
+    ("filter_overhead.py", ["--batch", "2", "--warmup", "20", "--rounds", "2", "--steps", "1"],
+     ["Gymnasium, single env", "own ms", "CBFActionFilter (paper)", "Degradation + CBF + ObservationFilter"]),
 ])
 def test_benchmark_script_runs(script: str, args: list[str], expected: list[str]) -> None:
     done = subprocess.run([sys.executable, str(BENCHMARKS / script), *args], capture_output=True, text=True,

@@ -57,7 +57,7 @@ from uas_sep_env.layout import ObservationLayout
 from uas_sep_env.rng import combine, mix64
 
 from .barrier import barrier_xy
-from .fused import adversarial_fused, pairs_parameter, slot_index_of, use_fused
+from .fused import adversarial_fused, use_fused
 from .pairs import PairList, SlotIndex, as_rows, read_pairs, segment_first_min, writable, write_pairs
 from .params import Parameter
 
@@ -115,7 +115,7 @@ def adversarial_observation(layout: ObservationLayout, observation: torch.Tensor
     """
     hide = check_adversary(adversary) == "hide_danger"
     if use_fused(kernel, as_rows(observation, layout), parameters=(R, alpha_s)):
-        return adversarial_fused(layout, writable(observation, in_place), R, None, bounds.kappa_pos_m,
+        return adversarial_fused(layout, writable(observation, in_place), R, bounds.kappa_pos_m,
                                  bounds.kappa_speed_mps, hide, alpha_s, pairs, index)
     out, pairs = _pairs(layout, observation, active, pairs, in_place, index)
     return _adversarial(layout, out, pairs, pairs.pair_parameter(R, "R"), bounds, adversary, alpha_s)
@@ -206,13 +206,9 @@ def contaminated_observation(layout: ObservationLayout, observation: torch.Tenso
     """
     hide = check_adversary(adversary) == "hide_danger"
     if use_fused(kernel, as_rows(observation, layout), parameters=(R, alpha_s)):
-        out = writable(observation, in_place)
-        slots = slot_index_of(layout, out, pairs, index)
-        n = out.shape[-2]
-        u = uniforms_of_rows(key, step, slots.row, n, 1, out.dtype).squeeze(-1)
-        hit = (u < pairs_parameter(R, out, slots.group, "R")).to(out.dtype)
-        return adversarial_fused(layout, out, R, hit, bounds.kappa_pos_m, bounds.kappa_speed_mps, hide,
-                                 alpha_s, pairs, slots)
+        return adversarial_fused(layout, writable(observation, in_place), R, bounds.kappa_pos_m,
+                                 bounds.kappa_speed_mps, hide, alpha_s, pairs, index,
+                                 stream_base=_stream_base(key, step))
     out, pairs = _pairs(layout, observation, active, pairs, in_place, index)
     # One uniform per observation row, evaluated at each pair's row (the same value for
     # every pair of a row: the draw depends on the row alone).

@@ -24,9 +24,9 @@ from uas_sep_env.layout import ObservationLayout
 
 from . import pair_kernel
 from .pairs import PairList, SlotIndex, scan_slots
-from .params import Parameter, flat_parameter, for_pairs
+from .params import Parameter, flat_parameter
 
-__all__ = ["KERNELS", "use_fused", "slot_index_of", "pairs_parameter", "adversarial_fused",
+__all__ = ["KERNELS", "use_fused", "adversarial_fused",
            "FusedWorstCase", "paper_worst_case_fused", "cbf_slack_fused", "select_fused"]
 
 KERNELS: tuple[str, ...] = ("auto", "torch", "fused")
@@ -146,21 +146,6 @@ def _slot_index(layout: ObservationLayout, flat: torch.Tensor, num_aircraft: int
     return row, slot, torch.div(row, num_aircraft, rounding_mode="floor")
 
 
-def slot_index_of(layout: ObservationLayout, observation: torch.Tensor, pairs: PairList | None,
-                  index: SlotIndex | None) -> SlotIndex:
-    """The valid slots of rows ``(..., N, F)``: the pair list's, the given index, or a scan."""
-    if pairs is not None:
-        return SlotIndex(pairs.row, pairs.slot, pairs.group)
-    flat = observation.reshape(-1, observation.shape[-1])
-    return SlotIndex(*_slot_index(layout, flat, observation.shape[-2], index))
-
-
-def pairs_parameter(value: Parameter, observation: torch.Tensor, group: torch.Tensor,
-                    name: str) -> Parameter:
-    """A number or per-batch-row parameter per pair, as :meth:`PairList.pair_parameter`."""
-    return for_pairs(flat_parameter(value, observation.shape[:-2], observation, name), group)
-
-
 def _coefficient(value: Parameter, dtype: torch.dtype) -> tuple[np.ndarray, int]:
     """A coefficient as ``(values, mode)``: a number or 0-d tensor (mode 0), one value per
     batch row (mode 1)."""
@@ -195,28 +180,29 @@ def _flat_rows(observation: torch.Tensor) -> tuple[torch.Tensor, np.ndarray]:
 
 
 def adversarial_fused(layout: ObservationLayout, out: torch.Tensor, R: Parameter,
-                      per_pair_rate: torch.Tensor | None, kappa_pos_m: float, kappa_speed_mps: float,
-                      hide: bool, alpha_s: Parameter, pairs: PairList | None,
-                      index: SlotIndex | None) -> torch.Tensor:
+                      kappa_pos_m: float, kappa_speed_mps: float, hide: bool, alpha_s: Parameter,
+                      pairs: PairList | None, index: SlotIndex | None,
+                      stream_base: torch.Tensor | None = None) -> torch.Tensor:
     """:func:`~uas_sep_env.filters.degradation.adversarial_observation` written into ``out``
-    (contiguous, owned) in place; ``per_pair_rate`` (``(Q,)``, the R-contamination hits)
-    replaces ``R`` when given."""
+    (contiguous, owned) in place; with ``stream_base`` (``(B,)`` int64, each batch row's
+    ``hash(key, step)``) the R-contamination model of
+    :func:`~uas_sep_env.filters.degradation.contaminated_observation` instead."""
     rows, storage = _flat_rows(out)
     source = _pairs(layout, rows, storage, out.shape[-2], pairs, index)
     batch_shape, dtype = out.shape[:-2], out.dtype
     direction = 1.0 if hide else -1.0
     alpha = _coefficient(flat_parameter(alpha_s, batch_shape, out, "alpha_s"), dtype)
-    if per_pair_rate is not None:
-        dp = per_pair_rate * kappa_pos_m
-        rate = _same_mode(dtype, (2.0 * direction) * dp, direction * (per_pair_rate * kappa_speed_mps), dp,
-                          per_pair=True)
+    flat_rate = flat_parameter(R, batch_shape, out, "R")
+    rate = contamination = None
+    if stream_base is not None:
+        contamination = (_numpy(stream_base), out.shape[-2], _coefficient(flat_rate, dtype), kappa_pos_m,
+                         kappa_speed_mps)
     else:
-        flat_rate = flat_parameter(R, batch_shape, out, "R")
         dp, dv = flat_rate * kappa_pos_m, flat_rate * kappa_speed_mps
         rate = _same_mode(dtype, (2.0 * direction) * dp, direction * dv, dp)
     pair_kernel.adversarial_pairs(storage, rows.shape[1], source.row, source.slot, source.group,
                                   _columns(layout), source.values, source.directions, rate, alpha, hide,
-                                  _D_SAFE_SQ, _WORKSPACE.scratch)
+                                  _D_SAFE_SQ, _WORKSPACE.scratch, contamination)
     return out
 
 

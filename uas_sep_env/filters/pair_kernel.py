@@ -1,5 +1,6 @@
-"""The per-pair math of the adversarial degradation, the paper's worst case, the CBF slack and
-the action choice fused into a few CPU passes over the valid pairs (numba).
+"""The per-pair math of the adversarial degradation (and the R-contamination model built on
+it, its per-row SplitMix64 draw included: integer arithmetic, exact), the paper's worst case,
+the CBF slack and the action choice fused into a few CPU passes over the valid pairs (numba).
 
 The torch functions of :mod:`~uas_sep_env.filters.degradation`,
 :mod:`~uas_sep_env.filters.worst_case` and :mod:`~uas_sep_env.filters.cbf` are the
@@ -142,12 +143,49 @@ def _adversarial_arith(values, ci, si, cj, sj, two_dp, signed_dv, dp, alpha, sho
         out[5, p] = goal[p] - dp[p] * ((w > 0) * one - (w < 0) * one)
 
 
-def _adversarial_pairs(flat, width, row, slot, group, columns, values, ci, si, cj, sj, two_dp,
-                       signed_dv, dp, rate_mode, alpha, alpha_mode, show_zero, direction, one,
-                       d_safe_sq, coefficients, out, marked, best):  # pragma: no cover - numba
+def _adversarial_rates(group, two_dp, signed_dv, dp, rate_mode,
+                       coefficients):  # pragma: no cover - compiled by numba
     _expand(two_dp, rate_mode, group, coefficients[0])
     _expand(signed_dv, rate_mode, group, coefficients[1])
     _expand(dp, rate_mode, group, coefficients[2])
+
+
+def _mix64(x):  # pragma: no cover - compiled by numba
+    """SplitMix64 finaliser on uint64 (wrapping; ``>>`` is logical on unsigned words), as
+    :func:`uas_sep_env.rng.mix64`."""
+    x = (x ^ (x >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+    x = (x ^ (x >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    return x ^ (x >> np.uint64(31))
+
+
+def _contamination_rates(row, group, base, num_aircraft, bits, scale, rate, rate_mode, kappa_pos,
+                         kappa_speed, direction, one, coefficients):  # pragma: no cover - numba
+    """Per pair: the row's uniform ``u`` (one SplitMix64 draw from ``(key, step, aircraft)``,
+    as :func:`uas_sep_env.filters.degradation.uniforms_of_rows`; ``top * 2**-bits`` is exact,
+    so comparing it in float64 orders it as torch's comparison in the dtype does), the hit
+    ``u < R`` and the adversarial coefficients at intensity ``hit`` (0 or 1), computed in the
+    dtype as torch computes them."""
+    golden = np.uint64(0x9E3779B97F4A7C15)
+    mask = (np.uint64(1) << np.uint64(bits)) - np.uint64(1)
+    shift = np.uint64(64 - bits)
+    two_d = direction + direction
+    for p in range(row.shape[0]):
+        g = group[p]
+        code = np.uint64(row[p] - g * num_aircraft + 1)
+        top = (_mix64(base[g] + code * golden) >> shift) & mask
+        threshold = rate[0] if rate_mode == 0 else rate[g]
+        hit = (top * scale < threshold) * one
+        dp = hit * kappa_pos
+        coefficients[0, p] = two_d * dp
+        coefficients[1, p] = direction * (hit * kappa_speed)
+        coefficients[2, p] = dp
+
+
+def _adversarial_pairs(flat, width, row, slot, group, columns, values, ci, si, cj, sj, alpha,
+                       alpha_mode, show_zero, direction, one, d_safe_sq, coefficients, out, marked,
+                       best):  # pragma: no cover - compiled by numba
+    """The adversarial rows from the gathered pairs and the rate coefficients already in
+    ``coefficients[:3]``."""
     _expand(alpha, alpha_mode, group, coefficients[3])
     _adversarial_arith(values, ci, si, cj, sj, coefficients[0], coefficients[1], coefficients[2],
                        coefficients[3], show_zero, direction, one, d_safe_sq, out)
@@ -321,12 +359,14 @@ if AVAILABLE:
     _adversarial_arith, _paper_arith = _jit(_adversarial_arith), _jit(_paper_arith)
     _assembled_barrier = _jit(_assembled_barrier)
     _gather_compiled = _jit(_gather)
+    _mix64 = _inline(_mix64)
+    _rates, _contamination = _jit(_adversarial_rates), _jit(_contamination_rates)
     _adversarial = _jit(_adversarial_pairs)
     _paper = _jit(_paper_worst_case_pairs)
     _slack = _jit(_cbf_slack_pairs)
     _select = _jit(_select_actions)
 else:  # pragma: no cover
-    _gather_compiled = _adversarial = _paper = _slack = _select = None
+    _gather_compiled = _rates = _contamination = _adversarial = _paper = _slack = _select = None
 
 
 def _require() -> None:
@@ -365,10 +405,11 @@ def gather_pairs(flat: np.ndarray, width: int, row: np.ndarray, slot: np.ndarray
 def adversarial_pairs(flat: np.ndarray, width: int, row: np.ndarray, slot: np.ndarray,
                       group: np.ndarray, columns: np.ndarray, values: np.ndarray,
                       directions: tuple[np.ndarray, ...],
-                      rate: tuple[np.ndarray, np.ndarray, np.ndarray, int],
+                      rate: tuple[np.ndarray, np.ndarray, np.ndarray, int] | None,
                       alpha: tuple[np.ndarray, int], hide: bool, d_safe_sq: float,
-                      scratch: Scratch) -> None:
-    """Degrade the pairs of flat observation rows in place (the adversarial model).
+                      scratch: Scratch, contamination: tuple | None = None) -> None:
+    """Degrade the pairs of flat observation rows in place (the adversarial model, or the
+    R-contamination model with ``contamination``).
 
     Args:
         flat: ``(R * width,)`` observation rows, written in place.
@@ -376,19 +417,32 @@ def adversarial_pairs(flat: np.ndarray, width: int, row: np.ndarray, slot: np.nd
         values: ``(5, Q)`` of :func:`gather_pairs`.
         directions: ``(cos psi_i, sin psi_i, cos psi_j, sin psi_j)``, ``(Q,)`` each.
         rate: ``(2 d R kappa_p, d R kappa_v, R kappa_p, mode)`` (``d = +1`` hides, ``-1``
-            shows danger), the three in one mode.
+            shows danger), the three in one mode; ``None`` with ``contamination``.
         alpha: ``(alpha_s, mode)``.
         hide: ``adversary == "hide_danger"``.
         d_safe_sq: ``D_safe^2`` (m^2).
         scratch: Work arrays.
+        contamination: ``(base (B,) int64 stream bases, N, (R values, mode), kappa_p,
+            kappa_v)``: each row is fully degraded with probability ``R``.
     """
     _require()
-    one = flat.dtype.type(1.0)
+    dtype = flat.dtype.type
+    one = dtype(1.0)
+    direction = one if hide else -one
     q = row.shape[0]
-    _adversarial(flat, width, row, slot, group, columns, values, *directions, *rate, *alpha,
-                 one if hide else one - one, one if hide else -one, one, flat.dtype.type(d_safe_sq),
-                 scratch("coefficients", (4, q), flat.dtype), scratch("out", (6, q), flat.dtype),
-                 scratch("marked", (q,), np.bool_), scratch("best", (flat.shape[0] // width,), np.int64))
+    coefficients = scratch("coefficients", (4, q), flat.dtype)
+    if contamination is None:
+        assert rate is not None
+        _rates(group, *rate, coefficients)
+    else:
+        base, num_aircraft, (threshold, mode), kappa_pos, kappa_speed = contamination
+        bits = 53 if flat.dtype == np.float64 else 24
+        _contamination(row, group, base.view(np.uint64), num_aircraft, bits, 2.0 ** -bits, threshold, mode,
+                       dtype(kappa_pos), dtype(kappa_speed), direction, one, coefficients)
+    _adversarial(flat, width, row, slot, group, columns, values, *directions, *alpha,
+                 one if hide else one - one, direction, one, dtype(d_safe_sq), coefficients,
+                 scratch("out", (6, q), flat.dtype), scratch("marked", (q,), np.bool_),
+                 scratch("best", (flat.shape[0] // width,), np.int64))
 
 
 def paper_worst_case_pairs(flat: np.ndarray, width: int, row: np.ndarray, slot: np.ndarray,

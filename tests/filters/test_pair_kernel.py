@@ -241,3 +241,28 @@ def test_wrapper_episodes_equal_under_both_kernels(monkeypatch: pytest.MonkeyPat
     for a, b in zip(fast, reference, strict=True):
         for x, y in zip(a, b, strict=True):
             np.testing.assert_array_equal(x, y)
+
+
+@pytest.mark.parametrize("path", ["kernel", "torch"])
+def test_row_checks_agree_on_both_paths(monkeypatch: pytest.MonkeyPatch, path: str) -> None:
+    """check_finite_rows: the one-pass kernel predicate and the torch checks accept and reject
+    the same rows (finite entries whose sum overflows are accepted by both)."""
+    from uas_sep_env.filters.pairs import check_finite_rows
+
+    if path == "torch":
+        monkeypatch.setattr(pair_kernel, "AVAILABLE", False)
+    clean = random_rows(9, LAYOUT, 2, 5, torch.float32)
+    assert check_finite_rows(LAYOUT, clean) is clean
+    huge = clean.clone()
+    huge[0, 0, LAYOUT.own_index("distance_to_goal")] = 3e38
+    huge[0, 1, LAYOUT.own_index("distance_to_goal")] = 3e38
+    check_finite_rows(LAYOUT, huge)  # finite: the float32 sum overflows, the entries do not
+    for value in (math.nan, math.inf, -math.inf):
+        bad = clean.clone()
+        bad[1, 3, LAYOUT.intruder_column(2, "speed")] = value
+        with pytest.raises(ValueError, match=r"entry \(1, 3, "):
+            check_finite_rows(LAYOUT, bad)
+    flagged = clean.clone()
+    flagged[0, 4, LAYOUT.intruder_column(1, "valid")] = 0.5
+    with pytest.raises(ValueError, match="validity flags"):
+        check_finite_rows(LAYOUT, flagged)

@@ -34,7 +34,7 @@ import numpy as np
 from uas_sep_env.sensing_kernel import AVAILABLE, numba
 
 __all__ = ["AVAILABLE", "COLUMNS", "Scratch", "gather_pairs", "adversarial_pairs", "paper_worst_case_pairs",
-           "cbf_slack_pairs", "select_actions"]
+           "cbf_slack_pairs", "select_actions", "rows_are_clean"]
 
 COLUMNS = ("own_size", "intruder_size", "rel_east", "rel_north", "speed", "own speed",
            "distance_to_goal", "own heading", "heading")
@@ -307,6 +307,23 @@ def _cbf_slack_pairs(row, group, ci, si, cj, sj, out, own_row, alpha_p, step, le
                 min_barrier[r] = barrier[p]
 
 
+# ----------------------------------------------------------------------------- validation
+def _rows_are_clean(flat, width, own_size, intruder_size, valid_column):  # pragma: no cover
+    """Every entry finite and every validity flag exactly 0 or 1 (one pass)."""
+    k = (width - own_size) // intruder_size
+    for r in range(flat.shape[0] // width):
+        base = r * width
+        for c in range(width):
+            value = flat[base + c]
+            if value - value != 0:  # NaN or +-inf
+                return False
+        for slot in range(k):
+            flag = flat[base + own_size + slot * intruder_size + valid_column]
+            if flag != 0 and flag != 1:
+                return False
+    return True
+
+
 # ----------------------------------------------------------------------------- action choice
 def _maximum(a, b):  # pragma: no cover - compiled by numba
     """torch.maximum: NaN if either is NaN."""
@@ -365,8 +382,10 @@ if AVAILABLE:
     _paper = _jit(_paper_worst_case_pairs)
     _slack = _jit(_cbf_slack_pairs)
     _select = _jit(_select_actions)
+    _clean = _jit(_rows_are_clean)
 else:  # pragma: no cover
     _gather_compiled = _rates = _contamination = _adversarial = _paper = _slack = _select = None
+    _clean = None
 
 
 def _require() -> None:
@@ -515,3 +534,12 @@ def select_actions(slack: np.ndarray, nominal: np.ndarray, active: np.ndarray,
     """
     _require()
     _select(slack, nominal, active, least_violating, action, infeasible)
+
+
+def rows_are_clean(flat: np.ndarray, width: int, own_size: int, intruder_size: int,
+                   valid_column: int) -> bool:
+    """Whether flat rows ``(R * width,)`` are all finite with validity flags exactly 0 or 1
+    (the fast predicate of :func:`~uas_sep_env.filters.pairs.check_finite_rows`, which
+    names the offending entry when this is false)."""
+    _require()
+    return bool(_clean(flat, width, own_size, intruder_size, valid_column))

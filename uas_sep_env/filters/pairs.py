@@ -191,9 +191,11 @@ def check_finite_rows(layout: ObservationLayout, observation: torch.Tensor,
         ValueError: naming the first offending entry.
     """
     as_rows(observation, layout)
-    # One reduction detects any non-finite entry (NaN and inf propagate through a sum; the
-    # values of a physical observation are far from float overflow).
-    if not bool(torch.isfinite(observation.sum())):
+    if _clean_by_kernel(layout, observation):
+        return observation
+    # One reduction detects any non-finite entry (NaN and inf propagate through a sum); a sum
+    # that overflowed on finite entries is told apart by the entrywise check.
+    if not bool(torch.isfinite(observation.sum())) and not bool(torch.isfinite(observation).all()):
         bad = (~torch.isfinite(observation)).nonzero()[0].tolist()
         raise ValueError(f"{name} must be finite; entry {tuple(bad)} is "
                          f"{observation[tuple(bad)].item()}")
@@ -205,6 +207,19 @@ def check_finite_rows(layout: ObservationLayout, observation: torch.Tensor,
         raise ValueError(f"{name}: intruder validity flags must be exactly 0 or 1; slot "
                          f"{tuple(bad)} holds {flags[tuple(bad)].item()}")
     return observation
+
+
+def _clean_by_kernel(layout: ObservationLayout, observation: torch.Tensor) -> bool:
+    """The one-pass CPU check (numba) where it applies; ``False`` means "not shown clean"
+    (the torch checks then run and name the offending entry)."""
+    from . import pair_kernel  # lazy: pair_kernel is optional (numba)
+
+    if (not pair_kernel.AVAILABLE or observation.device.type != "cpu" or observation.requires_grad
+            or observation.dtype not in (torch.float32, torch.float64) or not observation.is_contiguous()):
+        return False
+    return pair_kernel.rows_are_clean(observation.detach().numpy().reshape(-1), layout.size,
+                                      layout.own_size, layout.intruder_size,
+                                      layout.intruder_index("valid"))
 
 
 def layout_for(size: int) -> ObservationLayout:

@@ -21,7 +21,11 @@ from uas_sep_env.wrappers import CBFActionFilter, GNSSDegradation, ObservationFi
 import uas_sep_env  # noqa: F401  (registers UASSep-v0)
 from uas_sep_env.filters import fused, pair_kernel
 from uas_sep_env.filters.cbf import cbf_assessment, cbf_filter, select_action
-from uas_sep_env.filters.degradation import adversarial_observation, contaminated_observation
+from uas_sep_env.filters.degradation import (
+    adversarial_observation,
+    contaminated_observation,
+    uniform_observation,
+)
 from uas_sep_env.filters.pairs import SlotIndex, read_pairs, spare_copy
 from uas_sep_env.filters.worst_case import worst_case_observation
 from uas_sep_env.layout import ObservationLayout
@@ -71,6 +75,10 @@ def test_degradation_models_equal_torch(seed: int, batch: int, n: int, double: b
     _same(contaminated_observation(LAYOUT, obs, R, key=key, step=step, kernel="torch", **common),
           contaminated_observation(LAYOUT, obs, R, key=key, step=step, kernel="fused", index=index,
                                    **common))
+    active = (obs != 0).any(-1) if hide else None
+    _same(uniform_observation(LAYOUT, obs, R, key=key, step=step, active=active, kernel="torch"),
+          uniform_observation(LAYOUT, obs, R, key=key, step=step, active=active, kernel="fused",
+                              index=index))
 
 
 @settings(max_examples=60, deadline=None)
@@ -199,6 +207,15 @@ def test_kernel_choice_is_validated() -> None:
                                 torch.tensor([0.1, 0.2, 0.3]), kernel="fused")
 
 
+@pytest.mark.parametrize("kernel", ["torch", "fused"])
+def test_random_models_check_the_stream_per_batch_row(kernel: str) -> None:
+    obs = random_rows(2, LAYOUT, 3, 4, torch.float32)
+    short = torch.zeros(2, dtype=torch.int64)
+    for model in (contaminated_observation, uniform_observation):
+        with pytest.raises(ValueError, match="one entry per batch row"):
+            model(LAYOUT, obs, 0.5, key=short, step=short, kernel=kernel)
+
+
 def test_without_numba_auto_falls_back_to_torch(monkeypatch: pytest.MonkeyPatch) -> None:
     obs = random_rows(5, LAYOUT, 2, 4, torch.float32)
     expected = adversarial_observation(LAYOUT, obs, 0.5)
@@ -232,8 +249,9 @@ def _episode(monkeypatch: pytest.MonkeyPatch | None, make) -> list[tuple[np.ndar
 @pytest.mark.parametrize("make", [
     lambda e: GNSSDegradation(e, R=0.6),
     lambda e: GNSSDegradation(e, R=0.6, model="contamination"),
+    lambda e: GNSSDegradation(e, R=0.6, model="uniform"),
     lambda e: ObservationFilter(CBFActionFilter(GNSSDegradation(e, R=0.5), R_max=0.5), R_max=0.5),
-], ids=["adversarial", "contamination", "stack"])
+], ids=["adversarial", "contamination", "uniform", "stack"])
 def test_wrapper_episodes_equal_under_both_kernels(monkeypatch: pytest.MonkeyPatch, make) -> None:
     fast = _episode(None, make)
     reference = _episode(monkeypatch, make)

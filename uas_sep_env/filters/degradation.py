@@ -57,14 +57,13 @@ from uas_sep_env.layout import ObservationLayout
 from uas_sep_env.rng import combine, mix64
 
 from .barrier import barrier_xy
-from .fused import adversarial_fused, use_fused
+from .fused import adversarial_fused, uniform_fused, use_fused
 from .pairs import PairList, SlotIndex, as_rows, read_pairs, segment_first_min, writable, write_pairs
 from .params import Parameter
 
 __all__ = [
     "ADVERSARIES", "adversarial_observation", "contaminated_observation",
     "uniform_observation", "degradation_margins", "pair_uniforms", "row_uniforms",
-    "uniforms_of_rows",
 ]
 
 ADVERSARIES: tuple[str, ...] = ("hide_danger", "show_danger")
@@ -146,9 +145,17 @@ def _adversarial(layout: ObservationLayout, observation: torch.Tensor, pairs: Pa
                        out=observation)
 
 
-def _stream_base(key: torch.Tensor, step: torch.Tensor) -> torch.Tensor:
-    """``(B,)`` int64 ``hash(key_b, step_b)``: the base of every draw of batch row ``b``."""
-    return combine(key.reshape(-1).to(torch.int64), step.reshape(-1).to(torch.int64))
+def _stream_base(key: torch.Tensor, step: torch.Tensor, batch: int | None = None) -> torch.Tensor:
+    """``(B,)`` int64 ``hash(key_b, step_b)``: the base of every draw of batch row ``b``.
+
+    Raises:
+        ValueError: ``batch`` given and ``key``/``step`` do not have one entry per batch row.
+    """
+    base = combine(key.reshape(-1).to(torch.int64), step.reshape(-1).to(torch.int64))
+    if batch is not None and base.numel() != batch:
+        raise ValueError(f"key and step must have one entry per batch row ({batch}), got shapes "
+                         f"{tuple(key.shape)} and {tuple(step.shape)}")
+    return base
 
 
 def _draw(base: torch.Tensor, code: torch.Tensor, draws: int, dtype: torch.dtype) -> torch.Tensor:
@@ -167,17 +174,12 @@ def row_uniforms(pairs: PairList, key: torch.Tensor, step: torch.Tensor, draws: 
     """``(len(rows), draws)`` uniforms for observation rows ``rows`` (flat indices; all rows
     if ``None``): a pure function of ``(key_b, step_b, aircraft n, draw d)`` (see
     :mod:`uas_sep_env.rng`)."""
-    if rows is None:
-        rows = torch.arange(pairs.num_rows, device=pairs.row.device)
-    return uniforms_of_rows(key, step, rows, pairs.num_aircraft, draws, dtype)
-
-
-def uniforms_of_rows(key: torch.Tensor, step: torch.Tensor, rows: torch.Tensor, num_aircraft: int,
-                     draws: int, dtype: torch.dtype) -> torch.Tensor:
-    """:func:`row_uniforms` from the flat row indices ``rows`` and ``N`` alone."""
+    n = pairs.num_aircraft
     base = _stream_base(key, step)
-    group = torch.div(rows, num_aircraft, rounding_mode="floor")
-    return _draw(base.index_select(0, group), rows - group * num_aircraft, draws, dtype)
+    if rows is None:
+        rows = torch.arange(pairs.num_rows, device=base.device)
+    group = torch.div(rows, n, rounding_mode="floor")
+    return _draw(base.index_select(0, group), rows - group * n, draws, dtype)
 
 
 def pair_uniforms(pairs: PairList, key: torch.Tensor, step: torch.Tensor, draws: int,
@@ -205,10 +207,10 @@ def contaminated_observation(layout: ObservationLayout, observation: torch.Tenso
         Others as for :func:`adversarial_observation`.
     """
     hide = check_adversary(adversary) == "hide_danger"
-    if use_fused(kernel, as_rows(observation, layout), parameters=(R, alpha_s)):
+    base = _stream_base(key, step, _batch(as_rows(observation, layout)))
+    if use_fused(kernel, observation, parameters=(R, alpha_s)):
         return adversarial_fused(layout, writable(observation, in_place), R, bounds.kappa_pos_m,
-                                 bounds.kappa_speed_mps, hide, alpha_s, pairs, index,
-                                 stream_base=_stream_base(key, step))
+                                 bounds.kappa_speed_mps, hide, alpha_s, pairs, index, stream_base=base)
     out, pairs = _pairs(layout, observation, active, pairs, in_place, index)
     # One uniform per observation row, evaluated at each pair's row (the same value for
     # every pair of a row: the draw depends on the row alone).
@@ -221,7 +223,8 @@ def contaminated_observation(layout: ObservationLayout, observation: torch.Tenso
 def uniform_observation(layout: ObservationLayout, observation: torch.Tensor, R: Parameter, *,
                         key: torch.Tensor, step: torch.Tensor, bounds: GNSSBounds = PAPER_BOUNDS,
                         active: torch.Tensor | None = None,
-                        pairs: PairList | None = None, in_place: bool = False) -> torch.Tensor:
+                        pairs: PairList | None = None, in_place: bool = False,
+                        index: SlotIndex | None = None, kernel: str = "auto") -> torch.Tensor:
     """Benign degradation: ``xi - s`` uniform in the ``kappa`` box, so ``o - s`` is uniform in
     ``[-R kappa, R kappa]`` for the own position, each intruder's position, each speed and
     the distance to goal, all independent.
@@ -230,7 +233,11 @@ def uniform_observation(layout: ObservationLayout, observation: torch.Tensor, R:
     east, north, speed) from ``(key, step)``. Other arguments as for
     :func:`adversarial_observation`.
     """
-    out, pairs = _pairs(layout, observation, active, pairs, in_place)
+    base = _stream_base(key, step, _batch(as_rows(observation, layout)))
+    if use_fused(kernel, observation, parameters=(R,)):
+        return uniform_fused(layout, writable(observation, in_place), R, bounds.kappa_pos_m,
+                             bounds.kappa_speed_mps, active, pairs, index, base)
+    out, pairs = _pairs(layout, observation, active, pairs, in_place, index)
     flying = torch.nonzero(pairs.active).squeeze(-1)  # own errors only where someone flies
     own = torch.zeros(pairs.num_rows, 4, dtype=observation.dtype, device=observation.device)
     own[flying] = row_uniforms(pairs, key, step, 4, observation.dtype, rows=flying) * 2.0 - 1.0
@@ -247,6 +254,11 @@ def uniform_observation(layout: ObservationLayout, observation: torch.Tensor, R:
     row_speed = pairs.row_speed + own[:, 2] * (row_rate * kv)
     row_goal = pairs.row_goal + own[:, 3] * (row_rate * kp)
     return write_pairs(layout, out, pairs, rx, ry, speed, row_speed, row_goal, out=out)
+
+
+def _batch(observation: torch.Tensor) -> int:
+    """Number of batch rows of ``(..., N, F)`` rows."""
+    return observation.reshape(-1, *observation.shape[-2:]).shape[0]
 
 
 def check_adversary(name: str) -> str:

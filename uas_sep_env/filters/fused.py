@@ -26,7 +26,7 @@ from . import pair_kernel
 from .pairs import PairList, SlotIndex, scan_slots
 from .params import Parameter, flat_parameter
 
-__all__ = ["KERNELS", "use_fused", "adversarial_fused",
+__all__ = ["KERNELS", "use_fused", "adversarial_fused", "uniform_fused",
            "FusedWorstCase", "paper_worst_case_fused", "cbf_slack_fused", "select_fused"]
 
 KERNELS: tuple[str, ...] = ("auto", "torch", "fused")
@@ -203,6 +203,30 @@ def adversarial_fused(layout: ObservationLayout, out: torch.Tensor, R: Parameter
     pair_kernel.adversarial_pairs(storage, rows.shape[1], source.row, source.slot, source.group,
                                   _columns(layout), source.values, source.directions, rate, alpha, hide,
                                   _D_SAFE_SQ, _WORKSPACE.scratch, contamination)
+    return out
+
+
+def uniform_fused(layout: ObservationLayout, out: torch.Tensor, R: Parameter, kappa_pos_m: float,
+                  kappa_speed_mps: float, active: torch.Tensor | None, pairs: PairList | None,
+                  index: SlotIndex | None, stream_base: torch.Tensor) -> torch.Tensor:
+    """:func:`~uas_sep_env.filters.degradation.uniform_observation` written into ``out``
+    (contiguous, owned) in place; ``stream_base``: ``(B,)`` int64 ``hash(key, step)``."""
+    rows, storage = _flat_rows(out)
+    if pairs is not None:
+        row, slot, group = pairs.row, pairs.slot, pairs.group
+    else:
+        row, slot, group = _slot_index(layout, rows, out.shape[-2], index)
+    if active is not None:
+        flying = active.to(device=out.device, dtype=torch.bool).reshape(-1)
+        if flying.shape[0] != rows.shape[0]:
+            raise ValueError(f"active must have shape {tuple(out.shape[:-1])}, got {tuple(active.shape)}")
+    else:
+        flying = rows[:, layout.own_index("speed")] != 0
+    flat_rate = flat_parameter(R, out.shape[:-2], out, "R")
+    position, speed, mode = _same_mode(out.dtype, flat_rate * kappa_pos_m, flat_rate * kappa_speed_mps)
+    pair_kernel.uniform_pairs(storage, rows.shape[1], _numpy(row), _numpy(slot), _numpy(group), _columns(layout),
+                              _numpy(flying), out.shape[-2], _numpy(stream_base), (position, mode),
+                              (speed, mode), _WORKSPACE.scratch)
     return out
 
 

@@ -1,6 +1,7 @@
 """The per-pair math of the adversarial degradation (and the R-contamination model built on
-it, its per-row SplitMix64 draw included: integer arithmetic, exact), the paper's worst case,
-the CBF slack and the action choice fused into a few CPU passes over the valid pairs (numba).
+it), the uniform model (their SplitMix64 draws included: wrapping integer arithmetic, exact),
+the paper's worst case, the CBF slack and the action choice fused into a few CPU passes over
+the valid pairs (numba).
 
 The torch functions of :mod:`~uas_sep_env.filters.degradation`,
 :mod:`~uas_sep_env.filters.worst_case` and :mod:`~uas_sep_env.filters.cbf` are the
@@ -33,8 +34,8 @@ import numpy as np
 
 from uas_sep_env.sensing_kernel import AVAILABLE, numba
 
-__all__ = ["AVAILABLE", "COLUMNS", "Scratch", "gather_pairs", "adversarial_pairs", "paper_worst_case_pairs",
-           "cbf_slack_pairs", "select_actions", "rows_are_clean"]
+__all__ = ["AVAILABLE", "COLUMNS", "Scratch", "gather_pairs", "adversarial_pairs", "uniform_pairs",
+           "paper_worst_case_pairs", "cbf_slack_pairs", "select_actions", "rows_are_clean"]
 
 COLUMNS = ("own_size", "intruder_size", "rel_east", "rel_north", "speed", "own speed",
            "distance_to_goal", "own heading", "heading")
@@ -193,6 +194,62 @@ def _adversarial_pairs(flat, width, row, slot, group, columns, values, ci, si, c
     _write_slots(flat, width, row, slot, columns, out[0], out[1], out[2])
     _write_own(flat, width, row, marked, columns[5], out[4])
     _write_own(flat, width, row, marked, columns[6], out[5])
+
+
+# ----------------------------------------------------------------------------- uniform model
+def _uniform_draws(row, slot, group, active, num_aircraft, base, bits, scale, own_draws,
+                   pair_draws):  # pragma: no cover - compiled by numba
+    """``2u - 1`` for 4 draws per flying row and 3 per pair, as
+    :func:`~uas_sep_env.filters.degradation.row_uniforms` / ``pair_uniforms`` draw them
+    (exact: ``top * 2**-bits * 2 - 1`` is representable in the dtype the arrays hold)."""
+    golden = np.uint64(0x9E3779B97F4A7C15)
+    mask = (np.uint64(1) << np.uint64(bits)) - np.uint64(1)
+    shift = np.uint64(64 - bits)
+    for r in range(active.shape[0]):
+        if active[r]:
+            g = r // num_aircraft
+            code = np.uint64(r - g * num_aircraft) * np.uint64(4)
+            for d in range(4):
+                top = (_mix64(base[g] + (code + np.uint64(d + 1)) * golden) >> shift) & mask
+                own_draws[d, r] = top * scale * 2.0 - 1.0
+        else:
+            for d in range(4):
+                own_draws[d, r] = 0.0
+    for p in range(row.shape[0]):
+        g = group[p]
+        code = np.uint64((row[p] - g * num_aircraft + 1) * 4096 + slot[p]) * np.uint64(3)
+        for d in range(3):
+            top = (_mix64(base[g] + (code + np.uint64(d + 1)) * golden) >> shift) & mask
+            pair_draws[d, p] = top * scale * 2.0 - 1.0
+
+
+def _uniform_apply(flat, width, row, slot, group, columns, active, num_aircraft, position,
+                   speed, rate_mode, own_draws, pair_draws,
+                   own_shift):  # pragma: no cover - compiled by numba
+    own_size, intruder_size = columns[0], columns[1]
+    c_east, c_north, c_speed = columns[2], columns[3], columns[4]
+    c_own_speed, c_goal = columns[5], columns[6]
+    rows = active.shape[0]
+    for r in range(rows):
+        gi = 0 if rate_mode == 0 else r // num_aircraft
+        own_shift[0, r] = own_draws[0, r] * position[gi]
+        own_shift[1, r] = own_draws[1, r] * position[gi]
+    for p in range(row.shape[0]):
+        r = row[p]
+        gi = 0 if rate_mode == 0 else group[p]
+        base = r * width + own_size + slot[p] * intruder_size
+        # r = p_i - p_j: the own error enters with +, the intruder's with -.
+        rx = (-flat[base + c_east] + own_shift[0, r]) - pair_draws[0, p] * position[gi]
+        ry = (-flat[base + c_north] + own_shift[1, r]) - pair_draws[1, p] * position[gi]
+        flat[base + c_east] = -rx
+        flat[base + c_north] = -ry
+        flat[base + c_speed] = flat[base + c_speed] + pair_draws[2, p] * speed[gi]
+    for r in range(rows):
+        if active[r]:
+            gi = 0 if rate_mode == 0 else r // num_aircraft
+            own = r * width
+            flat[own + c_own_speed] = flat[own + c_own_speed] + own_draws[2, r] * speed[gi]
+            flat[own + c_goal] = flat[own + c_goal] + own_draws[3, r] * position[gi]
 
 
 # ----------------------------------------------------------------------------- worst case
@@ -378,6 +435,7 @@ if AVAILABLE:
     _gather_compiled = _jit(_gather)
     _mix64 = _inline(_mix64)
     _rates, _contamination = _jit(_adversarial_rates), _jit(_contamination_rates)
+    _uniform_draw, _uniform = _jit(_uniform_draws), _jit(_uniform_apply)
     _adversarial = _jit(_adversarial_pairs)
     _paper = _jit(_paper_worst_case_pairs)
     _slack = _jit(_cbf_slack_pairs)
@@ -385,6 +443,7 @@ if AVAILABLE:
     _clean = _jit(_rows_are_clean)
 else:  # pragma: no cover
     _gather_compiled = _rates = _contamination = _adversarial = _paper = _slack = _select = None
+    _uniform_draw = _uniform = None
     _clean = None
 
 
@@ -462,6 +521,29 @@ def adversarial_pairs(flat: np.ndarray, width: int, row: np.ndarray, slot: np.nd
                  one if hide else one - one, direction, one, dtype(d_safe_sq), coefficients,
                  scratch("out", (6, q), flat.dtype), scratch("marked", (q,), np.bool_),
                  scratch("best", (flat.shape[0] // width,), np.int64))
+
+
+def uniform_pairs(flat: np.ndarray, width: int, row: np.ndarray, slot: np.ndarray,
+                  group: np.ndarray, columns: np.ndarray, active: np.ndarray, num_aircraft: int,
+                  base: np.ndarray, position: tuple[np.ndarray, int], speed: tuple[np.ndarray, int],
+                  scratch: Scratch) -> None:
+    """The uniform (benign) model written into flat rows in place.
+
+    Args:
+        active: ``(R,)`` bool rows of flying aircraft (own errors only there).
+        base: ``(B,)`` int64 stream bases ``hash(key, step)``.
+        position, speed: ``(R kappa_p, mode)`` and ``(R kappa_v, mode)`` (one mode).
+        Others as for :func:`adversarial_pairs`.
+    """
+    _require()
+    rows, q = active.shape[0], row.shape[0]
+    bits = 53 if flat.dtype == np.float64 else 24
+    own_draws = scratch("own_draws", (4, rows), flat.dtype)
+    pair_draws = scratch("pair_draws", (3, q), flat.dtype)
+    _uniform_draw(row, slot, group, active, num_aircraft, base.view(np.uint64), bits, 2.0 ** -bits,
+                  own_draws, pair_draws)
+    _uniform(flat, width, row, slot, group, columns, active, num_aircraft, position[0], speed[0],
+             position[1], own_draws, pair_draws, scratch("own_shift", (2, rows), flat.dtype))
 
 
 def paper_worst_case_pairs(flat: np.ndarray, width: int, row: np.ndarray, slot: np.ndarray,

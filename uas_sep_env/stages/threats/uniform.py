@@ -46,4 +46,5 @@ class UniformDegradation(ObservationStage):
     def transform(self, ctx: StageContext) -> torch.Tensor:
         key, step = stream(ctx, self.stream_salt)
         return uniform_observation(ctx.layout, ctx.observation, self.R, key=key, step=step,
-                                   bounds=self.bounds, pairs=ctx.pairs(), in_place=ctx.owned)
+                                   bounds=self.bounds, active=ctx.active, index=ctx.slot_index,
+                                   in_place=ctx.owned)

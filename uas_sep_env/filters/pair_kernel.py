@@ -20,6 +20,9 @@ outputs equal the torch path's (``tests/filters/test_pair_kernel.py`` checks tha
 geometry, on edge values and on whole episodes). Segment minima propagate NaN as torch's
 ``scatter_reduce(amin)`` does.
 
+The kernels share compiled helpers, so they live in one module: numba's on-disk cache
+(``cache=True``) does not notice when a jitted function called from another file changes.
+
 Parameters reach a kernel as ``(values, mode)``: mode 0, one value for every pair; mode 1,
 one per batch row (indexed by the pair's group); mode 2, one per pair. They are expanded to
 ``(Q,)`` once per call so the arithmetic loops read contiguous arrays.

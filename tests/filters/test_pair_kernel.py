@@ -202,6 +202,13 @@ def test_kernel_choice_is_validated() -> None:
     # auto takes the torch path where the kernel does not apply, and gradients flow there.
     adversarial_observation(LAYOUT, grad, 0.5).sum().backward()
     assert grad.grad is not None
+    for kernel in ("torch", "fused"):
+        with pytest.raises(ValueError, match="active must have shape"):
+            cbf_assessment(LAYOUT, obs, 0.5, active=torch.ones(2, dtype=torch.bool), kernel=kernel)
+        with pytest.raises(ValueError, match="active must have shape"):
+            uniform_observation(LAYOUT, obs, 0.5, key=torch.zeros(1, dtype=torch.long),
+                                step=torch.zeros(1, dtype=torch.long), active=torch.ones(2, dtype=torch.bool),
+                                kernel=kernel)
     with pytest.raises(ValueError, match="R of shape"):
         adversarial_observation(LAYOUT, random_rows(1, LAYOUT, 2, 3, torch.float32),
                                 torch.tensor([0.1, 0.2, 0.3]), kernel="fused")

@@ -37,7 +37,7 @@ from uas_sep_env.layout import ObservationLayout
 
 from .barrier import barrier_xy
 from .fused import cbf_slack_fused, paper_worst_case_fused, select_fused, use_fused
-from .pairs import PairList, SlotIndex, as_rows, read_pairs
+from .pairs import PairList, SlotIndex, as_rows, flat_active, read_pairs
 from .params import Parameter
 from .worst_case import WorstCaseState, fused_covers, worst_case_state
 
@@ -204,10 +204,8 @@ def cbf_assessment(layout: ObservationLayout, observation: torch.Tensor, R_max: 
                                        alpha_s, pairs, index, write=False)
         slack, least = cbf_slack_fused(worst, rows.shape[:-2], rows, alpha_s, gamma, step_s)
         shape = rows.shape[:-1]
-        if active is not None:
-            decisions = active.to(device=rows.device, dtype=torch.bool).reshape(shape)
-        else:
-            decisions = rows[..., layout.own_index("speed")] != 0
+        decisions = (flat_active(active, rows).view(shape) if active is not None
+                     else rows[..., layout.own_index("speed")] != 0)
         return slack.view(*shape, 3), least.view(shape), decisions
     if pairs is None and index is not None:
         pairs = read_pairs(layout, observation, active, index)

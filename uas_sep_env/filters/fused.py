@@ -23,7 +23,7 @@ from uas_sep_env.constants import MAX_SPEED_MPS, MIN_SPEED_MPS, NMAC_DISTANCE_M,
 from uas_sep_env.layout import ObservationLayout
 
 from . import pair_kernel
-from .pairs import PairList, SlotIndex, scan_slots
+from .pairs import PairList, SlotIndex, flat_active, scan_slots
 from .params import Parameter, flat_parameter
 
 __all__ = ["KERNELS", "use_fused", "adversarial_fused", "uniform_fused",
@@ -216,12 +216,7 @@ def uniform_fused(layout: ObservationLayout, out: torch.Tensor, R: Parameter, ka
         row, slot, group = pairs.row, pairs.slot, pairs.group
     else:
         row, slot, group = _slot_index(layout, rows, out.shape[-2], index)
-    if active is not None:
-        flying = active.to(device=out.device, dtype=torch.bool).reshape(-1)
-        if flying.shape[0] != rows.shape[0]:
-            raise ValueError(f"active must have shape {tuple(out.shape[:-1])}, got {tuple(active.shape)}")
-    else:
-        flying = rows[:, layout.own_index("speed")] != 0
+    flying = flat_active(active, out) if active is not None else rows[:, layout.own_index("speed")] != 0
     flat_rate = flat_parameter(R, out.shape[:-2], out, "R")
     position, speed, mode = _same_mode(out.dtype, flat_rate * kappa_pos_m, flat_rate * kappa_speed_mps)
     pair_kernel.uniform_pairs(storage, rows.shape[1], _numpy(row), _numpy(slot), _numpy(group), _columns(layout),

@@ -27,7 +27,7 @@ from uas_sep_env.layout import ObservationLayout
 
 from .params import Parameter, flat_parameter, for_pairs, for_rows
 
-__all__ = ["PairList", "SlotIndex", "read_pairs", "scan_slots", "write_pairs", "spare_copy", "has_spare",
+__all__ = ["PairList", "SlotIndex", "read_pairs", "scan_slots", "flat_active", "write_pairs", "spare_copy", "has_spare",
            "writable", "infer_active", "layout_for", "as_rows", "check_finite_rows", "segment_min",
            "segment_first_min"]
 
@@ -259,12 +259,7 @@ def read_pairs(layout: ObservationLayout, observation: torch.Tensor,
     as_rows(observation, layout)
     f, k = observation.shape[-1], layout.num_intruders
     flat = observation.reshape(-1, f)
-    given = None
-    if active is not None:
-        given = active.to(device=observation.device, dtype=torch.bool).reshape(-1)
-        if given.shape[0] != flat.shape[0]:
-            raise ValueError(f"active must have shape {tuple(observation.shape[:-1])}, "
-                             f"got {tuple(active.shape)}")
+    given = None if active is None else flat_active(active, observation)
     group = None
     if index is None:
         row, slot = scan_slots(layout, flat)
@@ -286,6 +281,18 @@ def read_pairs(layout: ObservationLayout, observation: torch.Tensor,
         row_goal=flat[:, layout.own_index("distance_to_goal")], given_active=given,
         given_group=group,
     )
+
+
+def flat_active(active: torch.Tensor, observation: torch.Tensor) -> torch.Tensor:
+    """A ``(..., N)`` mask of flying aircraft for rows ``(..., N, F)`` as ``(R,)`` bool.
+
+    Raises:
+        ValueError: ``active`` does not have one entry per row.
+    """
+    flat = active.to(device=observation.device, dtype=torch.bool).reshape(-1)
+    if flat.shape[0] != observation.numel() // observation.shape[-1]:
+        raise ValueError(f"active must have shape {tuple(observation.shape[:-1])}, got {tuple(active.shape)}")
+    return flat
 
 
 def scan_slots(layout: ObservationLayout, flat: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -155,10 +155,8 @@ def _coefficient(value: Parameter, dtype: torch.dtype) -> tuple[np.ndarray, int]
     return np.array([value], dtype=_NUMPY_DTYPES[dtype]), 0
 
 
-def _same_mode(dtype: torch.dtype, *values: Parameter, per_pair: bool = False) -> tuple:
-    """Coefficients of one parameter as ``(*values, mode)`` (mode 2 for per-pair tensors)."""
-    if per_pair:
-        return (*(_numpy(v.to(dtype)) for v in values), 2)  # type: ignore[union-attr]
+def _same_mode(dtype: torch.dtype, *values: Parameter) -> tuple:
+    """Coefficients derived from one parameter as ``(*values, mode)`` (one mode for all)."""
     parts = [_coefficient(v, dtype) for v in values]
     return (*(p[0] for p in parts), parts[0][1])
 

@@ -24,8 +24,8 @@ The kernels share compiled helpers, so they live in one module: numba's on-disk 
 (``cache=True``) does not notice when a jitted function called from another file changes.
 
 Parameters reach a kernel as ``(values, mode)``: mode 0, one value for every pair; mode 1,
-one per batch row (indexed by the pair's group); mode 2, one per pair. They are expanded to
-``(Q,)`` once per call so the arithmetic loops read contiguous arrays.
+one per batch row (indexed by the pair's group). They are expanded to ``(Q,)`` once per call
+so the arithmetic loops read contiguous arrays.
 """
 
 from __future__ import annotations
@@ -53,12 +53,9 @@ def _expand(values, mode, group, out):  # pragma: no cover - compiled by numba
         v = values[0]
         for p in range(q):
             out[p] = v
-    elif mode == 1:
-        for p in range(q):
-            out[p] = values[group[p]]
     else:
         for p in range(q):
-            out[p] = values[p]
+            out[p] = values[group[p]]
 
 
 def _gather(flat, width, row, slot, columns, values, headings):  # pragma: no cover - numba

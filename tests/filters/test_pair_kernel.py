@@ -50,6 +50,12 @@ def _parameter(kind: str, batch: int, low: float, high: float, seed: int):
     return value
 
 
+def _case(seed: int, batch: int, n: int, double: bool, kind: str):
+    """Random rows and a rate (R or R_max) and alpha_s of the given kind."""
+    obs = random_rows(seed, LAYOUT, batch, n, torch.float64 if double else torch.float32)
+    return obs, _parameter(kind, batch, 0.0, 1.0, seed), _parameter(kind, batch, 0.5, 8.0, seed + 1)
+
+
 _CASES = dict(seed=st.integers(0, 2**31 - 1), batch=st.integers(1, 4), n=st.integers(1, 12),
               double=st.booleans(), kind=st.sampled_from(["number", "0-d", "per-row"]))
 
@@ -58,10 +64,7 @@ _CASES = dict(seed=st.integers(0, 2**31 - 1), batch=st.integers(1, 4), n=st.inte
 @given(**_CASES, hide=st.booleans(), with_index=st.booleans())
 def test_degradation_models_equal_torch(seed: int, batch: int, n: int, double: bool, kind: str,
                                         hide: bool, with_index: bool) -> None:
-    dtype = torch.float64 if double else torch.float32
-    obs = random_rows(seed, LAYOUT, batch, n, dtype)
-    R = _parameter(kind, batch, 0.0, 1.0, seed)
-    alpha = _parameter(kind, batch, 0.5, 8.0, seed + 1)
+    obs, R, alpha = _case(seed, batch, n, double, kind)
     adversary = "hide_danger" if hide else "show_danger"
     index = None
     if with_index:
@@ -85,10 +88,7 @@ def test_degradation_models_equal_torch(seed: int, batch: int, n: int, double: b
 @given(**_CASES, gamma_kind=st.sampled_from(["number", "per-row"]), given_active=st.booleans())
 def test_worst_case_and_cbf_equal_torch(seed: int, batch: int, n: int, double: bool, kind: str,
                                         gamma_kind: str, given_active: bool) -> None:
-    dtype = torch.float64 if double else torch.float32
-    obs = random_rows(seed, LAYOUT, batch, n, dtype)
-    R_max = _parameter(kind, batch, 0.0, 1.0, seed)
-    alpha = _parameter(kind, batch, 0.5, 8.0, seed + 1)
+    obs, R_max, alpha = _case(seed, batch, n, double, kind)
     gamma = _parameter(gamma_kind, batch, 0.05, 0.95, seed + 2)
     _same(worst_case_observation(LAYOUT, obs, R_max, alpha_s=alpha, kernel="torch"),
           worst_case_observation(LAYOUT, obs, R_max, alpha_s=alpha, kernel="fused"))

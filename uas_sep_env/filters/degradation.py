@@ -50,6 +50,8 @@ inactive rows stay zero.
 
 from __future__ import annotations
 
+import math
+
 import torch
 
 from uas_sep_env.bounds import PAPER_BOUNDS, GNSSBounds
@@ -145,17 +147,25 @@ def _adversarial(layout: ObservationLayout, observation: torch.Tensor, pairs: Pa
                        out=observation)
 
 
-def _stream_base(key: torch.Tensor, step: torch.Tensor, batch: int | None = None) -> torch.Tensor:
-    """``(B,)`` int64 ``hash(key_b, step_b)``: the base of every draw of batch row ``b``.
+def _stream_base(key: torch.Tensor, step: torch.Tensor) -> torch.Tensor:
+    """``(B,)`` int64 ``hash(key_b, step_b)``: the base of every draw of batch row ``b``."""
+    return combine(key.reshape(-1).to(torch.int64), step.reshape(-1).to(torch.int64))
+
+
+def _check_stream(key: torch.Tensor, step: torch.Tensor, observation: torch.Tensor) -> None:
+    """``key`` and ``step`` give one stream per batch row of ``(..., N, F)`` rows.
 
     Raises:
-        ValueError: ``batch`` given and ``key``/``step`` do not have one entry per batch row.
+        ValueError: they do not have one entry (after broadcasting) per batch row.
     """
-    base = combine(key.reshape(-1).to(torch.int64), step.reshape(-1).to(torch.int64))
-    if batch is not None and base.numel() != batch:
+    batch = observation.numel() // (observation.shape[-1] * observation.shape[-2])
+    try:
+        entries = math.prod(torch.broadcast_shapes((key.numel(),), (step.numel(),)))
+    except RuntimeError:
+        entries = -1
+    if entries != batch:
         raise ValueError(f"key and step must have one entry per batch row ({batch}), got shapes "
                          f"{tuple(key.shape)} and {tuple(step.shape)}")
-    return base
 
 
 def _draw(base: torch.Tensor, code: torch.Tensor, draws: int, dtype: torch.dtype) -> torch.Tensor:
@@ -207,10 +217,11 @@ def contaminated_observation(layout: ObservationLayout, observation: torch.Tenso
         Others as for :func:`adversarial_observation`.
     """
     hide = check_adversary(adversary) == "hide_danger"
-    base = _stream_base(key, step, _batch(as_rows(observation, layout)))
+    _check_stream(key, step, as_rows(observation, layout))
     if use_fused(kernel, observation, parameters=(R, alpha_s)):
         return adversarial_fused(layout, writable(observation, in_place), R, bounds.kappa_pos_m,
-                                 bounds.kappa_speed_mps, hide, alpha_s, pairs, index, stream_base=base)
+                                 bounds.kappa_speed_mps, hide, alpha_s, pairs, index,
+                                 stream_base=_stream_base(key, step))
     out, pairs = _pairs(layout, observation, active, pairs, in_place, index)
     # One uniform per observation row, evaluated at each pair's row (the same value for
     # every pair of a row: the draw depends on the row alone).
@@ -233,10 +244,10 @@ def uniform_observation(layout: ObservationLayout, observation: torch.Tensor, R:
     east, north, speed) from ``(key, step)``. Other arguments as for
     :func:`adversarial_observation`.
     """
-    base = _stream_base(key, step, _batch(as_rows(observation, layout)))
+    _check_stream(key, step, as_rows(observation, layout))
     if use_fused(kernel, observation, parameters=(R,)):
         return uniform_fused(layout, writable(observation, in_place), R, bounds.kappa_pos_m,
-                             bounds.kappa_speed_mps, active, pairs, index, base)
+                             bounds.kappa_speed_mps, active, pairs, index, _stream_base(key, step))
     out, pairs = _pairs(layout, observation, active, pairs, in_place, index)
     flying = torch.nonzero(pairs.active).squeeze(-1)  # own errors only where someone flies
     own = torch.zeros(pairs.num_rows, 4, dtype=observation.dtype, device=observation.device)
@@ -254,11 +265,6 @@ def uniform_observation(layout: ObservationLayout, observation: torch.Tensor, R:
     row_speed = pairs.row_speed + own[:, 2] * (row_rate * kv)
     row_goal = pairs.row_goal + own[:, 3] * (row_rate * kp)
     return write_pairs(layout, out, pairs, rx, ry, speed, row_speed, row_goal, out=out)
-
-
-def _batch(observation: torch.Tensor) -> int:
-    """Number of batch rows of ``(..., N, F)`` rows."""
-    return observation.reshape(-1, *observation.shape[-2:]).shape[0]
 
 
 def check_adversary(name: str) -> str:

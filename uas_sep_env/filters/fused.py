@@ -122,10 +122,7 @@ def _pairs(layout: ObservationLayout, flat: torch.Tensor, storage: np.ndarray, n
     scan of the validity flags), their columns gathered in one pass and the cosines and sines
     of both headings taken by torch in one call each (elementwise and position-independent,
     so equal to :class:`PairList`'s)."""
-    if pairs is not None:
-        row, slot, group = pairs.row, pairs.slot, pairs.group
-    else:
-        row, slot, group = _slot_index(layout, flat, num_aircraft, index)
+    row, slot, group = _slot_index(layout, flat, num_aircraft, pairs, index)
     row_np, slot_np = _numpy(row), _numpy(slot)
     scratch = _WORKSPACE.scratch
     values, headings = pair_kernel.gather_pairs(storage, flat.shape[1], row_np, slot_np, _columns(layout),
@@ -139,7 +136,12 @@ def _pairs(layout: ObservationLayout, flat: torch.Tensor, storage: np.ndarray, n
 
 
 def _slot_index(layout: ObservationLayout, flat: torch.Tensor, num_aircraft: int,
-                index: SlotIndex | None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+                pairs: PairList | None, index: SlotIndex | None
+                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``(row, slot, group)`` of the valid slots of flat rows ``(R, F)``: those of ``pairs``,
+    else of the slot index, else a scan of the validity flags."""
+    if pairs is not None:
+        return pairs.row, pairs.slot, pairs.group
     if index is not None:
         return index.row, index.slot, index.group
     row, slot = scan_slots(layout, flat)
@@ -210,10 +212,7 @@ def uniform_fused(layout: ObservationLayout, out: torch.Tensor, R: Parameter, ka
     """:func:`~uas_sep_env.filters.degradation.uniform_observation` written into ``out``
     (contiguous, owned) in place; ``stream_base``: ``(B,)`` int64 ``hash(key, step)``."""
     rows, storage = _flat_rows(out)
-    if pairs is not None:
-        row, slot, group = pairs.row, pairs.slot, pairs.group
-    else:
-        row, slot, group = _slot_index(layout, rows, out.shape[-2], index)
+    row, slot, group = _slot_index(layout, rows, out.shape[-2], pairs, index)
     flying = flat_active(active, out) if active is not None else rows[:, layout.own_index("speed")] != 0
     flat_rate = flat_parameter(R, out.shape[:-2], out, "R")
     position, speed, mode = _same_mode(out.dtype, flat_rate * kappa_pos_m, flat_rate * kappa_speed_mps)

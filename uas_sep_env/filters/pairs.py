@@ -27,9 +27,9 @@ from uas_sep_env.layout import ObservationLayout
 
 from .params import Parameter, flat_parameter, for_pairs, for_rows
 
-__all__ = ["PairList", "SlotIndex", "read_pairs", "scan_slots", "flat_active", "write_pairs", "spare_copy", "has_spare",
-           "writable", "infer_active", "layout_for", "as_rows", "check_finite_rows", "segment_min",
-           "segment_first_min"]
+__all__ = ["PairList", "SlotIndex", "read_pairs", "scan_slots", "flat_active", "write_pairs",
+           "spare_copy", "has_spare", "writable", "infer_active", "layout_for", "as_rows",
+           "check_finite_rows", "segment_min", "segment_first_min"]
 
 
 @dataclass(frozen=True)

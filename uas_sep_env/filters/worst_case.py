@@ -458,13 +458,13 @@ def worst_case_observation(layout: ObservationLayout, observation: torch.Tensor,
     :func:`uas_sep_env.filters.degradation.adversarial_observation`; ``index`` and
     ``kernel`` as there: the fused kernel covers ``solver="paper"`` with exact headings and
     no per-aircraft bounds); returns ``(..., N, layout.size)``."""
-    if use_fused(kernel, as_rows(observation, layout), fused_covers(solver, bounds, own_R_max, intruder_R_max),
-                 (R_max, alpha_s)):
-        out = writable(observation, in_place)
+    fast = use_fused(kernel, as_rows(observation, layout),
+                     fused_covers(solver, bounds, own_R_max, intruder_R_max), (R_max, alpha_s))
+    out = writable(observation, in_place)
+    if fast:
         paper_worst_case_fused(layout, out, R_max, bounds.kappa_pos_m, bounds.kappa_speed_mps, alpha_s,
                                pairs, index, write=True)
         return out
-    out = writable(observation, in_place)
     if pairs is None:
         pairs = read_pairs(layout, out, active, index)  # read from the fresh copy: it is cache-hot
     state = worst_case_state(layout, out, R_max, bounds=bounds, alpha_s=alpha_s, solver=solver,

@@ -2,25 +2,30 @@
 
 Random actions on the default 65-flight scenario, over one full episode length of steps so
 that spawn ramp-up, peak traffic and wind-down are all represented; batched envs auto-reset
-rows whose episode ends. Prints a table with wall-clock throughput and throughput per
-process CPU-second (the latter is less sensitive to other jobs on a shared machine).
+rows whose episode ends. Every env takes one untimed warm-up step first (it loads the
+compiled kernels from numba's cache, ~15 ms once per process), as the BlueSky core does.
+Each row is measured ``--repeats`` times and the fastest run is printed (the one least
+disturbed by other jobs on a shared machine), with its wall-clock throughput and its
+throughput per process CPU-second.
 Nothing here is asserted.
 
     python benchmarks/env_throughput.py [--batches 1 64 256 1024] [--steps 1450]
                                         [--device cpu|cuda] [--threads N]
-                                        [--flights 65 130] [--bluesky]
+                                        [--flights 65 130] [--bluesky] [--repeats 3]
 
 ``--flights`` repeats the batched rows on the default routes with that many flights per
 episode over the same spawn window (traffic density; the spawn window holds at most ~130).
 ``--bluesky`` also times the BlueSky simulator core (the simulator the paper used; install
 ``bluesky-simulator``, e.g. ``pip install 'uas-sep-env[bluesky]'``) at 30 aircraft, DT 1 s,
-state-based conflict detection on and no resolution, and prints each env's ratio to it.
+state-based conflict detection on and no resolution, in a child process of its own before
+the envs are timed, and prints each env's ratio to it.
 With ``--device cuda`` (and CUDA present) the batched rows run on the GPU.
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
 import time
 from typing import Any
 
@@ -36,6 +41,8 @@ def gym_single(steps: int, seed: int = 0) -> tuple[float, float, float]:
 
     env = gym.make("UASSep-v0")
     rng = np.random.default_rng(seed)
+    env.reset(seed=seed)
+    env.step(env.action_space.sample())  # warm-up: loads the compiled kernels (~15 ms, once)
     env.reset(seed=seed)
     agent_steps = 0
     start, cpu = time.perf_counter(), time.process_time()
@@ -55,6 +62,9 @@ def torchrl_batched(num_envs: int, steps: int, device: str, seed: int = 0,
 
     env = UASSepTorchEnv(num_envs=num_envs, device=device, seed=seed, scenario=_scenario(flights))
     g = torch.Generator(device=device).manual_seed(seed)
+    td = env.reset()
+    td["agents", "action"] = torch.ones(num_envs, env.n_flights, dtype=torch.long, device=device)
+    env.step(td)  # warm-up: loads the compiled kernels (~15 ms, once)
     td = env.reset()
     agent_steps = 0
     if device.startswith("cuda"):
@@ -100,12 +110,33 @@ def bluesky_core(steps: int, n_aircraft: int = 30, seed: int = 0) -> tuple[float
     return n_aircraft * steps / elapsed, steps / elapsed, n_aircraft * steps / cpu
 
 
+def _best(repeats: int, measure: Any, *args: Any, **kwargs: Any) -> Any:
+    """The fastest of ``repeats`` calls of ``measure`` (by agent-steps/s; ``None`` if it
+    returns ``None``, as the BlueSky core without BlueSky)."""
+    results = [measure(*args, **kwargs) for _ in range(max(repeats, 1))]
+    return None if results[0] is None else max(results, key=lambda r: r[0])
+
+
+def _in_child_process(fn: Any, *args: Any) -> Any:
+    """``fn(*args)`` in a fresh Python process (run to completion before anything else is
+    timed). BlueSky's import loads its navigation database and plugins into the process,
+    which slowed the envs timed after it in the same process by ~6 %."""
+    from concurrent.futures import ProcessPoolExecutor
+    from multiprocessing import get_context
+
+    with ProcessPoolExecutor(1, mp_context=get_context("spawn")) as pool:
+        return pool.submit(fn, *args).result()
+
+
 def core_batched(num_envs: int, steps: int, device: str, seed: int = 0,
                  flights: int | None = None) -> tuple[float, float, float]:
     """The bare :class:`BatchedAirspace` (no TorchRL), auto-resetting finished rows."""
     from uas_sep_env.core import BatchedAirspace
 
     sim = BatchedAirspace(_scenario(flights), num_envs=num_envs, device=device)
+    sim.seed(seed)
+    sim.reset()
+    sim.step(torch.ones(num_envs, sim.n_flights, dtype=torch.long, device=device))  # warm-up, as above
     sim.seed(seed)
     sim.reset()
     g = torch.Generator(device=device).manual_seed(seed)
@@ -129,13 +160,16 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=None, help="torch intra-op threads")
     parser.add_argument("--flights", type=int, nargs="+", default=[65], help="flights per episode (density)")
     parser.add_argument("--bluesky", action="store_true", help="also time the BlueSky core (if installed)")
+    parser.add_argument("--repeats", type=int, default=3,
+                        help="measurements per row; the fastest is reported (the least disturbed by "
+                             "other jobs on a shared machine), for every row alike")
     args = parser.parse_args()
     if args.threads is not None:
         torch.set_num_threads(args.threads)
     if args.device.startswith("cuda") and not torch.cuda.is_available():
         raise SystemExit("--device cuda: CUDA is not available on this machine")
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, device {args.device}")
-    reference = bluesky_core(args.steps) if args.bluesky else None
+    reference = _best(args.repeats, _in_child_process, bluesky_core, args.steps) if args.bluesky else None
     if args.bluesky and reference is None:
         print("BlueSky is not installed (pip install bluesky-simulator): no ratio")
     print(f"{'env':<28}{'flights':>8}{'B':>6}{'agent-steps/s':>16}{'per CPU-s':>14}{'env-steps/s':>14}"
@@ -148,11 +182,13 @@ def main() -> None:
 
     if reference:
         row("BlueSky core (30 aircraft)", 30, 1, reference)
-    row("UASSep-v0 (gymnasium.make)", 65, 1, gym_single(args.steps))
+    best = functools.partial(_best, args.repeats)
+    row("UASSep-v0 (gymnasium.make)", 65, 1, best(gym_single, args.steps))
     for flights in args.flights:
         for b in args.batches:
-            row("UASSepTorchEnv", flights, b, torchrl_batched(b, args.steps, args.device, flights=flights))
-            row("BatchedAirspace (core)", flights, b, core_batched(b, args.steps, args.device, flights=flights))
+            row("UASSepTorchEnv", flights, b, best(torchrl_batched, b, args.steps, args.device, flights=flights))
+            row("BatchedAirspace (core)", flights, b,
+                best(core_batched, b, args.steps, args.device, flights=flights))
 
 
 if __name__ == "__main__":

@@ -68,10 +68,12 @@ def _fused_motion(sim: Any, hold: torch.Tensor) -> Any:
     """The motion kernel on the simulator's state, with copies of the two arrays it updates
     in place (clock, speed-change counter), so profiling leaves the state as it was."""
     from uas_sep_env import motion_kernel
+    from uas_sep_env.core import _MOTION_STATE
+    from uas_sep_env.host_state import host_arrays
 
-    inputs = sim._motion_inputs(hold)
-    inputs["time"], inputs["speed_changes"] = inputs["time"].copy(), inputs["speed_changes"].copy()
-    return motion_kernel.advance_rows(**inputs)
+    state = dict(zip(_MOTION_STATE, host_arrays(sim, _MOTION_STATE), strict=True))
+    state["time_s"], state["speed_changes"] = state["time_s"].copy(), state["speed_changes"].copy()
+    return motion_kernel.advance_rows(hold.numpy(), *state.values())
 
 
 def phases(sim: Any) -> dict[str, Callable[[], Any]]:
@@ -91,21 +93,46 @@ def phases(sim: Any) -> dict[str, Callable[[], Any]]:
         nmac_started_count=nmac.count,
     )
     if sim.kernel == "fused":
-        motion = {"motion (fused: speed law, move, spawns, route)": lambda: _fused_motion(sim, hold)}
-    else:
-        motion = {
-            "dynamics (speed law, along-track)": lambda: torch.addcmul(
-                sim.along_m, next_speed(sim.speed_mps, action_to_speed_change(hold, sim.dtype)),
-                sim.active.to(sim.dtype)),
-            "route geometry (position, heading)": lambda: position_and_heading(
-                sim.segments, sim.segment_end_m, torch.minimum(sim.along_m, sim.route_length_m)),
-        }
+        return {"motion (fused: speed law, move, spawns, route)": lambda: _fused_motion(sim, hold),
+                **_fused_phases(sim, outcome)}
     return {
-        **motion,
-        f"sensing ({sim.kernel}: pairs, slots, rows)": sim._sense,
+        "dynamics (speed law, along-track)": lambda: torch.addcmul(
+            sim.along_m, next_speed(sim.speed_mps, action_to_speed_change(hold, sim.dtype)),
+            sim.active.to(sim.dtype)),
+        "route geometry (position, heading)": lambda: position_and_heading(
+            sim.segments, sim.segment_end_m, torch.minimum(sim.along_m, sim.route_length_m)),
+        "sensing (torch: pairs, slots, rows)": sim._sense,
         "safety tracker (NMAC, min separation)": lambda: sim.safety.update(pairs),
         "reward and cost": lambda: (sim.reward_fn(outcome), sim.cost_fn(outcome)),
     }
+
+
+def _fused_phases(sim: Any, outcome: Any) -> dict[str, Callable[[], Any]]:
+    """The fused step's kernels after the motion one, on NumPy views of the state (as
+    :meth:`BatchedAirspace._step_fused` passes them)."""
+    from uas_sep_env import outcome_kernel
+    from uas_sep_env.host_state import host_array
+    from uas_sep_env.sensing import sense_arrays
+
+    def host(name: str) -> Any:
+        return host_array(sim, name)
+
+    to_goal = (sim.route_length_m - torch.minimum(sim.along_m, sim.route_length_m)).numpy()
+    own = (host("speed_mps"), host("heading_rad"), to_goal, host("previous_action"))
+    pairs = sense_arrays(sim.layout, host("position_m"), host("active"), *own).pairs[:4]
+    arrays = [x.numpy() for x in (outcome.nearest_separation_m, outcome.speed_change, outcome.acted,
+                                  outcome.speed_mps, outcome.nmac_started, outcome.nmac_count, outcome.arrived)]
+    phases = {
+        "sensing (fused: pairs, slots, rows)": lambda: sense_arrays(
+            sim.layout, host("position_m"), host("active"), *own, sim._buffers),
+        "safety tracker (NMAC, min separation)": lambda: sim.safety.update_arrays(*pairs),
+    }
+    if sim._outcome_coefficients is None:
+        phases["reward and cost"] = lambda: (sim.reward_fn(outcome), sim.cost_fn(outcome))
+    else:
+        phases["reward and cost (fused)"] = lambda: outcome_kernel.reward_and_cost(
+            sim._outcome_coefficients, *arrays)
+    return phases
 
 
 def profile_core(num_envs: int, warmup: int, repeats: int, kernel: str) -> None:

@@ -71,6 +71,7 @@ def _run(kernel: str, steps: int, dtype: torch.dtype = torch.float32,
         record += [result.observation.clone(), result.intruder_ids.clone(), result.nearest_separation_m, result.reward,
                    result.cost, result.active, result.acted, result.arrived, result.nmac.per_aircraft,
                    result.nmac.pairs, result.nmac.count, slots.row, slots.slot, slots.group,
+                   result.terminated, result.truncated,
                    *(x.clone() for x in (sim.position_m, sim.heading_rad, sim.speed_mps, sim.along_m,
                                          sim.flight_time_s, sim.time_s, sim.speed_changes))]
         nmacs += result.nmac.pairs.shape[0]

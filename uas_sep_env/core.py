@@ -15,19 +15,19 @@ observation are computed from true positions.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 import torch
 
-from uas_sep_env import motion_kernel
+from uas_sep_env import motion_kernel, outcome_kernel
 from uas_sep_env.buffers import RecycledBuffers
 from uas_sep_env.config import SensingConfig
 from uas_sep_env.constants import CRUISE_SPEED_MPS, STEP_S
 from uas_sep_env.cost import CostFunction, NMACCost
 from uas_sep_env.dynamics import action_to_speed_change, next_speed
 from uas_sep_env.filters.pairs import SlotIndex
+from uas_sep_env.host_state import HostBacked, assign, host_array, host_arrays, set_host_arrays
 from uas_sep_env.layout import ObservationLayout
 from uas_sep_env.reward import RewardFunction, SeparationReward, StepOutcome, check_per_aircraft_function
 from uas_sep_env.rng import MAX_SEED, combine
@@ -35,10 +35,17 @@ from uas_sep_env.routes import flight_routes, position_and_heading
 from uas_sep_env.safety import NMACEvents, SafetyTracker
 from uas_sep_env.scenario import Scenario
 from uas_sep_env.schedule import sample_spawn_times
-from uas_sep_env.sensing import SensedTraffic, resolve_kernel, sense
+from uas_sep_env.sensing import SensedTraffic, resolve_kernel, sense, sense_arrays
 from uas_sep_env.zones import ZoneMap
 
 __all__ = ["BatchedAirspace", "ScenarioSource", "StepResult", "check_seed"]
+
+# The state the motion kernel reads, in the order of motion_kernel.advance_rows after the codes.
+_MOTION_STATE = ("active", "spawned", "finished", "speed_mps", "along_m", "previous_action", "flight_time_s",
+                 "spawn_time_s", "time_s", "speed_changes", "route_length_m", "segments", "segment_end_m",
+                 "time_limit_s")
+
+Field = torch.Tensor | np.ndarray  # a StepResult field as given (a CPU NumPy array or a tensor)
 
 
 def check_seed(seed: Any, name: str = "seed") -> int:
@@ -73,7 +80,6 @@ class ScenarioSource(Protocol):
     def sample(self, generator: torch.Generator) -> Scenario: ...
 
 
-@dataclass
 class StepResult:
     """What one step (or reset) produced, all on the simulator's device.
 
@@ -90,19 +96,35 @@ class StepResult:
         cost: ``(B, N)`` per-aircraft safety cost (:mod:`uas_sep_env.cost`).
         intruder_ids: ``(B, N, K)`` long, the flight slot seen in each intruder slot of each
             observation row, ``-1`` for an empty slot.
+
+    Every attribute but ``nmac`` is a tensor when read. The fused CPU step passes its kernels'
+    NumPy arrays instead; each becomes a tensor (sharing memory) on first read, and
+    :func:`uas_sep_env.host_state.host_array` reads the array without converting.
     """
 
-    observation: torch.Tensor
-    active: torch.Tensor
-    reward: torch.Tensor
-    acted: torch.Tensor
-    arrived: torch.Tensor
-    nmac: NMACEvents
-    nearest_separation_m: torch.Tensor
-    terminated: torch.Tensor
-    truncated: torch.Tensor
-    cost: torch.Tensor
-    intruder_ids: torch.Tensor
+    observation = HostBacked()
+    active = HostBacked()
+    reward = HostBacked()
+    acted = HostBacked()
+    arrived = HostBacked()
+    nearest_separation_m = HostBacked()
+    terminated = HostBacked()
+    truncated = HostBacked()
+    cost = HostBacked()
+    intruder_ids = HostBacked()
+
+    def __init__(self, *, observation: Field, active: Field, reward: Field, acted: Field, arrived: Field,
+                 nmac: NMACEvents, nearest_separation_m: Field, terminated: Field, truncated: Field,
+                 cost: Field, intruder_ids: Field) -> None:
+        self.nmac = nmac
+        fields = {"observation": observation, "active": active, "reward": reward, "acted": acted,
+                  "arrived": arrived, "nearest_separation_m": nearest_separation_m,
+                  "terminated": terminated, "truncated": truncated, "cost": cost, "intruder_ids": intruder_ids}
+        for name, value in fields.items():
+            assign(self, name, value)
+
+    def __repr__(self) -> str:
+        return f"StepResult(observation {tuple(self.observation.shape)}, {self.nmac.pairs.shape[0]} NMACs)"
 
 
 class BatchedAirspace:
@@ -118,9 +140,11 @@ class BatchedAirspace:
         dtype: Floating dtype of state (default float32).
         cost_fn: Per-aircraft safety cost; default :class:`~uas_sep_env.cost.NMACCost`.
         kernel: How the step runs (:data:`uas_sep_env.sensing.KERNELS`): ``"auto"``
-            (default) runs its motion, sensing and safety parts as fused numba kernels on
-            the CPU (:mod:`uas_sep_env.motion_kernel`, :mod:`uas_sep_env.sensing_kernel`,
-            :mod:`uas_sep_env.safety_kernel`) and the torch operators elsewhere; ``"torch"``
+            (default) runs its motion, sensing and safety parts, and the default reward and
+            cost, as fused numba kernels on the CPU (:mod:`uas_sep_env.motion_kernel`,
+            :mod:`uas_sep_env.sensing_kernel`, :mod:`uas_sep_env.safety_kernel`,
+            :mod:`uas_sep_env.outcome_kernel`) that hand NumPy arrays to each other
+            (:mod:`uas_sep_env.host_state`), and the torch operators elsewhere; ``"torch"``
             / ``"fused"`` force one. Outputs are equal bit for bit.
 
     **Seeds.** Row ``b`` has a seed (``b`` until :meth:`seed` is called) and counts its
@@ -131,6 +155,26 @@ class BatchedAirspace:
     ``last_nmac`` holds the :class:`~uas_sep_env.safety.NMACEvents` that began in the last
     :meth:`step` (empty after :meth:`reset`), for recorders such as the encounter forensics.
     """
+
+    # State the fused kernels read and write as NumPy arrays (uas_sep_env.host_state).
+    segments = HostBacked()
+    segment_end_m = HostBacked()
+    route_length_m = HostBacked()
+    time_limit_s = HostBacked()
+    time_s = HostBacked()
+    spawn_time_s = HostBacked()
+    along_m = HostBacked()
+    speed_mps = HostBacked()
+    heading_rad = HostBacked()
+    position_m = HostBacked()
+    previous_action = HostBacked()
+    spawned = HostBacked()
+    active = HostBacked()
+    finished = HostBacked()
+    flight_time_s = HostBacked()
+    speed_changes = HostBacked()
+    observation = HostBacked()
+    intruder_ids = HostBacked()
 
     def __init__(self, scenario: Scenario | ScenarioSource, num_envs: int = 1,
                  sensing: SensingConfig | None = None, reward_fn: RewardFunction | None = None,
@@ -148,6 +192,8 @@ class BatchedAirspace:
         self.device = torch.device(device)
         self.dtype = dtype
         self.kernel = resolve_kernel(kernel, self.device)
+        self._outcome_coefficients = (outcome_kernel.coefficients(self.reward_fn, self.cost_fn, dtype)
+                                      if self.kernel == "fused" else None)
         self.num_envs = num_envs
         self._fixed = scenario if isinstance(scenario, Scenario) else None
         self._source = None if isinstance(scenario, Scenario) else scenario
@@ -205,6 +251,9 @@ class BatchedAirspace:
         self.intruder_ids = torch.full((b, n, self.sensing.num_intruders), -1, dtype=torch.long,
                                        device=self.device)
         self._slot_index: SlotIndex | None = None
+        # The filled intruder slots (row, owner, rank) of the last step's sensing (tensors,
+        # or the fused kernel's arrays), from which slot_index() is built when asked.
+        self._kept: tuple[torch.Tensor | np.ndarray, ...] | None = None
         self._zone_map: ZoneMap | None | bool = False  # False: not computed for these scenarios
         self._buffers = RecycledBuffers()
         self.last_nmac = NMACEvents(torch.zeros(0, 3, dtype=torch.long, device=self.device),
@@ -271,7 +320,10 @@ class BatchedAirspace:
         """The intruder slots that hold an aircraft, sorted by (observation row, slot): the
         core's own pair list, for stages to reuse instead of scanning validity flags (the
         same slots as ``intruder_ids >= 0``)."""
-        if self._slot_index is None:
+        if self._slot_index is None and self._kept is not None:
+            row, own, rank = (torch.as_tensor(x) for x in self._kept)
+            self._slot_index = SlotIndex(row * self.n_flights + own, rank, row)
+        elif self._slot_index is None:
             k = self.sensing.num_intruders
             flat = torch.nonzero(self.intruder_ids.reshape(-1) >= 0).squeeze(-1)
             row = torch.div(flat, k, rounding_mode="floor")
@@ -328,6 +380,7 @@ class BatchedAirspace:
         self.nearest_separation_m[row_index] = sensed.nearest_m
         self.intruder_ids[row_index] = sensed.intruder_ids
         self._slot_index = None
+        self._kept = None
         self._needs_reset = False
         b, n = self.num_envs, self.n_flights
         zeros = torch.zeros(b, n, dtype=self.dtype, device=self.device)
@@ -385,17 +438,14 @@ class BatchedAirspace:
         if self._needs_reset:
             raise RuntimeError("call reset() before step()")
         if self.kernel == "fused":
-            acted, change, speed, arrived = self._advance_fused(action_code)
-        else:
-            acted, change, speed, arrived = self._advance_torch(action_code)
-
+            return self._step_fused(action_code)
+        acted, change, speed, arrived = self._advance_torch(action_code)
         sensed = self._sense()
         nmac = self.safety.update(sensed.pairs)
         self.last_nmac = nmac
         self.observation, self.nearest_separation_m = sensed.observation, sensed.nearest_m
         self.intruder_ids = sensed.intruder_ids
-        self._slot_index = SlotIndex(sensed.kept_row * self.n_flights + sensed.kept_own_slot,
-                                     sensed.kept_rank, sensed.kept_row)
+        self._slot_index, self._kept = None, (sensed.kept_row, sensed.kept_own_slot, sensed.kept_rank)
         outcome = StepOutcome(
             nearest_separation_m=self.nearest_separation_m, speed_change=change, acted=acted,
             speed_mps=speed, nmac_started=nmac.per_aircraft, arrived=arrived,
@@ -442,30 +492,47 @@ class BatchedAirspace:
         self._move_to_along()
         return acted, change, speed, arrived
 
-    def _motion_inputs(self, action_code: torch.Tensor) -> dict[str, np.ndarray]:
-        """The state as NumPy views, keyed as :func:`uas_sep_env.motion_kernel.advance_rows`
-        takes it (``time`` and ``speed_changes`` are the ones it updates in place)."""
+    def _step_fused(self, action_code: torch.Tensor) -> StepResult:
+        """:meth:`step` as the fused CPU kernels (motion, sensing, safety, and for the default
+        reward and cost functions the outcome), with NumPy arrays passed between them; equal
+        outputs."""
+        acted_array = host_array(self, "active")
         codes = action_code if action_code.dtype == torch.int64 else action_code.long()
-        return {
-            "action_code": codes.contiguous().numpy(), "active": self.active.numpy(),
-            "spawned": self.spawned.numpy(), "finished": self.finished.numpy(),
-            "speed": self.speed_mps.numpy(), "along": self.along_m.numpy(),
-            "previous_action": self.previous_action.numpy(), "flight_time": self.flight_time_s.numpy(),
-            "spawn_time": self.spawn_time_s.numpy(), "time": self.time_s.numpy(),
-            "speed_changes": self.speed_changes.numpy(), "route_length": self.route_length_m.numpy(),
-            "segments": self.segments.numpy(), "segment_end": self.segment_end_m.numpy(),
-        }
-
-    def _advance_fused(self, action_code: torch.Tensor
-                       ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-        """:meth:`_advance_torch` as one numba kernel (:mod:`uas_sep_env.motion_kernel`),
-        equal outputs."""
-        acted = self.active
-        out = motion_kernel.advance_rows(**self._motion_inputs(action_code))
-        (change, speed, self.speed_mps, self.along_m, arrived, self.active, self.spawned, self.finished,
-         self.flight_time_s, self.previous_action, self.position_m, self.heading_rad) = (
-            torch.from_numpy(x) for x in out)
-        return acted, change, speed, arrived
+        (change, speed, speed_after, along, arrived, active, spawned, finished, flight_time, previous,
+         position, heading, to_goal, terminated, truncated) = motion_kernel.advance_rows(
+            codes.contiguous().numpy(), *host_arrays(self, _MOTION_STATE))
+        set_host_arrays(self, {"speed_mps": speed_after, "along_m": along, "active": active, "spawned": spawned,
+                               "finished": finished, "flight_time_s": flight_time, "previous_action": previous,
+                               "position_m": position, "heading_rad": heading})
+        sensed = sense_arrays(self.layout, position, active, speed_after, heading, to_goal, previous,
+                              self._buffers)
+        nmac, nmac_started, nmac_count = self.safety.update_arrays(*sensed.pairs[:4])
+        self.last_nmac = nmac
+        assign(self, "observation", sensed.observation)
+        assign(self, "intruder_ids", sensed.intruder_ids)
+        self.nearest_separation_m = sensed.nearest_m
+        self._slot_index, self._kept = None, sensed.kept
+        nearest = sensed.nearest_m
+        if self._outcome_coefficients is not None:
+            reward, cost, any_cost = outcome_kernel.reward_and_cost(
+                self._outcome_coefficients, nearest.numpy(), change, acted_array, speed, nmac_started,
+                nmac_count, arrived)
+        else:
+            outcome = StepOutcome(
+                nearest_separation_m=nearest, speed_change=torch.from_numpy(change),
+                acted=torch.from_numpy(acted_array),
+                speed_mps=torch.from_numpy(speed), nmac_started=nmac.per_aircraft,
+                arrived=torch.from_numpy(arrived), nmac_started_count=nmac.count,
+            )
+            reward, cost = self.reward_fn(outcome), self.cost_fn(outcome)
+            any_cost = True
+        if any_cost:  # a sum of +0.0 costs adds nothing (the tally is never -0.0)
+            self.episode_cost += torch.as_tensor(cost).sum(-1)
+        return StepResult(
+            observation=sensed.observation, active=active, reward=reward, acted=acted_array, arrived=arrived,
+            nmac=nmac, nearest_separation_m=nearest, terminated=terminated, truncated=truncated, cost=cost,
+            intruder_ids=sensed.intruder_ids,
+        )
 
     # ------------------------------------------------------------------ statistics
     def nominal_flight_time_s(self) -> torch.Tensor:

@@ -17,6 +17,8 @@ the torch path does.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from uas_sep_env.constants import CRUISE_SPEED_MPS, MAX_SPEED_MPS, MIN_SPEED_MPS, SPEED_STEP_MPS, STEP_S
@@ -26,29 +28,28 @@ __all__ = ["advance_rows"]
 
 
 def _advance_rows(action_code, active, spawned, finished, speed, along, previous_action, flight_time,
-                  spawn_time, time, speed_changes, route_length, segments, segment_end,
+                  spawn_time, time, speed_changes, route_length, segments, segment_end, time_limit,
                   step, speed_step, min_speed, max_speed, cruise, one):  # pragma: no cover - compiled
     rows, n = active.shape
     n_segments = segment_end.shape[2]
     dtype = speed.dtype
     zero = one - one
     minus_one = zero - one
-    outcome_speed = np.empty((rows, n), dtype)
-    new_speed = np.empty((rows, n), dtype)
-    new_along = np.empty((rows, n), dtype)
-    change = np.empty((rows, n), dtype)
-    new_previous = np.empty((rows, n), dtype)
-    new_flight_time = np.empty((rows, n), dtype)
-    arrived = np.zeros((rows, n), np.bool_)
-    new_active = np.empty((rows, n), np.bool_)
-    new_spawned = np.empty((rows, n), np.bool_)
-    new_finished = np.empty((rows, n), np.bool_)
+    # Few output blocks (returning an array from a compiled function costs ~0.5 us), whose
+    # planes the caller hands out as separate arrays.
+    values = np.empty((8, rows, n), dtype)
+    change, outcome_speed, new_speed, new_along = values[0], values[1], values[2], values[3]
+    new_flight_time, new_previous, heading, to_goal = values[4], values[5], values[6], values[7]
+    flags = np.empty((4, rows, n), np.bool_)
+    arrived, new_active, new_spawned, new_finished = flags[0], flags[1], flags[2], flags[3]
     position = np.empty((rows, n, 2), dtype)
-    heading = np.empty((rows, n), dtype)
+    ends = np.empty((2, rows), np.bool_)
+    terminated, truncated = ends[0], ends[1]
     for r in range(rows):
         now = time[r] + step
         time[r] = now
         changes = 0
+        all_finished = True
         for s in range(n):
             flying = active[r, s]
             code = action_code[r, s]
@@ -73,7 +74,9 @@ def _advance_rows(action_code, active, spawned, finished, speed, along, previous
             else:
                 new_flight_time[r, s] = flight_time[r, s]
             still = flying and not lands
-            new_finished[r, s] = finished[r, s] or lands
+            done = finished[r, s] or lands
+            new_finished[r, s] = done
+            all_finished = all_finished and done
             change[r, s] = command
             previous = command
             spawns = spawn_time[r, s] <= now and not spawned[r, s]
@@ -88,6 +91,7 @@ def _advance_rows(action_code, active, spawned, finished, speed, along, previous
             new_previous[r, s] = previous
             # Position on the route polyline at min(along, length).
             at = min(a, length)
+            to_goal[r, s] = length - at
             seg = 0
             while seg < n_segments and segment_end[r, s, seg] < at:
                 seg += 1
@@ -98,8 +102,16 @@ def _advance_rows(action_code, active, spawned, finished, speed, along, previous
             position[r, s, 1] = segments[r, s, seg, 1] + offset * segments[r, s, seg, 3]
             heading[r, s] = segments[r, s, seg, 5]
         speed_changes[r] += changes
-    return (change, outcome_speed, new_speed, new_along, arrived, new_active, new_spawned, new_finished,
-            new_flight_time, new_previous, position, heading)
+        terminated[r] = all_finished
+        truncated[r] = now >= time_limit[r] and not all_finished
+    return values, flags, position, ends
+
+
+@functools.cache
+def _constants(dtype: np.dtype) -> tuple[np.generic, ...]:
+    """Step, speed step, speed envelope, cruise speed and 1 in ``dtype``."""
+    kind = dtype.type
+    return tuple(kind(x) for x in (STEP_S, SPEED_STEP_MPS, MIN_SPEED_MPS, MAX_SPEED_MPS, CRUISE_SPEED_MPS, 1.0))
 
 
 if AVAILABLE:
@@ -111,8 +123,8 @@ else:  # pragma: no cover
 def advance_rows(action_code: np.ndarray, active: np.ndarray, spawned: np.ndarray, finished: np.ndarray,
                  speed: np.ndarray, along: np.ndarray, previous_action: np.ndarray, flight_time: np.ndarray,
                  spawn_time: np.ndarray, time: np.ndarray, speed_changes: np.ndarray,
-                 route_length: np.ndarray, segments: np.ndarray, segment_end: np.ndarray
-                 ) -> tuple[np.ndarray, ...]:
+                 route_length: np.ndarray, segments: np.ndarray, segment_end: np.ndarray,
+                 time_limit: np.ndarray) -> tuple[np.ndarray, ...]:
     """Advance ``R`` rows of ``N`` flight slots by one step.
 
     Args:
@@ -124,17 +136,23 @@ def advance_rows(action_code: np.ndarray, active: np.ndarray, spawned: np.ndarra
         speed_changes: ``(R,)`` int64 non-hold commands so far, incremented in place.
         route_length, segments, segment_end: the route tables (``(R, N)``, ``(R, N, S, 6)``,
             ``(R, N, S)``; :func:`uas_sep_env.routes.flight_routes`).
+        time_limit: ``(R,)`` each row's time limit (s).
 
     Returns:
         New ``(change, outcome_speed, speed, along, arrived, active, spawned, finished,
         flight_time, previous_action, position (R, N, 2), heading)`` arrays, as the torch
         step leaves them; ``outcome_speed`` is the speed law's result before spawns reset
-        the new flights to cruise (what the reward sees), ``speed`` the state after.
+        the new flights to cruise (what the reward sees), ``speed`` the state after. Then
+        ``to_goal`` ``(R, N)``, the distance left along the route (m, the own block's
+        entry), and the ``(R,)`` bool ``terminated`` (every flight finished) and
+        ``truncated`` (time limit reached first) flags.
     """
     if _compiled is None:
         raise RuntimeError("the fused motion kernel needs numba (pip install numba)")
-    kind = speed.dtype.type
-    return _compiled(action_code, active, spawned, finished, speed, along, previous_action, flight_time,
-                     spawn_time, time, speed_changes, route_length, segments, segment_end,
-                     kind(STEP_S), kind(SPEED_STEP_MPS), kind(MIN_SPEED_MPS), kind(MAX_SPEED_MPS),
-                     kind(CRUISE_SPEED_MPS), kind(1.0))
+    values, flags, position, ends = _compiled(
+        action_code, active, spawned, finished, speed, along, previous_action, flight_time, spawn_time, time,
+        speed_changes, route_length, segments, segment_end, time_limit, *_constants(speed.dtype))
+    change, outcome_speed, new_speed, new_along, new_flight_time, new_previous, heading, to_goal = values
+    arrived, new_active, new_spawned, new_finished = flags
+    return (change, outcome_speed, new_speed, new_along, arrived, new_active, new_spawned, new_finished,
+            new_flight_time, new_previous, position, heading, to_goal, ends[0], ends[1])

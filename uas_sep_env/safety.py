@@ -6,10 +6,12 @@ pass that dips below 100 m only between two samples is not counted.
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 
 from uas_sep_env import safety_kernel
 from uas_sep_env.constants import NMAC_DISTANCE_M
+from uas_sep_env.host_state import HostBacked, set_host_arrays
 from uas_sep_env.sensing import InRangePairs
 
 __all__ = ["SafetyTracker", "NMACEvents"]
@@ -25,13 +27,23 @@ class NMACEvents:
             or 1; two intruders entering 100 m in the same second count 2).
     """
 
-    __slots__ = ("pairs", "per_aircraft", "count")
+    pairs = HostBacked()
+    per_aircraft = HostBacked()
+    count = HostBacked()
 
     def __init__(self, pairs: torch.Tensor, per_aircraft: torch.Tensor,
                  count: torch.Tensor | None = None) -> None:
         self.pairs = pairs
         self.per_aircraft = per_aircraft
         self.count = per_aircraft.long() if count is None else count
+
+    @classmethod
+    def from_arrays(cls, pairs: np.ndarray, per_aircraft: np.ndarray, count: np.ndarray) -> NMACEvents:
+        """Events from the fused kernel's CPU arrays; each becomes a tensor (sharing memory)
+        on first read (:mod:`uas_sep_env.host_state`)."""
+        events = cls.__new__(cls)
+        set_host_arrays(events, {"pairs": pairs, "per_aircraft": per_aircraft, "count": count})
+        return events
 
     def dense(self) -> torch.Tensor:
         """``(B, N, N)`` symmetric bool matrix of the pairs."""
@@ -76,6 +88,9 @@ class SafetyTracker:
         self.nmac_count = torch.zeros(batch, dtype=torch.long, device=device)
         self.nmac_per_aircraft = torch.zeros(batch, n, dtype=torch.long, device=device)
         self._inside_codes = torch.zeros(0, dtype=torch.long, device=device)
+        # The state tensors the fused kernel last saw and their NumPy views (rebuilt when
+        # any attribute holds another tensor).
+        self._host: tuple[tuple[torch.Tensor, ...], tuple[np.ndarray, ...]] | None = None
 
     def reset(self, rows: torch.Tensor) -> None:
         """Clear the episodes selected by the ``(B,)`` bool mask ``rows``."""
@@ -135,12 +150,26 @@ class SafetyTracker:
 
     def _update_fused(self, pairs: InRangePairs) -> NMACEvents:
         """:meth:`update` of every row as one numba kernel (:mod:`uas_sep_env.safety_kernel`)."""
+        return self.update_arrays(pairs.row.numpy(), pairs.own_slot.numpy(), pairs.intruder_slot.numpy(),
+                                  pairs.separation_sq_m2.numpy())[0]
+
+    def update_arrays(self, row: np.ndarray, own_slot: np.ndarray, intruder_slot: np.ndarray,
+                      separation_sq_m2: np.ndarray) -> tuple[NMACEvents, np.ndarray, np.ndarray]:
+        """:meth:`update` of every row (counting NMACs) with the fused kernel, from the
+        in-range pairs as ``(Q,)`` NumPy arrays (``kernel="fused"`` only). Returns the
+        events and their ``per_aircraft`` and ``count`` tables as NumPy arrays."""
+        if self.kernel != "fused":
+            raise RuntimeError("update_arrays needs a SafetyTracker with kernel='fused'")
+        state = (self._inside_codes, self.min_separation_sq_m2, self.nmac_count, self.nmac_per_aircraft)
+        seen = self._host
+        if (seen is None or seen[0][0] is not state[0] or seen[0][1] is not state[1] or seen[0][2] is not state[2]
+                or seen[0][3] is not state[3]):
+            seen = (state, tuple(x.numpy() for x in state))
         inside, events, per_aircraft, count = safety_kernel.update_rows(
-            pairs.row.numpy(), pairs.own_slot.numpy(), pairs.intruder_slot.numpy(),
-            pairs.separation_sq_m2.numpy(), self._inside_codes.numpy(), self.min_separation_sq_m2.numpy(),
-            self.nmac_count.numpy(), self.nmac_per_aircraft.numpy())
+            row, own_slot, intruder_slot, separation_sq_m2, *seen[1])
         self._inside_codes = torch.from_numpy(inside)
-        return NMACEvents(torch.from_numpy(events), torch.from_numpy(per_aircraft), torch.from_numpy(count))
+        self._host = ((self._inside_codes, *state[1:]), (inside, *seen[1][1:]))
+        return NMACEvents.from_arrays(events, per_aircraft, count), per_aircraft, count
 
     def mean_min_separation_m(self, rows: torch.Tensor | None = None) -> torch.Tensor:
         """``(B,)`` mean over encounters of their minimum separation (``(R,)`` for the ``(R,)``

@@ -24,11 +24,12 @@ import torch
 
 from uas_sep_env import sensing_kernel
 from uas_sep_env.buffers import RecycledBuffers
+from uas_sep_env.host_state import tensor_of
 from uas_sep_env.layout import ObservationLayout
 
 __all__ = ["TrafficPicture", "InRangePairs", "SensedTraffic", "sense", "traffic_picture",
            "in_range_pairs", "kept_pairs", "intruder_tables", "build_observation", "FAR_M",
-           "KERNELS", "resolve_kernel"]
+           "KERNELS", "resolve_kernel", "sense_arrays", "HostSensing"]
 
 KERNELS = ("auto", "torch", "fused")
 """Implementations of the simulator step (``BatchedAirspace(kernel=...)``) and of :func:`sense`:
@@ -299,24 +300,70 @@ def sense(layout: ObservationLayout, position_m: torch.Tensor, active: torch.Ten
     return SensedTraffic(pairs, observation, nearest, ids, kept.row, kept.own_slot, kept.rank)
 
 
+class HostSensing(NamedTuple):
+    """A fused sensing pass (:func:`sense_arrays`) as the kernel left it: NumPy arrays, except
+    the nearest separations (a tensor: torch takes their square root) and outputs that came
+    from recycled tensor storage. The simulator's fused step hands them on unconverted.
+
+    Attributes:
+        observation: ``(R, N, F)`` rows, with a spare element after them in their storage
+            (a 1-D base one element longer for an array, :func:`~uas_sep_env.host_state.tensor_of`).
+        nearest_m, intruder_ids: as in :class:`SensedTraffic`.
+        pairs: ``(row, own_slot, intruder_slot, separation_sq_m2, rank)`` ``(Q,)`` arrays, the
+            fields of :class:`InRangePairs`.
+        kept: ``(row, own_slot, rank)`` ``(Q_k,)`` int64 arrays of the filled intruder slots.
+    """
+
+    observation: torch.Tensor | np.ndarray
+    nearest_m: torch.Tensor
+    intruder_ids: torch.Tensor | np.ndarray
+    pairs: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+    kept: tuple[np.ndarray, np.ndarray, np.ndarray]
+
+
 def _sense_fused(layout: ObservationLayout, position_m: torch.Tensor, active: torch.Tensor,
                  own: tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor], range_m: float,
                  buffers: RecycledBuffers | None) -> SensedTraffic:
+    arrays = [(x if x.is_contiguous() else x.contiguous()).numpy() for x in (position_m, active, *own)]
+    host = sense_arrays(layout, *arrays, buffers)
+    pairs = InRangePairs(*(torch.from_numpy(x) for x in host.pairs))
+    observation, ids = (x if isinstance(x, torch.Tensor) else tensor_of(x)
+                        for x in (host.observation, host.intruder_ids))
+    return SensedTraffic(pairs, observation, host.nearest_m, ids, *(torch.from_numpy(x) for x in host.kept))
+
+
+_TORCH_DTYPES = {np.dtype(np.float32): torch.float32, np.dtype(np.float64): torch.float64}
+
+
+def sense_arrays(layout: ObservationLayout, position_m: np.ndarray, active: np.ndarray, speed: np.ndarray,
+                 heading: np.ndarray, to_goal: np.ndarray, previous_action: np.ndarray,
+                 buffers: RecycledBuffers | None = None) -> HostSensing:
+    """:func:`sense` with the fused CPU kernel on NumPy arrays (the simulator's fused step).
+
+    Args:
+        position_m: ``(R, N, 2)``; ``active`` ``(R, N)`` bool; ``speed``, ``heading``,
+            ``to_goal``, ``previous_action``: ``(R, N)`` own-block values in
+            ``position_m``'s dtype (float32 or float64, as :func:`sense` takes them).
+        buffers: Where large observation and id tables come from (then they are tensors).
+    """
     rows, n = active.shape
     k = layout.num_intruders
-    numel = rows * n * layout.size
-    observation = _zeros(numel + 1, position_m, buffers)[:numel].view(rows, n, layout.size)
-    arrays = [(x if x.is_contiguous() else x.contiguous()).numpy() for x in (position_m, active, *own)]
+    size = layout.size
+    numel = rows * n * size
+    # One spare element after the rows (see build_observation).
+    if buffers is not None and buffers.recycles(numel + 1, _TORCH_DTYPES[position_m.dtype]):
+        storage = buffers.zeros(numel + 1, _TORCH_DTYPES[position_m.dtype], torch.device("cpu"))
+        observation = storage.as_strided((rows, n, size), (n * size, size, 1))
+        rows_out = observation.numpy()
+    else:
+        observation = rows_out = np.zeros(numel + 1, position_m.dtype)[:numel].reshape(rows, n, size)
     # Large id tables come from recycled storage (the torch tensor is what is handed out,
     # so the pool sees its references); small ones the kernel allocates itself.
     ids = None
     if buffers is not None and buffers.recycles(rows * n * k, torch.long):
         ids = buffers.full(rows * n * k, -1, torch.long, torch.device("cpu")).view(rows, n, k)
-    out = sensing_kernel.sense_rows(*arrays, range_m, k, observation.numpy(),
+    out = sensing_kernel.sense_rows(position_m, active, speed, heading, to_goal, previous_action,
+                                    float(layout.sensing_range_m), k, rows_out,
                                     _NO_IDS if ids is None else ids.numpy())
-    row, own_slot, intruder, sq, rank, kept_row, kept_own, kept_rank, nearest_sq, new_ids = (
-        torch.from_numpy(x) for x in out)
-    ids = new_ids if ids is None else ids
-    nearest = nearest_sq.sqrt_()  # torch's sqrt, as the torch path takes it
-    return SensedTraffic(InRangePairs(row, own_slot, intruder, sq, rank), observation, nearest, ids,
-                         kept_row, kept_own, kept_rank)
+    nearest = torch.from_numpy(out[8]).sqrt_()  # torch's sqrt, as the torch path takes it
+    return HostSensing(observation, nearest, out[9] if ids is None else ids, out[:5], out[5:8])

@@ -16,6 +16,8 @@ the calling thread (no parallel section), so per-thread benchmarks stay per thre
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 try:  # numba is a dependency, but the package still works (torch path) where it is missing.
@@ -166,9 +168,23 @@ def _sense_rows(position, active, speed, heading, to_goal, previous_action, rang
                     observation[r, i, base + 4] = one
             if c > 0:
                 nearest_sq_m2[r, i] = near_sq[0]
-    return (pair_row[:q].copy(), pair_own[:q].copy(), pair_intruder[:q].copy(), pair_sq[:q].copy(),
-            pair_rank[:q].copy(), kept_row[:q_kept].copy(), kept_own[:q_kept].copy(),
-            kept_rank[:q_kept].copy(), nearest_sq_m2, intruder_ids)
+    # Few output blocks (returning an array from a compiled function costs ~0.5 us).
+    pair_ints = np.empty((4, q), np.int64)
+    pair_ints[0] = pair_row[:q]
+    pair_ints[1] = pair_own[:q]
+    pair_ints[2] = pair_intruder[:q]
+    pair_ints[3] = pair_rank[:q]
+    kept = np.empty((3, q_kept), np.int64)
+    kept[0] = kept_row[:q_kept]
+    kept[1] = kept_own[:q_kept]
+    kept[2] = kept_rank[:q_kept]
+    return pair_ints, pair_sq[:q].copy(), kept, nearest_sq_m2, intruder_ids
+
+
+@functools.lru_cache(maxsize=16)
+def _range_constants(range_m: float, dtype: np.dtype) -> tuple[float, np.generic, np.generic]:
+    """The range, its square in ``dtype`` (as torch compares) and 1 in ``dtype``."""
+    return range_m, dtype.type(range_m * range_m), dtype.type(1.0)
 
 
 if AVAILABLE:
@@ -207,6 +223,8 @@ def sense_rows(position: np.ndarray, active: np.ndarray, speed: np.ndarray, head
     """
     if _compiled is None:
         raise RuntimeError("the fused sensing kernel needs numba (pip install numba)")
-    return _compiled(position, active, speed, heading, to_goal, previous_action,
-                     float(range_m), position.dtype.type(range_m * range_m), position.dtype.type(1.0), k,
-                     observation, intruder_ids)
+    pair_ints, pair_sq, kept, nearest_sq, ids = _compiled(
+        position, active, speed, heading, to_goal, previous_action, *_range_constants(float(range_m), position.dtype),
+        k, observation, intruder_ids)
+    row, own, intruder, rank = pair_ints
+    return (row, own, intruder, pair_sq, rank, *kept, nearest_sq, ids)

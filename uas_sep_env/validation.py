@@ -25,6 +25,9 @@ MAX_SEED: int = 2**32 - 1
 would replay smaller ones; the simulator refuses them (:func:`uas_sep_env.core.check_seed`)."""
 
 
+_UNSIGNED = {size: np.dtype(f"u{size}") for size in (1, 2, 4, 8)}
+
+
 def check_action_codes(action: Any, shape: tuple[int, ...], name: str = "action") -> np.ndarray | torch.Tensor:
     """Validate integer action codes in {0, 1, 2} of exactly ``shape``.
 
@@ -48,7 +51,9 @@ def check_action_codes(action: Any, shape: tuple[int, ...], name: str = "action"
         raise TypeError(f"{name} must hold integer codes in {{0, 1, 2}}, got dtype {array.dtype}")
     if array.shape != tuple(shape):
         raise ValueError(f"{name} must have shape {tuple(shape)}, got {array.shape}")
-    if array.size and (array.min() < 0 or array.max() >= NUM_ACTIONS):
+    # One pass: as unsigned integers of the same width, negative codes wrap to huge values.
+    unsigned = array if array.dtype.kind == "u" else array.view(_UNSIGNED[array.dtype.itemsize])
+    if array.size and unsigned.max() >= NUM_ACTIONS:
         raise ValueError(f"{name} codes must be in {{0, 1, 2}} (decelerate, hold, accelerate); "
                          f"got values in [{array.min()}, {array.max()}]")
     return array

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import warnings
+
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch
 from gymnasium.utils.env_checker import check_env
 
 import uas_sep_env  # noqa: F401
@@ -83,6 +86,9 @@ def test_episode_end_reports_stats() -> None:
         (np.full(65, -1, dtype=np.int64), ValueError, r"\{0, 1, 2\}"),
         (np.full(65, np.nan), ValueError, "NaN"),
         (np.ones(65, dtype=bool), TypeError, "integer codes"),
+        (np.full(65, -128, dtype=np.int8), ValueError, r"\{0, 1, 2\}"),
+        (np.full(65, 3, dtype=np.uint8), ValueError, r"\{0, 1, 2\}"),
+        (np.full(65, 2**40, dtype=np.int64), ValueError, r"\{0, 1, 2\}"),
     ],
 )
 def test_bad_actions(action, error, match) -> None:  # type: ignore[no-untyped-def]
@@ -90,6 +96,41 @@ def test_bad_actions(action, error, match) -> None:  # type: ignore[no-untyped-d
     env.reset(seed=0)
     with pytest.raises(error, match=match):
         env.step(action)
+
+
+def _codes_as(form: str, codes: np.ndarray):  # type: ignore[no-untyped-def]
+    if form == "read-only":
+        codes = codes.copy()
+        codes.flags.writeable = False
+        return codes
+    if form == "strided":
+        wide = np.zeros(2 * codes.size, dtype=np.int64)
+        wide[::2] = codes
+        return wide[::2]
+    return {"int64": codes, "int8": codes.astype(np.int8), "uint16": codes.astype(np.uint16),
+            "list": codes.tolist(), "tensor": torch.from_numpy(codes.copy())}[form]
+
+
+@pytest.mark.parametrize("form", ["read-only", "strided", "int8", "uint16", "list", "tensor"])
+def test_every_form_of_valid_codes_steps_alike(form: str) -> None:
+    def run(form: str) -> list[np.ndarray]:
+        env = UASSepEnv()
+        env.reset(seed=2)
+        rng = np.random.default_rng(0)
+        out = []
+        for _ in range(80):
+            codes = rng.integers(0, 3, 65)
+            action = _codes_as(form, codes)
+            with warnings.catch_warnings():
+                warnings.simplefilter("error")  # e.g. torch's warning on read-only arrays
+                obs, reward, *_ = env.step(action)
+            if isinstance(action, np.ndarray) and action.flags.writeable:
+                action[:] = 0  # the env keeps nothing of the caller's array
+            out += [obs["observation"], np.array([reward])]
+        return out
+
+    for x, y in zip(run("int64"), run(form), strict=True):
+        np.testing.assert_array_equal(x, y)
 
 
 @pytest.mark.parametrize(

@@ -12,6 +12,7 @@ from gymnasium import spaces
 
 from uas_sep_env.core import BatchedAirspace, ScenarioSource, StepResult, check_seed
 from uas_sep_env.cost import CostFunction
+from uas_sep_env.host_state import host_array
 from uas_sep_env.reward import RewardFunction
 from uas_sep_env.rng import MAX_SEED
 from uas_sep_env.scenario import Scenario
@@ -39,29 +40,38 @@ def _host(x: torch.Tensor) -> np.ndarray:
     return x.numpy() if x.device.type == "cpu" else x.cpu().numpy()
 
 
+def _device_array(owner: Any, name: str) -> np.ndarray:
+    return getattr(owner, name).cpu().numpy()
+
+
+def _field(owner: Any, name: str, cpu: bool) -> np.ndarray:
+    """The tensor attribute ``name`` of a :class:`StepResult` or the simulator as a NumPy
+    array: on the CPU the fused step's own array where it has one (no conversion)."""
+    return host_array(owner, name) if cpu else _device_array(owner, name)
+
+
 def step_info(airspace: BatchedAirspace, result: StepResult, row: int) -> dict[str, Any]:
     """Truth for one row as NumPy copies: what filters and policies must not see, but users need."""
-    def own(x: torch.Tensor) -> np.ndarray:
-        return _host(x)[row].copy()
-
-    events = _host(result.nmac.pairs)
-    positions = own(airspace.position_m)
-    active = own(result.active)
+    field = host_array if airspace.device.type == "cpu" else _device_array
+    active = field(result, "active")[row].copy()
+    positions = field(airspace, "position_m")[row].copy()
     positions[~active] = 0.0  # slots not flying have no position (as their rows)
-    agent_costs = own(result.cost)
+    agent_costs = field(result, "cost")[row].copy()
+    events = field(result.nmac, "pairs")
+    nmac_pairs = events[events[:, 0] == row, 1:] if len(events) else np.zeros((0, 2), np.int64)
     return {
-        "agent_rewards": own(result.reward),
+        "agent_rewards": field(result, "reward")[row].copy(),
         "agent_costs": agent_costs,
         "cost": float(agent_costs.sum()),
         "active": active,
-        "acted": own(result.acted),
-        "arrived": own(result.arrived),
-        "nmac_pairs": events[events[:, 0] == row, 1:],
+        "acted": field(result, "acted")[row].copy(),
+        "arrived": field(result, "arrived")[row].copy(),
+        "nmac_pairs": nmac_pairs,
         "nmac_count": int(_host(airspace.safety.nmac_count)[row]),
-        "nearest_separation_m": own(result.nearest_separation_m),
+        "nearest_separation_m": field(result, "nearest_separation_m")[row].copy(),
         "positions_m": positions,
-        "intruder_ids": own(result.intruder_ids),
-        "time_s": float(_host(airspace.time_s)[row]),
+        "intruder_ids": field(result, "intruder_ids")[row].copy(),
+        "time_s": float(field(airspace, "time_s")[row]),
     }
 
 
@@ -137,6 +147,7 @@ class UASSepEnv(gym.Env):
                                       cost_fn=cost_fn, kernel=kernel)
         self.render_mode = render_mode
         self.layout = self.airspace.layout
+        self._cpu = self.airspace.device.type == "cpu"
         self.n_flights = self.airspace.n_flights
         self.observation_space = observation_space_for(self.airspace)
         self.action_space = spaces.MultiDiscrete(np.full(self.n_flights, 3, dtype=np.int64))
@@ -147,8 +158,8 @@ class UASSepEnv(gym.Env):
 
     def _obs(self, result: StepResult) -> dict[str, np.ndarray]:
         return {
-            "observation": _host(result.observation)[0].copy(),
-            "active": _host(result.active)[0].astype(np.int8),
+            "observation": _field(result, "observation", self._cpu)[0].copy(),
+            "active": _field(result, "active", self._cpu)[0].astype(np.int8),
         }
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):  # type: ignore[override]
@@ -173,21 +184,30 @@ class UASSepEnv(gym.Env):
             raise gym.error.ResetNeeded("the episode has ended (or never started): call reset() "
                                         "before step()")
         codes = check_action_codes(action, (self.n_flights,))
-        tensor = torch.as_tensor(np.asarray(codes, dtype=np.int64), device=self.airspace.device)
-        result = self.airspace.step(tensor.unsqueeze(0))
+        result = self.airspace.step(self._action_tensor(codes))
         info = step_info(self.airspace, result, 0)
-        terminated = bool(_host(result.terminated)[0])
-        truncated = bool(_host(result.truncated)[0])
+        terminated = bool(_field(result, "terminated", self._cpu)[0])
+        truncated = bool(_field(result, "truncated", self._cpu)[0])
         if terminated or truncated:
             self._episode_over = True
             info["episode_stats"] = {k: v[0].item() for k, v in self.airspace.episode_stats().items()}
         pairs = info["nmac_pairs"]
         if len(pairs):
             self._last_nmac_positions = info["positions_m"][pairs].mean(axis=1)
-        reward = float(result.reward[0].sum())
+        reward = float(result.reward.sum())  # one row: the sum over its aircraft
         if self.render_mode == "human":
             self.render()
         return self._obs(result), reward, terminated, truncated, info
+
+    def _action_tensor(self, codes: np.ndarray | torch.Tensor) -> torch.Tensor:
+        """Validated ``(N,)`` codes as the core's ``(1, N)`` int64 tensor (sharing a CPU
+        int64 array's memory: the core reads the codes once and keeps nothing)."""
+        if isinstance(codes, np.ndarray) and self._cpu:
+            array = np.ascontiguousarray(codes, dtype=np.int64)
+            if not array.flags.writeable:  # torch.from_numpy warns on read-only arrays
+                array = array.copy()
+            return torch.from_numpy(array.reshape(1, -1))
+        return torch.as_tensor(np.asarray(codes, dtype=np.int64), device=self.airspace.device).unsqueeze(0)
 
     def render(self):  # type: ignore[no-untyped-def]
         if self.render_mode is None:

@@ -251,8 +251,8 @@ class BatchedAirspace:
         self.intruder_ids = torch.full((b, n, self.sensing.num_intruders), -1, dtype=torch.long,
                                        device=self.device)
         self._slot_index: SlotIndex | None = None
-        # The filled intruder slots (row, owner, rank) of the last step's sensing (tensors,
-        # or the fused kernel's arrays), from which slot_index() is built when asked.
+        # The filled intruder slots (row, owner, rank) of the last step's sensing (tensors, or
+        # the fused kernel's arrays with their flat row), from which slot_index() is built.
         self._kept: tuple[torch.Tensor | np.ndarray, ...] | None = None
         self._zone_map: ZoneMap | None | bool = False  # False: not computed for these scenarios
         self._buffers = RecycledBuffers()
@@ -321,8 +321,8 @@ class BatchedAirspace:
         core's own pair list, for stages to reuse instead of scanning validity flags (the
         same slots as ``intruder_ids >= 0``)."""
         if self._slot_index is None and self._kept is not None:
-            row, own, rank = (torch.as_tensor(x) for x in self._kept)
-            self._slot_index = SlotIndex(row * self.n_flights + own, rank, row)
+            row, own, rank, *flat = (torch.as_tensor(x) for x in self._kept)
+            self._slot_index = SlotIndex(flat[0] if flat else row * self.n_flights + own, rank, row)
         elif self._slot_index is None:
             k = self.sensing.num_intruders
             flat = torch.nonzero(self.intruder_ids.reshape(-1) >= 0).squeeze(-1)

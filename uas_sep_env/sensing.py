@@ -311,14 +311,15 @@ class HostSensing(NamedTuple):
         nearest_m, intruder_ids: as in :class:`SensedTraffic`.
         pairs: ``(row, own_slot, intruder_slot, separation_sq_m2, rank)`` ``(Q,)`` arrays, the
             fields of :class:`InRangePairs`.
-        kept: ``(row, own_slot, rank)`` ``(Q_k,)`` int64 arrays of the filled intruder slots.
+        kept: ``(row, own_slot, rank, row * N + own_slot)`` ``(Q_k,)`` int64 arrays of the
+            filled intruder slots.
     """
 
     observation: torch.Tensor | np.ndarray
     nearest_m: torch.Tensor
     intruder_ids: torch.Tensor | np.ndarray
     pairs: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
-    kept: tuple[np.ndarray, np.ndarray, np.ndarray]
+    kept: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
 
 
 def _sense_fused(layout: ObservationLayout, position_m: torch.Tensor, active: torch.Tensor,
@@ -329,7 +330,7 @@ def _sense_fused(layout: ObservationLayout, position_m: torch.Tensor, active: to
     pairs = InRangePairs(*(torch.from_numpy(x) for x in host.pairs))
     observation, ids = (x if isinstance(x, torch.Tensor) else tensor_of(x)
                         for x in (host.observation, host.intruder_ids))
-    return SensedTraffic(pairs, observation, host.nearest_m, ids, *(torch.from_numpy(x) for x in host.kept))
+    return SensedTraffic(pairs, observation, host.nearest_m, ids, *(torch.from_numpy(x) for x in host.kept[:3]))
 
 
 _TORCH_DTYPES = {np.dtype(np.float32): torch.float32, np.dtype(np.float64): torch.float64}
@@ -365,5 +366,5 @@ def sense_arrays(layout: ObservationLayout, position_m: np.ndarray, active: np.n
     out = sensing_kernel.sense_rows(position_m, active, speed, heading, to_goal, previous_action,
                                     float(layout.sensing_range_m), k, rows_out,
                                     _NO_IDS if ids is None else ids.numpy())
-    nearest = torch.from_numpy(out[8]).sqrt_()  # torch's sqrt, as the torch path takes it
-    return HostSensing(observation, nearest, out[9] if ids is None else ids, out[:5], out[5:8])
+    nearest = torch.from_numpy(out[9]).sqrt_()  # torch's sqrt, as the torch path takes it
+    return HostSensing(observation, nearest, out[10] if ids is None else ids, out[:5], out[5:9])

@@ -174,10 +174,12 @@ def _sense_rows(position, active, speed, heading, to_goal, previous_action, rang
     pair_ints[1] = pair_own[:q]
     pair_ints[2] = pair_intruder[:q]
     pair_ints[3] = pair_rank[:q]
-    kept = np.empty((3, q_kept), np.int64)
+    kept = np.empty((4, q_kept), np.int64)
     kept[0] = kept_row[:q_kept]
     kept[1] = kept_own[:q_kept]
     kept[2] = kept_rank[:q_kept]
+    for u in range(q_kept):  # flat observation row b * N + i (the stages' slot index)
+        kept[3, u] = kept[0, u] * n + kept[1, u]
     return pair_ints, pair_sq[:q].copy(), kept, nearest_sq_m2, intruder_ids
 
 
@@ -216,8 +218,8 @@ def sense_rows(position: np.ndarray, active: np.ndarray, speed: np.ndarray, head
         ``(row, own_slot, intruder_slot, separation_sq_m2, rank)``, ``(Q,)`` arrays of every
         in-range ordered pair sorted by row, owner slot and separation (nearest first), as
         :func:`uas_sep_env.sensing.in_range_pairs` returns them; then ``(row, own_slot,
-        rank)`` of the kept pairs (``rank < k``), as :func:`uas_sep_env.sensing.kept_pairs`;
-        then the ``(R, N)`` nearest in-range squared separation (m^2, ``inf`` if none; the
+        rank, row * N + own_slot)`` of the kept pairs (``rank < k``), as
+        :func:`uas_sep_env.sensing.kept_pairs` (and their flat observation row); then the ``(R, N)`` nearest in-range squared separation (m^2, ``inf`` if none; the
         caller takes the square root with torch, whose CPU sqrt is not always correctly
         rounded, so both paths round alike) and the ``(R, N, k)`` intruder ids.
     """

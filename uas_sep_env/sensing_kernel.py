@@ -219,9 +219,10 @@ def sense_rows(position: np.ndarray, active: np.ndarray, speed: np.ndarray, head
         in-range ordered pair sorted by row, owner slot and separation (nearest first), as
         :func:`uas_sep_env.sensing.in_range_pairs` returns them; then ``(row, own_slot,
         rank, row * N + own_slot)`` of the kept pairs (``rank < k``), as
-        :func:`uas_sep_env.sensing.kept_pairs` (and their flat observation row); then the ``(R, N)`` nearest in-range squared separation (m^2, ``inf`` if none; the
-        caller takes the square root with torch, whose CPU sqrt is not always correctly
-        rounded, so both paths round alike) and the ``(R, N, k)`` intruder ids.
+        :func:`uas_sep_env.sensing.kept_pairs` (and their flat observation row); then the
+        ``(R, N)`` nearest in-range squared separation (m^2, ``inf`` if none; the caller
+        takes the square root with torch, whose CPU sqrt is not always correctly rounded, so
+        both paths round alike) and the ``(R, N, k)`` intruder ids.
     """
     if _compiled is None:
         raise RuntimeError("the fused sensing kernel needs numba (pip install numba)")

@@ -9,11 +9,9 @@ Python doubles, tensors with torch), so every coefficient has the same rounding.
 
 from __future__ import annotations
 
-import functools
 import math
 import threading
-from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
@@ -96,8 +94,7 @@ class _Workspace(threading.local):
 _WORKSPACE = _Workspace()
 
 
-@dataclass(frozen=True)
-class _Pairs:
+class _Pairs(NamedTuple):
     """The pairs a kernel walks (NumPy): index, gathered columns and heading directions."""
 
     row: np.ndarray
@@ -163,13 +160,24 @@ def _same_mode(dtype: torch.dtype, *values: Parameter) -> tuple:
     return (*(p[0] for p in parts), parts[0][1])
 
 
-@functools.lru_cache(maxsize=64)
+_COLUMNS: dict[int, tuple[ObservationLayout, np.ndarray]] = {}
+
+
 def _columns(layout: ObservationLayout) -> np.ndarray:
-    """The int64 column positions of :data:`~uas_sep_env.filters.pair_kernel.COLUMNS`."""
-    return np.array([layout.own_size, layout.intruder_size, layout.intruder_index("rel_east"),
-                     layout.intruder_index("rel_north"), layout.intruder_index("speed"),
-                     layout.own_index("speed"), layout.own_index("distance_to_goal"),
-                     layout.own_index("heading"), layout.intruder_index("heading")], dtype=np.int64)
+    """The int64 column positions of :data:`~uas_sep_env.filters.pair_kernel.COLUMNS`, kept
+    per layout object (hashing the frozen layout, its features included, would cost more
+    than a small kernel call)."""
+    kept = _COLUMNS.get(id(layout))
+    if kept is not None and kept[0] is layout:
+        return kept[1]
+    columns = np.array([layout.own_size, layout.intruder_size, layout.intruder_index("rel_east"),
+                        layout.intruder_index("rel_north"), layout.intruder_index("speed"),
+                        layout.own_index("speed"), layout.own_index("distance_to_goal"),
+                        layout.own_index("heading"), layout.intruder_index("heading")], dtype=np.int64)
+    if len(_COLUMNS) >= 64:
+        _COLUMNS.clear()
+    _COLUMNS[id(layout)] = (layout, columns)  # the layout held, so its id is not reused
+    return columns
 
 
 def _flat_rows(observation: torch.Tensor) -> tuple[torch.Tensor, np.ndarray]:
@@ -222,8 +230,7 @@ def uniform_fused(layout: ObservationLayout, out: torch.Tensor, R: Parameter, ka
     return out
 
 
-@dataclass(frozen=True)
-class FusedWorstCase:
+class FusedWorstCase(NamedTuple):
     """The paper's worst-case state from the fused kernel (NumPy work arrays, flat over the
     pairs: see :func:`~uas_sep_env.filters.pair_kernel.paper_worst_case_pairs`)."""
 

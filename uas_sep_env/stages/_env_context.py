@@ -55,8 +55,10 @@ def env_context(airspace: Any | None, observation: torch.Tensor, active: torch.T
                             remote_id=remote_id, rows=rows, owned=owned)
     device = observation.device
     ids = intruder_ids if intruder_ids is not None else airspace.intruder_ids.to(device)
+    index = airspace.slot_index()
     return StageContext(
-        observation, active, layout, intruder_ids=ids, slot_index=airspace.slot_index().to(device),
+        observation, active, layout, intruder_ids=ids,
+        slot_index=index if device == airspace.device else index.to(device),
         episode_key=airspace.episode_keys().to(device),
         step=airspace.time_s.to(device=device, dtype=torch.long), truth=Truth.of(airspace),
         remote_id=remote_id, rows=rows, owned=owned, zones=_zones(airspace))

@@ -120,3 +120,16 @@ def test_tensor_of_sees_the_spare_of_a_leading_view_only() -> None:
     assert tensor.shape == (2, 3) and tensor.untyped_storage().nbytes() == 7 * 8
     assert tensor_of(base[1:7].reshape(2, 3)).untyped_storage().nbytes() == 6 * 8  # not at the start
     assert tensor_of(np.arange(6.0).reshape(2, 3)).untyped_storage().nbytes() == 6 * 8
+
+
+@pytest.mark.parametrize("shape", [(1, 65, 44), (3, 4), (2, 1, 3, 5), (0, 44), (5,)])
+def test_spare_copy_is_a_contiguous_copy_with_a_spare_element(shape: tuple[int, ...]) -> None:
+    from uas_sep_env.filters.pairs import has_spare, spare_copy
+
+    source = torch.randn(shape)
+    for x in (source, source.transpose(0, -1)):  # contiguous and strided sources
+        copy = spare_copy(x)
+        assert torch.equal(copy, x) and copy.is_contiguous() and has_spare(copy)
+        assert copy.untyped_storage().nbytes() == (x.numel() + 1) * x.element_size()
+        copy[...] = 0.0
+        assert x.numel() == 0 or not torch.equal(copy, x)  # a copy, not a view of the source

@@ -338,9 +338,12 @@ def writable(observation: torch.Tensor, in_place: bool) -> torch.Tensor:
 def spare_copy(observation: torch.Tensor) -> torch.Tensor:
     """A contiguous copy of ``observation`` whose storage has one spare element at the end,
     for :func:`write_pairs` (reading the pairs from the fresh copy keeps it cache-hot)."""
-    numel = observation.numel()
-    storage = observation.new_empty(numel + 1)
-    out = storage[:numel].view(observation.shape)
+    shape = observation.shape
+    strides = [1] * len(shape)
+    for d in range(len(shape) - 2, -1, -1):
+        strides[d] = strides[d + 1] * shape[d + 1]
+    # One view operator (as_strided) rather than a slice and a view: each costs microseconds.
+    out = observation.new_empty(observation.numel() + 1).as_strided(shape, strides)
     return out.copy_(observation)
 
 

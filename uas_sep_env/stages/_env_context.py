@@ -60,7 +60,7 @@ def env_context(airspace: Any | None, observation: torch.Tensor, active: torch.T
         observation, active, layout, intruder_ids=ids,
         slot_index=index if device == airspace.device else index.to(device),
         episode_key=airspace.episode_keys().to(device),
-        step=airspace.time_s.to(device=device, dtype=torch.long), truth=Truth.of(airspace),
+        step=lambda: airspace.time_s.to(device=device, dtype=torch.long), truth=lambda: Truth.of(airspace),
         remote_id=remote_id, rows=rows, owned=owned, zones=_zones(airspace))
 
 

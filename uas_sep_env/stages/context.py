@@ -8,7 +8,7 @@ slots, ``F`` observation columns.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -56,6 +56,26 @@ class Truth:
                    pick(to_goal))
 
 
+class _Deferred:
+    """A value made on first use and kept (shared by the contexts of one chain of stages)."""
+
+    __slots__ = ("_make", "_value")
+
+    def __init__(self, make: Callable[[], Any]) -> None:
+        self._make: Callable[[], Any] | None = make
+        self._value: Any = None
+
+    @classmethod
+    def of(cls, value: Any) -> Any:
+        """``value`` itself, or a deferred holder for a zero-argument callable."""
+        return cls(value) if callable(value) and not isinstance(value, _Deferred) else value
+
+    def get(self) -> Any:
+        if self._make is not None:
+            self._value, self._make = self._make(), None
+        return self._value
+
+
 class StageContext:
     """One stage call's inputs.
 
@@ -71,6 +91,11 @@ class StageContext:
         episode_key: ``(B,)`` int64 key of each row's current episode (random streams).
         step: ``(B,)`` int64 step counter of each row (seconds since the episode began).
         truth: The true state (threat models only), ``None`` when unknown.
+
+    ``step`` and ``truth`` may also be zero-argument callables, called on first read and kept
+    (shared with :meth:`with_observation`'s contexts): filters never read the truth, and most
+    stages not the step, so the adapters defer both. The adapters read contexts before the
+    simulator steps again, as a deferred value reflects the simulator when it is first read.
         remote_id: Per-aircraft broadcast quantities ``(B, N)`` published by inner stages
             (:data:`REMOTE_ID_FIELDS`).
         zones: The GNSS degradation zones of each row's scenario
@@ -85,8 +110,10 @@ class StageContext:
 
     def __init__(self, observation: torch.Tensor, active: torch.Tensor, layout: ObservationLayout, *,
                  intruder_ids: torch.Tensor | None = None, slot_index: SlotIndex | None = None,
-                 episode_key: torch.Tensor | None = None, step: torch.Tensor | None = None,
-                 truth: Truth | None = None, remote_id: Mapping[str, torch.Tensor] | None = None,
+                 episode_key: torch.Tensor | None = None,
+                 step: torch.Tensor | Callable[[], torch.Tensor] | _Deferred | None = None,
+                 truth: Truth | Callable[[], Truth] | _Deferred | None = None,
+                 remote_id: Mapping[str, torch.Tensor] | None = None,
                  rows: torch.Tensor | None = None, owned: bool = False,
                  zones: ZoneMap | None = None) -> None:
         self.observation = observation
@@ -95,13 +122,23 @@ class StageContext:
         self.intruder_ids = intruder_ids
         self.slot_index = slot_index
         self.episode_key = episode_key
-        self.step = step
-        self.truth = truth
+        self._step = _Deferred.of(step)
+        self._truth = _Deferred.of(truth)
         self.remote_id = dict(remote_id or {})
         self.rows = rows
         self.owned = owned
         self.zones = zones
         self._pairs: PairList | None = None
+
+    @property
+    def step(self) -> torch.Tensor | None:
+        """``(B,)`` int64 step counter of each row, ``None`` when unknown."""
+        return self._step.get() if isinstance(self._step, _Deferred) else self._step
+
+    @property
+    def truth(self) -> Truth | None:
+        """The true state (threat models only), ``None`` when unknown."""
+        return self._truth.get() if isinstance(self._truth, _Deferred) else self._truth
 
     @property
     def batch(self) -> int:
@@ -130,7 +167,7 @@ class StageContext:
         merged = {**self.remote_id, **(remote_id or {})}
         return StageContext(observation, self.active, layout or self.layout,
                             intruder_ids=self.intruder_ids, slot_index=self.slot_index,
-                            episode_key=self.episode_key, step=self.step, truth=self.truth,
+                            episode_key=self.episode_key, step=self._step, truth=self._truth,
                             remote_id=merged, rows=self.rows, owned=self.owned, zones=self.zones)
 
     def require_truth(self, who: str) -> Truth:

@@ -165,8 +165,8 @@ class VectorStageWrapper(gym.vector.VectorWrapper):
         # Sub-envs about to restart ignore their action: no decision there.
         deciding = ctx.active & ~torch.from_numpy(restarting).unsqueeze(-1)
         ctx = StageContext(ctx.observation, deciding, ctx.layout, intruder_ids=ctx.intruder_ids,
-                           slot_index=ctx.slot_index, episode_key=ctx.episode_key, step=ctx.step,
-                           truth=ctx.truth, remote_id=ctx.remote_id)
+                           slot_index=ctx.slot_index, episode_key=ctx.episode_key, step=ctx._step,
+                           truth=ctx._truth, remote_id=ctx.remote_id)
         decision = stage.decide(ctx, torch.from_numpy(codes))
         filtered = decision.action.numpy()
         report = {

@@ -51,15 +51,19 @@ def use_fused(kernel: str, observation: torch.Tensor, covered: bool = True,
         raise ValueError(f"kernel must be one of {KERNELS}, got {kernel!r}")
     if kernel == "torch":
         return False
-    tensors = [p for p in (observation, *parameters) if isinstance(p, torch.Tensor)]
+    on_cpu = observation.is_cpu
+    gradients = observation.requires_grad
+    for p in parameters:
+        if isinstance(p, torch.Tensor):
+            on_cpu, gradients = on_cpu and p.is_cpu, gradients or p.requires_grad
     why = None
     if not pair_kernel.AVAILABLE:
         why = "numba is not installed"
-    elif any(t.device.type != "cpu" for t in tensors):
+    elif not on_cpu:
         why = "it runs on the CPU"
     elif observation.dtype not in (torch.float32, torch.float64):
         why = f"it handles float32 and float64 rows, not {observation.dtype}"
-    elif any(t.requires_grad for t in tensors):
+    elif gradients:
         why = "it does not propagate gradients"
     elif not covered:
         why = "this call's options take the torch path (see uas_sep_env.filters.pair_kernel)"
@@ -88,8 +92,12 @@ class _Workspace(threading.local):
         return buffer[:numel].reshape(shape)
 
     def output(self, numel: int, value: float, dtype: torch.dtype) -> torch.Tensor:
+        if not self.outputs.recycles(numel, dtype):  # small: a NumPy fill is the cheapest
+            return torch.from_numpy(np.full(numel, value, _OUTPUT_DTYPES[dtype]))
         return self.outputs.full(numel, value, dtype, torch.device("cpu"))
 
+
+_OUTPUT_DTYPES = {torch.float32: np.float32, torch.float64: np.float64, torch.int64: np.int64}
 
 _WORKSPACE = _Workspace()
 

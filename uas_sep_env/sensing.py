@@ -289,7 +289,7 @@ def sense(layout: ObservationLayout, position_m: torch.Tensor, active: torch.Ten
     k = layout.num_intruders
     range_m = float(layout.sensing_range_m)
     if kernel == "fused":
-        return _sense_fused(layout, position_m, active, own, range_m, buffers)
+        return _sense_fused(layout, position_m, active, own, buffers)
     picture = traffic_picture(position_m, active)
     pairs = in_range_pairs(picture, range_m)
     kept = kept_pairs(pairs, k)
@@ -323,7 +323,7 @@ class HostSensing(NamedTuple):
 
 
 def _sense_fused(layout: ObservationLayout, position_m: torch.Tensor, active: torch.Tensor,
-                 own: tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor], range_m: float,
+                 own: tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor],
                  buffers: RecycledBuffers | None) -> SensedTraffic:
     arrays = [(x if x.is_contiguous() else x.contiguous()).numpy() for x in (position_m, active, *own)]
     host = sense_arrays(layout, *arrays, buffers)

@@ -52,6 +52,7 @@ def test_assigning_a_tensor_drops_the_previous_array() -> None:
     assert [a.tolist() for a in host_arrays(holder, ("value", "other"))] == [[3.0, 3.0], [4.0]]
     assert holder.other.tolist() == [4.0]
     assert isinstance(_Holder.value, HostBacked)
+    assert not hasattr(_Holder(), "value")  # unset reads as a missing attribute
 
 
 @pytest.mark.skipif(not sensing_kernel.AVAILABLE, reason="numba not installed")

@@ -39,7 +39,10 @@ class HostBacked:
         if obj is None:
             return self
         state = obj.__dict__
-        tensor = state[self.name]
+        try:
+            tensor = state[self.name]
+        except KeyError:  # not set yet: what a plain attribute raises (hasattr, getattr default)
+            raise AttributeError(f"{type(obj).__name__!r} object has no attribute {self.name!r}") from None
         if tensor is None:
             tensor = state[self.name] = tensor_of(state[self.array_key])
         return tensor

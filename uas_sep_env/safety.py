@@ -11,7 +11,7 @@ import torch
 
 from uas_sep_env import safety_kernel
 from uas_sep_env.constants import NMAC_DISTANCE_M
-from uas_sep_env.host_state import HostBacked, set_host_arrays
+from uas_sep_env.host_state import HostBacked, host_arrays, set_host_array, set_host_arrays
 from uas_sep_env.sensing import InRangePairs
 
 __all__ = ["SafetyTracker", "NMACEvents"]
@@ -77,6 +77,12 @@ class SafetyTracker:
         nmac_per_aircraft: ``(B, N)`` NMACs each aircraft was part of.
     """
 
+    # State the fused kernel reads and writes as NumPy arrays (uas_sep_env.host_state).
+    _inside_codes = HostBacked()
+    min_separation_sq_m2 = HostBacked()
+    nmac_count = HostBacked()
+    nmac_per_aircraft = HostBacked()
+
     def __init__(self, batch: int, n: int, encounter_range_m: float,
                  device: torch.device, dtype: torch.dtype, kernel: str = "torch") -> None:
         if kernel not in ("torch", "fused"):
@@ -88,9 +94,6 @@ class SafetyTracker:
         self.nmac_count = torch.zeros(batch, dtype=torch.long, device=device)
         self.nmac_per_aircraft = torch.zeros(batch, n, dtype=torch.long, device=device)
         self._inside_codes = torch.zeros(0, dtype=torch.long, device=device)
-        # The state tensors the fused kernel last saw and their NumPy views (rebuilt when
-        # any attribute holds another tensor).
-        self._host: tuple[tuple[torch.Tensor, ...], tuple[np.ndarray, ...]] | None = None
 
     def reset(self, rows: torch.Tensor) -> None:
         """Clear the episodes selected by the ``(B,)`` bool mask ``rows``."""
@@ -160,15 +163,10 @@ class SafetyTracker:
         events and their ``per_aircraft`` and ``count`` tables as NumPy arrays."""
         if self.kernel != "fused":
             raise RuntimeError("update_arrays needs a SafetyTracker with kernel='fused'")
-        state = (self._inside_codes, self.min_separation_sq_m2, self.nmac_count, self.nmac_per_aircraft)
-        seen = self._host
-        if (seen is None or seen[0][0] is not state[0] or seen[0][1] is not state[1] or seen[0][2] is not state[2]
-                or seen[0][3] is not state[3]):
-            seen = (state, tuple(x.numpy() for x in state))
         inside, events, per_aircraft, count = safety_kernel.update_rows(
-            row, own_slot, intruder_slot, separation_sq_m2, *seen[1])
-        self._inside_codes = torch.from_numpy(inside)
-        self._host = ((self._inside_codes, *state[1:]), (inside, *seen[1][1:]))
+            row, own_slot, intruder_slot, separation_sq_m2,
+            *host_arrays(self, ("_inside_codes", "min_separation_sq_m2", "nmac_count", "nmac_per_aircraft")))
+        set_host_array(self, "_inside_codes", inside)
         return NMACEvents.from_arrays(events, per_aircraft, count), per_aircraft, count
 
     def mean_min_separation_m(self, rows: torch.Tensor | None = None) -> torch.Tensor:

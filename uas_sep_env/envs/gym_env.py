@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -44,15 +45,16 @@ def _device_array(owner: Any, name: str) -> np.ndarray:
     return getattr(owner, name).cpu().numpy()
 
 
-def _field(owner: Any, name: str, cpu: bool) -> np.ndarray:
-    """The tensor attribute ``name`` of a :class:`StepResult` or the simulator as a NumPy
-    array: on the CPU the fused step's own array where it has one (no conversion)."""
-    return host_array(owner, name) if cpu else _device_array(owner, name)
+def _field_reader(device: torch.device) -> Callable[[Any, str], np.ndarray]:
+    """How to read the tensor attribute ``name`` of a :class:`StepResult` or the simulator as
+    a NumPy array: on the CPU the fused step's own array where it has one (no conversion),
+    elsewhere a device-to-host copy."""
+    return host_array if device.type == "cpu" else _device_array
 
 
 def step_info(airspace: BatchedAirspace, result: StepResult, row: int) -> dict[str, Any]:
     """Truth for one row as NumPy copies: what filters and policies must not see, but users need."""
-    field = host_array if airspace.device.type == "cpu" else _device_array
+    field = _field_reader(airspace.device)
     active = field(result, "active")[row].copy()
     positions = field(airspace, "position_m")[row].copy()
     positions[~active] = 0.0  # slots not flying have no position (as their rows)
@@ -147,7 +149,7 @@ class UASSepEnv(gym.Env):
                                       cost_fn=cost_fn, kernel=kernel)
         self.render_mode = render_mode
         self.layout = self.airspace.layout
-        self._cpu = self.airspace.device.type == "cpu"
+        self._field = _field_reader(self.airspace.device)
         self.n_flights = self.airspace.n_flights
         self.observation_space = observation_space_for(self.airspace)
         self.action_space = spaces.MultiDiscrete(np.full(self.n_flights, 3, dtype=np.int64))
@@ -158,8 +160,8 @@ class UASSepEnv(gym.Env):
 
     def _obs(self, result: StepResult) -> dict[str, np.ndarray]:
         return {
-            "observation": _field(result, "observation", self._cpu)[0].copy(),
-            "active": _field(result, "active", self._cpu)[0].astype(np.int8),
+            "observation": self._field(result, "observation")[0].copy(),
+            "active": self._field(result, "active")[0].astype(np.int8),
         }
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):  # type: ignore[override]
@@ -186,8 +188,8 @@ class UASSepEnv(gym.Env):
         codes = check_action_codes(action, (self.n_flights,))
         result = self.airspace.step(self._action_tensor(codes))
         info = step_info(self.airspace, result, 0)
-        terminated = bool(_field(result, "terminated", self._cpu)[0])
-        truncated = bool(_field(result, "truncated", self._cpu)[0])
+        terminated = bool(self._field(result, "terminated")[0])
+        truncated = bool(self._field(result, "truncated")[0])
         if terminated or truncated:
             self._episode_over = True
             info["episode_stats"] = {k: v[0].item() for k, v in self.airspace.episode_stats().items()}
@@ -202,7 +204,7 @@ class UASSepEnv(gym.Env):
     def _action_tensor(self, codes: np.ndarray | torch.Tensor) -> torch.Tensor:
         """Validated ``(N,)`` codes as the core's ``(1, N)`` int64 tensor (sharing a CPU
         int64 array's memory: the core reads the codes once and keeps nothing)."""
-        if isinstance(codes, np.ndarray) and self._cpu:
+        if isinstance(codes, np.ndarray) and self.airspace.device.type == "cpu":
             array = np.ascontiguousarray(codes, dtype=np.int64)
             if not array.flags.writeable:  # torch.from_numpy warns on read-only arrays
                 array = array.copy()

@@ -165,10 +165,20 @@ class StageContext:
         """The context of the next stage: the new rows, everything else shared (stages keep
         slot validity and order, so the simulator's slot index still applies)."""
         merged = {**self.remote_id, **(remote_id or {})}
-        return StageContext(observation, self.active, layout or self.layout,
-                            intruder_ids=self.intruder_ids, slot_index=self.slot_index,
-                            episode_key=self.episode_key, step=self._step, truth=self._truth,
-                            remote_id=merged, rows=self.rows, owned=self.owned, zones=self.zones)
+        return self._replaced(observation=observation, layout=layout or self.layout, remote_id=merged)
+
+    def with_active(self, active: torch.Tensor) -> StageContext:
+        """The same context with ``(B, N)`` ``active`` as the rows that are decisions (e.g.
+        without sub-envs about to restart); deferred values stay shared."""
+        return self._replaced(active=active)
+
+    def _replaced(self, **changes: Any) -> StageContext:
+        values = {"observation": self.observation, "active": self.active, "layout": self.layout,
+                  "intruder_ids": self.intruder_ids, "slot_index": self.slot_index,
+                  "episode_key": self.episode_key, "step": self._step, "truth": self._truth,
+                  "remote_id": self.remote_id, "rows": self.rows, "owned": self.owned, "zones": self.zones}
+        values.update(changes)
+        return StageContext(values.pop("observation"), values.pop("active"), values.pop("layout"), **values)
 
     def require_truth(self, who: str) -> Truth:
         """The truth, or a clear error for a stage used where no simulator is attached."""

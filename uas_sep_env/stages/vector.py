@@ -164,10 +164,7 @@ class VectorStageWrapper(gym.vector.VectorWrapper):
         ctx = self._last
         # Sub-envs about to restart ignore their action: no decision there.
         deciding = ctx.active & ~torch.from_numpy(restarting).unsqueeze(-1)
-        ctx = StageContext(ctx.observation, deciding, ctx.layout, intruder_ids=ctx.intruder_ids,
-                           slot_index=ctx.slot_index, episode_key=ctx.episode_key, step=ctx._step,
-                           truth=ctx._truth, remote_id=ctx.remote_id)
-        decision = stage.decide(ctx, torch.from_numpy(codes))
+        decision = stage.decide(ctx.with_active(deciding), torch.from_numpy(codes))
         filtered = decision.action.numpy()
         report = {
             "nominal_action": codes, "filtered_action": filtered,

@@ -11,7 +11,8 @@ For the TorchRL env the transform's own time per step (its observation-time and 
 calls, with the same statistic over rounds) is also reported, as a share of the bare step: the
 whole-step difference carries the run-to-run noise of the env step (about +-5 % here), the
 own time does not (it leaves out the cache misses the stage causes the env step). The
-10 % target flag (B > 1) is judged on the own time.
+10 % target flag (B > 1) is judged on the own time, for a stack on its outermost stage's
+increment (``incr. %``: the stack's own time minus that of the stack without it).
 
 Usage::
 
@@ -76,6 +77,9 @@ TORCH_CONFIGS: dict[str, Callable[[], object]] = {
     "ObservationFilter (exact)": lambda: ObservationFilterTransform(R_max=0.5, solver="exact"),
     "CBFActionFilter (paper)": lambda: CBFActionFilterTransform(R_max=0.5),
     "CBFActionFilter (exact)": lambda: CBFActionFilterTransform(R_max=0.5, solver="exact"),
+    "Degradation + ObservationFilter": lambda: Compose(
+        GNSSDegradationTransform(R=0.5), ObservationFilterTransform(R_max=0.5)),
+    "Degradation + CBF": lambda: Compose(GNSSDegradationTransform(R=0.5), CBFActionFilterTransform(R_max=0.5)),
     "Degradation + CBF + ObservationFilter": lambda: Compose(
         GNSSDegradationTransform(R=0.5), CBFActionFilterTransform(R_max=0.5),
         ObservationFilterTransform(R_max=0.5)),
@@ -183,23 +187,40 @@ def _own_per_step(spent: list[list[float]], rounds: int, steps: int) -> float:
     return STATISTIC([sum(per_step[r * steps:(r + 1) * steps]) / steps for r in range(rounds)])
 
 
+INNER: dict[str, str] = {
+    "Degradation + ObservationFilter": "GNSSDegradation (adversarial)",
+    "Degradation + CBF": "GNSSDegradation (adversarial)",
+    "Degradation + CBF + ObservationFilter": "Degradation + CBF",
+}
+"""Each stacked configuration and the one without its outermost stage: the outermost stage's
+increment (own time of the stack minus own time of the rest) is what its target flag judges,
+as the target reads "each filter's increment over degradation"."""
+
+
 def report(title: str, times: dict[str, float], target: float | None,
            own: dict[str, float] | None = None) -> None:
     """Print ms/step and the overhead over the bare step; with ``own``, also each
-    transform's own time per step (and its share of the bare step), the less noisy figure."""
+    transform's own time per step (and its share of the bare step), the less noisy figure,
+    and for stacks the outermost stage's increment."""
     bare = times["bare env"]
     print(f"\n{title}")
     header = f"{'configuration':40s} {'ms/step':>9s} {'overhead':>9s}"
     if own is not None:
-        header += f" {'own ms':>8s} {'own %':>7s}"
+        header += f" {'own ms':>8s} {'own %':>7s} {'incr. %':>8s}"
     print(header)
     for name, t in times.items():
         extra = "" if name == "bare env" else f"{100.0 * (t - bare) / bare:8.1f}%"
         line = f"{name:40s} {1e3 * t:9.3f} {extra:>9s}"
-        if own is not None:
-            line += "" if name not in own else f" {1e3 * own[name]:8.3f} {100.0 * own[name] / bare:6.1f}%"
+        measured = t - bare
+        if own is not None and name in own:
+            measured = own[name]
+            line += f" {1e3 * own[name]:8.3f} {100.0 * own[name] / bare:6.1f}%"
+            if INNER.get(name) in own:
+                measured = own[name] - own[INNER[name]]
+                line += f" {100.0 * measured / bare:7.1f}%"
+            else:
+                line += " " * 9
         if target is not None and name != "bare env":
-            measured = own[name] if own is not None and name in own else t - bare
             line += "  ok" if measured <= target * bare else "  > target"
         print(line)
 

@@ -39,6 +39,19 @@ def test_referenced_buffer_is_never_reused(holder: str) -> None:
     assert np.all(np.asarray(values) == 3.0)
 
 
+def test_empty_buffers_are_recycled_like_filled_ones() -> None:
+    pool = RecycledBuffers(keep=2, min_bytes=0)
+    first = pool.empty(100, torch.int64, CPU)
+    first.fill_(5)
+    held = pool.empty(100, torch.int64, CPU)  # first is still referenced: a new buffer
+    assert held.data_ptr() != first.data_ptr()
+    address = first.data_ptr()
+    del first
+    again = pool.empty(100, torch.int64, CPU)  # contents undefined: the old ones here
+    assert again.data_ptr() == address and bool((again == 5).all())
+    assert pool.full(100, 2, torch.int64, CPU).data_ptr() not in (again.data_ptr(), held.data_ptr())
+
+
 def test_keep_bounds_the_pool_and_is_validated() -> None:
     pool = RecycledBuffers(keep=1, min_bytes=0)
     held = [pool.zeros(10, torch.float32, CPU) for _ in range(3)]

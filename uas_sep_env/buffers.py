@@ -60,13 +60,31 @@ class RecycledBuffers:
         tensor, so holding it counts as a reference."""
         if not self.recycles(numel, dtype):
             return torch.full((numel,), value, dtype=dtype, device=device)
+        buffer = self._reusable(numel, dtype, device)
+        if buffer is not None:
+            return buffer.fill_(value).view(numel)
+        return self._kept(torch.full((numel,), value, dtype=dtype, device=device))
+
+    def empty(self, numel: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+        """A ``(numel,)`` tensor whose contents are undefined (the caller writes every
+        element), recycled as :meth:`full`'s."""
+        if not self.recycles(numel, dtype):
+            return torch.empty((numel,), dtype=dtype, device=device)
+        buffer = self._reusable(numel, dtype, device)
+        if buffer is not None:
+            return buffer.view(numel)
+        return self._kept(torch.empty((numel,), dtype=dtype, device=device))
+
+    def _reusable(self, numel: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor | None:
         for buffer in self._pool:
             if (buffer.numel() == numel and buffer.dtype == dtype and buffer.device == device
                     and _unreferenced(buffer)):
-                return buffer.fill_(value).view(numel)
-        buffer = torch.full((numel,), value, dtype=dtype, device=device)
+                return buffer
+        return None
+
+    def _kept(self, buffer: torch.Tensor) -> torch.Tensor:
         if self.keep:
             self._pool.append(buffer)
             if len(self._pool) > self.keep:
                 self._pool.pop(0)
-        return buffer.view(numel)
+        return buffer.view(buffer.numel())

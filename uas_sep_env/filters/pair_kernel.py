@@ -182,11 +182,25 @@ def _contamination_rates(row, group, base, num_aircraft, bits, scale, rate, rate
         coefficients[2, p] = dp
 
 
+def _refresh_values(row, values, out, best):  # pragma: no cover - compiled by numba
+    """``values`` (as :func:`_gather` reads them) of the adversarial rows just written: slot
+    columns from ``out[:3]``; a row's own speed and distance to goal from its marked pair
+    ``best[row]`` (``out[4]``, ``out[5]``); rows without one keep theirs."""
+    for p in range(row.shape[0]):
+        values[0, p] = out[0, p]
+        values[1, p] = out[1, p]
+        values[2, p] = out[2, p]
+        m = best[row[p]]
+        if m >= 0:
+            values[3, p] = out[4, m]
+            values[4, p] = out[5, m]
+
+
 def _adversarial_pairs(flat, width, row, slot, group, columns, values, ci, si, cj, sj, alpha,
                        alpha_mode, show_zero, direction, one, d_safe_sq, coefficients, out, marked,
-                       best):  # pragma: no cover - compiled by numba
+                       best, refresh):  # pragma: no cover - compiled by numba
     """The adversarial rows from the gathered pairs and the rate coefficients already in
-    ``coefficients[:3]``."""
+    ``coefficients[:3]`` (with ``refresh``, ``values`` then describe the written rows)."""
     _expand(alpha, alpha_mode, group, coefficients[3])
     _adversarial_arith(values, ci, si, cj, sj, coefficients[0], coefficients[1], coefficients[2],
                        coefficients[3], show_zero, direction, one, d_safe_sq, out)
@@ -194,6 +208,8 @@ def _adversarial_pairs(flat, width, row, slot, group, columns, values, ci, si, c
     _write_slots(flat, width, row, slot, columns, out[0], out[1], out[2])
     _write_own(flat, width, row, marked, columns[5], out[4])
     _write_own(flat, width, row, marked, columns[6], out[5])
+    if refresh:
+        _refresh_values(row, values, out, best)
 
 
 # ----------------------------------------------------------------------------- uniform model
@@ -288,8 +304,10 @@ def _assembled_barrier(row, ci, si, cj, sj, alpha, row_speed, d_safe_sq, out,
 def _paper_worst_case_pairs(flat, width, row, slot, group, columns, values, ci, si, cj, sj, half,
                             dv, rate_mode, alpha, alpha_mode, one, d_safe_sq, write, row_speed,
                             coefficients, out, own_row, alpha_p, marked,
-                            best):  # pragma: no cover - compiled by numba
+                            best, refresh):  # pragma: no cover - compiled by numba
     total = row.shape[0]
+    for p in range(total):  # the observed own speed of every row with pairs
+        row_speed[row[p]] = values[3, p]
     _expand(half, rate_mode, group, coefficients[0])
     _expand(dv, rate_mode, group, coefficients[1])
     _expand(alpha, alpha_mode, group, alpha_p)
@@ -304,6 +322,12 @@ def _paper_worst_case_pairs(flat, width, row, slot, group, columns, values, ci, 
     if write:
         _write_slots(flat, width, row, slot, columns, out[0], out[1], out[2])
         _write_own(flat, width, row, marked, columns[5], own_row)
+        if refresh:  # every pair's own speed is its row's v*_i (own_row), goals unchanged
+            for p in range(total):
+                values[0, p] = out[0, p]
+                values[1, p] = out[1, p]
+                values[2, p] = out[2, p]
+                values[3, p] = own_row[p]
 
 
 # ----------------------------------------------------------------------------- CBF
@@ -429,6 +453,7 @@ if AVAILABLE:
     _maximum, _pick = _inline(_maximum), _inline(_pick)
     _clamp = _inline(_clamp)
     _expand, _first_minima = _jit(_expand), _jit(_first_minima)
+    _refresh_values = _jit(_refresh_values)
     _write_slots, _write_own = _jit(_write_slots), _jit(_write_own)
     _adversarial_arith, _paper_arith = _jit(_adversarial_arith), _jit(_paper_arith)
     _assembled_barrier = _jit(_assembled_barrier)
@@ -485,7 +510,7 @@ def adversarial_pairs(flat: np.ndarray, width: int, row: np.ndarray, slot: np.nd
                       directions: tuple[np.ndarray, ...],
                       rate: tuple[np.ndarray, np.ndarray, np.ndarray, int] | None,
                       alpha: tuple[np.ndarray, int], hide: bool, d_safe_sq: float,
-                      scratch: Scratch, contamination: tuple | None = None) -> None:
+                      scratch: Scratch, contamination: tuple | None = None, refresh: bool = False) -> None:
     """Degrade the pairs of flat observation rows in place (the adversarial model, or the
     R-contamination model with ``contamination``).
 
@@ -502,6 +527,8 @@ def adversarial_pairs(flat: np.ndarray, width: int, row: np.ndarray, slot: np.nd
         scratch: Work arrays.
         contamination: ``(base (B,) int64 stream bases, N, (R values, mode), kappa_p,
             kappa_v)``: each row is fully degraded with probability ``R``.
+        refresh: Overwrite ``values`` with the columns of the degraded rows (what
+            :func:`gather_pairs` would read from ``flat`` now; headings are unchanged).
     """
     _require()
     dtype = flat.dtype.type
@@ -520,7 +547,7 @@ def adversarial_pairs(flat: np.ndarray, width: int, row: np.ndarray, slot: np.nd
     _adversarial(flat, width, row, slot, group, columns, values, *directions, *alpha,
                  one if hide else one - one, direction, one, dtype(d_safe_sq), coefficients,
                  scratch("out", (6, q), flat.dtype), scratch("marked", (q,), np.bool_),
-                 scratch("best", (flat.shape[0] // width,), np.int64))
+                 scratch("best", (flat.shape[0] // width,), np.int64), refresh)
 
 
 def uniform_pairs(flat: np.ndarray, width: int, row: np.ndarray, slot: np.ndarray,
@@ -551,13 +578,16 @@ def paper_worst_case_pairs(flat: np.ndarray, width: int, row: np.ndarray, slot: 
                            directions: tuple[np.ndarray, ...],
                            rate: tuple[np.ndarray, np.ndarray, int], alpha: tuple[np.ndarray, int],
                            d_safe_sq: float, write: bool, row_speed: np.ndarray,
-                           scratch: Scratch) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                           scratch: Scratch, refresh: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The paper's worst-case state of the pairs (exact headings), optionally written into
     ``flat`` in place (``o*``).
 
     Args:
         rate: ``(2 R kappa_p, R kappa_v, mode)``: the ``r`` box half-width and the speed bound.
-        row_speed: ``(R,)`` observed own speeds, overwritten with ``v*_i`` for rows with pairs.
+        row_speed: ``(R,)`` work array: the rows' own speeds (from ``values``), ``v*_i`` after
+            (rows with pairs only).
+        refresh: With ``write``, overwrite ``values`` with the columns of ``o*`` (as for
+            :func:`adversarial_pairs`).
         Others as for :func:`adversarial_pairs`.
 
     Returns:
@@ -573,7 +603,7 @@ def paper_worst_case_pairs(flat: np.ndarray, width: int, row: np.ndarray, slot: 
     _paper(flat, width, row, slot, group, columns, values, *directions, *rate, *alpha,
            dtype.type(1.0), dtype.type(d_safe_sq), write, row_speed,
            scratch("coefficients", (2, q), dtype), out, own_row, alpha_p, scratch("marked", (q,), np.bool_),
-           scratch("best", (row_speed.shape[0],), np.int64))
+           scratch("best", (row_speed.shape[0],), np.int64), write and refresh)
     return out, own_row, alpha_p
 
 

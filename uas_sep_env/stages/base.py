@@ -97,6 +97,11 @@ class Stage:
     called on bare observations)."""
     random: ClassVar[bool] = False
     """The stage draws random numbers (from the episode keys; standalone: from ``seed``)."""
+    offers_pairs: ClassVar[bool] = False
+    """The class's ``transform`` returns exactly the rows a fused kernel wrote, so the pairs
+    that kernel left may pass to the next stage (:mod:`uas_sep_env.stages._chain`). Read
+    from the class itself, never inherited: a subclass that changes ``transform`` does not
+    vouch by accident."""
 
     def __init__(self, layout: ObservationLayout | None = None, seed: int | None = None) -> None:
         if layout is not None and not isinstance(layout, ObservationLayout):

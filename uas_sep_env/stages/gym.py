@@ -28,6 +28,7 @@ from uas_sep_env.filters.pairs import check_finite_rows
 from uas_sep_env.layout import ObservationLayout
 from uas_sep_env.validation import check_action_codes
 
+from . import _chain as chain
 from ._env_context import env_context, find_airspace, to_tensor_dict
 from .base import ActionStage, ObservationStage, Stage, rate
 from .context import StageContext
@@ -130,9 +131,10 @@ class StageWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             return observation, info
         stage = self.stage
         assert isinstance(stage, ObservationStage)
-        if reset:
-            stage.reset(torch.ones(1, dtype=torch.bool), ctx)
-        rows = stage.transform(ctx)
+        with chain.link(stage, adjacent=isinstance(self.env, StageWrapper)):
+            if reset:
+                stage.reset(torch.ones(1, dtype=torch.bool), ctx)
+            rows = stage.transform(ctx)
         out = dict(observation)
         out["observation"] = rows[0].numpy().astype(np.float32, copy=False)
         published = stage.broadcast(ctx)

@@ -28,7 +28,7 @@ from typing import Any
 import torch
 from tensordict import TensorDictBase
 from torchrl.data import Binary, Bounded, Categorical, Composite, Unbounded
-from torchrl.envs.transforms import Transform
+from torchrl.envs.transforms import Compose, Transform
 
 from uas_sep_env.filters.pairs import check_finite_rows, layout_for
 from uas_sep_env.keys import (
@@ -42,6 +42,7 @@ from uas_sep_env.keys import (
 from uas_sep_env.layout import ObservationLayout
 from uas_sep_env.rng import derive_key
 
+from . import _chain as chain
 from ._env_context import env_context
 from .base import ActionStage, Assessment, ObservationStage, Stage
 from .context import StageContext
@@ -139,15 +140,33 @@ class StageTransform(Transform):
         return StageContext(flat, active, layout, intruder_ids=ids, episode_key=keys, step=step,
                             remote_id=remote, rows=rows)
 
-    def _write(self, tensordict: TensorDictBase, ctx: StageContext) -> TensorDictBase:
+    def _follows_stage(self) -> bool:
+        """Whether the transform just inside this one, in the same :class:`~torchrl.envs.Compose`,
+        is a stage transform (then the rows reach this one from it unchanged)."""
+        holder = self.__dict__.get("_container")
+        compose = holder() if holder is not None else None
+        if not isinstance(compose, Compose):
+            return False
+        previous = None
+        for transform in compose.transforms:
+            if transform is self:
+                return isinstance(previous, StageTransform)
+            previous = transform
+        return False
+
+    def _write(self, tensordict: TensorDictBase, ctx: StageContext, adjacent: bool) -> TensorDictBase:
         observation = tensordict.get(OBSERVATION_KEY)
+        with chain.link(self.stage, adjacent):
+            if isinstance(self.stage, ObservationStage):
+                out = self.stage.transform(ctx)
+            else:
+                assessment = self.stage.assess(ctx)
         if isinstance(self.stage, ObservationStage):
-            out = self.stage.transform(ctx)
-            tensordict.set(OBSERVATION_KEY, out.reshape(observation.shape))
+            if out.data_ptr() != observation.data_ptr() or out.shape != observation.shape:
+                tensordict.set(OBSERVATION_KEY, out.reshape(observation.shape))
             for name, value in self.stage.broadcast(ctx).items():
                 tensordict.set((*REMOTE_ID_GROUP, name), value.reshape(*observation.shape[:-1], 1))
         else:
-            assessment = self.stage.assess(ctx)
             key = self.stage.report_key
             tensordict.set(report_key(key, "slack"), assessment.slack.reshape(*observation.shape[:-1], 3))
             for name, value in assessment.extras.items():
@@ -156,7 +175,7 @@ class StageTransform(Transform):
 
     # ------------------------------------------------------------------ observation time
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
-        return self._write(next_tensordict, self._context(next_tensordict, None))
+        return self._write(next_tensordict, self._context(next_tensordict, None), self._follows_stage())
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
         reset = tensordict.get("_reset", None) if tensordict is not None else None
@@ -166,7 +185,7 @@ class StageTransform(Transform):
         ctx = self._context(tensordict_reset, rows)
         self.stage.reset(torch.ones(b, dtype=torch.bool, device=observation.device) if rows is None
                          else rows, ctx)
-        tensordict_reset = self._write(tensordict_reset, ctx)
+        tensordict_reset = self._write(tensordict_reset, ctx, self._follows_stage())
         if isinstance(self.stage, ActionStage):
             shape, device = observation.shape[:-1], observation.device
             hold = torch.ones(shape, dtype=torch.long, device=device)
@@ -181,34 +200,40 @@ class StageTransform(Transform):
         The observation is validated (finite, validity flags 0/1) and never overwritten."""
         ctx = self._context(tensordict, None, attached=False)
         check_finite_rows(ctx.layout, ctx.observation, f"{OBSERVATION_KEY} given to {type(self).__name__}")
-        return self._write(tensordict, ctx)
+        return self._write(tensordict, ctx, adjacent=False)
 
     # ------------------------------------------------------------------ decision time
     def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
         if not isinstance(self.stage, ActionStage):
             return tensordict
         key = self.stage.report_key
-        slack = tensordict.get(report_key(key, "slack"), None)
+        report = tensordict.get((*AGENT_INFO, key), None)
+        slack = report.get("slack", None) if report is not None else None
         if slack is None:
             raise KeyError(f"{type(self).__name__}({type(self.stage).__name__}) needs "
                            f"{report_key(key, 'slack')} from its own reset or step output; step the "
                            "TransformedEnv with the tensordict it returned")
-        nominal = tensordict.get(ACTION_KEY).long()
-        active = tensordict.get(ACTIVE_KEY).reshape(nominal.shape).bool()
+        nominal = tensordict.get(ACTION_KEY)
+        nominal = nominal if nominal.dtype == torch.long else nominal.long()
+        active = tensordict.get(ACTIVE_KEY).reshape(nominal.shape)
+        active = active if active.dtype == torch.bool else active.bool()
         action, infeasible = self.stage.select(Assessment(slack, {}), nominal, active)
+        overridden = torch.ne(action, nominal).logical_and_(active)
         tensordict.set(ACTION_KEY, action)
-        tensordict.set(report_key(key, "nominal_action"), nominal)
-        tensordict.set(report_key(key, "filtered_action"), action)
-        tensordict.set(report_key(key, "overridden"), (active & (action != nominal)).unsqueeze(-1))
-        tensordict.set(report_key(key, "infeasible"), infeasible.unsqueeze(-1))
+        # One group, string keys: a nested key is resolved level by level on every set.
+        report.set("nominal_action", nominal)
+        report.set("filtered_action", action)
+        report.set("overridden", overridden.unsqueeze(-1))
+        report.set("infeasible", infeasible.unsqueeze(-1))
         return tensordict
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
         next_tensordict = self._call(next_tensordict)
         if isinstance(self.stage, ActionStage):
-            key = self.stage.report_key
+            group = (*AGENT_INFO, self.stage.report_key)
+            decided, report = tensordict.get(group), next_tensordict.get(group)
             for field in _DECISIONS:
-                next_tensordict.set(report_key(key, field), tensordict.get(report_key(key, field)))
+                report.set(field, decided.get(field))
         return next_tensordict
 
     # ------------------------------------------------------------------ specs

@@ -24,6 +24,7 @@ from gymnasium.vector.utils import batch_space
 from uas_sep_env.filters.pairs import check_finite_rows
 from uas_sep_env.validation import check_action_codes
 
+from . import _chain as chain
 from ._env_context import env_context, find_airspace, to_tensor_dict
 from .base import ActionStage, ObservationStage, Stage, rate
 from .context import StageContext
@@ -101,9 +102,10 @@ class VectorStageWrapper(gym.vector.VectorWrapper):
             return observation, info
         stage = self.stage
         assert isinstance(stage, ObservationStage)
-        if restarted.any():
-            stage.reset(torch.from_numpy(restarted), ctx)
-        rows = stage.transform(ctx).numpy().astype(np.float32, copy=False)
+        with chain.link(stage, adjacent=isinstance(self.env, VectorStageWrapper)):
+            if restarted.any():
+                stage.reset(torch.from_numpy(restarted), ctx)
+            rows = stage.transform(ctx).numpy().astype(np.float32, copy=False)
         if only is not None and self._last_rows is not None:
             rows = np.where(only[:, None, None], rows, self._last_rows)
         self._last_rows = rows

@@ -46,6 +46,7 @@ class WorstCaseObservationFilter(ObservationStage):
     """
 
     role = "observation_filter"
+    offers_pairs = True
 
     def __init__(self, R_max: Any, *, alpha_s: Any = 5.0, solver: str = "paper",
                  bounds: GNSSBounds = PAPER_BOUNDS, aircraft_bounds: str = "uniform",

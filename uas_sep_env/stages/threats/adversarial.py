@@ -35,6 +35,7 @@ class AdversarialDegradation(ObservationStage):
     """
 
     role = "threat"
+    offers_pairs = True
 
     def __init__(self, R: Any, *, bounds: GNSSBounds = PAPER_BOUNDS, adversary: str = "hide_danger",
                  alpha_s: Any = 5.0, layout: ObservationLayout | None = None,

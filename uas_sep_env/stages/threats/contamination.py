@@ -34,6 +34,7 @@ class ContaminationDegradation(ObservationStage):
     """
 
     role = "threat"
+    offers_pairs = True
     random = True
 
     def __init__(self, R: Any, *, bounds: GNSSBounds = PAPER_BOUNDS, adversary: str = "hide_danger",

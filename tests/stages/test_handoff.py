@@ -42,7 +42,7 @@ def gathers(monkeypatch: pytest.MonkeyPatch) -> list[int]:
 def _without_handoff(monkeypatch: pytest.MonkeyPatch) -> None:
     from uas_sep_env.stages import _chain
 
-    monkeypatch.setattr(_chain, "accept_offers", lambda accepting: None)
+    monkeypatch.setattr(_chain, "accept_offers", lambda *args: None)
     fused._WORKSPACE.accepting = False
 
 
@@ -68,10 +68,15 @@ def _transforms(foreign: bool) -> Compose:
     return Compose(*parts)
 
 
-def _rollout(foreign: bool = False, steps: int = 40) -> list[dict[str, torch.Tensor]]:
+def _rollout(foreign: bool = False, steps: int = 40,
+             gathers: list[int] | None = None) -> list[dict[str, torch.Tensor]]:
+    """``steps`` random steps; ``gathers`` is emptied after the reset (it counts the steps'
+    gathers)."""
     env = TransformedEnv(UASSepTorchEnv(num_envs=3, seed=5), _transforms(foreign))
     g = torch.Generator().manual_seed(1)
     td = env.reset()
+    if gathers is not None:
+        gathers.clear()
     shape = env.full_action_spec[ACTION_KEY].shape
     out = []
     with torch.inference_mode():
@@ -94,22 +99,19 @@ def _assert_same(a: list[dict[str, torch.Tensor]], b: list[dict[str, torch.Tenso
 
 def test_torchrl_chain_equals_the_chain_without_handoff(monkeypatch: pytest.MonkeyPatch,
                                                         gathers: list[int]) -> None:
-    with_handoff = _rollout()
-    per_step_with = len(gathers) / 41  # reset + 40 steps
-    gathers.clear()
-    _without_handoff(monkeypatch)
-    without = _rollout()
-    per_step_without = len(gathers) / 41
-    _assert_same(with_handoff, without)
+    with_handoff = _rollout(gathers=gathers)
     # The threat gathers; the action and observation filters take its pairs.
-    assert per_step_with == 1.0 and per_step_without == 3.0
+    assert len(gathers) == 40
+    _without_handoff(monkeypatch)
+    without = _rollout(gathers=gathers)
+    assert len(gathers) == 3 * 40
+    _assert_same(with_handoff, without)
 
 
 def test_a_foreign_transform_in_between_breaks_the_chain(monkeypatch: pytest.MonkeyPatch,
                                                          gathers: list[int]) -> None:
-    chained = _rollout(foreign=True)
-    assert len(gathers) / 41 == 2.0  # the threat, then the filter after the foreign transform
-    gathers.clear()
+    chained = _rollout(foreign=True, gathers=gathers)
+    assert len(gathers) == 2 * 40  # the threat, and the action filter after the foreign transform
     _without_handoff(monkeypatch)
     _assert_same(chained, _rollout(foreign=True))
     assert not torch.equal(chained[-1]["observation"], _rollout()[-1]["observation"])  # it did shift
@@ -136,7 +138,7 @@ def test_a_subclass_does_not_inherit_the_offer(monkeypatch: pytest.MonkeyPatch, 
         return td["next", OBSERVATION_KEY]
 
     chained = run()
-    assert len(gathers) == 2 * 31
+    assert len(gathers) == 2 * 31  # both gather, at the reset and every step
     gathers.clear()
     _without_handoff(monkeypatch)
     assert torch.equal(chained, run())
@@ -144,13 +146,16 @@ def test_a_subclass_does_not_inherit_the_offer(monkeypatch: pytest.MonkeyPatch, 
 
 @pytest.mark.parametrize("vector", [False, True])
 def test_gymnasium_chains_equal_the_chains_without_handoff(monkeypatch: pytest.MonkeyPatch,
-                                                           vector: bool) -> None:
+                                                           gathers: list[int], vector: bool) -> None:
+    """The wrappers work on copies of the rows they receive; the observation filter still
+    takes the threat's pairs (the CBF filter decides at action time, outside the chain)."""
     def run() -> list[np.ndarray]:
         if vector:
             env = STACK.wrap(gym.make_vec("UASSep-v0", num_envs=3, vectorization_mode="vector_entry_point"))
         else:
             env = STACK.wrap(gym.make("UASSep-v0"))
         obs, _ = env.reset(seed=11)
+        gathers.clear()
         rng = np.random.default_rng(0)
         out = [obs["observation"].copy()]
         for _ in range(40):
@@ -159,9 +164,11 @@ def test_gymnasium_chains_equal_the_chains_without_handoff(monkeypatch: pytest.M
         return out
 
     chained = run()
+    assert len(gathers) == 2 * 40
     _without_handoff(monkeypatch)
     for a, b in zip(chained, run(), strict=True):
         np.testing.assert_array_equal(a, b)
+    assert len(gathers) == 3 * 40
 
 
 def test_standalone_calls_never_take_an_offer(gathers: list[int]) -> None:

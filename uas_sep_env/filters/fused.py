@@ -143,11 +143,12 @@ def accept_offers(accepting: bool) -> None:
     While open, a fused kernel that writes rows with the simulator's slot index leaves the
     gathered pairs of its output (their columns as it wrote them; the headings, which none
     of these writers changes, with their cosines and sines) to the next fused call on the
-    *same* rows and index, which then skips the gather and the trigonometry. That is valid
-    only while nothing else writes those rows, so only the stage adapters open it, around
-    one stage call at a time, and drop the offer (:func:`forget_pairs`) whenever the rows may
-    have changed outside a kernel (:mod:`uas_sep_env.stages._chain`). Closed (the default),
-    kernels neither offer nor take pairs.
+    *same* rows and index (or on a fresh copy of them), which then skips the gather and the
+    trigonometry; a kernel that only reads gathered rows leaves their pairs too. That is
+    valid only while nothing else writes those rows, so only the stage adapters open it,
+    around one stage call at a time, and drop the offer (:func:`forget_pairs`) whenever the
+    rows may have changed outside a kernel (:mod:`uas_sep_env.stages._chain`). Closed (the
+    default), kernels neither offer nor take pairs.
     """
     _WORKSPACE.accepting = bool(accepting)
 
@@ -174,13 +175,21 @@ def _offering(pairs: PairList | None, index: SlotIndex | None) -> bool:
     return _WORKSPACE.accepting and pairs is None and index is not None
 
 
-def _taken(layout: ObservationLayout, rows: torch.Tensor, index: SlotIndex | None) -> _Pairs | None:
-    """The offered pairs if the hand-off is open and they describe exactly these rows (same
-    memory, shape, dtype, columns and slot index), else ``None``."""
+def _same_rows(a: torch.Tensor, b: torch.Tensor | None) -> bool:
+    """``b`` is contiguous and views exactly ``a``'s elements."""
+    return (b is not None and b.data_ptr() == a.data_ptr() and b.numel() == a.numel() and b.dtype == a.dtype
+            and b.is_contiguous())
+
+
+def _taken(layout: ObservationLayout, rows: torch.Tensor, index: SlotIndex | None,
+           copy_of: torch.Tensor | None) -> _Pairs | None:
+    """The offered pairs if the hand-off is open and they describe exactly these rows, or the
+    rows ``copy_of`` they are a fresh copy of (same memory, shape, dtype, columns and slot
+    index), else ``None``."""
     handoff = _WORKSPACE.handoff
-    if (handoff is None or not _WORKSPACE.accepting or index is None or handoff.index is not index
-            or handoff.pointer != rows.data_ptr() or handoff.shape != tuple(rows.shape)
-            or handoff.rows.dtype != rows.dtype):
+    if handoff is None or not _WORKSPACE.accepting or index is None or handoff.index is not index:
+        return None
+    if not (_same_rows(handoff.rows, rows) or _same_rows(handoff.rows, copy_of)):
         return None
     columns = _columns(layout)
     return handoff.pairs if columns is handoff.columns or np.array_equal(columns, handoff.columns) else None
@@ -195,14 +204,14 @@ def _numpy(t: torch.Tensor) -> np.ndarray:
 
 
 def _pairs(layout: ObservationLayout, flat: torch.Tensor, storage: np.ndarray, num_aircraft: int,
-           pairs: PairList | None, index: SlotIndex | None) -> _Pairs:
+           pairs: PairList | None, index: SlotIndex | None, copy_of: torch.Tensor | None = None) -> _Pairs:
     """The pairs of flat rows ``(R, F)`` (those of ``pairs``, else the slot index, else a
     scan of the validity flags), their columns gathered in one pass and the cosines and sines
     of both headings taken by torch in one call each (elementwise and position-independent,
     so equal to :class:`PairList`'s); or the pairs the previous kernel offered for these
     rows (:func:`forget_pairs`)."""
     if pairs is None:
-        offered = _taken(layout, flat, index)
+        offered = _taken(layout, flat, index, copy_of)
         if offered is not None:
             return offered
     _WORKSPACE.handoff = None  # the gather below reuses the offered pairs' arrays
@@ -267,6 +276,13 @@ def _columns(layout: ObservationLayout) -> np.ndarray:
     return columns
 
 
+def _source_rows(copy_of: torch.Tensor | None, out: torch.Tensor) -> torch.Tensor | None:
+    """``(R, F)`` rows of the tensor ``out`` was copied from (``None`` if it was not)."""
+    if copy_of is None or copy_of is out:
+        return None
+    return copy_of.reshape(-1, copy_of.shape[-1]) if copy_of.is_contiguous() else None
+
+
 def _flat_rows(observation: torch.Tensor) -> tuple[torch.Tensor, np.ndarray]:
     """``(R, F)`` rows of a contiguous observation and the NumPy view of its storage."""
     f = observation.shape[-1]
@@ -277,13 +293,15 @@ def _flat_rows(observation: torch.Tensor) -> tuple[torch.Tensor, np.ndarray]:
 def adversarial_fused(layout: ObservationLayout, out: torch.Tensor, R: Parameter,
                       kappa_pos_m: float, kappa_speed_mps: float, hide: bool, alpha_s: Parameter,
                       pairs: PairList | None, index: SlotIndex | None,
-                      stream_base: torch.Tensor | None = None) -> torch.Tensor:
+                      stream_base: torch.Tensor | None = None,
+                      copy_of: torch.Tensor | None = None) -> torch.Tensor:
     """:func:`~uas_sep_env.filters.degradation.adversarial_observation` written into ``out``
     (contiguous, owned) in place; with ``stream_base`` (``(B,)`` int64, each batch row's
     ``hash(key, step)``) the R-contamination model of
-    :func:`~uas_sep_env.filters.degradation.contaminated_observation` instead."""
+    :func:`~uas_sep_env.filters.degradation.contaminated_observation` instead. ``copy_of``:
+    the rows ``out`` was just copied from, if it was."""
     rows, storage = _flat_rows(out)
-    source = _pairs(layout, rows, storage, out.shape[-2], pairs, index)
+    source = _pairs(layout, rows, storage, out.shape[-2], pairs, index, _source_rows(copy_of, out))
     batch_shape, dtype = out.shape[:-2], out.dtype
     direction = 1.0 if hide else -1.0
     alpha = _coefficient(flat_parameter(alpha_s, batch_shape, out, "alpha_s"), dtype)
@@ -332,11 +350,12 @@ class FusedWorstCase(NamedTuple):
 def paper_worst_case_fused(layout: ObservationLayout, observation: torch.Tensor, R_max: Parameter,
                            kappa_pos_m: float, kappa_speed_mps: float, alpha_s: Parameter,
                            pairs: PairList | None, index: SlotIndex | None,
-                           write: bool) -> FusedWorstCase:
+                           write: bool, copy_of: torch.Tensor | None = None) -> FusedWorstCase:
     """``solver="paper"`` worst case (exact headings, per-batch-row bounds) of contiguous rows;
-    with ``write`` the corrected observation ``o*`` is written into ``observation``."""
+    with ``write`` the corrected observation ``o*`` is written into ``observation``
+    (``copy_of``: the rows it was just copied from, if it was)."""
     rows, storage = _flat_rows(observation)
-    source = _pairs(layout, rows, storage, observation.shape[-2], pairs, index)
+    source = _pairs(layout, rows, storage, observation.shape[-2], pairs, index, _source_rows(copy_of, observation))
     batch_shape, dtype = observation.shape[:-2], observation.dtype
     rate = flat_parameter(R_max, batch_shape, observation, "R_max")
     dp, dv = rate * kappa_pos_m, rate * kappa_speed_mps

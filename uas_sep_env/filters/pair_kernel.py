@@ -98,21 +98,25 @@ def _first_minima(row, h, marked, best):  # pragma: no cover - compiled by numba
         marked[p] = best[row[p]] == p
 
 
-def _write_slots(flat, width, row, slot, columns, east, north,
-                 speed):  # pragma: no cover - compiled by numba
+def _write_rows(flat, width, row, slot, columns, east, north, speed, marked, own_speed,
+                goal, with_goal):  # pragma: no cover - compiled by numba
+    """Write the pairs' slots (relative position, intruder speed) and, for each row's marked
+    pair, the own speed (and the distance to goal with ``with_goal``) in one sweep over the
+    rows: pairs are sorted by row, so each row's cache lines are visited once (inside a step
+    the rows are cold, and one pass per column would fetch them again)."""
     own_size, intruder_size = columns[0], columns[1]
     c_east, c_north, c_speed = columns[2], columns[3], columns[4]
+    c_own_speed, c_goal = columns[5], columns[6]
     for p in range(row.shape[0]):
-        base = row[p] * width + own_size + slot[p] * intruder_size
+        own = row[p] * width
+        base = own + own_size + slot[p] * intruder_size
         flat[base + c_east] = -east[p]
         flat[base + c_north] = -north[p]
         flat[base + c_speed] = speed[p]
-
-
-def _write_own(flat, width, row, marked, column, values):  # pragma: no cover - compiled by numba
-    for p in range(row.shape[0]):
         if marked[p]:
-            flat[row[p] * width + column] = values[p]
+            flat[own + c_own_speed] = own_speed[p]
+            if with_goal:
+                flat[own + c_goal] = goal[p]
 
 
 # ----------------------------------------------------------------------------- degradation
@@ -205,9 +209,7 @@ def _adversarial_pairs(flat, width, row, slot, group, columns, values, ci, si, c
     _adversarial_arith(values, ci, si, cj, sj, coefficients[0], coefficients[1], coefficients[2],
                        coefficients[3], show_zero, direction, one, d_safe_sq, out)
     _first_minima(row, out[3], marked, best)
-    _write_slots(flat, width, row, slot, columns, out[0], out[1], out[2])
-    _write_own(flat, width, row, marked, columns[5], out[4])
-    _write_own(flat, width, row, marked, columns[6], out[5])
+    _write_rows(flat, width, row, slot, columns, out[0], out[1], out[2], marked, out[4], out[5], True)
     if refresh:
         _refresh_values(row, values, out, best)
 
@@ -320,8 +322,7 @@ def _paper_worst_case_pairs(flat, width, row, slot, group, columns, values, ci, 
     # Every pair's barrier at that assembled state.
     _assembled_barrier(row, ci, si, cj, sj, alpha_p, row_speed, d_safe_sq, out, own_row)
     if write:
-        _write_slots(flat, width, row, slot, columns, out[0], out[1], out[2])
-        _write_own(flat, width, row, marked, columns[5], own_row)
+        _write_rows(flat, width, row, slot, columns, out[0], out[1], out[2], marked, own_row, own_row, False)
         if refresh:  # every pair's own speed is its row's v*_i (own_row), goals unchanged
             for p in range(total):
                 values[0, p] = out[0, p]
@@ -454,7 +455,7 @@ if AVAILABLE:
     _clamp = _inline(_clamp)
     _expand, _first_minima = _jit(_expand), _jit(_first_minima)
     _refresh_values = _jit(_refresh_values)
-    _write_slots, _write_own = _jit(_write_slots), _jit(_write_own)
+    _write_rows = _jit(_write_rows)
     _adversarial_arith, _paper_arith = _jit(_adversarial_arith), _jit(_paper_arith)
     _assembled_barrier = _jit(_assembled_barrier)
     _gather_compiled = _jit(_gather)

@@ -35,6 +35,7 @@ from uas_sep_env.keys import (
     ACTION_KEY,
     ACTIVE_KEY,
     AGENT_INFO,
+    AGENTS,
     INTRUDER_IDS_KEY,
     OBSERVATION_KEY,
     report_key,
@@ -114,14 +115,15 @@ class StageTransform(Transform):
 
     def _context(self, tensordict: TensorDictBase, rows: torch.Tensor | None,
                  attached: bool = True) -> StageContext:
-        observation = tensordict.get(OBSERVATION_KEY)
+        agents = tensordict.get(AGENTS)  # one group, then string keys (cheaper than nested keys)
+        observation = agents.get(OBSERVATION_KEY[1])
         n, f = observation.shape[-2:]
-        flat = observation.reshape(-1, n, f)
-        active = tensordict.get(ACTIVE_KEY).reshape(flat.shape[:-1]).bool()
-        ids = tensordict.get(INTRUDER_IDS_KEY, None)
-        ids = None if ids is None else ids.reshape(*flat.shape[:-1], -1)
+        flat = observation if observation.ndim == 3 else observation.reshape(-1, n, f)
+        active = agents.get(ACTIVE_KEY[1]).reshape(flat.shape[:-1])
+        active = active if active.dtype == torch.bool else active.bool()
+        info = agents.get(AGENT_INFO[1], None)
         remote: dict[str, torch.Tensor] = {}
-        group = tensordict.get(REMOTE_ID_GROUP, None)
+        group = None if info is None else info.get(REMOTE_ID_GROUP[2], None)
         if group is not None:
             remote = {k: group.get(k).reshape(flat.shape[:-1]) for k in group.keys()}
         layout = self._layout(f)
@@ -130,9 +132,10 @@ class StageTransform(Transform):
         if airspace is not None and airspace.num_envs == flat.shape[0]:
             # Attached: the observation is a fresh tensor of this step (from the simulator or
             # an inner stage), which the stage may overwrite.
-            return env_context(airspace, flat, active, layout, intruder_ids=ids, remote_id=remote,
-                               rows=rows, owned=True)
+            return env_context(airspace, flat, active, layout, remote_id=remote, rows=rows, owned=True)
         # Detached (stored data, a foreign batch): a stage-owned stream per flat row.
+        ids = None if info is None else info.get(INTRUDER_IDS_KEY[2], None)
+        ids = None if ids is None else ids.reshape(*flat.shape[:-1], -1)
         key = derive_key(self.stage.seed or 0, 0x7E5)
         keys = torch.arange(flat.shape[0], device=flat.device, dtype=torch.long) + key
         step = torch.full((flat.shape[0],), self._fallback_calls, dtype=torch.long, device=flat.device)
@@ -154,7 +157,7 @@ class StageTransform(Transform):
             previous = transform
         return False
 
-    def _write(self, tensordict: TensorDictBase, ctx: StageContext, adjacent: bool) -> TensorDictBase:
+    def _write(self, tensordict: TensorDictBase, ctx: StageContext, adjacent: bool = False) -> TensorDictBase:
         observation = tensordict.get(OBSERVATION_KEY)
         with chain.link(self.stage, adjacent):
             if isinstance(self.stage, ObservationStage):
@@ -200,7 +203,7 @@ class StageTransform(Transform):
         The observation is validated (finite, validity flags 0/1) and never overwritten."""
         ctx = self._context(tensordict, None, attached=False)
         check_finite_rows(ctx.layout, ctx.observation, f"{OBSERVATION_KEY} given to {type(self).__name__}")
-        return self._write(tensordict, ctx, adjacent=False)
+        return self._write(tensordict, ctx)
 
     # ------------------------------------------------------------------ decision time
     def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:

@@ -276,13 +276,6 @@ def _columns(layout: ObservationLayout) -> np.ndarray:
     return columns
 
 
-def _source_rows(copy_of: torch.Tensor | None, out: torch.Tensor) -> torch.Tensor | None:
-    """``(R, F)`` rows of the tensor ``out`` was copied from (``None`` if it was not)."""
-    if copy_of is None or copy_of is out:
-        return None
-    return copy_of.reshape(-1, copy_of.shape[-1]) if copy_of.is_contiguous() else None
-
-
 def _flat_rows(observation: torch.Tensor) -> tuple[torch.Tensor, np.ndarray]:
     """``(R, F)`` rows of a contiguous observation and the NumPy view of its storage."""
     f = observation.shape[-1]
@@ -301,7 +294,7 @@ def adversarial_fused(layout: ObservationLayout, out: torch.Tensor, R: Parameter
     :func:`~uas_sep_env.filters.degradation.contaminated_observation` instead. ``copy_of``:
     the rows ``out`` was just copied from, if it was."""
     rows, storage = _flat_rows(out)
-    source = _pairs(layout, rows, storage, out.shape[-2], pairs, index, _source_rows(copy_of, out))
+    source = _pairs(layout, rows, storage, out.shape[-2], pairs, index, None if copy_of is out else copy_of)
     batch_shape, dtype = out.shape[:-2], out.dtype
     direction = 1.0 if hide else -1.0
     alpha = _coefficient(flat_parameter(alpha_s, batch_shape, out, "alpha_s"), dtype)
@@ -355,7 +348,8 @@ def paper_worst_case_fused(layout: ObservationLayout, observation: torch.Tensor,
     with ``write`` the corrected observation ``o*`` is written into ``observation``
     (``copy_of``: the rows it was just copied from, if it was)."""
     rows, storage = _flat_rows(observation)
-    source = _pairs(layout, rows, storage, observation.shape[-2], pairs, index, _source_rows(copy_of, observation))
+    source = _pairs(layout, rows, storage, observation.shape[-2], pairs, index,
+                    None if copy_of is observation else copy_of)
     batch_shape, dtype = observation.shape[:-2], observation.dtype
     rate = flat_parameter(R_max, batch_shape, observation, "R_max")
     dp, dv = rate * kappa_pos_m, rate * kappa_speed_mps

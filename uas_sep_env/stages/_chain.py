@@ -12,9 +12,6 @@ so an offer stays valid past them.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-from contextlib import contextmanager
-
 from uas_sep_env.filters.fused import accept_offers, forget_pairs, pairs_offered
 
 from .base import ActionStage, Stage
@@ -22,20 +19,26 @@ from .base import ActionStage, Stage
 __all__ = ["link"]
 
 
-@contextmanager
-def link(stage: Stage, adjacent: bool) -> Iterator[None]:
-    """Around one observation-time call of ``stage``; ``adjacent``: its rows come unchanged
-    from the stage adapter just inside (nothing foreign in between)."""
-    if not adjacent:
-        forget_pairs()
-    mark = pairs_offered()
-    accept_offers(True)
-    kept = False
-    try:
-        yield
-        kept = isinstance(stage, ActionStage) or (
-            pairs_offered() != mark and type(stage).__dict__.get("offers_pairs", False))
-    finally:
+class link:  # noqa: N801 - used as a context manager, like contextlib's
+    """Around one observation-time call of ``stage`` (``with link(stage, adjacent): ...``);
+    ``adjacent``: its rows come unchanged from the stage adapter just inside (nothing
+    foreign in between). A class rather than a generator: it runs on every step."""
+
+    __slots__ = ("stage", "mark")
+
+    def __init__(self, stage: Stage, adjacent: bool) -> None:
+        if not adjacent:
+            forget_pairs()
+        self.stage = stage
+        self.mark = pairs_offered()
+
+    def __enter__(self) -> None:
+        accept_offers(True)
+
+    def __exit__(self, kind: object, error: object, trace: object) -> None:
         accept_offers(False)
+        stage = self.stage
+        kept = kind is None and (isinstance(stage, ActionStage) or (
+            pairs_offered() != self.mark and type(stage).__dict__.get("offers_pairs", False)))
         if not kept:
             forget_pairs()

@@ -12,7 +12,7 @@ from torchrl.envs import Compose, Transform, TransformedEnv
 
 import uas_sep_env  # noqa: F401  (registers UASSep-v0)
 from uas_sep_env import UASSepTorchEnv
-from uas_sep_env.filters import fused, pair_kernel
+from uas_sep_env.filters import handoff, pair_kernel
 from uas_sep_env.filters.degradation import adversarial_observation
 from uas_sep_env.filters.worst_case import worst_case_observation
 from uas_sep_env.keys import ACTION_KEY, OBSERVATION_KEY, report_key
@@ -43,7 +43,7 @@ def _without_handoff(monkeypatch: pytest.MonkeyPatch) -> None:
     from uas_sep_env.stages import _chain
 
     monkeypatch.setattr(_chain, "accept_offers", lambda *args: None)
-    fused._WORKSPACE.accepting = False
+    handoff.accept_offers(False)
 
 
 class _ShiftInPlace(Transform):
@@ -184,7 +184,8 @@ def test_standalone_calls_never_take_an_offer(gathers: list[int]) -> None:
 
     with _chain.link(make_threat("adversarial", 0.5), adjacent=False):
         degraded = adversarial_observation(layout, rows, 0.5, index=index)
-    assert fused._WORKSPACE.handoff is not None and fused._WORKSPACE.handoff.pointer == degraded.data_ptr()
+    offer = handoff._STATE.offer
+    assert offer is not None and offer.rows.data_ptr() == degraded.data_ptr()
     # Outside a link the offer stands but is not taken: a change the kernels cannot see
     # is read.
     degraded.numpy()[..., 4::5] += 5.0 * degraded.numpy()[..., 8::5]

@@ -20,13 +20,12 @@ from uas_sep_env.buffers import RecycledBuffers
 from uas_sep_env.constants import MAX_SPEED_MPS, MIN_SPEED_MPS, NMAC_DISTANCE_M, SPEED_STEP_MPS
 from uas_sep_env.layout import ObservationLayout
 
-from . import pair_kernel
+from . import handoff, pair_kernel
 from .pairs import PairList, SlotIndex, flat_active, scan_slots
 from .params import Parameter, flat_parameter
 
 __all__ = ["KERNELS", "use_fused", "adversarial_fused", "uniform_fused",
-           "FusedWorstCase", "paper_worst_case_fused", "cbf_slack_fused", "select_fused",
-           "forget_pairs", "pairs_offered", "accept_offers"]
+           "FusedWorstCase", "paper_worst_case_fused", "cbf_slack_fused", "select_fused"]
 
 KERNELS: tuple[str, ...] = ("auto", "torch", "fused")
 """Names accepted by ``kernel``: ``"torch"`` (the reference operators), ``"fused"`` (one
@@ -82,9 +81,6 @@ class _Workspace(threading.local):
     def __init__(self) -> None:
         self.arrays: dict[tuple[str, np.dtype], np.ndarray] = {}
         self.outputs = RecycledBuffers(keep=8)
-        self.handoff: _Handoff | None = None
-        self.offers = 0
-        self.accepting = False
 
     def scratch(self, name: str, shape: tuple[int, ...], dtype: Any) -> np.ndarray:
         dtype = np.dtype(dtype)
@@ -121,78 +117,7 @@ class _Pairs(NamedTuple):
     num_rows: int
 
 
-class _Handoff(NamedTuple):
-    """Gathered pairs that describe ``rows`` as a kernel just wrote them, for the next stage
-    of the same step (:func:`accept_offers`); ``rows`` is held so its memory cannot be
-    reused by another tensor while the offer stands."""
-
-    index: SlotIndex
-    rows: torch.Tensor
-    pointer: int
-    shape: tuple[int, int]
-    columns: np.ndarray
-    pairs: _Pairs
-
-
 _WORKSPACE = _Workspace()
-
-
-def accept_offers(accepting: bool) -> None:
-    """Open (``True``) or close the hand-off of gathered pairs between stages (this thread).
-
-    While open, a fused kernel that writes rows with the simulator's slot index leaves the
-    gathered pairs of its output (their columns as it wrote them; the headings, which none
-    of these writers changes, with their cosines and sines) to the next fused call on the
-    *same* rows and index (or on a fresh copy of them), which then skips the gather and the
-    trigonometry; a kernel that only reads gathered rows leaves their pairs too. That is
-    valid only while nothing else writes those rows, so only the stage adapters open it,
-    around one stage call at a time, and drop the offer (:func:`forget_pairs`) whenever the
-    rows may have changed outside a kernel (:mod:`uas_sep_env.stages._chain`). Closed (the
-    default), kernels neither offer nor take pairs.
-    """
-    _WORKSPACE.accepting = bool(accepting)
-
-
-def forget_pairs() -> None:
-    """Drop the pairs offered to the next stage: the next call gathers its own."""
-    _WORKSPACE.handoff = None
-
-
-def pairs_offered() -> int:
-    """How many times kernels of this thread have offered their output's pairs (compare
-    before and after a stage call to learn whether it did)."""
-    return _WORKSPACE.offers
-
-
-def _offer(index: SlotIndex | None, rows: torch.Tensor, layout: ObservationLayout, pairs: _Pairs) -> None:
-    """Leave ``pairs`` (their values refreshed to the rows just written) to the next call."""
-    _WORKSPACE.handoff = _Handoff(index, rows, rows.data_ptr(), tuple(rows.shape), _columns(layout), pairs)
-    _WORKSPACE.offers += 1
-
-
-def _offering(pairs: PairList | None, index: SlotIndex | None) -> bool:
-    """Whether a writing kernel leaves its output's pairs (hand-off open, simulator index)."""
-    return _WORKSPACE.accepting and pairs is None and index is not None
-
-
-def _same_rows(a: torch.Tensor, b: torch.Tensor | None) -> bool:
-    """``b`` is contiguous and views exactly ``a``'s elements."""
-    return (b is not None and b.data_ptr() == a.data_ptr() and b.numel() == a.numel() and b.dtype == a.dtype
-            and b.is_contiguous())
-
-
-def _taken(layout: ObservationLayout, rows: torch.Tensor, index: SlotIndex | None,
-           copy_of: torch.Tensor | None) -> _Pairs | None:
-    """The offered pairs if the hand-off is open and they describe exactly these rows, or the
-    rows ``copy_of`` they are a fresh copy of (same memory, shape, dtype, columns and slot
-    index), else ``None``."""
-    handoff = _WORKSPACE.handoff
-    if handoff is None or not _WORKSPACE.accepting or index is None or handoff.index is not index:
-        return None
-    if not (_same_rows(handoff.rows, rows) or _same_rows(handoff.rows, copy_of)):
-        return None
-    columns = _columns(layout)
-    return handoff.pairs if columns is handoff.columns or np.array_equal(columns, handoff.columns) else None
 
 
 _NUMPY_DTYPES = {torch.float32: np.float32, torch.float64: np.float64}
@@ -209,12 +134,13 @@ def _pairs(layout: ObservationLayout, flat: torch.Tensor, storage: np.ndarray, n
     scan of the validity flags), their columns gathered in one pass and the cosines and sines
     of both headings taken by torch in one call each (elementwise and position-independent,
     so equal to :class:`PairList`'s); or the pairs the previous kernel offered for these
-    rows (:func:`forget_pairs`)."""
+    rows (:mod:`~uas_sep_env.filters.handoff`; ``copy_of``: the rows ``flat`` was just copied
+    from, if it was)."""
     if pairs is None:
-        offered = _taken(layout, flat, index, copy_of)
+        offered = handoff.taken(flat, index, _columns(layout), copy_of)
         if offered is not None:
             return offered
-    _WORKSPACE.handoff = None  # the gather below reuses the offered pairs' arrays
+    handoff.forget_pairs()  # the gather below reuses the offered pairs' arrays
     row, slot, group = _slot_index(layout, flat, num_aircraft, pairs, index)
     row_np, slot_np = _numpy(row), _numpy(slot)
     scratch = _WORKSPACE.scratch
@@ -306,12 +232,12 @@ def adversarial_fused(layout: ObservationLayout, out: torch.Tensor, R: Parameter
     else:
         dp, dv = flat_rate * kappa_pos_m, flat_rate * kappa_speed_mps
         rate = _same_mode(dtype, (2.0 * direction) * dp, direction * dv, dp)
-    offer = _offering(pairs, index)
+    offer = handoff.offering(pairs, index)
     pair_kernel.adversarial_pairs(storage, rows.shape[1], source.row, source.slot, source.group,
                                   _columns(layout), source.values, source.directions, rate, alpha, hide,
                                   _D_SAFE_SQ, _WORKSPACE.scratch, contamination, refresh=offer)
     if offer:
-        _offer(index, rows, layout, source)
+        handoff.offer(index, rows, _columns(layout), source)
     return out
 
 
@@ -321,7 +247,7 @@ def uniform_fused(layout: ObservationLayout, out: torch.Tensor, R: Parameter, ka
     """:func:`~uas_sep_env.filters.degradation.uniform_observation` written into ``out``
     (contiguous, owned) in place; ``stream_base``: ``(B,)`` int64 ``hash(key, step)``."""
     rows, storage = _flat_rows(out)
-    _WORKSPACE.handoff = None  # these rows change and no pairs are gathered for them
+    handoff.forget_pairs()  # these rows change and no pairs are gathered for them
     row, slot, group = _slot_index(layout, rows, out.shape[-2], pairs, index)
     flying = flat_active(active, out) if active is not None else rows[:, layout.own_index("speed")] != 0
     flat_rate = flat_parameter(R, out.shape[:-2], out, "R")
@@ -355,17 +281,17 @@ def paper_worst_case_fused(layout: ObservationLayout, observation: torch.Tensor,
     dp, dv = rate * kappa_pos_m, rate * kappa_speed_mps
     alpha = _coefficient(flat_parameter(alpha_s, batch_shape, observation, "alpha_s"), dtype)
     row_speed = _WORKSPACE.scratch("row_speed", (rows.shape[0],), storage.dtype)
-    offer = write and _offering(pairs, index)
+    offer = write and handoff.offering(pairs, index)
     state = pair_kernel.paper_worst_case_pairs(
         storage, rows.shape[1], source.row, source.slot, source.group, _columns(layout), source.values,
         source.directions, _same_mode(dtype, 2.0 * dp, dv), alpha, _D_SAFE_SQ, write, row_speed,
         _WORKSPACE.scratch, refresh=offer)
     if offer:
-        _offer(index, rows, layout, source)
+        handoff.offer(index, rows, _columns(layout), source)
     elif write:
-        _WORKSPACE.handoff = None
-    elif _offering(pairs, index) and _WORKSPACE.handoff is None:
-        _offer(index, rows, layout, source)  # gathered here, and the rows are unchanged
+        handoff.forget_pairs()
+    elif handoff.offering(pairs, index) and handoff.offered() is not source:
+        handoff.offer(index, rows, _columns(layout), source)  # gathered here; the rows are unchanged
     return FusedWorstCase(source, state)
 
 

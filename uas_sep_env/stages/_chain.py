@@ -1,7 +1,7 @@
 """When a stage call may take the pairs the previous stage's kernel left for it.
 
 A fused kernel that writes its output rows can leave their gathered pairs for the next fused
-call on the same rows (:func:`uas_sep_env.filters.fused.accept_offers`), which then skips the
+call on the same rows (:mod:`uas_sep_env.filters.handoff`), which then skips the
 gather and the trigonometry. The adapters allow that only along an unbroken chain of stages
 of one step, one stage call at a time: :func:`link` opens the hand-off around the call,
 first dropping any offer unless the rows come straight from another stage adapter, and
@@ -12,7 +12,7 @@ so an offer stays valid past them.
 
 from __future__ import annotations
 
-from uas_sep_env.filters.fused import accept_offers, forget_pairs, pairs_offered
+from uas_sep_env.filters.handoff import accept_offers, forget_pairs, pairs_offered
 
 from .base import ActionStage, Stage
 

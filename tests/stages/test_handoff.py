@@ -117,6 +117,27 @@ def test_a_foreign_transform_in_between_breaks_the_chain(monkeypatch: pytest.Mon
     assert not torch.equal(chained[-1]["observation"], _rollout()[-1]["observation"])  # it did shift
 
 
+def test_partial_resets_equal_the_chain_without_handoff(monkeypatch: pytest.MonkeyPatch) -> None:
+    def run() -> list[torch.Tensor]:
+        env = TransformedEnv(UASSepTorchEnv(num_envs=3, seed=2), _transforms(foreign=False))
+        hold = torch.ones(env.full_action_spec[ACTION_KEY].shape, dtype=torch.long)
+        td, out = env.reset(), []
+        with torch.inference_mode():
+            for t in range(50):
+                td = env.step(td.set(ACTION_KEY, hold))["next"]
+                if t in (20, 35):  # restart rows 0 and 2 (then row 1) mid-run
+                    mask = torch.tensor([[True], [False], [True]] if t == 20 else [[False], [True], [False]])
+                    td = env.reset(td.set("_reset", mask))
+                out.append(td[OBSERVATION_KEY].clone())
+                out.append(td[report_key("cbf", "slack")].clone())
+        return out
+
+    chained = run()
+    _without_handoff(monkeypatch)
+    for a, b in zip(chained, run(), strict=True):
+        assert torch.equal(a, b)
+
+
 class _NoisyAdversarial(AdversarialDegradation):
     """A subclass that changes the kernel's output after it ran (in place, via NumPy): it
     does not declare ``offers_pairs``, so its output's pairs must not pass on."""

@@ -90,10 +90,8 @@ def host_arrays(obj: Any, names: tuple[str, ...]) -> list[np.ndarray]:
 
 def set_host_arrays(obj: Any, arrays: dict[str, np.ndarray]) -> None:
     """:func:`set_host_array` for each ``name: array`` of ``arrays``."""
-    state = obj.__dict__
     for name, array in arrays.items():
-        state[name] = None
-        state[_ARRAY_PREFIX + name] = array
+        set_host_array(obj, name, array)
 
 
 def assign(obj: Any, name: str, value: torch.Tensor | np.ndarray) -> None:

@@ -42,7 +42,7 @@ def _host(x: torch.Tensor) -> np.ndarray:
 
 
 def _device_array(owner: Any, name: str) -> np.ndarray:
-    return getattr(owner, name).cpu().numpy()
+    return _host(getattr(owner, name))
 
 
 def _field_reader(device: torch.device) -> Callable[[Any, str], np.ndarray]:
@@ -69,7 +69,7 @@ def step_info(airspace: BatchedAirspace, result: StepResult, row: int) -> dict[s
         "acted": field(result, "acted")[row].copy(),
         "arrived": field(result, "arrived")[row].copy(),
         "nmac_pairs": nmac_pairs,
-        "nmac_count": int(_host(airspace.safety.nmac_count)[row]),
+        "nmac_count": int(field(airspace.safety, "nmac_count")[row]),
         "nearest_separation_m": field(result, "nearest_separation_m")[row].copy(),
         "positions_m": positions,
         "intruder_ids": field(result, "intruder_ids")[row].copy(),

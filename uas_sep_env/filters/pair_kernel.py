@@ -186,14 +186,21 @@ def _contamination_rates(row, group, base, num_aircraft, bits, scale, rate, rate
         coefficients[2, p] = dp
 
 
-def _refresh_values(row, values, out, best):  # pragma: no cover - compiled by numba
-    """``values`` (as :func:`_gather` reads them) of the adversarial rows just written: slot
-    columns from ``out[:3]``; a row's own speed and distance to goal from its marked pair
-    ``best[row]`` (``out[4]``, ``out[5]``); rows without one keep theirs."""
-    for p in range(row.shape[0]):
+def _refresh_slots(values, out):  # pragma: no cover - compiled by numba
+    """The slot columns of ``values`` (as :func:`_gather` reads them) from the ``out[:3]``
+    just written into the rows."""
+    for p in range(values.shape[1]):
         values[0, p] = out[0, p]
         values[1, p] = out[1, p]
         values[2, p] = out[2, p]
+
+
+def _refresh_values(row, values, out, best):  # pragma: no cover - compiled by numba
+    """``values`` of the adversarial rows just written: slot columns from ``out[:3]``; a
+    row's own speed and distance to goal from its marked pair ``best[row]`` (``out[4]``,
+    ``out[5]``); rows without one keep theirs."""
+    _refresh_slots(values, out)
+    for p in range(row.shape[0]):
         m = best[row[p]]
         if m >= 0:
             values[3, p] = out[4, m]
@@ -324,11 +331,8 @@ def _paper_worst_case_pairs(flat, width, row, slot, group, columns, values, ci, 
     if write:
         _write_rows(flat, width, row, slot, columns, out[0], out[1], out[2], marked, own_row, own_row, False)
         if refresh:  # every pair's own speed is its row's v*_i (own_row), goals unchanged
-            for p in range(total):
-                values[0, p] = out[0, p]
-                values[1, p] = out[1, p]
-                values[2, p] = out[2, p]
-                values[3, p] = own_row[p]
+            _refresh_slots(values, out)
+            values[3, :] = own_row
 
 
 # ----------------------------------------------------------------------------- CBF
@@ -454,7 +458,7 @@ if AVAILABLE:
     _maximum, _pick = _inline(_maximum), _inline(_pick)
     _clamp = _inline(_clamp)
     _expand, _first_minima = _jit(_expand), _jit(_first_minima)
-    _refresh_values = _jit(_refresh_values)
+    _refresh_slots, _refresh_values = _jit(_refresh_slots), _jit(_refresh_values)
     _write_rows = _jit(_write_rows)
     _adversarial_arith, _paper_arith = _jit(_adversarial_arith), _jit(_paper_arith)
     _assembled_barrier = _jit(_assembled_barrier)

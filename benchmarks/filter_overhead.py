@@ -35,6 +35,7 @@ from torchrl.envs import Compose, Transform, TransformedEnv
 from uas_sep_env.wrappers import CBFActionFilter, GNSSDegradation, ObservationFilter
 
 import uas_sep_env  # noqa: F401  (registers UASSep-v0)
+import uas_sep_env.core as core
 from uas_sep_env import UASSepTorchEnv
 from uas_sep_env.filters import (
     CBFActionFilterTransform,
@@ -144,20 +145,46 @@ def bench_torch(batch: int, device: str, warmup: int, rounds: int, steps: int,
     pairs = float(valid.sum((1, 2)).mean())
     sync = torch.cuda.synchronize if device.startswith("cuda") else (lambda: None)
 
+    sensing = _time_sensing(clock)
+    sensed: dict[str, list[list[float]]] = {name: [] for name in envs}
+
     def stepper(name: str) -> Callable[[], None]:
         env = envs[name]
 
         def step() -> None:
             current = tds[name]
             current[ACTION_KEY] = hold
+            before = sensing[0]
             tds[name] = env.step(current)["next"]
             sync()
+            sensed[name].append([sensing[0] - before, 0.0])
 
         return step
 
     own = {name: _time_transform(env.transform, clock) for name, env in envs.items() if name != "bare env"}
     times = _rounds({name: stepper(name) for name in envs}, rounds, steps, clock)
-    return times, {name: _own_per_step(spent, rounds, steps) for name, spent in own.items()}, flying, pairs
+    in_sensing = {name: _own_per_step(spent, rounds, steps) for name, spent in sensed.items()}
+    # A stage run inside the sensing pass (uas_sep_env.sensing_threat) is charged the sensing
+    # time it adds over the bare env's (the same statistic over the same rounds).
+    return times, {name: _own_per_step(spent, rounds, steps) + max(0.0, in_sensing[name] - in_sensing["bare env"])
+                   for name, spent in own.items()}, flying, pairs
+
+
+def _time_sensing(clock: Callable[[], float]) -> list[float]:
+    """Accumulate the time the simulator's fused sensing pass takes (``[seconds]``, growing):
+    where a threat stage runs inside it, that is where its cost is."""
+    total = [0.0]
+    inner = core.sense_arrays
+
+    def timed(*args, **kwargs):  # type: ignore[no-untyped-def]
+        start = clock()
+        try:
+            return inner(*args, **kwargs)
+        finally:
+            total[0] += clock() - start
+
+    core.sense_arrays = timed
+    return total
 
 
 def _time_transform(transform: Transform, clock: Callable[[], float]) -> list[list[float]]:

@@ -36,6 +36,7 @@ from uas_sep_env.safety import NMACEvents, SafetyTracker
 from uas_sep_env.scenario import Scenario
 from uas_sep_env.schedule import sample_spawn_times
 from uas_sep_env.sensing import SensedTraffic, resolve_kernel, sense, sense_arrays
+from uas_sep_env.sensing_threat import HeadingDirections, SensingThreat
 from uas_sep_env.zones import ZoneMap
 
 __all__ = ["BatchedAirspace", "ScenarioSource", "StepResult", "check_seed"]
@@ -46,6 +47,9 @@ _MOTION_STATE = ("active", "spawned", "finished", "speed_mps", "along_m", "previ
                  "time_limit_s")
 
 Field = torch.Tensor | np.ndarray  # a StepResult field as given (a CPU NumPy array or a tensor)
+
+
+_NUMPY_DTYPES = {torch.float32: np.dtype(np.float32), torch.float64: np.dtype(np.float64)}
 
 
 def check_seed(seed: Any, name: str = "seed") -> int:
@@ -84,7 +88,9 @@ class StepResult:
     """What one step (or reset) produced, all on the simulator's device.
 
     Attributes:
-        observation: ``(B, N, layout.size)`` observation rows (true state).
+        observation: ``(B, N, layout.size)`` observation rows: the true state, or where a
+            stage adapter set a sensing threat, the rows it wrote
+            (:meth:`BatchedAirspace.sense_under`).
         active: ``(B, N)`` bool, aircraft flying after the step (their rows are meaningful).
         reward: ``(B, N)`` per-aircraft reward (zero for aircraft that did not act).
         acted: ``(B, N)`` bool, aircraft that were flying when the action was applied.
@@ -151,6 +157,13 @@ class BatchedAirspace:
     episodes since it was seeded; :meth:`episode_keys` hashes the two into a 64-bit key per
     row that stages (threat models, filters) derive their random numbers from, so every
     random draw of an episode follows from the env seed alone.
+
+    **Sensing threats.** A stage adapter directly on the simulator may set a
+    :class:`~uas_sep_env.sensing_threat.SensingThreat` (:meth:`sense_under`): the fused sensing
+    pass then writes :attr:`observation` already degraded, equal bit for bit to the stage
+    applied afterwards, at a fraction of the cost. :meth:`rows_sensed_under` says which rows
+    carry it and :meth:`true_observation` gives the truth's rows; the state itself (positions,
+    speeds, separations, NMACs) is never touched.
 
     ``last_nmac`` holds the :class:`~uas_sep_env.safety.NMACEvents` that began in the last
     :meth:`step` (empty after :meth:`reset`), for recorders such as the encounter forensics.
@@ -256,6 +269,11 @@ class BatchedAirspace:
         self._kept: tuple[torch.Tensor | np.ndarray, ...] | None = None
         self._zone_map: ZoneMap | None | bool = False  # False: not computed for these scenarios
         self._buffers = RecycledBuffers()
+        # The sensing threat set by an adapter (sense_under), and the one each row's current
+        # observation row was written under (None: the truth).
+        self._threat: SensingThreat | None = None
+        self._sensed_under: list[tuple[SensingThreat, np.ndarray]] = []  # (threat, (B,) rows)
+        self._directions = HeadingDirections()
         self.last_nmac = NMACEvents(torch.zeros(0, 3, dtype=torch.long, device=self.device),
                                     torch.zeros_like(self.active))
 
@@ -330,6 +348,86 @@ class BatchedAirspace:
             self._slot_index = SlotIndex(row, flat - row * k,
                                          torch.div(row, self.n_flights, rounding_mode="floor"))
         return self._slot_index
+
+    # ------------------------------------------------------------------ sensing threats
+    def sense_under(self, threat: SensingThreat | None) -> bool:
+        """Write the observation rows of every sensing pass from now on (steps and resets)
+        under ``threat`` (``None``: the truth again); see :mod:`uas_sep_env.sensing_threat`.
+
+        Returns:
+            Whether it applies here: only the fused CPU kernel degrades while it senses (then
+            :meth:`rows_sensed_under` says which rows carry it). Otherwise nothing is set.
+
+        Raises:
+            ValueError: a threat for another number of rows.
+        """
+        if threat is not None and threat.num_rows != self.num_envs:
+            raise ValueError(f"the sensing threat covers {threat.num_rows} rows; this simulator has "
+                             f"{self.num_envs}")
+        foreign = threat is not None and threat.coefficients.dtype != _NUMPY_DTYPES.get(self.dtype)
+        if self.kernel != "fused" or foreign:
+            self._threat = None
+            return False
+        self._threat = threat
+        return True
+
+    def rows_sensed_under(self, threat: SensingThreat | None) -> np.ndarray:
+        """``(B,)`` bool: the rows whose current observation was written under ``threat``
+        (a matching one, :meth:`SensingThreat.matches`)."""
+        if threat is None:
+            truth = np.ones(self.num_envs, dtype=bool)
+            for _, rows in self._sensed_under:
+                truth &= ~rows
+            return truth
+        for written, rows in self._sensed_under:
+            if threat.matches(written):
+                return rows.copy()
+        return np.zeros(self.num_envs, dtype=bool)
+
+    def true_observation(self) -> torch.Tensor:
+        """``(B, N, F)`` observation rows of the current state as the truth: :attr:`observation`
+        itself, or, where rows were written under a sensing threat, a fresh sensing pass
+        without it (nothing of the simulator changes)."""
+        if not self._sensed_under:
+            return self.observation
+        length = self.route_length_m
+        to_goal = length - torch.minimum(self.along_m, length)
+        own = (self.speed_mps, self.heading_rad, to_goal, self.previous_action)
+        return sense(self.layout, self.position_m, self.active, own, self.kernel).observation
+
+    def _sensing_threat(self, rows: torch.Tensor | None
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool] | None:
+        """The armed threat for the rows sensed now (``(R,)`` long, or all) as the sensing
+        kernel takes it (coefficients, heading cosines and sines, hide), recording it as
+        theirs."""
+        threat = self._threat
+        if rows is None:
+            self._sensed_under = [] if threat is None else [(threat, np.ones(self.num_envs, dtype=bool))]
+        else:
+            index = rows.cpu().numpy()
+            kept = []
+            for written, mask in self._sensed_under:
+                mask = mask.copy()
+                mask[index] = False
+                if threat is not None and threat.matches(written):
+                    mask[index] = True
+                    threat = None  # recorded
+                if mask.any():
+                    kept.append((written, mask))
+            if threat is not None:
+                mask = np.zeros(self.num_envs, dtype=bool)
+                mask[index] = True
+                kept.append((threat, mask))
+            self._sensed_under = kept
+            threat = self._threat
+        if threat is None:
+            return None
+        if rows is None:
+            cos, sin = self._directions.of(host_array(self, "heading_rad"), whole_batch=True)
+            return threat.coefficients, cos, sin, threat.hide
+        index = rows.cpu().numpy()
+        cos, sin = self._directions.of(host_array(self, "heading_rad")[index], whole_batch=False)
+        return threat.rows(index), cos, sin, threat.hide
 
     def reset(self, rows: torch.Tensor | None = None) -> StepResult:
         """Start new episodes in the rows of the ``(B,)`` bool mask ``rows`` (all if None).
@@ -424,7 +522,8 @@ class BatchedAirspace:
         own = (pick(self.speed_mps), pick(self.heading_rad), to_goal, pick(self.previous_action))
         # Whole-batch observations come from recycled storage (never one still referenced).
         buffers = self._buffers if rows is None else None
-        return sense(self.layout, pick(self.position_m), pick(self.active), own, self.kernel, buffers)
+        return sense(self.layout, pick(self.position_m), pick(self.active), own, self.kernel, buffers,
+                     self._sensing_threat(rows))
 
     # ------------------------------------------------------------------ step
     def step(self, action_code: torch.Tensor) -> StepResult:
@@ -505,7 +604,7 @@ class BatchedAirspace:
                                "finished": finished, "flight_time_s": flight_time, "previous_action": previous,
                                "position_m": position, "heading_rad": heading})
         sensed = sense_arrays(self.layout, position, active, speed_after, heading, to_goal, previous,
-                              self._buffers)
+                              self._buffers, self._sensing_threat(None))
         nmac, nmac_started, nmac_count = self.safety.update_arrays(*sensed.pairs[:4])
         self.last_nmac = nmac
         assign(self, "observation", sensed.observation)

@@ -271,8 +271,8 @@ def _zeros(numel: int, like: torch.Tensor, buffers: RecycledBuffers | None) -> t
 
 def sense(layout: ObservationLayout, position_m: torch.Tensor, active: torch.Tensor,
           own: tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor],
-          kernel: Literal["torch", "fused"] = "torch", buffers: RecycledBuffers | None = None
-          ) -> SensedTraffic:
+          kernel: Literal["torch", "fused"] = "torch", buffers: RecycledBuffers | None = None,
+          threat: tuple[np.ndarray, np.ndarray, np.ndarray, bool] | None = None) -> SensedTraffic:
     """Remote ID sensing of ``R`` airspace rows: pairs in range, intruder slots, observations.
 
     Args:
@@ -285,11 +285,17 @@ def sense(layout: ObservationLayout, position_m: torch.Tensor, active: torch.Ten
         buffers: Where the large per-step outputs' storage comes from (the simulator
             recycles unreferenced ones, :class:`~uas_sep_env.buffers.RecycledBuffers`);
             default new tensors.
+        threat: ``(coefficients (4, R), cos heading, sin heading, hide)`` of a
+            :class:`~uas_sep_env.sensing_threat.SensingThreat` for these rows (the
+            ``threat`` of :func:`uas_sep_env.sensing_kernel.sense_rows`): the observation
+            rows are written degraded (fused kernel only).
     """
     k = layout.num_intruders
     range_m = float(layout.sensing_range_m)
     if kernel == "fused":
-        return _sense_fused(layout, position_m, active, own, buffers)
+        return _sense_fused(layout, position_m, active, own, buffers, threat)
+    if threat is not None:
+        raise ValueError("a sensing threat needs the fused kernel (kernel='fused')")
     picture = traffic_picture(position_m, active)
     pairs = in_range_pairs(picture, range_m)
     kept = kept_pairs(pairs, k)
@@ -324,9 +330,10 @@ class HostSensing(NamedTuple):
 
 def _sense_fused(layout: ObservationLayout, position_m: torch.Tensor, active: torch.Tensor,
                  own: tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor],
-                 buffers: RecycledBuffers | None) -> SensedTraffic:
+                 buffers: RecycledBuffers | None,
+                 threat: tuple[np.ndarray, np.ndarray, np.ndarray, bool] | None) -> SensedTraffic:
     arrays = [(x if x.is_contiguous() else x.contiguous()).numpy() for x in (position_m, active, *own)]
-    host = sense_arrays(layout, *arrays, buffers)
+    host = sense_arrays(layout, *arrays, buffers, threat)
     pairs = InRangePairs(*(torch.from_numpy(x) for x in host.pairs))
     observation, ids = (x if isinstance(x, torch.Tensor) else tensor_of(x)
                         for x in (host.observation, host.intruder_ids))
@@ -338,7 +345,8 @@ _TORCH_DTYPES = {np.dtype(np.float32): torch.float32, np.dtype(np.float64): torc
 
 def sense_arrays(layout: ObservationLayout, position_m: np.ndarray, active: np.ndarray, speed: np.ndarray,
                  heading: np.ndarray, to_goal: np.ndarray, previous_action: np.ndarray,
-                 buffers: RecycledBuffers | None = None) -> HostSensing:
+                 buffers: RecycledBuffers | None = None,
+                 threat: tuple[np.ndarray, np.ndarray, np.ndarray, bool] | None = None) -> HostSensing:
     """:func:`sense` with the fused CPU kernel on NumPy arrays (the simulator's fused step).
 
     Args:
@@ -346,6 +354,7 @@ def sense_arrays(layout: ObservationLayout, position_m: np.ndarray, active: np.n
             ``to_goal``, ``previous_action``: ``(R, N)`` own-block values in
             ``position_m``'s dtype (float32 or float64, as :func:`sense` takes them).
         buffers: Where large observation and id tables come from (then they are tensors).
+        threat: Write the rows under the adversarial degradation (see :func:`sense`).
     """
     rows, n = active.shape
     k = layout.num_intruders
@@ -365,6 +374,6 @@ def sense_arrays(layout: ObservationLayout, position_m: np.ndarray, active: np.n
         ids = buffers.full(rows * n * k, -1, torch.long, torch.device("cpu")).view(rows, n, k)
     out = sensing_kernel.sense_rows(position_m, active, speed, heading, to_goal, previous_action,
                                     float(layout.sensing_range_m), k, rows_out,
-                                    _NO_IDS if ids is None else ids.numpy())
+                                    _NO_IDS if ids is None else ids.numpy(), threat)
     nearest = torch.from_numpy(out[9]).sqrt_()  # torch's sqrt, as the torch path takes it
     return HostSensing(observation, nearest, out[10] if ids is None else ids, out[:5], out[5:9])

@@ -20,6 +20,8 @@ import functools
 
 import numpy as np
 
+from uas_sep_env.constants import NMAC_DISTANCE_M
+
 try:  # numba is a dependency, but the package still works (torch path) where it is missing.
     import numba
 except ImportError:  # pragma: no cover - exercised only where numba is absent
@@ -37,9 +39,42 @@ def _grown(values, used, capacity):  # pragma: no cover - compiled by numba
     return out
 
 
+def _sign(x, one):  # pragma: no cover - compiled by numba
+    return (x > 0) * one - (x < 0) * one
+
+
+def _degraded_slot(a, b, speed_j, own, ci, si, cj, sj, two_dp, signed_dv, alpha, show_zero, one,
+                   d_safe_sq):  # pragma: no cover - compiled by numba
+    """One pair under the adversarial degradation, as
+    :func:`uas_sep_env.filters.degradation.adversarial_observation` computes it (the
+    operations of ``pair_kernel._adversarial_arith`` in the same order and dtype): from the
+    true relative position ``(a, b) = p_i - p_j`` (m), the intruder's and the own speed (m/s)
+    and both headings' cosines and sines, the shown ``p_i - p_j`` and intruder speed, the
+    true barrier (which ranks the intruders) and the axis signs."""
+    sx = _sign(a, one) + (a == 0) * show_zero
+    sy = _sign(b, one) + (b == 0) * show_zero
+    rx = a + two_dp * sx
+    ry = b + two_dp * sy
+    shown_speed = speed_j - signed_dv * _sign(rx * cj + ry * sj, one)
+    vx = own * ci - speed_j * cj
+    vy = own * si - speed_j * sj
+    barrier = ((a * a + b * b) - d_safe_sq) + alpha * (a * vx + b * vy)
+    return rx, ry, shown_speed, barrier, sx, sy
+
+
+def _degraded_own(rx, ry, sx, sy, own, goal, ci, si, signed_dv, dp, direction,
+                  one):  # pragma: no cover - compiled by numba
+    """The own speed (m/s) and distance to goal (m) shown with the owner's most critical pair."""
+    shown_own = own + signed_dv * _sign(rx * ci + ry * si, one)
+    shown_goal = goal - dp * _sign(direction * (sx * ci + sy * si), one)
+    return shown_own, shown_goal
+
+
 def _sense_rows(position, active, speed, heading, to_goal, previous_action, range_m, range_sq, one, k,
-                observation, intruder_ids):  # pragma: no cover - compiled by numba
+                observation, intruder_ids, threat, cos_h, sin_h, show_zero, direction,
+                d_safe_sq):  # pragma: no cover - compiled by numba
     rows, n = active.shape
+    degrade = threat.shape[1] > 0
     if intruder_ids.size == 0 and rows * n * k > 0:
         intruder_ids = np.full((rows, n, k), -1, np.int64)
     nearest_sq_m2 = np.full((rows, n), np.inf, position.dtype)
@@ -146,6 +181,13 @@ def _sense_rows(position, active, speed, heading, to_goal, previous_action, rang
                 near_slot[w] = j
             east_i = position[r, i, 0]
             north_i = position[r, i, 1]
+            if degrade:  # the adversarial degradation of this row (see _degraded_slot)
+                own, goal = speed[r, i], to_goal[r, i]
+                ci, si = cos_h[r, i], sin_h[r, i]
+                two_dp, signed_dv, dp, alpha = threat[0, r], threat[1, r], threat[2, r], threat[3, r]
+                # The intruder with the least true barrier (first in slot order on ties)
+                # moves the own block; a NaN barrier keeps it (torch's amin is NaN then).
+                least, shown_own, shown_goal, marked, nan = own, own, goal, False, False
             for u in range(c):
                 j = near_slot[u]
                 pair_row[q] = r
@@ -166,8 +208,23 @@ def _sense_rows(position, active, speed, heading, to_goal, previous_action, rang
                     observation[r, i, base + 2] = speed[r, j]
                     observation[r, i, base + 3] = heading[r, j]
                     observation[r, i, base + 4] = one
+                    if degrade:
+                        rx, ry, shown_speed, barrier, sx, sy = _degraded_slot(
+                            -observation[r, i, base], -observation[r, i, base + 1], speed[r, j], own, ci, si,
+                            cos_h[r, j], sin_h[r, j], two_dp, signed_dv, alpha, show_zero, one, d_safe_sq)
+                        observation[r, i, base] = -rx
+                        observation[r, i, base + 1] = -ry
+                        observation[r, i, base + 2] = shown_speed
+                        nan = nan or barrier != barrier
+                        if not marked or barrier < least:
+                            least, marked = barrier, True
+                            shown_own, shown_goal = _degraded_own(rx, ry, sx, sy, own, goal, ci, si, signed_dv,
+                                                                  dp, direction, one)
             if c > 0:
                 nearest_sq_m2[r, i] = near_sq[0]
+            if degrade and marked and not nan:
+                observation[r, i, 0] = shown_own
+                observation[r, i, 2] = shown_goal
     # Few output blocks (returning an array from a compiled function costs ~0.5 us).
     pair_ints = np.empty((4, q), np.int64)
     pair_ints[0] = pair_row[:q]
@@ -183,6 +240,13 @@ def _sense_rows(position, active, speed, heading, to_goal, previous_action, rang
     return pair_ints, pair_sq[:q].copy(), kept, nearest_sq_m2, intruder_ids
 
 
+@functools.lru_cache(maxsize=4)
+def _no_threat(dtype: np.dtype) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+    """The ``threat`` argument that asks for the truth (no coefficient rows)."""
+    empty = np.zeros((4, 0), dtype)
+    return empty, empty, empty, True
+
+
 @functools.lru_cache(maxsize=16)
 def _range_constants(range_m: float, dtype: np.dtype) -> tuple[float, np.generic, np.generic]:
     """The range, its square in ``dtype`` (as torch compares) and 1 in ``dtype``."""
@@ -191,6 +255,9 @@ def _range_constants(range_m: float, dtype: np.dtype) -> tuple[float, np.generic
 
 if AVAILABLE:
     _grown = numba.njit(cache=True, nogil=True)(_grown)
+    _sign = numba.njit(cache=True, nogil=True)(_sign)
+    _degraded_slot = numba.njit(cache=True, nogil=True)(_degraded_slot)
+    _degraded_own = numba.njit(cache=True, nogil=True)(_degraded_own)
     _compiled = numba.njit(cache=True, nogil=True, boundscheck=False)(_sense_rows)
 else:  # pragma: no cover
     _compiled = None
@@ -198,7 +265,8 @@ else:  # pragma: no cover
 
 def sense_rows(position: np.ndarray, active: np.ndarray, speed: np.ndarray, heading: np.ndarray,
                to_goal: np.ndarray, previous_action: np.ndarray, range_m: float, k: int,
-               observation: np.ndarray, intruder_ids: np.ndarray) -> tuple[np.ndarray, ...]:
+               observation: np.ndarray, intruder_ids: np.ndarray,
+               threat: tuple[np.ndarray, np.ndarray, np.ndarray, bool] | None = None) -> tuple[np.ndarray, ...]:
     """Fill one batch of observation rows and return its in-range pair list.
 
     Args:
@@ -213,6 +281,12 @@ def sense_rows(position: np.ndarray, active: np.ndarray, speed: np.ndarray, head
             :class:`~uas_sep_env.layout.ObservationLayout`).
         intruder_ids: ``(R, N, k)`` int64 ``-1``, filled in place with the flight slot in
             each intruder slot; an empty array asks the kernel to allocate the table.
+        threat: Write the rows under the adversarial degradation instead of the truth
+            (:class:`uas_sep_env.sensing_threat.SensingThreat`): ``(coefficients (4, R),
+            cos heading (R, N), sin heading (R, N), hide)`` with the per-row coefficients
+            ``(2 d R kappa_p, d R kappa_v, R kappa_p, alpha_s)`` in ``position``'s dtype and
+            the headings' cosines and sines taken by torch (as the post-hoc stage takes them).
+            Everything else (pairs, ids, separations) is the truth's.
 
     Returns:
         ``(row, own_slot, intruder_slot, separation_sq_m2, rank)``, ``(Q,)`` arrays of every
@@ -226,8 +300,14 @@ def sense_rows(position: np.ndarray, active: np.ndarray, speed: np.ndarray, head
     """
     if _compiled is None:
         raise RuntimeError("the fused sensing kernel needs numba (pip install numba)")
+    dtype = position.dtype.type
+    if threat is None:
+        coefficients, cos_h, sin_h, hide = _no_threat(position.dtype)
+    else:
+        coefficients, cos_h, sin_h, hide = threat
     pair_ints, pair_sq, kept, nearest_sq, ids = _compiled(
         position, active, speed, heading, to_goal, previous_action, *_range_constants(float(range_m), position.dtype),
-        k, observation, intruder_ids)
+        k, observation, intruder_ids, coefficients, cos_h, sin_h, dtype(1.0 if hide else 0.0),
+        dtype(1.0 if hide else -1.0), dtype(NMAC_DISTANCE_M**2))
     row, own, intruder, rank = pair_ints
     return (row, own, intruder, pair_sq, rank, *kept, nearest_sq, ids)

@@ -222,7 +222,7 @@ def test_standalone_call_matches_the_wrapper(entry: StageEntry) -> None:
     wrapped.reset(seed=2)
     stage = entry.build(layout=wrapped.stage.layout)
     for action in nominal_actions(50, 8):
-        received = airspace.observation[0].numpy().copy()  # what the wrapper's stage reads
+        received = airspace.true_observation()[0].numpy().copy()  # what the wrapper's stage reads
         if isinstance(stage, ActionStage):
             filtered, _ = stage.filter(received, action)
             *_, info = wrapped.step(action)
@@ -230,5 +230,6 @@ def test_standalone_call_matches_the_wrapper(entry: StageEntry) -> None:
         else:
             obs, *_ = wrapped.step(action)
             ids = airspace.intruder_ids[0].numpy()  # per-aircraft stages need the slot identities
-            assert np.array_equal(stage(airspace.observation[0].numpy(), intruder_ids=ids),
+            # (a threat with a sensing form wrote its output into the simulator's rows)
+            assert np.array_equal(stage(airspace.true_observation()[0].numpy(), intruder_ids=ids),
                                   obs["observation"])

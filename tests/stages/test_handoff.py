@@ -25,6 +25,15 @@ pytestmark = pytest.mark.skipif(not pair_kernel.AVAILABLE, reason="the hand-off 
 STACK = StageStack(threat="adversarial", R=0.6, filter="observation+action", R_max=0.6)
 
 
+@pytest.fixture(autouse=True)
+def _post_hoc_threat(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The hand-off is between post-hoc stages: the threat here runs as one (not inside the
+    sensing pass, :mod:`uas_sep_env.stages._in_sensing`, tested in test_in_sensing.py)."""
+    from uas_sep_env.stages import _in_sensing
+
+    monkeypatch.setattr(_in_sensing, "threat_of", lambda stage, airspace: None)
+
+
 @pytest.fixture
 def gathers(monkeypatch: pytest.MonkeyPatch) -> list[int]:
     """Counts the gather passes (one element per call)."""

@@ -24,7 +24,7 @@ from . import handoff, pair_kernel
 from .pairs import PairList, SlotIndex, flat_active, scan_slots
 from .params import Parameter, flat_parameter
 
-__all__ = ["KERNELS", "use_fused", "adversarial_fused", "uniform_fused",
+__all__ = ["KERNELS", "use_fused", "adversarial_fused", "adversarial_row_coefficients", "uniform_fused",
            "FusedWorstCase", "paper_worst_case_fused", "cbf_slack_fused", "select_fused"]
 
 KERNELS: tuple[str, ...] = ("auto", "torch", "fused")
@@ -222,7 +222,6 @@ def adversarial_fused(layout: ObservationLayout, out: torch.Tensor, R: Parameter
     rows, storage = _flat_rows(out)
     source = _pairs(layout, rows, storage, out.shape[-2], pairs, index, None if copy_of is out else copy_of)
     batch_shape, dtype = out.shape[:-2], out.dtype
-    direction = 1.0 if hide else -1.0
     alpha = _coefficient(flat_parameter(alpha_s, batch_shape, out, "alpha_s"), dtype)
     flat_rate = flat_parameter(R, batch_shape, out, "R")
     rate = contamination = None
@@ -230,14 +229,39 @@ def adversarial_fused(layout: ObservationLayout, out: torch.Tensor, R: Parameter
         contamination = (_numpy(stream_base), out.shape[-2], _coefficient(flat_rate, dtype), kappa_pos_m,
                          kappa_speed_mps)
     else:
-        dp, dv = flat_rate * kappa_pos_m, flat_rate * kappa_speed_mps
-        rate = _same_mode(dtype, (2.0 * direction) * dp, direction * dv, dp)
+        rate = _adversarial_rates(flat_rate, kappa_pos_m, kappa_speed_mps, hide, dtype)
     offer = handoff.offering(pairs, index)
     pair_kernel.adversarial_pairs(storage, rows.shape[1], source.row, source.slot, source.group,
                                   _columns(layout), source.values, source.directions, rate, alpha, hide,
                                   _D_SAFE_SQ, _WORKSPACE.scratch, contamination, refresh=offer)
     if offer:
         handoff.offer(index, rows, _columns(layout), source)
+    return out
+
+
+def _adversarial_rates(flat_rate: Parameter, kappa_pos_m: float, kappa_speed_mps: float, hide: bool,
+                       dtype: torch.dtype) -> tuple:
+    """``(2 d R kappa_p, d R kappa_v, R kappa_p, mode)`` of the adversarial model, prepared as
+    the torch function prepares them (``d = +1`` hides danger)."""
+    direction = 1.0 if hide else -1.0
+    dp, dv = flat_rate * kappa_pos_m, flat_rate * kappa_speed_mps
+    return _same_mode(dtype, (2.0 * direction) * dp, direction * dv, dp)
+
+
+def adversarial_row_coefficients(R: Parameter, kappa_pos_m: float, kappa_speed_mps: float, hide: bool,
+                                 alpha_s: Parameter, num_rows: int, dtype: torch.dtype) -> np.ndarray:
+    """``(4, B)`` per batch row: ``2 d R kappa_p``, ``d R kappa_v``, ``R kappa_p`` and
+    ``alpha_s`` in ``dtype``, with the roundings :func:`adversarial_fused` gives them (the
+    coefficients of :class:`~uas_sep_env.sensing_threat.SensingThreat`)."""
+    like = torch.empty(0, dtype=dtype)
+    batch_shape = torch.Size([num_rows])
+    *rates, mode = _adversarial_rates(flat_parameter(R, batch_shape, like, "R"), kappa_pos_m,
+                                      kappa_speed_mps, hide, dtype)
+    alpha, alpha_mode = _coefficient(flat_parameter(alpha_s, batch_shape, like, "alpha_s"), dtype)
+    out = np.empty((4, num_rows), _NUMPY_DTYPES[dtype])
+    for target, values, m in ((out[0], rates[0], mode), (out[1], rates[1], mode), (out[2], rates[2], mode),
+                              (out[3], alpha, alpha_mode)):
+        target[:] = values[0] if m == 0 else values
     return out
 
 

@@ -25,7 +25,7 @@ from uas_sep_env.validation import (
     check_unit_interval,
 )
 
-__all__ = ["Parameter", "check_parameter", "flat_parameter", "for_pairs", "for_rows",
+__all__ = ["Parameter", "check_parameter", "flat_parameter", "for_pairs", "for_rows", "parameter_key",
            "parameter_max"]
 
 Parameter = float | torch.Tensor
@@ -135,3 +135,11 @@ def for_rows(value: Parameter, num_aircraft: int) -> Parameter:
     if isinstance(value, torch.Tensor) and value.ndim > 0:
         return value.repeat_interleave(num_aircraft)
     return value
+
+
+def parameter_key(*values: Any) -> tuple:
+    """A key that changes whenever any of ``values`` may have: the value itself for numbers
+    and other immutable values, ``(id, in-place version counter)`` for tensors. For caches of
+    values derived from stage parameters, which users may reassign or edit in place between
+    steps; the cache must hold the tensors while it keeps the key (so no id is reused)."""
+    return tuple(("tensor", id(v), v._version) if isinstance(v, torch.Tensor) else v for v in values)

@@ -32,6 +32,7 @@ from uas_sep_env.filters.cbf import select_action
 from uas_sep_env.filters.pairs import as_rows, check_finite_rows
 from uas_sep_env.layout import ObservationLayout
 from uas_sep_env.rng import derive_key
+from uas_sep_env.sensing_threat import SensingThreat
 from uas_sep_env.validation import check_action_codes
 
 from .context import StageContext
@@ -206,6 +207,14 @@ class ObservationStage(Stage):
     def transform(self, ctx: StageContext) -> torch.Tensor:
         """``(B, N, F)`` new rows from ``ctx.observation`` (never modified in place)."""
         raise NotImplementedError
+
+    def sensing_threat(self, num_rows: int, dtype: torch.dtype) -> SensingThreat | None:
+        """This stage as a threat the simulator's fused sensing pass applies while it writes
+        the rows (:mod:`uas_sep_env.sensing_threat`), for ``num_rows`` batch rows in
+        ``dtype``; ``None`` (the default) where it has no such form. A stage that returns one
+        must be stateless, publish nothing, and define this method in the same class as its
+        :meth:`transform`, whose rows the sensing pass must reproduce bit for bit."""
+        return None
 
     def broadcast(self, ctx: StageContext) -> dict[str, torch.Tensor]:
         """Per-aircraft ``(B, N)`` Remote ID quantities for the stages outside this one

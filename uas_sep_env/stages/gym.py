@@ -24,11 +24,14 @@ import numpy as np
 import torch
 from gymnasium import spaces
 
+from uas_sep_env.filters.handoff import forget_pairs
 from uas_sep_env.filters.pairs import check_finite_rows
 from uas_sep_env.layout import ObservationLayout
+from uas_sep_env.sensing_threat import SensingThreat
 from uas_sep_env.validation import check_action_codes
 
 from . import _chain as chain
+from . import _in_sensing as in_sensing
 from ._env_context import env_context, find_airspace, to_tensor_dict
 from .base import ActionStage, ObservationStage, Stage, rate
 from .context import StageContext
@@ -111,6 +114,8 @@ class StageWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             raise TypeError(f"{type(stage).__name__} is neither an ObservationStage nor an ActionStage")
         self._last: StageContext | None = None
         self._counts = np.zeros(3, dtype=np.int64)  # decisions, overrides, infeasible
+        # Directly on the simulator, a threat with a sensing form runs inside its sensing pass.
+        self._on_simulator = in_sensing.on_simulator(env) and self._airspace is not None
 
     # ------------------------------------------------------------------ contexts
     def _context(self, observation: dict[str, Any], info: dict[str, Any]) -> StageContext:
@@ -123,8 +128,16 @@ class StageWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         return env_context(self._airspace, rows, active, self._input_layout, intruder_ids=ids_t,
                            remote_id=remote)  # rows view the caller's array: never written
 
+    def _sensing_threat(self) -> SensingThreat | None:
+        """This stage's sensing form when the simulator writes its rows under it
+        (:mod:`uas_sep_env.stages._in_sensing`)."""
+        return in_sensing.threat_of(self.stage, self._airspace) if self._on_simulator else None
+
     def _observe(self, observation: dict[str, Any], info: dict[str, Any],
-                 reset: bool) -> tuple[dict[str, Any], dict[str, Any]]:
+                 reset: bool, threat: SensingThreat | None = None) -> tuple[dict[str, Any], dict[str, Any]]:
+        if in_sensing.all_rows_carry(threat, self._airspace):
+            forget_pairs()  # the rows are the sensing pass's: no pairs gathered for them
+            return observation, info  # already this stage's output (stateless, publishes nothing)
         ctx = self._context(observation, info)
         if isinstance(self.stage, ActionStage):
             self._last = ctx
@@ -134,7 +147,7 @@ class StageWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         with chain.link(stage, adjacent=isinstance(self.env, StageWrapper)):
             if reset:
                 stage.reset(torch.ones(1, dtype=torch.bool), ctx)
-            rows = stage.transform(ctx)
+            rows = in_sensing.stage_rows(stage, ctx, threat, self._airspace)
         out = dict(observation)
         out["observation"] = rows[0].numpy().astype(np.float32, copy=False)
         published = stage.broadcast(ctx)
@@ -147,15 +160,19 @@ class StageWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     # ------------------------------------------------------------------ gym API
     def reset(self, *, seed: int | None = None,
               options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
-        observation, info = self.env.reset(seed=seed, options=options)
+        threat = self._sensing_threat()
+        with in_sensing.sensing_under(self._airspace, threat):
+            observation, info = self.env.reset(seed=seed, options=options)
         self._counts[:] = 0
-        return self._observe(observation, info, reset=True)
+        return self._observe(observation, info, reset=True, threat=threat)
 
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
         if isinstance(self.stage, ActionStage):
             return self._filtered_step(action)
-        observation, reward, terminated, truncated, info = self.env.step(action)
-        observation, info = self._observe(observation, info, reset=False)
+        threat = self._sensing_threat()
+        with in_sensing.sensing_under(self._airspace, threat):
+            observation, reward, terminated, truncated, info = self.env.step(action)
+        observation, info = self._observe(observation, info, reset=False, threat=threat)
         return observation, reward, terminated, truncated, info
 
     def _filtered_step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:

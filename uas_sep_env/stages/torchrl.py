@@ -30,6 +30,7 @@ from tensordict import TensorDictBase
 from torchrl.data import Binary, Bounded, Categorical, Composite, Unbounded
 from torchrl.envs.transforms import Compose, Transform
 
+from uas_sep_env.filters.handoff import forget_pairs
 from uas_sep_env.filters.pairs import check_finite_rows, layout_for
 from uas_sep_env.keys import (
     ACTION_KEY,
@@ -42,8 +43,10 @@ from uas_sep_env.keys import (
 )
 from uas_sep_env.layout import ObservationLayout
 from uas_sep_env.rng import derive_key
+from uas_sep_env.sensing_threat import SensingThreat
 
 from . import _chain as chain
+from . import _in_sensing as in_sensing
 from ._env_context import env_context
 from .base import ActionStage, Assessment, ObservationStage, Stage
 from .context import StageContext
@@ -86,13 +89,54 @@ class StageTransform(Transform):
         self.stage = stage.fresh()
         self._input_layout: ObservationLayout | None = None
         self._fallback_calls = 0
+        self._on_simulator: Any = None  # the simulator, when first on it (None: not known yet)
+        self._armed: SensingThreat | None = None
 
     def clone(self) -> StageTransform:
         """A copy for another env, with its own fresh stage (no shared per-row state)."""
         copy = super().clone()
         copy.stage = self.stage.fresh()
         copy._input_layout = None
+        copy._on_simulator, copy._armed = None, None
         return copy
+
+    def set_container(self, container: Any) -> None:
+        super().set_container(container)
+        self._on_simulator = None
+
+    # ------------------------------------------------------------------ in the sensing pass
+    def _simulator_below(self) -> Any | None:
+        """The simulator when this transform is the first on it (its rows reach this one
+        unchanged), else ``None``; found once per container."""
+        if self._on_simulator is None:
+            parent = self.parent
+            transforms = getattr(getattr(parent, "transform", None), "transforms", None)
+            first = transforms is not None and len(transforms) == 0
+            airspace = self._airspace() if first else None
+            self._on_simulator = airspace if airspace is not None else False
+        return self._on_simulator or None
+
+    def _arm(self) -> None:
+        """Before the base env senses (step or reset): let it write the rows under this
+        stage's sensing form, if it has one (:mod:`uas_sep_env.stages._in_sensing`)."""
+        self._armed = None
+        if isinstance(self.stage, ObservationStage):
+            airspace = self._simulator_below()
+            threat = in_sensing.threat_of(self.stage, airspace)
+            if threat is not None and airspace.sense_under(threat):
+                self._armed = threat
+
+    def _disarm(self) -> tuple[SensingThreat | None, Any]:
+        threat, self._armed = self._armed, None
+        airspace = self._on_simulator or None
+        if threat is not None:
+            airspace.sense_under(None)
+        return threat, airspace
+
+    def _reset_env_preprocess(self, tensordict: TensorDictBase | None) -> TensorDictBase | None:
+        tensordict = super()._reset_env_preprocess(tensordict)
+        self._arm()
+        return tensordict
 
     # ------------------------------------------------------------------ plumbing
     def _airspace(self) -> Any | None:
@@ -157,11 +201,12 @@ class StageTransform(Transform):
             previous = transform
         return False
 
-    def _write(self, tensordict: TensorDictBase, ctx: StageContext, adjacent: bool = False) -> TensorDictBase:
+    def _write(self, tensordict: TensorDictBase, ctx: StageContext, adjacent: bool = False,
+               sensed: tuple[SensingThreat | None, Any] = (None, None)) -> TensorDictBase:
         observation = tensordict.get(OBSERVATION_KEY)
         with chain.link(self.stage, adjacent):
             if isinstance(self.stage, ObservationStage):
-                out = self.stage.transform(ctx)
+                out = in_sensing.stage_rows(self.stage, ctx, *sensed)
             else:
                 assessment = self.stage.assess(ctx)
         if isinstance(self.stage, ObservationStage):
@@ -178,9 +223,14 @@ class StageTransform(Transform):
 
     # ------------------------------------------------------------------ observation time
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
-        return self._write(next_tensordict, self._context(next_tensordict, None), self._follows_stage())
+        sensed = self._disarm()
+        if in_sensing.all_rows_carry(*sensed):
+            forget_pairs()  # the rows are the sensing pass's: no pairs gathered for them
+            return next_tensordict  # already this stage's output (it publishes nothing)
+        return self._write(next_tensordict, self._context(next_tensordict, None), self._follows_stage(), sensed)
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        sensed = self._disarm()
         reset = tensordict.get("_reset", None) if tensordict is not None else None
         observation = tensordict_reset.get(OBSERVATION_KEY)
         b = observation.reshape(-1, *observation.shape[-2:]).shape[0]
@@ -188,7 +238,7 @@ class StageTransform(Transform):
         ctx = self._context(tensordict_reset, rows)
         self.stage.reset(torch.ones(b, dtype=torch.bool, device=observation.device) if rows is None
                          else rows, ctx)
-        tensordict_reset = self._write(tensordict_reset, ctx, self._follows_stage())
+        tensordict_reset = self._write(tensordict_reset, ctx, self._follows_stage(), sensed)
         if isinstance(self.stage, ActionStage):
             shape, device = observation.shape[:-1], observation.device
             hold = torch.ones(shape, dtype=torch.long, device=device)
@@ -208,6 +258,7 @@ class StageTransform(Transform):
     # ------------------------------------------------------------------ decision time
     def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
         if not isinstance(self.stage, ActionStage):
+            self._arm()  # the base env steps next
             return tensordict
         key = self.stage.report_key
         report = tensordict.get((*AGENT_INFO, key), None)

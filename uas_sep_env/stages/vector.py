@@ -21,10 +21,13 @@ import numpy as np
 import torch
 from gymnasium.vector.utils import batch_space
 
+from uas_sep_env.filters.handoff import forget_pairs
 from uas_sep_env.filters.pairs import check_finite_rows
+from uas_sep_env.sensing_threat import SensingThreat
 from uas_sep_env.validation import check_action_codes
 
 from . import _chain as chain
+from . import _in_sensing as in_sensing
 from ._env_context import env_context, find_airspace, to_tensor_dict
 from .base import ActionStage, ObservationStage, Stage, rate
 from .context import StageContext
@@ -81,6 +84,8 @@ class VectorStageWrapper(gym.vector.VectorWrapper):
             raise TypeError(f"{type(stage).__name__} is neither an ObservationStage nor an ActionStage")
         self._last: StageContext | None = None
         self._last_rows: np.ndarray | None = None
+        # Directly on the simulator, a threat with a sensing form runs inside its sensing pass.
+        self._on_simulator = in_sensing.on_simulator(envs)
         self._counts = np.zeros((self.num_envs, 3), dtype=np.int64)
 
     def _context(self, observation: dict[str, Any], info: dict[str, Any]) -> StageContext:
@@ -90,10 +95,23 @@ class VectorStageWrapper(gym.vector.VectorWrapper):
         remote = to_tensor_dict(info.get("remote_id"), (self.num_envs, self._n), rows.device)
         return env_context(self._airspace, rows, active, self._input_layout, remote_id=remote)
 
+    def _sensing_threat(self) -> SensingThreat | None:
+        """This stage's sensing form when the simulator writes its rows under it
+        (:mod:`uas_sep_env.stages._in_sensing`)."""
+        return in_sensing.threat_of(self.stage, self._airspace) if self._on_simulator else None
+
     def _observe(self, observation: dict[str, Any], info: dict[str, Any], restarted: np.ndarray,
-                 only: np.ndarray | None = None) -> tuple[dict[str, Any], dict[str, Any]]:
+                 only: np.ndarray | None = None, threat: SensingThreat | None = None
+                 ) -> tuple[dict[str, Any], dict[str, Any]]:
         """Apply the stage; with ``only`` (a partial reset), only those rows are new: the
         others keep what this wrapper returned last (their state does not advance)."""
+        if in_sensing.all_rows_carry(threat, self._airspace):
+            forget_pairs()  # the rows are the sensing pass's: no pairs gathered for them
+            rows = np.asarray(observation["observation"], dtype=np.float32)
+            if only is not None and self._last_rows is not None:
+                rows = np.where(only[:, None, None], rows, self._last_rows)
+            self._last_rows = rows
+            return {**observation, "observation": rows}, info
         ctx = self._context(observation, info)
         if only is not None:
             ctx.rows = torch.from_numpy(only)
@@ -105,7 +123,7 @@ class VectorStageWrapper(gym.vector.VectorWrapper):
         with chain.link(stage, adjacent=isinstance(self.env, VectorStageWrapper)):
             if restarted.any():
                 stage.reset(torch.from_numpy(restarted), ctx)
-            rows = stage.transform(ctx).numpy().astype(np.float32, copy=False)
+            rows = in_sensing.stage_rows(stage, ctx, threat, self._airspace).numpy().astype(np.float32, copy=False)
         if only is not None and self._last_rows is not None:
             rows = np.where(only[:, None, None], rows, self._last_rows)
         self._last_rows = rows
@@ -121,19 +139,23 @@ class VectorStageWrapper(gym.vector.VectorWrapper):
     def reset(self, *, seed: int | list[int] | None = None,
               options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
         mask = None if options is None else options.get("reset_mask")
-        observation, info = self.env.reset(seed=seed, options=options)
+        threat = self._sensing_threat()
+        with in_sensing.sensing_under(self._airspace, threat):
+            observation, info = self.env.reset(seed=seed, options=options)
         if mask is None:
             self._counts[:] = 0
-            return self._observe(observation, info, np.ones(self.num_envs, dtype=bool))
+            return self._observe(observation, info, np.ones(self.num_envs, dtype=bool), threat=threat)
         mask = np.asarray(mask, dtype=bool)
         self._counts[mask] = 0
-        return self._observe(observation, info, mask, only=mask)
+        return self._observe(observation, info, mask, only=mask, threat=threat)
 
     def step(self, actions: Any) -> tuple[Any, Any, Any, Any, dict[str, Any]]:
         restarting = self._airspace_pending()
         if isinstance(self.stage, ActionStage):
             actions, report = self._filter(actions, restarting)
-        observation, reward, terminated, truncated, info = self.env.step(actions)
+        threat = self._sensing_threat()
+        with in_sensing.sensing_under(self._airspace, threat):
+            observation, reward, terminated, truncated, info = self.env.step(actions)
         if isinstance(self.stage, ActionStage):
             info = dict(info)
             key = self.stage.report_key
@@ -149,7 +171,7 @@ class VectorStageWrapper(gym.vector.VectorWrapper):
                     "infeasibility_rate": np.array([rate(a, b) for a, b in zip(i, d, strict=True)]),
                     "decisions": d.copy(), "overrides": o.copy(), "infeasible": i.copy()}
                 info[f"_{key}_episode"] = ended.copy()
-        observation, info = self._observe(observation, info, restarting)
+        observation, info = self._observe(observation, info, restarting, threat=threat)
         return observation, reward, terminated, truncated, info
 
     def _airspace_pending(self) -> np.ndarray:

@@ -7,8 +7,10 @@ from typing import Any
 import torch
 
 from uas_sep_env.filters.degradation import adversarial_observation, check_adversary, degradation_margins
-from uas_sep_env.filters.params import check_parameter
+from uas_sep_env.filters.fused import adversarial_row_coefficients
+from uas_sep_env.filters.params import check_parameter, parameter_key
 from uas_sep_env.layout import ObservationLayout
+from uas_sep_env.sensing_threat import SensingThreat
 
 from ..base import Margins, ObservationStage
 from ..context import StageContext
@@ -54,3 +56,17 @@ class AdversarialDegradation(ObservationStage):
         return adversarial_observation(ctx.layout, ctx.observation, self.R, bounds=self.bounds,
                                        adversary=self.adversary, alpha_s=self.alpha_s,
                                        active=ctx.active, index=ctx.slot_index, in_place=ctx.owned)
+
+    def sensing_threat(self, num_rows: int, dtype: torch.dtype) -> SensingThreat | None:
+        if any(isinstance(p, torch.Tensor) and p.requires_grad for p in (self.R, self.alpha_s)):
+            return None  # the torch path carries the gradient
+        key = (parameter_key(self.R, self.alpha_s, self.bounds, self.adversary), num_rows, dtype)
+        cached = self.__dict__.get("_sensing_threat")
+        if cached is not None and cached[0] == key:
+            return cached[1]
+        hide = self.adversary == "hide_danger"
+        threat = SensingThreat(adversarial_row_coefficients(
+            self.R, self.bounds.kappa_pos_m, self.bounds.kappa_speed_mps, hide, self.alpha_s, num_rows, dtype),
+            hide, self)
+        self._sensing_threat = (key, threat, (self.R, self.alpha_s))  # holds the tensors keyed by id
+        return threat

@@ -1,0 +1,97 @@
+"""A threat stage run inside the simulator's sensing pass (:mod:`uas_sep_env.sensing_threat`).
+
+An adapter whose observation stage sits directly on the simulator (nothing in between that
+could change the rows) asks for the stage's sensing form with :func:`threat_of`, sets it on
+the simulator around the calls that sense (:meth:`~uas_sep_env.core.BatchedAirspace.sense_under`),
+and then takes the stage's output from :func:`stage_rows`: the rows as they came where the
+sensing pass already wrote them degraded, the post-hoc stage elsewhere. The result is the
+post-hoc stage's bit for bit (``tests/stages/test_in_sensing.py``); only the cost moves.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+
+from uas_sep_env.sensing_threat import SensingThreat
+
+from .base import ObservationStage, Stage
+from .context import StageContext
+
+__all__ = ["threat_of", "stage_rows", "sensing_under", "on_simulator", "all_rows_carry"]
+
+_PASS_THROUGH = ("OrderEnforcing", "PassiveEnvChecker", "TimeLimit", "RecordEpisodeStatistics")
+"""Gymnasium wrappers (single and vector, by class name) that hand the rows on untouched."""
+
+
+def on_simulator(env: Any) -> bool:
+    """Whether a Gymnasium env (or vector env) hands on the simulator's rows untouched: it is
+    the ``UASSep-v0`` env itself, or only wrappers of :data:`_PASS_THROUGH` lie between."""
+    for _ in range(16):
+        inner = getattr(env, "env", None)
+        if inner is None or env is getattr(env, "unwrapped", None):
+            return getattr(env, "airspace", None) is not None
+        if type(env).__module__.split(".")[0] != "gymnasium" or type(env).__name__ not in _PASS_THROUGH:
+            return False
+        env = inner
+    return False
+
+
+def all_rows_carry(threat: SensingThreat | None, airspace: Any | None) -> bool:
+    """Whether every row of the simulator's current observation was written under ``threat``
+    (then the stage's output is those rows, unchanged)."""
+    return threat is not None and airspace is not None and bool(airspace.rows_sensed_under(threat).all())
+
+
+def _vouches(stage: ObservationStage) -> bool:
+    """The class that defines the stage's ``transform`` also defines its ``sensing_threat``
+    (a subclass that changes the transform does not inherit the sensing form)."""
+    for cls in type(stage).__mro__:
+        if "transform" in cls.__dict__:
+            return "sensing_threat" in cls.__dict__
+    return False
+
+
+def threat_of(stage: Stage, airspace: Any | None) -> SensingThreat | None:
+    """``stage``'s sensing form for ``airspace`` (its rows, its dtype), or ``None`` where it
+    has none or the simulator cannot apply one (not the fused CPU kernel)."""
+    if (airspace is None or getattr(airspace, "kernel", None) != "fused" or not isinstance(stage, ObservationStage)
+            or stage.broadcast_fields or not _vouches(stage)):
+        return None
+    return stage.sensing_threat(airspace.num_envs, airspace.dtype)
+
+
+class sensing_under:  # noqa: N801 - a context manager, like contextlib's
+    """``with sensing_under(airspace, threat): env.step(...)``: the simulator writes its rows
+    under ``threat`` during the block (nothing happens for ``threat=None``)."""
+
+    __slots__ = ("airspace", "threat", "applies")
+
+    def __init__(self, airspace: Any | None, threat: SensingThreat | None) -> None:
+        self.airspace, self.threat, self.applies = airspace, threat, False
+
+    def __enter__(self) -> None:
+        if self.threat is not None and self.airspace is not None:
+            self.applies = self.airspace.sense_under(self.threat)
+
+    def __exit__(self, kind: object, error: object, trace: object) -> None:
+        if self.applies:
+            self.airspace.sense_under(None)
+
+
+def stage_rows(stage: ObservationStage, ctx: StageContext, threat: SensingThreat | None,
+               airspace: Any | None) -> torch.Tensor:
+    """``stage``'s output for ``ctx`` (whose rows are the simulator's current ones), given that
+    the rows the simulator wrote under ``threat`` already carry it."""
+    done = None if threat is None or airspace is None else airspace.rows_sensed_under(threat)
+    if done is None or not done.any():
+        return stage.transform(ctx)
+    if done.all():
+        return ctx.observation
+    # Some rows were sensed without it (e.g. reset outside the adapter): the stage on a copy,
+    # kept where the rows are still the truth.
+    degraded = stage.transform(ctx._replaced(owned=False))
+    keep = torch.from_numpy(np.ascontiguousarray(done)).to(ctx.device).view(-1, 1, 1)
+    return torch.where(keep, ctx.observation, degraded)

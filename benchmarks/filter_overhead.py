@@ -171,19 +171,23 @@ def bench_torch(batch: int, device: str, warmup: int, rounds: int, steps: int,
 
 
 def _time_sensing(clock: Callable[[], float]) -> list[float]:
-    """Accumulate the time the simulator's fused sensing pass takes (``[seconds]``, growing):
-    where a threat stage runs inside it, that is where its cost is."""
+    """Accumulate the time the simulator's fused sensing pass takes, with the preparation of a
+    sensing threat (``[seconds]``, growing): where a threat stage runs inside the sensing pass,
+    that is where its cost is."""
     total = [0.0]
-    inner = core.sense_arrays
 
-    def timed(*args, **kwargs):  # type: ignore[no-untyped-def]
-        start = clock()
-        try:
-            return inner(*args, **kwargs)
-        finally:
-            total[0] += clock() - start
+    def timed(inner: Callable[..., object]) -> Callable[..., object]:
+        def call(*args, **kwargs):  # type: ignore[no-untyped-def]
+            start = clock()
+            try:
+                return inner(*args, **kwargs)
+            finally:
+                total[0] += clock() - start
 
-    core.sense_arrays = timed
+        return call
+
+    core.sense_arrays = timed(core.sense_arrays)
+    core.BatchedAirspace._sensing_threat = timed(core.BatchedAirspace._sensing_threat)
     return total
 
 

@@ -26,6 +26,7 @@ from uas_sep_env.config import SensingConfig
 from uas_sep_env.constants import CRUISE_SPEED_MPS, STEP_S
 from uas_sep_env.cost import CostFunction, NMACCost
 from uas_sep_env.dynamics import action_to_speed_change, next_speed
+from uas_sep_env.filters import pair_kernel
 from uas_sep_env.filters.pairs import SlotIndex
 from uas_sep_env.host_state import HostBacked, assign, host_array, host_arrays, set_host_arrays
 from uas_sep_env.layout import ObservationLayout
@@ -36,6 +37,7 @@ from uas_sep_env.safety import NMACEvents, SafetyTracker
 from uas_sep_env.scenario import Scenario
 from uas_sep_env.schedule import sample_spawn_times
 from uas_sep_env.sensing import SensedTraffic, resolve_kernel, sense, sense_arrays
+from uas_sep_env.sensing_kernel import KernelThreat
 from uas_sep_env.sensing_threat import HeadingDirections, SensingThreat
 from uas_sep_env.zones import ZoneMap
 
@@ -364,7 +366,7 @@ class BatchedAirspace:
         if threat is not None and threat.num_rows != self.num_envs:
             raise ValueError(f"the sensing threat covers {threat.num_rows} rows; this simulator has "
                              f"{self.num_envs}")
-        foreign = threat is not None and threat.coefficients.dtype != _NUMPY_DTYPES.get(self.dtype)
+        foreign = threat is not None and threat.dtype != _NUMPY_DTYPES.get(self.dtype)
         if self.kernel != "fused" or foreign:
             self._threat = None
             return False
@@ -396,7 +398,7 @@ class BatchedAirspace:
         return sense(self.layout, self.position_m, self.active, own, self.kernel).observation
 
     def _sensing_threat(self, rows: torch.Tensor | None
-                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool] | None:
+                        ) -> KernelThreat | None:
         """The armed threat for the rows sensed now (``(R,)`` long, or all) as the sensing
         kernel takes it (coefficients, heading cosines and sines, hide), recording it as
         theirs."""
@@ -422,12 +424,21 @@ class BatchedAirspace:
             threat = self._threat
         if threat is None:
             return None
-        if rows is None:
-            cos, sin = self._directions.of(host_array(self, "heading_rad"), whole_batch=True)
-            return threat.coefficients, cos, sin, threat.hide
-        index = rows.cpu().numpy()
-        cos, sin = self._directions.of(host_array(self, "heading_rad")[index], whole_batch=False)
-        return threat.rows(index), cos, sin, threat.hide
+        index = None if rows is None else rows.cpu().numpy()
+        heading = host_array(self, "heading_rad")
+        cos, sin = self._directions.of(heading if index is None else heading[index], whole_batch=index is None)
+        rates, per_owner, alpha = threat.kernel_rates(index, lambda salt: self._stream_base(salt, index),
+                                                      self.n_flights)
+        return rates, per_owner, alpha, cos, sin, threat.hide
+
+    def _stream_base(self, salt: int, index: np.ndarray | None) -> np.ndarray:
+        """``(R,)`` int64 ``hash(hash(episode key, salt), step)`` of batch rows ``index`` (all
+        if ``None``): the stream base a stage with that salt draws from at this step
+        (:func:`uas_sep_env.stages.threats._common.stream`)."""
+        keys, steps = self.episode_keys().numpy(), host_array(self, "time_s").astype(np.int64)
+        if index is not None:
+            keys, steps = keys[index], steps[index]
+        return pair_kernel.stream_bases(keys, salt, steps)
 
     def reset(self, rows: torch.Tensor | None = None) -> StepResult:
         """Start new episodes in the rows of the ``(B,)`` bool mask ``rows`` (all if None).

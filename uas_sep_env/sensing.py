@@ -26,6 +26,7 @@ from uas_sep_env import sensing_kernel
 from uas_sep_env.buffers import RecycledBuffers
 from uas_sep_env.host_state import tensor_of
 from uas_sep_env.layout import ObservationLayout
+from uas_sep_env.sensing_kernel import KernelThreat
 
 __all__ = ["TrafficPicture", "InRangePairs", "SensedTraffic", "sense", "traffic_picture",
            "in_range_pairs", "kept_pairs", "intruder_tables", "build_observation", "FAR_M",
@@ -272,7 +273,7 @@ def _zeros(numel: int, like: torch.Tensor, buffers: RecycledBuffers | None) -> t
 def sense(layout: ObservationLayout, position_m: torch.Tensor, active: torch.Tensor,
           own: tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor],
           kernel: Literal["torch", "fused"] = "torch", buffers: RecycledBuffers | None = None,
-          threat: tuple[np.ndarray, np.ndarray, np.ndarray, bool] | None = None) -> SensedTraffic:
+          threat: KernelThreat | None = None) -> SensedTraffic:
     """Remote ID sensing of ``R`` airspace rows: pairs in range, intruder slots, observations.
 
     Args:
@@ -285,10 +286,9 @@ def sense(layout: ObservationLayout, position_m: torch.Tensor, active: torch.Ten
         buffers: Where the large per-step outputs' storage comes from (the simulator
             recycles unreferenced ones, :class:`~uas_sep_env.buffers.RecycledBuffers`);
             default new tensors.
-        threat: ``(coefficients (4, R), cos heading, sin heading, hide)`` of a
-            :class:`~uas_sep_env.sensing_threat.SensingThreat` for these rows (the
-            ``threat`` of :func:`uas_sep_env.sensing_kernel.sense_rows`): the observation
-            rows are written degraded (fused kernel only).
+        threat: A :class:`~uas_sep_env.sensing_threat.SensingThreat` for these rows as
+            :func:`uas_sep_env.sensing_kernel.sense_rows` takes it: the observation rows are
+            written degraded (fused kernel only).
     """
     k = layout.num_intruders
     range_m = float(layout.sensing_range_m)
@@ -331,7 +331,7 @@ class HostSensing(NamedTuple):
 def _sense_fused(layout: ObservationLayout, position_m: torch.Tensor, active: torch.Tensor,
                  own: tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor],
                  buffers: RecycledBuffers | None,
-                 threat: tuple[np.ndarray, np.ndarray, np.ndarray, bool] | None) -> SensedTraffic:
+                 threat: KernelThreat | None) -> SensedTraffic:
     arrays = [(x if x.is_contiguous() else x.contiguous()).numpy() for x in (position_m, active, *own)]
     host = sense_arrays(layout, *arrays, buffers, threat)
     pairs = InRangePairs(*(torch.from_numpy(x) for x in host.pairs))
@@ -346,7 +346,7 @@ _TORCH_DTYPES = {np.dtype(np.float32): torch.float32, np.dtype(np.float64): torc
 def sense_arrays(layout: ObservationLayout, position_m: np.ndarray, active: np.ndarray, speed: np.ndarray,
                  heading: np.ndarray, to_goal: np.ndarray, previous_action: np.ndarray,
                  buffers: RecycledBuffers | None = None,
-                 threat: tuple[np.ndarray, np.ndarray, np.ndarray, bool] | None = None) -> HostSensing:
+                 threat: KernelThreat | None = None) -> HostSensing:
     """:func:`sense` with the fused CPU kernel on NumPy arrays (the simulator's fused step).
 
     Args:

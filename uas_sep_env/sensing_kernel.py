@@ -27,10 +27,14 @@ try:  # numba is a dependency, but the package still works (torch path) where it
 except ImportError:  # pragma: no cover - exercised only where numba is absent
     numba = None
 
-__all__ = ["AVAILABLE", "sense_rows"]
+__all__ = ["AVAILABLE", "KernelThreat", "sense_rows"]
 
 AVAILABLE = numba is not None
 """Whether the fused kernel can run here (numba importable)."""
+
+KernelThreat = tuple[np.ndarray, bool, np.ndarray, np.ndarray, np.ndarray, bool]
+"""A sensing threat as :func:`sense_rows` takes it: ``(rates, per_owner, alpha, cos heading,
+sin heading, hide)``."""
 
 
 def _grown(values, used, capacity):  # pragma: no cover - compiled by numba
@@ -71,10 +75,10 @@ def _degraded_own(rx, ry, sx, sy, own, goal, ci, si, signed_dv, dp, direction,
 
 
 def _sense_rows(position, active, speed, heading, to_goal, previous_action, range_m, range_sq, one, k,
-                observation, intruder_ids, threat, cos_h, sin_h, show_zero, direction,
-                d_safe_sq):  # pragma: no cover - compiled by numba
+                observation, intruder_ids, rates, per_owner, alpha_of_row, cos_h, sin_h, show_zero,
+                direction, d_safe_sq):  # pragma: no cover - compiled by numba
     rows, n = active.shape
-    degrade = threat.shape[1] > 0
+    degrade = alpha_of_row.shape[0] > 0
     if intruder_ids.size == 0 and rows * n * k > 0:
         intruder_ids = np.full((rows, n, k), -1, np.int64)
     nearest_sq_m2 = np.full((rows, n), np.inf, position.dtype)
@@ -184,7 +188,8 @@ def _sense_rows(position, active, speed, heading, to_goal, previous_action, rang
             if degrade:  # the adversarial degradation of this row (see _degraded_slot)
                 own, goal = speed[r, i], to_goal[r, i]
                 ci, si = cos_h[r, i], sin_h[r, i]
-                two_dp, signed_dv, dp, alpha = threat[0, r], threat[1, r], threat[2, r], threat[3, r]
+                at = r * n + i if per_owner else r
+                two_dp, signed_dv, dp, alpha = rates[0, at], rates[1, at], rates[2, at], alpha_of_row[r]
                 # The intruder with the least true barrier (first in slot order on ties)
                 # moves the own block; a NaN barrier keeps it (torch's amin is NaN then).
                 least, shown_own, shown_goal, marked, nan = own, own, goal, False, False
@@ -241,10 +246,10 @@ def _sense_rows(position, active, speed, heading, to_goal, previous_action, rang
 
 
 @functools.lru_cache(maxsize=4)
-def _no_threat(dtype: np.dtype) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+def _no_threat(dtype: np.dtype) -> tuple[np.ndarray, bool, np.ndarray, np.ndarray, np.ndarray, bool]:
     """The ``threat`` argument that asks for the truth (no coefficient rows)."""
-    empty = np.zeros((4, 0), dtype)
-    return empty, empty, empty, True
+    empty = np.zeros((3, 0), dtype)
+    return empty, False, np.zeros(0, dtype), empty, empty, True
 
 
 @functools.lru_cache(maxsize=16)
@@ -266,7 +271,7 @@ else:  # pragma: no cover
 def sense_rows(position: np.ndarray, active: np.ndarray, speed: np.ndarray, heading: np.ndarray,
                to_goal: np.ndarray, previous_action: np.ndarray, range_m: float, k: int,
                observation: np.ndarray, intruder_ids: np.ndarray,
-               threat: tuple[np.ndarray, np.ndarray, np.ndarray, bool] | None = None) -> tuple[np.ndarray, ...]:
+               threat: KernelThreat | None = None) -> tuple[np.ndarray, ...]:
     """Fill one batch of observation rows and return its in-range pair list.
 
     Args:
@@ -282,11 +287,13 @@ def sense_rows(position: np.ndarray, active: np.ndarray, speed: np.ndarray, head
         intruder_ids: ``(R, N, k)`` int64 ``-1``, filled in place with the flight slot in
             each intruder slot; an empty array asks the kernel to allocate the table.
         threat: Write the rows under the adversarial degradation instead of the truth
-            (:class:`uas_sep_env.sensing_threat.SensingThreat`): ``(coefficients (4, R),
-            cos heading (R, N), sin heading (R, N), hide)`` with the per-row coefficients
-            ``(2 d R kappa_p, d R kappa_v, R kappa_p, alpha_s)`` in ``position``'s dtype and
-            the headings' cosines and sines taken by torch (as the post-hoc stage takes them).
-            Everything else (pairs, ids, separations) is the truth's.
+            (:class:`uas_sep_env.sensing_threat.SensingThreat`): ``(rates, per_owner, alpha,
+            cos heading (R, N), sin heading (R, N), hide)``, in ``position``'s dtype:
+            ``rates`` ``(3, R)`` per batch row, or with ``per_owner`` ``(3, R * N)`` per
+            observation row, ``(2 d R kappa_p, d R kappa_v, R kappa_p)``; ``alpha`` ``(R,)``
+            the ranking barrier's ``alpha_s``; the headings' cosines and sines taken by torch
+            (as the post-hoc stage takes them). Everything else (pairs, ids, separations) is
+            the truth's.
 
     Returns:
         ``(row, own_slot, intruder_slot, separation_sq_m2, rank)``, ``(Q,)`` arrays of every
@@ -301,13 +308,10 @@ def sense_rows(position: np.ndarray, active: np.ndarray, speed: np.ndarray, head
     if _compiled is None:
         raise RuntimeError("the fused sensing kernel needs numba (pip install numba)")
     dtype = position.dtype.type
-    if threat is None:
-        coefficients, cos_h, sin_h, hide = _no_threat(position.dtype)
-    else:
-        coefficients, cos_h, sin_h, hide = threat
+    rates, per_owner, alpha, cos_h, sin_h, hide = _no_threat(position.dtype) if threat is None else threat
     pair_ints, pair_sq, kept, nearest_sq, ids = _compiled(
         position, active, speed, heading, to_goal, previous_action, *_range_constants(float(range_m), position.dtype),
-        k, observation, intruder_ids, coefficients, cos_h, sin_h, dtype(1.0 if hide else 0.0),
+        k, observation, intruder_ids, rates, per_owner, alpha, cos_h, sin_h, dtype(1.0 if hide else 0.0),
         dtype(1.0 if hide else -1.0), dtype(NMAC_DISTANCE_M**2))
     row, own, intruder, rank = pair_ints
     return (row, own, intruder, pair_sq, rank, *kept, nearest_sq, ids)

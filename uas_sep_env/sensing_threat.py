@@ -17,11 +17,35 @@ the adapter knows whether its stage still has to run (:mod:`uas_sep_env.stages._
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["SensingThreat"]
+__all__ = ["SensingThreat", "OwnerDraws", "HeadingDirections"]
+
+
+@dataclass(frozen=True, eq=False)
+class OwnerDraws:
+    """The R-contamination model's per-aircraft draw, made while sensing: each observation row
+    ``(b, i)`` is fully degraded when its uniform (a pure function of the row's episode key,
+    the stage's salt, the step and ``i``, :mod:`uas_sep_env.rng`) is below ``R_b``.
+
+    Attributes:
+        threshold: ``(B,)`` ``R`` per batch row, in the simulator's dtype.
+        kappa_pos_m, kappa_speed_mps: The bounds (m, m/s).
+        salt: The stage's stream salt (:attr:`~uas_sep_env.stages.Stage.stream_salt`).
+    """
+
+    threshold: np.ndarray
+    kappa_pos_m: float
+    kappa_speed_mps: float
+    salt: int
+
+    def matches(self, other: OwnerDraws) -> bool:
+        return (self.salt == other.salt and self.kappa_pos_m == other.kappa_pos_m
+                and self.kappa_speed_mps == other.kappa_speed_mps
+                and np.array_equal(self.threshold, other.threshold))
 
 
 @dataclass(frozen=True, eq=False)
@@ -29,39 +53,73 @@ class SensingThreat:
     """The adversarial degradation of every observation row the sensing pass writes.
 
     Attributes:
-        coefficients: ``(4, B)`` per batch row, in the simulator's dtype: ``2 d R kappa_p``
-            (m), ``d R kappa_v`` (m/s), ``R kappa_p`` (m) and the ranking barrier's
-            ``alpha_s`` (s), with ``d = +1`` hiding danger, ``-1`` showing it.
+        alpha: ``(B,)`` the ranking barrier's ``alpha_s`` (s) per batch row, in the
+            simulator's dtype.
         hide: ``adversary == "hide_danger"`` (``sign(0)`` counts as ``+1`` then).
         source: The stage that asked for it (threats from different stages never match).
+        rates: ``(3, B)`` per batch row: ``2 d R kappa_p`` (m), ``d R kappa_v`` (m/s) and
+            ``R kappa_p`` (m), with ``d = +1`` hiding danger, ``-1`` showing it; ``None``
+            with ``draws``.
+        draws: The R-contamination model instead (rates per aircraft, drawn while sensing).
     """
 
-    coefficients: np.ndarray
+    alpha: np.ndarray
     hide: bool
     source: object
+    rates: np.ndarray | None = None
+    draws: OwnerDraws | None = None
 
     def __post_init__(self) -> None:
-        c = self.coefficients
-        if not isinstance(c, np.ndarray) or c.ndim != 2 or c.shape[0] != 4:
-            raise ValueError(f"coefficients must be a (4, B) array, got {getattr(c, 'shape', c)!r}")
-        if c.dtype not in (np.float32, np.float64):
-            raise TypeError(f"coefficients must be float32 or float64, got {c.dtype}")
+        if (self.rates is None) == (self.draws is None):
+            raise ValueError("a sensing threat has either rates or draws")
+        a = self.alpha
+        if not isinstance(a, np.ndarray) or a.ndim != 1:
+            raise ValueError(f"alpha must be a (B,) array, got {getattr(a, 'shape', a)!r}")
+        if a.dtype not in (np.float32, np.float64):
+            raise TypeError(f"alpha must be float32 or float64, got {a.dtype}")
+        arrays = [("rates", self.rates, (3, a.shape[0]))] if self.rates is not None else []
+        if self.draws is not None:
+            arrays.append(("threshold", self.draws.threshold, (a.shape[0],)))
+        for name, array, shape in arrays:
+            if not isinstance(array, np.ndarray) or array.shape != shape or array.dtype != a.dtype:
+                raise ValueError(f"{name} must be a {shape} {a.dtype} array, got "
+                                 f"{getattr(array, 'shape', array)!r} {getattr(array, 'dtype', '')}")
 
     @property
     def num_rows(self) -> int:
-        """``B``, the batch rows the coefficients cover."""
-        return int(self.coefficients.shape[1])
+        """``B``, the batch rows the threat covers."""
+        return int(self.alpha.shape[0])
 
-    def rows(self, index: np.ndarray) -> np.ndarray:
-        """The contiguous ``(4, R)`` coefficients of batch rows ``index`` (``(R,)`` int)."""
-        return np.ascontiguousarray(self.coefficients[:, index])
+    @property
+    def dtype(self) -> np.dtype:
+        return self.alpha.dtype
 
     def matches(self, other: SensingThreat | None) -> bool:
-        """Whether ``other`` writes the same rows (same stage, sign and coefficients)."""
-        return (other is self) or (
-            other is not None and other.source is self.source and other.hide == self.hide
-            and other.coefficients.dtype == self.coefficients.dtype
-            and np.array_equal(other.coefficients, self.coefficients))
+        """Whether ``other`` writes the same rows (same stage, sign and parameters)."""
+        if other is self:
+            return True
+        if other is None or other.source is not self.source or other.hide != self.hide \
+                or other.dtype != self.dtype or not np.array_equal(other.alpha, self.alpha):
+            return False
+        if self.rates is not None:
+            return other.rates is not None and np.array_equal(other.rates, self.rates)
+        return other.draws is not None and self.draws.matches(other.draws)
+
+    def kernel_rates(self, index: np.ndarray | None, stream_base: Callable[[int], np.ndarray],
+                     num_aircraft: int) -> tuple[np.ndarray, bool, np.ndarray]:
+        """``(rates, per_owner, alpha)`` for the batch rows ``index`` (all if ``None``), as
+        :func:`uas_sep_env.sensing_kernel.sense_rows` takes them; ``stream_base(salt)`` gives
+        those rows' ``(R,)`` int64 ``hash(hash(episode key, salt), step)`` (called only for
+        draws, while sensing: the step is the one the rows are written for)."""
+        alpha = self.alpha if index is None else self.alpha[index]
+        if self.rates is not None:
+            return (self.rates if index is None else np.ascontiguousarray(self.rates[:, index])), False, alpha
+        from uas_sep_env.filters.fused import contamination_owner_rates  # the post-hoc kernel's draw
+
+        d = self.draws
+        threshold = d.threshold if index is None else d.threshold[index]
+        return contamination_owner_rates(stream_base(d.salt), num_aircraft, threshold, d.kappa_pos_m, d.kappa_speed_mps,
+                                         self.hide), True, alpha
 
 
 class HeadingDirections:

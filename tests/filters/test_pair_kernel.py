@@ -29,6 +29,7 @@ from uas_sep_env.filters.degradation import (
 from uas_sep_env.filters.pairs import SlotIndex, read_pairs, spare_copy
 from uas_sep_env.filters.worst_case import worst_case_observation
 from uas_sep_env.layout import ObservationLayout
+from uas_sep_env.rng import combine
 
 pytestmark = pytest.mark.skipif(not pair_kernel.AVAILABLE, reason="numba not installed")
 
@@ -291,3 +292,17 @@ def test_row_checks_agree_on_both_paths(monkeypatch: pytest.MonkeyPatch, path: s
     flagged[0, 4, LAYOUT.intruder_column(1, "valid")] = 0.5
     with pytest.raises(ValueError, match="validity flags"):
         check_finite_rows(LAYOUT, flagged)
+
+
+@given(keys=st.lists(st.integers(-2**63, 2**63 - 1), min_size=1, max_size=20),
+       salt=st.integers(0, 2**32 - 1), step=st.integers(0, 86_400))
+@settings(max_examples=60, deadline=None)
+def test_stream_bases_hash_as_rng_combine(keys: list[int], salt: int, step: int) -> None:
+    """The compiled stream bases (the sensing pass's contamination draws) equal
+    ``combine(combine(key, salt), step)`` bit for bit."""
+    key = torch.tensor(keys, dtype=torch.long)
+    steps = torch.arange(len(keys), dtype=torch.long) + step
+    assert np.array_equal(pair_kernel.stream_bases(key.numpy(), salt, steps.numpy()),
+                          combine(combine(key, salt), steps).numpy())
+    assert np.array_equal(pair_kernel.stream_bases(key.numpy(), None, steps.numpy()),
+                          combine(key, steps).numpy())

@@ -18,15 +18,18 @@ from tests.conftest import QUICK
 from uas_sep_env import UASSepTorchEnv, sensing_kernel
 from uas_sep_env.core import BatchedAirspace
 from uas_sep_env.filters import pair_kernel
-from uas_sep_env.filters.degradation import adversarial_observation
-from uas_sep_env.filters.fused import adversarial_row_coefficients
+from uas_sep_env.filters.degradation import adversarial_observation, contaminated_observation
+from uas_sep_env.filters.fused import adversarial_row_rates, per_row
 from uas_sep_env.keys import ACTION_KEY, OBSERVATION_KEY
+from uas_sep_env.layout import ObservationLayout
+from uas_sep_env.rng import combine
 from uas_sep_env.sensing import sense
-from uas_sep_env.sensing_threat import HeadingDirections, SensingThreat
+from uas_sep_env.sensing_threat import HeadingDirections, OwnerDraws, SensingThreat
 from uas_sep_env.stages import StageTransform, make_filter, make_threat
 from uas_sep_env.stages import _in_sensing as in_sensing
 from uas_sep_env.stages.gym import StageWrapper
 from uas_sep_env.stages.threats.adversarial import AdversarialDegradation
+from uas_sep_env.stages.threats.contamination import ContaminationDegradation
 from uas_sep_env.stages.vector import VectorStageWrapper
 
 pytestmark = pytest.mark.skipif(not sensing_kernel.AVAILABLE, reason="the sensing pass is the fused kernel")
@@ -75,12 +78,11 @@ def test_sensing_pass_writes_the_post_hoc_rows(dtype: torch.dtype, adversary: st
     stage = AdversarialDegradation(R=torch.tensor([0.0, 0.3, 0.75, 1.0, 0.5]), adversary=adversary,
                                    alpha_s=torch.tensor([5.0, 2.0, 5.0, 9.0, 1.0]))
     threat = stage.sensing_threat(b, dtype)
-    from uas_sep_env.layout import ObservationLayout
-
     layout = ObservationLayout(sensing_range_m=2500.0)
     truth = sense(layout, position, active, own, "fused")
     cos, sin = HeadingDirections().of(own[1].numpy(), whole_batch=False)
-    sensed = sense(layout, position, active, own, "fused", threat=(threat.coefficients, cos, sin, threat.hide))
+    rates, per_owner, alpha = threat.kernel_rates(None, lambda salt: pytest.fail("no draws"), n)
+    sensed = sense(layout, position, active, own, "fused", threat=(rates, per_owner, alpha, cos, sin, threat.hide))
     assert int(truth.observation[..., 8::5].sum()) > 40  # many filled slots
     for kernel in ("fused", "torch"):
         expected = adversarial_observation(layout, truth.observation.clone(), stage.R, adversary=adversary,
@@ -97,19 +99,66 @@ def test_sensing_pass_writes_the_post_hoc_rows(dtype: torch.dtype, adversary: st
 def test_coefficients_round_as_the_post_hoc_kernel() -> None:
     """A number, a 0-d tensor and a (B,) tensor give the coefficients the post-hoc kernel uses."""
     for R in (0.3, torch.tensor(0.3), torch.full((4,), 0.3)):
-        c = adversarial_row_coefficients(R, 60.0, 2.0, True, 5.0, 4, torch.float32)
-        assert c.dtype == np.float32 and c.shape == (4, 4)
-        assert np.array_equal(c[0], np.full(4, np.float32(2.0 * (0.3 * 60.0))))
-        assert np.array_equal(c[3], np.full(4, np.float32(5.0)))
+        rates = adversarial_row_rates(R, 60.0, 2.0, True, 4, torch.float32)
+        assert rates.dtype == np.float32 and rates.shape == (3, 4)
+        assert np.array_equal(rates[0], np.full(4, np.float32(2.0 * (0.3 * 60.0))))
+        assert np.array_equal(per_row(5.0, "alpha_s", 4, torch.float32), np.full(4, np.float32(5.0)))
     with pytest.raises(ValueError, match="R"):
-        adversarial_row_coefficients(torch.ones(3), 60.0, 2.0, True, 5.0, 4, torch.float32)
+        adversarial_row_rates(torch.ones(3), 60.0, 2.0, True, 4, torch.float32)
 
 
-def test_sensing_threat_validates_its_coefficients() -> None:
-    with pytest.raises(ValueError, match="coefficients"):
-        SensingThreat(np.zeros((3, 4), np.float32), True, None)
+@pytest.mark.parametrize("adversary", ["hide_danger", "show_danger"])
+def test_contamination_draws_per_aircraft_as_the_post_hoc_kernel(adversary: str) -> None:
+    """The per-aircraft rates drawn while sensing degrade each row exactly as the post-hoc
+    kernel's per-pair draws do (same stream base, same hits)."""
+    g = torch.Generator().manual_seed(3)
+    b, n = 4, 16
+    position = (torch.rand(b, n, 2, generator=g) * 3000.0).round()
+    active = torch.rand(b, n, generator=g) < 0.9
+    own = (torch.rand(b, n, generator=g) * 30.0 + 7.5, (torch.rand(b, n, generator=g) * 2.0 - 1.0) * torch.pi,
+           torch.rand(b, n, generator=g) * 9000.0, torch.zeros(b, n))
+    stage = ContaminationDegradation(R=torch.tensor([0.0, 0.4, 0.8, 1.0]), adversary=adversary)
+    threat = stage.sensing_threat(b, torch.float32)
+    key, step = torch.arange(b, dtype=torch.long) * 977 + 5, torch.full((b,), 42, dtype=torch.long)
+    layout = ObservationLayout(sensing_range_m=2500.0)
+    truth = sense(layout, position, active, own, "fused")
+    cos, sin = HeadingDirections().of(own[1].numpy(), whole_batch=False)
+
+    def base(salt: int) -> np.ndarray:
+        return combine(combine(key, salt), step).numpy()
+
+    rates, per_owner, alpha = threat.kernel_rates(None, base, n)
+    assert per_owner and rates.shape == (3, b * n)
+    sensed = sense(layout, position, active, own, "fused", threat=(rates, per_owner, alpha, cos, sin, threat.hide))
+    degraded = 0
+    for kernel in ("fused", "torch"):
+        expected = contaminated_observation(layout, truth.observation.clone(), stage.R,
+                                            key=combine(key, stage.stream_salt), step=step,
+                                            adversary=adversary, kernel=kernel)
+        assert torch.equal(sensed.observation, expected)
+        degraded = int((expected != truth.observation).any(-1).sum())
+    assert 0 < degraded < int(active.sum())  # some rows hit, some not
+
+
+def test_sensing_threat_validates_its_arrays() -> None:
+    alpha = np.full(4, 5.0, np.float32)
+    with pytest.raises(ValueError, match="either rates or draws"):
+        SensingThreat(alpha, True, None)
+    with pytest.raises(ValueError, match=r"rates must be a \(3, 4\) float32"):
+        SensingThreat(alpha, True, None, rates=np.zeros((4, 4), np.float32))
+    with pytest.raises(ValueError, match="threshold"):
+        SensingThreat(alpha, True, None, draws=OwnerDraws(np.zeros(3, np.float32), 60.0, 2.0, 1))
     with pytest.raises(TypeError, match="float32 or float64"):
-        SensingThreat(np.zeros((4, 4), np.int64), True, None)
+        SensingThreat(np.zeros(4, np.int64), True, None, rates=np.zeros((3, 4), np.int64))
+    a = SensingThreat(alpha, True, "s", rates=np.zeros((3, 4), np.float32))
+    assert a.matches(SensingThreat(alpha.copy(), True, "s", rates=np.zeros((3, 4), np.float32)))
+    assert not a.matches(SensingThreat(alpha, True, "other", rates=np.zeros((3, 4), np.float32)))
+    assert not a.matches(SensingThreat(alpha, False, "s", rates=np.zeros((3, 4), np.float32)))
+    assert not a.matches(SensingThreat(alpha, True, "s", rates=np.ones((3, 4), np.float32)))
+    d = SensingThreat(alpha, True, "s", draws=OwnerDraws(alpha, 60.0, 2.0, 1))
+    assert not a.matches(d) and not d.matches(a)
+    assert d.matches(SensingThreat(alpha, True, "s", draws=OwnerDraws(alpha.copy(), 60.0, 2.0, 1)))
+    assert not d.matches(SensingThreat(alpha, True, "s", draws=OwnerDraws(alpha, 60.0, 2.0, 2)))
 
 
 def test_heading_directions_recompute_only_what_changed() -> None:
@@ -186,15 +235,17 @@ def _torch_rollout(transforms: list[Transform], steps: int = 70, R: object = 0.6
     return out, env
 
 
-def _threat_transform(R: object = 0.6) -> StageTransform:
-    return StageTransform(make_threat("adversarial", R=R))
+def _threat_transform(R: object = 0.6, model: str = "adversarial") -> StageTransform:
+    return StageTransform(make_threat(model, R=R))
 
 
-def test_torchrl_in_sensing_equals_post_hoc(monkeypatch: pytest.MonkeyPatch, post_hoc_calls: list[int]) -> None:
+@pytest.mark.parametrize("model", ["adversarial", "contamination"])
+def test_torchrl_in_sensing_equals_post_hoc(monkeypatch: pytest.MonkeyPatch, post_hoc_calls: list[int],
+                                            model: str) -> None:
     """Alone and in front of the filters, through partial resets: the same rows, and the
     threat's post-hoc kernel never runs."""
-    for stack in ([_threat_transform()],
-                  [_threat_transform(), StageTransform(make_filter("cbf", R_max=0.6)),
+    for stack in ([_threat_transform(model=model)],
+                  [_threat_transform(model=model), StageTransform(make_filter("cbf", R_max=0.6)),
                    StageTransform(make_filter("observation", R_max=0.6))]):
         fused, env = _torch_rollout(stack)
         assert not post_hoc_calls and env.base_env.airspace._threat is None
@@ -266,15 +317,20 @@ def _gym_rollout(wrap, steps: int = 150, seed: int = 4) -> list[np.ndarray]:  # 
 
 
 def test_gym_in_sensing_equals_post_hoc(monkeypatch: pytest.MonkeyPatch, post_hoc_calls: list[int]) -> None:
+    """Contamination on the simulator runs in the sensing pass; the adversarial model stacked
+    on it cannot (it must see the contaminated rows) and runs post hoc, then the filter."""
     def wrap(env):  # type: ignore[no-untyped-def]
-        return StageWrapper(StageWrapper(env, make_threat("adversarial", R=0.7)), make_filter("observation",
-                                                                                             R_max=0.7))
+        threats = StageWrapper(StageWrapper(env, make_threat("contamination", R=0.5)),
+                               make_threat("adversarial", R=0.3))
+        return StageWrapper(threats, make_filter("observation", R_max=0.7))
 
     fused = _gym_rollout(wrap)
-    assert not post_hoc_calls
+    outer_only = len(post_hoc_calls)
+    assert outer_only == len(fused)  # one post-hoc threat per observation
+    post_hoc_calls.clear()
     _post_hoc(monkeypatch)
     reference = _gym_rollout(wrap)
-    assert post_hoc_calls
+    assert len(post_hoc_calls) == 2 * outer_only
     for a, b in zip(fused, reference, strict=True):
         assert np.array_equal(a, b)
 
@@ -288,9 +344,9 @@ def test_gym_behind_a_foreign_wrapper_runs_post_hoc(post_hoc_calls: list[int]) -
     assert len(post_hoc_calls) == 2
 
 
-def _vector_rollout(steps: int = 60) -> list[np.ndarray]:
+def _vector_rollout(model: str, steps: int = 60) -> list[np.ndarray]:
     envs = VectorStageWrapper(gym.make_vec("UASSep-v0", num_envs=3, vectorization_mode="vector_entry_point",
-                                           scenario=SHORT), make_threat("adversarial", R=0.6))
+                                           scenario=SHORT), make_threat(model, R=0.6))
     obs, _ = envs.reset(seed=9)
     rng = np.random.default_rng(2)
     out = [obs["observation"].copy()]
@@ -303,12 +359,14 @@ def _vector_rollout(steps: int = 60) -> list[np.ndarray]:
     return out
 
 
-def test_vector_in_sensing_equals_post_hoc(monkeypatch: pytest.MonkeyPatch, post_hoc_calls: list[int]) -> None:
+@pytest.mark.parametrize("model", ["adversarial", "contamination"])
+def test_vector_in_sensing_equals_post_hoc(monkeypatch: pytest.MonkeyPatch, post_hoc_calls: list[int],
+                                           model: str) -> None:
     """Through autoresets (60 s episodes) and a partial reset."""
-    fused = _vector_rollout()
+    fused = _vector_rollout(model)
     assert not post_hoc_calls
     _post_hoc(monkeypatch)
-    reference = _vector_rollout()
+    reference = _vector_rollout(model)
     assert post_hoc_calls
     for a, b in zip(fused, reference, strict=True):
         assert np.array_equal(a, b)

@@ -58,6 +58,7 @@ from uas_sep_env.bounds import PAPER_BOUNDS, GNSSBounds
 from uas_sep_env.layout import ObservationLayout
 from uas_sep_env.rng import combine, mix64
 
+from . import pair_kernel
 from .barrier import barrier_xy
 from .fused import adversarial_fused, uniform_fused, use_fused
 from .pairs import PairList, SlotIndex, as_rows, read_pairs, segment_first_min, writable, write_pairs
@@ -148,8 +149,13 @@ def _adversarial(layout: ObservationLayout, observation: torch.Tensor, pairs: Pa
 
 
 def _stream_base(key: torch.Tensor, step: torch.Tensor) -> torch.Tensor:
-    """``(B,)`` int64 ``hash(key_b, step_b)``: the base of every draw of batch row ``b``."""
-    return combine(key.reshape(-1).to(torch.int64), step.reshape(-1).to(torch.int64))
+    """``(B,)`` int64 ``hash(key_b, step_b)``: the base of every draw of batch row ``b``
+    (on the CPU one compiled pass, :func:`~uas_sep_env.filters.pair_kernel.stream_bases`,
+    equal to :func:`~uas_sep_env.rng.combine`)."""
+    key, step = key.reshape(-1).to(torch.int64), step.reshape(-1).to(torch.int64)
+    if pair_kernel.AVAILABLE and key.is_cpu and step.is_cpu and key.shape == step.shape:
+        return torch.from_numpy(pair_kernel.stream_bases(key.numpy(), None, step.numpy()))
+    return combine(key, step)
 
 
 def _check_stream(key: torch.Tensor, step: torch.Tensor, observation: torch.Tensor) -> None:

@@ -24,7 +24,8 @@ from . import handoff, pair_kernel
 from .pairs import PairList, SlotIndex, flat_active, scan_slots
 from .params import Parameter, flat_parameter
 
-__all__ = ["KERNELS", "use_fused", "adversarial_fused", "adversarial_row_coefficients", "uniform_fused",
+__all__ = ["KERNELS", "use_fused", "adversarial_fused", "adversarial_row_rates", "contamination_owner_rates",
+           "per_row", "uniform_fused",
            "FusedWorstCase", "paper_worst_case_fused", "cbf_slack_fused", "select_fused"]
 
 KERNELS: tuple[str, ...] = ("auto", "torch", "fused")
@@ -248,21 +249,35 @@ def _adversarial_rates(flat_rate: Parameter, kappa_pos_m: float, kappa_speed_mps
     return _same_mode(dtype, (2.0 * direction) * dp, direction * dv, dp)
 
 
-def adversarial_row_coefficients(R: Parameter, kappa_pos_m: float, kappa_speed_mps: float, hide: bool,
-                                 alpha_s: Parameter, num_rows: int, dtype: torch.dtype) -> np.ndarray:
-    """``(4, B)`` per batch row: ``2 d R kappa_p``, ``d R kappa_v``, ``R kappa_p`` and
-    ``alpha_s`` in ``dtype``, with the roundings :func:`adversarial_fused` gives them (the
-    coefficients of :class:`~uas_sep_env.sensing_threat.SensingThreat`)."""
-    like = torch.empty(0, dtype=dtype)
-    batch_shape = torch.Size([num_rows])
-    *rates, mode = _adversarial_rates(flat_parameter(R, batch_shape, like, "R"), kappa_pos_m,
-                                      kappa_speed_mps, hide, dtype)
-    alpha, alpha_mode = _coefficient(flat_parameter(alpha_s, batch_shape, like, "alpha_s"), dtype)
-    out = np.empty((4, num_rows), _NUMPY_DTYPES[dtype])
-    for target, values, m in ((out[0], rates[0], mode), (out[1], rates[1], mode), (out[2], rates[2], mode),
-                              (out[3], alpha, alpha_mode)):
-        target[:] = values[0] if m == 0 else values
+def per_row(value: Parameter, name: str, num_rows: int, dtype: torch.dtype) -> np.ndarray:
+    """``(B,)`` values of a stage parameter in ``dtype``, as the fused kernels read it
+    (a number through a Python double, a tensor through torch)."""
+    values, mode = _coefficient(flat_parameter(value, torch.Size([num_rows]), torch.empty(0, dtype=dtype), name),
+                                dtype)
+    return np.full(num_rows, values[0]) if mode == 0 else np.ascontiguousarray(values)
+
+
+def adversarial_row_rates(R: Parameter, kappa_pos_m: float, kappa_speed_mps: float, hide: bool,
+                          num_rows: int, dtype: torch.dtype) -> np.ndarray:
+    """``(3, B)`` per batch row: ``2 d R kappa_p``, ``d R kappa_v`` and ``R kappa_p`` in
+    ``dtype``, with the roundings :func:`adversarial_fused` gives them (the rates of
+    :class:`~uas_sep_env.sensing_threat.SensingThreat`)."""
+    flat = flat_parameter(R, torch.Size([num_rows]), torch.empty(0, dtype=dtype), "R")
+    *rates, mode = _adversarial_rates(flat, kappa_pos_m, kappa_speed_mps, hide, dtype)
+    out = np.empty((3, num_rows), _NUMPY_DTYPES[dtype])
+    for target, values in zip(out, rates, strict=True):
+        target[:] = values[0] if mode == 0 else values
     return out
+
+
+def contamination_owner_rates(stream_base: np.ndarray, num_aircraft: int, threshold: np.ndarray,
+                              kappa_pos_m: float, kappa_speed_mps: float, hide: bool) -> np.ndarray:
+    """``(3, R * N)`` R-contamination rates of every observation row, drawn as
+    :func:`adversarial_fused` draws them with ``stream_base`` (``(R,)`` int64); a per-thread
+    work array, valid until the next call."""
+    out = _WORKSPACE.scratch("owner_rates", (4, stream_base.shape[0] * num_aircraft), threshold.dtype)
+    return pair_kernel.owner_contamination_rates(stream_base, num_aircraft, threshold, kappa_pos_m,
+                                                 kappa_speed_mps, hide, out)
 
 
 def uniform_fused(layout: ObservationLayout, out: torch.Tensor, R: Parameter, kappa_pos_m: float,

@@ -30,6 +30,7 @@ so the arithmetic loops read contiguous arrays.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from typing import Any
 
@@ -37,8 +38,9 @@ import numpy as np
 
 from uas_sep_env.sensing_kernel import AVAILABLE, numba
 
-__all__ = ["AVAILABLE", "COLUMNS", "Scratch", "gather_pairs", "adversarial_pairs", "uniform_pairs",
-           "paper_worst_case_pairs", "cbf_slack_pairs", "select_actions", "rows_are_clean"]
+__all__ = ["AVAILABLE", "COLUMNS", "Scratch", "gather_pairs", "adversarial_pairs", "owner_contamination_rates",
+           "stream_bases", "uniform_pairs", "paper_worst_case_pairs", "cbf_slack_pairs", "select_actions",
+           "rows_are_clean"]
 
 COLUMNS = ("own_size", "intruder_size", "rel_east", "rel_north", "speed", "own speed",
            "distance_to_goal", "own heading", "heading")
@@ -161,6 +163,18 @@ def _mix64(x):  # pragma: no cover - compiled by numba
     x = (x ^ (x >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
     x = (x ^ (x >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
     return x ^ (x >> np.uint64(31))
+
+
+def _stream_bases(keys, salted, salt, steps, out):  # pragma: no cover - compiled by numba
+    """``hash(hash(key, salt), step)`` per row (``hash(key, step)`` without ``salted``), as
+    :func:`uas_sep_env.rng.combine` hashes (uint64 words, wrapping; ``salt`` and ``steps`` as
+    the int64 counters' bits)."""
+    golden = np.uint64(0x9E3779B97F4A7C15)
+    one = np.uint64(1)
+    mixed_salt = _mix64(salt * golden + one)
+    for b in range(keys.shape[0]):
+        h = _mix64(keys[b] ^ mixed_salt) if salted else keys[b]
+        out[b] = _mix64(h ^ _mix64(steps[b] * golden + one))
 
 
 def _contamination_rates(row, group, base, num_aircraft, bits, scale, rate, rate_mode, kappa_pos,
@@ -465,6 +479,7 @@ if AVAILABLE:
     _gather_compiled = _jit(_gather)
     _mix64 = _inline(_mix64)
     _rates, _contamination = _jit(_adversarial_rates), _jit(_contamination_rates)
+    _bases = _jit(_stream_bases)
     _uniform_draw, _uniform = _jit(_uniform_draws), _jit(_uniform_apply)
     _adversarial = _jit(_adversarial_pairs)
     _paper = _jit(_paper_worst_case_pairs)
@@ -472,7 +487,7 @@ if AVAILABLE:
     _select = _jit(_select_actions)
     _clean = _jit(_rows_are_clean)
 else:  # pragma: no cover
-    _gather_compiled = _rates = _contamination = _adversarial = _paper = _slack = _select = None
+    _gather_compiled = _rates = _contamination = _adversarial = _paper = _slack = _select = _bases = None
     _uniform_draw = _uniform = None
     _clean = None
 
@@ -553,6 +568,51 @@ def adversarial_pairs(flat: np.ndarray, width: int, row: np.ndarray, slot: np.nd
                  one if hide else one - one, direction, one, dtype(d_safe_sq), coefficients,
                  scratch("out", (6, q), flat.dtype), scratch("marked", (q,), np.bool_),
                  scratch("best", (flat.shape[0] // width,), np.int64), refresh)
+
+
+def owner_contamination_rates(base: np.ndarray, num_aircraft: int, threshold: np.ndarray, kappa_pos: float,
+                              kappa_speed: float, hide: bool, out: np.ndarray | None = None) -> np.ndarray:
+    """The R-contamination coefficients of every observation row ``b * N + i`` of ``R``
+    batch rows, as :func:`adversarial_pairs` draws them for that row's pairs (the same
+    compiled draw): ``(3, R * N)`` ``(2 d hit kappa_p, d hit kappa_v, hit kappa_p)``.
+
+    Args:
+        base: ``(R,)`` int64 stream bases ``hash(key, step)``.
+        threshold: ``(R,)`` ``R`` per batch row, in the rows' dtype.
+        out: ``(4, R * N)`` work array of that dtype to write into (else a new one).
+    """
+    _require()
+    dtype = threshold.dtype.type
+    one = dtype(1.0)
+    direction = one if hide else -one
+    rows = base.shape[0] * num_aircraft
+    row, group = _owner_index(base.shape[0], num_aircraft)
+    bits = 53 if threshold.dtype == np.float64 else 24
+    coefficients = np.empty((4, rows), threshold.dtype) if out is None else out
+    _contamination(row, group, base.view(np.uint64), num_aircraft, bits, 2.0 ** -bits, threshold, 1,
+                   dtype(kappa_pos), dtype(kappa_speed), direction, one, coefficients)
+    return coefficients[:3]
+
+
+def stream_bases(keys: np.ndarray, salt: int | None, steps: np.ndarray) -> np.ndarray:
+    """``(R,)`` int64 ``hash(hash(key, salt), step)`` (:func:`uas_sep_env.rng.combine`; with
+    ``salt=None`` ``hash(key, step)``) of ``(R,)`` int64 keys and steps, in one compiled pass
+    (the torch function spends ~12 small operators per level)."""
+    _require()
+    out = np.empty(keys.shape[0], np.uint64)
+    salt_word = np.uint64(0 if salt is None else salt % 2**64)
+    _bases(np.ascontiguousarray(keys, np.int64).view(np.uint64), salt is not None, salt_word,
+           np.ascontiguousarray(steps, np.int64).view(np.uint64), out)
+    return out.view(np.int64)
+
+
+@functools.lru_cache(maxsize=8)
+def _owner_index(batch: int, num_aircraft: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(row, group)`` of every observation row of ``batch`` rows (read-only)."""
+    row = np.arange(batch * num_aircraft, dtype=np.int64)
+    group = row // num_aircraft
+    row.flags.writeable = group.flags.writeable = False
+    return row, group
 
 
 def uniform_pairs(flat: np.ndarray, width: int, row: np.ndarray, slot: np.ndarray,

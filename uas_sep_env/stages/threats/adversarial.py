@@ -7,7 +7,7 @@ from typing import Any
 import torch
 
 from uas_sep_env.filters.degradation import adversarial_observation, check_adversary, degradation_margins
-from uas_sep_env.filters.fused import adversarial_row_coefficients
+from uas_sep_env.filters.fused import adversarial_row_rates, per_row
 from uas_sep_env.filters.params import check_parameter, parameter_key
 from uas_sep_env.layout import ObservationLayout
 from uas_sep_env.sensing_threat import SensingThreat
@@ -65,8 +65,8 @@ class AdversarialDegradation(ObservationStage):
         if cached is not None and cached[0] == key:
             return cached[1]
         hide = self.adversary == "hide_danger"
-        threat = SensingThreat(adversarial_row_coefficients(
-            self.R, self.bounds.kappa_pos_m, self.bounds.kappa_speed_mps, hide, self.alpha_s, num_rows, dtype),
-            hide, self)
+        rates = adversarial_row_rates(self.R, self.bounds.kappa_pos_m, self.bounds.kappa_speed_mps, hide, num_rows,
+                                      dtype)
+        threat = SensingThreat(per_row(self.alpha_s, "alpha_s", num_rows, dtype), hide, self, rates=rates)
         self._sensing_threat = (key, threat, (self.R, self.alpha_s))  # holds the tensors keyed by id
         return threat

@@ -8,8 +8,10 @@ from typing import Any
 import torch
 
 from uas_sep_env.filters.degradation import check_adversary, contaminated_observation, degradation_margins
-from uas_sep_env.filters.params import check_parameter
+from uas_sep_env.filters.fused import per_row
+from uas_sep_env.filters.params import check_parameter, parameter_key
 from uas_sep_env.layout import ObservationLayout
+from uas_sep_env.sensing_threat import OwnerDraws, SensingThreat
 
 from ..base import Margins, ObservationStage
 from ..context import StageContext
@@ -56,3 +58,17 @@ class ContaminationDegradation(ObservationStage):
                                         bounds=self.bounds, adversary=self.adversary,
                                         alpha_s=self.alpha_s, active=ctx.active, index=ctx.slot_index,
                                         in_place=ctx.owned)
+
+    def sensing_threat(self, num_rows: int, dtype: torch.dtype) -> SensingThreat | None:
+        if any(isinstance(p, torch.Tensor) and p.requires_grad for p in (self.R, self.alpha_s)):
+            return None  # the torch path carries the gradient
+        key = (parameter_key(self.R, self.alpha_s, self.bounds, self.adversary, self.stream_salt), num_rows, dtype)
+        cached = self.__dict__.get("_sensing_threat")
+        if cached is not None and cached[0] == key:
+            return cached[1]
+        draws = OwnerDraws(per_row(self.R, "R", num_rows, dtype), self.bounds.kappa_pos_m,
+                           self.bounds.kappa_speed_mps, self.stream_salt)
+        threat = SensingThreat(per_row(self.alpha_s, "alpha_s", num_rows, dtype), self.adversary == "hide_danger",
+                               self, draws=draws)
+        self._sensing_threat = (key, threat, (self.R, self.alpha_s))  # holds the tensors keyed by id
+        return threat

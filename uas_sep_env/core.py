@@ -427,9 +427,8 @@ class BatchedAirspace:
         index = None if rows is None else rows.cpu().numpy()
         heading = host_array(self, "heading_rad")
         cos, sin = self._directions.of(heading if index is None else heading[index], whole_batch=index is None)
-        rates, per_owner, alpha = threat.kernel_rates(index, lambda salt: self._stream_base(salt, index),
-                                                      self.n_flights)
-        return rates, per_owner, alpha, cos, sin, threat.hide
+        rates, draw_base, kappa, alpha = threat.kernel_rates(index, lambda salt: self._stream_base(salt, index))
+        return rates, draw_base, kappa, alpha, cos, sin, threat.hide
 
     def _stream_base(self, salt: int, index: np.ndarray | None) -> np.ndarray:
         """``(R,)`` int64 ``hash(hash(episode key, salt), step)`` of batch rows ``index`` (all

@@ -27,20 +27,47 @@ try:  # numba is a dependency, but the package still works (torch path) where it
 except ImportError:  # pragma: no cover - exercised only where numba is absent
     numba = None
 
-__all__ = ["AVAILABLE", "KernelThreat", "sense_rows"]
+__all__ = ["AVAILABLE", "KernelThreat", "sense_rows", "mix64", "contamination_rate"]
 
 AVAILABLE = numba is not None
 """Whether the fused kernel can run here (numba importable)."""
 
-KernelThreat = tuple[np.ndarray, bool, np.ndarray, np.ndarray, np.ndarray, bool]
-"""A sensing threat as :func:`sense_rows` takes it: ``(rates, per_owner, alpha, cos heading,
-sin heading, hide)``."""
+KernelThreat = tuple[np.ndarray, np.ndarray, tuple[float, float], np.ndarray, np.ndarray, np.ndarray, bool]
+"""A sensing threat as :func:`sense_rows` takes it: ``(rates, draw_base, (kappa_pos,
+kappa_speed), alpha, cos heading, sin heading, hide)``."""
 
 
 def _grown(values, used, capacity):  # pragma: no cover - compiled by numba
     out = np.empty(capacity, values.dtype)
     out[:used] = values[:used]
     return out
+
+
+def mix64(x):  # pragma: no cover - compiled by numba
+    """SplitMix64 finaliser on uint64 (wrapping; ``>>`` is logical on unsigned words), as
+    :func:`uas_sep_env.rng.mix64`. Shared with :mod:`uas_sep_env.filters.pair_kernel` (a
+    fixed function: numba's cache of a caller in another file would not see it change)."""
+    x = (x ^ (x >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+    x = (x ^ (x >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    return x ^ (x >> np.uint64(31))
+
+
+def contamination_rate(base, aircraft, bits, scale, threshold, kappa_pos, kappa_speed, direction,
+                       one):  # pragma: no cover - compiled by numba
+    """R-contamination coefficients ``(2 d hit kappa_p, d hit kappa_v, hit kappa_p)`` of the
+    observation row of ``aircraft`` (slot) in the batch row with stream base ``base``
+    (uint64): its uniform ``u`` is one SplitMix64 draw from ``(key, step, aircraft)``, as
+    :func:`uas_sep_env.filters.degradation.row_uniforms` draws it (``top * 2**-bits`` is
+    exact, so comparing it in float64 orders it as torch's comparison in the dtype does),
+    ``hit = u < R``, and the coefficients are computed in the dtype as torch computes them.
+    Shared with :mod:`uas_sep_env.filters.pair_kernel` (see :func:`mix64`)."""
+    golden = np.uint64(0x9E3779B97F4A7C15)
+    mask = (np.uint64(1) << np.uint64(bits)) - np.uint64(1)
+    shift = np.uint64(64 - bits)
+    top = (mix64(base + np.uint64(aircraft + 1) * golden) >> shift) & mask
+    hit = (top * scale < threshold) * one
+    dp = hit * kappa_pos
+    return (direction + direction) * dp, direction * (hit * kappa_speed), dp
 
 
 def _sign(x, one):  # pragma: no cover - compiled by numba
@@ -75,10 +102,12 @@ def _degraded_own(rx, ry, sx, sy, own, goal, ci, si, signed_dv, dp, direction,
 
 
 def _sense_rows(position, active, speed, heading, to_goal, previous_action, range_m, range_sq, one, k,
-                observation, intruder_ids, rates, per_owner, alpha_of_row, cos_h, sin_h, show_zero,
-                direction, d_safe_sq):  # pragma: no cover - compiled by numba
+                observation, intruder_ids, rates, draw_base, draw_bits, kappa_pos, kappa_speed, alpha_of_row, cos_h,
+                sin_h, show_zero, direction, d_safe_sq):  # pragma: no cover - compiled by numba
     rows, n = active.shape
     degrade = alpha_of_row.shape[0] > 0
+    draws = draw_base.shape[0] > 0
+    draw_scale = 2.0 ** -draw_bits
     if intruder_ids.size == 0 and rows * n * k > 0:
         intruder_ids = np.full((rows, n, k), -1, np.int64)
     nearest_sq_m2 = np.full((rows, n), np.inf, position.dtype)
@@ -188,8 +217,12 @@ def _sense_rows(position, active, speed, heading, to_goal, previous_action, rang
             if degrade:  # the adversarial degradation of this row (see _degraded_slot)
                 own, goal = speed[r, i], to_goal[r, i]
                 ci, si = cos_h[r, i], sin_h[r, i]
-                at = r * n + i if per_owner else r
-                two_dp, signed_dv, dp, alpha = rates[0, at], rates[1, at], rates[2, at], alpha_of_row[r]
+                alpha = alpha_of_row[r]
+                if draws:  # R-contamination: rates[0] holds R, the row is hit with probability R
+                    two_dp, signed_dv, dp = contamination_rate(draw_base[r], i, draw_bits, draw_scale, rates[0, r],
+                                                               kappa_pos, kappa_speed, direction, one)
+                else:
+                    two_dp, signed_dv, dp = rates[0, r], rates[1, r], rates[2, r]
                 # The intruder with the least true barrier (first in slot order on ties)
                 # moves the own block; a NaN barrier keeps it (torch's amin is NaN then).
                 least, shown_own, shown_goal, marked, nan = own, own, goal, False, False
@@ -246,10 +279,10 @@ def _sense_rows(position, active, speed, heading, to_goal, previous_action, rang
 
 
 @functools.lru_cache(maxsize=4)
-def _no_threat(dtype: np.dtype) -> tuple[np.ndarray, bool, np.ndarray, np.ndarray, np.ndarray, bool]:
+def _no_threat(dtype: np.dtype) -> KernelThreat:
     """The ``threat`` argument that asks for the truth (no coefficient rows)."""
     empty = np.zeros((3, 0), dtype)
-    return empty, False, np.zeros(0, dtype), empty, empty, True
+    return empty, np.zeros(0, np.int64), (0.0, 0.0), np.zeros(0, dtype), empty, empty, True
 
 
 @functools.lru_cache(maxsize=16)
@@ -261,6 +294,8 @@ def _range_constants(range_m: float, dtype: np.dtype) -> tuple[float, np.generic
 if AVAILABLE:
     _grown = numba.njit(cache=True, nogil=True)(_grown)
     _sign = numba.njit(cache=True, nogil=True)(_sign)
+    mix64 = numba.njit(cache=True, nogil=True, inline="always")(mix64)
+    contamination_rate = numba.njit(cache=True, nogil=True)(contamination_rate)
     _degraded_slot = numba.njit(cache=True, nogil=True)(_degraded_slot)
     _degraded_own = numba.njit(cache=True, nogil=True)(_degraded_own)
     _compiled = numba.njit(cache=True, nogil=True, boundscheck=False)(_sense_rows)
@@ -287,13 +322,14 @@ def sense_rows(position: np.ndarray, active: np.ndarray, speed: np.ndarray, head
         intruder_ids: ``(R, N, k)`` int64 ``-1``, filled in place with the flight slot in
             each intruder slot; an empty array asks the kernel to allocate the table.
         threat: Write the rows under the adversarial degradation instead of the truth
-            (:class:`uas_sep_env.sensing_threat.SensingThreat`): ``(rates, per_owner, alpha,
-            cos heading (R, N), sin heading (R, N), hide)``, in ``position``'s dtype:
-            ``rates`` ``(3, R)`` per batch row, or with ``per_owner`` ``(3, R * N)`` per
-            observation row, ``(2 d R kappa_p, d R kappa_v, R kappa_p)``; ``alpha`` ``(R,)``
-            the ranking barrier's ``alpha_s``; the headings' cosines and sines taken by torch
-            (as the post-hoc stage takes them). Everything else (pairs, ids, separations) is
-            the truth's.
+            (:class:`uas_sep_env.sensing_threat.SensingThreat`), a :data:`KernelThreat` in
+            ``position``'s dtype: ``rates`` ``(3, R)`` per batch row ``(2 d R kappa_p,
+            d R kappa_v, R kappa_p)``; or, with ``(R,)`` int64 stream bases ``draw_base``,
+            the R-contamination model (``rates[0]`` holds ``R``; each observation row is hit
+            with probability ``R`` by :func:`contamination_rate` with the bounds ``kappa``);
+            ``alpha`` ``(R,)`` the ranking barrier's ``alpha_s``; the headings' cosines and
+            sines taken by torch (as the post-hoc stage takes them). Everything else (pairs,
+            ids, separations) is the truth's.
 
     Returns:
         ``(row, own_slot, intruder_slot, separation_sq_m2, rank)``, ``(Q,)`` arrays of every
@@ -308,10 +344,11 @@ def sense_rows(position: np.ndarray, active: np.ndarray, speed: np.ndarray, head
     if _compiled is None:
         raise RuntimeError("the fused sensing kernel needs numba (pip install numba)")
     dtype = position.dtype.type
-    rates, per_owner, alpha, cos_h, sin_h, hide = _no_threat(position.dtype) if threat is None else threat
+    rates, draw_base, kappa, alpha, cos_h, sin_h, hide = _no_threat(position.dtype) if threat is None else threat
     pair_ints, pair_sq, kept, nearest_sq, ids = _compiled(
         position, active, speed, heading, to_goal, previous_action, *_range_constants(float(range_m), position.dtype),
-        k, observation, intruder_ids, rates, per_owner, alpha, cos_h, sin_h, dtype(1.0 if hide else 0.0),
+        k, observation, intruder_ids, rates, draw_base.view(np.uint64), 53 if position.dtype == np.float64 else 24,
+        dtype(kappa[0]), dtype(kappa[1]), alpha, cos_h, sin_h, dtype(1.0 if hide else 0.0),
         dtype(1.0 if hide else -1.0), dtype(NMAC_DISTANCE_M**2))
     row, own, intruder, rank = pair_ints
     return (row, own, intruder, pair_sq, rank, *kept, nearest_sq, ids)

@@ -105,21 +105,22 @@ class SensingThreat:
             return other.rates is not None and np.array_equal(other.rates, self.rates)
         return other.draws is not None and self.draws.matches(other.draws)
 
-    def kernel_rates(self, index: np.ndarray | None, stream_base: Callable[[int], np.ndarray],
-                     num_aircraft: int) -> tuple[np.ndarray, bool, np.ndarray]:
-        """``(rates, per_owner, alpha)`` for the batch rows ``index`` (all if ``None``), as
-        :func:`uas_sep_env.sensing_kernel.sense_rows` takes them; ``stream_base(salt)`` gives
-        those rows' ``(R,)`` int64 ``hash(hash(episode key, salt), step)`` (called only for
-        draws, while sensing: the step is the one the rows are written for)."""
+    def kernel_rates(self, index: np.ndarray | None, stream_base: Callable[[int], np.ndarray]
+                     ) -> tuple[np.ndarray, np.ndarray, tuple[float, float], np.ndarray]:
+        """``(rates, draw_base, kappa, alpha)`` for the batch rows ``index`` (all if ``None``),
+        as :func:`uas_sep_env.sensing_kernel.sense_rows` takes them; ``stream_base(salt)``
+        gives those rows' ``(R,)`` int64 ``hash(hash(episode key, salt), step)`` (called only
+        for draws, while sensing: the step is the one the rows are written for)."""
         alpha = self.alpha if index is None else self.alpha[index]
         if self.rates is not None:
-            return (self.rates if index is None else np.ascontiguousarray(self.rates[:, index])), False, alpha
-        from uas_sep_env.filters.fused import contamination_owner_rates  # the post-hoc kernel's draw
-
+            rates = self.rates if index is None else np.ascontiguousarray(self.rates[:, index])
+            return rates, _NO_DRAWS, (0.0, 0.0), alpha
         d = self.draws
         threshold = d.threshold if index is None else d.threshold[index]
-        return contamination_owner_rates(stream_base(d.salt), num_aircraft, threshold, d.kappa_pos_m, d.kappa_speed_mps,
-                                         self.hide), True, alpha
+        return threshold[None, :], stream_base(d.salt), (d.kappa_pos_m, d.kappa_speed_mps), alpha
+
+
+_NO_DRAWS = np.zeros(0, np.int64)
 
 
 class HeadingDirections:

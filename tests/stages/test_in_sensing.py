@@ -81,8 +81,8 @@ def test_sensing_pass_writes_the_post_hoc_rows(dtype: torch.dtype, adversary: st
     layout = ObservationLayout(sensing_range_m=2500.0)
     truth = sense(layout, position, active, own, "fused")
     cos, sin = HeadingDirections().of(own[1].numpy(), whole_batch=False)
-    rates, per_owner, alpha = threat.kernel_rates(None, lambda salt: pytest.fail("no draws"), n)
-    sensed = sense(layout, position, active, own, "fused", threat=(rates, per_owner, alpha, cos, sin, threat.hide))
+    kernel_threat = (*threat.kernel_rates(None, lambda salt: pytest.fail("no draws")), cos, sin, threat.hide)
+    sensed = sense(layout, position, active, own, "fused", threat=kernel_threat)
     assert int(truth.observation[..., 8::5].sum()) > 40  # many filled slots
     for kernel in ("fused", "torch"):
         expected = adversarial_observation(layout, truth.observation.clone(), stage.R, adversary=adversary,
@@ -127,9 +127,10 @@ def test_contamination_draws_per_aircraft_as_the_post_hoc_kernel(adversary: str)
     def base(salt: int) -> np.ndarray:
         return combine(combine(key, salt), step).numpy()
 
-    rates, per_owner, alpha = threat.kernel_rates(None, base, n)
-    assert per_owner and rates.shape == (3, b * n)
-    sensed = sense(layout, position, active, own, "fused", threat=(rates, per_owner, alpha, cos, sin, threat.hide))
+    rates, draw_base, kappa, alpha = threat.kernel_rates(None, base)
+    assert np.array_equal(draw_base, base(stage.stream_salt)) and kappa == (60.0, 2.0)
+    sensed = sense(layout, position, active, own, "fused", threat=(rates, draw_base, kappa, alpha, cos, sin,
+                                                                   threat.hide))
     degraded = 0
     for kernel in ("fused", "torch"):
         expected = contaminated_observation(layout, truth.observation.clone(), stage.R,

@@ -24,8 +24,8 @@ from . import handoff, pair_kernel
 from .pairs import PairList, SlotIndex, flat_active, scan_slots
 from .params import Parameter, flat_parameter
 
-__all__ = ["KERNELS", "use_fused", "adversarial_fused", "adversarial_row_rates", "contamination_owner_rates",
-           "per_row", "uniform_fused",
+__all__ = ["KERNELS", "use_fused", "adversarial_fused", "adversarial_row_rates", "per_row",
+           "uniform_fused",
            "FusedWorstCase", "paper_worst_case_fused", "cbf_slack_fused", "select_fused"]
 
 KERNELS: tuple[str, ...] = ("auto", "torch", "fused")
@@ -268,16 +268,6 @@ def adversarial_row_rates(R: Parameter, kappa_pos_m: float, kappa_speed_mps: flo
     for target, values in zip(out, rates, strict=True):
         target[:] = values[0] if mode == 0 else values
     return out
-
-
-def contamination_owner_rates(stream_base: np.ndarray, num_aircraft: int, threshold: np.ndarray,
-                              kappa_pos_m: float, kappa_speed_mps: float, hide: bool) -> np.ndarray:
-    """``(3, R * N)`` R-contamination rates of every observation row, drawn as
-    :func:`adversarial_fused` draws them with ``stream_base`` (``(R,)`` int64); a per-thread
-    work array, valid until the next call."""
-    out = _WORKSPACE.scratch("owner_rates", (4, stream_base.shape[0] * num_aircraft), threshold.dtype)
-    return pair_kernel.owner_contamination_rates(stream_base, num_aircraft, threshold, kappa_pos_m,
-                                                 kappa_speed_mps, hide, out)
 
 
 def uniform_fused(layout: ObservationLayout, out: torch.Tensor, R: Parameter, kappa_pos_m: float,

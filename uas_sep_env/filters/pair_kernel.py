@@ -30,15 +30,16 @@ so the arithmetic loops read contiguous arrays.
 
 from __future__ import annotations
 
-import functools
 from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
 from uas_sep_env.sensing_kernel import AVAILABLE, numba
+from uas_sep_env.sensing_kernel import contamination_rate as _contamination_rate
+from uas_sep_env.sensing_kernel import mix64 as _mix64
 
-__all__ = ["AVAILABLE", "COLUMNS", "Scratch", "gather_pairs", "adversarial_pairs", "owner_contamination_rates",
+__all__ = ["AVAILABLE", "COLUMNS", "Scratch", "gather_pairs", "adversarial_pairs",
            "stream_bases", "uniform_pairs", "paper_worst_case_pairs", "cbf_slack_pairs", "select_actions",
            "rows_are_clean"]
 
@@ -157,14 +158,6 @@ def _adversarial_rates(group, two_dp, signed_dv, dp, rate_mode,
     _expand(dp, rate_mode, group, coefficients[2])
 
 
-def _mix64(x):  # pragma: no cover - compiled by numba
-    """SplitMix64 finaliser on uint64 (wrapping; ``>>`` is logical on unsigned words), as
-    :func:`uas_sep_env.rng.mix64`."""
-    x = (x ^ (x >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
-    x = (x ^ (x >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
-    return x ^ (x >> np.uint64(31))
-
-
 def _stream_bases(keys, salted, salt, steps, out):  # pragma: no cover - compiled by numba
     """``hash(hash(key, salt), step)`` per row (``hash(key, step)`` without ``salted``), as
     :func:`uas_sep_env.rng.combine` hashes (uint64 words, wrapping; ``salt`` and ``steps`` as
@@ -179,24 +172,15 @@ def _stream_bases(keys, salted, salt, steps, out):  # pragma: no cover - compile
 
 def _contamination_rates(row, group, base, num_aircraft, bits, scale, rate, rate_mode, kappa_pos,
                          kappa_speed, direction, one, coefficients):  # pragma: no cover - numba
-    """Per pair: the row's uniform ``u`` (one SplitMix64 draw from ``(key, step, aircraft)``,
-    as :func:`uas_sep_env.filters.degradation.uniforms_of_rows`; ``top * 2**-bits`` is exact,
-    so comparing it in float64 orders it as torch's comparison in the dtype does), the hit
-    ``u < R`` and the adversarial coefficients at intensity ``hit`` (0 or 1), computed in the
-    dtype as torch computes them."""
-    golden = np.uint64(0x9E3779B97F4A7C15)
-    mask = (np.uint64(1) << np.uint64(bits)) - np.uint64(1)
-    shift = np.uint64(64 - bits)
-    two_d = direction + direction
+    """Per pair: its row's R-contamination coefficients
+    (:func:`uas_sep_env.sensing_kernel.contamination_rate`, the draw the sensing pass makes)."""
     for p in range(row.shape[0]):
         g = group[p]
-        code = np.uint64(row[p] - g * num_aircraft + 1)
-        top = (_mix64(base[g] + code * golden) >> shift) & mask
         threshold = rate[0] if rate_mode == 0 else rate[g]
-        hit = (top * scale < threshold) * one
-        dp = hit * kappa_pos
-        coefficients[0, p] = two_d * dp
-        coefficients[1, p] = direction * (hit * kappa_speed)
+        two_dp, signed_dv, dp = _contamination_rate(base[g], row[p] - g * num_aircraft, bits, scale, threshold,
+                                                    kappa_pos, kappa_speed, direction, one)
+        coefficients[0, p] = two_dp
+        coefficients[1, p] = signed_dv
         coefficients[2, p] = dp
 
 
@@ -477,7 +461,6 @@ if AVAILABLE:
     _adversarial_arith, _paper_arith = _jit(_adversarial_arith), _jit(_paper_arith)
     _assembled_barrier = _jit(_assembled_barrier)
     _gather_compiled = _jit(_gather)
-    _mix64 = _inline(_mix64)
     _rates, _contamination = _jit(_adversarial_rates), _jit(_contamination_rates)
     _bases = _jit(_stream_bases)
     _uniform_draw, _uniform = _jit(_uniform_draws), _jit(_uniform_apply)
@@ -570,30 +553,6 @@ def adversarial_pairs(flat: np.ndarray, width: int, row: np.ndarray, slot: np.nd
                  scratch("best", (flat.shape[0] // width,), np.int64), refresh)
 
 
-def owner_contamination_rates(base: np.ndarray, num_aircraft: int, threshold: np.ndarray, kappa_pos: float,
-                              kappa_speed: float, hide: bool, out: np.ndarray | None = None) -> np.ndarray:
-    """The R-contamination coefficients of every observation row ``b * N + i`` of ``R``
-    batch rows, as :func:`adversarial_pairs` draws them for that row's pairs (the same
-    compiled draw): ``(3, R * N)`` ``(2 d hit kappa_p, d hit kappa_v, hit kappa_p)``.
-
-    Args:
-        base: ``(R,)`` int64 stream bases ``hash(key, step)``.
-        threshold: ``(R,)`` ``R`` per batch row, in the rows' dtype.
-        out: ``(4, R * N)`` work array of that dtype to write into (else a new one).
-    """
-    _require()
-    dtype = threshold.dtype.type
-    one = dtype(1.0)
-    direction = one if hide else -one
-    rows = base.shape[0] * num_aircraft
-    row, group = _owner_index(base.shape[0], num_aircraft)
-    bits = 53 if threshold.dtype == np.float64 else 24
-    coefficients = np.empty((4, rows), threshold.dtype) if out is None else out
-    _contamination(row, group, base.view(np.uint64), num_aircraft, bits, 2.0 ** -bits, threshold, 1,
-                   dtype(kappa_pos), dtype(kappa_speed), direction, one, coefficients)
-    return coefficients[:3]
-
-
 def stream_bases(keys: np.ndarray, salt: int | None, steps: np.ndarray) -> np.ndarray:
     """``(R,)`` int64 ``hash(hash(key, salt), step)`` (:func:`uas_sep_env.rng.combine`; with
     ``salt=None`` ``hash(key, step)``) of ``(R,)`` int64 keys and steps, in one compiled pass
@@ -604,15 +563,6 @@ def stream_bases(keys: np.ndarray, salt: int | None, steps: np.ndarray) -> np.nd
     _bases(np.ascontiguousarray(keys, np.int64).view(np.uint64), salt is not None, salt_word,
            np.ascontiguousarray(steps, np.int64).view(np.uint64), out)
     return out.view(np.int64)
-
-
-@functools.lru_cache(maxsize=8)
-def _owner_index(batch: int, num_aircraft: int) -> tuple[np.ndarray, np.ndarray]:
-    """``(row, group)`` of every observation row of ``batch`` rows (read-only)."""
-    row = np.arange(batch * num_aircraft, dtype=np.int64)
-    group = row // num_aircraft
-    row.flags.writeable = group.flags.writeable = False
-    return row, group
 
 
 def uniform_pairs(flat: np.ndarray, width: int, row: np.ndarray, slot: np.ndarray,

@@ -275,6 +275,8 @@ class BatchedAirspace:
         # observation row was written under (None: the truth).
         self._threat: SensingThreat | None = None
         self._sensed_under: list[tuple[SensingThreat, np.ndarray]] = []  # (threat, (B,) rows)
+        self._record = False  # keep the kept pairs' gathered columns of a step sensed under a threat
+        self._recorded: tuple[np.ndarray, np.ndarray] | None = None
         self._directions = HeadingDirections()
         self.last_nmac = NMACEvents(torch.zeros(0, 3, dtype=torch.long, device=self.device),
                                     torch.zeros_like(self.active))
@@ -352,9 +354,11 @@ class BatchedAirspace:
         return self._slot_index
 
     # ------------------------------------------------------------------ sensing threats
-    def sense_under(self, threat: SensingThreat | None) -> bool:
+    def sense_under(self, threat: SensingThreat | None, record: bool = False) -> bool:
         """Write the observation rows of every sensing pass from now on (steps and resets)
         under ``threat`` (``None``: the truth again); see :mod:`uas_sep_env.sensing_threat`.
+        With ``record``, a step's pass also keeps its kept pairs' columns as a stage after it
+        would gather them (:meth:`recorded_pairs`).
 
         Returns:
             Whether it applies here: only the fused CPU kernel degrades while it senses (then
@@ -368,10 +372,17 @@ class BatchedAirspace:
                              f"{self.num_envs}")
         foreign = threat is not None and threat.dtype != _NUMPY_DTYPES.get(self.dtype)
         if self.kernel != "fused" or foreign:
-            self._threat = None
+            self._threat, self._record = None, False
             return False
-        self._threat = threat
+        self._threat, self._record = threat, bool(record) and threat is not None
         return True
+
+    def recorded_pairs(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """``(columns (5, Q_k), directions (4, Q_k))`` of the current observation's kept
+        pairs (in :meth:`slot_index` order), kept by a step sensed under a threat with
+        ``record`` (:class:`~uas_sep_env.sensing.HostSensing`); ``None`` otherwise, and after
+        any other sensing pass."""
+        return self._recorded
 
     def rows_sensed_under(self, threat: SensingThreat | None) -> np.ndarray:
         """``(B,)`` bool: the rows whose current observation was written under ``threat``
@@ -532,6 +543,7 @@ class BatchedAirspace:
         own = (pick(self.speed_mps), pick(self.heading_rad), to_goal, pick(self.previous_action))
         # Whole-batch observations come from recycled storage (never one still referenced).
         buffers = self._buffers if rows is None else None
+        self._recorded = None
         return sense(self.layout, pick(self.position_m), pick(self.active), own, self.kernel, buffers,
                      self._sensing_threat(rows))
 
@@ -614,7 +626,8 @@ class BatchedAirspace:
                                "finished": finished, "flight_time_s": flight_time, "previous_action": previous,
                                "position_m": position, "heading_rad": heading})
         sensed = sense_arrays(self.layout, position, active, speed_after, heading, to_goal, previous,
-                              self._buffers, self._sensing_threat(None))
+                              self._buffers, self._sensing_threat(None), self._record)
+        self._recorded = sensed.recorded
         nmac, nmac_started, nmac_count = self.safety.update_arrays(*sensed.pairs[:4])
         self.last_nmac = nmac
         assign(self, "observation", sensed.observation)

@@ -17,6 +17,7 @@ the calling thread (no parallel section), so per-thread benchmarks stay per thre
 from __future__ import annotations
 
 import functools
+from typing import Any
 
 import numpy as np
 
@@ -103,7 +104,7 @@ def _degraded_own(rx, ry, sx, sy, own, goal, ci, si, signed_dv, dp, direction,
 
 def _sense_rows(position, active, speed, heading, to_goal, previous_action, range_m, range_sq, one, k,
                 observation, intruder_ids, rates, draw_base, draw_bits, kappa_pos, kappa_speed, alpha_of_row, cos_h,
-                sin_h, show_zero, direction, d_safe_sq):  # pragma: no cover - compiled by numba
+                sin_h, show_zero, direction, d_safe_sq, record, store):  # pragma: no cover - compiled by numba
     rows, n = active.shape
     degrade = alpha_of_row.shape[0] > 0
     draws = draw_base.shape[0] > 0
@@ -275,7 +276,34 @@ def _sense_rows(position, active, speed, heading, to_goal, previous_action, rang
     kept[2] = kept_rank[:q_kept]
     for u in range(q_kept):  # flat observation row b * N + i (the stages' slot index)
         kept[3, u] = kept[0, u] * n + kept[1, u]
-    return pair_ints, pair_sq[:q].copy(), kept, nearest_sq_m2, intruder_ids
+    columns, directions = _kept_columns(observation, kept, intruder_ids, cos_h, sin_h, q_kept if record else 0,
+                                        store)
+    return pair_ints, pair_sq[:q].copy(), kept, nearest_sq_m2, intruder_ids, columns, directions
+
+
+def _kept_columns(observation, kept, intruder_ids, cos_h, sin_h, q, store):  # pragma: no cover - numba
+    """The first ``q`` kept pairs' columns as the fused pair kernels gather them
+    (``pair_kernel.gather_pairs``: ``-rel_east, -rel_north, speed, own speed, distance to
+    goal`` of the rows just written) and their headings' cosines and sines (own, intruder),
+    from the per-aircraft ones: what a stage after this sensing pass would otherwise gather.
+    Written as contiguous ``(5, q)`` and ``(4, q)`` blocks at the start of ``store`` (at least
+    ``9 q`` elements; recycled storage, so no page is touched for the first time)."""
+    columns = store[:5 * q].reshape((5, q))
+    directions = store[5 * q:9 * q].reshape((4, q))
+    for p in range(q):
+        r, i, u = kept[0, p], kept[1, p], kept[2, p]
+        j = intruder_ids[r, i, u]
+        base = 4 + u * 5
+        columns[0, p] = -observation[r, i, base]
+        columns[1, p] = -observation[r, i, base + 1]
+        columns[2, p] = observation[r, i, base + 2]
+        columns[3, p] = observation[r, i, 0]
+        columns[4, p] = observation[r, i, 2]
+        directions[0, p] = cos_h[r, i]
+        directions[1, p] = sin_h[r, i]
+        directions[2, p] = cos_h[r, j]
+        directions[3, p] = sin_h[r, j]
+    return columns, directions
 
 
 @functools.lru_cache(maxsize=4)
@@ -296,6 +324,7 @@ if AVAILABLE:
     _sign = numba.njit(cache=True, nogil=True)(_sign)
     mix64 = numba.njit(cache=True, nogil=True, inline="always")(mix64)
     contamination_rate = numba.njit(cache=True, nogil=True)(contamination_rate)
+    _kept_columns = numba.njit(cache=True, nogil=True, boundscheck=False)(_kept_columns)
     _degraded_slot = numba.njit(cache=True, nogil=True)(_degraded_slot)
     _degraded_own = numba.njit(cache=True, nogil=True)(_degraded_own)
     _compiled = numba.njit(cache=True, nogil=True, boundscheck=False)(_sense_rows)
@@ -306,7 +335,7 @@ else:  # pragma: no cover
 def sense_rows(position: np.ndarray, active: np.ndarray, speed: np.ndarray, heading: np.ndarray,
                to_goal: np.ndarray, previous_action: np.ndarray, range_m: float, k: int,
                observation: np.ndarray, intruder_ids: np.ndarray,
-               threat: KernelThreat | None = None) -> tuple[np.ndarray, ...]:
+               threat: KernelThreat | None = None, record: np.ndarray | None = None) -> tuple[Any, ...]:
     """Fill one batch of observation rows and return its in-range pair list.
 
     Args:
@@ -330,6 +359,9 @@ def sense_rows(position: np.ndarray, active: np.ndarray, speed: np.ndarray, head
             ``alpha`` ``(R,)`` the ranking barrier's ``alpha_s``; the headings' cosines and
             sines taken by torch (as the post-hoc stage takes them). Everything else (pairs,
             ids, separations) is the truth's.
+        record: With ``threat``, also return the kept pairs' columns as a stage after this
+            pass would gather them (:func:`_kept_columns`), for the hand-off to it, written
+            into this 1-D array of ``position``'s dtype (at least ``9 R N k`` elements).
 
     Returns:
         ``(row, own_slot, intruder_slot, separation_sq_m2, rank)``, ``(Q,)`` arrays of every
@@ -339,16 +371,22 @@ def sense_rows(position: np.ndarray, active: np.ndarray, speed: np.ndarray, head
         :func:`uas_sep_env.sensing.kept_pairs` (and their flat observation row); then the
         ``(R, N)`` nearest in-range squared separation (m^2, ``inf`` if none; the caller
         takes the square root with torch, whose CPU sqrt is not always correctly rounded, so
-        both paths round alike) and the ``(R, N, k)`` intruder ids.
+        both paths round alike), the ``(R, N, k)`` intruder ids and, with ``record``,
+        ``(columns (5, Q_k), directions (4, Q_k))`` (else ``None``).
     """
     if _compiled is None:
         raise RuntimeError("the fused sensing kernel needs numba (pip install numba)")
     dtype = position.dtype.type
     rates, draw_base, kappa, alpha, cos_h, sin_h, hide = _no_threat(position.dtype) if threat is None else threat
-    pair_ints, pair_sq, kept, nearest_sq, ids = _compiled(
+    recording = record is not None and threat is not None
+    if recording and record.shape[0] < 9 * active.size * k:
+        raise ValueError(f"record needs {9 * active.size * k} elements, got {record.shape[0]}")
+    pair_ints, pair_sq, kept, nearest_sq, ids, columns, directions = _compiled(
         position, active, speed, heading, to_goal, previous_action, *_range_constants(float(range_m), position.dtype),
         k, observation, intruder_ids, rates, draw_base.view(np.uint64), 53 if position.dtype == np.float64 else 24,
         dtype(kappa[0]), dtype(kappa[1]), alpha, cos_h, sin_h, dtype(1.0 if hide else 0.0),
-        dtype(1.0 if hide else -1.0), dtype(NMAC_DISTANCE_M**2))
+        dtype(1.0 if hide else -1.0), dtype(NMAC_DISTANCE_M**2), recording,
+        record if recording else _no_threat(position.dtype)[3])
     row, own, intruder, rank = pair_ints
-    return (row, own, intruder, pair_sq, rank, *kept, nearest_sq, ids)
+    recorded = (columns, directions) if recording else None
+    return (row, own, intruder, pair_sq, rank, *kept, nearest_sq, ids, recorded)

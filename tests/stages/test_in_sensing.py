@@ -391,3 +391,62 @@ def test_rows_sensed_without_the_threat_get_the_post_hoc_stage() -> None:
     ctx = env_context(airspace, airspace.observation, airspace.active, airspace.layout, owned=True)
     out = in_sensing.stage_rows(stage, ctx, threat, airspace)
     assert torch.equal(out, adversarial_observation(airspace.layout, airspace.true_observation(), 0.5))
+
+
+@pytest.fixture
+def gathers(monkeypatch: pytest.MonkeyPatch) -> list[int]:
+    """Counts the fused kernels' gather passes."""
+    calls: list[int] = []
+    original = pair_kernel.gather_pairs
+
+    def counted(*args, **kwargs):  # type: ignore[no-untyped-def]
+        calls.append(1)
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(pair_kernel, "gather_pairs", counted)
+    return calls
+
+
+@pytest.mark.parametrize("model", ["adversarial", "contamination"])
+def test_sensing_pass_hands_its_pairs_to_the_filters(monkeypatch: pytest.MonkeyPatch, gathers: list[int],
+                                                     model: str) -> None:
+    """In front of the CBF and observation filters the sensing pass records the pairs it
+    wrote, and neither filter gathers (the rows equal the post-hoc chain's, tested above);
+    alone, nothing is recorded."""
+    stack = [_threat_transform(model=model), StageTransform(make_filter("cbf", R_max=0.6)),
+             StageTransform(make_filter("observation", R_max=0.6))]
+    fused, env = _torch_rollout(stack, steps=30)
+    assert len(gathers) == 1  # the reset's rows (a reset records nothing); no step gathers
+    gathers.clear()
+    with monkeypatch.context() as m:
+        _post_hoc(m)
+        reference, _ = _torch_rollout([StageTransform(t.stage) for t in stack], steps=30)
+    assert len(gathers) == 31  # the post-hoc threat gathers once per observation
+    for a, b in zip(fused, reference, strict=True):
+        assert torch.equal(a, b)
+    _, alone = _torch_rollout([_threat_transform(model=model)], steps=3)
+    assert alone.base_env.airspace.recorded_pairs() is None
+
+
+def test_vector_sensing_pass_hands_its_pairs_to_the_next_wrapper(monkeypatch: pytest.MonkeyPatch,
+                                                                 gathers: list[int]) -> None:
+    def rollout() -> list[np.ndarray]:
+        envs = gym.make_vec("UASSep-v0", num_envs=3, vectorization_mode="vector_entry_point", scenario=SHORT)
+        envs = VectorStageWrapper(VectorStageWrapper(envs, make_threat("adversarial", R=0.6)),
+                                  make_filter("observation", R_max=0.6))
+        obs, _ = envs.reset(seed=9)
+        out = [obs["observation"].copy()]
+        rng = np.random.default_rng(2)
+        for _ in range(40):
+            obs, *_ = envs.step(rng.integers(0, 3, (3, envs.unwrapped.n_flights)))
+            out.append(obs["observation"].copy())
+        return out
+
+    fused = rollout()
+    assert len(gathers) == 1  # the reset's rows: a reset records nothing
+    gathers.clear()
+    _post_hoc(monkeypatch)
+    reference = rollout()
+    assert len(gathers) == 41
+    for a, b in zip(fused, reference, strict=True):
+        assert np.array_equal(a, b)

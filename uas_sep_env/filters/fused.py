@@ -24,7 +24,7 @@ from . import handoff, pair_kernel
 from .pairs import PairList, SlotIndex, flat_active, scan_slots
 from .params import Parameter, flat_parameter
 
-__all__ = ["KERNELS", "use_fused", "adversarial_fused", "adversarial_row_rates", "per_row",
+__all__ = ["KERNELS", "use_fused", "offer_sensed_pairs", "adversarial_fused", "adversarial_row_rates", "per_row",
            "uniform_fused",
            "FusedWorstCase", "paper_worst_case_fused", "cbf_slack_fused", "select_fused"]
 
@@ -208,6 +208,22 @@ def _flat_rows(observation: torch.Tensor) -> tuple[torch.Tensor, np.ndarray]:
     f = observation.shape[-1]
     rows = observation.view(-1, f)
     return rows, rows.detach().numpy().reshape(-1)
+
+
+def offer_sensed_pairs(layout: ObservationLayout, rows: torch.Tensor, index: SlotIndex,
+                       kept: tuple[np.ndarray, ...], recorded: tuple[np.ndarray, np.ndarray]) -> bool:
+    """Leave the pairs a sensing pass recorded for ``rows`` (``(B, N, F)``, the simulator's
+    rows under a sensing threat, :meth:`~uas_sep_env.core.BatchedAirspace.recorded_pairs`) to
+    the next fused call, as a kernel that wrote those rows would (:mod:`.handoff`); ``kept``:
+    the simulator's kept-slot arrays ``(batch row, owner, rank, flat row)`` behind ``index``.
+    Returns whether an offer was made (only while the hand-off is open)."""
+    if not handoff.offering(None, index):
+        return False
+    columns, directions = recorded
+    batch_row, _, rank, flat = kept
+    pairs = _Pairs(flat, rank, batch_row, columns, tuple(directions), rows.numel() // rows.shape[-1])
+    handoff.offer(index, rows, _columns(layout), pairs)
+    return True
 
 
 def adversarial_fused(layout: ObservationLayout, out: torch.Tensor, R: Parameter,

@@ -15,12 +15,13 @@ from typing import Any
 import numpy as np
 import torch
 
+from uas_sep_env.filters.fused import offer_sensed_pairs
 from uas_sep_env.sensing_threat import SensingThreat
 
 from .base import ObservationStage, Stage
 from .context import StageContext
 
-__all__ = ["threat_of", "stage_rows", "sensing_under", "on_simulator", "all_rows_carry"]
+__all__ = ["threat_of", "stage_rows", "sensing_under", "on_simulator", "all_rows_carry", "offer_recorded"]
 
 _PASS_THROUGH = ("OrderEnforcing", "PassiveEnvChecker", "TimeLimit", "RecordEpisodeStatistics")
 """Gymnasium wrappers (single and vector, by class name) that hand the rows on untouched."""
@@ -64,21 +65,31 @@ def threat_of(stage: Stage, airspace: Any | None) -> SensingThreat | None:
 
 
 class sensing_under:  # noqa: N801 - a context manager, like contextlib's
-    """``with sensing_under(airspace, threat): env.step(...)``: the simulator writes its rows
-    under ``threat`` during the block (nothing happens for ``threat=None``)."""
+    """``with sensing_under(airspace, threat, record): env.step(...)``: the simulator writes its
+    rows under ``threat`` during the block (nothing happens for ``threat=None``); ``record``:
+    it also keeps the pairs for the next stage (:func:`offer_recorded`)."""
 
-    __slots__ = ("airspace", "threat", "applies")
+    __slots__ = ("airspace", "threat", "record", "applies")
 
-    def __init__(self, airspace: Any | None, threat: SensingThreat | None) -> None:
-        self.airspace, self.threat, self.applies = airspace, threat, False
+    def __init__(self, airspace: Any | None, threat: SensingThreat | None, record: bool = False) -> None:
+        self.airspace, self.threat, self.record, self.applies = airspace, threat, record, False
 
     def __enter__(self) -> None:
         if self.threat is not None and self.airspace is not None:
-            self.applies = self.airspace.sense_under(self.threat)
+            self.applies = self.airspace.sense_under(self.threat, self.record)
 
     def __exit__(self, kind: object, error: object, trace: object) -> None:
         if self.applies:
             self.airspace.sense_under(None)
+
+
+def offer_recorded(airspace: Any, rows: torch.Tensor) -> None:
+    """Inside a stage call (:func:`uas_sep_env.stages._chain.link`) whose output is the
+    simulator's rows ``rows`` (or an unchanged copy of them), pass the pairs the sensing pass
+    recorded to the next stage, as the post-hoc kernel would have left them."""
+    recorded = airspace.recorded_pairs()
+    if recorded is not None and airspace._kept is not None:
+        offer_sensed_pairs(airspace.layout, rows, airspace.slot_index(), airspace._kept, recorded)
 
 
 def stage_rows(stage: ObservationStage, ctx: StageContext, threat: SensingThreat | None,

@@ -30,7 +30,6 @@ from tensordict import TensorDictBase
 from torchrl.data import Binary, Bounded, Categorical, Composite, Unbounded
 from torchrl.envs.transforms import Compose, Transform
 
-from uas_sep_env.filters.handoff import forget_pairs
 from uas_sep_env.filters.pairs import check_finite_rows, layout_for
 from uas_sep_env.keys import (
     ACTION_KEY,
@@ -123,7 +122,7 @@ class StageTransform(Transform):
         if isinstance(self.stage, ObservationStage):
             airspace = self._simulator_below()
             threat = in_sensing.threat_of(self.stage, airspace)
-            if threat is not None and airspace.sense_under(threat):
+            if threat is not None and airspace.sense_under(threat, record=self._feeds_stage()):
                 self._armed = threat
 
     def _disarm(self) -> tuple[SensingThreat | None, Any]:
@@ -187,6 +186,17 @@ class StageTransform(Transform):
         return StageContext(flat, active, layout, intruder_ids=ids, episode_key=keys, step=step,
                             remote_id=remote, rows=rows)
 
+    def _feeds_stage(self) -> bool:
+        """Whether the transform just outside this one, in the same Compose, is a stage
+        transform (then this one's pairs may pass to it)."""
+        holder = self.__dict__.get("_container")
+        compose = holder() if holder is not None else None
+        if not isinstance(compose, Compose):
+            return False
+        transforms = list(compose.transforms)
+        at = next((k for k, t in enumerate(transforms) if t is self), None)
+        return at is not None and at + 1 < len(transforms) and isinstance(transforms[at + 1], StageTransform)
+
     def _follows_stage(self) -> bool:
         """Whether the transform just inside this one, in the same :class:`~torchrl.envs.Compose`,
         is a stage transform (then the rows reach this one from it unchanged)."""
@@ -224,9 +234,10 @@ class StageTransform(Transform):
     # ------------------------------------------------------------------ observation time
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
         sensed = self._disarm()
-        if in_sensing.all_rows_carry(*sensed):
-            forget_pairs()  # the rows are the sensing pass's: no pairs gathered for them
-            return next_tensordict  # already this stage's output (it publishes nothing)
+        if in_sensing.all_rows_carry(*sensed):  # already this stage's output (it publishes nothing)
+            with chain.link(self.stage, self._follows_stage()):
+                in_sensing.offer_recorded(sensed[1], next_tensordict.get(OBSERVATION_KEY))
+            return next_tensordict
         return self._write(next_tensordict, self._context(next_tensordict, None), self._follows_stage(), sensed)
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:

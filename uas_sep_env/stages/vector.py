@@ -84,8 +84,12 @@ class VectorStageWrapper(gym.vector.VectorWrapper):
             raise TypeError(f"{type(stage).__name__} is neither an ObservationStage nor an ActionStage")
         self._last: StageContext | None = None
         self._last_rows: np.ndarray | None = None
-        # Directly on the simulator, a threat with a sensing form runs inside its sensing pass.
+        # Directly on the simulator, a threat with a sensing form runs inside its sensing pass
+        # (recording the pairs for a stage wrapper around this one, which sets _feeds_stage).
         self._on_simulator = in_sensing.on_simulator(envs)
+        self._feeds_stage = False
+        if isinstance(envs, VectorStageWrapper):
+            envs._feeds_stage = True
         self._counts = np.zeros((self.num_envs, 3), dtype=np.int64)
 
     def _context(self, observation: dict[str, Any], info: dict[str, Any]) -> StageContext:
@@ -105,11 +109,14 @@ class VectorStageWrapper(gym.vector.VectorWrapper):
                  ) -> tuple[dict[str, Any], dict[str, Any]]:
         """Apply the stage; with ``only`` (a partial reset), only those rows are new: the
         others keep what this wrapper returned last (their state does not advance)."""
-        if in_sensing.all_rows_carry(threat, self._airspace):
-            forget_pairs()  # the rows are the sensing pass's: no pairs gathered for them
+        if in_sensing.all_rows_carry(threat, self._airspace):  # already this stage's output
             rows = np.asarray(observation["observation"], dtype=np.float32)
             if only is not None and self._last_rows is not None:
+                forget_pairs()  # the rows below are not the simulator's
                 rows = np.where(only[:, None, None], rows, self._last_rows)
+            else:
+                with chain.link(self.stage, adjacent=False):
+                    in_sensing.offer_recorded(self._airspace, torch.from_numpy(rows))
             self._last_rows = rows
             return {**observation, "observation": rows}, info
         ctx = self._context(observation, info)
@@ -140,7 +147,7 @@ class VectorStageWrapper(gym.vector.VectorWrapper):
               options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
         mask = None if options is None else options.get("reset_mask")
         threat = self._sensing_threat()
-        with in_sensing.sensing_under(self._airspace, threat):
+        with in_sensing.sensing_under(self._airspace, threat, self._feeds_stage):
             observation, info = self.env.reset(seed=seed, options=options)
         if mask is None:
             self._counts[:] = 0
@@ -154,7 +161,7 @@ class VectorStageWrapper(gym.vector.VectorWrapper):
         if isinstance(self.stage, ActionStage):
             actions, report = self._filter(actions, restarting)
         threat = self._sensing_threat()
-        with in_sensing.sensing_under(self._airspace, threat):
+        with in_sensing.sensing_under(self._airspace, threat, self._feeds_stage):
             observation, reward, terminated, truncated, info = self.env.step(actions)
         if isinstance(self.stage, ActionStage):
             info = dict(info)

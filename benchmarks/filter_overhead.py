@@ -10,9 +10,12 @@ machine); ``--wall`` reports wall-clock time instead. Overhead = (config - bare)
 For the TorchRL env the transform's own time per step (its observation-time and action-time
 calls, with the same statistic over rounds) is also reported, as a share of the bare step: the
 whole-step difference carries the run-to-run noise of the env step (about +-5 % here), the
-own time does not (it leaves out the cache misses the stage causes the env step). The
-10 % target flag (B > 1) is judged on the own time, for a stack on its outermost stage's
-increment (``incr. %``: the stack's own time minus that of the stack without it).
+own time does not (it leaves out the cache misses the stage causes the env step). A threat
+that runs inside the simulator's sensing pass (``uas_sep_env.sensing_threat``; the
+adversarial and contamination models directly on the env) is charged the sensing time its
+steps take over the bare env's. The 10 % target flag (B > 1) is judged on the own time, for
+a stack on its outermost stage's increment (``incr. %``: the stack's own time minus that of
+the stack without it).
 
 Usage::
 
@@ -43,6 +46,8 @@ from uas_sep_env.filters import (
     ObservationFilterTransform,
 )
 from uas_sep_env.keys import ACTION_KEY, ACTIVE_KEY, OBSERVATION_KEY
+from uas_sep_env.stages import StageTransform
+from uas_sep_env.stages._in_sensing import threat_of
 
 GYM_CONFIGS: dict[str, Callable[[gym.Env], gym.Env]] = {
     "GNSSDegradation (adversarial)": lambda e: GNSSDegradation(e, R=0.5),
@@ -163,11 +168,20 @@ def bench_torch(batch: int, device: str, warmup: int, rounds: int, steps: int,
 
     own = {name: _time_transform(env.transform, clock) for name, env in envs.items() if name != "bare env"}
     times = _rounds({name: stepper(name) for name in envs}, rounds, steps, clock)
-    in_sensing = {name: _own_per_step(spent, rounds, steps) for name, spent in sensed.items()}
-    # A stage run inside the sensing pass (uas_sep_env.sensing_threat) is charged the sensing
-    # time it adds over the bare env's (the same statistic over the same rounds).
-    return times, {name: _own_per_step(spent, rounds, steps) + max(0.0, in_sensing[name] - in_sensing["bare env"])
+    sensing_time = {name: _own_per_step(spent, rounds, steps) for name, spent in sensed.items()}
+    # A threat run inside the sensing pass (uas_sep_env.sensing_threat) is charged the sensing
+    # time its steps take over the bare env's (the same statistic over the same rounds).
+    charged = {name: sensing_time[name] - sensing_time["bare env"] if _in_sensing(envs[name]) else 0.0
+               for name in own}
+    return times, {name: _own_per_step(spent, rounds, steps) + charged[name]
                    for name, spent in own.items()}, flying, pairs
+
+
+def _in_sensing(env: TransformedEnv) -> bool:
+    """Whether the env's first transform is a threat that runs inside the sensing pass."""
+    transforms = list(env.transform) if isinstance(env.transform, Compose) else [env.transform]
+    first = transforms[0] if transforms else None
+    return isinstance(first, StageTransform) and threat_of(first.stage, env.base_env.airspace) is not None
 
 
 def _time_sensing(clock: Callable[[], float]) -> list[float]:

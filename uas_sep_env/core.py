@@ -52,6 +52,7 @@ Field = torch.Tensor | np.ndarray  # a StepResult field as given (a CPU NumPy ar
 
 
 _NUMPY_DTYPES = {torch.float32: np.dtype(np.float32), torch.float64: np.dtype(np.float64)}
+_NO_DIRECTIONS = {d: np.zeros((0, 0), d) for d in _NUMPY_DTYPES.values()}
 
 
 def check_seed(seed: Any, name: str = "seed") -> int:
@@ -436,10 +437,14 @@ class BatchedAirspace:
         if threat is None:
             return None
         index = None if rows is None else rows.cpu().numpy()
-        heading = host_array(self, "heading_rad")
-        cos, sin = self._directions.of(heading if index is None else heading[index], whole_batch=index is None)
-        rates, draw_base, kappa, alpha = threat.kernel_rates(index, lambda salt: self._stream_base(salt, index))
-        return rates, draw_base, kappa, alpha, cos, sin, threat.hide
+        mode, rates, draw_base, kappa, alpha = threat.kernel_arguments(
+            index, lambda salt: self._stream_base(salt, index))
+        if threat.model == "uniform" and not self._record:  # no headings needed
+            cos = sin = _NO_DIRECTIONS[threat.dtype]
+        else:
+            heading = host_array(self, "heading_rad")
+            cos, sin = self._directions.of(heading if index is None else heading[index], whole_batch=index is None)
+        return mode, rates, draw_base, kappa, alpha, cos, sin, threat.hide
 
     def _stream_base(self, salt: int, index: np.ndarray | None) -> np.ndarray:
         """``(R,)`` int64 ``hash(hash(episode key, salt), step)`` of batch rows ``index`` (all

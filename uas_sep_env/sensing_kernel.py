@@ -28,13 +28,13 @@ try:  # numba is a dependency, but the package still works (torch path) where it
 except ImportError:  # pragma: no cover - exercised only where numba is absent
     numba = None
 
-__all__ = ["AVAILABLE", "KernelThreat", "sense_rows", "mix64", "contamination_rate"]
+__all__ = ["AVAILABLE", "KernelThreat", "sense_rows", "mix64", "contamination_rate", "uniform_draw"]
 
 AVAILABLE = numba is not None
 """Whether the fused kernel can run here (numba importable)."""
 
-KernelThreat = tuple[np.ndarray, np.ndarray, tuple[float, float], np.ndarray, np.ndarray, np.ndarray, bool]
-"""A sensing threat as :func:`sense_rows` takes it: ``(rates, draw_base, (kappa_pos,
+KernelThreat = tuple[int, np.ndarray, np.ndarray, tuple[float, float], np.ndarray, np.ndarray, np.ndarray, bool]
+"""A sensing threat as :func:`sense_rows` takes it: ``(mode, rates, draw_base, (kappa_pos,
 kappa_speed), alpha, cos heading, sin heading, hide)``."""
 
 
@@ -71,6 +71,18 @@ def contamination_rate(base, aircraft, bits, scale, threshold, kappa_pos, kappa_
     return (direction + direction) * dp, direction * (hit * kappa_speed), dp
 
 
+def uniform_draw(base, counter, bits, scale):  # pragma: no cover - compiled by numba
+    """``2 u - 1`` (float64, exact in the rows' dtype) for the draw ``counter`` (uint64) of the
+    stream with base ``base``: one SplitMix64 draw, as
+    :func:`uas_sep_env.filters.degradation.row_uniforms` / ``pair_uniforms`` draw the uniform
+    model's noise. Shared with :mod:`uas_sep_env.filters.pair_kernel` (see :func:`mix64`)."""
+    golden = np.uint64(0x9E3779B97F4A7C15)
+    mask = (np.uint64(1) << np.uint64(bits)) - np.uint64(1)
+    shift = np.uint64(64 - bits)
+    top = (mix64(base + counter * golden) >> shift) & mask
+    return top * scale * 2.0 - 1.0
+
+
 def _sign(x, one):  # pragma: no cover - compiled by numba
     return (x > 0) * one - (x < 0) * one
 
@@ -103,12 +115,16 @@ def _degraded_own(rx, ry, sx, sy, own, goal, ci, si, signed_dv, dp, direction,
 
 
 def _sense_rows(position, active, speed, heading, to_goal, previous_action, range_m, range_sq, one, k,
-                observation, intruder_ids, rates, draw_base, draw_bits, kappa_pos, kappa_speed, alpha_of_row, cos_h,
-                sin_h, show_zero, direction, d_safe_sq, record, store):  # pragma: no cover - compiled by numba
+                observation, intruder_ids, mode, rates, draw_base, draw_bits, kappa_pos, kappa_speed, alpha_of_row,
+                cos_h, sin_h, show_zero, direction, d_safe_sq, record,
+                store):  # pragma: no cover - compiled by numba
     rows, n = active.shape
-    degrade = alpha_of_row.shape[0] > 0
-    draws = draw_base.shape[0] > 0
+    degrade = mode == 1 or mode == 2  # the adversarial model, or R-contamination (draws)
+    draws = mode == 2
+    noise = mode == 3  # the uniform model
     draw_scale = 2.0 ** -draw_bits
+    own_draw = np.zeros(4, observation.dtype)  # draws rounded to the rows' dtype, as stored there
+    pair_draw = np.zeros(3, observation.dtype)
     if intruder_ids.size == 0 and rows * n * k > 0:
         intruder_ids = np.full((rows, n, k), -1, np.int64)
     nearest_sq_m2 = np.full((rows, n), np.inf, position.dtype)
@@ -215,6 +231,11 @@ def _sense_rows(position, active, speed, heading, to_goal, previous_action, rang
                 near_slot[w] = j
             east_i = position[r, i, 0]
             north_i = position[r, i, 1]
+            if noise:  # the uniform model: 4 draws for the owner (position error, speed, goal)
+                position_rate, speed_rate = rates[0, r], rates[1, r]
+                for d in range(4):
+                    own_draw[d] = uniform_draw(draw_base[r], np.uint64(i * 4 + d + 1), draw_bits, draw_scale)
+                own_east, own_north = own_draw[0] * position_rate, own_draw[1] * position_rate
             if degrade:  # the adversarial degradation of this row (see _degraded_slot)
                 own, goal = speed[r, i], to_goal[r, i]
                 ci, si = cos_h[r, i], sin_h[r, i]
@@ -247,6 +268,15 @@ def _sense_rows(position, active, speed, heading, to_goal, previous_action, rang
                     observation[r, i, base + 2] = speed[r, j]
                     observation[r, i, base + 3] = heading[r, j]
                     observation[r, i, base + 4] = one
+                    if noise:  # 3 draws for the pair; p_i - p_j moves by e_i - e_j
+                        code = np.uint64((i + 1) * 4096 + u) * np.uint64(3)
+                        for d in range(3):
+                            pair_draw[d] = uniform_draw(draw_base[r], code + np.uint64(d + 1), draw_bits, draw_scale)
+                        rx = (-observation[r, i, base] + own_east) - pair_draw[0] * position_rate
+                        ry = (-observation[r, i, base + 1] + own_north) - pair_draw[1] * position_rate
+                        observation[r, i, base] = -rx
+                        observation[r, i, base + 1] = -ry
+                        observation[r, i, base + 2] = observation[r, i, base + 2] + pair_draw[2] * speed_rate
                     if degrade:
                         rx, ry, shown_speed, barrier, sx, sy = _degraded_slot(
                             -observation[r, i, base], -observation[r, i, base + 1], speed[r, j], own, ci, si,
@@ -264,6 +294,9 @@ def _sense_rows(position, active, speed, heading, to_goal, previous_action, rang
             if degrade and marked and not nan:
                 observation[r, i, 0] = shown_own
                 observation[r, i, 2] = shown_goal
+            if noise:
+                observation[r, i, 0] = observation[r, i, 0] + own_draw[2] * speed_rate
+                observation[r, i, 2] = observation[r, i, 2] + own_draw[3] * position_rate
     # Few output blocks (returning an array from a compiled function costs ~0.5 us).
     pair_ints = np.empty((4, q), np.int64)
     pair_ints[0] = pair_row[:q]
@@ -310,7 +343,7 @@ def _kept_columns(observation, kept, intruder_ids, cos_h, sin_h, q, store):  # p
 def _no_threat(dtype: np.dtype) -> KernelThreat:
     """The ``threat`` argument that asks for the truth (no coefficient rows)."""
     empty = np.zeros((3, 0), dtype)
-    return empty, np.zeros(0, np.int64), (0.0, 0.0), np.zeros(0, dtype), empty, empty, True
+    return 0, empty, np.zeros(0, np.int64), (0.0, 0.0), np.zeros(0, dtype), empty, empty, True
 
 
 @functools.lru_cache(maxsize=16)
@@ -324,6 +357,7 @@ if AVAILABLE:
     _sign = numba.njit(cache=True, nogil=True)(_sign)
     mix64 = numba.njit(cache=True, nogil=True, inline="always")(mix64)
     contamination_rate = numba.njit(cache=True, nogil=True)(contamination_rate)
+    uniform_draw = numba.njit(cache=True, nogil=True, inline="always")(uniform_draw)
     _kept_columns = numba.njit(cache=True, nogil=True, boundscheck=False)(_kept_columns)
     _degraded_slot = numba.njit(cache=True, nogil=True)(_degraded_slot)
     _degraded_own = numba.njit(cache=True, nogil=True)(_degraded_own)
@@ -350,15 +384,16 @@ def sense_rows(position: np.ndarray, active: np.ndarray, speed: np.ndarray, head
             :class:`~uas_sep_env.layout.ObservationLayout`).
         intruder_ids: ``(R, N, k)`` int64 ``-1``, filled in place with the flight slot in
             each intruder slot; an empty array asks the kernel to allocate the table.
-        threat: Write the rows under the adversarial degradation instead of the truth
+        threat: Write the rows under a threat model instead of the truth
             (:class:`uas_sep_env.sensing_threat.SensingThreat`), a :data:`KernelThreat` in
-            ``position``'s dtype: ``rates`` ``(3, R)`` per batch row ``(2 d R kappa_p,
-            d R kappa_v, R kappa_p)``; or, with ``(R,)`` int64 stream bases ``draw_base``,
-            the R-contamination model (``rates[0]`` holds ``R``; each observation row is hit
-            with probability ``R`` by :func:`contamination_rate` with the bounds ``kappa``);
-            ``alpha`` ``(R,)`` the ranking barrier's ``alpha_s``; the headings' cosines and
-            sines taken by torch (as the post-hoc stage takes them). Everything else (pairs,
-            ids, separations) is the truth's.
+            ``position``'s dtype. ``mode`` 1, the adversarial model: ``rates`` ``(3, R)``
+            per batch row ``(2 d R kappa_p, d R kappa_v, R kappa_p)``; 2, R-contamination:
+            ``rates[0]`` holds ``R`` and each observation row is hit with probability ``R``
+            (:func:`contamination_rate`, stream bases ``draw_base``, bounds ``kappa``); both
+            rank intruders with ``alpha`` ``(R,)`` (``alpha_s``) and the headings' cosines
+            and sines taken by torch (as the post-hoc stage takes them); 3, the uniform model:
+            ``rates`` ``(2, R)`` ``(R kappa_p, R kappa_v)`` scale :func:`uniform_draw` noise.
+            Everything else (pairs, ids, separations) is the truth's.
         record: With ``threat``, also return the kept pairs' columns as a stage after this
             pass would gather them (:func:`_kept_columns`), for the hand-off to it, written
             into this 1-D array of ``position``'s dtype (at least ``9 R N k`` elements).
@@ -377,16 +412,19 @@ def sense_rows(position: np.ndarray, active: np.ndarray, speed: np.ndarray, head
     if _compiled is None:
         raise RuntimeError("the fused sensing kernel needs numba (pip install numba)")
     dtype = position.dtype.type
-    rates, draw_base, kappa, alpha, cos_h, sin_h, hide = _no_threat(position.dtype) if threat is None else threat
+    mode, rates, draw_base, kappa, alpha, cos_h, sin_h, hide = _no_threat(position.dtype) if threat is None else threat
     recording = record is not None and threat is not None
     if recording and record.shape[0] < 9 * active.size * k:
         raise ValueError(f"record needs {9 * active.size * k} elements, got {record.shape[0]}")
+    if recording and cos_h.shape != active.shape:
+        raise ValueError("recording the pairs needs the headings' cosines and sines")
     pair_ints, pair_sq, kept, nearest_sq, ids, columns, directions = _compiled(
         position, active, speed, heading, to_goal, previous_action, *_range_constants(float(range_m), position.dtype),
-        k, observation, intruder_ids, rates, draw_base.view(np.uint64), 53 if position.dtype == np.float64 else 24,
+        k, observation, intruder_ids, mode, rates, draw_base.view(np.uint64),
+        53 if position.dtype == np.float64 else 24,
         dtype(kappa[0]), dtype(kappa[1]), alpha, cos_h, sin_h, dtype(1.0 if hide else 0.0),
         dtype(1.0 if hide else -1.0), dtype(NMAC_DISTANCE_M**2), recording,
-        record if recording else _no_threat(position.dtype)[3])
+        record if recording else _no_threat(position.dtype)[4])  # an empty array of the dtype
     row, own, intruder, rank = pair_ints
     recorded = (columns, directions) if recording else None
     return (row, own, intruder, pair_sq, rank, *kept, nearest_sq, ids, recorded)

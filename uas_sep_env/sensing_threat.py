@@ -8,9 +8,10 @@ already degraded, while the pair is in registers. A :class:`SensingThreat` carri
 needs: per-batch-row coefficients prepared exactly as the post-hoc kernel prepares them, so
 the rows are equal bit for bit (``tests/stages/test_in_sensing.py``).
 
-Only the adversarial degradation (:class:`~uas_sep_env.stages.threats.AdversarialDegradation`)
-has this form: it is stateless, deterministic and reads nothing but the truth the sensing pass
-holds. The simulator applies a threat only while an adapter has set it
+The three degradation models (:mod:`uas_sep_env.stages.threats`: adversarial, R-contamination,
+uniform) have this form: they are stateless, read nothing but the truth the sensing pass holds,
+and the random ones draw from counter-based streams of the episode key and the step, which the
+simulator knows while it senses. The simulator applies a threat only while an adapter has set it
 (:meth:`~uas_sep_env.core.BatchedAirspace.sense_under`) and records which rows carry it, so
 the adapter knows whether its stage still has to run (:mod:`uas_sep_env.stages._in_sensing`).
 """
@@ -22,105 +23,92 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["SensingThreat", "OwnerDraws", "HeadingDirections"]
-
-
-@dataclass(frozen=True, eq=False)
-class OwnerDraws:
-    """The R-contamination model's per-aircraft draw, made while sensing: each observation row
-    ``(b, i)`` is fully degraded when its uniform (a pure function of the row's episode key,
-    the stage's salt, the step and ``i``, :mod:`uas_sep_env.rng`) is below ``R_b``.
-
-    Attributes:
-        threshold: ``(B,)`` ``R`` per batch row, in the simulator's dtype.
-        kappa_pos_m, kappa_speed_mps: The bounds (m, m/s).
-        salt: The stage's stream salt (:attr:`~uas_sep_env.stages.Stage.stream_salt`).
-    """
-
-    threshold: np.ndarray
-    kappa_pos_m: float
-    kappa_speed_mps: float
-    salt: int
-
-    def matches(self, other: OwnerDraws) -> bool:
-        return (self.salt == other.salt and self.kappa_pos_m == other.kappa_pos_m
-                and self.kappa_speed_mps == other.kappa_speed_mps
-                and np.array_equal(self.threshold, other.threshold))
+__all__ = ["SensingThreat", "HeadingDirections"]
 
 
 @dataclass(frozen=True, eq=False)
 class SensingThreat:
-    """The adversarial degradation of every observation row the sensing pass writes.
+    """A threat model the sensing pass applies to every observation row it writes.
 
     Attributes:
-        alpha: ``(B,)`` the ranking barrier's ``alpha_s`` (s) per batch row, in the
-            simulator's dtype.
+        model: ``"adversarial"``, ``"contamination"`` or ``"uniform"`` (the stages of
+            :mod:`uas_sep_env.stages.threats` of those names).
+        rates: Per batch row, in the simulator's dtype: adversarial ``(3, B)`` ``2 d R
+            kappa_p`` (m), ``d R kappa_v`` (m/s), ``R kappa_p`` (m), with ``d = +1`` hiding
+            danger and ``-1`` showing it; contamination ``(1, B)`` ``R``; uniform ``(2, B)``
+            ``R kappa_p`` (m), ``R kappa_v`` (m/s).
         hide: ``adversary == "hide_danger"`` (``sign(0)`` counts as ``+1`` then).
         source: The stage that asked for it (threats from different stages never match).
-        rates: ``(3, B)`` per batch row: ``2 d R kappa_p`` (m), ``d R kappa_v`` (m/s) and
-            ``R kappa_p`` (m), with ``d = +1`` hiding danger, ``-1`` showing it; ``None``
-            with ``draws``.
-        draws: The R-contamination model instead (rates per aircraft, drawn while sensing).
+        alpha: ``(B,)`` the ranking barrier's ``alpha_s`` (s) (adversarial, contamination).
+        salt: The stage's stream salt (random models): draws come from
+            ``hash(hash(episode key, salt), step)``, as the stage's own.
+        kappa: ``(kappa_p, kappa_v)`` (m, m/s) of the contamination model (a hit row is
+            degraded at intensity 1).
     """
 
-    alpha: np.ndarray
+    model: str
+    rates: np.ndarray
     hide: bool
     source: object
-    rates: np.ndarray | None = None
-    draws: OwnerDraws | None = None
+    alpha: np.ndarray | None = None
+    salt: int | None = None
+    kappa: tuple[float, float] = (0.0, 0.0)
 
     def __post_init__(self) -> None:
-        if (self.rates is None) == (self.draws is None):
-            raise ValueError("a sensing threat has either rates or draws")
-        a = self.alpha
-        if not isinstance(a, np.ndarray) or a.ndim != 1:
-            raise ValueError(f"alpha must be a (B,) array, got {getattr(a, 'shape', a)!r}")
-        if a.dtype not in (np.float32, np.float64):
-            raise TypeError(f"alpha must be float32 or float64, got {a.dtype}")
-        arrays = [("rates", self.rates, (3, a.shape[0]))] if self.rates is not None else []
-        if self.draws is not None:
-            arrays.append(("threshold", self.draws.threshold, (a.shape[0],)))
-        for name, array, shape in arrays:
-            if not isinstance(array, np.ndarray) or array.shape != shape or array.dtype != a.dtype:
-                raise ValueError(f"{name} must be a {shape} {a.dtype} array, got "
-                                 f"{getattr(array, 'shape', array)!r} {getattr(array, 'dtype', '')}")
+        if self.model not in _ROWS:
+            raise ValueError(f"model must be one of {tuple(_ROWS)}, got {self.model!r}")
+        r = self.rates
+        if not isinstance(r, np.ndarray) or r.ndim != 2 or r.shape[0] != _ROWS[self.model]:
+            raise ValueError(f"rates of the {self.model} model must be a ({_ROWS[self.model]}, B) array, got "
+                             f"{getattr(r, 'shape', r)!r}")
+        if r.dtype not in (np.float32, np.float64):
+            raise TypeError(f"rates must be float32 or float64, got {r.dtype}")
+        needs_alpha = self.model != "uniform"
+        if needs_alpha != (self.alpha is not None):
+            raise ValueError(f"alpha is {'required' if needs_alpha else 'unused'} for the {self.model} model")
+        if self.alpha is not None and (self.alpha.shape != (r.shape[1],) or self.alpha.dtype != r.dtype):
+            raise ValueError(f"alpha must be a ({r.shape[1]},) {r.dtype} array, got {self.alpha.shape} "
+                             f"{self.alpha.dtype}")
+        if (self.model == "adversarial") != (self.salt is None):
+            raise ValueError(f"salt is {'unused' if self.model == 'adversarial' else 'required'} for the "
+                             f"{self.model} model")
 
     @property
     def num_rows(self) -> int:
         """``B``, the batch rows the threat covers."""
-        return int(self.alpha.shape[0])
+        return int(self.rates.shape[1])
 
     @property
     def dtype(self) -> np.dtype:
-        return self.alpha.dtype
+        return self.rates.dtype
 
     def matches(self, other: SensingThreat | None) -> bool:
-        """Whether ``other`` writes the same rows (same stage, sign and parameters)."""
+        """Whether ``other`` writes the same rows (same stage, model and parameters)."""
         if other is self:
             return True
-        if other is None or other.source is not self.source or other.hide != self.hide \
-                or other.dtype != self.dtype or not np.array_equal(other.alpha, self.alpha):
-            return False
-        if self.rates is not None:
-            return other.rates is not None and np.array_equal(other.rates, self.rates)
-        return other.draws is not None and self.draws.matches(other.draws)
+        return (other is not None and other.source is self.source and other.model == self.model
+                and other.hide == self.hide and other.salt == self.salt and other.kappa == self.kappa
+                and other.dtype == self.dtype and np.array_equal(other.rates, self.rates)
+                and (self.alpha is None or np.array_equal(other.alpha, self.alpha)))
 
-    def kernel_rates(self, index: np.ndarray | None, stream_base: Callable[[int], np.ndarray]
-                     ) -> tuple[np.ndarray, np.ndarray, tuple[float, float], np.ndarray]:
-        """``(rates, draw_base, kappa, alpha)`` for the batch rows ``index`` (all if ``None``),
-        as :func:`uas_sep_env.sensing_kernel.sense_rows` takes them; ``stream_base(salt)``
-        gives those rows' ``(R,)`` int64 ``hash(hash(episode key, salt), step)`` (called only
-        for draws, while sensing: the step is the one the rows are written for)."""
-        alpha = self.alpha if index is None else self.alpha[index]
-        if self.rates is not None:
-            rates = self.rates if index is None else np.ascontiguousarray(self.rates[:, index])
-            return rates, _NO_DRAWS, (0.0, 0.0), alpha
-        d = self.draws
-        threshold = d.threshold if index is None else d.threshold[index]
-        return threshold[None, :], stream_base(d.salt), (d.kappa_pos_m, d.kappa_speed_mps), alpha
+    def kernel_arguments(self, index: np.ndarray | None, stream_base: Callable[[int], np.ndarray]
+                         ) -> tuple[int, np.ndarray, np.ndarray, tuple[float, float], np.ndarray]:
+        """``(mode, rates, draw_base, kappa, alpha)`` for the batch rows ``index`` (all if
+        ``None``), as :func:`uas_sep_env.sensing_kernel.sense_rows` takes them;
+        ``stream_base(salt)`` gives those rows' ``(R,)`` int64 ``hash(hash(episode key,
+        salt), step)`` (called for the random models, while sensing: the step is the one the
+        rows are written for)."""
+        rates = self.rates if index is None else np.ascontiguousarray(self.rates[:, index])
+        alpha = _NO_ALPHA[self.dtype] if self.alpha is None else (self.alpha if index is None else self.alpha[index])
+        base = _NO_DRAWS if self.salt is None else stream_base(self.salt)
+        return _MODES[self.model], rates, base, self.kappa, alpha
 
 
+_ROWS = {"adversarial": 3, "contamination": 1, "uniform": 2}
+_MODES = {"adversarial": 1, "contamination": 2, "uniform": 3}
+"""The sensing kernel's ``mode`` of each model (0: the truth)."""
 _NO_DRAWS = np.zeros(0, np.int64)
+_NO_ALPHA = {np.dtype(np.float32): np.zeros(0, np.float32), np.dtype(np.float64): np.zeros(0, np.float64)}
 
 
 class HeadingDirections:

@@ -18,18 +18,19 @@ from tests.conftest import QUICK
 from uas_sep_env import UASSepTorchEnv, sensing_kernel
 from uas_sep_env.core import BatchedAirspace
 from uas_sep_env.filters import pair_kernel
-from uas_sep_env.filters.degradation import adversarial_observation, contaminated_observation
+from uas_sep_env.filters.degradation import adversarial_observation, contaminated_observation, uniform_observation
 from uas_sep_env.filters.fused import adversarial_row_rates, per_row
 from uas_sep_env.keys import ACTION_KEY, OBSERVATION_KEY
 from uas_sep_env.layout import ObservationLayout
 from uas_sep_env.rng import combine
 from uas_sep_env.sensing import sense
-from uas_sep_env.sensing_threat import HeadingDirections, OwnerDraws, SensingThreat
+from uas_sep_env.sensing_threat import HeadingDirections, SensingThreat
 from uas_sep_env.stages import StageTransform, make_filter, make_threat
 from uas_sep_env.stages import _in_sensing as in_sensing
 from uas_sep_env.stages.gym import StageWrapper
 from uas_sep_env.stages.threats.adversarial import AdversarialDegradation
 from uas_sep_env.stages.threats.contamination import ContaminationDegradation
+from uas_sep_env.stages.threats.uniform import UniformDegradation
 from uas_sep_env.stages.vector import VectorStageWrapper
 
 pytestmark = pytest.mark.skipif(not sensing_kernel.AVAILABLE, reason="the sensing pass is the fused kernel")
@@ -41,15 +42,16 @@ SHORT = dataclasses.replace(QUICK, time_limit_s=60)
 
 @pytest.fixture
 def post_hoc_calls(monkeypatch: pytest.MonkeyPatch) -> list[int]:
-    """Counts the post-hoc adversarial kernel's calls."""
+    """Counts the post-hoc threat kernels' calls (adversarial and contamination; uniform)."""
     calls: list[int] = []
-    original = pair_kernel.adversarial_pairs
+    for name in ("adversarial_pairs", "uniform_pairs"):
+        original = getattr(pair_kernel, name)
 
-    def counted(*args, **kwargs):  # type: ignore[no-untyped-def]
-        calls.append(1)
-        return original(*args, **kwargs)
+        def counted(*args, _original=original, **kwargs):  # type: ignore[no-untyped-def]
+            calls.append(1)
+            return _original(*args, **kwargs)
 
-    monkeypatch.setattr(pair_kernel, "adversarial_pairs", counted)
+        monkeypatch.setattr(pair_kernel, name, counted)
     return calls
 
 
@@ -81,7 +83,7 @@ def test_sensing_pass_writes_the_post_hoc_rows(dtype: torch.dtype, adversary: st
     layout = ObservationLayout(sensing_range_m=2500.0)
     truth = sense(layout, position, active, own, "fused")
     cos, sin = HeadingDirections().of(own[1].numpy(), whole_batch=False)
-    kernel_threat = (*threat.kernel_rates(None, lambda salt: pytest.fail("no draws")), cos, sin, threat.hide)
+    kernel_threat = (*threat.kernel_arguments(None, lambda salt: pytest.fail("no draws")), cos, sin, threat.hide)
     sensed = sense(layout, position, active, own, "fused", threat=kernel_threat)
     assert int(truth.observation[..., 8::5].sum()) > 40  # many filled slots
     for kernel in ("fused", "torch"):
@@ -127,9 +129,9 @@ def test_contamination_draws_per_aircraft_as_the_post_hoc_kernel(adversary: str)
     def base(salt: int) -> np.ndarray:
         return combine(combine(key, salt), step).numpy()
 
-    rates, draw_base, kappa, alpha = threat.kernel_rates(None, base)
+    mode, rates, draw_base, kappa, alpha = threat.kernel_arguments(None, base)
     assert np.array_equal(draw_base, base(stage.stream_salt)) and kappa == (60.0, 2.0)
-    sensed = sense(layout, position, active, own, "fused", threat=(rates, draw_base, kappa, alpha, cos, sin,
+    sensed = sense(layout, position, active, own, "fused", threat=(mode, rates, draw_base, kappa, alpha, cos, sin,
                                                                    threat.hide))
     degraded = 0
     for kernel in ("fused", "torch"):
@@ -141,25 +143,66 @@ def test_contamination_draws_per_aircraft_as_the_post_hoc_kernel(adversary: str)
     assert 0 < degraded < int(active.sum())  # some rows hit, some not
 
 
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_uniform_noise_drawn_while_sensing_equals_the_post_hoc_model(dtype: torch.dtype) -> None:
+    """The uniform model's 4 draws per flying aircraft and 3 per pair, made while sensing, give
+    the rows the post-hoc model gives (fused kernel and torch reference)."""
+    g = torch.Generator().manual_seed(11)
+    b, n = 4, 16
+    position = (torch.rand(b, n, 2, generator=g, dtype=torch.float64) * 3000.0).round().to(dtype)
+    active = torch.rand(b, n, generator=g) < 0.85
+    own = tuple(x.to(dtype) for x in (torch.rand(b, n, generator=g) * 30.0 + 7.5,
+                                      (torch.rand(b, n, generator=g) * 2.0 - 1.0) * torch.pi,
+                                      torch.rand(b, n, generator=g) * 9000.0, torch.zeros(b, n)))
+    stage = UniformDegradation(R=torch.tensor([0.0, 0.4, 0.8, 1.0]))
+    threat = stage.sensing_threat(b, dtype)
+    key, step = torch.arange(b, dtype=torch.long) * 31 + 2, torch.full((b,), 7, dtype=torch.long)
+
+    def base(salt: int) -> np.ndarray:
+        return combine(combine(key, salt), step).numpy()
+
+    layout = ObservationLayout(sensing_range_m=2500.0)
+    truth = sense(layout, position, active, own, "fused")
+    empty = np.zeros((0, 0), truth.observation.numpy().dtype)
+    sensed = sense(layout, position, active, own, "fused",
+                   threat=(*threat.kernel_arguments(None, base), empty, empty, threat.hide))
+    for kernel in ("fused", "torch"):
+        expected = uniform_observation(layout, truth.observation.clone(), stage.R, key=combine(key, stage.stream_salt),
+                                       step=step, active=active, kernel=kernel)
+        assert torch.equal(sensed.observation, expected)
+    assert not torch.equal(sensed.observation, truth.observation)
+
+
 def test_sensing_threat_validates_its_arrays() -> None:
-    alpha = np.full(4, 5.0, np.float32)
-    with pytest.raises(ValueError, match="either rates or draws"):
-        SensingThreat(alpha, True, None)
-    with pytest.raises(ValueError, match=r"rates must be a \(3, 4\) float32"):
-        SensingThreat(alpha, True, None, rates=np.zeros((4, 4), np.float32))
-    with pytest.raises(ValueError, match="threshold"):
-        SensingThreat(alpha, True, None, draws=OwnerDraws(np.zeros(3, np.float32), 60.0, 2.0, 1))
+    rates3, alpha = np.zeros((3, 4), np.float32), np.full(4, 5.0, np.float32)
+    with pytest.raises(ValueError, match="model must be one of"):
+        SensingThreat("gaussian", rates3, True, None, alpha=alpha)
+    with pytest.raises(ValueError, match=r"adversarial model must be a \(3, B\)"):
+        SensingThreat("adversarial", np.zeros((2, 4), np.float32), True, None, alpha=alpha)
     with pytest.raises(TypeError, match="float32 or float64"):
-        SensingThreat(np.zeros(4, np.int64), True, None, rates=np.zeros((3, 4), np.int64))
-    a = SensingThreat(alpha, True, "s", rates=np.zeros((3, 4), np.float32))
-    assert a.matches(SensingThreat(alpha.copy(), True, "s", rates=np.zeros((3, 4), np.float32)))
-    assert not a.matches(SensingThreat(alpha, True, "other", rates=np.zeros((3, 4), np.float32)))
-    assert not a.matches(SensingThreat(alpha, False, "s", rates=np.zeros((3, 4), np.float32)))
-    assert not a.matches(SensingThreat(alpha, True, "s", rates=np.ones((3, 4), np.float32)))
-    d = SensingThreat(alpha, True, "s", draws=OwnerDraws(alpha, 60.0, 2.0, 1))
-    assert not a.matches(d) and not d.matches(a)
-    assert d.matches(SensingThreat(alpha, True, "s", draws=OwnerDraws(alpha.copy(), 60.0, 2.0, 1)))
-    assert not d.matches(SensingThreat(alpha, True, "s", draws=OwnerDraws(alpha, 60.0, 2.0, 2)))
+        SensingThreat("adversarial", rates3.astype(np.int64), True, None, alpha=alpha)
+    with pytest.raises(ValueError, match="alpha is required"):
+        SensingThreat("adversarial", rates3, True, None)
+    with pytest.raises(ValueError, match="alpha is unused"):
+        SensingThreat("uniform", np.zeros((2, 4), np.float32), True, None, alpha=alpha, salt=1)
+    with pytest.raises(ValueError, match="salt is required"):
+        SensingThreat("contamination", np.zeros((1, 4), np.float32), True, None, alpha=alpha)
+    with pytest.raises(ValueError, match=r"alpha must be a \(4,\)"):
+        SensingThreat("adversarial", rates3, True, None, alpha=np.zeros(3, np.float32))
+    a = SensingThreat("adversarial", rates3, True, "s", alpha=alpha)
+    assert a.matches(SensingThreat("adversarial", rates3.copy(), True, "s", alpha=alpha.copy()))
+    assert not a.matches(SensingThreat("adversarial", rates3, True, "other", alpha=alpha))
+    assert not a.matches(SensingThreat("adversarial", rates3, False, "s", alpha=alpha))
+    assert not a.matches(SensingThreat("adversarial", rates3 + 1, True, "s", alpha=alpha))
+    assert not a.matches(SensingThreat("adversarial", rates3, True, "s", alpha=alpha + 1))
+    c = SensingThreat("contamination", rates3[:1], True, "s", alpha=alpha, salt=1, kappa=(60.0, 2.0))
+    assert not a.matches(c) and not c.matches(a) and not c.matches(None)
+    assert c.matches(SensingThreat("contamination", rates3[:1].copy(), True, "s", alpha=alpha, salt=1,
+                                   kappa=(60.0, 2.0)))
+    assert not c.matches(SensingThreat("contamination", rates3[:1], True, "s", alpha=alpha, salt=2,
+                                       kappa=(60.0, 2.0)))
+    assert not c.matches(SensingThreat("contamination", rates3[:1], True, "s", alpha=alpha, salt=1,
+                                       kappa=(30.0, 2.0)))
 
 
 def test_heading_directions_recompute_only_what_changed() -> None:
@@ -240,7 +283,7 @@ def _threat_transform(R: object = 0.6, model: str = "adversarial") -> StageTrans
     return StageTransform(make_threat(model, R=R))
 
 
-@pytest.mark.parametrize("model", ["adversarial", "contamination"])
+@pytest.mark.parametrize("model", ["adversarial", "contamination", "uniform"])
 def test_torchrl_in_sensing_equals_post_hoc(monkeypatch: pytest.MonkeyPatch, post_hoc_calls: list[int],
                                             model: str) -> None:
     """Alone and in front of the filters, through partial resets: the same rows, and the
@@ -360,7 +403,7 @@ def _vector_rollout(model: str, steps: int = 60) -> list[np.ndarray]:
     return out
 
 
-@pytest.mark.parametrize("model", ["adversarial", "contamination"])
+@pytest.mark.parametrize("model", ["adversarial", "contamination", "uniform"])
 def test_vector_in_sensing_equals_post_hoc(monkeypatch: pytest.MonkeyPatch, post_hoc_calls: list[int],
                                            model: str) -> None:
     """Through autoresets (60 s episodes) and a partial reset."""
@@ -407,7 +450,7 @@ def gathers(monkeypatch: pytest.MonkeyPatch) -> list[int]:
     return calls
 
 
-@pytest.mark.parametrize("model", ["adversarial", "contamination"])
+@pytest.mark.parametrize("model", ["adversarial", "contamination", "uniform"])
 def test_sensing_pass_hands_its_pairs_to_the_filters(monkeypatch: pytest.MonkeyPatch, gathers: list[int],
                                                      model: str) -> None:
     """In front of the CBF and observation filters the sensing pass records the pairs it

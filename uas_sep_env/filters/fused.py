@@ -24,8 +24,8 @@ from . import handoff, pair_kernel
 from .pairs import PairList, SlotIndex, flat_active, scan_slots
 from .params import Parameter, flat_parameter
 
-__all__ = ["KERNELS", "use_fused", "offer_sensed_pairs", "adversarial_fused", "adversarial_row_rates", "per_row",
-           "uniform_fused",
+__all__ = ["KERNELS", "use_fused", "offer_sensed_pairs", "adversarial_fused", "adversarial_row_rates",
+           "uniform_row_rates", "per_row", "uniform_fused",
            "FusedWorstCase", "paper_worst_case_fused", "cbf_slack_fused", "select_fused"]
 
 KERNELS: tuple[str, ...] = ("auto", "torch", "fused")
@@ -282,6 +282,19 @@ def adversarial_row_rates(R: Parameter, kappa_pos_m: float, kappa_speed_mps: flo
     *rates, mode = _adversarial_rates(flat, kappa_pos_m, kappa_speed_mps, hide, dtype)
     out = np.empty((3, num_rows), _NUMPY_DTYPES[dtype])
     for target, values in zip(out, rates, strict=True):
+        target[:] = values[0] if mode == 0 else values
+    return out
+
+
+def uniform_row_rates(R: Parameter, kappa_pos_m: float, kappa_speed_mps: float, num_rows: int,
+                      dtype: torch.dtype) -> np.ndarray:
+    """``(2, B)`` per batch row: ``R kappa_p`` and ``R kappa_v`` in ``dtype``, with the
+    roundings :func:`uniform_fused` gives them (the rates of the uniform model's
+    :class:`~uas_sep_env.sensing_threat.SensingThreat`)."""
+    flat = flat_parameter(R, torch.Size([num_rows]), torch.empty(0, dtype=dtype), "R")
+    position, speed, mode = _same_mode(dtype, flat * kappa_pos_m, flat * kappa_speed_mps)
+    out = np.empty((2, num_rows), _NUMPY_DTYPES[dtype])
+    for target, values in zip(out, (position, speed), strict=True):
         target[:] = values[0] if mode == 0 else values
     return out
 

@@ -38,6 +38,7 @@ import numpy as np
 from uas_sep_env.sensing_kernel import AVAILABLE, numba
 from uas_sep_env.sensing_kernel import contamination_rate as _contamination_rate
 from uas_sep_env.sensing_kernel import mix64 as _mix64
+from uas_sep_env.sensing_kernel import uniform_draw as _uniform_draw_one
 
 __all__ = ["AVAILABLE", "COLUMNS", "Scratch", "gather_pairs", "adversarial_pairs",
            "stream_bases", "uniform_pairs", "paper_worst_case_pairs", "cbf_slack_pairs", "select_actions",
@@ -224,17 +225,13 @@ def _uniform_draws(row, slot, group, active, num_aircraft, base, bits, scale, ow
                    pair_draws):  # pragma: no cover - compiled by numba
     """``2u - 1`` for 4 draws per flying row and 3 per pair, as
     :func:`~uas_sep_env.filters.degradation.row_uniforms` / ``pair_uniforms`` draw them
-    (exact: ``top * 2**-bits * 2 - 1`` is representable in the dtype the arrays hold)."""
-    golden = np.uint64(0x9E3779B97F4A7C15)
-    mask = (np.uint64(1) << np.uint64(bits)) - np.uint64(1)
-    shift = np.uint64(64 - bits)
+    (:func:`uas_sep_env.sensing_kernel.uniform_draw`, exact in the dtype the arrays hold)."""
     for r in range(active.shape[0]):
         if active[r]:
             g = r // num_aircraft
             code = np.uint64(r - g * num_aircraft) * np.uint64(4)
             for d in range(4):
-                top = (_mix64(base[g] + (code + np.uint64(d + 1)) * golden) >> shift) & mask
-                own_draws[d, r] = top * scale * 2.0 - 1.0
+                own_draws[d, r] = _uniform_draw_one(base[g], code + np.uint64(d + 1), bits, scale)
         else:
             for d in range(4):
                 own_draws[d, r] = 0.0
@@ -242,8 +239,7 @@ def _uniform_draws(row, slot, group, active, num_aircraft, base, bits, scale, ow
         g = group[p]
         code = np.uint64((row[p] - g * num_aircraft + 1) * 4096 + slot[p]) * np.uint64(3)
         for d in range(3):
-            top = (_mix64(base[g] + (code + np.uint64(d + 1)) * golden) >> shift) & mask
-            pair_draws[d, p] = top * scale * 2.0 - 1.0
+            pair_draws[d, p] = _uniform_draw_one(base[g], code + np.uint64(d + 1), bits, scale)
 
 
 def _uniform_apply(flat, width, row, slot, group, columns, active, num_aircraft, position,

@@ -67,6 +67,7 @@ class AdversarialDegradation(ObservationStage):
         hide = self.adversary == "hide_danger"
         rates = adversarial_row_rates(self.R, self.bounds.kappa_pos_m, self.bounds.kappa_speed_mps, hide, num_rows,
                                       dtype)
-        threat = SensingThreat(per_row(self.alpha_s, "alpha_s", num_rows, dtype), hide, self, rates=rates)
+        alpha = per_row(self.alpha_s, "alpha_s", num_rows, dtype)
+        threat = SensingThreat("adversarial", rates, hide, self, alpha=alpha)
         self._sensing_threat = (key, threat, (self.R, self.alpha_s))  # holds the tensors keyed by id
         return threat

@@ -11,7 +11,7 @@ from uas_sep_env.filters.degradation import check_adversary, contaminated_observ
 from uas_sep_env.filters.fused import per_row
 from uas_sep_env.filters.params import check_parameter, parameter_key
 from uas_sep_env.layout import ObservationLayout
-from uas_sep_env.sensing_threat import OwnerDraws, SensingThreat
+from uas_sep_env.sensing_threat import SensingThreat
 
 from ..base import Margins, ObservationStage
 from ..context import StageContext
@@ -66,9 +66,9 @@ class ContaminationDegradation(ObservationStage):
         cached = self.__dict__.get("_sensing_threat")
         if cached is not None and cached[0] == key:
             return cached[1]
-        draws = OwnerDraws(per_row(self.R, "R", num_rows, dtype), self.bounds.kappa_pos_m,
-                           self.bounds.kappa_speed_mps, self.stream_salt)
-        threat = SensingThreat(per_row(self.alpha_s, "alpha_s", num_rows, dtype), self.adversary == "hide_danger",
-                               self, draws=draws)
+        threat = SensingThreat("contamination", per_row(self.R, "R", num_rows, dtype)[None, :],
+                               self.adversary == "hide_danger", self,
+                               alpha=per_row(self.alpha_s, "alpha_s", num_rows, dtype), salt=self.stream_salt,
+                               kappa=(self.bounds.kappa_pos_m, self.bounds.kappa_speed_mps))
         self._sensing_threat = (key, threat, (self.R, self.alpha_s))  # holds the tensors keyed by id
         return threat

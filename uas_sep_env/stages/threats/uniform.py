@@ -7,7 +7,10 @@ from typing import Any
 import torch
 
 from uas_sep_env.filters.degradation import degradation_margins, uniform_observation
+from uas_sep_env.filters.fused import uniform_row_rates
+from uas_sep_env.filters.params import parameter_key
 from uas_sep_env.layout import ObservationLayout
+from uas_sep_env.sensing_threat import SensingThreat
 
 from ..base import Margins, ObservationStage
 from ..context import StageContext
@@ -30,6 +33,8 @@ class UniformDegradation(ObservationStage):
         seed: Optional salt separating this stage's random stream from another's.
     """
 
+    offers_pairs = True  # its sensing form records the pairs it wrote (the post-hoc kernel offers none)
+
     role = "threat"
     random = True
 
@@ -48,3 +53,15 @@ class UniformDegradation(ObservationStage):
         return uniform_observation(ctx.layout, ctx.observation, self.R, key=key, step=step,
                                    bounds=self.bounds, active=ctx.active, index=ctx.slot_index,
                                    in_place=ctx.owned)
+
+    def sensing_threat(self, num_rows: int, dtype: torch.dtype) -> SensingThreat | None:
+        if isinstance(self.R, torch.Tensor) and self.R.requires_grad:
+            return None  # the torch path carries the gradient
+        key = (parameter_key(self.R, self.bounds, self.stream_salt), num_rows, dtype)
+        cached = self.__dict__.get("_sensing_threat")
+        if cached is not None and cached[0] == key:
+            return cached[1]
+        rates = uniform_row_rates(self.R, self.bounds.kappa_pos_m, self.bounds.kappa_speed_mps, num_rows, dtype)
+        threat = SensingThreat("uniform", rates, True, self, salt=self.stream_salt)
+        self._sensing_threat = (key, threat, (self.R,))  # holds the tensor keyed by id
+        return threat

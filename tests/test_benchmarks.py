@@ -20,6 +20,8 @@ BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
      ["UASSep-v0 (gymnasium.make)", "BatchedAirspace (core)"]),
     ("filter_overhead.py", ["--batch", "2", "--warmup", "20", "--rounds", "2", "--steps", "1"],
      ["Gymnasium, single env", "own ms", "CBFActionFilter (paper)", "Degradation + CBF + ObservationFilter"]),
+    ("stack_step_cost.py", ["--batch", "2", "--warmup", "20", "--rounds", "2", "--steps", "1"],
+     ["bare env", "paired +ms", "degradation + CBF + observation filter"]),
 ])
 def test_benchmark_script_runs(script: str, args: list[str], expected: list[str]) -> None:
     done = subprocess.run([sys.executable, str(BENCHMARKS / script), *args], capture_output=True, text=True,

@@ -272,6 +272,7 @@ class BatchedAirspace:
         self._kept: tuple[torch.Tensor | np.ndarray, ...] | None = None
         self._zone_map: ZoneMap | None | bool = False  # False: not computed for these scenarios
         self._buffers = RecycledBuffers()
+        self._record_buffers = RecycledBuffers()  # the recorded pairs' storage (sense_under(record=True))
         # The sensing threat set by an adapter (sense_under), and the one each row's current
         # observation row was written under (None: the truth).
         self._threat: SensingThreat | None = None
@@ -631,7 +632,7 @@ class BatchedAirspace:
                                "finished": finished, "flight_time_s": flight_time, "previous_action": previous,
                                "position_m": position, "heading_rad": heading})
         sensed = sense_arrays(self.layout, position, active, speed_after, heading, to_goal, previous,
-                              self._buffers, self._sensing_threat(None), self._record)
+                              self._buffers, self._sensing_threat(None), self._record, self._record_buffers)
         self._recorded = sensed.recorded
         nmac, nmac_started, nmac_count = self.safety.update_arrays(*sensed.pairs[:4])
         self.last_nmac = nmac

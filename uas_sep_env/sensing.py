@@ -350,7 +350,8 @@ _TORCH_DTYPES = {np.dtype(np.float32): torch.float32, np.dtype(np.float64): torc
 def sense_arrays(layout: ObservationLayout, position_m: np.ndarray, active: np.ndarray, speed: np.ndarray,
                  heading: np.ndarray, to_goal: np.ndarray, previous_action: np.ndarray,
                  buffers: RecycledBuffers | None = None,
-                 threat: KernelThreat | None = None, record: bool = False) -> HostSensing:
+                 threat: KernelThreat | None = None, record: bool = False,
+                 record_buffers: RecycledBuffers | None = None) -> HostSensing:
     """:func:`sense` with the fused CPU kernel on NumPy arrays (the simulator's fused step).
 
     Args:
@@ -360,7 +361,8 @@ def sense_arrays(layout: ObservationLayout, position_m: np.ndarray, active: np.n
         buffers: Where large observation and id tables come from (then they are tensors).
         threat: Write the rows under the adversarial degradation (see :func:`sense`).
         record: With ``threat``, also keep the kept pairs' gathered columns
-            (:attr:`HostSensing.recorded`).
+            (:attr:`HostSensing.recorded`), in storage from ``record_buffers`` (a pool of its
+            own: those buffers are live alongside the observation's).
     """
     rows, n = active.shape
     k = layout.num_intruders
@@ -381,8 +383,8 @@ def sense_arrays(layout: ObservationLayout, position_m: np.ndarray, active: np.n
     store = None
     if record and threat is not None:  # recycled: its pages are not touched for the first time
         numel = 9 * rows * n * k
-        store = (buffers.empty(numel, _TORCH_DTYPES[position_m.dtype], torch.device("cpu")).numpy()
-                 if buffers is not None else np.empty(numel, position_m.dtype))
+        store = (record_buffers.empty(numel, _TORCH_DTYPES[position_m.dtype], torch.device("cpu")).numpy()
+                 if record_buffers is not None else np.empty(numel, position_m.dtype))
     out = sensing_kernel.sense_rows(position_m, active, speed, heading, to_goal, previous_action,
                                     float(layout.sensing_range_m), k, rows_out,
                                     _NO_IDS if ids is None else ids.numpy(), threat, store)

@@ -1,0 +1,86 @@
+"""Whole-step cost of stage stacks on the batched TorchRL env, paired with the bare step.
+
+``filter_overhead.py`` judges each stage on its own time; this script measures what a user
+pays per ``env.step``: the bare env and each stack (degradation; + observation filter; +
+CBF filter + observation filter) share one base env flown ``--warmup`` steps into dense
+traffic, and are stepped in alternation (the order rotates every round), so each stack's
+step can be paired with the bare step of the same round. It prints the minimum and median
+step time and the median of the paired differences, the figure least moved by a machine
+whose load drifts during the run.
+
+Usage::
+
+    python benchmarks/stack_step_cost.py                    # B = 256, one thread
+    python benchmarks/stack_step_cost.py --batch 64 --rounds 80
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+from collections.abc import Callable
+
+import torch
+from torchrl.envs import Compose, Transform, TransformedEnv
+
+from uas_sep_env import UASSepTorchEnv
+from uas_sep_env.filters import CBFActionFilterTransform, GNSSDegradationTransform, ObservationFilterTransform
+from uas_sep_env.keys import ACTION_KEY
+
+STACKS: dict[str, Callable[[], Transform]] = {
+    "degradation": lambda: GNSSDegradationTransform(R=0.5),
+    "degradation + observation filter": lambda: Compose(
+        GNSSDegradationTransform(R=0.5), ObservationFilterTransform(R_max=0.5)),
+    "degradation + CBF + observation filter": lambda: Compose(
+        GNSSDegradationTransform(R=0.5), CBFActionFilterTransform(R_max=0.5), ObservationFilterTransform(R_max=0.5)),
+}
+
+
+def measure(batch: int, warmup: int, rounds: int, steps: int) -> dict[str, list[float]]:
+    """Per-round mean step times (ms) of the bare env and each stack."""
+    base = UASSepTorchEnv(num_envs=batch, seed=0, validate_actions=False)
+    envs = {"bare env": base, **{name: TransformedEnv(base, make()) for name, make in STACKS.items()}}
+    tds = {name: env.reset() for name, env in envs.items()}
+    hold = torch.ones(batch, base.n_flights, dtype=torch.long)
+    td = tds["bare env"]
+    for _ in range(warmup):
+        td[ACTION_KEY] = hold
+        td = base.step(td)["next"]
+    tds["bare env"] = td
+    names = list(envs)
+    samples: dict[str, list[float]] = {name: [] for name in names}
+    with torch.inference_mode():
+        for r in range(rounds):
+            for name in names[r % len(names):] + names[:r % len(names)]:
+                start = time.perf_counter()
+                for _ in range(steps):
+                    current = tds[name]
+                    current[ACTION_KEY] = hold
+                    tds[name] = envs[name].step(current)["next"]
+                samples[name].append(1e3 * (time.perf_counter() - start) / steps)
+    return samples
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--batch", type=int, default=256)
+    parser.add_argument("--warmup", type=int, default=400, help="steps into dense traffic")
+    parser.add_argument("--rounds", type=int, default=40)
+    parser.add_argument("--steps", type=int, default=2, help="steps per stack per round")
+    parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    samples = measure(args.batch, args.warmup, args.rounds, args.steps)
+    bare = samples["bare env"]
+    print(f"torch {torch.__version__}, {args.threads} thread(s), B = {args.batch}, {args.rounds} rounds x "
+          f"{args.steps} steps after {args.warmup} warm-up steps")
+    print(f"{'configuration':40s} {'min ms':>8s} {'median':>8s} {'paired +ms':>11s} {'paired %':>9s}")
+    for name, times in samples.items():
+        paired = statistics.median(t - b for t, b in zip(times, bare, strict=True))
+        share = 100.0 * paired / statistics.median(bare)
+        print(f"{name:40s} {min(times):8.3f} {statistics.median(times):8.3f} {paired:+11.3f} {share:+8.1f}%")
+
+
+if __name__ == "__main__":
+    main()

@@ -379,12 +379,15 @@ class BatchedAirspace:
         self._threat, self._record = threat, bool(record) and threat is not None
         return True
 
-    def recorded_pairs(self) -> tuple[np.ndarray, np.ndarray] | None:
-        """``(columns (5, Q_k), directions (4, Q_k))`` of the current observation's kept
-        pairs (in :meth:`slot_index` order), kept by a step sensed under a threat with
-        ``record`` (:class:`~uas_sep_env.sensing.HostSensing`); ``None`` otherwise, and after
-        any other sensing pass."""
-        return self._recorded
+    def recorded_pairs(self) -> tuple[tuple[np.ndarray, ...], np.ndarray, np.ndarray] | None:
+        """``(kept, columns (5, Q_k), directions (4, Q_k))`` of the current observation's kept
+        pairs, kept by a step sensed under a threat with ``record``
+        (:class:`~uas_sep_env.sensing.HostSensing`): ``kept`` the ``(batch row, owner, rank,
+        flat row)`` arrays behind :meth:`slot_index`, in its order; ``None`` otherwise, and
+        after any other sensing pass."""
+        if self._recorded is None or self._kept is None:
+            return None
+        return (self._kept, *self._recorded)
 
     def rows_sensed_under(self, threat: SensingThreat | None) -> np.ndarray:
         """``(B,)`` bool: the rows whose current observation was written under ``threat``

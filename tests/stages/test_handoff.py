@@ -34,20 +34,6 @@ def _post_hoc_threat(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(_in_sensing, "threat_of", lambda stage, airspace: None)
 
 
-@pytest.fixture
-def gathers(monkeypatch: pytest.MonkeyPatch) -> list[int]:
-    """Counts the gather passes (one element per call)."""
-    calls: list[int] = []
-    original = pair_kernel.gather_pairs
-
-    def counted(*args, **kwargs):  # type: ignore[no-untyped-def]
-        calls.append(1)
-        return original(*args, **kwargs)
-
-    monkeypatch.setattr(pair_kernel, "gather_pairs", counted)
-    return calls
-
-
 def _without_handoff(monkeypatch: pytest.MonkeyPatch) -> None:
     from uas_sep_env.stages import _chain
 

@@ -436,20 +436,6 @@ def test_rows_sensed_without_the_threat_get_the_post_hoc_stage() -> None:
     assert torch.equal(out, adversarial_observation(airspace.layout, airspace.true_observation(), 0.5))
 
 
-@pytest.fixture
-def gathers(monkeypatch: pytest.MonkeyPatch) -> list[int]:
-    """Counts the fused kernels' gather passes."""
-    calls: list[int] = []
-    original = pair_kernel.gather_pairs
-
-    def counted(*args, **kwargs):  # type: ignore[no-untyped-def]
-        calls.append(1)
-        return original(*args, **kwargs)
-
-    monkeypatch.setattr(pair_kernel, "gather_pairs", counted)
-    return calls
-
-
 @pytest.mark.parametrize("model", ["adversarial", "contamination", "uniform"])
 def test_sensing_pass_hands_its_pairs_to_the_filters(monkeypatch: pytest.MonkeyPatch, gathers: list[int],
                                                      model: str) -> None:
@@ -493,3 +479,27 @@ def test_vector_sensing_pass_hands_its_pairs_to_the_next_wrapper(monkeypatch: py
     assert len(gathers) == 41
     for a, b in zip(fused, reference, strict=True):
         assert np.array_equal(a, b)
+
+
+def test_torchrl_transform_inserted_in_front_stops_the_sensing_form(post_hoc_calls: list[int]) -> None:
+    """A foreign transform inserted before the threat after some steps: from then on the
+    threat runs post hoc on the foreign transform's rows."""
+    env = TransformedEnv(UASSepTorchEnv(num_envs=2, seed=4), Compose(_threat_transform()))
+    td = env.reset()
+    hold = torch.ones(2, env.base_env.n_flights, dtype=torch.long)
+    for _ in range(5):
+        td[ACTION_KEY] = hold
+        td = env.step(td)["next"]
+    assert not post_hoc_calls
+    env.insert_transform(0, _Shift())
+    td = env.reset()
+    for _ in range(5):
+        td[ACTION_KEY] = hold
+        td = env.step(td)["next"]
+        truth = env.base_env.airspace.true_observation()
+        shifted = truth.clone()
+        shifted[..., 4::5] += 7.0 * shifted[..., 8::5]
+        expected = adversarial_observation(env.base_env.layout, shifted, 0.6, kernel="torch")
+        assert torch.equal(td[OBSERVATION_KEY], expected)
+        assert torch.equal(env.base_env.airspace.observation, truth)
+    assert len(post_hoc_calls) == 6

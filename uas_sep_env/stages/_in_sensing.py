@@ -88,8 +88,9 @@ def offer_recorded(airspace: Any, rows: torch.Tensor) -> None:
     simulator's rows ``rows`` (or an unchanged copy of them), pass the pairs the sensing pass
     recorded to the next stage, as the post-hoc kernel would have left them."""
     recorded = airspace.recorded_pairs()
-    if recorded is not None and airspace._kept is not None:
-        offer_sensed_pairs(airspace.layout, rows, airspace.slot_index(), airspace._kept, recorded)
+    if recorded is not None:
+        kept, columns, directions = recorded
+        offer_sensed_pairs(airspace.layout, rows, airspace.slot_index(), kept, (columns, directions))
 
 
 def stage_rows(stage: ObservationStage, ctx: StageContext, threat: SensingThreat | None,

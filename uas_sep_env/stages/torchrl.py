@@ -103,10 +103,19 @@ class StageTransform(Transform):
         super().set_container(container)
         self._on_simulator = None
 
+    def empty_cache(self) -> None:  # torchrl calls it when the chain changes (insert, append, to)
+        super().empty_cache()
+        self._on_simulator = None
+
+    def reset_parent(self) -> None:
+        super().reset_parent()
+        self._on_simulator = None
+
     # ------------------------------------------------------------------ in the sensing pass
     def _simulator_below(self) -> Any | None:
         """The simulator when this transform is the first on it (its rows reach this one
-        unchanged), else ``None``; found once per container."""
+        unchanged), else ``None``; found once per chain (forgotten whenever torchrl empties
+        its parent cache: a transform inserted, appended, moved)."""
         if self._on_simulator is None:
             parent = self.parent
             transforms = getattr(getattr(parent, "transform", None), "transforms", None)

@@ -11,6 +11,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
+from tensordict import TensorDict
 from torchrl.envs import Compose, Transform, TransformedEnv
 
 import uas_sep_env  # noqa: F401  (registers UASSep-v0)
@@ -503,3 +504,12 @@ def test_torchrl_transform_inserted_in_front_stops_the_sensing_form(post_hoc_cal
         assert torch.equal(td[OBSERVATION_KEY], expected)
         assert torch.equal(env.base_env.airspace.observation, truth)
     assert len(post_hoc_calls) == 6
+
+
+def test_transform_outside_an_env_never_arms_anything() -> None:
+    """The inverse call a replay buffer makes on its own transform (no env, no container)."""
+    transform = _threat_transform()
+    td = TensorDict({OBSERVATION_KEY: torch.zeros(1, 3, 44),
+                     ("agents", "active"): torch.zeros(1, 3, 1, dtype=torch.bool)}, batch_size=[1])
+    assert transform.inv(td) is not None
+    assert transform._armed is None

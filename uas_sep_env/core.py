@@ -408,39 +408,16 @@ class BatchedAirspace:
         without it (nothing of the simulator changes)."""
         if not self._sensed_under:
             return self.observation
-        length = self.route_length_m
-        to_goal = length - torch.minimum(self.along_m, length)
-        own = (self.speed_mps, self.heading_rad, to_goal, self.previous_action)
-        return sense(self.layout, self.position_m, self.active, own, self.kernel).observation
+        return sense(self.layout, *self._sensing_inputs(), self.kernel).observation
 
-    def _sensing_threat(self, rows: torch.Tensor | None
-                        ) -> KernelThreat | None:
-        """The armed threat for the rows sensed now (``(R,)`` long, or all) as the sensing
-        kernel takes it (coefficients, heading cosines and sines, hide), recording it as
-        theirs."""
+    def _sensing_threat(self, rows: torch.Tensor | None) -> KernelThreat | None:
+        """The threat set, for the rows sensed now (``(R,)`` long, or all), as the sensing
+        kernel takes it (``None``: the truth); recorded as those rows' threat."""
         threat = self._threat
-        if rows is None:
-            self._sensed_under = [] if threat is None else [(threat, np.ones(self.num_envs, dtype=bool))]
-        else:
-            index = rows.cpu().numpy()
-            kept = []
-            for written, mask in self._sensed_under:
-                mask = mask.copy()
-                mask[index] = False
-                if threat is not None and threat.matches(written):
-                    mask[index] = True
-                    threat = None  # recorded
-                if mask.any():
-                    kept.append((written, mask))
-            if threat is not None:
-                mask = np.zeros(self.num_envs, dtype=bool)
-                mask[index] = True
-                kept.append((threat, mask))
-            self._sensed_under = kept
-            threat = self._threat
+        index = None if rows is None else rows.cpu().numpy()
+        self._note_sensed(threat, index)
         if threat is None:
             return None
-        index = None if rows is None else rows.cpu().numpy()
         mode, rates, draw_base, kappa, alpha = threat.kernel_arguments(
             index, lambda salt: self._stream_base(salt, index))
         if threat.model == "uniform" and not self._record:  # no headings needed
@@ -449,6 +426,27 @@ class BatchedAirspace:
             heading = host_array(self, "heading_rad")
             cos, sin = self._directions.of(heading if index is None else heading[index], whole_batch=index is None)
         return mode, rates, draw_base, kappa, alpha, cos, sin, threat.hide
+
+    def _note_sensed(self, threat: SensingThreat | None, index: np.ndarray | None) -> None:
+        """Record that the batch rows ``index`` (all if ``None``) are now written under
+        ``threat`` (``None``: the truth), for :meth:`rows_sensed_under`."""
+        if index is None:
+            self._sensed_under = [] if threat is None else [(threat, np.ones(self.num_envs, dtype=bool))]
+            return
+        kept = []
+        for written, mask in self._sensed_under:
+            mask = mask.copy()
+            mask[index] = False
+            if threat is not None and threat.matches(written):
+                mask[index] = True
+                threat = None  # recorded
+            if mask.any():
+                kept.append((written, mask))
+        if threat is not None:
+            mask = np.zeros(self.num_envs, dtype=bool)
+            mask[index] = True
+            kept.append((threat, mask))
+        self._sensed_under = kept
 
     def _stream_base(self, salt: int, index: np.ndarray | None) -> np.ndarray:
         """``(R,)`` int64 ``hash(hash(episode key, salt), step)`` of batch rows ``index`` (all
@@ -541,20 +539,25 @@ class BatchedAirspace:
             self.position_m[rows] = pos
             self.heading_rad[rows] = hdg
 
-    def _sense(self, rows: torch.Tensor | None = None) -> SensedTraffic:
-        """The sensing pass (:func:`uas_sep_env.sensing.sense`) over the rows ``rows``
-        (``(R,)`` long) or all rows, from the current true state."""
+    def _sensing_inputs(self, rows: torch.Tensor | None = None
+                        ) -> tuple[torch.Tensor, torch.Tensor, tuple[torch.Tensor, ...]]:
+        """``(position, active, own)`` of the rows ``rows`` (``(R,)`` long) or all rows, as
+        :func:`uas_sep_env.sensing.sense` takes them, from the current true state."""
         def pick(x: torch.Tensor) -> torch.Tensor:
             return x if rows is None else x[rows]
 
         length = pick(self.route_length_m)
         to_goal = length - torch.minimum(pick(self.along_m), length)
         own = (pick(self.speed_mps), pick(self.heading_rad), to_goal, pick(self.previous_action))
+        return pick(self.position_m), pick(self.active), own
+
+    def _sense(self, rows: torch.Tensor | None = None) -> SensedTraffic:
+        """The sensing pass (:func:`uas_sep_env.sensing.sense`) over the rows ``rows``
+        (``(R,)`` long) or all rows, under the sensing threat set (if any)."""
         # Whole-batch observations come from recycled storage (never one still referenced).
         buffers = self._buffers if rows is None else None
         self._recorded = None
-        return sense(self.layout, pick(self.position_m), pick(self.active), own, self.kernel, buffers,
-                     self._sensing_threat(rows))
+        return sense(self.layout, *self._sensing_inputs(rows), self.kernel, buffers, self._sensing_threat(rows))
 
     # ------------------------------------------------------------------ step
     def step(self, action_code: torch.Tensor) -> StepResult:

@@ -53,6 +53,14 @@ def mix64(x):  # pragma: no cover - compiled by numba
     return x ^ (x >> np.uint64(31))
 
 
+def draw_top(base, counter, bits):  # pragma: no cover - compiled by numba
+    """The top ``bits`` bits (uint64) of the SplitMix64 draw ``counter`` (uint64) of the stream
+    with base ``base``, as :func:`uas_sep_env.filters.degradation` draws its uniforms."""
+    golden = np.uint64(0x9E3779B97F4A7C15)
+    mask = (np.uint64(1) << np.uint64(bits)) - np.uint64(1)
+    return (mix64(base + counter * golden) >> np.uint64(64 - bits)) & mask
+
+
 def contamination_rate(base, aircraft, bits, scale, threshold, kappa_pos, kappa_speed, direction,
                        one):  # pragma: no cover - compiled by numba
     """R-contamination coefficients ``(2 d hit kappa_p, d hit kappa_v, hit kappa_p)`` of the
@@ -62,11 +70,7 @@ def contamination_rate(base, aircraft, bits, scale, threshold, kappa_pos, kappa_
     exact, so comparing it in float64 orders it as torch's comparison in the dtype does),
     ``hit = u < R``, and the coefficients are computed in the dtype as torch computes them.
     Shared with :mod:`uas_sep_env.filters.pair_kernel` (see :func:`mix64`)."""
-    golden = np.uint64(0x9E3779B97F4A7C15)
-    mask = (np.uint64(1) << np.uint64(bits)) - np.uint64(1)
-    shift = np.uint64(64 - bits)
-    top = (mix64(base + np.uint64(aircraft + 1) * golden) >> shift) & mask
-    hit = (top * scale < threshold) * one
+    hit = (draw_top(base, np.uint64(aircraft + 1), bits) * scale < threshold) * one
     dp = hit * kappa_pos
     return (direction + direction) * dp, direction * (hit * kappa_speed), dp
 
@@ -76,11 +80,7 @@ def uniform_draw(base, counter, bits, scale):  # pragma: no cover - compiled by 
     stream with base ``base``: one SplitMix64 draw, as
     :func:`uas_sep_env.filters.degradation.row_uniforms` / ``pair_uniforms`` draw the uniform
     model's noise. Shared with :mod:`uas_sep_env.filters.pair_kernel` (see :func:`mix64`)."""
-    golden = np.uint64(0x9E3779B97F4A7C15)
-    mask = (np.uint64(1) << np.uint64(bits)) - np.uint64(1)
-    shift = np.uint64(64 - bits)
-    top = (mix64(base + counter * golden) >> shift) & mask
-    return top * scale * 2.0 - 1.0
+    return draw_top(base, counter, bits) * scale * 2.0 - 1.0
 
 
 def _sign(x, one):  # pragma: no cover - compiled by numba
@@ -356,6 +356,7 @@ if AVAILABLE:
     _grown = numba.njit(cache=True, nogil=True)(_grown)
     _sign = numba.njit(cache=True, nogil=True)(_sign)
     mix64 = numba.njit(cache=True, nogil=True, inline="always")(mix64)
+    draw_top = numba.njit(cache=True, nogil=True, inline="always")(draw_top)
     contamination_rate = numba.njit(cache=True, nogil=True)(contamination_rate)
     uniform_draw = numba.njit(cache=True, nogil=True, inline="always")(uniform_draw)
     _kept_columns = numba.njit(cache=True, nogil=True, boundscheck=False)(_kept_columns)

@@ -22,6 +22,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+import torch
 
 __all__ = ["SensingThreat", "HeadingDirections"]
 
@@ -127,8 +128,6 @@ class HeadingDirections:
         """``(cos, sin)`` of ``(R, N)`` headings (rad); ``whole_batch``: these are every row
         of the simulator (then kept for the next call). The arrays returned are read-only
         to the caller and valid until the next call."""
-        import torch  # the package depends on torch; kept local so this module stays light
-
         last = self._heading
         if whole_batch and last is not None and last.shape == heading.shape and last.dtype == heading.dtype:
             changed = np.flatnonzero(heading != last)  # NaN != NaN: recomputed, as it should be

@@ -265,12 +265,26 @@ def _adversarial_rates(flat_rate: Parameter, kappa_pos_m: float, kappa_speed_mps
     return _same_mode(dtype, (2.0 * direction) * dp, direction * dv, dp)
 
 
+def _flat_rows_parameter(value: Parameter, name: str, num_rows: int, dtype: torch.dtype) -> Parameter:
+    """A parameter over ``num_rows`` batch rows, as :func:`flat_parameter` gives it for rows
+    of ``dtype``."""
+    return flat_parameter(value, torch.Size([num_rows]), torch.empty(0, dtype=dtype), name)
+
+
+def _spread(values: tuple[np.ndarray, ...], mode: int, num_rows: int, dtype: torch.dtype) -> np.ndarray:
+    """``(len(values), B)``: coefficients in one mode (:func:`_same_mode`), one column per
+    batch row."""
+    out = np.empty((len(values), num_rows), _NUMPY_DTYPES[dtype])
+    for target, value in zip(out, values, strict=True):
+        target[:] = value[0] if mode == 0 else value
+    return out
+
+
 def per_row(value: Parameter, name: str, num_rows: int, dtype: torch.dtype) -> np.ndarray:
     """``(B,)`` values of a stage parameter in ``dtype``, as the fused kernels read it
     (a number through a Python double, a tensor through torch)."""
-    values, mode = _coefficient(flat_parameter(value, torch.Size([num_rows]), torch.empty(0, dtype=dtype), name),
-                                dtype)
-    return np.full(num_rows, values[0]) if mode == 0 else np.ascontiguousarray(values)
+    values, mode = _coefficient(_flat_rows_parameter(value, name, num_rows, dtype), dtype)
+    return _spread((values,), mode, num_rows, dtype)[0]
 
 
 def adversarial_row_rates(R: Parameter, kappa_pos_m: float, kappa_speed_mps: float, hide: bool,
@@ -278,12 +292,9 @@ def adversarial_row_rates(R: Parameter, kappa_pos_m: float, kappa_speed_mps: flo
     """``(3, B)`` per batch row: ``2 d R kappa_p``, ``d R kappa_v`` and ``R kappa_p`` in
     ``dtype``, with the roundings :func:`adversarial_fused` gives them (the rates of
     :class:`~uas_sep_env.sensing_threat.SensingThreat`)."""
-    flat = flat_parameter(R, torch.Size([num_rows]), torch.empty(0, dtype=dtype), "R")
+    flat = _flat_rows_parameter(R, "R", num_rows, dtype)
     *rates, mode = _adversarial_rates(flat, kappa_pos_m, kappa_speed_mps, hide, dtype)
-    out = np.empty((3, num_rows), _NUMPY_DTYPES[dtype])
-    for target, values in zip(out, rates, strict=True):
-        target[:] = values[0] if mode == 0 else values
-    return out
+    return _spread(tuple(rates), mode, num_rows, dtype)
 
 
 def uniform_row_rates(R: Parameter, kappa_pos_m: float, kappa_speed_mps: float, num_rows: int,
@@ -291,12 +302,9 @@ def uniform_row_rates(R: Parameter, kappa_pos_m: float, kappa_speed_mps: float, 
     """``(2, B)`` per batch row: ``R kappa_p`` and ``R kappa_v`` in ``dtype``, with the
     roundings :func:`uniform_fused` gives them (the rates of the uniform model's
     :class:`~uas_sep_env.sensing_threat.SensingThreat`)."""
-    flat = flat_parameter(R, torch.Size([num_rows]), torch.empty(0, dtype=dtype), "R")
-    position, speed, mode = _same_mode(dtype, flat * kappa_pos_m, flat * kappa_speed_mps)
-    out = np.empty((2, num_rows), _NUMPY_DTYPES[dtype])
-    for target, values in zip(out, (position, speed), strict=True):
-        target[:] = values[0] if mode == 0 else values
-    return out
+    flat = _flat_rows_parameter(R, "R", num_rows, dtype)
+    *rates, mode = _same_mode(dtype, flat * kappa_pos_m, flat * kappa_speed_mps)
+    return _spread(tuple(rates), mode, num_rows, dtype)
 
 
 def uniform_fused(layout: ObservationLayout, out: torch.Tensor, R: Parameter, kappa_pos_m: float,

@@ -18,10 +18,11 @@ import torch
 from uas_sep_env.filters.fused import offer_sensed_pairs
 from uas_sep_env.sensing_threat import SensingThreat
 
+from . import _chain as chain
 from .base import ObservationStage, Stage
 from .context import StageContext
 
-__all__ = ["threat_of", "stage_rows", "sensing_under", "on_simulator", "all_rows_carry", "offer_recorded"]
+__all__ = ["threat_of", "stage_rows", "sensing_under", "on_simulator", "all_rows_carry", "pass_on"]
 
 _PASS_THROUGH = ("OrderEnforcing", "PassiveEnvChecker", "TimeLimit", "RecordEpisodeStatistics")
 """Gymnasium wrappers (single and vector, by class name) that hand the rows on untouched."""
@@ -67,7 +68,7 @@ def threat_of(stage: Stage, airspace: Any | None) -> SensingThreat | None:
 class sensing_under:  # noqa: N801 - a context manager, like contextlib's
     """``with sensing_under(airspace, threat, record): env.step(...)``: the simulator writes its
     rows under ``threat`` during the block (nothing happens for ``threat=None``); ``record``:
-    it also keeps the pairs for the next stage (:func:`offer_recorded`)."""
+    it also keeps the pairs for the next stage (:func:`pass_on`)."""
 
     __slots__ = ("airspace", "threat", "record", "applies")
 
@@ -83,14 +84,17 @@ class sensing_under:  # noqa: N801 - a context manager, like contextlib's
             self.airspace.sense_under(None)
 
 
-def offer_recorded(airspace: Any, rows: torch.Tensor) -> None:
-    """Inside a stage call (:func:`uas_sep_env.stages._chain.link`) whose output is the
-    simulator's rows ``rows`` (or an unchanged copy of them), pass the pairs the sensing pass
-    recorded to the next stage, as the post-hoc kernel would have left them."""
-    recorded = airspace.recorded_pairs()
-    if recorded is not None:
-        kept, columns, directions = recorded
-        offer_sensed_pairs(airspace.layout, rows, airspace.slot_index(), kept, (columns, directions))
+def pass_on(stage: ObservationStage, airspace: Any, rows: torch.Tensor | None, adjacent: bool) -> None:
+    """The stage call of an adapter whose stage the sensing pass already applied to every
+    row: nothing to compute, but, as the post-hoc kernel would have, leave the pairs the pass
+    recorded to the next stage when ``rows`` (the adapter's output) are the simulator's rows
+    or an unchanged copy of them (``None``: they are not, nothing passes on). ``adjacent`` as
+    for :class:`uas_sep_env.stages._chain.link`."""
+    with chain.link(stage, adjacent):
+        recorded = airspace.recorded_pairs() if rows is not None else None
+        if recorded is not None:
+            kept, columns, directions = recorded
+            offer_sensed_pairs(airspace.layout, rows, airspace.slot_index(), kept, (columns, directions))
 
 
 def stage_rows(stage: ObservationStage, ctx: StageContext, threat: SensingThreat | None,

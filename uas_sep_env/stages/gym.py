@@ -24,7 +24,6 @@ import numpy as np
 import torch
 from gymnasium import spaces
 
-from uas_sep_env.filters.handoff import forget_pairs
 from uas_sep_env.filters.pairs import check_finite_rows
 from uas_sep_env.layout import ObservationLayout
 from uas_sep_env.sensing_threat import SensingThreat
@@ -135,9 +134,9 @@ class StageWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     def _observe(self, observation: dict[str, Any], info: dict[str, Any],
                  reset: bool, threat: SensingThreat | None = None) -> tuple[dict[str, Any], dict[str, Any]]:
-        if in_sensing.all_rows_carry(threat, self._airspace):
-            forget_pairs()  # the rows are the sensing pass's: no pairs gathered for them
-            return observation, info  # already this stage's output (stateless, publishes nothing)
+        if in_sensing.all_rows_carry(threat, self._airspace):  # already this stage's output
+            in_sensing.pass_on(self.stage, self._airspace, None, adjacent=False)  # (copies: nothing to pass)
+            return observation, info
         ctx = self._context(observation, info)
         if isinstance(self.stage, ActionStage):
             self._last = ctx

@@ -195,30 +195,28 @@ class StageTransform(Transform):
         return StageContext(flat, active, layout, intruder_ids=ids, episode_key=keys, step=step,
                             remote_id=remote, rows=rows)
 
-    def _feeds_stage(self) -> bool:
-        """Whether the transform just outside this one, in the same Compose, is a stage
-        transform (then this one's pairs may pass to it)."""
+    def _neighbour(self, offset: int) -> Transform | None:
+        """The transform ``offset`` places from this one in the same :class:`~torchrl.envs.Compose`
+        (-1: the one just inside, whose output reaches this one; +1: the one just outside)."""
         holder = self.__dict__.get("_container")
         compose = holder() if holder is not None else None
         if not isinstance(compose, Compose):
-            return False
+            return None
         transforms = list(compose.transforms)
         at = next((k for k, t in enumerate(transforms) if t is self), None)
-        return at is not None and at + 1 < len(transforms) and isinstance(transforms[at + 1], StageTransform)
+        if at is None or not 0 <= at + offset < len(transforms):
+            return None
+        return transforms[at + offset]
+
+    def _feeds_stage(self) -> bool:
+        """Whether the transform just outside this one is a stage transform (then this one's
+        pairs may pass to it)."""
+        return isinstance(self._neighbour(+1), StageTransform)
 
     def _follows_stage(self) -> bool:
-        """Whether the transform just inside this one, in the same :class:`~torchrl.envs.Compose`,
-        is a stage transform (then the rows reach this one from it unchanged)."""
-        holder = self.__dict__.get("_container")
-        compose = holder() if holder is not None else None
-        if not isinstance(compose, Compose):
-            return False
-        previous = None
-        for transform in compose.transforms:
-            if transform is self:
-                return isinstance(previous, StageTransform)
-            previous = transform
-        return False
+        """Whether the transform just inside this one is a stage transform (then the rows
+        reach this one from it unchanged)."""
+        return isinstance(self._neighbour(-1), StageTransform)
 
     def _write(self, tensordict: TensorDictBase, ctx: StageContext, adjacent: bool = False,
                sensed: tuple[SensingThreat | None, Any] = (None, None)) -> TensorDictBase:
@@ -244,8 +242,7 @@ class StageTransform(Transform):
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
         sensed = self._disarm()
         if in_sensing.all_rows_carry(*sensed):  # already this stage's output (it publishes nothing)
-            with chain.link(self.stage, self._follows_stage()):
-                in_sensing.offer_recorded(sensed[1], next_tensordict.get(OBSERVATION_KEY))
+            in_sensing.pass_on(self.stage, sensed[1], next_tensordict.get(OBSERVATION_KEY), self._follows_stage())
             return next_tensordict
         return self._write(next_tensordict, self._context(next_tensordict, None), self._follows_stage(), sensed)
 

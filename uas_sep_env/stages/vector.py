@@ -21,7 +21,6 @@ import numpy as np
 import torch
 from gymnasium.vector.utils import batch_space
 
-from uas_sep_env.filters.handoff import forget_pairs
 from uas_sep_env.filters.pairs import check_finite_rows
 from uas_sep_env.sensing_threat import SensingThreat
 from uas_sep_env.validation import check_action_codes
@@ -111,12 +110,10 @@ class VectorStageWrapper(gym.vector.VectorWrapper):
         others keep what this wrapper returned last (their state does not advance)."""
         if in_sensing.all_rows_carry(threat, self._airspace):  # already this stage's output
             rows = np.asarray(observation["observation"], dtype=np.float32)
-            if only is not None and self._last_rows is not None:
-                forget_pairs()  # the rows below are not the simulator's
+            merged = only is not None and self._last_rows is not None  # then not the simulator's rows
+            if merged:
                 rows = np.where(only[:, None, None], rows, self._last_rows)
-            else:
-                with chain.link(self.stage, adjacent=False):
-                    in_sensing.offer_recorded(self._airspace, torch.from_numpy(rows))
+            in_sensing.pass_on(self.stage, self._airspace, None if merged else torch.from_numpy(rows), adjacent=False)
             self._last_rows = rows
             return {**observation, "observation": rows}, info
         ctx = self._context(observation, info)

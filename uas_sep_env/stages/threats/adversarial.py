@@ -8,14 +8,14 @@ import torch
 
 from uas_sep_env.filters.degradation import adversarial_observation, check_adversary, degradation_margins
 from uas_sep_env.filters.fused import adversarial_row_rates, per_row
-from uas_sep_env.filters.params import check_parameter, parameter_key
+from uas_sep_env.filters.params import check_parameter
 from uas_sep_env.layout import ObservationLayout
 from uas_sep_env.sensing_threat import SensingThreat
 
 from ..base import Margins, ObservationStage
 from ..context import StageContext
 from ..registry import register_stage
-from ._common import PAPER_BOUNDS, GNSSBounds, intensity, parameter_max
+from ._common import PAPER_BOUNDS, GNSSBounds, cached_sensing_threat, intensity, parameter_max
 
 __all__ = ["AdversarialDegradation"]
 
@@ -58,16 +58,13 @@ class AdversarialDegradation(ObservationStage):
                                        active=ctx.active, index=ctx.slot_index, in_place=ctx.owned)
 
     def sensing_threat(self, num_rows: int, dtype: torch.dtype) -> SensingThreat | None:
-        if any(isinstance(p, torch.Tensor) and p.requires_grad for p in (self.R, self.alpha_s)):
-            return None  # the torch path carries the gradient
-        key = (parameter_key(self.R, self.alpha_s, self.bounds, self.adversary), num_rows, dtype)
-        cached = self.__dict__.get("_sensing_threat")
-        if cached is not None and cached[0] == key:
-            return cached[1]
         hide = self.adversary == "hide_danger"
-        rates = adversarial_row_rates(self.R, self.bounds.kappa_pos_m, self.bounds.kappa_speed_mps, hide, num_rows,
-                                      dtype)
-        alpha = per_row(self.alpha_s, "alpha_s", num_rows, dtype)
-        threat = SensingThreat("adversarial", rates, hide, self, alpha=alpha)
-        self._sensing_threat = (key, threat, (self.R, self.alpha_s))  # holds the tensors keyed by id
-        return threat
+
+        def build() -> SensingThreat:
+            rates = adversarial_row_rates(self.R, self.bounds.kappa_pos_m, self.bounds.kappa_speed_mps, hide,
+                                          num_rows, dtype)
+            return SensingThreat("adversarial", rates, hide, self, alpha=per_row(self.alpha_s, "alpha_s", num_rows,
+                                                                                   dtype))
+
+        return cached_sensing_threat(self, (self.R, self.alpha_s), (self.bounds, self.adversary), num_rows, dtype,
+                                     build)

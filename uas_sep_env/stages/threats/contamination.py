@@ -9,14 +9,14 @@ import torch
 
 from uas_sep_env.filters.degradation import check_adversary, contaminated_observation, degradation_margins
 from uas_sep_env.filters.fused import per_row
-from uas_sep_env.filters.params import check_parameter, parameter_key
+from uas_sep_env.filters.params import check_parameter
 from uas_sep_env.layout import ObservationLayout
 from uas_sep_env.sensing_threat import SensingThreat
 
 from ..base import Margins, ObservationStage
 from ..context import StageContext
 from ..registry import register_stage
-from ._common import PAPER_BOUNDS, GNSSBounds, intensity, parameter_max, stream
+from ._common import PAPER_BOUNDS, GNSSBounds, cached_sensing_threat, intensity, parameter_max, stream
 
 __all__ = ["ContaminationDegradation"]
 
@@ -60,15 +60,11 @@ class ContaminationDegradation(ObservationStage):
                                         in_place=ctx.owned)
 
     def sensing_threat(self, num_rows: int, dtype: torch.dtype) -> SensingThreat | None:
-        if any(isinstance(p, torch.Tensor) and p.requires_grad for p in (self.R, self.alpha_s)):
-            return None  # the torch path carries the gradient
-        key = (parameter_key(self.R, self.alpha_s, self.bounds, self.adversary, self.stream_salt), num_rows, dtype)
-        cached = self.__dict__.get("_sensing_threat")
-        if cached is not None and cached[0] == key:
-            return cached[1]
-        threat = SensingThreat("contamination", per_row(self.R, "R", num_rows, dtype)[None, :],
-                               self.adversary == "hide_danger", self,
-                               alpha=per_row(self.alpha_s, "alpha_s", num_rows, dtype), salt=self.stream_salt,
-                               kappa=(self.bounds.kappa_pos_m, self.bounds.kappa_speed_mps))
-        self._sensing_threat = (key, threat, (self.R, self.alpha_s))  # holds the tensors keyed by id
-        return threat
+        def build() -> SensingThreat:
+            return SensingThreat("contamination", per_row(self.R, "R", num_rows, dtype)[None, :],
+                                 self.adversary == "hide_danger", self,
+                                 alpha=per_row(self.alpha_s, "alpha_s", num_rows, dtype), salt=self.stream_salt,
+                                 kappa=(self.bounds.kappa_pos_m, self.bounds.kappa_speed_mps))
+
+        return cached_sensing_threat(self, (self.R, self.alpha_s), (self.bounds, self.adversary, self.stream_salt),
+                                     num_rows, dtype, build)

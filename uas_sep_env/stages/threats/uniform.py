@@ -8,14 +8,13 @@ import torch
 
 from uas_sep_env.filters.degradation import degradation_margins, uniform_observation
 from uas_sep_env.filters.fused import uniform_row_rates
-from uas_sep_env.filters.params import parameter_key
 from uas_sep_env.layout import ObservationLayout
 from uas_sep_env.sensing_threat import SensingThreat
 
 from ..base import Margins, ObservationStage
 from ..context import StageContext
 from ..registry import register_stage
-from ._common import PAPER_BOUNDS, GNSSBounds, intensity, parameter_max, stream
+from ._common import PAPER_BOUNDS, GNSSBounds, cached_sensing_threat, intensity, parameter_max, stream
 
 __all__ = ["UniformDegradation"]
 
@@ -55,13 +54,8 @@ class UniformDegradation(ObservationStage):
                                    in_place=ctx.owned)
 
     def sensing_threat(self, num_rows: int, dtype: torch.dtype) -> SensingThreat | None:
-        if isinstance(self.R, torch.Tensor) and self.R.requires_grad:
-            return None  # the torch path carries the gradient
-        key = (parameter_key(self.R, self.bounds, self.stream_salt), num_rows, dtype)
-        cached = self.__dict__.get("_sensing_threat")
-        if cached is not None and cached[0] == key:
-            return cached[1]
-        rates = uniform_row_rates(self.R, self.bounds.kappa_pos_m, self.bounds.kappa_speed_mps, num_rows, dtype)
-        threat = SensingThreat("uniform", rates, True, self, salt=self.stream_salt)
-        self._sensing_threat = (key, threat, (self.R,))  # holds the tensor keyed by id
-        return threat
+        def build() -> SensingThreat:
+            rates = uniform_row_rates(self.R, self.bounds.kappa_pos_m, self.bounds.kappa_speed_mps, num_rows, dtype)
+            return SensingThreat("uniform", rates, True, self, salt=self.stream_salt)
+
+        return cached_sensing_threat(self, (self.R,), (self.bounds, self.stream_salt), num_rows, dtype, build)

@@ -10,10 +10,11 @@ machine); ``--wall`` reports wall-clock time instead. Overhead = (config - bare)
 For the TorchRL env the transform's own time per step (its observation-time and action-time
 calls, with the same statistic over rounds) is also reported, as a share of the bare step: the
 whole-step difference carries the run-to-run noise of the env step (about +-5 % here), the
-own time does not (it leaves out the cache misses the stage causes the env step). A threat
-that runs inside the simulator's sensing pass (``uas_sep_env.sensing_threat``; the
-adversarial and contamination models directly on the env) is charged the sensing time its
-steps take over the bare env's. The 10 % target flag (B > 1) is judged on the own time, for
+own time does not (it leaves out the cache misses the stage causes the env step). Stages that
+run inside the simulator's sensing pass (``uas_sep_env.sensing_threat``,
+``uas_sep_env.sensing_filter``: the three degradation models directly on the env and the
+paper-solver filters after them or directly on it) are charged the sensing time their steps
+take over the bare env's. The 10 % target flag (B > 1) is judged on the own time, for
 a stack on its outermost stage's increment (``incr. %``: the stack's own time minus that of
 the stack without it).
 
@@ -47,7 +48,7 @@ from uas_sep_env.filters import (
 )
 from uas_sep_env.keys import ACTION_KEY, ACTIVE_KEY, OBSERVATION_KEY
 from uas_sep_env.stages import StageTransform
-from uas_sep_env.stages._in_sensing import threat_of
+from uas_sep_env.stages._in_sensing import filter_of, threat_of
 
 GYM_CONFIGS: dict[str, Callable[[gym.Env], gym.Env]] = {
     "GNSSDegradation (adversarial)": lambda e: GNSSDegradation(e, R=0.5),
@@ -169,7 +170,7 @@ def bench_torch(batch: int, device: str, warmup: int, rounds: int, steps: int,
     own = {name: _time_transform(env.transform, clock) for name, env in envs.items() if name != "bare env"}
     times = _rounds({name: stepper(name) for name in envs}, rounds, steps, clock)
     sensing_time = {name: _own_per_step(spent, rounds, steps) for name, spent in sensed.items()}
-    # A threat run inside the sensing pass (uas_sep_env.sensing_threat) is charged the sensing
+    # Stages run inside the sensing pass (uas_sep_env.sensing_threat, .sensing_filter) are charged the sensing
     # time its steps take over the bare env's (the same statistic over the same rounds).
     charged = {name: sensing_time[name] - sensing_time["bare env"] if _in_sensing(envs[name]) else 0.0
                for name in own}
@@ -178,16 +179,19 @@ def bench_torch(batch: int, device: str, warmup: int, rounds: int, steps: int,
 
 
 def _in_sensing(env: TransformedEnv) -> bool:
-    """Whether the env's first transform is a threat that runs inside the sensing pass."""
+    """Whether the env's first transform runs inside the sensing pass (a threat, or a safety
+    filter with a sensing form; the stages that follow it may join it)."""
     transforms = list(env.transform) if isinstance(env.transform, Compose) else [env.transform]
     first = transforms[0] if transforms else None
-    return isinstance(first, StageTransform) and threat_of(first.stage, env.base_env.airspace) is not None
+    airspace = env.base_env.airspace
+    return isinstance(first, StageTransform) and (threat_of(first.stage, airspace) is not None
+                                                  or filter_of(first.stage, airspace) is not None)
 
 
 def _time_sensing(clock: Callable[[], float]) -> list[float]:
     """Accumulate the time the simulator's fused sensing pass takes, with the preparation of a
-    sensing threat (``[seconds]``, growing): where a threat stage runs inside the sensing pass,
-    that is where its cost is."""
+    sensing plan (``[seconds]``, growing): where stages run inside the sensing pass, that is
+    where their cost is."""
     total = [0.0]
 
     def timed(inner: Callable[..., object]) -> Callable[..., object]:
@@ -201,7 +205,7 @@ def _time_sensing(clock: Callable[[], float]) -> list[float]:
         return call
 
     core.sense_arrays = timed(core.sense_arrays)
-    core.BatchedAirspace._sensing_threat = timed(core.BatchedAirspace._sensing_threat)
+    core.BatchedAirspace._sensing_plan = timed(core.BatchedAirspace._sensing_plan)
     return total
 
 

@@ -21,7 +21,9 @@ pytestmark = pytest.mark.skipif(not sensing_kernel.AVAILABLE, reason="numba not 
 def _assert_same(a, b) -> None:
     for name in a._fields:
         x, y = getattr(a, name), getattr(b, name)
-        if name == "pairs":
+        if name == "assessed":  # no sensing filters here
+            assert x is None and y is None
+        elif name == "pairs":
             for field in ("row", "own_slot", "intruder_slot", "separation_sq_m2", "rank"):
                 assert torch.equal(getattr(x, field), getattr(y, field)), field
         else:

@@ -30,6 +30,7 @@ from uas_sep_env.filters import pair_kernel
 from uas_sep_env.filters.pairs import SlotIndex
 from uas_sep_env.host_state import HostBacked, assign, host_array, host_arrays, set_host_arrays
 from uas_sep_env.layout import ObservationLayout
+from uas_sep_env.planned_sensing import PlannedSensing
 from uas_sep_env.reward import RewardFunction, SeparationReward, StepOutcome, check_per_aircraft_function
 from uas_sep_env.rng import MAX_SEED, combine
 from uas_sep_env.routes import flight_routes, position_and_heading
@@ -37,8 +38,9 @@ from uas_sep_env.safety import NMACEvents, SafetyTracker
 from uas_sep_env.scenario import Scenario
 from uas_sep_env.schedule import sample_spawn_times
 from uas_sep_env.sensing import SensedTraffic, resolve_kernel, sense, sense_arrays
-from uas_sep_env.sensing_kernel import KernelThreat
-from uas_sep_env.sensing_threat import HeadingDirections, SensingThreat
+from uas_sep_env.sensing_filter import SensingFilter, SensingPlan
+from uas_sep_env.sensing_kernel import KernelFilters, KernelThreat
+from uas_sep_env.sensing_threat import SensingThreat
 from uas_sep_env.zones import ZoneMap
 
 __all__ = ["BatchedAirspace", "ScenarioSource", "StepResult", "check_seed"]
@@ -52,7 +54,6 @@ Field = torch.Tensor | np.ndarray  # a StepResult field as given (a CPU NumPy ar
 
 
 _NUMPY_DTYPES = {torch.float32: np.dtype(np.float32), torch.float64: np.dtype(np.float64)}
-_NO_DIRECTIONS = {d: np.zeros((0, 0), d) for d in _NUMPY_DTYPES.values()}
 
 
 def check_seed(seed: Any, name: str = "seed") -> int:
@@ -161,12 +162,14 @@ class BatchedAirspace:
     row that stages (threat models, filters) derive their random numbers from, so every
     random draw of an episode follows from the env seed alone.
 
-    **Sensing threats.** A stage adapter directly on the simulator may set a
-    :class:`~uas_sep_env.sensing_threat.SensingThreat` (:meth:`sense_under`): the fused sensing
-    pass then writes :attr:`observation` already degraded, equal bit for bit to the stage
-    applied afterwards, at a fraction of the cost. :meth:`rows_sensed_under` says which rows
-    carry it and :meth:`true_observation` gives the truth's rows; the state itself (positions,
-    speeds, separations, NMACs) is never touched.
+    **Sensing threats and filters.** A stage adapter directly on the simulator may set a
+    :class:`~uas_sep_env.sensing_threat.SensingThreat` and a chain of
+    :class:`~uas_sep_env.sensing_filter.SensingFilter` (:meth:`sense_under`): the fused sensing
+    pass then writes :attr:`observation` already degraded (and filtered), and leaves the
+    action filters' assessments (:meth:`assessment`), equal bit for bit to the stages applied
+    afterwards, at a fraction of the cost. :meth:`rows_sensed_under` says which rows carry it
+    and :meth:`true_observation` gives the truth's rows; the state itself (positions, speeds,
+    separations, NMACs) is never touched.
 
     ``last_nmac`` holds the :class:`~uas_sep_env.safety.NMACEvents` that began in the last
     :meth:`step` (empty after :meth:`reset`), for recorders such as the encounter forensics.
@@ -273,13 +276,8 @@ class BatchedAirspace:
         self._zone_map: ZoneMap | None | bool = False  # False: not computed for these scenarios
         self._buffers = RecycledBuffers()
         self._record_buffers = RecycledBuffers()  # the recorded pairs' storage (sense_under(record=True))
-        # The sensing threat set by an adapter (sense_under), and the one each row's current
-        # observation row was written under (None: the truth).
-        self._threat: SensingThreat | None = None
-        self._sensed_under: list[tuple[SensingThreat, np.ndarray]] = []  # (threat, (B,) rows)
-        self._record = False  # keep the kept pairs' gathered columns of a step sensed under a threat
-        self._recorded: tuple[np.ndarray, np.ndarray] | None = None
-        self._directions = HeadingDirections()
+        # The sensing plan set by an adapter (sense_under), and what each row carries.
+        self._planned = PlannedSensing(b, n)
         self.last_nmac = NMACEvents(torch.zeros(0, 3, dtype=torch.long, device=self.device),
                                     torch.zeros_like(self.active))
 
@@ -356,28 +354,38 @@ class BatchedAirspace:
         return self._slot_index
 
     # ------------------------------------------------------------------ sensing threats
-    def sense_under(self, threat: SensingThreat | None, record: bool = False) -> bool:
+    def sense_under(self, threat: SensingThreat | SensingPlan | None, record: bool = False,
+                    filters: tuple[SensingFilter, ...] = ()) -> bool:
         """Write the observation rows of every sensing pass from now on (steps and resets)
-        under ``threat`` (``None``: the truth again); see :mod:`uas_sep_env.sensing_threat`.
-        With ``record``, a step's pass also keeps its kept pairs' columns as a stage after it
-        would gather them (:meth:`recorded_pairs`).
+        under ``threat`` (``None``: the truth) and then the safety ``filters`` in order (see
+        :mod:`uas_sep_env.sensing_threat`, :mod:`uas_sep_env.sensing_filter`), or under a
+        whole :class:`~uas_sep_env.sensing_filter.SensingPlan`; with neither, the truth
+        again. With ``record``, a step's pass also keeps its kept pairs' columns as a stage
+        after it would gather them (:meth:`recorded_pairs`).
 
         Returns:
             Whether it applies here: only the fused CPU kernel degrades while it senses (then
             :meth:`rows_sensed_under` says which rows carry it). Otherwise nothing is set.
 
         Raises:
-            ValueError: a threat for another number of rows.
+            ValueError: a threat or filter for another number of rows.
         """
-        if threat is not None and threat.num_rows != self.num_envs:
-            raise ValueError(f"the sensing threat covers {threat.num_rows} rows; this simulator has "
+        if isinstance(threat, SensingPlan):
+            plan = threat
+        else:
+            plan = SensingPlan(threat, tuple(filters)) if threat is not None or filters else None
+        if plan is not None and plan.num_rows != self.num_envs:
+            raise ValueError(f"the sensing plan covers {plan.num_rows} rows; this simulator has "
                              f"{self.num_envs}")
-        foreign = threat is not None and threat.dtype != _NUMPY_DTYPES.get(self.dtype)
-        if self.kernel != "fused" or foreign:
-            self._threat, self._record = None, False
-            return False
-        self._threat, self._record = threat, bool(record) and threat is not None
-        return True
+        if plan is not None and (self.kernel != "fused" or plan.dtype != _NUMPY_DTYPES.get(self.dtype)):
+            plan = None
+        self._planned.set(plan, record)
+        return plan is not None or (threat is None and not filters)
+
+    @property
+    def sensing_plan(self) -> SensingPlan | None:
+        """The plan set by :meth:`sense_under` (``None``: the truth)."""
+        return self._planned.plan
 
     def recorded_pairs(self) -> tuple[tuple[np.ndarray, ...], np.ndarray, np.ndarray] | None:
         """``(kept, columns (5, Q_k), directions (4, Q_k))`` of the current observation's kept
@@ -385,68 +393,41 @@ class BatchedAirspace:
         (:class:`~uas_sep_env.sensing.HostSensing`): ``kept`` the ``(batch row, owner, rank,
         flat row)`` arrays behind :meth:`slot_index`, in its order; ``None`` otherwise, and
         after any other sensing pass."""
-        if self._recorded is None or self._kept is None:
+        recorded = self._planned.recorded
+        if recorded is None or self._kept is None:
             return None
-        return (self._kept, *self._recorded)
+        return (self._kept, *recorded)
 
-    def rows_sensed_under(self, threat: SensingThreat | None) -> np.ndarray:
+    def rows_sensed_under(self, threat: SensingThreat | SensingPlan | None) -> np.ndarray:
         """``(B,)`` bool: the rows whose current observation was written under ``threat``
-        (a matching one, :meth:`SensingThreat.matches`)."""
-        if threat is None:
-            truth = np.ones(self.num_envs, dtype=bool)
-            for _, rows in self._sensed_under:
-                truth &= ~rows
-            return truth
-        for written, rows in self._sensed_under:
-            if threat.matches(written):
-                return rows.copy()
-        return np.zeros(self.num_envs, dtype=bool)
+        (a matching one, :meth:`SensingThreat.matches`; a threat alone is the plan of that
+        threat without filters; ``None``: the truth)."""
+        plan = SensingPlan(threat) if isinstance(threat, SensingThreat) else threat
+        return self._planned.rows_under(plan)
+
+    def assessment(self, plan: SensingPlan, position: int) -> tuple[torch.Tensor, torch.Tensor] | None:
+        """``(slack (B, N, 3), least barrier (B, N))`` the action filter at ``position`` of
+        ``plan`` left in the passes under it (valid for ``rows_sensed_under(plan)``; see
+        :meth:`uas_sep_env.planned_sensing.PlannedSensing.assessment`)."""
+        kept = self._planned.assessment(plan, position)
+        if kept is None:
+            return None
+        b, n = self.num_envs, self.n_flights
+        return torch.from_numpy(kept[0]).view(b, n, 3), torch.from_numpy(kept[1]).view(b, n)
 
     def true_observation(self) -> torch.Tensor:
         """``(B, N, F)`` observation rows of the current state as the truth: :attr:`observation`
-        itself, or, where rows were written under a sensing threat, a fresh sensing pass
+        itself, or, where rows were written under a sensing plan, a fresh sensing pass
         without it (nothing of the simulator changes)."""
-        if not self._sensed_under:
+        if not self._planned.any_planned:
             return self.observation
         return sense(self.layout, *self._sensing_inputs(), self.kernel).observation
 
-    def _sensing_threat(self, rows: torch.Tensor | None) -> KernelThreat | None:
-        """The threat set, for the rows sensed now (``(R,)`` long, or all), as the sensing
-        kernel takes it (``None``: the truth); recorded as those rows' threat."""
-        threat = self._threat
+    def _sensing_plan(self, rows: torch.Tensor | None) -> tuple[KernelThreat | None, KernelFilters | None]:
+        """The plan set, for the rows sensed now (``(R,)`` long, or all), as the sensing kernel
+        takes it (``(None, None)``: the truth); recorded as those rows' plan."""
         index = None if rows is None else rows.cpu().numpy()
-        self._note_sensed(threat, index)
-        if threat is None:
-            return None
-        mode, rates, draw_base, kappa, alpha = threat.kernel_arguments(
-            index, lambda salt: self._stream_base(salt, index))
-        if threat.model == "uniform" and not self._record:  # no headings needed
-            cos = sin = _NO_DIRECTIONS[threat.dtype]
-        else:
-            heading = host_array(self, "heading_rad")
-            cos, sin = self._directions.of(heading if index is None else heading[index], whole_batch=index is None)
-        return mode, rates, draw_base, kappa, alpha, cos, sin, threat.hide
-
-    def _note_sensed(self, threat: SensingThreat | None, index: np.ndarray | None) -> None:
-        """Record that the batch rows ``index`` (all if ``None``) are now written under
-        ``threat`` (``None``: the truth), for :meth:`rows_sensed_under`."""
-        if index is None:
-            self._sensed_under = [] if threat is None else [(threat, np.ones(self.num_envs, dtype=bool))]
-            return
-        kept = []
-        for written, mask in self._sensed_under:
-            mask = mask.copy()
-            mask[index] = False
-            if threat is not None and threat.matches(written):
-                mask[index] = True
-                threat = None  # recorded
-            if mask.any():
-                kept.append((written, mask))
-        if threat is not None:
-            mask = np.zeros(self.num_envs, dtype=bool)
-            mask[index] = True
-            kept.append((threat, mask))
-        self._sensed_under = kept
+        return self._planned.kernel_inputs(index, lambda: host_array(self, "heading_rad"), self._stream_base)
 
     def _stream_base(self, salt: int, index: np.ndarray | None) -> np.ndarray:
         """``(R,)`` int64 ``hash(hash(episode key, salt), step)`` of batch rows ``index`` (all
@@ -556,8 +537,11 @@ class BatchedAirspace:
         (``(R,)`` long) or all rows, under the sensing threat set (if any)."""
         # Whole-batch observations come from recycled storage (never one still referenced).
         buffers = self._buffers if rows is None else None
-        self._recorded = None
-        return sense(self.layout, *self._sensing_inputs(rows), self.kernel, buffers, self._sensing_threat(rows))
+        self._planned.recorded = None
+        threat, filters = self._sensing_plan(rows)
+        sensed = sense(self.layout, *self._sensing_inputs(rows), self.kernel, buffers, threat, filters)
+        self._planned.keep_assessment(None if rows is None else rows.cpu().numpy(), sensed.assessed)
+        return sensed
 
     # ------------------------------------------------------------------ step
     def step(self, action_code: torch.Tensor) -> StepResult:
@@ -637,9 +621,11 @@ class BatchedAirspace:
         set_host_arrays(self, {"speed_mps": speed_after, "along_m": along, "active": active, "spawned": spawned,
                                "finished": finished, "flight_time_s": flight_time, "previous_action": previous,
                                "position_m": position, "heading_rad": heading})
+        threat, filters = self._sensing_plan(None)
         sensed = sense_arrays(self.layout, position, active, speed_after, heading, to_goal, previous,
-                              self._buffers, self._sensing_threat(None), self._record, self._record_buffers)
-        self._recorded = sensed.recorded
+                              self._buffers, threat, self._planned.record, self._record_buffers, filters)
+        self._planned.recorded = sensed.recorded
+        self._planned.keep_assessment(None, sensed.assessed)
         nmac, nmac_started, nmac_count = self.safety.update_arrays(*sensed.pairs[:4])
         self.last_nmac = nmac
         assign(self, "observation", sensed.observation)

@@ -26,7 +26,7 @@ from uas_sep_env import sensing_kernel
 from uas_sep_env.buffers import RecycledBuffers
 from uas_sep_env.host_state import tensor_of
 from uas_sep_env.layout import ObservationLayout
-from uas_sep_env.sensing_kernel import KernelThreat
+from uas_sep_env.sensing_kernel import KernelFilters, KernelThreat
 
 __all__ = ["TrafficPicture", "InRangePairs", "SensedTraffic", "sense", "traffic_picture",
            "in_range_pairs", "kept_pairs", "intruder_tables", "build_observation", "FAR_M",
@@ -232,6 +232,8 @@ class SensedTraffic(NamedTuple):
         intruder_ids: ``(R, N, K)`` long flight slot in each intruder slot, ``-1`` if empty.
         kept_row, kept_own_slot, kept_rank: ``(Q_k,)`` long, the filled intruder slots
             (row, owner slot, rank), sorted by ``(row, owner, rank)``.
+        assessed: With sensing filters, the action filters' ``(slack (S, R N, 3), least
+            barrier (S, R N))`` (:func:`uas_sep_env.sensing_kernel.sense_rows`); else ``None``.
     """
 
     pairs: InRangePairs
@@ -241,6 +243,7 @@ class SensedTraffic(NamedTuple):
     kept_row: torch.Tensor
     kept_own_slot: torch.Tensor
     kept_rank: torch.Tensor
+    assessed: tuple[np.ndarray, np.ndarray] | None = None
 
 
 def resolve_kernel(kernel: str, device: torch.device) -> Literal["torch", "fused"]:
@@ -273,7 +276,7 @@ def _zeros(numel: int, like: torch.Tensor, buffers: RecycledBuffers | None) -> t
 def sense(layout: ObservationLayout, position_m: torch.Tensor, active: torch.Tensor,
           own: tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor],
           kernel: Literal["torch", "fused"] = "torch", buffers: RecycledBuffers | None = None,
-          threat: KernelThreat | None = None) -> SensedTraffic:
+          threat: KernelThreat | None = None, filters: KernelFilters | None = None) -> SensedTraffic:
     """Remote ID sensing of ``R`` airspace rows: pairs in range, intruder slots, observations.
 
     Args:
@@ -289,13 +292,15 @@ def sense(layout: ObservationLayout, position_m: torch.Tensor, active: torch.Ten
         threat: A :class:`~uas_sep_env.sensing_threat.SensingThreat` for these rows as
             :func:`uas_sep_env.sensing_kernel.sense_rows` takes it: the observation rows are
             written degraded (fused kernel only).
+        filters: Safety filters applied after ``threat`` (fused kernel only; see
+            :func:`uas_sep_env.sensing_kernel.sense_rows`).
     """
     k = layout.num_intruders
     range_m = float(layout.sensing_range_m)
     if kernel == "fused":
-        return _sense_fused(layout, position_m, active, own, buffers, threat)
-    if threat is not None:
-        raise ValueError("a sensing threat needs the fused kernel (kernel='fused')")
+        return _sense_fused(layout, position_m, active, own, buffers, threat, filters)
+    if threat is not None or filters is not None:
+        raise ValueError("a sensing threat or filter needs the fused kernel (kernel='fused')")
     picture = traffic_picture(position_m, active)
     pairs = in_range_pairs(picture, range_m)
     kept = kept_pairs(pairs, k)
@@ -322,6 +327,7 @@ class HostSensing(NamedTuple):
         recorded: With ``record``: ``(columns (5, Q_k), directions (4, Q_k))`` of the kept
             pairs as a fused pair kernel would gather them from the rows just written
             (:func:`uas_sep_env.sensing_kernel.sense_rows`); else ``None``.
+        assessed: With ``filters``, as in :class:`SensedTraffic`.
     """
 
     observation: torch.Tensor | np.ndarray
@@ -330,18 +336,20 @@ class HostSensing(NamedTuple):
     pairs: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
     kept: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
     recorded: tuple[np.ndarray, np.ndarray] | None = None
+    assessed: tuple[np.ndarray, np.ndarray] | None = None
 
 
 def _sense_fused(layout: ObservationLayout, position_m: torch.Tensor, active: torch.Tensor,
                  own: tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor],
                  buffers: RecycledBuffers | None,
-                 threat: KernelThreat | None) -> SensedTraffic:
+                 threat: KernelThreat | None, filters: KernelFilters | None) -> SensedTraffic:
     arrays = [(x if x.is_contiguous() else x.contiguous()).numpy() for x in (position_m, active, *own)]
-    host = sense_arrays(layout, *arrays, buffers, threat)
+    host = sense_arrays(layout, *arrays, buffers, threat, filters=filters)
     pairs = InRangePairs(*(torch.from_numpy(x) for x in host.pairs))
     observation, ids = (x if isinstance(x, torch.Tensor) else tensor_of(x)
                         for x in (host.observation, host.intruder_ids))
-    return SensedTraffic(pairs, observation, host.nearest_m, ids, *(torch.from_numpy(x) for x in host.kept[:3]))
+    return SensedTraffic(pairs, observation, host.nearest_m, ids, *(torch.from_numpy(x) for x in host.kept[:3]),
+                         host.assessed)
 
 
 _TORCH_DTYPES = {np.dtype(np.float32): torch.float32, np.dtype(np.float64): torch.float64}
@@ -351,7 +359,8 @@ def sense_arrays(layout: ObservationLayout, position_m: np.ndarray, active: np.n
                  heading: np.ndarray, to_goal: np.ndarray, previous_action: np.ndarray,
                  buffers: RecycledBuffers | None = None,
                  threat: KernelThreat | None = None, record: bool = False,
-                 record_buffers: RecycledBuffers | None = None) -> HostSensing:
+                 record_buffers: RecycledBuffers | None = None,
+                 filters: KernelFilters | None = None) -> HostSensing:
     """:func:`sense` with the fused CPU kernel on NumPy arrays (the simulator's fused step).
 
     Args:
@@ -363,6 +372,7 @@ def sense_arrays(layout: ObservationLayout, position_m: np.ndarray, active: np.n
         record: With ``threat``, also keep the kept pairs' gathered columns
             (:attr:`HostSensing.recorded`), in storage from ``record_buffers`` (a pool of its
             own: those buffers are live alongside the observation's).
+        filters: Safety filters after ``threat`` (:attr:`HostSensing.assessed`).
     """
     rows, n = active.shape
     k = layout.num_intruders
@@ -387,6 +397,6 @@ def sense_arrays(layout: ObservationLayout, position_m: np.ndarray, active: np.n
                  if record_buffers is not None else np.empty(numel, position_m.dtype))
     out = sensing_kernel.sense_rows(position_m, active, speed, heading, to_goal, previous_action,
                                     float(layout.sensing_range_m), k, rows_out,
-                                    _NO_IDS if ids is None else ids.numpy(), threat, store)
+                                    _NO_IDS if ids is None else ids.numpy(), threat, store, filters)
     nearest = torch.from_numpy(out[9]).sqrt_()  # torch's sqrt, as the torch path takes it
-    return HostSensing(observation, nearest, out[10] if ids is None else ids, out[:5], out[5:9], out[11])
+    return HostSensing(observation, nearest, out[10] if ids is None else ids, out[:5], out[5:9], out[11], out[12])

@@ -28,14 +28,19 @@ try:  # numba is a dependency, but the package still works (torch path) where it
 except ImportError:  # pragma: no cover - exercised only where numba is absent
     numba = None
 
-__all__ = ["AVAILABLE", "KernelThreat", "sense_rows", "mix64", "contamination_rate", "uniform_draw"]
+__all__ = ["AVAILABLE", "KernelThreat", "KernelFilters", "sense_rows", "mix64", "contamination_rate", "uniform_draw"]
 
 AVAILABLE = numba is not None
 """Whether the fused kernel can run here (numba importable)."""
 
 KernelThreat = tuple[int, np.ndarray, np.ndarray, tuple[float, float], np.ndarray, np.ndarray, np.ndarray, bool]
 """A sensing threat as :func:`sense_rows` takes it: ``(mode, rates, draw_base, (kappa_pos,
-kappa_speed), alpha, cos heading, sin heading, hide)``."""
+kappa_speed), alpha, cos heading, sin heading, hide)`` (mode 0: the truth, with the headings'
+cosines and sines for the filters)."""
+
+KernelFilters = tuple[np.ndarray, np.ndarray, np.ndarray]
+"""A chain of safety filters as :func:`sense_rows` takes it: ``(kind (S,) int64, rates (S, 7,
+R), law (6,))`` (:meth:`uas_sep_env.sensing_filter.SensingPlan.kernel_filters`)."""
 
 
 def _grown(values, used, capacity):  # pragma: no cover - compiled by numba
@@ -114,11 +119,123 @@ def _degraded_own(rx, ry, sx, sy, own, goal, ci, si, signed_dv, dp, direction,
     return shown_own, shown_goal
 
 
+def _filter_row(observation, intruder_ids, r, flying, kept_of, m, cos_h, sin_h, kind, rates, f, law, d_safe_sq,
+                one, inf, work, slack_out, least_out):  # pragma: no cover - compiled by numba
+    """One safety filter of a sensing pass's chain (:mod:`uas_sep_env.sensing_filter`) on
+    batch row ``r``, whose ``m`` flying aircraft ``flying[:m]`` were just written (one call
+    per row: a call per owner would cost more than the math): for each owner with kept
+    intruders, the paper's worst case (``pair_kernel._paper_arith``, the critical pair's own
+    speed, every pair's barrier at the assembled state, in the same order and dtype as the
+    post-hoc kernels); then ``kind`` 1 writes ``o*`` into the row, ``kind`` 2 writes each
+    action code's CBF slack and the least barrier (``pair_kernel._cbf_slack_pairs``) into
+    ``slack_out[f, r * N + i]`` / ``least_out[f, r * N + i]`` (``+inf`` for every aircraft
+    without one). ``rates[f, :, r]``: ``(half, dv, alpha, lead, cross, curve, decay)`` of the
+    row; ``law``: the speed change of each code, the envelope (m/s) and the step (s).
+    ``kept_of[i]``: owner ``i``'s kept intruders; ``inf``: ``+inf`` in the dtype; ``work``:
+    ``(5, K)`` scratch. Branch-free where the outcome is data (rows hold ~1 pair per owner, so
+    a data branch mispredicts often)."""
+    n = observation.shape[1]
+    half, dv, alpha = rates[f, 0, r], rates[f, 1, r], rates[f, 2, r]
+    lead, cross, curve, decay = rates[f, 3, r], rates[f, 4, r], rates[f, 5, r], rates[f, 6, r]
+    step, low, high = law[5], law[3], law[4]
+    if kind == 2:
+        for s in range(n):  # +inf where nothing constrains an aircraft
+            slack_out[f, r * n + s, 0] = inf
+            slack_out[f, r * n + s, 1] = inf
+            slack_out[f, r * n + s, 2] = inf
+            least_out[f, r * n + s] = inf
+    for a in range(m):
+        i = flying[a]
+        kept = kept_of[i]
+        if kept == 0:
+            continue
+        own = observation[r, i, 0]
+        ci, si = cos_h[r, i], sin_h[r, i]
+        best = 0
+        lowest = inf
+        nan = False
+        for u in range(kept):
+            base = 4 + u * 5
+            j = intruder_ids[r, i, u]
+            cj, sj = cos_h[r, j], sin_h[r, j]
+            a_east = -observation[r, i, base]
+            b_north = -observation[r, i, base + 1]
+            speed = observation[r, i, base + 2]
+            rx = a_east - half * ((a_east > 0) * one - (a_east < 0) * one)
+            ry = b_north - half * ((b_north > 0) * one - (b_north < 0) * one)
+            t = rx * ci + ry * si
+            w = rx * cj + ry * sj
+            own_p = own - dv * ((t > 0) * one - (t < 0) * one)
+            speed_p = speed + dv * ((w > 0) * one - (w < 0) * one)
+            vx = own_p * ci - speed_p * cj
+            vy = own_p * si - speed_p * sj
+            barrier = ((rx * rx + ry * ry) - d_safe_sq) + alpha * (rx * vx + ry * vy)
+            work[0, u], work[1, u], work[2, u], work[3, u] = rx, ry, speed_p, own_p
+            nan = nan | (barrier != barrier)
+            take = (u == 0) | (barrier < lowest)  # the first least (ties to the lower slot)
+            best = u if take else best
+            lowest = barrier if take else lowest
+        # The own speed is the critical pair's (a NaN barrier keeps the observed one).
+        marked = not nan
+        row_speed = work[3, best] if marked else own
+        if kind == 1:
+            for u in range(kept):
+                base = 4 + u * 5
+                observation[r, i, base] = -work[0, u]
+                observation[r, i, base + 1] = -work[1, u]
+                observation[r, i, base + 2] = work[2, u]
+            if marked:
+                observation[r, i, 0] = row_speed
+            continue
+        flat = r * n + i
+        worst0 = worst1 = worst2 = least = inf
+        nan0 = nan1 = nan2 = nan_least = False
+        down = _clamp(row_speed + law[0], low, high) - row_speed
+        hold = _clamp(row_speed + law[1], low, high) - row_speed
+        up = _clamp(row_speed + law[2], low, high) - row_speed
+        for u in range(kept):
+            j = intruder_ids[r, i, u]
+            cj, sj = cos_h[r, j], sin_h[r, j]
+            rx, ry, speed = work[0, u], work[1, u], work[2, u]
+            vx = row_speed * ci - speed * cj
+            vy = row_speed * si - speed * sj
+            barrier = ((rx * rx + ry * ry) - d_safe_sq) + alpha * (rx * vx + ry * vy)  # at the assembled state
+            ax = rx + step * vx
+            ay = ry + step * vy
+            a_q = ax * ci + ay * si
+            c0 = (((ax * ax + ay * ay) - d_safe_sq) + alpha * (ax * vx + ay * vy)) - decay * barrier
+            c1 = lead * a_q + cross * (ci * vx + si * vy)
+            s0 = c0 + down * (c1 + down * curve)
+            s1 = c0 + hold * (c1 + hold * curve)
+            s2 = c0 + up * (c1 + up * curve)
+            nan0, nan1, nan2 = nan0 | (s0 != s0), nan1 | (s1 != s1), nan2 | (s2 != s2)
+            nan_least = nan_least | (barrier != barrier)
+            worst0 = s0 if s0 < worst0 else worst0
+            worst1 = s1 if s1 < worst1 else worst1
+            worst2 = s2 if s2 < worst2 else worst2
+            least = barrier if barrier < least else least
+        # A NaN slack makes the row's worst NaN, as torch's amin does.
+        slack_out[f, flat, 0] = worst0 if not nan0 else np.nan
+        slack_out[f, flat, 1] = worst1 if not nan1 else np.nan
+        slack_out[f, flat, 2] = worst2 if not nan2 else np.nan
+        least_out[f, flat] = least if not nan_least else np.nan
+
+
+def _clamp(x, low, high):  # pragma: no cover - compiled by numba
+    """torch.clamp as selects (NaN stays NaN), as ``pair_kernel._clamp``."""
+    x = low if x < low else x
+    return high if x > high else x
+
+
 def _sense_rows(position, active, speed, heading, to_goal, previous_action, range_m, range_sq, one, k,
                 observation, intruder_ids, mode, rates, draw_base, draw_bits, kappa_pos, kappa_speed, alpha_of_row,
                 cos_h, sin_h, show_zero, direction, d_safe_sq, record,
-                store):  # pragma: no cover - compiled by numba
+                store, filter_kind, filter_rates, law, slack_out, least_out):  # pragma: no cover - numba
     rows, n = active.shape
+    num_filters = filter_kind.shape[0]
+    filter_work = np.empty((5, max(k, 1)), observation.dtype)
+    kept_of = np.zeros(n, np.int64)  # per owner slot of the row being sensed: intruders kept
+    inf = one * np.float32(np.inf)  # +inf in the dtype
     degrade = mode == 1 or mode == 2  # the adversarial model, or R-contamination (draws)
     draws = mode == 2
     noise = mode == 3  # the uniform model
@@ -216,6 +333,7 @@ def _sense_rows(position, active, speed, heading, to_goal, previous_action, rang
             i = flying[a]
             c = found[i]
             found[i] = 0
+            kept_of[i] = c if c < k else k
             near_slot = found_slot[i]
             near_sq = found_sq[i]
             # Insertion sort by (separation, slot): the torch path's stable order.
@@ -297,6 +415,10 @@ def _sense_rows(position, active, speed, heading, to_goal, previous_action, rang
             if noise:
                 observation[r, i, 0] = observation[r, i, 0] + own_draw[2] * speed_rate
                 observation[r, i, 2] = observation[r, i, 2] + own_draw[3] * position_rate
+        # The chain of safety filters, in order, on the row as written so far (still in cache).
+        for f in range(num_filters):
+            _filter_row(observation, intruder_ids, r, flying, kept_of, m, cos_h, sin_h, filter_kind[f], filter_rates,
+                        f, law, d_safe_sq, one, inf, filter_work, slack_out, least_out)
     # Few output blocks (returning an array from a compiled function costs ~0.5 us).
     pair_ints = np.empty((4, q), np.int64)
     pair_ints[0] = pair_row[:q]
@@ -346,6 +468,12 @@ def _no_threat(dtype: np.dtype) -> KernelThreat:
     return 0, empty, np.zeros(0, np.int64), (0.0, 0.0), np.zeros(0, dtype), empty, empty, True
 
 
+@functools.lru_cache(maxsize=4)
+def _no_filters(dtype: np.dtype) -> KernelFilters:
+    """The ``filters`` argument of a pass without safety filters."""
+    return np.zeros(0, np.int64), np.zeros((0, 7, 0), dtype), np.zeros(6, dtype)
+
+
 @functools.lru_cache(maxsize=16)
 def _range_constants(range_m: float, dtype: np.dtype) -> tuple[float, np.generic, np.generic]:
     """The range, its square in ``dtype`` (as torch compares) and 1 in ``dtype``."""
@@ -362,6 +490,8 @@ if AVAILABLE:
     _kept_columns = numba.njit(cache=True, nogil=True, boundscheck=False)(_kept_columns)
     _degraded_slot = numba.njit(cache=True, nogil=True)(_degraded_slot)
     _degraded_own = numba.njit(cache=True, nogil=True)(_degraded_own)
+    _clamp = numba.njit(cache=True, nogil=True, inline="always")(_clamp)
+    _filter_row = numba.njit(cache=True, nogil=True, boundscheck=False)(_filter_row)
     _compiled = numba.njit(cache=True, nogil=True, boundscheck=False)(_sense_rows)
 else:  # pragma: no cover
     _compiled = None
@@ -370,7 +500,8 @@ else:  # pragma: no cover
 def sense_rows(position: np.ndarray, active: np.ndarray, speed: np.ndarray, heading: np.ndarray,
                to_goal: np.ndarray, previous_action: np.ndarray, range_m: float, k: int,
                observation: np.ndarray, intruder_ids: np.ndarray,
-               threat: KernelThreat | None = None, record: np.ndarray | None = None) -> tuple[Any, ...]:
+               threat: KernelThreat | None = None, record: np.ndarray | None = None,
+               filters: KernelFilters | None = None) -> tuple[Any, ...]:
     """Fill one batch of observation rows and return its in-range pair list.
 
     Args:
@@ -398,6 +529,13 @@ def sense_rows(position: np.ndarray, active: np.ndarray, speed: np.ndarray, head
         record: With ``threat``, also return the kept pairs' columns as a stage after this
             pass would gather them (:func:`_kept_columns`), for the hand-off to it, written
             into this 1-D array of ``position``'s dtype (at least ``9 R N k`` elements).
+        filters: After the threat (if any), a chain of safety filters on each owner's row as
+            written so far (:mod:`uas_sep_env.sensing_filter`): ``kind`` 1, the observation
+            filter (``o*`` written into the row), 2, the CBF assessment (slack and least
+            barrier returned); ``rates[s]`` ``(7, R)`` per batch row ``(2 R_max kappa_p,
+            R_max kappa_v, alpha_s, 2 dt + alpha_s, alpha_s dt, dt^2 + alpha_s dt, 1 -
+            gamma)``; ``law`` ``(-2.57, 0, 2.57, 7.5, 36, dt)``. Needs the headings' cosines
+            and sines in ``threat`` (mode 0 for the truth).
 
     Returns:
         ``(row, own_slot, intruder_slot, separation_sq_m2, rank)``, ``(Q,)`` arrays of every
@@ -408,7 +546,9 @@ def sense_rows(position: np.ndarray, active: np.ndarray, speed: np.ndarray, head
         ``(R, N)`` nearest in-range squared separation (m^2, ``inf`` if none; the caller
         takes the square root with torch, whose CPU sqrt is not always correctly rounded, so
         both paths round alike), the ``(R, N, k)`` intruder ids and, with ``record``,
-        ``(columns (5, Q_k), directions (4, Q_k))`` (else ``None``).
+        ``(columns (5, Q_k), directions (4, Q_k))`` (else ``None``); then, with ``filters``,
+        ``(slack (S, R N, 3), least barrier (S, R N))`` of each filter (``+inf`` where no
+        intruder is kept; rows of observation filters stay ``+inf``), else ``None``.
     """
     if _compiled is None:
         raise RuntimeError("the fused sensing kernel needs numba (pip install numba)")
@@ -417,15 +557,24 @@ def sense_rows(position: np.ndarray, active: np.ndarray, speed: np.ndarray, head
     recording = record is not None and threat is not None
     if recording and record.shape[0] < 9 * active.size * k:
         raise ValueError(f"record needs {9 * active.size * k} elements, got {record.shape[0]}")
-    if recording and cos_h.shape != active.shape:
-        raise ValueError("recording the pairs needs the headings' cosines and sines")
+    if (recording or filters is not None) and cos_h.shape != active.shape:
+        raise ValueError("recording the pairs or filtering needs the headings' cosines and sines")
+    kind, filter_rates, law = _no_filters(position.dtype) if filters is None else filters
+    num_filters, numel = kind.shape[0], active.size
+    if filters is not None and (filter_rates.shape != (num_filters, 7, active.shape[0]) or law.shape != (6,)):
+        raise ValueError(f"filters need rates ({num_filters}, 7, {active.shape[0]}) and law (6,), got "
+                         f"{filter_rates.shape} and {law.shape}")
+    slack = np.empty((num_filters, numel, 3), position.dtype)
+    least = np.empty((num_filters, numel), position.dtype)
     pair_ints, pair_sq, kept, nearest_sq, ids, columns, directions = _compiled(
         position, active, speed, heading, to_goal, previous_action, *_range_constants(float(range_m), position.dtype),
         k, observation, intruder_ids, mode, rates, draw_base.view(np.uint64),
         53 if position.dtype == np.float64 else 24,
         dtype(kappa[0]), dtype(kappa[1]), alpha, cos_h, sin_h, dtype(1.0 if hide else 0.0),
         dtype(1.0 if hide else -1.0), dtype(NMAC_DISTANCE_M**2), recording,
-        record if recording else _no_threat(position.dtype)[4])  # an empty array of the dtype
+        record if recording else _no_threat(position.dtype)[4],  # an empty array of the dtype
+        kind, filter_rates, law, slack, least)
     row, own, intruder, rank = pair_ints
     recorded = (columns, directions) if recording else None
-    return (row, own, intruder, pair_sq, rank, *kept, nearest_sq, ids, recorded)
+    assessed = None if filters is None else (slack, least)
+    return (row, own, intruder, pair_sq, rank, *kept, nearest_sq, ids, recorded, assessed)

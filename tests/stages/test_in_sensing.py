@@ -293,7 +293,7 @@ def test_torchrl_in_sensing_equals_post_hoc(monkeypatch: pytest.MonkeyPatch, pos
                   [_threat_transform(model=model), StageTransform(make_filter("cbf", R_max=0.6)),
                    StageTransform(make_filter("observation", R_max=0.6))]):
         fused, env = _torch_rollout(stack)
-        assert not post_hoc_calls and env.base_env.airspace._threat is None
+        assert not post_hoc_calls and env.base_env.airspace.sensing_plan is None
         with monkeypatch.context() as m:
             _post_hoc(m)
             rebuilt = [StageTransform(t.stage) for t in stack]
@@ -341,7 +341,7 @@ def test_torchrl_not_first_or_not_vouched_runs_post_hoc(post_hoc_calls: list[int
 def test_base_env_used_directly_sees_the_truth() -> None:
     env = TransformedEnv(UASSepTorchEnv(num_envs=2, seed=3), _threat_transform())
     env.rollout(5)
-    assert env.base_env.airspace._threat is None
+    assert env.base_env.airspace.sensing_plan is None
     td = env.base_env.rollout(3)
     truth = env.base_env.airspace.true_observation()
     assert torch.equal(td[("next", *OBSERVATION_KEY)][:, -1], truth)
@@ -442,7 +442,9 @@ def test_sensing_pass_hands_its_pairs_to_the_filters(monkeypatch: pytest.MonkeyP
                                                      model: str) -> None:
     """In front of the CBF and observation filters the sensing pass records the pairs it
     wrote, and neither filter gathers (the rows equal the post-hoc chain's, tested above);
-    alone, nothing is recorded."""
+    alone, nothing is recorded. (The filters run post hoc here; their own sensing form is
+    tested in test_in_sensing_filters.py.)"""
+    monkeypatch.setattr(in_sensing, "filter_of", lambda stage, airspace: None)
     stack = [_threat_transform(model=model), StageTransform(make_filter("cbf", R_max=0.6)),
              StageTransform(make_filter("observation", R_max=0.6))]
     fused, env = _torch_rollout(stack, steps=30)

@@ -25,7 +25,7 @@ from .pairs import PairList, SlotIndex, flat_active, scan_slots
 from .params import Parameter, flat_parameter
 
 __all__ = ["KERNELS", "use_fused", "offer_sensed_pairs", "adversarial_fused", "adversarial_row_rates",
-           "uniform_row_rates", "per_row", "uniform_fused",
+           "uniform_row_rates", "per_row", "uniform_fused", "paper_filter_rates",
            "FusedWorstCase", "paper_worst_case_fused", "cbf_slack_fused", "select_fused"]
 
 KERNELS: tuple[str, ...] = ("auto", "torch", "fused")
@@ -305,6 +305,29 @@ def uniform_row_rates(R: Parameter, kappa_pos_m: float, kappa_speed_mps: float, 
     flat = _flat_rows_parameter(R, "R", num_rows, dtype)
     *rates, mode = _same_mode(dtype, flat * kappa_pos_m, flat * kappa_speed_mps)
     return _spread(tuple(rates), mode, num_rows, dtype)
+
+
+def paper_filter_rates(R_max: Parameter, kappa_pos_m: float, kappa_speed_mps: float, alpha_s: Parameter,
+                       gamma: Parameter | None, step_s: float, num_rows: int, dtype: torch.dtype) -> np.ndarray:
+    """``(7, B)`` per batch row, in ``dtype``: the paper worst case's ``2 R_max kappa_p``,
+    ``R_max kappa_v`` and ``alpha_s`` with the roundings :func:`paper_worst_case_fused` gives
+    them, then the CBF slack's ``2 dt + alpha_s``, ``alpha_s dt``, ``dt^2 + alpha_s dt`` and
+    ``1 - gamma`` with those of :func:`cbf_slack_fused` (zeros for ``gamma=None``, an
+    observation filter): the rates of :class:`~uas_sep_env.sensing_filter.SensingFilter`."""
+    rate = _flat_rows_parameter(R_max, "R_max", num_rows, dtype)
+    dp, dv = rate * kappa_pos_m, rate * kappa_speed_mps
+    *bounds, mode = _same_mode(dtype, 2.0 * dp, dv)
+    out = np.zeros((7, num_rows), _NUMPY_DTYPES[dtype])
+    out[:2] = _spread(tuple(bounds), mode, num_rows, dtype)
+    alpha = _flat_rows_parameter(alpha_s, "alpha_s", num_rows, dtype)
+    values, mode = _coefficient(alpha, dtype)
+    out[2] = _spread((values,), mode, num_rows, dtype)[0]
+    if gamma is not None:
+        *terms, mode = _same_mode(dtype, 2.0 * step_s + alpha, alpha * step_s, step_s * step_s + alpha * step_s)
+        out[3:6] = _spread(tuple(terms), mode, num_rows, dtype)
+        decay, mode = _coefficient(1.0 - _flat_rows_parameter(gamma, "gamma", num_rows, dtype), dtype)
+        out[6] = _spread((decay,), mode, num_rows, dtype)[0]
+    return out
 
 
 def uniform_fused(layout: ObservationLayout, out: torch.Tensor, R: Parameter, kappa_pos_m: float,

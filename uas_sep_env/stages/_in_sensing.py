@@ -1,28 +1,37 @@
-"""A threat stage run inside the simulator's sensing pass (:mod:`uas_sep_env.sensing_threat`).
+"""Stages run inside the simulator's sensing pass (:mod:`uas_sep_env.sensing_threat`,
+:mod:`uas_sep_env.sensing_filter`).
 
 An adapter whose observation stage sits directly on the simulator (nothing in between that
 could change the rows) asks for the stage's sensing form with :func:`threat_of`, sets it on
 the simulator around the calls that sense (:meth:`~uas_sep_env.core.BatchedAirspace.sense_under`),
 and then takes the stage's output from :func:`stage_rows`: the rows as they came where the
-sensing pass already wrote them degraded, the post-hoc stage elsewhere. The result is the
-post-hoc stage's bit for bit (``tests/stages/test_in_sensing.py``); only the cost moves.
+sensing pass already wrote them degraded, the post-hoc stage elsewhere. Safety filters that
+follow it unbroken (or sit first themselves) join the same pass with their
+:func:`filter_of` form, in order: each adapter of the chain is :class:`Armed` with its place,
+and takes its output from the pass (the rows as they are, :func:`planned_assessment`) when
+every row carries the plan; otherwise the chain's first adapter hands the truth's rows back
+(:func:`truth_back`) and every stage runs post hoc. The result is the post-hoc stages' bit for
+bit (``tests/stages/test_in_sensing.py``, ``tests/stages/test_in_sensing_filters.py``); only
+the cost moves.
 """
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
 
 from uas_sep_env.filters.fused import offer_sensed_pairs
+from uas_sep_env.sensing_filter import SensingFilter, SensingPlan
 from uas_sep_env.sensing_threat import SensingThreat
 
 from . import _chain as chain
-from .base import ObservationStage, Stage
+from .base import ActionStage, Assessment, ObservationStage, Stage
 from .context import StageContext
 
-__all__ = ["threat_of", "stage_rows", "sensing_under", "on_simulator", "all_rows_carry", "pass_on"]
+__all__ = ["threat_of", "filter_of", "stage_rows", "sensing_under", "on_simulator", "all_rows_carry", "pass_on",
+           "Armed", "plan_of", "arm", "carried", "truth_back", "planned_assessment"]
 
 _PASS_THROUGH = ("OrderEnforcing", "PassiveEnvChecker", "TimeLimit", "RecordEpisodeStatistics")
 """Gymnasium wrappers (single and vector, by class name) that hand the rows on untouched."""
@@ -47,12 +56,13 @@ def all_rows_carry(threat: SensingThreat | None, airspace: Any | None) -> bool:
     return threat is not None and airspace is not None and bool(airspace.rows_sensed_under(threat).all())
 
 
-def _vouches(stage: ObservationStage) -> bool:
-    """The class that defines the stage's ``transform`` also defines its ``sensing_threat``
-    (a subclass that changes the transform does not inherit the sensing form)."""
+def _vouches(stage: Stage, form: str) -> bool:
+    """The class that defines the stage's ``transform`` (``assess``) also defines its sensing
+    ``form`` (a subclass that changes the transform does not inherit the sensing form)."""
+    method = "assess" if isinstance(stage, ActionStage) else "transform"
     for cls in type(stage).__mro__:
-        if "transform" in cls.__dict__:
-            return "sensing_threat" in cls.__dict__
+        if method in cls.__dict__:
+            return form in cls.__dict__
     return False
 
 
@@ -60,9 +70,76 @@ def threat_of(stage: Stage, airspace: Any | None) -> SensingThreat | None:
     """``stage``'s sensing form for ``airspace`` (its rows, its dtype), or ``None`` where it
     has none or the simulator cannot apply one (not the fused CPU kernel)."""
     if (airspace is None or getattr(airspace, "kernel", None) != "fused" or not isinstance(stage, ObservationStage)
-            or stage.broadcast_fields or not _vouches(stage)):
+            or stage.broadcast_fields or not _vouches(stage, "sensing_threat")):
         return None
     return stage.sensing_threat(airspace.num_envs, airspace.dtype)
+
+
+def filter_of(stage: Stage, airspace: Any | None) -> SensingFilter | None:
+    """``stage``'s sensing-filter form for ``airspace``, or ``None`` where it has none or the
+    simulator cannot apply one."""
+    if (airspace is None or getattr(airspace, "kernel", None) != "fused"
+            or getattr(stage, "broadcast_fields", ()) or not _vouches(stage, "sensing_filter")):
+        return None
+    return stage.sensing_filter(airspace.num_envs, airspace.dtype)
+
+
+class Armed(NamedTuple):
+    """An adapter's place in the sensing plan armed for the env's next call.
+
+    Attributes:
+        plan: The plan the simulator was set to sense under.
+        position: The adapter's place in ``plan.filters`` (``None``: it holds ``plan.threat``).
+        last: It is the plan's last stage (it passes the recorded pairs on).
+        members: For the chain's first adapter, every adapter armed (itself first), else ``()``.
+    """
+
+    plan: SensingPlan
+    position: int | None
+    last: bool
+    members: tuple[Any, ...] = ()
+
+
+def plan_of(previous: SensingPlan | None, threat: SensingThreat | None,
+            filters: list[SensingFilter]) -> SensingPlan:
+    """The plan of ``threat`` then ``filters``: ``previous`` itself while its parts are the
+    same objects (the stages' cached forms; then matching it is an identity check)."""
+    if (previous is not None and previous.threat is threat and len(previous.filters) == len(filters)
+            and all(a is b for a, b in zip(previous.filters, filters, strict=True))):
+        return previous
+    return SensingPlan(threat, tuple(filters))
+
+
+def arm(members: list[Any], plan: SensingPlan) -> None:
+    """Give each adapter of a chain (the first first) its :class:`Armed` place in ``plan``."""
+    offset = 0 if plan.threat is None else -1
+    for k, member in enumerate(members):
+        position = None if k == 0 and plan.threat is not None else k + offset
+        member._armed = Armed(plan, position, k == len(members) - 1, tuple(members) if k == 0 else ())
+
+
+def carried(armed: Armed | None, airspace: Any | None) -> bool:
+    """Whether every row of the simulator's current observation was written under the plan
+    ``armed`` holds (then each stage's output is what the pass left)."""
+    return armed is not None and airspace is not None and bool(airspace.rows_sensed_under(armed.plan).all())
+
+
+def truth_back(armed: Armed, airspace: Any) -> torch.Tensor | None:
+    """For the chain's first adapter when not every row carries a plan with filters (a reset
+    outside the adapters sensed some rows without it): the rows to run the chain on post hoc
+    instead, the truth's (``None``: the current rows are the truth already); every member
+    is disarmed. A plan of a threat alone leaves its rows to :func:`stage_rows`."""
+    for member in armed.members:
+        member._armed = None
+    if airspace.rows_sensed_under(None).all():
+        return None
+    return airspace.true_observation()
+
+
+def planned_assessment(armed: Armed, airspace: Any) -> Assessment:
+    """The assessment the pass made for the action stage ``armed`` for (every row carries it)."""
+    slack, least = airspace.assessment(armed.plan, armed.position)
+    return Assessment(slack, {"min_barrier": least})
 
 
 class sensing_under:  # noqa: N801 - a context manager, like contextlib's

@@ -32,6 +32,7 @@ from uas_sep_env.filters.cbf import select_action
 from uas_sep_env.filters.pairs import as_rows, check_finite_rows
 from uas_sep_env.layout import ObservationLayout
 from uas_sep_env.rng import derive_key
+from uas_sep_env.sensing_filter import SensingFilter
 from uas_sep_env.sensing_threat import SensingThreat
 from uas_sep_env.validation import check_action_codes
 
@@ -151,6 +152,15 @@ class Stage:
     def reset(self, rows: torch.Tensor, ctx: StageContext) -> None:  # noqa: B027 - optional hook
         """Restart the per-row state of the ``(B,)`` bool mask ``rows`` (after the env reset
         them; ``ctx`` holds their first observation). Stateless stages do nothing."""
+
+    def sensing_filter(self, num_rows: int, dtype: torch.dtype) -> SensingFilter | None:
+        """This safety filter as one the simulator's fused sensing pass applies right after it
+        writes each owner's row (:mod:`uas_sep_env.sensing_filter`), for ``num_rows`` batch
+        rows in ``dtype``; ``None`` (the default) where it has no such form. A stage that
+        returns one must be stateless, publish nothing, read nothing but the rows, and define
+        this method in the same class as its :meth:`ObservationStage.transform` /
+        :meth:`ActionStage.assess`, whose output the sensing pass must reproduce bit for bit."""
+        return None
 
     def margins(self) -> Margins:
         """How far this stage moves observations outside the inner bounds."""

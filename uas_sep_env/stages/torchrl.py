@@ -42,6 +42,7 @@ from uas_sep_env.keys import (
 )
 from uas_sep_env.layout import ObservationLayout
 from uas_sep_env.rng import derive_key
+from uas_sep_env.sensing_filter import SensingFilter, SensingPlan
 from uas_sep_env.sensing_threat import SensingThreat
 
 from . import _chain as chain
@@ -89,14 +90,15 @@ class StageTransform(Transform):
         self._input_layout: ObservationLayout | None = None
         self._fallback_calls = 0
         self._on_simulator: Any = None  # the simulator, when first on it (None: not known yet)
-        self._armed: SensingThreat | None = None
+        self._armed: in_sensing.Armed | None = None
+        self._plan: SensingPlan | None = None  # the last plan armed (reused while its parts are)
 
     def clone(self) -> StageTransform:
         """A copy for another env, with its own fresh stage (no shared per-row state)."""
         copy = super().clone()
         copy.stage = self.stage.fresh()
         copy._input_layout = None
-        copy._on_simulator, copy._armed = None, None
+        copy._on_simulator, copy._armed, copy._plan = None, None, None
         return copy
 
     def set_container(self, container: Any) -> None:
@@ -105,11 +107,11 @@ class StageTransform(Transform):
 
     def empty_cache(self) -> None:  # torchrl calls it when the chain changes (insert, append, to)
         super().empty_cache()
-        self._on_simulator = None
+        self._on_simulator, self._armed = None, None
 
     def reset_parent(self) -> None:
         super().reset_parent()
-        self._on_simulator = None
+        self._on_simulator, self._armed = None, None
 
     # ------------------------------------------------------------------ in the sensing pass
     def _simulator_below(self) -> Any | None:
@@ -125,21 +127,59 @@ class StageTransform(Transform):
         return self._on_simulator or None
 
     def _arm(self) -> None:
-        """Before the base env senses (step or reset): let it write the rows under this
-        stage's sensing form, if it has one (:mod:`uas_sep_env.stages._in_sensing`)."""
+        """Before the base env senses (step or reset), as the first transform on it: let it
+        write the rows under this stage's sensing form and those of the stage transforms that
+        follow unbroken with a sensing-filter form, in order
+        (:mod:`uas_sep_env.stages._in_sensing`); each of them is armed with its place."""
+        airspace = self._simulator_below()
+        if airspace is None:
+            return  # not first: armed (or not) by the first
         self._armed = None
-        if isinstance(self.stage, ObservationStage):
-            airspace = self._simulator_below()
-            threat = in_sensing.threat_of(self.stage, airspace)
-            if threat is not None and airspace.sense_under(threat, record=self._feeds_stage()):
-                self._armed = threat
+        threat = in_sensing.threat_of(self.stage, airspace)
+        members: list[StageTransform] = [self] if threat is not None else []
+        filters: list[SensingFilter] = []
+        candidate: Transform | None = self if threat is None else self._neighbour(+1)
+        while isinstance(candidate, StageTransform):
+            form = in_sensing.filter_of(candidate.stage, airspace)
+            if form is None:
+                break
+            members.append(candidate)
+            filters.append(form)
+            candidate = candidate._neighbour(+1)
+        if not members:
+            return
+        self._plan = plan = in_sensing.plan_of(self._plan, threat, filters)
+        if not airspace.sense_under(plan, record=isinstance(candidate, StageTransform)):
+            return
+        in_sensing.arm(members, plan)
 
-    def _disarm(self) -> tuple[SensingThreat | None, Any]:
-        threat, self._armed = self._armed, None
-        airspace = self._on_simulator or None
-        if threat is not None:
+    def _disarm(self) -> tuple[in_sensing.Armed | None, Any]:
+        armed, self._armed = self._armed, None
+        airspace = (self._on_simulator or self._airspace()) if armed is not None else None
+        if armed is not None and armed.members:  # the first: the simulator senses the truth again
             airspace.sense_under(None)
-        return threat, airspace
+        return armed, airspace
+
+    def _from_pass(self, tensordict: TensorDictBase, armed: in_sensing.Armed | None, airspace: Any) -> bool:
+        """Take this stage's output from the sensing pass, if every row carries the plan
+        (then nothing is computed; an action stage writes the assessment the pass left);
+        else, as the chain's first, put the truth's rows back for the stages to run post hoc.
+        Returns whether the output came from the pass."""
+        if armed is None:
+            return False
+        if not in_sensing.carried(armed, airspace):
+            if armed.members and armed.plan.filters:
+                truth = in_sensing.truth_back(armed, airspace)
+                if truth is not None:
+                    observation = tensordict.get(OBSERVATION_KEY)
+                    tensordict.set(OBSERVATION_KEY, truth.reshape(observation.shape))
+            return False
+        observation = tensordict.get(OBSERVATION_KEY)
+        if isinstance(self.stage, ActionStage):
+            self._write_assessment(tensordict, in_sensing.planned_assessment(armed, airspace), observation.shape)
+        if armed.last:
+            in_sensing.pass_on(self.stage, airspace, observation, self._follows_stage())
+        return True
 
     def _reset_env_preprocess(self, tensordict: TensorDictBase | None) -> TensorDictBase | None:
         tensordict = super()._reset_env_preprocess(tensordict)
@@ -220,6 +260,8 @@ class StageTransform(Transform):
 
     def _write(self, tensordict: TensorDictBase, ctx: StageContext, adjacent: bool = False,
                sensed: tuple[SensingThreat | None, Any] = (None, None)) -> TensorDictBase:
+        """Run the stage on ``ctx`` and write its output (``sensed``: the threat the
+        simulator's rows may already carry, with the simulator, for :func:`~._in_sensing.stage_rows`)."""
         observation = tensordict.get(OBSERVATION_KEY)
         with chain.link(self.stage, adjacent):
             if isinstance(self.stage, ObservationStage):
@@ -232,22 +274,26 @@ class StageTransform(Transform):
             for name, value in self.stage.broadcast(ctx).items():
                 tensordict.set((*REMOTE_ID_GROUP, name), value.reshape(*observation.shape[:-1], 1))
         else:
-            key = self.stage.report_key
-            tensordict.set(report_key(key, "slack"), assessment.slack.reshape(*observation.shape[:-1], 3))
-            for name, value in assessment.extras.items():
-                tensordict.set(report_key(key, name), value.reshape(*observation.shape[:-1], 1))
+            self._write_assessment(tensordict, assessment, observation.shape)
         return tensordict
+
+    def _write_assessment(self, tensordict: TensorDictBase, assessment: Assessment, shape: torch.Size) -> None:
+        key = self.stage.report_key
+        tensordict.set(report_key(key, "slack"), assessment.slack.reshape(*shape[:-1], 3))
+        for name, value in assessment.extras.items():
+            tensordict.set(report_key(key, name), value.reshape(*shape[:-1], 1))
 
     # ------------------------------------------------------------------ observation time
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
-        sensed = self._disarm()
-        if in_sensing.all_rows_carry(*sensed):  # already this stage's output (it publishes nothing)
-            in_sensing.pass_on(self.stage, sensed[1], next_tensordict.get(OBSERVATION_KEY), self._follows_stage())
+        armed, airspace = self._disarm()
+        if self._from_pass(next_tensordict, armed, airspace):  # already this stage's output
             return next_tensordict
-        return self._write(next_tensordict, self._context(next_tensordict, None), self._follows_stage(), sensed)
+        return self._write(next_tensordict, self._context(next_tensordict, None), self._follows_stage(),
+                           _threat_rows(armed, airspace))
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
-        sensed = self._disarm()
+        armed, airspace = self._disarm()
+        from_pass = self._from_pass(tensordict_reset, armed, airspace)
         reset = tensordict.get("_reset", None) if tensordict is not None else None
         observation = tensordict_reset.get(OBSERVATION_KEY)
         b = observation.reshape(-1, *observation.shape[-2:]).shape[0]
@@ -255,7 +301,8 @@ class StageTransform(Transform):
         ctx = self._context(tensordict_reset, rows)
         self.stage.reset(torch.ones(b, dtype=torch.bool, device=observation.device) if rows is None
                          else rows, ctx)
-        tensordict_reset = self._write(tensordict_reset, ctx, self._follows_stage(), sensed)
+        if not from_pass:
+            tensordict_reset = self._write(tensordict_reset, ctx, self._follows_stage(), _threat_rows(armed, airspace))
         if isinstance(self.stage, ActionStage):
             shape, device = observation.shape[:-1], observation.device
             hold = torch.ones(shape, dtype=torch.long, device=device)
@@ -277,6 +324,11 @@ class StageTransform(Transform):
         if not isinstance(self.stage, ActionStage):
             self._arm()  # the base env steps next
             return tensordict
+        tensordict = self._filter_action(tensordict)
+        self._arm()
+        return tensordict
+
+    def _filter_action(self, tensordict: TensorDictBase) -> TensorDictBase:
         key = self.stage.report_key
         report = tensordict.get((*AGENT_INFO, key), None)
         slack = report.get("slack", None) if report is not None else None
@@ -336,6 +388,14 @@ class StageTransform(Transform):
             infeasible=Binary(n=1, shape=(*b_n, 1), dtype=torch.bool, device=device),
             shape=b_n, device=device)
         return observation_spec
+
+
+def _threat_rows(armed: in_sensing.Armed | None, airspace: Any) -> tuple[SensingThreat | None, Any]:
+    """What a stage computed post hoc may still take from the pass: the rows of a plan of a
+    threat alone that some rows carry (:func:`~._in_sensing.stage_rows`)."""
+    if armed is None or armed.position is not None or armed.plan.filters:
+        return None, None
+    return armed.plan.threat, airspace
 
 
 def rates(rollout: TensorDictBase, key: str = "cbf", batch_dims: int = 0) -> dict[str, torch.Tensor]:

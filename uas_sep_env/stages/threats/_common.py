@@ -8,10 +8,11 @@ from typing import Any
 import torch
 
 from uas_sep_env.bounds import PAPER_BOUNDS, GNSSBounds
-from uas_sep_env.filters.params import Parameter, check_parameter, parameter_key, parameter_max
+from uas_sep_env.filters.params import Parameter, check_parameter, parameter_max
 from uas_sep_env.rng import combine
 from uas_sep_env.sensing_threat import SensingThreat
 
+from .._sensing_cache import cached_form
 from ..base import ObservationStage
 from ..context import StageContext
 
@@ -34,16 +35,5 @@ def stream(ctx: StageContext, salt: int) -> tuple[torch.Tensor, torch.Tensor]:
 def cached_sensing_threat(stage: ObservationStage, tensors: tuple[Parameter, ...], settings: tuple[Any, ...],
                           num_rows: int, dtype: torch.dtype,
                           build: Callable[[], SensingThreat]) -> SensingThreat | None:
-    """A threat stage's sensing form, built by ``build`` only when a parameter changed since
-    the last call: ``tensors`` are its numeric parameters (numbers or tensors, a tensor edited
-    in place counts as changed), ``settings`` its other ones (bounds, adversary, salt).
-    ``None`` when a parameter requires a gradient (the torch path carries it)."""
-    if any(isinstance(p, torch.Tensor) and p.requires_grad for p in tensors):
-        return None
-    key = (parameter_key(*tensors, *settings), num_rows, dtype)
-    cached = stage.__dict__.get("_sensing_threat")
-    if cached is not None and cached[0] == key:
-        return cached[1]
-    threat = build()
-    stage.__dict__["_sensing_threat"] = (key, threat, tensors)  # holds the tensors keyed by id
-    return threat
+    """A threat stage's sensing form (:func:`uas_sep_env.stages._sensing_cache.cached_form`)."""
+    return cached_form(stage, "_sensing_threat", tensors, settings, num_rows, dtype, build)

@@ -1,0 +1,155 @@
+"""Safety filters applied by the simulator's sensing pass, after its threat, while it writes the rows.
+
+A post-hoc filter after a degradation reads back every kept intruder slot the sensing pass
+just wrote (by then out of the cache), gathers the pairs and, for the observation filter,
+writes the rows again: inside a ``B = 256`` step that costs more than the degradation itself.
+The paper's worst case (:mod:`uas_sep_env.filters.worst_case`, ``solver="paper"``) and the CBF
+slack (:mod:`uas_sep_env.filters.cbf`) are per-owner computations over the owner's kept
+slots, so the fused sensing kernel (:mod:`uas_sep_env.sensing_kernel`) can run them right
+after it writes an owner's row, while the row is in L1: the observation filter writes ``o*``
+over it, the CBF filter leaves its per-code slack and least barrier.
+
+A :class:`SensingFilter` carries what one such filter needs: its per-batch-row coefficients,
+prepared exactly as the post-hoc kernels prepare them, so the rows, slacks and barriers are the
+post-hoc stages' bit for bit (``tests/stages/test_in_sensing_filters.py``). A
+:class:`SensingPlan` is what a sensing pass applies: a threat (or the truth) and then a chain
+of filters in order, each on the rows as the previous left them, as the stages of an adapter
+stack apply them.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+
+import numpy as np
+
+from uas_sep_env.constants import MAX_SPEED_MPS, MIN_SPEED_MPS, SPEED_STEP_MPS, STEP_S
+from uas_sep_env.sensing_threat import SensingThreat
+
+__all__ = ["FILTER_KINDS", "SensingFilter", "SensingPlan"]
+
+FILTER_KINDS: dict[str, int] = {"observation": 1, "action": 2}
+"""The sensing kernel's code of each filter kind: ``"observation"`` writes the worst-case
+observation ``o*``; ``"action"`` assesses the three action codes (CBF slack)."""
+
+COEFFICIENTS = ("2 R_max kappa_p", "R_max kappa_v", "alpha_s", "2 dt + alpha_s", "alpha_s dt",
+                "dt^2 + alpha_s dt", "1 - gamma")
+"""The rows of :attr:`SensingFilter.rates` (m, m/s, s, s, s^2, s^2, 1): the paper worst case's
+box half-width and speed bound and barrier weight, then the CBF slack's terms and decay."""
+
+
+@dataclass(frozen=True, eq=False)
+class SensingFilter:
+    """A safety filter the sensing pass applies to each owner's row after the threat.
+
+    Attributes:
+        kind: ``"observation"`` or ``"action"`` (:data:`FILTER_KINDS`).
+        rates: ``(7, B)`` per batch row in the simulator's dtype, the coefficients of
+            :data:`COEFFICIENTS` (an observation filter leaves the last four unused).
+        source: The stage that asked for it (filters from different stages never match).
+    """
+
+    kind: str
+    rates: np.ndarray
+    source: object
+
+    def __post_init__(self) -> None:
+        if self.kind not in FILTER_KINDS:
+            raise ValueError(f"kind must be one of {tuple(FILTER_KINDS)}, got {self.kind!r}")
+        r = self.rates
+        if not isinstance(r, np.ndarray) or r.ndim != 2 or r.shape[0] != len(COEFFICIENTS):
+            raise ValueError(f"rates must be a ({len(COEFFICIENTS)}, B) array, got {getattr(r, 'shape', r)!r}")
+        if r.dtype not in (np.float32, np.float64):
+            raise TypeError(f"rates must be float32 or float64, got {r.dtype}")
+
+    @property
+    def num_rows(self) -> int:
+        return int(self.rates.shape[1])
+
+    @property
+    def dtype(self) -> np.dtype:
+        return self.rates.dtype
+
+    def matches(self, other: SensingFilter) -> bool:
+        """Whether ``other`` computes the same (same stage, kind and coefficients)."""
+        return other is self or (other.source is self.source and other.kind == self.kind
+                                 and other.dtype == self.dtype and np.array_equal(other.rates, self.rates))
+
+
+@dataclass(frozen=True, eq=False)
+class SensingPlan:
+    """What a sensing pass applies to the rows it writes: ``threat`` (``None``: the truth),
+    then ``filters`` in order.
+
+    Raises:
+        ValueError: nothing to apply, or parts for different numbers of rows or dtypes.
+    """
+
+    threat: SensingThreat | None
+    filters: tuple[SensingFilter, ...] = ()
+
+    def __post_init__(self) -> None:
+        parts = ([] if self.threat is None else [self.threat]) + list(self.filters)
+        if not parts:
+            raise ValueError("a sensing plan needs a threat or a filter")
+        if len({(p.num_rows, p.dtype) for p in parts}) != 1:
+            raise ValueError("the parts of a sensing plan must cover the same rows in one dtype")
+
+    @property
+    def num_rows(self) -> int:
+        return (self.threat or self.filters[0]).num_rows
+
+    @property
+    def dtype(self) -> np.dtype:
+        return (self.threat or self.filters[0]).dtype
+
+    def matches(self, other: SensingPlan | None) -> bool:
+        """Whether ``other`` writes the same rows and assessments."""
+        if other is self:
+            return True
+        if other is None or len(other.filters) != len(self.filters):
+            return False
+        if (self.threat is None) != (other.threat is None):
+            return False
+        if self.threat is not None and not self.threat.matches(other.threat):
+            return False
+        return all(a.matches(b) for a, b in zip(self.filters, other.filters, strict=True))
+
+    def position_of(self, source: object) -> int | None:
+        """The place in :attr:`filters` of the filter ``source`` asked for (``None``: none)."""
+        return next((k for k, f in enumerate(self.filters) if f.source is source), None)
+
+    def kernel_filters(self, index: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """``(kind, rates (S, 7, R), law)`` for the batch rows ``index`` (all if ``None``), as
+        :func:`uas_sep_env.sensing_kernel.sense_rows` takes them (``None`` without filters)."""
+        if not self.filters:
+            return None
+        kind, rates, law = _stacked(self)
+        return kind, rates if index is None else np.ascontiguousarray(rates[:, :, index]), law
+
+
+@functools.lru_cache(maxsize=8)
+def _law(dtype: np.dtype) -> np.ndarray:
+    """``(-2.57, 0, 2.57, 7.5, 36, dt)`` in ``dtype``, as the post-hoc CBF kernel rounds them."""
+    law = np.array([-SPEED_STEP_MPS, 0.0, SPEED_STEP_MPS, MIN_SPEED_MPS, MAX_SPEED_MPS, STEP_S])
+    out = law.astype(dtype)
+    out.flags.writeable = False
+    return out
+
+
+_STACKED: dict[int, tuple[SensingPlan, tuple[np.ndarray, np.ndarray, np.ndarray]]] = {}
+
+
+def _stacked(plan: SensingPlan) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The plan's filters as contiguous kernel arrays, built once per plan object."""
+    kept = _STACKED.get(id(plan))
+    if kept is not None and kept[0] is plan:
+        return kept[1]
+    kind = np.array([FILTER_KINDS[f.kind] for f in plan.filters], np.int64)
+    rates = np.ascontiguousarray(np.stack([f.rates for f in plan.filters]))
+    arrays = (kind, rates, _law(plan.dtype))
+    if len(_STACKED) >= 16:
+        _STACKED.clear()
+    _STACKED[id(plan)] = (plan, arrays)  # the plan held, so its id is not reused
+    return arrays

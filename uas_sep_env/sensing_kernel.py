@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from uas_sep_env.constants import NMAC_DISTANCE_M
+from uas_sep_env.worst_case_kernel import barrier_at, pair_slack, pair_worst_case
 
 try:  # numba is a dependency, but the package still works (torch path) where it is missing.
     import numba
@@ -122,22 +123,22 @@ def _degraded_own(rx, ry, sx, sy, own, goal, ci, si, signed_dv, dp, direction,
 def _filter_row(observation, intruder_ids, r, flying, kept_of, m, cos_h, sin_h, kind, rates, f, law, d_safe_sq,
                 one, inf, work, slack_out, least_out):  # pragma: no cover - compiled by numba
     """One safety filter of a sensing pass's chain (:mod:`uas_sep_env.sensing_filter`) on
-    batch row ``r``, whose ``m`` flying aircraft ``flying[:m]`` were just written (one call
-    per row: a call per owner would cost more than the math): for each owner with kept
-    intruders, the paper's worst case (``pair_kernel._paper_arith``, the critical pair's own
-    speed, every pair's barrier at the assembled state, in the same order and dtype as the
-    post-hoc kernels); then ``kind`` 1 writes ``o*`` into the row, ``kind`` 2 writes each
-    action code's CBF slack and the least barrier (``pair_kernel._cbf_slack_pairs``) into
-    ``slack_out[f, r * N + i]`` / ``least_out[f, r * N + i]`` (``+inf`` for every aircraft
-    without one). ``rates[f, :, r]``: ``(half, dv, alpha, lead, cross, curve, decay)`` of the
-    row; ``law``: the speed change of each code, the envelope (m/s) and the step (s).
-    ``kept_of[i]``: owner ``i``'s kept intruders; ``inf``: ``+inf`` in the dtype; ``work``:
-    ``(5, K)`` scratch. Branch-free where the outcome is data (rows hold ~1 pair per owner, so
-    a data branch mispredicts often)."""
+    batch row ``r``, whose ``m`` flying aircraft ``flying[:m]`` were just written (``kept_of[i]``
+    intruders kept by owner ``i``; one call per row, as a call per owner costs more than its
+    math), while the row is still in cache: per owner, the paper's worst case with the
+    post-hoc kernels' per-pair arithmetic (:mod:`uas_sep_env.worst_case_kernel`: each pair's
+    own worst case, the first least barrier's own speed, each pair's barrier at that
+    assembled state); then ``kind`` 1 writes ``o*`` into the row, ``kind`` 2 writes each
+    action code's CBF slack and the least barrier into ``slack_out[f, r * N + i]`` /
+    ``least_out[f, r * N + i]`` (``+inf`` for every aircraft without an intruder).
+    ``rates[f, :, r]``: ``(half, dv, alpha, lead, cross, curve, decay)`` of the row; ``law``:
+    each code's speed change, the envelope (m/s) and the step (s); ``work``: ``(4, K)``
+    scratch. Branch-free where the outcome is data (owners hold ~1 pair, so a data branch
+    mispredicts often); minima propagate NaN as the post-hoc kernels' do."""
     n = observation.shape[1]
     half, dv, alpha = rates[f, 0, r], rates[f, 1, r], rates[f, 2, r]
     lead, cross, curve, decay = rates[f, 3, r], rates[f, 4, r], rates[f, 5, r], rates[f, 6, r]
-    step, low, high = law[5], law[3], law[4]
+    step = law[5]
     if kind == 2:
         for s in range(n):  # +inf where nothing constrains an aircraft
             slack_out[f, r * n + s, 0] = inf
@@ -157,19 +158,9 @@ def _filter_row(observation, intruder_ids, r, flying, kept_of, m, cos_h, sin_h, 
         for u in range(kept):
             base = 4 + u * 5
             j = intruder_ids[r, i, u]
-            cj, sj = cos_h[r, j], sin_h[r, j]
-            a_east = -observation[r, i, base]
-            b_north = -observation[r, i, base + 1]
-            speed = observation[r, i, base + 2]
-            rx = a_east - half * ((a_east > 0) * one - (a_east < 0) * one)
-            ry = b_north - half * ((b_north > 0) * one - (b_north < 0) * one)
-            t = rx * ci + ry * si
-            w = rx * cj + ry * sj
-            own_p = own - dv * ((t > 0) * one - (t < 0) * one)
-            speed_p = speed + dv * ((w > 0) * one - (w < 0) * one)
-            vx = own_p * ci - speed_p * cj
-            vy = own_p * si - speed_p * sj
-            barrier = ((rx * rx + ry * ry) - d_safe_sq) + alpha * (rx * vx + ry * vy)
+            rx, ry, speed_p, own_p, barrier = pair_worst_case(
+                -observation[r, i, base], -observation[r, i, base + 1], observation[r, i, base + 2], own, ci, si,
+                cos_h[r, j], sin_h[r, j], half, dv, alpha, one, d_safe_sq)
             work[0, u], work[1, u], work[2, u], work[3, u] = rx, ry, speed_p, own_p
             nan = nan | (barrier != barrier)
             take = (u == 0) | (barrier < lowest)  # the first least (ties to the lower slot)
@@ -187,45 +178,26 @@ def _filter_row(observation, intruder_ids, r, flying, kept_of, m, cos_h, sin_h, 
             if marked:
                 observation[r, i, 0] = row_speed
             continue
-        flat = r * n + i
         worst0 = worst1 = worst2 = least = inf
         nan0 = nan1 = nan2 = nan_least = False
-        down = _clamp(row_speed + law[0], low, high) - row_speed
-        hold = _clamp(row_speed + law[1], low, high) - row_speed
-        up = _clamp(row_speed + law[2], low, high) - row_speed
         for u in range(kept):
             j = intruder_ids[r, i, u]
             cj, sj = cos_h[r, j], sin_h[r, j]
             rx, ry, speed = work[0, u], work[1, u], work[2, u]
-            vx = row_speed * ci - speed * cj
-            vy = row_speed * si - speed * sj
-            barrier = ((rx * rx + ry * ry) - d_safe_sq) + alpha * (rx * vx + ry * vy)  # at the assembled state
-            ax = rx + step * vx
-            ay = ry + step * vy
-            a_q = ax * ci + ay * si
-            c0 = (((ax * ax + ay * ay) - d_safe_sq) + alpha * (ax * vx + ay * vy)) - decay * barrier
-            c1 = lead * a_q + cross * (ci * vx + si * vy)
-            s0 = c0 + down * (c1 + down * curve)
-            s1 = c0 + hold * (c1 + hold * curve)
-            s2 = c0 + up * (c1 + up * curve)
+            barrier = barrier_at(rx, ry, speed, row_speed, ci, si, cj, sj, alpha, d_safe_sq)  # assembled state
+            s0, s1, s2 = pair_slack(rx, ry, speed, row_speed, ci, si, cj, sj, alpha, barrier, step, lead, cross,
+                                    curve, decay, law, d_safe_sq)
             nan0, nan1, nan2 = nan0 | (s0 != s0), nan1 | (s1 != s1), nan2 | (s2 != s2)
             nan_least = nan_least | (barrier != barrier)
             worst0 = s0 if s0 < worst0 else worst0
             worst1 = s1 if s1 < worst1 else worst1
             worst2 = s2 if s2 < worst2 else worst2
             least = barrier if barrier < least else least
-        # A NaN slack makes the row's worst NaN, as torch's amin does.
+        flat = r * n + i  # a NaN makes the owner's minimum NaN, as torch's amin does
         slack_out[f, flat, 0] = worst0 if not nan0 else np.nan
         slack_out[f, flat, 1] = worst1 if not nan1 else np.nan
         slack_out[f, flat, 2] = worst2 if not nan2 else np.nan
         least_out[f, flat] = least if not nan_least else np.nan
-
-
-def _clamp(x, low, high):  # pragma: no cover - compiled by numba
-    """torch.clamp as selects (NaN stays NaN), as ``pair_kernel._clamp``."""
-    x = low if x < low else x
-    return high if x > high else x
-
 
 def _sense_rows(position, active, speed, heading, to_goal, previous_action, range_m, range_sq, one, k,
                 observation, intruder_ids, mode, rates, draw_base, draw_bits, kappa_pos, kappa_speed, alpha_of_row,
@@ -233,9 +205,9 @@ def _sense_rows(position, active, speed, heading, to_goal, previous_action, rang
                 store, filter_kind, filter_rates, law, slack_out, least_out):  # pragma: no cover - numba
     rows, n = active.shape
     num_filters = filter_kind.shape[0]
-    filter_work = np.empty((5, max(k, 1)), observation.dtype)
     kept_of = np.zeros(n, np.int64)  # per owner slot of the row being sensed: intruders kept
     inf = one * np.float32(np.inf)  # +inf in the dtype
+    filter_work = np.empty((4, max(k, 1)), observation.dtype)  # the filters' scratch (_filter_row)
     degrade = mode == 1 or mode == 2  # the adversarial model, or R-contamination (draws)
     draws = mode == 2
     noise = mode == 3  # the uniform model
@@ -490,7 +462,6 @@ if AVAILABLE:
     _kept_columns = numba.njit(cache=True, nogil=True, boundscheck=False)(_kept_columns)
     _degraded_slot = numba.njit(cache=True, nogil=True)(_degraded_slot)
     _degraded_own = numba.njit(cache=True, nogil=True)(_degraded_own)
-    _clamp = numba.njit(cache=True, nogil=True, inline="always")(_clamp)
     _filter_row = numba.njit(cache=True, nogil=True, boundscheck=False)(_filter_row)
     _compiled = numba.njit(cache=True, nogil=True, boundscheck=False)(_sense_rows)
 else:  # pragma: no cover

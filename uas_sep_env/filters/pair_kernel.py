@@ -39,6 +39,7 @@ from uas_sep_env.sensing_kernel import AVAILABLE, numba
 from uas_sep_env.sensing_kernel import contamination_rate as _contamination_rate
 from uas_sep_env.sensing_kernel import mix64 as _mix64
 from uas_sep_env.sensing_kernel import uniform_draw as _uniform_draw_one
+from uas_sep_env.worst_case_kernel import cbf_slack, first_minima, paper_worst_case, write_rows
 
 __all__ = ["AVAILABLE", "COLUMNS", "Scratch", "gather_pairs", "adversarial_pairs",
            "stream_bases", "uniform_pairs", "paper_worst_case_pairs", "cbf_slack_pairs", "select_actions",
@@ -76,51 +77,6 @@ def _gather(flat, width, row, slot, columns, values, headings):  # pragma: no co
         values[4, p] = flat[own + c_goal]
         headings[0, p] = flat[own + c_own_heading]
         headings[1, p] = flat[base + c_heading]
-
-
-def _first_minima(row, h, marked, best):  # pragma: no cover - compiled by numba
-    """Mark in each row the first pair of the least ``h`` (ties to the lower slot), as
-    :func:`~uas_sep_env.filters.pairs.segment_first_min`; a row with a NaN ``h`` gets no
-    mark (torch's amin is NaN there). ``best``: ``(R,)`` int64 work array.
-
-    Branch-free per pair (rows hold ~2 pairs, so a branch on the row's end mispredicts
-    about every other pair)."""
-    total = row.shape[0]
-    best[:] = -1
-    nan = False
-    for p in range(total):
-        r = row[p]
-        b = best[r]
-        value = h[p]
-        nan = nan or value != value
-        best[r] = p if (b < 0) or (value < h[b]) else b
-    if nan:
-        for p in range(total):
-            if h[p] != h[p]:
-                best[row[p]] = -2  # no pair of this row is marked
-    for p in range(total):
-        marked[p] = best[row[p]] == p
-
-
-def _write_rows(flat, width, row, slot, columns, east, north, speed, marked, own_speed,
-                goal, with_goal):  # pragma: no cover - compiled by numba
-    """Write the pairs' slots (relative position, intruder speed) and, for each row's marked
-    pair, the own speed (and the distance to goal with ``with_goal``) in one sweep over the
-    rows: pairs are sorted by row, so each row's cache lines are visited once (inside a step
-    the rows are cold, and one pass per column would fetch them again)."""
-    own_size, intruder_size = columns[0], columns[1]
-    c_east, c_north, c_speed = columns[2], columns[3], columns[4]
-    c_own_speed, c_goal = columns[5], columns[6]
-    for p in range(row.shape[0]):
-        own = row[p] * width
-        base = own + own_size + slot[p] * intruder_size
-        flat[base + c_east] = -east[p]
-        flat[base + c_north] = -north[p]
-        flat[base + c_speed] = speed[p]
-        if marked[p]:
-            flat[own + c_own_speed] = own_speed[p]
-            if with_goal:
-                flat[own + c_goal] = goal[p]
 
 
 # ----------------------------------------------------------------------------- degradation
@@ -214,8 +170,9 @@ def _adversarial_pairs(flat, width, row, slot, group, columns, values, ci, si, c
     _expand(alpha, alpha_mode, group, coefficients[3])
     _adversarial_arith(values, ci, si, cj, sj, coefficients[0], coefficients[1], coefficients[2],
                        coefficients[3], show_zero, direction, one, d_safe_sq, out)
-    _first_minima(row, out[3], marked, best)
-    _write_rows(flat, width, row, slot, columns, out[0], out[1], out[2], marked, out[4], out[5], True)
+    total = row.shape[0]
+    first_minima(total, row, out, 3, marked, best)
+    write_rows(total, flat, width, row, slot, columns, out, marked, out[4], out[5], True)
     if refresh:
         _refresh_values(row, values, out, best)
 
@@ -272,119 +229,33 @@ def _uniform_apply(flat, width, row, slot, group, columns, active, num_aircraft,
 
 
 # ----------------------------------------------------------------------------- worst case
-def _paper_arith(values, ci, si, cj, sj, half, dv, alpha, one, d_safe_sq,
-                 out):  # pragma: no cover - compiled by numba
-    re, rn, speed, own = values[0], values[1], values[2], values[3]
-    for p in range(re.shape[0]):
-        a = re[p]
-        b = rn[p]
-        rx = a - half[p] * ((a > 0) * one - (a < 0) * one)
-        ry = b - half[p] * ((b > 0) * one - (b < 0) * one)
-        t = rx * ci[p] + ry * si[p]
-        u = rx * cj[p] + ry * sj[p]
-        own_p = own[p] - dv[p] * ((t > 0) * one - (t < 0) * one)
-        speed_p = speed[p] + dv[p] * ((u > 0) * one - (u < 0) * one)
-        vx = own_p * ci[p] - speed_p * cj[p]
-        vy = own_p * si[p] - speed_p * sj[p]
-        out[0, p] = rx
-        out[1, p] = ry
-        out[2, p] = speed_p
-        out[3, p] = own_p
-        out[4, p] = ((rx * rx + ry * ry) - d_safe_sq) + alpha[p] * (rx * vx + ry * vy)
-
-
-def _assembled_barrier(row, ci, si, cj, sj, alpha, row_speed, d_safe_sq, out,
-                       own_row):  # pragma: no cover - compiled by numba
-    for p in range(row.shape[0]):
-        own_row[p] = row_speed[row[p]]
-    rx, ry, speed = out[0], out[1], out[2]
-    for p in range(row.shape[0]):
-        vx = own_row[p] * ci[p] - speed[p] * cj[p]
-        vy = own_row[p] * si[p] - speed[p] * sj[p]
-        out[5, p] = ((rx[p] * rx[p] + ry[p] * ry[p]) - d_safe_sq) + alpha[p] * (rx[p] * vx + ry[p] * vy)
-
-
 def _paper_worst_case_pairs(flat, width, row, slot, group, columns, values, ci, si, cj, sj, half,
                             dv, rate_mode, alpha, alpha_mode, one, d_safe_sq, write, row_speed,
                             coefficients, out, own_row, alpha_p, marked,
                             best, refresh):  # pragma: no cover - compiled by numba
-    total = row.shape[0]
-    for p in range(total):  # the observed own speed of every row with pairs
-        row_speed[row[p]] = values[3, p]
     _expand(half, rate_mode, group, coefficients[0])
     _expand(dv, rate_mode, group, coefficients[1])
     _expand(alpha, alpha_mode, group, alpha_p)
-    _paper_arith(values, ci, si, cj, sj, coefficients[0], coefficients[1], alpha_p, one, d_safe_sq, out)
-    # The own speed is the critical pair's (rows whose minimum is NaN keep the observed one).
-    _first_minima(row, out[4], marked, best)
-    for p in range(total):
-        if marked[p]:
-            row_speed[row[p]] = out[3, p]
-    # Every pair's barrier at that assembled state.
-    _assembled_barrier(row, ci, si, cj, sj, alpha_p, row_speed, d_safe_sq, out, own_row)
+    total = row.shape[0]
+    paper_worst_case(total, row, values, ci, si, cj, sj, coefficients[0], coefficients[1], alpha_p, one, d_safe_sq,
+                     row_speed, out, own_row, marked, best)
     if write:
-        _write_rows(flat, width, row, slot, columns, out[0], out[1], out[2], marked, own_row, own_row, False)
+        write_rows(total, flat, width, row, slot, columns, out, marked, own_row, own_row, False)
         if refresh:  # every pair's own speed is its row's v*_i (own_row), goals unchanged
             _refresh_slots(values, out)
             values[3, :] = own_row
 
 
 # ----------------------------------------------------------------------------- CBF
-def _clamp(x, low, high):  # pragma: no cover - compiled by numba
-    """torch.clamp as selects (NaN stays NaN), so the loop vectorises."""
-    x = low if x < low else x
-    return high if x > high else x
-
-
 def _cbf_slack_pairs(row, group, ci, si, cj, sj, out, own_row, alpha_p, step, lead, cross, curve,
                      alpha_mode, decay, decay_mode, law, d_safe_sq, worst, min_barrier,
                      coefficients, slack):  # pragma: no cover - compiled by numba
-    total = row.shape[0]
     _expand(lead, alpha_mode, group, coefficients[0])
     _expand(cross, alpha_mode, group, coefficients[1])
     _expand(curve, alpha_mode, group, coefficients[2])
     _expand(decay, decay_mode, group, coefficients[3])
-    lead_p, cross_p, curve_p, decay_p = coefficients[0], coefficients[1], coefficients[2], coefficients[3]
-    rx, ry, speed, barrier = out[0], out[1], out[2], out[5]
-    low, high = law[3], law[4]
-    for p in range(total):
-        own = own_row[p]
-        ux = own * ci[p] - speed[p] * cj[p]
-        uy = own * si[p] - speed[p] * sj[p]
-        ax = rx[p] + step * ux
-        ay = ry[p] + step * uy
-        a_q = ax * ci[p] + ay * si[p]
-        c0 = (((ax * ax + ay * ay) - d_safe_sq) + alpha_p[p] * (ax * ux + ay * uy)) - decay_p[p] * barrier[p]
-        c1 = lead_p[p] * a_q + cross_p[p] * (ci[p] * ux + si[p] * uy)
-        c2 = curve_p[p]
-        down = _clamp(own + law[0], low, high) - own
-        hold = _clamp(own + law[1], low, high) - own
-        up = _clamp(own + law[2], low, high) - own
-        slack[0, p] = c0 + down * (c1 + down * c2)
-        slack[1, p] = c0 + hold * (c1 + hold * c2)
-        slack[2, p] = c0 + up * (c1 + up * c2)
-    # Segment minima as branch-free selects; a NaN anywhere takes the exact path that
-    # propagates it as torch's amin does.
-    nan = False
-    for p in range(total):
-        r = row[p]
-        for code in range(3):
-            value = slack[code, p]
-            current = worst[r, code]
-            nan = nan or value != value
-            worst[r, code] = value if value < current else current
-        value = barrier[p]
-        nan = nan or value != value
-        current = min_barrier[r]
-        min_barrier[r] = value if value < current else current
-    if nan:
-        for p in range(total):
-            r = row[p]
-            for code in range(3):
-                if slack[code, p] != slack[code, p]:
-                    worst[r, code] = slack[code, p]
-            if barrier[p] != barrier[p]:
-                min_barrier[r] = barrier[p]
+    cbf_slack(row.shape[0], row, ci, si, cj, sj, out, own_row, alpha_p, step, coefficients, law, d_safe_sq, worst,
+              min_barrier, slack)
 
 
 # ----------------------------------------------------------------------------- validation
@@ -450,12 +321,9 @@ if AVAILABLE:
     _jit = numba.njit(cache=True, nogil=True, boundscheck=False)
     _inline = numba.njit(cache=True, nogil=True, inline="always")
     _maximum, _pick = _inline(_maximum), _inline(_pick)
-    _clamp = _inline(_clamp)
-    _expand, _first_minima = _jit(_expand), _jit(_first_minima)
+    _expand = _jit(_expand)
     _refresh_slots, _refresh_values = _jit(_refresh_slots), _jit(_refresh_values)
-    _write_rows = _jit(_write_rows)
-    _adversarial_arith, _paper_arith = _jit(_adversarial_arith), _jit(_paper_arith)
-    _assembled_barrier = _jit(_assembled_barrier)
+    _adversarial_arith = _jit(_adversarial_arith)
     _gather_compiled = _jit(_gather)
     _rates, _contamination = _jit(_adversarial_rates), _jit(_contamination_rates)
     _bases = _jit(_stream_bases)

@@ -1,8 +1,8 @@
 """Whole-step cost of stage stacks on the batched TorchRL env, paired with the bare step.
 
 ``filter_overhead.py`` judges each stage on its own time; this script measures what a user
-pays per ``env.step``: the bare env and each stack (degradation; + observation filter; +
-CBF filter + observation filter) share one base env flown ``--warmup`` steps into dense
+pays per ``env.step``: the bare env and each stack (degradation; + observation filter; + CBF
+filter; + CBF filter + observation filter) share one base env flown ``--warmup`` steps into dense
 traffic, and are stepped in alternation (the order rotates every round), so each stack's
 step can be paired with the bare step of the same round. It prints the minimum and median
 step time and the median of the paired differences, the figure least moved by a machine
@@ -32,6 +32,7 @@ STACKS: dict[str, Callable[[], Transform]] = {
     "degradation": lambda: GNSSDegradationTransform(R=0.5),
     "degradation + observation filter": lambda: Compose(
         GNSSDegradationTransform(R=0.5), ObservationFilterTransform(R_max=0.5)),
+    "degradation + CBF": lambda: Compose(GNSSDegradationTransform(R=0.5), CBFActionFilterTransform(R_max=0.5)),
     "degradation + CBF + observation filter": lambda: Compose(
         GNSSDegradationTransform(R=0.5), CBFActionFilterTransform(R_max=0.5), ObservationFilterTransform(R_max=0.5)),
 }

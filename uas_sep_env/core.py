@@ -276,6 +276,7 @@ class BatchedAirspace:
         self._zone_map: ZoneMap | None | bool = False  # False: not computed for these scenarios
         self._buffers = RecycledBuffers()
         self._record_buffers = RecycledBuffers()  # the recorded pairs' storage (sense_under(record=True))
+        self._assessment_buffers = RecycledBuffers()  # the sensing filters' assessments (handed out)
         # The sensing plan set by an adapter (sense_under), and what each row carries.
         self._planned = PlannedSensing(b, n)
         self.last_nmac = NMACEvents(torch.zeros(0, 3, dtype=torch.long, device=self.device),
@@ -413,7 +414,7 @@ class BatchedAirspace:
         if kept is None:
             return None
         b, n = self.num_envs, self.n_flights
-        return torch.from_numpy(kept[0]).view(b, n, 3), torch.from_numpy(kept[1]).view(b, n)
+        return kept[0].view(b, n, 3), kept[1].view(b, n)
 
     def true_observation(self) -> torch.Tensor:
         """``(B, N, F)`` observation rows of the current state as the truth: :attr:`observation`
@@ -623,7 +624,8 @@ class BatchedAirspace:
                                "position_m": position, "heading_rad": heading})
         threat, filters = self._sensing_plan(None)
         sensed = sense_arrays(self.layout, position, active, speed_after, heading, to_goal, previous,
-                              self._buffers, threat, self._planned.record, self._record_buffers, filters)
+                              self._buffers, threat, self._planned.record, self._record_buffers, filters,
+                              self._assessment_buffers)
         self._planned.recorded = sensed.recorded
         self._planned.keep_assessment(None, sensed.assessed)
         nmac, nmac_started, nmac_count = self.safety.update_arrays(*sensed.pairs[:4])

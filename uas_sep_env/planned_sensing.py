@@ -15,6 +15,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import numpy as np
+import torch
 
 from uas_sep_env.sensing_filter import SensingPlan
 from uas_sep_env.sensing_kernel import KernelFilters, KernelThreat
@@ -44,7 +45,7 @@ class PlannedSensing:
         self._directions = HeadingDirections()
         # The assessments of the plan each row was last sensed under: (plan, slack (S, B N, 3),
         # least barrier (S, B N)); rows sensed under another plan hold stale values.
-        self._assessed: tuple[SensingPlan, np.ndarray, np.ndarray] | None = None
+        self._assessed: tuple[SensingPlan, torch.Tensor, torch.Tensor] | None = None
 
     def set(self, plan: SensingPlan | None, record: bool) -> None:
         self.plan, self.record = plan, bool(record) and plan is not None
@@ -67,7 +68,7 @@ class PlannedSensing:
                 return rows.copy()
         return np.zeros(self.num_envs, dtype=bool)
 
-    def assessment(self, plan: SensingPlan, position: int) -> tuple[np.ndarray, np.ndarray] | None:
+    def assessment(self, plan: SensingPlan, position: int) -> tuple[torch.Tensor, torch.Tensor] | None:
         """``(slack (B N, 3), least barrier (B N,))`` of the filter at ``position`` of ``plan``,
         valid for :meth:`rows_under` ``(plan)``; ``None`` where no pass under it assessed."""
         kept = self._assessed
@@ -101,7 +102,7 @@ class PlannedSensing:
         mode, rates, draw_base, kappa, alpha = threat.kernel_arguments(index, lambda salt: stream_base(salt, index))
         return (mode, rates, draw_base, kappa, alpha, cos, sin, threat.hide), filters
 
-    def keep_assessment(self, index: np.ndarray | None, assessed: tuple[np.ndarray, np.ndarray] | None) -> None:
+    def keep_assessment(self, index: np.ndarray | None, assessed: tuple[torch.Tensor, torch.Tensor] | None) -> None:
         """After a pass over the rows ``index`` (all if ``None``) under the plan set: keep its
         assessments ``(slack (S, R N, 3), least (S, R N))`` (``None``: it made none). A
         whole-batch pass hands its arrays on (fresh each pass, so outputs given out earlier
@@ -118,11 +119,11 @@ class PlannedSensing:
         n, count = self.num_aircraft, len(plan.filters)
         kept = self._assessed
         if kept is not None and kept[0].matches(plan):
-            full_slack, full_least = kept[1].copy(), kept[2].copy()
+            full_slack, full_least = kept[1].clone(), kept[2].clone()
         else:
-            full_slack = np.full((count, self.num_envs * n, 3), np.inf, slack.dtype)
-            full_least = np.full((count, self.num_envs * n), np.inf, least.dtype)
-        flat = (index[:, None] * n + np.arange(n)).reshape(-1)
+            full_slack = torch.full((count, self.num_envs * n, 3), float("inf"), dtype=slack.dtype)
+            full_least = torch.full((count, self.num_envs * n), float("inf"), dtype=least.dtype)
+        flat = torch.from_numpy((index[:, None] * n + np.arange(n)).reshape(-1))
         full_slack[:, flat] = slack
         full_least[:, flat] = least
         self._assessed = (plan, full_slack, full_least)

@@ -243,7 +243,7 @@ class SensedTraffic(NamedTuple):
     kept_row: torch.Tensor
     kept_own_slot: torch.Tensor
     kept_rank: torch.Tensor
-    assessed: tuple[np.ndarray, np.ndarray] | None = None
+    assessed: tuple[torch.Tensor, torch.Tensor] | None = None
 
 
 def resolve_kernel(kernel: str, device: torch.device) -> Literal["torch", "fused"]:
@@ -336,7 +336,7 @@ class HostSensing(NamedTuple):
     pairs: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
     kept: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
     recorded: tuple[np.ndarray, np.ndarray] | None = None
-    assessed: tuple[np.ndarray, np.ndarray] | None = None
+    assessed: tuple[torch.Tensor, torch.Tensor] | None = None
 
 
 def _sense_fused(layout: ObservationLayout, position_m: torch.Tensor, active: torch.Tensor,
@@ -360,7 +360,8 @@ def sense_arrays(layout: ObservationLayout, position_m: np.ndarray, active: np.n
                  buffers: RecycledBuffers | None = None,
                  threat: KernelThreat | None = None, record: bool = False,
                  record_buffers: RecycledBuffers | None = None,
-                 filters: KernelFilters | None = None) -> HostSensing:
+                 filters: KernelFilters | None = None,
+                 assessment_buffers: RecycledBuffers | None = None) -> HostSensing:
     """:func:`sense` with the fused CPU kernel on NumPy arrays (the simulator's fused step).
 
     Args:
@@ -372,7 +373,8 @@ def sense_arrays(layout: ObservationLayout, position_m: np.ndarray, active: np.n
         record: With ``threat``, also keep the kept pairs' gathered columns
             (:attr:`HostSensing.recorded`), in storage from ``record_buffers`` (a pool of its
             own: those buffers are live alongside the observation's).
-        filters: Safety filters after ``threat`` (:attr:`HostSensing.assessed`).
+        filters: Safety filters after ``threat`` (:attr:`HostSensing.assessed`, in storage
+            from ``assessment_buffers``: tensors handed out each step, recycled once unreferenced).
     """
     rows, n = active.shape
     k = layout.num_intruders
@@ -395,8 +397,16 @@ def sense_arrays(layout: ObservationLayout, position_m: np.ndarray, active: np.n
         numel = 9 * rows * n * k
         store = (record_buffers.empty(numel, _TORCH_DTYPES[position_m.dtype], torch.device("cpu")).numpy()
                  if record_buffers is not None else np.empty(numel, position_m.dtype))
+    assessed = None
+    if filters is not None:
+        count, cells = filters[0].shape[0], rows * n
+        dtype = _TORCH_DTYPES[position_m.dtype]
+        storage = (assessment_buffers.empty(count * cells * 4, dtype, torch.device("cpu"))
+                   if assessment_buffers is not None else torch.empty(count * cells * 4, dtype=dtype))
+        assessed = (storage[:count * cells * 3].view(count, cells, 3), storage[count * cells * 3:].view(count, cells))
     out = sensing_kernel.sense_rows(position_m, active, speed, heading, to_goal, previous_action,
                                     float(layout.sensing_range_m), k, rows_out,
-                                    _NO_IDS if ids is None else ids.numpy(), threat, store, filters)
+                                    _NO_IDS if ids is None else ids.numpy(), threat, store, filters,
+                                    None if assessed is None else (assessed[0].numpy(), assessed[1].numpy()))
     nearest = torch.from_numpy(out[9]).sqrt_()  # torch's sqrt, as the torch path takes it
-    return HostSensing(observation, nearest, out[10] if ids is None else ids, out[:5], out[5:9], out[11], out[12])
+    return HostSensing(observation, nearest, out[10] if ids is None else ids, out[:5], out[5:9], out[11], assessed)

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from uas_sep_env.constants import MAX_SPEED_MPS, MIN_SPEED_MPS, SPEED_STEP_MPS, STEP_S
-from uas_sep_env.sensing_threat import SensingThreat
+from uas_sep_env.sensing_threat import RowCoefficients, SensingThreat
 
 __all__ = ["FILTER_KINDS", "SensingFilter", "SensingPlan"]
 
@@ -40,7 +40,7 @@ box half-width and speed bound and barrier weight, then the CBF slack's terms an
 
 
 @dataclass(frozen=True, eq=False)
-class SensingFilter:
+class SensingFilter(RowCoefficients):
     """A safety filter the sensing pass applies to each owner's row after the threat.
 
     Attributes:
@@ -62,14 +62,6 @@ class SensingFilter:
             raise ValueError(f"rates must be a ({len(COEFFICIENTS)}, B) array, got {getattr(r, 'shape', r)!r}")
         if r.dtype not in (np.float32, np.float64):
             raise TypeError(f"rates must be float32 or float64, got {r.dtype}")
-
-    @property
-    def num_rows(self) -> int:
-        return int(self.rates.shape[1])
-
-    @property
-    def dtype(self) -> np.dtype:
-        return self.rates.dtype
 
     def matches(self, other: SensingFilter) -> bool:
         """Whether ``other`` computes the same (same stage, kind and coefficients)."""

@@ -472,7 +472,8 @@ def sense_rows(position: np.ndarray, active: np.ndarray, speed: np.ndarray, head
                to_goal: np.ndarray, previous_action: np.ndarray, range_m: float, k: int,
                observation: np.ndarray, intruder_ids: np.ndarray,
                threat: KernelThreat | None = None, record: np.ndarray | None = None,
-               filters: KernelFilters | None = None) -> tuple[Any, ...]:
+               filters: KernelFilters | None = None,
+               assessed: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[Any, ...]:
     """Fill one batch of observation rows and return its in-range pair list.
 
     Args:
@@ -507,6 +508,8 @@ def sense_rows(position: np.ndarray, active: np.ndarray, speed: np.ndarray, head
             R_max kappa_v, alpha_s, 2 dt + alpha_s, alpha_s dt, dt^2 + alpha_s dt, 1 -
             gamma)``; ``law`` ``(-2.57, 0, 2.57, 7.5, 36, dt)``. Needs the headings' cosines
             and sines in ``threat`` (mode 0 for the truth).
+        assessed: With ``filters``, the ``(S, R N, 3)`` and ``(S, R N)`` arrays to write the
+            assessments into (default new ones).
 
     Returns:
         ``(row, own_slot, intruder_slot, separation_sq_m2, rank)``, ``(Q,)`` arrays of every
@@ -535,8 +538,13 @@ def sense_rows(position: np.ndarray, active: np.ndarray, speed: np.ndarray, head
     if filters is not None and (filter_rates.shape != (num_filters, 7, active.shape[0]) or law.shape != (6,)):
         raise ValueError(f"filters need rates ({num_filters}, 7, {active.shape[0]}) and law (6,), got "
                          f"{filter_rates.shape} and {law.shape}")
-    slack = np.empty((num_filters, numel, 3), position.dtype)
-    least = np.empty((num_filters, numel), position.dtype)
+    if assessed is None or filters is None:
+        slack = np.empty((num_filters, numel, 3), position.dtype)
+        least = np.empty((num_filters, numel), position.dtype)
+    else:
+        slack, least = assessed
+        if slack.shape != (num_filters, numel, 3) or least.shape != (num_filters, numel):
+            raise ValueError(f"assessed needs ({num_filters}, {numel}, 3) and ({num_filters}, {numel}) arrays")
     pair_ints, pair_sq, kept, nearest_sq, ids, columns, directions = _compiled(
         position, active, speed, heading, to_goal, previous_action, *_range_constants(float(range_m), position.dtype),
         k, observation, intruder_ids, mode, rates, draw_base.view(np.uint64),

@@ -24,11 +24,26 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-__all__ = ["SensingThreat", "HeadingDirections"]
+__all__ = ["RowCoefficients", "SensingThreat", "HeadingDirections"]
+
+
+class RowCoefficients:
+    """What a sensing form's ``rates`` ``(k, B)`` array (one column per batch row) tells."""
+
+    rates: np.ndarray
+
+    @property
+    def num_rows(self) -> int:
+        """``B``, the batch rows the form covers."""
+        return int(self.rates.shape[1])
+
+    @property
+    def dtype(self) -> np.dtype:
+        return self.rates.dtype
 
 
 @dataclass(frozen=True, eq=False)
-class SensingThreat:
+class SensingThreat(RowCoefficients):
     """A threat model the sensing pass applies to every observation row it writes.
 
     Attributes:
@@ -73,15 +88,6 @@ class SensingThreat:
         if (self.model == "adversarial") != (self.salt is None):
             raise ValueError(f"salt is {'unused' if self.model == 'adversarial' else 'required'} for the "
                              f"{self.model} model")
-
-    @property
-    def num_rows(self) -> int:
-        """``B``, the batch rows the threat covers."""
-        return int(self.rates.shape[1])
-
-    @property
-    def dtype(self) -> np.dtype:
-        return self.rates.dtype
 
     def matches(self, other: SensingThreat | None) -> bool:
         """Whether ``other`` writes the same rows (same stage, model and parameters)."""

@@ -16,6 +16,7 @@ from torchrl.envs import Compose, Transform, TransformedEnv
 
 import uas_sep_env  # noqa: F401  (registers UASSep-v0)
 from tests.conftest import QUICK
+from tests.stages.helpers import ShiftIntruders, random_traffic
 from uas_sep_env import UASSepTorchEnv, sensing_kernel
 from uas_sep_env.core import BatchedAirspace
 from uas_sep_env.filters import pair_kernel
@@ -67,17 +68,8 @@ def test_sensing_pass_writes_the_post_hoc_rows(dtype: torch.dtype, adversary: st
     """On random traffic (per-row R, a row without traffic, aircraft sharing an east or a north
     coordinate, so signs of zero matter) the rows sensed under the threat equal the true rows
     degraded afterwards, by the fused kernel and by the torch reference."""
-    g = torch.Generator().manual_seed(7)
-    b, n = 5, 24
-    position = (torch.rand(b, n, 2, generator=g, dtype=torch.float64) * 4000.0).round().to(dtype)
-    position[1, :6, 0] = position[1, 0, 0]  # equal east coordinates
-    position[2, :6, 1] = position[2, 0, 1]  # equal north coordinates
-    active = torch.rand(b, n, generator=g) < 0.8
-    active[3] = False
-    own = tuple(x.to(dtype) for x in (torch.rand(b, n, generator=g) * 30.0 + 7.5,
-                                      (torch.rand(b, n, generator=g) * 2.0 - 1.0) * torch.pi,
-                                      torch.rand(b, n, generator=g) * 9000.0,
-                                      torch.randint(-1, 2, (b, n), generator=g) * 2.57))
+    position, active, own = random_traffic(dtype, seed=7)
+    b = position.shape[0]
     stage = AdversarialDegradation(R=torch.tensor([0.0, 0.3, 0.75, 1.0, 0.5]), adversary=adversary,
                                    alpha_s=torch.tensor([5.0, 2.0, 5.0, 9.0, 1.0]))
     threat = stage.sensing_threat(b, dtype)
@@ -247,22 +239,6 @@ def test_simulator_applies_a_threat_only_while_set_and_records_rows() -> None:
 
 
 # ----------------------------------------------------------------------------- adapters
-class _Shift(Transform):
-    """A foreign transform that moves every valid intruder 7 m east."""
-
-    def __init__(self) -> None:
-        super().__init__(in_keys=[OBSERVATION_KEY], out_keys=[OBSERVATION_KEY])
-
-    def _call(self, next_tensordict):  # type: ignore[no-untyped-def]
-        rows = next_tensordict.get(OBSERVATION_KEY).clone()
-        rows[..., 4::5] += 7.0 * rows[..., 8::5]
-        next_tensordict.set(OBSERVATION_KEY, rows)
-        return next_tensordict
-
-    def _reset(self, tensordict, tensordict_reset):  # type: ignore[no-untyped-def]
-        return self._call(tensordict_reset)
-
-
 def _torch_rollout(transforms: list[Transform], steps: int = 70, R: object = 0.6
                    ) -> tuple[list[torch.Tensor], TransformedEnv]:
     """Random steps with a short time limit, so rows reset mid-run (collector-style partial
@@ -324,7 +300,7 @@ def test_torchrl_per_row_tensor_edited_in_place(post_hoc_calls: list[int]) -> No
 def test_torchrl_not_first_or_not_vouched_runs_post_hoc(post_hoc_calls: list[int]) -> None:
     """Behind a foreign transform, the threat cannot run in the sensing pass (it must see the
     shifted rows); a subclass that changes the transform does not inherit the sensing form."""
-    shifted, env = _torch_rollout([_Shift(), _threat_transform()], steps=5)
+    shifted, env = _torch_rollout([ShiftIntruders(), _threat_transform()], steps=5)
     assert len(post_hoc_calls) == 6
     truth = env.base_env.airspace.true_observation()
     assert torch.equal(env.base_env.airspace.observation, truth)
@@ -494,7 +470,7 @@ def test_torchrl_transform_inserted_in_front_stops_the_sensing_form(post_hoc_cal
         td[ACTION_KEY] = hold
         td = env.step(td)["next"]
     assert not post_hoc_calls
-    env.insert_transform(0, _Shift())
+    env.insert_transform(0, ShiftIntruders())
     td = env.reset()
     for _ in range(5):
         td[ACTION_KEY] = hold

@@ -14,6 +14,7 @@ from torchrl.envs import Compose, Transform, TransformedEnv
 
 import uas_sep_env  # noqa: F401  (registers UASSep-v0)
 from tests.conftest import QUICK
+from tests.stages.helpers import ShiftIntruders, random_traffic
 from uas_sep_env import UASSepTorchEnv, sensing_kernel
 from uas_sep_env.bounds import GNSSBounds
 from uas_sep_env.core import BatchedAirspace
@@ -61,34 +62,18 @@ def _all_post_hoc(monkeypatch: pytest.MonkeyPatch) -> None:
 
 
 # ----------------------------------------------------------------------------- the kernel
-def _traffic(dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor, tuple[torch.Tensor, ...]]:
-    """Random traffic with a row without aircraft and aircraft sharing an east or a north
-    coordinate (signs of zero matter)."""
-    g = torch.Generator().manual_seed(11)
-    b, n = 5, 24
-    position = (torch.rand(b, n, 2, generator=g, dtype=torch.float64) * 4000.0).round().to(dtype)
-    position[1, :6, 0] = position[1, 0, 0]
-    position[2, :6, 1] = position[2, 0, 1]
-    active = torch.rand(b, n, generator=g) < 0.8
-    active[3] = False
-    own = tuple(x.to(dtype) for x in (torch.rand(b, n, generator=g) * 30.0 + 7.0,
-                                      (torch.rand(b, n, generator=g) * 2.0 - 1.0) * torch.pi,
-                                      torch.rand(b, n, generator=g) * 9000.0,
-                                      torch.randint(-1, 2, (b, n), generator=g) * 2.57))
-    return position, active, own
-
-
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
 @pytest.mark.parametrize("with_threat", [True, False])
 def test_sensing_pass_filters_as_the_post_hoc_stages(dtype: torch.dtype, with_threat: bool) -> None:
     """Threat (or the truth), CBF, observation filter, CBF again: the rows and both
     assessments equal the post-hoc functions' by the fused kernels and the torch reference
     (per-row bounds, barrier weights and decay rates)."""
-    position, active, own = _traffic(dtype)
+    position, active, own = random_traffic(dtype, seed=11, slowest_mps=7.0)
     b = position.shape[0]
     layout = ObservationLayout(sensing_range_m=2500.0)
     threat_stage = AdversarialDegradation(R=torch.tensor([0.0, 0.3, 0.75, 1.0, 0.5]))
-    cbf = CBFSafetyFilter(R_max=torch.tensor([0.2, 0.5, 0.9, 1.0, 0.0]), alpha_s=torch.tensor([5.0, 2.0, 8.0, 1.0, 3.0]),
+    cbf = CBFSafetyFilter(R_max=torch.tensor([0.2, 0.5, 0.9, 1.0, 0.0]),
+                          alpha_s=torch.tensor([5.0, 2.0, 8.0, 1.0, 3.0]),
                           gamma=torch.tensor([0.2, 0.5, 0.9, 0.1, 0.3]))
     observation_filter = WorstCaseObservationFilter(R_max=0.6, alpha_s=4.0)
     second = CBFSafetyFilter(R_max=0.3)
@@ -263,37 +248,20 @@ def test_torchrl_chain_stops_at_a_stage_without_a_form(monkeypatch: pytest.Monke
     _assert_same_rollouts(fused, reference)
 
 
-class _Shift(Transform):
-    """A foreign transform that moves every valid intruder 7 m east."""
-
-    def __init__(self) -> None:
-        super().__init__(in_keys=[OBSERVATION_KEY], out_keys=[OBSERVATION_KEY])
-
-    def _call(self, next_tensordict):  # type: ignore[no-untyped-def]
-        rows = next_tensordict.get(OBSERVATION_KEY).clone()
-        rows[..., 4::5] += 7.0 * rows[..., 8::5]
-        next_tensordict.set(OBSERVATION_KEY, rows)
-        return next_tensordict
-
-    def _reset(self, tensordict, tensordict_reset):  # type: ignore[no-untyped-def]
-        return self._call(tensordict_reset)
-
-
 def test_torchrl_foreign_transform_breaks_the_chain(monkeypatch: pytest.MonkeyPatch,
                                                     filter_calls: list[str]) -> None:
     """Behind a foreign transform the filters must see its rows: they run post hoc."""
-    fused, _ = _rollout(("adversarial", "cbf", "observation"), steps=20, foreign=_Shift())
+    fused, _ = _rollout(("adversarial", "cbf", "observation"), steps=20, foreign=ShiftIntruders())
     assert filter_calls.count("cbf_slack_pairs") == 21
     with monkeypatch.context() as m:
         _all_post_hoc(m)
-        reference, _ = _rollout(("adversarial", "cbf", "observation"), steps=20, foreign=_Shift())
+        reference, _ = _rollout(("adversarial", "cbf", "observation"), steps=20, foreign=ShiftIntruders())
     _assert_same_rollouts(fused, reference)
 
 
-def _mixed_rows_run() -> list:
-    """Rows stepped through the adapters (under the plan, in traffic), one row then reset on
-    the simulator alone (the truth), then a partial reset of another row through the
-    adapters: the rows are mixed when the adapters write the reset's output."""
+def _stack_in_traffic() -> tuple[TransformedEnv, object, torch.Tensor]:
+    """Degradation, CBF and observation filter flown 20 s into traffic (every row under the
+    plan): ``(env, last root tensordict, hold codes)``."""
     env = TransformedEnv(UASSepTorchEnv(num_envs=3, scenario=SHORT, seed=4),
                          Compose(_stage("adversarial"), _stage("cbf"), _stage("observation")))
     td = env.reset()
@@ -301,6 +269,14 @@ def _mixed_rows_run() -> list:
     for _ in range(20):
         td[ACTION_KEY] = hold
         td = env.step(td)["next"]
+    return env, td, hold
+
+
+def _mixed_rows_run() -> list:
+    """Rows stepped through the adapters (under the plan, in traffic), one row then reset on
+    the simulator alone (the truth), then a partial reset of another row through the
+    adapters: the rows are mixed when the adapters write the reset's output."""
+    env, td, hold = _stack_in_traffic()
     env.base_env.airspace.reset(torch.tensor([False, True, False]))
     td = td.clone()
     td["_reset"] = torch.tensor([[False], [False], [True]])
@@ -327,13 +303,7 @@ def test_torchrl_rows_without_the_plan_run_post_hoc(monkeypatch: pytest.MonkeyPa
 def test_truth_back_gives_the_truth_and_disarms_the_chain() -> None:
     """What the chain's first adapter does with mixed rows: the truth's rows for every row
     (whatever the pass wrote), every member disarmed; nothing when the rows are the truth."""
-    env = TransformedEnv(UASSepTorchEnv(num_envs=3, scenario=SHORT, seed=4),
-                         Compose(_stage("adversarial"), _stage("cbf"), _stage("observation")))
-    td = env.reset()
-    hold = torch.ones(3, env.base_env.n_flights, dtype=torch.long)
-    for _ in range(20):
-        td[ACTION_KEY] = hold
-        td = env.step(td)["next"]
+    env, _, _ = _stack_in_traffic()
     airspace = env.base_env.airspace
     first, *filters = list(env.transform)
     plan = SensingPlan(first.stage.sensing_threat(3, torch.float32),

@@ -115,7 +115,7 @@ def arm(members: list[Any], plan: SensingPlan) -> None:
     offset = 0 if plan.threat is None else -1
     for k, member in enumerate(members):
         position = None if k == 0 and plan.threat is not None else k + offset
-        member._armed = Armed(plan, position, k == len(members) - 1, tuple(members) if k == 0 else ())
+        member._keep(_armed=Armed(plan, position, k == len(members) - 1, tuple(members) if k == 0 else ()))
 
 
 def carried(armed: Armed | None, airspace: Any | None) -> bool:
@@ -130,7 +130,7 @@ def truth_back(armed: Armed, airspace: Any) -> torch.Tensor | None:
     instead, the truth's (``None``: the current rows are the truth already); every member
     is disarmed. A plan of a threat alone leaves its rows to :func:`stage_rows`."""
     for member in armed.members:
-        member._armed = None
+        member._keep(_armed=None)
     if airspace.rows_sensed_under(None).all():
         return None
     return airspace.true_observation()

@@ -92,26 +92,35 @@ class StageTransform(Transform):
         self._on_simulator: Any = None  # the simulator, when first on it (None: not known yet)
         self._armed: in_sensing.Armed | None = None
         self._plan: SensingPlan | None = None  # the last plan armed (reused while its parts are)
+        self._neighbours: dict[int, Transform | None] = {}  # _neighbour's answers for this chain
 
     def clone(self) -> StageTransform:
         """A copy for another env, with its own fresh stage (no shared per-row state)."""
         copy = super().clone()
         copy.stage = self.stage.fresh()
         copy._input_layout = None
-        copy._on_simulator, copy._armed, copy._plan = None, None, None
+        copy._on_simulator, copy._armed, copy._plan, copy._neighbours = None, None, None, {}
         return copy
+
+    def _keep(self, **values: Any) -> None:
+        """Set plain attributes without ``nn.Module.__setattr__`` (which checks parameters,
+        buffers and submodules: microseconds on every step)."""
+        self.__dict__.update(values)
+
+    def _forget_chain(self) -> None:
+        self._keep(_on_simulator=None, _armed=None, _neighbours={})
 
     def set_container(self, container: Any) -> None:
         super().set_container(container)
-        self._on_simulator = None
+        self._forget_chain()
 
     def empty_cache(self) -> None:  # torchrl calls it when the chain changes (insert, append, to)
         super().empty_cache()
-        self._on_simulator, self._armed = None, None
+        self._forget_chain()
 
     def reset_parent(self) -> None:
         super().reset_parent()
-        self._on_simulator, self._armed = None, None
+        self._forget_chain()
 
     # ------------------------------------------------------------------ in the sensing pass
     def _simulator_below(self) -> Any | None:
@@ -123,7 +132,7 @@ class StageTransform(Transform):
             transforms = getattr(getattr(parent, "transform", None), "transforms", None)
             first = transforms is not None and len(transforms) == 0
             airspace = self._airspace() if first else None
-            self._on_simulator = airspace if airspace is not None else False
+            self._keep(_on_simulator=airspace if airspace is not None else False)
         return self._on_simulator or None
 
     def _arm(self) -> None:
@@ -134,7 +143,7 @@ class StageTransform(Transform):
         airspace = self._simulator_below()
         if airspace is None:
             return  # not first: armed (or not) by the first
-        self._armed = None
+        self._keep(_armed=None)
         threat = in_sensing.threat_of(self.stage, airspace)
         members: list[StageTransform] = [self] if threat is not None else []
         filters: list[SensingFilter] = []
@@ -148,13 +157,16 @@ class StageTransform(Transform):
             candidate = candidate._neighbour(+1)
         if not members:
             return
-        self._plan = plan = in_sensing.plan_of(self._plan, threat, filters)
+        plan = in_sensing.plan_of(self._plan, threat, filters)
+        self._keep(_plan=plan)
         if not airspace.sense_under(plan, record=isinstance(candidate, StageTransform)):
             return
         in_sensing.arm(members, plan)
 
     def _disarm(self) -> tuple[in_sensing.Armed | None, Any]:
-        armed, self._armed = self._armed, None
+        armed = self._armed
+        if armed is not None:
+            self._keep(_armed=None)
         airspace = (self._on_simulator or self._airspace()) if armed is not None else None
         if armed is not None and armed.members:  # the first: the simulator senses the truth again
             airspace.sense_under(None)
@@ -237,16 +249,20 @@ class StageTransform(Transform):
 
     def _neighbour(self, offset: int) -> Transform | None:
         """The transform ``offset`` places from this one in the same :class:`~torchrl.envs.Compose`
-        (-1: the one just inside, whose output reaches this one; +1: the one just outside)."""
+        (-1: the one just inside, whose output reaches this one; +1: the one just outside);
+        found once per chain, like :meth:`_simulator_below`."""
+        if offset in self._neighbours:
+            return self._neighbours[offset]
         holder = self.__dict__.get("_container")
         compose = holder() if holder is not None else None
-        if not isinstance(compose, Compose):
-            return None
-        transforms = list(compose.transforms)
-        at = next((k for k, t in enumerate(transforms) if t is self), None)
-        if at is None or not 0 <= at + offset < len(transforms):
-            return None
-        return transforms[at + offset]
+        found = None
+        if isinstance(compose, Compose):
+            transforms = list(compose.transforms)
+            at = next((k for k, t in enumerate(transforms) if t is self), None)
+            if at is not None and 0 <= at + offset < len(transforms):
+                found = transforms[at + offset]
+        self._neighbours[offset] = found
+        return found
 
     def _feeds_stage(self) -> bool:
         """Whether the transform just outside this one is a stage transform (then this one's

@@ -264,11 +264,6 @@ class StageTransform(Transform):
         self._neighbours[offset] = found
         return found
 
-    def _feeds_stage(self) -> bool:
-        """Whether the transform just outside this one is a stage transform (then this one's
-        pairs may pass to it)."""
-        return isinstance(self._neighbour(+1), StageTransform)
-
     def _follows_stage(self) -> bool:
         """Whether the transform just inside this one is a stage transform (then the rows
         reach this one from it unchanged)."""

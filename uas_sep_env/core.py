@@ -424,10 +424,9 @@ class BatchedAirspace:
             return self.observation
         return sense(self.layout, *self._sensing_inputs(), self.kernel).observation
 
-    def _sensing_plan(self, rows: torch.Tensor | None) -> tuple[KernelThreat | None, KernelFilters | None]:
-        """The plan set, for the rows sensed now (``(R,)`` long, or all), as the sensing kernel
-        takes it (``(None, None)``: the truth); recorded as those rows' plan."""
-        index = None if rows is None else rows.cpu().numpy()
+    def _sensing_plan(self, index: np.ndarray | None) -> tuple[KernelThreat | None, KernelFilters | None]:
+        """The plan set, for the batch rows sensed now (``(R,)`` int64, or all), as the sensing
+        kernel takes it (``(None, None)``: the truth); recorded as those rows' plan."""
         return self._planned.kernel_inputs(index, lambda: host_array(self, "heading_rad"), self._stream_base)
 
     def _stream_base(self, salt: int, index: np.ndarray | None) -> np.ndarray:
@@ -539,9 +538,10 @@ class BatchedAirspace:
         # Whole-batch observations come from recycled storage (never one still referenced).
         buffers = self._buffers if rows is None else None
         self._planned.recorded = None
-        threat, filters = self._sensing_plan(rows)
+        index = None if rows is None else rows.cpu().numpy()
+        threat, filters = self._sensing_plan(index)
         sensed = sense(self.layout, *self._sensing_inputs(rows), self.kernel, buffers, threat, filters)
-        self._planned.keep_assessment(None if rows is None else rows.cpu().numpy(), sensed.assessed)
+        self._planned.keep_assessment(index, sensed.assessed)
         return sensed
 
     # ------------------------------------------------------------------ step

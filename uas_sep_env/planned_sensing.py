@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 from uas_sep_env.sensing_filter import SensingPlan
-from uas_sep_env.sensing_kernel import KernelFilters, KernelThreat
+from uas_sep_env.sensing_kernel import KernelFilters, KernelThreat, truth_threat
 from uas_sep_env.sensing_threat import HeadingDirections
 
 __all__ = ["PlannedSensing"]
@@ -97,8 +97,7 @@ class PlannedSensing:
         else:
             cos = sin = _NO_DIRECTIONS[plan.dtype]
         if threat is None:
-            empty = np.zeros((3, 0), plan.dtype)
-            return (0, empty, np.zeros(0, np.int64), (0.0, 0.0), np.zeros(0, plan.dtype), cos, sin, True), filters
+            return truth_threat(cos, sin), filters
         mode, rates, draw_base, kappa, alpha = threat.kernel_arguments(index, lambda salt: stream_base(salt, index))
         return (mode, rates, draw_base, kappa, alpha, cos, sin, threat.hide), filters
 

@@ -108,17 +108,19 @@ class SensingPlan:
             return False
         return all(a.matches(b) for a, b in zip(self.filters, other.filters, strict=True))
 
-    def position_of(self, source: object) -> int | None:
-        """The place in :attr:`filters` of the filter ``source`` asked for (``None``: none)."""
-        return next((k for k, f in enumerate(self.filters) if f.source is source), None)
-
     def kernel_filters(self, index: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
         """``(kind, rates (S, 7, R), law)`` for the batch rows ``index`` (all if ``None``), as
         :func:`uas_sep_env.sensing_kernel.sense_rows` takes them (``None`` without filters)."""
         if not self.filters:
             return None
-        kind, rates, law = _stacked(self)
+        kind, rates, law = self._stacked
         return kind, rates if index is None else np.ascontiguousarray(rates[:, :, index]), law
+
+    @functools.cached_property
+    def _stacked(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The filters as contiguous kernel arrays, built once per plan."""
+        kind = np.array([FILTER_KINDS[f.kind] for f in self.filters], np.int64)
+        return kind, np.ascontiguousarray(np.stack([f.rates for f in self.filters])), _law(self.dtype)
 
 
 @functools.lru_cache(maxsize=8)
@@ -128,20 +130,3 @@ def _law(dtype: np.dtype) -> np.ndarray:
     out = law.astype(dtype)
     out.flags.writeable = False
     return out
-
-
-_STACKED: dict[int, tuple[SensingPlan, tuple[np.ndarray, np.ndarray, np.ndarray]]] = {}
-
-
-def _stacked(plan: SensingPlan) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The plan's filters as contiguous kernel arrays, built once per plan object."""
-    kept = _STACKED.get(id(plan))
-    if kept is not None and kept[0] is plan:
-        return kept[1]
-    kind = np.array([FILTER_KINDS[f.kind] for f in plan.filters], np.int64)
-    rates = np.ascontiguousarray(np.stack([f.rates for f in plan.filters]))
-    arrays = (kind, rates, _law(plan.dtype))
-    if len(_STACKED) >= 16:
-        _STACKED.clear()
-    _STACKED[id(plan)] = (plan, arrays)  # the plan held, so its id is not reused
-    return arrays

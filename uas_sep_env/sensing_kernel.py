@@ -29,7 +29,8 @@ try:  # numba is a dependency, but the package still works (torch path) where it
 except ImportError:  # pragma: no cover - exercised only where numba is absent
     numba = None
 
-__all__ = ["AVAILABLE", "KernelThreat", "KernelFilters", "sense_rows", "mix64", "contamination_rate", "uniform_draw"]
+__all__ = ["AVAILABLE", "KernelThreat", "KernelFilters", "sense_rows", "truth_threat", "mix64", "contamination_rate",
+           "uniform_draw"]
 
 AVAILABLE = numba is not None
 """Whether the fused kernel can run here (numba importable)."""
@@ -198,6 +199,7 @@ def _filter_row(observation, intruder_ids, r, flying, kept_of, m, cos_h, sin_h, 
         slack_out[f, flat, 1] = worst1 if not nan1 else np.nan
         slack_out[f, flat, 2] = worst2 if not nan2 else np.nan
         least_out[f, flat] = least if not nan_least else np.nan
+
 
 def _sense_rows(position, active, speed, heading, to_goal, previous_action, range_m, range_sq, one, k,
                 observation, intruder_ids, mode, rates, draw_base, draw_bits, kappa_pos, kappa_speed, alpha_of_row,
@@ -440,6 +442,12 @@ def _no_threat(dtype: np.dtype) -> KernelThreat:
     return 0, empty, np.zeros(0, np.int64), (0.0, 0.0), np.zeros(0, dtype), empty, empty, True
 
 
+def truth_threat(cos_h: np.ndarray, sin_h: np.ndarray) -> KernelThreat:
+    """The ``threat`` argument of a pass that writes the truth but carries the headings'
+    cosines and sines ``(R, N)`` (for ``filters`` or ``record``)."""
+    return (*_no_threat(cos_h.dtype)[:5], cos_h, sin_h, True)
+
+
 @functools.lru_cache(maxsize=4)
 def _no_filters(dtype: np.dtype) -> KernelFilters:
     """The ``filters`` argument of a pass without safety filters."""
@@ -522,7 +530,7 @@ def sense_rows(position: np.ndarray, active: np.ndarray, speed: np.ndarray, head
         both paths round alike), the ``(R, N, k)`` intruder ids and, with ``record``,
         ``(columns (5, Q_k), directions (4, Q_k))`` (else ``None``); then, with ``filters``,
         ``(slack (S, R N, 3), least barrier (S, R N))`` of each filter (``+inf`` where no
-        intruder is kept; rows of observation filters stay ``+inf``), else ``None``.
+        intruder is kept; an observation filter's entries are left undefined), else ``None``.
     """
     if _compiled is None:
         raise RuntimeError("the fused sensing kernel needs numba (pip install numba)")

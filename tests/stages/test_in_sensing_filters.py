@@ -84,8 +84,7 @@ def test_sensing_pass_filters_as_the_post_hoc_stages(dtype: torch.dtype, with_th
     if threat is not None:
         kernel_threat = (*threat.kernel_arguments(None, lambda salt: pytest.fail("no draws")), cos, sin, True)
     else:
-        kernel_threat = (0, np.zeros((3, 0), cos.dtype), np.zeros(0, np.int64), (0.0, 0.0), np.zeros(0, cos.dtype),
-                         cos, sin, True)
+        kernel_threat = sensing_kernel.truth_threat(cos, sin)
     sensed = sense(layout, position, active, own, "fused", threat=kernel_threat, filters=plan.kernel_filters(None))
     truth = sense(layout, position, active, own, "fused")
     assert int(truth.observation[..., 8::5].sum()) > 40  # many filled slots
@@ -128,7 +127,6 @@ def test_filter_forms_validate_and_match() -> None:
     plan = SensingPlan(None, (form,))
     assert plan.matches(SensingPlan(None, (SensingFilter("action", form.rates.copy(), stage),)))
     assert not plan.matches(SensingPlan(AdversarialDegradation(R=0.5).sensing_threat(4, torch.float32), (form,)))
-    assert plan.position_of(stage) == 0 and plan.position_of(object()) is None
 
 
 def test_filters_without_a_sensing_form() -> None:

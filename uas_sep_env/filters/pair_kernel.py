@@ -170,9 +170,8 @@ def _adversarial_pairs(flat, width, row, slot, group, columns, values, ci, si, c
     _expand(alpha, alpha_mode, group, coefficients[3])
     _adversarial_arith(values, ci, si, cj, sj, coefficients[0], coefficients[1], coefficients[2],
                        coefficients[3], show_zero, direction, one, d_safe_sq, out)
-    total = row.shape[0]
-    first_minima(total, row, out, 3, marked, best)
-    write_rows(total, flat, width, row, slot, columns, out, marked, out[4], out[5], True)
+    first_minima(row, out[3], marked, best)
+    write_rows(flat, width, row, slot, columns, out, marked, out[4], out[5], True)
     if refresh:
         _refresh_values(row, values, out, best)
 
@@ -236,11 +235,10 @@ def _paper_worst_case_pairs(flat, width, row, slot, group, columns, values, ci, 
     _expand(half, rate_mode, group, coefficients[0])
     _expand(dv, rate_mode, group, coefficients[1])
     _expand(alpha, alpha_mode, group, alpha_p)
-    total = row.shape[0]
-    paper_worst_case(total, row, values, ci, si, cj, sj, coefficients[0], coefficients[1], alpha_p, one, d_safe_sq,
+    paper_worst_case(row, values, ci, si, cj, sj, coefficients[0], coefficients[1], alpha_p, one, d_safe_sq,
                      row_speed, out, own_row, marked, best)
     if write:
-        write_rows(total, flat, width, row, slot, columns, out, marked, own_row, own_row, False)
+        write_rows(flat, width, row, slot, columns, out, marked, own_row, own_row, False)
         if refresh:  # every pair's own speed is its row's v*_i (own_row), goals unchanged
             _refresh_slots(values, out)
             values[3, :] = own_row
@@ -254,7 +252,7 @@ def _cbf_slack_pairs(row, group, ci, si, cj, sj, out, own_row, alpha_p, step, le
     _expand(cross, alpha_mode, group, coefficients[1])
     _expand(curve, alpha_mode, group, coefficients[2])
     _expand(decay, decay_mode, group, coefficients[3])
-    cbf_slack(row.shape[0], row, ci, si, cj, sj, out, own_row, alpha_p, step, coefficients, law, d_safe_sq, worst,
+    cbf_slack(row, ci, si, cj, sj, out, own_row, alpha_p, step, coefficients, law, d_safe_sq, worst,
               min_barrier, slack)
 
 

@@ -7,20 +7,18 @@ from typing import Any
 import torch
 
 from uas_sep_env.bounds import PAPER_BOUNDS, GNSSBounds
-from uas_sep_env.constants import STEP_S
 from uas_sep_env.filters.cbf import cbf_assessment
-from uas_sep_env.filters.fused import paper_filter_rates
 from uas_sep_env.filters.params import check_parameter
 from uas_sep_env.filters.worst_case import SOLVERS
 from uas_sep_env.layout import ObservationLayout
 from uas_sep_env.sensing_filter import SensingFilter
 from uas_sep_env.validation import check_choice
 
-from .._sensing_cache import cached_form
 from ..base import ActionStage, Assessment
 from ..context import StageContext
 from ..registry import register_stage
 from ._bounds import AIRCRAFT_BOUNDS, aircraft_bounds
+from ._sensing import paper_sensing_filter
 
 __all__ = ["CBFSafetyFilter"]
 
@@ -75,13 +73,4 @@ class CBFSafetyFilter(ActionStage):
         return Assessment(slack, {"min_barrier": min_barrier})
 
     def sensing_filter(self, num_rows: int, dtype: torch.dtype) -> SensingFilter | None:
-        if self.solver != "paper" or self.bounds.kappa_heading_rad != 0 or self.aircraft_bounds != "uniform":
-            return None  # the sensing pass runs the fused kernel's case only
-
-        def build() -> SensingFilter:
-            return SensingFilter("action", paper_filter_rates(
-                self.R_max, self.bounds.kappa_pos_m, self.bounds.kappa_speed_mps, self.alpha_s, self.gamma, STEP_S,
-                num_rows, dtype), self)
-
-        return cached_form(self, "_sensing_filter", (self.R_max, self.alpha_s, self.gamma),
-                           (self.bounds, self.solver), num_rows, dtype, build)
+        return paper_sensing_filter(self, "action", self.gamma, num_rows, dtype)

@@ -20,7 +20,7 @@ from uas_sep_env.wrappers import CBFActionFilter, GNSSDegradation, ObservationFi
 
 import uas_sep_env  # noqa: F401  (registers UASSep-v0)
 from uas_sep_env.filters import fused, pair_kernel
-from uas_sep_env.filters.cbf import cbf_assessment, cbf_filter, select_action
+from uas_sep_env.filters.cbf import cbf_assessment, cbf_filter, decide_codes, select_action
 from uas_sep_env.filters.degradation import (
     adversarial_observation,
     contaminated_observation,
@@ -121,6 +121,13 @@ def test_action_choice_equals_torch(seed: int, rows: int, with_nan: bool, fallba
     fast = select_action(slack, nominal, active, fallback, kernel="fused")
     _same(reference[0], fast[0])
     _same(reference[1], fast[1])
+    # The decision with its override mask (one pass, a shortcut for certified codes): the same.
+    overridden = active & (reference[0] != nominal)
+    for kernel in ("torch", "fused"):
+        action, override, infeasible = decide_codes(slack, nominal, active, fallback, kernel=kernel)
+        _same(reference[0], action)
+        _same(overridden, override)
+        _same(reference[1], infeasible)
 
 
 def _tie_row(layout: ObservationLayout) -> torch.Tensor:

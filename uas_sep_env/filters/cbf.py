@@ -36,12 +36,12 @@ from uas_sep_env.dynamics import SPEED_CHANGE_OF_CODE, next_speed
 from uas_sep_env.layout import ObservationLayout
 
 from .barrier import barrier_xy
-from .fused import cbf_slack_fused, paper_worst_case_fused, select_fused, use_fused
+from .fused import cbf_slack_fused, decide_fused, paper_worst_case_fused, select_fused, use_fused
 from .pairs import PairList, SlotIndex, as_rows, flat_active, read_pairs
 from .params import Parameter
 from .worst_case import WorstCaseState, fused_covers, worst_case_state
 
-__all__ = ["CBFDecision", "predicted_barrier", "cbf_slack", "select_action", "cbf_assessment",
+__all__ = ["CBFDecision", "predicted_barrier", "cbf_slack", "select_action", "decide_codes", "cbf_assessment",
            "cbf_filter"]
 
 
@@ -178,6 +178,26 @@ def select_action(slack: torch.Tensor, nominal_action: torch.Tensor, active: tor
                                      torch.where(admissible(third), third, nominal)))
     action = torch.where(active, action, nominal)
     return action, active & ~feasible
+
+
+def decide_codes(slack: torch.Tensor, nominal_action: torch.Tensor, active: torch.Tensor,
+                 fallback: str = "least_violating", kernel: str = "auto"
+                 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """:func:`select_action` and the override mask (an active aircraft's code changed), in
+    one pass where fused.
+
+    Returns:
+        ``(action (..., N) long, overridden (..., N) bool, infeasible (..., N) bool)``.
+    """
+    if fallback not in ("least_violating", "nominal"):
+        raise ValueError(f"unknown fallback {fallback!r}; choose 'least_violating' or 'nominal'")
+    nominal = nominal_action.long()
+    active = active if active.dtype == torch.bool else active.bool()
+    same_rows = slack.shape[:-1] == nominal.shape == active.shape and slack.shape[-1:] == (3,)
+    if use_fused(kernel, slack, covered=same_rows and nominal.device == slack.device == active.device):
+        return decide_fused(slack, nominal, active, fallback == "least_violating")
+    action, infeasible = select_action(slack, nominal, active, fallback, kernel="torch")
+    return action, active & (action != nominal), infeasible
 
 
 def cbf_assessment(layout: ObservationLayout, observation: torch.Tensor, R_max: Parameter, *,

@@ -413,3 +413,17 @@ def select_fused(slack: torch.Tensor, nominal: torch.Tensor, active: torch.Tenso
                                _numpy(active if active.dtype == torch.bool else active.bool()).reshape(numel),
                                least_violating, action.numpy(), infeasible)
     return action.view(shape), torch.from_numpy(infeasible).view(shape)
+
+
+def decide_fused(slack: torch.Tensor, nominal: torch.Tensor, active: torch.Tensor,
+                 least_violating: bool) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """:func:`select_fused` and the override mask in one pass: ``(action, overridden,
+    infeasible)`` of ``nominal``'s shape (``slack`` ``(..., N, 3)``, ``nominal`` long and
+    ``active`` bool ``(..., N)``)."""
+    shape, numel = nominal.shape, nominal.numel()
+    action = _WORKSPACE.output(numel, None, torch.int64)  # every element is written
+    overridden, infeasible = np.empty(numel, dtype=np.bool_), np.empty(numel, dtype=np.bool_)
+    pair_kernel.decide_actions(_numpy(slack).reshape(numel, 3), _numpy(nominal).reshape(numel),
+                               _numpy(active).reshape(numel), least_violating, action.numpy(), overridden,
+                               infeasible)
+    return action.view(shape), torch.from_numpy(overridden).view(shape), torch.from_numpy(infeasible).view(shape)

@@ -285,6 +285,28 @@ def _pick(code, m0, m1, m2):  # pragma: no cover - compiled by numba
     return m0 if code == 0 else (m1 if code == 1 else m2)
 
 
+def _choose(s0, s1, s2, nom, least_violating):  # pragma: no cover - compiled by numba
+    """The filtered code of one active aircraft from its worst slack per code and the
+    policy's code ``nom`` (rule of :func:`~uas_sep_env.filters.cbf.select_action`), and
+    whether any code is certified."""
+    safe0, safe1, safe2 = s0 >= 0, s1 >= 0, s2 >= 0
+    feasible = safe0 or safe1 or safe2
+    m0, m1, m2 = safe0, safe1, safe2
+    if least_violating and not feasible:
+        best = _maximum(_maximum(s0, s1), s2)
+        m0, m1, m2 = s0 == best, s1 == best, s2 == best
+    side = 2 if s2 > s0 else 0
+    second = side if nom == 1 else 1
+    third = 2 if nom == 0 else (0 if nom == 2 else 2 - side)
+    if _pick(nom, m0, m1, m2):
+        return nom, feasible
+    if _pick(second, m0, m1, m2):
+        return second, feasible
+    if _pick(third, m0, m1, m2):
+        return third, feasible
+    return nom, feasible
+
+
 def _select_actions(slack, nominal, active, least_violating, action,
                     infeasible):  # pragma: no cover - compiled by numba
     for r in range(nominal.shape[0]):
@@ -293,32 +315,35 @@ def _select_actions(slack, nominal, active, least_violating, action,
             action[r] = nom
             infeasible[r] = False
             continue
-        s0, s1, s2 = slack[r, 0], slack[r, 1], slack[r, 2]
-        safe0, safe1, safe2 = s0 >= 0, s1 >= 0, s2 >= 0
-        feasible = safe0 or safe1 or safe2
-        m0, m1, m2 = safe0, safe1, safe2
-        if least_violating and not feasible:
-            best = _maximum(_maximum(s0, s1), s2)
-            m0, m1, m2 = s0 == best, s1 == best, s2 == best
-        side = 2 if s2 > s0 else 0
-        second = side if nom == 1 else 1
-        third = 2 if nom == 0 else (0 if nom == 2 else 2 - side)
-        if _pick(nom, m0, m1, m2):
-            chosen = nom
-        elif _pick(second, m0, m1, m2):
-            chosen = second
-        elif _pick(third, m0, m1, m2):
-            chosen = third
-        else:
-            chosen = nom
+        chosen, feasible = _choose(slack[r, 0], slack[r, 1], slack[r, 2], nom, least_violating)
         action[r] = chosen
+        infeasible[r] = not feasible
+
+
+def _decide_actions(slack, nominal, active, least_violating, action, overridden,
+                    infeasible):  # pragma: no cover - compiled by numba
+    """:func:`_select_actions` and the override mask (an active aircraft's code changed)."""
+    for r in range(nominal.shape[0]):
+        nom = nominal[r]
+        action[r] = nom
+        overridden[r] = False
+        infeasible[r] = False
+        # Only an active aircraft whose code is not certified needs the rule: one branch,
+        # rarely taken (a branch on the activity pattern itself would mispredict often).
+        valid = (nom >= 0) & (nom <= 2)
+        certified = slack[r, nom if valid else 0] >= 0
+        if not (active[r] & ~(valid & certified)):
+            continue
+        chosen, feasible = _choose(slack[r, 0], slack[r, 1], slack[r, 2], nom, least_violating)
+        action[r] = chosen
+        overridden[r] = chosen != nom
         infeasible[r] = not feasible
 
 
 if AVAILABLE:
     _jit = numba.njit(cache=True, nogil=True, boundscheck=False)
     _inline = numba.njit(cache=True, nogil=True, inline="always")
-    _maximum, _pick = _inline(_maximum), _inline(_pick)
+    _maximum, _pick, _choose = _inline(_maximum), _inline(_pick), _inline(_choose)
     _expand = _jit(_expand)
     _refresh_slots, _refresh_values = _jit(_refresh_slots), _jit(_refresh_values)
     _adversarial_arith = _jit(_adversarial_arith)
@@ -329,10 +354,10 @@ if AVAILABLE:
     _adversarial = _jit(_adversarial_pairs)
     _paper = _jit(_paper_worst_case_pairs)
     _slack = _jit(_cbf_slack_pairs)
-    _select = _jit(_select_actions)
+    _select, _decide = _jit(_select_actions), _jit(_decide_actions)
     _clean = _jit(_rows_are_clean)
 else:  # pragma: no cover
-    _gather_compiled = _rates = _contamination = _adversarial = _paper = _slack = _select = _bases = None
+    _gather_compiled = _rates = _contamination = _adversarial = _paper = _slack = _select = _decide = _bases = None
     _uniform_draw = _uniform = None
     _clean = None
 
@@ -523,6 +548,14 @@ def select_actions(slack: np.ndarray, nominal: np.ndarray, active: np.ndarray,
     """
     _require()
     _select(slack, nominal, active, least_violating, action, infeasible)
+
+
+def decide_actions(slack: np.ndarray, nominal: np.ndarray, active: np.ndarray, least_violating: bool,
+                   action: np.ndarray, overridden: np.ndarray, infeasible: np.ndarray) -> None:
+    """:func:`select_actions` and the override mask ``overridden`` ``(R,)`` bool (an active
+    aircraft's code changed) in one pass."""
+    _require()
+    _decide(slack, nominal, active, least_violating, action, overridden, infeasible)
 
 
 def rows_are_clean(flat: np.ndarray, width: int, own_size: int, intruder_size: int,

@@ -28,7 +28,7 @@ from typing import Any, ClassVar, NamedTuple
 import numpy as np
 import torch
 
-from uas_sep_env.filters.cbf import select_action
+from uas_sep_env.filters.cbf import decide_codes, select_action
 from uas_sep_env.filters.pairs import as_rows, check_finite_rows
 from uas_sep_env.layout import ObservationLayout
 from uas_sep_env.rng import derive_key
@@ -341,14 +341,24 @@ class ActionStage(Stage):
         """``(action, infeasible)`` from an assessment and the policy's codes."""
         return select_action(assessment.slack, nominal, active, self.fallback)
 
+    def choose(self, assessment: Assessment, nominal: torch.Tensor,
+               active: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``(action, overridden, infeasible)``: :meth:`select` and the override mask (an
+        active aircraft's code changed); one fused pass unless a subclass overrides
+        :meth:`select`."""
+        if type(self).select is ActionStage.select:
+            return decide_codes(assessment.slack, nominal, active, self.fallback)
+        action, infeasible = self.select(assessment, nominal, active)
+        return action, active & (action != nominal), infeasible
+
     def decide(self, ctx: StageContext, nominal: torch.Tensor,
                assessment: Assessment | None = None) -> ActionDecision:
         """The whole decision (``nominal``: ``(B, N)`` long codes)."""
         assessment = assessment if assessment is not None else self.assess(ctx)
         nominal = nominal.to(device=ctx.device, dtype=torch.long)
-        action, infeasible = self.select(assessment, nominal, ctx.active)
-        return ActionDecision(action, nominal, ctx.active & (action != nominal), infeasible,
-                              assessment.slack, ctx.active, assessment.extras)
+        action, overridden, infeasible = self.choose(assessment, nominal, ctx.active)
+        return ActionDecision(action, nominal, overridden, infeasible, assessment.slack, ctx.active,
+                              assessment.extras)
 
     def filter(self, observation: Any, nominal_action: Any, active: Any = None, *,
                intruder_ids: Any = None, remote_id: Any = None) -> tuple[Any, ActionReport]:

@@ -438,6 +438,10 @@ def test_sensing_pass_hands_its_pairs_to_the_filters(monkeypatch: pytest.MonkeyP
 
 def test_vector_sensing_pass_hands_its_pairs_to_the_next_wrapper(monkeypatch: pytest.MonkeyPatch,
                                                                  gathers: list[int]) -> None:
+    """The vector wrappers' hand-off from the threat in the pass to a post-hoc filter (the
+    filter's own sensing form is off here; tested in test_in_sensing_filters.py)."""
+    monkeypatch.setattr(in_sensing, "filter_of", lambda stage, airspace: None)
+
     def rollout() -> list[np.ndarray]:
         envs = gym.make_vec("UASSep-v0", num_envs=3, vectorization_mode="vector_entry_point", scenario=SHORT)
         envs = VectorStageWrapper(VectorStageWrapper(envs, make_threat("adversarial", R=0.6)),

@@ -17,6 +17,7 @@ the cost moves.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -31,7 +32,7 @@ from .base import ActionStage, Assessment, ObservationStage, Stage
 from .context import StageContext
 
 __all__ = ["threat_of", "filter_of", "stage_rows", "sensing_under", "on_simulator", "all_rows_carry", "pass_on",
-           "Armed", "plan_of", "arm", "carried", "truth_back", "planned_assessment"]
+           "Armed", "plan_of", "arm_chain", "arm", "carried", "truth_back", "planned_assessment"]
 
 _PASS_THROUGH = ("OrderEnforcing", "PassiveEnvChecker", "TimeLimit", "RecordEpisodeStatistics")
 """Gymnasium wrappers (single and vector, by class name) that hand the rows on untouched."""
@@ -108,6 +109,36 @@ def plan_of(previous: SensingPlan | None, threat: SensingThreat | None,
             and all(a is b for a, b in zip(previous.filters, filters, strict=True))):
         return previous
     return SensingPlan(threat, tuple(filters))
+
+
+def arm_chain(first: Any, airspace: Any, outer: Callable[[Any], Any | None],
+              previous: SensingPlan | None) -> SensingPlan | None:
+    """Before the simulator senses (a step or a reset), for the adapter ``first`` on it: set
+    the plan of its stage's threat (if it has one) and of every adapter that follows unbroken
+    with a sensing-filter form, in order (``outer(adapter)``: the adapter just outside, or
+    ``None``), and give each its :class:`Armed` place. The pass also records its pairs when an
+    adapter follows the chain (it runs post hoc). ``previous``: the plan armed last (reused
+    while its parts are the same). Returns the plan armed, ``None`` where none applies (the
+    chain is empty, or the simulator cannot sense under it)."""
+    first._keep(_armed=None)
+    threat = threat_of(first.stage, airspace)
+    members: list[Any] = [first] if threat is not None else []
+    filters: list[SensingFilter] = []
+    candidate = first if threat is None else outer(first)
+    while candidate is not None:
+        form = filter_of(candidate.stage, airspace)
+        if form is None:
+            break
+        members.append(candidate)
+        filters.append(form)
+        candidate = outer(candidate)
+    if not members:
+        return None
+    plan = plan_of(previous, threat, filters)
+    if not airspace.sense_under(plan, record=candidate is not None):
+        return None
+    arm(members, plan)
+    return plan
 
 
 def arm(members: list[Any], plan: SensingPlan) -> None:

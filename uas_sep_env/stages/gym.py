@@ -32,7 +32,8 @@ from uas_sep_env.validation import check_action_codes
 from . import _chain as chain
 from . import _in_sensing as in_sensing
 from ._env_context import env_context, find_airspace, to_tensor_dict
-from .base import ActionStage, ObservationStage, Stage, rate
+from ._gym_chain import ChainMember, armed_call
+from .base import ActionStage, Assessment, ObservationStage, Stage, rate
 from .context import StageContext
 
 __all__ = ["StageWrapper", "inner_layout", "dict_space", "episode_rates"]
@@ -86,7 +87,7 @@ def episode_rates(counts: np.ndarray) -> dict[str, Any]:
             "decisions": decisions, "overrides": overrides, "infeasible": infeasible}
 
 
-class StageWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
+class StageWrapper(ChainMember, gym.Wrapper, gym.utils.RecordConstructorArgs):
     """Apply ``stage`` to a ``UASSep-v0`` stack (module docstring).
 
     Args:
@@ -112,9 +113,13 @@ class StageWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         elif not isinstance(self.stage, ActionStage):
             raise TypeError(f"{type(stage).__name__} is neither an ObservationStage nor an ActionStage")
         self._last: StageContext | None = None
+        # An action stage's input from the sensing pass instead: (active (1, N), assessment).
+        self._from_sensing: tuple[torch.Tensor, Assessment] | None = None
         self._counts = np.zeros(3, dtype=np.int64)  # decisions, overrides, infeasible
-        # Directly on the simulator, a threat with a sensing form runs inside its sensing pass.
+        # Directly on the simulator, this stage and the stage wrappers around it run inside
+        # its sensing pass as far as they have sensing forms (uas_sep_env.stages._gym_chain).
         self._on_simulator = in_sensing.on_simulator(env) and self._airspace is not None
+        self._wrap_member(env)
 
     # ------------------------------------------------------------------ contexts
     def _context(self, observation: dict[str, Any], info: dict[str, Any]) -> StageContext:
@@ -127,19 +132,28 @@ class StageWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         return env_context(self._airspace, rows, active, self._input_layout, intruder_ids=ids_t,
                            remote_id=remote)  # rows view the caller's array: never written
 
-    def _sensing_threat(self) -> SensingThreat | None:
-        """This stage's sensing form when the simulator writes its rows under it
-        (:mod:`uas_sep_env.stages._in_sensing`)."""
-        return in_sensing.threat_of(self.stage, self._airspace) if self._on_simulator else None
-
     def _observe(self, observation: dict[str, Any], info: dict[str, Any],
-                 reset: bool, threat: SensingThreat | None = None) -> tuple[dict[str, Any], dict[str, Any]]:
-        if in_sensing.all_rows_carry(threat, self._airspace):  # already this stage's output
-            in_sensing.pass_on(self.stage, self._airspace, None, adjacent=False)  # (copies: nothing to pass)
-            return observation, info
+                 reset: bool) -> tuple[dict[str, Any], dict[str, Any]]:
+        armed = self._take_armed()
+        threat: SensingThreat | None = None
+        if armed is not None:
+            if in_sensing.carried(armed, self._airspace):  # already this stage's output
+                if isinstance(self.stage, ActionStage):
+                    active = torch.from_numpy(np.asarray(observation["active"]).astype(bool)).unsqueeze(0)
+                    self._last = None
+                    self._from_sensing = (active, in_sensing.planned_assessment(armed, self._airspace))
+                if armed.last:
+                    in_sensing.pass_on(self.stage, self._airspace, None, adjacent=False)  # (copies: nothing to pass)
+                return observation, info
+            if armed.members and armed.plan.filters:  # the chain runs post hoc, on the truth
+                truth = in_sensing.truth_back(armed, self._airspace)
+                if truth is not None:
+                    observation = {**observation, "observation": truth[0].numpy().astype(np.float32, copy=False)}
+            elif armed.position is None:  # a threat alone: the rows that carry it stay
+                threat = armed.plan.threat
         ctx = self._context(observation, info)
         if isinstance(self.stage, ActionStage):
-            self._last = ctx
+            self._last, self._from_sensing = ctx, None
             return observation, info
         stage = self.stage
         assert isinstance(stage, ObservationStage)
@@ -159,37 +173,45 @@ class StageWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     # ------------------------------------------------------------------ gym API
     def reset(self, *, seed: int | None = None,
               options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
-        threat = self._sensing_threat()
-        with in_sensing.sensing_under(self._airspace, threat):
+        with armed_call(self):
             observation, info = self.env.reset(seed=seed, options=options)
         self._counts[:] = 0
-        return self._observe(observation, info, reset=True, threat=threat)
+        return self._observe(observation, info, reset=True)
 
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
         if isinstance(self.stage, ActionStage):
             return self._filtered_step(action)
-        threat = self._sensing_threat()
-        with in_sensing.sensing_under(self._airspace, threat):
+        with armed_call(self):
             observation, reward, terminated, truncated, info = self.env.step(action)
-        observation, info = self._observe(observation, info, reset=False, threat=threat)
+        observation, info = self._observe(observation, info, reset=False)
         return observation, reward, terminated, truncated, info
 
     def _filtered_step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
-        if self._last is None:
+        if self._last is None and self._from_sensing is None:
             raise gym.error.ResetNeeded("call reset() before step()")
         stage = self.stage
         assert isinstance(stage, ActionStage)
         codes = np.asarray(check_action_codes(action, (self._n,)), dtype=np.int64)
-        decision = stage.decide(self._last, torch.from_numpy(codes).unsqueeze(0))
-        filtered = decision.action[0].numpy()
-        observation, reward, terminated, truncated, info = self.env.step(filtered)
+        nominal = torch.from_numpy(codes).unsqueeze(0)
+        if self._from_sensing is not None:  # the assessment the sensing pass made
+            active, assessment = self._from_sensing
+            chosen, overridden, infeasible = stage.choose(assessment, nominal, active)
+            extras = assessment.extras
+        else:
+            assert self._last is not None
+            decision = stage.decide(self._last, nominal)
+            active, chosen, overridden, infeasible, extras = (decision.active, decision.action, decision.overridden,
+                                                              decision.infeasible, decision.extras)
+        filtered = chosen[0].numpy()
+        with armed_call(self):
+            observation, reward, terminated, truncated, info = self.env.step(filtered)
         report: dict[str, Any] = {
             "nominal_action": codes,
             "filtered_action": filtered,
-            "overridden": decision.overridden[0].numpy(),
-            "infeasible": decision.infeasible[0].numpy(),
-            **{k: v[0].cpu().numpy() for k, v in decision.extras.items()},
-            "decisions": int(decision.active[0].sum()),
+            "overridden": overridden[0].numpy(),
+            "infeasible": infeasible[0].numpy(),
+            **{k: v[0].cpu().numpy() for k, v in extras.items()},
+            "decisions": int(active[0].sum()),
         }
         self._counts += (report["decisions"], int(report["overridden"].sum()),
                          int(report["infeasible"].sum()))

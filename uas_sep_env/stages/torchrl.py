@@ -42,7 +42,7 @@ from uas_sep_env.keys import (
 )
 from uas_sep_env.layout import ObservationLayout
 from uas_sep_env.rng import derive_key
-from uas_sep_env.sensing_filter import SensingFilter, SensingPlan
+from uas_sep_env.sensing_filter import SensingPlan
 from uas_sep_env.sensing_threat import SensingThreat
 
 from . import _chain as chain
@@ -139,29 +139,13 @@ class StageTransform(Transform):
         """Before the base env senses (step or reset), as the first transform on it: let it
         write the rows under this stage's sensing form and those of the stage transforms that
         follow unbroken with a sensing-filter form, in order
-        (:mod:`uas_sep_env.stages._in_sensing`); each of them is armed with its place."""
+        (:func:`uas_sep_env.stages._in_sensing.arm_chain`)."""
         airspace = self._simulator_below()
         if airspace is None:
             return  # not first: armed (or not) by the first
-        self._keep(_armed=None)
-        threat = in_sensing.threat_of(self.stage, airspace)
-        members: list[StageTransform] = [self] if threat is not None else []
-        filters: list[SensingFilter] = []
-        candidate: Transform | None = self if threat is None else self._neighbour(+1)
-        while isinstance(candidate, StageTransform):
-            form = in_sensing.filter_of(candidate.stage, airspace)
-            if form is None:
-                break
-            members.append(candidate)
-            filters.append(form)
-            candidate = candidate._neighbour(+1)
-        if not members:
-            return
-        plan = in_sensing.plan_of(self._plan, threat, filters)
-        self._keep(_plan=plan)
-        if not airspace.sense_under(plan, record=isinstance(candidate, StageTransform)):
-            return
-        in_sensing.arm(members, plan)
+        plan = in_sensing.arm_chain(self, airspace, _stage_outside, self._plan)
+        if plan is not None:
+            self._keep(_plan=plan)
 
     def _disarm(self) -> tuple[in_sensing.Armed | None, Any]:
         armed = self._armed
@@ -351,8 +335,7 @@ class StageTransform(Transform):
         nominal = nominal if nominal.dtype == torch.long else nominal.long()
         active = tensordict.get(ACTIVE_KEY).reshape(nominal.shape)
         active = active if active.dtype == torch.bool else active.bool()
-        action, infeasible = self.stage.select(Assessment(slack, {}), nominal, active)
-        overridden = torch.ne(action, nominal).logical_and_(active)
+        action, overridden, infeasible = self.stage.choose(Assessment(slack, {}), nominal, active)
         tensordict.set(ACTION_KEY, action)
         # One group, string keys: a nested key is resolved level by level on every set.
         report.set("nominal_action", nominal)
@@ -399,6 +382,12 @@ class StageTransform(Transform):
             infeasible=Binary(n=1, shape=(*b_n, 1), dtype=torch.bool, device=device),
             shape=b_n, device=device)
         return observation_spec
+
+
+def _stage_outside(transform: StageTransform) -> StageTransform | None:
+    """The stage transform just outside ``transform`` in its Compose, if it is one."""
+    outside = transform._neighbour(+1)
+    return outside if isinstance(outside, StageTransform) else None
 
 
 def _threat_rows(armed: in_sensing.Armed | None, airspace: Any) -> tuple[SensingThreat | None, Any]:

@@ -28,7 +28,8 @@ from uas_sep_env.validation import check_action_codes
 from . import _chain as chain
 from . import _in_sensing as in_sensing
 from ._env_context import env_context, find_airspace, to_tensor_dict
-from .base import ActionStage, ObservationStage, Stage, rate
+from ._gym_chain import ChainMember, armed_call
+from .base import ActionStage, Assessment, ObservationStage, Stage, rate
 from .context import StageContext
 from .gym import dict_space
 
@@ -50,7 +51,7 @@ def _vector_layout(envs: gym.vector.VectorEnv) -> tuple[Any, int]:
     return layout, int(space["observation"].shape[0])
 
 
-class VectorStageWrapper(gym.vector.VectorWrapper):
+class VectorStageWrapper(ChainMember, gym.vector.VectorWrapper):
     """Apply ``stage`` to every sub-env of a ``UASSep-v0`` vector env (module docstring).
 
     Args:
@@ -82,13 +83,13 @@ class VectorStageWrapper(gym.vector.VectorWrapper):
         else:
             raise TypeError(f"{type(stage).__name__} is neither an ObservationStage nor an ActionStage")
         self._last: StageContext | None = None
+        # An action stage's input from the sensing pass instead: (active (B, N), assessment).
+        self._from_sensing: tuple[torch.Tensor, Assessment] | None = None
         self._last_rows: np.ndarray | None = None
-        # Directly on the simulator, a threat with a sensing form runs inside its sensing pass
-        # (recording the pairs for a stage wrapper around this one, which sets _feeds_stage).
+        # Directly on the simulator, this stage and the stage wrappers around it run inside
+        # its sensing pass as far as they have sensing forms (uas_sep_env.stages._gym_chain).
         self._on_simulator = in_sensing.on_simulator(envs)
-        self._feeds_stage = False
-        if isinstance(envs, VectorStageWrapper):
-            envs._feeds_stage = True
+        self._wrap_member(envs)
         self._counts = np.zeros((self.num_envs, 3), dtype=np.int64)
 
     def _context(self, observation: dict[str, Any], info: dict[str, Any]) -> StageContext:
@@ -98,29 +99,44 @@ class VectorStageWrapper(gym.vector.VectorWrapper):
         remote = to_tensor_dict(info.get("remote_id"), (self.num_envs, self._n), rows.device)
         return env_context(self._airspace, rows, active, self._input_layout, remote_id=remote)
 
-    def _sensing_threat(self) -> SensingThreat | None:
-        """This stage's sensing form when the simulator writes its rows under it
-        (:mod:`uas_sep_env.stages._in_sensing`)."""
-        return in_sensing.threat_of(self.stage, self._airspace) if self._on_simulator else None
+    def _from_pass(self, observation: dict[str, Any], armed: in_sensing.Armed,
+                   only: np.ndarray | None) -> dict[str, Any]:
+        """This stage's output when the sensing pass already applied it to every row: the
+        rows as they came (an action stage keeps the pass's assessment for its next decision)."""
+        rows = np.asarray(observation["observation"], dtype=np.float32)
+        if isinstance(self.stage, ActionStage):
+            active = torch.from_numpy(np.asarray(observation["active"]).astype(bool))
+            self._last, self._from_sensing = None, (active, in_sensing.planned_assessment(armed, self._airspace))
+        merged = only is not None and self._last_rows is not None  # then not the simulator's rows
+        if merged and isinstance(self.stage, ObservationStage):
+            rows = np.where(only[:, None, None], rows, self._last_rows)
+        if armed.last:
+            in_sensing.pass_on(self.stage, self._airspace, None if merged else torch.from_numpy(rows), adjacent=False)
+        # Inside a chain the rows are the chain's output, not this stage's: a later partial
+        # reset run post hoc recomputes this stage's output for every row instead.
+        self._last_rows = rows if armed.last else None
+        return {**observation, "observation": rows}
 
     def _observe(self, observation: dict[str, Any], info: dict[str, Any], restarted: np.ndarray,
-                 only: np.ndarray | None = None, threat: SensingThreat | None = None
-                 ) -> tuple[dict[str, Any], dict[str, Any]]:
+                 only: np.ndarray | None = None) -> tuple[dict[str, Any], dict[str, Any]]:
         """Apply the stage; with ``only`` (a partial reset), only those rows are new: the
         others keep what this wrapper returned last (their state does not advance)."""
-        if in_sensing.all_rows_carry(threat, self._airspace):  # already this stage's output
-            rows = np.asarray(observation["observation"], dtype=np.float32)
-            merged = only is not None and self._last_rows is not None  # then not the simulator's rows
-            if merged:
-                rows = np.where(only[:, None, None], rows, self._last_rows)
-            in_sensing.pass_on(self.stage, self._airspace, None if merged else torch.from_numpy(rows), adjacent=False)
-            self._last_rows = rows
-            return {**observation, "observation": rows}, info
+        armed = self._take_armed()
+        threat: SensingThreat | None = None
+        if armed is not None:
+            if in_sensing.carried(armed, self._airspace):  # already this stage's output
+                return self._from_pass(observation, armed, only), info
+            if armed.members and armed.plan.filters:  # the chain runs post hoc, on the truth
+                truth = in_sensing.truth_back(armed, self._airspace)
+                if truth is not None:
+                    observation = {**observation, "observation": truth.numpy().astype(np.float32, copy=False)}
+            elif armed.position is None:  # a threat alone: the rows that carry it stay
+                threat = armed.plan.threat
         ctx = self._context(observation, info)
         if only is not None:
             ctx.rows = torch.from_numpy(only)
         if isinstance(self.stage, ActionStage):
-            self._last = ctx
+            self._last, self._from_sensing = ctx, None
             return observation, info
         stage = self.stage
         assert isinstance(stage, ObservationStage)
@@ -143,22 +159,20 @@ class VectorStageWrapper(gym.vector.VectorWrapper):
     def reset(self, *, seed: int | list[int] | None = None,
               options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
         mask = None if options is None else options.get("reset_mask")
-        threat = self._sensing_threat()
-        with in_sensing.sensing_under(self._airspace, threat, self._feeds_stage):
+        with armed_call(self):
             observation, info = self.env.reset(seed=seed, options=options)
         if mask is None:
             self._counts[:] = 0
-            return self._observe(observation, info, np.ones(self.num_envs, dtype=bool), threat=threat)
+            return self._observe(observation, info, np.ones(self.num_envs, dtype=bool))
         mask = np.asarray(mask, dtype=bool)
         self._counts[mask] = 0
-        return self._observe(observation, info, mask, only=mask, threat=threat)
+        return self._observe(observation, info, mask, only=mask)
 
     def step(self, actions: Any) -> tuple[Any, Any, Any, Any, dict[str, Any]]:
         restarting = self._airspace_pending()
         if isinstance(self.stage, ActionStage):
             actions, report = self._filter(actions, restarting)
-        threat = self._sensing_threat()
-        with in_sensing.sensing_under(self._airspace, threat, self._feeds_stage):
+        with armed_call(self):
             observation, reward, terminated, truncated, info = self.env.step(actions)
         if isinstance(self.stage, ActionStage):
             info = dict(info)
@@ -175,7 +189,7 @@ class VectorStageWrapper(gym.vector.VectorWrapper):
                     "infeasibility_rate": np.array([rate(a, b) for a, b in zip(i, d, strict=True)]),
                     "decisions": d.copy(), "overrides": o.copy(), "infeasible": i.copy()}
                 info[f"_{key}_episode"] = ended.copy()
-        observation, info = self._observe(observation, info, restarting, threat=threat)
+        observation, info = self._observe(observation, info, restarting)
         return observation, reward, terminated, truncated, info
 
     def _airspace_pending(self) -> np.ndarray:
@@ -183,21 +197,32 @@ class VectorStageWrapper(gym.vector.VectorWrapper):
         return np.zeros(self.num_envs, dtype=bool) if pending is None else np.asarray(pending, dtype=bool)
 
     def _filter(self, actions: Any, restarting: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
-        if self._last is None:
+        if self._last is None and self._from_sensing is None:
             raise gym.error.ResetNeeded("call reset() before step()")
         stage = self.stage
         assert isinstance(stage, ActionStage)
         codes = np.asarray(check_action_codes(actions, (self.num_envs, self._n), name="actions"),
                            dtype=np.int64)
-        ctx = self._last
+        nominal = torch.from_numpy(codes)
         # Sub-envs about to restart ignore their action: no decision there.
-        deciding = ctx.active & ~torch.from_numpy(restarting).unsqueeze(-1)
-        decision = stage.decide(ctx.with_active(deciding), torch.from_numpy(codes))
-        filtered = decision.action.numpy()
+        waiting = torch.from_numpy(restarting).unsqueeze(-1)
+        if self._from_sensing is not None:  # the assessment the sensing pass made
+            active, assessment = self._from_sensing
+            deciding = active & ~waiting
+            action, overridden, infeasible = stage.choose(assessment, nominal, deciding)
+            extras = assessment.extras
+        else:
+            ctx = self._last
+            assert ctx is not None
+            deciding = ctx.active & ~waiting
+            decision = stage.decide(ctx.with_active(deciding), nominal)
+            action, overridden, infeasible, extras = (decision.action, decision.overridden, decision.infeasible,
+                                                      decision.extras)
+        filtered = action.numpy()
         report = {
             "nominal_action": codes, "filtered_action": filtered,
-            "overridden": decision.overridden.numpy(), "infeasible": decision.infeasible.numpy(),
-            **{k: v.cpu().numpy() for k, v in decision.extras.items()},
-            "decisions": decision.active.sum(-1).numpy(),
+            "overridden": overridden.numpy(), "infeasible": infeasible.numpy(),
+            **{k: v.cpu().numpy() for k, v in extras.items()},
+            "decisions": deciding.sum(-1).numpy(),
         }
         return filtered, report

@@ -1,8 +1,8 @@
 """The Gymnasium wrappers' chains in the sensing pass (:mod:`uas_sep_env.stages._gym_chain`):
 a stage wrapper on the simulator plans its threat and the safety filters of the stage wrappers
 around it into the pass, single env and vector env alike; every observation, reward and report
-equals the all-post-hoc stack's, through autoresets and partial resets, and the chain stops at
-a wrapper that is not a stage wrapper."""
+equals the all-post-hoc stack's, through autoresets and partial resets; the chain is the
+call's path and stops at a wrapper that is not a stage wrapper."""
 
 from __future__ import annotations
 
@@ -202,13 +202,33 @@ def test_vector_rows_without_the_plan_run_post_hoc(monkeypatch: pytest.MonkeyPat
     _assert_same([fused], [reference])
 
 
-def test_chain_members_register_with_the_wrapper_inside() -> None:
-    """Each stage wrapper knows the one wrapping it (weakly: a dropped outer wrapper is gone)."""
+def _branch_run(second_outer: bool) -> list[np.ndarray]:
+    """Degradation wrapped by an observation filter, stepped through it; with
+    ``second_outer``, the same degradation wrapper is also wrapped by another observation
+    filter (never called)."""
     inner = _vector_stack(("adversarial",))
-    outer = VectorStageWrapper(inner, _stage("observation", vector=True))
-    assert inner._outside() is outer
-    del outer
-    import gc
+    envs = VectorStageWrapper(inner, make_filter("observation", R_max=0.5))
+    if second_outer:
+        VectorStageWrapper(inner, make_filter("observation", R_max=1.0))
+    obs, _ = envs.reset(seed=2)
+    out = [obs["observation"].copy()]
+    hold = np.ones((NUM_ENVS, SHORT.n_flights), dtype=np.int64)
+    for _ in range(25):
+        obs, *_ = envs.step(hold)
+        out.append(obs["observation"].copy())
+    return out
 
-    gc.collect()
+
+def test_chain_is_the_call_path(monkeypatch: pytest.MonkeyPatch, filter_calls: list[str]) -> None:
+    """A stage wrapper wrapped by two others joins only the chain of the one calling it, and
+    knows no caller between calls."""
+    fused = _branch_run(second_outer=True)
+    assert not filter_calls
+    with monkeypatch.context() as m:
+        _all_post_hoc(m)
+        reference = _branch_run(second_outer=False)
+    _assert_same(fused, reference)
+    inner = _vector_stack(("adversarial",))
+    outer = VectorStageWrapper(inner, make_filter("observation", R_max=0.5))
+    outer.reset(seed=0)
     assert inner._outside() is None

@@ -7,13 +7,13 @@ it unbroken (:func:`~uas_sep_env.stages._in_sensing.arm_chain`). Each wrapper of
 takes its output from the pass when every row carries the plan (an action filter keeps the
 pass's assessment for its next decision); otherwise the chain's first hands the truth's rows
 back and every stage runs post hoc, as if nothing had run in the pass. A Gymnasium wrapper
-holds the env it wraps, not the one wrapping it, so each stage wrapper registers itself (a
-weak reference) with the stage wrapper it wraps.
+holds the env it wraps, not the one wrapping it, so each stage wrapper tells the stage wrapper
+it wraps that it is calling it, for the duration of the call: the chain is the call's own
+path (a wrapper wrapped by two others joins only the chain of the one calling it).
 """
 
 from __future__ import annotations
 
-import weakref
 from typing import Any
 
 from uas_sep_env.sensing_filter import SensingPlan
@@ -28,23 +28,17 @@ class ChainMember:
     ``_on_simulator``)."""
 
     _armed: in_sensing.Armed | None = None
-    _outer_ref: weakref.ReferenceType[ChainMember] | None = None
+    _caller: ChainMember | None = None  # the stage wrapper calling this one, during its call
     _plan: SensingPlan | None = None
 
     def _keep(self, **values: Any) -> None:
         """Set plain attributes (the chain's bookkeeping) without the wrappers' attribute hooks."""
         self.__dict__.update(values)
 
-    def _wrap_member(self, inner: Any) -> None:
-        """Register with ``inner`` (the env this wrapper wraps) when it is a stage wrapper."""
-        if isinstance(inner, ChainMember):
-            inner._keep(_outer_ref=weakref.ref(self))
-
     def _outside(self) -> ChainMember | None:
-        """The stage wrapper that wraps this one directly, if any (still alive)."""
-        ref = self._outer_ref
-        outer = ref() if ref is not None else None
-        return outer if outer is not None and getattr(outer, "env", None) is self else None
+        """The stage wrapper that wraps this one directly and is calling it now, if any."""
+        caller = self._caller
+        return caller if caller is not None and getattr(caller, "env", None) is self else None
 
     def _arm_chain(self) -> bool:
         """As the stage wrapper on the simulator, arm the chain for the next call into the env;
@@ -66,17 +60,23 @@ class ChainMember:
 
 
 class armed_call:  # noqa: N801 - a context manager, like contextlib's
-    """``with armed_call(wrapper): wrapper.env.step(...)``: the chain planned around the call
-    (nothing happens unless ``wrapper`` is the stage wrapper on the simulator)."""
+    """``with armed_call(wrapper): wrapper.env.step(...)``: around ``wrapper``'s call into the
+    env it wraps, that env (a stage wrapper) knows its caller, and the stage wrapper on the
+    simulator plans the chain (nothing else happens for other wrappers)."""
 
-    __slots__ = ("wrapper", "applies")
+    __slots__ = ("wrapper", "inner", "applies")
 
     def __init__(self, wrapper: ChainMember) -> None:
-        self.wrapper, self.applies = wrapper, False
+        inner = getattr(wrapper, "env", None)
+        self.wrapper, self.inner, self.applies = wrapper, inner if isinstance(inner, ChainMember) else None, False
 
     def __enter__(self) -> None:
+        if self.inner is not None:
+            self.inner._keep(_caller=self.wrapper)
         self.applies = self.wrapper._arm_chain()
 
     def __exit__(self, kind: object, error: object, trace: object) -> None:
+        if self.inner is not None:
+            self.inner._keep(_caller=None)
         if self.applies:
             self.wrapper._airspace.sense_under(None)  # type: ignore[attr-defined]

@@ -119,7 +119,6 @@ class StageWrapper(ChainMember, gym.Wrapper, gym.utils.RecordConstructorArgs):
         # Directly on the simulator, this stage and the stage wrappers around it run inside
         # its sensing pass as far as they have sensing forms (uas_sep_env.stages._gym_chain).
         self._on_simulator = in_sensing.on_simulator(env) and self._airspace is not None
-        self._wrap_member(env)
 
     # ------------------------------------------------------------------ contexts
     def _context(self, observation: dict[str, Any], info: dict[str, Any]) -> StageContext:

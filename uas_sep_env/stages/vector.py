@@ -89,7 +89,6 @@ class VectorStageWrapper(ChainMember, gym.vector.VectorWrapper):
         # Directly on the simulator, this stage and the stage wrappers around it run inside
         # its sensing pass as far as they have sensing forms (uas_sep_env.stages._gym_chain).
         self._on_simulator = in_sensing.on_simulator(envs)
-        self._wrap_member(envs)
         self._counts = np.zeros((self.num_envs, 3), dtype=np.int64)
 
     def _context(self, observation: dict[str, Any], info: dict[str, Any]) -> StageContext:

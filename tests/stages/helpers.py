@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import pytest
 import torch
 from torchrl.envs import Transform
 
 from uas_sep_env.keys import OBSERVATION_KEY
+from uas_sep_env.stages import _in_sensing as in_sensing
 
 __all__ = ["ShiftIntruders", "random_traffic"]
 
@@ -44,3 +46,9 @@ class ShiftIntruders(Transform):
 
     def _reset(self, tensordict, tensordict_reset):  # type: ignore[no-untyped-def]
         return self._call(tensordict_reset)
+
+
+def all_post_hoc(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Every stage post hoc: no adapter finds a sensing form (threat or filter)."""
+    monkeypatch.setattr(in_sensing, "threat_of", lambda stage, airspace: None)
+    monkeypatch.setattr(in_sensing, "filter_of", lambda stage, airspace: None)

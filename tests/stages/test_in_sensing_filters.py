@@ -14,11 +14,10 @@ from torchrl.envs import Compose, Transform, TransformedEnv
 
 import uas_sep_env  # noqa: F401  (registers UASSep-v0)
 from tests.conftest import QUICK
-from tests.stages.helpers import ShiftIntruders, random_traffic
+from tests.stages.helpers import ShiftIntruders, all_post_hoc, random_traffic
 from uas_sep_env import UASSepTorchEnv, sensing_kernel
 from uas_sep_env.bounds import GNSSBounds
 from uas_sep_env.core import BatchedAirspace
-from uas_sep_env.filters import pair_kernel
 from uas_sep_env.filters.cbf import cbf_assessment
 from uas_sep_env.filters.degradation import adversarial_observation
 from uas_sep_env.filters.worst_case import worst_case_observation
@@ -37,29 +36,6 @@ pytestmark = pytest.mark.skipif(not sensing_kernel.AVAILABLE, reason="the sensin
 
 SHORT = dataclasses.replace(QUICK, time_limit_s=60)
 """Crossing traffic within seconds, episodes of 60 s: rows reset in mid-run."""
-
-POST_HOC_FILTER_KERNELS = ("paper_worst_case_pairs", "cbf_slack_pairs")
-
-
-@pytest.fixture
-def filter_calls(monkeypatch: pytest.MonkeyPatch) -> list[str]:
-    """Counts the post-hoc filter kernels' calls."""
-    calls: list[str] = []
-    for name in POST_HOC_FILTER_KERNELS:
-        original = getattr(pair_kernel, name)
-
-        def counted(*args, _original=original, _name=name, **kwargs):  # type: ignore[no-untyped-def]
-            calls.append(_name)
-            return _original(*args, **kwargs)
-
-        monkeypatch.setattr(pair_kernel, name, counted)
-    return calls
-
-
-def _all_post_hoc(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(in_sensing, "threat_of", lambda stage, airspace: None)
-    monkeypatch.setattr(in_sensing, "filter_of", lambda stage, airspace: None)
-
 
 # ----------------------------------------------------------------------------- the kernel
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
@@ -228,7 +204,7 @@ def test_torchrl_chain_in_sensing_equals_post_hoc(monkeypatch: pytest.MonkeyPatc
     assert not filter_calls and env.base_env.airspace.sensing_plan is None
     assert any(bool(data["next", "done"].any()) for data in fused[1:])  # rows did reset
     with monkeypatch.context() as m:
-        _all_post_hoc(m)
+        all_post_hoc(m)
         reference, _ = _rollout(kinds)
     assert filter_calls  # the reference did run them
     _assert_same_rollouts(fused, reference)
@@ -241,7 +217,7 @@ def test_torchrl_chain_stops_at_a_stage_without_a_form(monkeypatch: pytest.Monke
     fused, _ = _rollout(("adversarial", "cbf", "exact"), steps=40)
     assert not filter_calls and not gathers
     with monkeypatch.context() as m:
-        _all_post_hoc(m)
+        all_post_hoc(m)
         reference, _ = _rollout(("adversarial", "cbf", "exact"), steps=40)
     _assert_same_rollouts(fused, reference)
 
@@ -252,7 +228,7 @@ def test_torchrl_foreign_transform_breaks_the_chain(monkeypatch: pytest.MonkeyPa
     fused, _ = _rollout(("adversarial", "cbf", "observation"), steps=20, foreign=ShiftIntruders())
     assert filter_calls.count("cbf_slack_pairs") == 21
     with monkeypatch.context() as m:
-        _all_post_hoc(m)
+        all_post_hoc(m)
         reference, _ = _rollout(("adversarial", "cbf", "observation"), steps=20, foreign=ShiftIntruders())
     _assert_same_rollouts(fused, reference)
 
@@ -293,7 +269,7 @@ def test_torchrl_rows_without_the_plan_run_post_hoc(monkeypatch: pytest.MonkeyPa
     runs post hoc, as if nothing ran in the sensing pass."""
     fused = _mixed_rows_run()
     with monkeypatch.context() as m:
-        _all_post_hoc(m)
+        all_post_hoc(m)
         reference = _mixed_rows_run()
     _assert_same_rollouts(fused, reference)
 

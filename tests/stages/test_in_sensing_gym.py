@@ -17,9 +17,8 @@ import torch
 
 import uas_sep_env  # noqa: F401  (registers UASSep-v0)
 from tests.conftest import QUICK
-from tests.stages.test_in_sensing_filters import POST_HOC_FILTER_KERNELS, _all_post_hoc
+from tests.stages.helpers import all_post_hoc
 from uas_sep_env import sensing_kernel
-from uas_sep_env.filters import pair_kernel
 from uas_sep_env.stages import StageWrapper, VectorStageWrapper, make_filter, make_threat
 
 pytestmark = pytest.mark.skipif(not sensing_kernel.AVAILABLE, reason="the sensing pass is the fused kernel")
@@ -28,21 +27,6 @@ SHORT = dataclasses.replace(QUICK, time_limit_s=60)
 """Crossing traffic within seconds, episodes of 60 s: sub-envs autoreset in mid-run."""
 
 NUM_ENVS = 4
-
-
-@pytest.fixture
-def filter_calls(monkeypatch: pytest.MonkeyPatch) -> list[str]:
-    """Counts the post-hoc filter kernels' calls."""
-    calls: list[str] = []
-    for name in POST_HOC_FILTER_KERNELS:
-        original = getattr(pair_kernel, name)
-
-        def counted(*args, _original=original, _name=name, **kwargs):  # type: ignore[no-untyped-def]
-            calls.append(_name)
-            return _original(*args, **kwargs)
-
-        monkeypatch.setattr(pair_kernel, name, counted)
-    return calls
 
 
 def _stage(kind: str, vector: bool) -> Any:
@@ -139,7 +123,7 @@ def test_vector_chain_in_sensing_equals_post_hoc(monkeypatch: pytest.MonkeyPatch
     fused = _vector_run(kinds)
     assert not filter_calls
     with monkeypatch.context() as m:
-        _all_post_hoc(m)
+        all_post_hoc(m)
         reference = _vector_run(kinds)
     assert filter_calls  # the reference did run them
     _assert_same(fused, reference)
@@ -151,7 +135,7 @@ def test_single_chain_in_sensing_equals_post_hoc(monkeypatch: pytest.MonkeyPatch
     fused = _single_run(kinds)
     assert not filter_calls
     with monkeypatch.context() as m:
-        _all_post_hoc(m)
+        all_post_hoc(m)
         reference = _single_run(kinds)
     assert filter_calls
     _assert_same(fused, reference)
@@ -163,7 +147,7 @@ def test_vector_chain_stops_at_a_foreign_wrapper(monkeypatch: pytest.MonkeyPatch
     fused = _vector_run(("adversarial", "cbf", "observation"), steps=30, foreign_at=1)
     assert filter_calls.count("cbf_slack_pairs") == 30  # post hoc, it assesses as it decides: once a step
     with monkeypatch.context() as m:
-        _all_post_hoc(m)
+        all_post_hoc(m)
         reference = _vector_run(("adversarial", "cbf", "observation"), steps=30, foreign_at=1)
     _assert_same(fused, reference)
 
@@ -174,7 +158,7 @@ def test_vector_chain_stops_at_a_stage_without_a_form(monkeypatch: pytest.Monkey
     fused = _vector_run(("adversarial", "cbf", "exact"), steps=30)
     assert "cbf_slack_pairs" not in filter_calls
     with monkeypatch.context() as m:
-        _all_post_hoc(m)
+        all_post_hoc(m)
         reference = _vector_run(("adversarial", "cbf", "exact"), steps=30)
     _assert_same(fused, reference)
 
@@ -197,7 +181,7 @@ def test_vector_rows_without_the_plan_run_post_hoc(monkeypatch: pytest.MonkeyPat
     and every stage runs post hoc; the observation equals the all-post-hoc stack's."""
     fused = _reset_after_a_bypass()
     with monkeypatch.context() as m:
-        _all_post_hoc(m)
+        all_post_hoc(m)
         reference = _reset_after_a_bypass()
     _assert_same([fused], [reference])
 
@@ -225,7 +209,7 @@ def test_chain_is_the_call_path(monkeypatch: pytest.MonkeyPatch, filter_calls: l
     fused = _branch_run(second_outer=True)
     assert not filter_calls
     with monkeypatch.context() as m:
-        _all_post_hoc(m)
+        all_post_hoc(m)
         reference = _branch_run(second_outer=False)
     _assert_same(fused, reference)
     inner = _vector_stack(("adversarial",))

@@ -31,7 +31,7 @@ from . import _chain as chain
 from .base import ActionStage, Assessment, ObservationStage, Stage
 from .context import StageContext
 
-__all__ = ["threat_of", "filter_of", "stage_rows", "sensing_under", "on_simulator", "all_rows_carry", "pass_on",
+__all__ = ["threat_of", "filter_of", "stage_rows", "on_simulator", "pass_on",
            "Armed", "plan_of", "arm_chain", "arm", "carried", "truth_back", "planned_assessment"]
 
 _PASS_THROUGH = ("OrderEnforcing", "PassiveEnvChecker", "TimeLimit", "RecordEpisodeStatistics")
@@ -49,12 +49,6 @@ def on_simulator(env: Any) -> bool:
             return False
         env = inner
     return False
-
-
-def all_rows_carry(threat: SensingThreat | None, airspace: Any | None) -> bool:
-    """Whether every row of the simulator's current observation was written under ``threat``
-    (then the stage's output is those rows, unchanged)."""
-    return threat is not None and airspace is not None and bool(airspace.rows_sensed_under(threat).all())
 
 
 def _vouches(stage: Stage, form: str) -> bool:
@@ -171,25 +165,6 @@ def planned_assessment(armed: Armed, airspace: Any) -> Assessment:
     """The assessment the pass made for the action stage ``armed`` for (every row carries it)."""
     slack, least = airspace.assessment(armed.plan, armed.position)
     return Assessment(slack, {"min_barrier": least})
-
-
-class sensing_under:  # noqa: N801 - a context manager, like contextlib's
-    """``with sensing_under(airspace, threat, record): env.step(...)``: the simulator writes its
-    rows under ``threat`` during the block (nothing happens for ``threat=None``); ``record``:
-    it also keeps the pairs for the next stage (:func:`pass_on`)."""
-
-    __slots__ = ("airspace", "threat", "record", "applies")
-
-    def __init__(self, airspace: Any | None, threat: SensingThreat | None, record: bool = False) -> None:
-        self.airspace, self.threat, self.record, self.applies = airspace, threat, record, False
-
-    def __enter__(self) -> None:
-        if self.threat is not None and self.airspace is not None:
-            self.applies = self.airspace.sense_under(self.threat, self.record)
-
-    def __exit__(self, kind: object, error: object, trace: object) -> None:
-        if self.applies:
-            self.airspace.sense_under(None)
 
 
 def pass_on(stage: ObservationStage, airspace: Any, rows: torch.Tensor | None, adjacent: bool) -> None:

@@ -26,7 +26,6 @@ from gymnasium import spaces
 
 from uas_sep_env.filters.pairs import check_finite_rows
 from uas_sep_env.layout import ObservationLayout
-from uas_sep_env.sensing_threat import SensingThreat
 from uas_sep_env.validation import check_action_codes
 
 from . import _chain as chain
@@ -133,23 +132,17 @@ class StageWrapper(ChainMember, gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     def _observe(self, observation: dict[str, Any], info: dict[str, Any],
                  reset: bool) -> tuple[dict[str, Any], dict[str, Any]]:
-        armed = self._take_armed()
-        threat: SensingThreat | None = None
-        if armed is not None:
-            if in_sensing.carried(armed, self._airspace):  # already this stage's output
-                if isinstance(self.stage, ActionStage):
-                    active = torch.from_numpy(np.asarray(observation["active"]).astype(bool)).unsqueeze(0)
-                    self._last = None
-                    self._from_sensing = (active, in_sensing.planned_assessment(armed, self._airspace))
-                if armed.last:
-                    in_sensing.pass_on(self.stage, self._airspace, None, adjacent=False)  # (copies: nothing to pass)
-                return observation, info
-            if armed.members and armed.plan.filters:  # the chain runs post hoc, on the truth
-                truth = in_sensing.truth_back(armed, self._airspace)
-                if truth is not None:
-                    observation = {**observation, "observation": truth[0].numpy().astype(np.float32, copy=False)}
-            elif armed.position is None:  # a threat alone: the rows that carry it stay
-                threat = armed.plan.threat
+        armed, truth, threat = self._after_call()
+        if armed is not None:  # already this stage's output
+            if isinstance(self.stage, ActionStage):
+                active = torch.from_numpy(np.asarray(observation["active"]).astype(bool)).unsqueeze(0)
+                self._last = None
+                self._from_sensing = (active, in_sensing.planned_assessment(armed, self._airspace))
+            if armed.last:
+                in_sensing.pass_on(self.stage, self._airspace, None, adjacent=False)  # (copies: nothing to pass)
+            return observation, info
+        if truth is not None:  # the chain runs post hoc, on the truth's rows
+            observation = {**observation, "observation": truth[0].numpy().astype(np.float32, copy=False)}
         ctx = self._context(observation, info)
         if isinstance(self.stage, ActionStage):
             self._last, self._from_sensing = ctx, None

@@ -22,7 +22,6 @@ import torch
 from gymnasium.vector.utils import batch_space
 
 from uas_sep_env.filters.pairs import check_finite_rows
-from uas_sep_env.sensing_threat import SensingThreat
 from uas_sep_env.validation import check_action_codes
 
 from . import _chain as chain
@@ -120,17 +119,11 @@ class VectorStageWrapper(ChainMember, gym.vector.VectorWrapper):
                  only: np.ndarray | None = None) -> tuple[dict[str, Any], dict[str, Any]]:
         """Apply the stage; with ``only`` (a partial reset), only those rows are new: the
         others keep what this wrapper returned last (their state does not advance)."""
-        armed = self._take_armed()
-        threat: SensingThreat | None = None
-        if armed is not None:
-            if in_sensing.carried(armed, self._airspace):  # already this stage's output
-                return self._from_pass(observation, armed, only), info
-            if armed.members and armed.plan.filters:  # the chain runs post hoc, on the truth
-                truth = in_sensing.truth_back(armed, self._airspace)
-                if truth is not None:
-                    observation = {**observation, "observation": truth.numpy().astype(np.float32, copy=False)}
-            elif armed.position is None:  # a threat alone: the rows that carry it stay
-                threat = armed.plan.threat
+        armed, truth, threat = self._after_call()
+        if armed is not None:  # already this stage's output
+            return self._from_pass(observation, armed, only), info
+        if truth is not None:  # the chain runs post hoc, on the truth's rows
+            observation = {**observation, "observation": truth.numpy().astype(np.float32, copy=False)}
         ctx = self._context(observation, info)
         if only is not None:
             ctx.rows = torch.from_numpy(only)

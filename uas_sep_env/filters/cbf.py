@@ -36,7 +36,7 @@ from uas_sep_env.dynamics import SPEED_CHANGE_OF_CODE, next_speed
 from uas_sep_env.layout import ObservationLayout
 
 from .barrier import barrier_xy
-from .fused import cbf_slack_fused, decide_fused, paper_worst_case_fused, select_fused, use_fused
+from .fused import cbf_slack_fused, decide_fused, paper_worst_case_fused, use_fused
 from .pairs import PairList, SlotIndex, as_rows, flat_active, read_pairs
 from .params import Parameter
 from .worst_case import WorstCaseState, fused_covers, worst_case_state
@@ -145,12 +145,11 @@ def select_action(slack: torch.Tensor, nominal_action: torch.Tensor, active: tor
     Returns:
         ``(action (..., N) long, infeasible (..., N) bool)``.
     """
-    if fallback not in ("least_violating", "nominal"):
-        raise ValueError(f"unknown fallback {fallback!r}; choose 'least_violating' or 'nominal'")
     nominal = nominal_action.long()
-    same_rows = slack.shape[:-1] == nominal.shape == active.shape and slack.shape[-1:] == (3,)
-    if use_fused(kernel, slack, covered=same_rows and nominal.device == slack.device == active.device):
-        return select_fused(slack, nominal, active, fallback == "least_violating")
+    if _choice_fused(slack, nominal, active, fallback, kernel):
+        action, _, infeasible = decide_fused(slack, nominal, active if active.dtype == torch.bool else active.bool(),
+                                             fallback == "least_violating")
+        return action, infeasible
     # Elementwise over the three codes (reductions over a length-3 axis are slow on CPU).
     s0, s1, s2 = slack.unbind(-1)
     safe0, safe1, safe2 = s0 >= 0, s1 >= 0, s2 >= 0
@@ -189,15 +188,23 @@ def decide_codes(slack: torch.Tensor, nominal_action: torch.Tensor, active: torc
     Returns:
         ``(action (..., N) long, overridden (..., N) bool, infeasible (..., N) bool)``.
     """
-    if fallback not in ("least_violating", "nominal"):
-        raise ValueError(f"unknown fallback {fallback!r}; choose 'least_violating' or 'nominal'")
     nominal = nominal_action.long()
     active = active if active.dtype == torch.bool else active.bool()
-    same_rows = slack.shape[:-1] == nominal.shape == active.shape and slack.shape[-1:] == (3,)
-    if use_fused(kernel, slack, covered=same_rows and nominal.device == slack.device == active.device):
+    if _choice_fused(slack, nominal, active, fallback, kernel):
         return decide_fused(slack, nominal, active, fallback == "least_violating")
     action, infeasible = select_action(slack, nominal, active, fallback, kernel="torch")
     return action, active & (action != nominal), infeasible
+
+
+def _choice_fused(slack: torch.Tensor, nominal: torch.Tensor, active: torch.Tensor, fallback: str,
+                  kernel: str) -> bool:
+    """Check ``fallback``; whether the code choice runs the fused kernel (``kernel``, and the
+    inputs are rows it takes: ``(..., N, 3)`` slack beside ``(..., N)`` codes and mask on one
+    device)."""
+    if fallback not in ("least_violating", "nominal"):
+        raise ValueError(f"unknown fallback {fallback!r}; choose 'least_violating' or 'nominal'")
+    same_rows = slack.shape[:-1] == nominal.shape == active.shape and slack.shape[-1:] == (3,)
+    return use_fused(kernel, slack, covered=same_rows and nominal.device == slack.device == active.device)
 
 
 def cbf_assessment(layout: ObservationLayout, observation: torch.Tensor, R_max: Parameter, *,

@@ -26,7 +26,7 @@ from .params import Parameter, flat_parameter
 
 __all__ = ["KERNELS", "use_fused", "offer_sensed_pairs", "adversarial_fused", "adversarial_row_rates",
            "uniform_row_rates", "per_row", "uniform_fused", "paper_filter_rates",
-           "FusedWorstCase", "paper_worst_case_fused", "cbf_slack_fused", "select_fused"]
+           "FusedWorstCase", "paper_worst_case_fused", "cbf_slack_fused", "decide_fused"]
 
 KERNELS: tuple[str, ...] = ("auto", "torch", "fused")
 """Names accepted by ``kernel``: ``"torch"`` (the reference operators), ``"fused"`` (one
@@ -402,24 +402,11 @@ def cbf_slack_fused(worst: FusedWorstCase, batch_shape: torch.Size, like: torch.
     return slack.view(p.num_rows, 3), least
 
 
-def select_fused(slack: torch.Tensor, nominal: torch.Tensor, active: torch.Tensor,
-                 least_violating: bool) -> tuple[torch.Tensor, torch.Tensor]:
-    """:func:`~uas_sep_env.filters.cbf.select_action` in one pass (``slack`` ``(..., N, 3)``,
-    ``nominal`` long and ``active`` bool ``(..., N)``)."""
-    shape, numel = nominal.shape, nominal.numel()
-    action = _WORKSPACE.output(numel, None, torch.int64)  # every element is written
-    infeasible = np.empty(numel, dtype=np.bool_)
-    pair_kernel.select_actions(_numpy(slack).reshape(numel, 3), _numpy(nominal).reshape(numel),
-                               _numpy(active if active.dtype == torch.bool else active.bool()).reshape(numel),
-                               least_violating, action.numpy(), infeasible)
-    return action.view(shape), torch.from_numpy(infeasible).view(shape)
-
-
 def decide_fused(slack: torch.Tensor, nominal: torch.Tensor, active: torch.Tensor,
                  least_violating: bool) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """:func:`select_fused` and the override mask in one pass: ``(action, overridden,
-    infeasible)`` of ``nominal``'s shape (``slack`` ``(..., N, 3)``, ``nominal`` long and
-    ``active`` bool ``(..., N)``)."""
+    """:func:`~uas_sep_env.filters.cbf.select_action`'s choice and the override mask in one
+    pass: ``(action, overridden, infeasible)`` of ``nominal``'s shape (``slack`` ``(..., N,
+    3)``, ``nominal`` long and ``active`` bool ``(..., N)``)."""
     shape, numel = nominal.shape, nominal.numel()
     action = _WORKSPACE.output(numel, None, torch.int64)  # every element is written
     overridden, infeasible = np.empty(numel, dtype=np.bool_), np.empty(numel, dtype=np.bool_)

@@ -42,7 +42,7 @@ from uas_sep_env.sensing_kernel import uniform_draw as _uniform_draw_one
 from uas_sep_env.worst_case_kernel import cbf_slack, first_minima, paper_worst_case, write_rows
 
 __all__ = ["AVAILABLE", "COLUMNS", "Scratch", "gather_pairs", "adversarial_pairs",
-           "stream_bases", "uniform_pairs", "paper_worst_case_pairs", "cbf_slack_pairs", "select_actions",
+           "stream_bases", "uniform_pairs", "paper_worst_case_pairs", "cbf_slack_pairs", "decide_actions",
            "rows_are_clean"]
 
 COLUMNS = ("own_size", "intruder_size", "rel_east", "rel_north", "speed", "own speed",
@@ -307,22 +307,10 @@ def _choose(s0, s1, s2, nom, least_violating):  # pragma: no cover - compiled by
     return nom, feasible
 
 
-def _select_actions(slack, nominal, active, least_violating, action,
-                    infeasible):  # pragma: no cover - compiled by numba
-    for r in range(nominal.shape[0]):
-        nom = nominal[r]
-        if not active[r]:  # inactive rows keep the nominal code and are never infeasible
-            action[r] = nom
-            infeasible[r] = False
-            continue
-        chosen, feasible = _choose(slack[r, 0], slack[r, 1], slack[r, 2], nom, least_violating)
-        action[r] = chosen
-        infeasible[r] = not feasible
-
-
 def _decide_actions(slack, nominal, active, least_violating, action, overridden,
                     infeasible):  # pragma: no cover - compiled by numba
-    """:func:`_select_actions` and the override mask (an active aircraft's code changed)."""
+    """Each aircraft's filtered code (:func:`_choose`; inactive ones keep theirs, never
+    infeasible), whether an active aircraft's code changed, and whether none was certified."""
     for r in range(nominal.shape[0]):
         nom = nominal[r]
         action[r] = nom
@@ -354,10 +342,10 @@ if AVAILABLE:
     _adversarial = _jit(_adversarial_pairs)
     _paper = _jit(_paper_worst_case_pairs)
     _slack = _jit(_cbf_slack_pairs)
-    _select, _decide = _jit(_select_actions), _jit(_decide_actions)
+    _decide = _jit(_decide_actions)
     _clean = _jit(_rows_are_clean)
 else:  # pragma: no cover
-    _gather_compiled = _rates = _contamination = _adversarial = _paper = _slack = _select = _decide = _bases = None
+    _gather_compiled = _rates = _contamination = _adversarial = _paper = _slack = _decide = _bases = None
     _uniform_draw = _uniform = None
     _clean = None
 
@@ -535,10 +523,10 @@ def cbf_slack_pairs(row: np.ndarray, group: np.ndarray, directions: tuple[np.nda
            scratch("slack", (3, q), dtype))
 
 
-def select_actions(slack: np.ndarray, nominal: np.ndarray, active: np.ndarray,
-                   least_violating: bool, action: np.ndarray, infeasible: np.ndarray) -> None:
-    """:func:`~uas_sep_env.filters.cbf.select_action` over flat rows, into ``action``
-    ``(R,)`` int64 and ``infeasible`` ``(R,)`` bool.
+def decide_actions(slack: np.ndarray, nominal: np.ndarray, active: np.ndarray, least_violating: bool,
+                   action: np.ndarray, overridden: np.ndarray, infeasible: np.ndarray) -> None:
+    """:func:`~uas_sep_env.filters.cbf.select_action`'s choice over flat rows, into ``action``
+    ``(R,)`` int64, ``overridden`` and ``infeasible`` ``(R,)`` bool, in one pass.
 
     Args:
         slack: ``(R, 3)`` worst slack per code.
@@ -546,14 +534,6 @@ def select_actions(slack: np.ndarray, nominal: np.ndarray, active: np.ndarray,
         active: ``(R,)`` bool.
         least_violating: The fallback (else ``"nominal"``).
     """
-    _require()
-    _select(slack, nominal, active, least_violating, action, infeasible)
-
-
-def decide_actions(slack: np.ndarray, nominal: np.ndarray, active: np.ndarray, least_violating: bool,
-                   action: np.ndarray, overridden: np.ndarray, infeasible: np.ndarray) -> None:
-    """:func:`select_actions` and the override mask ``overridden`` ``(R,)`` bool (an active
-    aircraft's code changed) in one pass."""
     _require()
     _decide(slack, nominal, active, least_violating, action, overridden, infeasible)
 

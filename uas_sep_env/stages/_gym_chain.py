@@ -55,23 +55,12 @@ class ChainMember:
         return True
 
     def _after_call(self) -> tuple[in_sensing.Armed | None, torch.Tensor | None, SensingThreat | None]:
-        """After the call into the env: ``(armed, truth, threat)``, at most one set. ``armed``:
-        this wrapper's place in the plan every row now carries (its output is the rows as
-        they came); ``truth``: the ``(B, N, F)`` rows to run the stage on post hoc instead
-        (the chain's first, where rows were sensed without the plan); ``threat``: a threat
-        alone whose rows stay where they carry it
-        (:func:`~uas_sep_env.stages._in_sensing.stage_rows`); all ``None``: post hoc on the
-        rows as they came."""
+        """After the call into the env: this wrapper's place taken (once) and read by
+        :func:`~uas_sep_env.stages._in_sensing.after_pass`."""
         armed = self._armed
-        if armed is None:
-            return None, None, None
-        self._keep(_armed=None)
-        airspace = self._airspace  # type: ignore[attr-defined]
-        if in_sensing.carried(armed, airspace):
-            return armed, None, None
-        if armed.members and armed.plan.filters:
-            return None, in_sensing.truth_back(armed, airspace), None
-        return None, None, armed.plan.threat if armed.position is None else None
+        if armed is not None:
+            self._keep(_armed=None)
+        return in_sensing.after_pass(armed, self._airspace)  # type: ignore[attr-defined]
 
 
 class armed_call:  # noqa: N801 - a context manager, like contextlib's

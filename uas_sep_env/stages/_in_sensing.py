@@ -32,7 +32,7 @@ from .base import ActionStage, Assessment, ObservationStage, Stage
 from .context import StageContext
 
 __all__ = ["threat_of", "filter_of", "stage_rows", "on_simulator", "pass_on",
-           "Armed", "plan_of", "arm_chain", "arm", "carried", "truth_back", "planned_assessment"]
+           "Armed", "plan_of", "arm_chain", "arm", "carried", "truth_back", "after_pass", "planned_assessment"]
 
 _PASS_THROUGH = ("OrderEnforcing", "PassiveEnvChecker", "TimeLimit", "RecordEpisodeStatistics")
 """Gymnasium wrappers (single and vector, by class name) that hand the rows on untouched."""
@@ -159,6 +159,23 @@ def truth_back(armed: Armed, airspace: Any) -> torch.Tensor | None:
     if airspace.rows_sensed_under(None).all():
         return None
     return airspace.true_observation()
+
+
+def after_pass(armed: Armed | None, airspace: Any) -> tuple[Armed | None, torch.Tensor | None, SensingThreat | None]:
+    """For an adapter after the call that sensed (``armed``: its place, ``None`` if it was not
+    armed): ``(armed, truth, threat)``, at most one set. ``armed``: every row carries the plan
+    (the adapter's output is the rows as they came; an action stage's is
+    :func:`planned_assessment`); ``truth``: the ``(B, N, F)`` rows to run the stage on post
+    hoc instead (:func:`truth_back`, the chain's first where rows were sensed without a plan
+    with filters); ``threat``: a threat alone whose rows stay where they carry it
+    (:func:`stage_rows`); all ``None``: post hoc on the rows as they came."""
+    if armed is None:
+        return None, None, None
+    if carried(armed, airspace):
+        return armed, None, None
+    if armed.members and armed.plan.filters:
+        return None, truth_back(armed, airspace), None
+    return None, None, armed.plan.threat if armed.position is None else None
 
 
 def planned_assessment(armed: Armed, airspace: Any) -> Assessment:

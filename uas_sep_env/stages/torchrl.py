@@ -156,26 +156,25 @@ class StageTransform(Transform):
             airspace.sense_under(None)
         return armed, airspace
 
-    def _from_pass(self, tensordict: TensorDictBase, armed: in_sensing.Armed | None, airspace: Any) -> bool:
+    def _from_pass(self, tensordict: TensorDictBase, armed: in_sensing.Armed | None,
+                   airspace: Any) -> tuple[bool, tuple[SensingThreat | None, Any]]:
         """Take this stage's output from the sensing pass, if every row carries the plan
         (then nothing is computed; an action stage writes the assessment the pass left);
-        else, as the chain's first, put the truth's rows back for the stages to run post hoc.
-        Returns whether the output came from the pass."""
-        if armed is None:
-            return False
-        if not in_sensing.carried(armed, airspace):
-            if armed.members and armed.plan.filters:
-                truth = in_sensing.truth_back(armed, airspace)
-                if truth is not None:
-                    observation = tensordict.get(OBSERVATION_KEY)
-                    tensordict.set(OBSERVATION_KEY, truth.reshape(observation.shape))
-            return False
+        else, as the chain's first, put the truth's rows back for the stages to run post hoc
+        (:func:`~uas_sep_env.stages._in_sensing.after_pass`). Returns whether the output came
+        from the pass, and what a post-hoc stage may still take from it (the ``sensed`` of
+        :meth:`_write`)."""
+        carried, truth, threat = in_sensing.after_pass(armed, airspace)
+        if carried is None:
+            if truth is not None:
+                tensordict.set(OBSERVATION_KEY, truth.reshape(tensordict.get(OBSERVATION_KEY).shape))
+            return False, (threat, airspace)
         observation = tensordict.get(OBSERVATION_KEY)
         if isinstance(self.stage, ActionStage):
-            self._write_assessment(tensordict, in_sensing.planned_assessment(armed, airspace), observation.shape)
-        if armed.last:
+            self._write_assessment(tensordict, in_sensing.planned_assessment(carried, airspace), observation.shape)
+        if carried.last:
             in_sensing.pass_on(self.stage, airspace, observation, self._follows_stage())
-        return True
+        return True, (None, None)
 
     def _reset_env_preprocess(self, tensordict: TensorDictBase | None) -> TensorDictBase | None:
         tensordict = super()._reset_env_preprocess(tensordict)
@@ -280,15 +279,13 @@ class StageTransform(Transform):
 
     # ------------------------------------------------------------------ observation time
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
-        armed, airspace = self._disarm()
-        if self._from_pass(next_tensordict, armed, airspace):  # already this stage's output
+        done, sensed = self._from_pass(next_tensordict, *self._disarm())
+        if done:  # already this stage's output
             return next_tensordict
-        return self._write(next_tensordict, self._context(next_tensordict, None), self._follows_stage(),
-                           _threat_rows(armed, airspace))
+        return self._write(next_tensordict, self._context(next_tensordict, None), self._follows_stage(), sensed)
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
-        armed, airspace = self._disarm()
-        from_pass = self._from_pass(tensordict_reset, armed, airspace)
+        from_pass, sensed = self._from_pass(tensordict_reset, *self._disarm())
         reset = tensordict.get("_reset", None) if tensordict is not None else None
         observation = tensordict_reset.get(OBSERVATION_KEY)
         b = observation.reshape(-1, *observation.shape[-2:]).shape[0]
@@ -297,7 +294,7 @@ class StageTransform(Transform):
         self.stage.reset(torch.ones(b, dtype=torch.bool, device=observation.device) if rows is None
                          else rows, ctx)
         if not from_pass:
-            tensordict_reset = self._write(tensordict_reset, ctx, self._follows_stage(), _threat_rows(armed, airspace))
+            tensordict_reset = self._write(tensordict_reset, ctx, self._follows_stage(), sensed)
         if isinstance(self.stage, ActionStage):
             shape, device = observation.shape[:-1], observation.device
             hold = torch.ones(shape, dtype=torch.long, device=device)
@@ -388,14 +385,6 @@ def _stage_outside(transform: StageTransform) -> StageTransform | None:
     """The stage transform just outside ``transform`` in its Compose, if it is one."""
     outside = transform._neighbour(+1)
     return outside if isinstance(outside, StageTransform) else None
-
-
-def _threat_rows(armed: in_sensing.Armed | None, airspace: Any) -> tuple[SensingThreat | None, Any]:
-    """What a stage computed post hoc may still take from the pass: the rows of a plan of a
-    threat alone that some rows carry (:func:`~._in_sensing.stage_rows`)."""
-    if armed is None or armed.position is not None or armed.plan.filters:
-        return None, None
-    return armed.plan.threat, airspace
 
 
 def rates(rollout: TensorDictBase, key: str = "cbf", batch_dims: int = 0) -> dict[str, torch.Tensor]:

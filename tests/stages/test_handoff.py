@@ -106,7 +106,9 @@ def test_torchrl_chain_equals_the_chain_without_handoff(monkeypatch: pytest.Monk
 def test_a_foreign_transform_in_between_breaks_the_chain(monkeypatch: pytest.MonkeyPatch,
                                                          gathers: list[int]) -> None:
     chained = _rollout(foreign=True, gathers=gathers)
-    assert len(gathers) == 2 * 40  # the threat, and the action filter after the foreign transform
+    # The threat gathers; behind the foreign transform the filters read the intruders from
+    # its rows (no simulator slot index, so no hand-off): each gathers its own.
+    assert len(gathers) == 3 * 40
     _without_handoff(monkeypatch)
     _assert_same(chained, _rollout(foreign=True))
     assert not torch.equal(chained[-1]["observation"], _rollout()[-1]["observation"])  # it did shift

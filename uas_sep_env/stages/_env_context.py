@@ -14,7 +14,28 @@ from uas_sep_env.zones import ZoneMap
 
 from .context import StageContext, Truth
 
-__all__ = ["env_context", "find_airspace", "to_tensor_dict"]
+__all__ = ["env_context", "find_airspace", "to_tensor_dict", "rows_from_simulator", "PASS_THROUGH"]
+
+PASS_THROUGH = ("OrderEnforcing", "PassiveEnvChecker", "TimeLimit", "RecordEpisodeStatistics")
+"""Gymnasium wrappers (single and vector, by class name) that hand the rows on untouched."""
+
+
+def rows_from_simulator(env: Any, stage_adapter: type) -> bool:
+    """Whether the intruder slots of the rows a Gymnasium ``env`` (or vector env) returns are
+    the simulator's: ``env`` is ``UASSep-v0`` itself, or only stage adapters (instances of
+    ``stage_adapter``, whose stages keep slot validity by contract) and Gymnasium's
+    pass-through wrappers (:data:`PASS_THROUGH`) lie between. Anything else (a user's
+    wrapper) may have changed the rows: the stages outside it read the intruders from the
+    rows' validity flags, not from the simulator's pair list."""
+    for _ in range(64):
+        inner = getattr(env, "env", None)
+        if inner is None or env is getattr(env, "unwrapped", None):
+            return getattr(env, "airspace", None) is not None
+        passes = type(env).__module__.split(".")[0] == "gymnasium" and type(env).__name__ in PASS_THROUGH
+        if not (passes or isinstance(env, stage_adapter)):
+            return False
+        env = inner
+    return False
 
 
 def find_airspace(env: Any) -> Any | None:
@@ -44,8 +65,14 @@ def to_tensor_dict(values: Mapping[str, Any] | None, shape: tuple[int, ...],
 def env_context(airspace: Any | None, observation: torch.Tensor, active: torch.Tensor,
                 layout: ObservationLayout, *, intruder_ids: torch.Tensor | None = None,
                 remote_id: Mapping[str, torch.Tensor] | None = None,
-                rows: torch.Tensor | None = None, owned: bool = False) -> StageContext:
+                rows: torch.Tensor | None = None, owned: bool = False,
+                from_simulator: bool = True) -> StageContext:
     """The context of rows ``(B, N, F)`` that came from ``airspace`` (all its rows).
+
+    ``from_simulator``: the rows' intruder slots are the simulator's (nothing but stages lies
+    between, :func:`rows_from_simulator`); then the context carries the simulator's slot
+    index, else the stages read the intruders from the rows' validity flags and the
+    intruder ids of the slots the rows mark empty are ``-1``.
 
     Without a simulator (a foreign env, stored transitions) the context has no truth, no
     slot index and no episode keys; stages that need them raise a clear error.
@@ -55,10 +82,16 @@ def env_context(airspace: Any | None, observation: torch.Tensor, active: torch.T
                             remote_id=remote_id, rows=rows, owned=owned)
     device = observation.device
     ids = intruder_ids if intruder_ids is not None else airspace.intruder_ids.to(device)
-    index = airspace.slot_index()
+    if from_simulator:
+        index = airspace.slot_index()
+        index = index if device == airspace.device else index.to(device)
+    else:  # the rows decide which slots hold an intruder
+        index = None
+        _, slots = layout.split(observation)
+        ids = torch.where(slots[..., layout.intruder_index("valid")] != 0, ids.to(device), -1)
     return StageContext(
         observation, active, layout, intruder_ids=ids,
-        slot_index=index if device == airspace.device else index.to(device),
+        slot_index=index,
         episode_key=airspace.episode_keys().to(device),
         step=lambda: airspace.time_s.to(device=device, dtype=torch.long), truth=lambda: Truth.of(airspace),
         remote_id=remote_id, rows=rows, owned=owned, zones=_zones(airspace))

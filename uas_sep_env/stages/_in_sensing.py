@@ -28,24 +28,23 @@ from uas_sep_env.sensing_filter import SensingFilter, SensingPlan
 from uas_sep_env.sensing_threat import SensingThreat
 
 from . import _chain as chain
+from ._env_context import PASS_THROUGH
 from .base import ActionStage, Assessment, ObservationStage, Stage
 from .context import StageContext
 
 __all__ = ["threat_of", "filter_of", "stage_rows", "on_simulator", "pass_on",
            "Armed", "plan_of", "arm_chain", "arm", "carried", "truth_back", "after_pass", "planned_assessment"]
 
-_PASS_THROUGH = ("OrderEnforcing", "PassiveEnvChecker", "TimeLimit", "RecordEpisodeStatistics")
-"""Gymnasium wrappers (single and vector, by class name) that hand the rows on untouched."""
 
 
 def on_simulator(env: Any) -> bool:
     """Whether a Gymnasium env (or vector env) hands on the simulator's rows untouched: it is
-    the ``UASSep-v0`` env itself, or only wrappers of :data:`_PASS_THROUGH` lie between."""
+    the ``UASSep-v0`` env itself, or only wrappers of :data:`PASS_THROUGH` lie between."""
     for _ in range(16):
         inner = getattr(env, "env", None)
         if inner is None or env is getattr(env, "unwrapped", None):
             return getattr(env, "airspace", None) is not None
-        if type(env).__module__.split(".")[0] != "gymnasium" or type(env).__name__ not in _PASS_THROUGH:
+        if type(env).__module__.split(".")[0] != "gymnasium" or type(env).__name__ not in PASS_THROUGH:
             return False
         env = inner
     return False

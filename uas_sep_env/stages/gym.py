@@ -30,7 +30,7 @@ from uas_sep_env.validation import check_action_codes
 
 from . import _chain as chain
 from . import _in_sensing as in_sensing
-from ._env_context import env_context, find_airspace, to_tensor_dict
+from ._env_context import env_context, find_airspace, rows_from_simulator, to_tensor_dict
 from ._gym_chain import ChainMember, armed_call
 from .base import ActionStage, Assessment, ObservationStage, Stage, rate
 from .context import StageContext
@@ -117,6 +117,8 @@ class StageWrapper(ChainMember, gym.Wrapper, gym.utils.RecordConstructorArgs):
         self._counts = np.zeros(3, dtype=np.int64)  # decisions, overrides, infeasible
         # Directly on the simulator, this stage and the stage wrappers around it run inside
         # its sensing pass as far as they have sensing forms (uas_sep_env.stages._gym_chain).
+        # Whose rows' intruder slots are the simulator's (else the stage reads the rows' flags).
+        self._from_simulator = rows_from_simulator(env, ChainMember)
         self._on_simulator = in_sensing.on_simulator(env) and self._airspace is not None
 
     # ------------------------------------------------------------------ contexts
@@ -128,7 +130,7 @@ class StageWrapper(ChainMember, gym.Wrapper, gym.utils.RecordConstructorArgs):
         ids_t = None if ids is None else torch.as_tensor(np.asarray(ids), dtype=torch.long).unsqueeze(0)
         remote = to_tensor_dict(info.get("remote_id"), (1, self._n), rows.device)
         return env_context(self._airspace, rows, active, self._input_layout, intruder_ids=ids_t,
-                           remote_id=remote)  # rows view the caller's array: never written
+                           remote_id=remote, from_simulator=self._from_simulator)  # rows: never written
 
     def _observe(self, observation: dict[str, Any], info: dict[str, Any],
                  reset: bool) -> tuple[dict[str, Any], dict[str, Any]]:

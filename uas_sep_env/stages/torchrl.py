@@ -28,7 +28,7 @@ from typing import Any
 import torch
 from tensordict import TensorDictBase
 from torchrl.data import Binary, Bounded, Categorical, Composite, Unbounded
-from torchrl.envs.transforms import Compose, Transform
+from torchrl.envs.transforms import Compose, Transform, TransformedEnv
 
 from uas_sep_env.filters.pairs import check_finite_rows, layout_for
 from uas_sep_env.keys import (
@@ -93,6 +93,7 @@ class StageTransform(Transform):
         self._armed: in_sensing.Armed | None = None
         self._plan: SensingPlan | None = None  # the last plan armed (reused while its parts are)
         self._neighbours: dict[int, Transform | None] = {}  # _neighbour's answers for this chain
+        self._untouched: bool | None = None  # _from_simulator's answer for this chain
 
     def clone(self) -> StageTransform:
         """A copy for another env, with its own fresh stage (no shared per-row state)."""
@@ -100,6 +101,7 @@ class StageTransform(Transform):
         copy.stage = self.stage.fresh()
         copy._input_layout = None
         copy._on_simulator, copy._armed, copy._plan, copy._neighbours = None, None, None, {}
+        copy._untouched = None
         return copy
 
     def _keep(self, **values: Any) -> None:
@@ -108,7 +110,7 @@ class StageTransform(Transform):
         self.__dict__.update(values)
 
     def _forget_chain(self) -> None:
-        self._keep(_on_simulator=None, _armed=None, _neighbours={})
+        self._keep(_on_simulator=None, _armed=None, _neighbours={}, _untouched=None)
 
     def set_container(self, container: Any) -> None:
         super().set_container(container)
@@ -130,7 +132,8 @@ class StageTransform(Transform):
         if self._on_simulator is None:
             parent = self.parent
             transforms = getattr(getattr(parent, "transform", None), "transforms", None)
-            first = transforms is not None and len(transforms) == 0
+            first = (transforms is not None and len(transforms) == 0
+                     and not isinstance(getattr(parent, "base_env", None), TransformedEnv))
             airspace = self._airspace() if first else None
             self._keep(_on_simulator=airspace if airspace is not None else False)
         return self._on_simulator or None
@@ -190,6 +193,20 @@ class StageTransform(Transform):
             return None
         return airspace
 
+    def _from_simulator(self) -> bool:
+        """Whether the rows reaching this transform hold the simulator's intruder slots: only
+        stage transforms (whose stages keep slot validity by contract) run before it. Else
+        the stage reads the intruders from the rows' validity flags. Found once per chain."""
+        if self._untouched is None:
+            env, untouched = self.parent, True
+            while isinstance(env, TransformedEnv) and untouched:
+                inner = env.transform
+                transforms = list(inner.transforms) if isinstance(inner, Compose) else [inner]
+                untouched = all(isinstance(t, StageTransform) for t in transforms)
+                env = env.base_env
+            self._keep(_untouched=untouched)
+        return bool(self._untouched)
+
     def _layout(self, size: int) -> ObservationLayout:
         """The input layout: the base env's (feature positions; bounds are widened in the
         spec, not here), else one inferred from the row length."""
@@ -219,7 +236,8 @@ class StageTransform(Transform):
         if airspace is not None and airspace.num_envs == flat.shape[0]:
             # Attached: the observation is a fresh tensor of this step (from the simulator or
             # an inner stage), which the stage may overwrite.
-            return env_context(airspace, flat, active, layout, remote_id=remote, rows=rows, owned=True)
+            return env_context(airspace, flat, active, layout, remote_id=remote, rows=rows, owned=True,
+                               from_simulator=self._from_simulator())
         # Detached (stored data, a foreign batch): a stage-owned stream per flat row.
         ids = None if info is None else info.get(INTRUDER_IDS_KEY[2], None)
         ids = None if ids is None else ids.reshape(*flat.shape[:-1], -1)

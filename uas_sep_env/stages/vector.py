@@ -26,7 +26,7 @@ from uas_sep_env.validation import check_action_codes
 
 from . import _chain as chain
 from . import _in_sensing as in_sensing
-from ._env_context import env_context, find_airspace, to_tensor_dict
+from ._env_context import env_context, find_airspace, rows_from_simulator, to_tensor_dict
 from ._gym_chain import ChainMember, armed_call
 from .base import ActionStage, Assessment, ObservationStage, Stage, rate
 from .context import StageContext
@@ -87,6 +87,8 @@ class VectorStageWrapper(ChainMember, gym.vector.VectorWrapper):
         self._last_rows: np.ndarray | None = None
         # Directly on the simulator, this stage and the stage wrappers around it run inside
         # its sensing pass as far as they have sensing forms (uas_sep_env.stages._gym_chain).
+        # Whose rows' intruder slots are the simulator's (else the stage reads the rows' flags).
+        self._from_simulator = rows_from_simulator(envs, ChainMember)
         self._on_simulator = in_sensing.on_simulator(envs)
         self._counts = np.zeros((self.num_envs, 3), dtype=np.int64)
 
@@ -95,7 +97,8 @@ class VectorStageWrapper(ChainMember, gym.vector.VectorWrapper):
         check_finite_rows(self._input_layout, rows, f"observation reaching {type(self).__name__}")
         active = torch.from_numpy(np.asarray(observation["active"]).astype(bool))
         remote = to_tensor_dict(info.get("remote_id"), (self.num_envs, self._n), rows.device)
-        return env_context(self._airspace, rows, active, self._input_layout, remote_id=remote)
+        return env_context(self._airspace, rows, active, self._input_layout, remote_id=remote,
+                           from_simulator=self._from_simulator)
 
     def _from_pass(self, observation: dict[str, Any], armed: in_sensing.Armed,
                    only: np.ndarray | None) -> dict[str, Any]:

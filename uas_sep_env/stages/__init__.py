@@ -39,11 +39,10 @@ __all__ = [
     "make_filter", "AdversarialDegradation", "ContaminationDegradation", "UniformDegradation",
     "WorstCaseObservationFilter", "CBFSafetyFilter", "PredictiveSafetyFilter", "RightOfWayPredictiveFilter",
     "StageWrapper", "VectorStageWrapper",
-    "StageTransform", "apply_stages",
+    "StageTransform",
 ]
 
-_LAZY = {"StageWrapper": "gym", "VectorStageWrapper": "vector", "StageTransform": "torchrl",
-         "apply_stages": "apply"}
+_LAZY = {"StageWrapper": "gym", "VectorStageWrapper": "vector", "StageTransform": "torchrl"}
 
 
 def __getattr__(name: str) -> Any:  # adapters import gymnasium / torchrl lazily

@@ -69,7 +69,7 @@ def record_episode(policy: Any, stack: Any, seed: int = 0, scenario: Any = None,
     Returns:
         ``(frames, the episode's EpisodeRecord)``.
     """
-    from uas_sep_env import UASSepTorchEnv
+    from uas_sep_env.envs.torchrl_env import UASSepTorchEnv
     from uas_sep_env.evaluation.runner import action_report_keys, run_episodes
 
     base = UASSepTorchEnv(num_envs=1, scenario=scenario, validate_actions=False)

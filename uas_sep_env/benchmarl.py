@@ -196,7 +196,7 @@ class UASSepTaskConfig:
 
     def stage_transforms(self) -> list[Transform]:
         """The stage stack: degradation (if ``degradation_R``), then the filter (if any)."""
-        from uas_sep_env.filters import (
+        from uas_sep_env.stages.transforms import (
             CBFActionFilterTransform,
             GNSSDegradationTransform,
             ObservationFilterTransform,

@@ -239,9 +239,9 @@ def build_parser() -> argparse.ArgumentParser:
     # Other issues register subcommands here (sweep, report).
     from uas_sep_env.experiments.cli import add_report_parser, add_study_parser, add_sweep_parser
 
-    add_sweep_parser(sub)
+    add_sweep_parser(sub, int_arg)
     add_report_parser(sub)
-    add_study_parser(sub)
+    add_study_parser(sub, int_arg)
     return parser
 
 

@@ -50,8 +50,8 @@ def _settings(R: float, R_max: float) -> list[DemoSetting]:
 
 def _fly(setting: DemoSetting, episodes: int, seed: int) -> tuple[list, np.ndarray]:
     """Records of ``episodes`` seeded episodes and the ``(P, 2)`` positions of their NMACs."""
-    from uas_sep_env import UASSepTorchEnv
     from uas_sep_env.baselines.registry import make_policy
+    from uas_sep_env.envs.torchrl_env import UASSepTorchEnv
     from uas_sep_env.evaluation.runner import run_episodes
     from uas_sep_env.keys import NMAC_KEY
 

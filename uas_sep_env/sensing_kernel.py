@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from uas_sep_env.constants import NMAC_DISTANCE_M
+from uas_sep_env.draw_kernel import contamination_rate, mix64, uniform_draw
 from uas_sep_env.worst_case_kernel import barrier_at, pair_slack, pair_worst_case
 
 try:  # numba is a dependency, but the package still works (torch path) where it is missing.
@@ -49,45 +50,6 @@ def _grown(values, used, capacity):  # pragma: no cover - compiled by numba
     out = np.empty(capacity, values.dtype)
     out[:used] = values[:used]
     return out
-
-
-def mix64(x):  # pragma: no cover - compiled by numba
-    """SplitMix64 finaliser on uint64 (wrapping; ``>>`` is logical on unsigned words), as
-    :func:`uas_sep_env.rng.mix64`. Shared with :mod:`uas_sep_env.filters.pair_kernel` (a
-    fixed function: numba's cache of a caller in another file would not see it change)."""
-    x = (x ^ (x >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
-    x = (x ^ (x >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
-    return x ^ (x >> np.uint64(31))
-
-
-def draw_top(base, counter, bits):  # pragma: no cover - compiled by numba
-    """The top ``bits`` bits (uint64) of the SplitMix64 draw ``counter`` (uint64) of the stream
-    with base ``base``, as :func:`uas_sep_env.filters.degradation` draws its uniforms."""
-    golden = np.uint64(0x9E3779B97F4A7C15)
-    mask = (np.uint64(1) << np.uint64(bits)) - np.uint64(1)
-    return (mix64(base + counter * golden) >> np.uint64(64 - bits)) & mask
-
-
-def contamination_rate(base, aircraft, bits, scale, threshold, kappa_pos, kappa_speed, direction,
-                       one):  # pragma: no cover - compiled by numba
-    """R-contamination coefficients ``(2 d hit kappa_p, d hit kappa_v, hit kappa_p)`` of the
-    observation row of ``aircraft`` (slot) in the batch row with stream base ``base``
-    (uint64): its uniform ``u`` is one SplitMix64 draw from ``(key, step, aircraft)``, as
-    :func:`uas_sep_env.filters.degradation.row_uniforms` draws it (``top * 2**-bits`` is
-    exact, so comparing it in float64 orders it as torch's comparison in the dtype does),
-    ``hit = u < R``, and the coefficients are computed in the dtype as torch computes them.
-    Shared with :mod:`uas_sep_env.filters.pair_kernel` (see :func:`mix64`)."""
-    hit = (draw_top(base, np.uint64(aircraft + 1), bits) * scale < threshold) * one
-    dp = hit * kappa_pos
-    return (direction + direction) * dp, direction * (hit * kappa_speed), dp
-
-
-def uniform_draw(base, counter, bits, scale):  # pragma: no cover - compiled by numba
-    """``2 u - 1`` (float64, exact in the rows' dtype) for the draw ``counter`` (uint64) of the
-    stream with base ``base``: one SplitMix64 draw, as
-    :func:`uas_sep_env.filters.degradation.row_uniforms` / ``pair_uniforms`` draw the uniform
-    model's noise. Shared with :mod:`uas_sep_env.filters.pair_kernel` (see :func:`mix64`)."""
-    return draw_top(base, counter, bits) * scale * 2.0 - 1.0
 
 
 def _sign(x, one):  # pragma: no cover - compiled by numba
@@ -463,10 +425,6 @@ def _range_constants(range_m: float, dtype: np.dtype) -> tuple[float, np.generic
 if AVAILABLE:
     _grown = numba.njit(cache=True, nogil=True)(_grown)
     _sign = numba.njit(cache=True, nogil=True)(_sign)
-    mix64 = numba.njit(cache=True, nogil=True, inline="always")(mix64)
-    draw_top = numba.njit(cache=True, nogil=True, inline="always")(draw_top)
-    contamination_rate = numba.njit(cache=True, nogil=True)(contamination_rate)
-    uniform_draw = numba.njit(cache=True, nogil=True, inline="always")(uniform_draw)
     _kept_columns = numba.njit(cache=True, nogil=True, boundscheck=False)(_kept_columns)
     _degraded_slot = numba.njit(cache=True, nogil=True)(_degraded_slot)
     _degraded_own = numba.njit(cache=True, nogil=True)(_degraded_own)

@@ -11,7 +11,7 @@ from uas_sep_env.baselines import HoldSpeed, RuleBasedPolicy
 from uas_sep_env.evaluation import evaluate
 from uas_sep_env.experiments import Chunk, SweepDefinition, WorkUnit, plan_chunks, run_chunk
 from uas_sep_env.experiments.runner import _layout, scenario_of
-from uas_sep_env.filters.transforms import (
+from uas_sep_env.stages.transforms import (
     CBFActionFilterTransform,
     GNSSDegradationTransform,
     ObservationFilterTransform,

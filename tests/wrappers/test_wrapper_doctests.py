@@ -11,8 +11,8 @@ MODULES = ["uas_sep_env.wrappers", "uas_sep_env.wrappers.gnss_degradation",
            "uas_sep_env.wrappers.observation_filter", "uas_sep_env.wrappers.cbf_action_filter",
            "uas_sep_env.wrappers.vector", "uas_sep_env.wrappers.predictive_action_filter",
            "uas_sep_env.wrappers.safety_gymnasium",
-           "uas_sep_env.filters.safety_filter",
-           "uas_sep_env.filters.transforms"]
+           "uas_sep_env.stages.standalone",
+           "uas_sep_env.stages.transforms"]
 
 
 @pytest.mark.parametrize("name", MODULES)

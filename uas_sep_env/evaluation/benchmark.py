@@ -20,7 +20,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from uas_sep_env.experiments.stats import estimate, mean_over, student_t_quantile
+from uas_sep_env.evaluation.stats import estimate, mean_over, student_t_quantile
 from uas_sep_env.files import json_safe
 from uas_sep_env.stages.stack import NO_FILTER, StageStack
 

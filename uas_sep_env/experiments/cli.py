@@ -7,6 +7,7 @@ import logging
 import math
 import signal
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -31,10 +32,10 @@ def planned_chunks(definition: SweepDefinition, rows_per_chunk: int) -> int:
     return count
 
 
-def add_sweep_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:  # type: ignore[type-arg]
-    """Register ``sweep`` on the ``uas-sep`` subcommand parser."""
-    from uas_sep_env.cli import int_arg
-
+def add_sweep_parser(sub: argparse._SubParsersAction,  # type: ignore[type-arg]
+                     int_arg: Callable[..., Callable[[str], int]]) -> argparse.ArgumentParser:
+    """Register ``sweep`` on the ``uas-sep`` subcommand parser (``int_arg``: the CLI's
+    bounded-integer argument type, :func:`uas_sep_env.cli.int_arg`)."""
     positive = int_arg(1)
     p = sub.add_parser(
         "sweep", help="run (or resume) an experiment sweep; one JSONL record per finished episode",
@@ -146,10 +147,10 @@ def run_report_command(args: argparse.Namespace) -> int:
     return 0
 
 
-def add_study_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:  # type: ignore[type-arg]
-    """Register ``study`` on the ``uas-sep`` subcommand parser."""
-    from uas_sep_env.cli import int_arg
-
+def add_study_parser(sub: argparse._SubParsersAction,  # type: ignore[type-arg]
+                     int_arg: Callable[..., Callable[[str], int]]) -> argparse.ArgumentParser:
+    """Register ``study`` on the ``uas-sep`` subcommand parser (``int_arg`` as for
+    :func:`add_sweep_parser`)."""
     from .studies import STUDIES
 
     p = sub.add_parser("study", help="run (or resume) a study beyond the paper, or write its report",

@@ -251,7 +251,7 @@ def policy_digest(definition: SweepDefinition, layout: ObservationLayout) -> str
 # ---------------------------------------------------------------------- one chunk
 def _transforms(definition: SweepDefinition, configs: Sequence[RunConfig], filter_name: str) -> list[Any]:
     from uas_sep_env.bounds import GNSSBounds
-    from uas_sep_env.filters.transforms import (
+    from uas_sep_env.stages.transforms import (
         CBFActionFilterTransform,
         GNSSDegradationTransform,
         ObservationFilterTransform,

@@ -45,11 +45,11 @@ _TRANSFORMS = ("GNSSDegradationTransform", "ObservationFilterTransform", "CBFAct
 
 def __getattr__(name: str) -> Any:  # lazy: the math must not import the stages or torchrl
     if name in _STANDALONE:
-        from . import safety_filter
+        from uas_sep_env.stages import standalone
 
-        return getattr(safety_filter, name)
+        return getattr(standalone, name)
     if name in _TRANSFORMS:
-        from . import transforms
+        from uas_sep_env.stages import transforms
 
         return getattr(transforms, name)
     raise AttributeError(f"module 'uas_sep_env.filters' has no attribute {name!r}")

@@ -229,7 +229,7 @@ def _make_env(
     if schedule is None:
         return TransformedEnv(base, Compose()), None
     try:
-        from uas_sep_env.filters import GNSSDegradationTransform  # type: ignore[attr-defined]
+        from uas_sep_env.stages.transforms import GNSSDegradationTransform
     except ImportError as exc:
         raise ImportError(
             "training under degradation needs uas_sep_env.filters."

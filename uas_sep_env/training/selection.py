@@ -68,7 +68,7 @@ def condition_name(r: float | None) -> str:
 
 
 def _adversary(r: float) -> Callable[[], Any]:
-    from uas_sep_env.filters import GNSSDegradationTransform
+    from uas_sep_env.stages.transforms import GNSSDegradationTransform
 
     return lambda: GNSSDegradationTransform(r, model="adversarial")
 

@@ -17,8 +17,13 @@ Sub-env ``i`` equals a single ``UASSep-v0`` reset with seed ``seed + i`` under t
 
 from __future__ import annotations
 
+from typing import Any
+
+import gymnasium as gym
+import torch
+
 from uas_sep_env.scaling import VectorScaleObservation as ScaleObservation
-from uas_sep_env.stages.named import filter_adapter, threat_adapter
+from uas_sep_env.stages.registry import make_filter, make_threat
 from uas_sep_env.stages.vector import VectorStageWrapper
 
 from .safety_gymnasium import VectorSafetyGymnasiumStep as SafetyGymnasiumStep
@@ -26,17 +31,35 @@ from .safety_gymnasium import VectorSafetyGymnasiumStep as SafetyGymnasiumStep
 __all__ = ["GNSSDegradation", "ObservationFilter", "CBFActionFilter", "PredictiveActionFilter",
            "RightOfWayActionFilter", "VectorStageWrapper", "ScaleObservation", "SafetyGymnasiumStep"]
 
-GNSSDegradation = threat_adapter(VectorStageWrapper, "GNSSDegradation", __name__, True,
-                                 "Vector twin of :class:`uas_sep_env.wrappers.GNSSDegradation` "
-                                 "(same arguments).")
-ObservationFilter = filter_adapter(VectorStageWrapper, "observation", "ObservationFilter", __name__,
-                                   True, "Vector twin of :class:`uas_sep_env.wrappers.ObservationFilter`.")
-CBFActionFilter = filter_adapter(VectorStageWrapper, "action", "CBFActionFilter", __name__, True,
-                                 "Vector twin of :class:`uas_sep_env.wrappers.CBFActionFilter`; "
-                                 "reports ``info['cbf']`` batched.")
-PredictiveActionFilter = filter_adapter(VectorStageWrapper, "predictive", "PredictiveActionFilter", __name__, True,
-                                        "Vector twin of :class:`uas_sep_env.wrappers.PredictiveActionFilter`; "
-                                        "reports ``info['predictive']`` batched.")
-RightOfWayActionFilter = filter_adapter(VectorStageWrapper, "predictive_row", "RightOfWayActionFilter", __name__,
-                                        True, "Vector twin of :class:`uas_sep_env.wrappers.RightOfWayActionFilter`; "
-                                              "reports ``info['predictive_row']`` batched.")
+class GNSSDegradation(VectorStageWrapper):
+    """Vector twin of :class:`uas_sep_env.wrappers.GNSSDegradation` (same arguments)."""
+
+    def __init__(self, envs: gym.vector.VectorEnv, R: float | torch.Tensor, *, model: str = "adversarial",
+                 **params: Any) -> None:
+        super().__init__(envs, make_threat(model, R, **params))
+
+class ObservationFilter(VectorStageWrapper):
+    """Vector twin of :class:`uas_sep_env.wrappers.ObservationFilter`."""
+
+    def __init__(self, envs: gym.vector.VectorEnv, R_max: float | torch.Tensor, **params: Any) -> None:
+        super().__init__(envs, make_filter("observation", R_max, **params))
+
+class CBFActionFilter(VectorStageWrapper):
+    """Vector twin of :class:`uas_sep_env.wrappers.CBFActionFilter`; reports ``info['cbf']`` batched."""
+
+    def __init__(self, envs: gym.vector.VectorEnv, R_max: float | torch.Tensor, **params: Any) -> None:
+        super().__init__(envs, make_filter("action", R_max, **params))
+
+class PredictiveActionFilter(VectorStageWrapper):
+    """Vector twin of :class:`uas_sep_env.wrappers.PredictiveActionFilter`; reports ``info['predictive']`` batched."""
+
+    def __init__(self, envs: gym.vector.VectorEnv, R_max: float | torch.Tensor, **params: Any) -> None:
+        super().__init__(envs, make_filter("predictive", R_max, **params))
+
+class RightOfWayActionFilter(VectorStageWrapper):
+    """Vector twin of :class:`uas_sep_env.wrappers.RightOfWayActionFilter`; reports
+    ``info['predictive_row']`` batched."""
+
+    def __init__(self, envs: gym.vector.VectorEnv, R_max: float | torch.Tensor, **params: Any) -> None:
+        super().__init__(envs, make_filter("predictive_row", R_max, **params))
+

@@ -28,38 +28,81 @@ from __future__ import annotations
 
 from typing import Any
 
+import torch
 from tensordict import TensorDictBase
 
-from uas_sep_env.stages.named import filter_adapter, threat_adapter
+from uas_sep_env.stages.registry import make_filter, make_threat
 from uas_sep_env.stages.torchrl import StageTransform, rates
 
 __all__ = ["GNSSDegradationTransform", "ObservationFilterTransform", "CBFActionFilterTransform",
            "PredictiveFilterTransform", "RightOfWayFilterTransform", "cbf_rates", "StageTransform"]
 
-GNSSDegradationTransform = threat_adapter(
-    StageTransform, "GNSSDegradationTransform", __name__, False,
-    "Degrade ``('agents', 'observation')`` with the threat model ``model`` (arguments of "
-    ":class:`uas_sep_env.wrappers.GNSSDegradation` without the env).")
-ObservationFilterTransform = filter_adapter(
-    StageTransform, "observation", "ObservationFilterTransform", __name__, False,
-    "Replace ``('agents', 'observation')`` by ``o*`` (arguments of "
-    ":class:`uas_sep_env.wrappers.ObservationFilter` without the env).")
-CBFActionFilterTransform = filter_adapter(
-    StageTransform, "action", "CBFActionFilterTransform", __name__, False,
-    "DT-CBF action filter on ``('agents', 'action')`` (arguments of "
-    ":class:`uas_sep_env.wrappers.CBFActionFilter` without the env).")
+class GNSSDegradationTransform(StageTransform):
+    """Degrade ``("agents", "observation")`` with the registered threat model ``model``.
+
+    Args:
+        R: Degradation intensity in [0, 1] (a number or a ``(B,)`` tensor, one per row).
+        model: Threat-model name (:func:`uas_sep_env.stages.stage_names` ``("threat")``).
+        **params: The model's keyword arguments, as for :class:`uas_sep_env.wrappers.GNSSDegradation`
+            (e.g. ``bounds``: the GNSS bounds ``kappa`` in m and m/s).
+    """
+
+    def __init__(self, R: float | torch.Tensor, *, model: str = "adversarial", **params: Any) -> None:
+        super().__init__(make_threat(model, R, **params))
 
 
-PredictiveFilterTransform = filter_adapter(
-    StageTransform, "predictive", "PredictiveFilterTransform", __name__, False,
-    "Predictive action filter on ``('agents', 'action')`` (arguments of "
-    ":class:`uas_sep_env.wrappers.PredictiveActionFilter` without the env); reports under "
-    "``('agents', 'info', 'predictive')``.")
-RightOfWayFilterTransform = filter_adapter(
-    StageTransform, "predictive_row", "RightOfWayFilterTransform", __name__, False,
-    "Right-of-way predictive action filter (arguments of "
-    ":class:`uas_sep_env.wrappers.RightOfWayActionFilter` without the env); reports under "
-    "``('agents', 'info', 'predictive_row')``.")
+class ObservationFilterTransform(StageTransform):
+    """Replace ``("agents", "observation")`` by the worst case ``o*`` over ``U(o, R_max)``.
+
+    Args:
+        R_max: Assumed degradation bound in [0, 1] (number or ``(B,)`` tensor).
+        **params: As for :class:`uas_sep_env.wrappers.ObservationFilter` (``alpha_s`` in s,
+            ``solver``, ``bounds``).
+    """
+
+    def __init__(self, R_max: float | torch.Tensor, **params: Any) -> None:
+        super().__init__(make_filter("observation", R_max, **params))
+
+
+class CBFActionFilterTransform(StageTransform):
+    """The DT-CBF action filter (Algorithm 1) on ``("agents", "action")``; reports under
+    ``("agents", "info", "cbf")``.
+
+    Args:
+        R_max: Assumed degradation bound in [0, 1] (number or ``(B,)`` tensor).
+        **params: As for :class:`uas_sep_env.wrappers.CBFActionFilter` (``alpha_s`` in s,
+            ``gamma`` in (0, 1), ``solver``, ``bounds``).
+    """
+
+    def __init__(self, R_max: float | torch.Tensor, **params: Any) -> None:
+        super().__init__(make_filter("action", R_max, **params))
+
+
+class PredictiveFilterTransform(StageTransform):
+    """The predictive action filter on ``("agents", "action")``; reports under
+    ``("agents", "info", "predictive")``.
+
+    Args:
+        R_max: Assumed degradation bound in [0, 1] (number or ``(B,)`` tensor).
+        **params: As for :class:`uas_sep_env.wrappers.PredictiveActionFilter` (``horizon_s``
+            in s, ``separation_m`` in m, ``backup``, ``fallback``, ...).
+    """
+
+    def __init__(self, R_max: float | torch.Tensor, **params: Any) -> None:
+        super().__init__(make_filter("predictive", R_max, **params))
+
+
+class RightOfWayFilterTransform(StageTransform):
+    """The right-of-way predictive action filter; reports under
+    ``("agents", "info", "predictive_row")``.
+
+    Args:
+        R_max: Assumed degradation bound in [0, 1] (number or ``(B,)`` tensor).
+        **params: As for :class:`uas_sep_env.wrappers.RightOfWayActionFilter`.
+    """
+
+    def __init__(self, R_max: float | torch.Tensor, **params: Any) -> None:
+        super().__init__(make_filter("predictive_row", R_max, **params))
 
 
 def cbf_rates(rollout: TensorDictBase, batch_dims: int = 0) -> dict[str, Any]:

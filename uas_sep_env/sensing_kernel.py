@@ -17,7 +17,7 @@ the calling thread (no parallel section), so per-thread benchmarks stay per thre
 from __future__ import annotations
 
 import functools
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -47,8 +47,16 @@ R), law (6,))`` (:meth:`uas_sep_env.sensing_filter.SensingPlan.kernel_filters`).
 
 
 def _grown(values, used, capacity):  # pragma: no cover - compiled by numba
+    """``values`` (a list of ``used`` entries) in new storage of ``capacity``."""
     out = np.empty(capacity, values.dtype)
     out[:used] = values[:used]
+    return out
+
+
+def _grown_rows(values, used, capacity):  # pragma: no cover - compiled by numba
+    """``values`` ``(C, ·)`` (lists of ``used`` entries) in new storage ``(C, capacity)``."""
+    out = np.empty((values.shape[0], capacity), values.dtype)
+    out[:, :used] = values[:, :used]
     return out
 
 
@@ -163,213 +171,282 @@ def _filter_row(observation, intruder_ids, r, flying, kept_of, m, cos_h, sin_h, 
         least_out[f, flat] = least if not nan_least else np.nan
 
 
-def _sense_rows(position, active, speed, heading, to_goal, previous_action, range_m, range_sq, one, k,
-                observation, intruder_ids, mode, rates, draw_base, draw_bits, kappa_pos, kappa_speed, alpha_of_row,
-                cos_h, sin_h, show_zero, direction, d_safe_sq, record,
-                store, filter_kind, filter_rates, law, slack_out, least_out):  # pragma: no cover - numba
-    rows, n = active.shape
-    num_filters = filter_kind.shape[0]
+class Traffic(NamedTuple):
+    """The true state of a batch of ``R`` airspace rows of ``N`` flight slots, as the sensing
+    pass reads it: ``position`` ``(R, N, 2)`` (m), ``active`` ``(R, N)`` bool, and the own
+    block ``speed`` (m/s), ``heading`` (rad), ``to_goal`` (m), ``previous_action`` (m/s),
+    ``(R, N)`` each, in one float dtype."""
+
+    position: np.ndarray
+    active: np.ndarray
+    speed: np.ndarray
+    heading: np.ndarray
+    to_goal: np.ndarray
+    previous_action: np.ndarray
+
+
+class PassThreat(NamedTuple):
+    """The threat the pass writes the rows under (:data:`KernelThreat`, prepared): ``mode``
+    (0 the truth, 1 adversarial, 2 R-contamination, 3 uniform), per-batch-row ``rates``,
+    the draws' stream bases ``draw_base`` (uint64), ``draw_bits`` / ``draw_scale`` (the
+    dtype's mantissa and ``2**-bits``), ``kappa_pos`` (m) / ``kappa_speed`` (m/s),
+    ``alpha`` ``(R,)`` (s), the headings' ``cos_h`` / ``sin_h`` ``(R, N)``, ``show_zero``
+    (sign shown for an exact zero) and ``direction`` (+1 hides danger, -1 shows it)."""
+
+    mode: int
+    rates: np.ndarray
+    draw_base: np.ndarray
+    draw_bits: int
+    draw_scale: float
+    kappa_pos: Any
+    kappa_speed: Any
+    alpha: np.ndarray
+    cos_h: np.ndarray
+    sin_h: np.ndarray
+    show_zero: Any
+    direction: Any
+
+
+class PassFilters(NamedTuple):
+    """The chain of safety filters the pass applies (:data:`KernelFilters`): ``kind`` ``(S,)``
+    (1 observation filter, 2 CBF), ``rates`` ``(S, 7, R)``, ``law`` ``(6,)``."""
+
+    kind: np.ndarray
+    rates: np.ndarray
+    law: np.ndarray
+
+
+def _own_block(observation, traffic, r, flying, east_of, one):  # pragma: no cover - compiled by numba
+    """Write the own block of batch row ``r`` (zeros for slots not flying) and list its
+    flying slots in ``flying`` (their east positions in ``east_of``); returns their number."""
+    m = 0
+    zero = one - one
+    for s in range(traffic.active.shape[1]):
+        flag = one if traffic.active[r, s] else zero
+        observation[r, s, 0] = traffic.speed[r, s] * flag
+        observation[r, s, 1] = traffic.heading[r, s] * flag
+        observation[r, s, 2] = traffic.to_goal[r, s] * flag
+        observation[r, s, 3] = traffic.previous_action[r, s] * flag
+        if traffic.active[r, s]:
+            flying[m] = s
+            east_of[m] = traffic.position[r, s, 0]
+            m += 1
+    return m
+
+
+def _sweep_pairs(position, r, m, flying, east_of, by_east, range_m, range_sq, found, found_slot,
+                 found_sq):  # pragma: no cover - compiled by numba
+    """File every in-range pair of the ``m`` flying slots of row ``r`` under both owners
+    (``found[i]`` intruders of owner ``i`` so far, their slots and squared separations).
+
+    Sweep in east order: a pair at least the range apart in east is out of range (then
+    dx^2 >= range^2, and rounding is monotone), so each aircraft only meets the ones inside
+    its east window. Separations are symmetric bit for bit (negation is exact), so each
+    unordered pair is computed once."""
+    if m > 0:
+        by_east[0] = flying[0]
+    for a in range(1, m):  # insertion sort of the flying slots by east (m is small)
+        slot = by_east[a] = flying[a]
+        east = east_of[a]
+        w = a
+        while w > 0 and east_of[w - 1] > east:
+            east_of[w] = east_of[w - 1]
+            by_east[w] = by_east[w - 1]
+            w -= 1
+        east_of[w] = east
+        by_east[w] = slot
+    for a in range(m):
+        i = by_east[a]
+        east_i = position[r, i, 0]
+        north_i = position[r, i, 1]
+        for b in range(a + 1, m):
+            j = by_east[b]
+            if np.float64(position[r, j, 0] - east_i) >= range_m:
+                break
+            east = position[r, j, 0] - east_i
+            north = position[r, j, 1] - north_i
+            east_sq = east * east
+            north_sq = north * north
+            sq = east_sq + north_sq
+            if sq < range_sq:
+                found_slot[i, found[i]] = j
+                found_sq[i, found[i]] = sq
+                found[i] += 1
+                found_slot[j, found[j]] = i
+                found_sq[j, found[j]] = sq
+                found[j] += 1
+
+
+def _rank_found(c, near_slot, near_sq):  # pragma: no cover - compiled by numba
+    """Insertion sort of an owner's ``c`` intruders by (separation, slot): the torch path's
+    stable order."""
+    for u in range(1, c):
+        sq = near_sq[u]
+        j = near_slot[u]
+        w = u
+        while w > 0 and (near_sq[w - 1] > sq or (near_sq[w - 1] == sq and near_slot[w - 1] > j)):
+            near_sq[w] = near_sq[w - 1]
+            near_slot[w] = near_slot[w - 1]
+            w -= 1
+        near_sq[w] = sq
+        near_slot[w] = j
+
+
+def _append_pairs(pairs, pair_sq, kept, r, i, c, k, near_slot, near_sq, q, q_kept):  # pragma: no cover - numba
+    """Append owner ``i``'s ``c`` ranked pairs to the pair list (``pairs`` rows: batch row,
+    owner, intruder, rank) and its first ``k`` to the kept list (batch row, owner, rank);
+    returns the new lengths ``(q, q_kept)``."""
+    for u in range(c):
+        pairs[0, q] = r
+        pairs[1, q] = i
+        pairs[2, q] = near_slot[u]
+        pairs[3, q] = u
+        pair_sq[q] = near_sq[u]
+        q += 1
+        if u < k:
+            kept[0, q_kept] = r
+            kept[1, q_kept] = i
+            kept[2, q_kept] = u
+            q_kept += 1
+    return q, q_kept
+
+
+def _uniform_slot(observation, threat, r, i, u, base, own_east, own_north, pair_draw):  # pragma: no cover - numba
+    """The uniform model on kept slot ``u`` of owner ``i``: 3 draws for the pair;
+    ``p_i - p_j`` moves by ``e_i - e_j``, the intruder speed by its own error."""
+    position_rate, speed_rate = threat.rates[0, r], threat.rates[1, r]
+    code = np.uint64((i + 1) * 4096 + u) * np.uint64(3)
+    for d in range(3):
+        pair_draw[d] = uniform_draw(threat.draw_base[r], code + np.uint64(d + 1), threat.draw_bits, threat.draw_scale)
+    rx = (-observation[r, i, base] + own_east) - pair_draw[0] * position_rate
+    ry = (-observation[r, i, base + 1] + own_north) - pair_draw[1] * position_rate
+    observation[r, i, base] = -rx
+    observation[r, i, base + 1] = -ry
+    observation[r, i, base + 2] = observation[r, i, base + 2] + pair_draw[2] * speed_rate
+
+
+def _degradation_rates(threat, r, i, one):  # pragma: no cover - compiled by numba
+    """``(2 d R kappa_p, d R kappa_v, R kappa_p)`` of owner ``i``'s row: the batch row's for the
+    adversarial model; for R-contamination (``rates[0]`` holds ``R``), hit with probability
+    ``R`` by one draw."""
+    if threat.mode == 2:
+        return contamination_rate(threat.draw_base[r], i, threat.draw_bits, threat.draw_scale, threat.rates[0, r],
+                                  threat.kappa_pos, threat.kappa_speed, threat.direction, one)
+    return threat.rates[0, r], threat.rates[1, r], threat.rates[2, r]
+
+
+def _sense_owner(observation, intruder_ids, traffic, threat, r, i, kept, near_slot, one, d_safe_sq, own_draw,
+                 pair_draw):  # pragma: no cover - compiled by numba
+    """Write owner ``i``'s ``kept`` nearest intruders into its row, under the threat."""
+    position, speed = traffic.position, traffic.speed
+    degrade = threat.mode == 1 or threat.mode == 2  # the adversarial model, or R-contamination
+    noise = threat.mode == 3  # the uniform model: 4 draws for the owner (position error, speed, goal)
+    zero = one - one
+    own_east = own_north = zero
+    if noise:
+        for d in range(4):
+            own_draw[d] = uniform_draw(threat.draw_base[r], np.uint64(i * 4 + d + 1), threat.draw_bits,
+                                       threat.draw_scale)
+        own_east, own_north = own_draw[0] * threat.rates[0, r], own_draw[1] * threat.rates[0, r]
+    own, goal = speed[r, i], traffic.to_goal[r, i]
+    ci, si = threat.cos_h[r, i] if degrade else zero, threat.sin_h[r, i] if degrade else zero
+    two_dp, signed_dv, dp = _degradation_rates(threat, r, i, one) if degrade else (zero, zero, zero)
+    # The intruder with the least true barrier (first in slot order on ties) moves the own
+    # block; a NaN barrier keeps it (torch's amin is NaN then).
+    least, shown_own, shown_goal, marked, nan = own, own, goal, False, False
+    east_i = position[r, i, 0]
+    north_i = position[r, i, 1]
+    for u in range(kept):
+        j = near_slot[u]
+        intruder_ids[r, i, u] = j
+        base = 4 + u * 5
+        observation[r, i, base] = position[r, j, 0] - east_i
+        observation[r, i, base + 1] = position[r, j, 1] - north_i
+        observation[r, i, base + 2] = speed[r, j]
+        observation[r, i, base + 3] = traffic.heading[r, j]
+        observation[r, i, base + 4] = one
+        if noise:
+            _uniform_slot(observation, threat, r, i, u, base, own_east, own_north, pair_draw)
+        if degrade:
+            rx, ry, shown_speed, barrier, sx, sy = _degraded_slot(
+                -observation[r, i, base], -observation[r, i, base + 1], speed[r, j], own, ci, si,
+                threat.cos_h[r, j], threat.sin_h[r, j], two_dp, signed_dv, threat.alpha[r], threat.show_zero, one,
+                d_safe_sq)
+            observation[r, i, base] = -rx
+            observation[r, i, base + 1] = -ry
+            observation[r, i, base + 2] = shown_speed
+            nan = nan or barrier != barrier
+            if not marked or barrier < least:
+                least, marked = barrier, True
+                shown_own, shown_goal = _degraded_own(rx, ry, sx, sy, own, goal, ci, si, signed_dv, dp,
+                                                      threat.direction, one)
+    if degrade and marked and not nan:
+        observation[r, i, 0] = shown_own
+        observation[r, i, 2] = shown_goal
+    if noise:
+        observation[r, i, 0] = observation[r, i, 0] + own_draw[2] * threat.rates[1, r]
+        observation[r, i, 2] = observation[r, i, 2] + own_draw[3] * threat.rates[0, r]
+
+
+def _sense_rows(traffic, range_m, range_sq, one, k, observation, intruder_ids, threat, d_safe_sq, record, store,
+                filters, slack_out, least_out):  # pragma: no cover - compiled by numba
+    """The fused pass (:func:`sense_rows`): per batch row, the own block, the in-range pairs,
+    each owner's ``k`` nearest under the threat, then the chain of safety filters."""
+    rows, n = traffic.active.shape
     kept_of = np.zeros(n, np.int64)  # per owner slot of the row being sensed: intruders kept
     inf = one * np.float32(np.inf)  # +inf in the dtype
     filter_work = np.empty((4, max(k, 1)), observation.dtype)  # the filters' scratch (_filter_row)
-    degrade = mode == 1 or mode == 2  # the adversarial model, or R-contamination (draws)
-    draws = mode == 2
-    noise = mode == 3  # the uniform model
-    draw_scale = 2.0 ** -draw_bits
     own_draw = np.zeros(4, observation.dtype)  # draws rounded to the rows' dtype, as stored there
     pair_draw = np.zeros(3, observation.dtype)
     if intruder_ids.size == 0 and rows * n * k > 0:
         intruder_ids = np.full((rows, n, k), -1, np.int64)
-    nearest_sq_m2 = np.full((rows, n), np.inf, position.dtype)
-    own_size = 4
-    intruder_size = 5
+    nearest_sq_m2 = np.full((rows, n), np.inf, traffic.position.dtype)
     # Output lists sized for a typical picture and doubled when full (sizing them for every
     # possible pair would map megabytes per call that the allocator then hands back).
     capacity = max(64, rows * 16)
-    pair_row = np.empty(capacity, np.int64)
-    pair_own = np.empty(capacity, np.int64)
-    pair_intruder = np.empty(capacity, np.int64)
-    pair_sq = np.empty(capacity, position.dtype)
-    pair_rank = np.empty(capacity, np.int64)
-    kept_row = np.empty(capacity, np.int64)
-    kept_own = np.empty(capacity, np.int64)
-    kept_rank = np.empty(capacity, np.int64)
+    pairs = np.empty((4, capacity), np.int64)
+    pair_sq = np.empty(capacity, traffic.position.dtype)
+    kept = np.empty((4, capacity), np.int64)
     flying = np.empty(n, np.int64)
-    east_of = np.empty(n, position.dtype)
+    east_of = np.empty(n, traffic.position.dtype)
     by_east = np.empty(n, np.int64)
     # Per owner slot: in-range intruders found so far (slot, squared separation).
     found = np.zeros(n, np.int64)
     found_slot = np.empty((n, n), np.int64)
-    found_sq = np.empty((n, n), position.dtype)
-    zero = one - one
+    found_sq = np.empty((n, n), traffic.position.dtype)
     q = 0
     q_kept = 0
     for r in range(rows):
-        m = 0
-        for s in range(n):
-            flag = one if active[r, s] else zero
-            observation[r, s, 0] = speed[r, s] * flag
-            observation[r, s, 1] = heading[r, s] * flag
-            observation[r, s, 2] = to_goal[r, s] * flag
-            observation[r, s, 3] = previous_action[r, s] * flag
-            if active[r, s]:
-                flying[m] = s
-                east_of[m] = position[r, s, 0]
-                m += 1
-        if m > 0:
-            by_east[0] = flying[0]
-        # Sweep in east order: a pair at least the range apart in east is out of range
-        # (then dx^2 >= range^2, and rounding is monotone), so each aircraft only meets the
-        # ones inside its east window. Separations are symmetric bit for bit (negation is
-        # exact), so each unordered pair is computed once and filed under both owners.
-        for a in range(1, m):  # insertion sort of the flying slots by east (m is small)
-            slot = by_east[a] = flying[a]
-            east = east_of[a]
-            w = a
-            while w > 0 and east_of[w - 1] > east:
-                east_of[w] = east_of[w - 1]
-                by_east[w] = by_east[w - 1]
-                w -= 1
-            east_of[w] = east
-            by_east[w] = slot
-        for a in range(m):
-            i = by_east[a]
-            east_i = position[r, i, 0]
-            north_i = position[r, i, 1]
-            for b in range(a + 1, m):
-                j = by_east[b]
-                if np.float64(position[r, j, 0] - east_i) >= range_m:
-                    break
-                east = position[r, j, 0] - east_i
-                north = position[r, j, 1] - north_i
-                east_sq = east * east
-                north_sq = north * north
-                sq = east_sq + north_sq
-                if sq < range_sq:
-                    found_slot[i, found[i]] = j
-                    found_sq[i, found[i]] = sq
-                    found[i] += 1
-                    found_slot[j, found[j]] = i
-                    found_sq[j, found[j]] = sq
-                    found[j] += 1
+        m = _own_block(observation, traffic, r, flying, east_of, one)
+        _sweep_pairs(traffic.position, r, m, flying, east_of, by_east, range_m, range_sq, found, found_slot, found_sq)
         pairs_in_row = 0
         for a in range(m):
             pairs_in_row += found[flying[a]]
         if q + pairs_in_row > capacity:
             capacity = max(2 * capacity, q + pairs_in_row)
-            pair_row = _grown(pair_row, q, capacity)
-            pair_own = _grown(pair_own, q, capacity)
-            pair_intruder = _grown(pair_intruder, q, capacity)
+            pairs, kept = _grown_rows(pairs, q, capacity), _grown_rows(kept, q_kept, capacity)
             pair_sq = _grown(pair_sq, q, capacity)
-            pair_rank = _grown(pair_rank, q, capacity)
-            kept_row = _grown(kept_row, q_kept, capacity)
-            kept_own = _grown(kept_own, q_kept, capacity)
-            kept_rank = _grown(kept_rank, q_kept, capacity)
         for a in range(m):
             i = flying[a]
             c = found[i]
             found[i] = 0
             kept_of[i] = c if c < k else k
-            near_slot = found_slot[i]
-            near_sq = found_sq[i]
-            # Insertion sort by (separation, slot): the torch path's stable order.
-            for u in range(1, c):
-                sq = near_sq[u]
-                j = near_slot[u]
-                w = u
-                while w > 0 and (near_sq[w - 1] > sq or (near_sq[w - 1] == sq and near_slot[w - 1] > j)):
-                    near_sq[w] = near_sq[w - 1]
-                    near_slot[w] = near_slot[w - 1]
-                    w -= 1
-                near_sq[w] = sq
-                near_slot[w] = j
-            east_i = position[r, i, 0]
-            north_i = position[r, i, 1]
-            if noise:  # the uniform model: 4 draws for the owner (position error, speed, goal)
-                position_rate, speed_rate = rates[0, r], rates[1, r]
-                for d in range(4):
-                    own_draw[d] = uniform_draw(draw_base[r], np.uint64(i * 4 + d + 1), draw_bits, draw_scale)
-                own_east, own_north = own_draw[0] * position_rate, own_draw[1] * position_rate
-            if degrade:  # the adversarial degradation of this row (see _degraded_slot)
-                own, goal = speed[r, i], to_goal[r, i]
-                ci, si = cos_h[r, i], sin_h[r, i]
-                alpha = alpha_of_row[r]
-                if draws:  # R-contamination: rates[0] holds R, the row is hit with probability R
-                    two_dp, signed_dv, dp = contamination_rate(draw_base[r], i, draw_bits, draw_scale, rates[0, r],
-                                                               kappa_pos, kappa_speed, direction, one)
-                else:
-                    two_dp, signed_dv, dp = rates[0, r], rates[1, r], rates[2, r]
-                # The intruder with the least true barrier (first in slot order on ties)
-                # moves the own block; a NaN barrier keeps it (torch's amin is NaN then).
-                least, shown_own, shown_goal, marked, nan = own, own, goal, False, False
-            for u in range(c):
-                j = near_slot[u]
-                pair_row[q] = r
-                pair_own[q] = i
-                pair_intruder[q] = j
-                pair_sq[q] = near_sq[u]
-                pair_rank[q] = u
-                q += 1
-                if u < k:
-                    kept_row[q_kept] = r
-                    kept_own[q_kept] = i
-                    kept_rank[q_kept] = u
-                    q_kept += 1
-                    intruder_ids[r, i, u] = j
-                    base = own_size + u * intruder_size
-                    observation[r, i, base] = position[r, j, 0] - east_i
-                    observation[r, i, base + 1] = position[r, j, 1] - north_i
-                    observation[r, i, base + 2] = speed[r, j]
-                    observation[r, i, base + 3] = heading[r, j]
-                    observation[r, i, base + 4] = one
-                    if noise:  # 3 draws for the pair; p_i - p_j moves by e_i - e_j
-                        code = np.uint64((i + 1) * 4096 + u) * np.uint64(3)
-                        for d in range(3):
-                            pair_draw[d] = uniform_draw(draw_base[r], code + np.uint64(d + 1), draw_bits, draw_scale)
-                        rx = (-observation[r, i, base] + own_east) - pair_draw[0] * position_rate
-                        ry = (-observation[r, i, base + 1] + own_north) - pair_draw[1] * position_rate
-                        observation[r, i, base] = -rx
-                        observation[r, i, base + 1] = -ry
-                        observation[r, i, base + 2] = observation[r, i, base + 2] + pair_draw[2] * speed_rate
-                    if degrade:
-                        rx, ry, shown_speed, barrier, sx, sy = _degraded_slot(
-                            -observation[r, i, base], -observation[r, i, base + 1], speed[r, j], own, ci, si,
-                            cos_h[r, j], sin_h[r, j], two_dp, signed_dv, alpha, show_zero, one, d_safe_sq)
-                        observation[r, i, base] = -rx
-                        observation[r, i, base + 1] = -ry
-                        observation[r, i, base + 2] = shown_speed
-                        nan = nan or barrier != barrier
-                        if not marked or barrier < least:
-                            least, marked = barrier, True
-                            shown_own, shown_goal = _degraded_own(rx, ry, sx, sy, own, goal, ci, si, signed_dv,
-                                                                  dp, direction, one)
+            _rank_found(c, found_slot[i], found_sq[i])
+            q, q_kept = _append_pairs(pairs, pair_sq, kept, r, i, c, k, found_slot[i], found_sq[i], q, q_kept)
+            _sense_owner(observation, intruder_ids, traffic, threat, r, i, kept_of[i], found_slot[i], one, d_safe_sq,
+                         own_draw, pair_draw)
             if c > 0:
-                nearest_sq_m2[r, i] = near_sq[0]
-            if degrade and marked and not nan:
-                observation[r, i, 0] = shown_own
-                observation[r, i, 2] = shown_goal
-            if noise:
-                observation[r, i, 0] = observation[r, i, 0] + own_draw[2] * speed_rate
-                observation[r, i, 2] = observation[r, i, 2] + own_draw[3] * position_rate
+                nearest_sq_m2[r, i] = found_sq[i, 0]
         # The chain of safety filters, in order, on the row as written so far (still in cache).
-        for f in range(num_filters):
-            _filter_row(observation, intruder_ids, r, flying, kept_of, m, cos_h, sin_h, filter_kind[f], filter_rates,
-                        f, law, d_safe_sq, one, inf, filter_work, slack_out, least_out)
-    # Few output blocks (returning an array from a compiled function costs ~0.5 us).
-    pair_ints = np.empty((4, q), np.int64)
-    pair_ints[0] = pair_row[:q]
-    pair_ints[1] = pair_own[:q]
-    pair_ints[2] = pair_intruder[:q]
-    pair_ints[3] = pair_rank[:q]
-    kept = np.empty((4, q_kept), np.int64)
-    kept[0] = kept_row[:q_kept]
-    kept[1] = kept_own[:q_kept]
-    kept[2] = kept_rank[:q_kept]
+        for f in range(filters.kind.shape[0]):
+            _filter_row(observation, intruder_ids, r, flying, kept_of, m, threat.cos_h, threat.sin_h, filters.kind[f],
+                        filters.rates, f, filters.law, d_safe_sq, one, inf, filter_work, slack_out, least_out)
+    pairs, kept = pairs[:, :q].copy(), kept[:, :q_kept].copy()  # few output blocks: returning an array costs ~0.5 us
     for u in range(q_kept):  # flat observation row b * N + i (the stages' slot index)
         kept[3, u] = kept[0, u] * n + kept[1, u]
-    columns, directions = _kept_columns(observation, kept, intruder_ids, cos_h, sin_h, q_kept if record else 0,
-                                        store)
-    return pair_ints, pair_sq[:q].copy(), kept, nearest_sq_m2, intruder_ids, columns, directions
+    columns, directions = _kept_columns(observation, kept, intruder_ids, threat.cos_h, threat.sin_h,
+                                        q_kept if record else 0, store)
+    return pairs, pair_sq[:q].copy(), kept, nearest_sq_m2, intruder_ids, columns, directions
 
 
 def _kept_columns(observation, kept, intruder_ids, cos_h, sin_h, q, store):  # pragma: no cover - numba
@@ -424,14 +501,34 @@ def _range_constants(range_m: float, dtype: np.dtype) -> tuple[float, np.generic
 
 if AVAILABLE:
     _grown = numba.njit(cache=True, nogil=True)(_grown)
+    _grown_rows = numba.njit(cache=True, nogil=True)(_grown_rows)
     _sign = numba.njit(cache=True, nogil=True)(_sign)
     _kept_columns = numba.njit(cache=True, nogil=True, boundscheck=False)(_kept_columns)
     _degraded_slot = numba.njit(cache=True, nogil=True)(_degraded_slot)
     _degraded_own = numba.njit(cache=True, nogil=True)(_degraded_own)
     _filter_row = numba.njit(cache=True, nogil=True, boundscheck=False)(_filter_row)
+    _own_block = numba.njit(cache=True, nogil=True, boundscheck=False, inline="always")(_own_block)
+    _sweep_pairs = numba.njit(cache=True, nogil=True, boundscheck=False, inline="always")(_sweep_pairs)
+    _rank_found = numba.njit(cache=True, nogil=True, boundscheck=False, inline="always")(_rank_found)
+    _append_pairs = numba.njit(cache=True, nogil=True, boundscheck=False, inline="always")(_append_pairs)
+    _uniform_slot = numba.njit(cache=True, nogil=True, boundscheck=False, inline="always")(_uniform_slot)
+    _degradation_rates = numba.njit(cache=True, nogil=True, inline="always")(_degradation_rates)
+    _sense_owner = numba.njit(cache=True, nogil=True, boundscheck=False, inline="always")(_sense_owner)
     _compiled = numba.njit(cache=True, nogil=True, boundscheck=False)(_sense_rows)
 else:  # pragma: no cover
     _compiled = None
+
+
+def _assessment_arrays(assessed: tuple[np.ndarray, np.ndarray] | None, num_filters: int, numel: int,
+                       dtype: np.dtype) -> tuple[np.ndarray, np.ndarray]:
+    """The ``(S, R N, 3)`` slack and ``(S, R N)`` least-barrier arrays a pass writes into:
+    ``assessed`` (checked) or new ones."""
+    if assessed is None:
+        return np.empty((num_filters, numel, 3), dtype), np.empty((num_filters, numel), dtype)
+    slack, least = assessed
+    if slack.shape != (num_filters, numel, 3) or least.shape != (num_filters, numel):
+        raise ValueError(f"assessed needs ({num_filters}, {numel}, 3) and ({num_filters}, {numel}) arrays")
+    return slack, least
 
 
 def sense_rows(position: np.ndarray, active: np.ndarray, speed: np.ndarray, heading: np.ndarray,
@@ -504,21 +601,16 @@ def sense_rows(position: np.ndarray, active: np.ndarray, speed: np.ndarray, head
     if filters is not None and (filter_rates.shape != (num_filters, 7, active.shape[0]) or law.shape != (6,)):
         raise ValueError(f"filters need rates ({num_filters}, 7, {active.shape[0]}) and law (6,), got "
                          f"{filter_rates.shape} and {law.shape}")
-    if assessed is None or filters is None:
-        slack = np.empty((num_filters, numel, 3), position.dtype)
-        least = np.empty((num_filters, numel), position.dtype)
-    else:
-        slack, least = assessed
-        if slack.shape != (num_filters, numel, 3) or least.shape != (num_filters, numel):
-            raise ValueError(f"assessed needs ({num_filters}, {numel}, 3) and ({num_filters}, {numel}) arrays")
+    slack, least = _assessment_arrays(None if filters is None else assessed, num_filters, numel, position.dtype)
+    bits = 53 if position.dtype == np.float64 else 24
+    prepared = PassThreat(mode, rates, draw_base.view(np.uint64), bits, 2.0 ** -bits, dtype(kappa[0]), dtype(kappa[1]),
+                          alpha, cos_h, sin_h, dtype(1.0 if hide else 0.0), dtype(1.0 if hide else -1.0))
     pair_ints, pair_sq, kept, nearest_sq, ids, columns, directions = _compiled(
-        position, active, speed, heading, to_goal, previous_action, *_range_constants(float(range_m), position.dtype),
-        k, observation, intruder_ids, mode, rates, draw_base.view(np.uint64),
-        53 if position.dtype == np.float64 else 24,
-        dtype(kappa[0]), dtype(kappa[1]), alpha, cos_h, sin_h, dtype(1.0 if hide else 0.0),
-        dtype(1.0 if hide else -1.0), dtype(NMAC_DISTANCE_M**2), recording,
+        Traffic(position, active, speed, heading, to_goal, previous_action),
+        *_range_constants(float(range_m), position.dtype), k, observation, intruder_ids, prepared,
+        dtype(NMAC_DISTANCE_M**2), recording,
         record if recording else _no_threat(position.dtype)[4],  # an empty array of the dtype
-        kind, filter_rates, law, slack, least)
+        PassFilters(kind, filter_rates, law), slack, least)
     row, own, intruder, rank = pair_ints
     recorded = (columns, directions) if recording else None
     assessed = None if filters is None else (slack, least)

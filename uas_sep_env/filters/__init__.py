@@ -6,7 +6,8 @@ modules with one job each -- :mod:`~.degradation` (``o = (1 - R) s + R xi``),
 :mod:`~.barrier` (``h = |r|^2 - D_safe^2 + alpha r.v_rel``), :mod:`~.worst_case`
 (``s* = argmin_{U(o, R_max)} h``, solvers ``"paper"`` and ``"exact"``), :mod:`~.cbf` (the
 DT-CBF action filter, Algorithm 1), :mod:`~.pairs` and :mod:`~.params` (plumbing) -- and the
-user-facing objects built on it through :mod:`uas_sep_env.stages`:
+user-facing objects built on it, defined with the stages (:mod:`uas_sep_env.stages.standalone`,
+:mod:`uas_sep_env.stages.transforms`) and re-exported here under their documented names:
 
 * standalone, usable with no environment: :func:`GNSSDegrader` (a threat model by name),
   :class:`WorstCaseObservationFilter`, :class:`CBFSafetyFilter`;

@@ -184,7 +184,7 @@ def save_checkpoint(
         path: Destination ``.pt`` file (parent folders are created).
         extra: Plain JSON-like metadata (str/int/float/bool/lists/dicts) stored alongside.
     """
-    from uas_sep_env import __version__
+    from uas_sep_env.constants import PACKAGE_VERSION
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -196,7 +196,7 @@ def save_checkpoint(
     )
     payload = {
         "format": CHECKPOINT_FORMAT,
-        "package_version": __version__,
+        "package_version": PACKAGE_VERSION,
         "layout": layout_signature(actor.layout),
         "layout_max_distance_to_goal_m": float(actor.layout.max_distance_to_goal_m),
         "network": {"embed_dim": actor.embed_dim, "num_heads": actor.num_heads},

@@ -46,7 +46,6 @@ FACADES = {"uas_sep_env.filters": "re-exports the standalone filters and TorchRL
 from the layer rule (their imports still count for cycles)."""
 
 KNOWN: dict[tuple[str, str], str] = {
-    ("uas_sep_env.baselines.ppo", "uas_sep_env"): "reads __version__ from the package root",
     ("uas_sep_env.stages.threats.policy_gradient", "uas_sep_env.baselines.registry"):
         "resolves a policy name ('ppo'); the registry sits above sb3/benchmarl until its entries "
         "are module:attr strings (issue 30), then it belongs to the policies layer",
@@ -205,3 +204,13 @@ def test_a_cycle_is_found(cycle: tuple[str, ...], monkeypatch: pytest.MonkeyPatc
     graph = {f"x.{m}": {(f"x.{cycle[(k + 1) % len(cycle)]}", 1)} for k, m in enumerate(cycle)}
     monkeypatch.setattr(f"{__name__}.GRAPH", graph)
     assert _cycles() == [sorted(graph)]
+
+
+def test_the_version_is_pyprojects() -> None:
+    import tomllib
+
+    import uas_sep_env
+    from uas_sep_env.constants import PACKAGE_VERSION
+
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text(encoding="utf-8"))["project"]
+    assert uas_sep_env.__version__ == PACKAGE_VERSION == project["version"]

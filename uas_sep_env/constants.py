@@ -25,3 +25,7 @@ STEP_S: float = 1.0
 
 NUM_ACTIONS: int = 3
 """Actions are encoded 0, 1, 2 meaning decelerate (-1), hold (0), accelerate (+1)."""
+
+PACKAGE_VERSION: str = "0.1.0"
+"""The package's version (``uas_sep_env.__version__``; pyproject.toml's ``version``), read by
+checkpoints' metadata without importing the package root."""

@@ -207,7 +207,7 @@ def test_a_cycle_is_found(cycle: tuple[str, ...], monkeypatch: pytest.MonkeyPatc
 
 
 def test_the_version_is_pyprojects() -> None:
-    import tomllib
+    tomllib = pytest.importorskip("tomllib")  # Python >= 3.11
 
     import uas_sep_env
     from uas_sep_env.constants import PACKAGE_VERSION

@@ -1,4 +1,4 @@
-"""The observation layout is the one source of truth, and the README table matches it."""
+"""The observation layout is the one source of truth, and the table of docs/environment.md matches it."""
 
 from __future__ import annotations
 
@@ -52,6 +52,6 @@ def test_bad_layout_parameters(kwargs) -> None:  # type: ignore[no-untyped-def]
         ObservationLayout(**kwargs)
 
 
-def test_readme_observation_table_matches_layout() -> None:
-    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
-    assert ObservationLayout().markdown_table() in readme
+def test_environment_doc_observation_table_matches_layout() -> None:
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "environment.md").read_text()
+    assert ObservationLayout().markdown_table() in doc

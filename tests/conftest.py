@@ -3,10 +3,29 @@
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 import pytest
 
 os.environ.setdefault("MPLBACKEND", "Agg")
+
+FAST = ("filters/", "test_core.py", "test_layout.py", "test_geometries.py", "test_validation.py",
+        "test_sensing.py", "test_scenario.py", "test_cost.py", "test_buffers.py", "test_kernels.py",
+        "test_outcome_kernel.py", "test_host_state.py", "test_simulation_parts.py",
+        "test_scenario_generator.py", "experiments/test_stats.py", "experiments/test_spec.py")
+"""The fast subset (``pytest -m "not slow"``): the unit tests of the simulator, sensing, kernels
+and safety math, paths relative to ``tests/``. Everything else (env episodes, adapters,
+stages, training, experiments, examples, docs, installs) is marked ``slow``; a new test file
+is slow until listed here."""
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    root = Path(__file__).resolve().parent
+    for item in items:
+        path = Path(str(item.fspath)).resolve()
+        relative = path.relative_to(root).as_posix() if path.is_relative_to(root) else path.name
+        if not relative.startswith(FAST):
+            item.add_marker(pytest.mark.slow)
 
 from uas_sep_env.scenario import Route, Scenario  # noqa: E402
 

@@ -1,6 +1,6 @@
-"""The README as a newcomer follows it: every Python block runs exactly as written, every
-command parses and runs from the venv, the set-up commands are the ones CI runs, and every
-link of the README and docs/ leads somewhere."""
+"""The README as a newcomer follows it: every Python block runs exactly as written (and those
+of docs/environment.md), every command parses and runs from the venv, the set-up commands are
+the ones CI runs, and every link of the README and docs/ leads somewhere."""
 
 from __future__ import annotations
 
@@ -34,6 +34,13 @@ def test_readme_example_runs_as_written(index: int) -> None:
         exec(compile(BLOCKS[index], f"README block {index}", "exec"), {})
     finally:
         torch.set_num_threads(previous)
+
+
+def test_environment_doc_examples_run() -> None:
+    blocks = re.findall(r"```python\n(.*?)```", (ROOT / "docs" / "environment.md").read_text(), re.S)
+    assert blocks
+    for index, code in enumerate(blocks):
+        exec(compile(code, f"docs/environment.md block {index}", "exec"), {})
 
 
 def _command_lines() -> list[str]:

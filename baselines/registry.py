@@ -1,12 +1,26 @@
 """The one registry of policy names, and :func:`make_policy` -- a policy from a name, a
 checkpoint file or an importable object.
 
-Every command that takes a policy (``uas-sep evaluate``, ``benchmark``, ``render``, ``demo``,
-sweep files) resolves it here: a registered name (:data:`POLICIES`), a ``.pt`` PPO checkpoint
-(:func:`~uas_sep_env.baselines.ppo.load_checkpoint`, weights only), a ``.zip``
-Stable-Baselines3 model (:mod:`uas_sep_env.sb3`), or ``module:attribute`` naming any
-callable on ``UASSep-v0`` observations / TensorDicts (a :class:`Policy`, a TensorDict module,
-or a zero-argument factory of one).
+Every command that takes a policy (``uas-sep evaluate``, ``benchmark``, ``trace``, ``render``,
+``demo``, sweep files) resolves it here: a registered name (:data:`POLICIES`), a ``.pt`` PPO
+checkpoint (:func:`~uas_sep_env.baselines.ppo.load_checkpoint`, weights only), a ``.zip``
+Stable-Baselines3 model (:mod:`uas_sep_env.sb3`), or ``module:attribute``.
+
+``module:attribute`` (the module is imported, so only name modules you trust):
+
+* **A factory** -- a class, or a function whose parameters are all among ``seed`` and
+  ``sample`` (none at all included) -- is called once with the keywords it names
+  (``seed=``: the command's ``--seed``, an int; ``sample=``: ``--sample``, a bool); its result
+  is the policy.
+* **A TensorDict policy** -- a :class:`~uas_sep_env.baselines.policies.Policy`, a
+  ``tensordict.nn.TensorDictModuleBase``, or an ``nn.Module`` with ``in_keys`` -- is called
+  with the TorchRL TensorDict and writes ``("agents", "action")``.
+* **Any other callable** is a policy on Gymnasium observations: it is called once per
+  airspace per step with the ``UASSep-v0`` observation dict as NumPy arrays,
+  ``{"observation": (N, F) float32, "active": (N,) int8}``, and returns ``N`` action codes in
+  {0, 1, 2}; if its signature names ``seed`` / ``sample`` it also gets those keywords at every
+  call. For example ``def policy(obs): return np.ones(obs["active"].shape, np.int64)`` holds
+  speed (:class:`ObservationFunctionPolicy` adapts it).
 """
 
 from __future__ import annotations
@@ -18,11 +32,18 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+import torch
+
 from uas_sep_env.layout import ObservationLayout
 
-from .policies import HoldSpeed, RandomPolicy, RuleBasedPolicy
+from .policies import HoldSpeed, Policy, RandomPolicy, RuleBasedPolicy
 
-__all__ = ["PolicyEntry", "POLICIES", "policy_names", "make_policy", "register_policy"]
+__all__ = ["PolicyEntry", "POLICIES", "policy_names", "make_policy", "register_policy",
+           "ObservationFunctionPolicy", "POLICY_KEYWORDS"]
+
+POLICY_KEYWORDS: tuple[str, ...] = ("seed", "sample")
+"""The keywords ``module:attribute`` callables may name to receive ``--seed`` / ``--sample``."""
 
 
 @dataclass(frozen=True)
@@ -89,8 +110,55 @@ def policy_names() -> tuple[str, ...]:
     return tuple(POLICIES)
 
 
-def _import(spec: str) -> Any:
+class ObservationFunctionPolicy(Policy):
+    """A plain function on ``UASSep-v0`` observations as a :class:`Policy` (so it also runs on
+    TensorDicts in the batched evaluators).
+
+    Args:
+        function: ``function(obs, **keywords) -> (N,) codes``, where ``obs`` is
+            ``{"observation": (N, F) float32, "active": (N,) int8}`` (NumPy, one airspace).
+        name: For messages (the ``module:attribute`` spec).
+        keywords: Passed at every call (``seed`` / ``sample`` when ``function`` names them).
+
+    Raises (at a call):
+        ValueError: the function returns something that is not ``N`` codes in {0, 1, 2}.
+    """
+
+    def __init__(self, function: Any, name: str = "policy", keywords: dict[str, Any] | None = None) -> None:
+        super().__init__(None)
+        if not callable(function):
+            raise TypeError(f"policy {name!r} is not callable (got {type(function).__name__})")
+        self.function = function
+        self.name = name
+        self.keywords = dict(keywords or {})
+
+    def act(self, observation: torch.Tensor, active: torch.Tensor) -> torch.Tensor:
+        n = observation.shape[-2]
+        rows = observation.detach().cpu().numpy().astype(np.float32, copy=False).reshape(-1, n, observation.shape[-1])
+        flying = active.detach().cpu().numpy().astype(np.int8).reshape(-1, n)
+        codes = np.empty(flying.shape, dtype=np.int64)
+        for b in range(rows.shape[0]):  # one call per airspace: exactly what UASSep-v0 observes
+            codes[b] = self._codes(self.function({"observation": rows[b], "active": flying[b]}, **self.keywords), n)
+        return torch.from_numpy(codes.reshape(observation.shape[:-1])).to(observation.device)
+
+    def _codes(self, result: Any, n: int) -> np.ndarray:
+        try:
+            codes = np.asarray(result.detach().cpu() if isinstance(result, torch.Tensor) else result)
+        except Exception as exc:  # noqa: BLE001 - report what came back, whatever it is
+            raise ValueError(f"policy {self.name!r} returned {type(result).__name__}, not {n} action codes") from exc
+        if codes.shape != (n,) or not (np.issubdtype(codes.dtype, np.integer) or codes.dtype == bool):
+            raise ValueError(f"policy {self.name!r} must return {n} integer action codes in {{0, 1, 2}} "
+                             f"(shape ({n},)), got {codes.dtype} shape {codes.shape}")
+        if codes.size and (codes.min() < 0 or codes.max() > 2):
+            raise ValueError(f"policy {self.name!r} returned codes outside {{0, 1, 2}} "
+                             f"(min {codes.min()}, max {codes.max()})")
+        return codes
+
+
+def _attribute(spec: str) -> Any:
     module_name, _, attribute = spec.partition(":")
+    if not module_name or not attribute:
+        raise ValueError(f"policy {spec!r}: write module:attribute, e.g. mypackage.policies:policy")
     try:
         module = importlib.import_module(module_name)
     except ImportError as exc:
@@ -100,11 +168,45 @@ def _import(spec: str) -> Any:
         if not hasattr(target, part):
             raise ValueError(f"policy {spec!r}: {module_name!r} has no attribute {attribute!r}")
         target = getattr(target, part)
-    if isinstance(target, type) or (inspect.isfunction(target) and not inspect.signature(target).parameters):
-        target = target()  # a class or a zero-argument factory
+    return target
+
+
+def _named_keywords(target: Any, values: dict[str, Any]) -> tuple[dict[str, Any], bool]:
+    """The ``values`` whose names ``target``'s signature has, and whether it has other parameters."""
+    try:
+        parameters = inspect.signature(target).parameters
+    except (TypeError, ValueError):  # a builtin without a signature
+        return {}, True
+    named = {k: v for k, v in values.items() if k in parameters}
+    others = any(name not in values and p.kind not in (p.VAR_KEYWORD,) for name, p in parameters.items())
+    return named, others
+
+
+def _takes_tensordicts(target: Any) -> bool:
+    from tensordict.nn import TensorDictModuleBase
+    from torch import nn
+
+    return isinstance(target, Policy | TensorDictModuleBase) or (
+        isinstance(target, nn.Module) and hasattr(target, "in_keys"))
+
+
+def _import(spec: str, seed: int, sample: bool) -> Any:
+    """``module:attribute`` resolved as the module docstring says."""
+    target = _attribute(spec)
+    values = {"seed": seed, "sample": sample}
+    named, others = _named_keywords(target, values)
+    if isinstance(target, type) or (inspect.isfunction(target) and not others):
+        try:
+            target = target(**named)  # a class or a factory
+        except TypeError as exc:
+            raise TypeError(f"policy {spec!r}: calling the factory with {named or 'no arguments'} failed: "
+                            f"{exc}") from exc
+        named, _ = _named_keywords(target, values) if not _takes_tensordicts(target) else ({}, False)
     if not callable(target):
         raise TypeError(f"policy {spec!r} is not callable (got {type(target).__name__})")
-    return target
+    if _takes_tensordicts(target):
+        return target
+    return ObservationFunctionPolicy(target, spec, named)
 
 
 def make_policy(spec: str, layout: ObservationLayout, *, seed: int = 0, sample: bool = False) -> Any:
@@ -113,8 +215,10 @@ def make_policy(spec: str, layout: ObservationLayout, *, seed: int = 0, sample: 
     Args:
         spec: See the module docstring.
         layout: The observation layout of the env the policy will fly.
-        seed: Seed of the policy's own generator (random and sampled policies).
-        sample: Sample stochastic policies (PPO) instead of taking the arg-max.
+        seed: Seed of the policy's own generator (random and sampled policies; passed as
+            ``seed=`` to ``module:attribute`` callables that name it).
+        sample: Sample stochastic policies (PPO) instead of taking the arg-max (``sample=``
+            for ``module:attribute`` callables that name it).
 
     Returns:
         A callable on TensorDicts writing ``("agents", "action")`` (and, for
@@ -138,6 +242,6 @@ def make_policy(spec: str, layout: ObservationLayout, *, seed: int = 0, sample: 
 
         return SB3Policy.load(path, layout=layout, deterministic=not sample)
     if ":" in spec:
-        return _import(spec)
+        return _import(spec, seed, sample)
     raise ValueError(f"unknown policy {spec!r}; choose a registered name {policy_names()}, a .pt PPO "
                      "checkpoint, a .zip Stable-Baselines3 model, or module:attribute")

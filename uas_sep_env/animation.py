@@ -164,8 +164,9 @@ def _draw(ax: Any, frame: Frame, scenario: Any, box_m: float, title: str,
 
 def write_animation(frames: list[Frame], scenario: Any, out: str | Path, *, box_m: float = 0.0,
                     title: str = "", fps: int = 8, mp4: bool = True,
-                    window: tuple[float, float, float] | None = None) -> list[Path]:
-    """Write the frames as a GIF at ``out`` (and an MP4 beside it when ``ffmpeg`` exists).
+                    window: tuple[float, float, float] | None = None, overwrite: bool = True) -> list[Path]:
+    """Write the frames as a GIF at ``out`` (and an MP4 beside it when ``ffmpeg`` exists),
+    atomically; an existing file is replaced only with ``overwrite`` (else ``FileExistsError``).
 
     ``window``: ``(east, north, width)`` in m to zoom on (default: the whole map).
 
@@ -178,8 +179,9 @@ def write_animation(frames: list[Frame], scenario: Any, out: str | Path, *, box_
 
     if not frames:
         raise ValueError("no frames to write (the episode ended before the first frame)")
+    from uas_sep_env.files import atomic_output
+
     out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
     fig = Figure(figsize=(7, 7), dpi=72)
     FigureCanvasAgg(fig)
     ax = fig.add_subplot()
@@ -189,7 +191,9 @@ def write_animation(frames: list[Frame], scenario: Any, out: str | Path, *, box_
         fig.canvas.draw()
         images.append(np.asarray(fig.canvas.buffer_rgba())[..., :3].copy())
     pil = [Image.fromarray(i) for i in images]
-    pil[0].save(out, save_all=True, append_images=pil[1:], duration=int(1000 / fps), loop=0, optimize=True)
+    with atomic_output(out, "--out", overwrite) as tmp:
+        pil[0].save(tmp, format="GIF", save_all=True, append_images=pil[1:], duration=int(1000 / fps), loop=0,
+                    optimize=True)
     written = [out]
     ffmpeg = shutil.which("ffmpeg")
     if mp4 and ffmpeg:
@@ -200,8 +204,9 @@ def write_animation(frames: list[Frame], scenario: Any, out: str | Path, *, box_
             for k, image in enumerate(pil):
                 image.save(Path(tmp) / f"f{k:05d}.png")
             mp4_path = out.with_suffix(".mp4")
-            subprocess.run([ffmpeg, "-y", "-loglevel", "error", "-framerate", str(fps), "-i",
-                            str(Path(tmp) / "f%05d.png"), "-pix_fmt", "yuv420p", "-vf",
-                            "pad=ceil(iw/2)*2:ceil(ih/2)*2", str(mp4_path)], check=True)
+            with atomic_output(mp4_path, "--out (its .mp4)", overwrite) as mp4_tmp:
+                subprocess.run([ffmpeg, "-y", "-loglevel", "error", "-framerate", str(fps), "-i",
+                                str(Path(tmp) / "f%05d.png"), "-pix_fmt", "yuv420p", "-vf",
+                                "pad=ceil(iw/2)*2:ceil(ih/2)*2", str(mp4_tmp)], check=True)
             written.append(mp4_path)
     return written

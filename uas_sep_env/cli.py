@@ -5,6 +5,10 @@ Bad input never ends in a traceback: a flag out of range (checked by the ``type=
 that is locked, of another sweep or not a regular file, ... print one line
 ``uas-sep <command>: error: <what, the value and the allowed range>`` on stderr and exit with
 status 2. Set ``UAS_SEP_TRACEBACK=1`` to get the traceback instead.
+
+No command replaces a file unasked: an output (``--json``, ``--csv``, ``--out``, a report's
+files) that exists is refused before anything runs unless ``--overwrite`` is given, and every
+output is written to a temporary file in the same folder and renamed into place.
 """
 
 from __future__ import annotations
@@ -95,12 +99,14 @@ def _demo(args: argparse.Namespace) -> int:
     from uas_sep_env.demo import run_demo
 
     _check_seeds(args.seed, args.episodes)
-    if Path(args.out).is_dir():
-        raise ValueError(f"--out {args.out} is a directory; give a .png file path")
+    from uas_sep_env.files import check_output
+
+    check_output(args.out, "--out", args.overwrite)
     import torch
 
     torch.set_num_threads(1)  # small batches: one thread is fastest, and kind to a shared machine
-    run_demo(episodes=args.episodes, seed=args.seed, R=args.degradation_r, R_max=args.r_max, out=args.out)
+    run_demo(episodes=args.episodes, seed=args.seed, R=args.degradation_r, R_max=args.r_max, out=args.out,
+             overwrite=args.overwrite)
     return 0
 
 
@@ -152,24 +158,25 @@ def _evaluate(args: argparse.Namespace) -> int:
     return run_evaluate_command(args)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    positive = int_arg(1)
-    parser = _Parser(prog="uas-sep", description=__doc__)
-    sub = parser.add_subparsers(dest="command", required=True)
+def _add_demo_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     demo = sub.add_parser("demo", help="the main job in about a minute: the shipped PPO under the paper's "
                                        "GNSS adversary with and without the observation filter and the "
                                        "predictive action filter, hold speed as reference; prints NMAC figures "
                                        "and writes a picture")
-    demo.add_argument("--episodes", type=positive, default=3, help="seeded episodes per setting (default 3)")
+    demo.add_argument("--episodes", type=int_arg(1), default=3, help="seeded episodes per setting (default 3)")
     demo.add_argument("--seed", type=SEED, default=0)
     demo.add_argument("--degradation-r", dest="degradation_r", type=float_arg(0.0, 1.0), default=0.75,
                       help="the adversary's intensity R (default 0.75)")
     demo.add_argument("--r-max", dest="r_max", type=float_arg(0.0, 1.0), default=0.7,
                       help="the filters' bound R_max (default 0.7)")
-    demo.add_argument("--out", default="outputs/demo.png")
+    demo.add_argument("--out", default="outputs/demo.png",
+                      help="the picture (default outputs/demo.png; matplotlib picks the format by the suffix)")
+    demo.add_argument("--overwrite", action="store_true", help="replace --out if it exists (default: refuse)")
     demo.set_defaults(func=_demo)
 
-    tr = sub.add_parser("train", help="train the shared attention policy with TorchRL PPO")
+
+def _add_train_run_flags(tr: argparse.ArgumentParser) -> None:
+    positive = int_arg(1)
     tr.add_argument("--config", type=Path, help="JSON file of TrainConfig fields")
     tr.add_argument("--seed", type=SEED)
     tr.add_argument("--num-envs", dest="num_envs", type=positive)
@@ -179,10 +186,23 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--num-threads", dest="num_threads", type=positive)
     tr.add_argument("--eval-every", dest="eval_every", type=positive)
     tr.add_argument("--final-eval-episodes", dest="final_eval_episodes", type=int_arg(0))
+    tr.add_argument("--learning-rate", dest="learning_rate", type=float_arg(0.0, 1.0, low_open=True))
+    tr.add_argument("--nmac-entry-penalty", dest="nmac_entry_penalty", type=float_arg(0.0, 1e9),
+                    help="one-off reward penalty when an NMAC begins (default 30)")
+    tr.add_argument("--init-checkpoint", dest="init_checkpoint",
+                    help="warm-start actor and critic from this checkpoint")
+    tr.add_argument("--out-dir", dest="out_dir")
+    existing = tr.add_mutually_exclusive_group()
+    existing.add_argument("--overwrite", action="store_true",
+                          help="the out-dir may hold a previous run: delete its outputs, start fresh")
+    existing.add_argument("--resume", action="store_true",
+                          help="continue the run in the out-dir from its last.pt")
+
+
+def _add_train_degradation_flags(tr: argparse.ArgumentParser) -> None:
     from uas_sep_env.training.config import TRAIN_THREATS
     from uas_sep_env.training.schedule import SCHEDULES
 
-    tr.add_argument("--learning-rate", dest="learning_rate", type=float_arg(0.0, 1.0, low_open=True))
     tr.add_argument("--degradation-r", dest="degradation_r", type=float_arg(0.0, 1.0),
                     help="train under GNSS degradation of this (final) intensity R (default: nominal)")
     tr.add_argument("--degradation-model", dest="degradation_model", choices=TRAIN_THREATS,
@@ -196,6 +216,10 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--degradation-row-fraction", dest="degradation_row_fraction",
                     type=float_arg(0.0, 1.0, low_open=True),
                     help="share of the batch rows trained under degradation (the rest nominal)")
+
+
+def _add_train_selection_flags(tr: argparse.ArgumentParser) -> None:
+    positive = int_arg(1)
     tr.add_argument("--eval-episodes", dest="eval_episodes", type=positive,
                     help="episodes per condition of each periodic screen")
     tr.add_argument("--selection-r", dest="selection_r", type=float_arg(0.0, 1.0), nargs="*",
@@ -206,15 +230,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="best screened checkpoints re-evaluated at the end (0: best screen wins)")
     tr.add_argument("--confirm-episodes", dest="confirm_episodes", type=positive)
     tr.add_argument("--confirm-seed", dest="confirm_seed", type=SEED)
-    existing = tr.add_mutually_exclusive_group()
-    existing.add_argument("--overwrite", action="store_true",
-                          help="the out-dir may hold a previous run: delete its outputs, start fresh")
-    existing.add_argument("--resume", action="store_true",
-                          help="continue the run in the out-dir from its last.pt")
-    tr.add_argument("--nmac-entry-penalty", dest="nmac_entry_penalty", type=float_arg(0.0, 1e9),
-                    help="one-off reward penalty when an NMAC begins (default 30)")
-    tr.add_argument("--init-checkpoint", dest="init_checkpoint",
-                    help="warm-start actor and critic from this checkpoint")
+
+
+def _add_train_lagrangian_flags(tr: argparse.ArgumentParser) -> None:
     tr.add_argument("--cost-limit", dest="cost_limit", type=float_arg(0.0, 1e9),
                     help="train PPO-Lagrangian: keep the mean episode cost (team NMAC count under the "
                          "default cost) under this limit (default: plain PPO; docs/safe_rl.md)")
@@ -224,21 +242,32 @@ def build_parser() -> argparse.ArgumentParser:
                     help="initial Lagrange multiplier (default 0)")
     tr.add_argument("--lagrangian-upper-bound", dest="lagrangian_upper_bound", type=float_arg(0.0, 1e9),
                     help="largest Lagrange multiplier (default unbounded)")
-    tr.add_argument("--out-dir", dest="out_dir")
+
+
+def _add_train_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    tr = sub.add_parser("train", help="train the shared attention policy with TorchRL PPO")
+    _add_train_run_flags(tr)
+    _add_train_degradation_flags(tr)
+    _add_train_selection_flags(tr)
+    _add_train_lagrangian_flags(tr)
     tr.set_defaults(func=_train)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``uas-sep`` parser: one subcommand per job, each registered by its module."""
     from uas_sep_env.evaluation.cli import add_benchmark_parser, add_evaluate_parser, add_render_parser
-
-    add_evaluate_parser(sub, int_arg, float_arg, SEED)
-    add_benchmark_parser(sub, int_arg, SEED)
-    add_render_parser(sub, int_arg, float_arg, SEED)
     from uas_sep_env.evaluation.trace_cli import add_trace_parser
-
-    add_trace_parser(sub, int_arg, float_arg, SEED)
-    ev = sub.choices["evaluate"]
-    ev.set_defaults(func=_evaluate)
-    # Other issues register subcommands here (sweep, report).
     from uas_sep_env.experiments.cli import add_report_parser, add_study_parser, add_sweep_parser
 
+    parser = _Parser(prog="uas-sep", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+    _add_demo_parser(sub)
+    _add_train_parser(sub)
+    add_evaluate_parser(sub, int_arg, float_arg, SEED)
+    sub.choices["evaluate"].set_defaults(func=_evaluate)
+    add_benchmark_parser(sub, int_arg, SEED)
+    add_render_parser(sub, int_arg, float_arg, SEED)
+    add_trace_parser(sub, int_arg, float_arg, SEED)
     add_sweep_parser(sub)
     add_report_parser(sub)
     add_study_parser(sub)

@@ -72,8 +72,9 @@ def _fly(setting: DemoSetting, episodes: int, seed: int) -> tuple[list, np.ndarr
 
 
 def run_demo(episodes: int = 3, seed: int = 0, R: float = 0.75, R_max: float = 0.7,
-             out: str | Path = "outputs/demo.png") -> dict[str, dict[str, float]]:
-    """Fly the five settings, print NMAC figures, write the picture to ``out``.
+             out: str | Path = "outputs/demo.png", overwrite: bool = True) -> dict[str, dict[str, float]]:
+    """Fly the five settings, print NMAC figures, write the picture to ``out`` (atomically; an
+    existing file is replaced only with ``overwrite``, checked before any episode runs).
 
     Returns:
         ``setting label -> {"nmac_mean", "nmac_se", "min_sep_m", "delay_fraction"}``.
@@ -83,7 +84,10 @@ def run_demo(episodes: int = 3, seed: int = 0, R: float = 0.75, R_max: float = 0
 
     if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
         raise ValueError(f"episodes must be an int >= 1, got {episodes!r}")
+    from uas_sep_env.files import check_output
+
     require_matplotlib()
+    check_output(out, "--out", overwrite)
     summary: dict[str, dict[str, float]] = {}
     maps: dict[str, np.ndarray] = {}
     print(f"default scenario (65 flights an episode), {episodes} seeded episodes per setting (seeds {seed}.."
@@ -99,13 +103,15 @@ def run_demo(episodes: int = 3, seed: int = 0, R: float = 0.75, R_max: float = 0
         maps[setting.label] = points
         print(f"  {label:58s} NMAC/episode {nmac.mean():6.2f} ± {se:4.2f} (SE)   mean min separation "
               f"{summary[label]['min_sep_m']:5.0f} m   delay {100 * summary[label]['delay_fraction']:+5.1f} %")
-    _picture(summary, maps, default_scenario(), Path(out), episodes)
+    _picture(summary, maps, default_scenario(), Path(out), episodes, overwrite)
     print(f"wrote {out}")
     return summary
 
 
 def _picture(summary: dict[str, dict[str, float]], maps: dict[str, np.ndarray], scenario, out: Path,  # type: ignore[no-untyped-def]
-             episodes: int) -> None:
+             episodes: int, overwrite: bool = True) -> None:
+    from uas_sep_env.files import atomic_output
+
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -139,5 +145,5 @@ def _picture(summary: dict[str, dict[str, float]], maps: dict[str, np.ndarray], 
     routes.set_ylabel("north (m)")
     routes.set_title("NMAC locations on the route map")
     fig.tight_layout()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out)
+    with atomic_output(out, "--out", overwrite) as tmp:
+        fig.savefig(tmp)

@@ -1,15 +1,22 @@
-"""Reading the package's small structured input files (scenarios, sweep definitions)."""
+"""The package's small files: reading structured inputs (scenarios, sweep definitions) and
+writing outputs safely (:func:`check_output`, :func:`atomic_output`, :func:`staged_directory`:
+an existing file is replaced only when asked, and a file is never seen half-written)."""
 
 from __future__ import annotations
 
 import codecs
 import json
+import os
+import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
 import tomllib
 
-__all__ = ["json_safe", "read_json_or_toml", "read_text", "parse_table", "MAX_INPUT_BYTES"]
+__all__ = ["json_safe", "read_json_or_toml", "read_text", "parse_table", "MAX_INPUT_BYTES", "check_output",
+           "atomic_output", "write_text_atomic", "staged_directory"]
 
 MAX_INPUT_BYTES: int = 16 * 1024 * 1024
 """Largest scenario or sweep file read (16 MiB). The shipped ones are a few hundred bytes; the
@@ -112,3 +119,95 @@ def json_safe(value: object) -> object:
     if isinstance(value, list | tuple):
         return [json_safe(v) for v in value]
     return value
+
+
+# ---------------------------------------------------------------------------- output files
+def check_output(path: str | Path, flag: str, overwrite: bool = False) -> Path:
+    """Check an output path before any work is done: not a directory, and not an existing
+    file unless ``overwrite``.
+
+    Args:
+        path: The file a command will write.
+        flag: How the user named it (``"--json"``), for the message.
+        overwrite: Whether an existing file may be replaced.
+
+    Raises:
+        ValueError: ``path`` is a directory, or its parent is a file.
+        FileExistsError: ``path`` exists and ``overwrite`` is false (the message says to pass
+            ``--overwrite``).
+    """
+    path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"{flag} {path} is a directory; give a file path")
+    for parent in path.parents:
+        if parent.exists() and not parent.is_dir():
+            raise ValueError(f"{flag} {path}: {parent} is a file, not a directory")
+    if path.exists() and not overwrite:
+        raise FileExistsError(f"{flag} {path} already exists; pass --overwrite to replace it, or give another path")
+    return path
+
+
+@contextmanager
+def atomic_output(path: str | Path, flag: str = "output", overwrite: bool = True) -> Iterator[Path]:
+    """Write a file atomically: yields a temporary path in the same directory (same suffix, so
+    writers that pick a format by extension still do), renamed over ``path`` with
+    :func:`os.replace` when the block succeeds and removed when it raises. A reader never sees
+    a half-written file, and an interrupted run leaves the old file as it was.
+
+    Raises:
+        ValueError / FileExistsError: as :func:`check_output` (checked again at the rename).
+    """
+    path = check_output(path, flag, overwrite)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    handle, name = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}", dir=path.parent)
+    os.close(handle)
+    tmp = Path(name)
+    try:
+        yield tmp
+        check_output(path, flag, overwrite)  # another process may have written it meanwhile
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def write_text_atomic(path: str | Path, text: str, flag: str = "output", overwrite: bool = True) -> Path:
+    """Write ``text`` (UTF-8) to ``path`` through :func:`atomic_output`; returns ``path``."""
+    with atomic_output(path, flag, overwrite) as tmp:
+        tmp.write_text(text, encoding="utf-8")
+    return Path(path)
+
+
+@contextmanager
+def staged_directory(out_dir: str | Path, flag: str = "--out-dir", overwrite: bool = False) -> Iterator[Path]:
+    """For commands that write several files into ``out_dir`` (reports): yields a fresh
+    temporary directory inside ``out_dir`` (or its nearest existing parent); when the block
+    succeeds, every file it holds is checked against ``out_dir`` (an existing file without
+    ``overwrite`` refuses them all, before any is moved) and renamed into place with
+    :func:`os.replace`. The temporary directory is always removed.
+
+    Raises:
+        ValueError: ``out_dir`` is a file.
+        FileExistsError: a file the block wrote exists in ``out_dir`` and ``overwrite`` is false.
+    """
+    import shutil
+
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"{flag} {out} is a file, not a directory")
+    anchor = next(p for p in (out, *out.parents) if p.exists())  # out_dir is made only if the block succeeds
+    stage = Path(tempfile.mkdtemp(prefix=".uas-sep-", dir=anchor))
+    try:
+        yield stage
+        out.mkdir(parents=True, exist_ok=True)
+        files = sorted(p for p in stage.rglob("*") if p.is_file())
+        targets = [out / p.relative_to(stage) for p in files]
+        taken = [str(t) for t in targets if t.exists()]
+        if taken and not overwrite:
+            raise FileExistsError(f"{flag} {out} already holds {', '.join(taken[:3])}"
+                                  f"{' ...' if len(taken) > 3 else ''}; pass --overwrite to replace them, "
+                                  "or give another directory")
+        for source, target in zip(files, targets, strict=True):
+            target.parent.mkdir(parents=True, exist_ok=True)
+            os.replace(source, target)
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)

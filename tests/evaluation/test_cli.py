@@ -74,8 +74,8 @@ def test_evaluate_policy_by_module_attribute(tiny_scenario, tmp_path, capsys) ->
 
 def test_evaluate_rejects_unknown_names(tiny_scenario, tmp_path, capsys) -> None:  # type: ignore[no-untyped-def]
     path = _scenario_file(tiny_scenario, tmp_path)
-    for flags, message in ((["--filter", "magic"], "unknown stage 'magic'"),
-                           (["--threat", "gaussian", "--degradation-r", "0.5"], "unknown stage 'gaussian'"),
+    for flags, message in ((["--filter", "magic"], "unknown filter 'magic'; choose one of none, observation"),
+                           (["--threat", "gaussian", "--degradation-r", "0.5"], "unknown threat model 'gaussian'"),
                            (["--policy", "nobody"], "unknown policy 'nobody'"),
                            (["--policy", "no_such_module:x"], "cannot import module")):
         assert main(["evaluate", "--episodes", "1", "--scenario", str(path), *flags]) == 2
@@ -110,5 +110,6 @@ def test_benchmark_from_the_paper_sweep_and_the_table(tmp_path, capsys) -> None:
     capsys.readouterr()
     assert main(["benchmark", "--table", str(out), str(out)]) == 0
     assert capsys.readouterr().out.count("| ppo |") == 2
-    assert main(["benchmark", "ppo", "--from-sweep", str(paper), "--episodes", "101", "--json", str(out)]) == 2
+    assert main(["benchmark", "ppo", "--from-sweep", str(paper), "--episodes", "101", "--json", str(out),
+                 "--overwrite"]) == 2
     assert "lacks episodes" in capsys.readouterr().err

@@ -266,7 +266,7 @@ def test_torchrl_in_sensing_equals_post_hoc(monkeypatch: pytest.MonkeyPatch, pos
     """Alone and in front of the filters, through partial resets: the same rows, and the
     threat's post-hoc kernel never runs."""
     for stack in ([_threat_transform(model=model)],
-                  [_threat_transform(model=model), StageTransform(make_filter("cbf", R_max=0.6)),
+                  [_threat_transform(model=model), StageTransform(make_filter("action", R_max=0.6)),
                    StageTransform(make_filter("observation", R_max=0.6))]):
         fused, env = _torch_rollout(stack)
         assert not post_hoc_calls and env.base_env.airspace.sensing_plan is None
@@ -421,7 +421,7 @@ def test_sensing_pass_hands_its_pairs_to_the_filters(monkeypatch: pytest.MonkeyP
     alone, nothing is recorded. (The filters run post hoc here; their own sensing form is
     tested in test_in_sensing_filters.py.)"""
     monkeypatch.setattr(in_sensing, "filter_of", lambda stage, airspace: None)
-    stack = [_threat_transform(model=model), StageTransform(make_filter("cbf", R_max=0.6)),
+    stack = [_threat_transform(model=model), StageTransform(make_filter("action", R_max=0.6)),
              StageTransform(make_filter("observation", R_max=0.6))]
     fused, env = _torch_rollout(stack, steps=30)
     assert len(gathers) == 1  # the reset's rows (a reset records nothing); no step gathers

@@ -158,7 +158,7 @@ def _stage(kind: str) -> StageTransform:
         "contamination": lambda: make_threat("contamination", R=0.6),
         "uniform": lambda: make_threat("uniform", R=0.8),
         "observation": lambda: make_filter("observation", R_max=0.5),
-        "cbf": lambda: make_filter("cbf", R_max=torch.tensor([0.2, 0.6, 1.0]), gamma=0.3),
+        "cbf": lambda: make_filter("action", R_max=torch.tensor([0.2, 0.6, 1.0]), gamma=0.3),
         "exact": lambda: make_filter("observation", R_max=0.4, solver="exact"),
     }
     return StageTransform(stages[kind]())

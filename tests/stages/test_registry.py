@@ -44,11 +44,26 @@ def test_unknown_names_list_the_choices() -> None:
         make_threat(3, 0.5)
 
 
-def test_aliases_warn_and_resolve() -> None:
+def test_threat_aliases_warn_and_resolve() -> None:
     with pytest.warns(DeprecationWarning, match="contamination"):
         assert stage_class("probabilistic").name == "contamination"
-    with pytest.warns(DeprecationWarning):
-        assert isinstance(make_filter("cbf", 0.5), stage_class("action"))
+
+
+def test_one_name_per_filter() -> None:
+    """The former filter name 'cbf' is refused everywhere, with the current name in the message;
+    unknown filter names list the filters, not the threat models."""
+    import warnings
+
+    from uas_sep_env.stages.stack import StageStack
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # refused, not deprecated
+        for build in (lambda: make_filter("cbf", 0.5), lambda: StageStack(filter="cbf")):
+            with pytest.raises(ValueError, match="'cbf' was renamed 'action'"):
+                build()
+    with pytest.raises(ValueError, match="unknown filter 'CBF'") as info:
+        make_filter("CBF", 0.5)
+    assert "observation" in str(info.value) and "adversarial" not in str(info.value)
 
 
 def test_legacy_kappa_keywords_fold_into_bounds() -> None:

@@ -126,11 +126,13 @@ class BenchmarkResult:
         return {"policy": self.policy, "protocol": asdict(self.protocol), "wall_s": self.wall_s,
                 "row": self.row(), "conditions": conditions}
 
-    def write_json(self, path: str | Path) -> Path:
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(json_safe(self.to_dict()), indent=2, allow_nan=False) + "\n")
-        return path
+    def write_json(self, path: str | Path, overwrite: bool = True) -> Path:
+        """Write :meth:`to_dict` as JSON (atomically; an existing file is replaced only with
+        ``overwrite``, else ``FileExistsError``); returns the path."""
+        from uas_sep_env.files import write_text_atomic
+
+        return write_text_atomic(path, json.dumps(json_safe(self.to_dict()), indent=2, allow_nan=False) + "\n",
+                                 "--json", overwrite)
 
 
 LEADERBOARD_COLUMNS = ("policy", "nominal NMAC/ep", "degraded NMAC/ep (no filter)",

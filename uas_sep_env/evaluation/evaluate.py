@@ -75,12 +75,13 @@ class EvaluationResult:
             lines.append(f"  {name:24s} {mean:10.4f} +/- {se:.4f}")
         return "\n".join(lines)
 
-    def to_csv(self, path: str | Path) -> None:
-        """Write the per-episode records as CSV."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
+    def to_csv(self, path: str | Path, overwrite: bool = True) -> None:
+        """Write the per-episode records as CSV (atomically; an existing file is replaced only
+        with ``overwrite``, else ``FileExistsError``)."""
+        from uas_sep_env.files import atomic_output
+
         names = [f.name for f in fields(EpisodeRecord)]
-        with path.open("w", newline="") as fh:
+        with atomic_output(path, "--csv", overwrite) as tmp, tmp.open("w", newline="") as fh:
             writer = csv.DictWriter(fh, fieldnames=names)
             writer.writeheader()
             for e in self.episodes:

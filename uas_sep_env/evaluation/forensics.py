@@ -131,12 +131,12 @@ class ForensicsReport:
                          + (f" ({r['diverged']} diverged)" if r["diverged"] else ""))
         return "\n".join(lines)
 
-    def write_json(self, path: str | Path, windows: bool = False) -> None:
-        """The summary (and, with ``windows``, every window's frames) as JSON."""
+    def write_json(self, path: str | Path, windows: bool = False, overwrite: bool = True) -> None:
+        """The summary (and, with ``windows``, every window's frames) as JSON (atomically; an
+        existing file is replaced only with ``overwrite``, else ``FileExistsError``)."""
         import json
-        import os
 
-        from uas_sep_env.files import json_safe
+        from uas_sep_env.files import json_safe, write_text_atomic
 
         data = self.summary()
         data["incidents"] = [
@@ -146,11 +146,7 @@ class ForensicsReport:
                          for k, r in i.replays.items()},
              **({"window": i.window.to_dict()} if windows else {})}
             for i in self.incidents]
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text(json.dumps(json_safe(data), indent=1, allow_nan=False) + "\n")
-        os.replace(tmp, path)
+        write_text_atomic(path, json.dumps(json_safe(data), indent=1, allow_nan=False) + "\n", "--json", overwrite)
 
 
 def _build(spec: Any) -> Transform:

@@ -8,11 +8,13 @@ from pathlib import Path
 
 import torch
 
-from uas_sep_env.baselines.registry import make_policy, policy_names
+from uas_sep_env.baselines.registry import make_policy
 from uas_sep_env.envs._build import make_airspace
+from uas_sep_env.files import check_output
 
-from .cli import add_stack_arguments, stack_from_args
+from .cli import add_overwrite_argument, add_policy_arguments
 from .forensics import trace
+from .stack_flags import add_stack_arguments, stack_from_args
 
 __all__ = ["add_trace_parser", "run_trace_command"]
 
@@ -26,8 +28,7 @@ def add_trace_parser(sub: argparse._SubParsersAction, int_arg, float_arg, seed_a
                     "seconds of both aircraft, classify it (crossing/merge/in-trail/head-on; lockstep/"
                     "infeasible/vetoed/none) and, with an action filter, replay the episode with both, the "
                     "first or the second aircraft flying the policy's codes for the last --replay-s seconds.")
-    t.add_argument("--policy", default="ppo", help=f"as for evaluate ({', '.join(policy_names())}, a file, or "
-                                                   "module:attribute); must be deterministic for the replays")
+    add_policy_arguments(t, sample=False)  # the replays need a deterministic policy
     t.add_argument("--episodes", type=int_arg(1), default=10)
     t.add_argument("--seed", type=seed_arg, default=0)
     t.add_argument("--num-envs", dest="num_envs", type=int_arg(1), default=25)
@@ -35,31 +36,38 @@ def add_trace_parser(sub: argparse._SubParsersAction, int_arg, float_arg, seed_a
     add_stack_arguments(t, float_arg)
     t.add_argument("--window-s", dest="window_s", type=int_arg(2, 600), default=60,
                    help="seconds kept before each NMAC (default 60)")
-    t.add_argument("--replay-s", dest="replay_s", type=int_arg(1, 599), default=30,
-                   help="seconds of exemption in the replays, below --window-s (default 30)")
+    t.add_argument("--replay-s", dest="replay_s", type=int_arg(1, 599),
+                   help="seconds of exemption in the replays, below --window-s (default 30); not with --no-replay")
     t.add_argument("--no-replay", dest="replays", action="store_false", help="skip the counterfactual replays")
     t.add_argument("--json", type=Path, help="write the summary and every incident here")
-    t.add_argument("--windows", action="store_true", help="include every window's frames in --json")
+    t.add_argument("--windows", action="store_true", help="include every window's frames in --json (needs --json)")
     t.add_argument("--threads", type=int_arg(1), default=1)
+    add_overwrite_argument(t)
     t.set_defaults(func=run_trace_command)
 
 
 def run_trace_command(args: argparse.Namespace) -> int:
     """Run ``uas-sep trace`` with parsed arguments; prints the class table to stdout."""
-    if args.replay_s >= args.window_s:
-        raise ValueError(f"--replay-s ({args.replay_s}) must be below --window-s ({args.window_s})")
-    if args.json is not None and Path(args.json).is_dir():
-        raise ValueError(f"--json {args.json} is a directory; give a file path")
+    if args.replay_s is not None and not args.replays:
+        raise ValueError("--replay-s sets the replays' exemption; it has no effect with --no-replay")
+    replay_s = 30 if args.replay_s is None else args.replay_s
+    if replay_s >= args.window_s:
+        raise ValueError(f"--replay-s ({replay_s}) must be below --window-s ({args.window_s})")
+    if args.windows and args.json is None:
+        raise ValueError("--windows adds the windows' frames to --json; give --json PATH")
+    if args.json is not None:
+        check_output(args.json, "--json", args.overwrite)
     torch.set_num_threads(args.threads)
     stack = stack_from_args(args)
     layout = make_airspace(args.scenario, 1, 750.0, 8, None, "cpu").layout
-    policy = make_policy(args.policy, layout, seed=args.seed, sample=False)
+    name = args.policy or "ppo"
+    policy = make_policy(name, layout, seed=args.seed, sample=False)
     report = trace(policy, stack.transforms(), episodes=args.episodes, seed=args.seed, window_s=args.window_s,
-                   replay_s=args.replay_s, replays=args.replays, num_envs=args.num_envs, scenario=args.scenario,
-                   label=f"{args.policy}, {stack.label()}")
+                   replay_s=replay_s, replays=args.replays, num_envs=args.num_envs, scenario=args.scenario,
+                   label=f"{name}, {stack.label()}")
     sys.stdout.write(report.format() + "\n")
     if args.json is not None:
-        report.write_json(args.json, windows=args.windows)
+        report.write_json(args.json, windows=args.windows, overwrite=args.overwrite)
         sys.stdout.write(f"wrote {args.json}\n")
     return 0
 

@@ -13,7 +13,26 @@ from typing import TYPE_CHECKING
 if TYPE_CHECKING:
     from .spec import SweepDefinition
 
-__all__ = ["add_sweep_parser", "add_report_parser", "run_sweep_command", "run_report_command", "planned_chunks"]
+__all__ = ["add_sweep_parser", "add_report_parser", "run_sweep_command", "run_report_command", "planned_chunks",
+           "sweep_source"]
+
+
+def sweep_source(text: str) -> str:
+    """``text`` if it names a shipped sweep or a ``.toml`` / ``.json`` file.
+
+    Raises:
+        ValueError: anything else; the message lists the named sweeps (and the closest one).
+    """
+    import difflib
+
+    from .spec import PRESETS
+
+    if text in PRESETS or Path(text).suffix in (".toml", ".json"):
+        return text
+    close = difflib.get_close_matches(text, PRESETS, n=1)
+    hint = f" (did you mean {close[0]!r}?)" if close else ""
+    raise ValueError(f"unknown sweep {text!r}{hint}: give a named sweep ({', '.join(PRESETS)}) or a .toml/.json "
+                     "sweep file")
 
 
 def planned_chunks(definition: SweepDefinition, rows_per_chunk: int) -> int:
@@ -41,7 +60,9 @@ def add_sweep_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser
         description="Run a sweep definition (a preset name or a .toml/.json file). Re-running the "
                     "same command resumes: recorded episodes are skipped; a results file of another "
                     "sweep is refused.")
-    p.add_argument("sweep", help="preset ('paper', 'quick') or sweep file (.toml/.json)")
+    from .spec import PRESETS
+
+    p.add_argument("sweep", help=f"a named sweep ({', '.join(PRESETS)}) or a sweep file (.toml/.json)")
     p.add_argument("--results", type=Path, help="results JSONL (default: results/<name>.jsonl)")
     p.add_argument("--episodes", type=positive, help="override the episodes per configuration")
     p.add_argument("--policy", choices=("ppo", "ppo_untrained", "hold", "rule", "random"),
@@ -73,6 +94,8 @@ def add_report_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParse
     p.add_argument("results", type=Path, help="results JSONL written by 'uas-sep sweep'")
     p.add_argument("--out-dir", dest="out_dir", type=Path, default=Path("docs/figures"),
                    help="where to write fig_*.png, table1.md and summary.md (default docs/figures)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace files of an earlier report in --out-dir (default: refuse, writing nothing)")
     p.set_defaults(func=run_report_command)
     return p
 
@@ -86,7 +109,7 @@ def run_sweep_command(args: argparse.Namespace) -> int:
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
     try:
-        definition = load_sweep(args.sweep)
+        definition = load_sweep(sweep_source(args.sweep))
         changes: dict[str, object] = {}
         if args.episodes is not None:
             changes["episodes"] = args.episodes
@@ -137,7 +160,11 @@ def run_report_command(args: argparse.Namespace) -> int:
     from .report import write_report
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
-    written = write_report(args.results, args.out_dir)
+    from uas_sep_env.files import staged_directory
+
+    with staged_directory(args.out_dir, "--out-dir", args.overwrite) as stage:
+        names = [path.relative_to(stage) for path in write_report(args.results, stage)]
+    written = [args.out_dir / name for name in names]
     for path in written:
         sys.stdout.write(f"wrote {path}\n")
     table = args.out_dir / "table1.md"
@@ -161,7 +188,10 @@ def add_study_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser
     p.add_argument("--workers", type=int_arg(1, 64), default=2)
     p.add_argument("--threads", type=int_arg(1, 64), default=1)
     p.add_argument("--report", action="store_true", help="write the report from the results (run nothing)")
-    p.add_argument("--out-dir", dest="out_dir", type=Path, default=Path("docs/figures"))
+    p.add_argument("--out-dir", dest="out_dir", type=Path, default=Path("docs/figures"),
+                   help="where --report writes (default docs/figures)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="with --report: replace files of an earlier report in --out-dir (default: refuse)")
     p.set_defaults(func=run_study_command)
     return p
 
@@ -175,9 +205,15 @@ def run_study_command(args: argparse.Namespace) -> int:
     if results.is_dir():
         raise ValueError(f"--results {results} is a directory")
     if args.report:
-        for path in report(args.name, results, args.out_dir, args.episodes):
-            sys.stdout.write(f"wrote {path}\n")
+        from uas_sep_env.files import staged_directory
+
+        with staged_directory(args.out_dir, "--out-dir", args.overwrite) as stage:
+            names = [path.relative_to(stage) for path in report(args.name, results, stage, args.episodes)]
+        for name in names:
+            sys.stdout.write(f"wrote {args.out_dir / name}\n")
         return 0
+    if args.overwrite:
+        raise ValueError("--overwrite applies to --report's files; a study run resumes its results file")
     entry = STUDIES[args.name]
     if entry.sweep is not None:
         from .spec import load_sweep

@@ -28,10 +28,14 @@ from uas_sep_env.bounds import GNSSBounds
 from .base import ActionStage, ObservationStage, Stage
 
 __all__ = ["StageEntry", "register_stage", "stage_class", "stage_names", "registered_stages",
-           "make_threat", "make_filter", "ROLES"]
+           "make_threat", "make_filter", "ROLES", "RENAMED_FILTERS", "check_filter_name"]
 
 ROLES: tuple[str, ...] = ("threat", "observation_filter", "action_filter")
 """Stage roles: threat models degrade observations; filters make the policy safer."""
+
+RENAMED_FILTERS: dict[str, str] = {"cbf": "action"}
+"""Former filter names, refused everywhere with a pointer to the current name (one name per
+filter: the registry, the command line, sweep files and the adapters accept only that)."""
 
 S = TypeVar("S", bound=type[Stage])
 
@@ -142,9 +146,20 @@ def make_threat(model: str, R: Any, **params: Any) -> ObservationStage:
     return stage
 
 
+def check_filter_name(name: Any) -> None:
+    """Refuse a name that is neither a filter nor a threat model (a threat model is refused by
+    the caller, with its own message); the message lists the filters only, and names the
+    current name of a former one (:data:`RENAMED_FILTERS`)."""
+    filters = stage_names("observation_filter") + stage_names("action_filter")
+    if isinstance(name, str) and name not in filters and (name in RENAMED_FILTERS or name not in _ENTRIES):
+        renamed = f" ({name!r} was renamed {RENAMED_FILTERS[name]!r})" if name in RENAMED_FILTERS else ""
+        raise ValueError(f"unknown filter {name!r}; choose one of {filters}{renamed}")
+
+
 def make_filter(name: str, R_max: Any, **params: Any) -> Stage:
     """The safety-filter stage ``name`` (``"observation"``, ``"action"``, ...) with bound
     ``R_max`` (other parameters by keyword)."""
+    check_filter_name(name)
     entry = _resolve(name, None, "filter")
     if entry.role == "threat":
         raise ValueError(f"{name!r} is a threat model, not a filter; filters: "

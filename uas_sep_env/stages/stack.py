@@ -17,7 +17,7 @@ from uas_sep_env.bounds import PAPER_BOUNDS, GNSSBounds
 from uas_sep_env.validation import check_unit_interval
 
 from .base import Stage
-from .registry import make_filter, make_threat, stage_class
+from .registry import check_filter_name, make_filter, make_threat, stage_class
 
 __all__ = ["StageStack", "NO_FILTER", "FILTER_JOIN", "split_filter"]
 
@@ -82,6 +82,7 @@ class StageStack:
             stage_class(self.threat, "threat")  # unknown names fail here, with the choices
         names = split_filter(self.filter)
         for name in names:
+            check_filter_name(name)
             if stage_class(name).role == "threat":
                 raise ValueError(f"filter {name!r} is a threat model, not a filter")
         roles = [stage_class(name).role for name in names]

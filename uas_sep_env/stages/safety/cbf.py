@@ -23,7 +23,7 @@ from ._sensing import paper_sensing_filter
 __all__ = ["CBFSafetyFilter"]
 
 
-@register_stage("action", example={"R_max": 0.5}, aliases=("cbf",))
+@register_stage("action", example={"R_max": 0.5})  # formerly "cbf": registry.RENAMED_FILTERS
 class CBFSafetyFilter(ActionStage):
     """DT-CBF action filter (Algorithm 1, all intruders in view): at the worst-case state
     ``s*`` over ``U(o, R_max)``, action ``a`` is safe when ``h(f(s*, a)) >= (1 - gamma) h(s*)``

@@ -41,6 +41,7 @@ from uas_sep_env.sensing import SensedTraffic, resolve_kernel, sense, sense_arra
 from uas_sep_env.sensing_filter import SensingFilter, SensingPlan
 from uas_sep_env.sensing_kernel import KernelFilters, KernelThreat
 from uas_sep_env.sensing_threat import SensingThreat
+from uas_sep_env.validation import check_device
 from uas_sep_env.zones import ZoneMap
 
 __all__ = ["BatchedAirspace", "ScenarioSource", "StepResult", "check_seed"]
@@ -208,7 +209,7 @@ class BatchedAirspace:
             raise TypeError(f"sensing must be a SensingConfig, got {type(self.sensing).__name__}")
         self.reward_fn: RewardFunction = reward_fn if reward_fn is not None else SeparationReward()
         self.cost_fn: CostFunction = cost_fn if cost_fn is not None else NMACCost()
-        self.device = torch.device(device)
+        self.device = check_device(device)  # one clear line here, not a torch error in reward_fn's probe
         self.dtype = dtype
         self.kernel = resolve_kernel(kernel, self.device)
         self._outcome_coefficients = (outcome_kernel.coefficients(self.reward_fn, self.cost_fn, dtype)

@@ -18,7 +18,7 @@ from uas_sep_env.constants import NUM_ACTIONS
 
 __all__ = ["check_action_codes", "check_unit_interval", "check_positive", "check_nonnegative",
            "check_open_unit_interval", "check_choice", "check_int", "check_number", "is_int", "is_real",
-           "MAX_SEED"]
+           "MAX_SEED", "check_device", "DEVICE_TYPES"]
 
 MAX_SEED: int = 2**32 - 1
 """Largest traffic seed: torch's CPU generator keeps only 32 bits of a seed, so larger seeds
@@ -153,3 +153,37 @@ def check_choice(value: Any, name: str, choices: tuple[str, ...]) -> str:
     if value not in choices:
         raise ValueError(f"unknown {name} {value!r}; choose one of {choices}")
     return value
+
+
+DEVICE_TYPES: tuple[str, ...] = ("cpu", "cuda")
+"""Torch device types the simulator runs on."""
+
+
+def check_device(device: Any, name: str = "device") -> torch.device:
+    """A ``torch.device`` the simulator can run on, checked once at construction.
+
+    Accepts ``"cpu"``, ``"cuda"`` / ``"cuda:N"`` (only where CUDA is available and device
+    ``N`` exists) and the same as ``torch.device`` objects.
+
+    Raises:
+        TypeError: not a string or a ``torch.device`` (``None`` included).
+        ValueError: a string torch does not parse, another device type (``"meta"``,
+            ``"mps"``, ...), or a CUDA device this machine does not have.
+    """
+    allowed = "'cpu', or 'cuda' / 'cuda:N' where CUDA is available"
+    if not isinstance(device, str | torch.device):
+        raise TypeError(f"{name} must be a string or a torch.device ({allowed}), got {_short(device)}")
+    try:
+        parsed = torch.device(device)
+    except (RuntimeError, ValueError):
+        raise ValueError(f"{name} {device!r} is not a torch device; use {allowed}") from None
+    if parsed.type not in DEVICE_TYPES:
+        raise ValueError(f"{name} {device!r} is not supported: the simulator runs on {allowed}")
+    if parsed.type == "cuda":
+        if not torch.cuda.is_available():
+            build = "this torch is a CPU build" if torch.version.cuda is None else "no CUDA GPU is visible"
+            raise ValueError(f"{name} {device!r} is not available on this machine ({build}); use 'cpu'")
+        count = torch.cuda.device_count()
+        if parsed.index is not None and parsed.index >= count:
+            raise ValueError(f"{name} {device!r}: this machine has {count} CUDA device(s), cuda:0..cuda:{count - 1}")
+    return parsed

@@ -20,6 +20,7 @@ from uas_sep_env.scenario import Scenario
 from uas_sep_env.validation import check_action_codes
 
 from ._build import make_airspace
+from ._keywords import reject_unknown_keywords
 
 __all__ = ["UASSepEnv", "observation_space_for", "step_info"]
 
@@ -141,7 +142,8 @@ class UASSepEnv(gym.Env):
                  sensing_range_m: float = 750.0, num_intruders: int = 8,
                  reward_fn: RewardFunction | None = None, render_mode: str | None = None,
                  device: torch.device | str = "cpu", cost_fn: CostFunction | None = None,
-                 kernel: str = "auto") -> None:
+                 kernel: str = "auto", **unknown: Any) -> None:
+        reject_unknown_keywords(type(self), unknown, "gymnasium")  # R=..., R_max=...: name the wrapper
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, "
                              f"got {render_mode!r}")

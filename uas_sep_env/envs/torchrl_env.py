@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -20,6 +21,7 @@ from uas_sep_env.scenario import Scenario
 from uas_sep_env.validation import check_action_codes
 
 from ._build import make_airspace
+from ._keywords import reject_unknown_keywords
 
 __all__ = ["UASSepTorchEnv"]
 
@@ -74,7 +76,8 @@ class UASSepTorchEnv(EnvBase):
                  sensing_range_m: float = 750.0, num_intruders: int = 8,
                  reward_fn: RewardFunction | None = None, device: torch.device | str = "cpu",
                  validate_actions: bool = True, seed: int | None = None,
-                 cost_fn: CostFunction | None = None, kernel: str = "auto") -> None:
+                 cost_fn: CostFunction | None = None, kernel: str = "auto", **unknown: Any) -> None:
+        reject_unknown_keywords(type(self), unknown, "torchrl")  # R=..., R_max=...: name the transform
         airspace = make_airspace(scenario, num_envs, sensing_range_m, num_intruders, reward_fn, device,
                                  cost_fn=cost_fn, kernel=kernel)
         super().__init__(device=airspace.device, batch_size=torch.Size([num_envs]))

@@ -17,9 +17,10 @@ from uas_sep_env.cost import CostFunction
 from uas_sep_env.reward import RewardFunction
 from uas_sep_env.rng import MAX_SEED
 from uas_sep_env.scenario import Scenario
-from uas_sep_env.validation import check_action_codes
+from uas_sep_env.validation import check_action_codes, check_int
 
 from ._build import make_airspace
+from ._keywords import reject_unknown_keywords
 from .gym_env import observation_space_for
 
 __all__ = ["UASSepVectorEnv"]
@@ -48,6 +49,12 @@ class UASSepVectorEnv(gym.vector.VectorEnv):
     ``nmac_count`` and, for sub-envs whose episode just ended, ``episode_stats`` (masked per
     Gymnasium's vector-info convention). Wrap it with the stages of
     :mod:`uas_sep_env.wrappers.vector`.
+
+    ``max_episode_steps`` (what ``gym.make_vec(..., max_episode_steps=N)`` passes here, as
+    Gymnasium's ``TimeLimit`` does for the single env): each sub-env's episode is truncated
+    after ``N`` steps (``truncated`` true, ``episode_stats`` of that step), else it ends when
+    the scenario's time limit does. Unknown keywords raise a ``TypeError`` that names the
+    wrapper holding the setting (``R=`` -> ``GNSSDegradation``, ``R_max=`` -> the filters).
     """
 
     metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
@@ -57,7 +64,8 @@ class UASSepVectorEnv(gym.vector.VectorEnv):
                  reward_fn: RewardFunction | None = None, device: torch.device | str = "cpu",
                  render_mode: str | None = None, cost_fn: CostFunction | None = None,
                  autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
-                 kernel: str = "auto") -> None:
+                 kernel: str = "auto", max_episode_steps: int | None = None, **unknown: Any) -> None:
+        reject_unknown_keywords(type(self), unknown, "vector")  # R=..., R_max=...: name the wrapper
         if render_mode is not None:
             raise ValueError("the vector env does not render; render a single UASSep-v0 instead")
         mode = AutoresetMode(autoreset_mode) if isinstance(autoreset_mode, str) else autoreset_mode
@@ -65,6 +73,9 @@ class UASSepVectorEnv(gym.vector.VectorEnv):
             raise ValueError(f"autoreset_mode must be NEXT_STEP or DISABLED, got {autoreset_mode!r}")
         self.metadata = {**self.metadata, "autoreset_mode": mode}
         self.autoreset_mode = mode
+        self.max_episode_steps = None if max_episode_steps is None else check_int(
+            max_episode_steps, "max_episode_steps", 1)
+        self._steps = np.zeros(num_envs, dtype=np.int64)  # steps of each sub-env's episode
         self.airspace = make_airspace(scenario, num_envs, sensing_range_m, num_intruders, reward_fn, device,
                                       cost_fn=cost_fn, kernel=kernel)
         self.num_envs = num_envs
@@ -106,6 +117,7 @@ class UASSepVectorEnv(gym.vector.VectorEnv):
         result = self.airspace.reset()
         self._autoreset[:] = False
         self._ended[:] = False
+        self._steps[:] = 0
         return self._obs(result), {"active": result.active.cpu().numpy(),
                                    "intruder_ids": result.intruder_ids.cpu().numpy()}
 
@@ -128,6 +140,7 @@ class UASSepVectorEnv(gym.vector.VectorEnv):
         result = self.airspace.reset(torch.as_tensor(mask))
         self._autoreset[mask] = False
         self._ended[mask] = False
+        self._steps[mask] = 0
         return self._obs(result), {"active": result.active.cpu().numpy(),
                                    "intruder_ids": result.intruder_ids.cpu().numpy(), "_reset": mask.copy()}
 
@@ -142,6 +155,11 @@ class UASSepVectorEnv(gym.vector.VectorEnv):
         over = self._ended  # DISABLED mode: sub-envs stepped after their end
         terminated = result.terminated.cpu().numpy() & ~resetting & ~over
         truncated = result.truncated.cpu().numpy() & ~resetting & ~over
+        counted = ~resetting & ~over
+        self._steps[~counted] = 0
+        self._steps[counted] += 1
+        if self.max_episode_steps is not None:  # as Gymnasium's TimeLimit: truncated at the limit
+            truncated |= counted & (self._steps >= self.max_episode_steps)
         info: dict[str, Any] = {}
         ended = terminated | truncated
         if ended.any():

@@ -12,8 +12,8 @@ Registering it is all it takes for it to work in every adapter (Gymnasium wrappe
 wrapper, TorchRL transform), by name from ``GNSSDegradation(env, R, model="constant_bias")``,
 and in the shared test battery. Run::
 
-    python examples/custom_stage.py            # a 300-step comparison with no bias
-    python examples/custom_stage.py --smoke    # a few steps (CI)
+    python examples/custom_stage.py            # 5,000 intruder observations compared with no bias
+    python examples/custom_stage.py --smoke    # 50 (CI)
 """
 
 from __future__ import annotations
@@ -88,28 +88,41 @@ class ConstantBias(ObservationStage):
         return out
 
 
-def run(steps: int) -> None:
+def run(min_observations: int, max_steps: int = 600) -> int:
+    """Fly both envs until ``min_observations`` intruder slots were seen by both (the traffic
+    needs a while to meet), compare their relative positions, and check the bias stays within
+    its bound ``2 R kappa_p``. Returns the exit status (1 if the check fails)."""
     from uas_sep_env.wrappers import GNSSDegradation
 
     assert "constant_bias" in stage_names("threat")
     clean = gym.make("UASSep-v0")
     biased = GNSSDegradation(gym.make("UASSep-v0"), R=1.0, model="constant_bias")
-    o_clean, _ = clean.reset(seed=0)
-    o_biased, _ = biased.reset(seed=0)
+    o_clean, i_clean = clean.reset(seed=0)
+    o_biased, i_biased = biased.reset(seed=0)
     layout = clean.unwrapped.layout
-    col = layout.intruder_column(0, "rel_east")
-    worst = 0.0
+    bound = 2 * 1.0 * PAPER_BOUNDS.kappa_pos_m
+    worst, seen, steps = 0.0, 0, 0
     hold = np.ones(clean.action_space.shape, dtype=np.int64)
-    for _ in range(steps):
-        o_clean, *_ = clean.step(hold)
-        o_biased, *_ = biased.step(hold)
-        worst = max(worst, float(np.abs(o_biased["observation"][:, col] - o_clean["observation"][:, col]).max()))
-    print(f"largest relative-position error after {steps} steps: {worst:.1f} m "
-          f"(bound 2 R kappa_p = {2 * 60.0:.0f} m); space respected: "
+    while seen < min_observations and steps < max_steps:
+        o_clean, _, _, _, i_clean = clean.step(hold)
+        o_biased, _, _, _, i_biased = biased.step(hold)
+        steps += 1
+        same = i_clean["intruder_ids"] == i_biased["intruder_ids"]  # (N, K): the same aircraft in the slot
+        for k in range(layout.num_intruders):
+            valid = (o_clean["observation"][:, layout.intruder_column(k, "valid")] == 1) & same[:, k]
+            for name in ("rel_east", "rel_north"):
+                col = layout.intruder_column(k, name)
+                error = np.abs(o_biased["observation"][valid, col] - o_clean["observation"][valid, col])
+                worst = max(worst, float(error.max(initial=0.0)))
+            seen += int(valid.sum())
+    ok = seen > 0 and 0.0 < worst <= bound + 1e-3
+    print(f"{seen} intruder observations over {steps} steps: largest relative-position error {worst:.1f} m "
+          f"(bound 2 R kappa_p = {bound:.0f} m); {'OK' if ok else 'FAILED'}; space respected: "
           f"{biased.observation_space.contains(o_biased)}")
+    return 0 if ok else 1
 
 
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--smoke", action="store_true", help="a few steps only")
-    run(20 if parser.parse_args().smoke else 300)
+    parser.add_argument("--smoke", action="store_true", help="until 50 intruder observations (CI)")
+    raise SystemExit(run(50 if parser.parse_args().smoke else 5000))

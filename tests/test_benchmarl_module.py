@@ -29,7 +29,10 @@ def test_benchmarl_names_raise_a_clear_import_error() -> None:
         bm.UASSepTask  # noqa: B018
     with pytest.raises(AttributeError):
         bm.no_such_name  # noqa: B018
-    assert set(bm.BENCHMARL_NAMES) <= set(dir(bm))
+    assert not set(bm.BENCHMARL_NAMES) & set(dir(bm))  # listed only where they can be got
+    import inspect
+
+    assert ("BenchMARLPolicy", bm.BenchMARLPolicy) in inspect.getmembers(bm)
     namespace: dict[str, object] = {}
     exec("from uas_sep_env.benchmarl import *", namespace)  # noqa: S102 - a star import needs no BenchMARL
     assert "BenchMARLPolicy" in namespace

@@ -107,3 +107,16 @@ def test_sensing_is_bounded() -> None:
         EnvSpec(num_intruders=65)
     with pytest.raises(ValueError, match="env.sensing_range_m"):
         EnvSpec(sensing_range_m=60_000.0)
+
+
+def test_zone_polygons_must_be_simple() -> None:
+    from uas_sep_env.zones import Zone
+
+    Zone("square", "polygon", vertices=[[0, 0], [100, 0], [100, 100], [0, 100]])
+    Zone("concave", "polygon", vertices=[[0, 0], [100, 0], [50, 20], [100, 100], [0, 100]])
+    for vertices, message in (([[0, 0], [200, 100], [200, 0], [0, 200]], "cross or touch"),
+                              ([[0, 0], [100, 0], [100, 100], [0, 100], [100, 0]], "repeats a vertex"),
+                              ([[0, 0], [100, 0], [50, 0], [50, 100]], "folds back"),
+                              ([[0, 0], [100, 0], [100, 100], [50, 0], [0, 100]], "cross or touch")):
+        with pytest.raises(ValueError, match=message):
+            Zone("bad", "polygon", vertices=vertices)

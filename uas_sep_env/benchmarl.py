@@ -9,7 +9,8 @@ BenchMARL classes (:data:`BENCHMARL_NAMES`: :class:`UASSepTask`, :class:`UASSepC
 :class:`MaskedMappoConfig`, :class:`MaskedIppoConfig`, :class:`EpisodeMetricsCallback`,
 :class:`WallClockBudget`, :class:`HoldBiasInit`, :func:`mappo_config`, :func:`ippo_config`,
 :func:`experiment_config`, :func:`export_policy`, ...) load on first use and raise an
-:class:`ImportError` naming the recipe where BenchMARL is missing.
+:class:`ImportError` naming the recipe where BenchMARL is missing (there ``dir()`` does not list
+them, so ``inspect.getmembers`` and other tools that walk ``dir()`` work).
 
 What the task does with the env's keys (names in :mod:`uas_sep_env.keys`):
 
@@ -111,7 +112,10 @@ def __getattr__(name: str) -> Any:
 
 
 def __dir__() -> list[str]:
-    return sorted({*globals(), *BENCHMARL_NAMES})
+    # The BenchMARL names are listed only where BenchMARL is importable: tools that walk dir()
+    # (inspect.getmembers, pydoc, IDEs) expect every listed name to be gettable.
+    present = importlib.util.find_spec("benchmarl") is not None
+    return sorted({*globals(), *(BENCHMARL_NAMES if present else ())})
 
 
 # ---------------------------------------------------------------------------- task config

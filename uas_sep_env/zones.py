@@ -51,6 +51,56 @@ def _point(value: Any, where: str) -> tuple[float, float]:
     return point
 
 
+MAX_POLYGON_VERTICES = 1024
+"""Most vertices of a zone polygon (the simplicity check compares every pair of edges)."""
+
+
+def _orientation(a: tuple[float, float], b: tuple[float, float], c: tuple[float, float]) -> int:
+    """Sign of the cross product (b - a) x (c - a): 1 counter-clockwise, -1 clockwise, 0 collinear."""
+    cross = (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])
+    return (cross > 0) - (cross < 0)
+
+
+def _on_segment(a: tuple[float, float], b: tuple[float, float], p: tuple[float, float]) -> bool:
+    """Whether ``p``, collinear with ``a b``, lies within the segment's bounding box."""
+    return min(a[0], b[0]) <= p[0] <= max(a[0], b[0]) and min(a[1], b[1]) <= p[1] <= max(a[1], b[1])
+
+
+def _segments_meet(a: tuple[float, float], b: tuple[float, float], c: tuple[float, float],
+                   d: tuple[float, float]) -> bool:
+    """Whether the closed segments ``a b`` and ``c d`` share a point (touching counts)."""
+    o1, o2, o3, o4 = _orientation(a, b, c), _orientation(a, b, d), _orientation(c, d, a), _orientation(c, d, b)
+    if o1 != o2 and o3 != o4:
+        return True
+    return ((o1 == 0 and _on_segment(a, b, c)) or (o2 == 0 and _on_segment(a, b, d))
+            or (o3 == 0 and _on_segment(c, d, a)) or (o4 == 0 and _on_segment(c, d, b)))
+
+
+def _check_simple(points: tuple[tuple[float, float], ...], where: str) -> None:
+    """Refuse a polygon that is not simple: repeated vertices, an edge that folds back onto
+    the previous one, or two edges that are not neighbours and cross or touch.
+
+    Raises:
+        ValueError: naming the vertices or edges at fault.
+    """
+    n = len(points)
+    if n > MAX_POLYGON_VERTICES:
+        raise ValueError(f"{where}: a polygon may have at most {MAX_POLYGON_VERTICES} vertices, got {n}")
+    if len(set(points)) != n:
+        raise ValueError(f"{where}: the polygon repeats a vertex; a zone polygon must be simple")
+    for i in range(n):
+        a, b, c = points[i - 1], points[i], points[(i + 1) % n]
+        if _orientation(a, b, c) == 0 and (a[0] - b[0]) * (c[0] - b[0]) + (a[1] - b[1]) * (c[1] - b[1]) > 0:
+            raise ValueError(f"{where}: the polygon folds back on itself at vertex #{i}; a zone polygon must be simple")
+    for i in range(n):
+        for j in range(i + 2, n):
+            if i == 0 and j == n - 1:
+                continue  # neighbours through the closing edge
+            if _segments_meet(points[i], points[(i + 1) % n], points[j], points[(j + 1) % n]):
+                raise ValueError(f"{where}: edges #{i} and #{j} of the polygon cross or touch (it is self-"
+                                 "intersecting); a zone polygon must be simple")
+
+
 @dataclass(frozen=True)
 class Zone:
     """One degradation zone.
@@ -94,6 +144,7 @@ class Zone:
             area = 0.5 * sum(a[0] * b[1] - b[0] * a[1] for a, b in zip(points, points[1:] + points[:1], strict=True))
             if abs(area) < 1.0:
                 raise ValueError(f"{where}: the polygon has (almost) zero area ({area:g} m^2)")
+            _check_simple(points, where)
             object.__setattr__(self, "vertices", points)
 
     def to_dict(self) -> dict[str, Any]:

@@ -291,7 +291,6 @@ def test_gauss_markov_validates_its_parameters(kwargs: dict, error: type, match:
     ("spoofing", {"ids": (1, 1)}, ValueError, "ids"),
     ("spoofing", {"ids": "0"}, TypeError, "ids"),
     ("spoofing", {"fraction": 1.5}, ValueError, "fraction"),
-    ("heading", {}, ValueError, "heading bound"),
     ("heading", {"kappa_heading_rad": 4.0}, ValueError, "kappa_heading_rad"),
     ("heading", {"kappa_heading_rad": 0.3, "mode": "spin"}, ValueError, "mode"),
     ("policy_gradient", {"policy": 3}, TypeError, "policy"),
@@ -470,3 +469,12 @@ def test_a_context_without_a_simulator_has_no_truth_and_no_zones() -> None:
     assert ctx.truth is None and ctx.zones is None and ctx.slot_index is None
     with pytest.raises(RuntimeError, match="true state"):
         ctx.require_truth("a threat model")
+
+
+def test_heading_without_a_bound_uses_the_documented_default() -> None:
+    from uas_sep_env.bounds import GNSSBounds
+    from uas_sep_env.stages.threats.heading import DEFAULT_KAPPA_HEADING_RAD
+
+    assert make_threat("heading", 0.5).kappa_heading_rad == DEFAULT_KAPPA_HEADING_RAD == 0.35
+    assert make_threat("heading", 0.5, bounds=GNSSBounds(kappa_heading_rad=0.2)).kappa_heading_rad == 0.2
+    assert make_threat("heading", 0.5, kappa_heading_rad=0.1).kappa_heading_rad == 0.1

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Mapping
 from typing import Any
 
@@ -60,8 +61,21 @@ def env_context(airspace: Any | None, observation: torch.Tensor, active: torch.T
         observation, active, layout, intruder_ids=ids,
         slot_index=index if device == airspace.device else index.to(device),
         episode_key=airspace.episode_keys().to(device),
-        step=lambda: airspace.time_s.to(device=device, dtype=torch.long), truth=lambda: Truth.of(airspace),
+        step=_StepOf(airspace, device), truth=functools.partial(Truth.of, airspace),
         remote_id=remote_id, rows=rows, owned=owned, zones=_zones(airspace))
+
+
+class _StepOf:
+    """``airspace``'s time step as a long tensor on ``device`` (a class, not a lambda, so a
+    context -- and an adapter holding one -- pickles)."""
+
+    __slots__ = ("airspace", "device")
+
+    def __init__(self, airspace: Any, device: torch.device) -> None:
+        self.airspace, self.device = airspace, device
+
+    def __call__(self) -> torch.Tensor:
+        return self.airspace.time_s.to(device=self.device, dtype=torch.long)
 
 
 def _zones(airspace: Any) -> ZoneMap | None:

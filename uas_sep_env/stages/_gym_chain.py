@@ -48,6 +48,8 @@ class ChainMember:
         whether a plan was set (then :func:`armed_call` clears it after the call)."""
         if not self._on_simulator or self._airspace is None:  # type: ignore[attr-defined]
             return False
+        if in_sensing.checks_pending(self.env):  # type: ignore[attr-defined]
+            return False
         plan = in_sensing.arm_chain(self, self._airspace, ChainMember._outside, self._plan)  # type: ignore[attr-defined]
         if plan is None:
             return False

@@ -51,6 +51,22 @@ def on_simulator(env: Any) -> bool:
     return False
 
 
+def checks_pending(env: Any) -> bool:
+    """Whether a Gymnasium ``PassiveEnvChecker`` between ``env`` and the simulator still has its
+    one check of ``reset`` or ``step`` to run. That call is then not planned into the sensing
+    pass (the stages run post hoc, with equal results): the checker sees the simulator's own
+    observations, which the space it checks against describes, instead of the stages' output
+    (no false "obs is not within the observation space" warning)."""
+    for _ in range(16):
+        if type(env).__name__ == "PassiveEnvChecker" and not (env.checked_reset and env.checked_step):
+            return True
+        inner = getattr(env, "env", None)
+        if inner is None or env is getattr(env, "unwrapped", None):
+            return False
+        env = inner
+    return False
+
+
 def _vouches(stage: Stage, form: str) -> bool:
     """The class that defines the stage's ``transform`` (``assess``) also defines its sensing
     ``form`` (a subclass that changes the transform does not inherit the sensing form)."""

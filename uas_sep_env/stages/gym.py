@@ -32,6 +32,8 @@ from . import _chain as chain
 from . import _in_sensing as in_sensing
 from ._env_context import env_context, find_airspace, to_tensor_dict
 from ._gym_chain import ChainMember, armed_call
+from ._spec import stage_from_spec, stage_spec
+from ._units import check_physical_bounds
 from .base import ActionStage, Assessment, ObservationStage, Stage, rate
 from .context import StageContext
 
@@ -67,6 +69,7 @@ def inner_layout(env: gym.Env) -> tuple[ObservationLayout, int]:
     box = space["observation"]
     if len(box.shape) != 2 or box.shape[1] != layout.size:
         raise TypeError(f"observation Box must have shape (N, {layout.size}), got {box.shape}")
+    check_physical_bounds(box.low, box.high, layout, "a stage wrapper")
     return layout, int(box.shape[0])
 
 
@@ -92,14 +95,17 @@ class StageWrapper(ChainMember, gym.Wrapper, gym.utils.RecordConstructorArgs):
     Args:
         env: ``UASSep-v0`` or a wrapper of it.
         stage: Any :class:`~uas_sep_env.stages.Stage`; the wrapper works on its own fresh
-            copy (:meth:`Stage.fresh`), so one stage object can configure many envs.
+            copy (:meth:`Stage.fresh`), so one stage object can configure many envs. Or a
+            registry name (``"module:Class"`` for an unregistered stage) with ``arguments``:
+            what ``env.spec`` records, as plain data, so ``env.spec.to_json()`` and
+            ``gym.make(env.spec)`` work (:mod:`uas_sep_env.stages._spec`).
+        arguments: The stage's keyword arguments when ``stage`` is a name.
     """
 
-    def __init__(self, env: gym.Env, stage: Stage) -> None:
-        if not isinstance(stage, Stage):
-            raise TypeError(f"stage must be a uas_sep_env.stages.Stage, got {type(stage).__name__}")
+    def __init__(self, env: gym.Env, stage: Stage | str, arguments: dict[str, Any] | None = None) -> None:
+        stage = stage_from_spec(stage, arguments)
         if not getattr(self, "_args_recorded", False):
-            gym.utils.RecordConstructorArgs.__init__(self, stage=stage)
+            gym.utils.RecordConstructorArgs.__init__(self, **stage_spec(stage))
         gym.Wrapper.__init__(self, env)
         layout, self._n = inner_layout(env)
         self.stage = stage.fresh()

@@ -48,6 +48,7 @@ from uas_sep_env.sensing_threat import SensingThreat
 from . import _chain as chain
 from . import _in_sensing as in_sensing
 from ._env_context import env_context
+from ._units import check_no_rescaling_before, check_physical_bounds
 from .base import ActionStage, Assessment, ObservationStage, Stage
 from .context import StageContext
 
@@ -108,7 +109,7 @@ class StageTransform(Transform):
         self.__dict__.update(values)
 
     def _forget_chain(self) -> None:
-        self._keep(_on_simulator=None, _armed=None, _neighbours={})
+        self._keep(_on_simulator=None, _armed=None, _neighbours={}, _order_checked=False)
 
     def set_container(self, container: Any) -> None:
         super().set_container(container)
@@ -178,6 +179,9 @@ class StageTransform(Transform):
 
     def _reset_env_preprocess(self, tensordict: TensorDictBase | None) -> TensorDictBase | None:
         tensordict = super()._reset_env_preprocess(tensordict)
+        if not self.__dict__.get("_order_checked", False):  # once per chain (forgotten with it)
+            self._check_no_rescaling()
+            self._keep(_order_checked=True)
         self._arm()
         return tensordict
 
@@ -353,6 +357,7 @@ class StageTransform(Transform):
     # ------------------------------------------------------------------ specs
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
         obs = observation_spec[OBSERVATION_KEY]
+        self._check_units(obs)
         b_n, device = obs.shape[:-1], obs.device
         agents_info = observation_spec[AGENT_INFO] if AGENT_INFO in observation_spec.keys(True) \
             else None
@@ -379,6 +384,20 @@ class StageTransform(Transform):
             infeasible=Binary(n=1, shape=(*b_n, 1), dtype=torch.bool, device=device),
             shape=b_n, device=device)
         return observation_spec
+
+
+    def _check_no_rescaling(self) -> None:
+        """Refuse a rescaling transform before this one (:mod:`uas_sep_env.stages._units`)."""
+        parent = self.parent
+        before = getattr(getattr(parent, "transform", None), "transforms", None) if parent is not None else None
+        check_no_rescaling_before(before, OBSERVATION_KEY, type(self).__name__)
+
+    def _check_units(self, obs: Any) -> None:
+        """Refuse observations rescaled before this transform (at every spec computation)."""
+        self._check_no_rescaling()
+        if isinstance(obs, Bounded):
+            check_physical_bounds(obs.space.low.detach().cpu().numpy(), obs.space.high.detach().cpu().numpy(),
+                                  self._layout(obs.shape[-1]), type(self).__name__)
 
 
 def _stage_outside(transform: StageTransform) -> StageTransform | None:

@@ -28,6 +28,7 @@ from . import _chain as chain
 from . import _in_sensing as in_sensing
 from ._env_context import env_context, find_airspace, to_tensor_dict
 from ._gym_chain import ChainMember, armed_call
+from ._units import check_physical_bounds
 from .base import ActionStage, Assessment, ObservationStage, Stage, rate
 from .context import StageContext
 from .gym import dict_space
@@ -47,7 +48,9 @@ def _vector_layout(envs: gym.vector.VectorEnv) -> tuple[Any, int]:
     if layout is None or not isinstance(space, gym.spaces.Dict) or "observation" not in space.spaces:
         raise TypeError("the wrapped vector env must be gym.make_vec('UASSep-v0', ..., "
                         "vectorization_mode='vector_entry_point') or a wrapper of it")
-    return layout, int(space["observation"].shape[0])
+    box = space["observation"]
+    check_physical_bounds(box.low, box.high, layout, "a vector stage wrapper")
+    return layout, int(box.shape[0])
 
 
 class VectorStageWrapper(ChainMember, gym.vector.VectorWrapper):

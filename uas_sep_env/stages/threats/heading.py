@@ -16,9 +16,14 @@ from ..context import StageContext
 from ..registry import register_stage
 from ._aircraft import AircraftErrorStage, check_physical, row_value, wrap_angle
 
-__all__ = ["HeadingError", "HEADING_MODES"]
+__all__ = ["HeadingError", "HEADING_MODES", "DEFAULT_KAPPA_HEADING_RAD"]
 
 HEADING_MODES: tuple[str, ...] = ("bias", "hide_danger")
+
+DEFAULT_KAPPA_HEADING_RAD: float = 0.35
+"""``kappa_psi`` (rad, about 20 degrees) of the heading model when neither
+``kappa_heading_rad`` nor ``bounds.kappa_heading_rad`` sets one (the paper's bounds keep
+heading exact, ``kappa_heading_rad = 0``, which would make the model the identity)."""
 
 
 @register_stage("heading", example={"R": 0.5, "kappa_heading_rad": 0.5, "mode": "hide_danger"})
@@ -38,7 +43,7 @@ class HeadingError(AircraftErrorStage):
     Args:
         R: Intensity in [0, 1] (number or per-row tensor).
         kappa_heading_rad: ``kappa_psi`` (rad, in (0, pi]); default ``bounds.kappa_heading_rad``
-            (which must then be > 0).
+            when that is > 0, else :data:`DEFAULT_KAPPA_HEADING_RAD` (0.35 rad).
         mode: ``"bias"`` or ``"hide_danger"``.
         alpha_s: Barrier weight (s, > 0) of ``"hide_danger"``.
         bounds, layout, seed: As for every stage.
@@ -52,9 +57,8 @@ class HeadingError(AircraftErrorStage):
         super().__init__(R, bounds=bounds, layout=layout, seed=seed)
         if kappa_heading_rad is None:
             kappa_heading_rad = self.bounds.kappa_heading_rad
-            if kappa_heading_rad <= 0:
-                raise ValueError("the heading model needs a heading bound: pass kappa_heading_rad=... "
-                                 "or bounds=GNSSBounds(kappa_heading_rad=...) with a value in (0, pi]")
+            if kappa_heading_rad <= 0:  # the paper's bounds: heading exact
+                kappa_heading_rad = DEFAULT_KAPPA_HEADING_RAD
         self.kappa_heading_rad = check_physical(kappa_heading_rad, "kappa_heading_rad", 0.0, torch.pi,
                                                 "rad", low_open=True)
         self.mode = check_choice(mode, "mode", HEADING_MODES)

@@ -110,10 +110,10 @@ def run_demo(episodes: int = 3, seed: int = 0, R: float = 0.75, R_max: float = 0
 
 def _picture(summary: dict[str, dict[str, float]], maps: dict[str, np.ndarray], scenario, out: Path,  # type: ignore[no-untyped-def]
              episodes: int, overwrite: bool = True) -> None:
-    from uas_sep_env.files import atomic_output
-
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
+
+    from uas_sep_env.files import atomic_output
 
     colours = ["0.45", "tab:blue", "tab:red", "tab:green", "tab:purple"]
     fig = Figure(figsize=(14, 5.6), dpi=90)

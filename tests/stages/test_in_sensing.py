@@ -347,11 +347,13 @@ def test_gym_in_sensing_equals_post_hoc(monkeypatch: pytest.MonkeyPatch, post_ho
 
     fused = _gym_rollout(wrap)
     outer_only = len(post_hoc_calls)
-    assert outer_only == len(fused)  # one post-hoc threat per observation
+    # one post-hoc threat per observation, and both threats post hoc on the env checker's one
+    # checked reset and step (it then sees the simulator's own output: stages/_in_sensing.checks_pending)
+    assert outer_only == len(fused) + 2
     post_hoc_calls.clear()
     _post_hoc(monkeypatch)
     reference = _gym_rollout(wrap)
-    assert len(post_hoc_calls) == 2 * outer_only
+    assert len(post_hoc_calls) == 2 * len(fused)
     for a, b in zip(fused, reference, strict=True):
         assert np.array_equal(a, b)
 

@@ -11,10 +11,10 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
+from uas_sep_env.wrappers import CBFActionFilter, GNSSDegradation, ScaleObservation, StageWrapper
 
 import uas_sep_env  # noqa: F401 - registers UASSep-v0
 from uas_sep_env.stages import make_filter, make_threat
-from uas_sep_env.wrappers import CBFActionFilter, GNSSDegradation, ScaleObservation, StageWrapper
 
 
 def test_the_env_checker_sees_what_its_space_describes() -> None:

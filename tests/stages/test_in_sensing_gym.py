@@ -81,8 +81,8 @@ def _vector_run(kinds: tuple[str, ...], steps: int = 130, foreign_at: int | None
     return out
 
 
-def _single_run(kinds: tuple[str, ...], episodes: int = 2) -> list[np.ndarray]:
-    env: Any = gym.make("UASSep-v0", scenario=SHORT)
+def _single_run(kinds: tuple[str, ...], episodes: int = 2, checker: bool = True) -> list[np.ndarray]:
+    env: Any = gym.make("UASSep-v0", scenario=SHORT, disable_env_checker=not checker)
     for kind in kinds:
         env = StageWrapper(env, _stage(kind, vector=False))
     rng = np.random.default_rng(4)
@@ -132,8 +132,12 @@ def test_vector_chain_in_sensing_equals_post_hoc(monkeypatch: pytest.MonkeyPatch
 @pytest.mark.parametrize("kinds", CHAINS[:4])
 def test_single_chain_in_sensing_equals_post_hoc(monkeypatch: pytest.MonkeyPatch, filter_calls: list[str],
                                                  kinds: tuple[str, ...]) -> None:
-    fused = _single_run(kinds)
+    fused = _single_run(kinds, checker=False)
     assert not filter_calls
+    # Under gym.make's env checker its one checked reset and step run post hoc (so it checks
+    # the simulator's own output: stages/_in_sensing.checks_pending), with the same results.
+    _assert_same(_single_run(kinds), fused)
+    filter_calls.clear()
     with monkeypatch.context() as m:
         all_post_hoc(m)
         reference = _single_run(kinds)

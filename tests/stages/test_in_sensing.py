@@ -266,7 +266,7 @@ def test_torchrl_in_sensing_equals_post_hoc(monkeypatch: pytest.MonkeyPatch, pos
     """Alone and in front of the filters, through partial resets: the same rows, and the
     threat's post-hoc kernel never runs."""
     for stack in ([_threat_transform(model=model)],
-                  [_threat_transform(model=model), StageTransform(make_filter("cbf", R_max=0.6)),
+                  [_threat_transform(model=model), StageTransform(make_filter("action", R_max=0.6)),
                    StageTransform(make_filter("observation", R_max=0.6))]):
         fused, env = _torch_rollout(stack)
         assert not post_hoc_calls and env.base_env.airspace.sensing_plan is None
@@ -347,11 +347,13 @@ def test_gym_in_sensing_equals_post_hoc(monkeypatch: pytest.MonkeyPatch, post_ho
 
     fused = _gym_rollout(wrap)
     outer_only = len(post_hoc_calls)
-    assert outer_only == len(fused)  # one post-hoc threat per observation
+    # one post-hoc threat per observation, and both threats post hoc on the env checker's one
+    # checked reset and step (it then sees the simulator's own output: stages/_in_sensing.checks_pending)
+    assert outer_only == len(fused) + 2
     post_hoc_calls.clear()
     _post_hoc(monkeypatch)
     reference = _gym_rollout(wrap)
-    assert len(post_hoc_calls) == 2 * outer_only
+    assert len(post_hoc_calls) == 2 * len(fused)
     for a, b in zip(fused, reference, strict=True):
         assert np.array_equal(a, b)
 
@@ -421,7 +423,7 @@ def test_sensing_pass_hands_its_pairs_to_the_filters(monkeypatch: pytest.MonkeyP
     alone, nothing is recorded. (The filters run post hoc here; their own sensing form is
     tested in test_in_sensing_filters.py.)"""
     monkeypatch.setattr(in_sensing, "filter_of", lambda stage, airspace: None)
-    stack = [_threat_transform(model=model), StageTransform(make_filter("cbf", R_max=0.6)),
+    stack = [_threat_transform(model=model), StageTransform(make_filter("action", R_max=0.6)),
              StageTransform(make_filter("observation", R_max=0.6))]
     fused, env = _torch_rollout(stack, steps=30)
     assert len(gathers) == 1  # the reset's rows (a reset records nothing); no step gathers

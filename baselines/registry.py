@@ -4,7 +4,8 @@ checkpoint file or an importable object.
 Every command that takes a policy (``uas-sep evaluate``, ``benchmark``, ``render``, ``demo``,
 sweep files) resolves it here: a registered name (:data:`POLICIES`), a ``.pt`` PPO checkpoint
 (:func:`~uas_sep_env.baselines.ppo.load_checkpoint`, weights only), a ``.zip``
-Stable-Baselines3 model (:mod:`uas_sep_env.sb3`), or ``module:attribute`` naming any
+Stable-Baselines3 model (:mod:`uas_sep_env.sb3_policy`: tensors and plain fields only; a
+``.zip`` is a pickle container, and its pickles run only with ``trust_pickle=True``), or ``module:attribute`` naming any
 callable on ``UASSep-v0`` observations / TensorDicts (a :class:`Policy`, a TensorDict module,
 or a zero-argument factory of one).
 """
@@ -107,7 +108,8 @@ def _import(spec: str) -> Any:
     return target
 
 
-def make_policy(spec: str, layout: ObservationLayout, *, seed: int = 0, sample: bool = False) -> Any:
+def make_policy(spec: str, layout: ObservationLayout, *, seed: int = 0, sample: bool = False,
+                trust_pickle: bool = False) -> Any:
     """A policy from a registered name, a checkpoint file or ``module:attribute``.
 
     Args:
@@ -115,13 +117,16 @@ def make_policy(spec: str, layout: ObservationLayout, *, seed: int = 0, sample: 
         layout: The observation layout of the env the policy will fly.
         seed: Seed of the policy's own generator (random and sampled policies).
         sample: Sample stochastic policies (PPO) instead of taking the arg-max.
+        trust_pickle: Load a ``.zip`` with SB3's own loader, which runs the pickles it holds
+            (only for files you trust); by default nothing in a ``.zip`` is unpickled.
 
     Returns:
         A callable on TensorDicts writing ``("agents", "action")`` (and, for
         :class:`Policy` objects, on Gymnasium observations too).
 
     Raises:
-        ValueError: an unknown name (the message lists the choices) or a bad file.
+        ValueError: an unknown name (the message lists the choices), a bad file, or a
+            ``.zip`` that would need unpickling (without ``trust_pickle``).
         FileNotFoundError: a checkpoint path that does not exist.
     """
     if not isinstance(spec, str) or not spec:
@@ -134,9 +139,9 @@ def make_policy(spec: str, layout: ObservationLayout, *, seed: int = 0, sample: 
 
         return PPOPolicy.load(path, layout=layout, deterministic=not sample, seed=seed)
     if path.suffix == ".zip":
-        from uas_sep_env.sb3 import SB3Policy
+        from uas_sep_env.sb3_policy import load_sb3_policy
 
-        return SB3Policy.load(path, layout=layout, deterministic=not sample)
+        return load_sb3_policy(path, layout, deterministic=not sample, seed=seed, trust_pickle=trust_pickle)
     if ":" in spec:
         return _import(spec)
     raise ValueError(f"unknown policy {spec!r}; choose a registered name {policy_names()}, a .pt PPO "

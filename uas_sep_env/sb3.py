@@ -1,4 +1,16 @@
-"""The package's Gymnasium vector env as a Stable-Baselines3 ``VecEnv``.
+"""Stable-Baselines3 adapters: the joint ``VecEnv`` (here), the per-aircraft one
+(:mod:`uas_sep_env.sb3_agents`, re-exported) and ``.zip`` models loaded without unpickling
+(:mod:`uas_sep_env.sb3_policy`, :mod:`uas_sep_env.sb3_zip`, re-exported).
+
+**Which to train on.** :func:`make_agent_vec_env` is SB3's standard multi-agent recipe --
+parameter sharing, one SB3 sub-env per aircraft (``Box(44)`` -> ``Discrete(3)``, the
+aircraft's own reward, its flight as the episode): stock ``PPO("MlpPolicy")`` learns on it.
+:func:`make_vec_env` below presents *the whole airspace as one agent* (a ``(N, F)`` Dict
+observation, the joint ``MultiDiscrete([3] * N)`` action, the team reward); it is kept for
+joint-control experiments and sb3-contrib's ``MaskablePPO``, not as the way to train
+per-aircraft separation.
+
+The joint adapter: the package's Gymnasium vector env as a Stable-Baselines3 ``VecEnv``.
 
 ``SB3VecEnv(envs)`` takes ``gym.make_vec("UASSep-v0", num_envs, vectorization_mode=
 "vector_entry_point", autoreset_mode=AutoresetMode.DISABLED)``, under any stack of
@@ -51,7 +63,12 @@ try:
 except ImportError as error:  # pragma: no cover - depends on the installation
     raise ImportError("uas_sep_env.sb3 needs Stable-Baselines3: pip install 'uas-sep-env[sb3]'") from error
 
-__all__ = ["SB3Policy", "SB3VecEnv", "make_vec_env", "split_info"]
+from uas_sep_env.sb3_agents import AgentVecEnv, make_agent_vec_env  # noqa: E402
+from uas_sep_env.sb3_policy import SB3ActorPolicy, load_sb3_policy  # noqa: E402
+from uas_sep_env.sb3_zip import save_model  # noqa: E402
+
+__all__ = ["AgentVecEnv", "SB3ActorPolicy", "SB3Policy", "SB3VecEnv", "load_sb3_policy", "make_agent_vec_env",
+           "make_vec_env", "save_model", "split_info"]
 
 HOLD = 1
 
@@ -357,7 +374,7 @@ def make_vec_env(num_envs: int, seed: int | None = None, R: float = 0.0, model: 
 
 
 class SB3Policy:
-    """A trained Stable-Baselines3 model as a package policy: callable on TensorDicts of
+    """A live (in-memory) Stable-Baselines3 joint model as a package policy: callable on TensorDicts of
     :class:`~uas_sep_env.envs.torchrl_env.UASSepTorchEnv` (``("agents", "observation")`` and
     ``("agents", "active")`` -> ``("agents", "action")``), so :func:`uas_sep_env.evaluation.evaluate`,
     ``uas-sep evaluate --policy model.zip`` and ``uas-sep benchmark`` can score it under any
@@ -386,25 +403,11 @@ class SB3Policy:
             raise ValueError(f"scale must have shape ({layout.size},), got {self.scale.shape}")
 
     @classmethod
-    def load(cls, path: str, layout: Any, deterministic: bool = True) -> SB3Policy:
-        """Load a ``.zip`` saved by SB3 (PPO or sb3-contrib's MaskablePPO). A ``.json`` beside
-        it (written by ``examples/sb3_ppo.py``) names the algorithm and the observation scale
-        used in training."""
-        import json
-        from pathlib import Path
-
-        file = Path(path)
-        if not file.is_file():
-            raise FileNotFoundError(f"Stable-Baselines3 model not found: {file}")
-        meta_file = file.with_suffix(".json")
-        meta = json.loads(meta_file.read_text()) if meta_file.is_file() else {}
-        algorithm = meta.get("algorithm", "PPO")
-        if algorithm == "MaskablePPO":
-            from sb3_contrib import MaskablePPO as Algorithm
-        else:
-            from stable_baselines3 import PPO as Algorithm
-        model = Algorithm.load(str(file), device="cpu")
-        return cls(model, layout, deterministic, meta.get("observation_scale"))
+    def load(cls, path: str, layout: Any, deterministic: bool = True, trust_pickle: bool = False) -> Any:
+        """A ``.zip`` as a policy: :func:`~uas_sep_env.sb3_policy.load_sb3_policy` (reads tensors
+        and plain fields only; ``trust_pickle=True`` hands the file to SB3's loader, which runs
+        its pickles, and wraps the model in this class)."""
+        return load_sb3_policy(path, layout, deterministic=deterministic, trust_pickle=trust_pickle)
 
     def reset(self, seed: int | None = None) -> None:
         """Nothing to reseed (SB3 samples from torch's global generator when not deterministic)."""

@@ -22,6 +22,12 @@ __all__ = ["add_stack_arguments", "stack_from_args", "run_evaluate_command", "ad
 _OLD_MODELS = {"deterministic": "adversarial", "probabilistic": "contamination"}
 
 
+TRUST_PICKLE_HELP = ("load a .zip policy with Stable-Baselines3's own loader, which runs the pickles the file "
+                     "holds (a .zip is a pickle container): only for files you made; by default a .zip is read "
+                     "as tensors and plain fields, and one that needs unpickling is refused")
+"""The help of ``--trust-pickle`` (evaluate, benchmark, render, trace)."""
+
+
 def add_stack_arguments(parser: argparse.ArgumentParser, float_arg) -> None:  # type: ignore[no-untyped-def]
     """The threat-and-filter flags shared by ``evaluate``, ``render`` and ``demo``."""
     parser.add_argument("--threat", default="adversarial",
@@ -90,6 +96,7 @@ def add_evaluate_parser(sub: argparse._SubParsersAction, int_arg, float_arg, see
     ev.add_argument("--csv", type=Path, help="write per-episode records here")
     ev.add_argument("--json", type=Path, help="write the summary (mean, SE per metric) here")
     ev.add_argument("--threads", type=positive, default=1)
+    ev.add_argument("--trust-pickle", dest="trust_pickle", action="store_true", help=TRUST_PICKLE_HELP)
 
 
 def run_evaluate_command(args: argparse.Namespace) -> int:
@@ -119,7 +126,7 @@ def run_evaluate_command(args: argparse.Namespace) -> int:
         policy = PPOPolicy.load(args.checkpoint, layout=layout, deterministic=not args.sample, seed=args.seed)
     else:
         spec = args.policy
-        policy = make_policy(spec, layout, seed=args.seed, sample=args.sample)
+        policy = make_policy(spec, layout, seed=args.seed, sample=args.sample, trust_pickle=args.trust_pickle)
     result = evaluate(policy, episodes=args.episodes, seed=args.seed, transforms=stack.transforms(),
                       num_envs=args.num_envs, scenario=args.scenario, name=spec, progress=False)
     sys.stdout.write(f"{stack.label()}\n" + result.format_summary() + "\n")
@@ -160,6 +167,7 @@ def add_benchmark_parser(sub: argparse._SubParsersAction, int_arg, seed_arg) -> 
                                                  "leaderboard)")
     b.add_argument("--threads", type=positive, default=1)
     b.add_argument("--sample", action="store_true", help="sample stochastic policies (default: argmax)")
+    b.add_argument("--trust-pickle", dest="trust_pickle", action="store_true", help=TRUST_PICKLE_HELP)
     b.set_defaults(func=run_benchmark_command)
 
 
@@ -193,7 +201,8 @@ def run_benchmark_command(args: argparse.Namespace) -> int:
         result = benchmark_from_sweep(args.from_sweep, name, protocol)
     else:
         layout = make_airspace(args.scenario, 1, 750.0, 8, None, "cpu").layout
-        policy = make_policy(args.policy, layout, seed=args.seed, sample=args.sample)
+        policy = make_policy(args.policy, layout, seed=args.seed, sample=args.sample,
+                             trust_pickle=args.trust_pickle)
         result = run_benchmark(policy, name, protocol, num_envs=args.num_envs, scenario=args.scenario,
                                progress=lambda line: sys.stdout.write(line + "\n"))
     sys.stdout.write("\n" + markdown_rows([result.row()]) + "\n")
@@ -233,6 +242,7 @@ def add_render_parser(sub: argparse._SubParsersAction, int_arg, float_arg, seed_
     r.add_argument("--center", type=_point, default=(0.0, 0.0), help="east,north of the zoom window (m)")
     r.add_argument("--out", type=Path, default=Path("outputs/episode.gif"))
     r.add_argument("--no-mp4", dest="mp4", action="store_false", help="GIF only")
+    r.add_argument("--trust-pickle", dest="trust_pickle", action="store_true", help=TRUST_PICKLE_HELP)
     r.set_defaults(func=run_render_command)
 
 
@@ -249,7 +259,7 @@ def run_render_command(args: argparse.Namespace) -> int:
     stack = stack_from_args(args)
     scenario = resolve_scenario(args.scenario)
     layout = make_airspace(scenario, 1, 750.0, 8, None, "cpu").layout
-    policy = make_policy(args.policy, layout, seed=args.seed)
+    policy = make_policy(args.policy, layout, seed=args.seed, trust_pickle=args.trust_pickle)
     frames, record = record_episode(policy, stack, seed=args.seed, scenario=scenario, every_s=args.every,
                                     max_steps=args.steps)
     box = stack.R_max * stack.bounds.kappa_pos_m if stack.filter != NO_FILTER else 0.0

@@ -11,7 +11,7 @@ import torch
 from uas_sep_env.baselines.registry import make_policy, policy_names
 from uas_sep_env.envs._build import make_airspace
 
-from .cli import add_stack_arguments, stack_from_args
+from .cli import TRUST_PICKLE_HELP, add_stack_arguments, stack_from_args
 from .forensics import trace
 
 __all__ = ["add_trace_parser", "run_trace_command"]
@@ -41,6 +41,7 @@ def add_trace_parser(sub: argparse._SubParsersAction, int_arg, float_arg, seed_a
     t.add_argument("--json", type=Path, help="write the summary and every incident here")
     t.add_argument("--windows", action="store_true", help="include every window's frames in --json")
     t.add_argument("--threads", type=int_arg(1), default=1)
+    t.add_argument("--trust-pickle", dest="trust_pickle", action="store_true", help=TRUST_PICKLE_HELP)
     t.set_defaults(func=run_trace_command)
 
 
@@ -53,7 +54,7 @@ def run_trace_command(args: argparse.Namespace) -> int:
     torch.set_num_threads(args.threads)
     stack = stack_from_args(args)
     layout = make_airspace(args.scenario, 1, 750.0, 8, None, "cpu").layout
-    policy = make_policy(args.policy, layout, seed=args.seed, sample=False)
+    policy = make_policy(args.policy, layout, seed=args.seed, sample=False, trust_pickle=args.trust_pickle)
     report = trace(policy, stack.transforms(), episodes=args.episodes, seed=args.seed, window_s=args.window_s,
                    replay_s=args.replay_s, replays=args.replays, num_envs=args.num_envs, scenario=args.scenario,
                    label=f"{args.policy}, {stack.label()}")

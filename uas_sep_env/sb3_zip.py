@@ -248,7 +248,7 @@ def build_actor(archive: SB3Archive, path: str | Path = "model.zip") -> tuple[Ac
     return net, family
 
 
-def save_model(model: Any, path: str | Path, env: Any = None) -> Path:
+def save_model(model: Any, path: str | Path, env: Any = None, training: dict[str, Any] | None = None) -> Path:
     """``model.save(path)`` plus a plain ``uas_sep_env.json`` entry (network, activation,
     observation kind, frame, scale) so the ``.zip`` loads without unpickling anything.
 
@@ -258,6 +258,8 @@ def save_model(model: Any, path: str | Path, env: Any = None) -> Path:
         env: The env it trained on (default ``model.get_env()``); an
             :class:`~uas_sep_env.sb3_agents.AgentVecEnv` (or a VecEnv wrapper of one) gives
             its frame and scale.
+        training: A plain JSON record of the run (budget, hyper-parameters, ...), stored
+            under ``"training"`` in the description.
 
     Raises:
         TypeError: ``env`` is not (a wrapper of) an ``AgentVecEnv``, or the policy's activation is not
@@ -282,6 +284,8 @@ def save_model(model: Any, path: str | Path, env: Any = None) -> Path:
     if name is None:
         raise TypeError(f"the policy's activation {activation_fn!r} is not one of {sorted(_CLASS_NAMES.values())}")
     description = {**base.description(), "activation": name, "algorithm": type(model).__name__}
+    if training is not None:
+        description["training"] = json.loads(json.dumps(training))  # plain JSON or TypeError
     file = Path(path)
     file = file if file.suffix == ".zip" else file.with_name(file.name + ".zip")
     model.save(str(file))

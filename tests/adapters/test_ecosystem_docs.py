@@ -21,7 +21,7 @@ def section_blocks(title: str) -> list[str]:
     return re.findall(r"```python\n(.*?)```", section, re.S)
 
 
-@pytest.mark.parametrize("title", ["PettingZoo", "Stable-Baselines3"])
+@pytest.mark.parametrize("title", ["PettingZoo", "Stable-Baselines3", "Per-aircraft SB3"])
 def test_section_code_runs(title: str) -> None:
     blocks = section_blocks(title)
     assert len(blocks) >= 2

@@ -30,8 +30,8 @@ Sub-env ``i`` is slot ``i % N`` of row ``i // N``:
   the zero row is learnt to be exactly 0 (its return). A flying aircraft's row is never the
   zero row (its speed is > 0), so the two never alias. What remains is cost, not bias: empty
   steps take room in the rollout (about two thirds of the slots are empty on average in the
-  default scenario with staggered rows) and, after PPO's advantage normalisation, push the zero row's action
-  probabilities by a small constant.
+  default scenario with staggered rows) and, after PPO's advantage normalisation, push the
+  zero row's action probabilities by a small constant.
 * **episode infos**: at the end of a *flight* ``infos[i]["episode"]`` is what SB3's
   ``Monitor`` writes (``r``, ``l`` in steps, ``t``) plus ``cost``, so SB3's ``ep_rew_mean`` is
   the mean flight return; empty one-step episodes write none. Do not wrap the env in

@@ -221,14 +221,17 @@ def test_the_crafted_zip_runs_nothing_through_the_api(attack: tuple[Path, Path])
     assert not marker.exists()
 
 
-def test_the_crafted_zip_runs_nothing_through_evaluate_and_benchmark(attack: tuple[Path, Path], tmp_path: Path,
-                                                                      capsys: pytest.CaptureFixture) -> None:
+def test_the_crafted_zip_runs_nothing_through_evaluate_benchmark_and_render(
+        attack: tuple[Path, Path], tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     path, marker = attack
     scenario = tmp_path / "short.toml"
     scenario.write_text(SHORT_TOML)
     assert main(["evaluate", "--policy", str(path), "--episodes", "2", "--scenario", str(scenario)]) == 0
     assert main(["benchmark", str(path), "--episodes", "1", "--num-envs", "4", "--scenario", str(scenario),
                  "--json", str(tmp_path / "bench.json")]) == 0
+    pytest.importorskip("matplotlib")
+    assert main(["render", "--policy", str(path), "--steps", "10", "--every", "5", "--no-mp4", "--scenario",
+                 str(scenario), "--out", str(tmp_path / "episode.gif")]) == 0
     assert "nmac" in capsys.readouterr().out.lower()
     assert not marker.exists()
 

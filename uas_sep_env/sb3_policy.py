@@ -32,7 +32,7 @@ from uas_sep_env.baselines.policies import Policy
 from uas_sep_env.layout import ObservationLayout
 from uas_sep_env.sb3_zip import ActorNetwork, build_actor, read_archive
 
-__all__ = ["SB3ActorPolicy", "load_sb3_policy"]
+__all__ = ["SB3ActorPolicy", "SB3ModelPolicy", "load_sb3_policy"]
 
 LOG = logging.getLogger(__name__)
 HOLD = 1
@@ -127,12 +127,35 @@ def _per_aircraft_settings(description: dict[str, Any], file: Path, layout: Obse
         raise ValueError(f"{file}: a bad description ({error})") from None
 
 
+class SB3ModelPolicy(Policy):
+    """A live per-aircraft SB3 model (loaded by SB3 itself, ``trust_pickle``) as a package
+    policy: every row through ``model.predict`` in one batch, in the saved frame and scale."""
+
+    name = "sb3"
+
+    def __init__(self, model: Any, layout: ObservationLayout, frame: str, scale: ObservationScale,
+                 deterministic: bool = True) -> None:
+        super().__init__(layout)
+        self.model, self.frame, self.scale, self.deterministic = model, check_frame(frame), scale, deterministic
+
+    def act(self, observation: torch.Tensor, active: torch.Tensor) -> torch.Tensor:
+        rows = agent_rows(observation.detach().cpu().numpy().astype(np.float32), self.layout, self.frame, self.scale)
+        codes, _ = self.model.predict(rows.reshape(-1, self.layout.size), deterministic=self.deterministic)
+        return torch.as_tensor(np.asarray(codes, dtype=np.int64).reshape(active.shape), device=observation.device)
+
+
 def _trusted(file: Path, layout: ObservationLayout, deterministic: bool, meta: dict[str, Any]) -> Any:
     """SB3's own loader (unpickles the file: only for files the caller trusts)."""
+    import gymnasium as gym
+
     from uas_sep_env.sb3 import SB3Policy
 
     LOG.warning("loading %s with SB3's loader (trust_pickle): its pickled entries run as code", file)
-    algorithm = meta.get("algorithm", "PPO")
+    try:
+        description = read_archive(file).description or meta
+    except ValueError:
+        description = meta
+    algorithm = description.get("algorithm", "PPO")
     if algorithm == "MaskablePPO":
         from sb3_contrib import MaskablePPO as Algorithm
     elif algorithm == "DQN":
@@ -140,7 +163,10 @@ def _trusted(file: Path, layout: ObservationLayout, deterministic: bool, meta: d
     else:
         from stable_baselines3 import PPO as Algorithm
     model = Algorithm.load(str(file), device="cpu")
-    return SB3Policy(model, layout, deterministic, meta.get("observation_scale"))
+    if isinstance(model.observation_space, gym.spaces.Box) and model.observation_space.shape == (layout.size,):
+        frame, scale = _per_aircraft_settings(description, file, layout)
+        return SB3ModelPolicy(model, layout, frame, scale, deterministic)
+    return SB3Policy(model, layout, deterministic, description.get("observation_scale"))
 
 
 def load_sb3_policy(path: str | Path, layout: ObservationLayout, *, deterministic: bool = True, seed: int = 0,

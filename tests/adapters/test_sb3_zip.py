@@ -154,6 +154,15 @@ def test_a_joint_multi_input_model_acts_as_sb3_predict(tmp_path: Path) -> None:
         np.testing.assert_array_equal(ours.numpy(), theirs)
 
 
+def test_trust_pickle_loads_with_sb3_and_acts_alike(trained: tuple[PPO, Path]) -> None:
+    model, path = trained
+    trusted = load_sb3_policy(path, LAYOUT, trust_pickle=True)
+    safe = load_sb3_policy(path, LAYOUT)
+    for raw in observations(steps=20):
+        obs, active = torch.as_tensor(raw["observation"]), torch.as_tensor(raw["active"].astype(bool))
+        np.testing.assert_array_equal(trusted.act(obs, active), safe.act(obs, active))
+
+
 def test_sampling_is_seeded(trained: tuple[PPO, Path]) -> None:
     _, path = trained
     raw = observations(steps=20)[-1]

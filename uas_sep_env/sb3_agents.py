@@ -161,9 +161,16 @@ class AgentVecEnv(VecEnv):
             raise ValueError("options['reset_mask'] is AgentVecEnv's own; do not set it")
         return dict(first) or None
 
-    def reset(self) -> VecEnvObs:
+    def reset(self, seed: int | None = None, options: dict[str, Any] | None = None) -> VecEnvObs:
         """Reset every row (with the seed of :meth:`seed` and the options of ``set_options``,
-        used once, as in SB3's ``DummyVecEnv``), then stagger the rows (``stagger``)."""
+        used once, as in SB3's ``DummyVecEnv``), then stagger the rows (``stagger``).
+
+        ``reset(seed=s, options=o)`` (SuperSuit's ``ConcatVecEnv`` style) is ``seed(s)``,
+        ``set_options(o)``, ``reset()``."""
+        if seed is not None:
+            self.seed(seed)
+        if options is not None:
+            self.set_options(options)
         options = self._uniform_options()
         seed = self._seeds[0]
         raw, _ = self.venv.reset(seed=None if seed is None else int(seed), options=options)

@@ -186,6 +186,7 @@ def test_seed_gives_each_slot_its_rows_seed_used_once() -> None:
     env.seed(10)
     np.testing.assert_array_equal(env.reset(), first)
     assert env.num_envs == len(second)
+    np.testing.assert_array_equal(env.reset(seed=10), first)  # SuperSuit's reset(seed=...) style
     with pytest.raises(ValueError, match="seed"):
         env.seed(2**32 - 2)
     with pytest.raises(TypeError, match="seed"):

@@ -4,7 +4,9 @@ checkpoint file or an importable object.
 Every command that takes a policy (``uas-sep evaluate``, ``benchmark``, ``trace``, ``render``,
 ``demo``, sweep files) resolves it here: a registered name (:data:`POLICIES`), a ``.pt`` PPO
 checkpoint (:func:`~uas_sep_env.baselines.ppo.load_checkpoint`, weights only), a ``.zip``
-Stable-Baselines3 model (:mod:`uas_sep_env.sb3`), or ``module:attribute``.
+Stable-Baselines3 model (:mod:`uas_sep_env.sb3_policy`: tensors and plain fields only; a ``.zip``
+is a pickle container, and its pickles run only with ``trust_pickle=True``), or
+``module:attribute``.
 
 ``module:attribute`` (the module is imported, so only name modules you trust):
 
@@ -209,7 +211,8 @@ def _import(spec: str, seed: int, sample: bool) -> Any:
     return ObservationFunctionPolicy(target, spec, named)
 
 
-def make_policy(spec: str, layout: ObservationLayout, *, seed: int = 0, sample: bool = False) -> Any:
+def make_policy(spec: str, layout: ObservationLayout, *, seed: int = 0, sample: bool = False,
+                trust_pickle: bool = False) -> Any:
     """A policy from a registered name, a checkpoint file or ``module:attribute``.
 
     Args:
@@ -219,6 +222,8 @@ def make_policy(spec: str, layout: ObservationLayout, *, seed: int = 0, sample: 
             ``seed=`` to ``module:attribute`` callables that name it).
         sample: Sample stochastic policies (PPO) instead of taking the arg-max (``sample=``
             for ``module:attribute`` callables that name it).
+        trust_pickle: Load a ``.zip`` with SB3's own loader, which runs the pickles it holds
+            (only for files you trust); by default nothing in a ``.zip`` is unpickled.
 
     Returns:
         A callable on TensorDicts writing ``("agents", "action")`` (and, for
@@ -238,9 +243,9 @@ def make_policy(spec: str, layout: ObservationLayout, *, seed: int = 0, sample: 
 
         return PPOPolicy.load(path, layout=layout, deterministic=not sample, seed=seed)
     if path.suffix == ".zip":
-        from uas_sep_env.sb3 import SB3Policy
+        from uas_sep_env.sb3_policy import load_sb3_policy
 
-        return SB3Policy.load(path, layout=layout, deterministic=not sample)
+        return load_sb3_policy(path, layout, deterministic=not sample, seed=seed, trust_pickle=trust_pickle)
     if ":" in spec:
         return _import(spec, seed, sample)
     raise ValueError(f"unknown policy {spec!r}; choose a registered name {policy_names()}, a .pt PPO "

@@ -19,7 +19,8 @@ from uas_sep_env.stages.stack import NO_FILTER
 from .stack_flags import add_stack_arguments, stack_from_args
 
 __all__ = ["add_stack_arguments", "stack_from_args", "run_evaluate_command", "add_evaluate_parser",
-           "add_policy_arguments", "add_overwrite_argument", "POLICY_HELP"]
+           "add_policy_arguments", "add_overwrite_argument", "add_trust_pickle_argument", "POLICY_HELP",
+           "TRUST_PICKLE_HELP"]
 
 POLICY_HELP = ("a registered name ({names}), a .pt PPO checkpoint, a .zip Stable-Baselines3 model, or "
                "module:attribute: a class or a function of only seed/sample is a factory called once with the "
@@ -28,6 +29,16 @@ POLICY_HELP = ("a registered name ({names}), a .pt PPO checkpoint, a .zip Stable
                "{{observation: (N, F), active: (N,)}} as NumPy and returns N codes in {{0, 1, 2}} (and seed=/sample= "
                "at every call if it names them)")
 """``--help`` text of the policy argument (uas_sep_env.baselines.registry explains the rules)."""
+
+TRUST_PICKLE_HELP = ("load a .zip policy with Stable-Baselines3's own loader, which runs the pickles the file "
+                     "holds (a .zip is a pickle container): only for files you made; by default a .zip is read "
+                     "as tensors and plain fields, and one that needs unpickling is refused")
+"""The help of ``--trust-pickle`` (evaluate, benchmark, render, trace)."""
+
+
+def add_trust_pickle_argument(parser: argparse.ArgumentParser) -> None:
+    """``--trust-pickle``: a ``.zip`` policy may run its pickles (SB3's own loader)."""
+    parser.add_argument("--trust-pickle", dest="trust_pickle", action="store_true", help=TRUST_PICKLE_HELP)
 
 
 def add_policy_arguments(parser: argparse.ArgumentParser, *, sample: bool = True) -> None:
@@ -63,6 +74,7 @@ def add_evaluate_parser(sub: argparse._SubParsersAction, int_arg, float_arg, see
     ev.add_argument("--json", type=Path, help="write the summary (mean, SE per metric) here")
     ev.add_argument("--threads", type=positive, default=1)
     add_overwrite_argument(ev)
+    add_trust_pickle_argument(ev)
 
 
 def _evaluation_policy(args: argparse.Namespace, layout: Any) -> tuple[Any, str]:
@@ -81,7 +93,7 @@ def _evaluation_policy(args: argparse.Namespace, layout: Any) -> tuple[Any, str]
 
         policy = PPOPolicy.load(args.checkpoint, layout=layout, deterministic=not args.sample, seed=args.seed)
         return policy, str(args.checkpoint)
-    return make_policy(name, layout, seed=args.seed, sample=args.sample), name
+    return make_policy(name, layout, seed=args.seed, sample=args.sample, trust_pickle=args.trust_pickle), name
 
 
 def run_evaluate_command(args: argparse.Namespace) -> int:
@@ -143,6 +155,7 @@ def add_benchmark_parser(sub: argparse._SubParsersAction, int_arg, seed_arg) -> 
     b.add_argument("--sample", action="store_true", help="sample stochastic policies (default: argmax); reaches "
                                                          "module:attribute policies as sample=True")
     add_overwrite_argument(b)
+    add_trust_pickle_argument(b)
     b.set_defaults(func=run_benchmark_command)
 
 
@@ -194,7 +207,7 @@ def run_benchmark_command(args: argparse.Namespace) -> int:
         result = benchmark_from_sweep(args.from_sweep, name, protocol)
     else:
         layout = make_airspace(args.scenario, 1, 750.0, 8, None, "cpu").layout
-        policy = make_policy(args.policy, layout, seed=seed, sample=args.sample)
+        policy = make_policy(args.policy, layout, seed=seed, sample=args.sample, trust_pickle=args.trust_pickle)
         result = run_benchmark(policy, name, protocol, num_envs=args.num_envs or 400, scenario=args.scenario,
                                progress=lambda line: sys.stdout.write(line + "\n"))
     sys.stdout.write("\n" + markdown_rows([result.row()]) + "\n")
@@ -237,6 +250,7 @@ def add_render_parser(sub: argparse._SubParsersAction, int_arg, float_arg, seed_
                         "PATH), or NAME.mp4 (needs ffmpeg; the GIF is written beside it)")
     r.add_argument("--no-mp4", dest="mp4", action="store_false", help="GIF only")
     add_overwrite_argument(r)
+    add_trust_pickle_argument(r)
     r.set_defaults(func=run_render_command)
 
 
@@ -283,7 +297,7 @@ def run_render_command(args: argparse.Namespace) -> int:
     scenario = resolve_scenario(args.scenario)
     layout = make_airspace(scenario, 1, 750.0, 8, None, "cpu").layout
     name = args.policy or "ppo"
-    policy = make_policy(name, layout, seed=args.seed, sample=args.sample)
+    policy = make_policy(name, layout, seed=args.seed, sample=args.sample, trust_pickle=args.trust_pickle)
     frames, record = record_episode(policy, stack, seed=args.seed, scenario=scenario, every_s=args.every,
                                     max_steps=args.steps)
     box = stack.R_max * stack.bounds.kappa_pos_m if stack.filter != NO_FILTER else 0.0

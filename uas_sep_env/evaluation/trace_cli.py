@@ -12,7 +12,7 @@ from uas_sep_env.baselines.registry import make_policy
 from uas_sep_env.envs._build import make_airspace
 from uas_sep_env.files import check_output
 
-from .cli import add_overwrite_argument, add_policy_arguments
+from .cli import add_overwrite_argument, add_policy_arguments, add_trust_pickle_argument
 from .forensics import trace
 from .stack_flags import add_stack_arguments, stack_from_args
 
@@ -43,6 +43,7 @@ def add_trace_parser(sub: argparse._SubParsersAction, int_arg, float_arg, seed_a
     t.add_argument("--windows", action="store_true", help="include every window's frames in --json (needs --json)")
     t.add_argument("--threads", type=int_arg(1), default=1)
     add_overwrite_argument(t)
+    add_trust_pickle_argument(t)
     t.set_defaults(func=run_trace_command)
 
 
@@ -61,7 +62,7 @@ def run_trace_command(args: argparse.Namespace) -> int:
     stack = stack_from_args(args)
     layout = make_airspace(args.scenario, 1, 750.0, 8, None, "cpu").layout
     name = args.policy or "ppo"
-    policy = make_policy(name, layout, seed=args.seed, sample=False)
+    policy = make_policy(name, layout, seed=args.seed, sample=False, trust_pickle=args.trust_pickle)
     report = trace(policy, stack.transforms(), episodes=args.episodes, seed=args.seed, window_s=args.window_s,
                    replay_s=replay_s, replays=args.replays, num_envs=args.num_envs, scenario=args.scenario,
                    label=f"{name}, {stack.label()}")

@@ -133,3 +133,41 @@ def test_partial_reset_seeds_are_honoured_before_any_full_reset() -> None:
         assert np.array_equal(obs["observation"][b], alone["observation"])
     with pytest.raises(ValueError, match="reset_mask"):
         envs.reset(options={"reset_mask": np.array([False, False])})
+
+
+def test_vector_env_reports_arrived_and_acted_as_the_single_env() -> None:
+    """Sub-env ``b`` of the vector env reports the ``acted`` / ``arrived`` of ``UASSep-v0``
+    seeded ``seed + b``, step by step; a step that autoresets a sub-env reports none."""
+    from uas_sep_env.envs.vector_env import UASSepVectorEnv
+
+    envs = UASSepVectorEnv(3, scenario=SHORT)
+    singles = [gym.make("UASSep-v0", scenario=SHORT) for _ in range(3)]
+    _, vinfo = envs.reset(seed=7)
+    for b, single in enumerate(singles):
+        _, info = single.reset(seed=7 + b)
+        for key in ("active", "acted", "arrived"):
+            assert vinfo[key].dtype == np.bool_ and vinfo[key].shape == (3, 4)
+            np.testing.assert_array_equal(vinfo[key][b], info[key])
+    rng = np.random.default_rng(0)
+    live = [True] * 3
+    arrivals = acted = 0
+    for _ in range(250):
+        codes = rng.integers(0, 3, size=(3, 4))
+        resetting = envs.autoreset_pending
+        _, _, terminated, truncated, vinfo = envs.step(codes)
+        for b, single in enumerate(singles):
+            if resetting[b]:  # the autoreset step: no aircraft flew
+                assert not vinfo["acted"][b].any() and not vinfo["arrived"][b].any()
+                live[b] = False
+                continue
+            if not live[b]:
+                continue
+            _, _, term, trunc, info = single.step(codes[b])
+            np.testing.assert_array_equal(vinfo["acted"][b], info["acted"])
+            np.testing.assert_array_equal(vinfo["arrived"][b], info["arrived"])
+            np.testing.assert_array_equal(vinfo["active"][b], info["active"])
+            assert (terminated[b], truncated[b]) == (term, trunc)
+            arrivals += int(info["arrived"].sum())
+            acted += int(info["acted"].sum())
+        assert not (vinfo["arrived"] & ~vinfo["acted"]).any()  # only a flying aircraft arrives
+    assert arrivals == 3 * 4 and acted > 100 and not any(live)  # every flight arrived, episodes ended

@@ -25,6 +25,13 @@ from .gym_env import observation_space_for
 __all__ = ["UASSepVectorEnv"]
 
 
+def _reset_info(result: StepResult) -> dict[str, np.ndarray]:
+    """The per-aircraft info of a reset: who flies, no one acted or arrived, intruder ids."""
+    active = result.active.cpu().numpy().copy()
+    return {"active": active, "acted": np.zeros_like(active), "arrived": np.zeros_like(active),
+            "intruder_ids": result.intruder_ids.cpu().numpy()}
+
+
 def _scattered(values: np.ndarray, index: np.ndarray, size: int) -> np.ndarray:
     """``(size,)`` zeros with ``values`` at ``index``."""
     out = np.zeros(size, dtype=values.dtype)
@@ -44,9 +51,14 @@ class UASSepVectorEnv(gym.vector.VectorEnv):
     so it replays ``UASSep-v0`` reset with that seed; a partial reset takes ``seed`` as a
     list with one entry per sub-env (``None`` entries: continue that sub-env's stream).
     ``info`` holds ``agent_rewards`` and ``agent_costs`` ``(num_envs, N)``, ``cost``
-    ``(num_envs,)`` (team sums), ``active``, ``intruder_ids`` ``(num_envs, N, K)``,
-    ``nmac_count`` and, for sub-envs whose episode just ended, ``episode_stats`` (masked per
-    Gymnasium's vector-info convention). Wrap it with the stages of
+    ``(num_envs,)`` (team sums), ``active``, ``acted`` (flew this step's action) and
+    ``arrived`` (reached its destination this step) ``(num_envs, N)`` bool, ``intruder_ids``
+    ``(num_envs, N, K)``, ``nmac_count`` and, for sub-envs whose episode just ended,
+    ``episode_stats`` (masked per Gymnasium's vector-info convention); row ``b`` of each
+    per-aircraft entry is what ``UASSep-v0`` seeded ``seed + b`` reports. In a step that
+    resets a sub-env (or steps a finished one) its ``acted`` and ``arrived`` are all false, as
+    its rewards are zero: no aircraft flew. ``reset`` reports ``active``, ``acted``,
+    ``arrived`` (all false) and ``intruder_ids``. Wrap it with the stages of
     :mod:`uas_sep_env.wrappers.vector`.
     """
 
@@ -106,8 +118,7 @@ class UASSepVectorEnv(gym.vector.VectorEnv):
         result = self.airspace.reset()
         self._autoreset[:] = False
         self._ended[:] = False
-        return self._obs(result), {"active": result.active.cpu().numpy(),
-                                   "intruder_ids": result.intruder_ids.cpu().numpy()}
+        return self._obs(result), _reset_info(result)
 
     def _partial_reset(self, mask: Any, seed: Any) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         mask = np.asarray(mask)
@@ -128,8 +139,7 @@ class UASSepVectorEnv(gym.vector.VectorEnv):
         result = self.airspace.reset(torch.as_tensor(mask))
         self._autoreset[mask] = False
         self._ended[mask] = False
-        return self._obs(result), {"active": result.active.cpu().numpy(),
-                                   "intruder_ids": result.intruder_ids.cpu().numpy(), "_reset": mask.copy()}
+        return self._obs(result), {**_reset_info(result), "_reset": mask.copy()}
 
     def step(self, actions):  # type: ignore[no-untyped-def]
         codes = check_action_codes(actions, (self.num_envs, self.n_flights), name="actions")
@@ -139,6 +149,8 @@ class UASSepVectorEnv(gym.vector.VectorEnv):
         reward = result.reward.sum(-1).cpu().numpy().astype(np.float64)
         agent_rewards = result.reward.cpu().numpy()
         agent_costs = result.cost.cpu().numpy()
+        acted = result.acted.cpu().numpy().copy()  # read before a reset replaces `result`
+        arrived = result.arrived.cpu().numpy().copy()
         over = self._ended  # DISABLED mode: sub-envs stepped after their end
         terminated = result.terminated.cpu().numpy() & ~resetting & ~over
         truncated = result.truncated.cpu().numpy() & ~resetting & ~over
@@ -157,10 +169,14 @@ class UASSepVectorEnv(gym.vector.VectorEnv):
         reward[quiet] = 0.0
         agent_rewards[quiet] = 0.0
         agent_costs[quiet] = 0.0
+        acted[quiet] = False
+        arrived[quiet] = False
         info["agent_rewards"] = agent_rewards
         info["agent_costs"] = agent_costs
         info["cost"] = agent_costs.sum(-1).astype(np.float64)
         info["active"] = result.active.cpu().numpy().copy()
+        info["acted"] = acted
+        info["arrived"] = arrived
         info["intruder_ids"] = result.intruder_ids.cpu().numpy()
         info["nmac_count"] = self.airspace.safety.nmac_count.cpu().numpy()
         if self.autoreset_mode == AutoresetMode.NEXT_STEP:

@@ -15,21 +15,33 @@ Agents are the flight slots ``"uav_0" ... "uav_{N-1}"`` (``possible_agents``). T
   (holding, which flies no one) to the next spawn, so one step can last more than 1 s then
   (``infos[agent]["time_s"]`` is the clock). A flight that spawns in the step that ends the
   episode never appears.
-* **fixed** (``fixed_agents=True``, for SuperSuit-style vectorisation that needs a constant
-  agent set): every slot is an agent for the whole episode, one step is always 1 s; slots not
-  flying observe a zero row, get reward 0 and their actions are ignored;
-  ``infos[agent]["active"]`` says which fly. All agents terminate / truncate with the episode.
+* **fixed** (``fixed_agents=True``, PettingZoo's agent-death convention with the whole agent
+  set at reset): every slot is an agent from ``reset`` on, one step is always 1 s; a slot not
+  flying yet observes a zero row, gets reward 0 and its action is ignored
+  (``infos[agent]["active"]`` says which fly). An aircraft's arrival is the termination of
+  exactly that agent (``terminations[agent] = True``, its last observation the zero row), and
+  the agent then leaves ``agents``: PettingZoo never revives an agent within an episode, and a
+  slot flies once per episode, so the slot's next flight is that of the next episode, a fresh
+  episode for the agent from ``reset``. At the time limit the remaining agents are truncated.
+
+Neither mode keeps a constant agent set with per-agent episode ends: PettingZoo's parallel API
+(``pettingzoo.test.parallel_api_test``) removes a terminated agent and forbids reviving it,
+while SuperSuit's ``pettingzoo_env_to_vec_env_v1`` needs ``agents == possible_agents`` at every
+step. :func:`uas_sep_env.supersuit.markov_agents` bridges the two for SuperSuit and SB3: over
+the live env, each slot becomes one vector sub-env whose episodes are its flights.
 
 Per agent: observation ``Box(F,)``, the aircraft's row in the layout of
 :class:`~uas_sep_env.layout.ObservationLayout` (physical units, bounds of the stage-widened
-layout); action ``Discrete(3)`` (0 / 1 / 2 = decelerate / hold / accelerate); reward the
-aircraft's reward. ``infos[agent]`` holds the truth the policy must not see: ``cost``,
+layout; with ``scale_observations=True`` divided by ``layout.scale()``, in ``[-1, 1]``);
+action ``Discrete(3)`` (0 / 1 / 2 = decelerate / hold / accelerate); reward the aircraft's
+reward. ``infos[agent]`` holds the truth the policy must not see: ``cost``,
 ``active``, ``acted``, ``arrived``, ``nmac`` (an NMAC of this aircraft began this step),
 ``nmac_partners`` (their slots), ``nearest_separation_m``, ``position_m`` ``(2,)``,
 ``intruder_ids`` ``(K,)`` (slot in each intruder slot, -1 empty), ``nmac_count`` (episode,
 all aircraft), ``time_s``; each action filter's per-aircraft report under its
 ``report_key`` (e.g. ``infos[agent]["cbf"]["overridden"]``); at the episode's end also
 ``episode_stats`` (see ``UASSep-v0``) and the filters' ``<report_key>_episode`` rates.
+In both modes a step's dicts hold the agents that flew it (and, live, the ones that joined).
 
 Seeds: ``reset(seed=s)`` flies the traffic of ``UASSep-v0`` reset with seed ``s`` and also
 seeds every agent's action and observation space (so sampled actions replay).
@@ -98,7 +110,11 @@ class UASSepParallelEnv(ParallelEnv):  # type: ignore[misc]
         stages: :class:`~uas_sep_env.stages.Stage` objects applied in order as
             :class:`~uas_sep_env.wrappers.StageWrapper` (the first is innermost); an action
             filter filters the joint action of all agents.
-        fixed_agents: ``False`` (live agents, default) or ``True`` (every slot always present).
+        fixed_agents: ``False`` (live agents, default) or ``True`` (every slot an agent from
+            reset until its aircraft arrives).
+        scale_observations: Divide each row by ``layout.scale()`` (outermost, after the
+            stages; :class:`~uas_sep_env.scaling.ScaleObservation`), for policies that expect
+            inputs of order one (SB3's MLPs).
         render_mode: ``None``, ``"rgb_array"`` or ``"human"`` (rendered by the single env).
         **env_kwargs: Keyword arguments of ``UASSep-v0`` (``scenario``, ``sensing_range_m``,
             ``num_intruders``, ``reward_fn``, ``cost_fn``, ``device``).
@@ -112,10 +128,11 @@ class UASSepParallelEnv(ParallelEnv):  # type: ignore[misc]
                 "is_parallelizable": True}
 
     def __init__(self, *, stages: Sequence[Stage] = (), fixed_agents: bool = False,
-                 render_mode: str | None = None, **env_kwargs: Any) -> None:
+                 scale_observations: bool = False, render_mode: str | None = None, **env_kwargs: Any) -> None:
         super().__init__()
-        if not isinstance(fixed_agents, bool):
-            raise TypeError(f"fixed_agents must be a bool, got {type(fixed_agents).__name__} {fixed_agents!r}")
+        for name, flag in (("fixed_agents", fixed_agents), ("scale_observations", scale_observations)):
+            if not isinstance(flag, bool):
+                raise TypeError(f"{name} must be a bool, got {type(flag).__name__} {flag!r}")
         stages = _check_stages(stages)
         register_envs()
         from uas_sep_env.wrappers import StageWrapper
@@ -123,9 +140,14 @@ class UASSepParallelEnv(ParallelEnv):  # type: ignore[misc]
         env: gym.Env = gym.make(ENV_ID, render_mode=render_mode, **env_kwargs)
         for stage in stages:
             env = StageWrapper(env, stage)
+        if scale_observations:
+            from uas_sep_env.scaling import ScaleObservation
+
+            env = ScaleObservation(env)
         self.env = env
         self.stages = stages
         self.fixed_agents = fixed_agents
+        self.scale_observations = scale_observations
         self.render_mode = render_mode
         self.layout = env.get_wrapper_attr("layout")
         box = env.observation_space["observation"]
@@ -252,17 +274,19 @@ class UASSepParallelEnv(ParallelEnv):  # type: ignore[misc]
         return self._live_step(obs, terminated, truncated, info)
 
     def _fixed_step(self, obs: dict[str, Any], terminated: bool, truncated: bool, info: dict[str, Any]) -> Any:
-        end = terminated or truncated
+        # The agents before this step: every slot whose aircraft has not arrived yet.
         agents = self.agents
-        rows, rewards = obs["observation"], info["agent_rewards"]
-        observations = {a: rows[i] for i, a in enumerate(agents)}
-        reward = {a: float(rewards[i]) for i, a in enumerate(agents)}
-        terminations = dict.fromkeys(agents, bool(terminated))
-        truncations = dict.fromkeys(agents, bool(truncated))
+        rows, rewards, arrived = obs["observation"], info["agent_rewards"], info["arrived"]
+        observations = {a: rows[self._index[a]] for a in agents}
+        reward = {a: float(rewards[self._index[a]]) for a in agents}
+        # An arrival ends exactly that agent (``terminated``: every flight has arrived).
+        terminations = {a: bool(arrived[self._index[a]]) or bool(terminated) for a in agents}
+        truncations = {a: bool(truncated) and not terminations[a] for a in agents}
+        end = terminated or truncated
         infos = self._infos(info, agents, end)
+        self.agents = [a for a in agents if not (terminations[a] or truncations[a])]
         if end:
             self._over = True
-            self.agents = []
         return observations, reward, terminations, truncations, infos
 
     def _live_step(self, obs: dict[str, Any], terminated: bool, truncated: bool, info: dict[str, Any]) -> Any:
@@ -309,8 +333,8 @@ class UASSepParallelEnv(ParallelEnv):  # type: ignore[misc]
         self.env.close()
 
 
-def parallel_env(*, stages: Sequence[Stage] = (), fixed_agents: bool = False, render_mode: str | None = None,
-                 **env_kwargs: Any) -> UASSepParallelEnv:
+def parallel_env(*, stages: Sequence[Stage] = (), fixed_agents: bool = False, scale_observations: bool = False,
+                 render_mode: str | None = None, **env_kwargs: Any) -> UASSepParallelEnv:
     """A PettingZoo ``ParallelEnv`` over ``UASSep-v0`` (module docstring; same arguments as
     :class:`UASSepParallelEnv`).
 
@@ -324,4 +348,5 @@ def parallel_env(*, stages: Sequence[Stage] = (), fixed_agents: bool = False, re
         >>> env.observation_space("uav_0").shape, sorted(infos[env.agents[0]]["cbf"])
         ((44,), ['filtered_action', 'infeasible', 'min_barrier', 'nominal_action', 'overridden'])
     """
-    return UASSepParallelEnv(stages=stages, fixed_agents=fixed_agents, render_mode=render_mode, **env_kwargs)
+    return UASSepParallelEnv(stages=stages, fixed_agents=fixed_agents, scale_observations=scale_observations,
+                             render_mode=render_mode, **env_kwargs)

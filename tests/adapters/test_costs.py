@@ -50,7 +50,8 @@ def test_pettingzoo_and_sb3_costs_equal_the_nmac_starts() -> None:
     pz.reset(seed=0)
     for t in range(len(team)):
         _, _, terminations, truncations, infos = pz.step({a: 1 for a in pz.agents})
-        per = np.array([infos[a]["cost"] for a in pz.possible_agents])
+        # The step's agents (fixed mode: every slot whose aircraft had not arrived); others cost 0.
+        per = np.array([infos[a]["cost"] if a in infos else 0.0 for a in pz.possible_agents])
         np.testing.assert_allclose(per, agents[t])
         assert per.sum() == pytest.approx(team[t])
         assert set(np.unique(per)) <= {0.0, 0.5, 1.0, 1.5, 2.0}

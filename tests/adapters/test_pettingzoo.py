@@ -147,7 +147,7 @@ def test_per_agent_entries_equal_the_gym_rows(tiny_scenario: Scenario, fixed: bo
             assert infos[agent]["nearest_separation_m"] == float(info["nearest_separation_m"][i])
             np.testing.assert_array_equal(infos[agent]["intruder_ids"], info["intruder_ids"][i])
             assert infos[agent]["cbf"]["filtered_action"] == info["cbf"]["filtered_action"][i]
-            assert terminations[agent] == (bool(terminated) or (not fixed and bool(info["arrived"][i])))
+            assert terminations[agent] == (bool(terminated) or bool(info["arrived"][i]))  # both modes
             compared += 1
         if not env.agents:
             assert terminated or truncated
@@ -223,28 +223,78 @@ def test_an_action_filter_filters_the_joint_action() -> None:
 
 
 # ---------------------------------------------------------------------- fixed agents
-def test_fixed_agents_are_always_present_and_inactive_ones_ignored(tiny_scenario: Scenario) -> None:
+def test_fixed_agents_are_present_from_reset_until_arrival_and_inactive_ones_ignored(
+        tiny_scenario: Scenario) -> None:
     runs = []
     for inactive_code in (0, 2):
         env = parallel_env(fixed_agents=True, scenario=tiny_scenario)
         observations, infos = env.reset(seed=1)
+        assert env.agents == env.possible_agents
+        arrived: set[str] = set()
         trace = []
         while env.agents:
-            assert env.agents == env.possible_agents
+            assert env.agents == [a for a in env.possible_agents if a not in arrived]
             for agent, row in observations.items():
                 if not infos[agent]["active"]:
                     assert not row.any()
             actions = {a: (1 if infos[a]["active"] else inactive_code) for a in env.agents}
-            observations, rewards, _, _, infos = env.step(actions)
-            trace.append((np.stack(list(observations.values())), list(rewards.values())))
-            for agent in env.possible_agents:
+            observations, rewards, terminations, _, infos = env.step(actions)
+            arrived |= {a for a, done in terminations.items() if done}
+            trace.append(sorted((a, observations[a].tobytes(), rewards[a]) for a in observations))
+            for agent in observations:
                 if not infos[agent]["acted"]:
                     assert rewards[agent] == 0.0
+        assert arrived == set(env.possible_agents)  # the tiny scenario ends with every arrival
         runs.append(trace)
-    assert len(runs[0]) == len(runs[1])
-    for (o0, r0), (o1, r1) in zip(*runs, strict=True):
-        np.testing.assert_array_equal(o0, o1)
-        assert r0 == r1
+    assert runs[0] == runs[1]
+
+
+@pytest.mark.parametrize("ending", ["arrivals", "time limit"])
+def test_fixed_mode_an_arrival_terminates_exactly_that_agent(tiny_scenario: Scenario, ending: str) -> None:
+    scenario = tiny_scenario if ending == "arrivals" else Scenario(
+        name="short", routes=tiny_scenario.routes, spawn_window_s=120.0, min_spawn_spacing_m=150.0,
+        time_limit_s=150)  # some flights arrive, the others are cut off
+    env = parallel_env(fixed_agents=True, scenario=scenario)
+    reference = gym.make("UASSep-v0", scenario=scenario)
+    env.reset(seed=4)
+    reference.reset(seed=4)
+    rng = np.random.default_rng(1)
+    ended_by_arrival: set[str] = set()
+    while env.agents:
+        before = list(env.agents)
+        codes = rng.integers(0, 3, size=6)
+        _, rewards, terminations, truncations, infos = env.step({a: int(codes[int(a[4:])]) for a in before})
+        _, _, terminated, truncated, info = reference.step(codes)
+        arrivals = {agent_name(i) for i in np.flatnonzero(info["arrived"])}
+        assert set(terminations) == set(before)  # the step's dicts: the agents that were present
+        assert {a for a, done in terminations.items() if done} == arrivals  # exactly the arriving ones
+        assert all(infos[a]["arrived"] and not truncations[a] for a in arrivals)
+        if truncated:
+            assert {a for a, cut in truncations.items() if cut} == set(before) - arrivals
+        else:
+            assert not any(truncations.values())
+        assert env.agents == ([] if terminated or truncated else [a for a in before if a not in arrivals])
+        ended_by_arrival |= arrivals
+    assert terminated == (ending == "arrivals") and truncated == (ending == "time limit")
+    if ending == "arrivals":
+        assert ended_by_arrival == set(env.possible_agents)
+    else:
+        assert 0 < len(ended_by_arrival) < 6
+
+
+def test_fixed_mode_the_slots_next_flight_is_a_fresh_episode(tiny_scenario: Scenario) -> None:
+    """A slot flies once per episode; its next flight is the next episode's, where the agent
+    is back from reset (PettingZoo revives no agent within an episode)."""
+    env = parallel_env(fixed_agents=True, scenario=tiny_scenario)
+    for seed in (0, 1):
+        env.reset(seed=seed)
+        assert env.agents == env.possible_agents
+        terminated_once: set[str] = set()
+        while env.agents:
+            _, _, terminations, truncations, _ = env.step({a: 1 for a in env.agents})
+            assert not terminated_once & set(terminations)  # a terminated agent never steps again
+            terminated_once |= {a for a in terminations if terminations[a] or truncations[a]}
+        assert terminated_once == set(env.possible_agents)
 
 
 # ---------------------------------------------------------------------- bad input

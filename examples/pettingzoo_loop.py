@@ -1,8 +1,9 @@
 """A PettingZoo loop: one agent per flight, under the paper's adversary and the CBF filter.
 
 Live mode (agents appear when their flight spawns and leave when it arrives) with a random
-policy, then fixed mode (every slot always present, zero rows while not flying, for
-SuperSuit-style vectorisation) with hold speed; both print the episode's NMAC figures.
+policy, then fixed mode (every slot an agent from reset, zero rows until its flight spawns,
+leaving when it arrives) with hold speed; both print the episode's NMAC figures. For
+SuperSuit and SB3 see examples/supersuit_ppo.py.
 
 Run::
 
@@ -39,14 +40,14 @@ def live(steps: int | None, seed: int) -> None:
 def fixed(steps: int | None, seed: int) -> None:
     env = parallel_env(fixed_agents=True, stages=(make_threat("adversarial", 0.5),))
     observations, infos = env.reset(seed=seed)
-    t = 0
+    t, arrived = 0, 0
     while env.agents and (steps is None or t < steps):
         observations, rewards, terminations, truncations, infos = env.step({agent: 1 for agent in env.agents})
+        arrived += sum(terminations.values())  # an arrival terminates exactly that agent
         t += 1
-        if any(terminations.values()) or any(truncations.values()):
-            break
     flying = sum(bool(info["active"]) for info in infos.values())
-    print(f"fixed mode: {len(env.possible_agents)} agents throughout, {flying} flying after {t} steps, "
+    print(f"fixed mode: {len(env.possible_agents)} agents at reset, {arrived} arrived (terminated) and "
+          f"{len(env.agents)} left after {t} steps, {flying} flying, "
           f"{next(iter(infos.values()))['nmac_count']} NMACs (hold speed)")
 
 

@@ -16,6 +16,7 @@ SMOKE = {
     "custom_scenario.py": ["--smoke"],
     "pettingzoo_loop.py": ["--smoke"],
     "sb3_ppo.py": ["--smoke"],
+    "supersuit_ppo.py": ["--smoke"],
     "torchrl_mappo.py": ["--smoke"],
     "plot_encounter.py": [],
 }
@@ -30,7 +31,9 @@ def test_every_example_is_covered() -> None:
 @pytest.mark.parametrize("name", sorted(SMOKE))
 def test_example_runs(name: str, tmp_path: Path) -> None:
     args = list(SMOKE[name])
-    if name == "sb3_ppo.py":
+    if name == "supersuit_ppo.py":
+        pytest.importorskip("supersuit")  # the test extra installs it; skip where it is absent
+    if name in ("sb3_ppo.py", "supersuit_ppo.py"):
         args += ["--out", str(tmp_path / "ppo")]
     if name == "plot_encounter.py":
         args += ["--out", str(tmp_path / "encounter.png")]

@@ -1,4 +1,4 @@
-"""The code of docs/ecosystem.md's PettingZoo and Stable-Baselines3 sections runs (each
+"""The code of docs/ecosystem.md's PettingZoo, Stable-Baselines3 and SuperSuit sections runs (each
 section's ```python blocks in order, in one namespace)."""
 
 from __future__ import annotations
@@ -21,10 +21,12 @@ def section_blocks(title: str) -> list[str]:
     return re.findall(r"```python\n(.*?)```", section, re.S)
 
 
-@pytest.mark.parametrize("title", ["PettingZoo", "Stable-Baselines3"])
+@pytest.mark.parametrize("title", ["PettingZoo", "Stable-Baselines3", "SuperSuit"])
 def test_section_code_runs(title: str) -> None:
+    if title == "SuperSuit":
+        pytest.importorskip("supersuit")
     blocks = section_blocks(title)
-    assert len(blocks) >= 2
+    assert len(blocks) >= (1 if title == "SuperSuit" else 2)
     previous = torch.get_num_threads()
     torch.set_num_threads(1)  # tiny policies on a shared CPU (see the throughput note)
     try:

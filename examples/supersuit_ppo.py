@@ -10,9 +10,10 @@ them, whose episodes return 0), and ``SeededSB3VecEnv`` gives SB3 its seeding (`
 Observations are divided by the layout's frozen scale (``parallel_env(scale_observations=True)``).
 
 The trained model is saved as ``<out>.zip`` (SB3's format) with ``<out>.json`` (the settings
-and the observation scale), then evaluated with the package's batched evaluator on seeds
-``0 .. episodes-1`` of the default scenario (each flying aircraft's scaled row through the
-shared network, arg-max action).
+and the observation scale), and its actor as weights only (``<out>_actor.pt`` + ``.json``,
+:mod:`uas_sep_env.baselines.row_mlp`), which is then evaluated with the package's batched
+evaluator on seeds ``0 .. episodes-1`` of the default scenario (each flying aircraft's scaled
+row through the shared network, arg-max action).
 
 Run::
 
@@ -56,25 +57,20 @@ def make_env(copies: int, seed: int, smoke: bool) -> tuple[Any, np.ndarray]:
     return venv, pz.layout.scale()
 
 
-class SharedPolicy:
-    """The trained network as a package policy: each flying aircraft's row, divided by the
-    training scale, through the one shared network (arg-max); slots not flying hold."""
+def export_actor(model: Any, path: Path, scale: np.ndarray) -> Any:
+    """The shared actor (SB3 ``MlpPolicy``: ``policy_net`` then ``action_net``) as a weights-only
+    row MLP (``<path>.pt`` + ``<path>.json``, :mod:`uas_sep_env.baselines.row_mlp`)."""
+    from uas_sep_env.baselines.row_mlp import RowMLPPolicy, row_mlp
 
-    name = "supersuit-ppo"
-
-    def __init__(self, model: Any, scale: np.ndarray) -> None:
-        self.model, self.scale = model, torch.as_tensor(scale, dtype=torch.float32)
-
-    def __call__(self, tensordict: Any) -> Any:
-        from uas_sep_env.keys import ACTION_KEY, ACTIVE_KEY, OBSERVATION_KEY
-
-        rows = tensordict.get(OBSERVATION_KEY)
-        active = tensordict.get(ACTIVE_KEY).reshape(rows.shape[:-1]).bool()
-        scaled = (rows / self.scale).reshape(-1, rows.shape[-1])
-        with torch.no_grad():
-            codes = self.model.policy.get_distribution(scaled).mode().reshape(rows.shape[:-1])
-        tensordict.set(ACTION_KEY, torch.where(active, codes, torch.ones_like(codes)))
-        return tensordict
+    body, head = model.policy.mlp_extractor.policy_net, model.policy.action_net
+    hidden = [layer.out_features for layer in body if isinstance(layer, torch.nn.Linear)]
+    network = row_mlp(body[0].in_features, hidden, "tanh")
+    linears = [layer for layer in (*body, head) if isinstance(layer, torch.nn.Linear)]
+    targets = [layer for layer in network if isinstance(layer, torch.nn.Linear)]
+    for source, target in zip(linears, targets, strict=True):
+        target.load_state_dict(source.state_dict())
+    return RowMLPPolicy.save(path, network, hidden=hidden, activation="tanh", scale=scale,
+                             source={"library": "stable-baselines3 + supersuit", "algorithm": "PPO"})
 
 
 def train(args: argparse.Namespace) -> tuple[Any, Any, np.ndarray, float]:
@@ -131,12 +127,16 @@ def main() -> None:
             "seed": args.seed, "n_steps": args.n_steps, "batch_size": args.batch_size, "epochs": args.epochs,
             "lr": args.lr, "ent_coef": args.ent_coef}
     args.out.with_suffix(".json").write_text(json.dumps(meta, indent=2) + "\n")
-    print(f"saved {args.out.with_suffix('.zip')} and {args.out.with_suffix('.json')}")
+    actor = export_actor(model, args.out.with_name(args.out.name + "_actor"), scale)
+    print(f"saved {args.out.with_suffix('.zip')}, {args.out.with_suffix('.json')} and the actor {actor[0]}")
+
+    from uas_sep_env.baselines.row_mlp import RowMLPPolicy
 
     from uas_sep_env.evaluation import evaluate
 
-    result = evaluate(SharedPolicy(model, scale), episodes=1 if args.smoke else args.episodes, seed=0,
-                      progress=False, **({"scenario": smoke_scenario()} if args.smoke else {}))
+    policy = RowMLPPolicy.load(actor[0])  # weights only: what `uas-sep` could fly without SB3
+    result = evaluate(policy, episodes=1 if args.smoke else args.episodes, seed=0, progress=False,
+                      name="supersuit-ppo", **({"scenario": smoke_scenario()} if args.smoke else {}))
     print(result.format_summary())
 
 

@@ -12,6 +12,7 @@ Usage::
 
     python benchmarks/stack_step_cost.py                    # B = 256, one thread
     python benchmarks/stack_step_cost.py --batch 64 --rounds 80
+    python benchmarks/stack_step_cost.py --stacks "degradation,degradation + predictive"
 """
 
 from __future__ import annotations
@@ -25,7 +26,12 @@ import torch
 from torchrl.envs import Compose, Transform, TransformedEnv
 
 from uas_sep_env import UASSepTorchEnv
-from uas_sep_env.filters import CBFActionFilterTransform, GNSSDegradationTransform, ObservationFilterTransform
+from uas_sep_env.filters import (
+    CBFActionFilterTransform,
+    GNSSDegradationTransform,
+    ObservationFilterTransform,
+    PredictiveFilterTransform,
+)
 from uas_sep_env.keys import ACTION_KEY
 
 STACKS: dict[str, Callable[[], Transform]] = {
@@ -35,13 +41,16 @@ STACKS: dict[str, Callable[[], Transform]] = {
     "degradation + CBF": lambda: Compose(GNSSDegradationTransform(R=0.5), CBFActionFilterTransform(R_max=0.5)),
     "degradation + CBF + observation filter": lambda: Compose(
         GNSSDegradationTransform(R=0.5), CBFActionFilterTransform(R_max=0.5), ObservationFilterTransform(R_max=0.5)),
+    "degradation + predictive": lambda: Compose(GNSSDegradationTransform(R=0.5), PredictiveFilterTransform(R_max=0.5)),
 }
 
 
-def measure(batch: int, warmup: int, rounds: int, steps: int) -> dict[str, list[float]]:
-    """Per-round mean step times (ms) of the bare env and each stack."""
+
+def measure(batch: int, warmup: int, rounds: int, steps: int,
+            stacks: tuple[str, ...] = tuple(STACKS)) -> dict[str, list[float]]:
+    """Per-round mean step times (ms) of the bare env and each stack named in ``stacks``."""
     base = UASSepTorchEnv(num_envs=batch, seed=0, validate_actions=False)
-    envs = {"bare env": base, **{name: TransformedEnv(base, make()) for name, make in STACKS.items()}}
+    envs = {"bare env": base, **{name: TransformedEnv(base, STACKS[name]()) for name in stacks}}
     tds = {name: env.reset() for name, env in envs.items()}
     hold = torch.ones(batch, base.n_flights, dtype=torch.long)
     td = tds["bare env"]
@@ -70,9 +79,15 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=40)
     parser.add_argument("--steps", type=int, default=2, help="steps per stack per round")
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
+    parser.add_argument("--stacks", default=",".join(STACKS),
+                        help=f"comma-separated stacks to pair with the bare step, of: {', '.join(STACKS)}")
     args = parser.parse_args()
+    stacks = tuple(name.strip() for name in args.stacks.split(",") if name.strip())
+    unknown = [name for name in stacks if name not in STACKS]
+    if unknown:
+        parser.error(f"unknown --stacks {unknown}; choose from {list(STACKS)}")
     torch.set_num_threads(args.threads)
-    samples = measure(args.batch, args.warmup, args.rounds, args.steps)
+    samples = measure(args.batch, args.warmup, args.rounds, args.steps, stacks)
     bare = samples["bare env"]
     print(f"torch {torch.__version__}, {args.threads} thread(s), B = {args.batch}, {args.rounds} rounds x "
           f"{args.steps} steps after {args.warmup} warm-up steps")

@@ -29,7 +29,13 @@ from .registry import (
     stage_class,
     stage_names,
 )
-from .safety import CBFSafetyFilter, PredictiveSafetyFilter, RightOfWayPredictiveFilter, WorstCaseObservationFilter
+from .safety import (
+    CBFSafetyFilter,
+    CertifiedSafetyFilter,
+    PredictiveSafetyFilter,
+    RightOfWayPredictiveFilter,
+    WorstCaseObservationFilter,
+)
 from .threats import AdversarialDegradation, ContaminationDegradation, UniformDegradation
 
 __all__ = [
@@ -38,7 +44,7 @@ __all__ = [
     "register_stage", "registered_stages", "stage_class", "stage_names", "make_threat",
     "make_filter", "AdversarialDegradation", "ContaminationDegradation", "UniformDegradation",
     "WorstCaseObservationFilter", "CBFSafetyFilter", "PredictiveSafetyFilter", "RightOfWayPredictiveFilter",
-    "StageWrapper", "VectorStageWrapper",
+    "CertifiedSafetyFilter", "StageWrapper", "VectorStageWrapper",
     "StageTransform", "apply_stages",
 ]
 

@@ -7,9 +7,10 @@ from typing import Any
 
 from uas_sep_env.bounds import PAPER_BOUNDS, GNSSBounds
 from uas_sep_env.constants import NMAC_DISTANCE_M
+from uas_sep_env.filters.fused import KERNELS
 from uas_sep_env.filters.params import check_parameter
-from uas_sep_env.filters.predictive import BACKUPS, give_way, predictive_slack
-from uas_sep_env.filters.worst_case import SOLVERS, worst_case_state
+from uas_sep_env.filters.predictive import BACKUPS, predictive_assessment
+from uas_sep_env.filters.worst_case import SOLVERS
 from uas_sep_env.layout import ObservationLayout
 from uas_sep_env.validation import check_choice, check_int, check_number
 
@@ -54,6 +55,8 @@ class PredictiveSafetyFilter(ActionStage):
             (:func:`~uas_sep_env.filters.worst_case.worst_case_state`).
         aircraft_bounds: ``"uniform"`` or ``"accuracy"`` (per-aircraft bounds from the
             broadcast accuracy, capped at ``R_max``; see :mod:`._bounds`).
+        kernel: ``"auto"`` (default: the compiled kernel on the CPU), ``"torch"`` (the
+            reference) or ``"fused"`` (:func:`~uas_sep_env.filters.predictive.predictive_assessment`).
         layout, seed: As for every stage (deterministic: ``seed`` unused).
     """
 
@@ -64,9 +67,10 @@ class PredictiveSafetyFilter(ActionStage):
     def __init__(self, R_max: Any, *, horizon_s: int = 30, separation_m: float = 2.0 * NMAC_DISTANCE_M,
                  backup: str = "best", fallback: str = "least_violating", alpha_s: Any = 5.0, solver: str = "paper",
                  bounds: GNSSBounds = PAPER_BOUNDS, aircraft_bounds: str = "uniform",
-                 layout: ObservationLayout | None = None, seed: int | None = None) -> None:
+                 kernel: str = "auto", layout: ObservationLayout | None = None, seed: int | None = None) -> None:
         super().__init__(layout, seed)
         self.R_max = check_parameter(R_max, "R_max", "unit")
+        self.kernel = check_choice(kernel, "kernel", KERNELS)
         self.horizon_s = check_int(horizon_s, "horizon_s", 1, 120)
         self.separation_m = check_number(separation_m, "separation_m", 0.0, 10_000.0, low_open=True)
         self.backup = check_choice(backup, "backup", BACKUPS)
@@ -77,16 +81,16 @@ class PredictiveSafetyFilter(ActionStage):
         self.aircraft_bounds = check_choice(aircraft_bounds, "aircraft_bounds", AIRCRAFT_BOUNDS)
         self._record(R_max=self.R_max, horizon_s=self.horizon_s, separation_m=self.separation_m,
                      backup=self.backup, fallback=self.fallback, alpha_s=self.alpha_s, solver=self.solver,
-                     bounds=self.bounds, aircraft_bounds=self.aircraft_bounds)
+                     bounds=self.bounds, aircraft_bounds=self.aircraft_bounds,
+                     **({"kernel": self.kernel} if self.kernel != "auto" else {}))
 
     def assess(self, ctx: StageContext) -> Assessment:
         own, intruder = aircraft_bounds(ctx, self.R_max, self.bounds, self.aircraft_bounds)
-        state = worst_case_state(ctx.layout, ctx.observation, self.R_max, bounds=self.bounds,
-                                 alpha_s=self.alpha_s, solver=self.solver, pairs=ctx.pairs(),
-                                 own_R_max=own, intruder_R_max=intruder)
-        constrain = give_way(state.pairs) if self.right_of_way else None
-        slack = predictive_slack(state, self.horizon_s, d_safe_m=self.separation_m, constrain=constrain,
-                                 backup=self.backup)
+        slack = predictive_assessment(
+            ctx.layout, ctx.observation, self.R_max, horizon_s=self.horizon_s, d_safe_m=self.separation_m,
+            bounds=self.bounds, alpha_s=self.alpha_s, solver=self.solver, backup=self.backup,
+            right_of_way=self.right_of_way, pairs=ctx.pairs() if self.right_of_way else None,
+            index=ctx.slot_index, own_R_max=own, intruder_R_max=intruder, kernel=self.kernel)
         return Assessment(slack, {"best_slack_m": slack.amax(-1)})
 
 

@@ -1,0 +1,125 @@
+r"""The certified action filter's math: a separation lower bound over the whole uncertainty set.
+
+For each first code ``a`` and backup ``b`` (the plan ``(a, b)`` of
+:mod:`uas_sep_env.filters.plan_kernel`: ``a`` for one step, then ``b`` held, the own speed by
+the environment's law) and each intruder ``j`` in view, with ``r = p_i - p_j``:
+
+* **nominal track** from the observation itself (the centre of ``U(o, R_max)``):
+  ``r̄(t) = r~ + S̄(t) d_i - t v~_j d_j``, ``S̄`` the own distance flown under the plan from
+  the observed speed ``v~_i``, piecewise linear in continuous time (the own speed is constant
+  within each step, as the simulator moves aircraft);
+* **error radius**: for every true state in ``U(o, R_max)`` (positions within
+  ``delta_p = R kappa_p`` per axis, speeds within ``delta_v = R kappa_v``, headings exact)
+  and an intruder at constant velocity, the true relative position is
+  ``r(t) = r̄(t) + e_p + dS_i(t) d_i - dS_j(t) d_j`` with ``e_p`` in the box of half-width
+  ``delta_p,i + delta_p,j`` (so ``|e_p| <= sqrt(2) (delta_p,i + delta_p,j)``),
+  ``|dS_i(t)| <= delta_v,i t`` (the speed law ``v -> clip(v + c, 7.5, 36)`` is
+  non-expansive, so a speed error never grows) and ``dS_j(t) = t dv_j``, ``|dv_j| <=
+  delta_v,j``; over the four corners ``|dS_i d_i - dS_j d_j| <= e_v t`` with
+  ``e_v = sqrt(delta_v,i^2 + delta_v,j^2 + 2 delta_v,i delta_v,j |d_i . d_j|)``;
+* **lower bound**: ``|r(t)| >= |r̄(t)| - e_p - e_v t`` (triangle inequality), minimised in
+  closed form on each linear piece of ``r̄`` over continuous ``t in [0, H dt]``
+  (:func:`~uas_sep_env.filters.plan_kernel.segment_lower_bound`).
+
+A plan is **certified** when its bound is at least ``D_safe`` for **every** intruder in view
+(one plan for all of them); a code is certified when one of its three plans is. The slack of
+code ``a`` is ``max_b min_j LB_ab,j - D_safe`` (m; ``+inf`` with no intruder in view), so the
+least-violating fallback applies the code with the largest certified lower bound. See
+docs/filters.md, "Certified action filter", for the theorem and its assumptions.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+import torch
+
+from uas_sep_env.bounds import GNSSBounds
+from uas_sep_env.constants import NMAC_DISTANCE_M, STEP_S
+
+from . import plan_kernel
+from .pairs import PairList
+from .params import Parameter
+from .predictive import plan_pairs, speed_law
+
+__all__ = ["INTRUDER_MODELS", "CertifiedAssessment", "plan_errors", "certified_assessment"]
+
+INTRUDER_MODELS: tuple[str, ...] = ("constant_velocity",)
+"""Intruder motion the certificate assumes over the horizon."""
+
+
+class CertifiedAssessment(NamedTuple):
+    """Per row and first code (``(R, 3)`` over the pair list's flat rows).
+
+    Attributes:
+        slack: ``max_b min_j LB_ab,j - D_safe`` (m), ``+inf`` without an intruder in view.
+        backup: The maximising backup code ``b`` (ties: hold, then decelerate).
+    """
+
+    slack: torch.Tensor
+    backup: torch.Tensor
+
+
+def _rates(pairs: PairList, R_max: Parameter, values: torch.Tensor | None, per_row: bool) -> torch.Tensor:
+    """``(Q,)`` bound rate of the observer (``per_row``) or of the intruder of each pair."""
+    like = pairs.r_east
+    if values is None:
+        rate = pairs.pair_parameter(R_max, "R_max")
+        return torch.as_tensor(rate, dtype=like.dtype, device=like.device).expand_as(like)
+    values = values.to(device=like.device, dtype=like.dtype)
+    if per_row:
+        return values.reshape(-1).index_select(0, pairs.row)
+    return values.reshape(-1).index_select(0, pairs.row * pairs.num_slots + pairs.slot)
+
+
+def plan_errors(pairs: PairList, R_max: Parameter, bounds: GNSSBounds, own_R_max: torch.Tensor | None = None,
+                intruder_R_max: torch.Tensor | None = None) -> plan_kernel.PlanErrors:
+    """The error radii of every pair (module docstring): ``sqrt(2) (delta_p,i + delta_p,j)`` (m)
+    and ``e_v`` (m/s), from ``R_max`` (number or per-batch-row tensor) or the per-aircraft
+    bounds ``own_R_max (..., N)`` / ``intruder_R_max (..., N, K)``.
+
+    Raises:
+        ValueError: heading uncertainty (``bounds.kappa_heading_rad > 0``): the bound assumes
+            exact headings.
+    """
+    if bounds.kappa_heading_rad > 0:
+        raise ValueError(f"the certified filter assumes exact headings; got bounds.kappa_heading_rad = "
+                         f"{bounds.kappa_heading_rad} (use 0)")
+    ri = _rates(pairs, R_max, own_R_max, True).to(torch.float64)
+    rj = _rates(pairs, R_max, intruder_R_max, False).to(torch.float64)
+    position = math.sqrt(2.0) * (ri + rj) * bounds.kappa_pos_m
+    dvi, dvj = ri * bounds.kappa_speed_mps, rj * bounds.kappa_speed_mps
+    cos_gap = torch.cos(pairs.own_heading.to(torch.float64) - pairs.heading.to(torch.float64)).abs()
+    speed = torch.sqrt(dvi * dvi + dvj * dvj + 2.0 * dvi * dvj * cos_gap)
+    return plan_kernel.PlanErrors(np.ascontiguousarray(position.cpu().numpy()),
+                                  np.ascontiguousarray(speed.cpu().numpy()))
+
+
+def certified_assessment(pairs: PairList, R_max: Parameter, *, horizon_s: int, bounds: GNSSBounds,
+                         d_safe_m: float = NMAC_DISTANCE_M, intruder_model: str = "constant_velocity",
+                         own_R_max: torch.Tensor | None = None, intruder_R_max: torch.Tensor | None = None,
+                         step_s: float = STEP_S) -> CertifiedAssessment:
+    """Certified slack and backup per row and first code of the observed pairs (module
+    docstring), computed by the compiled kernel on the CPU (results back on the pairs' device).
+
+    Raises:
+        RuntimeError: numba is not installed (the certificate has no torch implementation).
+        ValueError: an unknown ``intruder_model``, or heading uncertainty.
+    """
+    if intruder_model not in INTRUDER_MODELS:
+        raise ValueError(f"unknown intruder_model {intruder_model!r}; choose one of {INTRUDER_MODELS}")
+    if not plan_kernel.AVAILABLE:
+        raise RuntimeError("the certified filter needs numba (pip install numba)")
+    errors = plan_errors(pairs, R_max, bounds, own_R_max, intruder_R_max)
+    kernel_pairs = plan_pairs(pairs.row, pairs.r_east, pairs.r_north, pairs.own_speed, pairs.speed,
+                              (*pairs.own_direction, *pairs.direction))
+    rows = pairs.num_rows
+    slack = np.full((rows, 3), np.inf)
+    backup = np.ones((rows, 3), dtype=np.int64)
+    plans = np.full((rows, plan_kernel.NUM_PLANS), np.inf)
+    plan_kernel.certified_rows(kernel_pairs, errors, speed_law(horizon_s, step_s), float(d_safe_m), plans, slack,
+                               backup)
+    device = pairs.r_east.device
+    return CertifiedAssessment(torch.from_numpy(slack).to(device), torch.from_numpy(backup).to(device))

@@ -90,9 +90,10 @@ def _bounds(r_max: float, n: int) -> np.ndarray:
     return np.array([dv] + [2 * dp, 2 * dp, dv] * n)
 
 
-def _certified_plans(observation: torch.Tensor, r_max: float, horizon: int) -> list[tuple[int, int, float]]:
+def _certified_plans(observation: torch.Tensor, r_max: float, horizon: int,
+                     model: str = "constant_velocity") -> list[tuple[int, int, float]]:
     pairs = read_pairs(LAYOUT, observation)
-    result = certified_assessment(pairs, r_max, horizon_s=horizon, bounds=KAPPA, d_safe_m=D)
+    result = certified_assessment(pairs, r_max, horizon_s=horizon, bounds=KAPPA, d_safe_m=D, intruder_model=model)
     slack, backup = result.slack[0], result.backup[0]
     return [(a, int(backup[a]), float(slack[a])) for a in range(3) if slack[a] >= 0]
 
@@ -106,29 +107,40 @@ def _truth_from(observation_truth: tuple, errors: np.ndarray) -> tuple:
     return (true_own, own_heading), slots
 
 
+def _changed(intruders: list[tuple[float, ...]], changes: np.ndarray) -> list[tuple[float, ...]]:
+    """The intruders with their speeds changed at the decision time (the ``"one_change"``
+    model: by at most one action, then held)."""
+    return [(e, n, s + c, h) for (e, n, s, h), c in zip(intruders, changes, strict=True)]
+
+
 @settings(max_examples=150, deadline=None)
 @given(seed=st.integers(0, 2**31), r_max=st.sampled_from([0.0, 0.3, 0.7, 1.0]), n=st.integers(1, K),
-       horizon=st.integers(1, 30), close=st.booleans())
+       horizon=st.integers(1, 30), close=st.booleans(), model=st.sampled_from(["constant_velocity", "one_change"]))
 def test_a_certified_plan_never_loses_separation_for_any_truth_in_the_box(seed: int, r_max: float, n: int,
-                                                                          horizon: int, close: bool) -> None:
+                                                                          horizon: int, close: bool,
+                                                                          model: str) -> None:
     rng = np.random.default_rng(seed)
     truth = _encounter(rng, n, close)
     half = _bounds(r_max, n)
     errors = rng.uniform(-half, half) if rng.random() < 0.5 else half * rng.choice([-1.0, 1.0], half.shape)
     observation = _observe(truth, errors)
-    for first, backup, _ in _certified_plans(observation, r_max, horizon):
-        separation = true_min_separation(truth[0], truth[0][0], truth[1], first, backup, horizon)
+    changes = np.zeros(n) if model == "constant_velocity" else SPEED_STEP_MPS * rng.choice([-1.0, 0.0, 1.0], n)
+    for first, backup, _ in _certified_plans(observation, r_max, horizon, model):
+        separation = true_min_separation(truth[0], truth[0][0], _changed(truth[1], changes), first, backup, horizon)
         assert separation >= D - 1e-6, (seed, first, backup, separation)
 
 
 def _worst_truth(observed: tuple, half: np.ndarray, first: int, backup: int, horizon: int,
-                 rng: np.random.Generator) -> float:
+                 rng: np.random.Generator, change: float = 0.0) -> float:
     """Counterexample search over the box: random points and corners, then a coordinate
     search (each coordinate tried at both ends, the centre and two random points, kept when
     the separation drops) from the best of them."""
+    n = len(observed[1])
+    half = np.concatenate([half, np.full(n, change)])  # the intruders' speed changes (one_change)
+
     def separation(e: np.ndarray) -> float:
-        own, intruders = _truth_from(observed, e)
-        return true_min_separation(own, own[0], intruders, first, backup, horizon)
+        own, intruders = _truth_from(observed, e[:-n])
+        return true_min_separation(own, own[0], _changed(intruders, e[-n:]), first, backup, horizon)
 
     starts = [rng.uniform(-half, half) for _ in range(20)] + [half * rng.choice([-1.0, 1.0], half.shape)
                                                             for _ in range(20)]
@@ -146,16 +158,18 @@ def _worst_truth(observed: tuple, half: np.ndarray, first: int, backup: int, hor
 
 
 @settings(max_examples=25, deadline=None)
-@given(seed=st.integers(0, 2**31), r_max=st.sampled_from([0.3, 0.7, 1.0]), n=st.integers(1, 2))
-def test_a_counterexample_search_over_the_box_finds_none(seed: int, r_max: float, n: int) -> None:
+@given(seed=st.integers(0, 2**31), r_max=st.sampled_from([0.3, 0.7, 1.0]), n=st.integers(1, 2),
+       model=st.sampled_from(["constant_velocity", "one_change"]))
+def test_a_counterexample_search_over_the_box_finds_none(seed: int, r_max: float, n: int, model: str) -> None:
     rng = np.random.default_rng(seed)
     horizon = 20
     truth = _encounter(rng, n, close=False)
     observed = truth  # the observation's own numbers; the truths searched lie around them
     observation = _observe(observed, np.zeros(1 + 3 * n))
     half = _bounds(r_max, n)
-    for first, backup, slack in _certified_plans(observation, r_max, horizon):
-        worst = _worst_truth(observed, half, first, backup, horizon, rng)
+    change = SPEED_STEP_MPS if model == "one_change" else 0.0
+    for first, backup, slack in _certified_plans(observation, r_max, horizon, model):
+        worst = _worst_truth(observed, half, first, backup, horizon, rng, change)
         assert worst >= D - 1e-6, (seed, first, backup, worst)
         assert worst >= D + slack - 1e-6  # the slack is a lower bound on the margin
 

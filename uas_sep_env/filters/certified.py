@@ -16,7 +16,9 @@ the environment's law) and each intruder ``j`` in view, with ``r = p_i - p_j``:
   ``|dS_i(t)| <= delta_v,i t`` (the speed law ``v -> clip(v + c, 7.5, 36)`` is
   non-expansive, so a speed error never grows) and ``dS_j(t) = t dv_j``, ``|dv_j| <=
   delta_v,j``; over the four corners ``|dS_i d_i - dS_j d_j| <= e_v t`` with
-  ``e_v = sqrt(delta_v,i^2 + delta_v,j^2 + 2 delta_v,i delta_v,j |d_i . d_j|)``;
+  ``e_v = sqrt(delta_v,i^2 + delta_v,j^2 + 2 delta_v,i delta_v,j |d_i . d_j|)`` (with
+  ``intruder_model="one_change"`` the intruder's interval widened by one action:
+  ``delta_v,j + 2.57``);
 * **lower bound**: ``|r(t)| >= |r̄(t)| - e_p - e_v t`` (triangle inequality), minimised in
   closed form on each linear piece of ``r̄`` over continuous ``t in [0, H dt]``
   (:func:`~uas_sep_env.filters.plan_kernel.segment_lower_bound`).
@@ -37,7 +39,7 @@ import numpy as np
 import torch
 
 from uas_sep_env.bounds import GNSSBounds
-from uas_sep_env.constants import NMAC_DISTANCE_M, STEP_S
+from uas_sep_env.constants import NMAC_DISTANCE_M, SPEED_STEP_MPS, STEP_S
 
 from . import plan_kernel
 from .pairs import PairList
@@ -46,8 +48,12 @@ from .predictive import plan_pairs, speed_law
 
 __all__ = ["INTRUDER_MODELS", "CertifiedAssessment", "plan_errors", "certified_assessment"]
 
-INTRUDER_MODELS: tuple[str, ...] = ("constant_velocity",)
-"""Intruder motion the certificate assumes over the horizon."""
+INTRUDER_MODELS: tuple[str, ...] = ("constant_velocity", "one_change")
+"""Intruder motion the certificate assumes over the horizon: ``"constant_velocity"`` (the
+observed velocity, within the speed bound), or ``"one_change"`` (the intruder may change its
+speed by one action, 2.57 m/s, at the decision time and then holds it: every aircraft of the
+environment moves at constant velocity within a step, so the first step's certificate then
+holds whatever the intruder commands)."""
 
 
 class CertifiedAssessment(NamedTuple):
@@ -75,10 +81,12 @@ def _rates(pairs: PairList, R_max: Parameter, values: torch.Tensor | None, per_r
 
 
 def plan_errors(pairs: PairList, R_max: Parameter, bounds: GNSSBounds, own_R_max: torch.Tensor | None = None,
-                intruder_R_max: torch.Tensor | None = None) -> plan_kernel.PlanErrors:
+                intruder_R_max: torch.Tensor | None = None, intruder_change_mps: float = 0.0
+                ) -> plan_kernel.PlanErrors:
     """The error radii of every pair (module docstring): ``sqrt(2) (delta_p,i + delta_p,j)`` (m)
     and ``e_v`` (m/s), from ``R_max`` (number or per-batch-row tensor) or the per-aircraft
-    bounds ``own_R_max (..., N)`` / ``intruder_R_max (..., N, K)``.
+    bounds ``own_R_max (..., N)`` / ``intruder_R_max (..., N, K)``; ``intruder_change_mps``
+    widens the intruder's speed interval (``"one_change"``: one action).
 
     Raises:
         ValueError: heading uncertainty (``bounds.kappa_heading_rad > 0``): the bound assumes
@@ -90,7 +98,7 @@ def plan_errors(pairs: PairList, R_max: Parameter, bounds: GNSSBounds, own_R_max
     ri = _rates(pairs, R_max, own_R_max, True).to(torch.float64)
     rj = _rates(pairs, R_max, intruder_R_max, False).to(torch.float64)
     position = math.sqrt(2.0) * (ri + rj) * bounds.kappa_pos_m
-    dvi, dvj = ri * bounds.kappa_speed_mps, rj * bounds.kappa_speed_mps
+    dvi, dvj = ri * bounds.kappa_speed_mps, rj * bounds.kappa_speed_mps + intruder_change_mps
     cos_gap = torch.cos(pairs.own_heading.to(torch.float64) - pairs.heading.to(torch.float64)).abs()
     speed = torch.sqrt(dvi * dvi + dvj * dvj + 2.0 * dvi * dvj * cos_gap)
     return plan_kernel.PlanErrors(np.ascontiguousarray(position.cpu().numpy()),
@@ -112,7 +120,8 @@ def certified_assessment(pairs: PairList, R_max: Parameter, *, horizon_s: int, b
         raise ValueError(f"unknown intruder_model {intruder_model!r}; choose one of {INTRUDER_MODELS}")
     if not plan_kernel.AVAILABLE:
         raise RuntimeError("the certified filter needs numba (pip install numba)")
-    errors = plan_errors(pairs, R_max, bounds, own_R_max, intruder_R_max)
+    change = SPEED_STEP_MPS if intruder_model == "one_change" else 0.0
+    errors = plan_errors(pairs, R_max, bounds, own_R_max, intruder_R_max, change)
     kernel_pairs = plan_pairs(pairs.row, pairs.r_east, pairs.r_north, pairs.own_speed, pairs.speed,
                               (*pairs.own_direction, *pairs.direction))
     rows = pairs.num_rows

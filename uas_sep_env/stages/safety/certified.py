@@ -24,7 +24,7 @@ class CertifiedSafetyFilter(ActionStage):
     """Keep the policy's command only if one backup plan starting with it keeps **every**
     intruder in view at ``separation_m`` or more over the next ``horizon_s`` seconds, in
     continuous time, for **every** state in ``U(o, R_max)``, intruders at constant velocity
-    (:mod:`uas_sep_env.filters.certified`; the theorem and its assumptions are in
+    or one action away from it (:mod:`uas_sep_env.filters.certified`; the theorem and its assumptions are in
     docs/filters.md, "Certified action filter").
 
     A code is *certified* when one of its plans (the code for one second, then decelerate,
@@ -45,8 +45,10 @@ class CertifiedSafetyFilter(ActionStage):
             assumed within ``R_max kappa`` of the observation, componentwise.
         horizon_s: Horizon ``H`` in whole seconds, 1..120 (default 20).
         separation_m: Separation to certify (m, > 0; default ``D_safe`` = 100).
-        intruder_model: ``"constant_velocity"`` (the only one: see the docs for why the
-            action-limited model is not offered).
+        intruder_model: ``"constant_velocity"`` (default) or ``"one_change"`` (the intruder
+            may also change its speed by one action at the decision time, then holds it: the
+            model under which a certified step is NMAC-free in the environment whatever the
+            other aircraft command; see the docs).
         fallback: With no code certified, ``"least_violating"`` (default: the largest lower
             bound) or ``"nominal"`` (the policy's code); either way the decision is
             reported uncertified.

@@ -21,6 +21,7 @@ from hypothesis import strategies as st
 from uas_sep_env.bounds import GNSSBounds
 from uas_sep_env.constants import MAX_SPEED_MPS, MIN_SPEED_MPS, SPEED_STEP_MPS
 from uas_sep_env.filters.certified import certified_assessment
+from uas_sep_env.filters.plan_kernel import CLOSING_MPS
 from uas_sep_env.filters.pairs import read_pairs
 from uas_sep_env.layout import ObservationLayout
 from uas_sep_env.stages import CertifiedSafetyFilter, make_filter
@@ -39,9 +40,9 @@ def _segment_min(p: np.ndarray, v: np.ndarray, duration: float) -> float:
 
 
 def true_min_separation(own: tuple[float, float], own_speed: float, intruders: list[tuple[float, ...]],
-                        first: int, backup: int, horizon: int) -> float:
-    """Least true separation over ``[0, H]`` s (continuous) of the own aircraft flying plan
-    ``(first, backup)`` from ``own_speed`` along heading ``own[1]``, against intruders
+                        first: int, backup: int, horizon: float) -> float:
+    """Least true separation over ``[0, horizon]`` s (continuous) of the own aircraft flying
+    plan ``(first, backup)`` from ``own_speed`` along heading ``own[1]``, against intruders
     ``(rel_east, rel_north, speed, heading)`` (intruder minus own) at constant velocity."""
     d_i = np.array([math.cos(own[1]), math.sin(own[1])])
     best = math.inf
@@ -49,11 +50,11 @@ def true_min_separation(own: tuple[float, float], own_speed: float, intruders: l
         u = speed * np.array([math.cos(heading), math.sin(heading)])
         r = -np.array([rel_e, rel_n])  # p_i - p_j
         v = own_speed
-        for k in range(horizon):
+        for k in range(math.ceil(horizon)):
             change = (first if k == 0 else backup) - 1
             v = min(max(v + SPEED_STEP_MPS * change, MIN_SPEED_MPS), MAX_SPEED_MPS)
             w = v * d_i - u
-            best = min(best, _segment_min(r, w, 1.0))
+            best = min(best, _segment_min(r, w, min(1.0, horizon - k)))
             r = r + w
     return best
 
@@ -174,17 +175,27 @@ def test_a_counterexample_search_over_the_box_finds_none(seed: int, r_max: float
         assert worst >= D + slack - 1e-6  # the slack is a lower bound on the margin
 
 
-def test_exact_observations_make_the_bound_the_true_separation() -> None:
+def test_exact_observations_make_the_bound_and_the_certified_time_exact() -> None:
+    """R_max = 0: a certified code's slack is the true margin; an uncertified one's encodes the
+    time ``T`` its plan stays certified, and the true separation first drops below D at T."""
     rng = np.random.default_rng(7)
+    uncertified = 0
     for _ in range(200):
         truth = _encounter(rng, 1, close=True)
         observation = _observe(truth, np.zeros(4))
         pairs = read_pairs(LAYOUT, observation)
         result = certified_assessment(pairs, 0.0, horizon_s=25, bounds=KAPPA, d_safe_m=D)
         for a in range(3):
-            b = int(result.backup[0, a])
-            true = true_min_separation(truth[0], truth[0][0], truth[1], a, b, 25)
-            assert float(result.slack[0, a]) + D == pytest.approx(true, abs=1e-6)
+            b, slack = int(result.backup[0, a]), float(result.slack[0, a])
+            if slack >= 0:
+                true = true_min_separation(truth[0], truth[0][0], truth[1], a, b, 25)
+                assert slack + D == pytest.approx(true, abs=1e-6)
+                continue
+            uncertified += 1
+            certified_s = 25 + slack / CLOSING_MPS
+            assert true_min_separation(truth[0], truth[0][0], truth[1], a, b, certified_s) >= D - 1e-6
+            assert true_min_separation(truth[0], truth[0][0], truth[1], a, b, certified_s + 0.05) < D
+    assert uncertified > 20
 
 
 def test_one_plan_must_clear_every_intruder() -> None:
@@ -206,12 +217,12 @@ def test_one_plan_must_clear_every_intruder() -> None:
 
 def test_uncertified_falls_back_to_the_largest_bound_and_is_reported() -> None:
     own = (20.0, 0.0, 5000.0, 0.0)
-    head_on = (150.0, 0.0, 20.0, math.pi)  # 150 m head-on: nothing keeps 100 m
+    head_on = (400.0, 0.0, 20.0, math.pi)  # head-on: no speed change avoids it
     stage = CertifiedSafetyFilter(0.5, horizon_s=20, layout=LAYOUT)
     action, report = stage.filter(rows(LAYOUT, [(own, [head_on]), None]), torch.tensor([2, 1]))
     slack = report.slack[0]
-    assert (slack < 0).all()
-    assert int(action[0]) == int(slack.argmax())
+    assert (slack < 0).all() and len(set(slack.tolist())) == 3
+    assert int(action[0]) == int(slack.argmax()) == 0  # decelerating keeps it certified the longest
     assert bool(report.infeasible[0]) and float(report.uncertified[0]) == 1.0
     assert float(report.uncertified[1]) == 0.0 and not bool(report.infeasible[1])  # inactive row
 
@@ -297,3 +308,43 @@ def test_registered_and_validated() -> None:
         CertifiedSafetyFilter(0.5, horizon_s=0)
     with pytest.raises(ValueError):
         CertifiedSafetyFilter(1.5)
+
+
+def test_in_the_environment_no_nmac_begins_in_a_certified_step() -> None:
+    """The corollary on the simulator itself: adversarial degradation within the bound
+    (R = R_max = 0.5), every aircraft commanding random codes through the filter
+    (``"one_change"``: the other aircraft's speed change is covered). No aircraft whose
+    applied code was certified, and which flew straight through the step (no waypoint turn
+    for it or anyone near), starts an NMAC in that step."""
+    from torchrl.envs import Compose, TransformedEnv
+
+    from uas_sep_env import UASSepTorchEnv
+    from uas_sep_env.keys import ACTION_KEY
+    from uas_sep_env.stages import make_threat
+    from uas_sep_env.stages.torchrl import StageTransform
+
+    torch.set_num_threads(1)
+    base = UASSepTorchEnv(num_envs=6, seed=5, validate_actions=False)
+    env = TransformedEnv(base, Compose(StageTransform(make_threat("adversarial", 0.5)),
+                                       StageTransform(CertifiedSafetyFilter(0.5, horizon_s=20,
+                                                                            intruder_model="one_change"))))
+    td = env.reset()
+    rng = torch.Generator().manual_seed(1)
+    certified_nmacs = nmacs = certified = 0
+    with torch.inference_mode():
+        for _ in range(400):
+            before = base.airspace.heading_rad.clone()
+            td[ACTION_KEY] = torch.randint(0, 3, (6, base.n_flights), generator=rng)
+            out = env.step(td)
+            nxt = out["next"]
+            was_certified = (~nxt["agents", "info", "certified", "infeasible"].squeeze(-1)
+                             & out["agents", "active"].reshape(6, -1))
+            turned = (base.airspace.heading_rad - before).abs() > 1e-6
+            for b, i, j in base.airspace.last_nmac.pairs.tolist():  # each new NMAC: (batch row, i, j)
+                nmacs += 1
+                straight = not (bool(turned[b, i]) or bool(turned[b, j]))
+                certified_nmacs += int(straight and (bool(was_certified[b, i]) or bool(was_certified[b, j])))
+            certified += int(was_certified.sum())
+            td = env.step_mdp(out)
+    assert nmacs > 0 and certified > 10_000  # random codes in dense traffic do collide
+    assert certified_nmacs == 0

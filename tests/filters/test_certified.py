@@ -21,7 +21,6 @@ from hypothesis import strategies as st
 from uas_sep_env.bounds import GNSSBounds
 from uas_sep_env.constants import MAX_SPEED_MPS, MIN_SPEED_MPS, SPEED_STEP_MPS
 from uas_sep_env.filters.certified import certified_assessment
-from uas_sep_env.filters.plan_kernel import CLOSING_MPS
 from uas_sep_env.filters.pairs import read_pairs
 from uas_sep_env.layout import ObservationLayout
 from uas_sep_env.stages import CertifiedSafetyFilter, make_filter
@@ -175,27 +174,17 @@ def test_a_counterexample_search_over_the_box_finds_none(seed: int, r_max: float
         assert worst >= D + slack - 1e-6  # the slack is a lower bound on the margin
 
 
-def test_exact_observations_make_the_bound_and_the_certified_time_exact() -> None:
-    """R_max = 0: a certified code's slack is the true margin; an uncertified one's encodes the
-    time ``T`` its plan stays certified, and the true separation first drops below D at T."""
+def test_exact_observations_make_the_bound_the_true_separation() -> None:
     rng = np.random.default_rng(7)
-    uncertified = 0
     for _ in range(200):
         truth = _encounter(rng, 1, close=True)
         observation = _observe(truth, np.zeros(4))
         pairs = read_pairs(LAYOUT, observation)
         result = certified_assessment(pairs, 0.0, horizon_s=25, bounds=KAPPA, d_safe_m=D)
         for a in range(3):
-            b, slack = int(result.backup[0, a]), float(result.slack[0, a])
-            if slack >= 0:
-                true = true_min_separation(truth[0], truth[0][0], truth[1], a, b, 25)
-                assert slack + D == pytest.approx(true, abs=1e-6)
-                continue
-            uncertified += 1
-            certified_s = 25 + slack / CLOSING_MPS
-            assert true_min_separation(truth[0], truth[0][0], truth[1], a, b, certified_s) >= D - 1e-6
-            assert true_min_separation(truth[0], truth[0][0], truth[1], a, b, certified_s + 0.05) < D
-    assert uncertified > 20
+            b = int(result.backup[0, a])
+            true = true_min_separation(truth[0], truth[0][0], truth[1], a, b, 25)
+            assert float(result.slack[0, a]) + D == pytest.approx(true, abs=1e-6)
 
 
 def test_one_plan_must_clear_every_intruder() -> None:
@@ -222,7 +211,7 @@ def test_uncertified_falls_back_to_the_largest_bound_and_is_reported() -> None:
     action, report = stage.filter(rows(LAYOUT, [(own, [head_on]), None]), torch.tensor([2, 1]))
     slack = report.slack[0]
     assert (slack < 0).all() and len(set(slack.tolist())) == 3
-    assert int(action[0]) == int(slack.argmax()) == 0  # decelerating keeps it certified the longest
+    assert int(action[0]) == int(slack.argmax())  # the largest lower bound
     assert bool(report.infeasible[0]) and float(report.uncertified[0]) == 1.0
     assert float(report.uncertified[1]) == 0.0 and not bool(report.infeasible[1])  # inactive row
 

@@ -24,13 +24,9 @@ the environment's law) and each intruder ``j`` in view, with ``r = p_i - p_j``:
   (:func:`~uas_sep_env.filters.plan_kernel.segment_lower_bound`).
 
 A plan is **certified** when its bound is at least ``D_safe`` for **every** intruder in view
-(one plan for all of them); a code is certified when one of its three plans is, and its slack
-is ``max_b min_j LB_ab,j - D_safe >= 0`` (m; ``+inf`` with no intruder in view). A plan that
-is not is still certified for a while: ``T_ab = min_j T_ab,j``, the time until its bound
-first drops below ``D_safe``; an uncertified code's slack is ``-(H dt - max_b T_ab) * 72 m/s
-< 0`` (the separation the uncertified rest of the horizon could lose at the largest closing
-speed), so the least-violating fallback applies the code **certified for the longest time**
-(a shrinking-horizon certificate: ``T >= 1`` s still makes the step flown NMAC-free). See
+(one plan for all of them); a code is certified when one of its three plans is. The slack of
+code ``a`` is ``max_b min_j LB_ab,j - D_safe`` (m; ``+inf`` with no intruder in view), so the
+least-violating fallback applies the code with the largest certified lower bound. See
 docs/filters.md, "Certified action filter", for the theorem and its assumptions.
 """
 
@@ -64,9 +60,8 @@ class CertifiedAssessment(NamedTuple):
     """Per row and first code (``(R, 3)`` over the pair list's flat rows).
 
     Attributes:
-        slack: ``max_b min_j LB_ab,j - D_safe`` (m, >= 0) for a certified code,
-            ``-(H dt - max_b T_ab) * 72`` (m, < 0) otherwise; ``+inf`` without an intruder in view.
-        backup: The backup code ``b`` of that plan (ties: hold, then decelerate).
+        slack: ``max_b min_j LB_ab,j - D_safe`` (m), ``+inf`` without an intruder in view.
+        backup: The maximising backup code ``b`` (ties: hold, then decelerate).
     """
 
     slack: torch.Tensor
@@ -133,8 +128,7 @@ def certified_assessment(pairs: PairList, R_max: Parameter, *, horizon_s: int, b
     slack = np.full((rows, 3), np.inf)
     backup = np.ones((rows, 3), dtype=np.int64)
     plans = np.full((rows, plan_kernel.NUM_PLANS), np.inf)
-    times = np.full((rows, plan_kernel.NUM_PLANS), np.inf)
-    plan_kernel.certified_rows(kernel_pairs, errors, speed_law(horizon_s, step_s), float(d_safe_m), plans, times,
-                               slack, backup)
+    plan_kernel.certified_rows(kernel_pairs, errors, speed_law(horizon_s, step_s), float(d_safe_m), plans, slack,
+                               backup)
     device = pairs.r_east.device
     return CertifiedAssessment(torch.from_numpy(slack).to(device), torch.from_numpy(backup).to(device))

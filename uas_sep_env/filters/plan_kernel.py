@@ -36,7 +36,7 @@ AVAILABLE = numba is not None
 
 __all__ = ["AVAILABLE", "SpeedLaw", "PlanPairs", "PlanErrors", "NUM_PLANS", "speed_after", "stretch_min_sq",
            "plan_min_sq", "code_closest_sq", "predictive_rows", "segment_lower_bound", "lower_bound_on_stretch",
-           "first_violation", "plan_lower_bound", "CLOSING_MPS", "certified_rows"]
+           "plan_lower_bound", "certified_rows"]
 
 NUM_PLANS = 9
 """Plans ``(a, b)`` numbered ``3 a + b`` (codes 0, 1, 2: decelerate, hold, accelerate)."""
@@ -215,57 +215,29 @@ def lower_bound_on_stretch(px, py, vx, vy, t0, duration, e0, ev):  # pragma: no 
     return segment_lower_bound(px, py, vx, vy, duration, e0 + ev * t0, ev)
 
 
-def first_violation(px, py, vx, vy, duration, e0, ev, d):  # pragma: no cover - compiled by numba
-    """Earliest ``s`` in ``[0, duration]`` with ``|P + s V| - (e0 + ev s) < d``, for a piece
-    whose bound does drop below ``d``: ``0`` if it starts below, else the least non-negative
-    root of ``|P + s V|^2 = (d + e0 + ev s)^2`` (a quadratic; the bound is convex, so it
-    crosses ``d`` downward once)."""
-    c = d + e0
-    cc = px * px + py * py - c * c
-    if math.sqrt(px * px + py * py) - c < 0.0:
-        return 0.0
-    a = vx * vx + vy * vy - ev * ev
-    b = 2.0 * (px * vx + py * vy - c * ev)
-    if a == 0.0:
-        s = -cc / b if b < 0.0 else duration
-    else:
-        disc = b * b - 4.0 * a * cc
-        root = math.sqrt(disc) if disc > 0.0 else 0.0
-        low, high = (-b - root) / (2.0 * a), (-b + root) / (2.0 * a)
-        if low > high:
-            low, high = high, low
-        s = low if low >= 0.0 else high
-    return 0.0 if s < 0.0 else (duration if s > duration else s)
-
-
-def plan_lower_bound(rx, ry, ux, uy, ci, si, v, change, law, e0, ev, d):  # pragma: no cover - numba
-    """``(bound, certified_s)`` of a plan: the lower bound on the true separation (m) over the
-    continuous time ``[0, H dt]`` -- the nominal relative track (piecewise linear: the own
-    speed is constant within each step) minus the error radius ``e0 + ev t``, minimised in
-    closed form on each linear piece -- and the time (s) until that bound first drops below
-    ``d`` (``H dt`` when it never does)."""
+def plan_lower_bound(rx, ry, ux, uy, ci, si, v, change, law, e0, ev):  # pragma: no cover - numba
+    """Lower bound on the true separation (m) along a plan over the continuous time
+    ``[0, H dt]``: the nominal relative track (piecewise linear: the own speed is constant
+    within each step) minus the error radius ``e0 + ev t``, minimised in closed form on each
+    linear piece."""
     dt = law.dt_s
     px, py = rx, ry
     k = 0
     best = math.inf
-    certified = law.steps * dt
     while k < law.steps:
         vx = v * ci - ux
         vy = v * si - uy
         nv = speed_after(v, change, law)
-        last = nv == v or k == law.steps - 1  # constant from here: one linear stretch to H
-        duration = (law.steps - k) * dt if last else dt
-        value = lower_bound_on_stretch(px, py, vx, vy, k * dt, duration, e0, ev)
-        if value < d and certified == law.steps * dt:
-            certified = k * dt + first_violation(px, py, vx, vy, duration, e0 + ev * k * dt, ev, d)
+        if nv == v or k == law.steps - 1:  # constant from here: one linear stretch to H
+            value = lower_bound_on_stretch(px, py, vx, vy, k * dt, (law.steps - k) * dt, e0, ev)
+            return value if value < best else best
+        value = lower_bound_on_stretch(px, py, vx, vy, k * dt, dt, e0, ev)
         best = value if value < best else best
-        if last:
-            return best, certified
         px += dt * vx
         py += dt * vy
         v = nv
         k += 1
-    return best, certified
+    return best
 
 
 # ----------------------------------------------------------------------------- array loops
@@ -284,22 +256,12 @@ def predictive_rows(pairs, law, best_backup, separation, worst):  # pragma: no c
             lower_rows(worst, r, code, math.sqrt(sq if sq > 0.0 else 0.0) - separation)
 
 
-CLOSING_MPS = 72.0
-"""Largest closing speed of two aircraft in the envelope (m/s): an uncertified code's slack is
-``-(H dt - certified_s) * CLOSING_MPS`` (m), the separation the uncertified rest of its
-horizon could lose."""
-
-
-def certified_rows(pairs, errors, law, separation, plans, times, slack, backup):  # pragma: no cover - numba
-    """Each row's certified slack per first code into ``slack (R, 3)`` (``+inf`` by the
-    caller) and the chosen backup code into ``backup (R, 3)``, one plan ``(a, b)`` for all
-    the row's pairs: when one of the code's plans is certified over the horizon,
-    ``max_b min_k LB_ab,k - separation`` (>= 0); otherwise the plan certified the longest,
-    ``-(H dt - max_b min_k T_ab,k) * CLOSING_MPS`` (< 0). ``plans``, ``times`` ``(R, 9)``: work
-    arrays (``+inf`` by the caller), each plan's least bound and least certified time over
-    the row's pairs."""
+def certified_rows(pairs, errors, law, separation, plans, slack, backup):  # pragma: no cover - numba
+    """Each row's certified slack per first code: ``max_b min_k LB_ab,k - separation`` (one
+    plan ``(a, b)`` for all the row's pairs), into ``slack (R, 3)`` (``+inf`` by the caller)
+    and the maximising backup code into ``backup (R, 3)``; ``plans (R, 9)``: work array
+    (``+inf`` by the caller), each plan's least bound over the row's pairs."""
     q = pairs.row.shape[0]
-    horizon = law.steps * law.dt_s
     for p in range(q):
         if not pairs.constrain[p]:
             continue
@@ -309,29 +271,21 @@ def certified_rows(pairs, errors, law, separation, plans, times, slack, backup):
         for code in range(3):
             v1 = speed_after(pairs.own_speed[p], code - 1.0, law)
             for b in range(3):
-                value, certified = plan_lower_bound(pairs.r_east[p], pairs.r_north[p], ux, uy, pairs.ci[p],
-                                                    pairs.si[p], v1, b - 1.0, law, errors.position_m[p],
-                                                    errors.speed_mps[p], separation)
+                value = plan_lower_bound(pairs.r_east[p], pairs.r_north[p], ux, uy, pairs.ci[p], pairs.si[p], v1,
+                                         b - 1.0, law, errors.position_m[p], errors.speed_mps[p])
                 lower_rows(plans, r, 3 * code + b, value)
-                lower_rows(times, r, 3 * code + b, certified)
     for p in range(q):  # each row once, at its last pair
         r = pairs.row[p]
         if p + 1 < q and pairs.row[p + 1] == r:
             continue
         for code in range(3):
-            best, longest, arg, arg_time = plans[r, 3 * code + 1], times[r, 3 * code + 1], 1, 1
+            best, arg = plans[r, 3 * code + 1], 1
             for b in (0, 2):  # ties: hold, then decelerate
-                if plans[r, 3 * code + b] > best:
-                    best, arg = plans[r, 3 * code + b], b
-                if times[r, 3 * code + b] > longest:
-                    longest, arg_time = times[r, 3 * code + b], b
-            if best >= separation or best != best:
-                slack[r, code] = best - separation
-                backup[r, code] = arg
-            else:
-                lost = (horizon - longest) * CLOSING_MPS
-                slack[r, code] = -lost if lost > 1e-9 else -1e-9
-                backup[r, code] = arg_time
+                value = plans[r, 3 * code + b]
+                if value > best:
+                    best, arg = value, b
+            slack[r, code] = best - separation
+            backup[r, code] = arg
 
 
 if AVAILABLE:
@@ -340,5 +294,5 @@ if AVAILABLE:
     speed_after, stretch_min_sq, plan_min_sq = _inline(speed_after), _inline(stretch_min_sq), _inline(plan_min_sq)
     code_closest_sq, lower_rows = _inline(code_closest_sq), _inline(lower_rows)
     segment_lower_bound, lower_bound_on_stretch = _inline(segment_lower_bound), _inline(lower_bound_on_stretch)
-    plan_lower_bound, first_violation = _inline(plan_lower_bound), _inline(first_violation)
+    plan_lower_bound = _inline(plan_lower_bound)
     predictive_rows, certified_rows = _jit(predictive_rows), _jit(certified_rows)

@@ -2,11 +2,11 @@
 
 ``filter_overhead.py`` judges each stage on its own time; this script measures what a user
 pays per ``env.step``: the bare env and each stack (degradation; + observation filter; + CBF
-filter; + CBF filter + observation filter) share one base env flown ``--warmup`` steps into dense
-traffic, and are stepped in alternation (the order rotates every round), so each stack's
-step can be paired with the bare step of the same round. It prints the minimum and median
-step time and the median of the paired differences, the figure least moved by a machine
-whose load drifts during the run.
+filter; + CBF filter + observation filter; + predictive filter; + certified filter) share one
+base env flown ``--warmup`` steps into dense traffic, and are stepped in alternation (the
+order rotates every round), so each stack's step can be paired with the bare step of the
+same round. It prints the minimum and median step time and the median of the paired
+differences, the figure least moved by a machine whose load drifts during the run.
 
 Usage::
 
@@ -33,6 +33,8 @@ from uas_sep_env.filters import (
     PredictiveFilterTransform,
 )
 from uas_sep_env.keys import ACTION_KEY
+from uas_sep_env.stages import make_filter
+from uas_sep_env.stages.torchrl import StageTransform
 
 STACKS: dict[str, Callable[[], Transform]] = {
     "degradation": lambda: GNSSDegradationTransform(R=0.5),
@@ -42,6 +44,8 @@ STACKS: dict[str, Callable[[], Transform]] = {
     "degradation + CBF + observation filter": lambda: Compose(
         GNSSDegradationTransform(R=0.5), CBFActionFilterTransform(R_max=0.5), ObservationFilterTransform(R_max=0.5)),
     "degradation + predictive": lambda: Compose(GNSSDegradationTransform(R=0.5), PredictiveFilterTransform(R_max=0.5)),
+    "degradation + certified": lambda: Compose(GNSSDegradationTransform(R=0.5),
+                                               StageTransform(make_filter("certified", 1.0))),
 }
 
 

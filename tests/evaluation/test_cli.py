@@ -88,8 +88,9 @@ def test_benchmark_command(tiny_scenario, tmp_path, capsys) -> None:  # type: ig
     assert main(["benchmark", "rule", "--episodes", "2", "--scenario", str(path), "--json", str(out)]) == 0
     text = capsys.readouterr().out
     assert "| rule |" in text and "adversarial R=1 + action R_max=0.7" in text
+    assert "adversarial R=1 + certified R_max=1" in text and "adversarial R=1 + predictive R_max=0.7" in text
     result = json.loads(out.read_text())
-    assert len(result["conditions"]) == 15
+    assert len(result["conditions"]) == 25  # 5 R x {none, observation, CBF, predictive, certified}
     row = result["row"]
     assert row["episodes"] == 2 and row["nominal_nmac"]["n"] == 2
     assert set(result["conditions"]["nominal"]) >= {"nmac_count", "mean_min_separation_m", "episode_cost"}
@@ -107,6 +108,7 @@ def test_benchmark_from_the_paper_sweep_and_the_table(tmp_path, capsys) -> None:
     assert row["episodes"] == 100 and row["nominal_nmac"]["mean"] == pytest.approx(0.03)
     # the degraded column averages R = 0.25, 0.5, 0.75, 1 per episode: 0.12, 1.61, 9.73, 21.49
     assert row["degraded_nmac"]["mean"] == pytest.approx((0.12 + 1.61 + 9.73 + 21.49) / 4)
+    assert row["degraded_nmac_certified"]["n"] == 0  # the paper sweep flies no certified filter: "-"
     capsys.readouterr()
     assert main(["benchmark", "--table", str(out), str(out)]) == 0
     assert capsys.readouterr().out.count("| ppo |") == 2

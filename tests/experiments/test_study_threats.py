@@ -18,10 +18,11 @@ def test_the_study_is_registered_and_complete() -> None:
     assert study.episodes == 100 and study.name == "threats"
     labels = {c.label for c in study.configs}
     assert len(labels) == len(study.configs)
-    # nominal x 3 filters + 5 models x 3 R x 3 filters + heading-aware 2 x 3 R
-    assert len(study.configs) == 3 + len(THREAT_MODELS) * len(THREAT_R) * 3 + 2 * len(THREAT_R)
+    # nominal x 5 filters + 5 models x 3 R x 5 filters + heading-aware 3 x 3 R
+    assert len(study.configs) == 5 + len(THREAT_MODELS) * len(THREAT_R) * 5 + 3 * len(THREAT_R)
     assert {c.policy for c in study.configs} == {"ppo"}
-    assert {c.stack.R_max for c in study.configs} == {0.7}
+    assert {c.stack.R_max for c in study.configs if c.stack.filter != "certified"} == {0.7}
+    assert {c.stack.R_max for c in study.configs if c.stack.filter == "certified"} == {1.0}
     assert {c.scenario for c in study.configs} == {"urban_canyons"}
     assert {c.stack.threat for c in study.configs} == {None, *(m for m, _ in THREAT_MODELS.values())}
 
@@ -31,7 +32,7 @@ def test_two_episode_smoke_and_report(tmp_path: Path) -> None:
     tiny airspace: the study machinery runs them and writes threats.md and fig_threats.png."""
     full = threats_study()
     picked = [dataclasses.replace(c, scenario=TINY) for c in full.configs
-              if c.tags["R"] in (0.0, 1.0) and c.tags["filter"] in ("no filter", "observation", "CBF")]
+              if c.tags["R"] in (0.0, 1.0) and c.tags["filter"] in ("no filter", "observation", "CBF", "certified")]
     study = Study("threats", tuple(picked), episodes=2, num_envs=2)
     path = run_study(study, tmp_path / "threats.jsonl", workers=1)
     results = read_study(path, study)

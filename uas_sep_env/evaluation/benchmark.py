@@ -3,7 +3,9 @@
 ``uas-sep benchmark POLICY`` flies the policy on the same seeded episodes (episode ``k``
 flies the traffic of seed ``seed + k``) under every condition of :class:`Protocol` --
 nominal observations and the paper's adversary at ``R`` in {0.25, 0.5, 0.75, 1.0}, each with
-no filter, the observation filter and the CBF action filter at ``R_max = 0.7`` -- and
+no filter, the observation filter, the CBF action filter and the predictive action filter at
+``R_max = 0.7``, and the certified filter at ``R_max = 1`` (the bound its guarantee needs at
+``R = 1``; docs/filters.md) -- and
 summarises it as one leaderboard row (NMAC/episode with 95 % confidence intervals over
 episodes, mean minimum separation, completion, delay) plus a JSON of every condition. The
 degraded columns average each episode over the four degraded intensities first, so their
@@ -16,7 +18,7 @@ import json
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -41,22 +43,28 @@ class Protocol:
         R_levels: Degradation intensities; ``0`` is nominal (no threat).
         filters: Filter names (``"none"`` first).
         R_max: The filters' assumed bound.
+        filter_R_max: ``(filter, R_max)`` pairs for filters flown at another bound.
         threat: The threat model at ``R > 0``.
         episodes: Paired episodes per condition (100; ``--quick``: 10).
         seed: Episode ``k`` flies the traffic of seed ``seed + k``.
     """
 
     R_levels: tuple[float, ...] = (0.0, 0.25, 0.5, 0.75, 1.0)
-    filters: tuple[str, ...] = (NO_FILTER, "observation", "action")
+    filters: tuple[str, ...] = (NO_FILTER, "observation", "action", "predictive", "certified")
     R_max: float = 0.7
     threat: str = "adversarial"
     episodes: int = 100
     seed: int = 0
+    filter_R_max: tuple[tuple[str, float], ...] = (("certified", 1.0),)
+
+    def stack(self, R: float, filter_name: str) -> StageStack:
+        """The condition of one ``(R, filter)``."""
+        return StageStack(threat=None if R == 0 else self.threat, R=R, filter=filter_name,
+                          R_max=dict(self.filter_R_max).get(filter_name, self.R_max))
 
     def conditions(self) -> list[StageStack]:
         """Every (R, filter) setting, R-major."""
-        return [StageStack(threat=None if r == 0 else self.threat, R=r, filter=f, R_max=self.R_max)
-                for r in self.R_levels for f in self.filters]
+        return [self.stack(r, f) for r in self.R_levels for f in self.filters]
 
 
 def _ci(values: Sequence[float]) -> dict[str, float]:
@@ -92,15 +100,16 @@ class BenchmarkResult:
 
     def degraded_mean(self, filter_name: str, metric: str = "nmac_count") -> dict[str, float]:
         """The metric averaged per episode over the degraded intensities (``R > 0``) of one
-        filter, then over episodes (95 % interval over paired episodes)."""
+        filter, then over episodes (95 % interval over paired episodes); NaN cells for a
+        filter outside the protocol."""
         stacks = [s for s in self.protocol.conditions() if s.filter == filter_name and s.threat is not None]
+        if not stacks:
+            return _ci([])
         return _ci(list(mean_over([self._episodes(s, metric) for s in stacks]).values()))
 
     def condition(self, R: float, filter_name: str, metric: str) -> dict[str, float]:
         """The metric of one condition (95 % interval over episodes)."""
-        stack = StageStack(threat=None if R == 0 else self.protocol.threat, R=R, filter=filter_name,
-                           R_max=self.protocol.R_max)
-        return _ci(list(self._episodes(stack, metric).values()))
+        return _ci(list(self._episodes(self.protocol.stack(R, filter_name), metric).values()))
 
     def row(self) -> dict[str, Any]:
         """The leaderboard row (see :data:`LEADERBOARD_COLUMNS`)."""
@@ -110,6 +119,8 @@ class BenchmarkResult:
             "degraded_nmac": self.degraded_mean(NO_FILTER),
             "degraded_nmac_observation_filter": self.degraded_mean("observation"),
             "degraded_nmac_cbf": self.degraded_mean("action"),
+            "degraded_nmac_predictive": self.degraded_mean("predictive"),
+            "degraded_nmac_certified": self.degraded_mean("certified"),
             "nominal_min_separation_m": self.condition(0.0, NO_FILTER, "mean_min_separation_m"),
             "nominal_completed": self.condition(0.0, NO_FILTER, "completed_fraction"),
             "nominal_delay": self.condition(0.0, NO_FILTER, "mean_delay_fraction"),
@@ -134,14 +145,18 @@ class BenchmarkResult:
 
 
 LEADERBOARD_COLUMNS = ("policy", "nominal NMAC/ep", "degraded NMAC/ep (no filter)",
-                       "degraded + observation filter", "degraded + CBF filter", "min sep (m)",
-                       "completed", "delay", "episodes")
+                       "degraded + observation filter", "degraded + CBF filter", "degraded + predictive filter",
+                       "degraded + certified filter", "min sep (m)", "completed", "delay", "episodes")
 """Columns of :func:`markdown_rows`; "degraded" = mean over adversarial R in {0.25, 0.5,
-0.75, 1.0}; separation, completion and delay are nominal; episodes per condition."""
+0.75, 1.0}; separation, completion and delay are nominal; episodes per condition. Rows
+written before a column existed show "-" there."""
 
 
-def _fmt(cell: dict[str, float], digits: int = 2, scale: float = 1.0, suffix: str = "") -> str:
-    mean, low, high = (cell[k] * scale for k in ("mean", "low", "high"))
+def _fmt(cell: dict[str, float] | None, digits: int = 2, scale: float = 1.0, suffix: str = "") -> str:
+    if cell is None:
+        return "-"
+    # JSON files hold NaN as null (an empty column of a row read from a sweep).
+    mean, low, high = (math.nan if cell[k] is None else cell[k] * scale for k in ("mean", "low", "high"))
     if not math.isfinite(mean):
         return "-"
     if not math.isfinite(low):
@@ -155,6 +170,7 @@ def markdown_rows(rows: Sequence[dict[str, Any]]) -> str:
     for r in rows:
         cells = [str(r["policy"]), _fmt(r["nominal_nmac"]), _fmt(r["degraded_nmac"]),
                  _fmt(r["degraded_nmac_observation_filter"]), _fmt(r["degraded_nmac_cbf"]),
+                 _fmt(r.get("degraded_nmac_predictive")), _fmt(r.get("degraded_nmac_certified")),
                  f"{r['nominal_min_separation_m']['mean']:.0f}",
                  f"{100 * r['nominal_completed']['mean']:.1f} %",
                  f"{100 * r['nominal_delay']['mean']:+.1f} %", str(r.get("episodes", ""))]
@@ -213,6 +229,8 @@ def benchmark_from_sweep(results: str | Path, name: str, protocol: Protocol = Pr
 
     if protocol.threat != "adversarial":
         raise ValueError("a sweep's results hold the paper's adversary only; protocol.threat must be 'adversarial'")
+    # The paper sweep flies the paper's filters only; the other columns stay empty ("-").
+    protocol = replace(protocol, filters=tuple(f for f in protocol.filters if f in _SWEEP_NAMES))
     selections = {f: (_SWEEP_NAMES[f], None if f == NO_FILTER else protocol.R_max) for f in protocol.filters}
     grid = paper_sweep_rows(selections, protocol.R_levels, protocol.episodes, Path(results))
     keys = [f.name for f in fields(EpisodeRecord)]

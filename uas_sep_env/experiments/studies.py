@@ -184,8 +184,9 @@ _register_sweep_studies()
 def _register_threats() -> None:
     from .studies_threats import threats_study, write_threats_report
 
-    STUDIES["threats"] = StudyEntry("threats", "GNSS threat models x R x {none, observation, CBF}, R_max 0.7 "
-                                    "(issue 11)", threats_study, write_threats_report)
+    STUDIES["threats"] = StudyEntry("threats", "GNSS threat models x R x {none, observation, CBF, predictive, "
+                                    "certified}, R_max 0.7 (certified 1.0; issues 11, 28)", threats_study,
+                                    write_threats_report)
 
 
 _register_threats()

@@ -8,9 +8,14 @@ declared bound is ``R kappa``), with
 * no filter; the observation filter (``"observation"``, ``R_max`` 0.7); the CBF action
   filter of Algorithm 1 (``"action"``, ``R_max`` 0.7) -- both with the paper's set
   (heading exact);
-* against the heading attack also both filters with heading uncertainty in their set
-  (``kappa_psi`` = the attack's 0.35 rad), to separate "the filter is blind to heading" from
-  "the filter cannot help";
+* the predictive action filter (``"predictive"``, ``R_max`` 0.7, its defaults: 30 s, 200 m,
+  best backup, least-violating fallback) and the certified filter (``"certified"``,
+  ``R_max`` 1.0 -- the bound the theorem of docs/filters.md needs at ``R`` = 1 --, 30 s,
+  100 m, constant-velocity intruders, largest-lower-bound fallback); issue 28;
+* against the heading attack also the observation, CBF and predictive filters with heading
+  uncertainty in their set (``kappa_psi`` = the attack's 0.35 rad), to separate "the filter is
+  blind to heading" from "the filter cannot help" (the certified filter assumes exact
+  headings and has no such variant);
 * the nominal baseline (no threat) with each filter.
 
 The report (``threats.md``, ``fig_threats.png``) tabulates NMAC/episode with 95 % Student-t
@@ -30,7 +35,7 @@ from uas_sep_env.stages.stack import NO_FILTER, StageStack
 from .stats import finite_values, mean_ci, nmac_by_episode, paired_difference
 from .study import Study, StudyConfig
 
-__all__ = ["THREAT_R", "THREAT_MODELS", "THREAT_FILTERS", "HEADING_KAPPA_RAD", "threats_study",
+__all__ = ["THREAT_R", "THREAT_MODELS", "THREAT_FILTERS", "FILTER_R_MAX", "HEADING_KAPPA_RAD", "threats_study",
            "write_threats_report"]
 
 THREAT_R: tuple[float, ...] = (0.3, 0.6, 1.0)
@@ -54,17 +59,23 @@ THREAT_FILTERS: dict[str, tuple[str, GNSSBounds]] = {
     "no filter": (NO_FILTER, PAPER_BOUNDS),
     "observation": ("observation", PAPER_BOUNDS),
     "CBF": ("action", PAPER_BOUNDS),
+    "predictive": ("predictive", PAPER_BOUNDS),
+    "certified": ("certified", PAPER_BOUNDS),
 }
 HEADING_AWARE_FILTERS: dict[str, tuple[str, GNSSBounds]] = {
     "observation, heading-aware": ("observation", GNSSBounds(kappa_heading_rad=HEADING_KAPPA_RAD)),
     "CBF, heading-aware": ("action", GNSSBounds(kappa_heading_rad=HEADING_KAPPA_RAD)),
+    "predictive, heading-aware": ("predictive", GNSSBounds(kappa_heading_rad=HEADING_KAPPA_RAD)),
 }
+FILTER_R_MAX: dict[str, float] = {"certified": 1.0}
+"""Filters flown at another ``R_max`` than :data:`R_MAX` (the certified filter at the bound
+its guarantee needs for every ``R`` of the study)."""
 
 
 def _config(threat: str, R: float, filter_label: str, filter_name: str, bounds: GNSSBounds,
             model: str | None, params: dict[str, Any]) -> StudyConfig:
-    stack = StageStack(threat=model, R=R if model else 0.0, filter=filter_name, R_max=R_MAX, bounds=bounds,
-                       threat_params=dict(params))
+    stack = StageStack(threat=model, R=R if model else 0.0, filter=filter_name,
+                       R_max=FILTER_R_MAX.get(filter_name, R_MAX), bounds=bounds, threat_params=dict(params))
     return StudyConfig(f"{threat}, R={R:g}, {filter_label}", "ppo", stack, SCENARIO,
                        {"threat_model": threat, "R": R, "filter": filter_label})
 
@@ -81,12 +92,6 @@ def threats_study() -> Study:
             for label, (name, bounds) in filters.items():
                 configs.append(_config(threat, R, label, name, bounds, model, params))
     return Study("threats", tuple(configs))
-
-
-
-
-
-
 
 
 def _grid(study: Study, results: dict[str, list[dict[str, Any]]]

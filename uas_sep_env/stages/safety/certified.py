@@ -43,7 +43,7 @@ class CertifiedSafetyFilter(ActionStage):
     Args:
         R_max: Assumed degradation bound in [0, 1] (number or per-row tensor): the truth is
             assumed within ``R_max kappa`` of the observation, componentwise.
-        horizon_s: Horizon ``H`` in whole seconds, 1..120 (default 20).
+        horizon_s: Horizon ``H`` in whole seconds, 1..120 (default 30).
         separation_m: Separation to certify (m, > 0; default ``D_safe`` = 100).
         intruder_model: ``"constant_velocity"`` (default) or ``"one_change"`` (the intruder
             may also change its speed by one action at the decision time, then holds it: the
@@ -61,7 +61,7 @@ class CertifiedSafetyFilter(ActionStage):
     report_key = "certified"
     extra_fields = ("best_slack_m", "uncertified")
 
-    def __init__(self, R_max: Any, *, horizon_s: int = 20, separation_m: float = NMAC_DISTANCE_M,
+    def __init__(self, R_max: Any, *, horizon_s: int = 30, separation_m: float = NMAC_DISTANCE_M,
                  intruder_model: str = "constant_velocity", fallback: str = "least_violating",
                  bounds: GNSSBounds = PAPER_BOUNDS, aircraft_bounds: str = "uniform",
                  layout: ObservationLayout | None = None, seed: int | None = None) -> None:

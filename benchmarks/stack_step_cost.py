@@ -2,16 +2,17 @@
 
 ``filter_overhead.py`` judges each stage on its own time; this script measures what a user
 pays per ``env.step``: the bare env and each stack (degradation; + observation filter; + CBF
-filter; + CBF filter + observation filter) share one base env flown ``--warmup`` steps into dense
-traffic, and are stepped in alternation (the order rotates every round), so each stack's
-step can be paired with the bare step of the same round. It prints the minimum and median
-step time and the median of the paired differences, the figure least moved by a machine
-whose load drifts during the run.
+filter; + CBF filter + observation filter; + predictive filter; + certified filter) share one
+base env flown ``--warmup`` steps into dense traffic, and are stepped in alternation (the
+order rotates every round), so each stack's step can be paired with the bare step of the
+same round. It prints the minimum and median step time and the median of the paired
+differences, the figure least moved by a machine whose load drifts during the run.
 
 Usage::
 
     python benchmarks/stack_step_cost.py                    # B = 256, one thread
     python benchmarks/stack_step_cost.py --batch 64 --rounds 80
+    python benchmarks/stack_step_cost.py --stacks "degradation,degradation + predictive"
 """
 
 from __future__ import annotations
@@ -25,8 +26,15 @@ import torch
 from torchrl.envs import Compose, Transform, TransformedEnv
 
 from uas_sep_env import UASSepTorchEnv
-from uas_sep_env.filters import CBFActionFilterTransform, GNSSDegradationTransform, ObservationFilterTransform
+from uas_sep_env.filters import (
+    CBFActionFilterTransform,
+    GNSSDegradationTransform,
+    ObservationFilterTransform,
+    PredictiveFilterTransform,
+)
 from uas_sep_env.keys import ACTION_KEY
+from uas_sep_env.stages import make_filter
+from uas_sep_env.stages.torchrl import StageTransform
 
 STACKS: dict[str, Callable[[], Transform]] = {
     "degradation": lambda: GNSSDegradationTransform(R=0.5),
@@ -35,13 +43,18 @@ STACKS: dict[str, Callable[[], Transform]] = {
     "degradation + CBF": lambda: Compose(GNSSDegradationTransform(R=0.5), CBFActionFilterTransform(R_max=0.5)),
     "degradation + CBF + observation filter": lambda: Compose(
         GNSSDegradationTransform(R=0.5), CBFActionFilterTransform(R_max=0.5), ObservationFilterTransform(R_max=0.5)),
+    "degradation + predictive": lambda: Compose(GNSSDegradationTransform(R=0.5), PredictiveFilterTransform(R_max=0.5)),
+    "degradation + certified": lambda: Compose(GNSSDegradationTransform(R=0.5),
+                                               StageTransform(make_filter("certified", 1.0))),
 }
 
 
-def measure(batch: int, warmup: int, rounds: int, steps: int) -> dict[str, list[float]]:
-    """Per-round mean step times (ms) of the bare env and each stack."""
+
+def measure(batch: int, warmup: int, rounds: int, steps: int,
+            stacks: tuple[str, ...] = tuple(STACKS)) -> dict[str, list[float]]:
+    """Per-round mean step times (ms) of the bare env and each stack named in ``stacks``."""
     base = UASSepTorchEnv(num_envs=batch, seed=0, validate_actions=False)
-    envs = {"bare env": base, **{name: TransformedEnv(base, make()) for name, make in STACKS.items()}}
+    envs = {"bare env": base, **{name: TransformedEnv(base, STACKS[name]()) for name in stacks}}
     tds = {name: env.reset() for name, env in envs.items()}
     hold = torch.ones(batch, base.n_flights, dtype=torch.long)
     td = tds["bare env"]
@@ -70,9 +83,15 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=40)
     parser.add_argument("--steps", type=int, default=2, help="steps per stack per round")
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
+    parser.add_argument("--stacks", default=",".join(STACKS),
+                        help=f"comma-separated stacks to pair with the bare step, of: {', '.join(STACKS)}")
     args = parser.parse_args()
+    stacks = tuple(name.strip() for name in args.stacks.split(",") if name.strip())
+    unknown = [name for name in stacks if name not in STACKS]
+    if unknown:
+        parser.error(f"unknown --stacks {unknown}; choose from {list(STACKS)}")
     torch.set_num_threads(args.threads)
-    samples = measure(args.batch, args.warmup, args.rounds, args.steps)
+    samples = measure(args.batch, args.warmup, args.rounds, args.steps, stacks)
     bare = samples["bare env"]
     print(f"torch {torch.__version__}, {args.threads} thread(s), B = {args.batch}, {args.rounds} rounds x "
           f"{args.steps} steps after {args.warmup} warm-up steps")

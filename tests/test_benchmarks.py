@@ -22,6 +22,10 @@ BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
      ["Gymnasium, single env", "own ms", "CBFActionFilter (paper)", "Degradation + CBF + ObservationFilter"]),
     ("stack_step_cost.py", ["--batch", "2", "--warmup", "20", "--rounds", "2", "--steps", "1"],
      ["bare env", "paired +ms", "degradation + CBF + observation filter"]),
+    ("gpu_check.py", ["--dry-run"],
+     ["DRY RUN", "PASS  active masks equal: True", "sweep slice", "training", "all checks passed"]),
+    ("sweep_profile.py", ["--rows", "1", "--filters", "none", "action"],
+     ["policy", "simulator step", "stage transforms", "action"]),
 ])
 def test_benchmark_script_runs(script: str, args: list[str], expected: list[str]) -> None:
     done = subprocess.run([sys.executable, str(BENCHMARKS / script), *args], capture_output=True, text=True,

@@ -52,6 +52,7 @@ __all__ = [
     "ChunkResult",
     "plan_chunks",
     "run_chunk",
+    "chunk_env",
     "build_policy",
     "policy_digest",
     "scenario_of",
@@ -249,7 +250,8 @@ def policy_digest(definition: SweepDefinition, layout: ObservationLayout) -> str
 
 
 # ---------------------------------------------------------------------- one chunk
-def _transforms(definition: SweepDefinition, configs: Sequence[RunConfig], filter_name: str) -> list[Any]:
+def _transforms(definition: SweepDefinition, configs: Sequence[RunConfig], filter_name: str,
+                device: str | torch.device = "cpu") -> list[Any]:
     from uas_sep_env.bounds import GNSSBounds
     from uas_sep_env.filters.transforms import (
         CBFActionFilterTransform,
@@ -259,15 +261,15 @@ def _transforms(definition: SweepDefinition, configs: Sequence[RunConfig], filte
 
     d = definition.degradation
     bounds = GNSSBounds(kappa_pos_m=d.kappa_pos_m, kappa_speed_mps=d.kappa_speed_mps)
-    r = torch.tensor([c.R for c in configs], dtype=torch.float32)
+    r = torch.tensor([c.R for c in configs], dtype=torch.float32, device=device)
     params: dict[str, Any] = {"bounds": bounds}
     if d.model != "uniform":
         params.update(adversary=d.adversary, alpha_s=d.alpha_s)
     out: list[Any] = [GNSSDegradationTransform(r, model=THREAT_OF_MODEL[d.model], **params)]
     if filter_name == "none":
         return out
-    r_max = torch.tensor([c.R_max for c in configs], dtype=torch.float32)
-    alpha = torch.tensor([c.alpha_s for c in configs], dtype=torch.float32)
+    r_max = torch.tensor([c.R_max for c in configs], dtype=torch.float32, device=device)
+    alpha = torch.tensor([c.alpha_s for c in configs], dtype=torch.float32, device=device)
     if filter_name == "observation":
         out.append(ObservationFilterTransform(r_max, alpha_s=alpha, solver=definition.solver, bounds=bounds))
     elif filter_name in ("predictive", "predictive_nominal", "predictive_row", "observation+predictive"):
@@ -299,9 +301,32 @@ def _record(episode: EpisodeRecord, unit: WorkUnit, config: RunConfig) -> dict[s
     return record
 
 
+def chunk_env(chunk: Chunk, definition: SweepDefinition, scenario: Scenario | None = None,
+              device: str | torch.device = "cpu", kernel: str = "auto",
+              ) -> tuple[TransformedEnv, UASSepTorchEnv, list[RunConfig]]:
+    """The batched env a chunk runs in: ``(env under the chunk's transforms, base env, one
+    configuration per row)``, on ``device`` with the simulator ``kernel`` (as for
+    :class:`UASSepTorchEnv`; the records do not depend on it beyond float rounding).
+
+    Raises:
+        ValueError: the chunk mixes filters.
+    """
+    configs_all = definition.configurations()
+    configs = [configs_all[u.config] for u in chunk.units]
+    if any(c.filter != chunk.filter for c in configs):
+        raise ValueError(f"chunk {chunk.index} mixes filters; every unit must use {chunk.filter!r}")
+    scenario = scenario if scenario is not None else scenario_of(definition)
+    base = UASSepTorchEnv(num_envs=len(chunk.units), scenario=scenario,
+                          sensing_range_m=definition.env.sensing_range_m,
+                          num_intruders=definition.env.num_intruders, validate_actions=False, device=device,
+                          kernel=kernel)
+    return TransformedEnv(base, Compose(*_transforms(definition, configs, chunk.filter, device))), base, configs
+
+
 def run_chunk(chunk: Chunk, definition: SweepDefinition, policy: Policy, emit: Emit,
               progress: Progress | None = None, should_stop: Callable[[], bool] | None = None,
-              scenario: Scenario | None = None) -> ChunkResult:
+              scenario: Scenario | None = None, device: str | torch.device = "cpu",
+              kernel: str = "auto") -> ChunkResult:
     """Run every unit of ``chunk`` to the end of its episode; ``emit`` the records of the
     rows that finish at each step (in row order).
 
@@ -313,20 +338,15 @@ def run_chunk(chunk: Chunk, definition: SweepDefinition, policy: Policy, emit: E
         progress: Receives the chunk's estimated completed fraction now and then.
         should_stop: Polled every 64 steps; ``True`` aborts the chunk (``RuntimeError``).
         scenario: The sweep's scenario (loaded from the definition when omitted).
+        device, kernel: Where the chunk's env runs and its simulator kernel (see
+            :func:`chunk_env`; the policy must accept observations on ``device``).
 
     Returns:
         :class:`ChunkResult` (timings and agent-steps).
     """
     start = time.perf_counter()
-    configs_all = definition.configurations()
-    configs = [configs_all[u.config] for u in chunk.units]
-    if any(c.filter != chunk.filter for c in configs):
-        raise ValueError(f"chunk {chunk.index} mixes filters; every unit must use {chunk.filter!r}")
     scenario = scenario if scenario is not None else scenario_of(definition)
-    b = len(chunk.units)
-    base = UASSepTorchEnv(num_envs=b, scenario=scenario, sensing_range_m=definition.env.sensing_range_m,
-                          num_intruders=definition.env.num_intruders, validate_actions=False)
-    env = TransformedEnv(base, Compose(*_transforms(definition, configs, chunk.filter)))
+    env, base, configs = chunk_env(chunk, definition, scenario, device, kernel)
     seeds = [definition.seed + u.episode for u in chunk.units]
     if hasattr(policy, "reset"):
         policy.reset(seeds[0])
@@ -349,4 +369,4 @@ def run_chunk(chunk: Chunk, definition: SweepDefinition, policy: Policy, emit: E
     if progress is not None:
         progress(1.0)
     wall = time.perf_counter() - loop_start
-    return ChunkResult(chunk.index, b, stats.steps, stats.agent_steps, wall, setup_s)
+    return ChunkResult(chunk.index, len(chunk.units), stats.steps, stats.agent_steps, wall, setup_s)

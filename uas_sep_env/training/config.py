@@ -5,6 +5,9 @@ from __future__ import annotations
 from dataclasses import dataclass, fields
 from typing import Any
 
+import torch
+
+from uas_sep_env.sensing import KERNELS
 from uas_sep_env.stages import stage_names
 from uas_sep_env.training.schedule import SCHEDULES, DegradationSchedule
 from uas_sep_env.validation import (
@@ -113,6 +116,11 @@ class TrainConfig:
             above the limit, per iteration (> 0; needs ``cost_limit``).
         lagrangian_upper_bound: Largest ``lambda`` (``None``: unbounded; needs ``cost_limit``).
         num_threads: ``torch.set_num_threads`` for the run.
+        device: Where the training envs, the networks and the PPO update run (``"cpu"``,
+            ``"cuda"``, ``"cuda:<n>"``); screens, the confirmation and the final evaluation
+            fly a CPU copy of the actor on the CPU envs, so their figures do not depend on it.
+        kernel: The training simulator's kernel (``"auto"``, ``"torch"``, ``"fused"``; as
+            for ``UASSepTorchEnv``; ``"auto"`` is the fused one on the CPU).
         out_dir: Output folder.
         progress: Show tqdm bars.
     """
@@ -159,6 +167,8 @@ class TrainConfig:
     lagrangian_lr: float = 0.05
     lagrangian_upper_bound: float | None = None
     num_threads: int = 1
+    device: str = "cpu"
+    kernel: str = "auto"
     out_dir: str = "outputs/train"
     progress: bool = True
 
@@ -231,8 +241,20 @@ class TrainConfig:
             raise ValueError(
                 f"init_checkpoint must be None or a checkpoint path string, got {self.init_checkpoint!r}"
             )
+        self._check_device()
         if not isinstance(self.out_dir, str) or not self.out_dir:
             raise ValueError(f"out_dir must be a non-empty path string, got {self.out_dir!r}")
+
+    def _check_device(self) -> None:
+        if not isinstance(self.device, str):
+            raise TypeError(f"device must be a device string such as 'cpu' or 'cuda:0', got {self.device!r}")
+        try:
+            kind = torch.device(self.device).type
+        except RuntimeError as exc:
+            raise ValueError(f"device must be 'cpu', 'cuda' or 'cuda:<n>', got {self.device!r}") from exc
+        if kind not in ("cpu", "cuda"):
+            raise ValueError(f"device must be 'cpu', 'cuda' or 'cuda:<n>', got {self.device!r}")
+        check_choice(self.kernel, "kernel", KERNELS)
 
     def _check_lagrangian(self) -> None:
         check_nonnegative(self.lagrangian_multiplier_init, "lagrangian_multiplier_init")

@@ -34,28 +34,24 @@ wall time, selection, final evaluation), ``final_evaluation.csv`` and
 
 from __future__ import annotations
 
+import copy
 import csv
 import io
 import json
 import logging
 import math
 import time
-from collections.abc import Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
 import torch
 from tensordict import TensorDict
-from tensordict.nn import TensorDictModule
-from torch.distributions import Categorical
 from torchrl.collectors import Collector
 from torchrl.envs import Compose, TransformedEnv
-from torchrl.modules import ProbabilisticActor
-from torchrl.objectives import ClipPPOLoss, ValueEstimators
 from tqdm.auto import tqdm
 
-from uas_sep_env.baselines.network import ActiveRows, AttentionNetwork
+from uas_sep_env.baselines.network import AttentionNetwork
 from uas_sep_env.baselines.ppo import (
     PPOPolicy,
     layout_signature,
@@ -65,29 +61,14 @@ from uas_sep_env.baselines.ppo import (
 )
 from uas_sep_env.envs.torchrl_env import UASSepTorchEnv
 from uas_sep_env.evaluation import evaluate
-from uas_sep_env.keys import (
-    ACTION_KEY,
-    ACTIVE_KEY,
-    AGENT_DONE_KEY,
-    AGENT_TERMINATED_KEY,
-    AGENTS,
-    INFO,
-    OBSERVATION_KEY,
-    REWARD_KEY,
-)
+from uas_sep_env.keys import INFO
 from uas_sep_env.layout import ObservationLayout
 from uas_sep_env.reward import SeparationReward
 from uas_sep_env.scenario import Scenario
 from uas_sep_env.scenario_generator import RandomScenarios
 from uas_sep_env.training.config import TrainConfig
-from uas_sep_env.training.lagrangian import (
-    COST_ADVANTAGE,
-    COST_TARGET,
-    COST_VALUE,
-    LagrangeMultiplier,
-    cost_estimator,
-    penalized_advantage,
-)
+from uas_sep_env.training.curve import plot_training_curve
+from uas_sep_env.training.learner import Models, make_models, update
 from uas_sep_env.training.run_files import (
     CANDIDATES_DIR,
     atomic_torch_save,
@@ -106,18 +87,12 @@ from uas_sep_env.training.selection import (
 )
 from uas_sep_env.training.shaping import MixedScenarios
 
-__all__ = ["TrainConfig", "TrainResult", "train", "plot_training_curve"]
+__all__ = ["TrainConfig", "TrainResult", "train", "make_env", "make_collector", "screen", "plot_training_curve"]
 
 logger = logging.getLogger(__name__)
 
-LOGITS = (AGENTS, "logits")
-LOG_PROB = (AGENTS, "action_log_prob")
-VALUE = (AGENTS, "state_value")
-ADVANTAGE = (AGENTS, "advantage")
-TARGET = (AGENTS, "value_target")
-
 RESUMABLE_FIELDS = frozenset(
-    {"iterations", "max_wall_time_s", "progress", "num_threads", "final_eval_episodes", "out_dir"}
+    {"iterations", "max_wall_time_s", "progress", "num_threads", "device", "final_eval_episodes", "out_dir"}
 )
 """Config fields a resumed run may change; every other field must equal the saved run's."""
 
@@ -203,7 +178,7 @@ def training_reward(config: TrainConfig) -> SeparationReward:
     )
 
 
-def _make_env(
+def make_env(
     config: TrainConfig, scenario: Any, seed: int | None = None
 ) -> tuple[TransformedEnv, torch.Tensor | None]:
     """The training env and, under degradation, the ``(num_envs,)`` float tensor ``R`` its
@@ -224,6 +199,8 @@ def _make_env(
         seed=seed,
         validate_actions=False,
         reward_fn=training_reward(config),
+        device=config.device,
+        kernel=config.kernel,
     )
     schedule = config.schedule()
     if schedule is None:
@@ -235,7 +212,7 @@ def _make_env(
             "training under degradation needs uas_sep_env.filters."
             "GNSSDegradationTransform, which this installation lacks"
         ) from exc
-    R = torch.full((config.num_envs,), schedule.maximum(), dtype=torch.float32)
+    R = torch.full((config.num_envs,), schedule.maximum(), dtype=torch.float32, device=base.device)
     from uas_sep_env.training.config import LEGACY_THREATS
 
     model = LEGACY_THREATS.get(config.degradation_model, config.degradation_model)
@@ -334,7 +311,9 @@ def _load_resume(
     actor, critic, meta = load_checkpoint(out / "last.pt")
     if critic is None or "resume" not in meta or "config" not in meta:
         raise ValueError(f"{out / 'last.pt'} was not written by this trainer's resumable format")
-    saved, current = dict(meta["config"]), _json_safe(asdict(config))
+    defaults = {f.name: f.default for f in fields(TrainConfig)}
+    saved = {**{k: defaults[k] for k in ("device", "kernel")}, **dict(meta["config"])}  # older runs lack them
+    current = _json_safe(asdict(config))
     differing = sorted(
         k for k in set(saved) | set(current)
         if k not in RESUMABLE_FIELDS and saved.get(k) != current.get(k)
@@ -378,9 +357,55 @@ def _open_metrics(path: Path, columns: list[str], resume_iteration: int | None) 
     return path.open("a", newline="")
 
 
-def _train(
-    config: TrainConfig, scenario: Any, eval_scenario: Scenario | None, resuming: bool
-) -> TrainResult:
+@dataclass
+class _Run:
+    """Everything one training run holds while it iterates (built by :func:`_start_run`)."""
+
+    config: TrainConfig
+    out: Path
+    eval_scenario: Scenario | None
+    env: TransformedEnv
+    R: torch.Tensor | None
+    models: Models
+    pool: CandidatePool
+    progress: _Progress
+    resuming: bool
+    started: float
+    columns: list[str] = field(default_factory=list)
+    config_dict: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def best_path(self) -> Path:
+        return self.out / "best.pt"
+
+    @property
+    def last_path(self) -> Path:
+        return self.out / "last.pt"
+
+    @property
+    def metrics_path(self) -> Path:
+        return self.out / "metrics.csv"
+
+    def elapsed(self) -> float:
+        return time.monotonic() - self.started
+
+    def out_of_time(self) -> bool:
+        limit = self.config.max_wall_time_s
+        return limit is not None and self.elapsed() >= limit
+
+    def save(self, path: Path, extra: dict[str, Any]) -> None:
+        """Write a checkpoint of the current networks atomically (``extra`` as metadata)."""
+        lagrangian = self.models.lagrangian
+        if lagrangian is not None:
+            extra = {**extra, "lagrangian": {"cost_limit": self.config.cost_limit,
+                                             "multiplier": lagrangian.multiplier.value}}
+        atomic_write(path, lambda tmp: save_checkpoint(tmp, self.models.actor_net, self.models.critic_net,
+                                                       extra=extra))
+
+
+def _start_run(config: TrainConfig, scenario: Any, eval_scenario: Scenario | None, resuming: bool) -> _Run:
+    """make_env + make_models: the env, the networks (fresh, warm-started or resumed), the
+    learner and the candidate pool."""
     out = Path(config.out_dir)
     if scenario is None:
         scenario = MixedScenarios(RandomScenarios(), fixed_fraction=config.fixed_scenario_fraction)
@@ -388,7 +413,7 @@ def _train(
     if resuming:
         actor_net, critic_net, progress, trainer_state = _load_resume(config, out)
         torch.manual_seed(_resume_seed(config.seed, progress.iteration))
-    env, R = _make_env(config, scenario, seed=_resume_seed(config.seed, progress.iteration))
+    env, R = make_env(config, scenario, seed=_resume_seed(config.seed, progress.iteration))
     layout = env.base_env.layout
     if not resuming:
         actor_net, critic_net = _initial_networks(config, layout)
@@ -397,195 +422,165 @@ def _train(
             f"cannot resume {out}: last.pt was trained on layout {layout_signature(actor_net.layout)}, "
             f"the env's is {layout_signature(layout)}"
         )
-    schedule = config.schedule()
-    actor = ProbabilisticActor(
-        TensorDictModule(ActiveRows(actor_net), in_keys=[OBSERVATION_KEY, ACTIVE_KEY], out_keys=[LOGITS]),
-        in_keys={"logits": LOGITS},
-        out_keys=[ACTION_KEY],
-        distribution_class=Categorical,
-        return_log_prob=True,
-        log_prob_key=LOG_PROB,
-    )
-    # Values are only needed at active rows: bootstrapping never reads an inactive next state
-    # (an aircraft's last transition is its arrival, which is terminal).
-    critic = TensorDictModule(ActiveRows(critic_net), in_keys=[OBSERVATION_KEY, ACTIVE_KEY], out_keys=[VALUE])
-    loss = ClipPPOLoss(
-        actor,
-        critic,
-        clip_epsilon=config.clip_epsilon,
-        entropy_coeff=config.entropy_coef,
-        critic_coeff=config.critic_coef,
-        loss_critic_type="smooth_l1",
-        normalize_advantage=False,
-    )
-    loss.set_keys(
-        reward=REWARD_KEY,
-        action=ACTION_KEY,
-        sample_log_prob=LOG_PROB,
-        value=VALUE,
-        done=AGENT_DONE_KEY,
-        terminated=AGENT_TERMINATED_KEY,
-        advantage=ADVANTAGE,
-        value_target=TARGET,
-    )
-    loss.make_value_estimator(
-        ValueEstimators.GAE, gamma=config.gamma, lmbda=config.gae_lambda, deactivate_vmap=True
-    )
-    lagrangian = _make_lagrangian(config, layout, progress, trainer_state)
-    trained = list(loss.parameters()) + (list(lagrangian.critic.parameters()) if lagrangian else [])
-    optimiser = torch.optim.Adam(trained, lr=config.learning_rate)
-    if trainer_state is not None:
-        optimiser.load_state_dict(trainer_state["optimiser"])
-    frames_per_batch = config.num_envs * config.rollout_steps
-
-    columns = metrics_columns(config)
-    metrics_path = out / "metrics.csv"
-    best_path, last_path = out / "best.pt", out / "last.pt"
+    models = make_models(config, actor_net, critic_net, progress.lagrange_multiplier, trainer_state)
     pool = CandidatePool(out / CANDIDATES_DIR, config.confirm_candidates, progress.candidates)
-    r_values = config.selection_conditions()
-    config_dict = _json_safe(asdict(config))
-    frames, iteration, best_score = progress.frames, progress.iteration, progress.best_score
-    start = time.monotonic() - progress.elapsed_s
+    return _Run(config, out, eval_scenario, env, R, models, pool, progress, resuming,
+                time.monotonic() - progress.elapsed_s, metrics_columns(config), _json_safe(asdict(config)))
 
-    def elapsed() -> float:
-        return time.monotonic() - start
 
-    def out_of_time() -> bool:
-        return config.max_wall_time_s is not None and elapsed() >= config.max_wall_time_s
+def make_collector(run: _Run) -> Collector:
+    """The rollout collector: ``num_envs x rollout_steps`` frames per batch of the
+    stochastic actor, collected without gradients (TorchRL's collector runs the policy under
+    ``torch.no_grad``)."""
+    return Collector(run.env, run.models.actor, frames_per_batch=run.config.num_envs * run.config.rollout_steps,
+                     total_frames=-1, auto_register_policy_transforms=False)
 
-    def save(path: Path, extra: dict[str, Any]) -> None:
-        if lagrangian is not None:
-            extra = {**extra, "lagrangian": {"cost_limit": config.cost_limit,
-                                             "multiplier": lagrangian.multiplier.value}}
-        atomic_write(path, lambda tmp: save_checkpoint(tmp, actor_net, critic_net, extra=extra))
 
-    finished = iteration >= config.iterations or out_of_time()
-    bar = tqdm(total=config.iterations, initial=iteration, desc="train", unit="it",
-               disable=not config.progress)
-    fh = _open_metrics(metrics_path, columns, progress.iteration if resuming else None)
-    collector = None
+def screen(run: _Run) -> tuple[dict[str, dict[str, tuple[float, float]]], float]:
+    """The periodic screen: the deterministic policy on ``eval_episodes`` episodes per
+    condition, scored by :func:`selection_score`. It flies a CPU copy of the actor on CPU
+    envs, so the training networks keep their mode and device and the screen's figures do not
+    depend on ``config.device``."""
+    config = run.config
+    actor = copy.deepcopy(run.models.actor_net).cpu()
+    results = evaluate_conditions(PPOPolicy(actor, deterministic=True), config.selection_conditions(),
+                                  config.eval_episodes, config.eval_seed, run.eval_scenario)
+    return results, selection_score(results, config.selection_degraded_weight)
+
+
+def _iteration_row(run: _Run, data: TensorDict, stats: dict[str, Any], iteration: int,
+                   frames: int) -> dict[str, Any]:
+    """The ``metrics.csv`` row of an iteration, before its screen and wall time."""
+    row: dict[str, Any] = {c: "" for c in run.columns}
+    row.update(stats)
+    row.update(iteration=iteration, frames=frames)
+    if run.R is not None:
+        row["degradation_r"] = float(run.R[0])  # the degraded rows' R
+    ended = data.get(("next", "done")).squeeze(-1)
+    if bool(ended.any()):
+        row["train_episodes"] = int(ended.sum())
+        row["train_nmac_per_episode"] = float(data.get(("next", INFO, "nmac_count"))[ended].float().mean())
+    return row
+
+
+def _keep_screened(run: _Run, row: dict[str, Any], results: dict[str, Any], score: float) -> None:
+    """Offer a screened checkpoint to the pool, update ``best.pt``, and write what a resume
+    restarts from (``trainer_state.pt``, then ``last.pt``)."""
+    p, models = run.progress, run.models
+    extra = {
+        "config": run.config_dict,
+        "iteration": p.iteration,
+        "frames": p.frames,
+        "wall_time_s": run.elapsed(),
+        "degradation_r": row["degradation_r"] if run.R is not None else None,
+        "eval": {k: list(v) for k, v in results[NOMINAL].items()},
+        "screen": {name: {k: list(v) for k, v in s.items()} for name, s in results.items()},
+        "screen_score": score,
+    }
+    run.pool.offer(p.iteration, score, lambda path, e=extra: run.save(path, e))
+    if score <= p.best_score:
+        p.best_score = score
+        run.save(run.best_path, extra)
+    multiplier = models.lagrangian.multiplier.value if models.lagrangian else None
+    state = _Progress(p.iteration, p.frames, run.elapsed(), p.best_score, tuple(run.pool.candidates), multiplier)
+    trainer_payload: dict[str, Any] = {"iteration": p.iteration, "optimiser": models.optimiser.state_dict()}
+    if models.lagrangian is not None:
+        trainer_payload["cost_critic"] = models.lagrangian.critic_net.state_dict()
+    atomic_torch_save(run.out / "trainer_state.pt", trainer_payload)
+    run.save(run.last_path, {**extra, "resume": state.to_dict()})
+
+
+def _iterate(run: _Run, writer: csv.DictWriter, fh: Any, bar: Any) -> None:
+    """collect -> update -> (every ``eval_every`` iterations and at the end) screen, until
+    ``iterations`` or the wall-time budget is reached."""
+    config, p, schedule = run.config, run.progress, run.config.schedule()
+    if run.R is not None and schedule is not None:
+        schedule.fill(run.R, p.iteration + 1)
+    collector = make_collector(run)
     try:
-        writer = csv.DictWriter(fh, fieldnames=columns)
-        if not finished:
-            if R is not None and schedule is not None:
-                schedule.fill(R, iteration + 1)
-            collector = Collector(
-                env,
-                actor,
-                frames_per_batch=frames_per_batch,
-                total_frames=-1,
-                auto_register_policy_transforms=False,
-            )
-            for data in collector:
-                iteration += 1
-                frames += frames_per_batch
-                row: dict[str, Any] = {c: "" for c in columns}
-                row.update(_update(config, loss, optimiser, data, lagrangian))
-                row.update(iteration=iteration, frames=frames)
-                if R is not None:
-                    row["degradation_r"] = float(R[0])  # the degraded rows' R
-                ended = data.get(("next", "done")).squeeze(-1)
-                if bool(ended.any()):
-                    row["train_episodes"] = int(ended.sum())
-                    row["train_nmac_per_episode"] = float(
-                        data.get(("next", INFO, "nmac_count"))[ended].float().mean()
-                    )
-                last = iteration >= config.iterations or out_of_time()
-                screened = iteration % config.eval_every == 0 or last
-                if screened:
-                    policy = PPOPolicy(actor_net, critic_net, deterministic=True)
-                    results = evaluate_conditions(
-                        policy, r_values, config.eval_episodes, config.eval_seed, eval_scenario
-                    )
-                    actor_net.train()
-                    critic_net.train()
-                    score = selection_score(results, config.selection_degraded_weight)
-                    row.update(_screen_row(results, score))
-                    logger.info(
-                        "iteration %d (R %s): screen %s, score %.3f",
-                        iteration,
-                        row["degradation_r"] if R is not None else "nominal",
-                        ", ".join(f"{k} NMAC {v['nmac_count'][0]:.2f}" for k, v in results.items()),
-                        score,
-                    )
-                row["wall_time_s"] = elapsed()
-                # The row goes to disk before the checkpoint that a resume would restart from.
-                writer.writerow(row)
-                fh.flush()
-                if screened:
-                    extra = {
-                        "config": config_dict,
-                        "iteration": iteration,
-                        "frames": frames,
-                        "wall_time_s": elapsed(),
-                        "degradation_r": row["degradation_r"] if R is not None else None,
-                        "eval": {k: list(v) for k, v in results[NOMINAL].items()},
-                        "screen": {name: {k: list(v) for k, v in s.items()} for name, s in results.items()},
-                        "screen_score": score,
-                    }
-                    pool.offer(iteration, score, lambda path, e=extra: save(path, e))
-                    if score <= best_score:
-                        best_score = score
-                        save(best_path, extra)
-                    state = _Progress(iteration, frames, elapsed(), best_score, tuple(pool.candidates),
-                                      lagrangian.multiplier.value if lagrangian else None)
-                    trainer_payload: dict[str, Any] = {"iteration": iteration, "optimiser": optimiser.state_dict()}
-                    if lagrangian is not None:
-                        trainer_payload["cost_critic"] = lagrangian.critic_net.state_dict()
-                    atomic_torch_save(out / "trainer_state.pt", trainer_payload)
-                    save(last_path, {**extra, "resume": state.to_dict()})
-                bar.update(1)
-                bar.set_postfix(
-                    r=f"{row['reward_per_aircraft_step']:.4f}",
-                    nmac=row["train_nmac_per_episode"] or "-",
-                )
-                if last:
-                    break
-                if R is not None and schedule is not None:
-                    schedule.fill(R, iteration + 1)  # in place: the transform reads R
+        for data in collector:
+            p.iteration += 1
+            p.frames += config.num_envs * config.rollout_steps
+            row = _iteration_row(run, data, update(config, run.models, data), p.iteration, p.frames)
+            last = p.iteration >= config.iterations or run.out_of_time()
+            screened = p.iteration % config.eval_every == 0 or last
+            if screened:
+                results, score = screen(run)
+                row.update(_screen_row(results, score))
+                logger.info("iteration %d (R %s): screen %s, score %.3f", p.iteration,
+                            row["degradation_r"] if run.R is not None else "nominal",
+                            ", ".join(f"{k} NMAC {v['nmac_count'][0]:.2f}" for k, v in results.items()), score)
+            row["wall_time_s"] = run.elapsed()
+            writer.writerow(row)  # the row goes to disk before the checkpoint a resume restarts from
+            fh.flush()
+            if screened:
+                _keep_screened(run, row, results, score)
+            bar.update(1)
+            bar.set_postfix(r=f"{row['reward_per_aircraft_step']:.4f}", nmac=row["train_nmac_per_episode"] or "-")
+            if last:
+                break
+            if run.R is not None and schedule is not None:
+                schedule.fill(run.R, p.iteration + 1)  # in place: the transform reads R
+    finally:
+        collector.shutdown()
+
+
+def _train(
+    config: TrainConfig, scenario: Any, eval_scenario: Scenario | None, resuming: bool
+) -> TrainResult:
+    run = _start_run(config, scenario, eval_scenario, resuming)
+    start_iteration = run.progress.iteration
+    bar = tqdm(total=config.iterations, initial=start_iteration, desc="train", unit="it",
+               disable=not config.progress)
+    fh = _open_metrics(run.metrics_path, run.columns, start_iteration if resuming else None)
+    try:
+        if not (start_iteration >= config.iterations or run.out_of_time()):
+            _iterate(run, csv.DictWriter(fh, fieldnames=run.columns), fh, bar)
     finally:
         fh.close()
         bar.close()
-        if collector is not None:
-            collector.shutdown()
-    wall = elapsed()
-    selection = None
-    if config.confirm_candidates > 0:
-        selection = _confirm(config, pool, out, eval_scenario)
-    final = None
-    if config.final_eval_episodes > 0:
-        best = PPOPolicy.load(best_path)
-        result = evaluate(
-            best,
-            episodes=config.final_eval_episodes,
-            seed=0,
-            scenario=eval_scenario,
-            num_envs=min(50, config.final_eval_episodes),
-            progress=config.progress,
-        )
-        final = {
-            "episodes": config.final_eval_episodes,
-            "seed": 0,
-            "note": "nominal, benchmark seeds; reported only, never used for selection",
-            "summary": {k: list(v) for k, v in result.summary().items()},
-        }
-        result.to_csv(out / "final_evaluation.csv")
-    run = {
-        "config": config_dict,
+    return _finish(run, start_iteration)
+
+
+def _final_evaluation(run: _Run) -> dict[str, Any] | None:
+    """The closing nominal evaluation of ``best.pt`` on the benchmark seeds (reported only)."""
+    config = run.config
+    if config.final_eval_episodes <= 0:
+        return None
+    result = evaluate(PPOPolicy.load(run.best_path), episodes=config.final_eval_episodes, seed=0,
+                      scenario=run.eval_scenario, num_envs=min(50, config.final_eval_episodes),
+                      progress=config.progress)
+    result.to_csv(run.out / "final_evaluation.csv")
+    return {
+        "episodes": config.final_eval_episodes,
+        "seed": 0,
+        "note": "nominal, benchmark seeds; reported only, never used for selection",
+        "summary": {k: list(v) for k, v in result.summary().items()},
+    }
+
+
+def _finish(run: _Run, start_iteration: int) -> TrainResult:
+    """Confirm the candidates, evaluate ``best.pt``, write ``run.json`` and the curve."""
+    config, p, lagrangian = run.config, run.progress, run.models.lagrangian
+    wall = run.elapsed()
+    selection = _confirm(config, run.pool, run.out, run.eval_scenario) if config.confirm_candidates > 0 else None
+    final = _final_evaluation(run)
+    record = {
+        "config": run.config_dict,
         "seed": config.seed,
-        "iterations": iteration,
-        "frames": frames,
+        "iterations": p.iteration,
+        "frames": p.frames,
         "aircraft_steps_note": "frames count batch-row steps (each holds up to N aircraft)",
         "wall_time_s": wall,
-        "resumed_from_iteration": progress.iteration if resuming else None,
+        "resumed_from_iteration": start_iteration if run.resuming else None,
         "screen": {
             "every_iterations": config.eval_every,
             "episodes": config.eval_episodes,
             "seed": config.eval_seed,
-            "conditions": [NOMINAL, *(condition_name(r) for r in r_values)],
+            "conditions": [NOMINAL, *(condition_name(r) for r in config.selection_conditions())],
             "degraded_weight": config.selection_degraded_weight,
         },
-        "best_score": best_score,
+        "best_score": p.best_score,
         "lagrangian": None if lagrangian is None else {
             "cost_limit": config.cost_limit,
             "final_multiplier": lagrangian.multiplier.value,
@@ -595,12 +590,12 @@ def _train(
         "selection": selection,
         "final_evaluation": final,
     }
-    atomic_write_text(out / "run.json", json.dumps(_json_safe(run), indent=2))
+    atomic_write_text(run.out / "run.json", json.dumps(_json_safe(record), indent=2))
     try:
-        plot_training_curve(metrics_path, out / "training_curve.png")
+        plot_training_curve(run.metrics_path, run.out / "training_curve.png")
     except ImportError:
         logger.warning("matplotlib is not installed; skipping the training-curve plot")
-    return TrainResult(out, best_path, last_path, iteration, frames, wall, final, selection)
+    return TrainResult(run.out, run.best_path, run.last_path, p.iteration, p.frames, wall, final, selection)
 
 
 def _confirm(
@@ -703,196 +698,4 @@ def _json_safe(value: Any) -> Any:
     return value
 
 
-@dataclass
-class _Lagrangian:
-    """PPO-Lagrangian state of a run: the multiplier, the cost critic and its GAE."""
-
-    multiplier: LagrangeMultiplier
-    critic_net: AttentionNetwork
-    critic: TensorDictModule
-    estimator: Any
-
-
-def _make_lagrangian(
-    config: TrainConfig, layout: ObservationLayout, progress: _Progress, trainer_state: dict[str, Any] | None
-) -> _Lagrangian | None:
-    """The multiplier and a fresh (or resumed) cost critic when ``config.cost_limit`` is set."""
-    if config.cost_limit is None:
-        return None
-    _, critic_net = make_networks(layout, config.embed_dim, config.num_heads)
-    if trainer_state is not None and "cost_critic" in trainer_state:
-        critic_net.load_state_dict(trainer_state["cost_critic"])
-    critic_net.train()
-    multiplier = LagrangeMultiplier(config.cost_limit, config.lagrangian_multiplier_init,
-                                    config.lagrangian_lr, config.lagrangian_upper_bound)
-    if progress.lagrange_multiplier is not None:
-        multiplier.load_state_dict({"value": progress.lagrange_multiplier})
-    critic = TensorDictModule(ActiveRows(critic_net), in_keys=[OBSERVATION_KEY, ACTIVE_KEY], out_keys=[COST_VALUE])
-    return _Lagrangian(multiplier, critic_net, critic, cost_estimator(critic, config.gamma, config.gae_lambda))
-
-
-def _update(
-    config: TrainConfig, loss: ClipPPOLoss, optimiser: torch.optim.Optimizer, data: TensorDict,
-    lagrangian: _Lagrangian | None = None,
-) -> dict[str, float]:
-    """GAE over ``(B, T, N)``, then PPO epochs over the flattened active aircraft-steps.
-
-    With ``lagrangian``: first the multiplier step from the mean cost of the episodes that
-    ended in ``data`` (kept when none did), then the cost GAE, and the PPO objective uses the
-    penalised advantage; the cost critic is fitted beside the value critic."""
-    stats: dict[str, float] = {}
-    with torch.no_grad():
-        loss.value_estimator(
-            data, params=loss.critic_network_params, target_params=loss.target_critic_network_params
-        )
-        if lagrangian is not None:
-            ended = data.get(("next", "done")).squeeze(-1)
-            episode_cost = (float(data.get(("next", INFO, "episode_cost"))[ended].float().mean())
-                            if bool(ended.any()) else None)
-            stats["train_episode_cost"] = math.nan if episode_cost is None else episode_cost
-            stats["lagrange_multiplier"] = lagrangian.multiplier.update(episode_cost)
-            lagrangian.estimator(data)
-    agents = data.get(AGENTS)
-    mask = agents.get("active").squeeze(-1)
-    keys = ["observation", "active", "action", "action_log_prob", "advantage", "value_target", "state_value"]
-    if lagrangian is not None:
-        keys += [COST_ADVANTAGE[1], COST_TARGET[1]]
-    flat = agents.select(*keys)[mask]
-    adv = flat.get("advantage")
-    if lagrangian is None:
-        flat.set("advantage", (adv - adv.mean()) / (adv.std() + 1e-8))
-    else:
-        flat.set("advantage", penalized_advantage(adv, flat.get(COST_ADVANTAGE[1]), lagrangian.multiplier.value))
-    samples = TensorDict({AGENTS: flat}, batch_size=flat.batch_size)
-    m = samples.batch_size[0]
-    reward = data.get(("next", *REWARD_KEY)).squeeze(-1)[mask]
-    stats.update({"aircraft_steps": m, "reward_per_aircraft_step": float(reward.mean()) if m else 0.0})
-    sums = {"loss_objective": 0.0, "loss_critic": 0.0, "loss_entropy": 0.0, "entropy": 0.0}
-    if lagrangian is not None:
-        sums["loss_cost_critic"] = 0.0
-    steps = 0
-    params = list(loss.parameters()) + (list(lagrangian.critic.parameters()) if lagrangian else [])
-    for _ in range(config.epochs):
-        order = torch.randperm(m)
-        for i in range(0, m, config.minibatch_size):
-            batch = samples[order[i : i + config.minibatch_size]]
-            values = loss(batch)
-            total = values["loss_objective"] + values["loss_critic"] + values["loss_entropy"]
-            if lagrangian is not None:
-                predicted = lagrangian.critic(batch.select(OBSERVATION_KEY, ACTIVE_KEY)).get(COST_VALUE)
-                cost_loss = config.critic_coef * torch.nn.functional.smooth_l1_loss(
-                    predicted, batch.get((AGENTS, COST_TARGET[1])))
-                total = total + cost_loss
-                values = values.set("loss_cost_critic", cost_loss.detach())
-            optimiser.zero_grad()
-            total.backward()
-            torch.nn.utils.clip_grad_norm_(params, config.max_grad_norm)
-            optimiser.step()
-            for key in sums:
-                if key in values.keys():
-                    sums[key] += float(values[key].detach())
-            steps += 1
-    stats.update({k: v / max(steps, 1) for k, v in sums.items()})
-    return stats
-
-
-def _read_stages(metrics_csv: str | Path | Sequence[str | Path]) -> list[list[dict[str, str]]]:
-    paths = [metrics_csv] if isinstance(metrics_csv, str | Path) else list(metrics_csv)
-    if not paths:
-        raise ValueError("plot_training_curve needs at least one metrics.csv")
-    stages = []
-    for path in paths:
-        with Path(path).open(newline="") as fh:
-            stages.append(list(csv.DictReader(fh)))
-    return stages
-
-
-def _value(row: dict[str, str], key: str) -> float:
-    text = row.get(key, "")
-    return float(text) if text not in ("", None) else math.nan
-
-
-def plot_training_curve(
-    metrics_csv: str | Path | Sequence[str | Path], out_png: str | Path
-) -> Path:
-    """Plot one ``metrics.csv`` written by :func:`train`, or several (the stages of one
-    lineage, drawn end to end with a dotted line at each stage boundary): screen NMAC/episode
-    (with SE) nominal and under each degraded screen condition, completion and delay, the
-    mean training reward and the degradation ``R`` of the rollouts, against wall time."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    stages = _read_stages(metrics_csv)
-    fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
-    offset, boundaries, total_frames = 0.0, [], 0
-    series: dict[str, list[tuple[float, float, float]]] = {}
-    delay, undone, reward, degradation = [], [], [], []
-    for rows in stages:
-        for r in rows:
-            t = offset + float(r["wall_time_s"]) / 60
-            reward.append((t, float(r["reward_per_aircraft_step"])))
-            degradation.append((t, _value(r, "degradation_r")))
-            if r.get("eval_nmac_per_episode", "") == "":
-                continue
-            series.setdefault("nominal", []).append(
-                (t, _value(r, "eval_nmac_per_episode"), _value(r, "eval_nmac_se"))
-            )
-            delay.append((t, 100 * _value(r, "eval_delay_fraction")))
-            undone.append((t, 100 * (1 - _value(r, "eval_completed_fraction"))))
-            for key in r:
-                if key.startswith("eval_R") and key.endswith("_nmac_per_episode") and r[key] != "":
-                    name = key[len("eval_") : -len("_nmac_per_episode")]
-                    se = _value(r, f"eval_{name}_nmac_se")
-                    series.setdefault(name, []).append((t, float(r[key]), se))
-        if rows:
-            offset += float(rows[-1]["wall_time_s"]) / 60
-            total_frames += int(rows[-1]["frames"])
-        boundaries.append(offset)
-    floor = 0.01  # log axis: a screen with no NMAC at all is drawn at the floor
-    for name, points in series.items():
-        x = [p[0] for p in points]
-        y = [max(p[1], floor) for p in points]
-        se = [0.0 if math.isnan(p[2]) else p[2] for p in points]
-        low = [min(s, v - floor) for s, v in zip(se, y, strict=True)]
-        label = "nominal" if name == "nominal" else f"adversary {name.replace('R', 'R = ')}"
-        axes[0].errorbar(x, y, yerr=[low, se], marker="o", ms=2.5, capsize=1.5, lw=0.8, label=label)
-    if series:
-        axes[0].axhline(0.05, color="r", ls="--", lw=1, label="nominal target 0.05")
-        if "R1" in series:
-            axes[0].axhline(10.7, color="tab:orange", ls="--", lw=1, label="R = 1 target 10.7")
-        axes[0].set_yscale("log")
-        axes[0].set_ylim(bottom=floor)
-        axes[0].legend(fontsize=8)
-    if delay:
-        axes[1].plot([d[0] for d in delay], [d[1] for d in delay], label="mean delay (% of nominal)")
-        axes[1].plot([u[0] for u in undone], [u[1] for u in undone], label="flights not completed (%)")
-        axes[1].axhline(10, color="r", ls="--", lw=1)
-        axes[1].legend(fontsize=8)
-    axes[2].plot([p[0] for p in reward], [p[1] for p in reward], lw=0.6)
-    if any(not math.isnan(d[1]) for d in degradation):
-        twin = axes[2].twinx()
-        twin.plot([d[0] for d in degradation], [d[1] for d in degradation], color="tab:red", lw=1)
-        twin.set_ylabel("training R (degraded rows)", color="tab:red")
-        twin.set_ylim(-0.02, 1.02)
-    for ax in axes:
-        for b in boundaries[:-1]:
-            ax.axvline(b, color="k", ls=":", lw=0.8)
-    axes[0].set(
-        xlabel="training wall time (min)",
-        ylabel="NMAC / episode (default scenario)",
-        title="periodic screen (deterministic policy)",
-    )
-    axes[1].set(xlabel="training wall time (min)", ylabel="%", title="throughput (nominal)")
-    axes[2].set(
-        xlabel="training wall time (min)",
-        ylabel="reward per aircraft-step",
-        title=f"training reward ({total_frames} frames)",
-    )
-    fig.tight_layout()
-    out_png = Path(out_png)
-    out_png.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out_png, dpi=110)
-    plt.close(fig)
-    return out_png
+_make_env = make_env  # the name the schedule tests and older callers use

@@ -322,10 +322,31 @@ def load_checkpoint(
             with code), corrupt, wrong format version, any malformed entry, weights whose
             digest does not match (tampered), or a layout that differs from ``layout``.
     """
-    from uas_sep_env.config import MAX_NUM_INTRUDERS, MAX_SENSING_RANGE_M
-    from uas_sep_env.scenario import MAX_ROUTE_LENGTH_M
-
     path = Path(path)
+    p = _Payload(path, _read_payload(path))
+    actor_state, critic_state = _verified_weights(p)
+    train_layout = _checked_layout(p, layout)
+    net = p.table("network")
+    embed_dim = p.integer(p.entry("embed_dim", net, "network.embed_dim"), "network.embed_dim", 1, MAX_EMBED_DIM)
+    num_heads = p.integer(p.entry("num_heads", net, "network.num_heads"), "network.num_heads", 1, embed_dim)
+    if embed_dim % num_heads:
+        raise p.error(f"network.num_heads={num_heads} does not divide network.embed_dim={embed_dim}")
+    actor = AttentionNetwork(train_layout, NUM_ACTIONS, embed_dim, num_heads)
+    p.fit(actor, actor_state, "actor")
+    critic = None
+    if critic_state:
+        critic = AttentionNetwork(train_layout, 1, embed_dim, num_heads)
+        p.fit(critic, critic_state, "critic")
+    extra = dict(p.table("extra")) if "extra" in p.payload else {}
+    version_text = p.payload.get("package_version")
+    if version_text is not None and not isinstance(version_text, str):
+        raise p.error(f"'package_version' must be a string, got {_shown(version_text)}")
+    extra["package_version"] = version_text
+    return actor, critic, extra
+
+
+def _read_payload(path: Path) -> Any:
+    """The weights-only payload of the regular file ``path`` (see :func:`load_checkpoint`)."""
     if path.is_dir():
         raise CheckpointError(f"checkpoint {path} is a directory, not a .pt file")
     if not path.exists():
@@ -333,17 +354,21 @@ def load_checkpoint(
     if not path.is_file():
         raise CheckpointError(f"checkpoint {path} is not a regular file (a device, pipe or socket)")
     try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
+        return torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # noqa: BLE001 - unpickling a crafted file can fail in any way
         raise CheckpointError(
             f"checkpoint {path} was rejected: it is not a valid weights-only checkpoint "
             f"(corrupt, tampered with, or holding arbitrary Python objects): {exc}"
         ) from exc
-    p = _Payload(path, payload)
+
+
+def _verified_weights(p: _Payload) -> tuple[dict[str, torch.Tensor], dict[str, torch.Tensor]]:
+    """``(actor, critic)`` state dicts, after the format version, the required entries and
+    the weights digest are checked."""
     version = p.entry("format")
     if isinstance(version, bool) or not isinstance(version, int) or version != CHECKPOINT_FORMAT:
         raise CheckpointError(
-            f"checkpoint {path} has format version {_shown(version)}; this "
+            f"checkpoint {p.path} has format version {_shown(version)}; this "
             f"package reads version {CHECKPOINT_FORMAT}"
         )
     for key in ("layout", "network", "actor", "critic", "digest", "layout_max_distance_to_goal_m"):
@@ -355,11 +380,20 @@ def load_checkpoint(
     if not isinstance(digest, str):
         raise p.error(f"'digest' must be a string, got {_shown(digest)}")
     if state_digest({**{f"actor.{k}": v for k, v in actor_state.items()},
-                **{f"critic.{k}": v for k, v in critic_state.items()}}) != digest:
+                     **{f"critic.{k}": v for k, v in critic_state.items()}}) != digest:
         raise CheckpointError(
-            f"checkpoint {path} was rejected: its weights do not match their "
+            f"checkpoint {p.path} was rejected: its weights do not match their "
             "recorded SHA-256 digest (the file was modified)"
         )
+    return actor_state, critic_state
+
+
+def _checked_layout(p: _Payload, layout: ObservationLayout | None) -> ObservationLayout:
+    """The layout the checkpoint was trained on, after its entries are bounded and compared
+    with ``layout`` (when given) and with what this package provides."""
+    from uas_sep_env.config import MAX_NUM_INTRUDERS, MAX_SENSING_RANGE_M
+    from uas_sep_env.scenario import MAX_ROUTE_LENGTH_M
+
     sig = p.table("layout")
     for key in ("own_features", "intruder_features"):
         names = p.entry(key, sig, f"layout.{key}")
@@ -373,35 +407,19 @@ def load_checkpoint(
                            MAX_ROUTE_LENGTH_M)
     if layout is not None and layout_signature(layout) != sig:
         raise CheckpointError(
-            f"checkpoint {path} was trained on observation layout {sig}, but the env's layout is "
+            f"checkpoint {p.path} was trained on observation layout {sig}, but the env's layout is "
             f"{layout_signature(layout)}; features, slot count and sensing range must match"
         )
     try:
         train_layout = ObservationLayout(num_intruders=num_intruders, sensing_range_m=sensing_range_m,
                                          max_distance_to_goal_m=max_to_goal)
     except (TypeError, ValueError) as exc:
-        raise CheckpointError(f"checkpoint {path} has an invalid layout entry: {exc}") from exc
+        raise CheckpointError(f"checkpoint {p.path} has an invalid layout entry: {exc}") from exc
     if layout_signature(train_layout) != sig:
         raise CheckpointError(
-            f"checkpoint {path} uses features {sig} that this package version does not provide"
+            f"checkpoint {p.path} uses features {sig} that this package version does not provide"
         )
-    net = p.table("network")
-    embed_dim = p.integer(p.entry("embed_dim", net, "network.embed_dim"), "network.embed_dim", 1, MAX_EMBED_DIM)
-    num_heads = p.integer(p.entry("num_heads", net, "network.num_heads"), "network.num_heads", 1, embed_dim)
-    if embed_dim % num_heads:
-        raise p.error(f"network.num_heads={num_heads} does not divide network.embed_dim={embed_dim}")
-    actor = AttentionNetwork(train_layout, NUM_ACTIONS, embed_dim, num_heads)
-    p.fit(actor, actor_state, "actor")
-    critic = None
-    if critic_state:
-        critic = AttentionNetwork(train_layout, 1, embed_dim, num_heads)
-        p.fit(critic, critic_state, "critic")
-    extra = dict(p.table("extra")) if "extra" in payload else {}
-    version_text = payload.get("package_version")
-    if version_text is not None and not isinstance(version_text, str):
-        raise p.error(f"'package_version' must be a string, got {_shown(version_text)}")
-    extra["package_version"] = version_text
-    return actor, critic, extra
+    return train_layout
 
 
 SHIPPED_CHECKPOINTS: dict[str, str] = {

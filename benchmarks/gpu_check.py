@@ -28,7 +28,8 @@ Two parts, each printed as a table:
    per second of the learner (collection + update) between its second and last iteration.
 
 ``--dry-run`` runs the same code paths on the CPU only with tiny sizes: the device side is a
-second CPU run with ``kernel="torch"`` (the code path CUDA takes), and the output says so.
+second CPU run with ``kernel="torch"`` and the stages' fused CPU kernels switched off (the
+code paths CUDA takes), and the output says so.
 The exit status is 1 when a consistency check fails or a section raises (the error is
 printed and the other sections still run). Nothing is asserted about speed.
 """
@@ -36,10 +37,11 @@ printed and the other sections still run). Nothing is asserted about speed.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import tempfile
 import time
 import traceback
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -71,7 +73,7 @@ class Sizes:
     train_iterations: int
 
 
-FULL = Sizes(8, 300, (256, 4096), 300, (256, 4096), 200, 256, 64, 32, 6)
+FULL = Sizes(8, 600, (256, 4096), 300, (256, 4096), 200, 256, 64, 32, 6)
 DRY = Sizes(2, 20, (4,), 20, (4,), 10, 1, 2, 4, 3)
 
 
@@ -86,6 +88,34 @@ class Side:
     def sync(self) -> None:
         if self.device.startswith("cuda"):
             torch.cuda.synchronize()
+
+    @contextlib.contextmanager
+    def active(self) -> Iterator[None]:
+        """Run this side's code paths: with ``kernel="torch"`` on the CPU (the dry run's
+        stand-in for CUDA) the stages' fused CPU kernels are switched off too, so the
+        filters take the torch path they take on a GPU (they choose by device)."""
+        if self.kernel != "torch" or self.device != "cpu":
+            yield
+            return
+        import uas_sep_env.filters.cbf as cbf
+        import uas_sep_env.filters.degradation as degradation
+        import uas_sep_env.filters.worst_case as worst_case
+
+        modules = (cbf, degradation, worst_case)
+        saved = [m.use_fused for m in modules]
+        for m in modules:
+            m.use_fused = _never_fused
+        try:
+            yield
+        finally:
+            for m, fn in zip(modules, saved, strict=True):
+                m.use_fused = fn
+
+
+def _never_fused(kernel: str, *args: Any, **kwargs: Any) -> bool:
+    if kernel == "fused":
+        raise ValueError("kernel='fused' is switched off in the dry run's torch-path side")
+    return False
 
 
 # ---------------------------------------------------------------------- consistency
@@ -145,8 +175,7 @@ def policy_rollout(side: Side, rows: int, steps: int) -> dict[str, Any]:
 
 
 def check_scripted(ref: Side, dev: Side, sizes: Sizes) -> tuple[bool, str]:
-    a = scripted_rollout(ref, sizes.check_rows, sizes.check_steps)
-    b = scripted_rollout(dev, sizes.check_rows, sizes.check_steps)
+    a, b = (_on(s, scripted_rollout, s, sizes.check_rows, sizes.check_steps) for s in (ref, dev))
     same_active = bool(torch.equal(a["active"], b["active"]))
     gap = float((a["position"] - b["position"]).abs().max())
     same_nmac = bool(torch.equal(a["nmac"], b["nmac"]))
@@ -156,8 +185,7 @@ def check_scripted(ref: Side, dev: Side, sizes: Sizes) -> tuple[bool, str]:
 
 
 def check_policy(ref: Side, dev: Side, sizes: Sizes) -> tuple[bool, str]:
-    a = policy_rollout(ref, sizes.check_rows, sizes.check_steps)
-    b = policy_rollout(dev, sizes.check_rows, sizes.check_steps)
+    a, b = (_on(s, policy_rollout, s, sizes.check_rows, sizes.check_steps) for s in (ref, dev))
     active = a["active"] & b["active"]
     agree = float((a["action"] == b["action"])[active].float().mean()) if bool(active.any()) else 1.0
     same_nmac = bool(torch.equal(a["nmac"], b["nmac"]))
@@ -167,6 +195,12 @@ def check_policy(ref: Side, dev: Side, sizes: Sizes) -> tuple[bool, str]:
 
 
 # ---------------------------------------------------------------------- throughput
+def _on(side: Side, fn: Callable[..., Any], *args: Any) -> Any:
+    """``fn(*args)`` with ``side``'s code paths active."""
+    with side.active():
+        return fn(*args)
+
+
 def env_rate(side: Side, rows: int, steps: int, stack: bool) -> float:
     """Agent-steps/s of random actions, auto-resetting finished rows, after 5 warm-up steps."""
     env = _env(side, rows, stack=stack)
@@ -255,7 +289,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.dry_run:
         dev = Side("cpu (torch kernel)", "cpu", "torch")
         print("DRY RUN: no GPU is used; the device side is a second CPU run with kernel='torch' "
-              "(the code path CUDA takes); tiny sizes, so the rates mean nothing")
+              "and the stages' fused CPU kernels off (the code paths CUDA takes); tiny sizes, so the rates "
+              "mean nothing")
     else:
         if args.device.startswith("cuda") and not torch.cuda.is_available():
             raise SystemExit("CUDA is not available here; use --dry-run for the CPU-only check")
@@ -276,19 +311,19 @@ def main(argv: list[str] | None = None) -> int:
     print(f"throughput ({ref.label} | {dev.label}):")
     for b in sizes.env_batches:
         _section(f"env, B = {b} (agent-steps/s)",
-                 lambda b=b: " | ".join(f"{env_rate(s, b, sizes.env_steps, False):,.0f}" for s in (ref, dev)),
+                 lambda b=b: " | ".join(f"{_on(s, env_rate, s, b, sizes.env_steps, False):,.0f}" for s in (ref, dev)),
                  failures)
     for b in sizes.stack_batches:
         _section(f"paper stack, B = {b} (agent-steps/s)",
-                 lambda b=b: " | ".join(f"{env_rate(s, b, sizes.stack_steps, True):,.0f}" for s in (ref, dev)),
+                 lambda b=b: " | ".join(f"{_on(s, env_rate, s, b, sizes.stack_steps, True):,.0f}" for s in (ref, dev)),
                  failures)
 
     def sweep() -> str:
-        cells = [sweep_rate(s, sizes.sweep_rows) for s in (ref, dev)]
+        cells = [_on(s, sweep_rate, s, sizes.sweep_rows) for s in (ref, dev)]
         return " | ".join(f"{rate:,.0f} ({wall:.1f} s loop)" for rate, wall in cells)
     _section(f"sweep slice, {sizes.sweep_rows} rows (agent-steps/s)", sweep, failures)
     _section(f"training, {sizes.train_envs} x {sizes.train_rollout} frames/it (frames/s)",
-             lambda: " | ".join(f"{train_rate(s, sizes, args.dry_run):,.0f}" for s in (ref, dev)), failures)
+             lambda: " | ".join(f"{_on(s, train_rate, s, sizes, args.dry_run):,.0f}" for s in (ref, dev)), failures)
     print("all checks passed" if not failures else f"FAILED: {', '.join(failures)}")
     return 1 if failures else 0
 

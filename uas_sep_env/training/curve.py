@@ -6,6 +6,7 @@ from __future__ import annotations
 import csv
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 
 __all__ = ["plot_training_curve"]
@@ -27,6 +28,44 @@ def _value(row: dict[str, str], key: str) -> float:
     return float(text) if text not in ("", None) else math.nan
 
 
+@dataclass
+class _Curves:
+    """The points of the three panels, against wall time (min) over the stages end to end."""
+
+    series: dict[str, list[tuple[float, float, float]]] = field(default_factory=dict)
+    delay: list[tuple[float, float]] = field(default_factory=list)
+    undone: list[tuple[float, float]] = field(default_factory=list)
+    reward: list[tuple[float, float]] = field(default_factory=list)
+    degradation: list[tuple[float, float]] = field(default_factory=list)
+    boundaries: list[float] = field(default_factory=list)
+    total_frames: int = 0
+
+
+def _collect(stages: list[list[dict[str, str]]]) -> _Curves:
+    """Screen NMAC (with SE) per condition, delay, completion, reward and training R."""
+    c, offset = _Curves(), 0.0
+    for rows in stages:
+        for r in rows:
+            t = offset + float(r["wall_time_s"]) / 60
+            c.reward.append((t, float(r["reward_per_aircraft_step"])))
+            c.degradation.append((t, _value(r, "degradation_r")))
+            if r.get("eval_nmac_per_episode", "") == "":
+                continue
+            c.series.setdefault("nominal", []).append(
+                (t, _value(r, "eval_nmac_per_episode"), _value(r, "eval_nmac_se")))
+            c.delay.append((t, 100 * _value(r, "eval_delay_fraction")))
+            c.undone.append((t, 100 * (1 - _value(r, "eval_completed_fraction"))))
+            for key in r:
+                if key.startswith("eval_R") and key.endswith("_nmac_per_episode") and r[key] != "":
+                    name = key[len("eval_"): -len("_nmac_per_episode")]
+                    c.series.setdefault(name, []).append((t, float(r[key]), _value(r, f"eval_{name}_nmac_se")))
+        if rows:
+            offset += float(rows[-1]["wall_time_s"]) / 60
+            c.total_frames += int(rows[-1]["frames"])
+        c.boundaries.append(offset)
+    return c
+
+
 def plot_training_curve(
     metrics_csv: str | Path | Sequence[str | Path], out_png: str | Path
 ) -> Path:
@@ -41,30 +80,9 @@ def plot_training_curve(
 
     stages = _read_stages(metrics_csv)
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
-    offset, boundaries, total_frames = 0.0, [], 0
-    series: dict[str, list[tuple[float, float, float]]] = {}
-    delay, undone, reward, degradation = [], [], [], []
-    for rows in stages:
-        for r in rows:
-            t = offset + float(r["wall_time_s"]) / 60
-            reward.append((t, float(r["reward_per_aircraft_step"])))
-            degradation.append((t, _value(r, "degradation_r")))
-            if r.get("eval_nmac_per_episode", "") == "":
-                continue
-            series.setdefault("nominal", []).append(
-                (t, _value(r, "eval_nmac_per_episode"), _value(r, "eval_nmac_se"))
-            )
-            delay.append((t, 100 * _value(r, "eval_delay_fraction")))
-            undone.append((t, 100 * (1 - _value(r, "eval_completed_fraction"))))
-            for key in r:
-                if key.startswith("eval_R") and key.endswith("_nmac_per_episode") and r[key] != "":
-                    name = key[len("eval_") : -len("_nmac_per_episode")]
-                    se = _value(r, f"eval_{name}_nmac_se")
-                    series.setdefault(name, []).append((t, float(r[key]), se))
-        if rows:
-            offset += float(rows[-1]["wall_time_s"]) / 60
-            total_frames += int(rows[-1]["frames"])
-        boundaries.append(offset)
+    c = _collect(stages)
+    series, delay, undone, reward, degradation = c.series, c.delay, c.undone, c.reward, c.degradation
+    boundaries, total_frames = c.boundaries, c.total_frames
     floor = 0.01  # log axis: a screen with no NMAC at all is drawn at the floor
     for name, points in series.items():
         x = [p[0] for p in points]

@@ -91,25 +91,89 @@ def _degraded_own(rx, ry, sx, sy, own, goal, ci, si, signed_dv, dp, direction,
     return shown_own, shown_goal
 
 
-def _filter_row(observation, intruder_ids, r, flying, kept_of, m, cos_h, sin_h, kind, rates, f, law, d_safe_sq,
+def _owner_worst_case(observation, intruder_ids, r, i, kept, cos_h, sin_h, half, dv, alpha, one, d_safe_sq, inf,
+                      work):  # pragma: no cover - compiled by numba
+    """Owner ``i``'s paper worst case over its ``kept`` slots, with the post-hoc kernels'
+    per-pair arithmetic (:func:`~uas_sep_env.worst_case_kernel.pair_worst_case`): each pair's
+    worst ``(p_i - p_j, v_j, v_i)`` into ``work[:, u]``; returns the own speed of the first
+    least barrier (the observed one where a barrier is NaN) and whether it was taken."""
+    own = observation[r, i, 0]
+    ci, si = cos_h[r, i], sin_h[r, i]
+    best = 0
+    lowest = inf
+    nan = False
+    for u in range(kept):
+        base = 4 + u * 5
+        j = intruder_ids[r, i, u]
+        rx, ry, speed_p, own_p, barrier = pair_worst_case(
+            -observation[r, i, base], -observation[r, i, base + 1], observation[r, i, base + 2], own, ci, si,
+            cos_h[r, j], sin_h[r, j], half, dv, alpha, one, d_safe_sq)
+        work[0, u], work[1, u], work[2, u], work[3, u] = rx, ry, speed_p, own_p
+        nan = nan | (barrier != barrier)
+        take = (u == 0) | (barrier < lowest)  # the first least (ties to the lower slot)
+        best = u if take else best
+        lowest = barrier if take else lowest
+    marked = not nan
+    return (work[3, best] if marked else own), marked
+
+
+def _write_worst_case(observation, r, i, kept, row_speed, marked, work):  # pragma: no cover - compiled by numba
+    """Write owner ``i``'s worst case ``o*`` (from :func:`_owner_worst_case`) over its row."""
+    for u in range(kept):
+        base = 4 + u * 5
+        observation[r, i, base] = -work[0, u]
+        observation[r, i, base + 1] = -work[1, u]
+        observation[r, i, base + 2] = work[2, u]
+    if marked:
+        observation[r, i, 0] = row_speed
+
+
+def _owner_slack(intruder_ids, r, i, kept, cos_h, sin_h, row_speed, coefficients, law, d_safe_sq, inf, work,
+                 slack_out, least_out, f, flat):  # pragma: no cover - compiled by numba
+    """Each action code's CBF slack and the least barrier of owner ``i`` at its assembled worst
+    case (``coefficients``: ``(alpha, lead, cross, curve, decay)``), minima over its pairs
+    written into ``slack_out[f, flat]`` / ``least_out[f, flat]``; a NaN makes the owner's
+    minimum NaN, as torch's ``amin`` does."""
+    alpha, lead, cross, curve, decay = coefficients
+    ci, si = cos_h[r, i], sin_h[r, i]
+    worst0 = worst1 = worst2 = least = inf
+    nan0 = nan1 = nan2 = nan_least = False
+    for u in range(kept):
+        j = intruder_ids[r, i, u]
+        cj, sj = cos_h[r, j], sin_h[r, j]
+        rx, ry, speed = work[0, u], work[1, u], work[2, u]
+        barrier = barrier_at(rx, ry, speed, row_speed, ci, si, cj, sj, alpha, d_safe_sq)  # assembled state
+        s0, s1, s2 = pair_slack(rx, ry, speed, row_speed, ci, si, cj, sj, alpha, barrier, law[5], lead, cross,
+                                curve, decay, law, d_safe_sq)
+        nan0, nan1, nan2 = nan0 | (s0 != s0), nan1 | (s1 != s1), nan2 | (s2 != s2)
+        nan_least = nan_least | (barrier != barrier)
+        worst0 = s0 if s0 < worst0 else worst0
+        worst1 = s1 if s1 < worst1 else worst1
+        worst2 = s2 if s2 < worst2 else worst2
+        least = barrier if barrier < least else least
+    slack_out[f, flat, 0] = worst0 if not nan0 else np.nan
+    slack_out[f, flat, 1] = worst1 if not nan1 else np.nan
+    slack_out[f, flat, 2] = worst2 if not nan2 else np.nan
+    least_out[f, flat] = least if not nan_least else np.nan
+
+
+def _filter_row(observation, intruder_ids, r, flying, kept_of, m, cos_h, sin_h, filters, f, d_safe_sq,
                 one, inf, work, slack_out, least_out):  # pragma: no cover - compiled by numba
-    """One safety filter of a sensing pass's chain (:mod:`uas_sep_env.sensing_filter`) on
-    batch row ``r``, whose ``m`` flying aircraft ``flying[:m]`` were just written (``kept_of[i]``
-    intruders kept by owner ``i``; one call per row, as a call per owner costs more than its
-    math), while the row is still in cache: per owner, the paper's worst case with the
-    post-hoc kernels' per-pair arithmetic (:mod:`uas_sep_env.worst_case_kernel`: each pair's
-    own worst case, the first least barrier's own speed, each pair's barrier at that
-    assembled state); then ``kind`` 1 writes ``o*`` into the row, ``kind`` 2 writes each
-    action code's CBF slack and the least barrier into ``slack_out[f, r * N + i]`` /
-    ``least_out[f, r * N + i]`` (``+inf`` for every aircraft without an intruder).
-    ``rates[f, :, r]``: ``(half, dv, alpha, lead, cross, curve, decay)`` of the row; ``law``:
-    each code's speed change, the envelope (m/s) and the step (s); ``work``: ``(4, K)``
-    scratch. Branch-free where the outcome is data (owners hold ~1 pair, so a data branch
-    mispredicts often); minima propagate NaN as the post-hoc kernels' do."""
+    """Safety filter ``f`` of a sensing pass's chain (:mod:`uas_sep_env.sensing_filter`,
+    :class:`PassFilters`) on batch row ``r``, whose ``m`` flying aircraft ``flying[:m]`` were
+    just written (``kept_of[i]`` intruders kept by owner ``i``; one call per row, as a call
+    per owner costs more than its math), while the row is still in cache: per owner, the
+    paper's worst case (:func:`_owner_worst_case`); then ``kind`` 1 writes ``o*`` into the
+    row, ``kind`` 2 writes each action code's CBF slack and the least barrier into
+    ``slack_out[f, r * N + i]`` / ``least_out[f, r * N + i]`` (``+inf`` for every aircraft
+    without an intruder). ``filters.rates[f, :, r]``: ``(half, dv, alpha, lead, cross,
+    curve, decay)`` of the row; ``filters.law``: each code's speed change, the envelope (m/s)
+    and the step (s); ``work``: ``(4, K)`` scratch. Branch-free where the outcome is data
+    (owners hold ~1 pair, so a data branch mispredicts often)."""
     n = observation.shape[1]
+    kind, rates = filters.kind[f], filters.rates
     half, dv, alpha = rates[f, 0, r], rates[f, 1, r], rates[f, 2, r]
-    lead, cross, curve, decay = rates[f, 3, r], rates[f, 4, r], rates[f, 5, r], rates[f, 6, r]
-    step = law[5]
+    coefficients = (alpha, rates[f, 3, r], rates[f, 4, r], rates[f, 5, r], rates[f, 6, r])
     if kind == 2:
         for s in range(n):  # +inf where nothing constrains an aircraft
             slack_out[f, r * n + s, 0] = inf
@@ -121,54 +185,13 @@ def _filter_row(observation, intruder_ids, r, flying, kept_of, m, cos_h, sin_h, 
         kept = kept_of[i]
         if kept == 0:
             continue
-        own = observation[r, i, 0]
-        ci, si = cos_h[r, i], sin_h[r, i]
-        best = 0
-        lowest = inf
-        nan = False
-        for u in range(kept):
-            base = 4 + u * 5
-            j = intruder_ids[r, i, u]
-            rx, ry, speed_p, own_p, barrier = pair_worst_case(
-                -observation[r, i, base], -observation[r, i, base + 1], observation[r, i, base + 2], own, ci, si,
-                cos_h[r, j], sin_h[r, j], half, dv, alpha, one, d_safe_sq)
-            work[0, u], work[1, u], work[2, u], work[3, u] = rx, ry, speed_p, own_p
-            nan = nan | (barrier != barrier)
-            take = (u == 0) | (barrier < lowest)  # the first least (ties to the lower slot)
-            best = u if take else best
-            lowest = barrier if take else lowest
-        # The own speed is the critical pair's (a NaN barrier keeps the observed one).
-        marked = not nan
-        row_speed = work[3, best] if marked else own
+        row_speed, marked = _owner_worst_case(observation, intruder_ids, r, i, kept, cos_h, sin_h, half, dv, alpha,
+                                              one, d_safe_sq, inf, work)
         if kind == 1:
-            for u in range(kept):
-                base = 4 + u * 5
-                observation[r, i, base] = -work[0, u]
-                observation[r, i, base + 1] = -work[1, u]
-                observation[r, i, base + 2] = work[2, u]
-            if marked:
-                observation[r, i, 0] = row_speed
-            continue
-        worst0 = worst1 = worst2 = least = inf
-        nan0 = nan1 = nan2 = nan_least = False
-        for u in range(kept):
-            j = intruder_ids[r, i, u]
-            cj, sj = cos_h[r, j], sin_h[r, j]
-            rx, ry, speed = work[0, u], work[1, u], work[2, u]
-            barrier = barrier_at(rx, ry, speed, row_speed, ci, si, cj, sj, alpha, d_safe_sq)  # assembled state
-            s0, s1, s2 = pair_slack(rx, ry, speed, row_speed, ci, si, cj, sj, alpha, barrier, step, lead, cross,
-                                    curve, decay, law, d_safe_sq)
-            nan0, nan1, nan2 = nan0 | (s0 != s0), nan1 | (s1 != s1), nan2 | (s2 != s2)
-            nan_least = nan_least | (barrier != barrier)
-            worst0 = s0 if s0 < worst0 else worst0
-            worst1 = s1 if s1 < worst1 else worst1
-            worst2 = s2 if s2 < worst2 else worst2
-            least = barrier if barrier < least else least
-        flat = r * n + i  # a NaN makes the owner's minimum NaN, as torch's amin does
-        slack_out[f, flat, 0] = worst0 if not nan0 else np.nan
-        slack_out[f, flat, 1] = worst1 if not nan1 else np.nan
-        slack_out[f, flat, 2] = worst2 if not nan2 else np.nan
-        least_out[f, flat] = least if not nan_least else np.nan
+            _write_worst_case(observation, r, i, kept, row_speed, marked, work)
+        else:
+            _owner_slack(intruder_ids, r, i, kept, cos_h, sin_h, row_speed, coefficients, filters.law, d_safe_sq,
+                         inf, work, slack_out, least_out, f, r * n + i)
 
 
 class Traffic(NamedTuple):
@@ -439,8 +462,8 @@ def _sense_rows(traffic, range_m, range_sq, one, k, observation, intruder_ids, t
                 nearest_sq_m2[r, i] = found_sq[i, 0]
         # The chain of safety filters, in order, on the row as written so far (still in cache).
         for f in range(filters.kind.shape[0]):
-            _filter_row(observation, intruder_ids, r, flying, kept_of, m, threat.cos_h, threat.sin_h, filters.kind[f],
-                        filters.rates, f, filters.law, d_safe_sq, one, inf, filter_work, slack_out, least_out)
+            _filter_row(observation, intruder_ids, r, flying, kept_of, m, threat.cos_h, threat.sin_h, filters, f,
+                        d_safe_sq, one, inf, filter_work, slack_out, least_out)
     pairs, kept = pairs[:, :q].copy(), kept[:, :q_kept].copy()  # few output blocks: returning an array costs ~0.5 us
     for u in range(q_kept):  # flat observation row b * N + i (the stages' slot index)
         kept[3, u] = kept[0, u] * n + kept[1, u]
@@ -506,6 +529,9 @@ if AVAILABLE:
     _kept_columns = numba.njit(cache=True, nogil=True, boundscheck=False)(_kept_columns)
     _degraded_slot = numba.njit(cache=True, nogil=True)(_degraded_slot)
     _degraded_own = numba.njit(cache=True, nogil=True)(_degraded_own)
+    _owner_worst_case = numba.njit(cache=True, nogil=True, boundscheck=False, inline="always")(_owner_worst_case)
+    _write_worst_case = numba.njit(cache=True, nogil=True, boundscheck=False, inline="always")(_write_worst_case)
+    _owner_slack = numba.njit(cache=True, nogil=True, boundscheck=False, inline="always")(_owner_slack)
     _filter_row = numba.njit(cache=True, nogil=True, boundscheck=False)(_filter_row)
     _own_block = numba.njit(cache=True, nogil=True, boundscheck=False, inline="always")(_own_block)
     _sweep_pairs = numba.njit(cache=True, nogil=True, boundscheck=False, inline="always")(_sweep_pairs)

@@ -54,16 +54,19 @@ def stage_from_spec(stage: Stage | str, arguments: Mapping[str, Any] | None) -> 
     ``arguments`` must be ``None``), or built from a registry name / ``"module:Class"``.
 
     Raises:
-        TypeError: ``stage`` is neither a :class:`Stage` nor a string, arguments beside a
-            stage object, or ``"module:Class"`` naming something that is not a Stage class.
+        TypeError: ``stage`` is neither a :class:`Stage` nor a string with an ``arguments``
+            mapping, arguments beside a stage object, or ``"module:Class"`` naming something
+            that is not a Stage class.
         ValueError: an unknown registry name (the message lists them).
     """
     if isinstance(stage, Stage):
         if arguments is not None:
             raise TypeError("arguments are for a stage given by name; pass the Stage object alone")
         return stage
-    if not isinstance(stage, str):
-        raise TypeError(f"stage must be a uas_sep_env.stages.Stage, got {type(stage).__name__}")
+    if not isinstance(stage, str) or not isinstance(arguments, Mapping):
+        raise TypeError(f"stage must be a uas_sep_env.stages.Stage (or a stage name with its arguments=, as "
+                        f"env.spec records it), got {stage!r}" + ("" if arguments is None else
+                                                                f" with arguments {type(arguments).__name__}"))
     if ":" in stage:
         module, _, qualname = stage.partition(":")
         target: Any = importlib.import_module(module)
@@ -74,4 +77,4 @@ def stage_from_spec(stage: Stage | str, arguments: Mapping[str, Any] | None) -> 
         cls: type[Stage] = target
     else:
         cls = stage_class(stage)
-    return cls(**dict(arguments or {}))
+    return cls(**dict(arguments))

@@ -50,9 +50,11 @@ def train(args: argparse.Namespace):  # type: ignore[no-untyped-def]
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback
 
+    from uas_sep_env.reward import SeparationReward
     from uas_sep_env.sb3 import make_agent_vec_env
 
-    kwargs = {"scenario": smoke_scenario()} if args.smoke else {}
+    reward = SeparationReward(nmac_entry_penalty=args.nmac_entry_penalty, slow_flight_weight=args.slow_flight_weight)
+    kwargs = {"scenario": smoke_scenario(), "reward_fn": reward} if args.smoke else {"reward_fn": reward}
     env = make_agent_vec_env(2 if args.smoke else args.rows, seed=args.seed, frame=args.frame, **kwargs)
     hyper = SMOKE_HYPERPARAMETERS if args.smoke else HYPERPARAMETERS
     model = PPO("MlpPolicy", env, seed=args.seed, device="cpu", verbose=0, **hyper)
@@ -84,7 +86,8 @@ def train(args: argparse.Namespace):  # type: ignore[no-untyped-def]
     model.learn(total_timesteps=steps, callback=Budget(1e9 if args.smoke else 60.0 * args.minutes))
     wall = time.monotonic() - start
     record = {"decisions": int(model.num_timesteps), "wall_time_s": round(wall, 1), "rows": env.num_rows,
-              "frame": args.frame, "seed": args.seed, "hyperparameters": hyper, "torch_threads": 1}
+              "frame": args.frame, "seed": args.seed, "hyperparameters": hyper, "torch_threads": 1,
+              "reward": {"nmac_entry_penalty": args.nmac_entry_penalty, "slow_flight_weight": args.slow_flight_weight}}
     print(f"PPO: {model.num_timesteps:,} aircraft decisions in {wall:.0f} s ({model.num_timesteps / wall:,.0f}/s)")
     return model, env, record
 
@@ -96,6 +99,10 @@ def main() -> None:
     parser.add_argument("--rows", type=int, default=16, help="airspace episodes stepped together")
     parser.add_argument("--frame", choices=("world", "ownship"), default="ownship")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--nmac-entry-penalty", type=float, default=0.0,
+                        help="SeparationReward's one-off penalty when an NMAC begins (default reward: 0)")
+    parser.add_argument("--slow-flight-weight", type=float, default=0.0,
+                        help="SeparationReward's below-cruise penalty weight (default reward: 0)")
     parser.add_argument("--out", type=Path, default=Path("outputs/sb3_agent/ppo"))
     parser.add_argument("--episodes", type=int, default=100, help="evaluation episodes (seeds 0..)")
     args = parser.parse_args()

@@ -1,4 +1,7 @@
-"""Stable-Baselines3 PPO and MaskablePPO on the batched vector env under the safety filters.
+"""Stable-Baselines3 PPO and MaskablePPO on the joint adapter (the whole airspace as one agent).
+
+For SB3's standard multi-agent recipe -- one shared policy, one SB3 sub-env per aircraft --
+see ``examples/sb3_agent_ppo.py`` (:func:`uas_sep_env.sb3.make_agent_vec_env`).
 
 The policy is SB3's ``MultiInputPolicy``: one network over the whole ``UASSep-v0``
 observation (all flight slots) with a ``MultiDiscrete`` action, trained on

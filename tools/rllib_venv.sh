@@ -8,9 +8,9 @@
 #
 # Recipe (docs/ecosystem.md, "RLlib"):
 #   * torch first, the local CPU build (a torch from PyPI would be a multi-GB CUDA build);
-#   * ray[rllib] at the version the recipe was measured with, which brings gymnasium 1.2.2
-#     (inside this package's gymnasium>=1.1,<1.5);
-#   * this package editable with its pettingzoo extra (its other pins are met beside ray).
+#   * this package editable with its `rllib` extra: ray[rllib] at the version the recipe was
+#     measured with, which brings gymnasium 1.2.2 (inside this package's gymnasium>=1.1,<1.5),
+#     and PettingZoo; the package's other pins are met beside them.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -23,8 +23,7 @@ if [ ! -x "$VENV/bin/python" ]; then
 fi
 PIP=("$VENV/bin/python" -m pip install -q)
 "${PIP[@]}" "torch==2.13.0"
-"${PIP[@]}" "ray[rllib]==2.61.0" "pytest>=7"
-"${PIP[@]}" -e ".[pettingzoo]"
+"${PIP[@]}" -e ".[rllib]" "pytest>=7"
 
 "$VENV/bin/python" - <<'PY'
 import importlib.metadata as md

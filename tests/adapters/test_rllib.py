@@ -93,3 +93,15 @@ def test_the_example_trains_on_a_local_ray_and_evaluates(tmp_path: Path) -> None
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-4000:]
     assert "iteration 2:" in done.stdout and "nmac_count" in done.stdout
     assert (tmp_path / "ppo_actor.pt").is_file() and (tmp_path / "ppo_eval.json").is_file()
+
+
+def test_the_docs_config_block_runs() -> None:
+    import re
+
+    doc = (Path(__file__).resolve().parents[2] / "docs" / "ecosystem.md").read_text()
+    section = doc[doc.index("\n## RLlib\n"):]
+    [block] = re.findall(r"```python\n(.*?)```", section, re.S)
+    namespace: dict = {}
+    exec(compile(block, "docs/ecosystem.md RLlib", "exec"), namespace)
+    config = namespace["config"]
+    assert set(config.policies) == {"shared"} and config.policy_mapping_fn("uav_7", None) == "shared"

@@ -20,12 +20,13 @@ SMOKE = {
     "torchrl_mappo.py": ["--smoke"],
     "plot_encounter.py": [],
 }
-"""Examples run here; examples/benchmarl_mappo.py runs in the BenchMARL venv (tests/adapters)."""
+"""Examples run here; examples/benchmarl_mappo.py and examples/rllib_ppo.py run in their own venvs
+(tests/adapters/test_benchmarl.py, tests/adapters/test_rllib.py)."""
 
 
 def test_every_example_is_covered() -> None:
     present = {p.name for p in EXAMPLES.glob("*.py")}
-    assert present - set(SMOKE) <= {"benchmarl_mappo.py"}, present - set(SMOKE)
+    assert present - set(SMOKE) <= {"benchmarl_mappo.py", "rllib_ppo.py"}, present - set(SMOKE)
 
 
 @pytest.mark.parametrize("name", sorted(SMOKE))

@@ -27,7 +27,9 @@ bridge, fixes the agent set at ``reset`` and replaces every agent's done by the 
   base_class="stable_baselines3")``) with SB3's seeding: ``seed(s)`` (``PPO(seed=s)`` calls
   it; SuperSuit's own adapter raises ``'ConcatVecEnv' object has no attribute 'seed'``)
   passes ``s`` to the next ``reset``, so concatenated copy ``c`` replays the parallel env
-  reset with seed ``s + c`` (SuperSuit's ``ConcatVecEnv`` convention); it also sets
+  reset with seed ``s + c`` (SuperSuit's ``ConcatVecEnv`` convention, ``num_cpus <= 1``; its
+  multi-process ``ProcConcatVec`` gives process ``p`` the seed ``s + p``, to which that
+  process's copies add their own index); it also sets
   ``infos[i]["TimeLimit.truncated"]`` where a sub-env was truncated, so SB3's PPO bootstraps
   from ``infos[i]["terminal_observation"]`` there (SuperSuit's adapter merges both into
   ``dones`` without it).
@@ -176,7 +178,8 @@ class SeededSB3VecEnv(SB3VecEnvWrapper):  # type: ignore[misc]
         if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0):
             raise ValueError(f"seed must be None or an int >= 0, got {seed!r}")
         self._seed = None if seed is None else int(seed)
-        per_copy = self.num_envs // max(len(getattr(self.venv, "vec_envs", [None])), 1)
+        copies = getattr(self.venv, "vec_envs", None)  # ConcatVecEnv's copies (one process)
+        per_copy = copies[0].num_envs if copies else self.num_envs
         return [None if seed is None else int(seed) + i // per_copy for i in range(self.num_envs)]
 
     def reset(self, seed: int | None = None, options: dict[str, Any] | None = None) -> Any:

@@ -207,13 +207,16 @@ def test_one_plan_must_clear_every_intruder() -> None:
 def test_uncertified_falls_back_to_the_largest_bound_and_is_reported() -> None:
     own = (20.0, 0.0, 5000.0, 0.0)
     head_on = (400.0, 0.0, 20.0, math.pi)  # head-on: no speed change avoids it
-    stage = CertifiedSafetyFilter(0.5, horizon_s=20, layout=LAYOUT)
-    action, report = stage.filter(rows(LAYOUT, [(own, [head_on]), None]), torch.tensor([2, 1]))
+    observation = rows(LAYOUT, [(own, [head_on]), None])
+    stage = CertifiedSafetyFilter(0.5, horizon_s=20, fallback="least_violating", layout=LAYOUT)
+    action, report = stage.filter(observation, torch.tensor([0, 1]))
     slack = report.slack[0]
     assert (slack < 0).all() and len(set(slack.tolist())) == 3
-    assert int(action[0]) == int(slack.argmax())  # the largest lower bound
+    assert int(action[0]) == int(slack.argmax()) != 0  # the largest lower bound, not the policy's
     assert bool(report.infeasible[0]) and float(report.uncertified[0]) == 1.0
     assert float(report.uncertified[1]) == 0.0 and not bool(report.infeasible[1])  # inactive row
+    nominal, report = CertifiedSafetyFilter(0.5, horizon_s=20, layout=LAYOUT).filter(observation, torch.tensor([0, 1]))
+    assert int(nominal[0]) == 0 and bool(report.infeasible[0]) and not bool(report.overridden[0])  # default
 
 
 def test_recursive_feasibility_with_exact_observations_and_a_safe_horizon_end() -> None:

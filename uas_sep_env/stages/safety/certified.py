@@ -31,9 +31,9 @@ class CertifiedSafetyFilter(ActionStage):
     hold or accelerate held) has a separation lower bound of at least ``separation_m``
     against all intruders at once. The policy's code is kept when certified, else the
     closest certified code is applied (ties: the larger bound, then decelerate). With no code
-    certified the aircraft is **uncertified**: the code with the largest lower bound is
-    applied (``fallback="least_violating"``; ``"nominal"`` keeps the policy's) and the
-    decision counts in the infeasibility rate.
+    certified the aircraft is **uncertified**: the policy's code is applied
+    (``fallback="nominal"``; ``"least_violating"`` applies the code with the largest lower
+    bound) and the decision counts in the infeasibility rate.
 
     Reports (``report_key = "certified"``): nominal and filtered codes, overridden,
     infeasible (= uncertified), ``slack`` per code (m: the largest lower bound of its plans
@@ -49,9 +49,9 @@ class CertifiedSafetyFilter(ActionStage):
             may also change its speed by one action at the decision time, then holds it: the
             model under which a certified step is NMAC-free in the environment whatever the
             other aircraft command; see the docs).
-        fallback: With no code certified, ``"least_violating"`` (default: the largest lower
-            bound) or ``"nominal"`` (the policy's code); either way the decision is
-            reported uncertified.
+        fallback: With no code certified, ``"nominal"`` (default: the policy's code) or
+            ``"least_violating"`` (the largest lower bound); either way the decision is
+            reported uncertified (docs/filters.md gives the measured trade-off).
         bounds: ``kappa`` (headings must be exact: ``kappa_heading_rad = 0``).
         aircraft_bounds: ``"uniform"`` or ``"accuracy"`` (per-aircraft bounds from the
             broadcast accuracy, capped at ``R_max``).
@@ -62,7 +62,7 @@ class CertifiedSafetyFilter(ActionStage):
     extra_fields = ("best_slack_m", "uncertified")
 
     def __init__(self, R_max: Any, *, horizon_s: int = 30, separation_m: float = NMAC_DISTANCE_M,
-                 intruder_model: str = "constant_velocity", fallback: str = "least_violating",
+                 intruder_model: str = "constant_velocity", fallback: str = "nominal",
                  bounds: GNSSBounds = PAPER_BOUNDS, aircraft_bounds: str = "uniform",
                  layout: ObservationLayout | None = None, seed: int | None = None) -> None:
         super().__init__(layout, seed)

@@ -127,7 +127,7 @@ def certified_assessment(pairs: PairList, R_max: Parameter, *, horizon_s: int, b
     rows = pairs.num_rows
     slack = np.full((rows, 3), np.inf)
     backup = np.ones((rows, 3), dtype=np.int64)
-    plans = np.full((rows, plan_kernel.NUM_PLANS), np.inf)
+    plans = np.empty(plan_kernel.NUM_PLANS)
     plan_kernel.certified_rows(kernel_pairs, errors, speed_law(horizon_s, step_s), float(d_safe_m), plans, slack,
                                backup)
     device = pairs.r_east.device

@@ -35,8 +35,8 @@ except ImportError:  # pragma: no cover - exercised only where numba is absent
 AVAILABLE = numba is not None
 
 __all__ = ["AVAILABLE", "SpeedLaw", "PlanPairs", "PlanErrors", "NUM_PLANS", "speed_after", "stretch_min_sq",
-           "plan_min_sq", "code_closest_sq", "predictive_rows", "segment_lower_bound", "lower_bound_on_stretch",
-           "plan_lower_bound", "certified_rows"]
+           "plan_min_sq", "code_closest_sq", "predictive_rows", "segment_lower_bound",
+           "lower_bound_on_stretch", "lower_bound_on_step", "diverging_bound", "plan_lower_bound", "certified_rows"]
 
 NUM_PLANS = 9
 """Plans ``(a, b)`` numbered ``3 a + b`` (codes 0, 1, 2: decelerate, hold, accelerate)."""
@@ -215,11 +215,43 @@ def lower_bound_on_stretch(px, py, vx, vy, t0, duration, e0, ev):  # pragma: no 
     return segment_lower_bound(px, py, vx, vy, duration, e0 + ev * t0, ev)
 
 
-def plan_lower_bound(rx, ry, ux, uy, ci, si, v, change, law, e0, ev):  # pragma: no cover - numba
+def lower_bound_on_step(px, py, vx, vy, t0, duration, e0, ev):  # pragma: no cover - numba
+    """A cheaper bound for one step: the least ``|P + s V|`` over the step minus the error
+    radius at its end, ``e0 + ev (t0 + duration)`` (at most ``ev duration`` below
+    :func:`lower_bound_on_stretch`; equal to it when ``ev = 0``)."""
+    vv = vx * vx + vy * vy
+    s = 0.0
+    if vv > 0.0:
+        s = -(px * vx + py * vy) / vv
+        s = 0.0 if s < 0.0 else (duration if s > duration else s)
+    qx = px + s * vx
+    qy = py + s * vy
+    return math.sqrt(qx * qx + qy * qy) - (e0 + ev * (t0 + duration))
+
+
+def diverging_bound(rx, ry, ux, uy, ci, si, law, e0, ev):  # pragma: no cover - compiled by numba
+    """``|r| - e0`` when it is every plan's bound, else ``-inf``. Every plan's relative velocity
+    is ``v d_i - u`` with ``v`` in the envelope; when both extremes move away from the
+    origin along ``n = r / |r|`` at ``ev`` or faster, ``|r(t)| >= n . r(t) >= |r| + ev t``,
+    so the bound's minimum is at ``t = 0``."""
+    norm = math.sqrt(rx * rx + ry * ry)
+    if norm == 0.0:
+        return -math.inf
+    slow = (rx * (law.low_mps * ci - ux) + ry * (law.low_mps * si - uy)) / norm
+    fast = (rx * (law.high_mps * ci - ux) + ry * (law.high_mps * si - uy)) / norm
+    if slow >= ev and fast >= ev:
+        return norm - e0
+    return -math.inf
+
+
+def plan_lower_bound(rx, ry, ux, uy, ci, si, v, change, law, e0, ev, floor):  # pragma: no cover - numba
     """Lower bound on the true separation (m) along a plan over the continuous time
     ``[0, H dt]``: the nominal relative track (piecewise linear: the own speed is constant
-    within each step) minus the error radius ``e0 + ev t``, minimised in closed form on each
-    linear piece."""
+    within each step) minus the error radius ``e0 + ev t``, minimised in closed form on the
+    final constant-speed stretch (:func:`lower_bound_on_stretch`) and, on each step while
+    the speed still changes, the track's least distance minus the radius at the step's end
+    (:func:`lower_bound_on_step`: at most ``ev dt`` looser). Returns early, with a value
+    ``<= floor``, once the plan cannot beat ``floor``."""
     dt = law.dt_s
     px, py = rx, ry
     k = 0
@@ -231,8 +263,10 @@ def plan_lower_bound(rx, ry, ux, uy, ci, si, v, change, law, e0, ev):  # pragma:
         if nv == v or k == law.steps - 1:  # constant from here: one linear stretch to H
             value = lower_bound_on_stretch(px, py, vx, vy, k * dt, (law.steps - k) * dt, e0, ev)
             return value if value < best else best
-        value = lower_bound_on_stretch(px, py, vx, vy, k * dt, dt, e0, ev)
+        value = lower_bound_on_step(px, py, vx, vy, k * dt, dt, e0, ev)
         best = value if value < best else best
+        if best <= floor:
+            return best
         px += dt * vx
         py += dt * vy
         v = nv
@@ -259,33 +293,56 @@ def predictive_rows(pairs, law, best_backup, separation, worst):  # pragma: no c
 def certified_rows(pairs, errors, law, separation, plans, slack, backup):  # pragma: no cover - numba
     """Each row's certified slack per first code: ``max_b min_k LB_ab,k - separation`` (one
     plan ``(a, b)`` for all the row's pairs), into ``slack (R, 3)`` (``+inf`` by the caller)
-    and the maximising backup code into ``backup (R, 3)``; ``plans (R, 9)``: work array
-    (``+inf`` by the caller), each plan's least bound over the row's pairs."""
+    and the maximising backup code into ``backup (R, 3)`` (ties: hold, then decelerate);
+    ``plans (9,)``: work array, the current row's least bound per plan (a plan abandoned by
+    :func:`plan_lower_bound` holds a value below the chosen one)."""
     q = pairs.row.shape[0]
     for p in range(q):
-        if not pairs.constrain[p]:
-            continue
         r = pairs.row[p]
-        ux = pairs.speed[p] * pairs.cj[p]
-        uy = pairs.speed[p] * pairs.sj[p]
-        for code in range(3):
-            v1 = speed_after(pairs.own_speed[p], code - 1.0, law)
-            for b in range(3):
-                value = plan_lower_bound(pairs.r_east[p], pairs.r_north[p], ux, uy, pairs.ci[p], pairs.si[p], v1,
-                                         b - 1.0, law, errors.position_m[p], errors.speed_mps[p])
-                lower_rows(plans, r, 3 * code + b, value)
-    for p in range(q):  # each row once, at its last pair
-        r = pairs.row[p]
-        if p + 1 < q and pairs.row[p + 1] == r:
+        first = p == 0 or pairs.row[p - 1] != r
+        last = p + 1 == q or pairs.row[p + 1] != r
+        if first:
+            plans[:] = math.inf
+        if pairs.constrain[p]:
+            certify_pair(pairs, errors, law, p, first and last, plans)
+        if not last:
             continue
         for code in range(3):
-            best, arg = plans[r, 3 * code + 1], 1
-            for b in (0, 2):  # ties: hold, then decelerate
-                value = plans[r, 3 * code + b]
+            best, arg = plans[3 * code + 1], 1
+            for b in (0, 2):
+                value = plans[3 * code + b]
                 if value > best:
                     best, arg = value, b
             slack[r, code] = best - separation
             backup[r, code] = arg
+
+
+def certify_pair(pairs, errors, law, p, alone, plans):  # pragma: no cover - compiled by numba
+    """Lower the row's least bound per plan, ``plans (9,)``, by pair ``p``'s. For a row's only
+    pair (``alone``) a backup that falls below the best one of its code so far is abandoned."""
+    ux = pairs.speed[p] * pairs.cj[p]
+    uy = pairs.speed[p] * pairs.sj[p]
+    e0, ev = errors.position_m[p], errors.speed_mps[p]
+    shortcut = diverging_bound(pairs.r_east[p], pairs.r_north[p], ux, uy, pairs.ci[p], pairs.si[p], law, e0, ev)
+    if shortcut > -math.inf:
+        for plan in range(9):
+            lower_rows_1d(plans, plan, shortcut)
+        return
+    for code in range(3):
+        v1 = speed_after(pairs.own_speed[p], code - 1.0, law)
+        best = -math.inf
+        for b in (1, 0, 2):
+            value = plan_lower_bound(pairs.r_east[p], pairs.r_north[p], ux, uy, pairs.ci[p], pairs.si[p], v1,
+                                     b - 1.0, law, e0, ev, best if alone else -math.inf)
+            lower_rows_1d(plans, 3 * code + b, value)
+            best = value if value > best else best
+
+
+def lower_rows_1d(values, c, value):  # pragma: no cover - compiled by numba
+    """``values[c] = min(values[c], value)`` with NaN kept, as torch's ``amin``."""
+    current = values[c]
+    if current == current and not value >= current:
+        values[c] = value
 
 
 if AVAILABLE:
@@ -294,5 +351,7 @@ if AVAILABLE:
     speed_after, stretch_min_sq, plan_min_sq = _inline(speed_after), _inline(stretch_min_sq), _inline(plan_min_sq)
     code_closest_sq, lower_rows = _inline(code_closest_sq), _inline(lower_rows)
     segment_lower_bound, lower_bound_on_stretch = _inline(segment_lower_bound), _inline(lower_bound_on_stretch)
-    plan_lower_bound = _inline(plan_lower_bound)
+    lower_bound_on_step, diverging_bound = _inline(lower_bound_on_step), _inline(diverging_bound)
+    plan_lower_bound, certify_pair, lower_rows_1d = _inline(plan_lower_bound), _inline(certify_pair), \
+        _inline(lower_rows_1d)
     predictive_rows, certified_rows = _jit(predictive_rows), _jit(certified_rows)

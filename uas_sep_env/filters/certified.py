@@ -19,9 +19,11 @@ the environment's law) and each intruder ``j`` in view, with ``r = p_i - p_j``:
   ``e_v = sqrt(delta_v,i^2 + delta_v,j^2 + 2 delta_v,i delta_v,j |d_i . d_j|)`` (with
   ``intruder_model="one_change"`` the intruder's interval widened by one action:
   ``delta_v,j + 2.57``);
-* **lower bound**: ``|r(t)| >= |r̄(t)| - e_p - e_v t`` (triangle inequality), minimised in
-  closed form on each linear piece of ``r̄`` over continuous ``t in [0, H dt]``
-  (:func:`~uas_sep_env.filters.plan_kernel.segment_lower_bound`).
+* **lower bound**: ``|r(t)| >= |r̄(t)| - e_p - e_v t`` (triangle inequality), bounded from
+  below in closed form on each linear piece of ``r̄`` over continuous ``t in [0, H dt]``:
+  exactly on the final constant-speed stretch
+  (:func:`~uas_sep_env.filters.plan_kernel.segment_lower_bound`), within ``e_v dt`` on each
+  step while the speed changes (:func:`~uas_sep_env.filters.plan_kernel.lower_bound_on_step`).
 
 A plan is **certified** when its bound is at least ``D_safe`` for **every** intruder in view
 (one plan for all of them); a code is certified when one of its three plans is. The slack of

@@ -124,16 +124,19 @@ class AttentionNetwork(nn.Module):
         valid = intr_raw[..., j["valid"]] > 0.5
         owner, slot = valid.nonzero(as_tuple=True)
         intr = intr_raw[owner, slot]  # (V, intruder features)
-        heading = own_raw[owner, self._i_heading]
+        own_heading = own_raw[:, self._i_heading]
+        heading = own_heading[owner]
         speed = own_raw[owner, self._i_speed]
-        c, s = torch.cos(heading), torch.sin(heading)
+        # Elementwise, so taking cos/sin per row and gathering gives the same bits as per pair.
+        c, s = torch.cos(own_heading)[owner], torch.sin(own_heading)[owner]
         re, rn = intr[:, j["rel_east"]], intr[:, j["rel_north"]]
         along, cross = c * re + s * rn, -s * re + c * rn
         v_int, h_int = intr[:, j["speed"]], intr[:, j["heading"]]
         dh = h_int - heading
+        cos_dh, sin_dh = torch.cos(dh), torch.sin(dh)
         # Intruder velocity in the own frame minus own velocity (along-track).
-        rv_along = v_int * torch.cos(dh) - speed
-        rv_cross = v_int * torch.sin(dh)
+        rv_along = v_int * cos_dh - speed
+        rv_cross = v_int * sin_dh
         dist = torch.sqrt(along**2 + cross**2 + 1e-6)
         closing = -(along * rv_along + cross * rv_cross)
         rv2 = rv_along**2 + rv_cross**2 + 1e-3
@@ -146,8 +149,8 @@ class AttentionNetwork(nn.Module):
                 cross / p,
                 rv_along / v,
                 rv_cross / v,
-                torch.cos(dh),
-                torch.sin(dh),
+                cos_dh,
+                sin_dh,
                 dist / p,
                 t_cpa / t,
                 d_cpa / p,

@@ -23,6 +23,7 @@ from tensordict.nn import TensorDictModule
 from torch.distributions import Categorical
 from torchrl.modules import ProbabilisticActor
 from torchrl.objectives import ClipPPOLoss, ValueEstimators
+from torchrl.objectives.value import GAE
 
 from uas_sep_env.baselines.network import ActiveRows, AttentionNetwork
 from uas_sep_env.baselines.ppo import make_networks
@@ -48,7 +49,7 @@ from uas_sep_env.training.lagrangian import (
 )
 
 __all__ = ["Models", "Lagrangian", "make_models", "make_lagrangian", "update", "advantages",
-           "flatten_active", "optimise"]
+           "state_values", "flatten_active", "optimise"]
 
 LOGITS = (AGENTS, "logits")
 LOG_PROB = (AGENTS, "action_log_prob")
@@ -87,6 +88,7 @@ class Models:
     loss: ClipPPOLoss
     optimiser: torch.optim.Optimizer
     lagrangian: Lagrangian | None
+    gae: GAE
 
     def parameters(self) -> list[torch.nn.Parameter]:
         """Every trained parameter (clipped together)."""
@@ -100,6 +102,23 @@ def _active_module(net: AttentionNetwork, out_key: Any) -> TensorDictModule:
     return TensorDictModule(ActiveRows(net), in_keys=[OBSERVATION_KEY, ACTIVE_KEY], out_keys=[out_key])
 
 
+class _FlatRows(torch.nn.Module):
+    """A network on rows that are all active (the learner's flattened samples): no mask
+    gather and scatter, forward or backward. Same outputs as :class:`ActiveRows` there."""
+
+    def __init__(self, network: AttentionNetwork) -> None:
+        super().__init__()
+        self.network = network
+
+    def forward(self, observation: torch.Tensor) -> torch.Tensor:
+        return self.network(observation)
+
+
+def _stochastic_policy(logits: TensorDictModule) -> ProbabilisticActor:
+    return ProbabilisticActor(logits, in_keys={"logits": LOGITS}, out_keys=[ACTION_KEY],
+                              distribution_class=Categorical, return_log_prob=True, log_prob_key=LOG_PROB)
+
+
 def make_models(config: TrainConfig, actor_net: AttentionNetwork, critic_net: AttentionNetwork,
                 lagrange_multiplier: float | None = None,
                 trainer_state: dict[str, Any] | None = None) -> Models:
@@ -108,15 +127,12 @@ def make_models(config: TrainConfig, actor_net: AttentionNetwork, critic_net: At
     optimiser and the cost critic, ``lagrange_multiplier`` the multiplier."""
     device = torch.device(config.device)
     actor_net, critic_net = actor_net.to(device), critic_net.to(device)
-    actor = ProbabilisticActor(
-        _active_module(actor_net, LOGITS),
-        in_keys={"logits": LOGITS},
-        out_keys=[ACTION_KEY],
-        distribution_class=Categorical,
-        return_log_prob=True,
-        log_prob_key=LOG_PROB,
-    )
-    loss = ClipPPOLoss(actor, _active_module(critic_net, VALUE), clip_epsilon=config.clip_epsilon,
+    actor = _stochastic_policy(_active_module(actor_net, LOGITS))  # what the collector runs
+    # The loss sees only flattened active samples: the same networks without the mask.
+    flat_actor = _stochastic_policy(TensorDictModule(_FlatRows(actor_net), in_keys=[OBSERVATION_KEY],
+                                                     out_keys=[LOGITS]))
+    flat_critic = TensorDictModule(_FlatRows(critic_net), in_keys=[OBSERVATION_KEY], out_keys=[VALUE])
+    loss = ClipPPOLoss(flat_actor, flat_critic, clip_epsilon=config.clip_epsilon,
                        entropy_coeff=config.entropy_coef, critic_coeff=config.critic_coef,
                        loss_critic_type="smooth_l1", normalize_advantage=False)
     loss.set_keys(reward=REWARD_KEY, action=ACTION_KEY, sample_log_prob=LOG_PROB, value=VALUE,
@@ -124,12 +140,16 @@ def make_models(config: TrainConfig, actor_net: AttentionNetwork, critic_net: At
                   value_target=TARGET)
     loss.make_value_estimator(ValueEstimators.GAE, gamma=config.gamma, lmbda=config.gae_lambda,
                               deactivate_vmap=True)
+    # GAE over values the learner computes itself (see state_values): no value network here.
+    gae = GAE(gamma=config.gamma, lmbda=config.gae_lambda, value_network=None, deactivate_vmap=True)
+    gae.set_keys(reward=REWARD_KEY, value=VALUE, done=AGENT_DONE_KEY, terminated=AGENT_TERMINATED_KEY,
+                 advantage=ADVANTAGE, value_target=TARGET)
     lagrangian = make_lagrangian(config, actor_net.layout, lagrange_multiplier, trainer_state)
     trained = list(loss.parameters()) + (list(lagrangian.critic.parameters()) if lagrangian else [])
     optimiser = torch.optim.Adam(trained, lr=config.learning_rate)
     if trainer_state is not None:
         optimiser.load_state_dict(trainer_state["optimiser"])
-    return Models(actor_net, critic_net, actor, loss, optimiser, lagrangian)
+    return Models(actor_net, critic_net, actor, loss, optimiser, lagrangian, gae)
 
 
 def make_lagrangian(config: TrainConfig, layout: ObservationLayout, multiplier_value: float | None,
@@ -155,10 +175,12 @@ def advantages(models: Models, data: TensorDict) -> dict[str, float]:
     PPO-Lagrangian first the multiplier step from the mean cost of the episodes that ended
     in ``data`` (kept when none did), then the cost GAE. Returns the Lagrangian's stats."""
     stats: dict[str, float] = {}
-    loss, lagrangian = models.loss, models.lagrangian
+    lagrangian = models.lagrangian
     with torch.no_grad():
-        loss.value_estimator(data, params=loss.critic_network_params,
-                             target_params=loss.target_critic_network_params)
+        value, next_value = state_values(models.critic_net, data)
+        data.set(VALUE, value)
+        data.set(("next", *VALUE), next_value)
+        models.gae(data)
         if lagrangian is not None:
             ended = data.get(("next", "done")).squeeze(-1)
             episode_cost = (float(data.get(("next", INFO, "episode_cost"))[ended].float().mean())
@@ -167,6 +189,28 @@ def advantages(models: Models, data: TensorDict) -> dict[str, float]:
             stats["lagrange_multiplier"] = lagrangian.multiplier.update(episode_cost)
             lagrangian.estimator(data)
     return stats
+
+
+def state_values(critic_net: AttentionNetwork, data: TensorDict) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(value, next value)``, each ``(B, T, N, 1)``, of a collected batch in one critic pass
+    over its active aircraft-steps.
+
+    The next state of step ``t`` is the state of step ``t + 1`` (the collector moves
+    ``"next"`` to the root), except after the last step and where the row was reset; only
+    those next states are evaluated separately. TorchRL's estimator would instead run the
+    critic over the stacked root and next states, twice the work and a copy of both.
+    """
+    net = ActiveRows(critic_net)
+    value = net(data.get(OBSERVATION_KEY), data.get(ACTIVE_KEY))
+    nxt = data.get("next")
+    next_value = torch.empty_like(value)
+    next_value[:, :-1] = value[:, 1:]
+    need = torch.zeros(value.shape[:2], dtype=torch.bool, device=value.device)
+    need[:, -1] = True
+    need[:, :-1] = nxt.get("done").reshape(need.shape)[:, :-1]
+    rows = need.nonzero(as_tuple=True)
+    next_value[rows] = net(nxt.get(OBSERVATION_KEY)[rows], nxt.get(ACTIVE_KEY)[rows])
+    return value, next_value
 
 
 def flatten_active(models: Models, data: TensorDict) -> tuple[TensorDict, torch.Tensor]:
@@ -196,7 +240,7 @@ def optimise(config: TrainConfig, models: Models, samples: TensorDict) -> dict[s
     update, not one per minibatch and term)."""
     m, lagrangian = samples.batch_size[0], models.lagrangian
     terms = _LOSS_TERMS + (("loss_cost_critic",) if lagrangian is not None else ())
-    sums = torch.zeros(len(terms), device=samples.device)
+    sums = torch.zeros(len(terms), dtype=torch.float64, device=samples.device)
     params = models.parameters()
     steps = 0
     for _ in range(config.epochs):
@@ -215,8 +259,8 @@ def optimise(config: TrainConfig, models: Models, samples: TensorDict) -> dict[s
             total.backward()
             torch.nn.utils.clip_grad_norm_(params, config.max_grad_norm)
             models.optimiser.step()
-            sums += torch.stack([values[k].detach().reshape(()) if k in values.keys() else sums.new_zeros(())
-                                 for k in terms])
+            sums += torch.stack([values[k].detach().reshape(()).double() if k in values.keys()
+                                 else sums.new_zeros(()) for k in terms])
             steps += 1
     return dict(zip(terms, (sums / max(steps, 1)).tolist(), strict=True))
 

@@ -120,7 +120,7 @@ def _never_fused(kernel: str, *args: Any, **kwargs: Any) -> bool:
 
 # ---------------------------------------------------------------------- consistency
 def _paper_stack(r: float = 0.5, r_max: float = 0.5) -> list[Any]:
-    from uas_sep_env.filters.transforms import CBFActionFilterTransform, GNSSDegradationTransform
+    from uas_sep_env.filters import CBFActionFilterTransform, GNSSDegradationTransform
 
     return [GNSSDegradationTransform(r, model="adversarial"), CBFActionFilterTransform(r_max)]
 

@@ -63,7 +63,7 @@ def test_stages_refuse_rescaled_observations() -> None:
     from torchrl.envs import Compose, ObservationNorm, TransformedEnv
 
     from uas_sep_env.envs.torchrl_env import UASSepTorchEnv
-    from uas_sep_env.filters.transforms import GNSSDegradationTransform, ObservationFilterTransform
+    from uas_sep_env.filters import GNSSDegradationTransform, ObservationFilterTransform
     from uas_sep_env.keys import OBSERVATION_KEY
 
     with pytest.raises(TypeError, match="not in physical units"):

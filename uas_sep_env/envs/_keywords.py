@@ -31,8 +31,8 @@ _WHERE = {
     "vector": ("uas_sep_env.wrappers.vector.GNSSDegradation(envs, R=0.5, model='adversarial')",
                "uas_sep_env.wrappers.vector.ObservationFilter(envs, R_max=0.7) or "
                "uas_sep_env.wrappers.vector.CBFActionFilter(envs, R_max=0.7)"),
-    "torchrl": ("TransformedEnv(env, uas_sep_env.filters.transforms.GNSSDegradationTransform(0.5))",
-                "uas_sep_env.filters.transforms.ObservationFilterTransform(R_max=0.7) or "
+    "torchrl": ("TransformedEnv(env, uas_sep_env.filters.GNSSDegradationTransform(0.5))",
+                "uas_sep_env.filters.ObservationFilterTransform(R_max=0.7) or "
                 "CBFActionFilterTransform(R_max=0.7)"),
 }
 

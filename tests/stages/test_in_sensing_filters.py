@@ -79,7 +79,7 @@ def test_sensing_pass_filters_as_the_post_hoc_stages(dtype: torch.dtype, with_th
         assert np.array_equal(least[0], expected_least.reshape(-1).numpy())
         assert np.array_equal(slack[2], second_slack.reshape(-1, 3).numpy())
         assert np.array_equal(least[2], second_least.reshape(-1).numpy())
-    assert np.isinf(slack[0][~active.reshape(-1).numpy()]).all()
+    assert np.isinf(np.asarray(slack[0])[~active.reshape(-1).numpy()]).all()  # NumPy on the array, not the tensor
     assert torch.equal(sensed.intruder_ids, truth.intruder_ids)
 
 

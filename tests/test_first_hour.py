@@ -136,6 +136,7 @@ def test_render_names_the_writer_an_mp4_needs(cli_error, tmp_path: Path, monkeyp
 def test_sweep_lists_the_named_sweeps(cli_error) -> None:  # type: ignore[no-untyped-def]
     line = cli_error(["sweep", "quik"], "sweep")
     assert "unknown sweep 'quik' (did you mean 'quick'?)" in line and "paper, quick" in line
+    assert "needs --backend ray" in cli_error(["sweep", "quick", "--address", "10.0.0.1:6379"], "sweep")
 
 
 # ------------------------------------------------------------------ module:attribute policies

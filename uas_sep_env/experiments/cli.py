@@ -70,7 +70,7 @@ def add_sweep_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser
     p.add_argument("--checkpoint", help="override the PPO checkpoint (default: the shipped one)")
     p.add_argument("--backend", choices=("local", "ray"), default="local")
     p.add_argument("--workers", type=positive, default=2, help="worker processes / Ray CPUs (default 2)")
-    p.add_argument("--address", help="Ray cluster address (default: start a local instance)")
+    p.add_argument("--address", help="Ray cluster address (default: start a local instance); needs --backend ray")
     p.add_argument("--rows-per-chunk", dest="rows_per_chunk", type=positive, default=512,
                    help="batch rows per chunk (default 512)")
     p.add_argument("--threads", type=positive, default=1, help="torch threads per worker (default 1)")
@@ -107,6 +107,8 @@ def run_sweep_command(args: argparse.Namespace) -> int:
     from .spec import load_sweep
     from .sweep import run_sweep, sweep_fingerprint
 
+    if args.address is not None and args.backend != "ray":
+        raise ValueError(f"--address {args.address} is a Ray cluster address; it needs --backend ray")
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
     try:
         definition = load_sweep(sweep_source(args.sweep))

@@ -340,3 +340,38 @@ def test_in_the_environment_no_nmac_begins_in_a_certified_step() -> None:
             td = env.step_mdp(out)
     assert nmacs > 0 and certified > 10_000  # random codes in dense traffic do collide
     assert certified_nmacs == 0
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 2**31), r_max=st.sampled_from([0.3, 0.7, 1.0]), share=st.floats(0.0, 1.0))
+def test_per_aircraft_bounds_at_r_max_equal_the_uniform_ones_and_tighter_ones_certify_more(
+        seed: int, r_max: float, share: float) -> None:
+    rng = np.random.default_rng(seed)
+    truth = _encounter(rng, 2, close=True)
+    pairs = read_pairs(LAYOUT, _observe(truth, np.zeros(7)))
+    uniform = certified_assessment(pairs, r_max, horizon_s=20, bounds=KAPPA, d_safe_m=D).slack
+    own, intruder = torch.full((1, 1), r_max, dtype=torch.float64), torch.full((1, 1, K), r_max, dtype=torch.float64)
+    same = certified_assessment(pairs, r_max, horizon_s=20, bounds=KAPPA, d_safe_m=D, own_R_max=own,
+                                intruder_R_max=intruder).slack
+    assert torch.allclose(same, uniform, rtol=0.0, atol=1e-9)
+    tighter = certified_assessment(pairs, r_max, horizon_s=20, bounds=KAPPA, d_safe_m=D, own_R_max=own * share,
+                                   intruder_R_max=intruder * share).slack
+    assert (tighter >= uniform - 1e-9).all()  # a smaller box only raises the bound
+
+
+def test_accuracy_bounds_follow_what_each_aircraft_broadcasts() -> None:
+    """``aircraft_bounds="accuracy"``: an intruder broadcasting a 6 m accuracy gets a box
+    R = 0.1 instead of R_max = 1, so the certificate is tighter (larger slack)."""
+    own = (20.0, 0.0, 5000.0, 0.0)
+    observation = rows(LAYOUT, [(own, [(400.0, 100.0, 20.0, math.pi)]), ((20.0, math.pi, 5000.0, 0.0), [])])
+    ids = torch.tensor([[1, -1, -1], [-1, -1, -1]])
+    codes = torch.tensor([1, 1])
+    wide = CertifiedSafetyFilter(1.0, layout=LAYOUT).filter(observation, codes)[1].slack[0]
+    accurate = {"accuracy_m": torch.tensor([6.0, 6.0])}
+    tight = CertifiedSafetyFilter(1.0, aircraft_bounds="accuracy", layout=LAYOUT).filter(
+        observation, codes, intruder_ids=ids, remote_id=accurate)[1].slack[0]
+    assert (tight > wide + 100.0).all()  # e_p drops from 170 m to 17 m
+    unknown = {"accuracy_m": torch.tensor([math.inf, math.inf])}
+    same = CertifiedSafetyFilter(1.0, aircraft_bounds="accuracy", layout=LAYOUT).filter(
+        observation, codes, intruder_ids=ids, remote_id=unknown)[1].slack[0]
+    assert torch.allclose(same, wide)  # an unknown accuracy falls back to R_max

@@ -197,12 +197,15 @@ def segment_lower_bound(px, py, vx, vy, duration, e0, ev):  # pragma: no cover -
     vv = vx * vx + vy * vy
     s = duration
     if vv > ev * ev:
-        vn = math.sqrt(vv)
-        along = (px * vx + py * vy) / vn
-        perp_sq = px * px + py * py - along * along
-        perp = math.sqrt(perp_sq) if perp_sq > 0.0 else 0.0
-        x = ev * perp / math.sqrt(vv - ev * ev)
-        s = (x - along) / vn
+        # s* = (x - along) / |V| with along = P.V / |V|, x = ev h / sqrt(|V|^2 - ev^2) and
+        # h^2 = |P|^2 - along^2, rearranged to take fewer square roots and divisions.
+        pv = px * vx + py * vy
+        inv = 1.0 / vv
+        s = -pv * inv
+        if ev > 0.0:
+            perp_sq = px * px + py * py - pv * pv * inv
+            if perp_sq > 0.0:
+                s += ev * math.sqrt(perp_sq / (vv * (vv - ev * ev)))
         s = 0.0 if s < 0.0 else (duration if s > duration else s)
     qx = px + s * vx
     qy = py + s * vy

@@ -56,7 +56,7 @@ def train(args: argparse.Namespace):  # type: ignore[no-untyped-def]
     reward = SeparationReward(nmac_entry_penalty=args.nmac_entry_penalty, slow_flight_weight=args.slow_flight_weight)
     kwargs = {"scenario": smoke_scenario(), "reward_fn": reward} if args.smoke else {"reward_fn": reward}
     env = make_agent_vec_env(2 if args.smoke else args.rows, seed=args.seed, frame=args.frame, **kwargs)
-    hyper = SMOKE_HYPERPARAMETERS if args.smoke else HYPERPARAMETERS
+    hyper = {**(SMOKE_HYPERPARAMETERS if args.smoke else HYPERPARAMETERS), "n_epochs": args.epochs}
     model = PPO("MlpPolicy", env, seed=args.seed, device="cpu", verbose=0, **hyper)
 
     class Budget(BaseCallback):
@@ -99,6 +99,7 @@ def main() -> None:
     parser.add_argument("--rows", type=int, default=16, help="airspace episodes stepped together")
     parser.add_argument("--frame", choices=("world", "ownship"), default="ownship")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--epochs", type=int, default=HYPERPARAMETERS["n_epochs"], help="PPO's n_epochs")
     parser.add_argument("--nmac-entry-penalty", type=float, default=0.0,
                         help="SeparationReward's one-off penalty when an NMAC begins (default reward: 0)")
     parser.add_argument("--slow-flight-weight", type=float, default=0.0,

@@ -16,10 +16,14 @@ plain JSON inside, so ``uas-sep evaluate --policy <out>.zip`` loads it without u
 then flown on ``--episodes`` seeded episodes of the default scenario by the package's
 evaluator (seeds 0, 1, ...; what ``uas-sep evaluate --policy <out>.zip --episodes N`` does).
 
+Measured (docs/ecosystem.md, "Per-aircraft SB3"): the defaults below, 25 min on one thread of
+this project's busy 2-core machine (45.7 M decisions), evaluate 1.71 NMAC/episode on seeds
+0-99 [1.47, 1.95]; ``--frame ownship`` gave 4.79 [4.39, 5.19] on the same seed and budget.
+
 Run::
 
     python examples/sb3_agent_ppo.py --smoke                    # seconds (CI)
-    OMP_NUM_THREADS=1 python examples/sb3_agent_ppo.py --minutes 25 --out outputs/sb3_agent/ppo
+    OMP_NUM_THREADS=1 python examples/sb3_agent_ppo.py --minutes 25 --out outputs/sb3_agent/ppo_world
 """
 
 from __future__ import annotations
@@ -97,7 +101,7 @@ def main() -> None:
     parser.add_argument("--smoke", action="store_true", help="a few thousand decisions on a tiny scenario")
     parser.add_argument("--minutes", type=float, default=25.0, help="wall-clock training budget")
     parser.add_argument("--rows", type=int, default=16, help="airspace episodes stepped together")
-    parser.add_argument("--frame", choices=("world", "ownship"), default="ownship")
+    parser.add_argument("--frame", choices=("world", "ownship"), default="world")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--epochs", type=int, default=HYPERPARAMETERS["n_epochs"], help="PPO's n_epochs")
     parser.add_argument("--nmac-entry-penalty", type=float, default=0.0,

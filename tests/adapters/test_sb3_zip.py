@@ -325,3 +325,15 @@ def test_a_short_training_run_saves_a_zip_that_the_cli_evaluates(tmp_path: Path,
                  "--json", str(out_json)]) == 0
     summary = json.loads(out_json.read_text())["summary"]
     assert summary["completed_fraction"]["mean"] > 0
+
+
+def test_the_leaderboard_model_loads_as_data() -> None:
+    path = Path(__file__).resolve().parents[2] / "results" / "leaderboard" / "sb3_agent_ppo.zip"
+    policy = load_sb3_policy(path, LAYOUT)
+    assert policy.kind == "per_aircraft" and policy.frame == "world" and policy.net.activation == "tanh"
+    with zipfile.ZipFile(path) as archive:
+        training = json.loads(archive.read("uas_sep_env.json"))["training"]
+    assert training["wall_time_s"] <= 25 * 60 + 5 and training["torch_threads"] == 1
+    raw = observations(steps=10)[-1]
+    codes = policy.act(torch.as_tensor(raw["observation"]), torch.as_tensor(raw["active"].astype(bool)))
+    assert codes.shape == raw["active"].shape and set(codes.unique().tolist()) <= {0, 1, 2}

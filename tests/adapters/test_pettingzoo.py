@@ -297,6 +297,26 @@ def test_fixed_mode_the_slots_next_flight_is_a_fresh_episode(tiny_scenario: Scen
         assert terminated_once == set(env.possible_agents)
 
 
+@pytest.mark.parametrize("fixed", [False, True], ids=["live", "fixed"])
+def test_scaled_observations_are_the_rows_divided_by_the_layout_scale(fixed: bool) -> None:
+    stages = (make_threat("adversarial", 0.5),)
+    scaled = parallel_env(stages=stages, fixed_agents=fixed, scale_observations=True)
+    physical = parallel_env(stages=stages, fixed_agents=fixed)
+    space = scaled.observation_space("uav_0")
+    assert (space.low == -1).all() and (space.high == 1).all()
+    a, _ = scaled.reset(seed=2)
+    b, _ = physical.reset(seed=2)
+    scale = physical.layout.scale()
+    assert np.array_equal(scale, scaled.layout.scale())  # the stage-widened layout's scale
+    for _ in range(120):
+        a, *_ = scaled.step({x: 1 for x in scaled.agents})
+        b, *_ = physical.step({x: 1 for x in physical.agents})
+    assert a.keys() == b.keys() and any(row.any() for row in a.values())
+    for agent in a:
+        np.testing.assert_allclose(a[agent], b[agent] / scale, rtol=1e-6)
+        assert space.contains(a[agent])
+
+
 # ---------------------------------------------------------------------- bad input
 @pytest.fixture
 def live() -> pz_module.UASSepParallelEnv:

@@ -124,7 +124,8 @@ def main() -> None:
         from uas_sep_env.pettingzoo import parallel_env
         from uas_sep_env.rllib import SHARED, export_shared_actor
 
-        scale = parallel_env(**env_config(args)).layout.scale()  # what the training rows were divided by
+        pz = parallel_env(**env_config(args))
+        scale = pz.env.scale.vector(pz.layout)  # the frozen divisors the training rows were divided by
         actor = export_shared_actor(algo.get_module(SHARED), args.out.with_name(args.out.name + "_actor"),
                                     activation="tanh", scale=scale,
                                     source={"algorithm": "PPO", "iterations": iterations, "wall_time_s": wall,

@@ -83,7 +83,7 @@ def main() -> None:
     print(f"{algorithm}: {model.num_timesteps} env-steps in {wall:.0f} s ({model.num_timesteps / wall:.0f}/s)")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     model.save(str(args.out))
-    scale = env.get_attr("input_layout")[0].scale().tolist()  # what training divided by
+    scale = env.get_attr("_divisors")[0].tolist()  # what training divided by (the frozen scale)
     meta = {"algorithm": algorithm, "observation_scale": scale, "num_envs": env.num_envs,
             "env_steps": int(model.num_timesteps), "wall_time_s": wall, "train_R": args.R,
             "train_filter": args.filter, "seed": args.seed}

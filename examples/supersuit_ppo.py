@@ -54,7 +54,7 @@ def make_env(copies: int, seed: int, smoke: bool) -> tuple[Any, np.ndarray]:
     venv = ss.pettingzoo_env_to_vec_env_v1(markov_agents(pz))
     venv = SeededSB3VecEnv(ss.concat_vec_envs_v1(venv, copies, base_class="gymnasium"))
     venv.seed(seed)  # copy c replays the PettingZoo env seeded seed + c
-    return venv, pz.layout.scale()
+    return venv, pz.env.scale.vector(pz.layout)  # the frozen divisors (ScaleObservation's)
 
 
 def export_actor(model: Any, path: Path, scale: np.ndarray) -> Any:

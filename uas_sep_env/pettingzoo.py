@@ -32,7 +32,8 @@ the live env, each slot becomes one vector sub-env whose episodes are its flight
 
 Per agent: observation ``Box(F,)``, the aircraft's row in the layout of
 :class:`~uas_sep_env.layout.ObservationLayout` (physical units, bounds of the stage-widened
-layout; with ``scale_observations=True`` divided by ``layout.scale()``, in ``[-1, 1]``);
+layout; with ``scale_observations=True`` divided by the package's frozen
+:class:`~uas_sep_env.agent_observation.ObservationScale`, the same under every stack);
 action ``Discrete(3)`` (0 / 1 / 2 = decelerate / hold / accelerate); reward the aircraft's
 reward. ``infos[agent]`` holds the truth the policy must not see: ``cost``,
 ``active``, ``acted``, ``arrived``, ``nmac`` (an NMAC of this aircraft began this step),
@@ -112,7 +113,7 @@ class UASSepParallelEnv(ParallelEnv):  # type: ignore[misc]
             filter filters the joint action of all agents.
         fixed_agents: ``False`` (live agents, default) or ``True`` (every slot an agent from
             reset until its aircraft arrives).
-        scale_observations: Divide each row by ``layout.scale()`` (outermost, after the
+        scale_observations: Divide each row by the frozen ``ObservationScale()`` (outermost, after the
             stages; :class:`~uas_sep_env.scaling.ScaleObservation`), for policies that expect
             inputs of order one (SB3's MLPs).
         render_mode: ``None``, ``"rgb_array"`` or ``"human"`` (rendered by the single env).

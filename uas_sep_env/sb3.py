@@ -386,7 +386,7 @@ class SB3Policy:
         layout: The observation layout the env provides.
         deterministic: Arg-max actions (default) or sampled.
         scale: Per-column scale ``(F,)`` to divide observations by first -- the training
-            env's ``layout.scale()`` when it was built with
+            env's divisors (``ScaleObservation``'s frozen scale) when it was built with
             ``make_vec_env(scale_observations=True)`` (saved in the model's ``.json``);
             ``None``: raw physical units.
     """

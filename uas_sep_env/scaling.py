@@ -1,18 +1,21 @@
-"""Observation scaling for policies: physical units divided by the layout's per-column scale.
+"""Observation scaling for policies: physical units divided by a *frozen* per-column scale.
 
 The environment stays in physical units (metres, m/s, radians) and normalisation belongs to
 the policy. Libraries whose policies expect inputs of order one (Stable-Baselines3's MLPs,
 TorchRL's ``MultiAgentMLP``, BenchMARL's models) can put one of these *outermost*, after
 every stage (stages read physical units):
 
-* :func:`scale_observation` -- the math, ``o / layout.scale()`` (torch or NumPy);
+* :func:`scale_observation` -- the math, ``o / scale.vector(layout)`` (torch or NumPy);
 * :class:`ScaleObservation` -- a Gymnasium wrapper of ``UASSep-v0`` (or a stage stack);
 * :class:`VectorScaleObservation` -- its vector twin;
 * :class:`ScaleObservationTransform` -- a TorchRL transform of ``("agents", "observation")``.
 
-``layout.scale()`` is the larger absolute bound of each column (positions by the sensing
-range plus any stage margin, speeds by 36 m/s, headings by pi, the distance to goal by the
-longest route), so scaled observations lie in ``[-1, 1]`` and the spaces/specs say so.
+The divisors are an :class:`~uas_sep_env.agent_observation.ObservationScale` (default: fixed
+constants -- positions by 750 m, speeds by 36 m/s, headings by pi, the distance to goal by
+10 km), *not* ``layout.scale()``, which widens with every stage's margins and the scenario's
+longest route: a policy trained under one stack or scenario reads the same numbers under any
+other. Scaled values are not clipped; the spaces and specs carry the incoming bounds divided
+by the scale (a degraded position beyond the sensing range reads beyond 1, and says so).
 """
 
 from __future__ import annotations
@@ -25,14 +28,16 @@ import torch
 from gymnasium import spaces
 from gymnasium.vector.utils import batch_space
 
+from uas_sep_env.agent_observation import ObservationScale
 from uas_sep_env.layout import ObservationLayout
 
 __all__ = ["scale_observation", "ScaleObservation", "VectorScaleObservation", "ScaleObservationTransform"]
 
 
-def scale_observation(observation: Any, layout: ObservationLayout) -> Any:
-    """``observation / layout.scale()`` over the last axis (rows ``(..., F)``)."""
-    scale = layout.scale()
+def scale_observation(observation: Any, layout: ObservationLayout, scale: ObservationScale | None = None) -> Any:
+    """``observation / scale.vector(layout)`` over the last axis (rows ``(..., F)``, world
+    frame; ``scale`` default :class:`ObservationScale()`)."""
+    scale = _divisors(layout, scale)
     if isinstance(observation, torch.Tensor):
         return observation / torch.as_tensor(scale, dtype=observation.dtype, device=observation.device)
     return (np.asarray(observation) / scale).astype(np.float32)
@@ -49,36 +54,55 @@ def _layout_of(env: Any) -> ObservationLayout:
     return layout
 
 
-def _unit_space(active: spaces.Space, n: int, f: int) -> spaces.Dict:
-    return spaces.Dict({"observation": spaces.Box(-1.0, 1.0, (n, f), dtype=np.float32), "active": active})
+def _divisors(layout: ObservationLayout, scale: ObservationScale | None) -> np.ndarray:
+    if scale is None:
+        scale = ObservationScale()
+    if not isinstance(scale, ObservationScale):
+        raise TypeError(f"scale must be an ObservationScale or None, got {type(scale).__name__}")
+    return scale.vector(layout)
+
+
+def _scaled_space(space: spaces.Dict, divisors: np.ndarray) -> spaces.Dict:
+    """The incoming ``(N, F)`` observation space's bounds divided by ``divisors`` ``(F,)``."""
+    box = space["observation"]
+    return spaces.Dict({"observation": spaces.Box((box.low / divisors).astype(np.float32),
+                                                  (box.high / divisors).astype(np.float32), dtype=np.float32),
+                        "active": space["active"]})
 
 
 class ScaleObservation(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
-    """``UASSep-v0`` observations scaled to ``[-1, 1]`` (module docstring); put it last."""
+    """``UASSep-v0`` observations divided by a frozen scale (module docstring); put it last.
 
-    def __init__(self, env: gym.Env) -> None:
+    Args:
+        env: ``UASSep-v0`` or a stack of its wrappers.
+        scale: The divisors (default :class:`ObservationScale()`, the package's fixed scale).
+    """
+
+    def __init__(self, env: gym.Env, scale: ObservationScale | None = None) -> None:
         gym.utils.RecordConstructorArgs.__init__(self)
         gym.ObservationWrapper.__init__(self, env)
         self.input_layout = _layout_of(env)
-        n, f = env.observation_space["observation"].shape
-        self.observation_space = _unit_space(env.observation_space["active"], n, f)
+        self.scale = scale if scale is not None else ObservationScale()
+        self._divisors = _divisors(self.input_layout, self.scale)
+        self.observation_space = _scaled_space(env.observation_space, self._divisors)
 
     def observation(self, observation: dict[str, Any]) -> dict[str, Any]:
-        return {**observation, "observation": scale_observation(observation["observation"], self.input_layout)}
+        return {**observation, "observation": (observation["observation"] / self._divisors).astype(np.float32)}
 
 
 class VectorScaleObservation(gym.vector.VectorObservationWrapper):
     """The vector twin of :class:`ScaleObservation`."""
 
-    def __init__(self, envs: gym.vector.VectorEnv) -> None:
+    def __init__(self, envs: gym.vector.VectorEnv, scale: ObservationScale | None = None) -> None:
         super().__init__(envs)
         self.input_layout = _layout_of(envs)
-        n, f = envs.single_observation_space["observation"].shape
-        self.single_observation_space = _unit_space(envs.single_observation_space["active"], n, f)
+        self.scale = scale if scale is not None else ObservationScale()
+        self._divisors = _divisors(self.input_layout, self.scale)
+        self.single_observation_space = _scaled_space(envs.single_observation_space, self._divisors)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
 
     def observations(self, observations: dict[str, Any]) -> dict[str, Any]:
-        return {**observations, "observation": scale_observation(observations["observation"], self.input_layout)}
+        return {**observations, "observation": (observations["observation"] / self._divisors).astype(np.float32)}
 
 
 def _transform_base() -> type:

@@ -298,16 +298,20 @@ def test_fixed_mode_the_slots_next_flight_is_a_fresh_episode(tiny_scenario: Scen
 
 
 @pytest.mark.parametrize("fixed", [False, True], ids=["live", "fixed"])
-def test_scaled_observations_are_the_rows_divided_by_the_layout_scale(fixed: bool) -> None:
+def test_scaled_observations_are_the_rows_divided_by_the_frozen_scale(fixed: bool) -> None:
+    from uas_sep_env.agent_observation import ObservationScale
+
     stages = (make_threat("adversarial", 0.5),)
     scaled = parallel_env(stages=stages, fixed_agents=fixed, scale_observations=True)
     physical = parallel_env(stages=stages, fixed_agents=fixed)
+    nominal = parallel_env(fixed_agents=fixed, scale_observations=True)
     space = scaled.observation_space("uav_0")
-    assert (space.low == -1).all() and (space.high == 1).all()
     a, _ = scaled.reset(seed=2)
     b, _ = physical.reset(seed=2)
-    scale = physical.layout.scale()
-    assert np.array_equal(scale, scaled.layout.scale())  # the stage-widened layout's scale
+    scale = ObservationScale().vector(physical.layout)
+    # the frozen scale does not move with the stack (layout.scale() widens under R = 0.5)
+    assert not np.array_equal(physical.layout.scale(), nominal.layout.scale())
+    np.testing.assert_array_equal(space.high, physical.observation_space("uav_0").high / scale)
     for _ in range(120):
         a, *_ = scaled.step({x: 1 for x in scaled.agents})
         b, *_ = physical.step({x: 1 for x in physical.agents})

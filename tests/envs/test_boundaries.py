@@ -27,7 +27,7 @@ def test_unknown_keywords_point_to_the_wrapper(keyword: str, points_to: str) -> 
     with pytest.raises(TypeError, match=f"unexpected keyword argument '{keyword}'") as info:
         gym.make("UASSep-v0", **{keyword: 0.5})
     assert points_to in str(info.value)
-    for cls, adapter in ((UASSepVectorEnv, "wrappers.vector."), (UASSepTorchEnv, "transforms.")):
+    for cls, adapter in ((UASSepVectorEnv, "wrappers.vector."), (UASSepTorchEnv, "Transform(")):
         with pytest.raises(TypeError, match=f"'{keyword}'") as info:
             cls(**{keyword: 0.5})
         if keyword in ("R", "R_max"):

@@ -44,7 +44,7 @@ from uas_sep_env.sensing_threat import SensingThreat
 from uas_sep_env.validation import check_device
 from uas_sep_env.zones import ZoneMap
 
-__all__ = ["BatchedAirspace", "ScenarioSource", "StepResult", "check_seed"]
+__all__ = ["BatchedAirspace", "ScenarioSource", "StagePipeline", "StepResult", "check_seed"]
 
 # The state the motion kernel reads, in the order of motion_kernel.advance_rows after the codes.
 _MOTION_STATE = ("active", "spawned", "finished", "speed_mps", "along_m", "previous_action", "flight_time_s",
@@ -89,6 +89,27 @@ class ScenarioSource(Protocol):
     def sample(self, generator: torch.Generator) -> Scenario: ...
 
 
+@runtime_checkable
+class StagePipeline(Protocol):
+    """A stage stack compiled for one simulator (:class:`uas_sep_env.stages.plan.StagePlan`):
+    what ``BatchedAirspace(..., stages=...)`` takes, as it takes ``reward_fn``.
+
+    The simulator calls :meth:`attach` once at construction, :meth:`sensing_plan` before every
+    sensing pass (the part of the stack its fused pass applies; ``None``: none),
+    :meth:`observed` after every step or reset (the rest of the stack, on the rows the pass
+    wrote) and :meth:`decide` at the start of every step (the action filters, outermost first).
+    """
+
+    def attach(self, airspace: BatchedAirspace) -> None: ...
+
+    def sensing_plan(self) -> SensingPlan | None: ...
+
+    def observed(self, result: StepResult, restarted: torch.Tensor | None, partial: bool) -> None: ...
+
+    def decide(self, nominal: torch.Tensor, waiting: torch.Tensor | None
+               ) -> tuple[torch.Tensor, dict[str, dict[str, torch.Tensor]]]: ...
+
+
 class StepResult:
     """What one step (or reset) produced, all on the simulator's device.
 
@@ -107,6 +128,11 @@ class StepResult:
         cost: ``(B, N)`` per-aircraft safety cost (:mod:`uas_sep_env.cost`).
         intruder_ids: ``(B, N, K)`` long, the flight slot seen in each intruder slot of each
             observation row, ``-1`` for an empty slot.
+        reports: With ``stages``: each action filter's report of the step, by ``report_key``
+            (``nominal_action``, ``filtered_action``, ``overridden``, ``infeasible``,
+            ``(B, N)``; its diagnostics; ``decisions`` ``(B,)``); else empty.
+        remote_id: With ``stages``: the Remote ID quantities the stages published, ``(B, N)``
+            by name; else empty.
 
     Every attribute but ``nmac`` is a tensor when read. The fused CPU step passes its kernels'
     NumPy arrays instead; each becomes a tensor (sharing memory) on first read, and
@@ -128,6 +154,8 @@ class StepResult:
                  nmac: NMACEvents, nearest_separation_m: Field, terminated: Field, truncated: Field,
                  cost: Field, intruder_ids: Field) -> None:
         self.nmac = nmac
+        self.reports: dict[str, dict[str, torch.Tensor]] = {}
+        self.remote_id: dict[str, torch.Tensor] = {}
         fields = {"observation": observation, "active": active, "reward": reward, "acted": acted,
                   "arrived": arrived, "nearest_separation_m": nearest_separation_m,
                   "terminated": terminated, "truncated": truncated, "cost": cost, "intruder_ids": intruder_ids}
@@ -157,6 +185,11 @@ class BatchedAirspace:
             :mod:`uas_sep_env.outcome_kernel`) that hand NumPy arrays to each other
             (:mod:`uas_sep_env.host_state`), and the torch operators elsewhere; ``"torch"``
             / ``"fused"`` force one. Outputs are equal bit for bit.
+        stages: The stage stack the simulator runs (``StagePlan([threat, *filters])``,
+            innermost first; :mod:`uas_sep_env.stages.plan`): the plan is made once, here;
+            every step and reset returns the stack's observation rows, and ``step`` applies
+            its action filters to the codes it is given (reports in
+            :attr:`StepResult.reports`). The true state is never touched.
 
     **Seeds.** Row ``b`` has a seed (``b`` until :meth:`seed` is called) and counts its
     episodes since it was seeded; :meth:`episode_keys` hashes the two into a 64-bit key per
@@ -199,7 +232,8 @@ class BatchedAirspace:
     def __init__(self, scenario: Scenario | ScenarioSource, num_envs: int = 1,
                  sensing: SensingConfig | None = None, reward_fn: RewardFunction | None = None,
                  device: torch.device | str = "cpu", dtype: torch.dtype = torch.float32,
-                 cost_fn: CostFunction | None = None, kernel: str = "auto") -> None:
+                 cost_fn: CostFunction | None = None, kernel: str = "auto",
+                 stages: StagePipeline | None = None) -> None:
         if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
             raise ValueError(f"num_envs must be an int >= 1, got {num_envs!r}")
         if not isinstance(scenario, Scenario | ScenarioSource):
@@ -241,6 +275,12 @@ class BatchedAirspace:
         if self._fixed is not None:
             self._write_routes(torch.ones(num_envs, dtype=torch.bool), [self._fixed] * num_envs)
         self._needs_reset = True
+        if stages is not None and not isinstance(stages, StagePipeline):
+            raise TypeError("stages must be a compiled stage stack, uas_sep_env.stages.plan.StagePlan([...]), "
+                            f"got {type(stages).__name__}")
+        self.stages = stages
+        if stages is not None:
+            stages.attach(self)
 
     # ------------------------------------------------------------------ state
     def _allocate(self) -> None:
@@ -367,11 +407,14 @@ class BatchedAirspace:
 
         Returns:
             Whether it applies here: only the fused CPU kernel degrades while it senses (then
-            :meth:`rows_sensed_under` says which rows carry it). Otherwise nothing is set.
+            :meth:`rows_sensed_under` says which rows carry it), and only a simulator built
+            without ``stages`` (one built with them keeps its own plan). Otherwise nothing is set.
 
         Raises:
             ValueError: a threat or filter for another number of rows.
         """
+        if self.stages is not None:  # built with its stack: that plan stays (adapters above run post hoc)
+            return threat is None and not filters
         if isinstance(threat, SensingPlan):
             plan = threat
         else:
@@ -443,10 +486,26 @@ class BatchedAirspace:
         """Start new episodes in the rows of the ``(B,)`` bool mask ``rows`` (all if None).
 
         Each reset row draws its scenario (if random) and spawn schedule from its own
-        generator. Returns the current :class:`StepResult` (rows not reset are unchanged).
+        generator. Returns the current :class:`StepResult` (rows not reset are unchanged;
+        with ``stages``, their stage state is restarted for the reset rows only).
         """
+        whole = rows is None
         if rows is None:
             rows = torch.ones(self.num_envs, dtype=torch.bool)
+        result = self._reset_rows(rows)
+        if self.stages is not None:
+            self.stages.observed(result, rows.to("cpu"), partial=not whole and not bool(rows.all()))
+        return result
+
+    def _refresh_plan(self) -> None:
+        """Before a sensing pass with ``stages``: the part of the stack the pass applies (its
+        parameters are read every pass, so a ``(B,)`` tensor edited in place is noticed)."""
+        if self.stages is not None:
+            self._planned.set(self.stages.sensing_plan(), False)
+
+    def _reset_rows(self, rows: torch.Tensor) -> StepResult:
+        """:meth:`reset` of the ``(B,)`` bool mask ``rows``, without the stages after the pass."""
+        self._refresh_plan()
         rows_cpu = rows.to("cpu")
         index = torch.nonzero(rows_cpu).flatten().tolist()
         self.episode_index[rows_cpu] += 1
@@ -546,18 +605,38 @@ class BatchedAirspace:
         return sensed
 
     # ------------------------------------------------------------------ step
-    def step(self, action_code: torch.Tensor) -> StepResult:
+    def step(self, action_code: torch.Tensor, restart: torch.Tensor | None = None) -> StepResult:
         """Advance every row one second.
 
         Args:
             action_code: ``(B, N)`` integer codes in {0, 1, 2} (decelerate, hold,
                 accelerate) on this device; entries of aircraft not flying are ignored.
-                Validation is the adapters' job (see :mod:`uas_sep_env.validation`).
+                Validation is the adapters' job (see :mod:`uas_sep_env.validation`). With
+                ``stages``, the codes the policy chose: the action filters decide what flies.
+            restart: ``(B,)`` bool rows that start a new episode after this step (a vector
+                env's autoreset: their action is no decision). The result's ``observation``,
+                ``active``, ``intruder_ids`` and ``nearest_separation_m`` are then theirs
+                after the reset; its other fields are the step's.
         """
         if self._needs_reset:
             raise RuntimeError("call reset() before step()")
-        if self.kernel == "fused":
-            return self._step_fused(action_code)
+        waiting = None if restart is None or not bool(restart.any()) else restart.to("cpu")
+        reports: dict[str, dict[str, torch.Tensor]] = {}
+        if self.stages is not None:
+            action_code, reports = self.stages.decide(action_code, waiting)
+        self._refresh_plan()
+        result = self._step_fused(action_code) if self.kernel == "fused" else self._step_torch(action_code)
+        if waiting is not None:
+            after = self._reset_rows(waiting)
+            for name in ("observation", "active", "intruder_ids", "nearest_separation_m"):
+                assign(result, name, getattr(after, name))
+        if self.stages is not None:
+            self.stages.observed(result, waiting, partial=False)
+            result.reports = reports
+        return result
+
+    def _step_torch(self, action_code: torch.Tensor) -> StepResult:
+        """:meth:`step` with torch operators (any device)."""
         acted, change, speed, arrived = self._advance_torch(action_code)
         sensed = self._sense()
         nmac = self.safety.update(sensed.pairs)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 
 import torch
@@ -11,6 +12,8 @@ from uas_sep_env.core import BatchedAirspace, ScenarioSource
 from uas_sep_env.cost import CostFunction
 from uas_sep_env.reward import RewardFunction
 from uas_sep_env.scenario import Scenario, default_scenario, load_scenario
+from uas_sep_env.stages.base import Stage
+from uas_sep_env.stages.plan import StagePlan, as_plan
 
 __all__ = ["make_airspace", "resolve_scenario"]
 
@@ -30,10 +33,11 @@ def resolve_scenario(scenario: Scenario | ScenarioSource | str | Path | None) ->
 def make_airspace(scenario: Scenario | ScenarioSource | str | Path | None, num_envs: int,
                   sensing_range_m: float, num_intruders: int, reward_fn: RewardFunction | None,
                   device: torch.device | str, cost_fn: CostFunction | None = None,
-                  kernel: str = "auto") -> BatchedAirspace:
-    """Build a :class:`BatchedAirspace` from the envs' keyword arguments."""
+                  kernel: str = "auto", stages: StagePlan | Sequence[Stage] | None = None) -> BatchedAirspace:
+    """Build a :class:`BatchedAirspace` from the envs' keyword arguments (``stages``: a
+    sequence of stages, innermost first, or a :class:`StagePlan`; compiled here, once)."""
     return BatchedAirspace(
         resolve_scenario(scenario), num_envs=num_envs,
         sensing=SensingConfig(sensing_range_m=sensing_range_m, num_intruders=num_intruders),
-        reward_fn=reward_fn, device=device, cost_fn=cost_fn, kernel=kernel,
+        reward_fn=reward_fn, device=device, cost_fn=cost_fn, kernel=kernel, stages=as_plan(stages),
     )

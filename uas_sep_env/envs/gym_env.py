@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -17,6 +17,8 @@ from uas_sep_env.host_state import host_array
 from uas_sep_env.reward import RewardFunction
 from uas_sep_env.rng import MAX_SEED
 from uas_sep_env.scenario import Scenario
+from uas_sep_env.stages.base import Stage
+from uas_sep_env.stages.plan import ReportTally, StagePlan
 from uas_sep_env.validation import check_action_codes
 
 from ._build import make_airspace
@@ -124,6 +126,13 @@ class UASSepEnv(gym.Env):
     * ``scenario``: ``None`` (default scenario), a :class:`Scenario`, a path to a
       ``.json``/``.toml`` scenario file, or a scenario source such as
       :class:`~uas_sep_env.scenario_generator.RandomScenarios`.
+    * ``stages``: a threat model and safety filters the simulator runs itself, innermost
+      first (``[GNSSDegrader(0.5), CBFSafetyFilter(0.5)]``, see :mod:`uas_sep_env.stages.plan`):
+      the observation space is widened by their margins, the action filters filter the
+      action given to :meth:`step` and report in ``info[report_key]`` (and
+      ``info[report_key + "_episode"]`` at the episode's end), published Remote ID
+      quantities in ``info["remote_id"]``: as the wrapper stack of the same stages, bit
+      for bit.
     * ``sensing_range_m`` (750), ``num_intruders`` (8), ``reward_fn``, ``cost_fn``,
       ``render_mode`` (``"rgb_array"`` or ``"human"``), ``device`` (torch device of the core),
       ``kernel`` (``"auto"``, ``"torch"`` or ``"fused"``; equal outputs, see
@@ -142,18 +151,21 @@ class UASSepEnv(gym.Env):
                  sensing_range_m: float = 750.0, num_intruders: int = 8,
                  reward_fn: RewardFunction | None = None, render_mode: str | None = None,
                  device: torch.device | str = "cpu", cost_fn: CostFunction | None = None,
-                 kernel: str = "auto", **unknown: Any) -> None:
+                 kernel: str = "auto", stages: StagePlan | Sequence[Stage] | None = None,
+                 **unknown: Any) -> None:
         reject_unknown_keywords(type(self), unknown, "gymnasium")  # R=..., R_max=...: name the wrapper
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, "
                              f"got {render_mode!r}")
         self.airspace = make_airspace(scenario, 1, sensing_range_m, num_intruders, reward_fn, device,
-                                      cost_fn=cost_fn, kernel=kernel)
+                                      cost_fn=cost_fn, kernel=kernel, stages=stages)
         self.render_mode = render_mode
-        self.layout = self.airspace.layout
+        plan = self.airspace.stages
+        self._tally = None if plan is None else ReportTally(plan, 1)
+        self.layout = self.airspace.layout if plan is None else plan.layout
         self._field = _field_reader(self.airspace.device)
         self.n_flights = self.airspace.n_flights
-        self.observation_space = observation_space_for(self.airspace)
+        self.observation_space = observation_space_for(self.airspace, self.layout)
         self.action_space = spaces.MultiDiscrete(np.full(self.n_flights, 3, dtype=np.int64))
         self._seeded = False
         self._episode_over = True  # until the first reset
@@ -179,6 +191,9 @@ class UASSepEnv(gym.Env):
         result = self.airspace.reset()
         self._last_nmac_positions = np.zeros((0, 2))
         info = step_info(self.airspace, result, 0)
+        if self._tally is not None:
+            self._tally.restart()
+            info.update(self._tally.info(result, np.zeros(1, dtype=bool), row=0))
         if self.render_mode == "human":
             self.render()
         return self._obs(result), info
@@ -195,6 +210,8 @@ class UASSepEnv(gym.Env):
         if terminated or truncated:
             self._episode_over = True
             info["episode_stats"] = {k: v[0].item() for k, v in self.airspace.episode_stats().items()}
+        if self._tally is not None:
+            info.update(self._tally.info(result, np.array([terminated or truncated]), row=0))
         pairs = info["nmac_pairs"]
         if len(pairs):
             self._last_nmac_positions = info["positions_m"][pairs].mean(axis=1)

@@ -3,6 +3,7 @@ a Gymnasium ``VectorEnv`` on the batched core (no per-env Python loop in a step)
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -17,6 +18,8 @@ from uas_sep_env.cost import CostFunction
 from uas_sep_env.reward import RewardFunction
 from uas_sep_env.rng import MAX_SEED
 from uas_sep_env.scenario import Scenario
+from uas_sep_env.stages.base import Stage
+from uas_sep_env.stages.plan import ReportTally, StagePlan
 from uas_sep_env.validation import check_action_codes, check_int
 
 from ._build import make_airspace
@@ -60,7 +63,9 @@ class UASSepVectorEnv(gym.vector.VectorEnv):
     resets a sub-env (or steps a finished one) its ``acted`` and ``arrived`` are all false, as
     its rewards are zero: no aircraft flew. ``reset`` reports ``active``, ``acted``,
     ``arrived`` (all false) and ``intruder_ids``. Wrap it with the stages of
-    :mod:`uas_sep_env.wrappers.vector`.
+    :mod:`uas_sep_env.wrappers.vector`, or give the stages to the simulator with
+    ``stages=[...]`` (innermost first, as for ``UASSep-v0``; a sub-env about to autoreset
+    is no decision of its action filters): the same results, bit for bit.
 
     ``max_episode_steps`` (what ``gym.make_vec(..., max_episode_steps=N)`` passes here, as
     Gymnasium's ``TimeLimit`` does for the single env): each sub-env's episode is truncated
@@ -76,7 +81,8 @@ class UASSepVectorEnv(gym.vector.VectorEnv):
                  reward_fn: RewardFunction | None = None, device: torch.device | str = "cpu",
                  render_mode: str | None = None, cost_fn: CostFunction | None = None,
                  autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
-                 kernel: str = "auto", max_episode_steps: int | None = None, **unknown: Any) -> None:
+                 kernel: str = "auto", max_episode_steps: int | None = None,
+                 stages: StagePlan | Sequence[Stage] | None = None, **unknown: Any) -> None:
         reject_unknown_keywords(type(self), unknown, "vector")  # R=..., R_max=...: name the wrapper
         if render_mode is not None:
             raise ValueError("the vector env does not render; render a single UASSep-v0 instead")
@@ -89,11 +95,13 @@ class UASSepVectorEnv(gym.vector.VectorEnv):
             max_episode_steps, "max_episode_steps", 1)
         self._steps = np.zeros(num_envs, dtype=np.int64)  # steps of each sub-env's episode
         self.airspace = make_airspace(scenario, num_envs, sensing_range_m, num_intruders, reward_fn, device,
-                                      cost_fn=cost_fn, kernel=kernel)
+                                      cost_fn=cost_fn, kernel=kernel, stages=stages)
         self.num_envs = num_envs
         self.n_flights = self.airspace.n_flights
-        self.layout = self.airspace.layout
-        self.single_observation_space = observation_space_for(self.airspace)
+        plan = self.airspace.stages
+        self._tally = None if plan is None else ReportTally(plan, num_envs)
+        self.layout = self.airspace.layout if plan is None else plan.layout
+        self.single_observation_space = observation_space_for(self.airspace, self.layout)
         self.single_action_space = gym.spaces.MultiDiscrete(np.full(self.n_flights, 3, dtype=np.int64))
         self.observation_space = batch_space(self.single_observation_space, num_envs)
         self.action_space = batch_space(self.single_action_space, num_envs)
@@ -130,7 +138,11 @@ class UASSepVectorEnv(gym.vector.VectorEnv):
         self._autoreset[:] = False
         self._ended[:] = False
         self._steps[:] = 0
-        return self._obs(result), _reset_info(result)
+        info = _reset_info(result)
+        if self._tally is not None:
+            self._tally.restart()
+            info.update(self._tally.info(result, np.zeros(self.num_envs, dtype=bool)))
+        return self._obs(result), info
 
     def _partial_reset(self, mask: Any, seed: Any) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         mask = np.asarray(mask)
@@ -152,13 +164,17 @@ class UASSepVectorEnv(gym.vector.VectorEnv):
         self._autoreset[mask] = False
         self._ended[mask] = False
         self._steps[mask] = 0
-        return self._obs(result), {**_reset_info(result), "_reset": mask.copy()}
+        info = {**_reset_info(result), "_reset": mask.copy()}
+        if self._tally is not None:
+            self._tally.restart(mask)
+            info.update(self._tally.info(result, np.zeros(self.num_envs, dtype=bool)))
+        return self._obs(result), info
 
     def step(self, actions):  # type: ignore[no-untyped-def]
         codes = check_action_codes(actions, (self.num_envs, self.n_flights), name="actions")
         tensor = torch.as_tensor(np.asarray(codes, dtype=np.int64), device=self.airspace.device)
-        result = self.airspace.step(tensor)
         resetting = self._autoreset
+        result = self.airspace.step(tensor, restart=torch.as_tensor(resetting))
         reward = result.reward.sum(-1).cpu().numpy().astype(np.float64)
         agent_rewards = result.reward.cpu().numpy()
         agent_costs = result.cost.cpu().numpy()
@@ -181,8 +197,6 @@ class UASSepVectorEnv(gym.vector.VectorEnv):
             info["episode_stats"] = {k: _scattered(v.cpu().numpy(), index, self.num_envs)
                                      for k, v in stats.items()}
             info["_episode_stats"] = ended.copy()
-        if resetting.any():
-            result = self.airspace.reset(torch.as_tensor(resetting))
         quiet = resetting | over
         reward[quiet] = 0.0
         agent_rewards[quiet] = 0.0
@@ -197,6 +211,8 @@ class UASSepVectorEnv(gym.vector.VectorEnv):
         info["arrived"] = arrived
         info["intruder_ids"] = result.intruder_ids.cpu().numpy()
         info["nmac_count"] = self.airspace.safety.nmac_count.cpu().numpy()
+        if self._tally is not None:
+            info.update(self._tally.info(result, ended, restarting=resetting))
         if self.autoreset_mode == AutoresetMode.NEXT_STEP:
             self._autoreset = ended
         else:

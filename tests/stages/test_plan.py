@@ -166,3 +166,43 @@ def test_parameters_edited_in_place_are_read_every_pass() -> None:
             R[0] = 0.8
         a, b = envs.step(hold)[0], reference.step(hold)[0]
         assert np.array_equal(a["observation"], b["observation"])
+
+
+def _torch_run(kinds: tuple[str, ...], given: bool, steps: int = 130) -> Any:
+    from torchrl.envs import Compose, TransformedEnv
+
+    from uas_sep_env.envs.torchrl_env import UASSepTorchEnv
+    from uas_sep_env.keys import ACTION_KEY
+    from uas_sep_env.stages import StageTransform
+
+    stages = [_make(kind, vector=True) for kind in kinds]
+    if given:
+        env: Any = UASSepTorchEnv(NUM_ENVS, scenario=SHORT, stages=stages, seed=5)
+    else:
+        env = TransformedEnv(UASSepTorchEnv(NUM_ENVS, scenario=SHORT, seed=5),
+                             Compose(*(StageTransform(s) for s in stages)))
+    generator = torch.Generator().manual_seed(9)
+
+    def policy(td: Any) -> Any:
+        return td.set(ACTION_KEY, torch.randint(0, 3, (NUM_ENVS, SHORT.n_flights), generator=generator))
+
+    return env, env.rollout(steps, policy, break_when_any_done=False)
+
+
+@pytest.mark.parametrize("kinds", [("adversarial", "cbf", "observation"), ("gauss_markov", "cbf", "weighted"),
+                                   ("cbf", "exact")])
+def test_torch_env_stages_equal_the_transform_stack(kinds: tuple[str, ...]) -> None:
+    from torchrl.envs.utils import check_env_specs
+
+    env, given = _torch_run(kinds, given=True)
+    _, stacked = _torch_run(kinds, given=False)
+    check_env_specs(env)
+    assert bool(given.get(("next", "done")).any())  # through autoresets
+    keys = [("next", "agents", "observation"), ("next", "agents", "reward"), ("agents", "observation")]
+    keys += [k for k in stacked.keys(True, True) if "cbf" in k or "remote_id" in k]
+    assert len(keys) > 6
+    for key in keys:
+        a, b = given.get(key), stacked.get(key)
+        assert a.dtype == b.dtype and a.shape == b.shape, key
+        assert torch.equal(a.view(-1).view(torch.uint8) if a.is_floating_point() else a,
+                           b.view(-1).view(torch.uint8) if b.is_floating_point() else b), key

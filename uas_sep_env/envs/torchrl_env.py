@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -18,12 +19,59 @@ from uas_sep_env.keys import ACTION_KEY, AGENTS, EPISODE_END_KEYS, INFO
 from uas_sep_env.reward import RewardFunction
 from uas_sep_env.rng import MAX_SEED
 from uas_sep_env.scenario import Scenario
+from uas_sep_env.stages.base import ActionStage, ObservationStage, Stage
+from uas_sep_env.stages.plan import StagePlan
 from uas_sep_env.validation import check_action_codes
 
 from ._build import make_airspace
 from ._keywords import reject_unknown_keywords
 
 __all__ = ["UASSepTorchEnv"]
+
+
+def _stage_specs(plan: StagePlan, b: int, n: int, dev: torch.device) -> dict[str, Composite]:
+    """The ``("agents", "info")`` specs of ``plan``'s reports and Remote ID quantities, as
+    the stage transforms declare them."""
+    specs: dict[str, Composite] = {}
+    remote = {name: Unbounded(shape=(b, n, 1), dtype=torch.float32, device=dev)
+              for stage in plan.stages if isinstance(stage, ObservationStage) for name in stage.broadcast_fields}
+    if remote:
+        specs["remote_id"] = Composite(remote, shape=(b, n), device=dev)
+    for stage in plan.stages:
+        if isinstance(stage, ActionStage):
+            specs[stage.report_key] = Composite(
+                slack=Unbounded(shape=(b, n, 3), dtype=torch.float32, device=dev),
+                **{name: Unbounded(shape=(b, n, 1), dtype=torch.float32, device=dev) for name in stage.extra_fields},
+                nominal_action=Categorical(3, shape=(b, n), dtype=torch.int64, device=dev),
+                filtered_action=Categorical(3, shape=(b, n), dtype=torch.int64, device=dev),
+                overridden=Binary(n=1, shape=(b, n, 1), dtype=torch.bool, device=dev),
+                infeasible=Binary(n=1, shape=(b, n, 1), dtype=torch.bool, device=dev),
+                shape=(b, n), device=dev)
+    return specs
+
+
+def _stage_entries(plan: StagePlan, result: StepResult, stepped: bool, shape: tuple[int, int]) -> dict[str, Any]:
+    """``("agents", "info")`` entries of ``plan`` for ``result``: Remote ID quantities, each
+    action filter's assessment of the new observation and its decision of this step
+    (``stepped``; a reset holds: hold, not overridden, feasible)."""
+    entries: dict[str, Any] = {}
+    if result.remote_id:
+        entries["remote_id"] = TensorDict({k: v.reshape(*shape, 1) for k, v in result.remote_id.items()},
+                                          batch_size=shape)
+    for key, assessment in plan.assessments().items():
+        group = {"slack": assessment.slack.reshape(*shape, 3),
+                 **{k: v.reshape(*shape, 1) for k, v in assessment.extras.items()}}
+        if stepped:
+            report = result.reports[key]
+            group.update(nominal_action=report["nominal_action"], filtered_action=report["filtered_action"],
+                         overridden=report["overridden"].unsqueeze(-1), infeasible=report["infeasible"].unsqueeze(-1))
+        else:
+            device = assessment.slack.device
+            hold = torch.ones(shape, dtype=torch.long, device=device)
+            no = torch.zeros((*shape, 1), dtype=torch.bool, device=device)
+            group.update(nominal_action=hold, filtered_action=hold.clone(), overridden=no, infeasible=no.clone())
+        entries[key] = TensorDict(group, batch_size=shape)
+    return entries
 
 
 class UASSepTorchEnv(EnvBase):
@@ -68,6 +116,13 @@ class UASSepTorchEnv(EnvBase):
         device: Where state and outputs live (CPU or CUDA).
         validate_actions: Check action dtype, shape and range each step (default True).
         seed: Optional seed applied at construction.
+        stages: A threat model and safety filters the simulator runs itself, innermost first
+            (:mod:`uas_sep_env.stages.plan`): the observation spec is widened by their
+            margins; each action filter filters ``("agents", "action")`` and reports under
+            ``("agents", "info", report_key, ...)`` as its ``StageTransform`` does (``slack``
+            and diagnostics at observation time; ``nominal_action``, ``filtered_action``,
+            ``overridden``, ``infeasible`` in ``"next"``); published Remote ID quantities
+            go to ``("agents", "info", "remote_id", name)``.
     """
 
     batch_locked = True
@@ -76,10 +131,11 @@ class UASSepTorchEnv(EnvBase):
                  sensing_range_m: float = 750.0, num_intruders: int = 8,
                  reward_fn: RewardFunction | None = None, device: torch.device | str = "cpu",
                  validate_actions: bool = True, seed: int | None = None,
-                 cost_fn: CostFunction | None = None, kernel: str = "auto", **unknown: Any) -> None:
+                 cost_fn: CostFunction | None = None, kernel: str = "auto",
+                 stages: StagePlan | Sequence[Stage] | None = None, **unknown: Any) -> None:
         reject_unknown_keywords(type(self), unknown, "torchrl")  # R=..., R_max=...: name the transform
         airspace = make_airspace(scenario, num_envs, sensing_range_m, num_intruders, reward_fn, device,
-                                 cost_fn=cost_fn, kernel=kernel)
+                                 cost_fn=cost_fn, kernel=kernel, stages=stages)
         super().__init__(device=airspace.device, batch_size=torch.Size([num_envs]))
         self.airspace = airspace
         self.layout = airspace.layout
@@ -92,7 +148,8 @@ class UASSepTorchEnv(EnvBase):
     def _make_specs(self) -> None:
         b, n, f, k = self.batch_size[0], self.n_flights, self.layout.size, self.layout.num_intruders
         dev = self.device
-        low, high = (torch.as_tensor(x, device=dev) for x in self.layout.bounds())
+        plan = self.airspace.stages
+        low, high = (torch.as_tensor(x, device=dev) for x in (self.layout if plan is None else plan.layout).bounds())
         flag = Binary(n=1, shape=(b, n, 1), dtype=torch.bool, device=dev)
         per_row = {name: Unbounded(shape=(b,), dtype=torch.float32, device=dev)
                    for name in ("time_s", "episode_cost", *EPISODE_END_KEYS)}
@@ -105,6 +162,7 @@ class UASSepTorchEnv(EnvBase):
                     done=flag.clone(), terminated=flag.clone(), nmac=flag.clone(),
                     intruder_ids=Bounded(-1, n - 1, shape=(b, n, k), dtype=torch.int64, device=dev),
                     nearest_separation_m=Unbounded(shape=(b, n, 1), dtype=torch.float32, device=dev),
+                    **({} if plan is None else _stage_specs(plan, b, n, dev)),
                     shape=(b, n), device=dev,
                 ),
                 shape=(b, n), device=dev,
@@ -162,6 +220,9 @@ class UASSepTorchEnv(EnvBase):
             "intruder_ids": result.intruder_ids,
             "nearest_separation_m": result.nearest_separation_m.unsqueeze(-1),
         }
+        plan = self.airspace.stages
+        if plan is not None:
+            info.update(_stage_entries(plan, result, with_reward, (b, n)))
         agents: dict[str, object] = {
             "observation": result.observation,
             "active": result.active.unsqueeze(-1),

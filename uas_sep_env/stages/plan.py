@@ -78,8 +78,8 @@ class StagePlan:
         self._airspace: Any = None
         self._plan: SensingPlan | None = None
         self._last: list[torch.Tensor | None] = [None] * len(self.stages)  # observation stages' outputs
-        # Per action stage: (active (B, N), its context for a post-hoc decision, or the pass's assessment).
-        self._pending: dict[int, tuple[torch.Tensor, StageContext | None, Assessment | None]] = {}
+        # Per action stage: (active (B, N), its context (None: in the pass), its assessment).
+        self._pending: dict[int, tuple[torch.Tensor, StageContext | None, Assessment]] = {}
 
     def __repr__(self) -> str:
         return f"StagePlan({list(self.stages)!r})"
@@ -145,7 +145,7 @@ class StagePlan:
             if partial:
                 ctx.rows = restarted
             if isinstance(stage, ActionStage):
-                self._pending[k] = (active, ctx, None)
+                self._pending[k] = (active, ctx, stage.assess(ctx))
                 continue
             assert isinstance(stage, ObservationStage)
             if restarting:
@@ -161,6 +161,10 @@ class StagePlan:
             result.observation = rows
         result.remote_id = remote
 
+    def assessments(self) -> dict[str, Assessment]:
+        """Each action filter's assessment of the current observation, by ``report_key``."""
+        return {self.stages[k].report_key: pending[2] for k, pending in sorted(self._pending.items())}  # type: ignore[attr-defined]
+
     def decide(self, nominal: torch.Tensor, waiting: torch.Tensor | None
                ) -> tuple[torch.Tensor, dict[str, dict[str, torch.Tensor]]]:
         """The codes that fly and each action filter's report, outermost filter first (each
@@ -173,14 +177,10 @@ class StagePlan:
             assert isinstance(stage, ActionStage)
             active, ctx, assessment = self._pending[k]
             deciding = active if waiting is None else active & ~waiting.view(-1, 1)
-            if ctx is not None:
-                decision = stage.decide(ctx if waiting is None else ctx.with_active(deciding), codes)
-                action, overridden, infeasible, extras = (decision.action, decision.overridden,
-                                                          decision.infeasible, decision.extras)
-            else:
-                assert assessment is not None
-                action, overridden, infeasible = stage.choose(assessment, codes, deciding)
-                extras = assessment.extras
+            if ctx is not None and waiting is not None:  # as a post-hoc filter: rows restarting are inactive
+                assessment = stage.assess(ctx.with_active(deciding))
+            action, overridden, infeasible = stage.choose(assessment, codes, deciding)
+            extras = assessment.extras
             reports[stage.report_key] = {"nominal_action": codes, "filtered_action": action,
                                          "overridden": overridden, "infeasible": infeasible, **extras,
                                          "decisions": deciding.sum(-1)}

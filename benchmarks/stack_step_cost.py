@@ -13,6 +13,7 @@ Usage::
     python benchmarks/stack_step_cost.py                    # B = 256, one thread
     python benchmarks/stack_step_cost.py --batch 64 --rounds 80
     python benchmarks/stack_step_cost.py --stacks "degradation,degradation + predictive"
+    python benchmarks/stack_step_cost.py --given      # and each stack given to the simulator
 """
 
 from __future__ import annotations
@@ -50,18 +51,30 @@ STACKS: dict[str, Callable[[], Transform]] = {
 
 
 
+def _stages_of(transform: Transform) -> list:
+    """The stages of a stack's transforms, innermost first."""
+    return [t.stage for t in (transform.transforms if isinstance(transform, Compose) else [transform])]
+
+
 def measure(batch: int, warmup: int, rounds: int, steps: int,
-            stacks: tuple[str, ...] = tuple(STACKS)) -> dict[str, list[float]]:
-    """Per-round mean step times (ms) of the bare env and each stack named in ``stacks``."""
+            stacks: tuple[str, ...] = tuple(STACKS), given: bool = False) -> dict[str, list[float]]:
+    """Per-round mean step times (ms) of the bare env and each stack named in ``stacks``
+    (with ``given``, also each stack given to the simulator, ``UASSepTorchEnv(stages=...)``,
+    flown into the same traffic by the same seed and actions)."""
     base = UASSepTorchEnv(num_envs=batch, seed=0, validate_actions=False)
     envs = {"bare env": base, **{name: TransformedEnv(base, STACKS[name]()) for name in stacks}}
+    own = {f"{name} [stages=]": UASSepTorchEnv(num_envs=batch, seed=0, validate_actions=False,
+                                               stages=_stages_of(STACKS[name]()))
+           for name in (stacks if given else ())}
+    envs.update(own)
     tds = {name: env.reset() for name, env in envs.items()}
     hold = torch.ones(batch, base.n_flights, dtype=torch.long)
-    td = tds["bare env"]
-    for _ in range(warmup):
-        td[ACTION_KEY] = hold
-        td = base.step(td)["next"]
-    tds["bare env"] = td
+    for name in ["bare env", *own]:
+        td = tds[name]
+        for _ in range(warmup):
+            td[ACTION_KEY] = hold
+            td = envs[name].step(td)["next"]
+        tds[name] = td
     names = list(envs)
     samples: dict[str, list[float]] = {name: [] for name in names}
     with torch.inference_mode():
@@ -83,6 +96,8 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=40)
     parser.add_argument("--steps", type=int, default=2, help="steps per stack per round")
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
+    parser.add_argument("--given", action="store_true",
+                        help="also time each stack given to the simulator (UASSepTorchEnv(stages=...))")
     parser.add_argument("--stacks", default=",".join(STACKS),
                         help=f"comma-separated stacks to pair with the bare step, of: {', '.join(STACKS)}")
     args = parser.parse_args()
@@ -91,15 +106,15 @@ def main() -> None:
     if unknown:
         parser.error(f"unknown --stacks {unknown}; choose from {list(STACKS)}")
     torch.set_num_threads(args.threads)
-    samples = measure(args.batch, args.warmup, args.rounds, args.steps, stacks)
+    samples = measure(args.batch, args.warmup, args.rounds, args.steps, stacks, args.given)
     bare = samples["bare env"]
     print(f"torch {torch.__version__}, {args.threads} thread(s), B = {args.batch}, {args.rounds} rounds x "
           f"{args.steps} steps after {args.warmup} warm-up steps")
-    print(f"{'configuration':40s} {'min ms':>8s} {'median':>8s} {'paired +ms':>11s} {'paired %':>9s}")
+    print(f"{'configuration':52s} {'min ms':>8s} {'median':>8s} {'paired +ms':>11s} {'paired %':>9s}")
     for name, times in samples.items():
         paired = statistics.median(t - b for t, b in zip(times, bare, strict=True))
         share = 100.0 * paired / statistics.median(bare)
-        print(f"{name:40s} {min(times):8.3f} {statistics.median(times):8.3f} {paired:+11.3f} {share:+8.1f}%")
+        print(f"{name:52s} {min(times):8.3f} {statistics.median(times):8.3f} {paired:+11.3f} {share:+8.1f}%")
 
 
 if __name__ == "__main__":

@@ -8,7 +8,9 @@
 * :mod:`~uas_sep_env.stages.threats` / :mod:`~uas_sep_env.stages.safety` -- the built-ins;
 * adapters: :class:`uas_sep_env.stages.gym.StageWrapper` (Gymnasium),
   :class:`uas_sep_env.stages.vector.VectorStageWrapper` (Gymnasium vector envs),
-  :class:`uas_sep_env.stages.torchrl.StageTransform` (TorchRL), imported lazily.
+  :class:`uas_sep_env.stages.torchrl.StageTransform` (TorchRL), imported lazily;
+* :mod:`~uas_sep_env.stages.plan` -- :class:`StagePlan`, a stack given to the simulator
+  (``BatchedAirspace(..., stages=...)``, the envs' ``stages=``).
 
 See ``docs/stages.md`` for how to add a threat model in one file.
 """
@@ -45,10 +47,10 @@ __all__ = [
     "make_filter", "AdversarialDegradation", "ContaminationDegradation", "UniformDegradation",
     "WorstCaseObservationFilter", "CBFSafetyFilter", "PredictiveSafetyFilter", "RightOfWayPredictiveFilter",
     "CertifiedSafetyFilter", "StageWrapper", "VectorStageWrapper",
-    "StageTransform",
+    "StageTransform", "StagePlan",
 ]
 
-_LAZY = {"StageWrapper": "gym", "VectorStageWrapper": "vector", "StageTransform": "torchrl"}
+_LAZY = {"StageWrapper": "gym", "VectorStageWrapper": "vector", "StageTransform": "torchrl", "StagePlan": "plan"}
 
 
 def __getattr__(name: str) -> Any:  # adapters import gymnasium / torchrl lazily

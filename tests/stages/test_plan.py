@@ -206,3 +206,21 @@ def test_torch_env_stages_equal_the_transform_stack(kinds: tuple[str, ...]) -> N
         assert a.dtype == b.dtype and a.shape == b.shape, key
         assert torch.equal(a.view(-1).view(torch.uint8) if a.is_floating_point() else a,
                            b.view(-1).view(torch.uint8) if b.is_floating_point() else b), key
+
+
+def test_torch_kernel_runs_the_whole_stack_after_the_pass() -> None:
+    """With the torch kernel nothing runs in the pass (in_pass 0); the same results."""
+    stack = [make_threat("adversarial", R=0.7), make_filter("action", R_max=0.6)]
+    torch_env = UASSepEnv(scenario=SHORT, stages=stack, kernel="torch")
+    fused_env = UASSepEnv(scenario=SHORT, stages=stack)
+    assert torch_env.airspace.stages.in_pass == 0
+    assert fused_env.airspace.stages.in_pass == (2 if fused_env.airspace.kernel == "fused" else 0)
+    out = []
+    for env in (torch_env, fused_env):
+        obs, _ = env.reset(seed=4)
+        run = [obs["observation"].copy()]
+        for _ in range(40):
+            obs, _, _, _, info = env.step(np.full(SHORT.n_flights, 2, dtype=np.int64))
+            run += [obs["observation"].copy(), info["cbf"]["filtered_action"].copy()]
+        out.append(run)
+    _assert_same(*out)

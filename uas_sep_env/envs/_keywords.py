@@ -51,10 +51,11 @@ def reject_unknown_keywords(owner: Callable[..., Any], unknown: Mapping[str, Any
     threat, safety = _WHERE[adapter]
     accepted = [p for p in inspect.signature(owner.__init__).parameters if p not in ("self", "kwargs", "unknown")]
     label = getattr(owner, "__name__", str(owner))
+    given = " (or give the stage to the env: stages=[make_threat(...), make_filter(...)])"
     if name in THREAT_KEYWORDS:
-        hint = f"GNSS degradation is a wrapper, not an env argument: {threat}"
+        hint = f"GNSS degradation is a wrapper, not an env argument: {threat}{given}"
     elif name in FILTER_KEYWORDS:
-        hint = f"safety filters are wrappers, not env arguments: {safety}"
+        hint = f"safety filters are wrappers, not env arguments: {safety}{given}"
     else:
         close = difflib.get_close_matches(name, accepted, n=1)
         hint = (f"did you mean {close[0]!r}? " if close else "") + f"{label} takes {', '.join(accepted)}"

@@ -224,3 +224,32 @@ def test_torch_kernel_runs_the_whole_stack_after_the_pass() -> None:
             run += [obs["observation"].copy(), info["cbf"]["filtered_action"].copy()]
         out.append(run)
     _assert_same(*out)
+
+
+@pytest.mark.parametrize("kinds", [("adversarial", "cbf", "observation"), ("gauss_markov", "cbf")])
+def test_vector_env_without_autoreset_equals_the_wrapper_stack(kinds: tuple[str, ...]) -> None:
+    """``autoreset_mode="Disabled"``, ``max_episode_steps``, sub-envs restarted by
+    ``reset_mask`` only (the same-step resets SB3 builds on)."""
+    def run(given: bool) -> list[np.ndarray]:
+        stages = [_make(kind, vector=True) for kind in kinds]
+        options: dict[str, Any] = {"scenario": SHORT, "autoreset_mode": "Disabled", "max_episode_steps": 25}
+        envs: Any = UASSepVectorEnv(NUM_ENVS, stages=stages, **options) if given else UASSepVectorEnv(NUM_ENVS,
+                                                                                                      **options)
+        if not given:
+            for stage in stages:
+                envs = VectorStageWrapper(envs, stage)
+        rng = np.random.default_rng(8)
+        obs, info = envs.reset(seed=5)
+        out = [obs["observation"].copy()]
+        for _ in range(70):
+            obs, reward, terminated, truncated, info = envs.step(rng.integers(0, 3, (NUM_ENVS, SHORT.n_flights)))
+            out += [obs["observation"].copy(), reward.copy()]
+            _record(out, info)
+            ended = terminated | truncated
+            if ended.any():
+                obs, info = envs.reset(options={"reset_mask": ended})
+                out.append(obs["observation"].copy())
+                _record(out, info)
+        return out
+
+    _assert_same(run(True), run(False))

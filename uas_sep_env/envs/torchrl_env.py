@@ -223,8 +223,13 @@ class UASSepTorchEnv(EnvBase):
         plan = self.airspace.stages
         if plan is not None:
             info.update(_stage_entries(plan, result, with_reward, (b, n)))
+        observation = result.observation
+        if plan is not None and plan.in_pass < len(plan.stages):
+            # The stages' own output, which they keep for a partial reset: transforms above
+            # may write into the tensor they receive.
+            observation = observation.clone()
         agents: dict[str, object] = {
-            "observation": result.observation,
+            "observation": observation,
             "active": result.active.unsqueeze(-1),
             "info": TensorDict(info, batch_size=(b, n), device=self.device),
         }

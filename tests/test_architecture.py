@@ -19,14 +19,16 @@ PACKAGES = {"uas_sep_env": ROOT / "uas_sep_env", "uas_sep_env.wrappers": ROOT / 
 
 LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("kernels", ("constants", "validation", "layout", "rng", "keys", "bounds", "config", "files",
-                 "motion_kernel", "outcome_kernel", "safety_kernel", "sensing_kernel", "worst_case_kernel",
+                 "agent_observation", "motion_kernel", "outcome_kernel", "safety_kernel", "sensing_kernel",
+                 "worst_case_kernel",
                  "draw_kernel", "dynamics", "routes", "zones", "scenario", "scenario_density",
                  "scenario_generator", "scenarios", "reward", "cost", "host_state", "buffers", "schedule",
                  "filters.params", "filters.pairs", "filters.barrier", "filters.pair_kernel")),
     ("simulator", ("core", "sensing", "safety", "planned_sensing", "sensing_threat", "sensing_filter")),
     ("policies", ("baselines",)),
     ("filters/stages", ("filters", "stages")),
-    ("adapters", ("envs", "registration", "wrappers", "scaling", "render", "pettingzoo", "sb3", "benchmarl",
+    ("adapters", ("envs", "registration", "wrappers", "scaling", "render", "pettingzoo", "sb3", "sb3_agents",
+                  "sb3_policy", "sb3_zip", "supersuit", "rllib", "benchmarl",
                   "_benchmarl_task", "checkpoints")),
     ("policy registry", ("baselines.registry",)),
     ("evaluation", ("evaluation",)),
@@ -59,7 +61,7 @@ KNOWN_CYCLE_EDGES: dict[tuple[str, str], str] = {
         "part of benchmarl.py moves to its own module that both import",
     ("uas_sep_env.baselines.registry", "uas_sep_env.benchmarl"):
         "the shipped BenchMARL policy's loader; goes with the registry's module:attr entries",
-    ("uas_sep_env.baselines.registry", "uas_sep_env.sb3"):
+    ("uas_sep_env.baselines.registry", "uas_sep_env.sb3_policy"):
         "the SB3 policy's loader; goes with the registry's module:attr entries",
 }
 """Imports left out of the cycle check, each closing a cycle still to break: why. The test

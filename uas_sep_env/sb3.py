@@ -64,7 +64,7 @@ except ImportError as error:  # pragma: no cover - depends on the installation
     raise ImportError("uas_sep_env.sb3 needs Stable-Baselines3: pip install 'uas-sep-env[sb3]'") from error
 
 from uas_sep_env.sb3_agents import AgentVecEnv, make_agent_vec_env  # noqa: E402
-from uas_sep_env.sb3_policy import SB3ActorPolicy, load_sb3_policy  # noqa: E402
+from uas_sep_env.sb3_policy import SB3ActorPolicy, SB3Policy, load_sb3_policy  # noqa: E402
 from uas_sep_env.sb3_zip import save_model  # noqa: E402
 
 __all__ = ["AgentVecEnv", "SB3ActorPolicy", "SB3Policy", "SB3VecEnv", "load_sb3_policy", "make_agent_vec_env",
@@ -371,65 +371,3 @@ def make_vec_env(num_envs: int, seed: int | None = None, R: float = 0.0, model: 
     if seed is not None:
         env.seed(seed)
     return env
-
-
-class SB3Policy:
-    """A live (in-memory) Stable-Baselines3 joint model as a package policy: callable on TensorDicts of
-    :class:`~uas_sep_env.envs.torchrl_env.UASSepTorchEnv` (``("agents", "observation")`` and
-    ``("agents", "active")`` -> ``("agents", "action")``), so :func:`uas_sep_env.evaluation.evaluate`,
-    ``uas-sep evaluate --policy model.zip`` and ``uas-sep benchmark`` can score it under any
-    stage stack. SB3 models act on a whole ``UASSep-v0`` observation (all ``N`` slots, a
-    ``MultiDiscrete`` action); each batch row is one such observation.
-
-    Args:
-        model: The SB3 model (``PPO``, ``MaskablePPO``, ...).
-        layout: The observation layout the env provides.
-        deterministic: Arg-max actions (default) or sampled.
-        scale: Per-column scale ``(F,)`` to divide observations by first -- the training
-            env's divisors (``ScaleObservation``'s frozen scale) when it was built with
-            ``make_vec_env(scale_observations=True)`` (saved in the model's ``.json``);
-            ``None``: raw physical units.
-    """
-
-    name = "sb3"
-
-    def __init__(self, model: Any, layout: Any, deterministic: bool = True,
-                 scale: Any = None) -> None:
-        self.model = model
-        self.layout = layout
-        self.deterministic = bool(deterministic)
-        self.scale = None if scale is None else np.asarray(scale, dtype=np.float32)
-        if self.scale is not None and self.scale.shape != (layout.size,):
-            raise ValueError(f"scale must have shape ({layout.size},), got {self.scale.shape}")
-
-    @classmethod
-    def load(cls, path: str, layout: Any, deterministic: bool = True, trust_pickle: bool = False) -> Any:
-        """A ``.zip`` as a policy: :func:`~uas_sep_env.sb3_policy.load_sb3_policy` (reads tensors
-        and plain fields only; ``trust_pickle=True`` hands the file to SB3's loader, which runs
-        its pickles, and wraps the model in this class)."""
-        return load_sb3_policy(path, layout, deterministic=deterministic, trust_pickle=trust_pickle)
-
-    def reset(self, seed: int | None = None) -> None:
-        """Nothing to reseed (SB3 samples from torch's global generator when not deterministic)."""
-
-    def __call__(self, tensordict: Any) -> Any:
-        import torch
-
-        from uas_sep_env.keys import ACTION_KEY, ACTIVE_KEY, OBSERVATION_KEY
-
-        observation = tensordict.get(OBSERVATION_KEY)
-        active = tensordict.get(ACTIVE_KEY).reshape(observation.shape[:-1])
-        rows = observation.detach().cpu().numpy().astype(np.float32)
-        if self.scale is not None:
-            rows = rows / self.scale
-        obs = {"observation": rows,
-               "active": active.detach().cpu().numpy().astype(np.int8)}
-        kwargs: dict[str, Any] = {"deterministic": self.deterministic}
-        if type(self.model).__name__ == "MaskablePPO":
-            masks = np.ones((*active.shape, 3), dtype=bool)
-            masks[~active.cpu().numpy()] = (False, True, False)
-            kwargs["action_masks"] = masks.reshape(active.shape[0], -1)
-        action, _ = self.model.predict(obs, **kwargs)
-        tensordict.set(ACTION_KEY, torch.as_tensor(np.asarray(action, dtype=np.int64),
-                                                   device=observation.device).reshape(active.shape))
-        return tensordict

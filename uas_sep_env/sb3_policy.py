@@ -101,6 +101,68 @@ class SB3ActorPolicy(Policy):
         return codes.to(torch.int64).to(observation.device)
 
 
+class SB3Policy:
+    """A live (in-memory) Stable-Baselines3 joint model as a package policy: callable on TensorDicts of
+    :class:`~uas_sep_env.envs.torchrl_env.UASSepTorchEnv` (``("agents", "observation")`` and
+    ``("agents", "active")`` -> ``("agents", "action")``), so :func:`uas_sep_env.evaluation.evaluate`,
+    ``uas-sep evaluate --policy model.zip`` and ``uas-sep benchmark`` can score it under any
+    stage stack. SB3 models act on a whole ``UASSep-v0`` observation (all ``N`` slots, a
+    ``MultiDiscrete`` action); each batch row is one such observation.
+
+    Args:
+        model: The SB3 model (``PPO``, ``MaskablePPO``, ...).
+        layout: The observation layout the env provides.
+        deterministic: Arg-max actions (default) or sampled.
+        scale: Per-column scale ``(F,)`` to divide observations by first -- the training
+            env's divisors (``ScaleObservation``'s frozen scale) when it was built with
+            ``make_vec_env(scale_observations=True)`` (saved in the model's ``.json``);
+            ``None``: raw physical units.
+    """
+
+    name = "sb3"
+
+    def __init__(self, model: Any, layout: Any, deterministic: bool = True,
+                 scale: Any = None) -> None:
+        self.model = model
+        self.layout = layout
+        self.deterministic = bool(deterministic)
+        self.scale = None if scale is None else np.asarray(scale, dtype=np.float32)
+        if self.scale is not None and self.scale.shape != (layout.size,):
+            raise ValueError(f"scale must have shape ({layout.size},), got {self.scale.shape}")
+
+    @classmethod
+    def load(cls, path: str, layout: Any, deterministic: bool = True, trust_pickle: bool = False) -> Any:
+        """A ``.zip`` as a policy: :func:`~uas_sep_env.sb3_policy.load_sb3_policy` (reads tensors
+        and plain fields only; ``trust_pickle=True`` hands the file to SB3's loader, which runs
+        its pickles, and wraps the model in this class)."""
+        return load_sb3_policy(path, layout, deterministic=deterministic, trust_pickle=trust_pickle)
+
+    def reset(self, seed: int | None = None) -> None:
+        """Nothing to reseed (SB3 samples from torch's global generator when not deterministic)."""
+
+    def __call__(self, tensordict: Any) -> Any:
+        import torch
+
+        from uas_sep_env.keys import ACTION_KEY, ACTIVE_KEY, OBSERVATION_KEY
+
+        observation = tensordict.get(OBSERVATION_KEY)
+        active = tensordict.get(ACTIVE_KEY).reshape(observation.shape[:-1])
+        rows = observation.detach().cpu().numpy().astype(np.float32)
+        if self.scale is not None:
+            rows = rows / self.scale
+        obs = {"observation": rows,
+               "active": active.detach().cpu().numpy().astype(np.int8)}
+        kwargs: dict[str, Any] = {"deterministic": self.deterministic}
+        if type(self.model).__name__ == "MaskablePPO":
+            masks = np.ones((*active.shape, 3), dtype=bool)
+            masks[~active.cpu().numpy()] = (False, True, False)
+            kwargs["action_masks"] = masks.reshape(active.shape[0], -1)
+        action, _ = self.model.predict(obs, **kwargs)
+        tensordict.set(ACTION_KEY, torch.as_tensor(np.asarray(action, dtype=np.int64),
+                                                   device=observation.device).reshape(active.shape))
+        return tensordict
+
+
 def _beside(path: Path) -> dict[str, Any]:
     meta_file = path.with_suffix(".json")
     if not meta_file.is_file():
@@ -147,8 +209,6 @@ class SB3ModelPolicy(Policy):
 def _trusted(file: Path, layout: ObservationLayout, deterministic: bool, meta: dict[str, Any]) -> Any:
     """SB3's own loader (unpickles the file: only for files the caller trusts)."""
     import gymnasium as gym
-
-    from uas_sep_env.sb3 import SB3Policy
 
     LOG.warning("loading %s with SB3's loader (trust_pickle): its pickled entries run as code", file)
     try:

@@ -26,14 +26,29 @@ def _both(o: torch.Tensor, r_max: float, **kw) -> tuple[torch.Tensor, torch.Tens
             predictive_assessment(LAYOUT2, o, r_max, kernel="fused", **kw))
 
 
-def _same_decisions(reference: torch.Tensor, fast: torch.Tensor) -> None:
+def _near_ties(slack: torch.Tensor, atol: float) -> torch.Tensor:
+    """``(...,)`` aircraft whose decision rests on a difference below ``atol`` (m): a code's
+    slack within ``atol`` of 0 (certified or not) or two codes' slacks within ``atol`` of each
+    other (the least-violating choice) -- where float64 rounding may decide either way."""
+    finite = torch.where(torch.isfinite(slack), slack, torch.zeros_like(slack))
+    at_zero = (torch.isfinite(slack) & (slack.abs() <= atol)).any(-1)
+    gaps = (finite.unsqueeze(-1) - finite.unsqueeze(-2)).abs()
+    off_diagonal = ~torch.eye(slack.shape[-1], dtype=torch.bool)
+    tied = ((gaps <= atol) & off_diagonal).flatten(-2).any(-1)
+    return at_zero | tied
+
+
+def _same_decisions(reference: torch.Tensor, fast: torch.Tensor, atol: float = 1e-8) -> None:
+    """Equal filtered codes and override flags, except where the decision is a near-tie (the
+    slacks agree to ``atol``, checked by the callers; a tie may then go either way)."""
     active = torch.ones(reference.shape[:-1], dtype=torch.bool)
+    decided = ~_near_ties(reference, atol)
     for nominal in range(3):
         codes = torch.full(reference.shape[:-1], nominal)
         for fallback in ("least_violating", "nominal"):
             a = select_action(reference, codes, active, fallback)
             b = select_action(fast, codes, active, fallback)
-            assert torch.equal(a[0], b[0]) and torch.equal(a[1], b[1])
+            assert torch.equal(a[0][decided], b[0][decided]) and torch.equal(a[1][decided], b[1][decided])
 
 
 @settings(max_examples=60, deadline=None)

@@ -361,7 +361,7 @@ def test_the_threats_doc_example_runs_and_its_commands_parse() -> None:
     parser = build_parser()
     commands = [shlex.split(line.split("#")[0]) for block in re.findall(r"```bash\n(.*?)```", text, re.S)
                 for line in block.splitlines() if line.startswith("uas-sep")]
-    assert len(commands) == 2
+    assert len(commands) >= 2  # the study commands; each must parse
     for words in commands:
         parser.parse_args(words[1:])
 

@@ -3,7 +3,9 @@ checkpoint file or an importable object.
 
 Every command that takes a policy (``uas-sep evaluate``, ``benchmark``, ``trace``, ``render``,
 ``demo``, sweep files) resolves it here: a registered name (:data:`POLICIES`), a ``.pt`` PPO
-checkpoint (:func:`~uas_sep_env.baselines.ppo.load_checkpoint`, weights only), a ``.zip``
+checkpoint (:func:`~uas_sep_env.baselines.ppo.load_checkpoint`, weights only; a ``.pt`` with a
+``.json`` beside it naming ``in_features`` and ``hidden`` is a shared per-aircraft MLP export,
+:class:`~uas_sep_env.baselines.row_mlp.RowMLPPolicy`), a ``.zip``
 Stable-Baselines3 model (:mod:`uas_sep_env.sb3_policy`: tensors and plain fields only; a ``.zip``
 is a pickle container, and its pickles run only with ``trust_pickle=True``), or
 ``module:attribute``.
@@ -211,6 +213,21 @@ def _import(spec: str, seed: int, sample: bool) -> Any:
     return ObservationFunctionPolicy(target, spec, named)
 
 
+def _is_row_mlp_export(path: Path) -> bool:
+    """Whether ``path`` is a shared per-aircraft MLP export (:mod:`~uas_sep_env.baselines.row_mlp`:
+    a ``.json`` beside it naming ``in_features`` and ``hidden``), not a PPO checkpoint."""
+    import json
+
+    fields = path.with_suffix(".json")
+    if not fields.is_file():
+        return False
+    try:
+        data = json.loads(fields.read_text())
+    except (OSError, ValueError):
+        return False
+    return isinstance(data, dict) and {"in_features", "hidden"} <= set(data)
+
+
 def make_policy(spec: str, layout: ObservationLayout, *, seed: int = 0, sample: bool = False,
                 trust_pickle: bool = False) -> Any:
     """A policy from a registered name, a checkpoint file or ``module:attribute``.
@@ -238,6 +255,10 @@ def make_policy(spec: str, layout: ObservationLayout, *, seed: int = 0, sample: 
     if spec in POLICIES:
         return POLICIES[spec].build(layout, seed, not sample)
     path = Path(spec)
+    if path.suffix == ".pt" and _is_row_mlp_export(path):
+        from .row_mlp import RowMLPPolicy
+
+        return RowMLPPolicy.load(path, layout=layout, deterministic=not sample, seed=seed)
     if path.suffix == ".pt":
         from .ppo import PPOPolicy
 

@@ -91,3 +91,21 @@ def test_bad_arguments(tmp_path) -> None:  # type: ignore[no-untyped-def]
         RowMLPPolicy(row_mlp(44, [8]), scale=np.zeros(44))
     with pytest.raises(FileNotFoundError, match="row MLP"):
         RowMLPPolicy.load(tmp_path / "missing")
+
+
+def test_an_export_runs_by_path_through_the_registry_and_the_cli(tmp_path, capsys) -> None:  # type: ignore[no-untyped-def]
+    """``.pt`` + ``.json`` (in_features, hidden) is a row-MLP export, not a PPO checkpoint."""
+    from uas_sep_env.baselines.registry import make_policy
+
+    from uas_sep_env.cli import main
+    from uas_sep_env.layout import ObservationLayout
+
+    torch.manual_seed(0)
+    network = row_mlp(44, [8], "tanh")
+    pt, _ = RowMLPPolicy.save(tmp_path / "actor", network, hidden=[8], activation="tanh", scale=np.full(44, 100.0))
+    assert isinstance(make_policy(str(pt), ObservationLayout()), RowMLPPolicy)
+    assert main(["evaluate", "--policy", str(pt), "--episodes", "1", "--num-envs", "1"]) == 0
+    assert "nmac_count" in capsys.readouterr().out
+    (tmp_path / "actor.json").write_text("{}")  # no longer an export: read as a PPO checkpoint, refused
+    with pytest.raises((ValueError, KeyError, RuntimeError)):
+        make_policy(str(pt), ObservationLayout())

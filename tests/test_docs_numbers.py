@@ -130,10 +130,10 @@ def test_shipped_ppo_row_is_the_paper_sweeps_records() -> None:
     committed = json.loads((ROOT / "results" / "leaderboard" / "ppo.json").read_text())["row"]
     fresh = benchmark_from_sweep(ROOT / "results" / "paper.jsonl.gz", committed["policy"]).row()
     # the paper sweep has no predictive or certified filter: those columns were flown
-    flown = {key for key, value in fresh.items() if value is None}
+    flown = {key for key, value in fresh.items() if isinstance(value, dict) and value.get("n") == 0}
     assert flown == {"degraded_nmac_predictive", "degraded_nmac_certified"}
-    assert all(committed[key] is not None for key in flown)
-    assert markdown_rows([fresh]) == markdown_rows([{**committed, **{key: None for key in flown}}])
+    assert all(committed[key]["n"] == 100 for key in flown)
+    assert markdown_rows([fresh]) == markdown_rows([{**committed, **{key: fresh[key] for key in flown}}])
 
 
 # ------------------------------------------------ hand-made tables quoting committed records

@@ -16,6 +16,8 @@ writes its tables and figures from the results (``uas-sep study NAME --report``)
 * ``threats`` -- the per-aircraft GNSS threat models (Gauss-Markov bias, dropout, spoofing,
   heading attack, policy-gradient attack) at three intensities x no filter / observation
   filter / CBF filter (issue 11; see :mod:`.studies_threats`).
+* ``threats_filters`` -- the same threat models and intensities x no filter / the predictive
+  filter / the certified filter (issue 28; see :mod:`.studies_threats`).
 * ``saferl`` -- the R axis x nominal PPO, nominal PPO + observation filter, PPO-Lagrangian
   with and without it, robust PPO: NMAC/episode, episode cost, delay (issue 16; see
   :mod:`.studies_saferl`).
@@ -182,11 +184,18 @@ _register_sweep_studies()
 
 
 def _register_threats() -> None:
-    from .studies_threats import threats_study, write_threats_report
+    from .studies_threats import (
+        threats_filters_study,
+        threats_study,
+        write_threats_filters_report,
+        write_threats_report,
+    )
 
-    STUDIES["threats"] = StudyEntry("threats", "GNSS threat models x R x {none, observation, CBF, predictive, "
-                                    "certified}, R_max 0.7 (certified 1.0; issues 11, 28)", threats_study,
-                                    write_threats_report)
+    STUDIES["threats"] = StudyEntry("threats", "GNSS threat models x R x {none, observation, CBF}, R_max 0.7 "
+                                    "(issue 11)", threats_study, write_threats_report)
+    STUDIES["threats_filters"] = StudyEntry("threats_filters", "GNSS threat models x R x {none, predictive R_max "
+                                            "0.7, certified R_max 1.0} (issue 28)", threats_filters_study,
+                                            write_threats_filters_report)
 
 
 _register_threats()

@@ -1,24 +1,26 @@
-"""The ``threats`` study (issue 11): which filter helps against which GNSS threat?
+"""The ``threats`` and ``threats_filters`` studies (issues 11, 28): which filter helps against
+which GNSS threat?
 
-The shipped nominal PPO (``"ppo"``) on the ``urban_canyons`` scenario (the default routes
-with degradation zones at the crossings and merges), 100 paired episodes per setting, under
-each per-aircraft threat model at three intensities ``R`` (0.3, 0.6, 1; every model's
-declared bound is ``R kappa``), with
+Both fly the shipped nominal PPO (``"ppo"``) on the ``urban_canyons`` scenario (the default
+routes with degradation zones at the crossings and merges), 100 paired episodes per setting
+(seeds 0-99), under each per-aircraft threat model at three intensities ``R`` (0.3, 0.6, 1;
+every model's declared bound is ``R kappa``), plus the nominal baseline (no threat), with one
+list of filters each:
 
-* no filter; the observation filter (``"observation"``, ``R_max`` 0.7); the CBF action
-  filter of Algorithm 1 (``"action"``, ``R_max`` 0.7) -- both with the paper's set
-  (heading exact);
-* the predictive action filter (``"predictive"``, ``R_max`` 0.7, its defaults: 30 s, 200 m,
-  best backup, least-violating fallback) and the certified filter (``"certified"``,
-  ``R_max`` 1.0 -- the bound the theorem of docs/filters.md needs at ``R`` = 1 --, 30 s,
-  100 m, constant-velocity intruders, largest-lower-bound fallback); issue 28;
-* against the heading attack also the observation, CBF and predictive filters with heading
-  uncertainty in their set (``kappa_psi`` = the attack's 0.35 rad), to separate "the filter is
-  blind to heading" from "the filter cannot help" (the certified filter assumes exact
-  headings and has no such variant);
-* the nominal baseline (no threat) with each filter.
+* ``threats`` (issue 11; :data:`THREAT_FILTERS`): no filter; the observation filter
+  (``"observation"``, ``R_max`` 0.7); the CBF action filter of Algorithm 1 (``"action"``,
+  ``R_max`` 0.7) -- both with the paper's set (heading exact); against the heading attack
+  also both filters with heading uncertainty in their set (``kappa_psi`` = the attack's
+  0.35 rad), to separate "the filter is blind to heading" from "the filter cannot help".
+* ``threats_filters`` (issue 28; :data:`FILTERS_28`): no filter (the paired reference); the
+  predictive action filter (``"predictive"``, ``R_max`` 0.7, its defaults: 30 s, 200 m, best
+  backup, least-violating fallback); the certified filter (``"certified"``, ``R_max`` 1.0 --
+  the bound its theorem (docs/filters.md) needs at ``R`` = 1 --, 30 s, 100 m,
+  constant-velocity intruders, the policy's code when nothing is certified:
+  ``fallback="nominal"``, pinned here); against the heading attack also the predictive filter
+  with ``kappa_psi`` = 0.35 rad in its set (the certified filter assumes exact headings).
 
-The report (``threats.md``, ``fig_threats.png``) tabulates NMAC/episode with 95 % Student-t
+A report (``<name>.md``, ``fig_<name>.png``) tabulates NMAC/episode with 95 % Student-t
 intervals and the paired difference against no filter under the same threat, the mean
 minimum separation and the mean delay.
 """
@@ -26,6 +28,7 @@ minimum separation and the mean delay.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -35,8 +38,9 @@ from uas_sep_env.stages.stack import NO_FILTER, StageStack
 from .stats import finite_values, mean_ci, nmac_by_episode, paired_difference
 from .study import Study, StudyConfig
 
-__all__ = ["THREAT_R", "THREAT_MODELS", "THREAT_FILTERS", "FILTER_R_MAX", "HEADING_KAPPA_RAD", "threats_study",
-           "write_threats_report"]
+__all__ = ["THREAT_R", "THREAT_MODELS", "FilterSpec", "ThreatsSuite", "THREAT_FILTERS", "FILTERS_28",
+           "HEADING_KAPPA_RAD", "THREATS", "THREATS_FILTERS", "threats_study", "threats_filters_study",
+           "write_threats_report", "write_threats_filters_report"]
 
 THREAT_R: tuple[float, ...] = (0.3, 0.6, 1.0)
 """Intensities (every model's bound is ``R kappa``)."""
@@ -55,43 +59,123 @@ THREAT_MODELS: dict[str, tuple[str, dict[str, Any]]] = {
 }
 """Setting name -> (registered threat model, its parameters)."""
 
-THREAT_FILTERS: dict[str, tuple[str, GNSSBounds]] = {
-    "no filter": (NO_FILTER, PAPER_BOUNDS),
-    "observation": ("observation", PAPER_BOUNDS),
-    "CBF": ("action", PAPER_BOUNDS),
-    "predictive": ("predictive", PAPER_BOUNDS),
-    "certified": ("certified", PAPER_BOUNDS),
-}
-HEADING_AWARE_FILTERS: dict[str, tuple[str, GNSSBounds]] = {
-    "observation, heading-aware": ("observation", GNSSBounds(kappa_heading_rad=HEADING_KAPPA_RAD)),
-    "CBF, heading-aware": ("action", GNSSBounds(kappa_heading_rad=HEADING_KAPPA_RAD)),
-    "predictive, heading-aware": ("predictive", GNSSBounds(kappa_heading_rad=HEADING_KAPPA_RAD)),
-}
-FILTER_R_MAX: dict[str, float] = {"certified": 1.0}
-"""Filters flown at another ``R_max`` than :data:`R_MAX` (the certified filter at the bound
-its guarantee needs for every ``R`` of the study)."""
+
+@dataclass(frozen=True)
+class FilterSpec:
+    """One filter column of a threats study.
+
+    Attributes:
+        name: Registered filter name (or ``NO_FILTER``).
+        bounds: ``kappa`` of the filter's set (and of the threat it is flown against).
+        R_max: The filter's assumed bound in [0, 1].
+        params: Other keyword arguments of the filter (``StageStack.filter_params``).
+    """
+
+    name: str
+    bounds: GNSSBounds = PAPER_BOUNDS
+    R_max: float = R_MAX
+    params: dict[str, Any] = field(default_factory=dict)
 
 
-def _config(threat: str, R: float, filter_label: str, filter_name: str, bounds: GNSSBounds,
-            model: str | None, params: dict[str, Any]) -> StudyConfig:
-    stack = StageStack(threat=model, R=R if model else 0.0, filter=filter_name,
-                       R_max=FILTER_R_MAX.get(filter_name, R_MAX), bounds=bounds, threat_params=dict(params))
-    return StudyConfig(f"{threat}, R={R:g}, {filter_label}", "ppo", stack, SCENARIO,
-                       {"threat_model": threat, "R": R, "filter": filter_label})
+HEADING_BOUNDS = GNSSBounds(kappa_heading_rad=HEADING_KAPPA_RAD)
+THREAT_FILTERS: dict[str, FilterSpec] = {
+    "no filter": FilterSpec(NO_FILTER),
+    "observation": FilterSpec("observation"),
+    "CBF": FilterSpec("action"),
+}
+"""Study ``threats`` (issue 11): label -> filter, under every threat."""
+HEADING_AWARE_FILTERS: dict[str, FilterSpec] = {
+    "observation, heading-aware": FilterSpec("observation", HEADING_BOUNDS),
+    "CBF, heading-aware": FilterSpec("action", HEADING_BOUNDS),
+}
+"""Study ``threats``: filters flown against the heading attack only."""
+FILTERS_28: dict[str, FilterSpec] = {
+    "no filter": FilterSpec(NO_FILTER),
+    "predictive": FilterSpec("predictive"),
+    "certified": FilterSpec("certified", R_max=1.0, params={"fallback": "nominal"}),
+}
+"""Study ``threats_filters`` (issue 28): label -> filter, under every threat (the certified
+filter at the bound its guarantee needs for every ``R`` of the study)."""
+HEADING_AWARE_28: dict[str, FilterSpec] = {"predictive, heading-aware": FilterSpec("predictive", HEADING_BOUNDS)}
+
+
+def _config(threat: str, R: float, label: str, spec: FilterSpec, model: str | None,
+            params: dict[str, Any]) -> StudyConfig:
+    stack = StageStack(threat=model, R=R if model else 0.0, filter=spec.name, R_max=spec.R_max, bounds=spec.bounds,
+                       threat_params=dict(params), filter_params=dict(spec.params))
+    return StudyConfig(f"{threat}, R={R:g}, {label}", "ppo", stack, SCENARIO,
+                       {"threat_model": threat, "R": R, "filter": label})
+
+
+@dataclass(frozen=True)
+class ThreatsSuite:
+    """A threats study: (nominal + :data:`THREAT_MODELS` x :data:`THREAT_R`) x ``filters``,
+    plus ``heading_aware`` against the heading attack; the shipped PPO, 100 paired episodes.
+
+    Attributes:
+        name: The study's name (the report is ``<name>.md`` and ``fig_<name>.png``).
+        filters: Label -> filter, flown under every threat and nominally (holds ``"no filter"``,
+            the paired reference).
+        heading_aware: Label -> filter, flown against the heading attack only.
+        r_max_text: How the report's title states the filters' ``R_max``.
+    """
+
+    name: str
+    filters: dict[str, FilterSpec]
+    heading_aware: dict[str, FilterSpec]
+    r_max_text: str
+
+    def study(self) -> Study:
+        configs = [_config("nominal", 0.0, label, spec, None, {}) for label, spec in self.filters.items()]
+        for threat, (model, params) in THREAT_MODELS.items():
+            filters = dict(self.filters)
+            if model == "heading":
+                filters.update(self.heading_aware)
+            for R in THREAT_R:
+                for label, spec in filters.items():
+                    configs.append(_config(threat, R, label, spec, model, params))
+        return Study(self.name, tuple(configs))
+
+    def write_report(self, study: Study, results: dict[str, list[dict[str, Any]]], out_dir: Path) -> list[Path]:
+        """``<name>.md`` (the table) and ``fig_<name>.png`` (NMAC/episode against R per threat
+        model, one line per filter)."""
+        out_dir.mkdir(parents=True, exist_ok=True)
+        table = out_dir / f"{self.name}.md"
+        table.write_text(
+            f"# GNSS threat models x safety filters (shipped nominal PPO, scenario {SCENARIO}, "
+            f"{self.r_max_text}, {study.episodes} paired episodes)\n\n"
+            "± is the half-width of the 95 % Student-t interval; Δ is paired by episode against no filter under the "
+            "same threat and R; separation is the per-episode mean of each flight's minimum separation; delay is the "
+            "mean per-flight delay against the nominal flight time.\n\n" + threats_table(study, results) + "\n")
+        figure = out_dir / f"fig_{self.name}.png"
+        _figure(_grid(study, results), [*self.filters], [*self.heading_aware], self.r_max_text, figure)
+        return [table, figure]
+
+
+THREATS = ThreatsSuite("threats", THREAT_FILTERS, HEADING_AWARE_FILTERS, f"R_max = {R_MAX}")
+THREATS_FILTERS = ThreatsSuite("threats_filters", FILTERS_28, HEADING_AWARE_28,
+                               f"R_max = {R_MAX}, certified 1.0")
 
 
 def threats_study() -> Study:
-    """(nominal + threat models x R) x filters, the shipped PPO, 100 paired episodes."""
-    configs = [_config("nominal", 0.0, label, name, bounds, None, {})
-               for label, (name, bounds) in THREAT_FILTERS.items()]
-    for threat, (model, params) in THREAT_MODELS.items():
-        filters = dict(THREAT_FILTERS)
-        if model == "heading":
-            filters.update(HEADING_AWARE_FILTERS)
-        for R in THREAT_R:
-            for label, (name, bounds) in filters.items():
-                configs.append(_config(threat, R, label, name, bounds, model, params))
-    return Study("threats", tuple(configs))
+    """Study ``threats``: (nominal + threat models x R) x {none, observation, CBF}."""
+    return THREATS.study()
+
+
+def threats_filters_study() -> Study:
+    """Study ``threats_filters``: (nominal + threat models x R) x {none, predictive, certified}."""
+    return THREATS_FILTERS.study()
+
+
+def write_threats_report(study: Study, results: dict[str, list[dict[str, Any]]], out_dir: Path) -> list[Path]:
+    """``threats.md`` and ``fig_threats.png``."""
+    return THREATS.write_report(study, results, out_dir)
+
+
+def write_threats_filters_report(study: Study, results: dict[str, list[dict[str, Any]]],
+                                 out_dir: Path) -> list[Path]:
+    """``threats_filters.md`` and ``fig_threats_filters.png``."""
+    return THREATS_FILTERS.write_report(study, results, out_dir)
 
 
 def _grid(study: Study, results: dict[str, list[dict[str, Any]]]
@@ -122,23 +206,8 @@ def threats_table(study: Study, results: dict[str, list[dict[str, Any]]]) -> str
     return "\n".join(lines)
 
 
-def write_threats_report(study: Study, results: dict[str, list[dict[str, Any]]], out_dir: Path) -> list[Path]:
-    """``threats.md`` (the table) and ``fig_threats.png`` (NMAC/episode against R per threat
-    model, one line per filter)."""
-    out_dir.mkdir(parents=True, exist_ok=True)
-    table = out_dir / "threats.md"
-    table.write_text(
-        f"# GNSS threat models x safety filters (shipped nominal PPO, scenario {SCENARIO}, R_max = {R_MAX}, "
-        f"{study.episodes} paired episodes)\n\n"
-        "± is the half-width of the 95 % Student-t interval; Δ is paired by episode against no filter under the "
-        "same threat and R; separation is the per-episode mean of each flight's minimum separation; delay is the "
-        "mean per-flight delay against the nominal flight time.\n\n" + threats_table(study, results) + "\n")
-    figure = out_dir / "fig_threats.png"
-    _figure(_grid(study, results), figure)
-    return [table, figure]
-
-
-def _figure(grid: dict[tuple[str, float, str], list[dict[str, Any]]], path: Path) -> None:
+def _figure(grid: dict[tuple[str, float, str], list[dict[str, Any]]], filters: list[str], heading_aware: list[str],
+            r_max_text: str, path: Path) -> None:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -146,14 +215,13 @@ def _figure(grid: dict[tuple[str, float, str], list[dict[str, Any]]], path: Path
     fig = Figure(figsize=(4 * len(threats), 4), dpi=100)
     FigureCanvasAgg(fig)
     axes = fig.subplots(1, len(threats), sharey=True)
-    filters = [*THREAT_FILTERS, *HEADING_AWARE_FILTERS]
     for ax, threat in zip(axes, threats, strict=True):
-        for name in filters:
+        for name in [*filters, *heading_aware]:
             xs = [0.0, *THREAT_R]
             points = [(R, mean_ci(finite_values(grid.get((threat if R else "nominal", R, name), []), "nmac_count")))
                       for R in xs]
             points = [(R, m) for R, m in points if math.isfinite(m[0])]
-            if len(points) < 2 or (name in HEADING_AWARE_FILTERS and threat != "heading attack"):
+            if len(points) < 2 or (name in heading_aware and threat != "heading attack"):
                 continue
             ax.errorbar([R for R, _ in points], [m for _, (m, _) in points],
                         yerr=[h if math.isfinite(h) else 0.0 for _, (_, h) in points],
@@ -164,6 +232,6 @@ def _figure(grid: dict[tuple[str, float, str], list[dict[str, Any]]], path: Path
     axes[0].set_ylabel("NMAC / episode (95 % CI)")
     axes[0].set_yscale("symlog", linthresh=0.1)
     axes[threats.index("heading attack")].legend(fontsize=7)  # the panel that holds every filter
-    fig.suptitle(f"GNSS threat models x filters, shipped PPO, {SCENARIO} (R_max = {R_MAX})")
+    fig.suptitle(f"GNSS threat models x filters, shipped PPO, {SCENARIO} ({r_max_text})")
     fig.tight_layout()
     fig.savefig(path)

@@ -118,12 +118,15 @@ class ThreatsSuite:
             the paired reference).
         heading_aware: Label -> filter, flown against the heading attack only.
         r_max_text: How the report's title states the filters' ``R_max``.
+        candidate: A label of ``filters`` judged against issue 28's target (:func:`target_table`),
+            or ``None``.
     """
 
     name: str
     filters: dict[str, FilterSpec]
     heading_aware: dict[str, FilterSpec]
     r_max_text: str
+    candidate: str | None = None
 
     def study(self) -> Study:
         configs = [_config("nominal", 0.0, label, spec, None, {}) for label, spec in self.filters.items()]
@@ -146,7 +149,8 @@ class ThreatsSuite:
             f"{self.r_max_text}, {study.episodes} paired episodes)\n\n"
             "± is the half-width of the 95 % Student-t interval; Δ is paired by episode against no filter under the "
             "same threat and R; separation is the per-episode mean of each flight's minimum separation; delay is the "
-            "mean per-flight delay against the nominal flight time.\n\n" + threats_table(study, results) + "\n")
+            "mean per-flight delay against the nominal flight time.\n\n" + threats_table(study, results) + "\n"
+            + ("" if self.candidate is None else "\n" + target_table(study, results, self.candidate) + "\n"))
         figure = out_dir / f"fig_{self.name}.png"
         _figure(_grid(study, results), [*self.filters], [*self.heading_aware], self.r_max_text, figure)
         return [table, figure]
@@ -154,7 +158,7 @@ class ThreatsSuite:
 
 THREATS = ThreatsSuite("threats", THREAT_FILTERS, HEADING_AWARE_FILTERS, f"R_max = {R_MAX}")
 THREATS_FILTERS = ThreatsSuite("threats_filters", FILTERS_28, HEADING_AWARE_28,
-                               f"R_max = {R_MAX}, certified 1.0")
+                               f"R_max = {R_MAX}, certified 1.0", candidate="certified")
 
 
 def threats_study() -> Study:
@@ -203,6 +207,37 @@ def threats_table(study: Study, results: dict[str, list[dict[str, Any]]]) -> str
         delay, _ = mean_ci(finite_values(records, "mean_delay_s"))
         lines.append(f"| {threat} | {R:g} | {name} | {nmac:.2f} ± {half:.2f} | {delta} | {separation:.0f} "
                      f"| {delay:+.1f} |")
+    return "\n".join(lines)
+
+
+def target_table(study: Study, results: dict[str, list[dict[str, Any]]], candidate: str) -> str:
+    """Issue 28's target for ``candidate``, one row per threat and ``R``: not significantly worse
+    than no filter (the paired 95 % interval's lower end <= 0), and significantly better (its
+    upper end < 0) wherever the unfiltered mean exceeds 1 NMAC/episode."""
+    grid = _grid(study, results)
+    lines = [f"Target (issue 28) for the {candidate} filter: not significantly worse than no filter in any row, "
+             "significantly better where unfiltered exceeds 1 NMAC/episode (paired 95 % intervals).\n",
+             f"| threat | R | no filter NMAC / episode | Δ {candidate} vs no filter [95 % CI] | difference | needed "
+             "| target |", "|---|---:|---:|---:|---|---|---|"]
+    met = judged = missing = 0
+    for (threat, R, name), records in grid.items():
+        base = grid.get((threat, R, "no filter"))
+        if name != candidate:
+            continue
+        if not records or not base:
+            lines.append(f"| {threat} | {R:g} | | (not run) | | | |")
+            missing += 1
+            continue
+        d = paired_difference(nmac_by_episode(records), nmac_by_episode(base))
+        worse, better, needs_better = d.low > 0, d.high < 0, d.mean_b > 1.0
+        ok = not worse and (better or not needs_better)
+        met, judged = met + ok, judged + 1
+        difference = "significantly worse" if worse else "significantly better" if better else "not significant"
+        lines.append(f"| {threat} | {R:g} | {d.mean_b:.2f} | {d.text} | {difference} | "
+                     f"{'better' if needs_better else 'not worse'} | {'met' if ok else '**not met**'} |")
+    verdict = "met" if met == judged and not missing else "not met"
+    lines.append(f"\nTarget {verdict}: met in {met} of {judged} rows judged" + (f", {missing} rows not run." if missing
+                                                                              else "."))
     return "\n".join(lines)
 
 

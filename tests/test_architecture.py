@@ -28,7 +28,7 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("policies", ("baselines",)),
     ("filters/stages", ("filters", "stages")),
     ("adapters", ("envs", "registration", "wrappers", "scaling", "render", "pettingzoo", "sb3", "sb3_agents",
-                  "sb3_policy", "sb3_zip", "supersuit", "rllib", "benchmarl",
+                  "sb3_policy", "sb3_zip", "vector_layers", "supersuit", "rllib", "benchmarl",
                   "_benchmarl_task", "checkpoints")),
     ("policy registry", ("baselines.registry",)),
     ("evaluation", ("evaluation",)),

@@ -56,6 +56,7 @@ from uas_sep_env.core import check_seed
 from uas_sep_env.registration import ENV_ID, register_envs
 from uas_sep_env.stages import make_filter, make_threat, stage_class, stage_names
 from uas_sep_env.validation import check_choice, check_unit_interval
+from uas_sep_env.vector_layers import nearest_layer, uniform_options, vector_layers
 
 try:
     from stable_baselines3.common.monitor import Monitor
@@ -101,14 +102,6 @@ def split_info(info: dict[str, Any], num_envs: int) -> list[dict[str, Any]]:
     convention) appears only in the sub-envs the mask selects. Rows are views, not copies.
     """
     return [_split_dict(info, i, num_envs) for i in range(num_envs)]
-
-
-def _stack(envs: gym.vector.VectorEnv) -> list[Any]:
-    """The vector wrapper stack, outermost first, down to the base vector env."""
-    layers = [envs]
-    while isinstance(layers[-1], gym.vector.VectorWrapper):
-        layers.append(layers[-1].env)
-    return layers
 
 
 class SB3VecEnv(VecEnv):
@@ -158,13 +151,7 @@ class SB3VecEnv(VecEnv):
 
     # ------------------------------------------------------------------ reset / step
     def _uniform_options(self) -> dict[str, Any]:
-        first = self._options[0]
-        if any(o != first for o in self._options[1:]):
-            raise ValueError("the sub-envs are rows of one batched env: set_options must give every "
-                             "sub-env the same options")
-        if "reset_mask" in first:
-            raise ValueError("options['reset_mask'] is SB3VecEnv's own; do not set it")
-        return dict(first)
+        return uniform_options(self._options, "rows", "SB3VecEnv")
 
     def reset(self) -> VecEnvObs:
         """Reset every sub-env (with the seeds of :meth:`seed` / options of ``set_options``,
@@ -267,10 +254,7 @@ class SB3VecEnv(VecEnv):
         return out
 
     def _find(self, name: str) -> Any:
-        for layer in _stack(self.venv):
-            if hasattr(layer, name):
-                return layer
-        return None
+        return nearest_layer(self.venv, name)
 
     def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
         """The attribute of the vector stack (the nearest layer that has it), once per index;
@@ -307,7 +291,7 @@ class SB3VecEnv(VecEnv):
         """Whether a layer of the vector stack is a ``wrapper_class``; true for SB3's ``Monitor``,
         whose episode infos this class writes."""
         wrapped = (isinstance(wrapper_class, type) and issubclass(wrapper_class, Monitor)) or any(
-            isinstance(layer, wrapper_class) for layer in _stack(self.venv))
+            isinstance(layer, wrapper_class) for layer in vector_layers(self.venv))
         return [wrapped for _ in self._indices(indices)]
 
     def get_images(self) -> list[None]:

@@ -66,6 +66,7 @@ from uas_sep_env.constants import CRUISE_SPEED_MPS, NUM_ACTIONS
 from uas_sep_env.core import check_seed
 from uas_sep_env.layout import ObservationLayout
 from uas_sep_env.registration import ENV_ID, register_envs
+from uas_sep_env.vector_layers import nearest_layer, uniform_options, vector_layers
 
 try:
     from stable_baselines3.common.monitor import Monitor
@@ -77,20 +78,6 @@ __all__ = ["AgentVecEnv", "make_agent_vec_env"]
 
 HOLD = 1
 DESCRIPTION_FORMAT = "uas_sep_env.sb3/per_aircraft/1"
-
-
-def _stack(envs: gym.vector.VectorEnv) -> list[Any]:
-    layers = [envs]
-    while isinstance(layers[-1], gym.vector.VectorWrapper):
-        layers.append(layers[-1].env)
-    return layers
-
-
-def _nearest(envs: gym.vector.VectorEnv, name: str) -> Any:
-    for layer in _stack(envs):
-        if hasattr(layer, name):
-            return layer
-    return None
 
 
 class AgentVecEnv(VecEnv):
@@ -125,7 +112,7 @@ class AgentVecEnv(VecEnv):
             raise TypeError(f"stagger must be a bool, got {stagger!r}")
         self.venv = vector_env
         self.frame, self.scale, self.stagger = check_frame(frame), scale, stagger
-        self.layout: ObservationLayout = _nearest(vector_env, "layout").layout
+        self.layout: ObservationLayout = nearest_layer(vector_env, "layout").layout
         self.num_rows = int(vector_env.num_envs)
         self.num_slots = int(vector_env.single_observation_space["observation"].shape[0])
         low, high = agent_bounds(self.layout, self.frame, self.scale)
@@ -153,13 +140,7 @@ class AgentVecEnv(VecEnv):
 
     # ------------------------------------------------------------------ reset / step
     def _uniform_options(self) -> dict[str, Any] | None:
-        first = self._options[0]
-        if any(o != first for o in self._options[1:]):
-            raise ValueError("the sub-envs are slots of one batched env: set_options must give every "
-                             "sub-env the same options")
-        if "reset_mask" in first:
-            raise ValueError("options['reset_mask'] is AgentVecEnv's own; do not set it")
-        return dict(first) or None
+        return uniform_options(self._options, "slots", "AgentVecEnv") or None
 
     def reset(self, seed: int | None = None, options: dict[str, Any] | None = None) -> VecEnvObs:
         """Reset every row (with the seed of :meth:`seed` and the options of ``set_options``,
@@ -305,7 +286,7 @@ class AgentVecEnv(VecEnv):
         if attr_name in ("frame", "scale", "stagger", "layout", "num_rows", "num_slots"):
             value = getattr(self, attr_name)
         else:
-            layer = _nearest(self.venv, attr_name)
+            layer = nearest_layer(self.venv, attr_name)
             if layer is None:
                 raise AttributeError(f"no layer of the vector env stack has an attribute {attr_name!r}")
             value = getattr(layer, attr_name)
@@ -314,7 +295,7 @@ class AgentVecEnv(VecEnv):
     def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
         """Set on the nearest layer that has it (else the outermost); every sub-env shares it."""
         self._all(indices, "set_attr")
-        layer = _nearest(self.venv, attr_name)
+        layer = nearest_layer(self.venv, attr_name)
         setattr(self.venv if layer is None else layer, attr_name, value)
 
     def env_method(self, method_name: str, *method_args: Any, indices: VecEnvIndices = None,
@@ -328,7 +309,7 @@ class AgentVecEnv(VecEnv):
         """True for SB3's ``Monitor`` (this class writes its episode infos, per flight) or a layer
         of the vector stack of that class."""
         wrapped = (isinstance(wrapper_class, type) and issubclass(wrapper_class, Monitor)) or any(
-            isinstance(layer, wrapper_class) for layer in _stack(self.venv))
+            isinstance(layer, wrapper_class) for layer in vector_layers(self.venv))
         return [wrapped for _ in self._indices(indices)]
 
     def get_images(self) -> list[None]:

@@ -200,3 +200,27 @@ def test_a_function_returning_bad_codes_is_one_line(cli_error, policy_module: st
     line = cli_error(["evaluate", "--policy", f"{policy_module}:wrong", "--episodes", "1",
                       "--scenario", str(scenario_file)], "evaluate")
     assert "codes outside {0, 1, 2}" in line
+
+
+def test_atomic_outputs_get_the_permissions_of_a_new_file_and_keep_a_replaced_ones(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """One replace mechanism (files.replaced_atomically) for CLI outputs and training run files:
+    a written file is readable as any new file is (not mkstemp's owner-only 0600), and an
+    overwritten one keeps its bits."""
+    import os
+
+    from uas_sep_env.files import write_text_atomic
+    from uas_sep_env.training.run_files import atomic_write_text
+
+    umask = os.umask(0o022)
+    try:
+        fresh = write_text_atomic(tmp_path / "out.json", "{}")
+        assert fresh.stat().st_mode & 0o777 == 0o644
+        kept = tmp_path / "kept.json"
+        kept.write_text("old")
+        kept.chmod(0o640)
+        write_text_atomic(kept, "new")
+        atomic_write_text(kept, "newer")
+        assert kept.read_text() == "newer" and kept.stat().st_mode & 0o777 == 0o640
+    finally:
+        os.umask(umask)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["kept.json", "out.json"]  # no temporary left

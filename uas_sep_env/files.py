@@ -8,7 +8,7 @@ import codecs
 import json
 import os
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -150,24 +150,76 @@ def check_output(path: str | Path, flag: str, overwrite: bool = False) -> Path:
 @contextmanager
 def atomic_output(path: str | Path, flag: str = "output", overwrite: bool = True) -> Iterator[Path]:
     """Write a file atomically: yields a temporary path in the same directory (same suffix, so
-    writers that pick a format by extension still do), renamed over ``path`` with
-    :func:`os.replace` when the block succeeds and removed when it raises. A reader never sees
-    a half-written file, and an interrupted run leaves the old file as it was.
+    writers that pick a format by extension still do), renamed over ``path`` when the block
+    succeeds (:func:`replaced_atomically`) and removed when it raises. A reader never sees a
+    half-written file, and an interrupted run leaves the old file as it was.
 
     Raises:
         ValueError / FileExistsError: as :func:`check_output` (checked again at the rename).
     """
     path = check_output(path, flag, overwrite)
+    # another process may have written it meanwhile: checked again just before the rename
+    with replaced_atomically(path, keep_suffix=True, before_replace=lambda: check_output(path, flag, overwrite)) as tmp:
+        yield tmp
+
+
+@contextmanager
+def replaced_atomically(path: Path, *, keep_suffix: bool = False,
+                        before_replace: Callable[[], Any] | None = None) -> Iterator[Path]:
+    """The one atomic-replace mechanism: yields a temporary file in ``path``'s folder; when the
+    block succeeds it gets the permissions of the file it replaces (or those of a newly created
+    file: ``mkstemp`` alone would leave it readable by its owner only), is ``fsync``-ed, and
+    renamed over ``path`` (``os.replace``, then the folder ``fsync``-ed); when the block or
+    ``before_replace`` raises, ``path`` is untouched and the temporary file is removed.
+
+    Args:
+        path: The file to write.
+        keep_suffix: Name the temporary file ``.<stem>.<random>.tmp<suffix>`` (writers that pick
+            a format by extension still do); else ``.<name>.<random>.tmp``.
+        before_replace: Called after the block, before the rename (a last check).
+    """
     path.parent.mkdir(parents=True, exist_ok=True)
-    handle, name = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}", dir=path.parent)
+    mode = _file_mode(path)
+    prefix, suffix = (f".{path.stem}.", f".tmp{path.suffix}") if keep_suffix else (f".{path.name}.", ".tmp")
+    handle, name = tempfile.mkstemp(prefix=prefix, suffix=suffix, dir=path.parent)
     os.close(handle)
     tmp = Path(name)
     try:
         yield tmp
-        check_output(path, flag, overwrite)  # another process may have written it meanwhile
+        if before_replace is not None:
+            before_replace()
+        os.chmod(tmp, mode)
+        with tmp.open("rb+") as fh:
+            fh.flush()
+            os.fsync(fh.fileno())
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)
+    _fsync_dir(path.parent)
+
+
+def _fsync_dir(folder: Path) -> None:
+    # Makes the rename itself durable; not every platform can open a directory.
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def _file_mode(path: Path) -> int:
+    """The permission bits ``path`` keeps (if it exists) or a new file gets (``0o666 & ~umask``)."""
+    try:
+        return path.stat().st_mode & 0o777
+    except FileNotFoundError:
+        umask = os.umask(0)
+        os.umask(umask)
+        return 0o666 & ~umask
 
 
 def write_text_atomic(path: str | Path, text: str, flag: str = "output", overwrite: bool = True) -> Path:

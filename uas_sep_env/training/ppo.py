@@ -60,6 +60,7 @@ from uas_sep_env.baselines.ppo import (
 )
 from uas_sep_env.envs.torchrl_env import UASSepTorchEnv
 from uas_sep_env.evaluation import evaluate
+from uas_sep_env.files import json_safe
 from uas_sep_env.keys import INFO
 from uas_sep_env.layout import ObservationLayout
 from uas_sep_env.reward import SeparationReward
@@ -69,7 +70,6 @@ from uas_sep_env.training.config import TrainConfig
 from uas_sep_env.training.curve import plot_training_curve
 from uas_sep_env.training.learner import Models, make_models, update
 from uas_sep_env.training.resume import (
-    _json_safe,
     _load_resume,
     _open_metrics,
     _Progress,
@@ -332,7 +332,7 @@ def _start_run(config: TrainConfig, scenario: Any, eval_scenario: Scenario | Non
     models = make_models(config, actor_net, critic_net, progress.lagrange_multiplier, trainer_state)
     pool = CandidatePool(out / CANDIDATES_DIR, config.confirm_candidates, progress.candidates)
     return _Run(config, out, eval_scenario, env, R, models, pool, progress, resuming,
-                time.monotonic() - progress.elapsed_s, metrics_columns(config), _json_safe(asdict(config)))
+                time.monotonic() - progress.elapsed_s, metrics_columns(config), json_safe(asdict(config)))
 
 
 def make_collector(run: _Run) -> Collector:
@@ -497,7 +497,7 @@ def _finish(run: _Run, start_iteration: int) -> TrainResult:
         "selection": selection,
         "final_evaluation": final,
     }
-    atomic_write_text(run.out / "run.json", json.dumps(_json_safe(record), indent=2))
+    atomic_write_text(run.out / "run.json", json.dumps(json_safe(record), indent=2))
     try:
         plot_training_curve(run.metrics_path, run.out / "training_curve.png")
     except ImportError:

@@ -16,6 +16,7 @@ import torch
 
 from uas_sep_env.baselines.network import AttentionNetwork
 from uas_sep_env.baselines.ppo import load_checkpoint
+from uas_sep_env.files import json_safe
 from uas_sep_env.training.config import TrainConfig
 from uas_sep_env.training.run_files import atomic_write_text
 from uas_sep_env.training.selection import Candidate
@@ -78,7 +79,7 @@ def _load_resume(
         raise ValueError(f"{out / 'last.pt'} was not written by this trainer's resumable format")
     defaults = {f.name: f.default for f in fields(TrainConfig)}
     saved = {**{k: defaults[k] for k in ("device", "kernel")}, **dict(meta["config"])}  # older runs lack them
-    current = _json_safe(asdict(config))
+    current = json_safe(asdict(config))
     differing = sorted(
         k for k in set(saved) | set(current)
         if k not in RESUMABLE_FIELDS and saved.get(k) != current.get(k)
@@ -122,12 +123,3 @@ def _open_metrics(path: Path, columns: list[str], resume_iteration: int | None) 
     return path.open("a", newline="")
 
 
-def _json_safe(value: Any) -> Any:
-    """NaN/inf -> None, recursively, so the JSON is strict (NaN is not valid JSON)."""
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, dict):
-        return {k: _json_safe(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_json_safe(v) for v in value]
-    return value

@@ -12,14 +12,14 @@ the previous file or the new one, never a truncated one.
 from __future__ import annotations
 
 import io
-import os
 import shutil
-import tempfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import torch
+
+from uas_sep_env.files import replaced_atomically
 
 __all__ = [
     "RUN_OUTPUTS",
@@ -103,53 +103,14 @@ def prepare_out_dir(out: Path, overwrite: bool = False, resume: bool = False) ->
     return False
 
 
-def _fsync_dir(folder: Path) -> None:
-    # Makes the rename itself durable; not every platform can open a directory.
-    try:
-        fd = os.open(folder, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
-
-
-def _file_mode(path: Path) -> int:
-    """The permission bits ``path`` keeps (if it exists) or a new file gets (``0o666 & ~umask``)."""
-    try:
-        return path.stat().st_mode & 0o777
-    except FileNotFoundError:
-        umask = os.umask(0)
-        os.umask(umask)
-        return 0o666 & ~umask
-
-
 def atomic_write(path: str | Path, write: Callable[[Path], Any]) -> Path:
     """Write ``path`` atomically: ``write(tmp)`` fills a temporary file in the same folder,
-    which is ``fsync``-ed and renamed over ``path`` (``os.replace``). If ``write`` raises,
-    ``path`` is untouched and the temporary file is removed. The file gets the permissions
-    of the one it replaces, or those of a newly created file (``mkstemp`` alone would
-    leave it readable by its owner only)."""
+    which is ``fsync``-ed and renamed over ``path`` (``os.replace``); see
+    :func:`uas_sep_env.files.replaced_atomically`. If ``write`` raises, ``path`` is untouched
+    and the temporary file is removed."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    mode = _file_mode(path)
-    fd, name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    tmp = Path(name)
-    try:
+    with replaced_atomically(path) as tmp:
         write(tmp)
-        os.chmod(tmp, mode)
-        with tmp.open("rb+") as fh:
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    _fsync_dir(path.parent)
     return path
 
 

@@ -1,0 +1,31 @@
+"""The plan kernels give, bit for bit, the outputs the release before their speed-ups gave
+(commit 609afcf, recorded in ``data/plan_kernel_cases.npz`` by ``plan_kernel_cases.py``) on
+random pairs built to reach their edge cases and on the pairs of recorded rollouts, at
+horizons from 1 to 120 s: the speed-ups skip only work that provably cannot change a result."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from plan_kernel_cases import HORIZONS, load, run
+
+CASES, RECORDED = load()
+
+
+@pytest.mark.parametrize("horizon", HORIZONS)
+@pytest.mark.parametrize("case", range(len(CASES)))
+def test_outputs_equal_the_recorded_ones_bit_for_bit(case: int, horizon: int) -> None:
+    pairs, errors = CASES[case]
+    for name, values in zip(("best", "hold_action", "certified", "backup"), run(pairs, errors, horizon),
+                            strict=True):
+        expected = RECORDED[f"{case}/{horizon}/{name}"]
+        assert values.dtype == expected.dtype and np.array_equal(values, expected), (name, case, horizon)
+
+
+def test_the_cases_reach_pairs_that_walk_and_rows_with_several_pairs() -> None:
+    """The recorded cases are not trivial: rows with several pairs, and slack that is finite,
+    negative (uncertified) and positive."""
+    for case, (pairs, _) in enumerate(CASES):
+        assert np.any(np.diff(pairs.row) == 0)
+        slack = np.concatenate([RECORDED[f"{case}/30/best"], RECORDED[f"{case}/30/certified"]])
+        assert np.any(slack < 0) and np.any((slack > 0) & np.isfinite(slack))

@@ -20,6 +20,8 @@ PATH = Path(__file__).parent / "data" / "plan_kernel_cases.npz"
 HORIZONS = (1, 2, 13, 30, 120)
 """Horizons (s) every case is run at."""
 PAIR_FIELDS = plan_kernel.PlanPairs._fields
+RANDOM_CASES = 4
+"""The first cases are random (:func:`random_pairs`), the others recorded (:func:`recorded_pairs`)."""
 
 
 def random_pairs(seed: int, rows: int = 120) -> tuple[plan_kernel.PlanPairs, plan_kernel.PlanErrors]:
@@ -91,8 +93,8 @@ def recorded_pairs(steps: tuple[int, ...] = (250, 400, 550), batch: int = 3
 
 
 def cases() -> list[tuple[plan_kernel.PlanPairs, plan_kernel.PlanErrors]]:
-    """Every case: four random ones, then the recorded ones."""
-    return [random_pairs(seed, 100) for seed in range(4)] + recorded_pairs()
+    """Every case: the random ones, then the recorded ones."""
+    return [random_pairs(seed, 100) for seed in range(RANDOM_CASES)] + recorded_pairs()
 
 
 def run(pairs: plan_kernel.PlanPairs, errors: plan_kernel.PlanErrors, horizon: int

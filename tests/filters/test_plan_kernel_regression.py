@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from plan_kernel_cases import HORIZONS, load, run
+from plan_kernel_cases import HORIZONS, RANDOM_CASES, load, run
 
 CASES, RECORDED = load()
 
@@ -23,9 +23,14 @@ def test_outputs_equal_the_recorded_ones_bit_for_bit(case: int, horizon: int) ->
 
 
 def test_the_cases_reach_pairs_that_walk_and_rows_with_several_pairs() -> None:
-    """The recorded cases are not trivial: rows with several pairs, and slack that is finite,
-    negative (uncertified) and positive."""
+    """The cases are not trivial: each has rows with several pairs and certified codes, and
+    the random and the recorded cases both have uncertified codes, for both filters."""
+    negative = {"best": set(), "certified": set()}
     for case, (pairs, _) in enumerate(CASES):
         assert np.any(np.diff(pairs.row) == 0)
-        slack = np.concatenate([RECORDED[f"{case}/30/best"], RECORDED[f"{case}/30/certified"]])
-        assert np.any(slack < 0) and np.any((slack > 0) & np.isfinite(slack))
+        for name in negative:
+            slack = RECORDED[f"{case}/30/{name}"]
+            assert np.any((slack > 0) & np.isfinite(slack))
+            if np.any(slack < 0):
+                negative[name].add(case < RANDOM_CASES)
+    assert negative == {"best": {True, False}, "certified": {True, False}}

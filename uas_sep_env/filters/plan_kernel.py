@@ -12,6 +12,12 @@ closed form: over whole steps, the two integers around the vertex of a quadratic
 minimum of the convex ``|P + s V| - e s`` (:func:`lower_bound_on_stretch`). So a plan costs
 a few steps plus one closed form, not ``H`` steps.
 
+The predictive filter's plans are walked **in lanes** (:func:`predictive_rows`): one lane per
+(pair, first code) of a block of pairs, all lanes of a block stepping together through one
+backup at a time in branch-free loops that LLVM vectorises; each lane does the very float
+operations, in the same order, that a plan walked on its own does, so the results are those
+of the scalar walk bit for bit (``tests/filters/test_plan_kernel_regression.py``).
+
 Each formula is one scalar function, inlined into the array loops; the loops take their
 inputs as named records (:class:`SpeedLaw`, :class:`PlanPairs`, :class:`PlanErrors`), never
 positional coefficient arrays. Arithmetic is in float64 whatever the rows' dtype.
@@ -34,9 +40,10 @@ except ImportError:  # pragma: no cover - exercised only where numba is absent
 
 AVAILABLE = numba is not None
 
-__all__ = ["AVAILABLE", "SpeedLaw", "PlanPairs", "PlanErrors", "NUM_PLANS", "speed_after", "stretch_min_sq",
-           "plan_min_sq", "code_closest_sq", "predictive_rows", "segment_lower_bound",
-           "lower_bound_on_stretch", "lower_bound_on_step", "diverging_bound", "plan_lower_bound", "certified_rows"]
+__all__ = ["AVAILABLE", "SpeedLaw", "PlanPairs", "PlanErrors", "PlanLanes", "LANE_BLOCK", "NUM_PLANS",
+           "speed_after", "stretch_min_sq", "new_lanes", "fill_lanes", "walk_lanes", "closest_lanes", "predictive_rows",
+           "segment_lower_bound", "lower_bound_on_stretch", "lower_bound_on_step", "diverging_bound",
+           "plan_lower_bound", "certified_rows"]
 
 NUM_PLANS = 9
 """Plans ``(a, b)`` numbered ``3 a + b`` (codes 0, 1, 2: decelerate, hold, accelerate)."""
@@ -96,6 +103,50 @@ class PlanErrors(NamedTuple):
     speed_mps: np.ndarray
 
 
+LANE_BLOCK = 128
+"""Pairs per block of :func:`predictive_rows`: the ``3 x 128`` lanes' work arrays stay in L1."""
+
+
+class PlanLanes(NamedTuple):
+    """Work arrays of :func:`predictive_rows`, one lane per (pair, first code) of a block of
+    :data:`LANE_BLOCK` pairs (float64 ``(3 LANE_BLOCK,)``; ``plan`` ``(3, 3 LANE_BLOCK)``).
+
+    Attributes:
+        ci, si: Own heading's cosine and sine.
+        ux, uy: The intruder's velocity (m/s).
+        v1: The first code's speed (m/s).
+        fx, fy: The first sample ``p(1)`` (m).
+        change: The speed change per step of the plan being walked (m/s).
+        v, px, py, best, k: A walk's speed, position, least ``|p|^2`` and step.
+        plan: Each walk's least ``|p|^2`` (backups decelerate, hold, accelerate).
+        slack: Each lane's slack (m).
+    """
+
+    ci: np.ndarray
+    si: np.ndarray
+    ux: np.ndarray
+    uy: np.ndarray
+    v1: np.ndarray
+    fx: np.ndarray
+    fy: np.ndarray
+    change: np.ndarray
+    v: np.ndarray
+    px: np.ndarray
+    py: np.ndarray
+    best: np.ndarray
+    k: np.ndarray
+    plan: np.ndarray
+    slack: np.ndarray
+
+
+def new_lanes():  # pragma: no cover - compiled by numba
+    """Empty :class:`PlanLanes`."""
+    n = 3 * LANE_BLOCK
+    return PlanLanes(np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n),
+                     np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty((3, n)),
+                     np.empty(n))
+
+
 # ----------------------------------------------------------------------------- scalar formulas
 def speed_after(v, change, law):  # pragma: no cover - compiled by numba
     """``clip(v + change * step, low, high)``: the environment's speed law for one step."""
@@ -111,7 +162,7 @@ def stretch_min_sq(px, py, vx, vy, m_max):  # pragma: no cover - compiled by num
     vv = vx * vx + vy * vy
     m = 1.0
     if vv > 0.0:
-        m = math.floor(-(px * vx + py * vy) / vv)
+        m = np.floor(-(px * vx + py * vy) / vv)  # a float: no integer overflow for a tiny |V|
         m = 1.0 if m < 1.0 else (m_max if m > m_max else m)
     ax = px + m * vx
     ay = py + m * vy
@@ -124,60 +175,91 @@ def stretch_min_sq(px, py, vx, vy, m_max):  # pragma: no cover - compiled by num
     return best
 
 
-def plan_min_sq(rx, ry, ux, uy, ci, si, v, change, law, floor_sq):  # pragma: no cover - numba
-    """Least ``|r(k)|^2`` over the steps ``k = 1..H`` of a plan whose speed is ``v`` over the
-    first step and then changes by ``change`` (-1, 0, +1) each step; the intruder moves by
-    ``(ux, uy)`` m/s. Returns early, with a value ``<= floor_sq``, once the plan cannot beat
-    ``floor_sq`` (the best backup so far)."""
+def fill_lanes(pairs, start, count, law, lanes):  # pragma: no cover - compiled by numba
+    """Lanes ``3 i + a`` of :class:`PlanLanes` for the pairs ``start .. start + count - 1`` and
+    first codes ``a``: the pair's directions and intruder velocity, the first code's speed
+    ``v1 = speed_after(v0, a - 1)`` and the first sample ``p(1) = r + dt (v1 d_i - u)``."""
     dt = law.dt_s
-    px = rx + dt * (v * ci - ux)
-    py = ry + dt * (v * si - uy)
-    best = px * px + py * py
-    if best <= floor_sq:
-        return best
-    k = 1
-    while k < law.steps:
-        nv = speed_after(v, change, law)
-        if nv == v:
+    lci, lsi, lux, luy, lv1, fx, fy = lanes.ci, lanes.si, lanes.ux, lanes.uy, lanes.v1, lanes.fx, lanes.fy
+    for i in range(count):
+        p = start + i
+        ci, si = pairs.ci[p], pairs.si[p]
+        ux = pairs.speed[p] * pairs.cj[p]
+        uy = pairs.speed[p] * pairs.sj[p]
+        for a in range(3):
+            lane = 3 * i + a
+            v1 = speed_after(pairs.own_speed[p], a - 1.0, law)
+            lci[lane], lsi[lane], lux[lane], luy[lane], lv1[lane] = ci, si, ux, uy, v1
+            fx[lane] = pairs.r_east[p] + dt * (v1 * ci - ux)
+            fy[lane] = pairs.r_north[p] + dt * (v1 * si - uy)
+
+
+def walk_lanes(lanes, n, law, out):  # pragma: no cover - compiled by numba
+    """``out[lane]`` = least ``|r(k)|^2`` over the steps ``k = 1..H`` of each lane's plan: its
+    first code's speed ``v1`` over the first step, then changing by ``lanes.change`` (m/s)
+    each step. All lanes step together (a loop LLVM vectorises), each only while its speed
+    still changes (the speed law's clip makes that a prefix of the steps); from there its
+    motion is linear and :func:`stretch_min_sq` takes the rest."""
+    dt, low, high = law.dt_s, law.low_mps, law.high_mps
+    v, px, py, best, k, change = lanes.v, lanes.px, lanes.py, lanes.best, lanes.k, lanes.change
+    ci, si, ux, uy, v1, fx, fy = lanes.ci, lanes.si, lanes.ux, lanes.uy, lanes.v1, lanes.fx, lanes.fy
+    for lane in range(n):
+        v[lane], px[lane], py[lane], k[lane] = v1[lane], fx[lane], fy[lane], 1.0
+        best[lane] = px[lane] * px[lane] + py[lane] * py[lane]
+    for _ in range(law.steps - 1):  # at most H steps in all, ending early when no lane moves
+        moving = 0
+        for lane in range(n):
+            x = v[lane] + change[lane]
+            x = low if x < low else x
+            nv = high if x > high else x
+            step = nv != v[lane]
+            qx = px[lane] + dt * (nv * ci[lane] - ux[lane])
+            qy = py[lane] + dt * (nv * si[lane] - uy[lane])
+            d = qx * qx + qy * qy
+            b = best[lane]
+            best[lane] = (d if d < b else b) if step else b
+            px[lane] = qx if step else px[lane]
+            py[lane] = qy if step else py[lane]
+            k[lane] += 1.0 if step else 0.0
+            v[lane] = nv
+            moving += 1 if step else 0
+        if moving == 0:
             break
-        v = nv
-        px += dt * (v * ci - ux)
-        py += dt * (v * si - uy)
-        k += 1
-        d = px * px + py * py
-        best = d if d < best else best
-        if best <= floor_sq:
-            return best
-    if k < law.steps:  # constant speed from step k on: a linear stretch
-        tail = stretch_min_sq(px, py, dt * (v * ci - ux), dt * (v * si - uy), float(law.steps - k))
-        best = tail if tail < best else best
-    return best
+    for lane in range(n):
+        tail = stretch_min_sq(px[lane], py[lane], dt * (v[lane] * ci[lane] - ux[lane]),
+                              dt * (v[lane] * si[lane] - uy[lane]), law.steps - k[lane])
+        b = best[lane]
+        out[lane] = tail if k[lane] < law.steps and tail < b else b
 
 
-def code_closest_sq(rx, ry, ux, uy, ci, si, v0, code, law, best_backup):  # pragma: no cover - numba
-    """Squared closest approach of first code ``code`` (0, 1, 2): ``max_b min_k |r_ab(k)|^2``
-    over the backups (``best_backup``), or the code held (``b = a``)."""
-    change = code - 1.0
-    v1 = speed_after(v0, change, law)
-    # After the first step every plan moves p(1) by sums of steps (v d_i - u) dt with v in
-    # the envelope: a triangle with apex p(1) and edges along (low d_i - u), (high d_i - u).
-    # When p(1) makes a non-negative product with both edges the apex is the triangle's
-    # point nearest the origin, so every backup's least sample is the first one.
-    px = rx + law.dt_s * (v1 * ci - ux)
-    py = ry + law.dt_s * (v1 * si - uy)
-    if law.steps == 1 or (px * (law.low_mps * ci - ux) + py * (law.low_mps * si - uy) >= 0.0
-                          and px * (law.high_mps * ci - ux) + py * (law.high_mps * si - uy) >= 0.0):
-        return px * px + py * py
-    if not best_backup:
-        return plan_min_sq(rx, ry, ux, uy, ci, si, v1, change, law, -1.0)
-    best = plan_min_sq(rx, ry, ux, uy, ci, si, v1, 0.0, law, -1.0)
-    # The backup that moves the own aircraft away along its track first (r.d_i > 0: the
-    # intruder is behind), so the other one is abandoned as soon as it falls below it.
-    first = 1.0 if px * ci + py * si > 0.0 else -1.0
-    for backup in (first, -first):
-        value = plan_min_sq(rx, ry, ux, uy, ci, si, v1, backup, law, best)
-        best = value if value > best else best
-    return best
+def closest_lanes(lanes, n, law, best_backup, separation, slack):  # pragma: no cover - numba
+    """``slack[lane]`` = ``sqrt(closest_sq) - separation`` of each lane's first code, with
+    ``closest_sq = max_b min_k |r_ab(k)|^2`` over the backups (``best_backup``: the walks
+    ``lanes.plan[0..2]`` of decelerate, hold, accelerate) or the code held (``lanes.plan[0]``)."""
+    fx, fy, ci, si, ux, uy = lanes.fx, lanes.fy, lanes.ci, lanes.si, lanes.ux, lanes.uy
+    low, high, plan = law.low_mps, law.high_mps, lanes.plan
+    for lane in range(n):
+        px, py = fx[lane], fy[lane]
+        # After the first step every plan moves p(1) by sums of steps (v d_i - u) dt with v in
+        # the envelope: a triangle with apex p(1) and edges along (low d_i - u), (high d_i - u).
+        # When p(1) makes a non-negative product with both edges the apex is the triangle's
+        # point nearest the origin, so every backup's least sample is the first one.
+        if law.steps == 1 or (px * (low * ci[lane] - ux[lane]) + py * (low * si[lane] - uy[lane]) >= 0.0
+                              and px * (high * ci[lane] - ux[lane]) + py * (high * si[lane] - uy[lane]) >= 0.0):
+            sq = px * px + py * py
+        elif not best_backup:
+            sq = plan[0, lane]
+        else:
+            # max over the backups in the release's order (hold, the backup that moves the own
+            # aircraft away along its track first -- r.d_i > 0: the intruder is behind --, the
+            # other): equal values have equal bits.
+            sq = plan[1, lane]
+            first = 2 if px * ci[lane] + py * si[lane] > 0.0 else 0
+            value = plan[first, lane]
+            sq = value if value > sq else sq
+            value = plan[2 - first, lane]
+            sq = value if value > sq else sq
+        slack[lane] = math.sqrt(sq if sq > 0.0 else 0.0) - separation
 
 
 def lower_rows(worst, r, c, value):  # pragma: no cover - compiled by numba
@@ -280,17 +362,27 @@ def plan_lower_bound(rx, ry, ux, uy, ci, si, v, change, law, e0, ev, floor):  # 
 # ----------------------------------------------------------------------------- array loops
 def predictive_rows(pairs, law, best_backup, separation, worst):  # pragma: no cover - numba
     """Each row's slack per first code, ``min_k sqrt(closest_sq) - separation``, lowered into
-    ``worst (R, 3)`` (filled with ``+inf`` by the caller)."""
-    for p in range(pairs.row.shape[0]):
-        if not pairs.constrain[p]:
-            continue
-        r = pairs.row[p]
-        ux = pairs.speed[p] * pairs.cj[p]
-        uy = pairs.speed[p] * pairs.sj[p]
-        for code in range(3):
-            sq = code_closest_sq(pairs.r_east[p], pairs.r_north[p], ux, uy, pairs.ci[p], pairs.si[p],
-                                 pairs.own_speed[p], float(code), law, best_backup)
-            lower_rows(worst, r, code, math.sqrt(sq if sq > 0.0 else 0.0) - separation)
+    ``worst (R, 3)`` (filled with ``+inf`` by the caller).
+
+    Blocks of :data:`LANE_BLOCK` pairs, one lane per (pair, first code) (:class:`PlanLanes`),
+    every plan walked to its end: the release's kernel abandoned a backup as soon as it fell
+    below the best one, which leaves the maximum over the backups unchanged."""
+    lanes = new_lanes()
+    change, slack, q = lanes.change, lanes.slack, pairs.row.shape[0]
+    for start in range(0, q, LANE_BLOCK):
+        count = min(LANE_BLOCK, q - start)
+        n = 3 * count
+        fill_lanes(pairs, start, count, law, lanes)
+        for walk in range(3 if best_backup else 1):
+            for lane in range(n):  # backup ``walk`` (best_backup), else the first code held
+                change[lane] = ((walk if best_backup else lane % 3) - 1.0) * law.step_mps
+            walk_lanes(lanes, n, law, lanes.plan[walk])
+        closest_lanes(lanes, n, law, best_backup, separation, slack)
+        for i in range(count):
+            p = start + i
+            if pairs.constrain[p]:
+                for code in range(3):
+                    lower_rows(worst, pairs.row[p], code, slack[3 * i + code])
 
 
 def certified_rows(pairs, errors, law, separation, plans, slack, backup):  # pragma: no cover - numba
@@ -351,8 +443,9 @@ def lower_rows_1d(values, c, value):  # pragma: no cover - compiled by numba
 if AVAILABLE:
     _jit = numba.njit(cache=True, nogil=True)
     _inline = numba.njit(cache=True, nogil=True, inline="always")
-    speed_after, stretch_min_sq, plan_min_sq = _inline(speed_after), _inline(stretch_min_sq), _inline(plan_min_sq)
-    code_closest_sq, lower_rows = _inline(code_closest_sq), _inline(lower_rows)
+    speed_after, stretch_min_sq, lower_rows = _inline(speed_after), _inline(stretch_min_sq), _inline(lower_rows)
+    new_lanes, fill_lanes, walk_lanes = _inline(new_lanes), _inline(fill_lanes), _inline(walk_lanes)
+    closest_lanes = _inline(closest_lanes)
     segment_lower_bound, lower_bound_on_stretch = _inline(segment_lower_bound), _inline(lower_bound_on_stretch)
     lower_bound_on_step, diverging_bound = _inline(lower_bound_on_step), _inline(diverging_bound)
     plan_lower_bound, certify_pair, lower_rows_1d = _inline(plan_lower_bound), _inline(certify_pair), \

@@ -43,7 +43,7 @@ AVAILABLE = numba is not None
 __all__ = ["AVAILABLE", "SpeedLaw", "PlanPairs", "PlanErrors", "PlanLanes", "LANE_BLOCK", "NUM_PLANS",
            "speed_after", "stretch_min_sq", "new_lanes", "fill_lanes", "walk_lanes", "closest_lanes", "predictive_rows",
            "segment_lower_bound", "lower_bound_on_stretch", "lower_bound_on_step", "diverging_bound",
-           "plan_lower_bound", "certified_rows"]
+           "certified_lanes", "bound_lanes", "certified_rows"]
 
 NUM_PLANS = 9
 """Plans ``(a, b)`` numbered ``3 a + b`` (codes 0, 1, 2: decelerate, hold, accelerate)."""
@@ -118,8 +118,10 @@ class PlanLanes(NamedTuple):
         fx, fy: The first sample ``p(1)`` (m).
         change: The speed change per step of the plan being walked (m/s).
         v, px, py, best, k: A walk's speed, position, least ``|p|^2`` and step.
-        plan: Each walk's least ``|p|^2`` (backups decelerate, hold, accelerate).
+        plan: Each walk's result (backups decelerate, hold, accelerate): the least ``|p|^2``
+            (predictive) or the separation bound (m, certified).
         slack: Each lane's slack (m).
+        e0, ev: The certified filter's error radius at ``t = 0`` (m) and its growth (m/s).
     """
 
     ci: np.ndarray
@@ -137,6 +139,8 @@ class PlanLanes(NamedTuple):
     k: np.ndarray
     plan: np.ndarray
     slack: np.ndarray
+    e0: np.ndarray
+    ev: np.ndarray
 
 
 def new_lanes():  # pragma: no cover - compiled by numba
@@ -144,7 +148,7 @@ def new_lanes():  # pragma: no cover - compiled by numba
     n = 3 * LANE_BLOCK
     return PlanLanes(np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n),
                      np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty((3, n)),
-                     np.empty(n))
+                     np.empty(n), np.empty(n), np.empty(n))
 
 
 # ----------------------------------------------------------------------------- scalar formulas
@@ -275,20 +279,19 @@ def segment_lower_bound(px, py, vx, vy, duration, e0, ev):  # pragma: no cover -
     With ``|V| <= ev`` it never increases (its slope is at most ``|V| - ev``): the end. Else
     its stationary point has ``P + s V`` at along-track coordinate
     ``x = ev h / sqrt(|V|^2 - ev^2)`` (``h``: the distance of the line from the origin),
-    clipped to the segment."""
+    clipped to the segment. Branch-free (every case computed, one selected), so that a loop
+    over lanes of it vectorises."""
     vv = vx * vx + vy * vy
-    s = duration
-    if vv > ev * ev:
-        # s* = (x - along) / |V| with along = P.V / |V|, x = ev h / sqrt(|V|^2 - ev^2) and
-        # h^2 = |P|^2 - along^2, rearranged to take fewer square roots and divisions.
-        pv = px * vx + py * vy
-        inv = 1.0 / vv
-        s = -pv * inv
-        if ev > 0.0:
-            perp_sq = px * px + py * py - pv * pv * inv
-            if perp_sq > 0.0:
-                s += ev * math.sqrt(perp_sq / (vv * (vv - ev * ev)))
-        s = 0.0 if s < 0.0 else (duration if s > duration else s)
+    # s* = (x - along) / |V| with along = P.V / |V|, x = ev h / sqrt(|V|^2 - ev^2) and
+    # h^2 = |P|^2 - along^2, rearranged to take fewer square roots and divisions.
+    pv = px * vx + py * vy
+    inv = 1.0 / vv
+    along = -pv * inv
+    perp_sq = px * px + py * py - pv * pv * inv
+    turned = along + ev * math.sqrt(perp_sq / (vv * (vv - ev * ev)))
+    s = turned if ev > 0.0 and perp_sq > 0.0 else along
+    s = 0.0 if s < 0.0 else (duration if s > duration else s)
+    s = s if vv > ev * ev else duration
     qx = px + s * vx
     qy = py + s * vy
     return math.sqrt(qx * qx + qy * qy) - (e0 + ev * s)
@@ -303,12 +306,11 @@ def lower_bound_on_stretch(px, py, vx, vy, t0, duration, e0, ev):  # pragma: no 
 def lower_bound_on_step(px, py, vx, vy, t0, duration, e0, ev):  # pragma: no cover - numba
     """A cheaper bound for one step: the least ``|P + s V|`` over the step minus the error
     radius at its end, ``e0 + ev (t0 + duration)`` (at most ``ev duration`` below
-    :func:`lower_bound_on_stretch`; equal to it when ``ev = 0``)."""
+    :func:`lower_bound_on_stretch`; equal to it when ``ev = 0``). Branch-free."""
     vv = vx * vx + vy * vy
-    s = 0.0
-    if vv > 0.0:
-        s = -(px * vx + py * vy) / vv
-        s = 0.0 if s < 0.0 else (duration if s > duration else s)
+    s = -(px * vx + py * vy) / vv
+    s = 0.0 if s < 0.0 else (duration if s > duration else s)
+    s = s if vv > 0.0 else 0.0
     qx = px + s * vx
     qy = py + s * vy
     return math.sqrt(qx * qx + qy * qy) - (e0 + ev * (t0 + duration))
@@ -329,34 +331,66 @@ def diverging_bound(rx, ry, ux, uy, ci, si, law, e0, ev):  # pragma: no cover - 
     return -math.inf
 
 
-def plan_lower_bound(rx, ry, ux, uy, ci, si, v, change, law, e0, ev, floor):  # pragma: no cover - numba
-    """Lower bound on the true separation (m) along a plan over the continuous time
-    ``[0, H dt]``: the nominal relative track (piecewise linear: the own speed is constant
-    within each step) minus the error radius ``e0 + ev t``, minimised in closed form on the
-    final constant-speed stretch (:func:`lower_bound_on_stretch`) and, on each step while
-    the speed still changes, the track's least distance minus the radius at the step's end
-    (:func:`lower_bound_on_step`: at most ``ev dt`` looser). Returns early, with a value
-    ``<= floor``, once the plan cannot beat ``floor``."""
-    dt = law.dt_s
-    px, py = rx, ry
-    k = 0
-    best = math.inf
-    while k < law.steps:
-        vx = v * ci - ux
-        vy = v * si - uy
-        nv = speed_after(v, change, law)
-        if nv == v or k == law.steps - 1:  # constant from here: one linear stretch to H
-            value = lower_bound_on_stretch(px, py, vx, vy, k * dt, (law.steps - k) * dt, e0, ev)
-            return value if value < best else best
-        value = lower_bound_on_step(px, py, vx, vy, k * dt, dt, e0, ev)
-        best = value if value < best else best
-        if best <= floor:
-            return best
-        px += dt * vx
-        py += dt * vy
-        v = nv
-        k += 1
-    return best
+def certified_lanes(pairs, errors, start, count, law, lanes):  # pragma: no cover - compiled by numba
+    """Lanes ``3 i + a`` of :class:`PlanLanes` for the certified filter's pairs
+    ``start .. start + count - 1`` and first codes ``a``: directions, intruder velocity, error
+    radii, the first code's speed and the start ``r`` (at ``t = 0``, in ``fx, fy``)."""
+    lci, lsi, lux, luy, lv1, fx, fy, le0, lev = lanes.ci, lanes.si, lanes.ux, lanes.uy, lanes.v1, lanes.fx, \
+        lanes.fy, lanes.e0, lanes.ev
+    for i in range(count):
+        p = start + i
+        ci, si = pairs.ci[p], pairs.si[p]
+        ux = pairs.speed[p] * pairs.cj[p]
+        uy = pairs.speed[p] * pairs.sj[p]
+        for a in range(3):
+            lane = 3 * i + a
+            lci[lane], lsi[lane], lux[lane], luy[lane] = ci, si, ux, uy
+            lv1[lane] = speed_after(pairs.own_speed[p], a - 1.0, law)
+            fx[lane], fy[lane] = pairs.r_east[p], pairs.r_north[p]
+            le0[lane], lev[lane] = errors.position_m[p], errors.speed_mps[p]
+
+
+def bound_lanes(lanes, n, law, out):  # pragma: no cover - compiled by numba
+    """``out[lane]``: lower bound on the true separation (m) along each lane's plan over the
+    continuous time ``[0, H dt]`` (the first code's speed over the first step, then changing
+    by ``lanes.change`` each step): the nominal relative track (piecewise linear: the own
+    speed is constant within each step) minus the error radius ``e0 + ev t``; on each step
+    while the speed still changes, the track's least distance minus the radius at the step's
+    end (:func:`lower_bound_on_step`: at most ``ev dt`` looser), then on the final
+    constant-speed stretch exactly (:func:`lower_bound_on_stretch`). All lanes step together
+    (a loop LLVM vectorises)."""
+    dt, low, high, steps = law.dt_s, law.low_mps, law.high_mps, law.steps
+    v, px, py, best, k, change = lanes.v, lanes.px, lanes.py, lanes.best, lanes.k, lanes.change
+    ci, si, ux, uy, e0, ev = lanes.ci, lanes.si, lanes.ux, lanes.uy, lanes.e0, lanes.ev
+    for lane in range(n):
+        v[lane], px[lane], py[lane], k[lane], best[lane] = lanes.v1[lane], lanes.fx[lane], lanes.fy[lane], 0.0, \
+            math.inf
+    for _ in range(steps - 1):  # steps 0 .. H - 2 at most; the last one is always the stretch's
+        moving = 0
+        for lane in range(n):
+            vx = v[lane] * ci[lane] - ux[lane]
+            vy = v[lane] * si[lane] - uy[lane]
+            x = v[lane] + change[lane]
+            x = low if x < low else x
+            nv = high if x > high else x
+            step = nv != v[lane] and k[lane] < steps - 1
+            value = lower_bound_on_step(px[lane], py[lane], vx, vy, k[lane] * dt, dt, e0[lane], ev[lane])
+            b = best[lane]
+            best[lane] = (value if value < b else b) if step else b
+            px[lane] = px[lane] + dt * vx if step else px[lane]
+            py[lane] = py[lane] + dt * vy if step else py[lane]
+            v[lane] = nv if step else v[lane]
+            k[lane] += 1.0 if step else 0.0
+            moving += 1 if step else 0
+        if moving == 0:
+            break
+    for lane in range(n):
+        vx = v[lane] * ci[lane] - ux[lane]
+        vy = v[lane] * si[lane] - uy[lane]
+        value = lower_bound_on_stretch(px[lane], py[lane], vx, vy, k[lane] * dt, (steps - k[lane]) * dt, e0[lane],
+                                       ev[lane])
+        b = best[lane]
+        out[lane] = value if value < b else b
 
 
 # ----------------------------------------------------------------------------- array loops
@@ -389,48 +423,46 @@ def certified_rows(pairs, errors, law, separation, plans, slack, backup):  # pra
     """Each row's certified slack per first code: ``max_b min_k LB_ab,k - separation`` (one
     plan ``(a, b)`` for all the row's pairs), into ``slack (R, 3)`` (``+inf`` by the caller)
     and the maximising backup code into ``backup (R, 3)`` (ties: hold, then decelerate);
-    ``plans (9,)``: work array, the current row's least bound per plan (a plan abandoned by
-    :func:`plan_lower_bound` holds a value below the chosen one)."""
-    q = pairs.row.shape[0]
-    for p in range(q):
-        r = pairs.row[p]
-        first = p == 0 or pairs.row[p - 1] != r
-        last = p + 1 == q or pairs.row[p + 1] != r
-        if first:
-            plans[:] = math.inf
-        if pairs.constrain[p]:
-            certify_pair(pairs, errors, law, p, first and last, plans)
-        if not last:
-            continue
-        for code in range(3):
-            best, arg = plans[3 * code + 1], 1
-            for b in (0, 2):
-                value = plans[3 * code + b]
-                if value > best:
-                    best, arg = value, b
-            slack[r, code] = best - separation
-            backup[r, code] = arg
+    ``plans (9,)``: work array, the current row's least bound per plan. Blocks of
+    :data:`LANE_BLOCK` pairs, one lane per (pair, first code) (:func:`bound_lanes`)."""
+    lanes = new_lanes()
+    change, bound, q = lanes.change, lanes.plan, pairs.row.shape[0]
+    for start in range(0, q, LANE_BLOCK):
+        count = min(LANE_BLOCK, q - start)
+        n = 3 * count
+        certified_lanes(pairs, errors, start, count, law, lanes)
+        for b in range(3):
+            for lane in range(n):
+                change[lane] = (b - 1.0) * law.step_mps
+            bound_lanes(lanes, n, law, bound[b])
+        for i in range(count):
+            p = start + i
+            r = pairs.row[p]
+            if p == 0 or pairs.row[p - 1] != r:
+                plans[:] = math.inf
+            if pairs.constrain[p]:
+                certify_pair(pairs, errors, law, p, bound, 3 * i, plans)
+            if p + 1 == q or pairs.row[p + 1] != r:
+                for code in range(3):
+                    best, arg = plans[3 * code + 1], 1
+                    for b in (0, 2):
+                        value = plans[3 * code + b]
+                        if value > best:
+                            best, arg = value, b
+                    slack[r, code] = best - separation
+                    backup[r, code] = arg
 
 
-def certify_pair(pairs, errors, law, p, alone, plans):  # pragma: no cover - compiled by numba
-    """Lower the row's least bound per plan, ``plans (9,)``, by pair ``p``'s. For a row's only
-    pair (``alone``) a backup that falls below the best one of its code so far is abandoned."""
+def certify_pair(pairs, errors, law, p, bound, lane, plans):  # pragma: no cover - compiled by numba
+    """Lower the row's least bound per plan, ``plans (9,)``, by pair ``p``'s: its lanes'
+    bounds ``bound[b, lane + a]``, or the diverging pair's one bound for every plan."""
     ux = pairs.speed[p] * pairs.cj[p]
     uy = pairs.speed[p] * pairs.sj[p]
-    e0, ev = errors.position_m[p], errors.speed_mps[p]
-    shortcut = diverging_bound(pairs.r_east[p], pairs.r_north[p], ux, uy, pairs.ci[p], pairs.si[p], law, e0, ev)
-    if shortcut > -math.inf:
-        for plan in range(9):
-            lower_rows_1d(plans, plan, shortcut)
-        return
+    shortcut = diverging_bound(pairs.r_east[p], pairs.r_north[p], ux, uy, pairs.ci[p], pairs.si[p], law,
+                               errors.position_m[p], errors.speed_mps[p])
     for code in range(3):
-        v1 = speed_after(pairs.own_speed[p], code - 1.0, law)
-        best = -math.inf
         for b in (1, 0, 2):
-            value = plan_lower_bound(pairs.r_east[p], pairs.r_north[p], ux, uy, pairs.ci[p], pairs.si[p], v1,
-                                     b - 1.0, law, e0, ev, best if alone else -math.inf)
-            lower_rows_1d(plans, 3 * code + b, value)
-            best = value if value > best else best
+            lower_rows_1d(plans, 3 * code + b, shortcut if shortcut > -math.inf else bound[b, lane + code])
 
 
 def lower_rows_1d(values, c, value):  # pragma: no cover - compiled by numba
@@ -441,13 +473,15 @@ def lower_rows_1d(values, c, value):  # pragma: no cover - compiled by numba
 
 
 if AVAILABLE:
-    _jit = numba.njit(cache=True, nogil=True)
-    _inline = numba.njit(cache=True, nogil=True, inline="always")
+    # error_model="numpy": a float division by zero gives inf or NaN (the branch-free formulas
+    # select around it) instead of raising, and no check blocks vectorisation.
+    _jit = numba.njit(cache=True, nogil=True, error_model="numpy")
+    _inline = numba.njit(cache=True, nogil=True, inline="always", error_model="numpy")
     speed_after, stretch_min_sq, lower_rows = _inline(speed_after), _inline(stretch_min_sq), _inline(lower_rows)
     new_lanes, fill_lanes, walk_lanes = _inline(new_lanes), _inline(fill_lanes), _inline(walk_lanes)
     closest_lanes = _inline(closest_lanes)
     segment_lower_bound, lower_bound_on_stretch = _inline(segment_lower_bound), _inline(lower_bound_on_stretch)
     lower_bound_on_step, diverging_bound = _inline(lower_bound_on_step), _inline(diverging_bound)
-    plan_lower_bound, certify_pair, lower_rows_1d = _inline(plan_lower_bound), _inline(certify_pair), \
-        _inline(lower_rows_1d)
+    certified_lanes, bound_lanes, certify_pair = _inline(certified_lanes), _inline(bound_lanes), _inline(certify_pair)
+    lower_rows_1d = _inline(lower_rows_1d)
     predictive_rows, certified_rows = _jit(predictive_rows), _jit(certified_rows)

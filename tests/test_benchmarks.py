@@ -22,6 +22,8 @@ BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
      ["Gymnasium, single env", "own ms", "CBFActionFilter (paper)", "Degradation + CBF + ObservationFilter"]),
     ("stack_step_cost.py", ["--batch", "2", "--warmup", "20", "--rounds", "2", "--steps", "1"],
      ["bare env", "paired +ms", "degradation + CBF + observation filter"]),
+    ("predictive_cost.py", ["--batch", "4", "--warmup", "30", "--rounds", "2", "--steps", "1", "--calls", "1"],
+     ["degradation + predictive", "degradation + certified", "predictive: plan kernel", "certified: whole decision"]),
     ("gpu_check.py", ["--dry-run"],
      ["DRY RUN", "PASS  active masks equal: True", "sweep slice", "training", "all checks passed"]),
     ("sweep_profile.py", ["--rows", "1", "--filters", "none", "action"],

@@ -41,7 +41,8 @@ except ImportError:  # pragma: no cover - exercised only where numba is absent
 AVAILABLE = numba is not None
 
 __all__ = ["AVAILABLE", "SpeedLaw", "PlanPairs", "PlanErrors", "PlanLanes", "LANE_BLOCK", "NUM_PLANS",
-           "speed_after", "stretch_min_sq", "new_lanes", "fill_lanes", "walk_lanes", "closest_lanes", "predictive_rows",
+           "speed_after", "stretch_min_sq", "new_lanes", "speed_order", "fill_lanes", "walk_lanes", "closest_lanes",
+           "predictive_rows",
            "segment_lower_bound", "lower_bound_on_stretch", "lower_bound_on_step", "diverging_bound",
            "certified_lanes", "bound_lanes", "certified_rows"]
 
@@ -179,14 +180,35 @@ def stretch_min_sq(px, py, vx, vy, m_max):  # pragma: no cover - compiled by num
     return best
 
 
-def fill_lanes(pairs, start, count, law, lanes):  # pragma: no cover - compiled by numba
-    """Lanes ``3 i + a`` of :class:`PlanLanes` for the pairs ``start .. start + count - 1`` and
-    first codes ``a``: the pair's directions and intruder velocity, the first code's speed
+def speed_order(speed, law):  # pragma: no cover - compiled by numba
+    """A permutation of the pairs that groups them by own speed (a counting sort on steps of
+    ``law.step_mps`` above ``law.low_mps``; stable): the lanes of a block then need about the
+    same number of speed-changing steps, and a block's walk, which steps until its last lane
+    stops, wastes few steps."""
+    bins = int((law.high_mps - law.low_mps) / law.step_mps) + 2 if law.step_mps > 0.0 else 1
+    key = np.empty(speed.shape[0], dtype=np.int64)
+    counts = np.zeros(bins + 1, dtype=np.int64)
+    for p in range(speed.shape[0]):
+        x = (speed[p] - law.low_mps) / law.step_mps if law.step_mps > 0.0 else 0.0
+        key[p] = 0 if not x > 0.0 else (bins - 1 if x >= bins - 1 else int(x))
+        counts[key[p] + 1] += 1
+    for b in range(bins):
+        counts[b + 1] += counts[b]
+    order = np.empty(speed.shape[0], dtype=np.int64)
+    for p in range(speed.shape[0]):
+        order[counts[key[p]]] = p
+        counts[key[p]] += 1
+    return order
+
+
+def fill_lanes(pairs, order, start, count, law, lanes):  # pragma: no cover - compiled by numba
+    """Lanes ``3 i + a`` of :class:`PlanLanes` for the pairs ``order[start + i]``
+    (``i < count``) and first codes ``a``: the pair's directions and intruder velocity, the first code's speed
     ``v1 = speed_after(v0, a - 1)`` and the first sample ``p(1) = r + dt (v1 d_i - u)``."""
     dt = law.dt_s
     lci, lsi, lux, luy, lv1, fx, fy = lanes.ci, lanes.si, lanes.ux, lanes.uy, lanes.v1, lanes.fx, lanes.fy
     for i in range(count):
-        p = start + i
+        p = order[start + i]
         ci, si = pairs.ci[p], pairs.si[p]
         ux = pairs.speed[p] * pairs.cj[p]
         uy = pairs.speed[p] * pairs.sj[p]
@@ -331,14 +353,14 @@ def diverging_bound(rx, ry, ux, uy, ci, si, law, e0, ev):  # pragma: no cover - 
     return -math.inf
 
 
-def certified_lanes(pairs, errors, start, count, law, lanes):  # pragma: no cover - compiled by numba
+def certified_lanes(pairs, errors, order, start, count, law, lanes):  # pragma: no cover - numba
     """Lanes ``3 i + a`` of :class:`PlanLanes` for the certified filter's pairs
-    ``start .. start + count - 1`` and first codes ``a``: directions, intruder velocity, error
+    ``order[start + i]`` (``i < count``) and first codes ``a``: directions, intruder velocity, error
     radii, the first code's speed and the start ``r`` (at ``t = 0``, in ``fx, fy``)."""
     lci, lsi, lux, luy, lv1, fx, fy, le0, lev = lanes.ci, lanes.si, lanes.ux, lanes.uy, lanes.v1, lanes.fx, \
         lanes.fy, lanes.e0, lanes.ev
     for i in range(count):
-        p = start + i
+        p = order[start + i]
         ci, si = pairs.ci[p], pairs.si[p]
         ux = pairs.speed[p] * pairs.cj[p]
         uy = pairs.speed[p] * pairs.sj[p]
@@ -398,22 +420,24 @@ def predictive_rows(pairs, law, best_backup, separation, worst):  # pragma: no c
     """Each row's slack per first code, ``min_k sqrt(closest_sq) - separation``, lowered into
     ``worst (R, 3)`` (filled with ``+inf`` by the caller).
 
-    Blocks of :data:`LANE_BLOCK` pairs, one lane per (pair, first code) (:class:`PlanLanes`),
-    every plan walked to its end: the release's kernel abandoned a backup as soon as it fell
-    below the best one, which leaves the maximum over the backups unchanged."""
+    Blocks of :data:`LANE_BLOCK` pairs grouped by own speed (:func:`speed_order`; the row
+    minimum does not depend on the order), one lane per (pair, first code)
+    (:class:`PlanLanes`), every plan walked to its end: the release's kernel abandoned a backup
+    as soon as it fell below the best one, which leaves the maximum over the backups unchanged."""
     lanes = new_lanes()
     change, slack, q = lanes.change, lanes.slack, pairs.row.shape[0]
+    order = speed_order(pairs.own_speed, law)
     for start in range(0, q, LANE_BLOCK):
         count = min(LANE_BLOCK, q - start)
         n = 3 * count
-        fill_lanes(pairs, start, count, law, lanes)
+        fill_lanes(pairs, order, start, count, law, lanes)
         for walk in range(3 if best_backup else 1):
             for lane in range(n):  # backup ``walk`` (best_backup), else the first code held
                 change[lane] = ((walk if best_backup else lane % 3) - 1.0) * law.step_mps
             walk_lanes(lanes, n, law, lanes.plan[walk])
         closest_lanes(lanes, n, law, best_backup, separation, slack)
         for i in range(count):
-            p = start + i
+            p = order[start + i]
             if pairs.constrain[p]:
                 for code in range(3):
                     lower_rows(worst, pairs.row[p], code, slack[3 * i + code])
@@ -423,46 +447,52 @@ def certified_rows(pairs, errors, law, separation, plans, slack, backup):  # pra
     """Each row's certified slack per first code: ``max_b min_k LB_ab,k - separation`` (one
     plan ``(a, b)`` for all the row's pairs), into ``slack (R, 3)`` (``+inf`` by the caller)
     and the maximising backup code into ``backup (R, 3)`` (ties: hold, then decelerate);
-    ``plans (9,)``: work array, the current row's least bound per plan. Blocks of
-    :data:`LANE_BLOCK` pairs, one lane per (pair, first code) (:func:`bound_lanes`)."""
+    ``plans (9,)``: work array, the current row's least bound per plan. The pairs' bounds are
+    taken in blocks of :data:`LANE_BLOCK` pairs grouped by own speed (:func:`speed_order`),
+    one lane per (pair, first code) (:func:`bound_lanes`), then reduced row by row."""
     lanes = new_lanes()
-    change, bound, q = lanes.change, lanes.plan, pairs.row.shape[0]
+    change, q = lanes.change, pairs.row.shape[0]
+    order = speed_order(pairs.own_speed, law)
+    bounds = np.empty((q, NUM_PLANS))
     for start in range(0, q, LANE_BLOCK):
         count = min(LANE_BLOCK, q - start)
         n = 3 * count
-        certified_lanes(pairs, errors, start, count, law, lanes)
+        certified_lanes(pairs, errors, order, start, count, law, lanes)
         for b in range(3):
             for lane in range(n):
                 change[lane] = (b - 1.0) * law.step_mps
-            bound_lanes(lanes, n, law, bound[b])
+            bound_lanes(lanes, n, law, lanes.plan[b])
         for i in range(count):
-            p = start + i
-            r = pairs.row[p]
-            if p == 0 or pairs.row[p - 1] != r:
-                plans[:] = math.inf
-            if pairs.constrain[p]:
-                certify_pair(pairs, errors, law, p, bound, 3 * i, plans)
-            if p + 1 == q or pairs.row[p + 1] != r:
-                for code in range(3):
-                    best, arg = plans[3 * code + 1], 1
-                    for b in (0, 2):
-                        value = plans[3 * code + b]
-                        if value > best:
-                            best, arg = value, b
-                    slack[r, code] = best - separation
-                    backup[r, code] = arg
+            for plan in range(NUM_PLANS):
+                bounds[order[start + i], plan] = lanes.plan[plan % 3, 3 * i + plan // 3]
+    for p in range(q):
+        r = pairs.row[p]
+        if p == 0 or pairs.row[p - 1] != r:
+            plans[:] = math.inf
+        if pairs.constrain[p]:
+            certify_pair(pairs, errors, law, p, bounds, plans)
+        if p + 1 == q or pairs.row[p + 1] != r:
+            for code in range(3):
+                best, arg = plans[3 * code + 1], 1
+                for b in (0, 2):
+                    value = plans[3 * code + b]
+                    if value > best:
+                        best, arg = value, b
+                slack[r, code] = best - separation
+                backup[r, code] = arg
 
 
-def certify_pair(pairs, errors, law, p, bound, lane, plans):  # pragma: no cover - compiled by numba
-    """Lower the row's least bound per plan, ``plans (9,)``, by pair ``p``'s: its lanes'
-    bounds ``bound[b, lane + a]``, or the diverging pair's one bound for every plan."""
+def certify_pair(pairs, errors, law, p, bounds, plans):  # pragma: no cover - compiled by numba
+    """Lower the row's least bound per plan, ``plans (9,)``, by pair ``p``'s: its lanes' bounds
+    ``bounds[p, plan]``, or the diverging pair's one bound for every plan."""
     ux = pairs.speed[p] * pairs.cj[p]
     uy = pairs.speed[p] * pairs.sj[p]
     shortcut = diverging_bound(pairs.r_east[p], pairs.r_north[p], ux, uy, pairs.ci[p], pairs.si[p], law,
                                errors.position_m[p], errors.speed_mps[p])
     for code in range(3):
         for b in (1, 0, 2):
-            lower_rows_1d(plans, 3 * code + b, shortcut if shortcut > -math.inf else bound[b, lane + code])
+            plan = 3 * code + b
+            lower_rows_1d(plans, plan, shortcut if shortcut > -math.inf else bounds[p, plan])
 
 
 def lower_rows_1d(values, c, value):  # pragma: no cover - compiled by numba
@@ -479,6 +509,7 @@ if AVAILABLE:
     _inline = numba.njit(cache=True, nogil=True, inline="always", error_model="numpy")
     speed_after, stretch_min_sq, lower_rows = _inline(speed_after), _inline(stretch_min_sq), _inline(lower_rows)
     new_lanes, fill_lanes, walk_lanes = _inline(new_lanes), _inline(fill_lanes), _inline(walk_lanes)
+    speed_order = _inline(speed_order)
     closest_lanes = _inline(closest_lanes)
     segment_lower_bound, lower_bound_on_stretch = _inline(segment_lower_bound), _inline(lower_bound_on_stretch)
     lower_bound_on_step, diverging_bound = _inline(lower_bound_on_step), _inline(diverging_bound)

@@ -29,8 +29,8 @@ without an intruder in view. ``backup="hold_action"`` restricts the backup to ``
 samples. :func:`predictive_assessment` runs, on the CPU, the compiled kernel
 :mod:`uas_sep_env.filters.plan_kernel` instead: the same whole-step samples, but each plan
 walked only while its speed changes and its constant-speed stretch minimised in closed form
-(the two integers around the vertex of a quadratic), and a backup abandoned as soon as it
-falls below the best one so far. It computes in float64; it takes the same decisions as the
+(the two integers around the vertex of a quadratic), the plans of a block of pairs walked
+together in vectorised lanes. It computes in float64; it takes the same decisions as the
 reference evaluated in float64 (``tests/filters/test_predictive_kernel.py``), and its slack
 differs from the float32 reference only by that reference's rounding.
 

@@ -220,19 +220,20 @@ def fill_lanes(pairs, order, start, count, law, lanes):  # pragma: no cover - co
             fy[lane] = pairs.r_north[p] + dt * (v1 * si - uy)
 
 
-def walk_lanes(lanes, n, law, out):  # pragma: no cover - compiled by numba
+def walk_lanes(lanes, n, law, out, moves):  # pragma: no cover - compiled by numba
     """``out[lane]`` = least ``|r(k)|^2`` over the steps ``k = 1..H`` of each lane's plan: its
     first code's speed ``v1`` over the first step, then changing by ``lanes.change`` (m/s)
     each step. All lanes step together (a loop LLVM vectorises), each only while its speed
     still changes (the speed law's clip makes that a prefix of the steps); from there its
-    motion is linear and :func:`stretch_min_sq` takes the rest."""
+    motion is linear and :func:`stretch_min_sq` takes the rest. ``moves=False``: every
+    change is 0, so no speed changes (``v1`` is within the envelope) and no lane steps."""
     dt, low, high = law.dt_s, law.low_mps, law.high_mps
     v, px, py, best, k, change = lanes.v, lanes.px, lanes.py, lanes.best, lanes.k, lanes.change
     ci, si, ux, uy, v1, fx, fy = lanes.ci, lanes.si, lanes.ux, lanes.uy, lanes.v1, lanes.fx, lanes.fy
     for lane in range(n):
         v[lane], px[lane], py[lane], k[lane] = v1[lane], fx[lane], fy[lane], 1.0
         best[lane] = px[lane] * px[lane] + py[lane] * py[lane]
-    for _ in range(law.steps - 1):  # at most H steps in all, ending early when no lane moves
+    for _ in range(law.steps - 1 if moves else 0):  # at most H steps, ending when no lane moves
         moving = 0
         for lane in range(n):
             x = v[lane] + change[lane]
@@ -372,7 +373,7 @@ def certified_lanes(pairs, errors, order, start, count, law, lanes):  # pragma: 
             le0[lane], lev[lane] = errors.position_m[p], errors.speed_mps[p]
 
 
-def bound_lanes(lanes, n, law, out):  # pragma: no cover - compiled by numba
+def bound_lanes(lanes, n, law, out, moves):  # pragma: no cover - compiled by numba
     """``out[lane]``: lower bound on the true separation (m) along each lane's plan over the
     continuous time ``[0, H dt]`` (the first code's speed over the first step, then changing
     by ``lanes.change`` each step): the nominal relative track (piecewise linear: the own
@@ -380,14 +381,14 @@ def bound_lanes(lanes, n, law, out):  # pragma: no cover - compiled by numba
     while the speed still changes, the track's least distance minus the radius at the step's
     end (:func:`lower_bound_on_step`: at most ``ev dt`` looser), then on the final
     constant-speed stretch exactly (:func:`lower_bound_on_stretch`). All lanes step together
-    (a loop LLVM vectorises)."""
+    (a loop LLVM vectorises). ``moves=False``: every change is 0, so no lane steps."""
     dt, low, high, steps = law.dt_s, law.low_mps, law.high_mps, law.steps
     v, px, py, best, k, change = lanes.v, lanes.px, lanes.py, lanes.best, lanes.k, lanes.change
     ci, si, ux, uy, e0, ev = lanes.ci, lanes.si, lanes.ux, lanes.uy, lanes.e0, lanes.ev
     for lane in range(n):
         v[lane], px[lane], py[lane], k[lane], best[lane] = lanes.v1[lane], lanes.fx[lane], lanes.fy[lane], 0.0, \
             math.inf
-    for _ in range(steps - 1):  # steps 0 .. H - 2 at most; the last one is always the stretch's
+    for _ in range(steps - 1 if moves else 0):  # steps 0 .. H - 2 at most; the last is the stretch's
         moving = 0
         for lane in range(n):
             vx = v[lane] * ci[lane] - ux[lane]
@@ -434,7 +435,7 @@ def predictive_rows(pairs, law, best_backup, separation, worst):  # pragma: no c
         for walk in range(3 if best_backup else 1):
             for lane in range(n):  # backup ``walk`` (best_backup), else the first code held
                 change[lane] = ((walk if best_backup else lane % 3) - 1.0) * law.step_mps
-            walk_lanes(lanes, n, law, lanes.plan[walk])
+            walk_lanes(lanes, n, law, lanes.plan[walk], walk != 1 or not best_backup)
         closest_lanes(lanes, n, law, best_backup, separation, slack)
         for i in range(count):
             p = order[start + i]
@@ -461,7 +462,7 @@ def certified_rows(pairs, errors, law, separation, plans, slack, backup):  # pra
         for b in range(3):
             for lane in range(n):
                 change[lane] = (b - 1.0) * law.step_mps
-            bound_lanes(lanes, n, law, lanes.plan[b])
+            bound_lanes(lanes, n, law, lanes.plan[b], b != 1)
         for i in range(count):
             for plan in range(NUM_PLANS):
                 bounds[order[start + i], plan] = lanes.plan[plan % 3, 3 * i + plan // 3]

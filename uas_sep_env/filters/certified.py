@@ -70,16 +70,26 @@ class CertifiedAssessment(NamedTuple):
     backup: torch.Tensor
 
 
-def _rates(pairs: PairList, R_max: Parameter, values: torch.Tensor | None, per_row: bool) -> torch.Tensor:
-    """``(Q,)`` bound rate of the observer (``per_row``) or of the intruder of each pair."""
+def _rates(pairs: PairList, R_max: Parameter, values: torch.Tensor | None, per_row: bool) -> float | torch.Tensor:
+    """``(Q,)`` float64 bound rate of the observer (``per_row``) or of the intruder of each pair,
+    or one number when it is the same for every pair (``R_max`` a number or a 0-d tensor, no
+    per-aircraft bounds); either way rounded to the rows' dtype first."""
     like = pairs.r_east
     if values is None:
         rate = pairs.pair_parameter(R_max, "R_max")
-        return torch.as_tensor(rate, dtype=like.dtype, device=like.device).expand_as(like)
+        if not isinstance(rate, torch.Tensor) or rate.ndim == 0:
+            return float(torch.as_tensor(rate, dtype=like.dtype))
+        return rate.to(like.dtype).to(torch.float64)
     values = values.to(device=like.device, dtype=like.dtype)
     if per_row:
-        return values.reshape(-1).index_select(0, pairs.row)
-    return values.reshape(-1).index_select(0, pairs.row * pairs.num_slots + pairs.slot)
+        return values.reshape(-1).index_select(0, pairs.row).to(torch.float64)
+    return values.reshape(-1).index_select(0, pairs.row * pairs.num_slots + pairs.slot).to(torch.float64)
+
+
+def _array(value: float | torch.Tensor, count: int) -> np.ndarray:
+    if isinstance(value, torch.Tensor):
+        return np.ascontiguousarray(value.cpu().numpy())
+    return np.full(count, value)
 
 
 def plan_errors(pairs: PairList, R_max: Parameter, bounds: GNSSBounds, own_R_max: torch.Tensor | None = None,
@@ -88,7 +98,9 @@ def plan_errors(pairs: PairList, R_max: Parameter, bounds: GNSSBounds, own_R_max
     """The error radii of every pair (module docstring): ``sqrt(2) (delta_p,i + delta_p,j)`` (m)
     and ``e_v`` (m/s), from ``R_max`` (number or per-batch-row tensor) or the per-aircraft
     bounds ``own_R_max (..., N)`` / ``intruder_R_max (..., N, K)``; ``intruder_change_mps``
-    widens the intruder's speed interval (``"one_change"``: one action).
+    widens the intruder's speed interval (``"one_change"``: one action). The arithmetic is in
+    float64, on numbers where a rate is the same for every pair (the same roundings as on
+    tensors).
 
     Raises:
         ValueError: heading uncertainty (``bounds.kappa_heading_rad > 0``): the bound assumes
@@ -97,14 +109,14 @@ def plan_errors(pairs: PairList, R_max: Parameter, bounds: GNSSBounds, own_R_max
     if bounds.kappa_heading_rad > 0:
         raise ValueError(f"the certified filter assumes exact headings; got bounds.kappa_heading_rad = "
                          f"{bounds.kappa_heading_rad} (use 0)")
-    ri = _rates(pairs, R_max, own_R_max, True).to(torch.float64)
-    rj = _rates(pairs, R_max, intruder_R_max, False).to(torch.float64)
+    ri = _rates(pairs, R_max, own_R_max, True)
+    rj = _rates(pairs, R_max, intruder_R_max, False)
     position = math.sqrt(2.0) * (ri + rj) * bounds.kappa_pos_m
     dvi, dvj = ri * bounds.kappa_speed_mps, rj * bounds.kappa_speed_mps + intruder_change_mps
     cos_gap = torch.cos(pairs.own_heading.to(torch.float64) - pairs.heading.to(torch.float64)).abs()
     speed = torch.sqrt(dvi * dvi + dvj * dvj + 2.0 * dvi * dvj * cos_gap)
-    return plan_kernel.PlanErrors(np.ascontiguousarray(position.cpu().numpy()),
-                                  np.ascontiguousarray(speed.cpu().numpy()))
+    count = pairs.row.shape[0]
+    return plan_kernel.PlanErrors(_array(position, count), _array(speed, count))
 
 
 def certified_assessment(pairs: PairList, R_max: Parameter, *, horizon_s: int, bounds: GNSSBounds,

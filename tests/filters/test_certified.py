@@ -14,13 +14,13 @@ import math
 import numpy as np
 import pytest
 import torch
-from filter_cases import rows
+from filter_cases import random_rows, rows
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from uas_sep_env.bounds import GNSSBounds
 from uas_sep_env.constants import MAX_SPEED_MPS, MIN_SPEED_MPS, SPEED_STEP_MPS
-from uas_sep_env.filters.certified import certified_assessment
+from uas_sep_env.filters.certified import certified_assessment, plan_errors
 from uas_sep_env.filters.pairs import read_pairs
 from uas_sep_env.layout import ObservationLayout
 from uas_sep_env.stages import CertifiedSafetyFilter, make_filter
@@ -375,3 +375,23 @@ def test_accuracy_bounds_follow_what_each_aircraft_broadcasts() -> None:
     same = CertifiedSafetyFilter(1.0, aircraft_bounds="accuracy", layout=LAYOUT).filter(
         observation, codes, intruder_ids=ids, remote_id=unknown)[1].slack[0]
     assert torch.allclose(same, wide)  # an unknown accuracy falls back to R_max
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("seed", range(4))
+def test_error_radii_of_one_rate_equal_those_of_the_same_rate_per_aircraft_bit_for_bit(seed: int,
+                                                                                      dtype: torch.dtype) -> None:
+    """A rate shared by every pair is computed on numbers, per-aircraft rates on tensors: the
+    same roundings (the rate rounded to the rows' dtype, then float64), so the same radii."""
+    o = random_rows(seed, LAYOUT, batch=3, n=5, dtype=dtype)
+    pairs = read_pairs(LAYOUT, o)
+    assert pairs.row.shape[0] > 0
+    for r_max in (0.7, 1.0 / 3.0, torch.tensor(0.45)):
+        own = torch.full(o.shape[:-1], float(r_max), dtype=torch.float64)
+        intruder = torch.full((*o.shape[:-1], K), float(r_max), dtype=torch.float64)
+        for change in (0.0, SPEED_STEP_MPS):
+            shared = plan_errors(pairs, r_max, KAPPA, intruder_change_mps=change)
+            per_aircraft = plan_errors(pairs, r_max, KAPPA, own, intruder, change)
+            assert np.array_equal(shared.position_m, per_aircraft.position_m)
+            assert np.array_equal(shared.speed_mps, per_aircraft.speed_mps)
+            assert shared.position_m.dtype == np.float64 and shared.position_m.shape == (pairs.row.shape[0],)

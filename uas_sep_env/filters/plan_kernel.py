@@ -110,7 +110,8 @@ LANE_BLOCK = 128
 
 class PlanLanes(NamedTuple):
     """Work arrays of :func:`predictive_rows`, one lane per (pair, first code) of a block of
-    :data:`LANE_BLOCK` pairs (float64 ``(3 LANE_BLOCK,)``; ``plan`` ``(3, 3 LANE_BLOCK)``).
+    :data:`LANE_BLOCK` pairs, lane ``a count + i`` for first code ``a`` of the block's pair ``i``
+    (float64 ``(3 LANE_BLOCK,)``; ``plan`` ``(3, 3 LANE_BLOCK)``).
 
     Attributes:
         ci, si: Own heading's cosine and sine.
@@ -202,18 +203,19 @@ def speed_order(speed, law):  # pragma: no cover - compiled by numba
 
 
 def fill_lanes(pairs, order, start, count, law, lanes):  # pragma: no cover - compiled by numba
-    """Lanes ``3 i + a`` of :class:`PlanLanes` for the pairs ``order[start + i]``
-    (``i < count``) and first codes ``a``: the pair's directions and intruder velocity, the first code's speed
-    ``v1 = speed_after(v0, a - 1)`` and the first sample ``p(1) = r + dt (v1 d_i - u)``."""
+    """Lanes ``a count + i`` of :class:`PlanLanes` for the pairs ``order[start + i]``
+    (``i < count``) and first codes ``a``: the pair's directions and intruder velocity, the
+    first code's speed ``v1 = speed_after(v0, a - 1)`` and the first sample
+    ``p(1) = r + dt (v1 d_i - u)``."""
     dt = law.dt_s
     lci, lsi, lux, luy, lv1, fx, fy = lanes.ci, lanes.si, lanes.ux, lanes.uy, lanes.v1, lanes.fx, lanes.fy
-    for i in range(count):
-        p = order[start + i]
-        ci, si = pairs.ci[p], pairs.si[p]
-        ux = pairs.speed[p] * pairs.cj[p]
-        uy = pairs.speed[p] * pairs.sj[p]
-        for a in range(3):
-            lane = 3 * i + a
+    for a in range(3):
+        for i in range(count):
+            p = order[start + i]
+            lane = a * count + i
+            ci, si = pairs.ci[p], pairs.si[p]
+            ux = pairs.speed[p] * pairs.cj[p]
+            uy = pairs.speed[p] * pairs.sj[p]
             v1 = speed_after(pairs.own_speed[p], a - 1.0, law)
             lci[lane], lsi[lane], lux[lane], luy[lane], lv1[lane] = ci, si, ux, uy, v1
             fx[lane] = pairs.r_east[p] + dt * (v1 * ci - ux)
@@ -262,30 +264,29 @@ def walk_lanes(lanes, n, law, out, moves):  # pragma: no cover - compiled by num
 def closest_lanes(lanes, n, law, best_backup, separation, slack):  # pragma: no cover - numba
     """``slack[lane]`` = ``sqrt(closest_sq) - separation`` of each lane's first code, with
     ``closest_sq = max_b min_k |r_ab(k)|^2`` over the backups (``best_backup``: the walks
-    ``lanes.plan[0..2]`` of decelerate, hold, accelerate) or the code held (``lanes.plan[0]``)."""
+    ``lanes.plan[0..2]`` of decelerate, hold, accelerate) or the code held (``lanes.plan[0]``).
+    Branch-free (every case computed, one selected), so that the loop vectorises."""
     fx, fy, ci, si, ux, uy = lanes.fx, lanes.fy, lanes.ci, lanes.si, lanes.ux, lanes.uy
-    low, high, plan = law.low_mps, law.high_mps, lanes.plan
+    low, high, plan, one_step = law.low_mps, law.high_mps, lanes.plan, law.steps == 1
     for lane in range(n):
         px, py = fx[lane], fy[lane]
         # After the first step every plan moves p(1) by sums of steps (v d_i - u) dt with v in
         # the envelope: a triangle with apex p(1) and edges along (low d_i - u), (high d_i - u).
         # When p(1) makes a non-negative product with both edges the apex is the triangle's
         # point nearest the origin, so every backup's least sample is the first one.
-        if law.steps == 1 or (px * (low * ci[lane] - ux[lane]) + py * (low * si[lane] - uy[lane]) >= 0.0
-                              and px * (high * ci[lane] - ux[lane]) + py * (high * si[lane] - uy[lane]) >= 0.0):
-            sq = px * px + py * py
-        elif not best_backup:
-            sq = plan[0, lane]
-        else:
-            # max over the backups in the release's order (hold, the backup that moves the own
-            # aircraft away along its track first -- r.d_i > 0: the intruder is behind --, the
-            # other): equal values have equal bits.
-            sq = plan[1, lane]
-            first = 2 if px * ci[lane] + py * si[lane] > 0.0 else 0
-            value = plan[first, lane]
-            sq = value if value > sq else sq
-            value = plan[2 - first, lane]
-            sq = value if value > sq else sq
+        slow = px * (low * ci[lane] - ux[lane]) + py * (low * si[lane] - uy[lane]) >= 0.0
+        fast = px * (high * ci[lane] - ux[lane]) + py * (high * si[lane] - uy[lane]) >= 0.0
+        # The max over the backups in the release's order (hold, the backup that moves the own
+        # aircraft away along its track first -- r.d_i > 0: the intruder is behind --, the
+        # other): equal values have equal bits.
+        behind = px * ci[lane] + py * si[lane] > 0.0
+        first = plan[2, lane] if behind else plan[0, lane]
+        second = plan[0, lane] if behind else plan[2, lane]
+        best = plan[1, lane]
+        best = first if first > best else best
+        best = second if second > best else best
+        sq = best if best_backup else plan[0, lane]
+        sq = px * px + py * py if one_step or (slow & fast) else sq
         slack[lane] = math.sqrt(sq if sq > 0.0 else 0.0) - separation
 
 
@@ -355,19 +356,17 @@ def diverging_bound(rx, ry, ux, uy, ci, si, law, e0, ev):  # pragma: no cover - 
 
 
 def certified_lanes(pairs, errors, order, start, count, law, lanes):  # pragma: no cover - numba
-    """Lanes ``3 i + a`` of :class:`PlanLanes` for the certified filter's pairs
+    """Lanes ``a count + i`` of :class:`PlanLanes` for the certified filter's pairs
     ``order[start + i]`` (``i < count``) and first codes ``a``: directions, intruder velocity, error
     radii, the first code's speed and the start ``r`` (at ``t = 0``, in ``fx, fy``)."""
     lci, lsi, lux, luy, lv1, fx, fy, le0, lev = lanes.ci, lanes.si, lanes.ux, lanes.uy, lanes.v1, lanes.fx, \
         lanes.fy, lanes.e0, lanes.ev
-    for i in range(count):
-        p = order[start + i]
-        ci, si = pairs.ci[p], pairs.si[p]
-        ux = pairs.speed[p] * pairs.cj[p]
-        uy = pairs.speed[p] * pairs.sj[p]
-        for a in range(3):
-            lane = 3 * i + a
-            lci[lane], lsi[lane], lux[lane], luy[lane] = ci, si, ux, uy
+    for a in range(3):
+        for i in range(count):
+            p = order[start + i]
+            lane = a * count + i
+            lci[lane], lsi[lane] = pairs.ci[p], pairs.si[p]
+            lux[lane], luy[lane] = pairs.speed[p] * pairs.cj[p], pairs.speed[p] * pairs.sj[p]
             lv1[lane] = speed_after(pairs.own_speed[p], a - 1.0, law)
             fx[lane], fy[lane] = pairs.r_east[p], pairs.r_north[p]
             le0[lane], lev[lane] = errors.position_m[p], errors.speed_mps[p]
@@ -434,14 +433,14 @@ def predictive_rows(pairs, law, best_backup, separation, worst):  # pragma: no c
         fill_lanes(pairs, order, start, count, law, lanes)
         for walk in range(3 if best_backup else 1):
             for lane in range(n):  # backup ``walk`` (best_backup), else the first code held
-                change[lane] = ((walk if best_backup else lane % 3) - 1.0) * law.step_mps
+                change[lane] = ((walk if best_backup else lane // count) - 1.0) * law.step_mps
             walk_lanes(lanes, n, law, lanes.plan[walk], walk != 1 or not best_backup)
         closest_lanes(lanes, n, law, best_backup, separation, slack)
         for i in range(count):
             p = order[start + i]
             if pairs.constrain[p]:
                 for code in range(3):
-                    lower_rows(worst, pairs.row[p], code, slack[3 * i + code])
+                    lower_rows(worst, pairs.row[p], code, slack[code * count + i])
 
 
 def certified_rows(pairs, errors, law, separation, plans, slack, backup):  # pragma: no cover - numba
@@ -465,7 +464,7 @@ def certified_rows(pairs, errors, law, separation, plans, slack, backup):  # pra
             bound_lanes(lanes, n, law, lanes.plan[b], b != 1)
         for i in range(count):
             for plan in range(NUM_PLANS):
-                bounds[order[start + i], plan] = lanes.plan[plan % 3, 3 * i + plan // 3]
+                bounds[order[start + i], plan] = lanes.plan[plan % 3, (plan // 3) * count + i]
     for p in range(q):
         r = pairs.row[p]
         if p == 0 or pairs.row[p - 1] != r:

@@ -1,12 +1,13 @@
 """Whole-step cost of stage stacks on the batched TorchRL env, paired with the bare step.
 
-``filter_overhead.py`` judges each stage on its own time; this script measures what a user
-pays per ``env.step``: the bare env and each stack (degradation; + observation filter; + CBF
-filter; + CBF filter + observation filter; + predictive filter; + certified filter) share one
-base env flown ``--warmup`` steps into dense traffic, and are stepped in alternation (the
-order rotates every round), so each stack's step can be paired with the bare step of the
-same round. It prints the minimum and median step time and the median of the paired
-differences, the figure least moved by a machine whose load drifts during the run.
+What a user pays per ``env.step`` for each stage stack: the bare env and each stack
+(degradation; + observation filter; + CBF filter; + CBF filter + observation filter;
++ predictive filter; + certified filter; each per-aircraft threat model), each on a base env
+of its own, seeded alike and flown ``--warmup`` steps into dense traffic (the transforms hand
+their stages to that env's simulator at the first reset), are stepped in alternation (the
+order rotates every round), so each stack's sustained step time can be paired with the bare
+step time of the same round. It prints the minimum and median step time and the median of
+the paired differences, the figure least moved by a machine whose load drifts during the run.
 
 Usage::
 
@@ -34,7 +35,7 @@ from uas_sep_env.filters import (
     PredictiveFilterTransform,
 )
 from uas_sep_env.keys import ACTION_KEY
-from uas_sep_env.stages import make_filter
+from uas_sep_env.stages import make_filter, make_threat
 from uas_sep_env.stages.torchrl import StageTransform
 
 STACKS: dict[str, Callable[[], Transform]] = {
@@ -47,6 +48,10 @@ STACKS: dict[str, Callable[[], Transform]] = {
     "degradation + predictive": lambda: Compose(GNSSDegradationTransform(R=0.5), PredictiveFilterTransform(R_max=0.5)),
     "degradation + certified": lambda: Compose(GNSSDegradationTransform(R=0.5),
                                                StageTransform(make_filter("certified", 1.0))),
+    "gauss_markov": lambda: StageTransform(make_threat("gauss_markov", R=0.5)),
+    "dropout": lambda: StageTransform(make_threat("dropout", R=0.5)),
+    "heading": lambda: StageTransform(make_threat("heading", R=0.5)),
+    "spoofing": lambda: StageTransform(make_threat("spoofing", R=0.5)),
 }
 
 
@@ -61,15 +66,17 @@ def measure(batch: int, warmup: int, rounds: int, steps: int,
     """Per-round mean step times (ms) of the bare env and each stack named in ``stacks``
     (with ``given``, also each stack given to the simulator, ``UASSepTorchEnv(stages=...)``,
     flown into the same traffic by the same seed and actions)."""
-    base = UASSepTorchEnv(num_envs=batch, seed=0, validate_actions=False)
-    envs = {"bare env": base, **{name: TransformedEnv(base, STACKS[name]()) for name in stacks}}
+    def base() -> UASSepTorchEnv:
+        return UASSepTorchEnv(num_envs=batch, seed=0, validate_actions=False)
+
+    envs = {"bare env": base(), **{name: TransformedEnv(base(), STACKS[name]()) for name in stacks}}
     own = {f"{name} [stages=]": UASSepTorchEnv(num_envs=batch, seed=0, validate_actions=False,
                                                stages=_stages_of(STACKS[name]()))
            for name in (stacks if given else ())}
     envs.update(own)
     tds = {name: env.reset() for name, env in envs.items()}
-    hold = torch.ones(batch, base.n_flights, dtype=torch.long)
-    for name in ["bare env", *own]:
+    hold = torch.ones(batch, envs["bare env"].n_flights, dtype=torch.long)
+    for name in envs:
         td = tds[name]
         for _ in range(warmup):
             td[ACTION_KEY] = hold
@@ -93,8 +100,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--batch", type=int, default=256)
     parser.add_argument("--warmup", type=int, default=400, help="steps into dense traffic")
-    parser.add_argument("--rounds", type=int, default=40)
-    parser.add_argument("--steps", type=int, default=2, help="steps per stack per round")
+    parser.add_argument("--rounds", type=int, default=30)
+    parser.add_argument("--steps", type=int, default=10, help="sustained steps per stack per round")
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
     parser.add_argument("--given", action="store_true",
                         help="also time each stack given to the simulator (UASSepTorchEnv(stages=...))")

@@ -38,9 +38,8 @@ from uas_sep_env.safety import NMACEvents, SafetyTracker
 from uas_sep_env.scenario import Scenario
 from uas_sep_env.schedule import sample_spawn_times
 from uas_sep_env.sensing import SensedTraffic, resolve_kernel, sense, sense_arrays
-from uas_sep_env.sensing_filter import SensingFilter, SensingPlan
+from uas_sep_env.sensing_filter import SensingPlan
 from uas_sep_env.sensing_kernel import KernelFilters, KernelThreat
-from uas_sep_env.sensing_threat import SensingThreat
 from uas_sep_env.validation import check_device
 from uas_sep_env.zones import ZoneMap
 
@@ -102,6 +101,8 @@ class StagePipeline(Protocol):
 
     def attach(self, airspace: BatchedAirspace) -> None: ...
 
+    def hand(self, stages: Sequence[Any], owner: object | None = None) -> bool: ...
+
     def sensing_plan(self) -> SensingPlan | None: ...
 
     def observed(self, result: StepResult, restarted: torch.Tensor | None, partial: bool) -> None: ...
@@ -114,9 +115,8 @@ class StepResult:
     """What one step (or reset) produced, all on the simulator's device.
 
     Attributes:
-        observation: ``(B, N, layout.size)`` observation rows: the true state, or where a
-            stage adapter set a sensing threat, the rows it wrote
-            (:meth:`BatchedAirspace.sense_under`).
+        observation: ``(B, N, layout.size)`` observation rows: the true state, or with
+            ``stages``, the stack's output.
         active: ``(B, N)`` bool, aircraft flying after the step (their rows are meaningful).
         reward: ``(B, N)`` per-aircraft reward (zero for aircraft that did not act).
         acted: ``(B, N)`` bool, aircraft that were flying when the action was applied.
@@ -196,13 +196,13 @@ class BatchedAirspace:
     row that stages (threat models, filters) derive their random numbers from, so every
     random draw of an episode follows from the env seed alone.
 
-    **Sensing threats and filters.** A stage adapter directly on the simulator may set a
-    :class:`~uas_sep_env.sensing_threat.SensingThreat` and a chain of
-    :class:`~uas_sep_env.sensing_filter.SensingFilter` (:meth:`sense_under`): the fused sensing
-    pass then writes :attr:`observation` already degraded (and filtered), and leaves the
+    **Stages in the sensing pass.** The stage plan's leading threat and safety filters with a
+    sensing form (:class:`~uas_sep_env.sensing_threat.SensingThreat`,
+    :class:`~uas_sep_env.sensing_filter.SensingFilter`) run inside the fused sensing pass,
+    which then writes :attr:`observation` already degraded (and filtered) and leaves the
     action filters' assessments (:meth:`assessment`), equal bit for bit to the stages applied
-    afterwards, at a fraction of the cost. :meth:`rows_sensed_under` says which rows carry it
-    and :meth:`true_observation` gives the truth's rows; the state itself (positions, speeds,
+    afterwards, at a fraction of the cost. Wrappers directly on an env hand their stages to
+    the plan when they are built (:meth:`hand_stages`). The state itself (positions, speeds,
     separations, NMACs) is never touched.
 
     ``last_nmac`` holds the :class:`~uas_sep_env.safety.NMACEvents` that began in the last
@@ -316,9 +316,8 @@ class BatchedAirspace:
         self._kept: tuple[torch.Tensor | np.ndarray, ...] | None = None
         self._zone_map: ZoneMap | None | bool = False  # False: not computed for these scenarios
         self._buffers = RecycledBuffers()
-        self._record_buffers = RecycledBuffers()  # the recorded pairs' storage (sense_under(record=True))
         self._assessment_buffers = RecycledBuffers()  # the sensing filters' assessments (handed out)
-        # The sensing plan set by an adapter (sense_under), and what each row carries.
+        # The part of the stage plan the sensing pass applies, and the assessments it left.
         self._planned = PlannedSensing(b, n)
         self.last_nmac = NMACEvents(torch.zeros(0, 3, dtype=torch.long, device=self.device),
                                     torch.zeros_like(self.active))
@@ -395,64 +394,29 @@ class BatchedAirspace:
                                          torch.div(row, self.n_flights, rounding_mode="floor"))
         return self._slot_index
 
-    # ------------------------------------------------------------------ sensing threats
-    def sense_under(self, threat: SensingThreat | SensingPlan | None, record: bool = False,
-                    filters: tuple[SensingFilter, ...] = ()) -> bool:
-        """Write the observation rows of every sensing pass from now on (steps and resets)
-        under ``threat`` (``None``: the truth) and then the safety ``filters`` in order (see
-        :mod:`uas_sep_env.sensing_threat`, :mod:`uas_sep_env.sensing_filter`), or under a
-        whole :class:`~uas_sep_env.sensing_filter.SensingPlan`; with neither, the truth
-        again. With ``record``, a step's pass also keeps its kept pairs' columns as a stage
-        after it would gather them (:meth:`recorded_pairs`).
-
-        Returns:
-            Whether it applies here: only the fused CPU kernel degrades while it senses (then
-            :meth:`rows_sensed_under` says which rows carry it), and only a simulator built
-            without ``stages`` (one built with them keeps its own plan). Otherwise nothing is set.
-
-        Raises:
-            ValueError: a threat or filter for another number of rows.
-        """
-        if self.stages is not None:  # built with its stack: that plan stays (adapters above run post hoc)
-            return threat is None and not filters
-        if isinstance(threat, SensingPlan):
-            plan = threat
-        else:
-            plan = SensingPlan(threat, tuple(filters)) if threat is not None or filters else None
-        if plan is not None and plan.num_rows != self.num_envs:
-            raise ValueError(f"the sensing plan covers {plan.num_rows} rows; this simulator has "
-                             f"{self.num_envs}")
-        if plan is not None and (self.kernel != "fused" or plan.dtype != _NUMPY_DTYPES.get(self.dtype)):
-            plan = None
-        self._planned.set(plan, record)
-        return plan is not None or (threat is None and not filters)
-
-    @property
-    def sensing_plan(self) -> SensingPlan | None:
-        """The plan set by :meth:`sense_under` (``None``: the truth)."""
-        return self._planned.plan
-
-    def recorded_pairs(self) -> tuple[tuple[np.ndarray, ...], np.ndarray, np.ndarray] | None:
-        """``(kept, columns (5, Q_k), directions (4, Q_k))`` of the current observation's kept
-        pairs, kept by a step sensed under a threat with ``record``
-        (:class:`~uas_sep_env.sensing.HostSensing`): ``kept`` the ``(batch row, owner, rank,
-        flat row)`` arrays behind :meth:`slot_index`, in its order; ``None`` otherwise, and
-        after any other sensing pass."""
-        recorded = self._planned.recorded
-        if recorded is None or self._kept is None:
-            return None
-        return (self._kept, *recorded)
-
-    def rows_sensed_under(self, threat: SensingThreat | SensingPlan | None) -> np.ndarray:
-        """``(B,)`` bool: the rows whose current observation was written under ``threat``
-        (a matching one, :meth:`SensingThreat.matches`; a threat alone is the plan of that
-        threat without filters; ``None``: the truth)."""
-        plan = SensingPlan(threat) if isinstance(threat, SensingThreat) else threat
-        return self._planned.rows_under(plan)
+    # ------------------------------------------------------------------ stages
+    def hand_stages(self, stages: Sequence[Any], owner: object | None = None,
+                    plan: StagePipeline | None = None) -> StagePipeline:
+        """Make ``stages`` (stage objects an adapter directly on this simulator owns, innermost
+        first) the stages the simulator runs after the ones it was built with, replacing those
+        handed before (:meth:`uas_sep_env.stages.plan.StagePlan.hand`); called when a wrapper
+        stack is built, never per step. A change takes effect at the next :meth:`reset` (a
+        step before it raises). ``owner``: the object whose stages these are (a TorchRL
+        env); another owner's, while it lives, are not replaced (``ValueError``). ``plan``:
+        the (empty) plan to start from when the simulator was built without ``stages``.
+        Returns the simulator's plan."""
+        if self.stages is None:
+            if plan is None:
+                raise ValueError("this simulator was built without stages: pass an empty plan to start from")
+            plan.attach(self)
+            self.stages = plan
+        if self.stages.hand(stages, owner):
+            self._needs_reset = True
+        return self.stages
 
     def assessment(self, plan: SensingPlan, position: int) -> tuple[torch.Tensor, torch.Tensor] | None:
         """``(slack (B, N, 3), least barrier (B, N))`` the action filter at ``position`` of
-        ``plan`` left in the passes under it (valid for ``rows_sensed_under(plan)``; see
+        ``plan`` left in the passes under it (see
         :meth:`uas_sep_env.planned_sensing.PlannedSensing.assessment`)."""
         kept = self._planned.assessment(plan, position)
         if kept is None:
@@ -461,10 +425,10 @@ class BatchedAirspace:
         return kept[0].view(b, n, 3), kept[1].view(b, n)
 
     def true_observation(self) -> torch.Tensor:
-        """``(B, N, F)`` observation rows of the current state as the truth: :attr:`observation`
-        itself, or, where rows were written under a sensing plan, a fresh sensing pass
-        without it (nothing of the simulator changes)."""
-        if not self._planned.any_planned:
+        """``(B, N, F)`` observation rows of the current state without any stage:
+        :attr:`observation` itself, or with ``stages``, a fresh sensing pass without them
+        (nothing of the simulator changes)."""
+        if self.stages is None:
             return self.observation
         return sense(self.layout, *self._sensing_inputs(), self.kernel).observation
 
@@ -501,7 +465,7 @@ class BatchedAirspace:
         """Before a sensing pass with ``stages``: the part of the stack the pass applies (its
         parameters are read every pass, so a ``(B,)`` tensor edited in place is noticed)."""
         if self.stages is not None:
-            self._planned.set(self.stages.sensing_plan(), False)
+            self._planned.plan = self.stages.sensing_plan()
 
     def _reset_rows(self, rows: torch.Tensor) -> StepResult:
         """:meth:`reset` of the ``(B,)`` bool mask ``rows``, without the stages after the pass."""
@@ -597,7 +561,6 @@ class BatchedAirspace:
         (``(R,)`` long) or all rows, under the sensing threat set (if any)."""
         # Whole-batch observations come from recycled storage (never one still referenced).
         buffers = self._buffers if rows is None else None
-        self._planned.recorded = None
         index = None if rows is None else rows.cpu().numpy()
         threat, filters = self._sensing_plan(index)
         sensed = sense(self.layout, *self._sensing_inputs(rows), self.kernel, buffers, threat, filters)
@@ -704,9 +667,7 @@ class BatchedAirspace:
                                "position_m": position, "heading_rad": heading})
         threat, filters = self._sensing_plan(None)
         sensed = sense_arrays(self.layout, position, active, speed_after, heading, to_goal, previous,
-                              self._buffers, threat, self._planned.record, self._record_buffers, filters,
-                              self._assessment_buffers)
-        self._planned.recorded = sensed.recorded
+                              self._buffers, threat, filters, self._assessment_buffers)
         self._planned.keep_assessment(None, sensed.assessed)
         nmac, nmac_started, nmac_count = self.safety.update_arrays(*sensed.pairs[:4])
         self.last_nmac = nmac

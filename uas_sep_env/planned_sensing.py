@@ -1,13 +1,12 @@
-"""The simulator's side of sensing under a plan: what an adapter set, and what each row carries.
+"""The simulator's side of sensing under its stage plan: the part of the plan the fused pass
+applies, as the kernel takes it, and what the pass left for the action filters.
 
-An adapter whose stages sit directly on the simulator sets a
-:class:`~uas_sep_env.sensing_filter.SensingPlan` (a threat, then safety filters) around its
-call into the env; every fused sensing pass then writes its rows under it
-(:mod:`uas_sep_env.sensing_threat`, :mod:`uas_sep_env.sensing_filter`). :class:`PlannedSensing`
-keeps that plan, turns it into the kernel's arguments for the rows being sensed, records which
-rows' current observation was written under which plan (a reset may sense some rows only), and
-keeps what the pass left for the adapters: the kept pairs' columns for the next post-hoc stage
-and the action filters' assessments (per-code slack, least barrier) of every row.
+Before every pass the simulator sets :attr:`PlannedSensing.plan` from its
+:class:`~uas_sep_env.stages.plan.StagePlan` (a threat, then safety filters; ``None``: the
+truth); every fused sensing pass then writes its rows under it (:mod:`uas_sep_env.sensing_threat`,
+:mod:`uas_sep_env.sensing_filter`). :class:`PlannedSensing` turns that plan into the kernel's
+arguments for the rows being sensed and keeps the action filters' assessments (per-code slack,
+least barrier) of every row.
 """
 
 from __future__ import annotations
@@ -30,47 +29,20 @@ class PlannedSensing:
     """The sensing plan of one simulator of ``num_envs`` rows ``n`` aircraft wide.
 
     Attributes:
-        plan: The plan set (``None``: the truth).
-        record: Keep the kept pairs' columns of each step's pass (:attr:`recorded`).
-        recorded: ``(columns (5, Q_k), directions (4, Q_k))`` of the last step's pass with
-            ``record``, else ``None``.
+        plan: The plan the next pass writes under (``None``: the truth).
     """
 
     def __init__(self, num_envs: int, num_aircraft: int) -> None:
         self.num_envs, self.num_aircraft = num_envs, num_aircraft
         self.plan: SensingPlan | None = None
-        self.record = False
-        self.recorded: tuple[np.ndarray, np.ndarray] | None = None
-        self._sensed_under: list[tuple[SensingPlan, np.ndarray]] = []  # (plan, (B,) rows)
         self._directions = HeadingDirections()
-        # The assessments of the plan each row was last sensed under: (plan, slack (S, B N, 3),
-        # least barrier (S, B N)); rows sensed under another plan hold stale values.
+        # The assessments of the plan's last passes: (plan, slack (S, B N, 3), least barrier
+        # (S, B N)); rows a pass under another plan wrote hold stale values.
         self._assessed: tuple[SensingPlan, torch.Tensor, torch.Tensor] | None = None
 
-    def set(self, plan: SensingPlan | None, record: bool) -> None:
-        self.plan, self.record = plan, bool(record) and plan is not None
-
-    @property
-    def any_planned(self) -> bool:
-        """Whether some row's current observation was written under a plan."""
-        return bool(self._sensed_under)
-
-    def rows_under(self, plan: SensingPlan | None) -> np.ndarray:
-        """``(B,)`` bool: the rows whose current observation was written under ``plan`` (a
-        matching one; ``None``: the truth)."""
-        if plan is None:
-            truth = np.ones(self.num_envs, dtype=bool)
-            for _, rows in self._sensed_under:
-                truth &= ~rows
-            return truth
-        for written, rows in self._sensed_under:
-            if plan.matches(written):
-                return rows.copy()
-        return np.zeros(self.num_envs, dtype=bool)
-
     def assessment(self, plan: SensingPlan, position: int) -> tuple[torch.Tensor, torch.Tensor] | None:
-        """``(slack (B N, 3), least barrier (B N,))`` of the filter at ``position`` of ``plan``,
-        valid for :meth:`rows_under` ``(plan)``; ``None`` where no pass under it assessed."""
+        """``(slack (B N, 3), least barrier (B N,))`` of the filter at ``position`` of ``plan``;
+        ``None`` where no pass under it assessed."""
         kept = self._assessed
         if kept is None or not kept[0].matches(plan):
             return None
@@ -80,17 +52,15 @@ class PlannedSensing:
                       stream_base: Callable[[int, np.ndarray | None], np.ndarray]
                       ) -> tuple[KernelThreat | None, KernelFilters | None]:
         """The plan for the batch rows ``index`` (all if ``None``) as the sensing kernel takes it
-        (``(None, None)``: the truth), recorded as those rows' plan. ``heading()`` gives the
-        ``(B, N)`` headings (rad) of every row; ``stream_base(salt, index)`` those rows' stream
-        bases (:meth:`uas_sep_env.core.BatchedAirspace._stream_base`)."""
+        (``(None, None)``: the truth). ``heading()`` gives the ``(B, N)`` headings (rad) of every
+        row; ``stream_base(salt, index)`` those rows' stream bases
+        (:meth:`uas_sep_env.core.BatchedAirspace._stream_base`)."""
         plan = self.plan
-        self._note(plan, index)
         if plan is None:
             return None, None
         threat = plan.threat
         filters = plan.kernel_filters(index)
-        needs_directions = self.record or filters is not None or (threat is not None and threat.model != "uniform")
-        if needs_directions:
+        if filters is not None or (threat is not None and threat.model != "uniform"):
             all_headings = heading()
             rows = all_headings if index is None else all_headings[index]
             cos, sin = self._directions.of(rows, whole_batch=index is None)
@@ -126,24 +96,3 @@ class PlannedSensing:
         full_slack[:, flat] = slack
         full_least[:, flat] = least
         self._assessed = (plan, full_slack, full_least)
-
-    def _note(self, plan: SensingPlan | None, index: np.ndarray | None) -> None:
-        """Record that the batch rows ``index`` (all if ``None``) are now written under ``plan``
-        (``None``: the truth)."""
-        if index is None:
-            self._sensed_under = [] if plan is None else [(plan, np.ones(self.num_envs, dtype=bool))]
-            return
-        kept = []
-        for written, mask in self._sensed_under:
-            mask = mask.copy()
-            mask[index] = False
-            if plan is not None and plan.matches(written):
-                mask[index] = True
-                plan = None  # recorded
-            if mask.any():
-                kept.append((written, mask))
-        if plan is not None:
-            mask = np.zeros(self.num_envs, dtype=bool)
-            mask[index] = True
-            kept.append((plan, mask))
-        self._sensed_under = kept

@@ -324,9 +324,6 @@ class HostSensing(NamedTuple):
             fields of :class:`InRangePairs`.
         kept: ``(row, own_slot, rank, row * N + own_slot)`` ``(Q_k,)`` int64 arrays of the
             filled intruder slots.
-        recorded: With ``record``: ``(columns (5, Q_k), directions (4, Q_k))`` of the kept
-            pairs as a fused pair kernel would gather them from the rows just written
-            (:func:`uas_sep_env.sensing_kernel.sense_rows`); else ``None``.
         assessed: With ``filters``, as in :class:`SensedTraffic`.
     """
 
@@ -335,7 +332,6 @@ class HostSensing(NamedTuple):
     intruder_ids: torch.Tensor | np.ndarray
     pairs: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
     kept: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
-    recorded: tuple[np.ndarray, np.ndarray] | None = None
     assessed: tuple[torch.Tensor, torch.Tensor] | None = None
 
 
@@ -358,8 +354,7 @@ _TORCH_DTYPES = {np.dtype(np.float32): torch.float32, np.dtype(np.float64): torc
 def sense_arrays(layout: ObservationLayout, position_m: np.ndarray, active: np.ndarray, speed: np.ndarray,
                  heading: np.ndarray, to_goal: np.ndarray, previous_action: np.ndarray,
                  buffers: RecycledBuffers | None = None,
-                 threat: KernelThreat | None = None, record: bool = False,
-                 record_buffers: RecycledBuffers | None = None,
+                 threat: KernelThreat | None = None,
                  filters: KernelFilters | None = None,
                  assessment_buffers: RecycledBuffers | None = None) -> HostSensing:
     """:func:`sense` with the fused CPU kernel on NumPy arrays (the simulator's fused step).
@@ -370,9 +365,6 @@ def sense_arrays(layout: ObservationLayout, position_m: np.ndarray, active: np.n
             ``position_m``'s dtype (float32 or float64, as :func:`sense` takes them).
         buffers: Where large observation and id tables come from (then they are tensors).
         threat: Write the rows under the adversarial degradation (see :func:`sense`).
-        record: With ``threat``, also keep the kept pairs' gathered columns
-            (:attr:`HostSensing.recorded`), in storage from ``record_buffers`` (a pool of its
-            own: those buffers are live alongside the observation's).
         filters: Safety filters after ``threat`` (:attr:`HostSensing.assessed`, in storage
             from ``assessment_buffers``: tensors handed out each step, recycled once unreferenced).
     """
@@ -392,11 +384,6 @@ def sense_arrays(layout: ObservationLayout, position_m: np.ndarray, active: np.n
     ids = None
     if buffers is not None and buffers.recycles(rows * n * k, torch.long):
         ids = buffers.full(rows * n * k, -1, torch.long, torch.device("cpu")).view(rows, n, k)
-    store = None
-    if record and threat is not None:  # recycled: its pages are not touched for the first time
-        numel = 9 * rows * n * k
-        store = (record_buffers.empty(numel, _TORCH_DTYPES[position_m.dtype], torch.device("cpu")).numpy()
-                 if record_buffers is not None else np.empty(numel, position_m.dtype))
     assessed = None
     if filters is not None:
         count, cells = filters[0].shape[0], rows * n
@@ -406,7 +393,7 @@ def sense_arrays(layout: ObservationLayout, position_m: np.ndarray, active: np.n
         assessed = (storage[:count * cells * 3].view(count, cells, 3), storage[count * cells * 3:].view(count, cells))
     out = sensing_kernel.sense_rows(position_m, active, speed, heading, to_goal, previous_action,
                                     float(layout.sensing_range_m), k, rows_out,
-                                    _NO_IDS if ids is None else ids.numpy(), threat, store, filters,
+                                    _NO_IDS if ids is None else ids.numpy(), threat, None, filters,
                                     None if assessed is None else (assessed[0].numpy(), assessed[1].numpy()))
     nearest = torch.from_numpy(out[9]).sqrt_()  # torch's sqrt, as the torch path takes it
-    return HostSensing(observation, nearest, out[10] if ids is None else ids, out[:5], out[5:9], out[11], assessed)
+    return HostSensing(observation, nearest, out[10] if ids is None else ids, out[:5], out[5:9], assessed)

@@ -2,14 +2,69 @@
 
 from __future__ import annotations
 
+import dataclasses
+from collections.abc import Callable
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
 import pytest
 import torch
 from torchrl.envs import Transform
 
+from tests.conftest import QUICK
 from uas_sep_env.keys import OBSERVATION_KEY
-from uas_sep_env.stages import _in_sensing as in_sensing
+from uas_sep_env.stages import make_filter, make_threat
+from uas_sep_env.stages import plan as stage_plan
 
-__all__ = ["ShiftIntruders", "random_traffic"]
+__all__ = ["ShiftIntruders", "random_traffic", "all_post_hoc", "SHORT", "NUM_ENVS", "stage_of", "PassThrough",
+           "VectorPassThrough", "assert_same"]
+
+SHORT = dataclasses.replace(QUICK, time_limit_s=60)
+"""Crossing traffic within seconds, episodes of 60 s: rows reset in mid-run."""
+
+NUM_ENVS = 4
+
+
+def stage_of(kind: str, vector: bool) -> Any:
+    """A fresh stage of ``kind`` (per-row parameters on the vector env)."""
+    per_row = torch.tensor([0.3, 0.9, 0.5, 0.0]) if vector else 0.7
+    stages: dict[str, Callable[[], Any]] = {
+        "adversarial": lambda: make_threat("adversarial", R=per_row),
+        "contamination": lambda: make_threat("contamination", R=0.6),
+        "uniform": lambda: make_threat("uniform", R=0.8),
+        "gauss_markov": lambda: make_threat("gauss_markov", R=0.6, sigma_speed_mps=1.0),
+        "dropout": lambda: make_threat("dropout", R=0.5),
+        "observation": lambda: make_filter("observation", R_max=0.5),
+        "weighted": lambda: make_filter("observation", R_max=0.5, aircraft_bounds="accuracy"),
+        "cbf": lambda: make_filter("action", R_max=torch.tensor([0.2, 0.6, 1.0, 0.4]) if vector else 0.6, gamma=0.3),
+        "exact": lambda: make_filter("observation", R_max=0.4, solver="exact"),
+        "predictive": lambda: make_filter("predictive", R_max=0.5),
+    }
+    return stages[kind]()
+
+
+class PassThrough(gym.ObservationWrapper):
+    """A user's wrapper that changes nothing (the stage wrappers outside it run post hoc)."""
+
+    def observation(self, observation: Any) -> Any:
+        return observation
+
+
+class VectorPassThrough(gym.vector.VectorWrapper):
+    """A vector wrapper that is not a stage wrapper (it changes nothing)."""
+
+
+def _bits(x: np.ndarray) -> np.ndarray:
+    x = np.atleast_1d(np.asarray(x))
+    return x.view(np.uint8) if x.dtype.kind == "f" else x
+
+
+def assert_same(a: list[np.ndarray], b: list[np.ndarray]) -> None:
+    """Equal lists of arrays, bit for bit (signed zeros, NaN payloads)."""
+    assert len(a) == len(b)
+    for x, y in zip(a, b, strict=True):
+        assert np.array_equal(_bits(x), _bits(y))
 
 
 def random_traffic(dtype: torch.dtype, seed: int, slowest_mps: float = 7.5
@@ -49,6 +104,6 @@ class ShiftIntruders(Transform):
 
 
 def all_post_hoc(monkeypatch: pytest.MonkeyPatch) -> None:
-    """Every stage post hoc: no adapter finds a sensing form (threat or filter)."""
-    monkeypatch.setattr(in_sensing, "threat_of", lambda stage, airspace: None)
-    monkeypatch.setattr(in_sensing, "filter_of", lambda stage, airspace: None)
+    """Every stage of a plan after the sensing pass: no stage offers a sensing form."""
+    monkeypatch.setattr(stage_plan, "threat_of", lambda stage, airspace: None)
+    monkeypatch.setattr(stage_plan, "filter_of", lambda stage, airspace: None)

@@ -74,14 +74,18 @@ def test_spaces_are_widened_truthfully() -> None:
     layout = env.unwrapped.layout
     col = layout.intruder_column(0, "rel_east")
     speed = layout.own_index("speed")
+    box0 = env.observation_space["observation"]
     degraded = GNSSDegradation(env, R=0.5)
+    box1 = degraded.observation_space["observation"]
     both = ObservationFilter(degraded, R_max=0.25)
-    box0, box1, box2 = (e.observation_space["observation"] for e in (env, degraded, both))
+    box2 = both.observation_space["observation"]
+    # The env below returns the stack's output once the wrappers handed it their stages.
+    assert env.observation_space["observation"] == box2
     # R = 0.5: relative positions +- 2 R kappa_p = 60 m, speeds +- R kappa_v = 1 m/s; then
     # R_max = 0.25 adds 30 m and 0.5 m/s.
     assert box1.high[0, col] - box0.high[0, col] == pytest.approx(60.0)
     assert box2.high[0, col] - box0.high[0, col] == pytest.approx(90.0)
     assert box2.low[0, speed] - box0.low[0, speed] == pytest.approx(-1.5)
     assert both.layout.position_margin_m == pytest.approx(90.0)
-    probabilistic = GNSSDegradation(env, R=0.1, model="contamination")
+    probabilistic = GNSSDegradation(base_env(), R=0.1, model="contamination")
     assert probabilistic.layout.position_margin_m == pytest.approx(120.0)  # full kappa

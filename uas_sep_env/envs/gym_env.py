@@ -18,7 +18,7 @@ from uas_sep_env.reward import RewardFunction
 from uas_sep_env.rng import MAX_SEED
 from uas_sep_env.scenario import Scenario
 from uas_sep_env.stages.base import Stage
-from uas_sep_env.stages.plan import ReportTally, StagePlan
+from uas_sep_env.stages.plan import ReportTally, StagePlan, hand_to
 from uas_sep_env.validation import check_action_codes
 
 from ._build import make_airspace
@@ -171,6 +171,20 @@ class UASSepEnv(gym.Env):
         self._episode_over = True  # until the first reset
         self._renderer = None
         self._last_nmac_positions = np.zeros((0, 2))
+
+    def hand_stages(self, stages: Sequence[Stage]) -> StagePlan:
+        """Run ``stages`` (the stage objects of the wrappers directly on this env, innermost
+        first) after the ones this env was built with
+        (:meth:`uas_sep_env.core.BatchedAirspace.hand_stages`): the observation space and
+        :attr:`layout` become the stack's; the next call must be :meth:`reset`."""
+        before = self.airspace.stages.handed if self.airspace.stages is not None else ()
+        plan = hand_to(self.airspace, stages)
+        if plan.handed != before:
+            self._tally = ReportTally(plan, 1)
+            self.layout = plan.layout
+            self.observation_space = observation_space_for(self.airspace, self.layout)
+            self._episode_over = True
+        return plan
 
     def _obs(self, result: StepResult) -> dict[str, np.ndarray]:
         return {

@@ -19,7 +19,7 @@ from uas_sep_env.reward import RewardFunction
 from uas_sep_env.rng import MAX_SEED
 from uas_sep_env.scenario import Scenario
 from uas_sep_env.stages.base import Stage
-from uas_sep_env.stages.plan import ReportTally, StagePlan
+from uas_sep_env.stages.plan import ReportTally, StagePlan, hand_to
 from uas_sep_env.validation import check_action_codes, check_int
 
 from ._build import make_airspace
@@ -109,6 +109,20 @@ class UASSepVectorEnv(gym.vector.VectorEnv):
         self._autoreset = np.zeros(num_envs, dtype=bool)
         self._ended = np.zeros(num_envs, dtype=bool)
         self._seeded = False
+
+    def hand_stages(self, stages: Sequence[Stage]) -> StagePlan:
+        """Run ``stages`` (the stage objects of the vector wrappers directly on this env,
+        innermost first) after the ones this env was built with
+        (:meth:`uas_sep_env.core.BatchedAirspace.hand_stages`): the observation spaces and
+        :attr:`layout` become the stack's; the next call must be :meth:`reset`."""
+        before = self.airspace.stages.handed if self.airspace.stages is not None else ()
+        plan = hand_to(self.airspace, stages)
+        if plan.handed != before:
+            self._tally = ReportTally(plan, self.num_envs)
+            self.layout = plan.layout
+            self.single_observation_space = observation_space_for(self.airspace, self.layout)
+            self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        return plan
 
     def _obs(self, result: StepResult) -> dict[str, np.ndarray]:
         return {"observation": result.observation.cpu().numpy().copy(),

@@ -118,7 +118,7 @@ def adversarial_observation(layout: ObservationLayout, observation: torch.Tensor
     hide = check_adversary(adversary) == "hide_danger"
     if use_fused(kernel, as_rows(observation, layout), parameters=(R, alpha_s)):
         return adversarial_fused(layout, writable(observation, in_place), R, bounds.kappa_pos_m,
-                                 bounds.kappa_speed_mps, hide, alpha_s, pairs, index, copy_of=observation)
+                                 bounds.kappa_speed_mps, hide, alpha_s, pairs, index)
     out, pairs = _pairs(layout, observation, active, pairs, in_place, index)
     return _adversarial(layout, out, pairs, pairs.pair_parameter(R, "R"), bounds, adversary, alpha_s)
 
@@ -227,7 +227,7 @@ def contaminated_observation(layout: ObservationLayout, observation: torch.Tenso
     if use_fused(kernel, observation, parameters=(R, alpha_s)):
         return adversarial_fused(layout, writable(observation, in_place), R, bounds.kappa_pos_m,
                                  bounds.kappa_speed_mps, hide, alpha_s, pairs, index,
-                                 stream_base=_stream_base(key, step), copy_of=observation)
+                                 stream_base=_stream_base(key, step))
     out, pairs = _pairs(layout, observation, active, pairs, in_place, index)
     # One uniform per observation row, evaluated at each pair's row (the same value for
     # every pair of a row: the draw depends on the row alone).

@@ -20,11 +20,11 @@ from uas_sep_env.buffers import RecycledBuffers
 from uas_sep_env.constants import MAX_SPEED_MPS, MIN_SPEED_MPS, NMAC_DISTANCE_M, SPEED_STEP_MPS
 from uas_sep_env.layout import ObservationLayout
 
-from . import handoff, pair_kernel
+from . import pair_kernel
 from .pairs import PairList, SlotIndex, flat_active, scan_slots
 from .params import Parameter, flat_parameter
 
-__all__ = ["KERNELS", "use_fused", "offer_sensed_pairs", "adversarial_fused", "adversarial_row_rates",
+__all__ = ["KERNELS", "use_fused", "adversarial_fused", "adversarial_row_rates",
            "uniform_row_rates", "per_row", "uniform_fused", "paper_filter_rates",
            "FusedWorstCase", "paper_worst_case_fused", "cbf_slack_fused", "decide_fused"]
 
@@ -130,18 +130,11 @@ def _numpy(t: torch.Tensor) -> np.ndarray:
 
 
 def _pairs(layout: ObservationLayout, flat: torch.Tensor, storage: np.ndarray, num_aircraft: int,
-           pairs: PairList | None, index: SlotIndex | None, copy_of: torch.Tensor | None = None) -> _Pairs:
+           pairs: PairList | None, index: SlotIndex | None) -> _Pairs:
     """The pairs of flat rows ``(R, F)`` (those of ``pairs``, else the slot index, else a
     scan of the validity flags), their columns gathered in one pass and the cosines and sines
     of both headings taken by torch in one call each (elementwise and position-independent,
-    so equal to :class:`PairList`'s); or the pairs the previous kernel offered for these
-    rows (:mod:`~uas_sep_env.filters.handoff`; ``copy_of``: the rows ``flat`` was just copied
-    from, if it was)."""
-    if pairs is None:
-        offered = handoff.taken(flat, index, _columns(layout), copy_of)
-        if offered is not None:
-            return offered
-    handoff.forget_pairs()  # the gather below reuses the offered pairs' arrays
+    so equal to :class:`PairList`'s)."""
     row, slot, group = _slot_index(layout, flat, num_aircraft, pairs, index)
     row_np, slot_np = _numpy(row), _numpy(slot)
     scratch = _WORKSPACE.scratch
@@ -210,34 +203,16 @@ def _flat_rows(observation: torch.Tensor) -> tuple[torch.Tensor, np.ndarray]:
     return rows, rows.detach().numpy().reshape(-1)
 
 
-def offer_sensed_pairs(layout: ObservationLayout, rows: torch.Tensor, index: SlotIndex,
-                       kept: tuple[np.ndarray, ...], recorded: tuple[np.ndarray, np.ndarray]) -> bool:
-    """Leave the pairs a sensing pass recorded for ``rows`` (``(B, N, F)``, the simulator's
-    rows under a sensing threat, :meth:`~uas_sep_env.core.BatchedAirspace.recorded_pairs`) to
-    the next fused call, as a kernel that wrote those rows would (:mod:`.handoff`); ``kept``:
-    the simulator's kept-slot arrays ``(batch row, owner, rank, flat row)`` behind ``index``.
-    Returns whether an offer was made (only while the hand-off is open)."""
-    if not handoff.offering(None, index):
-        return False
-    columns, directions = recorded
-    batch_row, _, rank, flat = kept
-    pairs = _Pairs(flat, rank, batch_row, columns, tuple(directions), rows.numel() // rows.shape[-1])
-    handoff.offer(index, rows, _columns(layout), pairs)
-    return True
-
-
 def adversarial_fused(layout: ObservationLayout, out: torch.Tensor, R: Parameter,
                       kappa_pos_m: float, kappa_speed_mps: float, hide: bool, alpha_s: Parameter,
                       pairs: PairList | None, index: SlotIndex | None,
-                      stream_base: torch.Tensor | None = None,
-                      copy_of: torch.Tensor | None = None) -> torch.Tensor:
+                      stream_base: torch.Tensor | None = None) -> torch.Tensor:
     """:func:`~uas_sep_env.filters.degradation.adversarial_observation` written into ``out``
     (contiguous, owned) in place; with ``stream_base`` (``(B,)`` int64, each batch row's
     ``hash(key, step)``) the R-contamination model of
-    :func:`~uas_sep_env.filters.degradation.contaminated_observation` instead. ``copy_of``:
-    the rows ``out`` was just copied from, if it was."""
+    :func:`~uas_sep_env.filters.degradation.contaminated_observation` instead."""
     rows, storage = _flat_rows(out)
-    source = _pairs(layout, rows, storage, out.shape[-2], pairs, index, None if copy_of is out else copy_of)
+    source = _pairs(layout, rows, storage, out.shape[-2], pairs, index)
     batch_shape, dtype = out.shape[:-2], out.dtype
     alpha = _coefficient(flat_parameter(alpha_s, batch_shape, out, "alpha_s"), dtype)
     flat_rate = flat_parameter(R, batch_shape, out, "R")
@@ -247,12 +222,9 @@ def adversarial_fused(layout: ObservationLayout, out: torch.Tensor, R: Parameter
                          kappa_speed_mps)
     else:
         rate = _adversarial_rates(flat_rate, kappa_pos_m, kappa_speed_mps, hide, dtype)
-    offer = handoff.offering(pairs, index)
     pair_kernel.adversarial_pairs(storage, rows.shape[1], source.row, source.slot, source.group,
                                   _columns(layout), source.values, source.directions, rate, alpha, hide,
-                                  _D_SAFE_SQ, _WORKSPACE.scratch, contamination, refresh=offer)
-    if offer:
-        handoff.offer(index, rows, _columns(layout), source)
+                                  _D_SAFE_SQ, _WORKSPACE.scratch, contamination)
     return out
 
 
@@ -336,7 +308,6 @@ def uniform_fused(layout: ObservationLayout, out: torch.Tensor, R: Parameter, ka
     """:func:`~uas_sep_env.filters.degradation.uniform_observation` written into ``out``
     (contiguous, owned) in place; ``stream_base``: ``(B,)`` int64 ``hash(key, step)``."""
     rows, storage = _flat_rows(out)
-    handoff.forget_pairs()  # these rows change and no pairs are gathered for them
     row, slot, group = _slot_index(layout, rows, out.shape[-2], pairs, index)
     flying = flat_active(active, out) if active is not None else rows[:, layout.own_index("speed")] != 0
     flat_rate = flat_parameter(R, out.shape[:-2], out, "R")
@@ -358,29 +329,20 @@ class FusedWorstCase(NamedTuple):
 def paper_worst_case_fused(layout: ObservationLayout, observation: torch.Tensor, R_max: Parameter,
                            kappa_pos_m: float, kappa_speed_mps: float, alpha_s: Parameter,
                            pairs: PairList | None, index: SlotIndex | None,
-                           write: bool, copy_of: torch.Tensor | None = None) -> FusedWorstCase:
+                           write: bool) -> FusedWorstCase:
     """``solver="paper"`` worst case (exact headings, per-batch-row bounds) of contiguous rows;
-    with ``write`` the corrected observation ``o*`` is written into ``observation``
-    (``copy_of``: the rows it was just copied from, if it was)."""
+    with ``write`` the corrected observation ``o*`` is written into ``observation``."""
     rows, storage = _flat_rows(observation)
-    source = _pairs(layout, rows, storage, observation.shape[-2], pairs, index,
-                    None if copy_of is observation else copy_of)
+    source = _pairs(layout, rows, storage, observation.shape[-2], pairs, index)
     batch_shape, dtype = observation.shape[:-2], observation.dtype
     rate = flat_parameter(R_max, batch_shape, observation, "R_max")
     dp, dv = rate * kappa_pos_m, rate * kappa_speed_mps
     alpha = _coefficient(flat_parameter(alpha_s, batch_shape, observation, "alpha_s"), dtype)
     row_speed = _WORKSPACE.scratch("row_speed", (rows.shape[0],), storage.dtype)
-    offer = write and handoff.offering(pairs, index)
     state = pair_kernel.paper_worst_case_pairs(
         storage, rows.shape[1], source.row, source.slot, source.group, _columns(layout), source.values,
         source.directions, _same_mode(dtype, 2.0 * dp, dv), alpha, _D_SAFE_SQ, write, row_speed,
-        _WORKSPACE.scratch, refresh=offer)
-    if offer:
-        handoff.offer(index, rows, _columns(layout), source)
-    elif write:
-        handoff.forget_pairs()
-    elif handoff.offering(pairs, index) and handoff.offered() is not source:
-        handoff.offer(index, rows, _columns(layout), source)  # gathered here; the rows are unchanged
+        _WORKSPACE.scratch)
     return FusedWorstCase(source, state)
 
 

@@ -141,39 +141,16 @@ def _contamination_rates(row, group, base, num_aircraft, bits, scale, rate, rate
         coefficients[2, p] = dp
 
 
-def _refresh_slots(values, out):  # pragma: no cover - compiled by numba
-    """The slot columns of ``values`` (as :func:`_gather` reads them) from the ``out[:3]``
-    just written into the rows."""
-    for p in range(values.shape[1]):
-        values[0, p] = out[0, p]
-        values[1, p] = out[1, p]
-        values[2, p] = out[2, p]
-
-
-def _refresh_values(row, values, out, best):  # pragma: no cover - compiled by numba
-    """``values`` of the adversarial rows just written: slot columns from ``out[:3]``; a
-    row's own speed and distance to goal from its marked pair ``best[row]`` (``out[4]``,
-    ``out[5]``); rows without one keep theirs."""
-    _refresh_slots(values, out)
-    for p in range(row.shape[0]):
-        m = best[row[p]]
-        if m >= 0:
-            values[3, p] = out[4, m]
-            values[4, p] = out[5, m]
-
-
 def _adversarial_pairs(flat, width, row, slot, group, columns, values, ci, si, cj, sj, alpha,
                        alpha_mode, show_zero, direction, one, d_safe_sq, coefficients, out, marked,
-                       best, refresh):  # pragma: no cover - compiled by numba
+                       best):  # pragma: no cover - compiled by numba
     """The adversarial rows from the gathered pairs and the rate coefficients already in
-    ``coefficients[:3]`` (with ``refresh``, ``values`` then describe the written rows)."""
+    ``coefficients[:3]``."""
     _expand(alpha, alpha_mode, group, coefficients[3])
     _adversarial_arith(values, ci, si, cj, sj, coefficients[0], coefficients[1], coefficients[2],
                        coefficients[3], show_zero, direction, one, d_safe_sq, out)
     first_minima(row, out[3], marked, best)
     write_rows(flat, width, row, slot, columns, out, marked, out[4], out[5], True)
-    if refresh:
-        _refresh_values(row, values, out, best)
 
 
 # ----------------------------------------------------------------------------- uniform model
@@ -231,7 +208,7 @@ def _uniform_apply(flat, width, row, slot, group, columns, active, num_aircraft,
 def _paper_worst_case_pairs(flat, width, row, slot, group, columns, values, ci, si, cj, sj, half,
                             dv, rate_mode, alpha, alpha_mode, one, d_safe_sq, write, row_speed,
                             coefficients, out, own_row, alpha_p, marked,
-                            best, refresh):  # pragma: no cover - compiled by numba
+                            best):  # pragma: no cover - compiled by numba
     _expand(half, rate_mode, group, coefficients[0])
     _expand(dv, rate_mode, group, coefficients[1])
     _expand(alpha, alpha_mode, group, alpha_p)
@@ -239,9 +216,6 @@ def _paper_worst_case_pairs(flat, width, row, slot, group, columns, values, ci, 
                      row_speed, out, own_row, marked, best)
     if write:
         write_rows(flat, width, row, slot, columns, out, marked, own_row, own_row, False)
-        if refresh:  # every pair's own speed is its row's v*_i (own_row), goals unchanged
-            _refresh_slots(values, out)
-            values[3, :] = own_row
 
 
 # ----------------------------------------------------------------------------- CBF
@@ -333,7 +307,6 @@ if AVAILABLE:
     _inline = numba.njit(cache=True, nogil=True, inline="always")
     _maximum, _pick, _choose = _inline(_maximum), _inline(_pick), _inline(_choose)
     _expand = _jit(_expand)
-    _refresh_slots, _refresh_values = _jit(_refresh_slots), _jit(_refresh_values)
     _adversarial_arith = _jit(_adversarial_arith)
     _gather_compiled = _jit(_gather)
     _rates, _contamination = _jit(_adversarial_rates), _jit(_contamination_rates)
@@ -388,7 +361,7 @@ def adversarial_pairs(flat: np.ndarray, width: int, row: np.ndarray, slot: np.nd
                       directions: tuple[np.ndarray, ...],
                       rate: tuple[np.ndarray, np.ndarray, np.ndarray, int] | None,
                       alpha: tuple[np.ndarray, int], hide: bool, d_safe_sq: float,
-                      scratch: Scratch, contamination: tuple | None = None, refresh: bool = False) -> None:
+                      scratch: Scratch, contamination: tuple | None = None) -> None:
     """Degrade the pairs of flat observation rows in place (the adversarial model, or the
     R-contamination model with ``contamination``).
 
@@ -405,8 +378,6 @@ def adversarial_pairs(flat: np.ndarray, width: int, row: np.ndarray, slot: np.nd
         scratch: Work arrays.
         contamination: ``(base (B,) int64 stream bases, N, (R values, mode), kappa_p,
             kappa_v)``: each row is fully degraded with probability ``R``.
-        refresh: Overwrite ``values`` with the columns of the degraded rows (what
-            :func:`gather_pairs` would read from ``flat`` now; headings are unchanged).
     """
     _require()
     dtype = flat.dtype.type
@@ -425,7 +396,7 @@ def adversarial_pairs(flat: np.ndarray, width: int, row: np.ndarray, slot: np.nd
     _adversarial(flat, width, row, slot, group, columns, values, *directions, *alpha,
                  one if hide else one - one, direction, one, dtype(d_safe_sq), coefficients,
                  scratch("out", (6, q), flat.dtype), scratch("marked", (q,), np.bool_),
-                 scratch("best", (flat.shape[0] // width,), np.int64), refresh)
+                 scratch("best", (flat.shape[0] // width,), np.int64))
 
 
 def stream_bases(keys: np.ndarray, salt: int | None, steps: np.ndarray) -> np.ndarray:
@@ -468,7 +439,7 @@ def paper_worst_case_pairs(flat: np.ndarray, width: int, row: np.ndarray, slot: 
                            directions: tuple[np.ndarray, ...],
                            rate: tuple[np.ndarray, np.ndarray, int], alpha: tuple[np.ndarray, int],
                            d_safe_sq: float, write: bool, row_speed: np.ndarray,
-                           scratch: Scratch, refresh: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                           scratch: Scratch) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The paper's worst-case state of the pairs (exact headings), optionally written into
     ``flat`` in place (``o*``).
 
@@ -476,8 +447,6 @@ def paper_worst_case_pairs(flat: np.ndarray, width: int, row: np.ndarray, slot: 
         rate: ``(2 R kappa_p, R kappa_v, mode)``: the ``r`` box half-width and the speed bound.
         row_speed: ``(R,)`` work array: the rows' own speeds (from ``values``), ``v*_i`` after
             (rows with pairs only).
-        refresh: With ``write``, overwrite ``values`` with the columns of ``o*`` (as for
-            :func:`adversarial_pairs`).
         Others as for :func:`adversarial_pairs`.
 
     Returns:
@@ -493,7 +462,7 @@ def paper_worst_case_pairs(flat: np.ndarray, width: int, row: np.ndarray, slot: 
     _paper(flat, width, row, slot, group, columns, values, *directions, *rate, *alpha,
            dtype.type(1.0), dtype.type(d_safe_sq), write, row_speed,
            scratch("coefficients", (2, q), dtype), out, own_row, alpha_p, scratch("marked", (q,), np.bool_),
-           scratch("best", (row_speed.shape[0],), np.int64), write and refresh)
+           scratch("best", (row_speed.shape[0],), np.int64))
     return out, own_row, alpha_p
 
 

@@ -463,7 +463,7 @@ def worst_case_observation(layout: ObservationLayout, observation: torch.Tensor,
     out = writable(observation, in_place)
     if fast:
         paper_worst_case_fused(layout, out, R_max, bounds.kappa_pos_m, bounds.kappa_speed_mps, alpha_s,
-                               pairs, index, write=True, copy_of=observation)
+                               pairs, index, write=True)
         return out
     if pairs is None:
         pairs = read_pairs(layout, out, active, index)  # read from the fresh copy: it is cache-hot

@@ -15,28 +15,10 @@ from uas_sep_env.zones import ZoneMap
 
 from .context import StageContext, Truth
 
-__all__ = ["env_context", "find_airspace", "to_tensor_dict", "rows_from_simulator", "PASS_THROUGH"]
+__all__ = ["env_context", "find_airspace", "to_tensor_dict", "PASS_THROUGH"]
 
 PASS_THROUGH = ("OrderEnforcing", "PassiveEnvChecker", "TimeLimit", "RecordEpisodeStatistics")
 """Gymnasium wrappers (single and vector, by class name) that hand the rows on untouched."""
-
-
-def rows_from_simulator(env: Any, stage_adapter: type) -> bool:
-    """Whether the intruder slots of the rows a Gymnasium ``env`` (or vector env) returns are
-    the simulator's: ``env`` is ``UASSep-v0`` itself, or only stage adapters (instances of
-    ``stage_adapter``, whose stages keep slot validity by contract) and Gymnasium's
-    pass-through wrappers (:data:`PASS_THROUGH`) lie between. Anything else (a user's
-    wrapper) may have changed the rows: the stages outside it read the intruders from the
-    rows' validity flags, not from the simulator's pair list."""
-    for _ in range(64):
-        inner = getattr(env, "env", None)
-        if inner is None or env is getattr(env, "unwrapped", None):
-            return getattr(env, "airspace", None) is not None
-        passes = type(env).__module__.split(".")[0] == "gymnasium" and type(env).__name__ in PASS_THROUGH
-        if not (passes or isinstance(env, stage_adapter)):
-            return False
-        env = inner
-    return False
 
 
 def find_airspace(env: Any) -> Any | None:
@@ -71,7 +53,7 @@ def env_context(airspace: Any | None, observation: torch.Tensor, active: torch.T
     """The context of rows ``(B, N, F)`` that came from ``airspace`` (all its rows).
 
     ``from_simulator``: the rows' intruder slots are the simulator's (nothing but stages lies
-    between, :func:`rows_from_simulator`); then the context carries the simulator's slot
+    between); then the context carries the simulator's slot
     index, else the stages read the intruders from the rows' validity flags and the
     intruder ids of the slots the rows mark empty are ``-1``.
 

@@ -3,7 +3,12 @@
 ``StageWrapper(env, stage)`` applies an :class:`~uas_sep_env.stages.ObservationStage` to every
 observation (and widens the observation space truthfully), or runs an
 :class:`~uas_sep_env.stages.ActionStage` on every action against the observation this
-wrapper last returned (what the policy saw). The named wrappers of
+wrapper last returned (what the policy saw). Directly on ``UASSep-v0`` (through Gymnasium's
+pass-through wrappers and other stage wrappers only) the wrapper hands its stage to the
+simulator when it is built (:mod:`uas_sep_env.stages._handover`): the simulator's plan runs it,
+inside its compiled sensing pass where the stage has a form for it, and the wrapper only
+decides and reports; behind anything else it runs the stage after the step, in torch, on the
+rows it receives (which then decide what an intruder is). The named wrappers of
 :mod:`uas_sep_env.wrappers` (``GNSSDegradation``, ``ObservationFilter``, ``CBFActionFilter``,
 ...) are this class with the stage built from keyword arguments.
 
@@ -28,13 +33,11 @@ from uas_sep_env.filters.pairs import check_finite_rows
 from uas_sep_env.layout import ObservationLayout
 from uas_sep_env.validation import check_action_codes
 
-from . import _chain as chain
-from . import _in_sensing as in_sensing
-from ._env_context import env_context, find_airspace, rows_from_simulator, to_tensor_dict
-from ._gym_chain import ChainMember, armed_call
+from ._env_context import env_context, find_airspace, to_tensor_dict
+from ._handover import hand_over
 from ._spec import stage_from_spec, stage_spec
 from ._units import check_physical_bounds
-from .base import ActionStage, Assessment, ObservationStage, Stage, rate
+from .base import ActionStage, ObservationStage, Stage, rate
 from .context import StageContext
 
 __all__ = ["StageWrapper", "inner_layout", "dict_space", "episode_rates"]
@@ -89,7 +92,7 @@ def episode_rates(counts: np.ndarray) -> dict[str, Any]:
             "decisions": decisions, "overrides": overrides, "infeasible": infeasible}
 
 
-class StageWrapper(ChainMember, gym.Wrapper, gym.utils.RecordConstructorArgs):
+class StageWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """Apply ``stage`` to a ``UASSep-v0`` stack (module docstring).
 
     Args:
@@ -100,6 +103,13 @@ class StageWrapper(ChainMember, gym.Wrapper, gym.utils.RecordConstructorArgs):
             what ``env.spec`` records, as plain data, so ``env.spec.to_json()`` and
             ``gym.make(env.spec)`` work (:mod:`uas_sep_env.stages._spec`).
         arguments: The stage's keyword arguments when ``stage`` is a name.
+
+    Attributes:
+        plan: The simulator's :class:`~uas_sep_env.stages.plan.StagePlan` the stage was
+            handed to, or ``None`` (the stage runs post hoc).
+
+    Raises:
+        ValueError: the env below already runs the stages of another wrapper stack.
     """
 
     def __init__(self, env: gym.Env, stage: Stage | str, arguments: dict[str, Any] | None = None) -> None:
@@ -112,22 +122,17 @@ class StageWrapper(ChainMember, gym.Wrapper, gym.utils.RecordConstructorArgs):
         self.stage.layout = layout
         self._input_layout = layout
         self._airspace = find_airspace(env)
+        if not isinstance(self.stage, ObservationStage | ActionStage):
+            raise TypeError(f"{type(stage).__name__} is neither an ObservationStage nor an ActionStage")
+        self.plan = hand_over(env, self.stage, StageWrapper)
         if isinstance(self.stage, ObservationStage):
             self.layout = self.stage.output_layout(layout)
             self.observation_space = dict_space(env.observation_space["active"], self.layout, self._n)
-        elif not isinstance(self.stage, ActionStage):
-            raise TypeError(f"{type(stage).__name__} is neither an ObservationStage nor an ActionStage")
-        self._last: StageContext | None = None
-        # An action stage's input from the sensing pass instead: (active (1, N), assessment).
-        self._from_sensing: tuple[torch.Tensor, Assessment] | None = None
+        self._last: StageContext | None = None  # post hoc: the context of the last observation
+        self._started = False
         self._counts = np.zeros(3, dtype=np.int64)  # decisions, overrides, infeasible
-        # Directly on the simulator, this stage and the stage wrappers around it run inside
-        # its sensing pass as far as they have sensing forms (uas_sep_env.stages._gym_chain).
-        # Whose rows' intruder slots are the simulator's (else the stage reads the rows' flags).
-        self._from_simulator = rows_from_simulator(env, ChainMember)
-        self._on_simulator = in_sensing.on_simulator(env) and self._airspace is not None
 
-    # ------------------------------------------------------------------ contexts
+    # ------------------------------------------------------------------ post hoc
     def _context(self, observation: dict[str, Any], info: dict[str, Any]) -> StageContext:
         rows = torch.from_numpy(np.ascontiguousarray(observation["observation"])).unsqueeze(0)
         check_finite_rows(self._input_layout, rows, f"observation reaching {type(self).__name__}")
@@ -136,31 +141,22 @@ class StageWrapper(ChainMember, gym.Wrapper, gym.utils.RecordConstructorArgs):
         ids_t = None if ids is None else torch.as_tensor(np.asarray(ids), dtype=torch.long).unsqueeze(0)
         remote = to_tensor_dict(info.get("remote_id"), (1, self._n), rows.device)
         return env_context(self._airspace, rows, active, self._input_layout, intruder_ids=ids_t,
-                           remote_id=remote, from_simulator=self._from_simulator)  # rows: never written
+                           remote_id=remote, from_simulator=False)  # rows: never written
 
     def _observe(self, observation: dict[str, Any], info: dict[str, Any],
                  reset: bool) -> tuple[dict[str, Any], dict[str, Any]]:
-        armed, truth, threat = self._after_call()
-        if armed is not None:  # already this stage's output
-            if isinstance(self.stage, ActionStage):
-                active = torch.from_numpy(np.asarray(observation["active"]).astype(bool)).unsqueeze(0)
-                self._last = None
-                self._from_sensing = (active, in_sensing.planned_assessment(armed, self._airspace))
-            if armed.last:
-                in_sensing.pass_on(self.stage, self._airspace, None, adjacent=False)  # (copies: nothing to pass)
+        self._started = True
+        if self.plan is not None:  # the simulator ran the stage: its output came up
             return observation, info
-        if truth is not None:  # the chain runs post hoc, on the truth's rows
-            observation = {**observation, "observation": truth[0].numpy().astype(np.float32, copy=False)}
         ctx = self._context(observation, info)
         if isinstance(self.stage, ActionStage):
-            self._last, self._from_sensing = ctx, None
+            self._last = ctx
             return observation, info
         stage = self.stage
         assert isinstance(stage, ObservationStage)
-        with chain.link(stage, adjacent=isinstance(self.env, StageWrapper)):
-            if reset:
-                stage.reset(torch.ones(1, dtype=torch.bool), ctx)
-            rows = in_sensing.stage_rows(stage, ctx, threat, self._airspace)
+        if reset:
+            stage.reset(torch.ones(1, dtype=torch.bool), ctx)
+        rows = stage.transform(ctx)
         out = dict(observation)
         out["observation"] = rows[0].numpy().astype(np.float32, copy=False)
         published = stage.broadcast(ctx)
@@ -173,38 +169,38 @@ class StageWrapper(ChainMember, gym.Wrapper, gym.utils.RecordConstructorArgs):
     # ------------------------------------------------------------------ gym API
     def reset(self, *, seed: int | None = None,
               options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
-        with armed_call(self):
-            observation, info = self.env.reset(seed=seed, options=options)
+        observation, info = self.env.reset(seed=seed, options=options)
         self._counts[:] = 0
         return self._observe(observation, info, reset=True)
 
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
         if isinstance(self.stage, ActionStage):
             return self._filtered_step(action)
-        with armed_call(self):
-            observation, reward, terminated, truncated, info = self.env.step(action)
+        observation, reward, terminated, truncated, info = self.env.step(action)
         observation, info = self._observe(observation, info, reset=False)
         return observation, reward, terminated, truncated, info
 
+    def _decide(self, nominal: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """``(active, action, overridden, infeasible)`` ``(1, N)`` and the diagnostics of the
+        stage's decision on ``nominal`` codes against the last observation."""
+        stage = self.stage
+        assert isinstance(stage, ActionStage)
+        if self.plan is not None:  # the assessment the simulator's plan made
+            active, _, assessment = self.plan.pending(stage)
+            return (active, *stage.choose(assessment, nominal, active), assessment.extras)
+        assert self._last is not None
+        decision = stage.decide(self._last, nominal)
+        return decision.active, decision.action, decision.overridden, decision.infeasible, decision.extras
+
     def _filtered_step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
-        if self._last is None and self._from_sensing is None:
+        if not self._started:
             raise gym.error.ResetNeeded("call reset() before step()")
         stage = self.stage
         assert isinstance(stage, ActionStage)
         codes = np.asarray(check_action_codes(action, (self._n,)), dtype=np.int64)
-        nominal = torch.from_numpy(codes).unsqueeze(0)
-        if self._from_sensing is not None:  # the assessment the sensing pass made
-            active, assessment = self._from_sensing
-            chosen, overridden, infeasible = stage.choose(assessment, nominal, active)
-            extras = assessment.extras
-        else:
-            assert self._last is not None
-            decision = stage.decide(self._last, nominal)
-            active, chosen, overridden, infeasible, extras = (decision.active, decision.action, decision.overridden,
-                                                              decision.infeasible, decision.extras)
+        active, chosen, overridden, infeasible, extras = self._decide(torch.from_numpy(codes).unsqueeze(0))
         filtered = chosen[0].numpy()
-        with armed_call(self):
-            observation, reward, terminated, truncated, info = self.env.step(filtered)
+        observation, reward, terminated, truncated, info = self.env.step(filtered)
         report: dict[str, Any] = {
             "nominal_action": codes,
             "filtered_action": filtered,

@@ -18,10 +18,19 @@ stack ``filter_n(...filter_1(threat(env)))`` would, with the same results bit fo
 Parameters are read before every pass (a ``(B,)`` tensor edited in place is noticed); a
 parameter that starts to require a gradient, or moves off the CPU, after construction is
 refused (build the env again).
+
+The user-facing wrappers and transforms (:class:`~uas_sep_env.stages.StageWrapper`,
+:class:`~uas_sep_env.stages.vector.VectorStageWrapper`, :class:`~uas_sep_env.stages.StageTransform`
+and the named ones) put their stage into the same plan when they sit directly on a simulator
+adapter: :meth:`StagePlan.hand` appends them, when the stack is built (a wrapper's
+construction, a transform chain's first reset), never per step. Those *handed* stages run as the
+given ones do, but their adapters keep deciding and reporting: the plan leaves their action
+choice to the adapter (:meth:`StagePlan.pending`) and reports only the stages it was given.
 """
 
 from __future__ import annotations
 
+import weakref
 from collections.abc import Sequence
 from typing import Any
 
@@ -32,12 +41,12 @@ from uas_sep_env.layout import ObservationLayout
 from uas_sep_env.sensing_filter import SensingFilter, SensingPlan
 from uas_sep_env.sensing_threat import SensingThreat
 
-from . import _in_sensing as in_sensing
 from ._env_context import env_context, to_tensor_dict
+from ._forms import filter_of, plan_of, threat_of
 from .base import ActionStage, Assessment, ObservationStage, Stage, rate
 from .context import StageContext
 
-__all__ = ["StagePlan", "ReportTally", "as_plan"]
+__all__ = ["StagePlan", "ReportTally", "as_plan", "hand_to"]
 
 
 def as_plan(stages: StagePlan | Sequence[Stage] | None) -> StagePlan | None:
@@ -45,6 +54,12 @@ def as_plan(stages: StagePlan | Sequence[Stage] | None) -> StagePlan | None:
     if stages is None or isinstance(stages, StagePlan):
         return stages
     return StagePlan(stages)
+
+
+def hand_to(airspace: Any, stages: Sequence[Stage], owner: object | None = None) -> StagePlan:
+    """Hand ``stages`` to ``airspace``'s plan (:meth:`~uas_sep_env.core.BatchedAirspace.hand_stages`),
+    starting an empty plan where it was built without one."""
+    return airspace.hand_stages(stages, owner, None if airspace.stages is not None else StagePlan([]))
 
 
 class StagePlan:
@@ -64,18 +79,14 @@ class StagePlan:
     def __init__(self, stages: Sequence[Stage]) -> None:
         if isinstance(stages, Stage) or not isinstance(stages, Sequence):
             raise TypeError(f"stages must be a sequence of uas_sep_env.stages.Stage, got {type(stages).__name__}")
-        for k, stage in enumerate(stages):
-            if not isinstance(stage, ObservationStage | ActionStage):
-                raise TypeError(f"stages[{k}] must be an ObservationStage or an ActionStage, "
-                                f"got {type(stage).__name__}")
-        keys = [s.report_key for s in stages if isinstance(s, ActionStage)]
-        if len(set(keys)) != len(keys):
-            raise ValueError(f"two action filters report under the same key: {keys}")
+        _check_stages(stages)
         self.stages: tuple[Stage, ...] = tuple(s.fresh() for s in stages)
+        self.given = len(self.stages)  # the stages the simulator decides and reports itself
         self.layouts: tuple[ObservationLayout, ...] = ()
         self.layout: ObservationLayout | None = None
         self.in_pass = 0
         self._airspace: Any = None
+        self._owner: weakref.ref[Any] | None = None  # whose handed stages these are
         self._plan: SensingPlan | None = None
         self._last: list[torch.Tensor | None] = [None] * len(self.stages)  # observation stages' outputs
         # Per action stage: (active (B, N), its context (None: in the pass), its assessment).
@@ -90,7 +101,40 @@ class StagePlan:
         if self._airspace is not None:
             raise ValueError("this StagePlan already belongs to a simulator; give each simulator its own")
         self._airspace = airspace
-        layout, layouts = airspace.layout, []
+        self._compile()
+
+    @property
+    def handed(self) -> tuple[Stage, ...]:
+        """The stages adapters handed over (:meth:`hand`), innermost first."""
+        return self.stages[self.given:]
+
+    def hand(self, stages: Sequence[Stage], owner: object | None = None) -> bool:
+        """Make ``stages`` (the adapters' own stage objects, innermost first) the stages run
+        after the given ones, replacing those handed before; whether that changed the plan
+        (then the simulator must be reset before its next step). ``owner``: the object whose
+        stages these are; while another owner's handed stages stand and it lives, they are
+        not replaced.
+
+        Raises:
+            ValueError: another owner's stages stand.
+        """
+        handed = tuple(stages)
+        if len(handed) == len(self.handed) and all(a is b for a, b in zip(handed, self.handed, strict=True)):
+            return False
+        previous = self._owner() if self._owner is not None else None
+        if self.handed and previous is not None and previous is not owner:
+            raise ValueError("this simulator already runs the stages another env's transforms handed it; "
+                             "build each transformed env on a base env of its own")
+        self._owner = None if owner is None else weakref.ref(owner)
+        _check_stages(self.stages[:self.given] + handed)
+        self.stages = self.stages[:self.given] + handed
+        self._last = [None] * len(self.stages)
+        self._pending = {}
+        self._compile()
+        return True
+
+    def _compile(self) -> None:
+        layout, layouts = self._airspace.layout, []
         for stage in self.stages:
             stage.layout = layout
             layouts.append(layout)
@@ -99,15 +143,15 @@ class StagePlan:
         self.layouts, self.layout = tuple(layouts), layout
         threat, filters = self._forms()
         self.in_pass = (threat is not None) + len(filters)
-        self._plan = None if self.in_pass == 0 else in_sensing.plan_of(None, threat, filters)
+        self._plan = None if self.in_pass == 0 else plan_of(None, threat, filters)
 
     def _forms(self, count: int | None = None) -> tuple[SensingThreat | None, list[SensingFilter]]:
         """The sensing forms of the leading stages (at most ``count`` of them: the plan's)."""
         airspace, limit = self._airspace, len(self.stages) if count is None else count
-        threat = in_sensing.threat_of(self.stages[0], airspace) if self.stages and limit else None
+        threat = threat_of(self.stages[0], airspace) if self.stages and limit else None
         filters: list[SensingFilter] = []
         for stage in self.stages[(threat is not None):limit]:
-            form = in_sensing.filter_of(stage, airspace)
+            form = filter_of(stage, airspace)
             if form is None:
                 break
             filters.append(form)
@@ -121,7 +165,7 @@ class StagePlan:
         if (threat is not None) + len(filters) != self.in_pass:
             raise ValueError("a parameter of a stage the simulator's pass applies now requires a gradient or "
                              "lives off the CPU; build the env again to run that stage in torch")
-        self._plan = in_sensing.plan_of(self._plan, threat, filters)
+        self._plan = plan_of(self._plan, threat, filters)
         return self._plan
 
     # ------------------------------------------------------------------ after a pass
@@ -162,8 +206,16 @@ class StagePlan:
         result.remote_id = remote
 
     def assessments(self) -> dict[str, Assessment]:
-        """Each action filter's assessment of the current observation, by ``report_key``."""
-        return {self.stages[k].report_key: pending[2] for k, pending in sorted(self._pending.items())}  # type: ignore[attr-defined]
+        """Each given action filter's assessment of the current observation, by ``report_key``."""
+        return {self.stages[k].report_key: pending[2]  # type: ignore[attr-defined]
+                for k, pending in sorted(self._pending.items()) if k < self.given}
+
+    def pending(self, stage: Stage) -> tuple[torch.Tensor, StageContext | None, Assessment]:
+        """For the adapter that handed the action stage ``stage``: ``(active (B, N), context,
+        assessment)`` of the current observation (``context`` ``None`` where the pass assessed;
+        else the one the stage assessed, for a decision over fewer aircraft)."""
+        k = next(k for k, s in enumerate(self.stages) if s is stage)
+        return self._pending[k]
 
     def decide(self, nominal: torch.Tensor, waiting: torch.Tensor | None
                ) -> tuple[torch.Tensor, dict[str, dict[str, torch.Tensor]]]:
@@ -172,7 +224,7 @@ class StagePlan:
         to restart (their action is ignored: no decision there)."""
         codes = nominal if nominal.dtype == torch.long else nominal.long()
         reports: dict[str, dict[str, torch.Tensor]] = {}
-        for k in sorted(self._pending, reverse=True):
+        for k in sorted((k for k in self._pending if k < self.given), reverse=True):
             stage = self.stages[k]
             assert isinstance(stage, ActionStage)
             active, ctx, assessment = self._pending[k]
@@ -198,7 +250,7 @@ class ReportTally:
     """
 
     def __init__(self, plan: StagePlan, num_envs: int) -> None:
-        self.keys = [s.report_key for s in plan.stages if isinstance(s, ActionStage)]
+        self.keys = [s.report_key for s in plan.stages[:plan.given] if isinstance(s, ActionStage)]
         self.counts = {key: np.zeros((num_envs, 3), dtype=np.int64) for key in self.keys}
 
     def restart(self, rows: np.ndarray | None = None) -> None:
@@ -239,6 +291,16 @@ class ReportTally:
                     "decisions": d.copy(), "overrides": o.copy(), "infeasible": i.copy()}
                 info[f"_{key}_episode"] = ended.copy()
         return info
+
+
+def _check_stages(stages: Sequence[Stage]) -> None:
+    for k, stage in enumerate(stages):
+        if not isinstance(stage, ObservationStage | ActionStage):
+            raise TypeError(f"stages[{k}] must be an ObservationStage or an ActionStage, "
+                            f"got {type(stage).__name__}")
+    keys = [s.report_key for s in stages if isinstance(s, ActionStage)]
+    if len(set(keys)) != len(keys):
+        raise ValueError(f"two action filters report under the same key: {keys}")
 
 
 def _host(value: torch.Tensor, row: int | None) -> np.ndarray:

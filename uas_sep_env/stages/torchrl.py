@@ -19,6 +19,12 @@
 
 Every stage parameter may be a number or a ``(B,)`` tensor. Random streams derive from the
 env's per-episode keys, so ``env.set_seed(s)`` alone fixes every draw.
+
+The stage transforms at the front of a :class:`~torchrl.envs.TransformedEnv`'s transforms,
+directly on the env, hand their stages to its simulator at the chain's first reset (again
+only after the chain changes: a transform inserted, appended, moved): the simulator's plan
+runs them (:mod:`uas_sep_env.stages.plan`) and each transform only writes its reports; a
+stage transform behind any other transform runs its stage after the step, in torch.
 """
 
 from __future__ import annotations
@@ -42,15 +48,12 @@ from uas_sep_env.keys import (
 )
 from uas_sep_env.layout import ObservationLayout
 from uas_sep_env.rng import derive_key
-from uas_sep_env.sensing_filter import SensingPlan
-from uas_sep_env.sensing_threat import SensingThreat
 
-from . import _chain as chain
-from . import _in_sensing as in_sensing
 from ._env_context import env_context
 from ._units import check_no_rescaling_before, check_physical_bounds
 from .base import ActionStage, Assessment, ObservationStage, Stage
 from .context import StageContext
+from .plan import hand_to
 
 __all__ = ["StageTransform", "REMOTE_ID_GROUP", "rates"]
 
@@ -90,19 +93,20 @@ class StageTransform(Transform):
         self.stage = stage.fresh()
         self._input_layout: ObservationLayout | None = None
         self._fallback_calls = 0
-        self._on_simulator: Any = None  # the simulator, when first on it (None: not known yet)
-        self._armed: in_sensing.Armed | None = None
-        self._plan: SensingPlan | None = None  # the last plan armed (reused while its parts are)
-        self._neighbours: dict[int, Transform | None] = {}  # _neighbour's answers for this chain
-        self._untouched: bool | None = None  # _from_simulator's answer for this chain
+        self._forget_chain()
+
+    @property
+    def plan(self) -> Any | None:
+        """The simulator's :class:`~uas_sep_env.stages.plan.StagePlan` this transform's stage
+        was handed to (found at the chain's first reset), or ``None`` (post hoc)."""
+        return self.__dict__.get("_handed")
 
     def clone(self) -> StageTransform:
         """A copy for another env, with its own fresh stage (no shared per-row state)."""
         copy = super().clone()
         copy.stage = self.stage.fresh()
         copy._input_layout = None
-        copy._on_simulator, copy._armed, copy._plan, copy._neighbours = None, None, None, {}
-        copy._untouched = None
+        copy._forget_chain()
         return copy
 
     def _keep(self, **values: Any) -> None:
@@ -111,7 +115,7 @@ class StageTransform(Transform):
         self.__dict__.update(values)
 
     def _forget_chain(self) -> None:
-        self._keep(_on_simulator=None, _armed=None, _neighbours={}, _untouched=None, _order_checked=False)
+        self._keep(_handed=None, _hand_checked=False, _untouched=None, _order_checked=False)
 
     def set_container(self, container: Any) -> None:
         super().set_container(container)
@@ -125,67 +129,43 @@ class StageTransform(Transform):
         super().reset_parent()
         self._forget_chain()
 
-    # ------------------------------------------------------------------ in the sensing pass
-    def _simulator_below(self) -> Any | None:
-        """The simulator when this transform is the first on it (its rows reach this one
-        unchanged), else ``None``; found once per chain (forgotten whenever torchrl empties
-        its parent cache: a transform inserted, appended, moved)."""
-        if self._on_simulator is None:
-            parent = self.parent
-            transforms = getattr(getattr(parent, "transform", None), "transforms", None)
-            first = (transforms is not None and len(transforms) == 0
-                     and not isinstance(getattr(parent, "base_env", None), TransformedEnv))
-            airspace = self._airspace() if first else None
-            self._keep(_on_simulator=airspace if airspace is not None else False)
-        return self._on_simulator or None
-
-    def _arm(self) -> None:
-        """Before the base env senses (step or reset), as the first transform on it: let it
-        write the rows under this stage's sensing form and those of the stage transforms that
-        follow unbroken with a sensing-filter form, in order
-        (:func:`uas_sep_env.stages._in_sensing.arm_chain`)."""
-        airspace = self._simulator_below()
-        if airspace is None:
-            return  # not first: armed (or not) by the first
-        plan = in_sensing.arm_chain(self, airspace, _stage_outside, self._plan)
-        if plan is not None:
-            self._keep(_plan=plan)
-
-    def _disarm(self) -> tuple[in_sensing.Armed | None, Any]:
-        armed = self._armed
-        if armed is not None:
-            self._keep(_armed=None)
-        airspace = (self._on_simulator or self._airspace()) if armed is not None else None
-        if armed is not None and armed.members:  # the first: the simulator senses the truth again
-            airspace.sense_under(None)
-        return armed, airspace
-
-    def _from_pass(self, tensordict: TensorDictBase, armed: in_sensing.Armed | None,
-                   airspace: Any) -> tuple[bool, tuple[SensingThreat | None, Any]]:
-        """Take this stage's output from the sensing pass, if every row carries the plan
-        (then nothing is computed; an action stage writes the assessment the pass left);
-        else, as the chain's first, put the truth's rows back for the stages to run post hoc
-        (:func:`~uas_sep_env.stages._in_sensing.after_pass`). Returns whether the output came
-        from the pass, and what a post-hoc stage may still take from it (the ``sensed`` of
-        :meth:`_write`)."""
-        carried, truth, threat = in_sensing.after_pass(armed, airspace)
-        if carried is None:
-            if truth is not None:
-                tensordict.set(OBSERVATION_KEY, truth.reshape(tensordict.get(OBSERVATION_KEY).shape))
-            return False, (threat, airspace)
-        observation = tensordict.get(OBSERVATION_KEY)
-        if isinstance(self.stage, ActionStage):
-            self._write_assessment(tensordict, in_sensing.planned_assessment(carried, airspace), observation.shape)
-        if carried.last:
-            in_sensing.pass_on(self.stage, airspace, observation, self._follows_stage())
-        return True, (None, None)
+    # ------------------------------------------------------------------ hand-over
+    def _hand_over(self, tensordict: TensorDictBase | None) -> None:
+        """Before the chain's first reset: hand the stages of the stage transforms at the front
+        of the env's transforms to its simulator (module docstring)."""
+        env = self.__dict__.get("_container")
+        env = env() if env is not None else None
+        while env is not None and not isinstance(env, TransformedEnv):
+            holder = env.__dict__.get("_container")
+            env = holder() if holder is not None else None
+        base = getattr(env, "base_env", None)
+        airspace = getattr(base, "airspace", None)
+        if airspace is None or not hasattr(airspace, "hand_stages") or isinstance(base, TransformedEnv):
+            self._keep(_hand_checked=True)
+            return
+        transforms = list(env.transform.transforms) if isinstance(env.transform, Compose) else [env.transform]
+        front = []
+        for transform in transforms:
+            if not isinstance(transform, StageTransform):
+                break
+            front.append(transform)
+        before = airspace.stages.handed if airspace.stages is not None else ()
+        plan = hand_to(airspace, [t.stage for t in front], owner=env)
+        if plan.handed != before:
+            reset = tensordict.get("_reset", None) if tensordict is not None else None
+            if reset is not None and not bool(reset.all()):
+                raise RuntimeError("the stage transforms changed: reset every row of the env first")
+        for transform in transforms:
+            if isinstance(transform, StageTransform):
+                transform._keep(_handed=plan if transform in front else None, _hand_checked=True)
 
     def _reset_env_preprocess(self, tensordict: TensorDictBase | None) -> TensorDictBase | None:
         tensordict = super()._reset_env_preprocess(tensordict)
         if not self.__dict__.get("_order_checked", False):  # once per chain (forgotten with it)
             self._check_no_rescaling()
             self._keep(_order_checked=True)
-        self._arm()
+        if not self.__dict__.get("_hand_checked", False):
+            self._hand_over(tensordict)
         return tensordict
 
     # ------------------------------------------------------------------ plumbing
@@ -252,45 +232,17 @@ class StageTransform(Transform):
         return StageContext(flat, active, layout, intruder_ids=ids, episode_key=keys, step=step,
                             remote_id=remote, rows=rows)
 
-    def _neighbour(self, offset: int) -> Transform | None:
-        """The transform ``offset`` places from this one in the same :class:`~torchrl.envs.Compose`
-        (-1: the one just inside, whose output reaches this one; +1: the one just outside);
-        found once per chain, like :meth:`_simulator_below`."""
-        if offset in self._neighbours:
-            return self._neighbours[offset]
-        holder = self.__dict__.get("_container")
-        compose = holder() if holder is not None else None
-        found = None
-        if isinstance(compose, Compose):
-            transforms = list(compose.transforms)
-            at = next((k for k, t in enumerate(transforms) if t is self), None)
-            if at is not None and 0 <= at + offset < len(transforms):
-                found = transforms[at + offset]
-        self._neighbours[offset] = found
-        return found
-
-    def _follows_stage(self) -> bool:
-        """Whether the transform just inside this one is a stage transform (then the rows
-        reach this one from it unchanged)."""
-        return isinstance(self._neighbour(-1), StageTransform)
-
-    def _write(self, tensordict: TensorDictBase, ctx: StageContext, adjacent: bool = False,
-               sensed: tuple[SensingThreat | None, Any] = (None, None)) -> TensorDictBase:
-        """Run the stage on ``ctx`` and write its output (``sensed``: the threat the
-        simulator's rows may already carry, with the simulator, for :func:`~._in_sensing.stage_rows`)."""
+    def _write(self, tensordict: TensorDictBase, ctx: StageContext) -> TensorDictBase:
+        """Run the stage on ``ctx`` and write its output."""
         observation = tensordict.get(OBSERVATION_KEY)
-        with chain.link(self.stage, adjacent):
-            if isinstance(self.stage, ObservationStage):
-                out = in_sensing.stage_rows(self.stage, ctx, *sensed)
-            else:
-                assessment = self.stage.assess(ctx)
         if isinstance(self.stage, ObservationStage):
+            out = self.stage.transform(ctx)
             if out.data_ptr() != observation.data_ptr() or out.shape != observation.shape:
                 tensordict.set(OBSERVATION_KEY, out.reshape(observation.shape))
             for name, value in self.stage.broadcast(ctx).items():
                 tensordict.set((*REMOTE_ID_GROUP, name), value.reshape(*observation.shape[:-1], 1))
         else:
-            self._write_assessment(tensordict, assessment, observation.shape)
+            self._write_assessment(tensordict, self.stage.assess(ctx), observation.shape)
         return tensordict
 
     def _write_assessment(self, tensordict: TensorDictBase, assessment: Assessment, shape: torch.Size) -> None:
@@ -301,22 +253,26 @@ class StageTransform(Transform):
 
     # ------------------------------------------------------------------ observation time
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
-        done, sensed = self._from_pass(next_tensordict, *self._disarm())
-        if done:  # already this stage's output
-            return next_tensordict
-        return self._write(next_tensordict, self._context(next_tensordict, None), self._follows_stage(), sensed)
+        plan = self.plan
+        if plan is None:
+            return self._write(next_tensordict, self._context(next_tensordict, None))
+        if isinstance(self.stage, ActionStage):  # the simulator ran the rest
+            self._write_assessment(next_tensordict, plan.pending(self.stage)[2],
+                                   next_tensordict.get(OBSERVATION_KEY).shape)
+        return next_tensordict
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
-        from_pass, sensed = self._from_pass(tensordict_reset, *self._disarm())
-        reset = tensordict.get("_reset", None) if tensordict is not None else None
         observation = tensordict_reset.get(OBSERVATION_KEY)
-        b = observation.reshape(-1, *observation.shape[-2:]).shape[0]
-        rows = None if reset is None else reset.reshape(-1).to(observation.device)
-        ctx = self._context(tensordict_reset, rows)
-        self.stage.reset(torch.ones(b, dtype=torch.bool, device=observation.device) if rows is None
-                         else rows, ctx)
-        if not from_pass:
-            tensordict_reset = self._write(tensordict_reset, ctx, self._follows_stage(), sensed)
+        if self.plan is not None:
+            tensordict_reset = self._call(tensordict_reset)
+        else:
+            reset = tensordict.get("_reset", None) if tensordict is not None else None
+            b = observation.reshape(-1, *observation.shape[-2:]).shape[0]
+            rows = None if reset is None else reset.reshape(-1).to(observation.device)
+            ctx = self._context(tensordict_reset, rows)
+            self.stage.reset(torch.ones(b, dtype=torch.bool, device=observation.device) if rows is None
+                             else rows, ctx)
+            tensordict_reset = self._write(tensordict_reset, ctx)
         if isinstance(self.stage, ActionStage):
             shape, device = observation.shape[:-1], observation.device
             hold = torch.ones(shape, dtype=torch.long, device=device)
@@ -336,11 +292,8 @@ class StageTransform(Transform):
     # ------------------------------------------------------------------ decision time
     def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
         if not isinstance(self.stage, ActionStage):
-            self._arm()  # the base env steps next
             return tensordict
-        tensordict = self._filter_action(tensordict)
-        self._arm()
-        return tensordict
+        return self._filter_action(tensordict)
 
     def _filter_action(self, tensordict: TensorDictBase) -> TensorDictBase:
         key = self.stage.report_key
@@ -416,12 +369,6 @@ class StageTransform(Transform):
         if isinstance(obs, Bounded):
             check_physical_bounds(obs.space.low.detach().cpu().numpy(), obs.space.high.detach().cpu().numpy(),
                                   self._layout(obs.shape[-1]), type(self).__name__)
-
-
-def _stage_outside(transform: StageTransform) -> StageTransform | None:
-    """The stage transform just outside ``transform`` in its Compose, if it is one."""
-    outside = transform._neighbour(+1)
-    return outside if isinstance(outside, StageTransform) else None
 
 
 def rates(rollout: TensorDictBase, key: str = "cbf", batch_dims: int = 0) -> dict[str, torch.Tensor]:

@@ -9,7 +9,8 @@ reset, and its ignored action is no decision. Info as for the single-env wrapper
 ``info["remote_id"][name]`` ``(num_envs, N)``, ``info[report_key]`` with ``(num_envs, N)``
 arrays and ``decisions`` ``(num_envs,)``, and ``info[report_key + "_episode"]`` for the
 sub-envs whose episode ended (masked with ``info["_" + report_key + "_episode"]``, the
-vector-info convention).
+vector-info convention). Directly on the vector env the wrapper hands its stage to the
+simulator when it is built, as the single-env wrapper does (:mod:`uas_sep_env.stages._handover`).
 """
 
 from __future__ import annotations
@@ -24,12 +25,10 @@ from gymnasium.vector.utils import batch_space
 from uas_sep_env.filters.pairs import check_finite_rows
 from uas_sep_env.validation import check_action_codes
 
-from . import _chain as chain
-from . import _in_sensing as in_sensing
-from ._env_context import env_context, find_airspace, rows_from_simulator, to_tensor_dict
-from ._gym_chain import ChainMember, armed_call
+from ._env_context import env_context, find_airspace, to_tensor_dict
+from ._handover import hand_over
 from ._units import check_physical_bounds
-from .base import ActionStage, Assessment, ObservationStage, Stage, rate
+from .base import ActionStage, ObservationStage, Stage, rate
 from .context import StageContext
 from .gym import dict_space
 
@@ -53,12 +52,15 @@ def _vector_layout(envs: gym.vector.VectorEnv) -> tuple[Any, int]:
     return layout, int(box.shape[0])
 
 
-class VectorStageWrapper(ChainMember, gym.vector.VectorWrapper):
+class VectorStageWrapper(gym.vector.VectorWrapper):
     """Apply ``stage`` to every sub-env of a ``UASSep-v0`` vector env (module docstring).
 
     Args:
         envs: The vector env (or a vector wrapper of it).
         stage: Any :class:`~uas_sep_env.stages.Stage` (a fresh copy is used).
+
+    Attributes:
+        plan: The simulator's plan the stage was handed to, or ``None`` (post hoc).
     """
 
     def __init__(self, envs: gym.vector.VectorEnv, stage: Stage) -> None:
@@ -75,24 +77,18 @@ class VectorStageWrapper(ChainMember, gym.vector.VectorWrapper):
         self._airspace = find_airspace(envs.unwrapped)
         if self._airspace is None:
             raise TypeError("VectorStageWrapper needs the batched UASSep core (vector_entry_point mode)")
+        if not isinstance(self.stage, ObservationStage | ActionStage):
+            raise TypeError(f"{type(stage).__name__} is neither an ObservationStage nor an ActionStage")
+        self.plan = hand_over(envs, self.stage, VectorStageWrapper)
+        self.layout = layout
         if isinstance(self.stage, ObservationStage):
             self.layout = self.stage.output_layout(layout)
             self.single_observation_space = dict_space(envs.single_observation_space["active"],
                                                        self.layout, self._n)
             self.observation_space = batch_space(self.single_observation_space, self.num_envs)
-        elif isinstance(self.stage, ActionStage):
-            self.layout = layout
-        else:
-            raise TypeError(f"{type(stage).__name__} is neither an ObservationStage nor an ActionStage")
-        self._last: StageContext | None = None
-        # An action stage's input from the sensing pass instead: (active (B, N), assessment).
-        self._from_sensing: tuple[torch.Tensor, Assessment] | None = None
+        self._last: StageContext | None = None  # post hoc: the context of the last observation
         self._last_rows: np.ndarray | None = None
-        # Directly on the simulator, this stage and the stage wrappers around it run inside
-        # its sensing pass as far as they have sensing forms (uas_sep_env.stages._gym_chain).
-        # Whose rows' intruder slots are the simulator's (else the stage reads the rows' flags).
-        self._from_simulator = rows_from_simulator(envs, ChainMember)
-        self._on_simulator = in_sensing.on_simulator(envs)
+        self._started = False
         self._counts = np.zeros((self.num_envs, 3), dtype=np.int64)
 
     def _context(self, observation: dict[str, Any], info: dict[str, Any]) -> StageContext:
@@ -101,47 +97,26 @@ class VectorStageWrapper(ChainMember, gym.vector.VectorWrapper):
         active = torch.from_numpy(np.asarray(observation["active"]).astype(bool))
         remote = to_tensor_dict(info.get("remote_id"), (self.num_envs, self._n), rows.device)
         return env_context(self._airspace, rows, active, self._input_layout, remote_id=remote,
-                           from_simulator=self._from_simulator)
-
-    def _from_pass(self, observation: dict[str, Any], armed: in_sensing.Armed,
-                   only: np.ndarray | None) -> dict[str, Any]:
-        """This stage's output when the sensing pass already applied it to every row: the
-        rows as they came (an action stage keeps the pass's assessment for its next decision)."""
-        rows = np.asarray(observation["observation"], dtype=np.float32)
-        if isinstance(self.stage, ActionStage):
-            active = torch.from_numpy(np.asarray(observation["active"]).astype(bool))
-            self._last, self._from_sensing = None, (active, in_sensing.planned_assessment(armed, self._airspace))
-        merged = only is not None and self._last_rows is not None  # then not the simulator's rows
-        if merged and isinstance(self.stage, ObservationStage):
-            rows = np.where(only[:, None, None], rows, self._last_rows)
-        if armed.last:
-            in_sensing.pass_on(self.stage, self._airspace, None if merged else torch.from_numpy(rows), adjacent=False)
-        # Inside a chain the rows are the chain's output, not this stage's: a later partial
-        # reset run post hoc recomputes this stage's output for every row instead.
-        self._last_rows = rows if armed.last else None
-        return {**observation, "observation": rows}
+                           from_simulator=False)
 
     def _observe(self, observation: dict[str, Any], info: dict[str, Any], restarted: np.ndarray,
                  only: np.ndarray | None = None) -> tuple[dict[str, Any], dict[str, Any]]:
-        """Apply the stage; with ``only`` (a partial reset), only those rows are new: the
-        others keep what this wrapper returned last (their state does not advance)."""
-        armed, truth, threat = self._after_call()
-        if armed is not None:  # already this stage's output
-            return self._from_pass(observation, armed, only), info
-        if truth is not None:  # the chain runs post hoc, on the truth's rows
-            observation = {**observation, "observation": truth.numpy().astype(np.float32, copy=False)}
+        """Apply the stage post hoc; with ``only`` (a partial reset), only those rows are new:
+        the others keep what this wrapper returned last (their state does not advance)."""
+        self._started = True
+        if self.plan is not None:  # the simulator ran the stage: its output came up
+            return observation, info
         ctx = self._context(observation, info)
         if only is not None:
             ctx.rows = torch.from_numpy(only)
         if isinstance(self.stage, ActionStage):
-            self._last, self._from_sensing = ctx, None
+            self._last = ctx
             return observation, info
         stage = self.stage
         assert isinstance(stage, ObservationStage)
-        with chain.link(stage, adjacent=isinstance(self.env, VectorStageWrapper)):
-            if restarted.any():
-                stage.reset(torch.from_numpy(restarted), ctx)
-            rows = in_sensing.stage_rows(stage, ctx, threat, self._airspace).numpy().astype(np.float32, copy=False)
+        if restarted.any():
+            stage.reset(torch.from_numpy(restarted), ctx)
+        rows = stage.transform(ctx).numpy().astype(np.float32, copy=False)
         if only is not None and self._last_rows is not None:
             rows = np.where(only[:, None, None], rows, self._last_rows)
         self._last_rows = rows
@@ -157,8 +132,7 @@ class VectorStageWrapper(ChainMember, gym.vector.VectorWrapper):
     def reset(self, *, seed: int | list[int] | None = None,
               options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
         mask = None if options is None else options.get("reset_mask")
-        with armed_call(self):
-            observation, info = self.env.reset(seed=seed, options=options)
+        observation, info = self.env.reset(seed=seed, options=options)
         if mask is None:
             self._counts[:] = 0
             return self._observe(observation, info, np.ones(self.num_envs, dtype=bool))
@@ -170,8 +144,7 @@ class VectorStageWrapper(ChainMember, gym.vector.VectorWrapper):
         restarting = self._airspace_pending()
         if isinstance(self.stage, ActionStage):
             actions, report = self._filter(actions, restarting)
-        with armed_call(self):
-            observation, reward, terminated, truncated, info = self.env.step(actions)
+        observation, reward, terminated, truncated, info = self.env.step(actions)
         if isinstance(self.stage, ActionStage):
             info = dict(info)
             key = self.stage.report_key
@@ -194,28 +167,32 @@ class VectorStageWrapper(ChainMember, gym.vector.VectorWrapper):
         pending = getattr(self.env.unwrapped, "autoreset_pending", None)
         return np.zeros(self.num_envs, dtype=bool) if pending is None else np.asarray(pending, dtype=bool)
 
-    def _filter(self, actions: Any, restarting: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
-        if self._last is None and self._from_sensing is None:
-            raise gym.error.ResetNeeded("call reset() before step()")
+    def _decide(self, nominal: torch.Tensor, waiting: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """``(deciding, action, overridden, infeasible)`` ``(B, N)`` and the diagnostics of the
+        stage's decision on ``nominal`` codes (``waiting``: ``(B, 1)`` sub-envs about to
+        restart, whose action is no decision)."""
         stage = self.stage
         assert isinstance(stage, ActionStage)
+        if self.plan is not None:  # the assessment the simulator's plan made
+            active, ctx, assessment = self.plan.pending(stage)
+            deciding = active & ~waiting
+            if ctx is not None and bool(waiting.any()):  # assessed in torch: again, without them
+                assessment = stage.assess(ctx.with_active(deciding))
+            return (deciding, *stage.choose(assessment, nominal, deciding), assessment.extras)
+        ctx = self._last
+        assert ctx is not None
+        deciding = ctx.active & ~waiting
+        decision = stage.decide(ctx.with_active(deciding), nominal)
+        return deciding, decision.action, decision.overridden, decision.infeasible, decision.extras
+
+    def _filter(self, actions: Any, restarting: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
+        if not self._started:
+            raise gym.error.ResetNeeded("call reset() before step()")
         codes = np.asarray(check_action_codes(actions, (self.num_envs, self._n), name="actions"),
                            dtype=np.int64)
-        nominal = torch.from_numpy(codes)
         # Sub-envs about to restart ignore their action: no decision there.
-        waiting = torch.from_numpy(restarting).unsqueeze(-1)
-        if self._from_sensing is not None:  # the assessment the sensing pass made
-            active, assessment = self._from_sensing
-            deciding = active & ~waiting
-            action, overridden, infeasible = stage.choose(assessment, nominal, deciding)
-            extras = assessment.extras
-        else:
-            ctx = self._last
-            assert ctx is not None
-            deciding = ctx.active & ~waiting
-            decision = stage.decide(ctx.with_active(deciding), nominal)
-            action, overridden, infeasible, extras = (decision.action, decision.overridden, decision.infeasible,
-                                                      decision.extras)
+        deciding, action, overridden, infeasible, extras = self._decide(
+            torch.from_numpy(codes), torch.from_numpy(restarting).unsqueeze(-1))
         filtered = action.numpy()
         report = {
             "nominal_action": codes, "filtered_action": filtered,

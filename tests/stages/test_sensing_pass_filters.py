@@ -1,0 +1,123 @@
+"""Safety filters inside the simulator's sensing pass (:mod:`uas_sep_env.sensing_filter`):
+the rows, slacks and barriers equal the post-hoc stages' bit for bit, and a stage without a
+vouched form stays out of the pass (:mod:`uas_sep_env.stages._forms`)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+import uas_sep_env  # noqa: F401  (registers UASSep-v0)
+from tests.conftest import QUICK
+from tests.stages.helpers import random_traffic
+from uas_sep_env import sensing_kernel
+from uas_sep_env.bounds import GNSSBounds
+from uas_sep_env.core import BatchedAirspace
+from uas_sep_env.filters.cbf import cbf_assessment
+from uas_sep_env.filters.degradation import adversarial_observation
+from uas_sep_env.filters.worst_case import worst_case_observation
+from uas_sep_env.layout import ObservationLayout
+from uas_sep_env.sensing import sense
+from uas_sep_env.sensing_filter import SensingFilter, SensingPlan
+from uas_sep_env.sensing_threat import HeadingDirections
+from uas_sep_env.stages import _forms
+from uas_sep_env.stages.safety.cbf import CBFSafetyFilter
+from uas_sep_env.stages.safety.observation import WorstCaseObservationFilter
+from uas_sep_env.stages.threats.adversarial import AdversarialDegradation
+
+pytestmark = pytest.mark.skipif(not sensing_kernel.AVAILABLE, reason="the sensing pass is the fused kernel")
+
+SHORT = dataclasses.replace(QUICK, time_limit_s=60)
+"""Crossing traffic within seconds, episodes of 60 s: rows reset in mid-run."""
+
+# ----------------------------------------------------------------------------- the kernel
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("with_threat", [True, False])
+def test_sensing_pass_filters_as_the_post_hoc_stages(dtype: torch.dtype, with_threat: bool) -> None:
+    """Threat (or the truth), CBF, observation filter, CBF again: the rows and both
+    assessments equal the post-hoc functions' by the fused kernels and the torch reference
+    (per-row bounds, barrier weights and decay rates)."""
+    position, active, own = random_traffic(dtype, seed=11, slowest_mps=7.0)
+    b = position.shape[0]
+    layout = ObservationLayout(sensing_range_m=2500.0)
+    threat_stage = AdversarialDegradation(R=torch.tensor([0.0, 0.3, 0.75, 1.0, 0.5]))
+    cbf = CBFSafetyFilter(R_max=torch.tensor([0.2, 0.5, 0.9, 1.0, 0.0]),
+                          alpha_s=torch.tensor([5.0, 2.0, 8.0, 1.0, 3.0]),
+                          gamma=torch.tensor([0.2, 0.5, 0.9, 0.1, 0.3]))
+    observation_filter = WorstCaseObservationFilter(R_max=0.6, alpha_s=4.0)
+    second = CBFSafetyFilter(R_max=0.3)
+    forms = tuple(s.sensing_filter(b, dtype) for s in (cbf, observation_filter, second))
+    threat = threat_stage.sensing_threat(b, dtype) if with_threat else None
+    plan = SensingPlan(threat, forms)
+    cos, sin = HeadingDirections().of(own[1].numpy(), whole_batch=False)
+    if threat is not None:
+        kernel_threat = (*threat.kernel_arguments(None, lambda salt: pytest.fail("no draws")), cos, sin, True)
+    else:
+        kernel_threat = sensing_kernel.truth_threat(cos, sin)
+    sensed = sense(layout, position, active, own, "fused", threat=kernel_threat, filters=plan.kernel_filters(None))
+    truth = sense(layout, position, active, own, "fused")
+    assert int(truth.observation[..., 8::5].sum()) > 40  # many filled slots
+    slack, least = sensed.assessed
+    for kernel in ("fused", "torch"):
+        rows = truth.observation.clone()
+        if with_threat:
+            rows = adversarial_observation(layout, rows, threat_stage.R, kernel=kernel)
+        expected_slack, expected_least, _ = cbf_assessment(layout, rows, cbf.R_max, alpha_s=cbf.alpha_s,
+                                                           gamma=cbf.gamma, kernel=kernel)
+        rows = worst_case_observation(layout, rows, observation_filter.R_max, alpha_s=4.0, kernel=kernel)
+        second_slack, second_least, _ = cbf_assessment(layout, rows, 0.3, kernel=kernel)
+        assert torch.equal(sensed.observation, rows)
+        assert torch.equal(torch.signbit(sensed.observation), torch.signbit(rows))
+        assert np.array_equal(slack[0], expected_slack.reshape(-1, 3).numpy())
+        assert np.array_equal(least[0], expected_least.reshape(-1).numpy())
+        assert np.array_equal(slack[2], second_slack.reshape(-1, 3).numpy())
+        assert np.array_equal(least[2], second_least.reshape(-1).numpy())
+    assert np.isinf(np.asarray(slack[0])[~active.reshape(-1).numpy()]).all()  # NumPy on the array, not the tensor
+    assert torch.equal(sensed.intruder_ids, truth.intruder_ids)
+
+
+def test_filter_forms_validate_and_match() -> None:
+    stage = CBFSafetyFilter(R_max=0.5)
+    form = stage.sensing_filter(4, torch.float32)
+    assert form is stage.sensing_filter(4, torch.float32)  # cached
+    assert form.matches(SensingFilter("action", form.rates.copy(), stage))
+    assert not form.matches(SensingFilter("observation", form.rates.copy(), stage))
+    assert not form.matches(SensingFilter("action", form.rates.copy(), CBFSafetyFilter(R_max=0.5)))
+    with pytest.raises(ValueError, match="kind"):
+        SensingFilter("cbf", form.rates, stage)
+    with pytest.raises(ValueError, match="rates"):
+        SensingFilter("action", form.rates[:3], stage)
+    with pytest.raises(TypeError, match="float32 or float64"):
+        SensingFilter("action", form.rates.astype(np.float16), stage)
+    with pytest.raises(ValueError, match="a threat or a filter"):
+        SensingPlan(None)
+    with pytest.raises(ValueError, match="same rows"):
+        SensingPlan(None, (form, CBFSafetyFilter(R_max=0.5).sensing_filter(3, torch.float32)))
+    plan = SensingPlan(None, (form,))
+    assert plan.matches(SensingPlan(None, (SensingFilter("action", form.rates.copy(), stage),)))
+    assert not plan.matches(SensingPlan(AdversarialDegradation(R=0.5).sensing_threat(4, torch.float32), (form,)))
+
+
+def test_filters_without_a_sensing_form() -> None:
+    """Only the fused kernel's case joins the sensing pass: the paper solver, exact headings,
+    one bound per row, no gradients; a subclass that changes the assessment does not inherit it."""
+    airspace = BatchedAirspace(QUICK, num_envs=2)
+    assert _forms.filter_of(CBFSafetyFilter(R_max=0.5), airspace) is not None
+    assert _forms.filter_of(WorstCaseObservationFilter(R_max=0.5), airspace) is not None
+    for stage in (CBFSafetyFilter(R_max=0.5, solver="exact"), WorstCaseObservationFilter(R_max=0.5, solver="exact"),
+                  CBFSafetyFilter(R_max=0.5, aircraft_bounds="accuracy"),
+                  CBFSafetyFilter(R_max=0.5, bounds=GNSSBounds(kappa_heading_rad=0.1)),
+                  CBFSafetyFilter(R_max=torch.tensor(0.5, requires_grad=True))):
+        assert _forms.filter_of(stage, airspace) is None, stage
+
+    class Tweaked(CBFSafetyFilter):
+        def assess(self, ctx):  # type: ignore[no-untyped-def]
+            return super().assess(ctx)
+
+    assert _forms.filter_of(Tweaked(R_max=0.5), airspace) is None
+    assert _forms.filter_of(CBFSafetyFilter(R_max=0.5), BatchedAirspace(QUICK, num_envs=2, kernel="torch")) is None
+
+

@@ -18,11 +18,12 @@ from uas_sep_env.reward import RewardFunction
 from uas_sep_env.rng import MAX_SEED
 from uas_sep_env.scenario import Scenario
 from uas_sep_env.stages.base import Stage
-from uas_sep_env.stages.plan import ReportTally, StagePlan, hand_to
+from uas_sep_env.stages.plan import StagePlan, hand_to
 from uas_sep_env.validation import check_action_codes
 
 from ._build import make_airspace
 from ._keywords import reject_unknown_keywords
+from ._reports import ReportTally
 
 __all__ = ["UASSepEnv", "observation_space_for", "step_info"]
 

@@ -19,11 +19,12 @@ from uas_sep_env.reward import RewardFunction
 from uas_sep_env.rng import MAX_SEED
 from uas_sep_env.scenario import Scenario
 from uas_sep_env.stages.base import Stage
-from uas_sep_env.stages.plan import ReportTally, StagePlan, hand_to
+from uas_sep_env.stages.plan import StagePlan, hand_to
 from uas_sep_env.validation import check_action_codes, check_int
 
 from ._build import make_airspace
 from ._keywords import reject_unknown_keywords
+from ._reports import ReportTally
 from .gym_env import observation_space_for
 
 __all__ = ["UASSepVectorEnv"]

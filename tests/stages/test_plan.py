@@ -334,3 +334,17 @@ def test_a_wrapper_hands_its_stage_once_and_the_env_below_is_the_stacks() -> Non
     space = bare.observation_space
     behind = StageWrapper(PassThrough(bare), make_threat("adversarial", R=0.5))
     assert behind.plan is None and bare.observation_space == space and bare.unwrapped.airspace.stages is None
+
+
+def test_a_handed_plan_pickles() -> None:
+    """A TorchRL env whose transforms handed their stages (the plan holds a weak reference to
+    its owner) pickles; the copy's transforms hold the copy's plan and it steps."""
+    import pickle
+
+    env = TransformedEnv(UASSepTorchEnv(2, scenario=SHORT, seed=1),
+                         Compose(StageTransform(make_threat("adversarial", R=0.6)),
+                                 StageTransform(make_filter("action", R_max=0.5))))
+    env.rollout(3)
+    copy = pickle.loads(pickle.dumps(env))
+    assert copy.transform[0].plan is copy.base_env.airspace.stages is not env.base_env.airspace.stages
+    assert copy.rollout(5).batch_size == (2, 5)

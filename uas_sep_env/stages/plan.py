@@ -94,6 +94,11 @@ class StagePlan:
     def __repr__(self) -> str:
         return f"StagePlan({list(self.stages)!r})"
 
+    def __getstate__(self) -> dict[str, Any]:
+        state = dict(self.__dict__)
+        state["_owner"] = None  # a weak reference does not pickle; a copy belongs to no owner yet
+        return state
+
     # ------------------------------------------------------------------ construction
     def attach(self, airspace: Any) -> None:
         """Compile the plan for ``airspace`` (once; a plan belongs to one simulator)."""

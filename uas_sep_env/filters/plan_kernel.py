@@ -105,13 +105,15 @@ class PlanErrors(NamedTuple):
 
 
 LANE_BLOCK = 128
-"""Pairs per block of :func:`predictive_rows`: the ``3 x 128`` lanes' work arrays stay in L1."""
+"""Pairs per block of :func:`predictive_rows` and :func:`certified_rows`: the ``3 x 128``
+lanes' work arrays stay in L1 (blocks of 32 and 256 measured slower)."""
 
 
 class PlanLanes(NamedTuple):
-    """Work arrays of :func:`predictive_rows`, one lane per (pair, first code) of a block of
-    :data:`LANE_BLOCK` pairs, lane ``a count + i`` for first code ``a`` of the block's pair ``i``
-    (float64 ``(3 LANE_BLOCK,)``; ``plan`` ``(3, 3 LANE_BLOCK)``).
+    """Work arrays of the plan kernels (:func:`predictive_rows`, :func:`certified_rows`): one
+    lane per (pair, first code) of a block of :data:`LANE_BLOCK` pairs, lane ``a count + i``
+    for first code ``a`` of the block's pair ``i`` (float64 ``(3 LANE_BLOCK,)``; ``plan``
+    ``(3, 3 LANE_BLOCK)``).
 
     Attributes:
         ci, si: Own heading's cosine and sine.

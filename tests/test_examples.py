@@ -17,6 +17,7 @@ SMOKE = {
     "pettingzoo_loop.py": ["--smoke"],
     "sb3_ppo.py": ["--smoke"],
     "sb3_agent_ppo.py": ["--smoke"],
+    "sb3_agent_dqn.py": ["--smoke"],
     "supersuit_ppo.py": ["--smoke"],
     "torchrl_mappo.py": ["--smoke"],
     "plot_encounter.py": [],
@@ -35,7 +36,7 @@ def test_example_runs(name: str, tmp_path: Path) -> None:
     args = list(SMOKE[name])
     if name == "supersuit_ppo.py":
         pytest.importorskip("supersuit")  # the test extra installs it; skip where it is absent
-    if name in ("sb3_ppo.py", "sb3_agent_ppo.py", "supersuit_ppo.py"):
+    if name in ("sb3_ppo.py", "sb3_agent_ppo.py", "sb3_agent_dqn.py", "supersuit_ppo.py"):
         args += ["--out", str(tmp_path / "ppo")]
     if name == "plot_encounter.py":
         args += ["--out", str(tmp_path / "encounter.png")]

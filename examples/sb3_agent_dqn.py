@@ -12,15 +12,17 @@ defaults; why each, in docs/ecosystem.md, "Per-aircraft SB3 DQN"):
     train_freq=1 vector step (1,040 transitions), gradient_steps=4, batch_size=1,024,
     learning_rate=2.5e-4, gamma=0.99, n_steps=3 (SB3's n-step returns),
     target_update_interval=260,000 transitions (every 250 vector steps = 1,000 updates),
-    exploration 1.0 -> 0.02 over the first 10 % of --decisions, max_grad_norm=10
+    exploration 1.0 -> 0.02 over the first 6 M decisions (--explore-decisions), max_grad_norm=10
 
-Training stops after ``--decisions`` aircraft decisions (SB3's ``total_timesteps``, which the
-exploration schedule is a fraction of) or at ``--minutes`` of wall time, whichever comes
-first; the model is saved with :func:`uas_sep_env.sb3.save_model` as ``<out>.zip`` (frame,
-scale and Q-network described in plain JSON inside, so ``uas-sep evaluate --policy
-<out>.zip`` loads it without unpickling and acts greedily), then flown on ``--episodes``
-seeded episodes of the default scenario by the package's evaluator (seeds 0, 1, ...; what
-``uas-sep evaluate --policy <out>.zip --episodes N`` does; 0 skips it).
+Training stops at ``--minutes`` of wall time, or after ``--decisions`` aircraft decisions
+(SB3's ``total_timesteps``; the default is more than this machine steps in 25 min) if that
+comes first; epsilon anneals over a fixed number of decisions whatever the budget (SB3's
+``exploration_fraction`` is set to ``--explore-decisions / --decisions``). The model is
+saved with :func:`uas_sep_env.sb3.save_model` as ``<out>.zip`` (frame, scale and Q-network
+described in plain JSON inside, so ``uas-sep evaluate --policy <out>.zip`` loads it without
+unpickling and acts greedily), then flown on ``--episodes`` seeded episodes of the default
+scenario by the package's evaluator (seeds 0, 1, ...; what ``uas-sep evaluate --policy
+<out>.zip --episodes N`` does; 0 skips it).
 
 Run::
 
@@ -39,13 +41,15 @@ import torch
 
 HYPERPARAMETERS = {"buffer_size": 2_000_000, "learning_starts": 104_000, "train_freq": 1, "gradient_steps": 4,
                    "batch_size": 1_024, "learning_rate": 2.5e-4, "gamma": 0.99, "n_steps": 3,
-                   "target_update_interval": 260_000, "exploration_fraction": 0.1,
+                   "target_update_interval": 260_000,
                    "exploration_initial_eps": 1.0, "exploration_final_eps": 0.02, "max_grad_norm": 10.0}
 SMOKE_HYPERPARAMETERS = {**HYPERPARAMETERS, "buffer_size": 20_000, "learning_starts": 1_000, "batch_size": 64,
                          "target_update_interval": 2_000}
-DECISIONS = 60_000_000
-"""Default ``total_timesteps``: more than 25 min of this machine's throughput, so the wall
-clock ends the documented run; exploration anneals over its first 10 % (6 M decisions)."""
+DECISIONS = 500_000_000
+"""Default ``total_timesteps``: more than 25 min of this machine's throughput (40-90 k
+decisions/s measured, one thread, loaded), so the wall clock ends the documented run."""
+EXPLORE_DECISIONS = 6_000_000
+"""Decisions over which ε anneals from 1.0 to 0.02 (a few minutes here)."""
 
 
 def smoke_scenario():  # type: ignore[no-untyped-def]
@@ -91,9 +95,12 @@ def train(args: argparse.Namespace):  # type: ignore[no-untyped-def]
 
     kwargs = {"scenario": smoke_scenario()} if args.smoke else {}
     env = make_agent_vec_env(2 if args.smoke else args.rows, seed=args.seed, **kwargs)
-    hyper = {**(SMOKE_HYPERPARAMETERS if args.smoke else HYPERPARAMETERS), "learning_rate": args.learning_rate}
+    decisions, explore = (6_000, 600) if args.smoke else (args.decisions, args.explore_decisions)
+    if not 0 < explore <= decisions:
+        raise ValueError(f"--explore-decisions must be in (0, --decisions = {decisions}], got {explore}")
+    hyper = {**(SMOKE_HYPERPARAMETERS if args.smoke else HYPERPARAMETERS), "learning_rate": args.learning_rate,
+             "exploration_fraction": explore / decisions}
     model = DQN("MlpPolicy", env, seed=args.seed, device="cpu", verbose=0, **hyper)
-    decisions = 6_000 if args.smoke else args.decisions
     start = time.monotonic()
     model.learn(total_timesteps=decisions, callback=budget_callback(1e9 if args.smoke else 60.0 * args.minutes),
                 log_interval=None)
@@ -112,7 +119,9 @@ def main() -> None:
     parser.add_argument("--smoke", action="store_true", help="a few thousand decisions on a tiny scenario")
     parser.add_argument("--minutes", type=float, default=25.0, help="wall-clock training budget")
     parser.add_argument("--decisions", type=int, default=DECISIONS,
-                        help="SB3 total_timesteps (aircraft decisions); exploration anneals over its first 10 %%")
+                        help="SB3 total_timesteps (aircraft decisions), a cap beside --minutes")
+    parser.add_argument("--explore-decisions", type=int, default=EXPLORE_DECISIONS,
+                        help="decisions over which epsilon anneals from 1.0 to 0.02")
     parser.add_argument("--rows", type=int, default=16, help="airspace episodes stepped together")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--learning-rate", type=float, default=HYPERPARAMETERS["learning_rate"])

@@ -14,31 +14,13 @@ import pytest
 import torch
 from stable_baselines3 import DQN
 
+from tests.adapters.test_sb3_zip import SHORT, SHORT_TOML, observations
 from uas_sep_env.cli import main
 from uas_sep_env.layout import ObservationLayout
 from uas_sep_env.sb3 import load_sb3_policy, make_agent_vec_env, save_model
-from uas_sep_env.scenario import Route, Scenario
 
-SHORT = Scenario(name="short", routes=(Route("we", ((-500.0, 0.0), (500.0, 0.0)), 2),
-                                       Route("sn", ((0.0, -500.0), (0.0, 500.0)), 2)),
-                 spawn_window_s=40.0, min_spawn_spacing_m=150.0, time_limit_s=110)
-SHORT_TOML = """name = "short"
-spawn_window_s = 40
-min_spawn_spacing_m = 150
-time_limit_s = 110
-
-[[routes]]
-name = "we"
-waypoints = [[-500, 0], [500, 0]]
-flights = 2
-
-[[routes]]
-name = "sn"
-waypoints = [[0, -500], [0, 500]]
-flights = 2
-"""
-RECIPE = {"train_freq": 1, "gradient_steps": 4, "gamma": 0.99, "n_steps": 3, "exploration_fraction": 0.1,
-          "exploration_initial_eps": 1.0, "exploration_final_eps": 0.02, "max_grad_norm": 10.0}
+RECIPE = {"train_freq": 1, "gradient_steps": 4, "gamma": 0.99, "n_steps": 3, "exploration_initial_eps": 1.0,
+          "exploration_final_eps": 0.02, "max_grad_norm": 10.0}
 """examples/sb3_agent_dqn.py's settings that do not depend on the scale of the run."""
 DECISIONS = 4_000
 
@@ -56,7 +38,7 @@ def short_run(seed: int) -> tuple[DQN, object, dict[str, torch.Tensor]]:
     env and the Q-network's initial weights."""
     env = make_agent_vec_env(2, seed=seed, scenario=SHORT)
     model = DQN("MlpPolicy", env, buffer_size=20_000, learning_starts=500, batch_size=64,
-                target_update_interval=1_000, seed=seed, device="cpu", **RECIPE)
+                target_update_interval=1_000, exploration_fraction=0.1, seed=seed, device="cpu", **RECIPE)
     initial = {k: v.clone() for k, v in model.q_net.state_dict().items()}
     model.learn(total_timesteps=DECISIONS)
     return model, env, initial
@@ -104,3 +86,30 @@ def test_the_same_seed_gives_the_same_q_network(trained) -> None:  # type: ignor
     again, _, _ = short_run(seed=3)
     for key, value in model.q_net.state_dict().items():
         np.testing.assert_array_equal(again.q_net.state_dict()[key].numpy(), value.numpy(), err_msg=key)
+
+
+def test_the_leaderboard_model_loads_as_data_and_acts_greedily() -> None:
+    """results/leaderboard/sb3_agent_dqn.zip (the row's model): the Q-network rebuilt from its
+    tensors, its training record within the row's budget, greedy codes for every aircraft."""
+    path = Path(__file__).resolve().parents[2] / "results" / "leaderboard" / "sb3_agent_dqn.zip"
+    policy = load_sb3_policy(path, ObservationLayout())
+    assert policy.kind == "per_aircraft" and policy.frame == "world" and policy.net.activation == "relu"
+    with zipfile.ZipFile(path) as archive:
+        description = json.loads(archive.read("uas_sep_env.json"))
+    training = description["training"]
+    assert description["algorithm"] == "DQN" and training["rows"] == 16 and training["seed"] == 0
+    assert training["wall_time_s"] <= 25 * 60 + 5 and training["torch_threads"] == 1
+    raw = observations(steps=10)[-1]
+    codes = policy.act(torch.as_tensor(raw["observation"]), torch.as_tensor(raw["active"].astype(bool)))
+    q = policy.logits(torch.as_tensor(raw["observation"]), torch.as_tensor(raw["active"].astype(bool)))
+    assert torch.equal(codes, q.argmax(-1)) and set(codes.unique().tolist()) <= {0, 1, 2}
+
+
+def test_the_docs_quote_the_leaderboard_record() -> None:
+    """docs/ecosystem.md's SB3 DQN figure is the nominal condition of the committed row."""
+    root = Path(__file__).resolve().parents[2]
+    nominal = json.loads((root / "results" / "leaderboard" / "sb3_agent_dqn.json").read_text())["row"]["nominal_nmac"]
+    text = (root / "docs" / "ecosystem.md").read_text()
+    section = text[text.index("\n### SB3 DQN\n"):text.index("\n## Gymnasium's own wrappers\n")]
+    quoted = f"**{nominal['mean']:.2f} [{nominal['low']:.2f}, {nominal['high']:.2f}] NMAC/episode**"
+    assert nominal["n"] == 100 and quoted in section

@@ -6,7 +6,7 @@ Stock ``DQN("MlpPolicy")`` (SB3's default Q-network: two hidden layers of 64, Re
 ``--rows`` airspace episodes (16 by default, so 16 x 65 = 1,040 sub-envs), each aircraft's
 own default reward (``SeparationReward``), its flight as the episode, staggered row phases,
 the frozen observation scale, the world frame. Hyper-parameters (all others SB3's
-defaults; why each, in docs/ecosystem.md, "Per-aircraft SB3 DQN"):
+defaults; why each: docs/ecosystem.md, "Per-aircraft SB3" > "SB3 DQN"):
 
     buffer_size=2,000,000 transitions, learning_starts=104,000 (100 vector steps),
     train_freq=1 vector step (1,040 transitions), gradient_steps=4, batch_size=1,024,
@@ -23,6 +23,10 @@ described in plain JSON inside, so ``uas-sep evaluate --policy <out>.zip`` loads
 unpickling and acts greedily), then flown on ``--episodes`` seeded episodes of the default
 scenario by the package's evaluator (seeds 0, 1, ...; what ``uas-sep evaluate --policy
 <out>.zip --episodes N`` does; 0 skips it).
+
+Measured (docs/ecosystem.md; the "SB3 DQN per-aircraft" leaderboard row): these defaults,
+25 min on one thread of this project's busy 2-core machine (111.0 M decisions), evaluate
+0.91 [0.72, 1.10] NMAC/episode on seeds 0-99 at +25.0 % delay.
 
 Run::
 
@@ -46,8 +50,8 @@ HYPERPARAMETERS = {"buffer_size": 2_000_000, "learning_starts": 104_000, "train_
 SMOKE_HYPERPARAMETERS = {**HYPERPARAMETERS, "buffer_size": 20_000, "learning_starts": 1_000, "batch_size": 64,
                          "target_update_interval": 2_000}
 DECISIONS = 500_000_000
-"""Default ``total_timesteps``: more than 25 min of this machine's throughput (40-90 k
-decisions/s measured, one thread, loaded), so the wall clock ends the documented run."""
+"""Default ``total_timesteps``: far more than 25 min of this machine's throughput (the
+documented run: 111 M decisions, 74 k/s on one loaded thread), so the wall clock ends it."""
 EXPLORE_DECISIONS = 6_000_000
 """Decisions over which ε anneals from 1.0 to 0.02 (a few minutes here)."""
 

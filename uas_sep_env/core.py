@@ -21,6 +21,7 @@ import numpy as np
 import torch
 
 from uas_sep_env import motion_kernel, outcome_kernel
+from uas_sep_env.aircraft_kernel import AircraftErrors
 from uas_sep_env.buffers import RecycledBuffers
 from uas_sep_env.config import SensingConfig
 from uas_sep_env.constants import CRUISE_SPEED_MPS, STEP_S
@@ -468,10 +469,13 @@ class BatchedAirspace:
             return self.observation
         return sense(self.layout, *self._sensing_inputs(), self.kernel).observation
 
-    def _sensing_plan(self, index: np.ndarray | None) -> tuple[KernelThreat | None, KernelFilters | None]:
-        """The plan set, for the batch rows sensed now (``(R,)`` int64, or all), as the sensing
-        kernel takes it (``(None, None)``: the truth); recorded as those rows' plan."""
-        return self._planned.kernel_inputs(index, lambda: host_array(self, "heading_rad"), self._stream_base)
+    def _sensing_plan(self, index: np.ndarray | None, restarting: bool = False
+                      ) -> tuple[KernelThreat | None, KernelFilters | None, AircraftErrors | None]:
+        """The plan set, for the batch rows sensed now (``(R,)`` int64, or all; ``restarting``:
+        their episodes start now), as the sensing kernel takes it (``(None, None, None)``: the
+        truth); recorded as those rows' plan."""
+        return self._planned.kernel_inputs(index, lambda: host_array(self, "heading_rad"), self._stream_base,
+                                           self, restarting)
 
     def _stream_base(self, salt: int, index: np.ndarray | None) -> np.ndarray:
         """``(R,)`` int64 ``hash(hash(episode key, salt), step)`` of batch rows ``index`` (all
@@ -541,7 +545,7 @@ class BatchedAirspace:
         self._move_to_along(rows_dev)
         # Observation and safety for the reset rows only.
         row_index = torch.nonzero(rows_dev).flatten()
-        sensed = self._sense(row_index)
+        sensed = self._sense(row_index, restarting=True)
         self.safety.update(sensed.pairs, rows=row_index, count=False)
         self.observation[row_index] = sensed.observation
         self.nearest_separation_m[row_index] = sensed.nearest_m
@@ -592,15 +596,16 @@ class BatchedAirspace:
         own = (pick(self.speed_mps), pick(self.heading_rad), to_goal, pick(self.previous_action))
         return pick(self.position_m), pick(self.active), own
 
-    def _sense(self, rows: torch.Tensor | None = None) -> SensedTraffic:
+    def _sense(self, rows: torch.Tensor | None = None, restarting: bool = False) -> SensedTraffic:
         """The sensing pass (:func:`uas_sep_env.sensing.sense`) over the rows ``rows``
-        (``(R,)`` long) or all rows, under the sensing threat set (if any)."""
+        (``(R,)`` long) or all rows (``restarting``: their episodes start now), under the
+        sensing threat set (if any)."""
         # Whole-batch observations come from recycled storage (never one still referenced).
         buffers = self._buffers if rows is None else None
         self._planned.recorded = None
         index = None if rows is None else rows.cpu().numpy()
-        threat, filters = self._sensing_plan(index)
-        sensed = sense(self.layout, *self._sensing_inputs(rows), self.kernel, buffers, threat, filters)
+        threat, filters, aircraft = self._sensing_plan(index, restarting)
+        sensed = sense(self.layout, *self._sensing_inputs(rows), self.kernel, buffers, threat, filters, aircraft)
         self._planned.keep_assessment(index, sensed.assessed)
         return sensed
 
@@ -702,10 +707,10 @@ class BatchedAirspace:
         set_host_arrays(self, {"speed_mps": speed_after, "along_m": along, "active": active, "spawned": spawned,
                                "finished": finished, "flight_time_s": flight_time, "previous_action": previous,
                                "position_m": position, "heading_rad": heading})
-        threat, filters = self._sensing_plan(None)
+        threat, filters, aircraft = self._sensing_plan(None)
         sensed = sense_arrays(self.layout, position, active, speed_after, heading, to_goal, previous,
                               self._buffers, threat, self._planned.record, self._record_buffers, filters,
-                              self._assessment_buffers)
+                              self._assessment_buffers, aircraft)
         self._planned.recorded = sensed.recorded
         self._planned.keep_assessment(None, sensed.assessed)
         nmac, nmac_started, nmac_count = self.safety.update_arrays(*sensed.pairs[:4])

@@ -13,13 +13,15 @@ and the action filters' assessments (per-code slack, least barrier) of every row
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import torch
 
+from uas_sep_env.aircraft_kernel import AircraftErrors
 from uas_sep_env.sensing_filter import SensingPlan
 from uas_sep_env.sensing_kernel import KernelFilters, KernelThreat, truth_threat
-from uas_sep_env.sensing_threat import HeadingDirections
+from uas_sep_env.sensing_threat import AircraftThreat, HeadingDirections
 
 __all__ = ["PlannedSensing"]
 
@@ -77,18 +79,33 @@ class PlannedSensing:
         return kept[1][position], kept[2][position]
 
     def kernel_inputs(self, index: np.ndarray | None, heading: Callable[[], np.ndarray],
-                      stream_base: Callable[[int, np.ndarray | None], np.ndarray]
-                      ) -> tuple[KernelThreat | None, KernelFilters | None]:
+                      stream_base: Callable[[int, np.ndarray | None], np.ndarray],
+                      airspace: Any = None, restarting: bool = False
+                      ) -> tuple[KernelThreat | None, KernelFilters | None, AircraftErrors | None]:
         """The plan for the batch rows ``index`` (all if ``None``) as the sensing kernel takes it
-        (``(None, None)``: the truth), recorded as those rows' plan. ``heading()`` gives the
+        (``(None, None, None)``: the truth), recorded as those rows' plan. ``heading()`` gives the
         ``(B, N)`` headings (rad) of every row; ``stream_base(salt, index)`` those rows' stream
-        bases (:meth:`uas_sep_env.core.BatchedAirspace._stream_base`)."""
+        bases (:meth:`uas_sep_env.core.BatchedAirspace._stream_base`). A per-aircraft threat
+        (:class:`~uas_sep_env.sensing_threat.AircraftThreat`) advances its state here, once per
+        pass, for ``airspace``'s current step (``restarting``: the pass starts those rows'
+        episodes), and the filters after it see its shown headings."""
         plan = self.plan
         self._note(plan, index)
         if plan is None:
-            return None, None
+            return None, None, None
         threat = plan.threat
         filters = plan.kernel_filters(index)
+        if isinstance(threat, AircraftThreat):
+            aircraft = threat.errors(airspace, index, restarting)
+            if self.record or filters is not None:
+                shown = aircraft.heading_rad if aircraft.shows_velocity else None
+                if shown is None:
+                    all_headings = heading()
+                    shown = all_headings if index is None else all_headings[index]
+                cos, sin = self._directions.of(shown, whole_batch=index is None)
+            else:
+                cos = sin = _NO_DIRECTIONS[plan.dtype]
+            return truth_threat(cos, sin), filters, aircraft
         needs_directions = self.record or filters is not None or (threat is not None and threat.model != "uniform")
         if needs_directions:
             all_headings = heading()
@@ -97,9 +114,9 @@ class PlannedSensing:
         else:
             cos = sin = _NO_DIRECTIONS[plan.dtype]
         if threat is None:
-            return truth_threat(cos, sin), filters
+            return truth_threat(cos, sin), filters, None
         mode, rates, draw_base, kappa, alpha = threat.kernel_arguments(index, lambda salt: stream_base(salt, index))
-        return (mode, rates, draw_base, kappa, alpha, cos, sin, threat.hide), filters
+        return (mode, rates, draw_base, kappa, alpha, cos, sin, threat.hide), filters, None
 
     def keep_assessment(self, index: np.ndarray | None, assessed: tuple[torch.Tensor, torch.Tensor] | None) -> None:
         """After a pass over the rows ``index`` (all if ``None``) under the plan set: keep its

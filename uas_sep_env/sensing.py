@@ -23,6 +23,7 @@ import numpy as np
 import torch
 
 from uas_sep_env import sensing_kernel
+from uas_sep_env.aircraft_kernel import AircraftErrors
 from uas_sep_env.buffers import RecycledBuffers
 from uas_sep_env.host_state import tensor_of
 from uas_sep_env.layout import ObservationLayout
@@ -276,7 +277,8 @@ def _zeros(numel: int, like: torch.Tensor, buffers: RecycledBuffers | None) -> t
 def sense(layout: ObservationLayout, position_m: torch.Tensor, active: torch.Tensor,
           own: tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor],
           kernel: Literal["torch", "fused"] = "torch", buffers: RecycledBuffers | None = None,
-          threat: KernelThreat | None = None, filters: KernelFilters | None = None) -> SensedTraffic:
+          threat: KernelThreat | None = None, filters: KernelFilters | None = None,
+          aircraft: AircraftErrors | None = None) -> SensedTraffic:
     """Remote ID sensing of ``R`` airspace rows: pairs in range, intruder slots, observations.
 
     Args:
@@ -294,12 +296,14 @@ def sense(layout: ObservationLayout, position_m: torch.Tensor, active: torch.Ten
             written degraded (fused kernel only).
         filters: Safety filters applied after ``threat`` (fused kernel only; see
             :func:`uas_sep_env.sensing_kernel.sense_rows`).
+        aircraft: Per-aircraft errors the rows are written under (fused kernel only; see
+            :func:`uas_sep_env.sensing_kernel.sense_rows`).
     """
     k = layout.num_intruders
     range_m = float(layout.sensing_range_m)
     if kernel == "fused":
-        return _sense_fused(layout, position_m, active, own, buffers, threat, filters)
-    if threat is not None or filters is not None:
+        return _sense_fused(layout, position_m, active, own, buffers, threat, filters, aircraft)
+    if threat is not None or filters is not None or aircraft is not None:
         raise ValueError("a sensing threat or filter needs the fused kernel (kernel='fused')")
     picture = traffic_picture(position_m, active)
     pairs = in_range_pairs(picture, range_m)
@@ -342,9 +346,10 @@ class HostSensing(NamedTuple):
 def _sense_fused(layout: ObservationLayout, position_m: torch.Tensor, active: torch.Tensor,
                  own: tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor],
                  buffers: RecycledBuffers | None,
-                 threat: KernelThreat | None, filters: KernelFilters | None) -> SensedTraffic:
+                 threat: KernelThreat | None, filters: KernelFilters | None,
+                 aircraft: AircraftErrors | None = None) -> SensedTraffic:
     arrays = [(x if x.is_contiguous() else x.contiguous()).numpy() for x in (position_m, active, *own)]
-    host = sense_arrays(layout, *arrays, buffers, threat, filters=filters)
+    host = sense_arrays(layout, *arrays, buffers, threat, filters=filters, aircraft=aircraft)
     pairs = InRangePairs(*(torch.from_numpy(x) for x in host.pairs))
     observation, ids = (x if isinstance(x, torch.Tensor) else tensor_of(x)
                         for x in (host.observation, host.intruder_ids))
@@ -361,7 +366,8 @@ def sense_arrays(layout: ObservationLayout, position_m: np.ndarray, active: np.n
                  threat: KernelThreat | None = None, record: bool = False,
                  record_buffers: RecycledBuffers | None = None,
                  filters: KernelFilters | None = None,
-                 assessment_buffers: RecycledBuffers | None = None) -> HostSensing:
+                 assessment_buffers: RecycledBuffers | None = None,
+                 aircraft: AircraftErrors | None = None) -> HostSensing:
     """:func:`sense` with the fused CPU kernel on NumPy arrays (the simulator's fused step).
 
     Args:
@@ -375,6 +381,7 @@ def sense_arrays(layout: ObservationLayout, position_m: np.ndarray, active: np.n
             own: those buffers are live alongside the observation's).
         filters: Safety filters after ``threat`` (:attr:`HostSensing.assessed`, in storage
             from ``assessment_buffers``: tensors handed out each step, recycled once unreferenced).
+        aircraft: Per-aircraft errors the rows are written under (see :func:`sense`).
     """
     rows, n = active.shape
     k = layout.num_intruders
@@ -407,6 +414,7 @@ def sense_arrays(layout: ObservationLayout, position_m: np.ndarray, active: np.n
     out = sensing_kernel.sense_rows(position_m, active, speed, heading, to_goal, previous_action,
                                     float(layout.sensing_range_m), k, rows_out,
                                     _NO_IDS if ids is None else ids.numpy(), threat, store, filters,
-                                    None if assessed is None else (assessed[0].numpy(), assessed[1].numpy()))
+                                    None if assessed is None else (assessed[0].numpy(), assessed[1].numpy()),
+                                    aircraft)
     nearest = torch.from_numpy(out[9]).sqrt_()  # torch's sqrt, as the torch path takes it
     return HostSensing(observation, nearest, out[10] if ids is None else ids, out[:5], out[5:9], out[11], assessed)

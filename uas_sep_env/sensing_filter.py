@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from uas_sep_env.constants import MAX_SPEED_MPS, MIN_SPEED_MPS, SPEED_STEP_MPS, STEP_S
-from uas_sep_env.sensing_threat import RowCoefficients, SensingThreat
+from uas_sep_env.sensing_threat import AircraftThreat, RowCoefficients, SensingThreat
 
 __all__ = ["FILTER_KINDS", "SensingFilter", "SensingPlan"]
 
@@ -78,7 +78,7 @@ class SensingPlan:
         ValueError: nothing to apply, or parts for different numbers of rows or dtypes.
     """
 
-    threat: SensingThreat | None
+    threat: SensingThreat | AircraftThreat | None
     filters: tuple[SensingFilter, ...] = ()
 
     def __post_init__(self) -> None:

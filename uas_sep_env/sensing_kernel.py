@@ -21,6 +21,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from uas_sep_env.aircraft_kernel import AircraftErrors, no_aircraft_errors, shifted
 from uas_sep_env.constants import NMAC_DISTANCE_M
 from uas_sep_env.draw_kernel import contamination_rate, mix64, uniform_draw
 from uas_sep_env.worst_case_kernel import barrier_at, pair_slack, pair_worst_case
@@ -239,8 +240,9 @@ class PassFilters(NamedTuple):
     law: np.ndarray
 
 
-def _own_block(observation, traffic, r, flying, east_of, one):  # pragma: no cover - compiled by numba
-    """Write the own block of batch row ``r`` (zeros for slots not flying) and list its
+def _own_block(observation, traffic, aircraft, r, flying, east_of, one):  # pragma: no cover - compiled by numba
+    """Write the own block of batch row ``r`` (zeros for slots not flying; a flying
+    aircraft's shown velocity under ``aircraft``, :class:`AircraftErrors`) and list its
     flying slots in ``flying`` (their east positions in ``east_of``); returns their number."""
     m = 0
     zero = one - one
@@ -248,6 +250,9 @@ def _own_block(observation, traffic, r, flying, east_of, one):  # pragma: no cov
         flag = one if traffic.active[r, s] else zero
         observation[r, s, 0] = traffic.speed[r, s] * flag
         observation[r, s, 1] = traffic.heading[r, s] * flag
+        if aircraft.shows_velocity and traffic.active[r, s]:
+            observation[r, s, 0] = aircraft.speed_mps[r, s]
+            observation[r, s, 1] = aircraft.heading_rad[r, s]
         observation[r, s, 2] = traffic.to_goal[r, s] * flag
         observation[r, s, 3] = traffic.previous_action[r, s] * flag
         if traffic.active[r, s]:
@@ -358,9 +363,10 @@ def _degradation_rates(threat, r, i, one):  # pragma: no cover - compiled by num
     return threat.rates[0, r], threat.rates[1, r], threat.rates[2, r]
 
 
-def _sense_owner(observation, intruder_ids, traffic, threat, r, i, kept, near_slot, one, d_safe_sq, own_draw,
-                 pair_draw):  # pragma: no cover - compiled by numba
-    """Write owner ``i``'s ``kept`` nearest intruders into its row, under the threat."""
+def _sense_owner(observation, intruder_ids, traffic, threat, aircraft, r, i, kept, near_slot, one, d_safe_sq,
+                 own_draw, pair_draw):  # pragma: no cover - compiled by numba
+    """Write owner ``i``'s ``kept`` nearest intruders into its row, under the threat (or the
+    per-aircraft errors ``aircraft``)."""
     position, speed = traffic.position, traffic.speed
     degrade = threat.mode == 1 or threat.mode == 2  # the adversarial model, or R-contamination
     noise = threat.mode == 3  # the uniform model: 4 draws for the owner (position error, speed, goal)
@@ -388,6 +394,13 @@ def _sense_owner(observation, intruder_ids, traffic, threat, r, i, kept, near_sl
         observation[r, i, base + 2] = speed[r, j]
         observation[r, i, base + 3] = traffic.heading[r, j]
         observation[r, i, base + 4] = one
+        if aircraft.shifts_position:
+            e = aircraft.position_error_m
+            observation[r, i, base] = shifted(observation[r, i, base], e[r, i, 0], e[r, j, 0])
+            observation[r, i, base + 1] = shifted(observation[r, i, base + 1], e[r, i, 1], e[r, j, 1])
+        if aircraft.shows_velocity:
+            observation[r, i, base + 2] = aircraft.speed_mps[r, j]
+            observation[r, i, base + 3] = aircraft.heading_rad[r, j]
         if noise:
             _uniform_slot(observation, threat, r, i, u, base, own_east, own_north, pair_draw)
         if degrade:
@@ -411,8 +424,8 @@ def _sense_owner(observation, intruder_ids, traffic, threat, r, i, kept, near_sl
         observation[r, i, 2] = observation[r, i, 2] + own_draw[3] * threat.rates[0, r]
 
 
-def _sense_rows(traffic, range_m, range_sq, one, k, observation, intruder_ids, threat, d_safe_sq, record, store,
-                filters, slack_out, least_out):  # pragma: no cover - compiled by numba
+def _sense_rows(traffic, range_m, range_sq, one, k, observation, intruder_ids, threat, aircraft, d_safe_sq, record,
+                store, filters, slack_out, least_out):  # pragma: no cover - compiled by numba
     """The fused pass (:func:`sense_rows`): per batch row, the own block, the in-range pairs,
     each owner's ``k`` nearest under the threat, then the chain of safety filters."""
     rows, n = traffic.active.shape
@@ -440,7 +453,7 @@ def _sense_rows(traffic, range_m, range_sq, one, k, observation, intruder_ids, t
     q = 0
     q_kept = 0
     for r in range(rows):
-        m = _own_block(observation, traffic, r, flying, east_of, one)
+        m = _own_block(observation, traffic, aircraft, r, flying, east_of, one)
         _sweep_pairs(traffic.position, r, m, flying, east_of, by_east, range_m, range_sq, found, found_slot, found_sq)
         pairs_in_row = 0
         for a in range(m):
@@ -456,8 +469,8 @@ def _sense_rows(traffic, range_m, range_sq, one, k, observation, intruder_ids, t
             kept_of[i] = c if c < k else k
             _rank_found(c, found_slot[i], found_sq[i])
             q, q_kept = _append_pairs(pairs, pair_sq, kept, r, i, c, k, found_slot[i], found_sq[i], q, q_kept)
-            _sense_owner(observation, intruder_ids, traffic, threat, r, i, kept_of[i], found_slot[i], one, d_safe_sq,
-                         own_draw, pair_draw)
+            _sense_owner(observation, intruder_ids, traffic, threat, aircraft, r, i, kept_of[i], found_slot[i], one,
+                         d_safe_sq, own_draw, pair_draw)
             if c > 0:
                 nearest_sq_m2[r, i] = found_sq[i, 0]
         # The chain of safety filters, in order, on the row as written so far (still in cache).
@@ -545,6 +558,26 @@ else:  # pragma: no cover
     _compiled = None
 
 
+def _checked_aircraft(aircraft: AircraftErrors | None, shape: tuple[int, ...], dtype: np.dtype,
+                      threat: KernelThreat | None) -> AircraftErrors:
+    """``aircraft`` checked against the rows sensed (``shape`` ``(R, N)``), or the empty record."""
+    if aircraft is None:
+        return _no_aircraft(dtype)
+    if threat is not None and threat[0] != 0:
+        raise ValueError("per-aircraft errors are applied with the truth's threat (mode 0) only")
+    arrays = (aircraft.position_error_m, aircraft.speed_mps, aircraft.heading_rad)
+    if (arrays[0].shape != (*shape, 2) or arrays[1].shape != shape or arrays[2].shape != shape
+            or any(a.dtype != dtype for a in arrays)):
+        raise ValueError(f"aircraft errors need ({shape[0]}, {shape[1]}, 2) and ({shape[0]}, {shape[1]}) {dtype} "
+                         f"arrays, got {[(a.shape, str(a.dtype)) for a in arrays]}")
+    return AircraftErrors(*arrays, bool(aircraft.shifts_position), bool(aircraft.shows_velocity))
+
+
+@functools.lru_cache(maxsize=4)
+def _no_aircraft(dtype: np.dtype) -> AircraftErrors:
+    return no_aircraft_errors(dtype)
+
+
 def _assessment_arrays(assessed: tuple[np.ndarray, np.ndarray] | None, num_filters: int, numel: int,
                        dtype: np.dtype) -> tuple[np.ndarray, np.ndarray]:
     """The ``(S, R N, 3)`` slack and ``(S, R N)`` least-barrier arrays a pass writes into:
@@ -562,7 +595,8 @@ def sense_rows(position: np.ndarray, active: np.ndarray, speed: np.ndarray, head
                observation: np.ndarray, intruder_ids: np.ndarray,
                threat: KernelThreat | None = None, record: np.ndarray | None = None,
                filters: KernelFilters | None = None,
-               assessed: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[Any, ...]:
+               assessed: tuple[np.ndarray, np.ndarray] | None = None,
+               aircraft: AircraftErrors | None = None) -> tuple[Any, ...]:
     """Fill one batch of observation rows and return its in-range pair list.
 
     Args:
@@ -599,6 +633,11 @@ def sense_rows(position: np.ndarray, active: np.ndarray, speed: np.ndarray, head
             and sines in ``threat`` (mode 0 for the truth).
         assessed: With ``filters``, the ``(S, R N, 3)`` and ``(S, R N)`` arrays to write the
             assessments into (default new ones).
+        aircraft: Per-aircraft errors (:class:`~uas_sep_env.aircraft_kernel.AircraftErrors`,
+            ``(R, N, ...)`` arrays in ``position``'s dtype) the rows are written under, with
+            the truth's ``threat`` (mode 0): every observer's slot for ``j`` shows ``rel~ +
+            (e_j - e_i)`` and ``j``'s shown velocity, ``j``'s own row that velocity; the
+            headings' cosines and sines in ``threat`` must then be the shown headings'.
 
     Returns:
         ``(row, own_slot, intruder_slot, separation_sq_m2, rank)``, ``(Q,)`` arrays of every
@@ -616,6 +655,7 @@ def sense_rows(position: np.ndarray, active: np.ndarray, speed: np.ndarray, head
     if _compiled is None:
         raise RuntimeError("the fused sensing kernel needs numba (pip install numba)")
     dtype = position.dtype.type
+    aircraft = _checked_aircraft(aircraft, active.shape, position.dtype, threat)
     mode, rates, draw_base, kappa, alpha, cos_h, sin_h, hide = _no_threat(position.dtype) if threat is None else threat
     recording = record is not None and threat is not None
     if recording and record.shape[0] < 9 * active.size * k:
@@ -633,7 +673,7 @@ def sense_rows(position: np.ndarray, active: np.ndarray, speed: np.ndarray, head
                           alpha, cos_h, sin_h, dtype(1.0 if hide else 0.0), dtype(1.0 if hide else -1.0))
     pair_ints, pair_sq, kept, nearest_sq, ids, columns, directions = _compiled(
         Traffic(position, active, speed, heading, to_goal, previous_action),
-        *_range_constants(float(range_m), position.dtype), k, observation, intruder_ids, prepared,
+        *_range_constants(float(range_m), position.dtype), k, observation, intruder_ids, prepared, aircraft,
         dtype(NMAC_DISTANCE_M**2), recording,
         record if recording else _no_threat(position.dtype)[4],  # an empty array of the dtype
         PassFilters(kind, filter_rates, law), slack, least)

@@ -20,11 +20,14 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any, ClassVar
 
 import numpy as np
 import torch
 
-__all__ = ["RowCoefficients", "SensingThreat", "HeadingDirections"]
+from uas_sep_env.aircraft_kernel import AircraftErrors
+
+__all__ = ["RowCoefficients", "SensingThreat", "AircraftThreat", "HeadingDirections"]
 
 
 class RowCoefficients:
@@ -109,6 +112,36 @@ class SensingThreat(RowCoefficients):
         alpha = _NO_ALPHA[self.dtype] if self.alpha is None else (self.alpha if index is None else self.alpha[index])
         base = _NO_DRAWS if self.salt is None else stream_base(self.salt)
         return _MODES[self.model], rates, base, self.kappa, alpha
+
+
+@dataclass(frozen=True, eq=False)
+class AircraftThreat:
+    """The kernel form of a per-aircraft threat model (:mod:`uas_sep_env.stages.threats._aircraft`):
+    before each sensing pass the stage advances its state once (or restarts it for the rows
+    the pass restarts) and hands the pass its per-aircraft errors, a named record
+    (:class:`~uas_sep_env.aircraft_kernel.AircraftErrors`) that the kernel applies as it
+    writes each pair (``rel_ij = rel~_ij + (e_j - e_i)``, each aircraft's shown velocity in
+    its own row and every observer's slot for it).
+
+    Attributes:
+        source: The stage that declared it.
+        num_rows: ``B``, the batch rows it covers.
+        dtype: The rows' dtype.
+        errors: ``errors(airspace, index, restarting)``: the record for the batch rows
+            ``index`` (all if ``None``) of ``airspace`` at its current step, after the stage's
+            state of those rows advanced to it (``restarting``: the pass starts their episodes,
+            so their state restarts instead). Called once per pass, before it.
+    """
+
+    model: ClassVar[str] = "aircraft"
+    source: object
+    num_rows: int
+    dtype: np.dtype
+    errors: Callable[[Any, np.ndarray | None, bool], AircraftErrors]
+
+    def matches(self, other: object) -> bool:
+        """The same form (a stage's form is one object, its parameters read every pass)."""
+        return other is self
 
 
 _ROWS = {"adversarial": 3, "contamination": 1, "uniform": 2}

@@ -50,5 +50,5 @@ class ShiftIntruders(Transform):
 
 def all_post_hoc(monkeypatch: pytest.MonkeyPatch) -> None:
     """Every stage post hoc: no adapter finds a sensing form (threat or filter)."""
-    monkeypatch.setattr(in_sensing, "threat_of", lambda stage, airspace: None)
+    monkeypatch.setattr(in_sensing, "threat_of", lambda stage, airspace, *args, **kwargs: None)
     monkeypatch.setattr(in_sensing, "filter_of", lambda stage, airspace: None)

@@ -25,7 +25,7 @@ import torch
 
 from uas_sep_env.filters.fused import offer_sensed_pairs
 from uas_sep_env.sensing_filter import SensingFilter, SensingPlan
-from uas_sep_env.sensing_threat import SensingThreat
+from uas_sep_env.sensing_threat import AircraftThreat, SensingThreat
 
 from . import _chain as chain
 from ._env_context import PASS_THROUGH
@@ -76,13 +76,18 @@ def _vouches(stage: Stage, form: str) -> bool:
     return False
 
 
-def threat_of(stage: Stage, airspace: Any | None) -> SensingThreat | None:
+def threat_of(stage: Stage, airspace: Any | None, per_aircraft: bool = False) -> SensingThreat | AircraftThreat | None:
     """``stage``'s sensing form for ``airspace`` (its rows, its dtype), or ``None`` where it
-    has none or the simulator cannot apply one (not the fused CPU kernel)."""
+    has none or the simulator cannot apply one (not the fused CPU kernel). ``per_aircraft``:
+    a per-aircraft model's form (:class:`~uas_sep_env.sensing_threat.AircraftThreat`, which
+    may publish Remote ID quantities) is accepted too (the simulator's own plan)."""
     if (airspace is None or getattr(airspace, "kernel", None) != "fused" or not isinstance(stage, ObservationStage)
-            or stage.broadcast_fields or not _vouches(stage, "sensing_threat")):
+            or not _vouches(stage, "sensing_threat")):
         return None
-    return stage.sensing_threat(airspace.num_envs, airspace.dtype)
+    form = stage.sensing_threat(airspace.num_envs, airspace.dtype)
+    if isinstance(form, AircraftThreat):
+        return form if per_aircraft else None
+    return None if stage.broadcast_fields else form
 
 
 def filter_of(stage: Stage, airspace: Any | None) -> SensingFilter | None:

@@ -104,7 +104,7 @@ class StagePlan:
     def _forms(self, count: int | None = None) -> tuple[SensingThreat | None, list[SensingFilter]]:
         """The sensing forms of the leading stages (at most ``count`` of them: the plan's)."""
         airspace, limit = self._airspace, len(self.stages) if count is None else count
-        threat = in_sensing.threat_of(self.stages[0], airspace) if self.stages and limit else None
+        threat = in_sensing.threat_of(self.stages[0], airspace, per_aircraft=True) if self.stages and limit else None
         filters: list[SensingFilter] = []
         for stage in self.stages[(threat is not None):limit]:
             form = in_sensing.filter_of(stage, airspace)
@@ -139,6 +139,8 @@ class StagePlan:
                 if isinstance(stage, ActionStage):
                     slack, least = airspace.assessment(self._plan, k - (self._plan.threat is not None))
                     self._pending[k] = (active, None, Assessment(slack, {"min_barrier": least}))
+                elif isinstance(stage, ObservationStage) and stage.broadcast_fields:  # a per-aircraft model
+                    remote.update(stage.broadcast(env_context(airspace, rows, active, self.layouts[k])))
                 continue
             ctx = env_context(airspace, rows, active, self.layouts[k], remote_id=to_tensor_dict(
                 remote, tuple(active.shape), rows.device))

@@ -19,6 +19,17 @@ output of inner stages), so per-aircraft models compose.
 the once-per-step state advance (a stage may be called again at the same step, e.g. by a
 partial reset, without advancing), and the stream of random numbers keyed by
 ``(episode, stage, aircraft, axis, step)``.
+
+**In the sensing pass.** A model that defines :meth:`AircraftErrorStage._pass_kernel` (one
+call of its compiled advance in :mod:`uas_sep_env.aircraft_kernel`) has a kernel form,
+:class:`~uas_sep_env.sensing_threat.AircraftThreat`: given to the simulator first in its
+stack (``BatchedAirspace(stages=StagePlan([...]))``, or an env's ``stages=[...]``), the plan
+picks it up, and before each sensing pass the simulator asks it for that pass's errors: the
+stage restarts the rows the pass restarts (reset, partial reset, vector autoreset), advances
+the other rows' state once to the new step, and hands the pass the per-aircraft record
+(:class:`~uas_sep_env.aircraft_kernel.AircraftErrors`), which the kernel applies as it writes
+each pair. The torch methods (:meth:`~AircraftErrorStage._restart`, ``_advance``, ``errors``,
+:func:`apply_aircraft_errors`) stay the reference the tests compare against.
 """
 
 from __future__ import annotations
@@ -26,18 +37,22 @@ from __future__ import annotations
 import math
 from typing import Any, ClassVar
 
+import numpy as np
 import torch
 
+from uas_sep_env import aircraft_kernel
+from uas_sep_env.aircraft_kernel import AircraftErrors
 from uas_sep_env.bounds import PAPER_BOUNDS, GNSSBounds
 from uas_sep_env.filters.params import Parameter, check_parameter, parameter_max
 from uas_sep_env.layout import ObservationLayout
 from uas_sep_env.rng import combine, normal, uniform
+from uas_sep_env.sensing_threat import AircraftThreat
 
 from ..base import ObservationStage
-from ..context import StageContext
+from ..context import StageContext, Truth
 
-__all__ = ["AircraftErrorStage", "apply_aircraft_errors", "row_value", "clip_norm", "wrap_angle",
-           "check_physical"]
+__all__ = ["AircraftErrorStage", "PassState", "apply_aircraft_errors", "row_value", "row_array", "clip_norm",
+           "wrap_angle", "check_physical"]
 
 
 def check_physical(value: Any, name: str, low: float, high: float, unit: str,
@@ -57,6 +72,16 @@ def row_value(value: Parameter, ctx: StageContext, trailing: int = 1) -> Paramet
     if value.ndim == 0:
         return value
     return value.expand(ctx.batch).reshape(ctx.batch, *([1] * trailing))
+
+
+def row_array(value: Parameter, scale: float, rows: int, dtype: torch.dtype) -> np.ndarray:
+    """``(rows,)`` ``value * scale`` (a number or per-row ``(B,)`` tensor) rounded to ``dtype``
+    as the torch reference rounds it (a tensor times a number in ``dtype``; a number times a
+    number in float64, rounded when it meets a ``dtype`` tensor)."""
+    if isinstance(value, torch.Tensor):
+        product = value.to(dtype=dtype) * scale
+        return np.ascontiguousarray(product.expand(rows).numpy())
+    return np.full(rows, value * scale, dtype=torch.empty(0, dtype=dtype).numpy().dtype)
 
 
 def wrap_angle(angle: torch.Tensor) -> torch.Tensor:
@@ -144,6 +169,21 @@ def apply_aircraft_errors(ctx: StageContext, position_error: torch.Tensor | None
     out = out.index_put((flying, torch.full_like(flying, cs)), s)
     out = out.index_put((flying, torch.full_like(flying, ch)), h)
     return out.reshape(b, n, f)
+
+
+class PassState:
+    """What a per-aircraft model keeps for the sensing pass, as NumPy arrays of ``B`` rows of
+    ``N`` slots (the stage's state tensors are views of them): ``last_step`` ``(B,)`` the
+    step the state describes, ``started`` ``(B,)`` rows restarted at least once, ``arrays``
+    the model's own state by name, and ``errors``, the record the pass applies (reused every
+    pass)."""
+
+    def __init__(self, rows: int, aircraft: int, dtype: np.dtype, shows_velocity: bool) -> None:
+        self.last_step = np.zeros(rows, np.int64)
+        self.started = np.zeros(rows, bool)
+        self.arrays: dict[str, np.ndarray] = {}
+        self.errors = AircraftErrors(np.zeros((rows, aircraft, 2), dtype), np.zeros((rows, aircraft), dtype),
+                                     np.zeros((rows, aircraft), dtype), True, shows_velocity)
 
 
 class AircraftErrorStage(ObservationStage):
@@ -240,6 +280,66 @@ class AircraftErrorStage(ObservationStage):
     def errors(self, ctx: StageContext) -> dict[str, torch.Tensor]:
         raise NotImplementedError
 
+    # ------------------------------------------------------------------ in the sensing pass
+    def sensing_threat(self, num_rows: int, dtype: torch.dtype) -> AircraftThreat | None:
+        """This model's kernel form (module docstring) for ``num_rows`` rows in ``dtype``;
+        ``None`` where it has none (no compiled advance, numba missing, or an intensity that
+        requires a gradient or lives off the CPU: then it runs in torch after the pass)."""
+        R = self.R
+        if (not aircraft_kernel.AVAILABLE or not self.runs_in_pass()
+                or (isinstance(R, torch.Tensor) and (R.requires_grad or R.device.type != "cpu"))):
+            return None
+        np_dtype = torch.empty(0, dtype=dtype).numpy().dtype
+        form = self.__dict__.get("_form")
+        if form is None or form.num_rows != num_rows or form.dtype != np_dtype:
+            form = self._form = AircraftThreat(self, num_rows, np_dtype, self._pass_errors)
+        return form
+
+    def runs_in_pass(self) -> bool:
+        """Whether this model (with its settings) has a compiled advance (:meth:`_pass_kernel`)."""
+        return False
+
+    def _pass_errors(self, airspace: Any, index: np.ndarray | None, restarting: bool) -> AircraftErrors:
+        """The pass's record for the batch rows ``index`` of ``airspace`` (see
+        :class:`~uas_sep_env.sensing_threat.AircraftThreat`)."""
+        b, n = airspace.num_envs, airspace.n_flights
+        state = self.__dict__.get("_pass")
+        if state is None or state.errors.speed_mps.shape != (b, n):
+            dtype = torch.empty(0, dtype=airspace.dtype).numpy().dtype
+            state = self._pass = self._pass_allocate(b, n, dtype)
+        rows = np.ones(b, bool) if index is None else np.isin(np.arange(b), index)
+        restart = rows.copy() if restarting else rows & ~state.started
+        step = airspace.time_s.numpy().astype(np.int64)
+        moving = rows & ~restart & (step > state.last_step)
+        if restart.any() or moving.any() or index is None:
+            ctx = _pass_context(airspace, self.layout)
+            self._pass_kernel(ctx, state, restart, moving, step)
+            state.started |= restart
+        out = state.errors
+        if index is None:
+            return out
+        return AircraftErrors(out.position_error_m[index], out.speed_mps[index], out.heading_rad[index],
+                              out.shifts_position, out.shows_velocity)
+
+    def _pass_allocate(self, rows: int, aircraft: int, dtype: np.dtype) -> PassState:
+        """The pass state of ``rows`` x ``aircraft`` slots (the stage's state tensors become
+        views of its arrays)."""
+        raise NotImplementedError
+
+    def _pass_kernel(self, ctx: StageContext, state: PassState, restart: np.ndarray, moving: np.ndarray,
+                     step: np.ndarray) -> None:
+        """Restart the rows ``restart``, advance the rows ``moving`` to ``step`` (``(B,)``
+        bool / int64) and write every row's errors into ``state.errors``: one call of the
+        model's compiled function."""
+        raise NotImplementedError
+
+    @staticmethod
+    def truth_arrays(ctx: StageContext) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``(position (B, N, 2), speed, heading, active)`` of the truth as NumPy arrays."""
+        truth = ctx.require_truth("a per-aircraft threat model")
+        return (truth.position_m.numpy(), truth.speed_mps.numpy(), truth.heading_rad.numpy(),
+                ctx.active.numpy())
+
     # ------------------------------------------------------------------ helpers
     @staticmethod
     def masked(rows: torch.Tensor, new: torch.Tensor, old: torch.Tensor) -> torch.Tensor:
@@ -253,3 +353,11 @@ class AircraftErrorStage(ObservationStage):
             return None
         truth = ctx.require_truth("a zone-aware threat model")
         return ctx.zones.intensity(truth.position_m.to(ctx.device, ctx.observation.dtype))
+
+
+def _pass_context(airspace: Any, layout: ObservationLayout) -> StageContext:
+    """The context a model's state advance reads before a pass: the truth at the pass's step,
+    episode keys, zones (no rows yet: ``observation`` only gives the shape and dtype)."""
+    return StageContext(airspace.observation, airspace.active, layout, episode_key=airspace.episode_keys(),
+                        step=lambda: airspace.time_s.to(torch.long), truth=lambda: Truth.of(airspace),
+                        zones=airspace.zone_map())

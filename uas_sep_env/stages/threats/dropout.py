@@ -4,8 +4,10 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
 import torch
 
+from uas_sep_env import aircraft_kernel
 from uas_sep_env.bounds import PAPER_BOUNDS, GNSSBounds
 from uas_sep_env.layout import ObservationLayout
 from uas_sep_env.validation import check_choice
@@ -13,7 +15,7 @@ from uas_sep_env.validation import check_choice
 from ..base import Margins
 from ..context import StageContext
 from ..registry import register_stage
-from ._aircraft import AircraftErrorStage, check_physical, clip_norm, row_value
+from ._aircraft import AircraftErrorStage, PassState, check_physical, clip_norm, row_array, row_value
 
 __all__ = ["Dropout", "DROPOUT_MODES"]
 
@@ -128,6 +130,31 @@ class Dropout(AircraftErrorStage):
         limit = row_value(self.R, ctx, 1) * self.bounds.kappa_speed_mps
         velocity = torch.where(out_of_fix, clip_norm(self.fix_velocity - v, limit), 0.0 * v)
         return {"position_error": position, "velocity_error": velocity}
+
+    # ------------------------------------------------------------------ in the sensing pass
+    def runs_in_pass(self) -> bool:
+        return True
+
+    def _pass_allocate(self, rows: int, aircraft: int, dtype: np.dtype) -> PassState:
+        # fix: position (2), velocity (2; kept from the outage's start on), speed, heading
+        state = PassState(rows, aircraft, dtype, shows_velocity=True)
+        fix = state.arrays["fix"] = np.zeros((rows, aircraft, 6), dtype)
+        age = state.arrays["age"] = np.zeros((rows, aircraft), dtype)
+        self.fix_position, self.fix_velocity = torch.from_numpy(fix[..., :2]), torch.from_numpy(fix[..., 2:4])
+        self.age, self.last_step = torch.from_numpy(age), torch.from_numpy(state.last_step)
+        return state
+
+    def _pass_kernel(self, ctx: StageContext, state: PassState, restart: np.ndarray, moving: np.ndarray,
+                     step: np.ndarray) -> None:
+        b, dtype = ctx.batch, ctx.observation.dtype
+        zones = self.zone_intensity(ctx) if self.zone_rate_per_s > 0 else None
+        fix = state.arrays["fix"]
+        coefficients = tuple(fix.dtype.type(x) for x in (self.rate_per_s, self.zone_rate_per_s, self.outage_s))
+        aircraft_kernel.dropout_rows(
+            fix, state.arrays["age"], restart, moving, step, state.last_step, ctx.episode_key.numpy(),
+            self.stream_salt, np.zeros((0, 0), fix.dtype) if zones is None else zones.numpy(), coefficients,
+            self.mode == "dead_reckon", row_array(self.R, self.bounds.kappa_pos_m, b, dtype),
+            row_array(self.R, self.bounds.kappa_speed_mps, b, dtype), self.truth_arrays(ctx), state.errors)
 
     def broadcast(self, ctx: StageContext) -> dict[str, torch.Tensor]:
         assert self.age is not None

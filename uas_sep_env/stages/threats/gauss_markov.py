@@ -4,15 +4,17 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
 import torch
 
+from uas_sep_env import aircraft_kernel
 from uas_sep_env.bounds import PAPER_BOUNDS, GNSSBounds
 from uas_sep_env.layout import ObservationLayout
 
 from ..base import Margins
 from ..context import StageContext
 from ..registry import register_stage
-from ._aircraft import AircraftErrorStage, check_physical, clip_norm, row_value
+from ._aircraft import AircraftErrorStage, PassState, check_physical, clip_norm, row_array, row_value
 
 __all__ = ["GaussMarkovBias"]
 
@@ -71,14 +73,49 @@ class GaussMarkovBias(AircraftErrorStage):
 
     def _sigma(self, ctx: StageContext) -> torch.Tensor:
         """``(B, N, 4)`` stationary sigma of each component now."""
+        sigma = self._sigma_rows(ctx).expand(ctx.batch, ctx.num_aircraft, 4)
+        factor = self._zone_factor(ctx)
+        if factor is not None:
+            sigma = sigma * factor.unsqueeze(-1)
+        return sigma
+
+    def _sigma_rows(self, ctx: StageContext) -> torch.Tensor:
+        """``(B or 1, 1, 4)`` ``R sigma`` of each component (before zones)."""
         R = row_value(self.R, ctx, 2)
         unit = ctx.observation.new_tensor([self.sigma_m, self.sigma_m, self.sigma_speed_mps,
                                            self.sigma_speed_mps]).view(1, 1, 4)
-        sigma = (R * unit).expand(ctx.batch, ctx.num_aircraft, 4)
+        return R * unit
+
+    def _zone_factor(self, ctx: StageContext) -> torch.Tensor | None:
+        """``(B, N)`` ``1 + zone_gain I(p)`` at the true positions, ``None`` without zones."""
         zones = self.zone_intensity(ctx) if self.zone_gain > 0 else None
-        if zones is not None:
-            sigma = sigma * (1.0 + self.zone_gain * zones).unsqueeze(-1)
-        return sigma
+        return None if zones is None else 1.0 + self.zone_gain * zones
+
+    # ------------------------------------------------------------------ in the sensing pass
+    def runs_in_pass(self) -> bool:
+        return True
+
+    def _pass_allocate(self, rows: int, aircraft: int, dtype: np.dtype) -> PassState:
+        state = PassState(rows, aircraft, dtype, shows_velocity=self.sigma_speed_mps > 0)
+        process = state.arrays["process"] = np.zeros((rows, aircraft, 4), dtype)
+        self.state = torch.from_numpy(process)
+        self.last_step = torch.from_numpy(state.last_step)
+        return state
+
+    def _pass_kernel(self, ctx: StageContext, state: PassState, restart: np.ndarray, moving: np.ndarray,
+                     step: np.ndarray) -> None:
+        b, dtype = ctx.batch, ctx.observation.dtype
+        sigma = np.ascontiguousarray(self._sigma_rows(ctx).expand(b, 1, 4).reshape(b, 4).numpy())
+        factor = self._zone_factor(ctx)
+        position, speed, heading, _ = self.truth_arrays(ctx) if self.sigma_speed_mps > 0 else (None,) * 4
+        empty = np.zeros((0, 0), sigma.dtype)
+        aircraft_kernel.gauss_markov_rows(
+            state.arrays["process"], restart, moving, step, state.last_step,
+            ctx.episode_key.numpy(), self.stream_salt, sigma, empty if factor is None else factor.numpy(),
+            self.tau_s, 4 if self.sigma_speed_mps > 0 else 2,
+            row_array(self.R, self.bounds.kappa_pos_m, b, dtype), row_array(self.R, self.bounds.kappa_speed_mps, b,
+                                                                            dtype),
+            (empty, empty) if speed is None else (speed, heading), state.errors)
 
     def _allocate(self, ctx: StageContext) -> None:
         self.state = ctx.observation.new_zeros(ctx.batch, ctx.num_aircraft, 4)

@@ -1,0 +1,108 @@
+"""Sustained per-step overhead of each per-aircraft GNSS threat model over the bare step.
+
+Each threat model is given to the simulator (``UASSepTorchEnv(stages=[threat])``, so it runs
+in the sensing pass where it has a kernel form) and flown beside the bare env from the same
+seed with the same actions: every env is flown ``--warmup`` steps into dense traffic, then
+the envs are stepped in alternation, ``--steps`` sustained steps each per round (the order
+rotates every round), so each threat's round can be paired with the bare env's round. It
+prints, per configuration, the median step time and the median over rounds of the paired
+difference, absolute and as a share of the bare step (issue 27's target: each per-aircraft
+threat model <= +25 % at B = 256, one thread).
+
+Usage::
+
+    python benchmarks/threat_overhead.py                  # B = 256, one thread
+    python benchmarks/threat_overhead.py --rounds 10 --steps 20
+    python benchmarks/threat_overhead.py --models gauss_markov,dropout --post-hoc
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+from collections.abc import Callable
+from typing import Any
+
+import torch
+
+from uas_sep_env import UASSepTorchEnv
+from uas_sep_env.keys import ACTION_KEY
+from uas_sep_env.stages import ObservationStage, make_threat
+
+MODELS: dict[str, Callable[[], ObservationStage]] = {
+    "gauss_markov": lambda: make_threat("gauss_markov", R=0.5),
+    "gauss_markov (velocity)": lambda: make_threat("gauss_markov", R=0.5, sigma_speed_mps=1.0),
+    "dropout": lambda: make_threat("dropout", R=0.5, rate_per_s=0.05),
+    "spoofing": lambda: make_threat("spoofing", R=0.5, fraction=0.5),
+    "heading": lambda: make_threat("heading", R=0.5),
+    "heading (hide_danger)": lambda: make_threat("heading", R=0.5, mode="hide_danger"),
+}
+
+
+def measure(batch: int, warmup: int, rounds: int, steps: int, models: tuple[str, ...],
+            post_hoc: bool = False) -> dict[str, list[float]]:
+    """Per-round mean step times (ms) of the bare env and of each threat model in ``models``
+    given to the simulator (with ``post_hoc``, also the same model run after the step: the
+    env's step followed by the stage in torch)."""
+    envs: dict[str, Any] = {"bare env": UASSepTorchEnv(num_envs=batch, seed=0, validate_actions=False)}
+    for name in models:
+        envs[name] = UASSepTorchEnv(num_envs=batch, seed=0, validate_actions=False, stages=[MODELS[name]()])
+        if post_hoc:
+            from torchrl.envs import TransformedEnv
+
+            from uas_sep_env.stages.torchrl import StageTransform
+
+            base = UASSepTorchEnv(num_envs=batch, seed=0, validate_actions=False)
+            envs[f"{name} [post hoc]"] = TransformedEnv(base, StageTransform(MODELS[name]()))
+    hold = torch.ones(batch, envs["bare env"].n_flights, dtype=torch.long)
+    tds = {}
+    with torch.inference_mode():
+        for name, env in envs.items():
+            td = env.reset()
+            for _ in range(warmup):
+                td[ACTION_KEY] = hold
+                td = env.step(td)["next"]
+            tds[name] = td
+        names = list(envs)
+        samples: dict[str, list[float]] = {name: [] for name in names}
+        for r in range(rounds):
+            for name in names[r % len(names):] + names[:r % len(names)]:
+                env, td = envs[name], tds[name]
+                start = time.perf_counter()
+                for _ in range(steps):
+                    td[ACTION_KEY] = hold
+                    td = env.step(td)["next"]
+                samples[name].append(1e3 * (time.perf_counter() - start) / steps)
+                tds[name] = td
+    return samples
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--batch", type=int, default=256)
+    parser.add_argument("--warmup", type=int, default=300, help="steps into dense traffic")
+    parser.add_argument("--rounds", type=int, default=15)
+    parser.add_argument("--steps", type=int, default=20, help="sustained steps per env per round")
+    parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
+    parser.add_argument("--models", default=",".join(MODELS), help=f"comma-separated, of: {', '.join(MODELS)}")
+    parser.add_argument("--post-hoc", action="store_true", help="also time each model run after the step")
+    args = parser.parse_args()
+    models = tuple(name.strip() for name in args.models.split(",") if name.strip())
+    unknown = [name for name in models if name not in MODELS]
+    if unknown:
+        parser.error(f"unknown --models {unknown}; choose from {list(MODELS)}")
+    torch.set_num_threads(args.threads)
+    samples = measure(args.batch, args.warmup, args.rounds, args.steps, models, args.post_hoc)
+    bare = samples["bare env"]
+    print(f"torch {torch.__version__}, {args.threads} thread(s), B = {args.batch}, {args.rounds} rounds x "
+          f"{args.steps} sustained steps after {args.warmup} warm-up steps")
+    print(f"{'configuration':36s} {'median ms':>10s} {'paired +ms':>11s} {'paired %':>9s}")
+    for name, times in samples.items():
+        paired = statistics.median(t - b for t, b in zip(times, bare, strict=True))
+        share = 100.0 * paired / statistics.median(bare)
+        print(f"{name:36s} {statistics.median(times):10.3f} {paired:+11.3f} {share:+8.1f}%")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,306 @@
+"""Per-aircraft GNSS errors as scalar compiled functions (numba), for the sensing pass.
+
+The per-aircraft threat models (:mod:`uas_sep_env.stages.threats`: ``gauss_markov``,
+``dropout``) give each aircraft ``j`` one error, the same in every observer's view
+(:mod:`uas_sep_env.stages.threats._aircraft`): its position error ``e_j`` (m) and its shown
+velocity (speed m/s, heading rad). Their torch code is the reference; this leaf module holds
+one scalar definition of each formula the sensing pass needs, in the reference's order of
+operations and dtype:
+
+* :class:`AircraftErrors`, the named record the sensing kernel writes the rows under
+  (:func:`shifted`: ``rel_ij = rel~_ij + (e_j - e_i)`` per axis; :func:`shown_velocity`);
+* the draws of :mod:`uas_sep_env.rng` (:func:`combined`, :func:`uniform53`, :func:`normal_draw`);
+* each model's once-per-step state advance and its errors (:func:`gauss_markov_rows`,
+  :func:`dropout_rows`), run before the pass writes the step's rows.
+
+Transcendental functions (``exp``, ``expm1``, ``log1p``, ``cos``, ``sin``, ``hypot``,
+``atan2``) are evaluated in float64 here with the C library's, in the reference with torch's
+(vectorised or scalar, by the element's place in its tensor); both are within one ulp in
+float64 and the results are rounded to the rows' float32 before use, so the two agree bit for
+bit except where a float64 value lies within an ulp of a float32 rounding boundary (about
+2**-28 per value), and then by one float32 ulp. A leaf module (numpy and numba only).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+
+from uas_sep_env.draw_kernel import mix64
+
+try:  # numba is a dependency; without it the torch reference serves
+    import numba
+except ImportError:  # pragma: no cover - exercised only where numba is absent
+    numba = None
+
+__all__ = ["AVAILABLE", "AircraftErrors", "no_aircraft_errors", "shifted", "shown_velocity", "combined",
+           "uniform53", "normal_draw", "gauss_markov_rows", "dropout_rows"]
+
+AVAILABLE = numba is not None
+
+
+class AircraftErrors(NamedTuple):
+    """Per-aircraft errors of ``R`` batch rows of ``N`` flight slots, as the sensing pass
+    applies them while it writes each pair (``N = 0``: none).
+
+    Attributes:
+        position_error_m: ``(R, N, 2)`` ``e`` (m, east/north): every observer ``i`` sees
+            intruder ``j`` at ``rel~_ij + (e_j - e_i)``.
+        speed_mps: ``(R, N)`` the speed each aircraft shows, in its own row and in every
+            observer's slot for it (m/s).
+        heading_rad: ``(R, N)`` the heading it shows (rad, in ``[-pi, pi]``).
+        shifts_position: Apply ``position_error_m``.
+        shows_velocity: Write ``speed_mps`` / ``heading_rad`` instead of the truth.
+    """
+
+    position_error_m: np.ndarray
+    speed_mps: np.ndarray
+    heading_rad: np.ndarray
+    shifts_position: bool
+    shows_velocity: bool
+
+
+def no_aircraft_errors(dtype: np.dtype) -> AircraftErrors:
+    """The record of a pass without per-aircraft errors (empty arrays of ``dtype``)."""
+    return AircraftErrors(np.zeros((0, 0, 2), dtype), np.zeros((0, 0), dtype), np.zeros((0, 0), dtype), False, False)
+
+
+_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
+_TWO_PI = 2.0 * math.pi
+_UNIT53 = 2.0 ** -53
+
+
+def shifted(rel, e_i, e_j):  # pragma: no cover - compiled by numba
+    """``rel~ + (e_j - e_i)`` in the rows' dtype: the relative position observer ``i``
+    shows for intruder ``j`` (as :func:`~uas_sep_env.stages.threats._aircraft.apply_aircraft_errors`)."""
+    return rel + (e_j - e_i)
+
+
+def combined(h, counter):  # pragma: no cover - compiled by numba
+    """``hash(h, counter)`` (uint64; ``counter`` int64): one step of :func:`uas_sep_env.rng.combine`."""
+    return mix64(h ^ mix64(np.uint64(counter) * _GOLDEN + np.uint64(1)))
+
+
+def uniform53(h):  # pragma: no cover - compiled by numba
+    """The float64 uniform in ``[0, 1)`` of hash ``h`` (53 top bits), as :func:`uas_sep_env.rng.uniform`."""
+    return np.float64(h >> np.uint64(11)) * _UNIT53
+
+
+def normal_draw(prefix, counter):  # pragma: no cover - compiled by numba
+    """The float64 standard normal ``rng.normal(key, ..., counter)`` from the hash ``prefix``
+    of ``(key, ...)``: Box-Muller on the uniforms of ``(..., counter, 0)`` and ``(..., counter, 1)``."""
+    h = combined(prefix, counter)
+    u1 = uniform53(combined(h, 0))
+    u2 = uniform53(combined(h, 1))
+    return math.sqrt(-2.0 * math.log1p(-u1)) * math.cos(_TWO_PI * u2)
+
+
+def norm2(x, y):  # pragma: no cover - compiled by numba
+    """``torch.linalg.vector_norm`` of a float32 ``(x, y)`` as torch's CPU reduction computes
+    it: ``sqrt(fma(y, y, x * x))`` in float32."""
+    xx = np.float64(np.float32(np.float64(x) * np.float64(x)))
+    return np.float32(math.sqrt(np.float64(np.float32(np.float64(y) * np.float64(y) + xx))))
+
+
+def clipped(x, y, limit, tiny):  # pragma: no cover - compiled by numba
+    """``(x, y)`` scaled down to a norm of at most ``limit``, as
+    :func:`~uas_sep_env.stages.threats._aircraft.clip_norm` (float32)."""
+    norm = norm2(x, y)
+    if norm > limit:
+        scale = limit / (norm if norm > tiny else tiny)
+        return x * scale, y * scale
+    return x, y
+
+
+def shown_velocity(speed, heading, u_east, u_north, pi32):  # pragma: no cover - compiled by numba
+    """The speed and heading (float32) of the velocity ``speed d(heading) + u`` (float64
+    trigonometry, rounded; headings clamped to ``[-pi, pi]``), as ``apply_aircraft_errors``.
+
+    With ``u = 0`` the result is ``(speed, heading)`` itself whenever ``speed >= 1e-30`` and
+    ``|heading| < pi``: the float64 round trip is then within a few float64 ulps of the float32
+    inputs, far inside their float32 rounding intervals, so the trigonometry is skipped."""
+    if u_east == 0 and u_north == 0 and speed >= 1e-30 and abs(np.float64(heading)) < math.pi:
+        return speed, heading
+    s, h = np.float64(speed), np.float64(heading)
+    east = s * math.cos(h) + np.float64(u_east)
+    north = s * math.sin(h) + np.float64(u_north)
+    shown = np.float32(math.atan2(north, east))
+    shown = -pi32 if shown < -pi32 else shown
+    shown = pi32 if shown > pi32 else shown
+    return np.float32(math.hypot(east, north)), shown
+
+
+def _clamp(x, low, high):  # pragma: no cover - compiled by numba
+    """``torch.clamp`` (NaN stays NaN)."""
+    x = low if x < low else x
+    return high if x > high else x
+
+
+def _row_key(episode_key, salt):  # pragma: no cover - compiled by numba
+    """The stage's key of a row's episode: ``combine(episode key, salt)``."""
+    return combined(np.uint64(episode_key), salt)
+
+
+def gauss_markov_rows(state, restart, moving, step, last_step, episode_key, salt, sigma, zone_factor, tau_s, axes,
+                      bound, limit, truth, out):  # pragma: no cover - compiled by numba
+    """``GaussMarkovBias`` over ``R`` rows of ``N`` slots: restart the rows of ``restart``
+    (the stationary draw, counter -1), advance the rows of ``moving`` to ``step`` (``e <-
+    phi e + sigma sqrt(1 - phi^2) w``, ``phi = exp(-dt / tau_s)``), then write the errors of
+    every row into ``out`` (:class:`AircraftErrors`).
+
+    Args:
+        state: ``(R, N, 4)`` the process (position m, velocity m/s), in place.
+        restart, moving: ``(R,)`` bool.
+        step, last_step: ``(R,)`` int64 the pass's step and the state's (``last_step`` in place).
+        episode_key: ``(R,)`` int64; salt: the stage's stream salt.
+        sigma: ``(R, 4)`` ``R sigma`` per component; zone_factor: ``(R, N)`` ``1 + gain I(p)``
+            (``(0, 0)``: no zones).
+        tau_s: Correlation time (s); axes: components drawn (2: position only, velocity exact).
+        bound, limit: ``(R,)`` ``R kappa_p`` (m) and ``R kappa_v`` (m/s).
+        truth: ``(speed, heading)`` ``(R, N)`` each; out: the record written.
+    """
+    rows, n = state.shape[0], state.shape[1]
+    one = state.dtype.type(1)
+    tiny = state.dtype.type(1e-12)
+    pi32 = state.dtype.type(math.pi)
+    zoned = zone_factor.shape[0] > 0
+    for r in range(rows):
+        key = _row_key(episode_key[r], salt)
+        phi = gain = one
+        if moving[r] and not restart[r]:
+            phi64 = math.exp(-np.float64(state.dtype.type(step[r] - last_step[r])) / tau_s)
+            phi, gain = state.dtype.type(phi64), state.dtype.type(math.sqrt(1.0 - phi64 * phi64))
+        for s in range(n):
+            if restart[r] or moving[r]:
+                prefix_s = combined(key, s)
+                for a in range(axes):
+                    scale = sigma[r, a] * zone_factor[r, s] if zoned else sigma[r, a]
+                    prefix = combined(prefix_s, a)
+                    if restart[r]:
+                        state[r, s, a] = scale * state.dtype.type(normal_draw(prefix, -1))
+                    else:
+                        noise = state.dtype.type(normal_draw(prefix, step[r]))
+                        state[r, s, a] = phi * state[r, s, a] + (scale * gain) * noise
+            out.position_error_m[r, s, 0] = _clamp(state[r, s, 0], -bound[r], bound[r])
+            out.position_error_m[r, s, 1] = _clamp(state[r, s, 1], -bound[r], bound[r])
+            if axes > 2:
+                u0, u1 = clipped(state[r, s, 2], state[r, s, 3], limit[r], tiny)
+                out.speed_mps[r, s], out.heading_rad[r, s] = shown_velocity(truth[0][r, s], truth[1][r, s], u0, u1,
+                                                                            pi32)
+        if restart[r] or moving[r]:
+            last_step[r] = step[r]
+
+
+def _truth_velocity(speed, heading):  # pragma: no cover - compiled by numba
+    """``(speed cos(heading), speed sin(heading))``, float64 trigonometry rounded to the dtype."""
+    h = np.float64(heading)
+    return speed * type(speed)(math.cos(h)), speed * type(speed)(math.sin(h))
+
+
+def _dropout_advance(r, s, dt, key, step, fix, age, active, threshold, outage_s, zero):  # pragma: no cover
+    """Advance one aircraft's fix (``Dropout._advance``): its new age (s)."""
+    old = age[r, s]
+    if old > 0:
+        new = old + dt
+    else:
+        u = np.float64(age.dtype.type(uniform53(combined(combined(key, s), step))))
+        lose = u < threshold
+        new = dt if (lose and active[r, s]) else zero * dt
+    return zero * new if new > outage_s else new
+
+
+def dropout_rows(fix, age, restart, moving, step, last_step, episode_key, salt, zones, coefficients, dead_reckon,
+                 bound, limit, truth, out):  # pragma: no cover - compiled by numba
+    """``Dropout`` over ``R`` rows of ``N`` slots: restart the rows of ``restart`` (a fix now),
+    advance the rows of ``moving`` to ``step`` (fix losses with probability ``1 -
+    exp(-lambda dt)``, outages of ``outage_s``), then write every row's errors into ``out``.
+
+    Args:
+        fix: ``(R, N, 6)`` the last fix: position (m, 2), velocity (m/s, 2; valid during an
+            outage), speed (m/s) and heading (rad) of the truth then, in place.
+        age: ``(R, N)`` seconds since the last fix, in place.
+        restart, moving, step, last_step, episode_key, salt: As :func:`gauss_markov_rows`.
+        zones: ``(R, N)`` zone intensity at the true positions (``(0, 0)``: no zones).
+        coefficients: ``(rate_per_s, zone_rate_per_s, outage_s)`` (1/s, 1/s, s) in the dtype.
+        dead_reckon: The estimate is ``p(t_f) + v(t_f) age`` (else the last fix).
+        bound, limit: ``(R,)`` ``R kappa_p`` (m) and ``R kappa_v`` (m/s).
+        truth: ``(position (R, N, 2), speed, heading, active)``; out: the record written.
+    """
+    position, speed, heading, active = truth
+    rows, n = age.shape
+    zero = age.dtype.type(0)
+    tiny = age.dtype.type(1e-12)
+    pi32 = age.dtype.type(math.pi)
+    background, zone_rate, length = coefficients
+    zoned = zones.shape[0] > 0
+    for r in range(rows):
+        key = _row_key(episode_key[r], salt)
+        dt = age.dtype.type(step[r] - last_step[r])
+        for s in range(n):
+            if restart[r] or (moving[r] and _dropout_step(r, s, dt, key, step[r], fix, age, active, zones, zone_rate,
+                                                          zoned, background, length, zero)):
+                fix[r, s, 0], fix[r, s, 1] = position[r, s, 0], position[r, s, 1]
+                fix[r, s, 4], fix[r, s, 5] = speed[r, s], heading[r, s]
+                age[r, s] = zero
+            out.position_error_m[r, s, 0] = zero * position[r, s, 0]
+            out.position_error_m[r, s, 1] = zero * position[r, s, 1]
+            if not active[r, s]:  # not observed
+                out.speed_mps[r, s], out.heading_rad[r, s] = speed[r, s], heading[r, s]
+            elif age[r, s] > 0:
+                _dropout_errors(r, s, fix, age, position, speed, heading, dead_reckon, bound[r], limit[r], tiny,
+                                pi32, out)
+            else:  # with a fix: a velocity error of zero (the reference still rounds the round trip)
+                out.speed_mps[r, s], out.heading_rad[r, s] = shown_velocity(speed[r, s], heading[r, s], zero, zero,
+                                                                            pi32)
+        if restart[r] or moving[r]:
+            last_step[r] = step[r]
+
+
+def _dropout_step(r, s, dt, key, step, fix, age, active, zones, zone_rate, zoned, background, length,
+                  zero):  # pragma: no cover - compiled by numba
+    """One aircraft's advance; returns whether it has a fix now (then the caller takes it)."""
+    lam = background + zone_rate * zones[r, s] if zoned else background
+    threshold = -math.expm1(-np.float64(lam * dt))
+    old = age[r, s]
+    new = _dropout_advance(r, s, dt, key, step, fix, age, active, threshold, length, zero)
+    if new == 0:
+        return True
+    if old == 0:  # the outage starts: the fix is the previous second's truth (kept in fix)
+        fix[r, s, 2], fix[r, s, 3] = _truth_velocity(fix[r, s, 4], fix[r, s, 5])
+    age[r, s] = new
+    return False
+
+
+def _dropout_errors(r, s, fix, age, position, speed, heading, dead_reckon, bound, limit, tiny, pi32,
+                    out):  # pragma: no cover - compiled by numba
+    """The errors of an aircraft without a fix (``Dropout.errors``)."""
+    east, north = fix[r, s, 0], fix[r, s, 1]
+    if dead_reckon:
+        east = east + fix[r, s, 2] * age[r, s]
+        north = north + fix[r, s, 3] * age[r, s]
+    out.position_error_m[r, s, 0] = _clamp(east - position[r, s, 0], -bound, bound)
+    out.position_error_m[r, s, 1] = _clamp(north - position[r, s, 1], -bound, bound)
+    ve, vn = _truth_velocity(speed[r, s], heading[r, s])
+    u0, u1 = clipped(fix[r, s, 2] - ve, fix[r, s, 3] - vn, limit, tiny)
+    out.speed_mps[r, s], out.heading_rad[r, s] = shown_velocity(speed[r, s], heading[r, s], u0, u1, pi32)
+
+
+if numba is not None:
+    _jit = numba.njit(cache=True, nogil=True, inline="always")
+    shifted = _jit(shifted)
+    combined = _jit(combined)
+    uniform53 = _jit(uniform53)
+    normal_draw = _jit(normal_draw)
+    norm2 = _jit(norm2)
+    clipped = _jit(clipped)
+    shown_velocity = _jit(shown_velocity)
+    _clamp = _jit(_clamp)
+    _row_key = _jit(_row_key)
+    _truth_velocity = _jit(_truth_velocity)
+    _dropout_advance = _jit(_dropout_advance)
+    _dropout_step = _jit(_dropout_step)
+    _dropout_errors = _jit(_dropout_errors)
+    gauss_markov_rows = numba.njit(cache=True, nogil=True, boundscheck=False)(gauss_markov_rows)
+    dropout_rows = numba.njit(cache=True, nogil=True, boundscheck=False)(dropout_rows)

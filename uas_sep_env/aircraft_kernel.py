@@ -199,15 +199,10 @@ def _truth_velocity(speed, heading):  # pragma: no cover - compiled by numba
     return speed * type(speed)(math.cos(h)), speed * type(speed)(math.sin(h))
 
 
-def _dropout_advance(r, s, dt, key, step, fix, age, active, threshold, outage_s, zero):  # pragma: no cover
-    """Advance one aircraft's fix (``Dropout._advance``): its new age (s)."""
-    old = age[r, s]
-    if old > 0:
-        new = old + dt
-    else:
-        u = np.float64(age.dtype.type(uniform53(combined(combined(key, s), step))))
-        lose = u < threshold
-        new = dt if (lose and active[r, s]) else zero * dt
+def _next_age(old, dt, loses, outage_s, zero):  # pragma: no cover - compiled by numba
+    """An aircraft's age of fix (s) one advance of ``dt`` later (``Dropout._advance``):
+    ``loses``: it flies with a fix and its draw fell below the loss probability."""
+    new = old + dt if old > 0 else (dt if loses else zero * dt)
     return zero * new if new > outage_s else new
 
 
@@ -238,17 +233,31 @@ def dropout_rows(fix, age, restart, moving, step, last_step, episode_key, salt, 
     for r in range(rows):
         key = _row_key(episode_key[r], salt)
         dt = age.dtype.type(step[r] - last_step[r])
+        threshold = -math.expm1(-np.float64(background * dt))  # without zones, the row's
         for s in range(n):
-            if restart[r] or (moving[r] and _dropout_step(r, s, dt, key, step[r], fix, age, active, zones, zone_rate,
-                                                          zoned, background, length, zero)):
+            fresh = restart[r]
+            if moving[r] and not fresh:
+                old = age[r, s]
+                loses = False
+                if old == 0 and active[r, s]:  # only a flying aircraft with a fix draws
+                    if zoned:
+                        threshold = -math.expm1(-np.float64((background + zone_rate * zones[r, s]) * dt))
+                    u = age.dtype.type(uniform53(combined(combined(key, s), step[r])))
+                    loses = np.float64(u) < threshold
+                new = _next_age(old, dt, loses, length, zero)
+                fresh = new == 0
+                if not fresh and old == 0:  # the outage starts: the fix is the previous second's truth
+                    fix[r, s, 2], fix[r, s, 3] = _truth_velocity(fix[r, s, 4], fix[r, s, 5])
+                age[r, s] = new
+            if fresh:
                 fix[r, s, 0], fix[r, s, 1] = position[r, s, 0], position[r, s, 1]
                 fix[r, s, 4], fix[r, s, 5] = speed[r, s], heading[r, s]
                 age[r, s] = zero
+            if not active[r, s]:  # not observed: the pass reads the errors of flying aircraft only
+                continue
             out.position_error_m[r, s, 0] = zero * position[r, s, 0]
             out.position_error_m[r, s, 1] = zero * position[r, s, 1]
-            if not active[r, s]:  # not observed
-                out.speed_mps[r, s], out.heading_rad[r, s] = speed[r, s], heading[r, s]
-            elif age[r, s] > 0:
+            if age[r, s] > 0:
                 _dropout_errors(r, s, fix, age, position, speed, heading, dead_reckon, bound[r], limit[r], tiny,
                                 pi32, out)
             else:  # with a fix: a velocity error of zero (the reference still rounds the round trip)
@@ -256,21 +265,6 @@ def dropout_rows(fix, age, restart, moving, step, last_step, episode_key, salt, 
                                                                             pi32)
         if restart[r] or moving[r]:
             last_step[r] = step[r]
-
-
-def _dropout_step(r, s, dt, key, step, fix, age, active, zones, zone_rate, zoned, background, length,
-                  zero):  # pragma: no cover - compiled by numba
-    """One aircraft's advance; returns whether it has a fix now (then the caller takes it)."""
-    lam = background + zone_rate * zones[r, s] if zoned else background
-    threshold = -math.expm1(-np.float64(lam * dt))
-    old = age[r, s]
-    new = _dropout_advance(r, s, dt, key, step, fix, age, active, threshold, length, zero)
-    if new == 0:
-        return True
-    if old == 0:  # the outage starts: the fix is the previous second's truth (kept in fix)
-        fix[r, s, 2], fix[r, s, 3] = _truth_velocity(fix[r, s, 4], fix[r, s, 5])
-    age[r, s] = new
-    return False
 
 
 def _dropout_errors(r, s, fix, age, position, speed, heading, dead_reckon, bound, limit, tiny, pi32,
@@ -299,8 +293,7 @@ if numba is not None:
     _clamp = _jit(_clamp)
     _row_key = _jit(_row_key)
     _truth_velocity = _jit(_truth_velocity)
-    _dropout_advance = _jit(_dropout_advance)
-    _dropout_step = _jit(_dropout_step)
+    _next_age = _jit(_next_age)
     _dropout_errors = _jit(_dropout_errors)
     gauss_markov_rows = numba.njit(cache=True, nogil=True, boundscheck=False)(gauss_markov_rows)
     dropout_rows = numba.njit(cache=True, nogil=True, boundscheck=False)(dropout_rows)

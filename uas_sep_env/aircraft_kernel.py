@@ -9,11 +9,12 @@ operations and dtype:
 
 * :class:`AircraftErrors`, the named record the sensing kernel writes the rows under
   (:func:`shifted`: ``rel_ij = rel~_ij + (e_j - e_i)`` per axis; :func:`shown_velocity`);
-* the draws of :mod:`uas_sep_env.rng` (:func:`combined`, :func:`uniform53`, :func:`normal_draw`);
+* the draws of :mod:`uas_sep_env.rng` (:func:`combined`, :func:`uniform53`, :func:`normal_uniforms`;
+  the normals themselves are torch's :func:`~uas_sep_env.rng.box_muller` of those uniforms);
 * each model's once-per-step state advance and its errors (:func:`gauss_markov_rows`,
   :func:`dropout_rows`), run before the pass writes the step's rows.
 
-Transcendental functions (``exp``, ``expm1``, ``log1p``, ``cos``, ``sin``, ``hypot``,
+Transcendental functions (``exp``, ``expm1``, ``cos``, ``sin``, ``hypot``,
 ``atan2``) are evaluated in float64 here with the C library's, in the reference with torch's
 (vectorised or scalar, by the element's place in its tensor); both are within one ulp in
 float64 and the results are rounded to the rows' float32 before use, so the two agree bit for
@@ -36,7 +37,7 @@ except ImportError:  # pragma: no cover - exercised only where numba is absent
     numba = None
 
 __all__ = ["AVAILABLE", "AircraftErrors", "no_aircraft_errors", "shifted", "shown_velocity", "combined",
-           "uniform53", "normal_draw", "gauss_markov_rows", "dropout_rows"]
+           "uniform53", "normal_uniforms", "gauss_markov_uniforms", "gauss_markov_rows", "dropout_rows"]
 
 AVAILABLE = numba is not None
 
@@ -88,13 +89,28 @@ def uniform53(h):  # pragma: no cover - compiled by numba
     return np.float64(h >> np.uint64(11)) * _UNIT53
 
 
-def normal_draw(prefix, counter):  # pragma: no cover - compiled by numba
-    """The float64 standard normal ``rng.normal(key, ..., counter)`` from the hash ``prefix``
-    of ``(key, ...)``: Box-Muller on the uniforms of ``(..., counter, 0)`` and ``(..., counter, 1)``."""
+def normal_uniforms(prefix, counter):  # pragma: no cover - compiled by numba
+    """The two float64 uniforms ``rng.normal(key, ..., counter)`` turns into a normal (Box-Muller,
+    :func:`uas_sep_env.rng.box_muller`), from the hash ``prefix`` of ``(key, ...)``: those of
+    ``(..., counter, 0)`` and ``(..., counter, 1)``."""
     h = combined(prefix, counter)
-    u1 = uniform53(combined(h, 0))
-    u2 = uniform53(combined(h, 1))
-    return math.sqrt(-2.0 * math.log1p(-u1)) * math.cos(_TWO_PI * u2)
+    return uniform53(combined(h, 0)), uniform53(combined(h, 1))
+
+
+def gauss_markov_uniforms(restart, moving, step, episode_key, salt, uniforms):  # pragma: no cover - numba
+    """The uniforms of ``GaussMarkovBias``'s draws this pass into ``uniforms`` ``(2, R, N,
+    A)``: counter -1 (the stationary draw) for the rows of ``restart``, the step for the rows
+    of ``moving`` (other rows are left as they are)."""
+    axes = uniforms.shape[3]
+    for r in range(uniforms.shape[1]):
+        if not (restart[r] or moving[r]):
+            continue
+        key = _row_key(episode_key[r], salt)
+        counter = -1 if restart[r] else step[r]
+        for s in range(uniforms.shape[2]):
+            prefix_s = combined(key, s)
+            for a in range(axes):
+                uniforms[0, r, s, a], uniforms[1, r, s, a] = normal_uniforms(combined(prefix_s, a), counter)
 
 
 def norm2(x, y):  # pragma: no cover - compiled by numba
@@ -143,46 +159,43 @@ def _row_key(episode_key, salt):  # pragma: no cover - compiled by numba
     return combined(np.uint64(episode_key), salt)
 
 
-def gauss_markov_rows(state, restart, moving, step, last_step, episode_key, salt, sigma, zone_factor, tau_s, axes,
-                      bound, limit, truth, out):  # pragma: no cover - compiled by numba
+def gauss_markov_rows(state, noise, restart, moving, step, last_step, sigma, zone_factor, tau_s, bound, limit,
+                      truth, out):  # pragma: no cover - compiled by numba
     """``GaussMarkovBias`` over ``R`` rows of ``N`` slots: restart the rows of ``restart``
-    (the stationary draw, counter -1), advance the rows of ``moving`` to ``step`` (``e <-
-    phi e + sigma sqrt(1 - phi^2) w``, ``phi = exp(-dt / tau_s)``), then write the errors of
-    every row into ``out`` (:class:`AircraftErrors`).
+    (``sigma w``), advance the rows of ``moving`` to ``step`` (``e <- phi e + sigma sqrt(1 -
+    phi^2) w``, ``phi = exp(-dt / tau_s)``), then write the errors of every row into ``out``
+    (:class:`AircraftErrors`).
 
     Args:
         state: ``(R, N, 4)`` the process (position m, velocity m/s), in place.
+        noise: ``(R, N, A)`` the draws ``w`` of this pass (:func:`gauss_markov_uniforms`); ``A
+            = 2``: position only (velocity exact), 4: both.
         restart, moving: ``(R,)`` bool.
         step, last_step: ``(R,)`` int64 the pass's step and the state's (``last_step`` in place).
-        episode_key: ``(R,)`` int64; salt: the stage's stream salt.
         sigma: ``(R, 4)`` ``R sigma`` per component; zone_factor: ``(R, N)`` ``1 + gain I(p)``
             (``(0, 0)``: no zones).
-        tau_s: Correlation time (s); axes: components drawn (2: position only, velocity exact).
+        tau_s: Correlation time (s).
         bound, limit: ``(R,)`` ``R kappa_p`` (m) and ``R kappa_v`` (m/s).
         truth: ``(speed, heading)`` ``(R, N)`` each; out: the record written.
     """
-    rows, n = state.shape[0], state.shape[1]
+    rows, n, axes = noise.shape
     one = state.dtype.type(1)
     tiny = state.dtype.type(1e-12)
     pi32 = state.dtype.type(math.pi)
     zoned = zone_factor.shape[0] > 0
     for r in range(rows):
-        key = _row_key(episode_key[r], salt)
         phi = gain = one
         if moving[r] and not restart[r]:
             phi64 = math.exp(-np.float64(state.dtype.type(step[r] - last_step[r])) / tau_s)
             phi, gain = state.dtype.type(phi64), state.dtype.type(math.sqrt(1.0 - phi64 * phi64))
         for s in range(n):
             if restart[r] or moving[r]:
-                prefix_s = combined(key, s)
                 for a in range(axes):
                     scale = sigma[r, a] * zone_factor[r, s] if zoned else sigma[r, a]
-                    prefix = combined(prefix_s, a)
                     if restart[r]:
-                        state[r, s, a] = scale * state.dtype.type(normal_draw(prefix, -1))
+                        state[r, s, a] = scale * noise[r, s, a]
                     else:
-                        noise = state.dtype.type(normal_draw(prefix, step[r]))
-                        state[r, s, a] = phi * state[r, s, a] + (scale * gain) * noise
+                        state[r, s, a] = phi * state[r, s, a] + (scale * gain) * noise[r, s, a]
             out.position_error_m[r, s, 0] = _clamp(state[r, s, 0], -bound[r], bound[r])
             out.position_error_m[r, s, 1] = _clamp(state[r, s, 1], -bound[r], bound[r])
             if axes > 2:
@@ -286,7 +299,7 @@ if numba is not None:
     shifted = _jit(shifted)
     combined = _jit(combined)
     uniform53 = _jit(uniform53)
-    normal_draw = _jit(normal_draw)
+    normal_uniforms = _jit(normal_uniforms)
     norm2 = _jit(norm2)
     clipped = _jit(clipped)
     shown_velocity = _jit(shown_velocity)
@@ -295,5 +308,6 @@ if numba is not None:
     _truth_velocity = _jit(_truth_velocity)
     _next_age = _jit(_next_age)
     _dropout_errors = _jit(_dropout_errors)
+    gauss_markov_uniforms = numba.njit(cache=True, nogil=True, boundscheck=False)(gauss_markov_uniforms)
     gauss_markov_rows = numba.njit(cache=True, nogil=True, boundscheck=False)(gauss_markov_rows)
     dropout_rows = numba.njit(cache=True, nogil=True, boundscheck=False)(dropout_rows)

@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-__all__ = ["mix64", "combine", "uniform", "normal", "derive_key", "MAX_SEED"]
+__all__ = ["mix64", "combine", "uniform", "normal", "box_muller", "derive_key", "MAX_SEED"]
 
 MAX_SEED = 2**32
 """Seeds are ints in ``[0, MAX_SEED)``: torch's CPU generator keeps only 32 bits of a seed,
@@ -65,6 +65,12 @@ def normal(key: torch.Tensor, *counters: torch.Tensor | int,
     """Standard normal numbers (Box-Muller on two :func:`uniform` streams)."""
     u1 = uniform(key, *counters, 0, dtype=torch.float64)
     u2 = uniform(key, *counters, 1, dtype=torch.float64)
+    return box_muller(u1, u2, dtype)
+
+
+def box_muller(u1: torch.Tensor, u2: torch.Tensor, dtype: torch.dtype = torch.float32) -> torch.Tensor:
+    """Standard normals of float64 uniforms ``u1``, ``u2`` in ``[0, 1)`` (the cosine branch),
+    rounded to ``dtype``."""
     radius = torch.sqrt(-2.0 * torch.log1p(-u1))  # 1 - u1 in (0, 1]: finite
     return (radius * torch.cos(2.0 * torch.pi * u2)).to(dtype)
 

@@ -10,6 +10,7 @@ import torch
 from uas_sep_env import aircraft_kernel
 from uas_sep_env.bounds import PAPER_BOUNDS, GNSSBounds
 from uas_sep_env.layout import ObservationLayout
+from uas_sep_env.rng import box_muller
 
 from ..base import Margins
 from ..context import StageContext
@@ -98,6 +99,7 @@ class GaussMarkovBias(AircraftErrorStage):
     def _pass_allocate(self, rows: int, aircraft: int, dtype: np.dtype) -> PassState:
         state = PassState(rows, aircraft, dtype, shows_velocity=self.sigma_speed_mps > 0)
         process = state.arrays["process"] = np.zeros((rows, aircraft, 4), dtype)
+        state.arrays["uniforms"] = np.zeros((2, rows, aircraft, 4 if self.sigma_speed_mps > 0 else 2))
         self.state = torch.from_numpy(process)
         self.last_step = torch.from_numpy(state.last_step)
         return state
@@ -105,17 +107,18 @@ class GaussMarkovBias(AircraftErrorStage):
     def _pass_kernel(self, ctx: StageContext, state: PassState, restart: np.ndarray, moving: np.ndarray,
                      step: np.ndarray) -> None:
         b, dtype = ctx.batch, ctx.observation.dtype
+        uniforms = state.arrays["uniforms"]
+        aircraft_kernel.gauss_markov_uniforms(restart, moving, step, ctx.episode_key.numpy(), self.stream_salt,
+                                              uniforms)
+        noise = box_muller(*torch.from_numpy(uniforms), dtype).numpy()  # the reference's normals
         sigma = np.ascontiguousarray(self._sigma_rows(ctx).expand(b, 1, 4).reshape(b, 4).numpy())
         factor = self._zone_factor(ctx)
-        position, speed, heading, _ = self.truth_arrays(ctx) if self.sigma_speed_mps > 0 else (None,) * 4
-        empty = np.zeros((0, 0), sigma.dtype)
+        _, speed, heading, _ = self.truth_arrays(ctx)
         aircraft_kernel.gauss_markov_rows(
-            state.arrays["process"], restart, moving, step, state.last_step,
-            ctx.episode_key.numpy(), self.stream_salt, sigma, empty if factor is None else factor.numpy(),
-            self.tau_s, 4 if self.sigma_speed_mps > 0 else 2,
-            row_array(self.R, self.bounds.kappa_pos_m, b, dtype), row_array(self.R, self.bounds.kappa_speed_mps, b,
-                                                                            dtype),
-            (empty, empty) if speed is None else (speed, heading), state.errors)
+            state.arrays["process"], noise, restart, moving, step, state.last_step, sigma,
+            np.zeros((0, 0), sigma.dtype) if factor is None else factor.numpy(), self.tau_s,
+            row_array(self.R, self.bounds.kappa_pos_m, b, dtype),
+            row_array(self.R, self.bounds.kappa_speed_mps, b, dtype), (speed, heading), state.errors)
 
     def _allocate(self, ctx: StageContext) -> None:
         self.state = ctx.observation.new_zeros(ctx.batch, ctx.num_aircraft, 4)

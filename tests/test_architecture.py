@@ -20,7 +20,7 @@ PACKAGES = {"uas_sep_env": ROOT / "uas_sep_env", "uas_sep_env.wrappers": ROOT / 
 LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("kernels", ("constants", "validation", "layout", "rng", "keys", "bounds", "config", "files",
                  "agent_observation", "motion_kernel", "outcome_kernel", "safety_kernel", "sensing_kernel",
-                 "worst_case_kernel",
+                 "worst_case_kernel", "aircraft_kernel",
                  "draw_kernel", "dynamics", "routes", "zones", "scenario", "scenario_density",
                  "scenario_generator", "scenarios", "reward", "cost", "host_state", "buffers", "schedule",
                  "filters.params", "filters.pairs", "filters.barrier", "filters.pair_kernel")),

@@ -120,12 +120,14 @@ def norm2(x, y):  # pragma: no cover - compiled by numba
     return np.float32(math.sqrt(np.float64(np.float32(np.float64(y) * np.float64(y) + xx))))
 
 
-def clipped(x, y, limit, tiny):  # pragma: no cover - compiled by numba
+def clipped(x, y, limit, tiny, number):  # pragma: no cover - compiled by numba
     """``(x, y)`` scaled down to a norm of at most ``limit``, as
-    :func:`~uas_sep_env.stages.threats._aircraft.clip_norm` (float32)."""
+    :func:`~uas_sep_env.stages.threats._aircraft.clip_norm` (float32); ``number``: the limit
+    is a Python number there (torch divides a number by a tensor as ``reciprocal * number``)."""
     norm = norm2(x, y)
     if norm > limit:
-        scale = limit / (norm if norm > tiny else tiny)
+        norm = norm if norm > tiny else tiny
+        scale = (type(norm)(1) / norm) * limit if number else limit / norm
         return x * scale, y * scale
     return x, y
 
@@ -160,7 +162,7 @@ def _row_key(episode_key, salt):  # pragma: no cover - compiled by numba
 
 
 def gauss_markov_rows(state, noise, restart, moving, step, last_step, sigma, zone_factor, tau_s, bound, limit,
-                      truth, out):  # pragma: no cover - compiled by numba
+                      number, truth, out):  # pragma: no cover - compiled by numba
     """``GaussMarkovBias`` over ``R`` rows of ``N`` slots: restart the rows of ``restart``
     (``sigma w``), advance the rows of ``moving`` to ``step`` (``e <- phi e + sigma sqrt(1 -
     phi^2) w``, ``phi = exp(-dt / tau_s)``), then write the errors of every row into ``out``
@@ -175,7 +177,8 @@ def gauss_markov_rows(state, noise, restart, moving, step, last_step, sigma, zon
         sigma: ``(R, 4)`` ``R sigma`` per component; zone_factor: ``(R, N)`` ``1 + gain I(p)``
             (``(0, 0)``: no zones).
         tau_s: Correlation time (s).
-        bound, limit: ``(R,)`` ``R kappa_p`` (m) and ``R kappa_v`` (m/s).
+        bound, limit: ``(R,)`` ``R kappa_p`` (m) and ``R kappa_v`` (m/s); number: ``R`` is a
+            number (not a tensor) in the reference (:func:`clipped`).
         truth: ``(speed, heading)`` ``(R, N)`` each; out: the record written.
     """
     rows, n, axes = noise.shape
@@ -199,7 +202,7 @@ def gauss_markov_rows(state, noise, restart, moving, step, last_step, sigma, zon
             out.position_error_m[r, s, 0] = _clamp(state[r, s, 0], -bound[r], bound[r])
             out.position_error_m[r, s, 1] = _clamp(state[r, s, 1], -bound[r], bound[r])
             if axes > 2:
-                u0, u1 = clipped(state[r, s, 2], state[r, s, 3], limit[r], tiny)
+                u0, u1 = clipped(state[r, s, 2], state[r, s, 3], limit[r], tiny, number)
                 out.speed_mps[r, s], out.heading_rad[r, s] = shown_velocity(truth[0][r, s], truth[1][r, s], u0, u1,
                                                                             pi32)
         if restart[r] or moving[r]:
@@ -220,7 +223,7 @@ def _next_age(old, dt, loses, outage_s, zero):  # pragma: no cover - compiled by
 
 
 def dropout_rows(fix, age, restart, moving, step, last_step, episode_key, salt, zones, coefficients, dead_reckon,
-                 bound, limit, truth, out):  # pragma: no cover - compiled by numba
+                 bound, limit, number, truth, out):  # pragma: no cover - compiled by numba
     """``Dropout`` over ``R`` rows of ``N`` slots: restart the rows of ``restart`` (a fix now),
     advance the rows of ``moving`` to ``step`` (fix losses with probability ``1 -
     exp(-lambda dt)``, outages of ``outage_s``), then write every row's errors into ``out``.
@@ -233,7 +236,7 @@ def dropout_rows(fix, age, restart, moving, step, last_step, episode_key, salt, 
         zones: ``(R, N)`` zone intensity at the true positions (``(0, 0)``: no zones).
         coefficients: ``(rate_per_s, zone_rate_per_s, outage_s)`` (1/s, 1/s, s) in the dtype.
         dead_reckon: The estimate is ``p(t_f) + v(t_f) age`` (else the last fix).
-        bound, limit: ``(R,)`` ``R kappa_p`` (m) and ``R kappa_v`` (m/s).
+        bound, limit, number: As :func:`gauss_markov_rows`.
         truth: ``(position (R, N, 2), speed, heading, active)``; out: the record written.
     """
     position, speed, heading, active = truth
@@ -271,8 +274,8 @@ def dropout_rows(fix, age, restart, moving, step, last_step, episode_key, salt, 
             out.position_error_m[r, s, 0] = zero * position[r, s, 0]
             out.position_error_m[r, s, 1] = zero * position[r, s, 1]
             if age[r, s] > 0:
-                _dropout_errors(r, s, fix, age, position, speed, heading, dead_reckon, bound[r], limit[r], tiny,
-                                pi32, out)
+                _dropout_errors(r, s, fix, age, position, speed, heading, dead_reckon, bound[r], limit[r], number,
+                                tiny, pi32, out)
             else:  # with a fix: a velocity error of zero (the reference still rounds the round trip)
                 out.speed_mps[r, s], out.heading_rad[r, s] = shown_velocity(speed[r, s], heading[r, s], zero, zero,
                                                                             pi32)
@@ -280,7 +283,7 @@ def dropout_rows(fix, age, restart, moving, step, last_step, episode_key, salt, 
             last_step[r] = step[r]
 
 
-def _dropout_errors(r, s, fix, age, position, speed, heading, dead_reckon, bound, limit, tiny, pi32,
+def _dropout_errors(r, s, fix, age, position, speed, heading, dead_reckon, bound, limit, number, tiny, pi32,
                     out):  # pragma: no cover - compiled by numba
     """The errors of an aircraft without a fix (``Dropout.errors``)."""
     east, north = fix[r, s, 0], fix[r, s, 1]
@@ -290,7 +293,7 @@ def _dropout_errors(r, s, fix, age, position, speed, heading, dead_reckon, bound
     out.position_error_m[r, s, 0] = _clamp(east - position[r, s, 0], -bound, bound)
     out.position_error_m[r, s, 1] = _clamp(north - position[r, s, 1], -bound, bound)
     ve, vn = _truth_velocity(speed[r, s], heading[r, s])
-    u0, u1 = clipped(fix[r, s, 2] - ve, fix[r, s, 3] - vn, limit, tiny)
+    u0, u1 = clipped(fix[r, s, 2] - ve, fix[r, s, 3] - vn, limit, tiny, number)
     out.speed_mps[r, s], out.heading_rad[r, s] = shown_velocity(speed[r, s], heading[r, s], u0, u1, pi32)
 
 

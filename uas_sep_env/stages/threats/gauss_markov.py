@@ -118,7 +118,8 @@ class GaussMarkovBias(AircraftErrorStage):
             state.arrays["process"], noise, restart, moving, step, state.last_step, sigma,
             np.zeros((0, 0), sigma.dtype) if factor is None else factor.numpy(), self.tau_s,
             row_array(self.R, self.bounds.kappa_pos_m, b, dtype),
-            row_array(self.R, self.bounds.kappa_speed_mps, b, dtype), (speed, heading), state.errors)
+            row_array(self.R, self.bounds.kappa_speed_mps, b, dtype),
+            not isinstance(self.R, torch.Tensor), (speed, heading), state.errors)
 
     def _allocate(self, ctx: StageContext) -> None:
         self.state = ctx.observation.new_zeros(ctx.batch, ctx.num_aircraft, 4)

@@ -1,0 +1,224 @@
+"""Per-aircraft threat models in the simulator's sensing pass (issue 27 item 2): given to the
+simulator (``BatchedAirspace(stages=StagePlan([...]))``, ``UASSep-v0`` / the vector env /
+``UASSepTorchEnv`` with ``stages=[...]``) a model with a kernel form advances its state once
+per step before the pass and the pass writes the rows under its errors; the results equal,
+bit for bit, the same stage run after the step in torch (the reference) -- through resets,
+partial resets and autoresets, observations and Remote ID broadcasts alike. The post-hoc
+reference is forced by a foreign identity wrapper between the env and the stage (the stage
+then runs on the rows it receives) or by giving the plan no sensing forms."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+import uas_sep_env  # noqa: F401  (registers UASSep-v0)
+from tests.stages.helpers import all_post_hoc
+from tests.stages.test_in_sensing_gym import NUM_ENVS, SHORT
+from uas_sep_env.core import BatchedAirspace
+from uas_sep_env.envs.vector_env import UASSepVectorEnv
+from uas_sep_env.scenario import Scenario
+from uas_sep_env.stages import StageWrapper, VectorStageWrapper, make_threat
+from uas_sep_env.stages.plan import StagePlan
+from uas_sep_env.zones import Zone
+
+ZONED = Scenario(name="zoned-short", routes=SHORT.routes, spawn_window_s=SHORT.spawn_window_s,
+                 min_spawn_spacing_m=SHORT.min_spawn_spacing_m, time_limit_s=SHORT.time_limit_s,
+                 zones=(Zone("canyon", "circle", 1.0, center=(0.0, 0.0), radius_m=600.0),))
+
+MODELS = {
+    "gauss_markov": lambda R: make_threat("gauss_markov", R=R, tau_s=20.0),
+    "dropout": lambda R: make_threat("dropout", R=R, rate_per_s=0.08, outage_s=9.0),
+    "dropout_dead_reckon": lambda R: make_threat("dropout", R=R, rate_per_s=0.08, outage_s=9.0, mode="dead_reckon"),
+}
+"""The models whose kernel form is bit-identical to their torch reference."""
+
+
+class Identity(gym.ObservationWrapper):
+    """A foreign wrapper that changes nothing: a stage behind it runs after the step, in torch."""
+
+    def observation(self, observation: Any) -> Any:
+        return observation
+
+
+class VectorIdentity(gym.vector.VectorObservationWrapper):
+    def observations(self, observations: Any) -> Any:
+        return observations
+
+
+def _bits(x: np.ndarray) -> np.ndarray:
+    x = np.asarray(x)
+    return x.view(np.uint32 if x.dtype == np.float32 else np.uint64) if x.dtype.kind == "f" else x
+
+
+def _assert_bits(a: list[np.ndarray], b: list[np.ndarray]) -> None:
+    assert len(a) == len(b) and len(a) > 50
+    for k, (x, y) in enumerate(zip(a, b, strict=True)):
+        assert np.array_equal(_bits(x), _bits(y)), k
+
+
+def _remote(out: list[np.ndarray], info: dict[str, Any]) -> None:
+    for _, value in sorted(info.get("remote_id", {}).items()):
+        out.append(np.asarray(value).copy())
+
+
+def _single_run(model: str, given: bool, scenario: Scenario = SHORT) -> tuple[Any, list[np.ndarray]]:
+    stage = MODELS[model](0.7)
+    if given:
+        env: Any = gym.make("UASSep-v0", scenario=scenario, stages=[stage])
+    else:
+        env = StageWrapper(Identity(gym.make("UASSep-v0", scenario=scenario)), stage)
+    rng = np.random.default_rng(3)
+    out: list[np.ndarray] = []
+    for episode in range(3):
+        obs, info = env.reset(seed=21 + episode % 2)  # the same seed twice: the state restarts all the same
+        out.append(obs["observation"].copy())
+        _remote(out, info)
+        for _ in range(80):
+            obs, reward, terminated, truncated, info = env.step(rng.integers(0, 3, scenario.n_flights))
+            out += [obs["observation"].copy(), np.array([reward])]
+            _remote(out, info)
+            if terminated or truncated:
+                break
+    return env, out
+
+
+@pytest.mark.parametrize("model", list(MODELS))
+def test_single_env_in_the_pass_equals_the_stage_after_the_step(model: str) -> None:
+    env, given = _single_run(model, given=True)
+    assert env.unwrapped.airspace.stages.in_pass == (1 if env.unwrapped.airspace.kernel == "fused" else 0)
+    _, reference = _single_run(model, given=False)
+    _assert_bits(given, reference)
+
+
+def test_zone_aware_models_in_the_pass_equal_the_reference() -> None:
+    for model in ("gauss_markov", "dropout"):
+        _assert_bits(_single_run(model, True, ZONED)[1], _single_run(model, False, ZONED)[1])
+
+
+def _vector_run(model: str, given: bool, R: Any, steps: int = 120) -> list[np.ndarray]:
+    stage = MODELS[model](R)
+    if given:
+        envs: Any = UASSepVectorEnv(NUM_ENVS, scenario=SHORT, stages=[stage])
+    else:
+        envs = VectorStageWrapper(VectorIdentity(UASSepVectorEnv(NUM_ENVS, scenario=SHORT)), stage)
+    rng = np.random.default_rng(5)
+    obs, info = envs.reset(seed=9)
+    out = [obs["observation"].copy()]
+    _remote(out, info)
+    for t in range(steps):  # SHORT's 60 s episodes: every sub-env autoresets along the way
+        obs, reward, terminated, truncated, info = envs.step(rng.integers(0, 3, (NUM_ENVS, SHORT.n_flights)))
+        out += [obs["observation"].copy(), reward.copy(), terminated | truncated]
+        _remote(out, info)
+        if t in (30, 75):  # partial resets
+            obs, info = envs.reset(options={"reset_mask": np.array([True, False, t == 75, True])})
+            out.append(obs["observation"].copy())
+            _remote(out, info)
+    return out
+
+
+@pytest.mark.parametrize("model", list(MODELS))
+def test_vector_env_in_the_pass_equals_the_stage_after_the_step(model: str) -> None:
+    R = torch.tensor([0.3, 0.9, 0.6, 0.0])  # per row; R = 0 is the identity
+    given = _vector_run(model, True, R)
+    _assert_bits(given, _vector_run(model, False, R))
+    bare = _vector_run(model, True, 0.0)
+    assert not all(np.array_equal(a, b) for a, b in zip(given, bare, strict=False))  # the model did act
+
+
+def _airspace_run(model: str, post_hoc: bool, monkeypatch: pytest.MonkeyPatch) -> list[torch.Tensor]:
+    with monkeypatch.context() as m:
+        if post_hoc:
+            all_post_hoc(m)
+        airspace = BatchedAirspace(SHORT, num_envs=5,
+                                   stages=StagePlan([MODELS[model](torch.tensor([0.2, 0.5, 0.8, 1.0, 0.4]))]))
+        airspace.seed([4, 5, 6, 7, 8])
+        assert airspace.stages.in_pass == (0 if post_hoc or airspace.kernel != "fused" else 1)
+        generator = torch.Generator().manual_seed(2)
+        out = [airspace.reset().observation.clone()]
+        for t in range(150):
+            restart = (airspace.time_s >= SHORT.time_limit_s - 1) | (torch.arange(5) == t % 7)
+            result = airspace.step(torch.randint(0, 3, (5, SHORT.n_flights), generator=generator),
+                                   restart=restart if t % 3 == 0 else None)
+            out += [result.observation.clone(), *(v.clone() for _, v in sorted(result.remote_id.items()))]
+            if t % 40 == 20:
+                out.append(airspace.reset(torch.tensor([False, True, True, False, False])).observation.clone())
+    return out
+
+
+@pytest.mark.parametrize("model", list(MODELS))
+def test_simulator_plan_in_the_pass_equals_the_plan_after_the_pass(model: str,
+                                                                   monkeypatch: pytest.MonkeyPatch) -> None:
+    given = _airspace_run(model, False, monkeypatch)
+    reference = _airspace_run(model, True, monkeypatch)
+    _assert_bits([x.numpy() for x in given], [x.numpy() for x in reference])
+
+
+def test_torch_env_in_the_pass_equals_the_stage_after_the_step(monkeypatch: pytest.MonkeyPatch) -> None:
+    from uas_sep_env.envs.torchrl_env import UASSepTorchEnv
+    from uas_sep_env.keys import ACTION_KEY
+
+    def run(post_hoc: bool) -> Any:
+        with monkeypatch.context() as m:
+            if post_hoc:
+                all_post_hoc(m)
+            env = UASSepTorchEnv(NUM_ENVS, scenario=SHORT, seed=5, stages=[MODELS["dropout"](0.8)])
+            generator = torch.Generator().manual_seed(9)
+
+            def policy(td: Any) -> Any:
+                return td.set(ACTION_KEY, torch.randint(0, 3, (NUM_ENVS, SHORT.n_flights), generator=generator))
+
+            return env.rollout(140, policy, break_when_any_done=False)
+
+    given, reference = run(False), run(True)
+    assert bool(given.get(("next", "done")).any())  # through autoresets
+    keys = [k for k in reference.keys(True, True) if "observation" in k or "remote_id" in k]
+    assert len(keys) >= 3
+    for key in keys:
+        a, b = given.get(key), reference.get(key)
+        assert torch.equal(a.view(torch.int32) if a.dtype == torch.float32 else a,
+                           b.view(torch.int32) if b.dtype == torch.float32 else b), key
+
+
+def test_velocity_errors_in_the_pass_are_within_one_ulp_of_the_reference() -> None:
+    """With a velocity error the shown speed and heading come from float64 trigonometry
+    (``cos``, ``sin``, ``hypot``, ``atan2``): the C library's in the pass, torch's in the
+    reference, each within one float64 ulp; rounded to float32 they agree except where the
+    float64 value lies next to a float32 rounding boundary, and then by one ulp."""
+    def run(given: bool) -> list[np.ndarray]:
+        stage = make_threat("gauss_markov", R=0.7, sigma_speed_mps=1.5, tau_s=20.0)
+        env: Any = (gym.make("UASSep-v0", scenario=SHORT, stages=[stage]) if given
+                    else StageWrapper(Identity(gym.make("UASSep-v0", scenario=SHORT)), stage))
+        rng = np.random.default_rng(3)
+        out = []
+        for episode in range(3):
+            obs, _ = env.reset(seed=21 + episode)
+            out.append(obs["observation"].copy())
+            for _ in range(80):
+                obs, _, terminated, truncated, _ = env.step(rng.integers(0, 3, SHORT.n_flights))
+                out.append(obs["observation"].copy())
+                if terminated or truncated:
+                    break
+        return out
+
+    given, reference = run(True), run(False)
+    differing = 0
+    for a, b in zip(given, reference, strict=True):
+        ulps = np.abs(a.view(np.int32).astype(np.int64) - b.view(np.int32).astype(np.int64))
+        assert ulps.max() <= 1
+        differing += int((ulps > 0).sum())
+    assert differing <= 1e-3 * sum(a.size for a in given)
+
+
+def test_a_gradient_or_an_unsupported_setting_runs_after_the_pass() -> None:
+    """A model without a kernel form for its settings, or an intensity that needs a gradient,
+    runs in torch after the pass (the plan does not take it), with the same contract."""
+    hide = UASSepVectorEnv(2, scenario=SHORT, stages=[make_threat("heading", R=0.5, mode="hide_danger")])
+    assert hide.airspace.stages.in_pass == 0
+    R = torch.tensor([0.4, 0.6], requires_grad=True)
+    graded = UASSepVectorEnv(2, scenario=SHORT, stages=[make_threat("gauss_markov", R=R)])
+    assert graded.airspace.stages.in_pass == 0

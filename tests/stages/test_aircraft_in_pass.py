@@ -34,6 +34,8 @@ MODELS = {
     "gauss_markov": lambda R: make_threat("gauss_markov", R=R, tau_s=20.0),
     "dropout": lambda R: make_threat("dropout", R=R, rate_per_s=0.08, outage_s=9.0),
     "dropout_dead_reckon": lambda R: make_threat("dropout", R=R, rate_per_s=0.08, outage_s=9.0, mode="dead_reckon"),
+    "spoofing": lambda R: make_threat("spoofing", R=R, fraction=0.6, rate_mps=3.0),
+    "heading": lambda R: make_threat("heading", R=R, kappa_heading_rad=0.5),
 }
 """The models whose kernel form is bit-identical to their torch reference."""
 
@@ -96,7 +98,7 @@ def test_single_env_in_the_pass_equals_the_stage_after_the_step(model: str) -> N
 
 
 def test_zone_aware_models_in_the_pass_equal_the_reference() -> None:
-    for model in ("gauss_markov", "dropout"):
+    for model in ("gauss_markov", "dropout", "spoofing"):
         _assert_bits(_single_run(model, True, ZONED)[1], _single_run(model, False, ZONED)[1])
 
 

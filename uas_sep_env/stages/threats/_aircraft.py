@@ -97,6 +97,31 @@ def clip_norm(vector: torch.Tensor, limit: Parameter) -> torch.Tensor:
     return vector * scale
 
 
+def shown_velocity(speed: torch.Tensor, heading: torch.Tensor, heading_error: torch.Tensor | None = None,
+                   speed_error: torch.Tensor | None = None, velocity_error: torch.Tensor | None = None
+                   ) -> tuple[torch.Tensor, torch.Tensor]:
+    """The speed and heading an aircraft shows (elementwise, shapes ``(...)``, ``velocity_error``
+    ``(..., 2)``): its heading turned by ``heading_error`` (rad, wrapped), its speed changed by
+    ``speed_error`` (m/s), then ``velocity_error`` (m/s) added to its velocity vector.
+
+    Trigonometry in float64, rounded back: CPU kernels of sin/cos/atan2 differ in the last bit
+    between their vectorised body and scalar tail, so a float32 result would depend on how many
+    values a batch holds (single env != vector env row)."""
+    dtype = speed.dtype
+    speed, heading = speed.double(), heading.double()
+    if heading_error is not None:
+        heading = wrap_angle(heading + heading_error.double())
+    if speed_error is not None:
+        speed = speed + speed_error.double()
+    if velocity_error is not None:
+        u = velocity_error.double()
+        east = speed * torch.cos(heading) + u[..., 0]
+        north = speed * torch.sin(heading) + u[..., 1]
+        speed = torch.hypot(east, north)
+        heading = torch.atan2(north, east)
+    return speed.to(dtype), heading.to(dtype).clamp(-math.pi, math.pi)
+
+
 def apply_aircraft_errors(ctx: StageContext, position_error: torch.Tensor | None = None,
                           velocity_error: torch.Tensor | None = None,
                           heading_error: torch.Tensor | None = None,
@@ -141,22 +166,13 @@ def apply_aircraft_errors(ctx: StageContext, position_error: torch.Tensor | None
 
     def perturb(speed: torch.Tensor, heading: torch.Tensor, index: torch.Tensor
                 ) -> tuple[torch.Tensor, torch.Tensor]:
-        # Trigonometry in float64, rounded back: CPU kernels of sin/cos/atan2 differ in the
-        # last bit between their vectorised body and scalar tail, so a float32 result would
-        # depend on how many pairs a batch holds (single env != vector env row).
-        dtype = speed.dtype
-        speed, heading = speed.double(), heading.double()
-        if heading_error is not None:
-            heading = wrap_angle(heading + heading_error.reshape(-1).index_select(0, index).double())
-        if speed_error is not None:
-            speed = speed + speed_error.reshape(-1).index_select(0, index).double()
-        if velocity_error is not None:
-            u = velocity_error.reshape(-1, 2).index_select(0, index).double()
-            east = speed * torch.cos(heading) + u[:, 0]
-            north = speed * torch.sin(heading) + u[:, 1]
-            speed = torch.hypot(east, north)
-            heading = torch.atan2(north, east)
-        return speed.to(dtype), heading.to(dtype).clamp(-math.pi, math.pi)
+        def pick(error: torch.Tensor | None, width: int = 1) -> torch.Tensor | None:
+            if error is None:
+                return None
+            flat = error.reshape(-1, width) if width > 1 else error.reshape(-1)
+            return flat.index_select(0, index)
+
+        return shown_velocity(speed, heading, pick(heading_error), pick(speed_error), pick(velocity_error, 2))
 
     # Intruder slots: j's broadcast velocity.
     s, h = perturb(out[row, column("speed")], out[row, column("heading")], j_flat)
@@ -256,6 +272,12 @@ class AircraftErrorStage(ObservationStage):
         self._restart(rows, ctx)
 
     def transform(self, ctx: StageContext) -> torch.Tensor:
+        self.advance(ctx)
+        return apply_aircraft_errors(ctx, **self.errors(ctx))
+
+    def advance(self, ctx: StageContext) -> None:
+        """Advance the state once to ``ctx.step`` (the rows of ``ctx.rows``; a row already
+        there stays), starting it first if no reset did."""
         if self.last_step is None:  # used without a reset (e.g. a foreign driver): start now
             self.reset(torch.ones(ctx.batch, dtype=torch.bool, device=ctx.device), ctx)
         assert self.last_step is not None
@@ -266,7 +288,6 @@ class AircraftErrorStage(ObservationStage):
         if bool(moving.any()):
             self._advance(moving, (step - self.last_step).to(ctx.observation.dtype), ctx)
             self.last_step = torch.where(moving, step, self.last_step)
-        return apply_aircraft_errors(ctx, **self.errors(ctx))
 
     def _allocate(self, ctx: StageContext) -> None:
         """Create the ``(B, N, ...)`` state tensors (called when the batch size changes)."""
@@ -296,8 +317,9 @@ class AircraftErrorStage(ObservationStage):
         return form
 
     def runs_in_pass(self) -> bool:
-        """Whether this model (with its settings) has a compiled advance (:meth:`_pass_kernel`)."""
-        return False
+        """Whether this model, with its settings, can give the pass its errors before the pass
+        (they must not depend on the rows: a model that reads ``ctx.pairs()`` cannot)."""
+        return True
 
     def _pass_errors(self, airspace: Any, index: np.ndarray | None, restarting: bool) -> AircraftErrors:
         """The pass's record for the batch rows ``index`` of ``airspace`` (see
@@ -322,16 +344,32 @@ class AircraftErrorStage(ObservationStage):
                               out.shifts_position, out.shows_velocity)
 
     def _pass_allocate(self, rows: int, aircraft: int, dtype: np.dtype) -> PassState:
-        """The pass state of ``rows`` x ``aircraft`` slots (the stage's state tensors become
-        views of its arrays)."""
-        raise NotImplementedError
+        """The pass state of ``rows`` x ``aircraft`` slots (a model with a compiled advance
+        makes its state tensors views of its arrays)."""
+        return PassState(rows, aircraft, dtype, shows_velocity=True)
 
     def _pass_kernel(self, ctx: StageContext, state: PassState, restart: np.ndarray, moving: np.ndarray,
                      step: np.ndarray) -> None:
         """Restart the rows ``restart``, advance the rows ``moving`` to ``step`` (``(B,)``
-        bool / int64) and write every row's errors into ``state.errors``: one call of the
-        model's compiled function."""
-        raise NotImplementedError
+        bool / int64) and write every row's errors into ``state.errors``. This default runs
+        the torch reference (:meth:`reset`, :meth:`advance`, :meth:`errors`, per-aircraft
+        :func:`shown_velocity`); a model overrides it with one call of its compiled advance."""
+        if restart.any():
+            self.reset(torch.from_numpy(restart), ctx)
+        ctx.rows = torch.from_numpy(restart | moving)
+        self.advance(ctx)
+        errors = self.errors(ctx)
+        out = state.errors
+        position = errors.get("position_error")
+        if position is not None:
+            out.position_error_m[...] = position.detach().numpy()
+        velocity = {k: errors.get(k) for k in ("heading_error", "speed_error", "velocity_error")}
+        moved = any(v is not None for v in velocity.values())
+        if moved:
+            truth = ctx.require_truth("a per-aircraft threat model")
+            speed, heading = shown_velocity(truth.speed_mps, truth.heading_rad, *velocity.values())
+            out.speed_mps[...], out.heading_rad[...] = speed.numpy(), heading.numpy()
+        state.errors = out._replace(shifts_position=position is not None, shows_velocity=moved)
 
     @staticmethod
     def truth_arrays(ctx: StageContext) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

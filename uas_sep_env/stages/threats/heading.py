@@ -70,6 +70,9 @@ class HeadingError(AircraftErrorStage):
     def margins(self) -> Margins:
         return Margins()  # headings are wrapped to [-pi, pi]; nothing else moves
 
+    def runs_in_pass(self) -> bool:
+        return self.mode == "bias"  # hide_danger chooses from the pairs the pass writes
+
     def heading_bound(self, ctx: StageContext) -> Any:
         """``R kappa_psi`` as a number or ``(B, 1)``."""
         return row_value(self.R, ctx) * self.kappa_heading_rad

@@ -125,6 +125,9 @@ class PolicyGradientAttack(AircraftErrorStage):
     def reset(self, rows: torch.Tensor, ctx: StageContext) -> None:
         pass  # stateless
 
+    def runs_in_pass(self) -> bool:
+        return False  # its errors are the policy's gradient on the rows
+
     def transform(self, ctx: StageContext) -> torch.Tensor:
         b, n = ctx.batch, ctx.num_aircraft
         active = ctx.active.to(torch.bool)

@@ -97,20 +97,26 @@ def normal_uniforms(prefix, counter):  # pragma: no cover - compiled by numba
     return uniform53(combined(h, 0)), uniform53(combined(h, 1))
 
 
-def gauss_markov_uniforms(restart, moving, step, episode_key, salt, uniforms):  # pragma: no cover - numba
+def gauss_markov_uniforms(restart, moving, step, episode_key, salt, prefix, uniforms):  # pragma: no cover - numba
     """The uniforms of ``GaussMarkovBias``'s draws this pass into ``uniforms`` ``(2, R, N,
     A)``: counter -1 (the stationary draw) for the rows of ``restart``, the step for the rows
-    of ``moving`` (other rows are left as they are)."""
+    of ``moving`` (other rows are left as they are). ``prefix`` ``(R, N, A)`` uint64 keeps the
+    hash of ``(episode key, salt, aircraft, axis)`` of each row's episode (written at its
+    restart), so a step hashes only its own counters."""
     axes = uniforms.shape[3]
     for r in range(uniforms.shape[1]):
-        if not (restart[r] or moving[r]):
+        if restart[r]:
+            key = _row_key(episode_key[r], salt)
+            for s in range(uniforms.shape[2]):
+                prefix_s = combined(key, s)
+                for a in range(axes):
+                    prefix[r, s, a] = combined(prefix_s, a)
+        elif not moving[r]:
             continue
-        key = _row_key(episode_key[r], salt)
         counter = -1 if restart[r] else step[r]
         for s in range(uniforms.shape[2]):
-            prefix_s = combined(key, s)
             for a in range(axes):
-                uniforms[0, r, s, a], uniforms[1, r, s, a] = normal_uniforms(combined(prefix_s, a), counter)
+                uniforms[0, r, s, a], uniforms[1, r, s, a] = normal_uniforms(prefix[r, s, a], counter)
 
 
 def norm2(x, y):  # pragma: no cover - compiled by numba

@@ -99,7 +99,9 @@ class GaussMarkovBias(AircraftErrorStage):
     def _pass_allocate(self, rows: int, aircraft: int, dtype: np.dtype) -> PassState:
         state = PassState(rows, aircraft, dtype, shows_velocity=self.sigma_speed_mps > 0)
         process = state.arrays["process"] = np.zeros((rows, aircraft, 4), dtype)
-        state.arrays["uniforms"] = np.zeros((2, rows, aircraft, 4 if self.sigma_speed_mps > 0 else 2))
+        axes = 4 if self.sigma_speed_mps > 0 else 2  # without a velocity sigma its components stay 0
+        state.arrays["uniforms"] = np.zeros((2, rows, aircraft, axes))
+        state.arrays["prefix"] = np.zeros((rows, aircraft, axes), np.uint64)
         self.state = torch.from_numpy(process)
         self.last_step = torch.from_numpy(state.last_step)
         return state
@@ -109,7 +111,7 @@ class GaussMarkovBias(AircraftErrorStage):
         b, dtype = ctx.batch, ctx.observation.dtype
         uniforms = state.arrays["uniforms"]
         aircraft_kernel.gauss_markov_uniforms(restart, moving, step, ctx.episode_key.numpy(), self.stream_salt,
-                                              uniforms)
+                                              state.arrays["prefix"], uniforms)
         noise = box_muller(*torch.from_numpy(uniforms), dtype).numpy()  # the reference's normals
         sigma = np.ascontiguousarray(self._sigma_rows(ctx).expand(b, 1, 4).reshape(b, 4).numpy())
         factor = self._zone_factor(ctx)

@@ -13,6 +13,7 @@ EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
 SMOKE = {
     "custom_stage.py": ["--smoke"],
+    "fast_stage.py": ["--smoke"],
     "custom_scenario.py": ["--smoke"],
     "pettingzoo_loop.py": ["--smoke"],
     "sb3_ppo.py": ["--smoke"],

@@ -120,10 +120,14 @@ def gauss_markov_uniforms(restart, moving, step, episode_key, salt, prefix, unif
 
 
 def norm2(x, y):  # pragma: no cover - compiled by numba
-    """``torch.linalg.vector_norm`` of a float32 ``(x, y)`` as torch's CPU reduction computes
-    it: ``sqrt(fma(y, y, x * x))`` in float32."""
-    xx = np.float64(np.float32(np.float64(x) * np.float64(x)))
-    return np.float32(math.sqrt(np.float64(np.float32(np.float64(y) * np.float64(y) + xx))))
+    """``torch.linalg.vector_norm`` of ``(x, y)`` as torch's CPU reduction computes it,
+    ``sqrt(fma(y, y, x * x))``: exactly for float32 (the products are exact in float64, one
+    rounding to float32 after the sum, as a fused multiply-add rounds); for float64 without
+    the fusion (within an ulp)."""
+    if type(x) is np.float32:
+        xx = np.float64(np.float32(np.float64(x) * np.float64(x)))
+        return np.float32(math.sqrt(np.float64(np.float32(np.float64(y) * np.float64(y) + xx))))
+    return type(x)(math.sqrt(x * x + y * y))
 
 
 def clipped(x, y, limit, tiny, number):  # pragma: no cover - compiled by numba
@@ -138,22 +142,24 @@ def clipped(x, y, limit, tiny, number):  # pragma: no cover - compiled by numba
     return x, y
 
 
-def shown_velocity(speed, heading, u_east, u_north, pi32):  # pragma: no cover - compiled by numba
-    """The speed and heading (float32) of the velocity ``speed d(heading) + u`` (float64
-    trigonometry, rounded; headings clamped to ``[-pi, pi]``), as ``apply_aircraft_errors``.
+def shown_velocity(speed, heading, u_east, u_north, pi32, single):  # pragma: no cover - compiled by numba
+    """The speed and heading (in the rows' dtype) of the velocity ``speed d(heading) + u``
+    (float64 trigonometry, rounded; headings clamped to ``[-pi, pi]`` as the dtype rounds pi),
+    as ``apply_aircraft_errors``.
 
-    With ``u = 0`` the result is ``(speed, heading)`` itself whenever ``speed >= 1e-30`` and
-    ``|heading| < pi``: the float64 round trip is then within a few float64 ulps of the float32
-    inputs, far inside their float32 rounding intervals, so the trigonometry is skipped."""
-    if u_east == 0 and u_north == 0 and speed >= 1e-30 and abs(np.float64(heading)) < math.pi:
+    With ``u = 0`` and float32 rows (``single``) the result is ``(speed, heading)`` itself
+    whenever ``speed >= 1e-30`` and ``|heading| < pi``: the float64 round trip is then within a
+    few float64 ulps of the float32 inputs, far inside their float32 rounding intervals, so the
+    trigonometry is skipped."""
+    if single and u_east == 0 and u_north == 0 and speed >= 1e-30 and abs(np.float64(heading)) < math.pi:
         return speed, heading
     s, h = np.float64(speed), np.float64(heading)
     east = s * math.cos(h) + np.float64(u_east)
     north = s * math.sin(h) + np.float64(u_north)
-    shown = np.float32(math.atan2(north, east))
+    shown = type(speed)(math.atan2(north, east))
     shown = -pi32 if shown < -pi32 else shown
     shown = pi32 if shown > pi32 else shown
-    return np.float32(math.hypot(east, north)), shown
+    return type(speed)(math.hypot(east, north)), shown
 
 
 def _clamp(x, low, high):  # pragma: no cover - compiled by numba
@@ -167,12 +173,11 @@ def _row_key(episode_key, salt):  # pragma: no cover - compiled by numba
     return combined(np.uint64(episode_key), salt)
 
 
-def gauss_markov_rows(state, noise, restart, moving, step, last_step, sigma, zone_factor, tau_s, bound, limit,
+def gauss_markov_rows(state, noise, restart, moving, step, last_step, phi, gain, sigma, zone_factor, bound, limit,
                       number, truth, out):  # pragma: no cover - compiled by numba
     """``GaussMarkovBias`` over ``R`` rows of ``N`` slots: restart the rows of ``restart``
-    (``sigma w``), advance the rows of ``moving`` to ``step`` (``e <- phi e + sigma sqrt(1 -
-    phi^2) w``, ``phi = exp(-dt / tau_s)``), then write the errors of every row into ``out``
-    (:class:`AircraftErrors`).
+    (``sigma w``), advance the rows of ``moving`` to ``step`` (``e <- phi e + sigma gain w``),
+    then write the errors of every row into ``out`` (:class:`AircraftErrors`).
 
     Args:
         state: ``(R, N, 4)`` the process (position m, velocity m/s), in place.
@@ -180,23 +185,19 @@ def gauss_markov_rows(state, noise, restart, moving, step, last_step, sigma, zon
             = 2``: position only (velocity exact), 4: both.
         restart, moving: ``(R,)`` bool.
         step, last_step: ``(R,)`` int64 the pass's step and the state's (``last_step`` in place).
+        phi, gain: ``(R,)`` ``exp(-dt / tau_s)`` and ``sqrt(1 - phi^2)`` of each row's step.
         sigma: ``(R, 4)`` ``R sigma`` per component; zone_factor: ``(R, N)`` ``1 + gain I(p)``
             (``(0, 0)``: no zones).
-        tau_s: Correlation time (s).
         bound, limit: ``(R,)`` ``R kappa_p`` (m) and ``R kappa_v`` (m/s); number: ``R`` is a
             number (not a tensor) in the reference (:func:`clipped`).
         truth: ``(speed, heading)`` ``(R, N)`` each; out: the record written.
     """
     rows, n, axes = noise.shape
-    one = state.dtype.type(1)
     tiny = state.dtype.type(1e-12)
     pi32 = state.dtype.type(math.pi)
+    single = state.itemsize == 4  # float32 rows
     zoned = zone_factor.shape[0] > 0
     for r in range(rows):
-        phi = gain = one
-        if moving[r] and not restart[r]:
-            phi64 = math.exp(-np.float64(state.dtype.type(step[r] - last_step[r])) / tau_s)
-            phi, gain = state.dtype.type(phi64), state.dtype.type(math.sqrt(1.0 - phi64 * phi64))
         for s in range(n):
             if restart[r] or moving[r]:
                 for a in range(axes):
@@ -204,13 +205,13 @@ def gauss_markov_rows(state, noise, restart, moving, step, last_step, sigma, zon
                     if restart[r]:
                         state[r, s, a] = scale * noise[r, s, a]
                     else:
-                        state[r, s, a] = phi * state[r, s, a] + (scale * gain) * noise[r, s, a]
+                        state[r, s, a] = phi[r] * state[r, s, a] + (scale * gain[r]) * noise[r, s, a]
             out.position_error_m[r, s, 0] = _clamp(state[r, s, 0], -bound[r], bound[r])
             out.position_error_m[r, s, 1] = _clamp(state[r, s, 1], -bound[r], bound[r])
             if axes > 2:
                 u0, u1 = clipped(state[r, s, 2], state[r, s, 3], limit[r], tiny, number)
                 out.speed_mps[r, s], out.heading_rad[r, s] = shown_velocity(truth[0][r, s], truth[1][r, s], u0, u1,
-                                                                            pi32)
+                                                                            pi32, single)
         if restart[r] or moving[r]:
             last_step[r] = step[r]
 
@@ -250,6 +251,7 @@ def dropout_rows(fix, age, restart, moving, step, last_step, episode_key, salt, 
     zero = age.dtype.type(0)
     tiny = age.dtype.type(1e-12)
     pi32 = age.dtype.type(math.pi)
+    single = age.itemsize == 4  # float32 rows
     background, zone_rate, length = coefficients
     zoned = zones.shape[0] > 0
     for r in range(rows):
@@ -284,7 +286,7 @@ def dropout_rows(fix, age, restart, moving, step, last_step, episode_key, salt, 
                                 tiny, pi32, out)
             else:  # with a fix: a velocity error of zero (the reference still rounds the round trip)
                 out.speed_mps[r, s], out.heading_rad[r, s] = shown_velocity(speed[r, s], heading[r, s], zero, zero,
-                                                                            pi32)
+                                                                            pi32, single)
         if restart[r] or moving[r]:
             last_step[r] = step[r]
 
@@ -300,7 +302,8 @@ def _dropout_errors(r, s, fix, age, position, speed, heading, dead_reckon, bound
     out.position_error_m[r, s, 1] = _clamp(north - position[r, s, 1], -bound, bound)
     ve, vn = _truth_velocity(speed[r, s], heading[r, s])
     u0, u1 = clipped(fix[r, s, 2] - ve, fix[r, s, 3] - vn, limit, tiny, number)
-    out.speed_mps[r, s], out.heading_rad[r, s] = shown_velocity(speed[r, s], heading[r, s], u0, u1, pi32)
+    out.speed_mps[r, s], out.heading_rad[r, s] = shown_velocity(speed[r, s], heading[r, s], u0, u1, pi32,
+                                                                out.speed_mps.itemsize == 4)
 
 
 if numba is not None:

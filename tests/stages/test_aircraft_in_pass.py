@@ -224,3 +224,29 @@ def test_a_gradient_or_an_unsupported_setting_runs_after_the_pass() -> None:
     R = torch.tensor([0.4, 0.6], requires_grad=True)
     graded = UASSepVectorEnv(2, scenario=SHORT, stages=[make_threat("gauss_markov", R=R)])
     assert graded.airspace.stages.in_pass == 0
+
+
+@pytest.mark.parametrize("model", list(MODELS))
+def test_float64_rows_in_the_pass_are_within_an_ulp_or_two_of_the_reference(model: str,
+                                                                           monkeypatch: pytest.MonkeyPatch) -> None:
+    """In float64 rows no float32 rounding hides the last bit of the float64 trigonometry (the
+    C library's in the pass, torch's in the reference, each within one ulp), so a shown speed
+    or heading may differ by an ulp or two; positions and the processes themselves are exact."""
+    def run(post_hoc: bool) -> list[torch.Tensor]:
+        with monkeypatch.context() as m:
+            if post_hoc:
+                all_post_hoc(m)
+            airspace = BatchedAirspace(SHORT, num_envs=3, dtype=torch.float64, stages=StagePlan([MODELS[model](0.7)]))
+        airspace.seed([1, 2, 3])
+        out = [airspace.reset().observation.clone()]
+        generator = torch.Generator().manual_seed(0)
+        for _ in range(120):
+            result = airspace.step(torch.randint(0, 3, (3, SHORT.n_flights), generator=generator),
+                                   restart=airspace.time_s >= SHORT.time_limit_s - 1)
+            out.append(result.observation.clone())
+        return out
+
+    for given, reference in zip(run(False), run(True), strict=True):
+        assert given.dtype == torch.float64
+        spacing = np.spacing(np.abs(reference.numpy()))
+        assert (np.abs(given.numpy() - reference.numpy()) <= 2 * spacing).all()

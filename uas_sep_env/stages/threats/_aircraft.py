@@ -191,12 +191,15 @@ class PassState:
     """What a per-aircraft model keeps for the sensing pass, as NumPy arrays of ``B`` rows of
     ``N`` slots (the stage's state tensors are views of them): ``last_step`` ``(B,)`` the
     step the state describes, ``started`` ``(B,)`` rows restarted at least once, ``arrays``
-    the model's own state by name, and ``errors``, the record the pass applies (reused every
-    pass)."""
+    the model's own state by name, ``errors``, the record the pass applies (reused every
+    pass), and ``truth``, the simulator's ``(position (B, N, 2), speed, heading, active)`` at
+    the pass's step (set before each call of the model's kernel)."""
 
     def __init__(self, rows: int, aircraft: int, dtype: np.dtype, shows_velocity: bool) -> None:
         self.last_step = np.zeros(rows, np.int64)
         self.started = np.zeros(rows, bool)
+        self.every_row = np.ones(rows, bool)
+        self.truth: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
         self.arrays: dict[str, np.ndarray] = {}
         self.errors = AircraftErrors(np.zeros((rows, aircraft, 2), dtype), np.zeros((rows, aircraft), dtype),
                                      np.zeros((rows, aircraft), dtype), True, shows_velocity)
@@ -329,12 +332,14 @@ class AircraftErrorStage(ObservationStage):
         if state is None or state.errors.speed_mps.shape != (b, n):
             dtype = torch.empty(0, dtype=airspace.dtype).numpy().dtype
             state = self._pass = self._pass_allocate(b, n, dtype)
-        rows = np.ones(b, bool) if index is None else np.isin(np.arange(b), index)
+        rows = state.every_row if index is None else np.isin(np.arange(b), index)
         restart = rows.copy() if restarting else rows & ~state.started
         step = airspace.time_s.numpy().astype(np.int64)
         moving = rows & ~restart & (step > state.last_step)
         if restart.any() or moving.any() or index is None:
             ctx = _pass_context(airspace, self.layout)
+            state.truth = (airspace.position_m.numpy(), airspace.speed_mps.numpy(), airspace.heading_rad.numpy(),
+                           airspace.active.numpy())
             self._pass_kernel(ctx, state, restart, moving, step)
             state.started |= restart
         out = state.errors
@@ -370,13 +375,6 @@ class AircraftErrorStage(ObservationStage):
             speed, heading = shown_velocity(truth.speed_mps, truth.heading_rad, *velocity.values())
             out.speed_mps[...], out.heading_rad[...] = speed.numpy(), heading.numpy()
         state.errors = out._replace(shifts_position=position is not None, shows_velocity=moved)
-
-    @staticmethod
-    def truth_arrays(ctx: StageContext) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """``(position (B, N, 2), speed, heading, active)`` of the truth as NumPy arrays."""
-        truth = ctx.require_truth("a per-aircraft threat model")
-        return (truth.position_m.numpy(), truth.speed_mps.numpy(), truth.heading_rad.numpy(),
-                ctx.active.numpy())
 
     # ------------------------------------------------------------------ helpers
     @staticmethod

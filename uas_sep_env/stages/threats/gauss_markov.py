@@ -115,10 +115,12 @@ class GaussMarkovBias(AircraftErrorStage):
         noise = box_muller(*torch.from_numpy(uniforms), dtype).numpy()  # the reference's normals
         sigma = np.ascontiguousarray(self._sigma_rows(ctx).expand(b, 1, 4).reshape(b, 4).numpy())
         factor = self._zone_factor(ctx)
-        _, speed, heading, _ = self.truth_arrays(ctx)
+        assert state.truth is not None
+        _, speed, heading, _ = state.truth
         aircraft_kernel.gauss_markov_rows(
-            state.arrays["process"], noise, restart, moving, step, state.last_step, sigma,
-            np.zeros((0, 0), sigma.dtype) if factor is None else factor.numpy(), self.tau_s,
+            state.arrays["process"], noise, restart, moving, step, state.last_step,
+            *self._pass_decay(state, step, dtype), sigma,
+            np.zeros((0, 0), sigma.dtype) if factor is None else factor.numpy(),
             row_array(self.R, self.bounds.kappa_pos_m, b, dtype),
             row_array(self.R, self.bounds.kappa_speed_mps, b, dtype),
             not isinstance(self.R, torch.Tensor), (speed, heading), state.errors)
@@ -135,12 +137,29 @@ class GaussMarkovBias(AircraftErrorStage):
         assert self.state is not None and ctx.step is not None
         # float64 exp/sqrt, rounded: the result must not depend on the batch size (see
         # apply_aircraft_errors)
-        phi64 = torch.exp(-dt_s.double() / self.tau_s)
-        phi = phi64.to(self.state.dtype).view(-1, 1, 1)
-        gain = torch.sqrt(1.0 - phi64 * phi64).to(self.state.dtype).view(-1, 1, 1)
+        phi, gain = self._decay(dt_s)
+        phi, gain = phi.view(-1, 1, 1), gain.view(-1, 1, 1)
         noise = self.draw_normal(ctx, ctx.step.view(-1, 1, 1), axes=4)
         new = phi * self.state + self._sigma(ctx) * gain * noise
         self.state = self.masked(rows, new, self.state)
+
+    def _decay(self, dt_s: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(phi, sqrt(1 - phi^2))`` of ``(B,)`` steps ``dt_s`` (s), ``phi = exp(-dt / tau_s)``,
+        in ``dt_s``'s dtype."""
+        phi64 = torch.exp(-dt_s.double() / self.tau_s)
+        return phi64.to(dt_s.dtype), torch.sqrt(1.0 - phi64 * phi64).to(dt_s.dtype)
+
+    def _pass_decay(self, state: PassState, step: np.ndarray, dtype: torch.dtype) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`_decay` of each row's step since its state (``(B,)`` arrays; elementwise,
+        so each row's value is the reference's; the usual one-second step is computed once)."""
+        dt = torch.from_numpy(step - state.last_step).to(dtype)
+        unit = bool((dt == 1).all())
+        if unit and "unit_decay" in state.arrays:
+            return state.arrays["unit_decay"][0], state.arrays["unit_decay"][1]
+        phi, gain = (x.numpy() for x in self._decay(dt))
+        if unit:
+            state.arrays["unit_decay"] = np.stack([phi, gain])
+        return phi, gain
 
     def broadcast(self, ctx: StageContext) -> dict[str, torch.Tensor]:
         bound = row_value(self.R, ctx) * self.bounds.kappa_pos_m

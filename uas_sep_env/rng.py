@@ -71,8 +71,10 @@ def normal(key: torch.Tensor, *counters: torch.Tensor | int,
 def box_muller(u1: torch.Tensor, u2: torch.Tensor, dtype: torch.dtype = torch.float32) -> torch.Tensor:
     """Standard normals of float64 uniforms ``u1``, ``u2`` in ``[0, 1)`` (the cosine branch),
     rounded to ``dtype``."""
-    radius = torch.sqrt(-2.0 * torch.log1p(-u1))  # 1 - u1 in (0, 1]: finite
-    return (radius * torch.cos(2.0 * torch.pi * u2)).to(dtype)
+    # -2 log1p(-u1), its sqrt, cos(2 pi u2) and the product, in place on temporaries (the
+    # same roundings as the out-of-place expressions; 1 - u1 in (0, 1]: finite)
+    radius = torch.neg(u1).log1p_().mul_(-2.0).sqrt_()
+    return radius.mul_(torch.mul(u2, 2.0 * torch.pi).cos_()).to(dtype)
 
 
 def derive_key(seed: int, *tags: int) -> int:

@@ -81,7 +81,10 @@ def row_array(value: Parameter, scale: float, rows: int, dtype: torch.dtype) -> 
     if isinstance(value, torch.Tensor):
         product = value.to(dtype=dtype) * scale
         return np.ascontiguousarray(product.expand(rows).numpy())
-    return np.full(rows, value * scale, dtype=torch.empty(0, dtype=dtype).numpy().dtype)
+    return np.full(rows, value * scale, dtype=_NUMPY_DTYPES[dtype])
+
+
+_NUMPY_DTYPES = {torch.float32: np.dtype(np.float32), torch.float64: np.dtype(np.float64)}
 
 
 def wrap_angle(angle: torch.Tensor) -> torch.Tensor:

@@ -8,7 +8,7 @@ one scalar definition of each formula the sensing pass needs, in the reference's
 operations and dtype:
 
 * :class:`AircraftErrors`, the named record the sensing kernel writes the rows under
-  (:func:`shifted`: ``rel_ij = rel~_ij + (e_j - e_i)`` per axis; :func:`shown_velocity`);
+  (:func:`shifted`: ``rel_ij = rel~_ij + (e_j - e_i)`` per axis);
 * the draws of :mod:`uas_sep_env.rng` (:func:`combined`, :func:`uniform53`, :func:`normal_uniforms`;
   the normals themselves are torch's :func:`~uas_sep_env.rng.box_muller` of those uniforms);
 * each model's once-per-step state advance and its errors (:func:`gauss_markov_rows`,
@@ -36,7 +36,7 @@ try:  # numba is a dependency; without it the torch reference serves
 except ImportError:  # pragma: no cover - exercised only where numba is absent
     numba = None
 
-__all__ = ["AVAILABLE", "AircraftErrors", "no_aircraft_errors", "shifted", "shown_velocity", "combined",
+__all__ = ["AVAILABLE", "AircraftErrors", "no_aircraft_errors", "shifted", "keeps_velocity", "combined",
            "uniform53", "normal_uniforms", "gauss_markov_uniforms", "gauss_markov_rows", "dropout_rows"]
 
 AVAILABLE = numba is not None
@@ -142,24 +142,23 @@ def clipped(x, y, limit, tiny, number):  # pragma: no cover - compiled by numba
     return x, y
 
 
-def shown_velocity(speed, heading, u_east, u_north, pi32, single):  # pragma: no cover - compiled by numba
-    """The speed and heading (in the rows' dtype) of the velocity ``speed d(heading) + u``
-    (float64 trigonometry, rounded; headings clamped to ``[-pi, pi]`` as the dtype rounds pi),
-    as ``apply_aircraft_errors``.
+def keeps_velocity(speed, heading, u_east, u_north, single):  # pragma: no cover - compiled by numba
+    """Whether adding the velocity error ``u`` gives the truth's speed and heading back,
+    bit for bit, in the reference (``_aircraft.shown_velocity``: float64 trigonometry,
+    rounded): with ``u = 0`` and float32 rows (``single``), whenever ``speed >= 1e-30`` and
+    ``|heading| < pi``, as the float64 round trip is then within a few float64 ulps of the
+    float32 inputs, far inside their float32 rounding intervals."""
+    return single and u_east == 0 and u_north == 0 and speed >= 1e-30 and abs(np.float64(heading)) < math.pi
 
-    With ``u = 0`` and float32 rows (``single``) the result is ``(speed, heading)`` itself
-    whenever ``speed >= 1e-30`` and ``|heading| < pi``: the float64 round trip is then within a
-    few float64 ulps of the float32 inputs, far inside their float32 rounding intervals, so the
-    trigonometry is skipped."""
-    if single and u_east == 0 and u_north == 0 and speed >= 1e-30 and abs(np.float64(heading)) < math.pi:
-        return speed, heading
-    s, h = np.float64(speed), np.float64(heading)
-    east = s * math.cos(h) + np.float64(u_east)
-    north = s * math.sin(h) + np.float64(u_north)
-    shown = type(speed)(math.atan2(north, east))
-    shown = -pi32 if shown < -pi32 else shown
-    shown = pi32 if shown > pi32 else shown
-    return type(speed)(math.hypot(east, north)), shown
+
+def _show(r, s, speed, heading, u_east, u_north, single, out, pending):  # pragma: no cover - compiled by numba
+    """Aircraft ``(r, s)``'s shown velocity: the truth where :func:`keeps_velocity`, else its
+    velocity error is left in ``pending`` (``(velocity error (R, N, 2), needs (R, N))``) for
+    the reference's trigonometry (torch, after the call)."""
+    out.speed_mps[r, s], out.heading_rad[r, s] = speed, heading
+    if not keeps_velocity(speed, heading, u_east, u_north, single):
+        pending[0][r, s, 0], pending[0][r, s, 1] = u_east, u_north
+        pending[1][r, s] = True
 
 
 def _clamp(x, low, high):  # pragma: no cover - compiled by numba
@@ -174,7 +173,7 @@ def _row_key(episode_key, salt):  # pragma: no cover - compiled by numba
 
 
 def gauss_markov_rows(state, noise, restart, moving, step, last_step, phi, gain, sigma, zone_factor, bound, limit,
-                      number, truth, out):  # pragma: no cover - compiled by numba
+                      number, truth, out, pending):  # pragma: no cover - compiled by numba
     """``GaussMarkovBias`` over ``R`` rows of ``N`` slots: restart the rows of ``restart``
     (``sigma w``), advance the rows of ``moving`` to ``step`` (``e <- phi e + sigma gain w``),
     then write the errors of every row into ``out`` (:class:`AircraftErrors`).
@@ -190,11 +189,11 @@ def gauss_markov_rows(state, noise, restart, moving, step, last_step, phi, gain,
             (``(0, 0)``: no zones).
         bound, limit: ``(R,)`` ``R kappa_p`` (m) and ``R kappa_v`` (m/s); number: ``R`` is a
             number (not a tensor) in the reference (:func:`clipped`).
-        truth: ``(speed, heading)`` ``(R, N)`` each; out: the record written.
+        truth: ``(speed, heading)`` ``(R, N)`` each; out: the record written; pending: the
+            velocity errors whose shown velocity the caller computes (:func:`_show`).
     """
     rows, n, axes = noise.shape
     tiny = state.dtype.type(1e-12)
-    pi32 = state.dtype.type(math.pi)
     single = state.itemsize == 4  # float32 rows
     zoned = zone_factor.shape[0] > 0
     for r in range(rows):
@@ -210,8 +209,7 @@ def gauss_markov_rows(state, noise, restart, moving, step, last_step, phi, gain,
             out.position_error_m[r, s, 1] = _clamp(state[r, s, 1], -bound[r], bound[r])
             if axes > 2:
                 u0, u1 = clipped(state[r, s, 2], state[r, s, 3], limit[r], tiny, number)
-                out.speed_mps[r, s], out.heading_rad[r, s] = shown_velocity(truth[0][r, s], truth[1][r, s], u0, u1,
-                                                                            pi32, single)
+                _show(r, s, truth[0][r, s], truth[1][r, s], u0, u1, single, out, pending)
         if restart[r] or moving[r]:
             last_step[r] = step[r]
 
@@ -230,7 +228,7 @@ def _next_age(old, dt, loses, outage_s, zero):  # pragma: no cover - compiled by
 
 
 def dropout_rows(fix, age, restart, moving, step, last_step, episode_key, salt, zones, coefficients, dead_reckon,
-                 bound, limit, number, truth, out):  # pragma: no cover - compiled by numba
+                 bound, limit, number, truth, out, pending):  # pragma: no cover - compiled by numba
     """``Dropout`` over ``R`` rows of ``N`` slots: restart the rows of ``restart`` (a fix now),
     advance the rows of ``moving`` to ``step`` (fix losses with probability ``1 -
     exp(-lambda dt)``, outages of ``outage_s``), then write every row's errors into ``out``.
@@ -244,13 +242,13 @@ def dropout_rows(fix, age, restart, moving, step, last_step, episode_key, salt, 
         coefficients: ``(rate_per_s, zone_rate_per_s, outage_s)`` (1/s, 1/s, s) in the dtype.
         dead_reckon: The estimate is ``p(t_f) + v(t_f) age`` (else the last fix).
         bound, limit, number: As :func:`gauss_markov_rows`.
-        truth: ``(position (R, N, 2), speed, heading, active)``; out: the record written.
+        truth: ``(position (R, N, 2), speed, heading, active)``; out, pending: As
+            :func:`gauss_markov_rows`.
     """
     position, speed, heading, active = truth
     rows, n = age.shape
     zero = age.dtype.type(0)
     tiny = age.dtype.type(1e-12)
-    pi32 = age.dtype.type(math.pi)
     single = age.itemsize == 4  # float32 rows
     background, zone_rate, length = coefficients
     zoned = zones.shape[0] > 0
@@ -283,16 +281,18 @@ def dropout_rows(fix, age, restart, moving, step, last_step, episode_key, salt, 
             out.position_error_m[r, s, 1] = zero * position[r, s, 1]
             if age[r, s] > 0:
                 _dropout_errors(r, s, fix, age, position, speed, heading, dead_reckon, bound[r], limit[r], number,
-                                tiny, pi32, out)
-            else:  # with a fix: a velocity error of zero (the reference still rounds the round trip)
-                out.speed_mps[r, s], out.heading_rad[r, s] = shown_velocity(speed[r, s], heading[r, s], zero, zero,
-                                                                            pi32, single)
+                                tiny, single, out, pending)
+            elif keeps_velocity(speed[r, s], heading[r, s], zero, zero, single):  # a fix: no velocity error
+                out.speed_mps[r, s], out.heading_rad[r, s] = speed[r, s], heading[r, s]
+            else:  # the reference's error 0 v keeps v's signs
+                ve, vn = _truth_velocity(speed[r, s], heading[r, s])
+                _show(r, s, speed[r, s], heading[r, s], zero * ve, zero * vn, single, out, pending)
         if restart[r] or moving[r]:
             last_step[r] = step[r]
 
 
-def _dropout_errors(r, s, fix, age, position, speed, heading, dead_reckon, bound, limit, number, tiny, pi32,
-                    out):  # pragma: no cover - compiled by numba
+def _dropout_errors(r, s, fix, age, position, speed, heading, dead_reckon, bound, limit, number, tiny, single,
+                    out, pending):  # pragma: no cover - compiled by numba
     """The errors of an aircraft without a fix (``Dropout.errors``)."""
     east, north = fix[r, s, 0], fix[r, s, 1]
     if dead_reckon:
@@ -302,8 +302,7 @@ def _dropout_errors(r, s, fix, age, position, speed, heading, dead_reckon, bound
     out.position_error_m[r, s, 1] = _clamp(north - position[r, s, 1], -bound, bound)
     ve, vn = _truth_velocity(speed[r, s], heading[r, s])
     u0, u1 = clipped(fix[r, s, 2] - ve, fix[r, s, 3] - vn, limit, tiny, number)
-    out.speed_mps[r, s], out.heading_rad[r, s] = shown_velocity(speed[r, s], heading[r, s], u0, u1, pi32,
-                                                                out.speed_mps.itemsize == 4)
+    _show(r, s, speed[r, s], heading[r, s], u0, u1, single, out, pending)
 
 
 if numba is not None:
@@ -314,7 +313,8 @@ if numba is not None:
     normal_uniforms = _jit(normal_uniforms)
     norm2 = _jit(norm2)
     clipped = _jit(clipped)
-    shown_velocity = _jit(shown_velocity)
+    keeps_velocity = _jit(keeps_velocity)
+    _show = _jit(_show)
     _clamp = _jit(_clamp)
     _row_key = _jit(_row_key)
     _truth_velocity = _jit(_truth_velocity)

@@ -186,11 +186,11 @@ def test_torch_env_in_the_pass_equals_the_stage_after_the_step(monkeypatch: pyte
                            b.view(torch.int32) if b.dtype == torch.float32 else b), key
 
 
-def test_velocity_errors_in_the_pass_are_within_one_ulp_of_the_reference() -> None:
-    """With a velocity error the shown speed and heading come from float64 trigonometry
-    (``cos``, ``sin``, ``hypot``, ``atan2``): the C library's in the pass, torch's in the
-    reference, each within one float64 ulp; rounded to float32 they agree except where the
-    float64 value lies next to a float32 rounding boundary, and then by one ulp."""
+def test_velocity_errors_in_the_pass_equal_the_reference() -> None:
+    """A velocity error that is not zero (every aircraft under ``sigma_speed_mps > 0``) is
+    shown through the reference's float64 trigonometry (``shown_velocity``, torch, on the
+    aircraft that need it); the compiled advance skips only the round trips that give the
+    truth back bit for bit."""
     def run(given: bool) -> list[np.ndarray]:
         stage = make_threat("gauss_markov", R=0.7, sigma_speed_mps=1.5, tau_s=20.0)
         env: Any = (gym.make("UASSep-v0", scenario=SHORT, stages=[stage]) if given
@@ -198,22 +198,18 @@ def test_velocity_errors_in_the_pass_are_within_one_ulp_of_the_reference() -> No
         rng = np.random.default_rng(3)
         out = []
         for episode in range(3):
-            obs, _ = env.reset(seed=21 + episode)
+            obs, info = env.reset(seed=21 + episode)
             out.append(obs["observation"].copy())
+            _remote(out, info)
             for _ in range(80):
-                obs, _, terminated, truncated, _ = env.step(rng.integers(0, 3, SHORT.n_flights))
+                obs, _, terminated, truncated, info = env.step(rng.integers(0, 3, SHORT.n_flights))
                 out.append(obs["observation"].copy())
+                _remote(out, info)
                 if terminated or truncated:
                     break
         return out
 
-    given, reference = run(True), run(False)
-    differing = 0
-    for a, b in zip(given, reference, strict=True):
-        ulps = np.abs(a.view(np.int32).astype(np.int64) - b.view(np.int32).astype(np.int64))
-        assert ulps.max() <= 1
-        differing += int((ulps > 0).sum())
-    assert differing <= 1e-3 * sum(a.size for a in given)
+    _assert_bits(run(True), run(False))
 
 
 def test_a_gradient_or_an_unsupported_setting_runs_after_the_pass() -> None:

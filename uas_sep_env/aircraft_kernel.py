@@ -12,7 +12,7 @@ operations and dtype:
 * the draws of :mod:`uas_sep_env.rng` (:func:`combined`, :func:`uniform53`, :func:`normal_uniforms`;
   the normals themselves are torch's :func:`~uas_sep_env.rng.box_muller` of those uniforms);
 * each model's once-per-step state advance and its errors (:func:`gauss_markov_rows`,
-  :func:`dropout_rows`), run before the pass writes the step's rows.
+  :func:`dropout_rows`, :func:`spoofing_rows`, :func:`heading_rows`), run before the pass writes the step's rows.
 
 Transcendental functions (``exp``, ``expm1``, ``cos``, ``sin``, ``hypot``,
 ``atan2``) are evaluated in float64 here with the C library's, in the reference with torch's
@@ -37,7 +37,8 @@ except ImportError:  # pragma: no cover - exercised only where numba is absent
     numba = None
 
 __all__ = ["AVAILABLE", "AircraftErrors", "no_aircraft_errors", "shifted", "keeps_velocity", "combined",
-           "uniform53", "normal_uniforms", "gauss_markov_uniforms", "gauss_markov_rows", "dropout_rows"]
+           "uniform53", "normal_uniforms", "gauss_markov_uniforms", "gauss_markov_rows", "dropout_rows",
+           "spoofing_rows", "wrapped", "heading_rows"]
 
 AVAILABLE = numba is not None
 
@@ -305,6 +306,77 @@ def _dropout_errors(r, s, fix, age, position, speed, heading, dead_reckon, bound
     _show(r, s, speed[r, s], heading[r, s], u0, u1, single, out, pending)
 
 
+def spoofing_rows(spoofed, direction, walked, walking, moving, restart, step, last_step, coefficients, reach,
+                  spoof_velocity, active, truth, out, pending):  # pragma: no cover - compiled by numba
+    """``Spoofing`` over ``R`` rows of ``N`` slots, after the rows of ``restart`` restarted
+    (the reference's draws, in torch): advance the rows of ``moving`` to ``step`` (each spoofed
+    flying aircraft past the onset walks ``rate dt``, up to ``reach``), then write every
+    row's errors into ``out`` (``e = walked d``, ``u = rate d`` while walking).
+
+    Args:
+        spoofed, walking: ``(R, N)`` bool; direction: ``(R, N, 2)`` unit vectors; walked:
+            ``(R, N)`` m; all in place.
+        moving, restart, step, last_step: As :func:`gauss_markov_rows`.
+        coefficients: ``(rate_mps, onset_s)`` in the dtype; reach: ``(R,)`` ``R kappa_p`` (m).
+        spoof_velocity: Shift the velocity by the walk while it walks.
+        active: ``(R, N)`` bool flying; truth: ``(speed, heading)``; out, pending: As
+            :func:`gauss_markov_rows`.
+    """
+    rate, onset = coefficients
+    zero = walked.dtype.type(0)
+    single = walked.itemsize == 4  # float32 rows
+    for r in range(walked.shape[0]):
+        dt = walked.dtype.type(step[r] - last_step[r])
+        go = moving[r] and not restart[r]
+        after_onset = walked.dtype.type(step[r]) > onset
+        for s in range(walked.shape[1]):
+            if go:
+                old = walked[r, s]
+                new = old
+                if after_onset and active[r, s] and spoofed[r, s]:
+                    new = old + rate * dt
+                    new = new if new < reach[r] or new != new else reach[r]
+                walking[r, s] = new > old
+                walked[r, s] = new
+            if not active[r, s]:
+                continue
+            out.position_error_m[r, s, 0] = walked[r, s] * direction[r, s, 0]
+            out.position_error_m[r, s, 1] = walked[r, s] * direction[r, s, 1]
+            if spoof_velocity:
+                speed = rate if walking[r, s] else zero
+                _show(r, s, truth[0][r, s], truth[1][r, s], speed * direction[r, s, 0], speed * direction[r, s, 1],
+                      single, out, pending)
+        if restart[r] or moving[r]:
+            last_step[r] = step[r]
+
+
+def wrapped(angle):  # pragma: no cover - compiled by numba
+    """``angle`` (float64, rad) wrapped to ``[-pi, pi)`` as ``_aircraft.wrap_angle`` (torch's
+    ``remainder``: an exact ``fmod``, moved into the divisor's sign, then ``- pi``)."""
+    mod = np.fmod(angle + math.pi, _TWO_PI)
+    if mod != 0 and mod < 0:
+        mod += _TWO_PI
+    return mod - math.pi
+
+
+def heading_rows(bias, restart, moving, step, last_step, active, truth, out):  # pragma: no cover - numba
+    """``HeadingError`` (``mode="bias"``) over ``R`` rows of ``N`` slots, after the rows of
+    ``restart`` restarted (their draws, in torch): every flying aircraft shows its true speed
+    and its heading turned by its bias ``(R, N)`` (rad), wrapped and clamped to ``[-pi, pi]``
+    in the dtype; ``out`` as :func:`gauss_markov_rows`."""
+    speed, heading = truth
+    pi_d = bias.dtype.type(math.pi)
+    for r in range(bias.shape[0]):
+        for s in range(bias.shape[1]):
+            if active[r, s]:
+                shown = heading.dtype.type(wrapped(np.float64(heading[r, s]) + np.float64(bias[r, s])))
+                shown = -pi_d if shown < -pi_d else shown
+                out.heading_rad[r, s] = pi_d if shown > pi_d else shown
+                out.speed_mps[r, s] = speed[r, s]
+        if restart[r] or moving[r]:
+            last_step[r] = step[r]
+
+
 if numba is not None:
     _jit = numba.njit(cache=True, nogil=True, inline="always")
     shifted = _jit(shifted)
@@ -323,3 +395,6 @@ if numba is not None:
     gauss_markov_uniforms = numba.njit(cache=True, nogil=True, boundscheck=False)(gauss_markov_uniforms)
     gauss_markov_rows = numba.njit(cache=True, nogil=True, boundscheck=False)(gauss_markov_rows)
     dropout_rows = numba.njit(cache=True, nogil=True, boundscheck=False)(dropout_rows)
+    spoofing_rows = numba.njit(cache=True, nogil=True, boundscheck=False)(spoofing_rows)
+    wrapped = _jit(wrapped)
+    heading_rows = numba.njit(cache=True, nogil=True, boundscheck=False)(heading_rows)

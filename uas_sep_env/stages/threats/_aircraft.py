@@ -198,7 +198,8 @@ class PassState:
     pass), and ``truth``, the simulator's ``(position (B, N, 2), speed, heading, active)`` at
     the pass's step (set before each call of the model's kernel)."""
 
-    def __init__(self, rows: int, aircraft: int, dtype: np.dtype, shows_velocity: bool) -> None:
+    def __init__(self, rows: int, aircraft: int, dtype: np.dtype, shows_velocity: bool,
+                 shifts_position: bool = True) -> None:
         self.last_step = np.zeros(rows, np.int64)
         self.started = np.zeros(rows, bool)
         self.every_row = np.ones(rows, bool)
@@ -207,7 +208,7 @@ class PassState:
         self.pending = (np.zeros((rows, aircraft, 2), dtype), np.zeros((rows, aircraft), bool))
         self.arrays: dict[str, np.ndarray] = {}
         self.errors = AircraftErrors(np.zeros((rows, aircraft, 2), dtype), np.zeros((rows, aircraft), dtype),
-                                     np.zeros((rows, aircraft), dtype), True, shows_velocity)
+                                     np.zeros((rows, aircraft), dtype), shifts_position, shows_velocity)
 
     def show_pending(self) -> None:
         """The shown velocity of the aircraft a compiled advance left in :attr:`pending`, by
@@ -373,6 +374,18 @@ class AircraftErrorStage(ObservationStage):
         """The pass state of ``rows`` x ``aircraft`` slots (a model with a compiled advance
         makes its state tensors views of its arrays)."""
         return PassState(rows, aircraft, dtype, shows_velocity=True)
+
+    def _restart_into(self, ctx: StageContext, state: PassState, restart: np.ndarray, names: tuple[str, ...]
+                      ) -> None:
+        """Restart the rows ``restart`` by the reference (:meth:`reset`: its draws, in torch; rare)
+        and mirror the state tensors ``names`` into ``state.arrays`` (the tensors become views of
+        them, which a compiled advance then moves on)."""
+        if not restart.any():
+            return
+        self.reset(torch.from_numpy(restart), ctx)
+        for name in names:
+            np.copyto(state.arrays[name], getattr(self, name).numpy())
+            setattr(self, name, torch.from_numpy(state.arrays[name]))
 
     def _pass_kernel(self, ctx: StageContext, state: PassState, restart: np.ndarray, moving: np.ndarray,
                      step: np.ndarray) -> None:

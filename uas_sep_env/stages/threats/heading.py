@@ -4,8 +4,10 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
 import torch
 
+from uas_sep_env import aircraft_kernel
 from uas_sep_env.bounds import PAPER_BOUNDS, GNSSBounds
 from uas_sep_env.filters.barrier import barrier_xy
 from uas_sep_env.layout import ObservationLayout
@@ -14,7 +16,7 @@ from uas_sep_env.validation import check_choice
 from ..base import Margins
 from ..context import StageContext
 from ..registry import register_stage
-from ._aircraft import AircraftErrorStage, check_physical, row_value, wrap_angle
+from ._aircraft import AircraftErrorStage, PassState, check_physical, row_value, wrap_angle
 
 __all__ = ["HeadingError", "HEADING_MODES", "DEFAULT_KAPPA_HEADING_RAD"]
 
@@ -72,6 +74,19 @@ class HeadingError(AircraftErrorStage):
 
     def runs_in_pass(self) -> bool:
         return self.mode == "bias"  # hide_danger chooses from the pairs the pass writes
+
+    def _pass_allocate(self, rows: int, aircraft: int, dtype: np.dtype) -> PassState:
+        state = PassState(rows, aircraft, dtype, shows_velocity=True, shifts_position=False)
+        state.arrays["bias"] = np.zeros((rows, aircraft), dtype)
+        return state
+
+    def _pass_kernel(self, ctx: StageContext, state: PassState, restart: np.ndarray, moving: np.ndarray,
+                     step: np.ndarray) -> None:
+        self._restart_into(ctx, state, restart, ("bias",))
+        assert state.truth is not None
+        _, speed, heading, active = state.truth
+        aircraft_kernel.heading_rows(state.arrays["bias"], restart, moving, step, state.last_step, active,
+                                     (speed, heading), state.errors)
 
     def heading_bound(self, ctx: StageContext) -> Any:
         """``R kappa_psi`` as a number or ``(B, 1)``."""

@@ -5,15 +5,17 @@ from __future__ import annotations
 import math
 from typing import Any
 
+import numpy as np
 import torch
 
+from uas_sep_env import aircraft_kernel
 from uas_sep_env.bounds import PAPER_BOUNDS, GNSSBounds
 from uas_sep_env.layout import ObservationLayout
 
 from ..base import Margins
 from ..context import StageContext
 from ..registry import register_stage
-from ._aircraft import AircraftErrorStage, check_physical, row_value
+from ._aircraft import AircraftErrorStage, PassState, check_physical, row_array, row_value
 
 __all__ = ["Spoofing"]
 
@@ -107,6 +109,28 @@ class Spoofing(AircraftErrorStage):
         self.direction = self.masked(rows, direction, self.direction)
         self.walked = self.masked(rows, torch.zeros_like(self.walked), self.walked)
         self.walking = self.masked(rows, torch.zeros_like(self.walking), self.walking)
+
+    # ------------------------------------------------------------------ in the sensing pass
+    _STATE = ("spoofed", "direction", "walked", "walking")
+
+    def _pass_allocate(self, rows: int, aircraft: int, dtype: np.dtype) -> PassState:
+        state = PassState(rows, aircraft, dtype, shows_velocity=self.spoof_velocity)
+        state.arrays.update(spoofed=np.zeros((rows, aircraft), bool), direction=np.zeros((rows, aircraft, 2), dtype),
+                            walked=np.zeros((rows, aircraft), dtype), walking=np.zeros((rows, aircraft), bool))
+        return state
+
+    def _pass_kernel(self, ctx: StageContext, state: PassState, restart: np.ndarray, moving: np.ndarray,
+                     step: np.ndarray) -> None:
+        self._restart_into(ctx, state, restart, self._STATE)
+        assert state.truth is not None
+        _, speed, heading, active = state.truth
+        dtype = state.arrays["walked"].dtype.type
+        aircraft_kernel.spoofing_rows(
+            *(state.arrays[name] for name in self._STATE), moving, restart, step, state.last_step,
+            (dtype(self.rate_mps), dtype(self.onset_s)), row_array(self.R, self.bounds.kappa_pos_m, ctx.batch,
+                                                                    ctx.observation.dtype),
+            self.spoof_velocity, active, (speed, heading), state.errors, state.pending)
+        state.show_pending()
 
     def _advance(self, rows: torch.Tensor, dt_s: torch.Tensor, ctx: StageContext) -> None:
         assert self.spoofed is not None and self.walked is not None and self.walking is not None

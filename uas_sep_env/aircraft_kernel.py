@@ -353,7 +353,13 @@ def spoofing_rows(spoofed, direction, walked, walking, moving, restart, step, la
 def wrapped(angle):  # pragma: no cover - compiled by numba
     """``angle`` (float64, rad) wrapped to ``[-pi, pi)`` as ``_aircraft.wrap_angle`` (torch's
     ``remainder``: an exact ``fmod``, moved into the divisor's sign, then ``- pi``)."""
-    mod = np.fmod(angle + math.pi, _TWO_PI)
+    x = angle + math.pi
+    if 0 <= x < _TWO_PI:  # fmod(x, 2 pi) is x itself
+        mod = x
+    elif _TWO_PI <= x < 2 * _TWO_PI:  # fmod is x - 2 pi, exact there (Sterbenz)
+        mod = x - _TWO_PI
+    else:
+        mod = np.fmod(x, _TWO_PI)
     if mod != 0 and mod < 0:
         mod += _TWO_PI
     return mod - math.pi

@@ -164,7 +164,8 @@ class GaussMarkovBias(AircraftErrorStage):
 
     def broadcast(self, ctx: StageContext) -> dict[str, torch.Tensor]:
         bound = row_value(self.R, ctx) * self.bounds.kappa_pos_m
-        return {"accuracy_m": torch.minimum(2.0 * self._sigma(ctx)[..., 0], bound + 0.0 * self._sigma(ctx)[..., 0])}
+        sigma = self._sigma(ctx)[..., 0]
+        return {"accuracy_m": torch.minimum(2.0 * sigma, bound + 0.0 * sigma)}
 
     def errors(self, ctx: StageContext) -> dict[str, torch.Tensor]:
         assert self.state is not None

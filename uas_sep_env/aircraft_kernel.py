@@ -93,15 +93,16 @@ def uniform53(h):  # pragma: no cover - compiled by numba
 def normal_uniforms(prefix, counter):  # pragma: no cover - compiled by numba
     """The two float64 uniforms ``rng.normal(key, ..., counter)`` turns into a normal (Box-Muller,
     :func:`uas_sep_env.rng.box_muller`), from the hash ``prefix`` of ``(key, ...)``: those of
-    ``(..., counter, 0)`` and ``(..., counter, 1)``."""
+    ``(..., counter, 0)`` and ``(..., counter, 1)``, as ``(-u1, 2 pi u2)`` (what
+    :func:`uas_sep_env.rng.box_muller_of` takes: an exact negation, one rounded product)."""
     h = combined(prefix, counter)
-    return uniform53(combined(h, 0)), uniform53(combined(h, 1))
+    return -uniform53(combined(h, 0)), _TWO_PI * uniform53(combined(h, 1))
 
 
 def gauss_markov_uniforms(restart, moving, step, episode_key, salt, prefix, uniforms):  # pragma: no cover - numba
     """The uniforms of ``GaussMarkovBias``'s draws this pass into ``uniforms`` ``(2, R, N,
-    A)``: counter -1 (the stationary draw) for the rows of ``restart``, the step for the rows
-    of ``moving`` (other rows are left as they are). ``prefix`` ``(R, N, A)`` uint64 keeps the
+    A)`` (as :func:`normal_uniforms` gives them): counter -1 (the stationary draw) for the
+    rows of ``restart``, the step for the rows of ``moving`` (other rows are left as they are). ``prefix`` ``(R, N, A)`` uint64 keeps the
     hash of ``(episode key, salt, aircraft, axis)`` of each row's episode (written at its
     restart), so a step hashes only its own counters."""
     axes = uniforms.shape[3]

@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-__all__ = ["mix64", "combine", "uniform", "normal", "box_muller", "derive_key", "MAX_SEED"]
+__all__ = ["mix64", "combine", "uniform", "normal", "box_muller", "box_muller_of", "derive_key", "MAX_SEED"]
 
 MAX_SEED = 2**32
 """Seeds are ints in ``[0, MAX_SEED)``: torch's CPU generator keeps only 32 bits of a seed,
@@ -71,10 +71,16 @@ def normal(key: torch.Tensor, *counters: torch.Tensor | int,
 def box_muller(u1: torch.Tensor, u2: torch.Tensor, dtype: torch.dtype = torch.float32) -> torch.Tensor:
     """Standard normals of float64 uniforms ``u1``, ``u2`` in ``[0, 1)`` (the cosine branch),
     rounded to ``dtype``."""
-    # -2 log1p(-u1), its sqrt, cos(2 pi u2) and the product, in place on temporaries (the
-    # same roundings as the out-of-place expressions; 1 - u1 in (0, 1]: finite)
-    radius = torch.neg(u1).log1p_().mul_(-2.0).sqrt_()
-    return radius.mul_(torch.mul(u2, 2.0 * torch.pi).cos_()).to(dtype)
+    return box_muller_of(torch.neg(u1), torch.mul(u2, 2.0 * torch.pi), dtype)
+
+
+def box_muller_of(negated: torch.Tensor, angle: torch.Tensor, dtype: torch.dtype = torch.float32) -> torch.Tensor:
+    """:func:`box_muller` of ``-u1`` and ``2 pi u2`` (float64; both consumed: written in place).
+    A compiled caller that hashes the uniforms hands these over (the negation is exact and
+    ``2 pi u2`` one rounding, as here)."""
+    # sqrt(-2 log1p(-u1)) cos(2 pi u2), in place (the same roundings as the out-of-place
+    # expression; 1 - u1 in (0, 1]: finite)
+    return negated.log1p_().mul_(-2.0).sqrt_().mul_(angle.cos_()).to(dtype)
 
 
 def derive_key(seed: int, *tags: int) -> int:

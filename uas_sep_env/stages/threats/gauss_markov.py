@@ -10,7 +10,7 @@ import torch
 from uas_sep_env import aircraft_kernel
 from uas_sep_env.bounds import PAPER_BOUNDS, GNSSBounds
 from uas_sep_env.layout import ObservationLayout
-from uas_sep_env.rng import box_muller
+from uas_sep_env.rng import box_muller_of
 
 from ..base import Margins
 from ..context import StageContext
@@ -112,7 +112,7 @@ class GaussMarkovBias(AircraftErrorStage):
         uniforms = state.arrays["uniforms"]
         aircraft_kernel.gauss_markov_uniforms(restart, moving, step, ctx.episode_key.numpy(), self.stream_salt,
                                               state.arrays["prefix"], uniforms)
-        noise = box_muller(*torch.from_numpy(uniforms), dtype).numpy()  # the reference's normals
+        noise = box_muller_of(*torch.from_numpy(uniforms), dtype).numpy()  # the reference's normals
         sigma = np.ascontiguousarray(self._sigma_rows(ctx).expand(b, 1, 4).reshape(b, 4).numpy())
         factor = self._zone_factor(ctx)
         assert state.truth is not None

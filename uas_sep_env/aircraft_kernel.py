@@ -102,9 +102,10 @@ def normal_uniforms(prefix, counter):  # pragma: no cover - compiled by numba
 def gauss_markov_uniforms(restart, moving, step, episode_key, salt, prefix, uniforms):  # pragma: no cover - numba
     """The uniforms of ``GaussMarkovBias``'s draws this pass into ``uniforms`` ``(2, R, N,
     A)`` (as :func:`normal_uniforms` gives them): counter -1 (the stationary draw) for the
-    rows of ``restart``, the step for the rows of ``moving`` (other rows are left as they are). ``prefix`` ``(R, N, A)`` uint64 keeps the
-    hash of ``(episode key, salt, aircraft, axis)`` of each row's episode (written at its
-    restart), so a step hashes only its own counters."""
+    rows of ``restart``, the step for the rows of ``moving`` (other rows are left as they
+    are). ``prefix`` ``(R, N, A)`` uint64 keeps the hash of ``(episode key, salt, aircraft,
+    axis)`` of each row's episode (written at its restart), so a step hashes only its own
+    counters."""
     axes = uniforms.shape[3]
     for r in range(uniforms.shape[1]):
         if restart[r]:

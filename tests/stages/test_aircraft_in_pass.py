@@ -246,3 +246,31 @@ def test_float64_rows_in_the_pass_are_within_an_ulp_or_two_of_the_reference(mode
         assert given.dtype == torch.float64
         spacing = np.spacing(np.abs(reference.numpy()))
         assert (np.abs(given.numpy() - reference.numpy()) <= 2 * spacing).all()
+
+
+@pytest.mark.parametrize("model", ["heading", "dropout", "spoofing"])
+def test_filters_in_the_pass_after_a_per_aircraft_model_equal_the_stack_after_the_step(
+        model: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The observation and CBF filters join the pass after the model and read the headings it
+    shows (every aircraft's, under a heading bias): the rows, the filtered actions and the
+    reports equal the whole stack run after the step."""
+    from uas_sep_env.stages import make_filter
+
+    def run(post_hoc: bool) -> list[np.ndarray]:
+        with monkeypatch.context() as m:
+            if post_hoc:
+                all_post_hoc(m)
+            stages = [MODELS[model](torch.tensor([0.9, 0.5, 1.0, 0.3])), make_filter("observation", R_max=0.5),
+                      make_filter("action", R_max=0.5)]
+            envs = UASSepVectorEnv(NUM_ENVS, scenario=SHORT, stages=stages)
+        assert envs.airspace.stages.in_pass == (0 if post_hoc or envs.airspace.kernel != "fused" else 3)
+        rng = np.random.default_rng(6)
+        obs, _ = envs.reset(seed=2)
+        out = [obs["observation"].copy()]
+        for _ in range(100):
+            obs, reward, terminated, truncated, info = envs.step(rng.integers(0, 3, (NUM_ENVS, SHORT.n_flights)))
+            out += [obs["observation"].copy(), reward.copy(), info["cbf"]["filtered_action"].copy(),
+                    info["cbf"]["min_barrier"].copy()]
+        return out
+
+    _assert_bits(run(False), run(True))

@@ -4,7 +4,7 @@ simulator (``BatchedAirspace(stages=StagePlan([...]))``, ``UASSep-v0`` / the vec
 per step before the pass and the pass writes the rows under its errors; the results equal,
 bit for bit, the same stage run after the step in torch (the reference) -- through resets,
 partial resets and autoresets, observations and Remote ID broadcasts alike. The post-hoc
-reference is forced by a foreign identity wrapper between the env and the stage (the stage
+reference is forced by a foreign pass-through wrapper between the env and the stage (the stage
 then runs on the rows it receives) or by giving the plan no sensing forms."""
 
 from __future__ import annotations
@@ -17,8 +17,7 @@ import pytest
 import torch
 
 import uas_sep_env  # noqa: F401  (registers UASSep-v0)
-from tests.stages.helpers import all_post_hoc
-from tests.stages.test_in_sensing_gym import NUM_ENVS, SHORT
+from tests.stages.helpers import NUM_ENVS, SHORT, PassThrough, VectorPassThrough, all_post_hoc
 from uas_sep_env.core import BatchedAirspace
 from uas_sep_env.envs.vector_env import UASSepVectorEnv
 from uas_sep_env.scenario import Scenario
@@ -38,18 +37,6 @@ MODELS = {
     "heading": lambda R: make_threat("heading", R=R, kappa_heading_rad=0.5),
 }
 """The models whose kernel form is bit-identical to their torch reference."""
-
-
-class Identity(gym.ObservationWrapper):
-    """A foreign wrapper that changes nothing: a stage behind it runs after the step, in torch."""
-
-    def observation(self, observation: Any) -> Any:
-        return observation
-
-
-class VectorIdentity(gym.vector.VectorObservationWrapper):
-    def observations(self, observations: Any) -> Any:
-        return observations
 
 
 def _bits(x: np.ndarray) -> np.ndarray:
@@ -73,7 +60,7 @@ def _single_run(model: str, given: bool, scenario: Scenario = SHORT) -> tuple[An
     if given:
         env: Any = gym.make("UASSep-v0", scenario=scenario, stages=[stage])
     else:
-        env = StageWrapper(Identity(gym.make("UASSep-v0", scenario=scenario)), stage)
+        env = StageWrapper(PassThrough(gym.make("UASSep-v0", scenario=scenario)), stage)
     rng = np.random.default_rng(3)
     out: list[np.ndarray] = []
     for episode in range(3):
@@ -107,7 +94,7 @@ def _vector_run(model: str, given: bool, R: Any, steps: int = 120) -> list[np.nd
     if given:
         envs: Any = UASSepVectorEnv(NUM_ENVS, scenario=SHORT, stages=[stage])
     else:
-        envs = VectorStageWrapper(VectorIdentity(UASSepVectorEnv(NUM_ENVS, scenario=SHORT)), stage)
+        envs = VectorStageWrapper(VectorPassThrough(UASSepVectorEnv(NUM_ENVS, scenario=SHORT)), stage)
     rng = np.random.default_rng(5)
     obs, info = envs.reset(seed=9)
     out = [obs["observation"].copy()]
@@ -194,7 +181,7 @@ def test_velocity_errors_in_the_pass_equal_the_reference() -> None:
     def run(given: bool) -> list[np.ndarray]:
         stage = make_threat("gauss_markov", R=0.7, sigma_speed_mps=1.5, tau_s=20.0)
         env: Any = (gym.make("UASSep-v0", scenario=SHORT, stages=[stage]) if given
-                    else StageWrapper(Identity(gym.make("UASSep-v0", scenario=SHORT)), stage))
+                    else StageWrapper(PassThrough(gym.make("UASSep-v0", scenario=SHORT)), stage))
         rng = np.random.default_rng(3)
         out = []
         for episode in range(3):
@@ -274,3 +261,23 @@ def test_filters_in_the_pass_after_a_per_aircraft_model_equal_the_stack_after_th
         return out
 
     _assert_bits(run(False), run(True))
+
+
+@pytest.mark.parametrize("model", list(MODELS))
+def test_a_copied_model_keeps_its_state_tensors_views_of_the_pass_arrays(model: str) -> None:
+    """Pickled mid-episode, a model's state tensors are views of the copy's pass arrays again
+    (a copied tensor would not share its array's memory, so the copy's broadcasts and its
+    torch methods would read a state the pass no longer moves)."""
+    import pickle
+
+    envs = UASSepVectorEnv(NUM_ENVS, scenario=SHORT, stages=[MODELS[model](0.8)])
+    rng = np.random.default_rng(0)
+    envs.reset(seed=4)
+    for _ in range(25):
+        envs.step(rng.integers(0, 3, (NUM_ENVS, SHORT.n_flights)))
+    stage = envs.airspace.stages.stages[0]
+    copy = pickle.loads(pickle.dumps(stage))
+    assert copy._pass is not stage._pass and copy._pass.arrays.keys() == stage._pass.arrays.keys()
+    for name, array in copy._pass.arrays.items():
+        assert np.array_equal(array, stage._pass.arrays[name])
+        assert getattr(copy, name).data_ptr() == torch.from_numpy(array).data_ptr(), name

@@ -1,6 +1,6 @@
 """A new per-aircraft threat model written in one file (``examples/fast_stage.py``) runs in the
 simulator's sensing pass when given to the simulator, with results equal bit for bit to the
-same class run after the step (behind a foreign identity wrapper), through resets, partial
+same class run after the step (behind a foreign pass-through wrapper), through resets, partial
 resets and autoresets."""
 
 from __future__ import annotations
@@ -13,8 +13,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from tests.stages.test_aircraft_in_pass import VectorIdentity, _assert_bits
-from tests.stages.test_in_sensing_gym import NUM_ENVS, SHORT
+from tests.stages.helpers import NUM_ENVS, SHORT, VectorPassThrough
+from tests.stages.test_aircraft_in_pass import _assert_bits
 from uas_sep_env.envs.vector_env import UASSepVectorEnv
 from uas_sep_env.stages import VectorStageWrapper, make_threat, stage_names
 
@@ -33,7 +33,7 @@ def _example() -> Any:
 def _run(given: bool, R: Any) -> tuple[Any, list[np.ndarray]]:
     stage = make_threat("random_walk", R=R, sigma_m=4.0)
     envs: Any = (UASSepVectorEnv(NUM_ENVS, scenario=SHORT, stages=[stage]) if given
-                 else VectorStageWrapper(VectorIdentity(UASSepVectorEnv(NUM_ENVS, scenario=SHORT)), stage))
+                 else VectorStageWrapper(VectorPassThrough(UASSepVectorEnv(NUM_ENVS, scenario=SHORT)), stage))
     rng = np.random.default_rng(1)
     obs, _ = envs.reset(seed=3)
     out = [obs["observation"].copy()]

@@ -192,11 +192,12 @@ def apply_aircraft_errors(ctx: StageContext, position_error: torch.Tensor | None
 
 class PassState:
     """What a per-aircraft model keeps for the sensing pass, as NumPy arrays of ``B`` rows of
-    ``N`` slots (the stage's state tensors are views of them): ``last_step`` ``(B,)`` the
-    step the state describes, ``started`` ``(B,)`` rows restarted at least once, ``arrays``
-    the model's own state by name, ``errors``, the record the pass applies (reused every
-    pass), and ``truth``, the simulator's ``(position (B, N, 2), speed, heading, active)`` at
-    the pass's step (set before each call of the model's kernel)."""
+    ``N`` slots: ``last_step`` ``(B,)`` the step the state describes, ``started`` ``(B,)``
+    rows restarted at least once, ``arrays`` the model's state by the names of its tensors
+    (which are views of them), ``scratch`` what else its advance keeps, ``errors``, the
+    record the pass applies (reused every pass), and ``truth``, the simulator's ``(position
+    (B, N, 2), speed, heading, active)`` at the pass's step (set before each call of the
+    model's kernel)."""
 
     def __init__(self, rows: int, aircraft: int, dtype: np.dtype, shows_velocity: bool,
                  shifts_position: bool = True) -> None:
@@ -206,7 +207,8 @@ class PassState:
         self.truth: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
         # velocity errors a compiled advance leaves for the reference's trigonometry
         self.pending = (np.zeros((rows, aircraft, 2), dtype), np.zeros((rows, aircraft), bool))
-        self.arrays: dict[str, np.ndarray] = {}
+        self.arrays: dict[str, np.ndarray] = {}  # the model's state, by its tensors' names
+        self.scratch: dict[str, np.ndarray] = {}  # what a compiled advance keeps besides (draws, caches)
         self.errors = AircraftErrors(np.zeros((rows, aircraft, 2), dtype), np.zeros((rows, aircraft), dtype),
                                      np.zeros((rows, aircraft), dtype), shifts_position, shows_velocity)
 
@@ -375,17 +377,28 @@ class AircraftErrorStage(ObservationStage):
         makes its state tensors views of its arrays)."""
         return PassState(rows, aircraft, dtype, shows_velocity=True)
 
-    def _restart_into(self, ctx: StageContext, state: PassState, restart: np.ndarray, names: tuple[str, ...]
-                      ) -> None:
+    def _restart_into(self, ctx: StageContext, state: PassState, restart: np.ndarray) -> None:
         """Restart the rows ``restart`` by the reference (:meth:`reset`: its draws, in torch; rare)
-        and mirror the state tensors ``names`` into ``state.arrays`` (the tensors become views of
-        them, which a compiled advance then moves on)."""
+        and mirror its state tensors (:meth:`_pass_views`) into ``state.arrays``, which a
+        compiled advance then moves on."""
         if not restart.any():
             return
         self.reset(torch.from_numpy(restart), ctx)
-        for name in names:
+        for name in state.arrays:
             np.copyto(state.arrays[name], getattr(self, name).numpy())
-            setattr(self, name, torch.from_numpy(state.arrays[name]))
+        self._pass_views(state)
+
+    def _pass_views(self, state: PassState) -> None:
+        """Make the state tensors views of the pass's arrays of the same names (after they are
+        made, and after a copy: a copied tensor does not share its array's memory)."""
+        for name in state.arrays:
+            if getattr(self, name, None) is not None:
+                setattr(self, name, torch.from_numpy(state.arrays[name]))
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        if state.get("_pass") is not None:
+            self._pass_views(state["_pass"])
 
     def _pass_kernel(self, ctx: StageContext, state: PassState, restart: np.ndarray, moving: np.ndarray,
                      step: np.ndarray) -> None:

@@ -138,17 +138,21 @@ class Dropout(AircraftErrorStage):
     def _pass_allocate(self, rows: int, aircraft: int, dtype: np.dtype) -> PassState:
         # fix: position (2), velocity (2; kept from the outage's start on), speed, heading
         state = PassState(rows, aircraft, dtype, shows_velocity=True)
-        fix = state.arrays["fix"] = np.zeros((rows, aircraft, 6), dtype)
-        age = state.arrays["age"] = np.zeros((rows, aircraft), dtype)
-        self.fix_position, self.fix_velocity = torch.from_numpy(fix[..., :2]), torch.from_numpy(fix[..., 2:4])
-        self.age, self.last_step = torch.from_numpy(age), torch.from_numpy(state.last_step)
+        state.scratch["fix"] = np.zeros((rows, aircraft, 6), dtype)
+        state.arrays["age"] = np.zeros((rows, aircraft), dtype)
+        self._pass_views(state)
         return state
+
+    def _pass_views(self, state: PassState) -> None:
+        fix = state.scratch["fix"]
+        self.fix_position, self.fix_velocity = torch.from_numpy(fix[..., :2]), torch.from_numpy(fix[..., 2:4])
+        self.age = torch.from_numpy(state.arrays["age"])
 
     def _pass_kernel(self, ctx: StageContext, state: PassState, restart: np.ndarray, moving: np.ndarray,
                      step: np.ndarray) -> None:
         b, dtype = ctx.batch, ctx.observation.dtype
         zones = self.zone_intensity(ctx) if self.zone_rate_per_s > 0 else None
-        fix = state.arrays["fix"]
+        fix = state.scratch["fix"]
         coefficients = tuple(fix.dtype.type(x) for x in (self.rate_per_s, self.zone_rate_per_s, self.outage_s))
         aircraft_kernel.dropout_rows(
             fix, state.arrays["age"], restart, moving, step, state.last_step, ctx.episode_key.numpy(),

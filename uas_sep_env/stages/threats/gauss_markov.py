@@ -98,27 +98,29 @@ class GaussMarkovBias(AircraftErrorStage):
 
     def _pass_allocate(self, rows: int, aircraft: int, dtype: np.dtype) -> PassState:
         state = PassState(rows, aircraft, dtype, shows_velocity=self.sigma_speed_mps > 0)
-        process = state.arrays["process"] = np.zeros((rows, aircraft, 4), dtype)
+        state.arrays["state"] = np.zeros((rows, aircraft, 4), dtype)  # the process, advanced in place
         axes = 4 if self.sigma_speed_mps > 0 else 2  # without a velocity sigma its components stay 0
-        state.arrays["uniforms"] = np.zeros((2, rows, aircraft, axes))
-        state.arrays["prefix"] = np.zeros((rows, aircraft, axes), np.uint64)
-        self.state = torch.from_numpy(process)
-        self.last_step = torch.from_numpy(state.last_step)
+        state.scratch["uniforms"] = np.zeros((2, rows, aircraft, axes))
+        state.scratch["prefix"] = np.zeros((rows, aircraft, axes), np.uint64)
+        self._pass_views(state)
         return state
+
+    def _pass_views(self, state: PassState) -> None:
+        self.state = torch.from_numpy(state.arrays["state"])
 
     def _pass_kernel(self, ctx: StageContext, state: PassState, restart: np.ndarray, moving: np.ndarray,
                      step: np.ndarray) -> None:
         b, dtype = ctx.batch, ctx.observation.dtype
-        uniforms = state.arrays["uniforms"]
+        uniforms = state.scratch["uniforms"]
         aircraft_kernel.gauss_markov_uniforms(restart, moving, step, ctx.episode_key.numpy(), self.stream_salt,
-                                              state.arrays["prefix"], uniforms)
+                                              state.scratch["prefix"], uniforms)
         noise = box_muller_of(*torch.from_numpy(uniforms), dtype).numpy()  # the reference's normals
         sigma = np.ascontiguousarray(self._sigma_rows(ctx).expand(b, 1, 4).reshape(b, 4).numpy())
         factor = self._zone_factor(ctx)
         assert state.truth is not None
         _, speed, heading, _ = state.truth
         aircraft_kernel.gauss_markov_rows(
-            state.arrays["process"], noise, restart, moving, step, state.last_step,
+            state.arrays["state"], noise, restart, moving, step, state.last_step,
             *self._pass_decay(state, step, dtype), sigma,
             np.zeros((0, 0), sigma.dtype) if factor is None else factor.numpy(),
             row_array(self.R, self.bounds.kappa_pos_m, b, dtype),
@@ -155,11 +157,11 @@ class GaussMarkovBias(AircraftErrorStage):
         so each row's value is the reference's; the usual one-second step is computed once)."""
         dt = torch.from_numpy(step - state.last_step).to(dtype)
         unit = bool((dt == 1).all())
-        if unit and "unit_decay" in state.arrays:
-            return state.arrays["unit_decay"][0], state.arrays["unit_decay"][1]
+        if unit and "unit_decay" in state.scratch:
+            return state.scratch["unit_decay"][0], state.scratch["unit_decay"][1]
         phi, gain = (x.numpy() for x in self._decay(dt))
         if unit:
-            state.arrays["unit_decay"] = np.stack([phi, gain])
+            state.scratch["unit_decay"] = np.stack([phi, gain])
         return phi, gain
 
     def broadcast(self, ctx: StageContext) -> dict[str, torch.Tensor]:

@@ -111,8 +111,6 @@ class Spoofing(AircraftErrorStage):
         self.walking = self.masked(rows, torch.zeros_like(self.walking), self.walking)
 
     # ------------------------------------------------------------------ in the sensing pass
-    _STATE = ("spoofed", "direction", "walked", "walking")
-
     def _pass_allocate(self, rows: int, aircraft: int, dtype: np.dtype) -> PassState:
         state = PassState(rows, aircraft, dtype, shows_velocity=self.spoof_velocity)
         state.arrays.update(spoofed=np.zeros((rows, aircraft), bool), direction=np.zeros((rows, aircraft, 2), dtype),
@@ -121,12 +119,13 @@ class Spoofing(AircraftErrorStage):
 
     def _pass_kernel(self, ctx: StageContext, state: PassState, restart: np.ndarray, moving: np.ndarray,
                      step: np.ndarray) -> None:
-        self._restart_into(ctx, state, restart, self._STATE)
+        self._restart_into(ctx, state, restart)
         assert state.truth is not None
         _, speed, heading, active = state.truth
         dtype = state.arrays["walked"].dtype.type
         aircraft_kernel.spoofing_rows(
-            *(state.arrays[name] for name in self._STATE), moving, restart, step, state.last_step,
+            *(state.arrays[name] for name in ("spoofed", "direction", "walked", "walking")), moving, restart, step,
+            state.last_step,
             (dtype(self.rate_mps), dtype(self.onset_s)), row_array(self.R, self.bounds.kappa_pos_m, ctx.batch,
                                                                     ctx.observation.dtype),
             self.spoof_velocity, active, (speed, heading), state.errors, state.pending)

@@ -4,16 +4,23 @@ A post-hoc threat stage reads back every intruder slot the sensing pass has just
 gathers the pairs, takes ``cos``/``sin`` of both headings and writes the rows again: inside a
 ``B = 256`` step that is ~0.7 ms, most of it memory traffic on rows that left the cache. The
 fused sensing kernel (:mod:`uas_sep_env.sensing_kernel`) can instead write each kept slot
-already degraded, while the pair is in registers. A :class:`SensingThreat` carries what it
-needs: per-batch-row coefficients prepared exactly as the post-hoc kernel prepares them, so
-the rows are equal bit for bit (``tests/stages/test_in_sensing.py``).
+already degraded, while the pair is in registers. A stage declares such a *form* with
+``Stage.sensing_threat(num_rows, dtype)``, and the simulator's plan
+(:class:`~uas_sep_env.stages.plan.StagePlan`, :mod:`uas_sep_env.stages._forms`) picks it up
+when it compiles, for a threat first in its stack:
 
-The three degradation models (:mod:`uas_sep_env.stages.threats`: adversarial, R-contamination,
-uniform) have this form: they are stateless, read nothing but the truth the sensing pass holds,
-and the random ones draw from counter-based streams of the episode key and the step, which the
-simulator knows while it senses. The simulator applies a threat only while an adapter has set it
-(:meth:`~uas_sep_env.core.BatchedAirspace.sense_under`) and records which rows carry it, so
-the adapter knows whether its stage still has to run (:mod:`uas_sep_env.stages._in_sensing`).
+* :class:`SensingThreat`, the three degradation models (adversarial, R-contamination,
+  uniform): stateless, reading nothing but the truth the pass holds, their random draws from
+  counter-based streams of the episode key and the step; per-batch-row coefficients prepared
+  exactly as the post-hoc kernel prepares them (the kernel takes them as named records,
+  ``sensing_kernel.Adversarial`` / ``Contamination`` / ``Uniform``);
+* :class:`AircraftThreat`, the per-aircraft models (:mod:`uas_sep_env.stages.threats._aircraft`):
+  before each pass the stage advances its state once to the pass's step (or restarts the rows
+  the pass restarts) and hands the pass a named record of per-aircraft errors
+  (:class:`~uas_sep_env.aircraft_kernel.AircraftErrors`).
+
+Either way the rows equal the post-hoc stage's bit for bit (``tests/stages/test_sensing_pass.py``,
+``tests/stages/test_aircraft_in_pass.py``).
 """
 
 from __future__ import annotations

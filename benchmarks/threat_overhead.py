@@ -4,10 +4,12 @@ Each threat model is given to the simulator (``UASSepTorchEnv(stages=[threat])``
 in the sensing pass where it has a kernel form) and flown beside the bare env from the same
 seed with the same actions: every env is flown ``--warmup`` steps into dense traffic, then
 the envs are stepped in alternation, ``--steps`` sustained steps each per round (the order
-rotates every round), so each threat's round can be paired with the bare env's round. It
-prints, per configuration, the median step time and the median over rounds of the paired
-difference, absolute and as a share of the bare step (issue 27's target: each per-aircraft
-threat model <= +25 % at B = 256, one thread).
+rotates every round), so each threat's round can be paired with the bare env's round. With
+``--post-hoc`` each model also runs after the step, in torch (behind a pass-through
+transform, so its ``StageTransform`` does not hand it to the simulator). It prints, per
+configuration, the median step time and the median over rounds of the paired difference,
+absolute and as a share of the bare step (issue 27's target: each per-aircraft threat model
+<= +25 % at B = 256, one thread).
 
 Usage::
 
@@ -25,10 +27,12 @@ from collections.abc import Callable
 from typing import Any
 
 import torch
+from torchrl.envs import Compose, Transform, TransformedEnv
 
 from uas_sep_env import UASSepTorchEnv
 from uas_sep_env.keys import ACTION_KEY
 from uas_sep_env.stages import ObservationStage, make_threat
+from uas_sep_env.stages.torchrl import StageTransform
 
 MODELS: dict[str, Callable[[], ObservationStage]] = {
     "gauss_markov": lambda: make_threat("gauss_markov", R=0.5),
@@ -40,6 +44,17 @@ MODELS: dict[str, Callable[[], ObservationStage]] = {
 }
 
 
+class PassThrough(Transform):
+    """A transform that is not a stage transform and changes nothing: the stage transforms
+    behind it run after the step, on the rows it passes on."""
+
+    def _call(self, next_tensordict: Any) -> Any:
+        return next_tensordict
+
+    def _reset(self, tensordict: Any, tensordict_reset: Any) -> Any:
+        return tensordict_reset
+
+
 def measure(batch: int, warmup: int, rounds: int, steps: int, models: tuple[str, ...],
             post_hoc: bool = False) -> dict[str, list[float]]:
     """Per-round mean step times (ms) of the bare env and of each threat model in ``models``
@@ -49,12 +64,8 @@ def measure(batch: int, warmup: int, rounds: int, steps: int, models: tuple[str,
     for name in models:
         envs[name] = UASSepTorchEnv(num_envs=batch, seed=0, validate_actions=False, stages=[MODELS[name]()])
         if post_hoc:
-            from torchrl.envs import TransformedEnv
-
-            from uas_sep_env.stages.torchrl import StageTransform
-
             base = UASSepTorchEnv(num_envs=batch, seed=0, validate_actions=False)
-            envs[f"{name} [post hoc]"] = TransformedEnv(base, StageTransform(MODELS[name]()))
+            envs[f"{name} [post hoc]"] = TransformedEnv(base, Compose(PassThrough(), StageTransform(MODELS[name]())))
     hold = torch.ones(batch, envs["bare env"].n_flights, dtype=torch.long)
     tds = {}
     with torch.inference_mode():

@@ -281,3 +281,25 @@ def test_a_copied_model_keeps_its_state_tensors_views_of_the_pass_arrays(model: 
     for name, array in copy._pass.arrays.items():
         assert np.array_equal(array, stage._pass.arrays[name])
         assert getattr(copy, name).data_ptr() == torch.from_numpy(array).data_ptr(), name
+
+
+def test_a_model_that_reads_the_rows_before_the_pass_fails_loudly() -> None:
+    """Before the pass there are no rows yet: a model whose errors read them, but that still
+    says it runs in the pass, gets rows of no columns and an error, not the last step's rows."""
+    from uas_sep_env.stages.threats._aircraft import AircraftErrorStage
+
+    class ReadsRows(AircraftErrorStage):
+        def __init__(self, R: Any, **params: Any) -> None:
+            super().__init__(R, **params)
+            self._record(R=self.R)
+
+        def _restart(self, rows: torch.Tensor, ctx: Any) -> None:
+            pass
+
+        def errors(self, ctx: Any) -> dict[str, torch.Tensor]:
+            ctx.pairs()
+            return {"position_error": torch.zeros(ctx.batch, ctx.num_aircraft, 2)}
+
+    envs = UASSepVectorEnv(2, scenario=SHORT, stages=[ReadsRows(0.5)])
+    with pytest.raises(ValueError, match="observation must have shape"):
+        envs.reset(seed=0)

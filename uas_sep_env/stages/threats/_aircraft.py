@@ -20,16 +20,19 @@ the once-per-step state advance (a stage may be called again at the same step, e
 partial reset, without advancing), and the stream of random numbers keyed by
 ``(episode, stage, aircraft, axis, step)``.
 
-**In the sensing pass.** A model that defines :meth:`AircraftErrorStage._pass_kernel` (one
-call of its compiled advance in :mod:`uas_sep_env.aircraft_kernel`) has a kernel form,
+**In the sensing pass.** Every model whose errors do not depend on the rows
+(:meth:`AircraftErrorStage.runs_in_pass`) has a kernel form,
 :class:`~uas_sep_env.sensing_threat.AircraftThreat`: given to the simulator first in its
 stack (``BatchedAirspace(stages=StagePlan([...]))``, or an env's ``stages=[...]``), the plan
 picks it up, and before each sensing pass the simulator asks it for that pass's errors: the
 stage restarts the rows the pass restarts (reset, partial reset, vector autoreset), advances
 the other rows' state once to the new step, and hands the pass the per-aircraft record
 (:class:`~uas_sep_env.aircraft_kernel.AircraftErrors`), which the kernel applies as it writes
-each pair. The torch methods (:meth:`~AircraftErrorStage._restart`, ``_advance``, ``errors``,
-:func:`apply_aircraft_errors`) stay the reference the tests compare against.
+each pair. By default the stage's own torch methods compute that record (before the pass,
+on the truth); a model whose advance is costly overrides :meth:`AircraftErrorStage._pass_kernel`
+with one call of its compiled advance in :mod:`uas_sep_env.aircraft_kernel`. The torch methods
+(:meth:`~AircraftErrorStage._restart`, ``_advance``, ``errors``, :func:`apply_aircraft_errors`)
+stay the reference the tests compare against.
 """
 
 from __future__ import annotations
@@ -331,8 +334,8 @@ class AircraftErrorStage(ObservationStage):
     # ------------------------------------------------------------------ in the sensing pass
     def sensing_threat(self, num_rows: int, dtype: torch.dtype) -> AircraftThreat | None:
         """This model's kernel form (module docstring) for ``num_rows`` rows in ``dtype``;
-        ``None`` where it has none (no compiled advance, numba missing, or an intensity that
-        requires a gradient or lives off the CPU: then it runs in torch after the pass)."""
+        ``None`` where it has none (errors that read the rows, numba missing, or an intensity
+        that requires a gradient or lives off the CPU: then it runs in torch after the pass)."""
         R = self.R
         if (not aircraft_kernel.AVAILABLE or not self.runs_in_pass()
                 or (isinstance(R, torch.Tensor) and (R.requires_grad or R.device.type != "cpu"))):
@@ -344,8 +347,10 @@ class AircraftErrorStage(ObservationStage):
         return form
 
     def runs_in_pass(self) -> bool:
-        """Whether this model, with its settings, can give the pass its errors before the pass
-        (they must not depend on the rows: a model that reads ``ctx.pairs()`` cannot)."""
+        """Whether this model, with its settings, can give the pass its errors before the pass:
+        its ``_restart`` / ``_advance`` / ``errors`` read the truth, the step and the keys, not
+        the rows (before the pass their context has rows of no columns, so a read fails loudly);
+        a model that reads ``ctx.pairs()`` or ``ctx.observation`` returns ``False``."""
         return True
 
     def _pass_errors(self, airspace: Any, index: np.ndarray | None, restarting: bool) -> AircraftErrors:
@@ -440,7 +445,8 @@ class AircraftErrorStage(ObservationStage):
 
 def _pass_context(airspace: Any, layout: ObservationLayout) -> StageContext:
     """The context a model's state advance reads before a pass: the truth at the pass's step,
-    episode keys, zones (no rows yet: ``observation`` only gives the shape and dtype)."""
-    return StageContext(airspace.observation, airspace.active, layout, episode_key=airspace.episode_keys(),
+    episode keys, zones; no rows yet (``observation`` is ``(B, N, 0)``: its shape and dtype)."""
+    rows = airspace.observation.new_empty((airspace.num_envs, airspace.n_flights, 0))
+    return StageContext(rows, airspace.active, layout, episode_key=airspace.episode_keys(),
                         step=lambda: airspace.time_s.to(torch.long), truth=lambda: Truth.of(airspace),
                         zones=airspace.zone_map())

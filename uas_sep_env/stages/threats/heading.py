@@ -82,8 +82,8 @@ class HeadingError(AircraftErrorStage):
 
     def _pass_kernel(self, ctx: StageContext, state: PassState, restart: np.ndarray, moving: np.ndarray,
                      step: np.ndarray) -> None:
+        assert self.mode == "bias" and state.truth is not None  # hide_danger reads the rows (runs_in_pass)
         self._restart_into(ctx, state, restart)
-        assert state.truth is not None
         _, speed, heading, active = state.truth
         aircraft_kernel.heading_rows(state.arrays["bias"], restart, moving, step, state.last_step, active,
                                      (speed, heading), state.errors)

@@ -209,49 +209,22 @@ class Traffic(NamedTuple):
     previous_action: np.ndarray
 
 
-class Adversarial(NamedTuple):
-    """The adversarial degradation's coefficients per batch row, ``(R,)`` each (empty: not
-    applied): ``two_dp`` ``2 d R kappa_p`` (m), ``signed_dv`` ``d R kappa_v`` (m/s), ``dp``
-    ``R kappa_p`` (m), with ``d = +1`` hiding danger and ``-1`` showing it."""
-
-    two_dp: np.ndarray
-    signed_dv: np.ndarray
-    dp: np.ndarray
-
-
-class Contamination(NamedTuple):
-    """R-contamination per batch row (``intensity`` ``(R,)`` ``R``, empty: not applied): each
-    observation row is hit with probability ``R`` by one draw and then degraded at intensity 1
-    with the bounds ``kappa_pos`` (m) / ``kappa_speed`` (m/s)."""
-
-    intensity: np.ndarray
-    kappa_pos: Any
-    kappa_speed: Any
-
-
-class Uniform(NamedTuple):
-    """The uniform model per batch row, ``(R,)`` each (empty: not applied): its noise scales
-    ``position_rate`` ``R kappa_p`` (m) and ``speed_rate`` ``R kappa_v`` (m/s)."""
-
-    position_rate: np.ndarray
-    speed_rate: np.ndarray
-
-
 class PassThreat(NamedTuple):
-    """The threat the pass writes the rows under (:data:`KernelThreat`, prepared): at most one
-    of ``adversarial`` / ``contamination`` / ``uniform`` holds rows (none: the truth); the
-    ranking barrier's ``alpha`` ``(R,)`` (s), the draws' stream bases ``draw_base`` (uint64),
-    ``draw_bits`` / ``draw_scale`` (the dtype's mantissa and ``2**-bits``), the headings'
-    ``cos_h`` / ``sin_h`` ``(R, N)``, ``show_zero`` (sign shown for an exact zero) and
-    ``direction`` (+1 hides danger, -1 shows it)."""
+    """The threat the pass writes the rows under (:data:`KernelThreat`, prepared): ``mode``
+    (0 the truth, 1 adversarial, 2 R-contamination, 3 uniform), per-batch-row ``rates``,
+    the draws' stream bases ``draw_base`` (uint64), ``draw_bits`` / ``draw_scale`` (the
+    dtype's mantissa and ``2**-bits``), ``kappa_pos`` (m) / ``kappa_speed`` (m/s),
+    ``alpha`` ``(R,)`` (s), the headings' ``cos_h`` / ``sin_h`` ``(R, N)``, ``show_zero``
+    (sign shown for an exact zero) and ``direction`` (+1 hides danger, -1 shows it)."""
 
-    adversarial: Adversarial
-    contamination: Contamination
-    uniform: Uniform
-    alpha: np.ndarray
+    mode: int
+    rates: np.ndarray
     draw_base: np.ndarray
     draw_bits: int
     draw_scale: float
+    kappa_pos: Any
+    kappa_speed: Any
+    alpha: np.ndarray
     cos_h: np.ndarray
     sin_h: np.ndarray
     show_zero: Any
@@ -369,7 +342,7 @@ def _append_pairs(pairs, pair_sq, kept, r, i, c, k, near_slot, near_sq, q, q_kep
 def _uniform_slot(observation, threat, r, i, u, base, own_east, own_north, pair_draw):  # pragma: no cover - numba
     """The uniform model on kept slot ``u`` of owner ``i``: 3 draws for the pair;
     ``p_i - p_j`` moves by ``e_i - e_j``, the intruder speed by its own error."""
-    position_rate, speed_rate = threat.uniform.position_rate[r], threat.uniform.speed_rate[r]
+    position_rate, speed_rate = threat.rates[0, r], threat.rates[1, r]
     code = np.uint64((i + 1) * 4096 + u) * np.uint64(3)
     for d in range(3):
         pair_draw[d] = uniform_draw(threat.draw_base[r], code + np.uint64(d + 1), threat.draw_bits, threat.draw_scale)
@@ -384,12 +357,10 @@ def _degradation_rates(threat, r, i, one):  # pragma: no cover - compiled by num
     """``(2 d R kappa_p, d R kappa_v, R kappa_p)`` of owner ``i``'s row: the batch row's for the
     adversarial model; for R-contamination (``rates[0]`` holds ``R``), hit with probability
     ``R`` by one draw."""
-    contamination = threat.contamination
-    if contamination.intensity.shape[0] > 0:
-        return contamination_rate(threat.draw_base[r], i, threat.draw_bits, threat.draw_scale,
-                                  contamination.intensity[r], contamination.kappa_pos, contamination.kappa_speed,
-                                  threat.direction, one)
-    return threat.adversarial.two_dp[r], threat.adversarial.signed_dv[r], threat.adversarial.dp[r]
+    if threat.mode == 2:
+        return contamination_rate(threat.draw_base[r], i, threat.draw_bits, threat.draw_scale, threat.rates[0, r],
+                                  threat.kappa_pos, threat.kappa_speed, threat.direction, one)
+    return threat.rates[0, r], threat.rates[1, r], threat.rates[2, r]
 
 
 def _sense_owner(observation, intruder_ids, traffic, threat, aircraft, r, i, kept, near_slot, one, d_safe_sq,
@@ -397,17 +368,15 @@ def _sense_owner(observation, intruder_ids, traffic, threat, aircraft, r, i, kep
     """Write owner ``i``'s ``kept`` nearest intruders into its row, under the threat (or the
     per-aircraft errors ``aircraft``)."""
     position, speed = traffic.position, traffic.speed
-    # the adversarial model, or R-contamination
-    degrade = threat.adversarial.two_dp.shape[0] > 0 or threat.contamination.intensity.shape[0] > 0
-    noise = threat.uniform.position_rate.shape[0] > 0  # the uniform model: 4 draws for the owner
+    degrade = threat.mode == 1 or threat.mode == 2  # the adversarial model, or R-contamination
+    noise = threat.mode == 3  # the uniform model: 4 draws for the owner (position error, speed, goal)
     zero = one - one
     own_east = own_north = zero
     if noise:
         for d in range(4):
             own_draw[d] = uniform_draw(threat.draw_base[r], np.uint64(i * 4 + d + 1), threat.draw_bits,
                                        threat.draw_scale)
-        rate = threat.uniform.position_rate[r]
-        own_east, own_north = own_draw[0] * rate, own_draw[1] * rate
+        own_east, own_north = own_draw[0] * threat.rates[0, r], own_draw[1] * threat.rates[0, r]
     own, goal = speed[r, i], traffic.to_goal[r, i]
     ci, si = threat.cos_h[r, i] if degrade else zero, threat.sin_h[r, i] if degrade else zero
     two_dp, signed_dv, dp = _degradation_rates(threat, r, i, one) if degrade else (zero, zero, zero)
@@ -451,8 +420,8 @@ def _sense_owner(observation, intruder_ids, traffic, threat, aircraft, r, i, kep
         observation[r, i, 0] = shown_own
         observation[r, i, 2] = shown_goal
     if noise:
-        observation[r, i, 0] = observation[r, i, 0] + own_draw[2] * threat.uniform.speed_rate[r]
-        observation[r, i, 2] = observation[r, i, 2] + own_draw[3] * threat.uniform.position_rate[r]
+        observation[r, i, 0] = observation[r, i, 0] + own_draw[2] * threat.rates[1, r]
+        observation[r, i, 2] = observation[r, i, 2] + own_draw[3] * threat.rates[0, r]
 
 
 def _sense_rows(traffic, range_m, range_sq, one, k, observation, intruder_ids, threat, aircraft, d_safe_sq, record,
@@ -589,25 +558,6 @@ else:  # pragma: no cover
     _compiled = None
 
 
-def _model_records(mode: int, rates: np.ndarray, kappa_pos: Any, kappa_speed: Any
-                   ) -> tuple[Adversarial, Contamination, Uniform]:
-    """The named records of a :data:`KernelThreat`'s ``mode`` and ``rates`` (``(k, R)``):
-    that model's rows, the others empty."""
-    empty = np.zeros(0, rates.dtype)
-    adversarial = Adversarial(empty, empty, empty)
-    contamination = Contamination(empty, kappa_pos, kappa_speed)
-    uniform = Uniform(empty, empty)
-    if mode == 1:
-        adversarial = Adversarial(rates[0], rates[1], rates[2])
-    elif mode == 2:
-        contamination = Contamination(rates[0], kappa_pos, kappa_speed)
-    elif mode == 3:
-        uniform = Uniform(rates[0], rates[1])
-    elif mode != 0:
-        raise ValueError(f"threat mode must be 0 (the truth), 1, 2 or 3, got {mode}")
-    return adversarial, contamination, uniform
-
-
 def _checked_aircraft(aircraft: AircraftErrors | None, shape: tuple[int, ...], dtype: np.dtype,
                       threat: KernelThreat | None) -> AircraftErrors:
     """``aircraft`` checked against the rows sensed (``shape`` ``(R, N)``), or the empty record."""
@@ -719,9 +669,8 @@ def sense_rows(position: np.ndarray, active: np.ndarray, speed: np.ndarray, head
                          f"{filter_rates.shape} and {law.shape}")
     slack, least = _assessment_arrays(None if filters is None else assessed, num_filters, numel, position.dtype)
     bits = 53 if position.dtype == np.float64 else 24
-    prepared = PassThreat(*_model_records(mode, rates, dtype(kappa[0]), dtype(kappa[1])), alpha,
-                          draw_base.view(np.uint64), bits, 2.0 ** -bits, cos_h, sin_h, dtype(1.0 if hide else 0.0),
-                          dtype(1.0 if hide else -1.0))
+    prepared = PassThreat(mode, rates, draw_base.view(np.uint64), bits, 2.0 ** -bits, dtype(kappa[0]), dtype(kappa[1]),
+                          alpha, cos_h, sin_h, dtype(1.0 if hide else 0.0), dtype(1.0 if hide else -1.0))
     pair_ints, pair_sq, kept, nearest_sq, ids, columns, directions = _compiled(
         Traffic(position, active, speed, heading, to_goal, previous_action),
         *_range_constants(float(range_m), position.dtype), k, observation, intruder_ids, prepared, aircraft,

@@ -12,8 +12,7 @@ when it compiles, for a threat first in its stack:
 * :class:`SensingThreat`, the three degradation models (adversarial, R-contamination,
   uniform): stateless, reading nothing but the truth the pass holds, their random draws from
   counter-based streams of the episode key and the step; per-batch-row coefficients prepared
-  exactly as the post-hoc kernel prepares them (the kernel takes them as named records,
-  ``sensing_kernel.Adversarial`` / ``Contamination`` / ``Uniform``);
+  exactly as the post-hoc kernel prepares them;
 * :class:`AircraftThreat`, the per-aircraft models (:mod:`uas_sep_env.stages.threats._aircraft`):
   before each pass the stage advances its state once to the pass's step (or restarts the rows
   the pass restarts) and hands the pass a named record of per-aircraft errors

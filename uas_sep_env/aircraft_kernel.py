@@ -1,25 +1,29 @@
 """Per-aircraft GNSS errors as scalar compiled functions (numba), for the sensing pass.
 
 The per-aircraft threat models (:mod:`uas_sep_env.stages.threats`: ``gauss_markov``,
-``dropout``) give each aircraft ``j`` one error, the same in every observer's view
-(:mod:`uas_sep_env.stages.threats._aircraft`): its position error ``e_j`` (m) and its shown
-velocity (speed m/s, heading rad). Their torch code is the reference; this leaf module holds
-one scalar definition of each formula the sensing pass needs, in the reference's order of
-operations and dtype:
+``dropout``, ``spoofing``, ``heading``) give each aircraft ``j`` one error, the same in every
+observer's view (:mod:`uas_sep_env.stages.threats._aircraft`): its position error ``e_j``
+(m) and its shown velocity (speed m/s, heading rad). Their torch code is the reference; this
+leaf module holds one scalar definition of each formula the sensing pass needs, in the
+reference's order of operations and dtype:
 
 * :class:`AircraftErrors`, the named record the sensing kernel writes the rows under
   (:func:`shifted`: ``rel_ij = rel~_ij + (e_j - e_i)`` per axis);
-* the draws of :mod:`uas_sep_env.rng` (:func:`combined`, :func:`uniform53`, :func:`normal_uniforms`;
-  the normals themselves are torch's :func:`~uas_sep_env.rng.box_muller` of those uniforms);
+* the draws of :mod:`uas_sep_env.rng` (:func:`combined`, :func:`uniform53`,
+  :func:`normal_uniforms`; the normals themselves are torch's
+  :func:`~uas_sep_env.rng.box_muller_of` of those uniforms);
 * each model's once-per-step state advance and its errors (:func:`gauss_markov_rows`,
-  :func:`dropout_rows`, :func:`spoofing_rows`, :func:`heading_rows`), run before the pass writes the step's rows.
+  :func:`dropout_rows`, :func:`spoofing_rows`, :func:`heading_rows`), run before the pass
+  writes the step's rows; a shown velocity that is not the truth's is left to the
+  reference's torch function (:func:`keeps_velocity` says which round trips give the truth
+  back exactly).
 
-Transcendental functions (``exp``, ``expm1``, ``cos``, ``sin``, ``hypot``,
-``atan2``) are evaluated in float64 here with the C library's, in the reference with torch's
-(vectorised or scalar, by the element's place in its tensor); both are within one ulp in
-float64 and the results are rounded to the rows' float32 before use, so the two agree bit for
-bit except where a float64 value lies within an ulp of a float32 rounding boundary (about
-2**-28 per value), and then by one float32 ulp. A leaf module (numpy and numba only).
+The only transcendental functions evaluated here are ``dropout``'s ``expm1`` (its loss
+probability, compared with a draw) and ``cos``/``sin`` (``v cos(psi)``, rounded to the rows'
+dtype), in float64 with the C library's, where the reference has torch's; both are within
+one float64 ulp, so in float32 rows the two agree except where a float64 value lies next to
+a float32 rounding boundary (about 2**-28 per value), and then by one ulp. A leaf module
+(numpy and numba only).
 """
 
 from __future__ import annotations

@@ -4,27 +4,36 @@ A post-hoc threat stage reads back every intruder slot the sensing pass has just
 gathers the pairs, takes ``cos``/``sin`` of both headings and writes the rows again: inside a
 ``B = 256`` step that is ~0.7 ms, most of it memory traffic on rows that left the cache. The
 fused sensing kernel (:mod:`uas_sep_env.sensing_kernel`) can instead write each kept slot
-already degraded, while the pair is in registers. A :class:`SensingThreat` carries what it
-needs: per-batch-row coefficients prepared exactly as the post-hoc kernel prepares them, so
-the rows are equal bit for bit (``tests/stages/test_in_sensing.py``).
+already degraded, while the pair is in registers. A stage declares such a *form* with
+``Stage.sensing_threat(num_rows, dtype)``, and the simulator's plan
+(:class:`~uas_sep_env.stages.plan.StagePlan`, :mod:`uas_sep_env.stages._forms`) picks it up
+when it compiles, for a threat first in its stack:
 
-The three degradation models (:mod:`uas_sep_env.stages.threats`: adversarial, R-contamination,
-uniform) have this form: they are stateless, read nothing but the truth the sensing pass holds,
-and the random ones draw from counter-based streams of the episode key and the step, which the
-simulator knows while it senses. The simulator applies a threat only while an adapter has set it
-(:meth:`~uas_sep_env.core.BatchedAirspace.sense_under`) and records which rows carry it, so
-the adapter knows whether its stage still has to run (:mod:`uas_sep_env.stages._in_sensing`).
+* :class:`SensingThreat`, the three degradation models (adversarial, R-contamination,
+  uniform): stateless, reading nothing but the truth the pass holds, their random draws from
+  counter-based streams of the episode key and the step; per-batch-row coefficients prepared
+  exactly as the post-hoc kernel prepares them;
+* :class:`AircraftThreat`, the per-aircraft models (:mod:`uas_sep_env.stages.threats._aircraft`):
+  before each pass the stage advances its state once to the pass's step (or restarts the rows
+  the pass restarts) and hands the pass a named record of per-aircraft errors
+  (:class:`~uas_sep_env.aircraft_kernel.AircraftErrors`).
+
+Either way the rows equal the post-hoc stage's bit for bit (``tests/stages/test_sensing_pass.py``,
+``tests/stages/test_aircraft_in_pass.py``).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any, ClassVar
 
 import numpy as np
 import torch
 
-__all__ = ["RowCoefficients", "SensingThreat", "HeadingDirections"]
+from uas_sep_env.aircraft_kernel import AircraftErrors
+
+__all__ = ["RowCoefficients", "SensingThreat", "AircraftThreat", "HeadingDirections"]
 
 
 class RowCoefficients:
@@ -109,6 +118,36 @@ class SensingThreat(RowCoefficients):
         alpha = _NO_ALPHA[self.dtype] if self.alpha is None else (self.alpha if index is None else self.alpha[index])
         base = _NO_DRAWS if self.salt is None else stream_base(self.salt)
         return _MODES[self.model], rates, base, self.kappa, alpha
+
+
+@dataclass(frozen=True, eq=False)
+class AircraftThreat:
+    """The kernel form of a per-aircraft threat model (:mod:`uas_sep_env.stages.threats._aircraft`):
+    before each sensing pass the stage advances its state once (or restarts it for the rows
+    the pass restarts) and hands the pass its per-aircraft errors, a named record
+    (:class:`~uas_sep_env.aircraft_kernel.AircraftErrors`) that the kernel applies as it
+    writes each pair (``rel_ij = rel~_ij + (e_j - e_i)``, each aircraft's shown velocity in
+    its own row and every observer's slot for it).
+
+    Attributes:
+        source: The stage that declared it.
+        num_rows: ``B``, the batch rows it covers.
+        dtype: The rows' dtype.
+        errors: ``errors(airspace, index, restarting)``: the record for the batch rows
+            ``index`` (all if ``None``) of ``airspace`` at its current step, after the stage's
+            state of those rows advanced to it (``restarting``: the pass starts their episodes,
+            so their state restarts instead). Called once per pass, before it.
+    """
+
+    model: ClassVar[str] = "aircraft"
+    source: object
+    num_rows: int
+    dtype: np.dtype
+    errors: Callable[[Any, np.ndarray | None, bool], AircraftErrors]
+
+    def matches(self, other: object) -> bool:
+        """The same form (a stage's form is one object, its parameters read every pass)."""
+        return other is self
 
 
 _ROWS = {"adversarial": 3, "contamination": 1, "uniform": 2}

@@ -8,7 +8,7 @@ from __future__ import annotations
 from typing import Any
 
 from uas_sep_env.sensing_filter import SensingFilter, SensingPlan
-from uas_sep_env.sensing_threat import SensingThreat
+from uas_sep_env.sensing_threat import AircraftThreat, SensingThreat
 
 from .base import ActionStage, ObservationStage, Stage
 
@@ -25,13 +25,16 @@ def _vouches(stage: Stage, form: str) -> bool:
     return False
 
 
-def threat_of(stage: Stage, airspace: Any | None) -> SensingThreat | None:
+def threat_of(stage: Stage, airspace: Any | None) -> SensingThreat | AircraftThreat | None:
     """``stage``'s sensing form for ``airspace`` (its rows, its dtype), or ``None`` where it
-    has none or the simulator cannot apply one (not the fused CPU kernel)."""
+    has none or the simulator cannot apply one (not the fused CPU kernel). A per-aircraft
+    model's form (:class:`~uas_sep_env.sensing_threat.AircraftThreat`) may publish Remote ID
+    quantities (the plan asks for them after the pass); the others publish nothing."""
     if (airspace is None or getattr(airspace, "kernel", None) != "fused" or not isinstance(stage, ObservationStage)
-            or stage.broadcast_fields or not _vouches(stage, "sensing_threat")):
+            or not _vouches(stage, "sensing_threat")):
         return None
-    return stage.sensing_threat(airspace.num_envs, airspace.dtype)
+    form = stage.sensing_threat(airspace.num_envs, airspace.dtype)
+    return form if isinstance(form, AircraftThreat) or not stage.broadcast_fields else None
 
 
 def filter_of(stage: Stage, airspace: Any | None) -> SensingFilter | None:
@@ -43,7 +46,7 @@ def filter_of(stage: Stage, airspace: Any | None) -> SensingFilter | None:
     return stage.sensing_filter(airspace.num_envs, airspace.dtype)
 
 
-def plan_of(previous: SensingPlan | None, threat: SensingThreat | None,
+def plan_of(previous: SensingPlan | None, threat: SensingThreat | AircraftThreat | None,
             filters: list[SensingFilter]) -> SensingPlan:
     """The plan of ``threat`` then ``filters``: ``previous`` itself while its parts are the
     same objects (the stages' cached forms; then matching it is an identity check)."""

@@ -187,6 +187,8 @@ class StagePlan:
                 if isinstance(stage, ActionStage):
                     slack, least = airspace.assessment(self._plan, k - (self._plan.threat is not None))
                     self._pending[k] = (active, None, Assessment(slack, {"min_barrier": least}))
+                elif isinstance(stage, ObservationStage) and stage.broadcast_fields:  # a per-aircraft model
+                    remote.update(stage.broadcast(env_context(airspace, rows, active, self.layouts[k])))
                 continue
             ctx = env_context(airspace, rows, active, self.layouts[k], remote_id=to_tensor_dict(
                 remote, tuple(active.shape), rows.device))

@@ -19,6 +19,20 @@ output of inner stages), so per-aircraft models compose.
 the once-per-step state advance (a stage may be called again at the same step, e.g. by a
 partial reset, without advancing), and the stream of random numbers keyed by
 ``(episode, stage, aircraft, axis, step)``.
+
+**In the sensing pass.** Every model whose errors do not depend on the rows
+(:meth:`AircraftErrorStage.runs_in_pass`) has a kernel form,
+:class:`~uas_sep_env.sensing_threat.AircraftThreat`: given to the simulator first in its
+stack (``BatchedAirspace(stages=StagePlan([...]))``, or an env's ``stages=[...]``), the plan
+picks it up, and before each sensing pass the simulator asks it for that pass's errors: the
+stage restarts the rows the pass restarts (reset, partial reset, vector autoreset), advances
+the other rows' state once to the new step, and hands the pass the per-aircraft record
+(:class:`~uas_sep_env.aircraft_kernel.AircraftErrors`), which the kernel applies as it writes
+each pair. By default the stage's own torch methods compute that record (before the pass,
+on the truth); a model whose advance is costly overrides :meth:`AircraftErrorStage._pass_kernel`
+with one call of its compiled advance in :mod:`uas_sep_env.aircraft_kernel`. The torch methods
+(:meth:`~AircraftErrorStage._restart`, ``_advance``, ``errors``, :func:`apply_aircraft_errors`)
+stay the reference the tests compare against.
 """
 
 from __future__ import annotations
@@ -26,18 +40,22 @@ from __future__ import annotations
 import math
 from typing import Any, ClassVar
 
+import numpy as np
 import torch
 
+from uas_sep_env import aircraft_kernel
+from uas_sep_env.aircraft_kernel import AircraftErrors
 from uas_sep_env.bounds import PAPER_BOUNDS, GNSSBounds
 from uas_sep_env.filters.params import Parameter, check_parameter, parameter_max
 from uas_sep_env.layout import ObservationLayout
 from uas_sep_env.rng import combine, normal, uniform
+from uas_sep_env.sensing_threat import AircraftThreat
 
 from ..base import ObservationStage
-from ..context import StageContext
+from ..context import StageContext, Truth
 
-__all__ = ["AircraftErrorStage", "apply_aircraft_errors", "row_value", "clip_norm", "wrap_angle",
-           "check_physical"]
+__all__ = ["AircraftErrorStage", "PassState", "apply_aircraft_errors", "row_value", "row_array", "clip_norm",
+           "wrap_angle", "check_physical"]
 
 
 def check_physical(value: Any, name: str, low: float, high: float, unit: str,
@@ -59,6 +77,19 @@ def row_value(value: Parameter, ctx: StageContext, trailing: int = 1) -> Paramet
     return value.expand(ctx.batch).reshape(ctx.batch, *([1] * trailing))
 
 
+def row_array(value: Parameter, scale: float, rows: int, dtype: torch.dtype) -> np.ndarray:
+    """``(rows,)`` ``value * scale`` (a number or per-row ``(B,)`` tensor) rounded to ``dtype``
+    as the torch reference rounds it (a tensor times a number in ``dtype``; a number times a
+    number in float64, rounded when it meets a ``dtype`` tensor)."""
+    if isinstance(value, torch.Tensor):
+        product = value.to(dtype=dtype) * scale
+        return np.ascontiguousarray(product.expand(rows).numpy())
+    return np.full(rows, value * scale, dtype=_NUMPY_DTYPES[dtype])
+
+
+_NUMPY_DTYPES = {torch.float32: np.dtype(np.float32), torch.float64: np.dtype(np.float64)}
+
+
 def wrap_angle(angle: torch.Tensor) -> torch.Tensor:
     """Angles wrapped to ``[-pi, pi)``."""
     return torch.remainder(angle + math.pi, 2.0 * math.pi) - math.pi
@@ -70,6 +101,31 @@ def clip_norm(vector: torch.Tensor, limit: Parameter) -> torch.Tensor:
     lim = limit.unsqueeze(-1) if isinstance(limit, torch.Tensor) and limit.ndim > 0 else limit
     scale = torch.where(norm > lim, lim / norm.clamp_min(1e-12), torch.ones_like(norm))
     return vector * scale
+
+
+def shown_velocity(speed: torch.Tensor, heading: torch.Tensor, heading_error: torch.Tensor | None = None,
+                   speed_error: torch.Tensor | None = None, velocity_error: torch.Tensor | None = None
+                   ) -> tuple[torch.Tensor, torch.Tensor]:
+    """The speed and heading an aircraft shows (elementwise, shapes ``(...)``, ``velocity_error``
+    ``(..., 2)``): its heading turned by ``heading_error`` (rad, wrapped), its speed changed by
+    ``speed_error`` (m/s), then ``velocity_error`` (m/s) added to its velocity vector.
+
+    Trigonometry in float64, rounded back: CPU kernels of sin/cos/atan2 differ in the last bit
+    between their vectorised body and scalar tail, so a float32 result would depend on how many
+    values a batch holds (single env != vector env row)."""
+    dtype = speed.dtype
+    speed, heading = speed.double(), heading.double()
+    if heading_error is not None:
+        heading = wrap_angle(heading + heading_error.double())
+    if speed_error is not None:
+        speed = speed + speed_error.double()
+    if velocity_error is not None:
+        u = velocity_error.double()
+        east = speed * torch.cos(heading) + u[..., 0]
+        north = speed * torch.sin(heading) + u[..., 1]
+        speed = torch.hypot(east, north)
+        heading = torch.atan2(north, east)
+    return speed.to(dtype), heading.to(dtype).clamp(-math.pi, math.pi)
 
 
 def apply_aircraft_errors(ctx: StageContext, position_error: torch.Tensor | None = None,
@@ -116,22 +172,13 @@ def apply_aircraft_errors(ctx: StageContext, position_error: torch.Tensor | None
 
     def perturb(speed: torch.Tensor, heading: torch.Tensor, index: torch.Tensor
                 ) -> tuple[torch.Tensor, torch.Tensor]:
-        # Trigonometry in float64, rounded back: CPU kernels of sin/cos/atan2 differ in the
-        # last bit between their vectorised body and scalar tail, so a float32 result would
-        # depend on how many pairs a batch holds (single env != vector env row).
-        dtype = speed.dtype
-        speed, heading = speed.double(), heading.double()
-        if heading_error is not None:
-            heading = wrap_angle(heading + heading_error.reshape(-1).index_select(0, index).double())
-        if speed_error is not None:
-            speed = speed + speed_error.reshape(-1).index_select(0, index).double()
-        if velocity_error is not None:
-            u = velocity_error.reshape(-1, 2).index_select(0, index).double()
-            east = speed * torch.cos(heading) + u[:, 0]
-            north = speed * torch.sin(heading) + u[:, 1]
-            speed = torch.hypot(east, north)
-            heading = torch.atan2(north, east)
-        return speed.to(dtype), heading.to(dtype).clamp(-math.pi, math.pi)
+        def pick(error: torch.Tensor | None, width: int = 1) -> torch.Tensor | None:
+            if error is None:
+                return None
+            flat = error.reshape(-1, width) if width > 1 else error.reshape(-1)
+            return flat.index_select(0, index)
+
+        return shown_velocity(speed, heading, pick(heading_error), pick(speed_error), pick(velocity_error, 2))
 
     # Intruder slots: j's broadcast velocity.
     s, h = perturb(out[row, column("speed")], out[row, column("heading")], j_flat)
@@ -144,6 +191,45 @@ def apply_aircraft_errors(ctx: StageContext, position_error: torch.Tensor | None
     out = out.index_put((flying, torch.full_like(flying, cs)), s)
     out = out.index_put((flying, torch.full_like(flying, ch)), h)
     return out.reshape(b, n, f)
+
+
+class PassState:
+    """What a per-aircraft model keeps for the sensing pass, as NumPy arrays of ``B`` rows of
+    ``N`` slots: ``last_step`` ``(B,)`` the step the state describes, ``started`` ``(B,)``
+    rows restarted at least once, ``arrays`` the model's state by the names of its tensors
+    (which are views of them), ``scratch`` what else its advance keeps, ``errors``, the
+    record the pass applies (reused every pass), and ``truth``, the simulator's ``(position
+    (B, N, 2), speed, heading, active)`` at the pass's step (set before each call of the
+    model's kernel)."""
+
+    def __init__(self, rows: int, aircraft: int, dtype: np.dtype, shows_velocity: bool,
+                 shifts_position: bool = True) -> None:
+        self.last_step = np.zeros(rows, np.int64)
+        self.started = np.zeros(rows, bool)
+        self.every_row = np.ones(rows, bool)
+        self.truth: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+        # velocity errors a compiled advance leaves for the reference's trigonometry
+        self.pending = (np.zeros((rows, aircraft, 2), dtype), np.zeros((rows, aircraft), bool))
+        self.arrays: dict[str, np.ndarray] = {}  # the model's state, by its tensors' names
+        self.scratch: dict[str, np.ndarray] = {}  # what a compiled advance keeps besides (draws, caches)
+        self.errors = AircraftErrors(np.zeros((rows, aircraft, 2), dtype), np.zeros((rows, aircraft), dtype),
+                                     np.zeros((rows, aircraft), dtype), shifts_position, shows_velocity)
+
+    def show_pending(self) -> None:
+        """The shown velocity of the aircraft a compiled advance left in :attr:`pending`, by
+        the reference's function (:func:`shown_velocity`, torch), into :attr:`errors`."""
+        needs = self.pending[1].reshape(-1)
+        index = np.flatnonzero(needs)
+        if index.size == 0:
+            return
+        assert self.truth is not None
+        picked = torch.from_numpy(index)
+        speed, heading = (torch.from_numpy(x.reshape(-1)).index_select(0, picked) for x in self.truth[1:3])
+        error = torch.from_numpy(self.pending[0].reshape(-1, 2)).index_select(0, picked)
+        shown_speed, shown_heading = shown_velocity(speed, heading, velocity_error=error)
+        self.errors.speed_mps.reshape(-1)[index] = shown_speed.numpy()
+        self.errors.heading_rad.reshape(-1)[index] = shown_heading.numpy()
+        needs[index] = False
 
 
 class AircraftErrorStage(ObservationStage):
@@ -216,6 +302,12 @@ class AircraftErrorStage(ObservationStage):
         self._restart(rows, ctx)
 
     def transform(self, ctx: StageContext) -> torch.Tensor:
+        self.advance(ctx)
+        return apply_aircraft_errors(ctx, **self.errors(ctx))
+
+    def advance(self, ctx: StageContext) -> None:
+        """Advance the state once to ``ctx.step`` (the rows of ``ctx.rows``; a row already
+        there stays), starting it first if no reset did."""
         if self.last_step is None:  # used without a reset (e.g. a foreign driver): start now
             self.reset(torch.ones(ctx.batch, dtype=torch.bool, device=ctx.device), ctx)
         assert self.last_step is not None
@@ -226,7 +318,6 @@ class AircraftErrorStage(ObservationStage):
         if bool(moving.any()):
             self._advance(moving, (step - self.last_step).to(ctx.observation.dtype), ctx)
             self.last_step = torch.where(moving, step, self.last_step)
-        return apply_aircraft_errors(ctx, **self.errors(ctx))
 
     def _allocate(self, ctx: StageContext) -> None:
         """Create the ``(B, N, ...)`` state tensors (called when the batch size changes)."""
@@ -239,6 +330,103 @@ class AircraftErrorStage(ObservationStage):
 
     def errors(self, ctx: StageContext) -> dict[str, torch.Tensor]:
         raise NotImplementedError
+
+    # ------------------------------------------------------------------ in the sensing pass
+    def sensing_threat(self, num_rows: int, dtype: torch.dtype) -> AircraftThreat | None:
+        """This model's kernel form (module docstring) for ``num_rows`` rows in ``dtype``;
+        ``None`` where it has none (errors that read the rows, numba missing, or an intensity
+        that requires a gradient or lives off the CPU: then it runs in torch after the pass)."""
+        R = self.R
+        if (not aircraft_kernel.AVAILABLE or not self.runs_in_pass()
+                or (isinstance(R, torch.Tensor) and (R.requires_grad or R.device.type != "cpu"))):
+            return None
+        np_dtype = torch.empty(0, dtype=dtype).numpy().dtype
+        form = self.__dict__.get("_form")
+        if form is None or form.num_rows != num_rows or form.dtype != np_dtype:
+            form = self._form = AircraftThreat(self, num_rows, np_dtype, self._pass_errors)
+        return form
+
+    def runs_in_pass(self) -> bool:
+        """Whether this model, with its settings, can give the pass its errors before the pass:
+        its ``_restart`` / ``_advance`` / ``errors`` read the truth, the step and the keys, not
+        the rows (before the pass their context has rows of no columns, so a read fails loudly);
+        a model that reads ``ctx.pairs()`` or ``ctx.observation`` returns ``False``."""
+        return True
+
+    def _pass_errors(self, airspace: Any, index: np.ndarray | None, restarting: bool) -> AircraftErrors:
+        """The pass's record for the batch rows ``index`` of ``airspace`` (see
+        :class:`~uas_sep_env.sensing_threat.AircraftThreat`)."""
+        b, n = airspace.num_envs, airspace.n_flights
+        state = self.__dict__.get("_pass")
+        if state is None or state.errors.speed_mps.shape != (b, n):
+            dtype = torch.empty(0, dtype=airspace.dtype).numpy().dtype
+            state = self._pass = self._pass_allocate(b, n, dtype)
+        rows = state.every_row if index is None else np.isin(np.arange(b), index)
+        restart = rows.copy() if restarting else rows & ~state.started
+        step = airspace.time_s.numpy().astype(np.int64)
+        moving = rows & ~restart & (step > state.last_step)
+        if restart.any() or moving.any() or index is None:
+            ctx = _pass_context(airspace, self.layout)
+            state.truth = (airspace.position_m.numpy(), airspace.speed_mps.numpy(), airspace.heading_rad.numpy(),
+                           airspace.active.numpy())
+            self._pass_kernel(ctx, state, restart, moving, step)
+            state.started |= restart
+        out = state.errors
+        if index is None:
+            return out
+        return AircraftErrors(out.position_error_m[index], out.speed_mps[index], out.heading_rad[index],
+                              out.shifts_position, out.shows_velocity)
+
+    def _pass_allocate(self, rows: int, aircraft: int, dtype: np.dtype) -> PassState:
+        """The pass state of ``rows`` x ``aircraft`` slots (a model with a compiled advance
+        makes its state tensors views of its arrays)."""
+        return PassState(rows, aircraft, dtype, shows_velocity=True)
+
+    def _restart_into(self, ctx: StageContext, state: PassState, restart: np.ndarray) -> None:
+        """Restart the rows ``restart`` by the reference (:meth:`reset`: its draws, in torch; rare)
+        and mirror its state tensors (:meth:`_pass_views`) into ``state.arrays``, which a
+        compiled advance then moves on."""
+        if not restart.any():
+            return
+        self.reset(torch.from_numpy(restart), ctx)
+        for name in state.arrays:
+            np.copyto(state.arrays[name], getattr(self, name).numpy())
+        self._pass_views(state)
+
+    def _pass_views(self, state: PassState) -> None:
+        """Make the state tensors views of the pass's arrays of the same names (after they are
+        made, and after a copy: a copied tensor does not share its array's memory)."""
+        for name in state.arrays:
+            if getattr(self, name, None) is not None:
+                setattr(self, name, torch.from_numpy(state.arrays[name]))
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        if state.get("_pass") is not None:
+            self._pass_views(state["_pass"])
+
+    def _pass_kernel(self, ctx: StageContext, state: PassState, restart: np.ndarray, moving: np.ndarray,
+                     step: np.ndarray) -> None:
+        """Restart the rows ``restart``, advance the rows ``moving`` to ``step`` (``(B,)``
+        bool / int64) and write every row's errors into ``state.errors``. This default runs
+        the torch reference (:meth:`reset`, :meth:`advance`, :meth:`errors`, per-aircraft
+        :func:`shown_velocity`); a model overrides it with one call of its compiled advance."""
+        if restart.any():
+            self.reset(torch.from_numpy(restart), ctx)
+        ctx.rows = torch.from_numpy(restart | moving)
+        self.advance(ctx)
+        errors = self.errors(ctx)
+        out = state.errors
+        position = errors.get("position_error")
+        if position is not None:
+            out.position_error_m[...] = position.detach().numpy()
+        velocity = {k: errors.get(k) for k in ("heading_error", "speed_error", "velocity_error")}
+        moved = any(v is not None for v in velocity.values())
+        if moved:
+            truth = ctx.require_truth("a per-aircraft threat model")
+            speed, heading = shown_velocity(truth.speed_mps, truth.heading_rad, *velocity.values())
+            out.speed_mps[...], out.heading_rad[...] = speed.numpy(), heading.numpy()
+        state.errors = out._replace(shifts_position=position is not None, shows_velocity=moved)
 
     # ------------------------------------------------------------------ helpers
     @staticmethod
@@ -253,3 +441,12 @@ class AircraftErrorStage(ObservationStage):
             return None
         truth = ctx.require_truth("a zone-aware threat model")
         return ctx.zones.intensity(truth.position_m.to(ctx.device, ctx.observation.dtype))
+
+
+def _pass_context(airspace: Any, layout: ObservationLayout) -> StageContext:
+    """The context a model's state advance reads before a pass: the truth at the pass's step,
+    episode keys, zones; no rows yet (``observation`` is ``(B, N, 0)``: its shape and dtype)."""
+    rows = airspace.observation.new_empty((airspace.num_envs, airspace.n_flights, 0))
+    return StageContext(rows, airspace.active, layout, episode_key=airspace.episode_keys(),
+                        step=lambda: airspace.time_s.to(torch.long), truth=lambda: Truth.of(airspace),
+                        zones=airspace.zone_map())

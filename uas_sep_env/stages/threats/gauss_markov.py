@@ -4,15 +4,18 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
 import torch
 
+from uas_sep_env import aircraft_kernel
 from uas_sep_env.bounds import PAPER_BOUNDS, GNSSBounds
 from uas_sep_env.layout import ObservationLayout
+from uas_sep_env.rng import box_muller_of
 
 from ..base import Margins
 from ..context import StageContext
 from ..registry import register_stage
-from ._aircraft import AircraftErrorStage, check_physical, clip_norm, row_value
+from ._aircraft import AircraftErrorStage, PassState, check_physical, clip_norm, row_array, row_value
 
 __all__ = ["GaussMarkovBias"]
 
@@ -71,14 +74,59 @@ class GaussMarkovBias(AircraftErrorStage):
 
     def _sigma(self, ctx: StageContext) -> torch.Tensor:
         """``(B, N, 4)`` stationary sigma of each component now."""
+        sigma = self._sigma_rows(ctx).expand(ctx.batch, ctx.num_aircraft, 4)
+        factor = self._zone_factor(ctx)
+        if factor is not None:
+            sigma = sigma * factor.unsqueeze(-1)
+        return sigma
+
+    def _sigma_rows(self, ctx: StageContext) -> torch.Tensor:
+        """``(B or 1, 1, 4)`` ``R sigma`` of each component (before zones)."""
         R = row_value(self.R, ctx, 2)
         unit = ctx.observation.new_tensor([self.sigma_m, self.sigma_m, self.sigma_speed_mps,
                                            self.sigma_speed_mps]).view(1, 1, 4)
-        sigma = (R * unit).expand(ctx.batch, ctx.num_aircraft, 4)
+        return R * unit
+
+    def _zone_factor(self, ctx: StageContext) -> torch.Tensor | None:
+        """``(B, N)`` ``1 + zone_gain I(p)`` at the true positions, ``None`` without zones."""
         zones = self.zone_intensity(ctx) if self.zone_gain > 0 else None
-        if zones is not None:
-            sigma = sigma * (1.0 + self.zone_gain * zones).unsqueeze(-1)
-        return sigma
+        return None if zones is None else 1.0 + self.zone_gain * zones
+
+    # ------------------------------------------------------------------ in the sensing pass
+    def runs_in_pass(self) -> bool:
+        return True
+
+    def _pass_allocate(self, rows: int, aircraft: int, dtype: np.dtype) -> PassState:
+        state = PassState(rows, aircraft, dtype, shows_velocity=self.sigma_speed_mps > 0)
+        state.arrays["state"] = np.zeros((rows, aircraft, 4), dtype)  # the process, advanced in place
+        axes = 4 if self.sigma_speed_mps > 0 else 2  # without a velocity sigma its components stay 0
+        state.scratch["uniforms"] = np.zeros((2, rows, aircraft, axes))
+        state.scratch["prefix"] = np.zeros((rows, aircraft, axes), np.uint64)
+        self._pass_views(state)
+        return state
+
+    def _pass_views(self, state: PassState) -> None:
+        self.state = torch.from_numpy(state.arrays["state"])
+
+    def _pass_kernel(self, ctx: StageContext, state: PassState, restart: np.ndarray, moving: np.ndarray,
+                     step: np.ndarray) -> None:
+        b, dtype = ctx.batch, ctx.observation.dtype
+        uniforms = state.scratch["uniforms"]
+        aircraft_kernel.gauss_markov_uniforms(restart, moving, step, ctx.episode_key.numpy(), self.stream_salt,
+                                              state.scratch["prefix"], uniforms)
+        noise = box_muller_of(*torch.from_numpy(uniforms), dtype).numpy()  # the reference's normals
+        sigma = np.ascontiguousarray(self._sigma_rows(ctx).expand(b, 1, 4).reshape(b, 4).numpy())
+        factor = self._zone_factor(ctx)
+        assert state.truth is not None
+        _, speed, heading, _ = state.truth
+        aircraft_kernel.gauss_markov_rows(
+            state.arrays["state"], noise, restart, moving, step, state.last_step,
+            *self._pass_decay(state, step, dtype), sigma,
+            np.zeros((0, 0), sigma.dtype) if factor is None else factor.numpy(),
+            row_array(self.R, self.bounds.kappa_pos_m, b, dtype),
+            row_array(self.R, self.bounds.kappa_speed_mps, b, dtype),
+            not isinstance(self.R, torch.Tensor), (speed, heading), state.errors, state.pending)
+        state.show_pending()
 
     def _allocate(self, ctx: StageContext) -> None:
         self.state = ctx.observation.new_zeros(ctx.batch, ctx.num_aircraft, 4)
@@ -92,16 +140,34 @@ class GaussMarkovBias(AircraftErrorStage):
         assert self.state is not None and ctx.step is not None
         # float64 exp/sqrt, rounded: the result must not depend on the batch size (see
         # apply_aircraft_errors)
-        phi64 = torch.exp(-dt_s.double() / self.tau_s)
-        phi = phi64.to(self.state.dtype).view(-1, 1, 1)
-        gain = torch.sqrt(1.0 - phi64 * phi64).to(self.state.dtype).view(-1, 1, 1)
+        phi, gain = self._decay(dt_s)
+        phi, gain = phi.view(-1, 1, 1), gain.view(-1, 1, 1)
         noise = self.draw_normal(ctx, ctx.step.view(-1, 1, 1), axes=4)
         new = phi * self.state + self._sigma(ctx) * gain * noise
         self.state = self.masked(rows, new, self.state)
 
+    def _decay(self, dt_s: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(phi, sqrt(1 - phi^2))`` of ``(B,)`` steps ``dt_s`` (s), ``phi = exp(-dt / tau_s)``,
+        in ``dt_s``'s dtype."""
+        phi64 = torch.exp(-dt_s.double() / self.tau_s)
+        return phi64.to(dt_s.dtype), torch.sqrt(1.0 - phi64 * phi64).to(dt_s.dtype)
+
+    def _pass_decay(self, state: PassState, step: np.ndarray, dtype: torch.dtype) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`_decay` of each row's step since its state (``(B,)`` arrays; elementwise,
+        so each row's value is the reference's; the usual one-second step is computed once)."""
+        dt = torch.from_numpy(step - state.last_step).to(dtype)
+        unit = bool((dt == 1).all())
+        if unit and "unit_decay" in state.scratch:
+            return state.scratch["unit_decay"][0], state.scratch["unit_decay"][1]
+        phi, gain = (x.numpy() for x in self._decay(dt))
+        if unit:
+            state.scratch["unit_decay"] = np.stack([phi, gain])
+        return phi, gain
+
     def broadcast(self, ctx: StageContext) -> dict[str, torch.Tensor]:
         bound = row_value(self.R, ctx) * self.bounds.kappa_pos_m
-        return {"accuracy_m": torch.minimum(2.0 * self._sigma(ctx)[..., 0], bound + 0.0 * self._sigma(ctx)[..., 0])}
+        sigma = self._sigma(ctx)[..., 0]
+        return {"accuracy_m": torch.minimum(2.0 * sigma, bound + 0.0 * sigma)}
 
     def errors(self, ctx: StageContext) -> dict[str, torch.Tensor]:
         assert self.state is not None

@@ -31,7 +31,7 @@ from collections.abc import Callable
 
 import numpy as np
 import torch
-from stack_step_cost import measure
+from stack_step_cost import measure, print_paired
 from torchrl.envs import TransformedEnv
 
 from uas_sep_env import UASSepTorchEnv
@@ -140,19 +140,14 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     samples = measure(args.batch, args.warmup, args.rounds, args.steps, STACKS)
-    bare = samples["bare env"]
     print(f"torch {torch.__version__}, {args.threads} thread(s), B = {args.batch}, {args.rounds} rounds x "
           f"{args.steps} steps after {args.warmup} warm-up steps (hold codes)")
-    print(f"{'whole step':40s} {'min ms':>8s} {'median':>8s} {'paired +ms':>11s} {'paired %':>9s}")
-    for name, times in samples.items():
-        paired = statistics.median(t - b for t, b in zip(times, bare, strict=True))
-        share = 100.0 * paired / statistics.median(bare)
-        print(f"{name:40s} {min(times):8.3f} {statistics.median(times):8.3f} {paired:+11.3f} {share:+8.1f}%")
+    print_paired(samples, width=40, title="whole step")
     ctx, hold = dense_rows(args.batch, args.warmup)
     pairs = int(ctx.slot_index.row.shape[0])
     print(f"\nparts of one assessment, Q = {pairs} pairs ({args.rounds} rounds x {args.calls} calls, median)")
     print(f"{'part':40s} {'median ms':>10s} {'min ms':>8s} {'% of bare step':>15s}")
-    bare_step = statistics.median(bare)
+    bare_step = statistics.median(samples["bare env"])
     for name, times in time_parts(parts(ctx, hold), args.rounds, args.calls).items():
         median = statistics.median(times)
         print(f"{name:40s} {median:10.3f} {min(times):8.3f} {100.0 * median / bare_step:14.1f}%")

@@ -23,6 +23,7 @@ import argparse
 import statistics
 import time
 from collections.abc import Callable
+from typing import Any
 
 import torch
 from torchrl.envs import Compose, Transform, TransformedEnv
@@ -74,17 +75,24 @@ def measure(batch: int, warmup: int, rounds: int, steps: int,
                                                stages=_stages_of(STACKS[name]()))
            for name in (stacks if given else ())}
     envs.update(own)
+    return paired_rounds(envs, batch, warmup, rounds, steps)
+
+
+def paired_rounds(envs: dict[str, Any], batch: int, warmup: int, rounds: int, steps: int) -> dict[str, list[float]]:
+    """Fly every env (the first the bare one) ``warmup`` hold steps into dense traffic, then
+    step them in alternation, ``steps`` sustained steps each per round, the order rotating
+    every round; per-round mean step times (ms) by name."""
     tds = {name: env.reset() for name, env in envs.items()}
-    hold = torch.ones(batch, envs["bare env"].n_flights, dtype=torch.long)
-    for name in envs:
-        td = tds[name]
-        for _ in range(warmup):
-            td[ACTION_KEY] = hold
-            td = envs[name].step(td)["next"]
-        tds[name] = td
+    hold = torch.ones(batch, next(iter(envs.values())).n_flights, dtype=torch.long)
     names = list(envs)
     samples: dict[str, list[float]] = {name: [] for name in names}
     with torch.inference_mode():
+        for name in names:
+            td = tds[name]
+            for _ in range(warmup):
+                td[ACTION_KEY] = hold
+                td = envs[name].step(td)["next"]
+            tds[name] = td
         for r in range(rounds):
             for name in names[r % len(names):] + names[:r % len(names)]:
                 start = time.perf_counter()
@@ -94,6 +102,17 @@ def measure(batch: int, warmup: int, rounds: int, steps: int,
                     tds[name] = envs[name].step(current)["next"]
                 samples[name].append(1e3 * (time.perf_counter() - start) / steps)
     return samples
+
+
+def print_paired(samples: dict[str, list[float]], width: int = 52, title: str = "configuration") -> None:
+    """Each configuration's minimum and median step time and the median over rounds of its
+    difference with the bare env's (the first) round, in ms and as a share of the bare step."""
+    bare = next(iter(samples.values()))
+    print(f"{title:{width}s} {'min ms':>8s} {'median':>8s} {'paired +ms':>11s} {'paired %':>9s}")
+    for name, times in samples.items():
+        paired = statistics.median(t - b for t, b in zip(times, bare, strict=True))
+        share = 100.0 * paired / statistics.median(bare)
+        print(f"{name:{width}s} {min(times):8.3f} {statistics.median(times):8.3f} {paired:+11.3f} {share:+8.1f}%")
 
 
 def main() -> None:
@@ -114,14 +133,9 @@ def main() -> None:
         parser.error(f"unknown --stacks {unknown}; choose from {list(STACKS)}")
     torch.set_num_threads(args.threads)
     samples = measure(args.batch, args.warmup, args.rounds, args.steps, stacks, args.given)
-    bare = samples["bare env"]
     print(f"torch {torch.__version__}, {args.threads} thread(s), B = {args.batch}, {args.rounds} rounds x "
           f"{args.steps} steps after {args.warmup} warm-up steps")
-    print(f"{'configuration':52s} {'min ms':>8s} {'median':>8s} {'paired +ms':>11s} {'paired %':>9s}")
-    for name, times in samples.items():
-        paired = statistics.median(t - b for t, b in zip(times, bare, strict=True))
-        share = 100.0 * paired / statistics.median(bare)
-        print(f"{name:52s} {min(times):8.3f} {statistics.median(times):8.3f} {paired:+11.3f} {share:+8.1f}%")
+    print_paired(samples)
 
 
 if __name__ == "__main__":

@@ -21,16 +21,14 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import statistics
-import time
 from collections.abc import Callable
 from typing import Any
 
 import torch
+from stack_step_cost import paired_rounds, print_paired
 from torchrl.envs import Compose, Transform, TransformedEnv
 
 from uas_sep_env import UASSepTorchEnv
-from uas_sep_env.keys import ACTION_KEY
 from uas_sep_env.stages import ObservationStage, make_threat
 from uas_sep_env.stages.torchrl import StageTransform
 
@@ -66,27 +64,7 @@ def measure(batch: int, warmup: int, rounds: int, steps: int, models: tuple[str,
         if post_hoc:
             base = UASSepTorchEnv(num_envs=batch, seed=0, validate_actions=False)
             envs[f"{name} [post hoc]"] = TransformedEnv(base, Compose(PassThrough(), StageTransform(MODELS[name]())))
-    hold = torch.ones(batch, envs["bare env"].n_flights, dtype=torch.long)
-    tds = {}
-    with torch.inference_mode():
-        for name, env in envs.items():
-            td = env.reset()
-            for _ in range(warmup):
-                td[ACTION_KEY] = hold
-                td = env.step(td)["next"]
-            tds[name] = td
-        names = list(envs)
-        samples: dict[str, list[float]] = {name: [] for name in names}
-        for r in range(rounds):
-            for name in names[r % len(names):] + names[:r % len(names)]:
-                env, td = envs[name], tds[name]
-                start = time.perf_counter()
-                for _ in range(steps):
-                    td[ACTION_KEY] = hold
-                    td = env.step(td)["next"]
-                samples[name].append(1e3 * (time.perf_counter() - start) / steps)
-                tds[name] = td
-    return samples
+    return paired_rounds(envs, batch, warmup, rounds, steps)
 
 
 def main() -> None:
@@ -105,14 +83,9 @@ def main() -> None:
         parser.error(f"unknown --models {unknown}; choose from {list(MODELS)}")
     torch.set_num_threads(args.threads)
     samples = measure(args.batch, args.warmup, args.rounds, args.steps, models, args.post_hoc)
-    bare = samples["bare env"]
     print(f"torch {torch.__version__}, {args.threads} thread(s), B = {args.batch}, {args.rounds} rounds x "
           f"{args.steps} sustained steps after {args.warmup} warm-up steps")
-    print(f"{'configuration':36s} {'median ms':>10s} {'paired +ms':>11s} {'paired %':>9s}")
-    for name, times in samples.items():
-        paired = statistics.median(t - b for t, b in zip(times, bare, strict=True))
-        share = 100.0 * paired / statistics.median(bare)
-        print(f"{name:36s} {statistics.median(times):10.3f} {paired:+11.3f} {share:+8.1f}%")
+    print_paired(samples, width=36)
 
 
 if __name__ == "__main__":

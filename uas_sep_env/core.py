@@ -29,7 +29,7 @@ from uas_sep_env.cost import CostFunction, NMACCost
 from uas_sep_env.dynamics import action_to_speed_change, next_speed
 from uas_sep_env.filters import pair_kernel
 from uas_sep_env.filters.pairs import SlotIndex
-from uas_sep_env.host_state import HostBacked, assign, host_array, host_arrays, set_host_arrays
+from uas_sep_env.host_state import HostBacked, assign, host_array, host_arrays, picklable_state, set_host_arrays
 from uas_sep_env.layout import ObservationLayout
 from uas_sep_env.planned_sensing import PlannedSensing
 from uas_sep_env.reward import RewardFunction, SeparationReward, StepOutcome, check_per_aircraft_function
@@ -282,6 +282,9 @@ class BatchedAirspace:
         self.stages = stages
         if stages is not None:
             stages.attach(self)
+
+    def __getstate__(self) -> dict[str, Any]:
+        return picklable_state(self.__dict__)
 
     # ------------------------------------------------------------------ state
     def _allocate(self) -> None:

@@ -16,7 +16,8 @@ from typing import Any
 import numpy as np
 import torch
 
-__all__ = ["HostBacked", "assign", "host_array", "host_arrays", "set_host_array", "set_host_arrays", "tensor_of"]
+__all__ = ["HostBacked", "assign", "host_array", "host_arrays", "set_host_array", "set_host_arrays", "tensor_of",
+           "picklable_state"]
 
 _ARRAY_PREFIX = "_host_array_"
 
@@ -51,6 +52,18 @@ class HostBacked:
         state = obj.__dict__
         state[self.name] = value
         state[self.array_key] = None
+
+
+def picklable_state(state: dict[str, Any]) -> dict[str, Any]:
+    """A copy of an object's ``__dict__`` for pickling: each :class:`HostBacked` attribute kept
+    on one side only (its tensor where it has one, else its array), since pickling both would
+    unpickle two copies that no longer share memory (the kernels would advance one and the
+    readers see the other)."""
+    out = dict(state)
+    for key in state:
+        if key.startswith(_ARRAY_PREFIX) and out.get(key[len(_ARRAY_PREFIX):]) is not None:
+            out[key] = None
+    return out
 
 
 def tensor_of(array: np.ndarray) -> torch.Tensor:

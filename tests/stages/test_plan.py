@@ -338,13 +338,26 @@ def test_a_wrapper_hands_its_stage_once_and_the_env_below_is_the_stacks() -> Non
 
 def test_a_handed_plan_pickles() -> None:
     """A TorchRL env whose transforms handed their stages (the plan holds a weak reference to
-    its owner) pickles; the copy's transforms hold the copy's plan and it steps."""
+    its owner) pickles; the copy's transforms hold the copy's plan and it continues exactly
+    as the original (the simulator's host arrays and tensors share memory again)."""
     import pickle
 
     env = TransformedEnv(UASSepTorchEnv(2, scenario=SHORT, seed=1),
                          Compose(StageTransform(make_threat("adversarial", R=0.6)),
                                  StageTransform(make_filter("action", R_max=0.5))))
-    env.rollout(3)
+    td = env.reset()
+    for _ in range(3):
+        td[ACTION_KEY] = torch.ones(2, SHORT.n_flights, dtype=torch.long)
+        td = env.step(td)["next"]
     copy = pickle.loads(pickle.dumps(env))
     assert copy.transform[0].plan is copy.base_env.airspace.stages is not env.base_env.airspace.stages
-    assert copy.rollout(5).batch_size == (2, 5)
+    runs = []
+    for e, t in ((env, td), (copy, td.clone())):
+        rows = []
+        for _ in range(10):
+            t[ACTION_KEY] = torch.full((2, SHORT.n_flights), 2, dtype=torch.long)
+            t = e.step(t)["next"]
+            rows.append(t[OBSERVATION_KEY].clone())
+        runs.append(torch.stack(rows))
+    assert torch.equal(*runs)
+    assert torch.equal(copy.base_env.airspace.time_s, env.base_env.airspace.time_s)

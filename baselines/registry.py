@@ -77,10 +77,15 @@ def _shipped(file_name: str) -> Callable[[ObservationLayout, int, bool], Any]:
     return build
 
 
-def _benchmarl(layout: ObservationLayout) -> Any:
-    from uas_sep_env.benchmarl import load_shipped_policy
+# Loaders of the adapters' own formats, named as entry points (``module:attribute``, imported
+# on first use, as Gymnasium's registry names its env classes): the registry is data in the
+# policies layer and imports no adapter.
+_SHIPPED_BENCHMARL = "uas_sep_env.benchmarl:load_shipped_policy"
+_SB3_ZIP = "uas_sep_env.sb3_policy:load_sb3_policy"
 
-    return load_shipped_policy(layout)
+
+def _benchmarl(layout: ObservationLayout) -> Any:
+    return _attribute(_SHIPPED_BENCHMARL)(layout)
 
 
 POLICIES: dict[str, PolicyEntry] = {
@@ -264,9 +269,7 @@ def make_policy(spec: str, layout: ObservationLayout, *, seed: int = 0, sample: 
 
         return PPOPolicy.load(path, layout=layout, deterministic=not sample, seed=seed)
     if path.suffix == ".zip":
-        from uas_sep_env.sb3_policy import load_sb3_policy
-
-        return load_sb3_policy(path, layout, deterministic=not sample, seed=seed, trust_pickle=trust_pickle)
+        return _attribute(_SB3_ZIP)(path, layout, deterministic=not sample, seed=seed, trust_pickle=trust_pickle)
     if ":" in spec:
         return _import(spec, seed, sample)
     raise ValueError(f"unknown policy {spec!r}; choose a registered name {policy_names()}, a .pt PPO "

@@ -25,12 +25,11 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
                  "scenario_generator", "scenarios", "reward", "cost", "host_state", "buffers", "schedule",
                  "filters.params", "filters.pairs", "filters.barrier", "filters.pair_kernel")),
     ("simulator", ("core", "sensing", "safety", "planned_sensing", "sensing_threat", "sensing_filter")),
-    ("policies", ("baselines",)),
+    ("policies", ("baselines",)),  # the policy registry included: its adapters' loaders are entry points
     ("filters/stages", ("filters", "stages")),
     ("adapters", ("envs", "registration", "wrappers", "scaling", "render", "pettingzoo", "sb3", "sb3_agents",
                   "sb3_policy", "sb3_zip", "vector_layers", "supersuit", "rllib", "benchmarl",
                   "_benchmarl_task", "checkpoints")),
-    ("policy registry", ("baselines.registry",)),
     ("evaluation", ("evaluation",)),
     ("training", ("training",)),
     ("experiments", ("experiments",)),
@@ -47,11 +46,7 @@ FACADES = {"uas_sep_env.filters": "re-exports the standalone filters and TorchRL
 """Package ``__init__`` modules whose lazy names re-export a higher layer for users: exempt
 from the layer rule (their imports still count for cycles)."""
 
-KNOWN: dict[tuple[str, str], str] = {
-    ("uas_sep_env.stages.threats.policy_gradient", "uas_sep_env.baselines.registry"):
-        "resolves a policy name ('ppo'); the registry sits above sb3/benchmarl until its entries "
-        "are module:attr strings (issue 30), then it belongs to the policies layer",
-}
+KNOWN: dict[tuple[str, str], str] = {}
 """Upward imports still to remove, ``(module, target)``: why each is there. The test fails
 when one of them is gone too (then delete it here)."""
 
@@ -59,10 +54,6 @@ KNOWN_CYCLE_EDGES: dict[tuple[str, str], str] = {
     ("uas_sep_env.benchmarl", "uas_sep_env._benchmarl_task"):
         "benchmarl's lazy __getattr__ facade for the BenchMARL-only names; goes when the pure "
         "part of benchmarl.py moves to its own module that both import",
-    ("uas_sep_env.baselines.registry", "uas_sep_env.benchmarl"):
-        "the shipped BenchMARL policy's loader; goes with the registry's module:attr entries",
-    ("uas_sep_env.baselines.registry", "uas_sep_env.sb3_policy"):
-        "the SB3 policy's loader; goes with the registry's module:attr entries",
 }
 """Imports left out of the cycle check, each closing a cycle still to break: why. The test
 fails when one of them is gone (then delete it here)."""

@@ -5,7 +5,8 @@ Every command that takes a policy (``uas-sep evaluate``, ``benchmark``, ``trace`
 ``demo``, sweep files) resolves it here: a registered name (:data:`POLICIES`), a ``.pt`` PPO
 checkpoint (:func:`~uas_sep_env.baselines.ppo.load_checkpoint`, weights only; a ``.pt`` with a
 ``.json`` beside it naming ``in_features`` and ``hidden`` is a shared per-aircraft MLP export,
-:class:`~uas_sep_env.baselines.row_mlp.RowMLPPolicy`), a ``.zip``
+:class:`~uas_sep_env.baselines.row_mlp.RowMLPPolicy`; a ``.pt`` BenchMARL export of
+``uas_sep_env.benchmarl.export_policy`` is a :class:`~uas_sep_env.benchmarl.BenchMARLPolicy`), a ``.zip``
 Stable-Baselines3 model (:mod:`uas_sep_env.sb3_policy`: tensors and plain fields only; a ``.zip``
 is a pickle container, and its pickles run only with ``trust_pickle=True``), or
 ``module:attribute``.
@@ -228,6 +229,22 @@ def _is_row_mlp_export(path: Path) -> bool:
     return isinstance(data, dict) and {"in_features", "hidden"} <= set(data)
 
 
+def _is_benchmarl_export(path: Path) -> bool:
+    """Whether ``path`` is a BenchMARL actor export (:meth:`uas_sep_env.benchmarl.BenchMARLPolicy.save`),
+    read weights-only; anything unreadable is left to the PPO loader's own errors."""
+    import pickle
+
+    import torch
+
+    if not path.is_file():
+        return False
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except (pickle.UnpicklingError, RuntimeError, EOFError, ValueError, AttributeError):
+        return False
+    return isinstance(payload, dict) and payload.get("kind") == "benchmarl-shared-mlp-actor"
+
+
 def make_policy(spec: str, layout: ObservationLayout, *, seed: int = 0, sample: bool = False,
                 trust_pickle: bool = False) -> Any:
     """A policy from a registered name, a checkpoint file or ``module:attribute``.
@@ -259,6 +276,12 @@ def make_policy(spec: str, layout: ObservationLayout, *, seed: int = 0, sample: 
         from .row_mlp import RowMLPPolicy
 
         return RowMLPPolicy.load(path, layout=layout, deterministic=not sample, seed=seed)
+    if path.suffix == ".pt" and _is_benchmarl_export(path):
+        from uas_sep_env.benchmarl import BenchMARLPolicy
+
+        if sample:
+            raise ValueError(f"{spec} is a BenchMARL export, which acts by arg-max only; drop --sample")
+        return BenchMARLPolicy.load(path, layout=layout)
     if path.suffix == ".pt":
         from .ppo import PPOPolicy
 

@@ -3,19 +3,43 @@
 Runs in the BenchMARL virtual environment (``bash tools/benchmarl_venv.sh``)::
 
     # a few iterations on a tiny scenario (what the test runs, ~20 s)
-    .venv-benchmarl/bin/python examples/benchmarl_mappo.py --smoke
+    .venv-benchmarl/bin/python examples/benchmarl_mappo.py --smoke --out outputs/benchmarl_smoke
 
-    # the measured run of docs/benchmarl.md: IPPO, 45 min wall clock, 1 thread, the default
-    # scenario (65 flights/episode), then 100 seeded episodes (seeds 0-99)
-    .venv-benchmarl/bin/python examples/benchmarl_mappo.py --algorithm ippo --budget-min 45 \\
-        --out outputs/benchmarl_ippo
+    # the measured MAPPO run of docs/benchmarl.md: ownship frame, 27 min wall clock, 1 thread
+    OMP_NUM_THREADS=1 .venv-benchmarl/bin/python examples/benchmarl_mappo.py --algorithm mappo \\
+        --frame ownship --budget-min 27 --out outputs/benchmarl_mappo
+
+    # the same run again from its saved config, or 10 more minutes from its final checkpoint
+    .venv-benchmarl/bin/python examples/benchmarl_mappo.py --replay outputs/benchmarl_mappo/run_config.json
+    .venv-benchmarl/bin/python examples/benchmarl_mappo.py --resume outputs/benchmarl_mappo --budget-min 10
+
+**Knobs** (full mode; BenchMARL's own yaml defaults -- 6,000-frame batches, 45 epochs,
+lr 5e-5, no entropy -- are not usable on a CPU): ``--num-envs`` x ``--steps`` frames per
+batch (a frame is one 1 s step of one airspace row, i.e. up to 65 aircraft decisions),
+``--minibatch`` frames per gradient step, ``--epochs`` passes over each batch, ``--lr``,
+``--entropy``, ``--clip``, ``--gamma``, ``--lmbda``, ``--cells`` (actor MLP),
+``--critic-cells``, ``--hold-bias`` (initial actor near *hold*), ``--reward``, ``--frame``.
+
+**MAPPO's critic.** BenchMARL's MAPPO critic is *centralised*: with no global state in the
+task it reads the concatenation of every slot's row, ``N x F`` = 65 x 44 = 2,860 inputs on
+the default scenario (empty slots are zero rows), and with ``share_param_critic`` (kept: 65
+separate 2,860-input critics would not fit a CPU budget) one MLP gives one value per frame,
+copied to every slot. That value is then a state-dependent baseline shared by all aircraft
+(it learns the mean per-aircraft return over the active slots, as the masked loss averages
+over them). IPPO's critic is the per-aircraft one (the slot's own row -> its value).
 
 Full mode trains until the wall-clock budget is spent (checked after each iteration's
-optimisation; BenchMARL's own evaluations count), exports the shared actor as a plain torch
-state dict (``<out>/policy.pt``, loadable with ``torch.load(..., weights_only=True)`` by
-:class:`uas_sep_env.benchmarl.BenchMARLPolicy`, no BenchMARL needed) and scores it with
-``uas_sep_env.evaluation.evaluate(policy, episodes=100, seed=0)`` (``<out>/evaluation.json``).
-BenchMARL's CSV logs (``eval_episode_nmac_count_mean.csv`` and friends) are under ``<out>``.
+optimisation; BenchMARL's own evaluations count), then writes under ``--out``:
+
+* ``run_config.json`` -- every argument of the run (``--replay`` runs it again);
+* ``checkpoint.json`` -- the path of BenchMARL's final checkpoint
+  (``<experiment>/checkpoints/checkpoint_<frames>.pt``: losses, optimisers, collector),
+  which ``--resume <out>`` continues from (same config, a new ``--budget-min``);
+* ``policy.pt`` -- the shared actor exported as a plain torch state dict
+  (:class:`uas_sep_env.benchmarl.BenchMARLPolicy`, ``torch.load(..., weights_only=True)``,
+  no BenchMARL needed; ``uas-sep evaluate/benchmark`` fly it by path);
+* ``evaluation.json`` / ``evaluation_episodes.csv`` -- ``evaluate(policy, episodes=100,
+  seed=0)`` (seeds 0-99), plus BenchMARL's CSV logs under the experiment folder.
 """
 
 from __future__ import annotations
@@ -49,8 +73,114 @@ waypoints = [[0, -600], [0, 600]]
 flights = 3
 """
 
-TRAINING_REWARD = {"nmac_entry_penalty": 30.0, "slow_flight_weight": 0.03, "fast_flight_weight": 0.015}
-"""The optional reward terms the package's own PPO recipe trains with (docs/baselines.md)."""
+REWARDS = {
+    "training": {"nmac_entry_penalty": 30.0, "slow_flight_weight": 0.03, "fast_flight_weight": 0.015},
+    "default": {},
+}
+"""``--reward``: the optional reward terms of the package's own PPO recipe (docs/baselines.md),
+or none (the env's default ``SeparationReward()``)."""
+
+REPLAYED = ("algorithm", "smoke", "frame", "reward", "num_envs", "steps", "minibatch", "epochs", "lr", "entropy",
+            "clip", "gamma", "lmbda", "cells", "critic_cells", "hold_bias", "seed", "eval_every", "episodes",
+            "degradation_R", "degradation_model", "iterations", "budget_min", "threads")
+"""The arguments ``run_config.json`` records (everything that shapes the run)."""
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    """The command line; ``--replay`` / ``--resume`` take the recorded arguments (explicit
+    ``--budget-min`` / ``--out`` / ``--iterations`` still apply)."""
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--algorithm", choices=("ippo", "mappo"), default="mappo")
+    p.add_argument("--smoke", action="store_true", help="a few iterations on a tiny scenario")
+    p.add_argument("--frame", choices=("world", "ownship"), default="ownship", help="the task's observation_frame")
+    p.add_argument("--reward", choices=tuple(REWARDS), default="training")
+    p.add_argument("--num-envs", type=int, default=32, help="airspace rows collected in parallel")
+    p.add_argument("--steps", type=int, default=64, help="steps per row per batch (frames = num-envs x steps)")
+    p.add_argument("--minibatch", type=int, default=512, help="frames per gradient step")
+    p.add_argument("--epochs", type=int, default=2, help="passes over each batch")
+    p.add_argument("--lr", type=float, default=1e-3)
+    p.add_argument("--entropy", type=float, default=0.003, help="entropy coefficient")
+    p.add_argument("--clip", type=float, default=0.2, help="PPO clip epsilon")
+    p.add_argument("--gamma", type=float, default=0.99)
+    p.add_argument("--lmbda", type=float, default=0.95)
+    p.add_argument("--cells", type=int, nargs="+", default=[128, 128], help="actor MLP hidden sizes")
+    p.add_argument("--critic-cells", type=int, nargs="+", default=[256, 256], help="critic MLP hidden sizes")
+    p.add_argument("--hold-bias", type=float, default=3.0, help="initial actor logit bias towards hold (0: off)")
+    p.add_argument("--budget-min", type=float, default=25.0, help="wall-clock training budget (full mode)")
+    p.add_argument("--iterations", type=int, default=None, help="cap on iterations (default: smoke 3)")
+    p.add_argument("--eval-every", type=int, default=100, help="BenchMARL evaluation every N iterations")
+    p.add_argument("--episodes", type=int, default=100, help="final evaluation episodes (seeds 0..N-1)")
+    p.add_argument("--seed", type=int, default=1000,
+                   help="experiment seed; training rows fly traffic seeds seed+b, so the default keeps them apart "
+                        "from the evaluation seeds 0-99")
+    p.add_argument("--degradation-R", type=float, default=None, help="train under GNSS degradation")
+    p.add_argument("--degradation-model", default="contamination")
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--out", type=Path, default=Path("outputs/benchmarl"))
+    p.add_argument("--replay", type=Path, help="run_config.json of a run: train it again")
+    p.add_argument("--resume", type=Path, help="the --out folder of a run: continue from its final checkpoint")
+    args = p.parse_args(argv)
+    source = args.replay or (args.resume / "run_config.json" if args.resume else None)
+    if source is not None:
+        given = {a.lstrip("-").replace("-", "_").split("=")[0] for a in (argv or sys.argv[1:]) if a.startswith("--")}
+        recorded = json.loads(Path(source).read_text())["arguments"]
+        for key in REPLAYED:
+            if key not in given or key not in ("budget_min", "iterations"):
+                setattr(args, key, recorded[key])
+        if args.resume and "out" not in given:
+            args.out = args.resume
+    return args
+
+
+def record_run(args: argparse.Namespace, command: str, restore: str | None) -> dict[str, Any]:
+    """Write ``<out>/run_config.json``: the arguments of a new run, or (``--resume``) the
+    recorded ones with this segment appended to ``"segments"``."""
+    path = args.out / "run_config.json"
+    segment = {"command": command, "resumed_from": restore, "budget_min": args.budget_min,
+               "iterations": args.iterations}
+    if restore is not None and path.is_file():
+        run_config = json.loads(path.read_text())
+        run_config["segments"].append(segment)
+    else:
+        run_config = {"command": command, "arguments": {k: getattr(args, k) for k in REPLAYED},
+                      "segments": [segment]}
+    path.write_text(json.dumps(run_config, indent=2) + "\n")
+    return run_config
+
+
+def build_experiment(args: argparse.Namespace, budget_s: float | None, restore_file: str | None = None) -> Any:
+    """The BenchMARL experiment of the arguments (smoke or full), restored from
+    ``restore_file`` if given."""
+    from benchmarl.experiment import Experiment
+    from benchmarl.models.mlp import MlpConfig
+
+    from uas_sep_env.benchmarl import UASSepTask, experiment_config, ippo_config, mappo_config
+
+    task_config: dict[str, Any] = {"observation_frame": args.frame, **REWARDS[args.reward]}
+    envs, steps, minibatch, iters = args.num_envs, args.steps, args.minibatch, args.iterations or 100_000
+    eval_every, eval_episodes, cells, critic_cells = envs * steps * args.eval_every, 10, args.cells, args.critic_cells
+    if args.smoke:
+        scenario = args.out / "smoke_scenario.toml"
+        scenario.write_text(SMOKE_SCENARIO)
+        task_config["scenario"] = str(scenario)
+        envs, steps, minibatch, iters = 4, 50, 100, args.iterations or 3
+        eval_every, eval_episodes, cells, critic_cells = envs * steps * iters, 2, [32, 32], [32, 32]
+    if args.degradation_R is not None:
+        task_config.update(degradation_R=args.degradation_R, degradation_model=args.degradation_model)
+    task = UASSepTask.DEFAULT.get_task(task_config)
+    algorithm = (mappo_config if args.algorithm == "mappo" else ippo_config)(
+        lmbda=args.lmbda, entropy_coef=args.entropy, clip_epsilon=args.clip, normalize_advantage=True)
+    model, critic = MlpConfig.get_from_yaml(), MlpConfig.get_from_yaml()
+    model.num_cells, critic.num_cells = list(cells), list(critic_cells)
+    config = experiment_config(
+        max_n_iters=iters, max_n_frames=None, on_policy_n_envs_per_worker=envs,
+        on_policy_collected_frames_per_batch=envs * steps, on_policy_minibatch_size=minibatch,
+        on_policy_n_minibatch_iters=args.epochs, lr=args.lr, gamma=args.gamma, evaluation=True,
+        evaluation_interval=eval_every, evaluation_episodes=eval_episodes, evaluation_static=True,
+        save_folder=str(args.out), checkpoint_at_end=True, keep_checkpoints_num=1, create_json=True,
+        restore_file=restore_file)
+    return Experiment(task=task, algorithm_config=algorithm, model_config=model, critic_model_config=critic,
+                      seed=args.seed, config=config, callbacks=_callbacks(budget_s, args.hold_bias))
 
 
 def _callbacks(budget_s: float | None, hold_bias: float) -> list[Any]:
@@ -64,86 +194,34 @@ def _callbacks(budget_s: float | None, hold_bias: float) -> list[Any]:
     return out
 
 
-def build_experiment(args: argparse.Namespace, out: Path, budget_s: float | None) -> Any:
-    """The BenchMARL experiment of the command line (smoke or full)."""
-    from benchmarl.experiment import Experiment
-    from benchmarl.models.mlp import MlpConfig
+def train(args: argparse.Namespace, experiment: Any) -> dict[str, Any]:
+    """Run ``experiment`` to its budget, save its final checkpoint; the run's timings."""
+    from uas_sep_env.benchmarl import BudgetReached, final_checkpoint
 
-    from uas_sep_env.benchmarl import UASSepTask, experiment_config, ippo_config, mappo_config
-
-    if args.smoke:
-        scenario = out / "smoke_scenario.toml"
-        scenario.write_text(SMOKE_SCENARIO)
-        task_config: dict[str, Any] = {"scenario": str(scenario)}
-        envs, steps, minibatch, epochs, iters = 4, 50, 100, 2, args.iterations or 3
-        eval_every, eval_episodes, cells = envs * steps * iters, 2, [32, 32]
-    else:
-        task_config = {}
-        envs, steps, minibatch, epochs, iters = 32, 64, 512, 2, args.iterations or 100_000
-        eval_every, eval_episodes, cells = envs * steps * args.eval_every, 10, [128, 128]
-    task_config.update(TRAINING_REWARD)
-    if args.degradation_R is not None:
-        task_config.update(degradation_R=args.degradation_R, degradation_model=args.degradation_model)
-    task = UASSepTask.DEFAULT.get_task(task_config)
-    algorithm = (mappo_config if args.algorithm == "mappo" else ippo_config)(
-        lmbda=0.95, entropy_coef=0.001, clip_epsilon=0.2, normalize_advantage=True)
-    model = MlpConfig.get_from_yaml()
-    model.num_cells = cells
-    config = experiment_config(
-        max_n_iters=iters, max_n_frames=None, on_policy_n_envs_per_worker=envs,
-        on_policy_collected_frames_per_batch=envs * steps, on_policy_minibatch_size=minibatch,
-        on_policy_n_minibatch_iters=epochs, lr=args.lr, gamma=0.99, evaluation=True,
-        evaluation_interval=eval_every, evaluation_episodes=eval_episodes, evaluation_static=True,
-        save_folder=str(out), checkpoint_at_end=False, create_json=True)
-    return Experiment(task=task, algorithm_config=algorithm, model_config=model, seed=args.seed, config=config,
-                      callbacks=_callbacks(budget_s, args.hold_bias))
-
-
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--algorithm", choices=("ippo", "mappo"), default="ippo")
-    parser.add_argument("--smoke", action="store_true", help="a few iterations on a tiny scenario")
-    parser.add_argument("--budget-min", type=float, default=45.0, help="wall-clock training budget (full mode)")
-    parser.add_argument("--iterations", type=int, default=None, help="cap on iterations (default: smoke 3)")
-    parser.add_argument("--eval-every", type=int, default=100, help="BenchMARL evaluation every N iterations")
-    parser.add_argument("--episodes", type=int, default=100, help="final evaluation episodes (seeds 0..N-1)")
-    parser.add_argument("--seed", type=int, default=1000,
-                        help="experiment seed; training rows fly traffic seeds seed+b, so the default keeps "
-                             "them apart from the evaluation seeds 0-99")
-    parser.add_argument("--lr", type=float, default=3e-4)
-    parser.add_argument("--hold-bias", type=float, default=3.0)
-    parser.add_argument("--degradation-R", type=float, default=None, help="train under GNSS degradation")
-    parser.add_argument("--degradation-model", default="contamination")
-    parser.add_argument("--threads", type=int, default=1)
-    parser.add_argument("--out", type=Path, default=Path("outputs/benchmarl"))
-    args = parser.parse_args(argv)
-
-    from uas_sep_env.benchmarl import BudgetReached, export_policy
-    from uas_sep_env.evaluation import evaluate
-
-    torch.set_num_threads(args.threads)
-    args.out.mkdir(parents=True, exist_ok=True)
-    budget_s = None if args.smoke else args.budget_min * 60.0
-    experiment = build_experiment(args, args.out, budget_s)
-    metrics = next(c for c in experiment.callbacks if type(c).__name__ == "EpisodeMetricsCallback")
     start, cpu_start = time.monotonic(), time.process_time()
     stopped_by_budget = False
     try:
-        experiment.run()
+        experiment.run()  # BenchMARL's own end-of-run checkpoint when the iterations run out
     except BudgetReached:
         stopped_by_budget = True
     wall_s, cpu_s = time.monotonic() - start, time.process_time() - cpu_start
+    checkpoint = final_checkpoint(experiment)
+    (args.out / "checkpoint.json").write_text(json.dumps({"checkpoint": str(checkpoint)}, indent=2) + "\n")
     print(f"trained {experiment.n_iters_performed} iterations, {experiment.total_frames} frames in {wall_s:.0f} s"
-          + (" (budget reached)" if stopped_by_budget else ""), flush=True)
+          + (" (budget reached)" if stopped_by_budget else "") + f"; checkpoint {checkpoint}", flush=True)
+    return {"wall_time_s": wall_s, "cpu_time_s": cpu_s, "stopped_by_budget": stopped_by_budget,
+            "checkpoint": str(checkpoint)}
 
-    meta = {"budget_s": budget_s, "wall_time_s": wall_s, "cpu_time_s": cpu_s, "stopped_by_budget": stopped_by_budget,
-            "threads": args.threads, "command": " ".join(["examples/benchmarl_mappo.py", *(argv or sys.argv[1:])]),
-            "experiment_config": {k: v for k, v in experiment.config.__dict__.items()
-                                  if isinstance(v, int | float | str | bool) or v is None},
-            "hold_bias": args.hold_bias}
+
+def evaluate_export(args: argparse.Namespace, experiment: Any, meta: dict[str, Any]) -> None:
+    """Export the actor, reload it, score it on seeds ``0..episodes-1``, write the reports."""
+    from uas_sep_env.benchmarl import export_policy
+    from uas_sep_env.evaluation import evaluate
+
+    metrics = next(c for c in experiment.callbacks if type(c).__name__ == "EpisodeMetricsCallback")
     policy = export_policy(experiment, args.out / "policy.pt", metadata=meta)
     reloaded = BenchMARLPolicy.load(args.out / "policy.pt")
-    scenario = None if not args.smoke else args.out / "smoke_scenario.toml"
+    scenario = args.out / "smoke_scenario.toml" if args.smoke else None
     episodes = 2 if args.smoke else args.episodes
     result = evaluate(reloaded, episodes=episodes, seed=0, scenario=scenario, progress=False,
                       name=f"benchmarl-{args.algorithm}")
@@ -153,6 +231,23 @@ def main(argv: list[str] | None = None) -> int:
               "benchmarl_evaluations": [{k: v for k, v in e.items() if k != "records"} for e in metrics.evaluations]}
     (args.out / "evaluation.json").write_text(json.dumps(report, indent=2, default=str))
     result.to_csv(args.out / "evaluation_episodes.csv")
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    torch.set_num_threads(args.threads)
+    args.out.mkdir(parents=True, exist_ok=True)
+    restore = json.loads((args.resume / "checkpoint.json").read_text())["checkpoint"] if args.resume else None
+    budget_s = None if args.smoke else args.budget_min * 60.0
+    command = " ".join(["examples/benchmarl_mappo.py", *(argv if argv is not None else sys.argv[1:])])
+    run_config = record_run(args, command, restore)
+    experiment = build_experiment(args, budget_s, restore)
+    timings = train(args, experiment)
+    meta = {"budget_s": budget_s, **timings, "threads": args.threads, "command": command, "resumed_from": restore,
+            "run_config": run_config["arguments"],
+            "experiment_config": {k: v for k, v in experiment.config.__dict__.items()
+                                  if isinstance(v, int | float | str | bool) or v is None}}
+    evaluate_export(args, experiment, meta)
     return 0
 
 

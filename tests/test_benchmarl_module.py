@@ -195,3 +195,85 @@ def test_stage_parameters_are_checked_with_the_config() -> None:
         bm.UASSepTaskConfig(filter="observation", R_max=-0.1)
     stages = bm.UASSepTaskConfig(degradation_R=0.5, filter="observation", R_max=0.5).stage_transforms()
     assert [type(t).__name__ for t in stages] == ["GNSSDegradationTransform", "ObservationFilterTransform"]
+
+
+# ---------------------------------------------------------------------------- ownship frame
+def test_observation_frame_is_validated() -> None:
+    with pytest.raises(ValueError, match="frame must be one of"):
+        bm.UASSepTaskConfig(observation_frame="body")
+    assert bm.UASSepTaskConfig().observation_frame == "world"
+
+
+def test_ownship_task_rows_are_the_agent_observation_rows(tiny_scenario) -> None:  # type: ignore[no-untyped-def]
+    """The task's ownship option is agent_observation's map of the same rows (after a stage that
+    widens the spec), inside the spec it declares; the world frame keeps the layout scaling."""
+    from uas_sep_env.agent_observation import ObservationScale, agent_rows
+
+    config = bm.UASSepTaskConfig(scenario=tiny_scenario, degradation_R=0.5, degradation_model="contamination",
+                                 observation_frame="ownship")
+    env = bm.make_env(config, 2, seed=3)
+    transform = bm.observation_transform(config, env)
+    assert isinstance(transform, bm.AgentObservation) and transform.frame == "ownship"
+    framed = TransformedEnv(env, transform)
+    check_env_specs(TransformedEnv(bm.make_env(config, 2, seed=3), bm.observation_transform(config, env)))
+    rows = framed.rollout(120, _hold_then_accelerate, break_when_any_done=False).get(("next", *OBSERVATION_KEY))
+    raw = bm.make_env(config, 2, seed=3).rollout(120, _hold_then_accelerate, break_when_any_done=False)
+    layout = bm.base_env(env).layout
+    expected = agent_rows(raw.get(("next", *OBSERVATION_KEY)), layout, "ownship", ObservationScale())
+    assert torch.equal(rows, expected)
+    assert not torch.equal(rows, raw.get(("next", *OBSERVATION_KEY)) / torch.as_tensor(layout.scale()))
+    spec = framed.observation_spec[OBSERVATION_KEY]
+    assert bool(spec.is_in(rows[:, -1])), "ownship rows outside the declared bounds"
+    assert float(spec.space.high.max()) > 1.0, "the degradation's widened reach is lost"
+    world = bm.observation_transform(bm.UASSepTaskConfig(scenario=tiny_scenario), env)
+    assert type(world).__name__ == "ObservationNorm"
+    unscaled = bm.UASSepTaskConfig(scenario=tiny_scenario, observation_frame="ownship", normalize_observation=False)
+    assert torch.equal(bm.observation_transform(unscaled, env).divisors(), torch.ones(layout.size))
+
+
+def _ownship_policy(seed: int = 0) -> bm.BenchMARLPolicy:
+    from uas_sep_env.agent_observation import ObservationScale
+
+    torch.manual_seed(seed)
+    layout = ObservationLayout()
+    net = bm.build_mlp([layout.size, 16, 3], "Tanh")
+    scale = torch.as_tensor(ObservationScale().vector(layout, "ownship"))
+    return bm.BenchMARLPolicy(net, scale, layout, {"algorithm": "test"}, frame="ownship")
+
+
+def test_ownship_export_keeps_its_frame(tmp_path, tiny_scenario) -> None:  # type: ignore[no-untyped-def]
+    from uas_sep_env.baselines.registry import make_policy
+
+    from uas_sep_env.agent_observation import ObservationScale, agent_rows
+
+    policy = _ownship_policy()
+    path = policy.save(tmp_path / "p.pt")
+    loaded = bm.BenchMARLPolicy.load(path)
+    assert loaded.frame == "ownship"
+    obs = torch.randn(3, 65, 44) * torch.as_tensor(ObservationLayout().scale())
+    expected = policy.network(agent_rows(obs, ObservationLayout(), "ownship", ObservationScale()))
+    assert torch.allclose(loaded.logits(obs), expected, atol=1e-6)
+    world = bm.BenchMARLPolicy(policy.network, policy.scale, ObservationLayout())
+    assert not torch.allclose(world.logits(obs), expected), "the frame changed nothing: the test proves nothing"
+    payload = torch.load(path, weights_only=True)
+    payload["frame"] = "world"
+    torch.save(payload, tmp_path / "reframed.pt")
+    with pytest.raises(bm.ExportError, match="digest"):
+        bm.BenchMARLPolicy.load(tmp_path / "reframed.pt")
+    by_path = make_policy(str(path), ObservationLayout())
+    assert isinstance(by_path, bm.BenchMARLPolicy) and by_path.frame == "ownship"
+    with pytest.raises(ValueError, match="arg-max only"):
+        make_policy(str(path), ObservationLayout(), sample=True)
+    assert len(evaluate(by_path, episodes=2, seed=0, scenario=tiny_scenario, progress=False).episodes) == 2
+
+
+def test_format_1_exports_still_load_as_world_frame(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    policy = _random_policy()
+    payload = policy.state()
+    del payload["frame"]
+    payload["format"] = 1
+    torch.save(payload, tmp_path / "v1.pt")
+    loaded = bm.BenchMARLPolicy.load(tmp_path / "v1.pt")
+    assert loaded.frame == "world"
+    obs = torch.randn(2, 65, 44)
+    assert torch.equal(loaded.logits(obs), policy.logits(obs))

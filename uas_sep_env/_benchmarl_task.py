@@ -26,6 +26,7 @@ from torchrl.modules import MultiAgentMLP
 from torchrl.objectives import ClipPPOLoss, LossModule, ValueEstimators
 
 from uas_sep_env.benchmarl import (
+    AgentObservation,
     BenchMARLPolicy,
     FlattenAgentInfo,
     PerAircraftDone,
@@ -35,15 +36,15 @@ from uas_sep_env.benchmarl import (
     cut_at_first_done,
     episode_records,
     make_env,
-    observation_scaling,
+    observation_transform,
     summarize_episodes,
 )
 from uas_sep_env.keys import ACTIVE_KEY, AGENTS, COST_KEY, OBSERVATION_KEY, REWARD_KEY
 
 __all__ = [
     "UASSepTask", "UASSepClass", "MaskedClipPPOLoss", "MaskedMappo", "MaskedMappoConfig", "MaskedIppo",
-    "MaskedIppoConfig", "EpisodeMetricsCallback", "WallClockBudget", "BudgetReached", "HoldBiasInit",
-    "mappo_config", "ippo_config", "experiment_config", "export_policy",
+    "MaskedIppoConfig", "EpisodeMetricsCallback", "WallClockBudget", "BudgetReached", "final_checkpoint",
+    "HoldBiasInit", "mappo_config", "ippo_config", "experiment_config", "export_policy",
 ]
 
 
@@ -113,11 +114,13 @@ class UASSepClass(TaskClass):
         return "uas_sep"
 
     def get_env_transforms(self, env: EnvBase) -> list[Transform]:
-        """:class:`PerAircraftDone`, :class:`FlattenAgentInfo`, then (``normalize_observation``)
-        the per-column scaling."""
+        """:class:`PerAircraftDone`, :class:`FlattenAgentInfo`, then the observation map of
+        ``observation_frame`` / ``normalize_observation``
+        (:func:`~uas_sep_env.benchmarl.observation_transform`)."""
         out: list[Transform] = [PerAircraftDone(), FlattenAgentInfo()]
-        if self.task_config().normalize_observation:
-            out.append(observation_scaling(base_env(env).layout))
+        observation = observation_transform(self.task_config(), env)
+        if observation is not None:
+            out.append(observation)
         return out
 
     def get_reward_sum_transform(self, env: EnvBase) -> Transform:
@@ -381,7 +384,14 @@ class WallClockBudget(Callback):
     have passed, checked after each iteration's optimisation (so the last iteration is
     complete; its evaluation, if one was due, is skipped).
 
-    Usage: ``try: experiment.run() except BudgetReached: pass``.
+    With the experiment's ``checkpoint_at_end`` the run's final checkpoint is written first,
+    as BenchMARL writes one when its iterations run out (``<experiment
+    folder>/checkpoints/checkpoint_<frames>.pt``, resumable with ``restore_file``); the
+    stopped iteration counts as performed (its optimisation is done), so a resumed run goes
+    on with the next one.
+
+    Usage: ``try: experiment.run() except BudgetReached: pass``;
+    :func:`final_checkpoint` gives the file.
     """
 
     def __init__(self, budget_s: float) -> None:
@@ -395,8 +405,23 @@ class WallClockBudget(Callback):
         self.start = time.monotonic()
 
     def on_train_end(self, training_td: TensorDictBase, group: str) -> None:
-        if time.monotonic() - self.start >= self.budget_s:
-            raise BudgetReached(f"wall-clock budget of {self.budget_s:.0f} s reached")
+        if time.monotonic() - self.start < self.budget_s:
+            return
+        experiment = self.experiment
+        if experiment.config.checkpoint_at_end:
+            experiment.n_iters_performed += 1
+            experiment._save_experiment()  # BenchMARL's own checkpoint writer (no public one)
+        raise BudgetReached(f"wall-clock budget of {self.budget_s:.0f} s reached")
+
+
+def final_checkpoint(experiment: Experiment) -> Path:
+    """The last checkpoint ``experiment`` wrote (BenchMARL's at the end of its iterations, or
+    :class:`WallClockBudget`'s); ``FileNotFoundError`` if it wrote none (``checkpoint_at_end``
+    off)."""
+    files = list(experiment._checkpointed_files)
+    if not files or not files[-1].is_file():
+        raise FileNotFoundError(f"experiment {experiment.name} wrote no checkpoint; set checkpoint_at_end=True")
+    return Path(files[-1])
 
 
 class HoldBiasInit(Callback):
@@ -413,7 +438,9 @@ class HoldBiasInit(Callback):
         mlps = [m for m in actor.modules() if isinstance(m, MultiAgentMLP)]
         if len(mlps) != 1:
             raise RuntimeError(f"HoldBiasInit expects one MultiAgentMLP in the actor, found {len(mlps)}")
-        net = mlps[0].get_stateful_net(copy=False)
+        # A copy holding the same parameter tensors (edited in place below); copy=False would
+        # leave them registered on the MLP's template net, which a checkpoint then fails to load.
+        net = mlps[0].get_stateful_net(copy=True)
         last = [m for m in net.modules() if isinstance(m, nn.Linear)][-1]
         if last.out_features != 3:
             raise RuntimeError(f"HoldBiasInit expects 3 logits, the actor has {last.out_features}")
@@ -435,18 +462,22 @@ def _versions() -> dict[str, str]:
     return out
 
 
-def _find_scaling(env: EnvBase) -> torch.Tensor | None:
-    """``1 / scale`` of the observation scaling in ``env``'s transforms, if any."""
+def _find_scaling(env: EnvBase) -> tuple[str, torch.Tensor | None]:
+    """``(frame, divisors)`` of the policy-side observation map in ``env``'s transforms:
+    an :class:`AgentObservation` (its frame and divisors) or the world frame's
+    ``ObservationNorm`` (``1 / scale``); ``("world", None)`` if there is none."""
     inner: Any = env
     while isinstance(inner, TransformedEnv):
         transforms = list(inner.transform) if hasattr(inner.transform, "__iter__") else [inner.transform]
         for t in transforms:
+            if isinstance(t, AgentObservation):
+                return t.frame, t.divisors()
             if isinstance(t, ObservationNorm) and list(t.in_keys) == [OBSERVATION_KEY]:
                 if not bool((t.loc == 0).all()):
                     raise ValueError("the observation scaling has a non-zero offset; cannot export")
-                return 1.0 / t.scale.detach().cpu().reshape(-1)
+                return "world", 1.0 / t.scale.detach().cpu().reshape(-1)
         inner = inner.base_env
-    return None
+    return "world", None
 
 
 def export_policy(experiment: Experiment, path: str | Path | None = None,
@@ -486,7 +517,7 @@ def export_policy(experiment: Experiment, path: str | Path | None = None,
             target.weight.copy_(source.weight)
             target.bias.copy_(source.bias)
     env = base_env(experiment.test_env)
-    scale = _find_scaling(experiment.test_env)
+    frame, scale = _find_scaling(experiment.test_env)
     if scale is None:
         scale = torch.ones(env.layout.size)
     task_config = dict(experiment.task.config)
@@ -505,7 +536,7 @@ def export_policy(experiment: Experiment, path: str | Path | None = None,
         "training_time_s": float(experiment.total_time),
         **(metadata or {}),
     }
-    policy = BenchMARLPolicy(network, scale, env.layout, info)
+    policy = BenchMARLPolicy(network, scale, env.layout, info, frame=frame)
     if path is not None:
         policy.save(path)
     return policy

@@ -14,9 +14,15 @@ them, so ``inspect.getmembers`` and other tools that walk ``dir()`` work).
 
 What the task does with the env's keys (names in :mod:`uas_sep_env.keys`):
 
-* the policy (and critic) read ``("agents", "observation")`` only -- divided by
-  :meth:`~uas_sep_env.layout.ObservationLayout.scale` when ``normalize_observation`` --
-  never ``("agents", "info")``, ``("agents", "active")`` or the done copies below;
+* the policy (and critic) read ``("agents", "observation")`` only -- never ``("agents",
+  "info")``, ``("agents", "active")`` or the done copies below. ``observation_frame`` picks
+  what that row is, *after* every stage (threat models and filters work in the world frame,
+  in metres): ``"world"`` (default) divides the env's row by
+  :meth:`~uas_sep_env.layout.ObservationLayout.scale` when ``normalize_observation``;
+  ``"ownship"`` applies :class:`AgentObservation`, the per-aircraft SB3 recipe's own map
+  (:func:`uas_sep_env.agent_observation.agent_rows`: intruders rotated into the own heading's
+  frame, relative velocity, then the frozen
+  :class:`~uas_sep_env.agent_observation.ObservationScale`);
 * :class:`PerAircraftDone` copies the per-aircraft arrival flags ``("agents", "info",
   "done" | "terminated")`` to ``("agents", "done" | "terminated")`` as *observations* (not
   done-spec entries, so an arrival never resets the batch row): BenchMARL's PPO
@@ -46,7 +52,7 @@ import io
 import math
 import pickle
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -54,11 +60,19 @@ from typing import Any
 import torch
 from tensordict import TensorDictBase
 from torch import nn
-from torchrl.data import Composite
+from torchrl.data import Bounded, Composite
 from torchrl.envs import Compose, EnvBase, ObservationNorm, Transform, TransformedEnv
 
+from uas_sep_env.agent_observation import (
+    FRAMES,
+    ObservationScale,
+    agent_bounds,
+    agent_rows,
+    check_frame,
+    to_frame,
+)
 from uas_sep_env.baselines.policies import Policy
-from uas_sep_env.constants import NUM_ACTIONS
+from uas_sep_env.constants import MAX_SPEED_MPS, NUM_ACTIONS
 from uas_sep_env.envs.torchrl_env import UASSepTorchEnv
 from uas_sep_env.keys import (
     AGENT_DONE_KEY,
@@ -72,7 +86,8 @@ from uas_sep_env.layout import ObservationLayout
 from uas_sep_env.reward import SeparationReward
 
 __all__ = [
-    "BENCHMARL_HINT", "BENCHMARL_NAMES", "UASSepTaskConfig", "PerAircraftDone", "FlattenAgentInfo", "base_env",
+    "BENCHMARL_HINT", "BENCHMARL_NAMES", "UASSepTaskConfig", "PerAircraftDone", "FlattenAgentInfo", "AgentObservation",
+    "observation_transform", "base_env",
     "make_env", "episode_records", "summarize_episodes", "EPISODE_METRICS", "BenchMARLPolicy", "ExportError",
     "EXPORT_FORMAT", "shipped_policy_path", "load_shipped_policy",
 ]
@@ -86,8 +101,8 @@ BENCHMARL_HINT = (
 
 BENCHMARL_NAMES = ("UASSepTask", "UASSepClass", "MaskedMappo", "MaskedMappoConfig", "MaskedIppo",
                    "MaskedIppoConfig", "MaskedClipPPOLoss", "EpisodeMetricsCallback", "WallClockBudget",
-                   "BudgetReached", "HoldBiasInit", "mappo_config", "ippo_config", "experiment_config",
-                   "export_policy")
+                   "BudgetReached", "final_checkpoint", "HoldBiasInit", "mappo_config", "ippo_config",
+                   "experiment_config", "export_policy")
 """The names this module loads from BenchMARL on first use (not in ``__all__``: a star import
 must work without BenchMARL)."""
 
@@ -137,8 +152,13 @@ class UASSepTaskConfig:
         filter: ``None``, ``"observation"`` (worst-case observation filter) or ``"action"``
             (DT-CBF action filter), applied after the degradation.
         R_max: The filter's assumed degradation bound (needed with ``filter``).
-        normalize_observation: Divide ``("agents", "observation")`` by the layout's
-            per-column scale before the policy (after the stages, which see metres).
+        normalize_observation: Scale ``("agents", "observation")`` before the policy (after
+            the stages, which see metres): in the world frame by the layout's per-column
+            scale, in the ownship frame by the frozen ``ObservationScale()``.
+        observation_frame: ``"world"`` (the env's rows: relative east/north, absolute
+            headings) or ``"ownship"`` (:func:`uas_sep_env.agent_observation.to_frame`:
+            intruder position and velocity in the own heading's frame, the frame and frozen
+            scale of ``uas_sep_env.sb3.make_agent_vec_env(frame="ownship")``).
     """
 
     scenario: Any = None
@@ -153,8 +173,10 @@ class UASSepTaskConfig:
     filter: str | None = None
     R_max: float | None = None
     normalize_observation: bool = True
+    observation_frame: str = "world"
 
     def __post_init__(self) -> None:
+        check_frame(self.observation_frame)
         if self.max_steps is not None and (isinstance(self.max_steps, bool) or not isinstance(self.max_steps, int)
                                            or self.max_steps < 1):
             raise ValueError(f"max_steps must be None or an int >= 1, got {self.max_steps!r}")
@@ -246,6 +268,74 @@ def observation_scaling(layout: ObservationLayout) -> ObservationNorm:
     scale = torch.as_tensor(layout.scale(), dtype=torch.float32)
     return ObservationNorm(loc=torch.zeros_like(scale), scale=1.0 / scale, in_keys=[OBSERVATION_KEY],
                            standard_normal=False)
+
+
+def observation_transform(config: UASSepTaskConfig, env: EnvBase) -> Transform | None:
+    """The policy-side observation map of ``config`` for ``env`` (its stages in place):
+    world frame -> :func:`observation_scaling` (or ``None`` unscaled); ownship frame ->
+    :class:`AgentObservation` (frozen ``ObservationScale()``, or none unscaled)."""
+    layout = base_env(env).layout
+    if config.observation_frame == "world":
+        return observation_scaling(layout) if config.normalize_observation else None
+    scale = ObservationScale() if config.normalize_observation else None
+    return AgentObservation(layout, config.observation_frame, scale)
+
+
+def _spec_layout(layout: ObservationLayout, low: torch.Tensor, high: torch.Tensor) -> ObservationLayout:
+    """``layout`` with the position and speed margins that make its bounds ``(low, high)``'s
+    (the margins a stage stack widened the spec by), for :func:`agent_bounds`."""
+    high = high.reshape(-1, layout.size)[0]
+    column = layout.own_size + layout.intruder_index("rel_east")
+    position_margin = max(0.0, float(high[column]) - layout.sensing_range_m)
+    speed_margin = max(0.0, float(high[layout.own_index("speed")]) - MAX_SPEED_MPS)
+    return replace(layout, position_margin_m=position_margin, speed_margin_mps=speed_margin)
+
+
+UNIT_SCALE = ObservationScale(speed_mps=1.0, heading_rad=1.0, distance_to_goal_m=1.0, position_m=1.0)
+"""Divisors of one: :class:`AgentObservation` in physical units."""
+
+
+class AgentObservation(Transform):
+    """``("agents", "observation")`` rows ``(B, N, F)`` (metres, world frame) to the rows a
+    per-aircraft policy reads: :func:`~uas_sep_env.agent_observation.agent_rows` (``frame``,
+    then ``/ scale``), the same map as ``uas_sep_env.sb3.make_agent_vec_env``; nothing is
+    clipped. The spec's bounds become :func:`~uas_sep_env.agent_observation.agent_bounds` of
+    the incoming bounds (a stage-widened spec stays widened).
+
+    Args:
+        layout: The env's observation layout.
+        frame: ``"world"`` or ``"ownship"``.
+        scale: The frozen divisors; ``None`` = :data:`UNIT_SCALE` (physical units).
+    """
+
+    def __init__(self, layout: ObservationLayout, frame: str = "ownship",
+                 scale: ObservationScale | None = None) -> None:
+        super().__init__(in_keys=[OBSERVATION_KEY], out_keys=[OBSERVATION_KEY])
+        if not isinstance(layout, ObservationLayout):
+            raise TypeError(f"layout must be an ObservationLayout, got {type(layout).__name__}")
+        if scale is not None and not isinstance(scale, ObservationScale):
+            raise TypeError(f"scale must be an ObservationScale or None, got {type(scale).__name__}")
+        self.layout, self.frame = layout, check_frame(frame)
+        self.scale = UNIT_SCALE if scale is None else scale
+
+    def divisors(self) -> torch.Tensor:
+        """``(F,)`` float32 divisors applied after the frame."""
+        return torch.as_tensor(self.scale.vector(self.layout, self.frame))
+
+    def _apply_transform(self, observation: torch.Tensor) -> torch.Tensor:
+        return agent_rows(observation, self.layout, self.frame, self.scale)
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        return self._call(tensordict_reset)
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        spec = observation_spec[OBSERVATION_KEY]
+        layout = _spec_layout(self.layout, spec.space.low, spec.space.high)
+        low, high = (torch.as_tensor(x, device=spec.device).expand(spec.shape)
+                     for x in agent_bounds(layout, self.frame, self.scale))
+        observation_spec[OBSERVATION_KEY] = Bounded(low, high, shape=spec.shape, dtype=spec.dtype,
+                                                    device=spec.device)
+        return observation_spec
 
 
 # ---------------------------------------------------------------------------- per-aircraft done
@@ -399,8 +489,11 @@ def cut_at_first_done(rollout: TensorDictBase) -> TensorDictBase:
 
 
 # ---------------------------------------------------------------------------- exported policies
-EXPORT_FORMAT = 1
-"""Version of the exported-policy dictionary."""
+EXPORT_FORMAT = 2
+"""Version of the exported-policy dictionary (2 adds ``"frame"``; format-1 files, which
+have none, are world-frame exports and still load)."""
+
+READ_FORMATS = (1, 2)
 
 SHIPPED_POLICY = "benchmarl_ippo.pt"
 
@@ -418,10 +511,13 @@ def _layout_signature(layout: ObservationLayout) -> dict[str, Any]:
     return layout_signature(layout)
 
 
-def _digest(state: Mapping[str, torch.Tensor], scale: torch.Tensor) -> str:
+def _digest(state: Mapping[str, torch.Tensor], scale: torch.Tensor, frame: str) -> str:
+    """The export's SHA-256: weights, scale and (other than the world frame, so world-frame
+    exports keep their format-1 digest) the frame's index in :data:`FRAMES`."""
     from uas_sep_env.baselines.ppo import state_digest
 
-    return state_digest(state, scale)
+    extra = () if frame == "world" else (torch.tensor([FRAMES.index(frame)], dtype=torch.int64),)
+    return state_digest(state, scale, *extra)
 
 
 def build_mlp(sizes: Sequence[int], activation: str) -> nn.Sequential:
@@ -440,7 +536,8 @@ class BenchMARLPolicy(Policy):
     """A BenchMARL-trained shared MLP actor as a package :class:`~uas_sep_env.baselines.Policy`
     (plain torch: no BenchMARL needed to fly it).
 
-    ``act`` divides the ``(..., N, F)`` physical-unit rows by ``scale`` (the task's
+    ``act`` puts the ``(..., N, F)`` physical-unit rows in ``frame``
+    (:func:`~uas_sep_env.agent_observation.to_frame`), divides them by ``scale`` (the task's
     observation scaling, ones if none), runs ``network`` (``F`` -> 3 logits, applied per
     aircraft) and takes the most probable code (BenchMARL's deterministic evaluation).
     Callable on a TensorDict with ``("agents", "observation")``, so
@@ -451,13 +548,15 @@ class BenchMARLPolicy(Policy):
         scale: ``(F,)`` positive per-column divisor.
         layout: The env's observation layout (its size must match ``F``).
         metadata: Plain JSON-like data (algorithm, versions, budget, config, ...).
+        frame: ``"world"`` (default) or ``"ownship"``, the task's ``observation_frame``.
     """
 
     name = "benchmarl"
 
     def __init__(self, network: nn.Sequential, scale: torch.Tensor, layout: ObservationLayout,
-                 metadata: dict[str, Any] | None = None) -> None:
+                 metadata: dict[str, Any] | None = None, frame: str = "world") -> None:
         super().__init__(layout)
+        self.frame = check_frame(frame)
         linears = [m for m in network if isinstance(m, nn.Linear)]
         if not linears or linears[0].in_features != layout.size or linears[-1].out_features != NUM_ACTIONS:
             raise ValueError(f"network must map {layout.size} features to {NUM_ACTIONS} logits")
@@ -473,8 +572,9 @@ class BenchMARLPolicy(Policy):
     def logits(self, observation: torch.Tensor) -> torch.Tensor:
         """``(..., N, F)`` physical units -> ``(..., N, 3)`` logits."""
         scale = self.scale.to(observation.device)
+        rows = to_frame(observation.to(torch.float32), self.layout, self.frame)
         with torch.no_grad():
-            return self.network(observation.to(torch.float32) / scale)
+            return self.network(rows / scale)
 
     def act(self, observation: torch.Tensor, active: torch.Tensor) -> torch.Tensor:
         return self.logits(observation).argmax(-1)
@@ -488,13 +588,14 @@ class BenchMARLPolicy(Policy):
         return {
             "format": EXPORT_FORMAT,
             "kind": "benchmarl-shared-mlp-actor",
+            "frame": self.frame,
             "layout": _layout_signature(self.layout),
             "layout_max_distance_to_goal_m": float(self.layout.max_distance_to_goal_m),
             "sizes": sizes,
             "activation": next(iter(acts)) if acts else "Tanh",
             "scale": self.scale.clone(),
             "state_dict": state,
-            "digest": _digest(state, self.scale),
+            "digest": _digest(state, self.scale, self.frame),
             "metadata": self.metadata,
         }
 
@@ -525,10 +626,13 @@ class BenchMARLPolicy(Policy):
             raise ExportError(f"{path} is not a valid weights-only exported policy: {exc}") from exc
         if not isinstance(payload, dict) or payload.get("kind") != "benchmarl-shared-mlp-actor":
             raise ExportError(f"{path} is not a uas-sep-env BenchMARL policy export")
-        if payload.get("format") != EXPORT_FORMAT:
-            raise ExportError(f"{path} has format {payload.get('format')!r}; this package reads {EXPORT_FORMAT}")
+        if payload.get("format") not in READ_FORMATS:
+            raise ExportError(f"{path} has format {payload.get('format')!r}; this package reads {READ_FORMATS}")
         state, scale = payload["state_dict"], payload["scale"]
-        if _digest(state, scale) != payload["digest"]:
+        frame = payload.get("frame", "world") if payload["format"] >= 2 else "world"
+        if frame not in FRAMES:
+            raise ExportError(f"{path} has frame {frame!r}; expected one of {FRAMES}")
+        if _digest(state, scale, frame) != payload["digest"]:
             raise ExportError(f"{path}: weights do not match their recorded SHA-256 digest (file modified)")
         sig = payload["layout"]
         if layout is not None and _layout_signature(layout) != sig:
@@ -544,7 +648,8 @@ class BenchMARLPolicy(Policy):
             network.load_state_dict(state)
         except RuntimeError as exc:
             raise ExportError(f"{path}: weights do not fit the network: {exc}") from exc
-        return cls(network, scale, layout if layout is not None else train_layout, dict(payload["metadata"]))
+        return cls(network, scale, layout if layout is not None else train_layout, dict(payload["metadata"]),
+                   frame=frame)
 
 
 def shipped_policy_path() -> Path:

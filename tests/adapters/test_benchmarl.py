@@ -25,7 +25,7 @@ import torch  # noqa: E402
 from benchmarl.experiment import Experiment  # noqa: E402
 from benchmarl.models.mlp import MlpConfig  # noqa: E402
 from tensordict import TensorDict  # noqa: E402
-from torchrl.envs import TransformedEnv  # noqa: E402
+from torchrl.envs import Compose, TransformedEnv  # noqa: E402
 from torchrl.envs.utils import ExplorationType, set_exploration_type  # noqa: E402
 from torchrl.objectives import ClipPPOLoss  # noqa: E402
 
@@ -289,3 +289,97 @@ def test_example_smoke_mode(tmp_path: Path) -> None:
     report = (tmp_path / "evaluation.json").read_text()
     assert '"nmac_count"' in report
     assert list(tmp_path.glob("*/*/scalars/eval_episode_nmac_count_mean.csv"))
+
+
+# ---------------------------------------------------------------------------- ownship frame, checkpoints
+def _ownship_mappo(folder: Path, callbacks: list[Any], iters: int, restore_file: str | None = None) -> Experiment:
+    """A small MAPPO experiment in the ownship frame that checkpoints at its end."""
+    task = UASSepTask.DEFAULT.get_task({"scenario": SCENARIO, "observation_frame": "ownship"})
+    model = MlpConfig.get_from_yaml()
+    model.num_cells = [16]
+    config = experiment_config(
+        max_n_iters=iters, max_n_frames=None, on_policy_n_envs_per_worker=ENVS,
+        on_policy_collected_frames_per_batch=ENVS * STEPS, on_policy_minibatch_size=160,
+        on_policy_n_minibatch_iters=1, evaluation=False, save_folder=str(folder), create_json=False,
+        checkpoint_at_end=True, restore_file=restore_file)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return Experiment(task=task, algorithm_config=mappo_config(normalize_advantage=True), model_config=model,
+                          critic_model_config=model, seed=SEED, config=config, callbacks=callbacks)
+
+
+def test_ownship_policy_reads_agent_observation_rows(tmp_path: Path) -> None:
+    """What the BenchMARL actor sees in the ownship frame is agent_observation's map of the env's
+    rows; the export applies the same map to physical rows and matches the actor."""
+    from uas_sep_env.agent_observation import ObservationScale, agent_rows
+
+    experiment = _ownship_mappo(tmp_path, [], iters=1)
+    assert _transform_names(experiment.test_env)[-1] == "AgentObservation"
+
+    def hold(td: TensorDict) -> TensorDict:
+        return td.set(ACTION_KEY, torch.ones(td.get(OBSERVATION_KEY).shape[:-1], dtype=torch.long))
+
+    task = experiment.task
+    bare = task.get_env_fun(1, False, SEED, "cpu")()
+    as_benchmarl_builds_it = TransformedEnv(bare, Compose(*task.get_env_transforms(bare)))
+    seen = as_benchmarl_builds_it.rollout(40, hold).get(OBSERVATION_KEY)
+    raw = task.get_env_fun(1, False, SEED, "cpu")().rollout(40, hold).get(OBSERVATION_KEY)
+    layout = base_env(experiment.test_env).layout
+    assert torch.equal(seen, agent_rows(raw, layout, "ownship", ObservationScale()))
+    policy = export_policy(experiment)
+    assert policy.frame == "ownship"
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        out = experiment.policy(TensorDict({OBSERVATION_KEY: seen[:, -1]}, batch_size=[1]))
+    assert torch.allclose(policy.logits(raw[:, -1]), out.get(("agents", "logits")), atol=1e-5)
+    experiment.close()
+
+
+def test_budget_stop_writes_a_checkpoint_that_resumes(tmp_path: Path) -> None:
+    """A run stopped by its wall-clock budget leaves a checkpoint; an experiment restored from it
+    has the trained weights and counters and trains on."""
+    from uas_sep_env.benchmarl import BudgetReached, WallClockBudget, final_checkpoint
+
+    first = _ownship_mappo(tmp_path, [WallClockBudget(1e-3)], iters=5)
+    with pytest.raises(BudgetReached), warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        first.run()
+    checkpoint = final_checkpoint(first)
+    assert checkpoint.name == f"checkpoint_{ENVS * STEPS}.pt"
+    assert (first.n_iters_performed, first.total_frames) == (1, ENVS * STEPS)
+    trained = {k: v.clone() for k, v in first.losses["agents"].state_dict().items() if isinstance(v, torch.Tensor)}
+    resumed = _ownship_mappo(tmp_path, [], iters=3, restore_file=str(checkpoint))
+    assert (resumed.n_iters_performed, resumed.total_frames) == (1, ENVS * STEPS)
+    state = resumed.losses["agents"].state_dict()
+    assert all(torch.equal(state[k], v) for k, v in trained.items())
+    (tmp_path / "fresh").mkdir()
+    fresh = _ownship_mappo(tmp_path / "fresh", [], iters=1)
+    assert not all(torch.equal(fresh.losses["agents"].state_dict()[k], v) for k, v in trained.items())
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        resumed.run()
+    assert (resumed.n_iters_performed, resumed.total_frames) == (3, 3 * ENVS * STEPS)
+    assert final_checkpoint(resumed).name == f"checkpoint_{3 * ENVS * STEPS}.pt"
+    fresh.close()
+
+
+def test_example_replays_and_resumes(tmp_path: Path) -> None:
+    """The example's run_config.json replays the run bit for bit; --resume goes on from its final
+    checkpoint and records the segment."""
+    import json
+
+    spec = importlib.util.spec_from_file_location("benchmarl_example", ROOT / "examples" / "benchmarl_mappo.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    first, replay = tmp_path / "first", tmp_path / "replay"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        assert module.main(["--smoke", "--iterations", "2", "--out", str(first)]) == 0
+        assert module.main(["--replay", str(first / "run_config.json"), "--out", str(replay)]) == 0
+        a, b = (torch.load(d / "policy.pt", weights_only=True)["state_dict"] for d in (first, replay))
+        assert all(torch.equal(a[k], b[k]) for k in a)
+        assert module.main(["--resume", str(first), "--iterations", "4"]) == 0
+    record = json.loads((first / "run_config.json").read_text())
+    assert record["arguments"]["frame"] == "ownship" and len(record["segments"]) == 2
+    resumed = BenchMARLPolicy.load(first / "policy.pt")
+    assert resumed.metadata["iterations"] == 4 and resumed.metadata["resumed_from"].endswith("checkpoint_400.pt")

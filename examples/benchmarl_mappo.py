@@ -7,11 +7,17 @@ Runs in the BenchMARL virtual environment (``bash tools/benchmarl_venv.sh``)::
 
     # the measured MAPPO run of docs/benchmarl.md: ownship frame, 27 min wall clock, 1 thread
     OMP_NUM_THREADS=1 .venv-benchmarl/bin/python examples/benchmarl_mappo.py --algorithm mappo \\
-        --frame ownship --budget-min 27 --out outputs/benchmarl_mappo
+        --frame ownship --lr 1e-3 --entropy 0.003 --critic-cells 256 256 --budget-min 27 \\
+        --out outputs/benchmarl_mappo_ownship
 
     # the same run again from its saved config, or 10 more minutes from its final checkpoint
-    .venv-benchmarl/bin/python examples/benchmarl_mappo.py --replay outputs/benchmarl_mappo/run_config.json
-    .venv-benchmarl/bin/python examples/benchmarl_mappo.py --resume outputs/benchmarl_mappo --budget-min 10
+    .venv-benchmarl/bin/python examples/benchmarl_mappo.py --replay outputs/benchmarl_mappo_ownship/run_config.json \\
+        --out outputs/replayed
+    .venv-benchmarl/bin/python examples/benchmarl_mappo.py --resume outputs/benchmarl_mappo_ownship --budget-min 10
+
+The defaults are the recipe of the shipped IPPO run (docs/benchmarl.md: IPPO, world frame,
+lr 3e-4, entropy 0.001, ``[128, 128]`` actor and critic), so its documented command keeps
+its meaning; ``run_config.json`` records every argument of a run whatever the defaults.
 
 **Knobs** (full mode; BenchMARL's own yaml defaults -- 6,000-frame batches, 45 epochs,
 lr 5e-5, no entropy -- are not usable on a CPU): ``--num-envs`` x ``--steps`` frames per
@@ -33,7 +39,8 @@ optimisation; BenchMARL's own evaluations count), then writes under ``--out``:
 
 * ``run_config.json`` -- every argument of the run (``--replay`` runs it again);
 * ``checkpoint.json`` -- the path of BenchMARL's final checkpoint
-  (``<experiment>/checkpoints/checkpoint_<frames>.pt``: losses, optimisers, collector),
+  (``<experiment>/checkpoints/checkpoint_<frames>.pt``: losses, optimisers, collector; not
+  the on-policy buffer, refilled every iteration),
   which ``--resume <out>`` continues from (same config, a new ``--budget-min``);
 * ``policy.pt`` -- the shared actor exported as a plain torch state dict
   (:class:`uas_sep_env.benchmarl.BenchMARLPolicy`, ``torch.load(..., weights_only=True)``,
@@ -90,21 +97,22 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     """The command line; ``--replay`` / ``--resume`` take the recorded arguments (explicit
     ``--budget-min`` / ``--out`` / ``--iterations`` still apply)."""
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--algorithm", choices=("ippo", "mappo"), default="mappo")
+    p.add_argument("--algorithm", choices=("ippo", "mappo"), default="ippo")
     p.add_argument("--smoke", action="store_true", help="a few iterations on a tiny scenario")
-    p.add_argument("--frame", choices=("world", "ownship"), default="ownship", help="the task's observation_frame")
+    p.add_argument("--frame", choices=("world", "ownship"), default="world", help="the task's observation_frame")
     p.add_argument("--reward", choices=tuple(REWARDS), default="training")
     p.add_argument("--num-envs", type=int, default=32, help="airspace rows collected in parallel")
     p.add_argument("--steps", type=int, default=64, help="steps per row per batch (frames = num-envs x steps)")
     p.add_argument("--minibatch", type=int, default=512, help="frames per gradient step")
     p.add_argument("--epochs", type=int, default=2, help="passes over each batch")
-    p.add_argument("--lr", type=float, default=1e-3)
-    p.add_argument("--entropy", type=float, default=0.003, help="entropy coefficient")
+    p.add_argument("--lr", type=float, default=3e-4)
+    p.add_argument("--entropy", type=float, default=0.001, help="entropy coefficient")
     p.add_argument("--clip", type=float, default=0.2, help="PPO clip epsilon")
     p.add_argument("--gamma", type=float, default=0.99)
     p.add_argument("--lmbda", type=float, default=0.95)
     p.add_argument("--cells", type=int, nargs="+", default=[128, 128], help="actor MLP hidden sizes")
-    p.add_argument("--critic-cells", type=int, nargs="+", default=[256, 256], help="critic MLP hidden sizes")
+    p.add_argument("--critic-cells", type=int, nargs="+", default=None,
+                   help="critic MLP hidden sizes (default: --cells)")
     p.add_argument("--hold-bias", type=float, default=3.0, help="initial actor logit bias towards hold (0: off)")
     p.add_argument("--budget-min", type=float, default=25.0, help="wall-clock training budget (full mode)")
     p.add_argument("--iterations", type=int, default=None, help="cap on iterations (default: smoke 3)")
@@ -158,7 +166,8 @@ def build_experiment(args: argparse.Namespace, budget_s: float | None, restore_f
 
     task_config: dict[str, Any] = {"observation_frame": args.frame, **REWARDS[args.reward]}
     envs, steps, minibatch, iters = args.num_envs, args.steps, args.minibatch, args.iterations or 100_000
-    eval_every, eval_episodes, cells, critic_cells = envs * steps * args.eval_every, 10, args.cells, args.critic_cells
+    eval_every, eval_episodes, cells = envs * steps * args.eval_every, 10, args.cells
+    critic_cells = args.critic_cells or args.cells
     if args.smoke:
         scenario = args.out / "smoke_scenario.toml"
         scenario.write_text(SMOKE_SCENARIO)
@@ -178,6 +187,7 @@ def build_experiment(args: argparse.Namespace, budget_s: float | None, restore_f
         on_policy_n_minibatch_iters=args.epochs, lr=args.lr, gamma=args.gamma, evaluation=True,
         evaluation_interval=eval_every, evaluation_episodes=eval_episodes, evaluation_static=True,
         save_folder=str(args.out), checkpoint_at_end=True, keep_checkpoints_num=1, create_json=True,
+        exclude_buffer_from_checkpoint=True,  # on-policy: the buffer is refilled every iteration
         restore_file=restore_file)
     return Experiment(task=task, algorithm_config=algorithm, model_config=model, critic_model_config=critic,
                       seed=args.seed, config=config, callbacks=_callbacks(budget_s, args.hold_bias))

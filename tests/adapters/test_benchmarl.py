@@ -374,7 +374,8 @@ def test_example_replays_and_resumes(tmp_path: Path) -> None:
     first, replay = tmp_path / "first", tmp_path / "replay"
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        assert module.main(["--smoke", "--iterations", "2", "--out", str(first)]) == 0
+        assert module.main(["--smoke", "--algorithm", "mappo", "--frame", "ownship", "--iterations", "2",
+                            "--out", str(first)]) == 0
         assert module.main(["--replay", str(first / "run_config.json"), "--out", str(replay)]) == 0
         a, b = (torch.load(d / "policy.pt", weights_only=True)["state_dict"] for d in (first, replay))
         assert all(torch.equal(a[k], b[k]) for k in a)

@@ -22,8 +22,8 @@ __all__ = ["add_stack_arguments", "stack_from_args", "run_evaluate_command", "ad
            "add_policy_arguments", "add_overwrite_argument", "add_trust_pickle_argument", "POLICY_HELP",
            "TRUST_PICKLE_HELP"]
 
-POLICY_HELP = ("a registered name ({names}), a .pt PPO checkpoint (or a per-aircraft MLP export: .pt + .json), a .zip "
-               "Stable-Baselines3 model, or "
+POLICY_HELP = ("a registered name ({names}), a .pt PPO checkpoint (or a per-aircraft MLP export: .pt + .json, or "
+               "a BenchMARL export), a .zip Stable-Baselines3 model, or "
                "module:attribute: a class or a function of only seed/sample is a factory called once with the "
                "seed=/sample= keywords it names; a Policy, TensorDictModule or nn.Module with in_keys gets the "
                "TensorDict; any other callable gets each airspace's UASSep-v0 observation dict "

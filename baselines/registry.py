@@ -83,6 +83,7 @@ def _shipped(file_name: str) -> Callable[[ObservationLayout, int, bool], Any]:
 # policies layer and imports no adapter.
 _SHIPPED_BENCHMARL = "uas_sep_env.benchmarl:load_shipped_policy"
 _SB3_ZIP = "uas_sep_env.sb3_policy:load_sb3_policy"
+_BENCHMARL_EXPORT = "uas_sep_env.benchmarl:BenchMARLPolicy"
 
 
 def _benchmarl(layout: ObservationLayout) -> Any:
@@ -239,8 +240,6 @@ def _is_benchmarl_export(path: Path) -> bool:
     read weights-only; anything unreadable is left to the PPO loader's own errors."""
     import pickle
 
-    import torch
-
     if not path.is_file():
         return False
     try:
@@ -282,11 +281,9 @@ def make_policy(spec: str, layout: ObservationLayout, *, seed: int = 0, sample: 
 
         return RowMLPPolicy.load(path, layout=layout, deterministic=not sample, seed=seed)
     if path.suffix == ".pt" and _is_benchmarl_export(path):
-        from uas_sep_env.benchmarl import BenchMARLPolicy
-
         if sample:
             raise ValueError(f"{spec} is a BenchMARL export, which acts by arg-max only; drop --sample")
-        return BenchMARLPolicy.load(path, layout=layout)
+        return _attribute(_BENCHMARL_EXPORT).load(path, layout=layout)
     if path.suffix == ".pt":
         from .ppo import PPOPolicy
 

@@ -28,7 +28,7 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("policies", ("baselines",)),  # the policy registry included: its adapters' loaders are entry points
     ("filters/stages", ("filters", "stages")),
     ("adapters", ("envs", "registration", "wrappers", "scaling", "render", "pettingzoo", "sb3", "sb3_agents",
-                  "sb3_policy", "sb3_zip", "vector_layers", "supersuit", "rllib", "benchmarl",
+                  "sb3_policy", "sb3_zip", "vector_layers", "supersuit", "rllib", "benchmarl", "benchmarl_env",
                   "_benchmarl_task", "checkpoints")),
     ("evaluation", ("evaluation",)),
     ("training", ("training",)),
@@ -50,11 +50,7 @@ KNOWN: dict[tuple[str, str], str] = {}
 """Upward imports still to remove, ``(module, target)``: why each is there. The test fails
 when one of them is gone too (then delete it here)."""
 
-KNOWN_CYCLE_EDGES: dict[tuple[str, str], str] = {
-    ("uas_sep_env.benchmarl", "uas_sep_env._benchmarl_task"):
-        "benchmarl's lazy __getattr__ facade for the BenchMARL-only names; goes when the pure "
-        "part of benchmarl.py moves to its own module that both import",
-}
+KNOWN_CYCLE_EDGES: dict[tuple[str, str], str] = {}
 """Imports left out of the cycle check, each closing a cycle still to break: why. The test
 fails when one of them is gone (then delete it here)."""
 

@@ -25,7 +25,7 @@ from torchrl.envs import EnvBase, ObservationNorm, RewardSum, Transform, Transfo
 from torchrl.modules import MultiAgentMLP
 from torchrl.objectives import ClipPPOLoss, LossModule, ValueEstimators
 
-from uas_sep_env.benchmarl import (
+from uas_sep_env.benchmarl_env import (
     AgentObservation,
     BenchMARLPolicy,
     FlattenAgentInfo,

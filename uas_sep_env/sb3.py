@@ -56,15 +56,15 @@ from uas_sep_env.core import check_seed
 from uas_sep_env.registration import ENV_ID, register_envs
 from uas_sep_env.stages import make_filter, make_threat, stage_class, stage_names
 from uas_sep_env.validation import check_choice, check_unit_interval
-from uas_sep_env.vector_layers import nearest_layer, uniform_options, vector_layers
+from uas_sep_env.vector_layers import nearest_layer, uniform_options
 
 try:
-    from stable_baselines3.common.monitor import Monitor
-    from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvObs, VecEnvStepReturn
+    from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvObs, VecEnvStepReturn
 except ImportError as error:  # pragma: no cover - depends on the installation
     raise ImportError("uas_sep_env.sb3 needs Stable-Baselines3: pip install 'uas-sep-env[sb3]'") from error
 
 from uas_sep_env.sb3_agents import AgentVecEnv, make_agent_vec_env  # noqa: E402
+from uas_sep_env.sb3_batched import BatchedVecEnv  # noqa: E402
 from uas_sep_env.sb3_policy import SB3ActorPolicy, SB3Policy, load_sb3_policy  # noqa: E402
 from uas_sep_env.sb3_zip import save_model  # noqa: E402
 
@@ -104,7 +104,7 @@ def split_info(info: dict[str, Any], num_envs: int) -> list[dict[str, Any]]:
     return [_split_dict(info, i, num_envs) for i in range(num_envs)]
 
 
-class SB3VecEnv(VecEnv):
+class SB3VecEnv(BatchedVecEnv):
     """A Stable-Baselines3 ``VecEnv`` over a ``UASSep-v0`` Gymnasium vector stack (module
     docstring).
 
@@ -177,15 +177,8 @@ class SB3VecEnv(VecEnv):
         self._active = np.asarray(obs["active"], dtype=bool)
         return {k: np.array(v) for k, v in obs.items()}
 
-    def step_async(self, actions: np.ndarray) -> None:
-        self._actions = actions
-
     def step_wait(self) -> VecEnvStepReturn:
-        if not self._was_reset:
-            raise gym.error.ResetNeeded("call reset() before step()")
-        if self._actions is None:
-            raise RuntimeError("step_wait() without step_async()")
-        actions, self._actions = self._actions, None
+        actions = self._pending_actions()
         obs, reward, terminated, truncated, info = self.venv.step(actions)
         terminated, truncated = np.asarray(terminated, dtype=bool), np.asarray(truncated, dtype=bool)
         dones = terminated | truncated
@@ -239,20 +232,6 @@ class SB3VecEnv(VecEnv):
             check_seed(int(seed) + self.num_envs - 1, f"seed + num_envs - 1 (seed={seed})")
         return list(super().seed(None if seed is None else int(seed)))
 
-    def _indices(self, indices: VecEnvIndices) -> list[int]:
-        out = [int(i) for i in self._get_indices(indices)]
-        for i in out:
-            if not 0 <= i < self.num_envs:
-                raise ValueError(f"indices must be in [0, {self.num_envs}), got {i}")
-        return out
-
-    def _all(self, indices: VecEnvIndices, what: str) -> list[int]:
-        out = self._indices(indices)
-        if sorted(out) != list(range(self.num_envs)):
-            raise ValueError(f"{what} acts on the batched env that all sub-envs share: indices must "
-                             f"be None or every sub-env, got {out}")
-        return out
-
     def _find(self, name: str) -> Any:
         return nearest_layer(self.venv, name)
 
@@ -268,13 +247,6 @@ class SB3VecEnv(VecEnv):
         value = getattr(layer, attr_name)
         return [value for _ in index]
 
-    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
-        """Set on the nearest layer that has the attribute (else the outermost); every sub-env
-        shares it, so ``indices`` must select them all."""
-        self._all(indices, "set_attr")
-        layer = self._find(attr_name)
-        setattr(self.venv if layer is None else layer, attr_name, value)
-
     def env_method(self, method_name: str, *method_args: Any, indices: VecEnvIndices = None,
                    **method_kwargs: Any) -> list[Any]:
         """``"action_masks"``: each selected sub-env's mask; any other method of the vector
@@ -286,13 +258,6 @@ class SB3VecEnv(VecEnv):
         index = self._all(indices, f"env_method({method_name!r})")
         result = self.get_attr(method_name, [0])[0](*method_args, **method_kwargs)
         return [result for _ in index]
-
-    def env_is_wrapped(self, wrapper_class: type[gym.Wrapper], indices: VecEnvIndices = None) -> list[bool]:
-        """Whether a layer of the vector stack is a ``wrapper_class``; true for SB3's ``Monitor``,
-        whose episode infos this class writes."""
-        wrapped = (isinstance(wrapper_class, type) and issubclass(wrapper_class, Monitor)) or any(
-            isinstance(layer, wrapper_class) for layer in vector_layers(self.venv))
-        return [wrapped for _ in self._indices(indices)]
 
     def get_images(self) -> list[None]:
         raise NotImplementedError("the vector env does not render; render a single UASSep-v0 "

@@ -66,13 +66,14 @@ from uas_sep_env.constants import CRUISE_SPEED_MPS, NUM_ACTIONS
 from uas_sep_env.core import check_seed
 from uas_sep_env.layout import ObservationLayout
 from uas_sep_env.registration import ENV_ID, register_envs
-from uas_sep_env.vector_layers import nearest_layer, uniform_options, vector_layers
+from uas_sep_env.vector_layers import nearest_layer, uniform_options
 
 try:
-    from stable_baselines3.common.monitor import Monitor
-    from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvObs, VecEnvStepReturn
+    from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvObs, VecEnvStepReturn
 except ImportError as error:  # pragma: no cover - depends on the installation
     raise ImportError("uas_sep_env.sb3_agents needs Stable-Baselines3: pip install 'uas-sep-env[sb3]'") from error
+
+from uas_sep_env.sb3_batched import BatchedVecEnv  # noqa: E402
 
 __all__ = ["AgentVecEnv", "make_agent_vec_env"]
 
@@ -80,7 +81,7 @@ HOLD = 1
 DESCRIPTION_FORMAT = "uas_sep_env.sb3/per_aircraft/1"
 
 
-class AgentVecEnv(VecEnv):
+class AgentVecEnv(BatchedVecEnv):
     """The flight slots of a ``UASSep-v0`` vector stack as SB3 sub-envs (module docstring).
 
     Args:
@@ -196,15 +197,8 @@ class AgentVecEnv(VecEnv):
         first, _ = self.venv.reset(options={"reset_mask": rows})
         return {k: np.where(rows.reshape(-1, *([1] * (np.ndim(v) - 1))), first[k], v) for k, v in raw.items()}
 
-    def step_async(self, actions: np.ndarray) -> None:
-        self._actions = actions
-
     def step_wait(self) -> VecEnvStepReturn:
-        if not self._was_reset:
-            raise gym.error.ResetNeeded("call reset() before step()")
-        if self._actions is None:
-            raise RuntimeError("step_wait() without step_async()")
-        actions, self._actions = np.asarray(self._actions), None
+        actions = self._pending_actions()
         if actions.size != self.num_envs:
             raise ValueError(f"actions must hold one code per sub-env ({self.num_envs}), got shape {actions.shape}")
         acted = self._active
@@ -268,18 +262,6 @@ class AgentVecEnv(VecEnv):
         self._seeds = [int(seed) + i // self.num_slots for i in range(self.num_envs)]
         return list(self._seeds)
 
-    def _indices(self, indices: VecEnvIndices) -> list[int]:
-        out = [int(i) for i in self._get_indices(indices)]
-        for i in out:
-            if not 0 <= i < self.num_envs:
-                raise ValueError(f"indices must be in [0, {self.num_envs}), got {i}")
-        return out
-
-    def _all(self, indices: VecEnvIndices, what: str) -> None:
-        if sorted(self._indices(indices)) != list(range(self.num_envs)):
-            raise ValueError(f"{what} acts on the batched env that all sub-envs share: indices must be None "
-                             "or every sub-env")
-
     def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
         """The attribute of the vector stack (its nearest layer that has it), once per index."""
         index = self._indices(indices)
@@ -292,25 +274,12 @@ class AgentVecEnv(VecEnv):
             value = getattr(layer, attr_name)
         return [value for _ in index]
 
-    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
-        """Set on the nearest layer that has it (else the outermost); every sub-env shares it."""
-        self._all(indices, "set_attr")
-        layer = nearest_layer(self.venv, attr_name)
-        setattr(self.venv if layer is None else layer, attr_name, value)
-
     def env_method(self, method_name: str, *method_args: Any, indices: VecEnvIndices = None,
                    **method_kwargs: Any) -> list[Any]:
         """Call a method of the vector stack once for the whole batch; its result per index."""
         self._all(indices, f"env_method({method_name!r})")
         result = self.get_attr(method_name, [0])[0](*method_args, **method_kwargs)
         return [result for _ in range(self.num_envs)]
-
-    def env_is_wrapped(self, wrapper_class: type[gym.Wrapper], indices: VecEnvIndices = None) -> list[bool]:
-        """True for SB3's ``Monitor`` (this class writes its episode infos, per flight) or a layer
-        of the vector stack of that class."""
-        wrapped = (isinstance(wrapper_class, type) and issubclass(wrapper_class, Monitor)) or any(
-            isinstance(layer, wrapper_class) for layer in vector_layers(self.venv))
-        return [wrapped for _ in self._indices(indices)]
 
     def get_images(self) -> list[None]:
         raise NotImplementedError("the vector env does not render; render with `uas-sep render --policy "

@@ -400,7 +400,7 @@ class BatchedAirspace:
 
     # ------------------------------------------------------------------ stages
     def hand_stages(self, stages: Sequence[Any], owner: object | None = None,
-                    plan: StagePipeline | None = None) -> StagePipeline:
+                    plan: StagePipeline | None = None) -> bool:
         """Make ``stages`` (stage objects an adapter directly on this simulator owns, innermost
         first) the stages the simulator runs after the ones it was built with, replacing those
         handed before (:meth:`uas_sep_env.stages.plan.StagePlan.hand`); called when a wrapper
@@ -408,15 +408,16 @@ class BatchedAirspace:
         step before it raises). ``owner``: the object whose stages these are (a TorchRL
         env); another owner's, while it lives, are not replaced (``ValueError``). ``plan``:
         the (empty) plan to start from when the simulator was built without ``stages``.
-        Returns the simulator's plan."""
+        Returns whether the plan changed (the plan is :attr:`stages`)."""
         if self.stages is None:
             if plan is None:
                 raise ValueError("this simulator was built without stages: pass an empty plan to start from")
             plan.attach(self)
             self.stages = plan
-        if self.stages.hand(stages, owner):
+        changed = self.stages.hand(stages, owner)
+        if changed:
             self._needs_reset = True
-        return self.stages
+        return changed
 
     def assessment(self, plan: SensingPlan, position: int) -> tuple[torch.Tensor, torch.Tensor] | None:
         """``(slack (B, N, 3), least barrier (B, N))`` the action filter at ``position`` of

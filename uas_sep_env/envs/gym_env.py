@@ -178,9 +178,8 @@ class UASSepEnv(gym.Env):
         first) after the ones this env was built with
         (:meth:`uas_sep_env.core.BatchedAirspace.hand_stages`): the observation space and
         :attr:`layout` become the stack's; the next call must be :meth:`reset`."""
-        before = self.airspace.stages.handed if self.airspace.stages is not None else ()
-        plan = hand_to(self.airspace, stages)
-        if plan.handed != before:
+        plan, changed = hand_to(self.airspace, stages)
+        if changed:
             self._tally = ReportTally(plan, 1)
             self.layout = plan.layout
             self.observation_space = observation_space_for(self.airspace, self.layout)

@@ -55,10 +55,11 @@ def as_plan(stages: StagePlan | Sequence[Stage] | None) -> StagePlan | None:
     return StagePlan(stages)
 
 
-def hand_to(airspace: Any, stages: Sequence[Stage], owner: object | None = None) -> StagePlan:
+def hand_to(airspace: Any, stages: Sequence[Stage], owner: object | None = None) -> tuple[StagePlan, bool]:
     """Hand ``stages`` to ``airspace``'s plan (:meth:`~uas_sep_env.core.BatchedAirspace.hand_stages`),
-    starting an empty plan where it was built without one."""
-    return airspace.hand_stages(stages, owner, None if airspace.stages is not None else StagePlan([]))
+    starting an empty plan where it was built without one; ``(the plan, whether it changed)``."""
+    changed = airspace.hand_stages(stages, owner, None if airspace.stages is not None else StagePlan([]))
+    return airspace.stages, changed
 
 
 class StagePlan:

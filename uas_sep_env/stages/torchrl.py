@@ -133,12 +133,11 @@ class StageTransform(Transform):
     def _hand_over(self, tensordict: TensorDictBase | None) -> None:
         """Before the chain's first reset: hand the stages of the stage transforms at the front
         of the env's transforms to its simulator (module docstring)."""
-        env = self.__dict__.get("_container")
-        env = env() if env is not None else None
-        while env is not None and not isinstance(env, TransformedEnv):
-            holder = env.__dict__.get("_container")
-            env = holder() if holder is not None else None
-        base = getattr(env, "base_env", None)
+        try:
+            env = self.container
+        except (AttributeError, ValueError):  # not in an env (yet), or inside a foreign container
+            env = None
+        base = getattr(env, "base_env", None) if isinstance(env, TransformedEnv) else None
         airspace = getattr(base, "airspace", None)
         if airspace is None or not hasattr(airspace, "hand_stages") or isinstance(base, TransformedEnv):
             self._keep(_hand_checked=True)
@@ -149,9 +148,8 @@ class StageTransform(Transform):
             if not isinstance(transform, StageTransform):
                 break
             front.append(transform)
-        before = airspace.stages.handed if airspace.stages is not None else ()
-        plan = hand_to(airspace, [t.stage for t in front], owner=env)
-        if plan.handed != before:
+        plan, changed = hand_to(airspace, [t.stage for t in front], owner=env)
+        if changed:
             reset = tensordict.get("_reset", None) if tensordict is not None else None
             if reset is not None and not bool(reset.all()):
                 raise RuntimeError("the stage transforms changed: reset every row of the env first")

@@ -139,10 +139,10 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    samples = measure(args.batch, args.warmup, args.rounds, args.steps, STACKS)
+    samples, followed = measure(args.batch, args.warmup, args.rounds, args.steps, STACKS)
     print(f"torch {torch.__version__}, {args.threads} thread(s), B = {args.batch}, {args.rounds} rounds x "
           f"{args.steps} steps after {args.warmup} warm-up steps (hold codes)")
-    print_paired(samples, width=40, title="whole step")
+    print_paired(samples, width=56, title="whole step", followed=followed)
     ctx, hold = dense_rows(args.batch, args.warmup)
     pairs = int(ctx.slot_index.row.shape[0])
     print(f"\nparts of one assessment, Q = {pairs} pairs ({args.rounds} rounds x {args.calls} calls, median)")

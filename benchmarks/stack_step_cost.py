@@ -9,12 +9,22 @@ order rotates every round), so each stack's sustained step time can be paired wi
 step time of the same round. It prints the minimum and median step time and the median of
 the paired differences, the figure least moved by a machine whose load drifts during the run.
 
+An action filter changes the traffic it flies: under the CBF filter the aircraft slow down
+for each other and bunch up (~50 % more in-range pairs than the bare env under the same hold
+commands at B = 256), and the bare step itself costs more in that traffic. So each stack
+with an action filter is also paired with a **same-traffic twin**: a bare env of the same
+seed stepped, right after the stack in every round, with the commands the stack's filter
+applied (recorded at the simulator), so both fly the same states step for step. The stack's
+difference to its twin is what its stages cost; its difference to the bare env adds what its
+traffic costs (``--no-twins`` leaves the twins out).
+
 Usage::
 
     python benchmarks/stack_step_cost.py                    # B = 256, one thread
     python benchmarks/stack_step_cost.py --batch 64 --rounds 80
     python benchmarks/stack_step_cost.py --stacks "degradation,degradation + predictive"
     python benchmarks/stack_step_cost.py --given      # and each stack given to the simulator
+    python benchmarks/stack_step_cost.py --no-twins   # pair every stack with the bare env only
 """
 
 from __future__ import annotations
@@ -36,7 +46,7 @@ from uas_sep_env.filters import (
     PredictiveFilterTransform,
 )
 from uas_sep_env.keys import ACTION_KEY
-from uas_sep_env.stages import make_filter, make_threat
+from uas_sep_env.stages import ActionStage, make_filter, make_threat
 from uas_sep_env.stages.torchrl import StageTransform
 
 STACKS: dict[str, Callable[[], Transform]] = {
@@ -62,57 +72,116 @@ def _stages_of(transform: Transform) -> list:
     return [t.stage for t in (transform.transforms if isinstance(transform, Compose) else [transform])]
 
 
+class RecordingEnv(UASSepTorchEnv):
+    """The batched env, keeping the commands its simulator received at each step (what an
+    action filter in front of it applied), for a same-traffic twin to replay. Every env of a
+    run records, so the recording's small cost is paid alike."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self.applied: list[torch.Tensor] = []
+
+    def _step(self, tensordict: Any) -> Any:
+        self.applied.append(tensordict.get(ACTION_KEY).clone())
+        return super()._step(tensordict)
+
+
+def _has_action_stage(transform: Transform) -> bool:
+    return any(isinstance(stage, ActionStage) for stage in _stages_of(transform))
+
+
 def measure(batch: int, warmup: int, rounds: int, steps: int,
-            stacks: tuple[str, ...] = tuple(STACKS), given: bool = False) -> dict[str, list[float]]:
+            stacks: tuple[str, ...] = tuple(STACKS), given: bool = False,
+            twins: bool = True) -> tuple[dict[str, list[float]], dict[str, str]]:
     """Per-round mean step times (ms) of the bare env and each stack named in ``stacks``
     (with ``given``, also each stack given to the simulator, ``UASSepTorchEnv(stages=...)``,
-    flown into the same traffic by the same seed and actions)."""
-    def base() -> UASSepTorchEnv:
-        return UASSepTorchEnv(num_envs=batch, seed=0, validate_actions=False)
+    flown into the same traffic by the same seed and actions; with ``twins``, each stack with
+    an action filter's same-traffic twin), and each twin's stack by twin name."""
+    def base() -> RecordingEnv:
+        return RecordingEnv(num_envs=batch, seed=0, validate_actions=False)
 
-    envs = {"bare env": base(), **{name: TransformedEnv(base(), STACKS[name]()) for name in stacks}}
-    own = {f"{name} [stages=]": UASSepTorchEnv(num_envs=batch, seed=0, validate_actions=False,
-                                               stages=_stages_of(STACKS[name]()))
-           for name in (stacks if given else ())}
-    envs.update(own)
-    return paired_rounds(envs, batch, warmup, rounds, steps)
+    envs: dict[str, Any] = {"bare env": base()}
+    followed: dict[str, str] = {}
+    for name in stacks:
+        transform = STACKS[name]()
+        envs[name] = TransformedEnv(base(), transform)
+        if twins and _has_action_stage(transform):
+            followed[f"{name} · same-traffic twin"] = name
+            envs[f"{name} · same-traffic twin"] = base()
+    for name in (stacks if given else ()):
+        envs[f"{name} [stages=]"] = RecordingEnv(num_envs=batch, seed=0, validate_actions=False,
+                                                 stages=_stages_of(STACKS[name]()))
+    return paired_rounds(envs, batch, warmup, rounds, steps, followed), followed
 
 
-def paired_rounds(envs: dict[str, Any], batch: int, warmup: int, rounds: int, steps: int) -> dict[str, list[float]]:
+def _base_of(env: Any) -> Any:
+    return env.base_env if isinstance(env, TransformedEnv) else env
+
+
+def paired_rounds(envs: dict[str, Any], batch: int, warmup: int, rounds: int, steps: int,
+                  followed: dict[str, str] | None = None) -> dict[str, list[float]]:
     """Fly every env (the first the bare one) ``warmup`` hold steps into dense traffic, then
     step them in alternation, ``steps`` sustained steps each per round, the order rotating
-    every round; per-round mean step times (ms) by name."""
+    every round; per-round mean step times (ms) by name. ``followed`` maps a twin's name to
+    the env it follows: the twin is stepped right after that env, with the commands that env's
+    simulator received (a :class:`RecordingEnv` underneath)."""
+    followed = followed or {}
+    twin_of = {leader: twin for twin, leader in followed.items()}
     tds = {name: env.reset() for name, env in envs.items()}
     hold = torch.ones(batch, next(iter(envs.values())).n_flights, dtype=torch.long)
-    names = list(envs)
-    samples: dict[str, list[float]] = {name: [] for name in names}
+    leaders = [name for name in envs if name not in followed]
+    samples: dict[str, list[float]] = {name: [] for name in envs}
+
+    def fly(name: str, count: int, replayed: list[torch.Tensor] | None = None) -> float:
+        env, td = envs[name], tds[name]
+        start = time.perf_counter()
+        for s in range(count):
+            td[ACTION_KEY] = hold if replayed is None else replayed[s]
+            td = env.step(td)["next"]
+        tds[name] = td
+        return 1e3 * (time.perf_counter() - start) / count
+
+    def fly_with_twin(name: str, count: int) -> tuple[float, float | None]:
+        base = _base_of(envs[name])
+        if hasattr(base, "applied"):
+            base.applied.clear()
+        own = fly(name, count)
+        twin = twin_of.get(name)
+        return own, (None if twin is None else fly(twin, count, list(base.applied)))
+
     with torch.inference_mode():
-        for name in names:
-            td = tds[name]
-            for _ in range(warmup):
-                td[ACTION_KEY] = hold
-                td = envs[name].step(td)["next"]
-            tds[name] = td
+        for name in leaders:
+            fly_with_twin(name, warmup)
         for r in range(rounds):
-            for name in names[r % len(names):] + names[:r % len(names)]:
-                start = time.perf_counter()
-                for _ in range(steps):
-                    current = tds[name]
-                    current[ACTION_KEY] = hold
-                    tds[name] = envs[name].step(current)["next"]
-                samples[name].append(1e3 * (time.perf_counter() - start) / steps)
+            for name in leaders[r % len(leaders):] + leaders[:r % len(leaders)]:
+                own, twin = fly_with_twin(name, steps)
+                samples[name].append(own)
+                if twin is not None:
+                    samples[twin_of[name]].append(twin)
     return samples
 
 
-def print_paired(samples: dict[str, list[float]], width: int = 52, title: str = "configuration") -> None:
+def print_paired(samples: dict[str, list[float]], width: int = 52, title: str = "configuration",
+                 followed: dict[str, str] | None = None) -> None:
     """Each configuration's minimum and median step time and the median over rounds of its
-    difference with the bare env's (the first) round, in ms and as a share of the bare step."""
+    difference with the bare env's (the first) round, in ms and as a share of the bare step;
+    each stack with a same-traffic twin (``followed``: twin name -> stack) also gets the
+    median of its difference with its twin's round, as a share of the twin's step."""
     bare = next(iter(samples.values()))
-    print(f"{title:{width}s} {'min ms':>8s} {'median':>8s} {'paired +ms':>11s} {'paired %':>9s}")
+    twin_of = {leader: twin for twin, leader in (followed or {}).items()}
+
+    def paired(times: list[float], base: list[float]) -> tuple[float, float]:
+        difference = statistics.median(t - b for t, b in zip(times, base, strict=True))
+        return difference, 100.0 * difference / statistics.median(base)
+
+    print(f"{title:{width}s} {'min ms':>8s} {'median':>8s} {'paired +ms':>11s} {'paired %':>9s}"
+          + (f" {'vs twin +ms':>12s} {'vs twin %':>10s}" if twin_of else ""))
     for name, times in samples.items():
-        paired = statistics.median(t - b for t, b in zip(times, bare, strict=True))
-        share = 100.0 * paired / statistics.median(bare)
-        print(f"{name:{width}s} {min(times):8.3f} {statistics.median(times):8.3f} {paired:+11.3f} {share:+8.1f}%")
+        line = f"{name:{width}s} {min(times):8.3f} {statistics.median(times):8.3f}"
+        line += "{:+11.3f} {:+8.1f}%".format(*paired(times, bare))
+        if name in twin_of:
+            line += " {:+12.3f} {:+9.1f}%".format(*paired(times, samples[twin_of[name]]))
+        print(line)
 
 
 def main() -> None:
@@ -124,6 +193,8 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
     parser.add_argument("--given", action="store_true",
                         help="also time each stack given to the simulator (UASSepTorchEnv(stages=...))")
+    parser.add_argument("--no-twins", action="store_true",
+                        help="leave out the same-traffic twins of the stacks with an action filter")
     parser.add_argument("--stacks", default=",".join(STACKS),
                         help=f"comma-separated stacks to pair with the bare step, of: {', '.join(STACKS)}")
     args = parser.parse_args()
@@ -132,10 +203,11 @@ def main() -> None:
     if unknown:
         parser.error(f"unknown --stacks {unknown}; choose from {list(STACKS)}")
     torch.set_num_threads(args.threads)
-    samples = measure(args.batch, args.warmup, args.rounds, args.steps, stacks, args.given)
+    samples, followed = measure(args.batch, args.warmup, args.rounds, args.steps, stacks, args.given,
+                                not args.no_twins)
     print(f"torch {torch.__version__}, {args.threads} thread(s), B = {args.batch}, {args.rounds} rounds x "
           f"{args.steps} steps after {args.warmup} warm-up steps")
-    print_paired(samples)
+    print_paired(samples, width=64, followed=followed)
 
 
 if __name__ == "__main__":

@@ -19,9 +19,11 @@ BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
     ("env_throughput.py", ["--batches", "2", "--steps", "20", "--threads", "1"],
      ["UASSep-v0 (gymnasium.make)", "BatchedAirspace (core)"]),
     ("stack_step_cost.py", ["--batch", "2", "--warmup", "20", "--rounds", "2", "--steps", "1"],
-     ["bare env", "paired +ms", "degradation + CBF + observation filter", "gauss_markov"]),
+     ["bare env", "paired +ms", "degradation + CBF + observation filter", "gauss_markov",
+      "degradation + CBF · same-traffic twin", "vs twin %"]),
     ("predictive_cost.py", ["--batch", "4", "--warmup", "30", "--rounds", "2", "--steps", "1", "--calls", "1"],
-     ["degradation + predictive", "degradation + certified", "predictive: plan kernel", "certified: whole decision"]),
+     ["degradation + predictive", "degradation + certified", "predictive: plan kernel", "certified: whole decision",
+      "degradation + certified · same-traffic twin"]),
     ("threat_overhead.py", ["--batch", "2", "--warmup", "20", "--rounds", "2", "--steps", "1", "--post-hoc",
                             "--models", "gauss_markov,dropout"],
      ["bare env", "paired %", "gauss_markov [post hoc]", "dropout"]),
@@ -36,3 +38,25 @@ def test_benchmark_script_runs(script: str, args: list[str], expected: list[str]
     assert done.returncode == 0, done.stderr
     for text in expected:
         assert text in done.stdout
+
+
+def test_a_same_traffic_twin_flies_the_states_of_its_action_filter_stack(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The twin replays the commands the stack's filter applied, so after the paired rounds
+    both simulators hold the same traffic, although the filter overrode the hold commands
+    (a bare env under hold flies differently)."""
+    monkeypatch.syspath_prepend(str(BENCHMARKS))
+    import stack_step_cost
+    import torch
+
+    name = "degradation + CBF"
+    envs = {"bare env": stack_step_cost.RecordingEnv(num_envs=3, seed=0, validate_actions=False),
+            name: stack_step_cost.TransformedEnv(stack_step_cost.RecordingEnv(num_envs=3, seed=0,
+                                                                             validate_actions=False),
+                                                 stack_step_cost.STACKS[name]()),
+            "twin": stack_step_cost.RecordingEnv(num_envs=3, seed=0, validate_actions=False)}
+    samples = stack_step_cost.paired_rounds(envs, 3, warmup=200, rounds=3, steps=5, followed={"twin": name})
+    assert all(len(times) == 3 for times in samples.values())
+    stack, twin, bare = envs[name].base_env.airspace, envs["twin"].airspace, envs["bare env"].airspace
+    assert torch.equal(stack.position_m, twin.position_m)
+    assert torch.equal(stack.speed_mps, twin.speed_mps)
+    assert not torch.equal(stack.speed_mps, bare.speed_mps)  # the filter did override

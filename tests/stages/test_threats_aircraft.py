@@ -340,6 +340,50 @@ def test_filters_read_per_aircraft_bounds_from_the_broadcast_accuracy() -> None:
         make_filter("observation", 0.7, aircraft_bounds="nacp")
 
 
+def test_filters_read_per_aircraft_bounds_from_the_broadcast_fix_age() -> None:
+    """aircraft_bounds="fix_age": an aircraft with a fresh fix (age 0) is exact, one without a
+    fix for t seconds may have drifted 2 v_max t (72 m/s: R_j = min(72 t / kappa_p, R_max)),
+    an unknown age is R_max; the same bound as broadcasting that drift as the accuracy, for
+    every filter; through an env, the dropout model's fix age reaches the filter."""
+    from uas_sep_env.stages import StageWrapper, make_filter
+    from uas_sep_env.stages.safety._bounds import FIX_AGE_DRIFT_MPS
+
+    assert FIX_AGE_DRIFT_MPS == 72.0
+    driver = Driver(build("gauss_markov", 0.0), rows=1, seed=10)
+    for _ in range(40):
+        driver.step()
+    obs, ids = driver.ctx.observation[0].numpy(), driver.ctx.intruder_ids[0].numpy()
+    n = obs.shape[0]
+    by_age = make_filter("observation", 0.7, aircraft_bounds="fix_age")
+    assert np.array_equal(by_age(obs, intruder_ids=ids, remote_id={"fix_age_s": np.zeros(n)}), obs)
+    assert np.array_equal(by_age(obs, intruder_ids=ids, remote_id={"fix_age_s": np.full(n, np.inf)}),
+                          make_filter("observation", 0.7)(obs))
+    quarter = by_age(obs, intruder_ids=ids, remote_id={"fix_age_s": np.full(n, 0.25)})  # 18 m = 0.3 kappa_p
+    assert np.allclose(quarter, make_filter("observation", 0.3)(obs), atol=1e-4)
+    age = np.where(np.arange(n) % 3 == 0, 0.0, np.where(np.arange(n) % 3 == 1, 0.125, 5.0))  # 72 age exact
+    for kind in ("observation", "action", "predictive", "certified"):
+        fix_age = make_filter(kind, 0.7, aircraft_bounds="fix_age")
+        accuracy = make_filter(kind, 0.7, aircraft_bounds="accuracy")
+        if kind == "observation":
+            got = fix_age(obs, intruder_ids=ids, remote_id={"fix_age_s": age})
+            want = accuracy(obs, intruder_ids=ids, remote_id={"accuracy_m": 72.0 * age})
+        else:
+            got = fix_age.filter(obs, np.full(n, 2), intruder_ids=ids, remote_id={"fix_age_s": age})[1].slack
+            want = accuracy.filter(obs, np.full(n, 2), intruder_ids=ids, remote_id={"accuracy_m": 72.0 * age})[1].slack
+        assert np.array_equal(got, want), kind
+    with pytest.raises(ValueError, match="aircraft_bounds"):
+        make_filter("action", 0.7, aircraft_bounds="age")
+    env = StageWrapper(StageWrapper(gym.make("UASSep-v0", scenario=QUICK), make_threat("dropout", 0.8, rate_per_s=0.1)),
+                       make_filter("observation", 0.7, aircraft_bounds="fix_age"))
+    o, _ = env.reset(seed=1)
+    ages = []
+    for _ in range(60):
+        o, _, _, _, info = env.step(np.full(8, 1))
+        assert env.observation_space.contains(o)
+        ages.append(info["remote_id"]["fix_age_s"])
+    assert np.max(ages) > 0  # some aircraft lost its fix: the filter widened its bound there
+
+
 # ---------------------------------------------------------------------- docs/threats.md
 def test_the_threats_doc_example_runs_and_its_commands_parse() -> None:
     import re

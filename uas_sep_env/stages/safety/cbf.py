@@ -41,8 +41,8 @@ class CBFSafetyFilter(ActionStage):
         gamma: Barrier decay rate in the open interval (0, 1).
         solver: ``"paper"`` or ``"exact"`` worst-case state.
         bounds: ``kappa`` (``kappa_heading_rad > 0``: heading uncertainty too).
-        aircraft_bounds: ``"uniform"`` or ``"accuracy"`` (per-aircraft bounds from the
-            broadcast accuracy, capped at ``R_max``; see :mod:`._bounds`).
+        aircraft_bounds: ``"uniform"``, ``"accuracy"`` or ``"fix_age"`` (per-aircraft bounds
+            from the broadcast accuracy or fix age, capped at ``R_max``; see :mod:`._bounds`).
         layout: Observation layout.
         seed: Unused (deterministic).
     """

@@ -53,8 +53,8 @@ class CertifiedSafetyFilter(ActionStage):
             ``"least_violating"`` (the largest lower bound); either way the decision is
             reported uncertified (docs/filters.md gives the measured trade-off).
         bounds: ``kappa`` (headings must be exact: ``kappa_heading_rad = 0``).
-        aircraft_bounds: ``"uniform"`` or ``"accuracy"`` (per-aircraft bounds from the
-            broadcast accuracy, capped at ``R_max``).
+        aircraft_bounds: ``"uniform"``, ``"accuracy"`` or ``"fix_age"`` (per-aircraft bounds
+            from the broadcast accuracy or fix age, capped at ``R_max``; see :mod:`._bounds`).
         layout, seed: As for every stage (deterministic: ``seed`` unused).
     """
 

@@ -40,9 +40,9 @@ class WorstCaseObservationFilter(ObservationStage):
         solver: ``"paper"`` (closed form) or ``"exact"`` (true minimiser).
         bounds: ``kappa`` the uncertainty set is built from (``kappa_heading_rad > 0``:
             heading uncertainty too).
-        aircraft_bounds: ``"uniform"`` (``R_max`` for every aircraft) or ``"accuracy"``
-            (per aircraft from the broadcast ``remote_id["accuracy_m"]``, capped at
-            ``R_max``; see :mod:`._bounds`).
+        aircraft_bounds: ``"uniform"`` (``R_max`` for every aircraft), ``"accuracy"`` or
+            ``"fix_age"`` (per aircraft from the broadcast ``remote_id["accuracy_m"]`` or
+            ``remote_id["fix_age_s"]``, capped at ``R_max``; see :mod:`._bounds`).
         layout: Observation layout.
         seed: Unused (deterministic).
     """

@@ -53,8 +53,8 @@ class PredictiveSafetyFilter(ActionStage):
         fallback: ``"least_violating"`` (default) or ``"nominal"`` when no code is certified.
         alpha_s, solver, bounds: The worst-case state's barrier weight, solver and ``kappa``
             (:func:`~uas_sep_env.filters.worst_case.worst_case_state`).
-        aircraft_bounds: ``"uniform"`` or ``"accuracy"`` (per-aircraft bounds from the
-            broadcast accuracy, capped at ``R_max``; see :mod:`._bounds`).
+        aircraft_bounds: ``"uniform"``, ``"accuracy"`` or ``"fix_age"`` (per-aircraft bounds
+            from the broadcast accuracy or fix age, capped at ``R_max``; see :mod:`._bounds`).
         kernel: ``"auto"`` (default: the compiled kernel on the CPU), ``"torch"`` (the
             reference) or ``"fused"`` (:func:`~uas_sep_env.filters.predictive.predictive_assessment`).
         layout, seed: As for every stage (deterministic: ``seed`` unused).

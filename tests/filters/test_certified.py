@@ -219,6 +219,38 @@ def test_uncertified_falls_back_to_the_largest_bound_and_is_reported() -> None:
     assert int(nominal[0]) == 0 and bool(report.infeasible[0]) and not bool(report.overridden[0])  # default
 
 
+def test_a_predictive_fallback_decides_exactly_the_uncertified_aircraft() -> None:
+    """fallback="predictive" (a simplex): every certified aircraft flies what the certified
+    filter alone gives it; every uncertified one what the predictive filter (at
+    fallback_R_max) alone gives it, with that filter's slack reported; the uncertified flag
+    is the certificate's; infeasible only where neither finds a way."""
+    from uas_sep_env.stages import PredictiveSafetyFilter
+
+    observation = random_rows(11, LAYOUT, batch=12, n=6)
+    nominal = torch.randint(0, 3, observation.shape[:-1], generator=torch.Generator().manual_seed(3))
+    plain = CertifiedSafetyFilter(1.0, horizon_s=20, layout=LAYOUT)
+    simplex = CertifiedSafetyFilter(1.0, horizon_s=20, fallback="predictive", fallback_R_max=0.7, layout=LAYOUT)
+    alone = PredictiveSafetyFilter(0.7, horizon_s=20, layout=LAYOUT)
+    a_plain, r_plain = plain.filter(observation, nominal)
+    a_simplex, r_simplex = simplex.filter(observation, nominal)
+    a_alone, r_alone = alone.filter(observation, nominal)
+    uncertified = r_plain.uncertified.bool()
+    assert 0 < int(uncertified.sum()) < int(r_plain.active.sum())  # both kinds of aircraft occur
+    assert torch.equal(r_simplex.uncertified, r_plain.uncertified)
+    assert torch.equal(a_simplex[~uncertified], a_plain[~uncertified])
+    assert torch.equal(a_simplex[uncertified], a_alone[uncertified])
+    assert torch.equal(r_simplex.slack[uncertified], r_alone.slack[uncertified])
+    assert torch.equal(r_simplex.slack[~uncertified], r_plain.slack[~uncertified])
+    assert torch.equal(r_simplex.infeasible, uncertified & r_alone.infeasible)
+    assert bool((a_simplex != a_plain).any())  # the fallback does change decisions
+    with pytest.raises(ValueError, match="fallback"):
+        CertifiedSafetyFilter(1.0, fallback="rule")
+    with pytest.raises(ValueError, match="fallback_R_max"):
+        CertifiedSafetyFilter(1.0, fallback="predictive", fallback_R_max=1.5)
+    assert "fallback_R_max" not in plain.arguments() and simplex.arguments()["fallback_R_max"] == 0.7
+    assert simplex.fresh().arguments() == simplex.arguments()
+
+
 def test_recursive_feasibility_with_exact_observations_and_a_safe_horizon_end() -> None:
     """R_max = 0, constant-velocity intruders: when a plan (a, b) is certified and its horizon
     ends with no intruder closing, the tail (b, b) is certified one step later."""

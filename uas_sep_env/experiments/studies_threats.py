@@ -19,6 +19,11 @@ list of filters each:
   constant-velocity intruders, the policy's code when nothing is certified:
   ``fallback="nominal"``, pinned here); against the heading attack also the predictive filter
   with ``kappa_psi`` = 0.35 rad in its set (the certified filter assumes exact headings).
+* ``threats_simplex`` (issue 28; :data:`FILTERS_SIMPLEX`): no filter; the certified filter
+  (``R_max`` 1.0, as above) with the predictive filter (``R_max`` 0.7, its defaults) as the
+  recovery filter of the aircraft it cannot certify (``fallback="predictive"``): the
+  configuration fixed, before this study was run, as the one judged against issue 28's
+  target.
 
 A report (``<name>.md``, ``fig_<name>.png``) tabulates NMAC/episode with 95 % Student-t
 intervals and the paired difference against no filter under the same threat, the mean
@@ -39,8 +44,9 @@ from .stats import finite_values, mean_ci, nmac_by_episode, paired_difference
 from .study import Study, StudyConfig
 
 __all__ = ["THREAT_R", "THREAT_MODELS", "FilterSpec", "ThreatsSuite", "THREAT_FILTERS", "FILTERS_28",
-           "HEADING_KAPPA_RAD", "THREATS", "THREATS_FILTERS", "threats_study", "threats_filters_study",
-           "write_threats_report", "write_threats_filters_report"]
+           "FILTERS_SIMPLEX", "HEADING_KAPPA_RAD", "THREATS", "THREATS_FILTERS", "THREATS_SIMPLEX",
+           "threats_study", "threats_filters_study", "threats_simplex_study", "write_threats_report",
+           "write_threats_filters_report", "write_threats_simplex_report"]
 
 THREAT_R: tuple[float, ...] = (0.3, 0.6, 1.0)
 """Intensities (every model's bound is ``R kappa``)."""
@@ -97,6 +103,12 @@ FILTERS_28: dict[str, FilterSpec] = {
 """Study ``threats_filters`` (issue 28): label -> filter, under every threat (the certified
 filter at the bound its guarantee needs for every ``R`` of the study)."""
 HEADING_AWARE_28: dict[str, FilterSpec] = {"predictive, heading-aware": FilterSpec("predictive", HEADING_BOUNDS)}
+FILTERS_SIMPLEX: dict[str, FilterSpec] = {
+    "no filter": FilterSpec(NO_FILTER),
+    "certified, predictive fallback": FilterSpec("certified", R_max=1.0,
+                                                 params={"fallback": "predictive", "fallback_R_max": 0.7}),
+}
+"""Study ``threats_simplex`` (issue 28): label -> filter, under every threat."""
 
 
 def _config(threat: str, R: float, label: str, spec: FilterSpec, model: str | None,
@@ -159,6 +171,9 @@ class ThreatsSuite:
 THREATS = ThreatsSuite("threats", THREAT_FILTERS, HEADING_AWARE_FILTERS, f"R_max = {R_MAX}")
 THREATS_FILTERS = ThreatsSuite("threats_filters", FILTERS_28, HEADING_AWARE_28,
                                f"R_max = {R_MAX}, certified 1.0", candidate="certified")
+THREATS_SIMPLEX = ThreatsSuite("threats_simplex", FILTERS_SIMPLEX, {},
+                               "certified R_max 1.0 with a predictive fallback R_max 0.7",
+                               candidate="certified, predictive fallback")
 
 
 def threats_study() -> Study:
@@ -171,6 +186,12 @@ def threats_filters_study() -> Study:
     return THREATS_FILTERS.study()
 
 
+def threats_simplex_study() -> Study:
+    """Study ``threats_simplex``: (nominal + threat models x R) x {none, certified with a
+    predictive fallback}."""
+    return THREATS_SIMPLEX.study()
+
+
 def write_threats_report(study: Study, results: dict[str, list[dict[str, Any]]], out_dir: Path) -> list[Path]:
     """``threats.md`` and ``fig_threats.png``."""
     return THREATS.write_report(study, results, out_dir)
@@ -180,6 +201,12 @@ def write_threats_filters_report(study: Study, results: dict[str, list[dict[str,
                                  out_dir: Path) -> list[Path]:
     """``threats_filters.md`` and ``fig_threats_filters.png``."""
     return THREATS_FILTERS.write_report(study, results, out_dir)
+
+
+def write_threats_simplex_report(study: Study, results: dict[str, list[dict[str, Any]]],
+                                 out_dir: Path) -> list[Path]:
+    """``threats_simplex.md`` and ``fig_threats_simplex.png``."""
+    return THREATS_SIMPLEX.write_report(study, results, out_dir)
 
 
 def _grid(study: Study, results: dict[str, list[dict[str, Any]]]

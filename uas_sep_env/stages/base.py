@@ -332,6 +332,12 @@ class ActionStage(Stage):
     fallback: ClassVar[str] = "least_violating"
     """``"least_violating"`` (largest slack) or ``"nominal"`` when no code is certified."""
 
+    @property
+    def code_fallback(self) -> str:
+        """The rule :meth:`select` applies where no code's slack is >= 0: :attr:`fallback`
+        (a filter whose ``fallback`` names another filter maps it to a rule)."""
+        return self.fallback
+
     def assess(self, ctx: StageContext) -> Assessment:
         """Per-code slack of every aircraft in ``ctx`` (inactive rows: ``+inf``)."""
         raise NotImplementedError
@@ -339,7 +345,7 @@ class ActionStage(Stage):
     def select(self, assessment: Assessment, nominal: torch.Tensor,
                active: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``(action, infeasible)`` from an assessment and the policy's codes."""
-        return select_action(assessment.slack, nominal, active, self.fallback)
+        return select_action(assessment.slack, nominal, active, self.code_fallback)
 
     def choose(self, assessment: Assessment, nominal: torch.Tensor,
                active: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -347,7 +353,7 @@ class ActionStage(Stage):
         active aircraft's code changed); one fused pass unless a subclass overrides
         :meth:`select`."""
         if type(self).select is ActionStage.select:
-            return decide_codes(assessment.slack, nominal, active, self.fallback)
+            return decide_codes(assessment.slack, nominal, active, self.code_fallback)
         action, infeasible = self.select(assessment, nominal, active)
         return action, active & (action != nominal), infeasible
 

@@ -172,6 +172,19 @@ class StageContext:
         without sub-envs about to restart); deferred values stay shared."""
         return self._replaced(active=active)
 
+    def with_owners(self, owners: torch.Tensor) -> StageContext:
+        """The same context in which only the pairs of the ``(B, N)`` bool ``owners`` exist
+        (the slot index keeps their pairs, in order; the rows are unchanged): a stage asked
+        about some aircraft only does their pairs' work, with the values it would give them
+        on the whole context (each aircraft's result depends on its own pairs)."""
+        if self.slot_index is not None:
+            row, slot, group = self.slot_index.row, self.slot_index.slot, self.slot_index.group
+        else:
+            pairs = self.pairs()
+            row, slot, group = pairs.row, pairs.slot, pairs.group
+        keep = owners.to(row.device, torch.bool).reshape(-1).index_select(0, row)
+        return self._replaced(slot_index=SlotIndex(row[keep], slot[keep], group[keep]))
+
     def _replaced(self, **changes: Any) -> StageContext:
         values = {"observation": self.observation, "active": self.active, "layout": self.layout,
                   "intruder_ids": self.intruder_ids, "slot_index": self.slot_index,

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from typing import Any
 
+import torch
+
 from uas_sep_env.bounds import PAPER_BOUNDS, GNSSBounds
 from uas_sep_env.constants import NMAC_DISTANCE_M
 from uas_sep_env.filters.certified import INTRUDER_MODELS, certified_assessment
@@ -15,8 +17,13 @@ from ..base import ActionStage, Assessment
 from ..context import StageContext
 from ..registry import register_stage
 from ._bounds import AIRCRAFT_BOUNDS, aircraft_bounds
+from .predictive import PredictiveSafetyFilter
 
-__all__ = ["CertifiedSafetyFilter"]
+__all__ = ["FALLBACKS", "CertifiedSafetyFilter"]
+
+FALLBACKS: tuple[str, ...] = ("nominal", "least_violating", "predictive")
+"""What an uncertified aircraft flies: the policy's code, the largest bound's, or the
+predictive recovery filter's choice."""
 
 
 @register_stage("certified", example={"R_max": 0.5, "horizon_s": 15})
@@ -31,14 +38,21 @@ class CertifiedSafetyFilter(ActionStage):
     hold or accelerate held) has a separation lower bound of at least ``separation_m``
     against all intruders at once. The policy's code is kept when certified, else the
     closest certified code is applied (ties: the larger bound, then decelerate). With no code
-    certified the aircraft is **uncertified**: the policy's code is applied
-    (``fallback="nominal"``; ``"least_violating"`` applies the code with the largest lower
-    bound) and the decision counts in the infeasibility rate.
+    certified the aircraft is **uncertified** and ``fallback`` decides: ``"nominal"`` applies
+    the policy's code, ``"least_violating"`` the code with the largest lower bound, and
+    ``"predictive"`` hands the aircraft to a recovery filter, the predictive filter
+    (:class:`~uas_sep_env.stages.safety.predictive.PredictiveSafetyFilter` at
+    ``fallback_R_max``, the same horizon, bounds and aircraft bounds, its other defaults),
+    which decides its code as it would alone (a simplex architecture: the certificate where
+    one exists, the recovery filter's prediction, without a guarantee, where none does).
 
     Reports (``report_key = "certified"``): nominal and filtered codes, overridden,
-    infeasible (= uncertified), ``slack`` per code (m: the largest lower bound of its plans
-    minus ``separation_m``), ``best_slack_m`` (the largest of the three) and ``uncertified``
-    (1.0 where no code is certified, else 0.0; inactive aircraft 0.0).
+    infeasible (no code passes: uncertified, and with ``fallback="predictive"`` none cleared
+    by the predictive filter either), ``slack`` per code (m: the largest lower bound of its
+    plans minus ``separation_m``; for an uncertified aircraft under ``fallback="predictive"``
+    the predictive filter's slack, which decides there), ``best_slack_m`` (the largest of
+    the three) and ``uncertified`` (1.0 where no code is certified, else 0.0; inactive
+    aircraft 0.0).
 
     Args:
         R_max: Assumed degradation bound in [0, 1] (number or per-row tensor): the truth is
@@ -49,9 +63,12 @@ class CertifiedSafetyFilter(ActionStage):
             may also change its speed by one action at the decision time, then holds it: the
             model under which a certified step is NMAC-free in the environment whatever the
             other aircraft command; see the docs).
-        fallback: With no code certified, ``"nominal"`` (default: the policy's code) or
-            ``"least_violating"`` (the largest lower bound); either way the decision is
-            reported uncertified (docs/filters.md gives the measured trade-off).
+        fallback: With no code certified, ``"nominal"`` (default: the policy's code),
+            ``"least_violating"`` (the largest lower bound) or ``"predictive"`` (the
+            predictive filter decides); either way the decision is reported uncertified
+            (docs/filters.md gives the measured trade-off).
+        fallback_R_max: The predictive recovery filter's ``R_max`` in [0, 1] (default 0.7,
+            the package's predictive configuration); only with ``fallback="predictive"``.
         bounds: ``kappa`` (headings must be exact: ``kappa_heading_rad = 0``).
         aircraft_bounds: ``"uniform"``, ``"accuracy"`` or ``"fix_age"`` (per-aircraft bounds
             from the broadcast accuracy or fix age, capped at ``R_max``; see :mod:`._bounds`).
@@ -63,14 +80,15 @@ class CertifiedSafetyFilter(ActionStage):
 
     def __init__(self, R_max: Any, *, horizon_s: int = 30, separation_m: float = NMAC_DISTANCE_M,
                  intruder_model: str = "constant_velocity", fallback: str = "nominal",
-                 bounds: GNSSBounds = PAPER_BOUNDS, aircraft_bounds: str = "uniform",
+                 fallback_R_max: Any = 0.7, bounds: GNSSBounds = PAPER_BOUNDS, aircraft_bounds: str = "uniform",
                  layout: ObservationLayout | None = None, seed: int | None = None) -> None:
         super().__init__(layout, seed)
         self.R_max = check_parameter(R_max, "R_max", "unit")
         self.horizon_s = check_int(horizon_s, "horizon_s", 1, 120)
         self.separation_m = check_number(separation_m, "separation_m", 0.0, 10_000.0, low_open=True)
         self.intruder_model = check_choice(intruder_model, "intruder_model", INTRUDER_MODELS)
-        self.fallback = check_choice(fallback, "fallback", ("nominal", "least_violating"))
+        self.fallback = check_choice(fallback, "fallback", FALLBACKS)
+        self.fallback_R_max = check_parameter(fallback_R_max, "fallback_R_max", "unit")
         self.bounds = GNSSBounds.coerce(bounds)
         if self.bounds.kappa_heading_rad != 0:
             raise ValueError(f"bounds.kappa_heading_rad must be 0 for the certified filter (it assumes exact "
@@ -78,7 +96,16 @@ class CertifiedSafetyFilter(ActionStage):
         self.aircraft_bounds = check_choice(aircraft_bounds, "aircraft_bounds", AIRCRAFT_BOUNDS)
         self._record(R_max=self.R_max, horizon_s=self.horizon_s, separation_m=self.separation_m,
                      intruder_model=self.intruder_model, fallback=self.fallback, bounds=self.bounds,
-                     aircraft_bounds=self.aircraft_bounds)
+                     aircraft_bounds=self.aircraft_bounds,
+                     **({"fallback_R_max": self.fallback_R_max} if self.fallback == "predictive" else {}))
+        self._recovery = (PredictiveSafetyFilter(self.fallback_R_max, horizon_s=self.horizon_s, bounds=self.bounds,
+                                                 aircraft_bounds=self.aircraft_bounds)
+                          if self.fallback == "predictive" else None)
+
+    @property
+    def code_fallback(self) -> str:
+        # the recovery filter's slack stands in the uncertified rows; it decides by its own rule
+        return "least_violating" if self.fallback == "predictive" else self.fallback
 
     def assess(self, ctx: StageContext) -> Assessment:
         own, intruder = aircraft_bounds(ctx, self.R_max, self.bounds, self.aircraft_bounds)
@@ -87,5 +114,9 @@ class CertifiedSafetyFilter(ActionStage):
                                       d_safe_m=self.separation_m, intruder_model=self.intruder_model,
                                       own_R_max=own, intruder_R_max=intruder)
         slack = pairs.dense_rows(result.slack.to(ctx.observation.dtype))
-        uncertified = (ctx.active & ~(slack >= 0).any(-1)).to(slack.dtype)
-        return Assessment(slack, {"best_slack_m": slack.amax(-1), "uncertified": uncertified})
+        uncertified = ctx.active & ~(slack >= 0).any(-1)
+        if self._recovery is not None and bool(uncertified.any()):
+            self._recovery.layout = self.layout
+            recovery = self._recovery.assess(ctx.with_owners(uncertified)).slack
+            slack = torch.where(uncertified.unsqueeze(-1), recovery.to(slack.dtype), slack)
+        return Assessment(slack, {"best_slack_m": slack.amax(-1), "uncertified": uncertified.to(slack.dtype)})

@@ -46,7 +46,8 @@ from uas_sep_env.layout import ObservationLayout
 from uas_sep_env.stages import CertifiedSafetyFilter, PredictiveSafetyFilter
 from uas_sep_env.stages.context import StageContext
 
-STACKS = ("degradation", "degradation + predictive", "degradation + certified")
+STACKS = ("degradation", "degradation + predictive", "degradation + certified",
+          "degradation + certified, predictive fallback")
 
 
 def dense_rows(batch: int, warmup: int) -> tuple[StageContext, torch.Tensor]:

@@ -25,7 +25,7 @@ import torch
 from uas_sep_env.baselines.registry import make_policy
 
 from uas_sep_env.evaluation.batched import fly_stacks
-from uas_sep_env.experiments.stats import mean_ci, paired_difference
+from uas_sep_env.experiments.stats import mean_ci, paired_difference, paired_ratio
 from uas_sep_env.layout import ObservationLayout
 from uas_sep_env.stages.stack import NO_FILTER, StageStack
 
@@ -74,9 +74,12 @@ def main() -> None:
         d = paired_difference(by[args.filter], by[NO_FILTER])
         print(f"R={R:g} paired difference {args.filter} - none: {d.mean:+.3f} [{d.low:+.3f}, {d.high:+.3f}]")
         if R == 1.0 and d.mean_b > 0:
+            share = paired_ratio(by[args.filter], by[NO_FILTER])
             low, high = (d.mean_b + d.low) / d.mean_b, (d.mean_b + d.high) / d.mean_b
-            interval = f" (interval from the paired difference [{low:.1%}, {high:.1%}])" if math.isfinite(d.low) else ""
-            print(f"R=1 filtered / unfiltered: {d.mean_a / d.mean_b:.1%}{interval}")
+            interval = f" (the paired difference over the unfiltered mean: [{low:.1%}, {high:.1%}])" \
+                if math.isfinite(d.low) else ""
+            print(f"R=1 filtered / unfiltered: {share.ratio:.1%} [{share.low:.1%}, {share.high:.1%}] "
+                  f"(paired ratio, delta method){interval}")
 
 
 if __name__ == "__main__":

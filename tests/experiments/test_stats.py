@@ -42,3 +42,35 @@ def test_pairing_removes_shared_variance() -> None:
     d = paired_difference(a, traffic)
     assert d.mean == pytest.approx(1.0) and d.se == pytest.approx(0.0)
     assert mean_over([a, traffic])[3] == pytest.approx(30.5)
+
+
+def test_paired_ratio_is_the_ratio_of_means_with_a_delta_method_interval() -> None:
+    from uas_sep_env.experiments.stats import paired_ratio
+
+    exact = paired_ratio({0: 1.0, 1: 2.0, 2: 3.0, 9: 5.0}, {0: 2.0, 1: 4.0, 2: 6.0})  # a = b / 2 exactly
+    assert exact.n == 3 and exact.ratio == 0.5 and exact.se == 0.0 and exact.low == exact.high == 0.5
+    assert math.isnan(paired_ratio({0: 1.0}, {0: 0.0}).ratio)
+    with pytest.raises(ValueError, match="level"):
+        paired_ratio({0: 1.0}, {0: 1.0}, level=1.0)
+
+
+def test_paired_ratio_intervals_cover_the_true_ratio_about_95_percent_of_the_time() -> None:
+    """Poisson counts like NMACs (unfiltered mean 20, a filter keeping 3 %), 100 paired
+    episodes: the delta-method interval covers 3 % in ~95 % of 2,000 replications, while
+    the paired difference divided by the unfiltered mean is far too wide (it keeps all of the
+    unfiltered variance)."""
+    import numpy as np
+
+    from uas_sep_env.experiments.stats import paired_ratio
+
+    rng = np.random.default_rng(7)
+    covered = wide = 0
+    for _ in range(2000):
+        b = rng.poisson(20.0, 100).astype(float)
+        a = rng.binomial(b.astype(int), 0.03).astype(float)
+        r = paired_ratio(dict(enumerate(a)), dict(enumerate(b)))
+        covered += r.low <= 0.03 <= r.high
+        d = paired_difference(dict(enumerate(a)), dict(enumerate(b)))
+        wide += (d.high - d.low) / d.mean_b > 2.0 * (r.high - r.low)
+    assert 0.93 <= covered / 2000 <= 0.97
+    assert wide / 2000 > 0.99

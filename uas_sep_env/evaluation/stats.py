@@ -16,8 +16,8 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["Estimate", "PairedDifference", "estimate", "paired_difference", "student_t_quantile",
-           "by_episode", "mean_over", "finite_values", "mean_ci", "nmac_by_episode"]
+__all__ = ["Estimate", "PairedDifference", "PairedRatio", "estimate", "paired_difference", "paired_ratio",
+           "student_t_quantile", "by_episode", "mean_over", "finite_values", "mean_ci", "nmac_by_episode"]
 
 
 def _t_two_sided(t: float, df: int) -> float:
@@ -155,6 +155,54 @@ def paired_difference(a: Mapping[int, float], b: Mapping[int, float], level: flo
     else:
         se = half = math.nan
     return PairedDifference(mean, se, mean - half, mean + half, n, level, float(xa.mean()), float(xb.mean()))
+
+
+@dataclass(frozen=True)
+class PairedRatio:
+    """``mean(A) / mean(B)`` over the episodes both configurations have, e.g. the share of
+    unfiltered NMACs a filter leaves.
+
+    Attributes:
+        ratio: ``mean_a / mean_b``.
+        se: Its delta-method standard error (paired: ``std(a - ratio b) / (mean_b sqrt(n))``).
+        low, high: ``ratio -+ t se`` (Student's t, ``n - 1`` degrees of freedom, ``level``).
+        n, level, mean_a, mean_b: As :class:`PairedDifference`.
+    """
+
+    ratio: float
+    se: float
+    low: float
+    high: float
+    n: int
+    level: float
+    mean_a: float
+    mean_b: float
+
+
+def paired_ratio(a: Mapping[int, float], b: Mapping[int, float], level: float = 0.95) -> PairedRatio:
+    """The ratio of the means of two ``episode -> value`` maps over their common episodes and
+    its delta-method interval: ``r = mean(a) / mean(b)`` is linearised per episode as ``(a_k
+    - r b_k) / mean(b)``, whose Student-t interval is the ratio's. Unlike the paired
+    difference divided by ``mean(b)``, this keeps only ``r^2`` of ``b``'s variance, which
+    matters when the ratio is far from 1 (a filter that leaves 3 % of the NMACs). NaN where
+    ``mean(b)`` is 0."""
+    if not 0.0 < level < 1.0:
+        raise ValueError(f"level must be in (0, 1), got {level}")
+    common = sorted(set(a) & set(b))
+    n = len(common)
+    xa = np.array([a[k] for k in common], dtype=np.float64)
+    xb = np.array([b[k] for k in common], dtype=np.float64)
+    if n == 0 or xb.mean() == 0:
+        nan = math.nan
+        return PairedRatio(nan, nan, nan, nan, n, level, float(xa.mean()) if n else nan,
+                           float(xb.mean()) if n else nan)
+    ratio = float(xa.mean() / xb.mean())
+    if n > 1:
+        se = float((xa - ratio * xb).std(ddof=1) / (xb.mean() * math.sqrt(n)))
+        half = student_t_quantile(0.5 + level / 2, n - 1) * se
+    else:
+        se = half = math.nan
+    return PairedRatio(ratio, se, ratio - half, ratio + half, n, level, float(xa.mean()), float(xb.mean()))
 
 
 def mean_over(maps: Sequence[Mapping[int, float]]) -> dict[int, float]:

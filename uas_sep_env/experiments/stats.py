@@ -7,6 +7,7 @@ from __future__ import annotations
 from uas_sep_env.evaluation.stats import (
     Estimate,
     PairedDifference,
+    PairedRatio,
     by_episode,
     estimate,
     finite_values,
@@ -14,8 +15,10 @@ from uas_sep_env.evaluation.stats import (
     mean_over,
     nmac_by_episode,
     paired_difference,
+    paired_ratio,
     student_t_quantile,
 )
 
-__all__ = ["Estimate", "PairedDifference", "estimate", "paired_difference", "student_t_quantile",
+__all__ = ["Estimate", "PairedDifference", "PairedRatio", "estimate", "paired_difference", "paired_ratio",
+           "student_t_quantile",
            "by_episode", "mean_over", "finite_values", "mean_ci", "nmac_by_episode"]

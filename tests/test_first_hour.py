@@ -93,6 +93,9 @@ def test_staged_directory_refuses_every_file_if_one_exists(tmp_path: Path) -> No
     (["--solver", "exact"], "--solver exact needs --filter"),
     (["--gamma", "0.3"], "--gamma 0.3 needs --filter"),
     (["--filter", "observation", "--gamma", "0.3"], "--gamma has no effect with --filter observation"),
+    (["--fallback", "predictive"], "--fallback predictive needs --filter"),
+    (["--filter", "action", "--fallback", "nominal"], "--fallback has no effect with --filter action"),
+    (["--filter", "predictive", "--fallback", "predictive"], "fallback"),
     (["--degradation-model", "probabilistic", "--degradation-r", "0.5"], "--degradation-model was renamed --threat"),
     (["--filter", "CBF"], "unknown filter 'CBF'; choose one of none, observation, action"),
     (["--filter", "cbf"], "'cbf' is now called 'action'"),
@@ -224,3 +227,18 @@ def test_atomic_outputs_get_the_permissions_of_a_new_file_and_keep_a_replaced_on
     finally:
         os.umask(umask)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["kept.json", "out.json"]  # no temporary left
+
+
+def test_the_fallback_flag_reaches_the_filter_and_leaves_each_filter_its_own_default() -> None:
+    from uas_sep_env.cli import build_parser
+    from uas_sep_env.evaluation.stack_flags import stack_from_args
+
+    parser = build_parser()
+
+    def params(*flags: str) -> dict:
+        return stack_from_args(parser.parse_args(["evaluate", "--policy", "hold", *flags])).filter_params
+
+    assert params("--filter", "certified", "--fallback", "predictive") == {"fallback": "predictive"}
+    assert "fallback" not in params("--filter", "certified")  # the certified filter's own default: nominal
+    assert "fallback" not in params("--filter", "predictive")  # the predictive filter's own: least_violating
+    assert params("--filter", "predictive", "--fallback", "nominal")["fallback"] == "nominal"

@@ -24,8 +24,9 @@ STACK_DEFAULTS: dict[str, Any] = {"threat": "adversarial", "r_max": 0.7, "alpha"
 """The value each stack flag takes when it is not given (and has an effect)."""
 
 _FILTER_FLAGS = {"r_max": ("--r-max", "R_max"), "alpha": ("--alpha", "alpha_s"), "gamma": ("--gamma", "gamma"),
-                 "solver": ("--solver", "solver")}
-"""Flag attribute -> (flag, the filter constructor parameter it sets)."""
+                 "solver": ("--solver", "solver"), "fallback": ("--fallback", "fallback")}
+"""Flag attribute -> (flag, the filter constructor parameter it sets); a flag without a
+:data:`STACK_DEFAULTS` entry leaves the filter's own default where it is not given."""
 
 
 def filter_names() -> tuple[str, ...]:
@@ -54,6 +55,11 @@ def add_stack_arguments(parser: argparse.ArgumentParser, float_arg) -> None:  # 
                              "one (--filter action)")
     parser.add_argument("--solver", choices=("paper", "exact"),
                         help="worst-case solver of the filters (default paper); needs --filter")
+    parser.add_argument("--fallback", choices=("nominal", "least_violating", "predictive"),
+                        help="what an action filter applies where no code passes: the policy's code, the "
+                             "largest slack's, or (certified filter only) the predictive filter's choice; "
+                             "default: the filter's own (predictive least_violating, certified nominal); needs "
+                             "--filter predictive or certified")
 
 
 def check_filter_name(text: str, flag: str = "--filter") -> tuple[str, ...]:
@@ -124,6 +130,8 @@ def stack_from_args(args: argparse.Namespace) -> StageStack:
     for attribute, (_, parameter) in _FILTER_FLAGS.items():
         if attribute != "r_max" and _accepts(names, parameter):
             value = getattr(args, attribute)
+            if value is None and attribute not in STACK_DEFAULTS:
+                continue
             params[parameter] = STACK_DEFAULTS[attribute] if value is None else value
     r_max = STACK_DEFAULTS["r_max"] if args.r_max is None else args.r_max
     return StageStack(threat=threat if args.degradation_r is not None else None, R=args.degradation_r or 0.0,

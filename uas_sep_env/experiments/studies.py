@@ -18,6 +18,8 @@ writes its tables and figures from the results (``uas-sep study NAME --report``)
   filter / CBF filter (issue 11; see :mod:`.studies_threats`).
 * ``threats_filters`` -- the same threat models and intensities x no filter / the predictive
   filter / the certified filter (issue 28; see :mod:`.studies_threats`).
+* ``threats_bounds`` -- Gauss-Markov bias and dropout x R x the predictive and certified
+  filters with a fleet-wide or a per-aircraft (broadcast accuracy) bound (issue 28).
 * ``threats_simplex`` -- the same x no filter / the certified filter with the predictive
   filter as its recovery filter (issue 28; see :mod:`.studies_threats`).
 * ``saferl`` -- the R axis x nominal PPO, nominal PPO + observation filter, PPO-Lagrangian
@@ -187,9 +189,11 @@ _register_sweep_studies()
 
 def _register_threats() -> None:
     from .studies_threats import (
+        threats_bounds_study,
         threats_filters_study,
         threats_simplex_study,
         threats_study,
+        write_threats_bounds_report,
         write_threats_filters_report,
         write_threats_report,
         write_threats_simplex_report,
@@ -203,6 +207,9 @@ def _register_threats() -> None:
     STUDIES["threats_simplex"] = StudyEntry("threats_simplex", "GNSS threat models x R x {none, certified R_max "
                                             "1.0 with a predictive fallback R_max 0.7} (issue 28)",
                                             threats_simplex_study, write_threats_simplex_report)
+    STUDIES["threats_bounds"] = StudyEntry("threats_bounds", "Gauss-Markov and dropout x R x {none, predictive, "
+                                           "certified} with uniform or accuracy bounds (issue 28)",
+                                           threats_bounds_study, write_threats_bounds_report)
 
 
 _register_threats()

@@ -19,6 +19,10 @@ list of filters each:
   constant-velocity intruders, the policy's code when nothing is certified:
   ``fallback="nominal"``, pinned here); against the heading attack also the predictive filter
   with ``kappa_psi`` = 0.35 rad in its set (the certified filter assumes exact headings).
+* ``threats_bounds`` (issue 28; :data:`FILTERS_BOUNDS`): the predictive and certified filters
+  as in ``threats_filters``, each also with per-aircraft bounds from the broadcast accuracy
+  (``aircraft_bounds="accuracy"``), under the Gauss-Markov bias and dropout models (the two
+  that broadcast an accuracy) and nominally: does the filters' price follow the actual error?
 * ``threats_simplex`` (issue 28; :data:`FILTERS_SIMPLEX`): no filter; the certified filter
   (``R_max`` 1.0, as above) with the predictive filter (``R_max`` 0.7, its defaults) as the
   recovery filter of the aircraft it cannot certify (``fallback="predictive"``): the
@@ -44,9 +48,10 @@ from .stats import finite_values, mean_ci, nmac_by_episode, paired_difference
 from .study import Study, StudyConfig
 
 __all__ = ["THREAT_R", "THREAT_MODELS", "FilterSpec", "ThreatsSuite", "THREAT_FILTERS", "FILTERS_28",
-           "FILTERS_SIMPLEX", "HEADING_KAPPA_RAD", "THREATS", "THREATS_FILTERS", "THREATS_SIMPLEX",
-           "threats_study", "threats_filters_study", "threats_simplex_study", "write_threats_report",
-           "write_threats_filters_report", "write_threats_simplex_report"]
+           "FILTERS_SIMPLEX", "FILTERS_BOUNDS", "HEADING_KAPPA_RAD", "THREATS", "THREATS_FILTERS",
+           "THREATS_SIMPLEX", "THREATS_BOUNDS", "threats_study", "threats_filters_study", "threats_simplex_study",
+           "threats_bounds_study", "write_threats_report", "write_threats_filters_report",
+           "write_threats_simplex_report", "write_threats_bounds_report"]
 
 THREAT_R: tuple[float, ...] = (0.3, 0.6, 1.0)
 """Intensities (every model's bound is ``R kappa``)."""
@@ -109,6 +114,17 @@ FILTERS_SIMPLEX: dict[str, FilterSpec] = {
                                                  params={"fallback": "predictive", "fallback_R_max": 0.7}),
 }
 """Study ``threats_simplex`` (issue 28): label -> filter, under every threat."""
+FILTERS_BOUNDS: dict[str, FilterSpec] = {
+    "no filter": FilterSpec(NO_FILTER),
+    "predictive": FilterSpec("predictive"),
+    "predictive, accuracy bounds": FilterSpec("predictive", params={"aircraft_bounds": "accuracy"}),
+    "certified": FilterSpec("certified", R_max=1.0, params={"fallback": "nominal"}),
+    "certified, accuracy bounds": FilterSpec("certified", R_max=1.0,
+                                             params={"fallback": "nominal", "aircraft_bounds": "accuracy"}),
+}
+"""Study ``threats_bounds`` (issue 28): the predictive and certified filters with one fleet-wide
+``R_max`` or per-aircraft bounds from the broadcast accuracy, under the two models that
+broadcast one (Gauss-Markov bias, dropout)."""
 
 
 def _config(threat: str, R: float, label: str, spec: FilterSpec, model: str | None,
@@ -132,6 +148,7 @@ class ThreatsSuite:
         r_max_text: How the report's title states the filters' ``R_max``.
         candidate: A label of ``filters`` judged against issue 28's target (:func:`target_table`),
             or ``None``.
+        threat_models: The settings of :data:`THREAT_MODELS` flown (default: all).
     """
 
     name: str
@@ -139,10 +156,12 @@ class ThreatsSuite:
     heading_aware: dict[str, FilterSpec]
     r_max_text: str
     candidate: str | None = None
+    threat_models: tuple[str, ...] = tuple(THREAT_MODELS)
 
     def study(self) -> Study:
         configs = [_config("nominal", 0.0, label, spec, None, {}) for label, spec in self.filters.items()]
-        for threat, (model, params) in THREAT_MODELS.items():
+        for threat in self.threat_models:
+            model, params = THREAT_MODELS[threat]
             filters = dict(self.filters)
             if model == "heading":
                 filters.update(self.heading_aware)
@@ -164,13 +183,17 @@ class ThreatsSuite:
             "mean per-flight delay against the nominal flight time.\n\n" + threats_table(study, results) + "\n"
             + ("" if self.candidate is None else "\n" + target_table(study, results, self.candidate) + "\n"))
         figure = out_dir / f"fig_{self.name}.png"
-        _figure(_grid(study, results), [*self.filters], [*self.heading_aware], self.r_max_text, figure)
+        _figure(_grid(study, results), [*self.filters], [*self.heading_aware], self.r_max_text, figure,
+                self.threat_models)
         return [table, figure]
 
 
 THREATS = ThreatsSuite("threats", THREAT_FILTERS, HEADING_AWARE_FILTERS, f"R_max = {R_MAX}")
 THREATS_FILTERS = ThreatsSuite("threats_filters", FILTERS_28, HEADING_AWARE_28,
                                f"R_max = {R_MAX}, certified 1.0", candidate="certified")
+THREATS_BOUNDS = ThreatsSuite("threats_bounds", FILTERS_BOUNDS, {},
+                              f"predictive R_max = {R_MAX}, certified 1.0, uniform or per-aircraft bounds",
+                              threat_models=("Gauss-Markov bias", "dropout (hold)"))
 THREATS_SIMPLEX = ThreatsSuite("threats_simplex", FILTERS_SIMPLEX, {},
                                "certified R_max 1.0 with a predictive fallback R_max 0.7",
                                candidate="certified, predictive fallback")
@@ -192,6 +215,12 @@ def threats_simplex_study() -> Study:
     return THREATS_SIMPLEX.study()
 
 
+def threats_bounds_study() -> Study:
+    """Study ``threats_bounds``: (nominal + Gauss-Markov and dropout x R) x {none, predictive and
+    certified with uniform or accuracy bounds}."""
+    return THREATS_BOUNDS.study()
+
+
 def write_threats_report(study: Study, results: dict[str, list[dict[str, Any]]], out_dir: Path) -> list[Path]:
     """``threats.md`` and ``fig_threats.png``."""
     return THREATS.write_report(study, results, out_dir)
@@ -207,6 +236,12 @@ def write_threats_simplex_report(study: Study, results: dict[str, list[dict[str,
                                  out_dir: Path) -> list[Path]:
     """``threats_simplex.md`` and ``fig_threats_simplex.png``."""
     return THREATS_SIMPLEX.write_report(study, results, out_dir)
+
+
+def write_threats_bounds_report(study: Study, results: dict[str, list[dict[str, Any]]],
+                                out_dir: Path) -> list[Path]:
+    """``threats_bounds.md`` and ``fig_threats_bounds.png``."""
+    return THREATS_BOUNDS.write_report(study, results, out_dir)
 
 
 def _grid(study: Study, results: dict[str, list[dict[str, Any]]]
@@ -269,11 +304,11 @@ def target_table(study: Study, results: dict[str, list[dict[str, Any]]], candida
 
 
 def _figure(grid: dict[tuple[str, float, str], list[dict[str, Any]]], filters: list[str], heading_aware: list[str],
-            r_max_text: str, path: Path) -> None:
+            r_max_text: str, path: Path, threat_models: tuple[str, ...] = tuple(THREAT_MODELS)) -> None:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    threats = list(THREAT_MODELS)
+    threats = list(threat_models)
     fig = Figure(figsize=(4 * len(threats), 4), dpi=100)
     FigureCanvasAgg(fig)
     axes = fig.subplots(1, len(threats), sharey=True)
@@ -293,7 +328,8 @@ def _figure(grid: dict[tuple[str, float, str], list[dict[str, Any]]], filters: l
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("NMAC / episode (95 % CI)")
     axes[0].set_yscale("symlog", linthresh=0.1)
-    axes[threats.index("heading attack")].legend(fontsize=7)  # the panel that holds every filter
+    # the panel that holds every filter
+    axes[threats.index("heading attack") if "heading attack" in threats else -1].legend(fontsize=7)
     fig.suptitle(f"GNSS threat models x filters, shipped PPO, {SCENARIO} ({r_max_text})")
     fig.tight_layout()
     fig.savefig(path)

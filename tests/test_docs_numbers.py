@@ -6,7 +6,8 @@ the raw records, by the same code that wrote it, into a temporary folder:
 * ``uas-sep report results/paper.jsonl.gz`` -> ``table1.md``, ``summary.md``,
   ``configurations.csv``;
 * ``uas-sep study NAME --report`` for every named study -> ``predictive.md``, ``robust.md``,
-  ``density.md``, ``saferl.md``, ``threats.md``, ``threats_filters.md``, ``threats_simplex.md``;
+  ``density.md``, ``saferl.md``, ``threats.md``, ``threats_filters.md``, ``threats_simplex.md``,
+  ``threats_bounds.md``;
 * the leaderboard rows of ``results/leaderboard/*.json`` (``uas-sep benchmark --table``), and
   the shipped PPO's row once more from the paper sweep's raw records
   (``uas-sep benchmark ppo --from-sweep results/paper.jsonl.gz``).
@@ -30,12 +31,13 @@ ROOT = Path(__file__).resolve().parents[1]
 FIGURES = ROOT / "docs" / "figures"
 
 GENERATED = ("table1.md", "summary.md", "configurations.csv", "predictive.md", "robust.md", "density.md",
-             "saferl.md", "threats.md", "threats_filters.md", "threats_simplex.md")
+             "saferl.md", "threats.md", "threats_filters.md", "threats_simplex.md",
+             "threats_bounds.md")
 """Files of docs/figures/ that the generators rewrite (the PNGs beside them are not compared)."""
 
 QUOTED = {
     "docs/experiments.md": ("table1.md", "summary.md", "predictive.md", "robust.md", "density.md"),
-    "docs/threats.md": ("threats.md", "threats_filters.md", "threats_simplex.md"),
+    "docs/threats.md": ("threats.md", "threats_filters.md", "threats_simplex.md", "threats_bounds.md"),
     "docs/safe_rl.md": ("saferl.md",),
 }
 """Doc -> the generated files whose tables it quotes."""

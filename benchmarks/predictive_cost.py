@@ -47,7 +47,7 @@ from uas_sep_env.stages import CertifiedSafetyFilter, PredictiveSafetyFilter
 from uas_sep_env.stages.context import StageContext
 
 STACKS = ("degradation", "degradation + predictive", "degradation + certified",
-          "degradation + certified, predictive fallback")
+          "degradation + certified (predictive fallback)")
 
 
 def dense_rows(batch: int, warmup: int) -> tuple[StageContext, torch.Tensor]:

@@ -59,7 +59,7 @@ STACKS: dict[str, Callable[[], Transform]] = {
     "degradation + predictive": lambda: Compose(GNSSDegradationTransform(R=0.5), PredictiveFilterTransform(R_max=0.5)),
     "degradation + certified": lambda: Compose(GNSSDegradationTransform(R=0.5),
                                                StageTransform(make_filter("certified", 1.0))),
-    "degradation + certified, predictive fallback": lambda: Compose(
+    "degradation + certified (predictive fallback)": lambda: Compose(
         GNSSDegradationTransform(R=0.5), StageTransform(make_filter("certified", 1.0, fallback="predictive"))),
     "gauss_markov": lambda: StageTransform(make_threat("gauss_markov", R=0.5)),
     "dropout": lambda: StageTransform(make_threat("dropout", R=0.5)),

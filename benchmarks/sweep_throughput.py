@@ -18,7 +18,7 @@ import argparse
 import logging
 import tempfile
 import time
-from collections import defaultdict
+from collections import Counter, defaultdict
 from pathlib import Path
 
 from uas_sep_env.experiments import ChunkResult, load_sweep, plan_chunks, run_sweep
@@ -33,6 +33,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--checkpoint", default=None)
     parser.add_argument("--no-compile", dest="compile", action="store_false")
     parser.add_argument("--backend", default="local", choices=("local", "ray"))
+    parser.add_argument("--keep", type=Path, default=None,
+                        help="write the slice's results here (kept; compare with `uas-sep compare`) instead of a "
+                             "temporary file")
     parser.add_argument("--max-chunks", dest="max_chunks", type=int, default=None,
                         help="run only the first chunks of the slice (a smoke test; no projection)")
     args = parser.parse_args(argv)
@@ -54,7 +57,7 @@ def main(argv: list[str] | None = None) -> int:
           f"policy {sweep.policy.kind}; {args.workers} workers x 1 thread; compile={args.compile}")
     with tempfile.TemporaryDirectory() as tmp:
         start = time.perf_counter()
-        summary = run_sweep(sweep, Path(tmp) / "slice.jsonl", backend=args.backend, workers=args.workers,
+        summary = run_sweep(sweep, args.keep or Path(tmp) / "slice.jsonl", backend=args.backend, workers=args.workers,
                             rows_per_chunk=args.rows, compile_policy=args.compile, progress=True,
                             max_chunks=args.max_chunks,
                             on_chunk=lambda r: per_filter[filters[r.index]].append(r))
@@ -62,17 +65,25 @@ def main(argv: list[str] | None = None) -> int:
     print(f"wall {wall:.1f} s, {summary.agent_steps / 1e6:.2f} M agent-steps, "
           f"{summary.agent_steps / wall / 1e3:.0f} k agent-steps/s overall "
           f"(setup, worker start-up and policy compilation included)")
+    full_episodes = Counter(c.filter for c in full.configurations())
+    worker_s = 0.0
     for f, results in per_filter.items():
         steps = sum(r.agent_steps for r in results)
         loop = sum(r.wall_s for r in results)
+        busy = loop + sum(r.setup_s for r in results)
         eps = sum(r.episodes for r in results)
+        worker_s += full_episodes[f] * full.episodes * busy / eps
         print(f"  {f:12s} {eps:5d} episodes, {steps / eps:8.0f} agent-steps/episode, "
-              f"{steps / loop / 1e3:6.0f} k agent-steps/s per worker (episode loop)")
+              f"{steps / loop / 1e3:6.0f} k agent-steps/s per worker (episode loop), "
+              f"{1e3 * busy / eps:6.1f} worker-ms/episode (chunk set-up included)")
     if args.max_chunks is not None:
         return 0
     scale = full.total_episodes / sweep.total_episodes
     print(f"projected full paper grid ({full.total_episodes} episodes): "
-          f"{summary.agent_steps * scale / 1e9:.2f} G agent-steps, ~{wall * scale / 60:.0f} min at this rate")
+          f"{summary.agent_steps * scale / 1e9:.2f} G agent-steps, ~{wall * scale / 60:.0f} min at this rate; "
+          f"~{worker_s / args.workers / 60:.1f} min from the chunks' worker time per episode "
+          f"(split evenly over {args.workers} workers; start-up and the last chunk's tail not included, "
+          f"each worker's policy compilation in its first chunk is)")
     return 0
 
 

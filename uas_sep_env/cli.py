@@ -257,7 +257,7 @@ def build_parser() -> argparse.ArgumentParser:
     """The ``uas-sep`` parser: one subcommand per job, each registered by its module."""
     from uas_sep_env.evaluation.cli import add_benchmark_parser, add_evaluate_parser, add_render_parser
     from uas_sep_env.evaluation.trace_cli import add_trace_parser
-    from uas_sep_env.experiments.cli import add_report_parser, add_study_parser, add_sweep_parser
+    from uas_sep_env.experiments.cli import add_compare_parser, add_report_parser, add_study_parser, add_sweep_parser
 
     parser = _Parser(prog="uas-sep", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -270,6 +270,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_trace_parser(sub, int_arg, float_arg, SEED)
     add_sweep_parser(sub, int_arg)
     add_report_parser(sub)
+    add_compare_parser(sub)
     add_study_parser(sub, int_arg)
     return parser
 

@@ -171,3 +171,34 @@ def test_vector_env_reports_arrived_and_acted_as_the_single_env() -> None:
             acted += int(info["acted"].sum())
         assert not (vinfo["arrived"] & ~vinfo["acted"]).any()  # only a flying aircraft arrives
     assert arrivals == 3 * 4 and acted > 100 and not any(live)  # every flight arrived, episodes ended
+
+
+def test_end_metrics_of_rows_kept_stepping_after_their_end() -> None:
+    """Rows stepped on after their episode ended (no reset, as the episode runner does)
+    report, every step, exactly the end metrics the simulator gives for them then: frozen
+    rows (every flight arrived) and truncated rows whose aircraft still fly alike; NaN for
+    rows still in their episode; a partial reset starts the row over."""
+    truncating = Scenario(name="cut", routes=SHORT.routes, spawn_window_s=30.0, min_spawn_spacing_m=150.0,
+                          time_limit_s=60)
+    for scenario in (SHORT, truncating):
+        env = UASSepTorchEnv(num_envs=3, scenario=scenario, seed=4)
+        rng = torch.Generator().manual_seed(0)
+        td = env.reset()
+        ended_steps = 0
+        for step in range(260):
+            td.set(("agents", "action"), torch.randint(0, 3, (3, 4), generator=rng))
+            td = env.step(td)
+            info, done = td["next", "info"], td["next", "done"].reshape(3)
+            ended_steps += int(done.sum())
+            stats = env.airspace.episode_stats()
+            completed = stats["flights_completed"].float() / stats["flights_total"].float()
+            expected = {"mean_min_separation_m": stats["mean_min_separation_m"], "completed_fraction": completed,
+                        "mean_delay_s": stats["mean_delay_s"], "mean_delay_fraction": stats["mean_delay_fraction"]}
+            for key, value in expected.items():
+                assert torch.isnan(info[key][~done]).all()
+                assert torch.equal(info[key][done], value[done].to(info[key].dtype)), (key, step)
+            if step == 200:  # row 0 starts over; the others keep stepping
+                td = env.reset(td["next"].clone().set("_reset", torch.tensor([[True], [False], [False]])))
+            else:
+                td = td["next"]
+        assert ended_steps > 100

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -74,6 +75,16 @@ def _stage_entries(plan: StagePlan, result: StepResult, stepped: bool, shape: tu
     return entries
 
 
+@dataclass(frozen=True)
+class _EndMetrics:
+    """The end-of-episode metrics one output reported: which rows were terminated then, in
+    which episode (``BatchedAirspace.episode_index``), and the ``(B,)`` values."""
+
+    terminated: torch.Tensor
+    episode: torch.Tensor
+    values: dict[str, torch.Tensor]
+
+
 class UASSepTorchEnv(EnvBase):
     """``B`` airspaces stepped together as one TorchRL env with batch size ``[B]``.
 
@@ -141,6 +152,7 @@ class UASSepTorchEnv(EnvBase):
         self.layout = airspace.layout
         self.n_flights = airspace.n_flights
         self.validate_actions = validate_actions
+        self._last_final: _EndMetrics | None = None
         self._make_specs()
         if seed is not None:
             self.set_seed(seed)
@@ -188,23 +200,42 @@ class UASSepTorchEnv(EnvBase):
         self.done_spec = Composite(done=done.clone(), terminated=done.clone(),
                                    truncated=done.clone(), shape=(b,), device=dev)
 
-    def _episode_info(self, ended: torch.Tensor) -> dict[str, torch.Tensor]:
+    def _episode_info(self, terminated: torch.Tensor, truncated: torch.Tensor) -> dict[str, torch.Tensor]:
         """The root ``"info"`` entries: running counters, and end-of-episode metrics for the
-        rows in ``ended`` (computed only when some row ended: they reduce ``(B, N, N)``)."""
+        rows that ended (``terminated | truncated``, ``(B,)`` bool).
+
+        The metrics reduce each row's ``(N, N)`` pair table, so they are computed only for
+        rows that ended: at the step they end, and again while a truncated row keeps
+        stepping. A row kept stepping after every flight arrived (as the episode runner's
+        finished rows are) is frozen -- nothing flies -- so it reports the values it reported
+        one step earlier in the same episode (``BatchedAirspace.episode_index`` unchanged).
+        """
         a = self.airspace
         out = {"nmac_count": a.safety.nmac_count.clone(), "flights_completed": a.finished.sum(-1),
                "time_s": a.time_s.clone(), "episode_cost": a.episode_cost.clone()}
+        ended = terminated | truncated
         nan = torch.full_like(a.time_s, math.nan)
-        if bool(ended.any()):
-            index = torch.nonzero(ended).squeeze(-1)
-            stats = a.episode_stats(index)  # the ended rows only
-            completed = stats["flights_completed"].to(nan.dtype) / stats["flights_total"].to(nan.dtype)
-            final = {"mean_min_separation_m": stats["mean_min_separation_m"],
-                     "completed_fraction": completed, "mean_delay_s": stats["mean_delay_s"],
-                     "mean_delay_fraction": stats["mean_delay_fraction"]}
-            out.update({k: nan.index_put((index,), v.to(nan.dtype)) for k, v in final.items()})
+        episode = a.episode_index.to(ended.device)
+        last = self._last_final
+        keep = terminated & last.terminated & (episode == last.episode) if last is not None else None
+        if not bool(ended.any()):
+            final = {k: nan.clone() for k in EPISODE_END_KEYS}
         else:
-            out.update({k: nan.clone() for k in EPISODE_END_KEYS})
+            fresh = ended if keep is None else ended & ~keep
+            final = {k: nan.clone() if keep is None else torch.where(keep, last.values[k], nan)
+                     for k in EPISODE_END_KEYS}
+            if bool(fresh.any()):
+                index = torch.nonzero(fresh).squeeze(-1)
+                stats = a.episode_stats(index)  # the ended rows only
+                completed = stats["flights_completed"].to(nan.dtype) / stats["flights_total"].to(nan.dtype)
+                fresh_values = {"mean_min_separation_m": stats["mean_min_separation_m"],
+                                "completed_fraction": completed, "mean_delay_s": stats["mean_delay_s"],
+                                "mean_delay_fraction": stats["mean_delay_fraction"]}
+                for k, v in fresh_values.items():
+                    final[k].index_put_((index,), v.to(nan.dtype))
+        self._last_final = _EndMetrics(terminated.clone(), episode.clone(),
+                                       {k: v.clone() for k, v in final.items()})
+        out.update(final)
         return out
 
     def _output(self, result: StepResult, with_reward: bool) -> TensorDict:
@@ -239,7 +270,8 @@ class UASSepTorchEnv(EnvBase):
         return TensorDict(
             {
                 AGENTS: TensorDict(agents, batch_size=(b, n), device=self.device),
-                INFO: TensorDict(self._episode_info(done.squeeze(-1)), batch_size=(b,), device=self.device),
+                INFO: TensorDict(self._episode_info(result.terminated, result.truncated), batch_size=(b,),
+                                 device=self.device),
                 "done": done, "terminated": terminated, "truncated": truncated,
             },
             batch_size=(b,), device=self.device,

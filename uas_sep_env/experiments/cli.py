@@ -14,8 +14,8 @@ from typing import TYPE_CHECKING
 if TYPE_CHECKING:
     from .spec import SweepDefinition
 
-__all__ = ["add_sweep_parser", "add_report_parser", "run_sweep_command", "run_report_command", "planned_chunks",
-           "sweep_source"]
+__all__ = ["add_sweep_parser", "add_report_parser", "add_compare_parser", "run_sweep_command", "run_report_command",
+           "run_compare_command", "planned_chunks", "sweep_source"]
 
 
 def sweep_source(text: str) -> str:
@@ -174,6 +174,28 @@ def run_report_command(args: argparse.Namespace) -> int:
     if table.is_file():
         sys.stdout.write("\n" + table.read_text())
     return 0
+
+
+def add_compare_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:  # type: ignore[type-arg]
+    """Register ``compare`` on the ``uas-sep`` subcommand parser."""
+    p = sub.add_parser("compare", help="compare two results files record by record (exit status 1 if they differ)",
+                       description="Match the records of two results files by (configuration, episode) and "
+                                   "compare every field exactly; where records differ, give each affected "
+                                   "configuration's paired 95 %% intervals of B - A.")
+    p.add_argument("a", type=Path, help="results file A (.jsonl or .jsonl.gz), e.g. the archived run")
+    p.add_argument("b", type=Path, help="results file B, e.g. a rerun")
+    p.add_argument("--shown", type=int, default=10, help="differing records and intervals listed (default 10)")
+    p.set_defaults(func=run_compare_command)
+    return p
+
+
+def run_compare_command(args: argparse.Namespace) -> int:
+    """``uas-sep compare``: print the comparison; 0 when both files hold the same records."""
+    from .compare import compare_results
+
+    result = compare_results(args.a, args.b)
+    sys.stdout.write(result.describe(args.shown) + "\n")
+    return 0 if result.same else 1
 
 
 def add_study_parser(sub: argparse._SubParsersAction,  # type: ignore[type-arg]

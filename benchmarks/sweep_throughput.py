@@ -6,7 +6,9 @@ episodes each (default 2: 714 episodes, about 26 M agent-steps), run exactly as
 ``uas-sep sweep`` runs it (chunks of ``--rows`` rows, ``--workers`` processes with one torch
 thread each) into a temporary results file. Prints the wall time, the overall agent-steps/s,
 the per-filter rate of the chunks' episode loops, and the projected wall time of the full
-grid (35,700 episodes). Nothing is asserted.
+grid (35,700 episodes) three ways: from the slice's wall time, from its chunks' worker time
+per episode, and from the worker processes' CPU time (on a busy machine the CPU figure moves
+least with the other jobs). Nothing is asserted.
 
     python benchmarks/sweep_throughput.py                       # shipped PPO checkpoint
     python benchmarks/sweep_throughput.py --policy ppo_untrained --episodes 1 --workers 2
@@ -16,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import resource
 import tempfile
 import time
 from collections import Counter, defaultdict
@@ -62,9 +65,14 @@ def main(argv: list[str] | None = None) -> int:
                             max_chunks=args.max_chunks,
                             on_chunk=lambda r: per_filter[filters[r.index]].append(r))
         wall = time.perf_counter() - start
+    children, own = resource.getrusage(resource.RUSAGE_CHILDREN), resource.getrusage(resource.RUSAGE_SELF)
+    workers_cpu = children.ru_utime + children.ru_stime   # the worker processes, reaped by now
+    parent_cpu = own.ru_utime + own.ru_stime
     print(f"wall {wall:.1f} s, {summary.agent_steps / 1e6:.2f} M agent-steps, "
           f"{summary.agent_steps / wall / 1e3:.0f} k agent-steps/s overall "
           f"(setup, worker start-up and policy compilation included)")
+    print(f"CPU: workers {workers_cpu:.1f} s, this (parent) process {parent_cpu:.1f} s "
+          f"(less sensitive than wall time to other jobs on the machine)")
     full_episodes = Counter(c.filter for c in full.configurations())
     worker_s = 0.0
     for f, results in per_filter.items():
@@ -83,7 +91,8 @@ def main(argv: list[str] | None = None) -> int:
           f"{summary.agent_steps * scale / 1e9:.2f} G agent-steps, ~{wall * scale / 60:.0f} min at this rate; "
           f"~{worker_s / args.workers / 60:.1f} min from the chunks' worker time per episode "
           f"(split evenly over {args.workers} workers; start-up and the last chunk's tail not included, "
-          f"each worker's policy compilation in its first chunk is)")
+          f"each worker's policy compilation in its first chunk is); "
+          f"~{workers_cpu * scale / args.workers / 60:.1f} min from the workers' CPU time")
     return 0
 
 

@@ -45,6 +45,21 @@ def test_plan_covers_every_unit_once(tiny_sweep: SweepDefinition) -> None:
     assert firsts == sorted(firsts)
 
 
+def test_with_workers_the_last_chunk_is_shared(tiny_sweep: SweepDefinition) -> None:
+    one = plan_chunks(tiny_sweep, rows_per_chunk=7)
+    for workers in (2, 3):
+        many = plan_chunks(tiny_sweep, rows_per_chunk=7, workers=workers)
+        assert many[:len(one) - 1] == one[:-1]
+        tail = many[len(one) - 1:]
+        assert len(tail) == workers and all(c.filter == one[-1].filter for c in tail)
+        assert [u for c in tail for u in c.units] == list(one[-1].units)
+        assert [c.index for c in many] == list(range(len(many)))
+        assert max(len(c.units) for c in tail) - min(len(c.units) for c in tail) <= 1
+    assert len(plan_chunks(tiny_sweep, rows_per_chunk=1, workers=2)) == len(plan_chunks(tiny_sweep, rows_per_chunk=1))
+    with pytest.raises(ValueError, match="workers"):
+        plan_chunks(tiny_sweep, workers=0)
+
+
 def test_plan_skips_done_units(tiny_sweep: SweepDefinition) -> None:
     configs = tiny_sweep.configurations()
     done = {(c.key, 0) for c in configs} | {(configs[3].key, 2)}

@@ -229,7 +229,8 @@ def test_dry_run_chunk_count_equals_the_plan(tiny_sweep, capsys: pytest.CaptureF
 
     for sweep in (tiny_sweep, load_sweep("paper"), load_sweep("quick")):
         for rows in (1, 3, 7, 64, 512, 10**6):
-            assert planned_chunks(sweep, rows) == len(plan_chunks(sweep, set(), rows))
+            for workers in (1, 2, 3):
+                assert planned_chunks(sweep, rows, workers) == len(plan_chunks(sweep, set(), rows, workers))
 
 
 # ---------------------------------------------------------------------- sweep names

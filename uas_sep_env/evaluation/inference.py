@@ -6,7 +6,9 @@ over the flying aircraft only.
 0). :func:`runner_policy` gives the same codes from the same network call -- its logits
 are those of the flying aircraft, computed once -- without the ``(B, N, 3)`` table: the
 arg-max of each flying aircraft's logits goes straight into a ``(B, N)`` code table of
-zeros. In a 510-row sweep chunk (~33 k slots) that is ~1 ms a step of tensor traffic.
+zeros; the flying rows are gathered by flat index (``index_select``), not by a boolean
+mask. In a 510-row sweep chunk (~33 k slots, ~20 k flying at the peak) that is ~1-2 ms a
+step of tensor traffic less.
 Any other policy (sampled PPO, the rule-based and random ones, a user's callable) is
 returned as it is.
 """
@@ -42,12 +44,16 @@ def runner_policy(policy: Any) -> TensorDictPolicy:
         observation = td.get(OBSERVATION_KEY)
         if observation.ndim < 2 or observation.shape[-1] != features:
             policy._check_rows(observation)  # the policy's own error message
-        active = td.get(ACTIVE_KEY).reshape(observation.shape[:-1]).bool()
-        codes = torch.zeros(observation.shape[:-1], dtype=torch.long, device=observation.device)
+        slots = observation.shape[:-1]
+        flat = observation.reshape(-1, observation.shape[-1])
+        # Flat indices and index_select / index_copy_: the same rows as a boolean mask, in
+        # the same order, at a fraction of the cost of boolean-mask indexing.
+        flying = torch.nonzero(td.get(ACTIVE_KEY).reshape(-1)).squeeze(1)
+        codes = torch.zeros(flat.shape[0], dtype=torch.long, device=observation.device)
         with torch.no_grad():
-            logits = network(observation[active].to(network.scale.dtype))
-            codes[active] = logits.argmax(-1)
-        td.set(ACTION_KEY, codes)
+            logits = network(flat.index_select(0, flying).to(network.scale.dtype))
+            codes.index_copy_(0, flying, logits.argmax(-1))
+        td.set(ACTION_KEY, codes.reshape(slots))
         return td
 
     return act

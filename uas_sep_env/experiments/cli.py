@@ -36,19 +36,25 @@ def sweep_source(text: str) -> str:
                      "sweep file")
 
 
-def planned_chunks(definition: SweepDefinition, rows_per_chunk: int) -> int:
+def planned_chunks(definition: SweepDefinition, rows_per_chunk: int, workers: int = 1) -> int:
     """How many chunks :func:`~uas_sep_env.experiments.runner.plan_chunks` makes for a fresh
-    run of ``definition``, counted without building the work units (per filter, ``u`` units
-    are cut into ``ceil(u / rows)`` chunks of equal size, as the planner does)."""
+    run of ``definition`` on ``workers``, counted without building the work units (per
+    filter, ``u`` units are cut into ``ceil(u / rows)`` chunks of equal size, and the last
+    chunk into ``workers`` parts, as the planner does)."""
+    from .spec import FILTERS
+
     per_filter: dict[str, int] = {}
     for config in definition.configurations():
         per_filter[config.filter] = per_filter.get(config.filter, 0) + 1
-    count = 0
-    for configs in per_filter.values():
+    count, last = 0, (-1, -1, 0)  # (first episode, filter order, rows) of the plan's last chunk
+    for name, configs in per_filter.items():
         units = configs * definition.episodes
         size = math.ceil(units / math.ceil(units / rows_per_chunk))
-        count += math.ceil(units / size)
-    return count
+        chunks = math.ceil(units / size)
+        count += chunks
+        start = (chunks - 1) * size  # units are episode-major: unit i flies episode i // configs
+        last = max(last, (start // configs, FILTERS.index(name), units - start))
+    return count + min(workers, last[2]) - 1 if count else 0
 
 
 def add_sweep_parser(sub: argparse._SubParsersAction,  # type: ignore[type-arg]
@@ -137,8 +143,8 @@ def run_sweep_command(args: argparse.Namespace) -> int:
                      f"episodes = {definition.total_episodes} episodes; policy {definition.policy.kind}; "
                      f"results {results}\n")
     if args.dry_run:  # sized arithmetically: the work units are not built
-        sys.stdout.write(f"{planned_chunks(definition, args.rows_per_chunk)} chunks of <= {args.rows_per_chunk} "
-                         "rows\n")
+        sys.stdout.write(f"{planned_chunks(definition, args.rows_per_chunk, args.workers)} chunks of <= "
+                         f"{args.rows_per_chunk} rows\n")
         return 0
     def terminate(signum: int, frame: object) -> None:  # SIGTERM: stop like Ctrl-C (workers too)
         raise KeyboardInterrupt(f"signal {signum}")

@@ -25,6 +25,7 @@ step it finishes: the configuration fields, ``episode``, the fields of
 from __future__ import annotations
 
 import hashlib
+import itertools
 import json
 import logging
 import math
@@ -130,21 +131,26 @@ def record_key(record: dict[str, Any]) -> tuple[str, int]:
 
 
 def plan_chunks(definition: SweepDefinition, done: set[tuple[str, int]] | None = None,
-                rows_per_chunk: int = 512) -> list[Chunk]:
+                rows_per_chunk: int = 512, workers: int = 1) -> list[Chunk]:
     """Split the units not in ``done`` into chunks of at most ``rows_per_chunk`` rows.
 
     Per filter, pending units are taken episode-major (episode 0 of every configuration,
     then episode 1, ...) and cut into equal-sized chunks; chunks of the three filters are
-    then interleaved by their first episode. The plan depends only on the definition, the
-    done set and ``rows_per_chunk``.
+    then interleaved by their first episode. With several ``workers`` the last chunk is cut
+    into ``workers`` equal parts, so that the workers share the end of the run instead of
+    one running the last chunk alone (no record depends on how units are grouped). The plan
+    depends only on the definition, the done set, ``rows_per_chunk`` and ``workers``.
 
     Args:
         definition: The sweep.
         done: ``(config key, episode)`` pairs already recorded (skipped).
         rows_per_chunk: Batch rows per chunk (>= 1).
+        workers: Processes the chunks will run on (>= 1).
     """
     if isinstance(rows_per_chunk, bool) or not isinstance(rows_per_chunk, int) or rows_per_chunk < 1:
         raise ValueError(f"rows_per_chunk must be an int >= 1, got {rows_per_chunk!r}")
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers must be an int >= 1, got {workers!r}")
     done = done or set()
     configs = definition.configurations()
     pending: dict[str, list[WorkUnit]] = {f: [] for f in FILTERS}
@@ -163,6 +169,11 @@ def plan_chunks(definition: SweepDefinition, done: set[tuple[str, int]] | None =
             part = tuple(units[start:start + size])
             drafts.append((part[0].episode, order, f, part))
     drafts.sort(key=lambda d: (d[0], d[1]))
+    if workers > 1 and drafts:
+        first, order, f, last = drafts.pop()
+        parts = min(workers, len(last))
+        bounds = [len(last) * k // parts for k in range(parts + 1)]  # sizes differ by at most 1
+        drafts.extend((first, order, f, last[a:b]) for a, b in itertools.pairwise(bounds))
     return [Chunk(i, f, part) for i, (_, _, f, part) in enumerate(drafts)]
 
 

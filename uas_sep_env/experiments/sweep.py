@@ -215,7 +215,7 @@ def run_sweep(definition: SweepDefinition, results: str | Path, backend: str = "
     with ResultsStore.open(results, fingerprint, info, plan=RecordPlan.of(definition),
                            repair_header=repair_header) as store:
         skipped = len(store.done)
-        chunks = plan_chunks(definition, store.done, rows_per_chunk)
+        chunks = plan_chunks(definition, store.done, rows_per_chunk, workers)
         if max_chunks is not None:
             chunks = chunks[:max_chunks]
         bar = _Progress(definition.total_episodes, skipped, progress)

@@ -68,3 +68,9 @@ def test_command_compares_files_and_exits_1_when_they_differ(tiny_results: Path,
     out = capsys.readouterr().out
     assert "1 differ" in out and "nmac_count 1" in out and f"episode {records[4]['episode']}" in out
     assert main(["compare", str(tiny_results), str(tmp_path / "missing.jsonl")]) == 2
+    part = tmp_path / "part.jsonl"
+    with ResultsStore.open(part, header["fingerprint"]) as store:
+        store.append(read_results(tiny_results)[1][:5])
+    assert main(["compare", str(tiny_results), str(part)]) == 1            # records missing from B
+    assert main(["compare", str(tiny_results), str(part), "--slice"]) == 0  # ... are no difference for a slice
+    assert main(["compare", str(part), str(tiny_results), "--slice"]) == 1  # B holds records A lacks

@@ -191,6 +191,8 @@ def add_compare_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentPars
     p.add_argument("a", type=Path, help="results file A (.jsonl or .jsonl.gz), e.g. the archived run")
     p.add_argument("b", type=Path, help="results file B, e.g. a rerun")
     p.add_argument("--shown", type=int, default=10, help="differing records and intervals listed (default 10)")
+    p.add_argument("--slice", dest="slice", action="store_true",
+                   help="B is a slice of A (e.g. a few episodes rerun): records only in A are no difference")
     p.set_defaults(func=run_compare_command)
     return p
 
@@ -201,7 +203,8 @@ def run_compare_command(args: argparse.Namespace) -> int:
 
     result = compare_results(args.a, args.b)
     sys.stdout.write(result.describe(args.shown) + "\n")
-    return 0 if result.same else 1
+    same = not (result.differing or result.only_b) if args.slice else result.same
+    return 0 if same else 1
 
 
 def add_study_parser(sub: argparse._SubParsersAction,  # type: ignore[type-arg]

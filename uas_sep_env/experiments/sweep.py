@@ -29,6 +29,7 @@ from typing import Any
 import torch
 from tqdm.auto import tqdm
 
+from .allocator import keep_freed_memory
 from .runner import (
     Chunk,
     ChunkResult,
@@ -113,6 +114,7 @@ def _exit_when_orphaned(parent: int) -> None:
 def _worker_init(definition: SweepDefinition, compile_policy: bool, threads: int,
                  channel: Any, stop: Any, parent: int) -> None:
     threading.Thread(target=_exit_when_orphaned, args=(parent,), daemon=True).start()
+    keep_freed_memory()  # this worker's heap keeps the policy's activations (no page faults per step)
     torch.set_num_threads(threads)
     scenario = scenario_of(definition)
     _WORKER.update(definition=definition, scenario=scenario, channel=channel, stop=stop, parent=parent,

@@ -28,8 +28,8 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("policies", ("baselines",)),  # the policy registry included: its adapters' loaders are entry points
     ("filters/stages", ("filters", "stages")),
     ("adapters", ("envs", "registration", "wrappers", "scaling", "render", "pettingzoo", "sb3", "sb3_agents",
-                  "sb3_policy", "sb3_zip", "sb3_batched", "vector_layers", "supersuit", "rllib", "benchmarl", "benchmarl_env",
-                  "_benchmarl_task", "checkpoints")),
+                  "sb3_policy", "sb3_zip", "sb3_batched", "vector_layers", "supersuit", "rllib", "benchmarl",
+                  "benchmarl_env", "_benchmarl_task", "checkpoints")),
     ("evaluation", ("evaluation",)),
     ("training", ("training",)),
     ("experiments", ("experiments",)),

@@ -22,7 +22,7 @@ from torch import nn
 
 from uas_sep_env.layout import ObservationLayout
 
-__all__ = ["AttentionNetwork", "ActiveRows", "OWN_INPUTS", "INTRUDER_INPUTS"]
+__all__ = ["AttentionNetwork", "ActiveRows", "Tanh", "fast_tanh", "OWN_INPUTS", "INTRUDER_INPUTS"]
 
 OWN_INPUTS: tuple[str, ...] = ("speed", "distance_to_goal", "previous_action")
 """Own-block features fed to the network (scaled); absolute heading is left out on purpose."""
@@ -42,6 +42,48 @@ INTRUDER_INPUTS: tuple[str, ...] = (
 """Per-intruder features derived inside the network, in the ownship frame (scaled)."""
 
 _MAX_CPA_HORIZON = 6.0  # time-to-CPA feature is clipped at this many (range / max speed) units
+
+
+class _SigmoidTanh(torch.autograd.Function):
+    """``tanh(x) = 2 sigmoid(2x) - 1`` forward, the exact ``1 - tanh^2`` backward."""
+
+    @staticmethod
+    def forward(ctx: torch.autograd.function.FunctionCtx, x: torch.Tensor) -> torch.Tensor:
+        y = torch.sigmoid(2.0 * x).mul_(2.0).sub_(1.0)
+        ctx.save_for_backward(y)
+        return y
+
+    @staticmethod
+    def backward(ctx: torch.autograd.function.FunctionCtx, grad: torch.Tensor) -> torch.Tensor:
+        (y,) = ctx.saved_tensors  # type: ignore[attr-defined]
+        return torch.ops.aten.tanh_backward(grad, y)
+
+
+def fast_tanh(x: torch.Tensor) -> torch.Tensor:
+    """``tanh`` as ``2 sigmoid(2x) - 1``: the same function, within ~2e-7 absolute of
+    :func:`torch.tanh` in float32, and about 5x cheaper on this project's CPUs (torch's CPU
+    ``tanh`` kernel is ~10x slower than its ``sigmoid``; ``benchmarks/train_profile.py``).
+    The gradient is ``1 - y^2`` of the returned ``y``, as :func:`torch.tanh`'s."""
+    return _SigmoidTanh.apply(x)
+
+
+class Tanh(nn.Module):
+    """:class:`torch.nn.Tanh` with an opt-in fast path (no parameters, so checkpoints are
+    unaffected).
+
+    Attributes:
+        fast: ``False`` (default) runs :func:`torch.tanh` (bit-identical to ``nn.Tanh``);
+            ``True`` runs :func:`fast_tanh`. The trainer turns it on for its own networks
+            only (:meth:`AttentionNetwork.use_fast_tanh`); evaluation and every loaded
+            policy keep the exact kernel.
+    """
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.fast = False
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return fast_tanh(x) if self.fast else torch.tanh(x)
 
 
 class AttentionNetwork(nn.Module):
@@ -93,14 +135,24 @@ class AttentionNetwork(nn.Module):
         self._speed_scale = float(own_scale[self._i_speed])
         self._time_scale = self._pos_scale / self._speed_scale
         n_own, n_int = len(OWN_INPUTS), len(INTRUDER_INPUTS)
-        self.own_encoder = nn.Sequential(nn.Linear(n_own, embed_dim), nn.Tanh())
-        self.intruder_encoder = nn.Sequential(nn.Linear(n_own + n_int, embed_dim), nn.Tanh())
+        self.own_encoder = nn.Sequential(nn.Linear(n_own, embed_dim), Tanh())
+        self.intruder_encoder = nn.Sequential(nn.Linear(n_own + n_int, embed_dim), Tanh())
         self.query = nn.Linear(embed_dim, embed_dim, bias=False)
         self.key = nn.Linear(embed_dim, embed_dim, bias=False)
         self.value = nn.Linear(embed_dim, embed_dim, bias=False)
         self.head = nn.Sequential(
-            nn.Linear(2 * embed_dim + 1, embed_dim), nn.Tanh(), nn.Linear(embed_dim, out_features)
+            nn.Linear(2 * embed_dim + 1, embed_dim), Tanh(), nn.Linear(embed_dim, out_features)
         )
+
+    def use_fast_tanh(self, fast: bool = True) -> AttentionNetwork:
+        """Switch every activation to :func:`fast_tanh` (``True``) or back to
+        :func:`torch.tanh` (``False``); returns ``self``."""
+        if not isinstance(fast, bool):
+            raise TypeError(f"fast must be a bool, got {fast!r}")
+        for module in self.modules():
+            if isinstance(module, Tanh):
+                module.fast = fast
+        return self
 
     # ------------------------------------------------------------------ features
     def features(

@@ -122,14 +122,16 @@ _TRAIN_FLAGS = ("seed", "num_envs", "rollout_steps", "iterations", "max_wall_tim
 
 
 def train_config_values(args: argparse.Namespace) -> dict[str, object]:
-    """TrainConfig fields from ``--config`` (a JSON file), overridden by the flags given."""
+    """TrainConfig fields from ``--recipe`` (a shipped recipe), overridden by ``--config`` (a
+    JSON file), overridden by the flags given."""
     from uas_sep_env.files import parse_table, read_text
+    from uas_sep_env.training.recipe import recipe_values
 
-    values: dict[str, object] = {}
+    values: dict[str, object] = dict(recipe_values(args.recipe)) if args.recipe else {}
     if args.config:
         path = Path(args.config)
-        values = parse_table(read_text(path, "--config"), path, "--config",
-                             "toml" if path.suffix == ".toml" else "json")
+        values.update(parse_table(read_text(path, "--config"), path, "--config",
+                                  "toml" if path.suffix == ".toml" else "json"))
     for key in _TRAIN_FLAGS:
         value = getattr(args, key)
         if value is not None:
@@ -177,7 +179,12 @@ def _add_demo_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[t
 
 def _add_train_run_flags(tr: argparse.ArgumentParser) -> None:
     positive = int_arg(1)
-    tr.add_argument("--config", type=Path, help="JSON file of TrainConfig fields")
+    from uas_sep_env.training.recipe import recipe_names
+
+    tr.add_argument("--recipe", choices=recipe_names(),
+                    help="start from this shipped recipe (uas_sep_env/training/recipes/NAME.json; "
+                         "fast15: from scratch to <= 0.05 NMAC/episode in 15 min on 2 CPU cores)")
+    tr.add_argument("--config", type=Path, help="JSON file of TrainConfig fields (over --recipe)")
     tr.add_argument("--seed", type=SEED)
     tr.add_argument("--num-envs", dest="num_envs", type=positive)
     tr.add_argument("--rollout-steps", dest="rollout_steps", type=positive)

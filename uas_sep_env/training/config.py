@@ -62,9 +62,17 @@ class TrainConfig:
         max_wall_time_s: Stop after this much training wall time (``None``: no limit). A
             resumed run counts the time of the run it continues.
         learning_rate, gamma, gae_lambda, clip_epsilon, entropy_coef, critic_coef: PPO.
+        lr_end_fraction: The learning rate falls linearly from ``learning_rate`` at iteration
+            1 to ``lr_end_fraction * learning_rate`` at iteration ``iterations`` (in [0, 1];
+            1, the default, keeps it constant; see :meth:`learning_rate_at`). The schedule
+            counts iterations, never wall time, so a run is the same whatever the load.
         epochs: Passes over each batch; minibatch_size: aircraft-steps per gradient step.
         max_grad_norm: Gradient clipping.
         embed_dim, num_heads: Network size.
+        fast_tanh: Train with :func:`~uas_sep_env.baselines.network.fast_tanh` (the same
+            activation by ``2 sigmoid(2x) - 1``, within ~2e-7 of ``torch.tanh``, several times
+            cheaper on CPU); screens, checkpoints and every evaluation use ``torch.tanh``.
+            ``False`` (default) keeps runs bit-identical to earlier releases.
         fixed_scenario_fraction: Share of training episodes that fly the default scenario;
             the rest are drawn from :class:`RandomScenarios` (diversity).
         nmac_entry_penalty, slow_flight_weight, fast_flight_weight: The training reward's
@@ -90,6 +98,9 @@ class TrainConfig:
             in (0, 1]; the other rows see nominal observations (R = 0), so every batch
             mixes both. 1 (default) degrades every row.
         eval_every: Screen the deterministic policy every this many iterations.
+        eval_start_iteration: No screen before this iteration (0: from the first ``eval_every``);
+            the last iteration is always screened. Early policies cannot win the selection,
+            so a short run saves their screens.
         eval_episodes: Episodes per condition of each periodic screen (seeds ``eval_seed``+).
         eval_seed: First traffic seed of the periodic screens.
         selection_r: Deterministic-adversary intensities (paper adversary,
@@ -131,6 +142,7 @@ class TrainConfig:
     iterations: int = 10_000
     max_wall_time_s: float | None = 45 * 60.0
     learning_rate: float = 5e-4
+    lr_end_fraction: float = 1.0
     gamma: float = 0.99
     gae_lambda: float = 0.95
     clip_epsilon: float = 0.2
@@ -141,6 +153,7 @@ class TrainConfig:
     max_grad_norm: float = 1.0
     embed_dim: int = 64
     num_heads: int = 4
+    fast_tanh: bool = False
     fixed_scenario_fraction: float = 0.5
     nmac_entry_penalty: float = 30.0
     slow_flight_weight: float = 0.03
@@ -154,6 +167,7 @@ class TrainConfig:
     degradation_ramp_fraction: float = 0.5
     degradation_row_fraction: float = 1.0
     eval_every: int = 10
+    eval_start_iteration: int = 0
     eval_episodes: int = 10
     eval_seed: int = 1_000_000
     selection_r: tuple[float, ...] | None = None
@@ -187,7 +201,8 @@ class TrainConfig:
             "num_threads",
         ):
             _check_int(getattr(self, name), name, 1)
-        for name in ("seed", "eval_seed", "confirm_seed", "final_eval_episodes", "confirm_candidates"):
+        for name in ("seed", "eval_seed", "confirm_seed", "final_eval_episodes", "confirm_candidates",
+                     "eval_start_iteration"):
             _check_int(getattr(self, name), name, 0)
         for name in ("learning_rate", "clip_epsilon", "max_grad_norm"):
             check_positive(getattr(self, name), name)
@@ -201,7 +216,9 @@ class TrainConfig:
             "selection_degraded_weight",
         ):
             check_nonnegative(getattr(self, name), name)
-        for name in ("gamma", "gae_lambda", "fixed_scenario_fraction"):
+        if not isinstance(self.fast_tanh, bool):
+            raise TypeError(f"fast_tanh must be a bool, got {self.fast_tanh!r}")
+        for name in ("gamma", "gae_lambda", "fixed_scenario_fraction", "lr_end_fraction"):
             check_unit_interval(getattr(self, name), name)
         if self.max_wall_time_s is not None:
             check_positive(self.max_wall_time_s, "max_wall_time_s")
@@ -297,6 +314,21 @@ class TrainConfig:
                     f"confirmation seeds [{self.confirm_seed}, {self.confirm_seed + self.confirm_episodes}) "
                     f"overlap the screen seeds [{self.eval_seed}, {self.eval_seed + self.eval_episodes})"
                 )
+
+    def learning_rate_at(self, iteration: int) -> float:
+        """The learning rate of iteration ``iteration`` (1-based): linear from
+        ``learning_rate`` at 1 to ``lr_end_fraction * learning_rate`` at ``iterations``
+        (constant past it, and for ``lr_end_fraction == 1``)."""
+        _check_int(iteration, "iteration", 1)
+        if self.lr_end_fraction == 1.0 or self.iterations == 1:
+            return self.learning_rate
+        progress = min(1.0, (iteration - 1) / (self.iterations - 1))
+        return self.learning_rate * (1.0 - progress * (1.0 - self.lr_end_fraction))
+
+    def screens_at(self, iteration: int) -> bool:
+        """Whether the periodic screen runs after iteration ``iteration`` (the last
+        iteration of a run is screened whatever this says)."""
+        return iteration % self.eval_every == 0 and iteration >= self.eval_start_iteration
 
     def schedule(self) -> DegradationSchedule | None:
         """The degradation schedule (``None`` for nominal training)."""

@@ -49,7 +49,7 @@ from uas_sep_env.training.lagrangian import (
 )
 
 __all__ = ["Models", "Lagrangian", "make_models", "make_lagrangian", "update", "advantages",
-           "state_values", "flatten_active", "optimise"]
+           "state_values", "flatten_active", "optimise", "set_learning_rate"]
 
 LOGITS = (AGENTS, "logits")
 LOG_PROB = (AGENTS, "action_log_prob")
@@ -127,6 +127,8 @@ def make_models(config: TrainConfig, actor_net: AttentionNetwork, critic_net: At
     optimiser and the cost critic, ``lagrange_multiplier`` the multiplier."""
     device = torch.device(config.device)
     actor_net, critic_net = actor_net.to(device), critic_net.to(device)
+    actor_net.use_fast_tanh(config.fast_tanh)
+    critic_net.use_fast_tanh(config.fast_tanh)
     actor = _stochastic_policy(_active_module(actor_net, LOGITS))  # what the collector runs
     # The loss sees only flattened active samples: the same networks without the mask.
     flat_actor = _stochastic_policy(TensorDictModule(_FlatRows(actor_net), in_keys=[OBSERVATION_KEY],
@@ -160,7 +162,7 @@ def make_lagrangian(config: TrainConfig, layout: ObservationLayout, multiplier_v
     _, critic_net = make_networks(layout, config.embed_dim, config.num_heads)
     if trainer_state is not None and "cost_critic" in trainer_state:
         critic_net.load_state_dict(trainer_state["cost_critic"])
-    critic_net = critic_net.to(torch.device(config.device)).train()
+    critic_net = critic_net.to(torch.device(config.device)).train().use_fast_tanh(config.fast_tanh)
     multiplier = LagrangeMultiplier(config.cost_limit, config.lagrangian_multiplier_init,
                                     config.lagrangian_lr, config.lagrangian_upper_bound)
     if multiplier_value is not None:
@@ -263,6 +265,12 @@ def optimise(config: TrainConfig, models: Models, samples: TensorDict) -> dict[s
                                  else sums.new_zeros(()) for k in terms])
             steps += 1
     return dict(zip(terms, (sums / max(steps, 1)).tolist(), strict=True))
+
+
+def set_learning_rate(models: Models, learning_rate: float) -> None:
+    """Set Adam's step size for the next update (every parameter group)."""
+    for group in models.optimiser.param_groups:
+        group["lr"] = learning_rate
 
 
 def update(config: TrainConfig, models: Models, data: TensorDict) -> dict[str, float]:

@@ -68,7 +68,7 @@ from uas_sep_env.scenario import Scenario
 from uas_sep_env.scenario_generator import RandomScenarios
 from uas_sep_env.training.config import TrainConfig
 from uas_sep_env.training.curve import plot_training_curve
-from uas_sep_env.training.learner import Models, make_models, update
+from uas_sep_env.training.learner import Models, make_models, set_learning_rate, update
 from uas_sep_env.training.resume import (
     _load_resume,
     _open_metrics,
@@ -349,7 +349,7 @@ def screen(run: _Run) -> tuple[dict[str, dict[str, tuple[float, float]]], float]
     envs, so the training networks keep their mode and device and the screen's figures do not
     depend on ``config.device``."""
     config = run.config
-    actor = copy.deepcopy(run.models.actor_net).cpu()
+    actor = copy.deepcopy(run.models.actor_net).cpu().use_fast_tanh(False)  # screens score the exact network
     results = evaluate_conditions(PPOPolicy(actor, deterministic=True), config.selection_conditions(),
                                   config.eval_episodes, config.eval_seed, run.eval_scenario)
     return results, selection_score(results, config.selection_degraded_weight)
@@ -408,9 +408,10 @@ def _iterate(run: _Run, writer: csv.DictWriter, fh: Any, bar: Any) -> None:
         for data in collector:
             p.iteration += 1
             p.frames += config.num_envs * config.rollout_steps
+            set_learning_rate(run.models, config.learning_rate_at(p.iteration))
             row = _iteration_row(run, data, update(config, run.models, data), p.iteration, p.frames)
             last = p.iteration >= config.iterations or run.out_of_time()
-            screened = p.iteration % config.eval_every == 0 or last
+            screened = config.screens_at(p.iteration) or last
             if screened:
                 results, score = screen(run)
                 row.update(_screen_row(results, score))

@@ -60,10 +60,12 @@ class _SigmoidTanh(torch.autograd.Function):
 
 
 def fast_tanh(x: torch.Tensor) -> torch.Tensor:
-    """``tanh`` as ``2 sigmoid(2x) - 1``: the same function, within ~2e-7 absolute of
-    :func:`torch.tanh` in float32, and about 5x cheaper on this project's CPUs (torch's CPU
-    ``tanh`` kernel is ~10x slower than its ``sigmoid``; ``benchmarks/train_profile.py``).
-    The gradient is ``1 - y^2`` of the returned ``y``, as :func:`torch.tanh`'s."""
+    """``tanh`` as ``2 sigmoid(2x) - 1``: the same function, within 3e-7 absolute of
+    :func:`torch.tanh` in float32. The activation alone is several times cheaper on this
+    project's CPUs (torch's CPU ``tanh`` kernel is ~10x slower than its ``sigmoid``); a whole
+    training iteration was not measurably faster (``benchmarks/train_profile.py``,
+    docs/baselines.md). The gradient is ``1 - y^2`` of the returned ``y``, as
+    :func:`torch.tanh`'s."""
     return _SigmoidTanh.apply(x)
 
 

@@ -27,6 +27,8 @@ BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
      ["bare env", "paired %", "gauss_markov [post hoc]", "dropout"]),
     ("gpu_check.py", ["--dry-run"],
      ["DRY RUN", "PASS  active masks equal: True", "sweep slice", "training", "all checks passed"]),
+    ("train_profile.py", ["--configs", "recipe:fast15", "--warmup", "1", "--iterations", "1", "--rounds", "1"],
+     ["recipe:fast15", "epochs cpu s", "total wall s"]),
     ("sweep_profile.py", ["--rows", "1", "--filters", "none", "action"],
      ["policy", "simulator step", "stage transforms", "action"]),
 ])

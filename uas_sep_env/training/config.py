@@ -70,8 +70,9 @@ class TrainConfig:
         max_grad_norm: Gradient clipping.
         embed_dim, num_heads: Network size.
         fast_tanh: Train with :func:`~uas_sep_env.baselines.network.fast_tanh` (the same
-            activation by ``2 sigmoid(2x) - 1``, within ~2e-7 of ``torch.tanh``, several times
-            cheaper on CPU); screens, checkpoints and every evaluation use ``torch.tanh``.
+            activation by ``2 sigmoid(2x) - 1``, within 3e-7 of ``torch.tanh``; the activation
+            is cheaper on CPU, an iteration not measurably); screens, checkpoints and every
+            evaluation use ``torch.tanh``.
             ``False`` (default) keeps runs bit-identical to earlier releases.
         fixed_scenario_fraction: Share of training episodes that fly the default scenario;
             the rest are drawn from :class:`RandomScenarios` (diversity).

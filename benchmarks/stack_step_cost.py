@@ -75,16 +75,19 @@ def _stages_of(transform: Transform) -> list:
 
 
 class RecordingEnv(UASSepTorchEnv):
-    """The batched env, keeping the commands its simulator received at each step (what an
-    action filter in front of it applied), for a same-traffic twin to replay. Every env of a
-    run records, so the recording's small cost is paid alike."""
+    """The batched env, keeping (while ``recording``) the commands its simulator received at
+    each step (what an action filter in front of it applied), for a same-traffic twin to
+    replay. A stack and its twin both record, so the recording's small cost is paid alike;
+    the other envs do not."""
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
+        self.recording = False
         self.applied: list[torch.Tensor] = []
 
     def _step(self, tensordict: Any) -> Any:
-        self.applied.append(tensordict.get(ACTION_KEY).clone())
+        if self.recording:
+            self.applied.append(tensordict.get(ACTION_KEY).clone())
         return super()._step(tensordict)
 
 
@@ -129,6 +132,8 @@ def paired_rounds(envs: dict[str, Any], batch: int, warmup: int, rounds: int, st
     simulator received (a :class:`RecordingEnv` underneath)."""
     followed = followed or {}
     twin_of = {leader: twin for twin, leader in followed.items()}
+    for name in (*followed, *followed.values()):
+        _base_of(envs[name]).recording = True
     tds = {name: env.reset() for name, env in envs.items()}
     hold = torch.ones(batch, next(iter(envs.values())).n_flights, dtype=torch.long)
     leaders = [name for name in envs if name not in followed]
@@ -144,12 +149,15 @@ def paired_rounds(envs: dict[str, Any], batch: int, warmup: int, rounds: int, st
         return 1e3 * (time.perf_counter() - start) / count
 
     def fly_with_twin(name: str, count: int) -> tuple[float, float | None]:
-        base = _base_of(envs[name])
-        if hasattr(base, "applied"):
-            base.applied.clear()
-        own = fly(name, count)
         twin = twin_of.get(name)
-        return own, (None if twin is None else fly(twin, count, list(base.applied)))
+        if twin is None:
+            return fly(name, count), None
+        base, twin_base = _base_of(envs[name]), _base_of(envs[twin])
+        base.applied.clear()
+        own = fly(name, count)
+        replayed = list(base.applied)
+        twin_base.applied.clear()
+        return own, fly(twin, count, replayed)
 
     with torch.inference_mode():
         for name in leaders:

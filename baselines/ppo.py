@@ -117,13 +117,26 @@ class PPOPolicy(Policy):
         return self.network(observation)
 
     def act(self, observation: torch.Tensor, active: torch.Tensor) -> torch.Tensor:
+        if self.deterministic:
+            return self._most_probable(observation, active)
         with torch.no_grad():
             logits = ActiveRows(self.network)(observation.to(self.network.scale.dtype), active)
-        if self.deterministic:
-            return logits.argmax(-1)
         probs = torch.softmax(logits, -1).reshape(-1, NUM_ACTIONS).cpu()
         codes = torch.multinomial(probs, 1, generator=self.generator).reshape(logits.shape[:-1])
         return codes.to(observation.device)
+
+    def _most_probable(self, observation: torch.Tensor, active: torch.Tensor) -> torch.Tensor:
+        """The arg-max of :class:`ActiveRows`' logits, ``(..., N)`` codes (an inactive
+        aircraft's zero logits give code 0), without its ``(..., N, 3)`` table: the active
+        rows are gathered by flat index (``index_select``: the rows of a boolean mask, in its
+        order, at a fraction of its cost), each one's arg-max written into zero codes. The
+        same network call on the same rows, so the same codes bit for bit (tested)."""
+        flat = observation.reshape(-1, observation.shape[-1])
+        flying = torch.nonzero(active.reshape(-1)).squeeze(1)
+        codes = torch.zeros(flat.shape[0], dtype=torch.long, device=observation.device)
+        with torch.no_grad():
+            logits = self.network(flat.index_select(0, flying).to(self.network.scale.dtype))
+        return codes.index_copy_(0, flying, logits.argmax(-1)).reshape(observation.shape[:-1])
 
     def as_module(self) -> TensorDictModule:
         """TorchRL module ``("agents", "observation") -> ("agents", "action")`` (same weights)."""

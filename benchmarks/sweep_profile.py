@@ -6,8 +6,7 @@ Runs one chunk of each filter of the paper sweep (the first ``--rows`` units of 
 episode loop, :func:`uas_sep_env.evaluation.runner.run_episodes`), with timers around
 
 * the policy call (the shipped PPO network, one forward per step over every flying
-  aircraft of every row, called as ``run_chunk`` calls it:
-  :func:`uas_sep_env.evaluation.inference.runner_policy`),
+  aircraft of every row, called as ``run_chunk`` calls it),
 * the simulator step (:meth:`BatchedAirspace.step`: motion, sensing, safety bookkeeping;
   a stage fused into the sensing pass, as the observation filter is on the CPU kernel, is
   counted here),
@@ -35,7 +34,6 @@ from typing import Any
 
 import torch
 
-from uas_sep_env.evaluation.inference import runner_policy
 from uas_sep_env.evaluation.runner import run_episodes
 from uas_sep_env.experiments import load_sweep, plan_chunks
 from uas_sep_env.experiments.allocator import keep_freed_memory
@@ -71,7 +69,7 @@ def profile_chunk(definition: Any, chunk: Any, policy: Any, scenario: Any,
     for t in env.transform:
         t._inv_call = timers.wrap("stage transforms", t._inv_call)
         t._step = timers.wrap("stage transforms", t._step)
-    act = timers.wrap("policy", runner_policy(policy))  # as run_chunk calls it
+    act = timers.wrap("policy", policy)  # as run_chunk calls it
     seeds = [definition.seed + u.episode for u in chunk.units]
     if hasattr(policy, "reset"):
         policy.reset(seeds[0])

@@ -40,7 +40,6 @@ from torchrl.envs import Compose, TransformedEnv
 from uas_sep_env.baselines import HoldSpeed, Policy, RandomPolicy, RuleBasedPolicy
 from uas_sep_env.constants import CRUISE_SPEED_MPS
 from uas_sep_env.envs.torchrl_env import UASSepTorchEnv
-from uas_sep_env.evaluation.inference import runner_policy
 from uas_sep_env.evaluation.records import EpisodeRecord
 from uas_sep_env.evaluation.runner import run_episodes
 from uas_sep_env.layout import ObservationLayout
@@ -377,7 +376,7 @@ def run_chunk(chunk: Chunk, definition: SweepDefinition, policy: Policy, emit: E
 
     loop_start = time.perf_counter()
     with torch.inference_mode():
-        _, stats = run_episodes(env, base, runner_policy(policy), seeds, on_finished=finished, every=every)
+        _, stats = run_episodes(env, base, policy, seeds, on_finished=finished, every=every)
     if progress is not None:
         progress(1.0)
     wall = time.perf_counter() - loop_start

@@ -130,6 +130,16 @@ def by_episode(records: Iterable[Mapping[str, Any]], metric: str) -> dict[int, f
     return out
 
 
+def _paired_values(a: Mapping[int, float], b: Mapping[int, float], level: float) -> tuple[np.ndarray, np.ndarray]:
+    """The float64 values of ``a`` and ``b`` over their common episodes, in episode order
+    (``level`` checked)."""
+    if not 0.0 < level < 1.0:
+        raise ValueError(f"level must be in (0, 1), got {level}")
+    common = sorted(set(a) & set(b))
+    return (np.array([a[k] for k in common], dtype=np.float64),
+            np.array([b[k] for k in common], dtype=np.float64))
+
+
 def paired_difference(a: Mapping[int, float], b: Mapping[int, float], level: float = 0.95) -> PairedDifference:
     """Paired difference ``A - B`` of two ``episode -> value`` maps over their common episodes.
 
@@ -138,15 +148,11 @@ def paired_difference(a: Mapping[int, float], b: Mapping[int, float], level: flo
             configurations per episode).
         level: Confidence level in (0, 1).
     """
-    if not 0.0 < level < 1.0:
-        raise ValueError(f"level must be in (0, 1), got {level}")
-    common = sorted(set(a) & set(b))
-    n = len(common)
+    xa, xb = _paired_values(a, b, level)
+    n = len(xa)
     if n == 0:
         nan = math.nan
         return PairedDifference(nan, nan, nan, nan, 0, level, nan, nan)
-    xa = np.array([a[k] for k in common])
-    xb = np.array([b[k] for k in common])
     d = xa - xb
     mean = float(d.mean())
     if n > 1:
@@ -186,12 +192,8 @@ def paired_ratio(a: Mapping[int, float], b: Mapping[int, float], level: float = 
     difference divided by ``mean(b)``, this keeps only ``r^2`` of ``b``'s variance, which
     matters when the ratio is far from 1 (a filter that leaves 3 % of the NMACs). NaN where
     ``mean(b)`` is 0."""
-    if not 0.0 < level < 1.0:
-        raise ValueError(f"level must be in (0, 1), got {level}")
-    common = sorted(set(a) & set(b))
-    n = len(common)
-    xa = np.array([a[k] for k in common], dtype=np.float64)
-    xb = np.array([b[k] for k in common], dtype=np.float64)
+    xa, xb = _paired_values(a, b, level)
+    n = len(xa)
     if n == 0 or xb.mean() == 0:
         nan = math.nan
         return PairedRatio(nan, nan, nan, nan, n, level, float(xa.mean()) if n else nan,

@@ -140,10 +140,10 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    samples, followed = measure(args.batch, args.warmup, args.rounds, args.steps, STACKS)
+    samples, twin_of = measure(args.batch, args.warmup, args.rounds, args.steps, STACKS)
     print(f"torch {torch.__version__}, {args.threads} thread(s), B = {args.batch}, {args.rounds} rounds x "
           f"{args.steps} steps after {args.warmup} warm-up steps (hold codes)")
-    print_paired(samples, width=56, title="whole step", followed=followed)
+    print_paired(samples, width=56, title="whole step", twin_of=twin_of)
     ctx, hold = dense_rows(args.batch, args.warmup)
     pairs = int(ctx.slot_index.row.shape[0])
     print(f"\nparts of one assessment, Q = {pairs} pairs ({args.rounds} rounds x {args.calls} calls, median)")

@@ -101,22 +101,22 @@ def measure(batch: int, warmup: int, rounds: int, steps: int,
     """Per-round mean step times (ms) of the bare env and each stack named in ``stacks``
     (with ``given``, also each stack given to the simulator, ``UASSepTorchEnv(stages=...)``,
     flown into the same traffic by the same seed and actions; with ``twins``, each stack with
-    an action filter's same-traffic twin), and each twin's stack by twin name."""
+    an action filter's same-traffic twin), and each such stack's twin by stack name."""
     def base() -> RecordingEnv:
         return RecordingEnv(num_envs=batch, seed=0, validate_actions=False)
 
     envs: dict[str, Any] = {"bare env": base()}
-    followed: dict[str, str] = {}
+    twin_of: dict[str, str] = {}
     for name in stacks:
         transform = STACKS[name]()
         envs[name] = TransformedEnv(base(), transform)
         if twins and _has_action_stage(transform):
-            followed[f"{name} · same-traffic twin"] = name
-            envs[f"{name} · same-traffic twin"] = base()
+            twin_of[name] = f"{name} · same-traffic twin"
+            envs[twin_of[name]] = base()
     for name in (stacks if given else ()):
         envs[f"{name} [stages=]"] = RecordingEnv(num_envs=batch, seed=0, validate_actions=False,
                                                  stages=_stages_of(STACKS[name]()))
-    return paired_rounds(envs, batch, warmup, rounds, steps, followed), followed
+    return paired_rounds(envs, batch, warmup, rounds, steps, twin_of), twin_of
 
 
 def _base_of(env: Any) -> Any:
@@ -124,19 +124,19 @@ def _base_of(env: Any) -> Any:
 
 
 def paired_rounds(envs: dict[str, Any], batch: int, warmup: int, rounds: int, steps: int,
-                  followed: dict[str, str] | None = None) -> dict[str, list[float]]:
+                  twin_of: dict[str, str] | None = None) -> dict[str, list[float]]:
     """Fly every env (the first the bare one) ``warmup`` hold steps into dense traffic, then
     step them in alternation, ``steps`` sustained steps each per round, the order rotating
-    every round; per-round mean step times (ms) by name. ``followed`` maps a twin's name to
-    the env it follows: the twin is stepped right after that env, with the commands that env's
-    simulator received (a :class:`RecordingEnv` underneath)."""
-    followed = followed or {}
-    twin_of = {leader: twin for twin, leader in followed.items()}
-    for name in (*followed, *followed.values()):
+    every round; per-round mean step times (ms) by name. ``twin_of`` maps an env to its
+    twin: the twin is stepped right after it, with the commands its simulator received (a
+    :class:`RecordingEnv` underneath each)."""
+    twin_of = twin_of or {}
+    for name in (*twin_of, *twin_of.values()):
         _base_of(envs[name]).recording = True
     tds = {name: env.reset() for name, env in envs.items()}
     hold = torch.ones(batch, next(iter(envs.values())).n_flights, dtype=torch.long)
-    leaders = [name for name in envs if name not in followed]
+    twins = set(twin_of.values())
+    leaders = [name for name in envs if name not in twins]
     samples: dict[str, list[float]] = {name: [] for name in envs}
 
     def fly(name: str, count: int, replayed: list[torch.Tensor] | None = None) -> float:
@@ -172,13 +172,13 @@ def paired_rounds(envs: dict[str, Any], batch: int, warmup: int, rounds: int, st
 
 
 def print_paired(samples: dict[str, list[float]], width: int = 52, title: str = "configuration",
-                 followed: dict[str, str] | None = None) -> None:
+                 twin_of: dict[str, str] | None = None) -> None:
     """Each configuration's minimum and median step time and the median over rounds of its
     difference with the bare env's (the first) round, in ms and as a share of the bare step;
-    each stack with a same-traffic twin (``followed``: twin name -> stack) also gets the
-    median of its difference with its twin's round, as a share of the twin's step."""
+    each stack with a same-traffic twin (``twin_of``: stack -> twin) also gets the median of
+    its difference with its twin's round, as a share of the twin's step."""
     bare = next(iter(samples.values()))
-    twin_of = {leader: twin for twin, leader in (followed or {}).items()}
+    twin_of = twin_of or {}
 
     def paired(times: list[float], base: list[float]) -> tuple[float, float]:
         difference = statistics.median(t - b for t, b in zip(times, base, strict=True))
@@ -213,11 +213,11 @@ def main() -> None:
     if unknown:
         parser.error(f"unknown --stacks {unknown}; choose from {list(STACKS)}")
     torch.set_num_threads(args.threads)
-    samples, followed = measure(args.batch, args.warmup, args.rounds, args.steps, stacks, args.given,
-                                not args.no_twins)
+    samples, twin_of = measure(args.batch, args.warmup, args.rounds, args.steps, stacks, args.given,
+                               not args.no_twins)
     print(f"torch {torch.__version__}, {args.threads} thread(s), B = {args.batch}, {args.rounds} rounds x "
           f"{args.steps} steps after {args.warmup} warm-up steps")
-    print_paired(samples, width=64, followed=followed)
+    print_paired(samples, width=64, twin_of=twin_of)
 
 
 if __name__ == "__main__":

@@ -56,7 +56,7 @@ def test_a_same_traffic_twin_flies_the_states_of_its_action_filter_stack(monkeyp
                                                                              validate_actions=False),
                                                  stack_step_cost.STACKS[name]()),
             "twin": stack_step_cost.RecordingEnv(num_envs=3, seed=0, validate_actions=False)}
-    samples = stack_step_cost.paired_rounds(envs, 3, warmup=200, rounds=3, steps=5, followed={"twin": name})
+    samples = stack_step_cost.paired_rounds(envs, 3, warmup=200, rounds=3, steps=5, twin_of={name: "twin"})
     assert all(len(times) == 3 for times in samples.values())
     stack, twin, bare = envs[name].base_env.airspace, envs["twin"].airspace, envs["bare env"].airspace
     assert torch.equal(stack.position_m, twin.position_m)

@@ -189,14 +189,12 @@ _register_sweep_studies()
 
 def _register_threats() -> None:
     from .studies_threats import (
-        threats_bounds_study,
+        THREATS_BOUNDS,
+        THREATS_SIMPLEX,
         threats_filters_study,
-        threats_simplex_study,
         threats_study,
-        write_threats_bounds_report,
         write_threats_filters_report,
         write_threats_report,
-        write_threats_simplex_report,
     )
 
     STUDIES["threats"] = StudyEntry("threats", "GNSS threat models x R x {none, observation, CBF}, R_max 0.7 "
@@ -206,10 +204,10 @@ def _register_threats() -> None:
                                             write_threats_filters_report)
     STUDIES["threats_simplex"] = StudyEntry("threats_simplex", "GNSS threat models x R x {none, certified R_max "
                                             "1.0 with a predictive fallback R_max 0.7} (issue 28)",
-                                            threats_simplex_study, write_threats_simplex_report)
+                                            THREATS_SIMPLEX.study, THREATS_SIMPLEX.write_report)
     STUDIES["threats_bounds"] = StudyEntry("threats_bounds", "Gauss-Markov and dropout x R x {none, predictive, "
                                            "certified} with uniform or accuracy bounds (issue 28)",
-                                           threats_bounds_study, write_threats_bounds_report)
+                                           THREATS_BOUNDS.study, THREATS_BOUNDS.write_report)
 
 
 _register_threats()

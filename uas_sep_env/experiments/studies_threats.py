@@ -49,9 +49,8 @@ from .study import Study, StudyConfig
 
 __all__ = ["THREAT_R", "THREAT_MODELS", "FilterSpec", "ThreatsSuite", "THREAT_FILTERS", "FILTERS_28",
            "FILTERS_SIMPLEX", "FILTERS_BOUNDS", "HEADING_KAPPA_RAD", "THREATS", "THREATS_FILTERS",
-           "THREATS_SIMPLEX", "THREATS_BOUNDS", "threats_study", "threats_filters_study", "threats_simplex_study",
-           "threats_bounds_study", "write_threats_report", "write_threats_filters_report",
-           "write_threats_simplex_report", "write_threats_bounds_report"]
+           "THREATS_SIMPLEX", "THREATS_BOUNDS", "threats_study", "threats_filters_study", "write_threats_report",
+           "write_threats_filters_report"]
 
 THREAT_R: tuple[float, ...] = (0.3, 0.6, 1.0)
 """Intensities (every model's bound is ``R kappa``)."""
@@ -209,18 +208,6 @@ def threats_filters_study() -> Study:
     return THREATS_FILTERS.study()
 
 
-def threats_simplex_study() -> Study:
-    """Study ``threats_simplex``: (nominal + threat models x R) x {none, certified with a
-    predictive fallback}."""
-    return THREATS_SIMPLEX.study()
-
-
-def threats_bounds_study() -> Study:
-    """Study ``threats_bounds``: (nominal + Gauss-Markov and dropout x R) x {none, predictive and
-    certified with uniform or accuracy bounds}."""
-    return THREATS_BOUNDS.study()
-
-
 def write_threats_report(study: Study, results: dict[str, list[dict[str, Any]]], out_dir: Path) -> list[Path]:
     """``threats.md`` and ``fig_threats.png``."""
     return THREATS.write_report(study, results, out_dir)
@@ -230,18 +217,6 @@ def write_threats_filters_report(study: Study, results: dict[str, list[dict[str,
                                  out_dir: Path) -> list[Path]:
     """``threats_filters.md`` and ``fig_threats_filters.png``."""
     return THREATS_FILTERS.write_report(study, results, out_dir)
-
-
-def write_threats_simplex_report(study: Study, results: dict[str, list[dict[str, Any]]],
-                                 out_dir: Path) -> list[Path]:
-    """``threats_simplex.md`` and ``fig_threats_simplex.png``."""
-    return THREATS_SIMPLEX.write_report(study, results, out_dir)
-
-
-def write_threats_bounds_report(study: Study, results: dict[str, list[dict[str, Any]]],
-                                out_dir: Path) -> list[Path]:
-    """``threats_bounds.md`` and ``fig_threats_bounds.png``."""
-    return THREATS_BOUNDS.write_report(study, results, out_dir)
 
 
 def _grid(study: Study, results: dict[str, list[dict[str, Any]]]

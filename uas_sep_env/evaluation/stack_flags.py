@@ -15,6 +15,7 @@ import inspect
 from typing import Any
 
 from uas_sep_env.stages import stage_class, stage_names
+from uas_sep_env.stages.safety.certified import FALLBACKS
 from uas_sep_env.stages.stack import FILTER_JOIN, NO_FILTER, StageStack, split_filter
 
 __all__ = ["add_stack_arguments", "stack_from_args", "filter_names", "check_filter_name", "STACK_DEFAULTS"]
@@ -55,7 +56,7 @@ def add_stack_arguments(parser: argparse.ArgumentParser, float_arg) -> None:  # 
                              "one (--filter action)")
     parser.add_argument("--solver", choices=("paper", "exact"),
                         help="worst-case solver of the filters (default paper); needs --filter")
-    parser.add_argument("--fallback", choices=("nominal", "least_violating", "predictive"),
+    parser.add_argument("--fallback", choices=FALLBACKS,
                         help="what an action filter applies where no code passes: the policy's code, the "
                              "largest slack's, or (certified filter only) the predictive filter's choice; "
                              "default: the filter's own (predictive least_violating, certified nominal); needs "

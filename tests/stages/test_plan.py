@@ -361,3 +361,40 @@ def test_a_handed_plan_pickles() -> None:
         runs.append(torch.stack(rows))
     assert torch.equal(*runs)
     assert torch.equal(copy.base_env.airspace.time_s, env.base_env.airspace.time_s)
+
+
+class _Scribble(Transform):
+    """A user's transform that overwrites, in place, the observation tensor it receives."""
+
+    def _call(self, next_tensordict: Any) -> Any:
+        next_tensordict.get(OBSERVATION_KEY).fill_(float("nan"))
+        return next_tensordict
+
+    def _reset(self, tensordict: Any, tensordict_reset: Any) -> Any:
+        return self._call(tensordict_reset)
+
+
+@pytest.mark.parametrize("kinds", [("uniform", "predictive"), ("exact", "cbf"), ("adversarial", "observation")])
+def test_writing_into_the_handed_out_observation_changes_nothing(kinds: tuple[str, ...]) -> None:
+    """The TorchRL env hands out the stack's observation uncopied where no stage after the pass
+    keeps it (action stages keep only their assessment); a transform that writes into it
+    changes no reward, report or state, through a partial reset, whichever stage runs after the
+    pass."""
+    def run(scribble: bool) -> list[torch.Tensor]:
+        stages = [stage_of(kind, vector=True) for kind in kinds]
+        base = UASSepTorchEnv(NUM_ENVS, scenario=SHORT, stages=stages, seed=5)
+        env = TransformedEnv(base, _Scribble()) if scribble else base
+        generator = torch.Generator().manual_seed(9)
+        td, out = env.reset(), []
+        for t in range(60):
+            td[ACTION_KEY] = torch.randint(0, 3, (NUM_ENVS, SHORT.n_flights), generator=generator)
+            td = env.step(td)["next"]
+            out += [td.get(key).clone() for key in sorted(td.keys(True, True), key=str)
+                    if "reward" in key or "cbf" in key or "predictive" in key]
+            if t == 30:
+                td = env.reset(td.set("_reset", torch.tensor([True, False, False, True]).unsqueeze(-1)))
+        return [*out, base.airspace.position_m.clone(), base.airspace.true_observation()]
+
+    plan = UASSepTorchEnv(NUM_ENVS, scenario=SHORT, stages=[stage_of(k, vector=True) for k in kinds]).airspace.stages
+    assert plan.keeps_output == (kinds[1] == "exact" or kinds[0] == "exact")
+    assert_same(run(False), run(True))

@@ -255,7 +255,7 @@ class UASSepTorchEnv(EnvBase):
         if plan is not None:
             info.update(_stage_entries(plan, result, with_reward, (b, n)))
         observation = result.observation
-        if plan is not None and plan.in_pass < len(plan.stages):
+        if plan is not None and plan.keeps_output:
             # The stages' own output, which they keep for a partial reset: transforms above
             # may write into the tensor they receive.
             observation = observation.clone()

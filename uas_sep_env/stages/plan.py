@@ -109,6 +109,13 @@ class StagePlan:
         self._compile()
 
     @property
+    def keeps_output(self) -> bool:
+        """Whether an observation stage after the pass keeps the tensor the stack hands out
+        (its output, for a partial reset), so an adapter that lets users write into the
+        observation must hand out a copy. Action stages keep only their assessment."""
+        return any(isinstance(stage, ObservationStage) for stage in self.stages[self.in_pass:])
+
+    @property
     def handed(self) -> tuple[Stage, ...]:
         """The stages adapters handed over (:meth:`hand`), innermost first."""
         return self.stages[self.given:]
@@ -196,7 +203,10 @@ class StagePlan:
             if partial:
                 ctx.rows = restarted
             if isinstance(stage, ActionStage):
-                self._pending[k] = (active, ctx, stage.assess(ctx))
+                assessment = stage.assess(ctx)
+                if partial and k in self._pending:
+                    assessment = _kept_for_other_rows(assessment, self._pending[k][2], restarted)
+                self._pending[k] = (active, ctx, assessment)
                 continue
             assert isinstance(stage, ObservationStage)
             if restarting:
@@ -245,6 +255,21 @@ class StagePlan:
                                          "decisions": deciding.sum(-1)}
             codes = action
         return codes, reports
+
+
+def _kept_for_other_rows(new: Assessment, old: Assessment, restarted: torch.Tensor) -> Assessment:
+    """``new`` on the ``restarted`` ``(B,)`` rows, ``old`` (the last step's) on the others: a
+    partial reset leaves the other rows as they were, and their assessment with them (the
+    rows the simulator kept for them may since have been written into by a user's
+    transform, as the TorchRL env hands its observation out uncopied)."""
+    if old.slack.shape != new.slack.shape or set(old.extras) != set(new.extras):
+        return new
+    def merged(fresh: torch.Tensor, kept: torch.Tensor) -> torch.Tensor:
+        rows = restarted.to(fresh.device).view(-1, *([1] * (fresh.ndim - 1)))
+        return torch.where(rows, fresh, kept)
+
+    return Assessment(merged(new.slack, old.slack),
+                      {key: merged(value, old.extras[key]) for key, value in new.extras.items()})
 
 
 def _check_stages(stages: Sequence[Stage]) -> None:

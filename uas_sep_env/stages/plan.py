@@ -264,6 +264,7 @@ def _kept_for_other_rows(new: Assessment, old: Assessment, restarted: torch.Tens
     transform, as the TorchRL env hands its observation out uncopied)."""
     if old.slack.shape != new.slack.shape or set(old.extras) != set(new.extras):
         return new
+
     def merged(fresh: torch.Tensor, kept: torch.Tensor) -> torch.Tensor:
         rows = restarted.to(fresh.device).view(-1, *([1] * (fresh.ndim - 1)))
         return torch.where(rows, fresh, kept)

@@ -23,7 +23,7 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
                  "worst_case_kernel", "aircraft_kernel",
                  "draw_kernel", "dynamics", "routes", "zones", "scenario", "scenario_density",
                  "scenario_generator", "scenarios", "reward", "cost", "host_state", "buffers", "schedule",
-                 "filters.params", "filters.pairs", "filters.barrier", "filters.pair_kernel")),
+                 "filters.params", "filters.pairs", "filters.barrier", "filters.pair_kernel", "filters.plan_kernel")),
     ("simulator", ("core", "sensing", "safety", "planned_sensing", "sensing_threat", "sensing_filter")),
     ("policies", ("baselines",)),  # the policy registry included: its adapters' loaders are entry points
     ("filters/stages", ("filters", "stages")),

@@ -27,11 +27,14 @@ import numpy as np
 from uas_sep_env.constants import MAX_SPEED_MPS, MIN_SPEED_MPS, SPEED_STEP_MPS, STEP_S
 from uas_sep_env.sensing_threat import AircraftThreat, RowCoefficients, SensingThreat
 
-__all__ = ["FILTER_KINDS", "SensingFilter", "SensingPlan"]
+__all__ = ["FILTER_KINDS", "SensingFilter", "PlanSettings", "SensingPlan"]
 
-FILTER_KINDS: dict[str, int] = {"observation": 1, "action": 2}
+FILTER_KINDS: dict[str, int] = {"observation": 1, "action": 2, "predictive": 3}
 """The sensing kernel's code of each filter kind: ``"observation"`` writes the worst-case
-observation ``o*``; ``"action"`` assesses the three action codes (CBF slack)."""
+observation ``o*``; ``"action"`` assesses the three action codes (CBF slack);
+``"predictive"`` keeps each kept pair's worst case and, after the last row, assesses the
+three codes by their backup plans' closest approach (the predictive filter's slack,
+:func:`uas_sep_env.filters.plan_kernel.predictive_rows`)."""
 
 COEFFICIENTS = ("2 R_max kappa_p", "R_max kappa_v", "alpha_s", "2 dt + alpha_s", "alpha_s dt",
                 "dt^2 + alpha_s dt", "1 - gamma")
@@ -44,19 +47,23 @@ class SensingFilter(RowCoefficients):
     """A safety filter the sensing pass applies to each owner's row after the threat.
 
     Attributes:
-        kind: ``"observation"`` or ``"action"`` (:data:`FILTER_KINDS`).
+        kind: ``"observation"``, ``"action"`` or ``"predictive"`` (:data:`FILTER_KINDS`).
         rates: ``(7, B)`` per batch row in the simulator's dtype, the coefficients of
-            :data:`COEFFICIENTS` (an observation filter leaves the last four unused).
+            :data:`COEFFICIENTS` (observation and predictive filters leave the last four unused).
         source: The stage that asked for it (filters from different stages never match).
+        plans: A predictive filter's backup plans: :class:`PlanSettings`.
     """
 
     kind: str
     rates: np.ndarray
     source: object
+    plans: PlanSettings | None = None
 
     def __post_init__(self) -> None:
         if self.kind not in FILTER_KINDS:
             raise ValueError(f"kind must be one of {tuple(FILTER_KINDS)}, got {self.kind!r}")
+        if (self.kind == "predictive") != (self.plans is not None):
+            raise ValueError("a predictive filter, and only one, needs its plans (PlanSettings)")
         r = self.rates
         if not isinstance(r, np.ndarray) or r.ndim != 2 or r.shape[0] != len(COEFFICIENTS):
             raise ValueError(f"rates must be a ({len(COEFFICIENTS)}, B) array, got {getattr(r, 'shape', r)!r}")
@@ -64,9 +71,36 @@ class SensingFilter(RowCoefficients):
             raise TypeError(f"rates must be float32 or float64, got {r.dtype}")
 
     def matches(self, other: SensingFilter) -> bool:
-        """Whether ``other`` computes the same (same stage, kind and coefficients)."""
+        """Whether ``other`` computes the same (same stage, kind, coefficients and plans)."""
         return other is self or (other.source is self.source and other.kind == self.kind
-                                 and other.dtype == self.dtype and np.array_equal(other.rates, self.rates))
+                                 and other.plans == self.plans and other.dtype == self.dtype
+                                 and np.array_equal(other.rates, self.rates))
+
+
+@dataclass(frozen=True)
+class PlanSettings:
+    """A predictive filter's backup plans, as the sensing pass's plan kernel reads them.
+
+    Attributes:
+        horizon_s: Horizon ``H`` in whole steps (>= 1).
+        separation_m: Required closest approach (m, > 0).
+        best_backup: The best of the three backups after the first step (``False``: the
+            first code held).
+    """
+
+    horizon_s: int
+    separation_m: float
+    best_backup: bool
+
+    def __post_init__(self) -> None:
+        if isinstance(self.horizon_s, bool) or not isinstance(self.horizon_s, int) or self.horizon_s < 1:
+            raise ValueError(f"horizon_s must be an int >= 1, got {self.horizon_s!r}")
+        if not self.separation_m > 0:
+            raise ValueError(f"separation_m must be > 0, got {self.separation_m!r}")
+
+    def row(self) -> tuple[float, float, float]:
+        """``(horizon, separation, best backup)`` as one float64 row of the kernel's plan table."""
+        return float(self.horizon_s), float(self.separation_m), float(self.best_backup)
 
 
 @dataclass(frozen=True, eq=False)
@@ -108,19 +142,23 @@ class SensingPlan:
             return False
         return all(a.matches(b) for a, b in zip(self.filters, other.filters, strict=True))
 
-    def kernel_filters(self, index: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-        """``(kind, rates (S, 7, R), law)`` for the batch rows ``index`` (all if ``None``), as
-        :func:`uas_sep_env.sensing_kernel.sense_rows` takes them (``None`` without filters)."""
+    def kernel_filters(self, index: np.ndarray | None
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+        """``(kind, rates (S, 7, R), law, plans (S, 3))`` for the batch rows ``index`` (all if
+        ``None``), as :func:`uas_sep_env.sensing_kernel.sense_rows` takes them (``None``
+        without filters)."""
         if not self.filters:
             return None
-        kind, rates, law = self._stacked
-        return kind, rates if index is None else np.ascontiguousarray(rates[:, :, index]), law
+        kind, rates, law, plans = self._stacked
+        return kind, rates if index is None else np.ascontiguousarray(rates[:, :, index]), law, plans
 
     @functools.cached_property
-    def _stacked(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _stacked(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The filters as contiguous kernel arrays, built once per plan."""
         kind = np.array([FILTER_KINDS[f.kind] for f in self.filters], np.int64)
-        return kind, np.ascontiguousarray(np.stack([f.rates for f in self.filters])), _law(self.dtype)
+        plans = np.array([f.plans.row() if f.plans is not None else (0.0, 0.0, 0.0) for f in self.filters],
+                         np.float64).reshape(len(self.filters), 3)
+        return kind, np.ascontiguousarray(np.stack([f.rates for f in self.filters])), _law(self.dtype), plans
 
 
 @functools.lru_cache(maxsize=8)

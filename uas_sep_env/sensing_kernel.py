@@ -22,8 +22,9 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from uas_sep_env.aircraft_kernel import AircraftErrors, no_aircraft_errors, shifted
-from uas_sep_env.constants import NMAC_DISTANCE_M
+from uas_sep_env.constants import MAX_SPEED_MPS, MIN_SPEED_MPS, NMAC_DISTANCE_M, SPEED_STEP_MPS, STEP_S
 from uas_sep_env.draw_kernel import contamination_rate, mix64, uniform_draw
+from uas_sep_env.filters.plan_kernel import PlanPairs, SpeedLaw, predictive_rows
 from uas_sep_env.worst_case_kernel import barrier_at, pair_slack, pair_worst_case
 
 try:  # numba is a dependency, but the package still works (torch path) where it is missing.
@@ -42,9 +43,9 @@ KernelThreat = tuple[int, np.ndarray, np.ndarray, tuple[float, float], np.ndarra
 kappa_speed), alpha, cos heading, sin heading, hide)`` (mode 0: the truth, with the headings'
 cosines and sines for the filters)."""
 
-KernelFilters = tuple[np.ndarray, np.ndarray, np.ndarray]
+KernelFilters = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
 """A chain of safety filters as :func:`sense_rows` takes it: ``(kind (S,) int64, rates (S, 7,
-R), law (6,))`` (:meth:`uas_sep_env.sensing_filter.SensingPlan.kernel_filters`)."""
+R), law (6,), plans (S, 3) float64)`` (:meth:`uas_sep_env.sensing_filter.SensingPlan.kernel_filters`)."""
 
 
 def _grown(values, used, capacity):  # pragma: no cover - compiled by numba
@@ -58,6 +59,13 @@ def _grown_rows(values, used, capacity):  # pragma: no cover - compiled by numba
     """``values`` ``(C, ·)`` (lists of ``used`` entries) in new storage ``(C, capacity)``."""
     out = np.empty((values.shape[0], capacity), values.dtype)
     out[:, :used] = values[:, :used]
+    return out
+
+
+def _grown_planes(values, used, capacity):  # pragma: no cover - compiled by numba
+    """``values`` ``(S, C, ·)`` (lists of ``used`` entries) in new storage ``(S, C, capacity)``."""
+    out = np.empty((values.shape[0], values.shape[1], capacity), values.dtype)
+    out[:, :, :used] = values[:, :, :used]
     return out
 
 
@@ -158,8 +166,43 @@ def _owner_slack(intruder_ids, r, i, kept, cos_h, sin_h, row_speed, coefficients
     least_out[f, flat] = least if not nan_least else np.nan
 
 
+def _keep_plan_pairs(intruder_ids, r, i, kept, cos_h, sin_h, row_speed, work, plan_pairs,
+                     cursor):  # pragma: no cover - compiled by numba
+    """Owner ``i``'s ``kept`` worst-case pairs (:func:`_owner_worst_case`'s ``work``, the
+    assembled own speed ``row_speed``) into ``plan_pairs (8, C)`` from column ``cursor`` on, as
+    the predictive filter's plan kernel takes them (float64: ``r*_east, r*_north``, own and
+    intruder speed, both headings' cosines and sines); returns the next column."""
+    ci, si = cos_h[r, i], sin_h[r, i]
+    for u in range(kept):
+        j = intruder_ids[r, i, u]
+        plan_pairs[0, cursor] = work[0, u]
+        plan_pairs[1, cursor] = work[1, u]
+        plan_pairs[2, cursor] = row_speed
+        plan_pairs[3, cursor] = work[2, u]
+        plan_pairs[4, cursor] = ci
+        plan_pairs[5, cursor] = si
+        plan_pairs[6, cursor] = cos_h[r, j]
+        plan_pairs[7, cursor] = sin_h[r, j]
+        cursor += 1
+    return cursor
+
+
+def _plan_slack(plan_pairs, rows, settings, slack):  # pragma: no cover - compiled by numba
+    """The predictive filter's slack per code of every flat observer row into ``slack (R N,
+    3)`` (already ``+inf``): :func:`~uas_sep_env.filters.plan_kernel.predictive_rows` on the
+    kept pairs ``plan_pairs (8, Q)`` of flat rows ``rows (Q,)``, with ``settings`` ``(horizon,
+    separation, best backup)``. The kernel's float64 minimum per row is rounded into the rows'
+    dtype as it is lowered; rounding is monotone, so that is the rounded minimum."""
+    q = rows.shape[0]
+    pairs = PlanPairs(rows, plan_pairs[0, :q], plan_pairs[1, :q], plan_pairs[2, :q], plan_pairs[3, :q],
+                      plan_pairs[4, :q], plan_pairs[5, :q], plan_pairs[6, :q], plan_pairs[7, :q],
+                      np.ones(q, np.bool_))
+    law = SpeedLaw(SPEED_STEP_MPS, MIN_SPEED_MPS, MAX_SPEED_MPS, STEP_S, int(settings[0]))
+    predictive_rows(pairs, law, settings[2] != 0.0, settings[1], slack)
+
+
 def _filter_row(observation, intruder_ids, r, flying, kept_of, m, cos_h, sin_h, filters, f, d_safe_sq,
-                one, inf, work, slack_out, least_out):  # pragma: no cover - compiled by numba
+                one, inf, work, slack_out, least_out, plan_pairs, cursor):  # pragma: no cover - compiled by numba
     """Safety filter ``f`` of a sensing pass's chain (:mod:`uas_sep_env.sensing_filter`,
     :class:`PassFilters`) on batch row ``r``, whose ``m`` flying aircraft ``flying[:m]`` were
     just written (``kept_of[i]`` intruders kept by owner ``i``; one call per row, as a call
@@ -167,15 +210,18 @@ def _filter_row(observation, intruder_ids, r, flying, kept_of, m, cos_h, sin_h, 
     paper's worst case (:func:`_owner_worst_case`); then ``kind`` 1 writes ``o*`` into the
     row, ``kind`` 2 writes each action code's CBF slack and the least barrier into
     ``slack_out[f, r * N + i]`` / ``least_out[f, r * N + i]`` (``+inf`` for every aircraft
-    without an intruder). ``filters.rates[f, :, r]``: ``(half, dv, alpha, lead, cross,
-    curve, decay)`` of the row; ``filters.law``: each code's speed change, the envelope (m/s)
-    and the step (s); ``work``: ``(4, K)`` scratch. Branch-free where the outcome is data
-    (owners hold ~1 pair, so a data branch mispredicts often)."""
+    without an intruder), ``kind`` 3 keeps each kept pair's worst case in ``plan_pairs[f]``
+    from column ``cursor`` on (the row's first kept pair in the pass's kept list) for
+    :func:`_plan_slack` after the last row, and fills the row's slack and least barrier with
+    ``+inf``. ``filters.rates[f, :, r]``: ``(half, dv, alpha, lead, cross, curve, decay)`` of
+    the row; ``filters.law``: each code's speed change, the envelope (m/s) and the step (s);
+    ``work``: ``(4, K)`` scratch. Branch-free where the outcome is data (owners hold ~1 pair,
+    so a data branch mispredicts often)."""
     n = observation.shape[1]
     kind, rates = filters.kind[f], filters.rates
     half, dv, alpha = rates[f, 0, r], rates[f, 1, r], rates[f, 2, r]
     coefficients = (alpha, rates[f, 3, r], rates[f, 4, r], rates[f, 5, r], rates[f, 6, r])
-    if kind == 2:
+    if kind != 1:
         for s in range(n):  # +inf where nothing constrains an aircraft
             slack_out[f, r * n + s, 0] = inf
             slack_out[f, r * n + s, 1] = inf
@@ -190,9 +236,12 @@ def _filter_row(observation, intruder_ids, r, flying, kept_of, m, cos_h, sin_h, 
                                               one, d_safe_sq, inf, work)
         if kind == 1:
             _write_worst_case(observation, r, i, kept, row_speed, marked, work)
-        else:
+        elif kind == 2:
             _owner_slack(intruder_ids, r, i, kept, cos_h, sin_h, row_speed, coefficients, filters.law, d_safe_sq,
                          inf, work, slack_out, least_out, f, r * n + i)
+        else:
+            cursor = _keep_plan_pairs(intruder_ids, r, i, kept, cos_h, sin_h, row_speed, work, plan_pairs[f],
+                                      cursor)
 
 
 class Traffic(NamedTuple):
@@ -233,11 +282,13 @@ class PassThreat(NamedTuple):
 
 class PassFilters(NamedTuple):
     """The chain of safety filters the pass applies (:data:`KernelFilters`): ``kind`` ``(S,)``
-    (1 observation filter, 2 CBF), ``rates`` ``(S, 7, R)``, ``law`` ``(6,)``."""
+    (1 observation filter, 2 CBF, 3 predictive), ``rates`` ``(S, 7, R)``, ``law`` ``(6,)``,
+    ``plans`` ``(S, 3)`` (a predictive filter's horizon, separation and best-backup flag)."""
 
     kind: np.ndarray
     rates: np.ndarray
     law: np.ndarray
+    plans: np.ndarray
 
 
 def _own_block(observation, traffic, aircraft, r, flying, east_of, one):  # pragma: no cover - compiled by numba
@@ -443,6 +494,10 @@ def _sense_rows(traffic, range_m, range_sq, one, k, observation, intruder_ids, t
     pairs = np.empty((4, capacity), np.int64)
     pair_sq = np.empty(capacity, traffic.position.dtype)
     kept = np.empty((4, capacity), np.int64)
+    planning = False  # a predictive filter keeps each kept pair's worst case
+    for f in range(filters.kind.shape[0]):
+        planning = planning or filters.kind[f] == 3
+    plan_pairs = np.empty((filters.kind.shape[0] if planning else 0, 8, capacity if planning else 0))
     flying = np.empty(n, np.int64)
     east_of = np.empty(n, traffic.position.dtype)
     by_east = np.empty(n, np.int64)
@@ -462,6 +517,9 @@ def _sense_rows(traffic, range_m, range_sq, one, k, observation, intruder_ids, t
             capacity = max(2 * capacity, q + pairs_in_row)
             pairs, kept = _grown_rows(pairs, q, capacity), _grown_rows(kept, q_kept, capacity)
             pair_sq = _grown(pair_sq, q, capacity)
+            if planning:
+                plan_pairs = _grown_planes(plan_pairs, q_kept, capacity)
+        row_start = q_kept  # the row's first kept pair
         for a in range(m):
             i = flying[a]
             c = found[i]
@@ -476,10 +534,13 @@ def _sense_rows(traffic, range_m, range_sq, one, k, observation, intruder_ids, t
         # The chain of safety filters, in order, on the row as written so far (still in cache).
         for f in range(filters.kind.shape[0]):
             _filter_row(observation, intruder_ids, r, flying, kept_of, m, threat.cos_h, threat.sin_h, filters, f,
-                        d_safe_sq, one, inf, filter_work, slack_out, least_out)
+                        d_safe_sq, one, inf, filter_work, slack_out, least_out, plan_pairs, row_start)
     pairs, kept = pairs[:, :q].copy(), kept[:, :q_kept].copy()  # few output blocks: returning an array costs ~0.5 us
     for u in range(q_kept):  # flat observation row b * N + i (the stages' slot index)
         kept[3, u] = kept[0, u] * n + kept[1, u]
+    for f in range(filters.kind.shape[0]):  # the predictive filters' plans, over all kept pairs at once
+        if filters.kind[f] == 3:
+            _plan_slack(plan_pairs[f], kept[3], filters.plans[f], slack_out[f])
     columns, directions = _kept_columns(observation, kept, intruder_ids, threat.cos_h, threat.sin_h,
                                         q_kept if record else 0, store)
     return pairs, pair_sq[:q].copy(), kept, nearest_sq_m2, intruder_ids, columns, directions
@@ -526,7 +587,7 @@ def truth_threat(cos_h: np.ndarray, sin_h: np.ndarray) -> KernelThreat:
 @functools.lru_cache(maxsize=4)
 def _no_filters(dtype: np.dtype) -> KernelFilters:
     """The ``filters`` argument of a pass without safety filters."""
-    return np.zeros(0, np.int64), np.zeros((0, 7, 0), dtype), np.zeros(6, dtype)
+    return np.zeros(0, np.int64), np.zeros((0, 7, 0), dtype), np.zeros(6, dtype), np.zeros((0, 3))
 
 
 @functools.lru_cache(maxsize=16)
@@ -538,6 +599,9 @@ def _range_constants(range_m: float, dtype: np.dtype) -> tuple[float, np.generic
 if AVAILABLE:
     _grown = numba.njit(cache=True, nogil=True)(_grown)
     _grown_rows = numba.njit(cache=True, nogil=True)(_grown_rows)
+    _grown_planes = numba.njit(cache=True, nogil=True)(_grown_planes)
+    _keep_plan_pairs = numba.njit(cache=True, nogil=True, boundscheck=False, inline="always")(_keep_plan_pairs)
+    _plan_slack = numba.njit(cache=True, nogil=True)(_plan_slack)
     _sign = numba.njit(cache=True, nogil=True)(_sign)
     _kept_columns = numba.njit(cache=True, nogil=True, boundscheck=False)(_kept_columns)
     _degraded_slot = numba.njit(cache=True, nogil=True)(_degraded_slot)
@@ -627,9 +691,12 @@ def sense_rows(position: np.ndarray, active: np.ndarray, speed: np.ndarray, head
         filters: After the threat (if any), a chain of safety filters on each owner's row as
             written so far (:mod:`uas_sep_env.sensing_filter`): ``kind`` 1, the observation
             filter (``o*`` written into the row), 2, the CBF assessment (slack and least
-            barrier returned); ``rates[s]`` ``(7, R)`` per batch row ``(2 R_max kappa_p,
+            barrier returned), 3, the predictive filter's (slack returned; its least barrier
+            ``+inf``): each kept pair's worst case kept as the row is written, the plans
+            after the last row; ``rates[s]`` ``(7, R)`` per batch row ``(2 R_max kappa_p,
             R_max kappa_v, alpha_s, 2 dt + alpha_s, alpha_s dt, dt^2 + alpha_s dt, 1 -
-            gamma)``; ``law`` ``(-2.57, 0, 2.57, 7.5, 36, dt)``. Needs the headings' cosines
+            gamma)``; ``law`` ``(-2.57, 0, 2.57, 7.5, 36, dt)``; ``plans[s]`` a predictive
+            filter's ``(horizon, separation (m), best backup)``. Needs the headings' cosines
             and sines in ``threat`` (mode 0 for the truth).
         assessed: With ``filters``, the ``(S, R N, 3)`` and ``(S, R N)`` arrays to write the
             assessments into (default new ones).
@@ -662,11 +729,12 @@ def sense_rows(position: np.ndarray, active: np.ndarray, speed: np.ndarray, head
         raise ValueError(f"record needs {9 * active.size * k} elements, got {record.shape[0]}")
     if (recording or filters is not None) and cos_h.shape != active.shape:
         raise ValueError("recording the pairs or filtering needs the headings' cosines and sines")
-    kind, filter_rates, law = _no_filters(position.dtype) if filters is None else filters
+    kind, filter_rates, law, plans = _no_filters(position.dtype) if filters is None else filters
     num_filters, numel = kind.shape[0], active.size
-    if filters is not None and (filter_rates.shape != (num_filters, 7, active.shape[0]) or law.shape != (6,)):
-        raise ValueError(f"filters need rates ({num_filters}, 7, {active.shape[0]}) and law (6,), got "
-                         f"{filter_rates.shape} and {law.shape}")
+    if filters is not None and (filter_rates.shape != (num_filters, 7, active.shape[0]) or law.shape != (6,)
+                                or plans.shape != (num_filters, 3) or plans.dtype != np.float64):
+        raise ValueError(f"filters need rates ({num_filters}, 7, {active.shape[0]}), law (6,) and float64 plans "
+                         f"({num_filters}, 3), got {filter_rates.shape}, {law.shape} and {plans.shape}")
     slack, least = _assessment_arrays(None if filters is None else assessed, num_filters, numel, position.dtype)
     bits = 53 if position.dtype == np.float64 else 24
     prepared = PassThreat(mode, rates, draw_base.view(np.uint64), bits, 2.0 ** -bits, dtype(kappa[0]), dtype(kappa[1]),
@@ -676,7 +744,7 @@ def sense_rows(position: np.ndarray, active: np.ndarray, speed: np.ndarray, head
         *_range_constants(float(range_m), position.dtype), k, observation, intruder_ids, prepared, aircraft,
         dtype(NMAC_DISTANCE_M**2), recording,
         record if recording else _no_threat(position.dtype)[4],  # an empty array of the dtype
-        PassFilters(kind, filter_rates, law), slack, least)
+        PassFilters(kind, filter_rates, law, plans), slack, least)
     row, own, intruder, rank = pair_ints
     recorded = (columns, directions) if recording else None
     assessed = None if filters is None else (slack, least)

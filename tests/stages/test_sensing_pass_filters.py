@@ -18,6 +18,7 @@ from uas_sep_env.bounds import GNSSBounds
 from uas_sep_env.core import BatchedAirspace
 from uas_sep_env.filters.cbf import cbf_assessment
 from uas_sep_env.filters.degradation import adversarial_observation
+from uas_sep_env.filters.predictive import predictive_assessment
 from uas_sep_env.filters.worst_case import worst_case_observation
 from uas_sep_env.layout import ObservationLayout
 from uas_sep_env.sensing import sense
@@ -26,6 +27,7 @@ from uas_sep_env.sensing_threat import HeadingDirections
 from uas_sep_env.stages import _forms
 from uas_sep_env.stages.safety.cbf import CBFSafetyFilter
 from uas_sep_env.stages.safety.observation import WorstCaseObservationFilter
+from uas_sep_env.stages.safety.predictive import PredictiveSafetyFilter, RightOfWayPredictiveFilter
 from uas_sep_env.stages.threats.adversarial import AdversarialDegradation
 
 pytestmark = pytest.mark.skipif(not sensing_kernel.AVAILABLE, reason="the sensing pass is the fused kernel")
@@ -79,6 +81,54 @@ def test_sensing_pass_filters_as_the_post_hoc_stages(dtype: torch.dtype, with_th
     assert torch.equal(sensed.intruder_ids, truth.intruder_ids)
 
 
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("with_threat", [True, False])
+def test_sensing_pass_predictive_filters_as_the_post_hoc_stage(dtype: torch.dtype, with_threat: bool) -> None:
+    """Threat (or the truth), predictive filter, observation filter, predictive filter again
+    (other horizon, separation and backup): each predictive slack the pass leaves equals the
+    post-hoc assessment of the rows it saw, bit for bit (the plan kernel on the same pairs);
+    the torch reference within its float32 rounding."""
+    position, active, own = random_traffic(dtype, seed=12, slowest_mps=7.0)
+    b = position.shape[0]
+    layout = ObservationLayout(sensing_range_m=2500.0)
+    threat_stage = AdversarialDegradation(R=torch.tensor([0.0, 0.3, 0.75, 1.0, 0.5]))
+    first = PredictiveSafetyFilter(R_max=torch.tensor([0.2, 0.5, 0.9, 1.0, 0.0]),
+                                   alpha_s=torch.tensor([5.0, 2.0, 8.0, 1.0, 3.0]))
+    observation_filter = WorstCaseObservationFilter(R_max=0.6, alpha_s=4.0)
+    second = PredictiveSafetyFilter(R_max=0.3, horizon_s=12, separation_m=150.0, backup="hold_action")
+    forms = tuple(s.sensing_filter(b, dtype) for s in (first, observation_filter, second))
+    assert [f.kind for f in forms] == ["predictive", "observation", "predictive"]
+    threat = threat_stage.sensing_threat(b, dtype) if with_threat else None
+    cos, sin = HeadingDirections().of(own[1].numpy(), whole_batch=False)
+    if threat is not None:
+        kernel_threat = (*threat.kernel_arguments(None, lambda salt: pytest.fail("no draws")), cos, sin, True)
+    else:
+        kernel_threat = sensing_kernel.truth_threat(cos, sin)
+    sensed = sense(layout, position, active, own, "fused", threat=kernel_threat,
+                   filters=SensingPlan(threat, forms).kernel_filters(None))
+    truth = sense(layout, position, active, own, "fused")
+    slack, least = sensed.assessed
+    rows = truth.observation.clone()
+    if with_threat:
+        rows = adversarial_observation(layout, rows, threat_stage.R)
+    settings = [(first, rows)]
+    rows = worst_case_observation(layout, rows, observation_filter.R_max, alpha_s=4.0)
+    settings.append((second, rows))
+    assert torch.equal(sensed.observation, rows)
+    for position_in_plan, (stage, seen) in zip((0, 2), settings, strict=True):
+        options = dict(horizon_s=stage.horizon_s, d_safe_m=stage.separation_m, bounds=stage.bounds,
+                       alpha_s=stage.alpha_s, backup=stage.backup)
+        expected = predictive_assessment(layout, seen, stage.R_max, kernel="fused", **options)
+        got = np.asarray(slack[position_in_plan])
+        assert np.array_equal(got, expected.reshape(-1, 3).numpy())
+        assert np.isinf(np.asarray(least[position_in_plan])).all()
+        reference = predictive_assessment(layout, seen, stage.R_max, kernel="torch", **options).reshape(-1, 3)
+        finite = np.isfinite(got)
+        assert finite.sum() > 30 and np.array_equal(finite, np.isfinite(reference.numpy()))
+        assert np.allclose(got[finite], reference.numpy()[finite], atol=0.05, rtol=0)
+    assert np.isinf(np.asarray(slack[0])[~active.reshape(-1).numpy()]).all()
+
+
 def test_filter_forms_validate_and_match() -> None:
     stage = CBFSafetyFilter(R_max=0.5)
     form = stage.sensing_filter(4, torch.float32)
@@ -110,8 +160,11 @@ def test_filters_without_a_sensing_form() -> None:
     for stage in (CBFSafetyFilter(R_max=0.5, solver="exact"), WorstCaseObservationFilter(R_max=0.5, solver="exact"),
                   CBFSafetyFilter(R_max=0.5, aircraft_bounds="accuracy"),
                   CBFSafetyFilter(R_max=0.5, bounds=GNSSBounds(kappa_heading_rad=0.1)),
-                  CBFSafetyFilter(R_max=torch.tensor(0.5, requires_grad=True))):
+                  CBFSafetyFilter(R_max=torch.tensor(0.5, requires_grad=True)),
+                  PredictiveSafetyFilter(R_max=0.5, kernel="torch"), RightOfWayPredictiveFilter(R_max=0.5),
+                  PredictiveSafetyFilter(R_max=0.5, aircraft_bounds="accuracy")):
         assert _forms.filter_of(stage, airspace) is None, stage
+    assert _forms.filter_of(PredictiveSafetyFilter(R_max=0.5), airspace).kind == "predictive"
 
     class Tweaked(CBFSafetyFilter):
         def assess(self, ctx):  # type: ignore[no-untyped-def]

@@ -194,7 +194,7 @@ class StagePlan:
             if k < self.in_pass:
                 if isinstance(stage, ActionStage):
                     slack, least = airspace.assessment(self._plan, k - (self._plan.threat is not None))
-                    self._pending[k] = (active, None, Assessment(slack, {"min_barrier": least}))
+                    self._pending[k] = (active, None, stage.pass_assessment(slack, least))
                 elif isinstance(stage, ObservationStage) and stage.broadcast_fields:  # a per-aircraft model
                     remote.update(stage.broadcast(env_context(airspace, rows, active, self.layouts[k])))
                 continue

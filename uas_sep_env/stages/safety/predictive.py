@@ -5,19 +5,24 @@ from __future__ import annotations
 
 from typing import Any
 
+import torch
+
 from uas_sep_env.bounds import PAPER_BOUNDS, GNSSBounds
 from uas_sep_env.constants import NMAC_DISTANCE_M
+from uas_sep_env.filters import plan_kernel
 from uas_sep_env.filters.fused import KERNELS
 from uas_sep_env.filters.params import check_parameter
 from uas_sep_env.filters.predictive import BACKUPS, predictive_assessment
 from uas_sep_env.filters.worst_case import SOLVERS
 from uas_sep_env.layout import ObservationLayout
+from uas_sep_env.sensing_filter import PlanSettings, SensingFilter
 from uas_sep_env.validation import check_choice, check_int, check_number
 
 from ..base import ActionStage, Assessment
 from ..context import StageContext
 from ..registry import register_stage
 from ._bounds import AIRCRAFT_BOUNDS, aircraft_bounds
+from ._sensing import paper_sensing_filter
 
 __all__ = ["PredictiveSafetyFilter", "RightOfWayPredictiveFilter"]
 
@@ -91,7 +96,20 @@ class PredictiveSafetyFilter(ActionStage):
             bounds=self.bounds, alpha_s=self.alpha_s, solver=self.solver, backup=self.backup,
             right_of_way=self.right_of_way, pairs=ctx.pairs() if self.right_of_way else None,
             index=ctx.slot_index, own_R_max=own, intruder_R_max=intruder, kernel=self.kernel)
+        return self.pass_assessment(slack, slack)
+
+    def pass_assessment(self, slack: torch.Tensor, least: torch.Tensor) -> Assessment:
         return Assessment(slack, {"best_slack_m": slack.amax(-1)})
+
+    def sensing_filter(self, num_rows: int, dtype: torch.dtype) -> SensingFilter | None:
+        """The sensing pass keeps each kept pair's paper worst case and runs the plan kernel
+        after its last row (:mod:`uas_sep_env.sensing_filter`, kind ``"predictive"``): the
+        paper solver with one bound per batch row, the compiled kernel allowed, every pair
+        constraining (not the right-of-way variant)."""
+        if self.right_of_way or self.kernel == "torch" or not plan_kernel.AVAILABLE:
+            return None
+        plans = PlanSettings(self.horizon_s, float(self.separation_m), self.backup == "best")
+        return paper_sensing_filter(self, "predictive", None, num_rows, dtype, plans)
 
 
 @register_stage("predictive_row", example={"R_max": 0.5, "horizon_s": 20})

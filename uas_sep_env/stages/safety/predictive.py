@@ -96,10 +96,10 @@ class PredictiveSafetyFilter(ActionStage):
             bounds=self.bounds, alpha_s=self.alpha_s, solver=self.solver, backup=self.backup,
             right_of_way=self.right_of_way, pairs=ctx.pairs() if self.right_of_way else None,
             index=ctx.slot_index, own_R_max=own, intruder_R_max=intruder, kernel=self.kernel)
-        return self.pass_assessment(slack, slack)
+        return _with_best_slack(slack)
 
     def pass_assessment(self, slack: torch.Tensor, least: torch.Tensor) -> Assessment:
-        return Assessment(slack, {"best_slack_m": slack.amax(-1)})
+        return _with_best_slack(slack)  # this form leaves no barrier (``least`` is +inf)
 
     def sensing_filter(self, num_rows: int, dtype: torch.dtype) -> SensingFilter | None:
         """The sensing pass keeps each kept pair's paper worst case and runs the plan kernel
@@ -110,6 +110,11 @@ class PredictiveSafetyFilter(ActionStage):
             return None
         plans = PlanSettings(self.horizon_s, float(self.separation_m), self.backup == "best")
         return paper_sensing_filter(self, "predictive", None, num_rows, dtype, plans)
+
+
+def _with_best_slack(slack: torch.Tensor) -> Assessment:
+    """The filter's assessment of its ``(B, N, 3)`` slack: with ``best_slack_m``, the largest."""
+    return Assessment(slack, {"best_slack_m": slack.amax(-1)})
 
 
 @register_stage("predictive_row", example={"R_max": 0.5, "horizon_s": 20})

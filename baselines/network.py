@@ -76,8 +76,9 @@ class Tanh(nn.Module):
     Attributes:
         fast: ``False`` (default) runs :func:`torch.tanh` (bit-identical to ``nn.Tanh``);
             ``True`` runs :func:`fast_tanh`. The trainer turns it on for its own networks
-            only (:meth:`AttentionNetwork.use_fast_tanh`); evaluation and every loaded
-            policy keep the exact kernel.
+            (:meth:`AttentionNetwork.use_fast_tanh`), and so does a sweep whose
+            ``policy.tanh`` is ``"fast"`` (the paper and quick sweeps); evaluation and every
+            other loaded policy keep the exact kernel.
     """
 
     def __init__(self) -> None:

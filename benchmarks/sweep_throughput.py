@@ -12,6 +12,7 @@ least with the other jobs). Nothing is asserted.
 
     python benchmarks/sweep_throughput.py                       # shipped PPO checkpoint
     python benchmarks/sweep_throughput.py --policy ppo_untrained --episodes 1 --workers 2
+    python benchmarks/sweep_throughput.py --tanh exact     # the network's exact activations
 """
 
 from __future__ import annotations
@@ -34,6 +35,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--policy", default=None, help="policy kind override (default: the sweep's, ppo)")
     parser.add_argument("--checkpoint", default=None)
+    parser.add_argument("--tanh", choices=("exact", "fast"), default=None,
+                        help="the PPO network's activations (policy.tanh; default: the sweep's, fast)")
     parser.add_argument("--no-compile", dest="compile", action="store_false")
     parser.add_argument("--backend", default="local", choices=("local", "ray"))
     parser.add_argument("--keep", type=Path, default=None,
@@ -46,10 +49,12 @@ def main(argv: list[str] | None = None) -> int:
 
     full = load_sweep("paper")
     changes: dict[str, object] = {"episodes": args.episodes}
-    if args.policy or args.checkpoint:
+    if args.policy or args.checkpoint or args.tanh:
         policy = full.to_dict()["policy"]
         policy["kind"] = args.policy or policy["kind"]
         policy["checkpoint"] = args.checkpoint
+        if args.tanh or policy["kind"] not in ("ppo", "ppo_untrained"):
+            policy["tanh"] = args.tanh or "exact"
         changes["policy"] = policy
     sweep = full.with_overrides(**changes)
     chunks = plan_chunks(sweep, set(), args.rows, args.workers)
@@ -57,7 +62,8 @@ def main(argv: list[str] | None = None) -> int:
     per_filter: dict[str, list[ChunkResult]] = defaultdict(list)
     print(f"slice: {len(sweep.configurations())} configurations x {sweep.episodes} episodes = "
           f"{sweep.total_episodes} episodes in {len(chunks)} chunks of <= {args.rows} rows; "
-          f"policy {sweep.policy.kind}; {args.workers} workers x 1 thread; compile={args.compile}")
+          f"policy {sweep.policy.kind} (tanh {sweep.policy.tanh}); {args.workers} workers x 1 thread; "
+          f"compile={args.compile}")
     with tempfile.TemporaryDirectory() as tmp:
         start = time.perf_counter()
         summary = run_sweep(sweep, args.keep or Path(tmp) / "slice.jsonl", backend=args.backend, workers=args.workers,

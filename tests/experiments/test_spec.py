@@ -71,6 +71,8 @@ def test_json_file_and_relative_paths(tmp_path: Path) -> None:
         ('name = "x"\nR = [0.1]\nfilters = ["none", "cbf"]', ValueError, "unknown filters"),
         ('name = "x"\nR = [0.1]\nfilters = ["observation"]', ValueError, "filter_grid"),
         ('name = "x"\nR = [0.1]\n[policy]\nkind = "dqn"', ValueError, "policy.kind"),
+        ('name = "x"\nR = [0.1]\n[policy]\ntanh = "approx"', ValueError, "policy.tanh"),
+        ('name = "x"\nR = [0.1]\n[policy]\nkind = "hold"\ntanh = "fast"', ValueError, "policy.tanh is for the PPO"),
         ('name = "x"\nR = [0.1]\nsolver = "fast"', ValueError, "solver"),
         ('name = "x"\nR = [0.1]\n[degradation]\nmodel = "gauss"', ValueError, "degradation.model"),
         ('name = "x"\nR = {start = 0.0, stop = 1.0}', ValueError, "start, stop and step"),
@@ -121,6 +123,34 @@ def test_fingerprint_tracks_the_definition_not_paths() -> None:
     assert sweep.fingerprint({"policy_digest": "a"}) != sweep.fingerprint({"policy_digest": "b"})
     with pytest.raises(TypeError, match="unknown sweep field"):
         sweep.with_overrides(episode=3)
+
+
+def test_the_activation_setting_is_fingerprinted_and_absent_when_exact() -> None:
+    """``policy.tanh = "exact"`` is what every sweep ran before the field existed: it is left
+    out of the definition's data, so their fingerprints (and results files) stay valid;
+    ``"fast"`` is in it and changes the fingerprint (no file mixes the two)."""
+    sweep = load_sweep("quick")
+    assert sweep.policy.tanh == "fast" and load_sweep("paper").policy.tanh == "fast"
+    exact = sweep.with_overrides(policy={**sweep.to_dict()["policy"], "tanh": "exact"})
+    assert "tanh" not in exact.to_dict()["policy"] and sweep.to_dict()["policy"]["tanh"] == "fast"
+    before = {key: value for key, value in sweep.to_dict()["policy"].items() if key != "tanh"}
+    assert exact.fingerprint() == sweep.with_overrides(policy=before).fingerprint()
+    assert exact.fingerprint() != sweep.fingerprint()
+    assert sweep_from_dict(sweep.to_dict()) == sweep and sweep_from_dict(exact.to_dict()) == exact
+
+
+@pytest.mark.parametrize("tanh", ["exact", "fast"])
+def test_build_policy_sets_the_networks_activations(tanh: str) -> None:
+    from uas_sep_env.baselines.network import Tanh
+
+    from uas_sep_env.experiments.runner import build_policy
+    from uas_sep_env.layout import ObservationLayout
+
+    sweep = load_sweep("quick")
+    sweep = sweep.with_overrides(policy={"kind": "ppo_untrained", "tanh": tanh})
+    policy = build_policy(sweep, ObservationLayout())
+    flags = [m.fast for m in policy.network.modules() if isinstance(m, Tanh)]
+    assert flags and all(flag == (tanh == "fast") for flag in flags)
 
 
 @pytest.mark.parametrize(

@@ -126,6 +126,8 @@ def run_sweep_command(args: argparse.Namespace) -> int:
             policy = definition.to_dict()["policy"]
             if args.policy is not None:
                 policy["kind"] = args.policy
+                if args.policy not in ("ppo", "ppo_untrained"):
+                    policy.pop("tanh", None)  # a baseline has no network activations
             if args.checkpoint is not None:
                 policy["checkpoint"] = str(Path(args.checkpoint).resolve())
             changes["policy"] = policy

@@ -214,7 +214,8 @@ def build_policy(definition: SweepDefinition, layout: ObservationLayout,
     network is wrapped in ``torch.compile(dynamic=True)`` with weight freezing (same weights
     and math up to float rounding, ~1e-5 in the logits; about 1.2x faster than eager on CPU
     for the sparse attention network after a ~15 s warm-up; falls back to eager if
-    compilation fails).
+    compilation fails). ``policy.tanh = "fast"`` switches the PPO network's activations to
+    :func:`~uas_sep_env.baselines.network.fast_tanh` first (:data:`~uas_sep_env.experiments.spec.TANH_KINDS`).
     """
     spec = definition.policy
     policy: Policy
@@ -232,6 +233,8 @@ def build_policy(definition: SweepDefinition, layout: ObservationLayout,
         policy = RuleBasedPolicy(layout)
     else:
         policy = RandomPolicy(seed=definition.seed)
+    if spec.tanh == "fast":
+        policy.network.use_fast_tanh(True)  # type: ignore[attr-defined]  # a PPO kind (validated)
     if compile_policy and isinstance(getattr(policy, "network", None), torch.nn.Module):
         try:
             # Freezing folds the (constant) weights and prepacks them for oneDNN (inference only).

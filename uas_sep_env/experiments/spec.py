@@ -72,6 +72,7 @@ __all__ = [
     "FILTERS",
     "PAPER_FILTERS",
     "POLICY_KINDS",
+    "TANH_KINDS",
     "PRESETS",
     "RunConfig",
     "FilterGrid",
@@ -106,6 +107,12 @@ inside the observation filter, as :class:`~uas_sep_env.stages.stack.StageStack` 
 POLICY_KINDS: tuple[str, ...] = ("ppo", "ppo_untrained", "hold", "rule", "random")
 """Policies a sweep can fly: the PPO attention policy from a checkpoint, a freshly initialised
 (untrained, seeded) one for development, and the baselines of :mod:`uas_sep_env.baselines`."""
+
+TANH_KINDS: tuple[str, ...] = ("exact", "fast")
+"""How a PPO network's activations are computed in a sweep: ``"exact"`` (:func:`torch.tanh`,
+what :class:`~uas_sep_env.baselines.ppo.PPOPolicy` runs everywhere else) or ``"fast"``
+(:func:`~uas_sep_env.baselines.network.fast_tanh`, ``2 sigmoid(2x) - 1``: the same function
+within 3e-7 in float32, as the training recipes train with, and ~20 % cheaper a forward)."""
 
 PRESETS: tuple[str, ...] = ("paper", "quick", "predictive", "robust")
 """Sweep files shipped in ``uas_sep_env/experiments/sweeps/``."""
@@ -250,11 +257,14 @@ class PolicySpec:
         kind: One of :data:`POLICY_KINDS`.
         checkpoint: PPO checkpoint path; ``None`` = the shipped nominal one.
         deterministic: Argmax actions (PPO); sampled otherwise.
+        tanh: One of :data:`TANH_KINDS` (PPO kinds only; ``"fast"`` changes the logits by
+            ~1e-5, as compiling the network does, so a near-tie arg-max may flip).
     """
 
     kind: str = "ppo"
     checkpoint: str | None = None
     deterministic: bool = True
+    tanh: str = "exact"
 
     def __post_init__(self) -> None:
         check_choice(self.kind, "policy.kind", POLICY_KINDS)
@@ -266,6 +276,17 @@ class PolicySpec:
             raise ValueError(f"policy.checkpoint is for kind 'ppo', not {self.kind!r}")
         if not isinstance(self.deterministic, bool):
             raise TypeError(f"policy.deterministic must be true/false, got {self.deterministic!r}")
+        check_choice(self.tanh, "policy.tanh", TANH_KINDS)
+        if self.tanh != "exact" and self.kind not in ("ppo", "ppo_untrained"):
+            raise ValueError(f"policy.tanh is for the PPO kinds 'ppo' and 'ppo_untrained', not {self.kind!r}")
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain data; ``tanh`` only where it is not ``"exact"``, so every sweep defined
+        before the field existed keeps its fingerprint (and its results files)."""
+        data = asdict(self)
+        if self.tanh == "exact":
+            data.pop("tanh")
+        return data
 
 
 @dataclass(frozen=True)
@@ -454,7 +475,7 @@ class SweepDefinition:
             "gamma": self.gamma,
             "solver": self.solver,
             "filter_grid": [{"R_max": list(g.R_max), "alpha_s": list(g.alpha_s)} for g in self.filter_grid],
-            "policy": asdict(self.policy),
+            "policy": self.policy.to_dict(),
             "degradation": asdict(self.degradation),
             "env": asdict(self.env),
         }

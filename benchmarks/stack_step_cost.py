@@ -75,9 +75,9 @@ def _stages_of(transform: Transform) -> list:
 
 
 class RecordingEnv(UASSepTorchEnv):
-    """The batched env, keeping (while ``recording``) the commands its simulator received at
-    each step (what an action filter in front of it applied), for a same-traffic twin to
-    replay. A stack and its twin both record, so the recording's small cost is paid alike;
+    """The batched env, keeping (while ``recording``) the commands its simulator applied at
+    each step (what an action filter in front of it, or given to it, applied), for a
+    same-traffic twin to replay. A stack and its twin both record, so the recording's small cost is paid alike;
     the other envs do not."""
 
     def __init__(self, **kwargs: Any) -> None:
@@ -86,9 +86,16 @@ class RecordingEnv(UASSepTorchEnv):
         self.applied: list[torch.Tensor] = []
 
     def _step(self, tensordict: Any) -> Any:
-        if self.recording:
+        if not self.recording:
+            return super()._step(tensordict)
+        plan = self.airspace.stages
+        keys = list(plan.assessments()) if plan is not None else []
+        if not keys:
             self.applied.append(tensordict.get(ACTION_KEY).clone())
-        return super()._step(tensordict)
+        out = super()._step(tensordict)
+        if keys:  # action stages given to the simulator: the outermost one's codes were applied
+            self.applied.append(out.get(("agents", "info", keys[-1], "filtered_action")).clone())
+        return out
 
 
 def _has_action_stage(transform: Transform) -> bool:
@@ -114,8 +121,12 @@ def measure(batch: int, warmup: int, rounds: int, steps: int,
             twin_of[name] = f"{name} · same-traffic twin"
             envs[twin_of[name]] = base()
     for name in (stacks if given else ()):
+        transform = STACKS[name]()
         envs[f"{name} [stages=]"] = RecordingEnv(num_envs=batch, seed=0, validate_actions=False,
-                                                 stages=_stages_of(STACKS[name]()))
+                                                 stages=_stages_of(transform))
+        if twins and _has_action_stage(transform):
+            twin_of[f"{name} [stages=]"] = f"{name} [stages=] · same-traffic twin"
+            envs[twin_of[f"{name} [stages=]"]] = base()
     return paired_rounds(envs, batch, warmup, rounds, steps, twin_of), twin_of
 
 

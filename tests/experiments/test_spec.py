@@ -293,3 +293,18 @@ def test_sweep_command_never_writes_outside_results(tmp_path: Path, monkeypatch:
     assert main(["sweep", str(sweep), "--quiet", "--workers", "1"]) == 2
     assert "name" in capsys.readouterr().err
     assert not list(tmp_path.rglob("escaped*"))
+
+
+def test_the_cli_tanh_override_keeps_results_files_apart(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    """``uas-sep sweep --tanh`` overrides ``policy.tanh``: a results file opened with one setting
+    refuses the other (``--max-chunks 0``: open and check the file, run nothing)."""
+    from uas_sep_env.cli import main
+
+    results = tmp_path / "quick.jsonl"
+    args = ["sweep", "quick", "--policy", "ppo_untrained", "--episodes", "1", "--results", str(results),
+            "--max-chunks", "0", "--quiet"]
+    assert main([*args, "--tanh", "exact"]) == 0
+    assert main([*args, "--tanh", "exact"]) == 0  # the same definition opens it again
+    capsys.readouterr()
+    assert main(args) == 2  # the quick sweep's own "fast" is another definition
+    assert "refusing to mix" in capsys.readouterr().err

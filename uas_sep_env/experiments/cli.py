@@ -67,7 +67,7 @@ def add_sweep_parser(sub: argparse._SubParsersAction,  # type: ignore[type-arg]
         description="Run a sweep definition (a preset name or a .toml/.json file). Re-running the "
                     "same command resumes: recorded episodes are skipped; a results file of another "
                     "sweep is refused.")
-    from .spec import PRESETS
+    from .spec import PRESETS, TANH_KINDS
 
     p.add_argument("sweep", help=f"a named sweep ({', '.join(PRESETS)}) or a sweep file (.toml/.json)")
     p.add_argument("--results", type=Path, help="results JSONL (default: results/<name>.jsonl)")
@@ -75,6 +75,9 @@ def add_sweep_parser(sub: argparse._SubParsersAction,  # type: ignore[type-arg]
     p.add_argument("--policy", choices=("ppo", "ppo_untrained", "hold", "rule", "random"),
                    help="override the policy kind")
     p.add_argument("--checkpoint", help="override the PPO checkpoint (default: the shipped one)")
+    p.add_argument("--tanh", choices=TANH_KINDS,
+                   help="override the PPO network's activations (policy.tanh; 'exact' resumes results of "
+                        "a release before the paper sweep's 'fast')")
     p.add_argument("--backend", choices=("local", "ray"), default="local")
     p.add_argument("--workers", type=positive, default=2, help="worker processes / Ray CPUs (default 2)")
     p.add_argument("--address", help="Ray cluster address (default: start a local instance); needs --backend ray")
@@ -122,7 +125,7 @@ def run_sweep_command(args: argparse.Namespace) -> int:
         changes: dict[str, object] = {}
         if args.episodes is not None:
             changes["episodes"] = args.episodes
-        if args.policy is not None or args.checkpoint is not None:
+        if args.policy is not None or args.checkpoint is not None or args.tanh is not None:
             policy = definition.to_dict()["policy"]
             if args.policy is not None:
                 policy["kind"] = args.policy
@@ -130,6 +133,8 @@ def run_sweep_command(args: argparse.Namespace) -> int:
                     policy.pop("tanh", None)  # a baseline has no network activations
             if args.checkpoint is not None:
                 policy["checkpoint"] = str(Path(args.checkpoint).resolve())
+            if args.tanh is not None:
+                policy["tanh"] = args.tanh
             changes["policy"] = policy
         if changes:
             definition = definition.with_overrides(**changes)

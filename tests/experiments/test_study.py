@@ -192,3 +192,24 @@ def test_read_study_reads_a_committed_archive(tmp_path: Path) -> None:
     archive = tmp_path / "r.jsonl.gz"
     archive.write_bytes(gzip.compress(path.read_bytes()))
     assert read_study(archive, study) == read_study(path, study) != {}
+
+
+def test_predictive_targets_are_judged_on_their_paired_intervals() -> None:
+    """A point estimate inside a target is not enough: +0.08 NMAC/episode at R = 0 whose paired
+    interval reaches above +0.10 misses; a higher observation + predictive mean whose paired
+    interval holds 0 is not "worse"; one whose interval lies above 0 is."""
+    from uas_sep_env.experiments.studies_predictive import _targets
+
+    def records(values: list[float]) -> list[dict]:
+        return [{"episode": e, "nmac_count": v} for e, v in enumerate(values)]
+
+    zeros = [0.0] * 100
+    grid = {("no filter", 0.0): records(zeros), ("predictive", 0.0): records([1.0] * 8 + [0.0] * 92),
+            ("no filter", 1.0): records([20.0] * 100), ("predictive", 1.0): records([3.0, 3.5] * 50),
+            ("observation", 0.6): records(zeros), ("observation + predictive", 0.6): records([1.0] + [0.0] * 99),
+            ("observation", 0.8): records(zeros), ("observation + predictive", 0.8): records([1.0] * 20 + [0.0] * 80)}
+    lines = _targets(grid)
+    predictive = next(line for line in lines if line.startswith("- **predictive**"))
+    assert "paired difference +0.08 [+0.03, +0.13] (target: interval at most +0.10; missed)" in predictive
+    assert "16 % [16, 16] of 20.00 unfiltered (target: interval at most 20 %; met)" in predictive
+    assert any("not significantly worse" in line and line.endswith("missed at R = 0.8") for line in lines)

@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from .paper_rows import PAPER_RESULTS, paper_sweep_rows
-from .stats import finite_values, mean_ci, nmac_by_episode, paired_difference
+from .stats import finite_values, mean_ci, nmac_by_episode, paired_difference, paired_ratio
 from .study_figures import finish_r_axis_figure
 
 __all__ = ["PREDICTIVE_R", "PREDICTIVE_FILTERS", "SETTINGS", "PREDICTIVE_RESULTS", "predictive_grid",
@@ -121,32 +121,35 @@ def write_predictive_report(results: Path, out_dir: Path, paper_results: Path = 
     return [table, figure]
 
 
-def _mean(grid: dict[tuple[str, float], list[dict[str, Any]]], name: str, R: float) -> float:
-    return mean_ci(finite_values(grid.get((name, R), []), "nmac_count"))[0]
-
-
 def _targets(grid: dict[tuple[str, float], list[dict[str, Any]]]) -> list[str]:
+    """The issue's targets, each judged on its paired 95 % interval, never on a point
+    estimate: at R = 0 the interval of (filter - no filter) must end at or below +0.10
+    NMAC/episode; at R = 1 the interval of the share of unfiltered NMACs the filter leaves
+    (paired ratio, delta method) must end at or below 20 %; observation + predictive is
+    worse than observation alone at an R where their paired interval lies above 0."""
     out = []
     for name in ("predictive", "predictive, fallback to policy", "predictive, right of way"):
-        at0, base0 = _mean(grid, name, 0.0), _mean(grid, "no filter", 0.0)
-        at1, base1 = _mean(grid, name, 1.0), _mean(grid, "no filter", 1.0)
-        if not all(math.isfinite(x) for x in (at0, base0, at1, base1)):
+        cells = [grid.get((n, R)) for n, R in ((name, 0.0), ("no filter", 0.0), (name, 1.0), ("no filter", 1.0))]
+        if not all(cells):
             continue
-        out.append(f"- **{name}**: R = 0 {at0:.2f} vs {base0:.2f} unfiltered (target: at most +0.10; "
-                   f"{'met' if at0 <= base0 + 0.1 + 1e-12 else 'missed'}); R = 1 {at1:.2f} = "
-                   f"{100 * at1 / base1:.0f} % of {base1:.2f} unfiltered (target: at most 20 %; "
-                   f"{'met' if at1 <= 0.2 * base1 + 1e-12 else 'missed'})")
-    worse = [R for R in PREDICTIVE_R if all(grid.get((n, R)) for n in ("observation", "observation + predictive"))
-             and _mean(grid, "observation + predictive", R) > _mean(grid, "observation", R) + 1e-12]
-    if any(grid.get(("observation + predictive", R)) for R in PREDICTIVE_R):
-        out.append("- **observation + predictive no worse than observation alone at any R**: "
+        at0 = paired_difference(nmac_by_episode(cells[0]), nmac_by_episode(cells[1]))
+        at1 = paired_ratio(nmac_by_episode(cells[2]), nmac_by_episode(cells[3]))
+        out.append(f"- **{name}**: R = 0 {at0.mean_a:.2f} vs {at0.mean_b:.2f} unfiltered, paired difference "
+                   f"{at0.text} (target: interval at most +0.10; {'met' if at0.high <= 0.1 + 1e-12 else 'missed'}); "
+                   f"R = 1 {at1.mean_a:.2f} = {100 * at1.ratio:.0f} % [{100 * at1.low:.0f}, {100 * at1.high:.0f}] "
+                   f"of {at1.mean_b:.2f} unfiltered (target: interval at most 20 %; "
+                   f"{'met' if at1.high <= 0.2 + 1e-12 else 'missed'})")
+    diffs, worse = [], []
+    for R in PREDICTIVE_R:
+        a, b = grid.get(("observation + predictive", R)), grid.get(("observation", R))
+        if a and b:
+            d = paired_difference(nmac_by_episode(a), nmac_by_episode(b))
+            diffs.append(f"R = {R:g}: {d.text}")
+            if d.low > 1e-12:
+                worse.append(R)
+    if diffs:
+        out.append("- **observation + predictive not significantly worse than observation alone at any R**: "
                    + ("met" if not worse else f"missed at R = {', '.join(f'{r:g}' for r in worse)}"))
-        diffs = []
-        for R in PREDICTIVE_R:
-            a, b = grid.get(("observation + predictive", R)), grid.get(("observation", R))
-            if a and b:
-                d = paired_difference(nmac_by_episode(a), nmac_by_episode(b))
-                diffs.append(f"R = {R:g}: {d.text}")
         out.append("  (paired difference, observation + predictive minus observation, NMAC/episode [95 % CI]: "
                    + "; ".join(diffs) + ")")
     return out

@@ -62,3 +62,23 @@ def test_a_same_traffic_twin_flies_the_states_of_its_action_filter_stack(monkeyp
     assert torch.equal(stack.position_m, twin.position_m)
     assert torch.equal(stack.speed_mps, twin.speed_mps)
     assert not torch.equal(stack.speed_mps, bare.speed_mps)  # the filter did override
+
+
+def test_a_given_stacks_twin_flies_the_states_its_given_filter_applied(monkeypatch: pytest.MonkeyPatch) -> None:
+    """For a stack given to the simulator (``stages=``) the env receives the policy's codes and
+    the filter acts inside: the twin replays the codes the given filter applied (its report),
+    so both simulators hold the same traffic."""
+    monkeypatch.syspath_prepend(str(BENCHMARKS))
+    import stack_step_cost
+    import torch
+
+    name = "degradation + CBF"
+    stages = stack_step_cost._stages_of(stack_step_cost.STACKS[name]())
+    envs = {"bare env": stack_step_cost.RecordingEnv(num_envs=3, seed=0, validate_actions=False),
+            name: stack_step_cost.RecordingEnv(num_envs=3, seed=0, validate_actions=False, stages=stages),
+            "twin": stack_step_cost.RecordingEnv(num_envs=3, seed=0, validate_actions=False)}
+    stack_step_cost.paired_rounds(envs, 3, warmup=200, rounds=3, steps=5, twin_of={name: "twin"})
+    stack, twin, bare = envs[name].airspace, envs["twin"].airspace, envs["bare env"].airspace
+    assert torch.equal(stack.position_m, twin.position_m)
+    assert torch.equal(stack.speed_mps, twin.speed_mps)
+    assert not torch.equal(stack.speed_mps, bare.speed_mps)  # the filter did override

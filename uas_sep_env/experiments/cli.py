@@ -147,7 +147,8 @@ def run_sweep_command(args: argparse.Namespace) -> int:
     results = args.results or Path("results") / f"{definition.name}.jsonl"
     configs = definition.configurations()
     sys.stdout.write(f"sweep {definition.name!r}: {len(configs)} configurations x {definition.episodes} "
-                     f"episodes = {definition.total_episodes} episodes; policy {definition.policy.kind}; "
+                     f"episodes = {definition.total_episodes} episodes; policy {definition.policy.kind}"
+                     f"{' (fast tanh)' if definition.policy.tanh == 'fast' else ''}; "
                      f"results {results}\n")
     if args.dry_run:  # sized arithmetically: the work units are not built
         sys.stdout.write(f"{planned_chunks(definition, args.rows_per_chunk, args.workers)} chunks of <= "

@@ -77,8 +77,8 @@ def _stages_of(transform: Transform) -> list:
 class RecordingEnv(UASSepTorchEnv):
     """The batched env, keeping (while ``recording``) the commands its simulator applied at
     each step (what an action filter in front of it, or given to it, applied), for a
-    same-traffic twin to replay. A stack and its twin both record, so the recording's small cost is paid alike;
-    the other envs do not."""
+    same-traffic twin to replay. A stack and its twin both record, so the recording's small
+    cost is paid alike; the other envs do not."""
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)

@@ -151,6 +151,18 @@ def test_filter_forms_validate_and_match() -> None:
     assert not plan.matches(SensingPlan(AdversarialDegradation(R=0.5).sensing_threat(4, torch.float32), (form,)))
 
 
+
+def test_a_predictive_form_follows_its_plan_settings() -> None:
+    """The cached sensing form is rebuilt when a plan setting is reassigned (as the post-hoc
+    stage reads it afresh), so the pass never plans with the old horizon."""
+    stage = PredictiveSafetyFilter(R_max=0.5)
+    form = stage.sensing_filter(4, torch.float32)
+    assert form is stage.sensing_filter(4, torch.float32)  # cached while nothing changed
+    stage.horizon_s = form.plans.horizon_s + 5
+    assert stage.sensing_filter(4, torch.float32).plans.horizon_s == form.plans.horizon_s + 5
+    stage.separation_m = 150.0
+    assert stage.sensing_filter(4, torch.float32).plans.separation_m == 150.0
+
 def test_filters_without_a_sensing_form() -> None:
     """Only the fused kernel's case joins the sensing pass: the paper solver, exact headings,
     one bound per row, no gradients; a subclass that changes the assessment does not inherit it."""

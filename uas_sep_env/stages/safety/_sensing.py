@@ -32,4 +32,5 @@ def paper_sensing_filter(stage: Any, kind: str, gamma: Any, num_rows: int, dtype
         return SensingFilter(kind, rates, stage, plans)
 
     tensors = (stage.R_max, stage.alpha_s) if gamma is None else (stage.R_max, stage.alpha_s, gamma)
-    return cached_form(stage, "_sensing_filter", tensors, (stage.bounds, stage.solver), num_rows, dtype, build)
+    return cached_form(stage, "_sensing_filter", tensors, (stage.bounds, stage.solver, plans), num_rows, dtype,
+                       build)

@@ -84,17 +84,18 @@ class RecordingEnv(UASSepTorchEnv):
         super().__init__(**kwargs)
         self.recording = False
         self.applied: list[torch.Tensor] = []
+        given = [s.report_key for s in kwargs.get("stages") or () if isinstance(s, ActionStage)]
+        # Action stages given to the simulator: the outermost one's codes are what it applies.
+        self._applied_key = ("agents", "info", given[-1], "filtered_action") if given else None
 
     def _step(self, tensordict: Any) -> Any:
         if not self.recording:
             return super()._step(tensordict)
-        plan = self.airspace.stages
-        keys = list(plan.assessments()) if plan is not None else []
-        if not keys:
+        if self._applied_key is None:
             self.applied.append(tensordict.get(ACTION_KEY).clone())
+            return super()._step(tensordict)
         out = super()._step(tensordict)
-        if keys:  # action stages given to the simulator: the outermost one's codes were applied
-            self.applied.append(out.get(("agents", "info", keys[-1], "filtered_action")).clone())
+        self.applied.append(out.get(self._applied_key).clone())
         return out
 
 

@@ -131,7 +131,7 @@ def _in_child_process(fn: Any, *args: Any) -> Any:
 def core_batched(num_envs: int, steps: int, device: str, seed: int = 0,
                  flights: int | None = None) -> tuple[float, float, float]:
     """The bare :class:`BatchedAirspace` (no TorchRL), auto-resetting finished rows."""
-    from uas_sep_env.core import BatchedAirspace
+    from uas_sep_env.simulator.core import BatchedAirspace
 
     sim = BatchedAirspace(_scenario(flights), num_envs=num_envs, device=device)
     sim.seed(seed)

@@ -1,7 +1,7 @@
 """Where a simulator step spends its time: per-phase wall time and torch operator counts.
 
 Warms the default 65-flight scenario up to dense traffic (hold actions), then times each
-phase of :meth:`uas_sep_env.core.BatchedAirspace.step` on that state (the same pure functions
+phase of :meth:`uas_sep_env.simulator.core.BatchedAirspace.step` on that state (the same pure functions
 the step calls, in its order), the whole step, and for ``B = 1`` the Gymnasium adapter around
 it (``UASSep-v0.step`` minus the core step). Operator counts are the ATen calls dispatched
 per phase (counted with a dispatch mode, so they do not depend on the machine's load); wall
@@ -52,8 +52,8 @@ def _median_us(fn: Callable[[], Any], repeats: int) -> float:
 
 
 def _warm_airspace(num_envs: int, warmup: int, kernel: str) -> Any:
-    from uas_sep_env.core import BatchedAirspace
     from uas_sep_env.scenario import default_scenario
+    from uas_sep_env.simulator.core import BatchedAirspace
 
     sim = BatchedAirspace(default_scenario(), num_envs=num_envs, kernel=kernel)
     sim.seed(0)
@@ -67,9 +67,9 @@ def _warm_airspace(num_envs: int, warmup: int, kernel: str) -> Any:
 def _fused_motion(sim: Any, hold: torch.Tensor) -> Any:
     """The motion kernel on the simulator's state, with copies of the two arrays it updates
     in place (clock, speed-change counter), so profiling leaves the state as it was."""
-    from uas_sep_env import motion_kernel
-    from uas_sep_env.core import _MOTION_STATE
-    from uas_sep_env.host_state import host_arrays
+    from uas_sep_env.simulator import motion_kernel
+    from uas_sep_env.simulator.core import _MOTION_STATE
+    from uas_sep_env.simulator.host_state import host_arrays
 
     state = dict(zip(_MOTION_STATE, host_arrays(sim, _MOTION_STATE), strict=True))
     state["time_s"], state["speed_changes"] = state["time_s"].copy(), state["speed_changes"].copy()
@@ -79,9 +79,9 @@ def _fused_motion(sim: Any, hold: torch.Tensor) -> Any:
 def phases(sim: Any) -> dict[str, Callable[[], Any]]:
     """The step's phases as callables on the simulator's current state (side-effect free
     except the safety tracker's counters, which a profile run may change)."""
-    from uas_sep_env.dynamics import action_to_speed_change, next_speed
     from uas_sep_env.reward import StepOutcome
     from uas_sep_env.routes import position_and_heading
+    from uas_sep_env.simulator.dynamics import action_to_speed_change, next_speed
 
     hold = torch.ones(sim.num_envs, sim.n_flights, dtype=torch.long)
     pairs = sim._sense().pairs
@@ -110,9 +110,9 @@ def phases(sim: Any) -> dict[str, Callable[[], Any]]:
 def _fused_phases(sim: Any, outcome: Any) -> dict[str, Callable[[], Any]]:
     """The fused step's kernels after the motion one, on NumPy views of the state (as
     :meth:`BatchedAirspace._step_fused` passes them)."""
-    from uas_sep_env import outcome_kernel
-    from uas_sep_env.host_state import host_array
-    from uas_sep_env.sensing import sense_arrays
+    from uas_sep_env.simulator import outcome_kernel
+    from uas_sep_env.simulator.host_state import host_array
+    from uas_sep_env.simulator.sensing import sense_arrays
 
     def host(name: str) -> Any:
         return host_array(sim, name)

@@ -1,4 +1,4 @@
-"""The scalar formulas of ``uas_sep_env.aircraft_kernel`` equal their torch references bit for
+"""The scalar formulas of ``uas_sep_env.simulator.aircraft_kernel`` equal their torch references bit for
 bit (hypothesis): the draws' hashes and uniforms (``rng``), the norm and clip of a velocity
 error (``_aircraft.clip_norm``), the wrapped heading (``_aircraft.wrap_angle``), and the
 claim behind the skipped round trip (``keeps_velocity``: adding a zero velocity error gives a
@@ -14,8 +14,8 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from uas_sep_env import aircraft_kernel as ak
 from uas_sep_env.rng import combine, uniform
+from uas_sep_env.simulator import aircraft_kernel as ak
 from uas_sep_env.stages.threats._aircraft import clip_norm, shown_velocity, wrap_angle
 
 pytestmark = pytest.mark.skipif(not ak.AVAILABLE, reason="numba is not installed")

@@ -19,12 +19,13 @@ PACKAGES = {"uas_sep_env": ROOT / "uas_sep_env", "uas_sep_env.wrappers": ROOT / 
 
 LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("kernels", ("constants", "validation", "layout", "rng", "keys", "bounds", "config", "files",
-                 "agent_observation", "motion_kernel", "outcome_kernel", "safety_kernel", "sensing_kernel",
-                 "worst_case_kernel", "aircraft_kernel",
-                 "draw_kernel", "dynamics", "routes", "zones", "scenario", "scenario_density",
-                 "scenario_generator", "scenarios", "reward", "cost", "host_state", "buffers", "schedule",
+                 "agent_observation", "routes", "zones", "scenario", "scenario_density", "scenario_generator",
+                 "scenarios", "reward", "cost",
+                 *(f"simulator.{m}" for m in ("motion_kernel", "outcome_kernel", "safety_kernel", "sensing_kernel",
+                                              "worst_case_kernel", "aircraft_kernel", "draw_kernel", "dynamics",
+                                              "host_state", "buffers", "schedule")),
                  "filters.params", "filters.pairs", "filters.barrier", "filters.pair_kernel", "filters.plan_kernel")),
-    ("simulator", ("core", "sensing", "safety", "planned_sensing", "sensing_threat", "sensing_filter")),
+    ("simulator", ("simulator",)),  # core, sensing, safety and the sensing pass's stage forms
     ("policies", ("baselines",)),  # the policy registry included: its adapters' loaders are entry points
     ("filters/stages", ("filters", "stages")),
     ("adapters", ("envs", "registration", "wrappers", "scaling", "render", "pettingzoo", "sb3", "sb3_agents",
@@ -162,8 +163,8 @@ def _cycles() -> list[list[str]]:
 
 
 def test_the_graph_is_read() -> None:
-    assert "uas_sep_env.core" in MODULES and "uas_sep_env.wrappers" in MODULES
-    assert any(target == "uas_sep_env.layout" for target, _ in GRAPH["uas_sep_env.core"])
+    assert "uas_sep_env.simulator.core" in MODULES and "uas_sep_env.wrappers" in MODULES
+    assert any(target == "uas_sep_env.layout" for target, _ in GRAPH["uas_sep_env.simulator.core"])
 
 
 def test_no_import_cycles() -> None:

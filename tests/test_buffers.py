@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 import torch
 
-from uas_sep_env.buffers import RecycledBuffers
-from uas_sep_env.core import BatchedAirspace
 from uas_sep_env.scenario import default_scenario
+from uas_sep_env.simulator.buffers import RecycledBuffers
+from uas_sep_env.simulator.core import BatchedAirspace
 
 CPU = torch.device("cpu")
 

@@ -7,8 +7,8 @@ import pytest
 import torch
 
 from uas_sep_env.constants import MAX_SPEED_MPS, MIN_SPEED_MPS, NMAC_DISTANCE_M
-from uas_sep_env.core import BatchedAirspace
 from uas_sep_env.scenario import Route, Scenario, default_scenario
+from uas_sep_env.simulator.core import BatchedAirspace
 
 
 def rollout(sim: BatchedAirspace, steps: int, seed: int = 0) -> list[torch.Tensor]:

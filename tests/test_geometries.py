@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from tests.conftest import simultaneous
-from uas_sep_env.core import BatchedAirspace
+from uas_sep_env.simulator.core import BatchedAirspace
 
 HOLD, SLOW, FAST = 1, 0, 2
 

@@ -1,4 +1,4 @@
-"""HostBacked attributes (uas_sep_env.host_state): one value seen as a tensor and as a NumPy
+"""HostBacked attributes (uas_sep_env.simulator.host_state): one value seen as a tensor and as a NumPy
 array without copies, whichever side was written last; and the fused simulator step sees
 every way a user can change its state tensors."""
 
@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 import torch
 
-from uas_sep_env import sensing_kernel
-from uas_sep_env.core import BatchedAirspace
-from uas_sep_env.host_state import HostBacked, host_array, host_arrays, set_host_array, set_host_arrays
 from uas_sep_env.scenario import default_scenario
+from uas_sep_env.simulator import sensing_kernel
+from uas_sep_env.simulator.core import BatchedAirspace
+from uas_sep_env.simulator.host_state import HostBacked, host_array, host_arrays, set_host_array, set_host_arrays
 
 
 class _Holder:
@@ -113,7 +113,7 @@ def test_observations_keep_their_spare_element(num_envs: int) -> None:
 
 
 def test_tensor_of_sees_the_spare_of_a_leading_view_only() -> None:
-    from uas_sep_env.host_state import tensor_of
+    from uas_sep_env.simulator.host_state import tensor_of
 
     base = np.arange(7.0)
     rows = base[:6].reshape(2, 3)

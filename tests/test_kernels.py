@@ -10,10 +10,10 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from uas_sep_env import sensing_kernel
-from uas_sep_env.core import BatchedAirspace
 from uas_sep_env.layout import ObservationLayout
-from uas_sep_env.sensing import KERNELS, resolve_kernel, sense
+from uas_sep_env.simulator import sensing_kernel
+from uas_sep_env.simulator.core import BatchedAirspace
+from uas_sep_env.simulator.sensing import KERNELS, resolve_kernel, sense
 
 pytestmark = pytest.mark.skipif(not sensing_kernel.AVAILABLE, reason="numba not installed")
 

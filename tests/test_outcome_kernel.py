@@ -1,4 +1,4 @@
-"""The fused default reward and cost (uas_sep_env.outcome_kernel) equal the torch functions
+"""The fused default reward and cost (uas_sep_env.simulator.outcome_kernel) equal the torch functions
 bit for bit: on random outcomes with random parameters in float32 and float64, and over whole
 episodes of the simulator whose reward and cost switch on every optional term."""
 
@@ -12,10 +12,10 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from uas_sep_env import outcome_kernel, sensing_kernel
-from uas_sep_env.core import BatchedAirspace
 from uas_sep_env.cost import NMACCost
 from uas_sep_env.reward import SeparationReward, StepOutcome
+from uas_sep_env.simulator import outcome_kernel, sensing_kernel
+from uas_sep_env.simulator.core import BatchedAirspace
 
 pytestmark = pytest.mark.skipif(not sensing_kernel.AVAILABLE, reason="numba not installed")
 

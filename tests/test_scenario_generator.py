@@ -5,8 +5,8 @@ from __future__ import annotations
 import pytest
 import torch
 
-from uas_sep_env.core import BatchedAirspace
 from uas_sep_env.scenario_generator import RandomScenarios
+from uas_sep_env.simulator.core import BatchedAirspace
 
 
 def test_draws_are_valid_and_seeded() -> None:

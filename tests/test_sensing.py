@@ -1,6 +1,6 @@
 """Remote ID sensing against a brute-force reference: which intruders fill each slot, the
 nearest separations and the observation rows built only from the slots that hold an aircraft,
-for both implementations of :func:`uas_sep_env.sensing.sense` (torch operators and the fused
+for both implementations of :func:`uas_sep_env.simulator.sensing.sense` (torch operators and the fused
 CPU kernel)."""
 
 from __future__ import annotations
@@ -11,9 +11,9 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from uas_sep_env import sensing_kernel
 from uas_sep_env.layout import ObservationLayout
-from uas_sep_env.sensing import in_range_pairs, kept_pairs, sense, traffic_picture
+from uas_sep_env.simulator import sensing_kernel
+from uas_sep_env.simulator.sensing import in_range_pairs, kept_pairs, sense, traffic_picture
 
 KERNELS = ["torch", pytest.param("fused", marks=pytest.mark.skipif(not sensing_kernel.AVAILABLE,
                                                                     reason="numba not installed"))]

@@ -10,11 +10,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from uas_sep_env.constants import MAX_SPEED_MPS, MIN_SPEED_MPS
-from uas_sep_env.dynamics import action_to_speed_change, next_speed
 from uas_sep_env.reward import SeparationReward, StepOutcome
 from uas_sep_env.routes import flight_routes, position_and_heading
 from uas_sep_env.scenario import Route, Scenario, default_scenario
-from uas_sep_env.schedule import sample_spawn_times
+from uas_sep_env.simulator.dynamics import action_to_speed_change, next_speed
+from uas_sep_env.simulator.schedule import sample_spawn_times
 
 
 @given(seed=st.integers(0, 2**31 - 1))
@@ -102,7 +102,7 @@ def test_reward_weights_are_validated() -> None:
 
 
 def test_custom_reward_function_is_used_by_the_env() -> None:
-    from uas_sep_env.core import BatchedAirspace
+    from uas_sep_env.simulator.core import BatchedAirspace
 
     calls = []
 

@@ -11,11 +11,11 @@ from __future__ import annotations
 
 from uas_sep_env.config import SensingConfig
 from uas_sep_env.constants import PACKAGE_VERSION
-from uas_sep_env.core import BatchedAirspace, StepResult
 from uas_sep_env.layout import ObservationLayout
 from uas_sep_env.registration import register_envs
 from uas_sep_env.reward import SeparationReward
 from uas_sep_env.scenario import Route, Scenario, default_scenario, load_scenario
+from uas_sep_env.simulator.core import BatchedAirspace, StepResult
 
 __version__ = PACKAGE_VERSION
 

@@ -52,8 +52,8 @@ import numpy as np
 from gymnasium.vector import AutoresetMode
 
 from uas_sep_env.constants import NUM_ACTIONS
-from uas_sep_env.core import check_seed
 from uas_sep_env.registration import ENV_ID, register_envs
+from uas_sep_env.simulator.core import check_seed
 from uas_sep_env.stages import make_filter, make_threat, stage_class, stage_names
 from uas_sep_env.validation import check_choice, check_unit_interval
 from uas_sep_env.vector_layers import nearest_layer, uniform_options

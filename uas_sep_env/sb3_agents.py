@@ -63,9 +63,9 @@ from gymnasium.vector import AutoresetMode
 
 from uas_sep_env.agent_observation import ObservationScale, agent_bounds, agent_rows, check_frame
 from uas_sep_env.constants import CRUISE_SPEED_MPS, NUM_ACTIONS
-from uas_sep_env.core import check_seed
 from uas_sep_env.layout import ObservationLayout
 from uas_sep_env.registration import ENV_ID, register_envs
+from uas_sep_env.simulator.core import check_seed
 from uas_sep_env.vector_layers import nearest_layer, uniform_options
 
 try:

@@ -25,7 +25,7 @@ def _uniform(g: torch.Generator, low: float, high: float) -> float:
 
 @dataclass(frozen=True)
 class RandomScenarios:
-    """A :class:`~uas_sep_env.core.ScenarioSource` of random crossing-and-merging airspaces.
+    """A :class:`~uas_sep_env.simulator.core.ScenarioSource` of random crossing-and-merging airspaces.
 
     Args:
         n_flights: Flights per episode, the same for every draw (>= number of routes).

@@ -22,7 +22,7 @@ __all__ = ["check_action_codes", "check_unit_interval", "check_positive", "check
 
 MAX_SEED: int = 2**32 - 1
 """Largest traffic seed: torch's CPU generator keeps only 32 bits of a seed, so larger seeds
-would replay smaller ones; the simulator refuses them (:func:`uas_sep_env.core.check_seed`)."""
+would replay smaller ones; the simulator refuses them (:func:`uas_sep_env.simulator.core.check_seed`)."""
 
 
 _UNSIGNED = {size: np.dtype(f"u{size}") for size in (1, 2, 4, 8)}

@@ -17,7 +17,6 @@ from uas_sep_env.baselines.registry import make_policy
 
 from tests.conftest import QUICK
 from uas_sep_env import UASSepTorchEnv
-from uas_sep_env.dynamics import next_speed
 from uas_sep_env.evaluation import evaluate, run_episodes
 from uas_sep_env.evaluation.classify import classify
 from uas_sep_env.evaluation.counterfactual import FilterExemption
@@ -25,6 +24,7 @@ from uas_sep_env.evaluation.encounters import EncounterWindow
 from uas_sep_env.evaluation.forensics import trace
 from uas_sep_env.layout import ObservationLayout
 from uas_sep_env.scenario import Route, Scenario
+from uas_sep_env.simulator.dynamics import next_speed
 from uas_sep_env.stages import StageTransform, make_filter, make_threat
 
 

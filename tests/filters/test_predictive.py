@@ -12,11 +12,11 @@ from filter_cases import CROSSING, HEAD_ON, IN_TRAIL, LAYOUT2, random_rows, rows
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from uas_sep_env.dynamics import next_speed
 from uas_sep_env.filters.pairs import read_pairs
 from uas_sep_env.filters.predictive import closest_approach, give_way, predictive_slack
 from uas_sep_env.filters.worst_case import worst_case_state
 from uas_sep_env.layout import ObservationLayout
+from uas_sep_env.simulator.dynamics import next_speed
 from uas_sep_env.stages import PredictiveSafetyFilter, RightOfWayPredictiveFilter
 
 L = LAYOUT2

@@ -18,9 +18,9 @@ import torch
 
 import uas_sep_env  # noqa: F401  (registers UASSep-v0)
 from tests.stages.helpers import NUM_ENVS, SHORT, PassThrough, VectorPassThrough, all_post_hoc
-from uas_sep_env.core import BatchedAirspace
 from uas_sep_env.envs.vector_env import UASSepVectorEnv
 from uas_sep_env.scenario import Scenario
+from uas_sep_env.simulator.core import BatchedAirspace
 from uas_sep_env.stages import StageWrapper, VectorStageWrapper, make_threat
 from uas_sep_env.stages.plan import StagePlan
 from uas_sep_env.zones import Zone

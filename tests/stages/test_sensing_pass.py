@@ -1,4 +1,4 @@
-"""A threat model inside the simulator's sensing pass (:mod:`uas_sep_env.sensing_threat`):
+"""A threat model inside the simulator's sensing pass (:mod:`uas_sep_env.simulator.sensing_threat`):
 the kernel writes the rows the post-hoc stage would, bit for bit (the adapters' equality is
 ``tests/stages/test_handover.py``)."""
 
@@ -13,13 +13,13 @@ import torch
 import uas_sep_env  # noqa: F401  (registers UASSep-v0)
 from tests.conftest import QUICK
 from tests.stages.helpers import random_traffic
-from uas_sep_env import sensing_kernel
 from uas_sep_env.filters.degradation import adversarial_observation, contaminated_observation, uniform_observation
 from uas_sep_env.filters.fused import adversarial_row_rates, per_row
 from uas_sep_env.layout import ObservationLayout
 from uas_sep_env.rng import combine
-from uas_sep_env.sensing import sense
-from uas_sep_env.sensing_threat import HeadingDirections, SensingThreat
+from uas_sep_env.simulator import sensing_kernel
+from uas_sep_env.simulator.sensing import sense
+from uas_sep_env.simulator.sensing_threat import HeadingDirections, SensingThreat
 from uas_sep_env.stages.threats.adversarial import AdversarialDegradation
 from uas_sep_env.stages.threats.contamination import ContaminationDegradation
 from uas_sep_env.stages.threats.uniform import UniformDegradation

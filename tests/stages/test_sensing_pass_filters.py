@@ -1,4 +1,4 @@
-"""Safety filters inside the simulator's sensing pass (:mod:`uas_sep_env.sensing_filter`):
+"""Safety filters inside the simulator's sensing pass (:mod:`uas_sep_env.simulator.sensing_filter`):
 the rows, slacks and barriers equal the post-hoc stages' bit for bit, and a stage without a
 vouched form stays out of the pass (:mod:`uas_sep_env.stages._forms`)."""
 
@@ -13,17 +13,17 @@ import torch
 import uas_sep_env  # noqa: F401  (registers UASSep-v0)
 from tests.conftest import QUICK
 from tests.stages.helpers import random_traffic
-from uas_sep_env import sensing_kernel
 from uas_sep_env.bounds import GNSSBounds
-from uas_sep_env.core import BatchedAirspace
 from uas_sep_env.filters.cbf import cbf_assessment
 from uas_sep_env.filters.degradation import adversarial_observation
 from uas_sep_env.filters.predictive import predictive_assessment
 from uas_sep_env.filters.worst_case import worst_case_observation
 from uas_sep_env.layout import ObservationLayout
-from uas_sep_env.sensing import sense
-from uas_sep_env.sensing_filter import SensingFilter, SensingPlan
-from uas_sep_env.sensing_threat import HeadingDirections
+from uas_sep_env.simulator import sensing_kernel
+from uas_sep_env.simulator.core import BatchedAirspace
+from uas_sep_env.simulator.sensing import sense
+from uas_sep_env.simulator.sensing_filter import SensingFilter, SensingPlan
+from uas_sep_env.simulator.sensing_threat import HeadingDirections
 from uas_sep_env.stages import _forms
 from uas_sep_env.stages.safety.cbf import CBFSafetyFilter
 from uas_sep_env.stages.safety.observation import WorstCaseObservationFilter

@@ -487,7 +487,7 @@ class _Alternating:
 
 
 def test_the_zone_map_follows_the_scenarios_each_reset_draws() -> None:
-    from uas_sep_env.core import BatchedAirspace
+    from uas_sep_env.simulator.core import BatchedAirspace
     from uas_sep_env.zones import ZoneMap
 
     airspace = BatchedAirspace(_Alternating(), num_envs=2)

@@ -1,1 +1,1 @@
-"""Environment adapters over :class:`uas_sep_env.core.BatchedAirspace`."""
+"""Environment adapters over :class:`uas_sep_env.simulator.core.BatchedAirspace`."""

@@ -8,10 +8,10 @@ from pathlib import Path
 import torch
 
 from uas_sep_env.config import SensingConfig
-from uas_sep_env.core import BatchedAirspace, ScenarioSource
 from uas_sep_env.cost import CostFunction
 from uas_sep_env.reward import RewardFunction
 from uas_sep_env.scenario import Scenario, default_scenario, load_scenario
+from uas_sep_env.simulator.core import BatchedAirspace, ScenarioSource
 from uas_sep_env.stages.base import Stage
 from uas_sep_env.stages.plan import StagePlan, as_plan
 

@@ -11,12 +11,12 @@ import numpy as np
 import torch
 from gymnasium import spaces
 
-from uas_sep_env.core import BatchedAirspace, ScenarioSource, StepResult, check_seed
 from uas_sep_env.cost import CostFunction
-from uas_sep_env.host_state import host_array
 from uas_sep_env.reward import RewardFunction
 from uas_sep_env.rng import MAX_SEED
 from uas_sep_env.scenario import Scenario
+from uas_sep_env.simulator.core import BatchedAirspace, ScenarioSource, StepResult, check_seed
+from uas_sep_env.simulator.host_state import host_array
 from uas_sep_env.stages.base import Stage
 from uas_sep_env.stages.plan import StagePlan, hand_to
 from uas_sep_env.validation import check_action_codes
@@ -137,7 +137,7 @@ class UASSepEnv(gym.Env):
     * ``sensing_range_m`` (750), ``num_intruders`` (8), ``reward_fn``, ``cost_fn``,
       ``render_mode`` (``"rgb_array"`` or ``"human"``), ``device`` (torch device of the core),
       ``kernel`` (``"auto"``, ``"torch"`` or ``"fused"``; equal outputs, see
-      :class:`~uas_sep_env.core.BatchedAirspace`).
+      :class:`~uas_sep_env.simulator.core.BatchedAirspace`).
 
     ## Seeds
     ``reset(seed=s)`` takes ints in ``[0, 2**32)``; larger or negative seeds raise.
@@ -176,7 +176,7 @@ class UASSepEnv(gym.Env):
     def hand_stages(self, stages: Sequence[Stage]) -> StagePlan:
         """Run ``stages`` (the stage objects of the wrappers directly on this env, innermost
         first) after the ones this env was built with
-        (:meth:`uas_sep_env.core.BatchedAirspace.hand_stages`): the observation space and
+        (:meth:`uas_sep_env.simulator.core.BatchedAirspace.hand_stages`): the observation space and
         :attr:`layout` become the stack's; the next call must be :meth:`reset`."""
         plan, changed = hand_to(self.airspace, stages)
         if changed:

@@ -1,4 +1,4 @@
-"""Native batched TorchRL environment over :class:`~uas_sep_env.core.BatchedAirspace`."""
+"""Native batched TorchRL environment over :class:`~uas_sep_env.simulator.core.BatchedAirspace`."""
 
 from __future__ import annotations
 
@@ -14,12 +14,12 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Binary, Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
-from uas_sep_env.core import ScenarioSource, StepResult
 from uas_sep_env.cost import CostFunction
 from uas_sep_env.keys import ACTION_KEY, AGENTS, EPISODE_END_KEYS, INFO
 from uas_sep_env.reward import RewardFunction
 from uas_sep_env.rng import MAX_SEED
 from uas_sep_env.scenario import Scenario
+from uas_sep_env.simulator.core import ScenarioSource, StepResult
 from uas_sep_env.stages.base import ActionStage, ObservationStage, Stage
 from uas_sep_env.stages.plan import StagePlan
 from uas_sep_env.validation import check_action_codes

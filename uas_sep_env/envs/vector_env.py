@@ -13,11 +13,11 @@ import torch
 from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
-from uas_sep_env.core import ScenarioSource, StepResult, check_seed
 from uas_sep_env.cost import CostFunction
 from uas_sep_env.reward import RewardFunction
 from uas_sep_env.rng import MAX_SEED
 from uas_sep_env.scenario import Scenario
+from uas_sep_env.simulator.core import ScenarioSource, StepResult, check_seed
 from uas_sep_env.stages.base import Stage
 from uas_sep_env.stages.plan import StagePlan, hand_to
 from uas_sep_env.validation import check_action_codes, check_int
@@ -114,7 +114,7 @@ class UASSepVectorEnv(gym.vector.VectorEnv):
     def hand_stages(self, stages: Sequence[Stage]) -> StagePlan:
         """Run ``stages`` (the stage objects of the vector wrappers directly on this env,
         innermost first) after the ones this env was built with
-        (:meth:`uas_sep_env.core.BatchedAirspace.hand_stages`): the observation spaces and
+        (:meth:`uas_sep_env.simulator.core.BatchedAirspace.hand_stages`): the observation spaces and
         :attr:`layout` become the stack's; the next call must be :meth:`reset`."""
         plan, changed = hand_to(self.airspace, stages)
         if changed:

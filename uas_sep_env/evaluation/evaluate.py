@@ -23,9 +23,9 @@ from tensordict import TensorDictBase
 from torchrl.envs import Compose, EnvBase, Transform, TransformedEnv
 from tqdm.auto import tqdm
 
-from uas_sep_env.core import ScenarioSource
 from uas_sep_env.envs.torchrl_env import UASSepTorchEnv
 from uas_sep_env.scenario import Scenario
+from uas_sep_env.simulator.core import ScenarioSource
 
 from .records import METRICS, EpisodeRecord
 from .runner import run_episodes

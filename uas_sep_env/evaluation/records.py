@@ -65,7 +65,7 @@ class EpisodeRecord:
 
         Args:
             seed: The episode's traffic seed.
-            stats: One row of :meth:`~uas_sep_env.core.BatchedAirspace.episode_stats`
+            stats: One row of :meth:`~uas_sep_env.simulator.core.BatchedAirspace.episode_stats`
                 (numbers or 0-d tensors) read at the step the episode ended.
             decisions: Active-aircraft decisions of the episode.
             overrides, infeasible: CBF override / infeasible decision counts (``None``

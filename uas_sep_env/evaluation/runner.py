@@ -4,7 +4,7 @@ episode has ended, counting decisions and action-filter reports once.
 :func:`evaluate` and the sweep runner (:mod:`uas_sep_env.experiments.runner`) both call
 :func:`run_episodes`. Rows are never refilled: a finished row keeps stepping (its actions are
 ignored by the metrics) until the last row ends, and its record is read from
-:meth:`~uas_sep_env.core.BatchedAirspace.episode_stats` at the step its episode ended.
+:meth:`~uas_sep_env.simulator.core.BatchedAirspace.episode_stats` at the step its episode ended.
 """
 
 from __future__ import annotations

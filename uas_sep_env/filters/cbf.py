@@ -3,7 +3,7 @@ in view.
 
 At the worst-case state ``s*`` (:func:`~uas_sep_env.filters.worst_case.worst_case_state`),
 for each action ``a in {-1, 0, +1}`` (codes 0, 1, 2) the next relative state is predicted
-with the environment's own speed law (:func:`uas_sep_env.dynamics.next_speed`, one
+with the environment's own speed law (:func:`uas_sep_env.simulator.dynamics.next_speed`, one
 implementation): ``v_i' = clip(v*_i + 2.57 a, 7.5, 36)``, intruders keep their velocity,
 headings are constant, ``dt = 1 s``:
 
@@ -32,8 +32,8 @@ import torch
 
 from uas_sep_env.bounds import PAPER_BOUNDS, GNSSBounds
 from uas_sep_env.constants import STEP_S
-from uas_sep_env.dynamics import SPEED_CHANGE_OF_CODE, next_speed
 from uas_sep_env.layout import ObservationLayout
+from uas_sep_env.simulator.dynamics import SPEED_CHANGE_OF_CODE, next_speed
 
 from .barrier import barrier_xy
 from .fused import cbf_slack_fused, decide_fused, paper_worst_case_fused, use_fused

@@ -16,9 +16,9 @@ from typing import Any, NamedTuple
 import numpy as np
 import torch
 
-from uas_sep_env.buffers import RecycledBuffers
 from uas_sep_env.constants import MAX_SPEED_MPS, MIN_SPEED_MPS, NMAC_DISTANCE_M, SPEED_STEP_MPS
 from uas_sep_env.layout import ObservationLayout
+from uas_sep_env.simulator.buffers import RecycledBuffers
 
 from . import pair_kernel
 from .pairs import PairList, SlotIndex, flat_active, scan_slots
@@ -263,7 +263,7 @@ def adversarial_row_rates(R: Parameter, kappa_pos_m: float, kappa_speed_mps: flo
                           num_rows: int, dtype: torch.dtype) -> np.ndarray:
     """``(3, B)`` per batch row: ``2 d R kappa_p``, ``d R kappa_v`` and ``R kappa_p`` in
     ``dtype``, with the roundings :func:`adversarial_fused` gives them (the rates of
-    :class:`~uas_sep_env.sensing_threat.SensingThreat`)."""
+    :class:`~uas_sep_env.simulator.sensing_threat.SensingThreat`)."""
     flat = _flat_rows_parameter(R, "R", num_rows, dtype)
     *rates, mode = _adversarial_rates(flat, kappa_pos_m, kappa_speed_mps, hide, dtype)
     return _spread(tuple(rates), mode, num_rows, dtype)
@@ -273,7 +273,7 @@ def uniform_row_rates(R: Parameter, kappa_pos_m: float, kappa_speed_mps: float, 
                       dtype: torch.dtype) -> np.ndarray:
     """``(2, B)`` per batch row: ``R kappa_p`` and ``R kappa_v`` in ``dtype``, with the
     roundings :func:`uniform_fused` gives them (the rates of the uniform model's
-    :class:`~uas_sep_env.sensing_threat.SensingThreat`)."""
+    :class:`~uas_sep_env.simulator.sensing_threat.SensingThreat`)."""
     flat = _flat_rows_parameter(R, "R", num_rows, dtype)
     *rates, mode = _same_mode(dtype, flat * kappa_pos_m, flat * kappa_speed_mps)
     return _spread(tuple(rates), mode, num_rows, dtype)
@@ -285,7 +285,7 @@ def paper_filter_rates(R_max: Parameter, kappa_pos_m: float, kappa_speed_mps: fl
     ``R_max kappa_v`` and ``alpha_s`` with the roundings :func:`paper_worst_case_fused` gives
     them, then the CBF slack's ``2 dt + alpha_s``, ``alpha_s dt``, ``dt^2 + alpha_s dt`` and
     ``1 - gamma`` with those of :func:`cbf_slack_fused` (zeros for ``gamma=None``, an
-    observation filter): the rates of :class:`~uas_sep_env.sensing_filter.SensingFilter`."""
+    observation filter): the rates of :class:`~uas_sep_env.simulator.sensing_filter.SensingFilter`."""
     rate = _flat_rows_parameter(R_max, "R_max", num_rows, dtype)
     dp, dv = rate * kappa_pos_m, rate * kappa_speed_mps
     *bounds, mode = _same_mode(dtype, 2.0 * dp, dv)

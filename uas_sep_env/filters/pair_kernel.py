@@ -35,11 +35,11 @@ from typing import Any
 
 import numpy as np
 
-from uas_sep_env.draw_kernel import AVAILABLE, numba
-from uas_sep_env.draw_kernel import contamination_rate as _contamination_rate
-from uas_sep_env.draw_kernel import mix64 as _mix64
-from uas_sep_env.draw_kernel import uniform_draw as _uniform_draw_one
-from uas_sep_env.worst_case_kernel import cbf_slack, first_minima, paper_worst_case, write_rows
+from uas_sep_env.simulator.draw_kernel import AVAILABLE, numba
+from uas_sep_env.simulator.draw_kernel import contamination_rate as _contamination_rate
+from uas_sep_env.simulator.draw_kernel import mix64 as _mix64
+from uas_sep_env.simulator.draw_kernel import uniform_draw as _uniform_draw_one
+from uas_sep_env.simulator.worst_case_kernel import cbf_slack, first_minima, paper_worst_case, write_rows
 
 __all__ = ["AVAILABLE", "COLUMNS", "Scratch", "gather_pairs", "adversarial_pairs",
            "stream_bases", "uniform_pairs", "paper_worst_case_pairs", "cbf_slack_pairs", "decide_actions",
@@ -130,7 +130,7 @@ def _stream_bases(keys, salted, salt, steps, out):  # pragma: no cover - compile
 def _contamination_rates(row, group, base, num_aircraft, bits, scale, rate, rate_mode, kappa_pos,
                          kappa_speed, direction, one, coefficients):  # pragma: no cover - numba
     """Per pair: its row's R-contamination coefficients
-    (:func:`uas_sep_env.draw_kernel.contamination_rate`, the draw the sensing pass makes)."""
+    (:func:`uas_sep_env.simulator.draw_kernel.contamination_rate`, the draw the sensing pass makes)."""
     for p in range(row.shape[0]):
         g = group[p]
         threshold = rate[0] if rate_mode == 0 else rate[g]
@@ -158,7 +158,7 @@ def _uniform_draws(row, slot, group, active, num_aircraft, base, bits, scale, ow
                    pair_draws):  # pragma: no cover - compiled by numba
     """``2u - 1`` for 4 draws per flying row and 3 per pair, as
     :func:`~uas_sep_env.filters.degradation.row_uniforms` / ``pair_uniforms`` draw them
-    (:func:`uas_sep_env.draw_kernel.uniform_draw`, exact in the dtype the arrays hold)."""
+    (:func:`uas_sep_env.simulator.draw_kernel.uniform_draw`, exact in the dtype the arrays hold)."""
     for r in range(active.shape[0]):
         if active[r]:
             g = r // num_aircraft

@@ -253,7 +253,7 @@ def read_pairs(layout: ObservationLayout, observation: torch.Tensor,
             must be zeros, as the environments guarantee); inferred from the own speed
             when omitted.
         index: The valid slots when already known (the simulator's own pair list,
-            :meth:`~uas_sep_env.core.BatchedAirspace.slot_index`); saves scanning the
+            :meth:`~uas_sep_env.simulator.core.BatchedAirspace.slot_index`); saves scanning the
             validity flags.
     """
     as_rows(observation, layout)

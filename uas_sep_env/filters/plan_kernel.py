@@ -24,7 +24,7 @@ positional coefficient arrays. Arithmetic is in float64 whatever the rows' dtype
 
 A leaf module (numba only): numba's on-disk cache does not notice when a jitted function
 called from another file changes, so the helpers and their callers live together here; the
-one caller elsewhere is the sensing pass (:mod:`uas_sep_env.sensing_kernel` runs
+one caller elsewhere is the sensing pass (:mod:`uas_sep_env.simulator.sensing_kernel` runs
 :func:`predictive_rows` for the predictive filter's sensing form), whose cached pass must be
 recompiled with it (its ``__pycache__`` entries removed) when this file changes.
 """

@@ -3,7 +3,7 @@ r"""The predictive action filter's math: per action code, can the aircraft stay 
 A candidate command ``a in {-1, 0, +1}`` (codes 0, 1, 2) is applied for one second, then a
 **backup** command ``b in {-1, 0, +1}`` is held for the rest of the horizon ``H``; the own
 aircraft follows the environment's own speed law every second,
-``v(k) = clip(v(k-1) + 2.57 c_k, 7.5, 36)`` (:func:`uas_sep_env.dynamics.next_speed`, one
+``v(k) = clip(v(k-1) + 2.57 c_k, 7.5, 36)`` (:func:`uas_sep_env.simulator.dynamics.next_speed`, one
 implementation) along its heading ``d_i``, while each intruder in view keeps its velocity
 ``v_j d_j``. From the (worst-case) state ``s*`` at the decision time,
 
@@ -50,8 +50,8 @@ import torch
 
 from uas_sep_env.bounds import GNSSBounds
 from uas_sep_env.constants import MAX_SPEED_MPS, MIN_SPEED_MPS, NMAC_DISTANCE_M, SPEED_STEP_MPS, STEP_S
-from uas_sep_env.dynamics import SPEED_CHANGE_OF_CODE, next_speed
 from uas_sep_env.layout import ObservationLayout
+from uas_sep_env.simulator.dynamics import SPEED_CHANGE_OF_CODE, next_speed
 
 from . import plan_kernel
 from .fused import paper_worst_case_fused, use_fused

@@ -22,7 +22,7 @@ PASS_THROUGH = ("OrderEnforcing", "PassiveEnvChecker", "TimeLimit", "RecordEpiso
 
 
 def find_airspace(env: Any) -> Any | None:
-    """The :class:`~uas_sep_env.core.BatchedAirspace` under a (wrapped) env, or ``None``."""
+    """The :class:`~uas_sep_env.simulator.core.BatchedAirspace` under a (wrapped) env, or ``None``."""
     seen = 0
     while env is not None and seen < 64:
         airspace = getattr(env, "airspace", None)

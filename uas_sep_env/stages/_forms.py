@@ -1,5 +1,5 @@
-"""A stage's form for the simulator's compiled sensing pass (:mod:`uas_sep_env.sensing_threat`,
-:mod:`uas_sep_env.sensing_filter`), asked for by :class:`~uas_sep_env.stages.plan.StagePlan`
+"""A stage's form for the simulator's compiled sensing pass (:mod:`uas_sep_env.simulator.sensing_threat`,
+:mod:`uas_sep_env.simulator.sensing_filter`), asked for by :class:`~uas_sep_env.stages.plan.StagePlan`
 when it compiles: a threat model first in the plan, then the safety filters that follow it
 unbroken, run inside the pass; the rest of the plan runs after it, in torch."""
 
@@ -7,8 +7,8 @@ from __future__ import annotations
 
 from typing import Any
 
-from uas_sep_env.sensing_filter import SensingFilter, SensingPlan
-from uas_sep_env.sensing_threat import AircraftThreat, SensingThreat
+from uas_sep_env.simulator.sensing_filter import SensingFilter, SensingPlan
+from uas_sep_env.simulator.sensing_threat import AircraftThreat, SensingThreat
 
 from .base import ActionStage, ObservationStage, Stage
 
@@ -28,7 +28,7 @@ def _vouches(stage: Stage, form: str) -> bool:
 def threat_of(stage: Stage, airspace: Any | None) -> SensingThreat | AircraftThreat | None:
     """``stage``'s sensing form for ``airspace`` (its rows, its dtype), or ``None`` where it
     has none or the simulator cannot apply one (not the fused CPU kernel). A per-aircraft
-    model's form (:class:`~uas_sep_env.sensing_threat.AircraftThreat`) may publish Remote ID
+    model's form (:class:`~uas_sep_env.simulator.sensing_threat.AircraftThreat`) may publish Remote ID
     quantities (the plan asks for them after the pass); the others publish nothing."""
     if (airspace is None or getattr(airspace, "kernel", None) != "fused" or not isinstance(stage, ObservationStage)
             or not _vouches(stage, "sensing_threat")):

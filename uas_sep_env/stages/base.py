@@ -32,8 +32,8 @@ from uas_sep_env.filters.cbf import decide_codes, select_action
 from uas_sep_env.filters.pairs import as_rows, check_finite_rows
 from uas_sep_env.layout import ObservationLayout
 from uas_sep_env.rng import derive_key
-from uas_sep_env.sensing_filter import SensingFilter
-from uas_sep_env.sensing_threat import SensingThreat
+from uas_sep_env.simulator.sensing_filter import SensingFilter
+from uas_sep_env.simulator.sensing_threat import SensingThreat
 from uas_sep_env.validation import check_action_codes
 
 from .context import StageContext
@@ -155,7 +155,7 @@ class Stage:
 
     def sensing_filter(self, num_rows: int, dtype: torch.dtype) -> SensingFilter | None:
         """This safety filter as one the simulator's fused sensing pass applies right after it
-        writes each owner's row (:mod:`uas_sep_env.sensing_filter`), for ``num_rows`` batch
+        writes each owner's row (:mod:`uas_sep_env.simulator.sensing_filter`), for ``num_rows`` batch
         rows in ``dtype``; ``None`` (the default) where it has no such form. A stage that
         returns one must be stateless, publish nothing, read nothing but the rows, and define
         this method in the same class as its :meth:`ObservationStage.transform` /
@@ -220,7 +220,7 @@ class ObservationStage(Stage):
 
     def sensing_threat(self, num_rows: int, dtype: torch.dtype) -> SensingThreat | None:
         """This stage as a threat the simulator's fused sensing pass applies while it writes
-        the rows (:mod:`uas_sep_env.sensing_threat`), for ``num_rows`` batch rows in
+        the rows (:mod:`uas_sep_env.simulator.sensing_threat`), for ``num_rows`` batch rows in
         ``dtype``; ``None`` (the default) where it has no such form. A stage that returns one
         must be stateless, publish nothing, and define this method in the same class as its
         :meth:`transform`, whose rows the sensing pass must reproduce bit for bit."""

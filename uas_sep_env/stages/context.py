@@ -48,7 +48,7 @@ class Truth:
 
     @classmethod
     def of(cls, airspace: Any, rows: torch.Tensor | slice | None = None) -> Truth:
-        """The truth of a :class:`~uas_sep_env.core.BatchedAirspace` (rows ``rows``)."""
+        """The truth of a :class:`~uas_sep_env.simulator.core.BatchedAirspace` (rows ``rows``)."""
         pick = (lambda x: x) if rows is None else (lambda x: x[rows])
         length = airspace.route_length_m
         to_goal = length - torch.minimum(airspace.along_m, length)

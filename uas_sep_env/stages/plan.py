@@ -5,14 +5,14 @@ env, taking ``stages=[...]``) runs the stack itself, innermost first, as a Gymna
 stack ``filter_n(...filter_1(threat(env)))`` would, with the same results bit for bit:
 
 * the plan is made once, at construction: its *prefix* is the first stage's sensing-threat
-  form followed by the unbroken sensing-filter forms after it (:mod:`uas_sep_env.sensing_threat`,
-  :mod:`uas_sep_env.sensing_filter`); that plan is set on the simulator for good, so every
+  form followed by the unbroken sensing-filter forms after it (:mod:`uas_sep_env.simulator.sensing_threat`,
+  :mod:`uas_sep_env.simulator.sensing_filter`); that plan is set on the simulator for good, so every
   sensing pass (steps and resets, whole or partial) writes its rows under it;
 * the stages after the prefix run in torch on the rows the pass wrote, after every step and
   reset; the simulator restarts their state for exactly the rows it restarts;
 * each action filter keeps its assessment (the pass's, or its own on the rows it receives);
   :meth:`StagePlan.decide` applies their choices to the policy's codes outermost first and
-  returns their reports (:attr:`uas_sep_env.core.StepResult.reports`), which the envs turn
+  returns their reports (:attr:`uas_sep_env.simulator.core.StepResult.reports`), which the envs turn
   into ``info`` entries (:class:`uas_sep_env.envs._reports.ReportTally`).
 
 Parameters are read before every pass (a ``(B,)`` tensor edited in place is noticed); a
@@ -37,8 +37,8 @@ from typing import Any
 import torch
 
 from uas_sep_env.layout import ObservationLayout
-from uas_sep_env.sensing_filter import SensingFilter, SensingPlan
-from uas_sep_env.sensing_threat import SensingThreat
+from uas_sep_env.simulator.sensing_filter import SensingFilter, SensingPlan
+from uas_sep_env.simulator.sensing_threat import SensingThreat
 
 from ._env_context import env_context, to_tensor_dict
 from ._forms import filter_of, plan_of, threat_of
@@ -56,7 +56,7 @@ def as_plan(stages: StagePlan | Sequence[Stage] | None) -> StagePlan | None:
 
 
 def hand_to(airspace: Any, stages: Sequence[Stage], owner: object | None = None) -> tuple[StagePlan, bool]:
-    """Hand ``stages`` to ``airspace``'s plan (:meth:`~uas_sep_env.core.BatchedAirspace.hand_stages`),
+    """Hand ``stages`` to ``airspace``'s plan (:meth:`~uas_sep_env.simulator.core.BatchedAirspace.hand_stages`),
     starting an empty plan where it was built without one; ``(the plan, whether it changed)``."""
     changed = airspace.hand_stages(stages, owner, None if airspace.stages is not None else StagePlan([]))
     return airspace.stages, changed

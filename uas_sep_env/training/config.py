@@ -7,7 +7,7 @@ from typing import Any
 
 import torch
 
-from uas_sep_env.sensing import KERNELS
+from uas_sep_env.simulator.sensing import KERNELS
 from uas_sep_env.stages import stage_names
 from uas_sep_env.training.schedule import SCHEDULES, DegradationSchedule
 from uas_sep_env.validation import (

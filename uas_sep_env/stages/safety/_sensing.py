@@ -1,4 +1,4 @@
-"""The paper-solver filters' sensing form (:mod:`uas_sep_env.sensing_filter`), shared by the
+"""The paper-solver filters' sensing form (:mod:`uas_sep_env.simulator.sensing_filter`), shared by the
 observation filter and the CBF filter."""
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ import torch
 from uas_sep_env.constants import STEP_S
 from uas_sep_env.filters.fused import paper_filter_rates
 from uas_sep_env.filters.worst_case import fused_covers
-from uas_sep_env.sensing_filter import PlanSettings, SensingFilter
+from uas_sep_env.simulator.sensing_filter import PlanSettings, SensingFilter
 
 from .._sensing_cache import cached_form
 

@@ -11,7 +11,7 @@ from uas_sep_env.filters.cbf import cbf_assessment
 from uas_sep_env.filters.params import check_parameter
 from uas_sep_env.filters.worst_case import SOLVERS
 from uas_sep_env.layout import ObservationLayout
-from uas_sep_env.sensing_filter import SensingFilter
+from uas_sep_env.simulator.sensing_filter import SensingFilter
 from uas_sep_env.validation import check_choice
 
 from ..base import ActionStage, Assessment

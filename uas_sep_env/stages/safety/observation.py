@@ -16,7 +16,7 @@ from uas_sep_env.filters.worst_case import (
     worst_case_state,
 )
 from uas_sep_env.layout import ObservationLayout
-from uas_sep_env.sensing_filter import SensingFilter
+from uas_sep_env.simulator.sensing_filter import SensingFilter
 from uas_sep_env.validation import check_choice
 
 from ..base import Margins, ObservationStage

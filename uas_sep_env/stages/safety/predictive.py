@@ -15,7 +15,7 @@ from uas_sep_env.filters.params import check_parameter
 from uas_sep_env.filters.predictive import BACKUPS, predictive_assessment
 from uas_sep_env.filters.worst_case import SOLVERS
 from uas_sep_env.layout import ObservationLayout
-from uas_sep_env.sensing_filter import PlanSettings, SensingFilter
+from uas_sep_env.simulator.sensing_filter import PlanSettings, SensingFilter
 from uas_sep_env.validation import check_choice, check_int, check_number
 
 from ..base import ActionStage, Assessment
@@ -103,7 +103,7 @@ class PredictiveSafetyFilter(ActionStage):
 
     def sensing_filter(self, num_rows: int, dtype: torch.dtype) -> SensingFilter | None:
         """The sensing pass keeps each kept pair's paper worst case and runs the plan kernel
-        after its last row (:mod:`uas_sep_env.sensing_filter`, kind ``"predictive"``): the
+        after its last row (:mod:`uas_sep_env.simulator.sensing_filter`, kind ``"predictive"``): the
         paper solver with one bound per batch row, the compiled kernel allowed, every pair
         constraining (not the right-of-way variant)."""
         if self.right_of_way or self.kernel == "torch" or not plan_kernel.AVAILABLE:

@@ -22,15 +22,15 @@ partial reset, without advancing), and the stream of random numbers keyed by
 
 **In the sensing pass.** Every model whose errors do not depend on the rows
 (:meth:`AircraftErrorStage.runs_in_pass`) has a kernel form,
-:class:`~uas_sep_env.sensing_threat.AircraftThreat`: given to the simulator first in its
+:class:`~uas_sep_env.simulator.sensing_threat.AircraftThreat`: given to the simulator first in its
 stack (``BatchedAirspace(stages=StagePlan([...]))``, or an env's ``stages=[...]``), the plan
 picks it up, and before each sensing pass the simulator asks it for that pass's errors: the
 stage restarts the rows the pass restarts (reset, partial reset, vector autoreset), advances
 the other rows' state once to the new step, and hands the pass the per-aircraft record
-(:class:`~uas_sep_env.aircraft_kernel.AircraftErrors`), which the kernel applies as it writes
+(:class:`~uas_sep_env.simulator.aircraft_kernel.AircraftErrors`), which the kernel applies as it writes
 each pair. By default the stage's own torch methods compute that record (before the pass,
 on the truth); a model whose advance is costly overrides :meth:`AircraftErrorStage._pass_kernel`
-with one call of its compiled advance in :mod:`uas_sep_env.aircraft_kernel`. The torch methods
+with one call of its compiled advance in :mod:`uas_sep_env.simulator.aircraft_kernel`. The torch methods
 (:meth:`~AircraftErrorStage._restart`, ``_advance``, ``errors``, :func:`apply_aircraft_errors`)
 stay the reference the tests compare against.
 """
@@ -43,13 +43,13 @@ from typing import Any, ClassVar
 import numpy as np
 import torch
 
-from uas_sep_env import aircraft_kernel
-from uas_sep_env.aircraft_kernel import AircraftErrors
 from uas_sep_env.bounds import PAPER_BOUNDS, GNSSBounds
 from uas_sep_env.filters.params import Parameter, check_parameter, parameter_max
 from uas_sep_env.layout import ObservationLayout
 from uas_sep_env.rng import combine, normal, uniform
-from uas_sep_env.sensing_threat import AircraftThreat
+from uas_sep_env.simulator import aircraft_kernel
+from uas_sep_env.simulator.aircraft_kernel import AircraftErrors
+from uas_sep_env.simulator.sensing_threat import AircraftThreat
 
 from ..base import ObservationStage
 from ..context import StageContext, Truth
@@ -355,7 +355,7 @@ class AircraftErrorStage(ObservationStage):
 
     def _pass_errors(self, airspace: Any, index: np.ndarray | None, restarting: bool) -> AircraftErrors:
         """The pass's record for the batch rows ``index`` of ``airspace`` (see
-        :class:`~uas_sep_env.sensing_threat.AircraftThreat`)."""
+        :class:`~uas_sep_env.simulator.sensing_threat.AircraftThreat`)."""
         b, n = airspace.num_envs, airspace.n_flights
         state = self.__dict__.get("_pass")
         if state is None or state.errors.speed_mps.shape != (b, n):

@@ -10,7 +10,7 @@ import torch
 from uas_sep_env.bounds import PAPER_BOUNDS, GNSSBounds
 from uas_sep_env.filters.params import Parameter, check_parameter, parameter_max
 from uas_sep_env.rng import combine
-from uas_sep_env.sensing_threat import SensingThreat
+from uas_sep_env.simulator.sensing_threat import SensingThreat
 
 from .._sensing_cache import cached_form
 from ..base import ObservationStage

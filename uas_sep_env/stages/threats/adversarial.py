@@ -10,7 +10,7 @@ from uas_sep_env.filters.degradation import adversarial_observation, check_adver
 from uas_sep_env.filters.fused import adversarial_row_rates, per_row
 from uas_sep_env.filters.params import check_parameter
 from uas_sep_env.layout import ObservationLayout
-from uas_sep_env.sensing_threat import SensingThreat
+from uas_sep_env.simulator.sensing_threat import SensingThreat
 
 from ..base import Margins, ObservationStage
 from ..context import StageContext

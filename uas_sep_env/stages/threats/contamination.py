@@ -11,7 +11,7 @@ from uas_sep_env.filters.degradation import check_adversary, contaminated_observ
 from uas_sep_env.filters.fused import per_row
 from uas_sep_env.filters.params import check_parameter
 from uas_sep_env.layout import ObservationLayout
-from uas_sep_env.sensing_threat import SensingThreat
+from uas_sep_env.simulator.sensing_threat import SensingThreat
 
 from ..base import Margins, ObservationStage
 from ..context import StageContext

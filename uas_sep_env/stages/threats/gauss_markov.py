@@ -7,10 +7,10 @@ from typing import Any
 import numpy as np
 import torch
 
-from uas_sep_env import aircraft_kernel
 from uas_sep_env.bounds import PAPER_BOUNDS, GNSSBounds
 from uas_sep_env.layout import ObservationLayout
 from uas_sep_env.rng import box_muller_of
+from uas_sep_env.simulator import aircraft_kernel
 
 from ..base import Margins
 from ..context import StageContext

@@ -9,7 +9,7 @@ import torch
 from uas_sep_env.filters.degradation import degradation_margins, uniform_observation
 from uas_sep_env.filters.fused import uniform_row_rates
 from uas_sep_env.layout import ObservationLayout
-from uas_sep_env.sensing_threat import SensingThreat
+from uas_sep_env.simulator.sensing_threat import SensingThreat
 
 from ..base import Margins, ObservationStage
 from ..context import StageContext

@@ -20,27 +20,34 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 import torch
 
-from uas_sep_env import motion_kernel, outcome_kernel
-from uas_sep_env.aircraft_kernel import AircraftErrors
-from uas_sep_env.buffers import RecycledBuffers
 from uas_sep_env.config import SensingConfig
 from uas_sep_env.constants import CRUISE_SPEED_MPS, STEP_S
 from uas_sep_env.cost import CostFunction, NMACCost
-from uas_sep_env.dynamics import action_to_speed_change, next_speed
 from uas_sep_env.filters import pair_kernel
 from uas_sep_env.filters.pairs import SlotIndex
-from uas_sep_env.host_state import HostBacked, assign, host_array, host_arrays, picklable_state, set_host_arrays
 from uas_sep_env.layout import ObservationLayout
-from uas_sep_env.planned_sensing import PlannedSensing
 from uas_sep_env.reward import RewardFunction, SeparationReward, StepOutcome, check_per_aircraft_function
 from uas_sep_env.rng import MAX_SEED, combine
 from uas_sep_env.routes import flight_routes, position_and_heading
-from uas_sep_env.safety import NMACEvents, SafetyTracker
 from uas_sep_env.scenario import Scenario
-from uas_sep_env.schedule import sample_spawn_times
-from uas_sep_env.sensing import SensedTraffic, resolve_kernel, sense, sense_arrays
-from uas_sep_env.sensing_filter import SensingPlan
-from uas_sep_env.sensing_kernel import KernelFilters, KernelThreat
+from uas_sep_env.simulator import motion_kernel, outcome_kernel
+from uas_sep_env.simulator.aircraft_kernel import AircraftErrors
+from uas_sep_env.simulator.buffers import RecycledBuffers
+from uas_sep_env.simulator.dynamics import action_to_speed_change, next_speed
+from uas_sep_env.simulator.host_state import (
+    HostBacked,
+    assign,
+    host_array,
+    host_arrays,
+    picklable_state,
+    set_host_arrays,
+)
+from uas_sep_env.simulator.planned_sensing import PlannedSensing
+from uas_sep_env.simulator.safety import NMACEvents, SafetyTracker
+from uas_sep_env.simulator.schedule import sample_spawn_times
+from uas_sep_env.simulator.sensing import SensedTraffic, resolve_kernel, sense, sense_arrays
+from uas_sep_env.simulator.sensing_filter import SensingPlan
+from uas_sep_env.simulator.sensing_kernel import KernelFilters, KernelThreat
 from uas_sep_env.validation import check_device
 from uas_sep_env.zones import ZoneMap
 
@@ -137,7 +144,7 @@ class StepResult:
 
     Every attribute but ``nmac`` is a tensor when read. The fused CPU step passes its kernels'
     NumPy arrays instead; each becomes a tensor (sharing memory) on first read, and
-    :func:`uas_sep_env.host_state.host_array` reads the array without converting.
+    :func:`uas_sep_env.simulator.host_state.host_array` reads the array without converting.
     """
 
     observation = HostBacked()
@@ -179,12 +186,12 @@ class BatchedAirspace:
         device: Torch device for all state.
         dtype: Floating dtype of state (default float32).
         cost_fn: Per-aircraft safety cost; default :class:`~uas_sep_env.cost.NMACCost`.
-        kernel: How the step runs (:data:`uas_sep_env.sensing.KERNELS`): ``"auto"``
+        kernel: How the step runs (:data:`uas_sep_env.simulator.sensing.KERNELS`): ``"auto"``
             (default) runs its motion, sensing and safety parts, and the default reward and
-            cost, as fused numba kernels on the CPU (:mod:`uas_sep_env.motion_kernel`,
-            :mod:`uas_sep_env.sensing_kernel`, :mod:`uas_sep_env.safety_kernel`,
-            :mod:`uas_sep_env.outcome_kernel`) that hand NumPy arrays to each other
-            (:mod:`uas_sep_env.host_state`), and the torch operators elsewhere; ``"torch"``
+            cost, as fused numba kernels on the CPU (:mod:`uas_sep_env.simulator.motion_kernel`,
+            :mod:`uas_sep_env.simulator.sensing_kernel`, :mod:`uas_sep_env.simulator.safety_kernel`,
+            :mod:`uas_sep_env.simulator.outcome_kernel`) that hand NumPy arrays to each other
+            (:mod:`uas_sep_env.simulator.host_state`), and the torch operators elsewhere; ``"torch"``
             / ``"fused"`` force one. Outputs are equal bit for bit.
         stages: The stage stack the simulator runs (``StagePlan([threat, *filters])``,
             innermost first; :mod:`uas_sep_env.stages.plan`): the plan is made once, here;
@@ -198,19 +205,19 @@ class BatchedAirspace:
     random draw of an episode follows from the env seed alone.
 
     **Stages in the sensing pass.** The stage plan's leading threat and safety filters with a
-    sensing form (:class:`~uas_sep_env.sensing_threat.SensingThreat`,
-    :class:`~uas_sep_env.sensing_filter.SensingFilter`) run inside the fused sensing pass,
+    sensing form (:class:`~uas_sep_env.simulator.sensing_threat.SensingThreat`,
+    :class:`~uas_sep_env.simulator.sensing_filter.SensingFilter`) run inside the fused sensing pass,
     which then writes :attr:`observation` already degraded (and filtered) and leaves the
     action filters' assessments (:meth:`assessment`), equal bit for bit to the stages applied
     afterwards, at a fraction of the cost. Wrappers directly on an env hand their stages to
     the plan when they are built (:meth:`hand_stages`). The state itself (positions, speeds,
     separations, NMACs) is never touched.
 
-    ``last_nmac`` holds the :class:`~uas_sep_env.safety.NMACEvents` that began in the last
+    ``last_nmac`` holds the :class:`~uas_sep_env.simulator.safety.NMACEvents` that began in the last
     :meth:`step` (empty after :meth:`reset`), for recorders such as the encounter forensics.
     """
 
-    # State the fused kernels read and write as NumPy arrays (uas_sep_env.host_state).
+    # State the fused kernels read and write as NumPy arrays (uas_sep_env.simulator.host_state).
     segments = HostBacked()
     segment_end_m = HostBacked()
     route_length_m = HostBacked()
@@ -422,7 +429,7 @@ class BatchedAirspace:
     def assessment(self, plan: SensingPlan, position: int) -> tuple[torch.Tensor, torch.Tensor] | None:
         """``(slack (B, N, 3), least barrier (B, N))`` the action filter at ``position`` of
         ``plan`` left in the passes under it (see
-        :meth:`uas_sep_env.planned_sensing.PlannedSensing.assessment`)."""
+        :meth:`uas_sep_env.simulator.planned_sensing.PlannedSensing.assessment`)."""
         kept = self._planned.assessment(plan, position)
         if kept is None:
             return None
@@ -555,7 +562,7 @@ class BatchedAirspace:
     def _sensing_inputs(self, rows: torch.Tensor | None = None
                         ) -> tuple[torch.Tensor, torch.Tensor, tuple[torch.Tensor, ...]]:
         """``(position, active, own)`` of the rows ``rows`` (``(R,)`` long) or all rows, as
-        :func:`uas_sep_env.sensing.sense` takes them, from the current true state."""
+        :func:`uas_sep_env.simulator.sensing.sense` takes them, from the current true state."""
         def pick(x: torch.Tensor) -> torch.Tensor:
             return x if rows is None else x[rows]
 
@@ -565,7 +572,7 @@ class BatchedAirspace:
         return pick(self.position_m), pick(self.active), own
 
     def _sense(self, rows: torch.Tensor | None = None, restarting: bool = False) -> SensedTraffic:
-        """The sensing pass (:func:`uas_sep_env.sensing.sense`) over the rows ``rows``
+        """The sensing pass (:func:`uas_sep_env.simulator.sensing.sense`) over the rows ``rows``
         (``(R,)`` long) or all rows (``restarting``: their episodes start now), under the
         sensing threat set (if any)."""
         # Whole-batch observations come from recycled storage (never one still referenced).

@@ -33,7 +33,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from uas_sep_env.draw_kernel import mix64
+from uas_sep_env.simulator.draw_kernel import mix64
 
 try:  # numba is a dependency; without it the torch reference serves
     import numba

@@ -1,7 +1,7 @@
 """The safety tracker's per-step update fused into one CPU pass (numba).
 
 :func:`update_rows` folds one step's in-range pairs into the per-pair minimum separations and
-finds the NMACs that began, as :meth:`uas_sep_env.safety.SafetyTracker.update` does with ~17
+finds the NMACs that began, as :meth:`uas_sep_env.simulator.safety.SafetyTracker.update` does with ~17
 torch operators (scatter-min, membership of the pairs inside 100 m in last step's set, event
 scatter). The results are equal (integer and min operations only); the torch method stays the
 reference and runs on other devices, at resets and where numba is missing.
@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from uas_sep_env.constants import NMAC_DISTANCE_M
-from uas_sep_env.sensing_kernel import AVAILABLE, numba
+from uas_sep_env.simulator.sensing_kernel import AVAILABLE, numba
 
 __all__ = ["update_rows"]
 
@@ -78,7 +78,7 @@ def update_rows(row: np.ndarray, own: np.ndarray, intruder: np.ndarray, separati
 
     Args:
         row, own, intruder, separation_sq: ``(Q,)`` the in-range ordered pairs (batch row,
-            slots, squared separation m^2) of :func:`uas_sep_env.sensing.in_range_pairs`.
+            slots, squared separation m^2) of :func:`uas_sep_env.simulator.sensing.in_range_pairs`.
         inside_before: ``(P,)`` int64 codes ``(row * N + i) * N + j`` (``i < j``) of the pairs
             inside the NMAC distance at the last step.
         min_separation_sq: ``(B, N, N)`` per-pair least squared separation, lowered in place.

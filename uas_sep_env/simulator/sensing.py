@@ -8,7 +8,7 @@ them without a mask. The in-range pairs are then extracted as a sparse list, ran
 owner; the K nearest of each owner fill the intruder slots of its observation row.
 
 These torch functions are the reference and run on every device. On the CPU, :func:`sense`
-normally runs the same pass fused into one numba kernel (:mod:`uas_sep_env.sensing_kernel`)
+normally runs the same pass fused into one numba kernel (:mod:`uas_sep_env.simulator.sensing_kernel`)
 whose outputs are equal bit for bit: squared separations are two rounded squares and a rounded
 sum in both (no fused multiply-add), ranks sort by separation with ties in slot order, and the
 one square root (nearest separation) is torch's in both.
@@ -22,12 +22,12 @@ from typing import Literal, NamedTuple
 import numpy as np
 import torch
 
-from uas_sep_env import sensing_kernel
-from uas_sep_env.aircraft_kernel import AircraftErrors
-from uas_sep_env.buffers import RecycledBuffers
-from uas_sep_env.host_state import tensor_of
 from uas_sep_env.layout import ObservationLayout
-from uas_sep_env.sensing_kernel import KernelFilters, KernelThreat
+from uas_sep_env.simulator import sensing_kernel
+from uas_sep_env.simulator.aircraft_kernel import AircraftErrors
+from uas_sep_env.simulator.buffers import RecycledBuffers
+from uas_sep_env.simulator.host_state import tensor_of
+from uas_sep_env.simulator.sensing_kernel import KernelFilters, KernelThreat
 
 __all__ = ["TrafficPicture", "InRangePairs", "SensedTraffic", "sense", "traffic_picture",
            "in_range_pairs", "kept_pairs", "intruder_tables", "build_observation", "FAR_M",
@@ -234,7 +234,7 @@ class SensedTraffic(NamedTuple):
         kept_row, kept_own_slot, kept_rank: ``(Q_k,)`` long, the filled intruder slots
             (row, owner slot, rank), sorted by ``(row, owner, rank)``.
         assessed: With sensing filters, the action filters' ``(slack (S, R N, 3), least
-            barrier (S, R N))`` (:func:`uas_sep_env.sensing_kernel.sense_rows`); else ``None``.
+            barrier (S, R N))`` (:func:`uas_sep_env.simulator.sensing_kernel.sense_rows`); else ``None``.
     """
 
     pairs: InRangePairs
@@ -289,15 +289,15 @@ def sense(layout: ObservationLayout, position_m: torch.Tensor, active: torch.Ten
             speed change (m/s) of every slot, in ``position_m``'s dtype.
         kernel: ``"torch"`` or ``"fused"`` (see :func:`resolve_kernel`); equal outputs.
         buffers: Where the large per-step outputs' storage comes from (the simulator
-            recycles unreferenced ones, :class:`~uas_sep_env.buffers.RecycledBuffers`);
+            recycles unreferenced ones, :class:`~uas_sep_env.simulator.buffers.RecycledBuffers`);
             default new tensors.
-        threat: A :class:`~uas_sep_env.sensing_threat.SensingThreat` for these rows as
-            :func:`uas_sep_env.sensing_kernel.sense_rows` takes it: the observation rows are
+        threat: A :class:`~uas_sep_env.simulator.sensing_threat.SensingThreat` for these rows as
+            :func:`uas_sep_env.simulator.sensing_kernel.sense_rows` takes it: the observation rows are
             written degraded (fused kernel only).
         filters: Safety filters applied after ``threat`` (fused kernel only; see
-            :func:`uas_sep_env.sensing_kernel.sense_rows`).
+            :func:`uas_sep_env.simulator.sensing_kernel.sense_rows`).
         aircraft: Per-aircraft errors the rows are written under (fused kernel only; see
-            :func:`uas_sep_env.sensing_kernel.sense_rows`).
+            :func:`uas_sep_env.simulator.sensing_kernel.sense_rows`).
     """
     k = layout.num_intruders
     range_m = float(layout.sensing_range_m)
@@ -322,7 +322,7 @@ class HostSensing(NamedTuple):
 
     Attributes:
         observation: ``(R, N, F)`` rows, with a spare element after them in their storage
-            (a 1-D base one element longer for an array, :func:`~uas_sep_env.host_state.tensor_of`).
+            (a 1-D base one element longer for an array, :func:`~uas_sep_env.simulator.host_state.tensor_of`).
         nearest_m, intruder_ids: as in :class:`SensedTraffic`.
         pairs: ``(row, own_slot, intruder_slot, separation_sq_m2, rank)`` ``(Q,)`` arrays, the
             fields of :class:`InRangePairs`.

@@ -5,7 +5,7 @@ just wrote (by then out of the cache), gathers the pairs and, for the observatio
 writes the rows again: inside a ``B = 256`` step that costs more than the degradation itself.
 The paper's worst case (:mod:`uas_sep_env.filters.worst_case`, ``solver="paper"``) and the CBF
 slack (:mod:`uas_sep_env.filters.cbf`) are per-owner computations over the owner's kept
-slots, so the fused sensing kernel (:mod:`uas_sep_env.sensing_kernel`) can run them right
+slots, so the fused sensing kernel (:mod:`uas_sep_env.simulator.sensing_kernel`) can run them right
 after it writes an owner's row, while the row is in L1: the observation filter writes ``o*``
 over it, the CBF filter leaves its per-code slack and least barrier.
 
@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from uas_sep_env.constants import MAX_SPEED_MPS, MIN_SPEED_MPS, SPEED_STEP_MPS, STEP_S
-from uas_sep_env.sensing_threat import AircraftThreat, RowCoefficients, SensingThreat
+from uas_sep_env.simulator.sensing_threat import AircraftThreat, RowCoefficients, SensingThreat
 
 __all__ = ["FILTER_KINDS", "SensingFilter", "PlanSettings", "SensingPlan"]
 
@@ -145,7 +145,7 @@ class SensingPlan:
     def kernel_filters(self, index: np.ndarray | None
                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
         """``(kind, rates (S, 7, R), law, plans (S, 3))`` for the batch rows ``index`` (all if
-        ``None``), as :func:`uas_sep_env.sensing_kernel.sense_rows` takes them (``None``
+        ``None``), as :func:`uas_sep_env.simulator.sensing_kernel.sense_rows` takes them (``None``
         without filters)."""
         if not self.filters:
             return None

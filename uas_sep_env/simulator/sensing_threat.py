@@ -3,7 +3,7 @@
 A post-hoc threat stage reads back every intruder slot the sensing pass has just written,
 gathers the pairs, takes ``cos``/``sin`` of both headings and writes the rows again: inside a
 ``B = 256`` step that is ~0.7 ms, most of it memory traffic on rows that left the cache. The
-fused sensing kernel (:mod:`uas_sep_env.sensing_kernel`) can instead write each kept slot
+fused sensing kernel (:mod:`uas_sep_env.simulator.sensing_kernel`) can instead write each kept slot
 already degraded, while the pair is in registers. A stage declares such a *form* with
 ``Stage.sensing_threat(num_rows, dtype)``, and the simulator's plan
 (:class:`~uas_sep_env.stages.plan.StagePlan`, :mod:`uas_sep_env.stages._forms`) picks it up
@@ -16,7 +16,7 @@ when it compiles, for a threat first in its stack:
 * :class:`AircraftThreat`, the per-aircraft models (:mod:`uas_sep_env.stages.threats._aircraft`):
   before each pass the stage advances its state once to the pass's step (or restarts the rows
   the pass restarts) and hands the pass a named record of per-aircraft errors
-  (:class:`~uas_sep_env.aircraft_kernel.AircraftErrors`).
+  (:class:`~uas_sep_env.simulator.aircraft_kernel.AircraftErrors`).
 
 Either way the rows equal the post-hoc stage's bit for bit (``tests/stages/test_sensing_pass.py``,
 ``tests/stages/test_aircraft_in_pass.py``).
@@ -31,7 +31,7 @@ from typing import Any, ClassVar
 import numpy as np
 import torch
 
-from uas_sep_env.aircraft_kernel import AircraftErrors
+from uas_sep_env.simulator.aircraft_kernel import AircraftErrors
 
 __all__ = ["RowCoefficients", "SensingThreat", "AircraftThreat", "HeadingDirections"]
 
@@ -110,7 +110,7 @@ class SensingThreat(RowCoefficients):
     def kernel_arguments(self, index: np.ndarray | None, stream_base: Callable[[int], np.ndarray]
                          ) -> tuple[int, np.ndarray, np.ndarray, tuple[float, float], np.ndarray]:
         """``(mode, rates, draw_base, kappa, alpha)`` for the batch rows ``index`` (all if
-        ``None``), as :func:`uas_sep_env.sensing_kernel.sense_rows` takes them;
+        ``None``), as :func:`uas_sep_env.simulator.sensing_kernel.sense_rows` takes them;
         ``stream_base(salt)`` gives those rows' ``(R,)`` int64 ``hash(hash(episode key,
         salt), step)`` (called for the random models, while sensing: the step is the one the
         rows are written for)."""
@@ -125,7 +125,7 @@ class AircraftThreat:
     """The kernel form of a per-aircraft threat model (:mod:`uas_sep_env.stages.threats._aircraft`):
     before each sensing pass the stage advances its state once (or restarts it for the rows
     the pass restarts) and hands the pass its per-aircraft errors, a named record
-    (:class:`~uas_sep_env.aircraft_kernel.AircraftErrors`) that the kernel applies as it
+    (:class:`~uas_sep_env.simulator.aircraft_kernel.AircraftErrors`) that the kernel applies as it
     writes each pair (``rel_ij = rel~_ij + (e_j - e_i)``, each aircraft's shown velocity in
     its own row and every observer's slot for it).
 

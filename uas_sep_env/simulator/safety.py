@@ -9,10 +9,10 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from uas_sep_env import safety_kernel
 from uas_sep_env.constants import NMAC_DISTANCE_M
-from uas_sep_env.host_state import HostBacked, host_arrays, set_host_array, set_host_arrays
-from uas_sep_env.sensing import InRangePairs
+from uas_sep_env.simulator import safety_kernel
+from uas_sep_env.simulator.host_state import HostBacked, host_arrays, set_host_array, set_host_arrays
+from uas_sep_env.simulator.sensing import InRangePairs
 
 __all__ = ["SafetyTracker", "NMACEvents"]
 
@@ -40,7 +40,7 @@ class NMACEvents:
     @classmethod
     def from_arrays(cls, pairs: np.ndarray, per_aircraft: np.ndarray, count: np.ndarray) -> NMACEvents:
         """Events from the fused kernel's CPU arrays; each becomes a tensor (sharing memory)
-        on first read (:mod:`uas_sep_env.host_state`)."""
+        on first read (:mod:`uas_sep_env.simulator.host_state`)."""
         events = cls.__new__(cls)
         set_host_arrays(events, {"pairs": pairs, "per_aircraft": per_aircraft, "count": count})
         return events
@@ -77,7 +77,7 @@ class SafetyTracker:
         nmac_per_aircraft: ``(B, N)`` NMACs each aircraft was part of.
     """
 
-    # State the fused kernel reads and writes as NumPy arrays (uas_sep_env.host_state).
+    # State the fused kernel reads and writes as NumPy arrays (uas_sep_env.simulator.host_state).
     _inside_codes = HostBacked()
     min_separation_sq_m2 = HostBacked()
     nmac_count = HostBacked()
@@ -152,7 +152,7 @@ class SafetyTracker:
         return NMACEvents(pairs, per_aircraft, count)
 
     def _update_fused(self, pairs: InRangePairs) -> NMACEvents:
-        """:meth:`update` of every row as one numba kernel (:mod:`uas_sep_env.safety_kernel`)."""
+        """:meth:`update` of every row as one numba kernel (:mod:`uas_sep_env.simulator.safety_kernel`)."""
         return self.update_arrays(pairs.row.numpy(), pairs.own_slot.numpy(), pairs.intruder_slot.numpy(),
                                   pairs.separation_sq_m2.numpy())[0]
 

@@ -3,8 +3,8 @@ applies, as the kernel takes it, and what the pass left for the action filters.
 
 Before every pass the simulator sets :attr:`PlannedSensing.plan` from its
 :class:`~uas_sep_env.stages.plan.StagePlan` (a threat, then safety filters; ``None``: the
-truth); every fused sensing pass then writes its rows under it (:mod:`uas_sep_env.sensing_threat`,
-:mod:`uas_sep_env.sensing_filter`). :class:`PlannedSensing` turns that plan into the kernel's
+truth); every fused sensing pass then writes its rows under it (:mod:`uas_sep_env.simulator.sensing_threat`,
+:mod:`uas_sep_env.simulator.sensing_filter`). :class:`PlannedSensing` turns that plan into the kernel's
 arguments for the rows being sensed and keeps the action filters' assessments (per-code slack,
 least barrier) of every row.
 """
@@ -17,10 +17,10 @@ from typing import Any
 import numpy as np
 import torch
 
-from uas_sep_env.aircraft_kernel import AircraftErrors
-from uas_sep_env.sensing_filter import SensingPlan
-from uas_sep_env.sensing_kernel import KernelFilters, KernelThreat, truth_threat
-from uas_sep_env.sensing_threat import AircraftThreat, HeadingDirections
+from uas_sep_env.simulator.aircraft_kernel import AircraftErrors
+from uas_sep_env.simulator.sensing_filter import SensingPlan
+from uas_sep_env.simulator.sensing_kernel import KernelFilters, KernelThreat, truth_threat
+from uas_sep_env.simulator.sensing_threat import AircraftThreat, HeadingDirections
 
 __all__ = ["PlannedSensing"]
 
@@ -57,8 +57,8 @@ class PlannedSensing:
         """The plan for the batch rows ``index`` (all if ``None``) as the sensing kernel takes it
         (``(None, None, None)``: the truth). ``heading()`` gives the
         ``(B, N)`` headings (rad) of every row; ``stream_base(salt, index)`` those rows' stream
-        bases (:meth:`uas_sep_env.core.BatchedAirspace._stream_base`). A per-aircraft threat
-        (:class:`~uas_sep_env.sensing_threat.AircraftThreat`) advances its state here, once per
+        bases (:meth:`uas_sep_env.simulator.core.BatchedAirspace._stream_base`). A per-aircraft threat
+        (:class:`~uas_sep_env.simulator.sensing_threat.AircraftThreat`) advances its state here, once per
         pass, for ``airspace``'s current step (``restarting``: the pass starts those rows'
         episodes), and the filters after it see its shown headings."""
         plan = self.plan

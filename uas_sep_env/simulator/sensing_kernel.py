@@ -1,7 +1,7 @@
 """The sensing step fused into one CPU pass per airspace row (numba).
 
 :func:`sense_rows` does in one loop over each row's flying aircraft what the torch functions
-of :mod:`uas_sep_env.sensing` do in ~60 operators over ``(B, M, M)`` and ``(Q,)`` tensors:
+of :mod:`uas_sep_env.simulator.sensing` do in ~60 operators over ``(B, M, M)`` and ``(Q,)`` tensors:
 pairwise squared separations, the in-range pair list ranked nearest first, each owner's
 ``K`` nearest (intruder ids, nearest separation) and the observation rows. It computes the
 same values with the same roundings (two rounded squares and a rounded sum, no fused
@@ -21,11 +21,11 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from uas_sep_env.aircraft_kernel import AircraftErrors, no_aircraft_errors, shifted
 from uas_sep_env.constants import MAX_SPEED_MPS, MIN_SPEED_MPS, NMAC_DISTANCE_M, SPEED_STEP_MPS, STEP_S
-from uas_sep_env.draw_kernel import contamination_rate, mix64, uniform_draw
 from uas_sep_env.filters.plan_kernel import PlanPairs, SpeedLaw, predictive_rows
-from uas_sep_env.worst_case_kernel import barrier_at, pair_slack, pair_worst_case
+from uas_sep_env.simulator.aircraft_kernel import AircraftErrors, no_aircraft_errors, shifted
+from uas_sep_env.simulator.draw_kernel import contamination_rate, mix64, uniform_draw
+from uas_sep_env.simulator.worst_case_kernel import barrier_at, pair_slack, pair_worst_case
 
 try:  # numba is a dependency, but the package still works (torch path) where it is missing.
     import numba
@@ -45,7 +45,7 @@ cosines and sines for the filters)."""
 
 KernelFilters = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
 """A chain of safety filters as :func:`sense_rows` takes it: ``(kind (S,) int64, rates (S, 7,
-R), law (6,), plans (S, 3) float64)`` (:meth:`uas_sep_env.sensing_filter.SensingPlan.kernel_filters`)."""
+R), law (6,), plans (S, 3) float64)`` (:meth:`uas_sep_env.simulator.sensing_filter.SensingPlan.kernel_filters`)."""
 
 
 def _grown(values, used, capacity):  # pragma: no cover - compiled by numba
@@ -103,7 +103,7 @@ def _degraded_own(rx, ry, sx, sy, own, goal, ci, si, signed_dv, dp, direction,
 def _owner_worst_case(observation, intruder_ids, r, i, kept, cos_h, sin_h, half, dv, alpha, one, d_safe_sq, inf,
                       work):  # pragma: no cover - compiled by numba
     """Owner ``i``'s paper worst case over its ``kept`` slots, with the post-hoc kernels'
-    per-pair arithmetic (:func:`~uas_sep_env.worst_case_kernel.pair_worst_case`): each pair's
+    per-pair arithmetic (:func:`~uas_sep_env.simulator.worst_case_kernel.pair_worst_case`): each pair's
     worst ``(p_i - p_j, v_j, v_i)`` into ``work[:, u]``; returns the own speed of the first
     least barrier (the observed one where a barrier is NaN) and whether it was taken."""
     own = observation[r, i, 0]
@@ -203,7 +203,7 @@ def _plan_slack(plan_pairs, rows, settings, slack):  # pragma: no cover - compil
 
 def _filter_row(observation, intruder_ids, r, flying, kept_of, m, cos_h, sin_h, filters, f, d_safe_sq,
                 one, inf, work, slack_out, least_out, plan_pairs, cursor):  # pragma: no cover - compiled by numba
-    """Safety filter ``f`` of a sensing pass's chain (:mod:`uas_sep_env.sensing_filter`,
+    """Safety filter ``f`` of a sensing pass's chain (:mod:`uas_sep_env.simulator.sensing_filter`,
     :class:`PassFilters`) on batch row ``r``, whose ``m`` flying aircraft ``flying[:m]`` were
     just written (``kept_of[i]`` intruders kept by owner ``i``; one call per row, as a call
     per owner costs more than its math), while the row is still in cache: per owner, the
@@ -676,7 +676,7 @@ def sense_rows(position: np.ndarray, active: np.ndarray, speed: np.ndarray, head
         intruder_ids: ``(R, N, k)`` int64 ``-1``, filled in place with the flight slot in
             each intruder slot; an empty array asks the kernel to allocate the table.
         threat: Write the rows under a threat model instead of the truth
-            (:class:`uas_sep_env.sensing_threat.SensingThreat`), a :data:`KernelThreat` in
+            (:class:`uas_sep_env.simulator.sensing_threat.SensingThreat`), a :data:`KernelThreat` in
             ``position``'s dtype. ``mode`` 1, the adversarial model: ``rates`` ``(3, R)``
             per batch row ``(2 d R kappa_p, d R kappa_v, R kappa_p)``; 2, R-contamination:
             ``rates[0]`` holds ``R`` and each observation row is hit with probability ``R``
@@ -689,7 +689,7 @@ def sense_rows(position: np.ndarray, active: np.ndarray, speed: np.ndarray, head
             pass would gather them (:func:`_kept_columns`), for the hand-off to it, written
             into this 1-D array of ``position``'s dtype (at least ``9 R N k`` elements).
         filters: After the threat (if any), a chain of safety filters on each owner's row as
-            written so far (:mod:`uas_sep_env.sensing_filter`): ``kind`` 1, the observation
+            written so far (:mod:`uas_sep_env.simulator.sensing_filter`): ``kind`` 1, the observation
             filter (``o*`` written into the row), 2, the CBF assessment (slack and least
             barrier returned), 3, the predictive filter's (slack returned; its least barrier
             ``+inf``): each kept pair's worst case kept as the row is written, the plans
@@ -700,7 +700,7 @@ def sense_rows(position: np.ndarray, active: np.ndarray, speed: np.ndarray, head
             and sines in ``threat`` (mode 0 for the truth).
         assessed: With ``filters``, the ``(S, R N, 3)`` and ``(S, R N)`` arrays to write the
             assessments into (default new ones).
-        aircraft: Per-aircraft errors (:class:`~uas_sep_env.aircraft_kernel.AircraftErrors`,
+        aircraft: Per-aircraft errors (:class:`~uas_sep_env.simulator.aircraft_kernel.AircraftErrors`,
             ``(R, N, ...)`` arrays in ``position``'s dtype) the rows are written under, with
             the truth's ``threat`` (mode 0): every observer's slot for ``j`` shows ``rel~ +
             (e_j - e_i)`` and ``j``'s shown velocity, ``j``'s own row that velocity; the
@@ -709,9 +709,9 @@ def sense_rows(position: np.ndarray, active: np.ndarray, speed: np.ndarray, head
     Returns:
         ``(row, own_slot, intruder_slot, separation_sq_m2, rank)``, ``(Q,)`` arrays of every
         in-range ordered pair sorted by row, owner slot and separation (nearest first), as
-        :func:`uas_sep_env.sensing.in_range_pairs` returns them; then ``(row, own_slot,
+        :func:`uas_sep_env.simulator.sensing.in_range_pairs` returns them; then ``(row, own_slot,
         rank, row * N + own_slot)`` of the kept pairs (``rank < k``), as
-        :func:`uas_sep_env.sensing.kept_pairs` (and their flat observation row); then the
+        :func:`uas_sep_env.simulator.sensing.kept_pairs` (and their flat observation row); then the
         ``(R, N)`` nearest in-range squared separation (m^2, ``inf`` if none; the caller
         takes the square root with torch, whose CPU sqrt is not always correctly rounded, so
         both paths round alike), the ``(R, N, k)`` intruder ids and, with ``record``,

@@ -20,7 +20,7 @@ import torch
 from uas_sep_env.constants import CRUISE_SPEED_MPS, NMAC_DISTANCE_M
 from uas_sep_env.cost import NMACCost
 from uas_sep_env.reward import SeparationReward
-from uas_sep_env.sensing_kernel import AVAILABLE, numba
+from uas_sep_env.simulator.sensing_kernel import AVAILABLE, numba
 
 __all__ = ["OutcomeCoefficients", "coefficients", "reward_and_cost"]
 

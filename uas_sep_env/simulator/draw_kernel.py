@@ -1,7 +1,7 @@
 """The SplitMix64 draws of the random threat models, as scalar compiled functions (numba).
 
 One definition of each draw, shared by the fused sensing pass
-(:mod:`uas_sep_env.sensing_kernel`) and the post-hoc pair kernels
+(:mod:`uas_sep_env.simulator.sensing_kernel`) and the post-hoc pair kernels
 (:mod:`uas_sep_env.filters.pair_kernel`); :mod:`uas_sep_env.rng` and
 :mod:`uas_sep_env.filters.degradation` are the torch reference they equal. A leaf module
 (numpy and numba only).
@@ -25,7 +25,7 @@ AVAILABLE = numba is not None
 def mix64(x):  # pragma: no cover - compiled by numba
     """SplitMix64 finaliser on uint64 (wrapping; ``>>`` is logical on unsigned words), as
     :func:`uas_sep_env.rng.mix64`. Shared by
-    :mod:`uas_sep_env.sensing_kernel` and :mod:`uas_sep_env.filters.pair_kernel` (a fixed
+    :mod:`uas_sep_env.simulator.sensing_kernel` and :mod:`uas_sep_env.filters.pair_kernel` (a fixed
     function: numba's cache of a caller in another file would not see it change)."""
     x = (x ^ (x >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
     x = (x ^ (x >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)

@@ -1,7 +1,7 @@
 """The motion half of a simulator step fused into one CPU pass (numba).
 
-:func:`advance_rows` does what :meth:`uas_sep_env.core.BatchedAirspace.step` does with ~60
-torch operators before sensing: the speed law (:func:`uas_sep_env.dynamics.next_speed`),
+:func:`advance_rows` does what :meth:`uas_sep_env.simulator.core.BatchedAirspace.step` does with ~60
+torch operators before sensing: the speed law (:func:`uas_sep_env.simulator.dynamics.next_speed`),
 the along-track move, arrivals (with the flight time interpolated inside the step), spawns
 due by the new time, and the position and heading on the route polyline
 (:func:`uas_sep_env.routes.position_and_heading`). It rounds exactly as those functions do
@@ -22,7 +22,7 @@ import functools
 import numpy as np
 
 from uas_sep_env.constants import CRUISE_SPEED_MPS, MAX_SPEED_MPS, MIN_SPEED_MPS, SPEED_STEP_MPS, STEP_S
-from uas_sep_env.sensing_kernel import AVAILABLE, numba
+from uas_sep_env.simulator.sensing_kernel import AVAILABLE, numba
 
 __all__ = ["advance_rows"]
 

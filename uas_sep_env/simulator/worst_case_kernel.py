@@ -2,7 +2,7 @@
 one place for both callers: the scalar functions of one pair (:func:`pair_worst_case`,
 :func:`barrier_at`, :func:`pair_slack`, inlined) serve the post-hoc pair kernels
 (:mod:`uas_sep_env.filters.pair_kernel`, through the array loops below over a call's ``Q``
-gathered pairs) and the sensing pass's filters (:mod:`uas_sep_env.sensing_kernel`, over each
+gathered pairs) and the sensing pass's filters (:mod:`uas_sep_env.simulator.sensing_kernel`, over each
 owner's kept pairs while the row is in cache).
 
 The array loops take pairs as contiguous per-pair arrays and a ``row`` index per pair (the

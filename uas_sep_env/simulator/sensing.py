@@ -400,7 +400,7 @@ def sense_arrays(layout: ObservationLayout, position_m: np.ndarray, active: np.n
         assessed = (storage[:count * cells * 3].view(count, cells, 3), storage[count * cells * 3:].view(count, cells))
     out = sensing_kernel.sense_rows(position_m, active, speed, heading, to_goal, previous_action,
                                     float(layout.sensing_range_m), k, rows_out,
-                                    _NO_IDS if ids is None else ids.numpy(), threat, None, filters,
+                                    _NO_IDS if ids is None else ids.numpy(), threat, filters,
                                     None if assessed is None else (assessed[0].numpy(), assessed[1].numpy()),
                                     aircraft)
     nearest = torch.from_numpy(out[9]).sqrt_()  # torch's sqrt, as the torch path takes it

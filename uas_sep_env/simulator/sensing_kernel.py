@@ -475,8 +475,8 @@ def _sense_owner(observation, intruder_ids, traffic, threat, aircraft, r, i, kep
         observation[r, i, 2] = observation[r, i, 2] + own_draw[3] * threat.rates[0, r]
 
 
-def _sense_rows(traffic, range_m, range_sq, one, k, observation, intruder_ids, threat, aircraft, d_safe_sq, record,
-                store, filters, slack_out, least_out):  # pragma: no cover - compiled by numba
+def _sense_rows(traffic, range_m, range_sq, one, k, observation, intruder_ids, threat, aircraft, d_safe_sq,
+                filters, slack_out, least_out):  # pragma: no cover - compiled by numba
     """The fused pass (:func:`sense_rows`): per batch row, the own block, the in-range pairs,
     each owner's ``k`` nearest under the threat, then the chain of safety filters."""
     rows, n = traffic.active.shape
@@ -541,34 +541,7 @@ def _sense_rows(traffic, range_m, range_sq, one, k, observation, intruder_ids, t
     for f in range(filters.kind.shape[0]):  # the predictive filters' plans, over all kept pairs at once
         if filters.kind[f] == 3:
             _plan_slack(plan_pairs[f], kept[3], filters.plans[f], slack_out[f])
-    columns, directions = _kept_columns(observation, kept, intruder_ids, threat.cos_h, threat.sin_h,
-                                        q_kept if record else 0, store)
-    return pairs, pair_sq[:q].copy(), kept, nearest_sq_m2, intruder_ids, columns, directions
-
-
-def _kept_columns(observation, kept, intruder_ids, cos_h, sin_h, q, store):  # pragma: no cover - numba
-    """The first ``q`` kept pairs' columns as the fused pair kernels gather them
-    (``pair_kernel.gather_pairs``: ``-rel_east, -rel_north, speed, own speed, distance to
-    goal`` of the rows just written) and their headings' cosines and sines (own, intruder),
-    from the per-aircraft ones: what a stage after this sensing pass would otherwise gather.
-    Written as contiguous ``(5, q)`` and ``(4, q)`` blocks at the start of ``store`` (at least
-    ``9 q`` elements; recycled storage, so no page is touched for the first time)."""
-    columns = store[:5 * q].reshape((5, q))
-    directions = store[5 * q:9 * q].reshape((4, q))
-    for p in range(q):
-        r, i, u = kept[0, p], kept[1, p], kept[2, p]
-        j = intruder_ids[r, i, u]
-        base = 4 + u * 5
-        columns[0, p] = -observation[r, i, base]
-        columns[1, p] = -observation[r, i, base + 1]
-        columns[2, p] = observation[r, i, base + 2]
-        columns[3, p] = observation[r, i, 0]
-        columns[4, p] = observation[r, i, 2]
-        directions[0, p] = cos_h[r, i]
-        directions[1, p] = sin_h[r, i]
-        directions[2, p] = cos_h[r, j]
-        directions[3, p] = sin_h[r, j]
-    return columns, directions
+    return pairs, pair_sq[:q].copy(), kept, nearest_sq_m2, intruder_ids
 
 
 @functools.lru_cache(maxsize=4)
@@ -580,7 +553,7 @@ def _no_threat(dtype: np.dtype) -> KernelThreat:
 
 def truth_threat(cos_h: np.ndarray, sin_h: np.ndarray) -> KernelThreat:
     """The ``threat`` argument of a pass that writes the truth but carries the headings'
-    cosines and sines ``(R, N)`` (for ``filters`` or ``record``)."""
+    cosines and sines ``(R, N)`` (for ``filters``)."""
     return (*_no_threat(cos_h.dtype)[:5], cos_h, sin_h, True)
 
 
@@ -603,7 +576,6 @@ if AVAILABLE:
     _keep_plan_pairs = numba.njit(cache=True, nogil=True, boundscheck=False, inline="always")(_keep_plan_pairs)
     _plan_slack = numba.njit(cache=True, nogil=True)(_plan_slack)
     _sign = numba.njit(cache=True, nogil=True)(_sign)
-    _kept_columns = numba.njit(cache=True, nogil=True, boundscheck=False)(_kept_columns)
     _degraded_slot = numba.njit(cache=True, nogil=True)(_degraded_slot)
     _degraded_own = numba.njit(cache=True, nogil=True)(_degraded_own)
     _owner_worst_case = numba.njit(cache=True, nogil=True, boundscheck=False, inline="always")(_owner_worst_case)
@@ -657,7 +629,7 @@ def _assessment_arrays(assessed: tuple[np.ndarray, np.ndarray] | None, num_filte
 def sense_rows(position: np.ndarray, active: np.ndarray, speed: np.ndarray, heading: np.ndarray,
                to_goal: np.ndarray, previous_action: np.ndarray, range_m: float, k: int,
                observation: np.ndarray, intruder_ids: np.ndarray,
-               threat: KernelThreat | None = None, record: np.ndarray | None = None,
+               threat: KernelThreat | None = None,
                filters: KernelFilters | None = None,
                assessed: tuple[np.ndarray, np.ndarray] | None = None,
                aircraft: AircraftErrors | None = None) -> tuple[Any, ...]:
@@ -685,9 +657,6 @@ def sense_rows(position: np.ndarray, active: np.ndarray, speed: np.ndarray, head
             and sines taken by torch (as the post-hoc stage takes them); 3, the uniform model:
             ``rates`` ``(2, R)`` ``(R kappa_p, R kappa_v)`` scale :func:`uniform_draw` noise.
             Everything else (pairs, ids, separations) is the truth's.
-        record: With ``threat``, also return the kept pairs' columns as a stage after this
-            pass would gather them (:func:`_kept_columns`), for the hand-off to it, written
-            into this 1-D array of ``position``'s dtype (at least ``9 R N k`` elements).
         filters: After the threat (if any), a chain of safety filters on each owner's row as
             written so far (:mod:`uas_sep_env.simulator.sensing_filter`): ``kind`` 1, the observation
             filter (``o*`` written into the row), 2, the CBF assessment (slack and least
@@ -714,8 +683,7 @@ def sense_rows(position: np.ndarray, active: np.ndarray, speed: np.ndarray, head
         :func:`uas_sep_env.simulator.sensing.kept_pairs` (and their flat observation row); then the
         ``(R, N)`` nearest in-range squared separation (m^2, ``inf`` if none; the caller
         takes the square root with torch, whose CPU sqrt is not always correctly rounded, so
-        both paths round alike), the ``(R, N, k)`` intruder ids and, with ``record``,
-        ``(columns (5, Q_k), directions (4, Q_k))`` (else ``None``); then, with ``filters``,
+        both paths round alike) and the ``(R, N, k)`` intruder ids; then, with ``filters``,
         ``(slack (S, R N, 3), least barrier (S, R N))`` of each filter (``+inf`` where no
         intruder is kept; an observation filter's entries are left undefined), else ``None``.
     """
@@ -724,11 +692,8 @@ def sense_rows(position: np.ndarray, active: np.ndarray, speed: np.ndarray, head
     dtype = position.dtype.type
     aircraft = _checked_aircraft(aircraft, active.shape, position.dtype, threat)
     mode, rates, draw_base, kappa, alpha, cos_h, sin_h, hide = _no_threat(position.dtype) if threat is None else threat
-    recording = record is not None and threat is not None
-    if recording and record.shape[0] < 9 * active.size * k:
-        raise ValueError(f"record needs {9 * active.size * k} elements, got {record.shape[0]}")
-    if (recording or filters is not None) and cos_h.shape != active.shape:
-        raise ValueError("recording the pairs or filtering needs the headings' cosines and sines")
+    if filters is not None and cos_h.shape != active.shape:
+        raise ValueError("filtering needs the headings' cosines and sines")
     kind, filter_rates, law, plans = _no_filters(position.dtype) if filters is None else filters
     num_filters, numel = kind.shape[0], active.size
     if filters is not None and (filter_rates.shape != (num_filters, 7, active.shape[0]) or law.shape != (6,)
@@ -739,13 +704,10 @@ def sense_rows(position: np.ndarray, active: np.ndarray, speed: np.ndarray, head
     bits = 53 if position.dtype == np.float64 else 24
     prepared = PassThreat(mode, rates, draw_base.view(np.uint64), bits, 2.0 ** -bits, dtype(kappa[0]), dtype(kappa[1]),
                           alpha, cos_h, sin_h, dtype(1.0 if hide else 0.0), dtype(1.0 if hide else -1.0))
-    pair_ints, pair_sq, kept, nearest_sq, ids, columns, directions = _compiled(
+    pair_ints, pair_sq, kept, nearest_sq, ids = _compiled(
         Traffic(position, active, speed, heading, to_goal, previous_action),
         *_range_constants(float(range_m), position.dtype), k, observation, intruder_ids, prepared, aircraft,
-        dtype(NMAC_DISTANCE_M**2), recording,
-        record if recording else _no_threat(position.dtype)[4],  # an empty array of the dtype
-        PassFilters(kind, filter_rates, law, plans), slack, least)
+        dtype(NMAC_DISTANCE_M**2), PassFilters(kind, filter_rates, law, plans), slack, least)
     row, own, intruder, rank = pair_ints
-    recorded = (columns, directions) if recording else None
     assessed = None if filters is None else (slack, least)
-    return (row, own, intruder, pair_sq, rank, *kept, nearest_sq, ids, recorded, assessed)
+    return (row, own, intruder, pair_sq, rank, *kept, nearest_sq, ids, assessed)

@@ -234,6 +234,33 @@ def test_gauss_markov_is_correlated_over_tau_and_stronger_in_zones() -> None:
     assert stage.state is not None
 
 
+def test_gauss_markov_accuracy_follows_R_and_the_zones() -> None:
+    """The broadcast accuracy is min(2 R sigma (1 + zone_gain I), R kappa_p) at every step:
+    without zones it is kept between steps and computed again when a (B,) intensity is edited
+    in place; a handed-out accuracy written into does not change the next step's."""
+    R = torch.tensor([0.2, 0.8])
+    driver = Driver(make_threat("gauss_markov", R, sigma_m=40.0, bounds=BOUNDS))
+    stage = driver.stage
+
+    def expected() -> torch.Tensor:
+        return torch.minimum(2.0 * 40.0 * stage.R, 60.0 * stage.R).view(-1, 1).expand(2, driver.airspace.n_flights)
+
+    first = stage.broadcast(driver.ctx)["accuracy_m"]
+    assert torch.equal(first, expected().to(first.dtype))
+    first.fill_(-1.0)  # the caller's copy
+    driver.step()
+    assert torch.equal(stage.broadcast(driver.ctx)["accuracy_m"], expected().to(first.dtype))
+    stage.R[0] = 0.5  # edited in place
+    driver.step()
+    assert torch.equal(stage.broadcast(driver.ctx)["accuracy_m"], expected().to(first.dtype))
+    zoned = Driver(make_threat("gauss_markov", 0.6, bounds=BOUNDS), scenario=ZONED)
+    for _ in range(30):
+        zoned.step()
+    intensity = zoned.ctx.zones.intensity(zoned.airspace.position_m.to(torch.float32))
+    sigma = 0.6 * 30.0 * (1.0 + intensity)
+    assert torch.equal(zoned.stage.broadcast(zoned.ctx)["accuracy_m"], torch.minimum(2.0 * sigma, 0.6 * 60.0 + 0.0 * sigma))
+
+
 def test_dropout_publishes_the_fix_age_and_zones_trigger_outages() -> None:
     stage = make_threat("dropout", 1.0, rate_per_s=0.0, zone_rate_per_s=1.0, outage_s=10.0)
     driver = Driver(stage, rows=2, seed=8, scenario=ZONED)

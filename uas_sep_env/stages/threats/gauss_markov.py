@@ -165,9 +165,23 @@ class GaussMarkovBias(AircraftErrorStage):
         return phi, gain
 
     def broadcast(self, ctx: StageContext) -> dict[str, torch.Tensor]:
+        if self.zone_gain > 0 and ctx.zones is not None:  # sigma follows each aircraft's zone
+            return {"accuracy_m": self._accuracy(ctx)}
+        # Without zones the accuracy is each row's constant: computed again only when the
+        # batch, the dtype or R changes (a (B,) tensor edited in place bumps its version).
+        R = self.R
+        key = (ctx.batch, ctx.num_aircraft, ctx.observation.dtype, ctx.device,
+               (id(R), R._version) if isinstance(R, torch.Tensor) else R)
+        kept = self.__dict__.get("_constant_accuracy")
+        if kept is None or kept[0] != key:
+            kept = self._constant_accuracy = (key, self._accuracy(ctx))
+        return {"accuracy_m": kept[1].clone()}
+
+    def _accuracy(self, ctx: StageContext) -> torch.Tensor:
+        """``(B, N)`` ``min(2 sigma_t, R kappa_p)`` (m) of every aircraft now."""
         bound = row_value(self.R, ctx) * self.bounds.kappa_pos_m
         sigma = self._sigma(ctx)[..., 0]
-        return {"accuracy_m": torch.minimum(2.0 * sigma, bound + 0.0 * sigma)}
+        return torch.minimum(2.0 * sigma, bound + 0.0 * sigma)
 
     def errors(self, ctx: StageContext) -> dict[str, torch.Tensor]:
         assert self.state is not None

@@ -253,12 +253,20 @@ def test_gauss_markov_accuracy_follows_R_and_the_zones() -> None:
     stage.R[0] = 0.5  # edited in place
     driver.step()
     assert torch.equal(stage.broadcast(driver.ctx)["accuracy_m"], expected().to(first.dtype))
+    stage.R = torch.tensor([0.3, 0.6])  # replaced by a new tensor
+    driver.step()
+    assert torch.equal(stage.broadcast(driver.ctx)["accuracy_m"], expected().to(first.dtype))
+    stage.sigma_m = 10.0  # sigma reassigned: 2 R sigma is now below the bound R kappa_p
+    driver.step()
+    assert torch.equal(stage.broadcast(driver.ctx)["accuracy_m"],
+                       (20.0 * stage.R).view(-1, 1).expand(2, driver.airspace.n_flights).to(first.dtype))
     zoned = Driver(make_threat("gauss_markov", 0.6, bounds=BOUNDS), scenario=ZONED)
     for _ in range(30):
         zoned.step()
     intensity = zoned.ctx.zones.intensity(zoned.airspace.position_m.to(torch.float32))
     sigma = 0.6 * 30.0 * (1.0 + intensity)
-    assert torch.equal(zoned.stage.broadcast(zoned.ctx)["accuracy_m"], torch.minimum(2.0 * sigma, 0.6 * 60.0 + 0.0 * sigma))
+    expected_zoned = torch.minimum(2.0 * sigma, 0.6 * 60.0 + 0.0 * sigma)
+    assert torch.equal(zoned.stage.broadcast(zoned.ctx)["accuracy_m"], expected_zoned)
 
 
 def test_dropout_publishes_the_fix_age_and_zones_trigger_outages() -> None:

@@ -1,4 +1,5 @@
-"""A stage's sensing form (threat or filter), rebuilt only when one of its parameters changed."""
+"""A stage's sensing form (threat or filter), or another value derived from its parameters,
+rebuilt only when one of them changed."""
 
 from __future__ import annotations
 

@@ -12,6 +12,7 @@ from uas_sep_env.layout import ObservationLayout
 from uas_sep_env.rng import box_muller_of
 from uas_sep_env.simulator import aircraft_kernel
 
+from .._sensing_cache import cached_form
 from ..base import Margins
 from ..context import StageContext
 from ..registry import register_stage
@@ -168,14 +169,12 @@ class GaussMarkovBias(AircraftErrorStage):
         if self.zone_gain > 0 and ctx.zones is not None:  # sigma follows each aircraft's zone
             return {"accuracy_m": self._accuracy(ctx)}
         # Without zones the accuracy is each row's constant: computed again only when the
-        # batch, the dtype or R changes (a (B,) tensor edited in place bumps its version).
-        R = self.R
-        key = (ctx.batch, ctx.num_aircraft, ctx.observation.dtype, ctx.device,
-               (id(R), R._version) if isinstance(R, torch.Tensor) else R)
-        kept = self.__dict__.get("_constant_accuracy")
-        if kept is None or kept[0] != key:
-            kept = self._constant_accuracy = (key, self._accuracy(ctx))
-        return {"accuracy_m": kept[1].clone()}
+        # batch, the dtype, R (a (B,) tensor edited in place included), sigma_m or the bounds
+        # change; None (a gradient, or off the CPU): computed every step.
+        kept = cached_form(self, "_constant_accuracy", (self.R,), (self.sigma_m, self.bounds, ctx.num_aircraft,
+                                                                     ctx.device), ctx.batch,
+                           ctx.observation.dtype, lambda: self._accuracy(ctx))
+        return {"accuracy_m": self._accuracy(ctx) if kept is None else kept.clone()}
 
     def _accuracy(self, ctx: StageContext) -> torch.Tensor:
         """``(B, N)`` ``min(2 sigma_t, R kappa_p)`` (m) of every aircraft now."""

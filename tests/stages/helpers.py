@@ -40,6 +40,10 @@ def stage_of(kind: str, vector: bool) -> Any:
         "cbf": lambda: make_filter("action", R_max=torch.tensor([0.2, 0.6, 1.0, 0.4]) if vector else 0.6, gamma=0.3),
         "exact": lambda: make_filter("observation", R_max=0.4, solver="exact"),
         "predictive": lambda: make_filter("predictive", R_max=0.5),
+        "certified": lambda: make_filter("certified", R_max=torch.tensor([0.4, 1.0, 0.0, 0.7]) if vector else 0.8,
+                                         horizon_s=20),
+        "certified_one_change": lambda: make_filter("certified", R_max=0.5, intruder_model="one_change",
+                                                    fallback="least_violating", separation_m=150.0),
     }
     return stages[kind]()
 

@@ -34,7 +34,7 @@ MODES = ("given", "handed", "post_hoc")
 def _record(out: list[np.ndarray], info: dict[str, Any]) -> None:
     for key in sorted(info):
         value = info[key]
-        if key.startswith(("cbf", "_cbf", "predictive", "_predictive", "remote_id")):
+        if key.startswith(("cbf", "_cbf", "predictive", "_predictive", "certified", "_certified", "remote_id")):
             values = value if isinstance(value, dict) else {"": value}
             out.extend(np.asarray(values[name]).copy() for name in sorted(values))
 
@@ -111,7 +111,8 @@ def _single_run(kinds: tuple[str, ...], mode: str, episodes: int = 2) -> list[np
 
 CHAINS = [("adversarial", "cbf", "observation"), ("observation", "cbf"), ("cbf", "exact"),
           ("gauss_markov", "cbf", "weighted"), ("dropout", "observation", "cbf"),
-          ("contamination", "cbf", "observation"), ("uniform", "observation", "cbf"), ("adversarial", "predictive")]
+          ("contamination", "cbf", "observation"), ("uniform", "observation", "cbf"), ("adversarial", "predictive"),
+          ("adversarial", "observation", "certified"), ("certified_one_change", "cbf")]
 
 
 @pytest.mark.parametrize("after_pass", [False, True], ids=["in-pass", "after-pass"])
@@ -128,7 +129,7 @@ def test_vector_env_stacks_agree(monkeypatch: pytest.MonkeyPatch, kinds: tuple[s
     assert not all(np.array_equal(a, b) for a, b in zip(runs["given"], bare, strict=False))  # the stages did act
 
 
-@pytest.mark.parametrize("kinds", CHAINS[:4] + CHAINS[-1:])
+@pytest.mark.parametrize("kinds", CHAINS[:4] + CHAINS[-3:])
 def test_single_env_stacks_agree(kinds: tuple[str, ...]) -> None:
     runs = {mode: _single_run(kinds, mode) for mode in MODES}
     assert_same(runs["given"], runs["handed"])

@@ -15,7 +15,9 @@ from tests.conftest import QUICK
 from tests.stages.helpers import random_traffic
 from uas_sep_env.bounds import GNSSBounds
 from uas_sep_env.filters.cbf import cbf_assessment
+from uas_sep_env.filters.certified import certified_assessment
 from uas_sep_env.filters.degradation import adversarial_observation
+from uas_sep_env.filters.pairs import read_pairs
 from uas_sep_env.filters.predictive import predictive_assessment
 from uas_sep_env.filters.worst_case import worst_case_observation
 from uas_sep_env.layout import ObservationLayout
@@ -26,6 +28,7 @@ from uas_sep_env.simulator.sensing_filter import SensingFilter, SensingPlan
 from uas_sep_env.simulator.sensing_threat import HeadingDirections
 from uas_sep_env.stages import _forms
 from uas_sep_env.stages.safety.cbf import CBFSafetyFilter
+from uas_sep_env.stages.safety.certified import CertifiedSafetyFilter
 from uas_sep_env.stages.safety.observation import WorstCaseObservationFilter
 from uas_sep_env.stages.safety.predictive import PredictiveSafetyFilter, RightOfWayPredictiveFilter
 from uas_sep_env.stages.threats.adversarial import AdversarialDegradation
@@ -127,6 +130,69 @@ def test_sensing_pass_predictive_filters_as_the_post_hoc_stage(dtype: torch.dtyp
         assert finite.sum() > 30 and np.array_equal(finite, np.isfinite(reference.numpy()))
         assert np.allclose(got[finite], reference.numpy()[finite], atol=0.05, rtol=0)
     assert np.isinf(np.asarray(slack[0])[~active.reshape(-1).numpy()]).all()
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("with_threat", [True, False])
+def test_sensing_pass_certified_filters_as_the_post_hoc_stage(dtype: torch.dtype, with_threat: bool) -> None:
+    """Threat (or the truth), certified filter (a bound per batch row), observation filter,
+    certified filter again (one action of intruder change, another horizon and separation):
+    each certified slack the pass leaves equals the post-hoc assessment of the rows it saw,
+    bit for bit (the same pairs, error radii and plan kernel)."""
+    position, active, own = random_traffic(dtype, seed=14, slowest_mps=7.0)
+    b = position.shape[0]
+    layout = ObservationLayout(sensing_range_m=2500.0)
+    threat_stage = AdversarialDegradation(R=torch.tensor([0.0, 0.3, 0.75, 1.0, 0.5]))
+    first = CertifiedSafetyFilter(R_max=torch.tensor([0.2, 0.5, 1.0 / 3.0, 1.0, 0.0]))
+    observation_filter = WorstCaseObservationFilter(R_max=0.6, alpha_s=4.0)
+    second = CertifiedSafetyFilter(R_max=0.3, horizon_s=12, separation_m=150.0, intruder_model="one_change",
+                                   fallback="least_violating")
+    forms = tuple(s.sensing_filter(b, dtype) for s in (first, observation_filter, second))
+    assert [f.kind for f in forms] == ["certified", "observation", "certified"]
+    threat = threat_stage.sensing_threat(b, dtype) if with_threat else None
+    cos, sin = HeadingDirections().of(own[1].numpy(), whole_batch=False)
+    if threat is not None:
+        kernel_threat = (*threat.kernel_arguments(None, lambda salt: pytest.fail("no draws")), cos, sin, True)
+    else:
+        kernel_threat = sensing_kernel.truth_threat(cos, sin)
+    sensed = sense(layout, position, active, own, "fused", threat=kernel_threat,
+                   filters=SensingPlan(threat, forms).kernel_filters(None))
+    truth = sense(layout, position, active, own, "fused")
+    slack, least = sensed.assessed
+    rows = truth.observation.clone()
+    if with_threat:
+        rows = adversarial_observation(layout, rows, threat_stage.R)
+    settings = [(first, rows)]
+    rows = worst_case_observation(layout, rows, observation_filter.R_max, alpha_s=4.0)
+    settings.append((second, rows))
+    assert torch.equal(sensed.observation, rows)
+    for position_in_plan, (stage, seen) in zip((0, 2), settings, strict=True):
+        pairs = read_pairs(layout, seen)
+        result = certified_assessment(pairs, stage.R_max, horizon_s=stage.horizon_s, bounds=stage.bounds,
+                                      d_safe_m=stage.separation_m, intruder_model=stage.intruder_model)
+        expected = pairs.dense_rows(result.slack.to(dtype)).reshape(-1, 3)
+        got = np.asarray(slack[position_in_plan])
+        assert np.array_equal(got.view(np.uint8), expected.numpy().view(np.uint8))
+        assert np.isinf(np.asarray(least[position_in_plan])).all()
+        assert (got < 0).any() and (np.isfinite(got) & (got >= 0)).any()  # both outcomes occur
+    assert np.isinf(np.asarray(slack[0])[~active.reshape(-1).numpy()]).all()
+
+
+def test_a_certified_form_only_where_the_pass_covers_it() -> None:
+    """One bound per batch row and no predictive recovery: the form; otherwise the stage runs
+    after the step. The form follows a reassigned setting (the cache key holds them)."""
+    assert CertifiedSafetyFilter(0.5).sensing_filter(4, torch.float32).kind == "certified"
+    assert CertifiedSafetyFilter(0.5, fallback="predictive").sensing_filter(4, torch.float32) is None
+    assert CertifiedSafetyFilter(0.5, aircraft_bounds="accuracy").sensing_filter(4, torch.float32) is None
+    stage = CertifiedSafetyFilter(0.5)
+    form = stage.sensing_filter(4, torch.float32)
+    assert form is stage.sensing_filter(4, torch.float32)
+    stage.horizon_s = 9
+    assert stage.sensing_filter(4, torch.float32).plans.horizon_s == 9
+    with pytest.raises(ValueError, match="certificate"):
+        SensingFilter("certified", form.rates, stage)
+    with pytest.raises(ValueError, match="kappa_pos_m"):
+        dataclasses.replace(form.plans, kappa_pos_m=-1.0)
 
 
 def test_filter_forms_validate_and_match() -> None:

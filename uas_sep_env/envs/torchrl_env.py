@@ -51,14 +51,16 @@ def _stage_specs(plan: StagePlan, b: int, n: int, dev: torch.device) -> dict[str
     return specs
 
 
-def _stage_entries(plan: StagePlan, result: StepResult, stepped: bool, shape: tuple[int, int]) -> dict[str, Any]:
+def _stage_entries(plan: StagePlan, result: StepResult, stepped: bool, shape: tuple[int, int],
+                   device: torch.device | None) -> dict[str, Any]:
     """``("agents", "info")`` entries of ``plan`` for ``result``: Remote ID quantities, each
     action filter's assessment of the new observation and its decision of this step
-    (``stepped``; a reset holds: hold, not overridden, feasible)."""
+    (``stepped``; a reset holds: hold, not overridden, feasible), as tensordicts on the env's
+    ``device`` (one without a device would be moved there, at a cost, when nested)."""
     entries: dict[str, Any] = {}
     if result.remote_id:
         entries["remote_id"] = TensorDict({k: v.reshape(*shape, 1) for k, v in result.remote_id.items()},
-                                          batch_size=shape)
+                                          batch_size=shape, device=device)
     for key, assessment in plan.assessments().items():
         group = {"slack": assessment.slack.reshape(*shape, 3),
                  **{k: v.reshape(*shape, 1) for k, v in assessment.extras.items()}}
@@ -71,7 +73,7 @@ def _stage_entries(plan: StagePlan, result: StepResult, stepped: bool, shape: tu
             hold = torch.ones(shape, dtype=torch.long, device=device)
             no = torch.zeros((*shape, 1), dtype=torch.bool, device=device)
             group.update(nominal_action=hold, filtered_action=hold.clone(), overridden=no, infeasible=no.clone())
-        entries[key] = TensorDict(group, batch_size=shape)
+        entries[key] = TensorDict(group, batch_size=shape, device=device)
     return entries
 
 
@@ -253,7 +255,7 @@ class UASSepTorchEnv(EnvBase):
         }
         plan = self.airspace.stages
         if plan is not None:
-            info.update(_stage_entries(plan, result, with_reward, (b, n)))
+            info.update(_stage_entries(plan, result, with_reward, (b, n), self.device))
         observation = result.observation
         if plan is not None and plan.keeps_output:
             # The stages' own output, which they keep for a partial reset: transforms above

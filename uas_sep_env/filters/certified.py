@@ -48,7 +48,7 @@ from .pairs import PairList
 from .params import Parameter
 from .predictive import plan_pairs, speed_law
 
-__all__ = ["INTRUDER_MODELS", "CertifiedAssessment", "plan_errors", "certified_assessment"]
+__all__ = ["INTRUDER_MODELS", "CertifiedAssessment", "speed_error_rate", "plan_errors", "certified_assessment"]
 
 INTRUDER_MODELS: tuple[str, ...] = ("constant_velocity", "one_change")
 """Intruder motion the certificate assumes over the horizon: ``"constant_velocity"`` (the
@@ -70,7 +70,7 @@ class CertifiedAssessment(NamedTuple):
     backup: torch.Tensor
 
 
-def _rates(pairs: PairList, R_max: Parameter, values: torch.Tensor | None, per_row: bool) -> float | torch.Tensor:
+def _rates(pairs: PairList, R_max: Parameter, values: torch.Tensor | None, per_row: bool) -> float | np.ndarray:
     """``(Q,)`` float64 bound rate of the observer (``per_row``) or of the intruder of each pair,
     or one number when it is the same for every pair (``R_max`` a number or a 0-d tensor, no
     per-aircraft bounds); either way rounded to the rows' dtype first."""
@@ -79,17 +79,28 @@ def _rates(pairs: PairList, R_max: Parameter, values: torch.Tensor | None, per_r
         rate = pairs.pair_parameter(R_max, "R_max")
         if not isinstance(rate, torch.Tensor) or rate.ndim == 0:
             return float(torch.as_tensor(rate, dtype=like.dtype))
-        return rate.to(like.dtype).to(torch.float64)
+        return _float64(rate.to(like.dtype))
     values = values.to(device=like.device, dtype=like.dtype)
     if per_row:
-        return values.reshape(-1).index_select(0, pairs.row).to(torch.float64)
-    return values.reshape(-1).index_select(0, pairs.row * pairs.num_slots + pairs.slot).to(torch.float64)
+        return _float64(values.reshape(-1).index_select(0, pairs.row))
+    return _float64(values.reshape(-1).index_select(0, pairs.row * pairs.num_slots + pairs.slot))
 
 
-def _array(value: float | torch.Tensor, count: int) -> np.ndarray:
-    if isinstance(value, torch.Tensor):
-        return np.ascontiguousarray(value.cpu().numpy())
+def _float64(x: torch.Tensor) -> np.ndarray:
+    return np.ascontiguousarray(x.detach().cpu().numpy(), dtype=np.float64)
+
+
+def _array(value: float | np.ndarray, count: int) -> np.ndarray:
+    if isinstance(value, np.ndarray):
+        return np.ascontiguousarray(value, dtype=np.float64)
     return np.full(count, value)
+
+
+def speed_error_rate(dvi: float | np.ndarray, dvj: float | np.ndarray, cos_gap: np.ndarray) -> np.ndarray:
+    """``e_v = sqrt(dv_i^2 + dv_j^2 + 2 dv_i dv_j |d_i . d_j|)`` (m/s), float64, in this order of
+    operations (the sensing pass's certified form computes it the same way, so both give the
+    same bits; NumPy's square root is correctly rounded, as the kernel's is)."""
+    return np.sqrt(dvi * dvi + dvj * dvj + 2.0 * dvi * dvj * cos_gap)
 
 
 def plan_errors(pairs: PairList, R_max: Parameter, bounds: GNSSBounds, own_R_max: torch.Tensor | None = None,
@@ -99,8 +110,9 @@ def plan_errors(pairs: PairList, R_max: Parameter, bounds: GNSSBounds, own_R_max
     and ``e_v`` (m/s), from ``R_max`` (number or per-batch-row tensor) or the per-aircraft
     bounds ``own_R_max (..., N)`` / ``intruder_R_max (..., N, K)``; ``intruder_change_mps``
     widens the intruder's speed interval (``"one_change"``: one action). The arithmetic is in
-    float64, on numbers where a rate is the same for every pair (the same roundings as on
-    tensors).
+    float64 NumPy, on numbers where a rate is the same for every pair (the same roundings as
+    on arrays); ``|d_i . d_j| = |cos psi_i cos psi_j + sin psi_i sin psi_j|`` from the pairs'
+    directions in the rows' dtype.
 
     Raises:
         ValueError: heading uncertainty (``bounds.kappa_heading_rad > 0``): the bound assumes
@@ -113,8 +125,8 @@ def plan_errors(pairs: PairList, R_max: Parameter, bounds: GNSSBounds, own_R_max
     rj = _rates(pairs, R_max, intruder_R_max, False)
     position = math.sqrt(2.0) * (ri + rj) * bounds.kappa_pos_m
     dvi, dvj = ri * bounds.kappa_speed_mps, rj * bounds.kappa_speed_mps + intruder_change_mps
-    cos_gap = torch.cos(pairs.own_heading.to(torch.float64) - pairs.heading.to(torch.float64)).abs()
-    speed = torch.sqrt(dvi * dvi + dvj * dvj + 2.0 * dvi * dvj * cos_gap)
+    (ci, si), (cj, sj) = (tuple(_float64(x) for x in d) for d in (pairs.own_direction, pairs.direction))
+    speed = speed_error_rate(dvi, dvj, np.abs(ci * cj + si * sj))
     count = pairs.row.shape[0]
     return plan_kernel.PlanErrors(_array(position, count), _array(speed, count))
 

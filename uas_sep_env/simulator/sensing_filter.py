@@ -27,19 +27,29 @@ import numpy as np
 from uas_sep_env.constants import MAX_SPEED_MPS, MIN_SPEED_MPS, SPEED_STEP_MPS, STEP_S
 from uas_sep_env.simulator.sensing_threat import AircraftThreat, RowCoefficients, SensingThreat
 
-__all__ = ["FILTER_KINDS", "SensingFilter", "PlanSettings", "SensingPlan"]
+__all__ = ["FILTER_KINDS", "SensingFilter", "PlanSettings", "CertificateSettings", "PLAN_COLUMNS", "SensingPlan"]
 
-FILTER_KINDS: dict[str, int] = {"observation": 1, "action": 2, "predictive": 3}
+FILTER_KINDS: dict[str, int] = {"observation": 1, "action": 2, "predictive": 3, "certified": 4}
 """The sensing kernel's code of each filter kind: ``"observation"`` writes the worst-case
 observation ``o*``; ``"action"`` assesses the three action codes (CBF slack);
 ``"predictive"`` keeps each kept pair's worst case and, after the last row, assesses the
 three codes by their backup plans' closest approach (the predictive filter's slack,
-:func:`uas_sep_env.filters.plan_kernel.predictive_rows`)."""
+:func:`uas_sep_env.filters.plan_kernel.predictive_rows`); ``"certified"`` keeps each kept
+pair as the row shows it with its error radii and, after the last row, bounds the three
+codes' plans over the uncertainty set (the certified filter's slack,
+:func:`uas_sep_env.filters.plan_kernel.certified_rows`)."""
 
 COEFFICIENTS = ("2 R_max kappa_p", "R_max kappa_v", "alpha_s", "2 dt + alpha_s", "alpha_s dt",
                 "dt^2 + alpha_s dt", "1 - gamma")
 """The rows of :attr:`SensingFilter.rates` (m, m/s, s, s, s^2, s^2, 1): the paper worst case's
-box half-width and speed bound and barrier weight, then the CBF slack's terms and decay."""
+box half-width and speed bound and barrier weight, then the CBF slack's terms and decay. A
+certified filter's form has ``R_max`` itself in its first row (and zeros below): its error
+radii are computed from it in float64, per pair."""
+
+PLAN_COLUMNS = ("horizon_s", "separation_m", "best_backup", "kappa_pos_m", "kappa_speed_mps",
+                "intruder_change_mps")
+"""The columns of the kernel's float64 plan table, one row per filter (:meth:`PlanSettings.row`,
+:meth:`CertificateSettings.row`; zeros where a kind has no such setting)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -47,23 +57,26 @@ class SensingFilter(RowCoefficients):
     """A safety filter the sensing pass applies to each owner's row after the threat.
 
     Attributes:
-        kind: ``"observation"``, ``"action"`` or ``"predictive"`` (:data:`FILTER_KINDS`).
+        kind: ``"observation"``, ``"action"``, ``"predictive"`` or ``"certified"`` (:data:`FILTER_KINDS`).
         rates: ``(7, B)`` per batch row in the simulator's dtype, the coefficients of
             :data:`COEFFICIENTS` (observation and predictive filters leave the last four unused).
         source: The stage that asked for it (filters from different stages never match).
-        plans: A predictive filter's backup plans: :class:`PlanSettings`.
+        plans: A predictive filter's backup plans (:class:`PlanSettings`) or a certified
+            filter's certificate (:class:`CertificateSettings`).
     """
 
     kind: str
     rates: np.ndarray
     source: object
-    plans: PlanSettings | None = None
+    plans: PlanSettings | CertificateSettings | None = None
 
     def __post_init__(self) -> None:
         if self.kind not in FILTER_KINDS:
             raise ValueError(f"kind must be one of {tuple(FILTER_KINDS)}, got {self.kind!r}")
-        if (self.kind == "predictive") != (self.plans is not None):
+        if (self.kind == "predictive") != isinstance(self.plans, PlanSettings):
             raise ValueError("a predictive filter, and only one, needs its plans (PlanSettings)")
+        if (self.kind == "certified") != isinstance(self.plans, CertificateSettings):
+            raise ValueError("a certified filter, and only one, needs its certificate (CertificateSettings)")
         r = self.rates
         if not isinstance(r, np.ndarray) or r.ndim != 2 or r.shape[0] != len(COEFFICIENTS):
             raise ValueError(f"rates must be a ({len(COEFFICIENTS)}, B) array, got {getattr(r, 'shape', r)!r}")
@@ -98,9 +111,40 @@ class PlanSettings:
         if not self.separation_m > 0:
             raise ValueError(f"separation_m must be > 0, got {self.separation_m!r}")
 
-    def row(self) -> tuple[float, float, float]:
-        """``(horizon, separation, best backup)`` as one float64 row of the kernel's plan table."""
-        return float(self.horizon_s), float(self.separation_m), float(self.best_backup)
+    def row(self) -> tuple[float, ...]:
+        """The settings as one float64 row of the kernel's plan table (:data:`PLAN_COLUMNS`)."""
+        return float(self.horizon_s), float(self.separation_m), float(self.best_backup), 0.0, 0.0, 0.0
+
+
+@dataclass(frozen=True)
+class CertificateSettings:
+    """A certified filter's certificate, as the sensing pass's plan kernel reads it
+    (:func:`uas_sep_env.filters.certified.plan_errors` gives the same error radii).
+
+    Attributes:
+        horizon_s: Horizon ``H`` in whole steps (>= 1).
+        separation_m: Separation to certify (m, > 0).
+        kappa_pos_m, kappa_speed_mps: The degradation bounds ``kappa`` (m, m/s, >= 0).
+        intruder_change_mps: Widening of the intruder's speed interval (m/s, >= 0; one action
+            for ``intruder_model="one_change"``).
+    """
+
+    horizon_s: int
+    separation_m: float
+    kappa_pos_m: float
+    kappa_speed_mps: float
+    intruder_change_mps: float
+
+    def __post_init__(self) -> None:
+        PlanSettings(self.horizon_s, self.separation_m, True)  # the same checks
+        for name in ("kappa_pos_m", "kappa_speed_mps", "intruder_change_mps"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
+
+    def row(self) -> tuple[float, ...]:
+        """The settings as one float64 row of the kernel's plan table (:data:`PLAN_COLUMNS`)."""
+        return (float(self.horizon_s), float(self.separation_m), 0.0, float(self.kappa_pos_m),
+                float(self.kappa_speed_mps), float(self.intruder_change_mps))
 
 
 @dataclass(frozen=True, eq=False)
@@ -144,7 +188,7 @@ class SensingPlan:
 
     def kernel_filters(self, index: np.ndarray | None
                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
-        """``(kind, rates (S, 7, R), law, plans (S, 3))`` for the batch rows ``index`` (all if
+        """``(kind, rates (S, 7, R), law, plans (S, 6))`` for the batch rows ``index`` (all if
         ``None``), as :func:`uas_sep_env.simulator.sensing_kernel.sense_rows` takes them (``None``
         without filters)."""
         if not self.filters:
@@ -156,8 +200,9 @@ class SensingPlan:
     def _stacked(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The filters as contiguous kernel arrays, built once per plan."""
         kind = np.array([FILTER_KINDS[f.kind] for f in self.filters], np.int64)
-        plans = np.array([f.plans.row() if f.plans is not None else (0.0, 0.0, 0.0) for f in self.filters],
-                         np.float64).reshape(len(self.filters), 3)
+        width = len(PLAN_COLUMNS)
+        plans = np.array([f.plans.row() if f.plans is not None else (0.0,) * width for f in self.filters],
+                         np.float64).reshape(len(self.filters), width)
         return kind, np.ascontiguousarray(np.stack([f.rates for f in self.filters])), _law(self.dtype), plans
 
 

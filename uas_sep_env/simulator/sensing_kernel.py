@@ -17,12 +17,13 @@ the calling thread (no parallel section), so per-thread benchmarks stay per thre
 from __future__ import annotations
 
 import functools
+import math
 from typing import Any, NamedTuple
 
 import numpy as np
 
 from uas_sep_env.constants import MAX_SPEED_MPS, MIN_SPEED_MPS, NMAC_DISTANCE_M, SPEED_STEP_MPS, STEP_S
-from uas_sep_env.filters.plan_kernel import PlanPairs, SpeedLaw, predictive_rows
+from uas_sep_env.filters.plan_kernel import NUM_PLANS, PlanErrors, PlanPairs, SpeedLaw, certified_rows, predictive_rows
 from uas_sep_env.simulator.aircraft_kernel import AircraftErrors, no_aircraft_errors, shifted
 from uas_sep_env.simulator.draw_kernel import contamination_rate, mix64, uniform_draw
 from uas_sep_env.simulator.worst_case_kernel import barrier_at, pair_slack, pair_worst_case
@@ -38,6 +39,12 @@ __all__ = ["AVAILABLE", "KernelThreat", "KernelFilters", "sense_rows", "truth_th
 AVAILABLE = numba is not None
 """Whether the fused kernel can run here (numba importable)."""
 
+_PLAN_WIDTH = 6
+"""Columns of the filters' plan table (:data:`uas_sep_env.simulator.sensing_filter.PLAN_COLUMNS`)."""
+_KEPT_COLUMNS = 10
+"""Float64 columns kept per pair for the plan kernels: ``r_east, r_north``, own and intruder
+speed, both headings' cosines and sines, then (certified) the position and speed error radii."""
+
 KernelThreat = tuple[int, np.ndarray, np.ndarray, tuple[float, float], np.ndarray, np.ndarray, np.ndarray, bool]
 """A sensing threat as :func:`sense_rows` takes it: ``(mode, rates, draw_base, (kappa_pos,
 kappa_speed), alpha, cos heading, sin heading, hide)`` (mode 0: the truth, with the headings'
@@ -45,7 +52,7 @@ cosines and sines for the filters)."""
 
 KernelFilters = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
 """A chain of safety filters as :func:`sense_rows` takes it: ``(kind (S,) int64, rates (S, 7,
-R), law (6,), plans (S, 3) float64)`` (:meth:`uas_sep_env.simulator.sensing_filter.SensingPlan.kernel_filters`)."""
+R), law (6,), plans (S, 6) float64)`` (:meth:`uas_sep_env.simulator.sensing_filter.SensingPlan.kernel_filters`)."""
 
 
 def _grown(values, used, capacity):  # pragma: no cover - compiled by numba
@@ -187,6 +194,52 @@ def _keep_plan_pairs(intruder_ids, r, i, kept, cos_h, sin_h, row_speed, work, pl
     return cursor
 
 
+def _keep_certified_pairs(observation, intruder_ids, r, i, kept, cos_h, sin_h, rate, settings, plan_pairs,
+                          cursor):  # pragma: no cover - compiled by numba
+    """Owner ``i``'s ``kept`` pairs as its row shows them (``r = p_i - p_j``, the observed
+    speeds, both headings' cosines and sines) into ``plan_pairs (10, C)`` from column ``cursor``
+    on, with each pair's error radii from the row's bound ``rate`` (``R_max``) and the
+    certificate's ``settings`` (:data:`_PLAN_WIDTH` floats): ``sqrt(2) (R + R) kappa_p`` and
+    :func:`~uas_sep_env.filters.certified.speed_error_rate`, in its order of operations (float64);
+    returns the next column."""
+    ci, si = np.float64(cos_h[r, i]), np.float64(sin_h[r, i])
+    own = np.float64(observation[r, i, 0])
+    kappa_p, kappa_v, change = settings[3], settings[4], settings[5]
+    position = math.sqrt(2.0) * (rate + rate) * kappa_p
+    dvi, dvj = rate * kappa_v, rate * kappa_v + change
+    for u in range(kept):
+        base = 4 + u * 5
+        j = intruder_ids[r, i, u]
+        cj, sj = np.float64(cos_h[r, j]), np.float64(sin_h[r, j])
+        plan_pairs[0, cursor] = -np.float64(observation[r, i, base])
+        plan_pairs[1, cursor] = -np.float64(observation[r, i, base + 1])
+        plan_pairs[2, cursor] = own
+        plan_pairs[3, cursor] = observation[r, i, base + 2]
+        plan_pairs[4, cursor] = ci
+        plan_pairs[5, cursor] = si
+        plan_pairs[6, cursor] = cj
+        plan_pairs[7, cursor] = sj
+        plan_pairs[8, cursor] = position
+        plan_pairs[9, cursor] = math.sqrt(dvi * dvi + dvj * dvj + 2.0 * dvi * dvj * abs(ci * cj + si * sj))
+        cursor += 1
+    return cursor
+
+
+def _certified_slack(plan_pairs, rows, settings, slack):  # pragma: no cover - compiled by numba
+    """The certified filter's slack per code of every flat observer row into ``slack (R N, 3)``
+    (already ``+inf``): :func:`~uas_sep_env.filters.plan_kernel.certified_rows` on the kept
+    pairs ``plan_pairs (10, Q)`` of flat rows ``rows (Q,)``; its float64 slack is rounded into
+    the rows' dtype as it is stored (as the post-hoc stage rounds it)."""
+    q = rows.shape[0]
+    pairs = PlanPairs(rows, plan_pairs[0, :q], plan_pairs[1, :q], plan_pairs[2, :q], plan_pairs[3, :q],
+                      plan_pairs[4, :q], plan_pairs[5, :q], plan_pairs[6, :q], plan_pairs[7, :q],
+                      np.ones(q, np.bool_))
+    errors = PlanErrors(plan_pairs[8, :q], plan_pairs[9, :q])
+    law = SpeedLaw(SPEED_STEP_MPS, MIN_SPEED_MPS, MAX_SPEED_MPS, STEP_S, int(settings[0]))
+    backup = np.empty(slack.shape, np.int64)
+    certified_rows(pairs, errors, law, settings[1], np.empty(NUM_PLANS), slack, backup)
+
+
 def _plan_slack(plan_pairs, rows, settings, slack):  # pragma: no cover - compiled by numba
     """The predictive filter's slack per code of every flat observer row into ``slack (R N,
     3)`` (already ``+inf``): :func:`~uas_sep_env.filters.plan_kernel.predictive_rows` on the
@@ -213,7 +266,9 @@ def _filter_row(observation, intruder_ids, r, flying, kept_of, m, cos_h, sin_h, 
     without an intruder), ``kind`` 3 keeps each kept pair's worst case in ``plan_pairs[f]``
     from column ``cursor`` on (the row's first kept pair in the pass's kept list) for
     :func:`_plan_slack` after the last row, and fills the row's slack and least barrier with
-    ``+inf``. ``filters.rates[f, :, r]``: ``(half, dv, alpha, lead, cross, curve, decay)`` of
+    ``+inf``; ``kind`` 4 keeps each kept pair as the row shows it, with its error radii
+    (:func:`_keep_certified_pairs`), for :func:`_certified_slack` (the same ``+inf`` fill).
+    ``filters.rates[f, :, r]``: ``(half, dv, alpha, lead, cross, curve, decay)`` of
     the row; ``filters.law``: each code's speed change, the envelope (m/s) and the step (s);
     ``work``: ``(4, K)`` scratch. Branch-free where the outcome is data (owners hold ~1 pair,
     so a data branch mispredicts often)."""
@@ -227,6 +282,12 @@ def _filter_row(observation, intruder_ids, r, flying, kept_of, m, cos_h, sin_h, 
             slack_out[f, r * n + s, 1] = inf
             slack_out[f, r * n + s, 2] = inf
             least_out[f, r * n + s] = inf
+    if kind == 4:
+        for a in range(m):
+            i = flying[a]
+            cursor = _keep_certified_pairs(observation, intruder_ids, r, i, kept_of[i], cos_h, sin_h,
+                                           np.float64(rates[f, 0, r]), filters.plans[f], plan_pairs[f], cursor)
+        return
     for a in range(m):
         i = flying[a]
         kept = kept_of[i]
@@ -494,10 +555,10 @@ def _sense_rows(traffic, range_m, range_sq, one, k, observation, intruder_ids, t
     pairs = np.empty((4, capacity), np.int64)
     pair_sq = np.empty(capacity, traffic.position.dtype)
     kept = np.empty((4, capacity), np.int64)
-    planning = False  # a predictive filter keeps each kept pair's worst case
+    planning = False  # a predictive filter keeps each kept pair's worst case, a certified one each pair
     for f in range(filters.kind.shape[0]):
-        planning = planning or filters.kind[f] == 3
-    plan_pairs = np.empty((filters.kind.shape[0] if planning else 0, 8, capacity if planning else 0))
+        planning = planning or filters.kind[f] >= 3
+    plan_pairs = np.empty((filters.kind.shape[0] if planning else 0, _KEPT_COLUMNS, capacity if planning else 0))
     flying = np.empty(n, np.int64)
     east_of = np.empty(n, traffic.position.dtype)
     by_east = np.empty(n, np.int64)
@@ -538,9 +599,11 @@ def _sense_rows(traffic, range_m, range_sq, one, k, observation, intruder_ids, t
     pairs, kept = pairs[:, :q].copy(), kept[:, :q_kept].copy()  # few output blocks: returning an array costs ~0.5 us
     for u in range(q_kept):  # flat observation row b * N + i (the stages' slot index)
         kept[3, u] = kept[0, u] * n + kept[1, u]
-    for f in range(filters.kind.shape[0]):  # the predictive filters' plans, over all kept pairs at once
+    for f in range(filters.kind.shape[0]):  # the plan kernels' filters, over all kept pairs at once
         if filters.kind[f] == 3:
             _plan_slack(plan_pairs[f], kept[3], filters.plans[f], slack_out[f])
+        elif filters.kind[f] == 4:
+            _certified_slack(plan_pairs[f], kept[3], filters.plans[f], slack_out[f])
     return pairs, pair_sq[:q].copy(), kept, nearest_sq_m2, intruder_ids
 
 
@@ -560,7 +623,7 @@ def truth_threat(cos_h: np.ndarray, sin_h: np.ndarray) -> KernelThreat:
 @functools.lru_cache(maxsize=4)
 def _no_filters(dtype: np.dtype) -> KernelFilters:
     """The ``filters`` argument of a pass without safety filters."""
-    return np.zeros(0, np.int64), np.zeros((0, 7, 0), dtype), np.zeros(6, dtype), np.zeros((0, 3))
+    return np.zeros(0, np.int64), np.zeros((0, 7, 0), dtype), np.zeros(6, dtype), np.zeros((0, _PLAN_WIDTH))
 
 
 @functools.lru_cache(maxsize=16)
@@ -575,6 +638,9 @@ if AVAILABLE:
     _grown_planes = numba.njit(cache=True, nogil=True)(_grown_planes)
     _keep_plan_pairs = numba.njit(cache=True, nogil=True, boundscheck=False, inline="always")(_keep_plan_pairs)
     _plan_slack = numba.njit(cache=True, nogil=True)(_plan_slack)
+    _keep_certified_pairs = numba.njit(cache=True, nogil=True, boundscheck=False, inline="always")(
+        _keep_certified_pairs)
+    _certified_slack = numba.njit(cache=True, nogil=True)(_certified_slack)
     _sign = numba.njit(cache=True, nogil=True)(_sign)
     _degraded_slot = numba.njit(cache=True, nogil=True)(_degraded_slot)
     _degraded_own = numba.njit(cache=True, nogil=True)(_degraded_own)
@@ -697,9 +763,9 @@ def sense_rows(position: np.ndarray, active: np.ndarray, speed: np.ndarray, head
     kind, filter_rates, law, plans = _no_filters(position.dtype) if filters is None else filters
     num_filters, numel = kind.shape[0], active.size
     if filters is not None and (filter_rates.shape != (num_filters, 7, active.shape[0]) or law.shape != (6,)
-                                or plans.shape != (num_filters, 3) or plans.dtype != np.float64):
+                                or plans.shape != (num_filters, _PLAN_WIDTH) or plans.dtype != np.float64):
         raise ValueError(f"filters need rates ({num_filters}, 7, {active.shape[0]}), law (6,) and float64 plans "
-                         f"({num_filters}, 3), got {filter_rates.shape}, {law.shape} and {plans.shape}")
+                         f"({num_filters}, {_PLAN_WIDTH}), got {filter_rates.shape}, {law.shape} and {plans.shape}")
     slack, least = _assessment_arrays(None if filters is None else assessed, num_filters, numel, position.dtype)
     bits = 53 if position.dtype == np.float64 else 24
     prepared = PassThreat(mode, rates, draw_base.view(np.uint64), bits, 2.0 ** -bits, dtype(kappa[0]), dtype(kappa[1]),

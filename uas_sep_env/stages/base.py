@@ -342,10 +342,11 @@ class ActionStage(Stage):
         """Per-code slack of every aircraft in ``ctx`` (inactive rows: ``+inf``)."""
         raise NotImplementedError
 
-    def pass_assessment(self, slack: torch.Tensor, least: torch.Tensor) -> Assessment:
+    def pass_assessment(self, slack: torch.Tensor, least: torch.Tensor, active: torch.Tensor) -> Assessment:
         """The :meth:`assess` result from what the simulator's sensing pass left for this
-        stage's sensing form (``slack`` ``(B, N, 3)``, least barrier ``(B, N)``); the CBF
-        filter's form by default (its least barrier is ``min_barrier``)."""
+        stage's sensing form (``slack`` ``(B, N, 3)``, least barrier ``(B, N)``, for the
+        ``(B, N)`` bool ``active`` aircraft); the CBF filter's form by default (its least
+        barrier is ``min_barrier``)."""
         return Assessment(slack, {"min_barrier": least})
 
     def select(self, assessment: Assessment, nominal: torch.Tensor,

@@ -91,6 +91,8 @@ class StagePlan:
         self._last: list[torch.Tensor | None] = [None] * len(self.stages)  # observation stages' outputs
         # Per action stage: (active (B, N), its context (None: in the pass), its assessment).
         self._pending: dict[int, tuple[torch.Tensor, StageContext | None, Assessment]] = {}
+        # Per action stage the pass assessed: what the pass left, (slack, least barrier).
+        self._passed: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}
 
     def __repr__(self) -> str:
         return f"StagePlan({list(self.stages)!r})"
@@ -141,7 +143,7 @@ class StagePlan:
         _check_stages(self.stages[:self.given] + handed)
         self.stages = self.stages[:self.given] + handed
         self._last = [None] * len(self.stages)
-        self._pending = {}
+        self._pending, self._passed = {}, {}
         self._compile()
         return True
 
@@ -194,7 +196,8 @@ class StagePlan:
             if k < self.in_pass:
                 if isinstance(stage, ActionStage):
                     slack, least = airspace.assessment(self._plan, k - (self._plan.threat is not None))
-                    self._pending[k] = (active, None, stage.pass_assessment(slack, least))
+                    self._pending[k] = (active, None, stage.pass_assessment(slack, least, active))
+                    self._passed[k] = (slack, least)
                 elif isinstance(stage, ObservationStage) and stage.broadcast_fields:  # a per-aircraft model
                     remote.update(stage.broadcast(env_context(airspace, rows, active, self.layouts[k])))
                 continue
@@ -234,6 +237,18 @@ class StagePlan:
         k = next(k for k, s in enumerate(self.stages) if s is stage)
         return self._pending[k]
 
+    def reassessed(self, stage: Stage, deciding: torch.Tensor) -> Assessment:
+        """The action stage ``stage``'s assessment of the current observation over the
+        ``deciding`` ``(B, N)`` aircraft only (fewer than it assessed: rows about to restart
+        decide nothing), as a post-hoc stage gives it: assessed again in torch, or from what
+        the pass left."""
+        k = next(k for k, s in enumerate(self.stages) if s is stage)
+        _, ctx, _ = self._pending[k]
+        if ctx is not None:
+            return stage.assess(ctx.with_active(deciding))
+        assert isinstance(stage, ActionStage)
+        return stage.pass_assessment(*self._passed[k], deciding)
+
     def decide(self, nominal: torch.Tensor, waiting: torch.Tensor | None
                ) -> tuple[torch.Tensor, dict[str, dict[str, torch.Tensor]]]:
         """The codes that fly and each action filter's report, outermost filter first (each
@@ -246,8 +261,8 @@ class StagePlan:
             assert isinstance(stage, ActionStage)
             active, ctx, assessment = self._pending[k]
             deciding = active if waiting is None else active & ~waiting.view(-1, 1)
-            if ctx is not None and waiting is not None:  # as a post-hoc filter: rows restarting are inactive
-                assessment = stage.assess(ctx.with_active(deciding))
+            if waiting is not None and (ctx is not None or bool(waiting.any())):  # rows restarting decide nothing
+                assessment = self.reassessed(stage, deciding)
             action, overridden, infeasible = stage.choose(assessment, codes, deciding)
             extras = assessment.extras
             reports[stage.report_key] = {"nominal_action": codes, "filtered_action": action,

@@ -174,10 +174,10 @@ class VectorStageWrapper(gym.vector.VectorWrapper):
         stage = self.stage
         assert isinstance(stage, ActionStage)
         if self.plan is not None:  # the assessment the simulator's plan made
-            active, ctx, assessment = self.plan.pending(stage)
+            active, _, assessment = self.plan.pending(stage)
             deciding = active & ~waiting
-            if ctx is not None and bool(waiting.any()):  # assessed in torch: again, without them
-                assessment = stage.assess(ctx.with_active(deciding))
+            if bool(waiting.any()):  # again, without them
+                assessment = self.plan.reassessed(stage, deciding)
             return (deciding, *stage.choose(assessment, nominal, deciding), assessment.extras)
         ctx = self._last
         assert ctx is not None

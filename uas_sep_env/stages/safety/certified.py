@@ -4,15 +4,20 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
 import torch
 
 from uas_sep_env.bounds import PAPER_BOUNDS, GNSSBounds
-from uas_sep_env.constants import NMAC_DISTANCE_M
+from uas_sep_env.constants import NMAC_DISTANCE_M, SPEED_STEP_MPS
+from uas_sep_env.filters import plan_kernel
 from uas_sep_env.filters.certified import INTRUDER_MODELS, certified_assessment
+from uas_sep_env.filters.fused import per_row
 from uas_sep_env.filters.params import check_parameter
 from uas_sep_env.layout import ObservationLayout
+from uas_sep_env.simulator.sensing_filter import COEFFICIENTS, CertificateSettings, SensingFilter
 from uas_sep_env.validation import check_choice, check_int, check_number
 
+from .._sensing_cache import cached_form
 from ..base import ActionStage, Assessment
 from ..context import StageContext
 from ..registry import register_stage
@@ -119,4 +124,32 @@ class CertifiedSafetyFilter(ActionStage):
             self._recovery.layout = self.layout
             recovery = self._recovery.assess(ctx.with_owners(uncertified)).slack
             slack = torch.where(uncertified.unsqueeze(-1), recovery.to(slack.dtype), slack)
-        return Assessment(slack, {"best_slack_m": slack.amax(-1), "uncertified": uncertified.to(slack.dtype)})
+        return _with_reports(slack, uncertified)
+
+    def pass_assessment(self, slack: torch.Tensor, least: torch.Tensor, active: torch.Tensor) -> Assessment:
+        return _with_reports(slack, active & ~(slack >= 0).any(-1))
+
+    def sensing_filter(self, num_rows: int, dtype: torch.dtype) -> SensingFilter | None:
+        """The sensing pass keeps each kept pair as its row shows it, with its error radii,
+        and bounds the plans after its last row (:mod:`uas_sep_env.simulator.sensing_filter`,
+        kind ``"certified"``): one bound per batch row (``aircraft_bounds="uniform"``), not
+        with the predictive recovery filter (it assesses the uncertified aircraft after the
+        step)."""
+        if self.fallback == "predictive" or self.aircraft_bounds != "uniform" or not plan_kernel.AVAILABLE:
+            return None
+        change = SPEED_STEP_MPS if self.intruder_model == "one_change" else 0.0
+        settings = CertificateSettings(self.horizon_s, float(self.separation_m), float(self.bounds.kappa_pos_m),
+                                       float(self.bounds.kappa_speed_mps), change)
+
+        def build() -> SensingFilter:
+            rates = np.zeros((len(COEFFICIENTS), num_rows), per_row(0.0, "R_max", 1, dtype).dtype)
+            rates[0] = per_row(self.R_max, "R_max", num_rows, dtype)
+            return SensingFilter("certified", rates, self, settings)
+
+        return cached_form(self, "_sensing_filter", (self.R_max,), (settings,), num_rows, dtype, build)
+
+
+def _with_reports(slack: torch.Tensor, uncertified: torch.Tensor) -> Assessment:
+    """The certified filter's assessment: its ``(B, N, 3)`` slack with ``best_slack_m`` (the
+    largest) and ``uncertified`` (1.0 where no code is certified)."""
+    return Assessment(slack, {"best_slack_m": slack.amax(-1), "uncertified": uncertified.to(slack.dtype)})

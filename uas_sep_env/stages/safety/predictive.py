@@ -98,7 +98,7 @@ class PredictiveSafetyFilter(ActionStage):
             index=ctx.slot_index, own_R_max=own, intruder_R_max=intruder, kernel=self.kernel)
         return _with_best_slack(slack)
 
-    def pass_assessment(self, slack: torch.Tensor, least: torch.Tensor) -> Assessment:
+    def pass_assessment(self, slack: torch.Tensor, least: torch.Tensor, active: torch.Tensor) -> Assessment:
         return _with_best_slack(slack)  # this form leaves no barrier (``least`` is +inf)
 
     def sensing_filter(self, num_rows: int, dtype: torch.dtype) -> SensingFilter | None:

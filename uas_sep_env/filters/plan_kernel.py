@@ -452,15 +452,28 @@ def certified_rows(pairs, errors, law, separation, plans, slack, backup):  # pra
     """Each row's certified slack per first code: ``max_b min_k LB_ab,k - separation`` (one
     plan ``(a, b)`` for all the row's pairs), into ``slack (R, 3)`` (``+inf`` by the caller)
     and the maximising backup code into ``backup (R, 3)`` (ties: hold, then decelerate);
-    ``plans (9,)``: work array, the current row's least bound per plan. The pairs' bounds are
-    taken in blocks of :data:`LANE_BLOCK` pairs grouped by own speed (:func:`speed_order`),
-    one lane per (pair, first code) (:func:`bound_lanes`), then reduced row by row."""
+    ``plans (9,)``: work array, the current row's least bound per plan. A diverging pair
+    (:func:`diverging_bound`) has one bound for every plan; the other counting pairs' bounds
+    are taken in blocks of :data:`LANE_BLOCK` pairs grouped by own speed (:func:`speed_order`),
+    one lane per (pair, first code) (:func:`bound_lanes`: each lane's bound does not depend on
+    its block), then reduced row by row."""
     lanes = new_lanes()
     change, q = lanes.change, pairs.row.shape[0]
+    shortcut = np.empty(q)
+    for p in range(q):
+        shortcut[p] = diverging_bound(pairs.r_east[p], pairs.r_north[p], pairs.speed[p] * pairs.cj[p],
+                                      pairs.speed[p] * pairs.sj[p], pairs.ci[p], pairs.si[p], law,
+                                      errors.position_m[p], errors.speed_mps[p])
     order = speed_order(pairs.own_speed, law)
+    walked = 0
+    for i in range(q):  # the pairs whose plans are bounded, in speed order
+        p = order[i]
+        if pairs.constrain[p] and not shortcut[p] > -math.inf:
+            order[walked] = p
+            walked += 1
     bounds = np.empty((q, NUM_PLANS))
-    for start in range(0, q, LANE_BLOCK):
-        count = min(LANE_BLOCK, q - start)
+    for start in range(0, walked, LANE_BLOCK):
+        count = min(LANE_BLOCK, walked - start)
         n = 3 * count
         certified_lanes(pairs, errors, order, start, count, law, lanes)
         for b in range(3):
@@ -475,7 +488,7 @@ def certified_rows(pairs, errors, law, separation, plans, slack, backup):  # pra
         if p == 0 or pairs.row[p - 1] != r:
             plans[:] = math.inf
         if pairs.constrain[p]:
-            certify_pair(pairs, errors, law, p, bounds, plans)
+            certify_pair(p, shortcut[p], bounds, plans)
         if p + 1 == q or pairs.row[p + 1] != r:
             for code in range(3):
                 best, arg = plans[3 * code + 1], 1
@@ -487,13 +500,10 @@ def certified_rows(pairs, errors, law, separation, plans, slack, backup):  # pra
                 backup[r, code] = arg
 
 
-def certify_pair(pairs, errors, law, p, bounds, plans):  # pragma: no cover - compiled by numba
+def certify_pair(p, shortcut, bounds, plans):  # pragma: no cover - compiled by numba
     """Lower the row's least bound per plan, ``plans (9,)``, by pair ``p``'s: its lanes' bounds
-    ``bounds[p, plan]``, or the diverging pair's one bound for every plan."""
-    ux = pairs.speed[p] * pairs.cj[p]
-    uy = pairs.speed[p] * pairs.sj[p]
-    shortcut = diverging_bound(pairs.r_east[p], pairs.r_north[p], ux, uy, pairs.ci[p], pairs.si[p], law,
-                               errors.position_m[p], errors.speed_mps[p])
+    ``bounds[p, plan]``, or the diverging pair's one bound ``shortcut`` (``-inf``: none) for
+    every plan."""
     for code in range(3):
         for b in (1, 0, 2):
             plan = 3 * code + b

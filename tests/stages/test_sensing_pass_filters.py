@@ -178,6 +178,33 @@ def test_sensing_pass_certified_filters_as_the_post_hoc_stage(dtype: torch.dtype
     assert np.isinf(np.asarray(slack[0])[~active.reshape(-1).numpy()]).all()
 
 
+def test_plans_in_portions_equal_the_post_hoc_stages() -> None:
+    """A pass with more kept pairs than it collects before it plans (``_PLAN_BATCH``) runs the
+    plan kernels on several portions of whole batch rows: the predictive and certified slacks
+    are still the post-hoc stages' on the rows, bit for bit."""
+    g = torch.Generator().manual_seed(3)
+    b, n = 12, 60
+    position = torch.rand(b, n, 2, generator=g, dtype=torch.float64).mul(2500.0).to(torch.float32)
+    active = torch.rand(b, n, generator=g) < 0.9
+    own = (torch.rand(b, n, generator=g) * 28.0 + 7.5, (torch.rand(b, n, generator=g) * 2.0 - 1.0) * torch.pi,
+           torch.rand(b, n, generator=g) * 9000.0, torch.zeros(b, n))
+    layout = ObservationLayout(sensing_range_m=750.0)
+    predictive, certified = PredictiveSafetyFilter(R_max=0.5), CertifiedSafetyFilter(R_max=0.7)
+    forms = tuple(stage.sensing_filter(b, torch.float32) for stage in (predictive, certified))
+    cos, sin = HeadingDirections().of(own[1].numpy(), whole_batch=False)
+    sensed = sense(layout, position, active, own, "fused", threat=sensing_kernel.truth_threat(cos, sin),
+                   filters=SensingPlan(None, forms).kernel_filters(None))
+    rows = sense(layout, position, active, own, "fused").observation
+    assert sensed.kept_row.shape[0] > 3 * sensing_kernel._PLAN_BATCH
+    slack = sensed.assessed[0]
+    expected = predictive_assessment(layout, rows, 0.5, horizon_s=predictive.horizon_s,
+                                     d_safe_m=predictive.separation_m, bounds=predictive.bounds, kernel="fused")
+    assert np.array_equal(np.asarray(slack[0]), expected.reshape(-1, 3).numpy())
+    pairs = read_pairs(layout, rows)
+    result = certified_assessment(pairs, 0.7, horizon_s=certified.horizon_s, bounds=certified.bounds)
+    assert np.array_equal(np.asarray(slack[1]), pairs.dense_rows(result.slack.to(torch.float32)).reshape(-1, 3).numpy())
+
+
 def test_a_certified_form_only_where_the_pass_covers_it() -> None:
     """One bound per batch row and no predictive recovery: the form; otherwise the stage runs
     after the step. The form follows a reassigned setting (the cache key holds them)."""

@@ -32,10 +32,10 @@ __all__ = ["FILTER_KINDS", "SensingFilter", "PlanSettings", "CertificateSettings
 FILTER_KINDS: dict[str, int] = {"observation": 1, "action": 2, "predictive": 3, "certified": 4}
 """The sensing kernel's code of each filter kind: ``"observation"`` writes the worst-case
 observation ``o*``; ``"action"`` assesses the three action codes (CBF slack);
-``"predictive"`` keeps each kept pair's worst case and, after the last row, assesses the
+``"predictive"`` keeps each kept pair's worst case and, once whole rows hold ~1k of them, assesses the
 three codes by their backup plans' closest approach (the predictive filter's slack,
 :func:`uas_sep_env.filters.plan_kernel.predictive_rows`); ``"certified"`` keeps each kept
-pair as the row shows it with its error radii and, after the last row, bounds the three
+pair as the row shows it with its error radii and, the same way, bounds the three
 codes' plans over the uncertainty set (the certified filter's slack,
 :func:`uas_sep_env.filters.plan_kernel.certified_rows`)."""
 

@@ -44,6 +44,10 @@ _PLAN_WIDTH = 6
 _KEPT_COLUMNS = 10
 """Float64 columns kept per pair for the plan kernels: ``r_east, r_north``, own and intruder
 speed, both headings' cosines and sines, then (certified) the position and speed error radii."""
+_PLAN_BATCH = 1024
+"""Kept pairs the pass collects before it runs the plan kernels on them (at the end of a batch
+row): the pairs and the kernels' work arrays stay in L2 (one call over all the pairs of a
+B = 256 step took ~0.3-0.5 ms more in a step than on the same pairs alone)."""
 
 KernelThreat = tuple[int, np.ndarray, np.ndarray, tuple[float, float], np.ndarray, np.ndarray, np.ndarray, bool]
 """A sensing threat as :func:`sense_rows` takes it: ``(mode, rates, draw_base, (kappa_pos,
@@ -66,13 +70,6 @@ def _grown_rows(values, used, capacity):  # pragma: no cover - compiled by numba
     """``values`` ``(C, ·)`` (lists of ``used`` entries) in new storage ``(C, capacity)``."""
     out = np.empty((values.shape[0], capacity), values.dtype)
     out[:, :used] = values[:, :used]
-    return out
-
-
-def _grown_planes(values, used, capacity):  # pragma: no cover - compiled by numba
-    """``values`` ``(S, C, ·)`` (lists of ``used`` entries) in new storage ``(S, C, capacity)``."""
-    out = np.empty((values.shape[0], values.shape[1], capacity), values.dtype)
-    out[:, :, :used] = values[:, :, :used]
     return out
 
 
@@ -240,6 +237,22 @@ def _certified_slack(plan_pairs, rows, settings, slack):  # pragma: no cover - c
     certified_rows(pairs, errors, law, settings[1], np.empty(NUM_PLANS), slack, backup)
 
 
+def _plan_rows(filters, kept, start, end, n, plan_pairs, plan_rows, slack_out):  # pragma: no cover - numba
+    """The plan kernels' filters (predictive, certified) on the kept pairs ``start..end`` of the
+    pass, whose columns ``plan_pairs[f, :, :end - start]`` hold (whole batch rows: a row's
+    minimum or certificate is over all its pairs, and each pair's plans do not depend on the
+    others, so running them in portions gives the same bits)."""
+    count = end - start
+    for u in range(count):  # flat observation row b * N + i (the stages' slot index)
+        plan_rows[u] = kept[0, start + u] * n + kept[1, start + u]
+    rows = plan_rows[:count]
+    for f in range(filters.kind.shape[0]):
+        if filters.kind[f] == 3:
+            _plan_slack(plan_pairs[f], rows, filters.plans[f], slack_out[f])
+        elif filters.kind[f] == 4:
+            _certified_slack(plan_pairs[f], rows, filters.plans[f], slack_out[f])
+
+
 def _plan_slack(plan_pairs, rows, settings, slack):  # pragma: no cover - compiled by numba
     """The predictive filter's slack per code of every flat observer row into ``slack (R N,
     3)`` (already ``+inf``): :func:`~uas_sep_env.filters.plan_kernel.predictive_rows` on the
@@ -264,8 +277,8 @@ def _filter_row(observation, intruder_ids, r, flying, kept_of, m, cos_h, sin_h, 
     row, ``kind`` 2 writes each action code's CBF slack and the least barrier into
     ``slack_out[f, r * N + i]`` / ``least_out[f, r * N + i]`` (``+inf`` for every aircraft
     without an intruder), ``kind`` 3 keeps each kept pair's worst case in ``plan_pairs[f]``
-    from column ``cursor`` on (the row's first kept pair in the pass's kept list) for
-    :func:`_plan_slack` after the last row, and fills the row's slack and least barrier with
+    from column ``cursor`` on (the row's first kept pair among those not yet planned) for
+    :func:`_plan_slack` (:func:`_plan_rows`), and fills the row's slack and least barrier with
     ``+inf``; ``kind`` 4 keeps each kept pair as the row shows it, with its error radii
     (:func:`_keep_certified_pairs`), for :func:`_certified_slack` (the same ``+inf`` fill).
     ``filters.rates[f, :, r]``: ``(half, dv, alpha, lead, cross, curve, decay)`` of
@@ -558,7 +571,11 @@ def _sense_rows(traffic, range_m, range_sq, one, k, observation, intruder_ids, t
     planning = False  # a predictive filter keeps each kept pair's worst case, a certified one each pair
     for f in range(filters.kind.shape[0]):
         planning = planning or filters.kind[f] >= 3
-    plan_pairs = np.empty((filters.kind.shape[0] if planning else 0, _KEPT_COLUMNS, capacity if planning else 0))
+    # The kept pairs since the plan kernels last ran (a row adds at most n k of them).
+    plan_pairs = np.empty((filters.kind.shape[0] if planning else 0, _KEPT_COLUMNS,
+                           _PLAN_BATCH + n * k if planning else 0))
+    plan_rows = np.empty(_PLAN_BATCH + n * k if planning else 0, np.int64)
+    planned = 0  # kept pairs already planned
     flying = np.empty(n, np.int64)
     east_of = np.empty(n, traffic.position.dtype)
     by_east = np.empty(n, np.int64)
@@ -578,9 +595,7 @@ def _sense_rows(traffic, range_m, range_sq, one, k, observation, intruder_ids, t
             capacity = max(2 * capacity, q + pairs_in_row)
             pairs, kept = _grown_rows(pairs, q, capacity), _grown_rows(kept, q_kept, capacity)
             pair_sq = _grown(pair_sq, q, capacity)
-            if planning:
-                plan_pairs = _grown_planes(plan_pairs, q_kept, capacity)
-        row_start = q_kept  # the row's first kept pair
+        row_start = q_kept - planned  # the row's first kept pair in plan_pairs
         for a in range(m):
             i = flying[a]
             c = found[i]
@@ -596,14 +611,12 @@ def _sense_rows(traffic, range_m, range_sq, one, k, observation, intruder_ids, t
         for f in range(filters.kind.shape[0]):
             _filter_row(observation, intruder_ids, r, flying, kept_of, m, threat.cos_h, threat.sin_h, filters, f,
                         d_safe_sq, one, inf, filter_work, slack_out, least_out, plan_pairs, row_start)
+        if planning and (q_kept - planned >= _PLAN_BATCH or r + 1 == rows):
+            _plan_rows(filters, kept, planned, q_kept, n, plan_pairs, plan_rows, slack_out)
+            planned = q_kept
     pairs, kept = pairs[:, :q].copy(), kept[:, :q_kept].copy()  # few output blocks: returning an array costs ~0.5 us
     for u in range(q_kept):  # flat observation row b * N + i (the stages' slot index)
         kept[3, u] = kept[0, u] * n + kept[1, u]
-    for f in range(filters.kind.shape[0]):  # the plan kernels' filters, over all kept pairs at once
-        if filters.kind[f] == 3:
-            _plan_slack(plan_pairs[f], kept[3], filters.plans[f], slack_out[f])
-        elif filters.kind[f] == 4:
-            _certified_slack(plan_pairs[f], kept[3], filters.plans[f], slack_out[f])
     return pairs, pair_sq[:q].copy(), kept, nearest_sq_m2, intruder_ids
 
 
@@ -635,12 +648,12 @@ def _range_constants(range_m: float, dtype: np.dtype) -> tuple[float, np.generic
 if AVAILABLE:
     _grown = numba.njit(cache=True, nogil=True)(_grown)
     _grown_rows = numba.njit(cache=True, nogil=True)(_grown_rows)
-    _grown_planes = numba.njit(cache=True, nogil=True)(_grown_planes)
     _keep_plan_pairs = numba.njit(cache=True, nogil=True, boundscheck=False, inline="always")(_keep_plan_pairs)
     _plan_slack = numba.njit(cache=True, nogil=True)(_plan_slack)
     _keep_certified_pairs = numba.njit(cache=True, nogil=True, boundscheck=False, inline="always")(
         _keep_certified_pairs)
     _certified_slack = numba.njit(cache=True, nogil=True)(_certified_slack)
+    _plan_rows = numba.njit(cache=True, nogil=True)(_plan_rows)
     _sign = numba.njit(cache=True, nogil=True)(_sign)
     _degraded_slot = numba.njit(cache=True, nogil=True)(_degraded_slot)
     _degraded_own = numba.njit(cache=True, nogil=True)(_degraded_own)
@@ -727,12 +740,14 @@ def sense_rows(position: np.ndarray, active: np.ndarray, speed: np.ndarray, head
             written so far (:mod:`uas_sep_env.simulator.sensing_filter`): ``kind`` 1, the observation
             filter (``o*`` written into the row), 2, the CBF assessment (slack and least
             barrier returned), 3, the predictive filter's (slack returned; its least barrier
-            ``+inf``): each kept pair's worst case kept as the row is written, the plans
-            after the last row; ``rates[s]`` ``(7, R)`` per batch row ``(2 R_max kappa_p,
-            R_max kappa_v, alpha_s, 2 dt + alpha_s, alpha_s dt, dt^2 + alpha_s dt, 1 -
-            gamma)``; ``law`` ``(-2.57, 0, 2.57, 7.5, 36, dt)``; ``plans[s]`` a predictive
-            filter's ``(horizon, separation (m), best backup)``. Needs the headings' cosines
-            and sines in ``threat`` (mode 0 for the truth).
+            ``+inf``): each kept pair's worst case kept as the row is written, the plans run
+            on portions of whole rows (:data:`_PLAN_BATCH`), 4, the certified filter's (the
+            same, on the pairs as the rows show them, with their error radii); ``rates[s]``
+            ``(7, R)`` per batch row ``(2 R_max kappa_p, R_max kappa_v, alpha_s, 2 dt +
+            alpha_s, alpha_s dt, dt^2 + alpha_s dt, 1 - gamma)`` (a certified filter: ``R_max``
+            in the first row); ``law`` ``(-2.57, 0, 2.57, 7.5, 36, dt)``; ``plans[s]`` the
+            filter's :data:`~uas_sep_env.simulator.sensing_filter.PLAN_COLUMNS`. Needs the
+            headings' cosines and sines in ``threat`` (mode 0 for the truth).
         assessed: With ``filters``, the ``(S, R N, 3)`` and ``(S, R N)`` arrays to write the
             assessments into (default new ones).
         aircraft: Per-aircraft errors (:class:`~uas_sep_env.simulator.aircraft_kernel.AircraftErrors`,

@@ -22,7 +22,7 @@ from ..base import ActionStage, Assessment
 from ..context import StageContext
 from ..registry import register_stage
 from ._bounds import AIRCRAFT_BOUNDS, aircraft_bounds
-from .predictive import PredictiveSafetyFilter
+from .predictive import PredictiveSafetyFilter, largest_slack
 
 __all__ = ["FALLBACKS", "CertifiedSafetyFilter"]
 
@@ -119,7 +119,7 @@ class CertifiedSafetyFilter(ActionStage):
                                       d_safe_m=self.separation_m, intruder_model=self.intruder_model,
                                       own_R_max=own, intruder_R_max=intruder)
         slack = pairs.dense_rows(result.slack.to(ctx.observation.dtype))
-        uncertified = ctx.active & ~(slack >= 0).any(-1)
+        uncertified = _uncertified(slack, ctx.active)
         if self._recovery is not None and bool(uncertified.any()):
             self._recovery.layout = self.layout
             recovery = self._recovery.assess(ctx.with_owners(uncertified)).slack
@@ -127,7 +127,7 @@ class CertifiedSafetyFilter(ActionStage):
         return _with_reports(slack, uncertified)
 
     def pass_assessment(self, slack: torch.Tensor, least: torch.Tensor, active: torch.Tensor) -> Assessment:
-        return _with_reports(slack, active & ~(slack >= 0).any(-1))
+        return _with_reports(slack, _uncertified(slack, active))
 
     def sensing_filter(self, num_rows: int, dtype: torch.dtype) -> SensingFilter | None:
         """The sensing pass keeps each kept pair as its row shows it, with its error radii,
@@ -149,7 +149,14 @@ class CertifiedSafetyFilter(ActionStage):
         return cached_form(self, "_sensing_filter", (self.R_max,), (settings,), num_rows, dtype, build)
 
 
+def _uncertified(slack: torch.Tensor, active: torch.Tensor) -> torch.Tensor:
+    """``(B, N)`` bool: active aircraft none of whose three codes' slacks ``(B, N, 3)`` is
+    ``>= 0`` (NaN is not; elementwise on the three columns, half the cost of ``any(-1)``)."""
+    certified = slack >= 0
+    return active & ~(certified[..., 0] | certified[..., 1] | certified[..., 2])
+
+
 def _with_reports(slack: torch.Tensor, uncertified: torch.Tensor) -> Assessment:
     """The certified filter's assessment: its ``(B, N, 3)`` slack with ``best_slack_m`` (the
     largest) and ``uncertified`` (1.0 where no code is certified)."""
-    return Assessment(slack, {"best_slack_m": slack.amax(-1), "uncertified": uncertified.to(slack.dtype)})
+    return Assessment(slack, {"best_slack_m": largest_slack(slack), "uncertified": uncertified.to(slack.dtype)})

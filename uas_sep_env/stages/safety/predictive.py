@@ -114,7 +114,14 @@ class PredictiveSafetyFilter(ActionStage):
 
 def _with_best_slack(slack: torch.Tensor) -> Assessment:
     """The filter's assessment of its ``(B, N, 3)`` slack: with ``best_slack_m``, the largest."""
-    return Assessment(slack, {"best_slack_m": slack.amax(-1)})
+    return Assessment(slack, {"best_slack_m": largest_slack(slack)})
+
+
+def largest_slack(slack: torch.Tensor) -> torch.Tensor:
+    """``(..., N)`` largest of the three codes' slacks ``(..., N, 3)`` (NaN if one is NaN, as
+    ``amax``; two elementwise maxima cost half of ``amax`` over a last dimension of 3)."""
+    s0, s1, s2 = slack.unbind(-1)
+    return torch.maximum(torch.maximum(s0, s1), s2)
 
 
 @register_stage("predictive_row", example={"R_max": 0.5, "horizon_s": 20})

@@ -360,21 +360,21 @@ def diverging_bound(rx, ry, ux, uy, ci, si, law, e0, ev):  # pragma: no cover - 
     return -math.inf
 
 
-def certified_lanes(pairs, errors, order, start, count, law, lanes):  # pragma: no cover - numba
-    """Lanes ``a count + i`` of :class:`PlanLanes` for the certified filter's pairs
-    ``order[start + i]`` (``i < count``) and first codes ``a``: directions, intruder velocity, error
+def certified_lanes(pairs, errors, lane_ids, order, start, n, law, lanes):  # pragma: no cover - numba
+    """Lanes ``0..n-1`` of :class:`PlanLanes` for the certified filter's (pair, first code)
+    lanes ``lane_ids[order[start + j]]`` (``3 p + a``): directions, intruder velocity, error
     radii, the first code's speed and the start ``r`` (at ``t = 0``, in ``fx, fy``)."""
     lci, lsi, lux, luy, lv1, fx, fy, le0, lev = lanes.ci, lanes.si, lanes.ux, lanes.uy, lanes.v1, lanes.fx, \
         lanes.fy, lanes.e0, lanes.ev
-    for a in range(3):
-        for i in range(count):
-            p = order[start + i]
-            lane = a * count + i
-            lci[lane], lsi[lane] = pairs.ci[p], pairs.si[p]
-            lux[lane], luy[lane] = pairs.speed[p] * pairs.cj[p], pairs.speed[p] * pairs.sj[p]
-            lv1[lane] = speed_after(pairs.own_speed[p], a - 1.0, law)
-            fx[lane], fy[lane] = pairs.r_east[p], pairs.r_north[p]
-            le0[lane], lev[lane] = errors.position_m[p], errors.speed_mps[p]
+    for lane in range(n):
+        code = lane_ids[order[start + lane]]
+        p = code // 3
+        a = code - 3 * p
+        lci[lane], lsi[lane] = pairs.ci[p], pairs.si[p]
+        lux[lane], luy[lane] = pairs.speed[p] * pairs.cj[p], pairs.speed[p] * pairs.sj[p]
+        lv1[lane] = speed_after(pairs.own_speed[p], a - 1.0, law)
+        fx[lane], fy[lane] = pairs.r_east[p], pairs.r_north[p]
+        le0[lane], lev[lane] = errors.position_m[p], errors.speed_mps[p]
 
 
 def bound_lanes(lanes, n, law, out, moves):  # pragma: no cover - compiled by numba
@@ -454,9 +454,10 @@ def certified_rows(pairs, errors, law, separation, plans, slack, backup):  # pra
     and the maximising backup code into ``backup (R, 3)`` (ties: hold, then decelerate);
     ``plans (9,)``: work array, the current row's least bound per plan. A diverging pair
     (:func:`diverging_bound`) has one bound for every plan; the other counting pairs' bounds
-    are taken in blocks of :data:`LANE_BLOCK` pairs grouped by own speed (:func:`speed_order`),
-    one lane per (pair, first code) (:func:`bound_lanes`: each lane's bound does not depend on
-    its block), then reduced row by row."""
+    are taken one lane per (pair, first code) (:func:`bound_lanes`: each lane's bound does not
+    depend on its block), in blocks of ``3`` :data:`LANE_BLOCK` lanes grouped by the first
+    code's speed (:func:`speed_order`: a block steps until its last lane stops), then reduced
+    row by row."""
     lanes = new_lanes()
     change, q = lanes.change, pairs.row.shape[0]
     shortcut = np.empty(q)
@@ -464,25 +465,30 @@ def certified_rows(pairs, errors, law, separation, plans, slack, backup):  # pra
         shortcut[p] = diverging_bound(pairs.r_east[p], pairs.r_north[p], pairs.speed[p] * pairs.cj[p],
                                       pairs.speed[p] * pairs.sj[p], pairs.ci[p], pairs.si[p], law,
                                       errors.position_m[p], errors.speed_mps[p])
-    order = speed_order(pairs.own_speed, law)
     walked = 0
-    for i in range(q):  # the pairs whose plans are bounded, in speed order
-        p = order[i]
+    for p in range(q):  # the pairs whose plans are bounded
+        walked += 1 if pairs.constrain[p] and not shortcut[p] > -math.inf else 0
+    lane_ids, lane_speed = np.empty(3 * walked, np.int64), np.empty(3 * walked)
+    w = 0
+    for p in range(q):  # one lane per (pair, first code), ``3 p + a``, with its first speed
         if pairs.constrain[p] and not shortcut[p] > -math.inf:
-            order[walked] = p
-            walked += 1
+            for a in range(3):
+                lane_ids[w], lane_speed[w] = 3 * p + a, speed_after(pairs.own_speed[p], a - 1.0, law)
+                w += 1
+    order = speed_order(lane_speed, law)  # lanes of about one first speed step about as long
     bounds = np.empty((q, NUM_PLANS))
-    for start in range(0, walked, LANE_BLOCK):
-        count = min(LANE_BLOCK, walked - start)
-        n = 3 * count
-        certified_lanes(pairs, errors, order, start, count, law, lanes)
+    for start in range(0, 3 * walked, 3 * LANE_BLOCK):
+        n = min(3 * LANE_BLOCK, 3 * walked - start)
+        certified_lanes(pairs, errors, lane_ids, order, start, n, law, lanes)
         for b in range(3):
             for lane in range(n):
                 change[lane] = (b - 1.0) * law.step_mps
             bound_lanes(lanes, n, law, lanes.plan[b], b != 1)
-        for i in range(count):
-            for plan in range(NUM_PLANS):
-                bounds[order[start + i], plan] = lanes.plan[plan % 3, (plan // 3) * count + i]
+        for lane in range(n):
+            code = lane_ids[order[start + lane]]
+            p = code // 3
+            for b in range(3):
+                bounds[p, 3 * (code - 3 * p) + b] = lanes.plan[b, lane]
     for p in range(q):
         r = pairs.row[p]
         if p == 0 or pairs.row[p - 1] != r:

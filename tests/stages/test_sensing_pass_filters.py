@@ -5,6 +5,7 @@ vouched form stays out of the pass (:mod:`uas_sep_env.stages._forms`)."""
 from __future__ import annotations
 
 import dataclasses
+from typing import Any
 
 import numpy as np
 import pytest
@@ -84,6 +85,38 @@ def test_sensing_pass_filters_as_the_post_hoc_stages(dtype: torch.dtype, with_th
     assert torch.equal(sensed.intruder_ids, truth.intruder_ids)
 
 
+def _chain_through_the_pass(dtype: torch.dtype, with_threat: bool, seed: int, first: Any, second: Any
+                            ) -> tuple[tuple[torch.Tensor, torch.Tensor], list[tuple[Any, torch.Tensor]], torch.Tensor]:
+    """Threat (or the truth), ``first``, an observation filter, ``second`` through the pass on
+    random traffic: ``((slack, least) of the pass, [(first, the rows it saw), (second, the
+    rows it saw)], active)``; the pass's rows are checked to be the post-hoc stages'."""
+    position, active, own = random_traffic(dtype, seed=seed, slowest_mps=7.0)
+    b = position.shape[0]
+    threat_stage = AdversarialDegradation(R=torch.tensor([0.0, 0.3, 0.75, 1.0, 0.5]))
+    observation_filter = WorstCaseObservationFilter(R_max=0.6, alpha_s=4.0)
+    forms = tuple(s.sensing_filter(b, dtype) for s in (first, observation_filter, second))
+    assert [f.kind for f in forms] == [forms[0].kind, "observation", forms[0].kind]
+    threat = threat_stage.sensing_threat(b, dtype) if with_threat else None
+    cos, sin = HeadingDirections().of(own[1].numpy(), whole_batch=False)
+    if threat is not None:
+        kernel_threat = (*threat.kernel_arguments(None, lambda salt: pytest.fail("no draws")), cos, sin, True)
+    else:
+        kernel_threat = sensing_kernel.truth_threat(cos, sin)
+    sensed = sense(_LAYOUT, position, active, own, "fused", threat=kernel_threat,
+                   filters=SensingPlan(threat, forms).kernel_filters(None))
+    rows = sense(_LAYOUT, position, active, own, "fused").observation.clone()
+    if with_threat:
+        rows = adversarial_observation(_LAYOUT, rows, threat_stage.R)
+    settings = [(first, rows)]
+    rows = worst_case_observation(_LAYOUT, rows, observation_filter.R_max, alpha_s=4.0)
+    settings.append((second, rows))
+    assert torch.equal(sensed.observation, rows)
+    return sensed.assessed, settings, active
+
+
+_LAYOUT = ObservationLayout(sensing_range_m=2500.0)
+
+
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
 @pytest.mark.parametrize("with_threat", [True, False])
 def test_sensing_pass_predictive_filters_as_the_post_hoc_stage(dtype: torch.dtype, with_threat: bool) -> None:
@@ -91,33 +124,12 @@ def test_sensing_pass_predictive_filters_as_the_post_hoc_stage(dtype: torch.dtyp
     (other horizon, separation and backup): each predictive slack the pass leaves equals the
     post-hoc assessment of the rows it saw, bit for bit (the plan kernel on the same pairs);
     the torch reference within its float32 rounding."""
-    position, active, own = random_traffic(dtype, seed=12, slowest_mps=7.0)
-    b = position.shape[0]
-    layout = ObservationLayout(sensing_range_m=2500.0)
-    threat_stage = AdversarialDegradation(R=torch.tensor([0.0, 0.3, 0.75, 1.0, 0.5]))
     first = PredictiveSafetyFilter(R_max=torch.tensor([0.2, 0.5, 0.9, 1.0, 0.0]),
                                    alpha_s=torch.tensor([5.0, 2.0, 8.0, 1.0, 3.0]))
-    observation_filter = WorstCaseObservationFilter(R_max=0.6, alpha_s=4.0)
     second = PredictiveSafetyFilter(R_max=0.3, horizon_s=12, separation_m=150.0, backup="hold_action")
-    forms = tuple(s.sensing_filter(b, dtype) for s in (first, observation_filter, second))
-    assert [f.kind for f in forms] == ["predictive", "observation", "predictive"]
-    threat = threat_stage.sensing_threat(b, dtype) if with_threat else None
-    cos, sin = HeadingDirections().of(own[1].numpy(), whole_batch=False)
-    if threat is not None:
-        kernel_threat = (*threat.kernel_arguments(None, lambda salt: pytest.fail("no draws")), cos, sin, True)
-    else:
-        kernel_threat = sensing_kernel.truth_threat(cos, sin)
-    sensed = sense(layout, position, active, own, "fused", threat=kernel_threat,
-                   filters=SensingPlan(threat, forms).kernel_filters(None))
-    truth = sense(layout, position, active, own, "fused")
-    slack, least = sensed.assessed
-    rows = truth.observation.clone()
-    if with_threat:
-        rows = adversarial_observation(layout, rows, threat_stage.R)
-    settings = [(first, rows)]
-    rows = worst_case_observation(layout, rows, observation_filter.R_max, alpha_s=4.0)
-    settings.append((second, rows))
-    assert torch.equal(sensed.observation, rows)
+    (slack, least), settings, active = _chain_through_the_pass(dtype, with_threat, 12, first, second)
+    assert first.sensing_filter(5, dtype).kind == second.sensing_filter(5, dtype).kind == "predictive"
+    layout = _LAYOUT
     for position_in_plan, (stage, seen) in zip((0, 2), settings, strict=True):
         options = dict(horizon_s=stage.horizon_s, d_safe_m=stage.separation_m, bounds=stage.bounds,
                        alpha_s=stage.alpha_s, backup=stage.backup)
@@ -139,33 +151,12 @@ def test_sensing_pass_certified_filters_as_the_post_hoc_stage(dtype: torch.dtype
     certified filter again (one action of intruder change, another horizon and separation):
     each certified slack the pass leaves equals the post-hoc assessment of the rows it saw,
     bit for bit (the same pairs, error radii and plan kernel)."""
-    position, active, own = random_traffic(dtype, seed=14, slowest_mps=7.0)
-    b = position.shape[0]
-    layout = ObservationLayout(sensing_range_m=2500.0)
-    threat_stage = AdversarialDegradation(R=torch.tensor([0.0, 0.3, 0.75, 1.0, 0.5]))
     first = CertifiedSafetyFilter(R_max=torch.tensor([0.2, 0.5, 1.0 / 3.0, 1.0, 0.0]))
-    observation_filter = WorstCaseObservationFilter(R_max=0.6, alpha_s=4.0)
     second = CertifiedSafetyFilter(R_max=0.3, horizon_s=12, separation_m=150.0, intruder_model="one_change",
                                    fallback="least_violating")
-    forms = tuple(s.sensing_filter(b, dtype) for s in (first, observation_filter, second))
-    assert [f.kind for f in forms] == ["certified", "observation", "certified"]
-    threat = threat_stage.sensing_threat(b, dtype) if with_threat else None
-    cos, sin = HeadingDirections().of(own[1].numpy(), whole_batch=False)
-    if threat is not None:
-        kernel_threat = (*threat.kernel_arguments(None, lambda salt: pytest.fail("no draws")), cos, sin, True)
-    else:
-        kernel_threat = sensing_kernel.truth_threat(cos, sin)
-    sensed = sense(layout, position, active, own, "fused", threat=kernel_threat,
-                   filters=SensingPlan(threat, forms).kernel_filters(None))
-    truth = sense(layout, position, active, own, "fused")
-    slack, least = sensed.assessed
-    rows = truth.observation.clone()
-    if with_threat:
-        rows = adversarial_observation(layout, rows, threat_stage.R)
-    settings = [(first, rows)]
-    rows = worst_case_observation(layout, rows, observation_filter.R_max, alpha_s=4.0)
-    settings.append((second, rows))
-    assert torch.equal(sensed.observation, rows)
+    (slack, least), settings, active = _chain_through_the_pass(dtype, with_threat, 14, first, second)
+    assert first.sensing_filter(5, dtype).kind == second.sensing_filter(5, dtype).kind == "certified"
+    layout = _LAYOUT
     for position_in_plan, (stage, seen) in zip((0, 2), settings, strict=True):
         pairs = read_pairs(layout, seen)
         result = certified_assessment(pairs, stage.R_max, horizon_s=stage.horizon_s, bounds=stage.bounds,

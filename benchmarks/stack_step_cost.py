@@ -84,18 +84,27 @@ class RecordingEnv(UASSepTorchEnv):
         super().__init__(**kwargs)
         self.recording = False
         self.applied: list[torch.Tensor] = []
-        given = [s.report_key for s in kwargs.get("stages") or () if isinstance(s, ActionStage)]
-        # Action stages given to the simulator: the outermost one's codes are what it applies.
-        self._applied_key = ("agents", "info", given[-1], "filtered_action") if given else None
+
+    def _applied_key(self) -> tuple[str, ...] | None:
+        """The report of the outermost action stage the simulator decides (given to it, or
+        handed by transforms), whose codes are what it applies; ``None``: it applies the
+        codes it receives."""
+        plan = self.airspace.stages
+        if plan is None:
+            return None
+        decided = [s.report_key for s in plan.stages[:len(plan.stages) if plan.decides_handed else plan.given]
+                   if isinstance(s, ActionStage)]
+        return ("agents", "info", decided[-1], "filtered_action") if decided else None
 
     def _step(self, tensordict: Any) -> Any:
         if not self.recording:
             return super()._step(tensordict)
-        if self._applied_key is None:
+        key = self._applied_key()
+        if key is None:
             self.applied.append(tensordict.get(ACTION_KEY).clone())
             return super()._step(tensordict)
         out = super()._step(tensordict)
-        self.applied.append(out.get(self._applied_key).clone())
+        self.applied.append(out.get(key).clone())
         return out
 
 

@@ -7,7 +7,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
-from torchrl.envs import Compose, TransformedEnv
+from torchrl.envs import Compose, Transform, TransformedEnv
 from torchrl.envs.utils import check_env_specs
 from uas_sep_env.wrappers import CBFActionFilter, GNSSDegradation, ObservationFilter
 
@@ -123,12 +123,29 @@ def test_cbf_keys_and_rates() -> None:
         assert torch.equal(td[OBS], rollout[("next", *OBS)][:, t])
 
 
-def test_cbf_transform_needs_its_own_observation_keys() -> None:
-    env = torch_env(CBFActionFilterTransform(R_max=0.5))
+class _Foreign(Transform):
+    """A user's transform that changes nothing (the stage transforms after it run post hoc)."""
+
+    def _call(self, next_tensordict):  # type: ignore[no-untyped-def]
+        return next_tensordict
+
+    def _reset(self, tensordict, tensordict_reset):  # type: ignore[no-untyped-def]
+        return tensordict_reset
+
+
+def test_a_post_hoc_cbf_transform_needs_its_own_observation_keys() -> None:
+    """After a foreign transform the filter decides on the slack it wrote at observation time;
+    handed to the simulator, the simulator decides (the key is not needed)."""
+    env = torch_env(Compose(_Foreign(), CBFActionFilterTransform(R_max=0.5)))
     td = env.reset().exclude(("agents", "info", "cbf", "slack"))
     td[ACTION] = torch.ones(2, env.base_env.n_flights, dtype=torch.long)
     with pytest.raises(KeyError, match="slack"):
         env.step(td)
+    handed = torch_env(CBFActionFilterTransform(R_max=0.5))
+    td = handed.reset().exclude(("agents", "info", "cbf", "slack"))
+    td[ACTION] = torch.ones(2, handed.base_env.n_flights, dtype=torch.long)
+    assert handed.transform.plan is not None
+    assert ("agents", "info", "cbf", "filtered_action") in handed.step(td)["next"].keys(True)
 
 
 def test_transform_and_wrapper_agree_on_identical_inputs() -> None:

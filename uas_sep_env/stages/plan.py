@@ -55,10 +55,14 @@ def as_plan(stages: StagePlan | Sequence[Stage] | None) -> StagePlan | None:
     return StagePlan(stages)
 
 
-def hand_to(airspace: Any, stages: Sequence[Stage], owner: object | None = None) -> tuple[StagePlan, bool]:
+def hand_to(airspace: Any, stages: Sequence[Stage], owner: object | None = None,
+            decides: bool = False) -> tuple[StagePlan, bool]:
     """Hand ``stages`` to ``airspace``'s plan (:meth:`~uas_sep_env.simulator.core.BatchedAirspace.hand_stages`),
-    starting an empty plan where it was built without one; ``(the plan, whether it changed)``."""
+    starting an empty plan where it was built without one; ``(the plan, whether it changed)``.
+    ``decides``: the plan also decides the handed action stages and reports their decisions
+    (as for given ones), instead of the adapter that handed them."""
     changed = airspace.hand_stages(stages, owner, None if airspace.stages is not None else StagePlan([]))
+    airspace.stages.decides_handed = decides
     return airspace.stages, changed
 
 
@@ -93,6 +97,7 @@ class StagePlan:
         self._pending: dict[int, tuple[torch.Tensor, StageContext | None, Assessment]] = {}
         # Per action stage the pass assessed: what the pass left, (slack, least barrier).
         self._passed: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}
+        self.decides_handed = False  # whether decide() takes the handed action stages too (hand_to)
 
     def __repr__(self) -> str:
         return f"StagePlan({list(self.stages)!r})"
@@ -225,10 +230,18 @@ class StagePlan:
             result.observation = rows
         result.remote_id = remote
 
+    @property
+    def _deciding(self) -> int:
+        """How many leading stages' action stages :meth:`decide` decides: the given ones, and
+        the handed ones where their adapter let the plan decide (:func:`hand_to`)."""
+        return len(self.stages) if self.decides_handed else self.given
+
     def assessments(self) -> dict[str, Assessment]:
-        """Each given action filter's assessment of the current observation, by ``report_key``."""
+        """Each action filter's assessment of the current observation that :meth:`decide`
+        decides on (the given ones, and the handed ones with :attr:`decides_handed`), by
+        ``report_key``."""
         return {self.stages[k].report_key: pending[2]  # type: ignore[attr-defined]
-                for k, pending in sorted(self._pending.items()) if k < self.given}
+                for k, pending in sorted(self._pending.items()) if k < self._deciding}
 
     def pending(self, stage: Stage) -> tuple[torch.Tensor, StageContext | None, Assessment]:
         """For the adapter that handed the action stage ``stage``: ``(active (B, N), context,
@@ -256,7 +269,7 @@ class StagePlan:
         to restart (their action is ignored: no decision there)."""
         codes = nominal if nominal.dtype == torch.long else nominal.long()
         reports: dict[str, dict[str, torch.Tensor]] = {}
-        for k in sorted((k for k in self._pending if k < self.given), reverse=True):
+        for k in sorted((k for k in self._pending if k < self._deciding), reverse=True):
             stage = self.stages[k]
             assert isinstance(stage, ActionStage)
             active, ctx, assessment = self._pending[k]

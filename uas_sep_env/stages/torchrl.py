@@ -23,8 +23,10 @@ env's per-episode keys, so ``env.set_seed(s)`` alone fixes every draw.
 The stage transforms at the front of a :class:`~torchrl.envs.TransformedEnv`'s transforms,
 directly on the env, hand their stages to its simulator at the chain's first reset (again
 only after the chain changes: a transform inserted, appended, moved): the simulator's plan
-runs them (:mod:`uas_sep_env.stages.plan`) and each transform only writes its reports; a
-stage transform behind any other transform runs its stage after the step, in torch.
+runs them (:mod:`uas_sep_env.stages.plan`) and the env writes their outputs, the handed action
+stages' assessments and decisions included (the simulator decides on the codes it receives,
+as for stages given to it; the transforms then do nothing per step); a stage transform
+behind any other transform runs its stage after the step, in torch.
 """
 
 from __future__ import annotations
@@ -148,7 +150,7 @@ class StageTransform(Transform):
             if not isinstance(transform, StageTransform):
                 break
             front.append(transform)
-        plan, changed = hand_to(airspace, [t.stage for t in front], owner=env)
+        plan, changed = hand_to(airspace, [t.stage for t in front], owner=env, decides=True)
         if changed:
             reset = tensordict.get("_reset", None) if tensordict is not None else None
             if reset is not None and not bool(reset.all()):
@@ -251,13 +253,9 @@ class StageTransform(Transform):
 
     # ------------------------------------------------------------------ observation time
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
-        plan = self.plan
-        if plan is None:
+        if self.plan is None:
             return self._write(next_tensordict, self._context(next_tensordict, None))
-        if isinstance(self.stage, ActionStage):  # the simulator ran the rest
-            self._write_assessment(next_tensordict, plan.pending(self.stage)[2],
-                                   next_tensordict.get(OBSERVATION_KEY).shape)
-        return next_tensordict
+        return next_tensordict  # handed: the simulator ran the stage and the env wrote its output
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
         observation = tensordict_reset.get(OBSERVATION_KEY)
@@ -271,7 +269,7 @@ class StageTransform(Transform):
             self.stage.reset(torch.ones(b, dtype=torch.bool, device=observation.device) if rows is None
                              else rows, ctx)
             tensordict_reset = self._write(tensordict_reset, ctx)
-        if isinstance(self.stage, ActionStage):
+        if isinstance(self.stage, ActionStage) and self.plan is None:  # (handed: the env reports)
             shape, device = observation.shape[:-1], observation.device
             hold = torch.ones(shape, dtype=torch.long, device=device)
             no = torch.zeros((*shape, 1), dtype=torch.bool, device=device)
@@ -289,7 +287,7 @@ class StageTransform(Transform):
 
     # ------------------------------------------------------------------ decision time
     def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
-        if not isinstance(self.stage, ActionStage):
+        if not isinstance(self.stage, ActionStage) or self.plan is not None:  # handed: the simulator decides
             return tensordict
         return self._filter_action(tensordict)
 
@@ -316,7 +314,7 @@ class StageTransform(Transform):
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
         next_tensordict = self._call(next_tensordict)
-        if isinstance(self.stage, ActionStage):
+        if isinstance(self.stage, ActionStage) and self.plan is None:  # (handed: the env reported)
             group = (*AGENT_INFO, self.stage.report_key)
             decided, report = tensordict.get(group), next_tensordict.get(group)
             for field in _DECISIONS:

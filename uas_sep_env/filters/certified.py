@@ -97,9 +97,10 @@ def _array(value: float | np.ndarray, count: int) -> np.ndarray:
 
 
 def speed_error_rate(dvi: float | np.ndarray, dvj: float | np.ndarray, cos_gap: np.ndarray) -> np.ndarray:
-    """``e_v = sqrt(dv_i^2 + dv_j^2 + 2 dv_i dv_j |d_i . d_j|)`` (m/s), float64, in this order of
-    operations (the sensing pass's certified form computes it the same way, so both give the
-    same bits; NumPy's square root is correctly rounded, as the kernel's is)."""
+    """``e_v = sqrt(dv_i^2 + dv_j^2 + 2 dv_i dv_j |d_i . d_j|)`` (m/s), float64, in the order of
+    operations of the compiled twin the sensing pass calls
+    (:func:`uas_sep_env.filters.plan_kernel.error_radii`), so both give the same bits (NumPy's
+    square root is correctly rounded, as the kernel's is)."""
     return np.sqrt(dvi * dvi + dvj * dvj + 2.0 * dvi * dvj * cos_gap)
 
 

@@ -47,7 +47,7 @@ __all__ = ["AVAILABLE", "SpeedLaw", "PlanPairs", "PlanErrors", "PlanLanes", "LAN
            "speed_after", "stretch_min_sq", "new_lanes", "speed_order", "fill_lanes", "walk_lanes", "closest_lanes",
            "predictive_rows",
            "segment_lower_bound", "lower_bound_on_stretch", "lower_bound_on_step", "diverging_bound",
-           "certified_lanes", "bound_lanes", "certified_rows"]
+           "certified_lanes", "bound_lanes", "certified_rows", "error_radii"]
 
 NUM_PLANS = 9
 """Plans ``(a, b)`` numbered ``3 a + b`` (codes 0, 1, 2: decelerate, hold, accelerate)."""
@@ -295,6 +295,17 @@ def closest_lanes(lanes, n, law, best_backup, separation, slack):  # pragma: no 
         slack[lane] = math.sqrt(sq if sq > 0.0 else 0.0) - separation
 
 
+def error_radii(ri, rj, kappa_p, kappa_v, change, cos_gap):  # pragma: no cover - compiled by numba
+    """The certified filter's error radii of one pair (:class:`PlanErrors`), from the bound
+    rates ``ri``, ``rj`` of observer and intruder, ``kappa`` and the intruder's extra speed
+    change (m/s), ``cos_gap = |d_i . d_j|``: ``sqrt(2) (ri + rj) kappa_p`` (m) and
+    ``sqrt(dv_i^2 + dv_j^2 + 2 dv_i dv_j cos_gap)`` (m/s), in the order of operations of the
+    NumPy reference (:func:`uas_sep_env.filters.certified.plan_errors`), so both give the same
+    bits."""
+    dvi, dvj = ri * kappa_v, rj * kappa_v + change
+    return math.sqrt(2.0) * (ri + rj) * kappa_p, math.sqrt(dvi * dvi + dvj * dvj + 2.0 * dvi * dvj * cos_gap)
+
+
 def lower_rows(worst, r, c, value):  # pragma: no cover - compiled by numba
     """``worst[r, c] = min(worst[r, c], value)`` with NaN kept, as torch's ``amin``."""
     current = worst[r, c]
@@ -465,20 +476,17 @@ def certified_rows(pairs, errors, law, separation, plans, slack, backup):  # pra
         shortcut[p] = diverging_bound(pairs.r_east[p], pairs.r_north[p], pairs.speed[p] * pairs.cj[p],
                                       pairs.speed[p] * pairs.sj[p], pairs.ci[p], pairs.si[p], law,
                                       errors.position_m[p], errors.speed_mps[p])
-    walked = 0
-    for p in range(q):  # the pairs whose plans are bounded
-        walked += 1 if pairs.constrain[p] and not shortcut[p] > -math.inf else 0
-    lane_ids, lane_speed = np.empty(3 * walked, np.int64), np.empty(3 * walked)
+    lane_ids, lane_speed = np.empty(3 * q, np.int64), np.empty(3 * q)
     w = 0
-    for p in range(q):  # one lane per (pair, first code), ``3 p + a``, with its first speed
+    for p in range(q):  # one lane per (pair, first code), ``3 p + a``, of the pairs whose plans are bounded
         if pairs.constrain[p] and not shortcut[p] > -math.inf:
             for a in range(3):
                 lane_ids[w], lane_speed[w] = 3 * p + a, speed_after(pairs.own_speed[p], a - 1.0, law)
                 w += 1
-    order = speed_order(lane_speed, law)  # lanes of about one first speed step about as long
+    order = speed_order(lane_speed[:w], law)  # lanes of about one first speed step about as long
     bounds = np.empty((q, NUM_PLANS))
-    for start in range(0, 3 * walked, 3 * LANE_BLOCK):
-        n = min(3 * LANE_BLOCK, 3 * walked - start)
+    for start in range(0, w, 3 * LANE_BLOCK):
+        n = min(3 * LANE_BLOCK, w - start)
         certified_lanes(pairs, errors, lane_ids, order, start, n, law, lanes)
         for b in range(3):
             for lane in range(n):
@@ -535,5 +543,5 @@ if AVAILABLE:
     segment_lower_bound, lower_bound_on_stretch = _inline(segment_lower_bound), _inline(lower_bound_on_stretch)
     lower_bound_on_step, diverging_bound = _inline(lower_bound_on_step), _inline(diverging_bound)
     certified_lanes, bound_lanes, certify_pair = _inline(certified_lanes), _inline(bound_lanes), _inline(certify_pair)
-    lower_rows_1d = _inline(lower_rows_1d)
+    lower_rows_1d, error_radii = _inline(lower_rows_1d), _inline(error_radii)
     predictive_rows, certified_rows = _jit(predictive_rows), _jit(certified_rows)

@@ -17,13 +17,20 @@ the calling thread (no parallel section), so per-thread benchmarks stay per thre
 from __future__ import annotations
 
 import functools
-import math
 from typing import Any, NamedTuple
 
 import numpy as np
 
 from uas_sep_env.constants import MAX_SPEED_MPS, MIN_SPEED_MPS, NMAC_DISTANCE_M, SPEED_STEP_MPS, STEP_S
-from uas_sep_env.filters.plan_kernel import NUM_PLANS, PlanErrors, PlanPairs, SpeedLaw, certified_rows, predictive_rows
+from uas_sep_env.filters.plan_kernel import (
+    NUM_PLANS,
+    PlanErrors,
+    PlanPairs,
+    SpeedLaw,
+    certified_rows,
+    error_radii,
+    predictive_rows,
+)
 from uas_sep_env.simulator.aircraft_kernel import AircraftErrors, no_aircraft_errors, shifted
 from uas_sep_env.simulator.draw_kernel import contamination_rate, mix64, uniform_draw
 from uas_sep_env.simulator.worst_case_kernel import barrier_at, pair_slack, pair_worst_case
@@ -195,15 +202,12 @@ def _keep_certified_pairs(observation, intruder_ids, r, i, kept, cos_h, sin_h, r
                           cursor):  # pragma: no cover - compiled by numba
     """Owner ``i``'s ``kept`` pairs as its row shows them (``r = p_i - p_j``, the observed
     speeds, both headings' cosines and sines) into ``plan_pairs (10, C)`` from column ``cursor``
-    on, with each pair's error radii from the row's bound ``rate`` (``R_max``) and the
-    certificate's ``settings`` (:data:`_PLAN_WIDTH` floats): ``sqrt(2) (R + R) kappa_p`` and
-    :func:`~uas_sep_env.filters.certified.speed_error_rate`, in its order of operations (float64);
-    returns the next column."""
+    on, with each pair's error radii (:func:`~uas_sep_env.filters.plan_kernel.error_radii`) from
+    the row's bound ``rate`` (``R_max``, the observer's and the intruder's) and the
+    certificate's ``settings`` (:data:`_PLAN_WIDTH` floats); returns the next column."""
     ci, si = np.float64(cos_h[r, i]), np.float64(sin_h[r, i])
     own = np.float64(observation[r, i, 0])
     kappa_p, kappa_v, change = settings[3], settings[4], settings[5]
-    position = math.sqrt(2.0) * (rate + rate) * kappa_p
-    dvi, dvj = rate * kappa_v, rate * kappa_v + change
     for u in range(kept):
         base = 4 + u * 5
         j = intruder_ids[r, i, u]
@@ -216,10 +220,18 @@ def _keep_certified_pairs(observation, intruder_ids, r, i, kept, cos_h, sin_h, r
         plan_pairs[5, cursor] = si
         plan_pairs[6, cursor] = cj
         plan_pairs[7, cursor] = sj
-        plan_pairs[8, cursor] = position
-        plan_pairs[9, cursor] = math.sqrt(dvi * dvi + dvj * dvj + 2.0 * dvi * dvj * abs(ci * cj + si * sj))
+        plan_pairs[8, cursor], plan_pairs[9, cursor] = error_radii(rate, rate, kappa_p, kappa_v, change,
+                                                                   abs(ci * cj + si * sj))
         cursor += 1
     return cursor
+
+
+def _kept_plan_pairs(plan_pairs, rows):  # pragma: no cover - compiled by numba
+    """The :class:`~uas_sep_env.filters.plan_kernel.PlanPairs` of the kept pairs in the first
+    ``len(rows)`` columns of ``plan_pairs``, of flat rows ``rows``, every one constraining."""
+    q = rows.shape[0]
+    return PlanPairs(rows, plan_pairs[0, :q], plan_pairs[1, :q], plan_pairs[2, :q], plan_pairs[3, :q],
+                     plan_pairs[4, :q], plan_pairs[5, :q], plan_pairs[6, :q], plan_pairs[7, :q], np.ones(q, np.bool_))
 
 
 def _certified_slack(plan_pairs, rows, settings, slack):  # pragma: no cover - compiled by numba
@@ -228,9 +240,7 @@ def _certified_slack(plan_pairs, rows, settings, slack):  # pragma: no cover - c
     pairs ``plan_pairs (10, Q)`` of flat rows ``rows (Q,)``; its float64 slack is rounded into
     the rows' dtype as it is stored (as the post-hoc stage rounds it)."""
     q = rows.shape[0]
-    pairs = PlanPairs(rows, plan_pairs[0, :q], plan_pairs[1, :q], plan_pairs[2, :q], plan_pairs[3, :q],
-                      plan_pairs[4, :q], plan_pairs[5, :q], plan_pairs[6, :q], plan_pairs[7, :q],
-                      np.ones(q, np.bool_))
+    pairs = _kept_plan_pairs(plan_pairs, rows)
     errors = PlanErrors(plan_pairs[8, :q], plan_pairs[9, :q])
     law = SpeedLaw(SPEED_STEP_MPS, MIN_SPEED_MPS, MAX_SPEED_MPS, STEP_S, int(settings[0]))
     backup = np.empty(slack.shape, np.int64)
@@ -256,13 +266,11 @@ def _plan_rows(filters, kept, start, end, n, plan_pairs, plan_rows, slack_out): 
 def _plan_slack(plan_pairs, rows, settings, slack):  # pragma: no cover - compiled by numba
     """The predictive filter's slack per code of every flat observer row into ``slack (R N,
     3)`` (already ``+inf``): :func:`~uas_sep_env.filters.plan_kernel.predictive_rows` on the
-    kept pairs ``plan_pairs (8, Q)`` of flat rows ``rows (Q,)``, with ``settings`` ``(horizon,
-    separation, best backup)``. The kernel's float64 minimum per row is rounded into the rows'
-    dtype as it is lowered; rounding is monotone, so that is the rounded minimum."""
-    q = rows.shape[0]
-    pairs = PlanPairs(rows, plan_pairs[0, :q], plan_pairs[1, :q], plan_pairs[2, :q], plan_pairs[3, :q],
-                      plan_pairs[4, :q], plan_pairs[5, :q], plan_pairs[6, :q], plan_pairs[7, :q],
-                      np.ones(q, np.bool_))
+    kept pairs in ``plan_pairs`` (:func:`_kept_plan_pairs`) of flat rows ``rows (Q,)``, with
+    ``settings`` ``(horizon, separation, best backup, ...)``. The kernel's float64 minimum per
+    row is rounded into the rows' dtype as it is lowered; rounding is monotone, so that is the
+    rounded minimum."""
+    pairs = _kept_plan_pairs(plan_pairs, rows)
     law = SpeedLaw(SPEED_STEP_MPS, MIN_SPEED_MPS, MAX_SPEED_MPS, STEP_S, int(settings[0]))
     predictive_rows(pairs, law, settings[2] != 0.0, settings[1], slack)
 
@@ -649,6 +657,7 @@ if AVAILABLE:
     _grown = numba.njit(cache=True, nogil=True)(_grown)
     _grown_rows = numba.njit(cache=True, nogil=True)(_grown_rows)
     _keep_plan_pairs = numba.njit(cache=True, nogil=True, boundscheck=False, inline="always")(_keep_plan_pairs)
+    _kept_plan_pairs = numba.njit(cache=True, nogil=True, inline="always")(_kept_plan_pairs)
     _plan_slack = numba.njit(cache=True, nogil=True)(_plan_slack)
     _keep_certified_pairs = numba.njit(cache=True, nogil=True, boundscheck=False, inline="always")(
         _keep_certified_pairs)

@@ -255,11 +255,14 @@ class StagePlan:
         ``deciding`` ``(B, N)`` aircraft only (fewer than it assessed: rows about to restart
         decide nothing), as a post-hoc stage gives it: assessed again in torch, or from what
         the pass left."""
-        k = next(k for k, s in enumerate(self.stages) if s is stage)
+        return self._reassessed(next(k for k, s in enumerate(self.stages) if s is stage), deciding)
+
+    def _reassessed(self, k: int, deciding: torch.Tensor) -> Assessment:
+        stage = self.stages[k]
+        assert isinstance(stage, ActionStage)
         _, ctx, _ = self._pending[k]
         if ctx is not None:
             return stage.assess(ctx.with_active(deciding))
-        assert isinstance(stage, ActionStage)
         return stage.pass_assessment(*self._passed[k], deciding)
 
     def decide(self, nominal: torch.Tensor, waiting: torch.Tensor | None
@@ -275,7 +278,7 @@ class StagePlan:
             active, ctx, assessment = self._pending[k]
             deciding = active if waiting is None else active & ~waiting.view(-1, 1)
             if waiting is not None and (ctx is not None or bool(waiting.any())):  # rows restarting decide nothing
-                assessment = self.reassessed(stage, deciding)
+                assessment = self._reassessed(k, deciding)
             action, overridden, infeasible = stage.choose(assessment, codes, deciding)
             extras = assessment.extras
             reports[stage.report_key] = {"nominal_action": codes, "filtered_action": action,

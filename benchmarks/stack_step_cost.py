@@ -84,17 +84,22 @@ class RecordingEnv(UASSepTorchEnv):
         super().__init__(**kwargs)
         self.recording = False
         self.applied: list[torch.Tensor] = []
+        self._key_of: tuple[Any, Any, bool, tuple[str, ...] | None] | None = None  # (plan, stages, decides, key)
 
     def _applied_key(self) -> tuple[str, ...] | None:
         """The report of the outermost action stage the simulator decides (given to it, or
         handed by transforms), whose codes are what it applies; ``None``: it applies the
-        codes it receives."""
+        codes it receives. Found again only when the plan or its stages change."""
         plan = self.airspace.stages
         if plan is None:
             return None
-        decided = [s.report_key for s in plan.stages[:len(plan.stages) if plan.decides_handed else plan.given]
-                   if isinstance(s, ActionStage)]
-        return ("agents", "info", decided[-1], "filtered_action") if decided else None
+        known = self._key_of
+        if known is None or known[0] is not plan or known[1] is not plan.stages or known[2] != plan.decides_handed:
+            decided = [s.report_key for s in plan.stages[:len(plan.stages) if plan.decides_handed else plan.given]
+                       if isinstance(s, ActionStage)]
+            key = ("agents", "info", decided[-1], "filtered_action") if decided else None
+            self._key_of = (plan, plan.stages, plan.decides_handed, key)
+        return self._key_of[3]
 
     def _step(self, tensordict: Any) -> Any:
         if not self.recording:

@@ -80,10 +80,6 @@ class TrainConfig:
             one-off NMAC penalty and off-cruise weights (see
             :class:`~uas_sep_env.reward.SeparationReward`; its other terms keep their
             defaults). Evaluation always scores with the env's own statistics.
-        conflict_shaping_weight, conflict_shaping_radius_m, conflict_shaping_horizon_s: The
-            potential-based shaping of the advantages by predicted conflicts
-            (:class:`~uas_sep_env.training.potential.ConflictPotential`: weight >= 0, radius
-            and horizon > 0); weight 0 (default) switches it off, so runs are unchanged.
         init_checkpoint: ``None`` starts from fresh networks (``hold_bias`` sets the actor's
             initial preference for *hold*); a checkpoint path warm-starts actor and critic
             from it (``embed_dim``/``num_heads`` must match it).
@@ -164,9 +160,6 @@ class TrainConfig:
     slow_flight_weight: float = 0.03
     fast_flight_weight: float = 0.015
     hold_bias: float = 3.0
-    conflict_shaping_weight: float = 0.0
-    conflict_shaping_radius_m: float = 200.0
-    conflict_shaping_horizon_s: float = 60.0
     init_checkpoint: str | None = None
     degradation_r: float | None = None
     degradation_model: str = "contamination"
@@ -212,8 +205,7 @@ class TrainConfig:
         for name in ("seed", "eval_seed", "confirm_seed", "final_eval_episodes", "confirm_candidates",
                      "eval_start_iteration"):
             _check_int(getattr(self, name), name, 0)
-        for name in ("learning_rate", "clip_epsilon", "max_grad_norm", "conflict_shaping_radius_m",
-                     "conflict_shaping_horizon_s"):
+        for name in ("learning_rate", "clip_epsilon", "max_grad_norm"):
             check_positive(getattr(self, name), name)
         for name in (
             "entropy_coef",
@@ -223,7 +215,6 @@ class TrainConfig:
             "fast_flight_weight",
             "hold_bias",
             "selection_degraded_weight",
-            "conflict_shaping_weight",
         ):
             check_nonnegative(getattr(self, name), name)
         if not isinstance(self.fast_tanh, bool):

@@ -47,7 +47,6 @@ from uas_sep_env.training.lagrangian import (
     cost_estimator,
     penalized_advantage,
 )
-from uas_sep_env.training.potential import ConflictPotential, shaped_reward
 
 __all__ = ["Models", "Lagrangian", "make_models", "make_lagrangian", "update", "advantages",
            "state_values", "flatten_active", "optimise", "set_learning_rate"]
@@ -81,8 +80,6 @@ class Models:
         loss: :class:`ClipPPOLoss` with its GAE estimator.
         optimiser: Adam over every trained parameter (loss and cost critic).
         lagrangian: PPO-Lagrangian state, or ``None`` for plain PPO.
-        gae: The GAE estimator over the learner's own values.
-        shaping: The conflict potential the advantages are shaped by, or ``None``.
     """
 
     actor_net: AttentionNetwork
@@ -92,7 +89,6 @@ class Models:
     optimiser: torch.optim.Optimizer
     lagrangian: Lagrangian | None
     gae: GAE
-    shaping: ConflictPotential | None = None
 
     def parameters(self) -> list[torch.nn.Parameter]:
         """Every trained parameter (clipped together)."""
@@ -155,10 +151,7 @@ def make_models(config: TrainConfig, actor_net: AttentionNetwork, critic_net: At
     optimiser = torch.optim.Adam(trained, lr=config.learning_rate)
     if trainer_state is not None:
         optimiser.load_state_dict(trainer_state["optimiser"])
-    shaping = (ConflictPotential(config.conflict_shaping_weight, config.conflict_shaping_radius_m,
-                                 config.conflict_shaping_horizon_s)
-               if config.conflict_shaping_weight > 0 else None)
-    return Models(actor_net, critic_net, actor, loss, optimiser, lagrangian, gae, shaping)
+    return Models(actor_net, critic_net, actor, loss, optimiser, lagrangian, gae)
 
 
 def make_lagrangian(config: TrainConfig, layout: ObservationLayout, multiplier_value: float | None,
@@ -189,10 +182,7 @@ def advantages(models: Models, data: TensorDict) -> dict[str, float]:
         value, next_value = state_values(models.critic_net, data)
         data.set(VALUE, value)
         data.set(("next", *VALUE), next_value)
-        if models.shaping is None:
-            models.gae(data)
-        else:
-            _shaped_gae(models, data)
+        models.gae(data)
         if lagrangian is not None:
             ended = data.get(("next", "done")).squeeze(-1)
             episode_cost = (float(data.get(("next", INFO, "episode_cost"))[ended].float().mean())
@@ -201,22 +191,6 @@ def advantages(models: Models, data: TensorDict) -> dict[str, float]:
             stats["lagrange_multiplier"] = lagrangian.multiplier.update(episode_cost)
             lagrangian.estimator(data)
     return stats
-
-
-def _shaped_gae(models: Models, data: TensorDict) -> None:
-    # GAE on the shaped reward; the recorded reward (metrics, flatten_active) stays the env's.
-    reward_key = ("next", *REWARD_KEY)
-    reward = data.get(reward_key)
-    layout = models.actor_net.layout
-    potential = models.shaping(data.get(OBSERVATION_KEY), layout)
-    next_potential = models.shaping(data.get(("next", *OBSERVATION_KEY)), layout)
-    data.set(reward_key, shaped_reward(reward, potential, next_potential,
-                                       data.get(("next", *AGENT_TERMINATED_KEY)), data.get(ACTIVE_KEY),
-                                       float(models.gae.gamma)))
-    try:
-        models.gae(data)
-    finally:
-        data.set(reward_key, reward)
 
 
 def state_values(critic_net: AttentionNetwork, data: TensorDict) -> tuple[torch.Tensor, torch.Tensor]:

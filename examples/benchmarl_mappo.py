@@ -87,7 +87,8 @@ REWARDS = {
 """``--reward``: the optional reward terms of the package's own PPO recipe (docs/baselines.md),
 or none (the env's default ``SeparationReward()``)."""
 
-REPLAYED = ("algorithm", "smoke", "frame", "reward", "num_envs", "steps", "minibatch", "epochs", "lr", "entropy",
+REPLAYED = ("algorithm", "model", "embed_dim", "heads", "critic_output", "smoke", "frame", "reward",
+            "num_envs", "steps", "minibatch", "epochs", "lr", "entropy",
             "clip", "gamma", "lmbda", "cells", "critic_cells", "hold_bias", "seed", "eval_every", "episodes",
             "degradation_R", "degradation_model", "iterations", "budget_min", "threads")
 """The arguments ``run_config.json`` records (everything that shapes the run)."""
@@ -98,6 +99,14 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ``--budget-min`` / ``--out`` / ``--iterations`` still apply)."""
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--algorithm", choices=("ippo", "mappo"), default="ippo")
+    p.add_argument("--model", choices=("mlp", "attention"), default="mlp",
+                   help="BenchMARL's MLP on the (scaled) rows, or the package's attention network "
+                        "(uas_sep_env.benchmarl.AttentionModelConfig) on the rows in metres")
+    p.add_argument("--embed-dim", type=int, default=64, help="attention model: embedding width")
+    p.add_argument("--heads", type=int, default=4, help="attention model: attention heads")
+    p.add_argument("--critic-output", choices=("frame", "aircraft"), default="frame",
+                   help="MAPPO's centralised critic: one value per frame (BenchMARL's shared critic) or one per "
+                        "aircraft (share_param_critic=False; the attention model's agent-specific global state)")
     p.add_argument("--smoke", action="store_true", help="a few iterations on a tiny scenario")
     p.add_argument("--frame", choices=("world", "ownship"), default="world", help="the task's observation_frame")
     p.add_argument("--reward", choices=tuple(REWARDS), default="training")
@@ -132,7 +141,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     if source is not None:
         given = {a.lstrip("-").replace("-", "_").split("=")[0] for a in (argv or sys.argv[1:]) if a.startswith("--")}
         recorded = json.loads(Path(source).read_text())["arguments"]
-        for key in REPLAYED:
+        for key in (k for k in REPLAYED if k in recorded):  # runs recorded before a knob existed lack it
             if key not in given or key not in ("budget_min", "iterations"):
                 setattr(args, key, recorded[key])
         if args.resume and "out" not in given:
@@ -165,6 +174,11 @@ def build_experiment(args: argparse.Namespace, budget_s: float | None, restore_f
     from uas_sep_env.benchmarl import UASSepTask, experiment_config, ippo_config, mappo_config
 
     task_config: dict[str, Any] = {"observation_frame": args.frame, **REWARDS[args.reward]}
+    if args.model == "attention":
+        if args.frame != "world":
+            raise SystemExit("--model attention reads the env's world-frame rows in metres (it rotates them "
+                             "into the ownship frame itself): use --frame world")
+        task_config["normalize_observation"] = False
     envs, steps, minibatch, iters = args.num_envs, args.steps, args.minibatch, args.iterations or 100_000
     eval_every, eval_episodes, cells = envs * steps * args.eval_every, 10, args.cells
     critic_cells = args.critic_cells or args.cells
@@ -177,10 +191,19 @@ def build_experiment(args: argparse.Namespace, budget_s: float | None, restore_f
     if args.degradation_R is not None:
         task_config.update(degradation_R=args.degradation_R, degradation_model=args.degradation_model)
     task = UASSepTask.DEFAULT.get_task(task_config)
-    algorithm = (mappo_config if args.algorithm == "mappo" else ippo_config)(
-        lmbda=args.lmbda, entropy_coef=args.entropy, clip_epsilon=args.clip, normalize_advantage=True)
-    model, critic = MlpConfig.get_from_yaml(), MlpConfig.get_from_yaml()
-    model.num_cells, critic.num_cells = list(cells), list(critic_cells)
+    knobs: dict[str, Any] = dict(lmbda=args.lmbda, entropy_coef=args.entropy, clip_epsilon=args.clip,
+                                 normalize_advantage=True)
+    if args.algorithm == "mappo":
+        knobs["share_param_critic"] = args.critic_output == "frame"
+    elif args.critic_output != "frame":
+        raise SystemExit("--critic-output aircraft is MAPPO's option (IPPO's critic is per aircraft already)")
+    algorithm = (mappo_config if args.algorithm == "mappo" else ippo_config)(**knobs)
+    if args.model == "attention":
+        # two objects: BenchMARL marks the critic's config as a critic (ModelConfig.is_critic)
+        model, critic = _attention_config(args, task, args.smoke), _attention_config(args, task, args.smoke)
+    else:
+        model, critic = MlpConfig.get_from_yaml(), MlpConfig.get_from_yaml()
+        model.num_cells, critic.num_cells = list(cells), list(critic_cells)
     config = experiment_config(
         max_n_iters=iters, max_n_frames=None, on_policy_n_envs_per_worker=envs,
         on_policy_collected_frames_per_batch=envs * steps, on_policy_minibatch_size=minibatch,
@@ -190,7 +213,18 @@ def build_experiment(args: argparse.Namespace, budget_s: float | None, restore_f
         exclude_buffer_from_checkpoint=True,  # on-policy: the buffer is refilled every iteration
         restore_file=restore_file)
     return Experiment(task=task, algorithm_config=algorithm, model_config=model, critic_model_config=critic,
-                      seed=args.seed, config=config, callbacks=_callbacks(budget_s, args.hold_bias))
+                      seed=args.seed, config=config,
+                      callbacks=_callbacks(budget_s, args.hold_bias if args.model == "mlp" else 0.0))
+
+
+def _attention_config(args: argparse.Namespace, task: Any, smoke: bool) -> Any:
+    """The attention model's config for the task's env layout (the actor's hold bias is set
+    by the model itself, not by ``HoldBiasInit``, which edits an MLP)."""
+    from uas_sep_env.benchmarl import AttentionModelConfig, UASSepTaskConfig, base_env, make_env
+
+    layout = base_env(make_env(UASSepTaskConfig.from_dict(task.config), num_envs=1)).layout
+    embed_dim, heads = (16, 2) if smoke else (args.embed_dim, args.heads)
+    return AttentionModelConfig.for_layout(layout, embed_dim=embed_dim, num_heads=heads, hold_bias=args.hold_bias)
 
 
 def _callbacks(budget_s: float | None, hold_bias: float) -> list[Any]:
@@ -229,15 +263,27 @@ def evaluate_export(args: argparse.Namespace, experiment: Any, meta: dict[str, A
     from uas_sep_env.evaluation import evaluate
 
     metrics = next(c for c in experiment.callbacks if type(c).__name__ == "EpisodeMetricsCallback")
-    policy = export_policy(experiment, args.out / "policy.pt", metadata=meta)
-    reloaded = BenchMARLPolicy.load(args.out / "policy.pt")
+    if args.model == "attention":
+        from uas_sep_env.baselines.ppo import PPOPolicy
+
+        from uas_sep_env.benchmarl import export_attention_policy
+
+        meta = {"algorithm": experiment.algorithm_name, "seed": experiment.seed,
+                "total_frames": int(experiment.total_frames), "iterations": int(experiment.n_iters_performed), **meta}
+        export_attention_policy(experiment, args.out / "policy.pt", metadata=meta)
+        reloaded: Any = PPOPolicy.load(args.out / "policy.pt")
+        policy_metadata = meta
+    else:
+        policy = export_policy(experiment, args.out / "policy.pt", metadata=meta)
+        reloaded = BenchMARLPolicy.load(args.out / "policy.pt")
+        policy_metadata = policy.metadata
     scenario = args.out / "smoke_scenario.toml" if args.smoke else None
     episodes = 2 if args.smoke else args.episodes
     result = evaluate(reloaded, episodes=episodes, seed=0, scenario=scenario, progress=False,
                       name=f"benchmarl-{args.algorithm}")
     print(result.format_summary(), flush=True)
     report = {"policy": str(args.out / "policy.pt"), "episodes": episodes, "seeds": [0, episodes - 1],
-              "summary": result.summary(), "metadata": policy.metadata,
+              "summary": result.summary(), "metadata": policy_metadata,
               "benchmarl_evaluations": [{k: v for k, v in e.items() if k != "records"} for e in metrics.evaluations]}
     (args.out / "evaluation.json").write_text(json.dumps(report, indent=2, default=str))
     result.to_csv(args.out / "evaluation_episodes.csv")

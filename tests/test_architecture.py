@@ -30,7 +30,7 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("filters/stages", ("filters", "stages")),
     ("adapters", ("envs", "registration", "wrappers", "scaling", "render", "pettingzoo", "sb3", "sb3_agents",
                   "sb3_policy", "sb3_zip", "sb3_batched", "vector_layers", "supersuit", "rllib", "benchmarl",
-                  "benchmarl_env", "_benchmarl_task", "checkpoints")),
+                  "benchmarl_env", "_benchmarl_task", "_benchmarl_attention", "checkpoints")),
     ("evaluation", ("evaluation",)),
     ("training", ("training",)),
     ("experiments", ("experiments",)),

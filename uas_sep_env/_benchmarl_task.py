@@ -245,7 +245,11 @@ def _masked_loss(algorithm: Any, group: str, policy_for_loss: TensorDictModule) 
         value=(group, "state_value"),
         sample_log_prob=(group, "log_prob"),
     )
-    loss.make_value_estimator(ValueEstimators.GAE, gamma=algorithm.experiment_config.gamma, lmbda=algorithm.lmbda)
+    # A critic that gathers its flying rows (boolean indexing) cannot run under vmap: its GAE calls
+    # it on the root and next states in turn (same values); BenchMARL's MLP keeps TorchRL's vmap.
+    vmap = getattr(algorithm.critic_model_config, "supports_vmap", True)
+    loss.make_value_estimator(ValueEstimators.GAE, gamma=algorithm.experiment_config.gamma, lmbda=algorithm.lmbda,
+                              **({} if vmap else {"deactivate_vmap": True}))
     return loss
 
 

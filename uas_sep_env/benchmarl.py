@@ -8,7 +8,8 @@ This module imports in any environment: the pure parts below need only torch/tor
 BenchMARL classes (:data:`BENCHMARL_NAMES`: :class:`UASSepTask`, :class:`UASSepClass`,
 :class:`MaskedMappoConfig`, :class:`MaskedIppoConfig`, :class:`EpisodeMetricsCallback`,
 :class:`WallClockBudget`, :class:`HoldBiasInit`, :func:`mappo_config`, :func:`ippo_config`,
-:func:`experiment_config`, :func:`export_policy`, ...) load on first use and raise an
+:func:`experiment_config`, :func:`export_policy`, :class:`AttentionModelConfig` (the package's
+attention network as a BenchMARL model), :func:`export_attention_policy`, ...) load on first use and raise an
 :class:`ImportError` naming the recipe where BenchMARL is missing (there ``dir()`` does not list
 them, so ``inspect.getmembers`` and other tools that walk ``dir()`` work).
 
@@ -89,7 +90,8 @@ BENCHMARL_HINT = (
 BENCHMARL_NAMES = ("UASSepTask", "UASSepClass", "MaskedMappo", "MaskedMappoConfig", "MaskedIppo",
                    "MaskedIppoConfig", "MaskedClipPPOLoss", "EpisodeMetricsCallback", "WallClockBudget",
                    "BudgetReached", "final_checkpoint", "HoldBiasInit", "mappo_config", "ippo_config",
-                   "experiment_config", "export_policy")
+                   "experiment_config", "export_policy", "AttentionModel", "AttentionModelConfig",
+                   "export_attention_policy")
 """The names this module loads from BenchMARL on first use (not in ``__all__``: a star import
 must work without BenchMARL)."""
 
@@ -99,11 +101,11 @@ def __getattr__(name: str) -> Any:
         if importlib.util.find_spec("benchmarl") is None:
             raise ImportError(f"uas_sep_env.benchmarl.{name} needs BenchMARL. {BENCHMARL_HINT}")
         try:
-            from uas_sep_env import _benchmarl_task
+            from uas_sep_env import _benchmarl_attention, _benchmarl_task
         except ImportError as exc:
             raise ImportError(f"uas_sep_env.benchmarl.{name} needs BenchMARL: {BENCHMARL_HINT} "
                               f"(import failed with: {exc})") from exc
-        return getattr(_benchmarl_task, name)
+        return getattr(_benchmarl_attention if hasattr(_benchmarl_attention, name) else _benchmarl_task, name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 

@@ -87,10 +87,10 @@ REWARDS = {
 """``--reward``: the optional reward terms of the package's own PPO recipe (docs/baselines.md),
 or none (the env's default ``SeparationReward()``)."""
 
-REPLAYED = ("algorithm", "model", "embed_dim", "heads", "critic_output", "smoke", "frame", "reward",
-            "num_envs", "steps", "minibatch", "epochs", "lr", "entropy",
-            "clip", "gamma", "lmbda", "cells", "critic_cells", "hold_bias", "seed", "eval_every", "episodes",
-            "degradation_R", "degradation_model", "iterations", "budget_min", "threads")
+REPLAYED = ("algorithm", "model", "embed_dim", "heads", "critic_output", "keep_best", "confirm_episodes", "smoke",
+            "frame", "reward", "num_envs", "steps", "minibatch", "epochs", "lr", "entropy", "clip", "critic_loss",
+            "critic_coef", "max_grad_norm", "gamma", "lmbda", "cells", "critic_cells", "hold_bias", "seed",
+            "eval_every", "episodes", "degradation_R", "degradation_model", "iterations", "budget_min", "threads")
 """The arguments ``run_config.json`` records (everything that shapes the run)."""
 
 
@@ -107,6 +107,10 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--critic-output", choices=("frame", "aircraft"), default="frame",
                    help="MAPPO's centralised critic: one value per frame (BenchMARL's shared critic) or one per "
                         "aircraft (share_param_critic=False; the attention model's agent-specific global state)")
+    p.add_argument("--keep-best", type=int, default=0,
+                   help="keep the N best-screened actors of BenchMARL's evaluations and export the one that "
+                        "scores best on --confirm-episodes validation episodes (0: the final actor)")
+    p.add_argument("--confirm-episodes", type=int, default=100, help="validation episodes of --keep-best")
     p.add_argument("--smoke", action="store_true", help="a few iterations on a tiny scenario")
     p.add_argument("--frame", choices=("world", "ownship"), default="world", help="the task's observation_frame")
     p.add_argument("--reward", choices=tuple(REWARDS), default="training")
@@ -117,6 +121,11 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--lr", type=float, default=3e-4)
     p.add_argument("--entropy", type=float, default=0.001, help="entropy coefficient")
     p.add_argument("--clip", type=float, default=0.2, help="PPO clip epsilon")
+    p.add_argument("--critic-loss", choices=("l2", "smooth_l1"), default="l2",
+                   help="value loss (BenchMARL's default l2; the package's PPO uses smooth_l1)")
+    p.add_argument("--critic-coef", type=float, default=1.0, help="value loss weight (the package's PPO: 0.5)")
+    p.add_argument("--max-grad-norm", type=float, default=5.0,
+                   help="gradient clipping by norm (BenchMARL's clip_grad_val; the package's PPO: 1.0)")
     p.add_argument("--gamma", type=float, default=0.99)
     p.add_argument("--lmbda", type=float, default=0.95)
     p.add_argument("--cells", type=int, nargs="+", default=[128, 128], help="actor MLP hidden sizes")
@@ -192,7 +201,8 @@ def build_experiment(args: argparse.Namespace, budget_s: float | None, restore_f
         task_config.update(degradation_R=args.degradation_R, degradation_model=args.degradation_model)
     task = UASSepTask.DEFAULT.get_task(task_config)
     knobs: dict[str, Any] = dict(lmbda=args.lmbda, entropy_coef=args.entropy, clip_epsilon=args.clip,
-                                 normalize_advantage=True)
+                                 normalize_advantage=True, loss_critic_type=args.critic_loss,
+                                 critic_coef=args.critic_coef)
     if args.algorithm == "mappo":
         knobs["share_param_critic"] = args.critic_output == "frame"
     elif args.critic_output != "frame":
@@ -207,14 +217,16 @@ def build_experiment(args: argparse.Namespace, budget_s: float | None, restore_f
     config = experiment_config(
         max_n_iters=iters, max_n_frames=None, on_policy_n_envs_per_worker=envs,
         on_policy_collected_frames_per_batch=envs * steps, on_policy_minibatch_size=minibatch,
-        on_policy_n_minibatch_iters=args.epochs, lr=args.lr, gamma=args.gamma, evaluation=True,
+        on_policy_n_minibatch_iters=args.epochs, lr=args.lr, gamma=args.gamma, clip_grad_norm=True,
+        clip_grad_val=args.max_grad_norm, evaluation=True,
         evaluation_interval=eval_every, evaluation_episodes=eval_episodes, evaluation_static=True,
         save_folder=str(args.out), checkpoint_at_end=True, keep_checkpoints_num=1, create_json=True,
         exclude_buffer_from_checkpoint=True,  # on-policy: the buffer is refilled every iteration
         restore_file=restore_file)
     return Experiment(task=task, algorithm_config=algorithm, model_config=model, critic_model_config=critic,
                       seed=args.seed, config=config,
-                      callbacks=_callbacks(budget_s, args.hold_bias if args.model == "mlp" else 0.0))
+                      callbacks=_callbacks(budget_s, args.hold_bias if args.model == "mlp" else 0.0,
+                                           _pool(args) if args.keep_best else None, args.model))
 
 
 def _attention_config(args: argparse.Namespace, task: Any, smoke: bool) -> Any:
@@ -227,15 +239,81 @@ def _attention_config(args: argparse.Namespace, task: Any, smoke: bool) -> Any:
     return AttentionModelConfig.for_layout(layout, embed_dim=embed_dim, num_heads=heads, hold_bias=args.hold_bias)
 
 
-def _callbacks(budget_s: float | None, hold_bias: float) -> list[Any]:
+def _callbacks(budget_s: float | None, hold_bias: float, pool: Any = None, model: str = "mlp") -> list[Any]:
     from uas_sep_env.benchmarl import EpisodeMetricsCallback, HoldBiasInit, WallClockBudget
 
-    out: list[Any] = [EpisodeMetricsCallback()]
+    metrics = EpisodeMetricsCallback()
+    out: list[Any] = [metrics]
+    if pool is not None:  # after the metrics callback: it reads the evaluation that one recorded
+        out.append(_keep_best_callback(pool, metrics, model))
     if hold_bias:
         out.append(HoldBiasInit(hold_bias))
     if budget_s is not None:
         out.append(WallClockBudget(budget_s))
     return out
+
+
+# ---------------------------------------------------------------------------- --keep-best selection
+def _pool(args: argparse.Namespace) -> Any:
+    from uas_sep_env.training.selection import CandidatePool
+
+    return CandidatePool(args.out / "candidates", args.keep_best)
+
+
+def _write_actor(experiment: Any, model: str, path: Path) -> None:
+    """The experiment's actor as the file ``_read_actor`` flies (a package PPO checkpoint or a
+    BenchMARL export)."""
+    from uas_sep_env.benchmarl import export_attention_policy, export_policy
+
+    if model == "attention":
+        export_attention_policy(experiment, path, metadata={"algorithm": experiment.algorithm_name})
+    else:
+        export_policy(experiment, path)
+
+
+def _read_actor(model: str, path: Path) -> Any:
+    from uas_sep_env.baselines.ppo import PPOPolicy
+
+    return PPOPolicy.load(path) if model == "attention" else BenchMARLPolicy.load(path)
+
+
+def _keep_best_callback(pool: Any, metrics: Any, model: str) -> Any:
+    """A callback offering the actor of every BenchMARL evaluation to ``pool``, scored by the
+    package trainer's rule (``selection_score`` of the evaluation's nominal summary: NMAC per
+    episode plus the completion and delay penalties)."""
+    from uas_sep_env.benchmarl import EvaluationHook
+    from uas_sep_env.training.selection import NOMINAL, selection_score
+
+    def offer(experiment: Any, evaluation: dict[str, Any]) -> None:
+        if evaluation["episodes"]:
+            score = selection_score({NOMINAL: evaluation["summary"]}, 0.0)
+            pool.offer(int(evaluation["iteration"]), score, lambda path: _write_actor(experiment, model, path))
+
+    return EvaluationHook(metrics, offer)
+
+
+def confirm_candidates(args: argparse.Namespace, experiment: Any) -> dict[str, Any]:
+    """Score the kept actors and the final one on ``--confirm-episodes`` validation episodes
+    (seeds 2,000,000+: apart from the training, screen and benchmark seeds, as the package's
+    trainer confirms), copy the lowest-scoring one (ties: the later) to ``policy.pt``; the
+    table goes to ``<out>/selection.json``."""
+    from uas_sep_env.training.selection import NOMINAL, evaluate_conditions, selection_score
+
+    final = args.out / "candidates" / "final.pt"
+    _write_actor(experiment, args.model, final)
+    rows = []
+    for path in [*sorted((args.out / "candidates").glob("iter_*.pt")), final]:
+        results = evaluate_conditions(_read_actor(args.model, path), (), args.confirm_episodes, 2_000_000,
+                                      scenario=args.out / "smoke_scenario.toml" if args.smoke else None)
+        rows.append({"file": path.name, "score": selection_score(results, 0.0),
+                     "nmac_per_episode": results[NOMINAL]["nmac_count"][0]})
+        print(f"confirmation of {path.name}: score {rows[-1]['score']:.3f}", flush=True)
+    best = min(reversed(rows), key=lambda r: r["score"])
+    chosen = args.out / "candidates" / best["file"]
+    (args.out / "selection.json").write_text(json.dumps({"confirm_episodes": args.confirm_episodes,
+                                                          "confirm_seed": 2_000_000, "candidates": rows,
+                                                          "chosen": best["file"]}, indent=2) + "\n")
+    return {"chosen": best["file"], "path": chosen}
 
 
 def train(args: argparse.Namespace, experiment: Any) -> dict[str, Any]:
@@ -258,32 +336,32 @@ def train(args: argparse.Namespace, experiment: Any) -> dict[str, Any]:
 
 
 def evaluate_export(args: argparse.Namespace, experiment: Any, meta: dict[str, Any]) -> None:
-    """Export the actor, reload it, score it on seeds ``0..episodes-1``, write the reports."""
-    from uas_sep_env.benchmarl import export_policy
+    """Export the actor (the final one, or with ``--keep-best`` the confirmed best), reload
+    it, score it on seeds ``0..episodes-1``, write the reports."""
     from uas_sep_env.evaluation import evaluate
 
     metrics = next(c for c in experiment.callbacks if type(c).__name__ == "EpisodeMetricsCallback")
-    if args.model == "attention":
-        from uas_sep_env.baselines.ppo import PPOPolicy
-
-        from uas_sep_env.benchmarl import export_attention_policy
-
-        meta = {"algorithm": experiment.algorithm_name, "seed": experiment.seed,
-                "total_frames": int(experiment.total_frames), "iterations": int(experiment.n_iters_performed), **meta}
-        export_attention_policy(experiment, args.out / "policy.pt", metadata=meta)
-        reloaded: Any = PPOPolicy.load(args.out / "policy.pt")
-        policy_metadata = meta
+    meta = {"algorithm": experiment.algorithm_name, "seed": experiment.seed,
+            "total_frames": int(experiment.total_frames), "iterations": int(experiment.n_iters_performed), **meta}
+    if args.keep_best:
+        meta["selection"] = confirm_candidates(args, experiment)["chosen"]
+        chosen = _read_actor(args.model, args.out / "candidates" / meta["selection"])
     else:
-        policy = export_policy(experiment, args.out / "policy.pt", metadata=meta)
-        reloaded = BenchMARLPolicy.load(args.out / "policy.pt")
-        policy_metadata = policy.metadata
+        _write_actor(experiment, args.model, args.out / "policy.pt")
+        chosen = _read_actor(args.model, args.out / "policy.pt")
+    if args.model == "attention":
+        chosen.save(args.out / "policy.pt", extra=meta)
+    else:
+        chosen.metadata.update(meta)
+        chosen.save(args.out / "policy.pt")
+    reloaded = _read_actor(args.model, args.out / "policy.pt")
     scenario = args.out / "smoke_scenario.toml" if args.smoke else None
     episodes = 2 if args.smoke else args.episodes
     result = evaluate(reloaded, episodes=episodes, seed=0, scenario=scenario, progress=False,
                       name=f"benchmarl-{args.algorithm}")
     print(result.format_summary(), flush=True)
     report = {"policy": str(args.out / "policy.pt"), "episodes": episodes, "seeds": [0, episodes - 1],
-              "summary": result.summary(), "metadata": policy_metadata,
+              "summary": result.summary(), "metadata": reloaded.metadata,
               "benchmarl_evaluations": [{k: v for k, v in e.items() if k != "records"} for e in metrics.evaluations]}
     (args.out / "evaluation.json").write_text(json.dumps(report, indent=2, default=str))
     result.to_csv(args.out / "evaluation_episodes.csv")

@@ -6,6 +6,7 @@ from __future__ import annotations
 import functools
 import importlib.metadata
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
@@ -44,7 +45,7 @@ from uas_sep_env.keys import ACTIVE_KEY, AGENTS, COST_KEY, OBSERVATION_KEY, REWA
 __all__ = [
     "UASSepTask", "UASSepClass", "MaskedClipPPOLoss", "MaskedMappo", "MaskedMappoConfig", "MaskedIppo",
     "MaskedIppoConfig", "EpisodeMetricsCallback", "WallClockBudget", "BudgetReached", "final_checkpoint",
-    "HoldBiasInit", "mappo_config", "ippo_config", "experiment_config", "export_policy",
+    "HoldBiasInit", "EvaluationHook", "mappo_config", "ippo_config", "experiment_config", "export_policy",
 ]
 
 
@@ -375,6 +376,24 @@ class EpisodeMetricsCallback(Callback):
             to_log[f"eval/episode/{name}_mean"] = mean
             to_log[f"eval/episode/{name}_se"] = se
         experiment.logger.log(to_log, step=experiment.n_iters_performed)
+
+
+class EvaluationHook(Callback):
+    """Calls ``hook(experiment, evaluation)`` after every BenchMARL evaluation, with the
+    record that ``metrics`` (an :class:`EpisodeMetricsCallback` listed *before* this one)
+    kept of it; e.g. to keep the best-screened actors (``examples/benchmarl_mappo.py
+    --keep-best``). Pickled (BenchMARL's ``config.pkl``) without its hook and metrics, which
+    belong to the run, not to its configuration."""
+
+    def __init__(self, metrics: EpisodeMetricsCallback, hook: Callable[[Experiment, dict[str, Any]], None]) -> None:
+        super().__init__()
+        self.metrics, self.hook = metrics, hook
+
+    def __getstate__(self) -> dict[str, Any]:
+        return {"experiment": None}
+
+    def on_evaluation_end(self, rollouts: list[TensorDictBase]) -> None:
+        self.hook(self.experiment, self.metrics.evaluations[-1])
 
 
 class BudgetReached(Exception):  # noqa: N818 - a control-flow signal, not an error

@@ -89,7 +89,7 @@ BENCHMARL_HINT = (
 
 BENCHMARL_NAMES = ("UASSepTask", "UASSepClass", "MaskedMappo", "MaskedMappoConfig", "MaskedIppo",
                    "MaskedIppoConfig", "MaskedClipPPOLoss", "EpisodeMetricsCallback", "WallClockBudget",
-                   "BudgetReached", "final_checkpoint", "HoldBiasInit", "mappo_config", "ippo_config",
+                   "BudgetReached", "final_checkpoint", "HoldBiasInit", "EvaluationHook", "mappo_config", "ippo_config",
                    "experiment_config", "export_policy", "AttentionModel", "AttentionModelConfig",
                    "export_attention_policy")
 """The names this module loads from BenchMARL on first use (not in ``__all__``: a star import

@@ -6,6 +6,7 @@ depending on the slots' order. Runs where BenchMARL is importable (``.venv-bench
 from __future__ import annotations
 
 import importlib.util
+import json
 import warnings
 from pathlib import Path
 from typing import Any
@@ -154,9 +155,19 @@ def test_example_trains_the_attention_model_and_evaluates_its_checkpoint(tmp_pat
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         assert module.main(["--smoke", "--algorithm", "mappo", "--model", "attention", "--critic-output",
-                            "aircraft", "--out", str(tmp_path)]) == 0
+                            "aircraft", "--critic-loss", "smooth_l1", "--critic-coef", "0.5", "--max-grad-norm", "1",
+                            "--keep-best", "2", "--confirm-episodes", "2", "--out", str(tmp_path)]) == 0
     policy = PPOPolicy.load(tmp_path / "policy.pt")
     assert policy.network.embed_dim == 16
     assert '"nmac_count"' in (tmp_path / "evaluation.json").read_text()
+    # --keep-best: the screened actors and the final one confirmed; policy.pt is the chosen one
+    selection = json.loads((tmp_path / "selection.json").read_text())
+    assert [c["file"] for c in selection["candidates"]][-1] == "final.pt" and len(selection["candidates"]) >= 2
+    chosen = PPOPolicy.load(tmp_path / "candidates" / selection["chosen"])
+    for key, value in chosen.network.state_dict().items():
+        assert torch.equal(value, policy.network.state_dict()[key])
+    assert policy.metadata["selection"] == selection["chosen"]
+    recorded = json.loads((tmp_path / "run_config.json").read_text())["arguments"]
+    assert (recorded["critic_loss"], recorded["critic_coef"], recorded["max_grad_norm"]) == ("smooth_l1", 0.5, 1.0)
     with pytest.raises(SystemExit, match="--frame world"):
         module.main(["--smoke", "--model", "attention", "--frame", "ownship", "--out", str(tmp_path / "x")])

@@ -171,3 +171,19 @@ def test_example_trains_the_attention_model_and_evaluates_its_checkpoint(tmp_pat
     assert (recorded["critic_loss"], recorded["critic_coef"], recorded["max_grad_norm"]) == ("smooth_l1", 0.5, 1.0)
     with pytest.raises(SystemExit, match="--frame world"):
         module.main(["--smoke", "--model", "attention", "--frame", "ownship", "--out", str(tmp_path / "x")])
+
+
+def test_example_attention_run_replays_bit_for_bit(tmp_path: Path) -> None:
+    """``--replay`` of an attention-model run's run_config.json trains the same actor."""
+    spec = importlib.util.spec_from_file_location("benchmarl_example", ROOT / "examples" / "benchmarl_mappo.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    first, again = tmp_path / "first", tmp_path / "again"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        assert module.main(["--smoke", "--algorithm", "mappo", "--model", "attention", "--critic-output",
+                            "aircraft", "--out", str(first)]) == 0
+        assert module.main(["--replay", str(first / "run_config.json"), "--out", str(again)]) == 0
+    a, b = (PPOPolicy.load(d / "policy.pt").network.state_dict() for d in (first, again))
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)

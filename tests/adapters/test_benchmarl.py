@@ -10,7 +10,6 @@ BenchMARL is not importable (the main environment's torchrl is too new for Bench
 from __future__ import annotations
 
 import csv
-import importlib.util
 import math
 import warnings
 from pathlib import Path
@@ -44,17 +43,9 @@ from uas_sep_env.benchmarl import (  # noqa: E402
 from uas_sep_env.evaluation import evaluate  # noqa: E402
 from uas_sep_env.filters import GNSSDegradationTransform  # noqa: E402
 from uas_sep_env.keys import ACTION_KEY, OBSERVATION_KEY  # noqa: E402
-from uas_sep_env.scenario import Route, Scenario  # noqa: E402
+from uas_sep_env.scenario import Scenario  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[2]
-
-SCENARIO = Scenario(
-    name="benchmarl-test",
-    routes=(Route("we", ((-600.0, 0.0), (600.0, 0.0)), 3), Route("sn", ((0.0, -600.0), (0.0, 600.0)), 3)),
-    spawn_window_s=40.0, min_spawn_spacing_m=150.0, time_limit_s=240,
-)
-"""One crossing, three flights a route, ~100 s episodes: spawns by 40 s and 1.2 km at the
-slowest 7.5 m/s, so every flight arrives before the 240 s limit, whatever the policy."""
+from ._benchmarl_common import SCENARIO, load_example  # noqa: E402
 
 ENVS, STEPS, ITERS, SEED = 4, 80, 3, 11
 """3 iterations of 80 steps: every row's first episode ends inside the collection."""
@@ -278,10 +269,7 @@ def test_task_yaml(tmp_path: Path) -> None:
 
 
 def test_example_smoke_mode(tmp_path: Path) -> None:
-    spec = importlib.util.spec_from_file_location("benchmarl_example", ROOT / "examples" / "benchmarl_mappo.py")
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+    module = load_example()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         assert module.main(["--smoke", "--algorithm", "mappo", "--out", str(tmp_path)]) == 0
@@ -367,10 +355,7 @@ def test_example_replays_and_resumes(tmp_path: Path) -> None:
     checkpoint and records the segment."""
     import json
 
-    spec = importlib.util.spec_from_file_location("benchmarl_example", ROOT / "examples" / "benchmarl_mappo.py")
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+    module = load_example()
     first, replay = tmp_path / "first", tmp_path / "replay"
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")

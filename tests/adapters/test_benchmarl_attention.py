@@ -5,7 +5,6 @@ depending on the slots' order. Runs where BenchMARL is importable (``.venv-bench
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import warnings
 from pathlib import Path
@@ -34,14 +33,9 @@ from uas_sep_env.benchmarl import (  # noqa: E402
 )
 from uas_sep_env.evaluation import evaluate  # noqa: E402
 from uas_sep_env.keys import ACTION_KEY, OBSERVATION_KEY  # noqa: E402
-from uas_sep_env.scenario import Route, Scenario  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[2]
-SCENARIO = Scenario(
-    name="benchmarl-attention-test",
-    routes=(Route("we", ((-600.0, 0.0), (600.0, 0.0)), 3), Route("sn", ((0.0, -600.0), (0.0, 600.0)), 3)),
-    spawn_window_s=40.0, min_spawn_spacing_m=150.0, time_limit_s=240,
-)
+from ._benchmarl_common import SCENARIO, load_example  # noqa: E402
+
 ENVS, STEPS = 4, 60
 
 
@@ -148,10 +142,7 @@ def test_the_actor_must_be_shared_and_decentralised(tmp_path: Path) -> None:
 
 
 def test_example_trains_the_attention_model_and_evaluates_its_checkpoint(tmp_path: Path) -> None:
-    spec = importlib.util.spec_from_file_location("benchmarl_example", ROOT / "examples" / "benchmarl_mappo.py")
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+    module = load_example()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         assert module.main(["--smoke", "--algorithm", "mappo", "--model", "attention", "--critic-output",
@@ -175,10 +166,7 @@ def test_example_trains_the_attention_model_and_evaluates_its_checkpoint(tmp_pat
 
 def test_example_attention_run_replays_bit_for_bit(tmp_path: Path) -> None:
     """``--replay`` of an attention-model run's run_config.json trains the same actor."""
-    spec = importlib.util.spec_from_file_location("benchmarl_example", ROOT / "examples" / "benchmarl_mappo.py")
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+    module = load_example()
     first, again = tmp_path / "first", tmp_path / "again"
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")

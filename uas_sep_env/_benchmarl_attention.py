@@ -40,6 +40,7 @@ from torch import nn
 from uas_sep_env.baselines.network import ActiveRows, AttentionNetwork, Tanh
 from uas_sep_env.baselines.ppo import make_networks, save_checkpoint
 from uas_sep_env.constants import NUM_ACTIONS
+from uas_sep_env.keys import AGENTS
 from uas_sep_env.layout import ObservationLayout
 
 __all__ = ["AttentionModel", "AttentionModelConfig", "export_attention_policy"]
@@ -138,7 +139,7 @@ def export_attention_policy(experiment: Any, path: str | Path, metadata: dict[st
     (:func:`~uas_sep_env.baselines.ppo.save_checkpoint`: weights only, layout signature,
     digest), which ``PPOPolicy.load``, ``uas-sep evaluate --policy PATH`` and ``uas-sep
     benchmark PATH`` fly like the package's own PPO; ``metadata`` goes to its ``extra``."""
-    actors = [m for m in experiment.group_policies["agents"].modules()
+    actors = [m for m in experiment.group_policies[AGENTS].modules()
               if isinstance(m, AttentionModel) and not m.is_critic]
     if len(actors) != 1:
         raise TypeError(f"expected one AttentionModel actor in the experiment, found {len(actors)}")

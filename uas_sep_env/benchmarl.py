@@ -105,7 +105,7 @@ def __getattr__(name: str) -> Any:
         except ImportError as exc:
             raise ImportError(f"uas_sep_env.benchmarl.{name} needs BenchMARL: {BENCHMARL_HINT} "
                               f"(import failed with: {exc})") from exc
-        return getattr(_benchmarl_attention if hasattr(_benchmarl_attention, name) else _benchmarl_task, name)
+        return getattr(_benchmarl_attention if name in _benchmarl_attention.__all__ else _benchmarl_task, name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 

@@ -84,7 +84,7 @@ class RecordingEnv(UASSepTorchEnv):
         super().__init__(**kwargs)
         self.recording = False
         self.applied: list[torch.Tensor] = []
-        self._key_of: tuple[Any, Any, bool, tuple[str, ...] | None] | None = None  # (plan, stages, decides, key)
+        self._key_of: tuple[Any, Any, int, tuple[str, ...] | None] | None = None  # (plan, stages, deciding, key)
 
     def _applied_key(self) -> tuple[str, ...] | None:
         """The report of the outermost action stage the simulator decides (given to it, or
@@ -94,11 +94,10 @@ class RecordingEnv(UASSepTorchEnv):
         if plan is None:
             return None
         known = self._key_of
-        if known is None or known[0] is not plan or known[1] is not plan.stages or known[2] != plan.decides_handed:
-            decided = [s.report_key for s in plan.stages[:len(plan.stages) if plan.decides_handed else plan.given]
-                       if isinstance(s, ActionStage)]
+        if known is None or known[0] is not plan or known[1] is not plan.stages or known[2] != plan.deciding:
+            decided = [s.report_key for s in plan.stages[:plan.deciding] if isinstance(s, ActionStage)]
             key = ("agents", "info", decided[-1], "filtered_action") if decided else None
-            self._key_of = (plan, plan.stages, plan.decides_handed, key)
+            self._key_of = (plan, plan.stages, plan.deciding, key)
         return self._key_of[3]
 
     def _step(self, tensordict: Any) -> Any:

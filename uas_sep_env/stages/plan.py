@@ -231,7 +231,7 @@ class StagePlan:
         result.remote_id = remote
 
     @property
-    def _deciding(self) -> int:
+    def deciding(self) -> int:
         """How many leading stages' action stages :meth:`decide` decides: the given ones, and
         the handed ones where their adapter let the plan decide (:func:`hand_to`)."""
         return len(self.stages) if self.decides_handed else self.given
@@ -241,7 +241,7 @@ class StagePlan:
         decides on (the given ones, and the handed ones with :attr:`decides_handed`), by
         ``report_key``."""
         return {self.stages[k].report_key: pending[2]  # type: ignore[attr-defined]
-                for k, pending in sorted(self._pending.items()) if k < self._deciding}
+                for k, pending in sorted(self._pending.items()) if k < self.deciding}
 
     def pending(self, stage: Stage) -> tuple[torch.Tensor, StageContext | None, Assessment]:
         """For the adapter that handed the action stage ``stage``: ``(active (B, N), context,
@@ -272,7 +272,7 @@ class StagePlan:
         to restart (their action is ignored: no decision there)."""
         codes = nominal if nominal.dtype == torch.long else nominal.long()
         reports: dict[str, dict[str, torch.Tensor]] = {}
-        for k in sorted((k for k in self._pending if k < self._deciding), reverse=True):
+        for k in sorted((k for k in self._pending if k < self.deciding), reverse=True):
             stage = self.stages[k]
             assert isinstance(stage, ActionStage)
             active, ctx, assessment = self._pending[k]

@@ -260,15 +260,20 @@ def _pool(args: argparse.Namespace) -> Any:
     return CandidatePool(args.out / "candidates", args.keep_best)
 
 
-def _write_actor(experiment: Any, model: str, path: Path) -> None:
+def _write_actor(experiment: Any, model: str, path: Path, metadata: dict[str, Any] | None = None) -> None:
     """The experiment's actor as the file ``_read_actor`` flies (a package PPO checkpoint or a
-    BenchMARL export)."""
+    BenchMARL export), with ``metadata``."""
     from uas_sep_env.benchmarl import export_attention_policy, export_policy
 
     if model == "attention":
-        export_attention_policy(experiment, path, metadata={"algorithm": experiment.algorithm_name})
+        export_attention_policy(experiment, path, metadata={"algorithm": experiment.algorithm_name, **(metadata or {})})
     else:
-        export_policy(experiment, path)
+        export_policy(experiment, path, metadata=metadata)
+
+
+def _scenario(args: argparse.Namespace) -> Path | None:
+    """The scenario file the run flies (smoke mode's), ``None`` for the default scenario."""
+    return args.out / "smoke_scenario.toml" if args.smoke else None
 
 
 def _read_actor(model: str, path: Path) -> Any:
@@ -292,11 +297,11 @@ def _keep_best_callback(pool: Any, metrics: Any, model: str) -> Any:
     return EvaluationHook(metrics, offer)
 
 
-def confirm_candidates(args: argparse.Namespace, experiment: Any) -> dict[str, Any]:
+def confirm_candidates(args: argparse.Namespace, experiment: Any) -> str:
     """Score the kept actors and the final one on ``--confirm-episodes`` validation episodes
     (seeds 2,000,000+: apart from the training, screen and benchmark seeds, as the package's
-    trainer confirms), copy the lowest-scoring one (ties: the later) to ``policy.pt``; the
-    table goes to ``<out>/selection.json``."""
+    trainer confirms); the file name under ``<out>/candidates`` of the lowest-scoring one
+    (ties: the later). The table goes to ``<out>/selection.json``."""
     from uas_sep_env.training.selection import NOMINAL, evaluate_conditions, selection_score
 
     final = args.out / "candidates" / "final.pt"
@@ -304,16 +309,15 @@ def confirm_candidates(args: argparse.Namespace, experiment: Any) -> dict[str, A
     rows = []
     for path in [*sorted((args.out / "candidates").glob("iter_*.pt")), final]:
         results = evaluate_conditions(_read_actor(args.model, path), (), args.confirm_episodes, 2_000_000,
-                                      scenario=args.out / "smoke_scenario.toml" if args.smoke else None)
+                                      scenario=_scenario(args))
         rows.append({"file": path.name, "score": selection_score(results, 0.0),
                      "nmac_per_episode": results[NOMINAL]["nmac_count"][0]})
         print(f"confirmation of {path.name}: score {rows[-1]['score']:.3f}", flush=True)
     best = min(reversed(rows), key=lambda r: r["score"])
-    chosen = args.out / "candidates" / best["file"]
     (args.out / "selection.json").write_text(json.dumps({"confirm_episodes": args.confirm_episodes,
                                                           "confirm_seed": 2_000_000, "candidates": rows,
                                                           "chosen": best["file"]}, indent=2) + "\n")
-    return {"chosen": best["file"], "path": chosen}
+    return str(best["file"])
 
 
 def train(args: argparse.Namespace, experiment: Any) -> dict[str, Any]:
@@ -343,21 +347,19 @@ def evaluate_export(args: argparse.Namespace, experiment: Any, meta: dict[str, A
     metrics = next(c for c in experiment.callbacks if type(c).__name__ == "EpisodeMetricsCallback")
     meta = {"algorithm": experiment.algorithm_name, "seed": experiment.seed,
             "total_frames": int(experiment.total_frames), "iterations": int(experiment.n_iters_performed), **meta}
-    if args.keep_best:
-        meta["selection"] = confirm_candidates(args, experiment)["chosen"]
+    if not args.keep_best:
+        _write_actor(experiment, args.model, args.out / "policy.pt", meta)
+    else:  # the chosen candidate, with this run's metadata
+        meta["selection"] = confirm_candidates(args, experiment)
         chosen = _read_actor(args.model, args.out / "candidates" / meta["selection"])
-    else:
-        _write_actor(experiment, args.model, args.out / "policy.pt")
-        chosen = _read_actor(args.model, args.out / "policy.pt")
-    if args.model == "attention":
-        chosen.save(args.out / "policy.pt", extra=meta)
-    else:
-        chosen.metadata.update(meta)
-        chosen.save(args.out / "policy.pt")
+        if args.model == "attention":
+            chosen.save(args.out / "policy.pt", extra=meta)
+        else:
+            chosen.metadata.update(meta)
+            chosen.save(args.out / "policy.pt")
     reloaded = _read_actor(args.model, args.out / "policy.pt")
-    scenario = args.out / "smoke_scenario.toml" if args.smoke else None
     episodes = 2 if args.smoke else args.episodes
-    result = evaluate(reloaded, episodes=episodes, seed=0, scenario=scenario, progress=False,
+    result = evaluate(reloaded, episodes=episodes, seed=0, scenario=_scenario(args), progress=False,
                       name=f"benchmarl-{args.algorithm}")
     print(result.format_summary(), flush=True)
     report = {"policy": str(args.out / "policy.pt"), "episodes": episodes, "seeds": [0, episodes - 1],

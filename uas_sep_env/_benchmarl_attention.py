@@ -76,9 +76,9 @@ class AttentionModel(Model):
             if self.centralised or not self.share_params:
                 raise ValueError("the AttentionModel actor is decentralised with shared parameters "
                                  "(share_policy_params=True): the flight slots are interchangeable")
-            actor, _ = make_networks(self.layout, embed_dim, num_heads, hold_bias=hold_bias)
             if outputs != NUM_ACTIONS:
                 raise ValueError(f"the actor has {NUM_ACTIONS} logits, the output spec asks for {outputs}")
+            actor, _ = make_networks(self.layout, embed_dim, num_heads, hold_bias=hold_bias)
             self.network: nn.Module = actor
         elif not self.centralised:
             self.network = AttentionNetwork(self.layout, outputs, embed_dim, num_heads)

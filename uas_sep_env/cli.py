@@ -116,7 +116,7 @@ _TRAIN_FLAGS = ("seed", "num_envs", "rollout_steps", "iterations", "max_wall_tim
                 "degradation_schedule", "degradation_r_start", "degradation_ramp_fraction",
                 "degradation_row_fraction",
                 "eval_episodes", "selection_r", "selection_degraded_weight", "confirm_candidates",
-                "confirm_episodes", "confirm_seed", "cost_limit", "lagrangian_lr",
+                "average_last", "confirm_episodes", "confirm_seed", "cost_limit", "lagrangian_lr",
                 "lagrangian_multiplier_init", "lagrangian_upper_bound")
 """``uas-sep train`` flags that set the TrainConfig field of the same name."""
 
@@ -236,6 +236,9 @@ def _add_train_selection_flags(tr: argparse.ArgumentParser) -> None:
     tr.add_argument("--selection-degraded-weight", dest="selection_degraded_weight", type=float_arg(0.0, 1e9))
     tr.add_argument("--confirm-candidates", dest="confirm_candidates", type=int_arg(0),
                     help="best screened checkpoints re-evaluated at the end (0: best screen wins)")
+    tr.add_argument("--average-last", dest="average_last", type=int_arg(2), nargs="*",
+                    help="also confirm the weight average of the last K screened checkpoints, for each K "
+                         "(none by default; the fast15 recipe: 4 8)")
     tr.add_argument("--confirm-episodes", dest="confirm_episodes", type=positive)
     tr.add_argument("--confirm-seed", dest="confirm_seed", type=SEED)
 

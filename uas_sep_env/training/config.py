@@ -113,6 +113,10 @@ class TrainConfig:
         confirm_candidates: How many of the best-screened checkpoints (plus the last one)
             are re-evaluated on ``confirm_episodes`` validation episodes at the end; the best
             confirmed one becomes ``best.pt``. 0 keeps the best screen as ``best.pt``.
+        average_last: Weight averages offered to the confirmation beside the screened
+            checkpoints: for each ``K`` (an int >= 2), the mean of the weights of the last
+            ``K`` screened checkpoints (:mod:`uas_sep_env.training.averaging`). ``()``
+            (default): none. Needs ``confirm_candidates >= 1``.
         confirm_episodes: Episodes per condition of the confirmation (>= 1).
         confirm_seed: First traffic seed of the confirmation (validation seeds; disjoint
             from the screen seeds and the benchmark seeds 0-99).
@@ -174,6 +178,7 @@ class TrainConfig:
     selection_r: tuple[float, ...] | None = None
     selection_degraded_weight: float = 0.01
     confirm_candidates: int = 3
+    average_last: tuple[int, ...] = ()
     confirm_episodes: int = 100
     confirm_seed: int = 2_000_000
     final_eval_episodes: int = 100
@@ -239,6 +244,7 @@ class TrainConfig:
         else:
             # Validates degradation_r, _r_start, _ramp_fraction and _row_fraction.
             self.schedule()
+        self._check_average_last()
         if self.selection_r is not None:
             if isinstance(self.selection_r, str) or not isinstance(self.selection_r, tuple | list):
                 raise TypeError(
@@ -294,6 +300,18 @@ class TrainConfig:
                     f"{name}={getattr(self, name)!r} needs cost_limit (PPO-Lagrangian's episode-cost "
                     "limit); got cost_limit=None (plain PPO)"
                 )
+
+    def _check_average_last(self) -> None:
+        value = self.average_last
+        if isinstance(value, str) or not isinstance(value, tuple | list):
+            raise ValueError(f"average_last must be a sequence of ints >= 2, got {value!r}")
+        counts = tuple(_check_int(k, "average_last entries", 2) for k in value)
+        if len(set(counts)) != len(counts):
+            raise ValueError(f"average_last entries must be distinct, got {counts}")
+        if counts and self.confirm_candidates == 0:
+            raise ValueError("average_last needs the confirmation (confirm_candidates >= 1): "
+                             "averages are chosen only on the validation episodes")
+        object.__setattr__(self, "average_last", counts)
 
     def _check_seed_ranges(self) -> None:
         bench = (BENCHMARK_SEEDS.start, len(BENCHMARK_SEEDS))

@@ -66,6 +66,7 @@ from uas_sep_env.layout import ObservationLayout
 from uas_sep_env.reward import SeparationReward
 from uas_sep_env.scenario import Scenario
 from uas_sep_env.scenario_generator import RandomScenarios
+from uas_sep_env.training.averaging import SNAPSHOTS_DIR, averaged_candidates, keep_snapshot
 from uas_sep_env.training.config import TrainConfig
 from uas_sep_env.training.curve import plot_training_curve
 from uas_sep_env.training.learner import Models, make_models, set_learning_rate, update
@@ -385,6 +386,9 @@ def _keep_screened(run: _Run, row: dict[str, Any], results: dict[str, Any], scor
         "screen_score": score,
     }
     run.pool.offer(p.iteration, score, lambda path, e=extra: run.save(path, e))
+    if run.config.average_last:
+        keep_snapshot(run.out / SNAPSHOTS_DIR, p.iteration, lambda path, e=extra: run.save(path, e),
+                      max(run.config.average_last))
     if score <= p.best_score:
         p.best_score = score
         run.save(run.best_path, extra)
@@ -520,6 +524,7 @@ def _confirm(
     last_meta = load_checkpoint(last)[2]
     if int(last_meta["iteration"]) not in {e[0] for e in entries}:
         entries.append((int(last_meta["iteration"]), last, last_meta.get("screen_score")))
+    entries += averaged_candidates(config.average_last, out, json_safe(asdict(config)))
     rows: list[dict[str, Any]] = []
     best: tuple[float, int, Path] | None = None
     for iteration, path, screen_score in entries:
@@ -550,13 +555,14 @@ def _confirm(
     _write_selection_csv(out / "selection.csv", rows, [NOMINAL, *(condition_name(r) for r in r_values)])
     return {
         "rule": "lowest confirmed selection_score (uas_sep_env.training.selection); "
-        "candidates are the best screens and the last checkpoint",
+        "candidates are the best screens, the last checkpoint and the weight averages of average_last",
         "episodes": config.confirm_episodes,
         "seed": config.confirm_seed,
         "conditions": [NOMINAL, *(condition_name(r) for r in r_values)],
         "adversary": "GNSSDegradationTransform(R, model='deterministic')",
         "degraded_weight": config.selection_degraded_weight,
         "chosen_iteration": best[1],
+        "chosen_checkpoint": best[2].name if best[2] == last else f"{CANDIDATES_DIR}/{best[2].name}",
         "chosen_score": best[0],
         "candidates": rows,
     }

@@ -63,7 +63,7 @@ def test_keep_snapshot_keeps_the_newest(tmp_path) -> None:  # type: ignore[no-un
 
 @pytest.mark.parametrize("bad", [(1,), (4, 4), "4", (2.5,), (True,)])
 def test_average_last_is_validated(bad) -> None:  # type: ignore[no-untyped-def]
-    with pytest.raises(ValueError, match="average_last"):
+    with pytest.raises((ValueError, TypeError), match="average_last"):
         TrainConfig(average_last=bad)
 
 

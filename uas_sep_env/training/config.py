@@ -304,7 +304,7 @@ class TrainConfig:
     def _check_average_last(self) -> None:
         value = self.average_last
         if isinstance(value, str) or not isinstance(value, tuple | list):
-            raise ValueError(f"average_last must be a sequence of ints >= 2, got {value!r}")
+            raise TypeError(f"average_last must be a sequence of ints >= 2, got {value!r}")
         counts = tuple(_check_int(k, "average_last entries", 2) for k in value)
         if len(set(counts)) != len(counts):
             raise ValueError(f"average_last entries must be distinct, got {counts}")

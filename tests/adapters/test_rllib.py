@@ -71,6 +71,7 @@ def test_the_exported_actor_acts_as_rllibs_module(tmp_path: Path, shared_encoder
     from ray.rllib.core.rl_module.default_model_config import DefaultModelConfig
 
     env = UASSepMultiAgentEnv({"scale_observations": True})
+    torch.manual_seed(0)  # the module's initial weights (an unseeded draw may argmax every row alike)
     module = DefaultPPOTorchRLModule(observation_space=env.observation_spaces["uav_0"],
                                      action_space=env.action_spaces["uav_0"], inference_only=False,
                                      model_config=DefaultModelConfig(fcnet_hiddens=[32, 16], fcnet_activation="tanh",

@@ -2,7 +2,10 @@
 bit (hypothesis): the draws' hashes and uniforms (``rng``), the norm and clip of a velocity
 error (``_aircraft.clip_norm``), the wrapped heading (``_aircraft.wrap_angle``), and the
 claim behind the skipped round trip (``keeps_velocity``: adding a zero velocity error gives a
-float32 aircraft's speed and heading back through ``_aircraft.shown_velocity``)."""
+float32 aircraft's speed and heading back through ``_aircraft.shown_velocity``); and the shown
+velocity itself (``shown_velocity``: the C library's float64 trigonometry where the reference
+has torch's), equal to the reference in float32 but for a one-ulp rounding at the rare value
+next to a float32 rounding boundary."""
 
 from __future__ import annotations
 
@@ -57,6 +60,14 @@ def _keeps_all(speed, heading):  # pragma: no cover - compiled by numba
     return out
 
 
+@numba.njit(cache=False)
+def _shown_all(speed, heading, error):  # pragma: no cover - compiled by numba
+    out = np.empty((speed.size, 2), speed.dtype)
+    for i in range(speed.size):
+        out[i, 0], out[i, 1] = ak.shown_velocity(speed[i], heading[i], error[i, 0], error[i, 1])
+    return out
+
+
 @settings(max_examples=60, deadline=None)
 @given(st.integers(0, 2**62), st.lists(st.integers(-2, 2**40), min_size=1, max_size=5))
 def test_hashes_and_uniforms_equal_rng(key: int, counters: list[int]) -> None:
@@ -100,3 +111,42 @@ def test_a_zero_velocity_error_gives_the_truth_back_where_the_kernel_skips_it(
     assert not keeps[-1]
     same = (shown_speed.numpy() == speed) & (shown_heading.numpy() == heading)
     assert same[keeps].all()
+
+
+def _ulps(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The distance of float32 arrays in units in the last place (same-sign values)."""
+    return np.abs(a.view(np.int32).astype(np.int64) - b.view(np.int32).astype(np.int64))
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(st.tuples(st.floats(0.0, 60.0, width=32), st.floats(-3.141590118408203, 3.141590118408203, width=32),
+                          st.floats(-10.0, 10.0, width=32), st.floats(-10.0, 10.0, width=32)),
+                min_size=1, max_size=60))
+def test_the_shown_velocity_is_the_references_within_one_float32_ulp(
+        aircraft: list[tuple[float, float, float, float]]) -> None:
+    speed, heading, east, north = (np.array(x, np.float32) for x in zip(*aircraft, strict=True))
+    error = np.stack([east, north], -1)
+    shown_speed, shown_heading = shown_velocity(torch.from_numpy(speed), torch.from_numpy(heading),
+                                                velocity_error=torch.from_numpy(error))
+    kernel = _shown_all(speed, heading, error)
+    assert (_ulps(kernel[:, 0], shown_speed.numpy()) <= 1).all()
+    # atan2 of a vector on the negative east axis may be +-pi: compare the angles, then the bits
+    same_sign = np.sign(kernel[:, 1]) == np.sign(shown_heading.numpy())
+    assert (_ulps(kernel[same_sign, 1], shown_heading.numpy()[same_sign]) <= 1).all()
+    assert np.allclose(np.abs(kernel[~same_sign, 1]), np.pi, atol=1e-6)
+    assert (np.abs(kernel[:, 1]) <= np.float32(math.pi)).all()
+
+
+def test_the_shown_velocity_equals_the_reference_bit_for_bit_on_a_large_sample() -> None:
+    """On 200,000 random aircraft the kernel and the reference round to the same float32 value
+    everywhere but at a rate of the order of 2**-28 (so at most a handful here)."""
+    gen = np.random.default_rng(0)
+    n = 200_000
+    speed = gen.uniform(7.5, 36.0, n).astype(np.float32)
+    heading = gen.uniform(-math.pi, math.pi, n).astype(np.float32)
+    error = gen.uniform(-4.0, 4.0, (n, 2)).astype(np.float32)
+    shown_speed, shown_heading = shown_velocity(torch.from_numpy(speed), torch.from_numpy(heading),
+                                                velocity_error=torch.from_numpy(error))
+    kernel = _shown_all(speed, heading, error)
+    differ = (kernel[:, 0] != shown_speed.numpy()).sum() + (kernel[:, 1] != shown_heading.numpy()).sum()
+    assert differ <= 3

@@ -208,28 +208,10 @@ class PassState:
         self.started = np.zeros(rows, bool)
         self.every_row = np.ones(rows, bool)
         self.truth: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
-        # velocity errors a compiled advance leaves for the reference's trigonometry
-        self.pending = (np.zeros((rows, aircraft, 2), dtype), np.zeros((rows, aircraft), bool))
         self.arrays: dict[str, np.ndarray] = {}  # the model's state, by its tensors' names
         self.scratch: dict[str, np.ndarray] = {}  # what a compiled advance keeps besides (draws, caches)
         self.errors = AircraftErrors(np.zeros((rows, aircraft, 2), dtype), np.zeros((rows, aircraft), dtype),
                                      np.zeros((rows, aircraft), dtype), shifts_position, shows_velocity)
-
-    def show_pending(self) -> None:
-        """The shown velocity of the aircraft a compiled advance left in :attr:`pending`, by
-        the reference's function (:func:`shown_velocity`, torch), into :attr:`errors`."""
-        needs = self.pending[1].reshape(-1)
-        index = np.flatnonzero(needs)
-        if index.size == 0:
-            return
-        assert self.truth is not None
-        picked = torch.from_numpy(index)
-        speed, heading = (torch.from_numpy(x.reshape(-1)).index_select(0, picked) for x in self.truth[1:3])
-        error = torch.from_numpy(self.pending[0].reshape(-1, 2)).index_select(0, picked)
-        shown_speed, shown_heading = shown_velocity(speed, heading, velocity_error=error)
-        self.errors.speed_mps.reshape(-1)[index] = shown_speed.numpy()
-        self.errors.heading_rad.reshape(-1)[index] = shown_heading.numpy()
-        needs[index] = False
 
 
 class AircraftErrorStage(ObservationStage):

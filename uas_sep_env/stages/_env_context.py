@@ -65,9 +65,8 @@ def env_context(airspace: Any | None, observation: torch.Tensor, active: torch.T
                             remote_id=remote_id, rows=rows, owned=owned)
     device = observation.device
     ids = intruder_ids if intruder_ids is not None else airspace.intruder_ids.to(device)
-    if from_simulator:
-        index = airspace.slot_index()
-        index = index if device == airspace.device else index.to(device)
+    if from_simulator:  # read on first use (a stage that reads no pairs never builds it)
+        index = airspace.slot_index if device == airspace.device else _SlotsOf(airspace, device)
     else:  # the rows decide which slots hold an intruder
         index = None
         _, slots = layout.split(observation)
@@ -91,6 +90,18 @@ class _StepOf:
 
     def __call__(self) -> torch.Tensor:
         return self.airspace.time_s.to(device=self.device, dtype=torch.long)
+
+
+class _SlotsOf:
+    """``airspace``'s slot index on ``device`` (picklable, as :class:`_StepOf`)."""
+
+    __slots__ = ("airspace", "device")
+
+    def __init__(self, airspace: Any, device: torch.device) -> None:
+        self.airspace, self.device = airspace, device
+
+    def __call__(self) -> Any:
+        return self.airspace.slot_index().to(self.device)
 
 
 def _zones(airspace: Any) -> ZoneMap | None:

@@ -92,9 +92,10 @@ class StageContext:
         step: ``(B,)`` int64 step counter of each row (seconds since the episode began).
         truth: The true state (threat models only), ``None`` when unknown.
 
-    ``step`` and ``truth`` may also be zero-argument callables, called on first read and kept
-    (shared with :meth:`with_observation`'s contexts): filters never read the truth, and most
-    stages not the step, so the adapters defer both. The adapters read contexts before the
+    ``slot_index``, ``step`` and ``truth`` may also be zero-argument callables, called on first
+    read and kept (shared with :meth:`with_observation`'s contexts): filters never read the
+    truth, most stages not the step, and a per-aircraft model not the slots, so the adapters
+    defer all three. The adapters read contexts before the
     simulator steps again, as a deferred value reflects the simulator when it is first read.
         remote_id: Per-aircraft broadcast quantities ``(B, N)`` published by inner stages
             (:data:`REMOTE_ID_FIELDS`).
@@ -109,7 +110,8 @@ class StageContext:
     """
 
     def __init__(self, observation: torch.Tensor, active: torch.Tensor, layout: ObservationLayout, *,
-                 intruder_ids: torch.Tensor | None = None, slot_index: SlotIndex | None = None,
+                 intruder_ids: torch.Tensor | None = None,
+                 slot_index: SlotIndex | Callable[[], SlotIndex] | _Deferred | None = None,
                  episode_key: torch.Tensor | None = None,
                  step: torch.Tensor | Callable[[], torch.Tensor] | _Deferred | None = None,
                  truth: Truth | Callable[[], Truth] | _Deferred | None = None,
@@ -120,7 +122,7 @@ class StageContext:
         self.active = active
         self.layout = layout
         self.intruder_ids = intruder_ids
-        self.slot_index = slot_index
+        self._slot_index = _Deferred.of(slot_index)
         self.episode_key = episode_key
         self._step = _Deferred.of(step)
         self._truth = _Deferred.of(truth)
@@ -134,6 +136,11 @@ class StageContext:
     def step(self) -> torch.Tensor | None:
         """``(B,)`` int64 step counter of each row, ``None`` when unknown."""
         return self._step.get() if isinstance(self._step, _Deferred) else self._step
+
+    @property
+    def slot_index(self) -> SlotIndex | None:
+        """The simulator's valid intruder slots, ``None`` to scan the rows' validity flags."""
+        return self._slot_index.get() if isinstance(self._slot_index, _Deferred) else self._slot_index
 
     @property
     def truth(self) -> Truth | None:
@@ -187,7 +194,7 @@ class StageContext:
 
     def _replaced(self, **changes: Any) -> StageContext:
         values = {"observation": self.observation, "active": self.active, "layout": self.layout,
-                  "intruder_ids": self.intruder_ids, "slot_index": self.slot_index,
+                  "intruder_ids": self.intruder_ids, "slot_index": self._slot_index,
                   "episode_key": self.episode_key, "step": self._step, "truth": self._truth,
                   "remote_id": self.remote_id, "rows": self.rows, "owned": self.owned, "zones": self.zones}
         values.update(changes)

@@ -173,11 +173,15 @@ def test_torch_env_in_the_pass_equals_the_stage_after_the_step(monkeypatch: pyte
                            b.view(torch.int32) if b.dtype == torch.float32 else b), key
 
 
-def test_velocity_errors_in_the_pass_equal_the_reference() -> None:
+@pytest.mark.parametrize("limit", [0, 10**9], ids=["torch", "compiled"])
+def test_velocity_errors_in_the_pass_equal_the_reference(limit: int, monkeypatch: pytest.MonkeyPatch) -> None:
     """A velocity error that is not zero (every aircraft under ``sigma_speed_mps > 0``) is
-    shown through the reference's float64 trigonometry (``shown_velocity``, torch, on the
-    aircraft that need it); the compiled advance skips only the round trips that give the
-    truth back bit for bit."""
+    shown through float64 trigonometry, by the compiled scalar function or, beyond
+    ``COMPILED_SHOWN_LIMIT`` aircraft, the reference's torch function (both paths forced
+    here); the compiled advance skips only the round trips that give the truth back bit for
+    bit."""
+    monkeypatch.setattr("uas_sep_env.stages.threats._aircraft.COMPILED_SHOWN_LIMIT", limit)
+
     def run(given: bool) -> list[np.ndarray]:
         stage = make_threat("gauss_markov", R=0.7, sigma_speed_mps=1.5, tau_s=20.0)
         env: Any = (gym.make("UASSep-v0", scenario=SHORT, stages=[stage]) if given

@@ -14,9 +14,10 @@ reference's order of operations and dtype:
   :func:`~uas_sep_env.rng.box_muller_of` of those uniforms);
 * each model's once-per-step state advance and its errors (:func:`gauss_markov_rows`,
   :func:`dropout_rows`, :func:`spoofing_rows`, :func:`heading_rows`), run before the pass
-  writes the step's rows, with the velocity each aircraft shows (:func:`shown_velocity`;
-  where :func:`keeps_velocity` says the reference's round trip gives the truth back
-  exactly, the truth).
+  writes the step's rows; a shown velocity that is not the truth's (:func:`keeps_velocity`
+  says which round trips give the truth back exactly) is left in ``pending`` for the
+  caller, which computes it here (:func:`show_flat`, :func:`shown_velocity`) for a few
+  aircraft and with the reference's vectorised torch function for many.
 
 The transcendental functions evaluated here are ``dropout``'s ``expm1`` (its loss
 probability, compared with a draw), ``cos``/``sin`` (``v cos(psi)``) and the shown
@@ -41,8 +42,8 @@ except ImportError:  # pragma: no cover - exercised only where numba is absent
     numba = None
 
 __all__ = ["AVAILABLE", "AircraftErrors", "no_aircraft_errors", "shifted", "keeps_velocity", "shown_velocity",
-           "combined", "uniform53", "normal_uniforms", "gauss_markov_uniforms", "gauss_markov_rows", "dropout_rows",
-           "spoofing_rows", "wrapped", "heading_rows"]
+           "show_flat", "combined", "uniform53", "normal_uniforms", "gauss_markov_uniforms", "gauss_markov_rows",
+           "dropout_rows", "spoofing_rows", "wrapped", "heading_rows"]
 
 AVAILABLE = numba is not None
 
@@ -158,6 +159,16 @@ def keeps_velocity(speed, heading, u_east, u_north, single):  # pragma: no cover
     return single and u_east == 0 and u_north == 0 and speed >= 1e-30 and abs(np.float64(heading)) < math.pi
 
 
+def _show(r, s, speed, heading, u_east, u_north, single, out, pending):  # pragma: no cover - compiled by numba
+    """Aircraft ``(r, s)``'s shown velocity: the truth where :func:`keeps_velocity`, else its
+    velocity error is left in ``pending`` (``(velocity error (R, N, 2), needs (R, N))``) for
+    the reference's trigonometry (torch, after the call)."""
+    out.speed_mps[r, s], out.heading_rad[r, s] = speed, heading
+    if not keeps_velocity(speed, heading, u_east, u_north, single):
+        pending[0][r, s, 0], pending[0][r, s, 1] = u_east, u_north
+        pending[1][r, s] = True
+
+
 def shown_velocity(speed, heading, u_east, u_north):  # pragma: no cover - compiled by numba
     """The speed and heading an aircraft shows with the velocity error ``u`` (m/s) added to its
     true velocity, as the ``velocity_error`` branch of
@@ -171,13 +182,11 @@ def shown_velocity(speed, heading, u_east, u_north):  # pragma: no cover - compi
     return type(speed)(math.hypot(east, north)), _clamp(type(speed)(math.atan2(north, east)), -pi, pi)
 
 
-def _show(r, s, speed, heading, u_east, u_north, single, out):  # pragma: no cover - compiled by numba
-    """Write aircraft ``(r, s)``'s shown velocity into ``out``: the truth where
-    :func:`keeps_velocity`, else :func:`shown_velocity`."""
-    if keeps_velocity(speed, heading, u_east, u_north, single):
-        out.speed_mps[r, s], out.heading_rad[r, s] = speed, heading
-    else:
-        out.speed_mps[r, s], out.heading_rad[r, s] = shown_velocity(speed, heading, u_east, u_north)
+def show_flat(index, speed, heading, error, out_speed, out_heading):  # pragma: no cover - numba
+    """:func:`shown_velocity` of the flat aircraft ``index`` (int64): ``speed``, ``heading``
+    ``(B N,)``, ``error`` ``(B N, 2)`` (m/s), written into ``out_speed``, ``out_heading``."""
+    for i in index:
+        out_speed[i], out_heading[i] = shown_velocity(speed[i], heading[i], error[i, 0], error[i, 1])
 
 
 def _clamp(x, low, high):  # pragma: no cover - compiled by numba
@@ -192,7 +201,7 @@ def _row_key(episode_key, salt):  # pragma: no cover - compiled by numba
 
 
 def gauss_markov_rows(state, noise, restart, moving, step, last_step, phi, gain, sigma, zone_factor, bound, limit,
-                      number, truth, out):  # pragma: no cover - compiled by numba
+                      number, truth, out, pending):  # pragma: no cover - compiled by numba
     """``GaussMarkovBias`` over ``R`` rows of ``N`` slots: restart the rows of ``restart``
     (``sigma w``), advance the rows of ``moving`` to ``step`` (``e <- phi e + sigma gain w``),
     then write the errors of every row into ``out`` (:class:`AircraftErrors`).
@@ -208,8 +217,8 @@ def gauss_markov_rows(state, noise, restart, moving, step, last_step, phi, gain,
             (``(0, 0)``: no zones).
         bound, limit: ``(R,)`` ``R kappa_p`` (m) and ``R kappa_v`` (m/s); number: ``R`` is a
             number (not a tensor) in the reference (:func:`clipped`).
-        truth: ``(speed, heading)`` ``(R, N)`` each; out: the record written (shown velocities
-            by :func:`_show`).
+        truth: ``(speed, heading)`` ``(R, N)`` each; out: the record written; pending: the
+            velocity errors whose shown velocity the caller computes (:func:`_show`).
     """
     rows, n, axes = noise.shape
     tiny = state.dtype.type(1e-12)
@@ -228,7 +237,7 @@ def gauss_markov_rows(state, noise, restart, moving, step, last_step, phi, gain,
             out.position_error_m[r, s, 1] = _clamp(state[r, s, 1], -bound[r], bound[r])
             if axes > 2:
                 u0, u1 = clipped(state[r, s, 2], state[r, s, 3], limit[r], tiny, number)
-                _show(r, s, truth[0][r, s], truth[1][r, s], u0, u1, single, out)
+                _show(r, s, truth[0][r, s], truth[1][r, s], u0, u1, single, out, pending)
         if restart[r] or moving[r]:
             last_step[r] = step[r]
 
@@ -247,7 +256,7 @@ def _next_age(old, dt, loses, outage_s, zero):  # pragma: no cover - compiled by
 
 
 def dropout_rows(fix, age, restart, moving, step, last_step, episode_key, salt, zones, coefficients, dead_reckon,
-                 bound, limit, number, truth, out):  # pragma: no cover - compiled by numba
+                 bound, limit, number, truth, out, pending):  # pragma: no cover - compiled by numba
     """``Dropout`` over ``R`` rows of ``N`` slots: restart the rows of ``restart`` (a fix now),
     advance the rows of ``moving`` to ``step`` (fix losses with probability ``1 -
     exp(-lambda dt)``, outages of ``outage_s``), then write every row's errors into ``out``.
@@ -261,7 +270,8 @@ def dropout_rows(fix, age, restart, moving, step, last_step, episode_key, salt, 
         coefficients: ``(rate_per_s, zone_rate_per_s, outage_s)`` (1/s, 1/s, s) in the dtype.
         dead_reckon: The estimate is ``p(t_f) + v(t_f) age`` (else the last fix).
         bound, limit, number: As :func:`gauss_markov_rows`.
-        truth: ``(position (R, N, 2), speed, heading, active)``; out: As :func:`gauss_markov_rows`.
+        truth: ``(position (R, N, 2), speed, heading, active)``; out, pending: As
+            :func:`gauss_markov_rows`.
     """
     position, speed, heading, active = truth
     rows, n = age.shape
@@ -299,18 +309,18 @@ def dropout_rows(fix, age, restart, moving, step, last_step, episode_key, salt, 
             out.position_error_m[r, s, 1] = zero * position[r, s, 1]
             if age[r, s] > 0:
                 _dropout_errors(r, s, fix, age, position, speed, heading, dead_reckon, bound[r], limit[r], number,
-                                tiny, single, out)
+                                tiny, single, out, pending)
             elif keeps_velocity(speed[r, s], heading[r, s], zero, zero, single):  # a fix: no velocity error
                 out.speed_mps[r, s], out.heading_rad[r, s] = speed[r, s], heading[r, s]
             else:  # the reference's error 0 v keeps v's signs
                 ve, vn = _truth_velocity(speed[r, s], heading[r, s])
-                _show(r, s, speed[r, s], heading[r, s], zero * ve, zero * vn, single, out)
+                _show(r, s, speed[r, s], heading[r, s], zero * ve, zero * vn, single, out, pending)
         if restart[r] or moving[r]:
             last_step[r] = step[r]
 
 
 def _dropout_errors(r, s, fix, age, position, speed, heading, dead_reckon, bound, limit, number, tiny, single,
-                    out):  # pragma: no cover - compiled by numba
+                    out, pending):  # pragma: no cover - compiled by numba
     """The errors of an aircraft without a fix (``Dropout.errors``)."""
     east, north = fix[r, s, 0], fix[r, s, 1]
     if dead_reckon:
@@ -320,11 +330,11 @@ def _dropout_errors(r, s, fix, age, position, speed, heading, dead_reckon, bound
     out.position_error_m[r, s, 1] = _clamp(north - position[r, s, 1], -bound, bound)
     ve, vn = _truth_velocity(speed[r, s], heading[r, s])
     u0, u1 = clipped(fix[r, s, 2] - ve, fix[r, s, 3] - vn, limit, tiny, number)
-    _show(r, s, speed[r, s], heading[r, s], u0, u1, single, out)
+    _show(r, s, speed[r, s], heading[r, s], u0, u1, single, out, pending)
 
 
 def spoofing_rows(spoofed, direction, walked, walking, moving, restart, step, last_step, coefficients, reach,
-                  spoof_velocity, active, truth, out):  # pragma: no cover - compiled by numba
+                  spoof_velocity, active, truth, out, pending):  # pragma: no cover - compiled by numba
     """``Spoofing`` over ``R`` rows of ``N`` slots, after the rows of ``restart`` restarted
     (the reference's draws, in torch): advance the rows of ``moving`` to ``step`` (each spoofed
     flying aircraft past the onset walks ``rate dt``, up to ``reach``), then write every
@@ -336,7 +346,8 @@ def spoofing_rows(spoofed, direction, walked, walking, moving, restart, step, la
         moving, restart, step, last_step: As :func:`gauss_markov_rows`.
         coefficients: ``(rate_mps, onset_s)`` in the dtype; reach: ``(R,)`` ``R kappa_p`` (m).
         spoof_velocity: Shift the velocity by the walk while it walks.
-        active: ``(R, N)`` bool flying; truth: ``(speed, heading)``; out: As :func:`gauss_markov_rows`.
+        active: ``(R, N)`` bool flying; truth: ``(speed, heading)``; out, pending: As
+            :func:`gauss_markov_rows`.
     """
     rate, onset = coefficients
     zero = walked.dtype.type(0)
@@ -361,7 +372,7 @@ def spoofing_rows(spoofed, direction, walked, walking, moving, restart, step, la
             if spoof_velocity:
                 speed = rate if walking[r, s] else zero
                 _show(r, s, truth[0][r, s], truth[1][r, s], speed * direction[r, s, 0], speed * direction[r, s, 1],
-                      single, out)
+                      single, out, pending)
         if restart[r] or moving[r]:
             last_step[r] = step[r]
 
@@ -408,8 +419,9 @@ if numba is not None:
     norm2 = _jit(norm2)
     clipped = _jit(clipped)
     keeps_velocity = _jit(keeps_velocity)
-    shown_velocity = _jit(shown_velocity)
     _show = _jit(_show)
+    shown_velocity = _jit(shown_velocity)
+    show_flat = numba.njit(cache=True, nogil=True, boundscheck=False)(show_flat)
     _clamp = _jit(_clamp)
     _row_key = _jit(_row_key)
     _truth_velocity = _jit(_truth_velocity)

@@ -89,6 +89,11 @@ def row_array(value: Parameter, scale: float, rows: int, dtype: torch.dtype) -> 
 
 _NUMPY_DTYPES = {torch.float32: np.dtype(np.float32), torch.float64: np.dtype(np.float64)}
 
+COMPILED_SHOWN_LIMIT = 1024
+"""Up to how many aircraft a pass's shown velocities are computed by the compiled scalar
+function (~55 ns an aircraft on this project's CPU), beyond it by torch's vectorised one
+(~22 ns an aircraft after ~50 us of fixed cost; measured at 300, 3,000 and 16,000 aircraft)."""
+
 
 def wrap_angle(angle: torch.Tensor) -> torch.Tensor:
     """Angles wrapped to ``[-pi, pi)``."""
@@ -208,10 +213,38 @@ class PassState:
         self.started = np.zeros(rows, bool)
         self.every_row = np.ones(rows, bool)
         self.truth: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+        # velocity errors a compiled advance leaves for show_pending
+        self.pending = (np.zeros((rows, aircraft, 2), dtype), np.zeros((rows, aircraft), bool))
         self.arrays: dict[str, np.ndarray] = {}  # the model's state, by its tensors' names
         self.scratch: dict[str, np.ndarray] = {}  # what a compiled advance keeps besides (draws, caches)
         self.errors = AircraftErrors(np.zeros((rows, aircraft, 2), dtype), np.zeros((rows, aircraft), dtype),
                                      np.zeros((rows, aircraft), dtype), shifts_position, shows_velocity)
+
+    def show_pending(self) -> None:
+        """The shown velocity of the aircraft a compiled advance left in :attr:`pending`, into
+        :attr:`errors`: by the compiled :func:`~uas_sep_env.simulator.aircraft_kernel.shown_velocity`
+        for up to :data:`COMPILED_SHOWN_LIMIT` aircraft (a dropout's outages, a spoofer's
+        walks), else by the reference's vectorised torch function (:func:`shown_velocity`;
+        e.g. every aircraft under a Gauss-Markov velocity error). Both take float64
+        trigonometry, each within one float64 ulp (module docstring of
+        :mod:`~uas_sep_env.simulator.aircraft_kernel`)."""
+        needs = self.pending[1].reshape(-1)
+        index = np.flatnonzero(needs)
+        if index.size == 0:
+            return
+        assert self.truth is not None
+        speed, heading = (x.reshape(-1) for x in self.truth[1:3])
+        error = self.pending[0].reshape(-1, 2)
+        out_speed, out_heading = self.errors.speed_mps.reshape(-1), self.errors.heading_rad.reshape(-1)
+        if index.size <= COMPILED_SHOWN_LIMIT:
+            aircraft_kernel.show_flat(index, speed, heading, error, out_speed, out_heading)
+        else:
+            picked = torch.from_numpy(index)
+            shown_speed, shown_heading = shown_velocity(
+                torch.from_numpy(speed).index_select(0, picked), torch.from_numpy(heading).index_select(0, picked),
+                velocity_error=torch.from_numpy(error).index_select(0, picked))
+            out_speed[index], out_heading[index] = shown_speed.numpy(), shown_heading.numpy()
+        needs[index] = False
 
 
 class AircraftErrorStage(ObservationStage):

@@ -159,7 +159,8 @@ class Dropout(AircraftErrorStage):
             self.stream_salt, np.zeros((0, 0), fix.dtype) if zones is None else zones.numpy(), coefficients,
             self.mode == "dead_reckon", row_array(self.R, self.bounds.kappa_pos_m, b, dtype),
             row_array(self.R, self.bounds.kappa_speed_mps, b, dtype),
-            not isinstance(self.R, torch.Tensor), state.truth, state.errors)
+            not isinstance(self.R, torch.Tensor), state.truth, state.errors, state.pending)
+        state.show_pending()
 
     def broadcast(self, ctx: StageContext) -> dict[str, torch.Tensor]:
         assert self.age is not None

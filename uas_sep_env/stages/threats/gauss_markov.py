@@ -126,7 +126,8 @@ class GaussMarkovBias(AircraftErrorStage):
             np.zeros((0, 0), sigma.dtype) if factor is None else factor.numpy(),
             row_array(self.R, self.bounds.kappa_pos_m, b, dtype),
             row_array(self.R, self.bounds.kappa_speed_mps, b, dtype),
-            not isinstance(self.R, torch.Tensor), (speed, heading), state.errors)
+            not isinstance(self.R, torch.Tensor), (speed, heading), state.errors, state.pending)
+        state.show_pending()
 
     def _allocate(self, ctx: StageContext) -> None:
         self.state = ctx.observation.new_zeros(ctx.batch, ctx.num_aircraft, 4)

@@ -128,7 +128,8 @@ class Spoofing(AircraftErrorStage):
             state.last_step,
             (dtype(self.rate_mps), dtype(self.onset_s)), row_array(self.R, self.bounds.kappa_pos_m, ctx.batch,
                                                                     ctx.observation.dtype),
-            self.spoof_velocity, active, (speed, heading), state.errors)
+            self.spoof_velocity, active, (speed, heading), state.errors, state.pending)
+        state.show_pending()
 
     def _advance(self, rows: torch.Tensor, dt_s: torch.Tensor, ctx: StageContext) -> None:
         assert self.spoofed is not None and self.walked is not None and self.walking is not None

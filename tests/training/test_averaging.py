@@ -18,6 +18,7 @@ from uas_sep_env.training.averaging import (
     keep_snapshot,
     latest_snapshots,
 )
+from uas_sep_env.training.run_files import checkpoint_iteration, iteration_checkpoint
 
 
 def _saved(tmp_path, name: str, seed: int, embed_dim: int = 8):  # type: ignore[no-untyped-def]
@@ -59,6 +60,12 @@ def test_keep_snapshot_keeps_the_newest(tmp_path) -> None:  # type: ignore[no-un
         keep_snapshot(folder, iteration, lambda path: path.write_text("x"), keep=3)
     assert [p.name for p in latest_snapshots(folder, 8)] == ["iter_000010.pt", "iter_000015.pt", "iter_000020.pt"]
     assert [p.name for p in latest_snapshots(folder, 2)] == ["iter_000015.pt", "iter_000020.pt"]
+
+
+@pytest.mark.parametrize("iteration", [0, 7, 1101, 999_999, 1_234_567])
+def test_a_checkpoints_iteration_is_read_back_from_its_name(tmp_path, iteration: int) -> None:  # type: ignore[no-untyped-def]
+    path = iteration_checkpoint(tmp_path, iteration)
+    assert path.parent == tmp_path and checkpoint_iteration(path) == iteration
 
 
 @pytest.mark.parametrize("bad", [(1,), (4, 4), "4", (2.5,), (True,)])

@@ -30,6 +30,7 @@ def test_fast15_is_a_fixed_iteration_run_capped_at_15_minutes() -> None:
     assert config.fast_tanh and config.lr_end_fraction < 1.0 and config.eval_start_iteration > 0
     assert config.eval_seed >= 100 and config.confirm_seed >= 100  # never the benchmark seeds
     assert config.average_last and config.confirm_candidates > 0  # weight averages, chosen on validation
+    assert config.num_threads == 2  # both cores of the 2-core machine its runs were measured on
 
 
 def test_unknown_recipe_is_refused(cli_error) -> None:  # type: ignore[no-untyped-def]

@@ -24,9 +24,9 @@ from typing import Any
 import torch
 
 from uas_sep_env.baselines.ppo import load_checkpoint, save_checkpoint
-from uas_sep_env.training.run_files import CANDIDATES_DIR, atomic_write
+from uas_sep_env.training.run_files import CANDIDATES_DIR, atomic_write, checkpoint_iteration, iteration_checkpoint
 
-__all__ = ["SNAPSHOTS_DIR", "snapshot_path", "keep_snapshot", "latest_snapshots", "average_checkpoints",
+__all__ = ["SNAPSHOTS_DIR", "keep_snapshot", "latest_snapshots", "average_checkpoints",
            "average_path", "averaged_candidates"]
 
 logger = logging.getLogger(__name__)
@@ -34,11 +34,6 @@ logger = logging.getLogger(__name__)
 SNAPSHOTS_DIR = f"{CANDIDATES_DIR}/snapshots"
 """Sub-folder of a run holding its last screened checkpoints (``iter_<iteration>.pt``; inside
 the candidates folder, so ``overwrite`` clears it with them)."""
-
-
-def snapshot_path(folder: Path, iteration: int) -> Path:
-    """The snapshot file of ``iteration`` in ``folder``."""
-    return Path(folder) / f"iter_{iteration:06d}.pt"
 
 
 def average_path(folder: Path, count: int) -> Path:
@@ -57,7 +52,7 @@ def keep_snapshot(folder: Path, iteration: int, write: Any, keep: int) -> None:
     ``keep`` snapshot files of ``folder``."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    write(snapshot_path(folder, iteration))
+    write(iteration_checkpoint(folder, iteration))
     for stale in sorted(folder.glob("iter_*.pt"))[:-keep]:
         stale.unlink(missing_ok=True)
 
@@ -118,7 +113,7 @@ def averaged_candidates(counts: Sequence[int], run_folder: Path,
         if len(files) < count:
             logger.warning("average_last %d skipped: only %d screened checkpoints", count, len(files))
             continue
-        iteration = int(load_checkpoint(files[-1])[2]["iteration"])
+        iteration = checkpoint_iteration(files[-1])
         path = average_checkpoints(files, average_path(Path(run_folder) / CANDIDATES_DIR, count),
                                    {"config": config_record, "iteration": iteration, "average_last": count})
         entries.append((iteration, path, None))

@@ -49,6 +49,17 @@ CANDIDATES_DIR = "candidates"
 """Sub-folder of the confirmation candidates (``iter_NNNNNN.pt``)."""
 
 
+def iteration_checkpoint(folder: str | Path, iteration: int) -> Path:
+    """The checkpoint file of ``iteration`` in ``folder`` (``iter_NNNNNN.pt``: names sort by
+    iteration)."""
+    return Path(folder) / f"iter_{iteration:06d}.pt"
+
+
+def checkpoint_iteration(path: str | Path) -> int:
+    """The iteration of an :func:`iteration_checkpoint` file, from its name."""
+    return int(Path(path).stem.removeprefix("iter_"))
+
+
 class OutDirNotEmptyError(FileExistsError):
     """The out-dir already holds the outputs of a run and neither overwrite nor resume was asked."""
 

@@ -36,6 +36,7 @@ from typing import Any
 
 from uas_sep_env.evaluation import evaluate
 from uas_sep_env.scenario import Scenario
+from uas_sep_env.training.run_files import iteration_checkpoint
 
 __all__ = [
     "COMPLETION_TARGET",
@@ -160,7 +161,7 @@ class CandidatePool:
         return (c.screen_score, -c.iteration)
 
     def path_for(self, iteration: int) -> Path:
-        return self.folder / f"iter_{iteration:06d}.pt"
+        return iteration_checkpoint(self.folder, iteration)
 
     def offer(self, iteration: int, score: float, write: Callable[[Path], object]) -> bool:
         """Keep the checkpoint of ``iteration`` if it is among the ``size`` best so far;

@@ -60,11 +60,10 @@ def _keeps_all(speed, heading):  # pragma: no cover - compiled by numba
     return out
 
 
-@numba.njit(cache=False)
-def _shown_all(speed, heading, error):  # pragma: no cover - compiled by numba
+def _shown_all(speed: np.ndarray, heading: np.ndarray, error: np.ndarray) -> np.ndarray:
+    """``(n, 2)`` speed and heading of ``aircraft_kernel.show_flat`` over every aircraft."""
     out = np.empty((speed.size, 2), speed.dtype)
-    for i in range(speed.size):
-        out[i, 0], out[i, 1] = ak.shown_velocity(speed[i], heading[i], error[i, 0], error[i, 1])
+    ak.show_flat(np.arange(speed.size), speed, heading, error, out[:, 0], out[:, 1])
     return out
 
 

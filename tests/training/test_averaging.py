@@ -68,6 +68,12 @@ def test_a_checkpoints_iteration_is_read_back_from_its_name(tmp_path, iteration:
     assert path.parent == tmp_path and checkpoint_iteration(path) == iteration
 
 
+def test_snapshots_are_ordered_by_iteration_past_six_digits(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    for iteration in (999_998, 999_999, 1_000_000):
+        keep_snapshot(tmp_path, iteration, lambda path: path.write_text("x"), keep=2)
+    assert [checkpoint_iteration(p) for p in latest_snapshots(tmp_path, 8)] == [999_999, 1_000_000]
+
+
 @pytest.mark.parametrize("bad", [(1,), (4, 4), "4", (2.5,), (True,)])
 def test_average_last_is_validated(bad) -> None:  # type: ignore[no-untyped-def]
     with pytest.raises((ValueError, TypeError), match="average_last"):

@@ -41,9 +41,15 @@ def average_path(folder: Path, count: int) -> Path:
     return Path(folder) / f"average_last_{count:03d}.pt"
 
 
+def _by_iteration(folder: Path) -> list[Path]:
+    """The snapshot files of ``folder``, oldest iteration first (by the number in the name,
+    so 1,000,000 sorts after 999,999)."""
+    return sorted(Path(folder).glob("iter_*.pt"), key=checkpoint_iteration)
+
+
 def latest_snapshots(folder: Path, count: int) -> list[Path]:
     """The newest ``count`` snapshot files of ``folder``, oldest first (fewer if fewer exist)."""
-    files = sorted(Path(folder).glob("iter_*.pt"))
+    files = _by_iteration(folder)
     return files[-count:] if count > 0 else []
 
 
@@ -53,7 +59,7 @@ def keep_snapshot(folder: Path, iteration: int, write: Any, keep: int) -> None:
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     write(iteration_checkpoint(folder, iteration))
-    for stale in sorted(folder.glob("iter_*.pt"))[:-keep]:
+    for stale in _by_iteration(folder)[:-keep]:
         stale.unlink(missing_ok=True)
 
 

@@ -50,8 +50,8 @@ CANDIDATES_DIR = "candidates"
 
 
 def iteration_checkpoint(folder: str | Path, iteration: int) -> Path:
-    """The checkpoint file of ``iteration`` in ``folder`` (``iter_NNNNNN.pt``: names sort by
-    iteration)."""
+    """The checkpoint file of ``iteration`` in ``folder`` (``iter_NNNNNN.pt``, six digits at
+    least; :func:`checkpoint_iteration` reads the number back)."""
     return Path(folder) / f"iter_{iteration:06d}.pt"
 
 

@@ -34,3 +34,18 @@ def test_the_cases_reach_pairs_that_walk_and_rows_with_several_pairs() -> None:
             if np.any(slack < 0):
                 negative[name].add(case < RANDOM_CASES)
     assert negative == {"best": {True, False}, "certified": {True, False}}
+
+
+def test_the_cases_reach_every_outcome_of_the_predictive_screen() -> None:
+    """The bit-for-bit check above covers the screen of the best-backup slack
+    (``plan_kernel.screen_lanes``): in the random and the recorded cases alike, some lanes are
+    settled by their first sample, some dropped by their row's threshold and some walked."""
+    from uas_sep_env.filters import plan_kernel
+    from uas_sep_env.filters.predictive import speed_law
+
+    for case, (pairs, _) in enumerate(CASES):
+        worst = np.full((int(pairs.row.max()) + 2, 3), np.inf)
+        screen = plan_kernel.screen_lanes(pairs, speed_law(30), 200.0, worst)
+        settled = int(np.isfinite(worst).sum())
+        assert screen.w > 0 and screen.dropped > 0 and settled > 0, case
+        assert screen.w + screen.dropped + settled <= 3 * int(pairs.constrain.sum()), case

@@ -16,7 +16,11 @@ The predictive filter's plans are walked **in lanes** (:func:`predictive_rows`):
 (pair, first code) of a block of pairs, all lanes of a block stepping together through one
 backup at a time in branch-free loops that LLVM vectorises; each lane does the very float
 operations, in the same order, that a plan walked on its own does, so the results are those
-of the scalar walk bit for bit (``tests/filters/test_plan_kernel_regression.py``).
+of the scalar walk bit for bit (``tests/filters/test_plan_kernel_regression.py``). With the
+best backup, a **screen** comes first (:func:`screen_lanes`): a lane's value lies between its
+hold backup's walk (a closed form) and its first sample, so lanes where the two meet are
+settled without a walk, and lanes whose hold walk exceeds their row's least first sample
+cannot be the row's minimum; only the rest are walked (~30 % of the lanes of dense traffic).
 
 Each formula is one scalar function, inlined into the array loops; the loops take their
 inputs as named records (:class:`SpeedLaw`, :class:`PlanPairs`, :class:`PlanErrors`), never
@@ -45,7 +49,7 @@ AVAILABLE = numba is not None
 
 __all__ = ["AVAILABLE", "SpeedLaw", "PlanPairs", "PlanErrors", "PlanLanes", "LANE_BLOCK", "NUM_PLANS",
            "speed_after", "stretch_min_sq", "new_lanes", "speed_order", "fill_lanes", "walk_lanes", "closest_lanes",
-           "predictive_rows",
+           "predictive_rows", "ScreenedLanes", "screen_lanes", "walk_screened",
            "segment_lower_bound", "lower_bound_on_stretch", "lower_bound_on_step", "diverging_bound",
            "certified_lanes", "bound_lanes", "certified_rows", "error_radii"]
 
@@ -148,6 +152,20 @@ class PlanLanes(NamedTuple):
     slack: np.ndarray
     e0: np.ndarray
     ev: np.ndarray
+
+
+class ScreenedLanes(NamedTuple):
+    """What :func:`screen_lanes` leaves for :func:`walk_screened`: the ``w`` lanes still to
+    walk, ``3 p + a`` for pair ``p`` and first code ``a`` (``lane_ids (3 Q,)``, int64), each
+    lane's first-code speed (``lane_speed``, m/s), every lane's hold-backup walk
+    (``hold_sq (3 Q,)``, indexed ``3 p + a``: least ``|r(k)|^2``, m^2) and how many
+    constraining lanes the row threshold dropped (``dropped``)."""
+
+    lane_ids: np.ndarray
+    lane_speed: np.ndarray
+    hold_sq: np.ndarray
+    w: int
+    dropped: int
 
 
 def new_lanes():  # pragma: no cover - compiled by numba
@@ -436,10 +454,15 @@ def predictive_rows(pairs, law, best_backup, separation, worst):  # pragma: no c
     """Each row's slack per first code, ``min_k sqrt(closest_sq) - separation``, lowered into
     ``worst (R, 3)`` (filled with ``+inf`` by the caller).
 
-    Blocks of :data:`LANE_BLOCK` pairs grouped by own speed (:func:`speed_order`; the row
-    minimum does not depend on the order), one lane per (pair, first code)
-    (:class:`PlanLanes`), every plan walked to its end: the release's kernel abandoned a backup
-    as soon as it fell below the best one, which leaves the maximum over the backups unchanged."""
+    ``best_backup``: the pairs are screened first (:func:`screen_lanes`) and only the (pair,
+    first code) lanes that can hold their row's minimum are walked (:func:`walk_screened`).
+    ``best_backup=False`` (the code held): every lane is walked, in blocks of
+    :data:`LANE_BLOCK` pairs grouped by own speed (:func:`speed_order`; the row minimum does
+    not depend on the order), one lane per (pair, first code) (:class:`PlanLanes`)."""
+    if best_backup:
+        screen = screen_lanes(pairs, law, separation, worst)
+        walk_screened(pairs, law, separation, worst, screen)
+        return
     lanes = new_lanes()
     change, slack, q = lanes.change, lanes.slack, pairs.row.shape[0]
     order = speed_order(pairs.own_speed, law)
@@ -447,16 +470,113 @@ def predictive_rows(pairs, law, best_backup, separation, worst):  # pragma: no c
         count = min(LANE_BLOCK, q - start)
         n = 3 * count
         fill_lanes(pairs, order, start, count, law, lanes)
-        for walk in range(3 if best_backup else 1):
-            for lane in range(n):  # backup ``walk`` (best_backup), else the first code held
-                change[lane] = ((walk if best_backup else lane // count) - 1.0) * law.step_mps
-            walk_lanes(lanes, n, law, lanes.plan[walk], walk != 1 or not best_backup)
-        closest_lanes(lanes, n, law, best_backup, separation, slack)
+        for lane in range(n):  # the first code held
+            change[lane] = (lane // count - 1.0) * law.step_mps
+        walk_lanes(lanes, n, law, lanes.plan[0], True)
+        closest_lanes(lanes, n, law, False, separation, slack)
         for i in range(count):
             p = order[start + i]
             if pairs.constrain[p]:
                 for code in range(3):
                     lower_rows(worst, pairs.row[p], code, slack[code * count + i])
+
+
+def screen_lanes(pairs, law, separation, worst):  # pragma: no cover - compiled by numba
+    """The first pass of the best-backup slack. Per (pair ``p``, first code ``a``) of the
+    constraining pairs: the first sample ``p(1)`` and the hold backup's walk (constant speed
+    from the first step on: one closed form, :func:`stretch_min_sq`), in lanes as
+    :func:`walk_lanes` walks them (same operations, same bits). A lane's
+    ``max_b min_k |r_ab(k)|^2`` lies between its hold walk (one of the backups) and
+    ``|p(1)|^2`` (every walk starts from it and only goes down), so it is exactly ``|p(1)|^2``
+    where the hold walk is, and where :func:`closest_lanes` takes the first sample (the apex
+    case, or ``H = 1``): those lanes' slack is lowered into ``worst`` here. Of the others, a
+    lane whose hold walk exceeds its row's least ``|p(1)|^2`` for the code cannot hold the
+    row's minimum (the lane of that least first sample has a value at most it) and is
+    dropped; the rest are kept for the walk (:class:`ScreenedLanes`). Rows are runs of equal
+    ``pairs.row`` (sorted)."""
+    dt, low, high, q = law.dt_s, law.low_mps, law.high_mps, pairs.row.shape[0]
+    one_step, rest = law.steps == 1, law.steps - 1.0
+    first_sq, hold_sq, first_speed = np.empty(3 * q), np.empty(3 * q), np.empty(3 * q)
+    exact = np.empty(3 * q, np.bool_)
+    for p in range(q):  # each cell ``3 p + a`` as fill_lanes and walk_lanes compute it
+        ci, si = pairs.ci[p], pairs.si[p]
+        ux, uy = pairs.speed[p] * pairs.cj[p], pairs.speed[p] * pairs.sj[p]
+        for a in range(3):
+            cell = 3 * p + a
+            v1 = speed_after(pairs.own_speed[p], a - 1.0, law)
+            px = pairs.r_east[p] + dt * (v1 * ci - ux)
+            py = pairs.r_north[p] + dt * (v1 * si - uy)
+            u = px * px + py * py
+            tail = stretch_min_sq(px, py, dt * (v1 * ci - ux), dt * (v1 * si - uy), rest)
+            hold = tail if 1.0 < law.steps and tail < u else u
+            slow = px * (low * ci - ux) + py * (low * si - uy) >= 0.0
+            fast = px * (high * ci - ux) + py * (high * si - uy) >= 0.0
+            first_sq[cell], hold_sq[cell], first_speed[cell] = u, hold, v1
+            exact[cell] = one_step | (slow & fast) | (hold == u)
+    lane_ids, lane_speed = np.empty(3 * q, np.int64), np.empty(3 * q)
+    least = np.empty(3)
+    w, begin, dropped = 0, 0, 0
+    for p in range(q):  # branch-free where the outcome is data (it mispredicts often)
+        if p + 1 < q and pairs.row[p + 1] == pairs.row[p]:
+            continue
+        least[:] = math.inf  # the row's pairs begin..p are all seen
+        for t in range(begin, p + 1):
+            for a in range(3):
+                u = first_sq[3 * t + a] if pairs.constrain[t] else math.inf
+                least[a] = u if u < least[a] else least[a]
+        for t in range(begin, p + 1):
+            counts = pairs.constrain[t]
+            for a in range(3):
+                cell = 3 * t + a
+                u = first_sq[cell]
+                known = counts & exact[cell]
+                lower_rows(worst, pairs.row[t], a, math.sqrt(u if u > 0.0 else 0.0) - separation if known else math.inf)
+                lane_ids[w], lane_speed[w] = cell, first_speed[cell]
+                open_lane = counts & (not exact[cell])
+                w += 1 if open_lane & (not hold_sq[cell] > least[a]) else 0
+                dropped += 1 if open_lane & (hold_sq[cell] > least[a]) else 0
+        begin = p + 1
+    return ScreenedLanes(lane_ids, lane_speed, hold_sq, w, dropped)
+
+
+def screened_lanes(pairs, screen, order, start, n, law, lanes):  # pragma: no cover - compiled by numba
+    """Lanes ``0..n-1`` of :class:`PlanLanes` for the screened lanes
+    ``screen.lane_ids[order[start + j]]`` (``3 p + a``): as :func:`fill_lanes` fills them, and
+    the hold backup's walk (``lanes.plan[1]``) from the screen."""
+    dt = law.dt_s
+    for lane in range(n):
+        code = screen.lane_ids[order[start + lane]]
+        p = code // 3
+        ci, si = pairs.ci[p], pairs.si[p]
+        ux, uy = pairs.speed[p] * pairs.cj[p], pairs.speed[p] * pairs.sj[p]
+        v1 = speed_after(pairs.own_speed[p], code - 3 * p - 1.0, law)
+        lanes.ci[lane], lanes.si[lane], lanes.ux[lane], lanes.uy[lane], lanes.v1[lane] = ci, si, ux, uy, v1
+        lanes.fx[lane] = pairs.r_east[p] + dt * (v1 * ci - ux)
+        lanes.fy[lane] = pairs.r_north[p] + dt * (v1 * si - uy)
+        lanes.plan[1, lane] = screen.hold_sq[code]
+
+
+def walk_screened(pairs, law, separation, worst, screen):  # pragma: no cover - compiled by numba
+    """The second pass of the best-backup slack: the screened lanes (:func:`screen_lanes`) in
+    blocks of ``3`` :data:`LANE_BLOCK` grouped by their first-code speed (:func:`speed_order`:
+    a block steps until its last lane stops), the decelerate and accelerate backups walked
+    (:func:`walk_lanes`), the best backup taken (:func:`closest_lanes`) and lowered into the
+    lane's row."""
+    lanes = new_lanes()
+    change, slack = lanes.change, lanes.slack
+    order = speed_order(screen.lane_speed[:screen.w], law)
+    for start in range(0, screen.w, 3 * LANE_BLOCK):
+        n = min(3 * LANE_BLOCK, screen.w - start)
+        screened_lanes(pairs, screen, order, start, n, law, lanes)
+        for b in (0, 2):
+            for lane in range(n):
+                change[lane] = (b - 1.0) * law.step_mps
+            walk_lanes(lanes, n, law, lanes.plan[b], True)
+        closest_lanes(lanes, n, law, True, separation, slack)
+        for lane in range(n):
+            code = screen.lane_ids[order[start + lane]]
+            p = code // 3
+            lower_rows(worst, pairs.row[p], code - 3 * p, slack[lane])
 
 
 def certified_rows(pairs, errors, law, separation, plans, slack, backup):  # pragma: no cover - numba
@@ -544,4 +664,5 @@ if AVAILABLE:
     lower_bound_on_step, diverging_bound = _inline(lower_bound_on_step), _inline(diverging_bound)
     certified_lanes, bound_lanes, certify_pair = _inline(certified_lanes), _inline(bound_lanes), _inline(certify_pair)
     lower_rows_1d, error_radii = _inline(lower_rows_1d), _inline(error_radii)
+    screen_lanes, screened_lanes, walk_screened = _inline(screen_lanes), _inline(screened_lanes), _inline(walk_screened)
     predictive_rows, certified_rows = _jit(predictive_rows), _jit(certified_rows)

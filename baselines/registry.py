@@ -6,9 +6,10 @@ Every command that takes a policy (``uas-sep evaluate``, ``benchmark``, ``trace`
 checkpoint (:func:`~uas_sep_env.baselines.ppo.load_checkpoint`, weights only; a ``.pt`` with a
 ``.json`` beside it naming ``in_features`` and ``hidden`` is a shared per-aircraft MLP export,
 :class:`~uas_sep_env.baselines.row_mlp.RowMLPPolicy`; a ``.pt`` BenchMARL export of
-``uas_sep_env.benchmarl.export_policy`` is a :class:`~uas_sep_env.benchmarl.BenchMARLPolicy`), a ``.zip``
-Stable-Baselines3 model (:mod:`uas_sep_env.sb3_policy`: tensors and plain fields only; a ``.zip``
-is a pickle container, and its pickles run only with ``trust_pickle=True``), or
+``uas_sep_env.adapters.benchmarl.export_policy`` is a
+:class:`~uas_sep_env.adapters.benchmarl.BenchMARLPolicy`), a ``.zip`` Stable-Baselines3 model
+(:mod:`uas_sep_env.adapters.sb3_policy`: tensors and plain fields only; a ``.zip`` is a pickle
+container, and its pickles run only with ``trust_pickle=True``), or
 ``module:attribute``.
 
 ``module:attribute`` (the module is imported, so only name modules you trust):
@@ -81,9 +82,9 @@ def _shipped(file_name: str) -> Callable[[ObservationLayout, int, bool], Any]:
 # Loaders of the adapters' own formats, named as entry points (``module:attribute``, imported
 # on first use, as Gymnasium's registry names its env classes): the registry is data in the
 # policies layer and imports no adapter.
-_SHIPPED_BENCHMARL = "uas_sep_env.benchmarl:load_shipped_policy"
-_SB3_ZIP = "uas_sep_env.sb3_policy:load_sb3_policy"
-_BENCHMARL_EXPORT = "uas_sep_env.benchmarl:BenchMARLPolicy"
+_SHIPPED_BENCHMARL = "uas_sep_env.adapters.benchmarl:load_shipped_policy"
+_SB3_ZIP = "uas_sep_env.adapters.sb3_policy:load_sb3_policy"
+_BENCHMARL_EXPORT = "uas_sep_env.adapters.benchmarl:BenchMARLPolicy"
 
 
 def _benchmarl(layout: ObservationLayout) -> Any:
@@ -236,7 +237,7 @@ def _is_row_mlp_export(path: Path) -> bool:
 
 
 def _is_benchmarl_export(path: Path) -> bool:
-    """Whether ``path`` is a BenchMARL actor export (:meth:`uas_sep_env.benchmarl.BenchMARLPolicy.save`),
+    """Whether ``path`` is a BenchMARL actor export (:meth:`uas_sep_env.adapters.benchmarl.BenchMARLPolicy.save`),
     read weights-only; anything unreadable is left to the PPO loader's own errors."""
     import pickle
 

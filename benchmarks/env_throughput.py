@@ -58,7 +58,7 @@ def gym_single(steps: int, seed: int = 0) -> tuple[float, float, float]:
 def torchrl_batched(num_envs: int, steps: int, device: str, seed: int = 0,
                     flights: int | None = None) -> tuple[float, float, float]:
     """UASSepTorchEnv with ``step_and_maybe_reset`` (what collectors call)."""
-    from uas_sep_env.envs.torchrl_env import UASSepTorchEnv
+    from uas_sep_env.adapters.envs.torchrl_env import UASSepTorchEnv
 
     env = UASSepTorchEnv(num_envs=num_envs, device=device, seed=seed, scenario=_scenario(flights))
     g = torch.Generator(device=device).manual_seed(seed)

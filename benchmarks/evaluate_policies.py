@@ -22,9 +22,9 @@ import torch
 from uas_sep_env.baselines import HoldSpeed, RandomPolicy, RuleBasedPolicy
 from uas_sep_env.baselines.ppo import PPOPolicy, shipped_checkpoint_path
 
-from uas_sep_env.envs.torchrl_env import UASSepTorchEnv
-from uas_sep_env.evaluation import EvaluationResult, evaluate
-from uas_sep_env.evaluation.cli import degradation_transform
+from uas_sep_env.adapters.envs.torchrl_env import UASSepTorchEnv
+from uas_sep_env.apps.evaluation import EvaluationResult, evaluate
+from uas_sep_env.apps.evaluation.cli import degradation_transform
 
 TARGET_NMAC = 0.05
 TARGET_COMPLETED = 0.99

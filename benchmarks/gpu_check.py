@@ -23,8 +23,8 @@ Two parts, each printed as a table:
 2. **Throughput**, CPU (one thread) beside the device: ``UASSepTorchEnv`` agent-steps/s
    with random actions at each batch size; the same under the paper stack; one sweep chunk
    of the paper sweep (observation filter, the first ``rows`` units; the shipped policy;
-   episodes to their end, :func:`uas_sep_env.experiments.runner.run_chunk`); and PPO
-   training (:func:`uas_sep_env.training.train`, ``TrainConfig(device=...)``), in frames
+   episodes to their end, :func:`uas_sep_env.apps.experiments.runner.run_chunk`); and PPO
+   training (:func:`uas_sep_env.apps.training.train`, ``TrainConfig(device=...)``), in frames
    per second of the learner (collection + update) between its second and last iteration.
 
 ``--dry-run`` runs the same code paths on the CPU only with tiny sizes: the device side is a
@@ -126,7 +126,7 @@ def _paper_stack(r: float = 0.5, r_max: float = 0.5) -> list[Any]:
 
 
 def _env(side: Side, rows: int, stack: bool, seed: int = 0) -> Any:
-    from uas_sep_env.envs.torchrl_env import UASSepTorchEnv
+    from uas_sep_env.adapters.envs.torchrl_env import UASSepTorchEnv
 
     base = UASSepTorchEnv(num_envs=rows, device=side.device, kernel=side.kernel, seed=seed,
                           validate_actions=False)
@@ -223,8 +223,8 @@ def env_rate(side: Side, rows: int, steps: int, stack: bool) -> float:
 def sweep_rate(side: Side, rows: int) -> tuple[float, float]:
     """``(agent-steps/s, loop s)`` of the first ``rows`` units of the paper sweep's first
     observation-filter chunk (the shipped policy, episodes to their end)."""
-    from uas_sep_env.experiments import load_sweep, plan_chunks
-    from uas_sep_env.experiments.runner import run_chunk
+    from uas_sep_env.apps.experiments import load_sweep, plan_chunks
+    from uas_sep_env.apps.experiments.runner import run_chunk
 
     definition = load_sweep("paper").with_overrides(episodes=max(1, -(-rows // 119)))
     chunk = next(c for c in plan_chunks(definition, set(), 512) if c.filter == "observation")
@@ -249,7 +249,7 @@ def train_rate(side: Side, sizes: Sizes, tiny: bool) -> float:
     (``tiny``: on a two-route scenario, for the dry run)."""
     import csv
 
-    from uas_sep_env.training import TrainConfig, train
+    from uas_sep_env.apps.training import TrainConfig, train
 
     with tempfile.TemporaryDirectory() as tmp:
         config = TrainConfig(num_envs=sizes.train_envs, rollout_steps=sizes.train_rollout,

@@ -3,7 +3,7 @@
 Three ways to feed SB3's ``PPO("MultiInputPolicy")`` the same filter stack (adversarial
 degradation at ``R``, then the CBF action filter at ``R_max``):
 
-* ``SB3VecEnv`` over the batched vector env (:func:`uas_sep_env.sb3.make_vec_env`),
+* ``SB3VecEnv`` over the batched vector env (:func:`uas_sep_env.adapters.sb3.make_vec_env`),
   ``--num-envs`` sub-envs, one simulator step for all;
 * SB3's ``DummyVecEnv`` of ``--num-envs`` single ``UASSep-v0`` stacks (a Python loop);
 * ``DummyVecEnv`` of one single ``UASSep-v0`` stack.
@@ -32,7 +32,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 from uas_sep_env.wrappers import CBFActionFilter, GNSSDegradation
 
 import uas_sep_env  # noqa: F401  (registers UASSep-v0)
-from uas_sep_env.sb3 import make_vec_env
+from uas_sep_env.adapters.sb3 import make_vec_env
 
 
 def single_stack(R: float, R_max: float) -> Callable[[], gym.Env]:

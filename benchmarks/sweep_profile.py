@@ -2,8 +2,8 @@
 
 Runs one chunk of each filter of the paper sweep (the first ``--rows`` units of the chunk
 ``plan_chunks`` makes for ``--episodes`` episodes per configuration), exactly as
-:func:`uas_sep_env.experiments.runner.run_chunk` does (same env, transforms, policy and
-episode loop, :func:`uas_sep_env.evaluation.runner.run_episodes`), with timers around
+:func:`uas_sep_env.apps.experiments.runner.run_chunk` does (same env, transforms, policy and
+episode loop, :func:`uas_sep_env.apps.evaluation.runner.run_episodes`), with timers around
 
 * the policy call (the shipped PPO network, one forward per step over every flying
   aircraft of every row, called as ``run_chunk`` calls it),
@@ -34,10 +34,10 @@ from typing import Any
 
 import torch
 
-from uas_sep_env.evaluation.runner import run_episodes
-from uas_sep_env.experiments import load_sweep, plan_chunks
-from uas_sep_env.experiments.allocator import keep_freed_memory
-from uas_sep_env.experiments.runner import _layout, build_policy, chunk_env, scenario_of
+from uas_sep_env.apps.evaluation.runner import run_episodes
+from uas_sep_env.apps.experiments import load_sweep, plan_chunks
+from uas_sep_env.apps.experiments.allocator import keep_freed_memory
+from uas_sep_env.apps.experiments.runner import _layout, build_policy, chunk_env, scenario_of
 
 PARTS = ("policy", "simulator step", "env adapter", "stage transforms", "TorchRL + runner (rest)")
 

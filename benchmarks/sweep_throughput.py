@@ -25,7 +25,7 @@ import time
 from collections import Counter, defaultdict
 from pathlib import Path
 
-from uas_sep_env.experiments import ChunkResult, load_sweep, plan_chunks, run_sweep
+from uas_sep_env.apps.experiments import ChunkResult, load_sweep, plan_chunks, run_sweep
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,7 +1,7 @@
 """Where a PPO training iteration spends its time, per phase, for one or more configs.
 
-Builds the trainer's own parts (:func:`uas_sep_env.training.ppo.make_env`, the learner of
-:mod:`uas_sep_env.training.learner`) for each config, runs ``--warmup`` iterations so the
+Builds the trainer's own parts (:func:`uas_sep_env.apps.training.ppo.make_env`, the learner of
+:mod:`uas_sep_env.apps.training.learner`) for each config, runs ``--warmup`` iterations so the
 airspaces fill with traffic, then times ``--iterations`` more, phase by phase: rollout
 collection, GAE (:func:`advantages`), flattening and the PPO epochs (:func:`optimise`). The
 configs are interleaved round by round (the machine is shared: each round runs every config
@@ -13,7 +13,7 @@ of one PPO update. Nothing here is asserted.
                                        [--iterations 5] [--rounds 3] [--profile]
 
 A config is ``default`` (``TrainConfig()``), ``recipe:<name>`` (a shipped recipe, see
-``uas_sep_env.training.recipe``) or a path to a JSON file of ``TrainConfig`` fields.
+``uas_sep_env.apps.training.recipe``) or a path to a JSON file of ``TrainConfig`` fields.
 """
 
 from __future__ import annotations
@@ -40,8 +40,8 @@ class _Bench:
 
 
 def _config(spec: str) -> Any:
-    from uas_sep_env.training import TrainConfig
-    from uas_sep_env.training.recipe import load_recipe
+    from uas_sep_env.apps.training import TrainConfig
+    from uas_sep_env.apps.training.recipe import load_recipe
 
     if spec == "default":
         return TrainConfig()
@@ -56,10 +56,10 @@ def _config(spec: str) -> Any:
 def _build(spec: str, warmup: int) -> _Bench:
     from torchrl.collectors import Collector
 
+    from uas_sep_env.apps.training.learner import make_models, update
+    from uas_sep_env.apps.training.ppo import _initial_networks, make_env
+    from uas_sep_env.apps.training.shaping import MixedScenarios
     from uas_sep_env.scenario_generator import RandomScenarios
-    from uas_sep_env.training.learner import make_models, update
-    from uas_sep_env.training.ppo import _initial_networks, make_env
-    from uas_sep_env.training.shaping import MixedScenarios
 
     config = replace(_config(spec), progress=False)
     torch.manual_seed(config.seed)
@@ -82,7 +82,7 @@ def _timed(fn: Any) -> tuple[Any, float, float]:
 
 
 def _iteration(bench: _Bench) -> dict[str, tuple[float, float]]:
-    from uas_sep_env.training.learner import advantages, flatten_active, optimise
+    from uas_sep_env.apps.training.learner import advantages, flatten_active, optimise
 
     data, *collect = _timed(lambda: next(bench.batches))
     _, *gae = _timed(lambda: advantages(bench.models, data))
@@ -95,7 +95,7 @@ def _iteration(bench: _Bench) -> dict[str, tuple[float, float]]:
 def _profile(bench: _Bench) -> None:
     from torch.profiler import ProfilerActivity, profile
 
-    from uas_sep_env.training.learner import advantages, flatten_active, optimise
+    from uas_sep_env.apps.training.learner import advantages, flatten_active, optimise
 
     data = next(bench.batches)
     advantages(bench.models, data)

@@ -43,7 +43,7 @@ optimisation; BenchMARL's own evaluations count), then writes under ``--out``:
   the on-policy buffer, refilled every iteration),
   which ``--resume <out>`` continues from (same config, a new ``--budget-min``);
 * ``policy.pt`` -- the shared actor exported as a plain torch state dict
-  (:class:`uas_sep_env.benchmarl.BenchMARLPolicy`, ``torch.load(..., weights_only=True)``,
+  (:class:`uas_sep_env.adapters.benchmarl.BenchMARLPolicy`, ``torch.load(..., weights_only=True)``,
   no BenchMARL needed; ``uas-sep evaluate/benchmark`` fly it by path);
 * ``evaluation.json`` / ``evaluation_episodes.csv`` -- ``evaluate(policy, episodes=100,
   seed=0)`` (seeds 0-99), plus BenchMARL's CSV logs under the experiment folder.
@@ -60,7 +60,7 @@ from typing import Any
 
 import torch
 
-from uas_sep_env.benchmarl import BenchMARLPolicy
+from uas_sep_env.adapters.benchmarl import BenchMARLPolicy
 
 SMOKE_SCENARIO = """\
 # Smoke-test airspace: one crossing of two 1.2 km routes, three flights each (~100 s episodes).
@@ -101,7 +101,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--algorithm", choices=("ippo", "mappo"), default="ippo")
     p.add_argument("--model", choices=("mlp", "attention"), default="mlp",
                    help="BenchMARL's MLP on the (scaled) rows, or the package's attention network "
-                        "(uas_sep_env.benchmarl.AttentionModelConfig) on the rows in metres")
+                        "(uas_sep_env.adapters.benchmarl.AttentionModelConfig) on the rows in metres")
     p.add_argument("--embed-dim", type=int, default=64, help="attention model: embedding width")
     p.add_argument("--heads", type=int, default=4, help="attention model: attention heads")
     p.add_argument("--critic-output", choices=("frame", "aircraft"), default="frame",
@@ -180,7 +180,7 @@ def build_experiment(args: argparse.Namespace, budget_s: float | None, restore_f
     from benchmarl.experiment import Experiment
     from benchmarl.models.mlp import MlpConfig
 
-    from uas_sep_env.benchmarl import UASSepTask, experiment_config, ippo_config, mappo_config
+    from uas_sep_env.adapters.benchmarl import UASSepTask, experiment_config, ippo_config, mappo_config
 
     task_config: dict[str, Any] = {"observation_frame": args.frame, **REWARDS[args.reward]}
     if args.model == "attention":
@@ -232,7 +232,7 @@ def build_experiment(args: argparse.Namespace, budget_s: float | None, restore_f
 def _attention_config(args: argparse.Namespace, task: Any, smoke: bool) -> Any:
     """The attention model's config for the task's env layout (the actor's hold bias is set
     by the model itself, not by ``HoldBiasInit``, which edits an MLP)."""
-    from uas_sep_env.benchmarl import AttentionModelConfig, UASSepTaskConfig, base_env, make_env
+    from uas_sep_env.adapters.benchmarl import AttentionModelConfig, UASSepTaskConfig, base_env, make_env
 
     layout = base_env(make_env(UASSepTaskConfig.from_dict(task.config), num_envs=1)).layout
     embed_dim, heads = (16, 2) if smoke else (args.embed_dim, args.heads)
@@ -240,7 +240,7 @@ def _attention_config(args: argparse.Namespace, task: Any, smoke: bool) -> Any:
 
 
 def _callbacks(budget_s: float | None, hold_bias: float, pool: Any = None, model: str = "mlp") -> list[Any]:
-    from uas_sep_env.benchmarl import EpisodeMetricsCallback, HoldBiasInit, WallClockBudget
+    from uas_sep_env.adapters.benchmarl import EpisodeMetricsCallback, HoldBiasInit, WallClockBudget
 
     metrics = EpisodeMetricsCallback()
     out: list[Any] = [metrics]
@@ -255,7 +255,7 @@ def _callbacks(budget_s: float | None, hold_bias: float, pool: Any = None, model
 
 # ---------------------------------------------------------------------------- --keep-best selection
 def _pool(args: argparse.Namespace) -> Any:
-    from uas_sep_env.training.selection import CandidatePool
+    from uas_sep_env.apps.training.selection import CandidatePool
 
     return CandidatePool(args.out / "candidates", args.keep_best)
 
@@ -263,7 +263,7 @@ def _pool(args: argparse.Namespace) -> Any:
 def _write_actor(experiment: Any, model: str, path: Path, metadata: dict[str, Any] | None = None) -> None:
     """The experiment's actor as the file ``_read_actor`` flies (a package PPO checkpoint or a
     BenchMARL export), with ``metadata``."""
-    from uas_sep_env.benchmarl import export_attention_policy, export_policy
+    from uas_sep_env.adapters.benchmarl import export_attention_policy, export_policy
 
     if model == "attention":
         export_attention_policy(experiment, path, metadata={"algorithm": experiment.algorithm_name, **(metadata or {})})
@@ -286,8 +286,8 @@ def _keep_best_callback(pool: Any, metrics: Any, model: str) -> Any:
     """A callback offering the actor of every BenchMARL evaluation to ``pool``, scored by the
     package trainer's rule (``selection_score`` of the evaluation's nominal summary: NMAC per
     episode plus the completion and delay penalties)."""
-    from uas_sep_env.benchmarl import EvaluationHook
-    from uas_sep_env.training.selection import NOMINAL, selection_score
+    from uas_sep_env.adapters.benchmarl import EvaluationHook
+    from uas_sep_env.apps.training.selection import NOMINAL, selection_score
 
     def offer(experiment: Any, evaluation: dict[str, Any]) -> None:
         if evaluation["episodes"]:
@@ -302,7 +302,7 @@ def confirm_candidates(args: argparse.Namespace, experiment: Any) -> str:
     (seeds 2,000,000+: apart from the training, screen and benchmark seeds, as the package's
     trainer confirms); the file name under ``<out>/candidates`` of the lowest-scoring one
     (ties: the later). The table goes to ``<out>/selection.json``."""
-    from uas_sep_env.training.selection import NOMINAL, evaluate_conditions, selection_score
+    from uas_sep_env.apps.training.selection import NOMINAL, evaluate_conditions, selection_score
 
     final = args.out / "candidates" / "final.pt"
     _write_actor(experiment, args.model, final)
@@ -322,7 +322,7 @@ def confirm_candidates(args: argparse.Namespace, experiment: Any) -> str:
 
 def train(args: argparse.Namespace, experiment: Any) -> dict[str, Any]:
     """Run ``experiment`` to its budget, save its final checkpoint; the run's timings."""
-    from uas_sep_env.benchmarl import BudgetReached, final_checkpoint
+    from uas_sep_env.adapters.benchmarl import BudgetReached, final_checkpoint
 
     start, cpu_start = time.monotonic(), time.process_time()
     stopped_by_budget = False
@@ -342,7 +342,7 @@ def train(args: argparse.Namespace, experiment: Any) -> dict[str, Any]:
 def evaluate_export(args: argparse.Namespace, experiment: Any, meta: dict[str, Any]) -> None:
     """Export the actor (the final one, or with ``--keep-best`` the confirmed best), reload
     it, score it on seeds ``0..episodes-1``, write the reports."""
-    from uas_sep_env.evaluation import evaluate
+    from uas_sep_env.apps.evaluation import evaluate
 
     metrics = next(c for c in experiment.callbacks if type(c).__name__ == "EpisodeMetricsCallback")
     meta = {"algorithm": experiment.algorithm_name, "seed": experiment.seed,

@@ -21,7 +21,7 @@ import numpy as np
 from uas_sep_env.baselines import HoldSpeed, RuleBasedPolicy
 
 import uas_sep_env  # noqa: F401  (registers UASSep-v0)
-from uas_sep_env.evaluation import evaluate
+from uas_sep_env.apps.evaluation import evaluate
 from uas_sep_env.scenario import Route, Scenario, load_scenario
 from uas_sep_env.stages.stack import StageStack
 

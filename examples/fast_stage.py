@@ -79,7 +79,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--smoke", action="store_true", help="20 steps (CI)")
     args = parser.parse_args()
-    from uas_sep_env.envs.vector_env import UASSepVectorEnv
+    from uas_sep_env.adapters.envs.vector_env import UASSepVectorEnv
 
     envs = UASSepVectorEnv(64, stages=[RandomWalk(0.5)])
     envs.reset(seed=0)

@@ -17,7 +17,7 @@ import argparse
 
 import numpy as np
 
-from uas_sep_env.pettingzoo import parallel_env
+from uas_sep_env.adapters.pettingzoo import parallel_env
 from uas_sep_env.stages import make_filter, make_threat
 
 

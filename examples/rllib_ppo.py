@@ -3,7 +3,7 @@ cluster or, unchanged, on a multi-node one.
 
 RLlib's multi-agent recipe: ``.multi_agent(policies={"shared"}, policy_mapping_fn=...)`` maps
 every aircraft to one RLModule, so the network is shared and each aircraft's trajectory and
-reward are its own; ``uas_sep_env.rllib.UASSepMultiAgentEnv`` runs the live PettingZoo env,
+reward are its own; ``uas_sep_env.adapters.rllib.UASSepMultiAgentEnv`` runs the live PettingZoo env,
 so an agent's episode is exactly its flight (spawn to arrival, or to the time limit).
 Observations are divided by the layout's scale (``scale_observations``). RLlib's new API stack
 (RLModule, Learner, EnvRunner) does the rest: env runners sample, the learner updates.
@@ -48,7 +48,7 @@ def smoke_scenario() -> Any:
 
 
 def env_config(args: argparse.Namespace) -> dict[str, Any]:
-    """RLlib's ``env_config``: keyword arguments of ``uas_sep_env.pettingzoo.parallel_env``."""
+    """RLlib's ``env_config``: keyword arguments of ``uas_sep_env.adapters.pettingzoo.parallel_env``."""
     return {"scale_observations": True, **({"scenario": smoke_scenario()} if args.smoke else {})}
 
 
@@ -60,7 +60,7 @@ def make_config(args: argparse.Namespace) -> Any:
     from ray.rllib.core.rl_module.rl_module import RLModuleSpec
     from ray.tune.registry import register_env
 
-    from uas_sep_env.rllib import SHARED, UASSepMultiAgentEnv
+    from uas_sep_env.adapters.rllib import SHARED, UASSepMultiAgentEnv
 
     register_env("uas_sep", lambda config: UASSepMultiAgentEnv(config))
     model = DefaultModelConfig(fcnet_hiddens=list(args.hidden), fcnet_activation="tanh", vf_share_layers=False)
@@ -121,8 +121,8 @@ def main() -> None:
         ray.init(num_cpus=args.num_cpus, include_dashboard=False, log_to_driver=False)
     try:
         algo, wall, iterations = train(args)
-        from uas_sep_env.pettingzoo import parallel_env
-        from uas_sep_env.rllib import SHARED, export_shared_actor
+        from uas_sep_env.adapters.pettingzoo import parallel_env
+        from uas_sep_env.adapters.rllib import SHARED, export_shared_actor
 
         pz = parallel_env(**env_config(args))
         scale = pz.env.scale.vector(pz.layout)  # the frozen divisors the training rows were divided by
@@ -139,7 +139,7 @@ def main() -> None:
 
     from uas_sep_env.baselines.row_mlp import RowMLPPolicy
 
-    from uas_sep_env.evaluation import evaluate
+    from uas_sep_env.apps.evaluation import evaluate
 
     result = evaluate(RowMLPPolicy.load(actor[0]), episodes=1 if args.smoke else args.episodes, seed=0,
                       progress=False, name="rllib-ppo", **({"scenario": smoke_scenario()} if args.smoke else {}))

@@ -2,7 +2,7 @@
 one SB3 sub-env per aircraft) on the batched simulator, with SB3's off-policy Q-learner.
 
 Stock ``DQN("MlpPolicy")`` (SB3's default Q-network: two hidden layers of 64, ReLU) on
-:func:`uas_sep_env.sb3.make_agent_vec_env`, the same env as ``examples/sb3_agent_ppo.py``:
+:func:`uas_sep_env.adapters.sb3.make_agent_vec_env`, the same env as ``examples/sb3_agent_ppo.py``:
 ``--rows`` airspace episodes (16 by default, so 16 x 65 = 1,040 sub-envs), each aircraft's
 own default reward (``SeparationReward``), its flight as the episode, staggered row phases,
 the frozen observation scale, the world frame. Hyper-parameters (all others SB3's
@@ -18,7 +18,7 @@ Training stops at ``--minutes`` of wall time, or after ``--decisions`` aircraft 
 (SB3's ``total_timesteps``; the default is more than this machine steps in 25 min) if that
 comes first; epsilon anneals over a fixed number of decisions whatever the budget (SB3's
 ``exploration_fraction`` is set to ``--explore-decisions / --decisions``). The model is
-saved with :func:`uas_sep_env.sb3.save_model` as ``<out>.zip`` (frame, scale and Q-network
+saved with :func:`uas_sep_env.adapters.sb3.save_model` as ``<out>.zip`` (frame, scale and Q-network
 described in plain JSON inside, so ``uas-sep evaluate --policy <out>.zip`` loads it without
 unpickling and acts greedily), then flown on ``--episodes`` seeded episodes of the default
 scenario by the package's evaluator (seeds 0, 1, ...; what ``uas-sep evaluate --policy
@@ -95,7 +95,7 @@ def train(args: argparse.Namespace):  # type: ignore[no-untyped-def]
     """Build the env and the model, learn for the budget; returns ``(model, env, record)``."""
     from stable_baselines3 import DQN
 
-    from uas_sep_env.sb3 import make_agent_vec_env
+    from uas_sep_env.adapters.sb3 import make_agent_vec_env
 
     kwargs = {"scenario": smoke_scenario()} if args.smoke else {}
     env = make_agent_vec_env(2 if args.smoke else args.rows, seed=args.seed, **kwargs)
@@ -134,7 +134,7 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(1)
 
-    from uas_sep_env.sb3 import load_sb3_policy, save_model
+    from uas_sep_env.adapters.sb3 import load_sb3_policy, save_model
 
     model, env, record = train(args)
     args.out.parent.mkdir(parents=True, exist_ok=True)
@@ -142,7 +142,7 @@ def main() -> None:
     print(f"saved {path}: {json.dumps(record)}")
     if args.episodes <= 0 and not args.smoke:
         return
-    from uas_sep_env.evaluation import evaluate
+    from uas_sep_env.apps.evaluation import evaluate
 
     policy = load_sb3_policy(path, env.layout)  # read back as data, as the CLI does
     if args.smoke:

@@ -2,7 +2,7 @@
 one SB3 sub-env per aircraft) on the batched simulator.
 
 Stock ``PPO("MlpPolicy")`` (SB3's default network: two hidden layers of 64, tanh, separate
-actor and critic) on :func:`uas_sep_env.sb3.make_agent_vec_env`: ``--rows`` airspace episodes
+actor and critic) on :func:`uas_sep_env.adapters.sb3.make_agent_vec_env`: ``--rows`` airspace episodes
 (16 by default, so 16 x 65 = 1,040 sub-envs), each aircraft's own default reward
 (``SeparationReward``), its flight as the episode, staggered row phases, the frozen
 observation scale, in the ``--frame`` frame. Hyper-parameters (all others SB3's defaults):
@@ -11,7 +11,7 @@ observation scale, in the ``--frame`` frame. Hyper-parameters (all others SB3's 
     learning_rate=3e-4, gamma=0.99, gae_lambda=0.95, clip_range=0.2, ent_coef=0.0
 
 Training stops at ``--minutes`` of wall time; the model is saved with
-:func:`uas_sep_env.sb3.save_model` as ``<out>.zip`` (frame, scale and network described in
+:func:`uas_sep_env.adapters.sb3.save_model` as ``<out>.zip`` (frame, scale and network described in
 plain JSON inside, so ``uas-sep evaluate --policy <out>.zip`` loads it without unpickling),
 then flown on ``--episodes`` seeded episodes of the default scenario by the package's
 evaluator (seeds 0, 1, ...; what ``uas-sep evaluate --policy <out>.zip --episodes N`` does).
@@ -54,8 +54,8 @@ def train(args: argparse.Namespace):  # type: ignore[no-untyped-def]
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback
 
+    from uas_sep_env.adapters.sb3 import make_agent_vec_env
     from uas_sep_env.reward import SeparationReward
-    from uas_sep_env.sb3 import make_agent_vec_env
 
     reward = SeparationReward(nmac_entry_penalty=args.nmac_entry_penalty, slow_flight_weight=args.slow_flight_weight)
     kwargs = {"scenario": smoke_scenario(), "reward_fn": reward} if args.smoke else {"reward_fn": reward}
@@ -113,13 +113,13 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(1)
 
-    from uas_sep_env.sb3 import load_sb3_policy, save_model
+    from uas_sep_env.adapters.sb3 import load_sb3_policy, save_model
 
     model, env, record = train(args)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     path = save_model(model, args.out, env, training=record)
     print(f"saved {path}: {json.dumps(record)}")
-    from uas_sep_env.evaluation import evaluate
+    from uas_sep_env.apps.evaluation import evaluate
 
     policy = load_sb3_policy(path, env.layout)  # read back as data, as the CLI does
     if args.smoke:

@@ -1,11 +1,11 @@
 """Stable-Baselines3 PPO and MaskablePPO on the joint adapter (the whole airspace as one agent).
 
 For SB3's standard multi-agent recipe -- one shared policy, one SB3 sub-env per aircraft --
-see ``examples/sb3_agent_ppo.py`` (:func:`uas_sep_env.sb3.make_agent_vec_env`).
+see ``examples/sb3_agent_ppo.py`` (:func:`uas_sep_env.adapters.sb3.make_agent_vec_env`).
 
 The policy is SB3's ``MultiInputPolicy``: one network over the whole ``UASSep-v0``
 observation (all flight slots) with a ``MultiDiscrete`` action, trained on
-``uas_sep_env.sb3.make_vec_env`` -- the batched simulator with the paper's adversary and a
+``uas_sep_env.adapters.sb3.make_vec_env`` -- the batched simulator with the paper's adversary and a
 filter stack, observations scaled to [-1, 1] for the MLP, SB3's same-step autoreset. With
 ``--masked``, sb3-contrib's MaskablePPO uses ``env.action_masks()`` so aircraft not flying
 only hold. The trained model is saved as ``<out>.zip`` with a ``<out>.json`` of its settings
@@ -46,7 +46,7 @@ def main() -> None:
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback
 
-    from uas_sep_env.sb3 import make_vec_env
+    from uas_sep_env.adapters.sb3 import make_vec_env
     from uas_sep_env.scenario import Route, Scenario
 
     kwargs = {}
@@ -92,8 +92,8 @@ def main() -> None:
     if args.smoke:
         return
     from uas_sep_env import UASSepTorchEnv
-    from uas_sep_env.evaluation import evaluate
-    from uas_sep_env.sb3 import SB3Policy
+    from uas_sep_env.adapters.sb3 import SB3Policy
+    from uas_sep_env.apps.evaluation import evaluate
 
     layout = UASSepTorchEnv(num_envs=1).layout
     policy = SB3Policy.load(str(args.out.with_suffix(".zip")), layout=layout)

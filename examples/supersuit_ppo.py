@@ -4,7 +4,7 @@ PettingZoo's standard recipe for SB3 on a multi-agent env: SuperSuit's
 ``pettingzoo_env_to_vec_env_v1`` makes each agent one sub-env of a vector env and
 ``concat_vec_envs_v1`` concatenates copies of it, so a single ``PPO("MlpPolicy")`` -- one
 network shared by every aircraft -- learns from every aircraft's ``Box(44)`` row and its own
-reward. Under it, ``uas_sep_env.supersuit.markov_agents`` keeps every slot present and makes
+reward. Under it, ``uas_sep_env.adapters.supersuit.markov_agents`` keeps every slot present and makes
 each slot's episodes its flights (spawn to arrival or time limit; zero-row padding between
 them, whose episodes return 0), and ``SeededSB3VecEnv`` gives SB3 its seeding (``PPO(seed=...)``).
 Observations are divided by the layout's frozen scale (``parallel_env(scale_observations=True)``).
@@ -47,8 +47,8 @@ def make_env(copies: int, seed: int, smoke: bool) -> tuple[Any, np.ndarray]:
     the per-column scale its observations are divided by."""
     import supersuit as ss
 
-    from uas_sep_env.pettingzoo import parallel_env
-    from uas_sep_env.supersuit import SeededSB3VecEnv, markov_agents
+    from uas_sep_env.adapters.pettingzoo import parallel_env
+    from uas_sep_env.adapters.supersuit import SeededSB3VecEnv, markov_agents
 
     pz = parallel_env(scale_observations=True, **({"scenario": smoke_scenario()} if smoke else {}))
     venv = ss.pettingzoo_env_to_vec_env_v1(markov_agents(pz))
@@ -132,7 +132,7 @@ def main() -> None:
 
     from uas_sep_env.baselines.row_mlp import RowMLPPolicy
 
-    from uas_sep_env.evaluation import evaluate
+    from uas_sep_env.apps.evaluation import evaluate
 
     policy = RowMLPPolicy.load(actor[0])  # weights only: what `uas-sep` could fly without SB3
     result = evaluate(policy, episodes=1 if args.smoke else args.episodes, seed=0, progress=False,

@@ -36,6 +36,7 @@ from torchrl.modules import MultiAgentMLP, ProbabilisticActor
 from torchrl.objectives import ClipPPOLoss, ValueEstimators
 
 from uas_sep_env import UASSepTorchEnv
+from uas_sep_env.adapters.scaling import ScaleObservationTransform
 from uas_sep_env.filters import GNSSDegradationTransform
 from uas_sep_env.keys import (
     ACTION_KEY,
@@ -48,7 +49,6 @@ from uas_sep_env.keys import (
     REWARD_KEY,
 )
 from uas_sep_env.reward import SeparationReward
-from uas_sep_env.scaling import ScaleObservationTransform
 from uas_sep_env.scenario import Route, Scenario
 
 LOGITS, LOG_PROB, VALUE = (AGENTS, "logits"), (AGENTS, "action_log_prob"), (AGENTS, "state_value")
@@ -145,8 +145,8 @@ def main() -> None:
     print(f"{iterations} iterations in {wall:.0f} s")
     if args.smoke:
         return
-    from uas_sep_env.evaluation import evaluate
-    from uas_sep_env.scaling import scale_observation
+    from uas_sep_env.adapters.scaling import scale_observation
+    from uas_sep_env.apps.evaluation import evaluate
 
     layout = UASSepTorchEnv(num_envs=1).layout  # the training scale (default scenario)
 

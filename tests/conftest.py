@@ -68,7 +68,7 @@ def tiny_scenario() -> Scenario:
 def cli_error(capsys: pytest.CaptureFixture[str]):  # type: ignore[no-untyped-def]
     """Run ``uas-sep argv``; check exit status 2 and exactly one line ``uas-sep <command>:
     error: ...`` on stderr (no traceback, no usage block); return that line."""
-    from uas_sep_env.cli import main
+    from uas_sep_env.apps.cli import main
 
     def run(argv: list[str], command: str) -> str:
         try:

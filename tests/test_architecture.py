@@ -28,14 +28,12 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("simulator", ("simulator",)),  # core, sensing, safety and the sensing pass's stage forms
     ("policies", ("baselines",)),  # the policy registry included: its adapters' loaders are entry points
     ("filters/stages", ("filters", "stages")),
-    ("adapters", ("envs", "registration", "wrappers", "scaling", "render", "pettingzoo", "sb3", "sb3_agents",
-                  "sb3_policy", "sb3_zip", "sb3_batched", "vector_layers", "supersuit", "rllib", "benchmarl",
-                  "benchmarl_env", "_benchmarl_task", "_benchmarl_attention", "checkpoints")),
-    ("evaluation", ("evaluation",)),
-    ("training", ("training",)),
-    ("experiments", ("experiments",)),
-    ("leaderboard, animation, demo", ("evaluation.benchmark", "animation", "demo")),
-    ("command line", ("cli", "evaluation.cli", "evaluation.trace_cli", "experiments.cli")),
+    ("adapters", ("adapters", "wrappers", "checkpoints")),
+    ("evaluation", ("apps.evaluation",)),
+    ("training", ("apps.training",)),
+    ("experiments", ("apps.experiments",)),
+    ("leaderboard, animation, demo", ("apps.evaluation.benchmark", "apps.animation", "apps.demo")),
+    ("command line", ("apps", "apps.cli", "apps.evaluation.cli", "apps.evaluation.trace_cli", "apps.experiments.cli")),
     ("package root", ("__init__",)),
 )
 """Each layer's modules, by dotted name under ``uas_sep_env`` (a name covers its submodules;

@@ -14,9 +14,9 @@ from torchrl.envs import Compose, TransformedEnv
 from torchrl.envs.utils import check_env_specs
 from uas_sep_env.baselines import HoldSpeed
 
-import uas_sep_env.benchmarl as bm
+import uas_sep_env.adapters.benchmarl as bm
 from uas_sep_env import UASSepTorchEnv
-from uas_sep_env.evaluation import evaluate
+from uas_sep_env.apps.evaluation import evaluate
 from uas_sep_env.keys import ACTION_KEY, AGENT_INFO, CBF_OVERRIDDEN_KEY, OBSERVATION_KEY
 from uas_sep_env.layout import ObservationLayout
 
@@ -34,7 +34,7 @@ def test_benchmarl_names_raise_a_clear_import_error() -> None:
 
     assert ("BenchMARLPolicy", bm.BenchMARLPolicy) in inspect.getmembers(bm)
     namespace: dict[str, object] = {}
-    exec("from uas_sep_env.benchmarl import *", namespace)  # noqa: S102 - a star import needs no BenchMARL
+    exec("from uas_sep_env.adapters.benchmarl import *", namespace)  # noqa: S102 - a star import needs no BenchMARL
     assert "BenchMARLPolicy" in namespace
 
 
@@ -176,7 +176,7 @@ def test_shipped_policy_loads_and_flies(tiny_scenario) -> None:  # type: ignore[
 def test_evaluate_command_flies_an_export(tmp_path, tiny_scenario, capsys) -> None:  # type: ignore[no-untyped-def]
     import json
 
-    from uas_sep_env.cli import main
+    from uas_sep_env.apps.cli import main
 
     path = _random_policy().save(tmp_path / "p.pt")
     scenario = tmp_path / "tiny.json"

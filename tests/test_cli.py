@@ -73,7 +73,7 @@ def test_evaluate_input_files_are_one_line(cli_error, tmp_path: Path) -> None:  
 
 
 def _run(*argv: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "uas_sep_env.cli", *argv], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "uas_sep_env.apps.cli", *argv], capture_output=True, text=True,
                           timeout=300)
 
 

@@ -54,8 +54,8 @@ def regenerated(tmp_path_factory: pytest.TempPathFactory) -> Path:
     import matplotlib
 
     matplotlib.use("Agg")
-    from uas_sep_env.experiments.report import write_report
-    from uas_sep_env.experiments.studies import STUDIES, default_results, report
+    from uas_sep_env.apps.experiments.report import write_report
+    from uas_sep_env.apps.experiments.studies import STUDIES, default_results, report
 
     out = tmp_path_factory.mktemp("regenerated")
     previous = Path.cwd()
@@ -106,7 +106,7 @@ def test_doc_quotes_the_regenerated_tables(regenerated: Path, doc: str, name: st
 
 
 def _leaderboard_rows() -> dict[str, dict]:
-    from uas_sep_env.evaluation.benchmark import rows_from_json
+    from uas_sep_env.apps.evaluation.benchmark import rows_from_json
 
     paths = sorted((ROOT / "results" / "leaderboard").glob("*.json"))
     return {row["policy"]: row for row in rows_from_json(paths)}
@@ -115,7 +115,7 @@ def _leaderboard_rows() -> dict[str, dict]:
 @pytest.mark.parametrize("doc", LEADERBOARD_DOCS)
 def test_leaderboard_table_is_the_committed_rows(doc: str) -> None:
     """The doc's table is ``markdown_rows`` of every committed benchmark result, one row each."""
-    from uas_sep_env.evaluation.benchmark import markdown_rows
+    from uas_sep_env.apps.evaluation.benchmark import markdown_rows
 
     blocks = LEADERBOARD_BLOCK.findall((ROOT / doc).read_text())
     assert len(blocks) == 1, f"{doc}: one <!-- LEADERBOARD_TABLE --> block expected"
@@ -127,7 +127,7 @@ def test_leaderboard_table_is_the_committed_rows(doc: str) -> None:
 
 def test_shipped_ppo_row_is_the_paper_sweeps_records() -> None:
     """results/leaderboard/ppo.json is the protocol read from the paper sweep's raw records."""
-    from uas_sep_env.evaluation.benchmark import benchmark_from_sweep, markdown_rows
+    from uas_sep_env.apps.evaluation.benchmark import benchmark_from_sweep, markdown_rows
 
     committed = json.loads((ROOT / "results" / "leaderboard" / "ppo.json").read_text())["row"]
     fresh = benchmark_from_sweep(ROOT / "results" / "paper.jsonl.gz", committed["policy"]).row()
@@ -141,14 +141,14 @@ def test_shipped_ppo_row_is_the_paper_sweeps_records() -> None:
 # ------------------------------------------------ hand-made tables quoting committed records
 def _cell(records: list[dict], metric: str, digits: int = 2) -> str:
     """``mean ± SE`` over episodes, as the hand-made tables print it."""
-    from uas_sep_env.experiments.stats import estimate
+    from uas_sep_env.apps.experiments.stats import estimate
 
     e = estimate(r[metric] for r in records)
     return f"{e.mean:.{digits}f} ± {e.se:.{digits}f}"
 
 
 def _mean(records: list[dict], metric: str) -> float:
-    from uas_sep_env.experiments.stats import estimate
+    from uas_sep_env.apps.experiments.stats import estimate
 
     return estimate(r[metric] for r in records).mean
 
@@ -159,8 +159,8 @@ def saferl_grid() -> dict:
     episodes) and ``ppo-robust`` (flown), seeds 0-99."""
     import os
 
-    from uas_sep_env.experiments.studies_saferl import _grid, saferl_study
-    from uas_sep_env.experiments.study import read_study
+    from uas_sep_env.apps.experiments.studies_saferl import _grid, saferl_study
+    from uas_sep_env.apps.experiments.study import read_study
 
     previous = Path.cwd()
     os.chdir(ROOT)

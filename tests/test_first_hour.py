@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from uas_sep_env.cli import main
+from uas_sep_env.apps.cli import main
 from uas_sep_env.files import atomic_output, check_output, staged_directory
 
 
@@ -211,8 +211,8 @@ def test_atomic_outputs_get_the_permissions_of_a_new_file_and_keep_a_replaced_on
     overwritten one keeps its bits."""
     import os
 
+    from uas_sep_env.apps.training.run_files import atomic_write_text
     from uas_sep_env.files import write_text_atomic
-    from uas_sep_env.training.run_files import atomic_write_text
 
     umask = os.umask(0o022)
     try:
@@ -230,8 +230,8 @@ def test_atomic_outputs_get_the_permissions_of_a_new_file_and_keep_a_replaced_on
 
 
 def test_the_fallback_flag_reaches_the_filter_and_leaves_each_filter_its_own_default() -> None:
-    from uas_sep_env.cli import build_parser
-    from uas_sep_env.evaluation.stack_flags import stack_from_args
+    from uas_sep_env.apps.cli import build_parser
+    from uas_sep_env.apps.evaluation.stack_flags import stack_from_args
 
     parser = build_parser()
 

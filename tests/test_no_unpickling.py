@@ -72,7 +72,7 @@ def test_every_loader_refuses_a_pickle(cli_error, tmp_path: Path, marker: Path) 
 def test_library_loaders_use_weights_only(tmp_path: Path, marker: Path) -> None:
     from uas_sep_env.baselines.ppo import CheckpointError, PPOPolicy
 
-    from uas_sep_env.benchmarl import BenchMARLPolicy, ExportError
+    from uas_sep_env.adapters.benchmarl import BenchMARLPolicy, ExportError
 
     checkpoint = _torch_pickle(tmp_path / "evil.pt", marker)
     with pytest.raises(CheckpointError):

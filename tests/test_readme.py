@@ -65,7 +65,7 @@ def _commands() -> list[list[str]]:
 
 def test_readme_commands_parse() -> None:
     """Every ``uas-sep`` command the README shows is accepted by the current parser."""
-    from uas_sep_env.cli import build_parser
+    from uas_sep_env.apps.cli import build_parser
 
     commands = _commands()
     assert len(commands) >= 8

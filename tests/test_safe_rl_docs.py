@@ -20,7 +20,7 @@ def test_python_examples_run() -> None:
 
 
 def test_commands_parse() -> None:
-    from uas_sep_env.cli import build_parser
+    from uas_sep_env.apps.cli import build_parser
 
     parser = build_parser()
     commands = []

@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from uas_sep_env.apps.experiments import EnvSpec, SweepDefinition
 from uas_sep_env.config import MAX_NUM_INTRUDERS, MAX_SENSING_RANGE_M, SensingConfig
-from uas_sep_env.experiments import EnvSpec, SweepDefinition
 from uas_sep_env.scenario import Route, Scenario
 from uas_sep_env.validation import (
     check_int,

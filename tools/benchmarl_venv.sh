@@ -50,7 +50,7 @@ import sys
 import benchmarl  # noqa: F401
 import torchrl  # noqa: F401
 
-from uas_sep_env.benchmarl import UASSepTask  # noqa: F401
+from uas_sep_env.adapters.benchmarl import UASSepTask  # noqa: F401
 
 versions = {n: md.version(n) for n in ("benchmarl", "torchrl", "tensordict", "torch")}
 assert versions["benchmarl"] == "1.5.2" and versions["torchrl"] == "0.11.1", versions

@@ -24,8 +24,8 @@ import time
 import torch
 from uas_sep_env.baselines.registry import make_policy
 
-from uas_sep_env.evaluation.batched import fly_stacks
-from uas_sep_env.experiments.stats import mean_ci, paired_difference, paired_ratio
+from uas_sep_env.apps.evaluation.batched import fly_stacks
+from uas_sep_env.apps.experiments.stats import mean_ci, paired_difference, paired_ratio
 from uas_sep_env.layout import ObservationLayout
 from uas_sep_env.stages.stack import NO_FILTER, StageStack
 

@@ -31,7 +31,7 @@ import importlib.metadata as md
 import ray.rllib  # noqa: F401
 from ray.rllib.env.wrappers.pettingzoo_env import ParallelPettingZooEnv  # noqa: F401
 
-from uas_sep_env.pettingzoo import parallel_env  # noqa: F401
+from uas_sep_env.adapters.pettingzoo import parallel_env  # noqa: F401
 
 versions = {n: md.version(n) for n in ("ray", "gymnasium", "pettingzoo", "torch")}
 assert versions["ray"] == "2.61.0" and versions["gymnasium"] == "1.2.2", versions

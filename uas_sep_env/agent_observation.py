@@ -2,7 +2,7 @@
 
 The envs speak physical units in the world frame (:mod:`uas_sep_env.layout`). A policy that
 acts on one aircraft's row ``(F,)`` at a time -- the parameter-shared per-aircraft SB3 policy
-of :mod:`uas_sep_env.sb3_agents` -- reads it through two pure functions, applied *after* every
+of :mod:`uas_sep_env.adapters.sb3_agents` -- reads it through two pure functions, applied *after* every
 stage (threat models and filters work in the world frame and in metres):
 
 * :func:`to_frame` -- ``"world"`` (the row unchanged) or ``"ownship"``: each intruder's

@@ -1,4 +1,4 @@
-"""TensorDict keys of :class:`~uas_sep_env.envs.torchrl_env.UASSepTorchEnv` and of the stage
+"""TensorDict keys of :class:`~uas_sep_env.adapters.envs.torchrl_env.UASSepTorchEnv` and of the stage
 transforms: the one place their names are spelt.
 
 Layout (VMAS/BenchMARL convention): ``observation_spec["agents"]`` minus ``("agents",

@@ -17,7 +17,7 @@
   (outermost; docs/safe_rl.md).
 * :class:`StageWrapper` -- any :class:`~uas_sep_env.stages.Stage` (your own too).
 * :class:`ScaleObservation` -- observations divided by the layout's scale, in ``[-1, 1]``, for
-  policies that want inputs of order one (outermost; :mod:`uas_sep_env.scaling`).
+  policies that want inputs of order one (outermost; :mod:`uas_sep_env.adapters.scaling`).
 
 The vector twins, for ``gym.make_vec("UASSep-v0", ..., vectorization_mode="vector_entry_point")``,
 are in :mod:`uas_sep_env.wrappers.vector` under the same names. All are thin adapters over
@@ -33,7 +33,7 @@ are in :mod:`uas_sep_env.wrappers.vector` under the same names. All are thin ada
     ['decisions', 'filtered_action', 'infeasible', 'min_barrier', 'nominal_action', 'overridden']
 """
 
-from uas_sep_env.scaling import ScaleObservation
+from uas_sep_env.adapters.scaling import ScaleObservation
 from uas_sep_env.stages.gym import StageWrapper
 
 from .cbf_action_filter import CBFActionFilter

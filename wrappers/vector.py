@@ -22,7 +22,7 @@ from typing import Any
 import gymnasium as gym
 import torch
 
-from uas_sep_env.scaling import VectorScaleObservation as ScaleObservation
+from uas_sep_env.adapters.scaling import VectorScaleObservation as ScaleObservation
 from uas_sep_env.stages.registry import make_filter, make_threat
 from uas_sep_env.stages.vector import VectorStageWrapper
 

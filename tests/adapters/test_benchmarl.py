@@ -29,7 +29,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type  # noqa: E4
 from torchrl.objectives import ClipPPOLoss  # noqa: E402
 
 from uas_sep_env import UASSepTorchEnv  # noqa: E402
-from uas_sep_env.benchmarl import (  # noqa: E402
+from uas_sep_env.adapters.benchmarl import (  # noqa: E402
     BenchMARLPolicy,
     EpisodeMetricsCallback,
     MaskedClipPPOLoss,
@@ -40,7 +40,7 @@ from uas_sep_env.benchmarl import (  # noqa: E402
     ippo_config,
     mappo_config,
 )
-from uas_sep_env.evaluation import evaluate  # noqa: E402
+from uas_sep_env.apps.evaluation import evaluate  # noqa: E402
 from uas_sep_env.filters import GNSSDegradationTransform  # noqa: E402
 from uas_sep_env.keys import ACTION_KEY, OBSERVATION_KEY  # noqa: E402
 from uas_sep_env.scenario import Scenario  # noqa: E402
@@ -325,7 +325,7 @@ def test_ownship_policy_reads_agent_observation_rows(tmp_path: Path) -> None:
 def test_budget_stop_writes_a_checkpoint_that_resumes(tmp_path: Path) -> None:
     """A run stopped by its wall-clock budget leaves a checkpoint; an experiment restored from it
     has the trained weights and counters and trains on."""
-    from uas_sep_env.benchmarl import BudgetReached, WallClockBudget, final_checkpoint
+    from uas_sep_env.adapters.benchmarl import BudgetReached, WallClockBudget, final_checkpoint
 
     first = _ownship_mappo(tmp_path, [WallClockBudget(1e-3)], iters=5)
     with pytest.raises(BudgetReached), warnings.catch_warnings():

@@ -22,7 +22,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type  # noqa: E4
 from uas_sep_env.baselines.ppo import PPOPolicy  # noqa: E402
 
 from uas_sep_env import UASSepTorchEnv  # noqa: E402
-from uas_sep_env.benchmarl import (  # noqa: E402
+from uas_sep_env.adapters.benchmarl import (  # noqa: E402
     AttentionModel,
     AttentionModelConfig,
     UASSepTask,
@@ -31,7 +31,7 @@ from uas_sep_env.benchmarl import (  # noqa: E402
     ippo_config,
     mappo_config,
 )
-from uas_sep_env.evaluation import evaluate  # noqa: E402
+from uas_sep_env.apps.evaluation import evaluate  # noqa: E402
 from uas_sep_env.keys import ACTION_KEY, OBSERVATION_KEY  # noqa: E402
 
 from ._benchmarl_common import SCENARIO, load_example  # noqa: E402

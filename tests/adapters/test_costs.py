@@ -12,9 +12,9 @@ import torch
 
 import uas_sep_env  # noqa: F401
 from uas_sep_env import UASSepTorchEnv
+from uas_sep_env.adapters.pettingzoo import UASSepParallelEnv
+from uas_sep_env.adapters.sb3 import make_vec_env
 from uas_sep_env.cost import NMACCost
-from uas_sep_env.pettingzoo import UASSepParallelEnv
-from uas_sep_env.sb3 import make_vec_env
 from uas_sep_env.scenario import Route, Scenario
 
 # Two parallel routes 3 km apart: never an NMAC.

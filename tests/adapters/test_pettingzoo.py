@@ -12,8 +12,8 @@ import pytest
 from pettingzoo.test import api_test, parallel_api_test, parallel_seed_test
 from pettingzoo.utils.conversions import parallel_to_aec
 
-import uas_sep_env.pettingzoo as pz_module
-from uas_sep_env.pettingzoo import agent_name, parallel_env
+import uas_sep_env.adapters.pettingzoo as pz_module
+from uas_sep_env.adapters.pettingzoo import agent_name, parallel_env
 from uas_sep_env.scenario import Route, Scenario
 from uas_sep_env.stages import make_filter, make_threat
 from uas_sep_env.stages.gym import StageWrapper

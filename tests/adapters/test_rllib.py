@@ -23,8 +23,8 @@ pytest.importorskip("ray.rllib", reason="Ray RLlib is not installed here: create
 import torch  # noqa: E402
 from uas_sep_env.baselines.row_mlp import RowMLPPolicy  # noqa: E402
 
-from uas_sep_env.pettingzoo import agent_name  # noqa: E402
-from uas_sep_env.rllib import UASSepMultiAgentEnv, export_shared_actor  # noqa: E402
+from uas_sep_env.adapters.pettingzoo import agent_name  # noqa: E402
+from uas_sep_env.adapters.rllib import UASSepMultiAgentEnv, export_shared_actor  # noqa: E402
 from uas_sep_env.scenario import Scenario  # noqa: E402
 
 EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "rllib_ppo.py"

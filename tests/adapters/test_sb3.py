@@ -20,8 +20,8 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import VecNormalize
 
-import uas_sep_env.sb3 as sb3_module
-from uas_sep_env.sb3 import SB3VecEnv, make_vec_env, split_info
+import uas_sep_env.adapters.sb3 as sb3_module
+from uas_sep_env.adapters.sb3 import SB3VecEnv, make_vec_env, split_info
 from uas_sep_env.scenario import Route, Scenario
 from uas_sep_env.stages import make_filter, make_threat
 from uas_sep_env.stages.gym import StageWrapper

@@ -15,9 +15,9 @@ from gymnasium.vector import AutoresetMode
 from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import VecCheckNan
 
-import uas_sep_env.sb3_agents as agents_module
+import uas_sep_env.adapters.sb3_agents as agents_module
+from uas_sep_env.adapters.sb3 import AgentVecEnv, make_agent_vec_env
 from uas_sep_env.agent_observation import ObservationScale, agent_rows
-from uas_sep_env.sb3 import AgentVecEnv, make_agent_vec_env
 from uas_sep_env.scenario import Route, Scenario
 from uas_sep_env.stages import make_filter, make_threat
 from uas_sep_env.stages.vector import VectorStageWrapper

@@ -15,9 +15,9 @@ import torch
 from stable_baselines3 import DQN
 
 from tests.adapters.test_sb3_zip import SHORT, SHORT_TOML, observations
-from uas_sep_env.cli import main
+from uas_sep_env.adapters.sb3 import load_sb3_policy, make_agent_vec_env, save_model
+from uas_sep_env.apps.cli import main
 from uas_sep_env.layout import ObservationLayout
-from uas_sep_env.sb3 import load_sb3_policy, make_agent_vec_env, save_model
 
 RECIPE = {"train_freq": 1, "gradient_steps": 4, "gamma": 0.99, "n_steps": 3, "exploration_initial_eps": 1.0,
           "exploration_final_eps": 0.02, "max_grad_norm": 10.0}

@@ -19,11 +19,11 @@ import torch
 from stable_baselines3 import DQN, PPO
 from torch import nn
 
+from uas_sep_env.adapters.sb3 import make_agent_vec_env, make_vec_env, save_model
+from uas_sep_env.adapters.sb3_policy import SB3ActorPolicy, load_sb3_policy
 from uas_sep_env.agent_observation import agent_rows
-from uas_sep_env.cli import main
+from uas_sep_env.apps.cli import main
 from uas_sep_env.layout import ObservationLayout
-from uas_sep_env.sb3 import make_agent_vec_env, make_vec_env, save_model
-from uas_sep_env.sb3_policy import SB3ActorPolicy, load_sb3_policy
 from uas_sep_env.scenario import Route, Scenario
 
 SHORT = Scenario(name="short", routes=(Route("we", ((-500.0, 0.0), (500.0, 0.0)), 2),

@@ -1,4 +1,4 @@
-"""SuperSuit and SB3 on the PettingZoo env (uas_sep_env.supersuit): every slot always present,
+"""SuperSuit and SB3 on the PettingZoo env (uas_sep_env.adapters.supersuit): every slot always present,
 each slot's episodes are its flights (ended by arrival or time limit, started afresh at the
 next spawn), padding between them, SB3 seeding through SuperSuit's ConcatVecEnv."""
 
@@ -17,10 +17,10 @@ from pettingzoo.test import parallel_api_test  # noqa: E402
 from stable_baselines3 import PPO  # noqa: E402
 from stable_baselines3.common.vec_env import VecMonitor  # noqa: E402
 
-import uas_sep_env.supersuit as ss_module  # noqa: E402
-from uas_sep_env.pettingzoo import agent_name, parallel_env  # noqa: E402
+import uas_sep_env.adapters.supersuit as ss_module  # noqa: E402
+from uas_sep_env.adapters.pettingzoo import agent_name, parallel_env  # noqa: E402
+from uas_sep_env.adapters.supersuit import SeededSB3VecEnv, markov_agents  # noqa: E402
 from uas_sep_env.scenario import Scenario  # noqa: E402
-from uas_sep_env.supersuit import SeededSB3VecEnv, markov_agents  # noqa: E402
 
 
 def flights(scenario: Scenario, seed: int, episodes: int) -> list[dict[int, tuple[float, int]]]:

@@ -8,7 +8,7 @@ from torchrl.envs.utils import step_mdp
 from uas_sep_env.baselines.network import AttentionNetwork
 from uas_sep_env.baselines.ppo import load_shipped_policy
 
-from uas_sep_env.envs.torchrl_env import UASSepTorchEnv
+from uas_sep_env.adapters.envs.torchrl_env import UASSepTorchEnv
 
 
 def _reference_features(net: AttentionNetwork, observation: torch.Tensor) -> tuple[torch.Tensor, ...]:

@@ -10,7 +10,7 @@ from uas_sep_env.baselines import HoldSpeed, Policy, RandomPolicy, RuleBasedConf
 from uas_sep_env.baselines.ppo import PPOPolicy, make_networks
 
 import uas_sep_env  # noqa: F401  (registers UASSep-v0)
-from uas_sep_env.envs.torchrl_env import UASSepTorchEnv
+from uas_sep_env.adapters.envs.torchrl_env import UASSepTorchEnv
 
 
 def _policies(layout) -> list[Policy]:  # type: ignore[no-untyped-def]
@@ -102,7 +102,7 @@ def test_rule_based_resolves_a_head_on_merge() -> None:
 
 def test_rule_based_beats_hold_on_crossing_traffic(tiny_scenario) -> None:  # type: ignore[no-untyped-def]
     """A simple heuristic must not do worse than no control on easy crossing traffic."""
-    from uas_sep_env.evaluation import evaluate
+    from uas_sep_env.apps.evaluation import evaluate
 
     layout = UASSepTorchEnv(num_envs=1, scenario=tiny_scenario).layout
     hold = evaluate(HoldSpeed(), episodes=8, seed=0, scenario=tiny_scenario, progress=False)

@@ -231,7 +231,7 @@ def test_pickled_code_and_garbage_are_rejected(tmp_path) -> None:  # type: ignor
 
 @pytest.mark.skipif(not shipped_checkpoint_path().is_file(), reason="no shipped checkpoint yet")
 def test_shipped_checkpoint_loads_for_the_default_env() -> None:
-    from uas_sep_env.envs.torchrl_env import UASSepTorchEnv
+    from uas_sep_env.adapters.envs.torchrl_env import UASSepTorchEnv
 
     env = UASSepTorchEnv(num_envs=1)
     policy = PPOPolicy.load(shipped_checkpoint_path(), layout=env.layout)

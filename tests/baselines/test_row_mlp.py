@@ -97,7 +97,7 @@ def test_an_export_runs_by_path_through_the_registry_and_the_cli(tmp_path, capsy
     """``.pt`` + ``.json`` (in_features, hidden) is a row-MLP export, not a PPO checkpoint."""
     from uas_sep_env.baselines.registry import make_policy
 
-    from uas_sep_env.cli import main
+    from uas_sep_env.apps.cli import main
     from uas_sep_env.layout import ObservationLayout
 
     torch.manual_seed(0)

@@ -15,7 +15,7 @@ from uas_sep_env.baselines.ppo import (
     shipped_checkpoint_path,
 )
 
-from uas_sep_env.envs.torchrl_env import UASSepTorchEnv
+from uas_sep_env.adapters.envs.torchrl_env import UASSepTorchEnv
 
 
 def test_registry_defaults_and_unknown_names() -> None:

@@ -10,9 +10,9 @@ import pytest
 import torch
 
 import uas_sep_env  # noqa: F401 - registers UASSep-v0
-from uas_sep_env.envs.gym_env import UASSepEnv
-from uas_sep_env.envs.torchrl_env import UASSepTorchEnv
-from uas_sep_env.envs.vector_env import UASSepVectorEnv
+from uas_sep_env.adapters.envs.gym_env import UASSepEnv
+from uas_sep_env.adapters.envs.torchrl_env import UASSepTorchEnv
+from uas_sep_env.adapters.envs.vector_env import UASSepVectorEnv
 from uas_sep_env.scenario import default_scenario
 from uas_sep_env.simulator.core import BatchedAirspace
 from uas_sep_env.validation import check_device

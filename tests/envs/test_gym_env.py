@@ -11,7 +11,7 @@ import torch
 from gymnasium.utils.env_checker import check_env
 
 import uas_sep_env  # noqa: F401
-from uas_sep_env.envs.gym_env import UASSepEnv
+from uas_sep_env.adapters.envs.gym_env import UASSepEnv
 
 
 @pytest.mark.parametrize("env_id", ["UASSep-v0", "uas_sep_env:UASSep-v0"])

@@ -118,7 +118,7 @@ def test_large_seeds_do_not_alias() -> None:
 def test_partial_reset_seeds_are_honoured_before_any_full_reset() -> None:
     from gymnasium.vector import AutoresetMode
 
-    from uas_sep_env.envs.vector_env import UASSepVectorEnv
+    from uas_sep_env.adapters.envs.vector_env import UASSepVectorEnv
 
     envs = UASSepVectorEnv(2, scenario=SHORT, autoreset_mode=AutoresetMode.DISABLED)
     envs.reset(seed=[5, 6], options={"reset_mask": np.array([True, True])})
@@ -138,7 +138,7 @@ def test_partial_reset_seeds_are_honoured_before_any_full_reset() -> None:
 def test_vector_env_reports_arrived_and_acted_as_the_single_env() -> None:
     """Sub-env ``b`` of the vector env reports the ``acted`` / ``arrived`` of ``UASSep-v0``
     seeded ``seed + b``, step by step; a step that autoresets a sub-env reports none."""
-    from uas_sep_env.envs.vector_env import UASSepVectorEnv
+    from uas_sep_env.adapters.envs.vector_env import UASSepVectorEnv
 
     envs = UASSepVectorEnv(3, scenario=SHORT)
     singles = [gym.make("UASSep-v0", scenario=SHORT) for _ in range(3)]

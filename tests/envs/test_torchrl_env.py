@@ -8,8 +8,8 @@ import torch
 from tensordict import TensorDict
 from torchrl.envs.utils import check_env_specs
 
-from uas_sep_env.envs.gym_env import UASSepEnv
-from uas_sep_env.envs.torchrl_env import UASSepTorchEnv
+from uas_sep_env.adapters.envs.gym_env import UASSepEnv
+from uas_sep_env.adapters.envs.torchrl_env import UASSepTorchEnv
 
 DEVICES = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
 

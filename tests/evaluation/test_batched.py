@@ -5,9 +5,9 @@ from __future__ import annotations
 import pytest
 from uas_sep_env.baselines import RandomPolicy, RuleBasedPolicy
 
-from uas_sep_env.envs.torchrl_env import UASSepTorchEnv
-from uas_sep_env.evaluation import evaluate
-from uas_sep_env.evaluation.batched import batch_groups, fly_stacks
+from uas_sep_env.adapters.envs.torchrl_env import UASSepTorchEnv
+from uas_sep_env.apps.evaluation import evaluate
+from uas_sep_env.apps.evaluation.batched import batch_groups, fly_stacks
 from uas_sep_env.stages.stack import StageStack
 
 

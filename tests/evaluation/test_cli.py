@@ -6,8 +6,8 @@ import json
 
 import pytest
 
-from uas_sep_env.cli import build_parser, main, train_config_values
-from uas_sep_env.training import TrainConfig
+from uas_sep_env.apps.cli import build_parser, main, train_config_values
+from uas_sep_env.apps.training import TrainConfig
 
 
 def test_evaluate_command(tiny_scenario, tmp_path, capsys) -> None:  # type: ignore[no-untyped-def]

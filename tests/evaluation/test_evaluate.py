@@ -10,7 +10,7 @@ from tensordict import TensorDictBase
 from torchrl.envs import Transform
 from uas_sep_env.baselines import HoldSpeed, RandomPolicy
 
-from uas_sep_env.evaluation import METRICS, EvaluationResult, evaluate
+from uas_sep_env.apps.evaluation import METRICS, EvaluationResult, evaluate
 from uas_sep_env.stages import ActionStage, Assessment, StageContext, StageTransform
 
 
@@ -111,7 +111,7 @@ def test_transform_stack_and_action_stage_reports(tiny_scenario) -> None:  # typ
 def test_ppo_policy_and_module_agree(tiny_scenario) -> None:  # type: ignore[no-untyped-def]
     from uas_sep_env.baselines.ppo import PPOPolicy, make_networks
 
-    from uas_sep_env.envs.torchrl_env import UASSepTorchEnv
+    from uas_sep_env.adapters.envs.torchrl_env import UASSepTorchEnv
 
     layout = UASSepTorchEnv(num_envs=1, scenario=tiny_scenario).layout
     torch.manual_seed(0)

@@ -17,11 +17,11 @@ from uas_sep_env.baselines.registry import make_policy
 
 from tests.conftest import QUICK
 from uas_sep_env import UASSepTorchEnv
-from uas_sep_env.evaluation import evaluate, run_episodes
-from uas_sep_env.evaluation.classify import classify
-from uas_sep_env.evaluation.counterfactual import FilterExemption
-from uas_sep_env.evaluation.encounters import EncounterWindow
-from uas_sep_env.evaluation.forensics import trace
+from uas_sep_env.apps.evaluation import evaluate, run_episodes
+from uas_sep_env.apps.evaluation.classify import classify
+from uas_sep_env.apps.evaluation.counterfactual import FilterExemption
+from uas_sep_env.apps.evaluation.encounters import EncounterWindow
+from uas_sep_env.apps.evaluation.forensics import trace
 from uas_sep_env.layout import ObservationLayout
 from uas_sep_env.scenario import Route, Scenario
 from uas_sep_env.simulator.dynamics import next_speed
@@ -191,7 +191,7 @@ def test_involvement_classes() -> None:
 
 
 def test_trace_command(tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
-    from uas_sep_env.cli import main
+    from uas_sep_env.apps.cli import main
 
     scenario = tmp_path / "quick.json"
     scenario.write_text(json.dumps(QUICK.to_dict()))

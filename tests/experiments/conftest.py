@@ -7,8 +7,8 @@ from pathlib import Path
 import pytest
 import torch
 
-from uas_sep_env.experiments import SweepDefinition, load_sweep, run_sweep
-from uas_sep_env.experiments.store import read_results
+from uas_sep_env.apps.experiments import SweepDefinition, load_sweep, run_sweep
+from uas_sep_env.apps.experiments.store import read_results
 
 HERE = Path(__file__).parent
 TINY_SWEEP = HERE / "tiny_sweep.toml"

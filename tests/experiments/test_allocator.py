@@ -12,7 +12,7 @@ import pytest
 PROBE = """
 import resource, sys, torch
 from uas_sep_env.baselines.ppo import load_shipped_policy
-from uas_sep_env.experiments.allocator import keep_freed_memory
+from uas_sep_env.apps.experiments.allocator import keep_freed_memory
 torch.set_num_threads(1)
 applied = keep_freed_memory() if sys.argv[1] == "keep" else None
 net = load_shipped_policy().network

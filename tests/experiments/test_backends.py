@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from uas_sep_env.experiments import SweepDefinition, run_sweep
-from uas_sep_env.experiments.store import read_results
+from uas_sep_env.apps.experiments import SweepDefinition, run_sweep
+from uas_sep_env.apps.experiments.store import read_results
 
 from .conftest import record_set
 

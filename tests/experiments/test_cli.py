@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from uas_sep_env.experiments import ResultsStore
+from uas_sep_env.apps.experiments import ResultsStore
 
 from .conftest import TINY_SWEEP
 
@@ -54,7 +54,7 @@ def test_report_on_bad_results_files(cli_error, tiny_results: Path, tmp_path: Pa
     header_only.write_text(tiny_results.read_text().splitlines(keepends=True)[0])
     assert "no episode records" in cli_error(["report", str(header_only), "--out-dir", str(tmp_path / "o")],
                                              "report")
-    from uas_sep_env.experiments.store import _encode
+    from uas_sep_env.apps.experiments.store import _encode
 
     lines = tiny_results.read_text().splitlines(keepends=True)
     other = {k: v for k, v in json.loads(lines[0]).items() if k != "check"}

@@ -8,9 +8,9 @@ from pathlib import Path
 
 import pytest
 
-from uas_sep_env.cli import main
-from uas_sep_env.experiments import ResultsStore, read_results
-from uas_sep_env.experiments.compare import compare_records, compare_results
+from uas_sep_env.apps.cli import main
+from uas_sep_env.apps.experiments import ResultsStore, read_results
+from uas_sep_env.apps.experiments.compare import compare_records, compare_results
 
 
 def _records(config: str = "none R=0", episodes: int = 6, nmac: int = 1) -> list[dict]:

@@ -6,9 +6,9 @@ from pathlib import Path
 
 import pytest
 
-from uas_sep_env.cli import main
-from uas_sep_env.experiments import load_results, write_report
-from uas_sep_env.experiments.stats import estimate
+from uas_sep_env.apps.cli import main
+from uas_sep_env.apps.experiments import load_results, write_report
+from uas_sep_env.apps.experiments.stats import estimate
 
 EXPECTED = {"fig_action_filter.png", "fig_observation_filter.png", "fig_cbf_rates.png", "fig_compare_rmax04.png",
             "fig_tradeoff.png", "table1.md", "summary.md", "configurations.csv"}

@@ -10,14 +10,14 @@ import sys
 import time
 from pathlib import Path
 
-from uas_sep_env.experiments import SweepDefinition
-from uas_sep_env.experiments.store import read_results
+from uas_sep_env.apps.experiments import SweepDefinition
+from uas_sep_env.apps.experiments.store import read_results
 
 from .conftest import TINY_SWEEP, record_set
 
 
 def _command(results: Path) -> list[str]:
-    return [sys.executable, "-m", "uas_sep_env.cli", "sweep", str(TINY_SWEEP), "--results", str(results),
+    return [sys.executable, "-m", "uas_sep_env.apps.cli", "sweep", str(TINY_SWEEP), "--results", str(results),
             "--workers", "1", "--rows-per-chunk", "2", "--quiet"]
 
 

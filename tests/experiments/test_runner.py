@@ -8,9 +8,9 @@ import pytest
 import torch
 from uas_sep_env.baselines import HoldSpeed, RuleBasedPolicy
 
-from uas_sep_env.evaluation import evaluate
-from uas_sep_env.experiments import Chunk, SweepDefinition, WorkUnit, plan_chunks, run_chunk
-from uas_sep_env.experiments.runner import _layout, scenario_of
+from uas_sep_env.apps.evaluation import evaluate
+from uas_sep_env.apps.experiments import Chunk, SweepDefinition, WorkUnit, plan_chunks, run_chunk
+from uas_sep_env.apps.experiments.runner import _layout, scenario_of
 from uas_sep_env.stages.transforms import (
     CBFActionFilterTransform,
     GNSSDegradationTransform,

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from uas_sep_env.experiments import (
+from uas_sep_env.apps.experiments import (
     FilterGrid,
     RunConfig,
     SweepDefinition,
@@ -143,7 +143,7 @@ def test_the_activation_setting_is_fingerprinted_and_absent_when_exact() -> None
 def test_build_policy_sets_the_networks_activations(tanh: str) -> None:
     from uas_sep_env.baselines.network import Tanh
 
-    from uas_sep_env.experiments.runner import build_policy
+    from uas_sep_env.apps.experiments.runner import build_policy
     from uas_sep_env.layout import ObservationLayout
 
     sweep = load_sweep("quick")
@@ -231,7 +231,7 @@ def test_astronomical_plans_are_refused_before_materialising(tmp_path: Path, tex
 
 
 def test_huge_grids_are_sized_arithmetically() -> None:
-    from uas_sep_env.experiments.spec import MAX_PLAN_CONFIGURATIONS, MAX_PLAN_EPISODES
+    from uas_sep_env.apps.experiments.spec import MAX_PLAN_CONFIGURATIONS, MAX_PLAN_EPISODES
 
     assert (MAX_PLAN_EPISODES, MAX_PLAN_CONFIGURATIONS) == (10_000_000, 100_000)
     wide = FilterGrid(tuple(round(i / 4000, 10) for i in range(4001)), tuple(float(a) for a in range(1, 3001)))
@@ -246,7 +246,7 @@ def test_huge_grids_are_sized_arithmetically() -> None:
 
 
 def test_dry_run_refuses_a_huge_plan_at_once(capsys: pytest.CaptureFixture[str]) -> None:
-    from uas_sep_env.cli import main
+    from uas_sep_env.apps.cli import main
 
     assert _quickly(lambda: main(["sweep", "paper", "--dry-run", "--policy", "hold", "--episodes", str(10**12)])) == 2
     err = capsys.readouterr().err
@@ -254,8 +254,8 @@ def test_dry_run_refuses_a_huge_plan_at_once(capsys: pytest.CaptureFixture[str])
 
 
 def test_dry_run_chunk_count_equals_the_plan(tiny_sweep, capsys: pytest.CaptureFixture[str]) -> None:  # type: ignore[no-untyped-def]
-    from uas_sep_env.experiments.cli import planned_chunks
-    from uas_sep_env.experiments.runner import plan_chunks
+    from uas_sep_env.apps.experiments.cli import planned_chunks
+    from uas_sep_env.apps.experiments.runner import plan_chunks
 
     for sweep in (tiny_sweep, load_sweep("paper"), load_sweep("quick")):
         for rows in (1, 3, 7, 64, 512, 10**6):
@@ -282,7 +282,7 @@ def test_plain_sweep_names_are_accepted(name: str) -> None:
 
 def test_sweep_command_never_writes_outside_results(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
                                                     capsys: pytest.CaptureFixture[str]) -> None:
-    from uas_sep_env.cli import main
+    from uas_sep_env.apps.cli import main
 
     sweep = tmp_path / "s.json"
     sweep.write_text(json.dumps({"name": "../../escaped", "R": [0.0], "filters": ["none"], "episodes": 1,
@@ -298,7 +298,7 @@ def test_sweep_command_never_writes_outside_results(tmp_path: Path, monkeypatch:
 def test_the_cli_tanh_override_keeps_results_files_apart(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     """``uas-sep sweep --tanh`` overrides ``policy.tanh``: a results file opened with one setting
     refuses the other (``--max-chunks 0``: open and check the file, run nothing)."""
-    from uas_sep_env.cli import main
+    from uas_sep_env.apps.cli import main
 
     results = tmp_path / "quick.jsonl"
     args = ["sweep", "quick", "--policy", "ppo_untrained", "--episodes", "1", "--results", str(results),

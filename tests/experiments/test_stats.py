@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from uas_sep_env.experiments.stats import estimate, mean_over, paired_difference, student_t_quantile
+from uas_sep_env.apps.experiments.stats import estimate, mean_over, paired_difference, student_t_quantile
 
 
 @pytest.mark.parametrize(("df", "t"), [(1, 12.7062), (2, 4.3027), (3, 3.1824), (5, 2.5706), (10, 2.2281),
@@ -45,7 +45,7 @@ def test_pairing_removes_shared_variance() -> None:
 
 
 def test_paired_ratio_is_the_ratio_of_means_with_a_delta_method_interval() -> None:
-    from uas_sep_env.experiments.stats import paired_ratio
+    from uas_sep_env.apps.experiments.stats import paired_ratio
 
     exact = paired_ratio({0: 1.0, 1: 2.0, 2: 3.0, 9: 5.0}, {0: 2.0, 1: 4.0, 2: 6.0})  # a = b / 2 exactly
     assert exact.n == 3 and exact.ratio == 0.5 and exact.se == 0.0 and exact.low == exact.high == 0.5
@@ -61,7 +61,7 @@ def test_paired_ratio_intervals_cover_the_true_ratio_about_95_percent_of_the_tim
     unfiltered variance)."""
     import numpy as np
 
-    from uas_sep_env.experiments.stats import paired_ratio
+    from uas_sep_env.apps.experiments.stats import paired_ratio
 
     rng = np.random.default_rng(7)
     covered = wide = 0

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from uas_sep_env.experiments import ResultsFileError, ResultsMismatchError, ResultsStore, read_results
+from uas_sep_env.apps.experiments import ResultsFileError, ResultsMismatchError, ResultsStore, read_results
 
 
 def _records(n: int, config: str = "none R=0") -> list[dict]:
@@ -88,7 +88,7 @@ def test_lock_survives_a_repair_by_another_opener(tmp_path: Path, monkeypatch: p
     reported as written is missing afterwards."""
     import threading
 
-    from uas_sep_env.experiments import store as store_module
+    from uas_sep_env.apps.experiments import store as store_module
 
     path = tmp_path / "r.jsonl"
     with ResultsStore.open(path, "f") as store:
@@ -154,7 +154,7 @@ def test_lock_is_released_and_repair_is_atomic(tmp_path: Path) -> None:
 # ---------------------------------------------------------------------- records outside the plan
 def _sealed(record: dict) -> str:
     """A line with a valid checksum, as a tool (or another sweep) would have written it."""
-    from uas_sep_env.experiments.store import _encode
+    from uas_sep_env.apps.experiments.store import _encode
 
     return _encode({k: v for k, v in record.items() if k != "check"})
 
@@ -165,7 +165,7 @@ def _tiny_lines(tiny_results: Path) -> tuple[list[str], dict, list[dict]]:
 
 
 def _refused_everywhere(path: Path, sweep, match: str) -> None:  # type: ignore[no-untyped-def]
-    from uas_sep_env.experiments import load_results, run_sweep
+    from uas_sep_env.apps.experiments import load_results, run_sweep
 
     before = path.read_bytes()
     with pytest.raises(ResultsFileError, match=match):
@@ -305,8 +305,8 @@ def test_empty_and_special_files_are_clear_errors(tmp_path: Path) -> None:
 
 
 def test_sweep_command_repairs_a_damaged_header(tiny_results: Path, tmp_path: Path) -> None:
-    from uas_sep_env.cli import main
-    from uas_sep_env.experiments import load_results
+    from uas_sep_env.apps.cli import main
+    from uas_sep_env.apps.experiments import load_results
 
     from .conftest import TINY_SWEEP
 
@@ -325,7 +325,7 @@ def test_sweep_command_repairs_a_damaged_header(tiny_results: Path, tmp_path: Pa
 def test_two_partial_runs_of_one_sweep_concatenated_merge(tiny_results: Path, tiny_sweep, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
     """``cat part1.jsonl part2.jsonl`` of the same sweep (same fingerprint): the repeated
     header and exact copies are dropped, the union is kept, nothing is refused."""
-    from uas_sep_env.experiments import load_results, run_sweep
+    from uas_sep_env.apps.experiments import load_results, run_sweep
 
     lines = tiny_results.read_text().splitlines(keepends=True)
     path = tmp_path / "merged.jsonl"

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from uas_sep_env.experiments.study import Study, StudyConfig, StudyResultsError, read_study, run_study
+from uas_sep_env.apps.experiments.study import Study, StudyConfig, StudyResultsError, read_study, run_study
 from uas_sep_env.scenario import default_scenario
 from uas_sep_env.scenario_density import with_flights
 from uas_sep_env.stages.stack import StageStack
@@ -71,7 +71,7 @@ def test_density_scenarios() -> None:
 
 
 def test_study_command(tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
-    from uas_sep_env.cli import main
+    from uas_sep_env.apps.cli import main
 
     assert main(["study", "nope"]) == 2
     results = tmp_path / "density.jsonl"
@@ -83,8 +83,8 @@ def test_study_command(tmp_path: Path, capsys) -> None:  # type: ignore[no-untyp
 def test_predictive_study_reads_its_baselines_from_the_paper_sweep(tmp_path: Path) -> None:
     """The predictive sweep flies only the new filters; the report joins the paper sweep's own
     episodes (same seeds) for no filter, Algorithm 1 and the observation filter."""
-    from uas_sep_env.experiments.spec import load_sweep
-    from uas_sep_env.experiments.studies_predictive import (
+    from uas_sep_env.apps.experiments.spec import load_sweep
+    from uas_sep_env.apps.experiments.studies_predictive import (
         FLOWN,
         PAPER_BASELINES,
         PREDICTIVE_R,
@@ -114,8 +114,8 @@ def test_robust_study_and_its_verdict(tmp_path: Path) -> None:
     the verdict compares the combination with the better single measure, paired."""
     from uas_sep_env.baselines.ppo import shipped_checkpoint_path
 
-    from uas_sep_env.experiments.spec import load_sweep
-    from uas_sep_env.experiments.studies_robust import ROBUST_FILTERS, ROBUST_R, robust_grid, verdict
+    from uas_sep_env.apps.experiments.spec import load_sweep
+    from uas_sep_env.apps.experiments.studies_robust import ROBUST_FILTERS, ROBUST_R, robust_grid, verdict
 
     sweep = load_sweep("robust")
     assert Path(sweep.policy.checkpoint).resolve() == shipped_checkpoint_path("ppo_robust.pt").resolve()
@@ -134,7 +134,7 @@ def test_robust_study_and_its_verdict(tmp_path: Path) -> None:
 def test_settings_batched_together_give_the_same_records(tmp_path: Path) -> None:
     """Settings that differ only in R / R_max share a batch with per-row intensities; every
     record equals the one the setting gives flown alone."""
-    from uas_sep_env.experiments.study import setting_groups
+    from uas_sep_env.apps.experiments.study import setting_groups
 
     configs = (StudyConfig("rule R=0.25", "rule", StageStack(threat="adversarial", R=0.25), TINY),
                StudyConfig("rule R=0.75 + obs 0.4", "rule",
@@ -161,8 +161,8 @@ def test_adversary_at_zero_intensity_flies_like_no_threat(tiny_scenario) -> None
     """What lets a study batch R = 0 with R > 0: the adversary at R = 0 is the identity."""
     from uas_sep_env.baselines import RuleBasedPolicy
 
-    from uas_sep_env.envs.torchrl_env import UASSepTorchEnv
-    from uas_sep_env.evaluation.batched import fly_stacks
+    from uas_sep_env.adapters.envs.torchrl_env import UASSepTorchEnv
+    from uas_sep_env.apps.evaluation.batched import fly_stacks
 
     policy = RuleBasedPolicy(UASSepTorchEnv(num_envs=1, scenario=tiny_scenario).layout)
     for filter_name in ("none", "observation", "action"):
@@ -173,7 +173,7 @@ def test_adversary_at_zero_intensity_flies_like_no_threat(tiny_scenario) -> None
 
 
 def test_density_study_reads_the_default_density_from_the_paper_sweep(tmp_path: Path) -> None:
-    from uas_sep_env.experiments.studies import DENSITIES, PAPER_DENSITY, density_study, write_density_report
+    from uas_sep_env.apps.experiments.studies import DENSITIES, PAPER_DENSITY, density_study, write_density_report
 
     study = density_study()
     assert {c.tags["density"] for c in study.configs} == set(DENSITIES) - {PAPER_DENSITY}
@@ -198,7 +198,7 @@ def test_predictive_targets_are_judged_on_their_paired_intervals() -> None:
     """A point estimate inside a target is not enough: +0.08 NMAC/episode at R = 0 whose paired
     interval reaches above +0.10 misses; a higher observation + predictive mean whose paired
     interval holds 0 is not "worse"; one whose interval lies above 0 is."""
-    from uas_sep_env.experiments.studies_predictive import _targets
+    from uas_sep_env.apps.experiments.studies_predictive import _targets
 
     def records(values: list[float]) -> list[dict]:
         return [{"episode": e, "nmac_count": v} for e, v in enumerate(values)]

@@ -8,9 +8,9 @@ from pathlib import Path
 
 from uas_sep_env.baselines.registry import policy_names
 
-from uas_sep_env.experiments.studies import STUDIES
-from uas_sep_env.experiments.studies_saferl import PAPER_SETTINGS, SAFERL_R, SAFERL_SETTINGS, saferl_study
-from uas_sep_env.experiments.study import Study, read_study, run_study
+from uas_sep_env.apps.experiments.studies import STUDIES
+from uas_sep_env.apps.experiments.studies_saferl import PAPER_SETTINGS, SAFERL_R, SAFERL_SETTINGS, saferl_study
+from uas_sep_env.apps.experiments.study import Study, read_study, run_study
 from uas_sep_env.stages.stack import NO_FILTER
 
 TINY = str(Path(__file__).parent / "tiny_scenario.toml")

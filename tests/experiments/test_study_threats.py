@@ -9,8 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from uas_sep_env.experiments.studies import STUDIES
-from uas_sep_env.experiments.studies_threats import (
+from uas_sep_env.apps.experiments.studies import STUDIES
+from uas_sep_env.apps.experiments.studies_threats import (
     THREAT_MODELS,
     THREAT_R,
     THREATS,
@@ -18,7 +18,7 @@ from uas_sep_env.experiments.studies_threats import (
     threats_filters_study,
     threats_study,
 )
-from uas_sep_env.experiments.study import Study, StudyResultsError, read_study, run_study
+from uas_sep_env.apps.experiments.study import Study, StudyResultsError, read_study, run_study
 
 TINY = str(Path(__file__).resolve().parent / "tiny_scenario.toml")
 
@@ -99,7 +99,7 @@ def _records(counts: list[int]) -> list[dict]:
 def test_target_table_judges_on_the_paired_interval() -> None:
     """Lower end > 0 is worse (not met); where unfiltered exceeds 1 only an interval below 0
     meets; a point estimate below 0 with an interval across 0 is not significant."""
-    from uas_sep_env.experiments.studies_threats import target_table
+    from uas_sep_env.apps.experiments.studies_threats import target_table
 
     study = threats_filters_study()
     picked = {c.label: c for c in study.configs

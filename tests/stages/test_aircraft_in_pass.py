@@ -18,7 +18,7 @@ import torch
 
 import uas_sep_env  # noqa: F401  (registers UASSep-v0)
 from tests.stages.helpers import NUM_ENVS, SHORT, PassThrough, VectorPassThrough, all_post_hoc
-from uas_sep_env.envs.vector_env import UASSepVectorEnv
+from uas_sep_env.adapters.envs.vector_env import UASSepVectorEnv
 from uas_sep_env.scenario import Scenario
 from uas_sep_env.simulator.core import BatchedAirspace
 from uas_sep_env.stages import StageWrapper, VectorStageWrapper, make_threat
@@ -148,7 +148,7 @@ def test_simulator_plan_in_the_pass_equals_the_plan_after_the_pass(model: str,
 
 
 def test_torch_env_in_the_pass_equals_the_stage_after_the_step(monkeypatch: pytest.MonkeyPatch) -> None:
-    from uas_sep_env.envs.torchrl_env import UASSepTorchEnv
+    from uas_sep_env.adapters.envs.torchrl_env import UASSepTorchEnv
     from uas_sep_env.keys import ACTION_KEY
 
     def run(post_hoc: bool) -> Any:

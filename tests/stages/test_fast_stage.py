@@ -15,7 +15,7 @@ import torch
 
 from tests.stages.helpers import NUM_ENVS, SHORT, VectorPassThrough
 from tests.stages.test_aircraft_in_pass import _assert_bits
-from uas_sep_env.envs.vector_env import UASSepVectorEnv
+from uas_sep_env.adapters.envs.vector_env import UASSepVectorEnv
 from uas_sep_env.stages import VectorStageWrapper, make_threat, stage_names
 
 

@@ -19,9 +19,9 @@ from torchrl.envs.utils import check_env_specs
 
 import uas_sep_env  # noqa: F401  (registers UASSep-v0)
 from tests.stages.helpers import NUM_ENVS, SHORT, PassThrough, VectorPassThrough, all_post_hoc, assert_same, stage_of
-from uas_sep_env.envs.gym_env import UASSepEnv
-from uas_sep_env.envs.torchrl_env import UASSepTorchEnv
-from uas_sep_env.envs.vector_env import UASSepVectorEnv
+from uas_sep_env.adapters.envs.gym_env import UASSepEnv
+from uas_sep_env.adapters.envs.torchrl_env import UASSepTorchEnv
+from uas_sep_env.adapters.envs.vector_env import UASSepVectorEnv
 from uas_sep_env.filters.degradation import adversarial_observation
 from uas_sep_env.keys import ACTION_KEY, OBSERVATION_KEY
 from uas_sep_env.simulator.core import BatchedAirspace

@@ -19,7 +19,7 @@ from uas_sep_env.wrappers import vector as vector_wrappers
 import uas_sep_env  # noqa: F401  (registers UASSep-v0)
 from tests.conftest import QUICK
 from tests.stages.helpers import all_post_hoc
-from uas_sep_env.envs.torchrl_env import UASSepTorchEnv
+from uas_sep_env.adapters.envs.torchrl_env import UASSepTorchEnv
 from uas_sep_env.keys import ACTION_KEY, OBSERVATION_KEY, report_key
 from uas_sep_env.layout import ObservationLayout
 from uas_sep_env.stages import CBFSafetyFilter, StageTransform, WorstCaseObservationFilter, make_threat

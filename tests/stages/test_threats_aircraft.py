@@ -425,7 +425,7 @@ def test_the_threats_doc_example_runs_and_its_commands_parse() -> None:
     import shlex
     from pathlib import Path
 
-    from uas_sep_env.cli import build_parser
+    from uas_sep_env.apps.cli import build_parser
 
     text = (Path(__file__).resolve().parents[2] / "docs" / "threats.md").read_text()
     assert "<!-- THREATS_TABLE -->" in text

@@ -10,15 +10,15 @@ import torch
 from uas_sep_env.baselines.network import AttentionNetwork
 from uas_sep_env.baselines.ppo import PPOPolicy, load_checkpoint, save_checkpoint
 
-from uas_sep_env.layout import ObservationLayout
-from uas_sep_env.training import TrainConfig, train
-from uas_sep_env.training.averaging import (
+from uas_sep_env.apps.training import TrainConfig, train
+from uas_sep_env.apps.training.averaging import (
     SNAPSHOTS_DIR,
     average_checkpoints,
     keep_snapshot,
     latest_snapshots,
 )
-from uas_sep_env.training.run_files import checkpoint_iteration, iteration_checkpoint
+from uas_sep_env.apps.training.run_files import checkpoint_iteration, iteration_checkpoint
+from uas_sep_env.layout import ObservationLayout
 
 
 def _saved(tmp_path, name: str, seed: int, embed_dim: int = 8):  # type: ignore[no-untyped-def]

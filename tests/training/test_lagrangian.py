@@ -14,9 +14,8 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 from uas_sep_env.baselines.ppo import load_checkpoint
 
-from uas_sep_env.keys import ACTIVE_KEY, AGENT_DONE_KEY, AGENT_TERMINATED_KEY, COST_KEY, OBSERVATION_KEY
-from uas_sep_env.training import TrainConfig, train
-from uas_sep_env.training.lagrangian import (
+from uas_sep_env.apps.training import TrainConfig, train
+from uas_sep_env.apps.training.lagrangian import (
     COST_ADVANTAGE,
     COST_TARGET,
     COST_VALUE,
@@ -24,6 +23,7 @@ from uas_sep_env.training.lagrangian import (
     cost_estimator,
     penalized_advantage,
 )
+from uas_sep_env.keys import ACTIVE_KEY, AGENT_DONE_KEY, AGENT_TERMINATED_KEY, COST_KEY, OBSERVATION_KEY
 
 
 def test_multiplier_ascends_above_the_limit_and_is_projected_at_zero() -> None:

@@ -6,10 +6,10 @@ import torch
 from torchrl.collectors import Collector
 from uas_sep_env.baselines.ppo import make_networks
 
+from uas_sep_env.apps.training import TrainConfig
+from uas_sep_env.apps.training.learner import ADVANTAGE, TARGET, advantages, make_models
+from uas_sep_env.apps.training.ppo import make_env
 from uas_sep_env.scenario import Route, Scenario
-from uas_sep_env.training import TrainConfig
-from uas_sep_env.training.learner import ADVANTAGE, TARGET, advantages, make_models
-from uas_sep_env.training.ppo import make_env
 
 
 def _truncating_scenario() -> Scenario:

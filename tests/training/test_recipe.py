@@ -12,9 +12,9 @@ import pytest
 import torch
 from uas_sep_env.baselines.ppo import load_checkpoint
 
-from uas_sep_env.cli import build_parser, train_config_values
-from uas_sep_env.training import TrainConfig, train
-from uas_sep_env.training.recipe import load_recipe, recipe_names, recipe_values
+from uas_sep_env.apps.cli import build_parser, train_config_values
+from uas_sep_env.apps.training import TrainConfig, train
+from uas_sep_env.apps.training.recipe import load_recipe, recipe_names, recipe_values
 
 
 def test_every_shipped_recipe_validates() -> None:

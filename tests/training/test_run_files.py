@@ -13,10 +13,10 @@ import pytest
 import torch
 from uas_sep_env.baselines.ppo import load_checkpoint
 
-import uas_sep_env.training.ppo as ppo_module
-from uas_sep_env.cli import main
-from uas_sep_env.training import OutDirNotEmptyError, TrainConfig, train
-from uas_sep_env.training.run_files import atomic_write, atomic_write_text, prepare_out_dir
+import uas_sep_env.apps.training.ppo as ppo_module
+from uas_sep_env.apps.cli import main
+from uas_sep_env.apps.training import OutDirNotEmptyError, TrainConfig, train
+from uas_sep_env.apps.training.run_files import atomic_write, atomic_write_text, prepare_out_dir
 
 
 def _config(out: Path, **overrides) -> TrainConfig:  # type: ignore[no-untyped-def]

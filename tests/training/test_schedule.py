@@ -7,11 +7,11 @@ import pytest
 import torch
 from torchrl.envs import TransformedEnv
 
-from uas_sep_env.envs.torchrl_env import UASSepTorchEnv
+from uas_sep_env.adapters.envs.torchrl_env import UASSepTorchEnv
+from uas_sep_env.apps.training import DegradationSchedule, TrainConfig
+from uas_sep_env.apps.training.ppo import _make_env
 from uas_sep_env.filters import adversarial_observation
 from uas_sep_env.keys import ACTION_KEY, ACTIVE_KEY, OBSERVATION_KEY
-from uas_sep_env.training import DegradationSchedule, TrainConfig
-from uas_sep_env.training.ppo import _make_env
 
 
 def test_constant_and_linear_schedules() -> None:

@@ -11,9 +11,9 @@ import pytest
 import torch
 from uas_sep_env.baselines.ppo import PPOPolicy, load_checkpoint
 
-from uas_sep_env.training import TrainConfig, selection_score, train
-from uas_sep_env.training.ppo import metrics_columns
-from uas_sep_env.training.selection import CandidatePool
+from uas_sep_env.apps.training import TrainConfig, selection_score, train
+from uas_sep_env.apps.training.ppo import metrics_columns
+from uas_sep_env.apps.training.selection import CandidatePool
 
 
 def _summary(nmac: float, completed: float = 1.0, delay: float = 0.05) -> dict[str, tuple[float, float]]:

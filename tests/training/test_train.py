@@ -9,9 +9,9 @@ import pytest
 import torch
 from uas_sep_env.baselines.ppo import PPOPolicy
 
-from uas_sep_env.training import TrainConfig, train
-from uas_sep_env.training.ppo import _initial_networks, training_reward
-from uas_sep_env.training.shaping import MixedScenarios
+from uas_sep_env.apps.training import TrainConfig, train
+from uas_sep_env.apps.training.ppo import _initial_networks, training_reward
+from uas_sep_env.apps.training.shaping import MixedScenarios
 
 
 def _reject_nan(constant: str) -> None:

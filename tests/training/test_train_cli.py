@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from uas_sep_env.cli import build_parser, train_config_values
-from uas_sep_env.training import TrainConfig
+from uas_sep_env.apps.cli import build_parser, train_config_values
+from uas_sep_env.apps.training import TrainConfig
 
 
 def test_robust_training_flags_reach_the_config(tmp_path) -> None:  # type: ignore[no-untyped-def]

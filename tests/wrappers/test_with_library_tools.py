@@ -62,7 +62,7 @@ def test_exact_cbf_filter_pickles_after_reset() -> None:
 def test_stages_refuse_rescaled_observations() -> None:
     from torchrl.envs import Compose, ObservationNorm, TransformedEnv
 
-    from uas_sep_env.envs.torchrl_env import UASSepTorchEnv
+    from uas_sep_env.adapters.envs.torchrl_env import UASSepTorchEnv
     from uas_sep_env.filters import GNSSDegradationTransform, ObservationFilterTransform
     from uas_sep_env.keys import OBSERVATION_KEY
 

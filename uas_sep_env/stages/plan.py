@@ -13,7 +13,7 @@ stack ``filter_n(...filter_1(threat(env)))`` would, with the same results bit fo
 * each action filter keeps its assessment (the pass's, or its own on the rows it receives);
   :meth:`StagePlan.decide` applies their choices to the policy's codes outermost first and
   returns their reports (:attr:`uas_sep_env.simulator.core.StepResult.reports`), which the envs turn
-  into ``info`` entries (:class:`uas_sep_env.envs._reports.ReportTally`).
+  into ``info`` entries (:class:`uas_sep_env.adapters.envs._reports.ReportTally`).
 
 Parameters are read before every pass (a ``(B,)`` tensor edited in place is noticed); a
 parameter that starts to require a gradient, or moves off the CPU, after construction is

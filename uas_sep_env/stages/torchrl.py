@@ -1,4 +1,4 @@
-"""Any stage as a TorchRL transform of :class:`~uas_sep_env.envs.torchrl_env.UASSepTorchEnv`.
+"""Any stage as a TorchRL transform of :class:`~uas_sep_env.adapters.envs.torchrl_env.UASSepTorchEnv`.
 
 ``StageTransform(stage)`` acts on the ``("agents", ...)`` entries (keys in
 :mod:`uas_sep_env.keys`):

@@ -1,9 +1,0 @@
-"""Evaluation API: run any policy under any stage stack on seeded episodes."""
-
-from __future__ import annotations
-
-from uas_sep_env.evaluation.evaluate import EvaluationResult, evaluate
-from uas_sep_env.evaluation.records import METRICS, EpisodeRecord
-from uas_sep_env.evaluation.runner import RunStats, run_episodes
-
-__all__ = ["METRICS", "EpisodeRecord", "EvaluationResult", "evaluate", "run_episodes", "RunStats"]

@@ -8,6 +8,7 @@ import numpy as np
 import torch
 
 from uas_sep_env.bounds import PAPER_BOUNDS, GNSSBounds
+from uas_sep_env.constants import MAX_SPEED_MPS
 from uas_sep_env.layout import ObservationLayout
 from uas_sep_env.simulator import aircraft_kernel
 from uas_sep_env.validation import check_choice
@@ -164,10 +165,11 @@ class Dropout(AircraftErrorStage):
 
     def broadcast(self, ctx: StageContext) -> dict[str, torch.Tensor]:
         assert self.age is not None
-        from uas_sep_env.constants import MAX_SPEED_MPS
-
         growth = (1.0 if self.mode == "hold" else 2.0) * MAX_SPEED_MPS * self.age
         bound = row_value(self.R, ctx) * self.bounds.kappa_pos_m
-        return {"fix_age_s": self.age.clone(), "accuracy_m": torch.minimum(growth, bound + 0.0 * growth)}
+        # min(growth, bound) in the rows' dtype (a number bound is rounded to it, as torch rounds
+        # a number operand); the ages are finite, so no NaN comes from the bound's side
+        accuracy = torch.minimum(growth, bound) if isinstance(bound, torch.Tensor) else growth.clamp(max=bound)
+        return {"fix_age_s": self.age.clone(), "accuracy_m": accuracy}
 
 

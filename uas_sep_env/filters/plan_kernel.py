@@ -48,7 +48,8 @@ except ImportError:  # pragma: no cover - exercised only where numba is absent
 AVAILABLE = numba is not None
 
 __all__ = ["AVAILABLE", "SpeedLaw", "PlanPairs", "PlanErrors", "PlanLanes", "LANE_BLOCK", "NUM_PLANS",
-           "speed_after", "stretch_min_sq", "new_lanes", "speed_order", "fill_lanes", "walk_lanes", "closest_lanes",
+           "speed_after", "first_sample", "first_is_closest",
+           "stretch_min_sq", "new_lanes", "speed_order", "fill_lanes", "walk_lanes", "closest_lanes",
            "predictive_rows", "ScreenedLanes", "screen_lanes", "walk_screened",
            "segment_lower_bound", "lower_bound_on_stretch", "lower_bound_on_step", "diverging_bound",
            "certified_lanes", "bound_lanes", "certified_rows", "error_radii"]
@@ -184,6 +185,28 @@ def speed_after(v, change, law):  # pragma: no cover - compiled by numba
     return law.high_mps if x > law.high_mps else x
 
 
+def first_sample(pairs, p, a, law):  # pragma: no cover - compiled by numba
+    """Pair ``p`` under first code ``a``: ``(ci, si, ux, uy, v1, px, py)``, the own heading's
+    cosine and sine, the intruder's velocity ``u = v_j d_j`` (m/s), the first code's speed
+    ``v1 = speed_after(v0, a - 1)`` and the first sample ``p(1) = r + dt (v1 d_i - u)`` (m)."""
+    ci, si = pairs.ci[p], pairs.si[p]
+    ux = pairs.speed[p] * pairs.cj[p]
+    uy = pairs.speed[p] * pairs.sj[p]
+    v1 = speed_after(pairs.own_speed[p], a - 1.0, law)
+    return ci, si, ux, uy, v1, pairs.r_east[p] + law.dt_s * (v1 * ci - ux), pairs.r_north[p] + law.dt_s * (v1 * si - uy)
+
+
+def first_is_closest(px, py, ci, si, ux, uy, law):  # pragma: no cover - compiled by numba
+    """Whether the first sample ``p(1)`` is every plan's closest: after the first step every
+    plan moves ``p(1)`` by sums of steps ``(v d_i - u) dt`` with ``v`` in the envelope, a
+    triangle with apex ``p(1)`` and edges along ``(low d_i - u)`` and ``(high d_i - u)``;
+    when ``p(1)`` makes a non-negative product with both edges the apex is the triangle's
+    point nearest the origin."""
+    slow = px * (law.low_mps * ci - ux) + py * (law.low_mps * si - uy) >= 0.0
+    fast = px * (law.high_mps * ci - ux) + py * (law.high_mps * si - uy) >= 0.0
+    return slow & fast
+
+
 def stretch_min_sq(px, py, vx, vy, m_max):  # pragma: no cover - compiled by numba
     """``min |P + m V|^2`` over the integers ``m = 1..m_max`` (``m_max >= 1``): the convex
     quadratic's minimum over integers is at the floor or the ceiling of its vertex
@@ -230,19 +253,12 @@ def fill_lanes(pairs, order, start, count, law, lanes):  # pragma: no cover - co
     (``i < count``) and first codes ``a``: the pair's directions and intruder velocity, the
     first code's speed ``v1 = speed_after(v0, a - 1)`` and the first sample
     ``p(1) = r + dt (v1 d_i - u)``."""
-    dt = law.dt_s
     lci, lsi, lux, luy, lv1, fx, fy = lanes.ci, lanes.si, lanes.ux, lanes.uy, lanes.v1, lanes.fx, lanes.fy
     for a in range(3):
         for i in range(count):
-            p = order[start + i]
             lane = a * count + i
-            ci, si = pairs.ci[p], pairs.si[p]
-            ux = pairs.speed[p] * pairs.cj[p]
-            uy = pairs.speed[p] * pairs.sj[p]
-            v1 = speed_after(pairs.own_speed[p], a - 1.0, law)
-            lci[lane], lsi[lane], lux[lane], luy[lane], lv1[lane] = ci, si, ux, uy, v1
-            fx[lane] = pairs.r_east[p] + dt * (v1 * ci - ux)
-            fy[lane] = pairs.r_north[p] + dt * (v1 * si - uy)
+            lci[lane], lsi[lane], lux[lane], luy[lane], lv1[lane], fx[lane], fy[lane] = first_sample(
+                pairs, order[start + i], a, law)
 
 
 def walk_lanes(lanes, n, law, out, moves):  # pragma: no cover - compiled by numba
@@ -290,15 +306,10 @@ def closest_lanes(lanes, n, law, best_backup, separation, slack):  # pragma: no 
     ``lanes.plan[0..2]`` of decelerate, hold, accelerate) or the code held (``lanes.plan[0]``).
     Branch-free (every case computed, one selected), so that the loop vectorises."""
     fx, fy, ci, si, ux, uy = lanes.fx, lanes.fy, lanes.ci, lanes.si, lanes.ux, lanes.uy
-    low, high, plan, one_step = law.low_mps, law.high_mps, lanes.plan, law.steps == 1
+    plan, one_step = lanes.plan, law.steps == 1
     for lane in range(n):
         px, py = fx[lane], fy[lane]
-        # After the first step every plan moves p(1) by sums of steps (v d_i - u) dt with v in
-        # the envelope: a triangle with apex p(1) and edges along (low d_i - u), (high d_i - u).
-        # When p(1) makes a non-negative product with both edges the apex is the triangle's
-        # point nearest the origin, so every backup's least sample is the first one.
-        slow = px * (low * ci[lane] - ux[lane]) + py * (low * si[lane] - uy[lane]) >= 0.0
-        fast = px * (high * ci[lane] - ux[lane]) + py * (high * si[lane] - uy[lane]) >= 0.0
+        apex = first_is_closest(px, py, ci[lane], si[lane], ux[lane], uy[lane], law)
         # The max over the backups in the release's order (hold, the backup that moves the own
         # aircraft away along its track first -- r.d_i > 0: the intruder is behind --, the
         # other): equal values have equal bits.
@@ -309,7 +320,7 @@ def closest_lanes(lanes, n, law, best_backup, separation, slack):  # pragma: no 
         best = first if first > best else best
         best = second if second > best else best
         sq = best if best_backup else plan[0, lane]
-        sq = px * px + py * py if one_step or (slow & fast) else sq
+        sq = px * px + py * py if one_step or apex else sq
         slack[lane] = math.sqrt(sq if sq > 0.0 else 0.0) - separation
 
 
@@ -494,25 +505,19 @@ def screen_lanes(pairs, law, separation, worst):  # pragma: no cover - compiled 
     row's minimum (the lane of that least first sample has a value at most it) and is
     dropped; the rest are kept for the walk (:class:`ScreenedLanes`). Rows are runs of equal
     ``pairs.row`` (sorted)."""
-    dt, low, high, q = law.dt_s, law.low_mps, law.high_mps, pairs.row.shape[0]
+    dt, q = law.dt_s, pairs.row.shape[0]
     one_step, rest = law.steps == 1, law.steps - 1.0
     first_sq, hold_sq, first_speed = np.empty(3 * q), np.empty(3 * q), np.empty(3 * q)
     exact = np.empty(3 * q, np.bool_)
     for p in range(q):  # each cell ``3 p + a`` as fill_lanes and walk_lanes compute it
-        ci, si = pairs.ci[p], pairs.si[p]
-        ux, uy = pairs.speed[p] * pairs.cj[p], pairs.speed[p] * pairs.sj[p]
         for a in range(3):
             cell = 3 * p + a
-            v1 = speed_after(pairs.own_speed[p], a - 1.0, law)
-            px = pairs.r_east[p] + dt * (v1 * ci - ux)
-            py = pairs.r_north[p] + dt * (v1 * si - uy)
+            ci, si, ux, uy, v1, px, py = first_sample(pairs, p, a, law)
             u = px * px + py * py
             tail = stretch_min_sq(px, py, dt * (v1 * ci - ux), dt * (v1 * si - uy), rest)
             hold = tail if 1.0 < law.steps and tail < u else u
-            slow = px * (low * ci - ux) + py * (low * si - uy) >= 0.0
-            fast = px * (high * ci - ux) + py * (high * si - uy) >= 0.0
             first_sq[cell], hold_sq[cell], first_speed[cell] = u, hold, v1
-            exact[cell] = one_step | (slow & fast) | (hold == u)
+            exact[cell] = one_step | first_is_closest(px, py, ci, si, ux, uy, law) | (hold == u)
     lane_ids, lane_speed = np.empty(3 * q, np.int64), np.empty(3 * q)
     least = np.empty(3)
     w, begin, dropped = 0, 0, 0
@@ -543,16 +548,11 @@ def screened_lanes(pairs, screen, order, start, n, law, lanes):  # pragma: no co
     """Lanes ``0..n-1`` of :class:`PlanLanes` for the screened lanes
     ``screen.lane_ids[order[start + j]]`` (``3 p + a``): as :func:`fill_lanes` fills them, and
     the hold backup's walk (``lanes.plan[1]``) from the screen."""
-    dt = law.dt_s
     for lane in range(n):
         code = screen.lane_ids[order[start + lane]]
         p = code // 3
-        ci, si = pairs.ci[p], pairs.si[p]
-        ux, uy = pairs.speed[p] * pairs.cj[p], pairs.speed[p] * pairs.sj[p]
-        v1 = speed_after(pairs.own_speed[p], code - 3 * p - 1.0, law)
-        lanes.ci[lane], lanes.si[lane], lanes.ux[lane], lanes.uy[lane], lanes.v1[lane] = ci, si, ux, uy, v1
-        lanes.fx[lane] = pairs.r_east[p] + dt * (v1 * ci - ux)
-        lanes.fy[lane] = pairs.r_north[p] + dt * (v1 * si - uy)
+        lanes.ci[lane], lanes.si[lane], lanes.ux[lane], lanes.uy[lane], lanes.v1[lane], lanes.fx[lane], \
+            lanes.fy[lane] = first_sample(pairs, p, code - 3 * p, law)
         lanes.plan[1, lane] = screen.hold_sq[code]
 
 
@@ -657,6 +657,7 @@ if AVAILABLE:
     _jit = numba.njit(cache=True, nogil=True, error_model="numpy")
     _inline = numba.njit(cache=True, nogil=True, inline="always", error_model="numpy")
     speed_after, stretch_min_sq, lower_rows = _inline(speed_after), _inline(stretch_min_sq), _inline(lower_rows)
+    first_sample, first_is_closest = _inline(first_sample), _inline(first_is_closest)
     new_lanes, fill_lanes, walk_lanes = _inline(new_lanes), _inline(fill_lanes), _inline(walk_lanes)
     speed_order = _inline(speed_order)
     closest_lanes = _inline(closest_lanes)

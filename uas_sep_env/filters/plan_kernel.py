@@ -495,8 +495,8 @@ def predictive_rows(pairs, law, best_backup, separation, worst):  # pragma: no c
 def screen_lanes(pairs, law, separation, worst):  # pragma: no cover - compiled by numba
     """The first pass of the best-backup slack. Per (pair ``p``, first code ``a``) of the
     constraining pairs: the first sample ``p(1)`` and the hold backup's walk (constant speed
-    from the first step on: one closed form, :func:`stretch_min_sq`), in lanes as
-    :func:`walk_lanes` walks them (same operations, same bits). A lane's
+    from the first step on: one closed form, :func:`stretch_min_sq`), by the operations
+    :func:`fill_lanes` and :func:`walk_lanes` do (same bits). A lane's
     ``max_b min_k |r_ab(k)|^2`` lies between its hold walk (one of the backups) and
     ``|p(1)|^2`` (every walk starts from it and only goes down), so it is exactly ``|p(1)|^2``
     where the hold walk is, and where :func:`closest_lanes` takes the first sample (the apex

@@ -184,7 +184,7 @@ def _add_train_run_flags(tr: argparse.ArgumentParser) -> None:
     tr.add_argument("--recipe", choices=recipe_names(),
                     help="start from this shipped recipe (uas_sep_env/apps/training/recipes/NAME.json; "
                          "fast15: PPO from scratch in 15 min on 2 CPU cores; "
-                         "measured 0.05-0.79 NMAC/episode over 15 runs of 10 seeds, docs/baselines.md)")
+                         "measured 0.05-0.79 NMAC/episode over 16 runs of 11 seeds, docs/baselines.md)")
     tr.add_argument("--config", type=Path, help="JSON file of TrainConfig fields (over --recipe)")
     tr.add_argument("--seed", type=SEED)
     tr.add_argument("--num-envs", dest="num_envs", type=positive)

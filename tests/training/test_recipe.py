@@ -66,6 +66,43 @@ def test_learning_rate_falls_linearly_over_the_iterations() -> None:
         TrainConfig(fast_tanh=1)  # type: ignore[arg-type]
 
 
+def test_clip_stays_then_falls_linearly_over_the_last_part() -> None:
+    config = TrainConfig(clip_epsilon=0.2, clip_end_fraction=0.25, clip_decay_start=0.5, iterations=21)
+    assert config.clip_epsilon_at(1) == pytest.approx(0.2)
+    assert config.clip_epsilon_at(11) == pytest.approx(0.2)  # progress 0.5: the decay starts
+    assert config.clip_epsilon_at(16) == pytest.approx(0.2 * (1 - 0.5 * 0.75))
+    assert config.clip_epsilon_at(21) == pytest.approx(0.05)
+    assert config.clip_epsilon_at(99) == pytest.approx(0.05)
+    assert TrainConfig(clip_epsilon=0.3).clip_epsilon_at(500) == 0.3
+    for bad in ({"clip_end_fraction": 0.0}, {"clip_end_fraction": 1.5}, {"clip_decay_start": -0.1}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            TrainConfig(**bad)
+
+
+def test_the_trainer_applies_the_clip_schedule(tiny_scenario, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """The schedule reaches ``ClipPPOLoss``: the same seed with a clip that falls from the
+    first iteration (to 2e-5, inside the ratios' spread) trains differently from the
+    constant clip (the first update, at the full clip, is the same)."""
+    losses = {}
+    for name, fields in (("constant", {}), ("falling", {"clip_end_fraction": 1e-4})):
+        config = dataclasses.replace(_small_fast15(str(tmp_path / name)), **fields)
+        train(config, scenario=tiny_scenario, eval_scenario=tiny_scenario)
+        losses[name] = [r["loss_objective"] for r in csv.DictReader((tmp_path / name / "metrics.csv").open())]
+    assert losses["constant"][0] == losses["falling"][0]
+    assert losses["constant"][1:] != losses["falling"][1:]
+
+
+def test_set_clip_epsilon_fills_the_loss_buffer() -> None:
+    from uas_sep_env.apps.training.learner import make_models, set_clip_epsilon
+    from uas_sep_env.apps.training.ppo import _initial_networks
+    from uas_sep_env.layout import ObservationLayout
+
+    config = TrainConfig(embed_dim=16, num_heads=2)
+    models = make_models(config, *_initial_networks(config, ObservationLayout()))
+    set_clip_epsilon(models, 0.07)
+    assert float(models.loss.clip_epsilon) == pytest.approx(0.07)
+
+
 def test_screens_start_at_the_configured_iteration() -> None:
     config = TrainConfig(eval_every=5, eval_start_iteration=12)
     assert [i for i in range(1, 31) if config.screens_at(i)] == [15, 20, 25, 30]

@@ -66,6 +66,11 @@ class TrainConfig:
             1 to ``lr_end_fraction * learning_rate`` at iteration ``iterations`` (in [0, 1];
             1, the default, keeps it constant; see :meth:`learning_rate_at`). The schedule
             counts iterations, never wall time, so a run is the same whatever the load.
+        clip_end_fraction, clip_decay_start: PPO's clip stays ``clip_epsilon`` up to the
+            fraction ``clip_decay_start`` of ``iterations`` (in [0, 1], default 0), then falls
+            linearly to ``clip_end_fraction * clip_epsilon`` at ``iterations`` (in (0, 1];
+            1, the default, keeps it constant; see :meth:`clip_epsilon_at`): smaller policy
+            steps late in a run, where the learning rate alone leaves the policy swinging.
         epochs: Passes over each batch; minibatch_size: aircraft-steps per gradient step.
         max_grad_norm: Gradient clipping.
         embed_dim, num_heads: Network size.
@@ -151,6 +156,8 @@ class TrainConfig:
     gamma: float = 0.99
     gae_lambda: float = 0.95
     clip_epsilon: float = 0.2
+    clip_end_fraction: float = 1.0
+    clip_decay_start: float = 0.0
     entropy_coef: float = 0.001
     critic_coef: float = 0.5
     epochs: int = 2
@@ -224,8 +231,10 @@ class TrainConfig:
             check_nonnegative(getattr(self, name), name)
         if not isinstance(self.fast_tanh, bool):
             raise TypeError(f"fast_tanh must be a bool, got {self.fast_tanh!r}")
-        for name in ("gamma", "gae_lambda", "fixed_scenario_fraction", "lr_end_fraction"):
+        for name in ("gamma", "gae_lambda", "fixed_scenario_fraction", "lr_end_fraction", "clip_decay_start"):
             check_unit_interval(getattr(self, name), name)
+        check_positive(self.clip_end_fraction, "clip_end_fraction")
+        check_unit_interval(self.clip_end_fraction, "clip_end_fraction")
         if self.max_wall_time_s is not None:
             check_positive(self.max_wall_time_s, "max_wall_time_s")
         check_choice(self.degradation_model, "degradation_model", train_threats())
@@ -343,6 +352,17 @@ class TrainConfig:
             return self.learning_rate
         progress = min(1.0, (iteration - 1) / (self.iterations - 1))
         return self.learning_rate * (1.0 - progress * (1.0 - self.lr_end_fraction))
+
+    def clip_epsilon_at(self, iteration: int) -> float:
+        """PPO's clip of iteration ``iteration`` (1-based): ``clip_epsilon`` up to iteration
+        ``1 + clip_decay_start * (iterations - 1)``, then linear to ``clip_end_fraction *
+        clip_epsilon`` at ``iterations`` (constant past it, and for ``clip_end_fraction == 1``)."""
+        _check_int(iteration, "iteration", 1)
+        if self.clip_end_fraction == 1.0 or self.iterations == 1 or self.clip_decay_start == 1.0:
+            return self.clip_epsilon
+        progress = min(1.0, (iteration - 1) / (self.iterations - 1))
+        late = max(0.0, (progress - self.clip_decay_start) / (1.0 - self.clip_decay_start))
+        return self.clip_epsilon * (1.0 - late * (1.0 - self.clip_end_fraction))
 
     def screens_at(self, iteration: int) -> bool:
         """Whether the periodic screen runs after iteration ``iteration`` (the last

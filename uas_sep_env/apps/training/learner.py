@@ -273,6 +273,11 @@ def set_learning_rate(models: Models, learning_rate: float) -> None:
         group["lr"] = learning_rate
 
 
+def set_clip_epsilon(models: Models, clip_epsilon: float) -> None:
+    """Set PPO's clip for the next update (``ClipPPOLoss``'s schedulable buffer, in place)."""
+    models.loss.clip_epsilon.fill_(clip_epsilon)
+
+
 def update(config: TrainConfig, models: Models, data: TensorDict) -> dict[str, float]:
     """One PPO update on a collected batch: :func:`advantages`, :func:`flatten_active`,
     :func:`optimise`. Returns the ``metrics.csv`` fields it measured (aircraft-steps, mean

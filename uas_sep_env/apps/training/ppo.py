@@ -55,7 +55,7 @@ from uas_sep_env.apps.evaluation import evaluate
 from uas_sep_env.apps.training.averaging import SNAPSHOTS_DIR, averaged_candidates, keep_snapshot
 from uas_sep_env.apps.training.config import TrainConfig
 from uas_sep_env.apps.training.curve import plot_training_curve
-from uas_sep_env.apps.training.learner import Models, make_models, set_learning_rate, update
+from uas_sep_env.apps.training.learner import Models, make_models, set_clip_epsilon, set_learning_rate, update
 from uas_sep_env.apps.training.resume import (
     _load_resume,
     _open_metrics,
@@ -413,6 +413,7 @@ def _iterate(run: _Run, writer: csv.DictWriter, fh: Any, bar: Any) -> None:
             p.iteration += 1
             p.frames += config.num_envs * config.rollout_steps
             set_learning_rate(run.models, config.learning_rate_at(p.iteration))
+            set_clip_epsilon(run.models, config.clip_epsilon_at(p.iteration))
             row = _iteration_row(run, data, update(config, run.models, data), p.iteration, p.frames)
             last = p.iteration >= config.iterations or run.out_of_time()
             screened = config.screens_at(p.iteration) or last

@@ -78,7 +78,8 @@ def _load_resume(
     if critic is None or "resume" not in meta or "config" not in meta:
         raise ValueError(f"{out / 'last.pt'} was not written by this trainer's resumable format")
     defaults = {f.name: f.default for f in fields(TrainConfig)}
-    older = ("device", "kernel", "lr_end_fraction", "fast_tanh", "eval_start_iteration")  # older runs lack them
+    older = ("device", "kernel", "lr_end_fraction", "fast_tanh", "eval_start_iteration", "clip_end_fraction",
+             "clip_decay_start")  # older runs lack them
     saved = {**{k: defaults[k] for k in older}, **dict(meta["config"])}
     current = json_safe(asdict(config))
     differing = sorted(

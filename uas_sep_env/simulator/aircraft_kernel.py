@@ -217,8 +217,10 @@ def gauss_markov_rows(state, noise, restart, moving, step, last_step, phi, gain,
             (``(0, 0)``: no zones).
         bound, limit: ``(R,)`` ``R kappa_p`` (m) and ``R kappa_v`` (m/s); number: ``R`` is a
             number (not a tensor) in the reference (:func:`clipped`).
-        truth: ``(speed, heading)`` ``(R, N)`` each; out: the record written; pending: the
-            velocity errors whose shown velocity the caller computes (:func:`_show`).
+        truth: ``(speed, heading, active)`` ``(R, N)`` each; out: the record written (an
+            aircraft not flying, whose shown velocity no row shows, gets the truth's, so the
+            costly trigonometry is spent on flying aircraft only); pending: the velocity
+            errors whose shown velocity the caller computes (:func:`_show`).
     """
     rows, n, axes = noise.shape
     tiny = state.dtype.type(1e-12)
@@ -235,9 +237,11 @@ def gauss_markov_rows(state, noise, restart, moving, step, last_step, phi, gain,
                         state[r, s, a] = phi[r] * state[r, s, a] + (scale * gain[r]) * noise[r, s, a]
             out.position_error_m[r, s, 0] = _clamp(state[r, s, 0], -bound[r], bound[r])
             out.position_error_m[r, s, 1] = _clamp(state[r, s, 1], -bound[r], bound[r])
-            if axes > 2:
+            if axes > 2 and truth[2][r, s]:  # only a flying aircraft shows a velocity
                 u0, u1 = clipped(state[r, s, 2], state[r, s, 3], limit[r], tiny, number)
                 _show(r, s, truth[0][r, s], truth[1][r, s], u0, u1, single, out, pending)
+            elif axes > 2:
+                out.speed_mps[r, s], out.heading_rad[r, s] = truth[0][r, s], truth[1][r, s]
         if restart[r] or moving[r]:
             last_step[r] = step[r]
 

@@ -119,14 +119,14 @@ class GaussMarkovBias(AircraftErrorStage):
         sigma = np.ascontiguousarray(self._sigma_rows(ctx).expand(b, 1, 4).reshape(b, 4).numpy())
         factor = self._zone_factor(ctx)
         assert state.truth is not None
-        _, speed, heading, _ = state.truth
+        _, speed, heading, active = state.truth
         aircraft_kernel.gauss_markov_rows(
             state.arrays["state"], noise, restart, moving, step, state.last_step,
             *self._pass_decay(state, step, dtype), sigma,
             np.zeros((0, 0), sigma.dtype) if factor is None else factor.numpy(),
             row_array(self.R, self.bounds.kappa_pos_m, b, dtype),
             row_array(self.R, self.bounds.kappa_speed_mps, b, dtype),
-            not isinstance(self.R, torch.Tensor), (speed, heading), state.errors, state.pending)
+            not isinstance(self.R, torch.Tensor), (speed, heading, active), state.errors, state.pending)
         state.show_pending()
 
     def _allocate(self, ctx: StageContext) -> None:

@@ -347,20 +347,24 @@ class TrainConfig:
         """The learning rate of iteration ``iteration`` (1-based): linear from
         ``learning_rate`` at 1 to ``lr_end_fraction * learning_rate`` at ``iterations``
         (constant past it, and for ``lr_end_fraction == 1``)."""
-        _check_int(iteration, "iteration", 1)
+        progress = self._progress(iteration)
         if self.lr_end_fraction == 1.0 or self.iterations == 1:
             return self.learning_rate
-        progress = min(1.0, (iteration - 1) / (self.iterations - 1))
         return self.learning_rate * (1.0 - progress * (1.0 - self.lr_end_fraction))
+
+    def _progress(self, iteration: int) -> float:
+        """How far iteration ``iteration`` (1-based, checked) is through ``iterations``: 0 at
+        the first, 1 at the last and past it (0 for a one-iteration run)."""
+        _check_int(iteration, "iteration", 1)
+        return 0.0 if self.iterations == 1 else min(1.0, (iteration - 1) / (self.iterations - 1))
 
     def clip_epsilon_at(self, iteration: int) -> float:
         """PPO's clip of iteration ``iteration`` (1-based): ``clip_epsilon`` up to iteration
         ``1 + clip_decay_start * (iterations - 1)``, then linear to ``clip_end_fraction *
         clip_epsilon`` at ``iterations`` (constant past it, and for ``clip_end_fraction == 1``)."""
-        _check_int(iteration, "iteration", 1)
+        progress = self._progress(iteration)
         if self.clip_end_fraction == 1.0 or self.iterations == 1 or self.clip_decay_start == 1.0:
             return self.clip_epsilon
-        progress = min(1.0, (iteration - 1) / (self.iterations - 1))
         late = max(0.0, (progress - self.clip_decay_start) / (1.0 - self.clip_decay_start))
         return self.clip_epsilon * (1.0 - late * (1.0 - self.clip_end_fraction))
 

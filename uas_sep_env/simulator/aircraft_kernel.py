@@ -237,11 +237,12 @@ def gauss_markov_rows(state, noise, restart, moving, step, last_step, phi, gain,
                         state[r, s, a] = phi[r] * state[r, s, a] + (scale * gain[r]) * noise[r, s, a]
             out.position_error_m[r, s, 0] = _clamp(state[r, s, 0], -bound[r], bound[r])
             out.position_error_m[r, s, 1] = _clamp(state[r, s, 1], -bound[r], bound[r])
-            if axes > 2 and truth[2][r, s]:  # only a flying aircraft shows a velocity
-                u0, u1 = clipped(state[r, s, 2], state[r, s, 3], limit[r], tiny, number)
-                _show(r, s, truth[0][r, s], truth[1][r, s], u0, u1, single, out, pending)
-            elif axes > 2:
-                out.speed_mps[r, s], out.heading_rad[r, s] = truth[0][r, s], truth[1][r, s]
+            if axes > 2:
+                if truth[2][r, s]:  # only a flying aircraft shows a velocity
+                    u0, u1 = clipped(state[r, s, 2], state[r, s, 3], limit[r], tiny, number)
+                    _show(r, s, truth[0][r, s], truth[1][r, s], u0, u1, single, out, pending)
+                else:
+                    out.speed_mps[r, s], out.heading_rad[r, s] = truth[0][r, s], truth[1][r, s]
         if restart[r] or moving[r]:
             last_step[r] = step[r]
 

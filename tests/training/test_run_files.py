@@ -169,16 +169,20 @@ def test_run_json_write_is_atomic(tiny_scenario, tmp_path, monkeypatch) -> None:
 
 
 def test_a_run_saved_before_the_schedule_fields_resumes(tiny_scenario, tmp_path) -> None:  # type: ignore[no-untyped-def]
-    """``last.pt`` of a release without ``lr_end_fraction``, ``fast_tanh`` and
-    ``eval_start_iteration`` resumes under their defaults, and only under them."""
+    """``last.pt`` of a release without ``lr_end_fraction``, ``fast_tanh``,
+    ``eval_start_iteration`` and the proximity-ramp fields resumes under their defaults, and
+    only under them."""
     out = tmp_path / "run"
     train(_config(out, iterations=2), scenario=tiny_scenario, eval_scenario=tiny_scenario)
     payload = torch.load(out / "last.pt", weights_only=True)
-    for key in ("lr_end_fraction", "fast_tanh", "eval_start_iteration"):
+    for key in ("lr_end_fraction", "fast_tanh", "eval_start_iteration", "conflict_penalty", "conflict_radius_m"):
         del payload["extra"]["config"][key]
     torch.save(payload, out / "last.pt")
     with pytest.raises(ValueError, match="fast_tanh"):
         train(_config(out, iterations=3, fast_tanh=True), scenario=tiny_scenario, eval_scenario=tiny_scenario,
+              resume=True)
+    with pytest.raises(ValueError, match="conflict_penalty"):
+        train(_config(out, iterations=3, conflict_penalty=1.0), scenario=tiny_scenario, eval_scenario=tiny_scenario,
               resume=True)
     result = train(_config(out, iterations=3), scenario=tiny_scenario, eval_scenario=tiny_scenario, resume=True)
     assert result.iterations == 3 and [int(r["iteration"]) for r in _rows(out)] == [1, 2, 3]

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
+import math
 
 import pytest
 import torch
@@ -12,6 +14,7 @@ from uas_sep_env.baselines.ppo import PPOPolicy
 from uas_sep_env.apps.training import TrainConfig, train
 from uas_sep_env.apps.training.ppo import _initial_networks, training_reward
 from uas_sep_env.apps.training.shaping import MixedScenarios
+from uas_sep_env.reward import StepOutcome
 
 
 def _reject_nan(constant: str) -> None:
@@ -101,6 +104,20 @@ def test_training_reward_carries_the_config_terms() -> None:
         7.0, 0.5, 0.25)
     with pytest.raises(ValueError, match="nmac_entry_penalty"):
         TrainConfig(nmac_entry_penalty=-1.0)
+    default = training_reward(TrainConfig())
+    assert (default.conflict_penalty, default.conflict_radius_m) == (0.1, 300.0)  # SeparationReward's own
+    ramp = training_reward(TrainConfig(conflict_penalty=1.0, conflict_radius_m=400.0))
+    assert (ramp.conflict_penalty, ramp.conflict_radius_m) == (1.0, 400.0)
+    outcome = StepOutcome.empty(1, 2)
+    outcome = dataclasses.replace(outcome, nearest_separation_m=torch.tensor([[250.0, 500.0]]))
+    assert torch.allclose(ramp(outcome), torch.tensor([[-0.5, 0.0]]))  # halfway down the 100-400 m ramp
+    with pytest.raises(ValueError, match="conflict_penalty"):
+        TrainConfig(conflict_penalty=-0.1)
+    for radius in (100.0, math.inf, math.nan):
+        with pytest.raises(ValueError, match="conflict_radius_m"):
+            TrainConfig(conflict_radius_m=radius)
+    with pytest.raises(TypeError, match="conflict_radius_m"):
+        TrainConfig(conflict_radius_m=True)
     with pytest.raises(ValueError, match="init_checkpoint"):
         TrainConfig(init_checkpoint="")
 

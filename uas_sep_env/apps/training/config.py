@@ -8,11 +8,13 @@ from typing import Any
 import torch
 
 from uas_sep_env.apps.training.schedule import SCHEDULES, DegradationSchedule
+from uas_sep_env.constants import NMAC_DISTANCE_M
 from uas_sep_env.simulator.sensing import KERNELS
 from uas_sep_env.stages import stage_names
 from uas_sep_env.validation import (
     check_choice,
     check_nonnegative,
+    check_number,
     check_positive,
     check_unit_interval,
 )
@@ -83,8 +85,13 @@ class TrainConfig:
             the rest are drawn from :class:`RandomScenarios` (diversity).
         nmac_entry_penalty, slow_flight_weight, fast_flight_weight: The training reward's
             one-off NMAC penalty and off-cruise weights (see
-            :class:`~uas_sep_env.reward.SeparationReward`; its other terms keep their
-            defaults). Evaluation always scores with the env's own statistics.
+            :class:`~uas_sep_env.reward.SeparationReward`).
+        conflict_penalty, conflict_radius_m: The training reward's proximity ramp: a penalty
+            per second from ``conflict_penalty`` at 100 m falling linearly to 0 at
+            ``conflict_radius_m`` (m, > 100; the defaults are
+            :class:`~uas_sep_env.reward.SeparationReward`'s, 0.1 and 300 m). The reward's
+            other terms keep their defaults. Evaluation always scores with the env's own
+            statistics.
         init_checkpoint: ``None`` starts from fresh networks (``hold_bias`` sets the actor's
             initial preference for *hold*); a checkpoint path warm-starts actor and critic
             from it (``embed_dim``/``num_heads`` must match it).
@@ -170,6 +177,8 @@ class TrainConfig:
     nmac_entry_penalty: float = 30.0
     slow_flight_weight: float = 0.03
     fast_flight_weight: float = 0.015
+    conflict_penalty: float = 0.1
+    conflict_radius_m: float = 300.0
     hold_bias: float = 3.0
     init_checkpoint: str | None = None
     degradation_r: float | None = None
@@ -225,6 +234,7 @@ class TrainConfig:
             "nmac_entry_penalty",
             "slow_flight_weight",
             "fast_flight_weight",
+            "conflict_penalty",
             "hold_bias",
             "selection_degraded_weight",
         ):
@@ -233,6 +243,7 @@ class TrainConfig:
             raise TypeError(f"fast_tanh must be a bool, got {self.fast_tanh!r}")
         for name in ("gamma", "gae_lambda", "fixed_scenario_fraction", "lr_end_fraction", "clip_decay_start"):
             check_unit_interval(getattr(self, name), name)
+        check_number(self.conflict_radius_m, "conflict_radius_m", NMAC_DISTANCE_M, 1e5, "m", low_open=True)
         check_positive(self.clip_end_fraction, "clip_end_fraction")
         check_unit_interval(self.clip_end_fraction, "clip_end_fraction")
         if self.max_wall_time_s is not None:

@@ -171,8 +171,10 @@ class TrainResult:
 
 def training_reward(config: TrainConfig) -> SeparationReward:
     """The reward the policy is trained on: the default :class:`SeparationReward` plus the
-    config's NMAC-entry and off-cruise terms."""
+    config's NMAC-entry, off-cruise and proximity terms."""
     return SeparationReward(
+        conflict_penalty=config.conflict_penalty,
+        conflict_radius_m=config.conflict_radius_m,
         nmac_entry_penalty=config.nmac_entry_penalty,
         slow_flight_weight=config.slow_flight_weight,
         fast_flight_weight=config.fast_flight_weight,

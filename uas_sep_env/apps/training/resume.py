@@ -79,7 +79,7 @@ def _load_resume(
         raise ValueError(f"{out / 'last.pt'} was not written by this trainer's resumable format")
     defaults = {f.name: f.default for f in fields(TrainConfig)}
     older = ("device", "kernel", "lr_end_fraction", "fast_tanh", "eval_start_iteration", "clip_end_fraction",
-             "clip_decay_start")  # older runs lack them
+             "clip_decay_start", "conflict_penalty", "conflict_radius_m")  # older runs lack them
     saved = {**{k: defaults[k] for k in older}, **dict(meta["config"])}
     current = json_safe(asdict(config))
     differing = sorted(

@@ -380,17 +380,22 @@ def sense_arrays(layout: ObservationLayout, position_m: np.ndarray, active: np.n
     size = layout.size
     numel = rows * n * size
     # One spare element after the rows (see build_observation).
+    # The kernel writes every element of the rows and the ids (zeros and -1 where empty), so
+    # their storage is taken unfilled.
     if buffers is not None and buffers.recycles(numel + 1, _TORCH_DTYPES[position_m.dtype]):
-        storage = buffers.zeros(numel + 1, _TORCH_DTYPES[position_m.dtype], torch.device("cpu"))
+        storage = buffers.empty(numel + 1, _TORCH_DTYPES[position_m.dtype], torch.device("cpu"))
+        storage[numel] = 0
         observation = storage.as_strided((rows, n, size), (n * size, size, 1))
         rows_out = observation.numpy()
     else:
-        observation = rows_out = np.zeros(numel + 1, position_m.dtype)[:numel].reshape(rows, n, size)
+        spare = np.empty(numel + 1, position_m.dtype)
+        spare[numel] = 0
+        observation = rows_out = spare[:numel].reshape(rows, n, size)
     # Large id tables come from recycled storage (the torch tensor is what is handed out,
     # so the pool sees its references); small ones the kernel allocates itself.
     ids = None
     if buffers is not None and buffers.recycles(rows * n * k, torch.long):
-        ids = buffers.full(rows * n * k, -1, torch.long, torch.device("cpu")).view(rows, n, k)
+        ids = buffers.empty(rows * n * k, torch.long, torch.device("cpu")).view(rows, n, k)
     assessed = None
     if filters is not None:
         count, cells = filters[0].shape[0], rows * n

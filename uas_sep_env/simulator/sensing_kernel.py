@@ -373,6 +373,18 @@ class PassFilters(NamedTuple):
     plans: np.ndarray
 
 
+def _clear_row(observation, intruder_ids, r):  # pragma: no cover - compiled by numba
+    """Zero batch row ``r``'s observation rows and mark its intruder slots empty (``-1``)
+    before the pass writes them: the pass owns every element of its outputs, so they need no
+    filled storage (a separate fill would be a second pass over megabytes at ``B = 256``;
+    a row cleared here is still in cache when it is written)."""
+    for s in range(observation.shape[1]):
+        for c in range(observation.shape[2]):
+            observation[r, s, c] = 0
+        for j in range(intruder_ids.shape[2]):
+            intruder_ids[r, s, j] = -1
+
+
 def _own_block(observation, traffic, aircraft, r, flying, east_of, one):  # pragma: no cover - compiled by numba
     """Write the own block of batch row ``r`` (zeros for slots not flying; a flying
     aircraft's shown velocity under ``aircraft``, :class:`AircraftErrors`) and list its
@@ -568,7 +580,7 @@ def _sense_rows(traffic, range_m, range_sq, one, k, observation, intruder_ids, t
     own_draw = np.zeros(4, observation.dtype)  # draws rounded to the rows' dtype, as stored there
     pair_draw = np.zeros(3, observation.dtype)
     if intruder_ids.size == 0 and rows * n * k > 0:
-        intruder_ids = np.full((rows, n, k), -1, np.int64)
+        intruder_ids = np.empty((rows, n, k), np.int64)  # each row cleared below
     nearest_sq_m2 = np.full((rows, n), np.inf, traffic.position.dtype)
     # Output lists sized for a typical picture and doubled when full (sizing them for every
     # possible pair would map megabytes per call that the allocator then hands back).
@@ -594,6 +606,7 @@ def _sense_rows(traffic, range_m, range_sq, one, k, observation, intruder_ids, t
     q = 0
     q_kept = 0
     for r in range(rows):
+        _clear_row(observation, intruder_ids, r)
         m = _own_block(observation, traffic, aircraft, r, flying, east_of, one)
         _sweep_pairs(traffic.position, r, m, flying, east_of, by_east, range_m, range_sq, found, found_slot, found_sq)
         pairs_in_row = 0
@@ -670,6 +683,7 @@ if AVAILABLE:
     _write_worst_case = numba.njit(cache=True, nogil=True, boundscheck=False, inline="always")(_write_worst_case)
     _owner_slack = numba.njit(cache=True, nogil=True, boundscheck=False, inline="always")(_owner_slack)
     _filter_row = numba.njit(cache=True, nogil=True, boundscheck=False)(_filter_row)
+    _clear_row = numba.njit(cache=True, nogil=True, boundscheck=False)(_clear_row)
     _own_block = numba.njit(cache=True, nogil=True, boundscheck=False, inline="always")(_own_block)
     _sweep_pairs = numba.njit(cache=True, nogil=True, boundscheck=False, inline="always")(_sweep_pairs)
     _rank_found = numba.njit(cache=True, nogil=True, boundscheck=False, inline="always")(_rank_found)
@@ -731,10 +745,12 @@ def sense_rows(position: np.ndarray, active: np.ndarray, speed: np.ndarray, head
         range_m: Sensing range (m); pairs whose squared separation is below its square (in
             ``position``'s dtype, as torch compares) are in range.
         k: Intruder slots per observation row.
-        observation: ``(R, N, 4 + 5k)`` zeros, filled in place (layout of
-            :class:`~uas_sep_env.layout.ObservationLayout`).
-        intruder_ids: ``(R, N, k)`` int64 ``-1``, filled in place with the flight slot in
-            each intruder slot; an empty array asks the kernel to allocate the table.
+        observation: ``(R, N, 4 + 5k)``, any contents: every element is written in place
+            (layout of :class:`~uas_sep_env.layout.ObservationLayout`; empty slots and
+            aircraft not flying are zeros).
+        intruder_ids: ``(R, N, k)`` int64, any contents: every element is written in place
+            (the flight slot in each intruder slot, ``-1`` where empty); an empty array asks
+            the kernel to allocate the table.
         threat: Write the rows under a threat model instead of the truth
             (:class:`uas_sep_env.simulator.sensing_threat.SensingThreat`), a :data:`KernelThreat` in
             ``position``'s dtype. ``mode`` 1, the adversarial model: ``rates`` ``(3, R)``

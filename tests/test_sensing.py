@@ -91,6 +91,24 @@ def test_slots_distances_and_rows_match_brute_force(kernel: str,
     assert torch.equal(torch.stack([sensed.kept_row, sensed.kept_own_slot, sensed.kept_rank], -1), filled)
 
 
+@pytest.mark.skipif(not sensing_kernel.AVAILABLE, reason="numba not installed")
+@settings(max_examples=40, deadline=None)
+@given(case=airspaces())
+def test_the_fused_pass_writes_every_element_of_its_outputs(case: tuple[np.ndarray, np.ndarray, np.ndarray]) -> None:
+    """The pass takes its output storage unfilled (recycled buffers hold an earlier step's
+    rows): storage full of NaN and stale ids gives the brute-force rows and ids all the same."""
+    position, active, own = case
+    b, n, _ = position.shape
+    observation = np.full((b, n, 4 + 5 * K), np.nan, np.float32)
+    ids = np.full((b, n, K), 7, np.int64)
+    sensing_kernel.sense_rows(position, active, *(np.ascontiguousarray(own[..., c]) for c in range(4)),
+                              RANGE_M, K, observation, ids)
+    ref_ids, _, ref_rows = _reference(position, active, own)
+    np.testing.assert_array_equal(ids, ref_ids)
+    np.testing.assert_array_equal(observation, ref_rows)
+    assert not np.signbit(observation[..., 4:][ref_ids.repeat(5, axis=-1) < 0]).any()  # empty slots +0.0
+
+
 def test_kept_pairs_are_each_owners_nearest_in_order() -> None:
     # Four aircraft on a line 100 m apart: aircraft 0 sees 1, 2, 3 at 100, 200, 300 m.
     position = torch.tensor([[[0.0, 0.0], [100.0, 0.0], [200.0, 0.0], [300.0, 0.0]]])

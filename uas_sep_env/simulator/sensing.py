@@ -388,9 +388,9 @@ def sense_arrays(layout: ObservationLayout, position_m: np.ndarray, active: np.n
         observation = storage.as_strided((rows, n, size), (n * size, size, 1))
         rows_out = observation.numpy()
     else:
-        spare = np.empty(numel + 1, position_m.dtype)
-        spare[numel] = 0
-        observation = rows_out = spare[:numel].reshape(rows, n, size)
+        flat = np.empty(numel + 1, position_m.dtype)
+        flat[numel] = 0
+        observation = rows_out = flat[:numel].reshape(rows, n, size)
     # Large id tables come from recycled storage (the torch tensor is what is handed out,
     # so the pool sees its references); small ones the kernel allocates itself.
     ids = None

@@ -88,7 +88,7 @@ class TrainConfig:
             :class:`~uas_sep_env.reward.SeparationReward`).
         conflict_penalty, conflict_radius_m: The training reward's proximity ramp: a penalty
             per second from ``conflict_penalty`` at 100 m falling linearly to 0 at
-            ``conflict_radius_m`` (m, > 100; the defaults are
+            ``conflict_radius_m`` (m, in (100, 1e5]; the defaults are
             :class:`~uas_sep_env.reward.SeparationReward`'s, 0.1 and 300 m). The reward's
             other terms keep their defaults. Evaluation always scores with the env's own
             statistics.
